@@ -199,6 +199,7 @@ def build_results(
         },
         "gravity": [float(x) for x in scenario.gravity],
         "limits": {k: float(getattr(lim, k)) for k in lim.__dataclass_fields__},
+        "optimizer": {k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__},
         "scenario": {
             "source": scenario.source,
             "description": scenario.description,

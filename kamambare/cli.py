@@ -1,0 +1,276 @@
+"""The ``kamambare`` command line (usage: ``docs/cli.md``).
+
+Subcommands:
+
+* ``plan [--scenario FILE] [--out DIR] [--force] [--no-plots] [--no-replay]``: plan one gait
+  cycle, print a table shaped like the thesis's table 6.4 and the totals, write
+  ``DIR/results.json``, ``DIR/plots/*.png`` and ``DIR/replay.html``.  Everything is written
+  into a temporary sibling of DIR and renamed into place at the end; an existing DIR is
+  refused without ``--force`` and, with it, replaced only after success.
+* ``scenario --default`` prints the packaged default scenario; ``scenario FILE`` checks one.
+* ``replay DIR [--serve] [--port P]``: (re)write DIR/replay.html from DIR/results.json, or
+  serve DIR on 127.0.0.1.
+* ``urdf [--check]``: regenerate urdf/kamambare.urdf from its xacro, or check it (exit 1 and
+  the diff when stale).
+
+Exit codes: 0 done; 2 bad input (missing or malformed scenario, unknown key, wrong type or
+unit, an existing output directory, an unwritable path); 3 infeasible (unreachable target,
+limits no t_f meets); 4 not converged (raised by the planner, or a returned stage that is
+not converged: the output is then still written, for inspection).  Errors print one line
+``kamambare: error: <message>`` on stderr and no traceback; a genuine bug still shows one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from .errors import InputError, KamambareError, NotConvergedError
+
+PROG = "kamambare"
+DEFAULT_OUT = "kamambare-out"
+
+#: Table 6.4 of the thesis, by (stage numeral, legs): iterations k, the "Potência [W]" row
+#: (which reads as joules per stage, SPEC §6) and t_proc [s] (MATLAB R2008b, Core Duo T6400).
+THESIS_TABLE_6_4: dict[tuple[str, tuple[int, ...]], tuple[int, float, float]] = {
+    ("I", (1, 3)): (9, 154.1, 8.40),
+    ("II", (2,)): (6, 14.1, 6.82),
+    ("II", (4,)): (6, 13.9, 6.90),
+    ("III", (1,)): (6, 11.04, 4.22),
+    ("III", (3,)): (5, 14.75, 4.14),
+    ("III", (2, 4)): (20, 114.3, 17.65),
+    ("IV", (1,)): (5, 11.75, 4.01),
+    ("IV", (3,)): (6, 11.785, 4.85),
+}
+THESIS_TOTALS = {"t_proc_s": 56.99, "cycle_time_s": 260.0, "mean_speed_y_m_s": 0.0026}
+
+
+def _say(msg: str) -> None:
+    print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
+
+
+def thesis_column(name: str, legs: Sequence[int]) -> tuple[int, float, float] | None:
+    """The thesis's table 6.4 entry for a stage named like "II (l=2)" moving ``legs``."""
+    numeral = name.split()[0].strip() if name.split() else ""
+    return THESIS_TABLE_6_4.get((numeral, tuple(sorted(legs))))
+
+
+def _fmt(x: Any, spec: str) -> str:
+    return "—" if x is None else format(x, spec)
+
+
+def format_table(results: dict[str, Any]) -> str:
+    """The per-stage table (table 6.4's shape, ours beside the thesis's) and the totals."""
+    head = ("stage", "legs", "method", "k", "α", "t_proc[s]", "Joule[J]", "hold[J]", "peak i[A]",
+            "conv", "thesis k", "thesis E[J]")
+    rows = []
+    for s in results["stages"]:
+        th = thesis_column(s["name"], s["legs"])
+        rows.append((
+            s["name"], ",".join(map(str, s["legs"])), s["method"], str(s["iterations"]),
+            _fmt(s["lipschitz_bound"], ".3g"), f"{s['t_proc_s']:.2f}", f"{s['joule_energy_J']:.3f}",
+            f"{s['holding_joule_energy_J']:.3f}", f"{s['peak_current_A']:.3f}",
+            "yes" if s["converged"] else "NO",
+            str(th[0]) if th else "—", f"{th[1]:g}" if th else "—",
+        ))
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+    line = lambda cells: "  ".join(c.rjust(w) if i > 2 else c.ljust(w)  # noqa: E731
+                                   for i, (c, w) in enumerate(zip(cells, widths)))
+    out = [line(head), line(["-" * w for w in widths])] + [line(r) for r in rows]
+    t = results["totals"]
+    d = t["platform_displacement_m"]
+    out += [
+        "",
+        f"processing time   {t['t_proc_s']:.2f} s   (thesis {THESIS_TOTALS['t_proc_s']} s)",
+        f"Joule loss        {t['joule_energy_J']:.3f} J moving + {t['holding_joule_energy_J']:.3f} J holding",
+        f"electrical energy {t['electrical_energy_J']:.3f} J",
+        f"charge            {t['charge_Ah'] * 1000:.4f} mAh = {100 * t['battery_share']:.4f} % "
+        f"of the {t.get('battery_capacity_Ah', 14.0):g} Ah battery",
+        f"displacement      [{d[0]:+.4f}, {d[1]:+.4f}, {d[2]:+.4f}] m, |d| = "
+        f"{t['platform_displacement_norm_m']:.4f} m",
+        f"cycle time        {t['cycle_time_s']:.1f} s   (thesis {THESIS_TOTALS['cycle_time_s']:g} s)",
+        f"mean speed        {t['mean_speed_m_s']:.5f} m/s   (thesis {THESIS_TOTALS['mean_speed_y_m_s']} m/s along y)",
+    ]
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- plan
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def _load(args: argparse.Namespace) -> Any:
+    from .scenario import default_scenario, load_scenario
+
+    return default_scenario() if args.scenario is None else load_scenario(args.scenario)
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    scenario = _load(args)
+    if out.exists() and not args.force:
+        raise InputError(f"output directory {out} exists (use --force to replace it)")
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise InputError(f"the parent directory of --out {out} does not exist")
+
+    from .gait import plan_cycle
+    from .results import build_results, write_results
+
+    t_start = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        _say(f"[{time.perf_counter() - t_start:7.1f} s] {msg}")
+
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    try:
+        progress(f"planning {len(scenario.stages)} stages from {scenario.source}")
+        stages = plan_cycle(scenario, progress)
+        results = build_results(stages, scenario)
+        write_results(tmp / "results.json", results)
+        progress("wrote results.json")
+        if not args.no_plots:
+            from .plots import write_plots
+
+            files = write_plots(results, tmp / "plots")
+            progress(f"drew {len(files)} plots")
+        if not args.no_replay:
+            from .replay import write_replay
+
+            write_replay(results, tmp / "replay.html")
+            progress("wrote replay.html")
+        os.chmod(tmp, 0o755)  # mkdtemp makes it 0700
+        final = out.resolve()
+        if final.exists() or final.is_symlink():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+            os.replace(final, old / "previous")
+            os.replace(tmp, final)
+            _remove(old)
+        else:
+            os.replace(tmp, final)
+    except BaseException:
+        _remove(tmp)
+        raise
+    print(format_table(results))
+    _say(f"wrote {out}/ (results.json{'' if args.no_plots else ', plots/'}"
+         f"{'' if args.no_replay else ', replay.html'})")
+    bad = [s["name"] for s in results["stages"] if not s["converged"]]
+    if bad:
+        err = NotConvergedError(f"stage(s) {', '.join(bad)} did not converge; results written for inspection")
+        _say(f"error: {err}")
+        return err.exit_code
+    return 0
+
+
+# --------------------------------------------------------------------------- others
+
+
+def cmd_scenario(args: argparse.Namespace) -> int:
+    from .scenario import default_scenario_text, load_scenario
+
+    if args.default:
+        if args.file:
+            raise InputError("give either --default or a FILE, not both")
+        sys.stdout.write(default_scenario_text())
+        return 0
+    if not args.file:
+        raise InputError("give --default (print the default scenario) or a FILE to check")
+    s = load_scenario(args.file)
+    print(f"{args.file}: valid {len(s.stages)}-stage scenario: {s.description}")
+    for st in s.stages:
+        what = (f"platform to {list(st.platform_target)} on legs {list(st.grounded)}" if st.kind == "support"
+                else f"leg {st.leg} to {list(st.grip_target)}")
+        print(f"  {st.name:12s} {st.kind:8s} t_f = {st.t_f:g} s  {what}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from .replay import serve_replay, write_replay
+    from .results import read_results
+
+    d = Path(args.dir)
+    if not d.is_dir():
+        raise InputError(f"{d} is not a directory (give the output directory of `kamambare plan`)")
+    page = d / "replay.html"
+    if not args.serve or not page.exists():
+        write_replay(read_results(d / "results.json"), page)
+        _say(f"wrote {page}")
+    if args.serve:
+        serve_replay(d, args.port)
+    return 0
+
+
+def cmd_urdf(args: argparse.Namespace) -> int:
+    from .model import URDF_PATH, generate_urdf, urdf_staleness
+
+    if args.check:
+        diff = urdf_staleness()
+        if diff:
+            print(diff)
+            _say(f"error: {URDF_PATH} is stale: regenerate it with `kamambare urdf`")
+            return 1
+        _say(f"{URDF_PATH} matches its xacro")
+        return 0
+    _say(f"wrote {generate_urdf()}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    pl = sub.add_parser("plan", help="plan one gait cycle and write results.json, plots and a replay")
+    pl.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the packaged one)")
+    pl.add_argument("--out", metavar="DIR", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
+    pl.add_argument("--force", action="store_true", help="replace an existing DIR (after success only)")
+    pl.add_argument("--no-plots", action="store_true", help="do not draw DIR/plots/*.png")
+    pl.add_argument("--no-replay", action="store_true", help="do not write DIR/replay.html")
+    pl.set_defaults(func=cmd_plan)
+
+    sc = sub.add_parser("scenario", help="print the default scenario, or check a scenario file")
+    sc.add_argument("--default", action="store_true", help="print the packaged default scenario TOML")
+    sc.add_argument("file", nargs="?", metavar="FILE", help="a scenario file to check")
+    sc.set_defaults(func=cmd_scenario)
+
+    rp = sub.add_parser("replay", help="(re)write DIR/replay.html from DIR/results.json, or serve it")
+    rp.add_argument("dir", metavar="DIR")
+    rp.add_argument("--serve", action="store_true", help="serve DIR on http://127.0.0.1:PORT/replay.html")
+    rp.add_argument("--port", type=int, default=8000, metavar="P", help="port for --serve (default 8000)")
+    rp.set_defaults(func=cmd_replay)
+
+    ur = sub.add_parser("urdf", help="regenerate urdf/kamambare.urdf from its xacro, or --check it")
+    ur.add_argument("--check", action="store_true", help="exit 1 with a diff when the URDF is stale")
+    ur.set_defaults(func=cmd_urdf)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except KamambareError as exc:
+        _say(f"error: {exc}")
+        return exc.exit_code
+    except OSError as exc:  # unwritable output, a vanished file, ...
+        where = f"{exc.filename}: " if exc.filename else ""
+        _say(f"error: {where}{exc.strerror or exc}")
+        return InputError.exit_code
+    except KeyboardInterrupt:
+        _say("interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,239 @@
+"""The command line: one test per bad input (exit code, one-line message, nothing partial left),
+the atomic output machinery, and a full plan.
+
+Bad inputs run the CLI as a subprocess (``python -m kamambare.cli``).  The output machinery
+(temporary sibling, rename, --force replacing only after success) is also tested in process
+with a stand-in ``kamambare.gait`` module, so it does not depend on the planner; the tests
+marked "real planner" need ``kamambare.gait.plan_cycle``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from kamambare import cli
+from kamambare.errors import InfeasibleError
+from kamambare.results import read_results
+from kamambare.scenario import default_scenario_text
+
+PY = sys.executable
+
+
+def run(*args: str, cwd: Path, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([PY, "-m", "kamambare.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def listing(d: Path) -> set[str]:
+    return {str(p.relative_to(d)) for p in d.rglob("*")}
+
+
+def assert_clean_error(p: subprocess.CompletedProcess, code: int, pattern: str) -> str:
+    assert p.returncode == code, (p.returncode, p.stderr)
+    assert "Traceback" not in p.stderr, p.stderr
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("kamambare: error: ")]
+    assert len(errors) == 1, p.stderr
+    assert re.search(pattern, errors[0]), errors[0]
+    return errors[0]
+
+
+def write_scenario(d: Path, text: str, name: str = "s.toml") -> Path:
+    p = d / name
+    p.write_text(text)
+    return p
+
+
+def edit_default(old: str, new: str) -> str:
+    text = default_scenario_text()
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+# ----------------------------------------------------------------------------- bad input (exit 2)
+
+
+def test_missing_scenario_file(tmp_path):
+    before = listing(tmp_path)
+    p = run("plan", "--scenario", "nope.toml", "--out", "out", cwd=tmp_path)
+    assert_clean_error(p, 2, r"file nope\.toml: scenario file not found")
+    assert listing(tmp_path) == before
+
+
+def test_malformed_toml(tmp_path):
+    s = write_scenario(tmp_path, 'schema = "kamambare.scenario/1"\n[start\n')
+    before = listing(tmp_path)
+    p = run("plan", "--scenario", str(s), "--out", "out", cwd=tmp_path)
+    assert_clean_error(p, 2, rf"file {re.escape(str(s))}: malformed TOML.*line 2")
+    assert listing(tmp_path) == before
+
+
+def test_unknown_key(tmp_path):
+    s = write_scenario(tmp_path, edit_default("N = 100", "N = 100\nn_samples = 50"))
+    before = listing(tmp_path)
+    p = run("plan", "--scenario", str(s), "--out", "out", cwd=tmp_path)
+    assert_clean_error(p, 2, r"key optimizer\.n_samples: unknown key")
+    assert listing(tmp_path) == before
+
+
+def test_wrong_type_and_unit(tmp_path):
+    s = write_scenario(tmp_path, edit_default("t_f = 40.0", 't_f = "40 s"'))
+    p = run("plan", "--scenario", str(s), "--out", "out", cwd=tmp_path)
+    assert_clean_error(p, 2, r"key stages\[0\]\.t_f: must be a number")
+    assert not (tmp_path / "out").exists()
+
+
+def test_existing_out_without_force(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "mine.txt").write_text("keep me")
+    before = listing(tmp_path)
+    p = run("plan", "--out", str(out), cwd=tmp_path)
+    assert_clean_error(p, 2, r"output directory .*out exists \(use --force")
+    assert listing(tmp_path) == before
+    assert (out / "mine.txt").read_text() == "keep me"
+
+
+def test_scenario_default_prints_the_packaged_file(tmp_path):
+    p = run("scenario", "--default", cwd=tmp_path)
+    assert p.returncode == 0
+    assert p.stdout == default_scenario_text()
+    s = write_scenario(tmp_path, p.stdout)
+    q = run("scenario", str(s), cwd=tmp_path)
+    assert q.returncode == 0 and "valid" in q.stdout
+
+
+def test_replay_without_results(tmp_path):
+    p = run("replay", str(tmp_path), cwd=tmp_path)
+    assert_clean_error(p, 2, r"results\.json.*not found")
+    assert listing(tmp_path) == set()
+
+
+def test_urdf_check_passes_on_the_committed_urdf(tmp_path):
+    p = run("urdf", "--check", cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+# ----------------------------------------------------------------------------- output machinery
+
+
+@pytest.fixture
+def fake_planner(monkeypatch, synthetic_stages):
+    """A stand-in kamambare.gait whose plan_cycle returns the synthetic stages or raises."""
+    mod = types.ModuleType("kamambare.gait")
+    state = {"raise": None}
+
+    def plan_cycle(scenario, progress=None):
+        if progress:
+            progress("stand-in planner")
+        if state["raise"] is not None:
+            raise state["raise"]
+        return synthetic_stages
+
+    mod.plan_cycle = plan_cycle
+    monkeypatch.setitem(sys.modules, "kamambare.gait", mod)
+    return state
+
+
+def test_plan_writes_everything_atomically(tmp_path, fake_planner, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["plan", "--out", str(out)]) == 0
+    assert listing(tmp_path) >= {"out", "out/results.json", "out/replay.html", "out/plots",
+                                 "out/plots/currents.png", "out/plots/kinetic_energy.png"}
+    assert {p.name for p in tmp_path.iterdir()} == {"out"}  # no temporary sibling left
+    doc = read_results(out / "results.json")
+    table = capsys.readouterr().out
+    for s in doc["stages"]:
+        assert s["name"] in table
+    assert "II (l=2)" in table and "14.1" in table  # the thesis's column beside ours
+
+
+def test_failure_leaves_nothing_and_force_keeps_old_until_success(tmp_path, fake_planner, capsys):
+    out = tmp_path / "out"
+    fake_planner["raise"] = InfeasibleError("grip target out of reach", stage="II (l=2)", leg=2)
+    assert cli.main(["plan", "--out", str(out), "--no-plots", "--no-replay"]) == 3
+    assert "stage II (l=2), leg 2: grip target out of reach" in capsys.readouterr().err
+    assert listing(tmp_path) == set()
+
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    assert cli.main(["plan", "--out", str(out), "--force", "--no-plots", "--no-replay"]) == 3
+    assert listing(tmp_path) == {"out", "out/old.txt"}  # the old output is untouched
+
+    fake_planner["raise"] = None
+    assert cli.main(["plan", "--out", str(out), "--force", "--no-plots", "--no-replay"]) == 0
+    assert listing(tmp_path) == {"out", "out/results.json"}  # replaced, nothing else around
+
+
+def test_unconverged_stage_is_exit_4_with_output(tmp_path, fake_planner, synthetic_stages, capsys,
+                                                 monkeypatch):
+    monkeypatch.setattr(synthetic_stages[1], "converged", False)
+    assert cli.main(["plan", "--out", str(tmp_path / "o"), "--no-plots", "--no-replay"]) == 4
+    err = capsys.readouterr().err
+    assert "kamambare: error: stage(s) II (l=4) did not converge" in err
+    assert (tmp_path / "o" / "results.json").exists()
+
+
+def test_replay_subcommand_rewrites_the_page(tmp_path, fake_planner):
+    out = tmp_path / "out"
+    assert cli.main(["plan", "--out", str(out), "--no-plots", "--no-replay"]) == 0
+    p = run("replay", str(out), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert (out / "replay.html").stat().st_size > 10_000
+    assert {p.name for p in out.iterdir()} == {"results.json", "replay.html"}
+
+
+# ----------------------------------------------------------------------------- real planner
+
+
+def _unreachable_text() -> str:
+    """The default scenario with its first swing target moved 4 m away."""
+    text, n = re.subn(r"grip_target = \[[^\]]*\]", "grip_target = [3.0, 3.0, 0.0]",
+                      default_scenario_text(), count=1)
+    assert n == 1
+    return text
+
+
+def test_unreachable_grip_point(tmp_path):
+    """Real planner: a grip target 4 m away is out of every leg's reach → exit 3."""
+    text = _unreachable_text()
+    assert "[3.0, 3.0, 0.0]" in text
+    s = write_scenario(tmp_path, text)
+    before = listing(tmp_path)
+    p = run("plan", "--scenario", str(s), "--out", "out", cwd=tmp_path)
+    assert_clean_error(p, 3, r"(?i)leg \d|l=\d|reach")
+    assert listing(tmp_path) == before
+
+
+def test_limits_too_tight(tmp_path):
+    """Real planner: 10 mA cannot hold the platform, whatever t_f → exit 3 naming the bound."""
+    text = re.sub(r"I_max_support_A = [0-9.]+", "I_max_support_A = 0.01", default_scenario_text())
+    text = re.sub(r"I_max_swing_A = [0-9.]+", "I_max_swing_A = 0.01", text)
+    s = write_scenario(tmp_path, text)
+    before = listing(tmp_path)
+    p = run("plan", "--scenario", str(s), "--out", "out", cwd=tmp_path)
+    assert_clean_error(p, 3, r"(?i)current|I_max|limit")
+    assert listing(tmp_path) == before
+
+
+def test_full_plan_of_the_default_scenario(tmp_path):
+    """Real planner: the default cycle plans, every stage converged, complete output."""
+    p = run("plan", "--out", "out", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = tmp_path / "out"
+    doc = read_results(out / "results.json")
+    json.dumps(doc, allow_nan=False)
+    assert all(s["converged"] for s in doc["stages"])
+    assert [s["name"] for s in doc["stages"]] == [
+        m for m in re.findall(r'^name = "([^"]+)"', default_scenario_text(), re.M)]
+    assert len(list((out / "plots").glob("*.png"))) >= 9
+    assert (out / "replay.html").stat().st_size > 10_000
+    assert {q.name for q in tmp_path.iterdir()} == {"out"}
+    for s in doc["stages"]:
+        assert s["name"] in p.stdout
