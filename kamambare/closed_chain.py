@@ -66,7 +66,7 @@ from typing import Iterable, Sequence
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import STANDARD_GRAVITY, LoadSeries, as_matrix, as_vector
+from .dynamics import STANDARD_GRAVITY, JointFriction, LoadSeries, as_matrix, as_vector
 from .errors import ClosureError, InputError, JointLimitError, SingularityError, UnreachableError
 from .model import JOINT_NAMES, build_robot_model, leg_index
 from .params import DEFAULT, LEGS, RobotParams
@@ -144,6 +144,9 @@ class SupportChain:
         :class:`SingularityError`.
     weights: optional per-joint weights (16,) for ``distribution="weighted"``;
         ``"min_joule"`` uses :func:`joule_weights`.
+    friction: optional :class:`JointFriction` over the 16 joints (4.26), off by
+        default; when on, the equation reads M a + h + Sᵀτ_f(θ̇) = Sᵀτ + J_cᵀλ
+        (the motors supply the friction torque too).
     """
 
     def __init__(
@@ -159,8 +162,10 @@ class SupportChain:
         cond_max: float = 1e8,
         params: RobotParams = DEFAULT,
         weights: object = None,
+        friction: JointFriction | None = None,
     ) -> None:
         self.stage = stage
+        self.friction = friction
         base = build_robot_model() if model is None else model
         self.model = pin.Model(base)
         self.model.gravity = pin.Motion(as_vector(gravity_world, 3, "gravity_world", stage=stage), np.zeros(3))
@@ -171,6 +176,8 @@ class SupportChain:
         self.grounded = grounded
         self.legs = {leg: leg_index(self.model, leg) for leg in LEGS}
         self.tol, self.max_iter, self.cond_max = float(tol), int(max_iter), float(cond_max)
+        self.max_step = 0.25  # [rad or m] per Newton iteration
+        self.last_iterations = 0  # Newton iterations of the last solve()
         self.params = params
         if q_start is None:
             raise InputError("q_start (23,) is required", stage=stage)
@@ -331,14 +338,18 @@ class SupportChain:
         q = (self.q_start if q_guess is None else as_vector(q_guess, self.model.nq, "q_guess",
                                                             stage=self.stage)).copy()
         self._set_chart(q, self.ind, values)
-        for _ in range(self.max_iter + 1):
+        for it in range(self.max_iter + 1):
             r, J = self.constraint_jacobian(q)
             err = np.max(np.abs(r))
             if err <= self.tol:
+                self.last_iterations = it
                 break
             K = self._chart_jacobian(q, J)
             dw = np.zeros(self.n_act)
             dw[self.dep] = np.linalg.lstsq(K[:, self.dep], -r, rcond=None)[0]
+            big = np.max(np.abs(dw))
+            if big > self.max_step:  # a bounded step: Newton far from a solution must not fly off
+                dw *= self.max_step / big
             q = self._step(q, dw)
         else:
             worst = int(np.argmax(np.abs(r)) // 6)
@@ -361,13 +372,38 @@ class SupportChain:
         dw[self.dep] = -np.linalg.lstsq(K[:, self.dep], K[:, self.ind] @ dwi, rcond=None)[0]
         return self._step(q, dw)
 
+    def continue_to(self, q_prev: np.ndarray, values: np.ndarray, max_correction: float = 0.05,
+                    depth: int = 0) -> np.ndarray:
+        """One continuation step from a solved q_prev to the independent ``values``.
+
+        Predictor (tangent) + Newton corrector; the branch closest to the
+        previous state (§6.3) is kept by refusing a corrector that moves any
+        chart coordinate by more than ``max_correction`` [rad or m] from the
+        prediction, or fails: the step is then halved (up to 2⁸ sub-steps).
+        """
+        try:
+            q_pred = self._predict(q_prev, values)
+            q = self.solve(values, q_pred)
+            if np.max(np.abs(pin.difference(self.model, q_pred, q))) <= max_correction:
+                return q
+            failure: Exception = ClosureError(
+                f"corrector left the branch of the previous sample (moved > {max_correction} from the "
+                f"prediction)", stage=self.stage)
+        except (ClosureError, SingularityError) as exc:
+            failure = exc
+        if depth >= 8:
+            raise failure
+        mid = 0.5 * (self.chart_values(q_prev) + values)
+        q_mid = self.continue_to(q_prev, mid, max_correction, depth + 1)
+        return self.continue_to(q_mid, values, max_correction, depth + 1)
+
     def solve_path(self, values: object, q_guess: object = None) -> np.ndarray:
         """Continuation over samples (N, n_ind) → configurations (N, 23)."""
         vals = as_matrix(values, (-1, len(self.ind)), "independent values", stage=self.stage)
         Q = np.empty((vals.shape[0], self.model.nq))
         q = self.q_start if q_guess is None else as_vector(q_guess, self.model.nq, "q_guess")
         for k, val in enumerate(vals):
-            q = self.solve(val, self._predict(q, val))
+            q = self.continue_to(q, val)
             Q[k] = q
         return Q
 
@@ -447,6 +483,8 @@ class SupportChain:
         a = as_vector(a, m.nv, "a", stage=self.stage)
         W = self._weights(distribution)
         b = pin.rnea(m, d, q, v, a).copy()  # M a + h
+        if self.friction is not None:  # (4.26): the motors also overcome joint friction
+            b[6:] += self.friction.torque(v[6:])
         _, J = self.constraint_jacobian(q)
         Ja = J[:, self.active_v]  # (6g × n_act)
         ba = b[self.active_v]
@@ -512,7 +550,7 @@ class SupportChain:
         cond = np.empty(N)
         q = self.q_start if q_guess is None else as_vector(q_guess, self.model.nq, "q_guess")
         for k in range(N):
-            q = self.solve(th[k], self._predict(q, th[k]))
+            q = self.continue_to(q, th[k])
             Nv, cond[k] = self.tangent(q)
             v = Nv @ dth[k]
             a = self.acceleration(q, v, ddth[k])
@@ -611,7 +649,7 @@ def solve_platform_displacement(
     for s in np.linspace(0.0, 1.0, int(steps) + 1)[1:]:
         target = p0 + s * dxy
         try:
-            q = chain.solve(target, chain._predict(q, target))
+            q = chain.continue_to(q, target)
         except (ClosureError, JointLimitError) as exc:
             raise UnreachableError(
                 f"platform displacement {dxy.tolist()} m from grounded legs {tuple(grounded)} is out of reach: "
@@ -619,3 +657,71 @@ def solve_platform_displacement(
                 f"then {exc}", stage=stage, target=dxy.tolist()) from exc
         reached = s
     return q
+
+
+def measurements() -> None:  # pragma: no cover - prints figures (python -m kamambare.closed_chain)
+    """Print the measured mobility facts, the conditioning of candidate
+    independent pairs along an across-diagonal stage, and timings."""
+    import time
+
+    q0 = symmetric_stance()
+    across = np.array([1.0, 1.0]) / np.sqrt(2.0)
+    along = np.array([1.0, -1.0]) / np.sqrt(2.0)
+    chain = SupportChain(None, (1, 3), q0, ("leg1_q1", "leg3_q1"), stage="I")
+    _, J = chain.constraint_jacobian(q0)
+    s = np.linalg.svd(J[:, chain.active_v], compute_uv=False)
+    print(f"symmetric stance (q2=0.5, q3=-2.07): singular values of J_c (12x14): min {s[-1]:.3e}, "
+          f"next {s[-2]:.3e}, max {s[0]:.3e}")
+    qs = symmetric_stance(0.5, -0.5 - np.pi / 2)
+    s2 = np.linalg.svd(SupportChain(None, (1, 3), qs, ("leg1_q1", "leg3_q1")).constraint_jacobian(qs)[1][
+        :, chain.active_v], compute_uv=False)
+    print(f"  with link 5 exactly vertical (q3 = -0.5 - pi/2): min singular value {s2[-1]:.3e} (rank 11)")
+    for name, direction in (("across", across), ("along", along)):
+        for dist in (0.02, 0.05, 0.10, 0.14, 0.16, 0.17):
+            try:
+                q = solve_platform_displacement((1, 3), q0, dist * direction, steps=max(2, int(dist / 0.004)))
+            except UnreachableError as exc:
+                print(f"{name:6s} {dist:.2f} m: unreachable ({exc.message[:120]}...)")
+                break
+            R = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+            tilt = np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))
+            print(f"{name:6s} {dist:.2f} m: rise {q[2] - q0[2]:+.4f} m, tilt {tilt:.3f} deg, "
+                  f"leg1 q = {np.round(q[7:11], 3)}, leg3 q = {np.round(q[15:19], 3)}")
+    ds = [0.0, 0.001, 0.01, 0.05, 0.10, 0.14, 0.16]
+    cfg = [q0] + [solve_platform_displacement((1, 3), q0, d * across, steps=max(2, int(d / 0.004)))
+                  for d in ds[1:]]
+    cands = list(itertools.combinations(chain.chart_names[6:], 2)) + [("platform_x", "platform_y")]
+    rows = sorted(((max(c := [chain.dependent_condition(q, cand) for q in cfg]), cand, c) for cand in cands),
+                  key=lambda r: r[0])
+    print("cond(K_d) along the across-diagonal stage at displacement [m]:", ds)
+    for worst, cand, conds in rows:
+        print(f"  {str(cand):30s} " + " ".join(f"{x:9.3g}" for x in conds))
+    N, tf = 100, 40.0
+    t = np.linspace(tf / N, tf, N) / tf
+    S = 10 * t**3 - 15 * t**4 + 6 * t**5
+    dS = (30 * t**2 - 60 * t**3 + 30 * t**4) / tf
+    ddS = (60 * t - 180 * t**2 + 120 * t**3) / tf**2
+    D = np.array([-0.3, 0.3])
+    its = []
+    q = q0
+    for k in range(1, N + 1):
+        q = chain.continue_to(q, D * (10 * (k / N) ** 3 - 15 * (k / N) ** 4 + 6 * (k / N) ** 5))
+        its.append(chain.last_iterations)
+    print(f"Newton iterations per sample (N={N}, predictor + corrector): mean {np.mean(its):.2f}, max {max(its)}")
+    t0 = time.perf_counter()
+    tr = chain.trajectory(D * S[:, None], D * dS[:, None], D * ddS[:, None])
+    t1 = time.perf_counter()
+    load = chain.load(D * S[:, None], D * dS[:, None], D * ddS[:, None])
+    t2 = time.perf_counter()
+    print(f"trajectory N={N}: {t1 - t0:.3f} s; load with FD derivatives: {t2 - t1:.3f} s; "
+          f"platform end {np.round(tr.q[-1, :3], 4)}; max |tau| per joint "
+          f"{np.round(np.abs(tr.tau).max(axis=0), 3)}")
+    print(f"  cond(K_d) over the samples: {tr.cond.min():.3g} .. {tr.cond.max():.3g}; "
+          f"max |dtau/dtheta| {np.abs(load.dtau_dq).max():.3g} N m/rad")
+    rest = chain.inverse_dynamics(q0, np.zeros(22), np.zeros(22))
+    print(f"at rest on the symmetric stance: tau = {np.round(rest.tau, 4)}")
+    print(f"  grip forces (leg1, leg3) [N]: {np.round(rest.lam[:3], 3)}, {np.round(rest.lam[6:9], 3)}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    measurements()

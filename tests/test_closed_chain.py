@@ -334,3 +334,35 @@ def test_load_interface_and_bad_input(chain, traj):
         SupportChain(MODEL, (1, 3), Q0, ("leg1_q1", "leg2_q1"))
     with pytest.raises(InputError):
         chain.solve([0.0, np.nan])
+
+
+def test_friction_enters_the_equation_of_motion(traj):
+    from kamambare.dynamics import JointFriction
+
+    _, tr = traj
+    beta, gamma = 0.05, 2.0
+    ch = SupportChain(MODEL, (1, 3), Q0, ("leg1_q1", "leg3_q1"), stage="I",
+                      friction=JointFriction(coulomb=beta, viscous=gamma))
+    q, v, a = tr.q[8], tr.v[8], tr.a[8]
+    sol = ch.inverse_dynamics(q, v, a)
+    d = MODEL.createData()
+    M = pin.crba(MODEL, d, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    tau_f = beta * np.sign(v[6:]) + gamma * v[6:]  # (4.26) by hand
+    res = M @ a + pin.nonLinearEffects(MODEL, d, q, v) + np.r_[np.zeros(6), tau_f] \
+        - np.r_[np.zeros(6), sol.tau] - constraint_jacobian_direct(q).T @ sol.lam
+    assert np.max(np.abs(res)) < 1e-8
+    assert np.max(np.abs(sol.tau - tr.tau[8])) > 1e-3  # friction does change the torques
+
+
+def test_continuation_keeps_the_branch_of_the_previous_state(chain, traj):
+    _, tr = traj
+    # one big step to the end of the stage lands on the same branch as the fine path
+    end = chain.chart_values(tr.q[-1])
+    q_big = chain.continue_to(Q0, end)
+    np.testing.assert_allclose(q_big, tr.q[-1], atol=1e-9)
+    # a far guess (1 rad off in a knee) still converges (bounded Newton steps) to a closure
+    q_far = tr.q[-1].copy()
+    q_far[7 + 2] += 1.0
+    q = chain.solve(end, q_far)
+    assert np.max(np.abs(chain.residual(q))) <= 1e-12
