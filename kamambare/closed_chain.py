@@ -319,7 +319,9 @@ class SupportChain:
 
     def check_closure(self, q: object, tol: float = CHECK_TOL) -> None:
         """Raise ClosureError if some grounded gripper is off its grip pose by more than tol."""
-        r = self.residual(q)
+        self._check_residual(self.residual(q), tol)
+
+    def _check_residual(self, r: np.ndarray, tol: float = CHECK_TOL) -> None:
         for k, leg in enumerate(self.grounded):
             rl = r[6 * k:6 * k + 6]
             if np.max(np.abs(rl)) > tol:
@@ -421,7 +423,9 @@ class SupportChain:
 
     def tangent(self, q: np.ndarray) -> tuple[np.ndarray, float]:
         """(N (22 × n_ind), cond K_d): v = N ẇ_i on the manifold at q."""
-        _, J = self.constraint_jacobian(q)
+        q = as_vector(q, self.model.nq, "q", stage=self.stage)
+        r, J = self.constraint_jacobian(q)
+        self._check_residual(r)
         K = self._chart_jacobian(q, J)
         Kd, cond = self._dependent_solve(q, K)
         n = len(self.ind)
@@ -441,6 +445,8 @@ class SupportChain:
         """a (22,) with J_c a + J̇_c v = 0 and the independent coordinates'
         second derivatives ``wddot_ind`` [rad/s² or m/s²]."""
         wddot_ind = as_vector(wddot_ind, len(self.ind), "independent accelerations", stage=self.stage)
+        q = as_vector(q, self.model.nq, "q", stage=self.stage)
+        v = as_vector(v, self.model.nv, "v", stage=self.stage)
         m, d = self.model, self.data
         a0 = np.zeros(m.nv)
         a0[0:3] = -np.cross(v[3:6], v[0:3])  # d(Rᵀ)/dt ṗ = −ω × v_lin
@@ -448,7 +454,8 @@ class SupportChain:
         pin.updateFramePlacements(m, d)
         gamma = np.concatenate([pin.getFrameAcceleration(m, d, f, pin.ReferenceFrame.LOCAL).vector
                                 for f in self.frames])
-        _, J = self.constraint_jacobian(q)
+        r, J = self.constraint_jacobian(q)
+        self._check_residual(r)
         K = self._chart_jacobian(q, J)
         Kd, _ = self._dependent_solve(q, K)
         wdd = np.zeros(self.n_act)
@@ -482,10 +489,12 @@ class SupportChain:
         v = as_vector(v, m.nv, "v", stage=self.stage)
         a = as_vector(a, m.nv, "a", stage=self.stage)
         W = self._weights(distribution)
+        self.check_limits(q)
         b = pin.rnea(m, d, q, v, a).copy()  # M a + h
         if self.friction is not None:  # (4.26): the motors also overcome joint friction
             b[6:] += self.friction.torque(v[6:])
-        _, J = self.constraint_jacobian(q)
+        r, J = self.constraint_jacobian(q)
+        self._check_residual(r)
         Ja = J[:, self.active_v]  # (6g × n_act)
         ba = b[self.active_v]
         U, s, Vt = np.linalg.svd(Ja)

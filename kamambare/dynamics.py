@@ -256,3 +256,29 @@ class SwingLegDynamics:
             tau[k] = t
             dq_[k], dv_[k], da_[k] = dq[np.ix_(idx, idx)], dv[np.ix_(idx, idx)], da[np.ix_(idx, idx)]
         return LoadSeries(tau, dq_, dv_, da_)
+
+
+def measurements() -> None:  # pragma: no cover - prints figures (python -m kamambare.dynamics)
+    """Print timings of the swing-leg calls (N = 100 samples) and the static
+    torques at the symmetric stance's leg pose."""
+    import time
+
+    d = SwingLegDynamics(2)
+    rng = np.random.default_rng(0)
+    Q, V, A = rng.normal(size=(3, 100, 4))
+    t0 = time.perf_counter()
+    for _ in range(10):
+        d.torques_batch(Q, V, A)
+    t1 = time.perf_counter()
+    for _ in range(10):
+        d.load(Q[:, :3], V[:, :3], A[:, :3], joints=(0, 1, 2))
+    t2 = time.perf_counter()
+    print(f"torques_batch N=100: {(t1 - t0) / 10 * 1e3:.2f} ms; load (3 joints, exact derivatives) "
+          f"N=100: {(t2 - t1) / 10 * 1e3:.2f} ms")
+    q = np.array([0.0, 0.5, -2.07, 0.0])
+    print(f"holding torques G(q) of a leg at q = {q.tolist()}: {np.round(d.gravity_torques(q), 4)} N m "
+          f"(joint side)")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    measurements()

@@ -242,6 +242,10 @@ def test_off_manifold_and_joint_limits_raise_named_errors(chain):
     q[7 + 9] += 1e-3  # leg3_q2 moved alone
     with pytest.raises(ClosureError, match=r"stage I.*leg 3.*leg3_A"):
         chain.check_closure(q)
+    with pytest.raises(ClosureError, match=r"stage I.*leg 3.*leg3_A off its grip pose.*orientation"):
+        chain.inverse_dynamics(q, np.zeros(22), np.zeros(22))
+    with pytest.raises(ClosureError, match=r"leg 3"):
+        chain.velocity(q, [0.0, 0.0])
     # a target past the reach (q1 = ±0.6 across needs more than the ≈0.165 m possible)
     with pytest.raises(ClosureError, match=r"stage I.*no closure configuration.*leg1_q1"):
         chain.solve([-0.6, 0.6])
