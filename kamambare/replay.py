@@ -137,14 +137,14 @@ def write_replay(results: dict[str, Any], path: str | Path, *, fps: float = 20.0
     frame_times[-1] = t_cycle
 
     urdf = _urdf_of(results)
-    model, collision, visual = pin.buildModelsFromUrdf(str(urdf), [str(URDF_DIR)],
+    model, _, visual = pin.buildModelsFromUrdf(str(urdf), [str(URDF_DIR)],
                                                        pin.JointModelFreeFlyer())
     from pinocchio.visualize import MeshcatVisualizer
 
     grips = grip_points(results)
     normal = np.asarray(results.get("scenario", {}).get("surface_normal", [0.0, 0.0, 1.0]), dtype=float)
 
-    viz = MeshcatVisualizer(model, collision, visual)
+    viz = MeshcatVisualizer(model, None, visual)  # no collision meshes in the page
     viewer = None
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL
@@ -165,6 +165,7 @@ def write_replay(results: dict[str, Any], path: str | Path, *, fps: float = 20.0
         cam = _camera_position(qs[:, :3], grips)
         # three.js is y-up: the world (x, y, z) is (x, z, -y) under "/Cameras/default/rotated".
         viewer["/Cameras/default/rotated/<object>"].set_property("position", [cam[0], cam[2], -cam[1]])
+        viz.display(qs[0])  # the pose shown before the animation starts
         anim = Animation(default_framerate=fps)
         for k, t in enumerate(frame_times):
             q = interpolate_configuration(times, qs, float(t))
