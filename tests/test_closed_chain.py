@@ -370,3 +370,34 @@ def test_continuation_keeps_the_branch_of_the_previous_state(chain, traj):
     q_far[7 + 2] += 1.0
     q = chain.solve(end, q_far)
     assert np.max(np.abs(chain.residual(q))) <= 1e-12
+
+
+@pytest.mark.parametrize("d", [0.05, 0.10, 0.14, 0.16])
+def test_across_diagonal_motion_against_its_closed_form(d):
+    """With link 5 exactly vertical (q3 = −q2 − π/2) the across-diagonal family
+    has a closed form, derived by hand: the platform stays level, q4 = q1 (the
+    roll about the vertical link 5 undoes q1), and in the horizontal plane each
+    leg reaches ρ = L2 + L3 cos q2 with ρ² = ρ0² + d², tan q1 = d / ρ0
+    (ρ0 = L2 + L3 cos q2(0)); the platform rises by L3 (sin q2(0) − sin q2).
+    The reach ends at ρ = L2 + L3: d_max = √((L2 + L3)² − ρ0²) = 0.1674 m."""
+    geo = DEFAULT.geometry
+    q2_0 = 0.5
+    qs = symmetric_stance(q2_0, -q2_0 - math.pi / 2)
+    rho0 = geo.L2 + geo.L3 * math.cos(q2_0)
+    rho = math.hypot(rho0, d)
+    q2 = math.acos((rho - geo.L2) / geo.L3)
+    q1 = math.atan2(d, rho0)
+    rise = geo.L3 * (math.sin(q2_0) - math.sin(q2))
+    q = solve_platform_displacement((1, 3), qs, d * ACROSS, steps=int(d / 0.004) + 2, model=MODEL)
+    assert q[2] - qs[2] == pytest.approx(rise, abs=1e-9)
+    np.testing.assert_allclose(q[3:7], [0, 0, 0, 1], atol=1e-9)  # level, no yaw
+    np.testing.assert_allclose(q[7:11], [-q1, q2, -q2 - math.pi / 2, -q1], atol=1e-9)
+    np.testing.assert_allclose(q[15:19], [q1, q2, -q2 - math.pi / 2, q1], atol=1e-9)
+    d_max = math.sqrt((geo.L2 + geo.L3) ** 2 - rho0**2)
+    assert d_max == pytest.approx(0.1674, abs=1e-4)
+
+
+def test_no_solution_past_the_closed_form_reach():
+    qs = symmetric_stance(0.5, -0.5 - math.pi / 2)
+    with pytest.raises(UnreachableError, match=r"out of reach.*0\.16"):
+        solve_platform_displacement((1, 3), qs, 0.17 * ACROSS, steps=40, model=MODEL)
