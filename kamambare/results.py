@@ -49,6 +49,24 @@ def _finite_or_none(x: float | None) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _jsonable(obj: Any) -> Any:
+    """Plain JSON values from what a planner may put in free-form fields (numpy scalars and
+    arrays, tuples); non-finite floats become None."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj
+    return str(obj)
+
+
 def _series(a: np.ndarray | None, shape: tuple[int, ...], what: str) -> list:
     if a is None:
         raise InputError("missing series", series=what)
@@ -124,10 +142,7 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
         "t_f": float(stage.t_f),
         "N": int(N),
         "dt": float(stage.dt),
-        "t_f_extensions": [
-            {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in e.items()}
-            for e in stage.t_f_extensions
-        ],
+        "t_f_extensions": _jsonable(list(stage.t_f_extensions)),
         "iterations": int(stage.iterations),
         "converged": bool(stage.converged),
         "residual_history": [_finite_or_none(x) for x in stage.residual_history],
@@ -141,7 +156,7 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
         "closure_residual_max": float(stage.closure_residual_max),
         "fixed_point_joule_energy_J": _finite_or_none(stage.fixed_point_joule_energy_J),
         "coupled_joule_energy_J": _finite_or_none(stage.coupled_joule_energy_J),
-        "notes": list(stage.notes),
+        "notes": _jsonable(list(stage.notes)),
     }
     if stage.holding_current is not None:
         hc = np.asarray(stage.holding_current, dtype=float)
