@@ -133,3 +133,22 @@ def test_chromium_draws_the_robot(page, tmp_path):
     for corner in (img[:40, :40], img[-40:, :40], img[-40:, -40:]):
         assert not (np.linalg.norm(corner - LEG_ORANGE, axis=-1) < 0.25).any()
     assert n_orange < 0.2 * orange.size
+
+
+def test_interpolation_hits_the_samples_and_keeps_unit_quaternions():
+    from kamambare.replay import interpolate_configuration
+
+    times = np.array([0.0, 1.0, 3.0])
+    qs = np.zeros((3, 23))
+    rots = [pin.utils.rpyToMatrix(0.0, 0.0, a) for a in (0.0, 0.4, 1.0)]
+    for k, R in enumerate(rots):
+        qs[k, 3:7] = pin.Quaternion(R).coeffs()
+        qs[k, :3] = [k, 2 * k, 0.0]
+        qs[k, 7:] = 0.1 * k
+    for k, t in enumerate(times):
+        np.testing.assert_allclose(interpolate_configuration(times, qs, t), qs[k], atol=1e-12)
+    q = interpolate_configuration(times, qs, 2.0)  # halfway between samples 1 and 2
+    np.testing.assert_allclose(q[:3], [1.5, 3.0, 0.0])
+    np.testing.assert_allclose(np.linalg.norm(q[3:7]), 1.0)
+    yaw = pin.rpy.matrixToRpy(pin.Quaternion(q[3:7]).toRotationMatrix())[2]
+    assert yaw == pytest.approx(0.7)  # slerp about one axis: halfway in angle

@@ -199,3 +199,28 @@ def test_energy_inequalities(cur, t_f):
     assert Q**2 <= n * t_f * E / motor.R_a * (1 + 1e-9) + 1e-12
     assert e["peak_current_A"] <= e["peak_total_current_A"] * (1 + 1e-12) + 1e-15
     assert e["peak_total_current_A"] <= n * e["peak_current_A"] * (1 + 1e-12) + 1e-15
+
+
+def test_kinetic_energy_of_the_plots_against_crba(results, robot_model):
+    """plots.kinetic_energy (computeKineticEnergy, centerOfMass) against ½ vᵀ M v from crba
+    and the centre of mass's velocity from finite differences of its position."""
+    import pinocchio as pin
+
+    from kamambare.plots import kinetic_energy
+
+    t, ke, com = kinetic_energy(results, robot_model)
+    data = robot_model.createData()
+    m = pin.computeTotalMass(robot_model)
+    s = results["stages"][0]
+    q, v = np.array(s["q"]), np.array(s["v"])
+    for k in (0, 7, 15, 29):
+        M = pin.crba(robot_model, data, q[k])
+        M = np.triu(M) + np.triu(M, 1).T
+        assert ke[k] == pytest.approx(0.5 * v[k] @ M @ v[k], rel=1e-10, abs=1e-15)
+        h = 1e-6
+        c_plus = pin.centerOfMass(robot_model, data, pin.integrate(robot_model, q[k], h * v[k]))
+        c_minus = pin.centerOfMass(robot_model, data, pin.integrate(robot_model, q[k], -h * v[k]))
+        vc = (c_plus - c_minus) / (2 * h)
+        np.testing.assert_allclose(com[k], 0.5 * m * vc**2, rtol=1e-5, atol=1e-12)
+    assert len(t) == sum(st["N"] + 1 for st in results["stages"])
+    assert ke.max() > 0
