@@ -60,8 +60,11 @@ def leg_parameters(leg: int, params=DEFAULT):
     return origins, fixed, AXES, masses, coms, inertias
 
 
-def newton_euler_torques(leg: int, q, dq, ddq, gravity_platform=(0.0, 0.0, -9.81), params=DEFAULT):
-    """Joint torques τ (4,) [N m] of the leg in the air by (4.1)–(4.25)."""
+def newton_euler_torques(leg: int, q, dq, ddq, gravity_platform=(0.0, 0.0, -9.81), params=DEFAULT,
+                         printed_euler: bool = False):
+    """Joint torques τ (4,) [N m] of the leg in the air by (4.1)–(4.25).
+
+    ``printed_euler=True`` uses (4.20) as printed, ω × (I ω̇), to show the erratum."""
     q, dq, ddq = (np.asarray(x, dtype=float) for x in (q, dq, ddq))
     origins, fixed, axes, masses, coms, inertias = leg_parameters(leg, params)
     n = 4
@@ -84,7 +87,8 @@ def newton_euler_torques(leg: int, q, dq, ddq, gravity_platform=(0.0, 0.0, -9.81
         dvc = np.cross(dw, c) + np.cross(w, np.cross(w, c)) + dv
         F.append(masses[i] * dvc)  # (4.19)
         I = inertias[i]
-        Nm.append(I @ dw + np.cross(w, I @ w))  # (4.20), corrected gyroscopic term
+        gyro = np.cross(w, I @ dw) if printed_euler else np.cross(w, I @ w)
+        Nm.append(I @ dw + gyro)  # (4.20), gyroscopic term corrected
         R_prev_i.append(R)
     # inward: (4.21)-(4.25), free end (4.23)-(4.24)
     f = np.zeros(3)

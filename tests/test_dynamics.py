@@ -172,3 +172,17 @@ def test_bad_input_is_rejected_with_the_leg_named():
         SwingLegDynamics(1, platform_rotation=2 * np.eye(3))
     with pytest.raises(InputError):
         d.load(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)), joints=(0, 0))
+
+
+def test_erratum_4_20_printed_gyroscopic_term_disagrees():
+    """(4.20) prints ω × (I ω̇); Euler's equation has ω × (I ω).  With the
+    isotropic link tensors of this model ω × (I ω) = 0, while the printed
+    ω × (I ω̇) = I ω × ω̇ is not zero when ω̇ ∦ ω: the printed form disagrees
+    with RNEA (and with Pinocchio's crba + nle, tested above)."""
+    q = np.array([0.3, 0.5, -1.2, 0.4])
+    v = np.array([1.0, -2.0, 1.5, 3.0])
+    a = np.array([2.0, 1.0, -1.0, 0.5])
+    corrected = newton_euler_torques(1, q, v, a)
+    printed = newton_euler_torques(1, q, v, a, printed_euler=True)
+    np.testing.assert_allclose(corrected, dyn(1).torques(q, v, a), atol=1e-12)
+    assert np.max(np.abs(printed - dyn(1).torques(q, v, a))) > 1e-4
