@@ -1,0 +1,138 @@
+"""The thesis's outer loop: convergence, self-consistency, re-integration, certificate."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.integrate import solve_ivp
+
+from kamambare.certificate import map_jacobian
+from kamambare.coupled import solve_stage
+from kamambare.errors import NotConvergedError
+from kamambare.fixed_point import solve_fixed_point, trajectory_from_w
+from kamambare.loads import SwingLoad
+from kamambare.model import build_leg_model
+from kamambare.qp import build_stage_qps
+
+from optimiser_swing import R, swing_problem
+
+XI = 1e-7
+
+
+@pytest.fixture(scope="module")
+def converged():
+    p = swing_problem(J_m=1e-3)
+    return p, solve_fixed_point(p, SwingLoad(2), xi=XI)
+
+
+def independent_torques(theta, dtheta, ddtheta):
+    """τ = M(q) q̈ + h(q, q̇) with CRBA and nonLinearEffects (not RNEA), q4 locked at 0."""
+    model = build_leg_model(2)
+    data = model.createData()
+    out = []
+    for th, dth, ddth in zip(theta, dtheta, ddtheta):
+        q = np.r_[th, 0.0]
+        v = np.r_[dth, 0.0]
+        a = np.r_[ddth, 0.0]
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        out.append((M @ a + pin.nonLinearEffects(model, data, q, v))[:3])
+    return np.array(out)
+
+
+def reintegrate(p, u, theta0):
+    """θ, θ̇ joint side from the piecewise-constant u by solve_ivp (independent of the ZOH maps)."""
+    m = p.motor
+    dt = p.dt
+    x = np.array([theta0 / R, 0.0])
+    xs = [x]
+    for uj in u:
+        sol = solve_ivp(lambda t, y: [y[1], (uj - m.B_m * y[1]) / m.J_m], (0, dt), x,
+                        method="DOP853", rtol=1e-13, atol=1e-12)
+        x = sol.y[:, -1]
+        xs.append(x)
+    xs = np.array(xs)
+    return R * xs[:, 0], R * xs[:, 1]
+
+
+def test_converges_like_the_thesis(converged):
+    p, s = converged
+    assert s.converged and s.method == "fixed-point"
+    assert 3 <= s.iterations <= 25  # the thesis reports 5-20
+    assert s.residual_history[-1] <= XI
+    assert all(b < a for a, b in zip(s.residual_history, s.residual_history[1:]))
+
+
+def test_self_consistent(converged):
+    p, s = converged
+    tau = independent_torques(s.theta[1:], s.dtheta[1:], s.ddtheta)
+    assert np.abs(tau - s.tau).max() <= XI
+    np.testing.assert_allclose(s.current, (s.u + R * tau) / p.motor.K_m, atol=1e-6)
+
+
+def test_reintegration_terminal_conditions_and_limits(converged):
+    p, s = converged
+    for b, js in enumerate(p.joints):
+        th, dth = reintegrate(p, s.u[:, b], js.theta0)
+        assert np.abs(th - s.theta[:, b]).max() <= 1e-9
+        assert np.abs(dth - s.dtheta[:, b]).max() <= 1e-9
+        assert abs(th[-1] - js.theta_target) <= 1e-9
+        assert abs(dth[-1]) <= 1e-9
+        for k, value in js.via_points:
+            assert abs(th[k] - value) <= 1e-9
+        assert th.min() >= js.theta_min - 1e-9 and th.max() <= js.theta_max + 1e-9
+    assert np.abs(s.current).max() <= 2.8 + 1e-9
+    V = p.motor.R_a * s.current + p.motor.K_b * s.dtheta[1:] / R
+    np.testing.assert_allclose(V, s.voltage, rtol=1e-12, atol=1e-12)
+    assert np.abs(V).max() <= 12.0
+
+
+def test_energy_is_joule_loss_of_the_currents(converged):
+    p, s = converged
+    i = s.current
+    assert s.energy.joule_J == pytest.approx(p.motor.R_a * np.sum(i**2) * p.dt, rel=1e-12)
+    assert s.energy.charge_Ah == pytest.approx(np.abs(i).sum() * p.dt / 3600, rel=1e-12)
+    assert s.energy.battery_share == pytest.approx(s.energy.charge_Ah / 14.0)
+
+
+def fixed_point_map(p, load, mats, qps, T):
+    W = np.column_stack([qp.solve(T[:, b]).w for b, qp in enumerate(qps)])
+    th, dth, ddth = trajectory_from_w(mats, W)
+    return load.torques(th[1:], dth[1:], ddth)
+
+
+def test_certificate_jacobian_matches_finite_differences(converged):
+    p, s = converged
+    load = SwingLoad(2)
+    mats, qps = build_stage_qps(p)
+    T = s.tau
+    sols = [qp.solve(T[:, b]) for b, qp in enumerate(qps)]
+    J = map_jacobian(mats, sols, T, load)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        d = rng.normal(size=T.shape)
+        eps = 1e-4
+        fp = fixed_point_map(p, load, mats, qps, T + eps * d)
+        fm = fixed_point_map(p, load, mats, qps, T - eps * d)
+        fd = ((fp - fm) / (2 * eps)).T.reshape(-1)  # joint-major like the Jacobian
+        lin = J @ d.T.reshape(-1)
+        assert np.abs(fd - lin).max() <= 1e-5 * (1 + np.abs(lin).max())
+
+
+def test_spectral_radius_predicts_the_observed_contraction(converged):
+    _, s = converged
+    assert s.spectral_radius < 1
+    assert s.observed_ratio == pytest.approx(s.spectral_radius, rel=0.1)
+    # the thesis's α (Frobenius) bounds ρ from above
+    assert s.lipschitz_bound >= s.spectral_radius
+
+
+def test_small_rotor_inertia_is_reported_not_hidden():
+    p = swing_problem(J_m=5e-6)
+    s = solve_fixed_point(p, SwingLoad(2), xi=XI, max_iterations=60)
+    assert not s.converged
+    assert s.spectral_radius > 1 and s.lipschitz_bound > 1
+    with pytest.raises(NotConvergedError) as e:
+        solve_stage(p, SwingLoad(2), method="fixed-point", max_iterations=60)
+    assert "II (l=2)" in str(e.value) and "fixed point" in str(e.value)
