@@ -233,7 +233,7 @@ def leg_ik(A_E, psi: float = 0.0, leg: int = 1, geometry: LegGeometry = DEFAULT.
     Returns an array (n, 4), n ∈ {1, 2, 4}: the branches q1 = atan2(y, x)
     (radial distance ρ = +√(x²+y²)) and q1 + π (ρ = -√(x²+y²)), each with
     elbow up and elbow down (q3 = ±arccos of the corrected 2.54; one branch
-    when the elbow is straight or folded).  q4 = psi (ψ_l = θ4, it does not
+    when the elbow is straight or folded, |q3| < 1e-7 or within 1e-7 of π).  q4 = psi (ψ_l = θ4, it does not
     move A).  Angles wrapped to (-π, π].  Joint limits are not applied.
 
     On the q1 axis (x = y = 0) q1 is undefined; the documented choice is
@@ -256,7 +256,7 @@ def leg_ik(A_E, psi: float = 0.0, leg: int = 1, geometry: LegGeometry = DEFAULT.
         c3 = (w.d**2 - g.L3**2 - g.L4bar**2) / (2.0 * g.L3 * g.L4bar)
         c3 = min(1.0, max(-1.0, c3))
         a3 = math.acos(c3)
-        for q3 in ((a3, -a3) if a3 > 1e-12 and math.pi - a3 > 1e-12 else (a3,)):
+        for q3 in ((a3, -a3) if a3 > 1e-7 and math.pi - a3 > 1e-7 else (a3,)):
             q2 = math.atan2(z, u) - math.atan2(g.L4bar * math.sin(q3), g.L3 + g.L4bar * math.cos(q3))
             sols.append(np.array([wrap(q1), wrap(q2), wrap(q3), wrap(psi)]))
     if not sols:
@@ -421,6 +421,11 @@ def platform_ik(
 
     Four branches at most: the sign of r (two θ4) times elbow up/down (θ2 = ±arccos
     of 2.37).  Returns (n, 4) in our convention, angles wrapped to (-π, π].
+
+    When E is straight above C and sin ψ_P = 0 (x = y = 0: the inverse
+    singularity of fig. 3.3) θ4 does not move P and is undefined: the
+    documented choice is θ4 = atan2(0, 0) = 0.  Straight or folded elbows
+    (|θ2| < 1e-7 or within 1e-7 of π) return one elbow branch.
     """
     leg = _leg(leg)
     P = _vec(P, 3, "platform position", leg)
@@ -449,12 +454,13 @@ def platform_ik(
     h = math.sqrt(max(h2, 0.0))
     sols = []
     for r in ((h, -h) if h > 1e-12 else (h,)):
-        t4 = math.atan2(y, x) - math.atan2(-s * g.L1, r)
+        # x = y = 0 (E above C, sin ψ = 0): θ4 undefined, documented choice 0
+        t4 = math.atan2(y, x) - math.atan2(-s * g.L1, r) if math.hypot(x, y) > 1e-12 else 0.0
         c2 = (r * r + z * z - g.L3**2 - L2b**2) / (2.0 * g.L3 * L2b)
         if abs(c2) > 1.0 + 1e-9:
             continue
         a2 = math.acos(min(1.0, max(-1.0, c2)))
-        for t2 in ((a2, -a2) if a2 > 1e-12 and math.pi - a2 > 1e-12 else (a2,)):
+        for t2 in ((a2, -a2) if a2 > 1e-7 and math.pi - a2 > 1e-7 else (a2,)):
             t3 = math.atan2(z, r) - math.atan2(L2b * math.sin(t2), g.L3 + L2b * math.cos(t2))
             sols.append(our_angles([psi, t2, t3, t4], gamma))
     if not sols:  # pragma: no cover - excluded by the workspace test above

@@ -268,3 +268,51 @@ def test_jacobians_reject_bad_input():
         leg_jacobian([0, np.nan, 0, 0])
     with pytest.raises(InputError, match="rates"):
         platform_Jx([1], np.eye(3), rates="quaternion")
+
+
+# ------------------------------------------------------------------ printed derivatives (errata)
+def _Jq_dot_printed_a12_a22(th, dth):
+    from kamambare.params import DEFAULT
+
+    g = DEFAULT.geometry
+    c3, s3, c4, s4 = math.cos(th[2]), math.sin(th[2]), math.cos(th[3]), math.sin(th[3])
+    c23, s23 = math.cos(th[1] + th[2]), math.sin(th[1] + th[2])
+    d3, d4, d23 = dth[2], dth[3], dth[1] + dth[2]
+    S = s23 * g.L2 + s3 * g.L3
+    a12 = s4 * d4 * S - c4 * (-c23 * d23 * g.L2 - c3 * d3 * g.L3)
+    a22 = -c4 * d4 * S - s4 * (-c23 * d23 * g.L2 - c3 * d3 * g.L3)
+    return a12, a22
+
+
+def test_eq_3_28_printed_a12_a22_have_the_wrong_sign():
+    th, dth = np.array([0.2, 0.5, -0.9, 0.4]), np.array([0.3, -0.6, 0.8, 0.5])
+    right = thesis_Jq_leg_dot(th, dth)
+    a12, a22 = _Jq_dot_printed_a12_a22(th, dth)
+    assert abs(a12 - right[0, 1]) > 1e-2 and abs(a22 - right[1, 1]) > 1e-2
+
+
+def test_eq_3_39_printed_entries_are_wrong():
+    from kamambare.params import DEFAULT
+
+    g = DEFAULT.geometry
+    q, dq = np.array([0.6, 0.5, -1.1, 0.2]), np.array([0.4, -0.7, 0.9, 0.3])
+    c1, s1 = math.cos(q[0]), math.sin(q[0])
+    c2, s2 = math.cos(q[1]), math.sin(q[1])
+    c23, s23 = math.cos(q[1] + q[2]), math.sin(q[1] + q[2])
+    d1, d2, d23 = dq[0], dq[1], dq[1] + dq[2]
+    Z = -s23 * g.L4bar - s2 * g.L3
+    printed = {
+        (0, 1): -s1 * d1 * Z - c1 * (c23 * d23 * g.L4bar - c2 * d2 * g.L3),
+        (1, 1): c1 * d1 * Z + s1 * (c23 * d23 * g.L4bar - c2 * d2 * g.L3),
+        (2, 1): -s23 * d23 * g.L4bar + s2 * d2 * g.L3,
+        (0, 2): -c23 * d23 * g.L4bar,
+        (1, 2): -c23 * d23 * g.L4bar,
+        (0, 3): -s23 * d23,
+    }
+    right = leg_jacobian_dot(q, dq)
+    for ij, v in printed.items():
+        assert abs(v - right[ij]) > 1e-2, ij
+    # the entries printed right
+    assert right[0, 0] == pytest.approx(
+        -c1 * d1 * (c23 * g.L4bar + c2 * g.L3 + g.L2) - s1 * (-s23 * d23 * g.L4bar - s2 * d2 * g.L3), abs=1e-15)
+    assert right[2, 2] == pytest.approx(-s23 * d23 * g.L4bar, abs=1e-15)

@@ -124,7 +124,7 @@ def test_leg_fk_vectorised():
 @given(legs, joints)
 def test_leg_ik_of_fk_contains_q(leg, q):
     A = leg_fk(q)
-    assume(abs(math.sin(q[2])) > 1e-4)  # not stretched/folded: elbow branches distinct
+    assume(abs(math.sin(q[2])) > 1e-6)  # not stretched/folded: elbow branches distinct
     sols = leg_ik(A, psi=q[3], leg=leg)
     assert contains(sols, q)
     assert len(sols) in (2, 4)
@@ -251,6 +251,9 @@ def test_angle_mapping_roundtrip():
 def test_platform_ik_of_fk_contains_q(leg, q, A, gamma):
     P, _ = platform_fk(leg, q, A, gamma)
     th = thesis_angles(q, gamma)
+    r = math.cos(th[1] + th[2]) * (math.cos(th[0]) * G.L1 + G.L2) + math.cos(th[2]) * G.L3
+    assume(math.hypot(r, math.sin(th[0]) * G.L1) > 1e-6)  # θ4 undefined at fig. 3.3 with sin ψ = 0
+    assume(abs(math.sin(th[1])) > 1e-6)  # straight/folded elbow: one branch
     sols = platform_ik(leg, P, th[0], A, gamma)
     assert contains(sols, wrap(q), tol=1e-6)
     for s in sols:
@@ -342,3 +345,56 @@ def test_platform_ik_and_fk_nan_and_shape_raise_input_error():
         platform_ik(2, [0.5, 0, 0.3], float("nan"), [0, 0, 0])
     with pytest.raises(InputError, match=r"leg 4: leg joint vector must have shape \(4,\)"):
         platform_fk(4, [0, 0, 0], [0, 0, 0])
+
+
+# ------------------------------------------------------------------ appendix C (position of E3 from leg 1)
+def _E3_minus_A1(th):
+    """(C.1), first three rows: E3 - A1 = (2.9) with 2 L1 (E3 is 2 L1 from E1 through P)."""
+    from dataclasses import replace
+
+    return thesis_BP(th, replace(G, L1=2 * G.L1))
+
+
+def test_appendix_C_E3_is_2L1_from_E1_through_P():
+    th = np.array([0.3, 0.5, -0.4, 0.2])
+    q = our_angles(th)
+    P, R = platform_fk(1, q, np.zeros(3))
+    m = _ROBOT
+    d = m.createData()
+    J = np.zeros(16)
+    J[:4] = q
+    pin.framesForwardKinematics(m, d, robot_configuration(P, R, J))
+    np.testing.assert_allclose(d.oMf[m.getFrameId("leg3_E")].translation,
+                               _E3_minus_A1(th) + [0, 0, G.L5], atol=1e-12)
+
+
+def test_eq_C_19_printed_parentheses_are_wrong():
+    th = np.array([0.7, 0.5, -0.9, 0.2])  # s23 ≠ 0: the second path of appendix C
+    x, y, _ = _E3_minus_A1(th)  # A_x1 = A_y1 = 0
+    A, B = math.cos(th[1] + th[2]), math.sin(th[1] + th[2])
+    W = A * G.L2 + math.cos(th[2]) * G.L3
+    right = [(A * W + sg * math.sqrt(W * W - B * B * (x * x + y * y - 4 * G.L1**2))) / (2 * G.L1 * B * B)
+             for sg in (1, -1)]
+    assert min(abs(r - math.cos(th[0])) for r in right) < 1e-12
+    arg = W * W - B * B * x * x + y * y - 4 * G.L1**2
+    printed = [(A * W + sg * math.sqrt(arg)) / (2 * G.L1 * B * B) for sg in (1, -1)] if arg >= 0 else []
+    assert all(abs(p - math.cos(th[0])) > 1e-3 for p in printed)
+
+
+def test_eq_C_3_printed_denominator_is_wrong():
+    th = np.array([0.7, 0.5, -0.5, 0.2])  # s23 = 0: the first path (A = c23 = 1)
+    x, y, _ = _E3_minus_A1(th)
+    W = G.L2 + math.cos(th[2]) * G.L3
+    right = (x * x + y * y - 4 * G.L1**2 - W * W) / (4 * G.L1 * W)
+    printed = (x * x + y * y - 4 * G.L1**2 - W * W) / (4 * G.L1**2 * W * W)
+    assert right == pytest.approx(math.cos(th[0]), abs=1e-12)
+    assert abs(printed - math.cos(th[0])) > 1e-2
+
+
+def test_platform_ik_theta4_undefined_above_C_returns_the_documented_choice():
+    q = np.array([0.0, 0.0, 0.0, 0.7])  # θ3 = π/2, θ23 = π/2: E straight above C, sin ψ = 0
+    P, _ = platform_fk(1, q, np.zeros(3))
+    sols = platform_ik(1, P, 0.0, np.zeros(3))
+    assert np.all(sols[:, 3] == 0.0)  # θ4 = 0 (γ = 0)
+    for s in sols:
+        np.testing.assert_allclose(platform_fk(1, s, np.zeros(3))[0], P, atol=1e-9)
