@@ -116,9 +116,16 @@ def _load(args: argparse.Namespace) -> Any:
     return default_scenario() if args.scenario is None else load_scenario(args.scenario)
 
 
+def _scenario_text(args: argparse.Namespace) -> str:
+    from .scenario import default_scenario_text
+
+    return default_scenario_text() if args.scenario is None else Path(args.scenario).read_text(encoding="utf-8")
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     out = Path(args.out)
     scenario = _load(args)
+    scenario_text = _scenario_text(args)
     if out.exists() and not args.force:
         raise InputError(f"output directory {out} exists (use --force to replace it)")
     parent = out.resolve().parent
@@ -139,7 +146,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         stages = plan_cycle(scenario, progress)
         results = build_results(stages, scenario)
         write_results(tmp / "results.json", results)
-        progress("wrote results.json")
+        (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")
+        progress("wrote results.json and scenario.toml")
         if not args.no_plots:
             from .plots import write_plots
 
@@ -163,7 +171,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         _remove(tmp)
         raise
     print(format_table(results))
-    _say(f"wrote {out}/ (results.json{'' if args.no_plots else ', plots/'}"
+    _say(f"wrote {out}/ (results.json, scenario.toml{'' if args.no_plots else ', plots/'}"
          f"{'' if args.no_replay else ', replay.html'})")
     bad = [s["name"] for s in results["stages"] if not s["converged"]]
     if bad:

@@ -70,26 +70,35 @@ def interpolate_configuration(times: np.ndarray, qs: np.ndarray, t: float) -> np
     return q
 
 
-def grip_points(results: dict[str, Any]) -> np.ndarray:
-    """Start grips and swing targets (world, m) as an (n, 3) array, read from the results.
+def grip_points(results: dict[str, Any], tol: float = 5e-3) -> np.ndarray:
+    """Grip points of the cycle (world, m) as an (n, 3) array: the start grips and where each
+    swing stage leaves its gripper (its last configuration, Pinocchio FK), keeping only the
+    points on the surface.
 
-    The swing targets are the swinging gripper's position at the end of each swing stage
-    (its last configuration), computed with Pinocchio, so that the spheres show where the
-    plan actually put each gripper.
+    The surface is the plane with the scenario's normal n through the lowest start grip
+    (min n·A_l); a point counts as a grip when n·p is within ``tol`` of it, so the end of a
+    lift (a gripper left in the air) gets no sphere.
     """
     from .model import build_robot_model, leg_index
 
-    pts = [v for v in results.get("scenario", {}).get("start_grips", {}).values()]
+    scen = results.get("scenario", {})
+    n = np.asarray(scen.get("surface_normal", [0.0, 0.0, 1.0]), dtype=float)
+    pts = [np.asarray(v, dtype=float) for v in scen.get("start_grips", {}).values()]
     model = build_robot_model(_urdf_of(results))
     data = model.createData()
     for s in results["stages"]:
         if s["kind"] != "swing":
             continue
-        q = np.asarray(s["q"][-1], dtype=float)
-        pin.framesForwardKinematics(model, data, q)
+        pin.framesForwardKinematics(model, data, np.asarray(s["q"][-1], dtype=float))
         for leg in s["legs"]:
-            pts.append(data.oMf[leg_index(model, leg).frame_A].translation.tolist())
-    return np.asarray(pts, dtype=float).reshape(-1, 3)
+            pts.append(data.oMf[leg_index(model, leg).frame_A].translation.copy())
+    if not pts:
+        return np.zeros((0, 3))
+    P = np.array(pts)
+    if scen.get("start_grips"):
+        level = min(float(n @ np.asarray(v, dtype=float)) for v in scen["start_grips"].values())
+        P = P[np.abs(P @ n - level) <= tol]
+    return P
 
 
 def _urdf_of(results: dict[str, Any]) -> Path:

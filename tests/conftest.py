@@ -45,7 +45,7 @@ def make_swing(leg: int, start: np.ndarray, t_f: float = 6.0, N: int = 30,
     fdata = fixed.createData()
     t = np.linspace(0.0, t_f, N + 1)
     i0 = 4 * (leg - 1)
-    delta = np.array([0.25, 0.0, -0.1, 0.0])
+    delta = np.array([0.25, 0.0, 0.0, 0.0])  # q1 turns; q2 lifts and returns (below)
     s, ds, dds = _minjerk(t_f, t)
     b, db, ddb = _bump(t_f, t)
     th = np.repeat(start[None, :], N + 1, axis=0)
@@ -91,6 +91,47 @@ def synthetic_stages() -> list[StageResult]:
     s1, end1 = make_swing(2, STANCE)
     s2, _ = make_swing(4, end1, t_f=8.0, N=40)
     return [s1, s2]
+
+
+def stance_grips() -> np.ndarray:
+    """World gripper points A_1..A_4 of STANCE with the platform at P0 (Pinocchio FK)."""
+    from kamambare.model import leg_index
+
+    model = build_robot_model()
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, robot_configuration(P0, np.eye(3), STANCE))
+    return np.array([data.oMf[leg_index(model, leg).frame_A].translation for leg in (1, 2, 3, 4)])
+
+
+@pytest.fixture(scope="session")
+def synthetic_scenario():
+    """A scenario whose start stance is the synthetic stages' (tests must not depend on the
+    packaged default scenario's numbers, which the planner's owner tunes)."""
+    from kamambare.scenario import parse_scenario
+
+    g = stance_grips()
+    grips = "\n".join(f"leg{k + 1} = [{float(g[k, 0])!r}, {float(g[k, 1])!r}, {float(g[k, 2])!r}]" for k in range(4))
+    text = f"""
+schema = "kamambare.scenario/1"
+description = "synthetic: two swings from the stance of tests/conftest.py"
+[start]
+platform_position = [{float(P0[0])!r}, {float(P0[1])!r}, {float(P0[2])!r}]
+[start.grips]
+{grips}
+[[stages]]
+name = "II (l=2)"
+kind = "swing"
+leg = 2
+t_f = 6.0
+grip_target = [0.0, 0.0, 0.0]
+[[stages]]
+name = "II (l=4)"
+kind = "swing"
+leg = 4
+t_f = 8.0
+grip_target = [0.0, 0.0, 0.0]
+"""
+    return parse_scenario(text, "<synthetic>")
 
 
 @pytest.fixture(scope="session")

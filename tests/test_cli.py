@@ -147,6 +147,7 @@ def test_plan_writes_everything_atomically(tmp_path, fake_planner, capsys):
     assert listing(tmp_path) >= {"out", "out/results.json", "out/replay.html", "out/plots",
                                  "out/plots/currents.png", "out/plots/kinetic_energy.png"}
     assert {p.name for p in tmp_path.iterdir()} == {"out"}  # no temporary sibling left
+    assert (out / "scenario.toml").read_text() == default_scenario_text()  # what was planned
     doc = read_results(out / "results.json")
     table = capsys.readouterr().out
     for s in doc["stages"]:
@@ -168,7 +169,7 @@ def test_failure_leaves_nothing_and_force_keeps_old_until_success(tmp_path, fake
 
     fake_planner["raise"] = None
     assert cli.main(["plan", "--out", str(out), "--force", "--no-plots", "--no-replay"]) == 0
-    assert listing(tmp_path) == {"out", "out/results.json"}  # replaced, nothing else around
+    assert listing(tmp_path) == {"out", "out/results.json", "out/scenario.toml"}  # replaced, nothing else
 
 
 def test_unconverged_stage_is_exit_4_with_output(tmp_path, fake_planner, synthetic_stages, capsys,
@@ -186,7 +187,7 @@ def test_replay_subcommand_rewrites_the_page(tmp_path, fake_planner):
     p = run("replay", str(out), cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert (out / "replay.html").stat().st_size > 10_000
-    assert {p.name for p in out.iterdir()} == {"results.json", "replay.html"}
+    assert {p.name for p in out.iterdir()} == {"results.json", "scenario.toml", "replay.html"}
 
 
 # ----------------------------------------------------------------------------- real planner

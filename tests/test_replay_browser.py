@@ -25,7 +25,6 @@ import pytest
 from kamambare.model import URDF_DIR, URDF_PATH
 from kamambare.replay import make_server, write_replay
 from kamambare.results import build_results
-from kamambare.scenario import default_scenario
 
 pytestmark = pytest.mark.browser
 
@@ -34,8 +33,8 @@ LEG_ORANGE = np.array([0.95, 0.50, 0.10])  # urdf material "leg_orange"
 
 
 @pytest.fixture(scope="module")
-def page(synthetic_stages, tmp_path_factory):
-    results = build_results(synthetic_stages, default_scenario())
+def page(synthetic_stages, synthetic_scenario, tmp_path_factory):
+    results = build_results(synthetic_stages, synthetic_scenario)
     d = tmp_path_factory.mktemp("replay")
     write_replay(results, d / "replay.html")
     return d, results
@@ -90,12 +89,13 @@ def test_embedded_animation_covers_the_whole_cycle(page):
             key = tracks[".position"]["keys"][0 if which == "first" else -1]
             np.testing.assert_allclose(key["value"], vdata.oMg[visual.getGeometryId(go.name)].translation,
                                        atol=1e-9, err_msg=f"{which} frame, {go.name}")
-    for s in results["stages"]:
+    swings = [s for s in results["stages"] if s["kind"] == "swing"]
+    for s in swings:
         for leg in s["legs"]:
             keys = {t["name"]: t for t in by_path[f"/meshcat/kamambare/visuals/leg{leg}_gripper_0"]}
             pos = np.array([k["value"] for k in keys[".position"]["keys"]])
             moved += np.ptp(pos, axis=0).max() > 0.01
-    assert moved == sum(len(s["legs"]) for s in results["stages"])  # each swinging gripper moves
+    assert moved == sum(len(s["legs"]) for s in swings)  # each swinging gripper moves
     # grip points: the 4 start grips and one per swing
     assert len(meta["grip_points"]) == 4 + sum(1 for s in results["stages"] if s["kind"] == "swing")
 

@@ -18,13 +18,12 @@ from kamambare.model import JOINT_NAMES
 from kamambare.params import MotorParams
 from kamambare.results import (SCHEMA, build_results, read_results, stage_energies, validate_results,
                                write_results)
-from kamambare.scenario import default_scenario
 from kamambare.stage_result import JointSeries, StageResult
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return default_scenario()
+def scenario(synthetic_scenario):
+    return synthetic_scenario
 
 
 @pytest.fixture(scope="module")
