@@ -398,3 +398,39 @@ def test_platform_ik_theta4_undefined_above_C_returns_the_documented_choice():
     assert np.all(sols[:, 3] == 0.0)  # θ4 = 0 (γ = 0)
     for s in sols:
         np.testing.assert_allclose(platform_fk(1, s, np.zeros(3))[0], P, atol=1e-9)
+
+
+@pytest.mark.parametrize("s23_sign", [1, -1])
+def test_psi_P_equals_theta1_only_when_sin_theta23_is_negative(s23_sign):
+    """§2.3.1 ends 'ψ_P = θ1'; (2.14) only gives tan ψ_P = tan θ1: ψ_P = θ1 + π when sθ23 > 0."""
+    th = np.array([0.4, 0.5, s23_sign * 0.3 - 0.5, 0.2])
+    assert np.sign(math.sin(th[1] + th[2])) == s23_sign
+    R = thesis_platform_rotation(th)
+    branch = [b for b in euler_zyz_angles(R) if b[1] > 0][0]  # θ_P in (0, π)
+    expected = th[0] + (math.pi if s23_sign > 0 else 0.0)
+    assert wrap(branch[2] - expected) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_printed_formulas_that_are_right():
+    th = np.array([0.4, 0.6, -1.3, 0.25])
+    R = thesis_platform_rotation(th)
+    c1, s1, c4, s4 = math.cos(th[0]), math.sin(th[0]), math.cos(th[3]), math.sin(th[3])
+    c23, s23 = math.cos(th[1] + th[2]), math.sin(th[1] + th[2])
+    # (2.19) as printed equals (2.7) transposed
+    R219 = np.array([[c4 * c23 * c1 + s4 * s1, s4 * c23 * c1 - c4 * s1, c1 * s23],
+                     [-c4 * c23 * s1 + s4 * c1, -s4 * c23 * s1 - c4 * c1, -s1 * s23],
+                     [s23 * c4, s23 * s4, -c23]])
+    np.testing.assert_allclose(R219, R.T, atol=1e-15)
+    # (2.28) with x, y, z of (2.21)–(2.23)
+    x, y, z = _xyz(1, our_angles(th), np.zeros(3))
+    s = math.sin(th[0])
+    assert c4**2 * (x * x + y * y) + 2 * c4 * y * s * G.L1 + (s * G.L1) ** 2 - x * x == pytest.approx(0, abs=1e-14)
+    # (2.42): one of its two roots is sθ3
+    L2b = math.cos(th[0]) * G.L1 + G.L2
+    c2, s2 = math.cos(th[1]), math.sin(th[1])
+    den = G.L3**2 + 2 * c2 * G.L3 * L2b + L2b**2
+    roots = [((c2 * L2b + G.L3) * z + sg * s2 * L2b * math.sqrt(den - z * z)) / den for sg in (1, -1)]
+    assert min(abs(r - math.sin(th[2])) for r in roots) < 1e-12
+    # (C.20): sθ2 = -A sθ3 ± B cθ3 with A = cθ23, B = ±sθ23
+    A, B = c23, s23
+    assert min(abs(-A * math.sin(th[2]) + sg * B * math.cos(th[2]) - s2) for sg in (1, -1)) < 1e-14
