@@ -23,6 +23,7 @@ frame, [v; ω] as Pinocchio orders them).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -109,3 +110,68 @@ def platform_mobility(
         dof = 0
         motions = np.zeros((6, 0))
     return Mobility(grounded, contact, m, rank, s, nv - rank, dof, sp, motions)
+
+
+@dataclass(frozen=True)
+class SecondOrder:
+    """The second-order test at a constraint singularity with one lost row.
+
+    At such a point the tangent cone of the closure manifold is {t ∈ null J_c :
+    Q(t) = 0}, Q(t) = wᵀ J̇_c(t) t, w the lost row combination (left null vector).
+    Q indefinite with one zero eigenvalue (null space of dimension 3) means two
+    2-parameter branches of the manifold cross along the zero-eigenvalue line:
+    a bifurcation, not a 3-parameter family.
+    """
+
+    Q: np.ndarray  # (k, k) symmetric form on the null-space basis
+    eigenvalues: np.ndarray
+    null_basis: np.ndarray  # (n_cols, k) over the columns ``cols``
+    cols: tuple[int, ...]  # velocity indices: the base and the grounded legs' joints
+    branch_tangents: np.ndarray  # (n_cols, 2) the two isotropic directions ± (k = 3, one zero eigenvalue)
+    common_tangent: np.ndarray  # (n_cols,) the zero-eigenvalue direction
+
+
+def second_order(model: pin.Model, q, grounded=(1, 3), contact: Contact = "weld", tol: float = RANK_TOL) -> SecondOrder:
+    """Q on the constraint Jacobian's null space at a rank-deficient-by-one configuration."""
+    grounded = tuple(grounded)
+    q = np.asarray(q, dtype=float)
+    cols = tuple(range(6)) + tuple(c for l in grounded for c in leg_index(model, l).idx_v)
+    Jc = constraint_jacobian(model, q, grounded, contact)[:, list(cols)]
+    U, s, Vt = np.linalg.svd(Jc)
+    rank = int(np.sum(s > tol * s[0]))
+    if Jc.shape[0] - rank != 1:
+        raise InputError(f"second_order needs exactly one lost constraint row, got {Jc.shape[0] - rank}")
+    N, w = Vt[rank:].T, U[:, rank]
+    data = model.createData()
+
+    def drift(t):
+        v = np.zeros(model.nv)
+        v[list(cols)] = t
+        pin.forwardKinematics(model, data, q, v, np.zeros(model.nv))
+        pin.updateFramePlacements(model, data)
+        out = []
+        for leg in grounded:
+            idx = leg_index(model, leg)
+            aG = pin.getFrameAcceleration(model, data, idx.frame_gripper, pin.ReferenceFrame.LOCAL).vector
+            if contact == "weld":
+                out.append(aG)
+            else:
+                aA = pin.getFrameClassicalAcceleration(model, data, idx.frame_A, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+                out.append(aA.linear)
+                out.append(aG[4:6])
+        return np.concatenate(out)
+
+    k = N.shape[1]
+    Q = np.array([[0.25 * (w @ drift(N[:, i] + N[:, j]) - w @ drift(N[:, i] - N[:, j])) for j in range(k)]
+                  for i in range(k)])
+    Q = 0.5 * (Q + Q.T)
+    ev, E = np.linalg.eigh(Q)
+    if k >= 3 and ev[0] < 0 < ev[-1]:
+        a, b = math.sqrt(-ev[0]), math.sqrt(ev[-1])
+        t1 = (b * E[:, 0] + a * E[:, -1]) / math.hypot(a, b)
+        t2 = (b * E[:, 0] - a * E[:, -1]) / math.hypot(a, b)
+        tangents = N @ np.stack([t1, t2], axis=1)
+    else:
+        tangents = np.zeros((len(cols), 0))
+    common = N @ E[:, int(np.argmin(np.abs(ev)))]
+    return SecondOrder(Q, ev, N, cols, tangents, common)

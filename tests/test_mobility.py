@@ -11,7 +11,7 @@ import pinocchio as pin
 import pytest
 
 from kamambare.errors import InputError
-from kamambare.kinematics import grounded_leg_ik, rot_z
+from kamambare.kinematics import grounded_leg_ik
 from kamambare.mobility import constraint_jacobian, platform_mobility
 from kamambare.model import build_robot_model, leg_index, robot_configuration
 
@@ -141,3 +141,66 @@ def test_mobility_rejects_bad_input():
         platform_mobility(MODEL, q, contact="glue")
     with pytest.raises(InputError, match="repeat"):
         platform_mobility(MODEL, q, (1, 1))
+
+
+# ------------------------------------------------------------------ what the third freedom is
+def _project(q, cols, targets, grounded=(1, 3)):
+    """Gauss–Newton (minimum-norm steps) back onto the welds; returns the projected q."""
+    d = MODEL.createData()
+    for _ in range(60):
+        pin.framesForwardKinematics(MODEL, d, q)
+        r = np.concatenate([pin.log6(targets[l].actInv(d.oMf[leg_index(MODEL, l).frame_gripper])).vector
+                            for l in grounded])
+        if np.linalg.norm(r) < 1e-14:
+            break
+        J = constraint_jacobian(MODEL, q, grounded, "weld")[:, list(cols)]
+        v = np.zeros(MODEL.nv)
+        v[list(cols)] = -np.linalg.lstsq(J, r, rcond=1e-10)[0]
+        q = pin.integrate(MODEL, q, v)
+    return q
+
+
+def test_symmetric_stance_is_where_two_2_parameter_branches_cross():
+    """Second-order test: Q = wᵀ J̇_c(t) t on the 3-D null space has eigenvalues (-a, 0, +a):
+    the tangent cone is two planes meeting along the yaw line.  Moving along either plane
+    and projecting back costs O(ε²); off them, O(ε).  No 3-parameter family exists."""
+    from kamambare.mobility import second_order
+
+    q0, d = stance()
+    so = second_order(MODEL, q0, (1, 3), "weld")
+    ev = so.eigenvalues
+    assert ev[0] < -0.05 and ev[2] > 0.05 and abs(ev[1]) < 1e-9
+    # the common line is a pure yaw of the platform (ω_z in the base frame)
+    c = so.common_tangent[:6] / np.linalg.norm(so.common_tangent[:6])
+    assert abs(abs(c[5]) - 1.0) < 1e-9
+    pin.framesForwardKinematics(MODEL, d, q0)
+    targets = {l: d.oMf[leg_index(MODEL, l).frame_gripper].copy() for l in (1, 3)}
+
+    def correction(t, eps):
+        v = np.zeros(MODEL.nv)
+        v[list(so.cols)] = eps * t / np.linalg.norm(t)
+        q = pin.integrate(MODEL, q0, v)
+        return np.linalg.norm(pin.difference(MODEL, q, _project(q, so.cols, targets))) / eps
+
+    for k in range(2):  # on a branch: the correction shrinks with ε
+        t = so.branch_tangents[:, k]
+        assert correction(t, 1e-2) < 0.02 and correction(t, 1e-3) < 0.002
+    E = np.linalg.eigh(so.Q)[1]
+    off = so.null_basis @ E[:, 2]  # Q ≠ 0 there: not a tangent
+    assert correction(off, 1e-3) > 0.5
+    # branch A translates across the 1–3 diagonal (no tilt); branch B tilts about the
+    # horizontal axis perpendicular to the diagonal (the coplanar family)
+    plat = [so.branch_tangents[:6, k] for k in range(2)]
+    across = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
+    kinds = sorted(("across" if abs(p[:3] @ across) > 0.5 * np.linalg.norm(p[:3]) and
+                    np.linalg.norm(p[3:5]) < 1e-6 else "tilt") for p in
+                   [p - (p @ c) * c for p in plat])
+    assert kinds == ["across", "tilt"]
+
+
+def test_second_order_needs_one_lost_row():
+    from kamambare.mobility import second_order
+
+    q, _ = stance(q1={1: 0.3, 3: -0.2})
+    with pytest.raises(InputError, match="exactly one lost constraint row"):
+        second_order(MODEL, q, (1, 3), "weld")

@@ -7,7 +7,7 @@ import pytest
 
 from kamambare.errors import InputError
 from kamambare.jacobians import leg_jacobian, omega_F, platform_Jx1, thesis_Jq_leg_det, upsilon
-from kamambare.kinematics import euler_zyz_angles, platform_fk, rot_z, thesis_angles
+from kamambare.kinematics import euler_zyz_angles, platform_fk, rot_z
 from kamambare.params import DEFAULT
 from kamambare.singularity import (
     classify_leg,
