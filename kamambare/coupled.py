@@ -34,7 +34,8 @@ from proxsuite import proxqp
 
 from .errors import InfeasibleError, InputError, LimitsError, NotConvergedError
 from .fixed_point import (
-    StageSolution, assemble_solution, iterate, observed_ratio, stage_energy, trajectory_from_w,
+    StageSolution, assemble_solution, iterate, observed_ratio, single_thread_blas, stage_energy,
+    trajectory_from_w,
 )
 from .loads import StageLoad
 from .motor import invert_motor
@@ -93,6 +94,10 @@ class CoupledSQP:
         self._AtA: np.ndarray | None = None
         self.verbose = False
         self.qp_shortcuts = 0
+        self.binding: str | None = None
+        n_ = self.n
+        self._patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)]
+                                   for k in range(2 ** n_)])
         self.th_min = np.array([mm.spec.theta_min for mm in mats])
         self.th_max = np.array([mm.spec.theta_max for mm in mats])
 
@@ -148,103 +153,113 @@ class CoupledSQP:
 
     # --- one SQP subproblem -------------------------------------------------
     def _rows(self, s: CoupledState, Ji: np.ndarray):
-        """All inequality rows of the linearised problem in d: (C, l, u, range) per group."""
+        """The inequality rows of the linearised problem in d, by group: (C, l, u, range, Ci).
+
+        Ci maps each row's multiplier to the currents it constrains (for the
+        Lagrangian's curvature): row = Σ coef · i_bj + linear terms.  Groups:
+        position window, current, voltage and, with a total-current cap, the
+        2ⁿ sign patterns σ per sample: Σ_b σ_b i_bj ≤ cap (⇔ Σ_b |i_bj| ≤ cap).
+        """
         N, n = self.N, self.n
+        nN = n * N
         x = s.W.T.reshape(-1)  # joint-major
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
         Imax = np.repeat(self.Imax, N)
+        eye = np.eye(nN)
         groups = [
-            (self.Swin, self.win_lo - self.Swin @ x, self.win_hi - self.Swin @ x, self.win_hi - self.win_lo),
-            (Ji, -Imax - ivec, Imax - ivec, 2 * Imax),
+            (self.Swin, self.win_lo - self.Swin @ x, self.win_hi - self.Swin @ x, self.win_hi - self.win_lo,
+             np.zeros((nN, nN))),
+            (Ji, -Imax - ivec, Imax - ivec, 2 * Imax, eye),
             (self.Ra * Ji + self.Kb * self.Km * self.Gm, -self.Vmax - Vvec, self.Vmax - Vvec,
-             np.full(n * N, 2 * self.Vmax)),
+             np.full(nN, 2 * self.Vmax), self.Ra * eye),
         ]
+        if self.cap is not None:
+            P = self._patterns  # (2^n, n)
+            m = P.shape[0]
+            Ci = np.zeros((m * N, nN))
+            for k in range(m):
+                for bb in range(n):
+                    Ci[k * N + np.arange(N), bb * N + np.arange(N)] = P[k, bb]
+            rows = Ci @ Ji
+            hi = self.cap - Ci @ ivec
+            groups.append((rows, np.full(m * N, -1e20), hi, np.full(m * N, 2 * self.cap), Ci))
         return groups
 
     def subproblem(self, s: CoupledState, B: np.ndarray, Ji: np.ndarray, keep: list[np.ndarray],
-                   z_guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+                   z_guess: np.ndarray | None = None, groups=None  # type: ignore[no-untyped-def]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
         """Solve the QP for the step d with the screened rows ``keep`` (one mask per group).
 
         Returns (d, y, z_full, status); z_full has one entry per row of every group
-        (zero on rows left out), then the cap rows' multipliers when a cap is set.
+        (zero on rows left out).
         """
-        N, n = self.N, self.n
-        nN = n * N
+        nN = self.n * self.N
         ivec = s.i.T.reshape(-1)
         grad = 2.0 * Ji.T @ ivec
-        groups = self._rows(s, Ji)
-        rows = [g[0][k] for g, k in zip(groups, keep)]
-        lo = [g[1][k] for g, k in zip(groups, keep)]
-        hi = [g[2][k] for g, k in zip(groups, keep)]
-        nv = nN
-        H = B
+        if groups is None:
+            groups = self._rows(s, Ji)
+        C = np.vstack([g[0][k] for g, k in zip(groups, keep)])
+        l = np.concatenate([g[1][k] for g, k in zip(groups, keep)])
+        u = np.concatenate([g[2][k] for g, k in zip(groups, keep)])
         A = self.Aeq
         beq = self.beq - self.Aeq @ s.W.T.reshape(-1)
-        if self.cap is not None:
-            nv = 2 * nN
-            H = np.zeros((nv, nv))
-            H[:nN, :nN] = B
-            H[nN:, nN:] = 1e-9 * np.eye(nN)
-            grad = np.concatenate([grad, np.zeros(nN)])
-            A = np.hstack([self.Aeq, np.zeros((self.Aeq.shape[0], nN))])
-            rows = [np.hstack([r_, np.zeros((r_.shape[0], nN))]) for r_ in rows]
-            eye = np.eye(nN)
-            rows.append(np.hstack([Ji, -eye]))  # i + Ji d − s ≤ 0
-            lo.append(np.full(nN, -1e20)); hi.append(-ivec)
-            rows.append(np.hstack([Ji, eye]))  # i + Ji d + s ≥ 0
-            lo.append(-ivec); hi.append(np.full(nN, 1e20))
-            Ssum = np.zeros((N, nv))
-            for b in range(n):
-                Ssum[:, nN + b * N: nN + (b + 1) * N] = np.eye(N)
-            rows.append(Ssum)
-            lo.append(np.zeros(N)); hi.append(np.full(N, self.cap))
-        C = np.vstack(rows) if rows else np.zeros((0, nv))
-        l = np.concatenate(lo) if lo else np.zeros(0)
-        u = np.concatenate(hi) if hi else np.zeros(0)
-        zfull = np.zeros(3 * nN + (2 * nN + N if self.cap is not None else 0))
-        if z_guess is not None:
-            zg = np.concatenate([z_guess[gi * nN:(gi + 1) * nN][k] for gi, k in enumerate(keep)]
-                                + [z_guess[3 * nN:]])
-            guess = _kkt_active(H, grad, A, beq, C, l, u, zg > 0, zg < 0)
+        sizes = [g[0].shape[0] for g in groups]
+        zfull = np.zeros(sum(sizes))
+        if z_guess is not None and z_guess.size == zfull.size:
+            offs = np.cumsum([0] + sizes)
+            zg = np.concatenate([z_guess[offs[gi]:offs[gi + 1]][k] for gi, k in enumerate(keep)])
+            guess = _kkt_active(B, grad, A, beq, C, l, u, zg > 0, zg < 0)
             if guess is not None:  # the previous active set still solves the QP: exact, no ProxSuite
-                x_sol, zs = guess
                 self.qp_shortcuts += 1
-                return x_sol[:nN], np.zeros(0), self._scatter(zs, keep, zfull), "PROXQP_SOLVED"
-        qp = proxqp.dense.QP(nv, A.shape[0], C.shape[0])
+                return guess[0], np.zeros(0), self._scatter(guess[1], keep, sizes), "PROXQP_SOLVED"
+        qp = proxqp.dense.QP(nN, A.shape[0], C.shape[0])
         qp.settings.eps_abs = 1e-11
         qp.settings.eps_rel = 0.0
         qp.settings.max_iter = 20_000
         qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-        qp.init(H, grad, A, beq, C, l, u)
+        qp.init(B, grad, A, beq, C, l, u)
         qp.solve()
         res = qp.results
         status = str(res.info.status).split(".")[-1]
         x_sol, zs = res.x.copy(), res.z.copy()
         if status == "PROXQP_SOLVED":
-            x_sol, zs = _polish(H, grad, A, beq, C, l, u, x_sol, res.y, zs)
-        return x_sol[:nN], res.y.copy(), self._scatter(zs, keep, zfull), status
+            x_sol, zs = _polish(B, grad, A, beq, C, l, u, x_sol, res.y, zs)
+        return x_sol, res.y.copy(), self._scatter(zs, keep, sizes), status
 
-    def _scatter(self, zs: np.ndarray, keep: list[np.ndarray], zfull: np.ndarray) -> np.ndarray:
-        nN = self.n * self.N
+    @staticmethod
+    def _scatter(zs: np.ndarray, keep: list[np.ndarray], sizes: list[int]) -> np.ndarray:
+        zfull = np.zeros(sum(sizes))
         pos = 0
-        for gi, k in enumerate(keep):
+        off = 0
+        for k, size in zip(keep, sizes):
             cnt = int(k.sum())
-            zfull[gi * nN:(gi + 1) * nN][k] = zs[pos:pos + cnt]
+            zfull[off:off + size][k] = zs[pos:pos + cnt]
             pos += cnt
-        zfull[3 * nN:] = zs[pos:]
+            off += size
         return zfull
 
-    def weights_from(self, s: CoupledState, z: np.ndarray) -> np.ndarray:
-        """λ (N, n) multiplying ∇²i in the Lagrangian: 2i + z_current + R_a z_voltage (+ caps)."""
-        N, n = self.N, self.n
-        nN = n * N
-        zc = z[nN:2 * nN]
-        zv = z[2 * nN:3 * nN]
-        lam = zc + self.Ra * zv
-        if self.cap is not None:
-            lam = lam + z[3 * nN:4 * nN] + z[4 * nN:5 * nN]
-        return 2.0 * s.i + lam.reshape(n, N).T
+    def diagnose(self, s: CoupledState, B: np.ndarray, Ji: np.ndarray) -> str:
+        """Which limit group, dropped alone, makes the linearised step feasible."""
+        groups = self._rows(s, Ji)
+        names = ["position window", "current", "voltage", "total current cap"][:len(groups)]
+        found = []
+        for gi, name in enumerate(names):
+            keep = [np.ones(g[0].shape[0], bool) for g in groups]
+            keep[gi][:] = False
+            if self.subproblem(s, B, Ji, keep, groups=groups)[3] == "PROXQP_SOLVED":
+                found.append(name)
+        return " or ".join(found) if found else "all limits together"
+
+    def weights_from(self, s: CoupledState, z: np.ndarray, groups) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """λ (N, n) multiplying ∇²i in the Lagrangian: 2i + Σ_rows z · (coefficient of i)."""
+        lam = np.zeros(self.n * self.N)
+        off = 0
+        for g in groups:
+            size = g[0].shape[0]
+            lam += g[4].T @ z[off:off + size]
+            off += size
+        return 2.0 * s.i + lam.reshape(self.n, self.N).T
 
     def lagrangian_hessian(self, s: CoupledState, Ji: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """The exact Hessian of the Lagrangian, made positive definite for the QP.
@@ -284,24 +299,28 @@ class CoupledSQP:
         history: list[float] = []
         z = None
         nu = 10.0
-        keep = [np.zeros(nN, bool) for _ in range(3)]
+        keep: list[np.ndarray] | None = None
+        groups = None
         for it in range(max_iterations):
             Jt, _ = self.tau_jacobian(s)
             Ji = np.eye(nN) + self.kr * Jt
-            weights = 2.0 * s.i if z is None else self.weights_from(s, z)
+            weights = 2.0 * s.i if (z is None or groups is None) else self.weights_from(s, z, groups)
             B = self.lagrangian_hessian(s, Ji, weights)
             groups = self._rows(s, Ji)
-            for gi, (_, lo, hi, rng) in enumerate(groups):
-                keep[gi] |= (np.minimum(-lo, hi) < screen * rng)
+            if keep is None:
+                keep = [np.zeros(g[0].shape[0], bool) for g in groups]
+            for gi, g in enumerate(groups):
+                keep[gi] |= (np.minimum(-g[1], g[2]) < screen * g[3])
             for _attempt in range(4):
-                d, y, znew, status = self.subproblem(s, B, Ji, keep, z_guess=z)
+                d, y, znew, status = self.subproblem(s, B, Ji, keep, z_guess=z, groups=groups)
                 if status != "PROXQP_SOLVED":
-                    return s, history, False, f"QP subproblem {status}"
+                    self.binding = self.diagnose(s, B, Ji)
+                    return s, history, False, f"QP subproblem {status} (binding: {self.binding})"
                 # rows left out but violated by the linearised step: add them, solve again
                 added = False
-                for gi, (Cg, lo, hi, _) in enumerate(groups):
-                    val = Cg @ d
-                    bad = ~keep[gi] & ((val < lo - 1e-12) | (val > hi + 1e-12))
+                for gi, g in enumerate(groups):
+                    val = g[0] @ d
+                    bad = ~keep[gi] & ((val < g[1] - 1e-12) | (val > g[2] + 1e-12))
                     if bad.any():
                         keep[gi] |= bad
                         added = True
@@ -379,6 +398,12 @@ def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None 
                   tol: float = 1e-10, max_iterations: int = 60,
                   mats: list[JointQPMatrices] | None = None) -> StageSolution:
     """The coupled optimum of a stage by safeguarded SQP (from W0, default the T = 0 QPs)."""
+    with single_thread_blas():
+        return _solve_coupled(problem, load, W0, tol, max_iterations, mats)
+
+
+def _solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None, tol: float,
+                   max_iterations: int, mats: list[JointQPMatrices] | None) -> StageSolution:
     t0 = time.perf_counter()
     if mats is None:
         mats, qps = build_stage_qps(problem)
@@ -395,6 +420,7 @@ def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None 
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy
     sol.notes.append(f"coupled SQP: {reason}")
+    sol.fixed_point_info["coupled_binding"] = sqp.binding
     sol.t_proc_s = time.perf_counter() - t0
     return sol
 
@@ -441,6 +467,10 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
             return fp
         if fp_error is not None and not co.converged:
             raise fp_error
+        binding = co.fixed_point_info.get("coupled_binding")
+        if binding is not None:
+            raise LimitsError(f"no motion meets the limits ({co.notes[-1]})", stage=problem.name,
+                              joint=", ".join(problem.joint_names), limit=binding)
         raise NotConvergedError(
             "neither the fixed point nor the coupled SQP converged (" + co.notes[-1] + ")",
             stage=problem.name,
@@ -461,3 +491,120 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
             co.notes.append(f"fixed point {fp.fixed_point_info.get('reason')} after {fp.iterations} iterations")
     co.t_proc_s = time.perf_counter() - t0
     return co
+
+
+# --- dependent joints, totals and the t_f rule (§6.5) ----------------------------------------
+
+@dataclass(frozen=True)
+class DependentMotion:
+    """Dependent joints' motion and loads over a stage's grid (joint side, at t_1..t_N).
+
+    names (nd,); dtheta, ddtheta, tau: (N, nd) [rad/s, rad/s², N m]; I_max: (nd,) [A].
+    """
+
+    names: tuple[str, ...]
+    dtheta: np.ndarray
+    ddtheta: np.ndarray
+    tau: np.ndarray
+    I_max: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class DependentSeries:
+    """The dependent motors' series (motor model inverted) and their limit check."""
+
+    names: tuple[str, ...]
+    u: np.ndarray  # (N, nd) [N m] motor side
+    current: np.ndarray  # (N, nd) [A]
+    voltage: np.ndarray  # (N, nd) [V]
+    violations: tuple[tuple[str, str, float, float], ...]  # (joint, limit, peak, bound)
+
+
+def dependent_series(motion: DependentMotion, motor: MotorParams, r: float, V_max: float) -> DependentSeries:
+    """Currents and voltages of dependent joints (θ_m = θ/r, u = J_m θ̈_m + B_m θ̇_m,
+    i = (u + r τ)/K_m, V = R_a i + K_b θ̇_m), checked against I_max and V_max."""
+    ser = invert_motor(motor, r, motion.dtheta, motion.ddtheta, motion.tau)
+    viol = []
+    for k, name in enumerate(motion.names):
+        ipk = float(np.abs(ser.current[:, k]).max())
+        vpk = float(np.abs(ser.voltage[:, k]).max())
+        if ipk > motion.I_max[k]:
+            viol.append((name, "current", ipk, float(motion.I_max[k])))
+        if vpk > V_max:
+            viol.append((name, "voltage", vpk, float(V_max)))
+    return DependentSeries(motion.names, ser.u, ser.current, ser.voltage, tuple(viol))
+
+
+@dataclass
+class PlannedStage:
+    """A stage after the t_f rule: the independent joints' solution, the dependents, the steps taken."""
+
+    solution: StageSolution
+    dependents: DependentSeries | None
+    t_f: float
+    extensions: list[dict] = field(default_factory=list)  # each {"t_f_from", "t_f", "joint", "limit", "peak", "bound"}
+    total_peak: float = 0.0  # max_j Σ |i| over independent + dependent motors [A]
+
+
+def plan_with_tf_rule(
+    problem: StageProblem,
+    load_for: Callable[[StageProblem], StageLoad],
+    dependents_for: Callable[[StageProblem, StageSolution], DependentMotion] | None = None,
+    growth: float = 1.25,
+    max_t_f: float | None = None,
+    max_steps: int = 12,
+    method: Method = "auto",
+    **solve_kw: object,
+) -> PlannedStage:
+    """Plan a stage; while a limit is broken, lengthen t_f by ``growth`` (the thesis's remedy, figs. 6.22–6.23).
+
+    The rule: t_f ← growth · t_f (default ×1.25), N kept, via-points kept at the
+    same grid index (so at the same fraction of t_f), up to ``max_t_f`` (default
+    4 × the requested t_f) or ``max_steps`` steps.  A step is taken when an
+    independent joint's QP is infeasible (a LimitsError), when a dependent joint
+    breaks its I_max or V_max, or when the total current of all the stage's motors
+    (independent + dependent) breaks ``problem.total_current_cap``.  Each step is
+    recorded (old and new t_f, the joint, the limit, its peak and bound).  When no
+    t_f up to the cap meets the limits, LimitsError names the stage, the joint and
+    the binding limit.
+    """
+    if growth <= 1.0:
+        raise InputError(f"t_f growth factor must be > 1, got {growth}", stage=problem.name)
+    cap_tf = 4.0 * problem.t_f if max_t_f is None else float(max_t_f)
+    steps: list[dict] = []
+    p = problem
+    for _ in range(max_steps + 1):
+        why: tuple[str, str, float, float] | None = None
+        sol = None
+        dep = None
+        try:
+            sol = solve_stage(p, load_for(p), method=method, **solve_kw)  # type: ignore[arg-type]
+        except LimitsError as e:
+            why = (str(e.context.get("joint", "?")), str(e.context.get("limit", "?")), float("nan"), float("nan"))
+            last_error: InfeasibleError = e
+        if sol is not None:
+            total = np.abs(sol.current).sum(axis=1)
+            if dependents_for is not None:
+                dep = dependent_series(dependents_for(p, sol), p.motor, p.r, p.vmax)
+                total = total + np.abs(dep.current).sum(axis=1)
+                if dep.violations:
+                    why = dep.violations[0]
+            if why is None and p.total_current_cap is not None and total.max() > p.total_current_cap + 1e-9:
+                why = ("all motors", "total current cap", float(total.max()), float(p.total_current_cap))
+            if why is None:
+                return PlannedStage(sol, dep, p.t_f, steps, float(total.max()))
+            last_error = LimitsError(
+                f"peak {why[2]:.4g} over the bound {why[3]:.4g} at t_f = {p.t_f:.4g} s",
+                stage=problem.name, joint=why[0], limit=why[1])
+        new_tf = p.t_f * growth
+        if new_tf > cap_tf * (1 + 1e-12):
+            raise LimitsError(
+                f"no t_f up to {cap_tf:.4g} s meets the limits (rule ×{growth} from {problem.t_f:.4g} s; "
+                f"last tried {p.t_f:.4g} s: {last_error.message})",
+                stage=problem.name, joint=why[0], limit=why[1])
+        steps.append({"t_f_from": p.t_f, "t_f": new_tf, "joint": why[0], "limit": why[1],
+                      "peak": why[2], "bound": why[3],
+                      "reason": f"{why[0]}: {why[1]} limit broken at t_f = {p.t_f:.4g} s "
+                                f"(peak {why[2]:.4g}, bound {why[3]:.4g})"})
+        p = replace(p, t_f=new_tf)
+    raise LimitsError(f"t_f rule stopped after {max_steps} steps", stage=problem.name, joint=why[0], limit=why[1])

@@ -23,8 +23,13 @@ is never called converged.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import glob
+import os
 import time
 from dataclasses import dataclass, field
+from typing import Iterator
 
 import numpy as np
 
@@ -32,6 +37,58 @@ from .errors import InputError
 from .loads import StageLoad
 from .params import Battery
 from .qp import JointQP, JointQPMatrices, QPSolution, StageProblem, build_stage_qps
+
+
+def _openblas_handles() -> list[tuple[ctypes.CDLL, str]]:
+    """numpy's and scipy's bundled OpenBLAS libraries (already loaded), with their symbol prefix."""
+    import numpy as _np
+    import scipy as _sp
+
+    out = []
+    for pkg in (_np, _sp):
+        libdir = os.path.join(os.path.dirname(os.path.dirname(pkg.__file__)), pkg.__name__ + ".libs")
+        for path in glob.glob(os.path.join(libdir, "libscipy_openblas*.so*")):
+            try:
+                lib = ctypes.CDLL(path)
+            except OSError:
+                continue
+            for prefix in ("scipy_openblas_", "openblas_"):
+                for suffix in ("64_", "_64_", ""):
+                    name = f"{prefix}set_num_threads{suffix}"
+                    if hasattr(lib, name) and hasattr(lib, f"{prefix}get_num_threads{suffix}"):
+                        out.append((lib, f"{prefix}%s_num_threads{suffix}"))
+                        break
+                else:
+                    continue
+                break
+    return out
+
+
+_BLAS: list[tuple[ctypes.CDLL, str]] | None = None
+
+
+@contextlib.contextmanager
+def single_thread_blas() -> Iterator[None]:
+    """Run the block with one BLAS thread (restored after).
+
+    The stage's matrices are small (≤ a few hundred): on a shared 2-core
+    machine a multi-threaded OpenBLAS is up to 30× slower on them under load.
+    """
+    global _BLAS
+    if _BLAS is None:
+        try:
+            _BLAS = _openblas_handles()
+        except Exception:  # pragma: no cover - no bundled OpenBLAS: nothing to do
+            _BLAS = []
+    saved = []
+    for lib, pattern in _BLAS:
+        saved.append(int(getattr(lib, pattern % "get")()))
+        getattr(lib, pattern % "set")(1)
+    try:
+        yield
+    finally:
+        for (lib, pattern), n in zip(_BLAS, saved):
+            getattr(lib, pattern % "set")(n)
 
 
 @dataclass(frozen=True)
@@ -228,6 +285,12 @@ def solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float = 1e-7,
     lipschitz_bound (α, Frobenius) and spectral_radius (see certificate.py);
     ``certificate_samples`` > 0 also evaluates α at sampled points around it.
     """
+    with single_thread_blas():
+        return _solve_fixed_point(problem, load, xi, max_iterations, certify, certificate_samples)
+
+
+def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_iterations: int,
+                       certify: bool, certificate_samples: int) -> StageSolution:
     t0 = time.perf_counter()
     mats, qps = build_stage_qps(problem)
     run = iterate(problem, load, mats, qps, xi=xi, max_iterations=max_iterations)

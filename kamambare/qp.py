@@ -336,17 +336,17 @@ def polish_active_set(mats: JointQPMatrices, c: np.ndarray, sol: QPSolution) -> 
     return QPSolution(w, y, z, sol.status, sol.iterations, polished=True)
 
 
-def _feasible(mats: JointQPMatrices, c: np.ndarray, drop: str | None) -> bool:
-    """Is the joint's QP feasible with the limit group ``drop`` removed?"""
+def _feasible(mats: JointQPMatrices, c: np.ndarray, drop: tuple[str, ...]) -> bool:
+    """Is the joint's QP feasible with the limit groups ``drop`` removed?"""
     N = mats.N
     l, u, lb, ub = mats.bounds(c)
     big = 1e12
     l, u, lb, ub = l.copy(), u.copy(), lb.copy(), ub.copy()
-    if drop == "current":
+    if "current" in drop:
         lb[:], ub[:] = -big, big
-    elif drop == "voltage":
+    if "voltage" in drop:
         l[:N], u[:N] = -big, big
-    elif drop == "position window":
+    if "position window" in drop:
         l[N:], u[N:] = -big, big
     qp = proxqp.dense.QP(N, mats.A.shape[0], mats.C.shape[0], True)
     qp.settings.eps_abs = 1e-9
@@ -357,20 +357,29 @@ def _feasible(mats: JointQPMatrices, c: np.ndarray, drop: str | None) -> bool:
     return str(qp.results.info.status).endswith("PROXQP_SOLVED")
 
 
+LIMIT_GROUPS = ("current", "voltage", "position window")
+
+
 def diagnose_infeasible(mats: JointQPMatrices, c: np.ndarray, stage: str) -> LimitsError:
-    """A LimitsError naming the stage, the joint and the limit whose removal restores feasibility."""
+    """A LimitsError naming the stage, the joint and the binding limit(s).
+
+    The binding limit is the group (current, voltage, position window) whose
+    removal alone restores feasibility; if none does, the pair that does
+    ("current and voltage" means both bind together); else all three.
+    """
     js = mats.spec
-    binding = [g for g in ("current", "voltage", "position window") if _feasible(mats, c, g)]
-    if not binding:
-        what = "the via-points / terminal conditions with all limits together"
-        limit = "current+voltage+position window"
+    binding = [g for g in LIMIT_GROUPS if _feasible(mats, c, (g,))]
+    if binding:
+        limit = " or ".join(binding)
     else:
-        limit = binding[0] if len(binding) == 1 else " or ".join(binding)
-        what = f"the {limit} limit"
+        pairs = [(a, b) for k, a in enumerate(LIMIT_GROUPS) for b in LIMIT_GROUPS[k + 1:]
+                 if _feasible(mats, c, (a, b))]
+        limit = " or ".join(f"{a} and {b}" for a, b in pairs) if pairs else "current and voltage and position window"
     bounds = f"I_max {js.I_max} A, V_max {mats.V_max:.4g} V, " \
              f"window [{js.theta_min:.4g}, {js.theta_max:.4g}] rad"
     return LimitsError(
-        f"no motion to target {js.theta_target:.6g} rad in t_f={mats.maps.t_f:.6g} s meets {what} ({bounds})",
+        f"no motion to target {js.theta_target:.6g} rad in t_f={mats.maps.t_f:.6g} s meets the "
+        f"{limit} limit ({bounds})",
         stage=stage or None, joint=js.name, limit=limit,
     )
 

@@ -147,7 +147,7 @@ def test_too_short_tf_names_the_binding_limit():
         qp.solve(np.zeros(40))
     msg = str(e.value)
     assert "leg2_q1" in msg and "stage test" in msg
-    assert e.value.context["limit"] in ("current", "voltage", "current or voltage")
+    assert "current" in e.value.context["limit"] or "voltage" in e.value.context["limit"]
 
 
 def test_target_outside_window_is_refused():

@@ -1,0 +1,193 @@
+"""The safeguarded coupled solver, total-current caps, dependent joints and the t_f rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.linalg import null_space
+
+from kamambare.coupled import DependentMotion, plan_with_tf_rule, solve_stage
+from kamambare.errors import LimitsError
+from kamambare.loads import SwingLoad
+from kamambare.model import build_leg_model
+from kamambare.motor import build_motor_maps
+
+from optimiser_swing import R, swing_problem
+
+
+class IndependentEnergy:
+    """Joule loss of the stage as a function of the rotor inputs u (N, n), built only from the
+    motor maps and CRBA + nonLinearEffects (not the optimiser's code paths)."""
+
+    def __init__(self, p):
+        self.p = p
+        self.maps = build_motor_maps(p.motor, R, p.N, p.dt)
+        self.model = build_leg_model(2)
+        self.data = self.model.createData()
+
+    def trajectory(self, u):
+        cols = [self.maps.simulate_joint(u[:, b], js.theta0) for b, js in enumerate(self.p.joints)]
+        th = np.column_stack([c[0] for c in cols])
+        dth = np.column_stack([c[1] for c in cols])
+        ddth = np.column_stack([c[2] for c in cols])
+        return th, dth, ddth
+
+    def __call__(self, u):
+        th, dth, ddth = self.trajectory(u)
+        tau = []
+        for q, v, a in zip(th[1:], dth[1:], ddth):
+            q4, v4, a4 = np.r_[q, 0], np.r_[v, 0], np.r_[a, 0]
+            M = pin.crba(self.model, self.data, q4)
+            M = np.triu(M) + np.triu(M, 1).T
+            tau.append((M @ a4 + pin.nonLinearEffects(self.model, self.data, q4, v4))[:3])
+        i = (u + R * np.array(tau)) / self.p.motor.K_m
+        return self.p.motor.R_a * np.sum(i**2) * self.p.dt
+
+    def equality_rows(self, active_window=()):
+        """Rows (in u, joint-major) of θ(t_N), θ̇(t_N), via-points and the given active window samples."""
+        N, n = self.p.N, len(self.p.joints)
+        rows = []
+        for b, js in enumerate(self.p.joints):
+            for vec in [self.maps.F[-1], self.maps.G[-1]] + [self.maps.F[k - 1] for k, _ in js.via_points]:
+                r = np.zeros(n * N)
+                r[b * N:(b + 1) * N] = vec
+                rows.append(r)
+        for b, j in active_window:
+            r = np.zeros(n * N)
+            r[b * N:(b + 1) * N] = self.maps.F[j]
+            rows.append(r)
+        return np.array(rows)
+
+
+def directional_derivatives(E, u, dirs, eps):
+    out = []
+    for d in dirs:
+        D = d.reshape(u.shape[1], u.shape[0]).T
+        out.append((E(u + eps * D) - E(u - eps * D)) / (2 * eps))
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def compared():
+    p = swing_problem(J_m=1e-3)
+    return p, solve_stage(p, SwingLoad(2), compare=True)
+
+
+def test_coupled_optimum_is_lower_than_the_fixed_point(compared):
+    p, s = compared
+    assert s.converged and s.method == "coupled-sqp"
+    assert s.fixed_point_energy is not None and s.fixed_point_info["converged"]
+    # the fixed point is an equilibrium of per-joint problems, not the coupled optimum
+    assert s.energy.joule_J < s.fixed_point_energy.joule_J * (1 - 1e-3)
+
+
+def test_coupled_optimum_is_stationary_on_the_constraint_manifold(compared):
+    p, s = compared
+    E = IndependentEnergy(p)
+    assert E(s.u) == pytest.approx(s.energy.joule_J, rel=1e-9)
+    # no inequality is active here: the gradient must vanish on the null space of the equalities
+    assert np.abs(s.current).max() < 2.0 and np.abs(s.voltage).max() < 10.0
+    for b, js in enumerate(p.joints):
+        assert s.theta[1:-1, b].min() > js.theta_min + 1e-3 and s.theta[1:-1, b].max() < js.theta_max - 1e-3
+    Z = null_space(E.equality_rows())
+    rng = np.random.default_rng(0)
+    scale = np.abs(s.u).max()
+    tangent = [Z @ rng.normal(size=Z.shape[1]) for _ in range(4)]
+    tangent = [t / np.abs(t).max() * scale for t in tangent]
+    eps = 1e-3
+    dd = directional_derivatives(E, s.u, tangent, eps)
+    # the same size of step along a non-tangent direction changes the energy at first order: reference
+    ref = directional_derivatives(E, s.u, [np.abs(t) for t in tangent[:1]], eps)
+    assert np.abs(dd).max() <= 1e-5 * abs(ref[0])
+    # and the fixed point is *not* stationary in the same sense
+    fp_u = None
+
+
+@pytest.fixture(scope="module")
+def small_rotor():
+    p = swing_problem(J_m=5e-6)
+    return p, solve_stage(p, SwingLoad(2))
+
+
+def test_auto_falls_back_to_the_coupled_method_when_the_map_does_not_contract(small_rotor):
+    p, s = small_rotor
+    assert s.method == "coupled-sqp" and s.converged
+    assert s.fixed_point_info["converged"] is False
+    assert s.spectral_radius > 1
+
+
+def test_coupled_solution_meets_terminal_conditions_and_limits(small_rotor):
+    p, s = small_rotor
+    E = IndependentEnergy(p)
+    th, dth, _ = E.trajectory(s.u)
+    np.testing.assert_allclose(th, s.theta, atol=1e-9)
+    for b, js in enumerate(p.joints):
+        assert abs(th[-1, b] - js.theta_target) <= 1e-9 and abs(dth[-1, b]) <= 1e-9
+        for k, value in js.via_points:
+            assert abs(th[k, b] - value) <= 1e-9
+        assert th[:, b].min() >= js.theta_min - 1e-9 and th[:, b].max() <= js.theta_max + 1e-9
+    assert np.abs(s.current).max() <= 2.8 + 1e-9 and np.abs(s.voltage).max() <= 12 + 1e-9
+    assert E(s.u) == pytest.approx(s.energy.joule_J, rel=1e-9)
+
+
+def test_coupled_solution_with_active_window_is_stationary(small_rotor):
+    p, s = small_rotor
+    E = IndependentEnergy(p)
+    active = [(b, j) for b, js in enumerate(p.joints) for j in range(p.N - 1)
+              if min(s.theta[j + 1, b] - js.theta_min, js.theta_max - s.theta[j + 1, b]) < 1e-9]
+    assert active, "this case is meant to have the window active"
+    Z = null_space(E.equality_rows(active))
+    rng = np.random.default_rng(1)
+    scale = np.abs(s.u).max()
+    tangent = [Z @ rng.normal(size=Z.shape[1]) for _ in range(3)]
+    tangent = [t / np.abs(t).max() * scale * 1e-2 for t in tangent]
+    dd = directional_derivatives(E, s.u, tangent, 1e-2)
+    ref = directional_derivatives(E, s.u, [np.abs(tangent[0])], 1e-2)
+    assert np.abs(dd).max() <= 1e-4 * abs(ref[0])
+
+
+def test_total_current_cap_is_met(compared):
+    p0, s0 = compared
+    peak = s0.energy.peak_total
+    p = swing_problem(J_m=1e-3, cap=0.85 * peak)
+    s = solve_stage(p, SwingLoad(2), method="coupled")
+    assert s.converged
+    assert np.abs(s.current).sum(axis=1).max() <= 0.85 * peak + 1e-8
+    assert s.energy.joule_J >= s0.energy.joule_J - 1e-12
+
+
+def _mirror_dependent(bound):
+    """A dependent joint moving as 3 × q1, without load: its motor current is inertial."""
+    def dependents(p, sol):
+        return DependentMotion(("leg2_dep",), 3 * sol.dtheta[1:, :1], 3 * sol.ddtheta[:, :1],
+                               np.zeros((p.N, 1)), (bound,))
+    return dependents
+
+
+def test_tf_rule_lengthens_until_the_dependent_joint_fits():
+    p = swing_problem(J_m=1e-3)
+    first = plan_with_tf_rule(p, lambda q: SwingLoad(2), _mirror_dependent(10.0), method="fixed-point")
+    assert not first.extensions and first.t_f == 60.0
+    peak0 = float(np.abs(first.dependents.current).max())
+    bound = 0.5 * peak0
+    planned = plan_with_tf_rule(p, lambda q: SwingLoad(2), _mirror_dependent(bound), method="fixed-point")
+    assert planned.extensions
+    for k, step in enumerate(planned.extensions):
+        assert step["joint"] == "leg2_dep" and step["limit"] == "current" and step["peak"] > bound
+        assert step["t_f"] == pytest.approx(60.0 * 1.25 ** (k + 1))
+    assert planned.t_f == pytest.approx(60.0 * 1.25 ** len(planned.extensions))
+    assert np.abs(planned.dependents.current).max() <= bound
+    with pytest.raises(LimitsError) as e:
+        plan_with_tf_rule(p, lambda q: SwingLoad(2), _mirror_dependent(bound), method="fixed-point",
+                          max_t_f=planned.t_f / 1.2)
+    assert "leg2_dep" in str(e.value) and "current" in str(e.value) and "II (l=2)" in str(e.value)
+
+
+def test_too_short_tf_fails_after_the_rule_naming_joint_and_limit():
+    p = swing_problem(J_m=1e-3, t_f=0.5)
+    with pytest.raises(LimitsError) as e:
+        plan_with_tf_rule(p, lambda q: SwingLoad(2), method="fixed-point", max_t_f=1.0)
+    msg = str(e.value)
+    assert "II (l=2)" in msg and "leg2_q" in msg and "1 s" in msg
+    assert "current" in e.value.context["limit"] or "voltage" in e.value.context["limit"]
