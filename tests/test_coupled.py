@@ -100,8 +100,6 @@ def test_coupled_optimum_is_stationary_on_the_constraint_manifold(compared):
     # the same size of step along a non-tangent direction changes the energy at first order: reference
     ref = directional_derivatives(E, s.u, [np.abs(t) for t in tangent[:1]], eps)
     assert np.abs(dd).max() <= 1e-5 * abs(ref[0])
-    # and the fixed point is *not* stationary in the same sense
-    fp_u = None
 
 
 @pytest.fixture(scope="module")
