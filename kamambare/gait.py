@@ -1,0 +1,601 @@
+"""The walk of fig. 6.2 as a sequence of stage objects, and the planner of a cycle.
+
+A gait is a list of stages, each a small object that knows how to plan itself
+from the robot's state at its start (:class:`GaitState`) and returns what it
+planned (:class:`~kamambare.stage_result.StageResult`) and the state at its
+end.  Two kinds, composed from the scenario's ``[[stages]]``:
+
+* :class:`SupportStage` — two gripping legs carry the platform to a target
+  horizontal position (the closed chain of :mod:`kamambare.closed_chain`; the
+  platform's height and tilt follow).  The measured mobility is 2, so two of
+  the grounded legs' joints are independent (chosen by the conditioning of the
+  dependent block along the stage), optimised by the thesis's method; the other
+  joints are dependent: their currents and voltages follow from their motion
+  and torques, and when one breaks its motor limits t_f is lengthened
+  (figs. 6.22–6.23), each step recorded.  Legs in the air are locked.
+* :class:`SwingStage` — one leg in the air moves its gripper to a target point
+  (on the surface: a new grip; above it: a lift), q1..q3 active and q4 (the
+  gripper roll) passive and locked (table 6.1).  At the target link 5 is normal
+  to the surface (§6.4, item 1).  With ``lift_height`` > 0 a via-point at
+  mid-time raises the gripper that far above the midpoint of its start and
+  target, so it leaves and approaches the surface from above; a grip is left
+  with a separate lift stage (the thesis's III (l=1), III (l=3)).  The grounded
+  legs' holding torques are computed and their Joule loss reported apart.
+
+The time grid is the optimiser's (:mod:`kamambare.stage_result`); every stage
+starts exactly where the previous one ended (its last q, at rest).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .closed_chain import SupportChain
+from .coupled import solve_stage
+from .errors import (
+    ClosureError,
+    InfeasibleError,
+    InputError,
+    JointLimitError,
+    KamambareError,
+    LimitsError,
+    SingularityError,
+    UnreachableError,
+)
+from .fixed_point import StageSolution
+from .loads import SwingLoad
+from .model import JOINT_NAMES, build_robot_model, leg_index
+from .motor import invert_motor
+from .params import LEGS, MotorParams
+from .qp import JointSpec, StageProblem
+from .scenario import Scenario
+from .scenario import Stage as StageSpec
+from .stage_result import JointSeries, StageResult
+from .support_load import SupportLoad
+
+Progress = Callable[[str], None]
+
+#: Residual [m, rad] below which a gripper placement counts as exact.
+PLACEMENT_TOL = 1e-9
+#: Default margin [rad] around a joint's start/target range for its QP window:
+#: a swing leg has room; a support stage's closure ends close past its target
+#: (≈0.165 m across the diagonal, where link 3 turns horizontal), so its
+#: independent joints get a narrow window that keeps every iterate on the manifold.
+WINDOW_MARGIN = {"swing": 0.15, "support": 0.02}
+#: Samples along a support stage's straight platform path used to rank the
+#: independent-joint candidates by conditioning.
+RANKING_SAMPLES = 9
+
+
+# --------------------------------------------------------------------------- context and state
+
+
+@dataclass
+class WalkContext:
+    """Everything fixed during a plan: the model, motors, limits and settings."""
+
+    scenario: Scenario
+    model: pin.Model
+    data: pin.Data
+    motor: MotorParams
+    r: float
+    gravity: np.ndarray  # world [m/s²]
+    normal: np.ndarray  # unit surface normal (world)
+    surface_point: np.ndarray  # a point of the surface plane (world) [m]
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> "WalkContext":
+        urdf = scenario.robot.urdf
+        model = build_robot_model() if urdf is None else build_robot_model(urdf)
+        n = np.asarray(scenario.start.surface_normal, float)
+        n = n / np.linalg.norm(n)
+        # The surface passes through the grips given at the start that lie on it:
+        # take the lowest start grip along the normal as the plane's point.
+        grips = [np.asarray(g, float) for g in scenario.start.grips]
+        surface_point = min(grips, key=lambda g: float(g @ n))
+        return cls(
+            scenario=scenario,
+            model=model,
+            data=model.createData(),
+            motor=scenario.motor_params(),
+            r=scenario.r,
+            gravity=np.asarray(scenario.gravity, float),
+            normal=n,
+            surface_point=surface_point,
+        )
+
+    def height(self, point: np.ndarray) -> float:
+        """Signed distance [m] of a world point above the surface plane."""
+        return float((np.asarray(point) - self.surface_point) @ self.normal)
+
+    def gripper_point(self, q: np.ndarray, leg: int) -> np.ndarray:
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[leg_index(self.model, leg).frame_A].translation.copy()
+
+
+@dataclass
+class GaitState:
+    """The robot between stages: configuration (at rest), gripping legs, time."""
+
+    q: np.ndarray  # (23,)
+    gripping: tuple[int, ...]
+    t: float = 0.0
+
+
+# --------------------------------------------------------------------------- gripper placement
+
+
+@dataclass
+class GripperPlacer:
+    """What :func:`place_gripper` needs: a free-flyer model, its data, the surface normal."""
+
+    model: pin.Model
+    data: pin.Data
+    normal: np.ndarray
+
+
+def place_gripper(ctx: "WalkContext | GripperPlacer", q: np.ndarray, leg: int, target: np.ndarray,
+                  stage: str, max_iter: int = 60, normal_to_surface: bool = True) -> np.ndarray:
+    """Joint angles (4,) of ``leg`` that put its gripper point A at ``target``
+    (world, m) with link 5 along −n (normal to the surface), the platform and
+    q4 (the passive roll) as in ``q``.
+
+    Gauss–Newton on r = [A(q) − target; d(q) + n] over (q1, q2, q3), d the
+    unit axis of link 5 (∂A/∂q from the frame Jacobian, ∂d/∂q_k = ω_k × d).
+    Five equations, three unknowns: exact only for targets consistent with the
+    platform pose, else UnreachableError names the nearest placement found.
+    With ``normal_to_surface=False`` only the point is imposed (a via-point in
+    the air: three equations, three unknowns), from the branch of ``q``.
+    """
+    model, data = ctx.model, ctx.data
+    idx = leg_index(model, leg)
+    qq = np.array(q, float)
+    iq = list(idx.idx_q[:3])
+    iv = list(idx.idx_v[:3])
+    target = np.asarray(target, float)
+    n = ctx.normal
+    lo = model.lowerPositionLimit[iq]
+    hi = model.upperPositionLimit[iq]
+    err = np.inf
+    for _ in range(max_iter):
+        pin.computeJointJacobians(model, data, qq)
+        pin.updateFramePlacements(model, data)
+        oMa = data.oMf[idx.frame_A]
+        d = oMa.rotation[:, 0]
+        res = np.concatenate([oMa.translation - target, d + n if normal_to_surface else np.zeros(3)])
+        err = float(np.max(np.abs(res)))
+        if err < PLACEMENT_TOL * 1e-2:
+            break
+        J = pin.getFrameJacobian(model, data, idx.frame_A, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, iv]
+        Jd = np.cross(J[3:].T, d).T  # ∂d/∂q_k = ω_k × d
+        Jr = np.vstack([J[:3], Jd if normal_to_surface else np.zeros_like(Jd)])
+        step = np.linalg.lstsq(Jr, -res, rcond=None)[0]
+        big = np.max(np.abs(step))
+        if big > 0.2:
+            step *= 0.2 / big
+        qq[iq] += step
+    if err > PLACEMENT_TOL:
+        A = data.oMf[idx.frame_A].translation
+        raise UnreachableError(
+            f"gripper target {np.round(target, 6).tolist()} m cannot be reached"
+            + (" with link 5 normal to the surface" if normal_to_surface else "")
+            + f" from this platform pose: nearest placement found A = {np.round(A, 6).tolist()} "
+            f"({np.linalg.norm(A - target):.4g} m away)"
+            + (f", link-5 axis error {np.linalg.norm(data.oMf[idx.frame_A].rotation[:, 0] + n):.3g}"
+               if normal_to_surface else ""),
+            stage=stage, leg=leg,
+        )
+    out = qq[list(idx.idx_q)]
+    bad = [(k, out[k]) for k in range(3) if not lo[k] - 1e-12 <= out[k] <= hi[k] + 1e-12]
+    if bad:
+        k, val = bad[0]
+        raise JointLimitError(
+            f"placing the gripper at {np.round(target, 6).tolist()} m needs {val:.4f} rad, outside the joint "
+            f"range [{lo[k]:.4f}, {hi[k]:.4f}] rad",
+            stage=stage, leg=leg, joint=JOINT_NAMES[idx.idx_v[k] - 6],
+        )
+    return out
+
+
+def initial_state(ctx: WalkContext) -> GaitState:
+    """The start configuration: platform level at the scenario's position and
+    yaw, every gripper at its start point with link 5 normal to the surface;
+    legs whose point lies on the surface grip it, the others are in the air."""
+    st = ctx.scenario.start
+    R = pin.utils.rpyToMatrix(0.0, 0.0, float(st.platform_yaw))
+    q = np.concatenate([np.asarray(st.platform_position, float), pin.Quaternion(R).coeffs(), np.zeros(16)])
+    gripping = []
+    for leg in LEGS:
+        idx = leg_index(ctx.model, leg)
+        # start each leg from the symmetric stance's shape (a branch with the knee up)
+        q[list(idx.idx_q)] = [0.0, 0.6, -2.17, 0.0]
+        target = st.grip(leg)
+        try:
+            q[list(idx.idx_q)] = place_gripper(ctx, q, leg, target, stage="start")
+        except KamambareError as exc:
+            raise exc.within(key=f"start.grips.leg{leg}")
+        if abs(ctx.height(target)) < 1e-9:
+            gripping.append(leg)
+    return GaitState(q=q, gripping=tuple(gripping), t=0.0)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _window(name: str, start: float, target: float, spec: StageSpec, model: pin.Model,
+            extra: Sequence[float] = ()) -> tuple[float, float]:
+    """The QP's position window for a joint: the scenario's, or the start/target
+    range widened by WINDOW_MARGIN, within the URDF's joint range."""
+    j = model.getJointId(name)
+    lo_u = float(model.lowerPositionLimit[model.joints[j].idx_q])
+    hi_u = float(model.upperPositionLimit[model.joints[j].idx_q])
+    if name in spec.joint_windows:
+        lo, hi = spec.joint_windows[name]
+    else:
+        vals = [start, target, *extra]
+        margin = WINDOW_MARGIN[spec.kind]
+        lo, hi = min(vals) - margin, max(vals) + margin
+    return max(lo, lo_u), min(hi, hi_u)
+
+
+def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f: float,
+             cap: float | None) -> StageProblem:
+    opt = ctx.scenario.optimizer
+    return StageProblem(name=spec.name, joints=tuple(joints), N=opt.N, t_f=t_f, motor=ctx.motor, r=ctx.r,
+                        V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap)
+
+
+def _solve(problem: StageProblem, load: object, ctx: WalkContext, compare: bool) -> StageSolution:
+    opt = ctx.scenario.optimizer
+    return solve_stage(problem, load, method=opt.method, xi=opt.xi,  # type: ignore[arg-type]
+                       max_iterations=opt.max_iterations, compare=compare)
+
+
+def _joint_series(name: str, role: str, I_max: float, window: tuple[float, float],
+                  theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray, u: np.ndarray,
+                  tau: np.ndarray, current: np.ndarray, voltage: np.ndarray) -> JointSeries:
+    return JointSeries(name=name, role=role, I_max=float(I_max), theta_min=float(window[0]),  # type: ignore[arg-type]
+                       theta_max=float(window[1]), theta=theta, dtheta=dtheta, ddtheta=ddtheta, u=u,
+                       tau_load=tau, current=current, voltage=voltage)
+
+
+def _fill_from_solution(res: StageResult, sol: StageSolution) -> None:
+    res.method = sol.method
+    res.iterations = int(sol.iterations)
+    res.converged = bool(sol.converged)
+    res.residual_history = [float(x) for x in sol.residual_history]
+    res.lipschitz_bound = float(sol.lipschitz_bound)
+    res.spectral_radius = float(sol.spectral_radius)
+    if sol.fixed_point_energy is not None:
+        res.fixed_point_joule_energy_J = sol.fixed_point_energy.joule_J
+    if sol.coupled_energy is not None:
+        res.coupled_joule_energy_J = sol.coupled_energy.joule_J
+    res.notes.extend(sol.notes)
+
+
+class Stage(Protocol):
+    spec: StageSpec
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]: ...
+
+
+# --------------------------------------------------------------------------- support stage
+
+
+@dataclass
+class SupportStage:
+    """The platform carried by the grounded legs to ``spec.platform_target``."""
+
+    spec: StageSpec
+
+    def _end_configuration(self, ctx: WalkContext, q0: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Continue the closure along the straight platform path; return the end
+        configuration and samples along the way (for the conditioning ranking)."""
+        spec = self.spec
+        chain = SupportChain(ctx.model, spec.grounded, q0, ("platform_x", "platform_y"), stage=spec.name,
+                             gravity_world=ctx.gravity)
+        p0 = q0[:2].copy()
+        target = np.asarray(spec.platform_target, float)
+        samples = [q0]
+        q = q0
+        steps = 40
+        for k, s in enumerate(np.linspace(0.0, 1.0, steps + 1)[1:], start=1):
+            try:
+                q = chain.continue_to(q, p0 + s * (target - p0))
+            except (ClosureError, JointLimitError, SingularityError) as exc:
+                done = (s - 1.0 / steps) * np.linalg.norm(target - p0)
+                raise UnreachableError(
+                    f"platform target {np.round(target, 4).tolist()} m is out of reach on legs "
+                    f"{spec.grounded}: the closure holds for {done:.4f} m of the "
+                    f"{np.linalg.norm(target - p0):.4f} m path; then: {exc}",
+                    stage=spec.name, key="platform_target",
+                ) from exc
+            if k % (steps // (RANKING_SAMPLES - 1)) == 0:
+                samples.append(q)
+        return q, samples
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+        spec = self.spec
+        t0 = time.perf_counter()
+        missing = [leg for leg in spec.grounded if leg not in state.gripping]
+        if missing:
+            raise InfeasibleError(f"grounded leg(s) {missing} do not grip the surface at the stage's start "
+                                  f"(gripping: {state.gripping})", stage=spec.name)
+        if spec.platform_target is None:
+            raise InputError("a support stage needs platform_target", stage=spec.name)
+        q0 = state.q
+        q_end, samples = self._end_configuration(ctx, q0)
+        ranking_chain = SupportChain(ctx.model, spec.grounded, q0, ("platform_x", "platform_y"),
+                                     stage=spec.name, gravity_world=ctx.gravity)
+        ranking = ranking_chain.rank_independent(samples)
+        independent, worst_cond = ranking[0]
+        chain = SupportChain(ctx.model, spec.grounded, q0, independent, stage=spec.name,
+                             gravity_world=ctx.gravity)
+        lim = ctx.scenario.limits
+        opt = ctx.scenario.optimizer
+        I_max = lim.I_max_support_A
+        jidx = {name: 7 + JOINT_NAMES.index(name) for name in JOINT_NAMES}
+        moving = [name for leg in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
+        windows = {name: _window(name, q0[jidx[name]], q_end[jidx[name]], spec, ctx.model) for name in moving}
+        joints = [JointSpec(name, float(q0[jidx[name]]), float(q_end[jidx[name]]), *windows[name], I_max)
+                  for name in independent]
+        load = SupportLoad(chain)
+        t_f = float(spec.t_f)
+        extensions: list[dict] = []
+        while True:
+            problem = _problem(spec, ctx, joints, t_f, cap=None)
+            sol = _solve(problem, load, ctx, compare=False)
+            traj = chain.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+            result, violation = self._assemble(ctx, state, sol, traj, independent, windows, t_f)
+            if violation is None:
+                break
+            t_next = t_f * opt.t_f_growth
+            if t_next > spec.t_f * opt.t_f_max_factor + 1e-9:
+                raise LimitsError(
+                    f"{violation}; lengthening t_f from {spec.t_f:g} s up to {t_f:g} s "
+                    f"(rule ×{opt.t_f_growth:g}, at most ×{opt.t_f_max_factor:g}) did not meet it",
+                    stage=spec.name)
+            extensions.append({"t_f": t_next, "reason": violation})
+            t_f = t_next
+        result.t_f_extensions = extensions
+        result.notes.append(
+            f"independent joints {independent} (worst cond of the dependent block along the path "
+            f"{worst_cond:.3g}; next best {ranking[1][0]} at {ranking[1][1]:.3g})")
+        result.t_proc_s = time.perf_counter() - t0
+        q_last = result.q[-1].copy()  # type: ignore[index]
+        return result, GaitState(q=q_last, gripping=state.gripping, t=state.t + t_f)
+
+    def _assemble(self, ctx: WalkContext, state: GaitState, sol: StageSolution, traj, independent,
+                  windows, t_f: float) -> tuple[StageResult, str | None]:
+        spec = self.spec
+        N = sol.theta.shape[0] - 1
+        motor, r = ctx.motor, ctx.r
+        lim = ctx.scenario.limits
+        q = np.vstack([state.q, traj.q])
+        v = np.vstack([np.zeros(ctx.model.nv), traj.v])
+        a = traj.a
+        res = StageResult(name=spec.name, kind="support", legs=tuple(spec.grounded),
+                          grounded=tuple(spec.grounded), method=sol.method, t_f=t_f, N=N)
+        _fill_from_solution(res, sol)
+        res.q, res.v, res.a = q, v, a
+        violation = None
+        total = np.zeros(N)
+        for leg in spec.grounded:
+            for i in range(4):
+                name = JOINT_NAMES[4 * (leg - 1) + i]
+                k = JOINT_NAMES.index(name)
+                th = q[:, 7 + k]
+                dth = v[:, 6 + k]
+                ddth = a[:, 6 + k]
+                tau = traj.tau[:, k]
+                if name in independent:
+                    b = independent.index(name)
+                    js = _joint_series(name, "independent", lim.I_max_support_A, windows[name], sol.theta[:, b],
+                                       sol.dtheta[:, b], sol.ddtheta[:, b], sol.u[:, b], sol.tau[:, b],
+                                       sol.current[:, b], sol.voltage[:, b])
+                else:
+                    ms = invert_motor(motor, r, dth[1:], ddth, tau)
+                    js = _joint_series(name, "dependent", lim.I_max_support_A, windows[name], th, dth, ddth,
+                                       ms.u, tau, ms.current, ms.voltage)
+                    if violation is None:
+                        violation = _limit_violation(js, lim.V_max_V)
+                res.joints.append(js)
+                total += np.abs(js.current)
+        if violation is None and total.max() > lim.total_current_stage_A:
+            j = int(np.argmax(total))
+            violation = (f"total current {total[j]:.3f} A at t = {(j + 1) * t_f / N:.3g} s exceeds the stage cap "
+                         f"{lim.total_current_stage_A:g} A")
+        # legs in the air ride locked on the platform: their motors hold them (static: i = r τ / K_m)
+        locked = [name for leg in LEGS if leg not in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
+        if locked:
+            cols = [JOINT_NAMES.index(nm) for nm in locked]
+            i_hold = r * traj.tau[:, cols] / motor.K_m
+            res.holding_torque = traj.tau[:, cols]
+            res.holding_current = i_hold
+            res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N)
+        res.closure_residual_max = float(max(np.max(np.abs(chainless_residual(ctx, spec.grounded, state.q, qq)))
+                                             for qq in q))
+        return res, violation
+
+
+def _limit_violation(js: JointSeries, V_max: float) -> str | None:
+    """A dependent joint's first broken motor limit, as a sentence, or None."""
+    i_peak = float(np.max(np.abs(js.current)))
+    if i_peak > js.I_max * (1 + 1e-9):
+        return f"dependent joint {js.name}: current {i_peak:.3f} A exceeds I_max {js.I_max:g} A"
+    v_peak = float(np.max(np.abs(js.voltage)))
+    if v_peak > V_max * (1 + 1e-9):
+        return f"dependent joint {js.name}: voltage {v_peak:.3f} V exceeds V_max {V_max:g} V"
+    if np.min(js.theta) < js.theta_min - 1e-9 or np.max(js.theta) > js.theta_max + 1e-9:
+        return (f"dependent joint {js.name}: angle leaves its window [{js.theta_min:.4f}, {js.theta_max:.4f}] rad "
+                f"(range reached [{np.min(js.theta):.4f}, {np.max(js.theta):.4f}])")
+    return None
+
+
+def chainless_residual(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Grip-pose errors log6(ᵒM_A(q_ref)⁻¹ ᵒM_A(q)) of the grounded legs, stacked [m, rad]:
+    an independent check (plain forward kinematics) that the grips did not move."""
+    model, data = ctx.model, ctx.data
+    pin.framesForwardKinematics(model, data, q_ref)
+    ref = {leg: data.oMf[leg_index(model, leg).frame_A].copy() for leg in grounded}
+    pin.framesForwardKinematics(model, data, q)
+    return np.concatenate([pin.log6(ref[leg].actInv(data.oMf[leg_index(model, leg).frame_A])).vector
+                           for leg in grounded])
+
+
+# --------------------------------------------------------------------------- swing stage
+
+
+@dataclass
+class SwingStage:
+    """One leg in the air moves its gripper to ``spec.grip_target``."""
+
+    spec: StageSpec
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+        spec = self.spec
+        t0 = time.perf_counter()
+        leg = int(spec.leg)  # type: ignore[arg-type]
+        if spec.grip_target is None:
+            raise InputError("a swing stage needs grip_target", stage=spec.name)
+        grounded = tuple(g for g in spec.grounded if g != leg)
+        not_gripping = [g for g in grounded if g not in state.gripping]
+        if not_gripping:
+            raise InfeasibleError(f"leg(s) {not_gripping} are to hold the platform but do not grip the surface "
+                                  f"(gripping: {state.gripping})", stage=spec.name, leg=leg)
+        if len(grounded) < 2:
+            raise InfeasibleError(f"a swing needs at least two gripping legs to hold the platform, got {grounded}",
+                                  stage=spec.name, leg=leg)
+        q0 = state.q
+        idx = leg_index(ctx.model, leg)
+        names = [JOINT_NAMES[k - 6] for k in idx.idx_v]
+        target = np.asarray(spec.grip_target, float)
+        try:
+            q_leg_end = place_gripper(ctx, q0, leg, target, stage=spec.name)
+        except KamambareError as exc:
+            raise exc.within(key="grip_target")
+        a_start = ctx.gripper_point(q0, leg)
+        via: dict[str, float] = {}
+        opt = ctx.scenario.optimizer
+        k_via = opt.N // 2
+        if spec.lift_height > 0:
+            mid = 0.5 * (a_start + target) + spec.lift_height * ctx.normal
+            q_mid = q0.copy()
+            q_mid[list(idx.idx_q)] = 0.5 * (q0[list(idx.idx_q)] + q_leg_end)
+            try:
+                q_leg_via = place_gripper(ctx, q_mid, leg, mid, stage=spec.name, normal_to_surface=False)
+            except KamambareError as exc:
+                raise exc.within(key="lift_height")
+            via = {names[k]: float(q_leg_via[k]) for k in range(3)}
+        lim = ctx.scenario.limits
+        windows = {}
+        joints = []
+        for k in range(3):
+            name = names[k]
+            th0 = float(q0[idx.idx_q[k]])
+            thf = float(q_leg_end[k])
+            extra = (via[name],) if name in via else ()
+            windows[name] = _window(name, th0, thf, spec, ctx.model, extra)
+            joints.append(JointSpec(name, th0, thf, *windows[name], lim.I_max_swing_A,
+                                    via_points=((k_via, via[name]),) if name in via else ()))
+        R = pin.Quaternion(q0[3:7]).toRotationMatrix()
+        load = SwingLoad(leg, locked={"q4": float(q0[idx.idx_q[3]])}, gravity=R.T @ ctx.gravity)
+        problem = _problem(spec, ctx, joints, float(spec.t_f), cap=lim.total_current_swing_leg_A)
+        sol = _solve(problem, load, ctx, compare=False)
+        N = opt.N
+        res = StageResult(name=spec.name, kind="swing", legs=(leg,), grounded=grounded, method=sol.method,
+                          t_f=float(spec.t_f), N=N)
+        _fill_from_solution(res, sol)
+        q = np.repeat(q0[None, :], N + 1, axis=0)
+        v = np.zeros((N + 1, ctx.model.nv))
+        a = np.zeros((N, ctx.model.nv))
+        for k in range(3):
+            q[:, idx.idx_q[k]] = sol.theta[:, k]
+            v[:, idx.idx_v[k]] = sol.dtheta[:, k]
+            a[:, idx.idx_v[k]] = sol.ddtheta[:, k]
+            res.joints.append(_joint_series(names[k], "independent", lim.I_max_swing_A, windows[names[k]],
+                                            sol.theta[:, k], sol.dtheta[:, k], sol.ddtheta[:, k], sol.u[:, k],
+                                            sol.tau[:, k], sol.current[:, k], sol.voltage[:, k]))
+        res.q, res.v, res.a = q, v, a
+        self._holding(ctx, res, q0, grounded, leg)
+        clearance = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
+        res.notes.append(f"lowest gripper point during the swing: {clearance:.4f} m above the surface")
+        if clearance < -1e-6:
+            raise InfeasibleError(
+                f"the planned swing takes the gripper {-clearance:.4f} m below the surface; raise lift_height",
+                stage=spec.name, leg=leg, key="lift_height")
+        res.t_proc_s = time.perf_counter() - t0
+        on_surface = abs(ctx.height(target)) < 1e-9
+        gripping = (set(state.gripping) - {leg}) | ({leg} if on_surface else set())
+        return res, GaitState(q=q[-1].copy(), gripping=tuple(sorted(gripping)), t=state.t + spec.t_f)
+
+    def _holding(self, ctx: WalkContext, res: StageResult, q0: np.ndarray, grounded: tuple[int, ...],
+                 leg: int) -> None:
+        """Static torques of the gripping legs (and of locked legs in the air)
+        while ``leg`` swings: the closed chain's inverse dynamics with the
+        platform still and the swing leg's (q, v, a) at each sample."""
+        mobility = 6 + 4 * len(grounded) - 6 * len(grounded)
+        ground_joints = [JOINT_NAMES[4 * (g - 1) + i] for g in grounded for i in range(4)]
+        chain = SupportChain(ctx.model, grounded, q0, tuple(ground_joints[:max(mobility, 0)]),
+                             stage=res.name, gravity_world=ctx.gravity)
+        idx = leg_index(ctx.model, leg)
+        hold_names = [nm for nm in JOINT_NAMES if not nm.startswith(f"leg{leg}_")]
+        cols = [JOINT_NAMES.index(nm) for nm in hold_names]
+        N = res.N
+        tau = np.empty((N, len(cols)))
+        for j in range(N):
+            qs = res.q[j + 1][list(idx.idx_q)]  # type: ignore[index]
+            vs = res.v[j + 1][list(idx.idx_v)]  # type: ignore[index]
+            acc = res.a[j][list(idx.idx_v)]  # type: ignore[index]
+            tau[j] = chain.holding_torques(leg, qs, vs, acc).tau[cols]
+        i_hold = ctx.r * tau / ctx.motor.K_m
+        res.holding_torque = tau
+        res.holding_current = i_hold
+        res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
+        res.closure_residual_max = float(max(np.max(np.abs(chainless_residual(ctx, grounded, q0, qq)))
+                                             for qq in res.q))  # type: ignore[union-attr]
+
+
+# --------------------------------------------------------------------------- the walk
+
+
+def build_walk(scenario: Scenario) -> list[Stage]:
+    """The scenario's stages as stage objects, in order."""
+    stages: list[Stage] = []
+    for k, spec in enumerate(scenario.stages):
+        if spec.kind == "support":
+            stages.append(SupportStage(spec))
+        elif spec.kind == "swing":
+            stages.append(SwingStage(spec))
+        else:  # the scenario parser admits only these two
+            raise InputError(f"unknown stage kind {spec.kind!r}", key=f"stages[{k}].kind")
+    return stages
+
+
+def plan_cycle(scenario: Scenario, progress: Progress | None = None) -> list[StageResult]:
+    """Plan every stage of the scenario in order; each starts where the previous ended.
+
+    Raises the project's errors (with the stage named): InputError, InfeasibleError
+    (unreachable targets, limits no t_f meets), NotConvergedError.
+    """
+    ctx = WalkContext.from_scenario(scenario)
+    state = initial_state(ctx)
+    results: list[StageResult] = []
+    for k, stage in enumerate(build_walk(scenario)):
+        if progress is not None:
+            progress(f"stage {k + 1}/{len(scenario.stages)}: {stage.spec.name} ({stage.spec.kind})")
+        try:
+            res, state = stage.plan(ctx, state)
+        except KamambareError as exc:
+            raise exc.within(stage=stage.spec.name)
+        results.append(res)
+        if progress is not None:
+            progress(f"  {res.name}: {res.method}, k = {res.iterations}, converged = {res.converged}, "
+                     f"{res.t_proc_s:.3f} s")
+    return results
