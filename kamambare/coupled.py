@@ -273,14 +273,14 @@ class CoupledSQP:
         if self._AtA is None:
             self._AtA = self.Aeq.T @ self.Aeq
         scale = float(np.abs(np.diag(B)).max()) or 1.0
-        rho = 10.0 * scale / (float(np.abs(np.diag(self._AtA)).max()) or 1.0)
-        for _ in range(3):
-            Baug = B + rho * self._AtA
+        rho0 = scale / (float(np.abs(np.diag(self._AtA)).max()) or 1.0)
+        for rho in (0.0, 1e-4 * rho0, 1e-2 * rho0, rho0, 1e2 * rho0):
+            Baug = B + rho * self._AtA if rho else B
             try:
                 np.linalg.cholesky(Baug)
                 return Baug
             except np.linalg.LinAlgError:
-                rho *= 100.0
+                continue
         lam, Q = np.linalg.eigh(B)
         lam = np.maximum(np.abs(lam), 1e-8 * np.abs(lam).max())
         return (Q * lam) @ Q.T
