@@ -94,6 +94,10 @@ class CoupledSQP:
         self._AtA: np.ndarray | None = None
         self.verbose = False
         self.qp_shortcuts = 0
+        self._S: np.ndarray | None = None
+        self._qp = None
+        self._qp_key: tuple | None = None
+        self._near = False  # the last step was small: try the previous active set, polish the QP
         self.binding: str | None = None
         n_ = self.n
         self._patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)]
@@ -131,24 +135,29 @@ class CoupledSQP:
                 )
         return J, D
 
-    def second_order(self, s: CoupledState, weights: np.ndarray) -> np.ndarray:
-        """Σ_bj weights_bj ∇²_x τ_bj (nN, nN), from the load's per-sample Hessians."""
+    def second_order(self, s: CoupledState, weights: np.ndarray, base=None) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """Σ_bj weights_bj ∇²_x τ_bj (nN, nN), from the load's per-sample Hessians.
+
+        With x_j = [θ_j, θ̇_j, θ̈_j] = S_j W (S_j: 3n × nN, fixed), the sum is
+        Σ_j S_jᵀ H_j S_j, computed as one product S_flatᵀ (H S).
+        """
         N, n = self.N, self.n
         wh = getattr(self.load, "weighted_hessian", None)
         if wh is None:
             return np.zeros((n * N, n * N))
-        Hloc = wh(s.th[1:], s.dth[1:], s.ddth, weights)  # (N, 3n, 3n)
-        S = [[mm.Sth for mm in self.mats], [mm.Sdth for mm in self.mats], [mm.Sddth for mm in self.mats]]
-        out = np.zeros((n * N, n * N))
-        for a in range(n):
-            for b in range(n):
-                blk = np.zeros((N, N))
-                for p in range(3):
-                    for q in range(3):
-                        h = Hloc[:, p * n + a, q * n + b]
-                        if np.any(h):
-                            blk += S[p][a].T @ (h[:, None] * S[q][b])
-                out[a * N:(a + 1) * N, b * N:(b + 1) * N] = blk
+        try:
+            Hloc = wh(s.th[1:], s.dth[1:], s.ddth, weights, base=base)  # (N, 3n, 3n)
+        except TypeError:
+            Hloc = wh(s.th[1:], s.dth[1:], s.ddth, weights)
+        if self._S is None:
+            S = np.zeros((N, 3 * n, n * N))
+            for b_, mm in enumerate(self.mats):
+                for p_, M in enumerate((mm.Sth, mm.Sdth, mm.Sddth)):
+                    S[:, p_ * n + b_, b_ * N:(b_ + 1) * N] = M
+            self._S = S
+        S = self._S
+        HS = np.einsum("jpq,jqx->jpx", Hloc, S)
+        out = S.reshape(-1, n * N).T @ HS.reshape(-1, n * N)
         return 0.5 * (out + out.T)
 
     # --- one SQP subproblem -------------------------------------------------
@@ -206,24 +215,36 @@ class CoupledSQP:
         beq = self.beq - self.Aeq @ s.W.T.reshape(-1)
         sizes = [g[0].shape[0] for g in groups]
         zfull = np.zeros(sum(sizes))
-        if z_guess is not None and z_guess.size == zfull.size:
+        if z_guess is not None and z_guess.size == zfull.size and self._near:
             offs = np.cumsum([0] + sizes)
             zg = np.concatenate([z_guess[offs[gi]:offs[gi + 1]][k] for gi, k in enumerate(keep)])
             guess = _kkt_active(B, grad, A, beq, C, l, u, zg > 0, zg < 0)
             if guess is not None:  # the previous active set still solves the QP: exact, no ProxSuite
                 self.qp_shortcuts += 1
                 return guess[0], np.zeros(0), self._scatter(guess[1], keep, sizes), "PROXQP_SOLVED"
-        qp = proxqp.dense.QP(nN, A.shape[0], C.shape[0])
-        qp.settings.eps_abs = 1e-11
-        qp.settings.eps_rel = 0.0
-        qp.settings.max_iter = 20_000
-        qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-        qp.init(B, grad, A, beq, C, l, u)
-        qp.solve()
+        key = tuple(np.flatnonzero(np.concatenate(keep)).tolist())
+        if self._qp is not None and self._qp_key == key:
+            # same rows as the last subproblem: update the data, warm start from its solution
+            qp = self._qp
+            qp.update(H=B, g=grad, A=A, b=beq, C=C, l=l, u=u)
+            qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            qp.solve()
+        else:
+            qp = proxqp.dense.QP(nN, A.shape[0], C.shape[0])
+            qp.settings.eps_abs = 1e-11
+            qp.settings.eps_rel = 0.0
+            qp.settings.max_iter = 20_000
+            qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.init(B, grad, A, beq, C, l, u)
+            qp.solve()
         res = qp.results
+        if str(res.info.status).endswith("PROXQP_SOLVED"):
+            self._qp, self._qp_key = qp, key
+        else:
+            self._qp, self._qp_key = None, None
         status = str(res.info.status).split(".")[-1]
         x_sol, zs = res.x.copy(), res.z.copy()
-        if status == "PROXQP_SOLVED":
+        if status == "PROXQP_SOLVED" and self._near:  # exact steps matter only near the solution
             x_sol, zs = _polish(B, grad, A, beq, C, l, u, x_sol, res.y, zs)
         return x_sol, res.y.copy(), self._scatter(zs, keep, sizes), status
 
@@ -261,14 +282,15 @@ class CoupledSQP:
             off += size
         return 2.0 * s.i + lam.reshape(self.n, self.N).T
 
-    def lagrangian_hessian(self, s: CoupledState, Ji: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    def lagrangian_hessian(self, s: CoupledState, Ji: np.ndarray, weights: np.ndarray,
+                           base=None) -> np.ndarray:  # type: ignore[no-untyped-def]
         """The exact Hessian of the Lagrangian, made positive definite for the QP.
 
         First B + ρ AᵀA (A the linear equalities: this leaves the QP's solution
         unchanged, since A d is fixed); if the Hessian is not positive definite on
         the equalities' null space, negative eigenvalues are flipped (|λ|).
         """
-        B = 2.0 * Ji.T @ Ji + self.kr * self.second_order(s, weights)
+        B = 2.0 * Ji.T @ Ji + self.kr * self.second_order(s, weights, base=base)
         B = 0.5 * (B + B.T)
         if self._AtA is None:
             self._AtA = self.Aeq.T @ self.Aeq
@@ -302,10 +324,10 @@ class CoupledSQP:
         keep: list[np.ndarray] | None = None
         groups = None
         for it in range(max_iterations):
-            Jt, _ = self.tau_jacobian(s)
+            Jt, Dloc = self.tau_jacobian(s)
             Ji = np.eye(nN) + self.kr * Jt
             weights = 2.0 * s.i if (z is None or groups is None) else self.weights_from(s, z, groups)
-            B = self.lagrangian_hessian(s, Ji, weights)
+            B = self.lagrangian_hessian(s, Ji, weights, base=Dloc)
             groups = self._rows(s, Ji)
             if keep is None:
                 keep = [np.zeros(g[0].shape[0], bool) for g in groups]
@@ -336,6 +358,16 @@ class CoupledSQP:
             # step measured by what it does: on the currents [A] and the angles [rad]
             step = max(float(np.abs(Ji @ d).max()), float(np.abs(self.Swin @ d).max()))
             history.append(step)
+            if not self._near and step <= 1e-3:
+                # close: redo this step exactly (polished) before judging convergence
+                self._near = True
+                d, y, znew, status = self.subproblem(s, B, Ji, keep, z_guess=z, groups=groups)
+                z = znew
+                D = d.reshape(n, N).T
+                gd = float(2.0 * ivec @ (Ji @ d))
+                dphi = gd - nu * s.viol
+                step = max(float(np.abs(Ji @ d).max()), float(np.abs(self.Swin @ d).max()))
+                history[-1] = step
             if self.verbose:
                 print(f"SQP {it}: f={s.f:.12g} viol={s.viol:.3g} step={step:.3g} |d|={np.abs(D).max():.3g} "
                       f"gd={gd:.3g} rows={[int(k.sum()) for k in keep]}")

@@ -36,7 +36,7 @@ import numpy as np
 from .errors import InputError
 from .loads import StageLoad
 from .params import Battery
-from .qp import JointQP, JointQPMatrices, QPSolution, StageProblem, build_stage_qps
+from .qp import JointQP, JointQPMatrices, QPSolution, StageProblem, build_stage_qps, polish_active_set
 
 
 def _openblas_handles() -> list[tuple[ctypes.CDLL, str]]:
@@ -241,7 +241,7 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices],
     T_new = T
     T_used = T
     for _ in range(max_iterations):
-        sols = [qp.solve(T[:, b]) for b, qp in enumerate(qps)]
+        sols = [qp.solve(T[:, b], polish=False) for b, qp in enumerate(qps)]
         T_used = T
         for b, s in enumerate(sols):
             W[:, b] = s.w
@@ -263,6 +263,15 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices],
                 reason = "stalled"
                 break
         T = T_new
+    # polish the reported QP solutions (exact KKT on their active sets)
+    for b, (m, sol) in enumerate(zip(mats, sols)):
+        pol = polish_active_set(m, m.c_of(T_used[:, b]), sol)
+        if pol is not None:
+            sols[b] = pol
+            W[:, b] = pol.w
+    if sols:
+        th, dth, ddth = trajectory_from_w(mats, W)
+        T_new = load.torques(th[1:], dth[1:], ddth)
     return FixedPointRun(W.copy(), T_used.copy(), T_new.copy(), residuals, converged, reason, sols)
 
 

@@ -200,30 +200,30 @@ class RneaLoad(FiniteDifferenceDerivatives):
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
 
-    def weighted_hessian(self, theta, dtheta, ddtheta, weights, step: float = 1e-5):  # type: ignore[no-untyped-def]
+    def weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None,  # type: ignore[no-untyped-def]
+                         step: float = 1.5e-8):
         """Per-sample (N, 3n, 3n) Hessian of Σ_a w_a τ_a(θ, θ̇, θ̈).
 
         τ = M(θ) θ̈ + c(θ, θ̇) + g(θ) is linear in θ̈, so only θ and θ̇ are
-        perturbed (central differences of the exact first derivatives); the
+        perturbed (forward differences of the exact first derivatives, step
+        ≈ √ε·(1 + |x|); ``base`` = the derivatives at the point, if known); the
         θ̈ column follows by symmetry and ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0.
         """
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
         N, n = x[0].shape
+        d0 = self.derivatives(*x) if base is None else base
+        g0 = [np.einsum("ja,jab->jb", wts, d0[s_]) for s_ in range(3)]
         Hs = np.zeros((N, 3 * n, 3 * n))
         for p in range(2):
             for b in range(n):
                 h = step * (1.0 + np.abs(x[p][:, b]).max())
                 xp = [y.copy() for y in x]
-                xm = [y.copy() for y in x]
                 xp[p][:, b] += h
-                xm[p][:, b] -= h
                 dp = self.derivatives(*xp)
-                dm = self.derivatives(*xm)
                 col = p * n + b
                 for s_ in range(3):
-                    g = np.einsum("ja,jab->jb", wts, dp[s_] - dm[s_]) / (2 * h)
-                    Hs[:, s_ * n:(s_ + 1) * n, col] = g
+                    Hs[:, s_ * n:(s_ + 1) * n, col] = (np.einsum("ja,jab->jb", wts, dp[s_]) - g0[s_]) / h
         # θ̈ columns from symmetry: H[x, a] = H[a, x]
         Hs[:, :2 * n, 2 * n:] = Hs[:, 2 * n:, :2 * n].transpose(0, 2, 1)
         Hs[:, 2 * n:, 2 * n:] = 0.0

@@ -1,0 +1,180 @@
+"""Benchmark of one swing stage (leg 2 of Kamambaré, 3 joints): prints its figures.
+
+    /work/venv/bin/python benchmarks/bench_stage.py [--quick] [--repeats K]
+
+1. the thesis's fixed point where it contracts (J_m = 1e-3 kg m²), N = 100, ξ = 1e-7;
+2. the safeguarded coupled SQP where it does not (J_m = 5e-6, the default), and on case 1;
+3. the same coupled problem as one generic NLP (scipy SLSQP over the discretised controls,
+   exact gradients), energies side by side with the fixed point's;
+4. the stage at N = 100 … 1600 with the fitted growth exponent of the time.
+
+Times are the minimum over ``--repeats`` runs (the machine is shared), wall clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small dense matrices: one thread is fastest
+
+import numpy as np  # noqa: E402
+from scipy.optimize import minimize  # noqa: E402
+
+from kamambare.coupled import CoupledSQP, solve_coupled  # noqa: E402
+from kamambare.fixed_point import single_thread_blas, solve_fixed_point  # noqa: E402
+from kamambare.loads import SwingLoad  # noqa: E402
+from kamambare.params import MotorParams  # noqa: E402
+from kamambare.qp import JointSpec, StageProblem, build_stage_qps  # noqa: E402
+
+R = 1.0 / 719.0
+
+
+def swing(J_m: float, N: int = 100, t_f: float = 60.0) -> StageProblem:
+    """Leg 2 from the grounded stance (q1 0, q2 0.6, q3 −2.17) to q1 = 0.3, lifting via q2 = 0.9 at t_f/2."""
+    specs = (
+        JointSpec("leg2_q1", 0.0, 0.3, -0.78, 0.59, 2.8),
+        JointSpec("leg2_q2", 0.6, 0.6, -0.3, 1.4, 2.8, ((N // 2, 0.9),)),
+        JointSpec("leg2_q3", -2.17, -2.17, -2.8, -0.5, 2.8),
+    )
+    return StageProblem("II (l=2)", specs, N, t_f, MotorParams(J_m=J_m), R, V_max=12.0)
+
+
+def best_time(fn, repeats: int):  # type: ignore[no-untyped-def]
+    out, best = None, np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return out, best
+
+
+def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int = 500):  # type: ignore[no-untyped-def]
+    """The coupled problem as a generic NLP: scipy SLSQP over all joints' w = u/K_m, exact gradients.
+
+    Constraints: linear equalities (terminal, via-points); window rows; |i| ≤ I_max and
+    |V| ≤ V_max with their exact Jacobians.
+    """
+    mats, _ = build_stage_qps(problem)
+    sqp = CoupledSQP(problem, load, mats)
+    N, n = problem.N, len(mats)
+    scale = problem.motor.R_a * problem.dt
+    cache: dict = {}
+
+    def state(x):  # type: ignore[no-untyped-def]
+        key = x.tobytes()
+        if key not in cache:
+            cache.clear()
+            s = sqp.evaluate(x.reshape(n, N).T)
+            Jt, _ = sqp.tau_jacobian(s)
+            cache[key] = (s, np.eye(n * N) + sqp.kr * Jt)
+        return cache[key]
+
+    def f(x):  # type: ignore[no-untyped-def]
+        return scale * state(x)[0].f
+
+    def g(x):  # type: ignore[no-untyped-def]
+        s, Ji = state(x)
+        return scale * 2.0 * Ji.T @ s.i.T.reshape(-1)
+
+    Imax = np.repeat(sqp.Imax, N)
+
+    def ineq(x):  # type: ignore[no-untyped-def]
+        s, _ = state(x)
+        i = s.i.T.reshape(-1)
+        V = s.V.T.reshape(-1)
+        th = sqp.Swin @ x
+        return np.concatenate([Imax - i, Imax + i, sqp.Vmax - V, sqp.Vmax + V,
+                               th - sqp.win_lo, sqp.win_hi - th])
+
+    def ineq_jac(x):  # type: ignore[no-untyped-def]
+        _, Ji = state(x)
+        JV = sqp.Ra * Ji + sqp.Kb * sqp.Km * sqp.Gm
+        return np.vstack([-Ji, Ji, -JV, JV, sqp.Swin, -sqp.Swin])
+
+    cons = [
+        {"type": "eq", "fun": lambda x: sqp.Aeq @ x - sqp.beq, "jac": lambda x: sqp.Aeq},
+        {"type": "ineq", "fun": ineq, "jac": ineq_jac},
+    ]
+    x0 = W0.T.reshape(-1)
+    t0 = time.perf_counter()
+    with single_thread_blas():
+        res = minimize(f, x0, jac=g, constraints=cons, method="SLSQP",
+                       options={"maxiter": maxiter, "ftol": 1e-14})
+    elapsed = time.perf_counter() - t0
+    viol = max(0.0, float(-ineq(res.x).min()), float(np.abs(sqp.Aeq @ res.x - sqp.beq).max()))
+    return float(res.fun), elapsed, res, viol
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="skip SLSQP and N > 400")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    load = SwingLoad(2)
+    print("kamambare bench_stage: swing of leg 2, 3 joints, t_f = 60 s, xi = 1e-7, I_max 2.8 A, V_max 12 V")
+
+    # 1. fixed point where it contracts
+    p1 = swing(1e-3)
+    fp, t_fp = best_time(lambda: solve_fixed_point(p1, load, certify=False), args.repeats)
+    cert, t_cert = best_time(lambda: solve_fixed_point(p1, load, certify=True, certificate_samples=4), 1)
+    print(f"[1] fixed point, J_m = 1e-3, N = 100: converged={fp.converged} in {fp.iterations} iterations, "
+          f"{1e3 * t_fp:.1f} ms (target <= 20 ms); Joule {fp.energy.joule_J:.6f} J")
+    print(f"    certificate: alpha (Frobenius) = {cert.lipschitz_bound:.4f} (max over 4 samples "
+          f"{cert.lipschitz_sampled_max:.4f}), spectral radius = {cert.spectral_radius:.4f}, "
+          f"observed ratio = {cert.observed_ratio:.4f}; with it {1e3 * t_cert:.1f} ms")
+
+    # 2. coupled SQP
+    co1, t_co1 = best_time(lambda: solve_coupled(p1, load, W0=fp.w), args.repeats)
+    print(f"[2] coupled SQP, J_m = 1e-3 (from the fixed point): converged={co1.converged} in {co1.iterations} "
+          f"iterations, {1e3 * t_co1:.1f} ms; Joule {co1.energy.joule_J:.6f} J "
+          f"({100 * (1 - co1.energy.joule_J / fp.energy.joule_J):.2f} % below the fixed point)")
+    p2 = swing(5e-6)
+    fp2 = solve_fixed_point(p2, load, certify=True)
+    co2, t_co2 = best_time(lambda: solve_coupled(p2, load), args.repeats)
+    print(f"    fixed point, J_m = 5e-6: converged={fp2.converged} ({fp2.fixed_point_info['reason']} after "
+          f"{fp2.iterations} it.), alpha = {fp2.lipschitz_bound:.3g}, rho = {fp2.spectral_radius:.3g}")
+    print(f"    coupled SQP, J_m = 5e-6 (from the T = 0 QPs): converged={co2.converged} in {co2.iterations} "
+          f"iterations, {1e3 * t_co2:.1f} ms (target <= 200 ms); Joule {co2.energy.joule_J:.6f} J")
+
+    # 3. generic NLP
+    if not args.quick:
+        for label, p, co, fpe in (("J_m = 1e-3", p1, co1, fp.energy.joule_J), ("J_m = 5e-6", p2, co2, None)):
+            mats, qps = build_stage_qps(p)
+            W0 = np.column_stack([q.solve(np.zeros(p.N)).w for q in qps])
+            E, t_nlp, res, viol = slsqp(p, load, W0)
+            t_proj = t_co1 if p is p1 else t_co2
+            rel = (E - co.energy.joule_J) / co.energy.joule_J
+            fp_txt = f"{fpe:.6f} J" if fpe is not None else "n/a (does not converge)"
+            print(f"[3] SLSQP {label}: {res.nit} it., {t_nlp:.2f} s, status {res.status} ({res.message}), "
+                  f"max violation {viol:.1e}; Joule SLSQP {E:.8f} J | coupled SQP {co.energy.joule_J:.8f} J | "
+                  f"fixed point {fp_txt}; SLSQP − SQP = {rel:+.2e} relative; project {t_nlp / t_proj:.0f}× faster")
+
+    # 4. scaling in N
+    Ns = [100, 200, 400] if args.quick else [100, 200, 400, 800, 1600]
+    N_coupled_max = 400  # the coupled SQP is dense in all joints (3N variables): O(N³) per step
+    times_fp, times_co = [], []
+    for N in Ns:
+        pN = swing(1e-3, N=N)
+        sN, tN = best_time(lambda: solve_fixed_point(pN, load, certify=False), max(1, args.repeats // 2))
+        times_fp.append(tN)
+        line = (f"[4] N = {N:5d}: fixed point (J_m 1e-3) {1e3 * tN:9.1f} ms, {sN.iterations} it., "
+                f"Joule {sN.energy.joule_J:.6f} J")
+        if N <= N_coupled_max:
+            pM = swing(5e-6, N=N)
+            cM, tM = best_time(lambda: solve_coupled(pM, load), 1)
+            times_co.append(tM)
+            line += (f" | coupled (J_m 5e-6) {1e3 * tM:9.1f} ms, {cM.iterations} it., "
+                     f"converged={cM.converged}, Joule {cM.energy.joule_J:.6f} J")
+        print(line, flush=True)
+    k_fp = np.polyfit(np.log(Ns), np.log(times_fp), 1)[0]
+    k_co = np.polyfit(np.log(Ns[:len(times_co)]), np.log(times_co), 1)[0]
+    print(f"[4] fitted growth: fixed point time ~ N^{k_fp:.2f} (N = {Ns[0]}..{Ns[-1]}), coupled SQP time ~ N^{k_co:.2f} "
+          f"(N = {Ns[0]}..{Ns[len(times_co) - 1]})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
