@@ -37,7 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from .closed_chain import SupportChain
-from .coupled import solve_stage
+from .coupled import solve_coupled, solve_stage
 from .errors import (
     ClosureError,
     InfeasibleError,
@@ -45,15 +45,16 @@ from .errors import (
     JointLimitError,
     KamambareError,
     LimitsError,
+    NotConvergedError,
     SingularityError,
     UnreachableError,
 )
-from .fixed_point import StageSolution
+from .fixed_point import StageSolution, solve_fixed_point
 from .loads import SwingLoad
 from .model import JOINT_NAMES, build_robot_model, leg_index
 from .motor import invert_motor
 from .params import LEGS, MotorParams
-from .qp import JointSpec, StageProblem
+from .qp import JointSpec, StageProblem, build_stage_qps
 from .scenario import Scenario
 from .scenario import Stage as StageSpec
 from .stage_result import JointSeries, StageResult
@@ -251,10 +252,62 @@ def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f
                         V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap)
 
 
+def quasi_static_guess(problem: StageProblem, load: object) -> np.ndarray:
+    """A starting point (N, n) [A] for the coupled SQP: the per-joint QPs solved
+    with the load torques of a quasi-static, minimum-jerk interpolation from
+    start to target (via-points ignored for the torques only).  From the QPs with
+    T = 0 the SQP can wander a long way on this non-convex problem (measured on
+    the default walk's lift III (l=1): > 60 iterations against 20 from here)."""
+    N = problem.N
+    t = np.arange(1, N + 1) / N
+    s = 10 * t**3 - 15 * t**4 + 6 * t**5
+    th = np.column_stack([j.theta0 + (j.theta_target - j.theta0) * s for j in problem.joints])
+    T = load.torques(th, np.zeros_like(th), np.zeros_like(th))  # type: ignore[attr-defined]
+    _, qps = build_stage_qps(problem)
+    return np.column_stack([qp.solve(T[:, b]).w for b, qp in enumerate(qps)])
+
+
 def _solve(problem: StageProblem, load: object, ctx: WalkContext, compare: bool) -> StageSolution:
+    """The stage's optimisation: the thesis's fixed point first ("auto"), the
+    coupled SQP from a quasi-static start when it does not converge."""
     opt = ctx.scenario.optimizer
-    return solve_stage(problem, load, method=opt.method, xi=opt.xi,  # type: ignore[arg-type]
-                       max_iterations=opt.max_iterations, compare=compare)
+    if opt.method == "fixed-point":
+        return solve_stage(problem, load, method="fixed-point", xi=opt.xi,  # type: ignore[arg-type]
+                           max_iterations=opt.max_iterations)
+    fp = None
+    if opt.method == "auto":
+        try:
+            fp = solve_fixed_point(problem, load, xi=opt.xi, max_iterations=opt.max_iterations)  # type: ignore[arg-type]
+        except LimitsError:
+            fp = None  # a QP met a T^k it cannot serve: the iteration failed; the SQP decides
+        if fp is not None and fp.converged and not compare:
+            return fp
+    W0 = fp.w if (fp is not None and fp.converged) else quasi_static_guess(problem, load)
+    co = solve_coupled(problem, load, W0=W0)  # type: ignore[arg-type]
+    if not co.converged:
+        if fp is not None and fp.converged:
+            fp.notes.append("coupled SQP did not converge: " + co.notes[-1])
+            return fp
+        binding = co.fixed_point_info.get("coupled_binding")
+        if binding is not None:
+            raise LimitsError(f"no motion meets the limits ({co.notes[-1]})", stage=problem.name,
+                              joint=", ".join(problem.joint_names), limit=binding)
+        raise NotConvergedError(f"neither the fixed point nor the coupled SQP converged ({co.notes[-1]})",
+                                stage=problem.name)
+    if fp is not None:
+        co.fixed_point_energy = fp.energy
+        co.lipschitz_bound = fp.lipschitz_bound
+        co.spectral_radius = fp.spectral_radius
+        co.fixed_point_info = {"converged": fp.converged, "iterations": fp.iterations,
+                               "reason": fp.fixed_point_info.get("reason"),
+                               "residual_history": fp.residual_history}
+        if fp.converged:
+            co.notes.append(f"fixed point converged in {fp.iterations} iterations; energies: fixed point "
+                            f"{fp.energy.joule_J:.6g} J, coupled {co.energy.joule_J:.6g} J")
+        else:
+            co.notes.append(f"fixed point {fp.fixed_point_info.get('reason')} after {fp.iterations} iterations "
+                            f"(α = {fp.lipschitz_bound:.3g}, ρ = {fp.spectral_radius:.3g})")
+    return co
 
 
 def _joint_series(name: str, role: str, I_max: float, window: tuple[float, float],
@@ -407,6 +460,14 @@ class SupportStage:
                         violation = _limit_violation(js, lim.V_max_V)
                 res.joints.append(js)
                 total += np.abs(js.current)
+        for leg in LEGS:  # legs locked in the air ride with the platform: they must stay clear
+            if leg in spec.grounded:
+                continue
+            low = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q)
+            if low < -1e-6:
+                raise InfeasibleError(
+                    f"leg {leg}, locked in the air, is carried {-low:.4f} m into the surface by the platform's "
+                    f"motion; lift it higher before this stage", stage=spec.name, leg=leg)
         if violation is None and total.max() > lim.total_current_stage_A:
             j = int(np.argmax(total))
             violation = (f"total current {total[j]:.3f} A at t = {(j + 1) * t_f / N:.3g} s exceeds the stage cap "
@@ -481,31 +542,31 @@ class SwingStage:
         except KamambareError as exc:
             raise exc.within(key="grip_target")
         a_start = ctx.gripper_point(q0, leg)
-        via: dict[str, float] = {}
         opt = ctx.scenario.optimizer
-        k_via = opt.N // 2
-        if spec.lift_height > 0:
-            mid = 0.5 * (a_start + target) + spec.lift_height * ctx.normal
-            q_mid = q0.copy()
-            q_mid[list(idx.idx_q)] = 0.5 * (q0[list(idx.idx_q)] + q_leg_end)
-            try:
-                q_leg_via = place_gripper(ctx, q_mid, leg, mid, stage=spec.name, normal_to_surface=False)
-            except KamambareError as exc:
-                raise exc.within(key="lift_height")
-            via = {names[k]: float(q_leg_via[k]) for k in range(3)}
+        via = self._via_points(ctx, q0, leg, a_start, target, q_leg_end, opt.N)
         lim = ctx.scenario.limits
         windows = {}
         joints = []
+        active = []  # of q1..q3; a joint with nothing to do (start = target, no via-point) stays locked
         for k in range(3):
             name = names[k]
             th0 = float(q0[idx.idx_q[k]])
             thf = float(q_leg_end[k])
-            extra = (via[name],) if name in via else ()
-            windows[name] = _window(name, th0, thf, spec, ctx.model, extra)
-            joints.append(JointSpec(name, th0, thf, *windows[name], lim.I_max_swing_A,
-                                    via_points=((k_via, via[name]),) if name in via else ()))
+            if abs(thf - th0) <= 1e-9 and not via:
+                continue
+            active.append(k)
+            points = tuple((kv, float(qv[k])) for kv, qv in via)
+            windows[name] = _window(name, th0, thf, spec, ctx.model, [p for _, p in points])
+            if k == 1:
+                windows[name] = self._clearance_window(ctx, windows[name], th0, thf, a_start, target)
+            joints.append(JointSpec(name, th0, thf, *windows[name], lim.I_max_swing_A, via_points=points))
+        if not joints:
+            raise InputError("the gripper is already at grip_target: nothing to swing", stage=spec.name, leg=leg,
+                             key="grip_target")
         R = pin.Quaternion(q0[3:7]).toRotationMatrix()
-        load = SwingLoad(leg, locked={"q4": float(q0[idx.idx_q[3]])}, gravity=R.T @ ctx.gravity)
+        short = ("q1", "q2", "q3", "q4")
+        locked = {short[k]: float(q0[idx.idx_q[k]]) for k in range(4) if k not in active}
+        load = SwingLoad(leg, active=tuple(short[k] for k in active), locked=locked, gravity=R.T @ ctx.gravity)
         problem = _problem(spec, ctx, joints, float(spec.t_f), cap=lim.total_current_swing_leg_A)
         sol = _solve(problem, load, ctx, compare=False)
         N = opt.N
@@ -515,13 +576,13 @@ class SwingStage:
         q = np.repeat(q0[None, :], N + 1, axis=0)
         v = np.zeros((N + 1, ctx.model.nv))
         a = np.zeros((N, ctx.model.nv))
-        for k in range(3):
-            q[:, idx.idx_q[k]] = sol.theta[:, k]
-            v[:, idx.idx_v[k]] = sol.dtheta[:, k]
-            a[:, idx.idx_v[k]] = sol.ddtheta[:, k]
+        for b, k in enumerate(active):
+            q[:, idx.idx_q[k]] = sol.theta[:, b]
+            v[:, idx.idx_v[k]] = sol.dtheta[:, b]
+            a[:, idx.idx_v[k]] = sol.ddtheta[:, b]
             res.joints.append(_joint_series(names[k], "independent", lim.I_max_swing_A, windows[names[k]],
-                                            sol.theta[:, k], sol.dtheta[:, k], sol.ddtheta[:, k], sol.u[:, k],
-                                            sol.tau[:, k], sol.current[:, k], sol.voltage[:, k]))
+                                            sol.theta[:, b], sol.dtheta[:, b], sol.ddtheta[:, b], sol.u[:, b],
+                                            sol.tau[:, b], sol.current[:, b], sol.voltage[:, b]))
         res.q, res.v, res.a = q, v, a
         self._holding(ctx, res, q0, grounded, leg)
         clearance = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
@@ -534,6 +595,46 @@ class SwingStage:
         on_surface = abs(ctx.height(target)) < 1e-9
         gripping = (set(state.gripping) - {leg}) | ({leg} if on_surface else set())
         return res, GaitState(q=q[-1].copy(), gripping=tuple(sorted(gripping)), t=state.t + spec.t_f)
+
+    def _clearance_window(self, ctx: WalkContext, window: tuple[float, float], q2_start: float,
+                          q2_target: float, a_start: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+        """Raise q2's lower bound to its value at an end that grips the surface.
+
+        The per-joint problems choose each joint's timing freely (with a rotor
+        this light the optimum lets the leg fall and catch itself, measured:
+        the gripper 9 mm into the surface next to a grip), so clearance must be a
+        constraint.  With the platform still, the gripper's height above E is
+        L3 s2 + L̄4 s23 (eq. 2.20) and at a grip (link 5 normal, platform level)
+        s23 = −1, its minimum: so h(q) − h(grip) ≥ L3 (sin q2 − sin q2_grip) ≥ 0
+        whenever q2 ≥ q2_grip (q2 ≤ π/2).  A linear bound, exact for a level
+        platform; the planned path is checked afterwards in any case."""
+        lo, hi = window
+        for q2_end, point in ((q2_start, a_start), (q2_target, target)):
+            if abs(ctx.height(point)) < 1e-9:
+                lo = max(lo, q2_end)
+        return lo, hi
+
+    def _via_points(self, ctx: WalkContext, q0: np.ndarray, leg: int, a_start: np.ndarray, target: np.ndarray,
+                    q_leg_end: np.ndarray, N: int) -> list[tuple[int, np.ndarray]]:
+        """Via-points (grid index, leg joints (4,)): with h = ``lift_height`` > 0
+        the gripper passes h above the midpoint of its start and target at t_f/2
+        (only the point is imposed; link 5 is free in the air)."""
+        h = self.spec.lift_height
+        if h <= 0:
+            return []
+        idx = leg_index(ctx.model, leg)
+        wanted: list[tuple[int, np.ndarray, float]] = []
+        wanted.append((N // 2, 0.5 * (a_start + target) + h * ctx.normal, 0.5))
+        out = []
+        for k, point, frac in wanted:
+            q_guess = q0.copy()
+            q_guess[list(idx.idx_q)] = (1 - frac) * q0[list(idx.idx_q)] + frac * q_leg_end
+            try:
+                joints = place_gripper(ctx, q_guess, leg, point, stage=self.spec.name, normal_to_surface=False)
+            except KamambareError as exc:
+                raise exc.within(key="lift_height")
+            out.append((k, joints))
+        return out
 
     def _holding(self, ctx: WalkContext, res: StageResult, q0: np.ndarray, grounded: tuple[int, ...],
                  leg: int) -> None:

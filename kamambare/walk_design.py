@@ -64,7 +64,8 @@ def _fmt(v) -> str:
 
 
 def design_default_walk(p0_xy=(0.392, 0.0), height: float = 0.231, s_min: float = 0.02,
-                        s_max: float = 0.15, hover: float = 0.05, lift: float = 0.05) -> dict:
+                        s_max: float = 0.15, hover: float = 0.05, lift: float = 0.05,
+                        lift_to: float = 0.10) -> dict:
     """The default walk's numbers (world frame, surface z = 0, normal +z) as a dict."""
     model = build_robot_model()
     data = model.createData()
@@ -88,7 +89,7 @@ def design_default_walk(p0_xy=(0.392, 0.0), height: float = 0.231, s_min: float 
         q[idx[leg]] = joints
         return _A(model, data, q, leg)
 
-    def hovering(q_pose: np.ndarray, leg: int, h_platform: float) -> np.ndarray:
+    def hovering(q_pose: np.ndarray, leg: int, h_platform: float, hover: float = hover) -> np.ndarray:
         """The gripper point ``hover`` above the surface, link 5 vertical, same q1, q4:
         with the platform level, c23 = 0 and z_A − z_E = L3 s2 − L̄4 (eq. 2.20), so
         s2 = (hover − h + L̄4)/L3.  (A lift cannot go straight up with link 5 vertical:
@@ -119,13 +120,16 @@ def design_default_walk(p0_xy=(0.392, 0.0), height: float = 0.231, s_min: float 
     j1a, j3a = qa[idx[1]], qa[idx[3]]
     land1 = landing(q_III, 1, j1a)
     land3 = landing(q_III, 3, j3a)
-    lifts = {leg: hovering(qb_w, leg, h_max) for leg in (1, 3)}
+    # legs 1, 3 lift while P is high (h_max) and ride locked while stage III lowers it to h_min:
+    # they must lift by more than h_max − h_min to stay clear of the surface.
+    assert lift_to > h_max - h_min + 0.02, (lift_to, h_max - h_min)
+    lifts = {leg: hovering(qb_w, leg, h_max, lift_to) for leg in (1, 3)}
     return {
         "lifts": lifts,
         "q2_stance": q2, "h_min": h_min, "h_max": h_max,
         "P0": qa_w[:3], "P_I": qb_w[:3], "P_III": np.r_[p_III, qa_w[2]],
         "grips": grips, "land": {1: land1, 2: land2, 3: land3, 4: land4},
-        "lift": lift, "hover": hover, "s_min": s_min, "s_max": s_max,
+        "lift": lift, "hover": hover, "lift_to": lift_to, "s_min": s_min, "s_max": s_max,
     }
 
 
@@ -140,7 +144,7 @@ def default_scenario_toml(d: dict | None = None) -> str:
         l1=_fmt(land[1]), l2=_fmt(land[2]), l3=_fmt(land[3]), l4=_fmt(land[4]),
         u1=_fmt(d["lifts"][1]), u3=_fmt(d["lifts"][3]), lift=repr(d["lift"]),
         s_min=d["s_min"], s_max=d["s_max"], q2=d["q2_stance"], h_max=d["h_max"],
-        dy=disp[1], dz=disp[2], hover=hover,
+        dy=disp[1], dz=disp[2], hover=hover, lift_to=d["lift_to"], drop=d["h_max"] - d["h_min"],
     )
 
 
@@ -222,7 +226,7 @@ leg = 1
 grounded = [2, 3, 4]
 t_f = 60.0
 grip_target = {u1}
-lift_height = 0.0
+lift_height = {lift}
 
 [[stages]]
 name = "III (l=3)"
@@ -231,7 +235,7 @@ leg = 3
 grounded = [2, 4]
 t_f = 60.0
 grip_target = {u3}
-lift_height = 0.0
+lift_height = {lift}
 
 [[stages]]
 name = "III (l=2,4)"
@@ -265,7 +269,7 @@ deviations = [
   "P(I) has z = {h_max:.4f}, not 0.231: the body rises when it moves across its support diagonal (the closure decides; height and tilt are not free). P(IV) has z = 0.231 again.",
   "Cycle time: the thesis's t_a = 260 s counts the two swings of II and of IV and the two lifts of III as simultaneous; here every column of table 6.4 is one stage planned and run after the other (t_f = 40 s support, 60 s legs, table 6.3), so the cycle lasts 40 + 6 x 60 + 40 = 440 s.",
   "Table 6.3's joint windows ([0.85, 0.92] for q2 of leg 3 etc.) are not used: they are written in the thesis's own angle convention and are far too narrow for any move of the platform; each joint's window is its start-to-target range widened by 0.15 rad, within the URDF's joint range.",
-  "The thesis's grips and swings are not given as numbers; here legs 2 and 4 land where the 2-4 stance mirrors the 1-3 stance at the end of stage I, and legs 1 and 3 where the next cycle's stage I starts as this one did. A swing passes a via-point {lift} m above the midpoint of its start and target; legs leave a grip with a lift stage ({hover} m, link 5 kept normal at the target).",
+  "The thesis's grips and swings are not given as numbers; here legs 2 and 4 land where the 2-4 stance mirrors the 1-3 stance at the end of stage I, and legs 1 and 3 where the next cycle's stage I starts as this one did. A swing passes a via-point {lift} m above the midpoint of its start and target (so it leaves and meets the surface from above: tests check the gripper never goes below it); legs leave a grip with a lift stage to {lift_to} m above the surface (legs 1 and 3 lift while the platform is high and ride locked while stage III lowers it by {drop:.4f} m, so they rise more than that), link 5 normal at the target (it cannot rise straight up with link 5 vertical: q2 alone sets both reach and height).",
   "Stage III of the thesis lifts legs 1 and 3 together, then moves the platform: here the lifts are the columns III (l=1) and III (l=3), one after the other; legs that still grip help to hold the platform (their holding loss is reported apart).",
 ]
 '''
