@@ -1,24 +1,369 @@
-"""The optimiser's load for a support stage (the closed chain seen from its independent joints)."""
+"""The optimiser's load for a support stage (the closed chain seen from its independent joints).
+
+:class:`SupportLoad` evaluates the same closed-chain model as
+:meth:`SupportChain.load <kamambare.closed_chain.SupportChain.load>` (its
+``reference_load`` is exactly that slow path, kept for tests) but fast:
+
+Positions
+    Warm starts: the last call's per-sample configurations q_k, tangents N_k and
+    independent values θ_k are kept; a new call predicts q ⊕ N_k (θ − θ_k) and
+    runs Newton on the dependents (all samples at once: one Pinocchio pass per
+    iteration, batched linear algebra), to a tighter tolerance than the chain's
+    (1e-14, or until the residual stops falling, at most ``chain.max_iter``).  When
+    a sample does not converge, or its correction leaves the predicted branch
+    (> 0.05 in any coordinate), the whole call falls back to the chain's own
+    continuation from q_start (the reference behaviour), sample by sample.
+
+One configuration, one Jacobian
+    In the free-flyer's tangent space (v), with joint independents: J_c(q)
+    (6g × 22, Jlog6·J_A as the chain's), the tangent N = [I; −J_dep⁻¹ J_ind]
+    (so v = N θ̇; the same N as the chain's chart, cond(J_dep) = cond(K_d)), the
+    drift a_d with J_c a_d = −J̇_c v, a_d[ind] = 0 (so a = N θ̈ + a_d), and the
+    minimum-weighted-norm distribution τ_g = W⁻¹Cᵀ(CW⁻¹Cᵀ)⁻¹Qᵀ b_active with Q an
+    orthonormal basis of ker J_c,active (QR of N_active; the distribution does
+    not depend on the basis) and b = M a + h (RNEA).  One computeJointJacobians
+    per configuration feeds the residual, N, the drift and the distribution.
+
+Derivatives
+    ∂τ/∂θ̈ = S P M N exactly (τ is affine in θ̈; one crba per sample).
+    ∂τ/∂θ̇: at fixed q, τ is a quadratic polynomial in θ̇ (v = N θ̇; the drift and
+    h − g are quadratic forms in v), so central differences are exact for any
+    step; a large step (1 rad/s) leaves only round-off.  Friction (4.26), when on,
+    adds S P diag(γ) N (its viscous part; the Coulomb step has no derivative).
+    ∂τ/∂θ: central differences along the tangent, q ⊕ (±h N e_j), h = 1e-5,
+    *without* a position re-solve: the closed-chain torque extends smoothly off
+    the manifold, and a curve that leaves it by O(h²) changes the central
+    difference by O(h²) only, the same order as its truncation error.  No Newton
+    noise enters (the reference's central differences through Newton solves at
+    1e-12 carry ≈ 1e-12 / 1e-6 of it).
+"""
 
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
-from .closed_chain import SupportChain
+from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain
+from .dynamics import LoadSeries
+from .errors import ClosureError, InputError, JointLimitError, SingularityError
+from .model import JOINT_NAMES
+
+_LOCAL = pin.ReferenceFrame.LOCAL
 
 
 class SupportLoad:
     """The optimiser's load for a support stage: the independent joints' share
-    of the closed chain's minimum-norm torque distribution (4.13), with
-    per-sample derivatives by central differences through the chain."""
+    of the closed chain's minimum-norm torque distribution (4.13), with exact
+    ∂τ/∂θ̈, ∂τ/∂θ̇ and central-difference ∂τ/∂θ along the manifold (see the
+    module text).  ``distribution`` as in :meth:`SupportChain.inverse_dynamics`.
+    """
 
-    def __init__(self, chain: SupportChain) -> None:
+    #: central-difference step along the tangent for ∂τ/∂θ [rad]
+    theta_step: float = 1e-5
+    #: difference step for ∂τ/∂θ̇ [rad/s] (exact for a quadratic: only round-off)
+    dtheta_step: float = 1.0
+    #: Newton tolerance on ‖r‖∞ of the warm-started solve (tighter than the chain's)
+    newton_tol: float = 1e-14
+    #: largest correction from the prediction [rad or m] before the branch is distrusted
+    max_correction: float = 0.05
+
+    def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
         self.joint_names = tuple(chain.independent)
+        self.distribution = distribution
+        if any(n in PLATFORM_COORDS for n in chain.independent):
+            raise InputError("SupportLoad needs joint independents, not platform coordinates", stage=chain.stage)
+        m = chain.model
+        self.model = m
+        self.data = m.createData()
+        self.n = len(chain.independent)
+        self.ind_v = np.array([6 + JOINT_NAMES.index(nm) for nm in chain.independent], dtype=int)
+        self.active_v = np.asarray(chain.active_v, dtype=int)
+        self.dep_v = np.array([i for i in self.active_v if i not in set(self.ind_v)], dtype=int)
+        # positions inside the active set
+        pos = {int(i): k for k, i in enumerate(self.active_v)}
+        self.ind_a = np.array([pos[int(i)] for i in self.ind_v], dtype=int)
+        self.jg_a = np.arange(6, chain.n_act)  # grounded joints inside the active set
+        self.cols = chain.independent_torque_columns()
+        # the independent joints inside the grounded-joint block (rows of τ_g)
+        self.ind_g = np.array([list(chain.idx_v_joints).index(i) for i in self.ind_v], dtype=int)
+        W = chain._weights(distribution)
+        self.Winv_g = 1.0 / W[chain.idx_v_joints - 6]
+        self.frames = list(chain.frames)
+        self.grip_inv = list(chain.grip_inv)
+        self.n_con = chain.n_con
+        lo, hi = m.lowerPositionLimit, m.upperPositionLimit
+        self._lim_idx = np.array([iq for li in chain.legs.values() for iq in li.idx_q], dtype=int)
+        self._lo = lo[self._lim_idx] - 1e-12
+        self._hi = hi[self._lim_idx] + 1e-12
+        self.clear_cache()
+        self.stats = {"calls": 0, "fallbacks": 0, "newton_iterations": 0}
 
+    # -- cache ----------------------------------------------------------------------------
+    def clear_cache(self) -> None:
+        """Forget the warm start (the next call continues from q_start)."""
+        self._Q: np.ndarray | None = None
+        self._TH: np.ndarray | None = None
+        self._NT: np.ndarray | None = None
+
+    # -- the public protocol --------------------------------------------------------------
     def torques(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
-        return self.chain.load(theta, dtheta, ddtheta, with_derivatives=False).tau
+        th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
+        Q, J, _ = self._positions(th)
+        return self._evaluate(Q, J, dth, ddth)["tau"]
 
     def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
-        s = self.chain.load(theta, dtheta, ddtheta, with_derivatives=True)
+        s = self.load(theta, dtheta, ddtheta)
         return s.dtau_dq, s.dtau_dv, s.dtau_da
+
+    def load(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> LoadSeries:
+        """τ (N, n) and the three (N, n, n) derivatives in one pass."""
+        th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
+        N, n = th.shape
+        Q, J, _ = self._positions(th)
+        base = self._evaluate(Q, J, dth, ddth, derivs=True)
+        tau, Nt, SP = base["tau"], base["N"], base["SP"]
+        act = self.active_v
+        Na = Nt[:, act, :]
+        M = base["M"]
+        # ∂τ/∂θ̈ = S P M N  (active rows / columns)
+        Da = SP @ (M[:, act][:, :, act] @ Na)
+        # ∂τ/∂θ̇ = S P (∂rnea/∂v + M ∂a/∂v) N,  ∂a_dep/∂v = −J_dep⁻¹ ∂γ/∂v (exact)
+        dBdv = base["dRdv"][:, act, :] + M[:, act][:, :, self.dep_v] @ base["dAddv"]
+        Dv = SP @ (dBdv @ Nt)
+        fr = self.chain.friction
+        if fr is not None:  # viscous part, S P [0; diag(γ)] N
+            gam = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
+            Gd = np.zeros(self.chain.n_act)
+            Gd[6:] = gam[self.chain.idx_v_joints - 6]
+            Dv = Dv + SP @ (Gd[None, :, None] * Na)
+        # ∂τ/∂θ: central differences along the tangent, no re-solve (see module text)
+        h = self.theta_step
+        reps = 2 * n
+        Qp = np.empty((reps * N, self.model.nq))
+        r = 0
+        m = self.model
+        for j in range(n):
+            for sg in (1.0, -1.0):
+                for k in range(N):
+                    Qp[r] = pin.integrate(m, Q[k], (sg * h) * Nt[k, :, j])
+                    r += 1
+        Jp = self._frame_jacobians(Qp)
+        taup = self._evaluate(Qp, Jp, np.tile(dth, (reps, 1)), np.tile(ddth, (reps, 1)), check=False)["tau"]
+        taup = taup.reshape(reps, N, n)
+        Dq = np.empty((N, n, n))
+        for j in range(n):
+            Dq[:, :, j] = (taup[2 * j] - taup[2 * j + 1]) / (2 * h)
+        return LoadSeries(tau, Dq, Dv, Da)
+
+    def reference_load(self, theta, dtheta, ddtheta, with_derivatives: bool = True) -> LoadSeries:  # type: ignore[no-untyped-def]
+        """The slow reference: :meth:`SupportChain.load` (continuation from q_start,
+        central differences through the whole chain).  For tests."""
+        return self.chain.load(theta, dtheta, ddtheta, distribution=self.distribution,
+                               with_derivatives=with_derivatives)
+
+    # -- internals ------------------------------------------------------------------------
+    def _inputs(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        n = self.n
+        out = []
+        for x, what in ((theta, "theta"), (dtheta, "dtheta"), (ddtheta, "ddtheta")):
+            x = np.asarray(x, dtype=float)
+            if x.ndim != 2 or x.shape[1] != n:
+                raise InputError(f"{what} must be (N, {n}), got shape {x.shape}", stage=self.chain.stage)
+            if not np.all(np.isfinite(x)):
+                raise InputError(f"{what} has non-finite entries", stage=self.chain.stage)
+            out.append(x)
+        if not out[0].shape == out[1].shape == out[2].shape:
+            raise InputError("theta, dtheta, ddtheta must have the same shape", stage=self.chain.stage)
+        self.stats["calls"] += 1
+        return out
+
+    def _jacobians(self, Q: np.ndarray, rows: np.ndarray | None = None,
+                   R: np.ndarray | None = None, J: np.ndarray | None = None):  # type: ignore[no-untyped-def]
+        """Residuals (K, 6g) and J_c (K, 6g, 22) (Jlog6 · LOCAL frame Jacobian) at Q[rows]."""
+        m, d = self.model, self.data
+        K = Q.shape[0]
+        if R is None:
+            R = np.empty((K, self.n_con))
+            J = np.empty((K, self.n_con, m.nv))
+        rows = range(K) if rows is None else rows
+        for k in rows:
+            pin.computeJointJacobians(m, d, Q[k])
+            for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames)):
+                err = Gi * pin.updateFramePlacement(m, d, f)
+                R[k, 6 * c:6 * c + 6] = pin.log6(err).vector
+                J[k, 6 * c:6 * c + 6] = pin.Jlog6(err) @ pin.getFrameJacobian(m, d, f, _LOCAL)
+        return R, J
+
+    def _frame_jacobians(self, Q: np.ndarray) -> np.ndarray:
+        """LOCAL frame Jacobians (K, 6g, 22) without Jlog6: equal to J_c on the
+        manifold, a smooth extension off it (for the tangential differences)."""
+        m, d = self.model, self.data
+        J = np.empty((Q.shape[0], self.n_con, m.nv))
+        for k in range(Q.shape[0]):
+            pin.computeJointJacobians(m, d, Q[k])
+            for c, f in enumerate(self.frames):
+                J[k, 6 * c:6 * c + 6] = pin.getFrameJacobian(m, d, f, _LOCAL)
+        return J
+
+    def _positions(self, th: np.ndarray):  # type: ignore[no-untyped-def]
+        """Configurations (N, 23) with the independents at th, and their J_c."""
+        N = th.shape[0]
+        if self._Q is not None and self._Q.shape[0] == N:
+            try:
+                return self._warm_positions(th)
+            except (ClosureError, _Fallback, np.linalg.LinAlgError):
+                self.stats["fallbacks"] += 1
+        return self._continuation(th)
+
+    def _continuation(self, th: np.ndarray):  # type: ignore[no-untyped-def]
+        """The chain's own continuation from q_start (the reference path)."""
+        ch = self.chain
+        Q = np.empty((th.shape[0], self.model.nq))
+        q = ch.q_start
+        for k in range(th.shape[0]):
+            q = ch.continue_to(q, th[k])
+            Q[k] = q
+        R, J = self._jacobians(Q)
+        # polish to the tighter tolerance (one or two Newton steps from ≤ 1e-12)
+        Q, R, J = self._newton(Q, R, J, Q.copy())
+        self._check(Q, R)
+        return Q, J, R
+
+    def _warm_positions(self, th: np.ndarray):  # type: ignore[no-untyped-def]
+        m = self.model
+        N = th.shape[0]
+        dth = th - self._TH
+        Q = np.empty((N, m.nq))
+        for k in range(N):
+            if np.any(dth[k]):
+                Q[k] = pin.integrate(m, self._Q[k], self._NT[k] @ dth[k])
+            else:
+                Q[k] = self._Q[k]
+        # the independents exactly at th (the predictor keeps them, up to round-off)
+        iq = self.ind_v + 1
+        Q[:, iq] = th
+        Qpred = Q.copy()
+        R, J = self._jacobians(Q)
+        Q, R, J = self._newton(Q, R, J, Qpred)
+        self._check(Q, R)
+        return Q, J, R
+
+    def _newton(self, Q, R, J, Qpred):  # type: ignore[no-untyped-def]
+        m = self.model
+        ch = self.chain
+        err = np.abs(R).max(axis=1)
+        prev = np.full(len(err), np.inf)
+        for _ in range(ch.max_iter):
+            # iterate while above the tight tolerance and still improving clearly
+            todo = np.flatnonzero((err > self.newton_tol) & ((err < 0.5 * prev) | (err > ch.tol)))
+            if todo.size == 0:
+                break
+            Jd = J[todo][:, :, self.dep_v]
+            step = -np.linalg.solve(Jd, R[todo][:, :, None])[:, :, 0]
+            big = np.abs(step).max(axis=1)
+            scale = np.minimum(1.0, ch.max_step / np.maximum(big, 1e-300))
+            step *= scale[:, None]
+            dv = np.zeros(m.nv)
+            for i, k in enumerate(todo):
+                dv[self.dep_v] = step[i]
+                Q[k] = pin.integrate(m, Q[k], dv)
+            self.stats["newton_iterations"] += 1
+            self._jacobians(Q, todo, R, J)
+            prev[todo] = err[todo]
+            err[todo] = np.abs(R[todo]).max(axis=1)
+        if np.any(err > ch.tol):
+            raise _Fallback("Newton did not converge")
+        if np.abs(Q - Qpred).max() > self.max_correction:  # (quaternion entries move by ≈ half the angle)
+            raise _Fallback("corrector left the branch")
+        return Q, R, J
+
+    def _check(self, Q: np.ndarray, R: np.ndarray) -> None:
+        ch = self.chain
+        bad = np.flatnonzero(np.abs(R).max(axis=1) > CHECK_TOL)
+        if bad.size:
+            ch._check_residual(R[bad[0]])
+        qs = Q[:, self._lim_idx]
+        if np.any(qs < self._lo) or np.any(qs > self._hi):
+            k = int(np.flatnonzero(np.any((qs < self._lo) | (qs > self._hi), axis=1))[0])
+            ch.check_limits(Q[k])  # raises JointLimitError with the chain's message
+            raise JointLimitError("joint limit", stage=ch.stage)  # pragma: no cover
+
+    def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True):  # type: ignore[no-untyped-def]
+        """τ (K, n) at configurations Q with J_c J; and the intermediates."""
+        ch = self.chain
+        K = Q.shape[0]
+        Jdep = J[:, :, self.dep_v]
+        Jinv = np.linalg.inv(Jdep)  # (K, 6g, 6g); cond ≤ cond_max is checked below
+        if check:
+            # screen with ‖J‖_F ‖J⁻¹‖_F ≥ cond₂; the exact cond₂ only where the screen fails
+            est = np.sqrt((Jdep ** 2).sum(axis=(1, 2)) * (Jinv ** 2).sum(axis=(1, 2)))
+            sus = np.flatnonzero(~(est <= ch.cond_max))
+            if sus.size:
+                sv = np.linalg.svd(Jdep[sus], compute_uv=False)
+                with np.errstate(divide="ignore"):
+                    cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+                if np.any(~(cond <= ch.cond_max)):
+                    c = float(np.nanmax(np.where(np.isnan(cond), np.inf, cond)))
+                    raise SingularityError(
+                        f"dependent block of the constraint Jacobian is singular: cond = {c:.3e} > "
+                        f"{ch.cond_max:.1e} with independent {ch.independent}; choose other independent "
+                        f"coordinates", stage=ch.stage, legs=ch.grounded)
+        X = -Jinv @ J[:, :, self.ind_v]  # (K, 6g, n)
+        Nt = np.zeros((K, self.model.nv, self.n))
+        Nt[:, self.dep_v, :] = X
+        Nt[:, self.ind_v, np.arange(self.n)] = 1.0
+        # distribution operator S P (K, n, n_act) from an orthonormal kernel basis
+        Qb, _ = np.linalg.qr(Nt[:, self.active_v, :])  # (K, n_act, n)
+        C = Qb[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
+        WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]  # (K, n_g, n)
+        G = C @ WCt
+        SP = WCt[:, self.ind_g, :] @ np.linalg.solve(G, Qb.transpose(0, 2, 1))  # (K, n, n_act)
+        out = {"N": Nt, "SP": SP}
+        m, d = self.model, self.data
+        V = np.einsum("kvn,kn->kv", Nt, dth)
+        zero = np.zeros(m.nv)
+        gam = np.empty((K, self.n_con, 1))
+        if derivs:
+            dgdv = np.empty((K, self.n_con, m.nv))
+            for k in range(K):
+                pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], zero)
+                for c, f in enumerate(self.frames):
+                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+                    dgdv[k, 6 * c:6 * c + 6] = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)[2]
+            out["dAddv"] = -Jinv @ dgdv
+        else:
+            for k in range(K):
+                pin.forwardKinematics(m, d, Q[k], V[k], zero)
+                for c, f in enumerate(self.frames):
+                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+        # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
+        A = np.einsum("kvn,kn->kv", Nt, ddth)
+        A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
+        act = self.active_v
+        B = np.empty((K, len(act)))
+        if derivs:
+            Ms = np.empty((K, m.nv, m.nv))
+            dRdv = np.empty((K, m.nv, m.nv))
+            for k in range(K):
+                _, dv_, M = pin.computeRNEADerivatives(m, d, Q[k], V[k], A[k])
+                B[k] = d.tau[act]
+                Ms[k] = M
+                dRdv[k] = dv_
+            out["M"] = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
+            out["dRdv"] = dRdv
+        else:
+            for k in range(K):
+                B[k] = pin.rnea(m, d, Q[k], V[k], A[k])[act]
+        fr = ch.friction
+        if fr is not None:
+            tf = fr.torque(V[:, 6:])
+            B[:, 6:] += tf[:, ch.idx_v_joints - 6]
+        out["tau"] = np.einsum("kna,ka->kn", SP, B)
+        if check:
+            self._Q, self._TH, self._NT = Q.copy(), Q[:, self.ind_v + 1].copy(), Nt.copy()
+        return out
+
+
+class _Fallback(Exception):
+    """The warm start is not trusted: continue from q_start instead."""

@@ -1,0 +1,184 @@
+"""The fast support-stage load against the slow reference (SupportChain.load:
+continuation from q_start through every sample, central differences through
+the whole closed chain).
+
+Torques agree to 1e-10 N m; derivatives to ~1e-6 of their scale (the reference's
+own differences carry Newton noise ≈ tol/h); warm starts, the fallback to the
+continuation, the weighted distributions, friction and the errors behave as the
+reference.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from kamambare.closed_chain import SupportChain, symmetric_stance
+from kamambare.dynamics import JointFriction
+from kamambare.errors import ClosureError, JointLimitError, KamambareError
+from kamambare.loads import StageLoad
+from kamambare.model import build_robot_model
+from kamambare.support_load import SupportLoad
+
+MODEL = build_robot_model()
+TF = 40.0
+N = 24
+
+
+def quintic(tf, n):
+    t = np.linspace(tf / n, tf, n) / tf
+    S = 10 * t**3 - 15 * t**4 + 6 * t**5
+    dS = (30 * t**2 - 60 * t**3 + 30 * t**4) / tf
+    ddS = (60 * t - 180 * t**2 + 120 * t**3) / tf**2
+    return S, dS, ddS
+
+
+def path(chain, delta, wiggle=0.0, n=N, tf=TF):
+    """Independent samples from the chain's start values: a quintic of size delta
+    plus a smooth wiggle (so velocity and acceleration are not proportional)."""
+    S, dS, ddS = quintic(tf, n)
+    t = np.linspace(tf / n, tf, n)
+    w = 2 * math.pi / tf
+    delta = np.asarray(delta, float)
+    th = chain.chart_values(chain.q_start) + delta * S[:, None] + wiggle * np.sin(w * t)[:, None] * [1, -0.5]
+    dth = delta * dS[:, None] + wiggle * w * np.cos(w * t)[:, None] * [1, -0.5]
+    ddth = delta * ddS[:, None] - wiggle * w * w * np.sin(w * t)[:, None] * [1, -0.5]
+    return th, dth, ddth
+
+
+@pytest.fixture(scope="module")
+def default_chain():
+    """Stage I of the default scenario: the planner's chain."""
+    from kamambare import gait
+    from kamambare.scenario import default_scenario
+
+    sc = default_scenario()
+    ctx = gait.WalkContext.from_scenario(sc)
+    st = gait.initial_state(ctx)
+    spec = sc.stages[0]
+    return SupportChain(ctx.model, spec.grounded, st.q, ("leg1_q1", "leg3_q1"), stage=spec.name,
+                        gravity_world=ctx.gravity)
+
+
+@pytest.fixture(scope="module")
+def sym_chain():
+    return SupportChain(MODEL, (1, 3), symmetric_stance(), ("leg1_q1", "leg3_q1"), stage="I")
+
+
+def rel(a, b):
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-300))
+
+
+def check_against_reference(load, th, dth, ddth, deriv_tol=1e-6):
+    ref = load.reference_load(th, dth, ddth)
+    tau = load.torques(th, dth, ddth)
+    assert np.abs(tau - ref.tau).max() <= 1e-10
+    fast = load.load(th, dth, ddth)
+    assert np.abs(fast.tau - ref.tau).max() <= 1e-10
+    d = load.derivatives(th, dth, ddth)
+    for got, want, name in zip(d, (ref.dtau_dq, ref.dtau_dv, ref.dtau_da), ("q", "v", "a")):
+        assert got.shape == want.shape
+        assert rel(got, want) <= deriv_tol, name
+    return ref, fast
+
+
+def test_protocol(default_chain):
+    load = SupportLoad(default_chain)
+    assert isinstance(load, StageLoad)
+    assert load.joint_names == ("leg1_q1", "leg3_q1")
+
+
+def test_default_stage_matches_reference(default_chain):
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06], wiggle=0.01)
+    check_against_reference(load, th, dth, ddth)
+    assert load.stats["fallbacks"] == 0
+
+
+def test_symmetric_stance_path_matches_reference(sym_chain):
+    load = SupportLoad(sym_chain)
+    th, dth, ddth = path(sym_chain, [-0.3, 0.25], wiggle=0.02, tf=20.0)
+    check_against_reference(load, th, dth, ddth)
+
+
+def test_derivatives_against_own_differences(default_chain):
+    """Tighter than the reference allows: central differences of the fast torques
+    (which re-solve positions to 1e-14), per input, with steps suited to each."""
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06], wiggle=0.01, n=8)
+    d = load.derivatives(th, dth, ddth)
+    x = [th, dth, ddth]
+    for p, (D, h) in enumerate(zip(d, (1e-5, 1e-2, 1e-2))):
+        for b in range(2):
+            xp = [y.copy() for y in x]
+            xm = [y.copy() for y in x]
+            xp[p][:, b] += h
+            xm[p][:, b] -= h
+            fd = (load.torques(*xp) - load.torques(*xm)) / (2 * h)
+            assert rel(D[:, :, b], fd) <= 1e-7, (p, b)
+
+
+def test_warm_start_follows_the_iterates(default_chain):
+    """Successive calls at moved θ (as SQP iterates) continue from the last call's
+    configurations and give the reference's torques."""
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06], wiggle=0.01)
+    load.torques(th, dth, ddth)
+    rng = np.random.default_rng(1)
+    for step in (1e-4, 3e-3, 1e-2):
+        th = th + step * rng.standard_normal(th.shape)
+        it0 = load.stats["newton_iterations"]
+        tau = load.torques(th, dth, ddth)
+        ref = default_chain.load(th, dth, ddth, with_derivatives=False)
+        assert np.abs(tau - ref.tau).max() <= 1e-10
+        assert load.stats["newton_iterations"] - it0 <= 6
+    assert load.stats["fallbacks"] == 0
+
+
+def test_fallback_when_the_cache_is_off_branch(default_chain):
+    """A cache far from the samples (here: the samples reversed) is not trusted;
+    the continuation from q_start gives the reference's configurations."""
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06])
+    load.torques(th, dth, ddth)
+    load._Q = load._Q[::-1].copy()
+    load._Q[:, 7:] += 0.2  # a poor guess: corrections beyond max_correction
+    tau = load.torques(th, dth, ddth)
+    assert load.stats["fallbacks"] == 1
+    ref = default_chain.load(th, dth, ddth, with_derivatives=False)
+    assert np.abs(tau - ref.tau).max() <= 1e-10
+
+
+@pytest.mark.parametrize("distribution", ["min_joule", "weighted"])
+def test_weighted_distributions(distribution):
+    w = np.linspace(1.0, 3.0, 16)
+    chain = SupportChain(MODEL, (1, 3), symmetric_stance(), ("leg1_q1", "leg3_q1"), weights=w)
+    load = SupportLoad(chain, distribution=distribution)
+    th, dth, ddth = path(chain, [-0.2, 0.15], wiggle=0.02, n=10, tf=20.0)
+    check_against_reference(load, th, dth, ddth)
+
+
+def test_friction():
+    fr = JointFriction(coulomb=0.02, viscous=0.5)
+    chain = SupportChain(MODEL, (1, 3), symmetric_stance(), ("leg1_q1", "leg3_q1"), friction=fr)
+    load = SupportLoad(chain)
+    th, dth, ddth = path(chain, [-0.2, 0.15], wiggle=0.02, n=10, tf=20.0)
+    check_against_reference(load, th, dth, ddth)
+
+
+def test_errors_as_the_reference(default_chain):
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06])
+    load.torques(th, dth, ddth)
+    far = th.copy()
+    far[-1] += [2.5, -2.5]  # out of the closure's reach / the joint ranges
+    with pytest.raises(KamambareError) as ref_exc:
+        default_chain.load(far, dth, ddth, with_derivatives=False)
+    with pytest.raises(KamambareError) as exc:
+        load.torques(far, dth, ddth)
+    assert type(exc.value) is type(ref_exc.value)
+    assert isinstance(exc.value, (ClosureError, JointLimitError)) or "singular" in str(exc.value)
+    # the load still works afterwards
+    tau = load.torques(th, dth, ddth)
+    ref = default_chain.load(th, dth, ddth, with_derivatives=False)
+    assert np.abs(tau - ref.tau).max() <= 1e-10
