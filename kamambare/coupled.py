@@ -33,10 +33,7 @@ import numpy as np
 from proxsuite import proxqp
 
 from .errors import InfeasibleError, InputError, LimitsError, NotConvergedError
-from .fixed_point import (
-    StageSolution, assemble_solution, iterate, observed_ratio, single_thread_blas, stage_energy,
-    trajectory_from_w,
-)
+from .fixed_point import StageSolution, assemble_solution, single_thread_blas, trajectory_from_w
 from .loads import StageLoad
 from .motor import invert_motor
 from .params import MotorParams
@@ -97,6 +94,7 @@ class CoupledSQP:
         self._S: np.ndarray | None = None
         self._qp = None
         self._qp_key: tuple | None = None
+        self._rho_last = 0.0
         self._near = False  # the last step was small: try the previous active set, polish the QP
         self.binding: str | None = None
         n_ = self.n
@@ -215,7 +213,9 @@ class CoupledSQP:
         beq = self.beq - self.Aeq @ s.W.T.reshape(-1)
         sizes = [g[0].shape[0] for g in groups]
         zfull = np.zeros(sum(sizes))
-        if z_guess is not None and z_guess.size == zfull.size and self._near:
+        if z_guess is None:
+            z_guess = np.zeros(zfull.size)  # first try: no inequality active
+        if z_guess.size == zfull.size:
             offs = np.cumsum([0] + sizes)
             zg = np.concatenate([z_guess[offs[gi]:offs[gi + 1]][k] for gi, k in enumerate(keep)])
             guess = _kkt_active(B, grad, A, beq, C, l, u, zg > 0, zg < 0)
@@ -296,13 +296,18 @@ class CoupledSQP:
             self._AtA = self.Aeq.T @ self.Aeq
         scale = float(np.abs(np.diag(B)).max()) or 1.0
         rho0 = scale / (float(np.abs(np.diag(self._AtA)).max()) or 1.0)
-        for rho in (0.0, 1e-4 * rho0, 1e-2 * rho0, rho0, 1e2 * rho0):
-            Baug = B + rho * self._AtA if rho else B
+        ladder = [0.0, 1e-4, 1e-2, 1.0, 1e2]
+        start = ladder.index(self._rho_last) if self._rho_last in ladder else 0
+        start = max(0, start - 1)  # the last factor that worked, one rung lower first
+        for f in ladder[start:]:
+            Baug = B + f * rho0 * self._AtA if f else B
             try:
                 np.linalg.cholesky(Baug)
+                self._rho_last = f
                 return Baug
             except np.linalg.LinAlgError:
                 continue
+        self._rho_last = 0.0
         lam, Q = np.linalg.eigh(B)
         lam = np.maximum(np.abs(lam), 1e-8 * np.abs(lam).max())
         return (Q * lam) @ Q.T
@@ -481,6 +486,29 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
             if method == "fixed-point":
                 raise
             fp_error = e
+        cap = problem.total_current_cap
+        if fp is not None and fp.converged and cap is not None:
+            peak = float(np.abs(fp.current).sum(axis=1).max())
+            if peak > cap + 1e-9:
+                # per-joint QPs cannot see a total-current cap: the fixed point breaks it
+                fp.notes.append(f"fixed point breaks the total current cap: peak {peak:.4g} A > {cap:.4g} A")
+                if method == "fixed-point":
+                    raise LimitsError(
+                        f"the fixed point's total current peaks at {peak:.4g} A over the cap {cap:.4g} A "
+                        "(the per-joint QPs cannot enforce it; use the coupled method)",
+                        stage=problem.name, joint=", ".join(problem.joint_names), limit="total current cap")
+                co = solve_coupled(problem, load, W0=fp.w)
+                if co.converged:
+                    co.fixed_point_energy = fp.energy
+                    co.lipschitz_bound, co.spectral_radius = fp.lipschitz_bound, fp.spectral_radius
+                    co.fixed_point_info = {"converged": True, "iterations": fp.iterations,
+                                           "reason": "converged but breaks the total current cap",
+                                           "residual_history": fp.residual_history}
+                    co.t_proc_s = time.perf_counter() - t0
+                    return co
+                raise LimitsError(f"no motion meets the total current cap {cap:.4g} A ({co.notes[-1]})",
+                                  stage=problem.name, joint=", ".join(problem.joint_names),
+                                  limit=co.fixed_point_info.get("coupled_binding") or "total current cap")
         if fp is not None and fp.converged and not compare:
             return fp
         if method == "fixed-point":

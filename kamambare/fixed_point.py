@@ -321,3 +321,19 @@ def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_it
     sol.fixed_point_energy = sol.energy
     sol.t_proc_s = time.perf_counter() - t0
     return sol
+
+
+def to_joint_series(solution: StageSolution) -> list:
+    """The solution's independent joints as :class:`kamambare.stage_result.JointSeries`."""
+    from .stage_result import JointSeries
+
+    out = []
+    for b, js in enumerate(solution.problem.joints):
+        out.append(JointSeries(
+            name=js.name, role="independent", I_max=js.I_max, theta_min=js.theta_min,
+            theta_max=js.theta_max, theta=solution.theta[:, b].copy(), dtheta=solution.dtheta[:, b].copy(),
+            ddtheta=solution.ddtheta[:, b].copy(), u=solution.u[:, b].copy(),
+            tau_load=solution.tau[:, b].copy(), current=solution.current[:, b].copy(),
+            voltage=solution.voltage[:, b].copy(),
+        ))
+    return out

@@ -26,7 +26,7 @@ cross term sign matches i = (u + r τ)/K_m (5.12), not the printed (5.23).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from proxsuite import proxqp

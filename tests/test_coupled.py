@@ -189,3 +189,15 @@ def test_too_short_tf_fails_after_the_rule_naming_joint_and_limit():
     msg = str(e.value)
     assert "II (l=2)" in msg and "leg2_q" in msg and "1 s" in msg
     assert "current" in e.value.context["limit"] or "voltage" in e.value.context["limit"]
+
+
+def test_auto_with_a_cap_the_fixed_point_breaks_goes_coupled(compared):
+    p0, s0 = compared
+    cap = 0.85 * s0.energy.peak_total
+    p = swing_problem(J_m=1e-3, cap=cap)
+    s = solve_stage(p, SwingLoad(2))  # auto: the fixed point converges but cannot see the cap
+    assert s.method == "coupled-sqp" and s.converged
+    assert np.abs(s.current).sum(axis=1).max() <= cap + 1e-8
+    with pytest.raises(LimitsError) as e:
+        solve_stage(p, SwingLoad(2), method="fixed-point")
+    assert "total current cap" in str(e.value) and "II (l=2)" in str(e.value)
