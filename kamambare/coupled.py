@@ -41,6 +41,10 @@ from .qp import JointQPMatrices, StageProblem, build_stage_qps
 
 Method = Literal["auto", "fixed-point", "coupled"]
 
+#: ProxSuite's Ruiz equilibration for the SQP subproblems: off, the rows are already O(1)
+#: (A, V, rad) and it measured about 25 % faster without.
+PRECOND = False
+
 
 @dataclass
 class CoupledState:
@@ -95,6 +99,7 @@ class CoupledSQP:
         self._qp = None
         self._qp_key: tuple | None = None
         self._rho_last = 0.0
+        self.structured = True  # use the F/G structure in second_order (same motor on every joint)
         self._near = False  # the last step was small: try the previous active set, polish the QP
         self.binding: str | None = None
         n_ = self.n
@@ -147,6 +152,8 @@ class CoupledSQP:
             Hloc = wh(s.th[1:], s.dth[1:], s.ddth, weights, base=base)  # (N, 3n, 3n)
         except TypeError:
             Hloc = wh(s.th[1:], s.dth[1:], s.ddth, weights)
+        if self.structured and all(mm.maps is self.mats[0].maps for mm in self.mats):
+            return self._second_order_structured(Hloc)
         if self._S is None:
             S = np.zeros((N, 3 * n, n * N))
             for b_, mm in enumerate(self.mats):
@@ -156,6 +163,45 @@ class CoupledSQP:
         S = self._S
         HS = np.einsum("jpq,jqx->jpx", Hloc, S)
         out = S.reshape(-1, n * N).T @ HS.reshape(-1, n * N)
+        return 0.5 * (out + out.T)
+
+    def _second_order_structured(self, Hloc: np.ndarray) -> np.ndarray:
+        """Σ_j S_jᵀ H_j S_j using S_θ = c F, S_θ̇ = c G, S_θ̈ = (c/J_m)(I − B_m G), c = r K_m.
+
+        Every block is a sum of Xᵀ diag(h) Y over X, Y ∈ {F, G, I}: 4 dense
+        products per block pair (a ≤ b) instead of one (nN × 3nN)·(3nN × nN).
+        """
+        N, n = self.N, self.n
+        maps = self.mats[0].maps
+        F, G = maps.F, maps.G
+        c = maps.r * maps.motor.K_m
+        cj = c / maps.motor.J_m
+        Bm = maps.motor.B_m
+        out = np.zeros((n * N, n * N))
+        for a in range(n):
+            for b in range(a, n):
+                def h(p, q):  # type: ignore[no-untyped-def]
+                    return Hloc[:, p * n + a, q * n + b]
+                tt, tv, ta = h(0, 0), h(0, 1), h(0, 2)
+                vt, vv, va = h(1, 0), h(1, 1), h(1, 2)
+                at, av, aa = h(2, 0), h(2, 1), h(2, 2)
+                hFF = c * c * tt
+                hFG = c * c * tv - c * cj * Bm * ta
+                hFI = c * cj * ta
+                hGF = c * c * vt - cj * c * Bm * at
+                hGG = c * c * vv - c * cj * Bm * (va + av) + cj * cj * Bm * Bm * aa
+                hGI = c * cj * va - cj * cj * Bm * aa
+                hIF = cj * c * at
+                hIG = cj * c * av - cj * cj * Bm * aa
+                hII = cj * cj * aa
+                blk = (F.T @ (hFF[:, None] * F) + F.T @ (hFG[:, None] * G) + G.T @ (hGF[:, None] * F)
+                       + G.T @ (hGG[:, None] * G))
+                blk += F.T * hFI[None, :] + G.T * hGI[None, :]
+                blk += hIF[:, None] * F + hIG[:, None] * G
+                blk[np.diag_indices(N)] += hII
+                out[a * N:(a + 1) * N, b * N:(b + 1) * N] = blk
+                if b != a:
+                    out[b * N:(b + 1) * N, a * N:(a + 1) * N] = blk.T
         return 0.5 * (out + out.T)
 
     # --- one SQP subproblem -------------------------------------------------
@@ -235,7 +281,7 @@ class CoupledSQP:
             qp.settings.eps_rel = 0.0
             qp.settings.max_iter = 20_000
             qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-            qp.init(B, grad, A, beq, C, l, u)
+            qp.init(B, grad, A, beq, C, l, u, PRECOND)
             qp.solve()
         res = qp.results
         if str(res.info.status).endswith("PROXQP_SOLVED"):

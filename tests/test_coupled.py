@@ -201,3 +201,44 @@ def test_auto_with_a_cap_the_fixed_point_breaks_goes_coupled(compared):
     with pytest.raises(LimitsError) as e:
         solve_stage(p, SwingLoad(2), method="fixed-point")
     assert "total current cap" in str(e.value) and "II (l=2)" in str(e.value)
+
+
+def test_structured_lagrangian_curvature_equals_the_generic_assembly():
+    from kamambare.coupled import CoupledSQP
+    from kamambare.qp import build_stage_qps
+
+    p = swing_problem(J_m=5e-6)
+    mats, qps = build_stage_qps(p)
+    rng = np.random.default_rng(0)
+    W = np.column_stack([qp.solve(rng.normal(size=p.N)).w for qp in qps])
+    sqp = CoupledSQP(p, SwingLoad(2), mats)
+    s = sqp.evaluate(W)
+    weights = rng.normal(size=(p.N, 3))
+    sqp.structured = True
+    fast = sqp.second_order(s, weights)
+    sqp.structured = False
+    generic = sqp.second_order(s, weights)
+    assert np.abs(fast - generic).max() <= 1e-12 * np.abs(generic).max()
+
+
+def test_load_hessian_matches_finite_differences_of_torques():
+    load = SwingLoad(2)
+    rng = np.random.default_rng(2)
+    N = 4
+    th = np.array([0.1, 0.6, -2.17]) + 0.2 * rng.normal(size=(N, 3))
+    dth = 0.5 * rng.normal(size=(N, 3))
+    ddth = rng.normal(size=(N, 3))
+    w = rng.normal(size=(N, 3))
+    H = load.weighted_hessian(th, dth, ddth, w)
+    x0 = np.hstack([th, dth, ddth])
+
+    def phi(x):  # Σ_a w_a τ_a per sample, from torques only
+        return np.sum(w * load.torques(x[:, :3], x[:, 3:6], x[:, 6:]), axis=1)
+
+    h = 1e-4
+    for p_ in range(9):
+        for q_ in range(9):
+            e_p = np.zeros(9); e_p[p_] = h
+            e_q = np.zeros(9); e_q[q_] = h
+            fd = (phi(x0 + e_p + e_q) - phi(x0 + e_p - e_q) - phi(x0 - e_p + e_q) + phi(x0 - e_p - e_q)) / (4 * h * h)
+            np.testing.assert_allclose(H[:, p_, q_], fd, atol=2e-5 * (1 + np.abs(H).max()))
