@@ -66,6 +66,8 @@ class SupportLoad:
     newton_tol: float = 1e-14
     #: largest correction from the prediction [rad or m] before the branch is distrusted
     max_correction: float = 0.05
+    #: largest change of an independent coordinate per warm-start sub-step [rad]
+    warm_step: float = 0.1
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -231,21 +233,39 @@ class SupportLoad:
         return Q, J, R
 
     def _warm_positions(self, th: np.ndarray):  # type: ignore[no-untyped-def]
+        """Continue every sample from its cached configuration to th, in sub-steps
+        of at most ``warm_step`` in the independents (predictor along the cached /
+        current tangent, Newton corrector), all samples at once."""
         m = self.model
         N = th.shape[0]
-        dth = th - self._TH
-        Q = np.empty((N, m.nq))
-        for k in range(N):
-            if np.any(dth[k]):
-                Q[k] = pin.integrate(m, self._Q[k], self._NT[k] @ dth[k])
-            else:
-                Q[k] = self._Q[k]
-        # the independents exactly at th (the predictor keeps them, up to round-off)
+        th0 = self._TH
+        delta = th - th0
+        nsub = np.maximum(1, np.ceil(np.abs(delta).max(axis=1) / self.warm_step)).astype(int)
+        Q = self._Q.copy()
+        NT = self._NT
         iq = self.ind_v + 1
-        Q[:, iq] = th
-        Qpred = Q.copy()
-        R, J = self._jacobians(Q)
-        Q, R, J = self._newton(Q, R, J, Qpred)
+        R = J = None
+        for s in range(1, int(nsub.max()) + 1):
+            rows = np.flatnonzero(nsub >= s)
+            frac_prev = (s - 1) / nsub[rows]
+            frac = s / nsub[rows]
+            step = (frac - frac_prev)[:, None] * delta[rows]
+            for i, k in enumerate(rows):
+                if np.any(step[i]):
+                    Q[k] = pin.integrate(m, Q[k], NT[k] @ step[i])
+            Q[rows[:, None], iq] = th0[rows] + frac[:, None] * delta[rows]
+            Qpred = Q.copy()
+            if R is None:
+                R, J = self._jacobians(Q)
+            else:
+                self._jacobians(Q, rows, R, J)
+            Q, R, J = self._newton(Q, R, J, Qpred)
+            if s < nsub.max():  # tangents at the new points for the next predictor
+                more = np.flatnonzero(nsub > s)
+                NT = NT.copy()
+                Jm = J[more]
+                NT[more[:, None], self.dep_v[None, :], :] = -np.linalg.solve(Jm[:, :, self.dep_v],
+                                                                             Jm[:, :, self.ind_v])
         self._check(Q, R)
         return Q, J, R
 

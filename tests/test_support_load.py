@@ -135,6 +135,21 @@ def test_warm_start_follows_the_iterates(default_chain):
     assert load.stats["fallbacks"] == 0
 
 
+def test_warm_start_large_moves(default_chain):
+    """Iterates that move θ by ~0.2 rad (as the first SQP / fixed-point iterations
+    do) are reached in sub-steps from the cache, without the fallback."""
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06])
+    load.torques(th, dth, ddth)
+    bump = np.sin(np.linspace(0, math.pi, N))[:, None] * [0.2, -0.15]
+    for sign in (1.0, -1.0):
+        th2 = th + sign * bump
+        tau = load.torques(th2, dth, ddth)
+        ref = default_chain.load(th2, dth, ddth, with_derivatives=False)
+        assert np.abs(tau - ref.tau).max() <= 1e-10
+    assert load.stats["fallbacks"] == 0
+
+
 def test_fallback_when_the_cache_is_off_branch(default_chain):
     """A cache far from the samples (here: the samples reversed) is not trusted;
     the continuation from q_start gives the reference's configurations."""
