@@ -136,3 +136,27 @@ def test_small_rotor_inertia_is_reported_not_hidden():
     with pytest.raises(NotConvergedError) as e:
         solve_stage(p, SwingLoad(2), method="fixed-point", max_iterations=60)
     assert "II (l=2)" in str(e.value) and "fixed point" in str(e.value)
+
+
+def test_finite_difference_mixin_matches_exact_rnea_derivatives():
+    from kamambare.loads import FiniteDifferenceDerivatives
+
+    exact = SwingLoad(2)
+
+    class TorquesOnly(FiniteDifferenceDerivatives):
+        joint_names = exact.joint_names
+
+        def torques(self, theta, dtheta, ddtheta):
+            return exact.torques(theta, dtheta, ddtheta)
+
+    rng = np.random.default_rng(4)
+    th = np.array([0.1, 0.6, -2.17]) + 0.3 * rng.normal(size=(6, 3))
+    dth, ddth = rng.normal(size=(6, 3)), rng.normal(size=(6, 3))
+    for D_fd, D_ex in zip(TorquesOnly().derivatives(th, dth, ddth), exact.derivatives(th, dth, ddth)):
+        np.testing.assert_allclose(D_fd, D_ex, atol=1e-7)
+    # and the exact ∂τ/∂θ̈ is the (symmetric) mass matrix of CRBA
+    model = build_leg_model(2)
+    data = model.createData()
+    M = pin.crba(model, data, np.r_[th[0], 0.0])
+    M = np.triu(M) + np.triu(M, 1).T
+    np.testing.assert_allclose(exact.derivatives(th, dth, ddth)[2][0], M[:3, :3], atol=1e-12)
