@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Set up a virtual environment with the project, then plan the built-in default gait cycle.
+# Extra arguments go to `kamambare plan` (default output directory: ./kamambare-out, replaced).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VENV=${VENV:-.venv}
+[ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
+"$VENV/bin/python" -m pip install -q --upgrade pip
+"$VENV/bin/python" -m pip install -q -e .
+if [ "$#" -eq 0 ]; then set -- --out kamambare-out --force; fi
+exec "$VENV/bin/kamambare" plan "$@"
