@@ -16,7 +16,7 @@ Positions
 
 One configuration, one Jacobian
     In the free-flyer's tangent space (v), with joint independents: J_c(q)
-    (6g × 22, Jlog6·J_A as the chain's), the tangent N = [I; −J_dep⁻¹ J_ind]
+    (6g × 22: J_A, which is the chain's Jlog6·J_A on the manifold), the tangent N = [I; −J_dep⁻¹ J_ind]
     (so v = N θ̇; the same N as the chain's chart, cond(J_dep) = cond(K_d)), the
     drift a_d with J_c a_d = −J̇_c v, a_d[ind] = 0 (so a = N θ̈ + a_d), and the
     minimum-weighted-norm distribution τ_g = W⁻¹Cᵀ(CW⁻¹Cᵀ)⁻¹Qᵀ b_active with Q an
@@ -67,7 +67,7 @@ class SupportLoad:
     #: largest correction from the prediction [rad or m] before the branch is distrusted
     max_correction: float = 0.05
     #: largest change of an independent coordinate per warm-start sub-step [rad]
-    warm_step: float = 0.1
+    warm_step: float = 0.25
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -107,6 +107,7 @@ class SupportLoad:
         self._Q: np.ndarray | None = None
         self._TH: np.ndarray | None = None
         self._NT: np.ndarray | None = None
+        self._J: np.ndarray | None = None
 
     # -- the public protocol --------------------------------------------------------------
     def torques(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
@@ -158,6 +159,38 @@ class SupportLoad:
             Dq[:, :, j] = (taup[2 * j] - taup[2 * j + 1]) / (2 * h)
         return LoadSeries(tau, Dq, Dv, Da)
 
+    def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, base=None, step: float = 1e-4):  # type: ignore[no-untyped-def]
+        """Per-sample (N, 3n, 3n) Hessian of Σ_a w[j, a] τ_a(x_j), x_j = [θ_j, θ̇_j, θ̈_j].
+
+        τ is affine in θ̈ with a slope S P M N that depends on q only, and
+        quadratic in θ̇ at fixed q: ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0, and differences in θ̇
+        of the first derivatives are exact for any step (1 rad/s here).  The
+        θ columns are central differences (``step``) of the first derivatives;
+        the θ̈ row block follows by symmetry.  ``base`` is accepted and unused.
+        """
+        x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
+        wts = np.asarray(weights, float)
+        N, n = x[0].shape
+        H = np.zeros((N, 3 * n, 3 * n))
+        for p, h in ((1, self.dtheta_step), (0, step)):
+            for b in range(n):
+                xp = [y.copy() for y in x]
+                xm = [y.copy() for y in x]
+                xp[p][:, b] += h
+                xm[p][:, b] -= h
+                dp = self.load(*xp)
+                dm = self.load(*xm)
+                col = p * n + b
+                for r_, (P_, M_) in enumerate(((dp.dtau_dq, dm.dtau_dq), (dp.dtau_dv, dm.dtau_dv),
+                                               (dp.dtau_da, dm.dtau_da))):
+                    if p == 1 and r_ == 2:
+                        continue  # ∂²τ/∂θ̈∂θ̇ = 0
+                    H[:, r_ * n:(r_ + 1) * n, col] = np.einsum("ja,jab->jb", wts, P_ - M_) / (2 * h)
+        # the θ̈ columns from symmetry; the θ–θ̇ block is averaged from both sides
+        H[:, :2 * n, 2 * n:] = H[:, 2 * n:, :2 * n].transpose(0, 2, 1)
+        H[:, 2 * n:, 2 * n:] = 0.0
+        return 0.5 * (H + H.transpose(0, 2, 1))
+
     def reference_load(self, theta, dtheta, ddtheta, with_derivatives: bool = True) -> LoadSeries:  # type: ignore[no-untyped-def]
         """The slow reference: :meth:`SupportChain.load` (continuation from q_start,
         central differences through the whole chain).  For tests."""
@@ -182,7 +215,11 @@ class SupportLoad:
 
     def _jacobians(self, Q: np.ndarray, rows: np.ndarray | None = None,
                    R: np.ndarray | None = None, J: np.ndarray | None = None):  # type: ignore[no-untyped-def]
-        """Residuals (K, 6g) and J_c (K, 6g, 22) (Jlog6 · LOCAL frame Jacobian) at Q[rows]."""
+        """Residuals (K, 6g) and the LOCAL frame Jacobians (K, 6g, 22) at Q[rows].
+
+        The chain's J_c is Jlog6(r) · J_A; Jlog6 = I + O(‖r‖), so at the solved
+        configurations (‖r‖ ≤ 1e-14) the two agree to round-off, and Newton with
+        J_A alone still converges quadratically."""
         m, d = self.model, self.data
         K = Q.shape[0]
         if R is None:
@@ -194,7 +231,7 @@ class SupportLoad:
             for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames)):
                 err = Gi * pin.updateFramePlacement(m, d, f)
                 R[k, 6 * c:6 * c + 6] = pin.log6(err).vector
-                J[k, 6 * c:6 * c + 6] = pin.Jlog6(err) @ pin.getFrameJacobian(m, d, f, _LOCAL)
+                J[k, 6 * c:6 * c + 6] = pin.getFrameJacobian(m, d, f, _LOCAL)
         return R, J
 
     def _frame_jacobians(self, Q: np.ndarray) -> np.ndarray:
@@ -236,8 +273,7 @@ class SupportLoad:
         """Continue every sample from its cached configuration to th, in sub-steps
         of at most ``warm_step`` in the independents (predictor along the cached /
         current tangent, Newton corrector), all samples at once."""
-        m = self.model
-        N = th.shape[0]
+        m, d = self.model, self.data
         th0 = self._TH
         delta = th - th0
         nsub = np.maximum(1, np.ceil(np.abs(delta).max(axis=1) / self.warm_step)).astype(int)
@@ -250,9 +286,19 @@ class SupportLoad:
             frac_prev = (s - 1) / nsub[rows]
             frac = s / nsub[rows]
             step = (frac - frac_prev)[:, None] * delta[rows]
+            # second-order predictor along the manifold: q ⊕ (N Δ + ½ a_d(q, N Δ)),
+            # a_d the drift acceleration of the velocity N Δ (θ̈ = 0): error O(Δ³)
+            Xi = np.einsum("kvn,kn->kv", NT[rows], step)
+            Jr = (self._J if s == 1 else J)[rows]
+            gam = np.empty((rows.size, self.n_con, 1))
+            zero = np.zeros(m.nv)
             for i, k in enumerate(rows):
-                if np.any(step[i]):
-                    Q[k] = pin.integrate(m, Q[k], NT[k] @ step[i])
+                pin.forwardKinematics(m, d, Q[k], Xi[i], zero)
+                for c, f in enumerate(self.frames):
+                    gam[i, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+            Xi[:, self.dep_v] -= 0.5 * np.linalg.solve(Jr[:, :, self.dep_v], gam)[:, :, 0]
+            for i, k in enumerate(rows):
+                Q[k] = pin.integrate(m, Q[k], Xi[i])
             Q[rows[:, None], iq] = th0[rows] + frac[:, None] * delta[rows]
             Qpred = Q.copy()
             if R is None:
@@ -381,7 +427,7 @@ class SupportLoad:
             B[:, 6:] += tf[:, ch.idx_v_joints - 6]
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
         if check:
-            self._Q, self._TH, self._NT = Q.copy(), Q[:, self.ind_v + 1].copy(), Nt.copy()
+            self._Q, self._TH, self._NT, self._J = Q.copy(), Q[:, self.ind_v + 1].copy(), Nt.copy(), J.copy()
         return out
 
 

@@ -1,0 +1,159 @@
+"""Support-stage load: per-call timings and the default walk's stage I.
+
+    /work/venv/bin/python benchmarks/bench_support.py [--repeats 5] [--no-stage] [--reference]
+
+Prints medians over the repeats (the machine is shared: medians, not minima):
+
+* SupportLoad.torques / .derivatives for N = 100 samples of stage I's chain, on
+  a warm cache with small (1e-3 rad) and large (0.2 rad) moves of θ, and cold
+  (continuation from q_start); with --reference also the slow reference
+  SupportChain.load (central differences through the chain), once.
+* the whole support stage "I" of the default scenario planned via kamambare.gait:
+  wall time, the method, its iterations and step history, the load's share
+  (calls and seconds in torques / derivatives).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from kamambare import gait
+from kamambare.closed_chain import SupportChain
+from kamambare.fixed_point import single_thread_blas
+from kamambare.scenario import default_scenario
+from kamambare.support_load import SupportLoad
+
+
+def quintic_path(chain: SupportChain, N: int, tf: float, delta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    t = np.linspace(tf / N, tf, N) / tf
+    S = 10 * t**3 - 15 * t**4 + 6 * t**5
+    dS = (30 * t**2 - 60 * t**3 + 30 * t**4) / tf
+    ddS = (60 * t - 180 * t**2 + 120 * t**3) / tf**2
+    D = np.asarray(delta, float)
+    return chain.chart_values(chain.q_start) + D * S[:, None], D * dS[:, None], D * ddS[:, None]
+
+
+def timed(fn, repeats: int) -> str:  # type: ignore[no-untyped-def]
+    """'wall / cpu' medians [ms] (the CPU time is the steadier figure on a shared machine)."""
+    ts, cs = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    return f"{1e3 * statistics.median(ts):8.2f} / {1e3 * statistics.median(cs):8.2f}"
+
+
+def bench_calls(repeats: int, reference: bool) -> None:
+    sc = default_scenario()
+    ctx = gait.WalkContext.from_scenario(sc)
+    st = gait.initial_state(ctx)
+    spec = sc.stages[0]
+    chain = SupportChain(ctx.model, spec.grounded, st.q, ("leg1_q1", "leg3_q1"), stage=spec.name,
+                         gravity_world=ctx.gravity)
+    N = 100
+    th, dth, ddth = quintic_path(chain, N, float(spec.t_f), [-0.05, 0.06])
+    load = SupportLoad(chain)
+    load.torques(th, dth, ddth)
+    rng = np.random.default_rng(0)
+    bump = np.sin(np.linspace(0, np.pi, N))[:, None] * np.array([1.0, -0.75])
+
+    def moved(size: float):  # type: ignore[no-untyped-def]
+        state = {"sign": 1.0}
+
+        def call() -> None:
+            state["sign"] = -state["sign"]
+            load.torques(th + state["sign"] * size * bump + 1e-6 * rng.standard_normal(th.shape), dth, ddth)
+        return call
+
+    print(f"SupportLoad, stage I chain, N = {N} (median of {repeats}; wall / CPU):")
+    with single_thread_blas():
+        print(f"  torques, same theta (cache hit)        {timed(lambda: load.torques(th, dth, ddth), repeats)} ms")
+        print(f"  torques, theta moved by 1e-3 rad       {timed(moved(1e-3), repeats)} ms")
+        print(f"  torques, theta moved by 0.2 rad        {timed(moved(0.2), repeats)} ms")
+        load.torques(th, dth, ddth)
+        print(f"  derivatives, same theta                {timed(lambda: load.derivatives(th, dth, ddth), repeats)} ms")
+
+        def cold() -> None:
+            load.clear_cache()
+            load.torques(th, dth, ddth)
+        print(f"  torques, cold (continuation)           {timed(cold, max(1, repeats // 2))} ms")
+        if reference:
+            t0 = time.perf_counter()
+            ref = load.reference_load(th, dth, ddth)
+            t1 = time.perf_counter()
+            ref_t = load.reference_load(th, dth, ddth, with_derivatives=False)
+            t2 = time.perf_counter()
+            fast = load.load(th, dth, ddth)
+            print(f"  reference SupportChain.load: torques {1e3 * (t2 - t1):8.1f} ms, with FD derivatives "
+                  f"{1e3 * (t1 - t0):8.1f} ms (once)")
+            print(f"  agreement: |tau| {np.abs(fast.tau - ref_t.tau).max():.2e} N m; derivatives rel. "
+                  + ", ".join(f"{nm} {np.abs(a - b).max() / np.abs(b).max():.1e}" for nm, a, b in
+                              zip(("d/dth", "d/ddth", "d/dddth"), (fast.dtau_dq, fast.dtau_dv, fast.dtau_da),
+                                  (ref.dtau_dq, ref.dtau_dv, ref.dtau_da))))
+
+
+def bench_stage(repeats: int) -> None:
+    sc = default_scenario()
+    stats: list[dict] = []
+    for _ in range(repeats):
+        ctx = gait.WalkContext.from_scenario(sc)
+        state = gait.initial_state(ctx)
+        stage = gait.build_walk(sc)[0]
+        acc = {"torques": [0, 0.0], "derivatives": [0, 0.0]}
+        orig = {name: getattr(SupportLoad, name) for name in acc}
+
+        def wrap(name):  # type: ignore[no-untyped-def]
+            def f(self, *a, **k):  # type: ignore[no-untyped-def]
+                t0 = time.process_time()
+                try:
+                    return orig[name](self, *a, **k)
+                finally:
+                    acc[name][0] += 1
+                    acc[name][1] += time.process_time() - t0
+            return f
+        for name in acc:
+            setattr(SupportLoad, name, wrap(name))
+        try:
+            t0, c0 = time.perf_counter(), time.process_time()
+            res, _ = stage.plan(ctx, state)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        finally:
+            for name, fn in orig.items():
+                setattr(SupportLoad, name, fn)
+        stats.append({"wall": wall, "cpu": cpu, "res": res, "acc": acc})
+    walls = [s["wall"] for s in stats]
+    res = stats[0]["res"]
+    print(f"\nstage {res.name} of the default walk (gait SupportStage.plan), {repeats} runs:")
+    cpus = [s["cpu"] for s in stats]
+    print(f"  wall: median {statistics.median(walls):.3f} s (runs: {', '.join(f'{w:.2f}' for w in walls)}); "
+          f"CPU: median {statistics.median(cpus):.3f} s")
+    tl = statistics.median(s["acc"]["torques"][1] + s["acc"]["derivatives"][1] for s in stats)
+    a = stats[0]["acc"]
+    print(f"  in the load (CPU): median {tl:.3f} s  (torques {a['torques'][0]} calls, derivatives "
+          f"{a['derivatives'][0]} calls)")
+    print(f"  method {res.method}, iterations {res.iterations}, converged {res.converged}, "
+          f"Joule {res.coupled_joule_energy_J}")
+    print("  step history: " + " ".join(f"{x:.2g}" for x in res.residual_history))
+    for note in res.notes:
+        print(f"  note: {note}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--stage-repeats", type=int, default=3)
+    ap.add_argument("--no-stage", action="store_true")
+    ap.add_argument("--reference", action="store_true", help="also time the slow reference (≈ seconds)")
+    args = ap.parse_args()
+    bench_calls(args.repeats, args.reference)
+    if not args.no_stage:
+        bench_stage(args.stage_repeats)
+
+
+if __name__ == "__main__":
+    main()
