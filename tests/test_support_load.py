@@ -197,3 +197,29 @@ def test_errors_as_the_reference(default_chain):
     tau = load.torques(th, dth, ddth)
     ref = default_chain.load(th, dth, ddth, with_derivatives=False)
     assert np.abs(tau - ref.tau).max() <= 1e-10
+
+
+def test_weighted_hessian_exact(default_chain):
+    """The structured Hessian (zero θ̈θ̈ and θ̈θ̇ blocks, exact θ̇ differences)
+    against plain central differences of the first derivatives."""
+    from kamambare.loads import FiniteDifferenceDerivatives
+
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06], wiggle=0.01, n=6)
+    w = np.random.default_rng(3).standard_normal(th.shape)
+    H = load.weighted_hessian_exact(th, dth, ddth, w)
+    assert H.shape == (6, 6, 6)
+    assert np.allclose(H, H.transpose(0, 2, 1))
+    assert np.all(H[:, 4:, 2:] == 0.0)
+
+    class Plain(FiniteDifferenceDerivatives):
+        joint_names = load.joint_names
+
+        def torques(self, *a):  # type: ignore[no-untyped-def]
+            return load.torques(*a)
+
+        def derivatives(self, *a):  # type: ignore[no-untyped-def]
+            return load.derivatives(*a)
+
+    H2 = Plain().weighted_hessian(th, dth, ddth, w, step=1e-4)
+    assert rel(H, H2) <= 1e-5
