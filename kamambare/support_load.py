@@ -30,12 +30,16 @@ Derivatives
     h − g are quadratic forms in v), so central differences are exact for any
     step; a large step (1 rad/s) leaves only round-off.  Friction (4.26), when on,
     adds S P diag(γ) N (its viscous part; the Coulomb step has no derivative).
-    ∂τ/∂θ: central differences along the tangent, q ⊕ (±h N e_j), h = 1e-5,
-    *without* a position re-solve: the closed-chain torque extends smoothly off
-    the manifold, and a curve that leaves it by O(h²) changes the central
-    difference by O(h²) only, the same order as its truncation error.  No Newton
-    noise enters (the reference's central differences through Newton solves at
-    1e-12 carry ≈ 1e-12 / 1e-6 of it).
+    ∂τ/∂θ (exact, ``theta_derivative = "exact"``): the chain rule along the
+    tangent t_j = N e_j through J (Pinocchio's frame velocity derivatives
+    ∂(J u)/∂q for u = N e_i and a_d), the drift (frame acceleration derivatives),
+    RNEA (computeRNEADerivatives) and the distribution operator.  The
+    alternative ``"fd"``: central differences along the tangent, q ⊕ (±h N e_j),
+    h = 1e-5, *without* a position re-solve (the closed-chain torque extends
+    smoothly off the manifold, and a curve that leaves it by O(h²) changes the
+    central difference by O(h²) only).  Either way no Newton noise enters (the
+    reference's central differences through Newton solves at 1e-12 carry
+    ≈ 1e-12 / 1e-6 of it).
 """
 
 from __future__ import annotations
@@ -68,6 +72,9 @@ class SupportLoad:
     max_correction: float = 0.05
     #: largest change of an independent coordinate per warm-start sub-step [rad]
     warm_step: float = 0.25
+    #: "exact" (chain rule through Pinocchio's kinematic / RNEA derivatives) or "fd"
+    #: (central differences along the tangent)
+    theta_derivative: str = "exact"
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -140,23 +147,10 @@ class SupportLoad:
             Gd = np.zeros(self.chain.n_act)
             Gd[6:] = gam[self.chain.idx_v_joints - 6]
             Dv = Dv + SP @ (Gd[None, :, None] * Na)
-        # ∂τ/∂θ: central differences along the tangent, no re-solve (see module text)
-        h = self.theta_step
-        reps = 2 * n
-        Qp = np.empty((reps * N, self.model.nq))
-        r = 0
-        m = self.model
-        for j in range(n):
-            for sg in (1.0, -1.0):
-                for k in range(N):
-                    Qp[r] = pin.integrate(m, Q[k], (sg * h) * Nt[k, :, j])
-                    r += 1
-        Jp = self._frame_jacobians(Qp)
-        taup = self._evaluate(Qp, Jp, np.tile(dth, (reps, 1)), np.tile(ddth, (reps, 1)), check=False)["tau"]
-        taup = taup.reshape(reps, N, n)
-        Dq = np.empty((N, n, n))
-        for j in range(n):
-            Dq[:, :, j] = (taup[2 * j] - taup[2 * j + 1]) / (2 * h)
+        if self.theta_derivative == "fd":
+            Dq = self._dtau_dtheta_fd(Q, Nt, dth, ddth)
+        else:
+            Dq = self._dtau_dtheta(base, Nt, SP, dth, ddth)
         return LoadSeries(tau, Dq, Dv, Da)
 
     def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, base=None, step: float = 1e-4):  # type: ignore[no-untyped-def]
@@ -190,6 +184,79 @@ class SupportLoad:
         H[:, :2 * n, 2 * n:] = H[:, 2 * n:, :2 * n].transpose(0, 2, 1)
         H[:, 2 * n:, 2 * n:] = 0.0
         return 0.5 * (H + H.transpose(0, 2, 1))
+
+    def _dtau_dtheta_fd(self, Q, Nt, dth, ddth):  # type: ignore[no-untyped-def]
+        """∂τ/∂θ by central differences along the tangent, without a re-solve
+        (the torque extends smoothly off the manifold; the curve q ⊕ s N e_j leaves
+        it by O(s²), which changes the central difference by O(h²) only)."""
+        N, n = dth.shape
+        h = self.theta_step
+        reps = 2 * n
+        Qp = np.empty((reps * N, self.model.nq))
+        r = 0
+        m = self.model
+        for j in range(n):
+            for sg in (1.0, -1.0):
+                for k in range(N):
+                    Qp[r] = pin.integrate(m, Q[k], (sg * h) * Nt[k, :, j])
+                    r += 1
+        Jp = self._frame_jacobians(Qp)
+        taup = self._evaluate(Qp, Jp, np.tile(dth, (reps, 1)), np.tile(ddth, (reps, 1)), check=False)["tau"]
+        taup = taup.reshape(reps, N, n)
+        Dq = np.empty((N, n, n))
+        for j in range(n):
+            Dq[:, :, j] = (taup[2 * j] - taup[2 * j + 1]) / (2 * h)
+        return Dq
+
+    def _dtau_dtheta(self, base, Nt, SP, dth, ddth):  # type: ignore[no-untyped-def]
+        """∂τ/∂θ exactly: the derivative along the tangent t_j = N e_j of
+        τ = S P(q) b(q, v, a), v = N θ̇, a = N θ̈ + a_d, by the chain rule:
+
+        δ_j(J u) = ∂(J u)/∂q t_j (Pinocchio's frame velocity derivatives);
+        δN_dep = −J_dep⁻¹ δJ N;  δv = δN θ̇;
+        δa_d,dep = −J_dep⁻¹ (∂γ/∂q t_j + ∂γ/∂v δv + δJ a_d);  δa = δN θ̈ + δa_d;
+        δb = ∂rnea/∂q t_j + ∂rnea/∂v δv + M δa;
+        P = W⁻¹Cᵀ G⁻¹ Nᵀ (basis N, C = N_gᵀ, G = C W⁻¹ Cᵀ) differentiated in δN.
+        """
+        K, nv, n = Nt.shape
+        act, dep = self.active_v, self.dep_v
+        Jinv = base["Jinv"]
+        M = base["M"]
+        Ad = base["Ad"]
+        # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
+        DJN_t = np.einsum("kicv,kvj->kcij", base["DJN"], Nt)
+        dN = np.zeros((K, nv, n, n))
+        dN[:, dep] = -np.einsum("kcd,kdij->kcij", Jinv, DJN_t)
+        dV = np.einsum("kvij,ki->kvj", dN, dth)  # (K, nv, n_j)
+        dgam = base["dgdq"] @ Nt + base["dgdv"] @ dV  # (K, 6g, n)
+        dJad = base["DJad"] @ Nt
+        dA = np.einsum("kvij,ki->kvj", dN, ddth)
+        dA[:, dep] -= Jinv @ (dgam + dJad)
+        dB = (base["dRdq"] @ Nt + base["dRdv"] @ dV + M @ dA)[:, act]  # (K, n_act, n)
+        fr = self.chain.friction
+        if fr is not None:
+            gam_v = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
+            dB[:, 6:] += gam_v[self.chain.idx_v_joints - 6][None, :, None] * dV[:, self.chain.idx_v_joints]
+        B = base["B"]
+        # P in the basis N and its derivative
+        Na = Nt[:, act, :]
+        C = Na[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
+        Wi = self.Winv_g[None, :, None]
+        WCt = C.transpose(0, 2, 1) * Wi
+        Gi = np.linalg.inv(C @ WCt)
+        GiNt = Gi @ Na.transpose(0, 2, 1)  # (K, n, n_act)
+        GiNtB = GiNt @ B[:, :, None]  # (K, n, 1)
+        Dq = SP @ dB
+        for j in range(n):
+            dNa = dN[:, :, :, j][:, act]
+            dC = dNa[:, self.jg_a, :].transpose(0, 2, 1)
+            X = dC @ WCt
+            dG = X + X.transpose(0, 2, 1)
+            # δP b = W⁻¹δCᵀ G⁻¹Nᵀb − W⁻¹Cᵀ G⁻¹ δG G⁻¹Nᵀb + W⁻¹Cᵀ G⁻¹ δNᵀ b
+            dPb = (dC.transpose(0, 2, 1) * Wi) @ GiNtB - WCt @ (Gi @ (dG @ GiNtB)) \
+                + WCt @ (Gi @ (dNa.transpose(0, 2, 1) @ B[:, :, None]))
+            Dq[:, :, j] += dPb[:, self.ind_g, 0]
+        return Dq
 
     def reference_load(self, theta, dtheta, ddtheta, with_derivatives: bool = True) -> LoadSeries:  # type: ignore[no-untyped-def]
         """The slow reference: :meth:`SupportChain.load` (continuation from q_start,
@@ -391,13 +458,23 @@ class SupportLoad:
         zero = np.zeros(m.nv)
         gam = np.empty((K, self.n_con, 1))
         if derivs:
+            n = self.n
+            dgdq = np.empty((K, self.n_con, m.nv))
             dgdv = np.empty((K, self.n_con, m.nv))
+            DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
             for k in range(K):
+                for i in range(n):
+                    pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
+                    for c, f in enumerate(self.frames):
+                        DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
                 pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], zero)
                 for c, f in enumerate(self.frames):
                     gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-                    dgdv[k, 6 * c:6 * c + 6] = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)[2]
+                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
+                    dgdq[k, 6 * c:6 * c + 6] = aq
+                    dgdv[k, 6 * c:6 * c + 6] = av
             out["dAddv"] = -Jinv @ dgdv
+            out.update(dgdq=dgdq, dgdv=dgdv, DJN=DJN, Jinv=Jinv, V=V)
         else:
             for k in range(K):
                 pin.forwardKinematics(m, d, Q[k], V[k], zero)
@@ -410,14 +487,22 @@ class SupportLoad:
         B = np.empty((K, len(act)))
         if derivs:
             Ms = np.empty((K, m.nv, m.nv))
+            dRdq = np.empty((K, m.nv, m.nv))
             dRdv = np.empty((K, m.nv, m.nv))
+            DJad = np.empty((K, self.n_con, m.nv))  # ∂(J a_d)/∂q
+            Ad = np.zeros((K, m.nv))
+            Ad[:, self.dep_v] = A[:, self.dep_v] - np.einsum("kvn,kn->kv", Nt[:, self.dep_v, :], ddth)
             for k in range(K):
-                _, dv_, M = pin.computeRNEADerivatives(m, d, Q[k], V[k], A[k])
+                pin.computeForwardKinematicsDerivatives(m, d, Q[k], Ad[k], zero)
+                for c, f in enumerate(self.frames):
+                    DJad[k, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
+                dq_, dv_, M = pin.computeRNEADerivatives(m, d, Q[k], V[k], A[k])
                 B[k] = d.tau[act]
                 Ms[k] = M
+                dRdq[k] = dq_
                 dRdv[k] = dv_
             out["M"] = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
-            out["dRdv"] = dRdv
+            out.update(dRdq=dRdq, dRdv=dRdv, DJad=DJad, Ad=Ad)
         else:
             for k in range(K):
                 B[k] = pin.rnea(m, d, Q[k], V[k], A[k])[act]
@@ -426,6 +511,7 @@ class SupportLoad:
             tf = fr.torque(V[:, 6:])
             B[:, 6:] += tf[:, ch.idx_v_joints - 6]
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
+        out["B"] = B
         if check:
             self._Q, self._TH, self._NT, self._J = Q.copy(), Q[:, self.ind_v + 1].copy(), Nt.copy(), J.copy()
         return out

@@ -118,6 +118,25 @@ def test_derivatives_against_own_differences(default_chain):
             assert rel(D[:, :, b], fd) <= 1e-7, (p, b)
 
 
+@pytest.mark.parametrize("chain_name", ["default_chain", "sym_chain"])
+def test_exact_theta_derivative_equals_tangential_differences(chain_name, request):
+    """The chain-rule ∂τ/∂θ against central differences along the tangent; the
+    differences' error falls as h² towards it (near the symmetric stance, where
+    the third derivatives are large, h = 1e-5 is only ≈ 1e-5 accurate)."""
+    chain = request.getfixturevalue(chain_name)
+    load = SupportLoad(chain)
+    th, dth, ddth = path(chain, [-0.05, 0.06], wiggle=0.01, n=10)
+    exact = load.load(th, dth, ddth)
+    load.theta_derivative = "fd"
+    errs = []
+    for h in (1e-4, 1e-5):
+        load.theta_step = h
+        fd = load.load(th, dth, ddth)
+        errs.append(rel(exact.dtau_dq, fd.dtau_dq))
+    assert errs[1] <= 1e-5 and errs[1] <= 0.02 * errs[0]  # O(h²) convergence to the exact value
+    assert rel(exact.dtau_dv, fd.dtau_dv) <= 1e-9 and np.abs(exact.tau - fd.tau).max() <= 1e-12
+
+
 def test_warm_start_follows_the_iterates(default_chain):
     """Successive calls at moved θ (as SQP iterates) continue from the last call's
     configurations and give the reference's torques."""
