@@ -1,6 +1,7 @@
 """Support-stage load: per-call timings and the default walk's stage I.
 
-    /work/venv/bin/python benchmarks/bench_support.py [--repeats 5] [--no-stage] [--reference]
+    /work/venv/bin/python benchmarks/bench_support.py [--repeats 5] [--stage-repeats 3] [--no-stage]
+        [--reference] [--stage-reference]
 
 Prints medians over the repeats (the machine is shared: medians, not minima):
 
@@ -97,15 +98,34 @@ def bench_calls(repeats: int, reference: bool) -> None:
                                   (ref.dtau_dq, ref.dtau_dv, ref.dtau_da))))
 
 
-def bench_stage(repeats: int) -> None:
+class ReferenceSupportLoad:
+    """The load as it was before the fast path: SupportChain.load (continuation
+    from q_start, central differences through the whole chain) for everything."""
+
+    def __init__(self, chain: SupportChain) -> None:
+        self.chain = chain
+        self.joint_names = tuple(chain.independent)
+
+    def torques(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        return self.chain.load(theta, dtheta, ddtheta, with_derivatives=False).tau
+
+    def derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        s = self.chain.load(theta, dtheta, ddtheta, with_derivatives=True)
+        return s.dtau_dq, s.dtau_dv, s.dtau_da
+
+
+def bench_stage(repeats: int, reference: bool = False) -> None:
     sc = default_scenario()
+    cls = ReferenceSupportLoad if reference else SupportLoad
+    saved = gait.SupportLoad
+    gait.SupportLoad = cls  # type: ignore[misc,assignment]
     stats: list[dict] = []
     for _ in range(repeats):
         ctx = gait.WalkContext.from_scenario(sc)
         state = gait.initial_state(ctx)
         stage = gait.build_walk(sc)[0]
         acc = {"torques": [0, 0.0], "derivatives": [0, 0.0]}
-        orig = {name: getattr(SupportLoad, name) for name in acc}
+        orig = {name: getattr(cls, name) for name in acc}
 
         def wrap(name):  # type: ignore[no-untyped-def]
             def f(self, *a, **k):  # type: ignore[no-untyped-def]
@@ -117,18 +137,19 @@ def bench_stage(repeats: int) -> None:
                     acc[name][1] += time.process_time() - t0
             return f
         for name in acc:
-            setattr(SupportLoad, name, wrap(name))
+            setattr(cls, name, wrap(name))
         try:
             t0, c0 = time.perf_counter(), time.process_time()
             res, _ = stage.plan(ctx, state)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         finally:
             for name, fn in orig.items():
-                setattr(SupportLoad, name, fn)
+                setattr(cls, name, fn)
         stats.append({"wall": wall, "cpu": cpu, "res": res, "acc": acc})
+    gait.SupportLoad = saved  # type: ignore[misc]
     walls = [s["wall"] for s in stats]
     res = stats[0]["res"]
-    print(f"\nstage {res.name} of the default walk (gait SupportStage.plan), {repeats} runs:")
+    print(f"\nstage {res.name} of the default walk (gait SupportStage.plan) with {cls.__name__}, {repeats} runs:")
     cpus = [s["cpu"] for s in stats]
     print(f"  wall: median {statistics.median(walls):.3f} s (runs: {', '.join(f'{w:.2f}' for w in walls)}); "
           f"CPU: median {statistics.median(cpus):.3f} s")
@@ -149,10 +170,14 @@ def main() -> None:
     ap.add_argument("--stage-repeats", type=int, default=3)
     ap.add_argument("--no-stage", action="store_true")
     ap.add_argument("--reference", action="store_true", help="also time the slow reference (≈ seconds)")
+    ap.add_argument("--stage-reference", action="store_true",
+                    help="also plan stage I once with the reference load (the 'before' figure, ≈ 1 min)")
     args = ap.parse_args()
     bench_calls(args.repeats, args.reference)
     if not args.no_stage:
         bench_stage(args.stage_repeats)
+        if args.stage_reference:
+            bench_stage(1, reference=True)
 
 
 if __name__ == "__main__":

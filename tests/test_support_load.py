@@ -242,3 +242,11 @@ def test_weighted_hessian_exact(default_chain):
 
     H2 = Plain().weighted_hessian(th, dth, ddth, w, step=1e-4)
     assert rel(H, H2) <= 1e-5
+
+
+def test_other_diagonal_and_independents():
+    """Legs 2 and 4 gripping, other independent joints (q4 of one leg)."""
+    chain = SupportChain(MODEL, (2, 4), symmetric_stance(), ("leg2_q1", "leg4_q4"), stage="III")
+    load = SupportLoad(chain)
+    th, dth, ddth = path(chain, [0.2, -0.1], wiggle=0.02, n=10, tf=20.0)
+    check_against_reference(load, th, dth, ddth)
