@@ -71,7 +71,7 @@ class SupportLoad:
     #: largest correction from the prediction [rad or m] before the branch is distrusted
     max_correction: float = 0.05
     #: largest change of an independent coordinate per warm-start sub-step [rad]
-    warm_step: float = 0.25
+    warm_step: float = 0.1
     #: "exact" (chain rule through Pinocchio's kinematic / RNEA derivatives) or "fd"
     #: (central differences along the tangent)
     theta_derivative: str = "exact"
@@ -115,12 +115,19 @@ class SupportLoad:
         self._TH: np.ndarray | None = None
         self._NT: np.ndarray | None = None
         self._J: np.ndarray | None = None
+        self._R: np.ndarray | None = None
+
+    def _remember(self, Q, J, R, Nt) -> None:  # type: ignore[no-untyped-def]
+        """Keep a successful call's configurations for the next warm start."""
+        self._Q, self._TH, self._NT, self._J, self._R = Q, Q[:, self.ind_v + 1].copy(), Nt, J, R
 
     # -- the public protocol --------------------------------------------------------------
     def torques(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
         th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
-        Q, J, _ = self._positions(th)
-        return self._evaluate(Q, J, dth, ddth)["tau"]
+        Q, J, R = self._positions(th)
+        out = self._evaluate(Q, J, dth, ddth)
+        self._remember(Q, J, R, out["N"])
+        return out["tau"]
 
     def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
         s = self.load(theta, dtheta, ddtheta)
@@ -130,8 +137,9 @@ class SupportLoad:
         """τ (N, n) and the three (N, n, n) derivatives in one pass."""
         th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
         N, n = th.shape
-        Q, J, _ = self._positions(th)
+        Q, J, R = self._positions(th)
         base = self._evaluate(Q, J, dth, ddth, derivs=True)
+        self._remember(Q, J, R, base["N"])
         tau, Nt, SP = base["tau"], base["N"], base["SP"]
         act = self.active_v
         Na = Nt[:, act, :]
@@ -339,39 +347,44 @@ class SupportLoad:
     def _warm_positions(self, th: np.ndarray):  # type: ignore[no-untyped-def]
         """Continue every sample from its cached configuration to th, in sub-steps
         of at most ``warm_step`` in the independents (predictor along the cached /
-        current tangent, Newton corrector), all samples at once."""
+        current tangent, Newton corrector), all moved samples at once; samples
+        whose θ did not change keep their configuration and Jacobian."""
         m, d = self.model, self.data
         th0 = self._TH
         delta = th - th0
-        nsub = np.maximum(1, np.ceil(np.abs(delta).max(axis=1) / self.warm_step)).astype(int)
-        Q = self._Q.copy()
+        size = np.abs(delta).max(axis=1)
+        moving = np.flatnonzero(size > 0)
+        Q, R, J = self._Q.copy(), self._R.copy(), self._J.copy()
+        if moving.size == 0:
+            return Q, J, R
+        nsub = np.zeros(len(size), dtype=int)
+        nsub[moving] = np.maximum(1, np.ceil(size[moving] / self.warm_step)).astype(int)
         NT = self._NT
         iq = self.ind_v + 1
-        R = J = None
+        zero = np.zeros(m.nv)
         for s in range(1, int(nsub.max()) + 1):
             rows = np.flatnonzero(nsub >= s)
             frac_prev = (s - 1) / nsub[rows]
             frac = s / nsub[rows]
             step = (frac - frac_prev)[:, None] * delta[rows]
-            # second-order predictor along the manifold: q ⊕ (N Δ + ½ a_d(q, N Δ)),
-            # a_d the drift acceleration of the velocity N Δ (θ̈ = 0): error O(Δ³)
             Xi = np.einsum("kvn,kn->kv", NT[rows], step)
-            Jr = (self._J if s == 1 else J)[rows]
-            gam = np.empty((rows.size, self.n_con, 1))
-            zero = np.zeros(m.nv)
-            for i, k in enumerate(rows):
-                pin.forwardKinematics(m, d, Q[k], Xi[i], zero)
-                for c, f in enumerate(self.frames):
-                    gam[i, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-            Xi[:, self.dep_v] -= 0.5 * np.linalg.solve(Jr[:, :, self.dep_v], gam)[:, :, 0]
+            # second-order predictor along the manifold where the step is not tiny:
+            # q ⊕ (N Δ + ½ a_d(q, N Δ)), a_d the drift acceleration of the velocity
+            # N Δ (θ̈ = 0): error O(Δ³) instead of O(Δ²)
+            big = np.flatnonzero(np.abs(step).max(axis=1) > 1e-3)
+            if big.size:
+                gam = np.empty((big.size, self.n_con, 1))
+                for i, r_ in enumerate(big):
+                    pin.forwardKinematics(m, d, Q[rows[r_]], Xi[r_], zero)
+                    for c, f in enumerate(self.frames):
+                        gam[i, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+                Jr = J[rows[big]]
+                Xi[big[:, None], self.dep_v[None, :]] -= 0.5 * np.linalg.solve(Jr[:, :, self.dep_v], gam)[:, :, 0]
             for i, k in enumerate(rows):
                 Q[k] = pin.integrate(m, Q[k], Xi[i])
             Q[rows[:, None], iq] = th0[rows] + frac[:, None] * delta[rows]
             Qpred = Q.copy()
-            if R is None:
-                R, J = self._jacobians(Q)
-            else:
-                self._jacobians(Q, rows, R, J)
+            self._jacobians(Q, rows, R, J)
             Q, R, J = self._newton(Q, R, J, Qpred)
             if s < nsub.max():  # tangents at the new points for the next predictor
                 more = np.flatnonzero(nsub > s)
@@ -512,8 +525,6 @@ class SupportLoad:
             B[:, 6:] += tf[:, ch.idx_v_joints - 6]
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
         out["B"] = B
-        if check:
-            self._Q, self._TH, self._NT, self._J = Q.copy(), Q[:, self.ind_v + 1].copy(), Nt.copy(), J.copy()
         return out
 
 

@@ -177,6 +177,7 @@ def test_fallback_when_the_cache_is_off_branch(default_chain):
     load.torques(th, dth, ddth)
     load._Q = load._Q[::-1].copy()
     load._Q[:, 7:] += 0.2  # a poor guess: corrections beyond max_correction
+    load._TH = load._Q[:, load.ind_v + 1].copy()
     tau = load.torques(th, dth, ddth)
     assert load.stats["fallbacks"] == 1
     ref = default_chain.load(th, dth, ddth, with_derivatives=False)
