@@ -5,31 +5,38 @@
 ``reference_load`` is exactly that slow path, kept for tests) but fast:
 
 Positions
-    Warm starts: the last call's per-sample configurations q_k, tangents N_k and
-    independent values θ_k are kept; a new call predicts q ⊕ N_k (θ − θ_k) and
-    runs Newton on the dependents (all samples at once: one Pinocchio pass per
+    Warm starts: the last call's per-sample configurations q_k, tangents N_k,
+    Jacobians and independent values θ_k are kept.  Samples whose θ did not
+    change keep them as they are; the others continue from q_k to θ in sub-steps
+    of at most ``warm_step`` = 0.1 rad (the first SQP / fixed-point iterates move
+    θ by 0.3 rad) with a second-order predictor q ⊕ (N Δ + ½ a_d(q, N Δ)) (a_d the
+    drift acceleration of the velocity N Δ; first order for steps ≤ 1e-3) and
+    Newton on the dependents, all samples at once (one Pinocchio pass per
     iteration, batched linear algebra), to a tighter tolerance than the chain's
-    (1e-14, or until the residual stops falling, at most ``chain.max_iter``).  When
-    a sample does not converge, or its correction leaves the predicted branch
-    (> 0.05 in any coordinate), the whole call falls back to the chain's own
-    continuation from q_start (the reference behaviour), sample by sample.
+    (1e-14, or until the residual stops falling).  When a sample does not
+    converge, or its correction leaves the predicted branch (> 0.05 in any
+    coordinate), the whole call falls back to the chain's own continuation from
+    q_start (the reference behaviour), sample by sample.
 
 One configuration, one Jacobian
     In the free-flyer's tangent space (v), with joint independents: J_c(q)
-    (6g × 22: J_A, which is the chain's Jlog6·J_A on the manifold), the tangent N = [I; −J_dep⁻¹ J_ind]
-    (so v = N θ̇; the same N as the chain's chart, cond(J_dep) = cond(K_d)), the
-    drift a_d with J_c a_d = −J̇_c v, a_d[ind] = 0 (so a = N θ̈ + a_d), and the
-    minimum-weighted-norm distribution τ_g = W⁻¹Cᵀ(CW⁻¹Cᵀ)⁻¹Qᵀ b_active with Q an
-    orthonormal basis of ker J_c,active (QR of N_active; the distribution does
-    not depend on the basis) and b = M a + h (RNEA).  One computeJointJacobians
-    per configuration feeds the residual, N, the drift and the distribution.
+    (6g × 22: the LOCAL frame Jacobians J_A, equal to the chain's Jlog6·J_A on
+    the manifold), the tangent N = [I; −J_dep⁻¹ J_ind] (so v = N θ̇; the same N
+    as the chain's chart, cond(J_dep) = cond(K_d), checked against cond_max),
+    the drift a_d with J_c a_d = −J̇_c v, a_d[ind] = 0 (so a = N θ̈ + a_d), and
+    the minimum-weighted-norm distribution τ_g = W⁻¹Cᵀ(CW⁻¹Cᵀ)⁻¹Qᵀ b_active with
+    Q an orthonormal basis of ker J_c,active (QR of N_active; the distribution
+    does not depend on the basis) and b = M a + h (RNEA).  One
+    computeJointJacobians per configuration feeds the residual, N, the drift and
+    the distribution.
 
 Derivatives
-    ∂τ/∂θ̈ = S P M N exactly (τ is affine in θ̈; one crba per sample).
-    ∂τ/∂θ̇: at fixed q, τ is a quadratic polynomial in θ̇ (v = N θ̇; the drift and
-    h − g are quadratic forms in v), so central differences are exact for any
-    step; a large step (1 rad/s) leaves only round-off.  Friction (4.26), when on,
-    adds S P diag(γ) N (its viscous part; the Coulomb step has no derivative).
+    ∂τ/∂θ̈ = S P M N exactly (τ is affine in θ̈).
+    ∂τ/∂θ̇ = S P (∂rnea/∂v + M ∂a_d/∂v) N exactly, ∂a_d,dep/∂v = −J_dep⁻¹ ∂γ/∂v
+    (computeRNEADerivatives, getFrameAccelerationDerivatives).  Friction (4.26),
+    when on, adds S P diag(γ) N (its viscous part; the Coulomb step has no
+    derivative).  At fixed q, τ is a quadratic polynomial in θ̇ (the drift and
+    h − g are quadratic forms in v = N θ̇), which ``weighted_hessian_exact`` uses.
     ∂τ/∂θ (exact, ``theta_derivative = "exact"``): the chain rule along the
     tangent t_j = N e_j through J (Pinocchio's frame velocity derivatives
     ∂(J u)/∂q for u = N e_i and a_d), the drift (frame acceleration derivatives),
@@ -58,8 +65,9 @@ _LOCAL = pin.ReferenceFrame.LOCAL
 class SupportLoad:
     """The optimiser's load for a support stage: the independent joints' share
     of the closed chain's minimum-norm torque distribution (4.13), with exact
-    ∂τ/∂θ̈, ∂τ/∂θ̇ and central-difference ∂τ/∂θ along the manifold (see the
-    module text).  ``distribution`` as in :meth:`SupportChain.inverse_dynamics`.
+    ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ along the manifold (see the module text).
+    ``distribution`` as in :meth:`SupportChain.inverse_dynamics`.  ``stats``
+    counts calls, Newton passes and fallbacks to the continuation from q_start.
     """
 
     #: central-difference step along the tangent for ∂τ/∂θ [rad]
@@ -169,6 +177,11 @@ class SupportLoad:
         of the first derivatives are exact for any step (1 rad/s here).  The
         θ columns are central differences (``step``) of the first derivatives;
         the θ̈ row block follows by symmetry.  ``base`` is accepted and unused.
+
+        Not named ``weighted_hessian`` on purpose: the coupled SQP picks that name
+        up, and with it stage I of the default walk took 60 iterations instead of
+        35 (Gauss–Newton) — its slow phase is an active-set walk on the position
+        window, not missing curvature — at ≈ 8 extra derivative calls each.
         """
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
