@@ -279,7 +279,7 @@ class CoupledSQP:
             qp = proxqp.dense.QP(nN, A.shape[0], C.shape[0])
             qp.settings.eps_abs = 1e-11
             qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = 20_000
+            qp.settings.max_iter = 2_000
             qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
             qp.init(B, grad, A, beq, C, l, u, PRECOND)
             qp.solve()

@@ -228,7 +228,7 @@ class JointQP:
     """
 
     def __init__(self, mats: JointQPMatrices, stage: str = "", eps_abs: float = 1e-10,
-                 max_iter: int = 10_000) -> None:
+                 max_iter: int = 1_000) -> None:
         self.mats = mats
         self.stage = stage
         N = mats.N
@@ -236,6 +236,7 @@ class JointQP:
         self._qp.settings.eps_abs = eps_abs
         self._qp.settings.eps_rel = 0.0
         self._qp.settings.max_iter = max_iter
+        self._max_iter = max_iter
         self._initialised = False
         self._last: QPSolution | None = None
 
@@ -257,6 +258,14 @@ class JointQP:
             qp.solve()
         res = qp.results
         status = str(res.info.status).split(".")[-1]
+        if status == "PROXQP_MAX_ITER_REACHED" and res.info.pri_res < 1e-6:
+            # slow but (nearly) primal feasible: one longer cold solve before calling it infeasible
+            qp.settings.max_iter = 10 * self._max_iter
+            qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.solve()
+            qp.settings.max_iter = self._max_iter
+            res = qp.results
+            status = str(res.info.status).split(".")[-1]
         sol = QPSolution(res.x.copy(), res.y.copy(), res.z.copy(), status, int(res.info.iter))
         if status not in ("PROXQP_SOLVED",):
             # An infeasible or unsolved QP: find which limit binds and say so.
@@ -351,7 +360,7 @@ def _feasible(mats: JointQPMatrices, c: np.ndarray, drop: tuple[str, ...]) -> bo
     qp = proxqp.dense.QP(N, mats.A.shape[0], mats.C.shape[0], True)
     qp.settings.eps_abs = 1e-9
     qp.settings.eps_rel = 0.0
-    qp.settings.max_iter = 20_000
+    qp.settings.max_iter = 1_000
     qp.init(mats.H, 2.0 * c, mats.A, mats.b, mats.C, l, u, lb, ub)
     qp.solve()
     return str(qp.results.info.status).endswith("PROXQP_SOLVED")
