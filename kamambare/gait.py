@@ -28,9 +28,8 @@ starts exactly where the previous one ended (its last q, at rest).
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
 import numpy as np
@@ -310,6 +309,36 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext, compare: bool)
     return co
 
 
+def with_t_f_rule(spec: StageSpec, ctx: WalkContext, attempt):  # type: ignore[no-untyped-def]
+    """Plan with the thesis's remedy for broken limits (figs. 6.22–6.23): while
+    ``attempt(t_f)`` reports a violation (a dependent joint over its motor
+    limits) or the optimiser finds no motion within the limits (LimitsError),
+    lengthen t_f by ``t_f_growth``, up to ``t_f_max_factor`` times the
+    scenario's t_f.  Returns (value, t_f, extensions); each extension records
+    the t_f tried next and why.  Past the cap: LimitsError naming the stage, the
+    joint and the binding limit of the last attempt."""
+    opt = ctx.scenario.optimizer
+    t_f = float(spec.t_f)
+    extensions: list[dict] = []
+    while True:
+        last_error: LimitsError | None = None
+        try:
+            value, violation = attempt(t_f)
+        except LimitsError as exc:
+            value, violation, last_error = None, exc.message, exc
+        if violation is None:
+            return value, t_f, extensions
+        t_next = t_f * opt.t_f_growth
+        if t_next > spec.t_f * opt.t_f_max_factor * (1 + 1e-12):
+            context = dict(last_error.context) if last_error is not None else {}
+            context.pop("stage", None)
+            raise LimitsError(
+                f"{violation}; lengthening t_f from {spec.t_f:g} s to {t_f:g} s (×{opt.t_f_growth:g} a step, "
+                f"at most ×{opt.t_f_max_factor:g}) did not meet it", stage=spec.name, **context)
+        extensions.append({"t_f_from": t_f, "t_f": t_next, "reason": violation})
+        t_f = t_next
+
+
 def _joint_series(name: str, role: str, I_max: float, window: tuple[float, float],
                   theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray, u: np.ndarray,
                   tau: np.ndarray, current: np.ndarray, voltage: np.ndarray) -> JointSeries:
@@ -391,7 +420,6 @@ class SupportStage:
         chain = SupportChain(ctx.model, spec.grounded, q0, independent, stage=spec.name,
                              gravity_world=ctx.gravity)
         lim = ctx.scenario.limits
-        opt = ctx.scenario.optimizer
         I_max = lim.I_max_support_A
         jidx = {name: 7 + JOINT_NAMES.index(name) for name in JOINT_NAMES}
         moving = [name for leg in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
@@ -399,23 +427,13 @@ class SupportStage:
         joints = [JointSpec(name, float(q0[jidx[name]]), float(q_end[jidx[name]]), *windows[name], I_max)
                   for name in independent]
         load = SupportLoad(chain)
-        t_f = float(spec.t_f)
-        extensions: list[dict] = []
-        while True:
+        def attempt(t_f: float):  # type: ignore[no-untyped-def]
             problem = _problem(spec, ctx, joints, t_f, cap=None)
             sol = _solve(problem, load, ctx, compare=False)
             traj = chain.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
-            result, violation = self._assemble(ctx, state, sol, traj, independent, windows, t_f)
-            if violation is None:
-                break
-            t_next = t_f * opt.t_f_growth
-            if t_next > spec.t_f * opt.t_f_max_factor + 1e-9:
-                raise LimitsError(
-                    f"{violation}; lengthening t_f from {spec.t_f:g} s up to {t_f:g} s "
-                    f"(rule ×{opt.t_f_growth:g}, at most ×{opt.t_f_max_factor:g}) did not meet it",
-                    stage=spec.name)
-            extensions.append({"t_f": t_next, "reason": violation})
-            t_f = t_next
+            return self._assemble(ctx, state, sol, traj, independent, windows, t_f)
+
+        result, t_f, extensions = with_t_f_rule(spec, ctx, attempt)
         result.t_f_extensions = extensions
         result.notes.append(
             f"independent joints {independent} (worst cond of the dependent block along the path "
@@ -567,11 +585,12 @@ class SwingStage:
         short = ("q1", "q2", "q3", "q4")
         locked = {short[k]: float(q0[idx.idx_q[k]]) for k in range(4) if k not in active}
         load = SwingLoad(leg, active=tuple(short[k] for k in active), locked=locked, gravity=R.T @ ctx.gravity)
-        problem = _problem(spec, ctx, joints, float(spec.t_f), cap=lim.total_current_swing_leg_A)
-        sol = _solve(problem, load, ctx, compare=False)
+        sol, t_f, extensions = with_t_f_rule(spec, ctx, lambda t_f: (_solve(
+            _problem(spec, ctx, joints, t_f, cap=lim.total_current_swing_leg_A), load, ctx, compare=False), None))
         N = opt.N
         res = StageResult(name=spec.name, kind="swing", legs=(leg,), grounded=grounded, method=sol.method,
-                          t_f=float(spec.t_f), N=N)
+                          t_f=t_f, N=N)
+        res.t_f_extensions = extensions
         _fill_from_solution(res, sol)
         q = np.repeat(q0[None, :], N + 1, axis=0)
         v = np.zeros((N + 1, ctx.model.nv))
@@ -594,7 +613,7 @@ class SwingStage:
         res.t_proc_s = time.perf_counter() - t0
         on_surface = abs(ctx.height(target)) < 1e-9
         gripping = (set(state.gripping) - {leg}) | ({leg} if on_surface else set())
-        return res, GaitState(q=q[-1].copy(), gripping=tuple(sorted(gripping)), t=state.t + spec.t_f)
+        return res, GaitState(q=q[-1].copy(), gripping=tuple(sorted(gripping)), t=state.t + t_f)
 
     def _clearance_window(self, ctx: WalkContext, window: tuple[float, float], q2_start: float,
                           q2_target: float, a_start: np.ndarray, target: np.ndarray) -> tuple[float, float]:
