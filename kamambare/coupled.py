@@ -12,7 +12,7 @@ Each SQP step is one ProxSuite QP over all joints: the currents linearised with
 the load's exact first derivatives (∂i/∂W = I + (r/K_m) ∂τ/∂W, time-local through
 the motor maps), and the Hessian of the Lagrangian
 2 Jᵢᵀ Jᵢ + (r/K_m) Σ_bj λ_bj ∇²τ_bj, λ = 2i + the current rows' multipliers
-(second derivatives of τ by central differences of the exact first ones),
+(second derivatives of τ by forward differences of the exact first ones, in θ and θ̇ only: τ is linear in θ̈),
 regularised to be positive definite.  A backtracking line search on the ℓ1
 merit f + ν·violation makes it globally safeguarded.  Every iterate satisfies
 the linear constraints exactly.  Unlike the thesis's fixed point (an
