@@ -263,7 +263,8 @@ def quasi_static_guess(problem: StageProblem, load: object) -> np.ndarray:
     th = np.column_stack([j.theta0 + (j.theta_target - j.theta0) * s for j in problem.joints])
     T = load.torques(th, np.zeros_like(th), np.zeros_like(th))  # type: ignore[attr-defined]
     _, qps = build_stage_qps(problem)
-    return np.column_stack([qp.solve(T[:, b]).w for b, qp in enumerate(qps)])
+    # a starting point only: ProxSuite's solution without the exact active-set polish
+    return np.column_stack([qp.solve(T[:, b], polish=False).w for b, qp in enumerate(qps)])
 
 
 def _solve(problem: StageProblem, load: object, ctx: WalkContext, compare: bool) -> StageSolution:
