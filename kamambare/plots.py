@@ -47,8 +47,10 @@ DPI = 90
 def _grid(n: int, title: str) -> tuple[plt.Figure, list[plt.Axes]]:
     cols = min(n, 3)
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.2 * rows), squeeze=False,
-                             layout="constrained")
+    # Fixed margins, not constrained layout: the layout engine cost more than the drawing.
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.2 * rows), squeeze=False)
+    fig.subplots_adjust(left=0.08 if cols > 1 else 0.14, right=0.98, bottom=0.22 / rows + 0.02,
+                        top=1 - 0.3 / (3.2 * rows) - 0.04, wspace=0.32, hspace=0.55)
     fig.suptitle(title)
     flat = list(axes.ravel())
     for ax in flat[n:]:

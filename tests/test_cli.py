@@ -213,12 +213,19 @@ def test_unreachable_grip_point(tmp_path):
 
 
 def test_limits_too_tight(tmp_path):
-    """Real planner: 10 mA cannot hold the platform, whatever t_f → exit 3 naming the bound."""
+    """Real planner: 10 mA cannot hold the platform, whatever t_f → exit 3 naming the bound.
+
+    (t_f may not grow: t_f_max_factor = 1.  A planner that needs more than 5 minutes to
+    find out fails this test.)"""
     text = re.sub(r"I_max_support_A = [0-9.]+", "I_max_support_A = 0.01", default_scenario_text())
     text = re.sub(r"I_max_swing_A = [0-9.]+", "I_max_swing_A = 0.01", text)
+    text = re.sub(r"t_f_max_factor = [0-9.]+", "t_f_max_factor = 1.0", text)
     s = write_scenario(tmp_path, text)
     before = listing(tmp_path)
-    p = run("plan", "--scenario", str(s), "--out", "out", cwd=tmp_path)
+    try:
+        p = run("plan", "--scenario", str(s), "--out", "out", cwd=tmp_path, timeout=300)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the planner did not report limits that no motion meets within 300 s")
     assert_clean_error(p, 3, r"(?i)current|I_max|limit")
     assert listing(tmp_path) == before
 
