@@ -267,9 +267,10 @@ def quasi_static_guess(problem: StageProblem, load: object) -> np.ndarray:
     return np.column_stack([qp.solve(T[:, b], polish=False).w for b, qp in enumerate(qps)])
 
 
-def _solve(problem: StageProblem, load: object, ctx: WalkContext, compare: bool) -> StageSolution:
-    """The stage's optimisation: the thesis's fixed point first ("auto"), the
-    coupled SQP from a quasi-static start when it does not converge."""
+def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSolution:
+    """The stage's optimisation ("auto"): the thesis's fixed point first; when it
+    converges, the coupled SQP from it as well, for the comparison of energies;
+    when it does not, the coupled SQP is the plan."""
     opt = ctx.scenario.optimizer
     if opt.method == "fixed-point":
         return solve_stage(problem, load, method="fixed-point", xi=opt.xi,  # type: ignore[arg-type]
@@ -280,7 +281,18 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext, compare: bool)
             fp = solve_fixed_point(problem, load, xi=opt.xi, max_iterations=opt.max_iterations)  # type: ignore[arg-type]
         except LimitsError:
             fp = None  # a QP met a T^k it cannot serve: the iteration failed; the SQP decides
-        if fp is not None and fp.converged and not compare:
+        if fp is not None and fp.converged:
+            # Both methods, as users want to know how far the thesis's equilibrium is from the
+            # coupled optimum (it can only be lower): the plan stays the fixed point's.
+            co = solve_coupled(problem, load, W0=fp.w)  # type: ignore[arg-type]
+            fp.fixed_point_energy = fp.energy
+            if co.converged:
+                fp.coupled_energy = co.energy
+                fp.notes.append(f"coupled SQP from the fixed point: {co.energy.joule_J:.6g} J against the fixed "
+                                f"point's {fp.energy.joule_J:.6g} J "
+                                f"({100 * (co.energy.joule_J / fp.energy.joule_J - 1):+.2f} %)")
+            else:
+                fp.notes.append("coupled SQP from the fixed point did not converge: " + co.notes[-1])
             return fp
     # Start the SQP from the fixed point's last iterate (measured on the default walk: as many or
     # fewer SQP iterations than from a quasi-static start, 38 vs 35 on stage I at a third of the
@@ -436,7 +448,7 @@ class SupportStage:
         load = SupportLoad(chain)
         def attempt(t_f: float):  # type: ignore[no-untyped-def]
             problem = _problem(spec, ctx, joints, t_f, cap=None)
-            sol = _solve(problem, load, ctx, compare=False)
+            sol = _solve(problem, load, ctx)
             traj = chain.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
             return self._assemble(ctx, state, sol, traj, independent, windows, t_f)
 
@@ -593,7 +605,7 @@ class SwingStage:
         locked = {short[k]: float(q0[idx.idx_q[k]]) for k in range(4) if k not in active}
         load = SwingLoad(leg, active=tuple(short[k] for k in active), locked=locked, gravity=R.T @ ctx.gravity)
         sol, t_f, extensions = with_t_f_rule(spec, ctx, lambda t_f: (_solve(
-            _problem(spec, ctx, joints, t_f, cap=lim.total_current_swing_leg_A), load, ctx, compare=False), None))
+            _problem(spec, ctx, joints, t_f, cap=lim.total_current_swing_leg_A), load, ctx), None))
         N = opt.N
         res = StageResult(name=spec.name, kind="swing", legs=(leg,), grounded=grounded, method=sol.method,
                           t_f=t_f, N=N)
