@@ -161,17 +161,23 @@ def write_replay(results: dict[str, Any], path: str | Path, *, fps: float = 20.0
         viz.initViewer(viewer=viewer, loadModel=False)
         with contextlib.redirect_stdout(io.StringIO()):
             viz.loadViewerModel(rootNodeName="kamambare")
+        # Meshcat's camera looks at the world origin: shift the whole scene (robot, surface,
+        # grips) so that the middle of the platform's path sits there, the robot in view.
+        centre = 0.5 * (qs[:, :3].min(axis=0) + qs[:, :3].max(axis=0))
+        centre[2] = 0.0
+        shift = _translation(-centre)
+        viewer["kamambare"].set_transform(shift)
         if len(grips):
             T, (sx, sy) = _surface_pose(grips, normal)
             T_box = T.copy()
             T_box[:3, 3] -= 0.005 * T[:3, 2]  # top face on the surface
             viewer["surface"].set_object(g.Box([sx, sy, 0.01]),
                                          g.MeshLambertMaterial(color=SURFACE_COLOR, opacity=0.9))
-            viewer["surface"].set_transform(T_box)
+            viewer["surface"].set_transform(shift @ T_box)
             for i, p in enumerate(grips):
                 viewer[f"grips/{i}"].set_object(g.Sphere(0.015), g.MeshLambertMaterial(color=GRIP_COLOR))
-                viewer[f"grips/{i}"].set_transform(_translation(p))
-        cam = _camera_position(qs[:, :3], grips)
+                viewer[f"grips/{i}"].set_transform(_translation(p - centre))
+        cam = _camera_position(qs[:, :3] - centre, grips - centre if len(grips) else grips)
         # three.js is y-up: the world (x, y, z) is (x, z, -y) under "/Cameras/default/rotated".
         viewer["/Cameras/default/rotated/<object>"].set_property("position", [cam[0], cam[2], -cam[1]])
         viz.display(qs[0])  # the pose shown before the animation starts
