@@ -63,6 +63,10 @@ Progress = Callable[[str], None]
 
 #: Residual [m, rad] below which a gripper placement counts as exact.
 PLACEMENT_TOL = 1e-9
+#: How far [m] a requested grip may be from the nearest point where link 5 can be
+#: normal to the surface: numbers typed with a few decimals are accepted, the
+#: gripper goes to that nearest point and the stage notes the difference.
+GRIP_TOLERANCE = 1e-4
 #: Default margin [rad] around a joint's start/target range for its QP window:
 #: a swing leg has room; a support stage's closure ends close past its target
 #: (≈0.165 m across the diagonal, where link 3 turns horizontal), so its
@@ -141,17 +145,23 @@ class GripperPlacer:
 
 
 def place_gripper(ctx: "WalkContext | GripperPlacer", q: np.ndarray, leg: int, target: np.ndarray,
-                  stage: str, max_iter: int = 60, normal_to_surface: bool = True) -> np.ndarray:
+                  stage: str, max_iter: int = 80, normal_to_surface: bool = True,
+                  tolerance: float = GRIP_TOLERANCE) -> np.ndarray:
     """Joint angles (4,) of ``leg`` that put its gripper point A at ``target``
     (world, m) with link 5 along −n (normal to the surface), the platform and
     q4 (the passive roll) as in ``q``.
 
-    Gauss–Newton on r = [A(q) − target; d(q) + n] over (q1, q2, q3), d the
-    unit axis of link 5 (∂A/∂q from the frame Jacobian, ∂d/∂q_k = ω_k × d).
-    Five equations, three unknowns: exact only for targets consistent with the
-    platform pose, else UnreachableError names the nearest placement found.
-    With ``normal_to_surface=False`` only the point is imposed (a via-point in
-    the air: three equations, three unknowns), from the branch of ``q``.
+    Five conditions on three joints (q1, q2, q3): link 5 normal (2) and A on the
+    plane through ``target`` (1) are imposed exactly; within what they leave
+    (a circle of placements when the platform is level, a point when it is tilted)
+    A is put nearest to ``target``: weighted Gauss–Newton on
+    r = [w (A − target)·n; w (d + n); (A − target) − ((A − target)·n) n], w = 10³,
+    d the unit axis of link 5 (∂A/∂q from the frame Jacobian, ∂d/∂q_k = ω_k × d).
+    A target farther than ``tolerance`` [m] from every such placement raises
+    UnreachableError naming the nearest one; within it, the gripper goes to the
+    nearest placement (the caller records the difference).  With
+    ``normal_to_surface=False`` only the point is imposed (a via-point in the
+    air: three equations, three unknowns), from the branch of ``q``.
     """
     model, data = ctx.model, ctx.data
     idx = leg_index(model, leg)
@@ -160,33 +170,42 @@ def place_gripper(ctx: "WalkContext | GripperPlacer", q: np.ndarray, leg: int, t
     iv = list(idx.idx_v[:3])
     target = np.asarray(target, float)
     n = ctx.normal
+    w = 1e3 if normal_to_surface else 1.0
     lo = model.lowerPositionLimit[iq]
     hi = model.upperPositionLimit[iq]
-    err = np.inf
+    hard = far = np.inf
     for _ in range(max_iter):
         pin.computeJointJacobians(model, data, qq)
         pin.updateFramePlacements(model, data)
         oMa = data.oMf[idx.frame_A]
         d = oMa.rotation[:, 0]
-        res = np.concatenate([oMa.translation - target, d + n if normal_to_surface else np.zeros(3)])
-        err = float(np.max(np.abs(res)))
-        if err < PLACEMENT_TOL * 1e-2:
-            break
+        e = oMa.translation - target
         J = pin.getFrameJacobian(model, data, idx.frame_A, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, iv]
-        Jd = np.cross(J[3:].T, d).T  # ∂d/∂q_k = ω_k × d
-        Jr = np.vstack([J[:3], Jd if normal_to_surface else np.zeros_like(Jd)])
+        if normal_to_surface:
+            Jd = np.cross(J[3:].T, d).T  # ∂d/∂q_k = ω_k × d
+            P = np.eye(3) - np.outer(n, n)
+            res = np.concatenate([[w * (e @ n)], w * (d + n), P @ e])
+            Jr = np.vstack([w * (n @ J[:3])[None, :], w * Jd, P @ J[:3]])
+            hard = float(max(abs(e @ n), np.max(np.abs(d + n))))
+        else:
+            res, Jr = e, J[:3]
+            hard = float(np.max(np.abs(e)))
         step = np.linalg.lstsq(Jr, -res, rcond=None)[0]
+        far = float(np.linalg.norm(e))
+        if hard < PLACEMENT_TOL * 1e-2 and np.max(np.abs(step)) < 1e-13:
+            break
         big = np.max(np.abs(step))
         if big > 0.2:
             step *= 0.2 / big
         qq[iq] += step
-    if err > PLACEMENT_TOL:
+    if hard > PLACEMENT_TOL or far > (tolerance if normal_to_surface else PLACEMENT_TOL):
         A = data.oMf[idx.frame_A].translation
         raise UnreachableError(
             f"gripper target {np.round(target, 6).tolist()} m cannot be reached"
             + (" with link 5 normal to the surface" if normal_to_surface else "")
             + f" from this platform pose: nearest placement found A = {np.round(A, 6).tolist()} "
-            f"({np.linalg.norm(A - target):.4g} m away)"
+            f"({np.linalg.norm(A - target):.4g} m away"
+            + (f", tolerance {tolerance:g} m" if normal_to_surface else "") + ")"
             + (f", link-5 axis error {np.linalg.norm(data.oMf[idx.frame_A].rotation[:, 0] + n):.3g}"
                if normal_to_surface else ""),
             stage=stage, leg=leg,
@@ -578,6 +597,11 @@ class SwingStage:
             q_leg_end = place_gripper(ctx, q0, leg, target, stage=spec.name)
         except KamambareError as exc:
             raise exc.within(key="grip_target")
+        q_end = q0.copy()
+        q_end[list(idx.idx_q)] = q_leg_end
+        reached = ctx.gripper_point(q_end, leg)
+        adjustment = float(np.linalg.norm(reached - target))
+        target = reached  # the placement that was found (equal to the request but for ≤ GRIP_TOLERANCE)
         a_start = ctx.gripper_point(q0, leg)
         opt = ctx.scenario.optimizer
         via = self._via_points(ctx, q0, leg, a_start, target, q_leg_end, opt.N)
@@ -629,6 +653,9 @@ class SwingStage:
             raise InfeasibleError(
                 f"the planned swing takes the gripper {-clearance:.4f} m below the surface; raise lift_height",
                 stage=spec.name, leg=leg, key="lift_height")
+        if adjustment > PLACEMENT_TOL:
+            res.notes.append(f"grip_target moved {adjustment:.3g} m to the nearest point where link 5 is normal "
+                             f"to the surface: {np.round(target, 9).tolist()}")
         res.t_proc_s = time.perf_counter() - t0
         on_surface = abs(ctx.height(target)) < 1e-9
         gripping = (set(state.gripping) - {leg}) | ({leg} if on_surface else set())

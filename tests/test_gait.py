@@ -13,7 +13,7 @@ import pytest
 
 from kamambare.errors import InfeasibleError, UnreachableError
 from kamambare.gait import WalkContext, initial_state, place_gripper, plan_cycle
-from kamambare.model import JOINT_NAMES, URDF_PATH, build_robot_model
+from kamambare.model import JOINT_NAMES, URDF_PATH, build_robot_model, leg_index
 from kamambare.scenario import default_scenario, default_scenario_text, parse_scenario
 
 
@@ -185,3 +185,21 @@ def test_start_grip_that_cannot_be_held_is_an_input_location():
     bad = _scenario_with(f"leg1 = [{g[0]!r}, {g[1]!r}, {g[2]!r}]", f"leg1 = [{g[0] + 0.2!r}, {g[1]!r}, {g[2]!r}]")
     with pytest.raises(InfeasibleError, match=r"start\.grips\.leg1"):
         plan_cycle(bad)
+
+
+def test_grip_target_typed_with_six_decimals_lands_on_the_nearest_normal_placement(plan):
+    sc, stages = plan
+    ctx = WalkContext.from_scenario(sc)
+    q_start = stages[0].q[-1]  # where II (l=2) starts
+    exact = np.asarray(sc.stages[1].grip_target)
+    typed = np.round(exact, 6)
+    assert np.linalg.norm(typed - exact) > 1e-8
+    joints = place_gripper(ctx, q_start, 2, typed, stage="II (l=2)")
+    q = q_start.copy()
+    q[list(leg_index(ctx.model, 2).idx_q)] = joints
+    A = ctx.gripper_point(q, 2)
+    np.testing.assert_allclose(A, exact, atol=2e-6)
+    model, data = ctx.model, ctx.data
+    pin.framesForwardKinematics(model, data, q)
+    np.testing.assert_allclose(data.oMf[model.getFrameId("leg2_A")].rotation[:, 0], [0, 0, -1], atol=1e-9)
+    assert abs(A[2]) < 1e-9
