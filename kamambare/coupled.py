@@ -573,30 +573,42 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
             return fp
         if fp_error is not None and not co.converged:
             raise fp_error
-        binding = co.fixed_point_info.get("coupled_binding")
-        if binding is not None:
-            raise LimitsError(f"no motion meets the limits ({co.notes[-1]})", stage=problem.name,
-                              joint=", ".join(problem.joint_names), limit=binding)
-        raise NotConvergedError(
-            "neither the fixed point nor the coupled SQP converged (" + co.notes[-1] + ")",
-            stage=problem.name,
-        )
+        raise_unsolved(problem, co)
     if fp is not None:
-        co.fixed_point_energy = fp.energy
-        co.lipschitz_bound = fp.lipschitz_bound
-        co.spectral_radius = fp.spectral_radius
-        co.lipschitz_sampled_max = fp.lipschitz_sampled_max
-        co.observed_ratio = fp.observed_ratio
-        co.fixed_point_info = {"converged": fp.converged, "iterations": fp.iterations,
-                               "reason": fp.fixed_point_info.get("reason"),
-                               "residual_history": fp.residual_history}
-        if fp.converged:
-            co.notes.append(f"fixed point converged in {fp.iterations} iterations; "
-                            f"energies: fixed point {fp.energy.joule_J:.6g} J, coupled {co.energy.joule_J:.6g} J")
-        else:
-            co.notes.append(f"fixed point {fp.fixed_point_info.get('reason')} after {fp.iterations} iterations")
+        attach_fixed_point(co, fp)
     co.t_proc_s = time.perf_counter() - t0
     return co
+
+
+def raise_unsolved(problem: StageProblem, co: StageSolution) -> None:
+    """Raise the error of a stage no method solved: LimitsError naming the binding limit
+    when the SQP found one, else NotConvergedError."""
+    binding = co.fixed_point_info.get("coupled_binding")
+    if binding is not None:
+        raise LimitsError(f"no motion meets the limits ({co.notes[-1]})", stage=problem.name,
+                          joint=", ".join(problem.joint_names), limit=binding)
+    raise NotConvergedError(
+        "neither the fixed point nor the coupled SQP converged (" + co.notes[-1] + ")",
+        stage=problem.name,
+    )
+
+
+def attach_fixed_point(co: StageSolution, fp: StageSolution) -> None:
+    """Report the fixed point's run (energy, certificate, outcome) on the coupled solution."""
+    co.fixed_point_energy = fp.energy
+    co.lipschitz_bound = fp.lipschitz_bound
+    co.spectral_radius = fp.spectral_radius
+    co.lipschitz_sampled_max = fp.lipschitz_sampled_max
+    co.observed_ratio = fp.observed_ratio
+    co.fixed_point_info = {"converged": fp.converged, "iterations": fp.iterations,
+                           "reason": fp.fixed_point_info.get("reason"),
+                           "residual_history": fp.residual_history}
+    if fp.converged:
+        co.notes.append(f"fixed point converged in {fp.iterations} iterations; "
+                        f"energies: fixed point {fp.energy.joule_J:.6g} J, coupled {co.energy.joule_J:.6g} J")
+    else:
+        co.notes.append(f"fixed point {fp.fixed_point_info.get('reason')} after {fp.iterations} iterations "
+                        f"(α = {fp.lipschitz_bound:.3g}, ρ = {fp.spectral_radius:.3g})")
 
 
 # --- dependent joints, totals and the t_f rule (§6.5) ----------------------------------------

@@ -36,7 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from .closed_chain import SupportChain
-from .coupled import solve_coupled, solve_stage
+from .coupled import attach_fixed_point, raise_unsolved, solve_coupled, solve_stage
 from .errors import (
     ClosureError,
     InfeasibleError,
@@ -44,7 +44,6 @@ from .errors import (
     JointLimitError,
     KamambareError,
     LimitsError,
-    NotConvergedError,
     SingularityError,
     UnreachableError,
 )
@@ -325,25 +324,9 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
         if fp is not None and fp.converged:
             fp.notes.append("coupled SQP did not converge: " + co.notes[-1])
             return fp
-        binding = co.fixed_point_info.get("coupled_binding")
-        if binding is not None:
-            raise LimitsError(f"no motion meets the limits ({co.notes[-1]})", stage=problem.name,
-                              joint=", ".join(problem.joint_names), limit=binding)
-        raise NotConvergedError(f"neither the fixed point nor the coupled SQP converged ({co.notes[-1]})",
-                                stage=problem.name)
+        raise_unsolved(problem, co)
     if fp is not None:
-        co.fixed_point_energy = fp.energy
-        co.lipschitz_bound = fp.lipschitz_bound
-        co.spectral_radius = fp.spectral_radius
-        co.fixed_point_info = {"converged": fp.converged, "iterations": fp.iterations,
-                               "reason": fp.fixed_point_info.get("reason"),
-                               "residual_history": fp.residual_history}
-        if fp.converged:
-            co.notes.append(f"fixed point converged in {fp.iterations} iterations; energies: fixed point "
-                            f"{fp.energy.joule_J:.6g} J, coupled {co.energy.joule_J:.6g} J")
-        else:
-            co.notes.append(f"fixed point {fp.fixed_point_info.get('reason')} after {fp.iterations} iterations "
-                            f"(α = {fp.lipschitz_bound:.3g}, ρ = {fp.spectral_radius:.3g})")
+        attach_fixed_point(co, fp)
     return co
 
 
