@@ -203,3 +203,35 @@ def test_grip_target_typed_with_six_decimals_lands_on_the_nearest_normal_placeme
     pin.framesForwardKinematics(model, data, q)
     np.testing.assert_allclose(data.oMf[model.getFrameId("leg2_A")].rotation[:, 0], [0, 0, -1], atol=1e-9)
     assert abs(A[2]) < 1e-9
+
+
+def test_gripper_placement_agrees_with_the_closed_form_grounded_leg_ik(model):
+    """kamambare.kinematics.grounded_leg_ik (closed form: q1 puts the leg's plane through the
+    vertical, q2 + q3 points link 4 down) against the Gauss–Newton placement on Pinocchio."""
+    from kamambare.gait import GripperPlacer
+    from kamambare.kinematics import grounded_leg_ik
+
+    data = model.createData()
+    placer = GripperPlacer(model, data, np.array([0.0, 0.0, 1.0]))
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(20):
+        rpy = np.r_[rng.uniform(-0.08, 0.08, 2), rng.uniform(-np.pi, np.pi)]
+        R = pin.rpy.rpyToMatrix(*rpy)
+        P = np.r_[rng.uniform(-1, 1, 2), rng.uniform(0.2, 0.3)]
+        for leg in (1, 2, 3, 4):
+            for joints in grounded_leg_ik(leg, P, R, 0.0):
+                idx = list(leg_index(model, leg).idx_q)
+                q = np.concatenate([P, pin.Quaternion(R).coeffs(), np.zeros(16)])
+                q[idx] = joints
+                lo, hi = model.lowerPositionLimit[idx], model.upperPositionLimit[idx]
+                if np.any(joints < lo) or np.any(joints > hi):
+                    continue
+                pin.framesForwardKinematics(model, data, q)
+                target = data.oMf[model.getFrameId(f"leg{leg}_A")].translation.copy()
+                guess = q.copy()
+                guess[idx[:3]] += rng.uniform(-0.05, 0.05, 3)  # start near, not at, the answer
+                found = place_gripper(placer, guess, leg, target, stage="test")
+                np.testing.assert_allclose(found[:3], joints[:3], atol=1e-7)
+                checked += 1
+    assert checked >= 20
