@@ -76,9 +76,16 @@ def check_against_reference(load, th, dth, ddth, deriv_tol=1e-6):
     fast = load.load(th, dth, ddth)
     assert np.abs(fast.tau - ref.tau).max() <= 1e-10
     d = load.derivatives(th, dth, ddth)
-    for got, want, name in zip(d, (ref.dtau_dq, ref.dtau_dv, ref.dtau_da), ("q", "v", "a")):
+    # τ is exactly quadratic in θ̇ at fixed θ, θ̈ (h(q, v) and the drift are), so a central
+    # difference with a large step is exact up to rounding (≈ eps |τ| / h): with the
+    # reference's h = 1e-6 that rounding alone reaches ~1e-6 of this small derivative.
+    # (Not with friction: its Coulomb term sgn(θ̇) is not quadratic; the h = 1e-6 reference then.)
+    ref_v = (ref.dtau_dv if load.chain.friction is not None else
+             load.chain.load(th, dth, ddth, distribution=load.distribution, h=1e-2).dtau_dv)
+    for got, want, name in zip(d, (ref.dtau_dq, ref_v, ref.dtau_da), ("q", "v", "a")):
         assert got.shape == want.shape
         assert rel(got, want) <= deriv_tol, name
+    assert rel(ref.dtau_dv, ref_v) <= 1e-4  # the h = 1e-6 reference agrees to its own noise
     return ref, fast
 
 
