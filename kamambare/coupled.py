@@ -264,8 +264,10 @@ class CoupledSQP:
         if z_guess.size == zfull.size:
             offs = np.cumsum([0] + sizes)
             zg = np.concatenate([z_guess[offs[gi]:offs[gi + 1]][k] for gi, k in enumerate(keep)])
-            guess = _kkt_active(B, grad, A, beq, C, l, u, zg > 0, zg < 0)
-            if guess is not None:  # the previous active set still solves the QP: exact, no ProxSuite
+            # the previous active set, repaired by a few primal-dual active-set steps: when its
+            # KKT point passes the QP's optimality tests, it is the QP's (unique) solution, exact
+            guess = _active_set_qp(B, grad, A, beq, C, l, u, zg > 0, zg < 0)
+            if guess is not None:
                 self.qp_shortcuts += 1
                 return guess[0], np.zeros(0), self._scatter(guess[1], keep, sizes), "PROXQP_SOLVED"
         key = tuple(np.flatnonzero(np.concatenate(keep)).tolist())
@@ -465,6 +467,77 @@ def _kkt_active(H, g, A, b, C, l, u, upper, lower):  # type: ignore[no-untyped-d
     ok = (np.all(vp >= l - 1e-10) and np.all(vp <= u + 1e-10)
           and np.all(zp[upper] >= -1e-9 * scale) and np.all(zp[lower] <= 1e-9 * scale))
     return (xp, zp) if ok else None
+
+
+def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 25):  # type: ignore[no-untyped-def]
+    """The QP min ½xᵀHx + gᵀx, A x = b, l ≤ C x ≤ u (H positive definite) from a guess of
+    its active set (``upper``/``lower``), by primal-dual active-set steps: solve with the
+    guessed rows at their bounds, then hold the violated rows and release the rows whose
+    multiplier has the wrong sign, until nothing changes.  Each step is a Schur-complement
+    solve (H's Cholesky factor and the rows' products are computed once).  Returns (x, z)
+    when the point passes the same tests as :func:`_kkt_active` (primal feasible, signs of
+    the multipliers), i.e. it is the QP's solution; None (not converged, singular) otherwise.
+    """
+    from scipy.linalg import cho_factor, cho_solve, solve_triangular
+
+    n, me = H.shape[0], A.shape[0]
+    mc = C.shape[0]
+    try:
+        L = np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        return None
+    R = np.vstack([A, C])
+    V = solve_triangular(L, R.T, lower=True, check_finite=False)  # L⁻¹ Rᵀ
+    M = V.T @ V  # R H⁻¹ Rᵀ
+    v0 = solve_triangular(L, g, lower=True, check_finite=False)
+    x0 = -solve_triangular(L, v0, lower=True, trans="T", check_finite=False)  # −H⁻¹ g
+    Rx0 = R @ x0
+    upper = upper.copy()
+    lower = lower & ~upper
+
+    def kkt(idx, e, refine):  # type: ignore[no-untyped-def]
+        S = cho_factor(M[np.ix_(idx, idx)], lower=True, check_finite=False)
+        lam = cho_solve(S, Rx0[idx] - e, check_finite=False)
+        x = x0 - solve_triangular(L, V[:, idx] @ lam, lower=True, trans="T", check_finite=False)
+        for _ in range(refine):  # iterative refinement on the full KKT system
+            rs = H @ x + g + R[idx].T @ lam
+            rp = R[idx] @ x - e
+            vr = solve_triangular(L, rs, lower=True, check_finite=False)
+            wr = solve_triangular(L, vr, lower=True, trans="T", check_finite=False)
+            dlam = cho_solve(S, rp - R[idx] @ wr, check_finite=False)
+            lam = lam + dlam
+            x = x - wr - solve_triangular(L, V[:, idx] @ dlam, lower=True, trans="T", check_finite=False)
+        return x, lam
+
+    refine = 0
+    for _ in range(max_steps):
+        act = np.flatnonzero(upper | lower)
+        if me + act.size > n:
+            return None
+        idx = np.concatenate([np.arange(me), me + act])
+        e = np.concatenate([b, np.where(upper[act], u[act], l[act])])
+        try:
+            x, lam = kkt(idx, e, refine)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(x)):
+            return None
+        z = np.zeros(mc)
+        z[act] = lam[me:]
+        vp = C @ x
+        scale = 1.0 + float(np.abs(z).max()) if z.size else 1.0
+        bad_u = upper & (z < -1e-9 * scale)
+        bad_l = lower & (z > 1e-9 * scale)
+        viol_u = ~upper & (vp > u + 1e-10)
+        viol_l = ~lower & (vp < l - 1e-10)
+        if not (bad_u.any() or bad_l.any() or viol_u.any() or viol_l.any()):
+            if refine:
+                return x, z
+            refine = 2  # the active set is found: solve it again, refined, and test that point
+            continue
+        upper = (upper & ~bad_u) | viol_u
+        lower = ((lower & ~bad_l) | viol_l) & ~upper
+    return None
 
 
 def _polish(H, g, A, b, C, l, u, x, y, z, tol: float = 1e-9):  # type: ignore[no-untyped-def]
