@@ -59,6 +59,7 @@ class CoupledState:
     V: np.ndarray  # (N, n)
     f: float  # Σ i²
     viol: float  # ℓ1 violation of the nonlinear constraints
+    D: tuple | None = None  # (Dq, Dv, Da) at this iterate when the load gave them with τ
 
 
 class CoupledSQP:
@@ -109,12 +110,20 @@ class CoupledSQP:
         self.th_max = np.array([mm.spec.theta_max for mm in mats])
 
     # --- evaluation ---------------------------------------------------------
-    def evaluate(self, W: np.ndarray) -> CoupledState:
+    def evaluate(self, W: np.ndarray, derivatives: bool = False) -> CoupledState:
+        """The iterate W; with ``derivatives``, and a load that gives τ and its derivatives in
+        one pass (``load.load``), those too (for the next SQP step: no second pass)."""
         th, dth, ddth = trajectory_from_w(self.mats, W)
-        tau = self.load.torques(th[1:], dth[1:], ddth)
+        D = None
+        both = getattr(self.load, "load", None) if derivatives else None
+        if both is not None:
+            ls = both(th[1:], dth[1:], ddth)
+            tau, D = ls.tau, (ls.dtau_dq, ls.dtau_dv, ls.dtau_da)
+        else:
+            tau = self.load.torques(th[1:], dth[1:], ddth)
         i = W + self.kr * tau
         V = self.Ra * i + self.Kb * dth[1:] / self.p.r
-        return CoupledState(W, th, dth, ddth, tau, i, V, float((i**2).sum()), self.violation(i, V, th[1:]))
+        return CoupledState(W, th, dth, ddth, tau, i, V, float((i**2).sum()), self.violation(i, V, th[1:]), D)
 
     def violation(self, i: np.ndarray, V: np.ndarray, th: np.ndarray | None = None) -> float:
         """ℓ1 violation [A, V, rad summed] of the current, voltage, cap and window bounds."""
@@ -128,7 +137,7 @@ class CoupledSQP:
     def tau_jacobian(self, s: CoupledState) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """∂τ/∂x (nN, nN) joint-major, and the local derivatives (Dq, Dv, Da)."""
         N, n = self.N, self.n
-        D = self.load.derivatives(s.th[1:], s.dth[1:], s.ddth)
+        D = s.D if s.D is not None else self.load.derivatives(s.th[1:], s.dth[1:], s.ddth)
         Dq, Dv, Da = D
         J = np.zeros((n * N, n * N))
         for b, mm in enumerate(self.mats):
@@ -370,7 +379,7 @@ class CoupledSQP:
         """
         N, n = self.N, self.n
         nN = n * N
-        s = self.evaluate(W0)
+        s = self.evaluate(W0, derivatives=True)
         history: list[float] = []
         z = None
         nu = 10.0
@@ -429,8 +438,9 @@ class CoupledSQP:
             if step <= 1e3 * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol <= 1e-9:
                 return s, history, True, "converged (step at the QP's round-off, no predicted decrease)"
             alpha = 1.0
-            for _ in range(30):
-                trial = self.evaluate(s.W + alpha * D)
+            for k_ls in range(30):
+                # the full step is nearly always taken: evaluate it with the derivatives
+                trial = self.evaluate(s.W + alpha * D, derivatives=(k_ls == 0))
                 if trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
                 alpha *= 0.5
