@@ -479,7 +479,7 @@ def _kkt_active(H, g, A, b, C, l, u, upper, lower):  # type: ignore[no-untyped-d
     return (xp, zp) if ok else None
 
 
-def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 25):  # type: ignore[no-untyped-def]
+def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60):  # type: ignore[no-untyped-def]
     """The QP min ½xᵀHx + gᵀx, A x = b, l ≤ C x ≤ u (H positive definite) from a guess of
     its active set (``upper``/``lower``), by primal-dual active-set steps: solve with the
     guessed rows at their bounds, then hold the violated rows and release the rows whose
@@ -517,9 +517,15 @@ def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 25):  # t
             dlam = cho_solve(S, rp - R[idx] @ wr, check_finite=False)
             lam = lam + dlam
             x = x - wr - solve_triangular(L, V[:, idx] @ dlam, lower=True, trans="T", check_finite=False)
+        if refine:  # the KKT residuals, to ProxSuite's own tolerance (eps_abs = 1e-11), or no answer
+            res = max(float(np.abs(H @ x + g + R[idx].T @ lam).max()), float(np.abs(R[idx] @ x - e).max()))
+            if not res <= 1e-11:
+                raise np.linalg.LinAlgError("inaccurate")
         return x, lam
 
     refine = 0
+    seen: set = set()
+    single = False
     for _ in range(max_steps):
         act = np.flatnonzero(upper | lower)
         if me + act.size > n:
@@ -545,8 +551,22 @@ def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 25):  # t
                 return x, z
             refine = 2  # the active set is found: solve it again, refined, and test that point
             continue
-        upper = (upper & ~bad_u) | viol_u
-        lower = ((lower & ~bad_l) | viol_l) & ~upper
+        key = (upper.tobytes(), lower.tobytes())
+        if key in seen:
+            single = True  # the block steps cycle: from here one row at a time
+        seen.add(key)
+        if single:
+            over = np.where(viol_u, vp - u, 0.0) + np.where(viol_l, l - vp, 0.0)
+            if over.any():  # hold the most violated row
+                k = int(np.argmax(over))
+                upper[k] |= bool(viol_u[k])
+                lower[k] |= bool(viol_l[k])
+            else:  # release the row whose multiplier is most wrong
+                k = int(np.argmax(np.abs(z) * (bad_u | bad_l)))
+                upper[k] = lower[k] = False
+        else:
+            upper = (upper & ~bad_u) | viol_u
+            lower = ((lower & ~bad_l) | viol_l) & ~upper
     return None
 
 
