@@ -100,6 +100,7 @@ class CoupledSQP:
         self._qp = None
         self._qp_key: tuple | None = None
         self._rho_last = 0.0
+        self._chol: tuple[np.ndarray, np.ndarray] | None = None  # (B, its Cholesky factor)
         self.structured = True  # use the F/G structure in second_order (same motor on every joint)
         self._near = False  # the last step was small: try the previous active set, polish the QP
         self.binding: str | None = None
@@ -275,7 +276,8 @@ class CoupledSQP:
             zg = np.concatenate([z_guess[offs[gi]:offs[gi + 1]][k] for gi, k in enumerate(keep)])
             # the previous active set, repaired by a few primal-dual active-set steps: when its
             # KKT point passes the QP's optimality tests, it is the QP's (unique) solution, exact
-            guess = _active_set_qp(B, grad, A, beq, C, l, u, zg > 0, zg < 0)
+            chol = self._chol[1] if self._chol is not None and self._chol[0] is B else None
+            guess = _active_set_qp(B, grad, A, beq, C, l, u, zg > 0, zg < 0, chol=chol)
             if guess is not None:
                 self.qp_shortcuts += 1
                 return guess[0], np.zeros(0), self._scatter(guess[1], keep, sizes), "PROXQP_SOLVED"
@@ -356,14 +358,28 @@ class CoupledSQP:
         ladder = [0.0, 1e-4, 1e-2, 1.0, 1e2]
         start = ladder.index(self._rho_last) if self._rho_last in ladder else 0
         start = max(0, start - 1)  # the last factor that worked, one rung lower first
-        for f in ladder[start:]:
-            Baug = B + f * rho0 * self._AtA if f else B
-            try:
-                np.linalg.cholesky(Baug)
-                self._rho_last = f
-                return Baug
-            except np.linalg.LinAlgError:
-                continue
+        rungs = ladder[start:]
+        top = None
+        for k, f in enumerate(rungs):
+            if top is not None and f == rungs[-1]:
+                Baug, L = top
+            else:
+                Baug = B + f * rho0 * self._AtA if f else B
+                try:
+                    L = np.linalg.cholesky(Baug)
+                except np.linalg.LinAlgError:
+                    if k == 0 and len(rungs) >= 3:
+                        # B + f ρ AᵀA is positive definite for some rung iff it is for the top
+                        # one (AᵀA ⪰ 0): test that first, skip the others when it fails
+                        Btop = B + rungs[-1] * rho0 * self._AtA
+                        try:
+                            top = (Btop, np.linalg.cholesky(Btop))
+                        except np.linalg.LinAlgError:
+                            break
+                    continue
+            self._rho_last = f
+            self._chol = (Baug, L)  # its factor, for the QP subproblem
+            return Baug
         self._rho_last = 0.0
         lam, Q = np.linalg.eigh(B)
         lam = np.maximum(np.abs(lam), 1e-8 * np.abs(lam).max())
@@ -479,7 +495,8 @@ def _kkt_active(H, g, A, b, C, l, u, upper, lower):  # type: ignore[no-untyped-d
     return (xp, zp) if ok else None
 
 
-def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60):  # type: ignore[no-untyped-def]
+def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60,  # type: ignore[no-untyped-def]
+                   chol: np.ndarray | None = None):
     """The QP min ½xᵀHx + gᵀx, A x = b, l ≤ C x ≤ u (H positive definite) from a guess of
     its active set (``upper``/``lower``), by primal-dual active-set steps: solve with the
     guessed rows at their bounds, then hold the violated rows and release the rows whose
@@ -493,7 +510,7 @@ def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60):  # t
     n, me = H.shape[0], A.shape[0]
     mc = C.shape[0]
     try:
-        L = np.linalg.cholesky(H)
+        L = np.linalg.cholesky(H) if chol is None else chol
     except np.linalg.LinAlgError:
         return None
     R = np.vstack([A, C])
