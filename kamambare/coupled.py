@@ -522,25 +522,31 @@ def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60,  # ty
     upper = upper.copy()
     lower = lower & ~upper
 
-    def kkt(idx, e, refine):  # type: ignore[no-untyped-def]
+    def kkt(idx, e):  # type: ignore[no-untyped-def]
         S = cho_factor(M[np.ix_(idx, idx)], lower=True, check_finite=False)
         lam = cho_solve(S, Rx0[idx] - e, check_finite=False)
         x = x0 - solve_triangular(L, V[:, idx] @ lam, lower=True, trans="T", check_finite=False)
-        for _ in range(refine):  # iterative refinement on the full KKT system
-            rs = H @ x + g + R[idx].T @ lam
-            rp = R[idx] @ x - e
+        return x, lam, S
+
+    def refined(x, lam, S, idx, e):  # type: ignore[no-untyped-def]
+        """Iterative refinement on the full KKT system; the residuals must end within
+        ProxSuite's own tolerance (eps_abs = 1e-11), else no answer."""
+        Ri = R[idx]
+        for k in range(3):
+            rs = H @ x + g + Ri.T @ lam
+            rp = Ri @ x - e
+            res = max(float(np.abs(rs).max()), float(np.abs(rp).max()))
+            if res <= 1e-13 or k == 2:
+                break
             vr = solve_triangular(L, rs, lower=True, check_finite=False)
             wr = solve_triangular(L, vr, lower=True, trans="T", check_finite=False)
-            dlam = cho_solve(S, rp - R[idx] @ wr, check_finite=False)
+            dlam = cho_solve(S, rp - Ri @ wr, check_finite=False)
             lam = lam + dlam
             x = x - wr - solve_triangular(L, V[:, idx] @ dlam, lower=True, trans="T", check_finite=False)
-        if refine:  # the KKT residuals, to ProxSuite's own tolerance (eps_abs = 1e-11), or no answer
-            res = max(float(np.abs(H @ x + g + R[idx].T @ lam).max()), float(np.abs(R[idx] @ x - e).max()))
-            if not res <= 1e-11:
-                raise np.linalg.LinAlgError("inaccurate")
+        if not res <= 1e-11:
+            raise np.linalg.LinAlgError("inaccurate")
         return x, lam
 
-    refine = 0
     seen: set = set()
     single = False
     for _ in range(max_steps):
@@ -549,25 +555,25 @@ def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60,  # ty
             return None
         idx = np.concatenate([np.arange(me), me + act])
         e = np.concatenate([b, np.where(upper[act], u[act], l[act])])
-        try:
-            x, lam = kkt(idx, e, refine)
-        except np.linalg.LinAlgError:
-            return None
-        if not np.all(np.isfinite(x)):
-            return None
-        z = np.zeros(mc)
-        z[act] = lam[me:]
-        vp = C @ x
-        scale = 1.0 + float(np.abs(z).max()) if z.size else 1.0
-        bad_u = upper & (z < -1e-9 * scale)
-        bad_l = lower & (z > 1e-9 * scale)
-        viol_u = ~upper & (vp > u + 1e-10)
-        viol_l = ~lower & (vp < l - 1e-10)
-        if not (bad_u.any() or bad_l.any() or viol_u.any() or viol_l.any()):
-            if refine:
+        for polished in (False, True):
+            try:
+                x, lam, S = kkt(idx, e) if not polished else (*refined(x, lam, S, idx, e), S)
+            except np.linalg.LinAlgError:
+                return None
+            if not np.all(np.isfinite(x)):
+                return None
+            z = np.zeros(mc)
+            z[act] = lam[me:]
+            vp = C @ x
+            scale = 1.0 + float(np.abs(z).max()) if z.size else 1.0
+            bad_u = upper & (z < -1e-9 * scale)
+            bad_l = lower & (z > 1e-9 * scale)
+            viol_u = ~upper & (vp > u + 1e-10)
+            viol_l = ~lower & (vp < l - 1e-10)
+            if bad_u.any() or bad_l.any() or viol_u.any() or viol_l.any():
+                break
+            if polished:  # the active set is found and its refined point passes the tests
                 return x, z
-            refine = 2  # the active set is found: solve it again, refined, and test that point
-            continue
         key = (upper.tobytes(), lower.tobytes())
         if key in seen:
             single = True  # the block steps cycle: from here one row at a time
