@@ -102,6 +102,7 @@ class CoupledSQP:
         self._rho_last = 0.0
         self._chol: tuple[np.ndarray, np.ndarray] | None = None  # (B, its Cholesky factor)
         self.structured = True  # use the F/G structure in second_order (same motor on every joint)
+        self._last_exact = False  # the last subproblem's step is the QP's exact solution (active set)
         self._near = False  # the last step was small: try the previous active set, polish the QP
         self.binding: str | None = None
         n_ = self.n
@@ -280,7 +281,9 @@ class CoupledSQP:
             guess = _active_set_qp(B, grad, A, beq, C, l, u, zg > 0, zg < 0, chol=chol)
             if guess is not None:
                 self.qp_shortcuts += 1
+                self._last_exact = True
                 return guess[0], np.zeros(0), self._scatter(guess[1], keep, sizes), "PROXQP_SOLVED"
+        self._last_exact = False
         key = tuple(np.flatnonzero(np.concatenate(keep)).tolist())
         if self._qp is not None and self._qp_key == key:
             # same rows as the last subproblem: update the data, warm start from its solution
@@ -411,8 +414,10 @@ class CoupledSQP:
                 keep = [np.zeros(g[0].shape[0], bool) for g in groups]
             for gi, g in enumerate(groups):
                 keep[gi] |= (np.minimum(-g[1], g[2]) < screen * g[3])
+            z_try = z
             for _attempt in range(4):
-                d, y, znew, status = self.subproblem(s, B, Ji, keep, z_guess=z, groups=groups)
+                d, y, znew, status = self.subproblem(s, B, Ji, keep, z_guess=z_try, groups=groups)
+                z_try = znew  # a retry starts from this attempt's active set
                 if status != "PROXQP_SOLVED":
                     self.binding = self.diagnose(s, B, Ji)
                     return s, history, False, f"QP subproblem {status} (binding: {self.binding})"
@@ -436,6 +441,8 @@ class CoupledSQP:
             # step measured by what it does: on the currents [A] and the angles [rad]
             step = max(float(np.abs(Ji @ d).max()), float(np.abs(self.Swin @ d).max()))
             history.append(step)
+            if not self._near and step <= 1e-3 and self._last_exact:
+                self._near = True  # close, and this step is already the QP's exact solution
             if not self._near and step <= 1e-3:
                 # close: redo this step exactly (polished) before judging convergence
                 self._near = True
