@@ -369,14 +369,14 @@ class CoupledSQP:
             else:
                 Baug = B + f * rho0 * self._AtA if f else B
                 try:
-                    L = np.linalg.cholesky(Baug)
+                    L = _cholesky(Baug)
                 except np.linalg.LinAlgError:
                     if k == 0 and len(rungs) >= 3:
                         # B + f ρ AᵀA is positive definite for some rung iff it is for the top
                         # one (AᵀA ⪰ 0): test that first, skip the others when it fails
                         Btop = B + rungs[-1] * rho0 * self._AtA
                         try:
-                            top = (Btop, np.linalg.cholesky(Btop))
+                            top = (Btop, _cholesky(Btop))
                         except np.linalg.LinAlgError:
                             break
                     continue
@@ -502,6 +502,17 @@ def _kkt_active(H, g, A, b, C, l, u, upper, lower):  # type: ignore[no-untyped-d
     return (xp, zp) if ok else None
 
 
+def _cholesky(S: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor of the symmetric S (LinAlgError when not positive definite):
+    LAPACK's potrf through SciPy, about twice as fast here as numpy.linalg.cholesky."""
+    from scipy.linalg import lapack
+
+    L, info = lapack.dpotrf(S.T, lower=1, clean=1)  # S.T: S in Fortran order, no copy
+    if info != 0:
+        raise np.linalg.LinAlgError("not positive definite")
+    return L
+
+
 def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60,  # type: ignore[no-untyped-def]
                    chol: np.ndarray | None = None):
     """The QP min ½xᵀHx + gᵀx, A x = b, l ≤ C x ≤ u (H positive definite) from a guess of
@@ -517,7 +528,7 @@ def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60,  # ty
     n, me = H.shape[0], A.shape[0]
     mc = C.shape[0]
     try:
-        L = np.linalg.cholesky(H) if chol is None else chol
+        L = _cholesky(H) if chol is None else chol
     except np.linalg.LinAlgError:
         return None
     R = np.vstack([A, C])
