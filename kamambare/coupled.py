@@ -189,6 +189,8 @@ class CoupledSQP:
         cj = c / maps.motor.J_m
         Bm = maps.motor.B_m
         out = np.zeros((n * N, n * N))
+        PT = np.hstack([F.T, G.T])  # [F; G]ᵀ
+        Q = np.empty((2 * N, N))
         for a in range(n):
             for b in range(a, n):
                 def h(p, q):  # type: ignore[no-untyped-def]
@@ -205,8 +207,9 @@ class CoupledSQP:
                 hIF = cj * c * at
                 hIG = cj * c * av - cj * cj * Bm * aa
                 hII = cj * cj * aa
-                blk = (F.T @ (hFF[:, None] * F) + F.T @ (hFG[:, None] * G) + G.T @ (hGF[:, None] * F)
-                       + G.T @ (hGG[:, None] * G))
+                Q[:N] = hFF[:, None] * F + hFG[:, None] * G
+                Q[N:] = hGF[:, None] * F + hGG[:, None] * G
+                blk = PT @ Q  # Fᵀ(hFF F + hFG G) + Gᵀ(hGF F + hGG G) in one product
                 blk += F.T * hFI[None, :] + G.T * hGI[None, :]
                 blk += hIF[:, None] * F + hIG[:, None] * G
                 blk[np.diag_indices(N)] += hII
