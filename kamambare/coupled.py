@@ -8,7 +8,8 @@ Coupled problem (all the stage's independent joints at once; w_b = U_b/K_m [A]):
            |i_bj(W)| ≤ I_max,b,   |R_a i_bj + K_b θ̇_m,bj| ≤ V_max            (nonlinear),
            optionally Σ_b |i_bj| ≤ cap at every sample (auxiliary s_bj ≥ |i_bj|, Σ_b s_bj ≤ cap).
 
-Each SQP step is one ProxSuite QP over all joints: the currents linearised with
+Each SQP step is one QP over all joints (solved exactly by active-set steps from the
+previous step's active set, ProxSuite when those fail): the currents linearised with
 the load's exact first derivatives (∂i/∂W = I + (r/K_m) ∂τ/∂W, time-local through
 the motor maps), and the Hessian of the Lagrangian
 2 Jᵢᵀ Jᵢ + (r/K_m) Σ_bj λ_bj ∇²τ_bj, λ = 2i + the current rows' multipliers
@@ -256,7 +257,9 @@ class CoupledSQP:
     def subproblem(self, s: CoupledState, B: np.ndarray, Ji: np.ndarray, keep: list[np.ndarray],
                    z_guess: np.ndarray | None = None, groups=None  # type: ignore[no-untyped-def]
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-        """Solve the QP for the step d with the screened rows ``keep`` (one mask per group).
+        """Solve the QP for the step d with the screened rows ``keep`` (one mask per group):
+        first by :func:`_active_set_qp` from the active set of ``z_guess`` (exact), else
+        by ProxSuite (polished near the solution).
 
         Returns (d, y, z_full, status); z_full has one entry per row of every group
         (zero on rows left out).
