@@ -51,11 +51,14 @@ def best_time(fn, repeats: int):  # type: ignore[no-untyped-def]
     return out, best
 
 
-def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int = 500):  # type: ignore[no-untyped-def]
-    """The coupled problem as a generic NLP: scipy SLSQP over all joints' w = u/K_m, exact gradients.
+def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int = 500,  # type: ignore[no-untyped-def]
+          exact: bool = True):
+    """The coupled problem as a generic NLP: scipy SLSQP over all joints' w = u/K_m.
 
     Constraints: linear equalities (terminal, via-points); window rows; |i| ≤ I_max and
-    |V| ≤ V_max with their exact Jacobians.
+    |V| ≤ V_max.  ``exact``: with the exact gradients and constraint Jacobians (the
+    strongest baseline we can give it); else as a user without this method would call
+    it, scipy's default finite-difference derivatives everywhere.
     """
     mats, _ = build_stage_qps(problem)
     sqp = CoupledSQP(problem, load, mats)
@@ -68,8 +71,11 @@ def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int =
         if key not in cache:
             cache.clear()
             s = sqp.evaluate(x.reshape(n, N).T)
-            Jt, _ = sqp.tau_jacobian(s)
-            cache[key] = (s, np.eye(n * N) + sqp.kr * Jt)
+            if exact:
+                Jt, _ = sqp.tau_jacobian(s)
+                cache[key] = (s, np.eye(n * N) + sqp.kr * Jt)
+            else:
+                cache[key] = (s, None)
         return cache[key]
 
     def f(x):  # type: ignore[no-untyped-def]
@@ -94,14 +100,17 @@ def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int =
         JV = sqp.Ra * Ji + sqp.Kb * sqp.Km * sqp.Gm
         return np.vstack([-Ji, Ji, -JV, JV, sqp.Swin, -sqp.Swin])
 
-    cons = [
-        {"type": "eq", "fun": lambda x: sqp.Aeq @ x - sqp.beq, "jac": lambda x: sqp.Aeq},
-        {"type": "ineq", "fun": ineq, "jac": ineq_jac},
-    ]
+    if exact:
+        cons = [
+            {"type": "eq", "fun": lambda x: sqp.Aeq @ x - sqp.beq, "jac": lambda x: sqp.Aeq},
+            {"type": "ineq", "fun": ineq, "jac": ineq_jac},
+        ]
+    else:
+        cons = [{"type": "eq", "fun": lambda x: sqp.Aeq @ x - sqp.beq}, {"type": "ineq", "fun": ineq}]
     x0 = W0.T.reshape(-1)
     t0 = time.perf_counter()
     with single_thread_blas():
-        res = minimize(f, x0, jac=g, constraints=cons, method="SLSQP",
+        res = minimize(f, x0, jac=g if exact else None, constraints=cons, method="SLSQP",
                        options={"maxiter": maxiter, "ftol": 1e-14})
     elapsed = time.perf_counter() - t0
     viol = max(0.0, float(-ineq(res.x).min()), float(np.abs(sqp.Aeq @ res.x - sqp.beq).max()))
@@ -144,13 +153,15 @@ def main() -> int:
         for label, p, co, fpe in (("J_m = 1e-3", p1, co1, fp.energy.joule_J), ("J_m = 5e-6", p2, co2, None)):
             mats, qps = build_stage_qps(p)
             W0 = np.column_stack([q.solve(np.zeros(p.N)).w for q in qps])
-            E, t_nlp, res, viol = slsqp(p, load, W0)
             t_proj = t_co1 if p is p1 else t_co2
-            rel = (E - co.energy.joule_J) / co.energy.joule_J
             fp_txt = f"{fpe:.6f} J" if fpe is not None else "n/a (does not converge)"
-            print(f"[3] SLSQP {label}: {res.nit} it., {t_nlp:.2f} s, status {res.status} ({res.message}), "
-                  f"max violation {viol:.1e}; Joule SLSQP {E:.8f} J | coupled SQP {co.energy.joule_J:.8f} J | "
-                  f"fixed point {fp_txt}; SLSQP − SQP = {rel:+.2e} relative; project {t_nlp / t_proj:.0f}× faster")
+            for exact, how in ((True, "exact gradients"), (False, "scipy's default finite differences")):
+                E, t_nlp, res, viol = slsqp(p, load, W0, exact=exact)
+                rel = (E - co.energy.joule_J) / co.energy.joule_J
+                print(f"[3] SLSQP {label}, {how}: {res.nit} it., {t_nlp:.2f} s, status {res.status} ({res.message}), "
+                      f"max violation {viol:.1e}; Joule SLSQP {E:.8f} J | coupled SQP {co.energy.joule_J:.8f} J | "
+                      f"fixed point {fp_txt}; SLSQP − SQP = {rel:+.2e} relative; project {t_nlp / t_proj:.0f}× faster",
+                      flush=True)
 
     # 4. scaling in N
     Ns = [100, 200, 400] if args.quick else [100, 200, 400, 800, 1600]

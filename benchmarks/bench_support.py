@@ -9,6 +9,8 @@ Prints medians over the repeats (the machine is shared: medians, not minima):
   a warm cache with small (1e-3 rad) and large (0.2 rad) moves of θ, and cold
   (continuation from q_start); with --reference also the slow reference
   SupportChain.load (central differences through the chain), once.
+* stage I's optimisation alone: the fixed point at J_m = 1e-3 (where it contracts; target
+  ≤ 5 × 20 ms) and the coupled SQP at the default J_m = 5e-6 (target ≤ 5 × 200 ms);
 * the whole support stage "I" of the default scenario planned via kamambare.gait:
   wall time, the method, its iterations and step history, the load's share
   (calls and seconds in torques / derivatives).
@@ -164,20 +166,77 @@ def bench_stage(repeats: int, reference: bool = False) -> None:
         print(f"  note: {note}")
 
 
+def bench_methods(repeats: int) -> None:
+    """The issue's support-stage figures: stage I's optimisation alone (problem and load as the
+    planner builds them), by the fixed point where it contracts (J_m = 1e-3; target 5 × 20 ms)
+    and by the coupled SQP where it does not (the default J_m = 5e-6; target 5 × 200 ms)."""
+    import kamambare.gait as G
+    from kamambare.coupled import solve_coupled
+    from kamambare.fixed_point import solve_fixed_point
+    from kamambare.scenario import default_scenario_text, parse_scenario
+
+    captured = {}
+
+    def capture(problem, load, ctx):  # type: ignore[no-untyped-def]
+        captured["args"] = (problem, load)
+        raise StopIteration
+
+    original = G._solve
+    G._solve = capture
+    try:
+        for J_m in ("1.0e-3", "5.0e-6"):
+            sc = parse_scenario(default_scenario_text().replace("J_m = 5.0e-6", f"J_m = {J_m}"))
+            ctx = gait.WalkContext.from_scenario(sc)
+            try:
+                gait.build_walk(sc)[0].plan(ctx, gait.initial_state(ctx))
+            except StopIteration:
+                pass
+            problem, load = captured["args"]
+            if J_m == "1.0e-3":
+                walls = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    fp = solve_fixed_point(problem, load, xi=1e-7, max_iterations=60, certify=False)
+                    walls.append(time.perf_counter() - t0)
+                print(f"\nstage I, fixed point (J_m = 1e-3): converged={fp.converged} in {fp.iterations} iterations, "
+                      f"median {1e3 * statistics.median(walls):.1f} ms, best {1e3 * min(walls):.1f} ms "
+                      f"(target <= 100 ms = 5 x 20 ms); Joule {fp.energy.joule_J:.6f} J")
+            else:
+                fp = solve_fixed_point(problem, load, xi=1e-7, max_iterations=60)
+                walls = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    co = solve_coupled(problem, load, W0=fp.w)
+                    walls.append(time.perf_counter() - t0)
+                print(f"stage I, coupled SQP (J_m = 5e-6, from the fixed point's last iterate; the fixed point "
+                      f"{fp.fixed_point_info.get('reason')}, rho = {fp.spectral_radius:.3g}): converged={co.converged} "
+                      f"in {co.iterations} iterations, median {statistics.median(walls):.3f} s, best {min(walls):.3f} s "
+                      f"(target <= 1 s = 5 x 200 ms); Joule {co.energy.joule_J:.8f} J")
+    finally:
+        G._solve = original
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--stage-repeats", type=int, default=3)
     ap.add_argument("--no-stage", action="store_true")
+    ap.add_argument("--methods-only", action="store_true", help="only the stage I method timings")
     ap.add_argument("--reference", action="store_true", help="also time the slow reference (≈ seconds)")
     ap.add_argument("--stage-reference", action="store_true",
                     help="also plan stage I once with the reference load (the 'before' figure, ≈ 1 min)")
     args = ap.parse_args()
+    if args.methods_only:
+        with single_thread_blas():
+            bench_methods(args.repeats)
+        return
     bench_calls(args.repeats, args.reference)
     if not args.no_stage:
         bench_stage(args.stage_repeats)
         if args.stage_reference:
             bench_stage(1, reference=True)
+    with single_thread_blas():
+        bench_methods(args.repeats)
 
 
 if __name__ == "__main__":
