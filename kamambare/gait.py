@@ -397,9 +397,11 @@ class SupportStage:
 
     spec: StageSpec
 
-    def _end_configuration(self, ctx: WalkContext, q0: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    def _end_configuration(self, ctx: WalkContext, q0: np.ndarray
+                           ) -> tuple[np.ndarray, list[np.ndarray], SupportChain]:
         """Continue the closure along the straight platform path; return the end
-        configuration and samples along the way (for the conditioning ranking)."""
+        configuration, samples along the way (for the conditioning ranking) and the
+        chain with the platform's x, y as its independent coordinates."""
         spec = self.spec
         chain = SupportChain(ctx.model, spec.grounded, q0, ("platform_x", "platform_y"), stage=spec.name,
                              gravity_world=ctx.gravity)
@@ -421,7 +423,7 @@ class SupportStage:
                 ) from exc
             if k % (steps // (RANKING_SAMPLES - 1)) == 0:
                 samples.append(q)
-        return q, samples
+        return q, samples, chain
 
     def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
         spec = self.spec
@@ -433,10 +435,8 @@ class SupportStage:
         if spec.platform_target is None:
             raise InputError("a support stage needs platform_target", stage=spec.name)
         q0 = state.q
-        q_end, samples = self._end_configuration(ctx, q0)
-        ranking_chain = SupportChain(ctx.model, spec.grounded, q0, ("platform_x", "platform_y"),
-                                     stage=spec.name, gravity_world=ctx.gravity)
-        ranking = ranking_chain.rank_independent(samples)
+        q_end, samples, xy_chain = self._end_configuration(ctx, q0)
+        ranking = xy_chain.rank_independent(samples)
         independent, worst_cond = ranking[0]
         chain = SupportChain(ctx.model, spec.grounded, q0, independent, stage=spec.name,
                              gravity_world=ctx.gravity)
@@ -448,6 +448,7 @@ class SupportStage:
         joints = [JointSpec(name, float(q0[jidx[name]]), float(q_end[jidx[name]]), *windows[name], I_max)
                   for name in independent]
         load = SupportLoad(chain)
+
         def attempt(t_f: float):  # type: ignore[no-untyped-def]
             problem = _problem(spec, ctx, joints, t_f, cap=None)
             sol = _solve(problem, load, ctx)

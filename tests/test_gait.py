@@ -235,3 +235,23 @@ def test_gripper_placement_agrees_with_the_closed_form_grounded_leg_ik(model):
                 np.testing.assert_allclose(found[:3], joints[:3], atol=1e-7)
                 checked += 1
     assert checked >= 20
+
+
+def test_support_torques_satisfy_the_closed_chain_equations_of_motion(plan, model):
+    """Every joint's reported load torque in a support stage is the closed chain's minimum-norm
+    solution of M a + h = Sᵀτ + J_cᵀλ at the reported (q, v, a): recomputed here with a fresh
+    SupportChain (independent of the fast load the optimiser used), residual checked too."""
+    from kamambare.closed_chain import SupportChain
+
+    scenario, stages = plan
+    for s in stages:
+        if s.kind != "support":
+            continue
+        chain = SupportChain(model, s.grounded, s.q[0], [js.name for js in s.joints if js.role == "independent"],
+                             stage=s.name, gravity_world=scenario.gravity)
+        for j in range(0, s.N, 7):
+            sol = chain.inverse_dynamics(s.q[j + 1], s.v[j + 1], s.a[j])
+            assert sol.residual < 1e-8
+            for js in s.joints:
+                k = JOINT_NAMES.index(js.name)
+                assert abs(js.tau_load[j] - sol.tau[k]) < 1e-8, (s.name, js.name, j)
