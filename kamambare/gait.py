@@ -47,7 +47,7 @@ from .errors import (
     SingularityError,
     UnreachableError,
 )
-from .fixed_point import StageSolution, solve_fixed_point
+from .fixed_point import StageSolution, solve_fixed_point, to_joint_series
 from .loads import SwingLoad
 from .model import JOINT_NAMES, build_robot_model, leg_index
 from .motor import invert_motor
@@ -360,14 +360,6 @@ def with_t_f_rule(spec: StageSpec, ctx: WalkContext, attempt):  # type: ignore[n
         t_f = t_next
 
 
-def _joint_series(name: str, role: str, I_max: float, window: tuple[float, float],
-                  theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray, u: np.ndarray,
-                  tau: np.ndarray, current: np.ndarray, voltage: np.ndarray) -> JointSeries:
-    return JointSeries(name=name, role=role, I_max=float(I_max), theta_min=float(window[0]),  # type: ignore[arg-type]
-                       theta_max=float(window[1]), theta=theta, dtheta=dtheta, ddtheta=ddtheta, u=u,
-                       tau_load=tau, current=current, voltage=voltage)
-
-
 def _fill_from_solution(res: StageResult, sol: StageSolution) -> None:
     res.method = sol.method
     res.iterations = int(sol.iterations)
@@ -479,23 +471,19 @@ class SupportStage:
         res.q, res.v, res.a = q, v, a
         violation = None
         total = np.zeros(N)
+        solved = {js.name: js for js in to_joint_series(sol)}  # the independent joints
         for leg in spec.grounded:
-            for i in range(4):
-                name = JOINT_NAMES[4 * (leg - 1) + i]
-                k = JOINT_NAMES.index(name)
-                th = q[:, 7 + k]
-                dth = v[:, 6 + k]
-                ddth = a[:, 6 + k]
-                tau = traj.tau[:, k]
-                if name in independent:
-                    b = independent.index(name)
-                    js = _joint_series(name, "independent", lim.I_max_support_A, windows[name], sol.theta[:, b],
-                                       sol.dtheta[:, b], sol.ddtheta[:, b], sol.u[:, b], sol.tau[:, b],
-                                       sol.current[:, b], sol.voltage[:, b])
+            for k in range(4 * (leg - 1), 4 * leg):  # index into JOINT_NAMES and τ (16,)
+                name = JOINT_NAMES[k]
+                if name in solved:
+                    js = solved[name]
                 else:
+                    dth, ddth, tau = v[:, 6 + k], a[:, 6 + k], traj.tau[:, k]
                     ms = invert_motor(motor, r, dth[1:], ddth, tau)
-                    js = _joint_series(name, "dependent", lim.I_max_support_A, windows[name], th, dth, ddth,
-                                       ms.u, tau, ms.current, ms.voltage)
+                    js = JointSeries(name=name, role="dependent", I_max=lim.I_max_support_A,
+                                     theta_min=windows[name][0], theta_max=windows[name][1], theta=q[:, 7 + k],
+                                     dtheta=dth, ddtheta=ddth, u=ms.u, tau_load=tau, current=ms.current,
+                                     voltage=ms.voltage)
                     if violation is None:
                         violation = _limit_violation(js, lim.V_max_V)
                 res.joints.append(js)
@@ -520,8 +508,7 @@ class SupportStage:
             res.holding_torque = traj.tau[:, cols]
             res.holding_current = i_hold
             res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N)
-        res.closure_residual_max = float(max(np.max(np.abs(chainless_residual(ctx, spec.grounded, state.q, qq)))
-                                             for qq in q))
+        res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
         return res, violation
 
 
@@ -539,15 +526,20 @@ def _limit_violation(js: JointSeries, V_max: float) -> str | None:
     return None
 
 
-def chainless_residual(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Grip-pose errors log6(ᵒM_A(q_ref)⁻¹ ᵒM_A(q)) of the grounded legs, stacked [m, rad]:
-    an independent check (plain forward kinematics) that the grips did not move."""
+def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: np.ndarray) -> float:
+    """The largest grip-pose error max_k ‖log6(ᵒM_A(q_ref)⁻¹ ᵒM_A(Q_k))‖∞ of the grounded
+    legs over the configurations Q [m, rad]: an independent check (plain forward
+    kinematics, not the chain's own residual) that the grips did not move."""
     model, data = ctx.model, ctx.data
+    frames = [leg_index(model, leg).frame_A for leg in grounded]
     pin.framesForwardKinematics(model, data, q_ref)
-    ref = {leg: data.oMf[leg_index(model, leg).frame_A].copy() for leg in grounded}
-    pin.framesForwardKinematics(model, data, q)
-    return np.concatenate([pin.log6(ref[leg].actInv(data.oMf[leg_index(model, leg).frame_A])).vector
-                           for leg in grounded])
+    ref = [data.oMf[f].copy() for f in frames]
+    worst = 0.0
+    for q in Q:
+        pin.framesForwardKinematics(model, data, q)
+        for M, f in zip(ref, frames):
+            worst = max(worst, float(np.max(np.abs(pin.log6(M.actInv(data.oMf[f])).vector))))
+    return worst
 
 
 # --------------------------------------------------------------------------- swing stage
@@ -626,9 +618,7 @@ class SwingStage:
             q[:, idx.idx_q[k]] = sol.theta[:, b]
             v[:, idx.idx_v[k]] = sol.dtheta[:, b]
             a[:, idx.idx_v[k]] = sol.ddtheta[:, b]
-            res.joints.append(_joint_series(names[k], "independent", lim.I_max_swing_A, windows[names[k]],
-                                            sol.theta[:, b], sol.dtheta[:, b], sol.ddtheta[:, b], sol.u[:, b],
-                                            sol.tau[:, b], sol.current[:, b], sol.voltage[:, b]))
+        res.joints.extend(to_joint_series(sol))
         res.q, res.v, res.a = q, v, a
         self._holding(ctx, res, q0, grounded, leg)
         clearance = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
@@ -708,8 +698,7 @@ class SwingStage:
         res.holding_torque = tau
         res.holding_current = i_hold
         res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
-        res.closure_residual_max = float(max(np.max(np.abs(chainless_residual(ctx, grounded, q0, qq)))
-                                             for qq in res.q))  # type: ignore[union-attr]
+        res.closure_residual_max = grip_drift(ctx, grounded, q0, res.q)  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------- the walk
