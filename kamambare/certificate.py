@@ -32,6 +32,54 @@ from .loads import StageLoad
 from .qp import JointQP, JointQPMatrices, QPSolution, active_masks
 
 
+def spectral_radius(J: np.ndarray) -> float:
+    """ρ(J) = max |eigenvalue| of a square matrix: ARPACK's largest-modulus
+    eigenvalue (a few matrix–vector products, about 10× faster than all
+    eigenvalues at nN = 300), all eigenvalues when ARPACK does not converge or
+    the matrix is too small for it."""
+    n = J.shape[0]
+    if n > 8:
+        from scipy.sparse.linalg import ArpackNoConvergence, eigs
+
+        try:
+            return float(np.abs(eigs(J, k=1, which="LM", tol=1e-10, return_eigenvectors=False)).max())
+        except ArpackNoConvergence:
+            pass
+    return float(np.abs(np.linalg.eigvals(J)).max())
+
+
+@dataclass(frozen=True)
+class StartCheck:
+    """§6.4's precondition, checked before the loop runs: 𝔍_f at the first iterate T⁰.
+
+    ρ ≥ 1 there means the map expands around its starting point (its iterates
+    move away along the eigenvector of ρ), so the loop is not run; ρ < 1 means
+    it contracts locally there (the run then decides, and is certified again at
+    its last iterate).
+    """
+
+    frobenius: float  # α = ‖𝔍_f(T⁰)‖_F
+    spectral_radius: float  # ρ(𝔍_f(T⁰))
+
+    @property
+    def contracting(self) -> bool:
+        return self.spectral_radius < 1.0
+
+    def describe(self) -> str:
+        verdict = "< 1: it contracts there" if self.contracting else "≥ 1: the map expands at its start"
+        return (f"§6.4 precondition at T⁰ = 0: ρ(𝔍_f) = {self.spectral_radius:.3g} {verdict} "
+                f"(α = ‖𝔍_f‖_F = {self.frobenius:.3g})")
+
+
+def check_at_start(mats: list[JointQPMatrices], qps: list[JointQP], load: StageLoad,
+                   T0: np.ndarray) -> StartCheck:
+    """α and ρ of 𝔍_f at the first iterate T0 (the QPs are solved there, unpolished
+    as the loop's own first step is)."""
+    sols = [qp.solve(T0[:, b], polish=False) for b, qp in enumerate(qps)]
+    J = map_jacobian(mats, sols, T0, load)
+    return StartCheck(float(np.linalg.norm(J, "fro")), spectral_radius(J))
+
+
 @dataclass(frozen=True)
 class Certificate:
     frobenius: float  # α = ‖𝔍_f‖_F at the solution
@@ -95,9 +143,8 @@ def certify_stage(mats: list[JointQPMatrices], qps: list[JointQP], load: StageLo
     """
     sols = [qp.solve(T[:, b]) for b, qp in enumerate(qps)]
     J = map_jacobian(mats, sols, T, load)
-    eig = np.linalg.eigvals(J)
     fro = float(np.linalg.norm(J, "fro"))
-    rho = float(np.abs(eig).max())
+    rho = spectral_radius(J)
     two = float(np.linalg.norm(J, 2))
     sampled = float("nan")
     if samples > 0:

@@ -34,7 +34,8 @@ import numpy as np
 from proxsuite import proxqp
 
 from .errors import InfeasibleError, InputError, LimitsError, NotConvergedError
-from .fixed_point import StageSolution, assemble_solution, single_thread_blas, trajectory_from_w
+from .certificate import StartCheck
+from .fixed_point import StageSolution, assemble_solution, single_thread_blas, start_check, trajectory_from_w
 from .loads import StageLoad
 from .motor import invert_motor
 from .params import MotorParams
@@ -674,7 +675,10 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
     t0 = time.perf_counter()
     fp: StageSolution | None = None
     fp_error: LimitsError | None = None
-    if method in ("auto", "fixed-point"):
+    check = None
+    if method == "auto":
+        check = start_check(problem, load)
+    if method == "fixed-point" or (check is not None and check.contracting):
         try:
             fp = solve_fixed_point(problem, load, xi=xi, max_iterations=max_iterations, certify=certify,
                                    certificate_samples=certificate_samples)
@@ -726,6 +730,8 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
         raise_unsolved(problem, co)
     if fp is not None:
         attach_fixed_point(co, fp)
+    elif check is not None:
+        attach_start_check(co, check)
     co.t_proc_s = time.perf_counter() - t0
     return co
 
@@ -741,6 +747,15 @@ def raise_unsolved(problem: StageProblem, co: StageSolution) -> None:
         "neither the fixed point nor the coupled SQP converged (" + co.notes[-1] + ")",
         stage=problem.name,
     )
+
+
+def attach_start_check(co: StageSolution, check: StartCheck) -> None:
+    """Report on the coupled solution that the fixed point was not run, and why (§6.4)."""
+    co.lipschitz_bound = check.frobenius
+    co.spectral_radius = check.spectral_radius
+    co.fixed_point_info = {"converged": False, "iterations": 0, "residual_history": [],
+                           "reason": "not run: " + check.describe()}
+    co.notes.append("fixed point not run: " + check.describe())
 
 
 def attach_fixed_point(co: StageSolution, fp: StageSolution) -> None:

@@ -323,6 +323,15 @@ def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_it
     return sol
 
 
+def start_check(problem: StageProblem, load: StageLoad):  # -> certificate.StartCheck
+    """§6.4's precondition for ``problem``: α and ρ of 𝔍_f at T⁰ = 0, the loop's first iterate."""
+    from .certificate import check_at_start
+
+    with single_thread_blas():
+        mats, qps = build_stage_qps(problem)
+        return check_at_start(mats, qps, load, np.zeros((problem.N, len(problem.joints))))
+
+
 def to_joint_series(solution: StageSolution) -> list:
     """The solution's independent joints as :class:`kamambare.stage_result.JointSeries`."""
     from .stage_result import JointSeries

@@ -36,7 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from .closed_chain import SupportChain
-from .coupled import attach_fixed_point, raise_unsolved, solve_coupled, solve_stage
+from .coupled import attach_fixed_point, attach_start_check, raise_unsolved, solve_coupled, solve_stage
 from .errors import (
     ClosureError,
     InfeasibleError,
@@ -47,7 +47,7 @@ from .errors import (
     SingularityError,
     UnreachableError,
 )
-from .fixed_point import StageSolution, solve_fixed_point, to_joint_series
+from .fixed_point import StageSolution, solve_fixed_point, start_check, to_joint_series
 from .loads import SwingLoad
 from .model import JOINT_NAMES, build_robot_model, leg_index
 from .motor import invert_motor
@@ -286,19 +286,25 @@ def quasi_static_guess(problem: StageProblem, load: object) -> np.ndarray:
 
 
 def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSolution:
-    """The stage's optimisation ("auto"): the thesis's fixed point first; when it
-    converges, the coupled SQP from it as well, for the comparison of energies;
-    when it does not, the coupled SQP is the plan."""
+    """The stage's optimisation ("auto"): §6.4's precondition first (ρ of 𝔍_f at
+    the loop's first iterate T⁰ = 0); when it holds, the thesis's fixed point,
+    and when that converges the coupled SQP from it as well, for the comparison
+    of energies (the plan stays the fixed point's); when the precondition fails
+    (the map expands at its start) or the loop does not converge, the coupled
+    SQP is the plan."""
     opt = ctx.scenario.optimizer
     if opt.method == "fixed-point":
         return solve_stage(problem, load, method="fixed-point", xi=opt.xi,  # type: ignore[arg-type]
                            max_iterations=opt.max_iterations)
     fp = None
+    check = None
     if opt.method == "auto":
-        try:
-            fp = solve_fixed_point(problem, load, xi=opt.xi, max_iterations=opt.max_iterations)  # type: ignore[arg-type]
-        except LimitsError:
-            fp = None  # a QP met a T^k it cannot serve: the iteration failed; the SQP decides
+        check = start_check(problem, load)  # type: ignore[arg-type]
+        if check.contracting:
+            try:
+                fp = solve_fixed_point(problem, load, xi=opt.xi, max_iterations=opt.max_iterations)  # type: ignore[arg-type]
+            except LimitsError:
+                fp = None  # a QP met a T^k it cannot serve: the iteration failed; the SQP decides
         if fp is not None and fp.converged:
             # Both methods, as users want to know how far the thesis's equilibrium is from the
             # coupled optimum (it can only be lower): the plan stays the fixed point's.
@@ -312,9 +318,8 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
             else:
                 fp.notes.append("coupled SQP from the fixed point did not converge: " + co.notes[-1])
             return fp
-    # Start the SQP from the fixed point's last iterate (measured on the default walk: as many or
-    # fewer SQP iterations than from a quasi-static start, 38 vs 35 on stage I at a third of the
-    # time); from the quasi-static start when there is none or when that run does not converge.
+    # Start the SQP from the fixed point's last iterate when the loop ran; from the
+    # quasi-static start when it did not or when that run does not converge.
     co = None
     if fp is not None and np.all(np.isfinite(fp.w)):
         co = solve_coupled(problem, load, W0=fp.w)  # type: ignore[arg-type]
@@ -327,6 +332,8 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
         raise_unsolved(problem, co)
     if fp is not None:
         attach_fixed_point(co, fp)
+    elif check is not None:
+        attach_start_check(co, check)
     return co
 
 

@@ -53,7 +53,7 @@ class StageResult:
     iterations: int = 0
     converged: bool = False
     residual_history: list[float] = field(default_factory=list)  # ‖T^k − T^(k−1)‖∞ [N m]
-    lipschitz_bound: float = float("nan")  # α of (5.75) (Frobenius) at the solution
+    lipschitz_bound: float = float("nan")  # α of (5.75) (Frobenius) at the loop's last iterate, or at T⁰ when not run
     spectral_radius: float = float("nan")
     t_proc_s: float = 0.0
     q: np.ndarray | None = None  # (N+1, 23) Pinocchio configurations

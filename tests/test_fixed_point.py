@@ -160,3 +160,40 @@ def test_finite_difference_mixin_matches_exact_rnea_derivatives():
     M = pin.crba(model, data, np.r_[th[0], 0.0])
     M = np.triu(M) + np.triu(M, 1).T
     np.testing.assert_allclose(exact.derivatives(th, dth, ddth)[2][0], M[:3, :3], atol=1e-12)
+
+
+def test_spectral_radius_equals_all_eigenvalues():
+    """ARPACK's largest-modulus eigenvalue against numpy's full spectrum, on a certificate
+    Jacobian and on random (non-normal, complex-spectrum) matrices."""
+    from kamambare.certificate import spectral_radius
+
+    p = swing_problem(J_m=5e-6)
+    load = SwingLoad(2)
+    mats, qps = build_stage_qps(p)
+    T = np.zeros((p.N, len(p.joints)))
+    J = map_jacobian(mats, [qp.solve(T[:, b], polish=False) for b, qp in enumerate(qps)], T, load)
+    rng = np.random.default_rng(3)
+    for A in (J, rng.normal(size=(60, 60)), np.triu(rng.normal(size=(40, 40))), rng.normal(size=(5, 5))):
+        assert spectral_radius(A) == pytest.approx(np.abs(np.linalg.eigvals(A)).max(), rel=1e-8)
+
+
+@pytest.mark.parametrize("J_m, runs", [(1e-3, True), (5e-6, False)])
+def test_precondition_decides_whether_the_loop_runs(J_m, runs):
+    """§6.4: the map's Jacobian at T⁰ = 0 decides.  Where it contracts (heavy rotor) the loop
+    runs and converges; where it expands the loop is not run, and running it anyway (the
+    forced "fixed-point" method) indeed does not converge."""
+    from kamambare.fixed_point import start_check
+
+    p = swing_problem(J_m=J_m)
+    check = start_check(p, SwingLoad(2))
+    assert check.contracting is runs
+    assert check.frobenius >= check.spectral_radius  # α bounds ρ
+    s = solve_stage(p, SwingLoad(2))
+    if runs:
+        assert s.method == "fixed-point" and s.converged
+    else:
+        assert s.method == "coupled-sqp" and s.converged
+        assert s.fixed_point_info["iterations"] == 0 and "not run" in s.fixed_point_info["reason"]
+        assert s.spectral_radius == pytest.approx(check.spectral_radius)
+        forced = solve_fixed_point(p, SwingLoad(2), xi=XI, max_iterations=60)
+        assert not forced.converged
