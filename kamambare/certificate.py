@@ -60,6 +60,7 @@ class StartCheck:
 
     frobenius: float  # α = ‖𝔍_f(T⁰)‖_F
     spectral_radius: float  # ρ(𝔍_f(T⁰))
+    W0: np.ndarray  # (N, n) [A] the QPs' solutions at T⁰: the loop's first iterate
 
     @property
     def contracting(self) -> bool:
@@ -73,11 +74,10 @@ class StartCheck:
 
 def check_at_start(mats: list[JointQPMatrices], qps: list[JointQP], load: StageLoad,
                    T0: np.ndarray) -> StartCheck:
-    """α and ρ of 𝔍_f at the first iterate T0 (the QPs are solved there, unpolished
-    as the loop's own first step is)."""
-    sols = [qp.solve(T0[:, b], polish=False) for b, qp in enumerate(qps)]
+    """α and ρ of 𝔍_f at the first iterate T0 (the QPs are solved there)."""
+    sols = [qp.solve(T0[:, b]) for b, qp in enumerate(qps)]
     J = map_jacobian(mats, sols, T0, load)
-    return StartCheck(float(np.linalg.norm(J, "fro")), spectral_radius(J))
+    return StartCheck(float(np.linalg.norm(J, "fro")), spectral_radius(J), np.column_stack([s.w for s in sols]))
 
 
 @dataclass(frozen=True)

@@ -140,10 +140,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     def progress(msg: str) -> None:
         _say(f"[{time.perf_counter() - t_start:7.1f} s] {msg}")
 
+    if args.jobs is not None and args.jobs < 1:
+        raise InputError(f"--jobs must be at least 1, got {args.jobs}")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
     try:
         progress(f"planning {len(scenario.stages)} stages from {scenario.source}")
-        stages = plan_cycle(scenario, progress)
+        stages = plan_cycle(scenario, progress, jobs=args.jobs)
         results = build_results(stages, scenario)
         write_results(tmp / "results.json", results)
         (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")
@@ -244,6 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--force", action="store_true", help="replace an existing DIR (after success only)")
     pl.add_argument("--no-plots", action="store_true", help="do not draw DIR/plots/*.png")
     pl.add_argument("--no-replay", action="store_true", help="do not write DIR/replay.html")
+    pl.add_argument("--jobs", type=int, metavar="J", default=None,
+                    help="stages planned at once, in worker processes (default: the CPUs available; "
+                         "1: in order, in this process); the plan is the same for any J")
     pl.set_defaults(func=cmd_plan)
 
     sc = sub.add_parser("scenario", help="print the default scenario, or check a scenario file")

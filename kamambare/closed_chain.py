@@ -495,31 +495,40 @@ class SupportChain:
             b[6:] += self.friction.torque(v[6:])
         r, J = self.constraint_jacobian(q)
         self._check_residual(r)
+        tau, lam, res = self._distribute(J, W, b[None, :])
+        return TorqueSolution(tau[0], lam[0], res)
+
+    def _distribute(self, J: np.ndarray, W: np.ndarray, B: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """τ (K, 16), λ (K, 6g) and the worst residual for K right-hand sides B = M a + h
+        (K, nv) at one configuration (J = J_c there): the distribution is linear in b, so
+        its matrices are built once for all of them."""
+        m = self.model
         Ja = J[:, self.active_v]  # (6g × n_act)
-        ba = b[self.active_v]
         U, s, Vt = np.linalg.svd(Ja)
         rank = int(np.sum(s > 1e-10 * s[0]))
         Nk = Vt[rank:].T  # kernel basis (n_act × k)
         jg = np.arange(6, self.n_act)  # grounded joints inside the active set
-        tau = np.zeros(16)
+        Ba = B[:, self.active_v]
+        K = B.shape[0]
+        tau = np.zeros((K, 16))
         locked = [i for i in range(6, m.nv) if i not in set(self.idx_v_joints)]
-        tau[np.array(locked, dtype=int) - 6] = b[locked]
-        tau_g = np.zeros(len(jg))
+        tau[:, np.array(locked, dtype=int) - 6] = B[:, locked]
+        tau_g = np.zeros((K, len(jg)))
         if Nk.shape[1]:
             C = Nk[jg].T  # (k × n_g)
-            dd = Nk.T @ ba
             Wg = W[self.idx_v_joints - 6]
             Winv_Ct = C.T / Wg[:, None]
             G = C @ Winv_Ct
-            tau_g = Winv_Ct @ np.linalg.solve(G, dd)
-        tau[self.idx_v_joints - 6] = tau_g
-        rhs = ba.copy()
-        rhs[6:] -= tau_g
-        lam = np.linalg.lstsq(Ja.T, rhs, rcond=None)[0]
-        res = b.copy()
-        res[6:] -= tau
-        res -= J.T @ lam
-        return TorqueSolution(tau, lam, float(np.max(np.abs(res))))
+            tau_g = np.linalg.solve(G, (Ba @ Nk).T).T @ Winv_Ct.T
+        tau[:, self.idx_v_joints - 6] = tau_g
+        rhs = Ba.copy()
+        rhs[:, 6:] -= tau_g
+        lam = np.linalg.lstsq(Ja.T, rhs.T, rcond=None)[0].T
+        res = B.copy()
+        res[:, 6:] -= tau
+        res -= lam @ J
+        return tau, lam, float(np.max(np.abs(res)))
 
     def holding_torques(self, swing_leg: int, q_swing: object, v_swing: object, a_swing: object,
                         q: object = None, distribution: str = "min_norm") -> TorqueSolution:
@@ -540,6 +549,39 @@ class SupportChain:
         v[list(li.idx_v)] = as_vector(v_swing, 4, "v_swing", stage=self.stage, leg=swing_leg)
         a[list(li.idx_v)] = as_vector(a_swing, 4, "a_swing", stage=self.stage, leg=swing_leg)
         return self.inverse_dynamics(qq, v, a, distribution)
+
+    def holding_torque_series(self, swing_leg: int, q_swing: object, v_swing: object, a_swing: object,
+                              distribution: str = "min_norm") -> tuple[np.ndarray, float]:
+        """:meth:`holding_torques` at K samples (q, v, a of the swing leg: (K, 4) each), the
+        platform and the grounded legs at q_start: τ (K, 16) [N m] and the worst residual of
+        the equations of motion.  Nothing but the swing leg moves, so J_c and the
+        distribution are the same at every sample: built once, RNEA per sample."""
+        if swing_leg in self.grounded or swing_leg not in LEGS:
+            raise InputError(f"swing leg {swing_leg} must be a leg in the air (grounded {self.grounded})",
+                             stage=self.stage, leg=swing_leg)
+        li = self.legs[swing_leg]
+        Qs = as_matrix(q_swing, (-1, 4), "q_swing", stage=self.stage)
+        Vs = as_matrix(v_swing, Qs.shape, "v_swing", stage=self.stage)
+        As = as_matrix(a_swing, Qs.shape, "a_swing", stage=self.stage)
+        m, d = self.model, self.data
+        qq = self.q_start.copy()
+        self.check_closure(qq)
+        r, J = self.constraint_jacobian(qq)
+        iq, iv = list(li.idx_q), list(li.idx_v)
+        v = np.zeros(m.nv)
+        a = np.zeros(m.nv)
+        B = np.empty((Qs.shape[0], m.nv))
+        for k in range(Qs.shape[0]):
+            qq[iq] = Qs[k]
+            self.check_limits(qq)
+            v[iv], a[iv] = Vs[k], As[k]
+            B[k] = pin.rnea(m, d, qq, v, a)
+        if self.friction is not None:
+            V = np.zeros((Qs.shape[0], m.nv - 6))
+            V[:, np.array(iv) - 6] = Vs
+            B[:, 6:] += np.array([self.friction.torque(vk) for vk in V])
+        tau, _, res = self._distribute(J, self._weights(distribution), B)
+        return tau, res
 
     # -- trajectories: the optimiser's interface ----------------------------------------
     def trajectory(self, theta: object, dtheta: object, ddtheta: object, q_guess: object = None,

@@ -108,6 +108,7 @@ class CoupledSQP:
         self._near = False  # the last step was small: try the previous active set, polish the QP
         self.binding: str | None = None
         n_ = self.n
+        self._cap_Ci: np.ndarray | None = None
         self._patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)]
                                    for k in range(2 ** n_)])
         self.th_min = np.array([mm.spec.theta_min for mm in mats])
@@ -225,7 +226,8 @@ class CoupledSQP:
         """The inequality rows of the linearised problem in d, by group: (C, l, u, range, Ci).
 
         Ci maps each row's multiplier to the currents it constrains (for the
-        Lagrangian's curvature): row = Σ coef · i_bj + linear terms.  Groups:
+        Lagrangian's curvature): row = Σ coef · i_bj + linear terms; a matrix, or
+        its diagonal as a vector when each row holds one current, or 0 for none.  Groups:
         position window, current, voltage and, with a total-current cap, the
         2ⁿ sign patterns σ per sample: Σ_b σ_b i_bj ≤ cap (⇔ Σ_b |i_bj| ≤ cap).
         """
@@ -235,23 +237,27 @@ class CoupledSQP:
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
         Imax = np.repeat(self.Imax, N)
-        eye = np.eye(nN)
+        # Ci of the first three groups is diagonal (each row constrains one current): kept
+        # as its diagonal, a vector; 0 where no current appears (the windows)
         groups = [
-            (self.Swin, self.win_lo - self.Swin @ x, self.win_hi - self.Swin @ x, self.win_hi - self.win_lo,
-             np.zeros((nN, nN))),
-            (Ji, -Imax - ivec, Imax - ivec, 2 * Imax, eye),
+            (self.Swin, self.win_lo - self.Swin @ x, self.win_hi - self.Swin @ x, self.win_hi - self.win_lo, 0.0),
+            (Ji, -Imax - ivec, Imax - ivec, 2 * Imax, np.ones(nN)),
             (self.Ra * Ji + self.Kb * self.Km * self.Gm, -self.Vmax - Vvec, self.Vmax - Vvec,
-             np.full(nN, 2 * self.Vmax), self.Ra * eye),
+             np.full(nN, 2 * self.Vmax), np.full(nN, self.Ra)),
         ]
         if self.cap is not None:
             P = self._patterns  # (2^n, n)
             m = P.shape[0]
-            Ci = np.zeros((m * N, nN))
-            for k in range(m):
-                for bb in range(n):
-                    Ci[k * N + np.arange(N), bb * N + np.arange(N)] = P[k, bb]
-            rows = Ci @ Ji
-            hi = self.cap - Ci @ ivec
+            if self._cap_Ci is None:  # constant: built once
+                Ci = np.zeros((m * N, nN))
+                for k in range(m):
+                    for bb in range(n):
+                        Ci[k * N + np.arange(N), bb * N + np.arange(N)] = P[k, bb]
+                self._cap_Ci = Ci
+            Ci = self._cap_Ci
+            # Ci @ Ji without the dense product: row (k, j) is Σ_b σ_kb · row (b, j) of Ji
+            rows = np.einsum("kb,bjx->kjx", P, Ji.reshape(n, N, nN)).reshape(m * N, nN)
+            hi = self.cap - (P @ s.i.T).reshape(-1)
             groups.append((rows, np.full(m * N, -1e20), hi, np.full(m * N, 2 * self.cap), Ci))
         return groups
 
@@ -347,7 +353,11 @@ class CoupledSQP:
         off = 0
         for g in groups:
             size = g[0].shape[0]
-            lam += g[4].T @ z[off:off + size]
+            Ci = g[4]
+            if np.ndim(Ci) == 2:
+                lam += Ci.T @ z[off:off + size]
+            elif np.ndim(Ci) == 1:
+                lam += Ci * z[off:off + size]
             off += size
         return 2.0 * s.i + lam.reshape(self.n, self.N).T
 

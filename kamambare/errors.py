@@ -45,6 +45,15 @@ class KamambareError(Exception):
     def __str__(self) -> str:  # keep str() in step with within()
         return self._render()
 
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        # pickled whole (message and context apart), so that an error raised in a worker
+        # process arrives in the parent as it was raised
+        return (_rebuild, (type(self), self.message, dict(self.context)))
+
+
+def _rebuild(cls: type, message: str, context: dict) -> KamambareError:
+    return cls(message, **context)
+
 
 class InputError(KamambareError, ValueError):
     """Malformed input: wrong type, shape, unit, unknown key, NaN, missing file."""

@@ -28,6 +28,8 @@ starts exactly where the previous one ended (its last q, at rest).
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
 import time
 from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
@@ -47,7 +49,7 @@ from .errors import (
     SingularityError,
     UnreachableError,
 )
-from .fixed_point import StageSolution, solve_fixed_point, start_check, to_joint_series
+from .fixed_point import StageSolution, single_thread_blas, solve_fixed_point, start_check, to_joint_series
 from .loads import SwingLoad
 from .model import JOINT_NAMES, build_robot_model, leg_index
 from .motor import invert_motor
@@ -269,22 +271,6 @@ def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f
                         V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap)
 
 
-def quasi_static_guess(problem: StageProblem, load: object) -> np.ndarray:
-    """A starting point (N, n) [A] for the coupled SQP: the per-joint QPs solved
-    with the load torques of a quasi-static, minimum-jerk interpolation from
-    start to target (via-points ignored for the torques only).  From the QPs with
-    T = 0 the SQP can wander a long way on this non-convex problem (measured on
-    the default walk's lift III (l=1): > 60 iterations against 20 from here)."""
-    N = problem.N
-    t = np.arange(1, N + 1) / N
-    s = 10 * t**3 - 15 * t**4 + 6 * t**5
-    th = np.column_stack([j.theta0 + (j.theta_target - j.theta0) * s for j in problem.joints])
-    T = load.torques(th, np.zeros_like(th), np.zeros_like(th))  # type: ignore[attr-defined]
-    _, qps = build_stage_qps(problem)
-    # a starting point only: ProxSuite's solution without the exact active-set polish
-    return np.column_stack([qp.solve(T[:, b], polish=False).w for b, qp in enumerate(qps)])
-
-
 def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSolution:
     """The stage's optimisation ("auto"): §6.4's precondition first (ρ of 𝔍_f at
     the loop's first iterate T⁰ = 0); when it holds, the thesis's fixed point,
@@ -318,13 +304,17 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
             else:
                 fp.notes.append("coupled SQP from the fixed point did not converge: " + co.notes[-1])
             return fp
-    # Start the SQP from the fixed point's last iterate when the loop ran; from the
-    # quasi-static start when it did not or when that run does not converge.
+    # Start the SQP from the fixed point's last iterate when the loop ran; else (or when that
+    # run does not converge) from the loop's first iterate, the QPs at T⁰ = 0: the smooth
+    # minimum-effort motions.  Measured on the default walk, against a start from the loads
+    # of a quasi-static motion (whose QPs pile the joints on a window edge the optimum
+    # does not use): the same optima, 29 SQP iterations instead of 35 on stage I, 2.5 s
+    # instead of 2.9 s for the cycle.
     co = None
     if fp is not None and np.all(np.isfinite(fp.w)):
         co = solve_coupled(problem, load, W0=fp.w)  # type: ignore[arg-type]
     if co is None or not co.converged:
-        co = solve_coupled(problem, load, W0=quasi_static_guess(problem, load))  # type: ignore[arg-type]
+        co = solve_coupled(problem, load, W0=None if check is None else check.W0)  # type: ignore[arg-type]
     if not co.converged:
         if fp is not None and fp.converged:
             fp.notes.append("coupled SQP did not converge: " + co.notes[-1])
@@ -382,7 +372,12 @@ def _fill_from_solution(res: StageResult, sol: StageSolution) -> None:
 
 
 class Stage(Protocol):
+    """A phase of the gait: it starts and ends at rest, so where it ends is known before
+    it is planned (``end_state``), and the stages of a cycle can be planned independently."""
+
     spec: StageSpec
+
+    def end_state(self, ctx: WalkContext, state: GaitState) -> GaitState: ...
 
     def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]: ...
 
@@ -424,15 +419,26 @@ class SupportStage:
                 samples.append(q)
         return q, samples, chain
 
-    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+    def _check(self, state: GaitState) -> None:
         spec = self.spec
-        t0 = time.perf_counter()
         missing = [leg for leg in spec.grounded if leg not in state.gripping]
         if missing:
             raise InfeasibleError(f"grounded leg(s) {missing} do not grip the surface at the stage's start "
                                   f"(gripping: {state.gripping})", stage=spec.name)
         if spec.platform_target is None:
             raise InputError("a support stage needs platform_target", stage=spec.name)
+
+    def end_state(self, ctx: WalkContext, state: GaitState) -> GaitState:
+        """Where the stage ends, before any optimisation: at rest, on the closure at the
+        platform target (the optimiser's terminal conditions put it there)."""
+        self._check(state)
+        q_end, _, _ = self._end_configuration(ctx, state.q)
+        return GaitState(q=q_end, gripping=state.gripping)
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+        spec = self.spec
+        t0 = time.perf_counter()
+        self._check(state)
         q0 = state.q
         q_end, samples, xy_chain = self._end_configuration(ctx, q0)
         ranking = xy_chain.rank_independent(samples)
@@ -558,9 +564,9 @@ class SwingStage:
 
     spec: StageSpec
 
-    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+    def _check(self, state: GaitState) -> tuple[int, tuple[int, ...]]:
+        """(the swinging leg, the legs that hold the platform meanwhile), after the checks."""
         spec = self.spec
-        t0 = time.perf_counter()
         leg = int(spec.leg)  # type: ignore[arg-type]
         if spec.grip_target is None:
             raise InputError("a swing stage needs grip_target", stage=spec.name)
@@ -572,14 +578,37 @@ class SwingStage:
         if len(grounded) < 2:
             raise InfeasibleError(f"a swing needs at least two gripping legs to hold the platform, got {grounded}",
                                   stage=spec.name, leg=leg)
+        return leg, grounded
+
+    def _placement(self, ctx: WalkContext, q0: np.ndarray, leg: int) -> np.ndarray:
+        """The leg's joint angles (4,) with its gripper at grip_target, link 5 normal."""
+        try:
+            return place_gripper(ctx, q0, leg, np.asarray(self.spec.grip_target, float), stage=self.spec.name)
+        except KamambareError as exc:
+            raise exc.within(key="grip_target")
+
+    def _gripping_after(self, ctx: WalkContext, state: GaitState, leg: int, point: np.ndarray) -> tuple[int, ...]:
+        on_surface = abs(ctx.height(point)) < 1e-9
+        return tuple(sorted((set(state.gripping) - {leg}) | ({leg} if on_surface else set())))
+
+    def end_state(self, ctx: WalkContext, state: GaitState) -> GaitState:
+        """Where the stage ends, before any optimisation: at rest with the gripper placed
+        (the optimiser's terminal conditions put it there)."""
+        leg, _ = self._check(state)
+        idx = leg_index(ctx.model, leg)
+        q_end = state.q.copy()
+        q_end[list(idx.idx_q)] = self._placement(ctx, state.q, leg)
+        return GaitState(q=q_end, gripping=self._gripping_after(ctx, state, leg, ctx.gripper_point(q_end, leg)))
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+        spec = self.spec
+        t0 = time.perf_counter()
+        leg, grounded = self._check(state)
         q0 = state.q
         idx = leg_index(ctx.model, leg)
         names = [JOINT_NAMES[k - 6] for k in idx.idx_v]
         target = np.asarray(spec.grip_target, float)
-        try:
-            q_leg_end = place_gripper(ctx, q0, leg, target, stage=spec.name)
-        except KamambareError as exc:
-            raise exc.within(key="grip_target")
+        q_leg_end = self._placement(ctx, q0, leg)
         q_end = q0.copy()
         q_end[list(idx.idx_q)] = q_leg_end
         reached = ctx.gripper_point(q_end, leg)
@@ -638,9 +667,8 @@ class SwingStage:
             res.notes.append(f"grip_target moved {adjustment:.3g} m to the nearest point where link 5 is normal "
                              f"to the surface: {np.round(target, 9).tolist()}")
         res.t_proc_s = time.perf_counter() - t0
-        on_surface = abs(ctx.height(target)) < 1e-9
-        gripping = (set(state.gripping) - {leg}) | ({leg} if on_surface else set())
-        return res, GaitState(q=q[-1].copy(), gripping=tuple(sorted(gripping)), t=state.t + t_f)
+        gripping = self._gripping_after(ctx, state, leg, target)
+        return res, GaitState(q=q[-1].copy(), gripping=gripping, t=state.t + t_f)
 
     def _clearance_window(self, ctx: WalkContext, window: tuple[float, float], q2_start: float,
                           q2_target: float, a_start: np.ndarray, target: np.ndarray) -> tuple[float, float]:
@@ -694,13 +722,9 @@ class SwingStage:
         idx = leg_index(ctx.model, leg)
         hold_names = [nm for nm in JOINT_NAMES if not nm.startswith(f"leg{leg}_")]
         cols = [JOINT_NAMES.index(nm) for nm in hold_names]
-        N = res.N
-        tau = np.empty((N, len(cols)))
-        for j in range(N):
-            qs = res.q[j + 1][list(idx.idx_q)]  # type: ignore[index]
-            vs = res.v[j + 1][list(idx.idx_v)]  # type: ignore[index]
-            acc = res.a[j][list(idx.idx_v)]  # type: ignore[index]
-            tau[j] = chain.holding_torques(leg, qs, vs, acc).tau[cols]
+        tau_all, _ = chain.holding_torque_series(
+            leg, res.q[1:, list(idx.idx_q)], res.v[1:, list(idx.idx_v)], res.a[:, list(idx.idx_v)])  # type: ignore[index]
+        tau = tau_all[:, cols]
         i_hold = ctx.r * tau / ctx.motor.K_m
         res.holding_torque = tau
         res.holding_current = i_hold
@@ -724,24 +748,102 @@ def build_walk(scenario: Scenario) -> list[Stage]:
     return stages
 
 
-def plan_cycle(scenario: Scenario, progress: Progress | None = None) -> list[StageResult]:
-    """Plan every stage of the scenario in order; each starts where the previous ended.
+#: Largest difference [m, rad] between where a stage ended and where the next one was
+#: planned to start (its predecessor's ``end_state``) for the two to join as one motion.
+#: Above it (never on the default walk: the gaps there are below 1e-14) the next stage is
+#: planned again from the actual end.
+CONTINUITY_TOL = 1e-12
+
+#: The stages and their start states, set before the worker processes fork (they inherit
+#: it; nothing is pickled on the way in).
+_JOB: tuple[WalkContext, list, list[GaitState]] | None = None
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _plan_one(k: int) -> tuple[int, StageResult, GaitState]:
+    ctx, stages, starts = _JOB  # type: ignore[misc]
+    try:
+        with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
+            res, end = stages[k].plan(ctx, starts[k])
+    except KamambareError as exc:
+        raise exc.within(stage=stages[k].spec.name)
+    return k, res, end
+
+
+def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None
+               ) -> list[StageResult]:
+    """Plan every stage of the scenario; each starts where the previous ended.
+
+    Every stage starts and ends at rest at a configuration its targets fix, so all
+    start states are known before anything is optimised (``end_state``): the stages
+    are then planned independently, on ``jobs`` worker processes (default: the CPUs
+    available; 1 plans in this process, in order).  Afterwards each stage's last
+    configuration is checked against the next one's start (``CONTINUITY_TOL``).
+    The plan is the same for any ``jobs``.
 
     Raises the project's errors (with the stage named): InputError, InfeasibleError
     (unreachable targets, limits no t_f meets), NotConvergedError.
     """
+    global _JOB
     ctx = WalkContext.from_scenario(scenario)
-    state = initial_state(ctx)
-    results: list[StageResult] = []
-    for k, stage in enumerate(build_walk(scenario)):
-        if progress is not None:
-            progress(f"stage {k + 1}/{len(scenario.stages)}: {stage.spec.name} ({stage.spec.kind})")
+    stages = build_walk(scenario)
+    starts = [initial_state(ctx)]
+    for stage in stages[:-1]:
         try:
-            res, state = stage.plan(ctx, state)
+            starts.append(stage.end_state(ctx, starts[-1]))
         except KamambareError as exc:
             raise exc.within(stage=stage.spec.name)
-        results.append(res)
+    n = len(stages)
+    jobs = max(1, min(available_cpus() if jobs is None else int(jobs), n))
+    if jobs > 1 and "fork" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
+        jobs = 1
+    results: list[StageResult | None] = [None] * n
+    ends: list[GaitState | None] = [None] * n
+
+    def record(k: int, res: StageResult, end: GaitState) -> None:
+        results[k], ends[k] = res, end
         if progress is not None:
-            progress(f"  {res.name}: {res.method}, k = {res.iterations}, converged = {res.converged}, "
-                     f"{res.t_proc_s:.3f} s")
-    return results
+            progress(f"stage {k + 1}/{n}: {res.name} ({res.kind}): {res.method}, k = {res.iterations}, "
+                     f"converged = {res.converged}, {res.t_proc_s:.3f} s")
+
+    _JOB = (ctx, stages, starts)
+    try:
+        if jobs == 1:
+            for k in range(n):
+                record(*_plan_one(k))
+        else:
+            if progress is not None:
+                progress(f"planning {n} stages on {jobs} processes")
+            # the support stages first: they take the longest (closed-chain loads)
+            order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k))
+            with mp.get_context("fork").Pool(jobs) as pool:
+                for k, res, end in pool.imap_unordered(_plan_one, order):
+                    record(k, res, end)
+    finally:
+        _JOB = None
+    for k in range(1, n):
+        prev = ends[k - 1]
+        assert prev is not None
+        gap = float(np.max(np.abs(prev.q - starts[k].q)))
+        if gap > CONTINUITY_TOL or prev.gripping != starts[k].gripping:
+            if progress is not None:
+                progress(f"stage {stages[k].spec.name}: its predecessor ended {gap:.3g} from the planned start; "
+                         f"planning it again from there")
+            starts[k] = prev
+            _JOB = (ctx, stages, starts)
+            try:
+                record(*_plan_one(k))
+            finally:
+                _JOB = None
+    t = 0.0
+    for k in range(n):  # the stages' times, after any t_f extensions
+        t += results[k].t_f  # type: ignore[union-attr]
+        ends[k].t = t  # type: ignore[union-attr]
+    return results  # type: ignore[return-value]

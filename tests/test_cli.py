@@ -129,7 +129,7 @@ def fake_planner(monkeypatch, synthetic_stages):
     mod = types.ModuleType("kamambare.gait")
     state = {"raise": None}
 
-    def plan_cycle(scenario, progress=None):
+    def plan_cycle(scenario, progress=None, jobs=None):
         if progress:
             progress("stand-in planner")
         if state["raise"] is not None:

@@ -237,6 +237,25 @@ def test_holding_torques_of_a_swinging_leg():
     assert sol3.residual < 1e-9
 
 
+def test_holding_torque_series_equals_the_per_sample_solve():
+    """The batched holding torques (distribution built once) against one closed-chain
+    solve per sample, and their residual against the equations of motion."""
+    ch = SupportChain(MODEL, (1, 3), Q0, ("leg1_q1", "leg3_q1"), stage="II (l=2)")
+    rng = np.random.default_rng(7)
+    Qs = np.array([0.3, 0.8, -1.6, 0.1]) + 0.2 * rng.normal(size=(6, 4))
+    Vs, As = rng.normal(size=(6, 4)), rng.normal(size=(6, 4))
+    tau, res = ch.holding_torque_series(2, Qs, Vs, As)
+    for k in range(6):
+        one = ch.holding_torques(2, Qs[k], Vs[k], As[k])
+        np.testing.assert_allclose(tau[k], one.tau, atol=1e-12)
+        assert one.residual < 1e-8
+    assert res < 1e-8
+    bad = Qs.copy()
+    bad[3, 2] = 1.0  # past leg2_q3's upper limit (0)
+    with pytest.raises(JointLimitError, match="leg2_q3"):
+        ch.holding_torque_series(2, bad, Vs, As)
+
+
 def test_off_manifold_and_joint_limits_raise_named_errors(chain):
     q = Q0.copy()
     q[7 + 9] += 1e-3  # leg3_q2 moved alone

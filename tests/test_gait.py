@@ -20,7 +20,7 @@ from kamambare.scenario import default_scenario, default_scenario_text, parse_sc
 @pytest.fixture(scope="module")
 def plan():
     scenario = default_scenario()
-    return scenario, plan_cycle(scenario)
+    return scenario, plan_cycle(scenario, jobs=2)  # stages planned in two worker processes
 
 
 @pytest.fixture(scope="module")
@@ -158,6 +158,28 @@ def _scenario_with(text_old: str, text_new: str):
     text = default_scenario_text()
     assert text_old in text
     return parse_scenario(text.replace(text_old, text_new, 1), source="edited default")
+
+
+def test_the_plan_does_not_depend_on_how_many_processes_plan_it(plan):
+    """In order in this process (jobs=1) and in two workers: the same stages, bit for bit."""
+    scenario, stages = plan
+    serial = plan_cycle(scenario, jobs=1)
+    for a, b in zip(stages, serial):
+        assert (a.name, a.method, a.iterations, a.t_f) == (b.name, b.method, b.iterations, b.t_f)
+        np.testing.assert_array_equal(a.q, b.q)
+        for ja, jb in zip(a.joints, b.joints):
+            np.testing.assert_array_equal(ja.current, jb.current)
+
+
+def test_an_error_in_a_worker_arrives_with_its_stage_and_context():
+    import pickle
+
+    from kamambare.errors import LimitsError
+
+    e = LimitsError("no motion meets the limits", joint="leg1_q1", limit="current").within(stage="I")
+    back = pickle.loads(pickle.dumps(e))
+    assert type(back) is LimitsError and back.context == e.context and str(back) == str(e)
+    assert back.exit_code == 3
 
 
 def test_unreachable_platform_target_names_stage_and_distance():
