@@ -5,7 +5,9 @@ Prints the wall time of each run (a fresh process each time, as a user runs it),
 per-stage processing times of the last run, and the thesis's figure (56.99 s in MATLAB R2008b on a
 Core Duo T6400) beside the issue's target (≤ 2 s).  Usage:
 
-    python benchmarks/bench_cycle.py [--runs 3]
+    python benchmarks/bench_cycle.py [--runs 5] [--jobs J]
+
+``--jobs`` is passed to ``kamambare plan`` (default: its own, the CPUs available).
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ from pathlib import Path
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--jobs", type=int, default=None)
     args = ap.parse_args()
+    extra = [] if args.jobs is None else ["--jobs", str(args.jobs)]
     walls = []
     doc = None
     for k in range(args.runs):
@@ -31,20 +35,23 @@ def main() -> None:
             out = Path(tmp) / "out"
             t0 = time.perf_counter()
             p = subprocess.run([sys.executable, "-m", "kamambare.cli", "plan", "--no-plots", "--no-replay",
-                                "--out", str(out)], capture_output=True, text=True)
+                                "--out", str(out), *extra], capture_output=True, text=True)
             wall = time.perf_counter() - t0
             if p.returncode != 0:
                 print(p.stderr[-2000:])
                 raise SystemExit(f"plan failed with exit {p.returncode}")
             doc = json.loads((out / "results.json").read_text())
         walls.append(wall)
-        print(f"run {k + 1}: {wall:.2f} s wall (start-up included)", flush=True)
+        t = doc["totals"]
+        print(f"run {k + 1}: {wall:.2f} s wall (start-up included); planning {t['planning_wall_s']:.2f} s wall "
+              f"on {t['planning_jobs']} process(es)", flush=True)
     assert doc is not None
-    print(f"median of {len(walls)} runs: {statistics.median(walls):.2f} s   (target ≤ 2 s; thesis 56.99 s in MATLAB)")
+    print(f"median of {len(walls)} runs: {statistics.median(walls):.2f} s, worst {max(walls):.2f} s   "
+          f"(target ≤ 2 s; thesis 56.99 s in MATLAB)")
     print("per stage (last run):")
     for s in doc["stages"]:
         print(f"  {s['name']:<12} {s['method']:<12} k = {s['iterations']:>3}  t_proc = {s['t_proc_s']:.3f} s")
-    print(f"  total t_proc = {sum(s['t_proc_s'] for s in doc['stages']):.2f} s")
+    print(f"  total t_proc = {sum(s['t_proc_s'] for s in doc['stages']):.2f} s over the stages")
 
 
 if __name__ == "__main__":

@@ -87,7 +87,10 @@ def format_table(results: dict[str, Any]) -> str:
     d = t["platform_displacement_m"]
     out += [
         "",
-        f"processing time   {t['t_proc_s']:.2f} s   (thesis {THESIS_TOTALS['t_proc_s']} s)",
+        f"processing time   {t['t_proc_s']:.2f} s over the stages"
+        + (f", {t['planning_wall_s']:.2f} s wall on {t['planning_jobs']} process"
+           f"{'es' if t['planning_jobs'] > 1 else ''}" if "planning_wall_s" in t else "")
+        + f"   (thesis {THESIS_TOTALS['t_proc_s']} s)",
         f"Joule loss        {t['joule_energy_J']:.3f} J moving + {t['holding_joule_energy_J']:.3f} J holding",
         f"electrical energy {t['electrical_energy_J']:.3f} J",
         f"charge            {t['charge_Ah'] * 1000:.4f} mAh = {100 * t['battery_share']:.4f} % "
@@ -132,7 +135,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if not parent.is_dir():
         raise InputError(f"the parent directory of --out {out} does not exist")
 
-    from .gait import plan_cycle
+    from .gait import plan_cycle, planning_jobs
     from .results import build_results, write_results
 
     t_start = time.perf_counter()
@@ -145,8 +148,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
     try:
         progress(f"planning {len(scenario.stages)} stages from {scenario.source}")
+        t_plan = time.perf_counter()
         stages = plan_cycle(scenario, progress, jobs=args.jobs)
-        results = build_results(stages, scenario)
+        planning = {"wall_s": time.perf_counter() - t_plan, "jobs": planning_jobs(len(stages), args.jobs)}
+        results = build_results(stages, scenario, planning=planning)
         write_results(tmp / "results.json", results)
         (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")
         progress("wrote results.json and scenario.toml")

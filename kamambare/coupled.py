@@ -362,14 +362,17 @@ class CoupledSQP:
         return 2.0 * s.i + lam.reshape(self.n, self.N).T
 
     def lagrangian_hessian(self, s: CoupledState, Ji: np.ndarray, weights: np.ndarray,
-                           base=None) -> np.ndarray:  # type: ignore[no-untyped-def]
+                           base=None, second: np.ndarray | None = None) -> np.ndarray:  # type: ignore[no-untyped-def]
         """The exact Hessian of the Lagrangian, made positive definite for the QP.
 
+        ``second``, when given, replaces the second-order term (Σ λ ∇²i) by that
+        matrix (a secant estimate, for loads that give no second derivatives).
         First B + ρ AᵀA (A the linear equalities: this leaves the QP's solution
         unchanged, since A d is fixed); if the Hessian is not positive definite on
         the equalities' null space, negative eigenvalues are flipped (|λ|).
         """
-        B = 2.0 * Ji.T @ Ji + self.kr * self.second_order(s, weights, base=base)
+        curvature = self.kr * self.second_order(s, weights, base=base) if second is None else second
+        B = 2.0 * Ji.T @ Ji + curvature
         B = 0.5 * (B + B.T)
         if self._AtA is None:
             self._AtA = self.Aeq.T @ self.Aeq
@@ -401,9 +404,7 @@ class CoupledSQP:
             self._chol = (Baug, L)  # its factor, for the QP subproblem
             return Baug
         self._rho_last = 0.0
-        lam, Q = np.linalg.eigh(B)
-        lam = np.maximum(np.abs(lam), 1e-8 * np.abs(lam).max())
-        return (Q * lam) @ Q.T
+        return _flip_negative_curvature(B)
 
     def solve(self, W0: np.ndarray, tol: float = 1e-10, max_iterations: int = 60,
               screen: float = 0.2) -> tuple[CoupledState, list[float], bool, str]:
@@ -421,11 +422,25 @@ class CoupledSQP:
         nu = 10.0
         keep: list[np.ndarray] | None = None
         groups = None
+        # A load without second derivatives (the closed chain's) gives Gauss–Newton steps, which
+        # converge linearly (measured: ratio ≈ 0.23 per step on stage I); near the solution the
+        # curvature term is then estimated by structured secant updates instead (Dennis, Gay and
+        # Welsch's, of NL2SOL), from the gradients the iteration computes anyway.
+        secant = getattr(self.load, "weighted_hessian", None) is None
+        S2 = np.zeros((nN, nN)) if secant else None
+        last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (x, Ji, i) of the last iterate
         for it in range(max_iterations):
             Jt, Dloc = self.tau_jacobian(s)
             Ji = np.eye(nN) + self.kr * Jt
             weights = 2.0 * s.i if (z is None or groups is None) else self.weights_from(s, z, groups)
-            B = self.lagrangian_hessian(s, Ji, weights, base=Dloc)
+            x_now = s.W.T.reshape(-1)
+            if secant and last is not None:
+                S2 = _secant_update(S2, x_now - last[0], Ji, last[1], weights.T.reshape(-1),
+                                    s.i.T.reshape(-1) - last[2])
+            if secant:
+                last = (x_now, Ji, s.i.T.reshape(-1))
+            B = self.lagrangian_hessian(s, Ji, weights, base=Dloc,
+                                        second=S2 if (secant and self._near) else None)
             groups = self._rows(s, Ji)
             if keep is None:
                 keep = [np.zeros(g[0].shape[0], bool) for g in groups]
@@ -490,6 +505,42 @@ class CoupledSQP:
                 return s, history, False, "line search failed"
             s = trial
         return s, history, False, "max_iterations"
+
+
+def _secant_update(S: np.ndarray, step: np.ndarray, Ji: np.ndarray, Ji_last: np.ndarray, w: np.ndarray,
+                   di: np.ndarray) -> np.ndarray:
+    """The structured secant update of the curvature term S ≈ Σ_k w_k ∇²i_k (Dennis, Gay and
+    Welsch 1981, as in NL2SOL), for the Lagrangian gradient g(x) = Ji(x)ᵀ w.
+
+    With s = x⁺ − x, y♯ = (Ji⁺ − Ji)ᵀ w (what the curvature term must reproduce: S⁺ s = y♯)
+    and y = g(x⁺) − g(x) = y♯ + Jiᵀ (2 Δi) (the objective's weights are 2 i):
+    S is first sized by τ = min(1, |sᵀy♯| / |sᵀ S s|), then
+    S⁺ = τS + (r yᵀ + y rᵀ)/(yᵀs) − (rᵀs) y yᵀ/(yᵀs)², r = y♯ − τ S s.
+    Skipped (S kept) when yᵀs ≤ 0.
+    """
+    ys_ = Ji.T @ w - Ji_last.T @ w
+    y = ys_ + 2.0 * (Ji_last.T @ di)
+    ys = float(y @ step)
+    if not ys > 1e-14 * float(np.linalg.norm(y) * np.linalg.norm(step)):
+        return S
+    Ss = S @ step
+    sSs = float(step @ Ss)
+    tau = min(1.0, abs(float(step @ ys_)) / abs(sSs)) if sSs != 0.0 else 1.0
+    r = ys_ - tau * Ss
+    return tau * S + (np.outer(r, y) + np.outer(y, r)) / ys - float(r @ step) * np.outer(y, y) / ys**2
+
+
+def _flip_negative_curvature(B: np.ndarray) -> np.ndarray:
+    """B with each eigenvalue λ below ε = 10⁻⁸ ‖B‖_F replaced by max(|λ|, ε), the others kept:
+    B + V diag(max(|λ|, ε) − λ) Vᵀ over those eigenpairs only (LAPACK's dsyevr on the
+    selected range, about 3× faster than the whole decomposition at nN = 300)."""
+    from scipy.linalg import eigh
+
+    eps = 1e-8 * float(np.linalg.norm(B)) or 1e-300
+    lam, V = eigh(B, subset_by_value=(-np.inf, eps), driver="evr", check_finite=False)
+    if lam.size == 0:
+        return B
+    return B + (V * (np.maximum(np.abs(lam), eps) - lam)) @ V.T
 
 
 def _kkt_active(H, g, A, b, C, l, u, upper, lower):  # type: ignore[no-untyped-def]

@@ -767,6 +767,15 @@ def available_cpus() -> int:
         return os.cpu_count() or 1
 
 
+def planning_jobs(n_stages: int, jobs: int | None = None) -> int:
+    """How many processes plan ``n_stages``: ``jobs`` (default the CPUs available), at
+    most one per stage; 1 where processes cannot be forked."""
+    out = max(1, min(available_cpus() if jobs is None else int(jobs), n_stages))
+    if out > 1 and "fork" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
+        out = 1
+    return out
+
+
 def _plan_one(k: int) -> tuple[int, StageResult, GaitState]:
     ctx, stages, starts = _JOB  # type: ignore[misc]
     try:
@@ -801,9 +810,7 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         except KamambareError as exc:
             raise exc.within(stage=stage.spec.name)
     n = len(stages)
-    jobs = max(1, min(available_cpus() if jobs is None else int(jobs), n))
-    if jobs > 1 and "fork" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
-        jobs = 1
+    jobs = planning_jobs(n, jobs)
     results: list[StageResult | None] = [None] * n
     ends: list[GaitState | None] = [None] * n
 

@@ -172,11 +172,14 @@ def build_results(
     scenario: Any,
     motor: MotorParams | None = None,
     battery: Battery | None = None,
+    planning: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     """The results.json document (a plain dict of lists, numbers, strings, null).
 
     ``scenario`` is a :class:`kamambare.scenario.Scenario`; ``motor`` defaults to its motor
-    parameters; ``battery`` to the 12 V, 14 Ah battery of appendix F.
+    parameters; ``battery`` to the 12 V, 14 Ah battery of appendix F; ``planning``, when
+    given, ``{"wall_s": ..., "jobs": ...}``: how long the whole plan took and on how many
+    processes.
     """
     if not stages:
         raise InputError("no stages to write")
@@ -203,6 +206,9 @@ def build_results(
         "mean_speed_m_s": float(np.linalg.norm(disp)) / cycle,
         "converged": all(s["converged"] for s in sd),
     }
+    if planning is not None:
+        totals["planning_wall_s"] = float(planning["wall_s"])
+        totals["planning_jobs"] = int(planning["jobs"])
     st = scenario.start
     return {
         "schema": SCHEMA,

@@ -242,3 +242,45 @@ def test_load_hessian_matches_finite_differences_of_torques():
             e_q = np.zeros(9); e_q[q_] = h
             fd = (phi(x0 + e_p + e_q) - phi(x0 + e_p - e_q) - phi(x0 - e_p + e_q) + phi(x0 - e_p - e_q)) / (4 * h * h)
             np.testing.assert_allclose(H[:, p_, q_], fd, atol=2e-5 * (1 + np.abs(H).max()))
+
+
+def test_negative_curvature_flip_equals_the_full_eigendecomposition():
+    """The partial (selected-range) eigen-modification against numpy's whole spectrum."""
+    from kamambare.coupled import _flip_negative_curvature
+
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(40, 40))
+    Q, _ = np.linalg.qr(X)
+    lam = np.r_[-3.0, -1e-3, 0.0, 1e-12, np.linspace(0.5, 20.0, 36)]
+    B = (Q * lam) @ Q.T
+    eps = 1e-8 * np.linalg.norm(B)
+    w, V = np.linalg.eigh(B)
+    expected = (V * np.maximum(np.abs(w), eps)) @ V.T
+    out = _flip_negative_curvature(B)
+    np.testing.assert_allclose(out, expected, atol=1e-10)
+    assert np.linalg.eigvalsh(out).min() >= eps * (1 - 1e-6)
+    np.testing.assert_array_equal(_flip_negative_curvature(np.eye(3)), np.eye(3))
+
+
+def test_secant_update_meets_the_secant_condition():
+    """Dennis–Gay–Welsch: S⁺ s = y♯ = (Ji⁺ − Ji)ᵀ w exactly, S⁺ symmetric; no update when yᵀs ≤ 0."""
+    from kamambare.coupled import _secant_update
+
+    rng = np.random.default_rng(11)
+    n = 12
+    S = rng.normal(size=(n, n))
+    S = S + S.T
+    Ji, Ji1 = np.eye(n) + 0.1 * rng.normal(size=(n, n)), np.eye(n) + 0.1 * rng.normal(size=(n, n))
+    w = rng.normal(size=n)
+    di = Ji @ (0.01 * rng.normal(size=n))
+    step = 0.01 * rng.normal(size=n)
+    y = (Ji1 - Ji).T @ w + 2.0 * Ji.T @ di
+    if y @ step <= 0:
+        step = -step
+        di = -di
+    out = _secant_update(S, step, Ji1, Ji, w, di)
+    np.testing.assert_allclose(out @ step, (Ji1 - Ji).T @ w, atol=1e-10)
+    np.testing.assert_allclose(out, out.T, atol=1e-12)
+    # a pair with negative curvature along the step is not used
+    same = _secant_update(S, step, Ji1, Ji, w, -di - 10 * np.linalg.solve(Ji.T, step))
+    assert same is S
