@@ -39,7 +39,7 @@ from .fixed_point import StageSolution, assemble_solution, single_thread_blas, s
 from .loads import StageLoad
 from .motor import invert_motor
 from .params import MotorParams
-from .qp import JointQPMatrices, StageProblem, build_stage_qps
+from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equalities
 
 Method = Literal["auto", "fixed-point", "coupled"]
 
@@ -711,7 +711,8 @@ def _solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None
     sqp = CoupledSQP(problem, load, mats)
     state, history, converged, reason = sqp.solve(np.asarray(W0, float), tol=tol,
                                                   max_iterations=max_iterations)
-    sol = assemble_solution(problem, mats, state.W, load, iterations=len(history),
+    W = np.column_stack([enforce_equalities(m, state.W[:, b]) for b, m in enumerate(mats)])
+    sol = assemble_solution(problem, mats, W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy
     sol.notes.append(f"coupled SQP: {reason}")

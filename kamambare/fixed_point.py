@@ -36,7 +36,8 @@ import numpy as np
 from .errors import InputError
 from .loads import StageLoad
 from .params import Battery
-from .qp import JointQP, JointQPMatrices, QPSolution, StageProblem, build_stage_qps, polish_active_set
+from .qp import (JointQP, JointQPMatrices, QPSolution, StageProblem, build_stage_qps, enforce_equalities,
+                 polish_active_set)
 
 
 def _openblas_handles() -> list[tuple[ctypes.CDLL, str]]:
@@ -269,6 +270,7 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices],
         if pol is not None:
             sols[b] = pol
             W[:, b] = pol.w
+        W[:, b] = enforce_equalities(m, W[:, b])
     if sols:
         th, dth, ddth = trajectory_from_w(mats, W)
         T_new = load.torques(th[1:], dth[1:], ddth)

@@ -279,6 +279,16 @@ class JointQP:
         return sol
 
 
+def enforce_equalities(mats: JointQPMatrices, w: np.ndarray) -> np.ndarray:
+    """w moved the least (in the 2-norm) onto A w = b: the terminal rest and via-point
+    conditions exact to round-off where a solver left them within its tolerance
+    (ProxSuite's ε_abs = 1e-10).  A stage then ends exactly where the next one starts."""
+    r = mats.A @ w - mats.b
+    if not np.any(r):
+        return w
+    return w - mats.A.T @ np.linalg.solve(mats.A @ mats.A.T, r)
+
+
 def active_masks(mats: JointQPMatrices, c: np.ndarray, w: np.ndarray, z: np.ndarray,
                  tol: float = ACTIVE_TOL) -> tuple[np.ndarray, np.ndarray]:
     """Boolean masks (lower-active, upper-active) over the 3N rows [C; I]."""

@@ -171,6 +171,22 @@ def test_the_plan_does_not_depend_on_how_many_processes_plan_it(plan):
             np.testing.assert_array_equal(ja.current, jb.current)
 
 
+def test_a_stage_whose_predecessor_ended_off_its_planned_start_is_planned_again(monkeypatch):
+    """The continuity fallback: with a tolerance no gap meets, every stage after the first is
+    planned again from where its predecessor actually ended, and the motion joins exactly."""
+    import dataclasses
+
+    import kamambare.gait as gait
+
+    scenario = default_scenario()
+    short = dataclasses.replace(scenario, stages=scenario.stages[:2])
+    monkeypatch.setattr(gait, "CONTINUITY_TOL", -1.0)
+    said = []
+    stages = plan_cycle(short, progress=said.append, jobs=1)
+    assert sum("planning it again" in m for m in said) == 1
+    np.testing.assert_array_equal(stages[1].q[0], stages[0].q[-1])
+
+
 def test_an_error_in_a_worker_arrives_with_its_stage_and_context():
     import pickle
 

@@ -156,3 +156,22 @@ def test_target_outside_window_is_refused():
     with pytest.raises(JointLimitError) as e:
         build_stage_qps(p)
     assert "leg2_q3" in str(e.value) and "II (l=2)" in str(e.value) and "window" in str(e.value)
+
+
+def test_enforce_equalities_lands_exactly_with_the_least_change():
+    """A solver's point within its tolerance moved onto A w = b: the rest conditions hold to
+    round-off, and the move is orthogonal to the equalities' null space (the least one)."""
+    from kamambare.qp import enforce_equalities
+
+    spec = JointSpec("leg2_q1", 0.1, 0.5, -1.0, 1.0, 3.5, via_points=((30, 0.4),))
+    _, _, mats, qp = one_joint(spec)
+    w = qp.solve(np.zeros(N)).w
+    rng = np.random.default_rng(2)
+    noisy = w + 1e-9 * rng.normal(size=N)
+    fixed = enforce_equalities(mats, noisy)
+    assert np.abs(mats.A @ fixed - mats.b).max() <= 1e-13 * (1 + np.abs(mats.b).max())
+    move = fixed - noisy
+    Z = np.linalg.svd(mats.A)[2][mats.A.shape[0]:]  # null-space basis of A
+    assert np.abs(Z @ move).max() <= 1e-6 * np.abs(move).max()  # (a move along the null space: ~1)
+    th = mats.Sth @ fixed + mats.sth
+    assert th[-1] == pytest.approx(0.5, abs=1e-13) and th[29] == pytest.approx(0.4, abs=1e-13)
