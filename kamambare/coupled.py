@@ -20,25 +20,25 @@ the linear constraints exactly.  Unlike the thesis's fixed point (an
 equilibrium of per-joint problems), this is a KKT point of the coupled problem.
 
 :func:`solve_stage` is the planner's entry: "fixed-point", "coupled" or "auto"
-(fixed point first; the coupled method when it does not converge), and
-:func:`plan_with_tf_rule` adds the t_f rule for dependent joints (§6.5).
+(§6.4's precondition, then the fixed point; the coupled method when the map does
+not contract or the loop does not converge).  The t_f rule for the limits the
+optimiser cannot see is :mod:`kamambare.tf_rule`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
-from typing import Callable, Literal
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from proxsuite import proxqp
 
-from .errors import InfeasibleError, InputError, LimitsError, NotConvergedError
+from .errors import InputError, LimitsError, NotConvergedError
 from .certificate import StartCheck
-from .fixed_point import StageSolution, assemble_solution, single_thread_blas, start_check, trajectory_from_w
+from .fixed_point import (StageSolution, assemble_solution, single_thread_blas, solve_fixed_point, start_check,
+                          trajectory_from_w)
 from .loads import StageLoad
-from .motor import invert_motor
-from .params import MotorParams
 from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equalities
 
 Method = Literal["auto", "fixed-point", "coupled"]
@@ -721,26 +721,48 @@ def _solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None
     return sol
 
 
+def _cap_breach(problem: StageProblem, fp: StageSolution) -> str | None:
+    """How a fixed point breaks the stage's total-current cap (the per-joint QPs cannot
+    see it), or None."""
+    cap = problem.total_current_cap
+    if cap is None:
+        return None
+    peak = float(np.abs(fp.current).sum(axis=1).max())
+    return None if peak <= cap + 1e-9 else f"its total current peaks at {peak:.4g} A over the cap {cap:.4g} A"
+
+
 def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto", xi: float = 1e-7,
                 max_iterations: int = 100, certify: bool = True, compare: bool = False,
                 certificate_samples: int = 0) -> StageSolution:
-    """Plan one stage.  method: "fixed-point" (the thesis's loop), "coupled" (SQP), or
-    "auto": fixed point first, the coupled SQP if it does not converge.  With
-    ``compare`` the coupled method also runs (from the fixed point) when the fixed
-    point converged, and both energies are reported.  A stage that no method
-    solves raises NotConvergedError naming it.
-    """
-    from .fixed_point import solve_fixed_point
+    """Plan one stage by ``method``:
 
+    * "fixed-point": the thesis's loop alone; NotConvergedError when it does not
+      converge, LimitsError when its plan breaks the total-current cap.
+    * "coupled": the safeguarded SQP, from the QPs at T⁰ = 0.
+    * "auto": §6.4's precondition first, ρ(𝔍_f(T⁰)) < 1.  When it holds the loop
+      runs; when the loop converges and meets the cap its solution is the plan, and
+      with ``compare`` the SQP also runs from it, its energy reported beside
+      (``coupled_energy`` and a note; it can only be lower).  Otherwise the SQP is the
+      plan: from the loop's last iterate when the loop ran, else (or when that run
+      fails) from the QPs at T⁰; the loop's outcome, or the failed precondition, is
+      reported on it.
+
+    A stage no method solves raises LimitsError naming the binding limit, or
+    NotConvergedError.
+    """
     if method not in ("auto", "fixed-point", "coupled"):
         raise InputError(f"unknown method {method!r}", stage=problem.name)
     t0 = time.perf_counter()
+    if method == "coupled":
+        co = solve_coupled(problem, load)
+        if not co.converged:
+            raise_unsolved(problem, co)
+        co.t_proc_s = time.perf_counter() - t0
+        return co
+    check = start_check(problem, load) if method == "auto" else None
     fp: StageSolution | None = None
     fp_error: LimitsError | None = None
-    check = None
-    if method == "auto":
-        check = start_check(problem, load)
-    if method == "fixed-point" or (check is not None and check.contracting):
+    if check is None or check.contracting:
         try:
             fp = solve_fixed_point(problem, load, xi=xi, max_iterations=max_iterations, certify=certify,
                                    certificate_samples=certificate_samples)
@@ -748,46 +770,44 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
             if method == "fixed-point":
                 raise
             fp_error = e
-        cap = problem.total_current_cap
-        if fp is not None and fp.converged and cap is not None:
-            peak = float(np.abs(fp.current).sum(axis=1).max())
-            if peak > cap + 1e-9:
-                # per-joint QPs cannot see a total-current cap: the fixed point breaks it
-                fp.notes.append(f"fixed point breaks the total current cap: peak {peak:.4g} A > {cap:.4g} A")
-                if method == "fixed-point":
-                    raise LimitsError(
-                        f"the fixed point's total current peaks at {peak:.4g} A over the cap {cap:.4g} A "
-                        "(the per-joint QPs cannot enforce it; use the coupled method)",
-                        stage=problem.name, joint=", ".join(problem.joint_names), limit="total current cap")
-                co = solve_coupled(problem, load, W0=fp.w)
-                if co.converged:
-                    co.fixed_point_energy = fp.energy
-                    co.lipschitz_bound, co.spectral_radius = fp.lipschitz_bound, fp.spectral_radius
-                    co.fixed_point_info = {"converged": True, "iterations": fp.iterations,
-                                           "reason": "converged but breaks the total current cap",
-                                           "residual_history": fp.residual_history}
-                    co.t_proc_s = time.perf_counter() - t0
-                    return co
-                raise LimitsError(f"no motion meets the total current cap {cap:.4g} A ({co.notes[-1]})",
-                                  stage=problem.name, joint=", ".join(problem.joint_names),
-                                  limit=co.fixed_point_info.get("coupled_binding") or "total current cap")
-        if fp is not None and fp.converged and not compare:
-            return fp
-        if method == "fixed-point":
-            assert fp is not None
+    breach = _cap_breach(problem, fp) if fp is not None and fp.converged else None
+    if method == "fixed-point":
+        assert fp is not None
+        if not fp.converged:
             raise NotConvergedError(
                 f"fixed point did not converge ({fp.fixed_point_info.get('reason')}) after {fp.iterations} "
                 f"iterations; last residual {fp.residual_history[-1]:.3g} N m > ξ = {xi:g}; "
                 f"α = {fp.lipschitz_bound:.3g}, ρ = {fp.spectral_radius:.3g}",
-                stage=problem.name, method="fixed-point",
-            )
-    W0 = fp.w if (fp is not None and fp.converged) else None
-    co = solve_coupled(problem, load, W0=W0)
+                stage=problem.name, method="fixed-point")
+        if breach is not None:
+            raise LimitsError(f"the fixed point breaks the total current cap: {breach} (the per-joint QPs "
+                              "cannot enforce it; use the coupled method)", stage=problem.name,
+                              joint=", ".join(problem.joint_names), limit="total current cap")
+        return fp
+    if fp is not None and fp.converged and breach is None:
+        fp.fixed_point_energy = fp.energy
+        if compare:
+            co = solve_coupled(problem, load, W0=fp.w)
+            if co.converged:
+                fp.coupled_energy = co.energy
+                fp.notes.append(f"coupled SQP from the fixed point: {co.energy.joule_J:.6g} J against the fixed "
+                                f"point's {fp.energy.joule_J:.6g} J "
+                                f"({100 * (co.energy.joule_J / fp.energy.joule_J - 1):+.2f} %)")
+            else:
+                fp.notes.append("coupled SQP from the fixed point did not converge: " + co.notes[-1])
+        fp.t_proc_s = time.perf_counter() - t0
+        return fp
+    if breach is not None:
+        assert fp is not None
+        fp.fixed_point_info["reason"] = "converged but breaks the total current cap"
+        fp.notes.append("fixed point converged, but " + breach)
+    co = None
+    if fp is not None and np.all(np.isfinite(fp.w)):
+        co = solve_coupled(problem, load, W0=fp.w)
+    if co is None or not co.converged:
+        co = solve_coupled(problem, load, W0=None if check is None else check.W0)
     if not co.converged:
-        if fp is not None and fp.converged:
-            fp.notes.append("coupled SQP did not converge: " + co.notes[-1])
-            return fp
-        if fp_error is not None and not co.converged:
+        if fp_error is not None:
             raise fp_error
         raise_unsolved(problem, co)
     if fp is not None:
@@ -836,120 +856,3 @@ def attach_fixed_point(co: StageSolution, fp: StageSolution) -> None:
     else:
         co.notes.append(f"fixed point {fp.fixed_point_info.get('reason')} after {fp.iterations} iterations "
                         f"(α = {fp.lipschitz_bound:.3g}, ρ = {fp.spectral_radius:.3g})")
-
-
-# --- dependent joints, totals and the t_f rule (§6.5) ----------------------------------------
-
-@dataclass(frozen=True)
-class DependentMotion:
-    """Dependent joints' motion and loads over a stage's grid (joint side, at t_1..t_N).
-
-    names (nd,); dtheta, ddtheta, tau: (N, nd) [rad/s, rad/s², N m]; I_max: (nd,) [A].
-    """
-
-    names: tuple[str, ...]
-    dtheta: np.ndarray
-    ddtheta: np.ndarray
-    tau: np.ndarray
-    I_max: tuple[float, ...]
-
-
-@dataclass(frozen=True)
-class DependentSeries:
-    """The dependent motors' series (motor model inverted) and their limit check."""
-
-    names: tuple[str, ...]
-    u: np.ndarray  # (N, nd) [N m] motor side
-    current: np.ndarray  # (N, nd) [A]
-    voltage: np.ndarray  # (N, nd) [V]
-    violations: tuple[tuple[str, str, float, float], ...]  # (joint, limit, peak, bound)
-
-
-def dependent_series(motion: DependentMotion, motor: MotorParams, r: float, V_max: float) -> DependentSeries:
-    """Currents and voltages of dependent joints (θ_m = θ/r, u = J_m θ̈_m + B_m θ̇_m,
-    i = (u + r τ)/K_m, V = R_a i + K_b θ̇_m), checked against I_max and V_max."""
-    ser = invert_motor(motor, r, motion.dtheta, motion.ddtheta, motion.tau)
-    viol = []
-    for k, name in enumerate(motion.names):
-        ipk = float(np.abs(ser.current[:, k]).max())
-        vpk = float(np.abs(ser.voltage[:, k]).max())
-        if ipk > motion.I_max[k]:
-            viol.append((name, "current", ipk, float(motion.I_max[k])))
-        if vpk > V_max:
-            viol.append((name, "voltage", vpk, float(V_max)))
-    return DependentSeries(motion.names, ser.u, ser.current, ser.voltage, tuple(viol))
-
-
-@dataclass
-class PlannedStage:
-    """A stage after the t_f rule: the independent joints' solution, the dependents, the steps taken."""
-
-    solution: StageSolution
-    dependents: DependentSeries | None
-    t_f: float
-    extensions: list[dict] = field(default_factory=list)  # each {"t_f_from", "t_f", "joint", "limit", "peak", "bound"}
-    total_peak: float = 0.0  # max_j Σ |i| over independent + dependent motors [A]
-
-
-def plan_with_tf_rule(
-    problem: StageProblem,
-    load_for: Callable[[StageProblem], StageLoad],
-    dependents_for: Callable[[StageProblem, StageSolution], DependentMotion] | None = None,
-    growth: float = 1.25,
-    max_t_f: float | None = None,
-    max_steps: int = 12,
-    method: Method = "auto",
-    **solve_kw: object,
-) -> PlannedStage:
-    """Plan a stage; while a limit is broken, lengthen t_f by ``growth`` (the thesis's remedy, figs. 6.22–6.23).
-
-    The rule: t_f ← growth · t_f (default ×1.25), N kept, via-points kept at the
-    same grid index (so at the same fraction of t_f), up to ``max_t_f`` (default
-    4 × the requested t_f) or ``max_steps`` steps.  A step is taken when an
-    independent joint's QP is infeasible (a LimitsError), when a dependent joint
-    breaks its I_max or V_max, or when the total current of all the stage's motors
-    (independent + dependent) breaks ``problem.total_current_cap``.  Each step is
-    recorded (old and new t_f, the joint, the limit, its peak and bound).  When no
-    t_f up to the cap meets the limits, LimitsError names the stage, the joint and
-    the binding limit.
-    """
-    if growth <= 1.0:
-        raise InputError(f"t_f growth factor must be > 1, got {growth}", stage=problem.name)
-    cap_tf = 4.0 * problem.t_f if max_t_f is None else float(max_t_f)
-    steps: list[dict] = []
-    p = problem
-    for _ in range(max_steps + 1):
-        why: tuple[str, str, float, float] | None = None
-        sol = None
-        dep = None
-        try:
-            sol = solve_stage(p, load_for(p), method=method, **solve_kw)  # type: ignore[arg-type]
-        except LimitsError as e:
-            why = (str(e.context.get("joint", "?")), str(e.context.get("limit", "?")), float("nan"), float("nan"))
-            last_error: InfeasibleError = e
-        if sol is not None:
-            total = np.abs(sol.current).sum(axis=1)
-            if dependents_for is not None:
-                dep = dependent_series(dependents_for(p, sol), p.motor, p.r, p.vmax)
-                total = total + np.abs(dep.current).sum(axis=1)
-                if dep.violations:
-                    why = dep.violations[0]
-            if why is None and p.total_current_cap is not None and total.max() > p.total_current_cap + 1e-9:
-                why = ("all motors", "total current cap", float(total.max()), float(p.total_current_cap))
-            if why is None:
-                return PlannedStage(sol, dep, p.t_f, steps, float(total.max()))
-            last_error = LimitsError(
-                f"peak {why[2]:.4g} over the bound {why[3]:.4g} at t_f = {p.t_f:.4g} s",
-                stage=problem.name, joint=why[0], limit=why[1])
-        new_tf = p.t_f * growth
-        if new_tf > cap_tf * (1 + 1e-12):
-            raise LimitsError(
-                f"no t_f up to {cap_tf:.4g} s meets the limits (rule ×{growth} from {problem.t_f:.4g} s; "
-                f"last tried {p.t_f:.4g} s: {last_error.message})",
-                stage=problem.name, joint=why[0], limit=why[1])
-        steps.append({"t_f_from": p.t_f, "t_f": new_tf, "joint": why[0], "limit": why[1],
-                      "peak": why[2], "bound": why[3],
-                      "reason": f"{why[0]}: {why[1]} limit broken at t_f = {p.t_f:.4g} s "
-                                f"(peak {why[2]:.4g}, bound {why[3]:.4g})"})
-        p = replace(p, t_f=new_tf)
-    raise LimitsError(f"t_f rule stopped after {max_steps} steps", stage=problem.name, joint=why[0], limit=why[1])

@@ -37,24 +37,24 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 import pinocchio as pin
 
+from . import tf_rule
 from .closed_chain import SupportChain
-from .coupled import attach_fixed_point, attach_start_check, raise_unsolved, solve_coupled, solve_stage
+from .coupled import solve_stage
 from .errors import (
     ClosureError,
     InfeasibleError,
     InputError,
     JointLimitError,
     KamambareError,
-    LimitsError,
     SingularityError,
     UnreachableError,
 )
-from .fixed_point import StageSolution, single_thread_blas, solve_fixed_point, start_check, to_joint_series
+from .fixed_point import StageSolution, single_thread_blas, to_joint_series
 from .loads import SwingLoad
 from .model import JOINT_NAMES, build_robot_model, leg_index
 from .motor import invert_motor
 from .params import LEGS, MotorParams
-from .qp import JointSpec, StageProblem, build_stage_qps
+from .qp import JointSpec, StageProblem
 from .scenario import Scenario
 from .scenario import Stage as StageSpec
 from .stage_result import JointSeries, StageResult
@@ -272,89 +272,20 @@ def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f
 
 
 def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSolution:
-    """The stage's optimisation ("auto"): §6.4's precondition first (ρ of 𝔍_f at
-    the loop's first iterate T⁰ = 0); when it holds, the thesis's fixed point,
-    and when that converges the coupled SQP from it as well, for the comparison
-    of energies (the plan stays the fixed point's); when the precondition fails
-    (the map expands at its start) or the loop does not converge, the coupled
-    SQP is the plan."""
+    """The stage's optimisation, by the scenario's method (:func:`kamambare.coupled.solve_stage`;
+    with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
+    energy is reported beside)."""
     opt = ctx.scenario.optimizer
-    if opt.method == "fixed-point":
-        return solve_stage(problem, load, method="fixed-point", xi=opt.xi,  # type: ignore[arg-type]
-                           max_iterations=opt.max_iterations)
-    fp = None
-    check = None
-    if opt.method == "auto":
-        check = start_check(problem, load)  # type: ignore[arg-type]
-        if check.contracting:
-            try:
-                fp = solve_fixed_point(problem, load, xi=opt.xi, max_iterations=opt.max_iterations)  # type: ignore[arg-type]
-            except LimitsError:
-                fp = None  # a QP met a T^k it cannot serve: the iteration failed; the SQP decides
-        if fp is not None and fp.converged:
-            # Both methods, as users want to know how far the thesis's equilibrium is from the
-            # coupled optimum (it can only be lower): the plan stays the fixed point's.
-            co = solve_coupled(problem, load, W0=fp.w)  # type: ignore[arg-type]
-            fp.fixed_point_energy = fp.energy
-            if co.converged:
-                fp.coupled_energy = co.energy
-                fp.notes.append(f"coupled SQP from the fixed point: {co.energy.joule_J:.6g} J against the fixed "
-                                f"point's {fp.energy.joule_J:.6g} J "
-                                f"({100 * (co.energy.joule_J / fp.energy.joule_J - 1):+.2f} %)")
-            else:
-                fp.notes.append("coupled SQP from the fixed point did not converge: " + co.notes[-1])
-            return fp
-    # Start the SQP from the fixed point's last iterate when the loop ran; else (or when that
-    # run does not converge) from the loop's first iterate, the QPs at T⁰ = 0: the smooth
-    # minimum-effort motions.  Measured on the default walk, against a start from the loads
-    # of a quasi-static motion (whose QPs pile the joints on a window edge the optimum
-    # does not use): the same optima, 29 SQP iterations instead of 35 on stage I, 2.5 s
-    # instead of 2.9 s for the cycle.
-    co = None
-    if fp is not None and np.all(np.isfinite(fp.w)):
-        co = solve_coupled(problem, load, W0=fp.w)  # type: ignore[arg-type]
-    if co is None or not co.converged:
-        co = solve_coupled(problem, load, W0=None if check is None else check.W0)  # type: ignore[arg-type]
-    if not co.converged:
-        if fp is not None and fp.converged:
-            fp.notes.append("coupled SQP did not converge: " + co.notes[-1])
-            return fp
-        raise_unsolved(problem, co)
-    if fp is not None:
-        attach_fixed_point(co, fp)
-    elif check is not None:
-        attach_start_check(co, check)
-    return co
+    return solve_stage(problem, load, method=opt.method, xi=opt.xi,  # type: ignore[arg-type]
+                       max_iterations=opt.max_iterations, compare=True)
 
 
 def with_t_f_rule(spec: StageSpec, ctx: WalkContext, attempt):  # type: ignore[no-untyped-def]
-    """Plan with the thesis's remedy for broken limits (figs. 6.22–6.23): while
-    ``attempt(t_f)`` reports a violation (a dependent joint over its motor
-    limits) or the optimiser finds no motion within the limits (LimitsError),
-    lengthen t_f by ``t_f_growth``, up to ``t_f_max_factor`` times the
-    scenario's t_f.  Returns (value, t_f, extensions); each extension records
-    the t_f tried next and why.  Past the cap: LimitsError naming the stage, the
-    joint and the binding limit of the last attempt."""
+    """:func:`kamambare.tf_rule.with_t_f_rule` from the stage's t_f, with the scenario's
+    growth and cap (``optimizer.t_f_growth``, ``optimizer.t_f_max_factor``)."""
     opt = ctx.scenario.optimizer
-    t_f = float(spec.t_f)
-    extensions: list[dict] = []
-    while True:
-        last_error: LimitsError | None = None
-        try:
-            value, violation = attempt(t_f)
-        except LimitsError as exc:
-            value, violation, last_error = None, exc.message, exc
-        if violation is None:
-            return value, t_f, extensions
-        t_next = t_f * opt.t_f_growth
-        if t_next > spec.t_f * opt.t_f_max_factor * (1 + 1e-12):
-            context = dict(last_error.context) if last_error is not None else {}
-            context.pop("stage", None)
-            raise LimitsError(
-                f"{violation}; lengthening t_f from {spec.t_f:g} s to {t_f:g} s (×{opt.t_f_growth:g} a step, "
-                f"at most ×{opt.t_f_max_factor:g}) did not meet it", stage=spec.name, **context)
-        extensions.append({"t_f_from": t_f, "t_f": t_next, "reason": violation})
-        t_f = t_next
+    return tf_rule.with_t_f_rule(float(spec.t_f), attempt, spec.name, growth=opt.t_f_growth,
+                                 max_factor=opt.t_f_max_factor)
 
 
 def _fill_from_solution(res: StageResult, sol: StageSolution) -> None:
@@ -470,7 +401,7 @@ class SupportStage:
         return result, GaitState(q=q_last, gripping=state.gripping, t=state.t + t_f)
 
     def _assemble(self, ctx: WalkContext, state: GaitState, sol: StageSolution, traj, independent,
-                  windows, t_f: float) -> tuple[StageResult, str | None]:
+                  windows, t_f: float) -> tuple[StageResult, tf_rule.Violation | None]:
         spec = self.spec
         N = sol.theta.shape[0] - 1
         motor, r = ctx.motor, ctx.r
@@ -498,7 +429,7 @@ class SupportStage:
                                      dtheta=dth, ddtheta=ddth, u=ms.u, tau_load=tau, current=ms.current,
                                      voltage=ms.voltage)
                     if violation is None:
-                        violation = _limit_violation(js, lim.V_max_V)
+                        violation = tf_rule.dependent_violation(js, lim.V_max_V)
                 res.joints.append(js)
                 total += np.abs(js.current)
         for leg in LEGS:  # legs locked in the air ride with the platform: they must stay clear
@@ -509,10 +440,8 @@ class SupportStage:
                 raise InfeasibleError(
                     f"leg {leg}, locked in the air, is carried {-low:.4f} m into the surface by the platform's "
                     f"motion; lift it higher before this stage", stage=spec.name, leg=leg)
-        if violation is None and total.max() > lim.total_current_stage_A:
-            j = int(np.argmax(total))
-            violation = (f"total current {total[j]:.3f} A at t = {(j + 1) * t_f / N:.3g} s exceeds the stage cap "
-                         f"{lim.total_current_stage_A:g} A")
+        if violation is None:
+            violation = tf_rule.total_current_violation(total, lim.total_current_stage_A, t_f)
         # legs in the air ride locked on the platform: their motors hold them (static: i = r τ / K_m)
         locked = [name for leg in LEGS if leg not in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
         if locked:
@@ -523,20 +452,6 @@ class SupportStage:
             res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N)
         res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
         return res, violation
-
-
-def _limit_violation(js: JointSeries, V_max: float) -> str | None:
-    """A dependent joint's first broken motor limit, as a sentence, or None."""
-    i_peak = float(np.max(np.abs(js.current)))
-    if i_peak > js.I_max * (1 + 1e-9):
-        return f"dependent joint {js.name}: current {i_peak:.3f} A exceeds I_max {js.I_max:g} A"
-    v_peak = float(np.max(np.abs(js.voltage)))
-    if v_peak > V_max * (1 + 1e-9):
-        return f"dependent joint {js.name}: voltage {v_peak:.3f} V exceeds V_max {V_max:g} V"
-    if np.min(js.theta) < js.theta_min - 1e-9 or np.max(js.theta) > js.theta_max + 1e-9:
-        return (f"dependent joint {js.name}: angle leaves its window [{js.theta_min:.4f}, {js.theta_max:.4f}] rad "
-                f"(range reached [{np.min(js.theta):.4f}, {np.max(js.theta):.4f}])")
-    return None
 
 
 def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: np.ndarray) -> float:

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pinocchio as pin
 import pytest
 from scipy.linalg import null_space
 
-from kamambare.coupled import DependentMotion, plan_with_tf_rule, solve_stage
+from kamambare.coupled import solve_coupled, solve_stage
 from kamambare.errors import LimitsError
 from kamambare.loads import SwingLoad
 from kamambare.model import build_leg_model
-from kamambare.motor import build_motor_maps
+from kamambare.motor import build_motor_maps, invert_motor
+from kamambare.stage_result import JointSeries
+from kamambare.tf_rule import dependent_violation, with_t_f_rule
 
 from optimiser_swing import R, swing_problem
 
@@ -70,20 +74,25 @@ def directional_derivatives(E, u, dirs, eps):
 
 @pytest.fixture(scope="module")
 def compared():
+    """auto with compare (J_m = 1e-3: the map contracts): the fixed point is the plan, the coupled
+    optimum is reported beside it; that optimum again, by the SQP from the fixed point."""
     p = swing_problem(J_m=1e-3)
-    return p, solve_stage(p, SwingLoad(2), compare=True)
+    fp = solve_stage(p, SwingLoad(2), compare=True)
+    return p, solve_coupled(p, SwingLoad(2), W0=fp.w), fp
 
 
 def test_coupled_optimum_is_lower_than_the_fixed_point(compared):
-    p, s = compared
+    p, s, fp = compared
+    assert fp.method == "fixed-point" and fp.converged
     assert s.converged and s.method == "coupled-sqp"
-    assert s.fixed_point_energy is not None and s.fixed_point_info["converged"]
     # the fixed point is an equilibrium of per-joint problems, not the coupled optimum
-    assert s.energy.joule_J < s.fixed_point_energy.joule_J * (1 - 1e-3)
+    assert s.energy.joule_J < fp.energy.joule_J * (1 - 1e-3)
+    assert fp.coupled_energy is not None and fp.coupled_energy.joule_J == pytest.approx(s.energy.joule_J, rel=1e-12)
+    assert any("coupled SQP from the fixed point" in n for n in fp.notes)
 
 
 def test_coupled_optimum_is_stationary_on_the_constraint_manifold(compared):
-    p, s = compared
+    p, s, _ = compared
     E = IndependentEnergy(p)
     assert E(s.u) == pytest.approx(s.energy.joule_J, rel=1e-9)
     # no inequality is active here: the gradient must vanish on the null space of the equalities
@@ -146,7 +155,7 @@ def test_coupled_solution_with_active_window_is_stationary(small_rotor):
 
 
 def test_total_current_cap_is_met(compared):
-    p0, s0 = compared
+    p0, s0, _ = compared
     peak = s0.energy.peak_total
     p = swing_problem(J_m=1e-3, cap=0.85 * peak)
     s = solve_stage(p, SwingLoad(2), method="coupled")
@@ -155,44 +164,57 @@ def test_total_current_cap_is_met(compared):
     assert s.energy.joule_J >= s0.energy.joule_J - 1e-12
 
 
-def _mirror_dependent(bound):
+def _mirror_dependent(p, sol, bound):
     """A dependent joint moving as 3 × q1, without load: its motor current is inertial."""
-    def dependents(p, sol):
-        return DependentMotion(("leg2_dep",), 3 * sol.dtheta[1:, :1], 3 * sol.ddtheta[:, :1],
-                               np.zeros((p.N, 1)), (bound,))
-    return dependents
+    dth, ddth = 3 * sol.dtheta[:, 0], 3 * sol.ddtheta[:, 0]
+    ms = invert_motor(p.motor, p.r, dth[1:], ddth, np.zeros(p.N))
+    th = 3 * sol.theta[:, 0]
+    return JointSeries("leg2_dep", "dependent", bound, th.min() - 1, th.max() + 1, th, dth, ddth, ms.u,
+                       np.zeros(p.N), ms.current, ms.voltage)
+
+
+def _attempt(p, bound=None, **kw):
+    def attempt(t_f):
+        q = replace(p, t_f=t_f)
+        sol = solve_stage(q, SwingLoad(2), method="fixed-point", **kw)
+        if bound is None:
+            return sol, None
+        dep = _mirror_dependent(q, sol, bound)
+        return (sol, dep), dependent_violation(dep, q.vmax)
+    return attempt
 
 
 def test_tf_rule_lengthens_until_the_dependent_joint_fits():
     p = swing_problem(J_m=1e-3)
-    first = plan_with_tf_rule(p, lambda q: SwingLoad(2), _mirror_dependent(10.0), method="fixed-point")
-    assert not first.extensions and first.t_f == 60.0
-    peak0 = float(np.abs(first.dependents.current).max())
-    bound = 0.5 * peak0
-    planned = plan_with_tf_rule(p, lambda q: SwingLoad(2), _mirror_dependent(bound), method="fixed-point")
-    assert planned.extensions
-    for k, step in enumerate(planned.extensions):
+    (_, dep0), t_f, steps = with_t_f_rule(p.t_f, _attempt(p, 10.0), p.name)
+    assert not steps and t_f == 60.0
+    bound = 0.5 * float(np.abs(dep0.current).max())
+    (sol, dep), t_f, steps = with_t_f_rule(p.t_f, _attempt(p, bound), p.name)
+    assert steps
+    for k, step in enumerate(steps):
         assert step["joint"] == "leg2_dep" and step["limit"] == "current" and step["peak"] > bound
+        assert step["bound"] == bound and "leg2_dep" in step["reason"]
         assert step["t_f"] == pytest.approx(60.0 * 1.25 ** (k + 1))
-    assert planned.t_f == pytest.approx(60.0 * 1.25 ** len(planned.extensions))
-    assert np.abs(planned.dependents.current).max() <= bound
+        assert step["t_f_from"] == pytest.approx(60.0 * 1.25 ** k)
+    assert t_f == pytest.approx(60.0 * 1.25 ** len(steps)) and sol.problem.t_f == pytest.approx(t_f)
+    assert np.abs(dep.current).max() <= bound
     with pytest.raises(LimitsError) as e:
-        plan_with_tf_rule(p, lambda q: SwingLoad(2), _mirror_dependent(bound), method="fixed-point",
-                          max_t_f=planned.t_f / 1.2)
+        with_t_f_rule(p.t_f, _attempt(p, bound), p.name, max_factor=t_f / 60.0 / 1.2)
     assert "leg2_dep" in str(e.value) and "current" in str(e.value) and "II (l=2)" in str(e.value)
+    assert e.value.context["joint"] == "leg2_dep" and e.value.context["limit"] == "current"
 
 
 def test_too_short_tf_fails_after_the_rule_naming_joint_and_limit():
     p = swing_problem(J_m=1e-3, t_f=0.5)
     with pytest.raises(LimitsError) as e:
-        plan_with_tf_rule(p, lambda q: SwingLoad(2), method="fixed-point", max_t_f=1.0)
+        with_t_f_rule(p.t_f, _attempt(p), p.name, max_factor=2.0)
     msg = str(e.value)
-    assert "II (l=2)" in msg and "leg2_q" in msg and "1 s" in msg
+    assert "II (l=2)" in msg and "leg2_q" in msg and "to 0.976562 s" in msg  # 0.5 × 1.25³, the last t_f within ×2
     assert "current" in e.value.context["limit"] or "voltage" in e.value.context["limit"]
 
 
 def test_auto_with_a_cap_the_fixed_point_breaks_goes_coupled(compared):
-    p0, s0 = compared
+    p0, s0, _ = compared
     cap = 0.85 * s0.energy.peak_total
     p = swing_problem(J_m=1e-3, cap=cap)
     s = solve_stage(p, SwingLoad(2))  # auto: the fixed point converges but cannot see the cap
