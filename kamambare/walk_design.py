@@ -35,7 +35,6 @@ import pinocchio as pin
 from scipy.optimize import brentq
 
 from .closed_chain import solve_platform_displacement, symmetric_stance
-from .gait import GripperPlacer, place_gripper
 from .model import build_robot_model, leg_index
 from .params import DEFAULT
 
@@ -69,7 +68,6 @@ def design_default_walk(p0_xy=(0.392, 0.0), height: float = 0.231, s_min: float 
     """The default walk's numbers (world frame, surface z = 0, normal +z) as a dict."""
     model = build_robot_model()
     data = model.createData()
-    placer = GripperPlacer(model, data, np.array([0.0, 0.0, 1.0]))
     q2 = brentq(lambda x: _stance(model, x, s_min)[1] - height, 0.3, 0.9, xtol=1e-14)
     qa, h_min = _stance(model, q2, s_min)
     qb, h_max = _stance(model, q2, s_max)
