@@ -171,7 +171,7 @@ def bench_methods(repeats: int) -> None:
     planner builds them), by the fixed point where it contracts (J_m = 1e-3; target 5 × 20 ms)
     and by the coupled SQP where it does not (the default J_m = 5e-6; target 5 × 200 ms)."""
     import kamambare.gait as G
-    from kamambare.coupled import solve_coupled
+    from kamambare.coupled import solve_stage
     from kamambare.fixed_point import solve_fixed_point
     from kamambare.scenario import default_scenario_text, parse_scenario
 
@@ -202,15 +202,14 @@ def bench_methods(repeats: int) -> None:
                       f"median {1e3 * statistics.median(walls):.1f} ms, best {1e3 * min(walls):.1f} ms "
                       f"(target <= 100 ms = 5 x 20 ms); Joule {fp.energy.joule_J:.6f} J")
             else:
-                fp = solve_fixed_point(problem, load, xi=1e-7, max_iterations=60)
                 walls = []
                 for _ in range(repeats):
                     t0 = time.perf_counter()
-                    co = solve_coupled(problem, load, W0=fp.w)
+                    co = solve_stage(problem, load)  # auto, as the planner: the precondition, then the SQP
                     walls.append(time.perf_counter() - t0)
-                print(f"stage I, coupled SQP (J_m = 5e-6, from the fixed point's last iterate; the fixed point "
-                      f"{fp.fixed_point_info.get('reason')}, rho = {fp.spectral_radius:.3g}): converged={co.converged} "
-                      f"in {co.iterations} iterations, median {statistics.median(walls):.3f} s, best {min(walls):.3f} s "
+                print(f"stage I, auto (J_m = 5e-6): {co.notes[-1]}; coupled SQP from the T = 0 QPs: "
+                      f"converged={co.converged} in {co.iterations} iterations, median "
+                      f"{statistics.median(walls):.3f} s, best {min(walls):.3f} s, the check included "
                       f"(target <= 1 s = 5 x 200 ms); Joule {co.energy.joule_J:.8f} J")
     finally:
         G._solve = original

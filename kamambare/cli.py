@@ -158,7 +158,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if not args.no_plots:
             from .plots import write_plots
 
-            files = write_plots(results, tmp / "plots")
+            files = write_plots(results, tmp / "plots", jobs=args.jobs)
             progress(f"drew {len(files)} plots")
         if not args.no_replay:
             from .replay import write_replay

@@ -28,8 +28,6 @@ starts exactly where the previous one ended (its last q, at rest).
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 import time
 from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
@@ -52,6 +50,7 @@ from .errors import (
 from .fixed_point import StageSolution, single_thread_blas, to_joint_series
 from .loads import SwingLoad
 from .model import JOINT_NAMES, build_robot_model, leg_index
+from .parallel import fork_map, worker_count
 from .motor import invert_motor
 from .params import LEGS, MotorParams
 from .qp import JointSpec, StageProblem
@@ -669,36 +668,18 @@ def build_walk(scenario: Scenario) -> list[Stage]:
 #: planned again from the actual end.
 CONTINUITY_TOL = 1e-12
 
-#: The stages and their start states, set before the worker processes fork (they inherit
-#: it; nothing is pickled on the way in).
-_JOB: tuple[WalkContext, list, list[GaitState]] | None = None
-
-
-def available_cpus() -> int:
-    """The CPUs this process may run on (its affinity mask, not the machine's count)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
 
 def planning_jobs(n_stages: int, jobs: int | None = None) -> int:
-    """How many processes plan ``n_stages``: ``jobs`` (default the CPUs available), at
-    most one per stage; 1 where processes cannot be forked."""
-    out = max(1, min(available_cpus() if jobs is None else int(jobs), n_stages))
-    if out > 1 and "fork" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
-        out = 1
-    return out
+    """How many processes plan ``n_stages`` (:func:`kamambare.parallel.worker_count`)."""
+    return worker_count(n_stages, jobs)
 
 
-def _plan_one(k: int) -> tuple[int, StageResult, GaitState]:
-    ctx, stages, starts = _JOB  # type: ignore[misc]
+def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
     try:
         with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
-            res, end = stages[k].plan(ctx, starts[k])
+            return stage.plan(ctx, start)
     except KamambareError as exc:
-        raise exc.within(stage=stages[k].spec.name)
-    return k, res, end
+        raise exc.within(stage=stage.spec.name)
 
 
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None
@@ -715,7 +696,6 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     Raises the project's errors (with the stage named): InputError, InfeasibleError
     (unreachable targets, limits no t_f meets), NotConvergedError.
     """
-    global _JOB
     ctx = WalkContext.from_scenario(scenario)
     stages = build_walk(scenario)
     starts = [initial_state(ctx)]
@@ -735,21 +715,13 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
             progress(f"stage {k + 1}/{n}: {res.name} ({res.kind}): {res.method}, k = {res.iterations}, "
                      f"converged = {res.converged}, {res.t_proc_s:.3f} s")
 
-    _JOB = (ctx, stages, starts)
-    try:
-        if jobs == 1:
-            for k in range(n):
-                record(*_plan_one(k))
-        else:
-            if progress is not None:
-                progress(f"planning {n} stages on {jobs} processes")
-            # the support stages first: they take the longest (closed-chain loads)
-            order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k))
-            with mp.get_context("fork").Pool(jobs) as pool:
-                for k, res, end in pool.imap_unordered(_plan_one, order):
-                    record(k, res, end)
-    finally:
-        _JOB = None
+    if jobs > 1 and progress is not None:
+        progress(f"planning {n} stages on {jobs} processes")
+    # the support stages first: they take the longest (closed-chain loads)
+    order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k)) if jobs > 1 else range(n)
+    tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
+    for k, (res, end) in fork_map(tasks, jobs, order):
+        record(k, res, end)
     for k in range(1, n):
         prev = ends[k - 1]
         assert prev is not None
@@ -759,11 +731,7 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
                 progress(f"stage {stages[k].spec.name}: its predecessor ended {gap:.3g} from the planned start; "
                          f"planning it again from there")
             starts[k] = prev
-            _JOB = (ctx, stages, starts)
-            try:
-                record(*_plan_one(k))
-            finally:
-                _JOB = None
+            record(k, *_plan_stage(ctx, stages[k], starts[k]))
     t = 0.0
     for k in range(n):  # the stages' times, after any t_f extensions
         t += results[k].t_f  # type: ignore[union-attr]

@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 
 from .model import URDF_PATH, build_robot_model, leg_index  # noqa: E402
+from .parallel import fork_map  # noqa: E402
 from .results import stage_time_offsets  # noqa: E402
 
 DPI = 90
@@ -235,8 +236,9 @@ def plot_kinetic_energy(results: dict[str, Any], path: Path, model: pin.Model) -
     return path
 
 
-def write_plots(results: dict[str, Any], directory: str | Path) -> list[Path]:
-    """Draw every figure of the module table into ``directory`` (created); return the files."""
+def write_plots(results: dict[str, Any], directory: str | Path, jobs: int | None = None) -> list[Path]:
+    """Draw every figure of the module table into ``directory`` (created), on ``jobs``
+    processes (default: the CPUs available); return the files."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     urdf = results.get("scenario", {}).get("urdf") or URDF_PATH
@@ -244,23 +246,28 @@ def write_plots(results: dict[str, Any], directory: str | Path) -> list[Path]:
     R_a = float(results["motor"]["R_a"])
     limits = results.get("limits", {})
     vmax = float(limits.get("V_max_V", results["motor"]["V_max"]))
-    files = [
-        _per_stage(results, "Joint angles (figs. 6.5, 6.14)", "θ [rad]",
-                   _joint_series("theta", "state"), out / "joint_angles.png"),
-        plot_platform(results, out / "platform.png"),
-        plot_gripper_paths(results, out / "gripper_path.png", model),
-        _per_stage(results, "Joint-side load torques (figs. 6.8, 6.16)", "τ [N m]",
-                   _joint_series("tau_load", "input"), out / "load_torques.png"),
-        _per_stage(results, "Armature currents (figs. 6.9, 6.17)", "i_a [A]", _currents,
-                   out / "currents.png"),
-        _per_stage(results, "Armature voltages (figs. 6.10, 6.18)", "V_a [V]", _voltages(vmax),
-                   out / "voltages.png"),
-        _per_stage(results, "Total motor power (figs. 6.11, 6.19)", "power [W]", _power(R_a),
-                   out / "power.png"),
-        _per_stage(results, "Fixed-point convergence (figs. 6.12, 6.20)", "‖T^k − T^(k−1)‖∞ [N m]",
-                   _convergence(results.get("optimizer", {}).get("xi")), out / "convergence.png"),
-        _per_stage(results, "Total current of the moving motors (figs. 6.13, 6.21, 6.24)", "Σ|i_a| [A]",
-                   _total_current(limits), out / "total_current.png"),
-        plot_kinetic_energy(results, out / "kinetic_energy.png", model),
+    # each figure is independent: drawn on worker processes (matplotlib's tick layout is most
+    # of the time, about 0.5 s a figure)
+    figures: list[Callable[[], Path | None]] = [
+        lambda: _per_stage(results, "Joint angles (figs. 6.5, 6.14)", "θ [rad]",
+                           _joint_series("theta", "state"), out / "joint_angles.png"),
+        lambda: plot_platform(results, out / "platform.png"),
+        lambda: plot_gripper_paths(results, out / "gripper_path.png", model),
+        lambda: _per_stage(results, "Joint-side load torques (figs. 6.8, 6.16)", "τ [N m]",
+                           _joint_series("tau_load", "input"), out / "load_torques.png"),
+        lambda: _per_stage(results, "Armature currents (figs. 6.9, 6.17)", "i_a [A]", _currents,
+                           out / "currents.png"),
+        lambda: _per_stage(results, "Armature voltages (figs. 6.10, 6.18)", "V_a [V]", _voltages(vmax),
+                           out / "voltages.png"),
+        lambda: _per_stage(results, "Total motor power (figs. 6.11, 6.19)", "power [W]", _power(R_a),
+                           out / "power.png"),
+        lambda: _per_stage(results, "Fixed-point convergence (figs. 6.12, 6.20)", "‖T^k − T^(k−1)‖∞ [N m]",
+                           _convergence(results.get("optimizer", {}).get("xi")), out / "convergence.png"),
+        lambda: _per_stage(results, "Total current of the moving motors (figs. 6.13, 6.21, 6.24)", "Σ|i_a| [A]",
+                           _total_current(limits), out / "total_current.png"),
+        lambda: plot_kinetic_energy(results, out / "kinetic_energy.png", model),
     ]
+    files: list[Path | None] = [None] * len(figures)
+    for k, f in fork_map(figures, jobs):
+        files[k] = f
     return [f for f in files if f is not None]

@@ -66,6 +66,13 @@ def test_missing_scenario_file(tmp_path):
     assert listing(tmp_path) == before
 
 
+def test_jobs_below_one_is_refused(tmp_path):
+    before = listing(tmp_path)
+    p = run("plan", "--jobs", "0", "--out", "out", cwd=tmp_path)
+    assert_clean_error(p, 2, r"--jobs must be at least 1, got 0")
+    assert listing(tmp_path) == before
+
+
 def test_malformed_toml(tmp_path):
     s = write_scenario(tmp_path, 'schema = "kamambare.scenario/1"\n[start\n')
     before = listing(tmp_path)

@@ -1,0 +1,60 @@
+"""Independent pieces of work on forked worker processes (the stages of a cycle, the figures).
+
+The tasks are closures set before the workers fork, which inherit them: nothing is
+pickled on the way in, only each task's result (and an error, with its context) on
+the way back.  Where processes cannot be forked (not Linux) everything runs here,
+in order.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from typing import Callable, Iterator, Sequence, TypeVar
+
+T = TypeVar("T")
+
+#: The tasks of the running :func:`fork_map`, inherited by its forked workers.
+_TASKS: Sequence[Callable[[], object]] | None = None
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def worker_count(n_tasks: int, jobs: int | None = None) -> int:
+    """How many processes run ``n_tasks``: ``jobs`` (default the CPUs available), at most
+    one per task; 1 where processes cannot be forked."""
+    out = max(1, min(available_cpus() if jobs is None else int(jobs), n_tasks))
+    if out > 1 and "fork" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
+        out = 1
+    return out
+
+
+def _run(k: int) -> tuple[int, object]:
+    return k, _TASKS[k]()  # type: ignore[index]
+
+
+def fork_map(tasks: Sequence[Callable[[], T]], jobs: int | None = None,
+             order: Sequence[int] | None = None) -> Iterator[tuple[int, T]]:
+    """Run ``tasks`` (callables without arguments) on ``worker_count`` processes; yield
+    (index, result) as each finishes, started in ``order`` (default: as given).  With one
+    worker they run in this process, in order.  A task's exception is raised here."""
+    global _TASKS
+    order = list(range(len(tasks))) if order is None else list(order)
+    n = worker_count(len(tasks), jobs)
+    if n == 1:
+        for k in order:
+            yield k, tasks[k]()
+        return
+    _TASKS = tasks
+    try:
+        with mp.get_context("fork").Pool(n) as pool:
+            for k, value in pool.imap_unordered(_run, order):
+                yield k, value  # type: ignore[misc]
+    finally:
+        _TASKS = None
