@@ -36,13 +36,15 @@ def spectral_radius(J: np.ndarray) -> float:
     """ρ(J) = max |eigenvalue| of a square matrix: ARPACK's largest-modulus
     eigenvalue (a few matrix–vector products, about 10× faster than all
     eigenvalues at nN = 300), all eigenvalues when ARPACK does not converge or
-    the matrix is too small for it."""
+    the matrix is too small for it.  ARPACK starts from a fixed vector, so the
+    figure does not depend on the process that computes it."""
     n = J.shape[0]
     if n > 8:
         from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
+        v0 = np.random.default_rng(0).standard_normal(n)
         try:
-            return float(np.abs(eigs(J, k=1, which="LM", tol=1e-10, return_eigenvectors=False)).max())
+            return float(np.abs(eigs(J, k=1, which="LM", tol=1e-10, v0=v0, return_eigenvectors=False)).max())
         except ArpackNoConvergence:
             pass
     return float(np.abs(np.linalg.eigvals(J)).max())

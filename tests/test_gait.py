@@ -166,6 +166,7 @@ def test_the_plan_does_not_depend_on_how_many_processes_plan_it(plan):
     serial = plan_cycle(scenario, jobs=1)
     for a, b in zip(stages, serial):
         assert (a.name, a.method, a.iterations, a.t_f) == (b.name, b.method, b.iterations, b.t_f)
+        assert (a.spectral_radius, a.lipschitz_bound) == (b.spectral_radius, b.lipschitz_bound)
         np.testing.assert_array_equal(a.q, b.q)
         for ja, jb in zip(a.joints, b.joints):
             np.testing.assert_array_equal(ja.current, jb.current)
