@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 from typing import Callable, Iterator, Sequence, TypeVar
 
 T = TypeVar("T")
@@ -35,6 +36,12 @@ def worker_count(n_tasks: int, jobs: int | None = None) -> int:
     return out
 
 
+def _quiet_interrupt() -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the pool (and says so);
+    # the workers, terminated by it, need not print their own KeyboardInterrupt
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run(k: int) -> tuple[int, object]:
     return k, _TASKS[k]()  # type: ignore[index]
 
@@ -53,7 +60,7 @@ def fork_map(tasks: Sequence[Callable[[], T]], jobs: int | None = None,
         return
     _TASKS = tasks
     try:
-        with mp.get_context("fork").Pool(n) as pool:
+        with mp.get_context("fork").Pool(n, initializer=_quiet_interrupt) as pool:
             for k, value in pool.imap_unordered(_run, order):
                 yield k, value  # type: ignore[misc]
     finally:

@@ -253,3 +253,27 @@ def test_full_plan_of_the_default_scenario(tmp_path):
     assert {q.name for q in tmp_path.iterdir()} == {"out"}
     for s in doc["stages"]:
         assert s["name"] in p.stdout
+
+
+def test_ctrl_c_while_planning_stops_cleanly(tmp_path):
+    """SIGINT to the whole process group (as Ctrl-C sends it) while the stages are being planned:
+    exit 130, one line, no traceback from the parent or the workers, nothing left behind."""
+    import os
+    import signal
+
+    p = subprocess.Popen([PY, "-m", "kamambare.cli", "plan", "--out", "out", "--jobs", "2"], cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    seen = []
+    for line in p.stderr:  # type: ignore[union-attr]
+        seen.append(line)
+        if "stages on" in line or "stage 1/" in line:
+            break
+    os.killpg(p.pid, signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    err = "".join(seen) + err
+    if p.returncode == 0:  # pragma: no cover - the plan finished before the signal arrived
+        pytest.skip("the plan finished before the interrupt")
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert "kamambare: interrupted" in err
+    assert listing(tmp_path) == set()
