@@ -379,8 +379,9 @@ class CoupledSQP:
         scale = float(np.abs(np.diag(B)).max()) or 1.0
         rho0 = scale / (float(np.abs(np.diag(self._AtA)).max()) or 1.0)
         ladder = [0.0, 1e-4, 1e-2, 1.0, 1e2]
+        # from the last factor that worked: any rung that makes B + f ρ AᵀA positive definite gives
+        # the same QP solution (A d is fixed), so a lower one is not worth a failed factorisation
         start = ladder.index(self._rho_last) if self._rho_last in ladder else 0
-        start = max(0, start - 1)  # the last factor that worked, one rung lower first
         rungs = ladder[start:]
         top = None
         for k, f in enumerate(rungs):
