@@ -23,7 +23,11 @@ end.  Two kinds, composed from the scenario's ``[[stages]]``:
   legs' holding torques are computed and their Joule loss reported apart.
 
 The time grid is the optimiser's (:mod:`kamambare.stage_result`); every stage
-starts exactly where the previous one ended (its last q, at rest).
+starts exactly where the previous one ended (its last q, at rest).  Since a
+stage also *ends* at rest at a configuration its targets fix (``end_state``,
+computed before any optimisation), the stages of a cycle are independent
+problems once their starts are known: :func:`plan_cycle` plans them at once on
+worker processes (:mod:`kamambare.parallel`), then checks that they join.
 """
 
 from __future__ import annotations
