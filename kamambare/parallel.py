@@ -60,7 +60,13 @@ def fork_map(tasks: Sequence[Callable[[], T]], jobs: int | None = None,
         return
     _TASKS = tasks
     try:
-        with mp.get_context("fork").Pool(n, initializer=_quiet_interrupt) as pool:
+        try:
+            pool = mp.get_context("fork").Pool(n, initializer=_quiet_interrupt)
+        except OSError:  # no processes to be had (a limit on them, no memory): here, in order
+            for k in order:
+                yield k, tasks[k]()
+            return
+        with pool:
             for k, value in pool.imap_unordered(_run, order):
                 yield k, value  # type: ignore[misc]
     finally:

@@ -33,3 +33,16 @@ def test_worker_count_is_at_most_one_per_task():
     assert worker_count(1, 8) == 1
     assert worker_count(5, 1) == 1
     assert 1 <= worker_count(5) <= 5
+
+
+def test_no_processes_to_be_had_means_in_process_in_order(monkeypatch):
+    import multiprocessing as mp
+
+    class NoFork:
+        def Pool(self, *a, **k):  # noqa: N802 - multiprocessing's name
+            raise OSError("Resource temporarily unavailable")
+
+    monkeypatch.setattr(mp, "get_context", lambda method: NoFork())
+    tasks = [lambda k=k: (k, os.getpid()) for k in range(4)]
+    got = list(fork_map(tasks, jobs=2, order=[3, 2, 1, 0]))
+    assert [k for k, _ in got] == [3, 2, 1, 0] and all(pid == os.getpid() for _, (_, pid) in got)
