@@ -135,7 +135,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if not parent.is_dir():
         raise InputError(f"the parent directory of --out {out} does not exist")
 
-    from .gait import plan_cycle, planning_jobs
+    from .gait import plan_cycle
+    from .parallel import worker_count
     from .results import build_results, write_results
 
     t_start = time.perf_counter()
@@ -150,7 +151,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         progress(f"planning {len(scenario.stages)} stages from {scenario.source}")
         t_plan = time.perf_counter()
         stages = plan_cycle(scenario, progress, jobs=args.jobs)
-        planning = {"wall_s": time.perf_counter() - t_plan, "jobs": planning_jobs(len(stages), args.jobs)}
+        planning = {"wall_s": time.perf_counter() - t_plan, "jobs": worker_count(len(stages), args.jobs)}
         results = build_results(stages, scenario, planning=planning)
         write_results(tmp / "results.json", results)
         (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")

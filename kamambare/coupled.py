@@ -754,19 +754,21 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
     if method not in ("auto", "fixed-point", "coupled"):
         raise InputError(f"unknown method {method!r}", stage=problem.name)
     t0 = time.perf_counter()
+    built = build_stage_qps(problem)  # once: the check, the loop and the SQP share the QPs
+    mats = built[0]
     if method == "coupled":
-        co = solve_coupled(problem, load)
+        co = solve_coupled(problem, load, mats=mats)
         if not co.converged:
             raise_unsolved(problem, co)
         co.t_proc_s = time.perf_counter() - t0
         return co
-    check = start_check(problem, load) if method == "auto" else None
+    check = start_check(problem, load, built) if method == "auto" else None
     fp: StageSolution | None = None
     fp_error: LimitsError | None = None
     if check is None or check.contracting:
         try:
             fp = solve_fixed_point(problem, load, xi=xi, max_iterations=max_iterations, certify=certify,
-                                   certificate_samples=certificate_samples)
+                                   certificate_samples=certificate_samples, built=built)
         except LimitsError as e:  # a QP met a T^k it cannot serve: the iteration failed
             if method == "fixed-point":
                 raise
@@ -788,7 +790,7 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
     if fp is not None and fp.converged and breach is None:
         fp.fixed_point_energy = fp.energy
         if compare:
-            co = solve_coupled(problem, load, W0=fp.w)
+            co = solve_coupled(problem, load, W0=fp.w, mats=mats)
             if co.converged:
                 fp.coupled_energy = co.energy
                 fp.notes.append(f"coupled SQP from the fixed point: {co.energy.joule_J:.6g} J against the fixed "
@@ -804,9 +806,10 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
         fp.notes.append("fixed point converged, but " + breach)
     co = None
     if fp is not None and np.all(np.isfinite(fp.w)):
-        co = solve_coupled(problem, load, W0=fp.w)
+        co = solve_coupled(problem, load, W0=fp.w, mats=mats)
     if co is None or not co.converged:
-        co = solve_coupled(problem, load, W0=None if check is None else check.W0)
+        co = solve_coupled(problem, load, W0=None if check is None else check.W0,
+                           mats=None if check is None else mats)
     if not co.converged:
         if fp_error is not None:
             raise fp_error

@@ -287,23 +287,27 @@ def observed_ratio(residuals: list[float], tail: int = 5) -> float:
     return float(np.median(ratios[-tail:]))
 
 
+Built = tuple  # (list[JointQPMatrices], list[JointQP]): a stage's QPs from build_stage_qps
+
+
 def solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float = 1e-7,
                       max_iterations: int = 100, certify: bool = True,
-                      certificate_samples: int = 0) -> StageSolution:
+                      certificate_samples: int = 0, built: Built | None = None) -> StageSolution:
     """The thesis's method for one stage; returns a solution with ``converged`` set honestly.
 
     With ``certify`` the Jacobian of T → f(T) at the solution gives
     lipschitz_bound (α, Frobenius) and spectral_radius (see certificate.py);
     ``certificate_samples`` > 0 also evaluates α at sampled points around it.
+    ``built``: the stage's QPs when the caller has them (else they are built here).
     """
     with single_thread_blas():
-        return _solve_fixed_point(problem, load, xi, max_iterations, certify, certificate_samples)
+        return _solve_fixed_point(problem, load, xi, max_iterations, certify, certificate_samples, built)
 
 
 def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_iterations: int,
-                       certify: bool, certificate_samples: int) -> StageSolution:
+                       certify: bool, certificate_samples: int, built: Built | None) -> StageSolution:
     t0 = time.perf_counter()
-    mats, qps = build_stage_qps(problem)
+    mats, qps = build_stage_qps(problem) if built is None else built
     run = iterate(problem, load, mats, qps, xi=xi, max_iterations=max_iterations)
     sol = assemble_solution(problem, mats, run.W, load, iterations=len(run.residuals),
                             residual_history=run.residuals, converged=run.converged,
@@ -325,12 +329,13 @@ def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_it
     return sol
 
 
-def start_check(problem: StageProblem, load: StageLoad):  # -> certificate.StartCheck
-    """§6.4's precondition for ``problem``: α and ρ of 𝔍_f at T⁰ = 0, the loop's first iterate."""
+def start_check(problem: StageProblem, load: StageLoad, built: Built | None = None):  # -> certificate.StartCheck
+    """§6.4's precondition for ``problem``: α and ρ of 𝔍_f at T⁰ = 0, the loop's first iterate
+    (``built``: the stage's QPs when the caller has them)."""
     from .certificate import check_at_start
 
     with single_thread_blas():
-        mats, qps = build_stage_qps(problem)
+        mats, qps = build_stage_qps(problem) if built is None else built
         return check_at_start(mats, qps, load, np.zeros((problem.N, len(problem.joints))))
 
 

@@ -33,7 +33,7 @@ worker processes (:mod:`kamambare.parallel`), then checks that they join.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Protocol, Sequence
 
 import numpy as np
@@ -324,12 +324,20 @@ class SupportStage:
     """The platform carried by the grounded legs to ``spec.platform_target``."""
 
     spec: StageSpec
+    # the closure continuation from a start q (bytes): end_state computes it, plan reuses it
+    _geometry: dict = field(default_factory=dict, repr=False, compare=False)
 
     def _end_configuration(self, ctx: WalkContext, q0: np.ndarray
                            ) -> tuple[np.ndarray, list[np.ndarray], SupportChain]:
         """Continue the closure along the straight platform path; return the end
         configuration, samples along the way (for the conditioning ranking) and the
         chain with the platform's x, y as its independent coordinates."""
+        key = np.asarray(q0, float).tobytes()
+        if key not in self._geometry:
+            self._geometry = {key: self._continue(ctx, q0)}
+        return self._geometry[key]
+
+    def _continue(self, ctx: WalkContext, q0: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], SupportChain]:
         spec = self.spec
         chain = SupportChain(ctx.model, spec.grounded, q0, ("platform_x", "platform_y"), stage=spec.name,
                              gravity_world=ctx.gravity)
@@ -367,7 +375,7 @@ class SupportStage:
         platform target (the optimiser's terminal conditions put it there)."""
         self._check(state)
         q_end, _, _ = self._end_configuration(ctx, state.q)
-        return GaitState(q=q_end, gripping=state.gripping)
+        return GaitState(q=q_end.copy(), gripping=state.gripping)
 
     def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
         spec = self.spec
@@ -481,6 +489,8 @@ class SwingStage:
     """One leg in the air moves its gripper to ``spec.grip_target``."""
 
     spec: StageSpec
+    # the gripper's placement from a start q (bytes): end_state computes it, plan reuses it
+    _geometry: dict = field(default_factory=dict, repr=False, compare=False)
 
     def _check(self, state: GaitState) -> tuple[int, tuple[int, ...]]:
         """(the swinging leg, the legs that hold the platform meanwhile), after the checks."""
@@ -500,10 +510,15 @@ class SwingStage:
 
     def _placement(self, ctx: WalkContext, q0: np.ndarray, leg: int) -> np.ndarray:
         """The leg's joint angles (4,) with its gripper at grip_target, link 5 normal."""
-        try:
-            return place_gripper(ctx, q0, leg, np.asarray(self.spec.grip_target, float), stage=self.spec.name)
-        except KamambareError as exc:
-            raise exc.within(key="grip_target")
+        key = np.asarray(q0, float).tobytes()
+        if key not in self._geometry:
+            try:
+                placed = place_gripper(ctx, q0, leg, np.asarray(self.spec.grip_target, float),
+                                       stage=self.spec.name)
+            except KamambareError as exc:
+                raise exc.within(key="grip_target")
+            self._geometry = {key: placed}
+        return self._geometry[key].copy()
 
     def _gripping_after(self, ctx: WalkContext, state: GaitState, leg: int, point: np.ndarray) -> tuple[int, ...]:
         on_surface = abs(ctx.height(point)) < 1e-9
@@ -673,11 +688,6 @@ def build_walk(scenario: Scenario) -> list[Stage]:
 CONTINUITY_TOL = 1e-12
 
 
-def planning_jobs(n_stages: int, jobs: int | None = None) -> int:
-    """How many processes plan ``n_stages`` (:func:`kamambare.parallel.worker_count`)."""
-    return worker_count(n_stages, jobs)
-
-
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
     try:
         with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
@@ -709,7 +719,7 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         except KamambareError as exc:
             raise exc.within(stage=stage.spec.name)
     n = len(stages)
-    jobs = planning_jobs(n, jobs)
+    jobs = worker_count(n, jobs)
     results: list[StageResult | None] = [None] * n
     ends: list[GaitState | None] = [None] * n
 

@@ -144,7 +144,6 @@ def fake_planner(monkeypatch, synthetic_stages):
         return synthetic_stages
 
     mod.plan_cycle = plan_cycle
-    mod.planning_jobs = lambda n_stages, jobs=None: 1
     monkeypatch.setitem(sys.modules, "kamambare.gait", mod)
     return state
 
