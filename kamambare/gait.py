@@ -54,8 +54,8 @@ from .errors import (
 from .fixed_point import StageSolution, single_thread_blas, to_joint_series
 from .loads import SwingLoad
 from .model import JOINT_NAMES, build_robot_model, leg_index
-from .parallel import fork_map, worker_count
 from .motor import invert_motor
+from .parallel import fork_map, worker_count
 from .params import LEGS, MotorParams
 from .qp import JointSpec, StageProblem
 from .scenario import Scenario
