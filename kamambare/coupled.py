@@ -43,6 +43,13 @@ from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equaliti
 
 Method = Literal["auto", "fixed-point", "coupled"]
 
+#: The SQP stops when a step changes no current by more than this [A] and no angle by more
+#: than this [rad] (with the nonlinear limits met to 1e-9) ...
+STEP_TOL = 1e-10
+#: ... or when a step up to FLAT_STEP_FACTOR × STEP_TOL predicts no decrease of the loss
+#: (|∇f·d| ≤ 1e-14 (1 + f)): the QP's round-off, where the step no longer shrinks.
+FLAT_STEP_FACTOR = 1e3
+
 #: ProxSuite's Ruiz equilibration for the SQP subproblems: off, the rows are already O(1)
 #: (A, V, rad) and it measured about 25 % faster without.
 PRECOND = False
@@ -407,7 +414,7 @@ class CoupledSQP:
         self._rho_last = 0.0
         return _flip_negative_curvature(B)
 
-    def solve(self, W0: np.ndarray, tol: float = 1e-10, max_iterations: int = 60,
+    def solve(self, W0: np.ndarray, tol: float = STEP_TOL, max_iterations: int = 60,
               screen: float = 0.2) -> tuple[CoupledState, list[float], bool, str]:
         """SQP from W0; returns (state, step history, converged, reason).
 
@@ -491,7 +498,7 @@ class CoupledSQP:
                       f"gd={gd:.3g} rows={[int(k.sum()) for k in keep]}")
             if step <= tol and s.viol <= 1e-9:
                 return s, history, True, "converged"
-            if step <= 1e3 * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol <= 1e-9:
+            if step <= FLAT_STEP_FACTOR * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol <= 1e-9:
                 return s, history, True, "converged (step at the QP's round-off, no predicted decrease)"
             alpha = 1.0
             for k_ls in range(30):
@@ -691,7 +698,7 @@ def _polish(H, g, A, b, C, l, u, x, y, z, tol: float = 1e-9):  # type: ignore[no
 
 
 def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None = None,
-                  tol: float = 1e-10, max_iterations: int = 60,
+                  tol: float = STEP_TOL, max_iterations: int = 60,
                   mats: list[JointQPMatrices] | None = None) -> StageSolution:
     """The coupled optimum of a stage by safeguarded SQP (from W0, default the T = 0 QPs)."""
     with single_thread_blas():

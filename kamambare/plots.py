@@ -66,14 +66,14 @@ def _times(s: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _per_stage(results: dict[str, Any], title: str, ylabel: str,
-               draw: Callable[[plt.Axes, dict[str, Any]], None], path: Path) -> Path:
+               draw: Callable[[plt.Axes, dict[str, Any]], None], path: Path, xlabel: str = "t [s]") -> Path:
     stages = results["stages"]
     fig, axes = _grid(len(stages), title)
     for ax, s in zip(axes, stages):
-        draw(ax, s)
         ax.set_title(f"{s['name']} ({s['kind']}, legs {', '.join(map(str, s['legs']))})", fontsize=9)
-        ax.set_xlabel("t [s]")
+        ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
+        draw(ax, s)  # (after the labels: a drawing may say what its own axis holds)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=6, ncol=2)
@@ -116,14 +116,24 @@ def _power(R_a: float) -> Callable[[plt.Axes, dict[str, Any]], None]:
     return draw
 
 
-def _convergence(xi: float | None) -> Callable[[plt.Axes, dict[str, Any]], None]:
+def _convergence(xi: float | None, sqp_tol: float | None, sqp_flat: float | None
+                 ) -> Callable[[plt.Axes, dict[str, Any]], None]:
+    """The fixed point's ‖T^k − T^(k−1)‖∞ [N m] against ξ, or, where the coupled SQP planned,
+    the size of its steps (on the currents [A] and the angles [rad]) against its two stops:
+    the tolerance, and the larger step accepted when it predicts no decrease."""
     def draw(ax: plt.Axes, s: dict[str, Any]) -> None:
         h = [x for x in s["residual_history"] if x is not None and x > 0]
         if h:
             ax.semilogy(np.arange(1, len(h) + 1), h, "o-", ms=3)
-        if xi:
-            ax.axhline(xi, color="k", ls="--", lw=0.8, label="ξ")
-        ax.set_xlabel("iteration k")
+        if s["method"] == "fixed-point":
+            if xi:
+                ax.axhline(xi, color="k", ls="--", lw=0.8, label="ξ")
+        else:
+            ax.set_ylabel("SQP step, ‖Δi‖∞ [A] or ‖Δθ‖∞ [rad]", fontsize=8)
+            if sqp_tol:
+                ax.axhline(sqp_tol, color="k", ls="--", lw=0.8, label="SQP tolerance")
+            if sqp_flat:
+                ax.axhline(sqp_flat, color="k", ls=":", lw=0.8, label="… if no decrease predicted")
     return draw
 
 
@@ -261,8 +271,12 @@ def write_plots(results: dict[str, Any], directory: str | Path, jobs: int | None
                            out / "voltages.png"),
         lambda: _per_stage(results, "Total motor power (figs. 6.11, 6.19)", "power [W]", _power(R_a),
                            out / "power.png"),
-        lambda: _per_stage(results, "Fixed-point convergence (figs. 6.12, 6.20)", "‖T^k − T^(k−1)‖∞ [N m]",
-                           _convergence(results.get("optimizer", {}).get("xi")), out / "convergence.png"),
+        lambda: _per_stage(results, "Convergence (figs. 6.12, 6.20): the fixed point's residual, or the SQP's steps",
+                           "‖T^k − T^(k−1)‖∞ [N m]",
+                           _convergence(results.get("optimizer", {}).get("xi"),
+                                        results.get("optimizer", {}).get("sqp_step_tol"),
+                                        results.get("optimizer", {}).get("sqp_flat_step_tol")),
+                           out / "convergence.png", xlabel="iteration k"),
         lambda: _per_stage(results, "Total current of the moving motors (figs. 6.13, 6.21, 6.24)", "Σ|i_a| [A]",
                            _total_current(limits), out / "total_current.png"),
         lambda: plot_kinetic_energy(results, out / "kinetic_energy.png", model),

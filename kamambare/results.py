@@ -181,6 +181,8 @@ def build_results(
     given, ``{"wall_s": ..., "jobs": ...}``: how long the whole plan took and on how many
     processes.
     """
+    from .coupled import FLAT_STEP_FACTOR, STEP_TOL  # (loaded already: the stages were planned)
+
     if not stages:
         raise InputError("no stages to write")
     motor = scenario.motor_params() if motor is None else motor
@@ -220,7 +222,8 @@ def build_results(
         },
         "gravity": [float(x) for x in scenario.gravity],
         "limits": {k: float(getattr(lim, k)) for k in lim.__dataclass_fields__},
-        "optimizer": {k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__},
+        "optimizer": {**{k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__},
+                      "sqp_step_tol": STEP_TOL, "sqp_flat_step_tol": FLAT_STEP_FACTOR * STEP_TOL},
         "scenario": {
             "source": scenario.source,
             "description": scenario.description,

@@ -52,7 +52,7 @@ class StageResult:
     t_f_extensions: list[dict] = field(default_factory=list)  # each {"t_f": .., "reason": ..}
     iterations: int = 0
     converged: bool = False
-    residual_history: list[float] = field(default_factory=list)  # ‖T^k − T^(k−1)‖∞ [N m]
+    residual_history: list[float] = field(default_factory=list)  # ‖T^k − T^(k−1)‖∞ [N m], or the SQP's steps
     lipschitz_bound: float = float("nan")  # α of (5.75) (Frobenius) at the loop's last iterate, or at T⁰ when not run
     spectral_radius: float = float("nan")
     t_proc_s: float = 0.0
