@@ -28,6 +28,10 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=None)
     args = ap.parse_args()
     extra = [] if args.jobs is None else ["--jobs", str(args.jobs)]
+    # as the setup scripts leave it: the package's bytecode compiled (an editable install does not,
+    # and with PYTHONDONTWRITEBYTECODE every start would compile it again)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(Path(__file__).resolve().parents[1] / "kamambare")],
+                   check=True)
     walls = []
     doc = None
     for k in range(args.runs):

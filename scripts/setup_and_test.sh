@@ -6,6 +6,9 @@ VENV=${VENV:-.venv}
 [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
 "$VENV/bin/python" -m pip install -q -e '.[test]'
+# An editable install leaves the package uncompiled, and where PYTHONDONTWRITEBYTECODE is set
+# (containers often set it) every start would compile it again (≈60 ms of kamambare plan's start).
+"$VENV/bin/python" -m compileall -q kamambare
 set +e
 "$VENV/bin/python" -m pytest -q "$@"
 rc=$?
