@@ -136,7 +136,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         raise InputError(f"the parent directory of --out {out} does not exist")
 
     from .gait import plan_cycle
-    from .parallel import worker_count
+    from .parallel import fork_map, worker_count
     from .results import build_results, write_results
 
     t_start = time.perf_counter()
@@ -156,15 +156,21 @@ def cmd_plan(args: argparse.Namespace) -> int:
         write_results(tmp / "results.json", results)
         (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")
         progress("wrote results.json and scenario.toml")
+        # the figures and the replay page are independent: drawn at once on worker processes
+        tasks: list = []
         if not args.no_plots:
-            from .plots import write_plots
+            from .plots import figure_tasks
 
-            files = write_plots(results, tmp / "plots", jobs=args.jobs)
-            progress(f"drew {len(files)} plots")
+            tasks += figure_tasks(results, tmp / "plots")
         if not args.no_replay:
             from .replay import write_replay
 
-            write_replay(results, tmp / "replay.html")
+            tasks.append(lambda: write_replay(results, tmp / "replay.html"))
+        longest_first = list(range(len(tasks)))[::-1]  # the replay page (≈1 s) before the figures
+        drawn = [path for _, path in fork_map(tasks, args.jobs, longest_first) if path is not None]
+        if not args.no_plots:
+            progress(f"drew {sum(1 for p in drawn if p.suffix == '.png')} plots")
+        if not args.no_replay:
             progress("wrote replay.html")
         os.chmod(tmp, 0o755)  # mkdtemp makes it 0700
         final = out.resolve()

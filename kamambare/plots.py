@@ -249,6 +249,16 @@ def plot_kinetic_energy(results: dict[str, Any], path: Path, model: pin.Model) -
 def write_plots(results: dict[str, Any], directory: str | Path, jobs: int | None = None) -> list[Path]:
     """Draw every figure of the module table into ``directory`` (created), on ``jobs``
     processes (default: the CPUs available); return the files."""
+    tasks = figure_tasks(results, directory)
+    files: list[Path | None] = [None] * len(tasks)
+    for k, f in fork_map(tasks, jobs):
+        files[k] = f
+    return [f for f in files if f is not None]
+
+
+def figure_tasks(results: dict[str, Any], directory: str | Path) -> list[Callable[[], Path | None]]:
+    """One task per figure (each draws and writes its file, returns its path or None): they are
+    independent, so a caller may run them on worker processes along with other work."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     urdf = results.get("scenario", {}).get("urdf") or URDF_PATH
@@ -256,8 +266,7 @@ def write_plots(results: dict[str, Any], directory: str | Path, jobs: int | None
     R_a = float(results["motor"]["R_a"])
     limits = results.get("limits", {})
     vmax = float(limits.get("V_max_V", results["motor"]["V_max"]))
-    # each figure is independent: drawn on worker processes (matplotlib's tick layout is most
-    # of the time, about 0.5 s a figure)
+    # (matplotlib's tick layout is most of the time, about 0.5 s a figure)
     figures: list[Callable[[], Path | None]] = [
         lambda: _per_stage(results, "Joint angles (figs. 6.5, 6.14)", "θ [rad]",
                            _joint_series("theta", "state"), out / "joint_angles.png"),
@@ -281,7 +290,4 @@ def write_plots(results: dict[str, Any], directory: str | Path, jobs: int | None
                            _total_current(limits), out / "total_current.png"),
         lambda: plot_kinetic_energy(results, out / "kinetic_energy.png", model),
     ]
-    files: list[Path | None] = [None] * len(figures)
-    for k, f in fork_map(figures, jobs):
-        files[k] = f
-    return [f for f in files if f is not None]
+    return figures
