@@ -115,7 +115,6 @@ class CoupledSQP:
         self._near = False  # the last step was small: try the previous active set, polish the QP
         self.binding: str | None = None
         n_ = self.n
-        self._cap_Ci: np.ndarray | None = None
         self._patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)]
                                    for k in range(2 ** n_)])
         self.th_min = np.array([mm.spec.theta_min for mm in mats])
@@ -230,13 +229,13 @@ class CoupledSQP:
 
     # --- one SQP subproblem -------------------------------------------------
     def _rows(self, s: CoupledState, Ji: np.ndarray):
-        """The inequality rows of the linearised problem in d, by group: (C, l, u, range, Ci).
+        """The inequality rows of the linearised problem in d, by group: (C, l, u, range, to_i).
 
-        Ci maps each row's multiplier to the currents it constrains (for the
-        Lagrangian's curvature): row = Σ coef · i_bj + linear terms; a matrix, or
-        its diagonal as a vector when each row holds one current, or 0 for none.  Groups:
-        position window, current, voltage and, with a total-current cap, the
-        2ⁿ sign patterns σ per sample: Σ_b σ_b i_bj ≤ cap (⇔ Σ_b |i_bj| ≤ cap).
+        to_i maps the group's multipliers z to the weights they put on the currents (for
+        the Lagrangian's curvature: row = Σ coef · i_bj + linear terms, so z ↦ Cᵢᵀ z),
+        joint-major (nN,); None where the rows hold no current.  Groups: position
+        window, current, voltage and, with a total-current cap, the 2ⁿ sign patterns σ
+        per sample: Σ_b σ_b i_bj ≤ cap (⇔ Σ_b |i_bj| ≤ cap).
         """
         N, n = self.N, self.n
         nN = n * N
@@ -244,28 +243,21 @@ class CoupledSQP:
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
         Imax = np.repeat(self.Imax, N)
-        # Ci of the first three groups is diagonal (each row constrains one current): kept
-        # as its diagonal, a vector; 0 where no current appears (the windows)
+        Ra = self.Ra
         groups = [
-            (self.Swin, self.win_lo - self.Swin @ x, self.win_hi - self.Swin @ x, self.win_hi - self.win_lo, 0.0),
-            (Ji, -Imax - ivec, Imax - ivec, 2 * Imax, np.ones(nN)),
-            (self.Ra * Ji + self.Kb * self.Km * self.Gm, -self.Vmax - Vvec, self.Vmax - Vvec,
-             np.full(nN, 2 * self.Vmax), np.full(nN, self.Ra)),
+            (self.Swin, self.win_lo - self.Swin @ x, self.win_hi - self.Swin @ x, self.win_hi - self.win_lo, None),
+            (Ji, -Imax - ivec, Imax - ivec, 2 * Imax, lambda z: z),
+            (Ra * Ji + self.Kb * self.Km * self.Gm, -self.Vmax - Vvec, self.Vmax - Vvec,
+             np.full(nN, 2 * self.Vmax), lambda z: Ra * z),
         ]
         if self.cap is not None:
             P = self._patterns  # (2^n, n)
             m = P.shape[0]
-            if self._cap_Ci is None:  # constant: built once
-                Ci = np.zeros((m * N, nN))
-                for k in range(m):
-                    for bb in range(n):
-                        Ci[k * N + np.arange(N), bb * N + np.arange(N)] = P[k, bb]
-                self._cap_Ci = Ci
-            Ci = self._cap_Ci
-            # Ci @ Ji without the dense product: row (k, j) is Σ_b σ_kb · row (b, j) of Ji
+            # row (k, j) is Σ_b σ_kb · row (b, j) of Ji (no dense pattern matrix)
             rows = np.einsum("kb,bjx->kjx", P, Ji.reshape(n, N, nN)).reshape(m * N, nN)
             hi = self.cap - (P @ s.i.T).reshape(-1)
-            groups.append((rows, np.full(m * N, -1e20), hi, np.full(m * N, 2 * self.cap), Ci))
+            groups.append((rows, np.full(m * N, -1e20), hi, np.full(m * N, 2 * self.cap),
+                           lambda z: (P.T @ z.reshape(m, N)).reshape(-1)))
         return groups
 
     def subproblem(self, s: CoupledState, B: np.ndarray, Ji: np.ndarray, keep: list[np.ndarray],
@@ -360,11 +352,9 @@ class CoupledSQP:
         off = 0
         for g in groups:
             size = g[0].shape[0]
-            Ci = g[4]
-            if np.ndim(Ci) == 2:
-                lam += Ci.T @ z[off:off + size]
-            elif np.ndim(Ci) == 1:
-                lam += Ci * z[off:off + size]
+            to_i = g[4]
+            if to_i is not None:
+                lam += to_i(z[off:off + size])
             off += size
         return 2.0 * s.i + lam.reshape(self.n, self.N).T
 
