@@ -804,16 +804,16 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
     co = None
     if fp is not None and np.all(np.isfinite(fp.w)):
         co = solve_coupled(problem, load, W0=fp.w, mats=mats)
+    assert check is not None  # "auto" (the other methods returned above)
     if co is None or not co.converged:
-        co = solve_coupled(problem, load, W0=None if check is None else check.W0,
-                           mats=None if check is None else mats)
+        co = solve_coupled(problem, load, W0=check.W0, mats=mats)
     if not co.converged:
         if fp_error is not None:
             raise fp_error
         raise_unsolved(problem, co)
     if fp is not None:
         attach_fixed_point(co, fp)
-    elif check is not None:
+    else:
         attach_start_check(co, check)
     co.t_proc_s = time.perf_counter() - t0
     return co
