@@ -23,11 +23,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small dense matrices: one 
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
-from kamambare.coupled import CoupledSQP, solve_coupled  # noqa: E402
-from kamambare.fixed_point import single_thread_blas, solve_fixed_point  # noqa: E402
-from kamambare.loads import SwingLoad  # noqa: E402
-from kamambare.params import MotorParams  # noqa: E402
-from kamambare.qp import JointSpec, StageProblem, build_stage_qps  # noqa: E402
+from kamambare.mechanics.loads import SwingLoad  # noqa: E402
+from kamambare.optimise.coupled import CoupledSQP, solve_coupled  # noqa: E402
+from kamambare.optimise.fixed_point import solve_fixed_point  # noqa: E402
+from kamambare.optimise.qp import JointSpec, StageProblem, build_stage_qps  # noqa: E402
+from kamambare.optimise.threads import single_thread_blas  # noqa: E402
+from kamambare.robot.params import MotorParams  # noqa: E402
 
 R = 1.0 / 719.0
 

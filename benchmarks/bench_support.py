@@ -25,10 +25,10 @@ import time
 import numpy as np
 
 from kamambare import gait
-from kamambare.closed_chain import SupportChain
-from kamambare.fixed_point import single_thread_blas
-from kamambare.scenario import default_scenario
-from kamambare.support_load import SupportLoad
+from kamambare.gait.scenario import default_scenario
+from kamambare.mechanics.closed_chain import SupportChain
+from kamambare.mechanics.support_load import SupportLoad
+from kamambare.optimise.threads import single_thread_blas
 
 
 def quintic_path(chain: SupportChain, N: int, tf: float, delta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
@@ -119,8 +119,8 @@ class ReferenceSupportLoad:
 def bench_stage(repeats: int, reference: bool = False) -> None:
     sc = default_scenario()
     cls = ReferenceSupportLoad if reference else SupportLoad
-    saved = gait.SupportLoad
-    gait.SupportLoad = cls  # type: ignore[misc,assignment]
+    saved = gait.support.SupportLoad
+    gait.support.SupportLoad = cls  # type: ignore[misc,assignment]
     stats: list[dict] = []
     for _ in range(repeats):
         ctx = gait.WalkContext.from_scenario(sc)
@@ -148,7 +148,7 @@ def bench_stage(repeats: int, reference: bool = False) -> None:
             for name, fn in orig.items():
                 setattr(cls, name, fn)
         stats.append({"wall": wall, "cpu": cpu, "res": res, "acc": acc})
-    gait.SupportLoad = saved  # type: ignore[misc]
+    gait.support.SupportLoad = saved  # type: ignore[misc]
     walls = [s["wall"] for s in stats]
     res = stats[0]["res"]
     print(f"\nstage {res.name} of the default walk (gait SupportStage.plan) with {cls.__name__}, {repeats} runs:")
@@ -171,9 +171,9 @@ def bench_methods(repeats: int) -> None:
     planner builds them), by the fixed point where it contracts (J_m = 1e-3; target 5 × 20 ms)
     and by the coupled SQP where it does not (the default J_m = 5e-6; target 5 × 200 ms)."""
     import kamambare.gait as G
-    from kamambare.coupled import solve_stage
-    from kamambare.fixed_point import solve_fixed_point
-    from kamambare.scenario import default_scenario_text, parse_scenario
+    from kamambare.gait.scenario import default_scenario_text, parse_scenario
+    from kamambare.optimise.fixed_point import solve_fixed_point
+    from kamambare.optimise.method import solve_stage
 
     captured = {}
 

@@ -114,13 +114,13 @@ def _remove(path: Path) -> None:
 
 
 def _load(args: argparse.Namespace) -> Any:
-    from .scenario import default_scenario, load_scenario
+    from .gait.scenario import default_scenario, load_scenario
 
     return default_scenario() if args.scenario is None else load_scenario(args.scenario)
 
 
 def _scenario_text(args: argparse.Namespace) -> str:
-    from .scenario import default_scenario_text
+    from .gait.scenario import default_scenario_text
 
     return default_scenario_text() if args.scenario is None else Path(args.scenario).read_text(encoding="utf-8")
 
@@ -136,8 +136,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         raise InputError(f"the parent directory of --out {out} does not exist")
 
     from .gait import plan_cycle
+    from .output.results import build_results, write_results
     from .parallel import fork_map, worker_count
-    from .results import build_results, write_results
 
     t_start = time.perf_counter()
 
@@ -159,11 +159,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         # the figures and the replay page are independent: drawn at once on worker processes
         tasks: list = []
         if not args.no_plots:
-            from .plots import figure_tasks
+            from .output.plots import figure_tasks
 
             tasks += figure_tasks(results, tmp / "plots")
         if not args.no_replay:
-            from .replay import write_replay
+            from .output.replay import write_replay
 
             tasks.append(lambda: write_replay(results, tmp / "replay.html"))
         longest_first = list(range(len(tasks)))[::-1]  # the replay page (≈1 s) before the figures
@@ -199,7 +199,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_scenario(args: argparse.Namespace) -> int:
-    from .scenario import default_scenario_text, load_scenario
+    from .gait.scenario import default_scenario_text, load_scenario
 
     if args.default:
         if args.file:
@@ -218,8 +218,8 @@ def cmd_scenario(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .replay import serve_replay, write_replay
-    from .results import read_results
+    from .output.replay import serve_replay, write_replay
+    from .output.results import read_results
 
     d = Path(args.dir)
     if not d.is_dir():
@@ -234,7 +234,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_urdf(args: argparse.Namespace) -> int:
-    from .model import URDF_PATH, generate_urdf, urdf_staleness
+    from .robot.model import URDF_PATH, generate_urdf, urdf_staleness
 
     if args.check:
         diff = urdf_staleness()

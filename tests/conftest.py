@@ -15,9 +15,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kamambare.model import build_fixed_platform_model, build_robot_model, robot_configuration
-from kamambare.params import MotorParams
-from kamambare.stage_result import JointSeries, StageResult
+from kamambare.optimise.stage_result import JointSeries, StageResult
+from kamambare.robot.model import build_fixed_platform_model, build_robot_model, robot_configuration
+from kamambare.robot.params import MotorParams
 
 STANCE = np.tile([0.0, 0.5, -2.07, 0.0], 4)
 P0 = np.array([0.0, 0.0, 0.256])
@@ -95,7 +95,7 @@ def synthetic_stages() -> list[StageResult]:
 
 def stance_grips() -> np.ndarray:
     """World gripper points A_1..A_4 of STANCE with the platform at P0 (Pinocchio FK)."""
-    from kamambare.model import leg_index
+    from kamambare.robot.model import leg_index
 
     model = build_robot_model()
     data = model.createData()
@@ -107,7 +107,7 @@ def stance_grips() -> np.ndarray:
 def synthetic_scenario():
     """A scenario whose start stance is the synthetic stages' (tests must not depend on the
     packaged default scenario's numbers, which the planner's owner tunes)."""
-    from kamambare.scenario import parse_scenario
+    from kamambare.gait.scenario import parse_scenario
 
     g = stance_grips()
     grips = "\n".join(f"leg{k + 1} = [{float(g[k, 0])!r}, {float(g[k, 1])!r}, {float(g[k, 2])!r}]" for k in range(4))

@@ -1,14 +1,14 @@
 """An independent Newton–Euler recursion for one Kamambaré leg (tests only).
 
 Written from the thesis's (4.1)–(4.4), (4.19)–(4.25) (Craig's form), with numpy
-and the link parameters of :mod:`kamambare.params` only: no Pinocchio algorithm,
+and the link parameters of :mod:`kamambare.robot.params` only: no Pinocchio algorithm,
 no URDF.  The leg's geometry is restated here from the thesis (fig. 2.2,
 eq. 2.20): E_l at L1 from P in direction ``LEG_ANGLES[l]``, frame {1} (link 2)
 turns about the platform normal z by q1 at E; {2} (link 3) is at D = E + L2 x1
 and turns by q2 about −y1 (q2 > 0 lifts); {3} (link 4) at C = D + L3 x2 turns by
 q3 about −y2; {4} (link 5, the gripper) at B = C + L4 x3 turns by q4 about x3.
 Each link's mass is concentrated at its midpoint on its x axis, with an
-isotropic inertia I·1₃ about it (table 6.2; see kamambare.params.RobotMasses).
+isotropic inertia I·1₃ about it (table 6.2; see kamambare.robot.params.RobotMasses).
 
 Conventions: every vector of link i is expressed in frame {i}; the base {0} is
 the platform frame, held still, so ω_0 = ω̇_0 = 0 and gravity enters as
@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from kamambare.params import DEFAULT, LEG_ANGLES
+from kamambare.robot.params import DEFAULT, LEG_ANGLES
 
 
 def _rz(a: float) -> np.ndarray:

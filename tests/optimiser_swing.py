@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from kamambare.params import MotorParams
-from kamambare.qp import JointSpec, StageProblem
+from kamambare.optimise.qp import JointSpec, StageProblem
+from kamambare.robot.params import MotorParams
 
 R = 1.0 / 719.0
 STANCE = (0.0, 0.6, -2.17)  # q1, q2, q3 [rad]; q4 = 0 (link 5 vertical, gripper ≈ 0.23 m below E)

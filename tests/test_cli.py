@@ -20,8 +20,8 @@ import pytest
 
 from kamambare import cli
 from kamambare.errors import InfeasibleError
-from kamambare.results import read_results
-from kamambare.scenario import default_scenario_text
+from kamambare.gait.scenario import default_scenario_text
+from kamambare.output.results import read_results
 
 PY = sys.executable
 

@@ -1,0 +1,111 @@
+"""The cycle planner: the scenario's stages as stage objects, planned at once on
+worker processes from start states known before anything is optimised."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ..errors import (
+    InputError,
+    KamambareError,
+)
+from ..optimise.stage_result import StageResult
+from ..optimise.threads import single_thread_blas
+from ..parallel import fork_map, worker_count
+from .context import GaitState, WalkContext, initial_state
+from .scenario import Scenario
+from .stage import Stage
+from .support import SupportStage
+from .swing import SwingStage
+
+Progress = Callable[[str], None]
+
+
+# --------------------------------------------------------------------------- the walk
+
+
+def build_walk(scenario: Scenario) -> list[Stage]:
+    """The scenario's stages as stage objects, in order."""
+    stages: list[Stage] = []
+    for k, spec in enumerate(scenario.stages):
+        if spec.kind == "support":
+            stages.append(SupportStage(spec))
+        elif spec.kind == "swing":
+            stages.append(SwingStage(spec))
+        else:  # the scenario parser admits only these two
+            raise InputError(f"unknown stage kind {spec.kind!r}", key=f"stages[{k}].kind")
+    return stages
+
+
+#: Largest difference [m, rad] between where a stage ended and where the next one was
+#: planned to start (its predecessor's ``end_state``) for the two to join as one motion.
+#: Above it (never on the default walk: the gaps there are below 1e-14) the next stage is
+#: planned again from the actual end.
+CONTINUITY_TOL = 1e-12
+
+
+def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
+    try:
+        with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
+            return stage.plan(ctx, start)
+    except KamambareError as exc:
+        raise exc.within(stage=stage.spec.name)
+
+
+def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None
+               ) -> list[StageResult]:
+    """Plan every stage of the scenario; each starts where the previous ended.
+
+    Every stage starts and ends at rest at a configuration its targets fix, so all
+    start states are known before anything is optimised (``end_state``): the stages
+    are then planned independently, on ``jobs`` worker processes (default: the CPUs
+    available; 1 plans in this process, in order).  Afterwards each stage's last
+    configuration is checked against the next one's start (``CONTINUITY_TOL``).
+    The plan is the same for any ``jobs``.
+
+    Raises the project's errors (with the stage named): InputError, InfeasibleError
+    (unreachable targets, limits no t_f meets), NotConvergedError.
+    """
+    ctx = WalkContext.from_scenario(scenario)
+    stages = build_walk(scenario)
+    starts = [initial_state(ctx)]
+    for stage in stages[:-1]:
+        try:
+            starts.append(stage.end_state(ctx, starts[-1]))
+        except KamambareError as exc:
+            raise exc.within(stage=stage.spec.name)
+    n = len(stages)
+    jobs = worker_count(n, jobs)
+    results: list[StageResult | None] = [None] * n
+    ends: list[GaitState | None] = [None] * n
+
+    def record(k: int, res: StageResult, end: GaitState) -> None:
+        results[k], ends[k] = res, end
+        if progress is not None:
+            progress(f"stage {k + 1}/{n}: {res.name} ({res.kind}): {res.method}, k = {res.iterations}, "
+                     f"converged = {res.converged}, {res.t_proc_s:.3f} s")
+
+    if jobs > 1 and progress is not None:
+        progress(f"planning {n} stages on {jobs} processes")
+    # the support stages first: they take the longest (closed-chain loads)
+    order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k)) if jobs > 1 else range(n)
+    tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
+    for k, (res, end) in fork_map(tasks, jobs, order):
+        record(k, res, end)
+    for k in range(1, n):
+        prev = ends[k - 1]
+        assert prev is not None
+        gap = float(np.max(np.abs(prev.q - starts[k].q)))
+        if gap > CONTINUITY_TOL or prev.gripping != starts[k].gripping:
+            if progress is not None:
+                progress(f"stage {stages[k].spec.name}: its predecessor ended {gap:.3g} from the planned start; "
+                         f"planning it again from there")
+            starts[k] = prev
+            record(k, *_plan_stage(ctx, stages[k], starts[k]))
+    t = 0.0
+    for k in range(n):  # the stages' times, after any t_f extensions
+        t += results[k].t_f  # type: ignore[union-attr]
+        ends[k].t = t  # type: ignore[union-attr]
+    return results  # type: ignore[return-value]

@@ -1,0 +1,469 @@
+"""The scenario file: a TOML description of one gait cycle, strictly validated.
+
+A scenario says which robot (URDF, gear ratio, motor overrides), which gravity,
+the optimiser's settings, the motor limits, the start stance (platform pose and
+the four grip points in the world frame) and the list of stages.  Units are SI
+(m, s, rad, A, V); angles are joint side.  The format (``schema =
+"kamambare.scenario/1"``) is documented in ``docs/cli.md``.
+
+Every problem raises :class:`kamambare.errors.ScenarioError` naming the file,
+the key path (``stages[2].t_f``; stage indices count from 0 as in the file's
+order) and what is wrong: unknown keys, wrong types (a bool is not a number, a
+float is not an integer), wrong lengths, non-finite numbers, non-positive times,
+N < 2, legs outside 1..4, joint windows with lo >= hi or naming a joint that
+does not move in the stage.  Nothing is clamped or silently repaired; the only
+normalisation is the surface normal, which must have unit length to 1e-3 and is
+then rescaled to exactly 1.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib.resources import files
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
+
+SCHEMA = "kamambare.scenario/1"
+METHODS = ("auto", "fixed-point", "coupled")
+MOTOR_KEYS = ("R_a", "K_m", "K_b", "J_m", "B_m", "V_max")
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True)
+class RobotSection:
+    """``[robot]``: ``urdf`` is None for the packaged URDF; ``gear_ratio`` n of n:1 (r = 1/n)."""
+
+    urdf: Path | None = None
+    gear_ratio: float = 719.0
+
+
+@dataclass(frozen=True)
+class MotorOverrides:
+    """``[motor]``: optional overrides of :class:`kamambare.robot.params.MotorParams` (motor side, SI)."""
+
+    R_a: float | None = None  # [Ω]
+    K_m: float | None = None  # [N m/A]
+    K_b: float | None = None  # [V s/rad]
+    J_m: float | None = None  # [kg m²]
+    B_m: float | None = None  # [N m s/rad]
+    V_max: float | None = None  # [V]
+
+    def apply(self, base: MotorParams | None = None) -> MotorParams:
+        """``base`` (default: the RS-540 of params.py) with the given values replaced."""
+        base = MotorParams() if base is None else base
+        changes = {k: getattr(self, k) for k in MOTOR_KEYS if getattr(self, k) is not None}
+        return replace(base, **changes)
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """``[optimizer]``: N intervals, stop tolerance ξ [N m] (5.40), iteration cap, method,
+    the t_f growth factor on limit violations and the largest t_f / requested t_f."""
+
+    N: int = 100
+    xi: float = 1e-7
+    max_iterations: int = 60
+    method: Literal["auto", "fixed-point", "coupled"] = "auto"
+    t_f_growth: float = 1.25
+    t_f_max_factor: float = 4.0
+
+
+@dataclass(frozen=True)
+class Limits:
+    """``[limits]``: |i_a| ≤ I_max [A] per motor (support / swing stages), |V_a| ≤ V_max [V],
+    Σ|i_a| ≤ total_current_stage_A per stage and ≤ total_current_swing_leg_A per swinging leg."""
+
+    I_max_support_A: float = 3.5
+    I_max_swing_A: float = 2.8
+    V_max_V: float = 12.0
+    total_current_stage_A: float = 14.0
+    total_current_swing_leg_A: float = 7.0
+
+
+@dataclass(frozen=True)
+class Start:
+    """``[start]``: platform centre P [m] and yaw [rad] in the world, the grip points A_l [m]
+    of legs 1..4 in the world (``grips[l-1]``), and the unit surface normal."""
+
+    platform_position: Vec3
+    platform_yaw: float
+    grips: tuple[Vec3, Vec3, Vec3, Vec3]
+    surface_normal: Vec3 = (0.0, 0.0, 1.0)
+
+    def grip(self, leg: int) -> np.ndarray:
+        """World grip point of ``leg`` (1..4) [m]."""
+        return np.array(self.grips[leg - 1], dtype=float)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One ``[[stages]]`` entry.
+
+    support: ``grounded`` (two legs) carry the platform to ``platform_target`` (world x, y of P
+    at t_f [m]; height and tilt follow from the closure).
+    swing: ``leg`` moves its gripper to ``grip_target`` (world, [m]) lifting ``lift_height`` [m]
+    along the surface normal; ``grounded`` (default: the other diagonal pair) hold the platform.
+    ``joint_windows`` maps a joint name to its joint-side [lo, hi] [rad] for this stage.
+    """
+
+    name: str
+    kind: Literal["support", "swing"]
+    t_f: float
+    grounded: tuple[int, ...]
+    leg: int | None = None
+    platform_target: Vec2 | None = None
+    grip_target: Vec3 | None = None
+    lift_height: float = 0.0
+    joint_windows: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    @property
+    def moving_legs(self) -> tuple[int, ...]:
+        """The legs whose joints move: the grounded legs of a support stage, the swing leg."""
+        return self.grounded if self.kind == "support" else (self.leg,)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole, validated scenario.  ``source`` is the file it came from (for messages)."""
+
+    description: str
+    robot: RobotSection
+    motor: MotorOverrides
+    gravity: Vec3
+    optimizer: OptimizerSettings
+    limits: Limits
+    start: Start
+    stages: tuple[Stage, ...]
+    deviations: tuple[str, ...] = ()
+    source: str = "<string>"
+
+    def motor_params(self) -> MotorParams:
+        """The RS-540 parameters with this scenario's overrides."""
+        return self.motor.apply()
+
+    def robot_params(self) -> RobotParams:
+        """Robot parameters with this scenario's motor and gear ratio."""
+        return replace(RobotParams(), motor=self.motor_params(), gearbox=Gearbox(self.robot.gear_ratio))
+
+    @property
+    def r(self) -> float:
+        """Joint/motor factor r = 1/gear_ratio (θ = r θ_m)."""
+        return 1.0 / self.robot.gear_ratio
+
+
+# --------------------------------------------------------------------------- reading
+
+
+class _Table:
+    """A TOML table being read: typed getters by key, every key accounted for."""
+
+    def __init__(self, data: Any, path: str, source: str) -> None:
+        self.source = source
+        self.path = path
+        if not isinstance(data, dict):
+            self.fail(f"must be a table, got {_tname(data)}", path)
+        self.data: dict[str, Any] = data
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def fail(self, problem: str, key: str | None = None) -> None:
+        raise ScenarioError(problem, file=self.source, key=key if key is not None else self.path)
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, required: bool) -> Any:
+        if name not in self.data:
+            if required:
+                self.fail("missing required key", self.key(name))
+            return None
+        self.used.add(name)
+        return self.data[name]
+
+    def table(self, name: str, required: bool = False) -> "_Table":
+        val = self.raw(name, required)
+        return _Table({} if val is None else val, self.key(name), self.source)
+
+    def string(self, name: str, default: str | None = None) -> str:
+        val = self.raw(name, default is None)
+        if val is None:
+            return default  # type: ignore[return-value]
+        if not isinstance(val, str):
+            self.fail(f"must be a string, got {_tname(val)}", self.key(name))
+        return val
+
+    def number(self, name: str, default: float | None = None, *, positive: bool = False,
+               nonneg: bool = False, required: bool = False) -> float | None:
+        val = self.raw(name, required)
+        if val is None:
+            return default
+        return _number(val, self.key(name), self.source, positive=positive, nonneg=nonneg)
+
+    def integer(self, name: str, default: int | None = None, *, minimum: int | None = None) -> int:
+        val = self.raw(name, default is None)
+        if val is None:
+            return default  # type: ignore[return-value]
+        if isinstance(val, bool) or not isinstance(val, int):
+            self.fail(f"must be an integer, got {_tname(val)} {val!r}", self.key(name))
+        if minimum is not None and val < minimum:
+            self.fail(f"must be >= {minimum}, got {val}", self.key(name))
+        return val
+
+    def vector(self, name: str, length: int, default: tuple | None = None) -> tuple[float, ...]:
+        val = self.raw(name, default is None)
+        if val is None:
+            return default  # type: ignore[return-value]
+        return _vector(val, length, self.key(name), self.source)
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            self.fail(
+                f"unknown key {unknown[0]!r}" + (f" (and {unknown[1:]})" if unknown[1:] else ""),
+                self.key(unknown[0]),
+            )
+
+
+def _tname(val: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a float", str: "a string",
+            list: "an array", dict: "a table"}.get(type(val), type(val).__name__)
+
+
+def _number(val: Any, key: str, source: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(val, bool) or not isinstance(val, (int, float)):
+        raise ScenarioError(f"must be a number, got {_tname(val)} {val!r}", file=source, key=key)
+    x = float(val)
+    if not math.isfinite(x):
+        raise ScenarioError(f"must be finite, got {x}", file=source, key=key)
+    if positive and not x > 0.0:
+        raise ScenarioError(f"must be > 0, got {x}", file=source, key=key)
+    if nonneg and x < 0.0:
+        raise ScenarioError(f"must be >= 0, got {x}", file=source, key=key)
+    return x
+
+
+def _vector(val: Any, length: int, key: str, source: str) -> tuple[float, ...]:
+    if not isinstance(val, list):
+        raise ScenarioError(f"must be an array of {length} numbers, got {_tname(val)}", file=source, key=key)
+    if len(val) != length:
+        raise ScenarioError(f"must have {length} numbers, got {len(val)}", file=source, key=key)
+    return tuple(_number(x, f"{key}[{i}]", source) for i, x in enumerate(val))
+
+
+def _legs(val: Any, key: str, source: str) -> tuple[int, ...]:
+    if not isinstance(val, list) or not val:
+        raise ScenarioError("must be a non-empty array of leg numbers 1..4", file=source, key=key)
+    out = []
+    for i, x in enumerate(val):
+        if isinstance(x, bool) or not isinstance(x, int):
+            raise ScenarioError(f"must be an integer leg number, got {_tname(x)} {x!r}", file=source,
+                                key=f"{key}[{i}]")
+        if x not in LEGS:
+            raise ScenarioError(f"leg must be one of {list(LEGS)}, got {x}", file=source, key=f"{key}[{i}]")
+        if x in out:
+            raise ScenarioError(f"leg {x} is listed twice", file=source, key=f"{key}[{i}]")
+        out.append(x)
+    return tuple(out)
+
+
+def _diagonal_partner(leg: int) -> int:
+    return (leg + 1) % 4 + 1  # 1↔3, 2↔4
+
+
+def _read_stage(t: _Table, index: int) -> Stage:
+    name = t.string("name")
+    if not name.strip():
+        t.fail("must not be empty", t.key("name"))
+    kind = t.string("kind")
+    if kind not in ("support", "swing"):
+        t.fail(f"must be \"support\" or \"swing\", got {kind!r}", t.key("kind"))
+    t_f = t.number("t_f", required=True, positive=True)
+    leg = None
+    platform_target = grip_target = None
+    lift = 0.0
+    if kind == "support":
+        grounded = _legs(t.raw("grounded", True), t.key("grounded"), t.source)
+        if len(grounded) != 2:
+            t.fail(
+                f"a support stage carries the platform on exactly 2 legs, got {len(grounded)} "
+                "(three gripping legs leave the platform no freedom)", t.key("grounded"))
+        platform_target = t.vector("platform_target", 2)
+        for bad in ("leg", "grip_target", "lift_height"):
+            if t.has(bad):
+                t.fail("not a key of a support stage (only of a swing stage)", t.key(bad))
+    else:
+        leg = t.integer("leg")
+        if leg not in LEGS:
+            t.fail(f"leg must be one of {list(LEGS)}, got {leg}", t.key("leg"))
+        if t.has("grounded"):
+            grounded = _legs(t.raw("grounded", True), t.key("grounded"), t.source)
+        else:
+            grounded = tuple(sorted(set(LEGS) - {leg, _diagonal_partner(leg)}))
+        if leg in grounded:
+            t.fail(f"the swinging leg {leg} cannot also be grounded", t.key("grounded"))
+        if len(grounded) < 2:
+            t.fail(f"at least 2 legs must grip while leg {leg} swings, got {len(grounded)}",
+                   t.key("grounded"))
+        grip_target = t.vector("grip_target", 3)
+        lift = t.number("lift_height", 0.05, nonneg=True)
+        if t.has("platform_target"):
+            t.fail("not a key of a swing stage (only of a support stage)", t.key("platform_target"))
+    moving = grounded if kind == "support" else (leg,)
+    windows: dict[str, tuple[float, float]] = {}
+    wt = t.table("joint_windows")
+    valid = {joint_name(lg, i) for lg in LEGS for i in range(1, 5)}
+    for jname in list(wt.data):
+        key = wt.key(jname)
+        if jname not in valid:
+            wt.fail(f"unknown joint {jname!r} (joints are leg1_q1 .. leg4_q4)", key)
+        jleg = int(jname[3])
+        if jleg not in moving:
+            wt.fail(f"leg {jleg} does not move in stage {name!r} (moving legs: {list(moving)})", key)
+        lo, hi = wt.vector(jname, 2)
+        if not lo < hi:
+            wt.fail(f"window [lo, hi] needs lo < hi, got [{lo}, {hi}] rad", key)
+        windows[jname] = (lo, hi)
+    wt.finish()
+    t.finish()
+    return Stage(name=name, kind=kind, t_f=t_f, grounded=grounded, leg=leg,  # type: ignore[arg-type]
+                 platform_target=platform_target, grip_target=grip_target,  # type: ignore[arg-type]
+                 lift_height=lift, joint_windows=windows)
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    """Parse and validate scenario TOML ``text``; ``source`` names it in error messages."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"malformed TOML: {exc}", file=source) from None
+    top = _Table(data, "", source)
+    schema = top.string("schema")
+    if schema != SCHEMA:
+        top.fail(f"must be {SCHEMA!r}, got {schema!r}", "schema")
+    description = top.string("description", "")
+
+    rt = top.table("robot")
+    urdf_s = rt.string("urdf", "")
+    urdf: Path | None = None
+    if urdf_s:
+        urdf = Path(urdf_s)
+        if not urdf.is_absolute() and source not in ("<string>", "<default>"):
+            urdf = Path(source).resolve().parent / urdf
+        if not urdf.exists():
+            rt.fail(f"URDF file not found: {urdf}", rt.key("urdf"))
+    robot = RobotSection(urdf=urdf, gear_ratio=rt.number("gear_ratio", 719.0, positive=True))
+    rt.finish()
+
+    mt = top.table("motor")
+    motor = MotorOverrides(**{k: mt.number(k, None, positive=(k != "B_m"), nonneg=(k == "B_m"))
+                              for k in MOTOR_KEYS})
+    mt.finish()
+
+    gt = top.table("gravity")
+    gravity = gt.vector("vector", 3, (0.0, 0.0, -9.81))
+    gt.finish()
+
+    ot = top.table("optimizer")
+    method = ot.string("method", "auto")
+    if method not in METHODS:
+        ot.fail(f"must be one of {list(METHODS)}, got {method!r}", ot.key("method"))
+    optimizer = OptimizerSettings(
+        N=ot.integer("N", 100, minimum=2),
+        xi=ot.number("xi", 1e-7, positive=True),
+        max_iterations=ot.integer("max_iterations", 60, minimum=1),
+        method=method,  # type: ignore[arg-type]
+        t_f_growth=ot.number("t_f_growth", 1.25, positive=True),
+        t_f_max_factor=ot.number("t_f_max_factor", 4.0, positive=True),
+    )
+    if not optimizer.t_f_growth > 1.0:
+        ot.fail(f"must be > 1 (t_f grows by this factor), got {optimizer.t_f_growth}", ot.key("t_f_growth"))
+    if optimizer.t_f_max_factor < 1.0:
+        ot.fail(f"must be >= 1, got {optimizer.t_f_max_factor}", ot.key("t_f_max_factor"))
+    ot.finish()
+
+    lt = top.table("limits")
+    d = Limits()
+    limits = Limits(**{k: lt.number(k, getattr(d, k), positive=True) for k in Limits.__dataclass_fields__})
+    lt.finish()
+
+    st = top.table("start", required=True)
+    pos = st.vector("platform_position", 3)
+    yaw = st.number("platform_yaw", 0.0)
+    normal = st.vector("surface_normal", 3, (0.0, 0.0, 1.0))
+    nn = math.sqrt(sum(x * x for x in normal))
+    if abs(nn - 1.0) > 1e-3:
+        st.fail(f"must be a unit vector, |n| = {nn:.6g}", st.key("surface_normal"))
+    normal = tuple(x / nn for x in normal)
+    grt = st.table("grips", required=True)
+    grips = tuple(grt.vector(f"leg{lg}", 3) for lg in LEGS)
+    grt.finish()
+    st.finish()
+    start = Start(platform_position=pos, platform_yaw=yaw, grips=grips,  # type: ignore[arg-type]
+                  surface_normal=normal)  # type: ignore[arg-type]
+
+    raw_stages = top.raw("stages", True)
+    if not isinstance(raw_stages, list) or not raw_stages:
+        top.fail("must be a non-empty array of tables [[stages]]", "stages")
+    stages = []
+    names: set[str] = set()
+    for i, s in enumerate(raw_stages):
+        stage = _read_stage(_Table(s, f"stages[{i}]", source), i)
+        if stage.name in names:
+            raise ScenarioError(f"stage name {stage.name!r} is used twice", file=source, key=f"stages[{i}].name")
+        names.add(stage.name)
+        stages.append(stage)
+
+    nt = top.table("notes")
+    dev = nt.raw("deviations", False)
+    deviations: tuple[str, ...] = ()
+    if dev is not None:
+        if not isinstance(dev, list) or not all(isinstance(x, str) for x in dev):
+            nt.fail("must be an array of strings", nt.key("deviations"))
+        deviations = tuple(dev)
+    nt.finish()
+    top.finish()
+    return Scenario(description=description, robot=robot, motor=motor, gravity=gravity,  # type: ignore[arg-type]
+                    optimizer=optimizer, limits=limits, start=start, stages=tuple(stages),
+                    deviations=deviations, source=source)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate the scenario file at ``path`` (ScenarioError when missing or invalid)."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError("scenario file not found", file=str(p)) from None
+    except IsADirectoryError:
+        raise ScenarioError("is a directory, not a scenario file", file=str(p)) from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot read: {exc.strerror}", file=str(p)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", file=str(p)) from None
+    return parse_scenario(text, str(p))
+
+
+def default_scenario_text() -> str:
+    """The packaged default scenario (kamambare/data/default_scenario.toml) as text."""
+    return files("kamambare.data").joinpath("default_scenario.toml").read_text(encoding="utf-8")
+
+
+def default_scenario() -> Scenario:
+    """The packaged default scenario, parsed."""
+    return parse_scenario(default_scenario_text(), "<default>")

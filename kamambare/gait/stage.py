@@ -1,0 +1,90 @@
+"""What every stage shares: the :class:`Stage` protocol, the QP windows, the stage
+problem and its solution by the scenario's method, and the t_f rule."""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence
+
+import pinocchio as pin
+
+from ..optimise import tf_rule
+from ..optimise.method import solve_stage
+from ..optimise.qp import JointSpec, StageProblem
+from ..optimise.solution import StageSolution
+from ..optimise.stage_result import StageResult
+from .context import GaitState, WalkContext
+from .scenario import Stage as StageSpec
+
+#: Default margin [rad] around a joint's start/target range for its QP window:
+#: a swing leg has room; a support stage's closure ends close past its target
+#: (≈0.165 m across the diagonal, where link 3 turns horizontal), so its
+#: independent joints get a narrow window that keeps every iterate on the manifold.
+WINDOW_MARGIN = {"swing": 0.15, "support": 0.02}
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _window(name: str, start: float, target: float, spec: StageSpec, model: pin.Model,
+            extra: Sequence[float] = ()) -> tuple[float, float]:
+    """The QP's position window for a joint: the scenario's, or the start/target
+    range widened by WINDOW_MARGIN, within the URDF's joint range."""
+    j = model.getJointId(name)
+    lo_u = float(model.lowerPositionLimit[model.joints[j].idx_q])
+    hi_u = float(model.upperPositionLimit[model.joints[j].idx_q])
+    if name in spec.joint_windows:
+        lo, hi = spec.joint_windows[name]
+    else:
+        vals = [start, target, *extra]
+        margin = WINDOW_MARGIN[spec.kind]
+        lo, hi = min(vals) - margin, max(vals) + margin
+    return max(lo, lo_u), min(hi, hi_u)
+
+
+def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f: float,
+             cap: float | None) -> StageProblem:
+    opt = ctx.scenario.optimizer
+    return StageProblem(name=spec.name, joints=tuple(joints), N=opt.N, t_f=t_f, motor=ctx.motor, r=ctx.r,
+                        V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap)
+
+
+def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSolution:
+    """The stage's optimisation, by the scenario's method (:func:`kamambare.optimise.coupled.solve_stage`;
+    with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
+    energy is reported beside)."""
+    opt = ctx.scenario.optimizer
+    return solve_stage(problem, load, method=opt.method, xi=opt.xi,  # type: ignore[arg-type]
+                       max_iterations=opt.max_iterations, compare=True)
+
+
+def with_t_f_rule(spec: StageSpec, ctx: WalkContext, attempt):  # type: ignore[no-untyped-def]
+    """:func:`kamambare.optimise.tf_rule.with_t_f_rule` from the stage's t_f, with the scenario's
+    growth and cap (``optimizer.t_f_growth``, ``optimizer.t_f_max_factor``)."""
+    opt = ctx.scenario.optimizer
+    return tf_rule.with_t_f_rule(float(spec.t_f), attempt, spec.name, growth=opt.t_f_growth,
+                                 max_factor=opt.t_f_max_factor)
+
+
+def _fill_from_solution(res: StageResult, sol: StageSolution) -> None:
+    res.method = sol.method
+    res.iterations = int(sol.iterations)
+    res.converged = bool(sol.converged)
+    res.residual_history = [float(x) for x in sol.residual_history]
+    res.lipschitz_bound = float(sol.lipschitz_bound)
+    res.spectral_radius = float(sol.spectral_radius)
+    if sol.fixed_point_energy is not None:
+        res.fixed_point_joule_energy_J = sol.fixed_point_energy.joule_J
+    if sol.coupled_energy is not None:
+        res.coupled_joule_energy_J = sol.coupled_energy.joule_J
+    res.notes.extend(sol.notes)
+
+
+class Stage(Protocol):
+    """A phase of the gait: it starts and ends at rest, so where it ends is known before
+    it is planned (``end_state``), and the stages of a cycle can be planned independently."""
+
+    spec: StageSpec
+
+    def end_state(self, ctx: WalkContext, state: GaitState) -> GaitState: ...
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]: ...

@@ -1,0 +1,211 @@
+"""The support stage: two gripping legs carry the platform (a closed chain); the
+independent joints are optimised, the dependent ones follow."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import (
+    ClosureError,
+    InfeasibleError,
+    InputError,
+    JointLimitError,
+    SingularityError,
+    UnreachableError,
+)
+from ..mechanics.closed_chain import SupportChain
+from ..mechanics.motor import invert_motor
+from ..mechanics.support_load import SupportLoad
+from ..optimise import tf_rule
+from ..optimise.qp import JointSpec
+from ..optimise.solution import StageSolution, to_joint_series
+from ..optimise.stage_result import JointSeries, StageResult
+from ..robot.model import JOINT_NAMES, leg_index
+from ..robot.params import LEGS
+from .context import (
+    GaitState,
+    WalkContext,
+)
+from .scenario import Stage as StageSpec
+from .stage import (
+    _fill_from_solution,
+    _problem,
+    _solve,
+    _window,
+    with_t_f_rule,
+)
+
+#: Samples along a support stage's straight platform path used to rank the
+#: independent-joint candidates by conditioning.
+RANKING_SAMPLES = 9
+
+
+
+# --------------------------------------------------------------------------- support stage
+
+
+@dataclass
+class SupportStage:
+    """The platform carried by the grounded legs to ``spec.platform_target``."""
+
+    spec: StageSpec
+    # the closure continuation from a start q (bytes): end_state computes it, plan reuses it
+    _geometry: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def _end_configuration(self, ctx: WalkContext, q0: np.ndarray
+                           ) -> tuple[np.ndarray, list[np.ndarray], SupportChain]:
+        """Continue the closure along the straight platform path; return the end
+        configuration, samples along the way (for the conditioning ranking) and the
+        chain with the platform's x, y as its independent coordinates."""
+        key = np.asarray(q0, float).tobytes()
+        if key not in self._geometry:
+            self._geometry = {key: self._continue(ctx, q0)}
+        return self._geometry[key]
+
+    def _continue(self, ctx: WalkContext, q0: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], SupportChain]:
+        spec = self.spec
+        chain = SupportChain(ctx.model, spec.grounded, q0, ("platform_x", "platform_y"), stage=spec.name,
+                             gravity_world=ctx.gravity)
+        p0 = q0[:2].copy()
+        target = np.asarray(spec.platform_target, float)
+        samples = [q0]
+        q = q0
+        steps = 40
+        for k, s in enumerate(np.linspace(0.0, 1.0, steps + 1)[1:], start=1):
+            try:
+                q = chain.continue_to(q, p0 + s * (target - p0))
+            except (ClosureError, JointLimitError, SingularityError) as exc:
+                done = (s - 1.0 / steps) * np.linalg.norm(target - p0)
+                raise UnreachableError(
+                    f"platform target {np.round(target, 4).tolist()} m is out of reach on legs "
+                    f"{spec.grounded}: the closure holds for {done:.4f} m of the "
+                    f"{np.linalg.norm(target - p0):.4f} m path; then: {exc}",
+                    stage=spec.name, key="platform_target",
+                ) from exc
+            if k % (steps // (RANKING_SAMPLES - 1)) == 0:
+                samples.append(q)
+        return q, samples, chain
+
+    def _check(self, state: GaitState) -> None:
+        spec = self.spec
+        missing = [leg for leg in spec.grounded if leg not in state.gripping]
+        if missing:
+            raise InfeasibleError(f"grounded leg(s) {missing} do not grip the surface at the stage's start "
+                                  f"(gripping: {state.gripping})", stage=spec.name)
+        if spec.platform_target is None:
+            raise InputError("a support stage needs platform_target", stage=spec.name)
+
+    def end_state(self, ctx: WalkContext, state: GaitState) -> GaitState:
+        """Where the stage ends, before any optimisation: at rest, on the closure at the
+        platform target (the optimiser's terminal conditions put it there)."""
+        self._check(state)
+        q_end, _, _ = self._end_configuration(ctx, state.q)
+        return GaitState(q=q_end.copy(), gripping=state.gripping)
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+        spec = self.spec
+        t0 = time.perf_counter()
+        self._check(state)
+        q0 = state.q
+        q_end, samples, xy_chain = self._end_configuration(ctx, q0)
+        ranking = xy_chain.rank_independent(samples)
+        independent, worst_cond = ranking[0]
+        chain = SupportChain(ctx.model, spec.grounded, q0, independent, stage=spec.name,
+                             gravity_world=ctx.gravity)
+        lim = ctx.scenario.limits
+        I_max = lim.I_max_support_A
+        jidx = {name: 7 + JOINT_NAMES.index(name) for name in JOINT_NAMES}
+        moving = [name for leg in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
+        windows = {name: _window(name, q0[jidx[name]], q_end[jidx[name]], spec, ctx.model) for name in moving}
+        joints = [JointSpec(name, float(q0[jidx[name]]), float(q_end[jidx[name]]), *windows[name], I_max)
+                  for name in independent]
+        load = SupportLoad(chain)
+
+        def attempt(t_f: float):  # type: ignore[no-untyped-def]
+            problem = _problem(spec, ctx, joints, t_f, cap=None)
+            sol = _solve(problem, load, ctx)
+            traj = chain.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+            return self._assemble(ctx, state, sol, traj, independent, windows, t_f)
+
+        result, t_f, extensions = with_t_f_rule(spec, ctx, attempt)
+        result.t_f_extensions = extensions
+        result.notes.append(
+            f"independent joints {independent} (worst cond of the dependent block along the path "
+            f"{worst_cond:.3g}; next best {ranking[1][0]} at {ranking[1][1]:.3g})")
+        result.t_proc_s = time.perf_counter() - t0
+        q_last = result.q[-1].copy()  # type: ignore[index]
+        return result, GaitState(q=q_last, gripping=state.gripping, t=state.t + t_f)
+
+    def _assemble(self, ctx: WalkContext, state: GaitState, sol: StageSolution, traj, independent,
+                  windows, t_f: float) -> tuple[StageResult, tf_rule.Violation | None]:
+        spec = self.spec
+        N = sol.theta.shape[0] - 1
+        motor, r = ctx.motor, ctx.r
+        lim = ctx.scenario.limits
+        q = np.vstack([state.q, traj.q])
+        v = np.vstack([np.zeros(ctx.model.nv), traj.v])
+        a = traj.a
+        res = StageResult(name=spec.name, kind="support", legs=tuple(spec.grounded),
+                          grounded=tuple(spec.grounded), method=sol.method, t_f=t_f, N=N)
+        _fill_from_solution(res, sol)
+        res.q, res.v, res.a = q, v, a
+        violation = None
+        total = np.zeros(N)
+        solved = {js.name: js for js in to_joint_series(sol)}  # the independent joints
+        for leg in spec.grounded:
+            for k in range(4 * (leg - 1), 4 * leg):  # index into JOINT_NAMES and τ (16,)
+                name = JOINT_NAMES[k]
+                if name in solved:
+                    js = solved[name]
+                else:
+                    dth, ddth, tau = v[:, 6 + k], a[:, 6 + k], traj.tau[:, k]
+                    ms = invert_motor(motor, r, dth[1:], ddth, tau)
+                    js = JointSeries(name=name, role="dependent", I_max=lim.I_max_support_A,
+                                     theta_min=windows[name][0], theta_max=windows[name][1], theta=q[:, 7 + k],
+                                     dtheta=dth, ddtheta=ddth, u=ms.u, tau_load=tau, current=ms.current,
+                                     voltage=ms.voltage)
+                    if violation is None:
+                        violation = tf_rule.dependent_violation(js, lim.V_max_V)
+                res.joints.append(js)
+                total += np.abs(js.current)
+        for leg in LEGS:  # legs locked in the air ride with the platform: they must stay clear
+            if leg in spec.grounded:
+                continue
+            low = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q)
+            if low < -1e-6:
+                raise InfeasibleError(
+                    f"leg {leg}, locked in the air, is carried {-low:.4f} m into the surface by the platform's "
+                    f"motion; lift it higher before this stage", stage=spec.name, leg=leg)
+        if violation is None:
+            violation = tf_rule.total_current_violation(total, lim.total_current_stage_A, t_f)
+        # legs in the air ride locked on the platform: their motors hold them (static: i = r τ / K_m)
+        locked = [name for leg in LEGS if leg not in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
+        if locked:
+            cols = [JOINT_NAMES.index(nm) for nm in locked]
+            i_hold = r * traj.tau[:, cols] / motor.K_m
+            res.holding_torque = traj.tau[:, cols]
+            res.holding_current = i_hold
+            res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N)
+        res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
+        return res, violation
+
+
+def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: np.ndarray) -> float:
+    """The largest grip-pose error max_k ‖log6(ᵒM_A(q_ref)⁻¹ ᵒM_A(Q_k))‖∞ of the grounded
+    legs over the configurations Q [m, rad]: an independent check (plain forward
+    kinematics, not the chain's own residual) that the grips did not move."""
+    model, data = ctx.model, ctx.data
+    frames = [leg_index(model, leg).frame_A for leg in grounded]
+    pin.framesForwardKinematics(model, data, q_ref)
+    ref = [data.oMf[f].copy() for f in frames]
+    worst = 0.0
+    for q in Q:
+        pin.framesForwardKinematics(model, data, q)
+        for M, f in zip(ref, frames):
+            worst = max(worst, float(np.max(np.abs(pin.log6(M.actInv(data.oMf[f])).vector))))
+    return worst

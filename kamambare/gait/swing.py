@@ -1,0 +1,220 @@
+"""The swing stage: one leg in the air moves its gripper to a new grip or lifts it off
+one; the gripping legs hold the platform."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import (
+    InfeasibleError,
+    InputError,
+    KamambareError,
+)
+from ..mechanics.closed_chain import SupportChain
+from ..mechanics.loads import SwingLoad
+from ..optimise.qp import JointSpec
+from ..optimise.solution import to_joint_series
+from ..optimise.stage_result import StageResult
+from ..robot.model import JOINT_NAMES, leg_index
+from .context import (
+    PLACEMENT_TOL,
+    GaitState,
+    WalkContext,
+    place_gripper,
+)
+from .scenario import Stage as StageSpec
+from .stage import (
+    _fill_from_solution,
+    _problem,
+    _solve,
+    _window,
+    with_t_f_rule,
+)
+from .support import grip_drift
+
+# --------------------------------------------------------------------------- swing stage
+
+
+@dataclass
+class SwingStage:
+    """One leg in the air moves its gripper to ``spec.grip_target``."""
+
+    spec: StageSpec
+    # the gripper's placement from a start q (bytes): end_state computes it, plan reuses it
+    _geometry: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def _check(self, state: GaitState) -> tuple[int, tuple[int, ...]]:
+        """(the swinging leg, the legs that hold the platform meanwhile), after the checks."""
+        spec = self.spec
+        leg = int(spec.leg)  # type: ignore[arg-type]
+        if spec.grip_target is None:
+            raise InputError("a swing stage needs grip_target", stage=spec.name)
+        grounded = tuple(g for g in spec.grounded if g != leg)
+        not_gripping = [g for g in grounded if g not in state.gripping]
+        if not_gripping:
+            raise InfeasibleError(f"leg(s) {not_gripping} are to hold the platform but do not grip the surface "
+                                  f"(gripping: {state.gripping})", stage=spec.name, leg=leg)
+        if len(grounded) < 2:
+            raise InfeasibleError(f"a swing needs at least two gripping legs to hold the platform, got {grounded}",
+                                  stage=spec.name, leg=leg)
+        return leg, grounded
+
+    def _placement(self, ctx: WalkContext, q0: np.ndarray, leg: int) -> np.ndarray:
+        """The leg's joint angles (4,) with its gripper at grip_target, link 5 normal."""
+        key = np.asarray(q0, float).tobytes()
+        if key not in self._geometry:
+            try:
+                placed = place_gripper(ctx, q0, leg, np.asarray(self.spec.grip_target, float),
+                                       stage=self.spec.name)
+            except KamambareError as exc:
+                raise exc.within(key="grip_target")
+            self._geometry = {key: placed}
+        return self._geometry[key].copy()
+
+    def _gripping_after(self, ctx: WalkContext, state: GaitState, leg: int, point: np.ndarray) -> tuple[int, ...]:
+        on_surface = abs(ctx.height(point)) < 1e-9
+        return tuple(sorted((set(state.gripping) - {leg}) | ({leg} if on_surface else set())))
+
+    def end_state(self, ctx: WalkContext, state: GaitState) -> GaitState:
+        """Where the stage ends, before any optimisation: at rest with the gripper placed
+        (the optimiser's terminal conditions put it there)."""
+        leg, _ = self._check(state)
+        idx = leg_index(ctx.model, leg)
+        q_end = state.q.copy()
+        q_end[list(idx.idx_q)] = self._placement(ctx, state.q, leg)
+        return GaitState(q=q_end, gripping=self._gripping_after(ctx, state, leg, ctx.gripper_point(q_end, leg)))
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+        spec = self.spec
+        t0 = time.perf_counter()
+        leg, grounded = self._check(state)
+        q0 = state.q
+        idx = leg_index(ctx.model, leg)
+        names = [JOINT_NAMES[k - 6] for k in idx.idx_v]
+        target = np.asarray(spec.grip_target, float)
+        q_leg_end = self._placement(ctx, q0, leg)
+        q_end = q0.copy()
+        q_end[list(idx.idx_q)] = q_leg_end
+        reached = ctx.gripper_point(q_end, leg)
+        adjustment = float(np.linalg.norm(reached - target))
+        target = reached  # the placement that was found (equal to the request but for ≤ GRIP_TOLERANCE)
+        a_start = ctx.gripper_point(q0, leg)
+        opt = ctx.scenario.optimizer
+        via = self._via_points(ctx, q0, leg, a_start, target, q_leg_end, opt.N)
+        lim = ctx.scenario.limits
+        windows = {}
+        joints = []
+        active = []  # of q1..q3; a joint with nothing to do (start = target, no via-point) stays locked
+        for k in range(3):
+            name = names[k]
+            th0 = float(q0[idx.idx_q[k]])
+            thf = float(q_leg_end[k])
+            if abs(thf - th0) <= 1e-9 and not via:
+                continue
+            active.append(k)
+            points = tuple((kv, float(qv[k])) for kv, qv in via)
+            windows[name] = _window(name, th0, thf, spec, ctx.model, [p for _, p in points])
+            if k == 1:
+                windows[name] = self._clearance_window(ctx, windows[name], th0, thf, a_start, target)
+            joints.append(JointSpec(name, th0, thf, *windows[name], lim.I_max_swing_A, via_points=points))
+        if not joints:
+            raise InputError("the gripper is already at grip_target: nothing to swing", stage=spec.name, leg=leg,
+                             key="grip_target")
+        R = pin.Quaternion(q0[3:7]).toRotationMatrix()
+        short = ("q1", "q2", "q3", "q4")
+        locked = {short[k]: float(q0[idx.idx_q[k]]) for k in range(4) if k not in active}
+        load = SwingLoad(leg, active=tuple(short[k] for k in active), locked=locked, gravity=R.T @ ctx.gravity)
+        sol, t_f, extensions = with_t_f_rule(spec, ctx, lambda t_f: (_solve(
+            _problem(spec, ctx, joints, t_f, cap=lim.total_current_swing_leg_A), load, ctx), None))
+        N = opt.N
+        res = StageResult(name=spec.name, kind="swing", legs=(leg,), grounded=grounded, method=sol.method,
+                          t_f=t_f, N=N)
+        res.t_f_extensions = extensions
+        _fill_from_solution(res, sol)
+        q = np.repeat(q0[None, :], N + 1, axis=0)
+        v = np.zeros((N + 1, ctx.model.nv))
+        a = np.zeros((N, ctx.model.nv))
+        for b, k in enumerate(active):
+            q[:, idx.idx_q[k]] = sol.theta[:, b]
+            v[:, idx.idx_v[k]] = sol.dtheta[:, b]
+            a[:, idx.idx_v[k]] = sol.ddtheta[:, b]
+        res.joints.extend(to_joint_series(sol))
+        res.q, res.v, res.a = q, v, a
+        self._holding(ctx, res, q0, grounded, leg)
+        clearance = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
+        res.notes.append(f"lowest gripper point during the swing: {clearance:.4f} m above the surface")
+        if clearance < -1e-6:
+            raise InfeasibleError(
+                f"the planned swing takes the gripper {-clearance:.4f} m below the surface; raise lift_height",
+                stage=spec.name, leg=leg, key="lift_height")
+        if adjustment > PLACEMENT_TOL:
+            res.notes.append(f"grip_target moved {adjustment:.3g} m to the nearest point where link 5 is normal "
+                             f"to the surface: {np.round(target, 9).tolist()}")
+        res.t_proc_s = time.perf_counter() - t0
+        gripping = self._gripping_after(ctx, state, leg, target)
+        return res, GaitState(q=q[-1].copy(), gripping=gripping, t=state.t + t_f)
+
+    def _clearance_window(self, ctx: WalkContext, window: tuple[float, float], q2_start: float,
+                          q2_target: float, a_start: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+        """Raise q2's lower bound to its value at an end that grips the surface.
+
+        The per-joint problems choose each joint's timing freely (with a rotor
+        this light the optimum lets the leg fall and catch itself, measured:
+        the gripper 9 mm into the surface next to a grip), so clearance must be a
+        constraint.  With the platform still, the gripper's height above E is
+        L3 s2 + L̄4 s23 (eq. 2.20) and at a grip (link 5 normal, platform level)
+        s23 = −1, its minimum: so h(q) − h(grip) ≥ L3 (sin q2 − sin q2_grip) ≥ 0
+        whenever q2 ≥ q2_grip (q2 ≤ π/2).  A linear bound, exact for a level
+        platform; the planned path is checked afterwards in any case."""
+        lo, hi = window
+        for q2_end, point in ((q2_start, a_start), (q2_target, target)):
+            if abs(ctx.height(point)) < 1e-9:
+                lo = max(lo, q2_end)
+        return lo, hi
+
+    def _via_points(self, ctx: WalkContext, q0: np.ndarray, leg: int, a_start: np.ndarray, target: np.ndarray,
+                    q_leg_end: np.ndarray, N: int) -> list[tuple[int, np.ndarray]]:
+        """Via-points (grid index, leg joints (4,)): with h = ``lift_height`` > 0
+        the gripper passes h above the midpoint of its start and target at t_f/2
+        (only the point is imposed; link 5 is free in the air)."""
+        h = self.spec.lift_height
+        if h <= 0:
+            return []
+        idx = leg_index(ctx.model, leg)
+        wanted: list[tuple[int, np.ndarray, float]] = []
+        wanted.append((N // 2, 0.5 * (a_start + target) + h * ctx.normal, 0.5))
+        out = []
+        for k, point, frac in wanted:
+            q_guess = q0.copy()
+            q_guess[list(idx.idx_q)] = (1 - frac) * q0[list(idx.idx_q)] + frac * q_leg_end
+            try:
+                joints = place_gripper(ctx, q_guess, leg, point, stage=self.spec.name, normal_to_surface=False)
+            except KamambareError as exc:
+                raise exc.within(key="lift_height")
+            out.append((k, joints))
+        return out
+
+    def _holding(self, ctx: WalkContext, res: StageResult, q0: np.ndarray, grounded: tuple[int, ...],
+                 leg: int) -> None:
+        """Static torques of the gripping legs (and of locked legs in the air)
+        while ``leg`` swings: the closed chain's inverse dynamics with the
+        platform still and the swing leg's (q, v, a) at each sample."""
+        mobility = 6 + 4 * len(grounded) - 6 * len(grounded)
+        ground_joints = [JOINT_NAMES[4 * (g - 1) + i] for g in grounded for i in range(4)]
+        chain = SupportChain(ctx.model, grounded, q0, tuple(ground_joints[:max(mobility, 0)]),
+                             stage=res.name, gravity_world=ctx.gravity)
+        idx = leg_index(ctx.model, leg)
+        hold_names = [nm for nm in JOINT_NAMES if not nm.startswith(f"leg{leg}_")]
+        cols = [JOINT_NAMES.index(nm) for nm in hold_names]
+        tau_all, _ = chain.holding_torque_series(
+            leg, res.q[1:, list(idx.idx_q)], res.v[1:, list(idx.idx_v)], res.a[:, list(idx.idx_v)])  # type: ignore[index]
+        tau = tau_all[:, cols]
+        i_hold = ctx.r * tau / ctx.motor.K_m
+        res.holding_torque = tau
+        res.holding_current = i_hold
+        res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
+        res.closure_residual_max = grip_drift(ctx, grounded, q0, res.q)  # type: ignore[arg-type]

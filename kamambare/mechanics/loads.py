@@ -1,0 +1,259 @@
+"""The load interface between the optimiser and the robot's dynamics.
+
+A stage's load maps the independent joints' motion to their joint-side load
+torques τ (the τ of (5.6), (5.16)), sample by sample on the grid t_1..t_N:
+
+    τ_j = τ(θ(t_j), θ̇(t_j), θ̈(t_j⁻))        (time-local)
+
+Arrays are (N, n): row j−1 is sample t_j, column b is the stage's b-th
+independent joint (``joint_names`` order).  Angles [rad], speeds [rad/s],
+accelerations [rad/s²], torques [N m], all joint side.
+
+* :class:`StageLoad` is the protocol the optimiser needs.
+* :class:`FiniteDifferenceDerivatives` gives ``derivatives`` (and the weighted
+  second derivatives the coupled solver uses) for loads that only compute
+  torques (e.g. support stages), by central differences, time-locally.
+* :class:`RneaLoad` is a leg (any URDF tree) on a fixed base through
+  Pinocchio's RNEA, with exact first derivatives from
+  ``pin.computeRNEADerivatives``; :func:`SwingLoad` builds it for a Kamambaré leg.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence, runtime_checkable
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import InputError
+from ..robot.model import build_leg_model
+
+#: Standard gravity [m/s²].
+G0 = 9.81
+
+
+@runtime_checkable
+class StageLoad(Protocol):
+    """What the optimiser needs from a stage's dynamics (joint side, SI)."""
+
+    joint_names: tuple[str, ...]
+
+    def torques(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        """(N, n) load torques at t_1..t_N for (N, n) θ, θ̇, θ̈ at the same samples."""
+        ...
+
+    def derivatives(
+        self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-sample (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ (entry [j, a, b] = ∂τ_a/∂x_b at t_j)."""
+        ...
+
+
+def _as_samples(x: np.ndarray, n: int, what: str) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 2 or x.shape[1] != n:
+        raise InputError(f"{what} must be (N, {n}), got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise InputError(f"{what} has non-finite entries")
+    return x
+
+
+class FiniteDifferenceDerivatives:
+    """Mixin: time-local central-difference derivatives from ``torques`` alone.
+
+    Because τ_j depends on sample j only, perturbing column b of θ at every
+    sample at once gives ∂τ_j/∂θ_jb for all j: 2·3n torque evaluations.
+    """
+
+    fd_step: float = 1e-6
+
+    def derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
+        N, n = x[0].shape
+        out = []
+        for p in range(3):
+            D = np.empty((N, n, n))
+            for b in range(n):
+                h = self.fd_step * (1.0 + np.abs(x[p][:, b]).max())
+                xp = [y.copy() for y in x]
+                xm = [y.copy() for y in x]
+                xp[p][:, b] += h
+                xm[p][:, b] -= h
+                D[:, :, b] = (self.torques(*xp) - self.torques(*xm)) / (2 * h)
+            out.append(D)
+        return tuple(out)
+
+    def weighted_hessian(self, theta, dtheta, ddtheta, weights, step: float = 1e-5):  # type: ignore[no-untyped-def]
+        """Per-sample (N, 3n, 3n) Hessian of Σ_a weights[j,a] τ_a(x_j), x_j = [θ_j, θ̇_j, θ̈_j].
+
+        Central differences of the exact (or FD) first derivatives; symmetrised.
+        """
+        x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
+        wts = np.asarray(weights, float)
+        N, n = x[0].shape
+        Hs = np.empty((N, 3 * n, 3 * n))
+        for p in range(3):
+            for b in range(n):
+                h = step * (1.0 + np.abs(x[p][:, b]).max())
+                xp = [y.copy() for y in x]
+                xm = [y.copy() for y in x]
+                xp[p][:, b] += h
+                xm[p][:, b] -= h
+                dp = self.derivatives(*xp)
+                dm = self.derivatives(*xm)
+                col = p * n + b
+                for s in range(3):
+                    # gradient of Σ_a w_a τ_a wrt x_s: Σ_a w_a ∂τ_a/∂x_s
+                    gp = np.einsum("ja,jab->jb", wts, dp[s])
+                    gm = np.einsum("ja,jab->jb", wts, dm[s])
+                    Hs[:, s * n:(s + 1) * n, col] = (gp - gm) / (2 * h)
+        return 0.5 * (Hs + Hs.transpose(0, 2, 1))
+
+
+class RneaLoad(FiniteDifferenceDerivatives):
+    """Load of chosen revolute joints of a fixed-base Pinocchio model, via RNEA.
+
+    The active joints move; every other joint is locked at ``q_ref`` (zero
+    speed and acceleration).  τ = RNEA(q, q̇, q̈)[active] with gravity
+    ``gravity`` [m/s²] given in the base frame (default −9.81 ẑ).  Exact
+    derivatives: ``pin.computeRNEADerivatives`` (∂τ/∂θ̈ is the mass matrix,
+    symmetrised from Pinocchio's upper triangle).  ``full_torques`` also
+    gives the locked joints' holding torques.
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        joint_names: Sequence[str],
+        q_ref: np.ndarray | None = None,
+        gravity: np.ndarray | None = None,
+    ) -> None:
+        self.model = model.copy() if hasattr(model, "copy") else model
+        if gravity is not None:
+            g = np.asarray(gravity, dtype=float).reshape(3)
+            self.model.gravity = pin.Motion(g, np.zeros(3))
+        self.data = self.model.createData()
+        self.joint_names = tuple(joint_names)
+        self.idx_q = []
+        self.idx_v = []
+        for name in self.joint_names:
+            if not self.model.existJointName(name):
+                raise InputError(f"model has no joint {name!r}")
+            j = self.model.joints[self.model.getJointId(name)]
+            if j.nq != 1 or j.nv != 1:
+                raise InputError(f"joint {name!r} is not a 1-DoF joint (nq={j.nq}, nv={j.nv})")
+            self.idx_q.append(j.idx_q)
+            self.idx_v.append(j.idx_v)
+        self.idx_q = np.array(self.idx_q)
+        self.idx_v = np.array(self.idx_v)
+        self.q_ref = pin.neutral(self.model) if q_ref is None else np.asarray(q_ref, float).copy()
+        if self.q_ref.shape != (self.model.nq,):
+            raise InputError(f"q_ref must have shape ({self.model.nq},), got {self.q_ref.shape}")
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+    def _configurations(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        th = _as_samples(theta, self.n, "theta")
+        dth = _as_samples(dtheta, self.n, "dtheta")
+        ddth = _as_samples(ddtheta, self.n, "ddtheta")
+        N = th.shape[0]
+        Q = np.tile(self.q_ref, (N, 1))
+        V = np.zeros((N, self.model.nv))
+        A = np.zeros((N, self.model.nv))
+        Q[:, self.idx_q] = th
+        V[:, self.idx_v] = dth
+        A[:, self.idx_v] = ddth
+        return Q, V, A
+
+    def full_torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """(N, nv) torques of all joints (locked ones: the holding torque)."""
+        Q, V, A = self._configurations(theta, dtheta, ddtheta)
+        out = np.empty((Q.shape[0], self.model.nv))
+        model, data = self.model, self.data
+        for j in range(Q.shape[0]):
+            out[j] = pin.rnea(model, data, Q[j], V[j], A[j])
+        return out
+
+    def torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
+        return self.full_torques(theta, dtheta, ddtheta)[:, self.idx_v]
+
+    def full_derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        """(N, nv, nv) ∂τ/∂q, ∂τ/∂v, ∂τ/∂a of all joints (M symmetrised)."""
+        Q, V, A = self._configurations(theta, dtheta, ddtheta)
+        N, nv = Q.shape[0], self.model.nv
+        Dq = np.empty((N, nv, nv))
+        Dv = np.empty((N, nv, nv))
+        Da = np.empty((N, nv, nv))
+        model, data = self.model, self.data
+        for j in range(N):
+            dq, dv, M = pin.computeRNEADerivatives(model, data, Q[j], V[j], A[j])
+            Dq[j] = dq
+            Dv[j] = dv
+            Da[j] = M
+        up = np.triu(np.ones((nv, nv), bool))
+        Da = np.where(up, Da, Da.transpose(0, 2, 1))  # Pinocchio fills the upper triangle of M
+        return Dq, Dv, Da
+
+    def derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        iv = self.idx_v
+        return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
+
+    def weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None,  # type: ignore[no-untyped-def]
+                         step: float = 1.5e-8):
+        """Per-sample (N, 3n, 3n) Hessian of Σ_a w_a τ_a(θ, θ̇, θ̈).
+
+        τ = M(θ) θ̈ + c(θ, θ̇) + g(θ) is linear in θ̈, so only θ and θ̇ are
+        perturbed (forward differences of the exact first derivatives, step
+        ≈ √ε·(1 + |x|); ``base`` = the derivatives at the point, if known); the
+        θ̈ column follows by symmetry and ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0.
+        """
+        x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
+        wts = np.asarray(weights, float)
+        N, n = x[0].shape
+        d0 = self.derivatives(*x) if base is None else base
+        g0 = [np.einsum("ja,jab->jb", wts, d0[s_]) for s_ in range(3)]
+        Hs = np.zeros((N, 3 * n, 3 * n))
+        for p in range(2):
+            for b in range(n):
+                h = step * (1.0 + np.abs(x[p][:, b]).max())
+                xp = [y.copy() for y in x]
+                xp[p][:, b] += h
+                dp = self.derivatives(*xp)
+                col = p * n + b
+                for s_ in range(3):
+                    Hs[:, s_ * n:(s_ + 1) * n, col] = (np.einsum("ja,jab->jb", wts, dp[s_]) - g0[s_]) / h
+        # θ̈ columns from symmetry: H[x, a] = H[a, x]
+        Hs[:, :2 * n, 2 * n:] = Hs[:, 2 * n:, :2 * n].transpose(0, 2, 1)
+        Hs[:, 2 * n:, 2 * n:] = 0.0
+        Hs[:, :2 * n, :2 * n] = 0.5 * (Hs[:, :2 * n, :2 * n] + Hs[:, :2 * n, :2 * n].transpose(0, 2, 1))
+        return Hs
+
+
+def SwingLoad(
+    leg: int,
+    active: Sequence[str] = ("q1", "q2", "q3"),
+    locked: dict[str, float] | None = None,
+    gravity: np.ndarray | None = None,
+) -> RneaLoad:
+    """The load of Kamambaré leg ``leg`` swinging on a fixed platform.
+
+    active: the moving joints by short name ("q1".."q4"); locked: angles [rad]
+    of the others (default q4 = 0); gravity [m/s²] in the platform frame
+    (default −9.81 along the platform normal: the robot on a floor; a wall
+    climb passes the tilted vector).
+    """
+    model = build_leg_model(leg)
+    locked = {"q4": 0.0} if locked is None else dict(locked)
+    q_ref = pin.neutral(model)
+    for short, value in locked.items():
+        name = f"leg{leg}_{short}"
+        if not model.existJointName(name):
+            raise InputError(f"leg {leg} has no joint {short!r}")
+        q_ref[model.joints[model.getJointId(name)].idx_q] = value
+    names = [f"leg{leg}_{s}" for s in active]
+    for s in active:
+        if s in locked:
+            raise InputError(f"joint {s} of leg {leg} cannot be both active and locked")
+    return RneaLoad(model, names, q_ref=q_ref, gravity=gravity)

@@ -1,0 +1,545 @@
+"""The optimiser's load for a support stage (the closed chain seen from its independent joints).
+
+:class:`SupportLoad` evaluates the same closed-chain model as
+:meth:`SupportChain.load <kamambare.mechanics.closed_chain.SupportChain.load>` (its
+``reference_load`` is exactly that slow path, kept for tests) but fast:
+
+Positions
+    Warm starts: the last call's per-sample configurations q_k, tangents N_k,
+    Jacobians and independent values θ_k are kept.  Samples whose θ did not
+    change keep them as they are; the others continue from q_k to θ in sub-steps
+    of at most ``warm_step`` = 0.1 rad (the first SQP / fixed-point iterates move
+    θ by 0.3 rad) with a second-order predictor q ⊕ (N Δ + ½ a_d(q, N Δ)) (a_d the
+    drift acceleration of the velocity N Δ; first order for steps ≤ 1e-3) and
+    Newton on the dependents, all samples at once (one Pinocchio pass per
+    iteration, batched linear algebra), to a tighter tolerance than the chain's
+    (1e-14, or until the residual stops falling).  When a sample does not
+    converge, or its correction leaves the predicted branch (> 0.05 in any
+    coordinate), the whole call falls back to the chain's own continuation from
+    q_start (the reference behaviour), sample by sample.
+
+One configuration, one Jacobian
+    In the free-flyer's tangent space (v), with joint independents: J_c(q)
+    (6g × 22: the LOCAL frame Jacobians J_A, equal to the chain's Jlog6·J_A on
+    the manifold), the tangent N = [I; −J_dep⁻¹ J_ind] (so v = N θ̇; the same N
+    as the chain's chart, cond(J_dep) = cond(K_d), checked against cond_max),
+    the drift a_d with J_c a_d = −J̇_c v, a_d[ind] = 0 (so a = N θ̈ + a_d), and
+    the minimum-weighted-norm distribution τ_g = W⁻¹Cᵀ(CW⁻¹Cᵀ)⁻¹Qᵀ b_active with
+    Q an orthonormal basis of ker J_c,active (QR of N_active; the distribution
+    does not depend on the basis) and b = M a + h (RNEA).  One
+    computeJointJacobians per configuration feeds the residual, N, the drift and
+    the distribution.
+
+Derivatives
+    ∂τ/∂θ̈ = S P M N exactly (τ is affine in θ̈).
+    ∂τ/∂θ̇ = S P (∂rnea/∂v + M ∂a_d/∂v) N exactly, ∂a_d,dep/∂v = −J_dep⁻¹ ∂γ/∂v
+    (computeRNEADerivatives, getFrameAccelerationDerivatives).  Friction (4.26),
+    when on, adds S P diag(γ) N (its viscous part; the Coulomb step has no
+    derivative).  At fixed q, τ is a quadratic polynomial in θ̇ (the drift and
+    h − g are quadratic forms in v = N θ̇), which ``weighted_hessian_exact`` uses.
+    ∂τ/∂θ (exact, ``theta_derivative = "exact"``): the chain rule along the
+    tangent t_j = N e_j through J (Pinocchio's frame velocity derivatives
+    ∂(J u)/∂q for u = N e_i and a_d), the drift (frame acceleration derivatives),
+    RNEA (computeRNEADerivatives) and the distribution operator.  The
+    alternative ``"fd"``: central differences along the tangent, q ⊕ (±h N e_j),
+    h = 1e-5, *without* a position re-solve (the closed-chain torque extends
+    smoothly off the manifold, and a curve that leaves it by O(h²) changes the
+    central difference by O(h²) only).  Either way no Newton noise enters (the
+    reference's central differences through Newton solves at 1e-12 carry
+    ≈ 1e-12 / 1e-6 of it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import ClosureError, InputError, JointLimitError, SingularityError
+from ..robot.model import JOINT_NAMES
+from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain
+from .dynamics import LoadSeries
+
+_LOCAL = pin.ReferenceFrame.LOCAL
+
+
+class SupportLoad:
+    """The optimiser's load for a support stage: the independent joints' share
+    of the closed chain's minimum-norm torque distribution (4.13), with exact
+    ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ along the manifold (see the module text).
+    ``distribution`` as in :meth:`SupportChain.inverse_dynamics`.  ``stats``
+    counts calls, Newton passes and fallbacks to the continuation from q_start.
+    """
+
+    #: central-difference step along the tangent for ∂τ/∂θ [rad]
+    theta_step: float = 1e-5
+    #: difference step for ∂τ/∂θ̇ [rad/s] (exact for a quadratic: only round-off)
+    dtheta_step: float = 1.0
+    #: Newton tolerance on ‖r‖∞ of the warm-started solve (tighter than the chain's)
+    newton_tol: float = 1e-14
+    #: largest correction from the prediction [rad or m] before the branch is distrusted
+    max_correction: float = 0.05
+    #: largest change of an independent coordinate per warm-start sub-step [rad]
+    warm_step: float = 0.1
+    #: "exact" (chain rule through Pinocchio's kinematic / RNEA derivatives) or "fd"
+    #: (central differences along the tangent)
+    theta_derivative: str = "exact"
+
+    def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
+        self.chain = chain
+        self.joint_names = tuple(chain.independent)
+        self.distribution = distribution
+        if any(n in PLATFORM_COORDS for n in chain.independent):
+            raise InputError("SupportLoad needs joint independents, not platform coordinates", stage=chain.stage)
+        m = chain.model
+        self.model = m
+        self.data = m.createData()
+        self.n = len(chain.independent)
+        self.ind_v = np.array([6 + JOINT_NAMES.index(nm) for nm in chain.independent], dtype=int)
+        self.active_v = np.asarray(chain.active_v, dtype=int)
+        self.dep_v = np.array([i for i in self.active_v if i not in set(self.ind_v)], dtype=int)
+        # positions inside the active set
+        pos = {int(i): k for k, i in enumerate(self.active_v)}
+        self.ind_a = np.array([pos[int(i)] for i in self.ind_v], dtype=int)
+        self.jg_a = np.arange(6, chain.n_act)  # grounded joints inside the active set
+        self.cols = chain.independent_torque_columns()
+        # the independent joints inside the grounded-joint block (rows of τ_g)
+        self.ind_g = np.array([list(chain.idx_v_joints).index(i) for i in self.ind_v], dtype=int)
+        W = chain._weights(distribution)
+        self.Winv_g = 1.0 / W[chain.idx_v_joints - 6]
+        self.frames = list(chain.frames)
+        self.grip_inv = list(chain.grip_inv)
+        self.n_con = chain.n_con
+        lo, hi = m.lowerPositionLimit, m.upperPositionLimit
+        self._lim_idx = np.array([iq for li in chain.legs.values() for iq in li.idx_q], dtype=int)
+        self._lo = lo[self._lim_idx] - 1e-12
+        self._hi = hi[self._lim_idx] + 1e-12
+        self.clear_cache()
+        self.stats = {"calls": 0, "fallbacks": 0, "newton_iterations": 0}
+
+    # -- cache ----------------------------------------------------------------------------
+    def clear_cache(self) -> None:
+        """Forget the warm start (the next call continues from q_start)."""
+        self._Q: np.ndarray | None = None
+        self._TH: np.ndarray | None = None
+        self._NT: np.ndarray | None = None
+        self._J: np.ndarray | None = None
+        self._R: np.ndarray | None = None
+
+    def _remember(self, Q, J, R, Nt) -> None:  # type: ignore[no-untyped-def]
+        """Keep a successful call's configurations for the next warm start."""
+        self._Q, self._TH, self._NT, self._J, self._R = Q, Q[:, self.ind_v + 1].copy(), Nt, J, R
+
+    # -- the public protocol --------------------------------------------------------------
+    def torques(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
+        Q, J, R = self._positions(th)
+        out = self._evaluate(Q, J, dth, ddth)
+        self._remember(Q, J, R, out["N"])
+        return out["tau"]
+
+    def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
+        s = self.load(theta, dtheta, ddtheta)
+        return s.dtau_dq, s.dtau_dv, s.dtau_da
+
+    def load(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> LoadSeries:
+        """τ (N, n) and the three (N, n, n) derivatives in one pass."""
+        th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
+        N, n = th.shape
+        Q, J, R = self._positions(th)
+        base = self._evaluate(Q, J, dth, ddth, derivs=True)
+        self._remember(Q, J, R, base["N"])
+        tau, Nt, SP = base["tau"], base["N"], base["SP"]
+        act = self.active_v
+        Na = Nt[:, act, :]
+        M = base["M"]
+        # ∂τ/∂θ̈ = S P M N  (active rows / columns)
+        Da = SP @ (M[:, act][:, :, act] @ Na)
+        # ∂τ/∂θ̇ = S P (∂rnea/∂v + M ∂a/∂v) N,  ∂a_dep/∂v = −J_dep⁻¹ ∂γ/∂v (exact)
+        dBdv = base["dRdv"][:, act, :] + M[:, act][:, :, self.dep_v] @ base["dAddv"]
+        Dv = SP @ (dBdv @ Nt)
+        fr = self.chain.friction
+        if fr is not None:  # viscous part, S P [0; diag(γ)] N
+            gam = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
+            Gd = np.zeros(self.chain.n_act)
+            Gd[6:] = gam[self.chain.idx_v_joints - 6]
+            Dv = Dv + SP @ (Gd[None, :, None] * Na)
+        if self.theta_derivative == "fd":
+            Dq = self._dtau_dtheta_fd(Q, Nt, dth, ddth)
+        else:
+            Dq = self._dtau_dtheta(base, Nt, SP, dth, ddth)
+        return LoadSeries(tau, Dq, Dv, Da)
+
+    def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, base=None, step: float = 1e-4):  # type: ignore[no-untyped-def]
+        """Per-sample (N, 3n, 3n) Hessian of Σ_a w[j, a] τ_a(x_j), x_j = [θ_j, θ̇_j, θ̈_j].
+
+        τ is affine in θ̈ with a slope S P M N that depends on q only, and
+        quadratic in θ̇ at fixed q: ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0, and differences in θ̇
+        of the first derivatives are exact for any step (1 rad/s here).  The
+        θ columns are central differences (``step``) of the first derivatives;
+        the θ̈ row block follows by symmetry.  ``base`` is accepted and unused.
+
+        Not named ``weighted_hessian`` on purpose: the coupled SQP picks that name
+        up, and with it stage I of the default walk took 60 iterations instead of
+        35 (Gauss–Newton) — its slow phase is an active-set walk on the position
+        window, not missing curvature — at ≈ 8 extra derivative calls each.
+        """
+        x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
+        wts = np.asarray(weights, float)
+        N, n = x[0].shape
+        H = np.zeros((N, 3 * n, 3 * n))
+        for p, h in ((1, self.dtheta_step), (0, step)):
+            for b in range(n):
+                xp = [y.copy() for y in x]
+                xm = [y.copy() for y in x]
+                xp[p][:, b] += h
+                xm[p][:, b] -= h
+                dp = self.load(*xp)
+                dm = self.load(*xm)
+                col = p * n + b
+                for r_, (P_, M_) in enumerate(((dp.dtau_dq, dm.dtau_dq), (dp.dtau_dv, dm.dtau_dv),
+                                               (dp.dtau_da, dm.dtau_da))):
+                    if p == 1 and r_ == 2:
+                        continue  # ∂²τ/∂θ̈∂θ̇ = 0
+                    H[:, r_ * n:(r_ + 1) * n, col] = np.einsum("ja,jab->jb", wts, P_ - M_) / (2 * h)
+        # the θ̈ columns from symmetry; the θ–θ̇ block is averaged from both sides
+        H[:, :2 * n, 2 * n:] = H[:, 2 * n:, :2 * n].transpose(0, 2, 1)
+        H[:, 2 * n:, 2 * n:] = 0.0
+        return 0.5 * (H + H.transpose(0, 2, 1))
+
+    def _dtau_dtheta_fd(self, Q, Nt, dth, ddth):  # type: ignore[no-untyped-def]
+        """∂τ/∂θ by central differences along the tangent, without a re-solve
+        (the torque extends smoothly off the manifold; the curve q ⊕ s N e_j leaves
+        it by O(s²), which changes the central difference by O(h²) only)."""
+        N, n = dth.shape
+        h = self.theta_step
+        reps = 2 * n
+        Qp = np.empty((reps * N, self.model.nq))
+        r = 0
+        m = self.model
+        for j in range(n):
+            for sg in (1.0, -1.0):
+                for k in range(N):
+                    Qp[r] = pin.integrate(m, Q[k], (sg * h) * Nt[k, :, j])
+                    r += 1
+        Jp = self._frame_jacobians(Qp)
+        taup = self._evaluate(Qp, Jp, np.tile(dth, (reps, 1)), np.tile(ddth, (reps, 1)), check=False)["tau"]
+        taup = taup.reshape(reps, N, n)
+        Dq = np.empty((N, n, n))
+        for j in range(n):
+            Dq[:, :, j] = (taup[2 * j] - taup[2 * j + 1]) / (2 * h)
+        return Dq
+
+    def _dtau_dtheta(self, base, Nt, SP, dth, ddth):  # type: ignore[no-untyped-def]
+        """∂τ/∂θ exactly: the derivative along the tangent t_j = N e_j of
+        τ = S P(q) b(q, v, a), v = N θ̇, a = N θ̈ + a_d, by the chain rule:
+
+        δ_j(J u) = ∂(J u)/∂q t_j (Pinocchio's frame velocity derivatives);
+        δN_dep = −J_dep⁻¹ δJ N;  δv = δN θ̇;
+        δa_d,dep = −J_dep⁻¹ (∂γ/∂q t_j + ∂γ/∂v δv + δJ a_d);  δa = δN θ̈ + δa_d;
+        δb = ∂rnea/∂q t_j + ∂rnea/∂v δv + M δa;
+        P = W⁻¹Cᵀ G⁻¹ Nᵀ (basis N, C = N_gᵀ, G = C W⁻¹ Cᵀ) differentiated in δN.
+        """
+        K, nv, n = Nt.shape
+        act, dep = self.active_v, self.dep_v
+        Jinv = base["Jinv"]
+        M = base["M"]
+        Ad = base["Ad"]
+        # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
+        DJN_t = np.einsum("kicv,kvj->kcij", base["DJN"], Nt)
+        dN = np.zeros((K, nv, n, n))
+        dN[:, dep] = -np.einsum("kcd,kdij->kcij", Jinv, DJN_t)
+        dV = np.einsum("kvij,ki->kvj", dN, dth)  # (K, nv, n_j)
+        dgam = base["dgdq"] @ Nt + base["dgdv"] @ dV  # (K, 6g, n)
+        dJad = base["DJad"] @ Nt
+        dA = np.einsum("kvij,ki->kvj", dN, ddth)
+        dA[:, dep] -= Jinv @ (dgam + dJad)
+        dB = (base["dRdq"] @ Nt + base["dRdv"] @ dV + M @ dA)[:, act]  # (K, n_act, n)
+        fr = self.chain.friction
+        if fr is not None:
+            gam_v = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
+            dB[:, 6:] += gam_v[self.chain.idx_v_joints - 6][None, :, None] * dV[:, self.chain.idx_v_joints]
+        B = base["B"]
+        # P in the basis N and its derivative
+        Na = Nt[:, act, :]
+        C = Na[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
+        Wi = self.Winv_g[None, :, None]
+        WCt = C.transpose(0, 2, 1) * Wi
+        Gi = np.linalg.inv(C @ WCt)
+        GiNt = Gi @ Na.transpose(0, 2, 1)  # (K, n, n_act)
+        GiNtB = GiNt @ B[:, :, None]  # (K, n, 1)
+        Dq = SP @ dB
+        for j in range(n):
+            dNa = dN[:, :, :, j][:, act]
+            dC = dNa[:, self.jg_a, :].transpose(0, 2, 1)
+            X = dC @ WCt
+            dG = X + X.transpose(0, 2, 1)
+            # δP b = W⁻¹δCᵀ G⁻¹Nᵀb − W⁻¹Cᵀ G⁻¹ δG G⁻¹Nᵀb + W⁻¹Cᵀ G⁻¹ δNᵀ b
+            dPb = (dC.transpose(0, 2, 1) * Wi) @ GiNtB - WCt @ (Gi @ (dG @ GiNtB)) \
+                + WCt @ (Gi @ (dNa.transpose(0, 2, 1) @ B[:, :, None]))
+            Dq[:, :, j] += dPb[:, self.ind_g, 0]
+        return Dq
+
+    def reference_load(self, theta, dtheta, ddtheta, with_derivatives: bool = True) -> LoadSeries:  # type: ignore[no-untyped-def]
+        """The slow reference: :meth:`SupportChain.load` (continuation from q_start,
+        central differences through the whole chain).  For tests."""
+        return self.chain.load(theta, dtheta, ddtheta, distribution=self.distribution,
+                               with_derivatives=with_derivatives)
+
+    # -- internals ------------------------------------------------------------------------
+    def _inputs(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        n = self.n
+        out = []
+        for x, what in ((theta, "theta"), (dtheta, "dtheta"), (ddtheta, "ddtheta")):
+            x = np.asarray(x, dtype=float)
+            if x.ndim != 2 or x.shape[1] != n:
+                raise InputError(f"{what} must be (N, {n}), got shape {x.shape}", stage=self.chain.stage)
+            if not np.all(np.isfinite(x)):
+                raise InputError(f"{what} has non-finite entries", stage=self.chain.stage)
+            out.append(x)
+        if not out[0].shape == out[1].shape == out[2].shape:
+            raise InputError("theta, dtheta, ddtheta must have the same shape", stage=self.chain.stage)
+        self.stats["calls"] += 1
+        return out
+
+    def _jacobians(self, Q: np.ndarray, rows: np.ndarray | None = None,
+                   R: np.ndarray | None = None, J: np.ndarray | None = None):  # type: ignore[no-untyped-def]
+        """Residuals (K, 6g) and the LOCAL frame Jacobians (K, 6g, 22) at Q[rows].
+
+        The chain's J_c is Jlog6(r) · J_A; Jlog6 = I + O(‖r‖), so at the solved
+        configurations (‖r‖ ≤ 1e-14) the two agree to round-off, and Newton with
+        J_A alone still converges quadratically."""
+        m, d = self.model, self.data
+        K = Q.shape[0]
+        if R is None:
+            R = np.empty((K, self.n_con))
+            J = np.empty((K, self.n_con, m.nv))
+        rows = range(K) if rows is None else rows
+        for k in rows:
+            pin.computeJointJacobians(m, d, Q[k])
+            for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames)):
+                err = Gi * pin.updateFramePlacement(m, d, f)
+                R[k, 6 * c:6 * c + 6] = pin.log6(err).vector
+                J[k, 6 * c:6 * c + 6] = pin.getFrameJacobian(m, d, f, _LOCAL)
+        return R, J
+
+    def _frame_jacobians(self, Q: np.ndarray) -> np.ndarray:
+        """LOCAL frame Jacobians (K, 6g, 22) without Jlog6: equal to J_c on the
+        manifold, a smooth extension off it (for the tangential differences)."""
+        m, d = self.model, self.data
+        J = np.empty((Q.shape[0], self.n_con, m.nv))
+        for k in range(Q.shape[0]):
+            pin.computeJointJacobians(m, d, Q[k])
+            for c, f in enumerate(self.frames):
+                J[k, 6 * c:6 * c + 6] = pin.getFrameJacobian(m, d, f, _LOCAL)
+        return J
+
+    def _positions(self, th: np.ndarray):  # type: ignore[no-untyped-def]
+        """Configurations (N, 23) with the independents at th, and their J_c."""
+        N = th.shape[0]
+        if self._Q is not None and self._Q.shape[0] == N:
+            try:
+                return self._warm_positions(th)
+            except (ClosureError, _Fallback, np.linalg.LinAlgError):
+                self.stats["fallbacks"] += 1
+        return self._continuation(th)
+
+    def _continuation(self, th: np.ndarray):  # type: ignore[no-untyped-def]
+        """The chain's own continuation from q_start (the reference path)."""
+        ch = self.chain
+        Q = np.empty((th.shape[0], self.model.nq))
+        q = ch.q_start
+        for k in range(th.shape[0]):
+            q = ch.continue_to(q, th[k])
+            Q[k] = q
+        R, J = self._jacobians(Q)
+        # polish to the tighter tolerance (one or two Newton steps from ≤ 1e-12)
+        Q, R, J = self._newton(Q, R, J, Q.copy())
+        self._check(Q, R)
+        return Q, J, R
+
+    def _warm_positions(self, th: np.ndarray):  # type: ignore[no-untyped-def]
+        """Continue every sample from its cached configuration to th, in sub-steps
+        of at most ``warm_step`` in the independents (predictor along the cached /
+        current tangent, Newton corrector), all moved samples at once; samples
+        whose θ did not change keep their configuration and Jacobian."""
+        m, d = self.model, self.data
+        th0 = self._TH
+        delta = th - th0
+        size = np.abs(delta).max(axis=1)
+        moving = np.flatnonzero(size > 0)
+        Q, R, J = self._Q.copy(), self._R.copy(), self._J.copy()
+        if moving.size == 0:
+            return Q, J, R
+        nsub = np.zeros(len(size), dtype=int)
+        nsub[moving] = np.maximum(1, np.ceil(size[moving] / self.warm_step)).astype(int)
+        NT = self._NT
+        iq = self.ind_v + 1
+        zero = np.zeros(m.nv)
+        for s in range(1, int(nsub.max()) + 1):
+            rows = np.flatnonzero(nsub >= s)
+            frac_prev = (s - 1) / nsub[rows]
+            frac = s / nsub[rows]
+            step = (frac - frac_prev)[:, None] * delta[rows]
+            Xi = np.einsum("kvn,kn->kv", NT[rows], step)
+            # second-order predictor along the manifold where the step is not tiny:
+            # q ⊕ (N Δ + ½ a_d(q, N Δ)), a_d the drift acceleration of the velocity
+            # N Δ (θ̈ = 0): error O(Δ³) instead of O(Δ²)
+            big = np.flatnonzero(np.abs(step).max(axis=1) > 1e-3)
+            if big.size:
+                gam = np.empty((big.size, self.n_con, 1))
+                for i, r_ in enumerate(big):
+                    pin.forwardKinematics(m, d, Q[rows[r_]], Xi[r_], zero)
+                    for c, f in enumerate(self.frames):
+                        gam[i, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+                Jr = J[rows[big]]
+                Xi[big[:, None], self.dep_v[None, :]] -= 0.5 * np.linalg.solve(Jr[:, :, self.dep_v], gam)[:, :, 0]
+            for i, k in enumerate(rows):
+                Q[k] = pin.integrate(m, Q[k], Xi[i])
+            Q[rows[:, None], iq] = th0[rows] + frac[:, None] * delta[rows]
+            Qpred = Q.copy()
+            self._jacobians(Q, rows, R, J)
+            Q, R, J = self._newton(Q, R, J, Qpred)
+            if s < nsub.max():  # tangents at the new points for the next predictor
+                more = np.flatnonzero(nsub > s)
+                NT = NT.copy()
+                Jm = J[more]
+                NT[more[:, None], self.dep_v[None, :], :] = -np.linalg.solve(Jm[:, :, self.dep_v],
+                                                                             Jm[:, :, self.ind_v])
+        self._check(Q, R)
+        return Q, J, R
+
+    def _newton(self, Q, R, J, Qpred):  # type: ignore[no-untyped-def]
+        m = self.model
+        ch = self.chain
+        err = np.abs(R).max(axis=1)
+        prev = np.full(len(err), np.inf)
+        for _ in range(ch.max_iter):
+            # iterate while above the tight tolerance and still improving clearly
+            todo = np.flatnonzero((err > self.newton_tol) & ((err < 0.5 * prev) | (err > ch.tol)))
+            if todo.size == 0:
+                break
+            Jd = J[todo][:, :, self.dep_v]
+            step = -np.linalg.solve(Jd, R[todo][:, :, None])[:, :, 0]
+            big = np.abs(step).max(axis=1)
+            scale = np.minimum(1.0, ch.max_step / np.maximum(big, 1e-300))
+            step *= scale[:, None]
+            dv = np.zeros(m.nv)
+            for i, k in enumerate(todo):
+                dv[self.dep_v] = step[i]
+                Q[k] = pin.integrate(m, Q[k], dv)
+            self.stats["newton_iterations"] += 1
+            self._jacobians(Q, todo, R, J)
+            prev[todo] = err[todo]
+            err[todo] = np.abs(R[todo]).max(axis=1)
+        if np.any(err > ch.tol):
+            raise _Fallback("Newton did not converge")
+        if np.abs(Q - Qpred).max() > self.max_correction:  # (quaternion entries move by ≈ half the angle)
+            raise _Fallback("corrector left the branch")
+        return Q, R, J
+
+    def _check(self, Q: np.ndarray, R: np.ndarray) -> None:
+        ch = self.chain
+        bad = np.flatnonzero(np.abs(R).max(axis=1) > CHECK_TOL)
+        if bad.size:
+            ch._check_residual(R[bad[0]])
+        qs = Q[:, self._lim_idx]
+        if np.any(qs < self._lo) or np.any(qs > self._hi):
+            k = int(np.flatnonzero(np.any((qs < self._lo) | (qs > self._hi), axis=1))[0])
+            ch.check_limits(Q[k])  # raises JointLimitError with the chain's message
+            raise JointLimitError("joint limit", stage=ch.stage)  # pragma: no cover
+
+    def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True):  # type: ignore[no-untyped-def]
+        """τ (K, n) at configurations Q with J_c J; and the intermediates."""
+        ch = self.chain
+        K = Q.shape[0]
+        Jdep = J[:, :, self.dep_v]
+        Jinv = np.linalg.inv(Jdep)  # (K, 6g, 6g); cond ≤ cond_max is checked below
+        if check:
+            # screen with ‖J‖_F ‖J⁻¹‖_F ≥ cond₂; the exact cond₂ only where the screen fails
+            est = np.sqrt((Jdep ** 2).sum(axis=(1, 2)) * (Jinv ** 2).sum(axis=(1, 2)))
+            sus = np.flatnonzero(~(est <= ch.cond_max))
+            if sus.size:
+                sv = np.linalg.svd(Jdep[sus], compute_uv=False)
+                with np.errstate(divide="ignore"):
+                    cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+                if np.any(~(cond <= ch.cond_max)):
+                    c = float(np.nanmax(np.where(np.isnan(cond), np.inf, cond)))
+                    raise SingularityError(
+                        f"dependent block of the constraint Jacobian is singular: cond = {c:.3e} > "
+                        f"{ch.cond_max:.1e} with independent {ch.independent}; choose other independent "
+                        f"coordinates", stage=ch.stage, legs=ch.grounded)
+        X = -Jinv @ J[:, :, self.ind_v]  # (K, 6g, n)
+        Nt = np.zeros((K, self.model.nv, self.n))
+        Nt[:, self.dep_v, :] = X
+        Nt[:, self.ind_v, np.arange(self.n)] = 1.0
+        # distribution operator S P (K, n, n_act) from an orthonormal kernel basis
+        Qb, _ = np.linalg.qr(Nt[:, self.active_v, :])  # (K, n_act, n)
+        C = Qb[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
+        WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]  # (K, n_g, n)
+        G = C @ WCt
+        SP = WCt[:, self.ind_g, :] @ np.linalg.solve(G, Qb.transpose(0, 2, 1))  # (K, n, n_act)
+        out = {"N": Nt, "SP": SP}
+        m, d = self.model, self.data
+        V = np.einsum("kvn,kn->kv", Nt, dth)
+        zero = np.zeros(m.nv)
+        gam = np.empty((K, self.n_con, 1))
+        if derivs:
+            n = self.n
+            dgdq = np.empty((K, self.n_con, m.nv))
+            dgdv = np.empty((K, self.n_con, m.nv))
+            DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
+            for k in range(K):
+                for i in range(n):
+                    pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
+                    for c, f in enumerate(self.frames):
+                        DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
+                pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], zero)
+                for c, f in enumerate(self.frames):
+                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
+                    dgdq[k, 6 * c:6 * c + 6] = aq
+                    dgdv[k, 6 * c:6 * c + 6] = av
+            out["dAddv"] = -Jinv @ dgdv
+            out.update(dgdq=dgdq, dgdv=dgdv, DJN=DJN, Jinv=Jinv, V=V)
+        else:
+            for k in range(K):
+                pin.forwardKinematics(m, d, Q[k], V[k], zero)
+                for c, f in enumerate(self.frames):
+                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+        # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
+        A = np.einsum("kvn,kn->kv", Nt, ddth)
+        A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
+        act = self.active_v
+        B = np.empty((K, len(act)))
+        if derivs:
+            Ms = np.empty((K, m.nv, m.nv))
+            dRdq = np.empty((K, m.nv, m.nv))
+            dRdv = np.empty((K, m.nv, m.nv))
+            DJad = np.empty((K, self.n_con, m.nv))  # ∂(J a_d)/∂q
+            Ad = np.zeros((K, m.nv))
+            Ad[:, self.dep_v] = A[:, self.dep_v] - np.einsum("kvn,kn->kv", Nt[:, self.dep_v, :], ddth)
+            for k in range(K):
+                pin.computeForwardKinematicsDerivatives(m, d, Q[k], Ad[k], zero)
+                for c, f in enumerate(self.frames):
+                    DJad[k, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
+                dq_, dv_, M = pin.computeRNEADerivatives(m, d, Q[k], V[k], A[k])
+                B[k] = d.tau[act]
+                Ms[k] = M
+                dRdq[k] = dq_
+                dRdv[k] = dv_
+            out["M"] = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
+            out.update(dRdq=dRdq, dRdv=dRdv, DJad=DJad, Ad=Ad)
+        else:
+            for k in range(K):
+                B[k] = pin.rnea(m, d, Q[k], V[k], A[k])[act]
+        fr = ch.friction
+        if fr is not None:
+            tf = fr.torque(V[:, 6:])
+            B[:, 6:] += tf[:, ch.idx_v_joints - 6]
+        out["tau"] = np.einsum("kna,ka->kn", SP, B)
+        out["B"] = B
+        return out
+
+
+class _Fallback(Exception):
+    """The warm start is not trusted: continue from q_start instead."""

@@ -1,0 +1,193 @@
+"""Physical parameters of the Kamambaré robot, its motors, gearbox and battery.
+
+Every number carries its source.  Units are SI.  *Motor side* quantities refer
+to the rotor shaft (θ_m, θ̇_m, τ_m); *joint side* quantities to the joint after
+the gearbox (θ, τ).  The thesis's gear factor ``r`` is joint/motor:
+θ = r θ_m with r < 1, so a load torque τ on the joint is felt as r τ on the
+rotor (eq. 5.6).
+
+Sources
+-------
+* Thesis tables 2.2 (lengths) and 6.2 (masses, moments of inertia).
+* Table D.1 (Mabuchi RS-540, 12 V), appendix E (Tamiya 70103 gearbox),
+  appendix F (BT-12M14AC sealed battery).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
+
+
+@dataclass(frozen=True)
+class LegGeometry:
+    """Lengths of the leg and platform [m] (table 2.2).
+
+    L1: |P E_l|, platform centre to the leg's vertex E_l.
+    L2: link 2, E_l–D_l.  L3: link 3, D_l–C_l.  L4: link 4, C_l–B_l.
+    L5: link 5 (gripper), B_l–A_l.  L̄4 = L4 + L5 (eq. 2.20).
+    """
+
+    L1: float = 0.3
+    L2: float = 0.1
+    L3: float = 0.3
+    L4: float = 0.2
+    L5: float = 0.2
+
+    @property
+    def L4bar(self) -> float:
+        return self.L4 + self.L5
+
+
+@dataclass(frozen=True)
+class BodyInertia:
+    """Mass [kg] and the single moment of inertia [kg m²] of table 6.2."""
+
+    mass: float
+    moment: float
+
+
+@dataclass(frozen=True)
+class RobotMasses:
+    """Table 6.2.  Masses are concentrated at each body's centre (ch. 4).
+
+    How the single moment of table 6.2 becomes a 3x3 tensor (about the
+    centre of mass, in the body's frame) is decided in the xacro file:
+
+    * platform: a thin square plate, so the given value is I_zz (about the
+      normal, the axis of fig. 4.1) and I_xx = I_yy = I_zz / 2
+      (perpendicular-axis theorem);
+    * links 2..5: the table's numbers fit no uniform rod or tube of the
+      printed length and mass (a 0.3 m, 0.25 kg rod has 187.5e-5 about its
+      transverse axis, the table says 130.83e-5), so no shape can be
+      recovered; the value is used as an isotropic tensor I·1₃.
+    """
+
+    platform: BodyInertia = BodyInertia(5.25, 2932.45e-5)
+    link2: BodyInertia = BodyInertia(0.06, 1.625e-5)
+    link3: BodyInertia = BodyInertia(0.25, 130.83e-5)
+    link4: BodyInertia = BodyInertia(0.2, 17.6e-5)
+    link5: BodyInertia = BodyInertia(0.25, 1.25e-5)
+    platform_side: float = 0.42  # [m], square plate 0.42 x 0.42
+
+    @property
+    def leg_mass(self) -> float:
+        return self.link2.mass + self.link3.mass + self.link4.mass + self.link5.mass
+
+    @property
+    def total_mass(self) -> float:
+        return self.platform.mass + 4 * self.leg_mass
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Mabuchi RS-540 12 V DC motor (table D.1), armature inductance neglected.
+
+    Attributes (all motor side):
+        R_a: armature resistance [Ω].  12 V / 42 A stall current = 0.2857 Ω.
+        K_m: torque constant [N m/A], 6.6 mN m/A (table D.1; stall gives
+            278.8/42 = 6.64, consistent).
+        K_b: back-EMF constant [V s/rad].  Table D.1: 1400 rpm/V, so
+            K_b = 1 / (1400 · 2π/60) = 6.821e-3 V s/rad (≈ K_m, as it must
+            in SI for an ideal motor).
+        B_m: viscous friction [N m s/rad] from the no-load point: the no-load
+            current 1 A gives K_m · 1 A = B_m · 16 800 rpm, B_m = 3.75e-6.
+        J_m: rotor inertia plus the gearbox's input stage [kg m²].  Not given
+            in the thesis.  Estimate: the RS-540 armature is an iron stack of
+            about 23.5 mm diameter and 25 mm length, some 60 g, so
+            ½ m r² ≈ 4.1e-6 kg m²; commutator, shaft and the gearbox's first
+            gear pair reflected to the rotor add a few 1e-7.  We take
+            5.0e-6 kg m².  It decides whether the thesis's fixed-point loop
+            contracts (see ``kamambare.optimise.fixed_point``); scenarios may set it.
+        V_max: supply voltage bound [V] (nominal 12 V, table 6.3).
+        no_load_speed: 16 800 rpm in rad/s.  stall_torque: 278.8 mN m.
+        mass: 0.153 kg (not added to the links: table 6.2's masses are the
+            links' own and the thesis's dynamics uses only those).
+    """
+
+    R_a: float = 12.0 / 42.0
+    K_m: float = 6.6e-3
+    K_b: float = 1.0 / (1400.0 * RPM)
+    B_m: float = 6.6e-3 * 1.0 / (16800.0 * RPM)
+    J_m: float = 5.0e-6
+    V_max: float = 12.0
+    no_load_speed: float = 16800.0 * RPM
+    no_load_current: float = 1.0
+    stall_torque: float = 278.8e-3
+    stall_current: float = 42.0
+    efficiency: float = 0.71
+    mass: float = 0.153
+
+
+#: Reductions offered by the Tamiya 70103 universal gearbox (appendix E).
+TAMIYA_70103_RATIOS: tuple[int, ...] = (101, 269, 719)
+
+
+@dataclass(frozen=True)
+class Gearbox:
+    """A gear reduction n:1; the thesis's r = 1/n (joint/motor, r < 1).
+
+    Which of the 70103's ratios the robot uses is not stated.  Holding the
+    platform decides it: at the support stance the D joints (q2) of the two
+    gripping legs carry about half the robot's weight, 8.29 kg · 9.81 / 2 ≈
+    40.7 N, at a lever of L3 cos q2 + ... ≈ 0.25 m, about 10 N m at the joint
+    (``tests/test_params.py`` computes the exact static torques).  At 3.5 A
+    a motor gives K_m · 3.5 = 23.1 mN m, so 101:1 → 2.3 N m and 269:1 →
+    6.2 N m cannot hold it; 719:1 → 16.6 N m can.  We take 719:1.
+    """
+
+    ratio: float = 719.0
+
+    @property
+    def r(self) -> float:
+        """Joint/motor factor r = 1/ratio (θ = r θ_m)."""
+        return 1.0 / self.ratio
+
+
+@dataclass(frozen=True)
+class Battery:
+    """Sealed lead-acid 12 V, 14 Ah at the 20-hour rate (appendix F)."""
+
+    voltage: float = 12.0
+    capacity_Ah: float = 14.0
+    internal_resistance: float = 17.5e-3
+
+    @property
+    def capacity_C(self) -> float:
+        return self.capacity_Ah * 3600.0
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Everything physical about the robot in one immutable bundle."""
+
+    geometry: LegGeometry = field(default_factory=LegGeometry)
+    masses: RobotMasses = field(default_factory=RobotMasses)
+    motor: MotorParams = field(default_factory=MotorParams)
+    gearbox: Gearbox = field(default_factory=Gearbox)
+    battery: Battery = field(default_factory=Battery)
+
+    def with_motor(self, **changes: float) -> "RobotParams":
+        return replace(self, motor=replace(self.motor, **changes))
+
+
+DEFAULT = RobotParams()
+
+#: Leg numbering: consecutive around the platform, so 1&3 and 2&4 are the
+#: diagonal pairs.  The angle of E_l about the platform normal, measured from
+#: the platform's x axis [rad]: legs on the square's vertices (the diagonals).
+LEG_ANGLES: dict[int, float] = {
+    1: -math.pi / 4,
+    2: math.pi / 4,
+    3: 3 * math.pi / 4,
+    4: -3 * math.pi / 4,
+}
+LEGS: tuple[int, ...] = (1, 2, 3, 4)
+JOINTS_PER_LEG = 4
+
+
+def joint_name(leg: int, i: int) -> str:
+    """URDF name of joint q_i of leg l: ``leg{l}_q{i}``."""
+    return f"leg{leg}_q{i}"

@@ -1,0 +1,174 @@
+"""The scenario format: parsing the default, and every validation error naming its key."""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+
+import pytest
+
+from kamambare.errors import ScenarioError
+from kamambare.gait.scenario import Scenario, default_scenario, default_scenario_text, load_scenario, parse_scenario
+from kamambare.robot.params import MotorParams
+
+MINIMAL = """
+schema = "kamambare.scenario/1"
+[start]
+platform_position = [0.0, 0.0, 0.256]
+[start.grips]
+leg1 = [0.4688, -0.4688, 0.0]
+leg2 = [0.4688, 0.4688, 0.0]
+leg3 = [-0.4688, 0.4688, 0.0]
+leg4 = [-0.4688, -0.4688, 0.0]
+[[stages]]
+name = "I"
+kind = "support"
+grounded = [1, 3]
+t_f = 40.0
+platform_target = [0.05, 0.05]
+[[stages]]
+name = "II (l=2)"
+kind = "swing"
+leg = 2
+t_f = 60
+grip_target = [0.5, 0.5, 0.0]
+joint_windows = { leg2_q2 = [-0.87, 0.78] }
+"""
+
+
+def test_default_scenario_parses_and_matches_its_toml():
+    s = default_scenario()
+    assert isinstance(s, Scenario)
+    raw = tomllib.loads(default_scenario_text())
+    assert len(s.stages) == len(raw["stages"])
+    for st, r in zip(s.stages, raw["stages"]):
+        assert st.name == r["name"] and st.kind == r["kind"] and st.t_f == r["t_f"]
+    assert s.optimizer.N == raw["optimizer"]["N"]
+    assert s.robot.urdf is None and s.r == pytest.approx(1 / raw["robot"]["gear_ratio"])
+    assert [list(g) for g in s.start.grips] == [raw["start"]["grips"][f"leg{i}"] for i in range(1, 5)]
+
+
+def test_minimal_defaults_and_types():
+    s = parse_scenario(MINIMAL, "m.toml")
+    assert s.optimizer.N == 100 and s.optimizer.xi == 1e-7 and s.optimizer.method == "auto"
+    assert s.limits.I_max_support_A == 3.5 and s.limits.total_current_swing_leg_A == 7.0
+    assert s.gravity == (0.0, 0.0, -9.81)
+    sw = s.stages[1]
+    assert sw.t_f == 60.0 and isinstance(sw.t_f, float)  # an integer is accepted as a number
+    assert sw.grounded == (1, 3)  # default: the other diagonal pair
+    assert sw.lift_height == 0.05
+    assert sw.joint_windows == {"leg2_q2": (-0.87, 0.78)}
+    assert s.stages[0].moving_legs == (1, 3) and sw.moving_legs == (2,)
+    assert s.motor_params() == MotorParams()
+
+
+def test_motor_overrides_apply():
+    s = parse_scenario(MINIMAL + "\n[motor]\nJ_m = 1e-3\nR_a = 0.3\n", "m.toml")
+    m = s.motor_params()
+    assert (m.J_m, m.R_a, m.K_m) == (1e-3, 0.3, MotorParams().K_m)
+    assert s.robot_params().motor.J_m == 1e-3
+
+
+def _edit(old: str, new: str) -> str:
+    assert old in MINIMAL, old
+    return MINIMAL.replace(old, new, 1)
+
+
+BAD = [
+    # (scenario text, key path in the message, words of the problem)
+    ("bogus = 1\n" + MINIMAL, "bogus", "unknown key"),
+    (MINIMAL + "\nbogus = 1\n", "stages[1].bogus", "unknown key"),
+    (MINIMAL + "\n[optimizer]\nN = 1\n", "optimizer.N", ">= 2"),
+    (MINIMAL + "\n[optimizer]\nN = 10.0\n", "optimizer.N", "must be an integer"),
+    (MINIMAL + "\n[optimizer]\nNN = 10\n", "optimizer.NN", "unknown key"),
+    (MINIMAL + "\n[optimizer]\nmethod = \"newton\"\n", "optimizer.method", "must be one of"),
+    (MINIMAL + "\n[optimizer]\nxi = nan\n", "optimizer.xi", "finite"),
+    (MINIMAL + "\n[optimizer]\nt_f_growth = 1.0\n", "optimizer.t_f_growth", "> 1"),
+    (MINIMAL + "\n[limits]\nI_max_swing_A = inf\n", "limits.I_max_swing_A", "finite"),
+    (MINIMAL + "\n[limits]\nV_max_V = -12.0\n", "limits.V_max_V", "> 0"),
+    (MINIMAL + "\n[limits]\nI_max = 3.0\n", "limits.I_max", "unknown key"),
+    (MINIMAL + "\n[motor]\nJ_m = \"5e-6\"\n", "motor.J_m", "must be a number"),
+    (MINIMAL + "\n[motor]\nL_a = 1e-3\n", "motor.L_a", "unknown key"),
+    (MINIMAL + "\n[gravity]\nvector = [0.0, -9.81]\n", "gravity.vector", "3 numbers"),
+    (MINIMAL + "\n[gravity]\nvector = [0.0, true, -9.81]\n", "gravity.vector[1]", "must be a number"),
+    (MINIMAL + "\n[robot]\nurdf = \"nowhere.urdf\"\n", "robot.urdf", "not found"),
+    (MINIMAL + "\n[notes]\ndeviations = [1]\n", "notes.deviations", "array of strings"),
+    (_edit('schema = "kamambare.scenario/1"', 'schema = "kamambare.scenario/2"'), "schema", "must be"),
+    (_edit("platform_position = [0.0, 0.0, 0.256]", "platform_position = [0.0, 0.256]"),
+     "start.platform_position", "3 numbers"),
+    (_edit("leg3 = [-0.4688, 0.4688, 0.0]\n", ""), "start.grips.leg3", "missing"),
+    (_edit("leg4 = [-0.4688, -0.4688, 0.0]", "leg4 = [-0.4688, -0.4688, 0.0]\nleg5 = [0, 0, 0]"),
+     "start.grips.leg5", "unknown key"),
+    (_edit("[start.grips]", "surface_normal = [0.0, 0.0, 2.0]\n[start.grips]"), "start.surface_normal", "unit"),
+    (_edit("t_f = 40.0", "t_f = -40.0"), "stages[0].t_f", "> 0"),
+    (_edit("t_f = 40.0", "t_f = 0.0"), "stages[0].t_f", "> 0"),
+    (_edit("t_f = 60", "t_f = inf"), "stages[1].t_f", "finite"),
+    (_edit("t_f = 60", "tf = 60"), "stages[1].t_f", "missing"),
+    (_edit('kind = "swing"', 'kind = "walk"'), "stages[1].kind", "support"),
+    (_edit("grounded = [1, 3]", "grounded = [1, 3, 4]"), "stages[0].grounded", "exactly 2"),
+    (_edit("grounded = [1, 3]", "grounded = [1, 5]"), "stages[0].grounded[1]", "one of"),
+    (_edit("grounded = [1, 3]", "grounded = [1, 1]"), "stages[0].grounded[1]", "twice"),
+    (_edit("platform_target = [0.05, 0.05]", "platform_target = [0.05, 0.05, 0.2]"),
+     "stages[0].platform_target", "2 numbers"),
+    (_edit("platform_target = [0.05, 0.05]", "platform_target = [0.05, 0.05]\nleg = 1"),
+     "stages[0].leg", "swing stage"),
+    (_edit("leg = 2", "leg = 7"), "stages[1].leg", "one of"),
+    (_edit("leg = 2", "leg = 2\ngrounded = [2, 4]"), "stages[1].grounded", "cannot also be grounded"),
+    (_edit("grip_target = [0.5, 0.5, 0.0]", "grip_target = [0.5, 0.5]"), "stages[1].grip_target", "3 numbers"),
+    (_edit("grip_target = [0.5, 0.5, 0.0]", "grip_target = [0.5, 0.5, 0.0]\nlift_height = -0.01"),
+     "stages[1].lift_height", ">= 0"),
+    (_edit('name = "II (l=2)"', 'name = "I"'), "stages[1].name", "used twice"),
+    (_edit("leg2_q2 = [-0.87, 0.78]", "leg2_q2 = [0.78, -0.87]"), "stages[1].joint_windows.leg2_q2", "lo < hi"),
+    (_edit("leg2_q2 = [-0.87, 0.78]", "leg2_q9 = [-0.87, 0.78]"), "stages[1].joint_windows.leg2_q9", "unknown joint"),
+    (_edit("leg2_q2 = [-0.87, 0.78]", "leg3_q2 = [-0.87, 0.78]"), "stages[1].joint_windows.leg3_q2",
+     "does not move"),
+    (_edit("leg2_q2 = [-0.87, 0.78]", "leg2_q2 = [-0.87]"), "stages[1].joint_windows.leg2_q2", "2 numbers"),
+    (_edit("joint_windows = { leg2_q2 = [-0.87, 0.78] }", "joint_windows = { leg2_q2 = [-0.87, 0.78] }\nextra = 1"),
+     "stages[1].extra", "unknown key"),
+]
+
+
+@pytest.mark.parametrize("text, key, words", BAD, ids=[b[1] + ":" + b[2] for b in BAD])
+def test_validation_error_names_file_key_and_problem(text, key, words):
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(text, "bad.toml")
+    msg = str(ei.value)
+    assert ei.value.exit_code == 2
+    assert "file bad.toml" in msg
+    assert re.search(rf"key {re.escape(key)}(?![\w.\[])", msg), msg
+    assert words in msg, msg
+
+
+def test_no_stages():
+    text = MINIMAL.split("[[stages]]")[0]
+    with pytest.raises(ScenarioError, match=r"key stages: missing"):
+        parse_scenario(text, "bad.toml")
+
+
+def test_malformed_toml_names_the_file(tmp_path):
+    p = tmp_path / "broken.toml"
+    p.write_text("schema = \n")
+    with pytest.raises(ScenarioError, match=rf"file {re.escape(str(p))}: malformed TOML"):
+        load_scenario(p)
+
+
+def test_missing_file_and_directory(tmp_path):
+    with pytest.raises(ScenarioError, match="not found"):
+        load_scenario(tmp_path / "nope.toml")
+    with pytest.raises(ScenarioError, match="directory"):
+        load_scenario(tmp_path)
+
+
+def test_relative_urdf_is_resolved_next_to_the_file(tmp_path):
+    from kamambare.robot.model import URDF_PATH
+
+    (tmp_path / "robot.urdf").write_text(URDF_PATH.read_text())
+    p = tmp_path / "s.toml"
+    p.write_text(MINIMAL + '\n[robot]\nurdf = "robot.urdf"\n')
+    assert load_scenario(p).robot.urdf == (tmp_path / "robot.urdf").resolve()
+
+
+def test_surface_normal_is_unit():
+    s = parse_scenario(_edit("[start.grips]", "surface_normal = [0.0, 0.7071, 0.7071]\n[start.grips]"), "x")
+    assert math.isclose(math.hypot(*s.start.surface_normal), 1.0, abs_tol=1e-15)
