@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from proxsuite import proxqp
 
+from .. import progress
 from ..mechanics.loads import StageLoad
 from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equalities
 from .solution import StageSolution, assemble_solution, trajectory_from_w
@@ -463,6 +464,7 @@ class CoupledSQP:
             # step measured by what it does: on the currents [A] and the angles [rad]
             step = max(float(np.abs(Ji @ d).max()), float(np.abs(self.Swin @ d).max()))
             history.append(step)
+            progress.solver_step(self.p.name, "coupled-sqp", len(history), step)
             if not self._near and step <= 1e-3 and self._last_exact:
                 self._near = True  # close, and this step is already the QP's exact solution
             if not self._near and step <= 1e-3:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import progress
 from ..errors import InputError
 from ..mechanics.loads import StageLoad
 from .certificate import certify_stage, check_at_start
@@ -90,6 +91,7 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices],
         T_new = load.torques(th[1:], dth[1:], ddth)
         res = float(np.abs(T_new - T).max()) if np.all(np.isfinite(T_new)) else float("inf")
         residuals.append(res)
+        progress.solver_step(problem.name, "fixed-point", len(residuals), res)
         if res <= xi:
             converged, reason = True, "converged"
             break

@@ -16,6 +16,7 @@ from typing import Callable, TypeVar
 
 import numpy as np
 
+from .. import progress
 from ..errors import InputError, LimitsError
 from .stage_result import JointSeries
 
@@ -98,4 +99,5 @@ def with_t_f_rule(t_f: float, attempt: Callable[[float], tuple[T, Violation | No
         extensions.append({"t_f_from": t_f, "t_f": t_next, "joint": why.joint, "limit": why.limit,
                            "peak": why.peak if finite else None, "bound": why.bound if finite else None,
                            "reason": why.message})
+        progress.stage_event(stage, f"t_f {t_f:g} s → {t_next:g} s: {why.message}")
         t_f = t_next
