@@ -155,6 +155,14 @@ def write_replay(results: dict[str, Any], path: str | Path, *, fps: float = 20.0
 
     viz = MeshcatVisualizer(model, None, visual)  # no collision meshes in the page
     viewer = None
+    # meshcat's ViewerWindow keeps one zmq Context made when meshcat was imported; a zmq
+    # context does not survive fork(), so a worker process forked after that import (the
+    # CLI draws the page on one) would hang on it: give this call a context of its own.
+    import zmq
+
+    from meshcat.visualizer import ViewerWindow
+
+    ViewerWindow.context = zmq.Context()
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL
             viewer = meshcat.Visualizer()
