@@ -89,7 +89,8 @@ class Certificate:
     spectral_radius: float  # ρ(𝔍_f) at the solution
     spectral_norm: float  # ‖𝔍_f‖_2 at the solution
     frobenius_sampled_max: float  # max α over the sampled points (nan if none)
-    jacobian: np.ndarray  # (nN, nN)
+    jacobian: np.ndarray  # (nN, nN); the banded path keeps a BandedMapJacobian (an operator)
+    frobenius_exact: bool = True  # False: α estimated (Hutchinson), see FROBENIUS_EXACT_MAX
 
 
 def qp_sensitivity(mats: JointQPMatrices, c: np.ndarray, sol: QPSolution) -> np.ndarray:
@@ -161,3 +162,142 @@ def certify_stage(mats: list[JointQPMatrices], qps: list[JointQP], load: StageLo
         for b, qp in enumerate(qps):  # leave the solvers at T
             qp.solve(T[:, b])
     return Certificate(fro, rho, two, sampled, J)
+
+
+# --- the banded formulation: 𝔍_f as an operator (no nN × nN matrix) -------------------------
+
+#: Up to this many columns (n·N) ‖𝔍_f‖_F is computed exactly, column block by column block
+#: (time O(N²), memory O(N)); above, by Hutchinson's estimator with FROBENIUS_PROBES
+#: Rademacher probes (seed 0), and the solution's notes say so.
+FROBENIUS_EXACT_MAX = 3000
+FROBENIUS_PROBES = 64
+
+
+class BandedMapJacobian:
+    """𝔍_f at T as products: v ↦ 𝔍_f v in O(nN), through each joint's KKT factor on its active set.
+
+    With the active set held, [dz; dλ] = K⁻¹ [−dq; de], dq = 2 dc on the w entries,
+    de = −R_a dc on active voltage rows, −dc on active current rows, dc = (r/K_m) dT_b; then
+    dθ, dθ̇ are entries of dz, dθ̈ = (r K_m dw − B_m dθ̇)/J_m, and
+    (𝔍_f v)_a = Σ_b diag(∂τ_a/∂θ_b) dθ_b + diag(∂τ_a/∂θ̇_b) dθ̇_b + diag(∂τ_a/∂θ̈_b) dθ̈_b.
+    """
+
+    def __init__(self, stage, sols, load: StageLoad) -> None:  # type: ignore[no-untyped-def]
+        self.stage = stage
+        self.N = stage.problem.N
+        self.n = len(sols)
+        th, dth, ddth = stage.trajectory_of(sols)
+        self.D = load.derivatives(th[1:], dth[1:], ddth)
+        self.factors = []
+        for qp, s in zip(stage.qps, sols):
+            av, aw, at = s.active
+            key = (av.astype(np.int8).tobytes(), aw.astype(np.int8).tobytes(), at.astype(np.int8).tobytes())
+            f = qp._factor(key)
+            if f is None or f[0] is None:
+                raise np.linalg.LinAlgError(f"joint {qp.spec.name}: its active set gives a singular KKT system")
+            self.factors.append((qp, f))
+        p = stage.problem
+        self.k = p.r / p.motor.K_m
+        self.shape = (self.n * self.N, self.n * self.N)
+
+    def _joint_response(self, b: int, dT: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(dθ, dθ̇, dθ̈) (N, m) of joint b for load perturbations dT (N, m)."""
+        qp, (lu, iv, iw, it) = self.factors[b]
+        N = self.N
+        dc = self.k * dT
+        m = dc.shape[1]
+        rhs = np.zeros((3 * N + qp.n_eq + iv.size + iw.size + it.size, m))
+        rhs[0:3 * N:3] = -2.0 * dc
+        o = 3 * N + qp.n_eq
+        rhs[o:o + iv.size] = -qp.dyn.R_a * dc[iv]
+        o += iv.size
+        rhs[o:o + iw.size] = -dc[iw]
+        dz = lu.solve(rhs)
+        dyn = qp.dyn
+        dw, dth, ddth = dz[0:3 * N:3], dz[1:3 * N:3], dz[2:3 * N:3]
+        return dth, ddth, dyn.rKm_over_J_m * dw - dyn.B_m_over_J_m * ddth
+
+    def matvec(self, v: np.ndarray) -> np.ndarray:
+        N, n = self.N, self.n
+        V = np.asarray(v, float).reshape(n, N)
+        X = np.empty((3, N, n))
+        for b in range(n):
+            r = self._joint_response(b, V[b][:, None])
+            for p_ in range(3):
+                X[p_, :, b] = r[p_][:, 0]
+        Dq, Dv, Da = self.D
+        out = np.einsum("jab,jb->ja", Dq, X[0]) + np.einsum("jab,jb->ja", Dv, X[1]) \
+            + np.einsum("jab,jb->ja", Da, X[2])
+        return out.T.reshape(-1)
+
+    def frobenius(self, chunk: int = 64) -> tuple[float, bool]:
+        """(‖𝔍_f‖_F, exact?): exact by column blocks up to FROBENIUS_EXACT_MAX columns."""
+        N, n = self.N, self.n
+        Dq, Dv, Da = self.D
+        if n * N <= FROBENIUS_EXACT_MAX:
+            total = 0.0
+            for b in range(n):
+                for k0 in range(0, N, chunk):
+                    cols = np.arange(k0, min(N, k0 + chunk))
+                    E = np.zeros((N, cols.size))
+                    E[cols, np.arange(cols.size)] = 1.0
+                    dth, ddth, dacc = self._joint_response(b, E)
+                    for a in range(n):
+                        blk = Dq[:, a, b, None] * dth + Dv[:, a, b, None] * ddth + Da[:, a, b, None] * dacc
+                        total += float((blk * blk).sum())
+            return float(np.sqrt(total)), True
+        rng = np.random.default_rng(0)
+        acc = 0.0
+        for _ in range(FROBENIUS_PROBES):
+            v = rng.choice((-1.0, 1.0), size=n * N)
+            acc += float(np.square(self.matvec(v)).sum())
+        return float(np.sqrt(acc / FROBENIUS_PROBES)), False
+
+    def dense(self) -> np.ndarray:
+        """The whole matrix (for tests at small N only)."""
+        return np.column_stack([self.matvec(e) for e in np.eye(self.shape[0])])
+
+
+def spectral_radius_operator(Jop: BandedMapJacobian) -> float:
+    """ρ(𝔍_f) by ARPACK on the operator (fixed start vector); dense below 9 columns."""
+    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigs
+
+    n = Jop.shape[0]
+    if n <= 8:
+        return float(np.abs(np.linalg.eigvals(Jop.dense())).max())
+    op = LinearOperator(Jop.shape, matvec=Jop.matvec, dtype=float)
+    v0 = np.random.default_rng(0).standard_normal(n)
+    try:
+        return float(np.abs(eigs(op, k=1, which="LM", tol=1e-10, v0=v0, return_eigenvectors=False)).max())
+    except ArpackNoConvergence as e:
+        vals = getattr(e, "eigenvalues", np.array([]))
+        return float(np.abs(vals).max()) if np.size(vals) else float("nan")
+
+
+def check_at_start_banded(stage, load: StageLoad, T0: np.ndarray) -> StartCheck:  # type: ignore[no-untyped-def]
+    """§6.4's precondition on the banded QPs (same figures as :func:`check_at_start`)."""
+    sols = stage.solve_all(T0)
+    J = BandedMapJacobian(stage, sols, load)
+    fro, _ = J.frobenius()
+    return StartCheck(fro, spectral_radius_operator(J), np.column_stack([s.w for s in sols]))
+
+
+def certify_banded(stage, load: StageLoad, T: np.ndarray, samples: int = 0,  # type: ignore[no-untyped-def]
+                   radius: float | None = None, seed: int = 0) -> Certificate:
+    """:func:`certify_stage` on the banded QPs; ``jacobian`` is the operator, ‖·‖₂ is not computed
+    (nan: it needs 𝔍_fᵀ products and is reported nowhere)."""
+    sols = stage.solve_all(T)
+    J = BandedMapJacobian(stage, sols, load)
+    fro, exact = J.frobenius()
+    rho = spectral_radius_operator(J)
+    sampled = float("nan")
+    if samples > 0:
+        rng = np.random.default_rng(seed)
+        rad = radius if radius is not None else max(1e-2 * float(np.abs(T).max()), 1e-3)
+        vals = [fro]
+        for _ in range(samples):
+            Tp = T + rng.uniform(-rad, rad, size=T.shape)
+            vals.append(BandedMapJacobian(stage, stage.solve_all(Tp), load).frobenius()[0])
+        sampled = max(vals)
+        stage.solve_all(T)
+    return Certificate(fro, rho, float("nan"), sampled, J, exact)  # type: ignore[arg-type]

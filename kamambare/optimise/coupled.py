@@ -683,9 +683,25 @@ def _polish(H, g, A, b, C, l, u, x, y, z, tol: float = 1e-9):  # type: ignore[no
 
 def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None = None,
                   tol: float = STEP_TOL, max_iterations: int = 60,
-                  mats: list[JointQPMatrices] | None = None) -> StageSolution:
-    """The coupled optimum of a stage by safeguarded SQP (from W0, default the T = 0 QPs)."""
+                  mats=None, formulation: str = "banded") -> StageSolution:  # type: ignore[no-untyped-def]
+    """The coupled optimum of a stage by safeguarded SQP (from W0, default the T = 0 QPs).
+
+    ``mats``: the stage's QPs when the caller has them — a
+    :class:`kamambare.optimise.banded.BandedStage` (the banded SQP of
+    :mod:`kamambare.optimise.banded_sqp`) or the condensed QPs' matrices (this module's dense
+    SQP, the reference); without them the stage is built in ``formulation``.
+    """
+    from .banded import BandedStage
+
     with single_thread_blas():
+        if isinstance(mats, BandedStage) or (mats is None and formulation == "banded"):
+            from .banded_sqp import solve_coupled_banded
+
+            return solve_coupled_banded(problem, load, W0, tol, max_iterations, stage=mats)
+        if formulation not in ("banded", "dense"):
+            from ..errors import InputError
+
+            raise InputError(f"unknown formulation {formulation!r}", stage=problem.name)
         return _solve_coupled(problem, load, W0, tol, max_iterations, mats)
 
 

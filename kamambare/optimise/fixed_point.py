@@ -31,7 +31,15 @@ import numpy as np
 from .. import progress
 from ..errors import InputError
 from ..mechanics.loads import StageLoad
-from .certificate import certify_stage, check_at_start
+from .banded import BandedSolution, BandedStage, build_banded_stage
+from .certificate import (
+    FROBENIUS_EXACT_MAX,
+    FROBENIUS_PROBES,
+    certify_banded,
+    certify_stage,
+    check_at_start,
+    check_at_start_banded,
+)
 from .qp import (
     JointQP,
     JointQPMatrices,
@@ -44,6 +52,11 @@ from .qp import (
 from .solution import StageSolution, assemble_solution, trajectory_from_w
 from .threads import single_thread_blas
 
+#: The formulations of a stage's QPs: "banded" (states as variables, PIQP and exact sparse KKT
+#: solves, linear in N: the default) and "dense" (condensed in U, ProxSuite dense: the reference
+#: the banded one is tested against, kept while that test exists).
+FORMULATIONS = ("banded", "dense")
+
 
 @dataclass
 class FixedPointRun:
@@ -55,10 +68,11 @@ class FixedPointRun:
     residuals: list[float]
     converged: bool
     reason: str
-    qp_solutions: list[QPSolution]
+    qp_solutions: list[QPSolution] | list[BandedSolution]
 
 
-def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices], qps: list[JointQP],
+def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices] | BandedStage,
+            qps: list[JointQP] | None,
             xi: float = 1e-7, max_iterations: int = 100, patience: int = 15,
             T0: np.ndarray | None = None) -> FixedPointRun:
     """Run the thesis's outer loop from T⁰ (default 0).
@@ -82,12 +96,18 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices],
     sols: list[QPSolution] = []
     T_new = T
     T_used = T
+    banded = isinstance(mats, BandedStage)
     for _ in range(max_iterations):
-        sols = [qp.solve(T[:, b], polish=False) for b, qp in enumerate(qps)]
+        if banded:
+            sols = mats.solve_all(T)
+            th, dth, ddth = mats.trajectory_of(sols)
+        else:
+            sols = [qp.solve(T[:, b], polish=False) for b, qp in enumerate(qps)]
         T_used = T
         for b, s in enumerate(sols):
             W[:, b] = s.w
-        th, dth, ddth = trajectory_from_w(mats, W)
+        if not banded:
+            th, dth, ddth = trajectory_from_w(mats, W)
         T_new = load.torques(th[1:], dth[1:], ddth)
         res = float(np.abs(T_new - T).max()) if np.all(np.isfinite(T_new)) else float("inf")
         residuals.append(res)
@@ -106,6 +126,11 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices],
                 reason = "stalled"
                 break
         T = T_new
+    if banded:  # the banded QPs' solutions are exact KKT points already
+        if sols:
+            th, dth, ddth = mats.trajectory(W)
+            T_new = load.torques(th[1:], dth[1:], ddth)
+        return FixedPointRun(W.copy(), T_used.copy(), T_new.copy(), residuals, converged, reason, sols)
     # polish the reported QP solutions (exact KKT on their active sets)
     for b, (m, sol) in enumerate(zip(mats, sols)):
         pol = polish_active_set(m, m.c_of(T_used[:, b]), sol)
@@ -129,27 +154,42 @@ def observed_ratio(residuals: list[float], tail: int = 5) -> float:
     return float(np.median(ratios[-tail:]))
 
 
-Built = tuple  # (list[JointQPMatrices], list[JointQP]): a stage's QPs from build_stage_qps
+Built = tuple  # (list[JointQPMatrices], list[JointQP]) from build_stage_qps, or a BandedStage
+
+
+def build(problem: StageProblem, formulation: str = "banded"):  # type: ignore[no-untyped-def]
+    """A stage's QPs in the given formulation (see FORMULATIONS), built once."""
+    if formulation not in FORMULATIONS:
+        raise InputError(f"unknown formulation {formulation!r} (one of {', '.join(FORMULATIONS)})",
+                         stage=problem.name)
+    return build_banded_stage(problem) if formulation == "banded" else build_stage_qps(problem)
 
 
 def solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float = 1e-7,
                       max_iterations: int = 100, certify: bool = True,
-                      certificate_samples: int = 0, built: Built | None = None) -> StageSolution:
+                      certificate_samples: int = 0, built: Built | BandedStage | None = None,
+                      formulation: str = "banded") -> StageSolution:
     """The thesis's method for one stage; returns a solution with ``converged`` set honestly.
 
     With ``certify`` the Jacobian of T → f(T) at the solution gives
     lipschitz_bound (α, Frobenius) and spectral_radius (see certificate.py);
     ``certificate_samples`` > 0 also evaluates α at sampled points around it.
-    ``built``: the stage's QPs when the caller has them (else they are built here).
+    ``built``: the stage's QPs when the caller has them (else they are built here in
+    ``formulation``).
     """
     with single_thread_blas():
+        if built is None:
+            built = build(problem, formulation)
         return _solve_fixed_point(problem, load, xi, max_iterations, certify, certificate_samples, built)
 
 
 def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_iterations: int,
                        certify: bool, certificate_samples: int, built: Built | None) -> StageSolution:
     t0 = time.perf_counter()
-    mats, qps = build_stage_qps(problem) if built is None else built
+    if isinstance(built, BandedStage):
+        mats, qps = built, None
+    else:
+        mats, qps = build_stage_qps(problem) if built is None else built
     run = iterate(problem, load, mats, qps, xi=xi, max_iterations=max_iterations)
     sol = assemble_solution(problem, mats, run.W, load, iterations=len(run.residuals),
                             residual_history=run.residuals, converged=run.converged,
@@ -157,7 +197,13 @@ def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_it
     sol.observed_ratio = observed_ratio(run.residuals)
     sol.fixed_point_info = {"reason": run.reason}
     if certify and np.all(np.isfinite(run.T_used)) and run.reason != "diverged":
-        cert = certify_stage(mats, qps, load, run.T_used, samples=certificate_samples)
+        if qps is None:
+            cert = certify_banded(mats, load, run.T_used, samples=certificate_samples)
+            if not cert.frobenius_exact:
+                sol.notes.append(f"α estimated by Hutchinson's estimator ({FROBENIUS_PROBES} probes): n·N > "
+                                 f"{FROBENIUS_EXACT_MAX} columns")
+        else:
+            cert = certify_stage(mats, qps, load, run.T_used, samples=certificate_samples)
         sol.lipschitz_bound = cert.frobenius
         sol.spectral_radius = cert.spectral_radius
         sol.lipschitz_sampled_max = cert.frobenius_sampled_max
@@ -169,11 +215,16 @@ def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_it
     return sol
 
 
-def start_check(problem: StageProblem, load: StageLoad, built: Built | None = None):  # -> certificate.StartCheck
+def start_check(problem: StageProblem, load: StageLoad, built: Built | BandedStage | None = None,
+                formulation: str = "banded"):  # -> certificate.StartCheck
     """§6.4's precondition for ``problem``: α and ρ of 𝔍_f at T⁰ = 0, the loop's first iterate
-    (``built``: the stage's QPs when the caller has them)."""
+    (``built``: the stage's QPs when the caller has them, else built in ``formulation``)."""
     with single_thread_blas():
-        mats, qps = build_stage_qps(problem) if built is None else built
-        return check_at_start(mats, qps, load, np.zeros((problem.N, len(problem.joints))))
-
+        if built is None:
+            built = build(problem, formulation)
+        T0 = np.zeros((problem.N, len(problem.joints)))
+        if isinstance(built, BandedStage):
+            return check_at_start_banded(built, load, T0)
+        mats, qps = built
+        return check_at_start(mats, qps, load, T0)
 

@@ -16,8 +16,8 @@ from ..errors import InputError, LimitsError, NotConvergedError
 from ..mechanics.loads import StageLoad
 from .certificate import StartCheck
 from .coupled import solve_coupled
-from .fixed_point import solve_fixed_point, start_check
-from .qp import StageProblem, build_stage_qps
+from .fixed_point import build, solve_fixed_point, start_check
+from .qp import StageProblem
 from .solution import StageSolution
 
 Method = Literal["auto", "fixed-point", "coupled"]
@@ -35,7 +35,7 @@ def _cap_breach(problem: StageProblem, fp: StageSolution) -> str | None:
 
 def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto", xi: float = 1e-7,
                 max_iterations: int = 100, certify: bool = True, compare: bool = False,
-                certificate_samples: int = 0) -> StageSolution:
+                certificate_samples: int = 0, formulation: str = "banded") -> StageSolution:
     """Plan one stage by ``method``:
 
     * "fixed-point": the thesis's loop alone; NotConvergedError when it does not
@@ -50,13 +50,15 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
       reported on it.
 
     A stage no method solves raises LimitsError naming the binding limit, or
-    NotConvergedError.
+    NotConvergedError.  ``formulation``: "banded" (states as variables, linear in N, the
+    default) or "dense" (the condensed reference; same optima, see
+    :data:`kamambare.optimise.fixed_point.FORMULATIONS`).
     """
     if method not in ("auto", "fixed-point", "coupled"):
         raise InputError(f"unknown method {method!r}", stage=problem.name)
     t0 = time.perf_counter()
-    built = build_stage_qps(problem)  # once: the check, the loop and the SQP share the QPs
-    mats = built[0]
+    built = build(problem, formulation)  # once: the check, the loop and the SQP share the QPs
+    mats = built if formulation == "banded" else built[0]
     if method == "coupled":
         co = solve_coupled(problem, load, mats=mats)
         if not co.converged:

@@ -114,9 +114,10 @@ def trajectory_from_w(mats: list[JointQPMatrices], W: np.ndarray
 
 def assemble_solution(problem: StageProblem, mats: list[JointQPMatrices], W: np.ndarray,
                       load: StageLoad, **info: object) -> StageSolution:
-    """Build a StageSolution from the variables W (N, n) [A]: τ recomputed from the motion."""
+    """Build a StageSolution from the variables W (N, n) [A]: τ recomputed from the motion
+    (re-integrated by the ZOH recursion when ``mats`` is a banded stage, O(N))."""
     motor = problem.motor
-    th, dth, ddth = trajectory_from_w(mats, W)
+    th, dth, ddth = mats.trajectory(W) if hasattr(mats, "trajectory") else trajectory_from_w(mats, W)
     tau = load.torques(th[1:], dth[1:], ddth)
     u = motor.K_m * W
     current = (u + problem.r * tau) / motor.K_m

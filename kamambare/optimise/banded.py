@@ -1,0 +1,462 @@
+"""One joint's minimum-Joule-loss QP in banded form: the states are variables.
+
+The condensed QP of :mod:`kamambare.optimise.qp` eliminates the motor's states, so its
+matrices are dense N × N (lower-triangular Toeplitz maps F, G).  Here they stay variables
+and the ZOH recursion (5.24)–(5.28) is an equality per sample, so every matrix is
+block-banded and a factorisation costs O(N).  Per sample j = 1..N the variables are,
+joint side and interleaved (index 3(j−1) + 0, 1, 2),
+
+    z_j = [w_j, θ_j, θ̇_j]          w = u / K_m [A], θ [rad], θ̇ [rad/s]
+
+and the problem of one joint (the same as the condensed one, same optimum):
+
+    min_z  Σ_j (w_j + c_j)²                         c = r τ / K_m [A]
+    s.t.   x_j = A_d x_(j−1) + r K_m B_d w_j        x = [θ, θ̇], x_0 = [θ_0, 0]   (ZOH)
+           θ_N = θ̃,  t_f θ̇_N = 0,  θ_k = θ_k (via-points)                       (5.31)
+           −I_max − c ≤ w ≤ I_max − c                                             (5.32)
+           −V_max − R_a c ≤ R_a w + (K_b / r) θ̇ ≤ V_max − R_a c                   (5.33)
+           θ̌ ≤ θ ≤ θ̂                                                              (5.34)
+
+(A_d acts on the joint-side state as on the motor-side one: θ = r θ_m is a scaling.)
+Joint-side θ̈(t_j⁻) = (r K_m w_j − B_m θ̇_j) / J_m is local in the sample.
+
+Solving (:class:`BandedJointQP`): the matrices do not depend on T, only the linear
+term and the bounds do.  A solve first tries the previous solve's active set: one
+sparse KKT solve (the factor is kept per active set, so when the set has not changed
+it is two triangular solves), accepted when the point is feasible and its multipliers
+have the right signs — it is then the QP's unique optimum, exact to round-off.  Else
+PIQP (an interior-point method whose sparse LDLᵀ is linear in N on this structure;
+measured the fastest of what installs from PyPI, see the README's Speed section)
+solves it, and the result is polished by the same exact KKT solve on PIQP's active set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from ..errors import LimitsError
+from ..mechanics.motor import zoh
+from .qp import JointSpec, StageProblem
+
+#: Activity tolerance [A, V, rad] to read an active set from an interior-point solution.
+ACTIVE_TOL = 1e-7
+#: Primal tolerance [A, V, rad] and relative multiplier-sign tolerance of an exact KKT point.
+FEAS_TOL = 1e-9
+INF = 1e30
+
+
+@dataclass(frozen=True)
+class JointDynamics:
+    """The ZOH step on the joint-side state x = [θ, θ̇]: x_j = A x_(j−1) + b w_j (b = r K_m B_d)."""
+
+    A: np.ndarray  # (2, 2)
+    b: np.ndarray  # (2,) [rad/A, rad/(s A)]
+    B_m_over_J_m: float  # [1/s]
+    rKm_over_J_m: float  # [rad/(s² A)]
+    Kb_over_r: float  # [V s/rad] joint side
+    R_a: float
+
+    def simulate(self, w: np.ndarray, theta0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """θ, θ̇ at t_0..t_N and θ̈(t_j⁻) at t_1..t_N (joint side) under w (N,) [A], from rest."""
+        N = w.shape[0]
+        th = np.empty(N + 1)
+        dth = np.empty(N + 1)
+        th[0], dth[0] = theta0, 0.0
+        (a11, a12), (a21, a22) = self.A
+        b1, b2 = self.b
+        t, v = float(theta0), 0.0
+        for j, wj in enumerate(w.tolist()):  # the recursion itself: O(N), exact
+            t, v = a11 * t + a12 * v + b1 * wj, a21 * t + a22 * v + b2 * wj
+            th[j + 1] = t
+            dth[j + 1] = v
+        ddth = self.rKm_over_J_m * w - self.B_m_over_J_m * dth[1:]
+        return th, dth, ddth
+
+
+def joint_dynamics(problem: StageProblem) -> JointDynamics:
+    m = problem.motor
+    A_d, B_d = zoh(m, problem.dt)
+    r = problem.r
+    return JointDynamics(A_d.copy(), r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a)
+
+
+def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
+    """The 2N ZOH equalities on the interleaved z (3N,): rows x_j − A x_(j−1) − b w_j = [A x_0]_(j=1).
+
+    Returns the matrix and the coefficient matrix of x_0 in the right side (2N, 2)."""
+    rows, cols, vals = [], [], []
+    (a11, a12), (a21, a22) = dyn.A
+    j = np.arange(N)
+    for k, (a_t, a_v, bk) in enumerate(((a11, a12, dyn.b[0]), (a21, a22, dyn.b[1]))):
+        r_ = 2 * j + k
+        rows += [r_, r_]
+        cols += [3 * j + 1 + k, 3 * j]
+        vals += [np.ones(N), np.full(N, -bk)]
+        rr = r_[1:]
+        rows += [rr, rr]
+        cols += [3 * (j[1:] - 1) + 1, 3 * (j[1:] - 1) + 2]
+        vals += [np.full(N - 1, -a_t), np.full(N - 1, -a_v)]
+    M = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * N, 3 * N))
+    X0 = np.zeros((2 * N, 2))
+    X0[0:2] = dyn.A
+    return M, X0
+
+
+@dataclass
+class BandedSolution:
+    """One solve: z (3N,) interleaved, w/θ/θ̇ views, multipliers of the equalities (y) and
+    of the inequality groups (z_v voltage, z_w current box, z_th window box; > 0 upper
+    active, < 0 lower active), the active set (−1, 0, +1 per row), status, exact flag."""
+
+    z: np.ndarray
+    y: np.ndarray
+    z_v: np.ndarray
+    z_w: np.ndarray
+    z_th: np.ndarray
+    active: tuple[np.ndarray, np.ndarray, np.ndarray]
+    status: str
+    iterations: int
+    polished: bool = False
+
+    @property
+    def w(self) -> np.ndarray:
+        return self.z[0::3]
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.z[1::3]
+
+    @property
+    def dtheta(self) -> np.ndarray:
+        return self.z[2::3]
+
+
+@dataclass
+class BandedJointQP:
+    """One joint's banded QP (built once per stage; re-solved for each T)."""
+
+    spec: JointSpec
+    problem: StageProblem
+    dyn: JointDynamics
+    stage: str = ""
+    eps_abs: float = 1e-10
+    max_iter: int = 200
+    _last_active: tuple | None = field(default=None, repr=False)
+    _factors: dict = field(default_factory=dict, repr=False)
+    _piqp: object = field(default=None, repr=False)
+    kkt_shortcuts: int = 0
+    piqp_solves: int = 0
+
+    def __post_init__(self) -> None:
+        N = self.problem.N
+        js = self.spec
+        Md, X0 = dynamics_rows(self.dyn, N)
+        x0 = np.array([js.theta0, 0.0])
+        extra_r, extra_c, extra_v, rhs_extra = [], [], [], []
+        r_ = 0
+        # terminal rest and via-points (5.31): θ_N = θ̃, t_f θ̇_N = 0, θ_k = value
+        extra_r += [r_, r_ + 1]
+        extra_c += [3 * (N - 1) + 1, 3 * (N - 1) + 2]
+        extra_v += [1.0, self.problem.t_f]
+        rhs_extra += [js.theta_target, 0.0]
+        r_ += 2
+        fixed = {N - 1}
+        for k, value in js.via_points:
+            extra_r.append(r_)
+            extra_c.append(3 * (k - 1) + 1)
+            extra_v.append(1.0)
+            rhs_extra.append(value)
+            fixed.add(k - 1)
+            r_ += 1
+        E = sp.csc_matrix((extra_v, (extra_r, extra_c)), shape=(r_, 3 * N))
+        self.A = sp.vstack([Md, E], format="csc")
+        self.b = np.concatenate([X0 @ x0, rhs_extra])
+        self.n_eq = self.A.shape[0]
+        j = np.arange(N)
+        self.G = sp.csc_matrix((np.concatenate([np.full(N, self.dyn.R_a), np.full(N, self.dyn.Kb_over_r)]),
+                                (np.concatenate([j, j]), np.concatenate([3 * j, 3 * j + 2]))), shape=(N, 3 * N))
+        pdiag = np.zeros(3 * N)
+        pdiag[0::3] = 2.0
+        self.P = sp.diags(pdiag, format="csc")
+        # a window row at a sample an equality fixes cannot bind on its own: leave it out of active sets
+        self.th_free = np.ones(N, bool)
+        self.th_free[sorted(fixed)] = False
+
+    @property
+    def N(self) -> int:
+        return self.problem.N
+
+    # --- data depending on T -------------------------------------------------------------
+    def c_of(self, tau: np.ndarray) -> np.ndarray:
+        return self.problem.r * np.asarray(tau, float) / self.problem.motor.K_m
+
+    def bounds(self, c: np.ndarray):  # type: ignore[no-untyped-def]
+        """(q, h_l, h_u, x_l, x_u) of PIQP's form for c (N,)."""
+        N, js, V, Ra = self.N, self.spec, self.problem.vmax, self.dyn.R_a
+        q = np.zeros(3 * N)
+        q[0::3] = 2.0 * c
+        h_l = -V - Ra * c
+        h_u = V - Ra * c
+        x_l = np.full(3 * N, -INF)
+        x_u = np.full(3 * N, INF)
+        x_l[0::3] = -js.I_max - c
+        x_u[0::3] = js.I_max - c
+        x_l[1::3] = js.theta_min
+        x_u[1::3] = js.theta_max
+        return q, h_l, h_u, x_l, x_u
+
+    # --- exact KKT solve on an active set --------------------------------------------------
+    def _factor(self, key: tuple):  # type: ignore[no-untyped-def]
+        f = self._factors.get(key)
+        if f is None:
+            av, aw, at = (np.frombuffer(k, dtype=np.int8) for k in key)
+            N = self.N
+            iv = np.flatnonzero(av)
+            iw = np.flatnonzero(aw)
+            it = np.flatnonzero(at)
+            rows = [self.A, self.G[iv]]
+            if iw.size:
+                rows.append(sp.csc_matrix((np.ones(iw.size), (np.arange(iw.size), 3 * iw)), shape=(iw.size, 3 * N)))
+            if it.size:
+                rows.append(sp.csc_matrix((np.ones(it.size), (np.arange(it.size), 3 * it + 1)),
+                                          shape=(it.size, 3 * N)))
+            Ea = sp.vstack(rows, format="csc")
+            m = Ea.shape[0]
+            if m > 3 * N:
+                return None
+            K = sp.bmat([[self.P, Ea.T], [Ea, None]], format="csc")
+            try:
+                lu = splu(K, permc_spec="COLAMD")
+            except RuntimeError:  # singular: this active set does not define a point
+                lu = None
+            f = (lu, iv, iw, it)
+            if len(self._factors) >= 8:
+                self._factors.pop(next(iter(self._factors)))
+            self._factors[key] = f
+        return f
+
+    def kkt_point(self, c: np.ndarray, active) -> BandedSolution | None:  # type: ignore[no-untyped-def]
+        """The exact KKT point with the rows of ``active`` at their bounds; None unless it is
+        primal feasible with multipliers of the right sign (then it is the QP's optimum)."""
+        av, aw, at = active
+        key = (av.astype(np.int8).tobytes(), aw.astype(np.int8).tobytes(), at.astype(np.int8).tobytes())
+        f = self._factor(key)
+        if f is None or f[0] is None:
+            return None
+        lu, iv, iw, it = f
+        q, h_l, h_u, x_l, x_u = self.bounds(c)
+        N = self.N
+        e = np.concatenate([self.b, np.where(av[iv] > 0, h_u[iv], h_l[iv]),
+                            np.where(aw[iw] > 0, x_u[3 * iw], x_l[3 * iw]),
+                            np.where(at[it] > 0, x_u[3 * it + 1], x_l[3 * it + 1])])
+        sol = lu.solve(np.concatenate([-q, e]))
+        if not np.all(np.isfinite(sol)):
+            return None
+        z = sol[:3 * N]
+        lam = sol[3 * N:]
+        y = lam[:self.n_eq]
+        o = self.n_eq
+        z_v = np.zeros(N)
+        z_v[iv] = lam[o:o + iv.size]
+        o += iv.size
+        z_w = np.zeros(N)
+        z_w[iw] = lam[o:o + iw.size]
+        o += iw.size
+        z_th = np.zeros(N)
+        z_th[it] = lam[o:o + it.size]
+        scale = 1.0 + max(float(np.abs(lam[self.n_eq:]).max()) if lam.size > self.n_eq else 0.0, 0.0)
+        gv = self.G @ z
+        w, th = z[0::3], z[1::3]
+        feas = (np.all(gv >= h_l - FEAS_TOL) and np.all(gv <= h_u + FEAS_TOL)
+                and np.all(w >= x_l[0::3] - FEAS_TOL) and np.all(w <= x_u[0::3] + FEAS_TOL)
+                and np.all(th >= x_l[1::3] - FEAS_TOL) and np.all(th <= x_u[1::3] + FEAS_TOL))
+        if not feas:
+            return None
+        tol = 1e-9 * scale
+        for mult, act in ((z_v, av), (z_w, aw), (z_th, at)):
+            if np.any(mult[act > 0] < -tol) or np.any(mult[act < 0] > tol):
+                return None
+        return BandedSolution(z, y, z_v, z_w, z_th, (av.copy(), aw.copy(), at.copy()), "SOLVED", 0, polished=True)
+
+    # --- PIQP ----------------------------------------------------------------------------
+    def _piqp_solve(self, c: np.ndarray, drop: tuple[str, ...] = ()):  # type: ignore[no-untyped-def]
+        import piqp
+
+        q, h_l, h_u, x_l, x_u = self.bounds(c)
+        if drop:
+            if "current" in drop:
+                x_l[0::3], x_u[0::3] = -INF, INF
+            if "voltage" in drop:
+                h_l[:], h_u[:] = -INF, INF
+            if "position window" in drop:
+                x_l[1::3], x_u[1::3] = -INF, INF
+            solver = piqp.SparseSolver()
+            _settings(solver, self.eps_abs, self.max_iter)
+            solver.setup(self.P, q, self.A, self.b, self.G, h_l, h_u, x_l, x_u)
+            return solver, solver.solve()
+        if self._piqp is None:
+            solver = piqp.SparseSolver()
+            _settings(solver, self.eps_abs, self.max_iter)
+            solver.setup(self.P, q, self.A, self.b, self.G, h_l, h_u, x_l, x_u)
+            self._piqp = solver
+        else:
+            solver = self._piqp
+            solver.update(c=q, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
+        self.piqp_solves += 1
+        return solver, solver.solve()
+
+    def active_from(self, c: np.ndarray, z: np.ndarray, zv: np.ndarray, zw: np.ndarray, zth: np.ndarray):  # type: ignore[no-untyped-def]
+        """Active set (−1/0/+1 per row) read from an (interior-point) primal-dual point."""
+        q, h_l, h_u, x_l, x_u = self.bounds(c)
+        gv = self.G @ z
+
+        def side(val, lo, hi, mult):  # type: ignore[no-untyped-def]
+            scale = 1.0 + float(np.abs(mult).max()) if mult.size else 1.0
+            up = (hi - val <= ACTIVE_TOL) | (mult > 1e-7 * scale)
+            lo_ = ((val - lo <= ACTIVE_TOL) | (mult < -1e-7 * scale)) & ~up
+            return up.astype(np.int8) - lo_.astype(np.int8)
+
+        av = side(gv, h_l, h_u, zv)
+        aw = side(z[0::3], x_l[0::3], x_u[0::3], zw)
+        at = side(z[1::3], x_l[1::3], x_u[1::3], zth) * self.th_free
+        return av, aw, at.astype(np.int8)
+
+    def solve(self, tau: np.ndarray, polish: bool = True) -> BandedSolution:
+        """The QP for joint-side loads τ (N,) [N m]: exact (see the module docstring).
+        ``polish`` is accepted for the condensed QP's signature; the result is always exact
+        when an active set is found, PIQP's own point otherwise."""
+        c = self.c_of(tau)
+        if self._last_active is not None:
+            s = self.kkt_point(c, self._last_active)
+            if s is not None:
+                self.kkt_shortcuts += 1
+                return s
+        solver, status = self._piqp_solve(c)
+        name = str(status).split(".")[-1]
+        if name != "PIQP_SOLVED":
+            self._last_active = None
+            raise self.diagnose(c)
+        res = solver.result
+        zv = res.z_u - res.z_l
+        zw = (res.z_bu - res.z_bl)[0::3]
+        zth = (res.z_bu - res.z_bl)[1::3]
+        active = self.active_from(c, res.x, zv, zw, zth)
+        s = self.kkt_point(c, active)
+        if s is None:
+            s = BandedSolution(res.x.copy(), res.y.copy(), zv, zw, zth, active, "SOLVED", int(res.info.iter))
+        else:
+            s.iterations = int(res.info.iter)
+        self._last_active = s.active if s.polished else None
+        return s
+
+    def diagnose(self, c: np.ndarray) -> LimitsError:
+        """A LimitsError naming the stage, the joint and the binding limit group(s)."""
+        from .qp import LIMIT_GROUPS
+
+        def feasible(drop):  # type: ignore[no-untyped-def]
+            _, st = self._piqp_solve(c, drop)
+            return str(st).split(".")[-1] == "PIQP_SOLVED"
+
+        js = self.spec
+        binding = [g for g in LIMIT_GROUPS if feasible((g,))]
+        if binding:
+            limit = " or ".join(binding)
+        else:
+            pairs = [(a, b) for k, a in enumerate(LIMIT_GROUPS) for b in LIMIT_GROUPS[k + 1:] if feasible((a, b))]
+            limit = " or ".join(f"{a} and {b}" for a, b in pairs) if pairs else \
+                "current and voltage and position window"
+        bounds = f"I_max {js.I_max} A, V_max {self.problem.vmax:.4g} V, " \
+                 f"window [{js.theta_min:.4g}, {js.theta_max:.4g}] rad"
+        return LimitsError(
+            f"no motion to target {js.theta_target:.6g} rad in t_f={self.problem.t_f:.6g} s meets the "
+            f"{limit} limit ({bounds})", stage=self.stage or None, joint=js.name, limit=limit)
+
+
+def _settings(solver, eps_abs: float, max_iter: int) -> None:  # type: ignore[no-untyped-def]
+    s = solver.settings
+    s.eps_abs = eps_abs
+    s.eps_rel = 0.0
+    s.max_iter = max_iter
+    s.verbose = False
+
+
+@dataclass
+class BandedStage:
+    """A stage's banded QPs, one per joint (what :func:`build_banded_stage` returns)."""
+
+    problem: StageProblem
+    dyn: JointDynamics
+    qps: list[BandedJointQP]
+
+    def solve_all(self, T: np.ndarray) -> list[BandedSolution]:
+        return [qp.solve(T[:, b]) for b, qp in enumerate(self.qps)]
+
+    def trajectory(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """θ, θ̇ (N+1, n) and θ̈ (N, n) joint side from W (N, n) by the ZOH recursion."""
+        N, n = W.shape
+        th = np.empty((N + 1, n))
+        dth = np.empty((N + 1, n))
+        ddth = np.empty((N, n))
+        for b, js in enumerate(self.problem.joints):
+            th[:, b], dth[:, b], ddth[:, b] = self.dyn.simulate(W[:, b], js.theta0)
+        return th, dth, ddth
+
+    def trajectory_of(self, sols: list[BandedSolution]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The same from the QPs' own states (they meet the recursion to round-off): no loop over N."""
+        N = self.problem.N
+        th0 = np.array([js.theta0 for js in self.problem.joints])
+        th = np.vstack([th0, np.column_stack([s.theta for s in sols])])
+        dth = np.vstack([np.zeros(th0.size), np.column_stack([s.dtheta for s in sols])])
+        W = np.column_stack([s.w for s in sols])
+        ddth = self.dyn.rKm_over_J_m * W - self.dyn.B_m_over_J_m * dth[1:]
+        assert th.shape[0] == N + 1
+        return th, dth, ddth
+
+
+#: Bytes per sample and joint of a banded stage solve, and per sample and joint pair (the
+#: coupled SQP's per-sample 3n × 3n blocks, the load's per-sample derivatives), measured from
+#: peak RSS at N = 10⁴ … 4·10⁴ (benchmarks/bench_stage.py --memory) with a margin of 2.
+BYTES_PER_SAMPLE_JOINT = 24_000
+BYTES_PER_SAMPLE_PAIR = 4_000
+
+
+def estimated_bytes(N: int, n: int) -> int:
+    """Estimated peak memory [B] of one stage's banded solve (linear in N)."""
+    return int(N * (BYTES_PER_SAMPLE_JOINT * n + BYTES_PER_SAMPLE_PAIR * n * n))
+
+
+def available_bytes() -> int | None:
+    """MemAvailable of this machine [B] (None where /proc/meminfo does not exist)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def check_memory(problem: StageProblem, available: int | None = None) -> None:
+    """Refuse, before anything is allocated, a stage whose banded solve would not fit in memory."""
+    from ..errors import InputError
+
+    need = estimated_bytes(problem.N, len(problem.joints))
+    have = available_bytes() if available is None else available
+    if have is not None and need > have:
+        raise InputError(
+            f"N = {problem.N} needs an estimated {need:,} B ({need / 2**30:.1f} GiB) for this stage's "
+            f"{len(problem.joints)} joints, more than the {have / 2**30:.1f} GiB available; lower N",
+            key="optimizer.N", stage=problem.name)
+
+
+def build_banded_stage(problem: StageProblem) -> BandedStage:
+    """Validate the problem, check its memory footprint, and build each joint's banded QP once."""
+    problem.validate()
+    check_memory(problem)
+    dyn = joint_dynamics(problem)
+    return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name) for js in problem.joints])

@@ -1,0 +1,447 @@
+"""The coupled SQP of :mod:`kamambare.optimise.coupled` in banded form: states as variables.
+
+The variables are those of :mod:`kamambare.optimise.banded`, for every joint of the stage:
+z = [z_1 … z_n], z_b = [w_bj, θ_bj, θ̇_bj]_(j=1..N) (joint-major, interleaved per sample).
+The ZOH recursion, the terminal rest and the via-points are linear equalities (met exactly by
+every iterate: the steps keep them), the window is a box on the θ entries, and the currents
+
+    i_aj(z) = w_aj + (r/K_m) τ_a(θ_j, θ̇_j, θ̈_j),   θ̈_j = (r K_m w_j − B_m θ̇_j) / J_m
+
+depend on the variables of sample j only.  So, in the SQP subproblem
+
+    min_d  ½ dᵀ B d + (2 Jᵢᵀ i)ᵀ d    s.t.  A d = 0,  −I_max − i ≤ Jᵢ d ≤ I_max − i,
+           −V_max − V ≤ R_a Jᵢ d + (K_b/r) dθ̇ ≤ V_max − V,  θ̌ − θ ≤ dθ ≤ θ̂ − θ,
+           (cap) Σ_b σ_b (i_bj + (Jᵢ d)_bj) ≤ cap  for the 2ⁿ sign patterns σ,
+
+Jᵢ = ∂i/∂z is block-diagonal in time (n × 3n a sample) and the Hessian of the Lagrangian
+B = 2 JᵢᵀJᵢ + (r/K_m) Σ λ ∇²τ is block-diagonal too (3n × 3n a sample): with the load's
+per-sample Hessians (swing) or per-sample structured secant updates (the closed chain, whose
+load has exact first derivatives only; the Lagrangian's curvature separates by sample, so the
+partitioned update of Griewank and Toint is the natural one).  Each block is made positive
+semi-definite by flipping its negative eigenvalues.  Nothing of size N × N exists: the
+subproblem is a sparse QP of 3nN variables with O(N) non-zeros.
+
+It is solved exactly: first on the previous step's active set (one sparse LU of the KKT
+matrix, accepted when the point is feasible with multipliers of the right signs; it is then
+the QP's unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set.
+The globalisation (ℓ1 merit, backtracking) and the stopping rules are those of the dense SQP.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from .. import progress
+from ..mechanics.loads import StageLoad
+from .banded import INF, BandedStage, build_banded_stage
+from .coupled import FLAT_STEP_FACTOR, STEP_TOL
+from .qp import StageProblem
+from .solution import StageSolution, assemble_solution
+
+ACTIVE_TOL = 1e-8
+LADDER = [0.0, 1e-4, 1e-2, 1.0, 1e2, 1e4, 1e6]
+
+
+class BandedState:
+    """Everything evaluated at one iterate: W, θ, θ̇ (N, n) variables; θ̈, τ, i, V (N, n)."""
+
+    def __init__(self, W, TH, DTH, ddth, tau, i, V, f, viol, D) -> None:  # type: ignore[no-untyped-def]
+        self.W, self.TH, self.DTH, self.ddth, self.tau = W, TH, DTH, ddth, tau
+        self.i, self.V, self.f, self.viol, self.D = i, V, f, viol, D
+
+
+def _sym_blocks_psd(B: np.ndarray) -> np.ndarray:
+    """Each symmetric (3n × 3n) block with its negative eigenvalues replaced by their moduli
+    (B_j ← V_j |Λ_j| V_jᵀ where some λ < −10⁻¹² ‖B_j‖_F; the others are kept as they are)."""
+    B = 0.5 * (B + B.transpose(0, 2, 1))
+    lam, V = np.linalg.eigh(B)
+    eps = 1e-12 * np.linalg.norm(B, axis=(1, 2))[:, None]
+    bad = (lam < -eps).any(axis=1)
+    if not bad.any():
+        return B
+    out = B.copy()
+    out[bad] = np.einsum("jik,jk,jlk->jil", V[bad], np.abs(lam[bad]), V[bad])
+    return out
+
+
+class BandedSQP:
+    """The coupled stage problem on the banded stage (built once per stage)."""
+
+    def __init__(self, problem: StageProblem, load: StageLoad, stage: BandedStage) -> None:
+        self.p, self.load, self.stage = problem, load, stage
+        N, n = problem.N, len(problem.joints)
+        self.N, self.n = N, n
+        m = problem.motor
+        self.kr = problem.r / m.K_m
+        self.Ra = m.R_a
+        dyn = stage.dyn
+        self.rho_w, self.beta = dyn.rKm_over_J_m, dyn.B_m_over_J_m
+        self.Kb_r = dyn.Kb_over_r
+        self.Imax = np.array([js.I_max for js in problem.joints])
+        self.Vmax = problem.vmax
+        self.cap = problem.total_current_cap
+        self.th_min = np.array([js.theta_min for js in problem.joints])
+        self.th_max = np.array([js.theta_max for js in problem.joints])
+        self.nz = 3 * n * N
+        # index maps: global column of (sample j, joint b, component k), sample-major so that the
+        # Hessian (and P + ρ AᵀA) is banded; row of (joint a, sample j), joint-major
+        j = np.arange(N)
+        self.col = (3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :])
+        old = (np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :])
+        perm = np.empty(self.nz, int)
+        perm[self.col.reshape(-1)] = old.reshape(-1)
+        self.Aeq = sp.block_diag([qp.A for qp in stage.qps], format="csc")[:, perm].tocsc()
+        self.beq = np.concatenate([qp.b for qp in stage.qps])
+        self.AtA = (self.Aeq.T @ self.Aeq).tocsc()
+        self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
+        self._rho_last = 0.0
+        self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
+        # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
+        cl = self.col.reshape(N, 3 * n)
+        self.J_rows = np.broadcast_to(self.row[:, :, None], (N, n, 3 * n)).reshape(-1)
+        self.J_cols = np.broadcast_to(cl[:, None, :], (N, n, 3 * n)).reshape(-1)
+        self.B_rows = np.broadcast_to(cl[:, :, None], (N, 3 * n, 3 * n)).reshape(-1)
+        self.B_cols = np.broadcast_to(cl[:, None, :], (N, 3 * n, 3 * n)).reshape(-1)
+        # x = [θ (n), θ̇ (n), θ̈ (n)] = T z_loc, z_loc = [w_b, θ_b, θ̇_b]_b  (the load's Hessian basis)
+        T = np.zeros((3 * n, 3 * n))
+        for b in range(n):
+            T[b, 3 * b + 1] = 1.0
+            T[n + b, 3 * b + 2] = 1.0
+            T[2 * n + b, 3 * b] = self.rho_w
+            T[2 * n + b, 3 * b + 2] = -self.beta
+        self.T = T
+        n_ = n
+        self.patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)] for k in range(2 ** n_)])
+        self._last_active: tuple | None = None
+        self.binding: str | None = None
+        self.shortcuts = 0
+        self.piqp_solves = 0
+        self._near = False
+
+    # --- evaluation ---------------------------------------------------------------------
+    def evaluate(self, W: np.ndarray, TH: np.ndarray, DTH: np.ndarray, derivatives: bool = False) -> BandedState:
+        ddth = self.rho_w * W - self.beta * DTH
+        D = None
+        both = getattr(self.load, "load", None) if derivatives else None
+        if both is not None:
+            ls = both(TH, DTH, ddth)
+            tau, D = ls.tau, (ls.dtau_dq, ls.dtau_dv, ls.dtau_da)
+        else:
+            tau = self.load.torques(TH, DTH, ddth)
+        i = W + self.kr * tau
+        V = self.Ra * i + self.Kb_r * DTH
+        return BandedState(W, TH, DTH, ddth, tau, i, V, float((i ** 2).sum()), self.violation(i, V, TH), D)
+
+    def violation(self, i: np.ndarray, V: np.ndarray, th: np.ndarray) -> float:
+        v = np.maximum(np.abs(i) - self.Imax, 0).sum() + np.maximum(np.abs(V) - self.Vmax, 0).sum()
+        v += np.maximum(self.th_min - th, 0).sum() + np.maximum(th - self.th_max, 0).sum()
+        if self.cap is not None:
+            v += np.maximum(np.abs(i).sum(axis=1) - self.cap, 0).sum()
+        return float(v)
+
+    def local_jacobian(self, s: BandedState) -> np.ndarray:
+        """∂i_a/∂z_loc (N, n, 3n) per sample."""
+        if s.D is None:
+            s.D = self.load.derivatives(s.TH, s.DTH, s.ddth)
+        Dq, Dv, Da = s.D
+        N, n = self.N, self.n
+        J = np.empty((N, n, n, 3))
+        J[..., 0] = self.kr * self.rho_w * Da + np.eye(n)[None]
+        J[..., 1] = self.kr * Dq
+        J[..., 2] = self.kr * (Dv - self.beta * Da)
+        return J.reshape(N, n, 3 * n)
+
+    def curvature(self, s: BandedState, weights: np.ndarray) -> np.ndarray:
+        """(r/K_m) Σ_a λ_aj ∇²τ_aj per sample in z_loc (N, 3n, 3n); zero without the load's Hessians."""
+        wh = getattr(self.load, "weighted_hessian", None)
+        if wh is None:
+            return np.zeros((self.N, 3 * self.n, 3 * self.n))
+        try:
+            H = wh(s.TH, s.DTH, s.ddth, weights, base=s.D)
+        except TypeError:
+            H = wh(s.TH, s.DTH, s.ddth, weights)
+        return self.kr * np.einsum("pi,jpq,qk->jik", self.T, H, self.T)
+
+    # --- one subproblem -------------------------------------------------------------------
+    def qp_data(self, s: BandedState, Jl: np.ndarray, Bl: np.ndarray):  # type: ignore[no-untyped-def]
+        N, n = self.N, self.n
+        Ji = sp.csc_matrix((Jl.reshape(-1), (self.J_rows, self.J_cols)), shape=(n * N, self.nz))
+        P = sp.csc_matrix((Bl.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz))
+        ivec = s.i.T.reshape(-1)
+        Vvec = s.V.T.reshape(-1)
+        q = 2.0 * (Ji.T @ ivec)
+        Imax = np.repeat(self.Imax, N)
+        dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
+        Evel = sp.csc_matrix((np.full(n * N, self.Kb_r), (np.arange(n * N), dth_cols)), shape=(n * N, self.nz))
+        rows = [Ji, self.Ra * Ji + Evel]
+        h_l = [-Imax - ivec, -self.Vmax - Vvec]
+        h_u = [Imax - ivec, self.Vmax - Vvec]
+        if self.cap is not None:
+            Pm = self.patterns
+            m = Pm.shape[0]
+            # row (k, j) = Σ_b σ_kb (row (b, j) of Jᵢ)
+            S = sp.kron(sp.csr_matrix(Pm), sp.identity(N, format="csr"), format="csr")  # (mN, nN)
+            rows.append((S @ Ji).tocsc())
+            h_l.append(np.full(m * N, -INF))
+            h_u.append(self.cap - (Pm @ s.i.T).reshape(-1))
+        G = sp.vstack(rows, format="csc")
+        x_l = np.full(self.nz, -INF)
+        x_u = np.full(self.nz, INF)
+        thc = self.col[:, :, 1].T.reshape(-1)
+        TH = s.TH.T.reshape(-1)
+        x_l[thc] = np.repeat(self.th_min, N) - TH
+        x_u[thc] = np.repeat(self.th_max, N) - TH
+        z_now = self.z_of(s)
+        beq = self.beq - self.Aeq @ z_now
+        return P, q, beq, G, np.concatenate(h_l), np.concatenate(h_u), x_l, x_u
+
+    def convexified(self, data, Bl: np.ndarray):  # type: ignore[no-untyped-def]
+        """The subproblem with P made positive definite, as the dense SQP does: P + f ρ₀ AᵀA for
+        the first rung f of a ladder that passes a banded Cholesky (O(N), LAPACK pbtrf); this
+        leaves the QP's solution unchanged (A d is fixed).  When no rung passes, the Hessian is not
+        positive definite on the equalities' null space: each sample's block gets its negative
+        eigenvalues flipped (|λ|)."""
+        from scipy.linalg import cholesky_banded
+
+        P = data[0]
+        scale = float(np.abs(P.diagonal()).max()) or 1.0
+        rho0 = scale / (float(np.abs(self.AtA.diagonal()).max()) or 1.0)
+        ladder = LADDER
+        start = ladder.index(self._rho_last) if self._rho_last in ladder else 0
+        for f in ladder[start:]:
+            M = (P + f * rho0 * self.AtA).tocoo() if f else P.tocoo()
+            low = M.row >= M.col
+            ab = np.zeros((self.bw + 1, self.nz))
+            np.add.at(ab, (M.row[low] - M.col[low], M.col[low]), M.data[low])
+            try:
+                cholesky_banded(ab, lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                continue
+            self._rho_last = f
+            return (M.tocsc(), *data[1:])
+        self._rho_last = 0.0
+        Bp = _sym_blocks_psd(Bl)
+        P = sp.csc_matrix((Bp.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz))
+        return (P, *data[1:])
+
+    def z_of(self, s: BandedState) -> np.ndarray:
+        z = np.empty(self.nz)
+        z[self.col[..., 0].reshape(-1)] = s.W.reshape(-1)
+        z[self.col[..., 1].reshape(-1)] = s.TH.reshape(-1)
+        z[self.col[..., 2].reshape(-1)] = s.DTH.reshape(-1)
+        return z
+
+    def split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return d[self.col[..., 0]], d[self.col[..., 1]], d[self.col[..., 2]]
+
+    def kkt(self, data, active):  # type: ignore[no-untyped-def]
+        """Exact solution of the subproblem with the rows ``active`` (signed, for G then for the
+        variable bounds) at their bounds; (d, μ_G, μ_x) when feasible with the right signs."""
+        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        ag, ax = active
+        ig = np.flatnonzero(ag)
+        ix = np.flatnonzero(ax)
+        E = sp.vstack([self.Aeq, G[ig], sp.csc_matrix((np.ones(ix.size), (np.arange(ix.size), ix)),
+                                                      shape=(ix.size, self.nz))], format="csc")
+        if E.shape[0] > self.nz:
+            return None
+        K = sp.bmat([[P, E.T], [E, None]], format="csc")
+        e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
+        try:
+            sol = splu(K, permc_spec="COLAMD").solve(np.concatenate([-q, e]))
+        except RuntimeError:
+            return None
+        if not np.all(np.isfinite(sol)):
+            return None
+        d = sol[:self.nz]
+        lam = sol[self.nz + self.Aeq.shape[0]:]
+        mg = np.zeros(G.shape[0])
+        mg[ig] = lam[:ig.size]
+        mx = np.zeros(self.nz)
+        mx[ix] = lam[ig.size:]
+        gv = G @ d
+        tol = 1e-10
+        if not (np.all(gv >= h_l - tol) and np.all(gv <= h_u + tol) and np.all(d >= x_l - tol)
+                and np.all(d <= x_u + tol)):
+            return None
+        sc = 1e-9 * (1.0 + (float(np.abs(lam).max()) if lam.size else 0.0))
+        if np.any(mg[ag > 0] < -sc) or np.any(mg[ag < 0] > sc) or np.any(mx[ax > 0] < -sc) or np.any(mx[ax < 0] > sc):
+            return None
+        # the KKT residual must be at round-off (an ill-conditioned active set is not trusted)
+        r = P @ d + q + self.Aeq.T @ sol[self.nz:self.nz + self.Aeq.shape[0]] + G.T @ mg + mx
+        if float(np.abs(r).max()) > 1e-8 * (1.0 + float(np.abs(q).max())):
+            return None
+        return d, mg, mx
+
+    def piqp(self, data, drop: tuple[int, ...] = (), window: bool = True):  # type: ignore[no-untyped-def]
+        import piqp
+
+        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        h_l, h_u, x_l, x_u = h_l.copy(), h_u.copy(), x_l.copy(), x_u.copy()
+        N, n = self.N, self.n
+        for gi in drop:  # 0 current, 1 voltage, 2 cap rows
+            sl = slice(gi * n * N, (gi + 1) * n * N) if gi < 2 else slice(2 * n * N, None)
+            h_l[sl], h_u[sl] = -INF, INF
+        if not window:
+            x_l[:], x_u[:] = -INF, INF
+        solver = piqp.SparseSolver()
+        st = solver.settings
+        st.eps_abs, st.eps_rel, st.max_iter, st.verbose = 1e-10, 0.0, 200, False
+        solver.setup(P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u)
+        status = str(solver.solve()).split(".")[-1]
+        self.piqp_solves += 1
+        return solver.result, status
+
+    def subproblem(self, data):  # type: ignore[no-untyped-def]
+        """(d, μ_G, μ_x, status, exact)."""
+        if self._last_active is not None:
+            out = self.kkt(data, self._last_active)
+            if out is not None:
+                self.shortcuts += 1
+                return (*out, "SOLVED", True)
+        res, status = self.piqp(data)
+        if status != "PIQP_SOLVED":
+            self._last_active = None
+            return None, None, None, status, False
+        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        mg = res.z_u - res.z_l
+        mx = res.z_bu - res.z_bl
+        d = res.x.copy()
+        gv = G @ d
+        sc = 1e-7 * (1.0 + max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())))
+        up = ((h_u - gv <= ACTIVE_TOL) & (h_u < INF / 2)) | (mg > sc)
+        lo = (((gv - h_l <= ACTIVE_TOL) & (h_l > -INF / 2)) | (mg < -sc)) & ~up
+        xu = ((x_u - d <= ACTIVE_TOL) & (x_u < INF / 2)) | (mx > sc)
+        xl = (((d - x_l <= ACTIVE_TOL) & (x_l > -INF / 2)) | (mx < -sc)) & ~xu
+        active = (up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8))
+        out = self.kkt(data, active)
+        if out is not None:
+            self._last_active = active
+            return (*out, "SOLVED", True)
+        self._last_active = None
+        return d, mg, mx, "SOLVED", False
+
+    def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:
+        """λ (N, n) multiplying ∇²i: 2i + current-row μ + R_a · voltage-row μ (+ cap patterns)."""
+        N, n = self.N, self.n
+        lam = mg[:n * N] + self.Ra * mg[n * N:2 * n * N]
+        if self.cap is not None:
+            m = self.patterns.shape[0]
+            lam = lam + (self.patterns.T @ mg[2 * n * N:].reshape(m, N)).reshape(-1)
+        return 2.0 * s.i + lam.reshape(n, N).T
+
+    def diagnose(self, data) -> str:  # type: ignore[no-untyped-def]
+        names = ["current", "voltage"] + (["total current cap"] if self.cap is not None else [])
+        found = [nm for gi, nm in enumerate(names) if self.piqp(data, drop=(gi,))[1] == "PIQP_SOLVED"]
+        if self.piqp(data, window=False)[1] == "PIQP_SOLVED":
+            found.insert(0, "position window")
+        return " or ".join(found) if found else "all limits together"
+
+    # --- the iteration ----------------------------------------------------------------------
+    def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
+              max_iterations: int = 60) -> tuple[BandedState, list[float], bool, str]:
+        N, n = self.N, self.n
+        s = self.evaluate(W0, TH0, DTH0, derivatives=True)
+        history: list[float] = []
+        nu = 10.0
+        mg = None
+        secant = getattr(self.load, "weighted_hessian", None) is None
+        S2 = np.zeros((N, 3 * n, 3 * n)) if secant else None
+        last = None  # (z_loc (N, 3n), Jl, i) of the last iterate
+        for _it in range(max_iterations):
+            Jl = self.local_jacobian(s)
+            weights = 2.0 * s.i if mg is None else self.weights_from(s, mg)
+            zl = np.concatenate([s.W[:, :, None], s.TH[:, :, None], s.DTH[:, :, None]], axis=2).reshape(N, 3 * n)
+            if secant:
+                if last is not None:
+                    S2 = _secant_update_blocks(S2, zl - last[0], Jl, last[1], weights, s.i - last[2])
+                last = (zl, Jl, s.i)
+                curv = S2 if self._near else np.zeros_like(S2)
+            else:
+                curv = self.curvature(s, weights)
+            Bl = 2.0 * np.einsum("jai,jak->jik", Jl, Jl) + curv
+            data = self.convexified(self.qp_data(s, Jl, Bl), Bl)
+            d, mg_new, mx, status, exact = self.subproblem(data)
+            if status != "SOLVED":
+                self.binding = self.diagnose(data)
+                return s, history, False, f"QP subproblem {status} (binding: {self.binding})"
+            mg = mg_new
+            nu = max(nu, 2.0 * max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())) + 1.0)
+            dW, dTH, dDTH = self.split(d)
+            di = np.einsum("jai,ji->ja", Jl, np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]],
+                                                             axis=2).reshape(N, 3 * n))
+            gd = float(2.0 * (s.i * di).sum())
+            dphi = gd - nu * s.viol
+            phi0 = s.f + nu * s.viol
+            step = max(float(np.abs(di).max()), float(np.abs(dTH).max()))
+            history.append(step)
+            progress.solver_step(self.p.name, "coupled-sqp", len(history), step)
+            if step <= 1e-3:
+                self._near = True
+            if step <= tol and s.viol <= 1e-9:
+                return s, history, True, "converged"
+            if step <= FLAT_STEP_FACTOR * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol <= 1e-9:
+                return s, history, True, "converged (step at the QP's round-off, no predicted decrease)"
+            alpha = 1.0
+            for k_ls in range(30):
+                trial = self.evaluate(s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
+                                      derivatives=(k_ls == 0))
+                if trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
+                    break
+                alpha *= 0.5
+            else:
+                if s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
+                    return s, history, True, "converged (no further decrease along the step)"
+                return s, history, False, "line search failed"
+            s = trial
+        return s, history, False, "max_iterations"
+
+
+def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_last: np.ndarray, w: np.ndarray,
+                          di: np.ndarray) -> np.ndarray:
+    """The structured secant update of :func:`kamambare.optimise.coupled._secant_update`, applied
+    to each sample's block (the curvature Σ_a w_a ∇²i_a separates by sample).  step, S: per
+    sample (N, 3n) and (N, 3n, 3n); Jl (N, n, 3n); w, di (N, n)."""
+    ys_ = np.einsum("jai,ja->ji", Jl - Jl_last, w)
+    y = ys_ + 2.0 * np.einsum("jai,ja->ji", Jl_last, di)
+    ys = (y * step).sum(axis=1)
+    ok = ys > 1e-14 * np.linalg.norm(y, axis=1) * np.linalg.norm(step, axis=1)
+    ok &= np.linalg.norm(step, axis=1) > 0
+    if not ok.any():
+        return S
+    Ss = np.einsum("jik,jk->ji", S, step)
+    sSs = (step * Ss).sum(axis=1)
+    sys_ = np.abs((step * ys_).sum(axis=1))
+    tau = np.where(sSs != 0.0, np.minimum(1.0, sys_ / np.where(sSs != 0.0, np.abs(sSs), 1.0)), 1.0)
+    r = ys_ - tau[:, None] * Ss
+    ysafe = np.where(ok, ys, 1.0)
+    upd = tau[:, None, None] * S + (np.einsum("ji,jk->jik", r, y) + np.einsum("ji,jk->jik", y, r)) / ysafe[:, None, None] \
+        - ((r * step).sum(axis=1) / ysafe ** 2)[:, None, None] * np.einsum("ji,jk->jik", y, y)
+    return np.where(ok[:, None, None], upd, S)
+
+
+def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray | None = None,
+                         tol: float = STEP_TOL, max_iterations: int = 60,
+                         stage: BandedStage | None = None) -> StageSolution:
+    """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs)."""
+    t0 = time.perf_counter()
+    if stage is None:
+        stage = build_banded_stage(problem)
+    N, n = problem.N, len(problem.joints)
+    if W0 is None:
+        W0 = np.column_stack([s.w for s in stage.solve_all(np.zeros((N, n)))])
+    W0 = np.asarray(W0, float)
+    th, dth, _ = stage.trajectory(W0)
+    sqp = BandedSQP(problem, load, stage)
+    state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations)
+    sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
+                            residual_history=history, converged=converged, method="coupled-sqp")
+    sol.coupled_energy = sol.energy
+    sol.notes.append(f"coupled SQP: {reason}")
+    sol.fixed_point_info["coupled_binding"] = sqp.binding
+    sol.t_proc_s = time.perf_counter() - t0
+    return sol
