@@ -6,9 +6,13 @@
 2. the safeguarded coupled SQP where it does not (J_m = 5e-6, the default), and on case 1;
 3. the same coupled problem as one generic NLP (scipy SLSQP over the discretised controls,
    exact gradients), energies side by side with the fixed point's;
-4. the stage at N = 100 … 1600 with the fitted growth exponent of the time.
+4. the stage at N = 100 … 1600 with the fitted growth exponent of the time (N = 10³ … 10⁴ and
+   peak memory: benchmarks/bench_growth.py).
 
-Times are the minimum over ``--repeats`` runs (the machine is shared), wall clock.
+The project's solvers run in the banded formulation (the default); SLSQP works on the
+condensed variables w (3N), with the exact gradients from the dense reference.  ``--slsqp-N``
+also runs the SLSQP comparison at a larger N (e.g. 1000; it is dense: slow).
+Times are the median over ``--repeats`` runs (the machine is shared), wall clock.
 """
 
 from __future__ import annotations
@@ -44,12 +48,13 @@ def swing(J_m: float, N: int = 100, t_f: float = 60.0) -> StageProblem:
 
 
 def best_time(fn, repeats: int):  # type: ignore[no-untyped-def]
-    out, best = None, np.inf
+    """(result, median wall time [s]) over ``repeats`` runs."""
+    out, ts = None, []
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return out, best
+        ts.append(time.perf_counter() - t0)
+    return out, float(np.median(ts))
 
 
 def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int = 500,  # type: ignore[no-untyped-def]
@@ -122,6 +127,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="skip SLSQP and N > 400")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--slsqp-N", type=int, nargs="*", default=[], help="also compare with SLSQP at these N")
     args = ap.parse_args()
     load = SwingLoad(2)
     print("kamambare bench_stage: swing of leg 2, 3 joints, t_f = 60 s, xi = 1e-7, I_max 2.8 A, V_max 12 V")
@@ -131,7 +137,7 @@ def main() -> int:
     fp, t_fp = best_time(lambda: solve_fixed_point(p1, load, certify=False), args.repeats)
     cert, t_cert = best_time(lambda: solve_fixed_point(p1, load, certify=True, certificate_samples=4), 1)
     print(f"[1] fixed point, J_m = 1e-3, N = 100: converged={fp.converged} in {fp.iterations} iterations, "
-          f"{1e3 * t_fp:.1f} ms (target <= 20 ms); Joule {fp.energy.joule_J:.6f} J")
+          f"{1e3 * t_fp:.1f} ms (target <= 10 ms); Joule {fp.energy.joule_J:.6f} J")
     print(f"    certificate: alpha (Frobenius) = {cert.lipschitz_bound:.4f} (max over 4 samples "
           f"{cert.lipschitz_sampled_max:.4f}), spectral radius = {cert.spectral_radius:.4f}, "
           f"observed ratio = {cert.observed_ratio:.4f}; with it {1e3 * t_cert:.1f} ms")
@@ -147,16 +153,23 @@ def main() -> int:
     print(f"    fixed point, J_m = 5e-6: converged={fp2.converged} ({fp2.fixed_point_info['reason']} after "
           f"{fp2.iterations} it.), alpha = {fp2.lipschitz_bound:.3g}, rho = {fp2.spectral_radius:.3g}")
     print(f"    coupled SQP, J_m = 5e-6 (from the T = 0 QPs): converged={co2.converged} in {co2.iterations} "
-          f"iterations, {1e3 * t_co2:.1f} ms (target <= 200 ms); Joule {co2.energy.joule_J:.6f} J")
+          f"iterations, {1e3 * t_co2:.1f} ms (target <= 30 ms); Joule {co2.energy.joule_J:.6f} J")
 
     # 3. generic NLP
     if not args.quick:
-        for label, p, co, fpe in (("J_m = 1e-3", p1, co1, fp.energy.joule_J), ("J_m = 5e-6", p2, co2, None)):
+        extra = []
+        for N_s in args.slsqp_N:
+            pS = swing(5e-6, N=N_s)
+            coS, t_coS = best_time(lambda: solve_coupled(pS, load), 1)
+            extra.append((f"J_m = 5e-6, N = {N_s}", pS, coS, None, t_coS))
+        for label, p, co, fpe, t_proj in (("J_m = 1e-3", p1, co1, fp.energy.joule_J, t_co1),
+                                          ("J_m = 5e-6", p2, co2, None, t_co2), *extra):
             mats, qps = build_stage_qps(p)
             W0 = np.column_stack([q.solve(np.zeros(p.N)).w for q in qps])
-            t_proj = t_co1 if p is p1 else t_co2
             fp_txt = f"{fpe:.6f} J" if fpe is not None else "n/a (does not converge)"
-            for exact, how in ((True, "exact gradients"), (False, "scipy's default finite differences")):
+            hows = ((True, "exact gradients"), (False, "scipy's default finite differences")) if p.N <= 100 \
+                else ((True, "exact gradients"),)
+            for exact, how in hows:
                 E, t_nlp, res, viol = slsqp(p, load, W0, exact=exact)
                 rel = (E - co.energy.joule_J) / co.energy.joule_J
                 print(f"[3] SLSQP {label}, {how}: {res.nit} it., {t_nlp:.2f} s, status {res.status} ({res.message}), "
@@ -166,7 +179,7 @@ def main() -> int:
 
     # 4. scaling in N
     Ns = [100, 200, 400] if args.quick else [100, 200, 400, 800, 1600]
-    N_coupled_max = 400  # the coupled SQP is dense in all joints (3N variables): O(N³) per step
+    N_coupled_max = Ns[-1]  # banded: both methods at every N
     times_fp, times_co = [], []
     for N in Ns:
         pN = swing(1e-3, N=N)

@@ -150,11 +150,14 @@ class BandedJointQP:
     _piqp: object = field(default=None, repr=False)
     kkt_shortcuts: int = 0
     piqp_solves: int = 0
+    rows: tuple | None = field(default=None, repr=False)  # dynamics_rows(dyn, N), shared by the stage's joints
 
     def __post_init__(self) -> None:
         N = self.problem.N
+        # the first solve tries "no inequality active" (one KKT solve) before PIQP
+        self._last_active = (np.zeros(N, np.int8), np.zeros(N, np.int8), np.zeros(N, np.int8))
         js = self.spec
-        Md, X0 = dynamics_rows(self.dyn, N)
+        Md, X0 = dynamics_rows(self.dyn, N) if self.rows is None else self.rows
         x0 = np.array([js.theta0, 0.0])
         extra_r, extra_c, extra_v, rhs_extra = [], [], [], []
         r_ = 0
@@ -174,6 +177,8 @@ class BandedJointQP:
             r_ += 1
         E = sp.csc_matrix((extra_v, (extra_r, extra_c)), shape=(r_, 3 * N))
         self.A = sp.vstack([Md, E], format="csc")
+        Ac = self.A.tocoo()
+        self._A_coo = (Ac.row, Ac.col, Ac.data)
         self.b = np.concatenate([X0 @ x0, rhs_extra])
         self.n_eq = self.A.shape[0]
         j = np.arange(N)
@@ -218,17 +223,24 @@ class BandedJointQP:
             iv = np.flatnonzero(av)
             iw = np.flatnonzero(aw)
             it = np.flatnonzero(at)
-            rows = [self.A, self.G[iv]]
-            if iw.size:
-                rows.append(sp.csc_matrix((np.ones(iw.size), (np.arange(iw.size), 3 * iw)), shape=(iw.size, 3 * N)))
-            if it.size:
-                rows.append(sp.csc_matrix((np.ones(it.size), (np.arange(it.size), 3 * it + 1)),
-                                          shape=(it.size, 3 * N)))
-            Ea = sp.vstack(rows, format="csc")
-            m = Ea.shape[0]
+            m = self.n_eq + iv.size + iw.size + it.size
             if m > 3 * N:
                 return None
-            K = sp.bmat([[self.P, Ea.T], [Ea, None]], format="csc")
+            # K = [P Eᵀ; E 0], E = [A; voltage rows iv; unit rows of w_iw and θ_it], built as one COO
+            o1 = self.n_eq
+            o2 = o1 + iv.size
+            o3 = o2 + iw.size
+            er = np.concatenate([self._A_coo[0], o1 + np.repeat(np.arange(iv.size), 2),
+                                 o2 + np.arange(iw.size), o3 + np.arange(it.size)])
+            ec = np.concatenate([self._A_coo[1], np.stack([3 * iv, 3 * iv + 2], axis=1).reshape(-1),
+                                 3 * iw, 3 * it + 1])
+            ev = np.concatenate([self._A_coo[2], np.tile([self.dyn.R_a, self.dyn.Kb_over_r], iv.size),
+                                 np.ones(iw.size + it.size)])
+            n3 = 3 * N
+            rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
+            cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
+            vals = np.concatenate([np.full(N, 2.0), ev, ev])
+            K = sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
             try:
                 lu = splu(K, permc_spec="COLAMD")
             except RuntimeError:  # singular: this active set does not define a point
@@ -248,15 +260,26 @@ class BandedJointQP:
         if f is None or f[0] is None:
             return None
         lu, iv, iw, it = f
-        q, h_l, h_u, x_l, x_u = self.bounds(c)
-        N = self.N
-        e = np.concatenate([self.b, np.where(av[iv] > 0, h_u[iv], h_l[iv]),
-                            np.where(aw[iw] > 0, x_u[3 * iw], x_l[3 * iw]),
-                            np.where(at[it] > 0, x_u[3 * it + 1], x_l[3 * it + 1])])
-        sol = lu.solve(np.concatenate([-q, e]))
-        if not np.all(np.isfinite(sol)):
-            return None
+        N, js, V, Ra = self.N, self.spec, self.problem.vmax, self.dyn.R_a
+        rhs = np.zeros(lu.shape[0])
+        rhs[0:3 * N:3] = -2.0 * c
+        o = 3 * N
+        rhs[o:o + self.n_eq] = self.b
+        o += self.n_eq
+        rhs[o:o + iv.size] = av[iv] * V - Ra * c[iv]
+        o += iv.size
+        rhs[o:o + iw.size] = aw[iw] * js.I_max - c[iw]
+        o += iw.size
+        rhs[o:o + it.size] = np.where(at[it] > 0, js.theta_max, js.theta_min)
+        sol = lu.solve(rhs)
         z = sol[:3 * N]
+        w, th, dth = z[0::3], z[1::3], z[2::3]
+        # primal feasibility of every row (one reduction a group), in A, V, rad
+        worst = max(float(np.abs(w + c).max()) - js.I_max,
+                    float(np.abs(Ra * (w + c) + self.dyn.Kb_over_r * dth).max()) - V,
+                    float(np.maximum(js.theta_min - th, th - js.theta_max).max()))
+        if not worst <= FEAS_TOL:  # (also False for NaN)
+            return None
         lam = sol[3 * N:]
         y = lam[:self.n_eq]
         o = self.n_eq
@@ -268,17 +291,11 @@ class BandedJointQP:
         o += iw.size
         z_th = np.zeros(N)
         z_th[it] = lam[o:o + it.size]
-        scale = 1.0 + max(float(np.abs(lam[self.n_eq:]).max()) if lam.size > self.n_eq else 0.0, 0.0)
-        gv = self.G @ z
-        w, th = z[0::3], z[1::3]
-        feas = (np.all(gv >= h_l - FEAS_TOL) and np.all(gv <= h_u + FEAS_TOL)
-                and np.all(w >= x_l[0::3] - FEAS_TOL) and np.all(w <= x_u[0::3] + FEAS_TOL)
-                and np.all(th >= x_l[1::3] - FEAS_TOL) and np.all(th <= x_u[1::3] + FEAS_TOL))
-        if not feas:
-            return None
-        tol = 1e-9 * scale
-        for mult, act in ((z_v, av), (z_w, aw), (z_th, at)):
-            if np.any(mult[act > 0] < -tol) or np.any(mult[act < 0] > tol):
+        ineq = lam[self.n_eq:]
+        if ineq.size:
+            # signs: z > 0 on an upper-active row, < 0 on a lower-active one
+            sgn = np.concatenate([av[iv], aw[iw], at[it]])
+            if float((sgn * ineq).min()) < -1e-9 * (1.0 + float(np.abs(ineq).max())):
                 return None
         return BandedSolution(z, y, z_v, z_w, z_th, (av.copy(), aw.copy(), at.copy()), "SOLVED", 0, polished=True)
 
@@ -459,4 +476,6 @@ def build_banded_stage(problem: StageProblem) -> BandedStage:
     problem.validate()
     check_memory(problem)
     dyn = joint_dynamics(problem)
-    return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name) for js in problem.joints])
+    rows = dynamics_rows(dyn, problem.N)
+    return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows)
+                                      for js in problem.joints])

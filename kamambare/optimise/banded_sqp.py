@@ -43,7 +43,12 @@ from .qp import StageProblem
 from .solution import StageSolution, assemble_solution
 
 ACTIVE_TOL = 1e-8
-LADDER = [0.0, 1e-4, 1e-2, 1.0, 1e2, 1e4, 1e6]
+#: The rungs f of the positive-definiteness test P + f ρ₀ AᵀA (ρ₀ = max diag P / max diag AᵀA).
+LADDER = [0.0, 1e-2, 1.0, 1e2, 1e4, 1e6, 1e8, 1e10]
+#: Primal-dual active-set repairs of PIQP's active set before its own (convexified) step is taken.
+ACTIVE_SET_STEPS = 3
+#: ... and of the previous step's active set before PIQP is called at all (the warm start).
+WARM_STEPS = 2
 
 
 class BandedState:
@@ -55,8 +60,10 @@ class BandedState:
 
 
 def _sym_blocks_psd(B: np.ndarray) -> np.ndarray:
-    """Each symmetric (3n × 3n) block with its negative eigenvalues replaced by their moduli
-    (B_j ← V_j |Λ_j| V_jᵀ where some λ < −10⁻¹² ‖B_j‖_F; the others are kept as they are)."""
+    """Each symmetric (3n × 3n) block projected on the positive semi-definite cone (its negative
+    eigenvalues set to 0: the nearest such matrix in the Frobenius norm, Higham 1988); blocks
+    already PSD (to 10⁻¹² ‖B_j‖_F) are kept as they are.  Measured on the swing at N = 1000:
+    11 SQP iterations, against 17 with the negative eigenvalues flipped (|λ|)."""
     B = 0.5 * (B + B.transpose(0, 2, 1))
     lam, V = np.linalg.eigh(B)
     eps = 1e-12 * np.linalg.norm(B, axis=(1, 2))[:, None]
@@ -64,7 +71,7 @@ def _sym_blocks_psd(B: np.ndarray) -> np.ndarray:
     if not bad.any():
         return B
     out = B.copy()
-    out[bad] = np.einsum("jik,jk,jlk->jil", V[bad], np.abs(lam[bad]), V[bad])
+    out[bad] = np.einsum("jik,jk,jlk->jil", V[bad], np.maximum(lam[bad], 0.0), V[bad])
     return out
 
 
@@ -199,20 +206,16 @@ class BandedSQP:
         beq = self.beq - self.Aeq @ z_now
         return P, q, beq, G, np.concatenate(h_l), np.concatenate(h_u), x_l, x_u
 
-    def convexified(self, data, Bl: np.ndarray):  # type: ignore[no-untyped-def]
-        """The subproblem with P made positive definite, as the dense SQP does: P + f ρ₀ AᵀA for
-        the first rung f of a ladder that passes a banded Cholesky (O(N), LAPACK pbtrf); this
-        leaves the QP's solution unchanged (A d is fixed).  When no rung passes, the Hessian is not
-        positive definite on the equalities' null space: each sample's block gets its negative
-        eigenvalues flipped (|λ|)."""
+    def reduced_pd(self, P) -> bool:  # type: ignore[no-untyped-def]
+        """Is P positive definite on the equalities' null space?  Tested as the dense SQP does,
+        by Cholesky factors of P + f ρ₀ AᵀA over a ladder of f (banded, O(N): LAPACK pbtrf);
+        some f works iff the answer is yes (Finsler), and the rung that worked last is tried first."""
         from scipy.linalg import cholesky_banded
 
-        P = data[0]
         scale = float(np.abs(P.diagonal()).max()) or 1.0
         rho0 = scale / (float(np.abs(self.AtA.diagonal()).max()) or 1.0)
-        ladder = LADDER
-        start = ladder.index(self._rho_last) if self._rho_last in ladder else 0
-        for f in ladder[start:]:
+        start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
+        for f in LADDER[start:] + LADDER[:start][::-1]:
             M = (P + f * rho0 * self.AtA).tocoo() if f else P.tocoo()
             low = M.row >= M.col
             ab = np.zeros((self.bw + 1, self.nz))
@@ -222,11 +225,8 @@ class BandedSQP:
             except np.linalg.LinAlgError:
                 continue
             self._rho_last = f
-            return (M.tocsc(), *data[1:])
-        self._rho_last = 0.0
-        Bp = _sym_blocks_psd(Bl)
-        P = sp.csc_matrix((Bp.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz))
-        return (P, *data[1:])
+            return True
+        return False
 
     def z_of(self, s: BandedState) -> np.ndarray:
         z = np.empty(self.nz)
@@ -238,9 +238,11 @@ class BandedSQP:
     def split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return d[self.col[..., 0]], d[self.col[..., 1]], d[self.col[..., 2]]
 
-    def kkt(self, data, active):  # type: ignore[no-untyped-def]
+    def kkt(self, data, active, repair: bool = False):  # type: ignore[no-untyped-def]
         """Exact solution of the subproblem with the rows ``active`` (signed, for G then for the
-        variable bounds) at their bounds; (d, μ_G, μ_x) when feasible with the right signs."""
+        variable bounds) at their bounds; (d, μ_G, μ_x) when feasible with the right signs.
+        With ``repair``: (d, μ_G, μ_x, None) then, else (d, μ_G, μ_x, the next active set)
+        (violated rows held, wrong-signed ones released); None when the system is singular."""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         ag, ax = active
         ig = np.flatnonzero(ag)
@@ -265,17 +267,22 @@ class BandedSQP:
         mx[ix] = lam[ig.size:]
         gv = G @ d
         tol = 1e-10
-        if not (np.all(gv >= h_l - tol) and np.all(gv <= h_u + tol) and np.all(d >= x_l - tol)
-                and np.all(d <= x_u + tol)):
-            return None
         sc = 1e-9 * (1.0 + (float(np.abs(lam).max()) if lam.size else 0.0))
-        if np.any(mg[ag > 0] < -sc) or np.any(mg[ag < 0] > sc) or np.any(mx[ax > 0] < -sc) or np.any(mx[ax < 0] > sc):
-            return None
+        bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol, d < x_l - tol,
+               (ag > 0) & (mg < -sc), (ag < 0) & (mg > sc), (ax > 0) & (mx < -sc), (ax < 0) & (mx > sc)]
+        if any(b.any() for b in bad):
+            if not repair:
+                return None
+            ng = np.where(bad[4] | bad[5], 0, ag).astype(np.int8)
+            nx = np.where(bad[6] | bad[7], 0, ax).astype(np.int8)
+            ng[bad[0]], ng[bad[1]] = 1, -1
+            nx[bad[2]], nx[bad[3]] = 1, -1
+            return d, mg, mx, (ng, nx)
         # the KKT residual must be at round-off (an ill-conditioned active set is not trusted)
         r = P @ d + q + self.Aeq.T @ sol[self.nz:self.nz + self.Aeq.shape[0]] + G.T @ mg + mx
         if float(np.abs(r).max()) > 1e-8 * (1.0 + float(np.abs(q).max())):
             return None
-        return d, mg, mx
+        return (d, mg, mx, None) if repair else (d, mg, mx)
 
     def piqp(self, data, drop: tuple[int, ...] = (), window: bool = True):  # type: ignore[no-untyped-def]
         import piqp
@@ -296,14 +303,32 @@ class BandedSQP:
         self.piqp_solves += 1
         return solver.result, status
 
-    def subproblem(self, data):  # type: ignore[no-untyped-def]
-        """(d, μ_G, μ_x, status, exact)."""
+    def subproblem(self, data, data_convex):  # type: ignore[no-untyped-def]
+        """(d, μ_G, μ_x, status, exact).
+
+        ``data`` holds the Lagrangian's Hessian (positive definite on the equalities' null
+        space, not necessarily in full), ``data_convex`` the same with each sample's block made
+        positive semi-definite (what PIQP, a convex solver, is given).  The step is the exact
+        KKT point of ``data`` on the previous active set when that point passes the tests
+        (feasible, multipliers' signs: then it is the QP's unique solution); else on PIQP's
+        active set for ``data_convex``, repaired by primal-dual active-set steps (hold the
+        violated rows, release those whose multiplier has the wrong sign), each one sparse KKT
+        solve.  When that fails too, PIQP's step for ``data_convex`` (a descent direction of the
+        merit function, not Newton's) is taken."""
         if self._last_active is not None:
-            out = self.kkt(data, self._last_active)
-            if out is not None:
-                self.shortcuts += 1
-                return (*out, "SOLVED", True)
-        res, status = self.piqp(data)
+            active = self._last_active
+            for _ in range(WARM_STEPS):
+                out = self.kkt(data, active, repair=True)
+                if out is None:
+                    break
+                if out[3] is None:
+                    self.shortcuts += 1
+                    self._last_active = active
+                    return (*out[:3], "SOLVED", True)
+                active = out[3]
+        if callable(data_convex):
+            data_convex = data_convex()
+        res, status = self.piqp(data_convex)
         if status != "PIQP_SOLVED":
             self._last_active = None
             return None, None, None, status, False
@@ -318,10 +343,14 @@ class BandedSQP:
         xu = ((x_u - d <= ACTIVE_TOL) & (x_u < INF / 2)) | (mx > sc)
         xl = (((d - x_l <= ACTIVE_TOL) & (x_l > -INF / 2)) | (mx < -sc)) & ~xu
         active = (up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8))
-        out = self.kkt(data, active)
-        if out is not None:
-            self._last_active = active
-            return (*out, "SOLVED", True)
+        for _ in range(ACTIVE_SET_STEPS):
+            out = self.kkt(data, active, repair=True)
+            if out is None:
+                break
+            if out[3] is None:  # the KKT point passed: the QP's solution
+                self._last_active = active
+                return (*out[:3], "SOLVED", True)
+            active = out[3]
         self._last_active = None
         return d, mg, mx, "SOLVED", False
 
@@ -364,8 +393,17 @@ class BandedSQP:
             else:
                 curv = self.curvature(s, weights)
             Bl = 2.0 * np.einsum("jai,jak->jik", Jl, Jl) + curv
-            data = self.convexified(self.qp_data(s, Jl, Bl), Bl)
-            d, mg_new, mx, status, exact = self.subproblem(data)
+            data = self.qp_data(s, Jl, Bl)
+            if self.reduced_pd(data[0]):
+                def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]  # only when PIQP is needed
+                    Bc = _sym_blocks_psd(Bl)
+                    return (sp.csc_matrix((Bc.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz)),
+                            *data[1:])
+            else:  # not convex on the null space either: every block flipped, for the KKT solves too
+                self._rho_last = 0.0
+                Bl = _sym_blocks_psd(Bl)
+                data = data_c = self.qp_data(s, Jl, Bl)
+            d, mg_new, mx, status, exact = self.subproblem(data, data_c)
             if status != "SOLVED":
                 self.binding = self.diagnose(data)
                 return s, history, False, f"QP subproblem {status} (binding: {self.binding})"

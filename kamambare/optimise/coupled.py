@@ -28,7 +28,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from proxsuite import proxqp
 
 from .. import progress
 from ..mechanics.loads import StageLoad
@@ -263,6 +262,7 @@ class CoupledSQP:
         Returns (d, y, z_full, status); z_full has one entry per row of every group
         (zero on rows left out).
         """
+        from proxsuite import proxqp  # the condensed reference only: not imported on the banded path
         nN = self.n * self.N
         ivec = s.i.T.reshape(-1)
         grad = 2.0 * Ji.T @ ivec

@@ -29,7 +29,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from proxsuite import proxqp
 
 from ..errors import InputError, JointLimitError, LimitsError
 from ..mechanics.motor import MotorMaps, build_motor_maps
@@ -229,6 +228,7 @@ class JointQP:
 
     def __init__(self, mats: JointQPMatrices, stage: str = "", eps_abs: float = 1e-10,
                  max_iter: int = 1_000) -> None:
+        from proxsuite import proxqp  # the condensed reference only: not imported on the banded path
         self.mats = mats
         self.stage = stage
         N = mats.N
@@ -241,6 +241,7 @@ class JointQP:
         self._last: QPSolution | None = None
 
     def solve(self, tau: np.ndarray, polish: bool = True) -> QPSolution:
+        from proxsuite import proxqp  # the condensed reference only: not imported on the banded path
         mats = self.mats
         c = mats.c_of(tau)
         g = 2.0 * c
@@ -357,6 +358,7 @@ def polish_active_set(mats: JointQPMatrices, c: np.ndarray, sol: QPSolution) -> 
 
 def _feasible(mats: JointQPMatrices, c: np.ndarray, drop: tuple[str, ...]) -> bool:
     """Is the joint's QP feasible with the limit groups ``drop`` removed?"""
+    from proxsuite import proxqp  # the condensed reference only: not imported on the banded path
     N = mats.N
     l, u, lb, ub = mats.bounds(c)
     big = 1e12
