@@ -41,6 +41,11 @@ class WalkContext:
     normal: np.ndarray  # unit surface normal (world)
     surface_point: np.ndarray  # a point of the surface plane (world) [m]
 
+    @property
+    def contact(self):  # type: ignore[no-untyped-def]
+        """The scenario's ``[contact]`` (mechanics.contact.ContactSpec)."""
+        return self.scenario.contact
+
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "WalkContext":
         urdf = scenario.robot.urdf

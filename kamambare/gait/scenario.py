@@ -28,6 +28,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..errors import ScenarioError
+from ..mechanics.contact import CONTACT_MODELS, THESIS_READINGS, ContactSpec
 from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 
 SCHEMA = "kamambare.scenario/1"
@@ -148,6 +149,7 @@ class Scenario:
     stages: tuple[Stage, ...]
     deviations: tuple[str, ...] = ()
     source: str = "<string>"
+    contact: ContactSpec = ContactSpec()
 
     def motor_params(self) -> MotorParams:
         """The RS-540 parameters with this scenario's overrides."""
@@ -427,6 +429,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         names.add(stage.name)
         stages.append(stage)
 
+    contact = _read_contact(top.table("contact"))
+
     nt = top.table("notes")
     dev = nt.raw("deviations", False)
     deviations: tuple[str, ...] = ()
@@ -438,7 +442,23 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     top.finish()
     return Scenario(description=description, robot=robot, motor=motor, gravity=gravity,  # type: ignore[arg-type]
                     optimizer=optimizer, limits=limits, start=start, stages=tuple(stages),
-                    deviations=deviations, source=source)
+                    deviations=deviations, source=source, contact=contact)
+
+
+def _read_contact(t: "_Table") -> ContactSpec:
+    """``[contact]``: model = "grasp" (default) | "thesis" | "weld", the grasp's bounds
+    (defaults: robot.params.GripperEstimate) and the thesis's reading of (4.13)."""
+    d = ContactSpec()
+    model = t.string("model", d.model)
+    if model not in CONTACT_MODELS:
+        t.fail(f"must be one of {list(CONTACT_MODELS)}, got {model!r}", t.key("model"))
+    reading = t.string("thesis_reading", d.thesis_reading)
+    if reading not in THESIS_READINGS:
+        t.fail(f"must be one of {list(THESIS_READINGS)}, got {reading!r}", t.key("thesis_reading"))
+    vals = {k: t.number(k, getattr(d, k), positive=True)
+            for k in ("mu", "normal_pull_N", "normal_push_N", "clamp_N", "bending_Nm", "torsion_Nm")}
+    t.finish()
+    return ContactSpec(model=model, thesis_reading=reading, **vals)  # type: ignore[arg-type]
 
 
 def load_scenario(path: str | Path) -> Scenario:

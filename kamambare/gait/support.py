@@ -19,6 +19,7 @@ from ..errors import (
     UnreachableError,
 )
 from ..mechanics.closed_chain import SupportChain
+from ..mechanics.contact import world_wrenches
 from ..mechanics.motor import invert_motor
 from ..mechanics.support_load import SupportLoad
 from ..optimise import tf_rule
@@ -113,10 +114,10 @@ class SupportStage:
         self._check(state)
         q0 = state.q
         q_end, samples, xy_chain = self._end_configuration(ctx, q0)
-        ranking = xy_chain.rank_independent(samples)
+        ranking = xy_chain.rank_independent(samples, independent_candidates(ctx, spec.grounded))
         independent, worst_cond = ranking[0]
         chain = SupportChain(ctx.model, spec.grounded, q0, independent, stage=spec.name,
-                             gravity_world=ctx.gravity)
+                             gravity_world=ctx.gravity, contact=ctx.contact, surface_normal=ctx.normal)
         lim = ctx.scenario.limits
         I_max = lim.I_max_support_A
         jidx = {name: 7 + JOINT_NAMES.index(name) for name in JOINT_NAMES}
@@ -130,7 +131,9 @@ class SupportStage:
             problem = _problem(spec, ctx, joints, t_f, cap=None)
             sol = _solve(problem, load, ctx)
             traj = chain.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
-            return self._assemble(ctx, state, sol, traj, independent, windows, t_f)
+            out = self._assemble(ctx, state, sol, traj, independent, windows, t_f)
+            record_contact(out[0], ctx, chain, traj.lam)
+            return out
 
         result, t_f, extensions = with_t_f_rule(spec, ctx, attempt)
         result.t_f_extensions = extensions
@@ -193,6 +196,22 @@ class SupportStage:
             res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N)
         res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
         return res, violation
+
+
+def independent_candidates(ctx: WalkContext, grounded: Sequence[int]) -> list[tuple[str, str]] | None:
+    """Pairs of the grounded legs' joints the optimiser may drive (None: all pairs).  Under
+    the thesis's load path θ1 of a gripping leg is passive (table 6.1), so it cannot be one."""
+    if ctx.contact.model != "thesis":
+        return None
+    names = [JOINT_NAMES[4 * (g - 1) + i] for g in grounded for i in (1, 2, 3)]
+    return [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+
+
+def record_contact(res: StageResult, ctx: WalkContext, chain: SupportChain, lam: np.ndarray) -> None:
+    """The stage's contact model, its grippers' wrenches (world frame, at A) and bounds."""
+    res.contact_model = ctx.contact.model
+    res.gripper_wrench = world_wrenches(lam, [G.rotation for G in chain.grip], chain.grounded)
+    res.wrench_bounds = ctx.contact.bounds_dict() if ctx.contact.model == "grasp" else None
 
 
 def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: np.ndarray) -> float:

@@ -34,7 +34,7 @@ from .stage import (
     _window,
     with_t_f_rule,
 )
-from .support import grip_drift
+from .support import grip_drift, record_contact
 
 # --------------------------------------------------------------------------- swing stage
 
@@ -206,7 +206,8 @@ class SwingStage:
         mobility = 6 + 4 * len(grounded) - 6 * len(grounded)
         ground_joints = [JOINT_NAMES[4 * (g - 1) + i] for g in grounded for i in range(4)]
         chain = SupportChain(ctx.model, grounded, q0, tuple(ground_joints[:max(mobility, 0)]),
-                             stage=res.name, gravity_world=ctx.gravity)
+                             stage=res.name, gravity_world=ctx.gravity, contact=ctx.contact,
+                             surface_normal=ctx.normal)
         idx = leg_index(ctx.model, leg)
         hold_names = [nm for nm in JOINT_NAMES if not nm.startswith(f"leg{leg}_")]
         cols = [JOINT_NAMES.index(nm) for nm in hold_names]
@@ -217,4 +218,5 @@ class SwingStage:
         res.holding_torque = tau
         res.holding_current = i_hold
         res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
+        record_contact(res, ctx, chain, chain.last_holding_lam)
         res.closure_residual_max = grip_drift(ctx, grounded, q0, res.q)  # type: ignore[arg-type]

@@ -163,6 +163,8 @@ class SupportChain:
         params: RobotParams = DEFAULT,
         weights: object = None,
         friction: JointFriction | None = None,
+        contact: object = None,
+        surface_normal: object = None,
     ) -> None:
         self.stage = stage
         self.friction = friction
@@ -202,6 +204,15 @@ class SupportChain:
         self.weights = None if weights is None else as_vector(weights, 16, "weights", stage=stage)
         self._joule = joule_weights(params)
         self.check_limits(q0)
+        # the contact model (mechanics.contact): None or "weld" keeps the minimum-norm
+        # distribution below; "thesis" / "grasp" hand b = M a + h to mechanics.distribution
+        from .contact import ContactSpec
+        from .distribution import e_dual_actions, e_wrenches, make_distribution
+        self.contact = ContactSpec(model="weld") if contact is None else contact
+        self.surface_normal = None if surface_normal is None else as_vector(surface_normal, 3, "surface_normal")
+        self.contact_distribution = make_distribution(self, self.contact)
+        self._e_wrenches, self._e_dual_actions = e_wrenches, e_dual_actions
+        self.last_distribution_info: dict = {}
 
     # -- independent coordinates ---------------------------------------------------
     def set_independent(self, independent: Sequence[str]) -> None:
@@ -493,16 +504,33 @@ class SupportChain:
         b = pin.rnea(m, d, q, v, a).copy()  # M a + h
         if self.friction is not None:  # (4.26): the motors also overcome joint friction
             b[6:] += self.friction.torque(v[6:])
+        FE = self._e_wrench_now()
         r, J = self.constraint_jacobian(q)
         self._check_residual(r)
-        tau, lam, res = self._distribute(J, W, b[None, :])
+        tau, lam, res = self._distribute(J, W, b[None, :], FE)
         return TorqueSolution(tau[0], lam[0], res)
 
-    def _distribute(self, J: np.ndarray, W: np.ndarray, B: np.ndarray
+    def _e_wrench_now(self) -> np.ndarray | None:
+        """(1, g, 6) the wrenches through the grounded legs' joints q1 after an rnea
+        call (the thesis's load path needs them), else None."""
+        dist = self.contact_distribution
+        if dist is None or not dist.needs_e_wrench:
+            return None
+        return self._e_wrenches(self.model, self.data, dist.layout)[None]
+
+    def _distribute(self, J: np.ndarray, W: np.ndarray, B: np.ndarray, FE: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, float]:
         """τ (K, 16), λ (K, 6g) and the worst residual for K right-hand sides B = M a + h
         (K, nv) at one configuration (J = J_c there): the distribution is linear in b, so
-        its matrices are built once for all of them."""
+        its matrices are built once for all of them.  Under the "thesis" / "grasp"
+        contact models the distribution is mechanics.distribution's (FE: (K, g, 6) the
+        wrenches through joints q1 for the thesis; ``data`` must hold the configuration)."""
+        dist = self.contact_distribution
+        if dist is not None:
+            XE = self._e_dual_actions(self.model, self.data, dist.layout) if dist.needs_e_wrench else None
+            out = dist.solve(J, B, FE, XE)
+            self.last_distribution_info = out.info
+            return out.tau, out.lam, out.residual
         m = self.model
         Ja = J[:, self.active_v]  # (6g × n_act)
         U, s, Vt = np.linalg.svd(Ja)
@@ -571,16 +599,22 @@ class SupportChain:
         v = np.zeros(m.nv)
         a = np.zeros(m.nv)
         B = np.empty((Qs.shape[0], m.nv))
+        FE = None
         for k in range(Qs.shape[0]):
             qq[iq] = Qs[k]
             self.check_limits(qq)
             v[iv], a[iv] = Vs[k], As[k]
             B[k] = pin.rnea(m, d, qq, v, a)
+            fe = self._e_wrench_now()
+            if fe is not None:
+                FE = np.empty((Qs.shape[0],) + fe.shape[1:]) if FE is None else FE
+                FE[k] = fe[0]
         if self.friction is not None:
             V = np.zeros((Qs.shape[0], m.nv - 6))
             V[:, np.array(iv) - 6] = Vs
             B[:, 6:] += np.array([self.friction.torque(vk) for vk in V])
-        tau, _, res = self._distribute(J, self._weights(distribution), B)
+        tau, lam, res = self._distribute(J, self._weights(distribution), B, FE)
+        self.last_holding_lam = lam
         return tau, res
 
     # -- trajectories: the optimiser's interface ----------------------------------------

@@ -47,6 +47,17 @@ Derivatives
     central difference by O(h²) only).  Either way no Newton noise enters (the
     reference's central differences through Newton solves at 1e-12 carry
     ≈ 1e-12 / 1e-6 of it).
+
+Contact models "thesis" and "grasp" (mechanics.distribution)
+    The chain's ``contact_distribution`` replaces the minimum-norm operator S P:
+    per sample b = M a + h (RNEA; with the wrenches through the joints q1 for the
+    thesis) is handed to the distribution.  Its map from b to τ is linear (the
+    thesis's pseudo-inverse) or affine on a fixed active set (the grasp's QP), so
+    with the active sets of the base point held fixed: ∂τ/∂θ̈ by central
+    differences in θ̈ (exact: τ is affine in θ̈), ∂τ/∂θ̇ by central differences
+    in θ̇ (exact: quadratic), ∂τ/∂θ by central differences along the tangent
+    (``theta_step``, O(h²), as ``"fd"`` above) — the derivative of the parametric
+    QP's solution with its active set fixed, i.e. of its KKT system.
 """
 
 from __future__ import annotations
@@ -115,6 +126,7 @@ class SupportLoad:
         self._hi = hi[self._lim_idx] + 1e-12
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "newton_iterations": 0}
+        self.contact = getattr(chain, "contact_distribution", None)
 
     # -- cache ----------------------------------------------------------------------------
     def clear_cache(self) -> None:
@@ -146,6 +158,8 @@ class SupportLoad:
         th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
         N, n = th.shape
         Q, J, R = self._positions(th)
+        if self.contact is not None:
+            return self._load_contact(Q, J, R, dth, ddth)
         base = self._evaluate(Q, J, dth, ddth, derivs=True)
         self._remember(Q, J, R, base["N"])
         tau, Nt, SP = base["tau"], base["N"], base["SP"]
@@ -448,9 +462,98 @@ class SupportLoad:
             ch.check_limits(Q[k])  # raises JointLimitError with the chain's message
             raise JointLimitError("joint limit", stage=ch.stage)  # pragma: no cover
 
+    def _load_contact(self, Q, J, R, dth, ddth) -> LoadSeries:  # type: ignore[no-untyped-def]
+        """τ and its derivatives under a "thesis" / "grasp" contact model (module text)."""
+        base = self._evaluate_contact(Q, J, dth, ddth)
+        self._remember(Q, J, R, base["N"])
+        act = base["active"]
+        K, n = dth.shape
+        Dv, Da, Dq = (np.empty((K, n, n)) for _ in range(3))
+        for j in range(n):
+            for D, which, h in ((Dv, 0, self.dtheta_step), (Da, 1, 1.0)):
+                out = []
+                for sg in (1.0, -1.0):
+                    x = [dth.copy(), ddth.copy()]
+                    x[which][:, j] += sg * h
+                    out.append(self._evaluate_contact(Q, J, x[0], x[1], check=False, active=act)["tau"])
+                D[:, :, j] = (out[0] - out[1]) / (2 * h)
+        h = self.theta_step
+        Nt = base["N"]
+        m = self.model
+        for j in range(n):
+            out = []
+            for sg in (1.0, -1.0):
+                Qp = np.array([pin.integrate(m, Q[k], (sg * h) * Nt[k, :, j]) for k in range(K)])
+                out.append(self._evaluate_contact(Qp, self._frame_jacobians(Qp), dth, ddth, check=False,
+                                                  active=act)["tau"])
+            Dq[:, :, j] = (out[0] - out[1]) / (2 * h)
+        return LoadSeries(base["tau"], Dq, Dv, Da)
+
+    def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None):  # type: ignore[no-untyped-def]
+        """τ (K, n) under the chain's contact distribution, the tangents N and the
+        distribution's active sets (grasp; None for the thesis)."""
+        from .distribution import e_dual_actions, e_wrenches
+
+        ch = self.chain
+        dist = self.contact
+        Jinv, Nt = self._tangents(Q, J, check)
+        K = Q.shape[0]
+        m, d = self.model, self.data
+        V = np.einsum("kvn,kn->kv", Nt, dth)
+        zero = np.zeros(m.nv)
+        gam = np.empty((K, self.n_con, 1))
+        for k in range(K):
+            pin.forwardKinematics(m, d, Q[k], V[k], zero)
+            for c, f in enumerate(self.frames):
+                gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+        A = np.einsum("kvn,kn->kv", Nt, ddth)
+        A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
+        tau = np.empty((K, self.n))
+        acts = []
+        fr = ch.friction
+        for k in range(K):
+            b = pin.rnea(m, d, Q[k], V[k], A[k]).copy()
+            FE = XE = None
+            if dist.needs_e_wrench:
+                FE = e_wrenches(m, d, dist.layout)[None]
+                pin.forwardKinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
+                XE = e_dual_actions(m, d, dist.layout)
+            if fr is not None:
+                b[6:] += fr.torque(V[k, 6:])
+            out = dist.solve(J[k], b[None], FE, XE, None if active is None else active[k:k + 1])
+            tau[k] = out.tau[0, self.cols]
+            acts.append(None if "active" not in out.info else out.info["active"][0])
+        return {"tau": tau, "N": Nt, "active": acts}
+
+    def _tangents(self, Q, J, check: bool):  # type: ignore[no-untyped-def]
+        """J_dep⁻¹ (K, 6g, 6g) and the tangents N (K, 22, n), checking cond(J_dep)."""
+        ch = self.chain
+        K = Q.shape[0]
+        Jdep = J[:, :, self.dep_v]
+        Jinv = np.linalg.inv(Jdep)
+        if check:
+            est = np.sqrt((Jdep ** 2).sum(axis=(1, 2)) * (Jinv ** 2).sum(axis=(1, 2)))
+            sus = np.flatnonzero(~(est <= ch.cond_max))
+            if sus.size:
+                sv = np.linalg.svd(Jdep[sus], compute_uv=False)
+                with np.errstate(divide="ignore"):
+                    cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+                if np.any(~(cond <= ch.cond_max)):
+                    c = float(np.nanmax(np.where(np.isnan(cond), np.inf, cond)))
+                    raise SingularityError(
+                        f"dependent block of the constraint Jacobian is singular: cond = {c:.3e} > "
+                        f"{ch.cond_max:.1e} with independent {ch.independent}; choose other independent "
+                        f"coordinates", stage=ch.stage, legs=ch.grounded)
+        Nt = np.zeros((K, self.model.nv, self.n))
+        Nt[:, self.dep_v, :] = -Jinv @ J[:, :, self.ind_v]
+        Nt[:, self.ind_v, np.arange(self.n)] = 1.0
+        return Jinv, Nt
+
     def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True):  # type: ignore[no-untyped-def]
         """τ (K, n) at configurations Q with J_c J; and the intermediates."""
         ch = self.chain
+        if self.contact is not None:
+            return self._evaluate_contact(Q, J, dth, ddth, check=check)
         K = Q.shape[0]
         Jdep = J[:, :, self.dep_v]
         Jinv = np.linalg.inv(Jdep)  # (K, 6g, 6g); cond ≤ cond_max is checked below

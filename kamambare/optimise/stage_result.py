@@ -67,6 +67,10 @@ class StageResult:
     fixed_point_joule_energy_J: float | None = None  # when both methods ran
     coupled_joule_energy_J: float | None = None
     notes: list[str] = field(default_factory=list)
+    # the contact model of the gripping legs (mechanics.contact) and their wrenches
+    contact_model: str = "weld"
+    gripper_wrench: dict | None = None  # {"leg1": (N, 6) [N, N m] at A, world frame, t_1..t_N}
+    wrench_bounds: dict | None = None  # the [contact] bounds ("grasp"), else None
 
     @property
     def dt(self) -> float:

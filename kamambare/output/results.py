@@ -158,6 +158,11 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
         "coupled_joule_energy_J": _finite_or_none(stage.coupled_joule_energy_J),
         "notes": _jsonable(list(stage.notes)),
     }
+    out["contact_model"] = str(stage.contact_model)
+    if stage.gripper_wrench is not None:
+        out["gripper_wrench"] = {leg: _series(np.asarray(w, float), (N, 6), f"{where} gripper_wrench {leg}")
+                                 for leg, w in stage.gripper_wrench.items()}
+    out["wrench_bounds"] = _jsonable(stage.wrench_bounds)
     if stage.holding_current is not None:
         hc = np.asarray(stage.holding_current, dtype=float)
         if hc.ndim != 2:

@@ -160,6 +160,66 @@ class Battery:
 
 
 @dataclass(frozen=True)
+class GripperEstimate:
+    """The wrench a gripper can pass to the surface: an *estimate* (the thesis gives none).
+
+    The thesis says only that "at the end of each leg there is a gripper driven by a
+    fifth electric motor" (ch. 2, citing Bernardi and Da Cruz 2007).  Assumed here,
+    each a documented guess a user can override in ``[contact]``:
+
+    * the gripper's motor and gearbox are the joints' own (RS-540, K_m = 6.6 mN m/A,
+      through the 719:1 Tamiya train), held at ``holding_current`` = 3.5 A (the
+      support-stage current limit of table 6.3) with a gear efficiency
+      ``gear_efficiency`` = 0.5 (a 719:1 plastic spur train; SPEC §8 notes friction up
+      to 25 % of a joint's torque): claw torque K_m · I · 719 · η ≈ 8.3 N m;
+    * the claw's jaws close through a lever ``jaw_lever`` = 0.05 m (a quarter of
+      link 5, L5 = 0.2 m): clamping force F_c = 8.3 / 0.05 ≈ 166 N per jaw;
+    * two jaws; friction coefficient μ = 0.3 at the pads (hard plastic / metal on a
+      rough surface; a conservative value);
+    * pads ``pad_length`` = 0.03 m long (in the bending direction) and
+      ``pad_radius`` = 0.01 m (for torsion).
+
+    The bounds that follow (``bounds()``), per gripper, on the wrench the surface
+    exerts on link 5 at A:
+      normal pull  ≤ 2 μ F_c       (the jaws hold by friction against being pulled out)
+      normal push  ≤ 2 m_robot g   (a design margin: the surface takes a push, the
+                                    claw's structure is assumed good for twice the weight)
+      tangential   ≤ μ (2 F_c + push)  per tangent axis (a linearised friction pyramid:
+                                    clamping plus the push add normal pressure)
+      bending      ≤ F_c · pad_length  (the jaws' clamping couple over the pad, each axis)
+      torsion      ≤ 2 μ F_c · pad_radius
+    """
+
+    holding_current: float = 3.5  # [A]
+    gear_efficiency: float = 0.5
+    jaw_lever: float = 0.05  # [m]
+    mu: float = 0.3
+    pad_length: float = 0.03  # [m]
+    pad_radius: float = 0.01  # [m]
+    robot_mass: float = 8.29  # [kg], table 6.2 (platform + 4 legs)
+
+    def clamping_force(self, motor: "MotorParams" = MotorParams(), ratio: float = 719.0) -> float:
+        """F_c [N] per jaw: K_m I n η / jaw_lever."""
+        return motor.K_m * self.holding_current * ratio * self.gear_efficiency / self.jaw_lever
+
+    def bounds(self, motor: "MotorParams" = MotorParams(), ratio: float = 719.0, g: float = 9.81) -> dict:
+        """The ``[contact]`` defaults: mu, normal_pull_N, normal_push_N, clamp_N (the
+        normal pressure the friction pyramid counts on), bending_Nm, torsion_Nm."""
+        Fc = self.clamping_force(motor, ratio)
+        return {
+            "mu": self.mu,
+            "normal_pull_N": 2.0 * self.mu * Fc,
+            "normal_push_N": 2.0 * self.robot_mass * g,
+            "clamp_N": 2.0 * Fc,
+            "bending_Nm": Fc * self.pad_length,
+            "torsion_Nm": 2.0 * self.mu * Fc * self.pad_radius,
+        }
+
+
+GRIPPER = GripperEstimate()
+
+
+@dataclass(frozen=True)
 class RobotParams:
     """Everything physical about the robot in one immutable bundle."""
 

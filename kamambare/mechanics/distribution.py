@@ -1,0 +1,395 @@
+"""Torque distributions of a support stage under the ``"thesis"`` and ``"grasp"`` contact models.
+
+Both split, at one configuration of the closed chain, the generalized force
+b = M a + h (RNEA, 22,) into joint torques τ (16,) and gripper wrenches λ (6g,)
+(the surface's wrench on link 5 at A_l, frame ``leg{l}_A``):
+
+    M a + h = Sᵀ τ + J_cᵀ λ          (the equations of motion; J_c the LOCAL
+                                       frame Jacobians of leg{l}_A, 6g × 22)
+
+Legs locked in the air hold their own rows (τ_j = b_j) in every model.
+
+The thesis (:class:`ThesisDistribution`)
+----------------------------------------
+Ch. 3–4 couple a gripping leg to the platform through the *position of E only*:
+the leg is a 3-joint chain (θ4, θ3, θ2) from the fixed link 5 to E, (3.7)–(3.8)
+(J_q 3 × 3), the platform sees E move as v_E = [I Ω_F] ẋ_p, (3.12) (J_x1), the
+virtual work (4.8) sums the torques τ_il over i = 2..4 only, and θ1 of a gripping
+leg is passive (table 6.1: P = {θ1_1, θ1_3}).  On this model that is:
+
+* the wrench the platform passes to link 2 through joint q1 has no moment at E —
+  all three components (θ1 passive is the one along its axis; "position of E
+  only" the two across it).  With F_E,l the RNEA wrench through joint q1 of leg l
+  (``data.f``, joint frame, moment about E) and X*_l the dual action of ᴱM_A,
+  this is (X*_l λ_l)_moment = (F_E,l)_moment: 3 rows per leg;
+* the platform's own rows (free flyer): J_c,ffᵀ λ = b_ff: 6 rows (4.12);
+* the six (3g) actuated torques τ = b_act − J_c,actᵀ λ.
+
+(4.12)–(4.13): J_pᵀ τ = −F̂ with J_p = J_q⁻¹ J_x (4.9); J_p maps the platform's
+virtual displacement to the *six actuated joints'*, so the pseudo-inverse
+J_p^{+T} of (4.13) returns the least-squares, then *minimum-norm torque* vector.
+That is the reading the text implies (``thesis_reading = "least_norm_torque"``):
+the null space of J_pᵀ is τ = J_qᵀ f with f = (u, −u) along E1–E3, a squeeze
+between the legs, and the pseudo-inverse picks its least-norm amount.  The
+alternative, no internal force at E (the minimum-norm *force* at E, τ following
+from it), is ``"least_force"`` — not what (4.13) says; kept to compare with
+table 6.4 (docs/errata.md).
+
+Departures from rigid-body truth (measured in ``info``):
+* two point couplings at E1, E3 cannot carry a moment about the line E1–E3
+  (J_p has rank 5 with two legs): the pseudo-inverse drops that component of the
+  platform's load (``unbalanced``, N m) where the real θ1 joints carry it in
+  bending;
+* θ1 and the moments at E are zero by assumption: a rigid chain would let the
+  joint q1 carry them (that is an admissible choice of λ, not a violation).
+
+The grasp (:class:`GraspDistribution`)
+--------------------------------------
+The 6D weld with a bounded wrench (:func:`~kamambare.mechanics.contact.wrench_rows`):
+per configuration the QP ("the distribution QP")
+
+    min  Σ_j w_j τ_j² + ε ‖λ‖²      over x = (τ_g, λ)   (τ_g the grounded legs' joints)
+    s.t. S_actᵀ τ_g + J_c,actᵀ λ = b_act                (equations of motion, active rows)
+         lo ≤ C λ ≤ hi                                  (the grippers' bounds)
+
+w_j = R_a (r/K_m)² (:func:`current_per_torque` — the one place the drive model
+enters: i = r τ / K_m), so Σ w τ² = Σ R_a i² over *all* motors of the stage (the
+locked legs' terms are constant and left out).  ε = ``lambda_regularisation`` ·
+min w keeps the QP strictly convex where J_c loses rank (three level grips: rank
+17 of 18) — no rank cut-off.  ProxSuite (dense), built once per distribution and
+warm-started from the previous sample; the active set it finds is then fixed and
+the KKT system solved exactly ("polish"): on that piece τ is affine in b, so its
+derivatives are exact (parametric QP with the active set fixed).  A motion that
+needs more wrench than allowed raises :class:`~kamambare.errors.LimitsError`
+naming the stage, the leg, the component and the least excess (a second QP with
+slacks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+import proxsuite
+
+from ..errors import LimitsError
+from ..robot.params import DEFAULT, RobotParams
+from .contact import ROW_NAMES, ContactSpec, normal_basis, wrench_rows
+
+
+def current_per_torque(params: RobotParams = DEFAULT) -> float:
+    """Motor current per joint-side torque [A/(N m)]: i = r τ / K_m (ideal gearbox).
+
+    The drive model (gearbox efficiency, friction) plugs in here."""
+    return params.gearbox.r / params.motor.K_m
+
+
+def joule_weight(params: RobotParams = DEFAULT) -> float:
+    """R_a (i/τ)² [W/(N m)²]: the Joule loss per squared joint torque."""
+    return params.motor.R_a * current_per_torque(params) ** 2
+
+
+@dataclass
+class Layout:
+    """Where a support chain's unknowns sit: the free flyer's and grounded legs'
+    velocity indices (``active_v``), the grounded joints (``idx_v_joints``), and
+    per grounded leg its q1 joint id, its frame A and its v indices."""
+
+    grounded: tuple[int, ...]
+    active_v: np.ndarray
+    idx_v_joints: np.ndarray
+    q1_joint: tuple[int, ...]
+    frames: tuple[int, ...]
+    leg_v: tuple[np.ndarray, ...]
+    stage: str = "support"
+
+    @classmethod
+    def of(cls, chain) -> "Layout":  # type: ignore[no-untyped-def]
+        legs = [chain.legs[g] for g in chain.grounded]
+        return cls(tuple(chain.grounded), np.asarray(chain.active_v), np.asarray(chain.idx_v_joints),
+                   tuple(li.joint_ids[0] for li in legs), tuple(li.frame_A for li in legs),
+                   tuple(np.asarray(li.idx_v) for li in legs), chain.stage)
+
+
+@dataclass
+class Distributed:
+    """τ (K, 16) [N m], λ (K, 6g) in the frames A, the worst residual of the
+    equations of motion, and per-model information."""
+
+    tau: np.ndarray
+    lam: np.ndarray
+    residual: float
+    info: dict = field(default_factory=dict)
+
+
+def e_wrenches(model: pin.Model, data: pin.Data, layout: Layout) -> np.ndarray:
+    """(g, 6) the RNEA wrench through joint q1 of each grounded leg (joint frame,
+    moment about E) — read from ``data.f`` after :func:`pinocchio.rnea` with no
+    external force."""
+    return np.array([data.f[j].vector for j in layout.q1_joint])
+
+
+def e_dual_actions(model: pin.Model, data: pin.Data, layout: Layout) -> np.ndarray:
+    """(g, 6, 6) X*_l: a wrench at A_l (frame A) expressed at E_l (joint q1's
+    frame); needs ``data.oMi`` current (forwardKinematics: rnea does not update it)."""
+    out = []
+    for j, f in zip(layout.q1_joint, layout.frames):
+        fr = model.frames[f]
+        oMA = data.oMi[fr.parentJoint] * fr.placement
+        out.append((data.oMi[j].actInv(oMA)).toDualActionMatrix())
+    return np.array(out)
+
+
+def _locked(layout: Layout, nv: int) -> np.ndarray:
+    g = set(int(i) for i in layout.idx_v_joints)
+    return np.array([i for i in range(6, nv) if i not in g], dtype=int)
+
+
+class ThesisDistribution:
+    """The thesis's load path (see the module text): (4.8) over i = 2..4, θ1 passive,
+    coupling at E by force only, (4.13) as a pseudo-inverse."""
+
+    #: relative singular-value threshold of (4.13)'s pseudo-inverse (the rank loss
+    #: with two legs is structural: the moment about E1–E3, exactly zero singular value)
+    pinv_rtol: float = 1e-9
+    needs_e_wrench = True
+
+    def __init__(self, layout: Layout, spec: ContactSpec) -> None:
+        self.layout = layout
+        self.reading = spec.thesis_reading
+        g = len(layout.grounded)
+        self.g = g
+        # actuated: q2..q4 of each grounded leg (positions in v)
+        self.act_v = np.array([i for lv in layout.leg_v for i in lv[1:]], dtype=int)
+        self.q1_v = np.array([lv[0] for lv in layout.leg_v], dtype=int)
+
+    def solve(self, J: np.ndarray, B: np.ndarray, FE: np.ndarray, XE: np.ndarray,
+              active: object = None) -> Distributed:
+        """J (6g, nv) at one configuration; B (K, nv); FE (K, g, 6) and XE (g, 6, 6)
+        from :func:`e_wrenches` / :func:`e_dual_actions`."""
+        g, nv = self.g, J.shape[1]
+        K = B.shape[0]
+        # the load path's own constraint, exact: no moment at E (θ1 passive, E a point
+        # coupling): E_m λ = e_m, 3 rows per leg, full rank; λ = λ0 + Y μ (μ ~ the forces at E)
+        Em = np.zeros((3 * g, 6 * g))
+        for l in range(g):
+            Em[3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[l][3:6]
+        em = FE[:, :, 3:6].reshape(K, 3 * g)
+        U, s, Vt = np.linalg.svd(Em)
+        lam0 = em @ ((Vt[:3 * g].T / s) @ U.T).T
+        Y = Vt[3 * g:].T  # (6g, 3g): the wrenches at A with no moment at E
+        # (4.12) the platform's rows, solved by (4.13)'s pseudo-inverse: least squares (the
+        # moment about E1–E3 two point couplings cannot carry is dropped), then the reading's
+        # least norm over the squeeze
+        P = J[:, :6].T @ Y  # (6, 3g)
+        pr = B[:, :6] - lam0 @ J[:, :6]
+        U, s, Vt = np.linalg.svd(P)
+        r = int(np.sum(s > self.pinv_rtol * s[0]))
+        mu_p = pr @ ((Vt[:r].T / s[:r]) @ U[:, :r].T).T
+        lam_p = lam0 + mu_p @ Y.T
+        Z = Y @ Vt[r:].T  # (6g, k): the internal (squeeze) wrenches
+        Ja = J[:, self.act_v]  # (6g, 3g)
+        tau_p = B[:, self.act_v] - lam_p @ Ja
+        if Z.shape[1]:
+            if self.reading == "least_norm_torque":  # (4.13): min ‖τ‖ over the squeeze
+                G = -(Ja.T @ Z)  # τ = τ_p + G z
+                rhs = tau_p
+            else:  # "least_force": min Σ‖F_E‖² (no internal force at E)
+                XL = np.zeros((3 * g, 6 * g))
+                for l in range(g):
+                    XL[3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[l][0:3]
+                G = -(XL @ Z)
+                rhs = FE[:, :, 0:3].reshape(K, 3 * g) - lam_p @ XL.T
+            z = -np.linalg.lstsq(G, rhs.T, rcond=None)[0].T
+            lam = lam_p + z @ Z.T
+        else:
+            lam = lam_p
+        tau = np.zeros((K, 16))
+        locked = _locked(self.layout, nv)
+        tau[:, locked - 6] = B[:, locked]
+        tau[:, self.act_v - 6] = B[:, self.act_v] - lam @ Ja
+        tau[:, self.q1_v - 6] = 0.0  # passive (table 6.1)
+        res = B.copy()
+        res[:, 6:] -= tau
+        res -= lam @ J
+        unbalanced = np.abs(pr - (lam - lam0) @ J[:, :6]).max(axis=1)
+        return Distributed(tau, lam, float(np.abs(res).max()),
+                           {"unbalanced": unbalanced, "rank": r, "residual_rows": np.abs(res).max(axis=0)})
+
+
+class GraspDistribution:
+    """The 6D weld with bounded gripper wrenches, τ the minimum of Σ R_a i² (see the
+    module text).  Build once per stage (the QP and the wrench rows); ``grip_rotations``
+    are the grip frames' ᵒR_A (constant on the manifold: the grips are welded)."""
+
+    lambda_regularisation: float = 1e-8
+    #: a multiplier above this (relative to the largest) marks its bound active
+    active_tol: float = 1e-9
+    #: allowed excess of a bound by the polished solution [N, N m]
+    bound_tol: float = 1e-7
+    needs_e_wrench = False
+
+    def __init__(self, layout: Layout, spec: ContactSpec, grip_rotations, normal_world,
+                 params: RobotParams = DEFAULT) -> None:
+        self.layout = layout
+        self.spec = spec
+        g = len(layout.grounded)
+        self.g = g
+        self.ng = len(layout.idx_v_joints)
+        self.n = self.ng + 6 * g
+        self.n_eq = len(layout.active_v)
+        self.w = joule_weight(params)
+        blocks = [wrench_rows(spec, normal_basis(np.asarray(R), normal_world)) for R in grip_rotations]
+        self.C = np.zeros((8 * g, self.n))
+        self.lo = np.concatenate([b[1] for b in blocks])
+        self.hi = np.concatenate([b[2] for b in blocks])
+        for l, (C, _, _) in enumerate(blocks):
+            self.C[8 * l:8 * l + 8, self.ng + 6 * l:self.ng + 6 * l + 6] = C
+        self.H = np.diag(np.r_[np.full(self.ng, 2 * self.w), np.full(6 * g, 2 * self.lambda_regularisation * self.w)])
+        self.qp = proxsuite.proxqp.dense.QP(self.n, self.n_eq, 8 * g)
+        self.qp.settings.eps_abs = 1e-10
+        self.qp.settings.eps_rel = 0.0
+        self.qp.settings.max_iter = 1000
+        self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+        self._built = False
+        self._warm: tuple | None = None
+        self.stats = {"qp_solves": 0, "qp_iterations": 0}
+        BIG = 1e20
+        self._lo_ps = np.where(np.isfinite(self.lo), self.lo, -BIG)
+        self._hi_ps = np.where(np.isfinite(self.hi), self.hi, BIG)
+
+    def _A(self, J: np.ndarray) -> np.ndarray:
+        av = self.layout.active_v
+        A = np.zeros((self.n_eq, self.n))
+        A[6:, :self.ng] = np.eye(self.ng)
+        A[:, self.ng:] = J[:, av].T
+        return A
+
+    def solve(self, J: np.ndarray, B: np.ndarray, FE: object = None, XE: object = None,
+              active: object = None) -> Distributed:
+        """J (6g, nv); B (K, nv).  ``active`` (K lists of (row, side)) fixes the active
+        set (for derivatives); otherwise the QP finds it."""
+        K, nv = B.shape
+        A = self._A(J)
+        Ba = B[:, self.layout.active_v]
+        X = np.empty((K, self.n))
+        acts = []
+        for k in range(K):
+            if active is None:
+                x_qp, act = self._qp(A, Ba[k], k)
+            else:
+                act = active[k]
+            X[k] = self._polish(A, Ba[k], act)
+            acts.append(act)
+        tau = np.zeros((K, 16))
+        locked = _locked(self.layout, nv)
+        tau[:, locked - 6] = B[:, locked]
+        tau[:, self.layout.idx_v_joints - 6] = X[:, :self.ng]
+        lam = X[:, self.ng:]
+        res = B.copy()
+        res[:, 6:] -= tau
+        res -= lam @ J
+        return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
+
+    def _qp(self, A: np.ndarray, b: np.ndarray, k: int):  # type: ignore[no-untyped-def]
+        qp = self.qp
+        if not self._built:
+            qp.init(self.H, np.zeros(self.n), A, b, self.C, self._lo_ps, self._hi_ps)
+            self._built = True
+        else:
+            qp.update(A=A, b=b)
+        if self._warm is not None:
+            qp.solve(*self._warm)
+        else:
+            qp.solve()
+        self.stats["qp_solves"] += 1
+        self.stats["qp_iterations"] += qp.results.info.iter
+        x, y, z = qp.results.x.copy(), qp.results.y.copy(), qp.results.z.copy()
+        Cx = self.C @ x
+        excess = np.maximum(Cx - self.hi, self.lo - Cx)
+        eq = np.abs(A @ x - b).max()
+        if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
+                or eq > 1e-6:
+            self._infeasible(A, b, k)
+        self._warm = (x, y, z)
+        zmax = max(float(np.abs(z).max()), 1e-300)
+        act = tuple((i, 1 if z[i] > 0 else -1) for i in range(len(z))
+                    if abs(z[i]) > self.active_tol * max(zmax, 1.0))
+        return x, act
+
+    def _polish(self, A: np.ndarray, b: np.ndarray, act) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """The KKT solution with the active rows as equalities (exact, affine in b)."""
+        rows = [i for i, _ in act]
+        vals = [self.hi[i] if s > 0 else self.lo[i] for i, s in act]
+        Aeq = np.vstack([A, self.C[rows]]) if rows else A
+        beq = np.r_[b, vals]
+        m = Aeq.shape[0]
+        KKT = np.zeros((self.n + m, self.n + m))
+        KKT[:self.n, :self.n] = self.H
+        KKT[:self.n, self.n:] = Aeq.T
+        KKT[self.n:, :self.n] = Aeq
+        rhs = np.r_[np.zeros(self.n), beq]
+        sol = np.linalg.lstsq(KKT, rhs, rcond=None)[0]
+        return sol[:self.n]
+
+    def kkt_residuals(self, J: np.ndarray, b: np.ndarray, x: np.ndarray) -> dict:
+        """The KKT conditions of the distribution QP at x (for tests): stationarity
+        ‖H x + Aᵀy + Cᵀz‖ with y, z by least squares over the active rows, the sign
+        of z, primal feasibility and complementarity."""
+        A = self._A(J)
+        ba = b[self.layout.active_v]
+        Cx = self.C @ x
+        tol = 1e-7
+        up = np.flatnonzero(Cx >= self.hi - tol)
+        dn = np.flatnonzero(Cx <= self.lo + tol)
+        G = np.vstack([A, self.C[up], self.C[dn]])
+        mult = np.linalg.lstsq(G.T, -(self.H @ x), rcond=None)[0]
+        y = mult[:A.shape[0]]
+        zu = mult[A.shape[0]:A.shape[0] + len(up)]
+        zd = mult[A.shape[0] + len(up):]
+        stat = self.H @ x + G.T @ mult
+        return {"stationarity": float(np.abs(stat).max()), "equality": float(np.abs(A @ x - ba).max()),
+                "bound_excess": float(max(0.0, np.max(np.maximum(Cx - self.hi, self.lo - Cx)))),
+                "dual_sign": float(max(0.0, -min(np.r_[zu, -zd, 0.0]))), "y": y}
+
+    def _infeasible(self, A: np.ndarray, b: np.ndarray, k: int) -> None:
+        """Raise LimitsError with the least excess over the bounds (a QP with slacks s ≥ 0:
+        lo − s ≤ C λ ≤ hi + s, min ‖s‖² first)."""
+        n, m = self.n, self.C.shape[0]
+        H = np.zeros((n + m, n + m))
+        H[:n, :n] = 1e-9 * self.H
+        H[n:, n:] = 2.0 * np.eye(m)
+        Aeq = np.hstack([A, np.zeros((A.shape[0], m))])
+        C = np.vstack([np.hstack([self.C, -np.eye(m)]), np.hstack([self.C, np.eye(m)]),
+                       np.hstack([np.zeros((m, n)), np.eye(m)])])
+        BIG = 1e20
+        lo = np.r_[np.full(m, -BIG), self._lo_ps, np.zeros(m)]
+        hi = np.r_[self._hi_ps, np.full(m, BIG), np.full(m, BIG)]
+        qp = proxsuite.proxqp.dense.QP(n + m, A.shape[0], 3 * m)
+        qp.settings.eps_abs = 1e-9
+        qp.init(H, np.zeros(n + m), Aeq, b, C, lo, hi)
+        qp.solve()
+        s = qp.results.x[n:]
+        i = int(np.argmax(s))
+        leg = self.layout.grounded[i // 8]
+        comp = ROW_NAMES[i % 8]
+        unit = "N m" if i % 8 >= 5 else "N"
+        raise LimitsError(
+            f"the motion needs more wrench from gripper leg{leg} than the grasp allows: its {comp} exceeds "
+            f"its bound by at least {s[i]:.4g} {unit} (sample {k + 1}; bounds in [contact])",
+            stage=self.layout.stage, leg=leg, component=comp)
+
+
+def make_distribution(chain, spec: ContactSpec):  # type: ignore[no-untyped-def]
+    """The distribution of ``spec.model`` for a :class:`SupportChain` (None for "weld":
+    the chain's own minimum-norm distribution)."""
+    if spec.model == "weld":
+        return None
+    layout = Layout.of(chain)
+    if spec.model == "thesis":
+        return ThesisDistribution(layout, spec)
+    normal = -np.asarray(chain.model.gravity.linear, float)
+    normal = getattr(chain, "surface_normal", None) if getattr(chain, "surface_normal", None) is not None \
+        else normal / np.linalg.norm(normal)
+    return GraspDistribution(layout, spec, [G.rotation for G in chain.grip], normal, chain.params)

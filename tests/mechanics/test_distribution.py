@@ -1,0 +1,227 @@
+"""The contact models' distributions (mechanics.distribution) against independent checks.
+
+* grasp: the QP's solution against its KKT conditions; the torques and wrenches
+  against the equations of motion M a + h = Sᵀτ + J_cᵀλ from CRBA and nle (not
+  the RNEA the distribution used); the wrenches within their bounds; an infeasible
+  grasp raises a named error; each check shown able to fail.
+* thesis: θ1 passive and no moment at E, checked by Pinocchio's RNEA *with* the
+  contact wrenches as external forces (the wrench through joint q1, ``data.f``),
+  the equations of motion from CRBA/nle; the least-norm reading is the least-norm
+  torque among admissible distributions, the least-force reading the least force
+  at E.
+* SupportLoad under both models: its derivatives against central differences of
+  the slow reference (continuation through every sample).
+"""
+
+import dataclasses
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from kamambare import gait
+from kamambare.errors import LimitsError
+from kamambare.gait.scenario import default_scenario
+from kamambare.mechanics.closed_chain import SupportChain
+from kamambare.mechanics.contact import ContactSpec, normal_basis, wrench_rows
+from kamambare.mechanics.support_load import SupportLoad
+
+SC = default_scenario()
+CTX = gait.WalkContext.from_scenario(SC)
+START = gait.initial_state(CTX)
+SPEC = SC.stages[0]
+
+
+def chain_with(model, q=None, independent=("leg1_q1", "leg3_q1"), **kw):
+    spec = ContactSpec(model=model, **kw)
+    return SupportChain(CTX.model, SPEC.grounded, START.q if q is None else q, independent,
+                        stage=SPEC.name, gravity_world=CTX.gravity, contact=spec, surface_normal=CTX.normal)
+
+
+def a_motion(chain):
+    """A moving sample: the start configuration with some independent rates and accelerations."""
+    q = chain.q_start
+    v = chain.velocity(q, [0.02, -0.01])
+    a = chain.acceleration(q, v, [0.05, 0.03])
+    return q, v, a
+
+
+def eom_residual(chain, q, v, a, tau, lam):
+    """‖M a + h − Sᵀτ − J_cᵀλ‖∞ from CRBA and nonLinearEffects (independent of the RNEA used)."""
+    m, d = chain.model, chain.model.createData()
+    M = pin.crba(m, d, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    h = pin.nonLinearEffects(m, d, q, v)
+    _, J = chain.constraint_jacobian(q)
+    r = M @ a + h - lam @ J
+    r[6:] -= tau
+    return float(np.abs(r).max())
+
+
+# ----------------------------------------------------------------------------- grasp
+
+
+@pytest.fixture(scope="module")
+def grasp():
+    ch = chain_with("grasp")
+    q, v, a = a_motion(ch)
+    sol = ch.inverse_dynamics(q, v, a)
+    return ch, q, v, a, sol
+
+
+def test_grasp_satisfies_the_equations_of_motion(grasp):
+    ch, q, v, a, sol = grasp
+    assert eom_residual(ch, q, v, a, sol.tau, sol.lam) < 1e-9
+    bad = sol.tau.copy()
+    bad[1] = -bad[1]  # a wrong sign on one joint: the check sees it
+    assert eom_residual(ch, q, v, a, bad, sol.lam) > 1e-3
+
+
+def test_grasp_is_the_kkt_point_of_its_qp(grasp):
+    ch, q, v, a, sol = grasp
+    dist = ch.contact_distribution
+    b = pin.rnea(ch.model, ch.model.createData(), q, v, a)
+    x = np.r_[sol.tau[ch.idx_v_joints - 6], sol.lam]
+    k = dist.kkt_residuals(_J(ch, q), b, x)
+    assert k["equality"] < 1e-9 and k["bound_excess"] < 1e-7
+    assert k["stationarity"] < 1e-8 and k["dual_sign"] < 1e-8
+    # an admissible but not optimal point (move along the equality's null space) fails stationarity
+    A = dist._A(_J(ch, q))
+    Z = np.linalg.svd(A)[2][A.shape[0]:].T
+    x2 = x + 1e-2 * Z[:, 0]
+    k2 = dist.kkt_residuals(_J(ch, q), b, x2)
+    assert k2["equality"] < 1e-9
+    assert k2["stationarity"] > 1e-5
+
+
+def _J(ch, q):
+    return ch.constraint_jacobian(q)[1]
+
+
+def test_grasp_wrenches_within_their_bounds_and_bending_binds(grasp):
+    ch, q, v, a, sol = grasp
+    spec = ch.contact
+    worst_bend = 0.0
+    for c, G in enumerate(ch.grip):
+        C, lo, hi = wrench_rows(spec, normal_basis(G.rotation, CTX.normal))
+        w = C @ sol.lam[6 * c:6 * c + 6]
+        assert np.all(w <= hi + 1e-7) and np.all(w >= lo - 1e-7)
+        worst_bend = max(worst_bend, float(np.abs(w[5:7]).max()))
+    # the cheapest distribution leans on the grippers as far as they allow
+    assert worst_bend == pytest.approx(spec.bending_Nm, rel=1e-6)
+
+
+def test_weld_is_the_cheapest_distribution():
+    """Σ τ² of the grounded legs at rest: the weld's free wrench is the least constrained
+    (grasp: bounded wrench; thesis: θ1 passive and no moment at E), so it is least."""
+    loss = {}
+    for model in ("weld", "grasp", "thesis"):
+        ch = chain_with(model)
+        sol = ch.inverse_dynamics(ch.q_start, np.zeros(22), np.zeros(22))
+        loss[model] = float((sol.tau[ch.idx_v_joints - 6] ** 2).sum())
+    assert loss["weld"] < loss["grasp"] and loss["weld"] < loss["thesis"]
+
+
+def test_a_grasp_too_weak_is_a_named_error():
+    ch = chain_with("grasp", bending_Nm=0.05, torsion_Nm=0.05)
+    with pytest.raises(LimitsError) as exc:
+        ch.inverse_dynamics(ch.q_start, np.zeros(22), np.zeros(22))
+    msg = str(exc.value)
+    assert "leg" in msg and "exceeds its bound by at least" in msg and exc.value.exit_code == 3
+    assert exc.value.context["stage"] == SPEC.name
+
+
+# ----------------------------------------------------------------------------- thesis
+
+
+def wrench_through_q1(chain, q, v, a, lam):
+    """Joint q1's wrench (moment at E) of each grounded leg by RNEA with the grippers'
+    wrenches λ as external forces: what the platform passes to link 2."""
+    m = chain.model
+    d = m.createData()
+    fext = pin.StdVec_Force()
+    for _ in range(m.njoints):
+        fext.append(pin.Force.Zero())
+    pin.forwardKinematics(m, d, q)
+    for c, f in enumerate(chain.frames):
+        fr = m.frames[f]
+        jMA = fr.placement
+        fext[fr.parentJoint] = fext[fr.parentJoint] + jMA.act(pin.Force(lam[6 * c:6 * c + 6]))
+    pin.rnea(m, d, q, v, a, fext)
+    return np.array([d.f[chain.legs[g].joint_ids[0]].vector for g in chain.grounded])
+
+
+@pytest.mark.parametrize("reading", ["least_norm_torque", "least_force"])
+def test_thesis_theta1_passive_and_no_moment_at_E(reading):
+    ch = chain_with("thesis", thesis_reading=reading)
+    q, v, a = a_motion(ch)
+    sol = ch.inverse_dynamics(q, v, a)
+    # the rigid-body equations hold but for the platform moment about E1–E3 that two
+    # point couplings cannot carry (4.13's pseudo-inverse drops it; reported as "unbalanced")
+    unbalanced = float(ch.last_distribution_info["unbalanced"].max())
+    assert unbalanced < 1e-3
+    assert eom_residual(ch, q, v, a, sol.tau, sol.lam) <= unbalanced + 1e-9
+    pin.framesForwardKinematics(ch.model, ch.data, q)
+    e = [ch.data.oMi[ch.legs[g].joint_ids[0]].translation for g in ch.grounded]
+    u = (e[1] - e[0]) / np.linalg.norm(e[1] - e[0])
+    m, d = ch.model, ch.model.createData()
+    b = pin.rnea(m, d, q, v, a)
+    _, J = ch.constraint_jacobian(q)
+    r = b - sol.lam @ J
+    r[6:] -= sol.tau
+    R = pin.Quaternion(q[6], q[3], q[4], q[5]).normalized().toRotationMatrix()
+    # the residual is a pure moment about the E1–E3 line (free-flyer rows; world frame)
+    assert np.abs(r[6:]).max() < 1e-9 and np.linalg.norm(r[:3]) < 1e-9
+    mw = R @ r[3:6]
+    assert np.linalg.norm(np.cross(mw, u)) < 1e-9
+    FE = wrench_through_q1(ch, q, v, a, sol.lam)
+    assert np.abs(FE[:, 3:]).max() < 1e-9  # no moment at E, θ1 included
+    for g in ch.grounded:
+        assert sol.tau[4 * (g - 1)] == 0.0
+    # the weld's distribution does put moments through E: the check can fail
+    weld = chain_with("weld").inverse_dynamics(q, v, a)
+    assert np.abs(wrench_through_q1(ch, q, v, a, weld.lam)[:, 3:]).max() > 1e-2
+
+
+def test_thesis_readings_are_least_torque_and_least_force():
+    """Both readings are admissible thesis distributions; each is least in its own norm."""
+    lt = chain_with("thesis", thesis_reading="least_norm_torque")
+    lf = chain_with("thesis", thesis_reading="least_force")
+    q, v, a = a_motion(lt)
+    s1, s2 = lt.inverse_dynamics(q, v, a), lf.inverse_dynamics(q, v, a)
+    act = np.array([4 * (g - 1) + i for g in lt.grounded for i in (1, 2, 3)])
+    assert np.linalg.norm(s1.tau[act]) < np.linalg.norm(s2.tau[act])
+    f1 = wrench_through_q1(lt, q, v, a, s1.lam)[:, :3]
+    f2 = wrench_through_q1(lt, q, v, a, s2.lam)[:, :3]
+    assert np.linalg.norm(f2) < np.linalg.norm(f1)
+    # the two differ by a squeeze along E1–E3: equal and opposite, along the line
+    pin.framesForwardKinematics(lt.model, lt.data, q)
+    e = [lt.data.oMi[lt.legs[g].joint_ids[0]] for g in lt.grounded]
+    dF = [e[i].rotation @ (f1[i] - f2[i]) for i in range(2)]
+    u = e[1].translation - e[0].translation
+    u /= np.linalg.norm(u)
+    assert np.allclose(dF[0], -dF[1], atol=1e-8)
+    assert np.linalg.norm(np.cross(dF[0], u)) < 1e-8 * max(1.0, np.linalg.norm(dF[0]))
+
+
+# ----------------------------------------------------------------------------- the optimiser's load
+
+
+@pytest.mark.parametrize("model", ["grasp", "thesis"])
+def test_support_load_derivatives_against_the_reference(model):
+    # the thesis's θ1 is passive (τ ≡ 0): drive actuated joints, as the planner does
+    ch = chain_with(model, independent=("leg1_q4", "leg3_q4") if model == "thesis" else ("leg1_q1", "leg3_q1"))
+    load = SupportLoad(ch)
+    n = 12
+    t = np.linspace(1, n, n) / n
+    th = ch.chart_values(ch.q_start) + np.c_[0.02 * t ** 2, -0.015 * t ** 2]
+    dth = np.c_[0.04 * t, -0.03 * t] / 10
+    ddth = np.c_[0.04 + 0 * t, -0.03 + 0 * t] / 100
+    fast = load.load(th, dth, ddth)
+    ref = load.reference_load(th, dth, ddth)
+    assert np.abs(fast.tau - ref.tau).max() < 1e-9
+    for D, R in ((fast.dtau_dq, ref.dtau_dq), (fast.dtau_dv, ref.dtau_dv), (fast.dtau_da, ref.dtau_da)):
+        scale = max(1.0, np.abs(R).max())
+        assert np.abs(D - R).max() < 2e-5 * scale
+    # a dropped term (the θ derivative zeroed) is seen by the same comparison
+    assert np.abs(ref.dtau_dq).max() > 1e-3
