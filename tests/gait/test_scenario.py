@@ -172,3 +172,28 @@ def test_relative_urdf_is_resolved_next_to_the_file(tmp_path):
 def test_surface_normal_is_unit():
     s = parse_scenario(_edit("[start.grips]", "surface_normal = [0.0, 0.7071, 0.7071]\n[start.grips]"), "x")
     assert math.isclose(math.hypot(*s.start.surface_normal), 1.0, abs_tol=1e-15)
+
+
+@pytest.mark.parametrize("body, key, words", [
+    ('model = "glue"', "contact.model", "one of"),
+    ('thesis_reading = "other"', "contact.thesis_reading", "one of"),
+    ("bending_Nm = -1.0", "contact.bending_Nm", "> 0"),
+    ("squeeze_N = 1.0", "contact.squeeze_N", "unknown key"),
+])
+def test_contact_section_errors_name_their_key(body, key, words):
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(MINIMAL + f"\n[contact]\n{body}\n", "bad.toml")
+    msg = str(ei.value)
+    assert re.search(rf"key {re.escape(key)}(?![\w.\[])", msg), msg
+    assert words in msg, msg
+
+
+def test_contact_defaults_and_values():
+    from kamambare.robot.params import GRIPPER
+
+    sc = parse_scenario(MINIMAL, "x.toml")
+    assert sc.contact.model == "grasp"
+    assert sc.contact.bending_Nm == pytest.approx(GRIPPER.bounds()["bending_Nm"])
+    sc = parse_scenario(MINIMAL + '\n[contact]\nmodel = "thesis"\nthesis_reading = "least_force"\nmu = 0.5\n', "x")
+    assert (sc.contact.model, sc.contact.thesis_reading, sc.contact.mu) == ("thesis", "least_force", 0.5)
+    assert default_scenario().contact.model == "grasp"
