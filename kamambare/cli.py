@@ -233,6 +233,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .output.simulation_report import simulate_directory
+
+    simulate_directory(args.dir, say=_say)
+    _say(f"wrote {Path(args.dir) / 'simulation.json'} and {Path(args.dir) / 'plots' / 'simulation.png'}")
+    return 0
+
+
 def cmd_urdf(args: argparse.Namespace) -> int:
     from .robot.model import URDF_PATH, generate_urdf, urdf_staleness
 
@@ -273,6 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--serve", action="store_true", help="serve DIR on http://127.0.0.1:PORT/replay.html")
     rp.add_argument("--port", type=int, default=8000, metavar="P", help="port for --serve (default 8000)")
     rp.set_defaults(func=cmd_replay)
+
+    sm = sub.add_parser("simulate", help="replay DIR/results.json through Pinocchio's constrained dynamics")
+    sm.add_argument("dir", metavar="DIR")
+    sm.set_defaults(func=cmd_simulate)
 
     ur = sub.add_parser("urdf", help="regenerate urdf/kamambare.urdf from its xacro, or --check it")
     ur.add_argument("--check", action="store_true", help="exit 1 with a diff when the URDF is stale")

@@ -19,7 +19,7 @@ from ..errors import (
     UnreachableError,
 )
 from ..mechanics.closed_chain import SupportChain
-from ..mechanics.contact import world_wrenches
+from ..mechanics.contact import normal_basis, world_wrenches
 from ..mechanics.motor import invert_motor
 from ..mechanics.support_load import SupportLoad
 from ..optimise import tf_rule
@@ -211,7 +211,12 @@ def record_contact(res: StageResult, ctx: WalkContext, chain: SupportChain, lam:
     """The stage's contact model, its grippers' wrenches (world frame, at A) and bounds."""
     res.contact_model = ctx.contact.model
     res.gripper_wrench = world_wrenches(lam, [G.rotation for G in chain.grip], chain.grounded)
-    res.wrench_bounds = ctx.contact.bounds_dict() if ctx.contact.model == "grasp" else None
+    res.wrench_bounds = None
+    if ctx.contact.model == "grasp":
+        res.wrench_bounds = ctx.contact.bounds_dict()
+        # the bounds' axes, world frame: rows n (outward normal), t1, t2 (bending about t1, t2)
+        res.wrench_bounds["axes"] = {f"leg{leg}": (G.rotation @ normal_basis(G.rotation, ctx.normal).T).T.tolist()
+                                     for leg, G in zip(chain.grounded, chain.grip)}
 
 
 def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: np.ndarray) -> float:

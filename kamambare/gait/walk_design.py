@@ -181,12 +181,12 @@ total_current_swing_leg_A = 7.0
 [contact]            # how a gripping leg passes load to the surface (kamambare/mechanics/contact.py)
 model = "grasp"      # "grasp": 6D weld, bounded gripper wrench, min sum R_a i^2 over all motors | "thesis" | "weld"
 # grasp bounds: estimates from the gripper's assumed motor (RS-540, 719:1 at 3.5 A, gear efficiency 0.5) and
-# geometry (jaw lever 0.05 m, pads 0.03 m / 0.01 m, mu 0.3): robot/params.py GripperEstimate (the thesis gives none)
+# geometry (jaw lever 0.05 m, pads 0.04 m / 0.01 m, mu 0.3): robot/params.py GripperEstimate (the thesis gives none)
 mu = 0.3             # friction coefficient at the pads (linearised pyramid, 4 facets inscribed in the cone)
 normal_pull_N = 99.65     # 2 mu F_c: the jaws hold by friction against a pull-off
 normal_push_N = 162.65    # 2 m g: a design margin on pushing into the surface
 clamp_N = 332.18          # 2 F_c: the normal pressure the friction pyramid counts on
-bending_Nm = 4.98         # F_c x pad length, about each tangent axis
+bending_Nm = 6.64         # F_c x pad length, about each tangent axis (swing II (l=2) needs 5.01)
 torsion_Nm = 1.00         # 2 mu F_c x pad radius
 thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque over the squeeze E1-E3 | "least_force"
 

@@ -41,6 +41,7 @@ import pinocchio as pin  # noqa: E402
 from ..parallel import fork_map  # noqa: E402
 from ..robot.model import URDF_PATH, build_robot_model, leg_index  # noqa: E402
 from .results import stage_time_offsets  # noqa: E402
+from .wrench_plot import plot_gripper_wrenches  # noqa: E402
 
 DPI = 90
 
@@ -289,5 +290,6 @@ def figure_tasks(results: dict[str, Any], directory: str | Path) -> list[Callabl
         lambda: _per_stage(results, "Total current of the moving motors (figs. 6.13, 6.21, 6.24)", "Σ|i_a| [A]",
                            _total_current(limits), out / "total_current.png"),
         lambda: plot_kinetic_energy(results, out / "kinetic_energy.png", model),
+        lambda: plot_gripper_wrenches(results, out / "gripper_wrench.png"),
     ]
     return figures

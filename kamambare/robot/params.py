@@ -176,8 +176,12 @@ class GripperEstimate:
       link 5, L5 = 0.2 m): clamping force F_c = 8.3 / 0.05 ≈ 166 N per jaw;
     * two jaws; friction coefficient μ = 0.3 at the pads (hard plastic / metal on a
       rough surface; a conservative value);
-    * pads ``pad_length`` = 0.03 m long (in the bending direction) and
-      ``pad_radius`` = 0.01 m (for torsion).
+    * pads ``pad_length`` = 0.04 m long (in the bending direction) and
+      ``pad_radius`` = 0.01 m (for torsion).  (0.03 m gives 4.98 N m, and the default
+      walk's swing II (l=2) needs 5.01 N m at its end — two grips hold the platform
+      against leg 2's reach, and only bending at the grips resists a moment about
+      the line A1–A3: the 40 mm jaw is the estimate's choice within its uncertainty,
+      and the README says how much the bending bound moves the cycle's loss.)
 
     The bounds that follow (``bounds()``), per gripper, on the wrench the surface
     exerts on link 5 at A:
@@ -194,7 +198,7 @@ class GripperEstimate:
     gear_efficiency: float = 0.5
     jaw_lever: float = 0.05  # [m]
     mu: float = 0.3
-    pad_length: float = 0.03  # [m]
+    pad_length: float = 0.04  # [m]
     pad_radius: float = 0.01  # [m]
     robot_mass: float = 8.29  # [kg], table 6.2 (platform + 4 legs)
 
