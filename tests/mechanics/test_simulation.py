@@ -1,0 +1,91 @@
+"""The plan replayed through Pinocchio's constrained dynamics (mechanics.simulation).
+
+Stage I of the default walk (grasp contact) is planned, written as results.json would
+hold it, and simulated: tracking ≤ 1e-3 rad, feedback ≤ 5 % RMS of the feedforward,
+the simulated gripper wrenches within 1 N of the planned ones, the Joule loss within
+2 %.  The same loop with the load term of the feedforward flipped (the printed sign of
+(5.23)) or the rotors' inertia left out of the plant misses the targets: the check can fail.
+"""
+
+import numpy as np
+import pytest
+
+from kamambare import gait
+from kamambare.gait.planner import build_walk
+from kamambare.gait.scenario import default_scenario
+from kamambare.mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
+from kamambare.output.results import build_results
+from kamambare.output.simulation_report import checks
+
+
+@pytest.fixture(scope="module")
+def stage_one():
+    sc = default_scenario()
+    ctx = gait.WalkContext.from_scenario(sc)
+    stage = build_walk(sc)[0]
+    res, _ = stage.plan(ctx, gait.initial_state(ctx))
+    doc = build_results([res], sc)
+    return ctx, doc["stages"][0]
+
+
+def run(ctx, s, **kw):
+    return simulate_stage(ctx.model, stage_plan(s, ctx.motor, ctx.r), ctx.motor, ctx.r, **kw)
+
+
+def test_stage_one_simulates_as_planned(stage_one):
+    ctx, s = stage_one
+    out = run(ctx, s)
+    assert out["step_s"] <= s["dt"] / 20 + 1e-15
+    assert out["tracking_error_max_rad"] <= 1e-3
+    assert out["feedback_rms_share"] <= 0.05
+    assert abs(out["joule_relative_difference"]) <= 0.02
+    assert out["wrench_difference_max"] <= 1.0  # [N, N m]
+    assert out["wrench_undetermined_dim"] == 0  # two grips: λ is determined by the motion
+    c = checks(out, s["wrench_bounds"])
+    assert all(v["pass"] for v in c.values()), c
+
+
+def test_a_wrong_feedforward_sign_is_caught(stage_one):
+    ctx, s = stage_one
+    out = run(ctx, s, ff_load_sign=-1.0)
+    c = checks(out, s["wrench_bounds"])
+    assert not c["tracking_error_max_rad"]["pass"]
+    assert not c["feedback_rms_share"]["pass"]
+    assert out["wrench_difference_max"] > 10.0
+
+
+def test_a_missing_rotor_inertia_is_caught(stage_one):
+    """Feedforward without the rotor term u/r (the reflected inertia and damping dropped)."""
+    ctx, s = stage_one
+    s2 = dict(s, joints=[dict(j, u=[0.0] * len(j["u"])) for j in s["joints"]])
+    out = run(ctx, s2)
+    assert out["tracking_error_max_rad"] > 1e-3 or out["feedback_rms_share"] > 0.05
+
+
+def test_fewer_than_twenty_substeps_refused(stage_one):
+    ctx, s = stage_one
+    with pytest.raises(Exception, match="substeps"):
+        run(ctx, s, settings=SimulationSettings(substeps=10))
+
+
+def test_results_carry_the_contact_model_and_the_gripper_wrenches(stage_one):
+    """results.json's per-stage contact keys; the grips' vertical forces carry the robot's
+    weight (table 6.2: 8.29 kg) — the motion is slow: its inertial forces stay below 1 N
+    (0.6 N in the last sample, where the stage's final dash stops)."""
+    ctx, s = stage_one
+    assert s["contact_model"] == "grasp"
+    assert set(s["gripper_wrench"]) == {"leg1", "leg3"}
+    W = np.array([np.asarray(w, float) for w in s["gripper_wrench"].values()])
+    assert W.shape == (2, s["N"], 6)
+    np.testing.assert_allclose(W[:, :, 2].sum(axis=0), 8.29 * 9.81, atol=1.0)
+    b = s["wrench_bounds"]
+    assert {"mu", "normal_pull_N", "normal_push_N", "clamp_N", "bending_Nm", "torsion_Nm", "axes"} <= set(b)
+    n = np.asarray(b["axes"]["leg1"], float)[0]
+    np.testing.assert_allclose(n, [0.0, 0.0, 1.0], atol=1e-9)  # the outward surface normal
+
+
+def test_simulate_command_without_results(tmp_path):
+    from kamambare import cli
+
+    assert cli.main(["simulate", str(tmp_path)]) == 2
+    assert not (tmp_path / "simulation.json").exists()
