@@ -234,7 +234,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .output.simulation_report import simulate_directory
+    from .check.simulation_report import simulate_directory
 
     simulate_directory(args.dir, say=_say)
     _say(f"wrote {Path(args.dir) / 'simulation.json'} and {Path(args.dir) / 'plots' / 'simulation.png'}")

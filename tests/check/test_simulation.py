@@ -15,7 +15,7 @@ from kamambare.gait.planner import build_walk
 from kamambare.gait.scenario import default_scenario
 from kamambare.mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
 from kamambare.output.results import build_results
-from kamambare.output.simulation_report import checks
+from kamambare.check.simulation_report import checks
 
 
 @pytest.fixture(scope="module")

@@ -21,8 +21,8 @@ from ..errors import InputError, LimitsError
 from ..mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
 from ..robot.model import URDF_PATH, build_robot_model
 from ..robot.params import MotorParams
-from .results import read_results
-from .wrench_plot import utilisation
+from ..output.results import read_results
+from ..output.wrench_plot import utilisation
 
 TARGETS = {"tracking_error_max_rad": 1e-3, "feedback_rms_share": 0.05, "joule_relative_difference": 0.02,
            "wrench_utilisation_max": 1.01}
