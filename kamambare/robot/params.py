@@ -133,7 +133,7 @@ class Gearbox:
     platform decides it: at the support stance the D joints (q2) of the two
     gripping legs carry about half the robot's weight, 8.29 kg · 9.81 / 2 ≈
     40.7 N, at a lever of L3 cos q2 + ... ≈ 0.25 m, about 10 N m at the joint
-    (``tests/test_params.py`` computes the exact static torques).  At 3.5 A
+    (a hand estimate; SPEC §8 has the torques measured under each load path).  At 3.5 A
     a motor gives K_m · 3.5 = 23.1 mN m, so 101:1 → 2.3 N m and 269:1 →
     6.2 N m cannot hold it; 719:1 → 16.6 N m can.  We take 719:1.
     """
