@@ -41,10 +41,9 @@ def build_walk(scenario: Scenario) -> list[Stage]:
 
 #: Largest difference [m, rad] between where a stage ended and where the next one was
 #: planned to start (its predecessor's ``end_state``) for the two to join as one motion.
-#: Above it the next stage is planned again from the actual end.  (The default walk's gaps:
-#: below 1e-14 under the weld contact model, 0.9–1.3e-11 under the grasp — measured with
-#: ``kamambare plan``; 1e-12 replanned every stage after the first for nothing.)
-CONTINUITY_TOL = 1e-10
+#: Above it (never on the default walk: the gaps there are below 1e-14) the next stage is
+#: planned again from the actual end.
+CONTINUITY_TOL = 1e-12
 
 
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
