@@ -141,9 +141,16 @@ def e_dual_actions(model: pin.Model, data: pin.Data, layout: Layout) -> np.ndarr
     return np.array(out)
 
 
+_LOCKED: dict = {}
+
+
 def _locked(layout: Layout, nv: int) -> np.ndarray:
-    g = set(int(i) for i in layout.idx_v_joints)
-    return np.array([i for i in range(6, nv) if i not in g], dtype=int)
+    """The v indices of the joints not in a grounded leg (legs in the air: they hold)."""
+    key = (tuple(int(i) for i in layout.idx_v_joints), nv)
+    if key not in _LOCKED:
+        g = set(key[0])
+        _LOCKED[key] = np.array([i for i in range(6, nv) if i not in g], dtype=int)
+    return _LOCKED[key]
 
 
 class ThesisDistribution:
@@ -247,6 +254,7 @@ class GraspDistribution:
         for l, (C, _, _) in enumerate(blocks):
             self.C[8 * l:8 * l + 8, self.ng + 6 * l:self.ng + 6 * l + 6] = C
         self.H = np.diag(np.r_[np.full(self.ng, 2 * self.w), np.full(6 * g, 2 * self.lambda_regularisation * self.w)])
+        self._Hinv = 1.0 / np.diag(self.H)
         self.qp = proxsuite.proxqp.dense.QP(self.n, self.n_eq, 8 * g)
         self.qp.settings.eps_abs = 1e-10
         self.qp.settings.eps_rel = 0.0
@@ -319,19 +327,30 @@ class GraspDistribution:
         return x, act
 
     def _polish(self, A: np.ndarray, b: np.ndarray, act) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """The KKT solution with the active rows as equalities (exact, affine in b)."""
+        """The KKT solution with the active rows as equalities (exact, affine in b).
+
+        The joint rows of the equations of motion give τ_g = b_g − J_gᵀλ; what is left is
+        min w ‖b_g − J_gᵀλ‖² + ε w ‖λ‖² s.t. J_ffᵀλ = b_ff and the active rows, a KKT
+        system in λ alone (6g + 6 + active), solved by LU (least squares if singular)."""
+        ng = self.ng
+        Jg = A[6:, ng:]  # (ng, 6g) = J_gᵀ
+        bg = b[6:]
         rows = [i for i, _ in act]
-        vals = [self.hi[i] if s > 0 else self.lo[i] for i, s in act]
-        Aeq = np.vstack([A, self.C[rows]]) if rows else A
-        beq = np.r_[b, vals]
-        m = Aeq.shape[0]
-        KKT = np.zeros((self.n + m, self.n + m))
-        KKT[:self.n, :self.n] = self.H
-        KKT[:self.n, self.n:] = Aeq.T
-        KKT[self.n:, :self.n] = Aeq
-        rhs = np.r_[np.zeros(self.n), beq]
-        sol = np.linalg.lstsq(KKT, rhs, rcond=None)[0]
-        return sol[:self.n]
+        E = np.vstack([A[:6, ng:], self.C[rows, ng:]]) if rows else A[:6, ng:]
+        e = np.concatenate([b[:6], [self.hi[i] if sd > 0 else self.lo[i] for i, sd in act]])
+        m6 = Jg.shape[1]
+        K = np.zeros((m6 + E.shape[0], m6 + E.shape[0]))
+        K[:m6, :m6] = Jg.T @ Jg
+        K[:m6, :m6] += self.lambda_regularisation * np.eye(m6)
+        K[:m6, m6:] = E.T
+        K[m6:, :m6] = E
+        rhs = np.concatenate([Jg.T @ bg, e])
+        try:
+            sol = np.linalg.solve(K, rhs)
+        except np.linalg.LinAlgError:
+            sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        lam = sol[:m6]
+        return np.concatenate([bg - Jg @ lam, lam])
 
     def kkt_residuals(self, J: np.ndarray, b: np.ndarray, x: np.ndarray) -> dict:
         """The KKT conditions of the distribution QP at x (for tests): stationarity
