@@ -277,9 +277,10 @@ def test_gripper_placement_agrees_with_the_closed_form_grounded_leg_ik(model):
 
 
 def test_support_torques_satisfy_the_closed_chain_equations_of_motion(plan, model):
-    """Every joint's reported load torque in a support stage is the closed chain's minimum-norm
-    solution of M a + h = Sᵀτ + J_cᵀλ at the reported (q, v, a): recomputed here with a fresh
-    SupportChain (independent of the fast load the optimiser used), residual checked too."""
+    """Every joint's reported load torque in a support stage is the closed chain's solution of
+    M a + h = Sᵀτ + J_cᵀλ under the scenario's contact model at the reported (q, v, a):
+    recomputed here with a fresh SupportChain (independent of the fast load the optimiser
+    used), residual checked too."""
     from kamambare.mechanics.closed_chain import SupportChain
 
     scenario, stages = plan
@@ -287,7 +288,8 @@ def test_support_torques_satisfy_the_closed_chain_equations_of_motion(plan, mode
         if s.kind != "support":
             continue
         chain = SupportChain(model, s.grounded, s.q[0], [js.name for js in s.joints if js.role == "independent"],
-                             stage=s.name, gravity_world=scenario.gravity)
+                             stage=s.name, gravity_world=scenario.gravity, contact=scenario.contact,
+                             surface_normal=scenario.start.surface_normal)
         for j in range(0, s.N, 7):
             sol = chain.inverse_dynamics(s.q[j + 1], s.v[j + 1], s.a[j])
             assert sol.residual < 1e-8
