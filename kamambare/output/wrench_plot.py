@@ -74,6 +74,7 @@ def plot_gripper_wrenches(results: dict[str, Any], path: Path) -> Path | None:
                 ax.plot(t, vals[name], styles[name], color=f"C{k}", lw=1, label=f"{leg} {name}")
         if bounds:
             ax.axhline(1.0, color="k", lw=0.8)
+            ax.set_ylim(0.0, 1.1)  # (a component at its bound shows just under the line)
             ax.set_ylabel("wrench / bound")
         else:
             ax.set_ylabel("N, N m (no bounds)")
