@@ -64,3 +64,46 @@ def test_level_three_grip_stance_keeps_one_freedom(stance):
     # one constraint too many (x held as well) and there is no closure: the test can fail
     _, err2 = close_with(stance, {0: stance.q_start[0], 2: z0 + 0.02})
     assert err2 > 1e-6
+
+
+def test_grasp_holds_a_three_grip_stance_without_a_rank_cut_off(stance):
+    """The grasp's distribution QP on the rank-17 stance: the equations of motion hold
+    (CRBA/nle, independent of the RNEA it used), the wrenches within their bounds, the
+    QP's KKT conditions met — the swing leg moving, so the holding torques vary."""
+    import pinocchio as pin
+
+    from kamambare.mechanics.contact import ContactSpec, normal_basis, wrench_rows
+
+    ch = SupportChain(stance.model, stance.grounded, stance.q_start, (), stage=stance.stage,
+                      contact=ContactSpec(model="grasp"), surface_normal=(0.0, 0.0, 1.0))
+    swing = next(leg for leg in (1, 2, 3, 4) if leg not in ch.grounded)
+    li = ch.legs[swing]
+    q0 = ch.q_start[list(li.idx_q)]
+    K = 5
+    Qs = q0 + np.outer(np.linspace(0, 1, K), [0.1, 0.2, -0.1, 0.0])
+    Vs = np.tile([0.05, 0.1, -0.05, 0.0], (K, 1))
+    As = np.tile([0.01, -0.02, 0.01, 0.0], (K, 1))
+    tau, res = ch.holding_torque_series(swing, Qs, Vs, As)
+    lam = ch.last_holding_lam
+    assert res < 1e-8
+    m, d = ch.model, ch.model.createData()
+    _, J = ch.constraint_jacobian(ch.q_start)
+    for k in range(K):
+        q = ch.q_start.copy()
+        q[list(li.idx_q)] = Qs[k]
+        v = np.zeros(m.nv)
+        a = np.zeros(m.nv)
+        v[list(li.idx_v)], a[list(li.idx_v)] = Vs[k], As[k]
+        M = pin.crba(m, d, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        r = M @ a + pin.nonLinearEffects(m, d, q, v) - lam[k] @ J
+        r[6:] -= tau[k]
+        assert np.abs(r).max() < 1e-8
+        for c, G in enumerate(ch.grip):
+            C, lo, hi = wrench_rows(ch.contact, normal_basis(G.rotation, (0.0, 0.0, 1.0)))
+            w = C @ lam[k, 6 * c:6 * c + 6]
+            assert np.all(w <= hi + 1e-7) and np.all(w >= lo - 1e-7)
+        b = pin.rnea(m, d, q, v, a)
+        x = np.r_[tau[k][ch.idx_v_joints - 6], lam[k]]
+        kk = ch.contact_distribution.kkt_residuals(J, b, x)
+        assert kk["stationarity"] < 1e-7 and kk["dual_sign"] < 1e-8 and kk["equality"] < 1e-8
