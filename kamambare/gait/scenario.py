@@ -302,7 +302,8 @@ def _read_stage(t: _Table, index: int) -> Stage:
         if len(grounded) != 2:
             t.fail(
                 f"a support stage carries the platform on exactly 2 legs, got {len(grounded)} "
-                "(three gripping legs leave the platform no freedom)", t.key("grounded"))
+                "(three level grips leave the platform a single degree of freedom, no target in x, y)",
+                t.key("grounded"))
         platform_target = t.vector("platform_target", 2)
         for bad in ("leg", "grip_target", "lift_height"):
             if t.has(bad):

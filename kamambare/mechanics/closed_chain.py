@@ -136,7 +136,8 @@ class SupportChain:
         locked legs' joints.
     independent: chart coordinates held as inputs (joint names of grounded legs
         or ``platform_x/y/z``); their number must equal the mobility 6 + 4g − 6g
-        (2 for two grounded legs).  May be empty for g ≥ 3 (no freedom).
+        (2 for two grounded legs).  May be empty for g ≥ 3 (the count gives none; three
+        level grips in fact keep one, J_c rank 17 of 18: tests/mechanics/test_three_grips.py).
     stage: a name for the messages.
     gravity_world: [m/s²], default (0, 0, −9.81).
     tol, max_iter: Newton tolerance on ‖r‖∞ and iteration bound.
