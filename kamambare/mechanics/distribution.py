@@ -331,7 +331,9 @@ class GraspDistribution:
 
         The joint rows of the equations of motion give τ_g = b_g − J_gᵀλ; what is left is
         min w ‖b_g − J_gᵀλ‖² + ε w ‖λ‖² s.t. J_ffᵀλ = b_ff and the active rows, a KKT
-        system in λ alone (6g + 6 + active), solved by LU (least squares if singular)."""
+        system in λ alone (6g + 6 + active), solved by LU (least squares if singular).
+        One weight w for all motors (identical motors and gearboxes): a per-joint drive
+        model makes it J_g W J_gᵀ and J_g W b_g, W = diag(w_j)."""
         ng = self.ng
         Jg = A[6:, ng:]  # (ng, 6g) = J_gᵀ
         bg = b[6:]
