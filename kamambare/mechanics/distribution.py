@@ -410,7 +410,8 @@ def make_distribution(chain, spec: ContactSpec):  # type: ignore[no-untyped-def]
     layout = Layout.of(chain)
     if spec.model == "thesis":
         return ThesisDistribution(layout, spec)
-    normal = -np.asarray(chain.model.gravity.linear, float)
-    normal = getattr(chain, "surface_normal", None) if getattr(chain, "surface_normal", None) is not None \
-        else normal / np.linalg.norm(normal)
+    normal = chain.surface_normal
+    if normal is None:  # no surface given: the surface is normal to gravity
+        normal = -np.asarray(chain.model.gravity.linear, float)
+        normal = normal / np.linalg.norm(normal)
     return GraspDistribution(layout, spec, [G.rotation for G in chain.grip], normal, chain.params)
