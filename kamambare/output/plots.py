@@ -18,6 +18,8 @@ total_current.png          Σ |i_a| [A] and its cap                       6.13, 
 kinetic_energy.png         ½ vᵀ M(q) v of the robot over the cycle [J]   6.25
                            (Pinocchio computeKineticEnergy) and the
                            centre of mass's ½ m v_c,x², v_c,y², v_c,z²
+gripper_wrench.png         each gripping leg's wrench over its bounds    — (issue 11;
+                           (output.wrench_plot)                          not in thesis)
 =========================  ============================================  ==============
 
 The platform's rotations are the roll-pitch-yaw angles (X-Y-Z about the world axes,
