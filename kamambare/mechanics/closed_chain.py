@@ -69,6 +69,8 @@ import pinocchio as pin
 from ..errors import ClosureError, InputError, JointLimitError, SingularityError, UnreachableError
 from ..robot.model import JOINT_NAMES, build_robot_model, leg_index
 from ..robot.params import DEFAULT, LEGS, RobotParams
+from .contact import ContactSpec
+from .distribution import e_dual_actions, e_wrenches, make_distribution
 from .dynamics import STANDARD_GRAVITY, JointFriction, LoadSeries, as_matrix, as_vector
 
 PLATFORM_COORDS = {"platform_x": 0, "platform_y": 1, "platform_z": 2}
@@ -207,8 +209,6 @@ class SupportChain:
         self.check_limits(q0)
         # the contact model (mechanics.contact): None or "weld" keeps the minimum-norm
         # distribution below; "thesis" / "grasp" hand b = M a + h to mechanics.distribution
-        from .contact import ContactSpec
-        from .distribution import e_dual_actions, e_wrenches, make_distribution
         self.contact = ContactSpec(model="weld") if contact is None else contact
         self.surface_normal = None if surface_normal is None else as_vector(surface_normal, 3, "surface_normal")
         self.contact_distribution = make_distribution(self, self.contact)

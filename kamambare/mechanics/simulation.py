@@ -39,10 +39,12 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+import scipy.linalg
 
 from ..errors import InputError
 from ..robot.model import JOINT_NAMES, leg_index
 from ..robot.params import MotorParams
+from .closed_chain import SupportChain
 
 
 @dataclass(frozen=True)
@@ -184,7 +186,6 @@ class ConstrainedPlant:
 def zoh_propagators(motor: MotorParams, h: float, substeps: int) -> np.ndarray:
     """(S, 2, 3): exp of [[A, b], [0, 0]] · k h, k = 0..S−1, for the rotor
     x = (θ_m, θ̇_m), ẋ = A x + b u, A = [[0, 1], [0, −B_m/J_m]], b = (0, 1/J_m)."""
-    import scipy.linalg
 
     M = np.zeros((3, 3))
     M[0, 1] = 1.0
@@ -212,8 +213,6 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
     E = zoh_propagators(motor, h, S)
     chain = None
     if plan.independent:
-        from .closed_chain import SupportChain
-
         chain = SupportChain(model, plan.grounded, plan.q0, plan.independent, stage=plan.name)
         ind = np.array([JOINT_NAMES.index(nm) for nm in plan.independent])
         dep = np.array([6 + k for g in plan.grounded for k in range(4 * (g - 1), 4 * g)

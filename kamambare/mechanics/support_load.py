@@ -68,6 +68,7 @@ import pinocchio as pin
 from ..errors import ClosureError, InputError, JointLimitError, SingularityError
 from ..robot.model import JOINT_NAMES
 from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain
+from .distribution import e_dual_actions, e_wrenches
 from .dynamics import LoadSeries
 
 _LOCAL = pin.ReferenceFrame.LOCAL
@@ -492,8 +493,6 @@ class SupportLoad:
     def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None):  # type: ignore[no-untyped-def]
         """τ (K, n) under the chain's contact distribution, the tangents N and the
         distribution's active sets (grasp; None for the thesis)."""
-        from .distribution import e_dual_actions, e_wrenches
-
         ch = self.chain
         dist = self.contact
         Jinv, Nt = self._tangents(Q, J, check)
