@@ -73,7 +73,7 @@ import numpy as np
 import pinocchio as pin
 import proxsuite
 
-from ..errors import LimitsError
+from ..errors import LimitsError, NotConvergedError
 from ..robot.params import DEFAULT, RobotParams
 from .contact import ROW_NAMES, ContactSpec, normal_basis, wrench_rows
 
@@ -393,6 +393,10 @@ class GraspDistribution:
         qp.solve()
         s = qp.results.x[n:]
         i = int(np.argmax(s))
+        if s[i] <= 1e-7:  # feasible after all: the first QP stopped short, not the grasp
+            raise NotConvergedError(
+                f"the distribution QP did not converge at sample {k + 1} (status "
+                f"{self.qp.results.info.status}), though the bounds admit a solution", stage=self.layout.stage)
         leg = self.layout.grounded[i // 8]
         comp = ROW_NAMES[i % 8]
         unit = "N m" if i % 8 >= 5 else "N"
