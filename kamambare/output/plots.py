@@ -18,6 +18,8 @@ total_current.png          Σ |i_a| [A] and its cap                       6.13, 
 kinetic_energy.png         ½ vᵀ M(q) v of the robot over the cycle [J]   6.25
                            (Pinocchio computeKineticEnergy) and the
                            centre of mass's ½ m v_c,x², v_c,y², v_c,z²
+gripper_wrench.png         each gripping leg's wrench over its bounds    — (issue 11;
+                           (output.wrench_plot)                          not in thesis)
 =========================  ============================================  ==============
 
 The platform's rotations are the roll-pitch-yaw angles (X-Y-Z about the world axes,
@@ -41,6 +43,7 @@ import pinocchio as pin  # noqa: E402
 from ..parallel import fork_map  # noqa: E402
 from ..robot.model import URDF_PATH, build_robot_model, leg_index  # noqa: E402
 from .results import stage_time_offsets  # noqa: E402
+from .wrench_plot import plot_gripper_wrenches  # noqa: E402
 
 DPI = 90
 
@@ -289,5 +292,6 @@ def figure_tasks(results: dict[str, Any], directory: str | Path) -> list[Callabl
         lambda: _per_stage(results, "Total current of the moving motors (figs. 6.13, 6.21, 6.24)", "Σ|i_a| [A]",
                            _total_current(limits), out / "total_current.png"),
         lambda: plot_kinetic_energy(results, out / "kinetic_energy.png", model),
+        lambda: plot_gripper_wrenches(results, out / "gripper_wrench.png"),
     ]
     return figures
