@@ -3,7 +3,7 @@
 
 Prints the wall time of each run (a fresh process each time, as a user runs it), the median, the
 per-stage processing times of the last run, and the thesis's figure (56.99 s in MATLAB R2008b on a
-Core Duo T6400) beside the issue's target (≤ 2 s).  Usage:
+Core Duo T6400) as a ratio, beside the issue's targets (≤ 1 s for the process, ≤ 0.3 s planning).  Usage:
 
     python benchmarks/bench_cycle.py [--runs 5] [--jobs J]
 
@@ -50,8 +50,9 @@ def main() -> None:
         print(f"run {k + 1}: {wall:.2f} s wall (start-up included); planning {t['planning_wall_s']:.2f} s wall "
               f"on {t['planning_jobs']} process(es)", flush=True)
     assert doc is not None
-    print(f"median of {len(walls)} runs: {statistics.median(walls):.2f} s, worst {max(walls):.2f} s   "
-          f"(target ≤ 2 s; thesis 56.99 s in MATLAB)")
+    med = statistics.median(walls)
+    print(f"median of {len(walls)} runs: {med:.2f} s, worst {max(walls):.2f} s   "
+          f"(target ≤ 1 s); the thesis's 56.99 s per cycle in MATLAB is {56.99 / med:.0f}× this")
     print("per stage (last run):")
     for s in doc["stages"]:
         print(f"  {s['name']:<12} {s['method']:<12} k = {s['iterations']:>3}  t_proc = {s['t_proc_s']:.3f} s")

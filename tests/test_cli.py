@@ -276,3 +276,17 @@ def test_ctrl_c_while_planning_stops_cleanly(tmp_path):
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert "kamambare: interrupted" in err
     assert listing(tmp_path) == set()
+
+
+# ----------------------------------------------------------------------------- a grid too fine for memory (exit 2)
+
+
+def test_a_grid_too_large_for_memory_is_refused_with_its_estimate(tmp_path):
+    """N = 10⁸: refused before anything is solved, naming optimizer.N and the banded solve's
+    estimated size (bytes and GiB), not a MemoryError traceback."""
+    s = write_scenario(tmp_path, re.sub(r"(?m)^N = \d+", "N = 100000000", default_scenario_text(), count=1))
+    before = listing(tmp_path)
+    p = run("plan", "--scenario", str(s), "--out", "out", "--jobs", "1", cwd=tmp_path, timeout=300)
+    msg = assert_clean_error(p, 2, r"optimizer\.N")
+    assert re.search(r"[\d,]+ B \([\d.]+ GiB\)", msg), msg
+    assert listing(tmp_path) == before

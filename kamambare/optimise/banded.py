@@ -435,8 +435,10 @@ class BandedStage:
 
 
 #: Bytes per sample and joint of a banded stage solve, and per sample and joint pair (the
-#: coupled SQP's per-sample 3n × 3n blocks, the load's per-sample derivatives), measured from
-#: peak RSS at N = 10⁴ … 4·10⁴ (benchmarks/bench_stage.py --memory) with a margin of 2.
+#: coupled SQP's per-sample 3n × 3n blocks, the load's per-sample derivatives).  Measured
+#: (benchmarks/bench_growth.py, slope of the peak RSS between N = 10³ and 10⁴): the swing's
+#: coupled SQP (n = 3) 44 kB a sample, its fixed point 12 kB; these constants give 108 kB for
+#: n = 3, a margin of ≈ 2.4 over the largest.
 BYTES_PER_SAMPLE_JOINT = 24_000
 BYTES_PER_SAMPLE_PAIR = 4_000
 

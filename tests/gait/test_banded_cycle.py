@@ -2,7 +2,11 @@
 
 Every stage problem the planner poses (and every t_f the t_f rule tries) is solved by both
 formulations; the plans' energies — the fixed point's where it runs and the coupled SQP's —
-agree to 1e-9 relative, and both take the same method.  At N = 100 and at N = 400.
+agree to 1e-9 relative, and both take the same method.  At N = 100 with the default scenario,
+and at N = 400 with ``[contact] model = "weld"`` (the same optimiser problems — a closed chain
+whose load gives exact first derivatives only — with a load ≈ 15× cheaper to evaluate: the grasp's
+distribution QP at N = 400 in both formulations would take the suite most of an hour on this
+shared machine).
 
 Where the reference fails and the banded path does not, the plan goes on with the banded
 solution and the case is listed (at N = 400 the dense SQP's linearised subproblem on stage III
@@ -23,14 +27,17 @@ from kamambare.gait import plan_cycle
 from kamambare.gait.scenario import default_scenario_text, parse_scenario
 
 
-def _scenario(N: int):  # type: ignore[no-untyped-def]
+def _scenario(N: int, contact: str | None = None):  # type: ignore[no-untyped-def]
     text = re.sub(r"(?m)^N = \d+", f"N = {N}", default_scenario_text(), count=1)
     assert f"N = {N}" in text
+    if contact is not None:
+        text, k = re.subn(r'(?m)^model = "grasp"', f'model = "{contact}"', text, count=1)
+        assert k == 1
     return parse_scenario(text)
 
 
-@pytest.mark.parametrize("N", [100, 400])
-def test_every_stage_of_the_default_cycle_has_the_same_optimum_in_both_formulations(monkeypatch, N):
+@pytest.mark.parametrize("N,contact", [(100, None), (400, "weld")])
+def test_every_stage_of_the_default_cycle_has_the_same_optimum_in_both_formulations(monkeypatch, N, contact):
     real = stage_mod.solve_stage
     seen = []
     only_banded = []
@@ -51,7 +58,7 @@ def test_every_stage_of_the_default_cycle_has_the_same_optimum_in_both_formulati
         return new
 
     monkeypatch.setattr(stage_mod, "solve_stage", both)
-    plan_cycle(_scenario(N), jobs=1)
+    plan_cycle(_scenario(N, contact), jobs=1)
     assert len(seen) >= 4
     kinds = set()
     for name, ref, new in seen:
