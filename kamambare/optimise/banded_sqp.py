@@ -38,9 +38,15 @@ from scipy.sparse.linalg import splu
 from .. import progress
 from ..mechanics.loads import StageLoad
 from .banded import INF, BandedStage, build_banded_stage
-from .coupled import FLAT_STEP_FACTOR, STEP_TOL
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution
+
+#: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
+#: than this [rad] (with the nonlinear limits met to 1e-9) ...
+STEP_TOL = 1e-10
+#: ... or when a step up to FLAT_STEP_FACTOR × STEP_TOL predicts no decrease of the loss
+#: (|∇f·d| ≤ 1e-14 (1 + f)): the QP's round-off, where the step no longer shrinks.
+FLAT_STEP_FACTOR = 1e3
 
 ACTIVE_TOL = 1e-8
 #: The rungs f of the positive-definiteness test P + f ρ₀ AᵀA (ρ₀ = max diag P / max diag AᵀA).

@@ -35,12 +35,8 @@ from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equaliti
 from .solution import StageSolution, assemble_solution, trajectory_from_w
 from .threads import single_thread_blas
 
-#: The SQP stops when a step changes no current by more than this [A] and no angle by more
-#: than this [rad] (with the nonlinear limits met to 1e-9) ...
-STEP_TOL = 1e-10
-#: ... or when a step up to FLAT_STEP_FACTOR × STEP_TOL predicts no decrease of the loss
-#: (|∇f·d| ≤ 1e-14 (1 + f)): the QP's round-off, where the step no longer shrinks.
-FLAT_STEP_FACTOR = 1e3
+# The stopping rules are shared with the banded SQP (defined there, the default path).
+from .banded_sqp import FLAT_STEP_FACTOR, STEP_TOL  # noqa: E402
 
 #: ProxSuite's Ruiz equilibration for the SQP subproblems: off, the rows are already O(1)
 #: (A, V, rad) and it measured about 25 % faster without.
