@@ -15,8 +15,12 @@ the end of the last stage.  A small JSON block ``<script type="application/json"
 id="kamambare-replay">`` records the stage spans, the speed-up and the frame rate, for tools
 and tests.
 
-Creating ``meshcat.Visualizer()`` starts a local server process; it is killed before
-:func:`write_replay` returns, whatever happens.
+No Meshcat server is started: the scene is recorded by :class:`SceneRecorder`, a stand-in
+for meshcat's ``ViewerWindow`` that keeps the commands as meshcat's server would and writes
+the same static page, so writing the page opens no socket and starts no process.  Over the
+viewer the page draws its own panel (the stage's name and kind, the gripping legs, the cycle
+time), a play/pause button and a slider in cycle seconds, and a legend; ``replay.html#t=40``
+opens it paused at cycle time 40 s.
 """
 
 from __future__ import annotations
@@ -127,7 +131,7 @@ def write_replay(results: dict[str, Any], path: str | Path, *, fps: float = 20.0
 
     The page holds ceil(T_cycle / speedup · fps) + 1 frames with speedup = T_cycle /
     target_duration_s (at least 1: a short plan plays in real time).  Atomic: written to a
-    temporary file next to ``path`` and renamed.
+    temporary file next to ``path`` and renamed.  Opens no socket and starts no process.
     """
     import warnings
 
@@ -136,6 +140,7 @@ def write_replay(results: dict[str, Any], path: str | Path, *, fps: float = 20.0
         import meshcat
         import meshcat.geometry as g
         from meshcat.animation import Animation
+        from pinocchio.visualize import MeshcatVisualizer
 
     path = Path(path)
     times, qs = cycle_samples(results)
@@ -148,75 +153,262 @@ def write_replay(results: dict[str, Any], path: str | Path, *, fps: float = 20.0
     urdf = _urdf_of(results)
     model, _, visual = pin.buildModelsFromUrdf(str(urdf), [str(URDF_DIR)],
                                                        pin.JointModelFreeFlyer())
-    from pinocchio.visualize import MeshcatVisualizer
-
     grips = grip_points(results)
     normal = np.asarray(results.get("scenario", {}).get("surface_normal", [0.0, 0.0, 1.0]), dtype=float)
 
     viz = MeshcatVisualizer(model, None, visual)  # no collision meshes in the page
-    viewer = None
-    # meshcat's ViewerWindow keeps one zmq Context made when meshcat was imported; a zmq
-    # context does not survive fork(), so a worker process forked after that import (the
-    # CLI draws the page on one) would hang on it: give this call a context of its own.
-    import zmq
-
-    from meshcat.visualizer import ViewerWindow
-
-    ViewerWindow.context = zmq.Context()
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL
-            viewer = meshcat.Visualizer()
-        viz.initViewer(viewer=viewer, loadModel=False)
-        with contextlib.redirect_stdout(io.StringIO()):
-            viz.loadViewerModel(rootNodeName="kamambare")
-        # Meshcat's camera looks at the world origin: shift the whole scene (robot, surface,
-        # grips) so that the middle of the platform's path sits there, the robot in view.
-        centre = 0.5 * (qs[:, :3].min(axis=0) + qs[:, :3].max(axis=0))
-        centre[2] = 0.0
-        shift = _translation(-centre)
-        viewer["kamambare"].set_transform(shift)
-        if len(grips):
-            T, (sx, sy) = _surface_pose(grips, normal)
-            T_box = T.copy()
-            T_box[:3, 3] -= 0.005 * T[:3, 2]  # top face on the surface
-            viewer["surface"].set_object(g.Box([sx, sy, 0.01]),
-                                         g.MeshLambertMaterial(color=SURFACE_COLOR, opacity=0.9))
-            viewer["surface"].set_transform(shift @ T_box)
-            for i, p in enumerate(grips):
-                viewer[f"grips/{i}"].set_object(g.Sphere(0.015), g.MeshLambertMaterial(color=GRIP_COLOR))
-                viewer[f"grips/{i}"].set_transform(_translation(p - centre))
-        cam = _camera_position(qs[:, :3] - centre, grips - centre if len(grips) else grips)
-        # three.js is y-up: the world (x, y, z) is (x, z, -y) under "/Cameras/default/rotated".
-        viewer["/Cameras/default/rotated/<object>"].set_property("position", [cam[0], cam[2], -cam[1]])
-        viz.display(qs[0])  # the pose shown before the animation starts
-        anim = Animation(default_framerate=fps)
-        for k, t in enumerate(frame_times):
-            q = interpolate_configuration(times, qs, float(t))
-            with anim.at_frame(viewer, k) as frame:
-                viz.viewer = frame
-                viz.display(q)
-        viz.viewer = viewer
-        viewer.set_animation(anim, play=True, repetitions=0)  # 0: loop for ever
-        html = viewer.static_html()
-    finally:
-        if viewer is not None:
-            _kill_server(viewer)
+    scene = SceneRecorder()
+    viewer = meshcat.Visualizer(window=scene)  # a window that records: no server, no socket
+    viz.initViewer(viewer=viewer, loadModel=False)
+    with contextlib.redirect_stdout(io.StringIO()):
+        viz.loadViewerModel(rootNodeName="kamambare")
+    # Meshcat's camera looks at the world origin: shift the whole scene (robot, surface,
+    # grips) so that the middle of the platform's path sits there, the robot in view.
+    centre = 0.5 * (qs[:, :3].min(axis=0) + qs[:, :3].max(axis=0))
+    centre[2] = 0.0
+    shift = _translation(-centre)
+    viewer["kamambare"].set_transform(shift)
+    # Meshcat's own grid is 20 m wide at the origin's height: seen from the robot's scale it
+    # is a band of lines at the horizon.  Hide it; the surface carries its own grid.
+    viewer["/Grid"].set_property("visible", False)
+    viewer["/Axes"].set_property("visible", False)  # the world axes would sit inside the platform
+    if len(grips):
+        T, (sx, sy) = _surface_pose(grips, normal)
+        T_box = T.copy()
+        T_box[:3, 3] -= 0.005 * T[:3, 2]  # top face on the surface
+        viewer["surface"].set_object(g.Box([sx, sy, 0.01]),
+                                     g.MeshLambertMaterial(color=SURFACE_COLOR, opacity=0.9))
+        viewer["surface"].set_transform(shift @ T_box)
+        T_grid = T.copy()
+        T_grid[:3, 3] += 0.0005 * T[:3, 2]  # just above the top face (no z-fighting)
+        viewer["surface_grid"].set_object(_grid_lines(g, sx, sy, GRID_STEP_M))
+        viewer["surface_grid"].set_transform(shift @ T_grid)
+        for i, p in enumerate(grips):
+            viewer[f"grips/{i}"].set_object(g.Sphere(0.015), g.MeshLambertMaterial(color=GRIP_COLOR))
+            viewer[f"grips/{i}"].set_transform(_translation(p - centre))
+    cam = _camera_position(qs[:, :3] - centre, grips - centre if len(grips) else grips)
+    # three.js is y-up: the world (x, y, z) is (x, z, -y) under "/Cameras/default/rotated".
+    viewer["/Cameras/default/rotated/<object>"].set_property("position", [cam[0], cam[2], -cam[1]])
+    viz.display(qs[0])  # the pose shown before the animation starts
+    anim = Animation(default_framerate=fps)
+    for k, t in enumerate(frame_times):
+        q = interpolate_configuration(times, qs, float(t))
+        with anim.at_frame(viewer, k) as frame:
+            viz.viewer = frame
+            viz.display(q)
+    viz.viewer = viewer
+    viewer.set_animation(anim, play=True, repetitions=0)  # 0: loop for ever
+    html = scene.static_html()
 
     meta = {
         "cycle_time_s": t_cycle,
         "speedup": speedup,
         "fps": fps,
         "frames": n_frames,
-        "stages": [{"name": s["name"], "t_start_s": t0, "t_end_s": t0 + float(s["t_f"])}
+        "stages": [{"name": s["name"], "kind": s["kind"], "legs": [int(x) for x in s["legs"]],
+                    "grounded": [int(x) for x in s.get("grounded", [])],
+                    "t_start_s": t0, "t_end_s": t0 + float(s["t_f"])}
                    for t0, s in zip(stage_time_offsets(results), results["stages"])],
         "grip_points": grips.tolist(),
     }
     block = ('<script type="application/json" id="kamambare-replay">'
              + json.dumps(meta).replace("</", "<\\/") + "</script>\n")
     title = "<title>kamambare replay</title>"
-    html = html.replace("<title>MeshCat</title>", title, 1).replace("</body>", block + "</body>", 1)
+    html = html.replace("<title>MeshCat</title>", title, 1)
+    head, body_end, tail = html.rpartition("</body>")  # the page's own (main.min.js holds others)
+    html = head + block + _overlay(GRIP_COLOR) + body_end + tail
     _atomic_write(path, html)
     return path
+
+
+GRID_STEP_M = 0.1  # the surface's grid: 10 cm squares
+
+
+def _grid_lines(g: Any, sx: float, sy: float, step: float) -> Any:
+    """Grid lines on the surface's top face (its own frame: x, y in the face), ``step`` apart."""
+    pts = []
+    for x in np.arange(-sx / 2, sx / 2 + 1e-9, step):
+        pts += [[x, -sy / 2, 0.0], [x, sy / 2, 0.0]]
+    for y in np.arange(-sy / 2, sy / 2 + 1e-9, step):
+        pts += [[-sx / 2, y, 0.0], [sx / 2, y, 0.0]]
+    return g.LineSegments(g.PointsGeometry(np.asarray(pts, dtype=np.float32).T),
+                          g.LineBasicMaterial(color=0x5A6E82))
+
+
+class SceneRecorder:
+    """Stands in for meshcat's ``ViewerWindow``: keeps the scene as meshcat's server would
+    (its ``SceneTree``, the same caching of objects, properties and animations) and writes
+    the server's static page from it, without a server, a socket or a process.
+
+    ``send`` stores each command's msgpack bytes on its node; :meth:`static_html` emits them
+    in the server's order (object, properties, transform, animation, depth first), inlined
+    as data URIs next to meshcat's own ``main.min.js``: the page is self-contained.
+    """
+
+    web_url = ""
+
+    def __init__(self) -> None:
+        from meshcat.servers.tree import SceneTree
+
+        self._new_tree = SceneTree
+        self.tree = SceneTree()
+
+    def send(self, command: Any) -> None:
+        import umsgpack
+        from meshcat.servers.tree import find_node
+
+        data = command.lower()
+        blob = umsgpack.packb(data)
+        kind = data["type"]
+        path = [p for p in data.get("path", "").split("/") if p]
+        node = find_node(self.tree, path)
+        if kind == "set_transform":
+            node.transform = blob
+        elif kind == "set_object":
+            node.object = blob
+            node.properties = []
+        elif kind == "set_property":
+            node.properties.append(blob)
+        elif kind == "set_animation":
+            node.animation = blob
+        elif kind == "delete":
+            if path:
+                find_node(self.tree, path[:-1]).pop(path[-1], None)
+            else:
+                self.tree = self._new_tree()
+        else:
+            raise ValueError(f"meshcat command {kind!r} has no place in a static page")
+
+    def static_html(self) -> str:
+        import base64
+
+        import meshcat
+        from meshcat.servers.tree import walk
+
+        cmds = []
+        for node in walk(self.tree):
+            for blob in ([node.object] if node.object is not None else []) + list(node.properties) + \
+                    [b for b in (node.transform, node.animation) if b is not None]:
+                cmds.append('fetch("data:application/octet-binary;base64,%s")\n'
+                            "    .then(res => res.arrayBuffer())\n"
+                            "    .then(buffer => viewer.handle_command_bytearray(new Uint8Array(buffer)));\n"
+                            % base64.b64encode(blob).decode("ascii"))
+        js = (Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
+        return _PAGE.replace("{mainminjs}", js).replace("{commands}", "".join(cmds))
+
+
+# meshcat.servers.zmqserver's static page (get_scene), kept apart so that no server is needed.
+_PAGE = """<!DOCTYPE html>
+<html>
+    <head> <meta charset=utf-8> <title>MeshCat</title> </head>
+    <body>
+        <div id="meshcat-pane">
+        </div>
+        <script>
+            {mainminjs}
+        </script>
+        <script>
+            var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+            {commands}
+        </script>
+         <style>
+            body {margin: 0; }
+            #meshcat-pane {
+                width: 100vw;
+                height: 100vh;
+                overflow: hidden;
+            }
+        </style>
+        <script id="embedded-json"></script>
+    </body>
+</html>
+"""
+
+
+def _overlay(grip_color: int) -> str:
+    """The page's own controls and labels, over meshcat's viewer: the stage's name and kind,
+    the gripping legs, the cycle time; play/pause and a time slider in cycle seconds; the
+    legend.  ``#t=SECONDS`` in the address opens the page paused at that cycle time."""
+    return (_OVERLAY_HTML.replace("GRIP_COLOR", f"#{grip_color:06x}"))
+
+
+_OVERLAY_HTML = """
+<style>
+  #kr-info, #kr-legend, #kr-bar { position: fixed; z-index: 10; font: 15px/1.35 system-ui, sans-serif;
+    color: #102030; background: rgba(255, 255, 255, 0.88); border-radius: 6px; padding: 8px 12px;
+    box-shadow: 0 1px 4px rgba(0, 0, 0, 0.25); }
+  #kr-info { left: 10px; top: 10px; max-width: 46vw; }
+  #kr-stage { font-size: 18px; font-weight: 600; }
+  #kr-legend { left: 10px; bottom: 66px; font-size: 13px; }
+  #kr-legend .dot { display: inline-block; width: 12px; height: 12px; border-radius: 50%;
+    background: GRIP_COLOR; vertical-align: -1px; margin-right: 6px; }
+  #kr-bar { left: 10px; right: 10px; bottom: 10px; display: flex; align-items: center; gap: 12px; }
+  #kr-play { font-size: 16px; min-width: 84px; padding: 4px 10px; cursor: pointer; }
+  #kr-slider { flex: 1; }
+  #kr-time { font-variant-numeric: tabular-nums; min-width: 150px; text-align: right; }
+</style>
+<div id="kr-info">
+  <div id="kr-stage">loading the replay…</div>
+  <div id="kr-kind"></div>
+  <div id="kr-grip"></div>
+</div>
+<div id="kr-legend"><span class="dot"></span>grip point: a start grip or a swing's target on the surface
+  <br><span style="display:inline-block;width:12px;height:2px;background:#5a6e82;vertical-align:4px;margin-right:6px"></span>surface grid: 10 cm squares</div>
+<div id="kr-bar">
+  <button id="kr-play" type="button">❚❚ pause</button>
+  <input id="kr-slider" type="range" min="0" value="0" step="0.1" aria-label="cycle time [s]">
+  <span id="kr-time">t = 0.0 s</span>
+</div>
+<script>
+(function () {
+  var meta = JSON.parse(document.getElementById("kamambare-replay").textContent);
+  var T = meta.cycle_time_s, speed = meta.speedup;
+  var slider = document.getElementById("kr-slider"), button = document.getElementById("kr-play");
+  slider.max = T.toFixed(3);
+  var dragging = false, opened = null;
+  var m = /[#&]t=([0-9.]+)/.exec(location.hash);
+  if (m) { opened = Math.min(T, parseFloat(m[1])); }
+  function legs(a) { return a.length ? (a.length > 1 ? "legs " : "leg ") + a.join(", ") : "none"; }
+  function stageAt(t) {
+    for (var k = 0; k < meta.stages.length; k++) { if (t < meta.stages[k].t_end_s) { return k; } }
+    return meta.stages.length - 1;
+  }
+  function show(t) {
+    var k = stageAt(t), s = meta.stages[k];
+    document.getElementById("kr-stage").textContent = "Stage " + (k + 1) + "/" + meta.stages.length + ": " + s.name;
+    document.getElementById("kr-kind").textContent = s.kind === "swing"
+      ? "swing: " + legs(s.legs) + " in the air"
+      : "support: the platform moves on its gripping legs";
+    document.getElementById("kr-grip").textContent = "gripping: " + legs(s.grounded);
+    document.getElementById("kr-time").textContent = "t = " + t.toFixed(1) + " s of " + T.toFixed(1) + " s";
+    if (!dragging) { slider.value = t.toFixed(3); }
+  }
+  function animator() { return (window.viewer && viewer.animator && viewer.animator.actions.length) ? viewer.animator : null; }
+  function seek(a, t) { a.seek(t / speed); a.display_progress(t / speed); show(t); }
+  function label(a) { button.textContent = a.playing ? "❚❚ pause" : "▶ play"; }
+  button.onclick = function () {
+    var a = animator(); if (!a) { return; }
+    if (a.playing) { a.pause(); } else { a.play(); }
+    label(a);
+  };
+  slider.oninput = function () {
+    dragging = true; var a = animator();
+    if (a) { seek(a, parseFloat(slider.value)); }
+  };
+  slider.onchange = function () { dragging = false; };
+  show(0);
+  (function tick() {
+    var a = animator();
+    if (a) {
+      if (opened !== null) { a.pause(); seek(a, opened); opened = null; }
+      if (a.playing) { show(Math.min(T, a.time * speed)); }
+      label(a);
+    }
+    requestAnimationFrame(tick);
+  })();
+})();
+</script>
+"""
 
 
 def _camera_position(platform: np.ndarray, grips: np.ndarray) -> np.ndarray:
@@ -235,15 +427,6 @@ def _translation(p: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, 3] = p
     return T
-
-
-def _kill_server(viewer: Any) -> None:
-    proc = getattr(getattr(viewer, "window", None), "server_proc", None)
-    if proc is not None and proc.poll() is None:
-        proc.kill()
-        proc.wait(timeout=10)
-    with contextlib.suppress(Exception):
-        viewer.window.zmq_socket.close(linger=0)
 
 
 def _atomic_write(path: Path, text: str) -> None:

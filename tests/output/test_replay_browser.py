@@ -99,39 +99,120 @@ def test_embedded_animation_covers_the_whole_cycle(page):
     assert len(meta["grip_points"]) == 4 + sum(1 for s in results["stages"] if s["kind"] == "swing")
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (apt-get install chromium)")
-def test_chromium_draws_the_robot(page, tmp_path):
+def _chromium(url: str, *flags: str) -> subprocess.CompletedProcess:
+    with tempfile.TemporaryDirectory() as profile:
+        return subprocess.run(
+            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={profile}", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+             "--window-size=800,600", "--virtual-time-budget=8000", *flags, url],
+            capture_output=True, text=True, timeout=180)
+
+
+@pytest.fixture
+def served(page):
     d, _ = page
     server = make_server(d, 0)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
-    shot = tmp_path / "shot.png"
+    host, port = server.server_address[:2]
     try:
-        host, port = server.server_address[:2]
-        with tempfile.TemporaryDirectory() as profile:
-            p = subprocess.run(
-                [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 f"--user-data-dir={profile}", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-                 "--window-size=800,600", "--virtual-time-budget=8000", f"--screenshot={shot}",
-                 f"http://{host}:{port}/replay.html"],
-                capture_output=True, text=True, timeout=180)
+        yield f"http://{host}:{port}/replay.html"
     finally:
         server.shutdown()
         server.server_close()
-    assert shot.exists(), p.stderr[-2000:]
+
+
+def _leg_pixels(shot) -> int:
     import matplotlib.image as mpimg
 
     img = mpimg.imread(shot)[..., :3]
     assert img.shape[:2] == (600, 800)
     orange = np.linalg.norm(img - LEG_ORANGE, axis=-1) < 0.25
-    n_orange = int(orange.sum())
-    # the legs are drawn: a few hundred pixels of the legs' colour ...
-    assert n_orange > 300, f"only {n_orange} leg-coloured pixels"
-    # ... against the background, which has none of it (corners: Meshcat's backdrop)
-    for corner in (img[:40, :40], img[-40:, :40], img[-40:, -40:]):
+    # the background has none of the legs' colour (corners: Meshcat's backdrop)
+    for corner in (img[:40, -40:], img[-40:, -40:]):
         assert not (np.linalg.norm(corner - LEG_ORANGE, axis=-1) < 0.25).any()
-    assert n_orange < 0.2 * orange.size
+    assert orange.sum() < 0.2 * orange.size
+    return int(orange.sum())
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (apt-get install chromium)")
+def test_chromium_draws_the_robot(served, tmp_path):
+    shot = tmp_path / "shot.png"
+    p = _chromium(served, f"--screenshot={shot}")
+    assert shot.exists(), p.stderr[-2000:]
+    n_orange = _leg_pixels(shot)
+    assert n_orange > 300, f"only {n_orange} leg-coloured pixels"  # the legs are drawn
+
+
+def _panel(dom: str) -> dict[str, str]:
+    out = {}
+    for key in ("kr-stage", "kr-kind", "kr-grip", "kr-time", "kr-play", "kr-legend"):
+        end = "div" if key == "kr-legend" else "(?:div|span|button)"
+        m = re.search(rf'id="{key}"[^>]*>(.*?)</{end}>', dom, re.S)
+        assert m, f"no #{key} in the page"
+        out[key] = re.sub(r"<[^>]+>", "", m.group(1)).strip()
+    m = re.search(r'id="kr-slider"[^>]*>', dom)
+    assert m, "no time slider"
+    out["slider"] = m.group(0)
+    return out
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (apt-get install chromium)")
+def test_the_page_names_the_stage_at_two_moments(served, page, tmp_path):
+    """``replay.html#t=T`` opens paused at cycle time T: at the middle of the first and the
+    second stage the panel names that stage, its kind and gripping legs and the cycle time;
+    the controls (play, slider in cycle seconds) and the legend are on the page, not in a
+    menu.  Screenshots of both moments are kept in the test's directory for a person."""
+    _, results = page
+    stages = results["stages"]
+    t_cycle = sum(s["t_f"] for s in stages)
+    moments = [0.5 * stages[0]["t_f"], stages[0]["t_f"] + 0.5 * stages[1]["t_f"]]
+    seen = []
+    for k, t in enumerate(moments):
+        url = f"{served}#t={t:.3f}"
+        dom = _chromium(url, "--dump-dom").stdout
+        panel = _panel(dom)
+        s = stages[k]
+        assert panel["kr-stage"] == f"Stage {k + 1}/{len(stages)}: {s['name']}", panel
+        assert panel["kr-kind"].startswith(s["kind"]), panel
+        gripping = ", ".join(map(str, s["grounded"]))
+        assert panel["kr-grip"].endswith(gripping), panel
+        assert panel["kr-time"] == f"t = {t:.1f} s of {t_cycle:.1f} s", panel
+        assert "play" in panel["kr-play"]  # paused there: the button offers to play
+        assert "grip point" in panel["kr-legend"]
+        assert f'max="{t_cycle:.3f}"' in panel["slider"]  # the slider runs in cycle seconds
+        shot = tmp_path / f"moment{k}.png"
+        _chromium(url, f"--screenshot={shot}")
+        assert _leg_pixels(shot) > 300
+        seen.append(panel["kr-stage"])
+    assert seen[0] != seen[1]
+
+
+def test_writing_the_page_opens_no_socket_and_starts_no_process(synthetic_stages, synthetic_scenario,
+                                                                tmp_path, monkeypatch):
+    """The page is built without meshcat's server: any socket (Python's or ZeroMQ's) or child
+    process asked for while writing it fails the test."""
+    import socket
+
+    import zmq
+
+    def refuse(*a, **k):
+        raise AssertionError("write_replay asked for a socket or a process")
+
+    monkeypatch.setattr(socket.socket, "__init__", refuse)
+    monkeypatch.setattr(zmq.Context, "socket", refuse)
+    monkeypatch.setattr(subprocess.Popen, "__init__", refuse)
+    results = build_results(synthetic_stages, synthetic_scenario)
+    out = write_replay(results, tmp_path / "replay.html")
+    html = out.read_text()
+    assert "MeshCat.Viewer" in html and 'id="kr-slider"' in html
+    assert "http://" not in html.split("<script>")[0]  # nothing fetched from a network: self-contained
+    # meshcat's big grid is hidden, the surface has its own
+    cmds = _commands(html)
+    assert any(c["type"] == "set_property" and c["path"] == "/Grid" and c["property"] == "visible"
+               and c["value"] is False for c in cmds)
+    assert any(c["type"] == "set_object" and c["path"].endswith("surface_grid") for c in cmds)
 
 
 def test_interpolation_hits_the_samples_and_keeps_unit_quaternions():
