@@ -7,6 +7,7 @@ from typing import Protocol, Sequence
 
 import pinocchio as pin
 
+from .. import progress
 from ..optimise import tf_rule
 from ..optimise.method import solve_stage
 from ..optimise.qp import JointSpec, StageProblem
@@ -53,8 +54,12 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
     energy is reported beside)."""
     opt = ctx.scenario.optimizer
-    return solve_stage(problem, load, method=opt.method, xi=opt.xi,  # type: ignore[arg-type]
-                       max_iterations=opt.max_iterations, compare=True)
+    try:
+        return solve_stage(problem, load, method=opt.method, xi=opt.xi,  # type: ignore[arg-type]
+                           max_iterations=opt.max_iterations, coupled_max_iterations=opt.max_iterations,
+                           compare=True)
+    finally:
+        progress.stage_solved(problem.name)  # the progress lines stop reporting it as in progress
 
 
 def with_t_f_rule(spec: StageSpec, ctx: WalkContext, attempt):  # type: ignore[no-untyped-def]

@@ -35,7 +35,7 @@ def _cap_breach(problem: StageProblem, fp: StageSolution) -> str | None:
 
 def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto", xi: float = 1e-7,
                 max_iterations: int = 100, certify: bool = True, compare: bool = False,
-                certificate_samples: int = 0) -> StageSolution:
+                certificate_samples: int = 0, coupled_max_iterations: int | None = None) -> StageSolution:
     """Plan one stage by ``method``:
 
     * "fixed-point": the thesis's loop alone; NotConvergedError when it does not
@@ -50,15 +50,17 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
       reported on it.
 
     A stage no method solves raises LimitsError naming the binding limit, or
-    NotConvergedError.
+    NotConvergedError.  ``max_iterations`` caps the fixed point's loop,
+    ``coupled_max_iterations`` the SQP's steps (None: :func:`solve_coupled`'s default).
     """
+    sqp = {} if coupled_max_iterations is None else {"max_iterations": int(coupled_max_iterations)}
     if method not in ("auto", "fixed-point", "coupled"):
         raise InputError(f"unknown method {method!r}", stage=problem.name)
     t0 = time.perf_counter()
     built = build_stage_qps(problem)  # once: the check, the loop and the SQP share the QPs
     mats = built[0]
     if method == "coupled":
-        co = solve_coupled(problem, load, mats=mats)
+        co = solve_coupled(problem, load, mats=mats, **sqp)
         if not co.converged:
             raise_unsolved(problem, co)
         co.t_proc_s = time.perf_counter() - t0
@@ -91,7 +93,7 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
     if fp is not None and fp.converged and breach is None:
         fp.fixed_point_energy = fp.energy
         if compare:
-            co = solve_coupled(problem, load, W0=fp.w, mats=mats)
+            co = solve_coupled(problem, load, W0=fp.w, mats=mats, **sqp)
             if co.converged:
                 fp.coupled_energy = co.energy
                 fp.notes.append(f"coupled SQP from the fixed point: {co.energy.joule_J:.6g} J against the fixed "
@@ -107,10 +109,10 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
         fp.notes.append("fixed point converged, but " + breach)
     co = None
     if fp is not None and np.all(np.isfinite(fp.w)):
-        co = solve_coupled(problem, load, W0=fp.w, mats=mats)
+        co = solve_coupled(problem, load, W0=fp.w, mats=mats, **sqp)
     assert check is not None  # "auto" (the other methods returned above)
     if co is None or not co.converged:
-        co = solve_coupled(problem, load, W0=check.W0, mats=mats)
+        co = solve_coupled(problem, load, W0=check.W0, mats=mats, **sqp)
     if not co.converged:
         if fp_error is not None:
             raise fp_error
