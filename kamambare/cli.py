@@ -23,6 +23,7 @@ not converged: the output is then still written, for inspection).  Errors print 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import sys
@@ -125,15 +126,47 @@ def _scenario_text(args: argparse.Namespace) -> str:
     return default_scenario_text() if args.scenario is None else Path(args.scenario).read_text(encoding="utf-8")
 
 
-def cmd_plan(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    scenario = _load(args)
-    scenario_text = _scenario_text(args)
-    if out.exists() and not args.force:
+def _check_out(out: Path, force: bool) -> Path:
+    """The parent directory --out will be renamed into; refuse what cannot be replaced."""
+    if out.is_symlink() and not out.exists():
+        raise InputError(f"--out {out} is a dangling symbolic link (remove it or choose another --out)")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file, not a directory: not replaced, even with --force "
+                         "(remove it or choose another --out)")
+    if out.exists() and not force:
         raise InputError(f"output directory {out} exists (use --force to replace it)")
     parent = out.resolve().parent
     if not parent.is_dir():
         raise InputError(f"the parent directory of --out {out} does not exist")
+    return parent
+
+
+def _progress_reporter() -> Any:
+    """The listener of :mod:`kamambare.progress` the CLI installs: a line on stderr at least
+    every few seconds while a stage is solved (KAMAMBARE_PROGRESS_S sets the interval, 0
+    turns the lines off)."""
+    from .progress import LineReporter
+
+    try:
+        interval = float(os.environ.get("KAMAMBARE_PROGRESS_S", "3"))
+    except ValueError:
+        raise InputError("KAMAMBARE_PROGRESS_S must be a number of seconds (0: no progress lines)") from None
+    if interval <= 0:
+        return None
+    t_start = time.perf_counter()
+    return LineReporter(lambda line: _say(f"[{time.perf_counter() - t_start:7.1f} s]   {line}"),
+                        interval_s=interval)
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from . import progress as solver_progress
+
+    out = Path(args.out)
+    scenario = _load(args)
+    scenario_text = _scenario_text(args)
+    parent = _check_out(out, args.force)
+    if args.jobs is not None and args.jobs < 1:
+        raise InputError(f"--jobs must be at least 1, got {args.jobs}")
 
     from .gait import plan_cycle
     from .output.results import build_results, write_results
@@ -144,13 +177,19 @@ def cmd_plan(args: argparse.Namespace) -> int:
     def progress(msg: str) -> None:
         _say(f"[{time.perf_counter() - t_start:7.1f} s] {msg}")
 
-    if args.jobs is not None and args.jobs < 1:
-        raise InputError(f"--jobs must be at least 1, got {args.jobs}")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    tmp: Path | None = None
+    reporter = _progress_reporter()
     try:
+        try:
+            tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+        except OSError as exc:  # (mkdtemp's error names its random path, not the user's)
+            raise InputError(f"cannot write --out {out}: {exc.strerror or exc} (in {parent})") from None
         progress(f"planning {len(scenario.stages)} stages from {scenario.source}")
         t_plan = time.perf_counter()
-        stages = plan_cycle(scenario, progress, jobs=args.jobs)
+        with solver_progress.listening(reporter):
+            stages = plan_cycle(scenario, progress, jobs=args.jobs)
+        if reporter is not None:
+            reporter.close()
         planning = {"wall_s": time.perf_counter() - t_plan, "jobs": worker_count(len(stages), args.jobs)}
         results = build_results(stages, scenario, planning=planning)
         write_results(tmp / "results.json", results)
@@ -181,9 +220,19 @@ def cmd_plan(args: argparse.Namespace) -> int:
             _remove(old)
         else:
             os.replace(tmp, final)
-    except BaseException:
-        _remove(tmp)
+    except OSError as exc:
+        if tmp is not None:
+            _remove(tmp)
+        if exc.filename and str(exc.filename).startswith(str(parent)):
+            raise InputError(f"cannot write --out {out}: {exc.strerror or exc}") from None
         raise
+    except BaseException:
+        if tmp is not None:
+            _remove(tmp)
+        raise
+    finally:
+        if reporter is not None:
+            reporter.close()
     print(format_table(results))
     _say(f"wrote {out}/ (results.json, scenario.toml{'' if args.no_plots else ', plots/'}"
          f"{'' if args.no_replay else ', replay.html'})")
@@ -225,31 +274,70 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not d.is_dir():
         raise InputError(f"{d} is not a directory (give the output directory of `kamambare plan`)")
     page = d / "replay.html"
-    if not args.serve or not page.exists():
-        write_replay(read_results(d / "results.json"), page)
-        _say(f"wrote {page}")
+    # (also before serving: a page left from other results would be served as theirs)
+    write_replay(read_results(d / "results.json"), page)
+    _say(f"wrote {page}")
     if args.serve:
         serve_replay(d, args.port)
     return 0
 
 
+def cmd_plots(args: argparse.Namespace) -> int:
+    from .output.plots import write_plots
+    from .output.results import read_results
+
+    d = Path(args.dir)
+    if not d.is_dir():
+        raise InputError(f"{d} is not a directory (give the output directory of `kamambare plan`)")
+    results = read_results(d / "results.json")
+    target = d / "plots"
+    if target.exists() and not target.is_dir():
+        raise InputError(f"{target} is a file, not a directory: not replaced")
+    tmp = Path(tempfile.mkdtemp(prefix=".plots.tmp-", dir=d))
+    try:
+        files = write_plots(results, tmp, jobs=args.jobs)
+        os.chmod(tmp, 0o755)
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=".plots.old-", dir=d))
+            os.replace(target, old / "previous")
+            os.replace(tmp, target)
+            _remove(old)
+        else:
+            os.replace(tmp, target)
+    except BaseException:
+        _remove(tmp)
+        raise
+    _say(f"drew {len(files)} plots in {target}/")
+    return 0
+
+
 def cmd_urdf(args: argparse.Namespace) -> int:
-    from .robot.model import URDF_PATH, generate_urdf, urdf_staleness
+    from .robot import model
 
     if args.check:
-        diff = urdf_staleness()
+        diff = model.urdf_staleness(model.XACRO_PATH, model.URDF_PATH)
         if diff:
             print(diff)
-            _say(f"error: {URDF_PATH} is stale: regenerate it with `kamambare urdf`")
+            _say(f"error: {model.URDF_PATH} is stale: regenerate it with `kamambare urdf`")
             return 1
-        _say(f"{URDF_PATH} matches its xacro")
+        _say(f"{model.URDF_PATH} matches its xacro")
         return 0
-    _say(f"wrote {generate_urdf()}")
+    _say(f"wrote {model.generate_urdf(model.XACRO_PATH, model.URDF_PATH)}")
     return 0
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("kamambare")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "(not installed: no version metadata)"
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     pl = sub.add_parser("plan", help="plan one gait cycle and write results.json, plots and a replay")
@@ -277,14 +365,50 @@ def build_parser() -> argparse.ArgumentParser:
     ur = sub.add_parser("urdf", help="regenerate urdf/kamambare.urdf from its xacro, or --check it")
     ur.add_argument("--check", action="store_true", help="exit 1 with a diff when the URDF is stale")
     ur.set_defaults(func=cmd_urdf)
+
+    pt = sub.add_parser("plots", help="(re)draw DIR/plots/*.png from DIR/results.json")
+    pt.add_argument("dir", metavar="DIR")
+    pt.add_argument("--jobs", type=int, metavar="J", default=None,
+                    help="figures drawn at once, in worker processes (default: the CPUs available)")
+    pt.set_defaults(func=cmd_plots)
     return p
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised where the command is so that it cleans up as after Ctrl-C."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated(signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status."""
+    """Entry point of the console script; returns the exit status.
+
+    Whatever ends a command -- an error, Ctrl-C (exit 130), SIGTERM or SIGHUP (128 + the
+    signal's number, after the same clean-up) -- its temporary files and worker processes
+    go with it.  A closed standard output (``kamambare scenario FILE | head``) ends it
+    quietly with 141, the shell's code for SIGPIPE.
+    """
+    import signal
+
     args = build_parser().parse_args(argv)
+    saved = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            saved[sig] = signal.signal(sig, _raise_terminated)
+        except (ValueError, OSError):  # not the main thread (a test calling main): leave it
+            pass
     try:
-        return int(args.func(args))
+        code = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
+        return code
+    except BrokenPipeError:
+        return _broken_pipe()
     except KamambareError as exc:
         _say(f"error: {exc}")
         return exc.exit_code
@@ -292,9 +416,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         _say(f"error: {where}{exc.strerror or exc}")
         return InputError.exit_code
+    except Terminated as exc:
+        _say(f"terminated ({signal.Signals(exc.signum).name})")
+        return 128 + exc.signum
     except KeyboardInterrupt:
         _say("interrupted")
         return 130
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+def _broken_pipe() -> int:
+    # Python would report the lost pipe again when it flushes stdout at exit: point stdout
+    # at /dev/null first, so the command ends quietly, as `cat` or `grep` do.
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    return 141
 
 
 if __name__ == "__main__":

@@ -9,6 +9,8 @@ exit status (no traceback is shown for these):
 * 3 -- :class:`InfeasibleError`: the request is well formed but cannot be met
   (unreachable target, joint or motor limits that no t_f rule satisfies).
 * 4 -- :class:`NotConvergedError`: an iterative method did not converge.
+* 5 -- :class:`RobotSourceError`: the robot's xacro source cannot be processed
+  (malformed XML, an undefined property): ``kamambare urdf`` names the file and line.
 
 Messages name *where* the problem is: file, key, stage, leg, joint, target and
 the bound that is broken.  Context is given by keyword so that callers can add
@@ -95,3 +97,10 @@ class NotConvergedError(KamambareError):
     """An iterative method (fixed point, Newton, SQP) did not converge."""
 
     exit_code = 4
+
+
+class RobotSourceError(KamambareError):
+    """The robot description's source (the xacro file) cannot be processed: malformed XML,
+    an undefined property or macro.  Its own code, apart from "the URDF is stale" (1)."""
+
+    exit_code = 5

@@ -40,6 +40,24 @@ def _quiet_interrupt() -> None:
     # Ctrl-C reaches the whole process group: the parent stops the pool (and says so);
     # the workers, terminated by it, need not print their own KeyboardInterrupt
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # the parent's own SIGTERM/SIGHUP handlers (the CLI's clean-up) are not the workers':
+    # the pool ends them with SIGTERM, which must simply end them
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    _die_with_parent()
+
+
+def _die_with_parent() -> None:
+    """Linux: this process gets SIGKILL when its parent dies, however it dies (even SIGKILL),
+    so that no worker outlives the command."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
 
 
 def _run(k: int) -> tuple[int, object]:

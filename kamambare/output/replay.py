@@ -456,7 +456,14 @@ def serve_replay(directory: str | Path, port: int = 8000, host: str = "127.0.0.1
     """Serve ``directory`` (holding replay.html) on http://host:port/replay.html until Ctrl-C."""
     import sys
 
-    with make_server(directory, port, host) as httpd:
+    try:
+        httpd_ = make_server(directory, port, host)
+    except OSError as exc:
+        from ..errors import InputError
+
+        raise InputError(f"cannot serve on {host}:{port}: {exc.strerror or exc} "
+                         "(choose another --port)") from None
+    with httpd_ as httpd:
         h, p = httpd.server_address[:2]
         print(f"kamambare: serving http://{h}:{p}/replay.html (Ctrl-C to stop)", file=sys.stderr, flush=True)
         try:

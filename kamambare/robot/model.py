@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import difflib
 import functools
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from ..errors import InputError
+from ..errors import InputError, RobotSourceError
 from .params import JOINTS_PER_LEG, LEGS, joint_name
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]  # kamambare/
@@ -35,12 +36,13 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1]  # kamambare/
 def _find_urdf_dir() -> Path:
     # A source checkout keeps the files in <repo>/urdf; an installed wheel
     # ships the same files as the resource package ``kamambare.urdf``.
+    # (``importlib.resources.files("kamambare.urdf")`` would be a MultiplexedPath there --
+    # the resource package has no __init__.py -- whose str() is no path: the wheel puts the
+    # files in the package's own directory, so look there.)
     checkout = PACKAGE_DIR.parent / "urdf"
     if (checkout / "kamambare.urdf.xacro").exists():
         return checkout
-    from importlib.resources import files
-
-    return Path(str(files("kamambare.urdf")))
+    return PACKAGE_DIR / "urdf"
 
 
 URDF_DIR = _find_urdf_dir()
@@ -57,7 +59,7 @@ def render_urdf(xacro_path: Path = XACRO_PATH) -> str:
     """Process the xacro file and return the URDF text (deterministic)."""
     import xacro  # imported here: only needed when regenerating
 
-    doc = xacro.process_file(str(xacro_path))
+    doc = _process_xacro(xacro, Path(xacro_path))
     # xacro prepends a banner naming the absolute source path; drop it so the
     # output is the same on every checkout.
     for node in list(doc.childNodes):
@@ -73,6 +75,49 @@ def render_urdf(xacro_path: Path = XACRO_PATH) -> str:
     )
     first, _, rest = text.partition("\n")  # keep the XML declaration first
     return first + "\n" + header + rest
+
+
+def _process_xacro(xacro, path: Path):  # type: ignore[no-untyped-def]
+    """``xacro.process_file``, its errors as :class:`RobotSourceError` naming the file and line.
+
+    expat reports the line of a malformed document; xacro's own errors (an undefined
+    property, a bad macro call) do not, so the line is the first one holding the expression
+    xacro names (``when evaluating expression 'x'``), when it can be found.
+    """
+    from xml.parsers.expat import ExpatError
+
+    if not path.exists():
+        raise RobotSourceError(f"{path}: xacro file not found")
+    try:
+        return xacro.process_file(str(path))
+    except ExpatError as exc:
+        raise RobotSourceError(f"{path}:{exc.lineno}: malformed XML: {_expat_reason(exc)}") from None
+    except xacro.XacroException as exc:
+        text = " ".join(str(exc).split())
+        where = str(path)
+        stack = getattr(xacro, "filestack", None) or []
+        src = Path(stack[-1]) if stack and stack[-1] else path
+        m = re.search(r"when evaluating expression '([^']*)'", str(exc))
+        line = _first_line_with(src, m.group(1)) if m else None
+        where = f"{src}:{line}" if line else str(src)
+        raise RobotSourceError(f"{where}: xacro: {text}") from None
+
+
+def _expat_reason(exc: Exception) -> str:
+    from xml.parsers.expat import ErrorString
+
+    code = getattr(exc, "code", None)
+    return ErrorString(code) if code is not None else str(exc)
+
+
+def _first_line_with(path: Path, needle: str) -> int | None:
+    try:
+        for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if needle and needle in line:
+                return k
+    except OSError:
+        return None
+    return None
 
 
 def generate_urdf(xacro_path: Path = XACRO_PATH, urdf_path: Path = URDF_PATH) -> Path:
