@@ -468,5 +468,6 @@ def serve_replay(directory: str | Path, port: int = 8000, host: str = "127.0.0.1
         print(f"kamambare: serving http://{h}:{p}/replay.html (Ctrl-C to stop)", file=sys.stderr, flush=True)
         try:
             httpd.serve_forever()
-        except KeyboardInterrupt:
-            pass
+        except KeyboardInterrupt as exc:  # Ctrl-C: the usual end of a server
+            if type(exc) is not KeyboardInterrupt:  # SIGTERM (the CLI's subclass): reported as such
+                raise
