@@ -42,21 +42,42 @@ from ..parallel import fork_map  # noqa: E402
 from ..robot.model import URDF_PATH, build_robot_model, leg_index  # noqa: E402
 from .results import stage_time_offsets  # noqa: E402
 
-DPI = 90
+DPI = 100
+LEGEND_FONT = 8
+#: A stage whose motion fills less than this share of its time axis gets an inset enlarging it.
+ZOOM_BELOW = 0.35
 
 
 def _grid(n: int, title: str) -> tuple[plt.Figure, list[plt.Axes]]:
     cols = min(n, 3)
     rows = math.ceil(n / cols)
     # Fixed margins, not constrained layout: the layout engine cost more than the drawing.
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.2 * rows), squeeze=False)
-    fig.subplots_adjust(left=0.08 if cols > 1 else 0.14, right=0.98, bottom=0.22 / rows + 0.02,
-                        top=1 - 0.3 / (3.2 * rows) - 0.04, wspace=0.32, hspace=0.55)
-    fig.suptitle(title)
+    # Each subplot keeps room below it for its legend (outside the data).
+    h = 4.4
+    fig, axes = plt.subplots(rows, cols, figsize=(5.4 * cols, h * rows), squeeze=False)
+    fig.subplots_adjust(left=0.09 if cols > 1 else 0.16, right=0.98, bottom=1.25 / (h * rows),
+                        top=1 - 0.75 / (h * rows), wspace=0.3, hspace=0.95)
+    fig.suptitle(title, fontsize=12)
     flat = list(axes.ravel())
     for ax in flat[n:]:
         ax.set_visible(False)
     return fig, flat[:n]
+
+
+def _legend_below(ax: plt.Axes) -> None:
+    """The axes' legend under its x label, outside the data and the limit lines."""
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(handles, labels, fontsize=LEGEND_FONT, ncol=min(4, len(handles)), loc="upper center",
+                  bbox_to_anchor=(0.5, -0.2), frameon=False, handlelength=1.6, columnspacing=1.0)
+
+
+def _limit_line(ax: plt.Axes, y: float, text: str, color: str = "k", ls: str = "--") -> None:
+    """A horizontal limit line with its value written on it (right end, above the line)."""
+    ax.axhline(y, color=color, ls=ls, lw=0.9)
+    ax.annotate(text, xy=(0.99, y), xycoords=("axes fraction", "data"), ha="right",
+                va="top" if y >= 0 else "bottom", fontsize=7.5, color=color,
+                bbox=dict(boxstyle="square,pad=0.1", fc="white", ec="none", alpha=0.8))
 
 
 def _times(s: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -65,18 +86,77 @@ def _times(s: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     return t, t[1:]
 
 
+def activity_window(t: np.ndarray, ys: list[np.ndarray], share: float = 0.8) -> tuple[float, float]:
+    """The shortest span of ``t`` [s] that holds ``share`` of the curves' total variation
+    Σ_curves Σ_k |y_(k+1) − y_k| (all curves on one scale: the figure's): where a figure's
+    signals change.  The whole of ``t`` when nothing changes."""
+    var = np.zeros(len(t) - 1)
+    for y in ys:
+        y = np.asarray(y, dtype=float)
+        if y.shape == t.shape and np.isfinite(y).all():
+            var += np.abs(np.diff(y))
+    total = var.sum()
+    if len(t) < 3 or total <= 0:
+        return float(t[0]), float(t[-1])
+    c = np.concatenate([[0.0], np.cumsum(var)])  # c[k]: the variation up to t[k]
+    best = (float(t[0]), float(t[-1]))
+    j = 0
+    for i in range(len(t)):
+        while j < len(t) - 1 and c[j] - c[i] < share * total:
+            j += 1
+        if c[j] - c[i] < share * total:
+            break
+        if t[j] - t[i] < best[1] - best[0]:
+            best = (float(t[i]), float(t[j]))
+    return best
+
+
+def _zoom_inset(ax: plt.Axes, s: dict[str, Any]) -> None:
+    """Where the plotted signals change only within under ZOOM_BELOW of the stage's time
+    axis (a support stage that moves in its last seconds): shade that span and enlarge it in
+    an inset on the other side (the signals are steady there: nothing of interest hidden)."""
+    t_f = float(s["t_f"])
+    lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 2]
+    if t_f <= 0 or not lines:
+        return
+    t = np.asarray(lines[0].get_xdata(), dtype=float)
+    same = [np.asarray(ln.get_ydata(), dtype=float) for ln in lines if len(ln.get_xdata()) == len(t)]
+    t0, t1 = activity_window(t, same)
+    if (t1 - t0) >= ZOOM_BELOW * t_f:
+        return
+    pad = 0.15 * max(t1 - t0, t_f / 100)
+    lo, hi = max(0.0, t0 - pad), min(t_f, t1 + pad)
+    ax.axvspan(lo, hi, color="0.8", alpha=0.4, lw=0)
+    left = (lo + hi) / 2 > t_f / 2  # the change is on the right: the inset on the left
+    inset = ax.inset_axes([0.07 if left else 0.51, 0.22, 0.42, 0.56])
+    ys = []
+    for line in lines:
+        x, y = np.asarray(line.get_xdata(), dtype=float), np.asarray(line.get_ydata(), dtype=float)
+        inset.plot(x, y, color=line.get_color(), ls=line.get_linestyle(), lw=line.get_linewidth())
+        ys.append(y[(x >= lo) & (x <= hi)])
+    y_all = np.concatenate([v for v in ys if v.size]) if any(v.size for v in ys) else np.array([0.0, 1.0])
+    span = float(np.ptp(y_all)) or 1.0
+    inset.set_xlim(lo, hi)
+    inset.set_ylim(y_all.min() - 0.08 * span, y_all.max() + 0.08 * span)
+    inset.tick_params(labelsize=7)
+    inset.set_title(f"zoom: {lo:.3g}–{hi:.3g} s", fontsize=7.5, pad=2)
+    inset.grid(alpha=0.3)
+
+
 def _per_stage(results: dict[str, Any], title: str, ylabel: str,
-               draw: Callable[[plt.Axes, dict[str, Any]], None], path: Path, xlabel: str = "t [s]") -> Path:
+               draw: Callable[[plt.Axes, dict[str, Any]], None], path: Path, xlabel: str = "t [s]",
+               zoom: bool = True) -> Path:
     stages = results["stages"]
     fig, axes = _grid(len(stages), title)
     for ax, s in zip(axes, stages):
-        ax.set_title(f"{s['name']} ({s['kind']}, legs {', '.join(map(str, s['legs']))})", fontsize=9)
+        ax.set_title(f"{s['name']} ({s['kind']}, legs {', '.join(map(str, s['legs']))})", fontsize=10)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         draw(ax, s)  # (after the labels: a drawing may say what its own axis holds)
         ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6, ncol=2)
+        if zoom:
+            _zoom_inset(ax, s)
+        _legend_below(ax)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
@@ -86,7 +166,7 @@ def _joint_series(key: str, sample: str) -> Callable[[plt.Axes, dict[str, Any]],
     def draw(ax: plt.Axes, s: dict[str, Any]) -> None:
         t0, t1 = _times(s)
         for j in s["joints"]:
-            ax.plot(t0 if sample == "state" else t1, j[key], label=j["name"], lw=1)
+            ax.plot(t0 if sample == "state" else t1, j[key], label=j["name"], lw=1.2)
     return draw
 
 
@@ -94,15 +174,15 @@ def _currents(ax: plt.Axes, s: dict[str, Any]) -> None:
     _joint_series("current", "input")(ax, s)
     imax = max((j["I_max"] for j in s["joints"]), default=None)
     if imax:
-        ax.axhline(imax, color="k", ls="--", lw=0.8)
-        ax.axhline(-imax, color="k", ls="--", lw=0.8)
+        _limit_line(ax, imax, f"+I_max = {imax:g} A")
+        _limit_line(ax, -imax, f"−I_max = −{imax:g} A")
 
 
 def _voltages(vmax: float) -> Callable[[plt.Axes, dict[str, Any]], None]:
     def draw(ax: plt.Axes, s: dict[str, Any]) -> None:
         _joint_series("voltage", "input")(ax, s)
-        ax.axhline(vmax, color="k", ls="--", lw=0.8)
-        ax.axhline(-vmax, color="k", ls="--", lw=0.8)
+        _limit_line(ax, vmax, f"+V_max = {vmax:g} V")
+        _limit_line(ax, -vmax, f"−V_max = −{vmax:g} V")
     return draw
 
 
@@ -111,29 +191,34 @@ def _power(R_a: float) -> Callable[[plt.Axes, dict[str, Any]], None]:
         _, t1 = _times(s)
         i = np.array([j["current"] for j in s["joints"]]).reshape(-1, s["N"])
         V = np.array([j["voltage"] for j in s["joints"]]).reshape(-1, s["N"])
-        ax.plot(t1, np.sum(V * i, axis=0), label="Σ V_a i_a (electrical)")
-        ax.plot(t1, np.sum(R_a * i**2, axis=0), label="Σ R_a i_a² (Joule)")
+        ax.plot(t1, np.sum(V * i, axis=0), label="Σ V_a i_a (electrical)", lw=1.2)
+        ax.plot(t1, np.sum(R_a * i**2, axis=0), label="Σ R_a i_a² (Joule)", lw=1.2, ls="--")
     return draw
 
 
 def _convergence(xi: float | None, sqp_tol: float | None, sqp_flat: float | None
                  ) -> Callable[[plt.Axes, dict[str, Any]], None]:
     """The fixed point's ‖T^k − T^(k−1)‖∞ [N m] against ξ, or, where the coupled SQP planned,
-    the size of its steps (on the currents [A] and the angles [rad]) against its two stops:
-    the tolerance, and the larger step accepted when it predicts no decrease."""
+    the size of its steps against its two stops: the tolerance, and the larger step accepted
+    when it predicts no decrease.  An SQP step is the larger of its largest change of a
+    current [A] and of an angle [rad], taken as pure numbers: its axis is marked [–]."""
+    from matplotlib.ticker import MaxNLocator
+
     def draw(ax: plt.Axes, s: dict[str, Any]) -> None:
         h = [x for x in s["residual_history"] if x is not None and x > 0]
         if h:
-            ax.semilogy(np.arange(1, len(h) + 1), h, "o-", ms=3)
+            ax.semilogy(np.arange(1, len(h) + 1), h, "o-", ms=3, label="fixed-point residual"
+                        if s["method"] == "fixed-point" else "SQP step")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # iterations are whole numbers
         if s["method"] == "fixed-point":
             if xi:
-                ax.axhline(xi, color="k", ls="--", lw=0.8, label="ξ")
+                _limit_line(ax, xi, f"ξ = {xi:g} N m")
         else:
-            ax.set_ylabel("SQP step, ‖Δi‖∞ [A] or ‖Δθ‖∞ [rad]", fontsize=8)
+            ax.set_ylabel("SQP step size [–]")
             if sqp_tol:
-                ax.axhline(sqp_tol, color="k", ls="--", lw=0.8, label="SQP tolerance")
+                _limit_line(ax, sqp_tol, f"tolerance {sqp_tol:g}")
             if sqp_flat:
-                ax.axhline(sqp_flat, color="k", ls=":", lw=0.8, label="… if no decrease predicted")
+                _limit_line(ax, sqp_flat, f"{sqp_flat:g} if no decrease predicted", ls=":")
     return draw
 
 
@@ -141,11 +226,11 @@ def _total_current(limits: dict[str, float]) -> Callable[[plt.Axes, dict[str, An
     def draw(ax: plt.Axes, s: dict[str, Any]) -> None:
         _, t1 = _times(s)
         i = np.abs(np.array([j["current"] for j in s["joints"]]).reshape(-1, s["N"]))
-        ax.plot(t1, i.sum(axis=0), label="Σ|i_a|")
+        ax.plot(t1, i.sum(axis=0), label="Σ|i_a|", lw=1.2)
         cap = limits.get("total_current_stage_A") if s["kind"] == "support" else \
             limits.get("total_current_swing_leg_A")
         if cap:
-            ax.axhline(cap, color="r", ls="--", lw=0.8, label=f"cap {cap:g} A")
+            _limit_line(ax, cap, f"cap {cap:g} A", color="r")
     return draw
 
 
@@ -160,31 +245,67 @@ def _cycle_axes(results: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.nda
     return np.concatenate(ts), np.vstack(qs), np.vstack(vs)
 
 
-def _stage_lines(ax: plt.Axes, results: dict[str, Any]) -> None:
-    for t0 in stage_time_offsets(results)[1:]:
-        ax.axvline(t0, color="0.6", lw=0.6, ls=":")
+def _stage_lines(ax: plt.Axes, results: dict[str, Any], names: bool = True) -> None:
+    """Stage boundaries on a cycle-time axis, every other stage shaded, and (``names``) each
+    stage's name above its span."""
+    import matplotlib.transforms as mtransforms
+
+    offsets = stage_time_offsets(results)
+    ends = [t0 + float(s["t_f"]) for t0, s in zip(offsets, results["stages"])]
+    trans = mtransforms.blended_transform_factory(ax.transData, ax.transAxes)
+    for k, (t0, t1, s) in enumerate(zip(offsets, ends, results["stages"])):
+        if k:
+            ax.axvline(t0, color="0.5", lw=0.7, ls=":")
+        if k % 2:
+            ax.axvspan(t0, t1, color="0.92", lw=0, zorder=0)
+        if names:
+            ax.text(0.5 * (t0 + t1), 1.02, s["name"], transform=trans, ha="center", va="bottom",
+                    fontsize=7.5, rotation=30 if (t1 - t0) < 0.09 * (ends[-1] or 1) else 0)
+
+
+def _legend_right(ax: plt.Axes) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=LEGEND_FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
 
 
 def plot_platform(results: dict[str, Any], path: Path) -> Path:
     t, q, _ = _cycle_axes(results)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True, layout="constrained")
-    fig.suptitle("Platform centre P and orientation over the cycle (figs. 6.6, 6.7)")
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6.4), sharex=True)
+    fig.subplots_adjust(left=0.09, right=0.8, top=0.88, bottom=0.09, hspace=0.3)
+    fig.suptitle("Platform centre P and orientation over the cycle (figs. 6.6, 6.7)", fontsize=12)
     d = q[:, :3] - q[0, :3]
+    # distinct line styles: where two components are equal (x = y on a diagonal) both stay visible
+    styles = [dict(ls="-", lw=1.6), dict(ls="--", lw=1.6), dict(ls=":", lw=2.0)]
     for k, lab in enumerate("xyz"):
-        a1.plot(t, d[:, k], label=f"{lab}_P − {lab}_P(0)")
+        a1.plot(t, d[:, k], label=f"{lab}_P − {lab}_P(0)", **styles[k])
     a1.set_ylabel("displacement [m]")
     rpy = np.array([pin.rpy.matrixToRpy(pin.Quaternion(qq[3:7]).toRotationMatrix()) for qq in q])
-    for k, lab in enumerate(("roll (x)", "pitch (y)", "yaw (z)")):
-        a2.plot(t, rpy[:, k], label=lab)
+    for k, lab in enumerate(("roll (about x)", "pitch (about y)", "yaw (about z)")):
+        a2.plot(t, rpy[:, k], label=lab, **styles[k])
     a2.set_ylabel("rotation [rad]")
     a2.set_xlabel("cycle time [s]")
-    for ax in (a1, a2):
-        _stage_lines(ax, results)
+    for ax, names in ((a1, True), (a2, False)):
+        _stage_lines(ax, results, names=names)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        _legend_right(ax)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
+
+
+def swing_targets(results: dict[str, Any], s: dict[str, Any], start: np.ndarray
+                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """A swing's target (world [m], the scenario's ``grip_target``) and its via-point: the
+    midpoint of the start ``start`` and the target, ``lift_height_m`` along the surface
+    normal (reached at t_f/2); None where results.json does not say."""
+    if "grip_target" not in s:
+        return None, None
+    target = np.asarray(s["grip_target"], dtype=float)
+    h = float(s.get("lift_height_m", 0.0))
+    if h <= 0:
+        return target, None
+    n = np.asarray(results.get("scenario", {}).get("surface_normal", [0.0, 0.0, 1.0]), dtype=float)
+    return target, 0.5 * (start + target) + h * n / np.linalg.norm(n)
 
 
 def plot_gripper_paths(results: dict[str, Any], path: Path, model: pin.Model) -> Path | None:
@@ -193,6 +314,7 @@ def plot_gripper_paths(results: dict[str, Any], path: Path, model: pin.Model) ->
         return None
     data = model.createData()
     fig, axes = _grid(len(swings), "Swinging gripper point A_l in the world (fig. 6.15)")
+    colors = ("C0", "C1", "C2")
     for ax, s in zip(axes, swings):
         t, _ = _times(s)
         for leg in s["legs"]:
@@ -203,12 +325,19 @@ def plot_gripper_paths(results: dict[str, Any], path: Path, model: pin.Model) ->
                 pts.append(data.oMf[fid].translation.copy())
             pts = np.array(pts)
             for k, lab in enumerate("xyz"):
-                ax.plot(t, pts[:, k], label=f"{lab}_A{leg}")
-        ax.set_title(s["name"], fontsize=9)
+                ax.plot(t, pts[:, k], color=colors[k], lw=1.3, label=f"{lab}_A{leg}")
+            target, via = swing_targets(results, s, pts[0])
+            if target is not None:
+                ax.plot([t[-1]] * 3, target, "X", color="k", ms=8, mfc="none", mew=1.5, ls="none",
+                        label="target", zorder=5)
+            if via is not None:
+                ax.plot([0.5 * t[-1]] * 3, via, "D", color="k", ms=6, mfc="none", mew=1.3, ls="none",
+                        label="via-point", zorder=5)
+        ax.set_title(s["name"], fontsize=10)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("position [m]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        _legend_below(ax)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
@@ -231,16 +360,17 @@ def kinetic_energy(results: dict[str, Any], model: pin.Model) -> tuple[np.ndarra
 
 def plot_kinetic_energy(results: dict[str, Any], path: Path, model: pin.Model) -> Path:
     t, ke, com = kinetic_energy(results, model)
-    fig, ax = plt.subplots(figsize=(8, 3.6), layout="constrained")
-    ax.plot(t, ke, "k", label="robot ½ vᵀM v")
-    for k, lab in enumerate("xyz"):
-        ax.plot(t, com[:, k], lw=0.9, label=f"CoM ½ m v_{lab}²")
+    fig, ax = plt.subplots(figsize=(10, 4.2))
+    fig.subplots_adjust(left=0.09, right=0.8, top=0.82, bottom=0.13)
+    ax.plot(t, ke, "k", lw=1.6, label="robot ½ vᵀM v")
+    for k, (lab, ls) in enumerate(zip("xyz", ("--", "-.", ":"))):
+        ax.plot(t, com[:, k], lw=1.2, ls=ls, label=f"CoM ½ m v_{lab}²")
     _stage_lines(ax, results)
     ax.set_xlabel("cycle time [s]")
     ax.set_ylabel("kinetic energy [J]")
-    ax.set_title("Kinetic energy over the cycle (fig. 6.25)")
+    fig.suptitle("Kinetic energy over the cycle (fig. 6.25)", fontsize=12)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    _legend_right(ax)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
@@ -285,7 +415,7 @@ def figure_tasks(results: dict[str, Any], directory: str | Path) -> list[Callabl
                            _convergence(results.get("optimizer", {}).get("xi"),
                                         results.get("optimizer", {}).get("sqp_step_tol"),
                                         results.get("optimizer", {}).get("sqp_flat_step_tol")),
-                           out / "convergence.png", xlabel="iteration k"),
+                           out / "convergence.png", xlabel="iteration k", zoom=False),
         lambda: _per_stage(results, "Total current of the moving motors (figs. 6.13, 6.21, 6.24)", "Σ|i_a| [A]",
                            _total_current(limits), out / "total_current.png"),
         lambda: plot_kinetic_energy(results, out / "kinetic_energy.png", model),

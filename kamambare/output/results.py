@@ -188,6 +188,7 @@ def build_results(
     motor = scenario.motor_params() if motor is None else motor
     battery = Battery() if battery is None else battery
     sd = [_stage_dict(s, motor) for s in stages]
+    _add_swing_targets(sd, scenario)
     p0 = np.asarray(stages[0].q[0, :3], dtype=float)  # type: ignore[index]
     p1 = np.asarray(stages[-1].q[-1, :3], dtype=float)  # type: ignore[index]
     disp = p1 - p0
@@ -352,3 +353,16 @@ def stage_time_offsets(results: dict[str, Any]) -> list[float]:
         out.append(t)
         t += float(s["t_f"])
     return out
+
+
+def _add_swing_targets(stage_dicts: list[dict[str, Any]], scenario: Any) -> None:
+    """Each swing stage's scenario targets, for the figures: ``grip_target`` (world [m]) and
+    ``lift_height_m`` (the via-point's height above the midpoint of start and target, at
+    t_f/2).  Matched to the scenario's stages by name; a stage not found gets neither key."""
+    specs = {sp.name: sp for sp in getattr(scenario, "stages", ())}
+    for d in stage_dicts:
+        sp = specs.get(d["name"])
+        if sp is None or d["kind"] != "swing" or getattr(sp, "grip_target", None) is None:
+            continue
+        d["grip_target"] = [float(x) for x in sp.grip_target]
+        d["lift_height_m"] = float(getattr(sp, "lift_height", 0.0))
