@@ -356,7 +356,8 @@ _OVERLAY_HTML = """
   <br><span style="display:inline-block;width:12px;height:2px;background:#5a6e82;vertical-align:4px;margin-right:6px"></span>surface grid: 10 cm squares</div>
 <div id="kr-bar">
   <button id="kr-play" type="button">❚❚ pause</button>
-  <input id="kr-slider" type="range" min="0" value="0" step="0.1" aria-label="cycle time [s]">
+  <input id="kr-slider" type="range" min="0" value="0" step="0.1" list="kr-stage-starts" aria-label="cycle time [s]">
+  <datalist id="kr-stage-starts"></datalist>
   <span id="kr-time">t = 0.0 s</span>
 </div>
 <script>
@@ -365,6 +366,10 @@ _OVERLAY_HTML = """
   var T = meta.cycle_time_s, speed = meta.speedup;
   var slider = document.getElementById("kr-slider"), button = document.getElementById("kr-play");
   slider.max = T.toFixed(3);
+  meta.stages.forEach(function (st) {  // the slider's ticks: where each stage starts
+    var o = document.createElement("option"); o.value = st.t_start_s.toFixed(3);
+    document.getElementById("kr-stage-starts").appendChild(o);
+  });
   var dragging = false, opened = null;
   var m = /[#&]t=([0-9.]+)/.exec(location.hash);
   if (m) { opened = Math.min(T, parseFloat(m[1])); }
