@@ -133,7 +133,7 @@ class LineReporter:
 
     def _describe(self, e: SolverStep, elapsed: float) -> str:
         return (f"stage {e.stage}: {e.method}, iteration {e.iteration}, residual {e.residual:.3g}"
-                f" ({elapsed:.0f} s on this stage)")
+                f" ({elapsed:.1f} s on this stage)")
 
     def _emit(self, line: str, now: float) -> None:
         self._said = now

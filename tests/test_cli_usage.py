@@ -160,7 +160,7 @@ def test_progress_lines_at_most_every_interval_and_every_milestone():
         progress.stage_event("I", "t_f 40 s → 50 s: leg1_q3 at 3.7 A > 3.5 A")
     steps = [ln for ln in lines if "iteration" in ln]
     assert 5 <= len(steps) <= 7  # 20 s / 3 s
-    assert steps[0] == "stage I: coupled-sqp, iteration 6, residual 0.167 (2 s on this stage)"
+    assert steps[0] == "stage I: coupled-sqp, iteration 6, residual 0.167 (2.5 s on this stage)"
     assert lines[-1] == "stage I: t_f 40 s → 50 s: leg1_q3 at 3.7 A > 3.5 A"
 
 
