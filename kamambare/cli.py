@@ -12,12 +12,19 @@ Subcommands:
   serve DIR on 127.0.0.1.
 * ``urdf [--check]``: regenerate urdf/kamambare.urdf from its xacro, or check it (exit 1 and
   the diff when stale).
+* ``plots DIR``: (re)draw DIR/plots/*.png from DIR/results.json.
+* ``--version``.
 
 Exit codes: 0 done; 2 bad input (missing or malformed scenario, unknown key, wrong type or
 unit, an existing output directory, an unwritable path); 3 infeasible (unreachable target,
 limits no t_f meets); 4 not converged (raised by the planner, or a returned stage that is
-not converged: the output is then still written, for inspection).  Errors print one line
-``kamambare: error: <message>`` on stderr and no traceback; a genuine bug still shows one.
+not converged: the output is then still written, for inspection); 5 a xacro that cannot be
+processed; 130 Ctrl-C, 143 SIGTERM, 129 SIGHUP (after the clean-up); 141 standard output
+closed early.  Errors print one line ``kamambare: error: <message>`` on stderr and no
+traceback; a genuine bug still shows one.
+
+Subcommands are registered in :func:`build_parser`, one block each (``sub.add_parser``,
+its arguments, ``set_defaults(func=cmd_x)``); a new one is a new block and a ``cmd_x``.
 """
 
 from __future__ import annotations
