@@ -423,6 +423,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         _say(f"error: {where}{exc.strerror or exc}")
         return InputError.exit_code
+    except MemoryError as exc:  # a last resort: the planner refuses too-large problems up front
+        _say(f"error: out of memory ({exc or 'no detail'}); a smaller [optimizer] N or fewer --jobs needs less")
+        return InputError.exit_code
     except Terminated as exc:
         _say(f"terminated ({signal.Signals(exc.signum).name})")
         return 128 + exc.signum

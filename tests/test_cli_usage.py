@@ -37,6 +37,21 @@ def fake_planner(monkeypatch, synthetic_stages):
     monkeypatch.setitem(sys.modules, "kamambare.gait", mod)
 
 
+def test_running_out_of_memory_is_one_line_and_leaves_nothing(tmp_path, monkeypatch, capsys):
+    import numpy as np
+
+    def plan_cycle(scenario, progress=None, jobs=None):
+        return np.zeros((100_000, 100_000, 1000))  # 80 TB: numpy's own MemoryError, as with N = 100000
+
+    mod = types.ModuleType("kamambare.gait")
+    mod.plan_cycle = plan_cycle
+    monkeypatch.setitem(sys.modules, "kamambare.gait", mod)
+    assert cli.main(["plan", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("kamambare: error: out of memory") and "[optimizer] N" in err[-1]
+    assert listing(tmp_path) == set()
+
+
 def test_version(tmp_path):
     from importlib.metadata import version
 
