@@ -45,6 +45,11 @@ def _quiet_interrupt() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGHUP, signal.SIG_DFL)
     _die_with_parent()
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _ENDING)  # blocked by fork_map around the fork
+
+
+#: The signals that end a command; blocked while the pool forks (see :func:`fork_map`).
+_ENDING = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
 
 
 def _die_with_parent() -> None:
@@ -78,13 +83,24 @@ def fork_map(tasks: Sequence[Callable[[], T]], jobs: int | None = None,
         return
     _TASKS = tasks
     try:
+        # A signal that lands while the pool forks would run its handler inside an at-fork
+        # callback (logging's lock release), where Python ignores the KeyboardInterrupt and
+        # the plan goes on: hold the ending signals until the workers exist, then take them
+        # here.  The workers start with them blocked and unblock them once their own
+        # handlers are set.
+        saved_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _ENDING)
         try:
             pool = mp.get_context("fork").Pool(n, initializer=_quiet_interrupt)
         except OSError:  # no processes to be had (a limit on them, no memory): here, in order
+            signal.pthread_sigmask(signal.SIG_SETMASK, saved_mask)
             for k in order:
                 yield k, tasks[k]()
             return
-        with pool:
+        except BaseException:
+            signal.pthread_sigmask(signal.SIG_SETMASK, saved_mask)
+            raise
+        with pool:  # (entered first: a pending Ctrl-C, raised as the mask lifts, ends the pool)
+            signal.pthread_sigmask(signal.SIG_SETMASK, saved_mask)
             for k, value in pool.imap_unordered(_run, order):
                 yield k, value  # type: ignore[misc]
     finally:
