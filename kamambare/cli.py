@@ -10,6 +10,8 @@ Subcommands:
 * ``scenario --default`` prints the packaged default scenario; ``scenario FILE`` checks one.
 * ``replay DIR [--serve] [--port P]``: (re)write DIR/replay.html from DIR/results.json, or
   serve DIR on 127.0.0.1.
+* ``sweep SWEEP.toml --out DIR [--resume] [--scheduler ADDRESS] ...``: a design sweep on Dask
+  (:mod:`kamambare.sweep.command`).
 * ``urdf [--check]``: regenerate urdf/kamambare.urdf from its xacro, or check it (exit 1 and
   the diff when stale).
 
@@ -277,6 +279,10 @@ def build_parser() -> argparse.ArgumentParser:
     ur = sub.add_parser("urdf", help="regenerate urdf/kamambare.urdf from its xacro, or --check it")
     ur.add_argument("--check", action="store_true", help="exit 1 with a diff when the URDF is stale")
     ur.set_defaults(func=cmd_urdf)
+
+    from .sweep.command import add_parser as add_sweep_parser  # design sweeps: kamambare/sweep/
+
+    add_sweep_parser(sub)
     return p
 
 

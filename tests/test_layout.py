@@ -19,6 +19,7 @@ ALLOWED = {
     "optimise": {"optimise", "mechanics", "robot", "errors", "progress"},
     "gait": {"gait", "optimise", "mechanics", "robot", "errors", "parallel", "progress"},
     "output": {"output", "optimise", "robot", "errors", "parallel", "progress", "__version__"},
+    "sweep": {"sweep", "gait", "output", "robot", "errors", "parallel", "progress"},
 }
 
 

@@ -1,0 +1,153 @@
+"""Where a sweep's points run: Dask distributed, a LocalCluster on this machine or a real cluster.
+
+* No address: a :class:`distributed.LocalCluster` on 127.0.0.1 only (no dashboard), worker
+  *processes* with one thread each (the plans are Python and BLAS bound: threads would share
+  one interpreter), :func:`local_worker_count` of them.  It is closed on every way out of
+  :func:`dask_client` (the end, an error, Ctrl-C).
+* ``--scheduler ADDRESS`` or ``DASK_SCHEDULER_ADDRESS``: a cluster started with
+  ``dask scheduler`` and ``dask worker ADDRESS`` (kamambare installed on each worker, and the
+  scenario's URDF at the same path); this process only submits and collects.
+
+Points are sent in batches (:func:`batch_size`): Dask spends a few ms of scheduler work per
+task, and on a small machine the scheduler shares the CPUs with the workers, so tasks of
+one short plan each would be slower than a serial loop (measured here: ≈0.9× with 25 ms
+tasks).  Unless ``batch`` is given, the first points go one per task to time a plan, and the
+rest are batched so that a task lasts about :data:`TARGET_TASK_S`.
+
+A worker that dies loses nothing: the scheduler gives its tasks to another worker (Dask
+stops after ``distributed.scheduler.allowed-failures`` deaths of the same task; those points
+become ``error`` rows).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+from typing import Any, Callable, Iterator, Sequence
+
+from ..errors import InputError
+from ..parallel import available_cpus
+from .point import PointTask, plan_batch
+
+#: A task (a batch of points) should take about this long [s]: far above the scheduler's few
+#: ms a task, short enough that a killed worker loses little and the progress stays live.
+TARGET_TASK_S = 2.0
+#: At least this many tasks per worker (when there are enough points): the load balances.
+TASKS_PER_WORKER = 4
+
+Row = dict[str, Any]
+OnRow = Callable[[Row, "str | None"], None]
+
+
+def local_worker_count(cpus: int | None = None) -> int:
+    """Worker processes of the LocalCluster: one per CPU available, less one for this process
+    (the scheduler, the client, the table) when there are more than 2 CPUs.  On 2 CPUs both
+    work: with batched tasks the scheduler is idle nearly all the time, and leaving a CPU to
+    it would halve the throughput."""
+    cpus = available_cpus() if cpus is None else cpus
+    return max(1, cpus - 1) if cpus > 2 else max(1, cpus)
+
+
+def batch_size(t_plan_s: float, n_left: int, n_workers: int) -> int:
+    """Points per task from the measured time of a plan [s]: about TARGET_TASK_S a task, but
+    no fewer than TASKS_PER_WORKER tasks a worker, and at least one point."""
+    by_time = math.ceil(TARGET_TASK_S / max(t_plan_s, 1e-3))
+    by_balance = math.ceil(n_left / (TASKS_PER_WORKER * max(n_workers, 1)))
+    return max(1, min(by_time, by_balance))
+
+
+def scheduler_address(flag: str | None) -> str | None:
+    """``--scheduler`` if given, else ``DASK_SCHEDULER_ADDRESS``, else None (a LocalCluster)."""
+    return flag or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+
+
+@contextlib.contextmanager
+def dask_client(address: str | None, workers: int | None = None) -> Iterator[Any]:
+    """A connected :class:`distributed.Client`; a LocalCluster of ``workers`` (default
+    :func:`local_worker_count`) processes when ``address`` is None.  Everything started here
+    is stopped when the block is left, however it is left."""
+    from distributed import Client, LocalCluster
+
+    if address:
+        try:
+            client = Client(address, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = local_worker_count() if workers is None else workers
+    if n < 1:
+        raise InputError(f"--workers must be at least 1, got {n}")
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        client = Client(cluster)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+def n_workers_of(client: Any) -> int:
+    return max(1, len(client.scheduler_info(n_workers=-1).get("workers", {})))
+
+
+def run_points(client: Any, tasks: Sequence[PointTask], on_row: OnRow, batch: int | None = None,
+               on_batch: Callable[[int], None] | None = None) -> None:
+    """Plan ``tasks`` on the cluster; ``on_row(row, plan_text)`` is called here, in this
+    process, as each point finishes (in no particular order).  ``on_batch(size)`` is told the
+    batch size once it is chosen."""
+    from distributed import as_completed
+
+    if batch is not None and batch < 1:
+        raise InputError(f"--batch must be at least 1, got {batch}")
+    workers = n_workers_of(client)
+    pending = list(tasks)
+    ac = as_completed()
+    batches: dict[str, list[PointTask]] = {}
+
+    def submit(group: list[PointTask]) -> None:
+        fut = client.submit(plan_batch, group, pure=False)
+        batches[fut.key] = group
+        ac.add(fut)
+
+    def submit_rest(size: int) -> None:
+        nonlocal pending
+        if on_batch is not None:
+            on_batch(size)
+        for k in range(0, len(pending), size):
+            submit(pending[k:k + size])
+        pending = []
+
+    if batch is None:
+        for t in pending[:workers]:  # one point a task: they time a plan
+            submit([t])
+        pending = pending[workers:]
+        if not batches and pending:
+            submit_rest(1)
+    else:
+        submit_rest(batch)
+    try:
+        for fut in ac:
+            group = batches.pop(fut.key)
+            try:
+                out = fut.result()
+            except Exception as exc:  # noqa: BLE001 - the task itself failed (e.g. its worker died too often)
+                out = [({"point": t.index, "point_id": t.point_id, "status": "error",
+                         "message": f"task failed on the cluster: {type(exc).__name__}: {exc}"}, None)
+                       for t in group]
+            fut.release()
+            for row, text in out:
+                on_row(row, text)
+            if pending:
+                t_plan = min(r.get("planning_s", TARGET_TASK_S) for r, _ in out)
+                submit_rest(batch_size(t_plan, len(pending), workers))
+    finally:
+        client.cancel(list(ac.futures), force=True) if ac.futures else None
