@@ -25,6 +25,8 @@ import contextlib
 import logging
 import math
 import os
+import signal
+import threading
 from typing import Any, Callable, Iterator, Sequence
 
 from ..errors import InputError
@@ -83,8 +85,17 @@ def dask_client(address: str | None, workers: int | None = None) -> Iterator[Any
     n = local_worker_count() if workers is None else workers
     if n < 1:
         raise InputError(f"--workers must be at least 1, got {n}")
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
+    # The workers are started with SIGINT ignored (inherited through their exec): Ctrl-C reaches
+    # the whole process group, and it is this process that stops them (closing the cluster),
+    # without a KeyboardInterrupt traceback from each worker.
+    main = threading.current_thread() is threading.main_thread()
+    saved = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, saved)
     try:
         client = Client(cluster)
         try:

@@ -355,7 +355,10 @@ def expand(spec: SweepSpec) -> list[tuple[Point, Scenario]]:
             scenario = parse_scenario(text, f"{spec.source} point {i}")
         except ScenarioError as exc:
             where = str(exc.context.get("key", ""))
-            axis = by_path.get(where) or next((a for c, a in by_path.items() if where.startswith(c)), None)
+            # the parser's key is the axis's, inside it (a vector's element), or a table around it
+            axis = by_path.get(where) or next(
+                (a for c, a in by_path.items() if where and (where.startswith(c) or c.startswith(where + ".")
+                                                             or c.startswith(where + "["))), None)
             values = ", ".join(f"{k} = {json.dumps(v)}" for k, v in params.items())
             raise ScenarioError(
                 f"point {i} ({values}): the scenario parser refuses it: "

@@ -1,0 +1,29 @@
+"""A small base scenario for sweep tests: the default cycle's first two stages (support I, the
+swing of leg 2) at N = 20, ≈0.15 s a plan, and helpers to write sweep files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from kamambare.gait.scenario import default_scenario_text
+
+
+def small_base_text(N: int = 20) -> str:
+    head, *stages = default_scenario_text().split("[[stages]]")
+    text = head + "[[stages]]" + stages[0] + "[[stages]]" + stages[1]
+    assert "N = 100" in text
+    return text.replace("N = 100", f"N = {N}")
+
+
+def write_small_base(d: Path, name: str = "base.toml") -> Path:
+    p = d / name
+    p.write_text(small_base_text())
+    return p
+
+
+def write_sweep(d: Path, body: str, name: str = "sweep.toml", base: str = "base.toml") -> Path:
+    """A sweep file in ``d`` over the small base (written beside it)."""
+    write_small_base(d, base)
+    p = d / name
+    p.write_text(f'base = "{base}"\n' + body)
+    return p
