@@ -137,13 +137,16 @@ def scenario_path(out: Path, index: int) -> Path:
 
 def run_sweep(spec: "SweepSpec", out: Path, *, sweep_file: Path, resume: bool = False,
               scheduler: str | None = None, workers: int | None = None, batch: int | None = None,
-              keep_plans: bool = False, plots: bool = True, tty: bool | None = None) -> dict[str, Any]:
+              keep_plans: bool = False, plots: bool = True, tty: bool | None = None,
+              point_timeout: float | None = None) -> dict[str, Any]:
     """The whole command but for argument parsing; returns {"counts", "rows", "planned"}."""
     from .engine import dask_client, run_points, scheduler_address
     from .point import PointTask
     from .spec import expand
     from .table import SweepTable
 
+    if point_timeout is not None and not point_timeout > 0:
+        raise InputError(f"--point-timeout must be > 0 s, got {point_timeout}")
     points = expand(spec)  # every point validated before anything is written or started
     _prepare(out, sweep_file, resume)
     (out / "scenarios").mkdir(exist_ok=True)
@@ -156,8 +159,8 @@ def run_sweep(spec: "SweepSpec", out: Path, *, sweep_file: Path, resume: bool = 
     table = SweepTable(out, spec.axes, {p.point_id: p.params for p, _ in points})
     already = table.load() if resume else 0
     todo = [p for p, _ in points if p.point_id not in table.rows]
-    tasks = [PointTask(p.index, p.point_id, p.scenario_text, str(scenario_path(out, p.index)), keep_plans)
-             for p in todo]
+    tasks = [PointTask(p.index, p.point_id, p.scenario_text, str(scenario_path(out, p.index)), keep_plans,
+                       point_timeout) for p in todo]
     address = scheduler_address(scheduler)
     _say(f"{len(points)} points ({spec.combine} of {len(spec.axes)} axes), {already} already done, "
          f"{len(tasks)} to plan on " + (f"the cluster at {address}" if address else "a local Dask cluster"))
@@ -195,7 +198,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     spec = load_sweep(sweep_file)
     out = Path(args.out)
     res = run_sweep(spec, out, sweep_file=sweep_file, resume=args.resume, scheduler=args.scheduler,
-                    workers=args.workers, batch=args.batch, keep_plans=args.keep_plans, plots=not args.no_plots)
+                    workers=args.workers, batch=args.batch, keep_plans=args.keep_plans, plots=not args.no_plots,
+                    point_timeout=args.point_timeout)
     c = res["counts"]
     print(f"{len(res['rows'])} points: {c['ok']} ok, {c['infeasible']} infeasible, "
           f"{c['not-converged']} not converged, {c['error']} error")
@@ -230,6 +234,8 @@ def add_parser(sub: Any) -> None:
                          "for the scheduler on more than 2)")
     sw.add_argument("--batch", type=int, metavar="B", default=None,
                     help="points per Dask task (default: from the measured time of a plan, ≈2 s a task)")
+    sw.add_argument("--point-timeout", type=float, metavar="S", default=None,
+                    help="stop a point's plan after S seconds (a not-converged row; default: no limit)")
     sw.add_argument("--keep-plans", action="store_true", help="also write each point's DIR/plans/NNNNN.json "
                     "(results.json format)")
     sw.add_argument("--no-plots", action="store_true", help="do not draw DIR/plots/*.png")

@@ -14,6 +14,14 @@ scenario.  A design the planner refuses is a row too:
 * ``error``: any other error (its type and message): a bug or a bad input the scenario
   parser let through; the sweep goes on.
 
+A point may be given a time limit (``timeout_s``, ``--point-timeout``): some designs make the
+planner work for minutes (tight current limits: t_f extension after t_f extension, each an SQP
+that ends infeasible), and one of them should not hold a sweep of thousands.  The limit is
+checked at each solver iteration, through the solvers' progress hook (:mod:`kamambare.progress`),
+and a point past it is ``not-converged`` with the message "stopped after ...".  The deadline is
+kept per thread; with several threads per worker the hook is shared, so run workers with one
+thread (``dask worker --nthreads 1``, as the LocalCluster does).
+
 Row figures (SI; J, A h, A, V, s, m), over the whole cycle:
 
 * ``electrical_energy_J``, ``joule_energy_J`` (moving motors), ``holding_joule_energy_J``,
@@ -35,12 +43,14 @@ from __future__ import annotations
 import json
 import os
 import socket
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from .. import progress
 from ..errors import InfeasibleError, KamambareError, NotConvergedError
 
 STATUSES = ("ok", "infeasible", "not-converged", "error")
@@ -70,6 +80,22 @@ class PointTask:
     scenario_text: str
     source: str
     keep_plan: bool = False
+    timeout_s: float | None = None
+
+
+class PointTimeout(Exception):
+    """A point's plan ran past its time limit (raised from the solvers' progress hook; not a
+    KamambareError, so that no layer of the planner adds context to it or takes it for its own)."""
+
+
+_deadline = threading.local()
+
+
+def _check_deadline(event: object) -> None:
+    """The progress listener of a timed point: raise PointTimeout past this thread's deadline."""
+    limit = getattr(_deadline, "t", None)
+    if limit is not None and time.perf_counter() > limit:
+        raise PointTimeout
 
 
 def summarise(results: dict[str, Any]) -> dict[str, Any]:
@@ -147,9 +173,11 @@ def plan_point(task: PointTask) -> tuple[dict[str, Any], str | None]:
                            "worker": f"{socket.gethostname()}:{os.getpid()}"}
     plan_text = None
     t0 = time.perf_counter()
+    _deadline.t = None if task.timeout_s is None else t0 + task.timeout_s
     try:
         scenario = parse_scenario(task.scenario_text, task.source)
-        stages = plan_cycle(scenario, None, jobs=1)
+        with progress.listening(_check_deadline if task.timeout_s is not None else None):
+            stages = plan_cycle(scenario, None, jobs=1)
         wall = time.perf_counter() - t0
         results = build_results(stages, scenario, planning={"wall_s": wall, "jobs": 1})
         row.update(summarise(results))
@@ -158,10 +186,15 @@ def plan_point(task: PointTask) -> tuple[dict[str, Any], str | None]:
         row["message"] = f"stage(s) {', '.join(bad)} did not converge" if bad else ""
         if task.keep_plan:
             plan_text = json.dumps(results, allow_nan=False, separators=(",", ":"))
+    except PointTimeout:
+        row["status"] = "not-converged"
+        row["message"] = f"stopped after {time.perf_counter() - t0:.1f} s: the point's time limit is {task.timeout_s:g} s"
     except KamambareError as exc:
         row["status"], row["message"] = _status_of(exc), str(exc)
     except Exception as exc:  # noqa: BLE001 - a row, not a crash of the sweep (the type says what)
         row["status"], row["message"] = "error", f"{type(exc).__name__}: {exc}"
+    finally:
+        _deadline.t = None
     row["planning_s"] = time.perf_counter() - t0
     return row, plan_text
 

@@ -270,3 +270,17 @@ def test_a_point_the_planner_refuses_is_a_row_not_a_crash():
     assert row["status"] == "infeasible" and "II (l=2)" in row["message"] and plan is None
     row, _ = plan_point(PointTask(8, "y", "schema = 'nope'", "p.toml"))
     assert row["status"] == "error" and "schema" in row["message"]
+
+
+def test_a_point_past_its_time_limit_is_stopped_and_a_row():
+    text = small_base_text()
+    full, _ = plan_point(PointTask(0, "a", text, "p.toml", timeout_s=600.0))
+    assert full["status"] == "ok"
+    plain, _ = plan_point(PointTask(0, "a", text, "p.toml"))
+    assert plain["electrical_energy_J"] == full["electrical_energy_J"]  # a limit not reached changes nothing
+    row, _ = plan_point(PointTask(1, "b", text, "p.toml", timeout_s=1e-3))
+    assert row["status"] == "not-converged" and row["message"].startswith("stopped after ")
+    assert row["planning_s"] < full["planning_s"]
+    from kamambare import progress
+
+    assert progress._listener is None  # the hook is left as it was
