@@ -11,6 +11,11 @@ whole grid).  Prints both rates, the speed-up, the statuses and the largest diff
 serial row and the sweep's row of the same point (0: the same numbers).  Usage:
 
     python benchmarks/bench_sweep.py [--sweep FILE] [--out DIR] [--serial-every K] [--workers W]
+    python benchmarks/bench_sweep.py --serial-from DIR [--serial-every K]
+
+``--serial-from DIR`` skips the sweep: it plans every K-th point that has a row in DIR (an
+interrupted sweep's, say) serially and compares with those rows (their ``planning_s`` was measured
+on the sweep's workers).
 
 The machine may be shared: the load average before and after is printed with the figures.
 """
@@ -34,7 +39,11 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="keep the sweep's output here (default: a temporary directory)")
     ap.add_argument("--serial-every", type=int, default=1, metavar="K")
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--serial-from", default=None, metavar="DIR")
     args = ap.parse_args()
+    if args.serial_from:
+        serial_from(Path(args.serial_from), args.serial_every)
+        return
 
     from kamambare.parallel import available_cpus
     from kamambare.sweep.engine import local_worker_count
@@ -79,6 +88,28 @@ def main() -> None:
                 diff = max(diff, abs(r[name] - s[name]) / max(abs(r[name]), 1e-300))
     print(f"largest relative difference serial vs sweep over the figures: {diff:.3g}")
     print(f"sweep output: {out}" if args.out else "")
+
+
+def serial_from(out: Path, every: int) -> None:
+    from kamambare.sweep.point import PointTask, plan_point
+    from kamambare.sweep.table import read_table
+
+    rows = sorted(read_table(out / "sweep.parquet"), key=lambda r: r["point"])
+    sample = rows[::every]
+    print(f"{len(rows)} rows in {out}; planning every {every}. serially; load average {os.getloadavg()[0]:.2f}")
+    t0 = time.perf_counter()
+    worst = 0.0
+    for r in sample:
+        text = (out / "scenarios" / f"{r['point']:05d}.toml").read_text()
+        row, _ = plan_point(PointTask(r["point"], r["point_id"], text, "serial"))
+        assert row["status"] == r["status"], (r["point"], row["status"], r["status"])
+        if row.get("electrical_energy_J") is not None:
+            worst = max(worst, abs(row["electrical_energy_J"] - r["electrical_energy_J"]) / abs(r["electrical_energy_J"]))
+    wall = time.perf_counter() - t0
+    on_workers = sum(r["planning_s"] for r in sample)
+    print(f"serial: {len(sample)} plans in {wall:.1f} s = {len(sample) / wall:.3f} plans/s "
+          f"(the same plans took {on_workers:.1f} s on the sweep's workers); load average {os.getloadavg()[0]:.2f}")
+    print(f"largest relative difference of the electrical energy serial vs sweep: {worst:.3g}")
 
 
 if __name__ == "__main__":
