@@ -61,9 +61,17 @@ def draw_pareto(rows: Sequence[dict[str, Any]], axes: Sequence[Axis], path: Path
         ax.plot(fx, fy, "-", color="tab:red", lw=1.2, zorder=3)
         ax.scatter(fx, fy, s=60, facecolors="none", edgecolors="tab:red", lw=1.5, zorder=4,
                    label=f"non-dominated ({len(front)})")
-        for i in front[:12]:
-            ax.annotate(_label(good[i], axes), pts[i], textcoords="offset points", xytext=(6, 4), fontsize=7,
-                        color="tab:red")
+        # designs with the same figures (an axis that changes nothing) share one label
+        x_mid = (min(p[0] for p in pts) + max(p[0] for p in pts)) / 2
+        labelled: dict[tuple[float, float], int] = {}
+        for i in front:
+            labelled.setdefault(pts[i], i)
+        for xy, i in list(labelled.items())[:12]:
+            alike = sum(1 for j in front if pts[j] == xy)
+            text = _label(good[i], axes) + (f" (and {alike - 1} more alike)" if alike > 1 else "")
+            right = xy[0] > x_mid  # labels of points on the right go to their left, inside the axes
+            ax.annotate(text, xy, textcoords="offset points", xytext=(-6 if right else 6, 6), fontsize=7,
+                        color="tab:red", ha="right" if right else "left")
         unconv = [p for r, p in zip(good, pts) if r["status"] == "not-converged"]
         if unconv:
             ax.scatter([p[0] for p in unconv], [p[1] for p in unconv], marker="s", s=30, facecolors="none",
