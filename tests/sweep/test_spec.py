@@ -61,6 +61,14 @@ def test_a_key_absent_from_the_base_but_known_to_the_parser(tmp_path):
     assert (s0.motor.K_m, s1.motor.K_m) == (0.01, 0.02)
 
 
+def test_a_section_added_to_the_scenario_format_later_is_sweepable(tmp_path):
+    """[contact] came after the sweep layer: its keys are axes without a line of sweep code."""
+    f = write_sweep(tmp_path, '[axes]\n"contact.bending_Nm" = [5.5, 8.0]\n"contact.model" = ["grasp", "weld"]\n')
+    pts = expand(load_sweep(f))
+    assert [(s.contact.bending_Nm, s.contact.model) for _, s in pts] == [
+        (5.5, "grasp"), (5.5, "weld"), (8.0, "grasp"), (8.0, "weld")]
+
+
 def test_key_paths():
     assert parse_key('stages["II (l=2)"].t_f') == ["stages", ("II (l=2)",), "t_f"]
     assert parse_key("a.b[3].c") == ["a", "b", 3, "c"]
@@ -91,7 +99,8 @@ def test_bad_axis_values(raw, message):
     ('combine = "cross"\n', "combine", "must be one of"),
     ('axis = {}\n', "axis", "unknown key 'axis'"),
     ('[axes]\n"robot.gear_ration" = [1.0]\n', "robot.gear_ration", r"key robot\.gear_ration: unknown key"),
-    ('[axes]\n"contact.mu" = [0.5]\n', "contact.mu", "unknown key 'contact'"),
+    ('[axes]\n"gripperx.mu" = [0.5]\n', "gripperx.mu", "unknown key 'gripperx'"),
+    ('[axes]\n"contact.model" = ["grasp", "glue"]\n', "contact.model", r"point 1 .*must be one of"),
     ('[axes]\n"stages[9].t_f" = [1.0]\n', "stages[9].t_f", "out of range"),
     ('[axes]\n\'stages["V"].t_f\' = [1.0]\n', 'stages["V"].t_f', "no element of stages is named 'V'"),
     ('[axes]\n"limits" = [1.0]\n', "limits", "a table, not a key"),
