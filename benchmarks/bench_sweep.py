@@ -7,7 +7,9 @@ process (a LocalCluster sized to the machine, start-up and plots included).  The
 plans the same points one after the other in one process (``plan_cycle`` on one process, the
 same function a Dask worker runs); ``--serial-every K`` plans every K-th point only (the rate,
 plans per second, is what is compared; the points' costs vary, so the sample is spread over the
-whole grid).  Prints both rates, the speed-up, the statuses and the largest difference between a
+whole grid;
+choose K coprime with the last axis's length: with K = 10 on the example's 10 swing durations every
+sampled point has the same t_f).  Prints both rates, the speed-up, the statuses and the largest difference between a
 serial row and the sweep's row of the same point (0: the same numbers).  Usage:
 
     python benchmarks/bench_sweep.py [--sweep FILE] [--out DIR] [--serial-every K] [--workers W]
