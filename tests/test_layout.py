@@ -20,6 +20,7 @@ ALLOWED = {
     "gait": {"gait", "optimise", "mechanics", "robot", "errors", "parallel", "progress"},
     "output": {"output", "optimise", "robot", "errors", "parallel", "progress", "__version__"},
     "check": {"check", "output", "mechanics", "robot", "errors", "progress"},
+    "sweep": {"sweep", "gait", "output", "robot", "errors", "parallel", "progress"},
 }
 
 
