@@ -35,6 +35,9 @@ from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equaliti
 from .solution import StageSolution, assemble_solution, trajectory_from_w
 from .threads import single_thread_blas
 
+#: Up to this many variables (n·N) a stage the banded SQP does not solve is tried by the dense SQP.
+DENSE_FALLBACK_MAX = 1200
+
 # The stopping rules are shared with the banded SQP (defined there, the default path).
 from .banded_sqp import FLAT_STEP_FACTOR, STEP_TOL  # noqa: E402
 
@@ -693,7 +696,17 @@ def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None 
         if isinstance(mats, BandedStage) or (mats is None and formulation == "banded"):
             from .banded_sqp import solve_coupled_banded
 
-            return solve_coupled_banded(problem, load, W0, tol, max_iterations, stage=mats)
+            co = solve_coupled_banded(problem, load, W0, tol, max_iterations, stage=mats)
+            if co.converged or co.fixed_point_info.get("coupled_binding") is not None \
+                    or len(problem.joints) * problem.N > DENSE_FALLBACK_MAX:
+                return co
+            # a safety net where the dense reference is affordable: the banded SQP's line search
+            # can fail where the dense one converges (seen once, in a sweep point at N = 100)
+            ref = _solve_coupled(problem, load, W0, tol, max_iterations, None)
+            if ref.converged:
+                ref.notes.append(f"banded SQP did not converge ({co.notes[-1]}); solved by the dense reference")
+                return ref
+            return co
         if formulation not in ("banded", "dense"):
             from ..errors import InputError
 
