@@ -27,7 +27,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import InputError, ScenarioError
+from ..mechanics.drive import DriveParams
 from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 
 SCHEMA = "kamambare.scenario/1"
@@ -148,6 +149,7 @@ class Scenario:
     stages: tuple[Stage, ...]
     deviations: tuple[str, ...] = ()
     source: str = "<string>"
+    drive: DriveParams = field(default_factory=DriveParams)  # [drive]; see kamambare.mechanics.drive
 
     def motor_params(self) -> MotorParams:
         """The RS-540 parameters with this scenario's overrides."""
@@ -427,6 +429,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         names.add(stage.name)
         stages.append(stage)
 
+    drive = _read_drive(top.table("drive"))
+
     nt = top.table("notes")
     dev = nt.raw("deviations", False)
     deviations: tuple[str, ...] = ()
@@ -438,7 +442,39 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     top.finish()
     return Scenario(description=description, robot=robot, motor=motor, gravity=gravity,  # type: ignore[arg-type]
                     optimizer=optimizer, limits=limits, start=start, stages=tuple(stages),
-                    deviations=deviations, source=source)
+                    deviations=deviations, source=source, drive=drive)
+
+
+#: ``[drive]`` keys: DriveParams field names (see kamambare.mechanics.drive for units and defaults).
+DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_Nms", "regeneration",
+              "bridge_efficiency", "rest_speed", "torque_scale_Nm", "smoothing_start", "solver_tol")
+
+
+def _read_drive(t: _Table) -> DriveParams:
+    """``[drive]``: the gearbox, joint friction, regeneration and H-bridge of every joint's drive.
+    ``ideal = true`` starts from the lossless drive (DriveParams.ideal) instead of the default."""
+    ideal = t.raw("ideal", False)
+    if ideal is not None and not isinstance(ideal, bool):
+        t.fail(f"must be a boolean, got {_tname(ideal)}", t.key("ideal"))
+    base = DriveParams.ideal() if ideal else DriveParams()
+    changes: dict[str, Any] = {}
+    for k in DRIVE_KEYS:
+        if k == "regeneration":
+            val = t.raw(k, False)
+            if val is not None:
+                if not isinstance(val, bool):
+                    t.fail(f"must be a boolean, got {_tname(val)}", t.key(k))
+                changes[k] = val
+            continue
+        val = t.number(k, None)
+        if val is not None:
+            changes[k] = val
+    t.finish()
+    try:
+        return replace(base, **changes)
+    except InputError as exc:
+        t.fail(exc.message)
+    raise AssertionError("unreachable")
 
 
 def load_scenario(path: str | Path) -> Scenario:

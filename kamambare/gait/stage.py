@@ -13,6 +13,7 @@ from ..optimise.qp import JointSpec, StageProblem
 from ..optimise.solution import StageSolution
 from ..optimise.stage_result import StageResult
 from .context import GaitState, WalkContext
+from .drive_solve import solve_with_drive
 from .scenario import Stage as StageSpec
 
 #: Default margin [rad] around a joint's start/target range for its QP window:
@@ -53,8 +54,9 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
     energy is reported beside)."""
     opt = ctx.scenario.optimizer
-    return solve_stage(problem, load, method=opt.method, xi=opt.xi,  # type: ignore[arg-type]
-                       max_iterations=opt.max_iterations, compare=True)
+    # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
+    return solve_with_drive(problem, load, ctx.scenario.drive, lambda p, ld: solve_stage(
+        p, ld, method=opt.method, xi=opt.xi, max_iterations=opt.max_iterations, compare=True))  # type: ignore[arg-type]
 
 
 def with_t_f_rule(spec: StageSpec, ctx: WalkContext, attempt):  # type: ignore[no-untyped-def]

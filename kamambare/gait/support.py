@@ -19,6 +19,7 @@ from ..errors import (
     UnreachableError,
 )
 from ..mechanics.closed_chain import SupportChain
+from ..mechanics.drive import drive_torque, holding_drive_torque
 from ..mechanics.motor import invert_motor
 from ..mechanics.support_load import SupportLoad
 from ..optimise import tf_rule
@@ -27,6 +28,8 @@ from ..optimise.solution import StageSolution, to_joint_series
 from ..optimise.stage_result import JointSeries, StageResult
 from ..robot.model import JOINT_NAMES, leg_index
 from ..robot.params import LEGS
+from .accounting import account_stage
+from .holding import check_stage_holding
 from .context import (
     GaitState,
     WalkContext,
@@ -164,7 +167,7 @@ class SupportStage:
                     js = solved[name]
                 else:
                     dth, ddth, tau = v[:, 6 + k], a[:, 6 + k], traj.tau[:, k]
-                    ms = invert_motor(motor, r, dth[1:], ddth, tau)
+                    ms = invert_motor(motor, r, dth[1:], ddth, drive_torque(tau, dth[1:], ctx.scenario.drive)[0])
                     js = JointSeries(name=name, role="dependent", I_max=lim.I_max_support_A,
                                      theta_min=windows[name][0], theta_max=windows[name][1], theta=q[:, 7 + k],
                                      dtheta=dth, ddtheta=ddth, u=ms.u, tau_load=tau, current=ms.current,
@@ -187,11 +190,13 @@ class SupportStage:
         locked = [name for leg in LEGS if leg not in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
         if locked:
             cols = [JOINT_NAMES.index(nm) for nm in locked]
-            i_hold = r * traj.tau[:, cols] / motor.K_m
+            i_hold = r * holding_drive_torque(traj.tau[:, cols], ctx.scenario.drive) / motor.K_m
             res.holding_torque = traj.tau[:, cols]
             res.holding_current = i_hold
             res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N)
+            check_stage_holding(res, locked, spec.grounded, lim)
         res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
+        account_stage(res, sol, motor, r, ctx.scenario.drive)
         return res, violation
 
 

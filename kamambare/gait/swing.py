@@ -15,11 +15,13 @@ from ..errors import (
     KamambareError,
 )
 from ..mechanics.closed_chain import SupportChain
+from ..mechanics.drive import holding_drive_torque
 from ..mechanics.loads import SwingLoad
 from ..optimise.qp import JointSpec
 from ..optimise.solution import to_joint_series
 from ..optimise.stage_result import StageResult
 from ..robot.model import JOINT_NAMES, leg_index
+from .accounting import account_stage
 from .context import (
     PLACEMENT_TOL,
     GaitState,
@@ -34,6 +36,7 @@ from .stage import (
     _window,
     with_t_f_rule,
 )
+from .holding import check_stage_holding
 from .support import grip_drift
 
 # --------------------------------------------------------------------------- swing stage
@@ -145,6 +148,7 @@ class SwingStage:
         res.joints.extend(to_joint_series(sol))
         res.q, res.v, res.a = q, v, a
         self._holding(ctx, res, q0, grounded, leg)
+        account_stage(res, sol, ctx.motor, ctx.r, ctx.scenario.drive)
         clearance = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
         res.notes.append(f"lowest gripper point during the swing: {clearance:.4f} m above the surface")
         if clearance < -1e-6:
@@ -213,8 +217,9 @@ class SwingStage:
         tau_all, _ = chain.holding_torque_series(
             leg, res.q[1:, list(idx.idx_q)], res.v[1:, list(idx.idx_v)], res.a[:, list(idx.idx_v)])  # type: ignore[index]
         tau = tau_all[:, cols]
-        i_hold = ctx.r * tau / ctx.motor.K_m
+        i_hold = ctx.r * holding_drive_torque(tau, ctx.scenario.drive) / ctx.motor.K_m
         res.holding_torque = tau
         res.holding_current = i_hold
         res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
+        check_stage_holding(res, hold_names, grounded, ctx.scenario.limits)
         res.closure_residual_max = grip_drift(ctx, grounded, q0, res.q)  # type: ignore[arg-type]

@@ -36,6 +36,7 @@ class JointSeries:
     tau_load: np.ndarray  # (N,) joint-side load torque τ [N m]
     current: np.ndarray  # (N,) i_a [A]
     voltage: np.ndarray  # (N,) V_a [V]
+    tau_drive: np.ndarray | None = None  # (N,) joint-side torque the drive supplies (kamambare.mechanics.drive) [N m]
 
 
 @dataclass
@@ -67,6 +68,13 @@ class StageResult:
     fixed_point_joule_energy_J: float | None = None  # when both methods ran
     coupled_joule_energy_J: float | None = None
     notes: list[str] = field(default_factory=list)
+    # the stage's books (kamambare.gait.accounting): energy balance per motor [J], the battery's
+    # side through the drive, active-constraint counts, and the constraints the optimiser used
+    energy_balance: dict | None = None
+    battery: dict | None = None
+    active_constraints: dict | None = None
+    constraints: dict | None = None
+    grid_error_estimate: dict | None = None  # see kamambare.gait.grid
 
     @property
     def dt(self) -> float:

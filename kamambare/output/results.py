@@ -133,6 +133,8 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
             "current": _series(j.current, (N,), f"{w} current"),
             "voltage": _series(j.voltage, (N,), f"{w} voltage"),
         })
+        if getattr(j, "tau_drive", None) is not None:  # the drive's torque (kamambare.mechanics.drive)
+            joints[-1]["tau_drive"] = _series(j.tau_drive, (N,), f"{w} tau_drive")
     out: dict[str, Any] = {
         "name": stage.name,
         "kind": stage.kind,
@@ -164,7 +166,27 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
             raise InputError(f"shape {hc.shape}, expected (N, n_hold)", series=f"{where} holding_current")
         out["holding_current"] = _series(hc, (N, hc.shape[1]), f"{where} holding_current")
     out.update(stage_energies(stage, motor))
+    _add_books(out, stage)
     return out
+
+
+#: The stage's books written by kamambare.gait.accounting and kamambare.gait.grid.
+BOOK_KEYS = ("energy_balance", "battery", "active_constraints", "constraints", "grid_error_estimate")
+
+
+def _add_books(out: dict[str, Any], stage: StageResult) -> None:
+    """The drive's figures: the energy balance, the battery's side (its charge, through the
+    H-bridge PWM drive, replaces Σ|i_a| Δt, which stays as ``armature_charge_Ah``), the active
+    constraints and the constraints used, the grid-error estimate (docs/results-schema.md)."""
+    out["armature_charge_Ah"] = out["charge_Ah"]
+    for key in BOOK_KEYS:
+        val = getattr(stage, key, None)
+        if val is not None:
+            out[key] = _jsonable(val)
+    bat = getattr(stage, "battery", None)
+    if bat is not None:
+        out["charge_Ah"] = float(bat["charge_Ah"])
+        out["battery_energy_J"] = float(bat["energy_J"])
 
 
 def build_results(
@@ -200,6 +222,8 @@ def build_results(
         "holding_joule_energy_J": float(sum(s["holding_joule_energy_J"] for s in sd)),
         "electrical_energy_J": float(sum(s["electrical_energy_J"] for s in sd)),
         "charge_Ah": charge,
+        "armature_charge_Ah": float(sum(s["armature_charge_Ah"] for s in sd)),
+        "battery_energy_J": float(sum(s.get("battery_energy_J", 0.0) for s in sd)),
         "battery_capacity_Ah": float(battery.capacity_Ah),
         "battery_share": charge / battery.capacity_Ah,
         "platform_displacement_m": disp.tolist(),

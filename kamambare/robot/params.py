@@ -87,13 +87,20 @@ class MotorParams:
 
     Attributes (all motor side):
         R_a: armature resistance [Ω].  12 V / 42 A stall current = 0.2857 Ω.
-        K_m: torque constant [N m/A], 6.6 mN m/A (table D.1; stall gives
-            278.8/42 = 6.64, consistent).
-        K_b: back-EMF constant [V s/rad].  Table D.1: 1400 rpm/V, so
-            K_b = 1 / (1400 · 2π/60) = 6.821e-3 V s/rad (≈ K_m, as it must
-            in SI for an ideal motor).
+        K_m, K_b: torque constant [N m/A] and back-EMF constant [V s/rad],
+            one number: in SI an ideal DC motor has K_b = K_m (the rotor's
+            electrical power K_b θ̇_m i_a is its mechanical power K_m i_a θ̇_m),
+            and with K_b ≠ K_m the energy balance of a plan cannot close.
+            From the no-load point of table D.1 (12 V, 16 800 rpm = 1759.3
+            rad/s, 1 A): K_b = (12 V − R_a · 1 A) / 1759.3 rad/s
+            = 11.714 / 1759.3 = 6.659e-3 V s/rad.  The table's K_m = 6.6 mN m/A
+            is the same number to its two printed digits, and the stall point
+            gives 278.8 mN m / 42 A = 6.638e-3 (0.3 % off).  The table's
+            K_b = 1400 rpm/V is 16 800 rpm / 12 V, which forgets the armature
+            drop R_a i_0: it would give 6.821e-3 (2.4 % high; docs/errata.md).
         B_m: viscous friction [N m s/rad] from the no-load point: the no-load
-            current 1 A gives K_m · 1 A = B_m · 16 800 rpm, B_m = 3.75e-6.
+            current 1 A gives K_m · 1 A = B_m · 1759.3 rad/s, B_m = 3.785e-6
+            (so at no load 12 W = R_a i_0² + B_m ω_0², exactly).
         J_m: rotor inertia plus the gearbox's input stage [kg m²].  Not given
             in the thesis.  Estimate: the RS-540 armature is an iron stack of
             about 23.5 mm diameter and 25 mm length, some 60 g, so
@@ -108,9 +115,9 @@ class MotorParams:
     """
 
     R_a: float = 12.0 / 42.0
-    K_m: float = 6.6e-3
-    K_b: float = 1.0 / (1400.0 * RPM)
-    B_m: float = 6.6e-3 * 1.0 / (16800.0 * RPM)
+    K_m: float = (12.0 - 12.0 / 42.0 * 1.0) / (16800.0 * RPM)
+    K_b: float = (12.0 - 12.0 / 42.0 * 1.0) / (16800.0 * RPM)
+    B_m: float = (12.0 - 12.0 / 42.0 * 1.0) / (16800.0 * RPM) * 1.0 / (16800.0 * RPM)
     J_m: float = 5.0e-6
     V_max: float = 12.0
     no_load_speed: float = 16800.0 * RPM

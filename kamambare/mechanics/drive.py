@@ -1,0 +1,365 @@
+"""The drive between the battery and a joint: H-bridge, motor, gearbox, joint friction.
+
+Power path of one joint (joint side unless said otherwise; SI units)::
+
+    battery --(H-bridge, η_bridge)--> armature V_a i_a --(motor)--> rotor --(gearbox)--> joint
+
+The motor and the rotor are :mod:`kamambare.mechanics.motor`'s (i_a = (u + r τ_drive)/K_m,
+V_a = R_a i_a + K_b θ̇_m).  This module decides τ_drive, the *joint-side equivalent of the
+torque the rotor must put into the gearbox*, from the mechanical joint torque τ (the dynamics'
+load) and the joint speed θ̇:
+
+    τ_out = τ + τ_f(θ̇),     τ_f = β sgn(θ̇) + γ θ̇          (thesis (4.26), joint side)
+    τ_drive = φ · τ_out,     φ = 1/η_fwd   driving  (τ_out θ̇ > 0: power flows to the joint)
+                             φ = η_back    driven   (τ_out θ̇ < 0: the load back-drives the train)
+                             φ = max(η_back, 0)  at rest (θ̇ = 0: a static hold)
+
+so the rotor torque into the gearbox is r τ_drive [N m motor side].  η_back ≤ 0 is a self-locking
+train: a static hold costs no current, and lowering a load needs the motor to drive it
+(τ_drive has the sign of θ̇).  The ideal drive (η_fwd = η_back = 1, β = γ = 0) gives τ_drive = τ.
+
+Non-smoothness: a smooth model, its error reported.  sgn(θ̇) and the switch of φ with the sign
+of the power are discontinuous.  A joint slower than ``rest_speed`` = ω counts as at rest (the
+gear train's static friction band: the exact model above with sgn θ̇ = 0 there).  The optimiser
+sees a C¹ approximation (:func:`smooth_drive_torque`, :class:`SmoothDriveLoad`, exact
+derivatives) that equals the exact model at rest and wherever |θ̇| ≥ ω, interpolates inside the
+band, and smooths |τ_out| at the scale ε = ``torque_scale_Nm``.  It is reached by continuation
+in ω from ``smoothing_start`` down to ``rest_speed``, each solve warm-started from the previous
+(:mod:`kamambare.gait.drive_solve`), and the exact model's Joule loss for the final motion is
+reported beside the optimiser's, so a result states what the smoothing moves.
+
+The battery.  An H-bridge PWM drive of efficiency η_bridge takes from the battery
+P_bat = P_el / η_bridge for a motor's electrical power P_el = V_a i_a > 0.  With regeneration off
+(the default: a 719:1 plastic train hardly back-drives, and the bridge's body diodes dump what
+comes back), P_el < 0 is lost, P_bat = 0; with it on, P_bat = η_bridge P_el.  The battery current
+is Σ_motors P_bat / V_battery; its integral is the charge (not Σ |i_a| Δt, which is the charge
+of a linear drive).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from .dynamics import LoadSeries
+
+# --------------------------------------------------------------------------- parameters
+
+#: Per-mesh efficiency of a small plastic spur-gear stage on plain bearings (the usual
+#: catalogue figure for such gearheads, 0.9 per stage; Tamiya publishes none).
+MESH_EFFICIENCY = 0.9
+#: Meshes of the Tamiya 70103 at 719:1.  Its three ratios 101, 269, 719 are 2 (8/3)^n for
+#: n = 4, 5, 6 (to 0.2 %): one 2:1 stage and n stages of 8:3, so 719:1 has 7 meshes.
+MESHES_719 = 7
+
+
+def back_efficiency(forward_mesh: float, meshes: int) -> float:
+    """Back-driving efficiency of ``meshes`` identical spur meshes of forward efficiency
+    ``forward_mesh``: with a Coulomb friction angle per mesh, η_back = 2 − 1/η_fwd per mesh
+    (the friction torque adds to the load in one direction and opposes it in the other)."""
+    return (2.0 - 1.0 / forward_mesh) ** meshes
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    """``[drive]`` of the scenario: how the battery's power reaches the joint.
+
+    efficiency_driving: η_fwd ∈ (0, 1], gearbox efficiency with power flowing motor → joint.
+        Default 0.9⁷ = 0.478 (:data:`MESH_EFFICIENCY`, :data:`MESHES_719`).
+    efficiency_driven: η_back ≤ 1, with power flowing joint → motor; ≤ 0 means self-locking.
+        Default (2 − 1/0.9)⁷ = 0.438 (:func:`back_efficiency`).
+    coulomb_Nm: β of (4.26) [N m] at the joint; viscous_Nms: γ [N m s/rad] at the joint.
+        Default 0: the thesis gives no values; the gear train's load-proportional friction is
+        in the efficiencies and the rotor's own in B_m (motor side).
+    regeneration: credit negative electrical power to the battery (default False).
+    bridge_efficiency: η_bridge ∈ (0, 1] of the H-bridge PWM drive.  Default 0.95: a MOSFET
+        bridge carrying a few A has conduction and switching losses of a few per cent.
+    rest_speed: ω [rad/s] joint side, below which a joint counts as at rest (a static hold).
+        Default 1e-3 rad/s: 0.72 rad/s (7 rpm) at the rotor, where a brushed motor is held by
+        its cogging and brush friction; a joint at ω needs 17 min to turn 1 rad.
+    torque_scale_Nm: ε [N m], the smoothing of |τ_out| (error ≤ (1/η_fwd − η_back) ε / 2).
+    smoothing_start: the continuation's first ω [rad/s] (0.2: the joints' planned speeds).
+    solver_tol: the SQP's step tolerance for the drive's solves (1e-7 A: the currents to 0.1 µA;
+        the smooth model's curvature near rest keeps the SQP from its default 1e-10).
+    """
+
+    efficiency_driving: float = MESH_EFFICIENCY ** MESHES_719
+    efficiency_driven: float = back_efficiency(MESH_EFFICIENCY, MESHES_719)
+    coulomb_Nm: float = 0.0
+    viscous_Nms: float = 0.0
+    regeneration: bool = False
+    bridge_efficiency: float = 0.95
+    rest_speed: float = 1e-3
+    torque_scale_Nm: float = 1e-3
+    smoothing_start: float = 0.2
+    solver_tol: float = 1e-7
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.efficiency_driving) and 0.0 < self.efficiency_driving <= 1.0):
+            raise InputError(f"drive efficiency_driving must be in (0, 1], got {self.efficiency_driving!r}")
+        if not (np.isfinite(self.efficiency_driven) and self.efficiency_driven <= 1.0):
+            raise InputError(f"drive efficiency_driven must be <= 1 (<= 0: self-locking), "
+                             f"got {self.efficiency_driven!r}")
+        for name in ("coulomb_Nm", "viscous_Nms"):
+            val = getattr(self, name)
+            if not (np.isfinite(val) and val >= 0.0):
+                raise InputError(f"drive {name} must be >= 0, got {val!r}")
+        if not (np.isfinite(self.bridge_efficiency) and 0.0 < self.bridge_efficiency <= 1.0):
+            raise InputError(f"drive bridge_efficiency must be in (0, 1], got {self.bridge_efficiency!r}")
+        if not (np.isfinite(self.rest_speed) and self.rest_speed > 0.0):
+            raise InputError(f"drive rest_speed must be > 0, got {self.rest_speed!r}")
+        for name in ("torque_scale_Nm", "smoothing_start", "solver_tol"):
+            val = getattr(self, name)
+            if not (np.isfinite(val) and val > 0.0):
+                raise InputError(f"drive {name} must be > 0, got {val!r}")
+
+    @classmethod
+    def ideal(cls) -> "DriveParams":
+        """The lossless drive of the thesis: no gearbox loss, no friction, regeneration
+        credited through a lossless bridge."""
+        return cls(efficiency_driving=1.0, efficiency_driven=1.0, coulomb_Nm=0.0, viscous_Nms=0.0,
+                   regeneration=True, bridge_efficiency=1.0)
+
+    @property
+    def torque_is_ideal(self) -> bool:
+        """τ_drive = τ exactly (the optimiser's load needs no wrapper)."""
+        return (self.efficiency_driving == 1.0 and self.efficiency_driven == 1.0
+                and self.coulomb_Nm == 0.0 and self.viscous_Nms == 0.0)
+
+    @property
+    def self_locking(self) -> bool:
+        return self.efficiency_driven <= 0.0
+
+
+# --------------------------------------------------------------------------- the torque map
+
+
+@dataclass(frozen=True)
+class SignPattern:
+    """Per sample t_1..t_N and joint (N, n): φ (the gearbox factor) and c ∈ {−1, 0, 1} (the
+    Coulomb sign), the discrete choices of the drive model fixed for one solve."""
+
+    phi: np.ndarray
+    coulomb_sign: np.ndarray
+
+    def same_as(self, other: "SignPattern") -> bool:
+        return (self.phi.shape == other.phi.shape and bool(np.array_equal(self.phi, other.phi))
+                and bool(np.array_equal(self.coulomb_sign, other.coulomb_sign)))
+
+    def differences(self, other: "SignPattern") -> int:
+        """How many (sample, joint) entries differ."""
+        return int(np.sum((self.phi != other.phi) | (self.coulomb_sign != other.coulomb_sign)))
+
+
+def sign_pattern(tau: np.ndarray, dtheta: np.ndarray, drive: DriveParams) -> SignPattern:
+    """The pattern of the exact model at mechanical torques τ [N m] and speeds θ̇ [rad/s]
+    (same shape): at rest (|θ̇| ≤ rest_speed) c = 0, φ = max(η_back, 0); moving, c = sgn θ̇ and
+    φ = 1/η_fwd when τ_out θ̇ > 0 (driving), η_back otherwise (driven; τ_out = 0 gives 0 either way)."""
+    tau = np.asarray(tau, float)
+    dth = np.asarray(dtheta, float)
+    moving = np.abs(dth) > drive.rest_speed
+    c = np.where(moving, np.sign(dth), 0.0)
+    tau_out = tau + drive.coulomb_Nm * c + drive.viscous_Nms * dth
+    driving = moving & (tau_out * dth > 0.0)
+    e0 = max(drive.efficiency_driven, 0.0)
+    phi = np.where(driving, 1.0 / drive.efficiency_driving, np.where(moving, drive.efficiency_driven, e0))
+    return SignPattern(phi, c)
+
+
+def drive_torque(tau: np.ndarray, dtheta: np.ndarray, drive: DriveParams,
+                 pattern: SignPattern | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(τ_drive, τ_f) [N m] joint side for mechanical τ [N m] and θ̇ [rad/s]: under ``pattern``
+    (default: the exact model's own, :func:`sign_pattern`)
+    τ_f = β c + γ θ̇ and τ_drive = φ (τ + τ_f)."""
+    tau = np.asarray(tau, float)
+    dth = np.asarray(dtheta, float)
+    p = sign_pattern(tau, dth, drive) if pattern is None else pattern
+    fr = drive.coulomb_Nm * p.coulomb_sign + drive.viscous_Nms * dth
+    return p.phi * (tau + fr), fr
+
+
+def holding_drive_torque(tau: np.ndarray, drive: DriveParams) -> np.ndarray:
+    """τ_drive of a static hold (θ̇ = 0) [N m]: max(η_back, 0) τ.  Static Coulomb friction is
+    not counted on to help (it may, by up to β; the hold is costed conservatively)."""
+    return max(drive.efficiency_driven, 0.0) * np.asarray(tau, float)
+
+
+def mechanical_torques(load: Any, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+    """The mechanical joint torques of ``load`` (a :class:`SmoothDriveLoad`'s inner ones) [N m]."""
+    if isinstance(load, SmoothDriveLoad):
+        return load.mechanical(theta, dtheta, ddtheta)
+    return load.torques(theta, dtheta, ddtheta)
+
+
+# --------------------------------------------------------------------------- battery
+
+
+@dataclass(frozen=True)
+class BatteryDraw:
+    """What the battery delivers to a set of motors over a stage.
+
+    energy_J: ∫ Σ P_bat dt [J]; charge_Ah: energy / V_battery / 3600 (the PWM drive's charge);
+    bridge_loss_J: lost in the H-bridge; regeneration_lost_J: negative electrical energy
+    dumped (regeneration off), 0 with it on; peak_current_A: max_j Σ_motors P_bat / V_battery.
+    """
+
+    energy_J: float
+    charge_Ah: float
+    bridge_loss_J: float
+    regeneration_lost_J: float
+    peak_current_A: float
+    current_A: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+
+
+def battery_draw(electrical_J: np.ndarray, dt: float, drive: DriveParams, battery_voltage: float) -> BatteryDraw:
+    """From (N, m) per-interval electrical energies of m motors [J] (interval j: the energy
+    delivered to the armature on [t_(j−1), t_j)), the battery's side through the H-bridge."""
+    e = np.asarray(electrical_J, float)
+    if e.ndim == 1:
+        e = e[:, None]
+    eta = drive.bridge_efficiency
+    pos = np.maximum(e, 0.0)
+    neg = np.minimum(e, 0.0)
+    if drive.regeneration:
+        bat = pos / eta + neg * eta
+        lost = 0.0
+        bridge = float((pos / eta - pos).sum() + (-neg * (1.0 - eta)).sum())
+    else:
+        bat = pos / eta
+        lost = float(-neg.sum())
+        bridge = float((pos / eta - pos).sum())
+    current = bat.sum(axis=1) / (dt * battery_voltage) if e.shape[0] else np.zeros(0)
+    energy = float(bat.sum())
+    return BatteryDraw(energy_J=energy, charge_Ah=energy / battery_voltage / 3600.0, bridge_loss_J=bridge,
+                       regeneration_lost_J=lost,
+                       peak_current_A=float(current.max()) if current.size else 0.0, current_A=current)
+
+
+# --------------------------------------------------------------------------- the smooth model
+
+
+def _smoothstep(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """S(x) = 3x² − 2x³ on [0, 1], 0 below, 1 above; with S' and S''."""
+    xc = np.clip(x, 0.0, 1.0)
+    inside = (x > 0.0) & (x < 1.0)
+    S = xc * xc * (3.0 - 2.0 * xc)
+    dS = np.where(inside, 6.0 * xc * (1.0 - xc), 0.0)
+    ddS = np.where(inside, 6.0 - 12.0 * xc, 0.0)
+    return S, dS, ddS
+
+
+@dataclass(frozen=True)
+class SmoothDriveTorque:
+    """The smooth τ_drive(τ, θ̇) and its partial derivatives, elementwise."""
+
+    value: np.ndarray
+    d_tau: np.ndarray
+    d_dtheta: np.ndarray
+    d_tau_tau: np.ndarray
+    d_tau_dtheta: np.ndarray
+    d_dtheta_dtheta: np.ndarray
+    friction: np.ndarray
+
+
+def smooth_drive_torque(tau: np.ndarray, dtheta: np.ndarray, drive: DriveParams, omega: float,
+                        torque_scale: float) -> SmoothDriveTorque:
+    """The smooth τ_drive the optimiser sees (C¹ in θ̇, C^∞ in τ), elementwise.
+
+    The exact map is τ_drive = c₁ τ_out + c₂ |τ_out| sgn θ̇ with c₁ = (1/η_fwd + η_back)/2,
+    c₂ = (1/η_fwd − η_back)/2 (φ = c₁ ± c₂ is 1/η_fwd driving, η_back driven) and
+    τ_out = τ + β sgn θ̇ + γ θ̇.  Smoothed: sgn θ̇ → σ(θ̇/ω) = sgn(θ̇) S(|θ̇|/ω) (S the
+    smoothstep, exact for |θ̇| ≥ ω [rad/s]) and |x| → A(x) = √(x² + ε²) − ε, ε = ``torque_scale``
+    [N m] (|A(x) − |x|| ≤ ε).  So the two agree to c₂ ε + β/η_fwd... wherever |θ̇| ≥ ω, and a joint
+    that pauses (θ̇ = 0) is costed at c₁ τ, the middle of its static range [η_back τ, τ/η_fwd]
+    (how it arrived, driving or driven, decides where in it; the model cannot know)."""
+    tau = np.asarray(tau, float)
+    dth = np.asarray(dtheta, float)
+    w, eps = float(omega), float(torque_scale)
+    beta, gam = drive.coulomb_Nm, drive.viscous_Nms
+    sg = np.sign(dth)
+    Sa, dSa, ddSa = _smoothstep(np.abs(dth) / w)
+    sig, dsig, ddsig = sg * Sa, dSa / w, sg * ddSa / (w * w)  # σ = sgn S(|θ̇|/ω), odd
+    rho, drho, ddrho = Sa, sg * dSa / w, ddSa / (w * w)  # ρ = S(|θ̇|/ω), even
+    fr = beta * sig + gam * dth
+    df, ddf = beta * dsig + gam, beta * ddsig
+    x = tau + fr
+    root = np.sqrt(x * x + eps * eps)
+    A, dA, ddA = root - eps, x / root, eps * eps / root**3
+    e_f, e_b = 1.0 / drive.efficiency_driving, drive.efficiency_driven
+    e0 = max(e_b, 0.0)
+    c1, c2 = 0.5 * (e_f + e_b), 0.5 * (e_f - e_b)
+    k = c1 - e0
+    Gx = e0 + k * rho + c2 * dA * sig
+    Gy = k * x * drho + c2 * A * dsig
+    Gxx = c2 * ddA * sig
+    Gxy = k * drho + c2 * dA * dsig
+    Gyy = k * x * ddrho + c2 * A * ddsig
+    return SmoothDriveTorque(value=e0 * x + k * x * rho + c2 * A * sig, d_tau=Gx, d_dtheta=Gx * df + Gy,
+                             d_tau_tau=Gxx, d_tau_dtheta=Gxx * df + Gxy,
+                             d_dtheta_dtheta=Gxx * df * df + 2.0 * Gxy * df + Gyy + Gx * ddf, friction=fr)
+
+
+class SmoothDriveLoad:
+    """A StageLoad handing the optimiser the smooth τ_drive (:func:`smooth_drive_torque`) of the
+    wrapped load's τ; exact derivatives by the chain rule,
+    ∂τ_drive/∂x = φ ∂τ/∂x + [x = θ̇_a] ∂τ_drive/∂θ̇_a."""
+
+    def __init__(self, inner: Any, drive: DriveParams, omega: float, torque_scale: float) -> None:
+        self.inner = inner
+        self.drive = drive
+        self.omega = float(omega)
+        self.torque_scale = float(torque_scale)
+        self.joint_names = tuple(inner.joint_names)
+
+    def mechanical(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        return self.inner.torques(theta, dtheta, ddtheta)
+
+    def torques(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        return smooth_drive_torque(self.inner.torques(theta, dtheta, ddtheta), dtheta, self.drive, self.omega, self.torque_scale).value
+
+    def _inner(self, theta, dtheta, ddtheta) -> LoadSeries:  # type: ignore[no-untyped-def]
+        both = getattr(self.inner, "load", None)
+        if both is not None:
+            return both(theta, dtheta, ddtheta)
+        return LoadSeries(self.inner.torques(theta, dtheta, ddtheta), *self.inner.derivatives(theta, dtheta, ddtheta))
+
+    def load(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> LoadSeries:
+        s = self._inner(theta, dtheta, ddtheta)
+        d = smooth_drive_torque(s.tau, dtheta, self.drive, self.omega, self.torque_scale)
+        phi = d.d_tau[:, :, None]
+        Dv = phi * s.dtau_dv
+        ar = np.arange(s.tau.shape[1])
+        Dv[:, ar, ar] += d.d_dtheta
+        return LoadSeries(d.value, phi * s.dtau_dq, Dv, phi * s.dtau_da)
+
+    def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
+        s = self.load(theta, dtheta, ddtheta)
+        return s.dtau_dq, s.dtau_dv, s.dtau_da
+
+
+class _SmoothDriveLoadWithHessian(SmoothDriveLoad):
+    def weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None):  # type: ignore[no-untyped-def]
+        """Σ_a w_a [φ_a ∇²τ_a + g_τθ̇,a (∇τ_a e_aᵀ + e_a ∇τ_aᵀ) + g_θ̇θ̇,a e_a e_aᵀ] per sample
+        (e_a: the θ̇_a coordinate; g_ττ = 0)."""
+        s = self._inner(theta, dtheta, ddtheta)
+        d = smooth_drive_torque(s.tau, dtheta, self.drive, self.omega, self.torque_scale)
+        w = np.asarray(weights, float)
+        H = self.inner.weighted_hessian(theta, dtheta, ddtheta, w * d.d_tau)
+        n = s.tau.shape[1]
+        grad = np.concatenate([s.dtau_dq, s.dtau_dv, s.dtau_da], axis=2)
+        for a in range(n):
+            c = (w[:, a] * d.d_tau_dtheta[:, a])[:, None]
+            H[:, :, n + a] += c * grad[:, a, :]
+            H[:, n + a, :] += c * grad[:, a, :]
+            H[:, n + a, n + a] += w[:, a] * d.d_dtheta_dtheta[:, a]
+            H += (w[:, a] * d.d_tau_tau[:, a])[:, None, None] * grad[:, a, :, None] * grad[:, a, None, :]
+        return H
+
+
+def smooth_drive_load(inner: Any, drive: DriveParams, omega: float, torque_scale: float) -> Any:
+    """:class:`SmoothDriveLoad` (with ``weighted_hessian`` when ``inner`` has one)."""
+    cls = _SmoothDriveLoadWithHessian if hasattr(inner, "weighted_hessian") else SmoothDriveLoad
+    return cls(inner, drive, omega, torque_scale)
