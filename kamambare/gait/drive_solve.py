@@ -17,7 +17,6 @@ from typing import Any, Callable
 import numpy as np
 
 from .. import progress
-from ..errors import NotConvergedError
 from ..mechanics.drive import DriveParams, drive_torque, smooth_drive_load
 from ..optimise.coupled import solve_coupled
 from ..optimise.qp import StageProblem
@@ -25,6 +24,9 @@ from ..optimise.solution import StageSolution
 
 Solve = Callable[[StageProblem, Any], StageSolution]
 
+#: SQP iterations per continuation step (an intermediate step that runs out only warm-starts the
+#: next; the last one must converge).
+MAX_ITERATIONS = 300
 #: ω is divided by this at each continuation step.
 CONTINUATION_FACTOR = 4.0
 
@@ -51,18 +53,20 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     notes = list(sol.notes)
     W = sol.w
     steps = []
-    for omega in continuation_speeds(drive):
-        smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm)
-        trial = solve_coupled(problem, smooth, W0=W, tol=drive.solver_tol)
+    speeds = continuation_speeds(drive)
+    for omega in speeds:
+        # the inner load's curvature when it has it (a swing); else the SQP's secant (a support stage)
+        smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm,
+                                   hessian="drive" if hasattr(load, "weighted_hessian") else "none")
+        trial = solve_coupled(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=MAX_ITERATIONS)
         steps.append({"omega_rad_s": omega, "iterations": int(trial.iterations), "converged": bool(trial.converged),
                       "joule_J": float(trial.energy.joule_J)})
         progress.stage_event(problem.name, f"drive model at ω = {omega:.3g} rad/s: "
                                            f"{trial.iterations} SQP iterations, {trial.energy.joule_J:.6g} J")
-        if not trial.converged:
-            raise NotConvergedError(
-                f"the coupled SQP with the drive model did not converge at smoothing speed {omega:.3g} rad/s "
-                f"({trial.notes[-1] if trial.notes else ''})", stage=problem.name)
         sol, W = trial, trial.w
+    if not sol.converged:  # returned as not converged: the planner writes it and exits 4
+        sol.notes.append(f"drive model: the coupled SQP did not converge at the rest speed {speeds[-1]:.3g} rad/s "
+                         f"(last step {sol.residual_history[-1] if sol.residual_history else float('nan'):.3g})")
     tau = smooth.mechanical(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
     sol.tau = tau
     exact = (sol.u + problem.r * drive_torque(tau, sol.dtheta[1:], drive)[0]) / problem.motor.K_m

@@ -15,6 +15,7 @@ from ..optimise.stage_result import StageResult
 from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
 from .context import GaitState, WalkContext, initial_state
+from .grid import check_grid
 from .scenario import Scenario
 from .stage import Stage
 from .support import SupportStage
@@ -49,7 +50,10 @@ CONTINUITY_TOL = 1e-12
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
     try:
         with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
-            return stage.plan(ctx, start)
+            res, end = stage.plan(ctx, start)
+            if ctx.scenario.optimizer.grid_check:  # the same stage at 2N (kamambare.gait.grid)
+                check_grid(ctx, stage, start, res)
+            return res, end
     except KamambareError as exc:
         raise exc.within(stage=stage.spec.name)
 

@@ -79,6 +79,8 @@ class OptimizerSettings:
     method: Literal["auto", "fixed-point", "coupled"] = "auto"
     t_f_growth: float = 1.25
     t_f_max_factor: float = 4.0
+    grid_check: bool = False  # plan every stage again at 2N (kamambare.gait.grid)
+    grid_tolerance: float = 0.01  # largest relative change of a stage's Joule loss from N to 2N
 
 
 @dataclass(frozen=True)
@@ -390,6 +392,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         method=method,  # type: ignore[arg-type]
         t_f_growth=ot.number("t_f_growth", 1.25, positive=True),
         t_f_max_factor=ot.number("t_f_max_factor", 4.0, positive=True),
+        grid_check=_boolean(ot, "grid_check", False),
+        grid_tolerance=ot.number("grid_tolerance", 0.01, positive=True),
     )
     if not optimizer.t_f_growth > 1.0:
         ot.fail(f"must be > 1 (t_f grows by this factor), got {optimizer.t_f_growth}", ot.key("t_f_growth"))
@@ -448,6 +452,15 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 #: ``[drive]`` keys: DriveParams field names (see kamambare.mechanics.drive for units and defaults).
 DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_Nms", "regeneration",
               "bridge_efficiency", "rest_speed", "torque_scale_Nm", "smoothing_start", "solver_tol")
+
+
+def _boolean(t: _Table, name: str, default: bool) -> bool:
+    val = t.raw(name, False)
+    if val is None:
+        return default
+    if not isinstance(val, bool):
+        t.fail(f"must be a boolean, got {_tname(val)}", t.key(name))
+    return val
 
 
 def _read_drive(t: _Table) -> DriveParams:

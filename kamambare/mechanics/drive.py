@@ -341,13 +341,18 @@ class SmoothDriveLoad:
 
 
 class _SmoothDriveLoadWithHessian(SmoothDriveLoad):
+    #: the inner load's weighted Hessian method; absent, its curvature is left out (Gauss–Newton
+    #: in the mechanics, exact in the drive's own switching terms)
+    inner_hessian = "weighted_hessian"
     def weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None):  # type: ignore[no-untyped-def]
         """Σ_a w_a [φ_a ∇²τ_a + g_τθ̇,a (∇τ_a e_aᵀ + e_a ∇τ_aᵀ) + g_θ̇θ̇,a e_a e_aᵀ] per sample
         (e_a: the θ̇_a coordinate; g_ττ = 0)."""
         s = self._inner(theta, dtheta, ddtheta)
         d = smooth_drive_torque(s.tau, dtheta, self.drive, self.omega, self.torque_scale)
         w = np.asarray(weights, float)
-        H = self.inner.weighted_hessian(theta, dtheta, ddtheta, w * d.d_tau)
+        inner_h = getattr(self.inner, self.inner_hessian, None)
+        N, n = s.tau.shape
+        H = inner_h(theta, dtheta, ddtheta, w * d.d_tau) if inner_h is not None else np.zeros((N, 3 * n, 3 * n))
         n = s.tau.shape[1]
         grad = np.concatenate([s.dtau_dq, s.dtau_dv, s.dtau_da], axis=2)
         for a in range(n):
@@ -359,7 +364,11 @@ class _SmoothDriveLoadWithHessian(SmoothDriveLoad):
         return H
 
 
-def smooth_drive_load(inner: Any, drive: DriveParams, omega: float, torque_scale: float) -> Any:
-    """:class:`SmoothDriveLoad` (with ``weighted_hessian`` when ``inner`` has one)."""
-    cls = _SmoothDriveLoadWithHessian if hasattr(inner, "weighted_hessian") else SmoothDriveLoad
-    return cls(inner, drive, omega, torque_scale)
+def smooth_drive_load(inner: Any, drive: DriveParams, omega: float, torque_scale: float,
+                      hessian: str = "drive") -> Any:
+    """The optimiser's load: :class:`SmoothDriveLoad` with a ``weighted_hessian`` made of the
+    inner load's (when it has one) and the drive's own second-order terms; ``hessian = "none"``
+    leaves it out (the SQP then uses its own secant)."""
+    if hessian == "none":
+        return SmoothDriveLoad(inner, drive, omega, torque_scale)
+    return _SmoothDriveLoadWithHessian(inner, drive, omega, torque_scale)

@@ -1,0 +1,204 @@
+"""The drive model: the exact torque map by hand, the smooth model against it and its
+derivatives against finite differences, the battery's side, the energy balance of a solved
+stage (and that each check fails when a term is dropped)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from kamambare.errors import InputError
+from kamambare.gait.drive_solve import continuation_speeds, solve_with_drive
+from kamambare.mechanics.drive import (
+    DriveParams,
+    back_efficiency,
+    battery_draw,
+    drive_torque,
+    holding_drive_torque,
+    smooth_drive_load,
+    smooth_drive_torque,
+)
+from kamambare.mechanics.energy_balance import joint_energy
+from kamambare.mechanics.loads import SwingLoad
+from kamambare.optimise.method import solve_stage
+from kamambare.robot.params import MotorParams
+from optimiser_swing import swing_problem
+
+D = DriveParams(efficiency_driving=0.5, efficiency_driven=0.25, coulomb_Nm=0.1, viscous_Nms=0.2)
+
+
+def test_exact_map_by_hand():
+    # driving: τ_out = 2 + 0.1 + 0.2·1 = 2.3 with power > 0 → 2.3 / 0.5
+    assert drive_torque(np.array([2.0]), np.array([1.0]), D)[0][0] == pytest.approx(4.6)
+    # driven (lowering against the load): τ_out = 2 − 0.1 − 0.2 = 1.7, θ̇ < 0 → 0.25 · 1.7
+    assert drive_torque(np.array([2.0]), np.array([-1.0]), D)[0][0] == pytest.approx(0.425)
+    # at rest (|θ̇| ≤ rest_speed): a static hold, no Coulomb help counted → η_back τ
+    assert drive_torque(np.array([2.0]), np.array([0.0]), D)[0][0] == pytest.approx(0.5)
+    # self-locking: lowering needs the motor to push the way it moves; holding is free
+    lock = replace(D, efficiency_driven=-0.3)
+    assert drive_torque(np.array([2.0]), np.array([-1.0]), lock)[0][0] == pytest.approx(-0.3 * 1.7)
+    assert holding_drive_torque(np.array([2.0, -5.0]), lock) == pytest.approx([0.0, 0.0])
+    assert holding_drive_torque(np.array([2.0]), D) == pytest.approx([0.5])
+
+
+def test_default_gearbox_numbers():
+    d = DriveParams()
+    assert d.efficiency_driving == pytest.approx(0.9**7)
+    assert d.efficiency_driven == pytest.approx((2 - 1 / 0.9) ** 7)
+    assert back_efficiency(0.9, 1) == pytest.approx(0.8888888889)
+    assert not d.regeneration
+    assert DriveParams.ideal().torque_is_ideal and not d.torque_is_ideal
+
+
+@pytest.mark.parametrize("bad", [dict(efficiency_driving=0.0), dict(efficiency_driving=1.2),
+                                 dict(efficiency_driven=1.5), dict(coulomb_Nm=-1.0),
+                                 dict(bridge_efficiency=0.0), dict(rest_speed=0.0)])
+def test_bad_parameters_are_refused(bad):
+    with pytest.raises(InputError):
+        DriveParams(**bad)
+
+
+def test_smooth_model_is_exact_outside_the_band_and_at_rest():
+    rng = np.random.default_rng(1)
+    tau = rng.normal(scale=3.0, size=400)
+    w = 0.01
+    dth = np.concatenate([rng.uniform(w, 2.0, 200) * rng.choice([-1, 1], 200), np.zeros(200)])
+    eps = 1e-9
+    exact = drive_torque(tau, dth, replace(D, rest_speed=w))[0]
+    smooth = smooth_drive_torque(tau, dth, D, w, eps).value
+    c2 = 0.5 * (1 / D.efficiency_driving - D.efficiency_driven)
+    assert np.max(np.abs(smooth - exact)) <= c2 * eps * 1.01 + 1e-12
+    # inside the band it lies between the rest value and the moving one (no cheaper than holding)
+    inside = np.full(50, 0.5 * w)
+    s_in = smooth_drive_torque(np.full(50, 2.0), inside, D, w, eps).value
+    lo, hi = drive_torque(np.array([2.0]), np.array([0.0]), D)[0][0], drive_torque(
+        np.array([2.0]), np.array([1.0]), D)[0][0]
+    assert np.all((s_in >= lo - 1e-12) & (s_in <= hi + 1e-12))
+
+
+def _fd_check(load, th, dth, ddth, h=1e-7):
+    D3 = load.derivatives(th, dth, ddth)
+    worst = 0.0
+    for p in range(3):
+        for b in range(th.shape[1]):
+            xp = [th.copy(), dth.copy(), ddth.copy()]
+            xm = [th.copy(), dth.copy(), ddth.copy()]
+            xp[p][:, b] += h
+            xm[p][:, b] -= h
+            fd = (load.torques(*xp) - load.torques(*xm)) / (2 * h)
+            worst = max(worst, float(np.max(np.abs(fd - D3[p][:, :, b]))))
+    return worst
+
+
+def test_smooth_load_derivatives_against_finite_differences():
+    rng = np.random.default_rng(0)
+    load = smooth_drive_load(SwingLoad(2), D, 0.05, 1e-2)
+    N = 9
+    th, ddth = rng.normal(size=(N, 3)), rng.normal(size=(N, 3))
+    dth = 0.04 * rng.normal(size=(N, 3))  # inside and outside the band
+    assert _fd_check(load, th, dth, ddth) < 1e-7
+    # the check can fail: a wrapper that forgets the θ̇ dependence of the drive is caught
+    class Broken(type(load)):
+        def load(self, theta, dtheta, ddtheta):
+            s = super().load(theta, dtheta, ddtheta)
+            s.dtau_dv[:] = 0.0
+            return s
+    assert _fd_check(Broken(SwingLoad(2), D, 0.05, 1e-2), th, dth, ddth) > 1e-3
+    # the weighted Hessian against differences of the exact gradients
+    wts = rng.normal(size=(N, 3))
+    H = load.weighted_hessian(th, dth, ddth, wts)
+    h = 1e-6
+    for p in range(3):
+        for b in range(3):
+            xp = [th.copy(), dth.copy(), ddth.copy()]
+            xm = [th.copy(), dth.copy(), ddth.copy()]
+            xp[p][:, b] += h
+            xm[p][:, b] -= h
+            gp = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xp)], axis=1)
+            gm = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xm)], axis=1)
+            col = (gp - gm) / (2 * h)
+            assert np.max(np.abs(col - H[:, :, 3 * p + b])) <= 1e-5 * (1 + np.abs(H).max())
+
+
+def test_battery_draw_with_and_without_regeneration():
+    e = np.array([[2.0, -1.0], [1.0, 0.5]])  # J per interval, two motors
+    off = battery_draw(e, 0.5, replace(D, bridge_efficiency=0.8, regeneration=False), 12.0)
+    assert off.energy_J == pytest.approx(3.5 / 0.8)
+    assert off.regeneration_lost_J == pytest.approx(1.0)
+    assert off.bridge_loss_J == pytest.approx(3.5 / 0.8 - 3.5)
+    assert off.charge_Ah == pytest.approx(3.5 / 0.8 / 12.0 / 3600.0)
+    assert off.peak_current_A == pytest.approx(2.0 / 0.8 / 0.5 / 12.0)
+    on = battery_draw(e, 0.5, replace(D, bridge_efficiency=0.8, regeneration=True), 12.0)
+    assert on.energy_J == pytest.approx(3.5 / 0.8 - 0.8)
+    assert on.regeneration_lost_J == 0.0
+
+
+def test_continuation_ends_at_the_rest_speed():
+    sp = continuation_speeds(DriveParams())
+    assert sp[0] == 0.2 and sp[-1] == DriveParams().rest_speed
+    assert all(a > b for a, b in zip(sp, sp[1:]))
+
+
+@pytest.fixture(scope="module")
+def driven_swing():
+    """The realistic leg-2 swing with the default drive (light rotor), solved as the planner does."""
+    problem = swing_problem(J_m=5e-6, N=60)
+    load = SwingLoad(2)
+    drive = DriveParams()
+    sol = solve_with_drive(problem, load, drive, lambda p, ld: solve_stage(p, ld, method="auto", compare=False))
+    return problem, load, drive, sol
+
+
+def test_the_drive_solution_is_the_drive_model(driven_swing):
+    problem, load, drive, sol = driven_swing
+    tau = load.torques(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+    assert np.allclose(sol.tau, tau, atol=1e-12)  # reported τ is the mechanical one
+    # the currents are the smooth drive's at the final ω, within ε of the exact switching model
+    smooth = smooth_drive_torque(tau, sol.dtheta[1:], drive, drive.rest_speed, drive.torque_scale_Nm).value
+    assert np.allclose(sol.current, (sol.u + problem.r * smooth) / problem.motor.K_m, atol=1e-12)
+    info = sol.drive_info
+    assert abs(info["exact_model_joule_J"] - info["joule_J"]) < 0.01 * info["joule_J"]
+    assert info["joule_J"] != pytest.approx(info["ideal_drive_joule_J"], rel=0.05)
+
+
+def _balance(sol, problem, drive, motor=None):
+    out = []
+    m = problem.motor if motor is None else motor
+    for b in range(sol.u.shape[1]):
+        out.append(joint_energy(sol.theta[:, b], sol.dtheta[:, b], sol.u[:, b], sol.tau[:, b], sol.current[:, b],
+                                sol.voltage[:, b], m, problem.r, problem.dt, drive))
+    return out
+
+
+def test_energy_balance_closes_to_1e9(driven_swing):
+    problem, _, drive, sol = driven_swing
+    for e in _balance(sol, problem, drive):
+        assert e.relative_residual < 1e-9, e
+        assert e.gearbox_loss_J >= -1e-12  # a gear train does not make energy
+    # the check can fail: a rotor with another B_m (a dropped or wrong viscous term) does not balance
+    wrong = replace(problem.motor, B_m=0.5 * problem.motor.B_m)
+    assert max(e.relative_residual for e in _balance(sol, problem, drive, wrong)) > 1e-4
+
+
+def test_energy_balance_sees_a_constant_mismatch():
+    """K_b ≠ K_m: the balance states the electromechanical mismatch and still closes."""
+    problem = swing_problem(J_m=1e-3, N=40)
+    motor = replace(problem.motor, K_b=1.03 * problem.motor.K_m)
+    problem = replace(problem, motor=motor)
+    sol = solve_stage(problem, SwingLoad(2), method="auto", compare=False)
+    for b in range(3):
+        e = joint_energy(sol.theta[:, b], sol.dtheta[:, b], sol.u[:, b], sol.tau[:, b], sol.current[:, b],
+                         sol.voltage[:, b], motor, problem.r, problem.dt, DriveParams.ideal())
+        assert e.relative_residual < 1e-9
+        if abs(e.joint_work_J) > 1e-3:
+            assert abs(e.conversion_mismatch_J) > 1e-3 * abs(e.joint_work_J)
+
+
+def test_consistent_motor_constants():
+    m = MotorParams()
+    assert m.K_b == m.K_m
+    # the no-load point closes: 12 V · 1 A = R_a · 1² + B_m ω₀²
+    assert m.R_a * 1.0 + m.B_m * m.no_load_speed**2 == pytest.approx(12.0, rel=1e-12)
+    assert m.K_m == pytest.approx(6.6e-3, rel=0.01)  # the table's 6.6 mN m/A to its digits
