@@ -151,7 +151,7 @@ class Scenario:
     stages: tuple[Stage, ...]
     deviations: tuple[str, ...] = ()
     source: str = "<string>"
-    drive: DriveParams = field(default_factory=DriveParams)  # [drive]; see kamambare.mechanics.drive
+    drive: DriveParams = field(default_factory=DriveParams.ideal)  # [drive]; see kamambare.mechanics.drive
 
     def motor_params(self) -> MotorParams:
         """The RS-540 parameters with this scenario's overrides."""
@@ -433,7 +433,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         names.add(stage.name)
         stages.append(stage)
 
-    drive = _read_drive(top.table("drive"))
+    drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams.ideal()
 
     nt = top.table("notes")
     dev = nt.raw("deviations", False)
@@ -465,7 +465,12 @@ def _boolean(t: _Table, name: str, default: bool) -> bool:
 
 def _read_drive(t: _Table) -> DriveParams:
     """``[drive]``: the gearbox, joint friction, regeneration and H-bridge of every joint's drive.
-    ``ideal = true`` starts from the lossless drive (DriveParams.ideal) instead of the default."""
+
+    Without the section the drive is the thesis's ideal one (DriveParams.ideal).  With it, the
+    RS-540 / Tamiya 70103 drive of DriveParams's defaults, each key overriding one;
+    ``ideal = true`` starts from the ideal drive instead.  (The ideal drive stays the default
+    while the coupled SQP needs minutes, and does not always converge, on the support stages
+    with the drive model: README, "The drive".)"""
     ideal = t.raw("ideal", False)
     if ideal is not None and not isinstance(ideal, bool):
         t.fail(f"must be a boolean, got {_tname(ideal)}", t.key("ideal"))

@@ -49,7 +49,8 @@ def test_stage_holding_uses_the_support_limit_for_gripping_legs():
 
 def test_drive_section_defaults_and_overrides():
     base = default_scenario_text()
-    assert parse_scenario(base).drive == DriveParams()
+    assert parse_scenario(base).drive == DriveParams.ideal()  # no [drive]: the thesis's ideal drive
+    assert parse_scenario(base + "\n[drive]\n").drive == DriveParams()  # the RS-540 / 70103 drive
     sc = parse_scenario(base + "\n[drive]\nefficiency_driven = -0.2\nregeneration = true\n")
     assert sc.drive.self_locking and sc.drive.regeneration
     assert parse_scenario(base + "\n[drive]\nideal = true\n").drive == DriveParams.ideal()
