@@ -1,0 +1,72 @@
+"""The grid study: a stage's Joule loss against the number of intervals N.
+
+    python scripts/grid_study.py [--stages I "II (l=2)"] [--N 50 100 200 400] [--drive] [--out grid.png]
+
+Plans each named stage of the default scenario (from its planned start) at each N, prints the
+Joule loss, its change from the previous N and the energy balance's grid term
+(Σ V_a(t_j) i_j Δt minus the exact interval energy), and draws Joule loss against N.
+``--drive`` uses the RS-540 / Tamiya 70103 drive model instead of the ideal drive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+from kamambare.gait.context import WalkContext, initial_state
+from kamambare.gait.planner import build_walk
+from kamambare.gait.scenario import default_scenario
+from kamambare.mechanics.drive import DriveParams
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--stages", nargs="+", default=["I", "II (l=2)"])
+    ap.add_argument("--N", nargs="+", type=int, default=[50, 100, 200, 400])
+    ap.add_argument("--drive", action="store_true")
+    ap.add_argument("--out", default="grid_study.png")
+    a = ap.parse_args()
+    base = default_scenario()
+    if a.drive:
+        base = replace(base, drive=DriveParams())
+    curves = {}
+    for name in a.stages:
+        pts = []
+        for N in a.N:
+            sc = replace(base, optimizer=replace(base.optimizer, N=N))
+            ctx = WalkContext.from_scenario(sc)
+            stages = build_walk(sc)
+            st = initial_state(ctx)
+            k = [s.spec.name for s in stages].index(name)
+            for s in stages[:k]:
+                st = s.end_state(ctx, st)
+            t0 = time.perf_counter()
+            res, _ = stages[k].plan(ctx, st)
+            e = res.energy_balance["stage"]
+            pts.append((N, e["joule_J"]))
+            prev = pts[-2][1] if len(pts) > 1 else float("nan")
+            print(f"{name:12s} N = {N:4d}: Joule {e['joule_J']:.5f} J (change {100 * (e['joule_J'] - prev) / prev:+.2f} %), "
+                  f"grid term of the balance {e['sampled_minus_exact_J']:+.4f} J, {time.perf_counter() - t0:.1f} s",
+                  flush=True)
+        curves[name] = pts
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, pts in curves.items():
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"stage {name}")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("N (intervals)")
+    ax.set_ylabel("Joule loss of the moving motors [J]")
+    ax.set_title("Grid study (" + ("drive model" if a.drive else "ideal drive") + ")")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(a.out, dpi=120)
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
