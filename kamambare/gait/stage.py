@@ -7,6 +7,7 @@ from typing import Protocol, Sequence
 
 import pinocchio as pin
 
+from .. import progress
 from ..optimise import tf_rule
 from ..optimise.method import solve_stage
 from ..optimise.qp import JointSpec, StageProblem
@@ -54,9 +55,13 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
     energy is reported beside)."""
     opt = ctx.scenario.optimizer
-    # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
-    return solve_with_drive(problem, load, ctx.scenario.drive, lambda p, ld: solve_stage(
-        p, ld, method=opt.method, xi=opt.xi, max_iterations=opt.max_iterations, compare=True))  # type: ignore[arg-type]
+    try:
+        # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
+        return solve_with_drive(problem, load, ctx.scenario.drive, lambda p, ld: solve_stage(
+            p, ld, method=opt.method, xi=opt.xi, max_iterations=opt.max_iterations,  # type: ignore[arg-type]
+            coupled_max_iterations=opt.max_iterations, compare=True))
+    finally:
+        progress.stage_solved(problem.name)  # the progress lines stop reporting it as in progress
 
 
 def with_t_f_rule(spec: StageSpec, ctx: WalkContext, attempt):  # type: ignore[no-untyped-def]

@@ -75,6 +75,10 @@ class StageResult:
     active_constraints: dict | None = None
     constraints: dict | None = None
     grid_error_estimate: dict | None = None  # see kamambare.gait.grid
+    # the contact model of the gripping legs (mechanics.contact) and their wrenches
+    contact_model: str = "weld"
+    gripper_wrench: dict | None = None  # {"leg1": (N, 6) [N, N m] at A, world frame, t_1..t_N}
+    wrench_bounds: dict | None = None  # the [contact] bounds ("grasp"), else None
 
     @property
     def dt(self) -> float:
