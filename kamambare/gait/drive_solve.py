@@ -46,8 +46,6 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     """``solve(problem, load)`` (the ideal drive), then the continuation of the module text."""
     sol = solve(problem, load)
     if drive.torque_is_ideal:
-        sol.drive_info = {"continuation": [], "joule_J": sol.energy.joule_J,  # type: ignore[attr-defined]
-                          "exact_model_joule_J": sol.energy.joule_J}
         return sol
     ideal_joule = sol.energy.joule_J
     notes = list(sol.notes)

@@ -55,11 +55,17 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
     energy is reported beside)."""
     opt = ctx.scenario.optimizer
+    drive = getattr(ctx.scenario, "drive", None)  # [drive]; None or ideal: the thesis's drive
+
+    def solve(p: StageProblem, ld: object) -> StageSolution:
+        return solve_stage(p, ld, method=opt.method, xi=opt.xi, max_iterations=opt.max_iterations,  # type: ignore[arg-type]
+                           coupled_max_iterations=opt.max_iterations, compare=True)
+
     try:
+        if drive is None or drive.torque_is_ideal:
+            return solve(problem, load)
         # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
-        return solve_with_drive(problem, load, ctx.scenario.drive, lambda p, ld: solve_stage(
-            p, ld, method=opt.method, xi=opt.xi, max_iterations=opt.max_iterations,  # type: ignore[arg-type]
-            coupled_max_iterations=opt.max_iterations, compare=True))
+        return solve_with_drive(problem, load, drive, solve)
     finally:
         progress.stage_solved(problem.name)  # the progress lines stop reporting it as in progress
 
