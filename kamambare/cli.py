@@ -10,6 +10,8 @@ Subcommands:
 * ``scenario --default`` prints the packaged default scenario; ``scenario FILE`` checks one.
 * ``replay DIR [--serve] [--port P]``: (re)write DIR/replay.html from DIR/results.json, or
   serve DIR on 127.0.0.1.
+* ``sweep SWEEP.toml --out DIR [--resume] [--scheduler ADDRESS] ...``: a design sweep on Dask
+  (:mod:`kamambare.sweep.command`).
 * ``urdf [--check]``: regenerate urdf/kamambare.urdf from its xacro, or check it (exit 1 and
   the diff when stale).
 * ``plots DIR``: (re)draw DIR/plots/*.png from DIR/results.json.
@@ -390,6 +392,10 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--jobs", type=int, metavar="J", default=None,
                     help="figures drawn at once, in worker processes (default: the CPUs available)")
     pt.set_defaults(func=cmd_plots)
+
+    from .sweep.command import add_parser as add_sweep_parser  # design sweeps: kamambare/sweep/
+
+    add_sweep_parser(sub)
     return p
 
 
