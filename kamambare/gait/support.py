@@ -121,7 +121,9 @@ class SupportStage:
         I_max = lim.I_max_support_A
         jidx = {name: 7 + JOINT_NAMES.index(name) for name in JOINT_NAMES}
         moving = [name for leg in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
-        windows = {name: _window(name, q0[jidx[name]], q_end[jidx[name]], spec, ctx.model) for name in moving}
+        windows = {name: _window(name, q0[jidx[name]], q_end[jidx[name]], spec, ctx.model)
+                   if name in independent or name in spec.joint_windows else _joint_range(name, ctx.model)
+                   for name in moving}
         joints = [JointSpec(name, float(q0[jidx[name]]), float(q_end[jidx[name]]), *windows[name], I_max)
                   for name in independent]
         load = SupportLoad(chain)
@@ -193,6 +195,16 @@ class SupportStage:
             res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N)
         res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
         return res, violation
+
+
+def _joint_range(name: str, model: pin.Model) -> tuple[float, float]:
+    """A dependent joint's window: its URDF range [rad].  The closure, not a window, decides
+    where a dependent joint goes; a start–target window as narrow as the independent joints'
+    (± 0.02 rad) fails whenever the optimal timing of the independent joints bends the joint
+    path (measured: stage I on a wall, leg1_q2 0.011 rad below such a window at 4 × t_f)."""
+    j = model.getJointId(name)
+    i = model.joints[j].idx_q
+    return float(model.lowerPositionLimit[i]), float(model.upperPositionLimit[i])
 
 
 def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: np.ndarray) -> float:
