@@ -72,6 +72,8 @@ class SwingStage:
                                        stage=self.spec.name)
             except KamambareError as exc:
                 raise exc.within(key="grip_target")
+            if self.spec.gripper_roll is not None:  # the roll about link 5 moves A nowhere
+                placed[3] = float(self.spec.gripper_roll)
             self._geometry = {key: placed}
         return self._geometry[key].copy()
 
@@ -109,7 +111,7 @@ class SwingStage:
         windows = {}
         joints = []
         active = []  # of q1..q3; a joint with nothing to do (start = target, no via-point) stays locked
-        for k in range(3):
+        for k in range(3 if spec.gripper_roll is None else 4):  # q4 moves only to a given roll
             name = names[k]
             th0 = float(q0[idx.idx_q[k]])
             thf = float(q_leg_end[k])
