@@ -116,7 +116,12 @@ def _remove(path: Path) -> None:
 def _load(args: argparse.Namespace) -> Any:
     from .gait.scenario import default_scenario, load_scenario
 
-    return default_scenario() if args.scenario is None else load_scenario(args.scenario)
+    scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)
+    if scenario.goal is not None:  # a [goal]: the gait generator composes the stages
+        from .gait.generator import expand_goal
+
+        scenario = expand_goal(scenario, lambda msg: _say(msg), jobs=getattr(args, "jobs", None))
+    return scenario
 
 
 def _scenario_text(args: argparse.Namespace) -> str:
@@ -184,6 +189,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     except BaseException:
         _remove(tmp)
         raise
+    if scenario.gait is not None:  # what the generator chose, before the planned table
+        from .gait.generator import format_gait
+
+        print(format_gait(scenario.gait) + "\n")
     print(format_table(results))
     _say(f"wrote {out}/ (results.json, scenario.toml{'' if args.no_plots else ', plots/'}"
          f"{'' if args.no_replay else ', replay.html'})")
@@ -201,6 +210,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def cmd_scenario(args: argparse.Namespace) -> int:
     from .gait.scenario import default_scenario_text, load_scenario
 
+    if getattr(args, "example", None):
+        from .gait.examples import example_text
+
+        if args.file or args.default:
+            raise InputError("give one of --example NAME, --default or a FILE")
+        sys.stdout.write(example_text(args.example))
+        return 0
     if args.default:
         if args.file:
             raise InputError("give either --default or a FILE, not both")
@@ -209,6 +225,11 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if not args.file:
         raise InputError("give --default (print the default scenario) or a FILE to check")
     s = load_scenario(args.file)
+    if s.goal is not None:
+        g = s.goal
+        print(f"{args.file}: valid goal scenario: {s.description}\n  goal: P by {list(g.displacement)} m, yaw "
+              f"{g.yaw:g} rad, objective {g.objective} (the stages are composed by `kamambare plan`)")
+        return 0
     print(f"{args.file}: valid {len(s.stages)}-stage scenario: {s.description}")
     for st in s.stages:
         what = (f"platform to {list(st.platform_target)} on legs {list(st.grounded)}" if st.kind == "support"
@@ -265,6 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("scenario", help="print the default scenario, or check a scenario file")
     sc.add_argument("--default", action="store_true", help="print the packaged default scenario TOML")
+    sc.add_argument("--example", metavar="NAME", help="print a shipped example scenario (walk-1m, turn-90, "
+                    "wall-climb-0.5m, incline-30, ...; `--example list` lists them)")
     sc.add_argument("file", nargs="?", metavar="FILE", help="a scenario file to check")
     sc.set_defaults(func=cmd_scenario)
 

@@ -127,11 +127,103 @@ class Stage:
     grip_target: Vec3 | None = None
     lift_height: float = 0.0
     joint_windows: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: swing only: the gripper's roll q4 [rad] at the target (None: q4 stays locked as it
+    #: was).  A grip's roll about the normal is welded, so a leg that lands with the roll it
+    #: left with carries the last stroke's turn of q4 into the next (a walk of many strokes
+    #: drifts past q4's range); the gait generator lands each leg with its stance's roll.
+    gripper_roll: float | None = None
 
     @property
     def moving_legs(self) -> tuple[int, ...]:
         """The legs whose joints move: the grounded legs of a support stage, the swing leg."""
         return self.grounded if self.kind == "support" else (self.leg,)  # type: ignore[return-value]
+
+
+OBJECTIVES = ("energy", "time")
+
+
+@dataclass(frozen=True)
+class Goal:
+    """``[goal]``: where the platform is to go, instead of a list of stages.
+
+    Surface frame (the plan's world frame): z along the surface normal, out of the
+    surface; the surface is z = 0; x, y in it.  Gravity (``[gravity] vector``) is
+    given in this frame, so it says which surface this is: [0, 0, −9.81] a floor,
+    [0, −9.81, 0] a wall with +y up, [0, 0, +9.81] a ceiling.
+
+    ``displacement`` (dx, dy) [m] of the platform centre P in the surface plane;
+    ``yaw`` [rad] about the normal; ``objective`` "energy" (least Joule loss, moving and
+    holding) or "time" (shortest walk); ``start`` (x, y) [m] of P at the start;
+    ``tolerance`` [m] on the reached displacement; ``offset_min``/``offset_max`` [m]
+    the range of P's offset across a gripping diagonal that strokes may use (the
+    closure ends at ≈0.165 m; the symmetric stance, offset 0, is a constraint
+    singularity); ``hover`` [m] above the surface for legs in the air;
+    ``lift_height`` [m] the swing's via-point above its chord; ``t_f_support`` /
+    ``t_f_swing`` [s] fix the stages' durations (default: chosen by the objective, not
+    below ``t_f_min`` [s]).
+    """
+
+    displacement: Vec2
+    yaw: float = 0.0
+    objective: Literal["energy", "time"] = "energy"
+    start: Vec2 = (0.0, 0.0)
+    tolerance: float = 0.01
+    offset_min: float = 0.02
+    offset_max: float = 0.15
+    hover: float = 0.05
+    lift_height: float = 0.05
+    t_f_support: float | None = None
+    t_f_swing: float | None = None
+    #: [s] the shortest stage the generator tries: below ≈3 s the stage certificate's
+    #: spectral radius (ARPACK) takes seconds per stage (measured on a swing: 0.4 s at 3 s,
+    #: 3.4 s at 2 s, 17 s at 1.41 s) for ≈0.7 J less per swing.
+    t_f_min: float = 3.0
+
+
+def _read_goal(top: "_Table") -> Goal:
+    """``[goal]`` (see :class:`Goal`)."""
+    t = top.table("goal")
+    objective = t.string("objective", "energy")
+    if objective not in OBJECTIVES:
+        t.fail(f"must be one of {list(OBJECTIVES)}, got {objective!r}", t.key("objective"))
+    d = Goal(displacement=(0.0, 0.0))
+    goal = Goal(
+        displacement=t.vector("displacement", 2),  # type: ignore[arg-type]
+        yaw=t.number("yaw", 0.0),  # type: ignore[arg-type]
+        objective=objective,  # type: ignore[arg-type]
+        start=t.vector("start", 2, d.start),  # type: ignore[arg-type]
+        tolerance=t.number("tolerance", d.tolerance, positive=True),  # type: ignore[arg-type]
+        offset_min=t.number("offset_min", d.offset_min, positive=True),  # type: ignore[arg-type]
+        offset_max=t.number("offset_max", d.offset_max, positive=True),  # type: ignore[arg-type]
+        hover=t.number("hover", d.hover, positive=True),  # type: ignore[arg-type]
+        lift_height=t.number("lift_height", d.lift_height, nonneg=True),  # type: ignore[arg-type]
+        t_f_support=t.number("t_f_support", None, positive=True),
+        t_f_swing=t.number("t_f_swing", None, positive=True),
+        t_f_min=t.number("t_f_min", d.t_f_min, positive=True),  # type: ignore[arg-type]
+    )
+    if not goal.offset_min < goal.offset_max:
+        t.fail(f"needs offset_min < offset_max, got {goal.offset_min} and {goal.offset_max} m", t.key("offset_max"))
+    t.finish()
+    return goal
+
+
+def _goal_scenario(top: "_Table", goal: Goal, **sections: Any) -> "Scenario":
+    """The rest of a ``[goal]`` scenario: no ``[start]`` (the generator designs the start
+    stance; ``goal.start`` places it) and no ``[[stages]]`` (the generator composes them).
+    The start here is a placeholder until :func:`kamambare.gait.generator.expand_goal`."""
+    for key, why in (("stages", "the gait generator composes the stages from [goal]"),
+                     ("start", "the gait generator designs the start stance (place it with goal.start)")):
+        if top.has(key):
+            top.fail(f"give either [goal] or [[stages]]/[start], not both: {why}", key)
+    nt = top.table("notes")
+    dev = nt.raw("deviations", False)
+    if dev is not None and (not isinstance(dev, list) or not all(isinstance(x, str) for x in dev)):
+        nt.fail("must be an array of strings", nt.key("deviations"))
+    nt.finish()
+    top.finish()
+    x, y = goal.start
+    placeholder = Start(platform_position=(x, y, 0.0), platform_yaw=0.0, grips=((0.0, 0.0, 0.0),) * 4)  # type: ignore[arg-type]
+    return Scenario(start=placeholder, stages=(), deviations=tuple(dev or ()), goal=goal, **sections)
 
 
 @dataclass(frozen=True)
@@ -148,6 +240,11 @@ class Scenario:
     stages: tuple[Stage, ...]
     deviations: tuple[str, ...] = ()
     source: str = "<string>"
+    #: ``[goal]`` (instead of ``[[stages]]``): the gait generator composes the stages
+    #: (:func:`kamambare.gait.generator.expand_goal`); None for a scenario of given stages.
+    goal: "Goal | None" = None
+    #: what the generator chose and why (results.json ``gait``); None when not generated.
+    gait: dict | None = None
 
     def motor_params(self) -> MotorParams:
         """The RS-540 parameters with this scenario's overrides."""
@@ -293,6 +390,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
         t.fail(f"must be \"support\" or \"swing\", got {kind!r}", t.key("kind"))
     t_f = t.number("t_f", required=True, positive=True)
     leg = None
+    roll = None
     platform_target = grip_target = None
     lift = 0.0
     if kind == "support":
@@ -302,7 +400,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
                 f"a support stage carries the platform on exactly 2 legs, got {len(grounded)} "
                 "(three gripping legs leave the platform no freedom)", t.key("grounded"))
         platform_target = t.vector("platform_target", 2)
-        for bad in ("leg", "grip_target", "lift_height"):
+        for bad in ("leg", "grip_target", "lift_height", "gripper_roll"):
             if t.has(bad):
                 t.fail("not a key of a support stage (only of a swing stage)", t.key(bad))
     else:
@@ -320,6 +418,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
                    t.key("grounded"))
         grip_target = t.vector("grip_target", 3)
         lift = t.number("lift_height", 0.05, nonneg=True)
+        roll = t.number("gripper_roll", None)
         if t.has("platform_target"):
             t.fail("not a key of a swing stage (only of a support stage)", t.key("platform_target"))
     moving = grounded if kind == "support" else (leg,)
@@ -341,7 +440,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     t.finish()
     return Stage(name=name, kind=kind, t_f=t_f, grounded=grounded, leg=leg,  # type: ignore[arg-type]
                  platform_target=platform_target, grip_target=grip_target,  # type: ignore[arg-type]
-                 lift_height=lift, joint_windows=windows)
+                 lift_height=lift, joint_windows=windows, gripper_roll=roll)
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -400,6 +499,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     limits = Limits(**{k: lt.number(k, getattr(d, k), positive=True) for k in Limits.__dataclass_fields__})
     lt.finish()
 
+    if top.has("goal"):  # a goal instead of stages: the generator composes them
+        return _goal_scenario(top, _read_goal(top), description=description, robot=robot, motor=motor,
+                              gravity=gravity, optimizer=optimizer, limits=limits, source=source)
     st = top.table("start", required=True)
     pos = st.vector("platform_position", 3)
     yaw = st.number("platform_yaw", 0.0)

@@ -234,6 +234,7 @@ def build_results(
         },
         "stages": sd,
         "totals": totals,
+        **({"gait": scenario.gait} if getattr(scenario, "gait", None) is not None else {}),
     }
 
 

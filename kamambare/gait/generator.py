@@ -1,0 +1,498 @@
+"""The gait generator: a ``[goal]`` (a displacement of the platform on the surface) turned
+into the stages that reach it, composed from four small builders (stroke, grip, lift and
+the t_f choice), then planned by :func:`kamambare.gait.planner.plan_cycle` as any scenario.
+
+The mobility it works within (SPEC §3, ``tests/robot/test_mobility.py``,
+``tests/gait/test_walk_design.py``): on two diagonal grippers, link 5 normal to the
+surface, the platform keeps two degrees of freedom and translates *across* its gripping
+diagonal, level, at yaw 0, its height an even function h(s) of its offset s from the
+diagonal's line (the 1–3 line for legs 1, 3; the 2–4 line for legs 2, 4); the closure
+ends at |s| ≈ 0.165 m and s = 0, the symmetric stance, is a constraint singularity where
+the continuation cannot choose a branch.  So one stroke moves P along u_X (u24 = the unit
+vector from P towards leg 2 for the 1–3 pair, u13 towards leg 1 for the 2–4 pair) from
+offset s to s′ of the same sign, |s|, |s′| in [offset_min, offset_max]: at most
+offset_max − offset_min (0.13 m by default).
+
+A goal d = α u24 + β u13 (α = d·u24, β = d·u13: the two diagonals are orthogonal) is
+met by alternating strokes on the two pairs, α shared among the 1–3 strokes and β among
+the 2–4 strokes.  Between strokes the pair in the air lands where its stance has the same
+height as the one that holds the platform (|s_Y| = |s_X|: h is even; the sign is free,
+and is chosen to leave the next stroke the most room towards its goal), the holding pair
+lifts (above its own grips by the hover height plus whatever the next stroke will lower
+the body, since lifted legs ride locked) and the next stroke starts.  Each stroke is
+as long as the room and the remaining goal allow: fewer strokes is both less time and
+less energy (each stroke costs four swings' holding loss and time).
+
+The stages' durations are chosen by the objective (:func:`choose_t_f`): a representative
+stage of each builder (the first full stroke, grip and lift) is planned for a ladder of
+t_f; "energy" takes the t_f of least Joule loss (the moving motors' and the holding
+ones': with the holding loss ∝ t_f and the moving loss growing as t_f shrinks, the
+minimum is interior), "time" the shortest t_f the motor limits admit (the t_f rule of
+figs. 6.22–6.23 from a short start).  Every stage still runs under the t_f rule.
+
+Frames: the plan's world frame is the surface's own: z along the surface normal (out of
+the surface), the surface at z = 0; gravity, given in this frame, says which surface it
+is (:func:`surface_kind`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from typing import Callable, Sequence
+
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import brentq
+
+from .. import progress as _progress
+from ..errors import InfeasibleError, KamambareError
+from ..parallel import fork_map, worker_count
+from ..robot.model import build_robot_model, leg_index
+from ..robot.params import DEFAULT
+from .context import GaitState, WalkContext, initial_state
+from .scenario import Goal, Scenario, Start
+from .scenario import Stage as StageSpec
+from .support import SupportStage
+from .swing import SwingStage
+from ..mechanics.closed_chain import solve_platform_displacement, symmetric_stance
+from .walk_design import U13, U24, _stance
+
+Progress = Callable[[str], None]
+
+PAIRS: tuple[tuple[int, int], tuple[int, int]] = ((1, 3), (2, 4))
+#: The direction a stroke on each pair moves P in when its offset grows [unit, surface frame].
+ACROSS = {(1, 3): U24, (2, 4): U13}
+#: t_f ladder [s] the objective chooses from, as multiples of goal.t_f_min (then refined
+#: by ×/÷ √2 around the best, never below t_f_min).
+T_F_LADDER = (1.0, 2.0, 4.0, 8.0)
+#: Durations [s] used to compose the stages before the t_f choice (and where it is fixed).
+T_F_PLACEHOLDER = 8.0
+#: Clearance [m] added to the lift height over the drop of the body the next stroke makes.
+LIFT_CLEARANCE = 0.02
+#: Below this [m] a stroke or a remaining goal counts as zero.
+EPS = 1e-9
+
+
+# --------------------------------------------------------------------------- the stance family
+
+
+@dataclass
+class StanceFamily:
+    """The two-gripper stances of the walk: P level at yaw 0, its offset s [m] across the
+    gripping diagonal (along ACROSS[pair] from the pair's grip line); the grips relative to
+    P (surface frame), the legs' joints and P's height h(s) [m] above the surface.
+
+    Each stance is the symmetric stance (knee ``q2``, link 5 normal) with P carried
+    s·ACROSS[pair] on the pair's closure (:func:`solve_platform_displacement`)."""
+
+    model: pin.Model
+    q2: float
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def configuration(self, pair: tuple[int, int], s: float) -> np.ndarray:
+        """The stance of ``pair`` at offset s [m], P at s·ACROSS[pair] from the origin (23,)."""
+        key = (tuple(pair), round(float(s), 12))
+        if key not in self._cache:
+            q_sym = symmetric_stance(self.q2, -math.pi / 2 - self.q2, self.model)
+            self._cache[key] = solve_platform_displacement(tuple(pair), q_sym, float(s) * ACROSS[tuple(pair)],
+                                                           model=self.model, stage="stance design")
+        return self._cache[key].copy()
+
+    def _grip(self, q: np.ndarray, leg: int) -> np.ndarray:
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, q)
+        return data.oMf[leg_index(self.model, leg).frame_A].translation.copy()
+
+    def height(self, s: float) -> float:
+        """Height [m] of P above the surface at offset s (an even function of s; the same
+        for both pairs: the robot is symmetric under a quarter turn)."""
+        q = self.configuration((1, 3), abs(s))
+        return float(q[2] - self._grip(q, 1)[2])
+
+    def relative_grips(self, pair: tuple[int, int], s: float) -> dict[int, np.ndarray]:
+        """A_l − P [m] for the legs of ``pair`` in its stance at offset s."""
+        q = self.configuration(pair, s)
+        return {leg: self._grip(q, leg) - q[:3] for leg in pair}
+
+    def roll(self, pair: tuple[int, int], s: float, leg: int) -> float:
+        """The gripper roll q4 [rad] of ``leg`` in the stance of ``pair`` at offset s."""
+        q = self.configuration(pair, s)
+        return float(q[leg_index(self.model, leg).idx_q[3]])
+
+
+@lru_cache(maxsize=1)
+def _family() -> StanceFamily:
+    """The walk's stance family: the knee q2 that puts P at the thesis's 0.231 m (§6.5)
+    at offset 0.02 m, as the default walk (walk_design) does."""
+    model = build_robot_model()
+    q2 = brentq(lambda x: _stance(model, x, 0.02)[1] - 0.231, 0.3, 0.9, xtol=1e-14)
+    return StanceFamily(model, q2)
+
+
+# --------------------------------------------------------------------------- builders
+
+
+def stroke(name: str, pair: Sequence[int], target_xy: np.ndarray, t_f: float) -> StageSpec:
+    """A support stage: ``pair`` carries P to ``target_xy`` [m] (surface frame)."""
+    return StageSpec(name=name, kind="support", t_f=float(t_f), grounded=tuple(pair),
+                     platform_target=(float(target_xy[0]), float(target_xy[1])))
+
+
+def grip(name: str, leg: int, grounded: Sequence[int], point: np.ndarray, t_f: float,
+         lift_height: float, roll: float | None = None) -> StageSpec:
+    """A swing stage that lands ``leg`` on the surface at ``point`` [m] (z = 0), link 5 normal,
+    its gripper turned to ``roll`` [rad] (q4; None: as it was)."""
+    p = (float(point[0]), float(point[1]), 0.0)
+    return StageSpec(name=name, kind="swing", t_f=float(t_f), grounded=tuple(grounded), leg=leg,
+                     grip_target=p, lift_height=float(lift_height), gripper_roll=roll)
+
+
+def lift_point(ctx: WalkContext, q: np.ndarray, leg: int, height: float) -> np.ndarray:
+    """The gripper point ``height`` [m] above the surface, link 5 normal, q1 and q4 kept.
+
+    With the platform level at height h above the surface, c23 = 0 (link 5 normal) and
+    z_A − z_E = L3 s2 − L̄4 (eq. 2.20), so s2 = (height − h + L̄4)/L3.  (A gripper cannot
+    rise straight up with link 5 normal: q2 alone sets both its reach and its height.)"""
+    geo = DEFAULT.geometry
+    h = ctx.height(q[:3])
+    s2 = (height - h + geo.L4bar) / geo.L3
+    if not -1.0 <= s2 <= 1.0:
+        raise InfeasibleError(f"leg {leg} cannot lift {height:.3f} m above the surface with link 5 normal "
+                              f"from a platform {h:.3f} m high", leg=leg)
+    idx = list(leg_index(ctx.model, leg).idx_q)
+    qq = q.copy()
+    qq[idx[1]] = math.asin(s2)
+    qq[idx[2]] = -math.pi / 2 - qq[idx[1]]
+    return ctx.gripper_point(qq, leg)
+
+
+def lift(name: str, leg: int, grounded: Sequence[int], ctx: WalkContext, q: np.ndarray, height: float,
+         t_f: float, lift_height: float) -> StageSpec:
+    """A swing stage that lifts ``leg`` off its grip to ``height`` [m] above the surface."""
+    p = lift_point(ctx, q, leg, height)
+    return StageSpec(name=name, kind="swing", t_f=float(t_f), grounded=tuple(grounded), leg=leg,
+                     grip_target=(float(p[0]), float(p[1]), float(p[2])), lift_height=float(lift_height))
+
+
+# --------------------------------------------------------------------------- surface
+
+
+def surface_kind(gravity: Sequence[float]) -> dict:
+    """Which surface gravity [m/s², surface frame] makes this: the angle between the
+    surface's normal (+z) and "up" (−g), 0° a floor, 90° a wall, 180° a ceiling."""
+    g = np.asarray(gravity, float)
+    ng = float(np.linalg.norm(g))
+    if ng == 0.0:
+        return {"kind": "no gravity", "tilt_deg": None, "normal": [0.0, 0.0, 1.0], "gravity": g.tolist()}
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(-g[2] / ng)))))
+    kind = ("floor" if tilt < 1e-6 else "ceiling" if tilt > 180 - 1e-6 else "wall" if abs(tilt - 90) < 1e-6
+            else f"incline of {tilt:.1f} deg" if tilt < 90 else f"overhang of {tilt:.1f} deg")
+    up = -g[:2] / math.hypot(*g[:2]) if math.hypot(*g[:2]) > 1e-12 else None
+    return {"kind": kind, "tilt_deg": tilt, "normal": [0.0, 0.0, 1.0], "gravity": g.tolist(),
+            "uphill": None if up is None else up.tolist()}
+
+
+# --------------------------------------------------------------------------- composing the walk
+
+
+def _room(s: float, toward: float, omin: float, omax: float) -> tuple[float, float]:
+    """The strokes Δ [m] a pair at offset s can make without crossing s = 0: [lo, hi]."""
+    sign = 1.0 if s >= 0 else -1.0
+    a, b = sign * omin - s, sign * omax - s
+    return min(a, b), max(a, b)
+
+
+def _best_sign(m: float, toward: float, omin: float, omax: float) -> float:
+    """The sign of a stance at magnitude m [m] that leaves the next stroke the most room
+    in the direction of ``toward`` (its share of the goal still to go)."""
+    if abs(toward) <= EPS:
+        return 1.0
+    up, down = omax - m, m - omin  # room to grow |s|, to shrink it
+    plus = up if toward > 0 else down
+    minus = down if toward > 0 else up
+    return 1.0 if plus >= minus else -1.0
+
+
+@dataclass
+class Composition:
+    """The stages a goal needs, with what the generator chose along the way."""
+
+    start: Start
+    stages: list[StageSpec]
+    builders: list[str]  # "stroke" | "grip" | "lift", one per stage
+    strokes: list[dict]
+    grips: list[dict]
+    lifts: list[dict]
+    planned_displacement: np.ndarray
+    half_cycles: int
+
+
+def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
+            t_f_support: float = T_F_PLACEHOLDER, t_f_swing: float = T_F_PLACEHOLDER) -> Composition:
+    """Strokes, grips and lifts that carry P by ``goal.displacement`` (see the module text)."""
+    fam = _family() if family is None else family
+    if abs(goal.yaw) > 1e-9:
+        raise InfeasibleError(
+            f"a yaw of {goal.yaw:g} rad is a motion this generator cannot make: on two diagonal grippers the "
+            "platform translates across the diagonal, level and at yaw 0 (SPEC §3), and the three-gripper "
+            "stances' one freedom (mostly yaw and rise) is rank-deficient under the weld contact, so no support "
+            "stage plans it; what it can do: translate by any [dx, dy] in the surface plane with the heading "
+            "kept (goal.yaw = 0)",
+            key="goal.yaw")
+    d = np.asarray(goal.displacement, float)
+    omin, omax = goal.offset_min, goal.offset_max
+    remaining = {(1, 3): float(d @ U24), (2, 4): float(d @ U13)}
+    X, Y = PAIRS
+    s = _best_sign(omin, remaining[X], omin, omax) * omin
+    # the start stance: the 1–3 stance at offset s, P at goal.start; legs 2, 4 hover
+    q_fam = fam.configuration(X, s)
+    p0 = np.r_[np.asarray(goal.start, float), fam.height(s)]
+    shift = p0 - q_fam[:3]
+    grips0 = {leg: fam._grip(q_fam, leg) + shift for leg in (1, 2, 3, 4)}
+    for leg in (1, 3):
+        grips0[leg][2] = 0.0
+    probe = replace(scenario, start=Start(platform_position=tuple(p0), platform_yaw=0.0,  # type: ignore[arg-type]
+                                          grips=tuple(tuple(g) for g in (grips0[1], grips0[2], grips0[3],  # type: ignore[arg-type]
+                                                                         grips0[4]))))
+    ctx = WalkContext.from_scenario(probe)
+    q_probe = q_fam.copy()
+    q_probe[:3] = p0
+    for leg in (2, 4):
+        grips0[leg] = lift_point(ctx, q_probe, leg, goal.hover)
+    start = Start(platform_position=tuple(float(x) for x in p0), platform_yaw=0.0,  # type: ignore[arg-type]
+                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)))  # type: ignore[arg-type]
+    ctx = WalkContext.from_scenario(replace(scenario, start=start))
+    state = initial_state(ctx)
+    out = Composition(start=start, stages=[], builders=[], strokes=[], grips=[], lifts=[],
+                      planned_displacement=np.zeros(2), half_cycles=0)
+    p = p0[:2].copy()
+
+    def add(spec: StageSpec, builder: str) -> None:
+        nonlocal state
+        stage = SupportStage(spec) if spec.kind == "support" else SwingStage(spec)
+        try:
+            state = stage.end_state(ctx, state)
+        except KamambareError as exc:
+            raise exc.within(stage=spec.name)
+        out.stages.append(spec)
+        out.builders.append(builder)
+
+    k = 0
+    while True:
+        k += 1
+        lo, hi = _room(s, remaining[X], omin, omax)
+        delta = float(np.clip(remaining[X], lo, hi))
+        if abs(delta) > EPS:
+            p_to = p + delta * ACROSS[X]
+            name = f"{k:02d} stroke (l={X[0]},{X[1]})"
+            add(stroke(name, X, p_to, t_f_support), "stroke")
+            out.strokes.append({"stage": name, "legs": list(X), "offset_from_m": s, "offset_to_m": s + delta,
+                                "length_m": abs(delta), "direction": (np.sign(delta) * ACROSS[X]).tolist(),
+                                "platform_from": p.tolist(), "platform_to": p_to.tolist()})
+            p, s = p_to, s + delta
+            remaining[X] -= delta
+            out.half_cycles += 1
+        done = all(abs(r) <= EPS for r in remaining.values())
+        m = abs(s)
+        s_y = _best_sign(m, remaining[Y], omin, omax) * m
+        rel = fam.relative_grips(Y, s_y)
+        holding = list(X)
+        for leg in Y:  # the pair in the air lands: its stance at offset s_y
+            point = np.r_[p, 0.0] + rel[leg]
+            point[2] = 0.0
+            name = f"{k:02d} grip (l={leg})"
+            add(grip(name, leg, tuple(holding), point, t_f_swing, goal.lift_height, fam.roll(Y, s_y, leg)), "grip")
+            out.grips.append({"stage": name, "leg": leg, "point": point.tolist(), "stance_offset_m": s_y})
+            holding.append(leg)
+        if done:
+            break
+        if k > 400:
+            raise InfeasibleError("the goal needs more than 400 strokes", key="goal.displacement")
+        # the next stroke (on Y) lowers the body by h(m) − h(m'): the lifted legs ride it locked
+        lo_y, hi_y = _room(s_y, remaining[Y], omin, omax)
+        m_next = abs(s_y + float(np.clip(remaining[Y], lo_y, hi_y)))
+        drop = max(fam.height(m) - fam.height(m_next), 0.0)
+        height = goal.hover + (drop + LIFT_CLEARANCE if drop > 0 else 0.0)
+        for i, leg in enumerate(X):
+            name = f"{k:02d} lift (l={leg})"
+            grounded = tuple(sorted(set(Y) | set(X[i + 1:])))
+            add(lift(name, leg, grounded, ctx, state.q, height, t_f_swing, goal.lift_height), "lift")
+            out.lifts.append({"stage": name, "leg": leg, "height_m": height,
+                              "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
+        X, Y, s = Y, X, s_y
+    out.planned_displacement = p - p0[:2]
+    return out
+
+
+# --------------------------------------------------------------------------- the t_f choice
+
+
+def _stage_energy(res, motor) -> float:  # type: ignore[no-untyped-def]
+    """Joule loss [J] of a planned stage: its moving motors' plus the holding ones'."""
+    moving = sum(float(motor.R_a * np.sum(np.asarray(j.current) ** 2) * res.dt) for j in res.joints)
+    return moving + float(res.holding_joule_energy_J)
+
+
+def _try(scenario: Scenario, spec: StageSpec, state: GaitState, t_f: float) -> dict:
+    ctx = WalkContext.from_scenario(scenario)
+    stage = SupportStage(replace(spec, t_f=t_f)) if spec.kind == "support" else SwingStage(replace(spec, t_f=t_f))
+    try:
+        res, _ = stage.plan(ctx, state)
+    except KamambareError as exc:
+        return {"t_f_s": t_f, "feasible": False, "reason": str(exc)}
+    return {"t_f_s": t_f, "t_f_used_s": float(res.t_f), "energy_J": _stage_energy(res, ctx.motor),
+            "converged": bool(res.converged), "feasible": bool(res.converged)}
+
+
+def choose_t_f(scenario: Scenario, spec: StageSpec, state: GaitState, objective: str, t_f_min: float,
+               jobs: int | None = None) -> dict:
+    """The t_f [s] of ``spec`` (planned from ``state``) that the objective prefers, with the
+    candidates tried: "energy" the least Joule loss over t_f_min × T_F_LADDER refined by
+    ×/÷ √2 around its best (not below t_f_min); "time" the t_f the t_f rule reaches from
+    t_f_min (the shortest that meets the motor limits, to ×1.25).  Raises InfeasibleError
+    when no candidate plans."""
+    def run(values: Sequence[float]) -> list[dict]:
+        tasks = [lambda t=t: _try(scenario, spec, state, t) for t in values]
+        return [r for _, r in fork_map(tasks, worker_count(len(tasks), jobs))]
+
+    ladder = [t_f_min * x for x in T_F_LADDER]
+    if objective == "time":
+        tried = run([t_f_min])
+        ok = [c for c in tried if c["feasible"]]
+        if not ok:  # past the t_f rule's cap from the shortest start: walk up the ladder
+            tried += run(ladder[1:])
+            ok = [c for c in tried if c["feasible"]]
+        best = min(ok, key=lambda c: c["t_f_used_s"]) if ok else None
+        why = f"the shortest t_f the motor limits admit (the t_f rule from goal.t_f_min = {t_f_min:g} s)"
+    else:
+        tried = run(ladder)
+        ok = [c for c in tried if c["feasible"]]
+        if ok:
+            b = min(ok, key=lambda c: c["energy_J"])["t_f_used_s"]
+            tried += run([t for t in (b / math.sqrt(2.0), b * math.sqrt(2.0)) if t >= t_f_min * (1 - 1e-12)])
+            ok = [c for c in tried if c["feasible"]]
+        best = min(ok, key=lambda c: c["energy_J"]) if ok else None
+        why = ("the least Joule loss (moving and holding) over the ladder, refined by ×/÷ √2 around its best, "
+               f"not below goal.t_f_min = {t_f_min:g} s")
+    if best is None:
+        raise InfeasibleError(f"no duration in {[c['t_f_s'] for c in tried]} s plans this stage: "
+                              f"{tried[-1].get('reason', 'not converged')}", stage=spec.name)
+    return {"chosen_s": best["t_f_used_s"], "candidates": sorted(tried, key=lambda c: c["t_f_s"]), "reason": why}
+
+
+# --------------------------------------------------------------------------- the whole goal
+
+
+def expand_goal(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None) -> Scenario:
+    """The scenario with its ``[goal]`` turned into stages and a start stance (and the
+    ``gait`` report of what was chosen and why); a scenario without a goal unchanged."""
+    goal = scenario.goal
+    if goal is None:
+        return scenario
+    say = progress or (lambda msg: None)
+    fam = _family()
+    fixed = goal.t_f_support is not None and goal.t_f_swing is not None
+    t_sup = goal.t_f_support or T_F_PLACEHOLDER
+    t_sw = goal.t_f_swing or T_F_PLACEHOLDER
+    comp = compose(scenario, goal, fam, t_sup, t_sw)
+    say(f"goal {list(goal.displacement)} m: {len(comp.strokes)} strokes, {len(comp.stages)} stages")
+    choice: dict[str, dict] = {}
+    if not fixed:
+        base = replace(scenario, start=comp.start, stages=tuple(comp.stages))
+        ctx = WalkContext.from_scenario(base)
+        state = initial_state(ctx)
+        states = []
+        for spec in comp.stages:  # start states, to plan the representatives from
+            states.append(state)
+            stage = SupportStage(spec) if spec.kind == "support" else SwingStage(spec)
+            state = stage.end_state(ctx, state)
+        for builder, given in (("stroke", goal.t_f_support), ("grip", goal.t_f_swing), ("lift", goal.t_f_swing)):
+            ks = [k for k, b in enumerate(comp.builders) if b == builder]
+            if not ks:
+                continue
+            if given is not None:
+                choice[builder] = {"chosen_s": given, "candidates": [], "reason": "given (goal.t_f_*)"}
+                continue
+            if builder == "stroke":  # the longest stroke stands for the others
+                ks.sort(key=lambda k: -next(s["length_m"] for s in comp.strokes if s["stage"] == comp.stages[k].name))
+            k = ks[0]
+            _progress.stage_event(comp.stages[k].name, f"choosing t_f by {goal.objective}")
+            choice[builder] = choose_t_f(base, comp.stages[k], states[k], goal.objective, goal.t_f_min, jobs)
+            choice[builder]["representative"] = comp.stages[k].name
+            say(f"t_f of the {builder}s: {choice[builder]['chosen_s']:.3g} s ({goal.objective}, "
+                f"from {comp.stages[k].name})")
+        stages = [replace(spec, t_f=choice[b]["chosen_s"]) for spec, b in zip(comp.stages, comp.builders)]
+    else:
+        stages = list(comp.stages)
+        choice = {b: {"chosen_s": t, "candidates": [], "reason": "given (goal.t_f_support, goal.t_f_swing)"}
+                  for b, t in (("stroke", t_sup), ("grip", t_sw), ("lift", t_sw))}
+    gait = gait_report(scenario, goal, comp, stages, choice, fam)
+    return replace(scenario, start=comp.start, stages=tuple(stages), gait=gait)
+
+
+def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Sequence[StageSpec],
+                choice: dict, fam: StanceFamily) -> dict:
+    """results.json ``gait``: the goal, the surface, the stance family, and per stage what
+    the generator chose (docs/results-schema.md)."""
+    d = np.asarray(goal.displacement, float)
+    return {
+        "goal": {"displacement_m": d.tolist(), "yaw_rad": goal.yaw, "objective": goal.objective,
+                 "start_m": list(goal.start), "tolerance_m": goal.tolerance},
+        "surface": surface_kind(scenario.gravity),
+        "stance": {"knee_q2_rad": fam.q2, "offset_min_m": goal.offset_min, "offset_max_m": goal.offset_max,
+                   "height_at_offset_min_m": fam.height(goal.offset_min),
+                   "height_at_offset_max_m": fam.height(goal.offset_max),
+                   "goal_across_1_3_m": float(d @ U24), "goal_across_2_4_m": float(d @ U13)},
+        "sequence": [{"stage": s.name, "builder": b, "kind": s.kind,
+                      "legs": list(s.grounded) if s.kind == "support" else [s.leg],
+                      "grounded": list(s.grounded), "t_f_s": s.t_f} for s, b in zip(stages, comp.builders)],
+        "strokes": comp.strokes,
+        "grips": comp.grips,
+        "lifts": comp.lifts,
+        "t_f": choice,
+        "strokes_count": len(comp.strokes),
+        "cycles": math.ceil(len(comp.strokes) / 2),
+        "planned_displacement_m": comp.planned_displacement.tolist(),
+        "why": [
+            "strokes alternate between the diagonals: the 1-3 pair carries P along u24, the 2-4 pair along u13 "
+            "(two grippers let the platform translate across their diagonal only); the goal splits into "
+            f"{float(d @ U24):.4f} m along u24 and {float(d @ U13):.4f} m along u13",
+            f"each stroke is as long as the stance's room allows (offsets {goal.offset_min:g} to "
+            f"{goal.offset_max:g} m, never through the singular symmetric stance): fewest strokes, "
+            "so the fewest swings, is both the least time and the least holding loss",
+            "a landing pair takes the stance of the same height on the side that leaves the next stroke "
+            "the most room; lifted legs clear the surface by the hover height plus the next stroke's drop",
+        ],
+    }
+
+
+def format_gait(gait: dict) -> str:
+    """The generator's choices as a printed table (stages, strokes, grips, durations)."""
+    g = gait["goal"]
+    lines = [f"gait generated for a goal of {g['displacement_m']} m ({g['objective']}) on a "
+             f"{gait['surface']['kind']}: {gait['strokes_count']} strokes, {gait['cycles']} cycles, "
+             f"{len(gait['sequence'])} stages"]
+    lines.append(f"{'stage':22s} {'builder':7s} {'legs':6s} {'t_f[s]':>7s}  what")
+    strokes = {s["stage"]: s for s in gait["strokes"]}
+    grips = {s["stage"]: s for s in gait["grips"]}
+    lifts = {s["stage"]: s for s in gait["lifts"]}
+    for row in gait["sequence"]:
+        name = row["stage"]
+        if name in strokes:
+            s = strokes[name]
+            what = (f"P {s['length_m']:.4f} m along [{s['direction'][0]:+.3f}, {s['direction'][1]:+.3f}], "
+                    f"offset {s['offset_from_m']:+.3f} -> {s['offset_to_m']:+.3f} m")
+        elif name in grips:
+            pt = grips[name]["point"]
+            what = f"grip at [{pt[0]:.4f}, {pt[1]:.4f}, {pt[2]:.1f}] m"
+        else:
+            what = f"lift {lifts[name]['height_m']:.3f} m above the surface"
+        lines.append(f"{name:22s} {row['builder']:7s} {','.join(map(str, row['legs'])):6s} "
+                     f"{row['t_f_s']:7.3g}  {what}")
+    for b, c in gait["t_f"].items():
+        cands = ", ".join(f"{x['t_f_s']:.3g} s: " + (f"{x['energy_J']:.3f} J" if x.get("feasible") else "no")
+                          for x in c["candidates"])
+        lines.append(f"t_f of the {b}s {c['chosen_s']:.3g} s: {c['reason']}" + (f" [{cands}]" if cands else ""))
+    return "\n".join(lines)

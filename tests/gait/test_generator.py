@@ -1,0 +1,250 @@
+"""The gait generator: a [goal] composed into stages, planned, and checked as any plan.
+
+The composed walk is checked from the configurations (forward kinematics of the stages'
+end states, and of the planned series), not from the generator's own bookkeeping; the
+planned walk with the default walk's checks (tests/gait/test_gait.py) run on it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import test_gait as default_checks  # the default walk's checks (tests/gait on the path)
+from kamambare.cli import main
+from kamambare.errors import InfeasibleError, ScenarioError
+from kamambare.gait import WalkContext, initial_state, plan_cycle
+from kamambare.gait import generator as gen
+from kamambare.gait.examples import example_names, example_text
+from kamambare.gait.scenario import parse_scenario
+from kamambare.gait.support import SupportStage
+from kamambare.gait.swing import SwingStage
+from kamambare.robot.model import build_robot_model, leg_index
+
+GOAL = """schema = "kamambare.scenario/1"
+description = "test goal"
+[motor]
+J_m = 5.0e-6
+[gravity]
+vector = {gravity}
+[optimizer]
+N = 20
+[goal]
+{goal}
+"""
+FLOOR = "[0.0, 0.0, -9.81]"
+WALL = "[0.0, -9.81, 0.0]"
+
+
+def goal_scenario(goal: str, gravity: str = FLOOR):
+    return parse_scenario(GOAL.format(goal=goal, gravity=gravity))
+
+
+def walk_states(scenario):
+    """The start state and every stage's end state (the stages' own end_state), in order."""
+    ctx = WalkContext.from_scenario(scenario)
+    state = initial_state(ctx)
+    out = [state]
+    for spec in scenario.stages:
+        stage = SupportStage(spec) if spec.kind == "support" else SwingStage(spec)
+        state = stage.end_state(ctx, state)
+        out.append(state)
+    return ctx, out
+
+
+# --------------------------------------------------------------------------- reading a goal
+
+
+def test_a_goal_scenario_reads_without_start_or_stages():
+    sc = goal_scenario('displacement = [0.1, -0.2]\nobjective = "time"\nyaw = 0.0')
+    assert sc.goal is not None and sc.stages == ()
+    assert sc.goal.displacement == (0.1, -0.2) and sc.goal.objective == "time"
+
+
+@pytest.mark.parametrize("goal, extra, key", [
+    ('displacement = [0.1]', "", "goal.displacement"),
+    ('displacement = [0.1, 0.0]\nobjective = "fast"', "", "goal.objective"),
+    ('displacement = [0.1, 0.0]\nstride = 0.1', "", "goal.stride"),
+    ('displacement = [0.1, 0.0]\noffset_min = 0.2', "", "goal.offset_max"),
+    ('displacement = [0.1, 0.0]', '[[stages]]\nname = "x"', "stages"),
+])
+def test_a_bad_goal_names_its_key(goal, extra, key):
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(GOAL.format(goal=goal, gravity=FLOOR) + extra)
+    assert err.value.context["key"] == key
+
+
+# --------------------------------------------------------------------------- composing
+
+
+@pytest.mark.parametrize("d", [(0.0, 0.3), (0.25, 0.0), (-0.1, 0.17), (0.13 / math.sqrt(2), 0.13 / math.sqrt(2))])
+def test_the_composed_walk_carries_the_platform_by_the_goal(d):
+    sc = gen.expand_goal(goal_scenario(f"displacement = {list(d)}\nt_f_support = 6.0\nt_f_swing = 6.0"))
+    ctx, states = walk_states(sc)
+    p0, p1 = states[0].q[:3], states[-1].q[:3]
+    np.testing.assert_allclose(p1[:2] - p0[:2], d, atol=1e-9)  # from the configurations, not the bookkeeping
+    assert sorted(states[-1].gripping) == [1, 2, 3, 4]  # the walk ends standing on all four
+    for st in states:  # level, at yaw 0, all the way
+        assert abs(st.q[3]) < 1e-9 and abs(st.q[4]) < 1e-9 and abs(st.q[5]) < 1e-9
+
+
+def test_the_displacement_check_fails_when_the_strokes_go_the_wrong_way(monkeypatch):
+    """The check above can fail: with the two diagonals' directions swapped the strokes
+    carry P along x instead of y."""
+    monkeypatch.setattr(gen, "ACROSS", {(1, 3): gen.U13, (2, 4): gen.U24})
+    gen._family.cache_clear()
+    try:
+        sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.2]\nt_f_support = 6.0\nt_f_swing = 6.0"))
+        _, states = walk_states(sc)
+        assert np.linalg.norm(states[-1].q[:2] - states[0].q[:2] - [0.0, 0.2]) > 0.1
+    except InfeasibleError:
+        pass  # or the swapped stances do not even close: either way not the goal
+    finally:
+        gen._family.cache_clear()
+
+
+def test_strokes_and_grips_are_within_reach_and_the_joint_ranges():
+    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.45]\nt_f_support = 6.0\nt_f_swing = 6.0"))
+    goal = sc.goal
+    model = build_robot_model()
+    ctx, states = walk_states(sc)
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    for st in states:
+        assert np.all(st.q[7:] >= lo - 1e-12) and np.all(st.q[7:] <= hi + 1e-12)
+    for s in sc.gait["strokes"]:
+        assert s["length_m"] <= goal.offset_max - goal.offset_min + 1e-12
+        for off in (s["offset_from_m"], s["offset_to_m"]):
+            assert goal.offset_min - 1e-12 <= abs(off) <= goal.offset_max + 1e-12
+        assert s["offset_from_m"] * s["offset_to_m"] > 0  # never through the singular symmetric stance
+    ends = {spec.name: st for spec, st in zip(sc.stages, states[1:])}
+    for g in sc.gait["grips"]:  # each landed gripper is where the generator put it, link 5 normal
+        q = ends[g["stage"]].q
+        np.testing.assert_allclose(ctx.gripper_point(q, g["leg"]), g["point"], atol=1e-9)
+        ctx.gripper_point(q, g["leg"])
+        R = ctx.data.oMf[leg_index(model, g["leg"]).frame_A].rotation
+        np.testing.assert_allclose(R[:, 0], [0, 0, -1], atol=1e-9)
+    # the ±q4 range is kept over many strokes because every leg lands with its stance's roll
+    assert len(sc.gait["strokes"]) >= 6
+
+
+def test_without_the_landing_roll_a_long_walk_runs_out_of_q4(monkeypatch):
+    """Why grips set gripper_roll: a leg that lands with the roll it left with carries each
+    stroke's turn of q4 into the next, and four strokes on a pair take q4 past its range."""
+    monkeypatch.setattr(gen.StanceFamily, "roll", lambda self, pair, s, leg: None)
+    with pytest.raises(InfeasibleError) as err:
+        gen.expand_goal(goal_scenario("displacement = [0.0, 0.9]\nt_f_support = 6.0\nt_f_swing = 6.0"))
+    assert "q4" in str(err.value) and "past its lower limit" in str(err.value)
+
+
+def test_a_yaw_goal_says_what_the_robot_cannot_do_and_what_it_can(capsys, tmp_path):
+    f = tmp_path / "turn.toml"
+    f.write_text(GOAL.format(goal="displacement = [0.0, 0.0]\nyaw = 1.5707963", gravity=FLOOR))
+    code = main(["plan", "--scenario", str(f), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 3 and "yaw" in err and "translate" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_stance_range_past_the_closure_is_infeasible():
+    with pytest.raises(InfeasibleError) as err:
+        gen.expand_goal(goal_scenario("displacement = [0.0, 0.2]\noffset_max = 0.2\nt_f_support = 6.0\n"
+                                      "t_f_swing = 6.0"))
+    assert "stance design" in str(err.value) or "stroke" in str(err.value)
+
+
+# --------------------------------------------------------------------------- planned
+
+
+@pytest.fixture(scope="module")
+def plan():
+    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.2]\nt_f_support = 6.0\nt_f_swing = 6.0"))
+    return sc, plan_cycle(sc, jobs=2)
+
+
+def test_the_planned_walk_reaches_the_goal_and_converges(plan):
+    sc, stages = plan
+    assert [s.name for s in stages] == [sp.name for sp in sc.stages]
+    assert all(s.converged for s in stages)
+    d = stages[-1].q[-1, :2] - stages[0].q[0, :2]
+    assert np.linalg.norm(d - np.asarray(sc.goal.displacement)) < sc.goal.tolerance
+    np.testing.assert_allclose(d, sc.goal.displacement, atol=1e-9)
+
+
+@pytest.mark.parametrize("check", [
+    default_checks.test_each_stage_starts_where_the_previous_ended_at_rest,
+    default_checks.test_every_motor_respects_its_limits,
+])
+def test_the_generated_walk_passes_the_default_walks_checks(plan, check):
+    check(plan)
+
+
+@pytest.mark.parametrize("check", [
+    default_checks.test_grounded_grips_never_move_and_link5_stays_normal,
+    default_checks.test_swings_land_on_their_targets_with_link5_normal_and_never_touch_the_surface,
+])
+def test_the_generated_walk_passes_the_default_walks_geometric_checks(plan, check):
+    check(plan, build_robot_model())
+
+
+def test_the_generated_walk_satisfies_the_equations_of_motion(plan):
+    model = build_robot_model()
+    default_checks.test_swing_torques_and_currents_follow_from_the_reported_motion(plan, model)
+    default_checks.test_support_torques_satisfy_the_closed_chain_equations_of_motion(plan, model)
+
+
+def test_a_wall_goal_sideways_plans_and_holds_the_grips():
+    sc = gen.expand_goal(goal_scenario("displacement = [0.12, 0.0]\nt_f_support = 6.0\nt_f_swing = 6.0", WALL))
+    assert sc.gait["surface"]["kind"] == "wall"
+    stages = plan_cycle(sc, jobs=2)
+    assert all(s.converged for s in stages)
+    np.testing.assert_allclose(stages[-1].q[-1, :2] - stages[0].q[0, :2], [0.12, 0.0], atol=1e-9)
+    default_checks.test_grounded_grips_never_move_and_link5_stays_normal((sc, stages), build_robot_model())
+
+
+def test_the_duration_is_chosen_by_the_objective():
+    """"time" takes the shortest duration that plans; "energy" the candidate of least loss."""
+    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.1]\nt_f_support = 6.0\nt_f_swing = 6.0"))
+    ctx, states = walk_states(sc)
+    k = next(i for i, sp in enumerate(sc.stages) if sp.kind == "swing")
+    fast = gen.choose_t_f(sc, sc.stages[k], states[k], "time", 3.0, jobs=1)
+    assert fast["chosen_s"] == pytest.approx(3.0)
+    thrifty = gen.choose_t_f(sc, sc.stages[k], states[k], "energy", 3.0, jobs=1)
+    energies = {c["t_f_s"]: c["energy_J"] for c in thrifty["candidates"] if c["feasible"]}
+    assert len(energies) >= 4 and min(energies) >= 3.0
+    assert energies[min(energies, key=energies.get)] == pytest.approx(
+        next(c["energy_J"] for c in thrifty["candidates"] if c["t_f_used_s"] == thrifty["chosen_s"]))
+    # holding loss grows with t_f: on a floor the least-energy swing is not the longest one
+    assert thrifty["chosen_s"] < max(energies)
+
+
+# --------------------------------------------------------------------------- examples
+
+
+def test_the_shipped_examples_are_listed_and_parse(capsys):
+    names = example_names()
+    assert {"walk-1m", "turn-90", "wall-climb-0.5m", "incline-30"} <= set(names)
+    for n in names:
+        sc = parse_scenario(example_text(n), n)
+        assert sc.goal is not None
+    assert main(["scenario", "--example", "walk-1m"]) == 0
+    assert "displacement = [0.0, 1.0]" in capsys.readouterr().out
+    assert main(["scenario", "--example", "nowhere"]) == 2
+    assert "walk-1m" in capsys.readouterr().err
+
+
+def test_the_default_cycles_first_stroke_plans_on_a_wall():
+    """The issue's reproduction: the default scenario with gravity along −y (a wall, +y up)
+    stopped at stage I with a dependent joint 0.011 rad outside a ±0.02 rad start–target
+    window at 4 × t_f; a dependent joint's window is now its joint range."""
+    from kamambare.gait.scenario import default_scenario_text
+
+    text = default_scenario_text().replace("vector = [0.0, 0.0, -9.81]", "vector = [0.0, -9.81, 0.0]")
+    sc = parse_scenario(text)
+    sc = replace(sc, stages=sc.stages[:1], optimizer=replace(sc.optimizer, N=40))
+    (stage,) = plan_cycle(sc, jobs=1)
+    assert stage.converged
+    dependent = [js for js in stage.joints if js.role == "dependent"]
+    assert dependent and all(js.theta_max - js.theta_min > 1.0 for js in dependent)
