@@ -141,12 +141,12 @@ def stroke(name: str, pair: Sequence[int], target_xy: np.ndarray, t_f: float) ->
 
 
 def grip(name: str, leg: int, grounded: Sequence[int], point: np.ndarray, t_f: float,
-         lift_height: float, roll: float | None = None) -> StageSpec:
+         lift_height: float, roll: float | None = None, concurrent: bool = False) -> StageSpec:
     """A swing stage that lands ``leg`` on the surface at ``point`` [m] (z = 0), link 5 normal,
     its gripper turned to ``roll`` [rad] (q4; None: as it was)."""
     p = (float(point[0]), float(point[1]), 0.0)
     return StageSpec(name=name, kind="swing", t_f=float(t_f), grounded=tuple(grounded), leg=leg,
-                     grip_target=p, lift_height=float(lift_height), gripper_roll=roll)
+                     grip_target=p, lift_height=float(lift_height), gripper_roll=roll, concurrent=concurrent)
 
 
 def lift_point(ctx: WalkContext, q: np.ndarray, leg: int, height: float) -> np.ndarray:
@@ -169,11 +169,13 @@ def lift_point(ctx: WalkContext, q: np.ndarray, leg: int, height: float) -> np.n
 
 
 def lift(name: str, leg: int, grounded: Sequence[int], ctx: WalkContext, q: np.ndarray, height: float,
-         t_f: float, lift_height: float) -> StageSpec:
-    """A swing stage that lifts ``leg`` off its grip to ``height`` [m] above the surface."""
+         t_f: float, lift_height: float, concurrent: bool = False) -> StageSpec:
+    """A swing stage that lifts ``leg`` off its grip to ``height`` [m] above the surface
+    (``concurrent``: at the same time as the swing before it)."""
     p = lift_point(ctx, q, leg, height)
     return StageSpec(name=name, kind="swing", t_f=float(t_f), grounded=tuple(grounded), leg=leg,
-                     grip_target=(float(p[0]), float(p[1]), float(p[2])), lift_height=float(lift_height))
+                     grip_target=(float(p[0]), float(p[1]), float(p[2])), lift_height=float(lift_height),
+                     concurrent=concurrent)
 
 
 # --------------------------------------------------------------------------- surface
@@ -299,11 +301,13 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
         s_y = _best_sign(m, remaining[Y], omin, omax) * m
         rel = fam.relative_grips(Y, s_y)
         holding = list(X)
-        for leg in Y:  # the pair in the air lands: its stance at offset s_y
+        for i, leg in enumerate(Y):  # the pair in the air lands: its stance at offset s_y
             point = np.r_[p, 0.0] + rel[leg]
             point[2] = 0.0
             name = f"{k:02d} grip (l={leg})"
-            add(grip(name, leg, tuple(holding), point, t_f_swing, goal.lift_height, fam.roll(Y, s_y, leg)), "grip")
+            both = goal.concurrent and i == 1  # with the other leg of its pair, held by X
+            add(grip(name, leg, tuple(X if goal.concurrent else holding), point, t_f_swing, goal.lift_height,
+                     fam.roll(Y, s_y, leg), concurrent=both), "grip")
             out.grips.append({"stage": name, "leg": leg, "point": point.tolist(), "stance_offset_m": s_y})
             holding.append(leg)
         if done:
@@ -317,8 +321,9 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
         height = goal.hover + (drop + LIFT_CLEARANCE if drop > 0 else 0.0)
         for i, leg in enumerate(X):
             name = f"{k:02d} lift (l={leg})"
-            grounded = tuple(sorted(set(Y) | set(X[i + 1:])))
-            add(lift(name, leg, grounded, ctx, state.q, height, t_f_swing, goal.lift_height), "lift")
+            grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
+            add(lift(name, leg, grounded, ctx, state.q, height, t_f_swing, goal.lift_height,
+                     concurrent=goal.concurrent and i == 1), "lift")
             out.lifts.append({"stage": name, "leg": leg, "height_m": height,
                               "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
         X, Y, s = Y, X, s_y
@@ -447,7 +452,8 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
                    "goal_across_1_3_m": float(d @ U24), "goal_across_2_4_m": float(d @ U13)},
         "sequence": [{"stage": s.name, "builder": b, "kind": s.kind,
                       "legs": list(s.grounded) if s.kind == "support" else [s.leg],
-                      "grounded": list(s.grounded), "t_f_s": s.t_f} for s, b in zip(stages, comp.builders)],
+                      "grounded": list(s.grounded), "t_f_s": s.t_f, "concurrent": bool(s.concurrent)}
+                     for s, b in zip(stages, comp.builders)],
         "strokes": comp.strokes,
         "grips": comp.grips,
         "lifts": comp.lifts,
@@ -464,6 +470,9 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
             "so the fewest swings, is both the least time and the least holding loss",
             "a landing pair takes the stance of the same height on the side that leaves the next stroke "
             "the most room; lifted legs clear the surface by the hover height plus the next stroke's drop",
+            ("the two legs of a pair swing at once, held by the other pair (the thesis's 260 s cycle): half "
+             "the swing time, and the holding legs' loss over half the time" if goal.concurrent else
+             "swings one leg at a time (goal.concurrent = false): the other three legs hold"),
         ],
     }
 
@@ -490,7 +499,7 @@ def format_gait(gait: dict) -> str:
         else:
             what = f"lift {lifts[name]['height_m']:.3f} m above the surface"
         lines.append(f"{name:22s} {row['builder']:7s} {','.join(map(str, row['legs'])):6s} "
-                     f"{row['t_f_s']:7.3g}  {what}")
+                     f"{row['t_f_s']:7.3g}  {what}" + ("  (at once with the previous)" if row.get("concurrent") else ""))
     for b, c in gait["t_f"].items():
         cands = ", ".join(f"{x['t_f_s']:.3g} s: " + (f"{x['energy_J']:.3f} J" if x.get("feasible") else "no")
                           for x in c["candidates"])

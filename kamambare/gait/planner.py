@@ -15,6 +15,7 @@ from ..optimise.stage_result import StageResult
 from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
 from .context import GaitState, WalkContext, initial_state
+from .pair_swing import PairSwingStage
 from .scenario import Scenario
 from .stage import Stage
 from .support import SupportStage
@@ -27,9 +28,17 @@ Progress = Callable[[str], None]
 
 
 def build_walk(scenario: Scenario) -> list[Stage]:
-    """The scenario's stages as stage objects, in order."""
+    """The scenario's stages as stage objects, in order; a swing marked ``concurrent`` joins
+    the swing before it as one :class:`~kamambare.gait.pair_swing.PairSwingStage`."""
     stages: list[Stage] = []
     for k, spec in enumerate(scenario.stages):
+        if spec.kind == "swing" and spec.concurrent:  # with the previous swing, as one stage
+            prev = stages.pop() if stages and isinstance(stages[-1], SwingStage) else None
+            if prev is None:
+                raise InputError("a concurrent swing needs a swing of another leg before it",
+                                 key=f"stages[{k}].concurrent")
+            stages.append(PairSwingStage(prev.spec, spec))
+            continue
         if spec.kind == "support":
             stages.append(SupportStage(spec))
         elif spec.kind == "swing":

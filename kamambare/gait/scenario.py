@@ -132,6 +132,10 @@ class Stage:
     #: left with carries the last stroke's turn of q4 into the next (a walk of many strokes
     #: drifts past q4's range); the gait generator lands each leg with its stance's roll.
     gripper_roll: float | None = None
+    #: swing only: this swing runs at the same time as the previous stage (a swing of another
+    #: leg): the two are planned as one stage of the same t_f (:mod:`kamambare.gait.pair_swing`),
+    #: held by the legs that grip and do not swing.
+    concurrent: bool = False
 
     @property
     def moving_legs(self) -> tuple[int, ...]:
@@ -178,6 +182,17 @@ class Goal:
     #: spectral radius (ARPACK) takes seconds per stage (measured on a swing: 0.4 s at 3 s,
     #: 3.4 s at 2 s, 17 s at 1.41 s) for ≈0.7 J less per swing.
     t_f_min: float = 3.0
+    #: swing the two legs of a pair at once (the thesis's 260 s cycle), held by the other pair
+    concurrent: bool = True
+
+
+def _flag(t: "_Table", name: str, default: bool) -> bool:
+    val = t.raw(name, False)
+    if val is None:
+        return default
+    if not isinstance(val, bool):
+        t.fail(f"must be true or false, got {_tname(val)}", t.key(name))
+    return val
 
 
 def _read_goal(top: "_Table") -> Goal:
@@ -200,6 +215,7 @@ def _read_goal(top: "_Table") -> Goal:
         t_f_support=t.number("t_f_support", None, positive=True),
         t_f_swing=t.number("t_f_swing", None, positive=True),
         t_f_min=t.number("t_f_min", d.t_f_min, positive=True),  # type: ignore[arg-type]
+        concurrent=_flag(t, "concurrent", d.concurrent),
     )
     if not goal.offset_min < goal.offset_max:
         t.fail(f"needs offset_min < offset_max, got {goal.offset_min} and {goal.offset_max} m", t.key("offset_max"))
@@ -391,6 +407,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     t_f = t.number("t_f", required=True, positive=True)
     leg = None
     roll = None
+    concurrent = False
     platform_target = grip_target = None
     lift = 0.0
     if kind == "support":
@@ -400,7 +417,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
                 f"a support stage carries the platform on exactly 2 legs, got {len(grounded)} "
                 "(three gripping legs leave the platform no freedom)", t.key("grounded"))
         platform_target = t.vector("platform_target", 2)
-        for bad in ("leg", "grip_target", "lift_height", "gripper_roll"):
+        for bad in ("leg", "grip_target", "lift_height", "gripper_roll", "concurrent"):
             if t.has(bad):
                 t.fail("not a key of a support stage (only of a swing stage)", t.key(bad))
     else:
@@ -419,6 +436,9 @@ def _read_stage(t: _Table, index: int) -> Stage:
         grip_target = t.vector("grip_target", 3)
         lift = t.number("lift_height", 0.05, nonneg=True)
         roll = t.number("gripper_roll", None)
+        concurrent = t.raw("concurrent", False)
+        if concurrent is not None and not isinstance(concurrent, bool):
+            t.fail(f"must be true or false, got {_tname(concurrent)}", t.key("concurrent"))
         if t.has("platform_target"):
             t.fail("not a key of a swing stage (only of a support stage)", t.key("platform_target"))
     moving = grounded if kind == "support" else (leg,)
@@ -440,7 +460,8 @@ def _read_stage(t: _Table, index: int) -> Stage:
     t.finish()
     return Stage(name=name, kind=kind, t_f=t_f, grounded=grounded, leg=leg,  # type: ignore[arg-type]
                  platform_target=platform_target, grip_target=grip_target,  # type: ignore[arg-type]
-                 lift_height=lift, joint_windows=windows, gripper_roll=roll)
+                 lift_height=lift, joint_windows=windows, gripper_roll=roll,
+                 concurrent=bool(concurrent))
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -527,6 +548,11 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         if stage.name in names:
             raise ScenarioError(f"stage name {stage.name!r} is used twice", file=source, key=f"stages[{i}].name")
         names.add(stage.name)
+        if stage.concurrent and (not stages or stages[-1].kind != "swing" or stages[-1].leg == stage.leg
+                                 or stages[-1].concurrent):
+            raise ScenarioError("a concurrent swing runs with the previous stage, which must be a swing of "
+                                "another leg (and not itself concurrent: two legs at once at most)",
+                                file=source, key=f"stages[{i}].concurrent")
         stages.append(stage)
 
     nt = top.table("notes")

@@ -583,6 +583,42 @@ class SupportChain:
         tau, _, res = self._distribute(J, self._weights(distribution), B)
         return tau, res
 
+    def holding_torque_series_legs(self, swing_legs: Sequence[int], q_swing: object, v_swing: object,
+                                   a_swing: object, distribution: str = "min_norm") -> tuple[np.ndarray, float]:
+        """:meth:`holding_torque_series` with several legs in the air moving at once (two
+        swings at the same time, as the thesis's stages II and IV): q, v, a of the swing
+        legs (K, 4·len(swing_legs)) each, in the order of ``swing_legs``; the platform and the
+        grounded legs at q_start.  τ (K, 16) [N m] and the worst residual."""
+        legs = tuple(int(g) for g in swing_legs)
+        for leg in legs:
+            if leg in self.grounded or leg not in LEGS:
+                raise InputError(f"swing leg {leg} must be a leg in the air (grounded {self.grounded})",
+                                 stage=self.stage, leg=leg)
+        n = 4 * len(legs)
+        Qs = as_matrix(q_swing, (-1, n), "q_swing", stage=self.stage)
+        Vs = as_matrix(v_swing, Qs.shape, "v_swing", stage=self.stage)
+        As = as_matrix(a_swing, Qs.shape, "a_swing", stage=self.stage)
+        m, d = self.model, self.data
+        qq = self.q_start.copy()
+        self.check_closure(qq)
+        r, J = self.constraint_jacobian(qq)
+        iq = [i for leg in legs for i in self.legs[leg].idx_q]
+        iv = [i for leg in legs for i in self.legs[leg].idx_v]
+        v = np.zeros(m.nv)
+        a = np.zeros(m.nv)
+        B = np.empty((Qs.shape[0], m.nv))
+        for k in range(Qs.shape[0]):
+            qq[iq] = Qs[k]
+            self.check_limits(qq)
+            v[iv], a[iv] = Vs[k], As[k]
+            B[k] = pin.rnea(m, d, qq, v, a)
+        if self.friction is not None:
+            V = np.zeros((Qs.shape[0], m.nv - 6))
+            V[:, np.array(iv) - 6] = Vs
+            B[:, 6:] += np.array([self.friction.torque(vk) for vk in V])
+        tau, _, res = self._distribute(J, self._weights(distribution), B)
+        return tau, res
+
     # -- trajectories: the optimiser's interface ----------------------------------------
     def trajectory(self, theta: object, dtheta: object, ddtheta: object, q_guess: object = None,
                    distribution: str = "min_norm") -> SupportTrajectory:

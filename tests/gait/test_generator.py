@@ -16,7 +16,7 @@ import pytest
 import test_gait as default_checks  # the default walk's checks (tests/gait on the path)
 from kamambare.cli import main
 from kamambare.errors import InfeasibleError, ScenarioError
-from kamambare.gait import WalkContext, initial_state, plan_cycle
+from kamambare.gait import WalkContext, build_walk, initial_state, plan_cycle
 from kamambare.gait import generator as gen
 from kamambare.gait.examples import example_names, example_text
 from kamambare.gait.scenario import parse_scenario
@@ -166,7 +166,8 @@ def plan():
 
 def test_the_planned_walk_reaches_the_goal_and_converges(plan):
     sc, stages = plan
-    assert [s.name for s in stages] == [sp.name for sp in sc.stages]
+    assert [s.name for s in stages] == [st.spec.name for st in build_walk(sc)]
+    assert len(stages) < len(sc.stages)  # the two legs of a pair swing at once
     assert all(s.converged for s in stages)
     d = stages[-1].q[-1, :2] - stages[0].q[0, :2]
     assert np.linalg.norm(d - np.asarray(sc.goal.displacement)) < sc.goal.tolerance
@@ -181,12 +182,61 @@ def test_the_generated_walk_passes_the_default_walks_checks(plan, check):
     check(plan)
 
 
-@pytest.mark.parametrize("check", [
-    default_checks.test_grounded_grips_never_move_and_link5_stays_normal,
-    default_checks.test_swings_land_on_their_targets_with_link5_normal_and_never_touch_the_surface,
-])
-def test_the_generated_walk_passes_the_default_walks_geometric_checks(plan, check):
-    check(plan, build_robot_model())
+def test_the_generated_walk_keeps_its_grips(plan):
+    default_checks.test_grounded_grips_never_move_and_link5_stays_normal(plan, build_robot_model())
+
+
+def test_every_swinging_leg_lands_on_its_target_and_never_touches_the_surface(plan):
+    """Pairs included: each leg of a two-leg stage ends at its own spec's target, link 5 normal."""
+    sc, stages = plan
+    model = build_robot_model()
+    data = model.createData()
+    targets = {}
+    for sp in sc.stages:
+        if sp.kind == "swing":
+            targets.setdefault(sp.leg, []).append(np.asarray(sp.grip_target))
+    seen = {leg: 0 for leg in targets}
+    for s in stages:
+        if s.kind != "swing":
+            continue
+        for leg in s.legs:
+            end = default_checks._frame(model, data, s.q[-1], f"leg{leg}_A")
+            np.testing.assert_allclose(end.translation, targets[leg][seen[leg]], atol=1e-9, err_msg=s.name)
+            np.testing.assert_allclose(end.rotation[:, 0], [0, 0, -1], atol=1e-9, err_msg=s.name)
+            seen[leg] += 1
+            heights = [default_checks._frame(model, data, q, f"leg{leg}_A").translation[2] for q in s.q]
+            assert min(heights) >= -1e-9, (s.name, leg, min(heights))
+    assert seen == {leg: len(v) for leg, v in targets.items()}
+
+
+def test_the_holding_torques_of_two_legs_swinging_at_once_solve_the_equations_of_motion(plan):
+    """Recomputed per sample by the closed chain's inverse dynamics with both legs' (q, v, a)
+    (not the batched holding series the stage used)."""
+    from kamambare.mechanics.closed_chain import SupportChain
+    from kamambare.robot.model import JOINT_NAMES
+
+    sc, stages = plan
+    model = build_robot_model()
+    pairs = [s for s in stages if s.kind == "swing" and len(s.legs) == 2]
+    assert pairs
+    for s in pairs[:2]:
+        chain = SupportChain(model, s.grounded, s.q[0], (), stage=s.name, gravity_world=sc.gravity) \
+            if len(s.grounded) == 3 else SupportChain(model, s.grounded, s.q[0],
+                                                      [f"leg{s.grounded[0]}_q1", f"leg{s.grounded[1]}_q1"],
+                                                      stage=s.name, gravity_world=sc.gravity)
+        hold = [k for k, nm in enumerate(JOINT_NAMES) if int(nm[3]) not in s.legs]
+        moving = np.abs(s.v[1:, 6:]).max(axis=1) > 0
+        assert moving.any()
+        for j in range(0, s.N, 5):
+            sol = chain.inverse_dynamics(s.q[j + 1], s.v[j + 1], s.a[j])
+            assert sol.residual < 1e-8
+            np.testing.assert_allclose(s.holding_torque[j], sol.tau[hold], atol=1e-8, err_msg=f"{s.name} {j}")
+        # the check can fail: the holding torques of one leg swinging alone are not these
+        la = s.legs[0]
+        ia = leg_index(model, la)
+        alone, _ = chain.holding_torque_series(la, s.q[1:, list(ia.idx_q)], s.v[1:, list(ia.idx_v)],
+                                               s.a[:, list(ia.idx_v)])
+        assert np.max(np.abs(alone[:, hold] - s.holding_torque)) > 1e-4
 
 
 def test_the_generated_walk_satisfies_the_equations_of_motion(plan):
