@@ -22,6 +22,13 @@ end.  Two kinds, composed from the scenario's ``[[stages]]``:
   with a separate lift stage (the thesis's III (l=1), III (l=3)).  The grounded
   legs' holding torques are computed and their Joule loss reported apart.
 
+A swing marked ``concurrent`` runs with the swing before it as one
+:class:`~kamambare.gait.pair_swing.PairSwingStage` (two legs in the air at once, held by
+the other two: the thesis's stages II and IV).  A scenario may give a ``[goal]`` instead
+of stages: :mod:`kamambare.gait.generator` composes the walk (strokes across both
+diagonals, grips, lifts; durations chosen by the objective) and the planner plans it as
+any scenario; :mod:`kamambare.gait.examples` holds the shipped examples.
+
 The time grid is the optimiser's (:mod:`kamambare.optimise.stage_result`); every stage
 starts exactly where the previous one ended (its last q, at rest).  Since a
 stage also *ends* at rest at a configuration its targets fix (``end_state``,
