@@ -401,7 +401,10 @@ def expand_goal(scenario: Scenario, progress: Progress | None = None, jobs: int 
     fixed = goal.t_f_support is not None and goal.t_f_swing is not None
     t_sup = goal.t_f_support or T_F_PLACEHOLDER
     t_sw = goal.t_f_swing or T_F_PLACEHOLDER
-    comp = compose(scenario, goal, fam, t_sup, t_sw)
+    try:
+        comp = compose(scenario, goal, fam, t_sup, t_sw)
+    except KamambareError as exc:
+        raise exc.within(file=scenario.source)
     say(f"goal {list(goal.displacement)} m: {len(comp.strokes)} strokes, {len(comp.stages)} stages")
     choice: dict[str, dict] = {}
     if not fixed:
