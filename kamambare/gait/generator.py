@@ -359,8 +359,14 @@ def choose_t_f(scenario: Scenario, spec: StageSpec, state: GaitState, objective:
     t_f_min (the shortest that meets the motor limits, to ×1.25).  Raises InfeasibleError
     when no candidate plans."""
     def run(values: Sequence[float]) -> list[dict]:
-        tasks = [lambda t=t: _try(scenario, spec, state, t) for t in values]
-        return [r for _, r in fork_map(tasks, worker_count(len(tasks), jobs))]
+        tasks: list = [lambda t=t: _try(scenario, spec, state, t) for t in values]
+        if len(tasks) == 1 and worker_count(2, jobs) > 1:
+            # a lone candidate still runs in a worker: planned here, the QP solver's OpenMP pool
+            # (proxsuite's libgomp) would be live in this process when the planner forks its
+            # workers, and libgomp is not fork-safe (seen: a worker spinning in GOMP_parallel
+            # for minutes on a stage that plans in 3 s)
+            tasks.append(lambda: None)
+        return [r for _, r in fork_map(tasks, worker_count(len(tasks), jobs)) if r is not None]
 
     ladder = [t_f_min * x for x in T_F_LADDER]
     if objective == "time":
