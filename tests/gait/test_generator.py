@@ -34,13 +34,13 @@ vector = {gravity}
 N = 20
 [goal]
 {goal}
-"""
+{contact}"""
 FLOOR = "[0.0, 0.0, -9.81]"
 WALL = "[0.0, -9.81, 0.0]"
 
 
-def goal_scenario(goal: str, gravity: str = FLOOR):
-    return parse_scenario(GOAL.format(goal=goal, gravity=gravity))
+def goal_scenario(goal: str, gravity: str = FLOOR, contact: str = ""):
+    return parse_scenario(GOAL.format(goal=goal, gravity=gravity, contact=contact))
 
 
 def walk_states(scenario):
@@ -73,7 +73,7 @@ def test_a_goal_scenario_reads_without_start_or_stages():
 ])
 def test_a_bad_goal_names_its_key(goal, extra, key):
     with pytest.raises(ScenarioError) as err:
-        parse_scenario(GOAL.format(goal=goal, gravity=FLOOR) + extra)
+        parse_scenario(GOAL.format(goal=goal, gravity=FLOOR, contact="") + extra)
     assert err.value.context["key"] == key
 
 
@@ -141,7 +141,7 @@ def test_without_the_landing_roll_a_long_walk_runs_out_of_q4(monkeypatch):
 
 def test_a_yaw_goal_says_what_the_robot_cannot_do_and_what_it_can(capsys, tmp_path):
     f = tmp_path / "turn.toml"
-    f.write_text(GOAL.format(goal="displacement = [0.0, 0.0]\nyaw = 1.5707963", gravity=FLOOR))
+    f.write_text(GOAL.format(goal="displacement = [0.0, 0.0]\nyaw = 1.5707963", gravity=FLOOR, contact=""))
     code = main(["plan", "--scenario", str(f), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 3 and "yaw" in err and "translate" in err and "Traceback" not in err
@@ -246,7 +246,11 @@ def test_the_generated_walk_satisfies_the_equations_of_motion(plan):
 
 
 def test_a_wall_goal_sideways_plans_and_holds_the_grips():
-    sc = gen.expand_goal(goal_scenario("displacement = [0.12, 0.0]\nt_f_support = 6.0\nt_f_swing = 6.0", WALL))
+    """The generator's geometry on a wall (gravity along −y), under the free-wrench weld: the
+    default grasp model's bending bound refuses this sideways stroke on a wall (what a grasp
+    can hold decides what a wall allows)."""
+    sc = gen.expand_goal(goal_scenario("displacement = [0.12, 0.0]\nt_f_support = 6.0\nt_f_swing = 6.0", WALL,
+                                       '[contact]\nmodel = "weld"\n'))
     assert sc.gait["surface"]["kind"] == "wall"
     stages = plan_cycle(sc, jobs=2)
     assert all(s.converged for s in stages)
@@ -292,6 +296,9 @@ def test_the_default_cycles_first_stroke_plans_on_a_wall():
     from kamambare.gait.scenario import default_scenario_text
 
     text = default_scenario_text().replace("vector = [0.0, 0.0, -9.81]", "vector = [0.0, -9.81, 0.0]")
+    # the weld (a free gripper wrench): the window alone is tested; under the default grasp
+    # model the bending bound, not a window, is what refuses stage I on a wall
+    text = text.replace('model = "grasp"', 'model = "weld"', 1)
     sc = parse_scenario(text)
     sc = replace(sc, stages=sc.stages[:1], optimizer=replace(sc.optimizer, N=40))
     (stage,) = plan_cycle(sc, jobs=1)
