@@ -398,10 +398,26 @@ def choose_t_f(scenario: Scenario, spec: StageSpec, state: GaitState, objective:
 
 def expand_goal(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None) -> Scenario:
     """The scenario with its ``[goal]`` turned into stages and a start stance (and the
-    ``gait`` report of what was chosen and why); a scenario without a goal unchanged."""
+    ``gait`` report of what was chosen and why); a scenario without a goal unchanged.
+
+    Two legs swing at once where the stance allows: when a representative swing held by
+    two legs cannot be planned (a grasp's bound, a motor limit), the walk is composed
+    again with one leg at a time (three legs hold) and the report says why."""
     goal = scenario.goal
     if goal is None:
         return scenario
+    try:
+        return _expand(scenario, goal, progress, jobs)
+    except InfeasibleError as exc:
+        if not goal.concurrent:
+            raise
+        (progress or (lambda msg: None))(f"two legs at once cannot be held ({exc}); one leg at a time")
+        out = _expand(scenario, replace(goal, concurrent=False), progress, jobs)
+        out.gait["why"].append(f"two legs swinging at once was refused, so one leg at a time: {exc}")  # type: ignore[index]
+        return out
+
+
+def _expand(scenario: Scenario, goal: Goal, progress: Progress | None, jobs: int | None) -> Scenario:
     say = progress or (lambda msg: None)
     fam = _family()
     fixed = goal.t_f_support is not None and goal.t_f_swing is not None
