@@ -27,7 +27,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import InputError, ScenarioError
+from ..mechanics.drive import DriveParams
 from ..mechanics.contact import CONTACT_MODELS, THESIS_READINGS, ContactSpec
 from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 
@@ -79,6 +80,8 @@ class OptimizerSettings:
     method: Literal["auto", "fixed-point", "coupled"] = "auto"
     t_f_growth: float = 1.25
     t_f_max_factor: float = 4.0
+    grid_check: bool = False  # plan every stage again at 2N (kamambare.gait.grid)
+    grid_tolerance: float = 0.01  # largest relative change of a stage's Joule loss from N to 2N
 
 
 @dataclass(frozen=True)
@@ -128,11 +131,121 @@ class Stage:
     grip_target: Vec3 | None = None
     lift_height: float = 0.0
     joint_windows: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: swing only: the gripper's roll q4 [rad] at the target (None: q4 stays locked as it
+    #: was).  A grip's roll about the normal is welded, so a leg that lands with the roll it
+    #: left with carries the last stroke's turn of q4 into the next (a walk of many strokes
+    #: drifts past q4's range); the gait generator lands each leg with its stance's roll.
+    gripper_roll: float | None = None
+    #: swing only: this swing runs at the same time as the previous stage (a swing of another
+    #: leg): the two are planned as one stage of the same t_f (:mod:`kamambare.gait.pair_swing`),
+    #: held by the legs that grip and do not swing.
+    concurrent: bool = False
 
     @property
     def moving_legs(self) -> tuple[int, ...]:
         """The legs whose joints move: the grounded legs of a support stage, the swing leg."""
         return self.grounded if self.kind == "support" else (self.leg,)  # type: ignore[return-value]
+
+
+OBJECTIVES = ("energy", "time")
+
+
+@dataclass(frozen=True)
+class Goal:
+    """``[goal]``: where the platform is to go, instead of a list of stages.
+
+    Surface frame (the plan's world frame): z along the surface normal, out of the
+    surface; the surface is z = 0; x, y in it.  Gravity (``[gravity] vector``) is
+    given in this frame, so it says which surface this is: [0, 0, −9.81] a floor,
+    [0, −9.81, 0] a wall with +y up, [0, 0, +9.81] a ceiling.
+
+    ``displacement`` (dx, dy) [m] of the platform centre P in the surface plane;
+    ``yaw`` [rad] about the normal; ``objective`` "energy" (least Joule loss, moving and
+    holding) or "time" (shortest walk); ``start`` (x, y) [m] of P at the start;
+    ``tolerance`` [m] on the reached displacement; ``offset_min``/``offset_max`` [m]
+    the range of P's offset across a gripping diagonal that strokes may use (the
+    closure ends at ≈0.165 m; the symmetric stance, offset 0, is a constraint
+    singularity); ``hover`` [m] above the surface for legs in the air;
+    ``lift_height`` [m] the swing's via-point above its chord; ``t_f_support`` /
+    ``t_f_swing`` [s] fix the stages' durations (default: chosen by the objective, not
+    below ``t_f_min`` [s]).
+    """
+
+    displacement: Vec2
+    yaw: float = 0.0
+    objective: Literal["energy", "time"] = "energy"
+    start: Vec2 = (0.0, 0.0)
+    tolerance: float = 0.01
+    offset_min: float = 0.02
+    offset_max: float = 0.15
+    hover: float = 0.05
+    lift_height: float = 0.05
+    t_f_support: float | None = None
+    t_f_swing: float | None = None
+    #: [s] the shortest stage the generator tries: below ≈3 s the stage certificate's
+    #: spectral radius (ARPACK) takes seconds per stage (measured on a swing: 0.4 s at 3 s,
+    #: 3.4 s at 2 s, 17 s at 1.41 s) for ≈0.7 J less per swing.
+    t_f_min: float = 3.0
+    #: swing the two legs of a pair at once (the thesis's 260 s cycle), held by the other pair
+    concurrent: bool = True
+
+
+def _flag(t: "_Table", name: str, default: bool) -> bool:
+    val = t.raw(name, False)
+    if val is None:
+        return default
+    if not isinstance(val, bool):
+        t.fail(f"must be true or false, got {_tname(val)}", t.key(name))
+    return val
+
+
+def _read_goal(top: "_Table") -> Goal:
+    """``[goal]`` (see :class:`Goal`)."""
+    t = top.table("goal")
+    objective = t.string("objective", "energy")
+    if objective not in OBJECTIVES:
+        t.fail(f"must be one of {list(OBJECTIVES)}, got {objective!r}", t.key("objective"))
+    d = Goal(displacement=(0.0, 0.0))
+    goal = Goal(
+        displacement=t.vector("displacement", 2),  # type: ignore[arg-type]
+        yaw=t.number("yaw", 0.0),  # type: ignore[arg-type]
+        objective=objective,  # type: ignore[arg-type]
+        start=t.vector("start", 2, d.start),  # type: ignore[arg-type]
+        tolerance=t.number("tolerance", d.tolerance, positive=True),  # type: ignore[arg-type]
+        offset_min=t.number("offset_min", d.offset_min, positive=True),  # type: ignore[arg-type]
+        offset_max=t.number("offset_max", d.offset_max, positive=True),  # type: ignore[arg-type]
+        hover=t.number("hover", d.hover, positive=True),  # type: ignore[arg-type]
+        lift_height=t.number("lift_height", d.lift_height, nonneg=True),  # type: ignore[arg-type]
+        t_f_support=t.number("t_f_support", None, positive=True),
+        t_f_swing=t.number("t_f_swing", None, positive=True),
+        t_f_min=t.number("t_f_min", d.t_f_min, positive=True),  # type: ignore[arg-type]
+        concurrent=_flag(t, "concurrent", d.concurrent),
+    )
+    if not goal.offset_min < goal.offset_max:
+        t.fail(f"needs offset_min < offset_max, got {goal.offset_min} and {goal.offset_max} m", t.key("offset_max"))
+    t.finish()
+    return goal
+
+
+def _goal_scenario(top: "_Table", goal: Goal, **sections: Any) -> "Scenario":
+    """The rest of a ``[goal]`` scenario: no ``[start]`` (the generator designs the start
+    stance; ``goal.start`` places it) and no ``[[stages]]`` (the generator composes them).
+    The start here is a placeholder until :func:`kamambare.gait.generator.expand_goal`."""
+    for key, why in (("stages", "the gait generator composes the stages from [goal]"),
+                     ("start", "the gait generator designs the start stance (place it with goal.start)")):
+        if top.has(key):
+            top.fail(f"give either [goal] or [[stages]]/[start], not both: {why}", key)
+    nt = top.table("notes")
+    dev = nt.raw("deviations", False)
+    if dev is not None and (not isinstance(dev, list) or not all(isinstance(x, str) for x in dev)):
+        nt.fail("must be an array of strings", nt.key("deviations"))
+    nt.finish()
+    contact = _read_contact(top.table("contact"))
+    top.finish()
+    x, y = goal.start
+    placeholder = Start(platform_position=(x, y, 0.0), platform_yaw=0.0, grips=((0.0, 0.0, 0.0),) * 4)  # type: ignore[arg-type]
+    return Scenario(start=placeholder, stages=(), deviations=tuple(dev or ()), goal=goal, contact=contact,
+                    **sections)
 
 
 @dataclass(frozen=True)
@@ -149,7 +262,13 @@ class Scenario:
     stages: tuple[Stage, ...]
     deviations: tuple[str, ...] = ()
     source: str = "<string>"
+    drive: DriveParams = field(default_factory=DriveParams.ideal)  # [drive]; see kamambare.mechanics.drive
     contact: ContactSpec = ContactSpec()
+    #: ``[goal]`` (instead of ``[[stages]]``): the gait generator composes the stages
+    #: (:func:`kamambare.gait.generator.expand_goal`); None for a scenario of given stages.
+    goal: "Goal | None" = None
+    #: what the generator chose and why (results.json ``gait``); None when not generated.
+    gait: dict | None = None
 
     def motor_params(self) -> MotorParams:
         """The RS-540 parameters with this scenario's overrides."""
@@ -295,6 +414,8 @@ def _read_stage(t: _Table, index: int) -> Stage:
         t.fail(f"must be \"support\" or \"swing\", got {kind!r}", t.key("kind"))
     t_f = t.number("t_f", required=True, positive=True)
     leg = None
+    roll = None
+    concurrent = False
     platform_target = grip_target = None
     lift = 0.0
     if kind == "support":
@@ -305,7 +426,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
                 "(three level grips leave the platform a single degree of freedom, no target in x, y)",
                 t.key("grounded"))
         platform_target = t.vector("platform_target", 2)
-        for bad in ("leg", "grip_target", "lift_height"):
+        for bad in ("leg", "grip_target", "lift_height", "gripper_roll", "concurrent"):
             if t.has(bad):
                 t.fail("not a key of a support stage (only of a swing stage)", t.key(bad))
     else:
@@ -323,6 +444,10 @@ def _read_stage(t: _Table, index: int) -> Stage:
                    t.key("grounded"))
         grip_target = t.vector("grip_target", 3)
         lift = t.number("lift_height", 0.05, nonneg=True)
+        roll = t.number("gripper_roll", None)
+        concurrent = t.raw("concurrent", False)
+        if concurrent is not None and not isinstance(concurrent, bool):
+            t.fail(f"must be true or false, got {_tname(concurrent)}", t.key("concurrent"))
         if t.has("platform_target"):
             t.fail("not a key of a swing stage (only of a support stage)", t.key("platform_target"))
     moving = grounded if kind == "support" else (leg,)
@@ -344,7 +469,8 @@ def _read_stage(t: _Table, index: int) -> Stage:
     t.finish()
     return Stage(name=name, kind=kind, t_f=t_f, grounded=grounded, leg=leg,  # type: ignore[arg-type]
                  platform_target=platform_target, grip_target=grip_target,  # type: ignore[arg-type]
-                 lift_height=lift, joint_windows=windows)
+                 lift_height=lift, joint_windows=windows, gripper_roll=roll,
+                 concurrent=bool(concurrent))
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -391,6 +517,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         method=method,  # type: ignore[arg-type]
         t_f_growth=ot.number("t_f_growth", 1.25, positive=True),
         t_f_max_factor=ot.number("t_f_max_factor", 4.0, positive=True),
+        grid_check=_boolean(ot, "grid_check", False),
+        grid_tolerance=ot.number("grid_tolerance", 0.01, positive=True),
     )
     if not optimizer.t_f_growth > 1.0:
         ot.fail(f"must be > 1 (t_f grows by this factor), got {optimizer.t_f_growth}", ot.key("t_f_growth"))
@@ -403,6 +531,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     limits = Limits(**{k: lt.number(k, getattr(d, k), positive=True) for k in Limits.__dataclass_fields__})
     lt.finish()
 
+    if top.has("goal"):  # a goal instead of stages: the generator composes them
+        return _goal_scenario(top, _read_goal(top), description=description, robot=robot, motor=motor,
+                              gravity=gravity, optimizer=optimizer, limits=limits, source=source)
     st = top.table("start", required=True)
     pos = st.vector("platform_position", 3)
     yaw = st.number("platform_yaw", 0.0)
@@ -428,8 +559,14 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         if stage.name in names:
             raise ScenarioError(f"stage name {stage.name!r} is used twice", file=source, key=f"stages[{i}].name")
         names.add(stage.name)
+        if stage.concurrent and (not stages or stages[-1].kind != "swing" or stages[-1].leg == stage.leg
+                                 or stages[-1].concurrent):
+            raise ScenarioError("a concurrent swing runs with the previous stage, which must be a swing of "
+                                "another leg (and not itself concurrent: two legs at once at most)",
+                                file=source, key=f"stages[{i}].concurrent")
         stages.append(stage)
 
+    drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams.ideal()
     contact = _read_contact(top.table("contact"))
 
     nt = top.table("notes")
@@ -443,7 +580,53 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     top.finish()
     return Scenario(description=description, robot=robot, motor=motor, gravity=gravity,  # type: ignore[arg-type]
                     optimizer=optimizer, limits=limits, start=start, stages=tuple(stages),
-                    deviations=deviations, source=source, contact=contact)
+                    deviations=deviations, source=source, contact=contact, drive=drive)
+
+
+#: ``[drive]`` keys: DriveParams field names (see kamambare.mechanics.drive for units and defaults).
+DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_Nms", "regeneration",
+              "bridge_efficiency", "rest_speed", "torque_scale_Nm", "smoothing_start", "solver_tol")
+
+
+def _boolean(t: _Table, name: str, default: bool) -> bool:
+    val = t.raw(name, False)
+    if val is None:
+        return default
+    if not isinstance(val, bool):
+        t.fail(f"must be a boolean, got {_tname(val)}", t.key(name))
+    return val
+
+
+def _read_drive(t: _Table) -> DriveParams:
+    """``[drive]``: the gearbox, joint friction, regeneration and H-bridge of every joint's drive.
+
+    Without the section the drive is the thesis's ideal one (DriveParams.ideal).  With it, the
+    RS-540 / Tamiya 70103 drive of DriveParams's defaults, each key overriding one;
+    ``ideal = true`` starts from the ideal drive instead.  (The ideal drive stays the default
+    while the coupled SQP needs minutes, and does not always converge, on the support stages
+    with the drive model: README, "The drive".)"""
+    ideal = t.raw("ideal", False)
+    if ideal is not None and not isinstance(ideal, bool):
+        t.fail(f"must be a boolean, got {_tname(ideal)}", t.key("ideal"))
+    base = DriveParams.ideal() if ideal else DriveParams()
+    changes: dict[str, Any] = {}
+    for k in DRIVE_KEYS:
+        if k == "regeneration":
+            val = t.raw(k, False)
+            if val is not None:
+                if not isinstance(val, bool):
+                    t.fail(f"must be a boolean, got {_tname(val)}", t.key(k))
+                changes[k] = val
+            continue
+        val = t.number(k, None)
+        if val is not None:
+            changes[k] = val
+    t.finish()
+    try:
+        return replace(base, **changes)
+    except InputError as exc:
+        t.fail(exc.message)
+    raise AssertionError("unreachable")
 
 
 def _read_contact(t: "_Table") -> ContactSpec:

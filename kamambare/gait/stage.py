@@ -14,6 +14,7 @@ from ..optimise.qp import JointSpec, StageProblem
 from ..optimise.solution import StageSolution
 from ..optimise.stage_result import StageResult
 from .context import GaitState, WalkContext
+from .drive_solve import solve_with_drive
 from .scenario import Stage as StageSpec
 
 #: Default margin [rad] around a joint's start/target range for its QP window:
@@ -54,10 +55,17 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
     energy is reported beside)."""
     opt = ctx.scenario.optimizer
+    drive = getattr(ctx.scenario, "drive", None)  # [drive]; None or ideal: the thesis's drive
+
+    def solve(p: StageProblem, ld: object) -> StageSolution:
+        return solve_stage(p, ld, method=opt.method, xi=opt.xi, max_iterations=opt.max_iterations,  # type: ignore[arg-type]
+                           coupled_max_iterations=opt.max_iterations, compare=True)
+
     try:
-        return solve_stage(problem, load, method=opt.method, xi=opt.xi,  # type: ignore[arg-type]
-                           max_iterations=opt.max_iterations, coupled_max_iterations=opt.max_iterations,
-                           compare=True)
+        if drive is None or drive.torque_is_ideal:
+            return solve(problem, load)
+        # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
+        return solve_with_drive(problem, load, drive, solve)
     finally:
         progress.stage_solved(problem.name)  # the progress lines stop reporting it as in progress
 

@@ -20,6 +20,7 @@ from ..errors import (
 )
 from ..mechanics.closed_chain import SupportChain
 from ..mechanics.contact import normal_basis, world_wrenches
+from ..mechanics.drive import drive_torque, holding_drive_torque
 from ..mechanics.motor import invert_motor
 from ..mechanics.support_load import SupportLoad
 from ..optimise import tf_rule
@@ -28,10 +29,12 @@ from ..optimise.solution import StageSolution, to_joint_series
 from ..optimise.stage_result import JointSeries, StageResult
 from ..robot.model import JOINT_NAMES, leg_index
 from ..robot.params import LEGS
+from .accounting import account_stage
 from .context import (
     GaitState,
     WalkContext,
 )
+from .holding import check_stage_holding
 from .scenario import Stage as StageSpec
 from .stage import (
     _fill_from_solution,
@@ -122,7 +125,9 @@ class SupportStage:
         I_max = lim.I_max_support_A
         jidx = {name: 7 + JOINT_NAMES.index(name) for name in JOINT_NAMES}
         moving = [name for leg in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
-        windows = {name: _window(name, q0[jidx[name]], q_end[jidx[name]], spec, ctx.model) for name in moving}
+        windows = {name: _window(name, q0[jidx[name]], q_end[jidx[name]], spec, ctx.model)
+                   if name in independent or name in spec.joint_windows else _joint_range(name, ctx.model)
+                   for name in moving}
         joints = [JointSpec(name, float(q0[jidx[name]]), float(q_end[jidx[name]]), *windows[name], I_max)
                   for name in independent]
         load = SupportLoad(chain)
@@ -167,7 +172,7 @@ class SupportStage:
                     js = solved[name]
                 else:
                     dth, ddth, tau = v[:, 6 + k], a[:, 6 + k], traj.tau[:, k]
-                    ms = invert_motor(motor, r, dth[1:], ddth, tau)
+                    ms = invert_motor(motor, r, dth[1:], ddth, drive_torque(tau, dth[1:], ctx.scenario.drive)[0])
                     js = JointSeries(name=name, role="dependent", I_max=lim.I_max_support_A,
                                      theta_min=windows[name][0], theta_max=windows[name][1], theta=q[:, 7 + k],
                                      dtheta=dth, ddtheta=ddth, u=ms.u, tau_load=tau, current=ms.current,
@@ -190,12 +195,24 @@ class SupportStage:
         locked = [name for leg in LEGS if leg not in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
         if locked:
             cols = [JOINT_NAMES.index(nm) for nm in locked]
-            i_hold = r * traj.tau[:, cols] / motor.K_m
+            i_hold = r * holding_drive_torque(traj.tau[:, cols], ctx.scenario.drive) / motor.K_m
             res.holding_torque = traj.tau[:, cols]
             res.holding_current = i_hold
             res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N)
+            check_stage_holding(res, locked, spec.grounded, lim)
         res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
+        account_stage(res, sol, motor, r, ctx.scenario.drive)
         return res, violation
+
+
+def _joint_range(name: str, model: pin.Model) -> tuple[float, float]:
+    """A dependent joint's window: its URDF range [rad].  The closure, not a window, decides
+    where a dependent joint goes; a start–target window as narrow as the independent joints'
+    (± 0.02 rad) fails whenever the optimal timing of the independent joints bends the joint
+    path (measured: stage I on a wall, leg1_q2 0.011 rad below such a window at 4 × t_f)."""
+    j = model.getJointId(name)
+    i = model.joints[j].idx_q
+    return float(model.lowerPositionLimit[i]), float(model.upperPositionLimit[i])
 
 
 def independent_candidates(ctx: WalkContext, grounded: Sequence[int]) -> list[tuple[str, str]] | None:
