@@ -34,6 +34,7 @@ from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 
 SCHEMA = "kamambare.scenario/1"
 METHODS = ("auto", "fixed-point", "coupled")
+FORMULATIONS = ("banded", "dense")
 MOTOR_KEYS = ("R_a", "K_m", "K_b", "J_m", "B_m", "V_max")
 
 Vec2 = tuple[float, float]
@@ -82,6 +83,9 @@ class OptimizerSettings:
     t_f_max_factor: float = 4.0
     grid_check: bool = False  # plan every stage again at 2N (kamambare.gait.grid)
     grid_tolerance: float = 0.01  # largest relative change of a stage's Joule loss from N to 2N
+    #: the stage problems' form (kamambare.optimise.method.solve_stage): "banded" (states as
+    #: variables, linear in N) or "dense" (condensed in the controls, the thesis's form)
+    formulation: Literal["banded", "dense"] = "banded"
 
 
 @dataclass(frozen=True)
@@ -510,6 +514,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     method = ot.string("method", "auto")
     if method not in METHODS:
         ot.fail(f"must be one of {list(METHODS)}, got {method!r}", ot.key("method"))
+    formulation = ot.string("formulation", "banded")
+    if formulation not in FORMULATIONS:
+        ot.fail(f"must be one of {list(FORMULATIONS)}, got {formulation!r}", ot.key("formulation"))
     optimizer = OptimizerSettings(
         N=ot.integer("N", 100, minimum=2),
         xi=ot.number("xi", 1e-7, positive=True),
@@ -519,6 +526,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         t_f_max_factor=ot.number("t_f_max_factor", 4.0, positive=True),
         grid_check=_boolean(ot, "grid_check", False),
         grid_tolerance=ot.number("grid_tolerance", 0.01, positive=True),
+        formulation=formulation,  # type: ignore[arg-type]
     )
     if not optimizer.t_f_growth > 1.0:
         ot.fail(f"must be > 1 (t_f grows by this factor), got {optimizer.t_f_growth}", ot.key("t_f_growth"))

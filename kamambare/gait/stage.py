@@ -59,7 +59,8 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
 
     def solve(p: StageProblem, ld: object) -> StageSolution:
         return solve_stage(p, ld, method=opt.method, xi=opt.xi, max_iterations=opt.max_iterations,  # type: ignore[arg-type]
-                           coupled_max_iterations=opt.max_iterations, compare=True)
+                           coupled_max_iterations=opt.max_iterations, compare=True,
+                           formulation=opt.formulation)
 
     try:
         if drive is None or drive.torque_is_ideal:

@@ -197,3 +197,29 @@ def test_contact_defaults_and_values():
     sc = parse_scenario(MINIMAL + '\n[contact]\nmodel = "thesis"\nthesis_reading = "least_force"\nmu = 0.5\n', "x")
     assert (sc.contact.model, sc.contact.thesis_reading, sc.contact.mu) == ("thesis", "least_force", 0.5)
     assert default_scenario().contact.model == "grasp"
+
+
+def test_optimizer_formulation_reaches_the_solver(monkeypatch):
+    """``[optimizer] formulation`` is parsed, checked, and handed to solve_stage unchanged."""
+    import dataclasses
+
+    import kamambare.gait.stage as stage_mod
+    from kamambare.gait.planner import plan_cycle
+
+    text = default_scenario_text().replace("[optimizer]", '[optimizer]\nformulation = "dense"', 1)
+    sc = parse_scenario(text)
+    assert sc.optimizer.formulation == "dense"
+    assert default_scenario().optimizer.formulation == "banded"
+    with pytest.raises(ScenarioError, match="formulation"):
+        parse_scenario(default_scenario_text().replace("[optimizer]", '[optimizer]\nformulation = "sparse"', 1))
+    seen = []
+    real = stage_mod.solve_stage
+
+    def spy(*a, **k):
+        seen.append(k.get("formulation"))
+        return real(*a, **k)
+
+    monkeypatch.setattr(stage_mod, "solve_stage", spy)
+    short = dataclasses.replace(sc, stages=sc.stages[:2])  # stage I and the swing after it
+    plan_cycle(short, jobs=1)
+    assert seen and set(seen) == {"dense"}
