@@ -240,6 +240,6 @@ def test_stage_passes_the_scenario_max_iterations_to_both_methods(monkeypatch):
 
     monkeypatch.setattr(stage, "solve_stage", fake_solve_stage)
     ctx = types.SimpleNamespace(scenario=types.SimpleNamespace(optimizer=types.SimpleNamespace(
-        method="auto", xi=1e-7, max_iterations=17)))
+        method="auto", xi=1e-7, max_iterations=17, formulation="banded")))
     assert stage._solve(types.SimpleNamespace(name="I"), None, ctx) == "solution"
     assert seen["max_iterations"] == 17 and seen["coupled_max_iterations"] == 17

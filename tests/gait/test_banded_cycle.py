@@ -43,6 +43,7 @@ def test_every_stage_of_the_default_cycle_has_the_same_optimum_in_both_formulati
     only_banded = []
 
     def both(problem, load, **kw):  # type: ignore[no-untyped-def]
+        assert kw.pop("formulation") == "banded"  # the scenario's default; both are run here
         try:
             ref = real(problem, load, formulation="dense", **kw)
         except KamambareError as e:
