@@ -57,8 +57,8 @@ def plot_gripper_wrenches(results: dict[str, Any], path: Path) -> Path | None:
     normal = np.asarray(results.get("scenario", {}).get("surface_normal", [0.0, 0.0, 1.0]), float)
     cols = min(len(stages), 3)
     rows = -(-len(stages) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.2 * rows), squeeze=False)
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=0.9, wspace=0.32, hspace=0.6)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.9 * rows), squeeze=False)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1, top=0.9, wspace=0.32, hspace=0.95)
     fig.suptitle("Gripper wrenches against the grasp's bounds (1 = at the bound)")
     flat = list(axes.ravel())
     for ax in flat[len(stages):]:
@@ -74,6 +74,7 @@ def plot_gripper_wrenches(results: dict[str, Any], path: Path) -> Path | None:
                 ax.plot(t, vals[name], styles[name], color=f"C{k}", lw=1, label=f"{leg} {name}")
         if bounds:
             ax.axhline(1.0, color="k", lw=0.8)
+            ax.text(0.99, 1.0, "bound", transform=ax.get_yaxis_transform(), ha="right", va="bottom", fontsize=7)
             ax.set_ylim(0.0, 1.1)  # (a component at its bound shows just under the line)
             ax.set_ylabel("wrench / bound")
         else:
@@ -81,7 +82,12 @@ def plot_gripper_wrenches(results: dict[str, Any], path: Path) -> Path | None:
         ax.set_title(f"{s['name']} ({s.get('contact_model', '?')})", fontsize=9)
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=5, ncol=2)
+        # colour says the leg, line style the component: one legend entry each, under the axes
+        legs = sorted(s["gripper_wrench"])
+        handles = [plt.Line2D([], [], color=f"C{k}", lw=1.5) for k in range(len(legs))]
+        handles += [plt.Line2D([], [], color="0.3", ls=styles[name], lw=1.2) for name in COMPONENTS]
+        ax.legend(handles, list(legs) + list(COMPONENTS), fontsize=7, ncol=4, loc="upper center",
+                  bbox_to_anchor=(0.5, -0.22), frameon=False, handlelength=2.2, columnspacing=1.0)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
