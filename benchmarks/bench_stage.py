@@ -1,6 +1,6 @@
 """Benchmark of one swing stage (leg 2 of Kamambaré, 3 joints): prints its figures.
 
-    /work/venv/bin/python benchmarks/bench_stage.py [--quick] [--repeats K]
+    python benchmarks/bench_stage.py [--quick] [--repeats K]
 
 1. the thesis's fixed point where it contracts (J_m = 1e-3 kg m²), N = 100, ξ = 1e-7;
 2. the safeguarded coupled SQP where it does not (J_m = 5e-6, the default), and on case 1;

@@ -1,6 +1,6 @@
 """Support-stage load: per-call timings and the default walk's stage I.
 
-    /work/venv/bin/python benchmarks/bench_support.py [--repeats 5] [--stage-repeats 3] [--no-stage]
+    python benchmarks/bench_support.py [--repeats 5] [--stage-repeats 3] [--no-stage]
         [--reference] [--stage-reference]
 
 Prints medians over the repeats (the machine is shared: medians, not minima):

@@ -3,7 +3,7 @@ embedded animation covers the whole cycle.
 
 The page is written from a genuine small cycle built with the model (tests/conftest.py:
 two swings with RNEA torques), served by http.server on 127.0.0.1 in a thread, and
-screenshotted by headless Chromium (flags: /work/shared/notes/headless-browser.md).
+screenshotted by headless Chromium (WebGL through SwiftShader; the flags are in the test below).
 Skipped only when no chromium binary is installed.
 """
 
