@@ -258,7 +258,6 @@ class SupportLoad:
         act, dep = self.active_v, self.dep_v
         Jinv = base["Jinv"]
         M = base["M"]
-        Ad = base["Ad"]
         # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
         DJN_t = np.einsum("kicv,kvj->kcij", base["DJN"], Nt)
         dN = np.zeros((K, nv, n, n))
@@ -531,6 +530,7 @@ class SupportLoad:
         Jdep = J[:, :, self.dep_v]
         Jinv = np.linalg.inv(Jdep)
         if check:
+            # screen with ‖J‖_F ‖J⁻¹‖_F ≥ cond₂; the exact cond₂ only where the screen fails
             est = np.sqrt((Jdep ** 2).sum(axis=(1, 2)) * (Jinv ** 2).sum(axis=(1, 2)))
             sus = np.flatnonzero(~(est <= ch.cond_max))
             if sus.size:
@@ -554,26 +554,7 @@ class SupportLoad:
         if self.contact is not None:
             return self._evaluate_contact(Q, J, dth, ddth, check=check)
         K = Q.shape[0]
-        Jdep = J[:, :, self.dep_v]
-        Jinv = np.linalg.inv(Jdep)  # (K, 6g, 6g); cond ≤ cond_max is checked below
-        if check:
-            # screen with ‖J‖_F ‖J⁻¹‖_F ≥ cond₂; the exact cond₂ only where the screen fails
-            est = np.sqrt((Jdep ** 2).sum(axis=(1, 2)) * (Jinv ** 2).sum(axis=(1, 2)))
-            sus = np.flatnonzero(~(est <= ch.cond_max))
-            if sus.size:
-                sv = np.linalg.svd(Jdep[sus], compute_uv=False)
-                with np.errstate(divide="ignore"):
-                    cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
-                if np.any(~(cond <= ch.cond_max)):
-                    c = float(np.nanmax(np.where(np.isnan(cond), np.inf, cond)))
-                    raise SingularityError(
-                        f"dependent block of the constraint Jacobian is singular: cond = {c:.3e} > "
-                        f"{ch.cond_max:.1e} with independent {ch.independent}; choose other independent "
-                        f"coordinates", stage=ch.stage, legs=ch.grounded)
-        X = -Jinv @ J[:, :, self.ind_v]  # (K, 6g, n)
-        Nt = np.zeros((K, self.model.nv, self.n))
-        Nt[:, self.dep_v, :] = X
-        Nt[:, self.ind_v, np.arange(self.n)] = 1.0
+        Jinv, Nt = self._tangents(Q, J, check)  # J_dep⁻¹ and the tangents, cond(J_dep) checked
         # distribution operator S P (K, n, n_act) from an orthonormal kernel basis
         Qb, _ = np.linalg.qr(Nt[:, self.active_v, :])  # (K, n_act, n)
         C = Qb[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
