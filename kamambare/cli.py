@@ -444,7 +444,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     import signal
 
-    args = build_parser().parse_args(argv)
     saved = {}
     for sig in (signal.SIGTERM, signal.SIGHUP):
         try:
@@ -452,6 +451,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (ValueError, OSError):  # not the main thread (a test calling main): leave it
             pass
     try:
+        # parsing is inside: a Ctrl-C that lands while it runs (--version reads the package's
+        # metadata from disk) is the same one line and exit 130, not a traceback
+        args = build_parser().parse_args(argv)
         code = int(args.func(args))
         sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
         return code
@@ -487,5 +489,22 @@ def _broken_pipe() -> int:
     return 141
 
 
+def run() -> None:
+    """The console script: :func:`main`, then exit with its status.
+
+    After Ctrl-C, SIGTERM or SIGHUP (every clean-up already done inside ``main``) the process
+    ends by ``os._exit``: CPython remembers a KeyboardInterrupt that passed through C code
+    running Python (``PyRun_*``, as extension modules do while they import) and, even when the
+    program caught it, kills itself with SIGINT at exit — the status would then be −2, not 130.
+    """
+    code = main()
+    if code in (130, 128 + 15, 128 + 1):
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
