@@ -87,15 +87,10 @@ def plot_simulation(sim: dict[str, Any], results: dict[str, Any], path: Path) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..output.figure_grid import stage_grid
+
     st = sim["stages"]
-    cols = min(len(st), 3)
-    rows = -(-len(st) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.8 * cols, 3.4 * rows), squeeze=False)
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=0.88, wspace=0.3, hspace=0.75)
-    fig.suptitle("Constrained-dynamics replay: gripper forces, simulated (solid) vs planned (dashed)")
-    flat = list(axes.ravel())
-    for ax in flat[len(st):]:
-        ax.set_visible(False)
+    fig, flat = stage_grid(len(st), "Constrained-dynamics replay: gripper forces, simulated (solid) vs planned (dashed)")
     for ax, s, p in zip(flat, st, results["stages"]):
         t = np.linspace(0.0, p["t_f"], p["N"] + 1)[1:]
         for k, (leg, w) in enumerate(sorted(s["gripper_wrench"].items())):

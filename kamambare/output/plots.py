@@ -43,28 +43,13 @@ import pinocchio as pin  # noqa: E402
 from ..parallel import fork_map  # noqa: E402
 from ..robot.model import URDF_PATH, build_robot_model, leg_index  # noqa: E402
 from .results import stage_time_offsets  # noqa: E402
+from .figure_grid import stage_grid  # noqa: E402
 from .wrench_plot import plot_gripper_wrenches  # noqa: E402
 
 DPI = 100
 LEGEND_FONT = 8
 #: A stage whose motion fills less than this share of its time axis gets an inset enlarging it.
 ZOOM_BELOW = 0.35
-
-
-def _grid(n: int, title: str) -> tuple[plt.Figure, list[plt.Axes]]:
-    cols = min(n, 3)
-    rows = math.ceil(n / cols)
-    # Fixed margins, not constrained layout: the layout engine cost more than the drawing.
-    # Each subplot keeps room below it for its legend (outside the data).
-    h = 4.4
-    fig, axes = plt.subplots(rows, cols, figsize=(5.4 * cols, h * rows), squeeze=False)
-    fig.subplots_adjust(left=0.09 if cols > 1 else 0.16, right=0.98, bottom=1.25 / (h * rows),
-                        top=1 - 0.75 / (h * rows), wspace=0.3, hspace=0.95)
-    fig.suptitle(title, fontsize=12)
-    flat = list(axes.ravel())
-    for ax in flat[n:]:
-        ax.set_visible(False)
-    return fig, flat[:n]
 
 
 def _legend_below(ax: plt.Axes) -> None:
@@ -150,7 +135,7 @@ def _per_stage(results: dict[str, Any], title: str, ylabel: str,
                draw: Callable[[plt.Axes, dict[str, Any]], None], path: Path, xlabel: str = "t [s]",
                zoom: bool = True) -> Path:
     stages = results["stages"]
-    fig, axes = _grid(len(stages), title)
+    fig, axes = stage_grid(len(stages), title)
     for ax, s in zip(axes, stages):
         ax.set_title(f"{s['name']} ({s['kind']}, legs {', '.join(map(str, s['legs']))})", fontsize=10)
         ax.set_xlabel(xlabel)
@@ -316,7 +301,7 @@ def plot_gripper_paths(results: dict[str, Any], path: Path, model: pin.Model) ->
     if not swings:
         return None
     data = model.createData()
-    fig, axes = _grid(len(swings), "Swinging gripper point A_l in the world (fig. 6.15)")
+    fig, axes = stage_grid(len(swings), "Swinging gripper point A_l in the world (fig. 6.15)")
     colors = ("C0", "C1", "C2")
     for ax, s in zip(axes, swings):
         t, _ = _times(s)

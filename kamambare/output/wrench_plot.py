@@ -20,6 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .figure_grid import stage_grid  # noqa: E402
+
 COMPONENTS = ("normal", "tangential", "bending", "torsion")
 
 
@@ -55,14 +57,7 @@ def plot_gripper_wrenches(results: dict[str, Any], path: Path) -> Path | None:
     if not stages:
         return None
     normal = np.asarray(results.get("scenario", {}).get("surface_normal", [0.0, 0.0, 1.0]), float)
-    cols = min(len(stages), 3)
-    rows = -(-len(stages) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.9 * rows), squeeze=False)
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1, top=0.9, wspace=0.32, hspace=0.95)
-    fig.suptitle("Gripper wrenches against the grasp's bounds (1 = at the bound)")
-    flat = list(axes.ravel())
-    for ax in flat[len(stages):]:
-        ax.set_visible(False)
+    fig, flat = stage_grid(len(stages), "Gripper wrenches against the grasp's bounds (1 = at the bound)")
     styles = {"normal": "-", "tangential": "--", "bending": "-.", "torsion": ":"}
     for ax, s in zip(flat, stages):
         t = np.linspace(0.0, s["t_f"], s["N"] + 1)[1:]
