@@ -38,7 +38,7 @@ of a linear drive).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -313,6 +313,24 @@ class SmoothDriveLoad:
         self.omega = float(omega)
         self.torque_scale = float(torque_scale)
         self.joint_names = tuple(inner.joint_names)
+        if hasattr(inner, "with_dependent"):  # a closed chain: its dependent motors see the drive too
+            self.with_dependent = self._with_dependent
+
+    def _with_dependent(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
+        tau, dep = self.inner.with_dependent(theta, dtheta, ddtheta)
+        return (smooth_drive_torque(tau, dtheta, self.drive, self.omega, self.torque_scale).value,
+                self._drive_dependent(dep))
+
+    def _drive_dependent(self, dep):  # type: ignore[no-untyped-def]
+        """The dependent joints' series with τ_d replaced by their smooth τ_drive(τ_d, θ̇_d) and
+        its derivatives by the chain rule (∂τ_drive/∂x = φ ∂τ_d/∂x + ∂τ_drive/∂θ̇_d ∂θ̇_d/∂x)."""
+        if dep is None:
+            return None
+        d = smooth_drive_torque(dep.tau, dep.dtheta, self.drive, self.omega, self.torque_scale)
+        if dep.d_tau is None:
+            return replace(dep, tau=d.value)
+        return replace(dep, tau=d.value,
+                       d_tau=d.d_tau[..., None] * dep.d_tau + d.d_dtheta[..., None] * dep.d_dtheta)
 
     def mechanical(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
         return self.inner.torques(theta, dtheta, ddtheta)
@@ -333,7 +351,7 @@ class SmoothDriveLoad:
         Dv = phi * s.dtau_dv
         ar = np.arange(s.tau.shape[1])
         Dv[:, ar, ar] += d.d_dtheta
-        return LoadSeries(d.value, phi * s.dtau_dq, Dv, phi * s.dtau_da)
+        return LoadSeries(d.value, phi * s.dtau_dq, Dv, phi * s.dtau_da, self._drive_dependent(s.dependent))
 
     def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
         s = self.load(theta, dtheta, ddtheta)

@@ -115,6 +115,9 @@ class LoadSeries:
     dtau_dq: np.ndarray
     dtau_dv: np.ndarray
     dtau_da: np.ndarray
+    #: a closed chain's dependent joints along the same samples, with their derivatives
+    #: (:class:`kamambare.mechanics.loads.DependentSeries`); None for a load without them
+    dependent: object = None
 
 
 class SwingLegDynamics:

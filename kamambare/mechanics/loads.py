@@ -20,6 +20,7 @@ accelerations [rad/s²], torques [N m], all joint side.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
@@ -47,6 +48,49 @@ class StageLoad(Protocol):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-sample (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ (entry [j, a, b] = ∂τ_a/∂x_b at t_j)."""
         ...
+
+
+@dataclass(frozen=True)
+class DependentSeries:
+    """The dependent joints of a closed chain along the samples t_1..t_N (joint side).
+
+    A support stage's optimiser drives its independent joints; the others (the grounded legs'
+    remaining joints) follow through the closure, and their motors carry what the contact
+    distribution gives them.  Their currents count in the stage's loss as much as the
+    independent ones', so the load hands them to the optimiser: per sample j the dependent
+    joints' load torque τ_d [N m], speed θ̇_d [rad/s] and acceleration θ̈_d [rad/s²], all
+    (N, m), functions of the independent joints' x_j = [θ_j, θ̇_j, θ̈_j] at the same sample
+    (θ̇_d = N_d θ̇, θ̈_d = N_d θ̈ + a_d,d through the closure's tangent N and drift a_d).
+    ``d_tau``, ``d_dtheta``, ``d_ddtheta``: (N, m, 3n) their derivatives with respect to x_j
+    (columns θ, θ̇, θ̈ of the independent joints, in ``joint_names`` order); None when not asked.
+    The motor current of a dependent joint follows from these by
+    :func:`kamambare.mechanics.motor.invert_motor`.
+    """
+
+    names: tuple[str, ...]
+    tau: np.ndarray
+    dtheta: np.ndarray
+    ddtheta: np.ndarray
+    d_tau: np.ndarray | None = None
+    d_dtheta: np.ndarray | None = None
+    d_ddtheta: np.ndarray | None = None
+
+
+def dependent_currents(dep: DependentSeries, motor, r: float  # type: ignore[no-untyped-def]
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The dependent motors' armature current and voltage (N, m) [A, V] and ∂i/∂x (N, m, 3n).
+
+    :func:`kamambare.mechanics.motor.invert_motor` for the dependent joints' motion:
+    i_d = (J_m θ̈_d / r + B_m θ̇_d / r + r τ_d) / K_m, V_d = R_a i_d + K_b θ̇_d / r; linear in
+    (τ_d, θ̇_d, θ̈_d), so ∂i_d/∂x follows from the series' own derivatives (None without them)."""
+    from .motor import invert_motor
+
+    ms = invert_motor(motor, r, dep.dtheta, dep.ddtheta, dep.tau)
+    if dep.d_tau is None:
+        return ms.current, ms.voltage, None
+    Km = motor.K_m
+    di = (motor.J_m / (r * Km)) * dep.d_ddtheta + (motor.B_m / (r * Km)) * dep.d_dtheta + (r / Km) * dep.d_tau
+    return ms.current, ms.voltage, di
 
 
 def _as_samples(x: np.ndarray, n: int, what: str) -> np.ndarray:

@@ -70,6 +70,7 @@ from ..robot.model import JOINT_NAMES
 from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain
 from .distribution import e_dual_actions, e_wrenches
 from .dynamics import LoadSeries
+from .loads import DependentSeries
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 
@@ -114,6 +115,13 @@ class SupportLoad:
         self.ind_a = np.array([pos[int(i)] for i in self.ind_v], dtype=int)
         self.jg_a = np.arange(6, chain.n_act)  # grounded joints inside the active set
         self.cols = chain.independent_torque_columns()
+        # the dependent joints: the grounded legs' joints that are not independent (their
+        # motors follow the closure; their currents count in the stage's loss)
+        g_cols = [int(i) - 6 for i in chain.idx_v_joints]
+        self.dep_cols = np.array([c for c in g_cols if c not in set(self.cols.tolist())], dtype=int)
+        self.dep_names = tuple(JOINT_NAMES[c] for c in self.dep_cols)
+        self.dep_g = np.array([g_cols.index(c) for c in self.dep_cols], dtype=int)
+        self.dep_vj = 6 + self.dep_cols  # their velocity indices
         # the independent joints inside the grounded-joint block (rows of τ_g)
         self.ind_g = np.array([list(chain.idx_v_joints).index(i) for i in self.ind_v], dtype=int)
         W = chain._weights(distribution)
@@ -150,6 +158,55 @@ class SupportLoad:
         self._remember(Q, J, R, out["N"])
         return out["tau"]
 
+    def with_dependent(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray
+                       ) -> tuple[np.ndarray, DependentSeries]:
+        """τ (N, n) of the independent joints and the dependent joints' series (no derivatives)."""
+        th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
+        Q, J, R = self._positions(th)
+        out = self._evaluate(Q, J, dth, ddth)
+        self._remember(Q, J, R, out["N"])
+        return out["tau"], self._dependent(out)
+
+    def _dependent(self, out: dict, D: np.ndarray | None = None) -> DependentSeries:
+        """The dependent joints' τ, θ̇, θ̈ from an evaluation; ``D`` (K, n + 3m, 3n) the
+        derivatives of the stacked [τ, τ_d, θ̇_d, θ̈_d] (:meth:`_stacked`)."""
+        vj = self.dep_vj
+        if D is None:
+            return DependentSeries(self.dep_names, out["tau_dep"], out["V"][:, vj], out["A"][:, vj])
+        n, m = self.n, len(vj)
+        return DependentSeries(self.dep_names, out["tau_dep"], out["V"][:, vj], out["A"][:, vj],
+                               d_tau=D[:, n:n + m], d_dtheta=D[:, n + m:n + 2 * m], d_ddtheta=D[:, n + 2 * m:])
+
+    def _stacked(self, out: dict) -> np.ndarray:
+        """(K, n + 3m): τ of the independent joints, then τ_d, θ̇_d, θ̈_d of the dependent ones."""
+        vj = self.dep_vj
+        return np.hstack([out["tau"], out["tau_dep"], out["V"][:, vj], out["A"][:, vj]])
+
+    def _stacked_differences(self, Q, Nt, dth, ddth, ev) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """(K, n + 3m, 3n) derivatives of :meth:`_stacked` with respect to x = [θ, θ̇, θ̈] by
+        central differences of ``ev(Q, J, θ̇, θ̈)`` (an evaluation with anything discrete — the
+        grasp's active sets — held): in θ̈ exact (affine), in θ̇ exact (quadratic at fixed q,
+        step ``dtheta_step``), in θ along the tangent q ⊕ (±h N e_j), h = ``theta_step``, O(h²)."""
+        K, n = dth.shape
+        m = self.model
+        D = np.empty((K, n + 3 * len(self.dep_vj), 3 * n))
+        for j in range(n):
+            for p_, h in ((1, self.dtheta_step), (2, 1.0)):
+                out = []
+                for sg in (1.0, -1.0):
+                    x = [dth.copy(), ddth.copy()]
+                    x[p_ - 1][:, j] += sg * h
+                    out.append(self._stacked(ev(Q, None, x[0], x[1])))
+                D[:, :, p_ * n + j] = (out[0] - out[1]) / (2 * h)
+        h = self.theta_step
+        for j in range(n):
+            out = []
+            for sg in (1.0, -1.0):
+                Qp = np.array([pin.integrate(m, Q[k], (sg * h) * Nt[k, :, j]) for k in range(K)])
+                out.append(self._stacked(ev(Qp, self._frame_jacobians(Qp), dth, ddth)))
+            D[:, :, j] = (out[0] - out[1]) / (2 * h)
+        return D
+
     def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
         s = self.load(theta, dtheta, ddtheta)
         return s.dtau_dq, s.dtau_dv, s.dtau_da
@@ -182,7 +239,13 @@ class SupportLoad:
             Dq = self._dtau_dtheta_fd(Q, Nt, dth, ddth)
         else:
             Dq = self._dtau_dtheta(base, Nt, SP, dth, ddth)
-        return LoadSeries(tau, Dq, Dv, Da)
+        Jq = J
+
+        def ev(Qx, Jx, dx, ddx):  # type: ignore[no-untyped-def]
+            return self._evaluate(Qx, Jq if Jx is None else Jx, dx, ddx, check=False)
+
+        dep = self._dependent(base, self._stacked_differences(Q, Nt, dth, ddth, ev))
+        return LoadSeries(tau, Dq, Dv, Da, dep)
 
     def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, base=None, step: float = 1e-4):  # type: ignore[no-untyped-def]
         """Per-sample (N, 3n, 3n) Hessian of Σ_a w[j, a] τ_a(x_j), x_j = [θ_j, θ̇_j, θ̈_j].
@@ -467,27 +530,14 @@ class SupportLoad:
         base = self._evaluate_contact(Q, J, dth, ddth)
         self._remember(Q, J, R, base["N"])
         act = base["active"]
-        K, n = dth.shape
-        Dv, Da, Dq = (np.empty((K, n, n)) for _ in range(3))
-        for j in range(n):
-            for D, which, h in ((Dv, 0, self.dtheta_step), (Da, 1, 1.0)):
-                out = []
-                for sg in (1.0, -1.0):
-                    x = [dth.copy(), ddth.copy()]
-                    x[which][:, j] += sg * h
-                    out.append(self._evaluate_contact(Q, J, x[0], x[1], check=False, active=act)["tau"])
-                D[:, :, j] = (out[0] - out[1]) / (2 * h)
-        h = self.theta_step
-        Nt = base["N"]
-        m = self.model
-        for j in range(n):
-            out = []
-            for sg in (1.0, -1.0):
-                Qp = np.array([pin.integrate(m, Q[k], (sg * h) * Nt[k, :, j]) for k in range(K)])
-                out.append(self._evaluate_contact(Qp, self._frame_jacobians(Qp), dth, ddth, check=False,
-                                                  active=act)["tau"])
-            Dq[:, :, j] = (out[0] - out[1]) / (2 * h)
-        return LoadSeries(base["tau"], Dq, Dv, Da)
+        n = self.n
+
+        def ev(Qx, Jx, dx, ddx):  # type: ignore[no-untyped-def]
+            return self._evaluate_contact(Qx, J if Jx is None else Jx, dx, ddx, check=False, active=act)
+
+        D = self._stacked_differences(Q, base["N"], dth, ddth, ev)
+        Dt = D[:, :n]
+        return LoadSeries(base["tau"], Dt[:, :, :n], Dt[:, :, n:2 * n], Dt[:, :, 2 * n:], self._dependent(base, D))
 
     def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None):  # type: ignore[no-untyped-def]
         """τ (K, n) under the chain's contact distribution, the tangents N and the
@@ -507,6 +557,7 @@ class SupportLoad:
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
         tau = np.empty((K, self.n))
+        tau_dep = np.empty((K, len(self.dep_cols)))
         acts = []
         fr = ch.friction
         for k in range(K):
@@ -520,8 +571,9 @@ class SupportLoad:
                 b[6:] += fr.torque(V[k, 6:])
             out = dist.solve(J[k], b[None], FE, XE, None if active is None else active[k:k + 1])
             tau[k] = out.tau[0, self.cols]
+            tau_dep[k] = out.tau[0, self.dep_cols]
             acts.append(None if "active" not in out.info else out.info["active"][0])
-        return {"tau": tau, "N": Nt, "active": acts}
+        return {"tau": tau, "N": Nt, "active": acts, "tau_dep": tau_dep, "V": V, "A": A}
 
     def _tangents(self, Q, J, check: bool):  # type: ignore[no-untyped-def]
         """J_dep⁻¹ (K, 6g, 6g) and the tangents N (K, 22, n), checking cond(J_dep)."""
@@ -560,7 +612,8 @@ class SupportLoad:
         C = Qb[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
         WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]  # (K, n_g, n)
         G = C @ WCt
-        SP = WCt[:, self.ind_g, :] @ np.linalg.solve(G, Qb.transpose(0, 2, 1))  # (K, n, n_act)
+        SPall = WCt @ np.linalg.solve(G, Qb.transpose(0, 2, 1))  # (K, n_g, n_act)
+        SP = SPall[:, self.ind_g, :]  # (K, n, n_act)
         out = {"N": Nt, "SP": SP}
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
@@ -620,6 +673,8 @@ class SupportLoad:
             tf = fr.torque(V[:, 6:])
             B[:, 6:] += tf[:, ch.idx_v_joints - 6]
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
+        out["tau_dep"] = np.einsum("kna,ka->kn", SPall[:, self.dep_g, :], B)
+        out["V"], out["A"] = V, A
         out["B"] = B
         return out
 

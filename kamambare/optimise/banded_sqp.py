@@ -7,7 +7,13 @@ every iterate: the steps keep them), the window is a box on the θ entries, and 
 
     i_aj(z) = w_aj + (r/K_m) τ_a(θ_j, θ̇_j, θ̈_j),   θ̈_j = (r K_m w_j − B_m θ̇_j) / J_m
 
-depend on the variables of sample j only.  So, in the SQP subproblem
+depend on the variables of sample j only.  The objective counts every motor of the stage: for
+a closed chain (a support stage) also the dependent joints' currents
+i_dj = (J_m θ̈_dj / r + B_m θ̇_dj / r + r τ_dj) / K_m, each a function of the same sample's
+x_j = [θ_j, θ̇_j, θ̈_j] through the closure (θ̇_d = N_d θ̇, θ̈_d = N_d θ̈ + a_d, τ_d from the
+contact distribution): extra residual rows per sample, so f = ‖i‖² + ‖i_d‖², its gradient
+2 Jᵢᵀ i + 2 J_dᵀ i_d and the Gauss–Newton term 2 (JᵢᵀJᵢ + J_dᵀJ_d) keep the band (the
+constraint rows are the independent joints' only).  So, in the SQP subproblem
 
     min_d  ½ dᵀ B d + (2 Jᵢᵀ i)ᵀ d    s.t.  A d = 0,  −I_max − i ≤ Jᵢ d ≤ I_max − i,
            −V_max − V ≤ R_a Jᵢ d + (K_b/r) dθ̇ ≤ V_max − V,  θ̌ − θ ≤ dθ ≤ θ̂ − θ,
@@ -36,10 +42,10 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from .. import progress
-from ..mechanics.loads import StageLoad
+from ..mechanics.loads import StageLoad, dependent_currents
 from .banded import INF, BandedStage, build_banded_stage
 from .qp import StageProblem
-from .solution import StageSolution, assemble_solution
+from .solution import StageSolution, assemble_solution, evaluate_load
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
 #: than this [rad] (with the nonlinear limits met to 1e-9) ...
@@ -58,11 +64,14 @@ WARM_STEPS = 2
 
 
 class BandedState:
-    """Everything evaluated at one iterate: W, θ, θ̇ (N, n) variables; θ̈, τ, i, V (N, n)."""
+    """Everything evaluated at one iterate: W, θ, θ̇ (N, n) variables; θ̈, τ, i, V (N, n).
+    ``idep`` (N, m): the dependent motors' currents of a closed chain (in f), ``Jdep`` their
+    ∂i/∂x (N, m, 3n) when evaluated with the derivatives."""
 
-    def __init__(self, W, TH, DTH, ddth, tau, i, V, f, viol, D) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, W, TH, DTH, ddth, tau, i, V, f, viol, D, idep=None, Jdep=None) -> None:  # type: ignore[no-untyped-def]
         self.W, self.TH, self.DTH, self.ddth, self.tau = W, TH, DTH, ddth, tau
         self.i, self.V, self.f, self.viol, self.D = i, V, f, viol, D
+        self.idep, self.Jdep = idep, Jdep
 
 
 def _sym_blocks_psd(B: np.ndarray) -> np.ndarray:
@@ -137,17 +146,38 @@ class BandedSQP:
 
     # --- evaluation ---------------------------------------------------------------------
     def evaluate(self, W: np.ndarray, TH: np.ndarray, DTH: np.ndarray, derivatives: bool = False) -> BandedState:
+        """The iterate; f = Σ i² over every motor of the stage: the independent joints' currents
+        and, for a closed chain, the dependent joints' (each a function of the sample's
+        x = [θ, θ̇, θ̈] through the closure and its own rotor: rows per sample, the band kept)."""
         ddth = self.rho_w * W - self.beta * DTH
-        D = None
-        both = getattr(self.load, "load", None) if derivatives else None
-        if both is not None:
-            ls = both(TH, DTH, ddth)
-            tau, D = ls.tau, (ls.dtau_dq, ls.dtau_dv, ls.dtau_da)
-        else:
-            tau = self.load.torques(TH, DTH, ddth)
+        tau, D, dep = evaluate_load(self.load, TH, DTH, ddth, derivatives)
         i = W + self.kr * tau
         V = self.Ra * i + self.Kb_r * DTH
-        return BandedState(W, TH, DTH, ddth, tau, i, V, float((i ** 2).sum()), self.violation(i, V, TH), D)
+        f = float((i ** 2).sum())
+        idep = Jdep = None
+        if dep is not None and len(dep.names):
+            idep, _, Jdep = dependent_currents(dep, self.p.motor, self.p.r)
+            f += float((idep ** 2).sum())
+        return BandedState(W, TH, DTH, ddth, tau, i, V, f, self.violation(i, V, TH), D, idep, Jdep)
+
+    def dependent_jacobian(self, s: BandedState) -> np.ndarray | None:
+        """∂i_dep/∂z_loc (N, m, 3n) per sample (x = T z_loc), or None without dependent motors."""
+        if s.idep is None:
+            return None
+        if s.Jdep is None:  # a trial point evaluated without derivatives
+            _, D, dep = evaluate_load(self.load, s.TH, s.DTH, s.ddth, True)
+            s.D = D if s.D is None else s.D
+            s.Jdep = dependent_currents(dep, self.p.motor, self.p.r)[2]
+        return np.einsum("jdx,xk->jdk", s.Jdep, self.T)
+
+    def with_dependent_gradient(self, data, s: BandedState, Jd: np.ndarray | None):  # type: ignore[no-untyped-def]
+        """The subproblem's data with the dependent motors' share 2 Jdᵀ i_dep added to q."""
+        if Jd is None:
+            return data
+        g = 2.0 * np.einsum("jdk,jd->jk", Jd, s.idep)  # (N, 3n) per sample, z_loc order
+        q = data[1].copy()
+        q[self.col.reshape(self.N, 3 * self.n)] += g
+        return (data[0], q, *data[2:])
 
     def violation(self, i: np.ndarray, V: np.ndarray, th: np.ndarray) -> float:
         v = np.maximum(np.abs(i) - self.Imax, 0).sum() + np.maximum(np.abs(V) - self.Vmax, 0).sum()
@@ -389,17 +419,22 @@ class BandedSQP:
         last = None  # (z_loc (N, 3n), Jl, i) of the last iterate
         for _it in range(max_iterations):
             Jl = self.local_jacobian(s)
+            Jd = self.dependent_jacobian(s)
             weights = 2.0 * s.i if mg is None else self.weights_from(s, mg)
+            # the objective's residuals: every motor's current (independent, then dependent)
+            Jr = Jl if Jd is None else np.concatenate([Jl, Jd], axis=1)
+            ir = s.i if Jd is None else np.concatenate([s.i, s.idep], axis=1)
+            wr = weights if Jd is None else np.concatenate([weights, 2.0 * s.idep], axis=1)
             zl = np.concatenate([s.W[:, :, None], s.TH[:, :, None], s.DTH[:, :, None]], axis=2).reshape(N, 3 * n)
             if secant:
                 if last is not None:
-                    S2 = _secant_update_blocks(S2, zl - last[0], Jl, last[1], weights, s.i - last[2])
-                last = (zl, Jl, s.i)
+                    S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, ir - last[2])
+                last = (zl, Jr, ir)
                 curv = S2 if self._near else np.zeros_like(S2)
-            else:
+            else:  # (the dependent rows' own curvature is left out here: Gauss–Newton in them)
                 curv = self.curvature(s, weights)
-            Bl = 2.0 * np.einsum("jai,jak->jik", Jl, Jl) + curv
-            data = self.qp_data(s, Jl, Bl)
+            Bl = 2.0 * np.einsum("jai,jak->jik", Jr, Jr) + curv
+            data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
             if self.reduced_pd(data[0]):
                 def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]  # only when PIQP is needed
                     Bc = _sym_blocks_psd(Bl)
@@ -408,7 +443,7 @@ class BandedSQP:
             else:  # not convex on the null space either: every block flipped, for the KKT solves too
                 self._rho_last = 0.0
                 Bl = _sym_blocks_psd(Bl)
-                data = data_c = self.qp_data(s, Jl, Bl)
+                data = data_c = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
             d, mg_new, mx, status, exact = self.subproblem(data, data_c)
             if status != "SOLVED":
                 self.binding = self.diagnose(data)
@@ -416,9 +451,9 @@ class BandedSQP:
             mg = mg_new
             nu = max(nu, 2.0 * max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())) + 1.0)
             dW, dTH, dDTH = self.split(d)
-            di = np.einsum("jai,ji->ja", Jl, np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]],
+            di = np.einsum("jai,ji->ja", Jr, np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]],
                                                              axis=2).reshape(N, 3 * n))
-            gd = float(2.0 * (s.i * di).sum())
+            gd = float(2.0 * (ir * di).sum())
             dphi = gd - nu * s.viol
             phi0 = s.f + nu * s.viol
             step = max(float(np.abs(di).max()), float(np.abs(dTH).max()))

@@ -2,8 +2,10 @@
 
 Coupled problem (all the stage's independent joints at once; w_b = U_b/K_m [A]):
 
-    min_W  Σ_b Σ_j i_bj(W)²            (Joule loss = R_a Δt · this)
+    min_W  Σ_b Σ_j i_bj(W)² + Σ_d Σ_j i_dj(W)²     (Joule loss = R_a Δt · this)
     i_b(W) = w_b + (r/K_m) τ_b(θ(W), θ̇(W), θ̈(W))       (the whole trajectory)
+    i_d: a closed chain's dependent motors (:class:`kamambare.mechanics.loads.DependentSeries`,
+         :func:`kamambare.mechanics.loads.dependent_currents`): every motor of the stage counts
     s.t.   per joint: terminal / via-point equalities and the position window (linear in w_b),
            |i_bj(W)| ≤ I_max,b,   |R_a i_bj + K_b θ̇_m,bj| ≤ V_max            (nonlinear),
            optionally Σ_b |i_bj| ≤ cap at every sample (auxiliary s_bj ≥ |i_bj|, Σ_b s_bj ≤ cap).
@@ -30,9 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import progress
-from ..mechanics.loads import StageLoad
+from ..mechanics.loads import StageLoad, dependent_currents
 from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equalities
-from .solution import StageSolution, assemble_solution, trajectory_from_w
+from .solution import StageSolution, assemble_solution, evaluate_load, trajectory_from_w
 from .threads import single_thread_blas
 
 #: Up to this many variables (n·N) a stage the banded SQP does not solve is tried by the dense SQP.
@@ -60,6 +62,10 @@ class CoupledState:
     f: float  # Σ i²
     viol: float  # ℓ1 violation of the nonlinear constraints
     D: tuple | None = None  # (Dq, Dv, Da) at this iterate when the load gave them with τ
+    idep: np.ndarray | None = None  # (N, m) a closed chain's dependent motors' currents (in f)
+    Jdep: np.ndarray | None = None  # (N, m, 3n) their ∂i/∂x per sample, with the derivatives
+    grad_dep: np.ndarray | None = None  # (nN,) 2 Jdᵀ i_dep (joint-major), set by the SQP step
+    hess_dep: np.ndarray | None = None  # (nN, nN) 2 Jdᵀ Jd
 
 
 class CoupledSQP:
@@ -116,16 +122,34 @@ class CoupledSQP:
         """The iterate W; with ``derivatives``, and a load that gives τ and its derivatives in
         one pass (``load.load``), those too (for the next SQP step: no second pass)."""
         th, dth, ddth = trajectory_from_w(self.mats, W)
-        D = None
-        both = getattr(self.load, "load", None) if derivatives else None
-        if both is not None:
-            ls = both(th[1:], dth[1:], ddth)
-            tau, D = ls.tau, (ls.dtau_dq, ls.dtau_dv, ls.dtau_da)
-        else:
-            tau = self.load.torques(th[1:], dth[1:], ddth)
+        tau, D, dep = evaluate_load(self.load, th[1:], dth[1:], ddth, derivatives)
         i = W + self.kr * tau
         V = self.Ra * i + self.Kb * dth[1:] / self.p.r
-        return CoupledState(W, th, dth, ddth, tau, i, V, float((i**2).sum()), self.violation(i, V, th[1:]), D)
+        f = float((i**2).sum())
+        idep = Jdep = None
+        if dep is not None and len(dep.names):  # every motor of the stage counts (as the banded SQP)
+            idep, _, Jdep = dependent_currents(dep, self.p.motor, self.p.r)
+            f += float((idep**2).sum())
+        return CoupledState(W, th, dth, ddth, tau, i, V, f, self.violation(i, V, th[1:]), D, idep, Jdep)
+
+    def dependent_jacobian(self, s: CoupledState) -> np.ndarray | None:
+        """∂i_dep/∂W (mN, nN) (dependent-joint-major rows, as Jᵢ's), or None."""
+        if s.idep is None:
+            return None
+        if s.Jdep is None:
+            _, D, dep = evaluate_load(self.load, s.th[1:], s.dth[1:], s.ddth, True)
+            s.D = D if s.D is None else s.D
+            s.Jdep = dependent_currents(dep, self.p.motor, self.p.r)[2]
+        N, n = self.N, self.n
+        m = s.idep.shape[1]
+        J = np.zeros((m * N, n * N))
+        Jx = s.Jdep
+        for b, mm in enumerate(self.mats):
+            for d in range(m):
+                J[d * N:(d + 1) * N, b * N:(b + 1) * N] = (
+                    Jx[:, d, b, None] * mm.Sth + Jx[:, d, n + b, None] * mm.Sdth + Jx[:, d, 2 * n + b, None] * mm.Sddth
+                )
+        return J
 
     def violation(self, i: np.ndarray, V: np.ndarray, th: np.ndarray | None = None) -> float:
         """ℓ1 violation [A, V, rad summed] of the current, voltage, cap and window bounds."""
@@ -265,6 +289,8 @@ class CoupledSQP:
         nN = self.n * self.N
         ivec = s.i.T.reshape(-1)
         grad = 2.0 * Ji.T @ ivec
+        if s.grad_dep is not None:  # the dependent motors' share of the objective
+            grad = grad + s.grad_dep
         if groups is None:
             groups = self._rows(s, Ji)
         C = np.vstack([g[0][k] for g, k in zip(groups, keep)])
@@ -362,6 +388,8 @@ class CoupledSQP:
         """
         curvature = self.kr * self.second_order(s, weights, base=base) if second is None else second
         B = 2.0 * Ji.T @ Ji + curvature
+        if s.hess_dep is not None:
+            B = B + s.hess_dep
         B = 0.5 * (B + B.T)
         if self._AtA is None:
             self._AtA = self.Aeq.T @ self.Aeq
@@ -422,13 +450,20 @@ class CoupledSQP:
         for it in range(max_iterations):
             Jt, Dloc = self.tau_jacobian(s)
             Ji = np.eye(nN) + self.kr * Jt
+            Jd = self.dependent_jacobian(s)
             weights = 2.0 * s.i if (z is None or groups is None) else self.weights_from(s, z, groups)
             x_now = s.W.T.reshape(-1)
+            # the objective's residuals: every motor's current (independent, then dependent)
+            Jr, ir, wr = Ji, s.i.T.reshape(-1), weights.T.reshape(-1)
+            if Jd is not None:
+                idv = s.idep.T.reshape(-1)
+                Jr, ir, wr = np.vstack([Ji, Jd]), np.concatenate([ir, idv]), np.concatenate([wr, 2.0 * idv])
+                s.grad_dep = 2.0 * Jd.T @ idv
+                s.hess_dep = 2.0 * Jd.T @ Jd
             if secant and last is not None:
-                S2 = _secant_update(S2, x_now - last[0], Ji, last[1], weights.T.reshape(-1),
-                                    s.i.T.reshape(-1) - last[2])
+                S2 = _secant_update(S2, x_now - last[0], Jr, last[1], wr, ir - last[2])
             if secant:
-                last = (x_now, Ji, s.i.T.reshape(-1))
+                last = (x_now, Jr, ir)
             B = self.lagrangian_hessian(s, Ji, weights, base=Dloc,
                                         second=S2 if (secant and self._near) else None)
             groups = self._rows(s, Ji)
@@ -457,11 +492,11 @@ class CoupledSQP:
             nu = max(nu, 2.0 * float(np.abs(z).max()) + 1.0)
             D = d.reshape(n, N).T
             ivec = s.i.T.reshape(-1)
-            gd = float(2.0 * ivec @ (Ji @ d))
+            gd = float(2.0 * ir @ (Jr @ d))
             dphi = gd - nu * s.viol
             phi0 = s.f + nu * s.viol
-            # step measured by what it does: on the currents [A] and the angles [rad]
-            step = max(float(np.abs(Ji @ d).max()), float(np.abs(self.Swin @ d).max()))
+            # step measured by what it does: on the currents [A] (every motor's) and the angles [rad]
+            step = max(float(np.abs(Jr @ d).max()), float(np.abs(self.Swin @ d).max()))
             history.append(step)
             progress.solver_step(self.p.name, "coupled-sqp", len(history), step)
             if not self._near and step <= 1e-3 and self._last_exact:
@@ -472,9 +507,9 @@ class CoupledSQP:
                 d, y, znew, status = self.subproblem(s, B, Ji, keep, z_guess=z, groups=groups)
                 z = znew
                 D = d.reshape(n, N).T
-                gd = float(2.0 * ivec @ (Ji @ d))
+                gd = float(2.0 * ir @ (Jr @ d))
                 dphi = gd - nu * s.viol
-                step = max(float(np.abs(Ji @ d).max()), float(np.abs(self.Swin @ d).max()))
+                step = max(float(np.abs(Jr @ d).max()), float(np.abs(self.Swin @ d).max()))
                 history[-1] = step
             if self.verbose:
                 print(f"SQP {it}: f={s.f:.12g} viol={s.viol:.3g} step={step:.3g} |d|={np.abs(D).max():.3g} "

@@ -14,6 +14,15 @@ the dynamics of the reported trajectory give the reported τ exactly, and the
 QP that produced it used a τ within ξ of it.  Currents are i = (u + r τ)/K_m
 with the reported τ.
 
+A closed chain's dependent motors.  A support stage's loss counts all its motors,
+the dependent joints' as well as the independent ones'; the per-joint QPs (5.29)–(5.37) can
+only act on the independent joints, and a dependent motor's current depends on all of them
+through the closure, so the thesis's loop cannot minimise it.  The fixed point is therefore
+reported on the all-motor basis (``energy`` counts the dependent motors at its motion, as the
+stage's reported ``joule_energy_J`` does) while it minimises the independent motors' loss only:
+its gap to the coupled SQP's optimum, which minimises all of them, is what the thesis's method
+leaves on the table (a note on the solution states it).
+
 A fixed point is an equilibrium of per-joint problems, not the optimum of the
 coupled problem (see :mod:`kamambare.optimise.coupled`).  Whether the map contracts is
 decided by numbers the thesis does not give (J_m above all); the certificate
@@ -207,6 +216,10 @@ def _solve_fixed_point(problem: StageProblem, load: StageLoad, xi: float, max_it
         sol.lipschitz_bound = cert.frobenius
         sol.spectral_radius = cert.spectral_radius
         sol.lipschitz_sampled_max = cert.frobenius_sampled_max
+    if sol.dependent_names:
+        sol.notes.append(f"fixed point: its per-joint QPs minimise the {len(problem.joints)} independent motors' "
+                         f"loss only; its energy counts all {len(problem.joints) + len(sol.dependent_names)} motors "
+                         f"(the dependent ones at its motion)")
     if not run.converged:
         sol.notes.append(f"fixed point {run.reason} after {len(run.residuals)} iterations, "
                          f"last residual {run.residuals[-1]:.3g} N m")

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..mechanics.loads import StageLoad
+from ..mechanics.loads import StageLoad, dependent_currents
 from ..robot.params import Battery
 from .qp import JointQPMatrices, StageProblem
 from .stage_result import JointSeries
@@ -16,7 +16,8 @@ from .stage_result import JointSeries
 
 @dataclass(frozen=True)
 class StageEnergy:
-    """Energy figures of a stage's moving motors (§6.5, table 6.4).
+    """Energy figures of a stage's moving motors (§6.5, table 6.4): all of them, the
+    independent joints' and a closed chain's dependent joints'.
 
     joule_J: Σ_b Σ_j R_a i_bj² Δt [J].  net_electrical_J: Σ V_a i_a Δt [J]
     (what the battery delivers net, regeneration counted negative).
@@ -84,6 +85,9 @@ class StageSolution:
     coupled_energy: StageEnergy | None = None
     fixed_point_info: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    #: a closed chain's dependent joints and their motor currents (N, m) [A] (in ``energy``)
+    dependent_names: tuple[str, ...] = ()
+    dependent_current: np.ndarray | None = None
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -93,6 +97,23 @@ class StageSolution:
     def w(self) -> np.ndarray:
         """(N, n) the QP variable u / K_m [A]."""
         return self.u / self.problem.motor.K_m
+
+
+def evaluate_load(load: StageLoad, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray,
+                  derivatives: bool = False):  # type: ignore[no-untyped-def]
+    """(τ (N, n), (∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈) or None, the dependent joints' series or None) in one
+    pass where the load allows it.  A closed chain's load (``with_dependent`` / ``load``)
+    also gives its dependent joints (:class:`kamambare.mechanics.loads.DependentSeries`,
+    with derivatives when ``derivatives``): their motors count in the stage's objective."""
+    both = getattr(load, "load", None) if derivatives else None
+    if both is not None:
+        ls = both(theta, dtheta, ddtheta)
+        return ls.tau, (ls.dtau_dq, ls.dtau_dv, ls.dtau_da), getattr(ls, "dependent", None)
+    wd = getattr(load, "with_dependent", None)
+    if wd is not None:
+        tau, dep = wd(theta, dtheta, ddtheta)
+        return tau, None, dep
+    return load.torques(theta, dtheta, ddtheta), None, None
 
 
 def trajectory_from_w(mats: list[JointQPMatrices], W: np.ndarray
@@ -115,16 +136,29 @@ def trajectory_from_w(mats: list[JointQPMatrices], W: np.ndarray
 def assemble_solution(problem: StageProblem, mats: list[JointQPMatrices], W: np.ndarray,
                       load: StageLoad, **info: object) -> StageSolution:
     """Build a StageSolution from the variables W (N, n) [A]: τ recomputed from the motion
-    (re-integrated by the ZOH recursion when ``mats`` is a banded stage, O(N))."""
+    (re-integrated by the ZOH recursion when ``mats`` is a banded stage, O(N)).
+
+    ``energy`` counts every motor of the stage: the independent joints' and, for a closed
+    chain, the dependent joints' (``dependent_current``, from the load's dependent series by
+    :func:`kamambare.mechanics.loads.dependent_currents`) — the basis the stage reports."""
     motor = problem.motor
     th, dth, ddth = mats.trajectory(W) if hasattr(mats, "trajectory") else trajectory_from_w(mats, W)
-    tau = load.torques(th[1:], dth[1:], ddth)
+    tau, _, dep = evaluate_load(load, th[1:], dth[1:], ddth)
     u = motor.K_m * W
     current = (u + problem.r * tau) / motor.K_m
     voltage = motor.R_a * current + motor.K_b * dth[1:] / problem.r
-    energy = stage_energy(current, voltage, problem.dt, motor.R_a)
-    return StageSolution(problem=problem, u=u, theta=th, dtheta=dth, ddtheta=ddth, tau=tau,
-                         current=current, voltage=voltage, energy=energy, **info)  # type: ignore[arg-type]
+    i_all, V_all = current, voltage
+    dep_i = None
+    if dep is not None and len(dep.names):
+        dep_i, dep_V, _ = dependent_currents(dep, motor, problem.r)
+        i_all, V_all = np.hstack([current, dep_i]), np.hstack([voltage, dep_V])
+    energy = stage_energy(i_all, V_all, problem.dt, motor.R_a)
+    sol = StageSolution(problem=problem, u=u, theta=th, dtheta=dth, ddtheta=ddth, tau=tau,
+                        current=current, voltage=voltage, energy=energy, **info)  # type: ignore[arg-type]
+    if dep_i is not None:
+        sol.dependent_names = tuple(dep.names)
+        sol.dependent_current = dep_i
+    return sol
 
 
 

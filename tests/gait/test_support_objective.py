@@ -1,0 +1,114 @@
+"""A support stage's optimiser minimises what the stage reports: the Joule loss of *all* its motors.
+
+Stage I of the default cycle (grasp contact) is solved by the banded SQP; at its optimum the
+reported total — Σ R_a i² Δt over the independent and the dependent motors, computed by the
+reporting path (``assemble_solution``, whose dependent currents come from the closure and
+``invert_motor``), not by the SQP's own linearisation — must be stationary on the feasible set:
+its gradient in the QP variables W, by central differences, projected on the null space of the
+equalities (terminal rest) and of the window rows active at the optimum, is small against the
+gradient itself.  Solved with the dependent motors hidden from the objective (only the two
+independent motors counted, as before), the same check fails.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import null_space
+
+import kamambare.gait.stage as stage_mod
+from kamambare.gait import plan_cycle
+from kamambare.gait.scenario import default_scenario_text, parse_scenario
+from kamambare.mechanics.dynamics import LoadSeries
+from kamambare.optimise.banded_sqp import solve_coupled_banded
+from kamambare.optimise.qp import build_stage_qps
+from kamambare.optimise.solution import assemble_solution
+
+
+class _Captured(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def stage_one():
+    """(problem, load) of stage I as the planner poses it (planning stops there)."""
+    real = stage_mod.solve_stage
+    got = {}
+
+    def grab(problem, load, **kw):  # type: ignore[no-untyped-def]
+        got["I"] = (problem, load)
+        raise _Captured
+
+    stage_mod.solve_stage = grab
+    try:
+        with pytest.raises(_Captured):
+            plan_cycle(parse_scenario(default_scenario_text()), jobs=1)
+    finally:
+        stage_mod.solve_stage = real
+    return got["I"]
+
+
+class IndependentOnly:
+    """The load with its dependent joints hidden: the objective counts the independent motors only."""
+
+    def __init__(self, inner):  # type: ignore[no-untyped-def]
+        self.inner = inner
+        self.joint_names = inner.joint_names
+
+    def torques(self, *x):  # type: ignore[no-untyped-def]
+        return self.inner.torques(*x)
+
+    def derivatives(self, *x):  # type: ignore[no-untyped-def]
+        return self.inner.derivatives(*x)
+
+    def load(self, *x):  # type: ignore[no-untyped-def]
+        s = self.inner.load(*x)
+        return LoadSeries(s.tau, s.dtau_dq, s.dtau_dv, s.dtau_da)
+
+
+def projected_gradient_ratio(problem, load, W: np.ndarray, eps: float = 1e-6) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """(‖Z Zᵀ g‖ / ‖g‖, ‖g‖) for g the central-difference gradient in W of the reported all-motor
+    loss and Z an orthonormal basis of the directions that keep the terminal equalities and the
+    window rows active at W."""
+    mats, _ = build_stage_qps(problem)
+    N, n = W.shape
+
+    def F(Wx):  # type: ignore[no-untyped-def]
+        return assemble_solution(problem, mats, Wx, load, iterations=0, residual_history=[], converged=True,
+                                 method="check").energy.joule_J
+
+    g = np.zeros((N, n))
+    for b in range(n):
+        for j in range(N):
+            Wp, Wm = W.copy(), W.copy()
+            Wp[j, b] += eps
+            Wm[j, b] -= eps
+            g[j, b] = (F(Wp) - F(Wm)) / (2 * eps)
+    Zs = []
+    for b, m in enumerate(mats):
+        th = m.Sth @ W[:, b] + m.sth
+        active = (th - m.spec.theta_min <= 1e-7) | (m.spec.theta_max - th <= 1e-7)
+        E = np.vstack([m.A, m.Sth[active]])
+        Zs.append(null_space(E))
+    pg = np.concatenate([Z @ (Z.T @ g[:, b]) for b, Z in enumerate(Zs)])
+    return float(np.linalg.norm(pg) / np.linalg.norm(g)), float(np.linalg.norm(g))
+
+
+def test_the_sqp_optimum_of_a_support_stage_is_stationary_for_the_reported_total(stage_one):
+    problem, load = stage_one
+    sol = solve_coupled_banded(problem, load)
+    assert sol.converged
+    assert len(sol.dependent_names) == 6  # the 8 joints of two gripping legs, 2 independent
+    ratio, gnorm = projected_gradient_ratio(problem, load, sol.w)
+    print(f"all motors: projected gradient / gradient = {ratio:.3g} (‖g‖ = {gnorm:.3g} J/A)")
+    assert ratio < 1e-4
+
+
+def test_counting_only_the_independent_motors_fails_the_stationarity_check(stage_one):
+    problem, load = stage_one
+    sol = solve_coupled_banded(problem, IndependentOnly(load))
+    assert sol.converged
+    assert not sol.dependent_names  # the objective saw two motors
+    ratio, _ = projected_gradient_ratio(problem, load, sol.w)
+    print(f"independent motors only: projected gradient / gradient = {ratio:.3g}")
+    assert ratio > 1e-3
