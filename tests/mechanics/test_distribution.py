@@ -25,6 +25,7 @@ from kamambare.gait.scenario import default_scenario
 from kamambare.mechanics.closed_chain import SupportChain
 from kamambare.mechanics.contact import ContactSpec, normal_basis, wrench_rows
 from kamambare.mechanics.support_load import SupportLoad
+from kamambare.robot.model import JOINT_NAMES
 
 SC = default_scenario()
 CTX = gait.WalkContext.from_scenario(SC)
@@ -225,3 +226,44 @@ def test_support_load_derivatives_against_the_reference(model):
         assert np.abs(D - R).max() < 2e-5 * scale
     # a dropped term (the θ derivative zeroed) is seen by the same comparison
     assert np.abs(ref.dtau_dq).max() > 1e-3
+
+
+@pytest.mark.parametrize("model", ["grasp", "weld"])
+def test_dependent_joints_series_against_the_chain_trajectory(model):
+    """The dependent joints' τ, θ̇, θ̈ the optimiser sees (SupportLoad.load's DependentSeries)
+    equal the slow path's (SupportChain.trajectory: continuation, the chain's own tangent,
+    drift and distribution), and their derivatives in x = [θ, θ̇, θ̈] equal central
+    differences of that slow path (re-solved closure at every perturbed θ)."""
+    ch = chain_with(model)
+    load = SupportLoad(ch)
+    n = 6
+    t = np.linspace(1, n, n) / n
+    th = ch.chart_values(ch.q_start) + np.c_[0.02 * t ** 2, -0.015 * t ** 2]
+    dth = np.c_[0.04 * t, -0.03 * t] / 10
+    ddth = np.c_[0.04 + 0 * t, -0.03 + 0 * t] / 100
+    dep = load.load(th, dth, ddth).dependent
+    assert len(dep.names) == 6 and not set(dep.names) & {"leg1_q1", "leg3_q1"}
+    cols = [JOINT_NAMES.index(nm) for nm in dep.names]
+
+    def slow(x):  # type: ignore[no-untyped-def]
+        tr = ch.trajectory(x[0], x[1], x[2])
+        return np.hstack([tr.tau[:, cols], tr.v[:, [6 + c for c in cols]], tr.a[:, [6 + c for c in cols]]])
+
+    x0 = [th, dth, ddth]
+    ref = slow(x0)
+    fast = np.hstack([dep.tau, dep.dtheta, dep.ddtheta])
+    assert np.abs(fast - ref).max() < 1e-9
+    Dfast = np.concatenate([dep.d_tau, dep.d_dtheta, dep.d_ddtheta], axis=1)  # (N, 3m, 3n)
+    # (θ step 1e-6: at the last sample the grasp's active set changes within 1e-5 of the point)
+    for p_, h in ((0, 1e-6), (1, 1e-3), (2, 1e-2)):
+        for b in range(2):
+            xp = [y.copy() for y in x0]
+            xm = [y.copy() for y in x0]
+            xp[p_][:, b] += h
+            xm[p_][:, b] -= h
+            col = (slow(xp) - slow(xm)) / (2 * h)
+            scale = max(1.0, np.abs(col).max())
+            err = np.abs(Dfast[:, :, 2 * p_ + b] - col)
+            assert err.max() < 2e-5 * scale, (p_, b, np.argwhere(err > 2e-5 * scale), h)
+    # the comparison sees a dropped term: the closure's drift in θ̈_d (its θ̇ derivative) is not small
+    assert np.abs(dep.d_ddtheta[:, :, 2:4]).max() > 1e-4
