@@ -56,10 +56,14 @@ w_j = R_a (r/K_m)² (:func:`current_per_torque` — the one place the drive mode
 enters: i = r τ / K_m), so Σ w τ² = Σ R_a i² over *all* motors of the stage (the
 locked legs' terms are constant and left out).  ε = ``lambda_regularisation`` ·
 min w keeps the QP strictly convex where J_c loses rank (three level grips: rank
-17 of 18) — no rank cut-off.  ProxSuite (dense), built once per distribution and
-warm-started from the previous sample; the active set it finds is then fixed and
-the KKT system solved exactly ("polish"): on that piece τ is affine in b, so its
-derivatives are exact (parametric QP with the active set fixed).  A motion that
+17 of 18) — no rank cut-off.  Per sample the active set of the previous one is tried
+first: the KKT system on that set solved (one small LU), accepted when its point is
+primal feasible and its multipliers have the right signs (the QP is strictly convex:
+it is then the solution).  Only when that guess fails is ProxSuite (dense, built once
+per distribution, warm-started) called, and the active set it finds is then fixed and
+the KKT system solved exactly ("polish").  On a fixed active set τ is affine in b and
+smooth in J_c: :meth:`GraspDistribution.sensitivity` gives its exact derivatives
+(implicit function theorem on the KKT system).  A motion that
 needs more wrench than allowed raises :class:`~kamambare.errors.LimitsError`
 naming the stage, the leg, the component and the least excess (a second QP with
 slacks).
@@ -262,7 +266,8 @@ class GraspDistribution:
         self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
         self._built = False
         self._warm: tuple | None = None
-        self.stats = {"qp_solves": 0, "qp_iterations": 0}
+        self.stats = {"qp_solves": 0, "qp_iterations": 0, "kkt_guesses": 0}
+        self._last_act: tuple | None = None  # the last active set found (the next guess)
         BIG = 1e20
         self._lo_ps = np.where(np.isfinite(self.lo), self.lo, -BIG)
         self._hi_ps = np.where(np.isfinite(self.hi), self.hi, BIG)
@@ -284,11 +289,20 @@ class GraspDistribution:
         X = np.empty((K, self.n))
         acts = []
         for k in range(K):
-            if active is None:
-                x_qp, act = self._qp(A, Ba[k], k)
-            else:
+            if active is not None:
                 act = active[k]
-            X[k] = self._polish(A, Ba[k], act)
+            else:
+                # the previous sample's active set first (one KKT solve, accepted by its signs and
+                # feasibility); ProxSuite only when that guess fails
+                x = None if self._last_act is None else self._guess(J, Ba[k], self._last_act)
+                if x is not None:
+                    self.stats["kkt_guesses"] += 1
+                    X[k] = x
+                    acts.append(self._last_act)
+                    continue
+                act = self._qp(A, Ba[k], k)[1]
+                self._last_act = act
+            X[k] = self._polish(J, Ba[k], act)[0]
             acts.append(act)
         tau = np.zeros((K, 16))
         locked = _locked(self.layout, nv)
@@ -326,33 +340,78 @@ class GraspDistribution:
                     if abs(z[i]) > self.active_tol * max(zmax, 1.0))
         return x, act
 
-    def _polish(self, A: np.ndarray, b: np.ndarray, act) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """The KKT solution with the active rows as equalities (exact, affine in b).
+    def _polish(self, J: np.ndarray, b: np.ndarray, act) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+        """The KKT solution x = (τ_g, λ) with the active rows as equalities (exact, affine in b),
+        and the active rows' multipliers ν (upper bound: ν ≥ 0 at the optimum; lower: ν ≤ 0).
 
         The joint rows of the equations of motion give τ_g = b_g − J_gᵀλ; what is left is
         min w ‖b_g − J_gᵀλ‖² + ε w ‖λ‖² s.t. J_ffᵀλ = b_ff and the active rows, a KKT
-        system in λ alone (6g + 6 + active), solved by LU (least squares if singular).
-        One weight w for all motors (identical motors and gearboxes): a per-joint drive
-        model makes it J_g W J_gᵀ and J_g W b_g, W = diag(w_j)."""
+        system in λ alone (6g + 6 + active, :meth:`_kkt_system`), solved by LU (least squares
+        if singular).  One weight w for all motors (identical motors and gearboxes): a
+        per-joint drive model makes it J_g W J_gᵀ and J_g W b_g, W = diag(w_j)."""
+        Kmat, rhs, Jg, bg, rows, m6 = self._kkt_system(J, b, act)
+        try:
+            sol = np.linalg.solve(Kmat, rhs)
+        except np.linalg.LinAlgError:
+            sol = np.linalg.lstsq(Kmat, rhs, rcond=None)[0]
+        lam = sol[:m6]
+        return np.concatenate([bg - Jg @ lam, lam]), sol[m6 + 6:]
+
+    def _guess(self, J: np.ndarray, b: np.ndarray, act):  # type: ignore[no-untyped-def]
+        """x when ``act`` (the previous sample's active set) is this sample's optimal one — its
+        KKT point primal feasible (every bound within ``bound_tol``) with multipliers of the
+        right signs: the QP is strictly convex, so it is then the QP's unique solution — else None."""
+        x, nu = self._polish(J, b, act)
+        sides = np.array([sd for _, sd in act], dtype=float)
+        if nu.size and np.any(sides * nu < -1e-9 * max(1.0, float(np.abs(nu).max()))):
+            return None
+        Cx = self.C @ x
+        if np.any(Cx > self.hi + self.bound_tol) or np.any(Cx < self.lo - self.bound_tol):
+            return None
+        return x
+
+    def _kkt_system(self, J: np.ndarray, b: np.ndarray, act):  # type: ignore[no-untyped-def]
+        """(Kmat, rhs, Jg, bg, rows, m6) of :meth:`_polish`'s KKT system in λ for b (n_eq,)."""
         ng = self.ng
-        Jg = A[6:, ng:]  # (ng, 6g) = J_gᵀ
+        Jg = J[:, self.layout.idx_v_joints].T  # (ng, 6g) = J_gᵀ (A's joint rows)
+        Jff = J[:, self.layout.active_v[:6]].T  # (6, 6g)
         bg = b[6:]
         rows = [i for i, _ in act]
-        E = np.vstack([A[:6, ng:], self.C[rows, ng:]]) if rows else A[:6, ng:]
+        E = np.vstack([Jff, self.C[rows, ng:]]) if rows else Jff
         e = np.concatenate([b[:6], [self.hi[i] if sd > 0 else self.lo[i] for i, sd in act]])
         m6 = Jg.shape[1]
-        K = np.zeros((m6 + E.shape[0], m6 + E.shape[0]))
-        K[:m6, :m6] = Jg.T @ Jg
-        K[:m6, :m6] += self.lambda_regularisation * np.eye(m6)
-        K[:m6, m6:] = E.T
-        K[m6:, :m6] = E
-        rhs = np.concatenate([Jg.T @ bg, e])
-        try:
-            sol = np.linalg.solve(K, rhs)
-        except np.linalg.LinAlgError:
-            sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
-        lam = sol[:m6]
-        return np.concatenate([bg - Jg @ lam, lam])
+        Kmat = np.zeros((m6 + E.shape[0], m6 + E.shape[0]))
+        Kmat[:m6, :m6] = Jg.T @ Jg + self.lambda_regularisation * np.eye(m6)
+        Kmat[:m6, m6:] = E.T
+        Kmat[m6:, :m6] = E
+        return Kmat, np.concatenate([Jg.T @ bg, e]), Jg, bg, rows, m6
+
+    def sensitivity(self, J: np.ndarray, b: np.ndarray, act, dJ: np.ndarray, db: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """(ng, p) the derivatives of the grounded joints' τ_g along p directions, the active
+        set ``act`` held: J (6g, nv) and b (n_eq,) (the equations' active rows) at the point,
+        dJ (p, 6g, nv) and db (n_eq, p) their derivatives along each direction.
+
+        The polished distribution solves K(J) s = r(J, b), s = (λ, ν) (:meth:`_polish`); with
+        the active set fixed it is smooth, and (implicit function theorem)
+        δs = K⁻¹ (δr − δK s), δτ_g = δb_g − δJ_g λ − J_g δλ, where
+        K = [J_gᵀJ_g + εI, Eᵀ; E, 0], E = [J_ffᵀ; C_active], r = [J_gᵀ b_g; b_ff; bounds]
+        (C, the bounds and so δE's C rows are constant: the grips are welded)."""
+        Kmat, rhs, Jg, bg, rows, m6 = self._kkt_system(J, b, act)
+        sol = np.linalg.solve(Kmat, rhs)
+        lam, nu = sol[:m6], sol[m6:]
+        p = db.shape[1]
+        gv, ffv = self.layout.idx_v_joints, self.layout.active_v[:6]
+        dJg = dJ[:, :, gv].transpose(0, 2, 1)  # (p, ng, 6g)
+        dJff = dJ[:, :, ffv].transpose(0, 2, 1)  # (p, 6, 6g)
+        dbg = db[6:]  # (ng, p)
+        R = np.zeros((Kmat.shape[0], p))
+        # δr − δK s, per direction
+        R[:m6] = (np.einsum("pgc,g->cp", dJg, bg) + Jg.T @ dbg
+                  - np.einsum("pgc,gd,d->cp", dJg, Jg, lam) - np.einsum("gc,pgd,d->cp", Jg, dJg, lam)
+                  - np.einsum("pfc,f->cp", dJff, nu[:6]))
+        R[m6:m6 + 6] = db[:6] - np.einsum("pfc,c->fp", dJff, lam)
+        ds = np.linalg.solve(Kmat, R)
+        return dbg - np.einsum("pgc,c->gp", dJg, lam) - Jg @ ds[:m6]
 
     def kkt_residuals(self, J: np.ndarray, b: np.ndarray, x: np.ndarray) -> dict:
         """The KKT conditions of the distribution QP at x (for tests): stationarity

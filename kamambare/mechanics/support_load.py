@@ -52,12 +52,24 @@ Contact models "thesis" and "grasp" (mechanics.distribution)
     The chain's ``contact_distribution`` replaces the minimum-norm operator S P:
     per sample b = M a + h (RNEA; with the wrenches through the joints q1 for the
     thesis) is handed to the distribution.  Its map from b to τ is linear (the
-    thesis's pseudo-inverse) or affine on a fixed active set (the grasp's QP), so
-    with the active sets of the base point held fixed: ∂τ/∂θ̈ by central
-    differences in θ̈ (exact: τ is affine in θ̈), ∂τ/∂θ̇ by central differences
-    in θ̇ (exact: quadratic), ∂τ/∂θ by central differences along the tangent
-    (``theta_step``, O(h²), as ``"fd"`` above) — the derivative of the parametric
-    QP's solution with its active set fixed, i.e. of its KKT system.
+    thesis's pseudo-inverse) or affine on a fixed active set (the grasp's QP).
+    The grasp (``contact_derivative = "exact"``, the default): with the base
+    point's active sets held, τ_g solves the linear KKT system K(J_c) s = r(J_c, b)
+    of :meth:`GraspDistribution.sensitivity`; its derivative along x_j is
+    K⁻¹(δr − δK s) (implicit function theorem) with δb from the weld's chain rule
+    (computeRNEADerivatives, the frame velocity / acceleration derivatives: ∂b/∂θ
+    along the tangent, ∂b/∂θ̇, ∂b/∂θ̈ = M N) and δJ_c from the frame Jacobian
+    time variation along t_j — exact, one KKT factorisation a sample.  The thesis
+    (and ``"fd"``): central differences with the active sets held: in θ̈ exact
+    (τ affine in θ̈), in θ̇ exact (quadratic), in θ along the tangent
+    (``theta_step``, O(h²), as ``"fd"`` above).
+
+Dependent joints
+    Every call also gives the dependent joints' (the grounded legs' other joints)
+    τ_d, θ̇_d = (N θ̇)_d, θ̈_d = (N θ̈ + a_d)_d (:class:`DependentSeries`), and
+    :meth:`load` their derivatives in x (exact under the grasp; central
+    differences, as above, under the weld and the thesis): the optimiser counts
+    their motors' loss.
 """
 
 from __future__ import annotations
@@ -96,6 +108,9 @@ class SupportLoad:
     #: "exact" (chain rule through Pinocchio's kinematic / RNEA derivatives) or "fd"
     #: (central differences along the tangent)
     theta_derivative: str = "exact"
+    #: under a contact model with a KKT sensitivity (the grasp): "exact" (implicit function
+    #: theorem on the distribution's KKT system) or "fd" (central differences, active set held)
+    contact_derivative: str = "exact"
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -318,23 +333,8 @@ class SupportLoad:
         P = W⁻¹Cᵀ G⁻¹ Nᵀ (basis N, C = N_gᵀ, G = C W⁻¹ Cᵀ) differentiated in δN.
         """
         K, nv, n = Nt.shape
-        act, dep = self.active_v, self.dep_v
-        Jinv = base["Jinv"]
-        M = base["M"]
-        # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
-        DJN_t = np.einsum("kicv,kvj->kcij", base["DJN"], Nt)
-        dN = np.zeros((K, nv, n, n))
-        dN[:, dep] = -np.einsum("kcd,kdij->kcij", Jinv, DJN_t)
-        dV = np.einsum("kvij,ki->kvj", dN, dth)  # (K, nv, n_j)
-        dgam = base["dgdq"] @ Nt + base["dgdv"] @ dV  # (K, 6g, n)
-        dJad = base["DJad"] @ Nt
-        dA = np.einsum("kvij,ki->kvj", dN, ddth)
-        dA[:, dep] -= Jinv @ (dgam + dJad)
-        dB = (base["dRdq"] @ Nt + base["dRdv"] @ dV + M @ dA)[:, act]  # (K, n_act, n)
-        fr = self.chain.friction
-        if fr is not None:
-            gam_v = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
-            dB[:, 6:] += gam_v[self.chain.idx_v_joints - 6][None, :, None] * dV[:, self.chain.idx_v_joints]
+        act = self.active_v
+        dN, _, _, dB = self._motion_theta_derivatives(base, Nt, dth, ddth)
         B = base["B"]
         # P in the basis N and its derivative
         Na = Nt[:, act, :]
@@ -355,6 +355,91 @@ class SupportLoad:
                 + WCt @ (Gi @ (dNa.transpose(0, 2, 1) @ B[:, :, None]))
             Dq[:, :, j] += dPb[:, self.ind_g, 0]
         return Dq
+
+    def _motion_theta_derivatives(self, base, Nt, dth, ddth):  # type: ignore[no-untyped-def]
+        """(δN (K, nv, n, n), δv, δa (K, nv, n), δb (K, n_act, n)): the derivatives along the
+        tangents t_j = N e_j of N, v = N θ̇, a = N θ̈ + a_d and b = M a + h (+ viscous friction)
+        at fixed θ̇, θ̈ (the chain rule of :meth:`_dtau_dtheta`'s text)."""
+        K, nv, n = Nt.shape
+        act, dep = self.active_v, self.dep_v
+        Jinv = base["Jinv"]
+        M = base["M"]
+        # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
+        DJN_t = np.einsum("kicv,kvj->kcij", base["DJN"], Nt)
+        dN = np.zeros((K, nv, n, n))
+        dN[:, dep] = -np.einsum("kcd,kdij->kcij", Jinv, DJN_t)
+        dV = np.einsum("kvij,ki->kvj", dN, dth)  # (K, nv, n_j)
+        dgam = base["dgdq"] @ Nt + base["dgdv"] @ dV  # (K, 6g, n)
+        dJad = base["DJad"] @ Nt
+        dA = np.einsum("kvij,ki->kvj", dN, ddth)
+        dA[:, dep] -= Jinv @ (dgam + dJad)
+        dB = (base["dRdq"] @ Nt + base["dRdv"] @ dV + M @ dA)[:, act]  # (K, n_act, n)
+        fr = self.chain.friction
+        if fr is not None:
+            gam_v = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
+            dB[:, 6:] += gam_v[self.chain.idx_v_joints - 6][None, :, None] * dV[:, self.chain.idx_v_joints]
+        return dN, dV, dA, dB
+
+    def _motion_rate_derivatives(self, base, Nt):  # type: ignore[no-untyped-def]
+        """(∂a/∂θ̇ (K, nv, n), ∂b/∂θ̇, ∂b/∂θ̈ (K, n_act, n)) at fixed q: v = N θ̇,
+        ∂a_dep/∂v = −J_dep⁻¹ ∂γ/∂v, ∂a/∂θ̈ = N (+ viscous friction in ∂b/∂θ̇)."""
+        act = self.active_v
+        M = base["M"]
+        Na = Nt[:, act, :]
+        dAdv = np.zeros_like(Nt)
+        dAdv[:, self.dep_v] = base["dAddv"] @ Nt
+        dBdv = (base["dRdv"][:, act, :] + M[:, act][:, :, self.dep_v] @ base["dAddv"]) @ Nt
+        fr = self.chain.friction
+        if fr is not None:
+            gam = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
+            Gd = np.zeros(self.chain.n_act)
+            Gd[6:] = gam[self.chain.idx_v_joints - 6]
+            dBdv = dBdv + Gd[None, :, None] * Na
+        dBda = M[:, act][:, :, act] @ Na
+        return dAdv, dBdv, dBda
+
+    def _jacobian_variations(self, Q: np.ndarray, Nt: np.ndarray) -> np.ndarray:
+        """(K, n, 6g, nv) δ_j J_c = d/ds J_c(q ⊕ s t_j) at s = 0 along the tangents t_j = N e_j
+        (Pinocchio's frame Jacobian time variation with the velocity t_j)."""
+        m, d = self.model, self.data
+        K, nv, n = Nt.shape
+        out = np.empty((K, n, self.n_con, nv))
+        for k in range(K):
+            for j in range(n):
+                pin.computeJointJacobiansTimeVariation(m, d, Q[k], Nt[k, :, j])
+                for c, f in enumerate(self.frames):
+                    out[k, j, 6 * c:6 * c + 6] = pin.getFrameJacobianTimeVariation(m, d, f, _LOCAL)
+        return out
+
+    def _load_grasp_exact(self, Q, J, R, dth, ddth) -> LoadSeries:  # type: ignore[no-untyped-def]
+        """τ, the dependent series and their exact derivatives under the grasp (module text):
+        with the active set of the base point held, the distribution is the solution of a
+        linear KKT system K(J) s = r(J, b); its derivative along a direction with δJ, δb is
+        K⁻¹(δr − δK s) (:meth:`GraspDistribution.sensitivity`), δb from Pinocchio's RNEA and
+        kinematics derivatives, δJ from the frame Jacobian time variation."""
+        base = self._evaluate_contact(Q, J, dth, ddth)
+        self._remember(Q, J, R, base["N"])
+        Nt = base["N"]
+        K, n = dth.shape
+        mo = self._evaluate(Q, J, dth, ddth, derivs=True, check=False, motion_only=True)
+        _, dV, dA, dBq = self._motion_theta_derivatives(mo, Nt, dth, ddth)
+        dAdv, dBdv, dBda = self._motion_rate_derivatives(mo, Nt)
+        dJ = self._jacobian_variations(Q, Nt)
+        dJ_all = np.zeros((K, 3 * n, self.n_con, self.model.nv))
+        dJ_all[:, :n] = dJ
+        dB_all = np.concatenate([dBq, dBdv, dBda], axis=2)  # (K, n_act, 3n): θ, θ̇, θ̈ columns
+        dist = self.contact
+        dtau = np.empty((K, len(self.chain.idx_v_joints), 3 * n))
+        for k in range(K):
+            dtau[k] = dist.sensitivity(J[k], mo["B"][k], base["active"][k], dJ_all[k], dB_all[k])
+        vj = self.dep_vj
+        zero = np.zeros((K, len(vj), n))
+        d_dth = np.concatenate([dV[:, vj], Nt[:, vj], zero], axis=2)
+        d_ddth = np.concatenate([dA[:, vj], dAdv[:, vj], Nt[:, vj]], axis=2)
+        Dt = dtau[:, self.ind_g]
+        dep = DependentSeries(self.dep_names, base["tau_dep"], base["V"][:, vj], base["A"][:, vj],
+                              d_tau=dtau[:, self.dep_g], d_dtheta=d_dth, d_ddtheta=d_ddth)
+        return LoadSeries(base["tau"], Dt[:, :, :n], Dt[:, :, n:2 * n], Dt[:, :, 2 * n:], dep)
 
     def reference_load(self, theta, dtheta, ddtheta, with_derivatives: bool = True) -> LoadSeries:  # type: ignore[no-untyped-def]
         """The slow reference: :meth:`SupportChain.load` (continuation from q_start,
@@ -527,6 +612,8 @@ class SupportLoad:
 
     def _load_contact(self, Q, J, R, dth, ddth) -> LoadSeries:  # type: ignore[no-untyped-def]
         """τ and its derivatives under a "thesis" / "grasp" contact model (module text)."""
+        if self.contact_derivative == "exact" and hasattr(self.contact, "sensitivity"):
+            return self._load_grasp_exact(Q, J, R, dth, ddth)
         base = self._evaluate_contact(Q, J, dth, ddth)
         self._remember(Q, J, R, base["N"])
         act = base["active"]
@@ -600,21 +687,26 @@ class SupportLoad:
         Nt[:, self.ind_v, np.arange(self.n)] = 1.0
         return Jinv, Nt
 
-    def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True):  # type: ignore[no-untyped-def]
-        """τ (K, n) at configurations Q with J_c J; and the intermediates."""
+    def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True,  # type: ignore[no-untyped-def]
+                  motion_only: bool = False):
+        """τ (K, n) at configurations Q with J_c J; and the intermediates.  ``motion_only``:
+        the motion, b = M a + h (active rows) and, with ``derivs``, their derivatives' data
+        only — no distribution (what a contact model's exact derivatives start from)."""
         ch = self.chain
-        if self.contact is not None:
+        if self.contact is not None and not motion_only:
             return self._evaluate_contact(Q, J, dth, ddth, check=check)
         K = Q.shape[0]
         Jinv, Nt = self._tangents(Q, J, check)  # J_dep⁻¹ and the tangents, cond(J_dep) checked
-        # distribution operator S P (K, n, n_act) from an orthonormal kernel basis
-        Qb, _ = np.linalg.qr(Nt[:, self.active_v, :])  # (K, n_act, n)
-        C = Qb[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
-        WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]  # (K, n_g, n)
-        G = C @ WCt
-        SPall = WCt @ np.linalg.solve(G, Qb.transpose(0, 2, 1))  # (K, n_g, n_act)
-        SP = SPall[:, self.ind_g, :]  # (K, n, n_act)
-        out = {"N": Nt, "SP": SP}
+        out = {"N": Nt}
+        if not motion_only:
+            # distribution operator S P (K, n, n_act) from an orthonormal kernel basis
+            Qb, _ = np.linalg.qr(Nt[:, self.active_v, :])  # (K, n_act, n)
+            C = Qb[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
+            WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]  # (K, n_g, n)
+            G = C @ WCt
+            SPall = WCt @ np.linalg.solve(G, Qb.transpose(0, 2, 1))  # (K, n_g, n_act)
+            SP = SPall[:, self.ind_g, :]  # (K, n, n_act)
+            out["SP"] = SP
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
         zero = np.zeros(m.nv)
@@ -672,10 +764,12 @@ class SupportLoad:
         if fr is not None:
             tf = fr.torque(V[:, 6:])
             B[:, 6:] += tf[:, ch.idx_v_joints - 6]
-        out["tau"] = np.einsum("kna,ka->kn", SP, B)
-        out["tau_dep"] = np.einsum("kna,ka->kn", SPall[:, self.dep_g, :], B)
         out["V"], out["A"] = V, A
         out["B"] = B
+        if motion_only:
+            return out
+        out["tau"] = np.einsum("kna,ka->kn", SP, B)
+        out["tau_dep"] = np.einsum("kna,ka->kn", SPall[:, self.dep_g, :], B)
         return out
 
 

@@ -267,3 +267,42 @@ def test_dependent_joints_series_against_the_chain_trajectory(model):
             assert err.max() < 2e-5 * scale, (p_, b, np.argwhere(err > 2e-5 * scale), h)
     # the comparison sees a dropped term: the closure's drift in θ̈_d (its θ̇ derivative) is not small
     assert np.abs(dep.d_ddtheta[:, :, 2:4]).max() > 1e-4
+
+
+def _grasp_load_pair():
+    ch = chain_with("grasp")
+    n = 12
+    t = np.linspace(1, n, n) / n
+    x = (ch.chart_values(ch.q_start) + np.c_[0.02 * t ** 2, -0.015 * t ** 2],
+         np.c_[0.04 * t, -0.03 * t] / 10, np.c_[0.04 + 0 * t, -0.03 + 0 * t] / 100)
+    exact = SupportLoad(ch)
+    fd = SupportLoad(ch)
+    fd.contact_derivative = "fd"  # central differences through the distribution, active set held
+    fd.theta_step = 1e-6
+    return exact, fd, x
+
+
+def _derivative_gap(a, b) -> float:  # type: ignore[no-untyped-def]
+    """Largest difference of all derivatives (independent τ; dependent τ, θ̇, θ̈) relative to their scale."""
+    pairs = [(a.dtau_dq, b.dtau_dq), (a.dtau_dv, b.dtau_dv), (a.dtau_da, b.dtau_da),
+             (a.dependent.d_tau, b.dependent.d_tau), (a.dependent.d_dtheta, b.dependent.d_dtheta),
+             (a.dependent.d_ddtheta, b.dependent.d_ddtheta)]
+    return max(float(np.abs(x - y).max()) / max(1.0, float(np.abs(y).max())) for x, y in pairs)
+
+
+def test_grasp_exact_derivatives_equal_finite_differences():
+    """The grasp's derivatives by the implicit function theorem on the distribution's KKT system
+    (Pinocchio's RNEA / kinematics derivatives, the frame Jacobian time variation) against central
+    differences of the whole evaluation with the active set held (h = 1e-6: error O(h²))."""
+    exact, fd, x = _grasp_load_pair()
+    a, b = exact.load(*x), fd.load(*x)
+    assert np.abs(a.tau - b.tau).max() < 1e-12
+    assert _derivative_gap(a, b) < 1e-8
+
+
+def test_grasp_exact_derivatives_check_sees_a_dropped_term(monkeypatch):
+    """The same comparison with the variation of J_c dropped from the KKT sensitivity fails."""
+    exact, fd, x = _grasp_load_pair()
+    b = fd.load(*x)
+    monkeypatch.setattr(exact, "_jacobian_variations", lambda Q, Nt: np.zeros((Q.shape[0], Nt.shape[2], 12, 22)))
+    assert _derivative_gap(exact.load(*x), b) > 1e-3
