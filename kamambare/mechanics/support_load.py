@@ -235,32 +235,29 @@ class SupportLoad:
             return self._load_contact(Q, J, R, dth, ddth)
         base = self._evaluate(Q, J, dth, ddth, derivs=True)
         self._remember(Q, J, R, base["N"])
-        tau, Nt, SP = base["tau"], base["N"], base["SP"]
-        act = self.active_v
-        Na = Nt[:, act, :]
-        M = base["M"]
-        # ∂τ/∂θ̈ = S P M N  (active rows / columns)
-        Da = SP @ (M[:, act][:, :, act] @ Na)
-        # ∂τ/∂θ̇ = S P (∂rnea/∂v + M ∂a/∂v) N,  ∂a_dep/∂v = −J_dep⁻¹ ∂γ/∂v (exact)
-        dBdv = base["dRdv"][:, act, :] + M[:, act][:, :, self.dep_v] @ base["dAddv"]
-        Dv = SP @ (dBdv @ Nt)
-        fr = self.chain.friction
-        if fr is not None:  # viscous part, S P [0; diag(γ)] N
-            gam = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
-            Gd = np.zeros(self.chain.n_act)
-            Gd[6:] = gam[self.chain.idx_v_joints - 6]
-            Dv = Dv + SP @ (Gd[None, :, None] * Na)
+        tau, Nt, SPall = base["tau"], base["N"], base["SPall"]
+        # ∂τ/∂θ̈ = S P M N, ∂τ/∂θ̇ = S P (∂rnea/∂v + M ∂a/∂v (+ diag γ)) N, ∂a_dep/∂v = −J_dep⁻¹ ∂γ/∂v
+        # (exact; every grounded joint's row: the independent ones, then the dependent ones)
+        dAdv, dBdv, dBda = self._motion_rate_derivatives(base, Nt)
+        Da, Dv = SPall @ dBda, SPall @ dBdv
+        ig, dg = self.ind_g, self.dep_g
+        vj = self.dep_vj
         if self.theta_derivative == "fd":
             Dq = self._dtau_dtheta_fd(Q, Nt, dth, ddth)
-        else:
-            Dq = self._dtau_dtheta(base, Nt, SP, dth, ddth)
-        Jq = J
+            Jq = J
 
-        def ev(Qx, Jx, dx, ddx):  # type: ignore[no-untyped-def]
-            return self._evaluate(Qx, Jq if Jx is None else Jx, dx, ddx, check=False)
+            def ev(Qx, Jx, dx, ddx):  # type: ignore[no-untyped-def]
+                return self._evaluate(Qx, Jq if Jx is None else Jx, dx, ddx, check=False)
 
-        dep = self._dependent(base, self._stacked_differences(Q, Nt, dth, ddth, ev))
-        return LoadSeries(tau, Dq, Dv, Da, dep)
+            dep = self._dependent(base, self._stacked_differences(Q, Nt, dth, ddth, ev))
+            return LoadSeries(tau, Dq, Dv[:, ig], Da[:, ig], dep)
+        Dq, dV, dA = self._dtau_dtheta(base, Nt, SPall, dth, ddth)
+        zero = np.zeros((Nt.shape[0], len(vj), n))
+        dep = DependentSeries(self.dep_names, base["tau_dep"], base["V"][:, vj], base["A"][:, vj],
+                              d_tau=np.concatenate([Dq[:, dg], Dv[:, dg], Da[:, dg]], axis=2),
+                              d_dtheta=np.concatenate([dV[:, vj], Nt[:, vj], zero], axis=2),
+                              d_ddtheta=np.concatenate([dA[:, vj], dAdv[:, vj], Nt[:, vj]], axis=2))
+        return LoadSeries(tau, Dq[:, ig], Dv[:, ig], Da[:, ig], dep)
 
     def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, base=None, step: float = 1e-4):  # type: ignore[no-untyped-def]
         """Per-sample (N, 3n, 3n) Hessian of Σ_a w[j, a] τ_a(x_j), x_j = [θ_j, θ̇_j, θ̈_j].
@@ -322,8 +319,9 @@ class SupportLoad:
             Dq[:, :, j] = (taup[2 * j] - taup[2 * j + 1]) / (2 * h)
         return Dq
 
-    def _dtau_dtheta(self, base, Nt, SP, dth, ddth):  # type: ignore[no-untyped-def]
-        """∂τ/∂θ exactly: the derivative along the tangent t_j = N e_j of
+    def _dtau_dtheta(self, base, Nt, SPall, dth, ddth):  # type: ignore[no-untyped-def]
+        """(∂τ_g/∂θ (K, n_g, n) of every grounded joint, δv, δa (K, nv, n)) exactly: the
+        derivative along the tangent t_j = N e_j of
         τ = S P(q) b(q, v, a), v = N θ̇, a = N θ̈ + a_d, by the chain rule:
 
         δ_j(J u) = ∂(J u)/∂q t_j (Pinocchio's frame velocity derivatives);
@@ -334,7 +332,7 @@ class SupportLoad:
         """
         K, nv, n = Nt.shape
         act = self.active_v
-        dN, _, _, dB = self._motion_theta_derivatives(base, Nt, dth, ddth)
+        dN, dV, dA, dB = self._motion_theta_derivatives(base, Nt, dth, ddth)
         B = base["B"]
         # P in the basis N and its derivative
         Na = Nt[:, act, :]
@@ -344,7 +342,7 @@ class SupportLoad:
         Gi = np.linalg.inv(C @ WCt)
         GiNt = Gi @ Na.transpose(0, 2, 1)  # (K, n, n_act)
         GiNtB = GiNt @ B[:, :, None]  # (K, n, 1)
-        Dq = SP @ dB
+        Dq = SPall @ dB
         for j in range(n):
             dNa = dN[:, :, :, j][:, act]
             dC = dNa[:, self.jg_a, :].transpose(0, 2, 1)
@@ -353,8 +351,8 @@ class SupportLoad:
             # δP b = W⁻¹δCᵀ G⁻¹Nᵀb − W⁻¹Cᵀ G⁻¹ δG G⁻¹Nᵀb + W⁻¹Cᵀ G⁻¹ δNᵀ b
             dPb = (dC.transpose(0, 2, 1) * Wi) @ GiNtB - WCt @ (Gi @ (dG @ GiNtB)) \
                 + WCt @ (Gi @ (dNa.transpose(0, 2, 1) @ B[:, :, None]))
-            Dq[:, :, j] += dPb[:, self.ind_g, 0]
-        return Dq
+            Dq[:, :, j] += dPb[:, :, 0]
+        return Dq, dV, dA
 
     def _motion_theta_derivatives(self, base, Nt, dth, ddth):  # type: ignore[no-untyped-def]
         """(δN (K, nv, n, n), δv, δa (K, nv, n), δb (K, n_act, n)): the derivatives along the
@@ -706,7 +704,7 @@ class SupportLoad:
             G = C @ WCt
             SPall = WCt @ np.linalg.solve(G, Qb.transpose(0, 2, 1))  # (K, n_g, n_act)
             SP = SPall[:, self.ind_g, :]  # (K, n, n_act)
-            out["SP"] = SP
+            out["SP"], out["SPall"] = SP, SPall
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
         zero = np.zeros(m.nv)
