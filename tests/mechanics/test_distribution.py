@@ -306,3 +306,19 @@ def test_grasp_exact_derivatives_check_sees_a_dropped_term(monkeypatch):
     b = fd.load(*x)
     monkeypatch.setattr(exact, "_jacobian_variations", lambda Q, Nt: np.zeros((Q.shape[0], Nt.shape[2], 12, 22)))
     assert _derivative_gap(exact.load(*x), b) > 1e-3
+
+
+def test_grasp_active_set_guess_gives_the_qp_solution(monkeypatch):
+    """The previous sample's active set, accepted by its KKT point's signs and feasibility, gives
+    the same distribution as ProxSuite's active set on every sample (and is used on most)."""
+    exact, _, x = _grasp_load_pair()
+    tau, dep = exact.with_dependent(*x)
+    dist = exact.contact
+    assert dist.stats["kkt_guesses"] > 0
+    ch = chain_with("grasp")
+    cold = SupportLoad(ch)
+    monkeypatch.setattr(cold.contact, "_guess", lambda J, b, act: None)  # ProxSuite on every sample
+    tau_c, dep_c = cold.with_dependent(*x)
+    assert cold.contact.stats["kkt_guesses"] == 0 and cold.contact.stats["qp_solves"] >= len(x[0])
+    assert np.abs(tau - tau_c).max() < 1e-10
+    assert np.abs(dep.tau - dep_c.tau).max() < 1e-10
