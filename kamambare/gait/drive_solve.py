@@ -12,12 +12,14 @@ a non-ideal drive (the drive's switching makes its map discontinuous).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Callable
 
 import numpy as np
 
 from .. import progress
 from ..mechanics.drive import DriveParams, drive_torque, smooth_drive_load
+from ..mechanics.loads import dependent_currents
 from ..optimise.coupled import solve_coupled
 from ..optimise.qp import StageProblem
 from ..optimise.solution import StageSolution
@@ -69,10 +71,21 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     sol.tau = tau
     exact = (sol.u + problem.r * drive_torque(tau, sol.dtheta[1:], drive)[0]) / problem.motor.K_m
     joule_exact = float(problem.motor.R_a * (exact**2).sum() * problem.dt)
+    inner_dep = getattr(load, "with_dependent", None)
+    if inner_dep is not None and sol.dependent_current is not None:
+        # a closed chain's dependent motors, on the same all-motor basis as sol.energy
+        _, dep = inner_dep(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+        dep = replace(dep, tau=drive_torque(dep.tau, dep.dtheta, drive)[0])
+        i_dep = dependent_currents(dep, problem.motor, problem.r)[0]
+        joule_exact += float(problem.motor.R_a * (i_dep**2).sum() * problem.dt)
+        exact = np.hstack([exact, i_dep])
+        sol_current = np.hstack([sol.current, sol.dependent_current])
+    else:
+        sol_current = sol.current
     sol.drive_info = {  # type: ignore[attr-defined]
         "continuation": steps, "ideal_drive_joule_J": ideal_joule, "joule_J": float(sol.energy.joule_J),
         "exact_model_joule_J": joule_exact,
-        "max_current_difference_A": float(np.max(np.abs(exact - sol.current))),
+        "max_current_difference_A": float(np.max(np.abs(exact - sol_current))),
     }
     sol.notes = notes + sol.notes + [
         f"drive model: coupled SQP by continuation in ω ({len(steps)} solves down to {drive.rest_speed:.3g} rad/s); "
