@@ -186,7 +186,7 @@ def initial_state(ctx: WalkContext) -> GaitState:
     for leg in LEGS:
         idx = leg_index(ctx.model, leg)
         # start each leg from the symmetric stance's shape (a branch with the knee up)
-        q[list(idx.idx_q)] = [0.0, 0.6, -2.17, 0.0]
+        q[list(idx.idx_q)] = [0.0, 0.6, -2.17, 0.0 if st.rolls is None else float(st.rolls[leg - 1])]
         target = st.grip(leg)
         try:
             q[list(idx.idx_q)] = place_gripper(ctx, q, leg, target, stage="start")

@@ -57,6 +57,7 @@ from .scenario import Stage as StageSpec
 from .support import SupportStage
 from .swing import SwingStage
 from ..mechanics.closed_chain import solve_platform_displacement, symmetric_stance
+from .turn import TurnStances, platform_yaw, rot2
 from .walk_design import U13, U24, _stance
 
 Progress = Callable[[str], None]
@@ -229,6 +230,12 @@ class Composition:
     lifts: list[dict]
     planned_displacement: np.ndarray
     half_cycles: int
+    #: the platform's yaw [rad] at the end of the composed stages (a turn's; 0 for a walk)
+    planned_yaw: float = 0.0
+    #: what a turn chose and why (empty for a walk: gait_report states the walk's reasons)
+    why: list = field(default_factory=list)
+    #: a turn's stance: offset, reach, yaw per stroke (None for a walk)
+    turn: dict | None = None
 
 
 def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
@@ -236,13 +243,15 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     """Strokes, grips and lifts that carry P by ``goal.displacement`` (see the module text)."""
     fam = _family() if family is None else family
     if abs(goal.yaw) > 1e-9:
-        raise InfeasibleError(
-            f"a yaw of {goal.yaw:g} rad is a motion this generator cannot make: on two diagonal grippers the "
-            "platform translates across the diagonal, level and at yaw 0 (SPEC §3), and the three-gripper "
-            "stances' one freedom (mostly yaw and rise) is rank-deficient under the weld contact, so no support "
-            "stage plans it; what it can do: translate by any [dx, dy] in the surface plane with the heading "
-            "kept (goal.yaw = 0)",
-            key="goal.yaw")
+        if float(np.linalg.norm(goal.displacement)) > goal.tolerance:
+            raise InfeasibleError(
+                f"a goal that both turns (yaw {goal.yaw:g} rad) and translates ({list(goal.displacement)} m) is "
+                "a motion this generator does not compose: its strokes either turn the platform about a pair's "
+                "grips (in place, within goal.tolerance) or carry it across a diagonal at a fixed heading; what it "
+                "can do: the turn as one goal (displacement = [0, 0]) and the translation as another (yaw = 0), "
+                "the second started from where the first ends",
+                key="goal.yaw")
+        return compose_turn(scenario, goal, fam, t_f_support, t_f_swing)
     d = np.asarray(goal.displacement, float)
     omin, omax = goal.offset_min, goal.offset_max
     remaining = {(1, 3): float(d @ U24), (2, 4): float(d @ U13)}
@@ -328,6 +337,159 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
                               "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
         X, Y, s = Y, X, s_y
     out.planned_displacement = p - p0[:2]
+    return out
+
+
+# --------------------------------------------------------------------------- turning in place
+
+#: Margin [rad] kept below the measured yaw reach of a pair (the closure and joint ranges
+#: end at |ψ| = 0.45 rad at offset 0.02 m): the representative stroke's dependent joints
+#: and the t_f rule's longer candidates then stay clear of where the continuation fails.
+TURN_MARGIN = 0.05
+#: Tolerance [rad] on the yaw a turn reaches (the composed stances meet it to round-off:
+#: the yaw is the closure's, measured from the configuration after each stroke).
+YAW_TOLERANCE = 1e-3
+
+
+def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
+                 t_f_support: float = T_F_PLACEHOLDER, t_f_swing: float = T_F_PLACEHOLDER) -> Composition:
+    """Strokes, grips and lifts that turn the platform by ``goal.yaw`` in place.
+
+    Each stroke is a support stage on one pair that carries P round the pair's grip
+    midpoint at radius goal.offset_min, turning the platform from −ψ_m to +ψ_m relative
+    to those grips (:mod:`kamambare.gait.turn`); ψ_m = |yaw| / (2n) with n the fewest
+    strokes for which ψ_m is within the pair's measured reach less TURN_MARGIN.  The other
+    pair then lands at the stance of relative yaw −ψ_m about the platform's new heading
+    (the same height: h is even in ψ), the pair that turned lifts, and the next stroke
+    turns on the pair that landed.  Of the two landing stances (offsets ±s, mirror images)
+    the one whose stroke ends nearer the start is taken, so P's drift round the circles
+    cancels as far as it can; it must end within goal.tolerance of the start."""
+    fam = _family() if family is None else family
+    turns = TurnStances(fam)
+    X, Y = PAIRS
+    s = goal.offset_min
+    reach = turns.reach(X, s)
+    cap = reach - TURN_MARGIN
+    total = float(goal.yaw)
+    if cap <= 0:
+        raise InfeasibleError(f"legs {X} cannot turn the platform at offset {s:g} m (yaw reach {reach:.3f} rad); "
+                              "what it can do: translate (goal.yaw = 0)", key="goal.offset_min")
+    n = max(1, int(math.ceil(abs(total) / (2.0 * cap) - 1e-12)))
+    sigma = 1.0 if total > 0 else -1.0
+    psi_m = abs(total) / (2 * n)
+    a, b = -sigma * psi_m, sigma * psi_m  # each stroke's relative yaw, from → to
+    # body height along a stroke: lowest at relative yaw 0, the legs in the air ride it locked
+    drop = max(turns.height(X, s, a) - fam.height(s), 0.0)
+    height = goal.hover + (drop + LIFT_CLEARANCE if drop > 0 else 0.0)
+    # the start: pair X at (s, a) about its grips, the platform at goal.start and yaw 0
+    q_c = turns.configuration(X, s, a)
+    p0 = np.r_[np.asarray(goal.start, float), turns.height(X, s, a)]
+    R0 = rot2(-a)  # the pair's frame → the world: the platform's yaw a goes to 0
+    grips0 = {leg: np.r_[p0[:2] + R0 @ rel[:2], 0.0] for leg, rel in turns.relative_grips(X, s, a).items()}
+    q_probe = q_c.copy()
+    q_probe[:3], q_probe[3:7] = p0, [0.0, 0.0, 0.0, 1.0]
+    for leg in Y:
+        grips0[leg] = np.zeros(3)
+    probe = replace(scenario, start=Start(platform_position=tuple(p0), platform_yaw=0.0,  # type: ignore[arg-type]
+                                          grips=tuple(tuple(grips0[leg]) for leg in (1, 2, 3, 4))))  # type: ignore[arg-type]
+    ctx = WalkContext.from_scenario(probe)
+    for leg in Y:
+        grips0[leg] = lift_point(ctx, q_probe, leg, height)
+    # the gripping legs keep their stance's roll: the grasp's bending axes turn with q4, and
+    # at q4 = 0 the first stroke's start needs more bending than the grasp allows (measured)
+    rolls = tuple(float(q_c[leg_index(fam.model, leg).idx_q[3]]) if leg in X else 0.0 for leg in (1, 2, 3, 4))
+    start = Start(platform_position=tuple(float(x) for x in p0), platform_yaw=0.0,  # type: ignore[arg-type]
+                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)),  # type: ignore[arg-type]
+                  rolls=rolls)  # type: ignore[arg-type]
+    ctx = WalkContext.from_scenario(replace(scenario, start=start))
+    state = initial_state(ctx)
+    out = Composition(start=start, stages=[], builders=[], strokes=[], grips=[], lifts=[],
+                      planned_displacement=np.zeros(2), half_cycles=0)
+
+    def add(spec: StageSpec, builder: str) -> None:
+        nonlocal state
+        stage = SupportStage(spec) if spec.kind == "support" else SwingStage(spec)
+        try:
+            state = stage.end_state(ctx, state)
+        except KamambareError as exc:
+            raise exc.within(stage=spec.name)
+        out.stages.append(spec)
+        out.builders.append(builder)
+
+    s_x = s
+    frame = R0  # the current stance's pair frame → world
+    for k in range(1, n + 1):
+        p_from = state.q[:2].copy()
+        yaw_from = platform_yaw(state.q)
+        p_to = p_from + frame @ (turns.centre(X, s_x, b) - turns.centre(X, s_x, a))
+        name = f"{k:02d} turn (l={X[0]},{X[1]})"
+        add(stroke(name, X, p_to, t_f_support), "stroke")
+        yaw_to = platform_yaw(state.q)
+        out.strokes.append({"stage": name, "legs": list(X), "offset_from_m": s_x, "offset_to_m": s_x,
+                            "length_m": float(np.linalg.norm(p_to - p_from)),
+                            "direction": ((p_to - p_from) / max(np.linalg.norm(p_to - p_from), EPS)).tolist(),
+                            "platform_from": p_from.tolist(), "platform_to": p_to.tolist(),
+                            "yaw_from_rad": yaw_from, "yaw_to_rad": yaw_to, "turn_rad": yaw_to - yaw_from,
+                            "relative_yaw_from_rad": a, "relative_yaw_to_rad": b})
+        out.half_cycles += 1
+        # the pair in the air lands at relative yaw a about the new heading: of ±s the one
+        # whose own stroke (if any) ends nearer the start
+        heading = rot2(yaw_to - a)
+        p_now = state.q[:2].copy()
+
+        def miss(sy: float) -> float:
+            return float(np.linalg.norm(p_now + heading @ (turns.centre(Y, sy, b) - turns.centre(Y, sy, a))
+                                        - p0[:2]))
+        s_y = s if k == n or miss(s) <= miss(-s) else -s
+        rel = turns.relative_grips(Y, s_y, a)
+        holding = list(X)
+        for i, leg in enumerate(Y):
+            point = np.r_[p_now + heading @ rel[leg][:2], 0.0]
+            gname = f"{k:02d} grip (l={leg})"
+            add(grip(gname, leg, tuple(X if goal.concurrent else holding), point, t_f_swing, goal.lift_height,
+                     turns.roll(Y, s_y, a, leg), concurrent=goal.concurrent and i == 1), "grip")
+            out.grips.append({"stage": gname, "leg": leg, "point": point.tolist(), "stance_offset_m": s_y,
+                              "stance_relative_yaw_rad": a})
+            holding.append(leg)
+        if k == n:
+            break
+        for i, leg in enumerate(X):
+            lname = f"{k:02d} lift (l={leg})"
+            grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
+            add(lift(lname, leg, grounded, ctx, state.q, height, t_f_swing, goal.lift_height,
+                     concurrent=goal.concurrent and i == 1), "lift")
+            out.lifts.append({"stage": lname, "leg": leg, "height_m": height,
+                              "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
+        X, Y, s_x, frame = Y, X, s_y, heading
+    out.planned_displacement = state.q[:2] - p0[:2]
+    out.planned_yaw = platform_yaw(state.q)
+    miss_yaw = abs(math.remainder(out.planned_yaw - total, 2 * math.pi))
+    miss_p = float(np.linalg.norm(out.planned_displacement - np.asarray(goal.displacement, float)))
+    if miss_yaw > YAW_TOLERANCE or miss_p > goal.tolerance:
+        raise InfeasibleError(
+            f"the composed turn ends at yaw {out.planned_yaw:.4f} rad ({miss_yaw:.2e} rad from the goal, tolerance "
+            f"{YAW_TOLERANCE:g}) with P {miss_p:.4f} m from the start (goal.tolerance {goal.tolerance:g} m): "
+            "each stroke carries P round its pair's grips at radius goal.offset_min; what it can do: a larger "
+            "goal.tolerance or a smaller goal.offset_min", key="goal.yaw")
+    out.turn = {"offset_m": s, "yaw_reach_rad": reach, "margin_rad": TURN_MARGIN, "strokes": n,
+                "yaw_per_stroke_rad": 2 * psi_m * sigma, "relative_yaw_from_rad": a, "relative_yaw_to_rad": b,
+                "body_height_m": {"at_stroke_ends": turns.height(X, s, a), "mid_stroke": fam.height(s)},
+                "yaw_tolerance_rad": YAW_TOLERANCE}
+    out.why = [
+        "two diagonal grippers hold a level platform wherever their legs' hip-to-grip distances are equal: P on a "
+        "circle round the grips' midpoint, its direction fixing the yaw (kamambare/gait/turn.py); so each stroke "
+        f"turns the platform by carrying P round that circle at radius {s:g} m (goal.offset_min), clear of the "
+        "singular symmetric stance at its centre",
+        f"a pair reaches |relative yaw| {reach:.2f} rad before the closure or a joint range ends (measured); "
+        f"less a {TURN_MARGIN:g} rad margin that allows {2 * cap:.3f} rad per stroke, so {n} stroke(s) of "
+        f"{2 * psi_m:.4f} rad, each from {a:+.4f} to {b:+.4f} rad about its grips",
+        "after each stroke the other pair lands at the stance of relative yaw "
+        f"{a:+.4f} rad about the new heading (the same body height), on the side whose stroke ends nearer the "
+        "start, and the pair that turned lifts: "
+        f"legs in the air clear the surface by the hover height plus the body's {drop:.3f} m drop mid-stroke",
+        ("the two legs of a pair swing at once, held by the other pair" if goal.concurrent else
+         "swings one leg at a time (goal.concurrent = false): the other three legs hold"),
+    ]
     return out
 
 
@@ -486,7 +648,9 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
         "strokes_count": len(comp.strokes),
         "cycles": math.ceil(len(comp.strokes) / 2),
         "planned_displacement_m": comp.planned_displacement.tolist(),
-        "why": [
+        "planned_yaw_rad": comp.planned_yaw,
+        **({"turn": comp.turn} if comp.turn is not None else {}),
+        "why": comp.why or [
             "strokes alternate between the diagonals: the 1-3 pair carries P along u24, the 2-4 pair along u13 "
             "(two grippers let the platform translate across their diagonal only); the goal splits into "
             f"{float(d @ U24):.4f} m along u24 and {float(d @ U13):.4f} m along u13",
@@ -505,7 +669,7 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
 def format_gait(gait: dict) -> str:
     """The generator's choices as a printed table (stages, strokes, grips, durations)."""
     g = gait["goal"]
-    lines = [f"gait generated for a goal of {g['displacement_m']} m ({g['objective']}) on a "
+    lines = [f"gait generated for a goal of {g['displacement_m']} m, yaw {g['yaw_rad']:g} rad ({g['objective']}) on a "
              f"{gait['surface']['kind']}: {gait['strokes_count']} strokes, {gait['cycles']} cycles, "
              f"{len(gait['sequence'])} stages"]
     lines.append(f"{'stage':22s} {'builder':7s} {'legs':6s} {'t_f[s]':>7s}  what")
@@ -514,7 +678,11 @@ def format_gait(gait: dict) -> str:
     lifts = {s["stage"]: s for s in gait["lifts"]}
     for row in gait["sequence"]:
         name = row["stage"]
-        if name in strokes:
+        if name in strokes and "turn_rad" in strokes[name]:
+            s = strokes[name]
+            what = (f"yaw {s['yaw_from_rad']:+.4f} -> {s['yaw_to_rad']:+.4f} rad (about its grips "
+                    f"{s['relative_yaw_from_rad']:+.3f} -> {s['relative_yaw_to_rad']:+.3f}), P moves {s['length_m']:.4f} m")
+        elif name in strokes:
             s = strokes[name]
             what = (f"P {s['length_m']:.4f} m along [{s['direction'][0]:+.3f}, {s['direction'][1]:+.3f}], "
                     f"offset {s['offset_from_m']:+.3f} -> {s['offset_to_m']:+.3f} m")

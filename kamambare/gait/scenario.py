@@ -109,6 +109,10 @@ class Start:
     platform_yaw: float
     grips: tuple[Vec3, Vec3, Vec3, Vec3]
     surface_normal: Vec3 = (0.0, 0.0, 1.0)
+    #: gripper rolls q4 [rad] of legs 1..4 at the start (None: 0, as placed); set by the gait
+    #: generator, whose turning stances grip with the roll their stance has (the grasp's
+    #: bending axes turn with q4), not a [start] key
+    rolls: tuple[float, float, float, float] | None = None
 
     def grip(self, leg: int) -> np.ndarray:
         """World grip point of ``leg`` (1..4) [m]."""

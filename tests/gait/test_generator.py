@@ -139,15 +139,6 @@ def test_without_the_landing_roll_a_long_walk_runs_out_of_q4(monkeypatch):
     assert "q4" in str(err.value) and "past its lower limit" in str(err.value)
 
 
-def test_a_yaw_goal_says_what_the_robot_cannot_do_and_what_it_can(capsys, tmp_path):
-    f = tmp_path / "turn.toml"
-    f.write_text(GOAL.format(goal="displacement = [0.0, 0.0]\nyaw = 1.5707963", gravity=FLOOR, contact=""))
-    code = main(["plan", "--scenario", str(f), "--out", str(tmp_path / "out")])
-    err = capsys.readouterr().err
-    assert code == 3 and "yaw" in err and "translate" in err and "Traceback" not in err
-    assert not (tmp_path / "out").exists()
-
-
 def test_a_stance_range_past_the_closure_is_infeasible():
     with pytest.raises(InfeasibleError) as err:
         gen.expand_goal(goal_scenario("displacement = [0.0, 0.2]\noffset_max = 0.2\nt_f_support = 6.0\n"
