@@ -207,11 +207,56 @@ def _room(s: float, toward: float, omin: float, omax: float) -> tuple[float, flo
     return min(a, b), max(a, b)
 
 
-def _best_sign(m: float, toward: float, omin: float, omax: float) -> float:
+#: Least difference [m] between |offset| at the two ends of a stroke through the symmetric
+#: stance: a stroke symmetric about it is planned with a time profile symmetric about its
+#: middle, whose middle sample then lies on s = 0 itself, where J_c loses a rank (cond → ∞,
+#: measured ≈ 2.5/|s| near it for every choice of independent joints).
+CROSS_ASYMMETRY = 0.005
+
+
+def _stroke_end(s: float, toward: float, omin: float, omax: float, cross: bool) -> float:
+    """Where [m] a stroke from offset s ends: as far towards ``toward`` (the pair's share of
+    the goal still to go) as the stance range allows, at rest with omin ≤ |end| ≤ omax.
+    With ``cross`` it may pass through the symmetric stance s = 0 (from −omax to +omax):
+    the translation branch is smooth through it (P level, h even in s) and the closure
+    continuation keeps to it with the platform x, y as the chart; only the point s = 0
+    itself is singular, so a stroke never ends inside |s| < omin nor runs symmetric about 0
+    (CROSS_ASYMMETRY)."""
+    if abs(toward) <= EPS:
+        return s
+    if not cross:
+        lo, hi = _room(s, toward, omin, omax)
+        return s + float(np.clip(toward, lo, hi))
+    e = float(np.clip(s + toward, -omax, omax))
+    if abs(e) < omin:  # in the band round the symmetric stance: stop at its near edge
+        e = math.copysign(omin, s)
+    if s * e < 0 and abs(abs(e) - abs(s)) < CROSS_ASYMMETRY:
+        e -= math.copysign(CROSS_ASYMMETRY, e)
+    return e
+
+
+def _start_offset(toward: float, omin: float, omax: float, cross: bool) -> float:
+    """The first stance's offset [m] (the generator designs it): the one whose stroke covers
+    the most of ``toward`` [m], exactly when it can.  Through the symmetric stance: from
+    omin − toward (ending at +omin) when that is within the range, else from −omax; on one
+    side (or a share under 2 omin): from ±omin outwards."""
+    r, sg = abs(toward), (1.0 if toward >= 0 else -1.0)
+    if cross and r >= 2 * omin:
+        s0 = max(omin - r, -omax)
+        if abs(abs(s0) - omin) < CROSS_ASYMMETRY:  # not symmetric about the crossing
+            s0 = -(omin + CROSS_ASYMMETRY)
+        return sg * s0
+    return _best_sign(omin, toward, omin, omax) * omin
+
+
+def _best_sign(m: float, toward: float, omin: float, omax: float, cross: bool = False) -> float:
     """The sign of a stance at magnitude m [m] that leaves the next stroke the most room
     in the direction of ``toward`` (its share of the goal still to go)."""
     if abs(toward) <= EPS:
         return 1.0
+    if cross:  # the sign whose stroke goes farthest
+        gain = {sg: abs(_stroke_end(sg * m, toward, omin, omax, True) - sg * m) for sg in (1.0, -1.0)}
+        return 1.0 if gain[1.0] >= gain[-1.0] else -1.0
     up, down = omax - m, m - omin  # room to grow |s|, to shrink it
     plus = up if toward > 0 else down
     minus = down if toward > 0 else up
@@ -256,7 +301,8 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     omin, omax = goal.offset_min, goal.offset_max
     remaining = {(1, 3): float(d @ U24), (2, 4): float(d @ U13)}
     X, Y = PAIRS
-    s = _best_sign(omin, remaining[X], omin, omax) * omin
+    cross = goal.cross_symmetric
+    s = _start_offset(remaining[X], omin, omax, cross)
     # the start stance: the 1–3 stance at offset s, P at goal.start; legs 2, 4 hover
     q_fam = fam.configuration(X, s)
     p0 = np.r_[np.asarray(goal.start, float), fam.height(s)]
@@ -272,8 +318,12 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     q_probe[:3] = p0
     for leg in (2, 4):
         grips0[leg] = lift_point(ctx, q_probe, leg, goal.hover)
+    # the gripping legs start with their stance's roll q4 (as every landing does): a stroke
+    # through the symmetric stance turns q4 by ≈0.8 rad, past its ±π/4 range from q4 = 0
+    rolls = tuple((fam.roll(X, s, leg) or 0.0) if leg in X else 0.0 for leg in (1, 2, 3, 4))
     start = Start(platform_position=tuple(float(x) for x in p0), platform_yaw=0.0,  # type: ignore[arg-type]
-                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)))  # type: ignore[arg-type]
+                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)),  # type: ignore[arg-type]
+                  rolls=rolls)  # type: ignore[arg-type]
     ctx = WalkContext.from_scenario(replace(scenario, start=start))
     state = initial_state(ctx)
     out = Composition(start=start, stages=[], builders=[], strokes=[], grips=[], lifts=[],
@@ -293,21 +343,21 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     k = 0
     while True:
         k += 1
-        lo, hi = _room(s, remaining[X], omin, omax)
-        delta = float(np.clip(remaining[X], lo, hi))
+        delta = _stroke_end(s, remaining[X], omin, omax, cross) - s
         if abs(delta) > EPS:
             p_to = p + delta * ACROSS[X]
             name = f"{k:02d} stroke (l={X[0]},{X[1]})"
             add(stroke(name, X, p_to, t_f_support), "stroke")
             out.strokes.append({"stage": name, "legs": list(X), "offset_from_m": s, "offset_to_m": s + delta,
                                 "length_m": abs(delta), "direction": (np.sign(delta) * ACROSS[X]).tolist(),
-                                "platform_from": p.tolist(), "platform_to": p_to.tolist()})
+                                "platform_from": p.tolist(), "platform_to": p_to.tolist(),
+                                "through_symmetric_stance": bool(s * (s + delta) < 0)})
             p, s = p_to, s + delta
             remaining[X] -= delta
             out.half_cycles += 1
         done = all(abs(r) <= EPS for r in remaining.values())
         m = abs(s)
-        s_y = _best_sign(m, remaining[Y], omin, omax) * m
+        s_y = _best_sign(m, remaining[Y], omin, omax, cross) * m
         rel = fam.relative_grips(Y, s_y)
         holding = list(X)
         for i, leg in enumerate(Y):  # the pair in the air lands: its stance at offset s_y
@@ -324,8 +374,8 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
         if k > 400:
             raise InfeasibleError("the goal needs more than 400 strokes", key="goal.displacement")
         # the next stroke (on Y) lowers the body by h(m) − h(m'): the lifted legs ride it locked
-        lo_y, hi_y = _room(s_y, remaining[Y], omin, omax)
-        m_next = abs(s_y + float(np.clip(remaining[Y], lo_y, hi_y)))
+        e_y = _stroke_end(s_y, remaining[Y], omin, omax, cross)
+        m_next = 0.0 if s_y * e_y < 0 else min(abs(e_y), m)  # the lowest the body goes (h even, rising in |s|)
         drop = max(fam.height(m) - fam.height(m_next), 0.0)
         height = goal.hover + (drop + LIFT_CLEARANCE if drop > 0 else 0.0)
         for i, leg in enumerate(X):
@@ -634,6 +684,7 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
                  "start_m": list(goal.start), "tolerance_m": goal.tolerance},
         "surface": surface_kind(scenario.gravity),
         "stance": {"knee_q2_rad": fam.q2, "offset_min_m": goal.offset_min, "offset_max_m": goal.offset_max,
+                   "cross_symmetric": goal.cross_symmetric,
                    "height_at_offset_min_m": fam.height(goal.offset_min),
                    "height_at_offset_max_m": fam.height(goal.offset_max),
                    "goal_across_1_3_m": float(d @ U24), "goal_across_2_4_m": float(d @ U13)},
@@ -654,9 +705,13 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
             "strokes alternate between the diagonals: the 1-3 pair carries P along u24, the 2-4 pair along u13 "
             "(two grippers let the platform translate across their diagonal only); the goal splits into "
             f"{float(d @ U24):.4f} m along u24 and {float(d @ U13):.4f} m along u13",
-            f"each stroke is as long as the stance's room allows (offsets {goal.offset_min:g} to "
-            f"{goal.offset_max:g} m, never through the singular symmetric stance): fewest strokes, "
-            "so the fewest swings, is both the least time and the least holding loss",
+            (f"each stroke is as long as the stance's room allows (|offset| {goal.offset_min:g} to "
+             f"{goal.offset_max:g} m at rest, from one side of the symmetric stance to the other: the translation "
+             "branch is smooth through it, only the point itself is singular): fewest strokes, so the fewest "
+             "swings, is both the least time and the least holding loss" if goal.cross_symmetric else
+             f"each stroke is as long as the stance's room allows (offsets {goal.offset_min:g} to "
+             f"{goal.offset_max:g} m, never through the singular symmetric stance: goal.cross_symmetric = false): "
+             "fewest strokes, so the fewest swings, is both the least time and the least holding loss"),
             "a landing pair takes the stance of the same height on the side that leaves the next stroke "
             "the most room; lifted legs clear the surface by the hover height plus the next stroke's drop",
             ("the two legs of a pair swing at once, held by the other pair (the thesis's 260 s cycle): half "

@@ -173,7 +173,8 @@ class Goal:
     ``tolerance`` [m] on the reached displacement; ``offset_min``/``offset_max`` [m]
     the range of P's offset across a gripping diagonal that strokes may use (the
     closure ends at ≈0.165 m; the symmetric stance, offset 0, is a constraint
-    singularity); ``hover`` [m] above the surface for legs in the air;
+    singularity, which strokes pass through unless ``cross_symmetric`` = false);
+    ``hover`` [m] above the surface for legs in the air;
     ``lift_height`` [m] the swing's via-point above its chord; ``t_f_support`` /
     ``t_f_swing`` [s] fix the stages' durations (default: chosen by the objective, not
     below ``t_f_min`` [s]).
@@ -196,6 +197,9 @@ class Goal:
     t_f_min: float = 3.0
     #: swing the two legs of a pair at once (the thesis's 260 s cycle), held by the other pair
     concurrent: bool = True
+    #: strokes may run through the symmetric stance (offset 0), from −offset_max to +offset_max
+    #: (kamambare/gait/generator.py, _stroke_end); false keeps each stroke on one side
+    cross_symmetric: bool = True
 
 
 def _flag(t: "_Table", name: str, default: bool) -> bool:
@@ -228,6 +232,7 @@ def _read_goal(top: "_Table") -> Goal:
         t_f_swing=t.number("t_f_swing", None, positive=True),
         t_f_min=t.number("t_f_min", d.t_f_min, positive=True),  # type: ignore[arg-type]
         concurrent=_flag(t, "concurrent", d.concurrent),
+        cross_symmetric=_flag(t, "cross_symmetric", d.cross_symmetric),
     )
     if not goal.offset_min < goal.offset_max:
         t.fail(f"needs offset_min < offset_max, got {goal.offset_min} and {goal.offset_max} m", t.key("offset_max"))

@@ -106,8 +106,10 @@ def test_the_displacement_check_fails_when_the_strokes_go_the_wrong_way(monkeypa
         gen._family.cache_clear()
 
 
-def test_strokes_and_grips_are_within_reach_and_the_joint_ranges():
-    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.45]\nt_f_support = 6.0\nt_f_swing = 6.0"))
+@pytest.mark.parametrize("cross", [False, True])
+def test_strokes_and_grips_are_within_reach_and_the_joint_ranges(cross):
+    sc = gen.expand_goal(goal_scenario(f"displacement = [0.0, {0.45 if not cross else 0.9}]\nt_f_support = 6.0\n"
+                                       f"t_f_swing = 6.0\ncross_symmetric = {str(cross).lower()}"))
     goal = sc.goal
     model = build_robot_model()
     ctx, states = walk_states(sc)
@@ -115,10 +117,18 @@ def test_strokes_and_grips_are_within_reach_and_the_joint_ranges():
     for st in states:
         assert np.all(st.q[7:] >= lo - 1e-12) and np.all(st.q[7:] <= hi + 1e-12)
     for s in sc.gait["strokes"]:
-        assert s["length_m"] <= goal.offset_max - goal.offset_min + 1e-12
-        for off in (s["offset_from_m"], s["offset_to_m"]):
+        for off in (s["offset_from_m"], s["offset_to_m"]):  # never at rest near the singular symmetric stance
             assert goal.offset_min - 1e-12 <= abs(off) <= goal.offset_max + 1e-12
-        assert s["offset_from_m"] * s["offset_to_m"] > 0  # never through the singular symmetric stance
+        if cross:
+            assert s["length_m"] <= 2 * goal.offset_max + 1e-12
+            if s["through_symmetric_stance"]:  # never symmetric about it (the middle sample would sit on it)
+                assert abs(abs(s["offset_from_m"]) - abs(s["offset_to_m"])) >= gen.CROSS_ASYMMETRY - 1e-12
+        else:
+            assert s["length_m"] <= goal.offset_max - goal.offset_min + 1e-12
+            assert s["offset_from_m"] * s["offset_to_m"] > 0  # never through the singular symmetric stance
+    if cross:  # the long strokes: twice the one-sided ones
+        assert sum(s["through_symmetric_stance"] for s in sc.gait["strokes"]) >= 4
+        assert max(s["length_m"] for s in sc.gait["strokes"]) > 0.28
     ends = {spec.name: st for spec, st in zip(sc.stages, states[1:])}
     for g in sc.gait["grips"]:  # each landed gripper is where the generator put it, link 5 normal
         q = ends[g["stage"]].q
@@ -296,3 +306,41 @@ def test_the_default_cycles_first_stroke_plans_on_a_wall():
     assert stage.converged
     dependent = [js for js in stage.joints if js.role == "dependent"]
     assert dependent and all(js.theta_max - js.theta_min > 1.0 for js in dependent)
+
+
+def test_a_stroke_through_the_symmetric_stance_stays_on_the_translation_branch(plan):
+    """Item: strokes through the symmetric stance.  Along the planned stroke (every sample of
+    the series the optimiser produced), from forward kinematics alone: P's offset from the
+    grips' line changes sign, the grips do not move, the platform stays level at yaw 0, and
+    P's height is the stance family's h(|s|) (the level branch, even in s, not the tilted
+    one that crosses it at s = 0)."""
+    import pinocchio as pin
+
+    sc, stages = plan
+    crossing = [s for s in sc.gait["strokes"] if s["through_symmetric_stance"]]
+    assert crossing
+    fam = gen._family()
+    model = build_robot_model()
+    data = model.createData()
+    for info in crossing:
+        res = next(r for r in stages if r.name == info["stage"])
+        pair = tuple(info["legs"])
+        u = gen.ACROSS[pair]
+        offsets = []
+        ref = None
+        for q in res.q:
+            pin.framesForwardKinematics(model, data, q)
+            grips = [data.oMf[leg_index(model, leg).frame_A] for leg in pair]
+            if ref is None:
+                ref = [g.copy() for g in grips]
+            for g0, g in zip(ref, grips):
+                assert np.max(np.abs(pin.log6(g0.actInv(g)).vector)) < 1e-9
+            mid = 0.5 * (grips[0].translation + grips[1].translation)
+            s = float((q[:2] - mid[:2]) @ u)
+            offsets.append(s)
+            R = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+            assert abs(R[2, 2] - 1.0) < 1e-9 and abs(R[1, 0]) < 1e-3  # level; the yaw the optimised path leaves (≈1e-5)
+            assert abs((q[2] - grips[0].translation[2]) - fam.height(abs(s))) < 1e-6
+        assert offsets[0] * offsets[-1] < 0 and min(abs(x) for x in offsets) < 0.01
+        assert offsets[0] == pytest.approx(info["offset_from_m"], abs=1e-9)
+        assert offsets[-1] == pytest.approx(info["offset_to_m"], abs=1e-9)
