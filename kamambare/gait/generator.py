@@ -4,22 +4,32 @@ the t_f choice), then planned by :func:`kamambare.gait.planner.plan_cycle` as an
 
 The mobility it works within (SPEC §3, ``tests/robot/test_mobility.py``,
 ``tests/gait/test_walk_design.py``): on two diagonal grippers, link 5 normal to the
-surface, the platform keeps two degrees of freedom and translates *across* its gripping
+surface, the platform keeps two degrees of freedom: it translates *across* its gripping
 diagonal, level, at yaw 0, its height an even function h(s) of its offset s from the
-diagonal's line (the 1–3 line for legs 1, 3; the 2–4 line for legs 2, 4); the closure
-ends at |s| ≈ 0.165 m and s = 0, the symmetric stance, is a constraint singularity where
-the continuation cannot choose a branch.  So one stroke moves P along u_X (u24 = the unit
-vector from P towards leg 2 for the 1–3 pair, u13 towards leg 1 for the 2–4 pair) from
-offset s to s′ of the same sign, |s|, |s′| in [offset_min, offset_max]: at most
-offset_max − offset_min (0.13 m by default).
+diagonal's line (the 1–3 line for legs 1, 3; the 2–4 line for legs 2, 4), and it turns
+about the grips' midpoint (:mod:`kamambare.gait.turn`, used by :func:`compose_turn` for a
+``goal.yaw``).  The closure ends at |s| ≈ 0.165 m; s = 0, the symmetric stance, is a
+constraint singularity (J_c loses a rank there, cond ≈ 2.5/|s| for every choice of
+independent joints) but the translation branch is smooth through it and the closure
+continuation in the platform's x, y keeps to it, so a stroke moves P along u_X (u24 = the
+unit vector from P towards leg 2 for the 1–3 pair, u13 towards leg 1 for the 2–4 pair)
+from offset s to s′, |s|, |s′| in [offset_min, offset_max], through s = 0 when they
+differ in sign (``goal.cross_symmetric``, default): up to ≈ 2 offset_max (0.295 m), where
+the one-sided strokes made offset_max − offset_min (0.13 m).
+
+The stance family (its knee, hence the body's height) is the thesis's 0.231 m where the
+scenario's contact holds it, else the highest of STANCE_HEIGHTS whose stances the contact
+holds at rest with a margin (:func:`choose_stance`): on a wall the grasp's bending bound
+holds the thesis's stances only at |s| = 0.02 m, a 0.16 m body over the whole range.
 
 A goal d = α u24 + β u13 (α = d·u24, β = d·u13: the two diagonals are orthogonal) is
 met by alternating strokes on the two pairs, α shared among the 1–3 strokes and β among
 the 2–4 strokes.  Between strokes the pair in the air lands where its stance has the same
 height as the one that holds the platform (|s_Y| = |s_X|: h is even; the sign is free,
 and is chosen to leave the next stroke the most room towards its goal), the holding pair
-lifts (above its own grips by the hover height plus whatever the next stroke will lower
-the body, since lifted legs ride locked) and the next stroke starts.  Each stroke is
+lifts (to the hover height, or higher when the next stroke lowers the body by more: lifted
+legs ride locked, and must clear the surface by LIFT_CLEARANCE at the body's lowest) and the
+next stroke starts.  Each stroke is
 as long as the room and the remaining goal allow: fewer strokes is both less time and
 less energy (each stroke costs four swings' holding loss and time).
 
@@ -123,13 +133,90 @@ class StanceFamily:
         return float(q[leg_index(self.model, leg).idx_q[3]])
 
 
-@lru_cache(maxsize=1)
+#: P's height [m] above the surface in the walk's stances at offset 0.02 m: the thesis's (§6.5).
+THESIS_HEIGHT = 0.231
+#: Stance heights [m] the generator tries, from the thesis's down, when the contact cannot hold
+#: the thesis's stances on a surface: a lower body shortens the lever of the weight about the
+#: grippers, the bending the grasp bounds (measured on the wall: at 0.231 m only |s| = 0.02 m
+#: is held, at 0.17 m |s| ≤ 0.15 m).  Below 0.15 m the knee passes q3's range (−2.967 rad).
+STANCE_HEIGHTS = (THESIS_HEIGHT, 0.21, 0.19, 0.17, 0.16, 0.15)
+#: A stance counts as held when the contact holds it at rest under (1 + GRASP_MARGIN) × gravity:
+#: room for the stage's own accelerations and the swinging legs (at 0 the wall's one-sided
+#: strokes, held statically, were refused in planning by 0.012 N m).
+GRASP_MARGIN = 0.1
+
+
+@lru_cache(maxsize=8)
+def _family_at(height: float) -> StanceFamily:
+    """The stance family whose knee q2 puts P ``height`` [m] above the surface at offset 0.02 m."""
+    model = build_robot_model()
+    q2 = brentq(lambda x: _stance(model, x, 0.02)[1] - height, 0.3, 1.39, xtol=1e-14)
+    return StanceFamily(model, q2)
+
+
 def _family() -> StanceFamily:
     """The walk's stance family: the knee q2 that puts P at the thesis's 0.231 m (§6.5)
     at offset 0.02 m, as the default walk (walk_design) does."""
-    model = build_robot_model()
-    q2 = brentq(lambda x: _stance(model, x, 0.02)[1] - 0.231, 0.3, 0.9, xtol=1e-14)
-    return StanceFamily(model, q2)
+    return _family_at(THESIS_HEIGHT)
+
+
+_family.cache_clear = _family_at.cache_clear  # type: ignore[attr-defined]
+
+
+def stance_held(fam: StanceFamily, scenario: Scenario, pair: tuple[int, int], s: float,
+                margin: float | None = None) -> str | None:
+    """None when the scenario's contact holds ``pair``'s stance at offset s [m] at rest under
+    (1 + margin) × gravity (the other legs as the family has them); else why not (the
+    contact's error: which gripper, component and excess).  A stance past the closure or a
+    joint range raises (that is the stance range's error, not the contact's)."""
+    from ..mechanics.closed_chain import SupportChain
+
+    margin = GRASP_MARGIN if margin is None else margin
+    q = fam.configuration(pair, s)
+    try:
+        chain = SupportChain(fam.model, pair, q, ("platform_x", "platform_y"), stage="stance design",
+                             gravity_world=(1.0 + margin) * np.asarray(scenario.gravity, float),
+                             contact=scenario.contact, surface_normal=(0.0, 0.0, 1.0))
+        chain.inverse_dynamics(q, np.zeros(fam.model.nv), np.zeros(fam.model.nv))
+    except KamambareError as exc:
+        return str(exc)
+    return None
+
+
+def choose_stance(scenario: Scenario, goal: Goal) -> tuple[StanceFamily, float, dict]:
+    """The stance family and the largest |offset| [m] (≤ goal.offset_max) whose stances the
+    scenario's contact holds (:func:`stance_held`, both pairs, both signs, at offset_min and
+    every 0.03 m up): the highest of STANCE_HEIGHTS that holds the whole range, else the one
+    that holds the widest.  Raises InfeasibleError, saying what fails and what can be held,
+    when no height holds even offset_min."""
+    omin, omax = goal.offset_min, goal.offset_max
+    ladder = sorted({omin, *np.arange(omin, omax, 0.03)[1:].round(6).tolist(), omax})
+    tried, best = [], None
+    for h in STANCE_HEIGHTS:
+        fam = _family_at(h)
+        held, why = omin - 1e-12, None
+        for m in ladder:
+            why = next((w for pair in PAIRS for sg in (1.0, -1.0)
+                        if (w := stance_held(fam, scenario, pair, sg * m)) is not None), None)
+            if why is not None:
+                break
+            held = m
+        tried.append({"height_m": h, "knee_q2_rad": fam.q2, "held_offset_max_m": max(held, 0.0),
+                      "first_refusal": why})
+        if held >= omin and (best is None or held > best[1] + 1e-12):
+            best = (fam, held, h)
+        if held >= omax - 1e-12:
+            break
+    if best is None:
+        raise InfeasibleError(
+            f"the {scenario.contact.model} contact cannot hold a two-gripper stance on this surface at any body "
+            f"height in {list(STANCE_HEIGHTS)} m, even at offset {omin:g} m with a {100 * GRASP_MARGIN:g} % margin "
+            f"on gravity: at {STANCE_HEIGHTS[0]} m: {tried[0]['first_refusal']}; at {STANCE_HEIGHTS[-1]} m: "
+            f"{tried[-1]['first_refusal']}; what can be held: stances on a gentler slope (or the weld contact's "
+            "unbounded wrench, [contact] model = \"weld\")", key="goal")
+    fam, held, h = best
+    return fam, held, {"height_m": h, "offset_max_held_m": held, "margin_on_gravity": GRASP_MARGIN,
+                       "tried": tried}
 
 
 # --------------------------------------------------------------------------- builders
@@ -377,7 +464,7 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
         e_y = _stroke_end(s_y, remaining[Y], omin, omax, cross)
         m_next = 0.0 if s_y * e_y < 0 else min(abs(e_y), m)  # the lowest the body goes (h even, rising in |s|)
         drop = max(fam.height(m) - fam.height(m_next), 0.0)
-        height = goal.hover + (drop + LIFT_CLEARANCE if drop > 0 else 0.0)
+        height = max(goal.hover, drop + LIFT_CLEARANCE)  # clear of the surface by LIFT_CLEARANCE at its lowest
         for i, leg in enumerate(X):
             name = f"{k:02d} lift (l={leg})"
             grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
@@ -430,7 +517,7 @@ def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = N
     a, b = -sigma * psi_m, sigma * psi_m  # each stroke's relative yaw, from → to
     # body height along a stroke: lowest at relative yaw 0, the legs in the air ride it locked
     drop = max(turns.height(X, s, a) - fam.height(s), 0.0)
-    height = goal.hover + (drop + LIFT_CLEARANCE if drop > 0 else 0.0)
+    height = max(goal.hover, drop + LIFT_CLEARANCE)  # clear of the surface by LIFT_CLEARANCE at its lowest
     # the start: pair X at (s, a) about its grips, the platform at goal.start and yaw 0
     q_c = turns.configuration(X, s, a)
     p0 = np.r_[np.asarray(goal.start, float), turns.height(X, s, a)]
@@ -631,7 +718,14 @@ def expand_goal(scenario: Scenario, progress: Progress | None = None, jobs: int 
 
 def _expand(scenario: Scenario, goal: Goal, progress: Progress | None, jobs: int | None) -> Scenario:
     say = progress or (lambda msg: None)
-    fam = _family()
+    try:
+        fam, held, holding = choose_stance(scenario, goal)
+    except KamambareError as exc:
+        raise exc.within(file=scenario.source)
+    if held < goal.offset_max - 1e-12 or fam is not _family():
+        say(f"stance {holding['height_m']:g} m high, |offset| up to {held:.3f} m: what the "
+            f"{scenario.contact.model} contact holds on this surface")
+    goal = replace(goal, offset_max=held) if held < goal.offset_max else goal
     fixed = goal.t_f_support is not None and goal.t_f_swing is not None
     t_sup = goal.t_f_support or T_F_PLACEHOLDER
     t_sw = goal.t_f_swing or T_F_PLACEHOLDER
@@ -671,6 +765,13 @@ def _expand(scenario: Scenario, goal: Goal, progress: Progress | None, jobs: int
         choice = {b: {"chosen_s": t, "candidates": [], "reason": "given (goal.t_f_support, goal.t_f_swing)"}
                   for b, t in (("stroke", t_sup), ("grip", t_sw), ("lift", t_sw))}
     gait = gait_report(scenario, goal, comp, stages, choice, fam)
+    gait["stance"]["holding"] = holding
+    if holding["height_m"] != THESIS_HEIGHT or held < scenario.goal.offset_max - 1e-12:  # type: ignore[union-attr]
+        gait["why"].append(
+            f"the {scenario.contact.model} contact does not hold the thesis's {THESIS_HEIGHT} m stances over the "
+            f"whole offset range on this surface (with {100 * GRASP_MARGIN:g} % more gravity, at rest), so the "
+            f"body stands {holding['height_m']:g} m high with |offset| up to {held:.3f} m: the lower the body, "
+            "the shorter the weight's lever about the grippers")
     return replace(scenario, start=comp.start, stages=tuple(stages), gait=gait)
 
 

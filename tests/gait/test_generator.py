@@ -344,3 +344,54 @@ def test_a_stroke_through_the_symmetric_stance_stays_on_the_translation_branch(p
         assert offsets[0] * offsets[-1] < 0 and min(abs(x) for x in offsets) < 0.01
         assert offsets[0] == pytest.approx(info["offset_from_m"], abs=1e-9)
         assert offsets[-1] == pytest.approx(info["offset_to_m"], abs=1e-9)
+
+
+# --------------------------------------------------------------------------- what the grasp holds
+
+
+def test_the_stance_is_the_thesis_s_where_the_grasp_holds_it_and_lower_on_a_wall():
+    floor = goal_scenario("displacement = [0.0, 0.2]")
+    fam, held, info = gen.choose_stance(floor, floor.goal)
+    assert info["height_m"] == gen.THESIS_HEIGHT and held == pytest.approx(floor.goal.offset_max)
+    wall = goal_scenario("displacement = [0.0, 0.2]", WALL)
+    fam_w, held_w, info_w = gen.choose_stance(wall, wall.goal)
+    assert info_w["height_m"] < gen.THESIS_HEIGHT and held_w > floor.goal.offset_min
+    # the thesis's stance at the chosen range's end is refused on the wall, by the bending bound
+    why = gen.stance_held(gen._family(), wall, (1, 3), held_w)
+    assert why is not None and "bending" in why
+    assert gen.stance_held(fam_w, wall, (1, 3), held_w) is None
+    # a lower body: P nearer the wall in the chosen stances
+    assert fam_w.height(0.05) < gen._family().height(0.05) - 0.03
+
+
+def test_when_no_stance_is_held_the_error_says_what_can_be(monkeypatch):
+    """The choice can fail: with a margin no grasp meets (gravity ×5) nothing is held."""
+    monkeypatch.setattr(gen, "GRASP_MARGIN", 4.0)
+    wall = goal_scenario("displacement = [0.0, 0.2]", WALL)
+    with pytest.raises(InfeasibleError) as err:
+        gen.choose_stance(wall, wall.goal)
+    msg = str(err.value)
+    assert "cannot hold" in msg and "what can be held" in msg and "gripper leg" in msg
+
+
+def test_a_wall_climb_plans_under_the_default_grasp_within_its_bounds():
+    """The wall under the default grasp (refused before by 0.012 N m of bending): every
+    support stage's gripper wrenches (results' world-frame wrenches at A, projected on the
+    bounds' axes) within the grasp's bounds, the grips held, the goal reached."""
+    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.15]\nt_f_support = 12.0\nt_f_swing = 6.0", WALL))
+    assert sc.gait["stance"]["holding"]["height_m"] < gen.THESIS_HEIGHT
+    stages = plan_cycle(sc, jobs=2)
+    assert all(s.converged for s in stages)
+    np.testing.assert_allclose(stages[-1].q[-1, :2] - stages[0].q[0, :2], [0.0, 0.15], atol=1e-9)
+    default_checks.test_grounded_grips_never_move_and_link5_stays_normal((sc, stages), build_robot_model())
+    for s in stages:
+        if s.kind != "support":
+            continue
+        assert s.contact_model == "grasp"
+        b = s.wrench_bounds
+        for leg in s.grounded:
+            W = np.asarray(s.gripper_wrench[f"leg{leg}"])  # (K, 6): force, moment at A, world frame
+            axes = np.asarray(b["axes"][f"leg{leg}"])  # rows n, t1, t2
+            m_t = W[:, 3:] @ axes[1:].T  # bending about t1, t2
+            assert np.max(np.abs(m_t)) <= b["bending_Nm"] * (1 + 1e-6)
+            assert np.max(np.abs(W[:, 3:] @ axes[0])) <= b["torsion_Nm"] * (1 + 1e-6)
