@@ -5,7 +5,7 @@ For each example (`kamambare scenario --example NAME`) and for the default scena
 thesis's cycle, fig. 6.2), runs `kamambare plan --no-plots --no-replay` in a fresh process and
 prints: the surface, cycles and stages, the platform's displacement in the surface plane and
 its distance from the goal, the cost of transport (Joule loss, moving + holding, per metre; and
-the electrical energy per metre), the walk's duration and mean speed, and the planning's wall
+the electrical energy per metre; for a turn, per radian of yaw), the walk's duration and mean speed, and the planning's wall
 time (start-up included).  Repeating the default cycle keeps its J/m and mean speed (every cycle
 is the same), so its row is what walking 1 m by today's cycle costs; the thesis's 0.0026 m/s is
 printed beside.  An example that cannot be planned shows its exit code and message.  Usage:
@@ -55,9 +55,23 @@ def row(name: str, code: int, wall: float, doc: dict | None, msg: str) -> str:
         surface, cycles = gait["surface"]["kind"], gait["cycles"]
     else:
         miss, surface, cycles = float("nan"), "floor (default)", 1
+    if gait and abs(gait["goal"].get("yaw_rad", 0.0)) > 0:  # a turn: per radian of yaw, the miss in mrad
+        q0, q1 = doc["stages"][0]["q"][0], doc["stages"][-1]["q"][-1]
+        yaw = _yaw(q1) - _yaw(q0)
+        miss = abs(yaw - gait["goal"]["yaw_rad"])
+        return (f"{name:18s} {surface:22s} {cycles:3d} {len(doc['stages']):4d}  {yaw:7.4f} {miss * 1000:7.3f}  "
+                f"{loss / abs(yaw):8.1f} {t['electrical_energy_J'] / abs(yaw):8.1f}  {t['cycle_time_s']:7.1f} "
+                f"{abs(yaw) / t['cycle_time_s']:8.5f}  {wall:7.1f}   per rad: |d| is the yaw [rad], miss [mrad], "
+                f"J/rad, rad/s; P moved {planar:.4f} m")
     return (f"{name:18s} {surface:22s} {cycles:3d} {len(doc['stages']):4d}  {planar:7.4f} {miss * 1000:7.3f}  "
             f"{loss / planar:8.1f} {t['electrical_energy_J'] / planar:8.1f}  {t['cycle_time_s']:7.1f} "
             f"{planar / t['cycle_time_s']:8.5f}  {wall:7.1f}")
+
+
+def _yaw(q: list[float]) -> float:
+    """The platform's yaw [rad] from q (23,): its quaternion (x, y, z, w) at q[3:7]."""
+    x, y, z, w = q[3:7]
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def main() -> None:

@@ -403,8 +403,12 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     ctx = WalkContext.from_scenario(probe)
     q_probe = q_fam.copy()
     q_probe[:3] = p0
+    # legs 2, 4 ride the first stroke locked: clear of the surface at the body's lowest
+    e0 = _stroke_end(s, remaining[X], omin, omax, cross)
+    m_low = 0.0 if s * e0 < 0 else min(abs(s), abs(e0))
+    hover0 = max(goal.hover, fam.height(abs(s)) - fam.height(m_low) + LIFT_CLEARANCE)
     for leg in (2, 4):
-        grips0[leg] = lift_point(ctx, q_probe, leg, goal.hover)
+        grips0[leg] = lift_point(ctx, q_probe, leg, hover0)
     # the gripping legs start with their stance's roll q4 (as every landing does): a stroke
     # through the symmetric stance turns q4 by ≈0.8 rad, past its ±π/4 range from q4 = 0
     rolls = tuple((fam.roll(X, s, leg) or 0.0) if leg in X else 0.0 for leg in (1, 2, 3, 4))
