@@ -383,7 +383,17 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
                 "can do: the turn as one goal (displacement = [0, 0]) and the translation as another (yaw = 0), "
                 "the second started from where the first ends",
                 key="goal.yaw")
-        return compose_turn(scenario, goal, fam, t_f_support, t_f_swing)
+        # P drifts round the circles by ≈ 0.45 × their radius per 90° (9.1 mm at 0.02 m): where that
+        # misses goal.tolerance, turn on smaller circles (nearer the singular centre: cond ≈ 2.5/radius)
+        radius, first = goal.offset_min, None
+        while True:
+            try:
+                return compose_turn(scenario, replace(goal, offset_min=radius), fam, t_f_support, t_f_swing)
+            except InfeasibleError as exc:
+                first = first or exc
+                if "from the start" not in str(exc) or radius / 2 < TURN_RADIUS_MIN:
+                    raise first
+                radius /= 2
     d = np.asarray(goal.displacement, float)
     omin, omax = goal.offset_min, goal.offset_max
     remaining = {(1, 3): float(d @ U24), (2, 4): float(d @ U13)}
@@ -487,6 +497,9 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
 #: end at |ψ| = 0.45 rad at offset 0.02 m): the representative stroke's dependent joints
 #: and the t_f rule's longer candidates then stay clear of where the continuation fails.
 TURN_MARGIN = 0.05
+#: Smallest radius [m] of P's circle round a pair's grips a turn may use to stay within
+#: goal.tolerance of where it started (the dependent block's cond grows as 2.5/radius).
+TURN_RADIUS_MIN = 0.004
 #: Tolerance [rad] on the yaw a turn reaches (the composed stances meet it to round-off:
 #: the yaw is the closure's, measured from the configuration after each stroke).
 YAW_TOLERANCE = 1e-3

@@ -183,3 +183,17 @@ def test_the_shipped_turn_90_example_plans_to_its_yaw(capsys, tmp_path):
     assert abs(platform_yaw(q1) - math.pi / 2) < gen.YAW_TOLERANCE
     assert np.linalg.norm(q1[:2] - q0[:2]) < 0.01
     assert all(s["converged"] for s in res["stages"])
+
+
+def test_a_tight_tolerance_turns_on_smaller_circles():
+    """P drifts round the circles in proportion to their radius: a 5 mm tolerance is met by
+    halving the radius (goal.offset_min 0.02 → 0.01 m); 1 mm is refused, saying why."""
+    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.0]\nyaw = 1.5707963\ntolerance = 0.005\n"
+                                       "t_f_support = 6.0\nt_f_swing = 6.0"))
+    _, states = walk_states(sc)
+    assert np.linalg.norm(states[-1].q[:2] - states[0].q[:2]) < 0.005
+    assert sc.gait["turn"]["offset_m"] == pytest.approx(0.01)
+    with pytest.raises(Exception) as err:
+        gen.expand_goal(goal_scenario("displacement = [0.0, 0.0]\nyaw = 1.5707963\ntolerance = 0.001\n"
+                                      "t_f_support = 6.0\nt_f_swing = 6.0"))
+    assert "from the start" in str(err.value) and "tolerance" in str(err.value)
