@@ -319,6 +319,21 @@ class GraspDistribution:
         eq = np.abs(A @ x - b).max()
         if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
                 or eq > 1e-6:
+            # once more from a cold start on this sample's data: the reused solver, updated and warm
+            # started from another sample, reports PROXQP_PRIMAL_INFEASIBLE on QPs a fresh solve
+            # solves in a few iterations (seen on turning and crossing strokes, the gait generator's)
+            qp.init(self.H, np.zeros(self.n), A, b, self.C, self._lo_ps, self._hi_ps)
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+            qp.solve()
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+            self.stats["qp_solves"] += 1
+            self.stats["qp_iterations"] += qp.results.info.iter
+            x, y, z = qp.results.x.copy(), qp.results.y.copy(), qp.results.z.copy()
+            Cx = self.C @ x
+            excess = np.maximum(Cx - self.hi, self.lo - Cx)
+            eq = np.abs(A @ x - b).max()
+        if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
+                or eq > 1e-6:
             self._infeasible(A, b, k)
         self._warm = (x, y, z)
         zmax = max(float(np.abs(z).max()), 1e-300)

@@ -197,3 +197,22 @@ def test_a_tight_tolerance_turns_on_smaller_circles():
         gen.expand_goal(goal_scenario("displacement = [0.0, 0.0]\nyaw = 1.5707963\ntolerance = 0.001\n"
                                       "t_f_support = 6.0\nt_f_swing = 6.0"))
     assert "from the start" in str(err.value) and "tolerance" in str(err.value)
+
+
+def test_the_second_turn_stroke_plans_at_a_longer_duration():
+    """Regression: the contact's distribution QP, reused and warm started from another sample,
+    reported PROXQP_PRIMAL_INFEASIBLE at this stroke's first sample (t_f 6 s) although a fresh
+    solve solves it: it is now solved once more from a cold start before being called infeasible."""
+    from kamambare.gait import WalkContext, build_walk, initial_state
+
+    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.0]\nyaw = 1.5707963\nt_f_support = 6.0\n"
+                                       "t_f_swing = 6.0"))
+    ctx = WalkContext.from_scenario(sc)
+    st = initial_state(ctx)
+    for stage in build_walk(sc):
+        if stage.spec.name.startswith("02 turn"):
+            res, _ = stage.plan(ctx, st)
+            assert res.converged and res.contact_model == "grasp"
+            return
+        st = stage.end_state(ctx, st)
+    raise AssertionError("no second turn stroke")
