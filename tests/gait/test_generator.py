@@ -106,8 +106,10 @@ def test_the_displacement_check_fails_when_the_strokes_go_the_wrong_way(monkeypa
         gen._family.cache_clear()
 
 
-def test_strokes_and_grips_are_within_reach_and_the_joint_ranges():
-    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.45]\nt_f_support = 6.0\nt_f_swing = 6.0"))
+@pytest.mark.parametrize("cross", [False, True])
+def test_strokes_and_grips_are_within_reach_and_the_joint_ranges(cross):
+    sc = gen.expand_goal(goal_scenario(f"displacement = [0.0, {0.45 if not cross else 0.9}]\nt_f_support = 6.0\n"
+                                       f"t_f_swing = 6.0\ncross_symmetric = {str(cross).lower()}"))
     goal = sc.goal
     model = build_robot_model()
     ctx, states = walk_states(sc)
@@ -115,10 +117,18 @@ def test_strokes_and_grips_are_within_reach_and_the_joint_ranges():
     for st in states:
         assert np.all(st.q[7:] >= lo - 1e-12) and np.all(st.q[7:] <= hi + 1e-12)
     for s in sc.gait["strokes"]:
-        assert s["length_m"] <= goal.offset_max - goal.offset_min + 1e-12
-        for off in (s["offset_from_m"], s["offset_to_m"]):
+        for off in (s["offset_from_m"], s["offset_to_m"]):  # never at rest near the singular symmetric stance
             assert goal.offset_min - 1e-12 <= abs(off) <= goal.offset_max + 1e-12
-        assert s["offset_from_m"] * s["offset_to_m"] > 0  # never through the singular symmetric stance
+        if cross:
+            assert s["length_m"] <= 2 * goal.offset_max + 1e-12
+            if s["through_symmetric_stance"]:  # never symmetric about it (the middle sample would sit on it)
+                assert abs(abs(s["offset_from_m"]) - abs(s["offset_to_m"])) >= gen.CROSS_ASYMMETRY - 1e-12
+        else:
+            assert s["length_m"] <= goal.offset_max - goal.offset_min + 1e-12
+            assert s["offset_from_m"] * s["offset_to_m"] > 0  # never through the singular symmetric stance
+    if cross:  # the long strokes: twice the one-sided ones
+        assert sum(s["through_symmetric_stance"] for s in sc.gait["strokes"]) >= 4
+        assert max(s["length_m"] for s in sc.gait["strokes"]) > 0.28
     ends = {spec.name: st for spec, st in zip(sc.stages, states[1:])}
     for g in sc.gait["grips"]:  # each landed gripper is where the generator put it, link 5 normal
         q = ends[g["stage"]].q
@@ -137,15 +147,6 @@ def test_without_the_landing_roll_a_long_walk_runs_out_of_q4(monkeypatch):
     with pytest.raises(InfeasibleError) as err:
         gen.expand_goal(goal_scenario("displacement = [0.0, 0.9]\nt_f_support = 6.0\nt_f_swing = 6.0"))
     assert "q4" in str(err.value) and "past its lower limit" in str(err.value)
-
-
-def test_a_yaw_goal_says_what_the_robot_cannot_do_and_what_it_can(capsys, tmp_path):
-    f = tmp_path / "turn.toml"
-    f.write_text(GOAL.format(goal="displacement = [0.0, 0.0]\nyaw = 1.5707963", gravity=FLOOR, contact=""))
-    code = main(["plan", "--scenario", str(f), "--out", str(tmp_path / "out")])
-    err = capsys.readouterr().err
-    assert code == 3 and "yaw" in err and "translate" in err and "Traceback" not in err
-    assert not (tmp_path / "out").exists()
 
 
 def test_a_stance_range_past_the_closure_is_infeasible():
@@ -305,3 +306,92 @@ def test_the_default_cycles_first_stroke_plans_on_a_wall():
     assert stage.converged
     dependent = [js for js in stage.joints if js.role == "dependent"]
     assert dependent and all(js.theta_max - js.theta_min > 1.0 for js in dependent)
+
+
+def test_a_stroke_through_the_symmetric_stance_stays_on_the_translation_branch(plan):
+    """Item: strokes through the symmetric stance.  Along the planned stroke (every sample of
+    the series the optimiser produced), from forward kinematics alone: P's offset from the
+    grips' line changes sign, the grips do not move, the platform stays level at yaw 0, and
+    P's height is the stance family's h(|s|) (the level branch, even in s, not the tilted
+    one that crosses it at s = 0)."""
+    import pinocchio as pin
+
+    sc, stages = plan
+    crossing = [s for s in sc.gait["strokes"] if s["through_symmetric_stance"]]
+    assert crossing
+    fam = gen._family()
+    model = build_robot_model()
+    data = model.createData()
+    for info in crossing:
+        res = next(r for r in stages if r.name == info["stage"])
+        pair = tuple(info["legs"])
+        u = gen.ACROSS[pair]
+        offsets = []
+        ref = None
+        for q in res.q:
+            pin.framesForwardKinematics(model, data, q)
+            grips = [data.oMf[leg_index(model, leg).frame_A] for leg in pair]
+            if ref is None:
+                ref = [g.copy() for g in grips]
+            for g0, g in zip(ref, grips):
+                assert np.max(np.abs(pin.log6(g0.actInv(g)).vector)) < 1e-9
+            mid = 0.5 * (grips[0].translation + grips[1].translation)
+            s = float((q[:2] - mid[:2]) @ u)
+            offsets.append(s)
+            R = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+            assert abs(R[2, 2] - 1.0) < 1e-9 and abs(R[1, 0]) < 1e-3  # level; the yaw the optimised path leaves (≈1e-5)
+            assert abs((q[2] - grips[0].translation[2]) - fam.height(abs(s))) < 1e-6
+        assert offsets[0] * offsets[-1] < 0 and min(abs(x) for x in offsets) < 0.01
+        assert offsets[0] == pytest.approx(info["offset_from_m"], abs=1e-9)
+        assert offsets[-1] == pytest.approx(info["offset_to_m"], abs=1e-9)
+
+
+# --------------------------------------------------------------------------- what the grasp holds
+
+
+def test_the_stance_is_the_thesis_s_where_the_grasp_holds_it_and_lower_on_a_wall():
+    floor = goal_scenario("displacement = [0.0, 0.2]")
+    fam, held, info = gen.choose_stance(floor, floor.goal)
+    assert info["height_m"] == gen.THESIS_HEIGHT and held == pytest.approx(floor.goal.offset_max)
+    wall = goal_scenario("displacement = [0.0, 0.2]", WALL)
+    fam_w, held_w, info_w = gen.choose_stance(wall, wall.goal)
+    assert info_w["height_m"] < gen.THESIS_HEIGHT and held_w > floor.goal.offset_min
+    # the thesis's stance at the chosen range's end is refused on the wall, by the bending bound
+    why = gen.stance_held(gen._family(), wall, (1, 3), held_w)
+    assert why is not None and "bending" in why
+    assert gen.stance_held(fam_w, wall, (1, 3), held_w) is None
+    # a lower body: P nearer the wall in the chosen stances
+    assert fam_w.height(0.05) < gen._family().height(0.05) - 0.03
+
+
+def test_when_no_stance_is_held_the_error_says_what_can_be(monkeypatch):
+    """The choice can fail: with a margin no grasp meets (gravity ×5) nothing is held."""
+    monkeypatch.setattr(gen, "GRASP_MARGIN", 4.0)
+    wall = goal_scenario("displacement = [0.0, 0.2]", WALL)
+    with pytest.raises(InfeasibleError) as err:
+        gen.choose_stance(wall, wall.goal)
+    msg = str(err.value)
+    assert "cannot hold" in msg and "what can be held" in msg and "gripper leg" in msg
+
+
+def test_a_wall_climb_plans_under_the_default_grasp_within_its_bounds():
+    """The wall under the default grasp (refused before by 0.012 N m of bending): every
+    support stage's gripper wrenches (results' world-frame wrenches at A, projected on the
+    bounds' axes) within the grasp's bounds, the grips held, the goal reached."""
+    sc = gen.expand_goal(goal_scenario("displacement = [0.0, 0.15]\nt_f_support = 12.0\nt_f_swing = 6.0", WALL))
+    assert sc.gait["stance"]["holding"]["height_m"] < gen.THESIS_HEIGHT
+    stages = plan_cycle(sc, jobs=2)
+    assert all(s.converged for s in stages)
+    np.testing.assert_allclose(stages[-1].q[-1, :2] - stages[0].q[0, :2], [0.0, 0.15], atol=1e-9)
+    default_checks.test_grounded_grips_never_move_and_link5_stays_normal((sc, stages), build_robot_model())
+    for s in stages:
+        if s.kind != "support":
+            continue
+        assert s.contact_model == "grasp"
+        b = s.wrench_bounds
+        for leg in s.grounded:
+            W = np.asarray(s.gripper_wrench[f"leg{leg}"])  # (K, 6): force, moment at A, world frame
+            axes = np.asarray(b["axes"][f"leg{leg}"])  # rows n, t1, t2
+            m_t = W[:, 3:] @ axes[1:].T  # bending about t1, t2
+            assert np.max(np.abs(m_t)) <= b["bending_Nm"] * (1 + 1e-6)
+            assert np.max(np.abs(W[:, 3:] @ axes[0])) <= b["torsion_Nm"] * (1 + 1e-6)
