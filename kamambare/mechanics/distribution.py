@@ -321,16 +321,10 @@ class GraspDistribution:
             self._built = True
         else:
             qp.update(A=A, b=b)
-        solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        # (the warm start is the last sample ProxSuite solved, which may lie many samples back now
+        # that the previous active set is tried first; a failure from it is solved again cold below)
         if self._warm is not None:
             qp.solve(*self._warm)
-            if qp.results.info.status != solved:
-                # the warm start is the last sample ProxSuite solved, which may lie many samples back
-                # now that the previous active set is tried first: a failure from it is retried cold
-                self.stats["qp_iterations"] += qp.results.info.iter
-                qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-                qp.solve()
-                qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
         else:
             qp.solve()
         self.stats["qp_solves"] += 1
