@@ -300,7 +300,7 @@ class GraspDistribution:
                     X[k] = x
                     acts.append(self._last_act)
                     continue
-                act = self._qp(A, Ba[k], k)[1]
+                act = self._qp(A, Ba[k], k, J)[1]
                 self._last_act = act
             X[k] = self._polish(J, Ba[k], act)[0]
             acts.append(act)
@@ -314,7 +314,7 @@ class GraspDistribution:
         res -= lam @ J
         return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
 
-    def _qp(self, A: np.ndarray, b: np.ndarray, k: int):  # type: ignore[no-untyped-def]
+    def _qp(self, A: np.ndarray, b: np.ndarray, k: int, J: np.ndarray | None = None):  # type: ignore[no-untyped-def]
         qp = self.qp
         if not self._built:
             qp.init(self.H, np.zeros(self.n), A, b, self.C, self._lo_ps, self._hi_ps)
@@ -344,13 +344,22 @@ class GraspDistribution:
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
             self.stats["qp_solves"] += 1
             self.stats["qp_iterations"] += qp.results.info.iter
+            if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+                # and once by a solver that has seen no other sample (seen: the reused one, re-initialised,
+                # still called a turn stroke's first sample primal infeasible; a new one solves it)
+                qp = proxsuite.proxqp.dense.QP(self.n, self.n_eq, self.C.shape[0])
+                qp.settings.eps_abs, qp.settings.eps_rel, qp.settings.max_iter = 1e-10, 0.0, 10000
+                qp.init(self.H, np.zeros(self.n), A, b, self.C, self._lo_ps, self._hi_ps)
+                qp.solve()
+                self.stats["qp_solves"] += 1
+                self.stats["qp_iterations"] += qp.results.info.iter
             x, y, z = qp.results.x.copy(), qp.results.y.copy(), qp.results.z.copy()
             Cx = self.C @ x
             excess = np.maximum(Cx - self.hi, self.lo - Cx)
             eq = np.abs(A @ x - b).max()
         if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
                 or eq > 1e-6:
-            self._infeasible(A, b, k)
+            return None, self._infeasible(A, b, k, J)
         self._warm = (x, y, z)
         zmax = max(float(np.abs(z).max()), 1e-300)
         act = tuple((i, 1 if z[i] > 0 else -1) for i in range(len(z))
@@ -450,7 +459,25 @@ class GraspDistribution:
                 "bound_excess": float(max(0.0, np.max(np.maximum(Cx - self.hi, self.lo - Cx)))),
                 "dual_sign": float(max(0.0, -min(np.r_[zu, -zd, 0.0]))), "y": y}
 
-    def _infeasible(self, A: np.ndarray, b: np.ndarray, k: int) -> None:
+    def _piqp_active_set(self, A: np.ndarray, b: np.ndarray):  # type: ignore[no-untyped-def]
+        """The active set of this sample's QP by PIQP (dense interior point), for the QPs ProxSuite
+        wrongly calls primal infeasible (seen: a turn stroke's SQP trial point, feasible with a
+        margin of ≈ 1 N m, with a degenerate optimal active set — the two legs' bending rows and
+        the platform's equations dependent); None when PIQP fails too."""
+        import piqp
+
+        solver = piqp.DenseSolver()
+        st = solver.settings
+        st.eps_abs, st.eps_rel, st.max_iter, st.verbose = 1e-10, 0.0, 500, False
+        solver.setup(self.H, np.zeros(self.n), A, b, self.C, self.lo, self.hi,
+                     np.full(self.n, -np.inf), np.full(self.n, np.inf))
+        if not str(solver.solve()).endswith("PIQP_SOLVED"):
+            return None
+        z = solver.result.z_u - solver.result.z_l
+        zmax = max(float(np.abs(z).max()), 1.0)
+        return tuple((i, 1 if z[i] > 0 else -1) for i in range(len(z)) if abs(z[i]) > 1e-7 * zmax)
+
+    def _infeasible(self, A: np.ndarray, b: np.ndarray, k: int, J: np.ndarray | None = None):  # type: ignore[no-untyped-def]
         """Raise LimitsError with the least excess over the bounds (a QP with slacks s ≥ 0:
         lo − s ≤ C λ ≤ hi + s, min ‖s‖² first)."""
         n, m = self.n, self.C.shape[0]
@@ -470,6 +497,13 @@ class GraspDistribution:
         s = qp.results.x[n:]
         i = int(np.argmax(s))
         if s[i] <= 1e-7:  # feasible after all: the first QP stopped short, not the grasp
+            # (seen at a bound's edge: a turn stroke's SQP trial point that needs the bending bound
+            # to 1e-8; ProxSuite calls it primal infeasible, cold or new) — the active set from the
+            # slack QP's point, repaired on the KKT system, is the QP's solution when it settles
+            act = None if J is None else self._piqp_active_set(A, b)
+            if act is not None:
+                self.stats["piqp_rescues"] = self.stats.get("piqp_rescues", 0) + 1
+                return act
             raise NotConvergedError(
                 f"the distribution QP did not converge at sample {k + 1} (status "
                 f"{self.qp.results.info.status}), though the bounds admit a solution", stage=self.layout.stage)
