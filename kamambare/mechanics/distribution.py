@@ -423,7 +423,10 @@ class GraspDistribution:
         K = [J_gᵀJ_g + εI, Eᵀ; E, 0], E = [J_ffᵀ; C_active], r = [J_gᵀ b_g; b_ff; bounds]
         (C, the bounds and so δE's C rows are constant: the grips are welded)."""
         Kmat, rhs, Jg, bg, rows, m6 = self._kkt_system(J, b, act)
-        sol = np.linalg.solve(Kmat, rhs)
+        # least squares with a cut-off: on a degenerate active set (rows dependent with the platform's
+        # equations, seen on turning strokes) K is singular in the multipliers, while the primal
+        # part (λ, τ) is unique (the QP is strictly convex): the minimum-norm solve keeps it exact
+        sol = np.linalg.lstsq(Kmat, rhs, rcond=1e-12)[0]
         lam, nu = sol[:m6], sol[m6:]
         p = db.shape[1]
         gv, ffv = self.layout.idx_v_joints, self.layout.active_v[:6]
@@ -436,7 +439,7 @@ class GraspDistribution:
                   - np.einsum("pgc,gd,d->cp", dJg, Jg, lam) - np.einsum("gc,pgd,d->cp", Jg, dJg, lam)
                   - np.einsum("pfc,f->cp", dJff, nu[:6]))
         R[m6:m6 + 6] = db[:6] - np.einsum("pfc,c->fp", dJff, lam)
-        ds = np.linalg.solve(Kmat, R)
+        ds = np.linalg.lstsq(Kmat, R, rcond=1e-12)[0]
         return dbg - np.einsum("pgc,c->gp", dJg, lam) - Jg @ ds[:m6]
 
     def kkt_residuals(self, J: np.ndarray, b: np.ndarray, x: np.ndarray) -> dict:
