@@ -129,9 +129,15 @@ class BandedSQP:
         self.T = T
         n_ = n
         self.patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)] for k in range(2 ** n_)])
+        # θ columns an equality fixes (terminal sample, via-points): a window bound there is
+        # implied by the equality (or contradicts it) and never held, or the KKT matrix is
+        # singular where a target lies on its window's edge (the per-joint QPs' th_free)
+        self.x_fixed = np.array([self.col[j, b, 1] for b, qp in enumerate(stage.qps)
+                                 for j in np.flatnonzero(~qp.th_free)], dtype=int)
         self._last_active: tuple | None = None
         self.binding: str | None = None
         self.shortcuts = 0
+        self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
         self.piqp_solves = 0
         self._near = False
 
@@ -251,6 +257,9 @@ class BandedSQP:
         (violated rows held, wrong-signed ones released); None when the system is singular."""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         ag, ax = active
+        if ax[self.x_fixed].any():
+            ax = ax.copy()
+            ax[self.x_fixed] = 0
         ig = np.flatnonzero(ag)
         ix = np.flatnonzero(ax)
         E = sp.vstack([self.Aeq, G[ig], sp.csc_matrix((np.ones(ix.size), (np.arange(ix.size), ix)),
@@ -329,6 +338,7 @@ class BandedSQP:
                     break
                 if out[3] is None:
                     self.shortcuts += 1
+                    self.exact_steps += 1
                     self._last_active = active
                     return (*out[:3], "SOLVED", True)
                 active = out[3]
@@ -354,6 +364,7 @@ class BandedSQP:
             if out is None:
                 break
             if out[3] is None:  # the KKT point passed: the QP's solution
+                self.exact_steps += 1
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
             active = out[3]
