@@ -112,6 +112,10 @@ class BandedSQP:
         self.AtA = (self.Aeq.T @ self.Aeq).tocsc()
         self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
         self._rho_last = 0.0
+        self._ab_AtA: np.ndarray | None = None
+        Ac = self.Aeq.tocoo()
+        self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
+        self._csr_cache: tuple | None = None  # (G, G as CSR, P as COO) of the subproblem being solved
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
         cl = self.col.reshape(N, 3 * n)
@@ -183,7 +187,7 @@ class BandedSQP:
             H = wh(s.TH, s.DTH, s.ddth, weights, base=s.D)
         except TypeError:
             H = wh(s.TH, s.DTH, s.ddth, weights)
-        return self.kr * np.einsum("pi,jpq,qk->jik", self.T, H, self.T)
+        return self.kr * (self.T.T @ H @ self.T)  # Tᵀ H_j T per sample (batched matmul)
 
     # --- one subproblem -------------------------------------------------------------------
     def qp_data(self, s: BandedState, Jl: np.ndarray, Bl: np.ndarray):  # type: ignore[no-untyped-def]
@@ -221,17 +225,19 @@ class BandedSQP:
     def reduced_pd(self, P) -> bool:  # type: ignore[no-untyped-def]
         """Is P positive definite on the equalities' null space?  Tested as the dense SQP does,
         by Cholesky factors of P + f ρ₀ AᵀA over a ladder of f (banded, O(N): LAPACK pbtrf);
-        some f works iff the answer is yes (Finsler), and the rung that worked last is tried first."""
+        some f works iff the answer is yes (Finsler), and the rung that worked last is tried first.
+        The lower bands of P and of AᵀA are gathered once per call (AᵀA once per stage): a rung
+        is one axpy and one banded Cholesky factorisation."""
         from scipy.linalg import cholesky_banded
 
         scale = float(np.abs(P.diagonal()).max()) or 1.0
         rho0 = scale / (float(np.abs(self.AtA.diagonal()).max()) or 1.0)
+        ab_P = self._lower_band(P)
+        if self._ab_AtA is None:
+            self._ab_AtA = self._lower_band(self.AtA)
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
         for f in LADDER[start:] + LADDER[:start][::-1]:
-            M = (P + f * rho0 * self.AtA).tocoo() if f else P.tocoo()
-            low = M.row >= M.col
-            ab = np.zeros((self.bw + 1, self.nz))
-            np.add.at(ab, (M.row[low] - M.col[low], M.col[low]), M.data[low])
+            ab = ab_P + (f * rho0) * self._ab_AtA if f else ab_P
             try:
                 cholesky_banded(ab, lower=True, check_finite=False)
             except np.linalg.LinAlgError:
@@ -239,6 +245,13 @@ class BandedSQP:
             self._rho_last = f
             return True
         return False
+
+    def _lower_band(self, M) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz)."""
+        C = M.tocoo()
+        low = C.row >= C.col
+        flat = (C.row[low] - C.col[low]) * self.nz + C.col[low]
+        return np.bincount(flat, weights=C.data[low], minlength=(self.bw + 1) * self.nz).reshape(self.bw + 1, self.nz)
 
     def z_of(self, s: BandedState) -> np.ndarray:
         z = np.empty(self.nz)
@@ -262,11 +275,24 @@ class BandedSQP:
             ax[self.x_fixed] = 0
         ig = np.flatnonzero(ag)
         ix = np.flatnonzero(ax)
-        E = sp.vstack([self.Aeq, G[ig], sp.csc_matrix((np.ones(ix.size), (np.arange(ix.size), ix)),
-                                                      shape=(ix.size, self.nz))], format="csc")
-        if E.shape[0] > self.nz:
+        neq = self.Aeq.shape[0]
+        m = neq + ig.size + ix.size
+        if m > self.nz:
             return None
-        K = sp.bmat([[P, E.T], [E, None]], format="csc")
+        # K = [P Eᵀ; E 0], E = [Aeq; G's active rows; unit rows of the active bounds], as one COO
+        if self._csr_cache is None or self._csr_cache[0] is not G:
+            Pc = P.tocoo()
+            self._csr_cache = (G, G.tocsr(), (Pc.row, Pc.col, Pc.data))
+        Gs = self._csr_cache[1][ig].tocoo()
+        pr, pc, pv = self._csr_cache[2]
+        ar, ac, av = self._Aeq_coo
+        nz = self.nz
+        er = np.concatenate([ar, neq + Gs.row, neq + ig.size + np.arange(ix.size)])
+        ec = np.concatenate([ac, Gs.col, ix])
+        ev = np.concatenate([av, Gs.data, np.ones(ix.size)])
+        K = sp.csc_matrix((np.concatenate([pv, ev, ev]),
+                           (np.concatenate([pr, nz + er, ec]), np.concatenate([pc, ec, nz + er]))),
+                          shape=(nz + m, nz + m))
         e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
         try:
             sol = splu(K, permc_spec="COLAMD").solve(np.concatenate([-q, e]))
@@ -409,7 +435,7 @@ class BandedSQP:
                 curv = S2 if self._near else np.zeros_like(S2)
             else:
                 curv = self.curvature(s, weights)
-            Bl = 2.0 * np.einsum("jai,jak->jik", Jl, Jl) + curv
+            Bl = 2.0 * (Jl.transpose(0, 2, 1) @ Jl) + curv
             data = self.qp_data(s, Jl, Bl)
             if self.reduced_pd(data[0]):
                 def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]  # only when PIQP is needed
@@ -427,8 +453,8 @@ class BandedSQP:
             mg = mg_new
             nu = max(nu, 2.0 * max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())) + 1.0)
             dW, dTH, dDTH = self.split(d)
-            di = np.einsum("jai,ji->ja", Jl, np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]],
-                                                             axis=2).reshape(N, 3 * n))
+            dz = np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]], axis=2).reshape(N, 3 * n, 1)
+            di = (Jl @ dz)[:, :, 0]
             gd = float(2.0 * (s.i * di).sum())
             dphi = gd - nu * s.viol
             phi0 = s.f + nu * s.viol
