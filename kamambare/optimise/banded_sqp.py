@@ -51,8 +51,12 @@ FLAT_STEP_FACTOR = 1e3
 ACTIVE_TOL = 1e-8
 #: The rungs f of the positive-definiteness test P + f ρ₀ AᵀA (ρ₀ = max diag P / max diag AᵀA).
 LADDER = [0.0, 1e-2, 1.0, 1e2, 1e4, 1e6, 1e8, 1e10]
-#: Primal-dual active-set repairs of PIQP's active set before its own (convexified) step is taken.
-ACTIVE_SET_STEPS = 3
+#: Primal-dual active-set repairs of PIQP's active set (for the true Hessian, then for the
+#: convexified one) before PIQP's own step is taken.  Three sufficed at N = 100; at N = 1000 the
+#: swing holds ≈ 1000 window rows and needed more (with 3 no step was exact: 11 linear SQP
+#: iterations against 7; stage I under the weld: the line search failed), each repair one
+#: sparse KKT solve (≈ 1/5 of a PIQP solve).
+ACTIVE_SET_STEPS = 8
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
 WARM_STEPS = 2
 
@@ -142,6 +146,7 @@ class BandedSQP:
         self.binding: str | None = None
         self.shortcuts = 0
         self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
+        self.convex_exact_steps = 0  # ... or, failing that, their convexified QP exactly
         self.piqp_solves = 0
         self._near = False
 
@@ -280,9 +285,9 @@ class BandedSQP:
         if m > self.nz:
             return None
         # K = [P Eᵀ; E 0], E = [Aeq; G's active rows; unit rows of the active bounds], as one COO
-        if self._csr_cache is None or self._csr_cache[0] is not G:
+        if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[3] is not P:
             Pc = P.tocoo()
-            self._csr_cache = (G, G.tocsr(), (Pc.row, Pc.col, Pc.data))
+            self._csr_cache = (G, G.tocsr(), (Pc.row, Pc.col, Pc.data), P)
         Gs = self._csr_cache[1][ig].tocoo()
         pr, pc, pv = self._csr_cache[2]
         ar, ac, av = self._Aeq_coo
@@ -354,8 +359,9 @@ class BandedSQP:
         (feasible, multipliers' signs: then it is the QP's unique solution); else on PIQP's
         active set for ``data_convex``, repaired by primal-dual active-set steps (hold the
         violated rows, release those whose multiplier has the wrong sign), each one sparse KKT
-        solve.  When that fails too, PIQP's step for ``data_convex`` (a descent direction of the
-        merit function, not Newton's) is taken."""
+        solve.  When that fails, the exact KKT point of ``data_convex`` found the same way (not
+        Newton's step, but exact: a descent direction of the merit function to round-off); when
+        that fails too, PIQP's own step for ``data_convex`` (accurate to PIQP's tolerance)."""
         if self._last_active is not None:
             active = self._last_active
             for _ in range(WARM_STEPS):
@@ -385,6 +391,7 @@ class BandedSQP:
         xu = ((x_u - d <= ACTIVE_TOL) & (x_u < INF / 2)) | (mx > sc)
         xl = (((d - x_l <= ACTIVE_TOL) & (x_l > -INF / 2)) | (mx < -sc)) & ~xu
         active = (up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8))
+        start = active
         for _ in range(ACTIVE_SET_STEPS):
             out = self.kkt(data, active, repair=True)
             if out is None:
@@ -393,6 +400,22 @@ class BandedSQP:
                 self.exact_steps += 1
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
+            active = out[3]
+        # Not found for the true Hessian (with hundreds of window rows active, N ≳ 800, the
+        # repairs from PIQP's active set do not settle in a few steps): the exact solution of the
+        # convexified QP PIQP solved, from PIQP's active set.  PIQP's own point is accurate to
+        # its tolerance only, and near the solution (steps ~1e-5) its error decides the step's
+        # direction: the ℓ1 merit's line search then failed (stage I under the weld at N = 1000,
+        # after 34 iterations); the exact convex step is a descent direction of the merit.
+        active = start
+        for _ in range(ACTIVE_SET_STEPS):
+            out = self.kkt(data_convex, active, repair=True)
+            if out is None:
+                break
+            if out[3] is None:
+                self.convex_exact_steps += 1
+                self._last_active = active
+                return (*out[:3], "SOLVED", False)
             active = out[3]
         self._last_active = None
         return d, mg, mx, "SOLVED", False

@@ -251,3 +251,27 @@ def test_banded_sqp_steps_are_exact_where_a_target_is_on_its_window_edge(hold_fi
         assert sqp.exact_steps == 0 and len(history) > 8
     else:
         assert sqp.exact_steps >= len(history) - 2 and len(history) <= 7
+
+
+@pytest.mark.parametrize("repairs", [3, None])
+def test_banded_sqp_finds_exact_steps_with_hundreds_of_window_rows_active(monkeypatch, repairs):
+    """At N = 1000 the swing holds ≈ 1000 window rows; PIQP's active set needs more than three
+    primal-dual repairs.  With the module's count the last steps are exact KKT points (Newton's:
+    7 iterations, the step falling 1e-3 → 1e-6 → 1e-12); with three (the check's failure case)
+    none is, and the SQP converges linearly in 11."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    if repairs is not None:
+        monkeypatch.setattr(banded_sqp, "ACTIVE_SET_STEPS", repairs)
+    p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    sqp = BandedSQP(p, load, st)
+    _, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+    assert converged
+    if repairs is None:
+        assert sqp.exact_steps >= 2 and len(history) <= 8
+    else:
+        assert sqp.exact_steps == 0 and len(history) >= 10
