@@ -4,22 +4,32 @@ the t_f choice), then planned by :func:`kamambare.gait.planner.plan_cycle` as an
 
 The mobility it works within (SPEC §3, ``tests/robot/test_mobility.py``,
 ``tests/gait/test_walk_design.py``): on two diagonal grippers, link 5 normal to the
-surface, the platform keeps two degrees of freedom and translates *across* its gripping
+surface, the platform keeps two degrees of freedom: it translates *across* its gripping
 diagonal, level, at yaw 0, its height an even function h(s) of its offset s from the
-diagonal's line (the 1–3 line for legs 1, 3; the 2–4 line for legs 2, 4); the closure
-ends at |s| ≈ 0.165 m and s = 0, the symmetric stance, is a constraint singularity where
-the continuation cannot choose a branch.  So one stroke moves P along u_X (u24 = the unit
-vector from P towards leg 2 for the 1–3 pair, u13 towards leg 1 for the 2–4 pair) from
-offset s to s′ of the same sign, |s|, |s′| in [offset_min, offset_max]: at most
-offset_max − offset_min (0.13 m by default).
+diagonal's line (the 1–3 line for legs 1, 3; the 2–4 line for legs 2, 4), and it turns
+about the grips' midpoint (:mod:`kamambare.gait.turn`, used by :func:`compose_turn` for a
+``goal.yaw``).  The closure ends at |s| ≈ 0.165 m; s = 0, the symmetric stance, is a
+constraint singularity (J_c loses a rank there, cond ≈ 2.5/|s| for every choice of
+independent joints) but the translation branch is smooth through it and the closure
+continuation in the platform's x, y keeps to it, so a stroke moves P along u_X (u24 = the
+unit vector from P towards leg 2 for the 1–3 pair, u13 towards leg 1 for the 2–4 pair)
+from offset s to s′, |s|, |s′| in [offset_min, offset_max], through s = 0 when they
+differ in sign (``goal.cross_symmetric``, default): up to ≈ 2 offset_max (0.295 m), where
+the one-sided strokes made offset_max − offset_min (0.13 m).
+
+The stance family (its knee, hence the body's height) is the thesis's 0.231 m where the
+scenario's contact holds it, else the highest of STANCE_HEIGHTS whose stances the contact
+holds at rest with a margin (:func:`choose_stance`): on a wall the grasp's bending bound
+holds the thesis's stances only at |s| = 0.02 m, a 0.16 m body over the whole range.
 
 A goal d = α u24 + β u13 (α = d·u24, β = d·u13: the two diagonals are orthogonal) is
 met by alternating strokes on the two pairs, α shared among the 1–3 strokes and β among
 the 2–4 strokes.  Between strokes the pair in the air lands where its stance has the same
 height as the one that holds the platform (|s_Y| = |s_X|: h is even; the sign is free,
 and is chosen to leave the next stroke the most room towards its goal), the holding pair
-lifts (above its own grips by the hover height plus whatever the next stroke will lower
-the body, since lifted legs ride locked) and the next stroke starts.  Each stroke is
+lifts (to the hover height, or higher when the next stroke lowers the body by more: lifted
+legs ride locked, and must clear the surface by LIFT_CLEARANCE at the body's lowest) and the
+next stroke starts.  Each stroke is
 as long as the room and the remaining goal allow: fewer strokes is both less time and
 less energy (each stroke costs four swings' holding loss and time).
 
@@ -57,6 +67,7 @@ from .scenario import Stage as StageSpec
 from .support import SupportStage
 from .swing import SwingStage
 from ..mechanics.closed_chain import solve_platform_displacement, symmetric_stance
+from .turn import TurnStances, platform_yaw, rot2
 from .walk_design import U13, U24, _stance
 
 Progress = Callable[[str], None]
@@ -122,13 +133,90 @@ class StanceFamily:
         return float(q[leg_index(self.model, leg).idx_q[3]])
 
 
-@lru_cache(maxsize=1)
+#: P's height [m] above the surface in the walk's stances at offset 0.02 m: the thesis's (§6.5).
+THESIS_HEIGHT = 0.231
+#: Stance heights [m] the generator tries, from the thesis's down, when the contact cannot hold
+#: the thesis's stances on a surface: a lower body shortens the lever of the weight about the
+#: grippers, the bending the grasp bounds (measured on the wall: at 0.231 m only |s| = 0.02 m
+#: is held, at 0.17 m |s| ≤ 0.15 m).  Below 0.15 m the knee passes q3's range (−2.967 rad).
+STANCE_HEIGHTS = (THESIS_HEIGHT, 0.21, 0.19, 0.17, 0.16, 0.15)
+#: A stance counts as held when the contact holds it at rest under (1 + GRASP_MARGIN) × gravity:
+#: room for the stage's own accelerations and the swinging legs (at 0 the wall's one-sided
+#: strokes, held statically, were refused in planning by 0.012 N m).
+GRASP_MARGIN = 0.1
+
+
+@lru_cache(maxsize=8)
+def _family_at(height: float) -> StanceFamily:
+    """The stance family whose knee q2 puts P ``height`` [m] above the surface at offset 0.02 m."""
+    model = build_robot_model()
+    q2 = brentq(lambda x: _stance(model, x, 0.02)[1] - height, 0.3, 1.39, xtol=1e-14)
+    return StanceFamily(model, q2)
+
+
 def _family() -> StanceFamily:
     """The walk's stance family: the knee q2 that puts P at the thesis's 0.231 m (§6.5)
     at offset 0.02 m, as the default walk (walk_design) does."""
-    model = build_robot_model()
-    q2 = brentq(lambda x: _stance(model, x, 0.02)[1] - 0.231, 0.3, 0.9, xtol=1e-14)
-    return StanceFamily(model, q2)
+    return _family_at(THESIS_HEIGHT)
+
+
+_family.cache_clear = _family_at.cache_clear  # type: ignore[attr-defined]
+
+
+def stance_held(fam: StanceFamily, scenario: Scenario, pair: tuple[int, int], s: float,
+                margin: float | None = None) -> str | None:
+    """None when the scenario's contact holds ``pair``'s stance at offset s [m] at rest under
+    (1 + margin) × gravity (the other legs as the family has them); else why not (the
+    contact's error: which gripper, component and excess).  A stance past the closure or a
+    joint range raises (that is the stance range's error, not the contact's)."""
+    from ..mechanics.closed_chain import SupportChain
+
+    margin = GRASP_MARGIN if margin is None else margin
+    q = fam.configuration(pair, s)
+    try:
+        chain = SupportChain(fam.model, pair, q, ("platform_x", "platform_y"), stage="stance design",
+                             gravity_world=(1.0 + margin) * np.asarray(scenario.gravity, float),
+                             contact=scenario.contact, surface_normal=(0.0, 0.0, 1.0))
+        chain.inverse_dynamics(q, np.zeros(fam.model.nv), np.zeros(fam.model.nv))
+    except KamambareError as exc:
+        return str(exc)
+    return None
+
+
+def choose_stance(scenario: Scenario, goal: Goal) -> tuple[StanceFamily, float, dict]:
+    """The stance family and the largest |offset| [m] (≤ goal.offset_max) whose stances the
+    scenario's contact holds (:func:`stance_held`, both pairs, both signs, at offset_min and
+    every 0.03 m up): the highest of STANCE_HEIGHTS that holds the whole range, else the one
+    that holds the widest.  Raises InfeasibleError, saying what fails and what can be held,
+    when no height holds even offset_min."""
+    omin, omax = goal.offset_min, goal.offset_max
+    ladder = sorted({omin, *np.arange(omin, omax, 0.03)[1:].round(6).tolist(), omax})
+    tried, best = [], None
+    for h in STANCE_HEIGHTS:
+        fam = _family_at(h)
+        held, why = omin - 1e-12, None
+        for m in ladder:
+            why = next((w for pair in PAIRS for sg in (1.0, -1.0)
+                        if (w := stance_held(fam, scenario, pair, sg * m)) is not None), None)
+            if why is not None:
+                break
+            held = m
+        tried.append({"height_m": h, "knee_q2_rad": fam.q2, "held_offset_max_m": max(held, 0.0),
+                      "first_refusal": why})
+        if held >= omin and (best is None or held > best[1] + 1e-12):
+            best = (fam, held, h)
+        if held >= omax - 1e-12:
+            break
+    if best is None:
+        raise InfeasibleError(
+            f"the {scenario.contact.model} contact cannot hold a two-gripper stance on this surface at any body "
+            f"height in {list(STANCE_HEIGHTS)} m, even at offset {omin:g} m with a {100 * GRASP_MARGIN:g} % margin "
+            f"on gravity: at {STANCE_HEIGHTS[0]} m: {tried[0]['first_refusal']}; at {STANCE_HEIGHTS[-1]} m: "
+            f"{tried[-1]['first_refusal']}; what can be held: stances on a gentler slope (or the weld contact's "
+            "unbounded wrench, [contact] model = \"weld\")", key="goal")
+    fam, held, h = best
+    return fam, held, {"height_m": h, "offset_max_held_m": held, "margin_on_gravity": GRASP_MARGIN,
+                       "tried": tried}
 
 
 # --------------------------------------------------------------------------- builders
@@ -206,11 +294,56 @@ def _room(s: float, toward: float, omin: float, omax: float) -> tuple[float, flo
     return min(a, b), max(a, b)
 
 
-def _best_sign(m: float, toward: float, omin: float, omax: float) -> float:
+#: Least difference [m] between |offset| at the two ends of a stroke through the symmetric
+#: stance: a stroke symmetric about it is planned with a time profile symmetric about its
+#: middle, whose middle sample then lies on s = 0 itself, where J_c loses a rank (cond → ∞,
+#: measured ≈ 2.5/|s| near it for every choice of independent joints).
+CROSS_ASYMMETRY = 0.005
+
+
+def _stroke_end(s: float, toward: float, omin: float, omax: float, cross: bool) -> float:
+    """Where [m] a stroke from offset s ends: as far towards ``toward`` (the pair's share of
+    the goal still to go) as the stance range allows, at rest with omin ≤ |end| ≤ omax.
+    With ``cross`` it may pass through the symmetric stance s = 0 (from −omax to +omax):
+    the translation branch is smooth through it (P level, h even in s) and the closure
+    continuation keeps to it with the platform x, y as the chart; only the point s = 0
+    itself is singular, so a stroke never ends inside |s| < omin nor runs symmetric about 0
+    (CROSS_ASYMMETRY)."""
+    if abs(toward) <= EPS:
+        return s
+    if not cross:
+        lo, hi = _room(s, toward, omin, omax)
+        return s + float(np.clip(toward, lo, hi))
+    e = float(np.clip(s + toward, -omax, omax))
+    if abs(e) < omin:  # in the band round the symmetric stance: stop at its near edge
+        e = math.copysign(omin, s)
+    if s * e < 0 and abs(abs(e) - abs(s)) < CROSS_ASYMMETRY:
+        e -= math.copysign(CROSS_ASYMMETRY, e)
+    return e
+
+
+def _start_offset(toward: float, omin: float, omax: float, cross: bool) -> float:
+    """The first stance's offset [m] (the generator designs it): the one whose stroke covers
+    the most of ``toward`` [m], exactly when it can.  Through the symmetric stance: from
+    omin − toward (ending at +omin) when that is within the range, else from −omax; on one
+    side (or a share under 2 omin): from ±omin outwards."""
+    r, sg = abs(toward), (1.0 if toward >= 0 else -1.0)
+    if cross and r >= 2 * omin:
+        s0 = max(omin - r, -omax)
+        if abs(abs(s0) - omin) < CROSS_ASYMMETRY:  # not symmetric about the crossing
+            s0 = -(omin + CROSS_ASYMMETRY)
+        return sg * s0
+    return _best_sign(omin, toward, omin, omax) * omin
+
+
+def _best_sign(m: float, toward: float, omin: float, omax: float, cross: bool = False) -> float:
     """The sign of a stance at magnitude m [m] that leaves the next stroke the most room
     in the direction of ``toward`` (its share of the goal still to go)."""
     if abs(toward) <= EPS:
         return 1.0
+    if cross:  # the sign whose stroke goes farthest
+        gain = {sg: abs(_stroke_end(sg * m, toward, omin, omax, True) - sg * m) for sg in (1.0, -1.0)}
+        return 1.0 if gain[1.0] >= gain[-1.0] else -1.0
     up, down = omax - m, m - omin  # room to grow |s|, to shrink it
     plus = up if toward > 0 else down
     minus = down if toward > 0 else up
@@ -229,6 +362,12 @@ class Composition:
     lifts: list[dict]
     planned_displacement: np.ndarray
     half_cycles: int
+    #: the platform's yaw [rad] at the end of the composed stages (a turn's; 0 for a walk)
+    planned_yaw: float = 0.0
+    #: what a turn chose and why (empty for a walk: gait_report states the walk's reasons)
+    why: list = field(default_factory=list)
+    #: a turn's stance: offset, reach, yaw per stroke (None for a walk)
+    turn: dict | None = None
 
 
 def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
@@ -236,18 +375,31 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     """Strokes, grips and lifts that carry P by ``goal.displacement`` (see the module text)."""
     fam = _family() if family is None else family
     if abs(goal.yaw) > 1e-9:
-        raise InfeasibleError(
-            f"a yaw of {goal.yaw:g} rad is a motion this generator cannot make: on two diagonal grippers the "
-            "platform translates across the diagonal, level and at yaw 0 (SPEC §3), and the three-gripper "
-            "stances' one freedom (mostly yaw and rise) is rank-deficient under the weld contact, so no support "
-            "stage plans it; what it can do: translate by any [dx, dy] in the surface plane with the heading "
-            "kept (goal.yaw = 0)",
-            key="goal.yaw")
+        if float(np.linalg.norm(goal.displacement)) > goal.tolerance:
+            raise InfeasibleError(
+                f"a goal that both turns (yaw {goal.yaw:g} rad) and translates ({list(goal.displacement)} m) is "
+                "a motion this generator does not compose: its strokes either turn the platform about a pair's "
+                "grips (in place, within goal.tolerance) or carry it across a diagonal at a fixed heading; what it "
+                "can do: the turn as one goal (displacement = [0, 0]) and the translation as another (yaw = 0), "
+                "the second started from where the first ends",
+                key="goal.yaw")
+        # P drifts round the circles by ≈ 0.45 × their radius per 90° (9.1 mm at 0.02 m): where that
+        # misses goal.tolerance, turn on smaller circles (nearer the singular centre: cond ≈ 2.5/radius)
+        radius, first = goal.offset_min, None
+        while True:
+            try:
+                return compose_turn(scenario, replace(goal, offset_min=radius), fam, t_f_support, t_f_swing)
+            except InfeasibleError as exc:
+                first = first or exc
+                if "from the start" not in str(exc) or radius / 2 < TURN_RADIUS_MIN:
+                    raise first
+                radius /= 2
     d = np.asarray(goal.displacement, float)
     omin, omax = goal.offset_min, goal.offset_max
     remaining = {(1, 3): float(d @ U24), (2, 4): float(d @ U13)}
     X, Y = PAIRS
-    s = _best_sign(omin, remaining[X], omin, omax) * omin
+    cross = goal.cross_symmetric
+    s = _start_offset(remaining[X], omin, omax, cross)
     # the start stance: the 1–3 stance at offset s, P at goal.start; legs 2, 4 hover
     q_fam = fam.configuration(X, s)
     p0 = np.r_[np.asarray(goal.start, float), fam.height(s)]
@@ -261,10 +413,18 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     ctx = WalkContext.from_scenario(probe)
     q_probe = q_fam.copy()
     q_probe[:3] = p0
+    # legs 2, 4 ride the first stroke locked: clear of the surface at the body's lowest
+    e0 = _stroke_end(s, remaining[X], omin, omax, cross)
+    m_low = 0.0 if s * e0 < 0 else min(abs(s), abs(e0))
+    hover0 = max(goal.hover, fam.height(abs(s)) - fam.height(m_low) + LIFT_CLEARANCE)
     for leg in (2, 4):
-        grips0[leg] = lift_point(ctx, q_probe, leg, goal.hover)
+        grips0[leg] = lift_point(ctx, q_probe, leg, hover0)
+    # the gripping legs start with their stance's roll q4 (as every landing does): a stroke
+    # through the symmetric stance turns q4 by ≈0.8 rad, past its ±π/4 range from q4 = 0
+    rolls = tuple((fam.roll(X, s, leg) or 0.0) if leg in X else 0.0 for leg in (1, 2, 3, 4))
     start = Start(platform_position=tuple(float(x) for x in p0), platform_yaw=0.0,  # type: ignore[arg-type]
-                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)))  # type: ignore[arg-type]
+                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)),  # type: ignore[arg-type]
+                  rolls=rolls)  # type: ignore[arg-type]
     ctx = WalkContext.from_scenario(replace(scenario, start=start))
     state = initial_state(ctx)
     out = Composition(start=start, stages=[], builders=[], strokes=[], grips=[], lifts=[],
@@ -284,21 +444,21 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     k = 0
     while True:
         k += 1
-        lo, hi = _room(s, remaining[X], omin, omax)
-        delta = float(np.clip(remaining[X], lo, hi))
+        delta = _stroke_end(s, remaining[X], omin, omax, cross) - s
         if abs(delta) > EPS:
             p_to = p + delta * ACROSS[X]
             name = f"{k:02d} stroke (l={X[0]},{X[1]})"
             add(stroke(name, X, p_to, t_f_support), "stroke")
             out.strokes.append({"stage": name, "legs": list(X), "offset_from_m": s, "offset_to_m": s + delta,
                                 "length_m": abs(delta), "direction": (np.sign(delta) * ACROSS[X]).tolist(),
-                                "platform_from": p.tolist(), "platform_to": p_to.tolist()})
+                                "platform_from": p.tolist(), "platform_to": p_to.tolist(),
+                                "through_symmetric_stance": bool(s * (s + delta) < 0)})
             p, s = p_to, s + delta
             remaining[X] -= delta
             out.half_cycles += 1
         done = all(abs(r) <= EPS for r in remaining.values())
         m = abs(s)
-        s_y = _best_sign(m, remaining[Y], omin, omax) * m
+        s_y = _best_sign(m, remaining[Y], omin, omax, cross) * m
         rel = fam.relative_grips(Y, s_y)
         holding = list(X)
         for i, leg in enumerate(Y):  # the pair in the air lands: its stance at offset s_y
@@ -315,10 +475,10 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
         if k > 400:
             raise InfeasibleError("the goal needs more than 400 strokes", key="goal.displacement")
         # the next stroke (on Y) lowers the body by h(m) − h(m'): the lifted legs ride it locked
-        lo_y, hi_y = _room(s_y, remaining[Y], omin, omax)
-        m_next = abs(s_y + float(np.clip(remaining[Y], lo_y, hi_y)))
+        e_y = _stroke_end(s_y, remaining[Y], omin, omax, cross)
+        m_next = 0.0 if s_y * e_y < 0 else min(abs(e_y), m)  # the lowest the body goes (h even, rising in |s|)
         drop = max(fam.height(m) - fam.height(m_next), 0.0)
-        height = goal.hover + (drop + LIFT_CLEARANCE if drop > 0 else 0.0)
+        height = max(goal.hover, drop + LIFT_CLEARANCE)  # clear of the surface by LIFT_CLEARANCE at its lowest
         for i, leg in enumerate(X):
             name = f"{k:02d} lift (l={leg})"
             grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
@@ -328,6 +488,162 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
                               "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
         X, Y, s = Y, X, s_y
     out.planned_displacement = p - p0[:2]
+    return out
+
+
+# --------------------------------------------------------------------------- turning in place
+
+#: Margin [rad] kept below the measured yaw reach of a pair (the closure and joint ranges
+#: end at |ψ| = 0.45 rad at offset 0.02 m): the representative stroke's dependent joints
+#: and the t_f rule's longer candidates then stay clear of where the continuation fails.
+TURN_MARGIN = 0.05
+#: Smallest radius [m] of P's circle round a pair's grips a turn may use to stay within
+#: goal.tolerance of where it started (the dependent block's cond grows as 2.5/radius).
+TURN_RADIUS_MIN = 0.004
+#: Tolerance [rad] on the yaw a turn reaches (the composed stances meet it to round-off:
+#: the yaw is the closure's, measured from the configuration after each stroke).
+YAW_TOLERANCE = 1e-3
+
+
+def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
+                 t_f_support: float = T_F_PLACEHOLDER, t_f_swing: float = T_F_PLACEHOLDER) -> Composition:
+    """Strokes, grips and lifts that turn the platform by ``goal.yaw`` in place.
+
+    Each stroke is a support stage on one pair that carries P round the pair's grip
+    midpoint at radius goal.offset_min, turning the platform from −ψ_m to +ψ_m relative
+    to those grips (:mod:`kamambare.gait.turn`); ψ_m = |yaw| / (2n) with n the fewest
+    strokes for which ψ_m is within the pair's measured reach less TURN_MARGIN.  The other
+    pair then lands at the stance of relative yaw −ψ_m about the platform's new heading
+    (the same height: h is even in ψ), the pair that turned lifts, and the next stroke
+    turns on the pair that landed.  Of the two landing stances (offsets ±s, mirror images)
+    the one whose stroke ends nearer the start is taken, so P's drift round the circles
+    cancels as far as it can; it must end within goal.tolerance of the start."""
+    fam = _family() if family is None else family
+    turns = TurnStances(fam)
+    X, Y = PAIRS
+    s = goal.offset_min
+    reach = turns.reach(X, s)
+    cap = reach - TURN_MARGIN
+    total = float(goal.yaw)
+    if cap <= 0:
+        raise InfeasibleError(f"legs {X} cannot turn the platform at offset {s:g} m (yaw reach {reach:.3f} rad); "
+                              "what it can do: translate (goal.yaw = 0)", key="goal.offset_min")
+    n = max(1, int(math.ceil(abs(total) / (2.0 * cap) - 1e-12)))
+    sigma = 1.0 if total > 0 else -1.0
+    psi_m = abs(total) / (2 * n)
+    a, b = -sigma * psi_m, sigma * psi_m  # each stroke's relative yaw, from → to
+    # body height along a stroke: lowest at relative yaw 0, the legs in the air ride it locked
+    drop = max(turns.height(X, s, a) - fam.height(s), 0.0)
+    height = max(goal.hover, drop + LIFT_CLEARANCE)  # clear of the surface by LIFT_CLEARANCE at its lowest
+    # the start: pair X at (s, a) about its grips, the platform at goal.start and yaw 0
+    q_c = turns.configuration(X, s, a)
+    p0 = np.r_[np.asarray(goal.start, float), turns.height(X, s, a)]
+    R0 = rot2(-a)  # the pair's frame → the world: the platform's yaw a goes to 0
+    grips0 = {leg: np.r_[p0[:2] + R0 @ rel[:2], 0.0] for leg, rel in turns.relative_grips(X, s, a).items()}
+    q_probe = q_c.copy()
+    q_probe[:3], q_probe[3:7] = p0, [0.0, 0.0, 0.0, 1.0]
+    for leg in Y:
+        grips0[leg] = np.zeros(3)
+    probe = replace(scenario, start=Start(platform_position=tuple(p0), platform_yaw=0.0,  # type: ignore[arg-type]
+                                          grips=tuple(tuple(grips0[leg]) for leg in (1, 2, 3, 4))))  # type: ignore[arg-type]
+    ctx = WalkContext.from_scenario(probe)
+    for leg in Y:
+        grips0[leg] = lift_point(ctx, q_probe, leg, height)
+    # the gripping legs keep their stance's roll: the grasp's bending axes turn with q4, and
+    # at q4 = 0 the first stroke's start needs more bending than the grasp allows (measured)
+    rolls = tuple(float(q_c[leg_index(fam.model, leg).idx_q[3]]) if leg in X else 0.0 for leg in (1, 2, 3, 4))
+    start = Start(platform_position=tuple(float(x) for x in p0), platform_yaw=0.0,  # type: ignore[arg-type]
+                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)),  # type: ignore[arg-type]
+                  rolls=rolls)  # type: ignore[arg-type]
+    ctx = WalkContext.from_scenario(replace(scenario, start=start))
+    state = initial_state(ctx)
+    out = Composition(start=start, stages=[], builders=[], strokes=[], grips=[], lifts=[],
+                      planned_displacement=np.zeros(2), half_cycles=0)
+
+    def add(spec: StageSpec, builder: str) -> None:
+        nonlocal state
+        stage = SupportStage(spec) if spec.kind == "support" else SwingStage(spec)
+        try:
+            state = stage.end_state(ctx, state)
+        except KamambareError as exc:
+            raise exc.within(stage=spec.name)
+        out.stages.append(spec)
+        out.builders.append(builder)
+
+    s_x = s
+    frame = R0  # the current stance's pair frame → world
+    for k in range(1, n + 1):
+        p_from = state.q[:2].copy()
+        yaw_from = platform_yaw(state.q)
+        p_to = p_from + frame @ (turns.centre(X, s_x, b) - turns.centre(X, s_x, a))
+        name = f"{k:02d} turn (l={X[0]},{X[1]})"
+        add(stroke(name, X, p_to, t_f_support), "stroke")
+        yaw_to = platform_yaw(state.q)
+        out.strokes.append({"stage": name, "legs": list(X), "offset_from_m": s_x, "offset_to_m": s_x,
+                            "length_m": float(np.linalg.norm(p_to - p_from)),
+                            "direction": ((p_to - p_from) / max(np.linalg.norm(p_to - p_from), EPS)).tolist(),
+                            "platform_from": p_from.tolist(), "platform_to": p_to.tolist(),
+                            "yaw_from_rad": yaw_from, "yaw_to_rad": yaw_to, "turn_rad": yaw_to - yaw_from,
+                            "relative_yaw_from_rad": a, "relative_yaw_to_rad": b})
+        out.half_cycles += 1
+        # the pair in the air lands at relative yaw a about the new heading: of ±s the one
+        # whose own stroke (if any) ends nearer the start
+        heading = rot2(yaw_to - a)
+        p_now = state.q[:2].copy()
+
+        def miss(sy: float) -> float:
+            return float(np.linalg.norm(p_now + heading @ (turns.centre(Y, sy, b) - turns.centre(Y, sy, a))
+                                        - p0[:2]))
+        s_y = s if k == n or miss(s) <= miss(-s) else -s
+        rel = turns.relative_grips(Y, s_y, a)
+        holding = list(X)
+        for i, leg in enumerate(Y):
+            point = np.r_[p_now + heading @ rel[leg][:2], 0.0]
+            gname = f"{k:02d} grip (l={leg})"
+            add(grip(gname, leg, tuple(X if goal.concurrent else holding), point, t_f_swing, goal.lift_height,
+                     turns.roll(Y, s_y, a, leg), concurrent=goal.concurrent and i == 1), "grip")
+            out.grips.append({"stage": gname, "leg": leg, "point": point.tolist(), "stance_offset_m": s_y,
+                              "stance_relative_yaw_rad": a})
+            holding.append(leg)
+        if k == n:
+            break
+        for i, leg in enumerate(X):
+            lname = f"{k:02d} lift (l={leg})"
+            grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
+            add(lift(lname, leg, grounded, ctx, state.q, height, t_f_swing, goal.lift_height,
+                     concurrent=goal.concurrent and i == 1), "lift")
+            out.lifts.append({"stage": lname, "leg": leg, "height_m": height,
+                              "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
+        X, Y, s_x, frame = Y, X, s_y, heading
+    out.planned_displacement = state.q[:2] - p0[:2]
+    out.planned_yaw = platform_yaw(state.q)
+    miss_yaw = abs(math.remainder(out.planned_yaw - total, 2 * math.pi))
+    miss_p = float(np.linalg.norm(out.planned_displacement - np.asarray(goal.displacement, float)))
+    if miss_yaw > YAW_TOLERANCE or miss_p > goal.tolerance:
+        raise InfeasibleError(
+            f"the composed turn ends at yaw {out.planned_yaw:.4f} rad ({miss_yaw:.2e} rad from the goal, tolerance "
+            f"{YAW_TOLERANCE:g}) with P {miss_p:.4f} m from the start (goal.tolerance {goal.tolerance:g} m): "
+            "each stroke carries P round its pair's grips at radius goal.offset_min; what it can do: a larger "
+            "goal.tolerance or a smaller goal.offset_min", key="goal.yaw")
+    out.turn = {"offset_m": s, "yaw_reach_rad": reach, "margin_rad": TURN_MARGIN, "strokes": n,
+                "yaw_per_stroke_rad": 2 * psi_m * sigma, "relative_yaw_from_rad": a, "relative_yaw_to_rad": b,
+                "body_height_m": {"at_stroke_ends": turns.height(X, s, a), "mid_stroke": fam.height(s)},
+                "yaw_tolerance_rad": YAW_TOLERANCE}
+    out.why = [
+        "two diagonal grippers hold a level platform wherever their legs' hip-to-grip distances are equal: P on a "
+        "circle round the grips' midpoint, its direction fixing the yaw (kamambare/gait/turn.py); so each stroke "
+        f"turns the platform by carrying P round that circle at radius {s:g} m (goal.offset_min), clear of the "
+        "singular symmetric stance at its centre",
+        f"a pair reaches |relative yaw| {reach:.2f} rad before the closure or a joint range ends (measured); "
+        f"less a {TURN_MARGIN:g} rad margin that allows {2 * cap:.3f} rad per stroke, so {n} stroke(s) of "
+        f"{2 * psi_m:.4f} rad, each from {a:+.4f} to {b:+.4f} rad about its grips",
+        "after each stroke the other pair lands at the stance of relative yaw "
+        f"{a:+.4f} rad about the new heading (the same body height), on the side whose stroke ends nearer the "
+        "start, and the pair that turned lifts: "
+        f"legs in the air clear the surface by the hover height plus the body's {drop:.3f} m drop mid-stroke",
+        ("the two legs of a pair swing at once, held by the other pair" if goal.concurrent else
+         "swings one leg at a time (goal.concurrent = false): the other three legs hold"),
+    ]
     return out
 
 
@@ -419,7 +735,14 @@ def expand_goal(scenario: Scenario, progress: Progress | None = None, jobs: int 
 
 def _expand(scenario: Scenario, goal: Goal, progress: Progress | None, jobs: int | None) -> Scenario:
     say = progress or (lambda msg: None)
-    fam = _family()
+    try:
+        fam, held, holding = choose_stance(scenario, goal)
+    except KamambareError as exc:
+        raise exc.within(file=scenario.source)
+    if held < goal.offset_max - 1e-12 or fam is not _family():
+        say(f"stance {holding['height_m']:g} m high, |offset| up to {held:.3f} m: what the "
+            f"{scenario.contact.model} contact holds on this surface")
+    goal = replace(goal, offset_max=held) if held < goal.offset_max else goal
     fixed = goal.t_f_support is not None and goal.t_f_swing is not None
     t_sup = goal.t_f_support or T_F_PLACEHOLDER
     t_sw = goal.t_f_swing or T_F_PLACEHOLDER
@@ -459,6 +782,13 @@ def _expand(scenario: Scenario, goal: Goal, progress: Progress | None, jobs: int
         choice = {b: {"chosen_s": t, "candidates": [], "reason": "given (goal.t_f_support, goal.t_f_swing)"}
                   for b, t in (("stroke", t_sup), ("grip", t_sw), ("lift", t_sw))}
     gait = gait_report(scenario, goal, comp, stages, choice, fam)
+    gait["stance"]["holding"] = holding
+    if holding["height_m"] != THESIS_HEIGHT or held < scenario.goal.offset_max - 1e-12:  # type: ignore[union-attr]
+        gait["why"].append(
+            f"the {scenario.contact.model} contact does not hold the thesis's {THESIS_HEIGHT} m stances over the "
+            f"whole offset range on this surface (with {100 * GRASP_MARGIN:g} % more gravity, at rest), so the "
+            f"body stands {holding['height_m']:g} m high with |offset| up to {held:.3f} m: the lower the body, "
+            "the shorter the weight's lever about the grippers")
     return replace(scenario, start=comp.start, stages=tuple(stages), gait=gait)
 
 
@@ -472,6 +802,7 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
                  "start_m": list(goal.start), "tolerance_m": goal.tolerance},
         "surface": surface_kind(scenario.gravity),
         "stance": {"knee_q2_rad": fam.q2, "offset_min_m": goal.offset_min, "offset_max_m": goal.offset_max,
+                   "cross_symmetric": goal.cross_symmetric,
                    "height_at_offset_min_m": fam.height(goal.offset_min),
                    "height_at_offset_max_m": fam.height(goal.offset_max),
                    "goal_across_1_3_m": float(d @ U24), "goal_across_2_4_m": float(d @ U13)},
@@ -486,13 +817,19 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
         "strokes_count": len(comp.strokes),
         "cycles": math.ceil(len(comp.strokes) / 2),
         "planned_displacement_m": comp.planned_displacement.tolist(),
-        "why": [
+        "planned_yaw_rad": comp.planned_yaw,
+        **({"turn": comp.turn} if comp.turn is not None else {}),
+        "why": comp.why or [
             "strokes alternate between the diagonals: the 1-3 pair carries P along u24, the 2-4 pair along u13 "
             "(two grippers let the platform translate across their diagonal only); the goal splits into "
             f"{float(d @ U24):.4f} m along u24 and {float(d @ U13):.4f} m along u13",
-            f"each stroke is as long as the stance's room allows (offsets {goal.offset_min:g} to "
-            f"{goal.offset_max:g} m, never through the singular symmetric stance): fewest strokes, "
-            "so the fewest swings, is both the least time and the least holding loss",
+            (f"each stroke is as long as the stance's room allows (|offset| {goal.offset_min:g} to "
+             f"{goal.offset_max:g} m at rest, from one side of the symmetric stance to the other: the translation "
+             "branch is smooth through it, only the point itself is singular): fewest strokes, so the fewest "
+             "swings, is both the least time and the least holding loss" if goal.cross_symmetric else
+             f"each stroke is as long as the stance's room allows (offsets {goal.offset_min:g} to "
+             f"{goal.offset_max:g} m, never through the singular symmetric stance: goal.cross_symmetric = false): "
+             "fewest strokes, so the fewest swings, is both the least time and the least holding loss"),
             "a landing pair takes the stance of the same height on the side that leaves the next stroke "
             "the most room; lifted legs clear the surface by the hover height plus the next stroke's drop",
             ("the two legs of a pair swing at once, held by the other pair (the thesis's 260 s cycle): half "
@@ -505,7 +842,7 @@ def gait_report(scenario: Scenario, goal: Goal, comp: Composition, stages: Seque
 def format_gait(gait: dict) -> str:
     """The generator's choices as a printed table (stages, strokes, grips, durations)."""
     g = gait["goal"]
-    lines = [f"gait generated for a goal of {g['displacement_m']} m ({g['objective']}) on a "
+    lines = [f"gait generated for a goal of {g['displacement_m']} m, yaw {g['yaw_rad']:g} rad ({g['objective']}) on a "
              f"{gait['surface']['kind']}: {gait['strokes_count']} strokes, {gait['cycles']} cycles, "
              f"{len(gait['sequence'])} stages"]
     lines.append(f"{'stage':22s} {'builder':7s} {'legs':6s} {'t_f[s]':>7s}  what")
@@ -514,7 +851,11 @@ def format_gait(gait: dict) -> str:
     lifts = {s["stage"]: s for s in gait["lifts"]}
     for row in gait["sequence"]:
         name = row["stage"]
-        if name in strokes:
+        if name in strokes and "turn_rad" in strokes[name]:
+            s = strokes[name]
+            what = (f"yaw {s['yaw_from_rad']:+.4f} -> {s['yaw_to_rad']:+.4f} rad (about its grips "
+                    f"{s['relative_yaw_from_rad']:+.3f} -> {s['relative_yaw_to_rad']:+.3f}), P moves {s['length_m']:.4f} m")
+        elif name in strokes:
             s = strokes[name]
             what = (f"P {s['length_m']:.4f} m along [{s['direction'][0]:+.3f}, {s['direction'][1]:+.3f}], "
                     f"offset {s['offset_from_m']:+.3f} -> {s['offset_to_m']:+.3f} m")
