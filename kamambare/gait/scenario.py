@@ -658,8 +658,11 @@ def _read_contact(t: "_Table") -> ContactSpec:
         t.fail(f"must be one of {list(THESIS_READINGS)}, got {reading!r}", t.key("thesis_reading"))
     vals = {k: t.number(k, getattr(d, k), positive=True)
             for k in ("mu", "normal_pull_N", "normal_push_N", "clamp_N", "bending_Nm", "torsion_Nm")}
+    margin = t.number("tracking_margin", d.tracking_margin, nonneg=True)
+    if margin >= 1.0:  # type: ignore[operator]
+        t.fail(f"must be in [0, 1), a fraction of each wrench bound, got {margin}", t.key("tracking_margin"))
     t.finish()
-    return ContactSpec(model=model, thesis_reading=reading, **vals)  # type: ignore[arg-type]
+    return ContactSpec(model=model, thesis_reading=reading, tracking_margin=margin, **vals)  # type: ignore[arg-type]
 
 
 def load_scenario(path: str | Path) -> Scenario:

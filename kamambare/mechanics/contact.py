@@ -60,6 +60,14 @@ class ContactSpec:
     thesis_reading: how (4.13)'s pseudo-inverse resolves the squeeze between two
     gripping legs ("least_norm_torque", the text's own; "least_force", no internal
     force at E — for comparison, see docs/errata.md).
+    tracking_margin: the fraction of every wrench bound the planner leaves to the joint
+    loops — the plan keeps each row within (1 − margin) of its bound; the gripper's own
+    bounds (the fields above, what ``wrench_bounds`` records and the simulation check
+    tests) are unchanged.  Why: a plan at its bound is on it at every sample (the
+    bending bound binds in every stage), and the feedback torques of the tracking
+    loops move the wrench off the plan's — replayed through constrained dynamics
+    (``kamambare simulate``) the default plan planned to the bound reached 1.030 of it
+    (III (l=2,4), first sample) and 1.014 (stage I's dash); with 3 % left, ≤ 1.000.
     """
 
     model: Literal["grasp", "thesis", "weld"] = "grasp"
@@ -70,12 +78,14 @@ class ContactSpec:
     bending_Nm: float = _DEFAULT["bending_Nm"]
     torsion_Nm: float = _DEFAULT["torsion_Nm"]
     thesis_reading: Literal["least_norm_torque", "least_force"] = "least_norm_torque"
+    tracking_margin: float = 0.03
 
     def bounds_dict(self) -> dict:
         """The bounds as written to results.json (``wrench_bounds``)."""
         return {"mu": self.mu, "normal_pull_N": self.normal_pull_N, "normal_push_N": self.normal_push_N,
                 "clamp_N": self.clamp_N, "bending_Nm": self.bending_Nm, "torsion_Nm": self.torsion_Nm,
-                "friction": "linearised pyramid, 4 facets inscribed in the cone"}
+                "friction": "linearised pyramid, 4 facets inscribed in the cone",
+                "tracking_margin": self.tracking_margin}
 
 
 def world_wrenches(lam: np.ndarray, grip_rotations, grounded) -> dict:
@@ -102,8 +112,9 @@ def normal_basis(R_A: np.ndarray, normal_world: np.ndarray) -> np.ndarray:
 
 
 def wrench_rows(spec: ContactSpec, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(C (8 × 6), lo (8,), hi (8,)): lo ≤ C λ ≤ hi is the grasp's bound on one
-    gripper's wrench λ = (f, m) in its frame A (rows :data:`ROW_NAMES`)."""
+    """(C (8 × 6), lo (8,), hi (8,)): lo ≤ C λ ≤ hi is the bound the planner keeps on one
+    gripper's wrench λ = (f, m) in its frame A (rows :data:`ROW_NAMES`): the gripper's
+    bounds scaled by (1 − ``spec.tracking_margin``)."""
     n, t1, t2 = basis
     z = np.zeros(3)
     mu = spec.mu
@@ -118,4 +129,5 @@ def wrench_rows(spec: ContactSpec, basis: np.ndarray) -> tuple[np.ndarray, np.nd
     lo = np.array([-spec.normal_pull_N, -big, -big, -big, -big, -spec.bending_Nm, -spec.bending_Nm,
                    -spec.torsion_Nm])
     hi = np.array([spec.normal_push_N, fr, fr, fr, fr, spec.bending_Nm, spec.bending_Nm, spec.torsion_Nm])
-    return C, lo, hi
+    keep = 1.0 - spec.tracking_margin  # the loops' share (ContactSpec.tracking_margin)
+    return C, keep * lo, keep * hi

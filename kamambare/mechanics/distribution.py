@@ -515,7 +515,8 @@ class GraspDistribution:
         unit = "N m" if i % 8 >= 5 else "N"
         raise LimitsError(
             f"the motion needs more wrench from gripper leg{leg} than the grasp allows: its {comp} exceeds "
-            f"its bound by at least {s[i]:.4g} {unit} (sample {k + 1}; bounds in [contact])",
+            f"its bound by at least {s[i]:.4g} {unit} (sample {k + 1}; the bound less contact.tracking_margin; "
+            f"bounds in [contact])",
             stage=self.layout.stage, leg=leg, component=comp)
 
 

@@ -2,8 +2,9 @@
 
 Stage I of the default walk (grasp contact) is planned, written as results.json would
 hold it, and simulated: tracking ≤ 1e-3 rad, feedback ≤ 5 % RMS of the feedforward,
-the simulated gripper wrenches within 1 N of the planned ones, the Joule loss within
-2 %.  The same loop with the load term of the feedforward flipped (the printed sign of
+the simulated gripper wrenches within 1 N of the planned ones and within the
+gripper's bounds (planned with the default tracking margin; planned to the bound, they
+overshoot it), the Joule loss within 2 %.  The same loop with the load term of the feedforward flipped (the printed sign of
 (5.23)) or the rotors' inertia left out of the plant misses the targets: the check can fail.
 """
 
@@ -45,14 +46,28 @@ def test_stage_one_simulates_as_planned(stage_one):
     assert all(v["pass"] for k, v in c.items() if k != "wrench_utilisation_max"), c
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "since the support stages' objective counts all eight motors (issue 11, item 2) stage I's optimum "
-    "dashes harder at its end and the simulated bending moment reaches 1.014 of its bound there (the plan "
-    "holds it at the samples; 1.008 at N = 200), over the check's 1.01 target; open, see the README"))
-def test_stage_one_simulated_wrenches_within_the_check_target(stage_one):
+def test_stage_one_simulated_wrenches_within_the_bounds(stage_one):
+    """Planned with the default tracking margin (3 % of each wrench bound left to the
+    joint loops) the simulated wrenches stay within the gripper's own bounds."""
     ctx, s = stage_one
     c = checks(run(ctx, s), s["wrench_bounds"])
-    assert c["wrench_utilisation_max"]["pass"], c["wrench_utilisation_max"]
+    assert c["wrench_utilisation_max"]["value"] <= 1.0 + 1e-6, c["wrench_utilisation_max"]
+
+
+def test_planned_to_the_bound_the_simulated_wrench_overshoots_it():
+    """Why the margin: with tracking_margin = 0 stage I's plan holds the bending moment at its
+    bound at every sample and the feedback pushes the simulated one past it (1.014 at the
+    end of the stroke's dash, measured) — over the check's 1 % slack: the check can fail."""
+    import dataclasses
+
+    sc = default_scenario()
+    sc = dataclasses.replace(sc, contact=dataclasses.replace(sc.contact, tracking_margin=0.0))
+    ctx = gait.WalkContext.from_scenario(sc)
+    res, _ = build_walk(sc)[0].plan(ctx, gait.initial_state(ctx))
+    s = build_results([res], sc)["stages"][0]
+    c = checks(run(ctx, s), s["wrench_bounds"])
+    assert c["wrench_utilisation_max"]["value"] > 1.01
+    assert not c["wrench_utilisation_max"]["pass"]
 
 
 def test_a_wrong_feedforward_sign_is_caught(stage_one):

@@ -108,8 +108,10 @@ def test_grasp_wrenches_within_their_bounds_and_bending_binds(grasp):
         w = C @ sol.lam[6 * c:6 * c + 6]
         assert np.all(w <= hi + 1e-7) and np.all(w >= lo - 1e-7)
         worst_bend = max(worst_bend, float(np.abs(w[5:7]).max()))
-    # the cheapest distribution leans on the grippers as far as they allow
-    assert worst_bend == pytest.approx(spec.bending_Nm, rel=1e-6)
+    # the cheapest distribution leans on the grippers as far as the plan allows: the bound
+    # less the tracking margin left to the joint loops
+    assert spec.tracking_margin == pytest.approx(0.03)
+    assert worst_bend == pytest.approx(spec.bending_Nm * (1.0 - spec.tracking_margin), rel=1e-6)
 
 
 def test_weld_is_the_cheapest_distribution():
