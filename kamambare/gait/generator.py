@@ -183,6 +183,20 @@ def stance_held(fam: StanceFamily, scenario: Scenario, pair: tuple[int, int], s:
     return None
 
 
+def _lift_refusal(height: float, hover: float) -> str | None:
+    """Why a platform ``height`` [m] above the surface cannot lift a gripper ``hover`` [m]
+    with link 5 normal (None when it can): :func:`lift_point`'s s2 = (hover − h + L̄4)/L3 and
+    q3 = −π/2 − q2 must keep q3 within the URDF's range."""
+    geo = DEFAULT.geometry
+    s2 = (hover - height + geo.L4bar) / geo.L3
+    model = build_robot_model()
+    q3_min = float(model.lowerPositionLimit[leg_index(model, 1).idx_q[2]])
+    if s2 >= 1.0 or -math.pi / 2 - math.asin(s2) < q3_min:
+        return (f"a leg cannot lift {hover:g} m above the surface with link 5 normal from a {height:g} m body "
+                f"(q3 would leave its range, lower limit {q3_min:.4f} rad)")
+    return None
+
+
 def choose_stance(scenario: Scenario, goal: Goal) -> tuple[StanceFamily, float, dict]:
     """The stance family and the largest |offset| [m] (≤ goal.offset_max) whose stances the
     scenario's contact holds (:func:`stance_held`, both pairs, both signs, at offset_min and
@@ -193,6 +207,10 @@ def choose_stance(scenario: Scenario, goal: Goal) -> tuple[StanceFamily, float, 
     ladder = sorted({omin, *np.arange(omin, omax, 0.03)[1:].round(6).tolist(), omax})
     tried, best = [], None
     for h in STANCE_HEIGHTS:
+        no_lift = _lift_refusal(h, goal.hover)
+        if no_lift is not None:  # a body this low cannot lift a leg to the hover height (its swings fail)
+            tried.append({"height_m": h, "knee_q2_rad": None, "held_offset_max_m": 0.0, "first_refusal": no_lift})
+            continue
         fam = _family_at(h)
         held, why = omin - 1e-12, None
         for m in ladder:
