@@ -27,6 +27,18 @@ def account_stage(res: StageResult, sol: StageSolution, motor: MotorParams, r: f
                   battery: Battery = Battery()) -> None:
     """Fill ``res.energy_balance``, ``res.battery``, ``res.active_constraints`` and
     ``res.constraints`` from the stage's joint series, holding series and the solved problem."""
+    account_energy(res, motor, r, drive, battery)
+    info = getattr(sol, "drive_info", None)  # set by kamambare.gait.drive_solve
+    if info is not None:
+        res.energy_balance["drive_solve"] = dict(info)
+    res.active_constraints, res.constraints = active_constraints(sol)
+
+
+def account_energy(res: StageResult, motor: MotorParams, r: float, drive: DriveParams,
+                   battery: Battery = Battery()) -> None:
+    """Fill ``res.energy_balance`` and ``res.battery`` from the stage's joint series and its
+    holding series (all the stage's motors: a stage made of two solved problems — two legs
+    swinging at once — is accounted here once, on its merged series)."""
     dt = res.dt
     per_joint = {}
     e_int = []
@@ -57,10 +69,6 @@ def account_stage(res: StageResult, sol: StageSolution, motor: MotorParams, r: f
         "peak_current_A": draw.peak_current_A,
         "voltage_V": battery.voltage,
     }
-    info = getattr(sol, "drive_info", None)  # set by kamambare.gait.drive_solve
-    if info is not None:
-        res.energy_balance["drive_solve"] = dict(info)
-    res.active_constraints, res.constraints = active_constraints(sol)
 
 
 def _from_dict(d: dict[str, float]):  # type: ignore[no-untyped-def]

@@ -22,6 +22,7 @@ from ..errors import InfeasibleError
 from ..mechanics.closed_chain import SupportChain
 from ..optimise.stage_result import StageResult
 from ..robot.model import JOINT_NAMES, leg_index
+from .accounting import account_energy
 from .context import GaitState, WalkContext
 from .scenario import Stage as StageSpec
 from .support import grip_drift
@@ -133,4 +134,14 @@ class PairSwingStage:
         res.holding_current = i_hold
         res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
         res.closure_residual_max = grip_drift(ctx, holders, state.q, q)
+        # the books on the merged series (every motor once, the holding ones with both legs moving);
+        # the constraints are each leg's own problem's
+        account_energy(res, ctx.motor, ctx.r, ctx.scenario.drive)
+        if ra.active_constraints is not None and rb.active_constraints is not None:
+            ca, cb = ra.active_constraints, rb.active_constraints
+            res.active_constraints = {
+                "counts": {k: ca["counts"][k] + cb["counts"].get(k, 0) for k in ca["counts"]},
+                "rows": {k: ca["rows"][k] + cb["rows"].get(k, 0) for k in ca["rows"]},
+                "tolerance": ca["tolerance"]}
+            res.constraints = {"legs": {f"leg{la}": ra.constraints, f"leg{lb}": rb.constraints}}
         return res

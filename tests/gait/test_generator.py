@@ -395,3 +395,32 @@ def test_a_wall_climb_plans_under_the_default_grasp_within_its_bounds():
             m_t = W[:, 3:] @ axes[1:].T  # bending about t1, t2
             assert np.max(np.abs(m_t)) <= b["bending_Nm"] * (1 + 1e-6)
             assert np.max(np.abs(W[:, 3:] @ axes[0])) <= b["torsion_Nm"] * (1 + 1e-6)
+
+
+def test_a_pair_swing_has_its_books_on_the_drive_model(plan):
+    """Two legs swinging at once are accounted once on the merged series: an energy balance that
+    closes, and the battery's side through the PWM drive — its charge from the electrical power,
+    not Σ|i_a| Δt (a pair stage used to carry no books, and the walk's charge then mixed the two) —
+    with the holding motors' R_a i² Δt recomputed here from the holding series."""
+    from kamambare import gait
+    from kamambare.robot.params import Battery
+
+    sc, stages = plan
+    pairs = [s for s in stages if s.kind == "swing" and len(s.legs) == 2]
+    assert pairs
+    motor = gait.WalkContext.from_scenario(sc).motor
+    assert sc.drive.bridge_efficiency == 1.0 and sc.drive.regeneration  # the ideal drive (no [drive])
+    for s in pairs:
+        assert s.battery is not None and s.energy_balance is not None, s.name
+        eb = s.energy_balance["stage"]
+        parts = sum(v for k, v in eb.items() if k not in ("electrical_J", "sampled_minus_exact_J"))
+        assert parts == pytest.approx(eb["electrical_J"], rel=1e-9, abs=1e-12), s.name
+        assert len(s.energy_balance["joints"]) == len(s.joints) >= 6, s.name  # both legs' motors
+        holding = float(motor.R_a * np.sum(np.asarray(s.holding_current) ** 2) * s.dt)
+        assert s.battery["moving_energy_J"] == pytest.approx(eb["electrical_J"], rel=1e-9), s.name
+        assert s.battery["energy_J"] == pytest.approx(eb["electrical_J"] + holding, rel=1e-9), s.name
+        assert s.battery["charge_Ah"] == pytest.approx(s.battery["energy_J"] / Battery().voltage / 3600.0,
+                                                       rel=1e-9), s.name
+        armature = sum(float(np.sum(np.abs(j.current)) * s.dt) for j in s.joints) / 3600.0
+        assert s.battery["charge_Ah"] < 0.5 * armature, s.name
+        assert s.active_constraints["counts"]["via_point"] >= 2, s.name
