@@ -188,6 +188,7 @@ normal_push_N = 162.65    # 2 m g: a design margin on pushing into the surface
 clamp_N = 332.18          # 2 F_c: the normal pressure the friction pyramid counts on
 bending_Nm = 6.64         # F_c x pad length, about each tangent axis (swing II (l=2) needs 5.01)
 torsion_Nm = 1.00         # 2 mu F_c x pad radius
+tracking_margin = 0.03    # the plan keeps each wrench row within 3 % of its bound: the joint loops' share (kamambare simulate)
 thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque over the squeeze E1-E3 | "least_force"
 
 [start]
