@@ -388,6 +388,37 @@ class Composition:
     turn: dict | None = None
 
 
+@dataclass
+class _Composer:
+    """A composition being built and the gait state its stages have reached so far (each added
+    stage advanced by its own end state, so the next builder starts where it ends)."""
+
+    ctx: WalkContext
+    out: Composition
+    state: GaitState
+
+    @classmethod
+    def at_start(cls, scenario: Scenario, p0: np.ndarray, grips0, rolls) -> _Composer:  # type: ignore[no-untyped-def]
+        """Start at P = ``p0`` [m] with grips ``grips0`` (leg → point [m]) and rolls q4 [rad]."""
+        start = Start(platform_position=tuple(float(x) for x in p0), platform_yaw=0.0,  # type: ignore[arg-type]
+                      grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)),  # type: ignore[arg-type]
+                      rolls=rolls)  # type: ignore[arg-type]
+        ctx = WalkContext.from_scenario(replace(scenario, start=start))
+        out = Composition(start=start, stages=[], builders=[], strokes=[], grips=[], lifts=[],
+                          planned_displacement=np.zeros(2), half_cycles=0)
+        return cls(ctx, out, initial_state(ctx))
+
+    def add(self, spec: StageSpec, builder: str) -> None:
+        """Append ``spec`` (made by ``builder``) and advance the state to its end."""
+        stage = SupportStage(spec) if spec.kind == "support" else SwingStage(spec)
+        try:
+            self.state = stage.end_state(self.ctx, self.state)
+        except KamambareError as exc:
+            raise exc.within(stage=spec.name)
+        self.out.stages.append(spec)
+        self.out.builders.append(builder)
+
+
 def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
             t_f_support: float = T_F_PLACEHOLDER, t_f_swing: float = T_F_PLACEHOLDER) -> Composition:
     """Strokes, grips and lifts that carry P by ``goal.displacement`` (see the module text)."""
@@ -440,24 +471,9 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
     # the gripping legs start with their stance's roll q4 (as every landing does): a stroke
     # through the symmetric stance turns q4 by ≈0.8 rad, past its ±π/4 range from q4 = 0
     rolls = tuple((fam.roll(X, s, leg) or 0.0) if leg in X else 0.0 for leg in (1, 2, 3, 4))
-    start = Start(platform_position=tuple(float(x) for x in p0), platform_yaw=0.0,  # type: ignore[arg-type]
-                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)),  # type: ignore[arg-type]
-                  rolls=rolls)  # type: ignore[arg-type]
-    ctx = WalkContext.from_scenario(replace(scenario, start=start))
-    state = initial_state(ctx)
-    out = Composition(start=start, stages=[], builders=[], strokes=[], grips=[], lifts=[],
-                      planned_displacement=np.zeros(2), half_cycles=0)
+    comp = _Composer.at_start(scenario, p0, grips0, rolls)
+    ctx, out, add = comp.ctx, comp.out, comp.add
     p = p0[:2].copy()
-
-    def add(spec: StageSpec, builder: str) -> None:
-        nonlocal state
-        stage = SupportStage(spec) if spec.kind == "support" else SwingStage(spec)
-        try:
-            state = stage.end_state(ctx, state)
-        except KamambareError as exc:
-            raise exc.within(stage=spec.name)
-        out.stages.append(spec)
-        out.builders.append(builder)
 
     k = 0
     while True:
@@ -500,7 +516,7 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
         for i, leg in enumerate(X):
             name = f"{k:02d} lift (l={leg})"
             grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
-            add(lift(name, leg, grounded, ctx, state.q, height, t_f_swing, goal.lift_height,
+            add(lift(name, leg, grounded, ctx, comp.state.q, height, t_f_swing, goal.lift_height,
                      concurrent=goal.concurrent and i == 1), "lift")
             out.lifts.append({"stage": name, "leg": leg, "height_m": height,
                               "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
@@ -570,33 +586,18 @@ def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = N
     # the gripping legs keep their stance's roll: the grasp's bending axes turn with q4, and
     # at q4 = 0 the first stroke's start needs more bending than the grasp allows (measured)
     rolls = tuple(float(q_c[leg_index(fam.model, leg).idx_q[3]]) if leg in X else 0.0 for leg in (1, 2, 3, 4))
-    start = Start(platform_position=tuple(float(x) for x in p0), platform_yaw=0.0,  # type: ignore[arg-type]
-                  grips=tuple(tuple(float(x) for x in grips0[leg]) for leg in (1, 2, 3, 4)),  # type: ignore[arg-type]
-                  rolls=rolls)  # type: ignore[arg-type]
-    ctx = WalkContext.from_scenario(replace(scenario, start=start))
-    state = initial_state(ctx)
-    out = Composition(start=start, stages=[], builders=[], strokes=[], grips=[], lifts=[],
-                      planned_displacement=np.zeros(2), half_cycles=0)
-
-    def add(spec: StageSpec, builder: str) -> None:
-        nonlocal state
-        stage = SupportStage(spec) if spec.kind == "support" else SwingStage(spec)
-        try:
-            state = stage.end_state(ctx, state)
-        except KamambareError as exc:
-            raise exc.within(stage=spec.name)
-        out.stages.append(spec)
-        out.builders.append(builder)
+    comp = _Composer.at_start(scenario, p0, grips0, rolls)
+    ctx, out, add = comp.ctx, comp.out, comp.add
 
     s_x = s
     frame = R0  # the current stance's pair frame → world
     for k in range(1, n + 1):
-        p_from = state.q[:2].copy()
-        yaw_from = platform_yaw(state.q)
+        p_from = comp.state.q[:2].copy()
+        yaw_from = platform_yaw(comp.state.q)
         p_to = p_from + frame @ (turns.centre(X, s_x, b) - turns.centre(X, s_x, a))
         name = f"{k:02d} turn (l={X[0]},{X[1]})"
         add(stroke(name, X, p_to, t_f_support), "stroke")
-        yaw_to = platform_yaw(state.q)
+        yaw_to = platform_yaw(comp.state.q)
         out.strokes.append({"stage": name, "legs": list(X), "offset_from_m": s_x, "offset_to_m": s_x,
                             "length_m": float(np.linalg.norm(p_to - p_from)),
                             "direction": ((p_to - p_from) / max(np.linalg.norm(p_to - p_from), EPS)).tolist(),
@@ -607,7 +608,7 @@ def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = N
         # the pair in the air lands at relative yaw a about the new heading: of ±s the one
         # whose own stroke (if any) ends nearer the start
         heading = rot2(yaw_to - a)
-        p_now = state.q[:2].copy()
+        p_now = comp.state.q[:2].copy()
 
         def miss(sy: float) -> float:
             return float(np.linalg.norm(p_now + heading @ (turns.centre(Y, sy, b) - turns.centre(Y, sy, a))
@@ -628,13 +629,13 @@ def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = N
         for i, leg in enumerate(X):
             lname = f"{k:02d} lift (l={leg})"
             grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
-            add(lift(lname, leg, grounded, ctx, state.q, height, t_f_swing, goal.lift_height,
+            add(lift(lname, leg, grounded, ctx, comp.state.q, height, t_f_swing, goal.lift_height,
                      concurrent=goal.concurrent and i == 1), "lift")
             out.lifts.append({"stage": lname, "leg": leg, "height_m": height,
                               "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
         X, Y, s_x, frame = Y, X, s_y, heading
-    out.planned_displacement = state.q[:2] - p0[:2]
-    out.planned_yaw = platform_yaw(state.q)
+    out.planned_displacement = comp.state.q[:2] - p0[:2]
+    out.planned_yaw = platform_yaw(comp.state.q)
     miss_yaw = abs(math.remainder(out.planned_yaw - total, 2 * math.pi))
     miss_p = float(np.linalg.norm(out.planned_displacement - np.asarray(goal.displacement, float)))
     if miss_yaw > YAW_TOLERANCE or miss_p > goal.tolerance:
