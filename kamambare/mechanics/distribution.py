@@ -314,6 +314,12 @@ class GraspDistribution:
         res -= lam @ J
         return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
 
+    def _outcome(self, qp, A: np.ndarray, b: np.ndarray):  # type: ignore[no-untyped-def]
+        """(x, y, z, excess over the wrench rows (m,), equality residual) of ``qp``'s last solve."""
+        x, y, z = qp.results.x.copy(), qp.results.y.copy(), qp.results.z.copy()
+        Cx = self.C @ x
+        return x, y, z, np.maximum(Cx - self.hi, self.lo - Cx), float(np.abs(A @ x - b).max())
+
     def _qp(self, A: np.ndarray, b: np.ndarray, k: int, J: np.ndarray | None = None):  # type: ignore[no-untyped-def]
         qp = self.qp
         if not self._built:
@@ -329,10 +335,7 @@ class GraspDistribution:
             qp.solve()
         self.stats["qp_solves"] += 1
         self.stats["qp_iterations"] += qp.results.info.iter
-        x, y, z = qp.results.x.copy(), qp.results.y.copy(), qp.results.z.copy()
-        Cx = self.C @ x
-        excess = np.maximum(Cx - self.hi, self.lo - Cx)
-        eq = np.abs(A @ x - b).max()
+        x, y, z, excess, eq = self._outcome(qp, A, b)
         if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
                 or eq > 1e-6:
             # once more from a cold start on this sample's data: the reused solver, updated and warm
@@ -353,10 +356,7 @@ class GraspDistribution:
                 qp.solve()
                 self.stats["qp_solves"] += 1
                 self.stats["qp_iterations"] += qp.results.info.iter
-            x, y, z = qp.results.x.copy(), qp.results.y.copy(), qp.results.z.copy()
-            Cx = self.C @ x
-            excess = np.maximum(Cx - self.hi, self.lo - Cx)
-            eq = np.abs(A @ x - b).max()
+            x, y, z, excess, eq = self._outcome(qp, A, b)
         if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
                 or eq > 1e-6:
             return None, self._infeasible(A, b, k, J)
