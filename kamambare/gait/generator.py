@@ -418,6 +418,18 @@ class _Composer:
         self.out.stages.append(spec)
         self.out.builders.append(builder)
 
+    def lift_pair(self, k: int, X: Sequence[int], Y: Sequence[int], height: float, goal: Goal,
+                  t_f_swing: float) -> None:
+        """Lift the legs of pair ``X`` ``height`` [m] above the surface while ``Y`` grips (at once
+        when ``goal.concurrent``; else one after the other, the second held by the first too)."""
+        for i, leg in enumerate(X):
+            name = f"{k:02d} lift (l={leg})"
+            grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
+            self.add(lift(name, leg, grounded, self.ctx, self.state.q, height, t_f_swing, goal.lift_height,
+                          concurrent=goal.concurrent and i == 1), "lift")
+            self.out.lifts.append({"stage": name, "leg": leg, "height_m": height,
+                                   "point": list(self.out.stages[-1].grip_target)})  # type: ignore[arg-type]
+
 
 def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
             t_f_support: float = T_F_PLACEHOLDER, t_f_swing: float = T_F_PLACEHOLDER) -> Composition:
@@ -513,13 +525,7 @@ def compose(scenario: Scenario, goal: Goal, family: StanceFamily | None = None,
         m_next = 0.0 if s_y * e_y < 0 else min(abs(e_y), m)  # the lowest the body goes (h even, rising in |s|)
         drop = max(fam.height(m) - fam.height(m_next), 0.0)
         height = max(goal.hover, drop + LIFT_CLEARANCE)  # clear of the surface by LIFT_CLEARANCE at its lowest
-        for i, leg in enumerate(X):
-            name = f"{k:02d} lift (l={leg})"
-            grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
-            add(lift(name, leg, grounded, ctx, comp.state.q, height, t_f_swing, goal.lift_height,
-                     concurrent=goal.concurrent and i == 1), "lift")
-            out.lifts.append({"stage": name, "leg": leg, "height_m": height,
-                              "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
+        comp.lift_pair(k, X, Y, height, goal, t_f_swing)
         X, Y, s = Y, X, s_y
     out.planned_displacement = p - p0[:2]
     return out
@@ -626,13 +632,7 @@ def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = N
             holding.append(leg)
         if k == n:
             break
-        for i, leg in enumerate(X):
-            lname = f"{k:02d} lift (l={leg})"
-            grounded = tuple(Y) if goal.concurrent else tuple(sorted(set(Y) | set(X[i + 1:])))
-            add(lift(lname, leg, grounded, ctx, comp.state.q, height, t_f_swing, goal.lift_height,
-                     concurrent=goal.concurrent and i == 1), "lift")
-            out.lifts.append({"stage": lname, "leg": leg, "height_m": height,
-                              "point": list(out.stages[-1].grip_target)})  # type: ignore[arg-type]
+        comp.lift_pair(k, X, Y, height, goal, t_f_swing)
         X, Y, s_x, frame = Y, X, s_y, heading
     out.planned_displacement = comp.state.q[:2] - p0[:2]
     out.planned_yaw = platform_yaw(comp.state.q)
