@@ -314,8 +314,12 @@ class GraspDistribution:
         res -= lam @ J
         return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
 
-    def _outcome(self, qp, A: np.ndarray, b: np.ndarray):  # type: ignore[no-untyped-def]
-        """(x, y, z, excess over the wrench rows (m,), equality residual) of ``qp``'s last solve."""
+    def _outcome(self, qp, A: np.ndarray, b: np.ndarray, *warm: np.ndarray):  # type: ignore[no-untyped-def]
+        """Solve ``qp`` (from ``warm`` = (x, y, z) when given), count it, and return (x, y, z, the
+        excess over the wrench rows (m,), the equality residual)."""
+        qp.solve(*warm)
+        self.stats["qp_solves"] += 1
+        self.stats["qp_iterations"] += qp.results.info.iter
         x, y, z = qp.results.x.copy(), qp.results.y.copy(), qp.results.z.copy()
         Cx = self.C @ x
         return x, y, z, np.maximum(Cx - self.hi, self.lo - Cx), float(np.abs(A @ x - b).max())
@@ -329,13 +333,7 @@ class GraspDistribution:
             qp.update(A=A, b=b)
         # (the warm start is the last sample ProxSuite solved, which may lie many samples back now
         # that the previous active set is tried first; a failure from it is solved again cold below)
-        if self._warm is not None:
-            qp.solve(*self._warm)
-        else:
-            qp.solve()
-        self.stats["qp_solves"] += 1
-        self.stats["qp_iterations"] += qp.results.info.iter
-        x, y, z, excess, eq = self._outcome(qp, A, b)
+        x, y, z, excess, eq = self._outcome(qp, A, b, *(self._warm or ()))
         if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
                 or eq > 1e-6:
             # once more from a cold start on this sample's data: the reused solver, updated and warm
@@ -343,20 +341,15 @@ class GraspDistribution:
             # solves in a few iterations (seen on turning and crossing strokes, the gait generator's)
             qp.init(self.H, np.zeros(self.n), A, b, self.C, self._lo_ps, self._hi_ps)
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-            qp.solve()
+            x, y, z, excess, eq = self._outcome(qp, A, b)
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
-            self.stats["qp_solves"] += 1
-            self.stats["qp_iterations"] += qp.results.info.iter
             if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
                 # and once by a solver that has seen no other sample (seen: the reused one, re-initialised,
                 # still called a turn stroke's first sample primal infeasible; a new one solves it)
                 qp = proxsuite.proxqp.dense.QP(self.n, self.n_eq, self.C.shape[0])
                 qp.settings.eps_abs, qp.settings.eps_rel, qp.settings.max_iter = 1e-10, 0.0, 10000
                 qp.init(self.H, np.zeros(self.n), A, b, self.C, self._lo_ps, self._hi_ps)
-                qp.solve()
-                self.stats["qp_solves"] += 1
-                self.stats["qp_iterations"] += qp.results.info.iter
-            x, y, z, excess, eq = self._outcome(qp, A, b)
+                x, y, z, excess, eq = self._outcome(qp, A, b)
         if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
                 or eq > 1e-6:
             return None, self._infeasible(A, b, k, J)
