@@ -202,15 +202,6 @@ class Goal:
     cross_symmetric: bool = True
 
 
-def _flag(t: "_Table", name: str, default: bool) -> bool:
-    val = t.raw(name, False)
-    if val is None:
-        return default
-    if not isinstance(val, bool):
-        t.fail(f"must be true or false, got {_tname(val)}", t.key(name))
-    return val
-
-
 def _read_goal(top: "_Table") -> Goal:
     """``[goal]`` (see :class:`Goal`)."""
     t = top.table("goal")
@@ -231,8 +222,8 @@ def _read_goal(top: "_Table") -> Goal:
         t_f_support=t.number("t_f_support", None, positive=True),
         t_f_swing=t.number("t_f_swing", None, positive=True),
         t_f_min=t.number("t_f_min", d.t_f_min, positive=True),  # type: ignore[arg-type]
-        concurrent=_flag(t, "concurrent", d.concurrent),
-        cross_symmetric=_flag(t, "cross_symmetric", d.cross_symmetric),
+        concurrent=t.flag("concurrent", d.concurrent),  # type: ignore[arg-type]
+        cross_symmetric=t.flag("cross_symmetric", d.cross_symmetric),  # type: ignore[arg-type]
     )
     if not goal.offset_min < goal.offset_max:
         t.fail(f"needs offset_min < offset_max, got {goal.offset_min} and {goal.offset_max} m", t.key("offset_max"))
@@ -347,6 +338,15 @@ class _Table:
             return default
         return _number(val, self.key(name), self.source, positive=positive, nonneg=nonneg)
 
+    def flag(self, name: str, default: bool | None = None) -> bool | None:
+        """A true/false key (``default`` when absent)."""
+        val = self.raw(name, False)
+        if val is None:
+            return default
+        if not isinstance(val, bool):
+            self.fail(f"must be true or false, got {_tname(val)}", self.key(name))
+        return val
+
     def integer(self, name: str, default: int | None = None, *, minimum: int | None = None) -> int:
         val = self.raw(name, default is None)
         if val is None:
@@ -458,9 +458,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
         grip_target = t.vector("grip_target", 3)
         lift = t.number("lift_height", 0.05, nonneg=True)
         roll = t.number("gripper_roll", None)
-        concurrent = t.raw("concurrent", False)
-        if concurrent is not None and not isinstance(concurrent, bool):
-            t.fail(f"must be true or false, got {_tname(concurrent)}", t.key("concurrent"))
+        concurrent = t.flag("concurrent", False)
         if t.has("platform_target"):
             t.fail("not a key of a swing stage (only of a support stage)", t.key("platform_target"))
     moving = grounded if kind == "support" else (leg,)
@@ -533,7 +531,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         method=method,  # type: ignore[arg-type]
         t_f_growth=ot.number("t_f_growth", 1.25, positive=True),
         t_f_max_factor=ot.number("t_f_max_factor", 4.0, positive=True),
-        grid_check=_boolean(ot, "grid_check", False),
+        grid_check=ot.flag("grid_check", False),  # type: ignore[arg-type]
         grid_tolerance=ot.number("grid_tolerance", 0.01, positive=True),
         formulation=formulation,  # type: ignore[arg-type]
     )
@@ -605,15 +603,6 @@ DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_
               "bridge_efficiency", "rest_speed", "torque_scale_Nm", "smoothing_start", "solver_tol")
 
 
-def _boolean(t: _Table, name: str, default: bool) -> bool:
-    val = t.raw(name, False)
-    if val is None:
-        return default
-    if not isinstance(val, bool):
-        t.fail(f"must be a boolean, got {_tname(val)}", t.key(name))
-    return val
-
-
 def _read_drive(t: _Table) -> DriveParams:
     """``[drive]``: the gearbox, joint friction, regeneration and H-bridge of every joint's drive.
 
@@ -622,18 +611,14 @@ def _read_drive(t: _Table) -> DriveParams:
     ``ideal = true`` starts from the ideal drive instead.  (The ideal drive stays the default
     while the coupled SQP needs minutes, and does not always converge, on the support stages
     with the drive model: README, "The drive".)"""
-    ideal = t.raw("ideal", False)
-    if ideal is not None and not isinstance(ideal, bool):
-        t.fail(f"must be a boolean, got {_tname(ideal)}", t.key("ideal"))
+    ideal = t.flag("ideal", False)
     base = DriveParams.ideal() if ideal else DriveParams()
     changes: dict[str, Any] = {}
     for k in DRIVE_KEYS:
         if k == "regeneration":
-            val = t.raw(k, False)
-            if val is not None:
-                if not isinstance(val, bool):
-                    t.fail(f"must be a boolean, got {_tname(val)}", t.key(k))
-                changes[k] = val
+            flag = t.flag(k)
+            if flag is not None:
+                changes[k] = flag
             continue
         val = t.number(k, None)
         if val is not None:
