@@ -70,6 +70,11 @@ def plot_gripper_wrenches(results: dict[str, Any], path: Path) -> Path | None:
         if bounds:
             ax.axhline(1.0, color="k", lw=0.8)
             ax.text(0.99, 1.0, "bound", transform=ax.get_yaxis_transform(), ha="right", va="bottom", fontsize=7)
+            keep = 1.0 - float(bounds.get("tracking_margin") or 0.0)  # what the plan keeps to
+            if keep < 1.0:
+                ax.axhline(keep, color="k", lw=0.6, ls=":")
+                ax.text(0.01, keep, "planned to", transform=ax.get_yaxis_transform(), ha="left", va="top",
+                        fontsize=7)
             ax.set_ylim(0.0, 1.1)  # (a component at its bound shows just under the line)
             ax.set_ylabel("wrench / bound")
         else:
