@@ -5,15 +5,20 @@ Prints the wall time of each run (a fresh process each time, as a user runs it),
 per-stage processing times of the last run, and the thesis's figure (56.99 s in MATLAB R2008b on a
 Core Duo T6400) as a ratio, beside the issue's targets (≤ 1 s for the process, ≤ 0.3 s planning).  Usage:
 
-    python benchmarks/bench_cycle.py [--runs 5] [--jobs J]
+    python benchmarks/bench_cycle.py [--runs 5] [--jobs J] [--contact grasp|weld|thesis]
 
-``--jobs`` is passed to ``kamambare plan`` (default: its own, the CPUs available).
+``--jobs`` is passed to ``kamambare plan`` (default: its own, the CPUs available).  ``--contact``
+plans the packaged scenario with ``[contact] model`` replaced (the weld's support load is cheap, so
+its cycle time is what the stage solvers and the start-up cost on their own); each run also prints
+the process's start-up (``kamambare --version``, the same imports minus the planner's).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import statistics
 import subprocess
 import sys
@@ -26,13 +31,27 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=None)
+    ap.add_argument("--contact", default=None, help="[contact] model to plan with (default: the scenario's)")
     args = ap.parse_args()
     extra = [] if args.jobs is None else ["--jobs", str(args.jobs)]
+    scen_dir = tempfile.TemporaryDirectory()
+    if args.contact is not None:
+        from kamambare.gait.scenario import default_scenario_text
+
+        text = default_scenario_text()
+        new = re.sub(r'(?m)^model = "[a-z]+"', f'model = "{args.contact}"', text, count=1)
+        if new == text and f'model = "{args.contact}"' not in text:
+            raise SystemExit("could not set [contact] model in the packaged scenario")
+        scen = Path(scen_dir.name) / "scenario.toml"
+        scen.write_text(new)
+        extra += ["--scenario", str(scen)]
+    imports = []
     # as the setup scripts leave it: the package's bytecode compiled (an editable install does not,
     # and with PYTHONDONTWRITEBYTECODE every start would compile it again)
     subprocess.run([sys.executable, "-m", "compileall", "-q", str(Path(__file__).resolve().parents[1] / "kamambare")],
                    check=True)
     walls = []
+    plans = []
     doc = None
     for k in range(args.runs):
         with tempfile.TemporaryDirectory() as tmp:
@@ -46,13 +65,22 @@ def main() -> None:
                 raise SystemExit(f"plan failed with exit {p.returncode}")
             doc = json.loads((out / "results.json").read_text())
         walls.append(wall)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "kamambare.cli", "--version"], capture_output=True, check=True)
+        imports.append(time.perf_counter() - t0)
         t = doc["totals"]
+        plans.append(t["planning_wall_s"])
         print(f"run {k + 1}: {wall:.2f} s wall (start-up included); planning {t['planning_wall_s']:.2f} s wall "
               f"on {t['planning_jobs']} process(es)", flush=True)
     assert doc is not None
     med = statistics.median(walls)
+    contact = args.contact or "the scenario's"
+    print(f"contact model: {contact}; load average {os.getloadavg()[0]:.2f} (the machine may be shared)")
     print(f"median of {len(walls)} runs: {med:.2f} s, worst {max(walls):.2f} s   "
           f"(target ≤ 1 s); the thesis's 56.99 s per cycle in MATLAB is {56.99 / med:.0f}× this")
+    print(f"planning (median, from results.json): {statistics.median(plans):.2f} s (target ≤ 0.3 s); the rest of the "
+          f"process (start-up, imports, writing): {statistics.median([w - p for w, p in zip(walls, plans)]):.2f} s; "
+          f"`kamambare --version` alone {statistics.median(imports):.2f} s")
     print("per stage (last run):")
     for s in doc["stages"]:
         print(f"  {s['name']:<12} {s['method']:<12} k = {s['iterations']:>3}  t_proc = {s['t_proc_s']:.3f} s")

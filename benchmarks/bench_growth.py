@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark: time and peak memory of one stage against N (the banded formulation).
 
-    python benchmarks/bench_growth.py [--N 1000 2000 5000 10000] [--repeats 3] [--cases ...]
+    python benchmarks/bench_growth.py [--N 1000 2000 5000 10000] [--repeats 3] [--cases ...] [--contact weld]
 
 Cases (each N in a fresh process, so that its peak RSS is its own):
 
@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import resource
 import statistics
 import subprocess
@@ -49,8 +50,9 @@ def swing(J_m: float, N: int):  # type: ignore[no-untyped-def]
     return StageProblem("II (l=2)", specs, N, 60.0, MotorParams(J_m=J_m), R, V_max=12.0)
 
 
-def support(J_m: str, N: int):  # type: ignore[no-untyped-def]
-    """Stage I's problem and load as the planner builds them (captured), at N samples."""
+def support(J_m: str, N: int, contact: str | None = None):  # type: ignore[no-untyped-def]
+    """Stage I's problem and load as the planner builds them (captured), at N samples
+    (``contact``: the ``[contact] model`` to use instead of the scenario's)."""
     import kamambare.gait.stage as stage_mod
     from kamambare import gait
     from kamambare.gait.scenario import default_scenario_text, parse_scenario
@@ -64,7 +66,12 @@ def support(J_m: str, N: int):  # type: ignore[no-untyped-def]
     real = stage_mod.solve_stage
     stage_mod.solve_stage = capture
     try:
-        sc = parse_scenario(default_scenario_text().replace("J_m = 5.0e-6", f"J_m = {J_m}"))
+        text = default_scenario_text().replace("J_m = 5.0e-6", f"J_m = {J_m}")
+        if contact is not None:
+            import re
+
+            text = re.sub(r'(?m)^model = "[a-z]+"', f'model = "{contact}"', text, count=1)
+        sc = parse_scenario(text)
         ctx = gait.WalkContext.from_scenario(sc)
         try:
             gait.build_walk(sc)[0].plan(ctx, gait.initial_state(ctx))
@@ -76,7 +83,7 @@ def support(J_m: str, N: int):  # type: ignore[no-untyped-def]
     return replace(problem, N=N), load
 
 
-def one(case: str, N: int, repeats: int) -> dict:
+def one(case: str, N: int, repeats: int, contact: str | None = None) -> dict:
     from kamambare.mechanics.loads import SwingLoad
     from kamambare.optimise.coupled import solve_coupled
     from kamambare.optimise.fixed_point import solve_fixed_point, start_check
@@ -85,7 +92,7 @@ def one(case: str, N: int, repeats: int) -> dict:
     if case.startswith("swing"):
         problem, load = swing(1e-3 if case == "swing-fp" else 5e-6, N), SwingLoad(2)
     else:
-        problem, load = support("1.0e-3" if case == "support-fp" else "5.0e-6", N)
+        problem, load = support("1.0e-3" if case == "support-fp" else "5.0e-6", N, contact)
     if case.endswith("fp"):
         def run():  # type: ignore[no-untyped-def]
             return solve_fixed_point(problem, load, certify=False)
@@ -116,16 +123,20 @@ def main() -> None:
     ap.add_argument("--N", type=int, nargs="+", default=[1000, 2000, 5000, 10000])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    ap.add_argument("--contact", default=None,
+                    help="[contact] model for the support cases (e.g. weld: its load is cheap, so the time is the solver's)")
     ap.add_argument("--one", nargs=2, metavar=("CASE", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(one(args.one[0], int(args.one[1]), args.repeats)))
+        print(json.dumps(one(args.one[0], int(args.one[1]), args.repeats, args.contact)))
         return
     for case in args.cases:
         rows = []
         for N in args.N:
             p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--one", case, str(N),
-                                "--repeats", str(args.repeats)], capture_output=True, text=True)
+                                "--repeats", str(args.repeats),
+                                *([] if args.contact is None else ["--contact", args.contact])],
+                               capture_output=True, text=True)
             if p.returncode != 0:
                 print(f"{case} N = {N}: failed\n{p.stderr[-1500:]}")
                 break
@@ -139,6 +150,7 @@ def main() -> None:
             a, b = rows[0], rows[-1]
             p_t = math.log(b["median_s"] / a["median_s"]) / math.log(b["N"] / a["N"])
             slope = (b["rss_kB"] - a["rss_kB"]) / (b["N"] - a["N"])
+            print(f"{case:<12} load average {os.getloadavg()[0]:.2f} (shared machine: same-run ratios)")
             print(f"{case:<12} growth exponent of the time, N = {a['N']} → {b['N']}: {p_t:.2f} (target ≤ 1.2); "
                   f"peak RSS slope {slope:.2f} kB per sample\n", flush=True)
 

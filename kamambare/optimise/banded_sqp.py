@@ -57,8 +57,12 @@ FLAT_STEP_FACTOR = 1e3
 ACTIVE_TOL = 1e-8
 #: The rungs f of the positive-definiteness test P + f ρ₀ AᵀA (ρ₀ = max diag P / max diag AᵀA).
 LADDER = [0.0, 1e-2, 1.0, 1e2, 1e4, 1e6, 1e8, 1e10]
-#: Primal-dual active-set repairs of PIQP's active set before its own (convexified) step is taken.
-ACTIVE_SET_STEPS = 3
+#: Primal-dual active-set repairs of PIQP's active set (for the true Hessian, then for the
+#: convexified one) before PIQP's own step is taken.  Three sufficed at N = 100; at N = 1000 the
+#: swing holds ≈ 1000 window rows and needed more (with 3 no step was exact: 11 linear SQP
+#: iterations against 7; stage I under the weld: the line search failed), each repair one
+#: sparse KKT solve (≈ 1/5 of a PIQP solve).
+ACTIVE_SET_STEPS = 8
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
 WARM_STEPS = 2
 
@@ -121,6 +125,10 @@ class BandedSQP:
         self.AtA = (self.Aeq.T @ self.Aeq).tocsc()
         self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
         self._rho_last = 0.0
+        self._ab_AtA: np.ndarray | None = None
+        Ac = self.Aeq.tocoo()
+        self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
+        self._csr_cache: tuple | None = None  # (G, G as CSR, P as COO) of the subproblem being solved
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
         cl = self.col.reshape(N, 3 * n)
@@ -138,9 +146,16 @@ class BandedSQP:
         self.T = T
         n_ = n
         self.patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)] for k in range(2 ** n_)])
+        # θ columns an equality fixes (terminal sample, via-points): a window bound there is
+        # implied by the equality (or contradicts it) and never held, or the KKT matrix is
+        # singular where a target lies on its window's edge (the per-joint QPs' th_free)
+        self.x_fixed = np.array([self.col[j, b, 1] for b, qp in enumerate(stage.qps)
+                                 for j in np.flatnonzero(~qp.th_free)], dtype=int)
         self._last_active: tuple | None = None
         self.binding: str | None = None
         self.shortcuts = 0
+        self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
+        self.convex_exact_steps = 0  # ... or, failing that, their convexified QP exactly
         self.piqp_solves = 0
         self._near = False
 
@@ -207,7 +222,7 @@ class BandedSQP:
             H = wh(s.TH, s.DTH, s.ddth, weights, base=s.D)
         except TypeError:
             H = wh(s.TH, s.DTH, s.ddth, weights)
-        return self.kr * np.einsum("pi,jpq,qk->jik", self.T, H, self.T)
+        return self.kr * (self.T.T @ H @ self.T)  # Tᵀ H_j T per sample (batched matmul)
 
     # --- one subproblem -------------------------------------------------------------------
     def qp_data(self, s: BandedState, Jl: np.ndarray, Bl: np.ndarray):  # type: ignore[no-untyped-def]
@@ -245,17 +260,19 @@ class BandedSQP:
     def reduced_pd(self, P) -> bool:  # type: ignore[no-untyped-def]
         """Is P positive definite on the equalities' null space?  Tested as the dense SQP does,
         by Cholesky factors of P + f ρ₀ AᵀA over a ladder of f (banded, O(N): LAPACK pbtrf);
-        some f works iff the answer is yes (Finsler), and the rung that worked last is tried first."""
+        some f works iff the answer is yes (Finsler), and the rung that worked last is tried first.
+        The lower bands of P and of AᵀA are gathered once per call (AᵀA once per stage): a rung
+        is one axpy and one banded Cholesky factorisation."""
         from scipy.linalg import cholesky_banded
 
         scale = float(np.abs(P.diagonal()).max()) or 1.0
         rho0 = scale / (float(np.abs(self.AtA.diagonal()).max()) or 1.0)
+        ab_P = self._lower_band(P)
+        if self._ab_AtA is None:
+            self._ab_AtA = self._lower_band(self.AtA)
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
         for f in LADDER[start:] + LADDER[:start][::-1]:
-            M = (P + f * rho0 * self.AtA).tocoo() if f else P.tocoo()
-            low = M.row >= M.col
-            ab = np.zeros((self.bw + 1, self.nz))
-            np.add.at(ab, (M.row[low] - M.col[low], M.col[low]), M.data[low])
+            ab = ab_P + (f * rho0) * self._ab_AtA if f else ab_P
             try:
                 cholesky_banded(ab, lower=True, check_finite=False)
             except np.linalg.LinAlgError:
@@ -263,6 +280,13 @@ class BandedSQP:
             self._rho_last = f
             return True
         return False
+
+    def _lower_band(self, M) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz)."""
+        C = M.tocoo()
+        low = C.row >= C.col
+        flat = (C.row[low] - C.col[low]) * self.nz + C.col[low]
+        return np.bincount(flat, weights=C.data[low], minlength=(self.bw + 1) * self.nz).reshape(self.bw + 1, self.nz)
 
     def z_of(self, s: BandedState) -> np.ndarray:
         z = np.empty(self.nz)
@@ -281,13 +305,29 @@ class BandedSQP:
         (violated rows held, wrong-signed ones released); None when the system is singular."""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         ag, ax = active
+        if ax[self.x_fixed].any():
+            ax = ax.copy()
+            ax[self.x_fixed] = 0
         ig = np.flatnonzero(ag)
         ix = np.flatnonzero(ax)
-        E = sp.vstack([self.Aeq, G[ig], sp.csc_matrix((np.ones(ix.size), (np.arange(ix.size), ix)),
-                                                      shape=(ix.size, self.nz))], format="csc")
-        if E.shape[0] > self.nz:
+        neq = self.Aeq.shape[0]
+        m = neq + ig.size + ix.size
+        if m > self.nz:
             return None
-        K = sp.bmat([[P, E.T], [E, None]], format="csc")
+        # K = [P Eᵀ; E 0], E = [Aeq; G's active rows; unit rows of the active bounds], as one COO
+        if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[3] is not P:
+            Pc = P.tocoo()
+            self._csr_cache = (G, G.tocsr(), (Pc.row, Pc.col, Pc.data), P)
+        Gs = self._csr_cache[1][ig].tocoo()
+        pr, pc, pv = self._csr_cache[2]
+        ar, ac, av = self._Aeq_coo
+        nz = self.nz
+        er = np.concatenate([ar, neq + Gs.row, neq + ig.size + np.arange(ix.size)])
+        ec = np.concatenate([ac, Gs.col, ix])
+        ev = np.concatenate([av, Gs.data, np.ones(ix.size)])
+        K = sp.csc_matrix((np.concatenate([pv, ev, ev]),
+                           (np.concatenate([pr, nz + er, ec]), np.concatenate([pc, ec, nz + er]))),
+                          shape=(nz + m, nz + m))
         e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
         try:
             sol = splu(K, permc_spec="COLAMD").solve(np.concatenate([-q, e]))
@@ -349,8 +389,9 @@ class BandedSQP:
         (feasible, multipliers' signs: then it is the QP's unique solution); else on PIQP's
         active set for ``data_convex``, repaired by primal-dual active-set steps (hold the
         violated rows, release those whose multiplier has the wrong sign), each one sparse KKT
-        solve.  When that fails too, PIQP's step for ``data_convex`` (a descent direction of the
-        merit function, not Newton's) is taken."""
+        solve.  When that fails, the exact KKT point of ``data_convex`` found the same way (not
+        Newton's step, but exact: a descent direction of the merit function to round-off); when
+        that fails too, PIQP's own step for ``data_convex`` (accurate to PIQP's tolerance)."""
         if self._last_active is not None:
             active = self._last_active
             for _ in range(WARM_STEPS):
@@ -359,6 +400,7 @@ class BandedSQP:
                     break
                 if out[3] is None:
                     self.shortcuts += 1
+                    self.exact_steps += 1
                     self._last_active = active
                     return (*out[:3], "SOLVED", True)
                 active = out[3]
@@ -379,13 +421,31 @@ class BandedSQP:
         xu = ((x_u - d <= ACTIVE_TOL) & (x_u < INF / 2)) | (mx > sc)
         xl = (((d - x_l <= ACTIVE_TOL) & (x_l > -INF / 2)) | (mx < -sc)) & ~xu
         active = (up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8))
+        start = active
         for _ in range(ACTIVE_SET_STEPS):
             out = self.kkt(data, active, repair=True)
             if out is None:
                 break
             if out[3] is None:  # the KKT point passed: the QP's solution
+                self.exact_steps += 1
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
+            active = out[3]
+        # Not found for the true Hessian (with hundreds of window rows active, N ≳ 800, the
+        # repairs from PIQP's active set do not settle in a few steps): the exact solution of the
+        # convexified QP PIQP solved, from PIQP's active set.  PIQP's own point is accurate to
+        # its tolerance only, and near the solution (steps ~1e-5) its error decides the step's
+        # direction: the ℓ1 merit's line search then failed (stage I under the weld at N = 1000,
+        # after 34 iterations); the exact convex step is a descent direction of the merit.
+        active = start
+        for _ in range(ACTIVE_SET_STEPS):
+            out = self.kkt(data_convex, active, repair=True)
+            if out is None:
+                break
+            if out[3] is None:
+                self.convex_exact_steps += 1
+                self._last_active = active
+                return (*out[:3], "SOLVED", False)
             active = out[3]
         self._last_active = None
         return d, mg, mx, "SOLVED", False
@@ -433,7 +493,7 @@ class BandedSQP:
                 curv = S2 if self._near else np.zeros_like(S2)
             else:  # (the dependent rows' own curvature is left out here: Gauss–Newton in them)
                 curv = self.curvature(s, weights)
-            Bl = 2.0 * np.einsum("jai,jak->jik", Jr, Jr) + curv
+            Bl = 2.0 * (Jr.transpose(0, 2, 1) @ Jr) + curv
             data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
             if self.reduced_pd(data[0]):
                 def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]  # only when PIQP is needed
@@ -451,8 +511,8 @@ class BandedSQP:
             mg = mg_new
             nu = max(nu, 2.0 * max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())) + 1.0)
             dW, dTH, dDTH = self.split(d)
-            di = np.einsum("jai,ji->ja", Jr, np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]],
-                                                             axis=2).reshape(N, 3 * n))
+            dz = np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]], axis=2).reshape(N, 3 * n, 1)
+            di = (Jr @ dz)[:, :, 0]
             gd = float(2.0 * (ir * di).sum())
             dphi = gd - nu * s.viol
             phi0 = s.f + nu * s.viol

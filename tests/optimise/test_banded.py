@@ -211,3 +211,67 @@ def test_memory_refusal_is_before_any_allocation(monkeypatch):
     monkeypatch.setattr(banded, "available_bytes", lambda: 1)
     with pytest.raises(InputError, match="optimizer.N|lower N"):
         build_banded_stage(swing_problem(N=100))
+
+
+def _edge_swing(N: int = 100):  # type: ignore[no-untyped-def]
+    """The swing with q2's target on its window's lower edge (as the cycle's swings have it)."""
+    from kamambare.optimise.qp import JointSpec, StageProblem
+    from kamambare.robot.params import MotorParams
+
+    specs = (JointSpec("leg2_q1", 0.0, 0.3, -0.78, 0.59, 2.8),
+             JointSpec("leg2_q2", 0.6, 0.3, 0.3, 1.4, 2.8, ((N // 2, 0.9),)),
+             JointSpec("leg2_q3", -2.17, -2.17, -2.8, -0.5, 2.8))
+    return StageProblem("II (l=2)", specs, N, 60.0, MotorParams(J_m=5e-6), 1.0 / 719.0, V_max=12.0)
+
+
+@pytest.mark.parametrize("hold_fixed_bounds", [False, True])
+def test_banded_sqp_steps_are_exact_where_a_target_is_on_its_window_edge(hold_fixed_bounds):
+    """A window bound on a sample an equality fixes is never held: with it held (the check's
+    failure case) the KKT matrix is singular at every step, no step is exact (PIQP's convexified
+    steps only) and the SQP needs about twice the iterations; either way the optimum is the dense
+    reference's (1e-9)."""
+    from kamambare.optimise.banded_sqp import BandedSQP
+    from kamambare.optimise.coupled import _solve_coupled
+    from kamambare.optimise.solution import assemble_solution
+
+    p, load = _edge_swing(), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    sqp = BandedSQP(p, load, st)
+    if hold_fixed_bounds:
+        sqp.x_fixed = np.zeros(0, int)
+    s, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+    assert converged
+    ref = _solve_coupled(p, load, None, 1e-10, 60, None)
+    sol = assemble_solution(p, st, s.W, load, iterations=len(history), residual_history=history,
+                            converged=True, method="coupled-sqp")
+    assert sol.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-9)
+    if hold_fixed_bounds:
+        assert sqp.exact_steps == 0 and len(history) > 8
+    else:
+        assert sqp.exact_steps >= len(history) - 2 and len(history) <= 7
+
+
+@pytest.mark.parametrize("repairs", [3, None])
+def test_banded_sqp_finds_exact_steps_with_hundreds_of_window_rows_active(monkeypatch, repairs):
+    """At N = 1000 the swing holds ≈ 1000 window rows; PIQP's active set needs more than three
+    primal-dual repairs.  With the module's count the last steps are exact KKT points (Newton's:
+    7 iterations, the step falling 1e-3 → 1e-6 → 1e-12); with three (the check's failure case)
+    none is, and the SQP converges linearly in 11."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    if repairs is not None:
+        monkeypatch.setattr(banded_sqp, "ACTIVE_SET_STEPS", repairs)
+    p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    sqp = BandedSQP(p, load, st)
+    _, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+    assert converged
+    if repairs is None:
+        assert sqp.exact_steps >= 2 and len(history) <= 8
+    else:
+        assert sqp.exact_steps == 0 and len(history) >= 10
