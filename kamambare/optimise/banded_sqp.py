@@ -45,7 +45,7 @@ from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
 from .banded import INF, BandedStage, build_banded_stage
 from .qp import StageProblem
-from .solution import StageSolution, assemble_solution, evaluate_load
+from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
 #: than this [rad] (with the nonlinear limits met to 1e-9) ...
@@ -527,9 +527,9 @@ class BandedSQP:
                 return s, history, True, "converged (step at the QP's round-off, no predicted decrease)"
             alpha = 1.0
             for k_ls in range(30):
-                trial = self.evaluate(s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
-                                      derivatives=(k_ls == 0))
-                if trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
+                trial = trial_point(self.evaluate, s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
+                                    derivatives=(k_ls == 0))
+                if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
                 alpha *= 0.5
             else:

@@ -34,7 +34,7 @@ import numpy as np
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
 from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equalities
-from .solution import StageSolution, assemble_solution, evaluate_load, trajectory_from_w
+from .solution import StageSolution, assemble_solution, evaluate_load, trajectory_from_w, trial_point
 from .threads import single_thread_blas
 
 #: Up to this many variables (n·N) a stage the banded SQP does not solve is tried by the dense SQP.
@@ -521,8 +521,8 @@ class CoupledSQP:
             alpha = 1.0
             for k_ls in range(30):
                 # the full step is nearly always taken: evaluate it with the derivatives
-                trial = self.evaluate(s.W + alpha * D, derivatives=(k_ls == 0))
-                if trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
+                trial = trial_point(self.evaluate, s.W + alpha * D, derivatives=(k_ls == 0))
+                if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
                 alpha *= 0.5
             else:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import ClosureError, JointLimitError, SingularityError
 from ..mechanics.loads import StageLoad, dependent_currents
 from ..robot.params import Battery
 from .qp import JointQPMatrices, StageProblem
@@ -114,6 +115,24 @@ def evaluate_load(load: StageLoad, theta: np.ndarray, dtheta: np.ndarray, ddthet
         tau, dep = wd(theta, dtheta, ddtheta)
         return tau, None, dep
     return load.torques(theta, dtheta, ddtheta), None, None
+
+
+#: What a load raises at a point outside its domain: a closed chain's configuration off the
+#: closure, at a singularity of its dependent block, or past a dependent joint's range.
+OUTSIDE_DOMAIN = (ClosureError, JointLimitError, SingularityError)
+
+
+def trial_point(evaluate, *args, **kwargs):  # type: ignore[no-untyped-def]
+    """A line search's trial point, ``evaluate(*args, **kwargs)``, or None where the load is not defined there
+    (:data:`OUTSIDE_DOMAIN`): a rejected trial, so the step is shortened (both SQPs' line search).
+    The iterate itself was evaluated, so a short enough step is inside the domain again.  Seen on
+    the turn-90 example's first stroke: the SQP run from the converged fixed point (to report the
+    coupled energy beside it) crept towards the singular closure, a trial at α = 1/8 had
+    cond(J_dep) = 7.4e8, and the SingularityError it raised failed a stage whose plan was ready."""
+    try:
+        return evaluate(*args, **kwargs)
+    except OUTSIDE_DOMAIN:
+        return None
 
 
 def trajectory_from_w(mats: list[JointQPMatrices], W: np.ndarray

@@ -275,3 +275,44 @@ def test_banded_sqp_finds_exact_steps_with_hundreds_of_window_rows_active(monkey
         assert sqp.exact_steps >= 2 and len(history) <= 8
     else:
         assert sqp.exact_steps == 0 and len(history) >= 10
+
+
+class _OutsideOnce:
+    """The swing's load, but the ``bad``-th evaluation raises what a closed chain raises at a
+    singular closure (call 1 is the SQP's start, call 2 its first line-search trial, α = 1)."""
+
+    def __init__(self, bad: int = 2) -> None:
+        self.inner, self.bad, self.calls = SwingLoad(2), bad, 0
+
+    def _count(self) -> None:
+        self.calls += 1
+        if self.calls == self.bad:
+            from kamambare.errors import SingularityError
+
+            raise SingularityError("dependent block of the constraint Jacobian is singular (test)")
+
+    def torques(self, *x):  # type: ignore[no-untyped-def]
+        self._count()
+        return self.inner.torques(*x)
+
+    def __getattr__(self, name):  # type: ignore[no-untyped-def]
+        return getattr(self.inner, name)
+
+
+@pytest.mark.parametrize("formulation", ["banded", "dense"])
+def test_sqp_line_search_rejects_a_trial_outside_the_loads_domain(formulation):
+    """A trial point where the load is not defined (a SingularityError: the turn-90 example's
+    first stroke, whose SQP crept towards the singular closure) is a rejected trial, the step is
+    halved, and the SQP reaches the same optimum (1e-9) as with a load defined everywhere.
+    Before, the error left the SQP and failed the stage (the check fails so: the error raised)."""
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+    from kamambare.optimise.coupled import _solve_coupled
+
+    p = swing_problem(J_m=5e-6, N=60)
+    solve = (lambda ld: solve_coupled_banded(p, ld)) if formulation == "banded" else \
+        (lambda ld: _solve_coupled(p, ld, None, 1e-10, 60, None))
+    ref = solve(SwingLoad(2))
+    load = _OutsideOnce()
+    got = solve(load)
+    assert load.calls > 2 and ref.converged and got.converged
+    assert got.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-9)
