@@ -65,6 +65,9 @@ LADDER = [0.0, 1e-2, 1.0, 1e2, 1e4, 1e6, 1e8, 1e10]
 ACTIVE_SET_STEPS = 8
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
 WARM_STEPS = 2
+#: An active set that differs from the last factorised one (of the same subproblem) in at most
+#: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
+BORDER_MAX = 16
 
 
 class BandedState:
@@ -78,7 +81,7 @@ class BandedState:
         self.idep, self.Jdep = idep, Jdep
 
 
-def _sym_blocks_psd(B: np.ndarray) -> np.ndarray:
+def _sym_blocks_psd(B: np.ndarray, none_if_psd: bool = False) -> np.ndarray | None:
     """Each symmetric (3n × 3n) block projected on the positive semi-definite cone (its negative
     eigenvalues set to 0: the nearest such matrix in the Frobenius norm, Higham 1988); blocks
     already PSD (to 10⁻¹² ‖B_j‖_F) are kept as they are.  Measured on the swing at N = 1000:
@@ -88,7 +91,7 @@ def _sym_blocks_psd(B: np.ndarray) -> np.ndarray:
     eps = 1e-12 * np.linalg.norm(B, axis=(1, 2))[:, None]
     bad = (lam < -eps).any(axis=1)
     if not bad.any():
-        return B
+        return None if none_if_psd else B
     out = B.copy()
     out[bad] = np.einsum("jik,jk,jlk->jil", V[bad], np.maximum(lam[bad], 0.0), V[bad])
     return out
@@ -157,6 +160,10 @@ class BandedSQP:
         self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
         self.convex_exact_steps = 0  # ... or, failing that, their convexified QP exactly
         self.piqp_solves = 0
+        self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
+        self.kkt_bordered = 0  # ... and solves bordered on the last one instead
+        self._kkt_base: dict | None = None
+        self._kkt_last_fresh = True
         self._near = False
 
     # --- evaluation ---------------------------------------------------------------------
@@ -311,30 +318,131 @@ class BandedSQP:
         ig = np.flatnonzero(ag)
         ix = np.flatnonzero(ax)
         neq = self.Aeq.shape[0]
-        m = neq + ig.size + ix.size
-        if m > self.nz:
+        if neq + ig.size + ix.size > self.nz:
             return None
+        e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
+        for fresh in (False, True):
+            sol = self._kkt_solve(data, ig, ix, ag, ax, e, fresh)
+            if sol is None:
+                if fresh:
+                    return None
+                continue
+            bordered = not self._kkt_last_fresh
+            if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
+                continue  # (a bordered solve is trusted only at round-off: else factorised afresh)
+            self.kkt_bordered += bordered
+            return self._kkt_point(data, sol, ig, ix, ag, ax, repair)
+        return None
+
+    def _kkt_solve(self, data, ig, ix, ag, ax, e, fresh: bool):  # type: ignore[no-untyped-def]
+        """[d; λ_eq; λ_G(ig); λ_x(ix)] of the KKT system on the active rows ig, ix, or None when
+        singular.  A new active set is solved from the last factorised one of the same subproblem
+        (the base) when they differ in at most BORDER_MAX rows: the rows added and removed border
+        the base's KKT matrix, [K₀ U; Uᵀ 0] (an added row's column (E_rᵀ; 0), a removed row's
+        (0; −e_r): its multiplier held at 0 and its equation freed), solved by the Schur
+        complement UᵀK₀⁻¹U (k × k) with K₀'s LU factors: k triangular solves instead of a new
+        sparse LU.  The repairs of an active set change a few rows each (measured on the swing
+        at N = 1000: 135, 7, 3, 1, 1, … rows, the window's arcs growing by a sample a repair)."""
+        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        nz, neq = self.nz, self.Aeq.shape[0]
+        base = self._kkt_base
+        self._kkt_last_fresh = True
+        if not fresh and base is not None and base["P"] is P and base["G"] is G:
+            ig0, ix0 = base["ig"], base["ix"]
+            addg, remg = np.setdiff1d(ig, ig0, assume_unique=True), np.setdiff1d(ig0, ig, assume_unique=True)
+            addx, remx = np.setdiff1d(ix, ix0, assume_unique=True), np.setdiff1d(ix0, ix, assume_unique=True)
+            k = addg.size + remg.size + addx.size + remx.size
+            if k <= BORDER_MAX:
+                self._kkt_last_fresh = False
+                return self._bordered(data, base, ig, ix, ag, ax, e, addg, remg, addx, remx)
         # K = [P Eᵀ; E 0], E = [Aeq; G's active rows; unit rows of the active bounds], as one COO
         if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[3] is not P:
             Pc = P.tocoo()
             self._csr_cache = (G, G.tocsr(), (Pc.row, Pc.col, Pc.data), P)
+        m = neq + ig.size + ix.size
         Gs = self._csr_cache[1][ig].tocoo()
         pr, pc, pv = self._csr_cache[2]
         ar, ac, av = self._Aeq_coo
-        nz = self.nz
         er = np.concatenate([ar, neq + Gs.row, neq + ig.size + np.arange(ix.size)])
         ec = np.concatenate([ac, Gs.col, ix])
         ev = np.concatenate([av, Gs.data, np.ones(ix.size)])
         K = sp.csc_matrix((np.concatenate([pv, ev, ev]),
                            (np.concatenate([pr, nz + er, ec]), np.concatenate([pc, ec, nz + er]))),
                           shape=(nz + m, nz + m))
-        e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
         try:
-            sol = splu(K, permc_spec="COLAMD").solve(np.concatenate([-q, e]))
+            lu = splu(K, permc_spec="COLAMD")
         except RuntimeError:
             return None
+        self.kkt_factorisations += 1
+        sol = lu.solve(np.concatenate([-q, e]))
         if not np.all(np.isfinite(sol)):
             return None
+        self._kkt_base = {"P": P, "G": G, "ig": ig, "ix": ix, "lu": lu}
+        return sol
+
+    def _bordered(self, data, base, ig, ix, ag, ax, e, addg, remg, addx, remx):  # type: ignore[no-untyped-def]
+        """The bordered solve of :meth:`_kkt_solve` (None when its Schur complement is singular)."""
+        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        nz, neq = self.nz, self.Aeq.shape[0]
+        ig0, ix0, lu = base["ig"], base["ix"], base["lu"]
+        n0 = nz + neq + ig0.size + ix0.size
+        # the base's right-hand side with the present signs (a removed row's value is free)
+        sg = np.where(ag[ig0] < 0, h_l[ig0], h_u[ig0])
+        sx = np.where(ax[ix0] < 0, x_l[ix0], x_u[ix0])
+        sg = np.where(np.isfinite(sg) & (np.abs(sg) < INF / 2), sg, 0.0)
+        sx = np.where(np.isfinite(sx) & (np.abs(sx) < INF / 2), sx, 0.0)
+        b0 = np.concatenate([-q, beq, sg, sx])
+        k = addg.size + remg.size + addx.size + remx.size
+        # U's columns and K₀⁻¹ U's, kept on the base (a repair adds a few rows to the last)
+        keys = ([("g", int(r)) for r in addg] + [("x", int(r)) for r in addx]
+                + [("rg", int(r)) for r in remg] + [("rx", int(r)) for r in remx])
+        cols, inv = base.setdefault("U", {}), base.setdefault("W", {})
+        new = [key for key in keys if key not in cols]
+        if new:
+            Gr = self._csr_cache[1] if self._csr_cache is not None and self._csr_cache[0] is G else G.tocsr()
+            Un = np.zeros((n0, len(new)))
+            for c, (kind, r) in enumerate(new):
+                if kind == "g":
+                    row = Gr[r]
+                    Un[row.indices, c] = row.data
+                elif kind == "x":
+                    Un[r, c] = 1.0
+                elif kind == "rg":
+                    Un[nz + neq + np.searchsorted(ig0, r), c] = -1.0
+                else:
+                    Un[nz + neq + ig0.size + np.searchsorted(ix0, r), c] = -1.0
+            Wn = lu.solve(Un)
+            for c, key in enumerate(new):
+                cols[key], inv[key] = Un[:, c], Wn[:, c]
+        b1 = np.concatenate([np.where(ag[addg] > 0, h_u[addg], h_l[addg]),
+                             np.where(ax[addx] > 0, x_u[addx], x_l[addx]), np.zeros(remg.size + remx.size)])
+        y0 = lu.solve(b0)
+        if k:
+            U = np.column_stack([cols[key] for key in keys])
+            W = np.column_stack([inv[key] for key in keys])
+            try:
+                t = np.linalg.solve(U.T @ W, U.T @ y0 - b1)
+            except np.linalg.LinAlgError:
+                return None
+            y = y0 - W @ t
+        else:
+            y, t = y0, np.zeros(0)
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(t))):
+            return None
+        # multipliers of the new active rows, in the order [λ_eq; λ_G(ig); λ_x(ix)]
+        lam_g = np.empty(ig.size)
+        in0 = np.isin(ig, ig0, assume_unique=True)
+        lam_g[in0] = y[nz + neq + np.searchsorted(ig0, ig[in0])]
+        lam_g[~in0] = t[np.searchsorted(addg, ig[~in0])]
+        lam_x = np.empty(ix.size)
+        in0 = np.isin(ix, ix0, assume_unique=True)
+        lam_x[in0] = y[nz + neq + ig0.size + np.searchsorted(ix0, ix[in0])]
+        lam_x[~in0] = t[addg.size + np.searchsorted(addx, ix[~in0])]
+        return np.concatenate([y[:nz + neq], lam_g, lam_x])
+
+    def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool):  # type: ignore[no-untyped-def]
+        """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system."""
+        P, q, beq, G, h_l, h_u, x_l, x_u = data
         d = sol[:self.nz]
         lam = sol[self.nz + self.Aeq.shape[0]:]
         mg = np.zeros(G.shape[0])
@@ -355,10 +463,26 @@ class BandedSQP:
             nx[bad[2]], nx[bad[3]] = 1, -1
             return d, mg, mx, (ng, nx)
         # the KKT residual must be at round-off (an ill-conditioned active set is not trusted)
-        r = P @ d + q + self.Aeq.T @ sol[self.nz:self.nz + self.Aeq.shape[0]] + G.T @ mg + mx
-        if float(np.abs(r).max()) > 1e-8 * (1.0 + float(np.abs(q).max())):
+        if not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
             return None
         return (d, mg, mx, None) if repair else (d, mg, mx)
+
+    def _kkt_residual_ok(self, data, sol, ig, ix, ag, ax) -> bool:  # type: ignore[no-untyped-def]
+        """Is ``sol`` a KKT point of its active set to round-off: stationarity (1e-8 relative to q)
+        and the rows held (1e-8 relative to their values)?"""
+        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        nz, neq = self.nz, self.Aeq.shape[0]
+        d = sol[:nz]
+        mg = np.zeros(G.shape[0])
+        mg[ig] = sol[nz + neq:nz + neq + ig.size]
+        mx = np.zeros(nz)
+        mx[ix] = sol[nz + neq + ig.size:]
+        r = P @ d + q + self.Aeq.T @ sol[nz:nz + neq] + G.T @ mg + mx
+        if float(np.abs(r).max()) > 1e-8 * (1.0 + float(np.abs(q).max())):
+            return False
+        e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
+        held = np.concatenate([self.Aeq @ d, G[ig] @ d if ig.size else np.zeros(0), d[ix]])
+        return not (held.size and float(np.abs(held - e).max()) > 1e-8 * (1.0 + float(np.abs(e).max())))
 
     def piqp(self, data, drop: tuple[int, ...] = (), window: bool = True):  # type: ignore[no-untyped-def]
         import piqp
@@ -438,7 +562,7 @@ class BandedSQP:
         # direction: the ℓ1 merit's line search then failed (stage I under the weld at N = 1000,
         # after 34 iterations); the exact convex step is a descent direction of the merit.
         active = start
-        for _ in range(ACTIVE_SET_STEPS):
+        for _ in range(ACTIVE_SET_STEPS if data_convex is not data else 0):  # (the same QP: done above)
             out = self.kkt(data_convex, active, repair=True)
             if out is None:
                 break
@@ -497,7 +621,9 @@ class BandedSQP:
             data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
             if self.reduced_pd(data[0]):
                 def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]  # only when PIQP is needed
-                    Bc = _sym_blocks_psd(Bl)
+                    Bc = _sym_blocks_psd(Bl, none_if_psd=True)
+                    if Bc is None:  # every block positive semi-definite: the same subproblem
+                        return data
                     return (sp.csc_matrix((Bc.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz)),
                             *data[1:])
             else:  # not convex on the null space either: every block flipped, for the KKT solves too

@@ -316,3 +316,27 @@ def test_sqp_line_search_rejects_a_trial_outside_the_loads_domain(formulation):
     got = solve(load)
     assert load.calls > 2 and ref.converged and got.converged
     assert got.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-9)
+
+
+def test_bordered_kkt_solves_give_the_fresh_factorisations_steps(monkeypatch):
+    """The repairs of an active set solved by bordering the last LU (BORDER_MAX rows changed
+    at most) take the same steps as fresh factorisations of every KKT matrix (BORDER_MAX = 0):
+    the same iterations and optimum (1e-12), with fewer factorisations.  Both solves are checked
+    against the KKT residual in the stationarity and in the rows held."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=400), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    runs, default = {}, banded_sqp.BORDER_MAX
+    for border in (default, 0):
+        monkeypatch.setattr(banded_sqp, "BORDER_MAX", border)
+        sqp = BandedSQP(p, load, st)
+        s, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+        assert converged
+        runs[border] = (s.f, len(history), sqp.kkt_factorisations, sqp.kkt_bordered)
+    (f_b, k_b, fac_b, bord_b), (f_0, k_0, fac_0, bord_0) = runs[default], runs[0]
+    assert k_b == k_0 and f_b == pytest.approx(f_0, rel=1e-12)
+    assert bord_0 == 0 and bord_b > 0 and fac_b < fac_0
