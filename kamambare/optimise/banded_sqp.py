@@ -139,6 +139,19 @@ class BandedSQP:
         self.J_cols = np.broadcast_to(cl[:, None, :], (N, n, 3 * n)).reshape(-1)
         self.B_rows = np.broadcast_to(cl[:, :, None], (N, 3 * n, 3 * n)).reshape(-1)
         self.B_cols = np.broadcast_to(cl[:, None, :], (N, 3 * n, 3 * n)).reshape(-1)
+        # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
+        dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
+        g_rows = [self.J_rows, n * N + self.J_rows, n * N + np.arange(n * N)]
+        g_cols = [self.J_cols, self.J_cols, dth_cols]
+        n_g = 2 * n * N
+        if problem.total_current_cap is not None:
+            m_cap = 2 ** n
+            rr = 2 * n * N + np.arange(m_cap)[:, None, None, None] * N + j[None, :, None, None]
+            g_rows.append(np.broadcast_to(rr, (m_cap, N, n, 3 * n)).reshape(-1))
+            g_cols.append(np.broadcast_to(cl[None, :, None, :], (m_cap, N, n, 3 * n)).reshape(-1))
+            n_g += m_cap * N
+        self.G_index = (np.concatenate(g_rows), np.concatenate(g_cols))
+        self.G_shape = (n_g, self.nz)
         # x = [θ (n), θ̇ (n), θ̈ (n)] = T z_loc, z_loc = [w_b, θ_b, θ̇_b]_b  (the load's Hessian basis)
         T = np.zeros((3 * n, 3 * n))
         for b in range(n):
@@ -160,6 +173,9 @@ class BandedSQP:
         self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
         self.convex_exact_steps = 0  # ... or, failing that, their convexified QP exactly
         self.piqp_solves = 0
+        self.piqp_updates = 0  # ... of which on the first one's setup (PIQP's update)
+        self._piqp_solver = None
+        self._piqp_pattern: tuple = ()
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self._kkt_base: dict | None = None
@@ -240,20 +256,19 @@ class BandedSQP:
         Vvec = s.V.T.reshape(-1)
         q = 2.0 * (Ji.T @ ivec)
         Imax = np.repeat(self.Imax, N)
-        dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
-        Evel = sp.csc_matrix((np.full(n * N, self.Kb_r), (np.arange(n * N), dth_cols)), shape=(n * N, self.nz))
-        rows = [Ji, self.Ra * Ji + Evel]
         h_l = [-Imax - ivec, -self.Vmax - Vvec]
         h_u = [Imax - ivec, self.Vmax - Vvec]
+        # G = [Jᵢ; R_a Jᵢ + (K_b/r) E_θ̇; the cap's rows], one COO of a fixed pattern (explicit
+        # zeros kept), so that every subproblem of the stage has the same sparsity: PIQP updates
+        data = [Jl.reshape(-1), self.Ra * Jl.reshape(-1), np.full(n * N, self.Kb_r)]
         if self.cap is not None:
             Pm = self.patterns
             m = Pm.shape[0]
-            # row (k, j) = Σ_b σ_kb (row (b, j) of Jᵢ)
-            S = sp.kron(sp.csr_matrix(Pm), sp.identity(N, format="csr"), format="csr")  # (mN, nN)
-            rows.append((S @ Ji).tocsc())
+            # row (k, j) = Σ_b σ_kb (row (b, j) of Jᵢ): duplicates summed by the conversion
+            data.append((Pm[:, None, :, None] * Jl[None]).reshape(-1))
             h_l.append(np.full(m * N, -INF))
             h_u.append(self.cap - (Pm @ s.i.T).reshape(-1))
-        G = sp.vstack(rows, format="csc")
+        G = sp.csc_matrix((np.concatenate(data), self.G_index), shape=self.G_shape)
         x_l = np.full(self.nz, -INF)
         x_u = np.full(self.nz, INF)
         thc = self.col[:, :, 1].T.reshape(-1)
@@ -495,10 +510,21 @@ class BandedSQP:
             h_l[sl], h_u[sl] = -INF, INF
         if not window:
             x_l[:], x_u[:] = -INF, INF
-        solver = piqp.SparseSolver()
-        st = solver.settings
-        st.eps_abs, st.eps_rel, st.max_iter, st.verbose = 1e-10, 0.0, 200, False
-        solver.setup(P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u)
+        # the subproblems of one stage keep their sparsity (per-sample blocks, the same rows):
+        # PIQP's setup (its symbolic analysis) is done once and later ones are updates
+        main = not drop and window
+        pattern = (P.indptr, P.indices, G.indptr, G.indices)
+        solver = self._piqp_solver if main else None
+        if solver is not None and all(np.array_equal(a, b) for a, b in zip(pattern, self._piqp_pattern)):
+            solver.update(P=P, c=q, b=beq, G=G, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
+            self.piqp_updates += 1
+        else:
+            solver = piqp.SparseSolver()
+            st = solver.settings
+            st.eps_abs, st.eps_rel, st.max_iter, st.verbose = 1e-10, 0.0, 200, False
+            solver.setup(P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u)
+            if main:
+                self._piqp_solver, self._piqp_pattern = solver, tuple(a.copy() for a in pattern)
         status = str(solver.solve()).split(".")[-1]
         self.piqp_solves += 1
         return solver.result, status
