@@ -27,9 +27,14 @@ partitioned update of Griewank and Toint is the natural one).  Each block is mad
 semi-definite by flipping its negative eigenvalues.  Nothing of size N × N exists: the
 subproblem is a sparse QP of 3nN variables with O(N) non-zeros.
 
-It is solved exactly: first on the previous step's active set (one sparse LU of the KKT
-matrix, accepted when the point is feasible with multipliers of the right signs; it is then
-the QP's unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set.
+It is solved exactly: first on the previous step's active set (one LU of the KKT matrix,
+accepted when the point is feasible with multipliers of the right signs; it is then the QP's
+unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set.  The KKT
+matrix, ordered by sample (each sample's variables, then its rows), is banded: LAPACK's band LU
+(:class:`BandLU`, O(N)); a repair that changes a few rows borders the last factorisation
+(Schur complement) instead of factorising again; PIQP is set up once per stage and updated
+(the subproblems keep one sparsity pattern).  The constraint rows are assembled in one place,
+:meth:`BandedSQP.qp_data` (G's pattern fixed in ``__init__``: ``G_index``, ``G_sample``).
 The globalisation (ℓ1 merit, backtracking) and the stopping rules are those of the dense SQP.
 """
 
