@@ -369,7 +369,7 @@ class BandedSQP:
         variable bounds) at their bounds; (d, μ_G, μ_x) when feasible with the right signs.
         With ``repair``: (d, μ_G, μ_x, None) then, else (d, μ_G, μ_x, the next active set)
         (violated rows held, wrong-signed ones released); None when the system is singular."""
-        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        _, _, beq, _, h_l, h_u, x_l, x_u = data
         ag, ax = active
         if ax[self.x_fixed].any():
             ax = ax.copy()
@@ -402,7 +402,7 @@ class BandedSQP:
         complement UᵀK₀⁻¹U (k × k) with K₀'s LU factors: k triangular solves instead of a new
         sparse LU.  The repairs of an active set change a few rows each (measured on the swing
         at N = 1000: 135, 7, 3, 1, 1, … rows, the window's arcs growing by a sample a repair)."""
-        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        P, q, _, G = data[:4]
         nz, neq = self.nz, self.Aeq.shape[0]
         base = self._kkt_base
         self._kkt_last_fresh = True
@@ -456,7 +456,7 @@ class BandedSQP:
 
     def _bordered(self, data, base, ig, ix, ag, ax, e, addg, remg, addx, remx):  # type: ignore[no-untyped-def]
         """The bordered solve of :meth:`_kkt_solve` (None when its Schur complement is singular)."""
-        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        _, q, beq, G, h_l, h_u, x_l, x_u = data
         nz, neq = self.nz, self.Aeq.shape[0]
         ig0, ix0, lu = base["ig"], base["ix"], base["lu"]
         n0 = nz + neq + ig0.size + ix0.size
@@ -516,7 +516,7 @@ class BandedSQP:
 
     def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool):  # type: ignore[no-untyped-def]
         """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system."""
-        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        G, h_l, h_u, x_l, x_u = data[3:]
         d = sol[:self.nz]
         lam = sol[self.nz + self.Aeq.shape[0]:]
         mg = np.zeros(G.shape[0])

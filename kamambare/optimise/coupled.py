@@ -34,7 +34,13 @@ import numpy as np
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
 from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equalities
-from .solution import StageSolution, assemble_solution, evaluate_load, trajectory_from_w, trial_point
+from .solution import (
+    StageSolution,
+    assemble_solution,
+    evaluate_load,
+    trajectory_from_w,
+    trial_point,
+)
 from .threads import single_thread_blas
 
 #: Up to this many variables (n·N) a stage the banded SQP does not solve is tried by the dense SQP.
