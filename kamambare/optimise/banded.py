@@ -438,9 +438,9 @@ class BandedStage:
 #: coupled SQP's per-sample 3n × 3n blocks, the load's per-sample derivatives).  Measured
 #: (benchmarks/bench_growth.py, slope of the peak RSS between N = 10³ and 10⁴): the swing's
 #: coupled SQP (n = 3) 44 kB a sample, its fixed point 12 kB; these constants give 108 kB for
-#: n = 3, a margin of ≈ 2.4 over the largest.  With the band LU of the KKT matrix (its factors
-#: (3b + 1) × 17N doubles, b ≈ 26) the SQP's slope is 64 kB a sample (swing and stage I under
-#: the weld): a margin of ≈ 1.7.
+#: n = 3, a margin of ≈ 2.4 over the largest.  With the bordered repairs (≤ 16 dense columns of
+#: 17N doubles, and their solves, kept per factorisation) the SQP's slope measured 64 kB a sample
+#: (swing and stage I under the weld): a margin of ≈ 1.7.
 BYTES_PER_SAMPLE_JOINT = 24_000
 BYTES_PER_SAMPLE_PAIR = 4_000
 

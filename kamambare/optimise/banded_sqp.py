@@ -30,9 +30,8 @@ subproblem is a sparse QP of 3nN variables with O(N) non-zeros.
 It is solved exactly: first on the previous step's active set (one LU of the KKT matrix,
 accepted when the point is feasible with multipliers of the right signs; it is then the QP's
 unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set.  The KKT
-matrix, ordered by sample (each sample's variables, then its rows), is banded: LAPACK's band LU
-(:class:`BandLU`, O(N)); a repair that changes a few rows borders the last factorisation
-(Schur complement) instead of factorising again; PIQP is set up once per stage and updated
+matrix is factorised by SuperLU (COLAMD); a repair that changes a few rows borders the last
+factorisation (Schur complement) instead of factorising again; PIQP is set up once per stage and updated
 (the subproblems keep one sparsity pattern).  The constraint rows are assembled in one place,
 :meth:`BandedSQP.qp_data` (G's pattern fixed in ``__init__``: ``G_index``, ``G_sample``).
 The globalisation (ℓ1 merit, backtracking) and the stopping rules are those of the dense SQP.
@@ -73,9 +72,6 @@ WARM_STEPS = 2
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
 BORDER_MAX = 16
-#: The KKT matrix is factorised by the band LU up to this bandwidth (measured: 26 on the swing,
-#: n = 3; a sample's block holds ≈ 9 + 6 + its active rows), by SuperLU above.
-BAND_MAX = 200
 
 
 class BandedState:
@@ -103,36 +99,6 @@ def _sym_blocks_psd(B: np.ndarray, none_if_psd: bool = False) -> np.ndarray | No
     out = B.copy()
     out[bad] = np.einsum("jik,jk,jlk->jil", V[bad], np.maximum(lam[bad], 0.0), V[bad])
     return out
-
-
-class BandLU:
-    """LU factors (LAPACK gbtrf, partial pivoting) of a sparse square matrix K permuted to
-    band form, K'[pos_r, pos_c] = K[r, c]: O(n b²) time and O(n b) memory for bandwidth b.
-    ``solve`` takes one right-hand side or a matrix of them, like SuperLU's."""
-
-    def __init__(self, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, pos: np.ndarray, bw: int) -> None:
-        from scipy.linalg import lapack
-
-        n = pos.size
-        # LAPACK's storage with room for the fill: K'(i, j) at ab[2 bw + i − j, j] (column-major,
-        # built as its transpose); duplicates summed
-        ld = 3 * bw + 1
-        pr, pc = pos[rows], pos[cols]
-        if pr.size and int(np.abs(pr - pc).max()) > bw:
-            raise ValueError(f"BandLU: an entry outside the bandwidth {bw}")
-        ab = np.bincount(pc * ld + (2 * bw + pr - pc), weights=vals, minlength=n * ld).reshape(n, ld).T
-        self.lu, self.piv, info = lapack.dgbtrf(ab, bw, bw, overwrite_ab=1)
-        if info != 0:
-            raise RuntimeError(f"gbtrf: singular (info {info})")
-        self.pos, self.bw, self._trs = pos, bw, lapack.dgbtrs
-
-    def solve(self, b: np.ndarray) -> np.ndarray:
-        bp = np.empty_like(b, dtype=float)
-        bp[self.pos] = b
-        y, info = self._trs(self.lu, self.bw, self.bw, bp.reshape(bp.shape[0], -1), self.piv)
-        if info != 0:
-            raise RuntimeError(f"gbtrs: info {info}")
-        return y[self.pos].reshape(b.shape)
 
 
 class BandedSQP:
@@ -190,12 +156,6 @@ class BandedSQP:
             n_g += m_cap * N
         self.G_index = (np.concatenate(g_rows), np.concatenate(g_cols))
         self.G_shape = (n_g, self.nz)
-        # the sample a KKT row belongs to (the last sample it touches): the KKT matrix ordered
-        # by sample, each sample's variables then its rows, is banded (BandLU)
-        self.G_sample = np.zeros(n_g, int)
-        np.maximum.at(self.G_sample, self.G_index[0], self.G_index[1] // (3 * n))
-        self.Aeq_sample = np.zeros(self.Aeq.shape[0], int)
-        np.maximum.at(self.Aeq_sample, Ac.row, Ac.col // (3 * n))
         # x = [θ (n), θ̇ (n), θ̈ (n)] = T z_loc, z_loc = [w_b, θ_b, θ̇_b]_b  (the load's Hessian basis)
         T = np.zeros((3 * n, 3 * n))
         for b in range(n):
@@ -418,17 +378,19 @@ class BandedSQP:
         if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[3] is not P:
             Pc = P.tocoo()
             self._csr_cache = (G, G.tocsr(), (Pc.row, Pc.col, Pc.data), P)
+        m = neq + ig.size + ix.size
         Gs = self._csr_cache[1][ig].tocoo()
         pr, pc, pv = self._csr_cache[2]
         ar, ac, av = self._Aeq_coo
         er = np.concatenate([ar, neq + Gs.row, neq + ig.size + np.arange(ix.size)])
         ec = np.concatenate([ac, Gs.col, ix])
         ev = np.concatenate([av, Gs.data, np.ones(ix.size)])
-        K = (np.concatenate([pr, nz + er, ec]), np.concatenate([pc, ec, nz + er]), np.concatenate([pv, ev, ev]))
+        K = sp.csc_matrix((np.concatenate([pv, ev, ev]),
+                           (np.concatenate([pr, nz + er, ec]), np.concatenate([pc, ec, nz + er]))),
+                          shape=(nz + m, nz + m))
         try:
-            lu = self._factor(*K, np.concatenate([np.arange(nz) // (3 * self.n), self.Aeq_sample,
-                                                  self.G_sample[ig], ix // (3 * self.n)]))
-        except (RuntimeError, np.linalg.LinAlgError):
+            lu = splu(K, permc_spec="COLAMD")
+        except RuntimeError:
             return None
         self.kkt_factorisations += 1
         sol = lu.solve(np.concatenate([-q, e]))
@@ -436,23 +398,6 @@ class BandedSQP:
             return None
         self._kkt_base = {"P": P, "G": G, "ig": ig, "ix": ix, "lu": lu}
         return sol
-
-    def _factor(self, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, sample: np.ndarray):  # type: ignore[no-untyped-def]
-        """LU factors of the KKT matrix K (COO: rows, cols, vals) whose unknowns (variables, then rows) belong to the
-        samples ``sample``: by LAPACK's band LU in the sample order (linear in N), or by SuperLU
-        (COLAMD) when that band is wide.  Measured on the swing (J_m 5e-6): SuperLU's
-        factorisation took 21–29 ms at N = 1000 and 0.58 s at N = 5000 (×20–27 for ×5: its fill
-        grows faster than N in this KKT matrix), the band LU ≈ 30 ms at N = 1000."""
-        nz = self.nz
-        key = 2 * sample + (np.arange(sample.size) >= nz)  # a sample's variables, then its rows
-        order = np.argsort(key, kind="stable")
-        pos = np.empty(order.size, int)
-        pos[order] = np.arange(order.size)
-        bw = int(np.abs(pos[rows] - pos[cols]).max()) if rows.size else 0
-        if bw > BAND_MAX:
-            n = sample.size
-            return splu(sp.csc_matrix((vals, (rows, cols)), shape=(n, n)), permc_spec="COLAMD")
-        return BandLU(rows, cols, vals, pos, bw)
 
     def _bordered(self, data, base, ig, ix, ag, ax, e, addg, remg, addx, remx):  # type: ignore[no-untyped-def]
         """The bordered solve of :meth:`_kkt_solve` (None when its Schur complement is singular)."""

@@ -340,28 +340,3 @@ def test_bordered_kkt_solves_give_the_fresh_factorisations_steps(monkeypatch):
     (f_b, k_b, fac_b, bord_b), (f_0, k_0, fac_0, bord_0) = runs[default], runs[0]
     assert k_b == k_0 and f_b == pytest.approx(f_0, rel=1e-12)
     assert bord_0 == 0 and bord_b > 0 and fac_b < fac_0
-
-
-def test_band_lu_solves_a_permuted_band_matrix_as_a_dense_solve():
-    """BandLU (LAPACK gbtrf on K permuted to band form, duplicates summed) against numpy's dense
-    solve, one and several right-hand sides; an entry outside the bandwidth given is refused."""
-    from kamambare.optimise.banded_sqp import BandLU
-
-    rng = np.random.default_rng(5)
-    n, bw = 300, 7
-    pos = rng.permutation(n)  # the band order of the unknowns
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    keep = (np.abs(i - j) <= bw) & (rng.random((n, n)) < 0.6) | (i == j)
-    Kp = np.where(keep, rng.normal(size=(n, n)), 0.0)  # banded in the band order
-    K = Kp[np.ix_(pos, pos)]  # K[r, c] = K'[pos_r, pos_c]
-    r, c = np.nonzero(K)
-    half = r.size // 2  # split some entries in two: duplicates are summed
-    rows, cols = np.concatenate([r, r[:half]]), np.concatenate([c, c[:half]])
-    vals = np.concatenate([K[r, c] - np.r_[0.5 * K[r[:half], c[:half]], np.zeros(r.size - half)],
-                           0.5 * K[r[:half], c[:half]]])
-    lu = BandLU(rows, cols, vals, pos, bw)
-    b = rng.normal(size=(n, 3))
-    np.testing.assert_allclose(lu.solve(b), np.linalg.solve(K, b), rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(lu.solve(b[:, 0]), np.linalg.solve(K, b[:, 0]), rtol=1e-9, atol=1e-9)
-    with pytest.raises(ValueError, match="bandwidth"):
-        BandLU(rows, cols, vals, pos, bw - 1)
