@@ -28,7 +28,7 @@ def summary(path: str) -> None:
               f"{st.get('residual_J', float('nan')):13.2e} {ds.get('exact_model_joule_J', float('nan')):13.4f}  {act}")
         g = s.get("grid_error_estimate")
         if g:
-            print(f"{'':12s} grid: N={g['N']} {g['joule_J']:.4f} J, 2N {g['joule_fine_J']:.4f} J, "
+            print(f"{'':12s} grid: N={g['N']} {g['joule_J']:.4f} J, {g.get('reference', 'double')} N={g.get('N_reference', g.get('N_fine'))} {g.get('joule_reference_J', g.get('joule_fine_J')):.4f} J, "
                   f"change {100 * g['relative_change']:.2f} %")
     t = doc["totals"]
     print(f"{'total':12s} {t['joule_energy_J']:9.4f} {t['holding_joule_energy_J']:8.3f} "

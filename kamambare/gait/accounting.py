@@ -20,7 +20,8 @@ from ..optimise.stage_result import StageResult
 from ..robot.params import Battery, MotorParams
 
 #: Distance to a bound [rad, A, V] below which a row of the solution counts as active.
-ACTIVE_TOLERANCE = {"window_rad": 1e-6, "current_A": 1e-6, "voltage_V": 1e-6, "total_current_A": 1e-6}
+ACTIVE_TOLERANCE = {"window_rad": 1e-6, "current_A": 1e-6, "voltage_V": 1e-6, "total_current_A": 1e-6,
+                    "clearance_m": 1e-6}
 
 
 def account_stage(res: StageResult, sol: StageSolution, motor: MotorParams, r: float, drive: DriveParams,
@@ -81,8 +82,10 @@ def active_constraints(sol: StageSolution) -> tuple[dict[str, Any], dict[str, An
     """(counts of active rows by class, every constraint the optimiser used) for a solution.
 
     Classes: window (θ at t_1..t_N at θ̌ or θ̂), current (|i_a| at I_max), voltage (|V_a| at
-    V_max), total_current (Σ|i_a| at the cap), via_point (equalities), clearance (0: in a swing
-    the clearance is q2's raised lower window bound and counts as a window row)."""
+    V_max), total_current (Σ|i_a| at the cap), via_point (equalities), clearance (the gripper's
+    height at its required value, :mod:`kamambare.optimise.path_constraint` rows)."""
+    from ..optimise.path_constraint import PathRows
+
     p = sol.problem
     tol = ACTIVE_TOLERANCE
     th = sol.theta[1:]
@@ -101,6 +104,11 @@ def active_constraints(sol: StageSolution) -> tuple[dict[str, Any], dict[str, An
         joints.append({"name": js.name, "theta0": js.theta0, "theta_target": js.theta_target,
                        "theta_min": js.theta_min, "theta_max": js.theta_max, "I_max": js.I_max,
                        "via_points": [[int(k), float(v)] for k, v in js.via_points]})
+    paths = PathRows(p.path_constraints, p.N, len(p.joints), p.name)
+    if paths:
+        slack = paths.slack(paths.evaluate(th))
+        rows["clearance"] = int(slack.size)
+        counts["clearance"] = int(np.sum(slack <= tol["clearance_m"]))
     if p.total_current_cap is not None:
         counts["total_current"] = int(np.sum(p.total_current_cap - np.abs(sol.current).sum(axis=1)
                                              <= tol["total_current_A"]))
@@ -108,5 +116,5 @@ def active_constraints(sol: StageSolution) -> tuple[dict[str, Any], dict[str, An
     used = {"N": int(p.N), "t_f": float(p.t_f), "r": float(p.r), "V_max_V": float(p.vmax),
             "total_current_cap_A": None if p.total_current_cap is None else float(p.total_current_cap),
             "terminal": "theta(t_N) = theta_target, dtheta(t_N) = 0; start at rest at theta0",
-            "joints": joints}
+            "joints": joints, "path_constraints": paths.describe()}
     return active, used

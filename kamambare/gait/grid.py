@@ -1,15 +1,20 @@
-"""Is a stage's reported energy converged in the time grid?  A second plan at 2N decides.
+"""Is a stage's reported energy converged in the time grid?  A second plan decides.
 
-The stage is planned again from the same start with N doubled (same t_f rule, same drive); the
-estimate of the grid error of the Joule loss at N is the relative change
+``[optimizer] grid_reference`` chooses the second plan:
 
-    e_grid = |E_J(2N) − E_J(N)| / E_J(2N)
+* "double": the stage is planned again from the same start with N doubled (same t_f rule, same
+  drive), and the estimate of the change of the Joule loss per doubling at N is the measured one,
+  e_grid = |E_J(2N) − E_J(N)| / E_J(2N).
+* "half" (the default scenario's): the stage is planned again at N/2, a quarter to a half of the
+  cost of the 2N plan, and the estimate of the change from N to 2N is the change from N/2 to N,
+  e_grid = |E_J(N) − E_J(N/2)| / E_J(N): for a grid error that falls with N (first order: it
+  halves per doubling) this overestimates the next change (by 2 for first order), so it is safe
+  where the convergence is monotone; ``tests/gait/test_grid.py`` validates it against the 2N plan
+  on every stage of the default cycle.
 
-(for a first-order convergent quadrature the error at N is about e_grid itself, and the error at
-2N about half of it).  ``res.grid_error_estimate`` records N, both energies and e_grid; where
-e_grid exceeds the scenario's ``[optimizer] grid_tolerance`` the stage is not called converged
-(the planner then exits 4 and says so).  Off by default (``grid_check = false``): the second
-plan costs ≥ 4× the first with today's dense solvers.
+``res.grid_error_estimate`` records N, both energies, e_grid and the reference; where e_grid
+exceeds the scenario's ``[optimizer] grid_tolerance`` (1 %) the stage is not called converged (the
+planner then exits 4 and says so).
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+from ..errors import InputError
 from ..optimise.stage_result import StageResult
 
 
@@ -27,17 +33,32 @@ def joule(res: StageResult) -> float:
 
 
 def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult) -> StageResult:
-    """Plan ``stage`` again at 2N from ``start`` and fill ``res.grid_error_estimate``."""
+    """Plan ``stage`` again at 2N (or N/2) from ``start`` and fill ``res.grid_error_estimate``."""
     opt = ctx.scenario.optimizer
-    fine_ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(opt, N=2 * res.N)))
-    fine, _ = stage.plan(fine_ctx, start)
-    e_n, e_2n = joule(res), joule(fine)
-    rel = abs(e_2n - e_n) / max(abs(e_2n), 1e-300)
+    reference = getattr(opt, "grid_reference", "double")
+    if reference == "half":
+        if res.N % 2 or res.N < 4:
+            raise InputError(f"grid_reference = \"half\" needs an even N >= 4, got {res.N}", stage=res.name,
+                             key="optimizer.N")
+        other_N = res.N // 2
+    else:
+        other_N = 2 * res.N
+    other_ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(opt, N=other_N)))
+    other, _ = stage.plan(other_ctx, start)
+    e_n, e_o = joule(res), joule(other)
+    if reference == "half":
+        rel = abs(e_n - e_o) / max(abs(e_n), 1e-300)
+    else:
+        rel = abs(e_o - e_n) / max(abs(e_o), 1e-300)
     ok = rel <= opt.grid_tolerance
-    res.grid_error_estimate = {"N": res.N, "joule_J": e_n, "N_fine": fine.N, "joule_fine_J": e_2n,
-                               "relative_change": rel, "tolerance": opt.grid_tolerance, "within_tolerance": ok}
+    res.grid_error_estimate = {"N": res.N, "joule_J": e_n, "reference": reference, "N_reference": other.N,
+                               "joule_reference_J": e_o, "relative_change": rel, "tolerance": opt.grid_tolerance,
+                               "within_tolerance": ok}
+    if reference == "double":  # the keys of the 2N check, kept for readers of older files
+        res.grid_error_estimate.update({"N_fine": other.N, "joule_fine_J": e_o})
     if not ok:
         res.converged = False
-        res.notes.append(f"grid: the Joule loss moves {100 * rel:.3g} % from N = {res.N} to {fine.N} "
-                         f"(> grid_tolerance {100 * opt.grid_tolerance:.3g} %): not converged in the grid")
+        res.notes.append(f"grid: the Joule loss moves {100 * rel:.3g} % between N = {min(res.N, other.N)} and "
+                         f"{max(res.N, other.N)} (> grid_tolerance {100 * opt.grid_tolerance:.3g} %): "
+                         "not converged in the grid")
     return res

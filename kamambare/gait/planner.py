@@ -15,6 +15,7 @@ from ..optimise.stage_result import StageResult
 from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
 from .context import GaitState, WalkContext, initial_state
+from .collision_check import check_self_collision
 from .grid import check_grid
 from .pair_swing import PairSwingStage
 from .scenario import Scenario
@@ -60,6 +61,7 @@ def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[Stage
     try:
         with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
             res, end = stage.plan(ctx, start)
+            check_self_collision(ctx, res)  # the URDF's collision bodies, every sample
             if ctx.scenario.optimizer.grid_check:  # the same stage at 2N (kamambare.gait.grid)
                 check_grid(ctx, stage, start, res)
             return res, end

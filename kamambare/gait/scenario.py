@@ -83,6 +83,8 @@ class OptimizerSettings:
     t_f_max_factor: float = 4.0
     grid_check: bool = False  # plan every stage again at 2N (kamambare.gait.grid)
     grid_tolerance: float = 0.01  # largest relative change of a stage's Joule loss from N to 2N
+    #: the second plan of the grid check (kamambare.gait.grid): "double" (2N) or "half" (N/2)
+    grid_reference: Literal["double", "half"] = "double"
     #: the stage problems' form (kamambare.optimise.method.solve_stage): "banded" (states as
     #: variables, linear in N) or "dense" (condensed in the controls, the thesis's form)
     formulation: Literal["banded", "dense"] = "banded"
@@ -98,6 +100,33 @@ class Limits:
     V_max_V: float = 12.0
     total_current_stage_A: float = 14.0
     total_current_swing_leg_A: float = 7.0
+
+
+@dataclass(frozen=True)
+class ClearanceSpec:
+    """``[clearance]``: what the optimiser keeps a swinging gripper clear of (kamambare/mechanics/clearance.py).
+
+    height_m [m]: the gripper point A's least height above the surface during a swing, a
+    constraint at every sample (the thesis gives none: 0.02 m stands for the surface's roughness
+    and the jaws' lower edge, which is at A; a swing that never leaves the surface is no swing).
+    ramp_fraction: h_min is reached ramp_fraction·t_f after leaving a grip and kept until as long
+    before the next grip (a ramp in time, so that the constraint converges with the grid).
+    self_collision: check the planned motion of every stage for links that meet (Coal, the
+    URDF's collision geometry; kamambare/mechanics/self_collision.py).
+    closure_margin_rad [rad]: the one window margin that remains.  A support stage's independent
+    joints keep within their start–target range ± this (within the URDF's range; every other
+    window is the URDF's).  Reason: the closure of the two gripping legs is lost where link 3
+    turns horizontal (≈0.165 m across the diagonal) and nothing in the SQP keeps an iterate
+    inside the closure's domain.  Measured on stage I (N = 100, grasp): 0.02 rad 27.06 J,
+    0.05 rad 26.92 J (−0.5 %, the banded SQP no longer converges, the dense one does),
+    0.1 rad: neither converges; with the URDF's range the first trial point leaves the closure's
+    domain.
+    """
+
+    height_m: float = 0.02
+    ramp_fraction: float = 0.1
+    self_collision: bool = True
+    closure_margin_rad: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -268,6 +297,7 @@ class Scenario:
     source: str = "<string>"
     drive: DriveParams = field(default_factory=DriveParams.ideal)  # [drive]; see kamambare.mechanics.drive
     contact: ContactSpec = ContactSpec()
+    clearance: ClearanceSpec = ClearanceSpec()
     #: ``[goal]`` (instead of ``[[stages]]``): the gait generator composes the stages
     #: (:func:`kamambare.gait.generator.expand_goal`); None for a scenario of given stages.
     goal: "Goal | None" = None
@@ -456,7 +486,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
             t.fail(f"at least 2 legs must grip while leg {leg} swings, got {len(grounded)}",
                    t.key("grounded"))
         grip_target = t.vector("grip_target", 3)
-        lift = t.number("lift_height", 0.05, nonneg=True)
+        lift = t.number("lift_height", 0.0, nonneg=True)  # a via-point only when asked for
         roll = t.number("gripper_roll", None)
         concurrent = t.flag("concurrent", False)
         if t.has("platform_target"):
@@ -533,8 +563,13 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         t_f_max_factor=ot.number("t_f_max_factor", 4.0, positive=True),
         grid_check=ot.flag("grid_check", False),  # type: ignore[arg-type]
         grid_tolerance=ot.number("grid_tolerance", 0.01, positive=True),
+        grid_reference=ot.string("grid_reference", "double"),  # type: ignore[arg-type]
         formulation=formulation,  # type: ignore[arg-type]
     )
+    if optimizer.grid_reference not in ("double", "half"):
+        ot.fail(f"must be \"double\" or \"half\", got {optimizer.grid_reference!r}", ot.key("grid_reference"))
+    if optimizer.grid_check and optimizer.grid_reference == "half" and (optimizer.N % 2 or optimizer.N < 4):
+        ot.fail(f"grid_reference = \"half\" needs an even N >= 4, got {optimizer.N}", ot.key("N"))
     if not optimizer.t_f_growth > 1.0:
         ot.fail(f"must be > 1 (t_f grows by this factor), got {optimizer.t_f_growth}", ot.key("t_f_growth"))
     if optimizer.t_f_max_factor < 1.0:
@@ -546,9 +581,22 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     limits = Limits(**{k: lt.number(k, getattr(d, k), positive=True) for k in Limits.__dataclass_fields__})
     lt.finish()
 
+    ct = top.table("clearance")
+    dc = ClearanceSpec()
+    clearance = ClearanceSpec(height_m=ct.number("height_m", dc.height_m, nonneg=True),  # type: ignore[arg-type]
+                              ramp_fraction=ct.number("ramp_fraction", dc.ramp_fraction, positive=True),  # type: ignore[arg-type]
+                              self_collision=ct.flag("self_collision", dc.self_collision),  # type: ignore[arg-type]
+                              closure_margin_rad=ct.number("closure_margin_rad", dc.closure_margin_rad,  # type: ignore[arg-type]
+                                                           nonneg=True))
+    if not clearance.ramp_fraction <= 0.5:
+        ct.fail(f"must be in (0, 0.5] (a ramp at each end of the swing), got {clearance.ramp_fraction}",
+                ct.key("ramp_fraction"))
+    ct.finish()
+
     if top.has("goal"):  # a goal instead of stages: the generator composes them
         return _goal_scenario(top, _read_goal(top), description=description, robot=robot, motor=motor,
-                              gravity=gravity, optimizer=optimizer, limits=limits, source=source)
+                              gravity=gravity, optimizer=optimizer, limits=limits, source=source,
+                              clearance=clearance)
     st = top.table("start", required=True)
     pos = st.vector("platform_position", 3)
     yaw = st.number("platform_yaw", 0.0)
@@ -595,7 +643,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     top.finish()
     return Scenario(description=description, robot=robot, motor=motor, gravity=gravity,  # type: ignore[arg-type]
                     optimizer=optimizer, limits=limits, start=start, stages=tuple(stages),
-                    deviations=deviations, source=source, contact=contact, drive=drive)
+                    deviations=deviations, source=source, contact=contact, drive=drive, clearance=clearance)
 
 
 #: ``[drive]`` keys: DriveParams field names (see kamambare.mechanics.drive for units and defaults).

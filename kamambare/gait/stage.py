@@ -17,37 +17,27 @@ from .context import GaitState, WalkContext
 from .drive_solve import solve_with_drive
 from .scenario import Stage as StageSpec
 
-#: Default margin [rad] around a joint's start/target range for its QP window:
-#: a swing leg has room; a support stage's closure ends close past its target
-#: (≈0.165 m across the diagonal, where link 3 turns horizontal), so its
-#: independent joints get a narrow window that keeps every iterate on the manifold.
-WINDOW_MARGIN = {"swing": 0.15, "support": 0.02}
-
-
 # --------------------------------------------------------------------------- helpers
 
 
-def _window(name: str, start: float, target: float, spec: StageSpec, model: pin.Model,
-            extra: Sequence[float] = ()) -> tuple[float, float]:
-    """The QP's position window for a joint: the scenario's, or the start/target
-    range widened by WINDOW_MARGIN, within the URDF's joint range."""
+def _window(name: str, spec: StageSpec, model: pin.Model) -> tuple[float, float]:
+    """The QP's position window for a joint [rad]: the robot's own, the URDF's joint range
+    (``urdf/kamambare.urdf.xacro``), or the scenario's ``joint_windows`` within it.  No margin
+    of ours around the start–target range: where a plan waits is the robot's business."""
     j = model.getJointId(name)
     lo_u = float(model.lowerPositionLimit[model.joints[j].idx_q])
     hi_u = float(model.upperPositionLimit[model.joints[j].idx_q])
     if name in spec.joint_windows:
         lo, hi = spec.joint_windows[name]
-    else:
-        vals = [start, target, *extra]
-        margin = WINDOW_MARGIN[spec.kind]
-        lo, hi = min(vals) - margin, max(vals) + margin
-    return max(lo, lo_u), min(hi, hi_u)
+        return max(lo, lo_u), min(hi, hi_u)
+    return lo_u, hi_u
 
 
 def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f: float,
-             cap: float | None) -> StageProblem:
+             cap: float | None, paths: tuple = ()) -> StageProblem:
     opt = ctx.scenario.optimizer
     return StageProblem(name=spec.name, joints=tuple(joints), N=opt.N, t_f=t_f, motor=ctx.motor, r=ctx.r,
-                        V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap)
+                        V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap, path_constraints=tuple(paths))
 
 
 def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSolution:

@@ -125,9 +125,13 @@ class SupportStage:
         I_max = lim.I_max_support_A
         jidx = {name: 7 + JOINT_NAMES.index(name) for name in JOINT_NAMES}
         moving = [name for leg in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
-        windows = {name: _window(name, q0[jidx[name]], q_end[jidx[name]], spec, ctx.model)
-                   if name in independent or name in spec.joint_windows else _joint_range(name, ctx.model)
-                   for name in moving}
+        windows = {name: _window(name, spec, ctx.model) for name in moving}
+        margin = ctx.scenario.clearance.closure_margin_rad
+        for name in independent:  # the one margin that remains: the closure's domain (ClearanceSpec)
+            if margin is not None and name not in spec.joint_windows:
+                lo, hi = windows[name]
+                a, b = sorted((float(q0[jidx[name]]), float(q_end[jidx[name]])))
+                windows[name] = (max(lo, a - margin), min(hi, b + margin))
         joints = [JointSpec(name, float(q0[jidx[name]]), float(q_end[jidx[name]]), *windows[name], I_max)
                   for name in independent]
         load = SupportLoad(chain)
@@ -203,16 +207,6 @@ class SupportStage:
         res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
         account_stage(res, sol, motor, r, ctx.scenario.drive)
         return res, violation
-
-
-def _joint_range(name: str, model: pin.Model) -> tuple[float, float]:
-    """A dependent joint's window: its URDF range [rad].  The closure, not a window, decides
-    where a dependent joint goes; a start–target window as narrow as the independent joints'
-    (± 0.02 rad) fails whenever the optimal timing of the independent joints bends the joint
-    path (measured: stage I on a wall, leg1_q2 0.011 rad below such a window at 4 × t_f)."""
-    j = model.getJointId(name)
-    i = model.joints[j].idx_q
-    return float(model.lowerPositionLimit[i]), float(model.upperPositionLimit[i])
 
 
 def independent_candidates(ctx: WalkContext, grounded: Sequence[int]) -> list[tuple[str, str]] | None:

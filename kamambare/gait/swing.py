@@ -14,6 +14,7 @@ from ..errors import (
     InputError,
     KamambareError,
 )
+from ..mechanics.clearance import Clearance, ClearancePath, required_height
 from ..mechanics.closed_chain import SupportChain
 from ..mechanics.drive import holding_drive_torque
 from ..mechanics.loads import SwingLoad
@@ -113,28 +114,30 @@ class SwingStage:
         lim = ctx.scenario.limits
         windows = {}
         joints = []
-        active = []  # of q1..q3; a joint with nothing to do (start = target, no via-point) stays locked
+        # of q1..q3; a joint with nothing to do (start = target, no via-point) stays locked, but for
+        # q2 and q3 (the joints that lift the gripper) when the clearance asks for a height
+        active = []
+        lifts = ctx.scenario.clearance.height_m > 0
         for k in range(3 if spec.gripper_roll is None else 4):  # q4 moves only to a given roll
             name = names[k]
             th0 = float(q0[idx.idx_q[k]])
             thf = float(q_leg_end[k])
-            if abs(thf - th0) <= 1e-9 and not via:
+            if abs(thf - th0) <= 1e-9 and not via and not (lifts and k in (1, 2)):
                 continue
             active.append(k)
             points = tuple((kv, float(qv[k])) for kv, qv in via)
-            windows[name] = _window(name, th0, thf, spec, ctx.model, [p for _, p in points])
-            if k == 1:
-                windows[name] = self._clearance_window(ctx, windows[name], th0, thf, a_start, target)
+            windows[name] = _window(name, spec, ctx.model)
             joints.append(JointSpec(name, th0, thf, *windows[name], lim.I_max_swing_A, via_points=points))
         if not joints:
             raise InputError("the gripper is already at grip_target: nothing to swing", stage=spec.name, leg=leg,
                              key="grip_target")
+        clearance = self._clearance(ctx, q0, leg, active, a_start, target, opt.N)
         R = pin.Quaternion(q0[3:7]).toRotationMatrix()
         short = ("q1", "q2", "q3", "q4")
         locked = {short[k]: float(q0[idx.idx_q[k]]) for k in range(4) if k not in active}
         load = SwingLoad(leg, active=tuple(short[k] for k in active), locked=locked, gravity=R.T @ ctx.gravity)
         sol, t_f, extensions = with_t_f_rule(spec, ctx, lambda t_f: (_solve(
-            _problem(spec, ctx, joints, t_f, cap=lim.total_current_swing_leg_A), load, ctx), None))
+            _problem(spec, ctx, joints, t_f, cap=lim.total_current_swing_leg_A, paths=clearance), load, ctx), None))
         N = opt.N
         res = StageResult(name=spec.name, kind="swing", legs=(leg,), grounded=grounded, method=sol.method,
                           t_f=t_f, N=N)
@@ -151,12 +154,13 @@ class SwingStage:
         res.q, res.v, res.a = q, v, a
         self._holding(ctx, res, q0, grounded, leg)
         account_stage(res, sol, ctx.motor, ctx.r, ctx.scenario.drive)
-        clearance = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
-        res.notes.append(f"lowest gripper point during the swing: {clearance:.4f} m above the surface")
-        if clearance < -1e-6:
+        low = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
+        res.notes.append(f"lowest gripper point during the swing: {low:.4f} m above the surface "
+                         f"(required: {ctx.scenario.clearance.height_m:g} m, ramped at the grips)")
+        if low < -1e-6:  # an independent check of the optimiser's clearance rows
             raise InfeasibleError(
-                f"the planned swing takes the gripper {-clearance:.4f} m below the surface; raise lift_height",
-                stage=spec.name, leg=leg, key="lift_height")
+                f"the planned swing takes the gripper {-low:.4f} m below the surface",
+                stage=spec.name, leg=leg, key="clearance.height_m")
         if adjustment > PLACEMENT_TOL:
             res.notes.append(f"grip_target moved {adjustment:.3g} m to the nearest point where link 5 is normal "
                              f"to the surface: {np.round(target, 9).tolist()}")
@@ -164,29 +168,27 @@ class SwingStage:
         gripping = self._gripping_after(ctx, state, leg, target)
         return res, GaitState(q=q[-1].copy(), gripping=gripping, t=state.t + t_f)
 
-    def _clearance_window(self, ctx: WalkContext, window: tuple[float, float], q2_start: float,
-                          q2_target: float, a_start: np.ndarray, target: np.ndarray) -> tuple[float, float]:
-        """Raise q2's lower bound to its value at an end that grips the surface.
-
-        The per-joint problems choose each joint's timing freely (with a rotor
-        this light the optimum lets the leg fall and catch itself, measured:
-        the gripper 9 mm into the surface next to a grip), so clearance must be a
-        constraint.  With the platform still, the gripper's height above E is
-        L3 s2 + L̄4 s23 (eq. 2.20) and at a grip (link 5 normal, platform level)
-        s23 = −1, its minimum: so h(q) − h(grip) ≥ L3 (sin q2 − sin q2_grip) ≥ 0
-        whenever q2 ≥ q2_grip (q2 ≤ π/2).  A linear bound, exact for a level
-        platform; the planned path is checked afterwards in any case."""
-        lo, hi = window
-        for q2_end, point in ((q2_start, a_start), (q2_target, target)):
-            if abs(ctx.height(point)) < 1e-9:
-                lo = max(lo, q2_end)
-        return lo, hi
+    def _clearance(self, ctx: WalkContext, q0: np.ndarray, leg: int, active: list[int], a_start: np.ndarray,
+                   target: np.ndarray, N: int) -> tuple:
+        """The gripper's clearance above the surface at t_1..t_{N−1} as a nonlinear constraint of the
+        coupled SQP (:class:`kamambare.mechanics.clearance.ClearancePath`): h(θ_j) ≥ h_req(t_j),
+        ``[clearance] height_m`` ramped at the ends that grip.  The per-joint problems of the
+        thesis's fixed point choose each joint's timing freely (with a rotor this light the
+        optimum lets the leg fall and catch itself: measured, the gripper 9 mm into the surface
+        next to a grip), so clearance must be a constraint of the coupled problem."""
+        cs = ctx.scenario.clearance
+        if not active:
+            return ()
+        lower = required_height(N, cs.height_m, cs.ramp_fraction, ctx.height(a_start), ctx.height(target))
+        c = Clearance(ctx.model, q0, leg, active, ctx.normal, ctx.surface_point)
+        return (ClearancePath(c, range(len(active)), lower, leg),)
 
     def _via_points(self, ctx: WalkContext, q0: np.ndarray, leg: int, a_start: np.ndarray, target: np.ndarray,
                     q_leg_end: np.ndarray, N: int) -> list[tuple[int, np.ndarray]]:
-        """Via-points (grid index, leg joints (4,)): with h = ``lift_height`` > 0
-        the gripper passes h above the midpoint of its start and target at t_f/2
-        (only the point is imposed; link 5 is free in the air)."""
+        """Via-points (grid index, leg joints (4,)): only when a user asks, with h = ``lift_height``
+        > 0 the gripper passes h above the midpoint of its start and target at t_f/2 (only the
+        point is imposed; link 5 is free in the air).  The default is none: the clearance
+        constraint (``_clearance``) keeps the gripper off the surface."""
         h = self.spec.lift_height
         if h <= 0:
             return []

@@ -164,12 +164,21 @@ J_m = 5.0e-6         # [kg m^2] rotor + gearbox input stage; not given in the th
 vector = [0.0, 0.0, -9.81]   # [m/s^2], world frame
 
 [optimizer]          # table 6.3 and section 5.3
-N = 100
+N = 200              # every stage's Joule loss within 1 % per doubling here (README, "The grid"; the check below)
+grid_check = true    # plan every stage again at N/2 and refuse a stage whose loss moves > grid_tolerance
+grid_reference = "half"   # the N/2 plan as the reference (validated against the 2N plan: tests/gait/test_grid.py)
+grid_tolerance = 0.01
 xi = 1e-7            # [N m] stop when the infinity norm of T^k - T^(k-1) <= xi (5.40)
 max_iterations = 60
 method = "auto"      # "auto" (fixed point, then the coupled SQP if it does not converge) | "fixed-point" | "coupled"
 t_f_growth = 1.25    # t_f <- 1.25 t_f while a dependent joint breaks its motor limits (figs. 6.22-6.23)
 t_f_max_factor = 4.0 # give up (exit 3) past 4 x the requested t_f
+
+[clearance]          # kamambare/mechanics/clearance.py: constraints of the coupled SQP, not margins
+height_m = 0.02      # the gripper point A at least 0.02 m above the surface in a swing (no thesis value)
+ramp_fraction = 0.1  # ... reached 0.1 t_f after leaving a grip, kept until 0.1 t_f before the next
+self_collision = true     # Coal on the URDF's collision bodies at every sample (120 pairs)
+closure_margin_rad = 0.02 # the one remaining margin: a support stage's independent joints within start-target +- 0.02 rad (the closure's domain)
 
 [limits]             # table 6.3, section 6.5, fig. 6.24
 I_max_support_A = 3.5
@@ -219,7 +228,6 @@ leg = 2
 grounded = [1, 3]
 t_f = 60.0
 grip_target = {l2}
-lift_height = {lift}
 
 [[stages]]
 name = "II (l=4)"
@@ -228,7 +236,6 @@ leg = 4
 grounded = [1, 2, 3]
 t_f = 60.0
 grip_target = {l4}
-lift_height = {lift}
 
 [[stages]]
 name = "III (l=1)"
@@ -237,7 +244,6 @@ leg = 1
 grounded = [2, 3, 4]
 t_f = 60.0
 grip_target = {u1}
-lift_height = {lift}
 
 [[stages]]
 name = "III (l=3)"
@@ -246,7 +252,6 @@ leg = 3
 grounded = [2, 4]
 t_f = 60.0
 grip_target = {u3}
-lift_height = {lift}
 
 [[stages]]
 name = "III (l=2,4)"
@@ -262,7 +267,6 @@ leg = 1
 grounded = [2, 4]
 t_f = 60.0
 grip_target = {l1}
-lift_height = {lift}
 
 [[stages]]
 name = "IV (l=3)"
@@ -271,7 +275,6 @@ leg = 3
 grounded = [1, 2, 4]
 t_f = 60.0
 grip_target = {l3}
-lift_height = {lift}
 
 [notes]
 deviations = [
@@ -279,8 +282,8 @@ deviations = [
   "P(0) keeps the printed [0.392, 0, 0.231]; {{O}} is not at the first grip A_1 (a stance with P 0.392 m from A_1 does not exist for these link lengths with link 5 vertical). Grips follow from the stance: {g1} and {g3}.",
   "P(I) has z = {h_max:.4f}, not 0.231: the body rises when it moves across its support diagonal (the closure decides; height and tilt are not free). P(IV) has z = 0.231 again.",
   "Cycle time: the thesis's t_a = 260 s counts the two swings of II and of IV and the two lifts of III as simultaneous; here every column of table 6.4 is one stage planned and run after the other (t_f = 40 s support, 60 s legs, table 6.3), so the cycle lasts 40 + 6 x 60 + 40 = 440 s.",
-  "Table 6.3's joint windows ([0.85, 0.92] for q2 of leg 3 etc.) are not used: they are written in the thesis's own angle convention and are far too narrow for any move of the platform; each joint's window is its start-to-target range widened by 0.15 rad, within the URDF's joint range.",
-  "The thesis's grips and swings are not given as numbers; here legs 2 and 4 land where the 2-4 stance mirrors the 1-3 stance at the end of stage I, and legs 1 and 3 where the next cycle's stage I starts as this one did. A swing passes a via-point {lift} m above the midpoint of its start and target (so it leaves and meets the surface from above: tests check the gripper never goes below it); legs leave a grip with a lift stage to {lift_to} m above the surface (legs 1 and 3 lift while the platform is high and ride locked while stage III lowers it by {drop:.4f} m, so they rise more than that), link 5 normal at the target (it cannot rise straight up with link 5 vertical: q2 alone sets both reach and height).",
+  "Table 6.3's joint windows ([0.85, 0.92] for q2 of leg 3 etc.) are not used: they are written in the thesis's own angle convention and are far too narrow for any move of the platform; each joint's window is the URDF's joint range (table C.1), but for a support stage's two independent joints, kept within their start-to-target range +- closure_margin_rad (the closure's domain, [clearance]).",
+  "The thesis's grips and swings are not given as numbers; here legs 2 and 4 land where the 2-4 stance mirrors the 1-3 stance at the end of stage I, and legs 1 and 3 where the next cycle's stage I starts as this one did. A swing keeps its gripper clearance.height_m above the surface at every sample (a constraint of the optimiser, ramped at the grips; no via-point: lift_height sets one only when asked for); legs leave a grip with a lift stage to {lift_to} m above the surface (legs 1 and 3 lift while the platform is high and ride locked while stage III lowers it by {drop:.4f} m, so they rise more than that), link 5 normal at the target (it cannot rise straight up with link 5 vertical: q2 alone sets both reach and height).",
   "Stage III of the thesis lifts legs 1 and 3 together, then moves the platform: here the lifts are the columns III (l=1) and III (l=3), one after the other; legs that still grip help to hold the platform (their holding loss is reported apart).",
 ]
 '''

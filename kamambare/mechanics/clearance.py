@@ -7,11 +7,16 @@ platform is still) and the surface the plane {x : n·(x − p_s) = 0} (unit norm
     ∂h/∂θ_b = n · J_A(q)[:, b]                      [m/rad]
 
 with J_A the translational rows of A's frame Jacobian in LOCAL_WORLD_ALIGNED (world axes,
-origin at A), restricted to the leg's joints.  As a constraint of a swing, h(θ(t_j)) ≥ h_min at
-every sample j = 1..N−1 is nonlinear in the joint angles; :class:`Clearance` evaluates the
-whole grid at once (h (N,), ∂h/∂θ (N, n)) for an SQP that imposes it.  It is not wired into the
-coupled SQP yet (the solver files are being rewritten): today a swing bounds q2 from below
-instead (``SwingStage._clearance_window``) and checks the planned path afterwards.
+origin at A), restricted to the leg's joints.  The leg is a serial chain of revolute joints, so
+with ω_b the world axis of joint b and J_A[:, b] = ω_b × (p_A − o_b),
+
+    ∂²h/∂θ_a∂θ_b = n · (ω_a × J_A[:, b])            (a proximal to b or a = b; symmetric)
+
+(rotating joint a turns ω_b, o_b and p_A about ω_a; the Jacobi identity folds the two terms into
+one).  As a constraint of a swing, h(θ(t_j)) ≥ h_req(t_j) at every sample j = 1..N−1
+(:func:`required_height`) is nonlinear in the joint angles; :class:`Clearance` evaluates the whole
+grid at once (h (N,), ∂h/∂θ (N, n), ∂²h/∂θ² (N, n, n)) and :class:`ClearancePath` is the row
+block the coupled SQPs impose (:mod:`kamambare.optimise.path_constraint`).
 """
 
 from __future__ import annotations
@@ -75,3 +80,65 @@ class Clearance:
             JA = pin.getFrameJacobian(self.model, self.data, self.idx.frame_A, _LWA)[:3]
             J[j] = self.normal @ JA[:, self._iv]
         return h, J
+
+    def hessian(self, theta: np.ndarray) -> np.ndarray:
+        """(N, n, n) ∂²h/∂θ² [m/rad²], exact (see the module docstring)."""
+        th = np.atleast_2d(np.asarray(theta, float))
+        n = th.shape[1]
+        H = np.empty((th.shape[0], n, n))
+        # the leg's joints in chain order (q1 at the platform ... q4): the proximal one of a pair
+        order = [self.idx.idx_v.index(v) for v in self._iv]
+        for j, row in enumerate(th):
+            pin.computeJointJacobians(self.model, self.data, self._q(row))
+            pin.updateFramePlacements(self.model, self.data)
+            J6 = pin.getFrameJacobian(self.model, self.data, self.idx.frame_A, _LWA)
+            lin, ang = J6[:3, self._iv], J6[3:, self._iv]
+            for a in range(n):
+                for b in range(n):
+                    pa, pb = (a, b) if order[a] <= order[b] else (b, a)
+                    H[j, a, b] = self.normal @ np.cross(ang[:, pa], lin[:, pb])
+        return H
+
+
+def required_height(N: int, h_min: float, ramp_fraction: float, h_start: float, h_end: float) -> np.ndarray:
+    """(N,) the clearance the gripper must keep at t_1..t_N [m]; −inf at t_N (the target fixes it).
+
+    h_req(t) = min(h_min, h₀⁺ + h_min t/t_r, h_f⁺ + h_min (t_f − t)/t_r), t_r = ramp_fraction·t_f,
+    h⁺ = max(h, 0) at the ends: h_min over the swing, reached from a grip (h = 0) in t_r and left
+    in t_r before the next grip.  A ramp in time, not a step at t_1, so that the constraint
+    converges with the grid (a step would ask h_min one Δt after leaving the grip)."""
+    s = np.arange(1, N + 1) / N
+    r = max(float(ramp_fraction), 1e-300)
+    h = np.minimum.reduce([np.full(N, h_min), max(h_start, 0.0) + h_min * s / r,
+                           max(h_end, 0.0) + h_min * (1.0 - s) / r])
+    h[-1] = -np.inf
+    return h
+
+
+class ClearancePath:
+    """The clearance as a path constraint of a stage problem: h(θ_j) ≥ lower_j at t_1..t_N.
+
+    ``columns``: the problem joints (indices into ``StageProblem.joints``) that move the
+    gripper, in the order of :class:`Clearance`'s ``joints``."""
+
+    name = "clearance"
+
+    def __init__(self, clearance: Clearance, columns: Sequence[int], lower: np.ndarray, leg: int) -> None:
+        self.clearance = clearance
+        self.columns = tuple(int(c) for c in columns)
+        self.lower = np.asarray(lower, float)
+        self.leg = int(leg)
+
+    def values(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(g (N,), ∂g/∂θ (N, k)) for the columns' angles θ (N, k)."""
+        return self.clearance.jacobian(theta)
+
+    def hessians(self, theta: np.ndarray) -> np.ndarray:
+        return self.clearance.hessian(theta)
+
+    def describe(self) -> dict:
+        rows = np.isfinite(self.lower)
+        return {"kind": "clearance", "leg": self.leg, "frame": f"leg{self.leg}_A",
+                "function": "n . (p_A(theta_j) - p_surface) >= lower_j [m]",
+                "samples": [int(k) for k in np.flatnonzero(rows) + 1],
+                "lower_m": [float(v) for v in self.lower[rows]]}

@@ -44,6 +44,7 @@ from scipy.sparse.linalg import splu
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
 from .banded import INF, BandedStage, build_banded_stage
+from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load
 
@@ -72,6 +73,7 @@ class BandedState:
         self.W, self.TH, self.DTH, self.ddth, self.tau = W, TH, DTH, ddth, tau
         self.i, self.V, self.f, self.viol, self.D = i, V, f, viol, D
         self.idep, self.Jdep = idep, Jdep
+        self.paths: list = []  # the path constraints' (g, ∂g/∂θ) at this iterate
 
 
 def _sym_blocks_psd(B: np.ndarray) -> np.ndarray:
@@ -143,6 +145,9 @@ class BandedSQP:
         self.shortcuts = 0
         self.piqp_solves = 0
         self._near = False
+        # path constraints (kamambare.optimise.path_constraint): rows after current, voltage, cap
+        self.paths = PathRows(problem.path_constraints, N, n, problem.name)
+        self._n_cap = (self.patterns.shape[0] * N) if self.cap is not None else 0
 
     # --- evaluation ---------------------------------------------------------------------
     def evaluate(self, W: np.ndarray, TH: np.ndarray, DTH: np.ndarray, derivatives: bool = False) -> BandedState:
@@ -158,7 +163,13 @@ class BandedSQP:
         if dep is not None and len(dep.names):
             idep, _, Jdep = dependent_currents(dep, self.p.motor, self.p.r)
             f += float((idep ** 2).sum())
-        return BandedState(W, TH, DTH, ddth, tau, i, V, f, self.violation(i, V, TH), D, idep, Jdep)
+        viol = self.violation(i, V, TH)
+        pv = self.paths.evaluate(TH) if self.paths else []
+        if pv:
+            viol += self.paths.violation(pv)
+        s = BandedState(W, TH, DTH, ddth, tau, i, V, f, viol, D, idep, Jdep)
+        s.paths = pv
+        return s
 
     def dependent_jacobian(self, s: BandedState) -> np.ndarray | None:
         """∂i_dep/∂z_loc (N, m, 3n) per sample (x = T z_loc), or None without dependent motors."""
@@ -231,6 +242,14 @@ class BandedSQP:
             rows.append((S @ Ji).tocsc())
             h_l.append(np.full(m * N, -INF))
             h_u.append(self.cap - (Pm @ s.i.T).reshape(-1))
+        if self.paths:  # lower − g ≤ ∂g/∂θ_j dθ_j (the path constraints' block)
+            Jp = self.paths.jacobian_theta(s.paths)
+            jr = self.paths.sample_of_row()
+            rr = np.repeat(np.arange(self.paths.size), n)
+            cc = self.col[jr][:, :, 1].reshape(-1)
+            rows.append(sp.csc_matrix((Jp.reshape(-1), (rr, cc)), shape=(self.paths.size, self.nz)))
+            h_l.append(-self.paths.slack(s.paths))
+            h_u.append(np.full(self.paths.size, INF))
         G = sp.vstack(rows, format="csc")
         x_l = np.full(self.nz, -INF)
         x_u = np.full(self.nz, INF)
@@ -327,7 +346,7 @@ class BandedSQP:
         h_l, h_u, x_l, x_u = h_l.copy(), h_u.copy(), x_l.copy(), x_u.copy()
         N, n = self.N, self.n
         for gi in drop:  # 0 current, 1 voltage, 2 cap rows
-            sl = slice(gi * n * N, (gi + 1) * n * N) if gi < 2 else slice(2 * n * N, None)
+            sl = slice(gi * n * N, (gi + 1) * n * N) if gi < 2 else slice(2 * n * N, 2 * n * N + self._n_cap)
             h_l[sl], h_u[sl] = -INF, INF
         if not window:
             x_l[:], x_u[:] = -INF, INF
@@ -396,7 +415,7 @@ class BandedSQP:
         lam = mg[:n * N] + self.Ra * mg[n * N:2 * n * N]
         if self.cap is not None:
             m = self.patterns.shape[0]
-            lam = lam + (self.patterns.T @ mg[2 * n * N:].reshape(m, N)).reshape(-1)
+            lam = lam + (self.patterns.T @ mg[2 * n * N:2 * n * N + m * N].reshape(m, N)).reshape(-1)
         return 2.0 * s.i + lam.reshape(n, N).T
 
     def diagnose(self, data) -> str:  # type: ignore[no-untyped-def]
@@ -404,6 +423,12 @@ class BandedSQP:
         found = [nm for gi, nm in enumerate(names) if self.piqp(data, drop=(gi,))[1] == "PIQP_SOLVED"]
         if self.piqp(data, window=False)[1] == "PIQP_SOLVED":
             found.insert(0, "position window")
+        if self.paths:
+            P, q, beq, G, h_l, h_u, x_l, x_u = data
+            h_l = h_l.copy()
+            h_l[2 * self.n * self.N + self._n_cap:] = -INF
+            if self.piqp((P, q, beq, G, h_l, h_u, x_l, x_u))[1] == "PIQP_SOLVED":
+                found.append("clearance")
         return " or ".join(found) if found else "all limits together"
 
     # --- the iteration ----------------------------------------------------------------------
@@ -434,6 +459,10 @@ class BandedSQP:
             else:  # (the dependent rows' own curvature is left out here: Gauss–Newton in them)
                 curv = self.curvature(s, weights)
             Bl = 2.0 * np.einsum("jai,jak->jik", Jr, Jr) + curv
+            if self.paths and mg is not None:  # Σ μ ∇²g of the path constraints, in the θ entries
+                th_loc = 3 * np.arange(n) + 1
+                Bl[np.ix_(np.arange(N), th_loc, th_loc)] += self.paths.curvature(
+                    s.TH, mg[2 * n * N + self._n_cap:])
             data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
             if self.reduced_pd(data[0]):
                 def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]  # only when PIQP is needed

@@ -33,6 +33,7 @@ import numpy as np
 
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
+from .path_constraint import PathRows
 from .qp import JointQPMatrices, StageProblem, build_stage_qps, enforce_equalities
 from .solution import StageSolution, assemble_solution, evaluate_load, trajectory_from_w
 from .threads import single_thread_blas
@@ -66,6 +67,7 @@ class CoupledState:
     Jdep: np.ndarray | None = None  # (N, m, 3n) their ∂i/∂x per sample, with the derivatives
     grad_dep: np.ndarray | None = None  # (nN,) 2 Jdᵀ i_dep (joint-major), set by the SQP step
     hess_dep: np.ndarray | None = None  # (nN, nN) 2 Jdᵀ Jd
+    paths: list | None = None  # the path constraints' (g, ∂g/∂θ) at this iterate
 
 
 class CoupledSQP:
@@ -116,6 +118,8 @@ class CoupledSQP:
                                    for k in range(2 ** n_)])
         self.th_min = np.array([mm.spec.theta_min for mm in mats])
         self.th_max = np.array([mm.spec.theta_max for mm in mats])
+        # path constraints (kamambare.optimise.path_constraint): the last row group
+        self.paths = PathRows(problem.path_constraints, N, self.n, problem.name)
 
     # --- evaluation ---------------------------------------------------------
     def evaluate(self, W: np.ndarray, derivatives: bool = False) -> CoupledState:
@@ -130,7 +134,11 @@ class CoupledSQP:
         if dep is not None and len(dep.names):  # every motor of the stage counts (as the banded SQP)
             idep, _, Jdep = dependent_currents(dep, self.p.motor, self.p.r)
             f += float((idep**2).sum())
-        return CoupledState(W, th, dth, ddth, tau, i, V, f, self.violation(i, V, th[1:]), D, idep, Jdep)
+        viol = self.violation(i, V, th[1:])
+        pv = self.paths.evaluate(th[1:]) if self.paths else None
+        if pv:
+            viol += self.paths.violation(pv)
+        return CoupledState(W, th, dth, ddth, tau, i, V, f, viol, D, idep, Jdep, paths=pv)
 
     def dependent_jacobian(self, s: CoupledState) -> np.ndarray | None:
         """∂i_dep/∂W (mN, nN) (dependent-joint-major rows, as Jᵢ's), or None."""
@@ -273,7 +281,28 @@ class CoupledSQP:
             hi = self.cap - (P @ s.i.T).reshape(-1)
             groups.append((rows, np.full(m * N, -1e20), hi, np.full(m * N, 2 * self.cap),
                            lambda z: (P.T @ z.reshape(m, N)).reshape(-1)))
+        if self.paths:  # lower − g ≤ ∂g/∂θ_j · Sθ_j d (the path constraints' block, always screened in)
+            Jp = self.paths.jacobian_theta(s.paths)
+            jr = self.paths.sample_of_row()
+            Cp = sum(Jp[:, b, None] * self.Swin[b * N + jr, :] for b in range(n))
+            groups.append((Cp, -self.paths.slack(s.paths), np.full(self.paths.size, 1e20),
+                           np.full(self.paths.size, np.inf), None))
         return groups
+
+    def path_curvature(self, s: CoupledState, z: np.ndarray | None) -> np.ndarray | None:
+        """Σ μ ∇²g of the path constraints in W (nN, nN), from the last group's multipliers."""
+        if not self.paths or z is None:
+            return None
+        Hc = self.paths.curvature(s.th[1:], z[-self.paths.size:])  # (N, n, n)
+        N, n = self.N, self.n
+        out = np.zeros((n * N, n * N))
+        for a in range(n):
+            Sa = self.Swin[a * N:(a + 1) * N, a * N:(a + 1) * N]
+            for b in range(n):
+                if np.any(Hc[:, a, b]):
+                    Sb = self.Swin[b * N:(b + 1) * N, b * N:(b + 1) * N]
+                    out[a * N:(a + 1) * N, b * N:(b + 1) * N] = Sa.T @ (Hc[:, a, b, None] * Sb)
+        return out
 
     def subproblem(self, s: CoupledState, B: np.ndarray, Ji: np.ndarray, keep: list[np.ndarray],
                    z_guess: np.ndarray | None = None, groups=None  # type: ignore[no-untyped-def]
@@ -355,7 +384,8 @@ class CoupledSQP:
     def diagnose(self, s: CoupledState, B: np.ndarray, Ji: np.ndarray) -> str:
         """Which limit group, dropped alone, makes the linearised step feasible."""
         groups = self._rows(s, Ji)
-        names = ["position window", "current", "voltage", "total current cap"][:len(groups)]
+        names = ["position window", "current", "voltage"] + (["total current cap"] if self.cap is not None else []) \
+            + (["clearance"] if self.paths else [])
         found = []
         for gi, name in enumerate(names):
             keep = [np.ones(g[0].shape[0], bool) for g in groups]
@@ -377,7 +407,8 @@ class CoupledSQP:
         return 2.0 * s.i + lam.reshape(self.n, self.N).T
 
     def lagrangian_hessian(self, s: CoupledState, Ji: np.ndarray, weights: np.ndarray,
-                           base=None, second: np.ndarray | None = None) -> np.ndarray:  # type: ignore[no-untyped-def]
+                           base=None, second: np.ndarray | None = None,
+                           extra: np.ndarray | None = None) -> np.ndarray:  # type: ignore[no-untyped-def]
         """The exact Hessian of the Lagrangian, made positive definite for the QP.
 
         ``second``, when given, replaces the second-order term (Σ λ ∇²i) by that
@@ -388,6 +419,8 @@ class CoupledSQP:
         """
         curvature = self.kr * self.second_order(s, weights, base=base) if second is None else second
         B = 2.0 * Ji.T @ Ji + curvature
+        if extra is not None:  # the path constraints' Σ μ ∇²g
+            B = B + extra
         if s.hess_dep is not None:
             B = B + s.hess_dep
         B = 0.5 * (B + B.T)
@@ -465,7 +498,8 @@ class CoupledSQP:
             if secant:
                 last = (x_now, Jr, ir)
             B = self.lagrangian_hessian(s, Ji, weights, base=Dloc,
-                                        second=S2 if (secant and self._near) else None)
+                                        second=S2 if (secant and self._near) else None,
+                                        extra=self.path_curvature(s, z))
             groups = self._rows(s, Ji)
             if keep is None:
                 keep = [np.zeros(g[0].shape[0], bool) for g in groups]

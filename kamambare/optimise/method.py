@@ -33,6 +33,18 @@ def _cap_breach(problem: StageProblem, fp: StageSolution) -> str | None:
     return None if peak <= cap + 1e-9 else f"its total current peaks at {peak:.4g} A over the cap {cap:.4g} A"
 
 
+def _path_breach(problem: StageProblem, fp: StageSolution) -> str | None:
+    """How a fixed point breaks the stage's path constraints (the clearance; the per-joint QPs
+    cannot see them), or None."""
+    from .path_constraint import PathRows
+
+    rows = PathRows(problem.path_constraints, problem.N, len(problem.joints), problem.name)
+    if not rows:
+        return None
+    worst = float(rows.slack(rows.evaluate(fp.theta[1:])).min())
+    return None if worst >= -1e-9 else f"it breaks its clearance by {-worst:.4g} m"
+
+
 def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto", xi: float = 1e-7,
                 max_iterations: int = 100, certify: bool = True, compare: bool = False,
                 certificate_samples: int = 0, coupled_max_iterations: int | None = None,
@@ -79,7 +91,7 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
             if method == "fixed-point":
                 raise
             fp_error = e
-    breach = _cap_breach(problem, fp) if fp is not None and fp.converged else None
+    breach = (_cap_breach(problem, fp) or _path_breach(problem, fp)) if fp is not None and fp.converged else None
     if method == "fixed-point":
         assert fp is not None
         if not fp.converged:
@@ -89,8 +101,8 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
                 f"α = {fp.lipschitz_bound:.3g}, ρ = {fp.spectral_radius:.3g}",
                 stage=problem.name, method="fixed-point")
         if breach is not None:
-            raise LimitsError(f"the fixed point breaks the total current cap: {breach} (the per-joint QPs "
-                              "cannot enforce it; use the coupled method)", stage=problem.name,
+            raise LimitsError(f"the fixed point breaks a limit the per-joint QPs cannot enforce: {breach} "
+                              "(use the coupled method)", stage=problem.name,
                               joint=", ".join(problem.joint_names), limit="total current cap")
         return fp
     if fp is not None and fp.converged and breach is None:
@@ -108,7 +120,7 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
         return fp
     if breach is not None:
         assert fp is not None
-        fp.fixed_point_info["reason"] = "converged but breaks the total current cap"
+        fp.fixed_point_info["reason"] = "converged but " + breach
         fp.notes.append("fixed point converged, but " + breach)
     co = None
     if fp is not None and np.all(np.isfinite(fp.w)):

@@ -64,6 +64,9 @@ class StageProblem:
     total_current_cap: optional bound on Σ_joints |i_a(t_j)| [A] at every sample
     (the thesis's 14 A per stage / 7 A per swinging leg of §6.5).
     V_max: voltage bound [V]; None means motor.V_max.
+    path_constraints: nonlinear rows g(θ_j) ≥ lower_j at the samples
+    (:mod:`kamambare.optimise.path_constraint`; the gripper's clearance in a swing); the coupled
+    SQPs impose them, the per-joint QPs of the fixed point cannot.
     """
 
     name: str
@@ -74,6 +77,7 @@ class StageProblem:
     r: float
     V_max: float | None = None
     total_current_cap: float | None = None
+    path_constraints: tuple = ()
 
     @property
     def dt(self) -> float:

@@ -1,0 +1,83 @@
+"""The gripper's clearance as a nonlinear constraint of the coupled SQP: the banded SQP and the
+dense reference reach the same optimum with clearance rows active, and the rows are what keeps
+the gripper up (without them the same swing goes below the required height)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from kamambare.gait.context import WalkContext
+from kamambare.gait.planner import build_walk, initial_state
+from kamambare.gait.scenario import default_scenario
+from kamambare.mechanics.clearance import Clearance, required_height
+from kamambare.optimise.path_constraint import PathRows
+
+N = 40
+H_MIN = 0.18  # [m]: high enough that the folded leg's optimum meets it (it stays above 0.15 m)
+
+
+def _plan(formulation: str, height: float):
+    sc = default_scenario()
+    sc = replace(sc, optimizer=replace(sc.optimizer, N=N, formulation=formulation),
+                 clearance=replace(sc.clearance, height_m=height),
+                 stages=tuple(replace(s, lift_height=0.0) for s in sc.stages))
+    ctx = WalkContext.from_scenario(sc)
+    stages = build_walk(sc)
+    start = stages[0].end_state(ctx, initial_state(ctx))  # II (l=2) starts where I ends
+    res, _ = stages[1].plan(ctx, start)
+    return ctx, start, res
+
+
+def _slack(ctx, start, res, height):
+    """h(θ_j) − h_req(t_j) at t_1..t_{N−1} from plain forward kinematics of the planned q."""
+    c = Clearance(ctx.model, start.q, 2, (0, 1, 2), ctx.normal, ctx.surface_point)
+    th = np.column_stack([js.theta for js in res.joints])[1:]
+    lower = required_height(N, height, ctx.scenario.clearance.ramp_fraction, 0.05, 0.0)
+    return (c.height(th) - lower)[:-1]
+
+
+@pytest.fixture(scope="module")
+def banded():
+    return _plan("banded", H_MIN)
+
+
+def test_banded_and_dense_reach_the_same_optimum_with_clearance_active(banded):
+    ctx, start, b = banded
+    _, _, d = _plan("dense", H_MIN)
+    assert b.converged and d.converged
+    assert b.active_constraints["counts"]["clearance"] >= 1
+    # the same rows active (one may sit at the counting tolerance, 1e-6 m, in one solution only)
+    assert abs(b.active_constraints["counts"]["clearance"] - d.active_constraints["counts"]["clearance"]) <= 1
+    eb, ed = b.energy_balance["stage"]["joule_J"], d.energy_balance["stage"]["joule_J"]
+    assert eb == pytest.approx(ed, rel=1e-6)
+    thb = np.column_stack([js.theta for js in b.joints])
+    thd = np.column_stack([js.theta for js in d.joints])
+    assert np.max(np.abs(thb - thd)) < 1e-5
+    assert _slack(ctx, start, b, H_MIN).min() >= -1e-8
+
+
+def test_the_clearance_rows_decide_the_motion(banded):
+    """Without the requirement (height 0) the optimum is below H_MIN where the rows were active."""
+    ctx, start, b = banded
+    _, _, free = _plan("banded", 0.0)
+    assert _slack(ctx, start, free, H_MIN).min() < -1e-3
+    assert free.energy_balance["stage"]["joule_J"] < b.energy_balance["stage"]["joule_J"]
+
+
+def test_results_list_the_clearance_rows(banded):
+    _, _, b = banded
+    (pc,) = b.constraints["path_constraints"]
+    assert pc["kind"] == "clearance" and pc["leg"] == 2
+    assert pc["samples"] == list(range(1, N)) and len(pc["lower_m"]) == N - 1
+    assert max(pc["lower_m"]) == pytest.approx(H_MIN)
+
+
+def test_path_rows_reject_a_lower_bound_of_the_wrong_grid():
+    class _C:
+        name, columns, lower = "c", (0,), np.zeros(5)
+    from kamambare.errors import InputError
+    with pytest.raises(InputError, match="lower bounds for N = 6"):
+        PathRows([_C()], 6, 1)
