@@ -81,6 +81,9 @@ class OptimizerSettings:
     method: Literal["auto", "fixed-point", "coupled"] = "auto"
     t_f_growth: float = 1.25
     t_f_max_factor: float = 4.0
+    #: intervals of a swing stage when set (None: N): the swings' loss converges more slowly in the
+    #: grid than the support stages' (README, "The grid") and costs a tenth as much per interval
+    N_swing: int | None = None
     grid_check: bool = False  # plan every stage again at 2N (kamambare.gait.grid)
     grid_tolerance: float = 0.01  # largest relative change of a stage's Joule loss from N to 2N
     #: the second plan of the grid check (kamambare.gait.grid): "double" (2N) or "half" (N/2)
@@ -556,6 +559,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         ot.fail(f"must be one of {list(FORMULATIONS)}, got {formulation!r}", ot.key("formulation"))
     optimizer = OptimizerSettings(
         N=ot.integer("N", 100, minimum=2),
+        N_swing=ot.integer("N_swing", minimum=2) if ot.has("N_swing") else None,
         xi=ot.number("xi", 1e-7, positive=True),
         max_iterations=ot.integer("max_iterations", 60, minimum=1),
         method=method,  # type: ignore[arg-type]
@@ -568,8 +572,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     )
     if optimizer.grid_reference not in ("double", "half"):
         ot.fail(f"must be \"double\" or \"half\", got {optimizer.grid_reference!r}", ot.key("grid_reference"))
-    if optimizer.grid_check and optimizer.grid_reference == "half" and (optimizer.N % 2 or optimizer.N < 4):
-        ot.fail(f"grid_reference = \"half\" needs an even N >= 4, got {optimizer.N}", ot.key("N"))
+    for key in ("N", "N_swing"):
+        val = getattr(optimizer, key)
+        if optimizer.grid_check and optimizer.grid_reference == "half" and val is not None and (val % 2 or val < 4):
+            ot.fail(f"grid_reference = \"half\" needs an even {key} >= 4, got {val}", ot.key(key))
     if not optimizer.t_f_growth > 1.0:
         ot.fail(f"must be > 1 (t_f grows by this factor), got {optimizer.t_f_growth}", ot.key("t_f_growth"))
     if optimizer.t_f_max_factor < 1.0:

@@ -33,10 +33,17 @@ def _window(name: str, spec: StageSpec, model: pin.Model) -> tuple[float, float]
     return lo_u, hi_u
 
 
+def stage_N(spec: StageSpec, opt) -> int:  # type: ignore[no-untyped-def]
+    """The stage's number of intervals: ``[optimizer] N_swing`` for a swing when set, else ``N``."""
+    if spec.kind == "swing" and getattr(opt, "N_swing", None):
+        return int(opt.N_swing)
+    return int(opt.N)
+
+
 def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f: float,
              cap: float | None, paths: tuple = ()) -> StageProblem:
     opt = ctx.scenario.optimizer
-    return StageProblem(name=spec.name, joints=tuple(joints), N=opt.N, t_f=t_f, motor=ctx.motor, r=ctx.r,
+    return StageProblem(name=spec.name, joints=tuple(joints), N=stage_N(spec, opt), t_f=t_f, motor=ctx.motor, r=ctx.r,
                         V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap, path_constraints=tuple(paths))
 
 

@@ -35,6 +35,7 @@ from .stage import (
     _problem,
     _solve,
     _window,
+    stage_N,
     with_t_f_rule,
 )
 from .holding import check_stage_holding
@@ -110,7 +111,8 @@ class SwingStage:
         target = reached  # the placement that was found (equal to the request but for ≤ GRIP_TOLERANCE)
         a_start = ctx.gripper_point(q0, leg)
         opt = ctx.scenario.optimizer
-        via = self._via_points(ctx, q0, leg, a_start, target, q_leg_end, opt.N)
+        N = stage_N(spec, opt)
+        via = self._via_points(ctx, q0, leg, a_start, target, q_leg_end, N)
         lim = ctx.scenario.limits
         windows = {}
         joints = []
@@ -131,14 +133,13 @@ class SwingStage:
         if not joints:
             raise InputError("the gripper is already at grip_target: nothing to swing", stage=spec.name, leg=leg,
                              key="grip_target")
-        clearance = self._clearance(ctx, q0, leg, active, a_start, target, opt.N)
+        clearance = self._clearance(ctx, q0, leg, active, a_start, target, N)
         R = pin.Quaternion(q0[3:7]).toRotationMatrix()
         short = ("q1", "q2", "q3", "q4")
         locked = {short[k]: float(q0[idx.idx_q[k]]) for k in range(4) if k not in active}
         load = SwingLoad(leg, active=tuple(short[k] for k in active), locked=locked, gravity=R.T @ ctx.gravity)
         sol, t_f, extensions = with_t_f_rule(spec, ctx, lambda t_f: (_solve(
             _problem(spec, ctx, joints, t_f, cap=lim.total_current_swing_leg_A, paths=clearance), load, ctx), None))
-        N = opt.N
         res = StageResult(name=spec.name, kind="swing", legs=(leg,), grounded=grounded, method=sol.method,
                           t_f=t_f, N=N)
         res.t_f_extensions = extensions

@@ -164,7 +164,8 @@ J_m = 5.0e-6         # [kg m^2] rotor + gearbox input stage; not given in the th
 vector = [0.0, 0.0, -9.81]   # [m/s^2], world frame
 
 [optimizer]          # table 6.3 and section 5.3
-N = 200              # every stage's Joule loss within 1 % per doubling here (README, "The grid"; the check below)
+N = 200              # support stages: their Joule loss within 1 % per doubling here (README, "The grid"; the check below)
+N_swing = 400        # swings: the lifts of III move 1.2 % from 100 to 200, 0.6 % from 200 to 400
 grid_check = true    # plan every stage again at N/2 and refuse a stage whose loss moves > grid_tolerance
 grid_reference = "half"   # the N/2 plan as the reference (validated against the 2N plan: tests/gait/test_grid.py)
 grid_tolerance = 0.01

@@ -30,7 +30,7 @@ class _Stage:
 @pytest.mark.parametrize("N, ok", [(20, False), (200, True)])
 def test_the_2N_plan_decides(N, ok):
     sc = default_scenario()
-    ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=N)))
+    ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=N, grid_reference="double")))
     res, _ = _Stage().plan(ctx, None)
     check_grid(ctx, _Stage(), None, res)
     g = res.grid_error_estimate
@@ -38,3 +38,61 @@ def test_the_2N_plan_decides(N, ok):
     assert g["N_fine"] == 2 * N and g["joule_fine_J"] == pytest.approx(fine)
     assert g["relative_change"] == pytest.approx((1.0 / (2 * N)) / fine)
     assert g["within_tolerance"] is ok and res.converged is ok
+
+
+@pytest.mark.parametrize("N, ok", [(40, False), (200, True)])
+def test_the_half_plan_decides(N, ok):
+    """With grid_reference = "half" the N/2 plan is the reference: e = |E(N) − E(N/2)| / E(N),
+    for this first-order E twice the change to 2N (a safe estimate)."""
+    sc = default_scenario()
+    ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=N, N_swing=None, grid_reference="half")))
+    res, _ = _Stage().plan(ctx, None)
+    check_grid(ctx, _Stage(), None, res)
+    g = res.grid_error_estimate
+    e, e_half = 1.0 + 1.0 / N, 1.0 + 2.0 / N
+    assert g["N_reference"] == N // 2 and g["joule_reference_J"] == pytest.approx(e_half)
+    assert g["relative_change"] == pytest.approx((e_half - e) / e)
+    assert g["relative_change"] > (e - (1.0 + 0.5 / N)) / (1.0 + 0.5 / N)  # above the change to 2N
+    assert g["within_tolerance"] is ok and res.converged is ok
+
+
+def _plan_default(name: str, N: int, N_swing: int):
+    """Stage ``name`` of the default cycle from its planned start, at N (support) / N_swing (swing)."""
+    from kamambare.gait.context import WalkContext
+    from kamambare.gait.planner import build_walk, initial_state
+
+    sc = default_scenario()
+    sc = replace(sc, optimizer=replace(sc.optimizer, N=N, N_swing=N_swing, grid_check=False))
+    ctx = WalkContext.from_scenario(sc)
+    stages = build_walk(sc)
+    st = initial_state(ctx)
+    k = [s.spec.name for s in stages].index(name)
+    for s in stages[:k]:
+        st = s.end_state(ctx, st)
+    return ctx, stages[k], st
+
+
+@pytest.mark.parametrize("name", ["I", "III (l=1)"])
+def test_the_half_estimate_bounds_the_change_to_the_2N_plan(name):
+    """The default scenario's check (grid_reference = "half") against the 2N plan: its estimate at
+    the default N is at least the change from N to 2N, and both are under the 1 % tolerance.  Stage
+    I stands for the support stages (III (l=2,4) converges faster: 0.04 % from 100 to 200), III (l=1)
+    for the swings (the slowest of them: the lifts; the mirrored stages give the same numbers)."""
+    from kamambare.gait.grid import joule
+
+    sc = default_scenario()
+    opt = sc.optimizer
+    assert opt.grid_check and opt.grid_reference == "half" and opt.grid_tolerance == 0.01
+    ctx, stage, start = _plan_default(name, opt.N, opt.N_swing)
+    res, _ = stage.plan(ctx, start)
+    check_grid(replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(ctx.scenario.optimizer,
+                                                                                grid_reference="half"))),
+               stage, start, res)
+    est = res.grid_error_estimate
+    assert est["reference"] == "half" and est["N_reference"] == res.N // 2
+    ctx2, stage2, start2 = _plan_default(name, 2 * opt.N, 2 * opt.N_swing)
+    fine, _ = stage2.plan(ctx2, start2)
+    assert fine.N == 2 * res.N
+    change = abs(joule(fine) - joule(res)) / joule(fine)
+    assert change <= est["relative_change"] <= opt.grid_tolerance
+    assert est["within_tolerance"] and res.converged
