@@ -1,10 +1,13 @@
 """The grid study: a stage's Joule loss against the number of intervals N.
 
-    python scripts/grid_study.py [--stages I "II (l=2)"] [--N 50 100 200 400] [--drive] [--out grid.png]
+    python scripts/grid_study.py [--stages I "II (l=2)" "III (l=1)"] [--N 100 200 400 800] [--drive]
+                                 [--out docs/figures/grid_study.png]
 
-Plans each named stage of the default scenario (from its planned start) at each N, prints the
-Joule loss, its change from the previous N and the energy balance's grid term
-(Σ V_a(t_j) i_j Δt minus the exact interval energy), and draws Joule loss against N.
+Plans each named stage of the default scenario (from its planned start) at each N (a swing's
+N_swing and a support stage's N alike), prints the Joule loss, its change from the previous N and
+the energy balance's grid term (Σ V_a(t_j) i_j Δt minus the exact interval energy), and draws the
+Joule loss relative to its value at the largest N against N (one axis for stages whose losses
+differ by 100×).  A stage that does not converge at some N is reported and left out there.
 ``--drive`` uses the RS-540 / Tamiya 70103 drive model instead of the ideal drive.
 """
 
@@ -17,15 +20,16 @@ from dataclasses import replace
 from kamambare.gait.context import WalkContext, initial_state
 from kamambare.gait.planner import build_walk
 from kamambare.gait.scenario import default_scenario
+from kamambare.errors import KamambareError
 from kamambare.mechanics.drive import DriveParams
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--stages", nargs="+", default=["I", "II (l=2)"])
-    ap.add_argument("--N", nargs="+", type=int, default=[50, 100, 200, 400])
+    ap.add_argument("--stages", nargs="+", default=["I", "II (l=2)", "III (l=1)"])
+    ap.add_argument("--N", nargs="+", type=int, default=[100, 200, 400, 800])
     ap.add_argument("--drive", action="store_true")
-    ap.add_argument("--out", default="grid_study.png")
+    ap.add_argument("--out", default="docs/figures/grid_study.png")
     a = ap.parse_args()
     base = default_scenario()
     if a.drive:
@@ -34,7 +38,7 @@ def main() -> None:
     for name in a.stages:
         pts = []
         for N in a.N:
-            sc = replace(base, optimizer=replace(base.optimizer, N=N))
+            sc = replace(base, optimizer=replace(base.optimizer, N=N, N_swing=N, grid_check=False))
             ctx = WalkContext.from_scenario(sc)
             stages = build_walk(sc)
             st = initial_state(ctx)
@@ -42,7 +46,11 @@ def main() -> None:
             for s in stages[:k]:
                 st = s.end_state(ctx, st)
             t0 = time.perf_counter()
-            res, _ = stages[k].plan(ctx, st)
+            try:
+                res, _ = stages[k].plan(ctx, st)
+            except KamambareError as exc:
+                print(f"{name:12s} N = {N:4d}: not planned ({exc})", flush=True)
+                continue
             e = res.energy_balance["stage"]
             pts.append((N, e["joule_J"]))
             prev = pts[-2][1] if len(pts) > 1 else float("nan")
@@ -57,10 +65,15 @@ def main() -> None:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, pts in curves.items():
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"stage {name}")
+        if not pts:
+            continue
+        ref = pts[-1][1]
+        ax.plot([p[0] for p in pts], [100 * (p[1] / ref - 1) for p in pts], "o-",
+                label=f"stage {name} ({ref:.4g} J at N = {pts[-1][0]})")
+    ax.axhspan(-1, 1, color="0.9", zorder=0, label="±1 %")
     ax.set_xscale("log", base=2)
     ax.set_xlabel("N (intervals)")
-    ax.set_ylabel("Joule loss of the moving motors [J]")
+    ax.set_ylabel("Joule loss of the moving motors, % from the finest N")
     ax.set_title("Grid study (" + ("drive model" if a.drive else "ideal drive") + ")")
     ax.legend()
     fig.tight_layout()

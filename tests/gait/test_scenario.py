@@ -57,7 +57,7 @@ def test_minimal_defaults_and_types():
     sw = s.stages[1]
     assert sw.t_f == 60.0 and isinstance(sw.t_f, float)  # an integer is accepted as a number
     assert sw.grounded == (1, 3)  # default: the other diagonal pair
-    assert sw.lift_height == 0.05
+    assert sw.lift_height == 0.0  # no via-point unless asked for: the clearance constraint lifts the gripper
     assert sw.joint_windows == {"leg2_q2": (-0.87, 0.78)}
     assert s.stages[0].moving_legs == (1, 3) and sw.moving_legs == (2,)
     assert s.motor_params() == MotorParams()
