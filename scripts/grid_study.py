@@ -17,10 +17,10 @@ import argparse
 import time
 from dataclasses import replace
 
+from kamambare.errors import KamambareError
 from kamambare.gait.context import WalkContext, initial_state
 from kamambare.gait.planner import build_walk
 from kamambare.gait.scenario import default_scenario
-from kamambare.errors import KamambareError
 from kamambare.mechanics.drive import DriveParams
 
 

@@ -29,7 +29,7 @@ def check_self_collision(ctx, res: StageResult) -> None:  # type: ignore[no-unty
     sc = checker(ctx.model)
     hit = sc.contacts(res.q)
     if res.constraints is not None:
-        res.constraints["self_collision"] = {"pairs_checked": len(sc.pairs), "samples": int(len(res.q)),
+        res.constraints["self_collision"] = {"pairs_checked": len(sc.pairs), "samples": len(res.q),
                                              "geometry": "URDF <collision> (Coal)", "contact": hit is not None}
     if hit is not None:
         k, pairs = hit

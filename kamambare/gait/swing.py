@@ -29,6 +29,7 @@ from .context import (
     WalkContext,
     place_gripper,
 )
+from .holding import check_stage_holding
 from .scenario import Stage as StageSpec
 from .stage import (
     _fill_from_solution,
@@ -38,7 +39,6 @@ from .stage import (
     stage_N,
     with_t_f_rule,
 )
-from .holding import check_stage_holding
 from .support import grip_drift, record_contact
 
 # --------------------------------------------------------------------------- swing stage

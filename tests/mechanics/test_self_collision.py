@@ -14,7 +14,6 @@ from kamambare.gait.context import WalkContext, initial_state
 from kamambare.gait.scenario import default_scenario
 from kamambare.mechanics.self_collision import SelfCollision
 from kamambare.optimise.stage_result import StageResult
-from kamambare.robot.model import build_robot_model
 
 Q3 = 7 + 4 + 2  # leg 2's q3 in q
 
