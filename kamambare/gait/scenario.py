@@ -207,7 +207,8 @@ class Goal:
     closure ends at ≈0.165 m; the symmetric stance, offset 0, is a constraint
     singularity, which strokes pass through unless ``cross_symmetric`` = false);
     ``hover`` [m] above the surface for legs in the air;
-    ``lift_height`` [m] the swing's via-point above its chord; ``t_f_support`` /
+    ``lift_height`` [m] a via-point of every swing that high above its chord (0, the default:
+    none; the ``[clearance]`` constraint keeps the gripper off the surface); ``t_f_support`` /
     ``t_f_swing`` [s] fix the stages' durations (default: chosen by the objective, not
     below ``t_f_min`` [s]).
     """
@@ -220,7 +221,7 @@ class Goal:
     offset_min: float = 0.02
     offset_max: float = 0.15
     hover: float = 0.05
-    lift_height: float = 0.05
+    lift_height: float = 0.0
     t_f_support: float | None = None
     t_f_swing: float | None = None
     #: [s] the shortest stage the generator tries: below ≈3 s the stage certificate's

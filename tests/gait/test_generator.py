@@ -415,7 +415,7 @@ def test_a_pair_swing_has_its_books_on_the_drive_model(plan):
         eb = s.energy_balance["stage"]
         parts = sum(v for k, v in eb.items() if k not in ("electrical_J", "sampled_minus_exact_J"))
         assert parts == pytest.approx(eb["electrical_J"], rel=1e-9, abs=1e-12), s.name
-        assert len(s.energy_balance["joints"]) == len(s.joints) >= 6, s.name  # both legs' motors
+        assert len(s.energy_balance["joints"]) == len(s.joints) >= 4, s.name  # both legs' motors (a lift: q2, q3)
         holding = float(motor.R_a * np.sum(np.asarray(s.holding_current) ** 2) * s.dt)
         assert s.battery["moving_energy_J"] == pytest.approx(eb["electrical_J"], rel=1e-9), s.name
         assert s.battery["energy_J"] == pytest.approx(eb["electrical_J"] + holding, rel=1e-9), s.name
@@ -423,4 +423,4 @@ def test_a_pair_swing_has_its_books_on_the_drive_model(plan):
                                                        rel=1e-9), s.name
         armature = sum(float(np.sum(np.abs(j.current)) * s.dt) for j in s.joints) / 3600.0
         assert s.battery["charge_Ah"] < 0.5 * armature, s.name
-        assert s.active_constraints["counts"]["via_point"] >= 2, s.name
+        assert s.active_constraints["rows"]["clearance"] == 2 * (s.N - 1), s.name  # both legs' clearance rows

@@ -220,6 +220,8 @@ def test_optimizer_formulation_reaches_the_solver(monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(stage_mod, "solve_stage", spy)
-    short = dataclasses.replace(sc, stages=sc.stages[:2])  # stage I and the swing after it
+    # stage I and the swing after it, on a coarse grid without the grid check (the dense path is slow)
+    short = dataclasses.replace(sc, stages=sc.stages[:2], optimizer=dataclasses.replace(
+        sc.optimizer, N=100, N_swing=100, grid_check=False))
     plan_cycle(short, jobs=1)
     assert seen and set(seen) == {"dense"}
