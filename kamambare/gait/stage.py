@@ -33,6 +33,22 @@ def _window(name: str, spec: StageSpec, model: pin.Model) -> tuple[float, float]
     return lo_u, hi_u
 
 
+def label_windows(res, spec: StageSpec, margin_joints: Sequence[str] = (), margin: float | None = None) -> None:  # type: ignore[no-untyped-def]
+    """Say in ``res.constraints`` where each joint's window comes from: "urdf", "scenario"
+    (``joint_windows``) or "closure_margin_rad" (a support stage's independent joints, with the
+    margin [rad]), so that a reader knows which numbers are the robot's."""
+    if not res.constraints:
+        return
+    for j in res.constraints.get("joints", []):
+        if j["name"] in spec.joint_windows:
+            j["window_source"] = "scenario"
+        elif j["name"] in margin_joints:
+            j["window_source"] = "closure_margin_rad"
+            j["closure_margin_rad"] = margin
+        else:
+            j["window_source"] = "urdf"
+
+
 def stage_N(spec: StageSpec, opt) -> int:  # type: ignore[no-untyped-def]
     """The stage's number of intervals: ``[optimizer] N_swing`` for a swing when set, else ``N``."""
     if spec.kind == "swing" and getattr(opt, "N_swing", None):

@@ -41,6 +41,7 @@ from .stage import (
     _problem,
     _solve,
     _window,
+    label_windows,
     with_t_f_rule,
 )
 
@@ -206,6 +207,7 @@ class SupportStage:
             check_stage_holding(res, locked, spec.grounded, lim)
         res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
         account_stage(res, sol, motor, r, ctx.scenario.drive)
+        label_windows(res, spec, independent, ctx.scenario.clearance.closure_margin_rad)
         return res, violation
 
 

@@ -36,6 +36,7 @@ from .stage import (
     _problem,
     _solve,
     _window,
+    label_windows,
     stage_N,
     with_t_f_rule,
 )
@@ -155,6 +156,7 @@ class SwingStage:
         res.q, res.v, res.a = q, v, a
         self._holding(ctx, res, q0, grounded, leg)
         account_stage(res, sol, ctx.motor, ctx.r, ctx.scenario.drive)
+        label_windows(res, spec)
         low = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
         res.notes.append(f"lowest gripper point during the swing: {low:.4f} m above the surface "
                          f"(required: {ctx.scenario.clearance.height_m:g} m, ramped at the grips)")
