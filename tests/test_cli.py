@@ -82,7 +82,7 @@ def test_malformed_toml(tmp_path):
 
 
 def test_unknown_key(tmp_path):
-    s = write_scenario(tmp_path, edit_default("N = 100", "N = 100\nn_samples = 50"))
+    s = write_scenario(tmp_path, edit_default("N = 200", "N = 200\nn_samples = 50"))
     before = listing(tmp_path)
     p = run("plan", "--scenario", str(s), "--out", "out", cwd=tmp_path)
     assert_clean_error(p, 2, r"key optimizer\.n_samples: unknown key")

@@ -12,6 +12,8 @@ independent motors counted, as before), the same check fails.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from scipy.linalg import null_space
@@ -42,7 +44,8 @@ def stage_one():
     stage_mod.solve_stage = grab
     try:
         with pytest.raises(_Captured):
-            plan_cycle(parse_scenario(default_scenario_text()), jobs=1)
+            # at N = 100 (the default is 200 since the grid study): the property does not depend on N
+            plan_cycle(parse_scenario(re.sub(r"(?m)^N = \d+", "N = 100", default_scenario_text(), count=1)), jobs=1)
     finally:
         stage_mod.solve_stage = real
     return got["I"]
