@@ -3,8 +3,8 @@
     python scripts/grid_study.py [--stages I "II (l=2)" "III (l=1)"] [--N 100 200 400 800] [--drive]
                                  [--out docs/figures/grid_study.png]
 
-Plans each named stage of the default scenario (from its planned start) at each N (a swing's
-N_swing and a support stage's N alike), prints the Joule loss, its change from the previous N and
+Plans each named stage of the default scenario (from its planned start) at each N (the stages' own N
+and N_swing set to it), prints the Joule loss, its change from the previous N and
 the energy balance's grid term (Σ V_a(t_j) i_j Δt minus the exact interval energy), and draws the
 Joule loss relative to its value at the largest N against N (one axis for stages whose losses
 differ by 100×).  A stage that does not converge at some N is reported and left out there.
@@ -38,7 +38,8 @@ def main() -> None:
     for name in a.stages:
         pts = []
         for N in a.N:
-            sc = replace(base, optimizer=replace(base.optimizer, N=N, N_swing=N, grid_check=False))
+            sc = replace(base, optimizer=replace(base.optimizer, N=N, N_swing=None, grid_check=False),
+                         stages=tuple(replace(s, N=None) for s in base.stages))  # every stage at this N
             ctx = WalkContext.from_scenario(sc)
             stages = build_walk(sc)
             st = initial_state(ctx)

@@ -43,10 +43,8 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult) -> StageResul
         other_N = res.N // 2
     else:
         other_N = 2 * res.N
-    scale = other_N / res.N  # N and N_swing alike (whichever the stage uses)
-    other_opt = replace(opt, N=max(2, round(opt.N * scale)))
-    if getattr(opt, "N_swing", None):
-        other_opt = replace(other_opt, N_swing=max(2, round(opt.N_swing * scale)))
+    # every stage's N (its own, N_swing or N) times the same factor
+    other_opt = replace(opt, N_scale=getattr(opt, "N_scale", 1.0) * other_N / res.N)
     other_ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=other_opt))
     other, _ = stage.plan(other_ctx, start)
     e_n, e_o = joule(res), joule(other)

@@ -88,6 +88,8 @@ class OptimizerSettings:
     grid_tolerance: float = 0.01  # largest relative change of a stage's Joule loss from N to 2N
     #: the second plan of the grid check (kamambare.gait.grid): "double" (2N) or "half" (N/2)
     grid_reference: Literal["double", "half"] = "double"
+    #: internal, not a TOML key: every stage's N times this (the grid check's second plan)
+    N_scale: float = 1.0
     #: the stage problems' form (kamambare.optimise.method.solve_stage): "banded" (states as
     #: variables, linear in N) or "dense" (condensed in the controls, the thesis's form)
     formulation: Literal["banded", "dense"] = "banded"
@@ -160,6 +162,8 @@ class Stage:
     swing: ``leg`` moves its gripper to ``grip_target`` (world, [m]) lifting ``lift_height`` [m]
     along the surface normal; ``grounded`` (default: the other diagonal pair) hold the platform.
     ``joint_windows`` maps a joint name to its joint-side [lo, hi] [rad] for this stage.
+    ``N``: this stage's number of intervals (None: ``[optimizer] N_swing`` for a swing when set,
+    else ``[optimizer] N``), for a stage whose loss converges more slowly in the grid.
     """
 
     name: str
@@ -180,6 +184,7 @@ class Stage:
     #: leg): the two are planned as one stage of the same t_f (:mod:`kamambare.gait.pair_swing`),
     #: held by the legs that grip and do not swing.
     concurrent: bool = False
+    N: int | None = None
 
     @property
     def moving_legs(self) -> tuple[int, ...]:
@@ -460,6 +465,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     if kind not in ("support", "swing"):
         t.fail(f"must be \"support\" or \"swing\", got {kind!r}", t.key("kind"))
     t_f = t.number("t_f", required=True, positive=True)
+    n_stage = t.integer("N", minimum=2) if t.has("N") else None
     leg = None
     roll = None
     concurrent = False
@@ -515,7 +521,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     return Stage(name=name, kind=kind, t_f=t_f, grounded=grounded, leg=leg,  # type: ignore[arg-type]
                  platform_target=platform_target, grip_target=grip_target,  # type: ignore[arg-type]
                  lift_height=lift, joint_windows=windows, gripper_roll=roll,
-                 concurrent=bool(concurrent))
+                 concurrent=bool(concurrent), N=n_stage)
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -634,6 +640,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             raise ScenarioError("a concurrent swing runs with the previous stage, which must be a swing of "
                                 "another leg (and not itself concurrent: two legs at once at most)",
                                 file=source, key=f"stages[{i}].concurrent")
+        if stage.concurrent and stage.N != stages[-1].N:
+            raise ScenarioError(f"a concurrent swing is planned on its partner's grid: N = {stage.N} here, "
+                                f"{stages[-1].N} on {stages[-1].name!r}", file=source, key=f"stages[{i}].N")
         stages.append(stage)
 
     drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams.ideal()

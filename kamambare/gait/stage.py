@@ -50,10 +50,12 @@ def label_windows(res, spec: StageSpec, margin_joints: Sequence[str] = (), margi
 
 
 def stage_N(spec: StageSpec, opt) -> int:  # type: ignore[no-untyped-def]
-    """The stage's number of intervals: ``[optimizer] N_swing`` for a swing when set, else ``N``."""
-    if spec.kind == "swing" and getattr(opt, "N_swing", None):
-        return int(opt.N_swing)
-    return int(opt.N)
+    """The stage's number of intervals: its own ``N`` when set, else ``[optimizer] N_swing`` for a
+    swing when set, else ``N``; times ``opt.N_scale`` (the grid check's second plan)."""
+    base = getattr(spec, "N", None)
+    if base is None:
+        base = opt.N_swing if (spec.kind == "swing" and getattr(opt, "N_swing", None)) else opt.N
+    return max(2, int(round(base * getattr(opt, "N_scale", 1.0))))
 
 
 def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f: float,

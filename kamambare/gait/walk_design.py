@@ -164,8 +164,8 @@ J_m = 5.0e-6         # [kg m^2] rotor + gearbox input stage; not given in the th
 vector = [0.0, 0.0, -9.81]   # [m/s^2], world frame
 
 [optimizer]          # table 6.3 and section 5.3
-N = 200              # support stages: their Joule loss within 1 % per doubling here (README, "The grid"; the check below)
-N_swing = 400        # swings: the lifts of III move 1.2 % from 100 to 200, 0.6 % from 200 to 400
+N = 200              # every stage's Joule loss within 1 % per doubling here (README, "The grid"; the check below);
+                     # the two lifts of III have N = 400 of their own
 grid_check = true    # plan every stage again at N/2 and refuse a stage whose loss moves > grid_tolerance
 grid_reference = "half"   # the N/2 plan as the reference (validated against the 2N plan: tests/gait/test_grid.py)
 grid_tolerance = 0.01
@@ -245,6 +245,7 @@ leg = 1
 grounded = [2, 3, 4]
 t_f = 60.0
 grip_target = {u1}
+N = 400              # the lifts converge more slowly in the grid: 1.2 % from 100 to 200, 0.6 % from 200 to 400
 
 [[stages]]
 name = "III (l=3)"
@@ -253,6 +254,7 @@ leg = 3
 grounded = [2, 4]
 t_f = 60.0
 grip_target = {u3}
+N = 400              # as III (l=1)
 
 [[stages]]
 name = "III (l=2,4)"

@@ -28,12 +28,11 @@ from kamambare.gait.scenario import default_scenario_text, parse_scenario
 
 
 def _scenario(N: int, contact: str | None = None):  # type: ignore[no-untyped-def]
-    text = re.sub(r"(?m)^N = \d+", f"N = {N}", default_scenario_text(), count=1)
-    assert f"N = {N}" in text
-    # every stage at this N, without the grid check's second plans (both formulations are compared)
-    text, k = re.subn(r"(?m)^N_swing = \d+", f"N_swing = {N}", text, count=1)
+    # every stage at this N (the optimizer's and the stages' own), without the grid check's second
+    # plans (both formulations are compared)
+    text, k = re.subn(r"(?m)^N = \d+", f"N = {N}", default_scenario_text())
     text, k2 = re.subn(r"(?m)^grid_check = true", "grid_check = false", text, count=1)
-    assert k == 1 and k2 == 1
+    assert k >= 1 and k2 == 1
     if contact is not None:
         text, k = re.subn(r'(?m)^model = "grasp"', f'model = "{contact}"', text, count=1)
         assert k == 1

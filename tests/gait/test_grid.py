@@ -20,7 +20,8 @@ class _Stage:
     """Plans with a Joule loss E(N) = 1 + 1/N (first order in the grid)."""
 
     def plan(self, ctx, start):
-        N = ctx.scenario.optimizer.N
+        opt = ctx.scenario.optimizer
+        N = round(opt.N * opt.N_scale)
         res = StageResult(name="S", kind="swing", legs=(2,), grounded=(1, 3), method="m", t_f=1.0, N=N,
                           converged=True)
         res.energy_balance = {"stage": {"joule_J": 1.0 + 1.0 / N}}
@@ -45,7 +46,7 @@ def test_the_half_plan_decides(N, ok):
     """With grid_reference = "half" the N/2 plan is the reference: e = |E(N) − E(N/2)| / E(N),
     for this first-order E twice the change to 2N (a safe estimate)."""
     sc = default_scenario()
-    ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=N, N_swing=None, grid_reference="half")))
+    ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=N, grid_reference="half")))
     res, _ = _Stage().plan(ctx, None)
     check_grid(ctx, _Stage(), None, res)
     g = res.grid_error_estimate
@@ -56,13 +57,13 @@ def test_the_half_plan_decides(N, ok):
     assert g["within_tolerance"] is ok and res.converged is ok
 
 
-def _plan_default(name: str, N: int, N_swing: int):
-    """Stage ``name`` of the default cycle from its planned start, at N (support) / N_swing (swing)."""
+def _plan_default(name: str, scale: float = 1.0):
+    """Stage ``name`` of the default cycle from its planned start, at its default N times ``scale``."""
     from kamambare.gait.context import WalkContext
     from kamambare.gait.planner import build_walk, initial_state
 
     sc = default_scenario()
-    sc = replace(sc, optimizer=replace(sc.optimizer, N=N, N_swing=N_swing, grid_check=False))
+    sc = replace(sc, optimizer=replace(sc.optimizer, N_scale=scale, grid_check=False))
     ctx = WalkContext.from_scenario(sc)
     stages = build_walk(sc)
     st = initial_state(ctx)
@@ -72,25 +73,26 @@ def _plan_default(name: str, N: int, N_swing: int):
     return ctx, stages[k], st
 
 
-@pytest.mark.parametrize("name", ["I", "III (l=1)"])
+@pytest.mark.parametrize("name", ["I", "II (l=2)", "III (l=1)"])
 def test_the_half_estimate_bounds_the_change_to_the_2N_plan(name):
     """The default scenario's check (grid_reference = "half") against the 2N plan: its estimate at
     the default N is at least the change from N to 2N, and both are under the 1 % tolerance.  Stage
-    I stands for the support stages (III (l=2,4) converges faster: 0.04 % from 100 to 200), III (l=1)
-    for the swings (the slowest of them: the lifts; the mirrored stages give the same numbers)."""
+    I stands for the support stages (III (l=2,4) converges faster: 0.04 % from 100 to 200), II (l=2)
+    for the swings at N = 200, III (l=1) for the lifts at their N = 400 (the mirrored stages give the
+    same numbers)."""
     from kamambare.gait.grid import joule
 
     sc = default_scenario()
     opt = sc.optimizer
     assert opt.grid_check and opt.grid_reference == "half" and opt.grid_tolerance == 0.01
-    ctx, stage, start = _plan_default(name, opt.N, opt.N_swing)
+    ctx, stage, start = _plan_default(name)
     res, _ = stage.plan(ctx, start)
     check_grid(replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(ctx.scenario.optimizer,
                                                                                 grid_reference="half"))),
                stage, start, res)
     est = res.grid_error_estimate
     assert est["reference"] == "half" and est["N_reference"] == res.N // 2
-    ctx2, stage2, start2 = _plan_default(name, 2 * opt.N, 2 * opt.N_swing)
+    ctx2, stage2, start2 = _plan_default(name, 2.0)
     fine, _ = stage2.plan(ctx2, start2)
     assert fine.N == 2 * res.N
     change = abs(joule(fine) - joule(res)) / joule(fine)

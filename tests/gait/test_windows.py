@@ -50,7 +50,7 @@ def _urdf(model, name):  # type: ignore[no-untyped-def]
 
 def test_a_swing_has_the_urdf_windows_and_clearance_rows_but_no_via_point():
     p, ctx, st = _problem(1)  # II (l=2)
-    assert p.N == ctx.scenario.optimizer.N_swing
+    assert p.N == ctx.scenario.optimizer.N
     for js in p.joints:
         assert (js.theta_min, js.theta_max) == _urdf(ctx.model, js.name)
         assert js.via_points == ()
