@@ -11,8 +11,9 @@ from kamambare.gait.scenario import default_scenario_text
 def small_base_text(N: int = 20) -> str:
     head, *stages = default_scenario_text().split("[[stages]]")
     text = head + "[[stages]]" + stages[0] + "[[stages]]" + stages[1]
-    assert "N = 100" in text
-    return text.replace("N = 100", f"N = {N}")
+    assert "\nN = 200 " in text and "\ngrid_check = true" in text
+    # a coarse grid without the grid check's second plans (the sweep's own behaviour is tested)
+    return text.replace("\nN = 200 ", f"\nN = {N} ", 1).replace("\ngrid_check = true", "\ngrid_check = false", 1)
 
 
 def write_small_base(d: Path, name: str = "base.toml") -> Path:
