@@ -115,7 +115,10 @@ class ClearanceSpec:
     constraint at every sample (the thesis gives none: 0.02 m stands for the surface's roughness
     and the jaws' lower edge, which is at A; a swing that never leaves the surface is no swing).
     ramp_fraction: h_min is reached ramp_fraction·t_f after leaving a grip and kept until as long
-    before the next grip (a ramp in time, so that the constraint converges with the grid).
+    before the next grip (a ramp in time, so that the constraint converges with the grid).  0.25:
+    inactive on the default cycle (its swings fold the leg far above h_min); on the ceiling
+    example's 3 s swings the ramp binds and 0.1 doubled their cost (a grip pair 4.43 J against
+    2.84 J at 0.25, moving and holding).
     self_collision: check the planned motion of every stage for links that meet (Coal, the
     URDF's collision geometry; kamambare/mechanics/self_collision.py).
     closure_margin_rad [rad]: the one window margin that remains.  A support stage's independent
@@ -129,7 +132,7 @@ class ClearanceSpec:
     """
 
     height_m: float = 0.02
-    ramp_fraction: float = 0.1
+    ramp_fraction: float = 0.25
     self_collision: bool = True
     closure_margin_rad: float = 0.02
 

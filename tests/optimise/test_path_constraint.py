@@ -16,13 +16,14 @@ from kamambare.mechanics.clearance import Clearance, required_height
 from kamambare.optimise.path_constraint import PathRows
 
 N = 40
+RAMP = 0.1  # the clearance ramp these heights were chosen for (fixed here, not the default)
 H_MIN = 0.18  # [m]: high enough that the folded leg's optimum meets it (it stays above 0.15 m)
 
 
 def _plan(formulation: str, height: float):
     sc = default_scenario()
     sc = replace(sc, optimizer=replace(sc.optimizer, N=N, formulation=formulation),
-                 clearance=replace(sc.clearance, height_m=height),
+                 clearance=replace(sc.clearance, height_m=height, ramp_fraction=RAMP),
                  stages=tuple(replace(s, lift_height=0.0) for s in sc.stages))
     ctx = WalkContext.from_scenario(sc)
     stages = build_walk(sc)
