@@ -283,27 +283,48 @@ class GraspDistribution:
               active: object = None) -> Distributed:
         """J (6g, nv); B (K, nv).  ``active`` (K lists of (row, side)) fixes the active
         set (for derivatives); otherwise the QP finds it."""
+        return self.solve_samples(np.broadcast_to(J, (B.shape[0],) + J.shape), B, active)
+
+    def solve_samples(self, Js: np.ndarray, B: np.ndarray, active: object = None) -> Distributed:
+        """As :meth:`solve`, each sample k at its own configuration: Js (K, 6g, nv), B (K, nv).
+
+        Sample by sample as in the module text (the previous sample's active set first, ProxSuite
+        where that guess fails), computed in batches: the current active set is tried on a window
+        of the samples still to do at once (:meth:`_guesses`, one batched KKT solve), the samples
+        before the first failure are accepted (exactly what the sample-by-sample loop accepts: the
+        guess changes only at a failure), the failing one is solved by ProxSuite, and so on."""
         K, nv = B.shape
-        A = self._A(J)
         Ba = B[:, self.layout.active_v]
         X = np.empty((K, self.n))
-        acts = []
-        for k in range(K):
-            if active is not None:
-                act = active[k]
-            else:
-                # the previous sample's active set first (one KKT solve, accepted by its signs and
-                # feasibility); ProxSuite only when that guess fails
-                x = None if self._last_act is None else self._guess(J, Ba[k], self._last_act)
-                if x is not None:
-                    self.stats["kkt_guesses"] += 1
-                    X[k] = x
-                    acts.append(self._last_act)
-                    continue
-                act = self._qp(A, Ba[k], k, J)[1]
+        acts: list = [None] * K
+        if active is not None:
+            groups: dict = {}
+            for k in range(K):
+                groups.setdefault(tuple(active[k]), []).append(k)
+            for act, ks in groups.items():
+                ks = np.asarray(ks)
+                X[ks] = self._polish_samples(Js[ks], Ba[ks], act)[0]
+                for k in ks:
+                    acts[k] = active[k]
+        else:
+            k, window = 0, 16
+            while k < K:
+                if self._last_act is not None:
+                    stop = min(K, k + window)
+                    x, ok = self._guesses(Js[k:stop], Ba[k:stop], self._last_act)
+                    good = int(np.argmin(ok)) if not ok.all() else len(ok)
+                    X[k:k + good] = x[:good]
+                    acts[k:k + good] = [self._last_act] * good
+                    self.stats["kkt_guesses"] += good
+                    k += good
+                    window = 2 * window if good == len(ok) else 16
+                    if k == K or good == len(ok):
+                        continue
+                act = self._qp(self._A(Js[k]), Ba[k], k, Js[k])[1]
                 self._last_act = act
-            X[k] = self._polish(J, Ba[k], act)[0]
-            acts.append(act)
+                X[k] = self._polish(Js[k], Ba[k], act)[0]
+                acts[k] = act
+                k += 1
         tau = np.zeros((K, 16))
         locked = _locked(self.layout, nv)
         tau[:, locked - 6] = B[:, locked]
@@ -311,7 +332,7 @@ class GraspDistribution:
         lam = X[:, self.ng:]
         res = B.copy()
         res[:, 6:] -= tau
-        res -= lam @ J
+        res -= np.einsum("kc,kcv->kv", lam, Js)
         return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
 
     def _outcome(self, qp, A: np.ndarray, b: np.ndarray, *warm: np.ndarray):  # type: ignore[no-untyped-def]
@@ -365,75 +386,129 @@ class GraspDistribution:
 
         The joint rows of the equations of motion give τ_g = b_g − J_gᵀλ; what is left is
         min w ‖b_g − J_gᵀλ‖² + ε w ‖λ‖² s.t. J_ffᵀλ = b_ff and the active rows, a KKT
-        system in λ alone (6g + 6 + active, :meth:`_kkt_system`), solved by LU (least squares
+        system in λ alone (6g + 6 + active, :meth:`_kkt_systems`), solved by LU (least squares
         if singular).  One weight w for all motors (identical motors and gearboxes): a
         per-joint drive model makes it J_g W J_gᵀ and J_g W b_g, W = diag(w_j)."""
-        Kmat, rhs, Jg, bg, rows, m6 = self._kkt_system(J, b, act)
+        x, nu = self._polish_samples(J[None], b[None], act)
+        return x[0], nu[0]
+
+    def _guesses(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
+        """(x (K, n), ok (K,)): per sample the KKT point of ``act`` (the previous sample's active
+        set) and whether it is the sample's QP solution — primal feasible (every bound within
+        ``bound_tol``) with multipliers of the right signs: the QP is strictly convex, so it is
+        then its unique solution.  Js (K, 6g, nv), Ba (K, n_eq) the equations' active rows."""
+        x, nu = self._polish_samples(Js, Ba, act)
+        ok = np.ones(len(x), dtype=bool)
+        if nu.shape[1]:
+            sides = np.array([sd for _, sd in act], dtype=float)
+            scale = np.maximum(1.0, np.abs(nu).max(axis=1))
+            ok &= ~np.any(sides * nu < -1e-9 * scale[:, None], axis=1)
+        Cx = x @ self.C.T
+        ok &= ~(np.any(Cx > self.hi + self.bound_tol, axis=1) | np.any(Cx < self.lo - self.bound_tol, axis=1))
+        return x, ok
+
+    def _polish_samples(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
+        """:meth:`_polish` for K samples on one active set (batched LU; a sample whose system is
+        singular by least squares, as there): x (K, n), ν (K, active)."""
+        Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js, Ba, act)
         try:
-            sol = np.linalg.solve(Kmat, rhs)
+            sol = np.linalg.solve(Kmat, rhs[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
-            sol = np.linalg.lstsq(Kmat, rhs, rcond=None)[0]
-        lam = sol[:m6]
-        return np.concatenate([bg - Jg @ lam, lam]), sol[m6 + 6:]
+            sol = np.empty_like(rhs)
+            for k in range(len(rhs)):
+                try:
+                    sol[k] = np.linalg.solve(Kmat[k], rhs[k])
+                except np.linalg.LinAlgError:
+                    sol[k] = np.linalg.lstsq(Kmat[k], rhs[k], rcond=None)[0]
+        lam = sol[:, :m6]
+        return np.concatenate([bg - (Jg @ lam[:, :, None])[:, :, 0], lam], axis=1), sol[:, m6 + 6:]
 
-    def _guess(self, J: np.ndarray, b: np.ndarray, act):  # type: ignore[no-untyped-def]
-        """x when ``act`` (the previous sample's active set) is this sample's optimal one — its
-        KKT point primal feasible (every bound within ``bound_tol``) with multipliers of the
-        right signs: the QP is strictly convex, so it is then the QP's unique solution — else None."""
-        x, nu = self._polish(J, b, act)
-        sides = np.array([sd for _, sd in act], dtype=float)
-        if nu.size and np.any(sides * nu < -1e-9 * max(1.0, float(np.abs(nu).max()))):
-            return None
-        Cx = self.C @ x
-        if np.any(Cx > self.hi + self.bound_tol) or np.any(Cx < self.lo - self.bound_tol):
-            return None
-        return x
-
-    def _kkt_system(self, J: np.ndarray, b: np.ndarray, act):  # type: ignore[no-untyped-def]
-        """(Kmat, rhs, Jg, bg, rows, m6) of :meth:`_polish`'s KKT system in λ for b (n_eq,)."""
+    def _kkt_systems(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
+        """(Kmat (K, s, s), rhs (K, s), Jg (K, ng, 6g), bg (K, ng), m6): :meth:`_polish`'s KKT system in
+        λ for K samples on one active set, Js (K, 6g, nv), Ba (K, n_eq) (s = 6g + 6 + active)."""
         ng = self.ng
-        Jg = J[:, self.layout.idx_v_joints].T  # (ng, 6g) = J_gᵀ (A's joint rows)
-        Jff = J[:, self.layout.active_v[:6]].T  # (6, 6g)
-        bg = b[6:]
+        Jg = Js[:, :, self.layout.idx_v_joints].transpose(0, 2, 1)  # (K, ng, 6g)
+        Jff = Js[:, :, self.layout.active_v[:6]]  # (K, 6g, 6) = J_ffᵀᵀ
+        bg = Ba[:, 6:]
         rows = [i for i, _ in act]
-        E = np.vstack([Jff, self.C[rows, ng:]]) if rows else Jff
-        e = np.concatenate([b[:6], [self.hi[i] if sd > 0 else self.lo[i] for i, sd in act]])
-        m6 = Jg.shape[1]
-        Kmat = np.zeros((m6 + E.shape[0], m6 + E.shape[0]))
-        Kmat[:m6, :m6] = Jg.T @ Jg + self.lambda_regularisation * np.eye(m6)
-        Kmat[:m6, m6:] = E.T
-        Kmat[m6:, :m6] = E
-        return Kmat, np.concatenate([Jg.T @ bg, e]), Jg, bg, rows, m6
+        K, m6 = len(Js), Jg.shape[2]
+        s = m6 + 6 + len(rows)
+        Kmat = np.zeros((K, s, s))
+        JtJ = Jg.transpose(0, 2, 1) @ Jg
+        JtJ[:, np.arange(m6), np.arange(m6)] += self.lambda_regularisation
+        Kmat[:, :m6, :m6] = JtJ
+        Kmat[:, :m6, m6:m6 + 6] = Jff
+        Kmat[:, m6:m6 + 6, :m6] = Jff.transpose(0, 2, 1)
+        if rows:
+            Cr = self.C[rows, ng:]
+            Kmat[:, :m6, m6 + 6:] = Cr.T
+            Kmat[:, m6 + 6:, :m6] = Cr
+        rhs = np.empty((K, s))
+        rhs[:, :m6] = (Jg.transpose(0, 2, 1) @ bg[:, :, None])[:, :, 0]
+        rhs[:, m6:m6 + 6] = Ba[:, :6]
+        rhs[:, m6 + 6:] = [self.hi[i] if sd > 0 else self.lo[i] for i, sd in act]
+        return Kmat, rhs, Jg, bg, m6
 
     def sensitivity(self, J: np.ndarray, b: np.ndarray, act, dJ: np.ndarray, db: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
         """(ng, p) the derivatives of the grounded joints' τ_g along p directions, the active
         set ``act`` held: J (6g, nv) and b (n_eq,) (the equations' active rows) at the point,
-        dJ (p, 6g, nv) and db (n_eq, p) their derivatives along each direction.
+        dJ (p, 6g, nv) and db (n_eq, p) their derivatives along each direction
+        (:meth:`sensitivities` for one sample)."""
+        return self.sensitivities(J[None], b[None], [act], dJ[None], db[None])[0]
+
+    def sensitivities(self, Js: np.ndarray, Ba: np.ndarray, acts, dJ: np.ndarray, dB: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """(K, ng, p) the derivatives of the grounded joints' τ_g along p directions for K samples,
+        each with its active set ``acts[k]`` held: Js (K, 6g, nv) and Ba (K, n_eq) (the equations'
+        active rows) at the points, dJ (K, p_J, 6g, nv) the derivatives of J_c along the first
+        p_J ≤ p directions (zero along the others), dB (K, n_eq, p) those of b along all p.
 
         The polished distribution solves K(J) s = r(J, b), s = (λ, ν) (:meth:`_polish`); with
         the active set fixed it is smooth, and (implicit function theorem)
         δs = K⁻¹ (δr − δK s), δτ_g = δb_g − δJ_g λ − J_g δλ, where
         K = [J_gᵀJ_g + εI, Eᵀ; E, 0], E = [J_ffᵀ; C_active], r = [J_gᵀ b_g; b_ff; bounds]
-        (C, the bounds and so δE's C rows are constant: the grips are welded)."""
-        Kmat, rhs, Jg, bg, rows, m6 = self._kkt_system(J, b, act)
-        # least squares with a cut-off: on a degenerate active set (rows dependent with the platform's
-        # equations, seen on turning strokes) K is singular in the multipliers, while the primal
-        # part (λ, τ) is unique (the QP is strictly convex): the minimum-norm solve keeps it exact
-        sol = np.linalg.lstsq(Kmat, rhs, rcond=1e-12)[0]
-        lam, nu = sol[:m6], sol[m6:]
-        p = db.shape[1]
+        (C, the bounds and so δE's C rows are constant: the grips are welded).  K⁻¹ is the
+        pseudo-inverse with a cut-off (1e-12 relative, by SVD, as least squares): on a degenerate
+        active set (rows dependent with the platform's equations, seen on turning strokes) K is
+        singular in the multipliers, while the primal part (λ, τ) is unique (the QP is strictly
+        convex): the minimum-norm solve keeps it exact.  Samples sharing an active set are
+        solved as one batch."""
+        K, _, p = dB.shape
+        pJ = dJ.shape[1]
         gv, ffv = self.layout.idx_v_joints, self.layout.active_v[:6]
-        dJg = dJ[:, :, gv].transpose(0, 2, 1)  # (p, ng, 6g)
-        dJff = dJ[:, :, ffv].transpose(0, 2, 1)  # (p, 6, 6g)
-        dbg = db[6:]  # (ng, p)
-        R = np.zeros((Kmat.shape[0], p))
-        # δr − δK s, per direction
-        R[:m6] = (np.einsum("pgc,g->cp", dJg, bg) + Jg.T @ dbg
-                  - np.einsum("pgc,gd,d->cp", dJg, Jg, lam) - np.einsum("gc,pgd,d->cp", Jg, dJg, lam)
-                  - np.einsum("pfc,f->cp", dJff, nu[:6]))
-        R[m6:m6 + 6] = db[:6] - np.einsum("pfc,c->fp", dJff, lam)
-        ds = np.linalg.lstsq(Kmat, R, rcond=1e-12)[0]
-        return dbg - np.einsum("pgc,c->gp", dJg, lam) - Jg @ ds[:m6]
+        out = np.empty((K, self.ng, p))
+        groups: dict = {}
+        for k, act in enumerate(acts):
+            groups.setdefault(tuple(act), []).append(k)
+        for act, ks in groups.items():
+            ks = np.asarray(ks)
+            Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js[ks], Ba[ks], act)
+            U, sv, Vt = np.linalg.svd(Kmat)
+            sinv = np.where(sv > 1e-12 * sv[:, :1], 1.0 / np.where(sv > 0, sv, 1.0), 0.0)
+
+            def pinv_apply(R: np.ndarray) -> np.ndarray:  # K⁺ R, R (k, s, ·)
+                return Vt.transpose(0, 2, 1) @ (sinv[:, :, None] * (U.transpose(0, 2, 1) @ R))
+
+            sol = pinv_apply(rhs[:, :, None])[:, :, 0]
+            lam, nu = sol[:, :m6], sol[:, m6:]
+            dJk = dJ[ks]
+            dJg = dJk[:, :, :, gv].transpose(0, 1, 3, 2)  # (k, pJ, ng, 6g)
+            dJff = dJk[:, :, :, ffv].transpose(0, 1, 3, 2)  # (k, pJ, 6, 6g)
+            dbg = dB[ks, 6:]  # (k, ng, p)
+            JgT = Jg.transpose(0, 2, 1)
+            DL = np.einsum("kpgc,kc->kgp", dJg, lam)  # δJ_g λ (k, ng, pJ)
+            resid = bg - (Jg @ lam[:, :, None])[:, :, 0]  # b_g − J_g λ
+            R = np.zeros((len(ks), Kmat.shape[1], p))
+            # δr − δK s, per direction
+            R[:, :m6] = JgT @ dbg
+            R[:, :m6, :pJ] += (np.einsum("kpgc,kg->kcp", dJg, resid) - JgT @ DL
+                               - np.einsum("kpfc,kf->kcp", dJff, nu[:, :6]))
+            R[:, m6:m6 + 6] = dB[ks, :6]
+            R[:, m6:m6 + 6, :pJ] -= np.einsum("kpfc,kc->kfp", dJff, lam)
+            ds = pinv_apply(R)
+            o = dbg - Jg @ ds[:, :m6]
+            o[:, :, :pJ] -= DL
+            out[ks] = o
+        return out
 
     def kkt_residuals(self, J: np.ndarray, b: np.ndarray, x: np.ndarray) -> dict:
         """The KKT conditions of the distribution QP at x (for tests): stationarity

@@ -422,14 +422,9 @@ class SupportLoad:
         mo = self._evaluate(Q, J, dth, ddth, derivs=True, check=False, motion_only=True)
         _, dV, dA, dBq = self._motion_theta_derivatives(mo, Nt, dth, ddth)
         dAdv, dBdv, dBda = self._motion_rate_derivatives(mo, Nt)
-        dJ = self._jacobian_variations(Q, Nt)
-        dJ_all = np.zeros((K, 3 * n, self.n_con, self.model.nv))
-        dJ_all[:, :n] = dJ
+        dJ = self._jacobian_variations(Q, Nt)  # (J_c moves along θ only)
         dB_all = np.concatenate([dBq, dBdv, dBda], axis=2)  # (K, n_act, 3n): θ, θ̇, θ̈ columns
-        dist = self.contact
-        dtau = np.empty((K, len(self.chain.idx_v_joints), 3 * n))
-        for k in range(K):
-            dtau[k] = dist.sensitivity(J[k], mo["B"][k], base["active"][k], dJ_all[k], dB_all[k])
+        dtau = self.contact.sensitivities(J, mo["B"], base["active"], dJ, dB_all)
         vj = self.dep_vj
         zero = np.zeros((K, len(vj), n))
         d_dth = np.concatenate([dV[:, vj], Nt[:, vj], zero], axis=2)
@@ -641,10 +636,19 @@ class SupportLoad:
                 gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
+        fr = ch.friction
+        if hasattr(dist, "solve_samples"):  # the grasp: every sample's QP in one batched call
+            Bf = np.empty((K, m.nv))
+            for k in range(K):
+                Bf[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+            if fr is not None:
+                Bf[:, 6:] += fr.torque(V[:, 6:])
+            out = dist.solve_samples(J, Bf, active)
+            return {"tau": out.tau[:, self.cols], "N": Nt, "active": out.info["active"],
+                    "tau_dep": out.tau[:, self.dep_cols], "V": V, "A": A}
         tau = np.empty((K, self.n))
         tau_dep = np.empty((K, len(self.dep_cols)))
         acts = []
-        fr = ch.friction
         for k in range(K):
             b = pin.rnea(m, d, Q[k], V[k], A[k]).copy()
             FE = XE = None

@@ -319,7 +319,8 @@ def test_grasp_active_set_guess_gives_the_qp_solution(monkeypatch):
     assert dist.stats["kkt_guesses"] > 0
     ch = chain_with("grasp")
     cold = SupportLoad(ch)
-    monkeypatch.setattr(cold.contact, "_guess", lambda J, b, act: None)  # ProxSuite on every sample
+    monkeypatch.setattr(cold.contact, "_guesses",  # ProxSuite on every sample
+                        lambda Js, Ba, act: (np.zeros((len(Js), cold.contact.n)), np.zeros(len(Js), dtype=bool)))
     tau_c, dep_c = cold.with_dependent(*x)
     assert cold.contact.stats["kkt_guesses"] == 0 and cold.contact.stats["qp_solves"] >= len(x[0])
     assert np.abs(tau - tau_c).max() < 1e-10
