@@ -157,6 +157,19 @@ def _locked(layout: Layout, nv: int) -> np.ndarray:
     return _LOCKED[key]
 
 
+class _Pseudoinverse:
+    """The pseudo-inverses of a stack of matrices (K, s, s) by SVD, singular values at or below
+    ``rcond`` times the largest cut off (what ``numpy.linalg.lstsq(…, rcond)`` does, batched)."""
+
+    def __init__(self, M: np.ndarray, rcond: float) -> None:
+        self.U, sv, self.Vt = np.linalg.svd(M)
+        self.sinv = np.where(sv > rcond * sv[:, :1], 1.0 / np.where(sv > 0, sv, 1.0), 0.0)
+
+    def apply(self, R: np.ndarray) -> np.ndarray:
+        """M⁺ R for R (K, s, c)."""
+        return self.Vt.transpose(0, 2, 1) @ (self.sinv[:, :, None] * (self.U.transpose(0, 2, 1) @ R))
+
+
 class ThesisDistribution:
     """The thesis's load path (see the module text): (4.8) over i = 2..4, θ1 passive,
     coupling at E by force only, (4.13) as a pseudo-inverse."""
@@ -482,13 +495,8 @@ class GraspDistribution:
         for act, ks in groups.items():
             ks = np.asarray(ks)
             Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js[ks], Ba[ks], act)
-            U, sv, Vt = np.linalg.svd(Kmat)
-            sinv = np.where(sv > 1e-12 * sv[:, :1], 1.0 / np.where(sv > 0, sv, 1.0), 0.0)
-
-            def pinv_apply(R: np.ndarray) -> np.ndarray:  # K⁺ R, R (k, s, ·)
-                return Vt.transpose(0, 2, 1) @ (sinv[:, :, None] * (U.transpose(0, 2, 1) @ R))
-
-            sol = pinv_apply(rhs[:, :, None])[:, :, 0]
+            pinv = _Pseudoinverse(Kmat, 1e-12)
+            sol = pinv.apply(rhs[:, :, None])[:, :, 0]
             lam, nu = sol[:, :m6], sol[:, m6:]
             dJk = dJ[ks]
             dJg = dJk[:, :, :, gv].transpose(0, 1, 3, 2)  # (k, pJ, ng, 6g)
@@ -504,7 +512,7 @@ class GraspDistribution:
                                - np.einsum("kpfc,kf->kcp", dJff, nu[:, :6]))
             R[:, m6:m6 + 6] = dB[ks, :6]
             R[:, m6:m6 + 6, :pJ] -= np.einsum("kpfc,kc->kfp", dJff, lam)
-            ds = pinv_apply(R)
+            ds = pinv.apply(R)
             o = dbg - Jg @ ds[:, :m6]
             o[:, :, :pJ] -= DL
             out[ks] = o
