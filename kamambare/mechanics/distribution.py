@@ -157,17 +157,47 @@ def _locked(layout: Layout, nv: int) -> np.ndarray:
     return _LOCKED[key]
 
 
-class _Pseudoinverse:
-    """The pseudo-inverses of a stack of matrices (K, s, s) by SVD, singular values at or below
-    ``rcond`` times the largest cut off (what ``numpy.linalg.lstsq(…, rcond)`` does, batched)."""
+class _KKTInverse:
+    """Solves with a stack of KKT matrices K = [H, Eᵀ; E, 0] (k, s, s), H = J_gᵀJ_g + εI positive
+    definite, E (k, s − m6, m6) the rows below it: the pseudo-inverse with singular values at or
+    below ``rcond`` times the largest cut off (what ``numpy.linalg.lstsq(…, rcond)`` returns).
 
-    def __init__(self, M: np.ndarray, rcond: float) -> None:
-        self.U, sv, self.Vt = np.linalg.svd(M)
-        self.sinv = np.where(sv > rcond * sv[:, :1], 1.0 / np.where(sv > 0, sv, 1.0), 0.0)
+    Where E has full row rank with a margin (its smallest singular value above ``E_rtol`` times
+    its largest) K is nonsingular, its smallest singular value of order (σ_min(E)/σ_max(E))² or
+    more relative to its largest — far above the cut-off — so the cut removes nothing and the
+    pseudo-inverse is the inverse: solved by LU (batched), the same to round-off at a seventh of
+    the cost.  Otherwise (a degenerate active set: rows of E dependent, K singular) by SVD."""
+
+    E_rtol: float = 1e-4
+
+    def __init__(self, K: np.ndarray, m6: int, rcond: float) -> None:
+        self.K = K
+        E = K[:, m6:, :m6]
+        ev = np.linalg.eigvalsh(E @ E.transpose(0, 2, 1))  # σ(E)², ascending
+        lu = ev[:, 0] > (self.E_rtol ** 2) * ev[:, -1]
+        self.lu = np.flatnonzero(lu)
+        self._by_svd(np.flatnonzero(~lu), rcond)
+        self.rcond = rcond
+
+    def _by_svd(self, rows: np.ndarray, rcond: float) -> None:
+        self.svd = rows
+        if rows.size:
+            self.U, sv, self.Vt = np.linalg.svd(self.K[rows])
+            self.sinv = np.where(sv > rcond * sv[:, :1], 1.0 / np.where(sv > 0, sv, 1.0), 0.0)
 
     def apply(self, R: np.ndarray) -> np.ndarray:
-        """M⁺ R for R (K, s, c)."""
-        return self.Vt.transpose(0, 2, 1) @ (self.sinv[:, :, None] * (self.U.transpose(0, 2, 1) @ R))
+        """K⁺ R for R (k, s, c)."""
+        out = np.empty(R.shape)
+        if self.lu.size:
+            try:
+                out[self.lu] = np.linalg.solve(self.K[self.lu], R[self.lu])
+            except np.linalg.LinAlgError:  # exactly singular after all: every sample by SVD
+                self.lu = self.lu[:0]
+                self._by_svd(np.arange(len(self.K)), self.rcond)
+        if self.svd.size:
+            out[self.svd] = self.Vt.transpose(0, 2, 1) @ (self.sinv[:, :, None]
+                                                          * (self.U.transpose(0, 2, 1) @ R[self.svd]))
+        return out
 
 
 class ThesisDistribution:
@@ -307,7 +337,21 @@ class GraspDistribution:
         before the first failure are accepted (exactly what the sample-by-sample loop accepts: the
         guess changes only at a failure), the failing one is solved by ProxSuite, and so on."""
         K, nv = B.shape
-        Ba = B[:, self.layout.active_v]
+        X, acts = self.solve_active(Js, B[:, self.layout.active_v], active)
+        tau = np.zeros((K, 16))
+        locked = _locked(self.layout, nv)
+        tau[:, locked - 6] = B[:, locked]
+        tau[:, self.layout.idx_v_joints - 6] = X[:, :self.ng]
+        lam = X[:, self.ng:]
+        res = B.copy()
+        res[:, 6:] -= tau
+        res -= np.einsum("kc,kcv->kv", lam, Js)
+        return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
+
+    def solve_active(self, Js: np.ndarray, Ba: np.ndarray, active: object = None):  # type: ignore[no-untyped-def]
+        """(X (K, n) = (τ_g, λ) per sample, the K active sets) for the equations' active rows
+        Ba (K, n_eq) at Js (K, 6g, nv): what :meth:`solve_samples` distributes."""
+        K = len(Ba)
         X = np.empty((K, self.n))
         acts: list = [None] * K
         if active is not None:
@@ -338,15 +382,7 @@ class GraspDistribution:
                 X[k] = self._polish(Js[k], Ba[k], act)[0]
                 acts[k] = act
                 k += 1
-        tau = np.zeros((K, 16))
-        locked = _locked(self.layout, nv)
-        tau[:, locked - 6] = B[:, locked]
-        tau[:, self.layout.idx_v_joints - 6] = X[:, :self.ng]
-        lam = X[:, self.ng:]
-        res = B.copy()
-        res[:, 6:] -= tau
-        res -= np.einsum("kc,kcv->kv", lam, Js)
-        return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
+        return X, acts
 
     def _outcome(self, qp, A: np.ndarray, b: np.ndarray, *warm: np.ndarray):  # type: ignore[no-untyped-def]
         """Solve ``qp`` (from ``warm`` = (x, y, z) when given), count it, and return (x, y, z, the
@@ -495,7 +531,7 @@ class GraspDistribution:
         for act, ks in groups.items():
             ks = np.asarray(ks)
             Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js[ks], Ba[ks], act)
-            pinv = _Pseudoinverse(Kmat, 1e-12)
+            pinv = _KKTInverse(Kmat, m6, 1e-12)
             sol = pinv.apply(rhs[:, :, None])[:, :, 0]
             lam, nu = sol[:, :m6], sol[:, m6:]
             dJk = dJ[ks]

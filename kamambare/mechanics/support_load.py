@@ -415,11 +415,13 @@ class SupportLoad:
         linear KKT system K(J) s = r(J, b); its derivative along a direction with δJ, δb is
         K⁻¹(δr − δK s) (:meth:`GraspDistribution.sensitivity`), δb from Pinocchio's RNEA and
         kinematics derivatives, δJ from the frame Jacobian time variation."""
-        base = self._evaluate_contact(Q, J, dth, ddth)
-        self._remember(Q, J, R, base["N"])
-        Nt = base["N"]
         K, n = dth.shape
-        mo = self._evaluate(Q, J, dth, ddth, derivs=True, check=False, motion_only=True)
+        mo = self._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True)
+        Nt = mo["N"]
+        self._remember(Q, J, R, Nt)
+        # the distribution of b = M a + h (the active rows, from the RNEA derivatives' pass)
+        X, acts = self.contact.solve_active(J, mo["B"])
+        base = {"tau": X[:, self.ind_g], "tau_dep": X[:, self.dep_g], "active": acts, "V": mo["V"], "A": mo["A"]}
         _, dV, dA, dBq = self._motion_theta_derivatives(mo, Nt, dth, ddth)
         dAdv, dBdv, dBda = self._motion_rate_derivatives(mo, Nt)
         dJ = self._jacobian_variations(Q, Nt)  # (J_c moves along θ only)

@@ -325,3 +325,46 @@ def test_grasp_active_set_guess_gives_the_qp_solution(monkeypatch):
     assert cold.contact.stats["kkt_guesses"] == 0 and cold.contact.stats["qp_solves"] >= len(x[0])
     assert np.abs(tau - tau_c).max() < 1e-10
     assert np.abs(dep.tau - dep_c.tau).max() < 1e-10
+
+
+def _kkt_stack(degenerate: bool, k: int = 6, m6: int = 12, r: int = 8, seed: int = 3):
+    """k KKT matrices [H, Eᵀ; E, 0] shaped like the grasp's: H = JᵀJ + 1e-8 I (J of rank 8 < m6:
+    H has eigenvalues of 1e-8), E (r, m6); ``degenerate``: E's last row a combination of two others."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(k):
+        Jg = rng.standard_normal((8, m6))
+        H = Jg.T @ Jg + 1e-8 * np.eye(m6)
+        E = rng.standard_normal((r, m6))
+        if degenerate:
+            E[-1] = 0.3 * E[0] - 0.7 * E[1]
+        K = np.zeros((m6 + r, m6 + r))
+        K[:m6, :m6], K[:m6, m6:], K[m6:, :m6] = H, E.T, E
+        out.append(K)
+    return np.array(out), m6, rng.standard_normal((k, m6 + r, 3))
+
+
+@pytest.mark.parametrize("degenerate", [False, True])
+def test_kkt_inverse_is_least_squares_with_its_cut_off(degenerate):
+    """The grasp sensitivity's batched KKT solve (LU where E has full row rank, SVD where not) is
+    numpy's lstsq with rcond 1e-12, sample by sample, on regular and on degenerate active sets."""
+    from kamambare.mechanics.distribution import _KKTInverse
+
+    K, m6, R = _kkt_stack(degenerate)
+    inv = _KKTInverse(K, m6, 1e-12)
+    assert (inv.svd.size == len(K)) if degenerate else (inv.lu.size == len(K))
+    got = inv.apply(R)
+    for k in range(len(K)):
+        ref = np.linalg.lstsq(K[k], R[k], rcond=1e-12)[0]
+        assert np.abs(got[k] - ref).max() < 1e-11 * max(1.0, np.abs(ref).max())
+
+
+def test_kkt_inverse_check_sees_lu_on_a_degenerate_set(monkeypatch):
+    """The same comparison with LU forced on the degenerate active set (no rank screen) fails."""
+    from kamambare.mechanics.distribution import _KKTInverse
+
+    monkeypatch.setattr(_KKTInverse, "E_rtol", 0.0)
+    K, m6, R = _kkt_stack(True)
+    got = _KKTInverse(K, m6, 1e-12).apply(R)
+    ref = np.array([np.linalg.lstsq(K[k], R[k], rcond=1e-12)[0] for k in range(len(K))])
+    assert np.abs(got - ref).max() > 1e-3 * max(1.0, np.abs(ref).max())
