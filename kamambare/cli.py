@@ -373,9 +373,23 @@ def _version() -> str:
         return "(not installed: no version metadata)"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, read from the package's metadata only when asked
+    (importlib.metadata and the read cost ≈ 15 ms of every command's start-up otherwise)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, **kw: Any) -> None:
+        super().__init__(option_strings, dest=dest, nargs=0, default=argparse.SUPPRESS,
+                         help="show program's version number and exit", **kw)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        parser._print_message(f"{parser.prog} {_version()}\n", sys.stdout)
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.")
-    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    p.add_argument("--version", action=_VersionAction)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     pl = sub.add_parser("plan", help="plan one gait cycle and write results.json, plots and a replay")
