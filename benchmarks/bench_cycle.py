@@ -1,9 +1,13 @@
 #!/usr/bin/env python3
 """Benchmark: the whole default cycle, `kamambare plan --no-plots --no-replay`, start-up included.
 
-Prints the wall time of each run (a fresh process each time, as a user runs it), the median, the
-per-stage processing times of the last run, and the thesis's figure (56.99 s in MATLAB R2008b on a
-Core Duo T6400) as a ratio, beside the issue's targets (≤ 1 s for the process, ≤ 0.3 s planning).  Usage:
+Prints the wall time of each run (a fresh process each time, as a user runs it), the median, where
+the time went (medians over the runs, from the command's ``KAMAMBARE_TIMING=1`` line: the
+interpreter's start and the command line's own import before ``main``, the planner's modules'
+import, the build — scenario, model, start states —, the stages' planning on the worker processes,
+the writing of results.json and scenario.toml), the per-stage processing times of the last run, and
+the thesis's figure (56.99 s in MATLAB R2008b on a Core Duo T6400) as a ratio, beside the issue's
+targets (≤ 1 s for the process, ≤ 0.3 s planning).  Usage:
 
     python benchmarks/bench_cycle.py [--runs 5] [--jobs J]
 
@@ -14,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import statistics
 import subprocess
 import sys
@@ -33,19 +39,27 @@ def main() -> None:
     subprocess.run([sys.executable, "-m", "compileall", "-q", str(Path(__file__).resolve().parents[1] / "kamambare")],
                    check=True)
     walls = []
+    parts: dict[str, list[float]] = {}
     doc = None
     for k in range(args.runs):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "out"
             t0 = time.perf_counter()
             p = subprocess.run([sys.executable, "-m", "kamambare.cli", "plan", "--no-plots", "--no-replay",
-                                "--out", str(out), *extra], capture_output=True, text=True)
+                                "--out", str(out), *extra], capture_output=True, text=True,
+                               env={**os.environ, "KAMAMBARE_TIMING": "1"})
             wall = time.perf_counter() - t0
             if p.returncode != 0:
                 print(p.stderr[-2000:])
                 raise SystemExit(f"plan failed with exit {p.returncode}")
             doc = json.loads((out / "results.json").read_text())
         walls.append(wall)
+        line = next((ln for ln in p.stderr.splitlines() if "timing: " in ln), "")
+        got = {k: float(v) for k, v in re.findall(r"(\w+) ([0-9.]+) s", line.split("timing: ", 1)[-1])}
+        if "main" in got:
+            got["start-up"] = wall - got["main"]  # the interpreter, the command line's import, the exit
+        for part, secs in got.items():
+            parts.setdefault(part, []).append(secs)
         t = doc["totals"]
         print(f"run {k + 1}: {wall:.2f} s wall (start-up included); planning {t['planning_wall_s']:.2f} s wall "
               f"on {t['planning_jobs']} process(es)", flush=True)
@@ -53,6 +67,11 @@ def main() -> None:
     med = statistics.median(walls)
     print(f"median of {len(walls)} runs: {med:.2f} s, worst {max(walls):.2f} s   "
           f"(target ≤ 1 s); the thesis's 56.99 s per cycle in MATLAB is {56.99 / med:.0f}× this")
+    if parts:
+        names = [k for k in ("start-up", "import", "build", "plan", "write") if k in parts]
+        print("where the time went (medians): " + ", ".join(f"{k} {statistics.median(parts[k]):.3f} s" for k in names)
+              + "   (start-up: the interpreter and the command line's own import, to main, and the exit; "
+              "import: the planner's modules; plan target ≤ 0.3 s)")
     print("per stage (last run):")
     for s in doc["stages"]:
         print(f"  {s['name']:<12} {s['method']:<12} k = {s['iterations']:>3}  t_proc = {s['t_proc_s']:.3f} s")

@@ -172,19 +172,36 @@ def _progress_reporter() -> Any:
                         interval_s=interval)
 
 
-def cmd_plan(args: argparse.Namespace) -> int:
-    from . import progress as solver_progress
+#: perf_counter() when :func:`main` was entered (the start of a command's own time)
+_T_MAIN: float | None = None
 
+
+def _timing_line(timing: dict[str, float]) -> str:
+    """The ``KAMAMBARE_TIMING=1`` line: where a plan's time went, in seconds (read by
+    benchmarks/bench_cycle.py): the planner's modules' import, the build (scenario, model,
+    start states), the stages' planning (worker processes included), the writing (results.json,
+    scenario.toml, the rename; figures and replay page when asked) and the whole time in main."""
+    keys = ("import", "build", "plan", "write", "main")
+    return "timing: " + ", ".join(f"{k} {timing[k]:.3f} s" for k in keys if k in timing)
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    timing: dict[str, float] = {}
+    t_import = time.perf_counter()
+    from . import progress as solver_progress
+    from .gait import plan_cycle
+    from .output.results import build_results, write_results
+    from .parallel import fork_map, worker_count
+
+    t_build = time.perf_counter()
+    timing["import"] = t_build - t_import
     out = Path(args.out)
     scenario = _load(args)
     scenario_text = _scenario_text(args)
     parent = _check_out(out, args.force)
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
-
-    from .gait import plan_cycle
-    from .output.results import build_results, write_results
-    from .parallel import fork_map, worker_count
+    timing["build"] = time.perf_counter() - t_build
 
     t_start = time.perf_counter()
 
@@ -201,10 +218,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         progress(f"planning {len(scenario.stages)} stages from {scenario.source}")
         t_plan = time.perf_counter()
         with solver_progress.listening(reporter):
-            stages = plan_cycle(scenario, progress, jobs=args.jobs)
+            stages = plan_cycle(scenario, progress, jobs=args.jobs, timing=timing)
         if reporter is not None:
             reporter.close()
         planning = {"wall_s": time.perf_counter() - t_plan, "jobs": worker_count(len(stages), args.jobs)}
+        t_write = time.perf_counter()
         results = build_results(stages, scenario, planning=planning)
         write_results(tmp / "results.json", results)
         (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")
@@ -234,6 +252,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
             _remove(old)
         else:
             os.replace(tmp, final)
+        timing["write"] = time.perf_counter() - t_write
     except OSError as exc:
         if tmp is not None:
             _remove(tmp)
@@ -254,6 +273,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     print(format_table(results))
     _say(f"wrote {out}/ (results.json, scenario.toml{'' if args.no_plots else ', plots/'}"
          f"{'' if args.no_replay else ', replay.html'})")
+    if os.environ.get("KAMAMBARE_TIMING", "") not in ("", "0"):
+        if _T_MAIN is not None:
+            timing["main"] = time.perf_counter() - _T_MAIN
+        _say(_timing_line(timing))
     bad = [s["name"] for s in results["stages"] if not s["converged"]]
     if bad:
         err = NotConvergedError(f"stage(s) {', '.join(bad)} did not converge; results written for inspection")
@@ -458,6 +481,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     import signal
 
+    global _T_MAIN
+    _T_MAIN = time.perf_counter()
     saved = {}
     for sig in (signal.SIGTERM, signal.SIGHUP):
         try:

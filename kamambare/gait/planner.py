@@ -3,6 +3,7 @@ worker processes from start states known before anything is optimised."""
 
 from __future__ import annotations
 
+import time
 from typing import Callable
 
 import numpy as np
@@ -67,8 +68,8 @@ def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[Stage
         raise exc.within(stage=stage.spec.name)
 
 
-def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None
-               ) -> list[StageResult]:
+def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
+               timing: dict[str, float] | None = None) -> list[StageResult]:
     """Plan every stage of the scenario; each starts where the previous ended.
 
     Every stage starts and ends at rest at a configuration its targets fix, so all
@@ -78,9 +79,14 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     configuration is checked against the next one's start (``CONTINUITY_TOL``).
     The plan is the same for any ``jobs``.
 
+    ``timing``, when given, gets the seconds spent building (the context: model and
+    scenario; the stages; their start states) added to its ``"build"`` and those planning
+    the stages (worker processes included) as ``"plan"``.
+
     Raises the project's errors (with the stage named): InputError, InfeasibleError
     (unreachable targets, limits no t_f meets), NotConvergedError.
     """
+    t0 = time.perf_counter()
     ctx = WalkContext.from_scenario(scenario)
     stages = build_walk(scenario)
     starts = [initial_state(ctx)]
@@ -100,6 +106,7 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
             progress(f"stage {k + 1}/{n}: {res.name} ({res.kind}): {res.method}, k = {res.iterations}, "
                      f"converged = {res.converged}, {res.t_proc_s:.3f} s")
 
+    t1 = time.perf_counter()
     if jobs > 1 and progress is not None:
         progress(f"planning {n} stages on {jobs} processes")
     # the support stages first: they take the longest (closed-chain loads)
@@ -117,6 +124,9 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
                          f"planning it again from there")
             starts[k] = prev
             record(k, *_plan_stage(ctx, stages[k], starts[k]))
+    if timing is not None:
+        timing["build"] = timing.get("build", 0.0) + (t1 - t0)
+        timing["plan"] = time.perf_counter() - t1
     t = 0.0
     for k in range(n):  # the stages' times, after any t_f extensions
         t += results[k].t_f  # type: ignore[union-attr]
