@@ -136,7 +136,7 @@ def fake_planner(monkeypatch, synthetic_stages):
     mod = types.ModuleType("kamambare.gait")
     state = {"raise": None}
 
-    def plan_cycle(scenario, progress=None, jobs=None):
+    def plan_cycle(scenario, progress=None, jobs=None, timing=None):
         if progress:
             progress("stand-in planner")
         if state["raise"] is not None:
