@@ -135,7 +135,7 @@ class SupportStage:
         def attempt(t_f: float):  # type: ignore[no-untyped-def]
             problem = _problem(spec, ctx, joints, t_f, cap=None)
             sol = _solve(problem, load, ctx)
-            traj = chain.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+            traj = load.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)  # (= chain.trajectory, warm)
             out = self._assemble(ctx, state, sol, traj, independent, windows, t_f)
             record_contact(out[0], ctx, chain, traj.lam)
             return out

@@ -79,7 +79,7 @@ import pinocchio as pin
 
 from ..errors import ClosureError, InputError, JointLimitError, SingularityError
 from ..robot.model import JOINT_NAMES
-from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain
+from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTrajectory
 from .distribution import e_dual_actions, e_wrenches
 from .dynamics import LoadSeries
 from .loads import DependentSeries
@@ -435,6 +435,48 @@ class SupportLoad:
         dep = DependentSeries(self.dep_names, base["tau_dep"], base["V"][:, vj], base["A"][:, vj],
                               d_tau=dtau[:, self.dep_g], d_dtheta=d_dth, d_ddtheta=d_ddth)
         return LoadSeries(base["tau"], Dt[:, :, :n], Dt[:, :, n:2 * n], Dt[:, :, 2 * n:], dep)
+
+    def trajectory(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> SupportTrajectory:
+        """The stage's motion at the samples: what :meth:`SupportChain.trajectory` gives (q, v, a,
+        the 16 joints' torques, λ and cond K_d per sample) from this load's warm-started positions
+        (the optimiser's last calls were at or next to these θ) and one batched distribution,
+        where the chain continues from q_start sample by sample and distributes each alone.  The
+        same model: q on the closure to the tighter ``newton_tol``, v = N θ̇, a = N θ̈ + a_d,
+        τ and λ from the contact distribution of b = M a + h (the locked legs' rows: their
+        holding torques).  Under a contact model without batched samples (the thesis's, the
+        weld) it is the chain's own trajectory."""
+        if not hasattr(self.contact, "solve_samples"):
+            return self.chain.trajectory(theta, dtheta, ddtheta)
+        th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
+        Q, J, R = self._positions(th)
+        Jinv, Nt = self._tangents(Q, J, True)
+        self._remember(Q, J, R, Nt)
+        m, d = self.model, self.data
+        V = np.einsum("kvn,kn->kv", Nt, dth)
+        A = np.einsum("kvn,kn->kv", Nt, ddth)
+        A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]
+        B = np.empty((len(Q), m.nv))
+        for k in range(len(Q)):
+            B[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+        if self.chain.friction is not None:
+            B[:, 6:] += self.chain.friction.torque(V[:, 6:])
+        out = self.contact.solve_samples(J, B)
+        sv = np.linalg.svd(J[:, :, self.dep_v], compute_uv=False)
+        with np.errstate(divide="ignore"):
+            cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+        return SupportTrajectory(Q, V, A, out.tau, out.lam, cond)
+
+    def _drift(self, Q: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """γ (K, 6g, 1): the grip frames' LOCAL accelerations at velocity V and zero acceleration
+        (J_c a = −γ on the closure)."""
+        m, d = self.model, self.data
+        zero = np.zeros(m.nv)
+        gam = np.empty((len(Q), self.n_con, 1))
+        for k in range(len(Q)):
+            pin.forwardKinematics(m, d, Q[k], V[k], zero)
+            for c, f in enumerate(self.frames):
+                gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+        return gam
 
     def reference_load(self, theta, dtheta, ddtheta, with_derivatives: bool = True) -> LoadSeries:  # type: ignore[no-untyped-def]
         """The slow reference: :meth:`SupportChain.load` (continuation from q_start,

@@ -368,3 +368,26 @@ def test_kkt_inverse_check_sees_lu_on_a_degenerate_set(monkeypatch):
     got = _KKTInverse(K, m6, 1e-12).apply(R)
     ref = np.array([np.linalg.lstsq(K[k], R[k], rcond=1e-12)[0] for k in range(len(K))])
     assert np.abs(got - ref).max() > 1e-3 * max(1.0, np.abs(ref).max())
+
+
+def _trajectory_gap(load, x) -> float:  # type: ignore[no-untyped-def]
+    """Largest difference of SupportLoad.trajectory from the chain's own (continuation from
+    q_start, one sample at a time), each field relative to its scale."""
+    load.load(*x)  # the optimiser's last call: the warm start the stage's trajectory reuses
+    fast, ref = load.trajectory(*x), load.chain.trajectory(*x)
+    return max(float(np.abs(getattr(fast, f) - getattr(ref, f)).max()) / max(1.0, float(np.abs(getattr(ref, f)).max()))
+               for f in ("q", "v", "a", "tau", "lam", "cond"))
+
+
+def test_support_load_trajectory_is_the_chains():
+    """The support stage's final motion from the load's warm positions and one batched grasp
+    distribution equals SupportChain.trajectory (q, v, a, the 16 torques, λ, cond K_d)."""
+    exact, _, x = _grasp_load_pair()
+    assert _trajectory_gap(exact, x) < 1e-10
+
+
+def test_support_load_trajectory_check_sees_a_dropped_drift(monkeypatch):
+    """The same comparison with the closure's drift acceleration dropped fails."""
+    exact, _, x = _grasp_load_pair()
+    monkeypatch.setattr(exact, "_drift", lambda Q, V: np.zeros((len(Q), exact.n_con, 1)))
+    assert _trajectory_gap(exact, x) > 1e-6
