@@ -326,7 +326,8 @@ class SupportLoad:
 
         δ_j(J u) = ∂(J u)/∂q t_j (Pinocchio's frame velocity derivatives);
         δN_dep = −J_dep⁻¹ δJ N;  δv = δN θ̇;
-        δa_d,dep = −J_dep⁻¹ (∂γ/∂q t_j + ∂γ/∂v δv + δJ a_d);  δa = δN θ̈ + δa_d;
+        δa_d,dep = −J_dep⁻¹ (∂γ/∂q t_j + ∂γ/∂v δv + δJ a_d);  δa = δN θ̈ + δa_d
+        (∂γ/∂q t_j + δJ a_d from one pass: the frames' acceleration at (q, v, a_d));
         δb = ∂rnea/∂q t_j + ∂rnea/∂v δv + M δa;
         P = W⁻¹Cᵀ G⁻¹ Nᵀ (basis N, C = N_gᵀ, G = C W⁻¹ Cᵀ) differentiated in δN.
         """
@@ -367,10 +368,10 @@ class SupportLoad:
         dN = np.zeros((K, nv, n, n))
         dN[:, dep] = -np.einsum("kcd,kdij->kcij", Jinv, DJN_t)
         dV = np.einsum("kvij,ki->kvj", dN, dth)  # (K, nv, n_j)
+        # (dgdq holds ∂γ/∂q + ∂(J a_d)/∂q: the drift's and the Jacobian's q-variations at once)
         dgam = base["dgdq"] @ Nt + base["dgdv"] @ dV  # (K, 6g, n)
-        dJad = base["DJad"] @ Nt
         dA = np.einsum("kvij,ki->kvj", dN, ddth)
-        dA[:, dep] -= Jinv @ (dgam + dJad)
+        dA[:, dep] -= Jinv @ dgam
         dB = (base["dRdq"] @ Nt + base["dRdv"] @ dV + M @ dA)[:, act]  # (K, n_act, n)
         fr = self.chain.friction
         if fr is not None:
@@ -759,22 +760,16 @@ class SupportLoad:
         gam = np.empty((K, self.n_con, 1))
         if derivs:
             n = self.n
-            dgdq = np.empty((K, self.n_con, m.nv))
-            dgdv = np.empty((K, self.n_con, m.nv))
             DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
             for k in range(K):
                 for i in range(n):
                     pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
                     for c, f in enumerate(self.frames):
                         DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
-                pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], zero)
+                pin.forwardKinematics(m, d, Q[k], V[k], zero)
                 for c, f in enumerate(self.frames):
                     gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
-                    dgdq[k, 6 * c:6 * c + 6] = aq
-                    dgdv[k, 6 * c:6 * c + 6] = av
-            out["dAddv"] = -Jinv @ dgdv
-            out.update(dgdq=dgdq, dgdv=dgdv, DJN=DJN, Jinv=Jinv, V=V)
+            out.update(DJN=DJN, Jinv=Jinv, V=V)
         else:
             for k in range(K):
                 pin.forwardKinematics(m, d, Q[k], V[k], zero)
@@ -789,20 +784,26 @@ class SupportLoad:
             Ms = np.empty((K, m.nv, m.nv))
             dRdq = np.empty((K, m.nv, m.nv))
             dRdv = np.empty((K, m.nv, m.nv))
-            DJad = np.empty((K, self.n_con, m.nv))  # ∂(J a_d)/∂q
+            # the grip frames' acceleration J a_d + J̇ v at (q, v, a_d): its q-derivative is
+            # ∂γ/∂q + ∂(J a_d)/∂q (a_d held), its v-derivative ∂γ/∂v — one pass for both
+            dgdq = np.empty((K, self.n_con, m.nv))  # ∂γ/∂q + ∂(J a_d)/∂q
+            dgdv = np.empty((K, self.n_con, m.nv))
             Ad = np.zeros((K, m.nv))
             Ad[:, self.dep_v] = A[:, self.dep_v] - np.einsum("kvn,kn->kv", Nt[:, self.dep_v, :], ddth)
             for k in range(K):
-                pin.computeForwardKinematicsDerivatives(m, d, Q[k], Ad[k], zero)
+                pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], Ad[k])
                 for c, f in enumerate(self.frames):
-                    DJad[k, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
+                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
+                    dgdq[k, 6 * c:6 * c + 6] = aq
+                    dgdv[k, 6 * c:6 * c + 6] = av
                 dq_, dv_, M = pin.computeRNEADerivatives(m, d, Q[k], V[k], A[k])
                 B[k] = d.tau[act]
                 Ms[k] = M
                 dRdq[k] = dq_
                 dRdv[k] = dv_
             out["M"] = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
-            out.update(dRdq=dRdq, dRdv=dRdv, DJad=DJad, Ad=Ad)
+            out["dAddv"] = -Jinv @ dgdv
+            out.update(dRdq=dRdq, dRdv=dRdv, dgdq=dgdq, dgdv=dgdv, Ad=Ad)
         else:
             for k in range(K):
                 B[k] = pin.rnea(m, d, Q[k], V[k], A[k])[act]
