@@ -363,8 +363,7 @@ class SupportLoad:
         act, dep = self.active_v, self.dep_v
         Jinv = base["Jinv"]
         M = base["M"]
-        # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
-        DJN_t = np.einsum("kicv,kvj->kcij", base["DJN"], Nt)
+        DJN_t = base["DJN_t"]  # δ_j(J N e_i) (K, 6g, n_i, n_j)
         dN = np.zeros((K, nv, n, n))
         dN[:, dep] = -np.einsum("kcd,kdij->kcij", Jinv, DJN_t)
         dV = np.einsum("kvij,ki->kvj", dN, dth)  # (K, nv, n_j)
@@ -417,7 +416,7 @@ class SupportLoad:
         K⁻¹(δr − δK s) (:meth:`GraspDistribution.sensitivity`), δb from Pinocchio's RNEA and
         kinematics derivatives, δJ from the frame Jacobian time variation."""
         K, n = dth.shape
-        mo = self._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True)
+        mo = self._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True, jacobian_variations=True)
         Nt = mo["N"]
         self._remember(Q, J, R, Nt)
         # the distribution of b = M a + h (the active rows, from the RNEA derivatives' pass)
@@ -425,7 +424,7 @@ class SupportLoad:
         base = {"tau": X[:, self.ind_g], "tau_dep": X[:, self.dep_g], "active": acts, "V": mo["V"], "A": mo["A"]}
         _, dV, dA, dBq = self._motion_theta_derivatives(mo, Nt, dth, ddth)
         dAdv, dBdv, dBda = self._motion_rate_derivatives(mo, Nt)
-        dJ = self._jacobian_variations(Q, Nt)  # (J_c moves along θ only)
+        dJ = mo["dJ"]  # δ_j J_c (J_c moves along θ only)
         dB_all = np.concatenate([dBq, dBdv, dBda], axis=2)  # (K, n_act, 3n): θ, θ̇, θ̈ columns
         dtau = self.contact.sensitivities(J, mo["B"], base["active"], dJ, dB_all)
         vj = self.dep_vj
@@ -735,10 +734,13 @@ class SupportLoad:
         return Jinv, Nt
 
     def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True,  # type: ignore[no-untyped-def]
-                  motion_only: bool = False):
+                  motion_only: bool = False, jacobian_variations: bool = False):
         """τ (K, n) at configurations Q with J_c J; and the intermediates.  ``motion_only``:
         the motion, b = M a + h (active rows) and, with ``derivs``, their derivatives' data
-        only — no distribution (what a contact model's exact derivatives start from)."""
+        only — no distribution (what a contact model's exact derivatives start from).
+        ``jacobian_variations`` (with ``derivs``): also δ_j J_c along the tangents
+        (:meth:`_jacobian_variations`, ``out["dJ"]``), from which δ_j(J N e_i) = δ_j J_c N e_i
+        follows without the per-direction kinematics-derivative passes."""
         ch = self.chain
         if self.contact is not None and not motion_only:
             return self._evaluate_contact(Q, J, dth, ddth, check=check)
@@ -760,16 +762,24 @@ class SupportLoad:
         gam = np.empty((K, self.n_con, 1))
         if derivs:
             n = self.n
-            DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
+            if jacobian_variations:
+                # δ_j(J N e_i) = ∂(J u)/∂q t_j at u = N e_i = (δ_j J) N e_i  → (K, 6g, n_i, n_j)
+                out["dJ"] = dJ = self._jacobian_variations(Q, Nt)
+                out["DJN_t"] = np.einsum("kjcv,kvi->kcij", dJ, Nt)
+            else:
+                DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
+                for k in range(K):
+                    for i in range(n):
+                        pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
+                        for c, f in enumerate(self.frames):
+                            DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
+                # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
+                out["DJN_t"] = np.einsum("kicv,kvj->kcij", DJN, Nt)
             for k in range(K):
-                for i in range(n):
-                    pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
-                    for c, f in enumerate(self.frames):
-                        DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
                 pin.forwardKinematics(m, d, Q[k], V[k], zero)
                 for c, f in enumerate(self.frames):
                     gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-            out.update(DJN=DJN, Jinv=Jinv, V=V)
+            out.update(Jinv=Jinv, V=V)
         else:
             for k in range(K):
                 pin.forwardKinematics(m, d, Q[k], V[k], zero)
