@@ -59,11 +59,13 @@ min w keeps the QP strictly convex where J_c loses rank (three level grips: rank
 17 of 18) — no rank cut-off.  Per sample the active set of the previous one is tried
 first: the KKT system on that set solved (one small LU), accepted when its point is
 primal feasible and its multipliers have the right signs (the QP is strictly convex:
-it is then the solution).  Only when that guess fails is ProxSuite (dense, built once
+it is then the solution); the samples of a stage are tried in batches on one active set
+(stacked LU), which accepts exactly the samples the one-by-one loop accepts.  Only when that guess fails is ProxSuite (dense, built once
 per distribution, warm-started) called, and the active set it finds is then fixed and
 the KKT system solved exactly ("polish").  On a fixed active set τ is affine in b and
 smooth in J_c: :meth:`GraspDistribution.sensitivity` gives its exact derivatives
-(implicit function theorem on the KKT system).  A motion that
+(implicit function theorem on the KKT system), for all samples at once
+(:meth:`GraspDistribution.sensitivities`).  A motion that
 needs more wrench than allowed raises :class:`~kamambare.errors.LimitsError`
 naming the stage, the leg, the component and the least excess (a second QP with
 slacks).

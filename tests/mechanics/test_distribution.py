@@ -391,3 +391,37 @@ def test_support_load_trajectory_check_sees_a_dropped_drift(monkeypatch):
     exact, _, x = _grasp_load_pair()
     monkeypatch.setattr(exact, "_drift", lambda Q, V: np.zeros((len(Q), exact.n_con, 1)))
     assert _trajectory_gap(exact, x) > 1e-6
+
+
+def _batched_and_one_by_one(load, x):  # type: ignore[no-untyped-def]
+    """(X, active sets) of the grasp distribution on the samples of ``x`` in one batched call and
+    sample by sample (a fresh distribution called once per sample, in order)."""
+    th, dth, ddth = load._inputs(*x)
+    Q, J, _ = load._positions(th)
+    mo = load._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True)
+    Xb, ab = load.contact.solve_active(J, mo["B"])
+    one = SupportLoad(chain_with("grasp")).contact
+    rows = [one.solve_active(J[k:k + 1], mo["B"][k:k + 1]) for k in range(len(J))]
+    return Xb, ab, np.vstack([r[0] for r in rows]), [r[1][0] for r in rows]
+
+
+def test_grasp_batched_samples_are_the_one_by_one_loop():
+    """The batched distribution (the previous active set tried on a window of samples at once, the
+    samples before the first miss accepted) gives the sample-by-sample loop's active sets and
+    distribution on a path whose active set changes (a bound becomes active at sample 11)."""
+    exact, _, x = _grasp_load_pair()
+    Xb, ab, X1, a1 = _batched_and_one_by_one(exact, x)
+    assert len(set(map(tuple, a1))) == 2  # the path has a miss inside the window
+    assert [tuple(a) for a in ab] == [tuple(a) for a in a1]
+    assert np.abs(Xb - X1).max() < 1e-12 * max(1.0, np.abs(X1).max())
+
+
+def test_grasp_batched_samples_check_sees_a_stale_active_set(monkeypatch):
+    """The same comparison with a batch that accepts every guess (the stale active set kept past
+    the miss) fails."""
+    exact, _, x = _grasp_load_pair()
+    real = exact.contact._guesses  # (the batched distribution only; the one-by-one one is a fresh one)
+    monkeypatch.setattr(exact.contact, "_guesses",
+                        lambda Js, Ba, act: (real(Js, Ba, act)[0], np.ones(len(Js), dtype=bool)))
+    Xb, ab, X1, a1 = _batched_and_one_by_one(exact, x)
+    assert [tuple(a) for a in ab] != [tuple(a) for a in a1] or np.abs(Xb - X1).max() > 1e-6
