@@ -161,22 +161,26 @@ def _locked(layout: Layout, nv: int) -> np.ndarray:
 
 class _KKTInverse:
     """Solves with a stack of KKT matrices K = [H, Eᵀ; E, 0] (k, s, s), H = J_gᵀJ_g + εI positive
-    definite, E (k, s − m6, m6) the rows below it: the pseudo-inverse with singular values at or
-    below ``rcond`` times the largest cut off (what ``numpy.linalg.lstsq(…, rcond)`` returns).
+    definite (λ_min(H) ≥ ε), E (k, s − m6, m6) the rows below it: the pseudo-inverse with singular
+    values at or below ``rcond`` times the largest cut off (what ``numpy.linalg.lstsq(…, rcond)``
+    returns).
 
-    Where E has full row rank with a margin (its smallest singular value above ``E_rtol`` times
-    its largest) K is nonsingular, its smallest singular value of order (σ_min(E)/σ_max(E))² or
-    more relative to its largest — far above the cut-off — so the cut removes nothing and the
-    pseudo-inverse is the inverse: solved by LU (batched), the same to round-off at a seventh of
-    the cost.  Otherwise (a degenerate active set: rows of E dependent, K singular) by SVD."""
+    K's small singular values are of order λ_min(H) ≥ ε (on the null space of E) and
+    σ_min(E)²/‖H‖ (across it).  Where both lie ``margin`` times above the cut-off — ε ≥ margin ·
+    rcond · ‖K‖∞ and σ_min(E)² ≥ margin · rcond · ‖K‖∞² (‖K‖∞ ≥ σ_max(K) ≥ ‖H‖) — the cut removes
+    nothing and the pseudo-inverse is the inverse: solved by batched LU, the same to round-off at
+    a seventh of the cost.  Otherwise (a degenerate active set: rows of E dependent, K singular;
+    or a badly scaled K) by SVD."""
 
-    E_rtol: float = 1e-4
+    margin: float = 100.0
 
-    def __init__(self, K: np.ndarray, m6: int, rcond: float) -> None:
+    def __init__(self, K: np.ndarray, m6: int, eps: float, rcond: float) -> None:
         self.K = K
         E = K[:, m6:, :m6]
         ev = np.linalg.eigvalsh(E @ E.transpose(0, 2, 1))  # σ(E)², ascending
-        lu = ev[:, 0] > (self.E_rtol ** 2) * ev[:, -1]
+        norm = np.abs(K).sum(axis=2).max(axis=1)  # ‖K‖∞
+        cut = self.margin * rcond * norm
+        lu = (eps >= cut) & (ev[:, 0] >= cut * norm)
         self.lu = np.flatnonzero(lu)
         self._by_svd(np.flatnonzero(~lu), rcond)
         self.rcond = rcond
@@ -533,7 +537,7 @@ class GraspDistribution:
         for act, ks in groups.items():
             ks = np.asarray(ks)
             Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js[ks], Ba[ks], act)
-            pinv = _KKTInverse(Kmat, m6, 1e-12)
+            pinv = _KKTInverse(Kmat, m6, self.lambda_regularisation, 1e-12)
             sol = pinv.apply(rhs[:, :, None])[:, :, 0]
             lam, nu = sol[:, :m6], sol[:, m6:]
             dJk = dJ[ks]

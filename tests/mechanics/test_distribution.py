@@ -351,7 +351,7 @@ def test_kkt_inverse_is_least_squares_with_its_cut_off(degenerate):
     from kamambare.mechanics.distribution import _KKTInverse
 
     K, m6, R = _kkt_stack(degenerate)
-    inv = _KKTInverse(K, m6, 1e-12)
+    inv = _KKTInverse(K, m6, 1e-8, 1e-12)
     assert (inv.svd.size == len(K)) if degenerate else (inv.lu.size == len(K))
     got = inv.apply(R)
     for k in range(len(K)):
@@ -360,12 +360,12 @@ def test_kkt_inverse_is_least_squares_with_its_cut_off(degenerate):
 
 
 def test_kkt_inverse_check_sees_lu_on_a_degenerate_set(monkeypatch):
-    """The same comparison with LU forced on the degenerate active set (no rank screen) fails."""
+    """The same comparison with LU forced on the degenerate active set (no margin) fails."""
     from kamambare.mechanics.distribution import _KKTInverse
 
-    monkeypatch.setattr(_KKTInverse, "E_rtol", 0.0)
+    monkeypatch.setattr(_KKTInverse, "margin", 0.0)
     K, m6, R = _kkt_stack(True)
-    got = _KKTInverse(K, m6, 1e-12).apply(R)
+    got = _KKTInverse(K, m6, 1e-8, 1e-12).apply(R)
     ref = np.array([np.linalg.lstsq(K[k], R[k], rcond=1e-12)[0] for k in range(len(K))])
     assert np.abs(got - ref).max() > 1e-3 * max(1.0, np.abs(ref).max())
 
