@@ -149,7 +149,7 @@ class SupportLoad:
         self._lo = lo[self._lim_idx] - 1e-12
         self._hi = hi[self._lim_idx] + 1e-12
         self.clear_cache()
-        self.stats = {"calls": 0, "fallbacks": 0, "newton_iterations": 0}
+        self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0}
         self.contact = getattr(chain, "contact_distribution", None)
 
     # -- cache ----------------------------------------------------------------------------
@@ -533,14 +533,32 @@ class SupportLoad:
         return J
 
     def _positions(self, th: np.ndarray):  # type: ignore[no-untyped-def]
-        """Configurations (N, 23) with the independents at th, and their J_c."""
+        """Configurations (N, 23) with the independents at th, and their J_c.  Without a warm
+        start (the first call, a new N) every sample starts at q_start and is continued to its
+        θ as a warm start would be (all samples at once, sub-steps of ``warm_step``, the same
+        branch checks); the chain's continuation sample by sample when that fails or when q_start
+        itself is singular for the independents (the symmetric stance)."""
         N = th.shape[0]
-        if self._Q is not None and self._Q.shape[0] == N:
+        cold = self._Q is None or self._Q.shape[0] != N
+        if cold:
             try:
-                return self._warm_positions(th)
-            except (ClosureError, _Fallback, np.linalg.LinAlgError):
-                self.stats["fallbacks"] += 1
+                self._seed(N)
+            except (SingularityError, np.linalg.LinAlgError):  # (q_start singular: the symmetric stance)
+                self.stats["cold_fallbacks"] += 1
+                return self._continuation(th)
+        try:
+            return self._warm_positions(th)
+        except (ClosureError, _Fallback, np.linalg.LinAlgError):
+            self.stats["fallbacks" if not cold else "cold_fallbacks"] += 1
         return self._continuation(th)
+
+    def _seed(self, N: int) -> None:
+        """A warm start with every one of N samples at q_start (its J_c and tangent)."""
+        q0 = self.chain.q_start[None].copy()
+        R, J = self._jacobians(q0)
+        _, Nt = self._tangents(q0, J, True)
+        rep = lambda X: np.repeat(X, N, axis=0)  # noqa: E731
+        self._remember(rep(q0), rep(J), rep(R), rep(Nt))
 
     def _continuation(self, th: np.ndarray):  # type: ignore[no-untyped-def]
         """The chain's own continuation from q_start (the reference path)."""

@@ -425,3 +425,30 @@ def test_grasp_batched_samples_check_sees_a_stale_active_set(monkeypatch):
                         lambda Js, Ba, act: (real(Js, Ba, act)[0], np.ones(len(Js), dtype=bool)))
     Xb, ab, X1, a1 = _batched_and_one_by_one(exact, x)
     assert [tuple(a) for a in ab] != [tuple(a) for a in a1] or np.abs(Xb - X1).max() > 1e-6
+
+
+def _cold_positions(load, x):  # type: ignore[no-untyped-def]
+    """A first call's configurations (no warm start) beside the chain's continuation from q_start."""
+    th = load._inputs(*x)[0]
+    Q, _, R = load._positions(th)
+    Qc, _, _ = load._continuation(th)
+    return float(np.abs(Q - Qc).max()), float(np.abs(R).max())
+
+
+def test_first_call_continues_every_sample_from_q_start_at_once():
+    """Without a warm start every sample is continued from q_start as a warm start would be (all
+    at once): the same configurations as the chain's continuation sample by sample, on the
+    closure to the load's tolerance, and the batched path taken (no fallback)."""
+    exact, _, x = _grasp_load_pair()
+    gap, res = _cold_positions(exact, x)
+    assert gap < 1e-11 and res < 1e-13
+    assert exact.stats["cold_fallbacks"] == 0 and exact.stats["fallbacks"] == 0
+
+
+def test_first_call_check_sees_the_fallback(monkeypatch):
+    """The same check fails when the first call cannot seed the batched path (it falls back to the
+    continuation sample by sample)."""
+    exact, _, x = _grasp_load_pair()
+    monkeypatch.setattr(exact, "_seed", lambda N: (_ for _ in ()).throw(np.linalg.LinAlgError("no seed")))
+    _cold_positions(exact, x)
+    assert exact.stats["cold_fallbacks"] == 1
