@@ -79,7 +79,7 @@ import pinocchio as pin
 
 from ..errors import ClosureError, InputError, JointLimitError, SingularityError
 from ..robot.model import JOINT_NAMES
-from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain
+from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTrajectory
 from .distribution import e_dual_actions, e_wrenches
 from .dynamics import LoadSeries
 from .loads import DependentSeries
@@ -149,7 +149,7 @@ class SupportLoad:
         self._lo = lo[self._lim_idx] - 1e-12
         self._hi = hi[self._lim_idx] + 1e-12
         self.clear_cache()
-        self.stats = {"calls": 0, "fallbacks": 0, "newton_iterations": 0}
+        self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0}
         self.contact = getattr(chain, "contact_distribution", None)
 
     # -- cache ----------------------------------------------------------------------------
@@ -326,7 +326,8 @@ class SupportLoad:
 
         δ_j(J u) = ∂(J u)/∂q t_j (Pinocchio's frame velocity derivatives);
         δN_dep = −J_dep⁻¹ δJ N;  δv = δN θ̇;
-        δa_d,dep = −J_dep⁻¹ (∂γ/∂q t_j + ∂γ/∂v δv + δJ a_d);  δa = δN θ̈ + δa_d;
+        δa_d,dep = −J_dep⁻¹ (∂γ/∂q t_j + ∂γ/∂v δv + δJ a_d);  δa = δN θ̈ + δa_d
+        (∂γ/∂q t_j + δJ a_d from one pass: the frames' acceleration at (q, v, a_d));
         δb = ∂rnea/∂q t_j + ∂rnea/∂v δv + M δa;
         P = W⁻¹Cᵀ G⁻¹ Nᵀ (basis N, C = N_gᵀ, G = C W⁻¹ Cᵀ) differentiated in δN.
         """
@@ -362,15 +363,14 @@ class SupportLoad:
         act, dep = self.active_v, self.dep_v
         Jinv = base["Jinv"]
         M = base["M"]
-        # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
-        DJN_t = np.einsum("kicv,kvj->kcij", base["DJN"], Nt)
+        DJN_t = base["DJN_t"]  # δ_j(J N e_i) (K, 6g, n_i, n_j)
         dN = np.zeros((K, nv, n, n))
         dN[:, dep] = -np.einsum("kcd,kdij->kcij", Jinv, DJN_t)
         dV = np.einsum("kvij,ki->kvj", dN, dth)  # (K, nv, n_j)
+        # (dgdq holds ∂γ/∂q + ∂(J a_d)/∂q: the drift's and the Jacobian's q-variations at once)
         dgam = base["dgdq"] @ Nt + base["dgdv"] @ dV  # (K, 6g, n)
-        dJad = base["DJad"] @ Nt
         dA = np.einsum("kvij,ki->kvj", dN, ddth)
-        dA[:, dep] -= Jinv @ (dgam + dJad)
+        dA[:, dep] -= Jinv @ dgam
         dB = (base["dRdq"] @ Nt + base["dRdv"] @ dV + M @ dA)[:, act]  # (K, n_act, n)
         fr = self.chain.friction
         if fr is not None:
@@ -415,21 +415,18 @@ class SupportLoad:
         linear KKT system K(J) s = r(J, b); its derivative along a direction with δJ, δb is
         K⁻¹(δr − δK s) (:meth:`GraspDistribution.sensitivity`), δb from Pinocchio's RNEA and
         kinematics derivatives, δJ from the frame Jacobian time variation."""
-        base = self._evaluate_contact(Q, J, dth, ddth)
-        self._remember(Q, J, R, base["N"])
-        Nt = base["N"]
         K, n = dth.shape
-        mo = self._evaluate(Q, J, dth, ddth, derivs=True, check=False, motion_only=True)
+        mo = self._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True, jacobian_variations=True)
+        Nt = mo["N"]
+        self._remember(Q, J, R, Nt)
+        # the distribution of b = M a + h (the active rows, from the RNEA derivatives' pass)
+        X, acts = self.contact.solve_active(J, mo["B"])
+        base = {"tau": X[:, self.ind_g], "tau_dep": X[:, self.dep_g], "active": acts, "V": mo["V"], "A": mo["A"]}
         _, dV, dA, dBq = self._motion_theta_derivatives(mo, Nt, dth, ddth)
         dAdv, dBdv, dBda = self._motion_rate_derivatives(mo, Nt)
-        dJ = self._jacobian_variations(Q, Nt)
-        dJ_all = np.zeros((K, 3 * n, self.n_con, self.model.nv))
-        dJ_all[:, :n] = dJ
+        dJ = mo["dJ"]  # δ_j J_c (J_c moves along θ only)
         dB_all = np.concatenate([dBq, dBdv, dBda], axis=2)  # (K, n_act, 3n): θ, θ̇, θ̈ columns
-        dist = self.contact
-        dtau = np.empty((K, len(self.chain.idx_v_joints), 3 * n))
-        for k in range(K):
-            dtau[k] = dist.sensitivity(J[k], mo["B"][k], base["active"][k], dJ_all[k], dB_all[k])
+        dtau = self.contact.sensitivities(J, mo["B"], base["active"], dJ, dB_all)
         vj = self.dep_vj
         zero = np.zeros((K, len(vj), n))
         d_dth = np.concatenate([dV[:, vj], Nt[:, vj], zero], axis=2)
@@ -438,6 +435,48 @@ class SupportLoad:
         dep = DependentSeries(self.dep_names, base["tau_dep"], base["V"][:, vj], base["A"][:, vj],
                               d_tau=dtau[:, self.dep_g], d_dtheta=d_dth, d_ddtheta=d_ddth)
         return LoadSeries(base["tau"], Dt[:, :, :n], Dt[:, :, n:2 * n], Dt[:, :, 2 * n:], dep)
+
+    def trajectory(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> SupportTrajectory:
+        """The stage's motion at the samples: what :meth:`SupportChain.trajectory` gives (q, v, a,
+        the 16 joints' torques, λ and cond K_d per sample) from this load's warm-started positions
+        (the optimiser's last calls were at or next to these θ) and one batched distribution,
+        where the chain continues from q_start sample by sample and distributes each alone.  The
+        same model: q on the closure to the tighter ``newton_tol``, v = N θ̇, a = N θ̈ + a_d,
+        τ and λ from the contact distribution of b = M a + h (the locked legs' rows: their
+        holding torques).  Under a contact model without batched samples (the thesis's, the
+        weld) it is the chain's own trajectory."""
+        if not hasattr(self.contact, "solve_samples"):
+            return self.chain.trajectory(theta, dtheta, ddtheta)
+        th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
+        Q, J, R = self._positions(th)
+        Jinv, Nt = self._tangents(Q, J, True)
+        self._remember(Q, J, R, Nt)
+        m, d = self.model, self.data
+        V = np.einsum("kvn,kn->kv", Nt, dth)
+        A = np.einsum("kvn,kn->kv", Nt, ddth)
+        A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]
+        B = np.empty((len(Q), m.nv))
+        for k in range(len(Q)):
+            B[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+        if self.chain.friction is not None:
+            B[:, 6:] += self.chain.friction.torque(V[:, 6:])
+        out = self.contact.solve_samples(J, B)
+        sv = np.linalg.svd(J[:, :, self.dep_v], compute_uv=False)
+        with np.errstate(divide="ignore"):
+            cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+        return SupportTrajectory(Q, V, A, out.tau, out.lam, cond)
+
+    def _drift(self, Q: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """γ (K, 6g, 1): the grip frames' LOCAL accelerations at velocity V and zero acceleration
+        (J_c a = −γ on the closure)."""
+        m, d = self.model, self.data
+        zero = np.zeros(m.nv)
+        gam = np.empty((len(Q), self.n_con, 1))
+        for k in range(len(Q)):
+            pin.forwardKinematics(m, d, Q[k], V[k], zero)
+            for c, f in enumerate(self.frames):
+                gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+        return gam
 
     def reference_load(self, theta, dtheta, ddtheta, with_derivatives: bool = True) -> LoadSeries:  # type: ignore[no-untyped-def]
         """The slow reference: :meth:`SupportChain.load` (continuation from q_start,
@@ -494,14 +533,32 @@ class SupportLoad:
         return J
 
     def _positions(self, th: np.ndarray):  # type: ignore[no-untyped-def]
-        """Configurations (N, 23) with the independents at th, and their J_c."""
+        """Configurations (N, 23) with the independents at th, and their J_c.  Without a warm
+        start (the first call, a new N) every sample starts at q_start and is continued to its
+        θ as a warm start would be (all samples at once, sub-steps of ``warm_step``, the same
+        branch checks); the chain's continuation sample by sample when that fails or when q_start
+        itself is singular for the independents (the symmetric stance)."""
         N = th.shape[0]
-        if self._Q is not None and self._Q.shape[0] == N:
+        cold = self._Q is None or self._Q.shape[0] != N
+        if cold:
             try:
-                return self._warm_positions(th)
-            except (ClosureError, _Fallback, np.linalg.LinAlgError):
-                self.stats["fallbacks"] += 1
+                self._seed(N)
+            except (SingularityError, np.linalg.LinAlgError):  # (q_start singular: the symmetric stance)
+                self.stats["cold_fallbacks"] += 1
+                return self._continuation(th)
+        try:
+            return self._warm_positions(th)
+        except (ClosureError, _Fallback, np.linalg.LinAlgError):
+            self.stats["fallbacks" if not cold else "cold_fallbacks"] += 1
         return self._continuation(th)
+
+    def _seed(self, N: int) -> None:
+        """A warm start with every one of N samples at q_start (its J_c and tangent)."""
+        q0 = self.chain.q_start[None].copy()
+        R, J = self._jacobians(q0)
+        _, Nt = self._tangents(q0, J, True)
+        rep = lambda X: np.repeat(X, N, axis=0)  # noqa: E731
+        self._remember(rep(q0), rep(J), rep(R), rep(Nt))
 
     def _continuation(self, th: np.ndarray):  # type: ignore[no-untyped-def]
         """The chain's own continuation from q_start (the reference path)."""
@@ -641,10 +698,19 @@ class SupportLoad:
                 gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
+        fr = ch.friction
+        if hasattr(dist, "solve_samples"):  # the grasp: every sample's QP in one batched call
+            Bf = np.empty((K, m.nv))
+            for k in range(K):
+                Bf[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+            if fr is not None:
+                Bf[:, 6:] += fr.torque(V[:, 6:])
+            out = dist.solve_samples(J, Bf, active)
+            return {"tau": out.tau[:, self.cols], "N": Nt, "active": out.info["active"],
+                    "tau_dep": out.tau[:, self.dep_cols], "V": V, "A": A}
         tau = np.empty((K, self.n))
         tau_dep = np.empty((K, len(self.dep_cols)))
         acts = []
-        fr = ch.friction
         for k in range(K):
             b = pin.rnea(m, d, Q[k], V[k], A[k]).copy()
             FE = XE = None
@@ -686,10 +752,13 @@ class SupportLoad:
         return Jinv, Nt
 
     def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True,  # type: ignore[no-untyped-def]
-                  motion_only: bool = False):
+                  motion_only: bool = False, jacobian_variations: bool = False):
         """τ (K, n) at configurations Q with J_c J; and the intermediates.  ``motion_only``:
         the motion, b = M a + h (active rows) and, with ``derivs``, their derivatives' data
-        only — no distribution (what a contact model's exact derivatives start from)."""
+        only — no distribution (what a contact model's exact derivatives start from).
+        ``jacobian_variations`` (with ``derivs``): also δ_j J_c along the tangents
+        (:meth:`_jacobian_variations`, ``out["dJ"]``), from which δ_j(J N e_i) = δ_j J_c N e_i
+        follows without the per-direction kinematics-derivative passes."""
         ch = self.chain
         if self.contact is not None and not motion_only:
             return self._evaluate_contact(Q, J, dth, ddth, check=check)
@@ -711,22 +780,24 @@ class SupportLoad:
         gam = np.empty((K, self.n_con, 1))
         if derivs:
             n = self.n
-            dgdq = np.empty((K, self.n_con, m.nv))
-            dgdv = np.empty((K, self.n_con, m.nv))
-            DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
+            if jacobian_variations:
+                # δ_j(J N e_i) = ∂(J u)/∂q t_j at u = N e_i = (δ_j J) N e_i  → (K, 6g, n_i, n_j)
+                out["dJ"] = dJ = self._jacobian_variations(Q, Nt)
+                out["DJN_t"] = np.einsum("kjcv,kvi->kcij", dJ, Nt)
+            else:
+                DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
+                for k in range(K):
+                    for i in range(n):
+                        pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
+                        for c, f in enumerate(self.frames):
+                            DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
+                # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
+                out["DJN_t"] = np.einsum("kicv,kvj->kcij", DJN, Nt)
             for k in range(K):
-                for i in range(n):
-                    pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
-                    for c, f in enumerate(self.frames):
-                        DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
-                pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], zero)
+                pin.forwardKinematics(m, d, Q[k], V[k], zero)
                 for c, f in enumerate(self.frames):
                     gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
-                    dgdq[k, 6 * c:6 * c + 6] = aq
-                    dgdv[k, 6 * c:6 * c + 6] = av
-            out["dAddv"] = -Jinv @ dgdv
-            out.update(dgdq=dgdq, dgdv=dgdv, DJN=DJN, Jinv=Jinv, V=V)
+            out.update(Jinv=Jinv, V=V)
         else:
             for k in range(K):
                 pin.forwardKinematics(m, d, Q[k], V[k], zero)
@@ -741,20 +812,26 @@ class SupportLoad:
             Ms = np.empty((K, m.nv, m.nv))
             dRdq = np.empty((K, m.nv, m.nv))
             dRdv = np.empty((K, m.nv, m.nv))
-            DJad = np.empty((K, self.n_con, m.nv))  # ∂(J a_d)/∂q
+            # the grip frames' acceleration J a_d + J̇ v at (q, v, a_d): its q-derivative is
+            # ∂γ/∂q + ∂(J a_d)/∂q (a_d held), its v-derivative ∂γ/∂v — one pass for both
+            dgdq = np.empty((K, self.n_con, m.nv))  # ∂γ/∂q + ∂(J a_d)/∂q
+            dgdv = np.empty((K, self.n_con, m.nv))
             Ad = np.zeros((K, m.nv))
             Ad[:, self.dep_v] = A[:, self.dep_v] - np.einsum("kvn,kn->kv", Nt[:, self.dep_v, :], ddth)
             for k in range(K):
-                pin.computeForwardKinematicsDerivatives(m, d, Q[k], Ad[k], zero)
+                pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], Ad[k])
                 for c, f in enumerate(self.frames):
-                    DJad[k, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
+                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
+                    dgdq[k, 6 * c:6 * c + 6] = aq
+                    dgdv[k, 6 * c:6 * c + 6] = av
                 dq_, dv_, M = pin.computeRNEADerivatives(m, d, Q[k], V[k], A[k])
                 B[k] = d.tau[act]
                 Ms[k] = M
                 dRdq[k] = dq_
                 dRdv[k] = dv_
             out["M"] = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
-            out.update(dRdq=dRdq, dRdv=dRdv, DJad=DJad, Ad=Ad)
+            out["dAddv"] = -Jinv @ dgdv
+            out.update(dRdq=dRdq, dRdv=dRdv, dgdq=dgdq, dgdv=dgdv, Ad=Ad)
         else:
             for k in range(K):
                 B[k] = pin.rnea(m, d, Q[k], V[k], A[k])[act]

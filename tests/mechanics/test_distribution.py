@@ -319,8 +319,136 @@ def test_grasp_active_set_guess_gives_the_qp_solution(monkeypatch):
     assert dist.stats["kkt_guesses"] > 0
     ch = chain_with("grasp")
     cold = SupportLoad(ch)
-    monkeypatch.setattr(cold.contact, "_guess", lambda J, b, act: None)  # ProxSuite on every sample
+    monkeypatch.setattr(cold.contact, "_guesses",  # ProxSuite on every sample
+                        lambda Js, Ba, act: (np.zeros((len(Js), cold.contact.n)), np.zeros(len(Js), dtype=bool)))
     tau_c, dep_c = cold.with_dependent(*x)
     assert cold.contact.stats["kkt_guesses"] == 0 and cold.contact.stats["qp_solves"] >= len(x[0])
     assert np.abs(tau - tau_c).max() < 1e-10
     assert np.abs(dep.tau - dep_c.tau).max() < 1e-10
+
+
+def _kkt_stack(degenerate: bool, k: int = 6, m6: int = 12, r: int = 8, seed: int = 3):
+    """k KKT matrices [H, Eᵀ; E, 0] shaped like the grasp's: H = JᵀJ + 1e-8 I (J of rank 8 < m6:
+    H has eigenvalues of 1e-8), E (r, m6); ``degenerate``: E's last row a combination of two others."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(k):
+        Jg = rng.standard_normal((8, m6))
+        H = Jg.T @ Jg + 1e-8 * np.eye(m6)
+        E = rng.standard_normal((r, m6))
+        if degenerate:
+            E[-1] = 0.3 * E[0] - 0.7 * E[1]
+        K = np.zeros((m6 + r, m6 + r))
+        K[:m6, :m6], K[:m6, m6:], K[m6:, :m6] = H, E.T, E
+        out.append(K)
+    return np.array(out), m6, rng.standard_normal((k, m6 + r, 3))
+
+
+@pytest.mark.parametrize("degenerate", [False, True])
+def test_kkt_inverse_is_least_squares_with_its_cut_off(degenerate):
+    """The grasp sensitivity's batched KKT solve (LU where E has full row rank, SVD where not) is
+    numpy's lstsq with rcond 1e-12, sample by sample, on regular and on degenerate active sets."""
+    from kamambare.mechanics.distribution import _KKTInverse
+
+    K, m6, R = _kkt_stack(degenerate)
+    inv = _KKTInverse(K, m6, 1e-8, 1e-12)
+    assert (inv.svd.size == len(K)) if degenerate else (inv.lu.size == len(K))
+    got = inv.apply(R)
+    for k in range(len(K)):
+        ref = np.linalg.lstsq(K[k], R[k], rcond=1e-12)[0]
+        assert np.abs(got[k] - ref).max() < 1e-11 * max(1.0, np.abs(ref).max())
+
+
+def test_kkt_inverse_check_sees_lu_on_a_degenerate_set(monkeypatch):
+    """The same comparison with LU forced on the degenerate active set (no margin) fails."""
+    from kamambare.mechanics.distribution import _KKTInverse
+
+    monkeypatch.setattr(_KKTInverse, "margin", 0.0)
+    K, m6, R = _kkt_stack(True)
+    got = _KKTInverse(K, m6, 1e-8, 1e-12).apply(R)
+    ref = np.array([np.linalg.lstsq(K[k], R[k], rcond=1e-12)[0] for k in range(len(K))])
+    assert np.abs(got - ref).max() > 1e-3 * max(1.0, np.abs(ref).max())
+
+
+def _trajectory_gap(load, x) -> float:  # type: ignore[no-untyped-def]
+    """Largest difference of SupportLoad.trajectory from the chain's own (continuation from
+    q_start, one sample at a time), each field relative to its scale."""
+    load.load(*x)  # the optimiser's last call: the warm start the stage's trajectory reuses
+    fast, ref = load.trajectory(*x), load.chain.trajectory(*x)
+    return max(float(np.abs(getattr(fast, f) - getattr(ref, f)).max()) / max(1.0, float(np.abs(getattr(ref, f)).max()))
+               for f in ("q", "v", "a", "tau", "lam", "cond"))
+
+
+def test_support_load_trajectory_is_the_chains():
+    """The support stage's final motion from the load's warm positions and one batched grasp
+    distribution equals SupportChain.trajectory (q, v, a, the 16 torques, λ, cond K_d)."""
+    exact, _, x = _grasp_load_pair()
+    assert _trajectory_gap(exact, x) < 1e-10
+
+
+def test_support_load_trajectory_check_sees_a_dropped_drift(monkeypatch):
+    """The same comparison with the closure's drift acceleration dropped fails."""
+    exact, _, x = _grasp_load_pair()
+    monkeypatch.setattr(exact, "_drift", lambda Q, V: np.zeros((len(Q), exact.n_con, 1)))
+    assert _trajectory_gap(exact, x) > 1e-6
+
+
+def _batched_and_one_by_one(load, x):  # type: ignore[no-untyped-def]
+    """(X, active sets) of the grasp distribution on the samples of ``x`` in one batched call and
+    sample by sample (a fresh distribution called once per sample, in order)."""
+    th, dth, ddth = load._inputs(*x)
+    Q, J, _ = load._positions(th)
+    mo = load._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True)
+    Xb, ab = load.contact.solve_active(J, mo["B"])
+    one = SupportLoad(chain_with("grasp")).contact
+    rows = [one.solve_active(J[k:k + 1], mo["B"][k:k + 1]) for k in range(len(J))]
+    return Xb, ab, np.vstack([r[0] for r in rows]), [r[1][0] for r in rows]
+
+
+def test_grasp_batched_samples_are_the_one_by_one_loop():
+    """The batched distribution (the previous active set tried on a window of samples at once, the
+    samples before the first miss accepted) gives the sample-by-sample loop's active sets and
+    distribution on a path whose active set changes (a bound becomes active at sample 11)."""
+    exact, _, x = _grasp_load_pair()
+    Xb, ab, X1, a1 = _batched_and_one_by_one(exact, x)
+    assert len(set(map(tuple, a1))) == 2  # the path has a miss inside the window
+    assert [tuple(a) for a in ab] == [tuple(a) for a in a1]
+    assert np.abs(Xb - X1).max() < 1e-12 * max(1.0, np.abs(X1).max())
+
+
+def test_grasp_batched_samples_check_sees_a_stale_active_set(monkeypatch):
+    """The same comparison with a batch that accepts every guess (the stale active set kept past
+    the miss) fails."""
+    exact, _, x = _grasp_load_pair()
+    real = exact.contact._guesses  # (the batched distribution only; the one-by-one one is a fresh one)
+    monkeypatch.setattr(exact.contact, "_guesses",
+                        lambda Js, Ba, act: (real(Js, Ba, act)[0], np.ones(len(Js), dtype=bool)))
+    Xb, ab, X1, a1 = _batched_and_one_by_one(exact, x)
+    assert [tuple(a) for a in ab] != [tuple(a) for a in a1] or np.abs(Xb - X1).max() > 1e-6
+
+
+def _cold_positions(load, x):  # type: ignore[no-untyped-def]
+    """A first call's configurations (no warm start) beside the chain's continuation from q_start."""
+    th = load._inputs(*x)[0]
+    Q, _, R = load._positions(th)
+    Qc, _, _ = load._continuation(th)
+    return float(np.abs(Q - Qc).max()), float(np.abs(R).max())
+
+
+def test_first_call_continues_every_sample_from_q_start_at_once():
+    """Without a warm start every sample is continued from q_start as a warm start would be (all
+    at once): the same configurations as the chain's continuation sample by sample, on the
+    closure to the load's tolerance, and the batched path taken (no fallback)."""
+    exact, _, x = _grasp_load_pair()
+    gap, res = _cold_positions(exact, x)
+    assert gap < 1e-11 and res < 1e-13
+    assert exact.stats["cold_fallbacks"] == 0 and exact.stats["fallbacks"] == 0
+
+
+def test_first_call_check_sees_the_fallback(monkeypatch):
+    """The same check fails when the first call cannot seed the batched path (it falls back to the
+    continuation sample by sample)."""
+    exact, _, x = _grasp_load_pair()
+    monkeypatch.setattr(exact, "_seed", lambda N: (_ for _ in ()).throw(np.linalg.LinAlgError("no seed")))
+    _cold_positions(exact, x)
+    assert exact.stats["cold_fallbacks"] == 1
