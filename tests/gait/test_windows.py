@@ -13,7 +13,11 @@ import kamambare.gait.stage as stage_mod
 from kamambare.errors import ScenarioError
 from kamambare.gait.context import WalkContext
 from kamambare.gait.planner import build_walk, initial_state
-from kamambare.gait.scenario import default_scenario, default_scenario_text, parse_scenario
+from kamambare.gait.scenario import (
+    default_scenario,
+    default_scenario_text,
+    parse_scenario,
+)
 
 
 class _Captured(Exception):
@@ -49,7 +53,7 @@ def _urdf(model, name):  # type: ignore[no-untyped-def]
 
 
 def test_a_swing_has_the_urdf_windows_and_clearance_rows_but_no_via_point():
-    p, ctx, st = _problem(1)  # II (l=2)
+    p, ctx, _ = _problem(1)  # II (l=2)
     assert p.N == ctx.scenario.optimizer.N
     for js in p.joints:
         assert (js.theta_min, js.theta_max) == _urdf(ctx.model, js.name)
