@@ -1,94 +1,138 @@
 """A stage solved with the drive model (:mod:`kamambare.mechanics.drive`).
 
-The scenario's method first solves the stage with the ideal drive; from there the coupled SQP
-solves it with the smooth drive model, by continuation in the smoothing speed ω: from
-``drive.smoothing_start`` down by factors of 4 to ``drive.rest_speed``, each solve warm-started
-from the previous one.  The last is the reported solution: its ``tau`` is the mechanical joint
-torque, its currents the drive's.  ``sol.drive_info`` records the continuation and the exact
-(switching) model's Joule loss for the same motion (``exact_model_joule_J``), so the smoothing's
-effect on the reported figure is stated, not assumed.  The thesis's fixed point is not used with
-a non-ideal drive (the drive's switching makes its map discontinuous).
+The scenario's method first solves the stage with the ideal drive.  From that optimum the
+coupled SQP solves it with the smooth drive model at the smoothing speed ω = ``smoothing_start``;
+after each solve the exact (switching) model's Joule loss for the same motion is computed, and
+while the smoothing error |smooth − exact| / exact exceeds ``smoothing_tolerance`` ω is halved
+(each solve warm-started from the previous), down to ``smoothing_speed_rad_s``.  The first solve
+that converges within the tolerance is the reported solution: its ``tau`` is the mechanical joint
+torque, its currents the smooth drive's at that ω.  A stage that never meets the tolerance is
+returned as not converged (the planner exits 4).  ``sol.drive_info`` records every solve and the
+smoothing error of the reported one, so the smoothing's effect on the reported figure is stated,
+not assumed.  The thesis's fixed point is not used with a non-ideal drive (the drive's switching
+makes its map discontinuous).
+
+Why from the ideal optimum, not from a wide band (README, "The drive"): the ideal optimum of a
+support stage holds and then dashes, a motion mostly outside any band narrower than its speeds.
+A continuation from ω = 0.2 rad/s starts with every sample inside the band, where the smooth
+model is cheaper than the exact one, and follows a motion that creeps at band speeds: stage I at
+N = 40 reached 12.09 J smooth against 72.8 J by the exact model at ω = 0.0125 rad/s, where the
+solve from the ideal optimum gives 12.68 J and 12.68 J.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from .. import progress
 from ..mechanics.drive import DriveParams, drive_torque, smooth_drive_load
 from ..mechanics.loads import dependent_currents
-from ..optimise.coupled import solve_coupled
+from ..optimise.banded_sqp import solve_coupled_banded
 from ..optimise.qp import StageProblem
 from ..optimise.solution import StageSolution
 
 Solve = Callable[[StageProblem, Any], StageSolution]
 
-#: SQP iterations per continuation step (an intermediate step that runs out only warm-starts the
-#: next; the last one must converge).
-MAX_ITERATIONS = 300
+#: SQP iterations per smoothing speed (a solve that runs out only warm-starts the next; the
+#: reported one must converge).  The default cycle's solves take 20–60 at N = 100.
+MAX_ITERATIONS = 150
+#: The drive's solves also stop at an acceptable point: feasible, and the Joule loss fell by less
+#: than 1e-6 relative per iteration over the last 10 (10 ppm in all, 500 times below the default
+#: smoothing tolerance).  Near the optimum the band makes the last digits crawl: stage I at N = 100
+#: and ω = 6.25e-3 rad/s lost 2.6e-5 of its loss over 50 iterations of steps of 1e-2 A (the dash's
+#: edge samples sliding through the band's concave part), never meeting the step rule.
+ACCEPTABLE = (10, 1e-6)
 #: ω is divided by this at each continuation step.
-CONTINUATION_FACTOR = 4.0
+CONTINUATION_FACTOR = 2.0
 
 
 def continuation_speeds(drive: DriveParams) -> list[float]:
-    """ω_0 = smoothing_start, ω_(k+1) = ω_k / 4, ending exactly at rest_speed [rad/s]."""
+    """ω_0 = smoothing_start, ω_(k+1) = ω_k / 2, ending exactly at smoothing_speed_rad_s [rad/s]."""
     out = []
     w = drive.smoothing_start
-    while w > drive.rest_speed * (1.0 + 1e-12):
+    while w > drive.smoothing_speed_rad_s * (1.0 + 1e-9):
         out.append(w)
         w /= CONTINUATION_FACTOR
-    out.append(drive.rest_speed)
+    out.append(drive.smoothing_speed_rad_s)
     return out
 
 
+def exact_model_currents(problem: StageProblem, load: Any, drive: DriveParams, sol: StageSolution) -> np.ndarray:
+    """(N, n + m) [A]: the exact switching model's currents for the motion of ``sol`` — the
+    independent motors' (u + r τ_drive)/K_m and, for a closed chain, its dependent motors', on the
+    same all-motor basis as ``sol.energy``."""
+    tau = load.torques(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+    exact = (sol.u + problem.r * drive_torque(tau, sol.dtheta[1:], drive)[0]) / problem.motor.K_m
+    inner_dep = getattr(load, "with_dependent", None)
+    if inner_dep is not None and sol.dependent_current is not None:
+        _, dep = inner_dep(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+        dep = replace(dep, tau=drive_torque(dep.tau, dep.dtheta, drive)[0])
+        exact = np.hstack([exact, dependent_currents(dep, problem.motor, problem.r)[0]])
+    return exact
+
+
+def _all_currents(sol: StageSolution) -> np.ndarray:
+    if sol.dependent_current is None:
+        return sol.current
+    return np.hstack([sol.current, sol.dependent_current])
+
+
 def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve: Solve) -> StageSolution:
-    """``solve(problem, load)`` (the ideal drive), then the continuation of the module text."""
+    """``solve(problem, load)`` (the ideal drive), then the smoothing continuation of the module text."""
     sol = solve(problem, load)
     if drive.torque_is_ideal:
         return sol
     ideal_joule = sol.energy.joule_J
     notes = list(sol.notes)
     W = sol.w
-    steps = []
+    steps: list[dict[str, Any]] = []
     speeds = continuation_speeds(drive)
+    # the inner load's curvature when it has it (a swing); else the SQP's secant (a support stage)
+    hessian = "drive" if hasattr(load, "weighted_hessian") else "none"
+    accepted = None
     for omega in speeds:
-        # the inner load's curvature when it has it (a swing); else the SQP's secant (a support stage)
-        smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm,
-                                   hessian="drive" if hasattr(load, "weighted_hessian") else "none")
-        trial = solve_coupled(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=MAX_ITERATIONS)
+        smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm, hessian=hessian)
+        # the banded SQP alone: the dense reference's fallback doubled the time and did not settle either
+        trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=MAX_ITERATIONS,
+                                     acceptable=ACCEPTABLE)
+        exact = exact_model_currents(problem, load, drive, trial)
+        joule_exact = float(problem.motor.R_a * (exact**2).sum() * problem.dt)
+        joule = float(trial.energy.joule_J)
+        rel = abs(joule - joule_exact) / max(joule_exact, 1e-300)
         steps.append({"omega_rad_s": omega, "iterations": int(trial.iterations), "converged": bool(trial.converged),
-                      "joule_J": float(trial.energy.joule_J)})
-        progress.stage_event(problem.name, f"drive model at ω = {omega:.3g} rad/s: "
-                                           f"{trial.iterations} SQP iterations, {trial.energy.joule_J:.6g} J")
+                      "stop": trial.notes[-1] if trial.notes else "", "joule_J": joule, "exact_model_joule_J": joule_exact, "smoothing_relative_error": rel})
+        progress.stage_event(problem.name, f"drive model at ω = {omega:.3g} rad/s: {trial.iterations} SQP "
+                                           f"iterations, {joule:.6g} J (exact switching model {joule_exact:.6g} J)")
         sol, W = trial, trial.w
-    if not sol.converged:  # returned as not converged: the planner writes it and exits 4
-        sol.notes.append(f"drive model: the coupled SQP did not converge at the rest speed {speeds[-1]:.3g} rad/s "
-                         f"(last step {sol.residual_history[-1] if sol.residual_history else float('nan'):.3g})")
-    tau = smooth.mechanical(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
-    sol.tau = tau
-    exact = (sol.u + problem.r * drive_torque(tau, sol.dtheta[1:], drive)[0]) / problem.motor.K_m
-    joule_exact = float(problem.motor.R_a * (exact**2).sum() * problem.dt)
-    inner_dep = getattr(load, "with_dependent", None)
-    if inner_dep is not None and sol.dependent_current is not None:
-        # a closed chain's dependent motors, on the same all-motor basis as sol.energy
-        _, dep = inner_dep(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
-        dep = replace(dep, tau=drive_torque(dep.tau, dep.dtheta, drive)[0])
-        i_dep = dependent_currents(dep, problem.motor, problem.r)[0]
-        joule_exact += float(problem.motor.R_a * (i_dep**2).sum() * problem.dt)
-        exact = np.hstack([exact, i_dep])
-        sol_current = np.hstack([sol.current, sol.dependent_current])
+        if trial.converged and rel <= drive.smoothing_tolerance:
+            accepted = (omega, exact, joule_exact, rel)
+            break
+    if accepted is None:  # returned as not converged: the planner writes it and exits 4
+        last = steps[-1]
+        why = ("the coupled SQP did not converge" if not last["converged"] else
+               f"the smoothing error {100 * last['smoothing_relative_error']:.3g} % exceeds drive.smoothing_tolerance "
+               f"{100 * drive.smoothing_tolerance:.3g} %")
+        sol.converged = False
+        sol.notes.append(f"drive model: {why} at the smallest smoothing speed ω = {speeds[-1]:.3g} rad/s "
+                         f"(drive.smoothing_speed_rad_s)")
+        omega, rel = speeds[-1], last["smoothing_relative_error"]
     else:
-        sol_current = sol.current
+        omega, exact, joule_exact, rel = accepted
+    sol.tau = smooth.mechanical(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
     sol.drive_info = {  # type: ignore[attr-defined]
         "continuation": steps, "ideal_drive_joule_J": ideal_joule, "joule_J": float(sol.energy.joule_J),
-        "exact_model_joule_J": joule_exact,
-        "max_current_difference_A": float(np.max(np.abs(exact - sol_current))),
+        "smoothing_speed_rad_s": float(omega), "exact_model_joule_J": joule_exact,
+        "smoothing_error_J": float(sol.energy.joule_J) - joule_exact, "smoothing_relative_error": float(rel),
+        "smoothing_tolerance": drive.smoothing_tolerance,
+        "max_current_difference_A": float(np.max(np.abs(exact - _all_currents(sol)))),
     }
-    sol.notes = notes + sol.notes + [
-        f"drive model: coupled SQP by continuation in ω ({len(steps)} solves down to {drive.rest_speed:.3g} rad/s); "
-        f"Joule loss {sol.energy.joule_J:.6g} J (ideal drive {ideal_joule:.6g} J); the exact switching model "
-        f"gives {joule_exact:.6g} J for the same motion"]
+    sol.notes = [*notes, *sol.notes, (
+        f"drive model: coupled SQP from the ideal drive's optimum at smoothing speeds {speeds[0]:.3g} … "
+        f"{omega:.3g} rad/s ({len(steps)} solves); Joule loss {sol.energy.joule_J:.6g} J (ideal drive "
+        f"{ideal_joule:.6g} J); the exact switching model gives {joule_exact:.6g} J for the same motion "
+        f"({100 * rel:.2g} %)")]
     return sol

@@ -266,7 +266,7 @@ class Scenario:
     stages: tuple[Stage, ...]
     deviations: tuple[str, ...] = ()
     source: str = "<string>"
-    drive: DriveParams = field(default_factory=DriveParams.ideal)  # [drive]; see kamambare.mechanics.drive
+    drive: DriveParams = field(default_factory=DriveParams)  # [drive]; see kamambare.mechanics.drive
     contact: ContactSpec = ContactSpec()
     #: ``[goal]`` (instead of ``[[stages]]``): the gait generator composes the stages
     #: (:func:`kamambare.gait.generator.expand_goal`); None for a scenario of given stages.
@@ -581,7 +581,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                                 file=source, key=f"stages[{i}].concurrent")
         stages.append(stage)
 
-    drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams.ideal()
+    drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams()
     contact = _read_contact(top.table("contact"))
 
     nt = top.table("notes")
@@ -600,17 +600,16 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 
 #: ``[drive]`` keys: DriveParams field names (see kamambare.mechanics.drive for units and defaults).
 DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_Nms", "regeneration",
-              "bridge_efficiency", "rest_speed", "torque_scale_Nm", "smoothing_start", "solver_tol")
+              "bridge_efficiency", "rest_speed", "torque_scale_Nm", "smoothing_start", "smoothing_speed_rad_s",
+              "smoothing_tolerance", "solver_tol")
 
 
 def _read_drive(t: _Table) -> DriveParams:
     """``[drive]``: the gearbox, joint friction, regeneration and H-bridge of every joint's drive.
 
-    Without the section the drive is the thesis's ideal one (DriveParams.ideal).  With it, the
-    RS-540 / Tamiya 70103 drive of DriveParams's defaults, each key overriding one;
-    ``ideal = true`` starts from the ideal drive instead.  (The ideal drive stays the default
-    while the coupled SQP needs minutes, and does not always converge, on the support stages
-    with the drive model: README, "The drive".)"""
+    The RS-540 / Tamiya 70103 drive of DriveParams's defaults (also without the section), each
+    key overriding one; ``ideal = true`` starts from the thesis's ideal drive instead
+    (DriveParams.ideal: no gearbox loss, regeneration credited)."""
     ideal = t.flag("ideal", False)
     base = DriveParams.ideal() if ideal else DriveParams()
     changes: dict[str, Any] = {}

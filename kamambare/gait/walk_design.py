@@ -35,6 +35,7 @@ import pinocchio as pin
 from scipy.optimize import brentq
 
 from ..mechanics.closed_chain import solve_platform_displacement, symmetric_stance
+from ..mechanics.drive import DriveParams
 from ..robot.model import build_robot_model, leg_index
 from ..robot.params import DEFAULT
 
@@ -143,6 +144,7 @@ def default_scenario_toml(d: dict | None = None) -> str:
         u1=_fmt(d["lifts"][1]), u3=_fmt(d["lifts"][3]), lift=repr(d["lift"]),
         s_min=d["s_min"], s_max=d["s_max"], q2=d["q2_stance"], h_max=d["h_max"],
         dy=disp[1], dz=disp[2], hover=hover, lift_to=d["lift_to"], drop=d["h_max"] - d["h_min"],
+        eta_f=repr(DriveParams().efficiency_driving), eta_b=repr(DriveParams().efficiency_driven),
     )
 
 
@@ -190,6 +192,18 @@ bending_Nm = 6.64         # F_c x pad length, about each tangent axis (swing II 
 torsion_Nm = 1.00         # 2 mu F_c x pad radius
 tracking_margin = 0.03    # the plan keeps each wrench row within 3 % of its bound: the joint loops' share (kamambare simulate)
 thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque over the squeeze E1-E3 | "least_force"
+
+[drive]              # battery -> H-bridge PWM -> RS-540 -> Tamiya 70103 -> joint (kamambare/mechanics/drive.py); ideal = true: the thesis's lossless drive
+efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
+efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking
+coulomb_Nm = 0.0               # beta of (4.26) at the joint: the thesis gives no value (the gears' friction is in the efficiencies)
+viscous_Nms = 0.0              # gamma of (4.26): no value either (the rotor's own viscous friction is B_m)
+regeneration = false           # a 719:1 plastic train hardly back-drives and the bridge's body diodes dump what comes back
+bridge_efficiency = 0.95       # MOSFET H-bridge at a few A: conduction and switching losses of a few per cent
+rest_speed = 0.001             # [rad/s] slower counts as a static hold (0.72 rad/s at the rotor: held by cogging and brushes)
+smoothing_start = 0.00625      # [rad/s] the optimiser's smoothing band, from the ideal drive's optimum (the widest meeting the tolerance here)
+smoothing_speed_rad_s = 0.003125   # [rad/s] the narrowest band it halves to while the smoothing error exceeds the tolerance
+smoothing_tolerance = 0.005    # |smooth - exact switching model| / exact Joule loss accepted per stage: half the grid tolerance
 
 [start]
 # P(0) = [0.392, 0, 0.231] as printed (section 6.5); legs 1 and 3 grip, link 5 vertical, the platform level,

@@ -19,14 +19,17 @@ train: a static hold costs no current, and lowering a load needs the motor to dr
 (τ_drive has the sign of θ̇).  The ideal drive (η_fwd = η_back = 1, β = γ = 0) gives τ_drive = τ.
 
 Non-smoothness: a smooth model, its error reported.  sgn(θ̇) and the switch of φ with the sign
-of the power are discontinuous.  A joint slower than ``rest_speed`` = ω counts as at rest (the
+of the power are discontinuous.  A joint slower than ``rest_speed`` counts as at rest (the
 gear train's static friction band: the exact model above with sgn θ̇ = 0 there).  The optimiser
-sees a C¹ approximation (:func:`smooth_drive_torque`, :class:`SmoothDriveLoad`, exact
+sees a C² approximation (:func:`smooth_drive_torque`, :class:`SmoothDriveLoad`, exact
 derivatives) that equals the exact model at rest and wherever |θ̇| ≥ ω, interpolates inside the
-band, and smooths |τ_out| at the scale ε = ``torque_scale_Nm``.  It is reached by continuation
-in ω from ``smoothing_start`` down to ``rest_speed``, each solve warm-started from the previous
-(:mod:`kamambare.gait.drive_solve`), and the exact model's Joule loss for the final motion is
-reported beside the optimiser's, so a result states what the smoothing moves.
+band |θ̇| < ω, and smooths |τ_out| at the scale ε = ``torque_scale_Nm``.  Inside the band the
+smooth model is cheaper than the exact one (the transition from the hold's η_back to driving's
+1/η_fwd), so a motion that creeps in the band is cheap to the optimiser and not to the robot:
+the smoothing error is measured, not assumed.  :mod:`kamambare.gait.drive_solve` solves from the
+ideal drive's optimum at ω = ``smoothing_start`` and halves ω until the exact model's Joule loss
+for the optimiser's motion is within ``smoothing_tolerance`` of the smooth model's, down to
+``smoothing_speed_rad_s`` at the least; the error is reported per stage.
 
 The battery.  An H-bridge PWM drive of efficiency η_bridge takes from the battery
 P_bat = P_el / η_bridge for a motor's electrical power P_el = V_a i_a > 0.  With regeneration off
@@ -77,11 +80,27 @@ class DriveParams:
     regeneration: credit negative electrical power to the battery (default False).
     bridge_efficiency: η_bridge ∈ (0, 1] of the H-bridge PWM drive.  Default 0.95: a MOSFET
         bridge carrying a few A has conduction and switching losses of a few per cent.
-    rest_speed: ω [rad/s] joint side, below which a joint counts as at rest (a static hold).
-        Default 1e-3 rad/s: 0.72 rad/s (7 rpm) at the rotor, where a brushed motor is held by
-        its cogging and brush friction; a joint at ω needs 17 min to turn 1 rad.
+    rest_speed: [rad/s] joint side, below which the exact model counts a joint as at rest (a static
+        hold).  Default 1e-3 rad/s: 0.72 rad/s (7 rpm) at the rotor, where a brushed motor is held by
+        its cogging and brush friction; a joint at 1e-3 rad/s needs 17 min to turn 1 rad.
     torque_scale_Nm: ε [N m], the smoothing of |τ_out| (error ≤ (1/η_fwd − η_back) ε / 2).
-    smoothing_start: the continuation's first ω [rad/s] (0.2: the joints' planned speeds).
+    smoothing_start: the first smoothing speed ω [rad/s] the optimiser solves at, from the ideal
+        drive's optimum.  Default 6.25e-3 rad/s: the widest band (of 0.025 / 2^k) at which a solve from
+        the ideal optimum meets the smoothing tolerance on every stage of the default cycle at
+        N = 100; at 0.025 rad/s stage I's motion is 9 % and the swings' 83–90 % off the exact model
+        (they creep in the band), at 0.0125 rad/s stage I 9 % and four swings 5–10 %.  Starting
+        wider only adds solves: the continuation's later ones reach the same losses to 0.1 % on the
+        support stages (on two swing pairs 5–7 % lower: another local optimum of a non-convex problem).
+    smoothing_speed_rad_s: the smallest ω [rad/s] the continuation goes to (ω halves from
+        ``smoothing_start`` while the smoothing error exceeds ``smoothing_tolerance``).
+        Default 3.125e-3 rad/s (one halving): the default cycle meets the tolerance at 6.25e-3 rad/s
+        on every stage; a narrower band is costlier to the SQP (curvature ∝ 1/ω² in the band's
+        concave part, where the dash's edge samples sit).  Must be ≥ ``rest_speed`` and ≤
+        ``smoothing_start``.
+    smoothing_tolerance: the largest |smooth − exact| / exact Joule loss of a stage's motion
+        accepted [1].  Default 0.005: half the grid tolerance (1 %), so the smoothing is not the
+        larger error of a reported figure.  A stage that does not meet it at
+        ``smoothing_speed_rad_s`` is not converged (exit 4).
     solver_tol: the SQP's step tolerance for the drive's solves (1e-7 A: the currents to 0.1 µA;
         the smooth model's curvature near rest keeps the SQP from its default 1e-10).
     """
@@ -94,7 +113,9 @@ class DriveParams:
     bridge_efficiency: float = 0.95
     rest_speed: float = 1e-3
     torque_scale_Nm: float = 1e-3
-    smoothing_start: float = 0.2
+    smoothing_start: float = 0.00625
+    smoothing_speed_rad_s: float = 0.003125
+    smoothing_tolerance: float = 0.005
     solver_tol: float = 1e-7
 
     def __post_init__(self) -> None:
@@ -111,10 +132,14 @@ class DriveParams:
             raise InputError(f"drive bridge_efficiency must be in (0, 1], got {self.bridge_efficiency!r}")
         if not (np.isfinite(self.rest_speed) and self.rest_speed > 0.0):
             raise InputError(f"drive rest_speed must be > 0, got {self.rest_speed!r}")
-        for name in ("torque_scale_Nm", "smoothing_start", "solver_tol"):
+        for name in ("torque_scale_Nm", "smoothing_start", "smoothing_speed_rad_s", "smoothing_tolerance",
+                     "solver_tol"):
             val = getattr(self, name)
             if not (np.isfinite(val) and val > 0.0):
                 raise InputError(f"drive {name} must be > 0, got {val!r}")
+        if not self.rest_speed <= self.smoothing_speed_rad_s <= self.smoothing_start:
+            raise InputError(f"drive: rest_speed <= smoothing_speed_rad_s <= smoothing_start must hold, got "
+                             f"{self.rest_speed!r}, {self.smoothing_speed_rad_s!r}, {self.smoothing_start!r}")
 
     @classmethod
     def ideal(cls) -> "DriveParams":
@@ -242,12 +267,12 @@ def battery_draw(electrical_J: np.ndarray, dt: float, drive: DriveParams, batter
 
 
 def _smoothstep(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """S(x) = 3x² − 2x³ on [0, 1], 0 below, 1 above; with S' and S''."""
+    """S(x) = 6x⁵ − 15x⁴ + 10x³ on [0, 1] (C² at both ends), 0 below, 1 above; with S' and S''."""
     xc = np.clip(x, 0.0, 1.0)
     inside = (x > 0.0) & (x < 1.0)
-    S = xc * xc * (3.0 - 2.0 * xc)
-    dS = np.where(inside, 6.0 * xc * (1.0 - xc), 0.0)
-    ddS = np.where(inside, 6.0 - 12.0 * xc, 0.0)
+    S = xc**3 * (10.0 - 15.0 * xc + 6.0 * xc * xc)
+    dS = np.where(inside, 30.0 * xc * xc * (1.0 - xc) ** 2, 0.0)
+    ddS = np.where(inside, 60.0 * xc * (1.0 - xc) * (1.0 - 2.0 * xc), 0.0)
     return S, dS, ddS
 
 
@@ -266,12 +291,13 @@ class SmoothDriveTorque:
 
 def smooth_drive_torque(tau: np.ndarray, dtheta: np.ndarray, drive: DriveParams, omega: float,
                         torque_scale: float) -> SmoothDriveTorque:
-    """The smooth τ_drive the optimiser sees (C¹ in θ̇, C^∞ in τ), elementwise.
+    """The smooth τ_drive the optimiser sees (C² in θ̇, C^∞ in τ), elementwise.
 
     The exact map is τ_drive = c₁ τ_out + c₂ |τ_out| sgn θ̇ with c₁ = (1/η_fwd + η_back)/2,
     c₂ = (1/η_fwd − η_back)/2 (φ = c₁ ± c₂ is 1/η_fwd driving, η_back driven) and
     τ_out = τ + β sgn θ̇ + γ θ̇.  Smoothed: sgn θ̇ → σ(θ̇/ω) = sgn(θ̇) S(|θ̇|/ω) (S the
-    smoothstep, exact for |θ̇| ≥ ω [rad/s]) and |x| → A(x) = √(x² + ε²) − ε, ε = ``torque_scale``
+    C² smoothstep 6x⁵ − 15x⁴ + 10x³, exact for |θ̇| ≥ ω [rad/s]: with the C¹ one, 3x² − 2x³, σ's
+    second derivative jumps at θ̇ = 0 and the SQP chattered across it at the held samples) and |x| → A(x) = √(x² + ε²) − ε, ε = ``torque_scale``
     [N m] (|A(x) − |x|| ≤ ε).  So the two agree to c₂ ε + β/η_fwd... wherever |θ̇| ≥ ω, and a joint
     that pauses (θ̇ = 0) is costed at c₁ τ, the middle of its static range [η_back τ, τ/η_fwd]
     (how it arrived, driving or driven, decides where in it; the model cannot know)."""

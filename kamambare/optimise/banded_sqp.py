@@ -408,10 +408,15 @@ class BandedSQP:
 
     # --- the iteration ----------------------------------------------------------------------
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
-              max_iterations: int = 60) -> tuple[BandedState, list[float], bool, str]:
+              max_iterations: int = 60, acceptable: tuple[int, float] | None = None
+              ) -> tuple[BandedState, list[float], bool, str]:
+        """``acceptable = (K, ε)``: also stop, feasible, when the loss f fell by less than K ε f over
+        the last K iterations (IPOPT's "acceptable" point; used by the drive model's solves, whose
+        band makes the last digits crawl).  None (the default): the step rules only."""
         N, n = self.N, self.n
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
+        losses: list[float] = []
         nu = 10.0
         mg = None
         secant = getattr(self.load, "weighted_hessian", None) is None
@@ -465,6 +470,11 @@ class BandedSQP:
                 return s, history, True, "converged"
             if step <= FLAT_STEP_FACTOR * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol <= 1e-9:
                 return s, history, True, "converged (step at the QP's round-off, no predicted decrease)"
+            losses.append(s.f)
+            if acceptable is not None and len(losses) > acceptable[0] and s.viol <= 1e-9 \
+                    and losses[-1 - acceptable[0]] - s.f <= acceptable[0] * acceptable[1] * s.f:
+                return s, history, True, (f"converged (acceptable: the loss fell by less than {acceptable[1]:.0e} "
+                                          f"relative per iteration over the last {acceptable[0]} iterations)")
             alpha = 1.0
             for k_ls in range(30):
                 trial = self.evaluate(s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
@@ -505,8 +515,10 @@ def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_la
 
 def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray | None = None,
                          tol: float = STEP_TOL, max_iterations: int = 60,
-                         stage: BandedStage | None = None) -> StageSolution:
-    """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs)."""
+                         stage: BandedStage | None = None,
+                         acceptable: tuple[int, float] | None = None) -> StageSolution:
+    """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
+    ``acceptable``: see :meth:`BandedSQP.solve`."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -516,7 +528,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     W0 = np.asarray(W0, float)
     th, dth, _ = stage.trajectory(W0)
     sqp = BandedSQP(problem, load, stage)
-    state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations)
+    state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
+                                                  acceptable=acceptable)
     sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy

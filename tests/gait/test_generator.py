@@ -32,6 +32,8 @@ J_m = 5.0e-6
 vector = {gravity}
 [optimizer]
 N = 20
+[drive]
+ideal = true
 [goal]
 {goal}
 {contact}"""
@@ -409,7 +411,7 @@ def test_a_pair_swing_has_its_books_on_the_drive_model(plan):
     pairs = [s for s in stages if s.kind == "swing" and len(s.legs) == 2]
     assert pairs
     motor = gait.WalkContext.from_scenario(sc).motor
-    assert sc.drive.bridge_efficiency == 1.0 and sc.drive.regeneration  # the ideal drive (no [drive])
+    assert sc.drive.bridge_efficiency == 1.0 and sc.drive.regeneration  # the ideal drive ([drive] ideal = true)
     for s in pairs:
         assert s.battery is not None and s.energy_balance is not None, s.name
         eb = s.energy_balance["stage"]

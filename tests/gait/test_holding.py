@@ -3,6 +3,8 @@ leg, joint and time; one under them passes; and the [drive] section is read stri
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -47,10 +49,17 @@ def test_stage_holding_uses_the_support_limit_for_gripping_legs():
         check_stage_holding(res, NAMES, (1, 3), Limits())
 
 
+def _without_drive(text: str) -> str:
+    out = re.sub(r"(?ms)^\[drive\].*?(?=^\[)", "", text, count=1)
+    assert "[drive]" in text and "[drive]" not in out
+    return out
+
+
 def test_drive_section_defaults_and_overrides():
-    base = default_scenario_text()
-    assert parse_scenario(base).drive == DriveParams.ideal()  # no [drive]: the thesis's ideal drive
-    assert parse_scenario(base + "\n[drive]\n").drive == DriveParams()  # the RS-540 / 70103 drive
+    assert parse_scenario(default_scenario_text()).drive == DriveParams()  # its [drive] states the defaults
+    base = _without_drive(default_scenario_text())
+    assert parse_scenario(base).drive == DriveParams()  # no [drive]: the RS-540 / 70103 drive too
+    assert parse_scenario(base + "\n[drive]\n").drive == DriveParams()
     sc = parse_scenario(base + "\n[drive]\nefficiency_driven = -0.2\nregeneration = true\n")
     assert sc.drive.self_locking and sc.drive.regeneration
     assert parse_scenario(base + "\n[drive]\nideal = true\n").drive == DriveParams.ideal()
@@ -61,8 +70,10 @@ def test_drive_section_defaults_and_overrides():
     ("regeneration = 1", "drive.regeneration"),
     ("bogus = 1", "drive.bogus"),
     ("ideal = \"yes\"", "drive.ideal"),
+    ("smoothing_speed_rad_s = 0.1", "drive"),  # wider than smoothing_start
+    ("smoothing_tolerance = 0", "drive"),
 ])
 def test_drive_section_errors_name_the_key(text, key):
     with pytest.raises(ScenarioError) as exc:
-        parse_scenario(default_scenario_text() + f"\n[drive]\n{text}\n", "s.toml")
+        parse_scenario(_without_drive(default_scenario_text()) + f"\n[drive]\n{text}\n", "s.toml")
     assert exc.value.context.get("key") == key and exc.value.context.get("file") == "s.toml"

@@ -66,7 +66,7 @@ def test_smooth_model_is_exact_outside_the_band_and_at_rest():
     w = 0.01
     dth = np.concatenate([rng.uniform(w, 2.0, 200) * rng.choice([-1, 1], 200), np.zeros(200)])
     eps = 1e-9
-    exact = drive_torque(tau, dth, replace(D, rest_speed=w))[0]
+    exact = drive_torque(tau, dth, replace(D, rest_speed=w, smoothing_speed_rad_s=w, smoothing_start=w))[0]
     smooth = smooth_drive_torque(tau, dth, D, w, eps).value
     c2 = 0.5 * (1 / D.efficiency_driving - D.efficiency_driven)
     assert np.max(np.abs(smooth - exact)) <= c2 * eps * 1.01 + 1e-12
@@ -135,10 +135,45 @@ def test_battery_draw_with_and_without_regeneration():
     assert on.regeneration_lost_J == 0.0
 
 
-def test_continuation_ends_at_the_rest_speed():
-    sp = continuation_speeds(DriveParams())
-    assert sp[0] == 0.2 and sp[-1] == DriveParams().rest_speed
-    assert all(a > b for a, b in zip(sp, sp[1:]))
+def test_continuation_halves_down_to_the_smoothing_speed():
+    d = DriveParams()
+    assert continuation_speeds(d) == [d.smoothing_start, d.smoothing_speed_rad_s] == [0.00625, 0.003125]
+    sp = continuation_speeds(replace(d, smoothing_start=0.05, smoothing_speed_rad_s=0.004))
+    assert sp == pytest.approx([0.05, 0.025, 0.0125, 0.00625, 0.004])
+    assert continuation_speeds(replace(d, smoothing_start=0.01, smoothing_speed_rad_s=0.01)) == [0.01]
+
+
+def test_smooth_model_is_twice_continuously_differentiable_in_the_speed():
+    """The transition S is C² (6x⁵ − 15x⁴ + 10x³): ∂²τ_drive/∂θ̇² is continuous through θ̇ = 0 (where
+    the held samples sit) and at the band's edge ω.  With the C¹ smoothstep 3x² − 2x³ it jumps by
+    6 (1/η_fwd − η_back) τ / ω² at 0: the check fails (shown with that S substituted)."""
+    import kamambare.mechanics.drive as drive_mod
+
+    w, tau = 0.01, np.array([2.0])
+
+    def jumps():  # type: ignore[no-untyped-def]
+        out = []
+        for at in (0.0, w, -w):
+            a = smooth_drive_torque(tau, np.array([at - 1e-9]), D, w, 1e-9).d_dtheta_dtheta[0]
+            b = smooth_drive_torque(tau, np.array([at + 1e-9]), D, w, 1e-9).d_dtheta_dtheta[0]
+            out.append(abs(a - b))
+        return max(out)
+
+    scale = (1 / D.efficiency_driving) * tau[0] / w**2
+    assert jumps() < 1e-4 * scale
+
+    def c1_step(x):  # type: ignore[no-untyped-def]
+        xc = np.clip(x, 0.0, 1.0)
+        inside = (x > 0.0) & (x < 1.0)
+        return (xc * xc * (3 - 2 * xc), np.where(inside, 6 * xc * (1 - xc), 0.0),
+                np.where(inside, 6 - 12 * xc, 0.0))
+
+    real = drive_mod._smoothstep
+    drive_mod._smoothstep = c1_step
+    try:
+        assert jumps() > 1.0 * scale
+    finally:
+        drive_mod._smoothstep = real
 
 
 @pytest.fixture(scope="module")
@@ -155,11 +190,19 @@ def test_the_drive_solution_is_the_drive_model(driven_swing):
     problem, load, drive, sol = driven_swing
     tau = load.torques(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
     assert np.allclose(sol.tau, tau, atol=1e-12)  # reported τ is the mechanical one
-    # the currents are the smooth drive's at the final ω, within ε of the exact switching model
-    smooth = smooth_drive_torque(tau, sol.dtheta[1:], drive, drive.rest_speed, drive.torque_scale_Nm).value
-    assert np.allclose(sol.current, (sol.u + problem.r * smooth) / problem.motor.K_m, atol=1e-12)
+    # the currents are the smooth drive's at the reported ω
     info = sol.drive_info
-    assert abs(info["exact_model_joule_J"] - info["joule_J"]) < 0.01 * info["joule_J"]
+    omega = info["smoothing_speed_rad_s"]
+    assert omega in continuation_speeds(drive)
+    smooth = smooth_drive_torque(tau, sol.dtheta[1:], drive, omega, drive.torque_scale_Nm).value
+    assert np.allclose(sol.current, (sol.u + problem.r * smooth) / problem.motor.K_m, atol=1e-12)
+    # the exact switching model's loss for the same motion, recomputed here from the exact map
+    exact_i = (sol.u + problem.r * drive_torque(tau, sol.dtheta[1:], drive)[0]) / problem.motor.K_m
+    exact = problem.motor.R_a * float((exact_i**2).sum()) * problem.dt
+    assert info["exact_model_joule_J"] == pytest.approx(exact, rel=1e-12)
+    assert info["smoothing_relative_error"] == pytest.approx(abs(info["joule_J"] - exact) / exact, rel=1e-9)
+    assert info["smoothing_relative_error"] <= drive.smoothing_tolerance
+    assert sol.converged
     assert info["joule_J"] != pytest.approx(info["ideal_drive_joule_J"], rel=0.05)
 
 

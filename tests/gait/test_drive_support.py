@@ -1,0 +1,95 @@
+"""A support stage under the default drive converges, and its smoothing error is within the
+tolerance and is what it says.
+
+Stage I of the default cycle at a test-sized N = 40, posed by the planner (planning stops when
+the drive's solve is called) and solved as the planner does (:func:`solve_with_drive`).  The
+exact switching model's Joule loss over every motor of the stage is recomputed here from the exact
+map and the closure's dependent series.  A band as wide as 0.05 rad/s lets the optimiser creep
+inside it, where the smooth model is cheaper than the robot: the smoothing check then refuses the
+stage (not converged, the error named) — the check can fail.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import kamambare.gait.stage as stage_mod
+from kamambare.gait.context import WalkContext, initial_state
+from kamambare.gait.drive_solve import solve_with_drive
+from kamambare.gait.planner import build_walk
+from kamambare.gait.scenario import default_scenario_text, parse_scenario
+from kamambare.mechanics.drive import DriveParams, drive_torque
+from kamambare.mechanics.motor import invert_motor
+
+N = 40
+
+
+class _Captured(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def stage_one():
+    """(problem, load, drive, solve) of stage I as the planner poses it at N = 40."""
+    text = re.sub(r"(?m)^N = \d+", f"N = {N}", default_scenario_text(), count=1)
+    sc = parse_scenario(text)
+    assert sc.drive == DriveParams()  # the default cycle plans with the real drive
+    ctx = WalkContext.from_scenario(sc)
+    stage = build_walk(sc)[0]
+    assert stage.spec.name == "I" and stage.spec.kind == "support"
+    got = {}
+    real = stage_mod.solve_with_drive
+
+    def grab(problem, load, drive, solve):  # type: ignore[no-untyped-def]
+        got["x"] = (problem, load, drive, solve)
+        raise _Captured
+
+    stage_mod.solve_with_drive = grab
+    try:
+        with pytest.raises(_Captured):
+            stage.plan(ctx, initial_state(ctx))
+    finally:
+        stage_mod.solve_with_drive = real
+    return got["x"]
+
+
+def exact_joule(problem, load, drive, sol) -> float:  # type: ignore[no-untyped-def]
+    """Σ R_a i² Δt of the exact switching model over the independent and the dependent motors."""
+    m, r = problem.motor, problem.r
+    th, dth, ddth = sol.theta[1:], sol.dtheta[1:], sol.ddtheta
+    tau, dep = load.with_dependent(th, dth, ddth)
+    i_ind = (sol.u + r * drive_torque(tau, dth, drive)[0]) / m.K_m
+    i_dep = invert_motor(m, r, dep.dtheta, dep.ddtheta, drive_torque(dep.tau, dep.dtheta, drive)[0]).current
+    return m.R_a * problem.dt * float((i_ind**2).sum() + (i_dep**2).sum())
+
+
+def test_a_support_stage_converges_under_the_default_drive(stage_one):
+    problem, load, drive, solve = stage_one
+    sol = solve_with_drive(problem, load, drive, solve)
+    info = sol.drive_info
+    assert sol.converged, sol.notes[-3:]
+    assert info["continuation"][-1]["converged"]
+    exact = exact_joule(problem, load, drive, sol)
+    assert info["exact_model_joule_J"] == pytest.approx(exact, rel=1e-10)
+    assert info["joule_J"] == pytest.approx(sol.energy.joule_J, rel=1e-12)
+    assert abs(info["joule_J"] - exact) / exact <= drive.smoothing_tolerance
+    assert info["smoothing_relative_error"] == pytest.approx(abs(info["joule_J"] - exact) / exact, rel=1e-9)
+    # the drive holds the platform through a back-driven train (η_back² = 0.19 of the ideal hold):
+    # stage I's loss falls well below the ideal drive's
+    assert info["joule_J"] < 0.7 * info["ideal_drive_joule_J"]
+    assert np.all(np.abs(sol.current) <= problem.joints[0].I_max + 1e-9)
+
+
+def test_a_band_the_motion_creeps_in_is_refused(stage_one):
+    problem, load, drive, solve = stage_one
+    wide = replace(drive, smoothing_start=0.05, smoothing_speed_rad_s=0.05)
+    sol = solve_with_drive(problem, load, wide, solve)
+    info = sol.drive_info
+    assert info["smoothing_relative_error"] > wide.smoothing_tolerance
+    assert exact_joule(problem, load, wide, sol) > 1.5 * info["joule_J"]  # the creep is cheap to the model only
+    assert not sol.converged
+    assert "smoothing error" in sol.notes[-2] and "drive.smoothing_speed_rad_s" in sol.notes[-2]
