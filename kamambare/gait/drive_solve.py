@@ -87,6 +87,7 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     if drive.torque_is_ideal:
         return sol
     ideal_joule = sol.energy.joule_J
+    ideal = sol
     notes = list(sol.notes)
     W = sol.w
     steps: list[dict[str, Any]] = []
@@ -123,6 +124,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     else:
         omega, exact, joule_exact, rel = accepted
     sol.tau = smooth.mechanical(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+    # §6.4's check of the thesis's fixed point, made on the ideal drive's map (the drive's is discontinuous)
+    sol.lipschitz_bound, sol.spectral_radius = ideal.lipschitz_bound, ideal.spectral_radius
     sol.drive_info = {  # type: ignore[attr-defined]
         "continuation": steps, "ideal_drive_joule_J": ideal_joule, "joule_J": float(sol.energy.joule_J),
         "smoothing_speed_rad_s": float(omega), "exact_model_joule_J": joule_exact,

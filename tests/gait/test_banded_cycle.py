@@ -33,6 +33,10 @@ def _scenario(N: int, contact: str | None = None):  # type: ignore[no-untyped-de
     if contact is not None:
         text, k = re.subn(r'(?m)^model = "grasp"', f'model = "{contact}"', text, count=1)
         assert k == 1
+    # the ideal drive: the formulations are compared on the scenario's method; the drive model's own
+    # solves (banded only, kamambare.gait.drive_solve) would only add time here
+    text, k = re.subn(r"(?ms)^\[drive\].*?(?=^\[)", "[drive]\nideal = true\n\n", text, count=1)
+    assert k == 1
     return parse_scenario(text)
 
 
