@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import InputError, LimitsError
+from ..mechanics.drive import DriveParams
 from ..mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
 from ..robot.model import URDF_PATH, build_robot_model
 from ..robot.params import MotorParams
@@ -33,6 +34,18 @@ def _motor(results: dict[str, Any]) -> tuple[MotorParams, float]:
     base = MotorParams()
     motor = MotorParams(**{**base.__dict__, **{k: float(m[k]) for k in ("R_a", "K_m", "K_b", "J_m", "B_m", "V_max")}})
     return motor, float(m["r"])
+
+
+def _drive(results: dict[str, Any]) -> DriveParams:
+    """The plan's drive (results.json ``drive``); a results.json without it was planned with the
+    ideal drive (the default before the drive model became it)."""
+    d = results.get("drive")
+    if d is None:
+        return DriveParams.ideal()
+    try:
+        return DriveParams(**{k: d[k] for k in DriveParams.__dataclass_fields__ if k in d})
+    except (TypeError, InputError) as exc:
+        raise InputError(f"results.json drive: {exc}") from exc
 
 
 def checks(stage: dict[str, Any], bounds: dict[str, Any] | None) -> dict[str, Any]:
@@ -60,9 +73,10 @@ def simulate_results(results: dict[str, Any], settings: SimulationSettings = Sim
     urdf = results.get("scenario", {}).get("urdf") or URDF_PATH
     model = build_robot_model(urdf)
     motor, r = _motor(results)
+    drive = _drive(results)
     stages = []
     for s in results["stages"]:
-        out = simulate_stage(model, stage_plan(s, motor, r), motor, r, settings)
+        out = simulate_stage(model, stage_plan(s, motor, r, drive), motor, r, settings, drive=drive)
         out["kind"] = s["kind"]
         out["contact_model"] = s.get("contact_model")
         out["checks"] = checks(out, s.get("wrench_bounds"))

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..errors import InfeasibleError
 from ..mechanics.closed_chain import SupportChain
+from ..mechanics.drive import holding_drive_torque
 from ..optimise.stage_result import StageResult
 from ..robot.model import JOINT_NAMES, leg_index
 from .accounting import account_energy
@@ -129,7 +130,7 @@ class PairSwingStage:
         hold = [nm for nm in JOINT_NAMES if not (nm.startswith(f"leg{la}_") or nm.startswith(f"leg{lb}_"))]
         cols = [JOINT_NAMES.index(nm) for nm in hold]
         tau = tau_all[:, cols]
-        i_hold = ctx.r * tau / ctx.motor.K_m
+        i_hold = ctx.r * holding_drive_torque(tau, ctx.scenario.drive) / ctx.motor.K_m  # a static hold through the drive
         res.holding_torque = tau
         res.holding_current = i_hold
         res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)

@@ -45,6 +45,7 @@ from ..errors import InputError
 from ..robot.model import JOINT_NAMES, leg_index
 from ..robot.params import MotorParams
 from .closed_chain import SupportChain
+from .drive import DriveParams, drive_torque
 
 
 @dataclass(frozen=True)
@@ -86,8 +87,11 @@ class StagePlan:
     independent: tuple[str, ...] = ()  # a support stage's independent joints
 
 
-def stage_plan(s: dict[str, Any], motor: MotorParams, r: float) -> StagePlan:
-    """The commands of one results.json stage (see :class:`StagePlan`)."""
+def stage_plan(s: dict[str, Any], motor: MotorParams, r: float, drive: DriveParams | None = None) -> StagePlan:
+    """The commands of one results.json stage (see :class:`StagePlan`); ``drive``: the plan's
+    (results.json ``drive``; None: the ideal one), through which a holding current
+    i = r max(η_back, 0) τ / K_m gives the holding joint's torque τ back."""
+    drive = DriveParams.ideal() if drive is None else drive
     N = int(s["N"])
     q = np.asarray(s["q"], float)
     v = np.asarray(s["v"], float)
@@ -113,7 +117,11 @@ def stage_plan(s: dict[str, Any], motor: MotorParams, r: float) -> StagePlan:
         hc = np.asarray(s.get("holding_current", np.zeros((N, len(hold)))), float)
         if hc.shape != (N, len(hold)):
             raise InputError(f"holding_current has shape {hc.shape}, expected {(N, len(hold))}", stage=s["name"])
-        tl[:, hold] = hc * motor.K_m / r  # static: i = r τ / K_m
+        phi = max(drive.efficiency_driven, 0.0)  # a static hold through the drive: i = r φ τ / K_m
+        if phi == 0.0:
+            raise InputError("a self-locking drive (efficiency_driven <= 0) holds for no current: the holding "
+                             "torques are not in the plan's currents, so the stage cannot be simulated", stage=s["name"])
+        tl[:, hold] = hc * motor.K_m / (r * phi)
         th[:, hold] = q[0, 7 + np.array(hold)]
         dth[:, hold] = 0.0
     return StagePlan(s["name"], float(s["t_f"]), N, tuple(int(g) for g in s["grounded"]), th, dth, u, tl,
@@ -195,10 +203,15 @@ def zoh_propagators(motor: MotorParams, h: float, substeps: int) -> np.ndarray:
 
 
 def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: float,
-                   settings: SimulationSettings = SimulationSettings(), ff_load_sign: float = 1.0
-                   ) -> dict[str, Any]:
+                   settings: SimulationSettings = SimulationSettings(), ff_load_sign: float = 1.0,
+                   drive: DriveParams | None = None) -> dict[str, Any]:
     """Replay one stage; the figures of the module text.  ``ff_load_sign`` = −1 flips the
-    load term of the feedforward (for the test that shows the check can fail)."""
+    load term of the feedforward (for the test that shows the check can fail).  ``drive`` (None:
+    the ideal one): the motors' current for the commanded joint torque τ is
+    i = (r τ_rotor + r τ_drive(τ − τ_rotor, θ̇_ref))/K_m, the exact switching model of
+    :func:`kamambare.mechanics.drive.drive_torque` on the load part at the reference speed (the
+    plant itself is driven by τ: the gearbox changes what the motor pays, not what the joint gets)."""
+    drive = DriveParams.ideal() if drive is None else drive
     if settings.substeps < 20:
         raise InputError(f"substeps must be >= 20 (a step of Δt/20 or finer), got {settings.substeps}")
     plant = ConstrainedPlant(model, plan.grounded, plan.q0, motor, r, settings)
@@ -249,7 +262,12 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
             np.maximum(err_joint, np.abs(e), out=err_joint)
             ff_sq += float(tau_ff @ tau_ff)
             fb_sq += float(tau_fb @ tau_fb)
-            i = r * tau / motor.K_m
+            if drive.torque_is_ideal:
+                i = r * tau / motor.K_m
+            else:  # the rotor's own torque in front of the gearbox, the rest through it, switched on the
+                # reference speed: the plant has no static friction, so its micro-motions under feedback
+                # (≈1e-3 rad/s where the plan holds) are not a gear train's slip
+                i = r * (rotor + drive_torque(tau - rotor, dth_ref, drive)[0]) / motor.K_m
             joule += motor.R_a * float(i @ i) * h
             # RK4 on the manifold (increments in the tangent space)
             a1 = plant.acceleration(q, v, tau)

@@ -251,6 +251,8 @@ def build_results(
             "B_m": motor.B_m, "r": 1.0 / scenario.robot.gear_ratio, "V_max": motor.V_max,
         },
         "gravity": [float(x) for x in scenario.gravity],
+        # the [drive] the plan was made with (kamambare.mechanics.drive.DriveParams's fields)
+        "drive": {k: getattr(scenario.drive, k) for k in scenario.drive.__dataclass_fields__},
         "limits": {k: float(getattr(lim, k)) for k in lim.__dataclass_fields__},
         "optimizer": {**{k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__},
                       "sqp_step_tol": STEP_TOL, "sqp_flat_step_tol": FLAT_STEP_FACTOR * STEP_TOL},

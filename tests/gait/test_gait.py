@@ -105,7 +105,10 @@ def test_the_platform_ends_displaced_forward(plan):
 
 def test_swing_torques_and_currents_follow_from_the_reported_motion(plan, model):
     """RNEA of the whole robot with the platform still (independent of the leg model and of
-    the optimiser's load object) reproduces the load torques; the motor equations the currents."""
+    the optimiser's load object) reproduces the load torques; the motor equations the currents,
+    through the drive's torque (the smooth model at the stage's reported band ω)."""
+    from kamambare.mechanics.drive import smooth_drive_torque
+
     scenario, stages = plan
     motor = scenario.motor_params()
     r = scenario.r
@@ -122,7 +125,10 @@ def test_swing_torques_and_currents_follow_from_the_reported_motion(plan, model)
             np.testing.assert_allclose(js.tau_load, tau, atol=1e-9, err_msg=f"{s.name} {js.name}")
             u = motor.J_m * js.ddtheta / r + motor.B_m * js.dtheta[1:] / r
             np.testing.assert_allclose(js.u, u, rtol=1e-7, atol=1e-12)
-            i = (u + r * tau) / motor.K_m
+            info = s.energy_balance.get("drive_solve")
+            tau_drive = tau if info is None else smooth_drive_torque(
+                tau, js.dtheta[1:], scenario.drive, info["smoothing_speed_rad_s"], scenario.drive.torque_scale_Nm).value
+            i = (u + r * tau_drive) / motor.K_m
             np.testing.assert_allclose(js.current, i, rtol=1e-7, atol=1e-9)
             V = motor.R_a * i + motor.K_b * js.dtheta[1:] / r
             np.testing.assert_allclose(js.voltage, V, rtol=1e-7, atol=1e-8)
