@@ -39,6 +39,9 @@ def summary(path: str) -> None:
     print(f"{'total':12s} {t['joule_energy_J']:9.4f} {t['holding_joule_energy_J']:8.3f} "
           f"{t.get('battery_energy_J', float('nan')):10.3f} {1000 * t['charge_Ah']:11.4f}   "
           f"(armature charge {1000 * t.get('armature_charge_Ah', float('nan')):.1f} mAh)")
+    if "drive_smoothing_error_J" in t:
+        print(f"{'':12s} drive model: exact switching model {t['drive_exact_model_joule_J']:.4f} J, smoothing error "
+              f"{t['drive_smoothing_error_J']:+.4f} J (largest per stage {100 * t['drive_smoothing_relative_error_max']:.3f} %)")
 
 
 if __name__ == "__main__":

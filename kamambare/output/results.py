@@ -238,6 +238,12 @@ def build_results(
         "mean_speed_m_s": float(np.linalg.norm(disp)) / cycle,
         "converged": all(s["converged"] for s in sd),
     }
+    solves = [s["energy_balance"]["drive_solve"] for s in sd
+              if isinstance(s.get("energy_balance"), dict) and "drive_solve" in s["energy_balance"]]
+    if solves:  # the drive model's smoothing over the stages that were solved with it
+        totals["drive_exact_model_joule_J"] = float(sum(d["exact_model_joule_J"] for d in solves))
+        totals["drive_smoothing_error_J"] = float(sum(d["smoothing_error_J"] for d in solves))
+        totals["drive_smoothing_relative_error_max"] = float(max(d["smoothing_relative_error"] for d in solves))
     if planning is not None:
         totals["planning_wall_s"] = float(planning["wall_s"])
         totals["planning_jobs"] = int(planning["jobs"])
