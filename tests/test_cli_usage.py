@@ -197,11 +197,16 @@ def test_progress_heartbeat_covers_a_slow_iteration():
 
 
 def test_the_cli_prints_progress_while_a_stage_is_solved(tmp_path):
-    """Real planner, one process: with a 0.2 s interval each stage reports its iterations."""
+    """Real planner, one process: with a 0.2 s interval each stage reports its iterations (the
+    ideal drive: the progress lines are the subject, not the drive's second solve of each stage)."""
     import os
 
+    from ideal_drive import write_ideal_drive_scenario
+
     env = dict(os.environ, KAMAMBARE_PROGRESS_S="0.2")
-    p = run("plan", "--out", "out", "--jobs", "1", "--no-plots", "--no-replay", cwd=tmp_path, env=env)
+    s = write_ideal_drive_scenario(tmp_path)
+    p = run("plan", "--scenario", str(s), "--out", "out", "--jobs", "1", "--no-plots", "--no-replay", cwd=tmp_path,
+            env=env)
     assert p.returncode == 0, p.stderr[-2000:]
     lines = [ln for ln in p.stderr.splitlines() if re.search(r"stage .*: (coupled-sqp|fixed-point), iteration \d+", ln)]
     assert lines, p.stderr

@@ -130,8 +130,12 @@ def test_signal_while_planning_leaves_the_old_out_untouched(tmp_path, sig):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_while_drawing_figures_and_the_page(tmp_path, sig):
     """After results.json: the figures and the replay page are drawn on worker processes;
-    at that moment no process of the command listens on a socket."""
-    p = start(["plan", "--out", "out", "--jobs", "2"], tmp_path)
+    at that moment no process of the command listens on a socket.  (The ideal drive, in a
+    scenario file outside the listing: the plan before the drawing is not the subject.)"""
+    from ideal_drive import write_ideal_drive_scenario
+
+    scen = write_ideal_drive_scenario(tmp_path.parent)
+    p = start(["plan", "--scenario", str(scen), "--out", "out", "--jobs", "2"], tmp_path)
     seen: list[str] = []
     assert wait_for(p, "wrote results.json", seen), "".join(seen)
     listening_seen, most = set(), 1

@@ -245,11 +245,12 @@ def _goal_scenario(top: "_Table", goal: Goal, **sections: Any) -> "Scenario":
         nt.fail("must be an array of strings", nt.key("deviations"))
     nt.finish()
     contact = _read_contact(top.table("contact"))
+    drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams()
     top.finish()
     x, y = goal.start
     placeholder = Start(platform_position=(x, y, 0.0), platform_yaw=0.0, grips=((0.0, 0.0, 0.0),) * 4)  # type: ignore[arg-type]
     return Scenario(start=placeholder, stages=(), deviations=tuple(dev or ()), goal=goal, contact=contact,
-                    **sections)
+                    drive=drive, **sections)
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ import pytest
 import kamambare.gait.stage as stage_mod
 from kamambare.errors import KamambareError
 from kamambare.gait import plan_cycle
+from ideal_drive import ideal_drive_text
 from kamambare.gait.scenario import default_scenario_text, parse_scenario
 
 
@@ -35,9 +36,7 @@ def _scenario(N: int, contact: str | None = None):  # type: ignore[no-untyped-de
         assert k == 1
     # the ideal drive: the formulations are compared on the scenario's method; the drive model's own
     # solves (banded only, kamambare.gait.drive_solve) would only add time here
-    text, k = re.subn(r"(?ms)^\[drive\].*?(?=^\[)", "[drive]\nideal = true\n\n", text, count=1)
-    assert k == 1
-    return parse_scenario(text)
+    return parse_scenario(ideal_drive_text(text))
 
 
 @pytest.mark.parametrize("N,contact", [(100, None), (400, "weld")])
