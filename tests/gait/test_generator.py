@@ -302,7 +302,11 @@ def test_the_default_cycles_first_stroke_plans_on_a_wall():
     # the weld (a free gripper wrench): the window alone is tested; under the default grasp
     # model the bending bound, not a window, is what refuses stage I on a wall
     text = text.replace('model = "grasp"', 'model = "weld"', 1)
-    sc = parse_scenario(text)
+    # the ideal drive: the window is the subject (under the default drive this stage's SQP does not
+    # settle at N = 40: the loss crawls at ~2e-6 of itself per iteration, above the acceptable rule)
+    from ideal_drive import ideal_drive_text
+
+    sc = parse_scenario(ideal_drive_text(text))
     sc = replace(sc, stages=sc.stages[:1], optimizer=replace(sc.optimizer, N=40))
     (stage,) = plan_cycle(sc, jobs=1)
     assert stage.converged

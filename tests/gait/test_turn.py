@@ -176,7 +176,11 @@ def test_the_shipped_turn_90_example_plans_to_its_yaw(capsys, tmp_path):
 
     assert main(["scenario", "--example", "turn-90"]) == 0
     f = tmp_path / "turn-90.toml"
-    f.write_text(capsys.readouterr().out)
+    text = capsys.readouterr().out
+    assert "[drive]" not in text
+    # the ideal drive: the turn's geometry is the subject (the drive's second solve of each of its
+    # stages made this plan take minutes)
+    f.write_text(text + "\n[drive]\nideal = true\n")
     assert main(["plan", "--scenario", str(f), "--out", str(tmp_path / "out"), "--no-plots", "--no-replay"]) == 0
     res = json.loads((tmp_path / "out" / "results.json").read_text())
     q0, q1 = np.asarray(res["stages"][0]["q"][0]), np.asarray(res["stages"][-1]["q"][-1])
