@@ -81,8 +81,15 @@ class OptimizerSettings:
     method: Literal["auto", "fixed-point", "coupled"] = "auto"
     t_f_growth: float = 1.25
     t_f_max_factor: float = 4.0
+    #: intervals of a swing stage when set (None: N): the swings' loss converges more slowly in the
+    #: grid than the support stages' (README, "The grid") and costs a tenth as much per interval
+    N_swing: int | None = None
     grid_check: bool = False  # plan every stage again at 2N (kamambare.gait.grid)
     grid_tolerance: float = 0.01  # largest relative change of a stage's Joule loss from N to 2N
+    #: the second plan of the grid check (kamambare.gait.grid): "double" (2N) or "half" (N/2)
+    grid_reference: Literal["double", "half"] = "double"
+    #: internal, not a TOML key: every stage's N times this (the grid check's second plan)
+    N_scale: float = 1.0
     #: the stage problems' form (kamambare.optimise.method.solve_stage): "banded" (states as
     #: variables, linear in N) or "dense" (condensed in the controls, the thesis's form)
     formulation: Literal["banded", "dense"] = "banded"
@@ -98,6 +105,36 @@ class Limits:
     V_max_V: float = 12.0
     total_current_stage_A: float = 14.0
     total_current_swing_leg_A: float = 7.0
+
+
+@dataclass(frozen=True)
+class ClearanceSpec:
+    """``[clearance]``: what the optimiser keeps a swinging gripper clear of (kamambare/mechanics/clearance.py).
+
+    height_m [m]: the gripper point A's least height above the surface during a swing, a
+    constraint at every sample (the thesis gives none: 0.02 m stands for the surface's roughness
+    and the jaws' lower edge, which is at A; a swing that never leaves the surface is no swing).
+    ramp_fraction: h_min is reached ramp_fraction·t_f after leaving a grip and kept until as long
+    before the next grip (a ramp in time, so that the constraint converges with the grid).  0.25:
+    inactive on the default cycle (its swings fold the leg far above h_min); on the ceiling
+    example's 3 s swings the ramp binds and 0.1 doubled their cost (a grip pair 4.43 J against
+    2.84 J at 0.25, moving and holding).
+    self_collision: check the planned motion of every stage for links that meet (Coal, the
+    URDF's collision geometry; kamambare/mechanics/self_collision.py).
+    closure_margin_rad [rad]: the one window margin that remains.  A support stage's independent
+    joints keep within their start–target range ± this (within the URDF's range; every other
+    window is the URDF's).  Reason: the closure of the two gripping legs is lost where link 3
+    turns horizontal (≈0.165 m across the diagonal) and nothing in the SQP keeps an iterate
+    inside the closure's domain.  Measured on stage I (N = 100, grasp): 0.02 rad 27.06 J,
+    0.05 rad 26.92 J (−0.5 %, the banded SQP no longer converges, the dense one does),
+    0.1 rad: neither converges; with the URDF's range the first trial point leaves the closure's
+    domain.
+    """
+
+    height_m: float = 0.02
+    ramp_fraction: float = 0.25
+    self_collision: bool = True
+    closure_margin_rad: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -128,6 +165,8 @@ class Stage:
     swing: ``leg`` moves its gripper to ``grip_target`` (world, [m]) lifting ``lift_height`` [m]
     along the surface normal; ``grounded`` (default: the other diagonal pair) hold the platform.
     ``joint_windows`` maps a joint name to its joint-side [lo, hi] [rad] for this stage.
+    ``N``: this stage's number of intervals (None: ``[optimizer] N_swing`` for a swing when set,
+    else ``[optimizer] N``), for a stage whose loss converges more slowly in the grid.
     """
 
     name: str
@@ -148,6 +187,7 @@ class Stage:
     #: leg): the two are planned as one stage of the same t_f (:mod:`kamambare.gait.pair_swing`),
     #: held by the legs that grip and do not swing.
     concurrent: bool = False
+    N: int | None = None
 
     @property
     def moving_legs(self) -> tuple[int, ...]:
@@ -175,7 +215,8 @@ class Goal:
     closure ends at ≈0.165 m; the symmetric stance, offset 0, is a constraint
     singularity, which strokes pass through unless ``cross_symmetric`` = false);
     ``hover`` [m] above the surface for legs in the air;
-    ``lift_height`` [m] the swing's via-point above its chord; ``t_f_support`` /
+    ``lift_height`` [m] a via-point of every swing that high above its chord (0, the default:
+    none; the ``[clearance]`` constraint keeps the gripper off the surface); ``t_f_support`` /
     ``t_f_swing`` [s] fix the stages' durations (default: chosen by the objective, not
     below ``t_f_min`` [s]).
     """
@@ -188,7 +229,7 @@ class Goal:
     offset_min: float = 0.02
     offset_max: float = 0.15
     hover: float = 0.05
-    lift_height: float = 0.05
+    lift_height: float = 0.0
     t_f_support: float | None = None
     t_f_swing: float | None = None
     #: [s] the shortest stage the generator tries: below ≈3 s the stage certificate's
@@ -269,6 +310,7 @@ class Scenario:
     source: str = "<string>"
     drive: DriveParams = field(default_factory=DriveParams)  # [drive]; see kamambare.mechanics.drive
     contact: ContactSpec = ContactSpec()
+    clearance: ClearanceSpec = ClearanceSpec()
     #: ``[goal]`` (instead of ``[[stages]]``): the gait generator composes the stages
     #: (:func:`kamambare.gait.generator.expand_goal`); None for a scenario of given stages.
     goal: "Goal | None" = None
@@ -427,6 +469,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     if kind not in ("support", "swing"):
         t.fail(f"must be \"support\" or \"swing\", got {kind!r}", t.key("kind"))
     t_f = t.number("t_f", required=True, positive=True)
+    n_stage = t.integer("N", minimum=2) if t.has("N") else None
     leg = None
     roll = None
     concurrent = False
@@ -457,7 +500,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
             t.fail(f"at least 2 legs must grip while leg {leg} swings, got {len(grounded)}",
                    t.key("grounded"))
         grip_target = t.vector("grip_target", 3)
-        lift = t.number("lift_height", 0.05, nonneg=True)
+        lift = t.number("lift_height", 0.0, nonneg=True)  # a via-point only when asked for
         roll = t.number("gripper_roll", None)
         concurrent = t.flag("concurrent", False)
         if t.has("platform_target"):
@@ -482,7 +525,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     return Stage(name=name, kind=kind, t_f=t_f, grounded=grounded, leg=leg,  # type: ignore[arg-type]
                  platform_target=platform_target, grip_target=grip_target,  # type: ignore[arg-type]
                  lift_height=lift, joint_windows=windows, gripper_roll=roll,
-                 concurrent=bool(concurrent))
+                 concurrent=bool(concurrent), N=n_stage)
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -527,6 +570,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         ot.fail(f"must be one of {list(FORMULATIONS)}, got {formulation!r}", ot.key("formulation"))
     optimizer = OptimizerSettings(
         N=ot.integer("N", 100, minimum=2),
+        N_swing=ot.integer("N_swing", minimum=2) if ot.has("N_swing") else None,
         xi=ot.number("xi", 1e-7, positive=True),
         max_iterations=ot.integer("max_iterations", 60, minimum=1),
         method=method,  # type: ignore[arg-type]
@@ -534,8 +578,15 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         t_f_max_factor=ot.number("t_f_max_factor", 4.0, positive=True),
         grid_check=ot.flag("grid_check", False),  # type: ignore[arg-type]
         grid_tolerance=ot.number("grid_tolerance", 0.01, positive=True),
+        grid_reference=ot.string("grid_reference", "double"),  # type: ignore[arg-type]
         formulation=formulation,  # type: ignore[arg-type]
     )
+    if optimizer.grid_reference not in ("double", "half"):
+        ot.fail(f"must be \"double\" or \"half\", got {optimizer.grid_reference!r}", ot.key("grid_reference"))
+    for key in ("N", "N_swing"):
+        val = getattr(optimizer, key)
+        if optimizer.grid_check and optimizer.grid_reference == "half" and val is not None and (val % 2 or val < 4):
+            ot.fail(f"grid_reference = \"half\" needs an even {key} >= 4, got {val}", ot.key(key))
     if not optimizer.t_f_growth > 1.0:
         ot.fail(f"must be > 1 (t_f grows by this factor), got {optimizer.t_f_growth}", ot.key("t_f_growth"))
     if optimizer.t_f_max_factor < 1.0:
@@ -547,9 +598,22 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     limits = Limits(**{k: lt.number(k, getattr(d, k), positive=True) for k in Limits.__dataclass_fields__})
     lt.finish()
 
+    ct = top.table("clearance")
+    dc = ClearanceSpec()
+    clearance = ClearanceSpec(height_m=ct.number("height_m", dc.height_m, nonneg=True),  # type: ignore[arg-type]
+                              ramp_fraction=ct.number("ramp_fraction", dc.ramp_fraction, positive=True),  # type: ignore[arg-type]
+                              self_collision=ct.flag("self_collision", dc.self_collision),  # type: ignore[arg-type]
+                              closure_margin_rad=ct.number("closure_margin_rad", dc.closure_margin_rad,  # type: ignore[arg-type]
+                                                           nonneg=True))
+    if not clearance.ramp_fraction <= 0.5:
+        ct.fail(f"must be in (0, 0.5] (a ramp at each end of the swing), got {clearance.ramp_fraction}",
+                ct.key("ramp_fraction"))
+    ct.finish()
+
     if top.has("goal"):  # a goal instead of stages: the generator composes them
         return _goal_scenario(top, _read_goal(top), description=description, robot=robot, motor=motor,
-                              gravity=gravity, optimizer=optimizer, limits=limits, source=source)
+                              gravity=gravity, optimizer=optimizer, limits=limits, source=source,
+                              clearance=clearance)
     st = top.table("start", required=True)
     pos = st.vector("platform_position", 3)
     yaw = st.number("platform_yaw", 0.0)
@@ -580,6 +644,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             raise ScenarioError("a concurrent swing runs with the previous stage, which must be a swing of "
                                 "another leg (and not itself concurrent: two legs at once at most)",
                                 file=source, key=f"stages[{i}].concurrent")
+        if stage.concurrent and stage.N != stages[-1].N:
+            raise ScenarioError(f"a concurrent swing is planned on its partner's grid: N = {stage.N} here, "
+                                f"{stages[-1].N} on {stages[-1].name!r}", file=source, key=f"stages[{i}].N")
         stages.append(stage)
 
     drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams()
@@ -596,7 +663,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     top.finish()
     return Scenario(description=description, robot=robot, motor=motor, gravity=gravity,  # type: ignore[arg-type]
                     optimizer=optimizer, limits=limits, start=start, stages=tuple(stages),
-                    deviations=deviations, source=source, contact=contact, drive=drive)
+                    deviations=deviations, source=source, contact=contact, drive=drive, clearance=clearance)
 
 
 #: ``[drive]`` keys: DriveParams field names (see kamambare.mechanics.drive for units and defaults).

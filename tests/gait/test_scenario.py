@@ -57,7 +57,7 @@ def test_minimal_defaults_and_types():
     sw = s.stages[1]
     assert sw.t_f == 60.0 and isinstance(sw.t_f, float)  # an integer is accepted as a number
     assert sw.grounded == (1, 3)  # default: the other diagonal pair
-    assert sw.lift_height == 0.05
+    assert sw.lift_height == 0.0  # no via-point unless asked for: the clearance constraint lifts the gripper
     assert sw.joint_windows == {"leg2_q2": (-0.87, 0.78)}
     assert s.stages[0].moving_legs == (1, 3) and sw.moving_legs == (2,)
     assert s.motor_params() == MotorParams()
@@ -220,6 +220,8 @@ def test_optimizer_formulation_reaches_the_solver(monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(stage_mod, "solve_stage", spy)
-    short = dataclasses.replace(sc, stages=sc.stages[:2])  # stage I and the swing after it
+    # stage I and the swing after it, on a coarse grid without the grid check (the dense path is slow)
+    short = dataclasses.replace(sc, stages=sc.stages[:2], optimizer=dataclasses.replace(
+        sc.optimizer, N=100, N_swing=100, grid_check=False))
     plan_cycle(short, jobs=1)
     assert seen and set(seen) == {"dense"}
