@@ -203,17 +203,20 @@ torsion_Nm = 1.00         # 2 mu F_c x pad radius
 tracking_margin = 0.03    # the plan keeps each wrench row within 3 % of its bound: the joint loops' share (kamambare simulate)
 thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque over the squeeze E1-E3 | "least_force"
 
-[drive]              # battery -> H-bridge PWM -> RS-540 -> Tamiya 70103 -> joint (kamambare/mechanics/drive.py); ideal = true: the thesis's lossless drive
-efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
-efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking
-coulomb_Nm = 0.0               # beta of (4.26) at the joint: the thesis gives no value (the gears' friction is in the efficiencies)
-viscous_Nms = 0.0              # gamma of (4.26): no value either (the rotor's own viscous friction is B_m)
-regeneration = false           # a 719:1 plastic train hardly back-drives and the bridge's body diodes dump what comes back
-bridge_efficiency = 0.95       # MOSFET H-bridge at a few A: conduction and switching losses of a few per cent
-rest_speed = 0.001             # [rad/s] slower counts as a static hold (0.72 rad/s at the rotor: held by cogging and brushes)
-smoothing_start = 0.00625      # [rad/s] the optimiser's smoothing band, from the ideal drive's optimum (the widest meeting the tolerance here)
-smoothing_speed_rad_s = 0.003125   # [rad/s] the narrowest band it halves to while the smoothing error exceeds the tolerance
-smoothing_tolerance = 0.005    # |smooth - exact switching model| / exact Joule loss accepted per stage: half the grid tolerance
+[drive]              # battery -> H-bridge PWM -> RS-540 -> Tamiya 70103 -> joint (kamambare/mechanics/drive.py)
+ideal = true         # for now the thesis's lossless drive: under the RS-540 / 70103 drive (delete this line; the values below
+                     # are its defaults) every stage converges within the smoothing tolerance, but the grid check fails on
+                     # 7 of 8 stages (2-4.8 % between N/2 and N: the gearbox's switch is sampled at t_j; README, "The drive")
+# efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
+# efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking
+# coulomb_Nm = 0.0               # beta of (4.26) at the joint: the thesis gives no value (the gears' friction is in the efficiencies)
+# viscous_Nms = 0.0              # gamma of (4.26): no value either (the rotor's own viscous friction is B_m)
+# regeneration = false           # a 719:1 plastic train hardly back-drives and the bridge's body diodes dump what comes back
+# bridge_efficiency = 0.95       # MOSFET H-bridge at a few A: conduction and switching losses of a few per cent
+# rest_speed = 0.001             # [rad/s] slower counts as a static hold (0.72 rad/s at the rotor: held by cogging and brushes)
+# smoothing_start = 0.00625      # [rad/s] the optimiser's smoothing band, from the ideal drive's optimum (the widest meeting the tolerance here)
+# smoothing_speed_rad_s = 0.003125   # [rad/s] the narrowest band it halves to while the smoothing error exceeds the tolerance
+# smoothing_tolerance = 0.005    # |smooth - exact switching model| / exact Joule loss accepted per stage: half the grid tolerance
 
 [start]
 # P(0) = [0.392, 0, 0.231] as printed (section 6.5); legs 1 and 3 grip, link 5 vertical, the platform level,

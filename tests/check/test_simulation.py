@@ -4,7 +4,7 @@ Stage I of the default walk (grasp contact) is planned, written as results.json 
 hold it, and simulated: tracking ≤ 1e-3 rad, feedback ≤ 5 % RMS of the feedforward,
 the simulated gripper wrenches within 1 N of the planned ones and within the
 gripper's bounds (planned with the default tracking margin; planned to the bound, they
-overshoot it), the Joule loss within 10 % (the default drive's switch sampled at t_j: see below).  The same loop with the load term of the feedforward flipped (the printed sign of
+overshoot it), the Joule loss within 2 %.  The same loop with the load term of the feedforward flipped (the printed sign of
 (5.23)) or the rotors' inertia left out of the plant misses the targets: the check can fail.
 """
 
@@ -40,26 +40,19 @@ def test_stage_one_simulates_as_planned(stage_one):
     assert out["step_s"] <= s["dt"] / 20 + 1e-15
     assert out["tracking_error_max_rad"] <= 1e-3
     assert out["feedback_rms_share"] <= 0.05
-    # under the default drive the simulated loss is 7.2 % above the plan's at N = 100 (4.1 % at
-    # N = 200: first order in Δt): the plan samples the gearbox's switch between holding (η_back) and
-    # driving (1/η_fwd) at t_j, the simulation meets it inside the dash's first and last intervals.
-    # Under the ideal drive the two agreed to 2 % (the check's target, which this stage now misses).
-    assert 0.0 < out["joule_relative_difference"] <= 0.10
+    assert abs(out["joule_relative_difference"]) <= 0.02
     assert out["wrench_difference_max"] <= 1.0  # [N, N m]
     assert out["wrench_undetermined_dim"] == 0  # two grips: λ is determined by the motion
     c = checks(out, s["wrench_bounds"])
-    assert all(v["pass"] for k, v in c.items() if k not in ("wrench_utilisation_max", "joule_relative_difference")), c
+    assert all(v["pass"] for k, v in c.items() if k != "wrench_utilisation_max"), c
 
 
 def test_stage_one_simulated_wrenches_within_the_bounds(stage_one):
     """Planned with the default tracking margin (3 % of each wrench bound left to the
-    joint loops) the simulated wrenches stay within the check's 1 % of the gripper's own bounds.
-    Under the ideal drive they stayed within the bounds; under the default drive, whose dash is
-    harder (peak current 2.3 A against 1.1 A), the loops push the bending moment to 1.006 of it."""
+    joint loops) the simulated wrenches stay within the gripper's own bounds."""
     ctx, s = stage_one
     c = checks(run(ctx, s), s["wrench_bounds"])
-    assert c["wrench_utilisation_max"]["pass"], c["wrench_utilisation_max"]
-    assert c["wrench_utilisation_max"]["value"] <= 1.0 + 0.01, c["wrench_utilisation_max"]
+    assert c["wrench_utilisation_max"]["value"] <= 1.0 + 1e-6, c["wrench_utilisation_max"]
 
 
 def test_planned_to_the_bound_the_simulated_wrench_overshoots_it():

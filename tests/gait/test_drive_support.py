@@ -1,4 +1,4 @@
-"""A support stage under the default drive converges, and its smoothing error is within the
+"""A support stage under the RS-540 / 70103 drive converges, and its smoothing error is within the
 tolerance and is what it says.
 
 Stage I of the default cycle at a test-sized N = 40, posed by the planner (planning stops when
@@ -16,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from ideal_drive import real_drive_text
 
 import kamambare.gait.stage as stage_mod
 from kamambare.gait.context import WalkContext, initial_state
@@ -35,9 +36,9 @@ class _Captured(Exception):
 @pytest.fixture(scope="module")
 def stage_one():
     """(problem, load, drive, solve) of stage I as the planner poses it at N = 40."""
-    text = re.sub(r"(?m)^N = \d+", f"N = {N}", default_scenario_text(), count=1)
+    text = re.sub(r"(?m)^N = \d+", f"N = {N}", real_drive_text(default_scenario_text()), count=1)
     sc = parse_scenario(text)
-    assert sc.drive == DriveParams()  # the default cycle plans with the real drive
+    assert sc.drive == DriveParams()  # the RS-540 / 70103 drive
     ctx = WalkContext.from_scenario(sc)
     stage = build_walk(sc)[0]
     assert stage.spec.name == "I" and stage.spec.kind == "support"
@@ -67,7 +68,7 @@ def exact_joule(problem, load, drive, sol) -> float:  # type: ignore[no-untyped-
     return m.R_a * problem.dt * float((i_ind**2).sum() + (i_dep**2).sum())
 
 
-def test_a_support_stage_converges_under_the_default_drive(stage_one):
+def test_a_support_stage_converges_under_the_rs540_drive(stage_one):
     problem, load, drive, solve = stage_one
     sol = solve_with_drive(problem, load, drive, solve)
     info = sol.drive_info

@@ -56,7 +56,8 @@ def _without_drive(text: str) -> str:
 
 
 def test_drive_section_defaults_and_overrides():
-    assert parse_scenario(default_scenario_text()).drive == DriveParams()  # its [drive] states the defaults
+    # the packaged scenario plans with the ideal drive for now (its [drive]: the grid check, README)
+    assert parse_scenario(default_scenario_text()).drive == DriveParams.ideal()
     base = _without_drive(default_scenario_text())
     assert parse_scenario(base).drive == DriveParams()  # no [drive]: the RS-540 / 70103 drive too
     assert parse_scenario(base + "\n[drive]\n").drive == DriveParams()
