@@ -44,6 +44,10 @@ DENSE_FALLBACK_MAX = 1200
 # The stopping rules are shared with the banded SQP (defined there, the default path).
 from .banded_sqp import FLAT_STEP_FACTOR, STEP_TOL  # noqa: E402
 
+#: The "range" [m] of a path-constraint row for the row screening (rows within 0.2 × this of their bound
+#: enter the QP): the clearance's scale.
+PATH_RANGE = 0.1
+
 #: ProxSuite's Ruiz equilibration for the SQP subproblems: off, the rows are already O(1)
 #: (A, V, rad) and it measured about 25 % faster without.
 PRECOND = False
@@ -281,12 +285,14 @@ class CoupledSQP:
             hi = self.cap - (P @ s.i.T).reshape(-1)
             groups.append((rows, np.full(m * N, -1e20), hi, np.full(m * N, 2 * self.cap),
                            lambda z: (P.T @ z.reshape(m, N)).reshape(-1)))
-        if self.paths:  # lower − g ≤ ∂g/∂θ_j · Sθ_j d (the path constraints' block, always screened in)
+        if self.paths:  # lower − g ≤ ∂g/∂θ_j · Sθ_j d (the path constraints' block)
             Jp = self.paths.jacobian_theta(s.paths)
             jr = self.paths.sample_of_row()
             Cp = sum(Jp[:, b, None] * self.Swin[b * N + jr, :] for b in range(n))
+            # screened as the other rows: a row enters within 0.2 × PATH_RANGE of its bound (or when
+            # a step would break it); always in, 399 dense rows made the N = 400 swing 5× slower
             groups.append((Cp, -self.paths.slack(s.paths), np.full(self.paths.size, 1e20),
-                           np.full(self.paths.size, np.inf), None))
+                           np.full(self.paths.size, PATH_RANGE), None))
         return groups
 
     def path_curvature(self, s: CoupledState, z: np.ndarray | None) -> np.ndarray | None:

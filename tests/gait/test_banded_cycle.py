@@ -39,7 +39,10 @@ def _scenario(N: int, contact: str | None = None):  # type: ignore[no-untyped-de
     return parse_scenario(text)
 
 
-@pytest.mark.parametrize("N,contact", [(100, None), (400, "weld")])
+# the weld case at the default N = 200: at N = 400 the dense reference's ProxSuite solves of the swings
+# with the URDF's windows (q3 at its limit over 40 % of the samples) took 25 s a swing (5 s with the
+# old ± 0.15 rad windows), the test 6 min
+@pytest.mark.parametrize("N,contact", [(100, None), (200, "weld")])
 def test_every_stage_of_the_default_cycle_has_the_same_optimum_in_both_formulations(monkeypatch, N, contact):
     real = stage_mod.solve_stage
     seen = []
