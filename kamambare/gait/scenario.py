@@ -286,7 +286,7 @@ def _goal_scenario(top: "_Table", goal: Goal, **sections: Any) -> "Scenario":
         nt.fail("must be an array of strings", nt.key("deviations"))
     nt.finish()
     contact = _read_contact(top.table("contact"))
-    drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams()
+    drive = _read_drive(top.table("drive")) if top.has("drive") else _NO_DRIVE_SECTION
     top.finish()
     x, y = goal.start
     placeholder = Start(platform_position=(x, y, 0.0), platform_yaw=0.0, grips=((0.0, 0.0, 0.0),) * 4)  # type: ignore[arg-type]
@@ -649,7 +649,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                                 f"{stages[-1].N} on {stages[-1].name!r}", file=source, key=f"stages[{i}].N")
         stages.append(stage)
 
-    drive = _read_drive(top.table("drive")) if top.has("drive") else DriveParams()
+    drive = _read_drive(top.table("drive")) if top.has("drive") else _NO_DRIVE_SECTION
     contact = _read_contact(top.table("contact"))
 
     nt = top.table("notes")
@@ -667,6 +667,13 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 
 
 #: ``[drive]`` keys: DriveParams field names (see kamambare.mechanics.drive for units and defaults).
+#: Without a ``[drive]`` section a scenario plans with the thesis's ideal drive, as the packaged
+#: default does (``ideal = true``): under the RS-540 / 70103 drive every stage converges but its
+#: Joule loss is only first-order in the time step (the gearbox's switch between holding and driving
+#: is sampled at t_j), so the default grid check refuses 7 of 8 stages (README, "The drive"). An
+#: empty ``[drive]`` asks for the real drive with every default.
+_NO_DRIVE_SECTION = DriveParams.ideal()
+
 DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_Nms", "regeneration",
               "bridge_efficiency", "rest_speed", "torque_scale_Nm", "smoothing_start", "smoothing_speed_rad_s",
               "smoothing_tolerance", "solver_tol")
@@ -675,8 +682,8 @@ DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_
 def _read_drive(t: _Table) -> DriveParams:
     """``[drive]``: the gearbox, joint friction, regeneration and H-bridge of every joint's drive.
 
-    The RS-540 / Tamiya 70103 drive of DriveParams's defaults (also without the section), each
-    key overriding one; ``ideal = true`` starts from the thesis's ideal drive instead
+    The RS-540 / Tamiya 70103 drive of DriveParams's defaults (an empty section), each
+    key overriding one (without the section: the ideal drive, see _NO_DRIVE_SECTION); ``ideal = true`` starts from the thesis's ideal drive instead
     (DriveParams.ideal: no gearbox loss, regeneration credited)."""
     ideal = t.flag("ideal", False)
     base = DriveParams.ideal() if ideal else DriveParams()

@@ -59,7 +59,7 @@ def test_drive_section_defaults_and_overrides():
     # the packaged scenario plans with the ideal drive for now (its [drive]: the grid check, README)
     assert parse_scenario(default_scenario_text()).drive == DriveParams.ideal()
     base = _without_drive(default_scenario_text())
-    assert parse_scenario(base).drive == DriveParams()  # no [drive]: the RS-540 / 70103 drive too
+    assert parse_scenario(base).drive == DriveParams.ideal()  # no [drive]: the ideal drive, as the packaged default
     assert parse_scenario(base + "\n[drive]\n").drive == DriveParams()
     sc = parse_scenario(base + "\n[drive]\nefficiency_driven = -0.2\nregeneration = true\n")
     assert sc.drive.self_locking and sc.drive.regeneration
