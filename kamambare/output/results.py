@@ -238,6 +238,12 @@ def build_results(
         "mean_speed_m_s": float(np.linalg.norm(disp)) / cycle,
         "converged": all(s["converged"] for s in sd),
     }
+    solves = [s["energy_balance"]["drive_solve"] for s in sd
+              if isinstance(s.get("energy_balance"), dict) and "drive_solve" in s["energy_balance"]]
+    if solves:  # the drive model's smoothing over the stages that were solved with it
+        totals["drive_exact_model_joule_J"] = float(sum(d["exact_model_joule_J"] for d in solves))
+        totals["drive_smoothing_error_J"] = float(sum(d["smoothing_error_J"] for d in solves))
+        totals["drive_smoothing_relative_error_max"] = float(max(d["smoothing_relative_error"] for d in solves))
     if planning is not None:
         totals["planning_wall_s"] = float(planning["wall_s"])
         totals["planning_jobs"] = int(planning["jobs"])
@@ -251,6 +257,8 @@ def build_results(
             "B_m": motor.B_m, "r": 1.0 / scenario.robot.gear_ratio, "V_max": motor.V_max,
         },
         "gravity": [float(x) for x in scenario.gravity],
+        # the [drive] the plan was made with (kamambare.mechanics.drive.DriveParams's fields)
+        "drive": {k: getattr(scenario.drive, k) for k in scenario.drive.__dataclass_fields__},
         "limits": {k: float(getattr(lim, k)) for k in lim.__dataclass_fields__},
         "optimizer": {**{k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__},
                       "sqp_step_tol": STEP_TOL, "sqp_flat_step_tol": FLAT_STEP_FACTOR * STEP_TOL},

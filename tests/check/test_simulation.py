@@ -30,7 +30,8 @@ def stage_one():
 
 
 def run(ctx, s, **kw):
-    return simulate_stage(ctx.model, stage_plan(s, ctx.motor, ctx.r), ctx.motor, ctx.r, **kw)
+    drive = ctx.scenario.drive  # the plan's drive: its currents, and the simulated ones, go through it
+    return simulate_stage(ctx.model, stage_plan(s, ctx.motor, ctx.r, drive), ctx.motor, ctx.r, drive=drive, **kw)
 
 
 def test_stage_one_simulates_as_planned(stage_one):

@@ -24,6 +24,7 @@ import pytest
 import kamambare.gait.stage as stage_mod
 from kamambare.errors import KamambareError
 from kamambare.gait import plan_cycle
+from ideal_drive import ideal_drive_text
 from kamambare.gait.scenario import default_scenario_text, parse_scenario
 
 
@@ -36,10 +37,15 @@ def _scenario(N: int, contact: str | None = None):  # type: ignore[no-untyped-de
     if contact is not None:
         text, k = re.subn(r'(?m)^model = "grasp"', f'model = "{contact}"', text, count=1)
         assert k == 1
-    return parse_scenario(text)
+    # the ideal drive: the formulations are compared on the scenario's method; the drive model's own
+    # solves (banded only, kamambare.gait.drive_solve) would only add time here
+    return parse_scenario(ideal_drive_text(text))
 
 
-@pytest.mark.parametrize("N,contact", [(100, None), (400, "weld")])
+# the weld case at the default N = 200: at N = 400 the dense reference's ProxSuite solves of the swings
+# with the URDF's windows (q3 at its limit over 40 % of the samples) took 25 s a swing (5 s with the
+# old ± 0.15 rad windows), the test 6 min
+@pytest.mark.parametrize("N,contact", [(100, None), (200, "weld")])
 def test_every_stage_of_the_default_cycle_has_the_same_optimum_in_both_formulations(monkeypatch, N, contact):
     real = stage_mod.solve_stage
     seen = []
