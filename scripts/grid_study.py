@@ -18,8 +18,7 @@ import time
 from dataclasses import replace
 
 from kamambare.errors import KamambareError
-from kamambare.gait.context import WalkContext, initial_state
-from kamambare.gait.planner import build_walk
+from kamambare.gait.planner import stage_with_start
 from kamambare.gait.scenario import default_scenario
 from kamambare.mechanics.drive import DriveParams
 
@@ -40,15 +39,10 @@ def main() -> None:
         for N in a.N:
             sc = replace(base, optimizer=replace(base.optimizer, N=N, N_swing=None, grid_check=False),
                          stages=tuple(replace(s, N=None) for s in base.stages))  # every stage at this N
-            ctx = WalkContext.from_scenario(sc)
-            stages = build_walk(sc)
-            st = initial_state(ctx)
-            k = [s.spec.name for s in stages].index(name)
-            for s in stages[:k]:
-                st = s.end_state(ctx, st)
+            ctx, stage, st = stage_with_start(sc, name)
             t0 = time.perf_counter()
             try:
-                res, _ = stages[k].plan(ctx, st)
+                res, _ = stage.plan(ctx, st)
             except KamambareError as exc:
                 print(f"{name:12s} N = {N:4d}: not planned ({exc})", flush=True)
                 continue

@@ -15,8 +15,8 @@ from ..errors import (
 from ..optimise.stage_result import StageResult
 from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
-from .context import GaitState, WalkContext, initial_state
 from .collision_check import check_self_collision
+from .context import GaitState, WalkContext, initial_state
 from .grid import check_grid
 from .pair_swing import PairSwingStage
 from .scenario import Scenario
@@ -49,6 +49,22 @@ def build_walk(scenario: Scenario) -> list[Stage]:
         else:  # the scenario parser admits only these two
             raise InputError(f"unknown stage kind {spec.kind!r}", key=f"stages[{k}].kind")
     return stages
+
+
+def stage_with_start(scenario: Scenario, name: str) -> tuple[WalkContext, Stage, GaitState]:
+    """The context, stage ``name`` and the state it starts from (its predecessors' planned
+    ``end_state``s, nothing optimised): what a study of one stage (the grid study, a test)
+    plans with ``stage.plan(ctx, start)``.  An unknown name is an InputError."""
+    ctx = WalkContext.from_scenario(scenario)
+    stages = build_walk(scenario)
+    names = [s.spec.name for s in stages]
+    if name not in names:
+        raise InputError(f"no stage named {name!r} (the scenario's stages: {', '.join(names)})", key="stages")
+    k = names.index(name)
+    start = initial_state(ctx)
+    for s in stages[:k]:
+        start = s.end_state(ctx, start)
+    return ctx, stages[k], start
 
 
 #: Largest difference [m, rad] between where a stage ended and where the next one was

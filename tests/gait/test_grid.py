@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import numpy as np
 import pytest
 
 from kamambare.gait.grid import check_grid
@@ -59,18 +60,10 @@ def test_the_half_plan_decides(N, ok):
 
 def _plan_default(name: str, scale: float = 1.0):
     """Stage ``name`` of the default cycle from its planned start, at its default N times ``scale``."""
-    from kamambare.gait.context import WalkContext
-    from kamambare.gait.planner import build_walk, initial_state
+    from kamambare.gait.planner import stage_with_start
 
     sc = default_scenario()
-    sc = replace(sc, optimizer=replace(sc.optimizer, N_scale=scale, grid_check=False))
-    ctx = WalkContext.from_scenario(sc)
-    stages = build_walk(sc)
-    st = initial_state(ctx)
-    k = [s.spec.name for s in stages].index(name)
-    for s in stages[:k]:
-        st = s.end_state(ctx, st)
-    return ctx, stages[k], st
+    return stage_with_start(replace(sc, optimizer=replace(sc.optimizer, N_scale=scale, grid_check=False)), name)
 
 
 @pytest.mark.parametrize("name", ["I", "II (l=2)", "III (l=1)"])
@@ -98,3 +91,19 @@ def test_the_half_estimate_bounds_the_change_to_the_2N_plan(name):
     change = abs(joule(fine) - joule(res)) / joule(fine)
     assert change <= est["relative_change"] <= opt.grid_tolerance
     assert est["within_tolerance"] and res.converged
+
+
+def test_stage_with_start_walks_to_the_stage_and_names_an_unknown_one():
+    """The start it gives stage III (l=2,4) is the end of its predecessor, planned or not: the
+    packaged walk's III (l=3) ends where III (l=2,4) starts (its end_state), checked here against
+    that predecessor's own end_state; a wrong name is an InputError listing the stages."""
+    from kamambare.errors import InputError
+    from kamambare.gait.planner import stage_with_start
+
+    sc = default_scenario()
+    ctx, stage, start = stage_with_start(sc, "III (l=2,4)")
+    _, prev, prev_start = stage_with_start(sc, "III (l=3)")
+    assert stage.spec.name == "III (l=2,4)"
+    np.testing.assert_allclose(start.q, prev.end_state(ctx, prev_start).q, atol=0.0)
+    with pytest.raises(InputError, match="no stage named 'IX'.*III \\(l=2,4\\)"):
+        stage_with_start(sc, "IX")
