@@ -35,7 +35,7 @@ def joule(res: StageResult) -> float:
 def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult) -> StageResult:
     """Plan ``stage`` again at 2N (or N/2) from ``start`` and fill ``res.grid_error_estimate``."""
     opt = ctx.scenario.optimizer
-    reference = getattr(opt, "grid_reference", "double")
+    reference = opt.grid_reference
     if reference == "half":
         if res.N % 2 or res.N < 4:
             raise InputError(f"grid_reference = \"half\" needs an even N >= 4, got {res.N}", stage=res.name,
@@ -44,7 +44,7 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult) -> StageResul
     else:
         other_N = 2 * res.N
     # every stage's N (its own, N_swing or N) times the same factor
-    other_opt = replace(opt, N_scale=getattr(opt, "N_scale", 1.0) * other_N / res.N)
+    other_opt = replace(opt, N_scale=opt.N_scale * other_N / res.N)
     other_ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=other_opt))
     other, _ = stage.plan(other_ctx, start)
     e_n, e_o = joule(res), joule(other)

@@ -15,6 +15,7 @@ from ..optimise.solution import StageSolution
 from ..optimise.stage_result import StageResult
 from .context import GaitState, WalkContext
 from .drive_solve import solve_with_drive
+from .scenario import OptimizerSettings
 from .scenario import Stage as StageSpec
 
 # --------------------------------------------------------------------------- helpers
@@ -49,13 +50,13 @@ def label_windows(res, spec: StageSpec, margin_joints: Sequence[str] = (), margi
             j["window_source"] = "urdf"
 
 
-def stage_N(spec: StageSpec, opt) -> int:  # type: ignore[no-untyped-def]
+def stage_N(spec: StageSpec, opt: OptimizerSettings) -> int:
     """The stage's number of intervals: its own ``N`` when set, else ``[optimizer] N_swing`` for a
     swing when set, else ``N``; times ``opt.N_scale`` (the grid check's second plan)."""
-    base = getattr(spec, "N", None)
+    base = spec.N
     if base is None:
-        base = opt.N_swing if (spec.kind == "swing" and getattr(opt, "N_swing", None)) else opt.N
-    return max(2, int(round(base * getattr(opt, "N_scale", 1.0))))
+        base = opt.N_swing if (spec.kind == "swing" and opt.N_swing is not None) else opt.N
+    return max(2, int(round(base * opt.N_scale)))
 
 
 def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f: float,

@@ -42,9 +42,6 @@ class SelfCollision:
         self.model = model
         self.data = model.createData()
         self.geom = pin.buildGeomFromUrdfString(model, _urdf_text(str(urdf_path)), pin.GeometryType.COLLISION)
-        parent_of = {}
-        for go in self.geom.geometryObjects:
-            parent_of[go.name] = go.parentJoint
         objs = list(self.geom.geometryObjects)
         for a in range(len(objs)):
             for b in range(a + 1, len(objs)):
@@ -74,8 +71,8 @@ class SelfCollision:
         for k, q in enumerate(np.atleast_2d(Q)):
             pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata, np.asarray(q, float))
             if pin.computeCollisions(self.geom, self.gdata, False):
-                hit = [self.pairs[p] for p, r in enumerate(self.gdata.collisionResults) if r.isCollision()]
-                return k, hit
+                pairs = self.pairs
+                return k, [pairs[p] for p, r in enumerate(self.gdata.collisionResults) if r.isCollision()]
         return None
 
     def leg_of(self, k: int) -> int | None:
