@@ -63,9 +63,8 @@ it is then the solution); the samples of a stage are tried in batches on one act
 (stacked LU), which accepts exactly the samples the one-by-one loop accepts.  Only when that guess fails is ProxSuite (dense, built once
 per distribution, warm-started) called, and the active set it finds is then fixed and
 the KKT system solved exactly ("polish").  On a fixed active set τ is affine in b and
-smooth in J_c: :meth:`GraspDistribution.sensitivity` gives its exact derivatives
-(implicit function theorem on the KKT system), for all samples at once
-(:meth:`GraspDistribution.sensitivities`).  A motion that
+smooth in J_c: :meth:`GraspDistribution.sensitivities` gives its exact derivatives
+(implicit function theorem on the KKT system), for all samples at once.  A motion that
 needs more wrench than allowed raises :class:`~kamambare.errors.LimitsError`
 naming the stage, the leg, the component and the least excess (a second QP with
 slacks).
@@ -503,13 +502,6 @@ class GraspDistribution:
         rhs[:, m6:m6 + 6] = Ba[:, :6]
         rhs[:, m6 + 6:] = [self.hi[i] if sd > 0 else self.lo[i] for i, sd in act]
         return Kmat, rhs, Jg, bg, m6
-
-    def sensitivity(self, J: np.ndarray, b: np.ndarray, act, dJ: np.ndarray, db: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """(ng, p) the derivatives of the grounded joints' τ_g along p directions, the active
-        set ``act`` held: J (6g, nv) and b (n_eq,) (the equations' active rows) at the point,
-        dJ (p, 6g, nv) and db (n_eq, p) their derivatives along each direction
-        (:meth:`sensitivities` for one sample)."""
-        return self.sensitivities(J[None], b[None], [act], dJ[None], db[None])[0]
 
     def sensitivities(self, Js: np.ndarray, Ba: np.ndarray, acts, dJ: np.ndarray, dB: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
         """(K, ng, p) the derivatives of the grounded joints' τ_g along p directions for K samples,

@@ -55,7 +55,7 @@ Contact models "thesis" and "grasp" (mechanics.distribution)
     thesis's pseudo-inverse) or affine on a fixed active set (the grasp's QP).
     The grasp (``contact_derivative = "exact"``, the default): with the base
     point's active sets held, τ_g solves the linear KKT system K(J_c) s = r(J_c, b)
-    of :meth:`GraspDistribution.sensitivity`; its derivative along x_j is
+    of :meth:`GraspDistribution.sensitivities`; its derivative along x_j is
     K⁻¹(δr − δK s) (implicit function theorem) with δb from the weld's chain rule
     (computeRNEADerivatives, the frame velocity / acceleration derivatives: ∂b/∂θ
     along the tangent, ∂b/∂θ̇, ∂b/∂θ̈ = M N) and δJ_c from the frame Jacobian
@@ -413,7 +413,7 @@ class SupportLoad:
         """τ, the dependent series and their exact derivatives under the grasp (module text):
         with the active set of the base point held, the distribution is the solution of a
         linear KKT system K(J) s = r(J, b); its derivative along a direction with δJ, δb is
-        K⁻¹(δr − δK s) (:meth:`GraspDistribution.sensitivity`), δb from Pinocchio's RNEA and
+        K⁻¹(δr − δK s) (:meth:`GraspDistribution.sensitivities`), δb from Pinocchio's RNEA and
         kinematics derivatives, δJ from the frame Jacobian time variation."""
         K, n = dth.shape
         mo = self._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True, jacobian_variations=True)
@@ -667,7 +667,7 @@ class SupportLoad:
 
     def _load_contact(self, Q, J, R, dth, ddth) -> LoadSeries:  # type: ignore[no-untyped-def]
         """τ and its derivatives under a "thesis" / "grasp" contact model (module text)."""
-        if self.contact_derivative == "exact" and hasattr(self.contact, "sensitivity"):
+        if self.contact_derivative == "exact" and hasattr(self.contact, "sensitivities"):
             return self._load_grasp_exact(Q, J, R, dth, ddth)
         base = self._evaluate_contact(Q, J, dth, ddth)
         self._remember(Q, J, R, base["N"])
