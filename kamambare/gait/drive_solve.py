@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from .. import progress
-from ..mechanics.drive import DriveParams, drive_torque, smooth_drive_load
+from ..mechanics.drive import DriveParams, MidpointLoad, at_load_point, drive_torque, smooth_drive_load
 from ..mechanics.loads import dependent_currents
 from ..optimise.banded_sqp import solve_coupled_banded
 from ..optimise.qp import StageProblem
@@ -64,12 +64,16 @@ def continuation_speeds(drive: DriveParams) -> list[float]:
 def exact_model_currents(problem: StageProblem, load: Any, drive: DriveParams, sol: StageSolution) -> np.ndarray:
     """(N, n + m) [A]: the exact switching model's currents for the motion of ``sol`` — the
     independent motors' (u + r τ_drive)/K_m and, for a closed chain, its dependent motors', on the
-    same all-motor basis as ``sol.energy``."""
-    tau = load.torques(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
-    exact = (sol.u + problem.r * drive_torque(tau, sol.dtheta[1:], drive)[0]) / problem.motor.K_m
+    same all-motor basis as ``sol.energy`` — with τ and the switch where ``drive.load_point`` says
+    (the interval's midpoint state by default: :class:`kamambare.mechanics.drive.MidpointLoad`)."""
+    at = at_load_point(load, drive, problem.motor, problem.dt)
+    x = at.state(sol.theta[1:], sol.dtheta[1:], sol.ddtheta) if isinstance(at, MidpointLoad) else \
+        (sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+    tau = load.torques(*x)
+    exact = (sol.u + problem.r * drive_torque(tau, x[1], drive)[0]) / problem.motor.K_m
     inner_dep = getattr(load, "with_dependent", None)
     if inner_dep is not None and sol.dependent_current is not None:
-        _, dep = inner_dep(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+        _, dep = inner_dep(*x)
         dep = replace(dep, tau=drive_torque(dep.tau, dep.dtheta, drive)[0])
         exact = np.hstack([exact, dependent_currents(dep, problem.motor, problem.r)[0]])
     return exact
@@ -96,7 +100,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     hessian = "drive" if hasattr(load, "weighted_hessian") else "none"
     accepted = None
     for omega in speeds:
-        smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm, hessian=hessian)
+        smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm, hessian=hessian,
+                                   motor=problem.motor, dt=problem.dt)
         # the banded SQP alone: the dense reference's fallback doubled the time and did not settle either
         trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=MAX_ITERATIONS,
                                      acceptable=ACCEPTABLE)
@@ -123,7 +128,13 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
         omega, rel = speeds[-1], last["smoothing_relative_error"]
     else:
         omega, exact, joule_exact, rel = accepted
+    # the mechanical torque where the drive model takes it (the intervals' midpoints by default), and
+    # a closed chain's dependent joints there too: their motors' series are the model's (gait.support)
     sol.tau = smooth.mechanical(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+    at = at_load_point(load, drive, problem.motor, problem.dt)
+    sol.load_point = drive.load_point  # type: ignore[attr-defined]
+    if hasattr(at, "with_dependent") and sol.dependent_current is not None:
+        sol.drive_dependent = at.with_dependent(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)[1]  # type: ignore[attr-defined]
     # §6.4's check of the thesis's fixed point, made on the ideal drive's map (the drive's is discontinuous)
     sol.lipschitz_bound, sol.spectral_radius = ideal.lipschitz_bound, ideal.spectral_radius
     sol.drive_info = {  # type: ignore[attr-defined]

@@ -170,11 +170,26 @@ class SupportStage:
         violation = None
         total = np.zeros(N)
         solved = {js.name: js for js in to_joint_series(sol)}  # the independent joints
+        # under the drive model the dependent joints' motors are costed at the intervals' midpoints
+        # (kamambare.gait.drive_solve): their series there, with the optimiser's currents
+        mid = getattr(sol, "drive_dependent", None)
+        mid_col = {nm: c for c, nm in enumerate(mid.names)} if mid is not None else {}
         for leg in spec.grounded:
             for k in range(4 * (leg - 1), 4 * leg):  # index into JOINT_NAMES and τ (16,)
                 name = JOINT_NAMES[k]
                 if name in solved:
                     js = solved[name]
+                elif name in mid_col:
+                    c = mid_col[name]
+                    dth_m, ddth_m = mid.dtheta[:, c] / r, mid.ddtheta[:, c] / r  # motor side, midpoints
+                    i_d = sol.dependent_current[:, c]
+                    js = JointSeries(name=name, role="dependent", I_max=lim.I_max_support_A,
+                                     theta_min=windows[name][0], theta_max=windows[name][1], theta=q[:, 7 + k],
+                                     dtheta=v[:, 6 + k], ddtheta=a[:, 6 + k],
+                                     u=motor.J_m * ddth_m + motor.B_m * dth_m, tau_load=mid.tau[:, c].copy(),
+                                     current=i_d.copy(), voltage=motor.R_a * i_d + motor.K_b * dth_m)
+                    if violation is None:
+                        violation = tf_rule.dependent_violation(js, lim.V_max_V)
                 else:
                     dth, ddth, tau = v[:, 6 + k], a[:, 6 + k], traj.tau[:, k]
                     ms = invert_motor(motor, r, dth[1:], ddth, drive_torque(tau, dth[1:], ctx.scenario.drive)[0])

@@ -18,6 +18,14 @@ so the rotor torque into the gearbox is r τ_drive [N m motor side].  η_back �
 train: a static hold costs no current, and lowering a load needs the motor to drive it
 (τ_drive has the sign of θ̇).  The ideal drive (η_fwd = η_back = 1, β = γ = 0) gives τ_drive = τ.
 
+Where in the interval.  The model's current i_j is held over interval j = [t_(j−1), t_j) and
+costed R_a i_j² Δt; the drive model takes τ and the switch at the interval's midpoint state
+(``DriveParams.load_point``, :class:`MidpointLoad`: exact under the ZOH, local in the sample),
+the midpoint rule.  At t_j (the thesis's sampling, "end") the rule is first order, and the drive's
+optimum (hold cheaply, dash) makes its error large: a dash through a fast-changing load is costed
+at the interval ends, and the interval that brings a dash to rest at t_j (θ̇(t_j) = 0) is costed
+as a static hold.  Below, τ and θ̇ are the midpoint's.
+
 Non-smoothness: a smooth model, its error reported.  sgn(θ̇) and the switch of φ with the sign
 of the power are discontinuous.  A joint slower than ``rest_speed`` counts as at rest (the
 gear train's static friction band: the exact model above with sgn θ̇ = 0 there).  The optimiser
@@ -57,6 +65,10 @@ MESH_EFFICIENCY = 0.9
 #: Meshes of the Tamiya 70103 at 719:1.  Its three ratios 101, 269, 719 are 2 (8/3)^n for
 #: n = 4, 5, 6 (to 0.2 %): one 2:1 stage and n stages of 8:3, so 719:1 has 7 meshes.
 MESHES_719 = 7
+
+
+#: ``DriveParams.load_point`` values (see there).
+LOAD_POINTS = ("midpoint", "end")
 
 
 def back_efficiency(forward_mesh: float, meshes: int) -> float:
@@ -103,6 +115,16 @@ class DriveParams:
         ``smoothing_speed_rad_s`` is not converged (exit 4).
     solver_tol: the SQP's step tolerance for the drive's solves (1e-7 A: the currents to 0.1 µA;
         the smooth model's curvature near rest keeps the SQP from its default 1e-10).
+    load_point: where in interval j = [t_(j−1), t_j) the drive model evaluates the load and its
+        switch (the current i_j is held over the interval and costed R_a i_j² Δt).  "midpoint"
+        (default): at the interval's midpoint state, exact under the ZOH and local in the sample
+        (:func:`midpoint_matrix`, :class:`MidpointLoad`): the midpoint rule, second order in Δt, and
+        the switch decided by the speed in the middle of the interval (the interval that brings a
+        dash to rest at t_j moved all along it).  "end": at t_j, the thesis's sampling (kept for the
+        comparison): a first-order rule whose error the drive's optimum makes large — it holds
+        cheaply (η_back) and dashes (1/η_fwd), and a dash through a fast-changing load is costed at
+        its interval ends: the default cycle's losses moved 2–4.8 % per doubling of N and swing
+        II (l=2) at N = 100 was 11 % below its continuous-time loss (README, "The drive").
     """
 
     efficiency_driving: float = MESH_EFFICIENCY ** MESHES_719
@@ -117,8 +139,12 @@ class DriveParams:
     smoothing_speed_rad_s: float = 0.003125
     smoothing_tolerance: float = 0.005
     solver_tol: float = 1e-7
+    load_point: str = "midpoint"
 
     def __post_init__(self) -> None:
+        if self.load_point not in LOAD_POINTS:
+            raise InputError(f"drive load_point must be one of {', '.join(map(repr, LOAD_POINTS))}, "
+                             f"got {self.load_point!r}")
         if not (np.isfinite(self.efficiency_driving) and 0.0 < self.efficiency_driving <= 1.0):
             raise InputError(f"drive efficiency_driving must be in (0, 1], got {self.efficiency_driving!r}")
         if not (np.isfinite(self.efficiency_driven) and self.efficiency_driven <= 1.0):
@@ -155,8 +181,104 @@ class DriveParams:
                 and self.coulomb_Nm == 0.0 and self.viscous_Nms == 0.0)
 
     @property
+    def at_midpoints(self) -> bool:
+        """The plan's moving joints' τ and currents are the intervals' midpoint values (the drive
+        model with ``load_point = "midpoint"``; the ideal drive is the thesis's, sampled at t_j)."""
+        return self.load_point == "midpoint" and not self.torque_is_ideal
+
+    @property
     def self_locking(self) -> bool:
         return self.efficiency_driven <= 0.0
+
+
+# --------------------------------------------------------------------------- the interval's midpoint
+
+
+def midpoint_matrix(motor: Any, dt: float) -> np.ndarray:
+    """(3, 3) M with [θ, θ̇, θ̈](t_j − Δt/2) = M [θ_j, θ̇_j, θ̈_j] for a joint under the ZOH (joint
+    side; θ̈_j = θ̈(t_j⁻)).
+
+    On the interval u_j is constant and J_m θ̈_m + B_m θ̇_m = u_j; backward from t_j by s, with
+    λ = B_m/J_m and x = λ s: θ̈(t_j − s) = e^x θ̈_j, θ̇(t_j − s) = θ̇_j − s ((e^x − 1)/x) θ̈_j and
+    θ(t_j − s) = θ_j − s θ̇_j + s² ((e^x − 1 − x)/x²) θ̈_j (B_m → 0: 1, 1 and 1/2).  Exact, linear
+    and local in the sample: a load evaluated there keeps its per-sample blocks."""
+    dt = float(dt)
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise InputError(f"time step must be positive and finite, got dt={dt!r}")
+    h = 0.5 * dt
+    x = float(motor.B_m) / float(motor.J_m) * h
+    if x < 1e-4:  # the series of (e^x − 1)/x and (e^x − 1 − x)/x²
+        k1, k2 = 1.0 + x / 2.0 + x * x / 6.0, 0.5 + x / 6.0 + x * x / 24.0
+    else:
+        k1, k2 = np.expm1(x) / x, (np.expm1(x) - x) / (x * x)
+    return np.array([[1.0, -h, h * h * k2], [0.0, 1.0, -h * k1], [0.0, 0.0, np.exp(x)]])
+
+
+class MidpointLoad:
+    """The load ``inner`` evaluated at each interval's midpoint state x_mid = M x_j
+    (:func:`midpoint_matrix`, per joint), with its derivatives, a closed chain's dependent series
+    (the dependent joints at the midpoint: the closure at θ_mid, exact) and a weighted Hessian
+    (when the inner load has one) carried back to x_j = [θ_j, θ̇_j, θ̈_j]: ∇_x = ∇_mid T,
+    ∇²_x = Tᵀ ∇²_mid T with T = M ⊗ I_n."""
+
+    def __init__(self, inner: Any, M: np.ndarray) -> None:
+        self.inner = inner
+        self.M = np.asarray(M, float)
+        self.joint_names = tuple(inner.joint_names)
+        n = len(self.joint_names)
+        self.T = np.kron(self.M, np.eye(n))
+        if hasattr(inner, "with_dependent"):
+            self.with_dependent = self._with_dependent
+        if hasattr(inner, "weighted_hessian"):
+            self.weighted_hessian = self._weighted_hessian
+
+    def state(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
+        M = self.M
+        th, dth, ddth = (np.asarray(a, float) for a in (theta, dtheta, ddtheta))
+        return th + M[0, 1] * dth + M[0, 2] * ddth, dth + M[1, 2] * ddth, M[2, 2] * ddth
+
+    def _carry(self, D: np.ndarray) -> np.ndarray:
+        return D @ self.T
+
+    def _dep(self, dep):  # type: ignore[no-untyped-def]
+        if dep is None or dep.d_tau is None:
+            return dep
+        return replace(dep, d_tau=self._carry(dep.d_tau), d_dtheta=self._carry(dep.d_dtheta),
+                       d_ddtheta=self._carry(dep.d_ddtheta))
+
+    def torques(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        return self.inner.torques(*self.state(theta, dtheta, ddtheta))
+
+    def mechanical(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        return mechanical_torques(self.inner, *self.state(theta, dtheta, ddtheta))
+
+    def _with_dependent(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
+        tau, dep = self.inner.with_dependent(*self.state(theta, dtheta, ddtheta))
+        return tau, self._dep(dep)
+
+    def load(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> LoadSeries:
+        x = self.state(theta, dtheta, ddtheta)
+        both = getattr(self.inner, "load", None)
+        s = both(*x) if both is not None else LoadSeries(self.inner.torques(*x), *self.inner.derivatives(*x))
+        n = s.tau.shape[1]
+        D = self._carry(np.concatenate([s.dtau_dq, s.dtau_dv, s.dtau_da], axis=2))
+        return LoadSeries(s.tau, D[:, :, :n], D[:, :, n:2 * n], D[:, :, 2 * n:], self._dep(s.dependent))
+
+    def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
+        s = self.load(theta, dtheta, ddtheta)
+        return s.dtau_dq, s.dtau_dv, s.dtau_da
+
+    def _weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None):  # type: ignore[no-untyped-def]
+        H = self.inner.weighted_hessian(*self.state(theta, dtheta, ddtheta), weights)
+        return np.einsum("ai,kab,bj->kij", self.T, H, self.T)
+
+
+def at_load_point(inner: Any, drive: "DriveParams", motor: Any, dt: float) -> Any:
+    """``inner`` where the drive model evaluates it (``drive.load_point``): a :class:`MidpointLoad`
+    for "midpoint", ``inner`` itself for "end"."""
+    if drive.load_point == "end":
+        return inner
+    return MidpointLoad(inner, midpoint_matrix(motor, dt))
 
 
 # --------------------------------------------------------------------------- the torque map
@@ -409,10 +531,14 @@ class _SmoothDriveLoadWithHessian(SmoothDriveLoad):
 
 
 def smooth_drive_load(inner: Any, drive: DriveParams, omega: float, torque_scale: float,
-                      hessian: str = "drive") -> Any:
+                      hessian: str = "drive", motor: Any = None, dt: float | None = None) -> Any:
     """The optimiser's load: :class:`SmoothDriveLoad` with a ``weighted_hessian`` made of the
     inner load's (when it has one) and the drive's own second-order terms; ``hessian = "none"``
-    leaves it out (the SQP then uses its own secant)."""
-    if hessian == "none":
-        return SmoothDriveLoad(inner, drive, omega, torque_scale)
-    return _SmoothDriveLoadWithHessian(inner, drive, omega, torque_scale)
+    leaves it out (the SQP then uses its own secant).  With ``motor`` and ``dt`` [s] given, it is
+    evaluated where ``drive.load_point`` says (:func:`at_load_point`: the smooth drive at the
+    interval's midpoint state, its switch on the midpoint speed); without, at the samples."""
+    load = (SmoothDriveLoad(inner, drive, omega, torque_scale) if hessian == "none"
+            else _SmoothDriveLoadWithHessian(inner, drive, omega, torque_scale))
+    if motor is None or dt is None:
+        return load
+    return at_load_point(load, drive, motor, dt)

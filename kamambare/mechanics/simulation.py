@@ -15,7 +15,8 @@ a swing, legs locked in the air) by the plan's holding current.
 
 Feedforward: the plan's ZOH input u_j (constant on (t_j, t_{j+1}]) plus r τ_load
 linear between the samples (τ_load at t_0 taken as at t_1; the holding currents
-linear likewise).  Feedback: a joint PID per motor on the planned θ — between the
+linear likewise; under the drive model the moving joints' τ_load is the intervals'
+midpoint values, ``DriveParams.at_midpoints``, and is interpolated between the midpoints).  Feedback: a joint PID per motor on the planned θ — between the
 samples the exact ZOH motion of the rotor under u_j, J_m θ̈_m + B_m θ̇_m = u_j (the
 plan's own model), holding joints at their start value — tuned to ``bandwidth``
 [rad/s] on the reflected inertia.  RK4 at Δt / ``substeps``.  In a support stage
@@ -85,6 +86,9 @@ class StagePlan:
     planned_joule_J: float
     planned_wrench: dict
     independent: tuple[str, ...] = ()  # a support stage's independent joints
+    #: (16,) joints whose τ_load[j] is interval j's midpoint value (the drive model's moving joints,
+    #: DriveParams.at_midpoints); the others' are at t_j
+    at_midpoints: np.ndarray | None = None
 
 
 def stage_plan(s: dict[str, Any], motor: MotorParams, r: float, drive: DriveParams | None = None) -> StagePlan:
@@ -124,12 +128,13 @@ def stage_plan(s: dict[str, Any], motor: MotorParams, r: float, drive: DrivePara
         tl[:, hold] = hc * motor.K_m / (r * phi)
         th[:, hold] = q[0, 7 + np.array(hold)]
         dth[:, hold] = 0.0
+    mid = np.array([drive.at_midpoints and nm in moving for nm in JOINT_NAMES])
     return StagePlan(s["name"], float(s["t_f"]), N, tuple(int(g) for g in s["grounded"]), th, dth, u, tl,
                      q[0].copy(), v[0].copy(),
                      float(s.get("joule_energy_J", 0.0)) + float(s.get("holding_joule_energy_J", 0.0)),
                      s.get("gripper_wrench") or {},
                      tuple(j["name"] for j in s["joints"] if j["role"] == "independent")
-                     if s["kind"] == "support" else ())
+                     if s["kind"] == "support" else (), mid)
 
 
 class ConstrainedPlant:
@@ -223,6 +228,9 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
     kd = 2.0 * inertia * settings.bandwidth
     ki = settings.ki_factor * settings.bandwidth * kp
     tl = np.vstack([plan.tau_load[:1], plan.tau_load])  # τ_load at t_0..t_N
+    mid = np.zeros(16, bool) if plan.at_midpoints is None else np.asarray(plan.at_midpoints, bool)
+    # the midpoint joints' τ_load at the intervals' midpoints, linear between them (flat past the ends)
+    tm = np.vstack([plan.tau_load[:1], plan.tau_load, plan.tau_load[-1:]])  # at t_j − Δt/2, j = 0..N+1
     E = zoh_propagators(motor, h, S)
     chain = None
     if plan.independent:
@@ -254,7 +262,11 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
                 th_ref[dep], dth_ref[dep] = q_ref[7 + dep], v_ref[6 + dep]
                 rotor = rotor.copy()
                 rotor[dep] = (motor.J_m * a_ref[6 + dep] + motor.B_m * v_ref[6 + dep]) / r ** 2
-            tau_ff = rotor + ff_load_sign * ((1 - s) * tl[j] + s * tl[j + 1])
+            load = (1 - s) * tl[j] + s * tl[j + 1]
+            if mid.any():
+                lm = tm[j] + (s + 0.5) * (tm[j + 1] - tm[j]) if s < 0.5 else tm[j + 1] + (s - 0.5) * (tm[j + 2] - tm[j + 1])
+                load = np.where(mid, lm, load)
+            tau_ff = rotor + ff_load_sign * load
             e = th_ref - q[7:]
             tau_fb = kp * e + kd * (dth_ref - v[6:]) + ki * integ
             tau = tau_ff + tau_fb  # held over the step (the controller's sample-and-hold)

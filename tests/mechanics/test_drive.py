@@ -22,6 +22,7 @@ from kamambare.mechanics.drive import (
 )
 from kamambare.mechanics.energy_balance import joint_energy
 from kamambare.mechanics.loads import SwingLoad
+from kamambare.mechanics.motor import zoh
 from kamambare.optimise.method import solve_stage
 from kamambare.robot.params import MotorParams
 from optimiser_swing import swing_problem
@@ -188,18 +189,26 @@ def driven_swing():
 
 def test_the_drive_solution_is_the_drive_model(driven_swing):
     problem, load, drive, sol = driven_swing
-    tau = load.torques(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
-    assert np.allclose(sol.tau, tau, atol=1e-12)  # reported τ is the mechanical one
-    # the currents are the smooth drive's at the reported ω
+    # the intervals' midpoint states, here by integrating the ZOH from each interval's start (an
+    # independent check of midpoint_matrix): θ, θ̇, θ̈ at t_j − Δt/2
+    m, h = problem.motor, 0.5 * problem.dt
+    A, B = zoh(m, h)
+    thm0, dthm0 = sol.theta[:-1] / problem.r, sol.dtheta[:-1] / problem.r
+    th_mid = problem.r * (A[0, 0] * thm0 + A[0, 1] * dthm0 + B[0] * sol.u)
+    dth_mid = problem.r * (A[1, 0] * thm0 + A[1, 1] * dthm0 + B[1] * sol.u)
+    ddth_mid = problem.r * (sol.u - m.B_m * dth_mid / problem.r) / m.J_m
+    tau = load.torques(th_mid, dth_mid, ddth_mid)
+    assert np.allclose(sol.tau, tau, atol=1e-9)  # reported τ is the mechanical one at the midpoints
+    # the currents are the smooth drive's at the reported ω, switched on the midpoint speed
     info = sol.drive_info
     omega = info["smoothing_speed_rad_s"]
     assert omega in continuation_speeds(drive)
-    smooth = smooth_drive_torque(tau, sol.dtheta[1:], drive, omega, drive.torque_scale_Nm).value
-    assert np.allclose(sol.current, (sol.u + problem.r * smooth) / problem.motor.K_m, atol=1e-12)
+    smooth = smooth_drive_torque(tau, dth_mid, drive, omega, drive.torque_scale_Nm).value
+    assert np.allclose(sol.current, (sol.u + problem.r * smooth) / problem.motor.K_m, atol=1e-9)
     # the exact switching model's loss for the same motion, recomputed here from the exact map
-    exact_i = (sol.u + problem.r * drive_torque(tau, sol.dtheta[1:], drive)[0]) / problem.motor.K_m
+    exact_i = (sol.u + problem.r * drive_torque(tau, dth_mid, drive)[0]) / problem.motor.K_m
     exact = problem.motor.R_a * float((exact_i**2).sum()) * problem.dt
-    assert info["exact_model_joule_J"] == pytest.approx(exact, rel=1e-12)
+    assert info["exact_model_joule_J"] == pytest.approx(exact, rel=1e-9)
     assert info["smoothing_relative_error"] == pytest.approx(abs(info["joule_J"] - exact) / exact, rel=1e-9)
     assert info["smoothing_relative_error"] <= drive.smoothing_tolerance
     assert sol.converged
