@@ -29,7 +29,13 @@ from typing import Any
 import numpy as np
 
 from .. import progress
-from ..mechanics.drive import DriveParams, MidpointLoad, at_load_point, drive_torque, smooth_drive_load
+from ..mechanics.drive import (
+    DriveParams,
+    MidpointLoad,
+    at_load_point,
+    drive_torque,
+    smooth_drive_load,
+)
 from ..mechanics.loads import dependent_currents
 from ..optimise.banded_sqp import solve_coupled_banded
 from ..optimise.qp import StageProblem

@@ -668,10 +668,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 
 #: ``[drive]`` keys: DriveParams field names (see kamambare.mechanics.drive for units and defaults).
 #: Without a ``[drive]`` section a scenario plans with the thesis's ideal drive, as the packaged
-#: default does (``ideal = true``): under the RS-540 / 70103 drive every stage converges but its
-#: Joule loss is only first-order in the time step (the gearbox's switch between holding and driving
-#: is sampled at t_j), so the default grid check refuses 7 of 8 stages (README, "The drive"). An
-#: empty ``[drive]`` asks for the real drive with every default.
+#: default does (``ideal = true``): under the RS-540 / 70103 drive (its load at the intervals'
+#: midpoints) every stage converges and 7 of 8 are within the grid tolerance at the default N, but
+#: stage I's loss moves 4.5 % from N/2 to N (its dash is not resolved), so the default grid check
+#: refuses it (README, "The drive"). An empty ``[drive]`` asks for the real drive with every default.
 _NO_DRIVE_SECTION = DriveParams.ideal()
 
 DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_Nms", "regeneration",
@@ -697,6 +697,8 @@ def _read_drive(t: _Table) -> DriveParams:
         val = t.number(k, None)
         if val is not None:
             changes[k] = val
+    if t.has("load_point"):  # where the drive model takes the load in each interval (DriveParams.load_point)
+        changes["load_point"] = t.string("load_point")
     t.finish()
     try:
         return replace(base, **changes)

@@ -205,8 +205,9 @@ thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque ov
 
 [drive]              # battery -> H-bridge PWM -> RS-540 -> Tamiya 70103 -> joint (kamambare/mechanics/drive.py)
 ideal = true         # for now the thesis's lossless drive: under the RS-540 / 70103 drive (delete this line; the values below
-                     # are its defaults) every stage converges within the smoothing tolerance, but the grid check fails on
-                     # 7 of 8 stages (2-4.8 % between N/2 and N: the gearbox's switch is sampled at t_j; README, "The drive")
+                     # are its defaults) every stage converges within the smoothing tolerance and 7 of 8 within the grid
+                     # tolerance (0.02-0.85 %), but stage I's loss moves 4.5 % between N = 100 and 200 (2.1 % to 400: its
+                     # dash is not resolved; README, "The drive")
 # efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
 # efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking
 # coulomb_Nm = 0.0               # beta of (4.26) at the joint: the thesis gives no value (the gears' friction is in the efficiencies)
@@ -217,6 +218,7 @@ ideal = true         # for now the thesis's lossless drive: under the RS-540 / 7
 # smoothing_start = 0.00625      # [rad/s] the optimiser's smoothing band, from the ideal drive's optimum (the widest meeting the tolerance here)
 # smoothing_speed_rad_s = 0.003125   # [rad/s] the narrowest band it halves to while the smoothing error exceeds the tolerance
 # smoothing_tolerance = 0.005    # |smooth - exact switching model| / exact Joule loss accepted per stage: half the grid tolerance
+# load_point = "midpoint"        # load and switch at each interval's midpoint state (second order; "end": at t_j, first order)
 
 [start]
 # P(0) = [0.392, 0, 0.231] as printed (section 6.5); legs 1 and 3 grip, link 5 vertical, the platform level,

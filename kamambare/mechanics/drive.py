@@ -168,7 +168,7 @@ class DriveParams:
                              f"{self.rest_speed!r}, {self.smoothing_speed_rad_s!r}, {self.smoothing_start!r}")
 
     @classmethod
-    def ideal(cls) -> "DriveParams":
+    def ideal(cls) -> DriveParams:
         """The lossless drive of the thesis: no gearbox loss, no friction, regeneration
         credited through a lossless bridge."""
         return cls(efficiency_driving=1.0, efficiency_driven=1.0, coulomb_Nm=0.0, viscous_Nms=0.0,
@@ -273,7 +273,7 @@ class MidpointLoad:
         return np.einsum("ai,kab,bj->kij", self.T, H, self.T)
 
 
-def at_load_point(inner: Any, drive: "DriveParams", motor: Any, dt: float) -> Any:
+def at_load_point(inner: Any, drive: DriveParams, motor: Any, dt: float) -> Any:
     """``inner`` where the drive model evaluates it (``drive.load_point``): a :class:`MidpointLoad`
     for "midpoint", ``inner`` itself for "end"."""
     if drive.load_point == "end":
@@ -292,11 +292,11 @@ class SignPattern:
     phi: np.ndarray
     coulomb_sign: np.ndarray
 
-    def same_as(self, other: "SignPattern") -> bool:
+    def same_as(self, other: SignPattern) -> bool:
         return (self.phi.shape == other.phi.shape and bool(np.array_equal(self.phi, other.phi))
                 and bool(np.array_equal(self.coulomb_sign, other.coulomb_sign)))
 
-    def differences(self, other: "SignPattern") -> int:
+    def differences(self, other: SignPattern) -> int:
         """How many (sample, joint) entries differ."""
         return int(np.sum((self.phi != other.phi) | (self.coulomb_sign != other.coulomb_sign)))
 

@@ -24,7 +24,7 @@ from kamambare.gait.drive_solve import solve_with_drive
 from kamambare.gait.planner import build_walk
 from kamambare.gait.scenario import default_scenario_text, parse_scenario
 from kamambare.mechanics.drive import DriveParams, drive_torque
-from kamambare.mechanics.motor import invert_motor
+from kamambare.mechanics.motor import invert_motor, zoh
 
 N = 40
 
@@ -59,9 +59,14 @@ def stage_one():
 
 
 def exact_joule(problem, load, drive, sol) -> float:  # type: ignore[no-untyped-def]
-    """Σ R_a i² Δt of the exact switching model over the independent and the dependent motors."""
+    """Σ R_a i² Δt of the exact switching model over the independent and the dependent motors, at
+    the intervals' midpoint states (the drive's load_point), here from the ZOH integrated to them."""
     m, r = problem.motor, problem.r
-    th, dth, ddth = sol.theta[1:], sol.dtheta[1:], sol.ddtheta
+    A, B = zoh(m, 0.5 * problem.dt)
+    thm0, dthm0 = sol.theta[:-1] / r, sol.dtheta[:-1] / r
+    th = r * (A[0, 0] * thm0 + A[0, 1] * dthm0 + B[0] * sol.u)
+    dth = r * (A[1, 0] * thm0 + A[1, 1] * dthm0 + B[1] * sol.u)
+    ddth = r * (sol.u - m.B_m * dth / r) / m.J_m
     tau, dep = load.with_dependent(th, dth, ddth)
     i_ind = (sol.u + r * drive_torque(tau, dth, drive)[0]) / m.K_m
     i_dep = invert_motor(m, r, dep.dtheta, dep.ddtheta, drive_torque(dep.tau, dep.dtheta, drive)[0]).current

@@ -55,7 +55,7 @@ def test_default_gearbox_numbers():
 
 @pytest.mark.parametrize("bad", [dict(efficiency_driving=0.0), dict(efficiency_driving=1.2),
                                  dict(efficiency_driven=1.5), dict(coulomb_Nm=-1.0),
-                                 dict(bridge_efficiency=0.0), dict(rest_speed=0.0)])
+                                 dict(bridge_efficiency=0.0), dict(rest_speed=0.0), dict(load_point="start")])
 def test_bad_parameters_are_refused(bad):
     with pytest.raises(InputError):
         DriveParams(**bad)

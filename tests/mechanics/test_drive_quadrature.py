@@ -22,7 +22,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from kamambare.mechanics.drive import DriveParams, at_load_point, drive_torque, MidpointLoad
+from kamambare.mechanics.drive import (
+    DriveParams,
+    MidpointLoad,
+    at_load_point,
+    drive_torque,
+)
 from kamambare.mechanics.motor import zoh
 from kamambare.robot.params import MotorParams
 
@@ -71,7 +76,7 @@ def truth(th, dth, u, drive) -> float:  # type: ignore[no-untyped-def]
     total = 0.0
     load = PendulumLoad()
     for j in range(N):
-        f = lambda t, x, uj=u[j]: [x[1], (uj - m.B_m * x[1]) / m.J_m]  # noqa: E731
+        f = lambda t, x, uj=u[j]: [x[1], (uj - m.B_m * x[1]) / m.J_m]
         s = solve_ivp(f, (0.0, dt), [th[j] / R, dth[j] / R], method="DOP853", rtol=1e-12, atol=1e-14,
                       dense_output=True)
         for k in range(sub):
@@ -132,7 +137,7 @@ def test_the_midpoint_state_is_the_zoh_path():
     mid = at.state(th[1:], dth[1:], ddth)
     m = MOTOR
     for j in (0, 7, 39):
-        f = lambda t, x, uj=u[j]: [x[1], (uj - m.B_m * x[1]) / m.J_m]  # noqa: E731
+        f = lambda t, x, uj=u[j]: [x[1], (uj - m.B_m * x[1]) / m.J_m]
         y = solve_ivp(f, (0.0, 0.5 * dt), [th[j] / R, dth[j] / R], rtol=1e-12, atol=1e-14).y[:, -1]
         assert mid[0][j] == pytest.approx(R * y[0], abs=1e-10)
         assert mid[1][j] == pytest.approx(R * y[1], abs=1e-10)
