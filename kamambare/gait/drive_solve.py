@@ -31,7 +31,7 @@ import numpy as np
 from .. import progress
 from ..mechanics.drive import (
     DriveParams,
-    MidpointLoad,
+    IntervalDriveLoad,
     at_load_point,
     drive_torque,
     smooth_drive_load,
@@ -72,15 +72,22 @@ def exact_model_currents(problem: StageProblem, load: Any, drive: DriveParams, s
     independent motors' (u + r τ_drive)/K_m and, for a closed chain, its dependent motors', on the
     same all-motor basis as ``sol.energy`` — with τ and the switch where ``drive.load_point`` says
     (the interval's midpoint state by default: :class:`kamambare.mechanics.drive.MidpointLoad`)."""
-    at = at_load_point(load, drive, problem.motor, problem.dt)
-    x = at.state(sol.theta[1:], sol.dtheta[1:], sol.ddtheta) if isinstance(at, MidpointLoad) else \
-        (sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
-    tau = load.torques(*x)
-    exact = (sol.u + problem.r * drive_torque(tau, x[1], drive)[0]) / problem.motor.K_m
+    x = (sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
+    if drive.load_point == "midpoint":  # the same nodes and midpoint as the optimiser's, the exact map
+        exact_load = IntervalDriveLoad(load, drive, None, drive.torque_scale_Nm, problem.motor, problem.dt,
+                                       hessian=False)
+        tau_drive = exact_load.torques(*x)
+    else:
+        exact_load = None
+        tau_drive = drive_torque(load.torques(*x), x[1], drive)[0]
+    exact = (sol.u + problem.r * tau_drive) / problem.motor.K_m
     inner_dep = getattr(load, "with_dependent", None)
     if inner_dep is not None and sol.dependent_current is not None:
-        _, dep = inner_dep(*x)
-        dep = replace(dep, tau=drive_torque(dep.tau, dep.dtheta, drive)[0])
+        if exact_load is not None:
+            dep = exact_load.with_dependent(*x)[1]
+        else:
+            _, dep = inner_dep(*x)
+            dep = replace(dep, tau=drive_torque(dep.tau, dep.dtheta, drive)[0])
         exact = np.hstack([exact, dependent_currents(dep, problem.motor, problem.r)[0]])
     return exact
 

@@ -125,6 +125,13 @@ class DriveParams:
         cheaply (η_back) and dashes (1/η_fwd), and a dash through a fast-changing load is costed at
         its interval ends: the default cycle's losses moved 2–4.8 % per doubling of N and swing
         II (l=2) at N = 100 was 11 % below its continuous-time loss (README, "The drive").
+    switch_nodes: with "midpoint", the gearbox factor (and Coulomb sign) of interval j is averaged
+        over this many Gauss–Legendre nodes of the interval, each at its own speed (exact under the
+        ZOH for the independent joints, θ̇_d,mid + σ θ̈_d,mid for a closed chain's dependent ones),
+        the load at the midpoint: interval j's current is its mean.  Default 4: an interval in which
+        a joint reverses is part driving, part driven; at its midpoint alone (1 node) the speed is ≈ 0
+        and the whole interval a cheap hold, and the optimiser put the wind-up before stage I's dash
+        there (that interval costed 0.045 J against 0.32 J on its ZOH path at N = 200).
     """
 
     efficiency_driving: float = MESH_EFFICIENCY ** MESHES_719
@@ -140,8 +147,12 @@ class DriveParams:
     smoothing_tolerance: float = 0.005
     solver_tol: float = 1e-7
     load_point: str = "midpoint"
+    switch_nodes: int = 4
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.switch_nodes, (int, np.integer)) and not isinstance(self.switch_nodes, bool)
+                and 1 <= self.switch_nodes <= 16):
+            raise InputError(f"drive switch_nodes must be an integer in 1..16, got {self.switch_nodes!r}")
         if self.load_point not in LOAD_POINTS:
             raise InputError(f"drive load_point must be one of {', '.join(map(repr, LOAD_POINTS))}, "
                              f"got {self.load_point!r}")
@@ -271,6 +282,125 @@ class MidpointLoad:
     def _weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None):  # type: ignore[no-untyped-def]
         H = self.inner.weighted_hessian(*self.state(theta, dtheta, ddtheta), weights)
         return np.einsum("ai,kab,bj->kij", self.T, H, self.T)
+
+
+def interval_nodes(motor: Any, dt: float, K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """K Gauss–Legendre nodes of an interval of Δt [s]: (σ_k (K,) [s] from the midpoint, weights
+    w_k (K,) summing to 1, m_k (K,) [s] with θ̇(t_mid + σ_k) = θ̇_j + m_k θ̈(t_j⁻) under the ZOH).
+    With s_k = Δt/2 − σ_k before t_j: m_k = −s_k (e^x − 1)/x, x = λ s_k (:func:`midpoint_matrix`)."""
+    xg, wg = np.polynomial.legendre.leggauss(int(K))
+    sigma = 0.5 * float(dt) * xg
+    lam = float(motor.B_m) / float(motor.J_m)
+    sk = 0.5 * float(dt) - sigma
+    x = lam * sk
+    k1 = np.where(x < 1e-4, 1.0 + x / 2.0 + x * x / 6.0, np.expm1(x) / np.where(x < 1e-4, 1.0, x))
+    return sigma, 0.5 * wg, -sk * k1
+
+
+class IntervalDriveLoad:
+    """The optimiser's load under the drive with ``load_point = "midpoint"``: the mechanical load at
+    each interval's midpoint state (:class:`MidpointLoad`) and the smooth τ_drive (or, with
+    ``omega = None``, the exact switching map) averaged over ``drive.switch_nodes`` Gauss nodes of
+    the interval, each at its own speed: τ̄_drive,j = Σ_k w_k τ_drive(τ_mid, v_k).  The independent
+    joints' v_k = θ̇_j + m_k θ̈_j (exact under the ZOH, :func:`interval_nodes`); a closed chain's
+    dependent joints' v_d,k = θ̇_d,mid + σ_k θ̈_d,mid.  Linear in the sample's own variables: the
+    per-sample blocks stay.  Exact derivatives by the chain rule; the weighted Hessian (when the
+    inner load has one) is the inner one carried to x_j plus the drive's own terms at each node."""
+
+    def __init__(self, inner: Any, drive: DriveParams, omega: float | None, torque_scale: float, motor: Any,
+                 dt: float, hessian: bool = True) -> None:
+        self.inner = inner
+        self.drive = drive
+        self.omega = None if omega is None else float(omega)
+        self.torque_scale = float(torque_scale)
+        self.mid = MidpointLoad(inner, midpoint_matrix(motor, dt))
+        self.sigma, self.w, self.m = interval_nodes(motor, dt, drive.switch_nodes)
+        self.joint_names = tuple(inner.joint_names)
+        if hasattr(inner, "with_dependent"):
+            self.with_dependent = self._with_dependent
+        if hessian:
+            self.weighted_hessian = self._weighted_hessian
+
+    # the map at one node: smooth (with derivatives) or exact (values)
+    def _at(self, tau: np.ndarray, v: np.ndarray) -> SmoothDriveTorque:
+        if self.omega is None:
+            val = drive_torque(tau, v, self.drive)[0]
+            z = np.zeros_like(val)
+            return SmoothDriveTorque(val, z, z, z, z, z, z)
+        return smooth_drive_torque(tau, v, self.drive, self.omega, self.torque_scale)
+
+    def speeds(self, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        """(K, N, n) the independent joints' speeds at the nodes [rad/s]."""
+        return np.asarray(dtheta, float)[None] + self.m[:, None, None] * np.asarray(ddtheta, float)[None]
+
+    def _mean(self, tau: np.ndarray, V: np.ndarray) -> list:
+        return [self._at(tau, V[k]) for k in range(len(self.w))]
+
+    def _dep(self, dep):  # type: ignore[no-untyped-def]
+        """The dependent series (at the midpoint, derivatives in x_j) with τ_d → τ̄_drive,d."""
+        if dep is None:
+            return None
+        ds = [self._at(dep.tau, dep.dtheta + sk * dep.ddtheta) for sk in self.sigma]
+        value = sum(wk * d.value for wk, d in zip(self.w, ds))
+        if dep.d_tau is None:
+            return replace(dep, tau=value)
+        d_tau = sum(wk * (d.d_tau[..., None] * dep.d_tau + d.d_dtheta[..., None] * (dep.d_dtheta + sk * dep.d_ddtheta))
+                    for wk, sk, d in zip(self.w, self.sigma, ds))
+        return replace(dep, tau=value, d_tau=d_tau)
+
+    def mechanical(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        return self.mid.mechanical(theta, dtheta, ddtheta)
+
+    def torques(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
+        tau = self.mid.torques(theta, dtheta, ddtheta)
+        return sum(wk * d.value for wk, d in zip(self.w, self._mean(tau, self.speeds(dtheta, ddtheta))))
+
+    def _with_dependent(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
+        tau, dep = self.mid.with_dependent(theta, dtheta, ddtheta)
+        value = sum(wk * d.value for wk, d in zip(self.w, self._mean(tau, self.speeds(dtheta, ddtheta))))
+        return value, self._dep(dep)
+
+    def load(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> LoadSeries:
+        s = self.mid.load(theta, dtheta, ddtheta)
+        ds = self._mean(s.tau, self.speeds(dtheta, ddtheta))
+        value = sum(wk * d.value for wk, d in zip(self.w, ds))
+        G = sum(wk * d.d_tau for wk, d in zip(self.w, ds))[:, :, None]
+        gv = sum(wk * d.d_dtheta for wk, d in zip(self.w, ds))
+        ga = sum(wk * mk * d.d_dtheta for wk, mk, d in zip(self.w, self.m, ds))
+        Dv, Da = G * s.dtau_dv, G * s.dtau_da
+        ar = np.arange(s.tau.shape[1])
+        Dv[:, ar, ar] += gv
+        Da[:, ar, ar] += ga
+        return LoadSeries(value, G * s.dtau_dq, Dv, Da, self._dep(s.dependent))
+
+    def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
+        s = self.load(theta, dtheta, ddtheta)
+        return s.dtau_dq, s.dtau_dv, s.dtau_da
+
+    def _weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None):  # type: ignore[no-untyped-def]
+        """Σ_a w_a Σ_k w_k [G_τ,k ∇²τ_a + g_τv,k (∇τ_a e_kᵀ + e_k ∇τ_aᵀ) + g_vv,k e_k e_kᵀ + g_ττ,k ∇τ_a ∇τ_aᵀ]
+        per sample, e_k = ∇v_k (1 at θ̇_a, m_k at θ̈_a), ∇τ_a, ∇²τ_a in x_j (the inner load's at the
+        midpoint carried back); without an inner Hessian its curvature is left out."""
+        s = self.mid.load(theta, dtheta, ddtheta)
+        ds = self._mean(s.tau, self.speeds(dtheta, ddtheta))
+        w = np.asarray(weights, float)
+        N, n = s.tau.shape
+        G = sum(wk * d.d_tau for wk, d in zip(self.w, ds))
+        inner_h = getattr(self.mid, "weighted_hessian", None)
+        H = inner_h(theta, dtheta, ddtheta, w * G) if inner_h is not None else np.zeros((N, 3 * n, 3 * n))
+        grad = np.concatenate([s.dtau_dq, s.dtau_dv, s.dtau_da], axis=2)
+        for a in range(n):
+            ga = grad[:, a, :]
+            H += (w[:, a] * sum(wk * d.d_tau_tau[:, a] for wk, d in zip(self.w, ds)))[:, None, None] \
+                * ga[:, :, None] * ga[:, None, :]
+            for wk, mk, d in zip(self.w, self.m, ds):
+                e = np.zeros(3 * n)
+                e[n + a], e[2 * n + a] = 1.0, mk
+                c = (wk * w[:, a] * d.d_tau_dtheta[:, a])[:, None, None]
+                ge = ga[:, :, None] * e[None, None, :]
+                H += c * (ge + ge.transpose(0, 2, 1))
+                H += (wk * w[:, a] * d.d_dtheta_dtheta[:, a])[:, None, None] * np.outer(e, e)[None]
+        return H
 
 
 def at_load_point(inner: Any, drive: DriveParams, motor: Any, dt: float) -> Any:
@@ -537,8 +667,8 @@ def smooth_drive_load(inner: Any, drive: DriveParams, omega: float, torque_scale
     leaves it out (the SQP then uses its own secant).  With ``motor`` and ``dt`` [s] given, it is
     evaluated where ``drive.load_point`` says (:func:`at_load_point`: the smooth drive at the
     interval's midpoint state, its switch on the midpoint speed); without, at the samples."""
+    if motor is not None and dt is not None and drive.load_point == "midpoint":
+        return IntervalDriveLoad(inner, drive, omega, torque_scale, motor, dt, hessian=hessian != "none")
     load = (SmoothDriveLoad(inner, drive, omega, torque_scale) if hessian == "none"
             else _SmoothDriveLoadWithHessian(inner, drive, omega, torque_scale))
-    if motor is None or dt is None:
-        return load
-    return at_load_point(load, drive, motor, dt)
+    return load

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..robot.params import MotorParams
-from .drive import DriveParams, midpoint_matrix, sign_pattern
+from .drive import DriveParams, interval_nodes, sign_pattern
 from .motor import zoh
 
 #: Gauss–Legendre nodes per sub-interval for ∫ θ̇_m² dt on the ZOH path (exact to rounding for
@@ -121,13 +121,18 @@ def joint_energy(theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray, tau: np.n
     electrical = float(e_int.sum())
     joule = float(motor.R_a * (i * i).sum() * dt)
     tau_drive = (motor.K_m * i - u) / r
-    speed = dth[1:]
     if drive.at_midpoints:
-        # the drive model's switch is at the interval's midpoint speed θ̇_j + M₁₂ θ̈(t_j⁻),
-        # θ̈(t_j⁻) = r (u_j − B_m θ̇_m(t_j)) / J_m (kamambare.mechanics.drive.midpoint_matrix)
-        speed = dth[1:] + midpoint_matrix(motor, dt)[1, 2] * r * (u - motor.B_m * dth_m[1:]) / motor.J_m
-    pat = sign_pattern(tau, speed, drive)
-    fr = drive.coulomb_Nm * pat.coulomb_sign + drive.viscous_Nms * speed
+        # the drive model's joint friction: averaged over the interval's nodes at their own speeds
+        # θ̇_j + m_k θ̈(t_j⁻), θ̈(t_j⁻) = r (u_j − B_m θ̇_m(t_j)) / J_m (kamambare.mechanics.drive.interval_nodes)
+        _, wk, mk = interval_nodes(motor, dt, drive.switch_nodes)
+        ddth = r * (u - motor.B_m * dth_m[1:]) / motor.J_m
+        fr = np.zeros_like(tau)
+        for w_, m_ in zip(wk, mk):
+            v = dth[1:] + m_ * ddth
+            fr += w_ * (drive.coulomb_Nm * sign_pattern(tau, v, drive).coulomb_sign + drive.viscous_Nms * v)
+    else:
+        pat = sign_pattern(tau, dth[1:], drive)
+        fr = drive.coulomb_Nm * pat.coulomb_sign + drive.viscous_Nms * dth[1:]
     work = float((tau * d_theta).sum())
     friction = float((fr * d_theta).sum())
     gear = float(((tau_drive - tau - fr) * d_theta).sum())

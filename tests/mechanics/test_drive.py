@@ -123,6 +123,42 @@ def test_smooth_load_derivatives_against_finite_differences():
             assert np.max(np.abs(col - H[:, :, 3 * p + b])) <= 1e-5 * (1 + np.abs(H).max())
 
 
+def test_interval_load_derivatives_against_finite_differences():
+    """The optimiser's load at the intervals' midpoints, the switch averaged over 4 nodes
+    (IntervalDriveLoad): derivatives and weighted Hessian against differences; the check fails
+    when the nodes' θ̈ dependence (v_k = θ̇ + m_k θ̈) is dropped from the derivatives."""
+    rng = np.random.default_rng(3)
+    motor = MotorParams(J_m=5e-6)
+    load = smooth_drive_load(SwingLoad(2), D, 0.05, 1e-2, motor=motor, dt=0.3)
+    N = 7
+    th, ddth = rng.normal(size=(N, 3)), 0.2 * rng.normal(size=(N, 3))
+    dth = 0.04 * rng.normal(size=(N, 3))
+    assert _fd_check(load, th, dth, ddth) < 1e-7
+
+    class Broken(type(load)):
+        def speeds(self, dtheta, ddtheta):  # the nodes' speeds right, their derivative not
+            return super().speeds(dtheta, ddtheta)
+
+        def load(self, theta, dtheta, ddtheta):
+            s = super().load(theta, dtheta, ddtheta)
+            s.dtau_da[:] = 0.0
+            return s
+    assert _fd_check(Broken(SwingLoad(2), D, 0.05, 1e-2, motor, 0.3), th, dth, ddth) > 1e-3
+    wts = rng.normal(size=(N, 3))
+    H = load.weighted_hessian(th, dth, ddth, wts)
+    h = 1e-6
+    for p in range(3):
+        for b in range(3):
+            xp = [th.copy(), dth.copy(), ddth.copy()]
+            xm = [th.copy(), dth.copy(), ddth.copy()]
+            xp[p][:, b] += h
+            xm[p][:, b] -= h
+            gp = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xp)], axis=1)
+            gm = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xm)], axis=1)
+            col = (gp - gm) / (2 * h)
+            assert np.max(np.abs(col - H[:, :, 3 * p + b])) <= 1e-5 * (1 + np.abs(H).max())
+
+
 def test_battery_draw_with_and_without_regeneration():
     e = np.array([[2.0, -1.0], [1.0, 0.5]])  # J per interval, two motors
     off = battery_draw(e, 0.5, replace(D, bridge_efficiency=0.8, regeneration=False), 12.0)
@@ -199,14 +235,22 @@ def test_the_drive_solution_is_the_drive_model(driven_swing):
     ddth_mid = problem.r * (sol.u - m.B_m * dth_mid / problem.r) / m.J_m
     tau = load.torques(th_mid, dth_mid, ddth_mid)
     assert np.allclose(sol.tau, tau, atol=1e-9)  # reported τ is the mechanical one at the midpoints
-    # the currents are the smooth drive's at the reported ω, switched on the midpoint speed
+    # the currents are the smooth drive's at the reported ω, averaged over the interval's Gauss nodes
+    # at each node's own speed (here from the ZOH integrated to the node)
     info = sol.drive_info
     omega = info["smoothing_speed_rad_s"]
     assert omega in continuation_speeds(drive)
-    smooth = smooth_drive_torque(tau, dth_mid, drive, omega, drive.torque_scale_Nm).value
+    xg, wg = np.polynomial.legendre.leggauss(drive.switch_nodes)
+    smooth = np.zeros_like(tau)
+    exact_td = np.zeros_like(tau)
+    for x, w in zip(xg, 0.5 * wg):
+        Ak, Bk = zoh(m, h * (1.0 + x))
+        v = problem.r * (Ak[1, 0] * thm0 + Ak[1, 1] * dthm0 + Bk[1] * sol.u)
+        smooth += w * smooth_drive_torque(tau, v, drive, omega, drive.torque_scale_Nm).value
+        exact_td += w * drive_torque(tau, v, drive)[0]
     assert np.allclose(sol.current, (sol.u + problem.r * smooth) / problem.motor.K_m, atol=1e-9)
     # the exact switching model's loss for the same motion, recomputed here from the exact map
-    exact_i = (sol.u + problem.r * drive_torque(tau, dth_mid, drive)[0]) / problem.motor.K_m
+    exact_i = (sol.u + problem.r * exact_td) / problem.motor.K_m
     exact = problem.motor.R_a * float((exact_i**2).sum()) * problem.dt
     assert info["exact_model_joule_J"] == pytest.approx(exact, rel=1e-9)
     assert info["smoothing_relative_error"] == pytest.approx(abs(info["joule_J"] - exact) / exact, rel=1e-9)
