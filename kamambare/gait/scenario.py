@@ -699,6 +699,8 @@ def _read_drive(t: _Table) -> DriveParams:
             changes[k] = val
     if t.has("load_point"):  # where the drive model takes the load in each interval (DriveParams.load_point)
         changes["load_point"] = t.string("load_point")
+    if t.has("switch_nodes"):  # the nodes its gearbox factor is averaged over (DriveParams.switch_nodes)
+        changes["switch_nodes"] = t.integer("switch_nodes", minimum=1)
     t.finish()
     try:
         return replace(base, **changes)

@@ -218,7 +218,8 @@ ideal = true         # for now the thesis's lossless drive: under the RS-540 / 7
 # smoothing_start = 0.00625      # [rad/s] the optimiser's smoothing band, from the ideal drive's optimum (the widest meeting the tolerance here)
 # smoothing_speed_rad_s = 0.003125   # [rad/s] the narrowest band it halves to while the smoothing error exceeds the tolerance
 # smoothing_tolerance = 0.005    # |smooth - exact switching model| / exact Joule loss accepted per stage: half the grid tolerance
-# load_point = "midpoint"        # load and switch at each interval's midpoint state (second order; "end": at t_j, first order)
+# load_point = "midpoint"        # the load at each interval's midpoint state (second order; "end": at t_j, first order)
+# switch_nodes = 1               # Gauss nodes of the interval its gearbox factor is averaged over (the midpoint; 2, 4: README, "The drive")
 
 [start]
 # P(0) = [0.392, 0, 0.231] as printed (section 6.5); legs 1 and 3 grip, link 5 vertical, the platform level,

@@ -128,10 +128,14 @@ class DriveParams:
     switch_nodes: with "midpoint", the gearbox factor (and Coulomb sign) of interval j is averaged
         over this many Gauss–Legendre nodes of the interval, each at its own speed (exact under the
         ZOH for the independent joints, θ̇_d,mid + σ θ̈_d,mid for a closed chain's dependent ones),
-        the load at the midpoint: interval j's current is its mean.  Default 4: an interval in which
-        a joint reverses is part driving, part driven; at its midpoint alone (1 node) the speed is ≈ 0
-        and the whole interval a cheap hold, and the optimiser put the wind-up before stage I's dash
-        there (that interval costed 0.045 J against 0.32 J on its ZOH path at N = 200).
+        the load at the midpoint.  Default 1 (the midpoint's speed alone), chosen on the default
+        cycle under the drive at its packaged N: with 1 every swing and III (l=2,4) is within the 1 %
+        grid tolerance (0.02–0.85 %) and stage I is not (4.5 %); with 2, stage I is (0.59 %) and three
+        swings are not (1.10–1.29 %); with 4 the swings' smoothing error exceeds its tolerance at
+        6.25e-3 rad/s and their SQP stalls at 3.125e-3 (six stages not converged).  What more nodes
+        buy: a joint that reverses inside an interval is part driving, part driven; at the midpoint
+        alone its speed is ≈ 0 and the interval a cheap hold, and stage I's optimum puts its wind-up
+        before the dash there (at N = 200 that interval costed 0.045 J against 0.32 J on its ZOH path).
     """
 
     efficiency_driving: float = MESH_EFFICIENCY ** MESHES_719
@@ -147,7 +151,7 @@ class DriveParams:
     smoothing_tolerance: float = 0.005
     solver_tol: float = 1e-7
     load_point: str = "midpoint"
-    switch_nodes: int = 4
+    switch_nodes: int = 1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.switch_nodes, (int, np.integer)) and not isinstance(self.switch_nodes, bool)

@@ -55,7 +55,8 @@ def test_default_gearbox_numbers():
 
 @pytest.mark.parametrize("bad", [dict(efficiency_driving=0.0), dict(efficiency_driving=1.2),
                                  dict(efficiency_driven=1.5), dict(coulomb_Nm=-1.0),
-                                 dict(bridge_efficiency=0.0), dict(rest_speed=0.0), dict(load_point="start")])
+                                 dict(bridge_efficiency=0.0), dict(rest_speed=0.0), dict(load_point="start"),
+                                 dict(switch_nodes=0), dict(switch_nodes=2.5)])
 def test_bad_parameters_are_refused(bad):
     with pytest.raises(InputError):
         DriveParams(**bad)
@@ -129,7 +130,7 @@ def test_interval_load_derivatives_against_finite_differences():
     when the nodes' θ̈ dependence (v_k = θ̇ + m_k θ̈) is dropped from the derivatives."""
     rng = np.random.default_rng(3)
     motor = MotorParams(J_m=5e-6)
-    load = smooth_drive_load(SwingLoad(2), D, 0.05, 1e-2, motor=motor, dt=0.3)
+    load = smooth_drive_load(SwingLoad(2), replace(D, switch_nodes=4), 0.05, 1e-2, motor=motor, dt=0.3)
     N = 7
     th, ddth = rng.normal(size=(N, 3)), 0.2 * rng.normal(size=(N, 3))
     dth = 0.04 * rng.normal(size=(N, 3))
@@ -143,7 +144,7 @@ def test_interval_load_derivatives_against_finite_differences():
             s = super().load(theta, dtheta, ddtheta)
             s.dtau_da[:] = 0.0
             return s
-    assert _fd_check(Broken(SwingLoad(2), D, 0.05, 1e-2, motor, 0.3), th, dth, ddth) > 1e-3
+    assert _fd_check(Broken(SwingLoad(2), replace(D, switch_nodes=4), 0.05, 1e-2, motor, 0.3), th, dth, ddth) > 1e-3
     wts = rng.normal(size=(N, 3))
     H = load.weighted_hessian(th, dth, ddth, wts)
     h = 1e-6
