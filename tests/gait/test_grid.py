@@ -107,3 +107,42 @@ def test_stage_with_start_walks_to_the_stage_and_names_an_unknown_one():
     np.testing.assert_allclose(start.q, prev.end_state(ctx, prev_start).q, atol=0.0)
     with pytest.raises(InputError, match="no stage named 'IX'.*III \\(l=2,4\\)"):
         stage_with_start(sc, "IX")
+
+
+@pytest.fixture(scope="module")
+def driven_swing_losses():
+    """Swing II (l=2) of the default cycle under the RS-540 / 70103 drive: its moving Joule loss at
+    N = 100, 200, 400 with the drive's load at the intervals' midpoints (the default), and at N = 100,
+    200 with it sampled at t_j (load_point = "end", the model before)."""
+    from kamambare.gait.planner import stage_with_start
+    from kamambare.mechanics.drive import DriveParams
+
+    base = default_scenario()
+    out = {}
+    for point, Ns in (("midpoint", (100, 200, 400)), ("end", (100, 200))):
+        for N in Ns:
+            sc = replace(base, drive=DriveParams(load_point=point),
+                         optimizer=replace(base.optimizer, N=N, N_swing=None, grid_check=False),
+                         stages=tuple(replace(s, N=None) for s in base.stages))
+            ctx, stage, start = stage_with_start(sc, "II (l=2)")
+            res, _ = stage.plan(ctx, start)
+            assert res.converged, res.notes[-2:]
+            out[point, N] = res.energy_balance["stage"]["joule_J"]
+    return out
+
+
+def test_the_drive_swing_converges_in_the_grid(driven_swing_losses):
+    """At the midpoints the half estimate at N = 200 and the change to the 2N plan are both within the
+    1 % tolerance (measured 0.55 % and 0.83 %: here the half estimate does not bound the next change,
+    the drive's optimum is not monotone in N, but both are within it)."""
+    e = driven_swing_losses
+    half = abs(e["midpoint", 200] - e["midpoint", 100]) / e["midpoint", 200]
+    double = abs(e["midpoint", 400] - e["midpoint", 200]) / e["midpoint", 400]
+    assert half < 0.01 and double < 0.01, (half, double)
+
+
+def test_the_drive_sampled_at_t_j_does_not(driven_swing_losses):
+    """The check can fail: with the load and the gearbox's switch sampled at t_j the same swing moves
+    4.5 % from N = 100 to 200 (first order; 11 % below its continuous-time loss at N = 100)."""
+    e = driven_swing_losses
+    assert abs(e["end", 200] - e["end", 100]) / e["end", 200] > 0.02
