@@ -343,6 +343,27 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _redraw_simulation(d: Path, results: dict[str, Any], plots: Path) -> list[Path]:
+    """simulation.png again from DIR/simulation.json when `kamambare simulate` wrote one (the
+    plots directory is replaced as a whole, and the replay's figure belongs in it)."""
+    path = d / "simulation.json"
+    if not path.exists():
+        return []
+    import json
+
+    from .check.simulation_report import plot_simulation
+
+    try:
+        sim = json.loads(path.read_text())
+        names = [s["name"] for s in sim["stages"]]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise InputError(f"{path}: not a simulation.json of `kamambare simulate` ({e}); run `kamambare simulate "
+                         f"{d}` again or remove it") from None
+    if names != [s["name"] for s in results["stages"]]:
+        raise InputError(f"{path}: its stages {names} are not results.json's; run `kamambare simulate {d}` again")
+    return [plot_simulation(sim, results, plots / "simulation.png")]
+
+
 def cmd_plots(args: argparse.Namespace) -> int:
     from .output.plots import write_plots
     from .output.results import read_results
@@ -357,6 +378,7 @@ def cmd_plots(args: argparse.Namespace) -> int:
     tmp = Path(tempfile.mkdtemp(prefix=".plots.tmp-", dir=d))
     try:
         files = write_plots(results, tmp, jobs=args.jobs)
+        files += _redraw_simulation(d, results, tmp)
         os.chmod(tmp, 0o755)
         if target.exists():
             old = Path(tempfile.mkdtemp(prefix=".plots.old-", dir=d))

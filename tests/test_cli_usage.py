@@ -5,6 +5,7 @@ max_iterations reaching the coupled SQP."""
 from __future__ import annotations
 
 import errno
+import json
 import re
 import subprocess
 import sys
@@ -131,6 +132,19 @@ def test_plots_redraws_the_figures_from_results(tmp_path, fake_planner):
     pngs = sorted(q.name for q in (out / "plots").glob("*.png"))
     assert "currents.png" in pngs and "gripper_path.png" in pngs and len(pngs) >= 9
     assert {q.name for q in out.iterdir()} == {"results.json", "scenario.toml", "plots"}  # no temporaries
+    # a `kamambare simulate` figure is redrawn from simulation.json, not lost with the old plots/
+    doc = json.loads((out / "results.json").read_text())
+    sim = {"stages": [{"name": s["name"], "gripper_wrench": {}, "tracking_error_max_rad": 1e-4,
+                       "feedback_rms_share": 0.01, "joule_simulated_J": 1.0, "joule_planned_J": 1.0}
+                      for s in doc["stages"]]}
+    (out / "simulation.json").write_text(json.dumps(sim))
+    assert run("plots", str(out), "--jobs", "1", cwd=tmp_path).returncode == 0
+    assert (out / "plots" / "simulation.png").stat().st_size > 0
+    (out / "simulation.json").write_text(json.dumps({"stages": sim["stages"][1:]}))
+    q = run("plots", str(out), cwd=tmp_path)
+    assert q.returncode == 2 and "simulation.json" in q.stderr and "Traceback" not in q.stderr, q.stderr
+    (out / "simulation.json").unlink()
+    (out / "plots" / "simulation.png").unlink()
     (out / "results.json").write_text("{not json")
     q = run("plots", str(out), cwd=tmp_path)
     assert q.returncode == 2 and "Traceback" not in q.stderr, q.stderr

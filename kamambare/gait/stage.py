@@ -8,6 +8,7 @@ from typing import Protocol, Sequence
 import pinocchio as pin
 
 from .. import progress
+from ..errors import InputError
 from ..optimise import tf_rule
 from ..optimise.method import solve_stage
 from ..optimise.qp import JointSpec, StageProblem
@@ -23,14 +24,18 @@ from .scenario import Stage as StageSpec
 
 def _window(name: str, spec: StageSpec, model: pin.Model) -> tuple[float, float]:
     """The QP's position window for a joint [rad]: the robot's own, the URDF's joint range
-    (``urdf/kamambare.urdf.xacro``), or the scenario's ``joint_windows`` within it.  No margin
+    (``urdf/kamambare.urdf.xacro``), or the scenario's ``joint_windows``, which must lie within it
+    (an InputError names the stage and joint otherwise).  No margin
     of ours around the start–target range: where a plan waits is the robot's business."""
     j = model.getJointId(name)
     lo_u = float(model.lowerPositionLimit[model.joints[j].idx_q])
     hi_u = float(model.upperPositionLimit[model.joints[j].idx_q])
     if name in spec.joint_windows:
         lo, hi = spec.joint_windows[name]
-        return max(lo, lo_u), min(hi, hi_u)
+        if lo < lo_u or hi > hi_u:  # never clipped in silence: the user asked for more than the robot has
+            raise InputError(f"joint_windows.{name} = [{lo:.6g}, {hi:.6g}] rad reaches outside "
+                             f"the URDF's range [{lo_u:.6g}, {hi_u:.6g}] rad of {name}; give a window inside it")
+        return lo, hi
     return lo_u, hi_u
 
 

@@ -89,3 +89,22 @@ def test_clearance_keys_are_checked(key, value, message):
     with pytest.raises(ScenarioError, match=r"clearance\." + key) as e:
         parse_scenario(text[:start] + f"{key} = {value}" + text[end:])
     assert message in str(e.value)
+
+
+def test_a_scenario_window_outside_the_urdf_range_is_an_error_naming_the_joint():
+    """A ``joint_windows`` entry wider than the URDF's range is refused, not clipped in silence;
+    one inside it is the window the optimiser gets."""
+    from kamambare.errors import InputError
+
+    sc = default_scenario()
+    ctx = WalkContext.from_scenario(sc)
+    lo, hi = _urdf(ctx.model, "leg2_q2")
+    inside = (lo + 0.1, hi - 0.1)
+    stages = list(sc.stages)
+    stages[1] = replace(stages[1], joint_windows={"leg2_q2": inside})
+    p, _, _ = _problem(1, replace(sc, stages=tuple(stages)))
+    (js,) = [j for j in p.joints if j.name == "leg2_q2"]
+    assert (js.theta_min, js.theta_max) == inside
+    stages[1] = replace(stages[1], joint_windows={"leg2_q2": (lo - 0.1, hi)})
+    with pytest.raises(InputError, match=r"joint_windows\.leg2_q2 .* outside the URDF's range"):
+        _problem(1, replace(sc, stages=tuple(stages)))
