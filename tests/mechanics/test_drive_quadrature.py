@@ -108,10 +108,10 @@ def errors():
     out = {"midpoint": [], "end": []}
     for N in (25, 50, 100, 200):
         th, dth, ddth, u = zoh_dash(N)
-        for point in out:
+        for point, errs in out.items():
             d = replace(DRIVE, load_point=point)
             e_true = truth(th, dth, u, d)
-            out[point].append((model(th, dth, ddth, u, d) - e_true) / e_true)
+            errs.append((model(th, dth, ddth, u, d) - e_true) / e_true)
     return out
 
 
