@@ -42,8 +42,10 @@ def _drive(results: dict[str, Any]) -> DriveParams:
     d = results.get("drive")
     if d is None:
         return DriveParams.ideal()
+    fields = {k: d[k] for k in DriveParams.__dataclass_fields__ if k in d}
+    fields.setdefault("load_point", "end")  # a plan from before the key sampled its load at t_j
     try:
-        return DriveParams(**{k: d[k] for k in DriveParams.__dataclass_fields__ if k in d})
+        return DriveParams(**fields)
     except (TypeError, InputError) as exc:
         raise InputError(f"results.json drive: {exc}") from exc
 
