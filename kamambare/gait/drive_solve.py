@@ -154,7 +154,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
         "continuation": steps, "ideal_drive_joule_J": ideal_joule, "joule_J": float(sol.energy.joule_J),
         "smoothing_speed_rad_s": float(omega), "exact_model_joule_J": joule_exact,
         "smoothing_error_J": float(sol.energy.joule_J) - joule_exact, "smoothing_relative_error": float(rel),
-        "smoothing_tolerance": drive.smoothing_tolerance,
+        "smoothing_tolerance": drive.smoothing_tolerance, "load_point": drive.load_point,
+        "switch_nodes": int(drive.switch_nodes),
         "max_current_difference_A": float(np.max(np.abs(exact - _all_currents(sol)))),
     }
     sol.notes = [*notes, *sol.notes, (

@@ -188,6 +188,9 @@ class Stage:
     #: held by the legs that grip and do not swing.
     concurrent: bool = False
     N: int | None = None
+    #: this stage's ``[drive] switch_nodes`` (None: the scenario's): the Gauss nodes of an interval the
+    #: drive model's gearbox factor is averaged over (kamambare.mechanics.drive.DriveParams)
+    switch_nodes: int | None = None
 
     @property
     def moving_legs(self) -> tuple[int, ...]:
@@ -470,6 +473,9 @@ def _read_stage(t: _Table, index: int) -> Stage:
         t.fail(f"must be \"support\" or \"swing\", got {kind!r}", t.key("kind"))
     t_f = t.number("t_f", required=True, positive=True)
     n_stage = t.integer("N", minimum=2) if t.has("N") else None
+    nodes = t.integer("switch_nodes", minimum=1) if t.has("switch_nodes") else None
+    if nodes is not None and nodes > 16:
+        t.fail(f"switch_nodes must be 1..16, got {nodes}", t.key("switch_nodes"))
     leg = None
     roll = None
     concurrent = False
@@ -525,7 +531,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     return Stage(name=name, kind=kind, t_f=t_f, grounded=grounded, leg=leg,  # type: ignore[arg-type]
                  platform_target=platform_target, grip_target=grip_target,  # type: ignore[arg-type]
                  lift_height=lift, joint_windows=windows, gripper_roll=roll,
-                 concurrent=bool(concurrent), N=n_stage)
+                 concurrent=bool(concurrent), N=n_stage, switch_nodes=nodes)
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:

@@ -3,6 +3,8 @@ problem and its solution by the scenario's method, and the t_f rule."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from typing import Protocol, Sequence
 
 import pinocchio as pin
@@ -83,6 +85,10 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
                            coupled_max_iterations=opt.max_iterations, compare=True,
                            formulation=opt.formulation)
 
+    spec = next((s for s in getattr(ctx.scenario, "stages", ()) if s.name == problem.name), None)
+    nodes = getattr(spec, "switch_nodes", None)
+    if drive is not None and nodes is not None:  # the stage's own [[stages]] switch_nodes
+        drive = replace(drive, switch_nodes=nodes)
     try:
         if drive is None or drive.torque_is_ideal:
             return solve(problem, load)

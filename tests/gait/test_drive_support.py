@@ -99,3 +99,16 @@ def test_a_band_the_motion_creeps_in_is_refused(stage_one):
     assert exact_joule(problem, load, wide, sol) > 1.5 * info["joule_J"]  # the creep is cheap to the model only
     assert not sol.converged
     assert "smoothing error" in sol.notes[-2] and "drive.smoothing_speed_rad_s" in sol.notes[-2]
+
+
+def test_a_stage_may_set_its_own_switch_nodes():
+    """[[stages]] switch_nodes overrides [drive] switch_nodes for that stage (1..16, else exit 2)."""
+    from kamambare.errors import ScenarioError
+
+    base = real_drive_text(default_scenario_text())
+    text = base.replace('name = "I"\n', 'name = "I"\nswitch_nodes = 4\n', 1)
+    sc = parse_scenario(text)
+    assert sc.stages[0].switch_nodes == 4 and sc.stages[1].switch_nodes is None
+    for bad in ("0", "17"):
+        with pytest.raises(ScenarioError):
+            parse_scenario(base.replace('name = "I"\n', f'name = "I"\nswitch_nodes = {bad}\n', 1))
