@@ -205,9 +205,9 @@ thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque ov
 
 [drive]              # battery -> H-bridge PWM -> RS-540 -> Tamiya 70103 -> joint (kamambare/mechanics/drive.py)
 ideal = true         # for now the thesis's lossless drive: under the RS-540 / 70103 drive (delete this line; the values below
-                     # are its defaults) every stage converges within the smoothing tolerance and 7 of 8 within the grid
-                     # tolerance (0.02-0.85 %), but stage I's loss moves 4.5 % between N = 100 and 200 (2.1 % to 400: its
-                     # dash is not resolved; README, "The drive")
+                     # are its defaults) 7 of 8 stages are within the grid tolerance here (0.02-0.85 %), stage I not (4.5 %);
+                     # with stage I at N = 400 and switch_nodes = 4 all 8 are and the simulation agrees, but stage I's
+                     # 800-interval plan is 1.4 % cheaper still (README, "The drive")
 # efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
 # efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking
 # coulomb_Nm = 0.0               # beta of (4.26) at the joint: the thesis gives no value (the gears' friction is in the efficiencies)
