@@ -188,6 +188,9 @@ def _timing_line(timing: dict[str, float]) -> str:
 def cmd_plan(args: argparse.Namespace) -> int:
     timing: dict[str, float] = {}
     t_import = time.perf_counter()
+    from ._lazy_imports import defer_numpy_submodules
+
+    defer_numpy_submodules()  # numpy.f2py, numpy.testing, ... that scipy's array-API layer touches: on use only
     from . import progress as solver_progress
     from .gait import plan_cycle
     from .output.results import build_results, write_results
