@@ -246,12 +246,18 @@ class RneaLoad(FiniteDifferenceDerivatives):
 
     def weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None,  # type: ignore[no-untyped-def]
                          step: float = 1.5e-8):
-        """Per-sample (N, 3n, 3n) Hessian of Σ_a w_a τ_a(θ, θ̇, θ̈).
+        """Per-sample (N, 3n, 3n) Hessian of φ = Σ_a w_a τ_a(θ, θ̇, θ̈).
 
-        τ = M(θ) θ̈ + c(θ, θ̇) + g(θ) is linear in θ̈, so only θ and θ̇ are
-        perturbed (forward differences of the exact first derivatives, step
-        ≈ √ε·(1 + |x|); ``base`` = the derivatives at the point, if known); the
-        θ̈ column follows by symmetry and ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0.
+        τ = M(θ) θ̈ + h(θ, θ̇) + g(θ) with h = C(θ, θ̇) θ̇ a quadratic form in θ̇, so
+        ∂²φ/∂θ̈² = ∂²φ/∂θ̈∂θ̇ = 0 and every other block follows from ∂τ/∂θ, ∂τ/∂θ̇ and M
+        (Pinocchio's exact first derivatives) at θ + h_b e_b: forward differences in θ only,
+        n derivative passes (step h_b ≈ √ε·(1 + |θ_b|); ``base`` = the derivatives at the point,
+        if known).  The θ̇θ̇ block is the Christoffel form of those same differences of M,
+        ∂²φ/∂θ̇_b∂θ̇_c = Σ_a w_a (∂M_ab/∂θ_c + ∂M_ac/∂θ_b − ∂M_bc/∂θ_a) (h_a = Σ Γ_abc θ̇_b θ̇_c,
+        Γ_abc = ½(∂_c M_ab + ∂_b M_ac − ∂_a M_bc): exact for any rigid-body tree without
+        velocity-dependent forces, which RNEA's is), in place of n more passes perturbing θ̇;
+        the θ–θ̇ and θ̈ blocks by symmetry.  The θ̇-perturbed passes this replaces gave the
+        same Hessian to the differences' O(h) (``tests/optimise/test_coupled.py``).
         """
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
@@ -259,19 +265,24 @@ class RneaLoad(FiniteDifferenceDerivatives):
         d0 = self.derivatives(*x) if base is None else base
         g0 = [np.einsum("ja,jab->jb", wts, d0[s_]) for s_ in range(3)]
         Hs = np.zeros((N, 3 * n, 3 * n))
-        for p in range(2):
-            for b in range(n):
-                h = step * (1.0 + np.abs(x[p][:, b]).max())
-                xp = [y.copy() for y in x]
-                xp[p][:, b] += h
-                dp = self.derivatives(*xp)
-                col = p * n + b
-                for s_ in range(3):
-                    Hs[:, s_ * n:(s_ + 1) * n, col] = (np.einsum("ja,jab->jb", wts, dp[s_]) - g0[s_]) / h
+        dM = np.empty((N, n, n, n))  # dM[:, c] = ∂M/∂θ_c (active block)
+        for b in range(n):
+            h = step * (1.0 + np.abs(x[0][:, b]).max())
+            th_p = x[0].copy()
+            th_p[:, b] += h
+            dp = self.derivatives(th_p, x[1], x[2])
+            for s_ in range(3):
+                Hs[:, s_ * n:(s_ + 1) * n, b] = (np.einsum("ja,jab->jb", wts, dp[s_]) - g0[s_]) / h
+            dM[:, b] = (dp[2] - d0[2]) / h
+        # θ̇θ̇: Σ_a w_a (∂_c M_ab + ∂_b M_ac − ∂_a M_bc)
+        T1 = np.einsum("ja,jcab->jbc", wts, dM)  # Σ_a w_a ∂_c M_ab
+        T3 = np.einsum("ja,jabc->jbc", wts, dM)  # Σ_a w_a ∂_a M_bc
+        Hs[:, n:2 * n, n:2 * n] = T1 + T1.transpose(0, 2, 1) - T3
+        Hs[:, :n, n:2 * n] = Hs[:, n:2 * n, :n].transpose(0, 2, 1)  # θ–θ̇ from the θ columns
         # θ̈ columns from symmetry: H[x, a] = H[a, x]
         Hs[:, :2 * n, 2 * n:] = Hs[:, 2 * n:, :2 * n].transpose(0, 2, 1)
         Hs[:, 2 * n:, 2 * n:] = 0.0
-        Hs[:, :2 * n, :2 * n] = 0.5 * (Hs[:, :2 * n, :2 * n] + Hs[:, :2 * n, :2 * n].transpose(0, 2, 1))
+        Hs[:, :n, :n] = 0.5 * (Hs[:, :n, :n] + Hs[:, :n, :n].transpose(0, 2, 1))
         return Hs
 
 

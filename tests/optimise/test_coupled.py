@@ -266,6 +266,37 @@ def test_load_hessian_matches_finite_differences_of_torques():
             np.testing.assert_allclose(H[:, p_, q_], fd, atol=2e-5 * (1 + np.abs(H).max()))
 
 
+def test_load_hessian_velocity_block_is_the_christoffel_form():
+    """SwingLoad's θ̇θ̇ block (the Christoffel form of ∂M/∂θ) against an independent exact one:
+    ∂τ/∂θ̇ is linear in θ̇, so differences of Pinocchio's exact ∂τ/∂θ̇ over a unit step in θ̇ are
+    exact (no truncation); and its θ–θ̇ block against central differences of ∂τ/∂θ̇ in θ."""
+    load = SwingLoad(2)
+    rng = np.random.default_rng(7)
+    N = 6
+    th = np.array([0.1, 0.6, -2.17]) + 0.3 * rng.normal(size=(N, 3))
+    dth = 0.7 * rng.normal(size=(N, 3))
+    ddth = rng.normal(size=(N, 3))
+    w = rng.normal(size=(N, 3))
+    H = load.weighted_hessian(th, dth, ddth, w)
+    Dv0 = load.derivatives(th, dth, ddth)[1]
+    Hvv = np.empty((N, 3, 3))
+    Hqv = np.empty((N, 3, 3))
+    for c in range(3):
+        e = np.zeros(3)
+        e[c] = 1.0
+        Dv1 = load.derivatives(th, dth + e, ddth)[1]
+        Hvv[:, :, c] = np.einsum("ja,jab->jb", w, Dv1 - Dv0)
+        h = 1e-5
+        Dp = load.derivatives(th + h * e, dth, ddth)[1]
+        Dm = load.derivatives(th - h * e, dth, ddth)[1]
+        Hqv[:, c, :] = np.einsum("ja,jab->jb", w, Dp - Dm) / (2 * h)  # row θ_c, columns θ̇
+    scale = np.abs(Hvv).max()
+    assert scale > 1e-3  # the block is not trivially zero
+    np.testing.assert_allclose(H[:, 3:6, 3:6], Hvv, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(H[:, 0:3, 3:6], Hqv, rtol=0, atol=1e-6 * np.abs(Hqv).max())
+    np.testing.assert_array_equal(H, H.transpose(0, 2, 1))
+
+
 def test_negative_curvature_flip_equals_the_full_eigendecomposition():
     """The partial (selected-range) eigen-modification against numpy's whole spectrum."""
     from kamambare.optimise.coupled import _flip_negative_curvature
