@@ -148,6 +148,7 @@ class SupportLoad:
         self._lim_idx = np.array([iq for li in chain.legs.values() for iq in li.idx_q], dtype=int)
         self._lo = lo[self._lim_idx] - 1e-12
         self._hi = hi[self._lim_idx] + 1e-12
+        self._lower = np.tril_indices(m.nv, -1)
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0}
         self.contact = getattr(chain, "contact_distribution", None)
@@ -364,13 +365,17 @@ class SupportLoad:
         Jinv = base["Jinv"]
         M = base["M"]
         DJN_t = base["DJN_t"]  # δ_j(J N e_i) (K, 6g, n_i, n_j)
+        nd = len(dep)
+        # (batched matmuls: the same sums as the einsums "kcd,kdij->kcij", "kvij,ki->kvj", faster)
+        dNd = -(Jinv @ DJN_t.reshape(K, nd, n * n)).reshape(K, nd, n, n)  # only N's dependent rows move
         dN = np.zeros((K, nv, n, n))
-        dN[:, dep] = -np.einsum("kcd,kdij->kcij", Jinv, DJN_t)
-        dV = np.einsum("kvij,ki->kvj", dN, dth)  # (K, nv, n_j)
-        # (dgdq holds ∂γ/∂q + ∂(J a_d)/∂q: the drift's and the Jacobian's q-variations at once)
-        dgam = base["dgdq"] @ Nt + base["dgdv"] @ dV  # (K, 6g, n)
-        dA = np.einsum("kvij,ki->kvj", dN, ddth)
-        dA[:, dep] -= Jinv @ dgam
+        dN[:, dep] = dNd
+        dV = np.zeros((K, nv, n))  # (K, nv, n_j)
+        dV[:, dep] = (dth[:, None, None, :] @ dNd)[:, :, 0, :]
+        # (dgdq_t holds (∂γ/∂q + ∂(J a_d)/∂q) t_j: the drift's and the Jacobian's q-variations at once)
+        dgam = base["dgdq_t"] + base["dgdv"] @ dV  # (K, 6g, n)
+        dA = np.zeros((K, nv, n))
+        dA[:, dep] = (ddth[:, None, None, :] @ dNd)[:, :, 0, :] - Jinv @ dgam
         dB = (base["dRdq"] @ Nt + base["dRdv"] @ dV + M @ dA)[:, act]  # (K, n_act, n)
         fr = self.chain.friction
         if fr is not None:
@@ -386,14 +391,14 @@ class SupportLoad:
         Na = Nt[:, act, :]
         dAdv = np.zeros_like(Nt)
         dAdv[:, self.dep_v] = base["dAddv"] @ Nt
-        dBdv = (base["dRdv"][:, act, :] + M[:, act][:, :, self.dep_v] @ base["dAddv"]) @ Nt
+        dBdv = (base["dRdv"][:, act, :] + M[:, act[:, None], self.dep_v[None, :]] @ base["dAddv"]) @ Nt
         fr = self.chain.friction
         if fr is not None:
             gam = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
             Gd = np.zeros(self.chain.n_act)
             Gd[6:] = gam[self.chain.idx_v_joints - 6]
             dBdv = dBdv + Gd[None, :, None] * Na
-        dBda = M[:, act][:, :, act] @ Na
+        dBda = M[:, act[:, None], act[None, :]] @ Na
         return dAdv, dBdv, dBda
 
     def _jacobian_variations(self, Q: np.ndarray, Nt: np.ndarray) -> np.ndarray:
@@ -408,6 +413,56 @@ class SupportLoad:
                 for c, f in enumerate(self.frames):
                     out[k, j, 6 * c:6 * c + 6] = pin.getFrameJacobianTimeVariation(m, d, f, _LOCAL)
         return out
+
+    def _derivative_data_merged(self, Q, Nt, Jinv, V, ddth, out: dict) -> None:  # type: ignore[no-untyped-def]
+        """What :meth:`_evaluate` (``derivs``, ``jacobian_variations``) hands the exact derivatives,
+        in two Pinocchio passes a sample (into ``out``): δ_j J_c along the tangents, then at
+        (q, v, 0) the grip frames' drift γ (their acceleration) and its derivatives ∂γ/∂q, ∂γ/∂v
+        (computeForwardKinematicsDerivatives); then RNEA's derivatives at (q, v, a).
+
+        The drift's q-derivative with a_d held, ∂γ/∂q + ∂(J a_d)/∂q, is needed along the tangents
+        only: (∂γ/∂q) t_j + (δ_j J_c) a_d, the second term from the Jacobian variations already
+        at hand — where the frames' acceleration derivatives at (q, v, a_d) would need a pass of
+        their own after a_d (one kinematics pass a sample fewer; the same numbers to round-off)."""
+        m, d = self.model, self.data
+        K, nv, n = Nt.shape
+        nc = self.n_con
+        frames = self.frames
+        dJ = self._jacobian_variations(Q, Nt)
+        gam = np.empty((K, nc, 1))
+        dg0 = np.empty((K, nc, nv))  # ∂γ/∂q at a = 0
+        dgdv = np.empty((K, nc, nv))
+        zero = np.zeros(nv)
+        for k in range(K):
+            pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], zero)
+            for c, f in enumerate(frames):
+                gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+                _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
+                dg0[k, 6 * c:6 * c + 6] = aq
+                dgdv[k, 6 * c:6 * c + 6] = av
+        # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
+        A = np.einsum("kvn,kn->kv", Nt, ddth)
+        ad = (Jinv @ gam)[:, :, 0]
+        A[:, self.dep_v] -= ad
+        Ad = np.zeros((K, nv))
+        Ad[:, self.dep_v] = -ad
+        act = self.active_v
+        B = np.empty((K, len(act)))
+        Ms = np.empty((K, nv, nv))
+        dRdq = np.empty((K, nv, nv))
+        dRdv = np.empty((K, nv, nv))
+        for k in range(K):
+            dq_, dv_, M = pin.computeRNEADerivatives(m, d, Q[k], V[k], A[k])
+            B[k] = d.tau[act]
+            Ms[k] = M
+            dRdq[k] = dq_
+            dRdv[k] = dv_
+        lo = self._lower
+        Ms[:, lo[0], lo[1]] = Ms[:, lo[1], lo[0]]  # Pinocchio fills M's upper triangle
+        out["dJ"] = dJ
+        out["DJN_t"] = (dJ @ Nt[:, None]).transpose(0, 2, 3, 1)  # δ_j(J N e_i) (K, 6g, n_i, n_j)
+        out["dgdq_t"] = dg0 @ Nt + (dJ @ Ad[:, None, :, None])[..., 0].transpose(0, 2, 1)
+        out.update(Jinv=Jinv, V=V, A=A, B=B, M=Ms, dAddv=-Jinv @ dgdv, dRdq=dRdq, dRdv=dRdv, dgdv=dgdv, Ad=Ad)
 
     def _load_grasp_exact(self, Q, J, R, dth, ddth) -> LoadSeries:  # type: ignore[no-untyped-def]
         """τ, the dependent series and their exact derivatives under the grasp (module text):
@@ -778,37 +833,29 @@ class SupportLoad:
         V = np.einsum("kvn,kn->kv", Nt, dth)
         zero = np.zeros(m.nv)
         gam = np.empty((K, self.n_con, 1))
-        if derivs:
+        act = self.active_v
+        B = np.empty((K, len(act)))
+        if derivs and jacobian_variations:
+            self._derivative_data_merged(Q, Nt, Jinv, V, ddth, out)
+            A, B = out["A"], out["B"]
+        elif derivs:
             n = self.n
-            if jacobian_variations:
-                # δ_j(J N e_i) = ∂(J u)/∂q t_j at u = N e_i = (δ_j J) N e_i  → (K, 6g, n_i, n_j)
-                out["dJ"] = dJ = self._jacobian_variations(Q, Nt)
-                out["DJN_t"] = np.einsum("kjcv,kvi->kcij", dJ, Nt)
-            else:
-                DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
-                for k in range(K):
-                    for i in range(n):
-                        pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
-                        for c, f in enumerate(self.frames):
-                            DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
-                # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
-                out["DJN_t"] = np.einsum("kicv,kvj->kcij", DJN, Nt)
+            DJN = np.empty((K, n, self.n_con, m.nv))  # ∂(J N e_i)/∂q
+            for k in range(K):
+                for i in range(n):
+                    pin.computeForwardKinematicsDerivatives(m, d, Q[k], Nt[k, :, i], zero)
+                    for c, f in enumerate(self.frames):
+                        DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
+            # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
+            out["DJN_t"] = np.einsum("kicv,kvj->kcij", DJN, Nt)
             for k in range(K):
                 pin.forwardKinematics(m, d, Q[k], V[k], zero)
                 for c, f in enumerate(self.frames):
                     gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
             out.update(Jinv=Jinv, V=V)
-        else:
-            for k in range(K):
-                pin.forwardKinematics(m, d, Q[k], V[k], zero)
-                for c, f in enumerate(self.frames):
-                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-        # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
-        A = np.einsum("kvn,kn->kv", Nt, ddth)
-        A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
-        act = self.active_v
-        B = np.empty((K, len(act)))
-        if derivs:
+            # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
+            A = np.einsum("kvn,kn->kv", Nt, ddth)
+            A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
             Ms = np.empty((K, m.nv, m.nv))
             dRdq = np.empty((K, m.nv, m.nv))
             dRdv = np.empty((K, m.nv, m.nv))
@@ -831,8 +878,16 @@ class SupportLoad:
                 dRdv[k] = dv_
             out["M"] = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
             out["dAddv"] = -Jinv @ dgdv
-            out.update(dRdq=dRdq, dRdv=dRdv, dgdq=dgdq, dgdv=dgdv, Ad=Ad)
+            out["dgdq_t"] = dgdq @ Nt
+            out.update(dRdq=dRdq, dRdv=dRdv, dgdv=dgdv, Ad=Ad)
         else:
+            for k in range(K):
+                pin.forwardKinematics(m, d, Q[k], V[k], zero)
+                for c, f in enumerate(self.frames):
+                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+            # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
+            A = np.einsum("kvn,kn->kv", Nt, ddth)
+            A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
             for k in range(K):
                 B[k] = pin.rnea(m, d, Q[k], V[k], A[k])[act]
         fr = ch.friction
