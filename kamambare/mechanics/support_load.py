@@ -425,7 +425,7 @@ class SupportLoad:
         at hand — where the frames' acceleration derivatives at (q, v, a_d) would need a pass of
         their own after a_d (one kinematics pass a sample fewer; the same numbers to round-off)."""
         m, d = self.model, self.data
-        K, nv, n = Nt.shape
+        K, nv, _ = Nt.shape
         nc = self.n_con
         frames = self.frames
         dJ = self._jacobian_variations(Q, Nt)
