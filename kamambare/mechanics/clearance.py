@@ -17,6 +17,13 @@ one).  As a constraint of a swing, h(θ(t_j)) ≥ h_req(t_j) at every sample j =
 (:func:`required_height`) is nonlinear in the joint angles; :class:`Clearance` evaluates the whole
 grid at once (h (N,), ∂h/∂θ (N, n), ∂²h/∂θ² (N, n, n)) and :class:`ClearancePath` is the row
 block the coupled SQPs impose (:mod:`kamambare.optimise.path_constraint`).
+
+The grid is evaluated as one batch: the leg's chain from the still platform to A, taken from the
+Pinocchio model once (each joint's placement in its parent, its axis, A's placement in the last
+joint; the platform's pose at q_ref), is composed for all samples at once with numpy (Rodrigues'
+rotations), where a loop of Pinocchio's whole-robot kinematics per sample cost ≈ 20 µs a sample
+(every frame of the robot updated).  The per-sample Pinocchio evaluation is kept as
+``reference_height`` / ``reference_jacobian`` / ``reference_hessian`` (the tests compare them).
 """
 
 from __future__ import annotations
@@ -52,6 +59,57 @@ class Clearance:
         self.point = np.asarray(point, float)
         self._iq = [self.idx.idx_q[k] for k in self.joints]
         self._iv = [self.idx.idx_v[k] for k in self.joints]
+        self._chain()
+
+    def _chain(self) -> None:
+        """The leg's chain as constants: the platform's world pose (at q_ref), per joint of the leg
+        (q1..q4, chain order) its placement in its parent, its unit axis (in its own frame) and
+        whether it moves (else held at q_ref), and A's placement in the last joint."""
+        m, d = self.model, self.data
+        ids = list(self.idx.joint_ids)
+        fA = m.frames[self.idx.frame_A]
+        # the chain from the platform to A must be exactly the leg's joints, in order
+        up, j = [], int(fA.parentJoint)
+        while j != 0 and j not in (m.parents[ids[0]],):
+            up.append(j)
+            j = int(m.parents[j])
+        if list(reversed(up)) != ids:
+            raise InputError(f"leg {self.idx.leg}: the chain to its frame A is not its joints q1..q4")
+        pin.forwardKinematics(m, d, self.q_ref)
+        pin.computeJointJacobians(m, d, self.q_ref)
+        base = d.oMi[int(m.parents[ids[0]])]
+        self._R0, self._p0 = base.rotation.copy(), base.translation.copy()
+        self._P = [(m.jointPlacements[i].rotation.copy(), m.jointPlacements[i].translation.copy()) for i in ids]
+        self._axis = []
+        for i in ids:
+            Jl = pin.getJointJacobian(m, d, i, pin.ReferenceFrame.LOCAL)[:, m.joints[i].idx_v]
+            if m.joints[i].nv != 1 or np.abs(Jl[:3]).max() > 1e-12 or abs(np.linalg.norm(Jl[3:]) - 1.0) > 1e-12:
+                raise InputError(f"leg {self.idx.leg}: joint {m.names[i]} is not a revolute joint")
+            self._axis.append(Jl[3:].copy())
+        self._moving = {k: c for c, k in enumerate(self.joints)}  # leg joint k → column
+        self._held = [float(self.q_ref[m.joints[i].idx_q]) for i in ids]
+        self._FA = (fA.placement.rotation.copy(), fA.placement.translation.copy())
+
+    def _kinematics(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For (N, n) angles: p_A (N, 3) and the moving joints' world axes ω and origins o (N, n, 3)."""
+        N = th.shape[0]
+        R = np.broadcast_to(self._R0, (N, 3, 3))
+        p = np.broadcast_to(self._p0, (N, 3))
+        omega = np.empty((N, len(self.joints), 3))
+        origin = np.empty((N, len(self.joints), 3))
+        for k, ((Pr, Pt), a) in enumerate(zip(self._P, self._axis)):
+            p = p + R @ Pt
+            R = R @ Pr
+            c = self._moving.get(k)
+            ang = th[:, c] if c is not None else np.full(N, self._held[k])
+            if c is not None:
+                omega[:, c] = R @ a
+                origin[:, c] = p
+            K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+            s_, c_ = np.sin(ang)[:, None, None], np.cos(ang)[:, None, None]
+            R = R @ (np.eye(3) + s_ * K + (1.0 - c_) * (K @ K))  # Rodrigues: exp(θ [a]×)
+        pA = p + R @ self._FA[1]
+        return pA, omega, origin
 
     def _q(self, theta_j: np.ndarray) -> np.ndarray:
         q = self.q_ref.copy()
@@ -61,14 +119,40 @@ class Clearance:
     def height(self, theta: np.ndarray) -> np.ndarray:
         """(N,) h [m] for (N, n) joint angles [rad]."""
         th = np.atleast_2d(np.asarray(theta, float))
+        pA = self._kinematics(th)[0]
+        return (pA - self.point) @ self.normal
+
+    def jacobian(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(h (N,), ∂h/∂θ (N, n)) [m, m/rad]: ∂h/∂θ_b = n · (ω_b × (p_A − o_b))."""
+        th = np.atleast_2d(np.asarray(theta, float))
+        pA, omega, origin = self._kinematics(th)
+        JA = np.cross(omega, pA[:, None, :] - origin)  # (N, n, 3): A's velocity per unit θ̇_b
+        return (pA - self.point) @ self.normal, JA @ self.normal
+
+    def hessian(self, theta: np.ndarray) -> np.ndarray:
+        """(N, n, n) ∂²h/∂θ² [m/rad²], exact (see the module docstring)."""
+        th = np.atleast_2d(np.asarray(theta, float))
+        pA, omega, origin = self._kinematics(th)
+        JA = np.cross(omega, pA[:, None, :] - origin)
+        n = th.shape[1]
+        H = np.empty((th.shape[0], n, n))
+        for a in range(n):
+            for b in range(a, n):
+                pa, pb = (a, b) if self.joints[a] <= self.joints[b] else (b, a)
+                H[:, a, b] = H[:, b, a] = np.cross(omega[:, pa], JA[:, pb]) @ self.normal
+        return H
+
+    def reference_height(self, theta: np.ndarray) -> np.ndarray:
+        """:meth:`height` by Pinocchio's whole-robot forward kinematics, sample by sample."""
+        th = np.atleast_2d(np.asarray(theta, float))
         out = np.empty(th.shape[0])
         for j, row in enumerate(th):
             pin.framesForwardKinematics(self.model, self.data, self._q(row))
             out[j] = self.normal @ (self.data.oMf[self.idx.frame_A].translation - self.point)
         return out
 
-    def jacobian(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(h (N,), ∂h/∂θ (N, n)) [m, m/rad]."""
+    def reference_jacobian(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`jacobian` by Pinocchio's frame Jacobian, sample by sample."""
         th = np.atleast_2d(np.asarray(theta, float))
         h = np.empty(th.shape[0])
         J = np.empty(th.shape)
@@ -81,8 +165,8 @@ class Clearance:
             J[j] = self.normal @ JA[:, self._iv]
         return h, J
 
-    def hessian(self, theta: np.ndarray) -> np.ndarray:
-        """(N, n, n) ∂²h/∂θ² [m/rad²], exact (see the module docstring)."""
+    def reference_hessian(self, theta: np.ndarray) -> np.ndarray:
+        """:meth:`hessian` from Pinocchio's frame Jacobian, sample by sample."""
         th = np.atleast_2d(np.asarray(theta, float))
         n = th.shape[1]
         H = np.empty((th.shape[0], n, n))

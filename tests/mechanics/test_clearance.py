@@ -57,6 +57,31 @@ def test_hessian_against_finite_differences_of_the_exact_jacobian():
     assert abs(wrong - H[0, 0, 2]) > 1e-3
 
 
+def test_batched_chain_equals_pinocchio_per_sample():
+    """The batched chain (numpy, all samples at once) against Pinocchio's whole-robot kinematics
+    sample by sample: every leg, a tilted and moved platform, other joints (held ones of the leg
+    included) away from zero, subsets of the leg's joints moving — h, ∂h/∂θ and ∂²h/∂θ² to round-off."""
+    model = build_robot_model()
+    rng = np.random.default_rng(11)
+    for leg in (1, 2, 3, 4):
+        for joints in ((0, 1, 2), (1, 2), (0, 1, 2, 3)):
+            q = pin.neutral(model)
+            q[:3] = [0.1, -0.2, 0.3]
+            q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(0.2, -0.3, 0.5)).coeffs()
+            q[7:] = rng.uniform(-0.5, 0.5, 16)
+            c = Clearance(model, q, leg, joints, np.array([0.1, -0.2, 0.97]), np.array([0.0, 0.1, -0.05]))
+            th = rng.uniform(-0.8, 0.8, size=(7, len(joints))) + np.array([0.0, 0.6, -2.0, 0.1])[list(joints)]
+            h, J = c.jacobian(th)
+            h_ref, J_ref = c.reference_jacobian(th)
+            assert np.abs(h - h_ref).max() < 1e-14 and np.abs(c.height(th) - c.reference_height(th)).max() < 1e-14
+            assert np.abs(J - J_ref).max() < 1e-14
+            assert np.abs(c.hessian(th) - c.reference_hessian(th)).max() < 1e-14
+    # the comparison can fail: a held joint (q3 here) taken at zero instead of its q_ref angle is caught
+    c = Clearance(model, q, 1, (0, 1), np.array([0.1, -0.2, 0.97]), np.zeros(3))
+    c._held[2] = 0.0
+    assert np.abs(c.jacobian(th[:, :2])[1] - c.reference_jacobian(th[:, :2])[1]).max() > 1e-3
+
+
 def test_required_height_ramps_from_a_grip_and_is_free_at_the_target():
     from kamambare.mechanics.clearance import required_height
 
