@@ -11,7 +11,9 @@
 
 The project's solvers run in the banded formulation (the default); SLSQP works on the
 condensed variables w (3N), with the exact gradients from the dense reference.  ``--slsqp-N``
-also runs the SLSQP comparison at a larger N (e.g. 1000; it is dense: slow).
+also runs the SLSQP comparison at a larger N (e.g. 1000; it is dense: slow), and
+``--slsqp-time-limit S`` stops each SLSQP run at its first iteration past S seconds and prints
+what it reached (its energy, violation and iterations; the ratio then a lower bound).
 Times are the median over ``--repeats`` runs (the machine is shared), wall clock.
 """
 
@@ -58,7 +60,7 @@ def best_time(fn, repeats: int):  # type: ignore[no-untyped-def]
 
 
 def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int = 500,  # type: ignore[no-untyped-def]
-          exact: bool = True):
+          exact: bool = True, time_limit: float | None = None):
     """The coupled problem as a generic NLP: scipy SLSQP over all joints' w = u/K_m.
 
     Constraints: linear equalities (terminal, via-points); window rows; |i| ≤ I_max and
@@ -114,11 +116,21 @@ def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int =
     else:
         cons = [{"type": "eq", "fun": lambda x: sqp.Aeq @ x - sqp.beq}, {"type": "ineq", "fun": ineq}]
     x0 = W0.T.reshape(-1)
+    last: dict = {"x": x0, "nit": 0}
+
+    def stop_after_limit(intermediate_result):  # type: ignore[no-untyped-def]
+        last["x"], last["nit"] = intermediate_result.x.copy(), last["nit"] + 1
+        if time_limit is not None and time.perf_counter() - t0 > time_limit:
+            raise StopIteration
+
     t0 = time.perf_counter()
     with single_thread_blas():
         res = minimize(f, x0, jac=g if exact else None, constraints=cons, method="SLSQP",
-                       options={"maxiter": maxiter, "ftol": 1e-14})
+                       options={"maxiter": maxiter, "ftol": 1e-14}, callback=stop_after_limit)
     elapsed = time.perf_counter() - t0
+    if time_limit is not None and elapsed > time_limit and res.nit <= last["nit"]:
+        res.status, res.message = 99, f"time limit {time_limit:g} s (stopped after iteration {last['nit']})"
+        res.x, res.fun, res.nit = last["x"], f(last["x"]), last["nit"]
     viol = max(0.0, float(-ineq(res.x).min()), float(np.abs(sqp.Aeq @ res.x - sqp.beq).max()))
     return float(res.fun), elapsed, res, viol
 
@@ -128,6 +140,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="skip SLSQP and N > 400")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--slsqp-N", type=int, nargs="*", default=[], help="also compare with SLSQP at these N")
+    ap.add_argument("--slsqp-time-limit", type=float, default=None,
+                    help="stop each SLSQP run at its first iteration past this many seconds (reported as reached)")
     args = ap.parse_args()
     load = SwingLoad(2)
     print("kamambare bench_stage: swing of leg 2, 3 joints, t_f = 60 s, xi = 1e-7, I_max 2.8 A, V_max 12 V")
@@ -170,11 +184,13 @@ def main() -> int:
             hows = ((True, "exact gradients"), (False, "scipy's default finite differences")) if p.N <= 100 \
                 else ((True, "exact gradients"),)
             for exact, how in hows:
-                E, t_nlp, res, viol = slsqp(p, load, W0, exact=exact)
+                E, t_nlp, res, viol = slsqp(p, load, W0, exact=exact, time_limit=args.slsqp_time_limit)
                 rel = (E - co.energy.joule_J) / co.energy.joule_J
                 print(f"[3] SLSQP {label}, {how}: {res.nit} it., {t_nlp:.2f} s, status {res.status} ({res.message}), "
                       f"max violation {viol:.1e}; Joule SLSQP {E:.8f} J | coupled SQP {co.energy.joule_J:.8f} J | "
-                      f"fixed point {fp_txt}; SLSQP − SQP = {rel:+.2e} relative; project {t_nlp / t_proj:.0f}× faster",
+                      f"fixed point {fp_txt}; SLSQP − SQP = {rel:+.2e} relative; project "
+                      f"{'at least ' if res.status == 99 else ''}{t_nlp / t_proj:.0f}× faster"
+                      f"{' (SLSQP stopped unfinished, not at equal energy)' if res.status == 99 else ''}",
                       flush=True)
 
     # 4. scaling in N
