@@ -189,7 +189,7 @@ class SupportStage:
         for leg in LEGS:  # legs locked in the air ride with the platform: they must stay clear
             if leg in spec.grounded:
                 continue
-            low = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q)
+            low = float(gripper_heights(ctx, q, leg).min())
             if low < -1e-6:
                 raise InfeasibleError(
                     f"leg {leg}, locked in the air, is carried {-low:.4f} m into the surface by the platform's "
@@ -246,3 +246,16 @@ def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: 
         for M, f in zip(ref, frames):
             worst = max(worst, float(np.max(np.abs(pin.log6(M.actInv(data.oMf[f])).vector))))
     return worst
+
+
+def gripper_heights(ctx: WalkContext, Q: np.ndarray, leg: int) -> np.ndarray:
+    """(K,) the height [m] of leg ``leg``'s gripper point A above the surface at K configurations
+    (K, nq): what ``ctx.height(ctx.gripper_point(q, leg))`` gives for each, with the frame looked up
+    once and only A's placement updated (not the robot's 51 frames) — the same numbers."""
+    m, d = ctx.model, ctx.data
+    f = leg_index(m, leg).frame_A
+    out = np.empty(len(Q))
+    for k, q in enumerate(Q):
+        pin.forwardKinematics(m, d, q)
+        out[k] = ctx.height(pin.updateFramePlacement(m, d, f).translation)
+    return out

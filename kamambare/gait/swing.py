@@ -40,7 +40,7 @@ from .stage import (
     stage_N,
     with_t_f_rule,
 )
-from .support import grip_drift, record_contact
+from .support import grip_drift, gripper_heights, record_contact
 
 # --------------------------------------------------------------------------- swing stage
 
@@ -157,7 +157,7 @@ class SwingStage:
         self._holding(ctx, res, q0, grounded, leg)
         account_stage(res, sol, ctx.motor, ctx.r, ctx.scenario.drive)
         label_windows(res, spec)
-        low = min(ctx.height(ctx.gripper_point(qq, leg)) for qq in q[1:-1]) if N > 1 else 0.0
+        low = float(gripper_heights(ctx, q[1:-1], leg).min()) if N > 1 else 0.0
         res.notes.append(f"lowest gripper point during the swing: {low:.4f} m above the surface "
                          f"(required: {ctx.scenario.clearance.height_m:g} m, ramped at the grips)")
         if low < -1e-6:  # an independent check of the optimiser's clearance rows
