@@ -242,9 +242,9 @@ def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: 
     ref = [data.oMf[f].copy() for f in frames]
     worst = 0.0
     for q in Q:
-        pin.framesForwardKinematics(model, data, q)
+        pin.forwardKinematics(model, data, q)  # (only the grounded legs' A frames are updated)
         for M, f in zip(ref, frames):
-            worst = max(worst, float(np.max(np.abs(pin.log6(M.actInv(data.oMf[f])).vector))))
+            worst = max(worst, float(np.max(np.abs(pin.log6(M.actInv(pin.updateFramePlacement(model, data, f))).vector))))
     return worst
 
 
