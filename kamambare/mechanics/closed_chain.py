@@ -329,6 +329,18 @@ class SupportChain:
                         f"joint {JOINT_NAMES[iq - 7]} = {q[iq]:.6f} rad is past its {side} limit "
                         f"{bound:.6f} rad", stage=self.stage, leg=leg, joint=JOINT_NAMES[iq - 7])
 
+    def check_limits_series(self, Q: np.ndarray) -> None:
+        """:meth:`check_limits` for K configurations (K, nq) at once: the first one past a limit
+        raises the same JointLimitError (what a per-sample loop raises first)."""
+        if not hasattr(self, "_lim_q"):
+            iq = np.array([iq for li in self.legs.values() for iq in li.idx_q], dtype=int)
+            self._lim_q = (iq, self.model.lowerPositionLimit[iq] - 1e-12, self.model.upperPositionLimit[iq] + 1e-12)
+        iq, lo, hi = self._lim_q
+        qs = np.asarray(Q)[:, iq]
+        bad = np.flatnonzero(np.any((qs < lo) | (qs > hi), axis=1))
+        if bad.size:
+            self.check_limits(np.asarray(Q)[bad[0]])
+
     def check_closure(self, q: object, tol: float = CHECK_TOL) -> None:
         """Raise ClosureError if some grounded gripper is off its grip pose by more than tol."""
         self._check_residual(self.residual(q), tol)
@@ -601,9 +613,11 @@ class SupportChain:
         a = np.zeros(m.nv)
         B = np.empty((Qs.shape[0], m.nv))
         FE = None
+        Qall = np.repeat(qq[None], Qs.shape[0], axis=0)
+        Qall[:, iq] = Qs
+        self.check_limits_series(Qall)
         for k in range(Qs.shape[0]):
             qq[iq] = Qs[k]
-            self.check_limits(qq)
             v[iv], a[iv] = Vs[k], As[k]
             B[k] = pin.rnea(m, d, qq, v, a)
             fe = self._e_wrench_now()
@@ -642,9 +656,11 @@ class SupportChain:
         v = np.zeros(m.nv)
         a = np.zeros(m.nv)
         B = np.empty((Qs.shape[0], m.nv))
+        Qall = np.repeat(qq[None], Qs.shape[0], axis=0)
+        Qall[:, iq] = Qs
+        self.check_limits_series(Qall)
         for k in range(Qs.shape[0]):
             qq[iq] = Qs[k]
-            self.check_limits(qq)
             v[iv], a[iv] = Vs[k], As[k]
             B[k] = pin.rnea(m, d, qq, v, a)
         if self.friction is not None:
