@@ -128,6 +128,7 @@ class SupportLoad:
         # positions inside the active set
         pos = {int(i): k for k, i in enumerate(self.active_v)}
         self.ind_a = np.array([pos[int(i)] for i in self.ind_v], dtype=int)
+        self.dep_a = np.array([pos[int(i)] for i in self.dep_v], dtype=int)
         self.jg_a = np.arange(6, chain.n_act)  # grounded joints inside the active set
         self.cols = chain.independent_torque_columns()
         # the dependent joints: the grounded legs' joints that are not independent (their
@@ -148,10 +149,40 @@ class SupportLoad:
         self._lim_idx = np.array([iq for li in chain.legs.values() for iq in li.idx_q], dtype=int)
         self._lo = lo[self._lim_idx] - 1e-12
         self._hi = hi[self._lim_idx] + 1e-12
-        self._lower = np.tril_indices(m.nv, -1)
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0}
         self.contact = getattr(chain, "contact_distribution", None)
+
+    # -- the grounded sub-tree ------------------------------------------------------------
+    def _reduced(self, Q: np.ndarray):  # type: ignore[no-untyped-def]
+        """(model, data, q indices (nq_r,), v indices (nv_r,) = ``active_v``, frame ids) of the
+        model with the legs in the air locked at q_start (``pin.buildReducedModel``: their bodies
+        welded to the platform, which carries them), or None where that does not hold (a leg in
+        the air that moves in ``Q``, none in the air).  The derivative passes run on it: the same
+        numbers for every row and column the load uses (the active ones: the platform and the
+        grounded legs' joints; Q, N, v and a vanish on the locked legs' coordinates), at about half
+        the cost on the default stages (nv 14 instead of 22: computeRNEADerivatives 17 → 9.5 µs)."""
+        if not hasattr(self, "_red"):
+            m = self.model
+            keep = set(int(i) for i in self.active_v)
+            lock = [j for j in range(1, m.njoints) if m.joints[j].nv == 1 and m.joints[j].idx_v not in keep]
+            self._red = None
+            if lock and len(keep) == m.nv - len(lock):
+                mr = pin.buildReducedModel(m, lock, self.chain.q_start)
+                iq, iv = [], []
+                for j in range(1, mr.njoints):
+                    jf = m.joints[m.getJointId(mr.names[j])]
+                    iq += range(jf.idx_q, jf.idx_q + jf.nq)
+                    iv += range(jf.idx_v, jf.idx_v + jf.nv)
+                iq_l = np.array([m.joints[j].idx_q for j in lock], dtype=int)
+                if list(iv) == [int(i) for i in self.active_v] and mr.nv == len(iv):
+                    fr = [mr.getFrameId(m.frames[f].name) for f in self.frames]
+                    self._red = (mr, mr.createData(), np.array(iq, dtype=int), np.array(iv, dtype=int), fr,
+                                 iq_l, self.chain.q_start[iq_l].copy())
+        red = self._red
+        if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
+            return None
+        return red
 
     # -- cache ----------------------------------------------------------------------------
     def clear_cache(self) -> None:
@@ -363,7 +394,7 @@ class SupportLoad:
         K, nv, n = Nt.shape
         act, dep = self.active_v, self.dep_v
         Jinv = base["Jinv"]
-        M = base["M"]
+        M = base["M_a"]  # (M, ∂rnea/∂q, ∂rnea/∂v, ∂γ/∂v: their active rows and columns, "_a")
         DJN_t = base["DJN_t"]  # δ_j(J N e_i) (K, 6g, n_i, n_j)
         nd = len(dep)
         # (batched matmuls: the same sums as the einsums "kcd,kdij->kcij", "kvij,ki->kvj", faster)
@@ -373,10 +404,10 @@ class SupportLoad:
         dV = np.zeros((K, nv, n))  # (K, nv, n_j)
         dV[:, dep] = (dth[:, None, None, :] @ dNd)[:, :, 0, :]
         # (dgdq_t holds (∂γ/∂q + ∂(J a_d)/∂q) t_j: the drift's and the Jacobian's q-variations at once)
-        dgam = base["dgdq_t"] + base["dgdv"] @ dV  # (K, 6g, n)
+        dgam = base["dgdq_t"] + base["dgdv_a"] @ dV[:, act]  # (K, 6g, n)  (dV vanishes off the active v)
         dA = np.zeros((K, nv, n))
         dA[:, dep] = (ddth[:, None, None, :] @ dNd)[:, :, 0, :] - Jinv @ dgam
-        dB = (base["dRdq"] @ Nt + base["dRdv"] @ dV + M @ dA)[:, act]  # (K, n_act, n)
+        dB = base["dRdq_a"] @ Nt[:, act] + base["dRdv_a"] @ dV[:, act] + M @ dA[:, act]  # (K, n_act, n)
         fr = self.chain.friction
         if fr is not None:
             gam_v = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
@@ -387,18 +418,18 @@ class SupportLoad:
         """(∂a/∂θ̇ (K, nv, n), ∂b/∂θ̇, ∂b/∂θ̈ (K, n_act, n)) at fixed q: v = N θ̇,
         ∂a_dep/∂v = −J_dep⁻¹ ∂γ/∂v, ∂a/∂θ̈ = N (+ viscous friction in ∂b/∂θ̇)."""
         act = self.active_v
-        M = base["M"]
+        M = base["M_a"]  # (active rows and columns: N, v and a vanish off them)
         Na = Nt[:, act, :]
         dAdv = np.zeros_like(Nt)
-        dAdv[:, self.dep_v] = base["dAddv"] @ Nt
-        dBdv = (base["dRdv"][:, act, :] + M[:, act[:, None], self.dep_v[None, :]] @ base["dAddv"]) @ Nt
+        dAdv[:, self.dep_v] = base["dAddv_a"] @ Na
+        dBdv = (base["dRdv_a"] + M[:, :, self.dep_a] @ base["dAddv_a"]) @ Na
         fr = self.chain.friction
         if fr is not None:
             gam = np.broadcast_to(np.asarray(fr.viscous, float), (16,))
             Gd = np.zeros(self.chain.n_act)
             Gd[6:] = gam[self.chain.idx_v_joints - 6]
             dBdv = dBdv + Gd[None, :, None] * Na
-        dBda = M[:, act[:, None], act[None, :]] @ Na
+        dBda = M @ Na
         return dAdv, dBdv, dBda
 
     def _jacobian_variations(self, Q: np.ndarray, Nt: np.ndarray) -> np.ndarray:
@@ -406,6 +437,19 @@ class SupportLoad:
         (Pinocchio's frame Jacobian time variation with the velocity t_j)."""
         m, d = self.model, self.data
         K, nv, n = Nt.shape
+        red = self._reduced(Q)
+        if red is not None:  # on the grounded sub-tree (the locked legs' columns of J_c are zero)
+            mr, dr, iq, iv, fr = red[:5]
+            Qr, Ntr = Q[:, iq], Nt[:, iv]
+            sub = np.empty((K, n, self.n_con, len(iv)))
+            for k in range(K):
+                for j in range(n):
+                    pin.computeJointJacobiansTimeVariation(mr, dr, Qr[k], Ntr[k, :, j])
+                    for c, f in enumerate(fr):
+                        sub[k, j, 6 * c:6 * c + 6] = pin.getFrameJacobianTimeVariation(mr, dr, f, _LOCAL)
+            out = np.zeros((K, n, self.n_con, nv))
+            out[..., iv] = sub
+            return out
         out = np.empty((K, n, self.n_con, nv))
         for k in range(K):
             for j in range(n):
@@ -429,17 +473,28 @@ class SupportLoad:
         nc = self.n_con
         frames = self.frames
         dJ = self._jacobian_variations(Q, Nt)
+        red = self._reduced(Q)
+        # (on the grounded sub-tree where the legs in the air are locked: :meth:`_reduced`; its
+        # coordinates are the active ones, in the same order)
+        if red is not None:
+            m, d, iq, iv, frames = red[:5]
+            Qp, Vp = Q[:, iq], V[:, iv]
+        else:
+            iv, Qp, Vp = np.arange(nv), Q, V
+        nvp = len(iv)
         gam = np.empty((K, nc, 1))
-        dg0 = np.empty((K, nc, nv))  # ∂γ/∂q at a = 0
-        dgdv = np.empty((K, nc, nv))
-        zero = np.zeros(nv)
+        dg0p = np.empty((K, nc, nvp))
+        dgdvp = np.empty((K, nc, nvp))
+        zero = np.zeros(nvp)
         for k in range(K):
-            pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], zero)
+            pin.computeForwardKinematicsDerivatives(m, d, Qp[k], Vp[k], zero)
             for c, f in enumerate(frames):
                 gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
                 _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
-                dg0[k, 6 * c:6 * c + 6] = aq
-                dgdv[k, 6 * c:6 * c + 6] = av
+                dg0p[k, 6 * c:6 * c + 6] = aq
+                dgdvp[k, 6 * c:6 * c + 6] = av
+        if red is None:  # the active columns (∂γ/∂q, ∂γ/∂v vanish on the locked legs')
+            dg0p, dgdvp = dg0p[:, :, self.active_v], dgdvp[:, :, self.active_v]
         # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         ad = (Jinv @ gam)[:, :, 0]
@@ -448,21 +503,27 @@ class SupportLoad:
         Ad[:, self.dep_v] = -ad
         act = self.active_v
         B = np.empty((K, len(act)))
-        Ms = np.empty((K, nv, nv))
-        dRdq = np.empty((K, nv, nv))
-        dRdv = np.empty((K, nv, nv))
+        Msp = np.empty((K, nvp, nvp))
+        dRdqp = np.empty((K, nvp, nvp))
+        dRdvp = np.empty((K, nvp, nvp))
+        Ap = A[:, iv]
+        rows = act if red is None else slice(None)  # (the reduced model's torques are the active rows)
         for k in range(K):
-            dq_, dv_, M = pin.computeRNEADerivatives(m, d, Q[k], V[k], A[k])
-            B[k] = d.tau[act]
-            Ms[k] = M
-            dRdq[k] = dq_
-            dRdv[k] = dv_
-        lo = self._lower
-        Ms[:, lo[0], lo[1]] = Ms[:, lo[1], lo[0]]  # Pinocchio fills M's upper triangle
+            dq_, dv_, M = pin.computeRNEADerivatives(m, d, Qp[k], Vp[k], Ap[k])
+            B[k] = d.tau[rows]
+            Msp[k] = M
+            dRdqp[k] = dq_
+            dRdvp[k] = dv_
+        lo = np.tril_indices(nvp, -1)
+        Msp[:, lo[0], lo[1]] = Msp[:, lo[1], lo[0]]  # Pinocchio fills M's upper triangle
+        if red is None:  # the active rows and columns (what the chain rule reads)
+            ix = (slice(None), act[:, None], act[None, :])
+            Msp, dRdqp, dRdvp = Msp[ix], dRdqp[ix], dRdvp[ix]
         out["dJ"] = dJ
         out["DJN_t"] = (dJ @ Nt[:, None]).transpose(0, 2, 3, 1)  # δ_j(J N e_i) (K, 6g, n_i, n_j)
-        out["dgdq_t"] = dg0 @ Nt + (dJ @ Ad[:, None, :, None])[..., 0].transpose(0, 2, 1)
-        out.update(Jinv=Jinv, V=V, A=A, B=B, M=Ms, dAddv=-Jinv @ dgdv, dRdq=dRdq, dRdv=dRdv, dgdv=dgdv, Ad=Ad)
+        out["dgdq_t"] = dg0p @ Nt[:, act] + (dJ @ Ad[:, None, :, None])[..., 0].transpose(0, 2, 1)
+        out.update(Jinv=Jinv, V=V, A=A, B=B, M_a=Msp, dAddv_a=-Jinv @ dgdvp, dRdq_a=dRdqp, dRdv_a=dRdvp,
+                   dgdv_a=dgdvp, Ad=Ad)
 
     def _load_grasp_exact(self, Q, J, R, dth, ddth) -> LoadSeries:  # type: ignore[no-untyped-def]
         """τ, the dependent series and their exact derivatives under the grasp (module text):
@@ -876,10 +937,12 @@ class SupportLoad:
                 Ms[k] = M
                 dRdq[k] = dq_
                 dRdv[k] = dv_
-            out["M"] = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
-            out["dAddv"] = -Jinv @ dgdv
+            M = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
+            ix = (slice(None), act[:, None], act[None, :])
+            out["dgdv_a"] = dgdv[:, :, act]  # (∂γ/∂v vanishes on the locked legs' columns)
+            out["dAddv_a"] = -Jinv @ out["dgdv_a"]
             out["dgdq_t"] = dgdq @ Nt
-            out.update(dRdq=dRdq, dRdv=dRdv, dgdv=dgdv, Ad=Ad)
+            out.update(M_a=M[ix], dRdq_a=dRdq[ix], dRdv_a=dRdv[ix], Ad=Ad)
         else:
             for k in range(K):
                 pin.forwardKinematics(m, d, Q[k], V[k], zero)

@@ -310,6 +310,33 @@ def test_grasp_exact_derivatives_check_sees_a_dropped_term(monkeypatch):
     assert _derivative_gap(exact.load(*x), b) > 1e-3
 
 
+def test_grasp_load_on_the_grounded_subtree_equals_the_whole_model(monkeypatch):
+    """The derivative passes on the model with the legs in the air locked (SupportLoad._reduced:
+    pin.buildReducedModel at q_start) against the same passes on the whole robot: τ, every
+    derivative and the dependent series to round-off; the check fails when the locked legs are
+    welded at other angles (their weight then pulls the platform differently)."""
+    exact, _, x = _grasp_load_pair()
+    ch = exact.chain
+    assert exact._reduced(ch.q_start[None]) is not None  # stage I: legs 2 and 4 in the air
+    a = exact.load(*x)
+    whole = SupportLoad(ch)
+    monkeypatch.setattr(whole, "_reduced", lambda Q: None)
+    b = whole.load(*x)
+    assert np.abs(a.tau - b.tau).max() < 1e-12 * max(1.0, np.abs(b.tau).max())
+    assert _derivative_gap(a, b) < 1e-12
+    assert np.abs(a.dependent.tau - b.dependent.tau).max() < 1e-12 * max(1.0, np.abs(b.dependent.tau).max())
+    # welded elsewhere: the air legs' q1..q4 at zero instead of their start angles
+    import pinocchio as pin
+    wrong = SupportLoad(ch)
+    red = wrong._reduced(ch.q_start[None])
+    q_other = ch.q_start.copy()
+    q_other[red[5]] = 0.0
+    mr = pin.buildReducedModel(ch.model, [j for j in range(1, ch.model.njoints)
+                                          if ch.model.joints[j].idx_q in set(red[5].tolist())], q_other)
+    wrong._red = (mr, mr.createData(), *red[2:])
+    assert _derivative_gap(wrong.load(*x), b) > 1e-6
+
+
 def test_grasp_active_set_guess_gives_the_qp_solution(monkeypatch):
     """The previous sample's active set, accepted by its KKT point's signs and feasibility, gives
     the same distribution as ProxSuite's active set on every sample (and is used on most)."""
