@@ -164,7 +164,7 @@ class SupportLoad:
         the cost on the default stages (nv 14 instead of 22: computeRNEADerivatives 17 → 9.5 µs)."""
         if not hasattr(self, "_red"):
             m = self.model
-            keep = set(int(i) for i in self.active_v)
+            keep = {int(i) for i in self.active_v}
             lock = [j for j in range(1, m.njoints) if m.joints[j].nv == 1 and m.joints[j].idx_v not in keep]
             self._red = None
             if lock and len(keep) == m.nv - len(lock):
