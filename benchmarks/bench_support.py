@@ -170,7 +170,7 @@ def bench_methods(repeats: int) -> None:
     """The issue's support-stage figures: stage I's optimisation alone (problem and load as the
     planner builds them), by the fixed point where it contracts (J_m = 1e-3; target 5 × 20 ms)
     and by the coupled SQP where it does not (the default J_m = 5e-6; target 5 × 200 ms)."""
-    import kamambare.gait as G
+    import kamambare.gait.support as G  # the support stage calls the name _solve it imported from gait.stage
     from kamambare.gait.scenario import default_scenario_text, parse_scenario
     from kamambare.optimise.fixed_point import solve_fixed_point
     from kamambare.optimise.method import solve_stage
