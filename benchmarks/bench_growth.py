@@ -102,17 +102,20 @@ def one(case: str, N: int, repeats: int, contact: str | None = None) -> dict:
     else:
         def run():  # type: ignore[no-untyped-def]
             return start_check(problem, load)
-    walls = []
+    walls, cpus = [], []
     out = None
     with single_thread_blas():
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = run()
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
     rss_kB = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    info = {"case": case, "N": N, "median_s": statistics.median(walls), "walls": walls, "rss_kB": rss_kB}
+    info = {"case": case, "N": N, "median_s": statistics.median(walls), "walls": walls,
+            "median_cpu_s": statistics.median(cpus), "rss_kB": rss_kB}
     if hasattr(out, "energy"):
-        info.update(iterations=out.iterations, converged=out.converged, joule=out.energy.joule_J)
+        info.update(iterations=out.iterations, converged=out.converged, joule=out.energy.joule_J,
+                    stats=out.fixed_point_info.get("sqp_stats"))
     else:
         info.update(rho=out.spectral_radius, alpha=out.frobenius)
     return info
@@ -144,14 +147,23 @@ def main() -> None:
             rows.append(r)
             extra = (f"k = {r['iterations']:>3}, converged {r['converged']}, Joule {r['joule']:.10g} J"
                      if "joule" in r else f"rho {r['rho']:.4g}, alpha {r['alpha']:.4g}")
-            print(f"{case:<12} N = {N:>6}: {r['median_s']:8.3f} s (median of {len(r['walls'])}), "
-                  f"peak RSS {r['rss_kB'] / 1024:7.1f} MiB, {extra}", flush=True)
+            print(f"{case:<12} N = {N:>6}: {r['median_s']:8.3f} s wall, {r['median_cpu_s']:8.3f} s CPU "
+                  f"(medians of {len(r['walls'])}), peak RSS {r['rss_kB'] / 1024:7.1f} MiB, {extra}", flush=True)
+            if r.get("stats"):
+                st = r["stats"]
+                print(f"{'':<12}   per SQP run: {st['exact_steps']} exact steps of {r['iterations']} "
+                      f"({st['shortcuts']} warm, {st['convex_exact_steps']} convexified-exact), "
+                      f"{st['repairs']} active-set repairs, {st['piqp_solves']} PIQP solves "
+                      f"({st['piqp_iterations']} PIQP iterations), {st['kkt_factorisations']} KKT LUs, "
+                      f"{st['kkt_bordered']} bordered solves", flush=True)
         if len(rows) >= 2:
             a, b = rows[0], rows[-1]
             p_t = math.log(b["median_s"] / a["median_s"]) / math.log(b["N"] / a["N"])
+            p_c = math.log(b["median_cpu_s"] / a["median_cpu_s"]) / math.log(b["N"] / a["N"])
             slope = (b["rss_kB"] - a["rss_kB"]) / (b["N"] - a["N"])
             print(f"{case:<12} load average {os.getloadavg()[0]:.2f} (shared machine: same-run ratios)")
-            print(f"{case:<12} growth exponent of the time, N = {a['N']} → {b['N']}: {p_t:.2f} (target ≤ 1.2); "
+            print(f"{case:<12} growth exponent of the time, N = {a['N']} → {b['N']}: wall {p_t:.2f}, CPU {p_c:.2f} "
+                  f"(target ≤ 1.2); "
                   f"peak RSS slope {slope:.2f} kB per sample\n", flush=True)
 
 

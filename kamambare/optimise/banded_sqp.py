@@ -182,6 +182,8 @@ class BandedSQP:
         self.piqp_updates = 0  # ... of which on the first one's setup (PIQP's update)
         self._piqp_solver = None
         self._piqp_pattern: tuple = ()
+        self.piqp_iterations = 0  # PIQP's interior-point iterations, summed over its solves
+        self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self._kkt_base: dict | None = None
@@ -500,6 +502,7 @@ class BandedSQP:
             nx = np.where(bad[6] | bad[7], 0, ax).astype(np.int8)
             ng[bad[0]], ng[bad[1]] = 1, -1
             nx[bad[2]], nx[bad[3]] = 1, -1
+            self.repairs += 1
             return d, mg, mx, (ng, nx)
         # the KKT residual must be at round-off (an ill-conditioned active set is not trusted)
         if not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
@@ -551,6 +554,7 @@ class BandedSQP:
                 self._piqp_solver, self._piqp_pattern = solver, tuple(a.copy() for a in pattern)
         status = str(solver.solve()).split(".")[-1]
         self.piqp_solves += 1
+        self.piqp_iterations += int(solver.result.info.iter)
         return solver.result, status
 
     def subproblem(self, data, data_convex):  # type: ignore[no-untyped-def]
@@ -623,6 +627,13 @@ class BandedSQP:
             active = out[3]
         self._last_active = None
         return d, mg, mx, "SOLVED", False
+
+    def stats(self) -> dict:
+        """The counters of the last :meth:`solve` (for benchmarks and tests)."""
+        return {"exact_steps": self.exact_steps, "convex_exact_steps": self.convex_exact_steps,
+                "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
+                "piqp_iterations": self.piqp_iterations, "kkt_factorisations": self.kkt_factorisations,
+                "kkt_bordered": self.kkt_bordered}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:
         """λ (N, n) multiplying ∇²i: 2i + current-row μ + R_a · voltage-row μ (+ cap patterns)."""
@@ -781,5 +792,6 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sol.coupled_energy = sol.energy
     sol.notes.append(f"coupled SQP: {reason}")
     sol.fixed_point_info["coupled_binding"] = sqp.binding
+    sol.fixed_point_info["sqp_stats"] = sqp.stats()
     sol.t_proc_s = time.perf_counter() - t0
     return sol
