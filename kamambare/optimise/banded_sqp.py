@@ -59,15 +59,22 @@ STEP_TOL = 1e-10
 #: (|∇f·d| ≤ 1e-14 (1 + f)): the QP's round-off, where the step no longer shrinks.
 FLAT_STEP_FACTOR = 1e3
 
-ACTIVE_TOL = 1e-8
 #: The rungs f of the positive-definiteness test P + f ρ₀ AᵀA (ρ₀ = max diag P / max diag AᵀA).
 LADDER = [0.0, 1e-2, 1.0, 1e2, 1e4, 1e6, 1e8, 1e10]
-#: Primal-dual active-set repairs of PIQP's active set (for the true Hessian, then for the
-#: convexified one) before PIQP's own step is taken.  Three sufficed at N = 100; at N = 1000 the
-#: swing holds ≈ 1000 window rows and needed more (with 3 no step was exact: 11 linear SQP
-#: iterations against 7; stage I under the weld: the line search failed), each repair one
-#: sparse KKT solve (≈ 1/5 of a PIQP solve).
-ACTIVE_SET_STEPS = 8
+#: Primal-dual active-set repairs of PIQP's active set before PIQP's own point is taken, each
+#: one sparse KKT solve.  With the active set read by :func:`piqp_active_set` 0–3 sufficed at
+#: N = 1000 (swing); at N = 10⁴ 10–18 (the arcs' zig-zag ends: the repairs oscillate there, a
+#: few samples an end, before they settle).  Measured on the swing at N = 10⁴: 8 → 7 SQP
+#: iterations (2 exact steps), 16 → 6 (4 exact), in less CPU time (21 against 25 s).
+ACTIVE_SET_STEPS = 16
+#: PIQP is given the true subproblem as P + f ρ₀ AᵀA (:meth:`BandedSQP.augmented`) up to this rung
+#: f of LADDER; above it each sample's block made positive semi-definite (a convexified QP, whose
+#: active set the KKT repairs then start from).  Measured on the swing: f = 1e6 took PIQP 28
+#: iterations at N = 1000 (20 at f ≤ 1); f = 1e8, needed at N = 10⁴, did not converge in 200
+#: (dual residual stuck at 5e2: the augmented matrix's conditioning).
+AUGMENT_MAX = 1e6
+#: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
+REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
 WARM_STEPS = 2
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
@@ -134,6 +141,8 @@ class BandedSQP:
         self.AtA = (self.Aeq.T @ self.Aeq).tocsc()
         self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
         self._rho_last = 0.0
+        self._rho_used = 0.0  # f ρ₀ of the rung reduced_pd found (P + f ρ₀ AᵀA positive definite)
+        self._AtA_coo: tuple | None = None
         self._ab_AtA: np.ndarray | None = None
         Ac = self.Aeq.tocoo()
         self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
@@ -186,6 +195,8 @@ class BandedSQP:
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
+        self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
+        self._kkt_op = None  # the last KKT solve's operator (right-hand side → solution)
         self._kkt_base: dict | None = None
         self._kkt_last_fresh = True
         self._near = False
@@ -326,8 +337,26 @@ class BandedSQP:
             except np.linalg.LinAlgError:
                 continue
             self._rho_last = f
+            self._rho_used = f * rho0
             return True
         return False
+
+    def augmented(self, data, rho: float):  # type: ignore[no-untyped-def]
+        """The same QP as ``data`` with P + ρ AᵀA and q − ρ Aᵀb: on A d = b the objectives differ
+        by the constant ρ‖b‖²/2 (ρ‖A d − b‖²/2 = 0), so the solution and every multiplier are the
+        same, and for the ρ :meth:`reduced_pd` found the matrix is positive definite: a convex QP
+        PIQP can solve — the true subproblem, not a convexified one.  The pattern is P's and AᵀA's
+        union whatever ρ (explicit zeros kept), so that PIQP's update applies between iterations."""
+        P, q, beq = data[:3]
+        Pc = P.tocoo()
+        if self._AtA_coo is None:
+            C = self.AtA.tocoo()
+            self._AtA_coo = (C.row, C.col, C.data)
+        ar, ac, av = self._AtA_coo
+        Pa = sp.csc_matrix((np.concatenate([Pc.data, rho * av]),
+                            (np.concatenate([Pc.row, ar]), np.concatenate([Pc.col, ac]))), shape=P.shape)
+        qa = q - rho * (self.Aeq.T @ beq) if rho else q
+        return (Pa, qa, *data[2:])
 
     def _lower_band(self, M) -> np.ndarray:  # type: ignore[no-untyped-def]
         """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz)."""
@@ -369,6 +398,8 @@ class BandedSQP:
                     return None
                 continue
             bordered = not self._kkt_last_fresh
+            if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
+                sol = self._refine(data, sol, ig, ix, e)
             if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
                 continue  # (a bordered solve is trusted only at round-off: else factorised afresh)
             self.kkt_bordered += bordered
@@ -415,6 +446,7 @@ class BandedSQP:
         except RuntimeError:
             return None
         self.kkt_factorisations += 1
+        self._kkt_op = lu.solve
         sol = lu.solve(np.concatenate([-q, e]))
         if not np.all(np.isfinite(sol)):
             return None
@@ -422,17 +454,13 @@ class BandedSQP:
         return sol
 
     def _bordered(self, data, base, ig, ix, ag, ax, e, addg, remg, addx, remx):  # type: ignore[no-untyped-def]
-        """The bordered solve of :meth:`_kkt_solve` (None when its Schur complement is singular)."""
-        _, q, beq, G, h_l, h_u, x_l, x_u = data
+        """The bordered solve of :meth:`_kkt_solve` (None when its Schur complement is singular);
+        ``self._kkt_op`` is left as the bordered operator (right-hand side → solution), for the
+        refinement of :meth:`kkt`."""
+        _, q, _, G = data[:4]
         nz, neq = self.nz, self.Aeq.shape[0]
         ig0, ix0, lu = base["ig"], base["ix"], base["lu"]
         n0 = nz + neq + ig0.size + ix0.size
-        # the base's right-hand side with the present signs (a removed row's value is free)
-        sg = np.where(ag[ig0] < 0, h_l[ig0], h_u[ig0])
-        sx = np.where(ax[ix0] < 0, x_l[ix0], x_u[ix0])
-        sg = np.where(np.isfinite(sg) & (np.abs(sg) < INF / 2), sg, 0.0)
-        sx = np.where(np.isfinite(sx) & (np.abs(sx) < INF / 2), sx, 0.0)
-        b0 = np.concatenate([-q, beq, sg, sx])
         k = addg.size + remg.size + addx.size + remx.size
         # U's columns and K₀⁻¹ U's, kept on the base (a repair adds a few rows to the last)
         keys = ([("g", int(r)) for r in addg] + [("x", int(r)) for r in addx]
@@ -455,31 +483,77 @@ class BandedSQP:
             Wn = lu.solve(Un)
             for c, key in enumerate(new):
                 cols[key], inv[key] = Un[:, c], Wn[:, c]
-        b1 = np.concatenate([np.where(ag[addg] > 0, h_u[addg], h_l[addg]),
-                             np.where(ax[addx] > 0, x_u[addx], x_l[addx]), np.zeros(remg.size + remx.size)])
-        y0 = lu.solve(b0)
         if k:
             U = np.column_stack([cols[key] for key in keys])
             W = np.column_stack([inv[key] for key in keys])
-            try:
-                t = np.linalg.solve(U.T @ W, U.T @ y0 - b1)
-            except np.linalg.LinAlgError:
+            S = U.T @ W
+        in_g = np.isin(ig, ig0, assume_unique=True)
+        in_x = np.isin(ix, ix0, assume_unique=True)
+        pos_g = nz + neq + np.searchsorted(ig0, ig[in_g])
+        pos_x = nz + neq + ig0.size + np.searchsorted(ix0, ix[in_x])
+
+        def op(rhs: np.ndarray) -> np.ndarray | None:
+            """Solution [d; λ_eq; λ_G(ig); λ_x(ix)] of the bordered system for ``rhs`` in that order
+            (a removed row's equation is freed: its value in the base's right-hand side is 0)."""
+            r_g, r_x = rhs[nz + neq:nz + neq + ig.size], rhs[nz + neq + ig.size:]
+            b0 = np.zeros(n0)
+            b0[:nz + neq] = rhs[:nz + neq]
+            b0[pos_g], b0[pos_x] = r_g[in_g], r_x[in_x]
+            b1 = np.concatenate([r_g[~in_g], r_x[~in_x], np.zeros(remg.size + remx.size)])  # (addg, addx sorted)
+            y0 = lu.solve(b0)
+            if k:
+                try:
+                    t = np.linalg.solve(S, U.T @ y0 - b1)
+                except np.linalg.LinAlgError:
+                    return None
+                y = y0 - W @ t
+            else:
+                y, t = y0, np.zeros(0)
+            if not (np.all(np.isfinite(y)) and np.all(np.isfinite(t))):
                 return None
-            y = y0 - W @ t
-        else:
-            y, t = y0, np.zeros(0)
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(t))):
-            return None
-        # multipliers of the new active rows, in the order [λ_eq; λ_G(ig); λ_x(ix)]
-        lam_g = np.empty(ig.size)
-        in0 = np.isin(ig, ig0, assume_unique=True)
-        lam_g[in0] = y[nz + neq + np.searchsorted(ig0, ig[in0])]
-        lam_g[~in0] = t[np.searchsorted(addg, ig[~in0])]
-        lam_x = np.empty(ix.size)
-        in0 = np.isin(ix, ix0, assume_unique=True)
-        lam_x[in0] = y[nz + neq + ig0.size + np.searchsorted(ix0, ix[in0])]
-        lam_x[~in0] = t[addg.size + np.searchsorted(addx, ix[~in0])]
-        return np.concatenate([y[:nz + neq], lam_g, lam_x])
+            lam_g = np.empty(ig.size)
+            lam_g[in_g] = y[pos_g]
+            lam_g[~in_g] = t[:addg.size]
+            lam_x = np.empty(ix.size)
+            lam_x[in_x] = y[pos_x]
+            lam_x[~in_x] = t[addg.size:addg.size + addx.size]
+            return np.concatenate([y[:nz + neq], lam_g, lam_x])
+
+        self._kkt_op = op
+        return op(np.concatenate([-q, e]))
+
+    def _kkt_residual(self, data, sol, ig, ix, e) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """rhs − K sol of the KKT system on the rows ig, ix (K = [P Eᵀ; E 0], rhs = [−q; e]),
+        by sparse products (no K is formed)."""
+        P, q, _, G = data[:4]
+        nz, neq = self.nz, self.Aeq.shape[0]
+        d, lam_eq = sol[:nz], sol[nz:nz + neq]
+        lg, lx = sol[nz + neq:nz + neq + ig.size], sol[nz + neq + ig.size:]
+        Gr = self._csr_cache[1] if self._csr_cache is not None and self._csr_cache[0] is G else G.tocsr()
+        Gi = Gr[ig]
+        r_d = -q - P @ d - self.Aeq.T @ lam_eq - Gi.T @ lg
+        r_d[ix] -= lx
+        return np.concatenate([r_d, e - np.concatenate([self.Aeq @ d, Gi @ d, d[ix]])])
+
+    def _refine(self, data, sol, ig, ix, e):  # type: ignore[no-untyped-def]
+        """Iterative refinement of a KKT solve (REFINE_STEPS at most: sol += K⁻¹ (rhs − K sol)
+        with the same factors, fresh or bordered).  Measured on the swing at N = 10⁴: SuperLU's
+        solve leaves a residual of 1e-6 relative for a random right-hand side (4e-7 at N = 10³)
+        and the first correction moves d by up to 1e-8 (2e-12 at N = 10³): more than the 1e-10
+        the feasibility tests of :meth:`_kkt_point` resolve, and the bordered solves of many rows
+        failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh."""
+        op = self._kkt_op
+        rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
+        for _ in range(REFINE_STEPS):
+            r = self._kkt_residual(data, sol, ig, ix, e)
+            if float(np.abs(r).max()) <= 1e-15 * rhs_scale:
+                break
+            dsol = op(r)
+            if dsol is None:
+                break
+            sol = sol + dsol
+            self.kkt_refinements += 1
+        return sol
 
     def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool):  # type: ignore[no-untyped-def]
         """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system."""
@@ -557,19 +631,25 @@ class BandedSQP:
         self.piqp_iterations += int(solver.result.info.iter)
         return solver.result, status
 
-    def subproblem(self, data, data_convex):  # type: ignore[no-untyped-def]
+    def subproblem(self, data, data_piqp):  # type: ignore[no-untyped-def]
         """(d, μ_G, μ_x, status, exact).
 
         ``data`` holds the Lagrangian's Hessian (positive definite on the equalities' null
-        space, not necessarily in full), ``data_convex`` the same with each sample's block made
-        positive semi-definite (what PIQP, a convex solver, is given).  The step is the exact
+        space, not necessarily in full), ``data_piqp`` the same QP in the form PIQP (a convex
+        solver) is given: P + ρ AᵀA, positive definite (:meth:`augmented`).  The step is the exact
         KKT point of ``data`` on the previous active set when that point passes the tests
         (feasible, multipliers' signs: then it is the QP's unique solution); else on PIQP's
-        active set for ``data_convex``, repaired by primal-dual active-set steps (hold the
+        active set (:func:`piqp_active_set`), repaired by primal-dual active-set steps (hold the
         violated rows, release those whose multiplier has the wrong sign), each one sparse KKT
-        solve.  When that fails, the exact KKT point of ``data_convex`` found the same way (not
-        Newton's step, but exact: a descent direction of the merit function to round-off); when
-        that fails too, PIQP's own step for ``data_convex`` (accurate to PIQP's tolerance)."""
+        solve; when that fails, PIQP's own point (the same QP's solution, to PIQP's tolerance).
+
+        Until this round PIQP was given each sample's block made positive semi-definite (a
+        convexified QP: its solution 1.5e-3 to 5.6e-2 away from the true one on the swing at
+        N = 1000 when a block was indefinite), and its active set was read with fixed thresholds
+        (slack ≤ 1e-8 or multiplier > 1e-7 relative): at N = 10⁴ a third of the rows it called
+        active had the wrong sign, the repairs then crept along the window's arcs a sample at a
+        time and no step was exact (0 of 11): the fallback, the convexified point, made the SQP
+        converge linearly."""
         if self._last_active is not None:
             active = self._last_active
             for _ in range(WARM_STEPS):
@@ -582,24 +662,13 @@ class BandedSQP:
                     self._last_active = active
                     return (*out[:3], "SOLVED", True)
                 active = out[3]
-        if callable(data_convex):
-            data_convex = data_convex()
-        res, status = self.piqp(data_convex)
+        if callable(data_piqp):
+            data_piqp = data_piqp()
+        res, status = self.piqp(data_piqp)
         if status != "PIQP_SOLVED":
             self._last_active = None
             return None, None, None, status, False
-        P, q, beq, G, h_l, h_u, x_l, x_u = data
-        mg = res.z_u - res.z_l
-        mx = res.z_bu - res.z_bl
-        d = res.x.copy()
-        gv = G @ d
-        sc = 1e-7 * (1.0 + max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())))
-        up = ((h_u - gv <= ACTIVE_TOL) & (h_u < INF / 2)) | (mg > sc)
-        lo = (((gv - h_l <= ACTIVE_TOL) & (h_l > -INF / 2)) | (mg < -sc)) & ~up
-        xu = ((x_u - d <= ACTIVE_TOL) & (x_u < INF / 2)) | (mx > sc)
-        xl = (((d - x_l <= ACTIVE_TOL) & (x_l > -INF / 2)) | (mx < -sc)) & ~xu
-        active = (up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8))
-        start = active
+        active = piqp_active_set(res, data)
         for _ in range(ACTIVE_SET_STEPS):
             out = self.kkt(data, active, repair=True)
             if out is None:
@@ -609,31 +678,15 @@ class BandedSQP:
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
             active = out[3]
-        # Not found for the true Hessian (with hundreds of window rows active, N ≳ 800, the
-        # repairs from PIQP's active set do not settle in a few steps): the exact solution of the
-        # convexified QP PIQP solved, from PIQP's active set.  PIQP's own point is accurate to
-        # its tolerance only, and near the solution (steps ~1e-5) its error decides the step's
-        # direction: the ℓ1 merit's line search then failed (stage I under the weld at N = 1000,
-        # after 34 iterations); the exact convex step is a descent direction of the merit.
-        active = start
-        for _ in range(ACTIVE_SET_STEPS if data_convex is not data else 0):  # (the same QP: done above)
-            out = self.kkt(data_convex, active, repair=True)
-            if out is None:
-                break
-            if out[3] is None:
-                self.convex_exact_steps += 1
-                self._last_active = active
-                return (*out[:3], "SOLVED", False)
-            active = out[3]
         self._last_active = None
-        return d, mg, mx, "SOLVED", False
+        return res.x.copy(), res.z_u - res.z_l, res.z_bu - res.z_bl, "SOLVED", False
 
     def stats(self) -> dict:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
         return {"exact_steps": self.exact_steps, "convex_exact_steps": self.convex_exact_steps,
                 "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
                 "piqp_iterations": self.piqp_iterations, "kkt_factorisations": self.kkt_factorisations,
-                "kkt_bordered": self.kkt_bordered}
+                "kkt_bordered": self.kkt_bordered, "kkt_refinements": self.kkt_refinements}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:
         """λ (N, n) multiplying ∇²i: 2i + current-row μ + R_a · voltage-row μ (+ cap patterns)."""
@@ -695,17 +748,23 @@ class BandedSQP:
                 Bl[np.ix_(np.arange(N), th_loc, th_loc)] += self.paths.curvature(
                     s.TH, mg[2 * n * N + self._n_cap:])
             data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
-            if self.reduced_pd(data[0]):
-                def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]  # only when PIQP is needed
+            pd = self.reduced_pd(data[0])
+            if pd and self._rho_last <= AUGMENT_MAX:
+                def data_c(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]  # only when PIQP is needed
+                    return self.augmented(data, rho)  # the same QP, its P positive definite
+            elif pd:  # (ρ too large for PIQP: the blocks made PSD, a convexified QP)
+                def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]
                     Bc = _sym_blocks_psd(Bl, none_if_psd=True)
-                    if Bc is None:  # every block positive semi-definite: the same subproblem
-                        return data
-                    return (sp.csc_matrix((Bc.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz)),
-                            *data[1:])
+                    if Bc is None:
+                        return self.augmented(data, 0.0)
+                    Pc = sp.csc_matrix((Bc.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz))
+                    return self.augmented((Pc, *data[1:]), 0.0)
             else:  # not convex on the null space either: every block flipped, for the KKT solves too
                 self._rho_last = 0.0
                 Bl = _sym_blocks_psd(Bl)
-                data = data_c = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
+                data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
+                def data_c(data=data):  # type: ignore[no-untyped-def]
+                    return self.augmented(data, 0.0)  # (P's pattern as above: PIQP's update)
             d, mg_new, mx, status, exact = self.subproblem(data, data_c)
             if status != "SOLVED":
                 self.binding = self.diagnose(data)
@@ -745,6 +804,23 @@ class BandedSQP:
                 return s, history, False, "line search failed"
             s = trial
         return s, history, False, "max_iterations"
+
+
+def piqp_active_set(res, data):  # type: ignore[no-untyped-def]
+    """The active set (signed, for G's rows then the variable bounds) read from PIQP's interior
+    point ``res`` of the QP ``data``: a bound is active where its multiplier exceeds its slack
+    (z > s, the indicator of El-Bakry, Tapia and Zhang: at an interior point z s ≈ μ, so z/s → ∞
+    on the active rows and → 0 on the inactive ones).  Fixed thresholds on either alone
+    (slack ≤ 1e-8, or multiplier > 1e-7 relative) called active, at N = 1000, rows of slack
+    1e-9–1e-8 that the QP's solution leaves free (the window's arcs end in a zig-zag of held and
+    free samples): 14–23 repairs from that guess against 0–3 from this one."""
+    _, _, _, G, h_l, h_u, x_l, x_u = data
+    gv = G @ res.x
+    up = (res.z_u > h_u - gv) & (h_u < INF / 2)
+    lo = (res.z_l > gv - h_l) & (h_l > -INF / 2) & ~up
+    xu = (res.z_bu > x_u - res.x) & (x_u < INF / 2)
+    xl = (res.z_bl > res.x - x_l) & (x_l > -INF / 2) & ~xu
+    return up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8)
 
 
 def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_last: np.ndarray, w: np.ndarray,

@@ -227,9 +227,9 @@ def _edge_swing(N: int = 100):  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("hold_fixed_bounds", [False, True])
 def test_banded_sqp_steps_are_exact_where_a_target_is_on_its_window_edge(hold_fixed_bounds):
     """A window bound on a sample an equality fixes is never held: with it held (the check's
-    failure case) the KKT matrix is singular at every step, no step is exact (PIQP's convexified
-    steps only) and the SQP needs about twice the iterations; either way the optimum is the dense
-    reference's (1e-9)."""
+    failure case) the KKT matrix is singular at every step and no step is exact (PIQP's points
+    only: since PIQP is given the true subproblem they still converge, in 6 iterations, where its
+    convexified points took more than 8); either way the optimum is the dense reference's (1e-9)."""
     from kamambare.optimise.banded_sqp import BandedSQP
     from kamambare.optimise.coupled import _solve_coupled
     from kamambare.optimise.solution import assemble_solution
@@ -248,22 +248,41 @@ def test_banded_sqp_steps_are_exact_where_a_target_is_on_its_window_edge(hold_fi
                             converged=True, method="coupled-sqp")
     assert sol.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-9)
     if hold_fixed_bounds:
-        assert sqp.exact_steps == 0 and len(history) > 8
+        assert sqp.exact_steps == 0
     else:
         assert sqp.exact_steps >= len(history) - 2 and len(history) <= 7
 
 
-@pytest.mark.parametrize("repairs", [3, None])
-def test_banded_sqp_finds_exact_steps_with_hundreds_of_window_rows_active(monkeypatch, repairs):
-    """At N = 1000 the swing holds ≈ 1000 window rows; PIQP's active set needs more than three
-    primal-dual repairs.  With the module's count the last steps are exact KKT points (Newton's:
-    7 iterations, the step falling 1e-3 → 1e-6 → 1e-12); with three (the check's failure case)
-    none is, and the SQP converges linearly in 11."""
+def _threshold_active_set(res, data):  # type: ignore[no-untyped-def]
+    """The active set read from PIQP's point by the fixed thresholds used before (slack ≤ 1e-8 or
+    multiplier > 1e-7 relative): the failure case of the identification test."""
+    from kamambare.optimise.banded import INF
+
+    _, _, _, G, h_l, h_u, x_l, x_u = data
+    d, mg, mx = res.x, res.z_u - res.z_l, res.z_bu - res.z_bl
+    gv = G @ d
+    sc = 1e-7 * (1.0 + max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())))
+    up = ((h_u - gv <= 1e-8) & (h_u < INF / 2)) | (mg > sc)
+    lo = (((gv - h_l <= 1e-8) & (h_l > -INF / 2)) | (mg < -sc)) & ~up
+    xu = ((x_u - d <= 1e-8) & (x_u < INF / 2)) | (mx > sc)
+    xl = (((d - x_l <= 1e-8) & (x_l > -INF / 2)) | (mx < -sc)) & ~xu
+    return up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8)
+
+
+@pytest.mark.parametrize("rule", ["indicator", "thresholds"])
+def test_banded_sqp_reads_piqps_active_set_so_that_few_repairs_make_it_exact(monkeypatch, rule):
+    """At N = 1000 the swing holds ≈ 1300 window rows, their arcs ending in a zig-zag of held
+    and free samples (free ones 1e-9–1e-8 rad inside).  Read from PIQP's point by z > s, the
+    active set is exact after at most three primal-dual repairs: with ACTIVE_SET_STEPS = 3 all
+    steps but at most one are exact KKT points (measured: 4 of 5).  Read by the fixed thresholds
+    used before (the check's failure case) none is (0 of 5, PIQP's points taken instead: 15 repairs
+    spent for nothing; with 8 repairs allowed still 0 of 5, 40 repairs)."""
     from kamambare.optimise import banded_sqp
     from kamambare.optimise.banded_sqp import BandedSQP
 
-    if repairs is not None:
-        monkeypatch.setattr(banded_sqp, "ACTIVE_SET_STEPS", repairs)
+    monkeypatch.setattr(banded_sqp, "ACTIVE_SET_STEPS", 3)
+    if rule == "thresholds":
+        monkeypatch.setattr(banded_sqp, "piqp_active_set", _threshold_active_set)
     p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)
     st = build_banded_stage(p)
     W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
@@ -271,10 +290,10 @@ def test_banded_sqp_finds_exact_steps_with_hundreds_of_window_rows_active(monkey
     sqp = BandedSQP(p, load, st)
     _, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
     assert converged
-    if repairs is None:
-        assert sqp.exact_steps >= 2 and len(history) <= 8
+    if rule == "indicator":
+        assert sqp.exact_steps >= len(history) - 1 and len(history) <= 6
     else:
-        assert sqp.exact_steps == 0 and len(history) >= 10
+        assert sqp.exact_steps == 0
 
 
 class _OutsideOnce:
@@ -340,3 +359,126 @@ def test_bordered_kkt_solves_give_the_fresh_factorisations_steps(monkeypatch):
     (f_b, k_b, fac_b, bord_b), (f_0, k_0, fac_0, bord_0) = runs[default], runs[0]
     assert k_b == k_0 and f_b == pytest.approx(f_0, rel=1e-12)
     assert bord_0 == 0 and bord_b > 0 and fac_b < fac_0
+
+
+def _first_subproblem(N: int = 300, k: int = 1, with_piqp_data: bool = False):  # type: ignore[no-untyped-def]
+    """The banded SQP of the swing and its k-th subproblem's data, with PIQP's active set."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=N), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    sqp = BandedSQP(p, load, st)
+    seen = []
+    real = BandedSQP.subproblem
+
+    def spy(self, data, data_piqp):  # type: ignore[no-untyped-def]
+        seen.append((data, data_piqp() if callable(data_piqp) else data_piqp))
+        return real(self, data, data_piqp)
+
+    BandedSQP.subproblem = spy
+    try:
+        sqp.solve(W0, th[1:], dth[1:], max_iterations=k)
+    finally:
+        BandedSQP.subproblem = real
+    data, data_piqp = seen[k - 1]
+    res, _ = sqp.piqp(data_piqp)
+    if with_piqp_data:
+        return sqp, data, data_piqp, res
+    return sqp, data, banded_sqp.piqp_active_set(res, data)
+
+
+def _system(sqp, data, active):  # type: ignore[no-untyped-def]
+    _, _, beq, _, h_l, h_u, x_l, x_u = data
+    ag, ax = active
+    ig, ix = np.flatnonzero(ag), np.flatnonzero(ax)
+    e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
+    return ig, ix, e
+
+
+def test_kkt_refinement_brings_a_perturbed_solve_back_to_round_off():
+    """One KKT solve on PIQP's active set, its solution perturbed by 1e-6: the refinement
+    (sol += K⁻¹ (rhs − K sol), the residual by sparse products) brings its residual back to
+    round-off and the solution, step and multipliers, to the plain solve's (a sign error in the residual or a wrong
+    operator makes the refinement diverge or stop short: the check fails)."""
+    from kamambare.optimise import banded_sqp
+
+    sqp, data, (ag, ax) = _first_subproblem()
+    ax = ax.copy()
+    ax[sqp.x_fixed] = 0
+    ig, ix, e = _system(sqp, data, (ag, ax))
+    sol = sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True)
+    scale = 1.0 + float(np.abs(data[1]).max())
+    r_plain = float(np.abs(sqp._kkt_residual(data, sol, ig, ix, e)).max())
+    noisy = sol + 1e-6 * np.random.default_rng(5).standard_normal(sol.size)
+    r_noisy = float(np.abs(sqp._kkt_residual(data, noisy, ig, ix, e)).max())
+    before = sqp.kkt_refinements
+    refined = sqp._refine(data, noisy, ig, ix, e)
+    r_ref = float(np.abs(sqp._kkt_residual(data, refined, ig, ix, e)).max())
+    assert banded_sqp.REFINE_STEPS >= 1 and sqp.kkt_refinements > before
+    assert r_noisy > 1e-8 * scale and r_ref <= max(10 * r_plain, 1e-13 * scale)
+    assert np.abs(refined - sol).max() <= 1e-9 * (1.0 + np.abs(sol).max())  # d and the multipliers
+
+
+def test_bordered_operator_solves_any_right_hand_side_as_a_fresh_factorisation():
+    """The bordered operator (the base's LU bordered by the rows added and removed) applied to a
+    random right-hand side equals a fresh factorisation's solve of the new active set (1e-8
+    relative): the operator the refinement uses, not only the first right-hand side."""
+    sqp, data, (ag, ax) = _first_subproblem()
+    ax = ax.copy()
+    ax[sqp.x_fixed] = 0
+    ig, ix, e = _system(sqp, data, (ag, ax))
+    assert sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True) is not None  # the base
+    held = np.flatnonzero(ax)
+    free_theta = np.setdiff1d(sqp.col[:, :, 1].reshape(-1), np.concatenate([held, sqp.x_fixed]))
+    ax2 = ax.copy()
+    ax2[held[::max(len(held) // 4, 1)][:4]] = 0  # four released
+    x_u = data[7]
+    ax2[free_theta[:3]] = np.where(x_u[free_theta[:3]] < 1e29, 1, -1)  # three added
+    ig2, ix2, e2 = _system(sqp, data, (ag, ax2))
+    assert sqp._kkt_solve(data, ig2, ix2, ag, ax2, e2, fresh=False) is not None
+    assert not sqp._kkt_last_fresh
+    rhs = np.random.default_rng(3).standard_normal(sqp.nz + sqp.Aeq.shape[0] + ig2.size + ix2.size)
+    bordered = sqp._kkt_op(rhs)
+    sqp._kkt_solve(data, ig2, ix2, ag, ax2, e2, fresh=True)
+    fresh = sqp._kkt_op(rhs)
+    assert np.abs(bordered - fresh).max() <= 1e-8 * np.abs(fresh).max()
+
+
+def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
+    """Second subproblem of the swing at N = 1000 (a sample's Hessian block indefinite, the
+    reduced Hessian positive definite): PIQP's point for P + ρ AᵀA (ρ the rung the definiteness
+    test found) is the true QP's exact KKT point (found by repairs from PIQP's active set) to
+    1e-6, with the same multipliers; the convexified QP (each block made positive semi-definite,
+    what PIQP was given before) is ≥ 1e-3 away.  Without the ρ AᵀA (PIQP given the indefinite P)
+    its multipliers are 4.5e-4 off: the check fails.  (The iterates meet the equalities, so b = 0
+    here and the q shift −ρ Aᵀb is not exercised.)"""
+    import scipy.sparse as sp
+
+    from kamambare.optimise.banded_sqp import _sym_blocks_psd
+
+    sqp, data, data_piqp, res = _first_subproblem(N=1000, k=2, with_piqp_data=True)
+    assert data_piqp[0] is not data[0] and sqp._rho_used > 0.0  # the augmented form
+    from kamambare.optimise import banded_sqp
+
+    active = banded_sqp.piqp_active_set(res, data)
+    for _ in range(20):
+        out = sqp.kkt(data, active, repair=True)
+        assert out is not None
+        if out[3] is None:
+            break
+        active = out[3]
+    assert out[3] is None
+    d, _, mx = out[:3]
+    assert np.abs(res.x - d).max() <= 1e-6
+    assert np.abs((res.z_bu - res.z_bl) - mx).max() <= 1e-4 * (1.0 + np.abs(mx).max())
+    # the convexified QP's solution (the blocks' negative eigenvalues set to 0) is another point
+    P = data[0]
+    n3 = 3 * sqp.n
+    blocks = np.stack([P[c][:, c].toarray() for c in sqp.col.reshape(sqp.N, n3)])
+    Bc = _sym_blocks_psd(blocks)
+    Pc = sp.csc_matrix((Bc.reshape(-1), (sqp.B_rows, sqp.B_cols)), shape=P.shape)
+    res_c, status = sqp.piqp(sqp.augmented((Pc, *data[1:]), 0.0))
+    assert status == "PIQP_SOLVED" and np.abs(res_c.x - d).max() >= 1e-3
