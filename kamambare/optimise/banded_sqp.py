@@ -465,6 +465,7 @@ class BandedSQP:
         # U's columns and K₀⁻¹ U's, kept on the base (a repair adds a few rows to the last)
         keys = ([("g", int(r)) for r in addg] + [("x", int(r)) for r in addx]
                 + [("rg", int(r)) for r in remg] + [("rx", int(r)) for r in remx])
+        # (U's columns sparse: a G row's entries or one ±1; K₀⁻¹U's dense, one solve per new key)
         cols, inv = base.setdefault("U", {}), base.setdefault("W", {})
         new = [key for key in keys if key not in cols]
         if new:
@@ -473,20 +474,27 @@ class BandedSQP:
             for c, (kind, r) in enumerate(new):
                 if kind == "g":
                     row = Gr[r]
-                    Un[row.indices, c] = row.data
+                    rows, vals = row.indices.copy(), row.data.copy()
+                    if not rows.size:
+                        rows, vals = np.array([r * 0]), np.zeros(1)
                 elif kind == "x":
-                    Un[r, c] = 1.0
+                    rows, vals = np.array([r]), np.ones(1)
                 elif kind == "rg":
-                    Un[nz + neq + np.searchsorted(ig0, r), c] = -1.0
+                    rows, vals = np.array([nz + neq + np.searchsorted(ig0, r)]), -np.ones(1)
                 else:
-                    Un[nz + neq + ig0.size + np.searchsorted(ix0, r), c] = -1.0
+                    rows, vals = np.array([nz + neq + ig0.size + np.searchsorted(ix0, r)]), -np.ones(1)
+                Un[rows, c] = vals
+                cols[new[c]] = (rows, vals)
             Wn = lu.solve(Un)
             for c, key in enumerate(new):
-                cols[key], inv[key] = Un[:, c], Wn[:, c]
+                inv[key] = Wn[:, c].copy()
         if k:
-            U = np.column_stack([cols[key] for key in keys])
-            W = np.column_stack([inv[key] for key in keys])
-            S = U.T @ W
+            R = np.concatenate([cols[key][0] for key in keys])
+            V = np.concatenate([cols[key][1] for key in keys])
+            starts = np.cumsum([0] + [cols[key][0].size for key in keys[:-1]])
+            Wcols = [inv[key] for key in keys]
+            # S = UᵀK₀⁻¹U (k × k): S[a, b] = Σ over U_a's entries of U_a · (K₀⁻¹U_b)
+            S = np.add.reduceat(np.stack([w[R] for w in Wcols]) * V, starts, axis=1).T
         in_g = np.isin(ig, ig0, assume_unique=True)
         in_x = np.isin(ix, ix0, assume_unique=True)
         pos_g = nz + neq + np.searchsorted(ig0, ig[in_g])
@@ -503,10 +511,12 @@ class BandedSQP:
             y0 = lu.solve(b0)
             if k:
                 try:
-                    t = np.linalg.solve(S, U.T @ y0 - b1)
+                    t = np.linalg.solve(S, np.add.reduceat(V * y0[R], starts) - b1)
                 except np.linalg.LinAlgError:
                     return None
-                y = y0 - W @ t
+                y = y0.copy()
+                for c, w in enumerate(Wcols):
+                    y -= t[c] * w
             else:
                 y, t = y0, np.zeros(0)
             if not (np.all(np.isfinite(y)) and np.all(np.isfinite(t))):
