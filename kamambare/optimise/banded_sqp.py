@@ -191,6 +191,7 @@ class BandedSQP:
         self.piqp_updates = 0  # ... of which on the first one's setup (PIQP's update)
         self._piqp_solver = None
         self._piqp_pattern: tuple = ()
+        self.piqp_fallbacks = 0  # augmented subproblems PIQP did not solve, solved convexified
         self.piqp_iterations = 0  # PIQP's interior-point iterations, summed over its solves
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
@@ -641,7 +642,7 @@ class BandedSQP:
         self.piqp_iterations += int(solver.result.info.iter)
         return solver.result, status
 
-    def subproblem(self, data, data_piqp):  # type: ignore[no-untyped-def]
+    def subproblem(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
         """(d, μ_G, μ_x, status, exact).
 
         ``data`` holds the Lagrangian's Hessian (positive definite on the equalities' null
@@ -675,6 +676,9 @@ class BandedSQP:
         if callable(data_piqp):
             data_piqp = data_piqp()
         res, status = self.piqp(data_piqp)
+        if status != "PIQP_SOLVED" and fallback is not None:  # (the augmented P too ill-conditioned)
+            self.piqp_fallbacks += 1
+            res, status = self.piqp(fallback())
         if status != "PIQP_SOLVED":
             self._last_active = None
             return None, None, None, status, False
@@ -695,7 +699,7 @@ class BandedSQP:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
         return {"exact_steps": self.exact_steps, "convex_exact_steps": self.convex_exact_steps,
                 "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
-                "piqp_iterations": self.piqp_iterations, "kkt_factorisations": self.kkt_factorisations,
+                "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_refinements": self.kkt_refinements}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:
@@ -759,23 +763,29 @@ class BandedSQP:
                     s.TH, mg[2 * n * N + self._n_cap:])
             data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
             pd = self.reduced_pd(data[0])
+
+            def convexified(data=data, Bl=Bl):  # type: ignore[no-untyped-def]
+                Bc = _sym_blocks_psd(Bl, none_if_psd=True)  # each sample's block made PSD
+                if Bc is None:
+                    return self.augmented(data, 0.0)
+                Pc = sp.csc_matrix((Bc.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz))
+                return self.augmented((Pc, *data[1:]), 0.0)
+
+            fallback = None
             if pd and self._rho_last <= AUGMENT_MAX:
                 def data_c(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]  # only when PIQP is needed
                     return self.augmented(data, rho)  # the same QP, its P positive definite
-            elif pd:  # (ρ too large for PIQP: the blocks made PSD, a convexified QP)
-                def data_c(data=data, Bl=Bl):  # type: ignore[no-untyped-def]
-                    Bc = _sym_blocks_psd(Bl, none_if_psd=True)
-                    if Bc is None:
-                        return self.augmented(data, 0.0)
-                    Pc = sp.csc_matrix((Bc.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz))
-                    return self.augmented((Pc, *data[1:]), 0.0)
+                fallback = convexified if self._rho_used > 0.0 else None
+            elif pd:  # (ρ too large for PIQP: the convexified QP)
+                data_c = convexified
             else:  # not convex on the null space either: every block flipped, for the KKT solves too
                 self._rho_last = 0.0
                 Bl = _sym_blocks_psd(Bl)
                 data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
+
                 def data_c(data=data):  # type: ignore[no-untyped-def]
                     return self.augmented(data, 0.0)  # (P's pattern as above: PIQP's update)
-            d, mg_new, mx, status, exact = self.subproblem(data, data_c)
+            d, mg_new, mx, status, exact = self.subproblem(data, data_c, fallback)
             if status != "SOLVED":
                 self.binding = self.diagnose(data)
                 return s, history, False, f"QP subproblem {status} (binding: {self.binding})"
@@ -807,6 +817,12 @@ class BandedSQP:
                                     derivatives=(k_ls == 0))
                 if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
+                if trial is not None and s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
+                    # the full step rejected where the predicted decrease is at round-off: the
+                    # Armijo test asks for less than 1e-17 (1 + f), below φ's own round-off, so no
+                    # α decides it — the verdict the 30 halvings reached, without their 29 load
+                    # evaluations (9 s of 32 on stage I at N = 10⁴, every one rejected)
+                    return s, history, True, "converged (no further decrease along the step)"
                 alpha *= 0.5
             else:
                 if s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):

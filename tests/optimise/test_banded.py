@@ -482,3 +482,29 @@ def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
     Pc = sp.csc_matrix((Bc.reshape(-1), (sqp.B_rows, sqp.B_cols)), shape=P.shape)
     res_c, status = sqp.piqp(sqp.augmented((Pc, *data[1:]), 0.0))
     assert status == "PIQP_SOLVED" and np.abs(res_c.x - d).max() >= 1e-3
+
+
+def test_a_rejected_step_at_round_off_is_not_backtracked(monkeypatch):
+    """With the step rules off (tol = 0) the swing's SQP ends where its full step is rejected
+    and the predicted decrease is at round-off (|∇f·d| ≤ 1e-13 (1 + f), feasible): "no further
+    decrease along the step", at once — one trial point an iteration, not the 30 halvings
+    (each a load evaluation: 9 s of 32 on stage I at N = 10⁴, all rejected) that reached the same
+    verdict there; the same optimum as the step rules' (1e-12).  Without the early stop (the
+    check's failure case) a halving now and then passes on round-off and the SQP runs to its 60
+    iterations, 849 trials."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    calls = []
+    real = banded_sqp.trial_point
+    monkeypatch.setattr(banded_sqp, "trial_point", lambda *a, **k: calls.append(1) or real(*a, **k))
+    p, load = swing_problem(J_m=5e-6, N=100), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    ref, _, ok, _ = BandedSQP(p, load, st).solve(W0, th[1:], dth[1:])
+    calls.clear()
+    s, history, converged, reason = BandedSQP(p, load, st).solve(W0, th[1:], dth[1:], tol=0.0)
+    assert ok and converged and reason == "converged (no further decrease along the step)"
+    assert len(calls) == len(history)
+    assert s.f == pytest.approx(ref.f, rel=1e-12)
