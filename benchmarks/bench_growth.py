@@ -14,10 +14,12 @@ Cases (each N in a fresh process, so that its peak RSS is its own):
 * swing-cert: the §6.4 check and the certificate alone (ρ by ARPACK on the operator, α exact
   up to 3000 columns, estimated above).
 
-Prints per case and N the median wall time over ``--repeats`` (the machine is shared), the
-iterations, the Joule loss and the process's peak RSS; then the growth exponent of the time
-between the smallest and the largest N (target ≤ 1.2 between 10³ and 10⁴) and the slope of
-the peak RSS [kB per sample].
+Prints per case and N the median wall and CPU time over ``--repeats`` (the machine is shared:
+CPU time is the robust figure), the iterations, the Joule loss and the process's peak RSS, and
+for the SQP the counters of its run (exact steps, active-set repairs, PIQP solves and iterations,
+KKT factorisations: what grows with N, outer iterations or the work per iteration); then the
+growth exponents (wall, CPU) of the time between the smallest and the largest N (target ≤ 1.2
+between 10³ and 10⁴) and the slope of the peak RSS [kB per sample].
 """
 
 from __future__ import annotations
@@ -152,9 +154,10 @@ def main() -> None:
             if r.get("stats"):
                 st = r["stats"]
                 print(f"{'':<12}   per SQP run: {st['exact_steps']} exact steps of {r['iterations']} "
-                      f"({st['shortcuts']} warm, {st['convex_exact_steps']} convexified-exact), "
+                      f"({st['shortcuts']} warm), "
                       f"{st['repairs']} active-set repairs, {st['piqp_solves']} PIQP solves "
-                      f"({st['piqp_iterations']} PIQP iterations), {st['kkt_factorisations']} KKT LUs, "
+                      f"({st['piqp_iterations']} PIQP iterations, {st.get('piqp_fallbacks', 0)} convexified "
+                      f"after a failed augmented solve), {st['kkt_factorisations']} KKT LUs, "
                       f"{st['kkt_bordered']} bordered solves", flush=True)
         if len(rows) >= 2:
             a, b = rows[0], rows[-1]

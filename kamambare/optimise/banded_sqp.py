@@ -23,16 +23,18 @@ Jᵢ = ∂i/∂z is block-diagonal in time (n × 3n a sample) and the Hessian of
 B = 2 JᵢᵀJᵢ + (r/K_m) Σ λ ∇²τ is block-diagonal too (3n × 3n a sample): with the load's
 per-sample Hessians (swing) or per-sample structured secant updates (the closed chain, whose
 load has exact first derivatives only; the Lagrangian's curvature separates by sample, so the
-partitioned update of Griewank and Toint is the natural one).  Each block is made positive
-semi-definite by flipping its negative eigenvalues.  Nothing of size N × N exists: the
-subproblem is a sparse QP of 3nN variables with O(N) non-zeros.
+partitioned update of Griewank and Toint is the natural one).  B is positive definite on the
+equalities' null space (tested; else each block is made positive semi-definite).  Nothing of
+size N × N exists: the subproblem is a sparse QP of 3nN variables with O(N) non-zeros.
 
 It is solved exactly: first on the previous step's active set (one LU of the KKT matrix,
 accepted when the point is feasible with multipliers of the right signs; it is then the QP's
-unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set.  The KKT
+unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set (read by
+z > s) and repaired.  PIQP is given the same QP as P + ρ AᵀA (positive definite; its solution is
+the true subproblem's) where ρ is moderate, else the QP with each block made PSD.  The KKT
 matrix is factorised by SuperLU (COLAMD); a repair that changes a few rows borders the last
-factorisation (Schur complement) instead of factorising again; PIQP is set up once per stage and updated
-(the subproblems keep one sparsity pattern).  The constraint rows are assembled in one place,
+factorisation (Schur complement, refined) instead of factorising again; PIQP is set up once per
+stage and updated (the subproblems keep one sparsity pattern).  The constraint rows are assembled in one place,
 :meth:`BandedSQP.qp_data` (G's pattern fixed in ``__init__``: ``G_index``, ``G_sample``).
 The globalisation (ℓ1 merit, backtracking) and the stopping rules are those of the dense SQP.
 """
@@ -186,7 +188,6 @@ class BandedSQP:
         self.binding: str | None = None
         self.shortcuts = 0
         self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
-        self.convex_exact_steps = 0  # ... or, failing that, their convexified QP exactly
         self.piqp_solves = 0
         self.piqp_updates = 0  # ... of which on the first one's setup (PIQP's update)
         self._piqp_solver = None
@@ -697,7 +698,7 @@ class BandedSQP:
 
     def stats(self) -> dict:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
-        return {"exact_steps": self.exact_steps, "convex_exact_steps": self.convex_exact_steps,
+        return {"exact_steps": self.exact_steps,
                 "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
                 "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_refinements": self.kkt_refinements}
