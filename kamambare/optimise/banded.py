@@ -36,11 +36,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
 
 from ..errors import LimitsError
 from ..mechanics.motor import zoh
 from .qp import JointSpec, StageProblem
+from .sparse_lu import sparse_lu
 
 #: Activity tolerance [A, V, rad] to read an active set from an interior-point solution.
 ACTIVE_TOL = 1e-7
@@ -241,10 +241,7 @@ class BandedJointQP:
             cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
             vals = np.concatenate([np.full(N, 2.0), ev, ev])
             K = sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
-            try:
-                lu = splu(K, permc_spec="COLAMD")
-            except RuntimeError:  # singular: this active set does not define a point
-                lu = None
+            lu = sparse_lu(K)  # None when singular: this active set does not define a point
             f = (lu, iv, iw, it)
             if len(self._factors) >= 8:
                 self._factors.pop(next(iter(self._factors)))

@@ -45,7 +45,6 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
 
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
@@ -53,6 +52,7 @@ from .banded import INF, BandedStage, build_banded_stage
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
+from .sparse_lu import sparse_lu
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
 #: than this [rad] (with the nonlinear limits met to 1e-9) ...
@@ -443,9 +443,8 @@ class BandedSQP:
         K = sp.csc_matrix((np.concatenate([pv, ev, ev]),
                            (np.concatenate([pr, nz + er, ec]), np.concatenate([pc, ec, nz + er]))),
                           shape=(nz + m, nz + m))
-        try:
-            lu = splu(K, permc_spec="COLAMD")
-        except RuntimeError:
+        lu = sparse_lu(K)
+        if lu is None:  # singular
             return None
         self.kkt_factorisations += 1
         self._kkt_op = lu.solve

@@ -1,0 +1,37 @@
+"""optimise.sparse_lu: a singular KKT matrix is ``None``, and SuperLU's BLAS ``xerbla`` lines
+(printed to fd 2 from C before it raises) do not reach the user's terminal; other output does."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import scipy.sparse as sp
+
+import kamambare.optimise.sparse_lu as slu
+
+
+def test_factorises_and_solves_a_regular_matrix_and_refuses_a_singular_one():
+    rng = np.random.default_rng(3)
+    A = sp.random(60, 60, density=0.1, random_state=4) + sp.identity(60) * 5.0
+    lu = slu.sparse_lu(sp.csc_matrix(A))
+    b = rng.standard_normal(60)
+    assert np.linalg.norm(A @ lu.solve(b) - b) <= 1e-12 * np.linalg.norm(b)
+    S = sp.lil_matrix(A)
+    S[:, 7] = 0.0
+    assert slu.sparse_lu(sp.csc_matrix(S)) is None
+
+
+def test_xerbla_lines_are_dropped_other_output_kept_and_fd2_restored(capfd, monkeypatch):
+    def superlu_failing(K, permc_spec):  # what SuperLU does on the singular KKT of a drive swing
+        os.write(2, b" ** On entry to DTRSV  parameter number  6 had an illegal value\n")
+        os.write(2, b"a heartbeat line\n")
+        os.write(2, b" ** On entry to DGEMV  parameter number  2 had an illegal value\n")
+        raise RuntimeError("failed to factorize matrix at line 406 in file dpanel_bmod.c")
+
+    monkeypatch.setattr(slu, "splu", superlu_failing)
+    assert slu.sparse_lu(sp.identity(3, format="csc")) is None
+    os.write(2, b"after\n")
+    err = capfd.readouterr().err
+    assert "On entry to" not in err
+    assert err == "a heartbeat line\nafter\n"
