@@ -202,6 +202,10 @@ class BandedSQP:
         self._kkt_base: dict | None = None
         self._kkt_last_fresh = True
         self._near = False
+        #: the curvature model of a load without second derivatives near the solution (adaptive,
+        #: :meth:`choose_model`): "gauss-newton" or "secant"; ``models``: the choice after each step
+        self.model = "secant"
+        self.models: list[str] = []
         # path constraints (kamambare.optimise.path_constraint): rows after current, voltage, cap
         self.paths = PathRows(problem.path_constraints, N, n, problem.name)
         self._n_cap = (self.patterns.shape[0] * N) if self.cap is not None else 0
@@ -700,7 +704,8 @@ class BandedSQP:
         return {"exact_steps": self.exact_steps,
                 "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
                 "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
-                "kkt_bordered": self.kkt_bordered, "kkt_refinements": self.kkt_refinements}
+                "kkt_bordered": self.kkt_bordered, "kkt_refinements": self.kkt_refinements,
+                "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:
         """λ (N, n) multiplying ∇²i: 2i + current-row μ + R_a · voltage-row μ (+ cap patterns)."""
@@ -723,6 +728,30 @@ class BandedSQP:
             if self.piqp((P, q, beq, G, h_l, h_u, x_l, x_u))[1] == "PIQP_SOLVED":
                 found.append("clearance")
         return " or ".join(found) if found else "all limits together"
+
+    def choose_model(self, s: BandedState, trial: BandedState, mg: np.ndarray, Jr: np.ndarray, ir: np.ndarray,
+                     dz: np.ndarray, di: np.ndarray, alpha: float, S2: np.ndarray) -> str:
+        """The curvature model of the next step, for a load without second derivatives: the one
+        that predicted this step's actual change of the Lagrangian better (the adaptive choice of
+        NL2SOL: Dennis, Gay and Welsch 1981, §5, between the Gauss–Newton model and the one
+        augmented by the structured secant S ≈ Σ w ∇²r).
+
+        The Lagrangian's nonlinear part with this step's multipliers held: L(z) = Σ i² + Σ i_dep²
+        + Σ λ'_aj i_aj(z), λ' = the current rows' multipliers (+ R_a × the voltage rows', + the
+        cap's patterns: those rows are affine in i; the equalities and the window are linear and
+        leave no curvature).  For the step α d: the Gauss–Newton model predicts
+        α ∇Lᵀd + α² Σ_j ‖J_r,j d_j‖² (½ dᵀ 2JᵀJ d), the secant model that + ½ α² Σ_j d_jᵀ S_j d_j.
+        Measured on the default cycle's support stages (grasp, N = 200): the secant model alone
+        made the steps stall and grow again below ≈ 1e-5 A (stage I 18 iterations, III (l=2,4) 18),
+        Gauss–Newton alone converged linearly at ≈ 0.3 and 0.2 a step (15 and 11); its loss at
+        the optimum is the same to 1e-14 relative."""
+        lam = self.weights_from(s, mg) - 2.0 * s.i  # (N, n): the affine rows' multipliers on i
+        n = self.n
+        actual = (trial.f - s.f) + float((lam * (trial.i - s.i)).sum())
+        grad = float(2.0 * (ir * di).sum()) + float((lam * di[:, :n]).sum())
+        gn = alpha * grad + alpha ** 2 * float((di ** 2).sum())
+        sec = gn + 0.5 * alpha ** 2 * float(np.einsum("ji,jik,jk->", dz, S2, dz))
+        return "secant" if abs(actual - sec) < abs(actual - gn) else "gauss-newton"
 
     # --- the iteration ----------------------------------------------------------------------
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
@@ -753,7 +782,8 @@ class BandedSQP:
                 if last is not None:
                     S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, ir - last[2])
                 last = (zl, Jr, ir)
-                curv = S2 if self._near else np.zeros_like(S2)
+                curv = S2 if (self._near and self.model == "secant") else np.zeros_like(S2)
+                S2_now = S2  # (the estimate this step is judged against, before the next update)
             else:  # (the dependent rows' own curvature is left out here: Gauss–Newton in them)
                 curv = self.curvature(s, weights)
             Bl = 2.0 * (Jr.transpose(0, 2, 1) @ Jr) + curv
@@ -828,6 +858,9 @@ class BandedSQP:
                 if s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
+            if secant and self._near:
+                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2_now)
+                self.models.append(self.model)
             s = trial
         return s, history, False, "max_iterations"
 

@@ -1,0 +1,110 @@
+"""The banded SQP's curvature model for a load without second derivatives (the closed chain's):
+near the solution each step is taken with the model — Gauss–Newton, or Gauss–Newton plus the
+structured secant estimate — that predicted the last step's change of the Lagrangian better
+(NL2SOL's adaptive choice, :meth:`kamambare.optimise.banded_sqp.BandedSQP.choose_model`)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+from optimiser_swing import swing_problem
+
+from kamambare.mechanics.loads import SwingLoad
+from kamambare.optimise.banded import build_banded_stage
+from kamambare.optimise.banded_sqp import BandedSQP, solve_coupled_banded
+
+
+class NoHessian:
+    """The load with its second derivatives hidden: the SQP estimates the curvature by secant."""
+
+    def __init__(self, inner):  # type: ignore[no-untyped-def]
+        self.inner = inner
+        self.joint_names = inner.joint_names
+
+    def __getattr__(self, k):  # type: ignore[no-untyped-def]
+        if k == "weighted_hessian":
+            raise AttributeError(k)
+        return getattr(self.inner, k)
+
+
+# I_max = 0.3 A: the current bound holds at the optimum (peak 0.40 A free), so the multipliers' share counts
+@pytest.mark.parametrize("I_max", [2.8, 0.3])
+def test_the_model_choice_prefers_the_exact_curvature_and_rejects_a_wrong_one(monkeypatch, I_max):
+    """On the swing (whose load has exact Hessians, hidden from the SQP), at every step the choice
+    is asked to judge, the exact second-order term Σ w ∇²i (computed independently, by the load's
+    own Hessians) must win over Gauss–Newton, and four times it (the secant's overestimate seen on
+    the support stages) must lose.  Fails when the predicted change or the actual one is wrong
+    (a missing factor ½, a sign), or when the choice is fixed (always one model).  (The multipliers'
+    share of the actual change is not discriminated here: on the held current rows Δi is second order.)"""
+    p, load = swing_problem(J_m=5e-6, N=100, I_max=I_max), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    exact = BandedSQP(p, load, st)
+    verdicts, held = [], []
+    real = BandedSQP.choose_model
+
+    def spy(self, s, trial, mg, Jr, ir, dz, di, alpha, S2):  # type: ignore[no-untyped-def]
+        Sx = exact.curvature(s, self.weights_from(s, mg))
+        held.append(float(np.abs(mg).max()))
+        verdicts.append((real(self, s, trial, mg, Jr, ir, dz, di, alpha, Sx),
+                         real(self, s, trial, mg, Jr, ir, dz, di, alpha, 4.0 * Sx),
+                         float(np.abs(dz).max())))
+        return real(self, s, trial, mg, Jr, ir, dz, di, alpha, S2)
+
+    monkeypatch.setattr(BandedSQP, "choose_model", spy)
+    sqp = BandedSQP(p, NoHessian(load), st)
+    s, _, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+    assert converged
+    judged = [v for v in verdicts if v[2] > 1e-6]  # (below, the changes are at f's round-off)
+    assert len(judged) >= 2, verdicts
+    assert all(v[0] == "secant" and v[1] == "gauss-newton" for v in judged), verdicts
+    assert (max(held) > 0.01) == (I_max < 1.0), held  # the current rows' multipliers
+    ref, _, ok, _ = BandedSQP(p, load, st).solve(W0, th[1:], dth[1:])
+    assert ok and s.f == pytest.approx(ref.f, rel=1e-12)
+
+
+class _Captured(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def stage_one():
+    """(problem, load) of stage I of the default cycle (grasp contact, N = 100) as the planner poses it."""
+    import kamambare.gait.stage as stage_mod
+    from kamambare.gait import plan_cycle
+    from kamambare.gait.scenario import default_scenario_text, parse_scenario
+
+    real = stage_mod.solve_stage
+    got = {}
+
+    def grab(problem, load, **kw):  # type: ignore[no-untyped-def]
+        got["I"] = (problem, load)
+        raise _Captured
+
+    stage_mod.solve_stage = grab
+    try:
+        with pytest.raises(_Captured):
+            plan_cycle(parse_scenario(re.sub(r"(?m)^N = \d+", "N = 100", default_scenario_text(), count=1)), jobs=1)
+    finally:
+        stage_mod.solve_stage = real
+    return got["I"]
+
+
+def test_the_support_stage_stops_sooner_than_with_the_secant_alone_at_the_same_optimum(stage_one, monkeypatch):
+    """Stage I (a closed chain: exact first derivatives only).  With the secant model forced near
+    the solution (the SQP before the adaptive choice) its steps stall and grow again below ≈ 1e-5 A;
+    the adaptive choice takes Gauss–Newton there and stops in fewer iterations, at the same loss
+    (1e-9 relative).  Fails when the choice keeps the secant model (or is not made)."""
+    problem, load = stage_one
+    sol = solve_coupled_banded(problem, load)
+    stats = sol.fixed_point_info["sqp_stats"]
+    monkeypatch.setattr(BandedSQP, "choose_model", lambda self, *a: "secant")
+    old = solve_coupled_banded(problem, load)
+    print(f"adaptive: {sol.iterations} iterations ({stats['gauss_newton_models']} Gauss–Newton, "
+          f"{stats['secant_models']} secant), secant alone: {old.iterations}")
+    assert sol.converged and old.converged
+    assert sol.energy.joule_J == pytest.approx(old.energy.joule_J, rel=1e-9)
+    assert sol.iterations + 2 <= old.iterations
