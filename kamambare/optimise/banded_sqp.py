@@ -61,6 +61,13 @@ STEP_TOL = 1e-10
 #: (|∇f·d| ≤ 1e-14 (1 + f)): the QP's round-off, where the step no longer shrinks.
 FLAT_STEP_FACTOR = 1e3
 
+#: ... or when the iterate is a first-order KKT point to this tolerance (:meth:`BandedSQP.kkt_error`:
+#: the Lagrangian's gradient with the exact subproblem's multipliers, and the complementarity,
+#: relative to 1 + ‖∇f‖∞; feasible to 1e-9).  SNOPT's default major optimality tolerance.  Measured
+#: on the default cycle (grasp, N = 200): it stops stage I after 12 iterations instead of 15 and
+#: III (l=2,4) after 9 instead of 11 (the loss within 1e-13 relative of the step rules' point).
+KKT_TOL = 1e-6
+
 #: The rungs f of the positive-definiteness test P + f ρ₀ AᵀA (ρ₀ = max diag P / max diag AᵀA).
 LADDER = [0.0, 1e-2, 1.0, 1e2, 1e4, 1e6, 1e8, 1e10]
 #: Primal-dual active-set repairs of PIQP's active set before PIQP's own point is taken, each
@@ -753,11 +760,32 @@ class BandedSQP:
         sec = gn + 0.5 * alpha ** 2 * float(np.einsum("ji,jik,jk->", dz, S2, dz))
         return "secant" if abs(actual - sec) < abs(actual - gn) else "gauss-newton"
 
+    def kkt_error(self, data, d: np.ndarray, mg: np.ndarray, mx: np.ndarray) -> float:  # type: ignore[no-untyped-def]
+        """The first-order KKT error of the iterate the subproblem ``data`` was built at, with that
+        subproblem's multipliers (valid when it was solved exactly: then their signs are right):
+        max(‖∇f + Aᵀλ + Gᵀμ_G + μ_x‖∞, max_r |μ_r| s_r) / (1 + ‖∇f‖∞), s_r the row's slack at the
+        iterate (the side its multiplier holds).  The subproblem's stationarity
+        P d + ∇f + Aᵀλ + Gᵀμ_G + μ_x = 0 makes the first term ‖P d‖∞ — whatever P approximates:
+        the gradient and the constraints' Jacobian are the iterate's own, so a small value is a
+        KKT point of the stage problem, not a short step."""
+        P, q, _, _, h_l, h_u, x_l, x_u = data
+        stat = float(np.abs(P @ d).max()) if d.size else 0.0
+        slack_g = np.where(mg > 0, h_u, -h_l)
+        slack_x = np.where(mx > 0, x_u, -x_l)
+        comp = 0.0
+        held_g, held_x = mg != 0, mx != 0
+        if held_g.any():
+            comp = float(np.abs(mg[held_g] * slack_g[held_g]).max())
+        if held_x.any():
+            comp = max(comp, float(np.abs(mx[held_x] * slack_x[held_x]).max()))
+        return max(stat, comp) / (1.0 + float(np.abs(q).max()))
+
     # --- the iteration ----------------------------------------------------------------------
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
-              max_iterations: int = 60, acceptable: tuple[int, float] | None = None
-              ) -> tuple[BandedState, list[float], bool, str]:
-        """``acceptable = (K, ε)``: also stop, feasible, when the loss f fell by less than K ε f over
+              max_iterations: int = 60, acceptable: tuple[int, float] | None = None,
+              kkt_tol: float = KKT_TOL) -> tuple[BandedState, list[float], bool, str]:
+        """``kkt_tol``: the first-order KKT test (:meth:`kkt_error`; off with tol = 0, the step rules' "off",
+        or kkt_tol = 0).  ``acceptable = (K, ε)``: also stop, feasible, when the loss f fell by less than K ε f over
         the last K iterations (IPOPT's "acceptable" point; used by the drive model's solves, whose
         band makes the last digits crawl).  None (the default): the step rules only."""
         N, n = self.N, self.n
@@ -834,6 +862,10 @@ class BandedSQP:
                 self._near = True
             if step <= tol and s.viol <= 1e-9:
                 return s, history, True, "converged"
+            if exact and tol > 0 and s.viol <= 1e-9:
+                err = self.kkt_error(data, d, mg, mx)
+                if err <= kkt_tol:
+                    return s, history, True, f"converged (first-order KKT error {err:.1e} ≤ {kkt_tol:.0e})"
             if step <= FLAT_STEP_FACTOR * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol <= 1e-9:
                 return s, history, True, "converged (step at the QP's round-off, no predicted decrease)"
             losses.append(s.f)

@@ -108,3 +108,50 @@ def test_the_support_stage_stops_sooner_than_with_the_secant_alone_at_the_same_o
     assert sol.converged and old.converged
     assert sol.energy.joule_J == pytest.approx(old.energy.joule_J, rel=1e-9)
     assert sol.iterations + 2 <= old.iterations
+
+
+def _swing(I_max: float = 2.8):  # type: ignore[no-untyped-def]
+    p, load = swing_problem(J_m=5e-6, N=100, I_max=I_max), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    return p, load, st, W0, th[1:], dth[1:]
+
+
+def test_the_kkt_stop_is_not_fooled_by_a_short_step(monkeypatch):
+    """A stage whose iterate is far from stationary but whose steps are short: the swing with its
+    Lagrangian's Hessian scaled by 1e6 (the steps 1e6× shorter, the gradient the same).  The first-order
+    KKT error (‖P d‖∞ = ‖∇L‖∞ with the subproblem's multipliers) stays large and the SQP does not stop
+    in 3 iterations; a test measured in the step (‖d‖∞) would stop it at once.  With the true Hessian
+    the same test stops the swing at a point whose KKT error is below KKT_TOL, at the step rules' loss."""
+    from kamambare.optimise import banded_sqp
+
+    p, load, st, W0, th, dth = _swing()
+    ref, _, ok, _ = BandedSQP(p, load, st).solve(W0, th, dth, kkt_tol=0.0)  # the step rules alone
+    errors = []
+    real_err = BandedSQP.kkt_error
+    monkeypatch.setattr(BandedSQP, "kkt_error", lambda self, *a: errors.append(real_err(self, *a)) or errors[-1])
+    s, _, converged, reason = BandedSQP(p, load, st).solve(W0, th, dth)
+    assert ok and converged and reason.startswith("converged (first-order KKT"), reason
+    assert errors[-1] <= banded_sqp.KKT_TOL < errors[0]
+    assert s.f == pytest.approx(ref.f, rel=1e-9)
+
+    real_qp = BandedSQP.qp_data
+
+    def stiff(self, s, Jl, Bl):  # type: ignore[no-untyped-def]
+        return real_qp(self, s, Jl, 1e6 * Bl)
+
+    monkeypatch.setattr(BandedSQP, "qp_data", stiff)
+    errors.clear()
+    steps = []
+    real_sub = BandedSQP.subproblem
+
+    def spy(self, *a, **k):  # type: ignore[no-untyped-def]
+        out = real_sub(self, *a, **k)
+        steps.append(float(np.abs(out[0]).max()))
+        return out
+
+    monkeypatch.setattr(BandedSQP, "subproblem", spy)
+    _, history, converged, reason = BandedSQP(p, load, st).solve(W0, th, dth, max_iterations=3)
+    assert not converged and reason == "max_iterations", reason
+    assert max(steps) < 1e-5 and min(errors) > 1e2 * banded_sqp.KKT_TOL, (steps, errors)
