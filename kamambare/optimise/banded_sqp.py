@@ -36,7 +36,10 @@ matrix is factorised by SuperLU (COLAMD); a repair that changes a few rows borde
 factorisation (Schur complement, refined) instead of factorising again; PIQP is set up once per
 stage and updated (the subproblems keep one sparsity pattern).  The constraint rows are assembled in one place,
 :meth:`BandedSQP.qp_data` (G's pattern fixed in ``__init__``: ``G_index``, ``G_sample``).
-The globalisation (ℓ1 merit, backtracking) and the stopping rules are those of the dense SQP.
+The globalisation (ℓ1 merit, backtracking) and the step rules are those of the dense SQP; this one
+also stops at a first-order KKT point (:data:`KKT_TOL`) and, for a load without second derivatives,
+chooses between Gauss–Newton and the secant-augmented model at each step near the solution
+(:meth:`BandedSQP.choose_model`).
 """
 
 from __future__ import annotations

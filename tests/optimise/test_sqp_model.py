@@ -152,6 +152,6 @@ def test_the_kkt_stop_is_not_fooled_by_a_short_step(monkeypatch):
         return out
 
     monkeypatch.setattr(BandedSQP, "subproblem", spy)
-    _, history, converged, reason = BandedSQP(p, load, st).solve(W0, th, dth, max_iterations=3)
+    _, _, converged, reason = BandedSQP(p, load, st).solve(W0, th, dth, max_iterations=3)
     assert not converged and reason == "max_iterations", reason
     assert max(steps) < 1e-5 and min(errors) > 1e2 * banded_sqp.KKT_TOL, (steps, errors)
