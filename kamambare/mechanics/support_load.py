@@ -806,12 +806,7 @@ class SupportLoad:
         K = Q.shape[0]
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
-        zero = np.zeros(m.nv)
-        gam = np.empty((K, self.n_con, 1))
-        for k in range(K):
-            pin.forwardKinematics(m, d, Q[k], V[k], zero)
-            for c, f in enumerate(self.frames):
-                gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+        gam = self._drift(Q, V)
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
         fr = ch.friction
@@ -893,7 +888,6 @@ class SupportLoad:
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
         zero = np.zeros(m.nv)
-        gam = np.empty((K, self.n_con, 1))
         act = self.active_v
         B = np.empty((K, len(act)))
         if derivs and jacobian_variations:
@@ -909,10 +903,7 @@ class SupportLoad:
                         DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
             # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
             out["DJN_t"] = np.einsum("kicv,kvj->kcij", DJN, Nt)
-            for k in range(K):
-                pin.forwardKinematics(m, d, Q[k], V[k], zero)
-                for c, f in enumerate(self.frames):
-                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+            gam = self._drift(Q, V)
             out.update(Jinv=Jinv, V=V)
             # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
             A = np.einsum("kvn,kn->kv", Nt, ddth)
@@ -944,10 +935,7 @@ class SupportLoad:
             out["dgdq_t"] = dgdq @ Nt
             out.update(M_a=M[ix], dRdq_a=dRdq[ix], dRdv_a=dRdv[ix], Ad=Ad)
         else:
-            for k in range(K):
-                pin.forwardKinematics(m, d, Q[k], V[k], zero)
-                for c, f in enumerate(self.frames):
-                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+            gam = self._drift(Q, V)
             # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
             A = np.einsum("kvn,kn->kv", Nt, ddth)
             A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]

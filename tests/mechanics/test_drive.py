@@ -80,6 +80,21 @@ def test_smooth_model_is_exact_outside_the_band_and_at_rest():
     assert np.all((s_in >= lo - 1e-12) & (s_in <= hi + 1e-12))
 
 
+def _hessian_check(load, th, dth, ddth, wts, h=1e-6):  # type: ignore[no-untyped-def]
+    """The weighted Hessian against central differences of the exact weighted gradients (3 joints)."""
+    H = load.weighted_hessian(th, dth, ddth, wts)
+    for p in range(3):
+        for b in range(3):
+            xp = [th.copy(), dth.copy(), ddth.copy()]
+            xm = [th.copy(), dth.copy(), ddth.copy()]
+            xp[p][:, b] += h
+            xm[p][:, b] -= h
+            gp = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xp)], axis=1)
+            gm = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xm)], axis=1)
+            col = (gp - gm) / (2 * h)
+            assert np.max(np.abs(col - H[:, :, 3 * p + b])) <= 1e-5 * (1 + np.abs(H).max())
+
+
 def _fd_check(load, th, dth, ddth, h=1e-7):
     D3 = load.derivatives(th, dth, ddth)
     worst = 0.0
@@ -110,18 +125,7 @@ def test_smooth_load_derivatives_against_finite_differences():
     assert _fd_check(Broken(SwingLoad(2), D, 0.05, 1e-2), th, dth, ddth) > 1e-3
     # the weighted Hessian against differences of the exact gradients
     wts = rng.normal(size=(N, 3))
-    H = load.weighted_hessian(th, dth, ddth, wts)
-    h = 1e-6
-    for p in range(3):
-        for b in range(3):
-            xp = [th.copy(), dth.copy(), ddth.copy()]
-            xm = [th.copy(), dth.copy(), ddth.copy()]
-            xp[p][:, b] += h
-            xm[p][:, b] -= h
-            gp = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xp)], axis=1)
-            gm = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xm)], axis=1)
-            col = (gp - gm) / (2 * h)
-            assert np.max(np.abs(col - H[:, :, 3 * p + b])) <= 1e-5 * (1 + np.abs(H).max())
+    _hessian_check(load, th, dth, ddth, wts)
 
 
 def test_interval_load_derivatives_against_finite_differences():
@@ -146,18 +150,7 @@ def test_interval_load_derivatives_against_finite_differences():
             return s
     assert _fd_check(Broken(SwingLoad(2), replace(D, switch_nodes=4), 0.05, 1e-2, motor, 0.3), th, dth, ddth) > 1e-3
     wts = rng.normal(size=(N, 3))
-    H = load.weighted_hessian(th, dth, ddth, wts)
-    h = 1e-6
-    for p in range(3):
-        for b in range(3):
-            xp = [th.copy(), dth.copy(), ddth.copy()]
-            xm = [th.copy(), dth.copy(), ddth.copy()]
-            xp[p][:, b] += h
-            xm[p][:, b] -= h
-            gp = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xp)], axis=1)
-            gm = np.concatenate([np.einsum("ja,jab->jb", wts, d) for d in load.derivatives(*xm)], axis=1)
-            col = (gp - gm) / (2 * h)
-            assert np.max(np.abs(col - H[:, :, 3 * p + b])) <= 1e-5 * (1 + np.abs(H).max())
+    _hessian_check(load, th, dth, ddth, wts)
 
 
 def test_battery_draw_with_and_without_regeneration():
