@@ -12,6 +12,14 @@
   where the convergence is monotone; ``tests/gait/test_grid.py`` validates it against the 2N plan
   on every stage of the default cycle.
 
+The N/2 plan starts its coupled SQP from the N plan (``warm = True``, the default;
+:func:`coarse_warm_start`): the N/2 grid's samples t_(2k) are the N grid's, and under the ZOH a
+coarse interval's net torque is the mean of its two fine intervals' (the impulse over it is the
+same).  The start changes where the SQP begins, not which problem it solves: §6.4's check and the
+fixed point run as before, and a warm run that does not converge is followed by the cold one
+(:func:`kamambare.optimise.method.solve_stage`).  ``tests/gait/test_grid.py`` checks that every
+stage of the default cycle reaches the cold start's N/2 loss, in fewer SQP iterations.
+
 ``res.grid_error_estimate`` records N, both energies, e_grid and the reference; where e_grid
 exceeds the scenario's ``[optimizer] grid_tolerance`` (1 %) the stage is not called converged (the
 planner then exits 4 and says so).
@@ -22,8 +30,11 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
 from ..errors import InputError
 from ..optimise.stage_result import StageResult
+from .stage import WarmStart, warm_started
 
 
 def joule(res: StageResult) -> float:
@@ -32,8 +43,25 @@ def joule(res: StageResult) -> float:
     return float(e.get("joule_J", 0.0))
 
 
-def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult) -> StageResult:
-    """Plan ``stage`` again at 2N (or N/2) from ``start`` and fill ``res.grid_error_estimate``."""
+def coarse_warm_start(res: StageResult, K_m: float) -> WarmStart | None:
+    """The N/2 plan's start from the N plan ``res``: per optimised joint w_c,k = (w_2k + w_2k+1) / 2 [A]
+    (w = u / K_m, u the net rotor torque [N m], K_m [N m/A]), the mean of the two fine intervals
+    that make coarse interval k; None when N is odd or no joint was optimised.  When the N plan is
+    the coupled SQP's and no fixed point ran (§6.4's check failed at T⁰), the N/2 plan is the
+    coupled SQP's too (``method = "coupled"``: the check is not repeated), so that the estimate
+    compares one method's optima on the two grids."""
+    W = {js.name: js.u / K_m for js in res.joints if js.role == "independent"}
+    if not W or res.N % 2:
+        return None
+    no_fixed_point = res.method == "coupled-sqp" and res.fixed_point_joule_energy_J is None
+    return WarmStart(stage=res.name, t_f=float(res.t_f),
+                     W={name: 0.5 * (w[0::2] + w[1::2]) for name, w in W.items() if np.shape(w) == (res.N,)},
+                     method="coupled" if no_fixed_point else None)
+
+
+def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = True) -> StageResult:
+    """Plan ``stage`` again at 2N (or N/2) from ``start`` and fill ``res.grid_error_estimate``
+    (``warm``: the N/2 plan's SQP starts from ``res``, :func:`coarse_warm_start`)."""
     opt = ctx.scenario.optimizer
     reference = opt.grid_reference
     if reference == "half":
@@ -46,7 +74,10 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult) -> StageResul
     # every stage's N (its own, N_swing or N) times the same factor
     other_opt = replace(opt, N_scale=opt.N_scale * other_N / res.N)
     other_ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=other_opt))
-    other, _ = stage.plan(other_ctx, start)
+    optimised = any(js.role == "independent" for js in res.joints)
+    start_from = coarse_warm_start(res, ctx.motor.K_m) if (warm and reference == "half" and optimised) else None
+    with warm_started(start_from):
+        other, _ = stage.plan(other_ctx, start)
     e_n, e_o = joule(res), joule(other)
     if reference == "half":
         rel = abs(e_n - e_o) / max(abs(e_n), 1e-300)

@@ -3,10 +3,13 @@ problem and its solution by the scenario's method, and the t_f rule."""
 
 from __future__ import annotations
 
-from dataclasses import replace
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass, replace
+from typing import Protocol
 
-from typing import Protocol, Sequence
-
+import numpy as np
 import pinocchio as pin
 
 from .. import progress
@@ -73,17 +76,59 @@ def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f
                         V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap, path_constraints=tuple(paths))
 
 
+@dataclass(frozen=True)
+class WarmStart:
+    """A start for the coupled SQP of the next solve of stage ``stage`` at ``t_f`` [s]: per joint
+    (by name) the net-torque current w = u / K_m [A] of each interval, (N,) — what
+    :func:`kamambare.optimise.method.solve_stage` takes as ``W0``.  The grid check's N/2 plan gets
+    one from the N plan (:func:`kamambare.gait.grid.coarse_warm_start`).  ``method``: the method
+    for those solves (None: the scenario's); "coupled" skips §6.4's check and the fixed point, for
+    a stage whose first plan was the coupled SQP's without a fixed point (its check failed)."""
+
+    stage: str
+    t_f: float
+    W: dict[str, np.ndarray]
+    method: str | None = None
+
+    def for_problem(self, problem: StageProblem) -> np.ndarray | None:
+        """(N, n) in the problem's joint order, or None where it does not fit: another stage, another
+        t_f (an attempt of the t_f rule the first plan did not end at), other joints or another N."""
+        if problem.name != self.stage or abs(problem.t_f - self.t_f) > 1e-12 * max(1.0, abs(self.t_f)):
+            return None
+        cols = [self.W.get(name) for name in problem.joint_names]
+        if any(c is None or c.shape != (problem.N,) for c in cols):
+            return None
+        return np.column_stack(cols)  # type: ignore[arg-type]
+
+
+_WARM: ContextVar[WarmStart | None] = ContextVar("kamambare_warm_start", default=None)
+
+
+@contextmanager
+def warm_started(warm: WarmStart | None) -> Iterator[None]:
+    """Within the block, the solves of ``warm.stage`` that it fits start their SQP from it."""
+    token = _WARM.set(warm)
+    try:
+        yield
+    finally:
+        _WARM.reset(token)
+
+
 def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSolution:
     """The stage's optimisation, by the scenario's method (:func:`kamambare.optimise.coupled.solve_stage`;
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
-    energy is reported beside)."""
+    energy is reported beside).  Within :func:`warm_started` the coupled SQP starts from the
+    warm start where it fits (with the ideal drive; the drive model's continuation starts cold)."""
     opt = ctx.scenario.optimizer
     drive = getattr(ctx.scenario, "drive", None)  # [drive]; None or ideal: the thesis's drive
+    warm = _WARM.get()
+    W0 = warm.for_problem(problem) if warm is not None else None
+    method = (warm.method or opt.method) if (warm is not None and W0 is not None) else opt.method
 
-    def solve(p: StageProblem, ld: object) -> StageSolution:
-        return solve_stage(p, ld, method=opt.method, xi=opt.xi, max_iterations=opt.max_iterations,  # type: ignore[arg-type]
+    def solve(p: StageProblem, ld: object, W0: np.ndarray | None = None) -> StageSolution:
+        return solve_stage(p, ld, method=method, xi=opt.xi, max_iterations=opt.max_iterations,  # type: ignore[arg-type]
                            coupled_max_iterations=opt.max_iterations, compare=True,
-                           formulation=opt.formulation)
+                           formulation=opt.formulation, W0=W0)
 
     spec = next((s for s in getattr(ctx.scenario, "stages", ()) if s.name == problem.name), None)
     nodes = getattr(spec, "switch_nodes", None)
@@ -91,7 +136,7 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
         drive = replace(drive, switch_nodes=nodes)
     try:
         if drive is None or drive.torque_is_ideal:
-            return solve(problem, load)
+            return solve(problem, load, W0)
         # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
         return solve_with_drive(problem, load, drive, solve)
     finally:

@@ -45,10 +45,25 @@ def _path_breach(problem: StageProblem, fp: StageSolution) -> str | None:
     return None if worst >= -1e-9 else f"it breaks its clearance by {-worst:.4g} m"
 
 
+def feasible_start(problem: StageProblem, built, W0: np.ndarray) -> np.ndarray | None:  # type: ignore[no-untyped-def]
+    """W0 (N, n) [A] moved to the nearest point that meets each joint's linear constraints (the ends,
+    via-points and window: min Σ (w − w0)², the joint's own QP with c = −w0), or None when a QP finds
+    none.  (The current and voltage bounds of that QP are the true ones shifted by w0 + c(τ); they
+    are the coupled problem's nonlinear rows, which the SQP meets itself.)  A start that misses the
+    ends makes the banded SQP's first line search fail (the grid check's averaged start misses them
+    by up to 0.01 rad), so the warm start is given to it this way."""
+    qps = built.qps if hasattr(built, "qps") else built[1]
+    tau = -problem.motor.K_m * W0 / problem.r  # c = r τ / K_m = −w0
+    try:
+        return np.column_stack([qp.solve(tau[:, b]).w for b, qp in enumerate(qps)])
+    except LimitsError:
+        return None
+
+
 def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto", xi: float = 1e-7,
                 max_iterations: int = 100, certify: bool = True, compare: bool = False,
                 certificate_samples: int = 0, coupled_max_iterations: int | None = None,
-                formulation: str = "banded") -> StageSolution:
+                formulation: str = "banded", W0: np.ndarray | None = None) -> StageSolution:
     """Plan one stage by ``method``:
 
     * "fixed-point": the thesis's loop alone; NotConvergedError when it does not
@@ -67,6 +82,11 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
     ``coupled_max_iterations`` the SQP's steps (None: :func:`solve_coupled`'s default).
     ``formulation``: "banded" (states as variables, linear in N, the default) or "dense"
     (the condensed reference; same optima, see :data:`kamambare.optimise.fixed_point.FORMULATIONS`).
+    ``W0``: a warm start (N, n) [A] (w = u / K_m per interval) for the coupled SQP where it would
+    start from the QPs at T⁰ ("coupled"; "auto" when the fixed point was not run or failed): the
+    SQP runs from W0 first, and from where it started before when that run does not converge.
+    §6.4's check and the fixed point run as without it: they decide which method plans the stage
+    (the grid check's N/2 plan, :mod:`kamambare.gait.grid`, starts from the N plan this way).
     """
     sqp = {} if coupled_max_iterations is None else {"max_iterations": int(coupled_max_iterations)}
     if method not in ("auto", "fixed-point", "coupled"):
@@ -74,8 +94,17 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
     t0 = time.perf_counter()
     built = build(problem, formulation)  # once: the check, the loop and the SQP share the QPs
     mats = built if formulation == "banded" else built[0]
+    if W0 is not None:
+        W0 = np.asarray(W0, float)
+        if W0.shape != (problem.N, len(problem.joints)) or not np.all(np.isfinite(W0)):
+            raise InputError(f"the warm start W0 has shape {W0.shape} (or is not finite); the stage needs "
+                             f"({problem.N}, {len(problem.joints)})", stage=problem.name)
+    if W0 is not None:
+        W0 = feasible_start(problem, built, W0)
     if method == "coupled":
-        co = solve_coupled(problem, load, mats=mats, **sqp)
+        co = solve_coupled(problem, load, W0=W0, mats=mats, **sqp)
+        if W0 is not None and not co.converged:
+            co = solve_coupled(problem, load, mats=mats, **sqp)
         if not co.converged:
             raise_unsolved(problem, co)
         co.t_proc_s = time.perf_counter() - t0
@@ -126,6 +155,8 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
     if fp is not None and np.all(np.isfinite(fp.w)):
         co = solve_coupled(problem, load, W0=fp.w, mats=mats, **sqp)
     assert check is not None  # "auto" (the other methods returned above)
+    if (co is None or not co.converged) and W0 is not None:
+        co = solve_coupled(problem, load, W0=W0, mats=mats, **sqp)
     if co is None or not co.converged:
         co = solve_coupled(problem, load, W0=check.W0, mats=mats, **sqp)
     if not co.converged:
