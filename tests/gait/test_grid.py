@@ -146,3 +146,66 @@ def test_the_drive_sampled_at_t_j_does_not(driven_swing_losses):
     4.5 % from N = 100 to 200 (first order; 11 % below its continuous-time loss at N = 100)."""
     e = driven_swing_losses
     assert abs(e["end", 200] - e["end", 100]) / e["end", 200] > 0.02
+
+
+class _Recording:
+    """A stage whose plans are kept (check_grid's second plan is otherwise not returned)."""
+
+    def __init__(self, stage):
+        self.stage, self.spec, self.plans = stage, stage.spec, []
+
+    def plan(self, ctx, start):
+        out = self.stage.plan(ctx, start)
+        self.plans.append(out[0])
+        return out
+
+
+@pytest.mark.parametrize("name, cold_k, warm_k", [("II (l=2)", 6, 3), ("III (l=2,4)", 24, 14)])
+def test_the_half_plan_from_the_N_plan_reaches_the_cold_loss_in_fewer_iterations(name, cold_k, warm_k):
+    """The default check's N/2 plan warm-started from the N plan (grid.coarse_warm_start) reaches the
+    cold start's N/2 Joule loss (measured within 5e-14 relative on all 8 stages) in fewer SQP
+    iterations (measured: a swing 6 -> 3, III (l=2,4) 24 -> 14).  It fails when the start is wrong:
+    from the fine intervals 0..N/2-1 instead of the pairs (2k, 2k+1) the swing's warm plan took 5
+    iterations and III (l=2,4)'s 26 (measured), and a start that is not used at all takes the cold
+    count."""
+    from kamambare.gait.grid import coarse_warm_start
+
+    ctx, stage, start = _plan_default(name)
+    ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(ctx.scenario.optimizer,
+                                                                         grid_reference="half")))
+    res, _ = stage.plan(ctx, start)
+    warm = coarse_warm_start(res, ctx.motor.K_m)
+    assert warm is not None and warm.method == "coupled" and set(warm.W) == {
+        js.name for js in res.joints if js.role == "independent"}
+    k, est = {}, {}
+    for label in ("cold", "warm"):
+        rec = _Recording(stage)
+        check_grid(ctx, rec, start, replace(res, notes=list(res.notes)), warm=label == "warm")
+        (other,) = rec.plans
+        assert other.N == res.N // 2 and other.converged
+        k[label], est[label] = other.iterations, other.energy_balance["stage"]["joule_J"]
+    assert est["warm"] == pytest.approx(est["cold"], rel=1e-9, abs=0.0)
+    assert k["cold"] >= cold_k - 1 and k["warm"] <= warm_k + 1 and k["warm"] < k["cold"], k
+
+
+def test_the_coarse_warm_start_is_the_mean_of_each_pair_of_fine_intervals():
+    """coarse_warm_start against a hand computation: w = u / K_m per joint, coarse interval k the mean
+    of fine 2k and 2k+1; the dependent joints are not in it; an odd N gives none."""
+    from kamambare.gait.grid import coarse_warm_start
+    from kamambare.optimise.stage_result import JointSeries
+
+    def series(name, role, u):
+        z = np.zeros(len(u))
+        return JointSeries(name=name, role=role, I_max=1.0, theta_min=-1.0, theta_max=1.0, theta=np.zeros(len(u) + 1),
+                           dtheta=np.zeros(len(u) + 1), ddtheta=z, u=np.asarray(u, float), tau_load=z, current=z,
+                           voltage=z)
+
+    res = StageResult(name="S", kind="support", legs=(1, 3), grounded=(1, 3), method="coupled-sqp", t_f=2.0, N=4,
+                      converged=True)
+    res.joints = [series("a", "independent", [1.0, 3.0, 5.0, 9.0]), series("d", "dependent", [1.0, 1.0, 1.0, 1.0])]
+    ws = coarse_warm_start(res, K_m=0.5)
+    assert ws.stage == "S" and ws.t_f == 2.0 and set(ws.W) == {"a"} and ws.method == "coupled"
+    np.testing.assert_allclose(ws.W["a"], [4.0, 14.0], rtol=0, atol=1e-15)  # ((1+3)/2, (5+9)/2) / 0.5
+    res.fixed_point_joule_energy_J = 1.0  # a fixed point ran: the N/2 plan by the scenario's method
+    assert coarse_warm_start(res, K_m=0.5).method is None
+    assert coarse_warm_start(replace(res, N=3, joints=[series("a", "independent", [1.0, 2.0, 3.0])]), 0.5) is None
