@@ -7,7 +7,7 @@ Per stage it plans the stage at its default N once, then its N/2 plan ``--runs``
 [s] (``time.process_time``, one process, one BLAS thread), and both N/2 Joule losses with their
 relative difference.  Usage:
 
-    python benchmarks/bench_grid_warm.py [--runs 3] [--stage NAME]
+    python benchmarks/bench_grid_warm.py [--runs 3] [--stage NAME] [--drive]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--stage", action="append", default=None)
+    ap.add_argument("--drive", action="store_true", help="the RS-540 / 70103 drive model (default: the scenario's ideal)")
     args = ap.parse_args()
     from kamambare.gait.grid import coarse_warm_start, joule
     from kamambare.gait.planner import build_walk, stage_with_start
@@ -31,6 +32,10 @@ def main() -> None:
 
     sc = default_scenario()
     sc = replace(sc, optimizer=replace(sc.optimizer, grid_check=False))
+    if args.drive:
+        from kamambare.mechanics.drive import DriveParams
+
+        sc = replace(sc, drive=DriveParams())
     names = args.stage or [s.spec.name for s in build_walk(sc)]
     print(f"{'stage':12s} {'N':>4s} {'k cold':>6s} {'k warm':>6s} {'CPU cold[s]':>11s} {'CPU warm[s]':>11s} "
           f"{'E_J cold [J]':>18s} {'E_J warm [J]':>18s} {'rel diff':>9s}")

@@ -118,7 +118,8 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     """The stage's optimisation, by the scenario's method (:func:`kamambare.optimise.coupled.solve_stage`;
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
     energy is reported beside).  Within :func:`warm_started` the coupled SQP starts from the
-    warm start where it fits (with the ideal drive; the drive model's continuation starts cold)."""
+    warm start where it fits (with a drive model: its first, ideal-drive solve; the continuation then
+    starts from that solve's optimum as without it)."""
     opt = ctx.scenario.optimizer
     drive = getattr(ctx.scenario, "drive", None)  # [drive]; None or ideal: the thesis's drive
     warm = _WARM.get()
@@ -138,7 +139,7 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
         if drive is None or drive.torque_is_ideal:
             return solve(problem, load, W0)
         # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
-        return solve_with_drive(problem, load, drive, solve)
+        return solve_with_drive(problem, load, drive, lambda p, ld: solve(p, ld, W0))
     finally:
         progress.stage_solved(problem.name)  # the progress lines stop reporting it as in progress
 

@@ -209,3 +209,20 @@ def test_the_coarse_warm_start_is_the_mean_of_each_pair_of_fine_intervals():
     res.fixed_point_joule_energy_J = 1.0  # a fixed point ran: the N/2 plan by the scenario's method
     assert coarse_warm_start(res, K_m=0.5).method is None
     assert coarse_warm_start(replace(res, N=3, joints=[series("a", "independent", [1.0, 2.0, 3.0])]), 0.5) is None
+
+
+def test_a_warm_start_is_used_only_where_it_fits():
+    """WarmStart.for_problem: the columns in the problem's joint order; None for another stage, another
+    t_f (an attempt of the t_f rule the N plan did not end at), another N or a joint it lacks."""
+    from types import SimpleNamespace
+
+    from kamambare.gait.stage import WarmStart
+
+    ws = WarmStart(stage="S", t_f=40.0, W={"a": np.arange(3.0), "b": -np.arange(3.0)})
+
+    def problem(name="S", t_f=40.0, N=3, joints=("b", "a")):
+        return SimpleNamespace(name=name, t_f=t_f, N=N, joint_names=joints)
+
+    np.testing.assert_array_equal(ws.for_problem(problem()), np.column_stack([-np.arange(3.0), np.arange(3.0)]))
+    for p in (problem(name="T"), problem(t_f=50.0), problem(N=4), problem(joints=("a", "c"))):
+        assert ws.for_problem(p) is None
