@@ -22,7 +22,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--stage", action="append", default=None)
-    ap.add_argument("--drive", action="store_true", help="the RS-540 / 70103 drive model (default: the scenario's ideal)")
+    ap.add_argument("--drive", action="store_true",
+                    help="the RS-540 / 70103 drive model (default: the scenario's ideal); its N/2 plans start cold")
     args = ap.parse_args()
     from kamambare.gait.grid import coarse_warm_start, joule
     from kamambare.gait.planner import build_walk, stage_with_start

@@ -118,12 +118,12 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     """The stage's optimisation, by the scenario's method (:func:`kamambare.optimise.coupled.solve_stage`;
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
     energy is reported beside).  Within :func:`warm_started` the coupled SQP starts from the
-    warm start where it fits (with a drive model: its first, ideal-drive solve; the continuation then
-    starts from that solve's optimum as without it)."""
+    warm start where it fits, with the ideal drive only (a drive model's solves start cold)."""
     opt = ctx.scenario.optimizer
     drive = getattr(ctx.scenario, "drive", None)  # [drive]; None or ideal: the thesis's drive
     warm = _WARM.get()
-    W0 = warm.for_problem(problem) if warm is not None else None
+    ideal = drive is None or drive.torque_is_ideal
+    W0 = warm.for_problem(problem) if (warm is not None and ideal) else None
     method = (warm.method or opt.method) if (warm is not None and W0 is not None) else opt.method
 
     def solve(p: StageProblem, ld: object, W0: np.ndarray | None = None) -> StageSolution:
@@ -136,10 +136,12 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     if drive is not None and nodes is not None:  # the stage's own [[stages]] switch_nodes
         drive = replace(drive, switch_nodes=nodes)
     try:
-        if drive is None or drive.torque_is_ideal:
+        if ideal:
             return solve(problem, load, W0)
         # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
-        return solve_with_drive(problem, load, drive, lambda p, ld: solve(p, ld, W0))
+        # (cold: warm-started, the ideal solve of IV (l=1) at N/2 led the continuation to another
+        # optimum under the RS-540 / 70103 drive, 0.6 % above the cold start's; README, "The grid")
+        return solve_with_drive(problem, load, drive, solve)
     finally:
         progress.stage_solved(problem.name)  # the progress lines stop reporting it as in progress
 

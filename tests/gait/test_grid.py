@@ -226,3 +226,28 @@ def test_a_warm_start_is_used_only_where_it_fits():
     np.testing.assert_array_equal(ws.for_problem(problem()), np.column_stack([-np.arange(3.0), np.arange(3.0)]))
     for p in (problem(name="T"), problem(t_f=50.0), problem(N=4), problem(joints=("a", "c"))):
         assert ws.for_problem(p) is None
+
+
+@pytest.mark.parametrize("ideal", [True, False])
+def test_the_warm_start_reaches_the_solver_with_the_ideal_drive_only(monkeypatch, ideal):
+    """stage._solve passes a fitting warm start (W0 and its method) to solve_stage with the ideal
+    drive; under a drive model the solves start cold with the scenario's method (warm-started, IV (l=1)
+    at N/2 ended 0.6 % above the cold start's optimum)."""
+    from types import SimpleNamespace
+
+    import kamambare.gait.stage as stage_mod
+    from kamambare.mechanics.drive import DriveParams
+
+    seen = {}
+    monkeypatch.setattr(stage_mod, "solve_stage", lambda p, ld, **kw: seen.update(kw) or "solution")
+    monkeypatch.setattr(stage_mod, "solve_with_drive", lambda p, ld, drive, solve: solve(p, ld))
+    opt = SimpleNamespace(method="auto", xi=1e-7, max_iterations=17, formulation="banded")
+    ctx = SimpleNamespace(scenario=SimpleNamespace(optimizer=opt, drive=DriveParams.ideal() if ideal else DriveParams()))
+    problem = SimpleNamespace(name="S", t_f=40.0, N=2, joint_names=("a",))
+    with stage_mod.warm_started(stage_mod.WarmStart("S", 40.0, {"a": np.ones(2)}, method="coupled")):
+        assert stage_mod._solve(problem, None, ctx) == "solution"
+    if ideal:
+        assert seen["method"] == "coupled"
+        np.testing.assert_array_equal(seen["W0"], np.ones((2, 1)))
+    else:
+        assert seen["method"] == "auto" and seen["W0"] is None
