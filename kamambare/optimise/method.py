@@ -99,7 +99,7 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
         if W0.shape != (problem.N, len(problem.joints)) or not np.all(np.isfinite(W0)):
             raise InputError(f"the warm start W0 has shape {W0.shape} (or is not finite); the stage needs "
                              f"({problem.N}, {len(problem.joints)})", stage=problem.name)
-    if W0 is not None:
+    if method == "coupled" and W0 is not None:
         W0 = feasible_start(problem, built, W0)
     if method == "coupled":
         co = solve_coupled(problem, load, W0=W0, mats=mats, **sqp)
@@ -156,7 +156,9 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
         co = solve_coupled(problem, load, W0=fp.w, mats=mats, **sqp)
     assert check is not None  # "auto" (the other methods returned above)
     if (co is None or not co.converged) and W0 is not None:
-        co = solve_coupled(problem, load, W0=W0, mats=mats, **sqp)
+        W0 = feasible_start(problem, built, W0)  # (here: the check and the loop saw the QPs as without it)
+        if W0 is not None:
+            co = solve_coupled(problem, load, W0=W0, mats=mats, **sqp)
     if co is None or not co.converged:
         co = solve_coupled(problem, load, W0=check.W0, mats=mats, **sqp)
     if not co.converged:
