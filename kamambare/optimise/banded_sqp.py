@@ -94,6 +94,63 @@ WARM_STEPS = 2
 BORDER_MAX = 16
 
 
+class CSCPattern:
+    """A fixed COO pattern (rows, cols) of a sparse matrix, converted to CSC once: :meth:`csc`
+    gives ``sp.csc_matrix((vals, (rows, cols)), shape)`` for any values in the pattern's order
+    (duplicates summed, explicit zeros kept) without scipy's per-call COO checks, index-type
+    conversions and sort.  Measured on the swing at N = 100: the SQP's matrices are rebuilt
+    ≈ 30 times a solve and the COO path's Python overhead was ≈ 15 % of the solve.
+
+    ``order``: the COO entries in CSC order (column, then row; stable), ``starts``: the first
+    entry of each distinct (row, column) in that order; ``row``, ``col`` (nnz,): the CSC
+    entries' coordinates."""
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> None:
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        cols = np.asarray(cols, dtype=np.int64).reshape(-1)
+        if rows.shape != cols.shape:
+            raise ValueError(f"pattern rows {rows.shape} and columns {cols.shape} differ in length")
+        if rows.size and (rows.min() < 0 or cols.min() < 0 or rows.max() >= shape[0] or cols.max() >= shape[1]):
+            raise ValueError(f"pattern index outside the shape {shape}")
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.size = rows.size
+        self.order = np.lexsort((rows, cols))
+        r, c = rows[self.order], cols[self.order]
+        first = np.ones(r.size, bool)
+        first[1:] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
+        self.starts = np.flatnonzero(first)
+        self.duplicates = self.starts.size != r.size
+        idx = np.int32 if max(self.shape + (r.size,)) < 2 ** 31 - 1 else np.int64
+        self.row, self.col = r[first], c[first]
+        self.indices = self.row.astype(idx)
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.col, minlength=self.shape[1]))]).astype(idx)
+
+    def values(self, vals: np.ndarray) -> np.ndarray:
+        """The CSC data for the COO values ``vals`` (in the pattern's order)."""
+        vals = np.asarray(vals, dtype=float).reshape(-1)
+        if vals.size != self.size:
+            raise ValueError(f"{vals.size} values for a pattern of {self.size} entries")
+        v = vals[self.order]
+        return np.add.reduceat(v, self.starts) if self.duplicates and v.size else v
+
+    def csc(self, vals: np.ndarray) -> sp.csc_matrix:
+        return self.matrix(self.values(vals))
+
+    def matrix(self, data: np.ndarray) -> sp.csc_matrix:
+        """The CSC matrix of this pattern with ``data`` in CSC order (shared index arrays)."""
+        M = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape, copy=False)
+        M.has_sorted_indices = True
+        M.has_canonical_format = True
+        return M
+
+    def holds(self, M) -> bool:  # type: ignore[no-untyped-def]
+        """Is M a CSC matrix of exactly this pattern (its data then in this pattern's order)?"""
+        return (isinstance(M, sp.csc_matrix) and M.shape == self.shape
+                and (M.indices is self.indices or (M.indices.size == self.indices.size
+                                                   and np.array_equal(M.indices, self.indices)
+                                                   and np.array_equal(M.indptr, self.indptr))))
+
+
 class BandedState:
     """Everything evaluated at one iterate: W, θ, θ̇ (N, n) variables; θ̈, τ, i, V (N, n).
     ``idep`` (N, m): the dependent motors' currents of a closed chain (in f), ``Jdep`` their
@@ -154,10 +211,11 @@ class BandedSQP:
         self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
         self._rho_last = 0.0
         self._rho_used = 0.0  # f ρ₀ of the rung reduced_pd found (P + f ρ₀ AᵀA positive definite)
-        self._AtA_coo: tuple | None = None
         self._ab_AtA: np.ndarray | None = None
         Ac = self.Aeq.tocoo()
         self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
+        self._Aeq_csr = self.Aeq.tocsr()
+        self._Aeq_csr.sort_indices()
         self._csr_cache: tuple | None = None  # (G, G as CSR, P as COO) of the subproblem being solved
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
@@ -166,6 +224,19 @@ class BandedSQP:
         self.J_cols = np.broadcast_to(cl[:, None, :], (N, n, 3 * n)).reshape(-1)
         self.B_rows = np.broadcast_to(cl[:, :, None], (N, 3 * n, 3 * n)).reshape(-1)
         self.B_cols = np.broadcast_to(cl[:, None, :], (N, 3 * n, 3 * n)).reshape(-1)
+        # their CSC forms, computed once (qp_data assembles every iteration's matrices from them)
+        self.J_pattern = CSCPattern(self.J_rows, self.J_cols, (n * N, self.nz))
+        self.B_pattern = CSCPattern(self.B_rows, self.B_cols, (self.nz, self.nz))
+        # P + ρ AᵀA (augmented): P's CSC entries, then AᵀA's
+        AtAc = self.AtA.tocoo()
+        self._AtA_coo = (AtAc.row, AtAc.col, AtAc.data)
+        self.aug_pattern = CSCPattern(np.concatenate([self.B_pattern.row, AtAc.row]),
+                                      np.concatenate([self.B_pattern.col, AtAc.col]), (self.nz, self.nz))
+        # P's lower band in LAPACK's storage (reduced_pd): the flat position of each CSC entry of
+        # B's pattern on or below the diagonal
+        bp = self.B_pattern
+        self._B_low = bp.row >= bp.col
+        self._B_band_flat = (bp.row[self._B_low] - bp.col[self._B_low]) * self.nz + bp.col[self._B_low]
         # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
         dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
         g_rows = [self.J_rows, n * N + self.J_rows, n * N + np.arange(n * N)]
@@ -179,6 +250,7 @@ class BandedSQP:
             n_g += m_cap * N
         self.G_index = (np.concatenate(g_rows), np.concatenate(g_cols))
         self.G_shape = (n_g, self.nz)
+        self.G_pattern = CSCPattern(*self.G_index, self.G_shape)
         # x = [θ (n), θ̇ (n), θ̈ (n)] = T z_loc, z_loc = [w_b, θ_b, θ̇_b]_b  (the load's Hessian basis)
         T = np.zeros((3 * n, 3 * n))
         for b in range(n):
@@ -294,8 +366,8 @@ class BandedSQP:
     # --- one subproblem -------------------------------------------------------------------
     def qp_data(self, s: BandedState, Jl: np.ndarray, Bl: np.ndarray):  # type: ignore[no-untyped-def]
         N, n = self.N, self.n
-        Ji = sp.csc_matrix((Jl.reshape(-1), (self.J_rows, self.J_cols)), shape=(n * N, self.nz))
-        P = sp.csc_matrix((Bl.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz))
+        Ji = self.J_pattern.csc(Jl)
+        P = self.B_pattern.csc(Bl)
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
         q = 2.0 * (Ji.T @ ivec)
@@ -312,7 +384,7 @@ class BandedSQP:
             data.append((Pm[:, None, :, None] * Jl[None]).reshape(-1))
             h_l.append(np.full(m * N, -INF))
             h_u.append(self.cap - (Pm @ s.i.T).reshape(-1))
-        G = sp.csc_matrix((np.concatenate(data), self.G_index), shape=self.G_shape)
+        G = self.G_pattern.csc(np.concatenate(data))
         if self.paths:  # lower − g ≤ ∂g/∂θ_j dθ_j (the path constraints' block)
             Jp = self.paths.jacobian_theta(s.paths)
             jr = self.paths.sample_of_row()
@@ -364,11 +436,12 @@ class BandedSQP:
         PIQP can solve — the true subproblem, not a convexified one.  The pattern is P's and AᵀA's
         union whatever ρ (explicit zeros kept), so that PIQP's update applies between iterations."""
         P, q, beq = data[:3]
-        Pc = P.tocoo()
-        if self._AtA_coo is None:
-            C = self.AtA.tocoo()
-            self._AtA_coo = (C.row, C.col, C.data)
         ar, ac, av = self._AtA_coo
+        if self.B_pattern.holds(P):  # (every P of the SQP: the fixed pattern's CSC, no conversion)
+            Pa = self.aug_pattern.csc(np.concatenate([P.data, rho * av]))
+            qa = q - rho * (self.Aeq.T @ beq) if rho else q
+            return (Pa, qa, *data[2:])
+        Pc = P.tocoo()
         Pa = sp.csc_matrix((np.concatenate([Pc.data, rho * av]),
                             (np.concatenate([Pc.row, ar]), np.concatenate([Pc.col, ac]))), shape=P.shape)
         qa = q - rho * (self.Aeq.T @ beq) if rho else q
@@ -376,6 +449,10 @@ class BandedSQP:
 
     def _lower_band(self, M) -> np.ndarray:  # type: ignore[no-untyped-def]
         """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz)."""
+        if self.B_pattern.holds(M):  # P of the fixed pattern: its entries' band positions known
+            ab = np.zeros((self.bw + 1) * self.nz)
+            ab[self._B_band_flat] = M.data[self._B_low]
+            return ab.reshape(self.bw + 1, self.nz)
         C = M.tocoo()
         low = C.row >= C.col
         flat = (C.row[low] - C.col[low]) * self.nz + C.col[low]
@@ -445,18 +522,10 @@ class BandedSQP:
                 return self._bordered(data, base, ig, ix, ag, ax, e, addg, remg, addx, remx)
         # K = [P Eᵀ; E 0], E = [Aeq; G's active rows; unit rows of the active bounds], as one COO
         if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[3] is not P:
-            Pc = P.tocoo()
-            self._csr_cache = (G, G.tocsr(), (Pc.row, Pc.col, Pc.data), P)
-        m = neq + ig.size + ix.size
-        Gs = self._csr_cache[1][ig].tocoo()
-        pr, pc, pv = self._csr_cache[2]
-        ar, ac, av = self._Aeq_coo
-        er = np.concatenate([ar, neq + Gs.row, neq + ig.size + np.arange(ix.size)])
-        ec = np.concatenate([ac, Gs.col, ix])
-        ev = np.concatenate([av, Gs.data, np.ones(ix.size)])
-        K = sp.csc_matrix((np.concatenate([pv, ev, ev]),
-                           (np.concatenate([pr, nz + er, ec]), np.concatenate([pc, ec, nz + er]))),
-                          shape=(nz + m, nz + m))
+            Gr = G.tocsr()
+            Gr.sort_indices()
+            self._csr_cache = (G, Gr, None, P)
+        K = self.kkt_matrix(P, self._csr_cache[1], ig, ix)
         lu = sparse_lu(K)
         if lu is None:  # singular
             return None
@@ -467,6 +536,65 @@ class BandedSQP:
             return None
         self._kkt_base = {"P": P, "G": G, "ig": ig, "ix": ix, "lu": lu}
         return sol
+
+    def kkt_matrix(self, P, Gr, ig: np.ndarray, ix: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
+        """K = [P Eᵀ; E 0], E = [Aeq; G's rows ig; unit rows of the bounds ix] (Gr: G as CSR), in
+        CSC assembled directly: K's first nz columns are P's columns followed by E's (E's entries
+        sorted by column, one stable argsort), its last m columns are E's rows (CSR: already in
+        order).  The same matrix as the COO assembly :meth:`kkt_matrix_coo` (tested), without
+        its conversion's checks and sort of P's entries (the KKT matrix is formed for every
+        factorisation: ≈ 10 a solve on the swing at N = 100)."""
+        nz, neq = self.nz, self.Aeq.shape[0]
+        Ar = self._Aeq_csr
+        ig = np.asarray(ig, dtype=np.int64)
+        ix = np.asarray(ix, dtype=np.int64)
+        lens_g = (Gr.indptr[ig + 1] - Gr.indptr[ig]).astype(np.int64)
+        n_g = int(lens_g.sum())
+        pos = np.repeat(Gr.indptr[ig].astype(np.int64) - (np.cumsum(lens_g) - lens_g), lens_g) + np.arange(n_g)
+        e_cols = np.concatenate([Ar.indices, Gr.indices[pos], ix]).astype(np.int64)
+        e_vals = np.concatenate([Ar.data, Gr.data[pos], np.ones(ix.size)])
+        e_len = np.concatenate([np.diff(Ar.indptr), lens_g, np.ones(ix.size, np.int64)])
+        m = neq + ig.size + ix.size
+        e_row = np.repeat(np.arange(m), e_len)
+        # the first nz columns: P's column c, then E's entries of column c (rows nz + r, sorted)
+        order = np.argsort(e_cols, kind="stable")
+        cnt_e = np.bincount(e_cols, minlength=nz)
+        cnt_p = np.diff(P.indptr).astype(np.int64)
+        left_ptr = np.concatenate([[0], np.cumsum(cnt_p + cnt_e)])
+        n_left = int(left_ptr[-1])
+        ind = np.empty(n_left + e_cols.size, np.int64)
+        dat = np.empty(n_left + e_cols.size)
+        p_col = np.repeat(np.arange(nz), cnt_p)
+        p_dst = left_ptr[p_col] + (np.arange(p_col.size) - P.indptr[p_col])
+        ind[p_dst] = P.indices
+        dat[p_dst] = P.data
+        ec = e_cols[order]
+        e_start = np.concatenate([[0], np.cumsum(cnt_e)])
+        e_dst = left_ptr[ec] + cnt_p[ec] + (np.arange(ec.size) - e_start[ec])
+        ind[e_dst] = nz + e_row[order]
+        dat[e_dst] = e_vals[order]
+        # the last m columns: E's rows
+        ind[n_left:] = e_cols
+        dat[n_left:] = e_vals
+        indptr = np.concatenate([left_ptr, n_left + np.cumsum(e_len)])
+        idx = np.int32 if ind.size < 2 ** 31 - 1 and nz + m < 2 ** 31 - 1 else np.int64
+        K = sp.csc_matrix((dat, ind.astype(idx), indptr.astype(idx)), shape=(nz + m, nz + m), copy=False)
+        K.has_sorted_indices = True
+        return K
+
+    def kkt_matrix_coo(self, P, Gr, ig: np.ndarray, ix: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
+        """The KKT matrix of :meth:`kkt_matrix`, assembled straightforwardly (one COO): the reference."""
+        nz, neq = self.nz, self.Aeq.shape[0]
+        m = neq + ig.size + ix.size
+        Gs = Gr[ig].tocoo()
+        Pc = P.tocoo()
+        ar, ac, av = self._Aeq_coo
+        er = np.concatenate([ar, neq + Gs.row, neq + ig.size + np.arange(ix.size)])
+        ec = np.concatenate([ac, Gs.col, ix])
+        ev = np.concatenate([av, Gs.data, np.ones(ix.size)])
+        return sp.csc_matrix((np.concatenate([Pc.data, ev, ev]),
+                              (np.concatenate([Pc.row, nz + er, ec]), np.concatenate([Pc.col, ec, nz + er]))),
+                             shape=(nz + m, nz + m))
 
     def _bordered(self, data, base, ig, ix, ag, ax, e, addg, remg, addx, remx):  # type: ignore[no-untyped-def]
         """The bordered solve of :meth:`_kkt_solve` (None when its Schur complement is singular);
@@ -829,7 +957,7 @@ class BandedSQP:
                 Bc = _sym_blocks_psd(Bl, none_if_psd=True)  # each sample's block made PSD
                 if Bc is None:
                     return self.augmented(data, 0.0)
-                Pc = sp.csc_matrix((Bc.reshape(-1), (self.B_rows, self.B_cols)), shape=(self.nz, self.nz))
+                Pc = self.B_pattern.csc(Bc)
                 return self.augmented((Pc, *data[1:]), 0.0)
 
             fallback = None
