@@ -509,7 +509,6 @@ class BandedSQP:
         sparse LU.  The repairs of an active set change a few rows each (measured on the swing
         at N = 1000: 135, 7, 3, 1, 1, … rows, the window's arcs growing by a sample a repair)."""
         P, q, _, G = data[:4]
-        nz, neq = self.nz, self.Aeq.shape[0]
         base = self._kkt_base
         self._kkt_last_fresh = True
         if not fresh and base is not None and base["P"] is P and base["G"] is G:
