@@ -86,3 +86,46 @@ def test_sqp_matrices_equal_the_straightforward_assembly(cap) -> None:  # type: 
     ig, ix = cases[1]
     other = np.setdiff1d(np.arange(G.shape[0]), ig)[0]
     assert not _same(sqp.kkt_matrix(P, Gr, ig, ix), sqp.kkt_matrix_coo(P, Gr, np.sort(np.r_[ig[1:], other]), ix))
+
+
+def _kkt_case(N: int):  # type: ignore[no-untyped-def]
+    p, load = swing_problem(J_m=5e-6, N=N), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    sqp = BandedSQP(p, load, st)
+    s = sqp.evaluate(W0, th[1:], dth[1:], derivatives=True)
+    Jl = sqp.local_jacobian(s)
+    Bl = 2.0 * (Jl.transpose(0, 2, 1) @ Jl) + sqp.curvature(s, 2.0 * s.i)
+    P, _, _, G, *_ = sqp.qp_data(s, Jl, Bl)
+    Gr = G.tocsr()
+    # a regular active set (≤ 2 rows a sample of 3 free: K is non-singular): joint 0's current row
+    # at every 4th sample, joint 1's θ bound at every 5th
+    ig = sqp.row[::4, 0].copy()
+    ix = np.setdiff1d(sqp.col[::5, 1, 1], sqp.x_fixed)
+    g_last = np.array([Gr.indices[Gr.indptr[r]:Gr.indptr[r + 1]].max() for r in range(G.shape[0])])
+    return sqp, sqp.kkt_matrix(P, Gr, ig, ix), sqp.kkt_order(g_last // (3 * sqp.n), ig, ix)
+
+
+def test_kkt_banded_order_bandwidth_and_solve() -> None:
+    """The KKT matrix in :meth:`BandedSQP.kkt_order` has a bandwidth independent of N (it fails
+    for the unordered matrix, whose bandwidth is ≈ its size), and its LU in that order
+    (:func:`sparse_lu_ordered`) solves K x = b as COLAMD's LU does, for 1-D and 2-D b."""
+    from kamambare.optimise.sparse_lu import sparse_lu, sparse_lu_ordered
+
+    bands = []
+    for N in (40, 80):
+        _, K, perm = _kkt_case(N)
+        assert np.array_equal(np.sort(perm), np.arange(K.shape[0]))
+        C = K.tocoo()
+        inv = np.empty_like(perm)
+        inv[perm] = np.arange(perm.size)
+        bands.append((int(np.abs(inv[C.row] - inv[C.col]).max()), int(np.abs(C.row - C.col).max())))
+        rng = np.random.default_rng(1)
+        b = rng.standard_normal((K.shape[0], 3))
+        x_ref = sparse_lu(K).solve(b)
+        lu = sparse_lu_ordered(K, perm)
+        assert np.abs(lu.solve(b) - x_ref).max() <= 1e-10 * np.abs(x_ref).max()
+        assert np.abs(lu.solve(b[:, 0]) - x_ref[:, 0]).max() <= 1e-10 * np.abs(x_ref).max()
+    (band40, raw40), (band80, raw80) = bands
+    assert band40 == band80 < 60 < raw40 < raw80
