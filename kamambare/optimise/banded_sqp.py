@@ -55,7 +55,7 @@ from .banded import INF, BandedStage, build_banded_stage
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
-from .sparse_lu import sparse_lu, sparse_lu_ordered
+from .sparse_lu import sparse_lu
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
 #: than this [rad] (with the nonlinear limits met to 1e-9) ...
@@ -89,9 +89,6 @@ AUGMENT_MAX = 1e6
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
 WARM_STEPS = 2
-#: The KKT matrices are factorised in their banded order (:meth:`BandedSQP.kkt_order`, SuperLU
-#: without a fill-reducing ordering of its own), not by COLAMD.
-KKT_BANDED = True
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
 BORDER_MAX = 16
@@ -221,7 +218,6 @@ class BandedSQP:
         self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
         self._Aeq_csr = self.Aeq.tocsr()
         self._Aeq_csr.sort_indices()
-        self._Aeq_sample = np.maximum.reduceat(self._Aeq_csr.indices, self._Aeq_csr.indptr[:-1]) // (3 * n)
         self._csr_cache: tuple | None = None  # (G, G as CSR, P as COO) of the subproblem being solved
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
@@ -529,14 +525,9 @@ class BandedSQP:
         if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[3] is not P:
             Gr = G.tocsr()
             Gr.sort_indices()
-            # the sample of each of G's rows (its last column's): the KKT matrix's banded order
-            g_last = np.zeros(Gr.shape[0], np.int64)
-            nonempty = np.diff(Gr.indptr) > 0
-            if Gr.nnz:
-                g_last[nonempty] = np.maximum.reduceat(Gr.indices, Gr.indptr[:-1][nonempty])
-            self._csr_cache = (G, Gr, g_last // (3 * self.n), P)
+            self._csr_cache = (G, Gr, None, P)
         K = self.kkt_matrix(P, self._csr_cache[1], ig, ix)
-        lu = sparse_lu_ordered(K, self.kkt_order(self._csr_cache[2], ig, ix)) if KKT_BANDED else sparse_lu(K)
+        lu = sparse_lu(K)
         if lu is None:  # singular
             return None
         self.kkt_factorisations += 1
@@ -591,20 +582,6 @@ class BandedSQP:
         K = sp.csc_matrix((dat, ind.astype(idx), indptr.astype(idx)), shape=(nz + m, nz + m), copy=False)
         K.has_sorted_indices = True
         return K
-
-    def kkt_order(self, g_sample: np.ndarray, ig: np.ndarray, ix: np.ndarray) -> np.ndarray:
-        """The banded order of the KKT matrix of :meth:`kkt_matrix` (new position → old index):
-        per sample j, its 3n variables, then the multipliers of the rows whose last column is in
-        sample j (the ZOH rows of the step to j, G's rows at j, the bounds at j, the terminal and
-        via-point rows).  Its bandwidth is a few samples' variables whatever N: SuperLU in this
-        order without its own ordering (NATURAL) fills the band only.  Measured on the swing at
-        N = 100 (1618 rows): 1.7 ms a factorisation against 2.5–2.8 ms by COLAMD, L + U 35 k
-        non-zeros against 28 k."""
-        w = 3 * self.n
-        var = np.arange(self.nz) // w
-        rows = np.concatenate([self._Aeq_sample, g_sample[ig], np.asarray(ix) // w])
-        key = np.concatenate([2 * var, 2 * rows + 1])
-        return np.argsort(key, kind="stable")
 
     def kkt_matrix_coo(self, P, Gr, ig: np.ndarray, ix: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
         """The KKT matrix of :meth:`kkt_matrix`, assembled straightforwardly (one COO): the reference."""

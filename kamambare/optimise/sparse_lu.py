@@ -19,7 +19,6 @@ import tempfile
 import threading
 from typing import Any
 
-import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
@@ -30,40 +29,9 @@ _lock = threading.Lock()
 _capture: Any = None  # one unlinked temporary file per process, reused
 
 
-class PermutedLU:
-    """The LU of a symmetrically permuted matrix K[perm][:, perm], solving with K itself:
-    ``solve(b)`` (b of shape (n,) or (n, k)) returns K⁻¹ b."""
-
-    def __init__(self, lu: Any, perm: np.ndarray) -> None:
-        self.lu, self.perm = lu, perm
-        self.shape = lu.shape
-
-    def solve(self, b: np.ndarray) -> np.ndarray:
-        x = np.empty(np.shape(b))
-        x[self.perm] = self.lu.solve(np.ascontiguousarray(b[self.perm]))
-        return x
-
-
-def sparse_lu_ordered(K: sp.csc_matrix, perm: np.ndarray) -> Any:
-    """The LU of the CSC matrix K, factorised in the symmetric order ``perm`` (new position →
-    old index) without a fill-reducing ordering of SuperLU's own (``permc_spec="NATURAL"``):
-    for a KKT matrix whose rows and columns ``perm`` groups by sample (a banded matrix), the
-    band is the fill.  A :class:`PermutedLU`, or ``None`` when singular (as :func:`sparse_lu`)."""
-    perm = np.asarray(perm)
-    inv = np.empty_like(perm)
-    inv[perm] = np.arange(perm.size)
-    Kp = K[:, perm]
-    Kp.indices = inv[Kp.indices].astype(Kp.indices.dtype)
-    Kp.has_sorted_indices = False
-    Kp.sort_indices()
-    lu = sparse_lu(Kp, permc_spec="NATURAL")
-    return None if lu is None else PermutedLU(lu, perm)
-
-
-def sparse_lu(K: sp.spmatrix, permc_spec: str = "COLAMD") -> Any:
-    """``scipy.sparse.linalg.splu(K, permc_spec=permc_spec)`` (COLAMD by default), or ``None``
-    when K is singular (SuperLU's RuntimeError); BLAS ``xerbla`` lines printed during the call
-    are dropped."""
+def sparse_lu(K: sp.spmatrix) -> Any:
+    """``scipy.sparse.linalg.splu(K, permc_spec="COLAMD")``, or ``None`` when K is singular
+    (SuperLU's RuntimeError); BLAS ``xerbla`` lines printed during the call are dropped."""
     global _capture
     with _lock:
         if _capture is None:
@@ -78,7 +46,7 @@ def sparse_lu(K: sp.spmatrix, permc_spec: str = "COLAMD") -> Any:
         os.dup2(_capture.fileno(), 2)
         try:
             try:
-                return splu(K, permc_spec=permc_spec)
+                return splu(K, permc_spec="COLAMD")
             except RuntimeError:
                 return None
         finally:
