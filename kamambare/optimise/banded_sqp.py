@@ -35,7 +35,7 @@ the true subproblem's) where ρ is moderate, else the QP with each block made PS
 matrix is factorised by SuperLU (COLAMD); a repair that changes a few rows borders the last
 factorisation (Schur complement, refined) instead of factorising again; PIQP is set up once per
 stage and updated (the subproblems keep one sparsity pattern).  The constraint rows are assembled in one place,
-:meth:`BandedSQP.qp_data` (G's pattern fixed in ``__init__``: ``G_index``, ``G_sample``).
+:meth:`BandedSQP.qp_data` (the patterns of Jᵢ, P, G and P + ρ AᵀA fixed in ``__init__``, as :class:`CSCPattern`; the KKT matrix assembled in CSC directly, :meth:`BandedSQP.kkt_matrix`).
 The globalisation (ℓ1 merit, backtracking) and the step rules are those of the dense SQP; this one
 also stops at a first-order KKT point (:data:`KKT_TOL`) and, for a load without second derivatives,
 chooses between Gauss–Newton and the secant-augmented model at each step near the solution
