@@ -35,3 +35,16 @@ def test_xerbla_lines_are_dropped_other_output_kept_and_fd2_restored(capfd, monk
     err = capfd.readouterr().err
     assert "On entry to" not in err
     assert err == "a heartbeat line\nafter\n"
+
+
+def test_xerbla_lines_on_stdout_are_dropped_too(capfd, monkeypatch):
+    """The drive model's swings had SuperLU's BLAS complaints on fd 1, among the plan's output."""
+
+    def superlu_failing(K, permc_spec):
+        os.write(1, b" ** On entry to DTRSV  parameter number  6 had an illegal value\n")
+        os.write(1, b"a line of output\n")
+        raise RuntimeError("failed to factorize matrix")
+
+    monkeypatch.setattr(slu, "splu", superlu_failing)
+    assert slu.sparse_lu(sp.identity(3, format="csc")) is None
+    assert capfd.readouterr().out == "a line of output\n"
