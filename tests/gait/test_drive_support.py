@@ -17,6 +17,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from ideal_drive import real_drive_text
+from stage_capture import capture
 
 import kamambare.gait.stage as stage_mod
 from kamambare.gait.context import WalkContext, initial_state
@@ -29,10 +30,6 @@ from kamambare.mechanics.motor import invert_motor, zoh
 N = 40
 
 
-class _Captured(Exception):
-    pass
-
-
 @pytest.fixture(scope="module")
 def stage_one():
     """(problem, load, drive, solve) of stage I as the planner poses it at N = 40."""
@@ -42,20 +39,7 @@ def stage_one():
     ctx = WalkContext.from_scenario(sc)
     stage = build_walk(sc)[0]
     assert stage.spec.name == "I" and stage.spec.kind == "support"
-    got = {}
-    real = stage_mod.solve_with_drive
-
-    def grab(problem, load, drive, solve):  # type: ignore[no-untyped-def]
-        got["x"] = (problem, load, drive, solve)
-        raise _Captured
-
-    stage_mod.solve_with_drive = grab
-    try:
-        with pytest.raises(_Captured):
-            stage.plan(ctx, initial_state(ctx))
-    finally:
-        stage_mod.solve_with_drive = real
-    return got["x"]
+    return capture(stage_mod, "solve_with_drive", lambda: stage.plan(ctx, initial_state(ctx)))  # (problem, load, drive, solve)
 
 
 def exact_joule(problem, load, drive, sol) -> float:  # type: ignore[no-untyped-def]

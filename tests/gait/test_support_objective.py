@@ -12,43 +12,22 @@ independent motors counted, as before), the same check fails.
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 import pytest
 from scipy.linalg import null_space
+from stage_capture import stage_one_at
 
-import kamambare.gait.stage as stage_mod
-from kamambare.gait import plan_cycle
-from kamambare.gait.scenario import default_scenario_text, parse_scenario
 from kamambare.mechanics.dynamics import LoadSeries
 from kamambare.optimise.banded_sqp import solve_coupled_banded
 from kamambare.optimise.qp import build_stage_qps
 from kamambare.optimise.solution import assemble_solution
 
 
-class _Captured(Exception):
-    pass
-
-
 @pytest.fixture(scope="module")
 def stage_one():
-    """(problem, load) of stage I as the planner poses it (planning stops there)."""
-    real = stage_mod.solve_stage
-    got = {}
-
-    def grab(problem, load, **kw):  # type: ignore[no-untyped-def]
-        got["I"] = (problem, load)
-        raise _Captured
-
-    stage_mod.solve_stage = grab
-    try:
-        with pytest.raises(_Captured):
-            # at N = 100 (the default is 200 since the grid study): the property does not depend on N
-            plan_cycle(parse_scenario(re.sub(r"(?m)^N = \d+", "N = 100", default_scenario_text(), count=1)), jobs=1)
-    finally:
-        stage_mod.solve_stage = real
-    return got["I"]
+    """(problem, load) of stage I as the planner poses it (planning stops there), at N = 100 (the
+    default is 200 since the grid study): the property does not depend on N."""
+    return stage_one_at(100)
 
 
 class IndependentOnly:

@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from stage_capture import capture
 
 import kamambare.gait.stage as stage_mod
 from kamambare.errors import ScenarioError
@@ -20,10 +21,6 @@ from kamambare.gait.scenario import (
 )
 
 
-class _Captured(Exception):
-    pass
-
-
 def _problem(k: int, sc=None):  # type: ignore[no-untyped-def]
     """(problem, ctx, start) of stage k of the default cycle as the planner poses it."""
     sc = default_scenario() if sc is None else sc
@@ -32,19 +29,8 @@ def _problem(k: int, sc=None):  # type: ignore[no-untyped-def]
     st = initial_state(ctx)
     for s in stages[:k]:
         st = s.end_state(ctx, st)
-    got = {}
-
-    def grab(problem, load, **kw):  # type: ignore[no-untyped-def]
-        got["p"] = problem
-        raise _Captured
-
-    real, stage_mod.solve_stage = stage_mod.solve_stage, grab
-    try:
-        with pytest.raises(_Captured):
-            stages[k].plan(ctx, st)
-    finally:
-        stage_mod.solve_stage = real
-    return got["p"], ctx, st
+    problem = capture(stage_mod, "solve_stage", lambda: stages[k].plan(ctx, st))[0]
+    return problem, ctx, st
 
 
 def _urdf(model, name):  # type: ignore[no-untyped-def]

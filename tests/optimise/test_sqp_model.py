@@ -5,11 +5,10 @@ structured secant estimate — that predicted the last step's change of the Lagr
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 import pytest
 from optimiser_swing import swing_problem
+from stage_capture import stage_one_at
 
 from kamambare.mechanics.loads import SwingLoad
 from kamambare.optimise.banded import build_banded_stage
@@ -66,31 +65,10 @@ def test_the_model_choice_prefers_the_exact_curvature_and_rejects_a_wrong_one(mo
     assert ok and s.f == pytest.approx(ref.f, rel=1e-12)
 
 
-class _Captured(Exception):
-    pass
-
-
 @pytest.fixture(scope="module")
 def stage_one():
     """(problem, load) of stage I of the default cycle (grasp contact, N = 100) as the planner poses it."""
-    import kamambare.gait.stage as stage_mod
-    from kamambare.gait import plan_cycle
-    from kamambare.gait.scenario import default_scenario_text, parse_scenario
-
-    real = stage_mod.solve_stage
-    got = {}
-
-    def grab(problem, load, **kw):  # type: ignore[no-untyped-def]
-        got["I"] = (problem, load)
-        raise _Captured
-
-    stage_mod.solve_stage = grab
-    try:
-        with pytest.raises(_Captured):
-            plan_cycle(parse_scenario(re.sub(r"(?m)^N = \d+", "N = 100", default_scenario_text(), count=1)), jobs=1)
-    finally:
-        stage_mod.solve_stage = real
-    return got["I"]
+    return stage_one_at(100)
 
 
 def test_the_support_stage_stops_sooner_than_with_the_secant_alone_at_the_same_optimum(stage_one, monkeypatch):
