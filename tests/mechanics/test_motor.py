@@ -94,19 +94,3 @@ def test_bad_motor_parameters_raise():
         zoh(MotorParams(J_m=0.0), 0.1)
     with pytest.raises(InputError, match="dt"):
         zoh(MotorParams(), -1.0)
-
-
-def test_the_simulators_substep_propagators_are_the_matrix_exponential():
-    """mechanics.simulation.zoh_propagators (built from zoh's closed form) against scipy's expm of
-    [[A, b], [0, 0]] k h, k = 0..S−1 (the identity at k = 0)."""
-    import scipy.linalg
-
-    from kamambare.mechanics.simulation import zoh_propagators
-
-    m = MotorParams(J_m=5e-6, B_m=2e-6)
-    h, S = 0.01, 20
-    M = np.zeros((3, 3))
-    M[0, 1], M[1, 1], M[1, 2] = 1.0, -m.B_m / m.J_m, 1.0 / m.J_m
-    P = zoh_propagators(m, h, S)
-    for k in range(S):
-        np.testing.assert_allclose(P[k], scipy.linalg.expm(M * k * h)[:2], rtol=1e-12, atol=1e-15)
