@@ -22,6 +22,7 @@ from ..mechanics.drive import DriveParams
 from ..mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
 from ..robot.model import URDF_PATH, build_robot_model
 from ..robot.params import MotorParams
+from ..optimise.time_grid import times_of
 from ..output.results import read_results
 from ..output.wrench_plot import utilisation
 
@@ -108,7 +109,7 @@ def plot_simulation(sim: dict[str, Any], results: dict[str, Any], path: Path) ->
     st = sim["stages"]
     fig, flat = stage_grid(len(st), "Constrained-dynamics replay: gripper forces, simulated (solid) vs planned (dashed)")
     for ax, s, p in zip(flat, st, results["stages"]):
-        t = np.linspace(0.0, p["t_f"], p["N"] + 1)[1:]
+        t = times_of(p["t_f"], p["N"], p.get("dts"))[1:]
         for k, (leg, w) in enumerate(sorted(s["gripper_wrench"].items())):
             w = np.asarray(w, float)
             wp = np.asarray(p.get("gripper_wrench", {}).get(leg, np.full_like(w, np.nan)), float)

@@ -40,7 +40,7 @@ def account_energy(res: StageResult, motor: MotorParams, r: float, drive: DriveP
     """Fill ``res.energy_balance`` and ``res.battery`` from the stage's joint series and its
     holding series (all the stage's motors: a stage made of two solved problems — two legs
     swinging at once — is accounted here once, on its merged series)."""
-    dt = res.dt
+    dt = res.step  # Δt [s]; (N,) Δt_j on a graded grid
     per_joint = {}
     e_int = []
     for js in res.joints:
@@ -51,7 +51,7 @@ def account_energy(res: StageResult, motor: MotorParams, r: float, drive: DriveP
         e_int.append(interval_electrical(js.current, js.theta, motor, r, dt))
     stage = sum_energies([_from_dict(d) for d in per_joint.values()]) if per_joint else {}
     hold = np.zeros((res.N, 0)) if res.holding_current is None else np.asarray(res.holding_current, float)
-    hold_e = motor.R_a * hold**2 * dt  # a static motor: V = R_a i, all Joule loss
+    hold_e = motor.R_a * hold**2 * (dt if np.ndim(dt) == 0 else dt[:, None])  # a static motor: V = R_a i, all Joule loss
     moving = np.array(e_int).T if e_int else np.zeros((res.N, 0))
     draw = battery_draw(np.hstack([moving, hold_e]), dt, drive, battery.voltage)
     moving_draw = battery_draw(moving, dt, drive, battery.voltage)
@@ -113,7 +113,7 @@ def active_constraints(sol: StageSolution) -> tuple[dict[str, Any], dict[str, An
         counts["total_current"] = int(np.sum(p.total_current_cap - np.abs(sol.current).sum(axis=1)
                                              <= tol["total_current_A"]))
     active = {"counts": counts, "rows": rows, "tolerance": dict(tol)}
-    used = {"N": int(p.N), "t_f": float(p.t_f), "r": float(p.r), "V_max_V": float(p.vmax),
+    used = {"N": int(p.N), "t_f": float(p.t_f), "grid": p.grid.to_list(), "r": float(p.r), "V_max_V": float(p.vmax),
             "total_current_cap_A": None if p.total_current_cap is None else float(p.total_current_cap),
             "terminal": "theta(t_N) = theta_target, dtheta(t_N) = 0; start at rest at theta0",
             "joints": joints, "path_constraints": paths.describe()}

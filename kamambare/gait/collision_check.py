@@ -34,5 +34,5 @@ def check_self_collision(ctx, res: StageResult) -> None:  # type: ignore[no-unty
     if hit is not None:
         k, pairs = hit
         links = "; ".join(f"{a} and {b}" for a, b in pairs)
-        raise InfeasibleError(f"self-collision: {links} meet at t = {k * res.dt:.4g} s (sample {k} of {res.N})",
+        raise InfeasibleError(f"self-collision: {links} meet at t = {(k * res.dt if res.uniform else res.times[k]):.4g} s (sample {k} of {res.N})",
                               stage=res.name)

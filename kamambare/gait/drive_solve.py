@@ -74,7 +74,7 @@ def exact_model_currents(problem: StageProblem, load: Any, drive: DriveParams, s
     (the interval's midpoint state by default: :class:`kamambare.mechanics.drive.MidpointLoad`)."""
     x = (sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
     if drive.load_point == "midpoint":  # the same nodes and midpoint as the optimiser's, the exact map
-        exact_load = IntervalDriveLoad(load, drive, None, drive.torque_scale_Nm, problem.motor, problem.dt,
+        exact_load = IntervalDriveLoad(load, drive, None, drive.torque_scale_Nm, problem.motor, problem.step,
                                        hessian=False)
         tau_drive = exact_load.torques(*x)
     else:
@@ -90,6 +90,13 @@ def exact_model_currents(problem: StageProblem, load: Any, drive: DriveParams, s
             dep = replace(dep, tau=drive_torque(dep.tau, dep.dtheta, drive)[0])
         exact = np.hstack([exact, dependent_currents(dep, problem.motor, problem.r)[0]])
     return exact
+
+
+def _joule(problem: StageProblem, current: np.ndarray) -> float:
+    """Σ R_a i² Δt [J] over the grid (Δt_j on a graded one)."""
+    if problem.uniform:
+        return float(problem.motor.R_a * (current**2).sum() * problem.dt)
+    return float(problem.motor.R_a * (current**2 * problem.dts[:, None]).sum())
 
 
 def _all_currents(sol: StageSolution) -> np.ndarray:
@@ -114,12 +121,12 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     accepted = None
     for omega in speeds:
         smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm, hessian=hessian,
-                                   motor=problem.motor, dt=problem.dt)
+                                   motor=problem.motor, dt=problem.step)
         # the banded SQP alone: the dense reference's fallback doubled the time and did not settle either
         trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=MAX_ITERATIONS,
                                      acceptable=ACCEPTABLE)
         exact = exact_model_currents(problem, load, drive, trial)
-        joule_exact = float(problem.motor.R_a * (exact**2).sum() * problem.dt)
+        joule_exact = _joule(problem, exact)
         joule = float(trial.energy.joule_J)
         rel = abs(joule - joule_exact) / max(joule_exact, 1e-300)
         steps.append({"omega_rad_s": omega, "iterations": int(trial.iterations), "converged": bool(trial.converged),
@@ -144,7 +151,7 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     # the mechanical torque where the drive model takes it (the intervals' midpoints by default), and
     # a closed chain's dependent joints there too: their motors' series are the model's (gait.support)
     sol.tau = smooth.mechanical(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)
-    at = at_load_point(load, drive, problem.motor, problem.dt)
+    at = at_load_point(load, drive, problem.motor, problem.step)
     sol.load_point = drive.load_point  # type: ignore[attr-defined]
     if hasattr(at, "with_dependent") and sol.dependent_current is not None:
         sol.drive_dependent = at.with_dependent(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)[1]  # type: ignore[attr-defined]

@@ -17,21 +17,26 @@ from ..errors import LimitsError
 
 
 def check_holding(stage: str, names: Sequence[str], current: np.ndarray, I_max: Sequence[float],
-                  dt: float, total_cap: float | None = None) -> None:
+                  dt: float | np.ndarray, total_cap: float | None = None) -> None:
     """Raise LimitsError when a holding motor's |i| [A] exceeds its I_max [A] at some sample
     t_j = j Δt (j = 1..N), or when the holding motors alone exceed ``total_cap`` [A].
+    ``dt`` [s]: Δt, or on a graded grid the sample times t_1..t_N (N,) themselves.
 
     names: joint names ("leg3_q2"), one per column of ``current`` (N, m)."""
     i = np.abs(np.asarray(current, float))
     if i.size == 0:
         return
+
+    def at(j: int) -> float:  # t_j [s] of sample row j (t_1 at row 0)
+        return float((j + 1) * dt) if np.ndim(dt) == 0 else float(np.asarray(dt)[j])
+
     lim = np.asarray(I_max, float)[None, :]
     over = i - lim
     if np.any(over > 0.0):
         j, c = np.unravel_index(int(np.argmax(over)), over.shape)
         name = names[c]
         raise LimitsError(
-            f"holding current {i[j, c]:.4g} A exceeds I_max {lim[0, c]:.4g} A at t = {(j + 1) * dt:.4g} s; "
+            f"holding current {i[j, c]:.4g} A exceeds I_max {lim[0, c]:.4g} A at t = {at(j):.4g} s; "
             f"a static hold does not get cheaper with a longer t_f (its torque is the stance's load): change "
             f"the stance, the gear ratio or the drive (efficiency_driven)",
             stage=stage, leg=_leg(name), joint=name, limit="I_max (holding)")
@@ -42,7 +47,7 @@ def check_holding(stage: str, names: Sequence[str], current: np.ndarray, I_max: 
             worst = int(np.argmax(i[j]))
             raise LimitsError(
                 f"the holding motors alone draw {total[j]:.4g} A > the total-current cap {total_cap:.4g} A at "
-                f"t = {(j + 1) * dt:.4g} s (largest: {names[worst]} {i[j, worst]:.4g} A); a longer t_f does not "
+                f"t = {at(j):.4g} s (largest: {names[worst]} {i[j, worst]:.4g} A); a longer t_f does not "
                 f"lower a static hold", stage=stage, leg=_leg(names[worst]), joint=names[worst],
                 limit="total current (holding)")
 
@@ -61,4 +66,5 @@ def check_stage_holding(res, names: Sequence[str], grounded: Sequence[int], limi
     if res.holding_current is None:
         return
     I_max = [limits.I_max_support_A if _leg(nm) in grounded else limits.I_max_swing_A for nm in names]
-    check_holding(res.name, names, res.holding_current, I_max, res.dt, limits.total_current_stage_A)
+    check_holding(res.name, names, res.holding_current, I_max, res.dt if res.uniform else res.times[1:],
+                  limits.total_current_stage_A)

@@ -97,7 +97,7 @@ class PairSwingStage:
         la, lb = int(self.first.leg), int(self.second.leg)  # type: ignore[arg-type]
         res = StageResult(name=self.spec.name, kind="swing", legs=(la, lb), grounded=holders,
                           method=ra.method if ra.method == rb.method else f"{ra.method}+{rb.method}",
-                          t_f=ra.t_f, N=ra.N)
+                          t_f=ra.t_f, N=ra.N, grid=ra.grid)
         res.iterations = max(ra.iterations, rb.iterations)
         res.converged = bool(ra.converged and rb.converged)
         res.residual_history = list(ra.residual_history) if len(ra.residual_history) >= len(rb.residual_history) \
@@ -133,7 +133,7 @@ class PairSwingStage:
         i_hold = ctx.r * holding_drive_torque(tau, ctx.scenario.drive) / ctx.motor.K_m  # a static hold through the drive
         res.holding_torque = tau
         res.holding_current = i_hold
-        res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
+        res.holding_joule_energy_J = ctx.motor.R_a * res.integral(i_hold ** 2)
         res.closure_residual_max = grip_drift(ctx, holders, state.q, q)
         # the books on the merged series (every motor once, the holding ones with both legs moving);
         # the constraints are each leg's own problem's

@@ -30,6 +30,7 @@ import numpy as np
 from ..errors import InputError, ScenarioError
 from ..mechanics.drive import DriveParams
 from ..mechanics.contact import CONTACT_MODELS, THESIS_READINGS, ContactSpec
+from ..optimise.time_grid import UNIFORM, TimeGrid
 from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 
 SCHEMA = "kamambare.scenario/1"
@@ -93,6 +94,9 @@ class OptimizerSettings:
     #: the stage problems' form (kamambare.optimise.method.solve_stage): "banded" (states as
     #: variables, linear in N) or "dense" (condensed in the controls, the thesis's form)
     formulation: Literal["banded", "dense"] = "banded"
+    #: every stage's time grid unless its ``[[stages]] grid`` says otherwise
+    #: (:mod:`kamambare.optimise.time_grid`): "uniform" or [[time fraction, interval share], ...]
+    grid: TimeGrid = UNIFORM
 
 
 @dataclass(frozen=True)
@@ -191,6 +195,9 @@ class Stage:
     #: this stage's ``[drive] switch_nodes`` (None: the scenario's): the Gauss nodes of an interval the
     #: drive model's gearbox factor is averaged over (kamambare.mechanics.drive.DriveParams)
     switch_nodes: int | None = None
+    #: this stage's time grid (None: ``[optimizer] grid``): graded pieces [[time fraction, interval
+    #: share], ...] (:mod:`kamambare.optimise.time_grid`), for a stage whose optimum dashes
+    grid: TimeGrid | None = None
 
     @property
     def moving_legs(self) -> tuple[int, ...]:
@@ -474,6 +481,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     t_f = t.number("t_f", required=True, positive=True)
     n_stage = t.integer("N", minimum=2) if t.has("N") else None
     nodes = t.integer("switch_nodes", minimum=1) if t.has("switch_nodes") else None
+    grid = _read_grid(t) if t.has("grid") else None
     if nodes is not None and nodes > 16:
         t.fail(f"switch_nodes must be 1..16, got {nodes}", t.key("switch_nodes"))
     leg = None
@@ -531,7 +539,16 @@ def _read_stage(t: _Table, index: int) -> Stage:
     return Stage(name=name, kind=kind, t_f=t_f, grounded=grounded, leg=leg,  # type: ignore[arg-type]
                  platform_target=platform_target, grip_target=grip_target,  # type: ignore[arg-type]
                  lift_height=lift, joint_windows=windows, gripper_roll=roll,
-                 concurrent=bool(concurrent), N=n_stage, switch_nodes=nodes)
+                 concurrent=bool(concurrent), N=n_stage, switch_nodes=nodes, grid=grid)
+
+
+def _read_grid(t: "_Table") -> TimeGrid:
+    """``grid``: "uniform" or [[time fraction, interval share], ...] (kamambare.optimise.time_grid)."""
+    try:
+        return TimeGrid.parse(t.raw("grid", True), key=t.key("grid"))
+    except InputError as exc:
+        t.fail(str(exc.args[0]) if exc.args else str(exc), t.key("grid"))
+        raise
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -586,6 +603,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         grid_tolerance=ot.number("grid_tolerance", 0.01, positive=True),
         grid_reference=ot.string("grid_reference", "double"),  # type: ignore[arg-type]
         formulation=formulation,  # type: ignore[arg-type]
+        grid=_read_grid(ot) if ot.has("grid") else UNIFORM,
     )
     if optimizer.grid_reference not in ("double", "half"):
         ot.fail(f"must be \"double\" or \"half\", got {optimizer.grid_reference!r}", ot.key("grid_reference"))

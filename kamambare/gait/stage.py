@@ -19,6 +19,7 @@ from ..optimise.method import solve_stage
 from ..optimise.qp import JointSpec, StageProblem
 from ..optimise.solution import StageSolution
 from ..optimise.stage_result import StageResult
+from ..optimise.time_grid import UNIFORM, TimeGrid
 from .context import GaitState, WalkContext
 from .drive_solve import solve_with_drive
 from .scenario import OptimizerSettings
@@ -73,7 +74,14 @@ def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f
              cap: float | None, paths: tuple = ()) -> StageProblem:
     opt = ctx.scenario.optimizer
     return StageProblem(name=spec.name, joints=tuple(joints), N=stage_N(spec, opt), t_f=t_f, motor=ctx.motor, r=ctx.r,
-                        V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap, path_constraints=tuple(paths))
+                        V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap, path_constraints=tuple(paths),
+                        grid=stage_grid(spec, opt))
+
+
+def stage_grid(spec: StageSpec, opt: OptimizerSettings) -> TimeGrid:
+    """The stage's time grid: its own ``grid`` when set, else ``[optimizer] grid`` (uniform by default)."""
+    g = getattr(spec, "grid", None)
+    return g if g is not None else getattr(opt, "grid", UNIFORM)
 
 
 @dataclass(frozen=True)
@@ -155,6 +163,7 @@ def with_t_f_rule(spec: StageSpec, ctx: WalkContext, attempt):  # type: ignore[n
 
 
 def _fill_from_solution(res: StageResult, sol: StageSolution) -> None:
+    res.grid = getattr(sol.problem, "grid", UNIFORM)
     res.method = sol.method
     res.iterations = int(sol.iterations)
     res.converged = bool(sol.converged)

@@ -38,6 +38,7 @@ from .stage import (
     _window,
     label_windows,
     stage_N,
+    stage_grid,
     with_t_f_rule,
 )
 from .support import grip_drift, gripper_heights, record_contact
@@ -182,7 +183,9 @@ class SwingStage:
         cs = ctx.scenario.clearance
         if not active:
             return ()
-        lower = required_height(N, cs.height_m, cs.ramp_fraction, ctx.height(a_start), ctx.height(target))
+        grid = stage_grid(self.spec, ctx.scenario.optimizer)  # (a graded grid: its t_j / t_f)
+        lower = required_height(N, cs.height_m, cs.ramp_fraction, ctx.height(a_start), ctx.height(target),
+                                s=None if grid.uniform else grid.nodes_fraction(N)[1:])
         c = Clearance(ctx.model, q0, leg, active, ctx.normal, ctx.surface_point)
         return (ClearancePath(c, range(len(active)), lower, leg),)
 
@@ -197,7 +200,9 @@ class SwingStage:
             return []
         idx = leg_index(ctx.model, leg)
         wanted: list[tuple[int, np.ndarray, float]] = []
-        wanted.append((N // 2, 0.5 * (a_start + target) + h * ctx.normal, 0.5))
+        grid = stage_grid(self.spec, ctx.scenario.optimizer)  # t_f/2: the node nearest it on a graded grid
+        k_mid = N // 2 if grid.uniform else int(np.argmin(np.abs(grid.nodes_fraction(N) - 0.5)))
+        wanted.append((k_mid, 0.5 * (a_start + target) + h * ctx.normal, 0.5))
         out = []
         for k, point, frac in wanted:
             q_guess = q0.copy()
@@ -228,7 +233,7 @@ class SwingStage:
         i_hold = ctx.r * holding_drive_torque(tau, ctx.scenario.drive) / ctx.motor.K_m
         res.holding_torque = tau
         res.holding_current = i_hold
-        res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
+        res.holding_joule_energy_J = ctx.motor.R_a * res.integral(i_hold ** 2)
         check_stage_holding(res, hold_names, grounded, ctx.scenario.limits)
         record_contact(res, ctx, chain, chain.last_holding_lam)
         res.closure_residual_max = grip_drift(ctx, grounded, q0, res.q)  # type: ignore[arg-type]

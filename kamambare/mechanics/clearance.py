@@ -184,14 +184,16 @@ class Clearance:
         return H
 
 
-def required_height(N: int, h_min: float, ramp_fraction: float, h_start: float, h_end: float) -> np.ndarray:
+def required_height(N: int, h_min: float, ramp_fraction: float, h_start: float, h_end: float,
+                    s: np.ndarray | None = None) -> np.ndarray:
     """(N,) the clearance the gripper must keep at t_1..t_N [m]; −inf at t_N (the target fixes it).
 
     h_req(t) = min(h_min, h₀⁺ + h_min t/t_r, h_f⁺ + h_min (t_f − t)/t_r), t_r = ramp_fraction·t_f,
     h⁺ = max(h, 0) at the ends: h_min over the swing, reached from a grip (h = 0) in t_r and left
     in t_r before the next grip.  A ramp in time, not a step at t_1, so that the constraint
-    converges with the grid (a step would ask h_min one Δt after leaving the grip)."""
-    s = np.arange(1, N + 1) / N
+    converges with the grid (a step would ask h_min one Δt after leaving the grip).  ``s``: t_j / t_f
+    at t_1..t_N (a graded grid's, :mod:`kamambare.optimise.time_grid`; None: the uniform j / N)."""
+    s = np.arange(1, N + 1) / N if s is None else np.asarray(s, float)
     r = max(float(ramp_fraction), 1e-300)
     h = np.minimum.reduce([np.full(N, h_min), max(h_start, 0.0) + h_min * s / r,
                            max(h_end, 0.0) + h_min * (1.0 - s) / r])

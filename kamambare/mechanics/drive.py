@@ -216,7 +216,10 @@ def midpoint_matrix(motor: Any, dt: float) -> np.ndarray:
     On the interval u_j is constant and J_m θ̈_m + B_m θ̇_m = u_j; backward from t_j by s, with
     λ = B_m/J_m and x = λ s: θ̈(t_j − s) = e^x θ̈_j, θ̇(t_j − s) = θ̇_j − s ((e^x − 1)/x) θ̈_j and
     θ(t_j − s) = θ_j − s θ̇_j + s² ((e^x − 1 − x)/x²) θ̈_j (B_m → 0: 1, 1 and 1/2).  Exact, linear
-    and local in the sample: a load evaluated there keeps its per-sample blocks."""
+    and local in the sample: a load evaluated there keeps its per-sample blocks.  ``dt`` an (N,)
+    array (a graded grid): (N, 3, 3), each interval's own."""
+    if np.ndim(dt) == 1:
+        return np.stack([midpoint_matrix(motor, float(d)) for d in np.asarray(dt, float)])
     dt = float(dt)
     if not (np.isfinite(dt) and dt > 0.0):
         raise InputError(f"time step must be positive and finite, got dt={dt!r}")
@@ -241,14 +244,17 @@ class MidpointLoad:
         self.M = np.asarray(M, float)
         self.joint_names = tuple(inner.joint_names)
         n = len(self.joint_names)
-        self.T = np.kron(self.M, np.eye(n))
+        if self.M.ndim == 3:  # a graded grid: per sample (N, 3n, 3n)
+            self.T = np.einsum("jab,cd->jacbd", self.M, np.eye(n)).reshape(self.M.shape[0], 3 * n, 3 * n)
+        else:
+            self.T = np.kron(self.M, np.eye(n))
         if hasattr(inner, "with_dependent"):
             self.with_dependent = self._with_dependent
         if hasattr(inner, "weighted_hessian"):
             self.weighted_hessian = self._weighted_hessian
 
     def state(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
-        M = self.M
+        M = self.M if self.M.ndim == 2 else self.M[:, :, :, None].transpose(1, 2, 0, 3)  # (3, 3, N, 1)
         th, dth, ddth = (np.asarray(a, float) for a in (theta, dtheta, ddtheta))
         return th + M[0, 1] * dth + M[0, 2] * ddth, dth + M[1, 2] * ddth, M[2, 2] * ddth
 
@@ -285,13 +291,21 @@ class MidpointLoad:
 
     def _weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None):  # type: ignore[no-untyped-def]
         H = self.inner.weighted_hessian(*self.state(theta, dtheta, ddtheta), weights)
+        if self.T.ndim == 3:
+            return np.einsum("kai,kab,kbj->kij", self.T, H, self.T)
         return np.einsum("ai,kab,bj->kij", self.T, H, self.T)
 
 
 def interval_nodes(motor: Any, dt: float, K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """K Gauss–Legendre nodes of an interval of Δt [s]: (σ_k (K,) [s] from the midpoint, weights
     w_k (K,) summing to 1, m_k (K,) [s] with θ̇(t_mid + σ_k) = θ̇_j + m_k θ̈(t_j⁻) under the ZOH).
-    With s_k = Δt/2 − σ_k before t_j: m_k = −s_k (e^x − 1)/x, x = λ s_k (:func:`midpoint_matrix`)."""
+    With s_k = Δt/2 − σ_k before t_j: m_k = −s_k (e^x − 1)/x, x = λ s_k (:func:`midpoint_matrix`).
+    ``dt`` an (N,) array (a graded grid): σ_k and m_k (K, N, 1), per interval."""
+    if np.ndim(dt) == 1:
+        parts = [interval_nodes(motor, float(d), K) for d in np.asarray(dt, float)]
+        sig = np.stack([p[0] for p in parts], axis=1)[:, :, None]
+        mm = np.stack([p[2] for p in parts], axis=1)[:, :, None]
+        return sig, parts[0][1], mm
     xg, wg = np.polynomial.legendre.leggauss(int(K))
     sigma = 0.5 * float(dt) * xg
     lam = float(motor.B_m) / float(motor.J_m)
@@ -335,7 +349,8 @@ class IntervalDriveLoad:
 
     def speeds(self, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
         """(K, N, n) the independent joints' speeds at the nodes [rad/s]."""
-        return np.asarray(dtheta, float)[None] + self.m[:, None, None] * np.asarray(ddtheta, float)[None]
+        m = self.m[:, None, None] if self.m.ndim == 1 else self.m
+        return np.asarray(dtheta, float)[None] + m * np.asarray(ddtheta, float)[None]
 
     def _mean(self, tau: np.ndarray, V: np.ndarray) -> list:
         return [self._at(tau, V[k]) for k in range(len(self.w))]
@@ -348,7 +363,8 @@ class IntervalDriveLoad:
         value = sum(wk * d.value for wk, d in zip(self.w, ds))
         if dep.d_tau is None:
             return replace(dep, tau=value)
-        d_tau = sum(wk * (d.d_tau[..., None] * dep.d_tau + d.d_dtheta[..., None] * (dep.d_dtheta + sk * dep.d_ddtheta))
+        d_tau = sum(wk * (d.d_tau[..., None] * dep.d_tau + d.d_dtheta[..., None]
+                          * (dep.d_dtheta + (sk if np.ndim(sk) == 0 else sk[..., None]) * dep.d_ddtheta))
                     for wk, sk, d in zip(self.w, self.sigma, ds))
         return replace(dep, tau=value, d_tau=d_tau)
 
@@ -398,12 +414,12 @@ class IntervalDriveLoad:
             H += (w[:, a] * sum(wk * d.d_tau_tau[:, a] for wk, d in zip(self.w, ds)))[:, None, None] \
                 * ga[:, :, None] * ga[:, None, :]
             for wk, mk, d in zip(self.w, self.m, ds):
-                e = np.zeros(3 * n)
-                e[n + a], e[2 * n + a] = 1.0, mk
+                e = np.zeros((N, 3 * n))  # ∇v_k per sample (m_k per interval on a graded grid)
+                e[:, n + a], e[:, 2 * n + a] = 1.0, np.broadcast_to(np.reshape(mk, -1), (N,))
                 c = (wk * w[:, a] * d.d_tau_dtheta[:, a])[:, None, None]
-                ge = ga[:, :, None] * e[None, None, :]
+                ge = ga[:, :, None] * e[:, None, :]
                 H += c * (ge + ge.transpose(0, 2, 1))
-                H += (wk * w[:, a] * d.d_dtheta_dtheta[:, a])[:, None, None] * np.outer(e, e)[None]
+                H += (wk * w[:, a] * d.d_dtheta_dtheta[:, a])[:, None, None] * (e[:, :, None] * e[:, None, :])
         return H
 
 
@@ -495,9 +511,11 @@ class BatteryDraw:
     current_A: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
 
 
-def battery_draw(electrical_J: np.ndarray, dt: float, drive: DriveParams, battery_voltage: float) -> BatteryDraw:
+def battery_draw(electrical_J: np.ndarray, dt: float | np.ndarray, drive: DriveParams,
+                 battery_voltage: float) -> BatteryDraw:
     """From (N, m) per-interval electrical energies of m motors [J] (interval j: the energy
-    delivered to the armature on [t_(j−1), t_j)), the battery's side through the H-bridge."""
+    delivered to the armature on [t_(j−1), t_j)), the battery's side through the H-bridge
+    (``dt`` [s]: a scalar, or (N,) on a graded grid)."""
     e = np.asarray(electrical_J, float)
     if e.ndim == 1:
         e = e[:, None]
@@ -512,7 +530,7 @@ def battery_draw(electrical_J: np.ndarray, dt: float, drive: DriveParams, batter
         bat = pos / eta
         lost = float(-neg.sum())
         bridge = float((pos / eta - pos).sum())
-    current = bat.sum(axis=1) / (dt * battery_voltage) if e.shape[0] else np.zeros(0)
+    current = bat.sum(axis=1) / (np.asarray(dt) * battery_voltage) if e.shape[0] else np.zeros(0)
     energy = float(bat.sum())
     return BatteryDraw(energy_J=energy, charge_Ah=energy / battery_voltage / 3600.0, bridge_loss_J=bridge,
                        regeneration_lost_J=lost,

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..robot.params import MotorParams
 from .drive import DriveParams, interval_nodes, sign_pattern
-from .motor import zoh
+from .motor import zoh, zoh_intervals
 
 #: Gauss–Legendre nodes per sub-interval for ∫ θ̇_m² dt on the ZOH path (exact to rounding for
 #: sub-intervals up to one rotor time constant J_m/B_m long).
@@ -66,11 +66,17 @@ class JointEnergy:
         return abs(self.residual_J) / scale
 
 
+def _grid_sum(x: np.ndarray, dt: float | np.ndarray) -> float:
+    """Σ_j x_j Δt_j: x.sum() Δt on a uniform grid (dt a scalar), Σ x_j Δt_j on a graded one."""
+    return float(x.sum() * dt) if np.ndim(dt) == 0 else float((x * dt).sum())
+
+
 def interval_electrical(current: np.ndarray, theta: np.ndarray, motor: MotorParams, r: float,
-                        dt: float) -> np.ndarray:
+                        dt: float | np.ndarray) -> np.ndarray:
     """(N,) electrical energy per interval [J]: R_a i_j² Δt + K_b i_j Δθ_m,j.
 
-    current (N,) [A] at t_1..t_N; theta (N+1,) joint side [rad] at t_0..t_N."""
+    current (N,) [A] at t_1..t_N; theta (N+1,) joint side [rad] at t_0..t_N; dt [s] a scalar
+    (uniform grid) or (N,) (a graded grid, :mod:`kamambare.optimise.time_grid`)."""
     i = np.asarray(current, float)
     dth_m = np.diff(np.asarray(theta, float)) / r
     return motor.R_a * i * i * dt + motor.K_b * i * dth_m
@@ -82,6 +88,8 @@ def zoh_viscous_loss(theta_m0: np.ndarray, dtheta_m0: np.ndarray, u: np.ndarray,
     (θ_m, θ̇_m)(t_(j−1)) under u_j: composite Gauss–Legendre, sub-intervals ≤ J_m/B_m."""
     if motor.B_m == 0.0:
         return 0.0
+    if np.ndim(dt) == 1:
+        return _graded_viscous_loss(theta_m0, dtheta_m0, u, motor, np.asarray(dt, float))
     T = motor.J_m / motor.B_m
     m = max(1, int(np.ceil(dt / T)))
     h = dt / m
@@ -94,6 +102,23 @@ def zoh_viscous_loss(theta_m0: np.ndarray, dtheta_m0: np.ndarray, u: np.ndarray,
         A, B = zoh(motor, float(s))
         speed = A[1] @ x0 + B[1] * u
         total += w * float(np.sum(speed * speed))
+    return motor.B_m * total
+
+
+def _graded_viscous_loss(theta_m0: np.ndarray, dtheta_m0: np.ndarray, u: np.ndarray, motor: MotorParams,
+                         dts: np.ndarray) -> float:
+    """:func:`zoh_viscous_loss` on a graded grid: the same composite rule in each interval (its
+    sub-intervals ≤ J_m/B_m), the ZOH from the interval's start by :func:`zoh_intervals`."""
+    T = motor.J_m / motor.B_m
+    m = max(1, int(np.ceil(float(dts.max()) / T)))
+    xg, wg = np.polynomial.legendre.leggauss(GAUSS_NODES)
+    total = 0.0
+    for k in range(m):
+        for x, w in zip(xg, wg):
+            frac = (k + 0.5 * (x + 1.0)) / m
+            A, B = zoh_intervals(motor, frac * dts)
+            speed = A[:, 1, 0] * theta_m0 + A[:, 1, 1] * dtheta_m0 + B[:, 1] * u
+            total += float(np.sum(0.5 * (dts / m) * w * speed * speed))
     return motor.B_m * total
 
 
@@ -119,7 +144,7 @@ def joint_energy(theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray, tau: np.n
     d_theta_m = d_theta / r
     e_int = interval_electrical(i, th, motor, r, dt)
     electrical = float(e_int.sum())
-    joule = float(motor.R_a * (i * i).sum() * dt)
+    joule = float(motor.R_a * (i * i).sum() * dt) if np.ndim(dt) == 0 else float(motor.R_a * (i * i * dt).sum())
     tau_drive = (motor.K_m * i - u) / r
     if drive.at_midpoints:
         # the drive model's joint friction: averaged over the interval's nodes at their own speeds
@@ -128,7 +153,7 @@ def joint_energy(theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray, tau: np.n
         ddth = r * (u - motor.B_m * dth_m[1:]) / motor.J_m
         fr = np.zeros_like(tau)
         for w_, m_ in zip(wk, mk):
-            v = dth[1:] + m_ * ddth
+            v = dth[1:] + (m_ if np.ndim(m_) == 0 else np.reshape(m_, -1)) * ddth
             fr += w_ * (drive.coulomb_Nm * sign_pattern(tau, v, drive).coulomb_sign + drive.viscous_Nms * v)
     else:
         pat = sign_pattern(tau, dth[1:], drive)
@@ -140,10 +165,11 @@ def joint_energy(theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray, tau: np.n
     if zoh_path:
         viscous = zoh_viscous_loss(th[:-1] / r, dth_m[:-1], u, motor, dt)
     else:
-        viscous = float(motor.B_m * (dth_m[1:] ** 2).sum() * dt)
+        viscous = float(motor.B_m * (dth_m[1:] ** 2).sum() * dt) if np.ndim(dt) == 0 else \
+            float(motor.B_m * _grid_sum(dth_m[1:] ** 2, dt))
     mismatch = float((motor.K_b - motor.K_m) * (i * d_theta_m).sum())
     residual = electrical - (joule + work + kinetic + viscous + friction + gear + mismatch)
-    sampled = float((np.asarray(voltage, float) * i).sum() * dt)
+    sampled = _grid_sum(np.asarray(voltage, float) * i, dt)
     return JointEnergy(electrical_J=electrical, joule_J=joule, joint_work_J=work, rotor_kinetic_J=kinetic,
                        rotor_viscous_J=viscous, joint_friction_J=friction, gearbox_loss_J=gear,
                        conversion_mismatch_J=mismatch, residual_J=residual,

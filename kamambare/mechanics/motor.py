@@ -10,7 +10,8 @@ Model (motor side unless said otherwise; SI units):
 * V_a = R_a i_a + K_b θ̇_m  [V]  ((5.8) prints K_b θ_m: the dot is missing);
 * θ = r θ_m  joint side, r = 1/719 (joint/motor).  τ is the joint-side load.
 
-Time grid (one convention everywhere): N intervals of Δt = t_f/N; u_j is
+Time grid (one convention everywhere): N intervals of Δt = t_f/N (or graded,
+Δt_j of :mod:`kamambare.optimise.time_grid`, each interval its own ZOH); u_j is
 constant on [t_(j−1), t_j), j = 1..N; θ_m, θ̇_m are sampled at t_0..t_N;
 θ̈_m(t_j⁻) = (u_j − B_m θ̇_m(t_j)) / J_m is the left limit at t_j under u_j.
 
@@ -55,6 +56,52 @@ def zoh(motor: MotorParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return E[:2, :2].copy(), E[:2, 2].copy()
 
 
+#: Below this x = B_m Δt / J_m the ZOH's φ1, φ2 are summed as their series (to x⁸: truncation
+#: below 1e-19); above it the closed forms lose at most ≈ 2 ε / x relative to cancellation.
+SERIES_BELOW = 0.05
+
+
+def zoh_intervals(motor: MotorParams, dts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The exact ZOH of every interval of a graded grid: (A_d (N, 2, 2), B_d (N, 2)) for steps dts [s].
+
+    Closed form of expm([[Ā, B̄], [0, 0]] Δt) with λ = B_m / J_m, x = λ Δt:
+    A_d = [[1, Δt φ1], [0, e^(−x)]], B_d = [Δt² φ2, Δt φ1] / J_m, φ1 = (1 − e^(−x)) / x,
+    φ2 = (x − 1 + e^(−x)) / x² (B_m = 0: φ1 = 1, φ2 = 1/2).  Tested against scipy's expm per
+    interval (tests/mechanics/test_time_grid.py)."""
+    _check_motor(motor)
+    dts = np.asarray(dts, dtype=float)
+    if dts.ndim != 1 or not np.all(np.isfinite(dts) & (dts > 0)):
+        raise InputError("time steps must be a 1-D array of positive finite values")
+    lam = motor.B_m / motor.J_m
+    x = lam * dts
+    small = x < SERIES_BELOW
+    phi1 = np.empty_like(x)
+    phi2 = np.empty_like(x)
+    xs = x[small]
+    # φ1 = Σ_k (−x)^k / (k + 1)!,  φ2 = Σ_k (−x)^k / (k + 2)!,  k = 0..8
+    p1 = np.zeros_like(xs)
+    p2 = np.zeros_like(xs)
+    term = np.ones_like(xs)
+    fact1, fact2 = 1.0, 2.0
+    for k in range(9):
+        p1 += term / fact1
+        p2 += term / fact2
+        term = term * (-xs)
+        fact1 *= k + 2
+        fact2 *= k + 3
+    phi1[small], phi2[small] = p1, p2
+    xl = x[~small]
+    em = np.expm1(-xl)
+    phi1[~small] = -em / xl
+    phi2[~small] = (xl + em) / (xl * xl)
+    A = np.zeros((dts.size, 2, 2))
+    A[:, 0, 0] = 1.0
+    A[:, 0, 1] = dts * phi1
+    A[:, 1, 1] = np.exp(-x)
+    B = np.stack([dts * dts * phi2, dts * phi1], axis=1) / motor.J_m
+    return A, B
+
+
 def _check_motor(motor: MotorParams) -> None:
     for name in ("R_a", "K_m", "K_b", "J_m", "V_max"):
         value = getattr(motor, name)
@@ -76,7 +123,7 @@ class MotorMaps:
     motor: MotorParams
     r: float
     N: int
-    dt: float
+    dt: float  # [s] uniform grid; on a graded grid t_f / N (the steps are ``dts``)
     A_d: np.ndarray
     B_d: np.ndarray
     F: np.ndarray
@@ -85,10 +132,11 @@ class MotorMaps:
     g: np.ndarray
     Acc: np.ndarray
     acc: np.ndarray
+    dts: np.ndarray | None = None  # (N,) [s] on a graded grid (A_d (N, 2, 2), B_d (N, 2) then)
 
     @property
     def t_f(self) -> float:
-        return self.N * self.dt
+        return self.N * self.dt if self.dts is None else float(self.dts.sum())
 
     # --- conversions -----------------------------------------------------
     def current(self, u: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -117,8 +165,9 @@ class MotorMaps:
         return self.r * th, self.r * dth, self.r * ddth
 
 
-def build_motor_maps(motor: MotorParams, r: float, N: int, dt: float) -> MotorMaps:
-    """Build the stacked ZOH maps of (5.24)–(5.28) for N intervals of dt [s].
+def build_motor_maps(motor: MotorParams, r: float, N: int, dt: float | np.ndarray) -> MotorMaps:
+    """Build the stacked ZOH maps of (5.24)–(5.28) for N intervals of dt [s] (a scalar: uniform;
+    an (N,) array: a graded grid, each interval its own A_d, B_d).
 
     Row j−1 of F is [C A_d^(j−1) B_d, ..., C B_d, 0, ..., 0]: θ_m(t_j) depends
     on u_1..u_j (u_k acts on [t_(k−1), t_k)).  Built by recurrence, O(N²).
@@ -127,6 +176,8 @@ def build_motor_maps(motor: MotorParams, r: float, N: int, dt: float) -> MotorMa
         raise InputError(f"N must be a positive integer, got {N!r}")
     if not (np.isfinite(r) and r != 0):
         raise InputError(f"gear factor r must be finite and nonzero, got {r!r}")
+    if np.ndim(dt) == 1:
+        return _graded_motor_maps(motor, float(r), int(N), np.asarray(dt, dtype=float))
     A_d, B_d = zoh(motor, dt)
     markov = np.empty((N, 2))  # A_d^k B_d, k = 0..N-1
     powers = np.empty((N, 2, 2))  # A_d^(k+1), k = 0..N-1
@@ -147,6 +198,29 @@ def build_motor_maps(motor: MotorParams, r: float, N: int, dt: float) -> MotorMa
     Acc = (np.eye(N) - motor.B_m * G) / motor.J_m
     acc = -motor.B_m * g / motor.J_m
     return MotorMaps(motor, float(r), int(N), float(dt), A_d, B_d, F, f, G, g, Acc, acc)
+
+
+def _graded_motor_maps(motor: MotorParams, r: float, N: int, dts: np.ndarray) -> MotorMaps:
+    """The maps of a graded grid: rows j of [F; G] = A_j (rows j−1) with column j = B_j, and
+    [f; g] row j = A_j ... A_1 (the time-varying Markov parameters)."""
+    if dts.shape != (N,):
+        raise InputError(f"dts has shape {dts.shape}, expected ({N},)")
+    A, B = zoh_intervals(motor, dts)
+    FG = np.zeros((N, 2, N))
+    P = np.eye(2)
+    powers = np.empty((N, 2, 2))
+    row = np.zeros((2, N))
+    for j in range(N):
+        row = A[j] @ row
+        row[:, j] = B[j]
+        FG[j] = row
+        P = A[j] @ P
+        powers[j] = P
+    F, G = FG[:, 0, :].copy(), FG[:, 1, :].copy()
+    f, g = powers[:, 0, :].copy(), powers[:, 1, :].copy()
+    Acc = (np.eye(N) - motor.B_m * G) / motor.J_m
+    acc = -motor.B_m * g / motor.J_m
+    return MotorMaps(motor, r, N, float(dts.sum()) / N, A, B, F, f, G, g, Acc, acc, dts=dts.copy())
 
 
 @dataclass(frozen=True)

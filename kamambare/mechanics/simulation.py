@@ -89,6 +89,8 @@ class StagePlan:
     #: (16,) joints whose τ_load[j] is interval j's midpoint value (the drive model's moving joints,
     #: DriveParams.at_midpoints); the others' are at t_j
     at_midpoints: np.ndarray | None = None
+    #: (N,) Δt_j [s] of a graded grid (results.json ``dts``, kamambare.optimise.time_grid); None: t_f / N
+    dts: np.ndarray | None = None
 
 
 def stage_plan(s: dict[str, Any], motor: MotorParams, r: float, drive: DriveParams | None = None) -> StagePlan:
@@ -129,12 +131,17 @@ def stage_plan(s: dict[str, Any], motor: MotorParams, r: float, drive: DrivePara
         th[:, hold] = q[0, 7 + np.array(hold)]
         dth[:, hold] = 0.0
     mid = np.array([drive.at_midpoints and nm in moving for nm in JOINT_NAMES])
+    dts = None
+    if s.get("dts") is not None:
+        dts = np.asarray(s["dts"], float)
+        if dts.shape != (N,) or not np.all(dts > 0):
+            raise InputError(f"dts must be {N} positive interval lengths [s]", stage=s["name"])
     return StagePlan(s["name"], float(s["t_f"]), N, tuple(int(g) for g in s["grounded"]), th, dth, u, tl,
                      q[0].copy(), v[0].copy(),
                      float(s.get("joule_energy_J", 0.0)) + float(s.get("holding_joule_energy_J", 0.0)),
                      s.get("gripper_wrench") or {},
                      tuple(j["name"] for j in s["joints"] if j["role"] == "independent")
-                     if s["kind"] == "support" else (), mid)
+                     if s["kind"] == "support" else (), mid, dts)
 
 
 class ConstrainedPlant:
@@ -223,6 +230,9 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
     N, S = plan.N, int(settings.substeps)
     dt = plan.t_f / N
     h = dt / S
+    graded = plan.dts is not None  # each interval its own step h_j = Δt_j / S and its own propagators
+    dts = plan.dts if graded else None
+    E_of: dict[float, np.ndarray] = {}
     inertia = motor.J_m / r ** 2 + settings.link_inertia
     kp = inertia * settings.bandwidth ** 2
     kd = 2.0 * inertia * settings.bandwidth
@@ -249,6 +259,11 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
     wrench = np.zeros((N, len(plan.grounded), 6))
     undetermined = 0
     for j in range(N):
+        if graded:
+            h = float(dts[j]) / S
+            E = E_of.get(h)
+            if E is None:
+                E = E_of[h] = zoh_propagators(motor, h, S)
         for k in range(S):
             s = k / S
             x = E[k] @ np.vstack([plan.theta[j] / r, plan.dtheta[j] / r, plan.u[j]])  # (2, 16) motor side
@@ -264,7 +279,15 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
                 rotor[dep] = (motor.J_m * a_ref[6 + dep] + motor.B_m * v_ref[6 + dep]) / r ** 2
             load = (1 - s) * tl[j] + s * tl[j + 1]
             if mid.any():
-                lm = tm[j] + (s + 0.5) * (tm[j + 1] - tm[j]) if s < 0.5 else tm[j + 1] + (s - 0.5) * (tm[j + 2] - tm[j + 1])
+                if not graded:
+                    lm = tm[j] + (s + 0.5) * (tm[j + 1] - tm[j]) if s < 0.5 else \
+                        tm[j + 1] + (s - 0.5) * (tm[j + 2] - tm[j + 1])
+                else:  # linear in time between the midpoints of intervals of their own lengths
+                    dp = float(dts[j - 1]) if j > 0 else float(dts[0])
+                    dn = float(dts[j + 1]) if j + 1 < N else float(dts[-1])
+                    dj = float(dts[j])
+                    lm = tm[j] + (0.5 * dp + s * dj) / (0.5 * (dp + dj)) * (tm[j + 1] - tm[j]) if s < 0.5 else \
+                        tm[j + 1] + (s - 0.5) * dj / (0.5 * (dj + dn)) * (tm[j + 2] - tm[j + 1])
                 load = np.where(mid, lm, load)
             tau_ff = rotor + ff_load_sign * load
             e = th_ref - q[7:]
@@ -321,5 +344,5 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
         "wrench_difference_max": diff,
         "wrench_undetermined_dim": int(undetermined),
         "steps": N * S,
-        "step_s": h,
+        "step_s": h if not graded else float(dts.min()) / S,
     }

@@ -10,8 +10,9 @@ joint side and interleaved (index 3(j−1) + 0, 1, 2),
 
 and the problem of one joint (the same as the condensed one, same optimum):
 
-    min_z  Σ_j (w_j + c_j)²                         c = r τ / K_m [A]
-    s.t.   x_j = A_d x_(j−1) + r K_m B_d w_j        x = [θ, θ̇], x_0 = [θ_0, 0]   (ZOH)
+    min_z  Σ_j ω_j (w_j + c_j)²                     c = r τ / K_m [A], ω_j = Δt_j / (t_f / N)
+    s.t.   x_j = A_d x_(j−1) + r K_m B_d w_j        x = [θ, θ̇], x_0 = [θ_0, 0]   (ZOH; A_d, B_d
+                                                    of interval j on a graded grid, ω_j ≠ 1 there)
            θ_N = θ̃,  t_f θ̇_N = 0,  θ_k = θ_k (via-points)                       (5.31)
            −I_max − c ≤ w ≤ I_max − c                                             (5.32)
            −V_max − R_a c ≤ R_a w + (K_b / r) θ̇ ≤ V_max − R_a c                   (5.33)
@@ -38,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import LimitsError
-from ..mechanics.motor import zoh
+from ..mechanics.motor import zoh, zoh_intervals
 from .qp import JointSpec, StageProblem
 from .sparse_lu import sparse_lu
 
@@ -53,12 +54,24 @@ INF = 1e30
 class JointDynamics:
     """The ZOH step on the joint-side state x = [θ, θ̇]: x_j = A x_(j−1) + b w_j (b = r K_m B_d)."""
 
-    A: np.ndarray  # (2, 2)
-    b: np.ndarray  # (2,) [rad/A, rad/(s A)]
+    A: np.ndarray  # (2, 2); (N, 2, 2) on a graded grid (interval j's ZOH)
+    b: np.ndarray  # (2,) [rad/A, rad/(s A)]; (N, 2) on a graded grid
     B_m_over_J_m: float  # [1/s]
     rKm_over_J_m: float  # [rad/(s² A)]
     Kb_over_r: float  # [V s/rad] joint side
     R_a: float
+    #: the cost's weights Δt_j / (t_f / N) on a graded grid (None: uniform, no weights)
+    weights: np.ndarray | None = None
+
+    def cost_diag(self, N: int) -> np.ndarray:
+        """The Hessian's diagonal on the w entries: 2 (uniform) or 2 ω_j."""
+        return np.full(N, 2.0) if self.weights is None else 2.0 * self.weights
+
+    def linear(self, c: np.ndarray) -> np.ndarray:
+        """The cost's linear term on w: 2c (uniform) or 2 ω c."""
+        if self.weights is None:
+            return 2.0 * c
+        return 2.0 * self.weights.reshape((-1,) + (1,) * (np.ndim(c) - 1)) * c
 
     def simulate(self, w: np.ndarray, theta0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """θ, θ̇ at t_0..t_N and θ̈(t_j⁻) at t_1..t_N (joint side) under w (N,) [A], from rest."""
@@ -66,22 +79,34 @@ class JointDynamics:
         th = np.empty(N + 1)
         dth = np.empty(N + 1)
         th[0], dth[0] = theta0, 0.0
-        (a11, a12), (a21, a22) = self.A
-        b1, b2 = self.b
         t, v = float(theta0), 0.0
-        for j, wj in enumerate(w.tolist()):  # the recursion itself: O(N), exact
-            t, v = a11 * t + a12 * v + b1 * wj, a21 * t + a22 * v + b2 * wj
-            th[j + 1] = t
-            dth[j + 1] = v
+        if self.A.ndim == 3:  # a graded grid: each interval its own ZOH
+            for j, wj in enumerate(w.tolist()):
+                (a11, a12), (a21, a22) = self.A[j]
+                b1, b2 = self.b[j]
+                t, v = a11 * t + a12 * v + b1 * wj, a21 * t + a22 * v + b2 * wj
+                th[j + 1] = t
+                dth[j + 1] = v
+        else:
+            (a11, a12), (a21, a22) = self.A
+            b1, b2 = self.b
+            for j, wj in enumerate(w.tolist()):  # the recursion itself: O(N), exact
+                t, v = a11 * t + a12 * v + b1 * wj, a21 * t + a22 * v + b2 * wj
+                th[j + 1] = t
+                dth[j + 1] = v
         ddth = self.rKm_over_J_m * w - self.B_m_over_J_m * dth[1:]
         return th, dth, ddth
 
 
 def joint_dynamics(problem: StageProblem) -> JointDynamics:
     m = problem.motor
-    A_d, B_d = zoh(m, problem.dt)
     r = problem.r
-    return JointDynamics(A_d.copy(), r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a)
+    if problem.uniform:
+        A_d, B_d = zoh(m, problem.dt)
+        return JointDynamics(A_d.copy(), r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a)
+    A_d, B_d = zoh_intervals(m, problem.dts)
+    return JointDynamics(A_d, r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a,
+                         weights=problem.weights)
 
 
 def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
@@ -89,20 +114,23 @@ def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray
 
     Returns the matrix and the coefficient matrix of x_0 in the right side (2N, 2)."""
     rows, cols, vals = [], [], []
-    (a11, a12), (a21, a22) = dyn.A
     j = np.arange(N)
-    for k, (a_t, a_v, bk) in enumerate(((a11, a12, dyn.b[0]), (a21, a22, dyn.b[1]))):
+    graded = dyn.A.ndim == 3
+    for k in range(2):
+        a_t = dyn.A[1:, k, 0] if graded else np.full(N - 1, dyn.A[k, 0])  # interval j's A acts on x_(j−1)
+        a_v = dyn.A[1:, k, 1] if graded else np.full(N - 1, dyn.A[k, 1])
+        bk = dyn.b[:, k] if graded else np.full(N, dyn.b[k])
         r_ = 2 * j + k
         rows += [r_, r_]
         cols += [3 * j + 1 + k, 3 * j]
-        vals += [np.ones(N), np.full(N, -bk)]
+        vals += [np.ones(N), -bk]
         rr = r_[1:]
         rows += [rr, rr]
         cols += [3 * (j[1:] - 1) + 1, 3 * (j[1:] - 1) + 2]
-        vals += [np.full(N - 1, -a_t), np.full(N - 1, -a_v)]
+        vals += [-a_t, -a_v]
     M = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * N, 3 * N))
     X0 = np.zeros((2 * N, 2))
-    X0[0:2] = dyn.A
+    X0[0:2] = dyn.A[0] if graded else dyn.A
     return M, X0
 
 
@@ -185,7 +213,7 @@ class BandedJointQP:
         self.G = sp.csc_matrix((np.concatenate([np.full(N, self.dyn.R_a), np.full(N, self.dyn.Kb_over_r)]),
                                 (np.concatenate([j, j]), np.concatenate([3 * j, 3 * j + 2]))), shape=(N, 3 * N))
         pdiag = np.zeros(3 * N)
-        pdiag[0::3] = 2.0
+        pdiag[0::3] = self.dyn.cost_diag(N)
         self.P = sp.diags(pdiag, format="csc")
         # a window row at a sample an equality fixes cannot bind on its own: leave it out of active sets
         self.th_free = np.ones(N, bool)
@@ -203,7 +231,7 @@ class BandedJointQP:
         """(q, h_l, h_u, x_l, x_u) of PIQP's form for c (N,)."""
         N, js, V, Ra = self.N, self.spec, self.problem.vmax, self.dyn.R_a
         q = np.zeros(3 * N)
-        q[0::3] = 2.0 * c
+        q[0::3] = self.dyn.linear(c)
         h_l = -V - Ra * c
         h_u = V - Ra * c
         x_l = np.full(3 * N, -INF)
@@ -239,7 +267,7 @@ class BandedJointQP:
             n3 = 3 * N
             rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
             cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
-            vals = np.concatenate([np.full(N, 2.0), ev, ev])
+            vals = np.concatenate([self.dyn.cost_diag(N), ev, ev])
             K = sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
             lu = sparse_lu(K)  # None when singular: this active set does not define a point
             f = (lu, iv, iw, it)
@@ -259,7 +287,7 @@ class BandedJointQP:
         lu, iv, iw, it = f
         N, js, V, Ra = self.N, self.spec, self.problem.vmax, self.dyn.R_a
         rhs = np.zeros(lu.shape[0])
-        rhs[0:3 * N:3] = -2.0 * c
+        rhs[0:3 * N:3] = -self.dyn.linear(c)
         o = 3 * N
         rhs[o:o + self.n_eq] = self.b
         o += self.n_eq

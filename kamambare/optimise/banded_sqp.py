@@ -293,6 +293,15 @@ class BandedSQP:
         # path constraints (kamambare.optimise.path_constraint): rows after current, voltage, cap
         self.paths = PathRows(problem.path_constraints, N, n, problem.name)
         self._n_cap = (self.patterns.shape[0] * N) if self.cap is not None else 0
+        # --- the graded time grid (kamambare.optimise.time_grid): the cost Σ_j ω_j i_j², ω_j = Δt_j / (t_f / N).
+        # On the uniform grid there are no weights and _wt returns its argument (the same floats as before).
+        self._omega = None if problem.uniform else problem.weights[:, None]
+
+    def _wt(self, x: np.ndarray) -> np.ndarray:
+        """x (N, ...) times the cost's weight of each sample (the identity on the uniform grid)."""
+        if self._omega is None:
+            return x
+        return x * self._omega.reshape((self.N,) + (1,) * (np.ndim(x) - 1))
 
     # --- evaluation ---------------------------------------------------------------------
     def evaluate(self, W: np.ndarray, TH: np.ndarray, DTH: np.ndarray, derivatives: bool = False) -> BandedState:
@@ -303,11 +312,11 @@ class BandedSQP:
         tau, D, dep = evaluate_load(self.load, TH, DTH, ddth, derivatives)
         i = W + self.kr * tau
         V = self.Ra * i + self.Kb_r * DTH
-        f = float((i ** 2).sum())
+        f = float(self._wt(i ** 2).sum())
         idep = Jdep = None
         if dep is not None and len(dep.names):
             idep, _, Jdep = dependent_currents(dep, self.p.motor, self.p.r)
-            f += float((idep ** 2).sum())
+            f += float(self._wt(idep ** 2).sum())
         viol = self.violation(i, V, TH)
         pv = self.paths.evaluate(TH) if self.paths else []
         if pv:
@@ -330,7 +339,7 @@ class BandedSQP:
         """The subproblem's data with the dependent motors' share 2 Jdᵀ i_dep added to q."""
         if Jd is None:
             return data
-        g = 2.0 * np.einsum("jdk,jd->jk", Jd, s.idep)  # (N, 3n) per sample, z_loc order
+        g = 2.0 * np.einsum("jdk,jd->jk", Jd, self._wt(s.idep))  # (N, 3n) per sample, z_loc order
         q = data[1].copy()
         q[self.col.reshape(self.N, 3 * self.n)] += g
         return (data[0], q, *data[2:])
@@ -372,7 +381,7 @@ class BandedSQP:
         P = self.B_pattern.csc(Bl)
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
-        q = 2.0 * (Ji.T @ ivec)
+        q = 2.0 * (Ji.T @ (ivec if self._omega is None else self._wt(s.i).T.reshape(-1)))
         Imax = np.repeat(self.Imax, N)
         h_l = [-Imax - ivec, -self.Vmax - Vvec]
         h_u = [Imax - ivec, self.Vmax - Vvec]
@@ -853,7 +862,7 @@ class BandedSQP:
         if self.cap is not None:
             m = self.patterns.shape[0]
             lam = lam + (self.patterns.T @ mg[2 * n * N:2 * n * N + m * N].reshape(m, N)).reshape(-1)
-        return 2.0 * s.i + lam.reshape(n, N).T
+        return 2.0 * self._wt(s.i) + lam.reshape(n, N).T
 
     def diagnose(self, data) -> str:  # type: ignore[no-untyped-def]
         names = ["current", "voltage"] + (["total current cap"] if self.cap is not None else [])
@@ -884,11 +893,11 @@ class BandedSQP:
         made the steps stall and grow again below ≈ 1e-5 A (stage I 18 iterations, III (l=2,4) 18),
         Gauss–Newton alone converged linearly at ≈ 0.3 and 0.2 a step (15 and 11); its loss at
         the optimum is the same to 1e-14 relative."""
-        lam = self.weights_from(s, mg) - 2.0 * s.i  # (N, n): the affine rows' multipliers on i
+        lam = self.weights_from(s, mg) - 2.0 * self._wt(s.i)  # (N, n): the affine rows' multipliers on i
         n = self.n
         actual = (trial.f - s.f) + float((lam * (trial.i - s.i)).sum())
-        grad = float(2.0 * (ir * di).sum()) + float((lam * di[:, :n]).sum())
-        gn = alpha * grad + alpha ** 2 * float((di ** 2).sum())
+        grad = float(2.0 * self._wt(ir * di).sum()) + float((lam * di[:, :n]).sum())
+        gn = alpha * grad + alpha ** 2 * float(self._wt(di ** 2).sum())
         sec = gn + 0.5 * alpha ** 2 * float(np.einsum("ji,jik,jk->", dz, S2, dz))
         return "secant" if abs(actual - sec) < abs(actual - gn) else "gauss-newton"
 
@@ -932,21 +941,21 @@ class BandedSQP:
         for _it in range(max_iterations):
             Jl = self.local_jacobian(s)
             Jd = self.dependent_jacobian(s)
-            weights = 2.0 * s.i if mg is None else self.weights_from(s, mg)
+            weights = 2.0 * self._wt(s.i) if mg is None else self.weights_from(s, mg)
             # the objective's residuals: every motor's current (independent, then dependent)
             Jr = Jl if Jd is None else np.concatenate([Jl, Jd], axis=1)
             ir = s.i if Jd is None else np.concatenate([s.i, s.idep], axis=1)
-            wr = weights if Jd is None else np.concatenate([weights, 2.0 * s.idep], axis=1)
+            wr = weights if Jd is None else np.concatenate([weights, 2.0 * self._wt(s.idep)], axis=1)
             zl = np.concatenate([s.W[:, :, None], s.TH[:, :, None], s.DTH[:, :, None]], axis=2).reshape(N, 3 * n)
             if secant:
                 if last is not None:
-                    S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, ir - last[2])
+                    S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, self._wt(ir - last[2]))
                 last = (zl, Jr, ir)
                 curv = S2 if (self._near and self.model == "secant") else np.zeros_like(S2)
                 S2_now = S2  # (the estimate this step is judged against, before the next update)
             else:  # (the dependent rows' own curvature is left out here: Gauss–Newton in them)
                 curv = self.curvature(s, weights)
-            Bl = 2.0 * (Jr.transpose(0, 2, 1) @ Jr) + curv
+            Bl = 2.0 * (Jr.transpose(0, 2, 1) @ self._wt(Jr)) + curv
             if self.paths and mg is not None:  # Σ μ ∇²g of the path constraints, in the θ entries
                 th_loc = 3 * np.arange(n) + 1
                 Bl[np.ix_(np.arange(N), th_loc, th_loc)] += self.paths.curvature(
@@ -984,7 +993,7 @@ class BandedSQP:
             dW, dTH, dDTH = self.split(d)
             dz = np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]], axis=2).reshape(N, 3 * n, 1)
             di = (Jr @ dz)[:, :, 0]
-            gd = float(2.0 * (ir * di).sum())
+            gd = float(2.0 * self._wt(ir * di).sum())
             dphi = gd - nu * s.viol
             phi0 = s.f + nu * s.viol
             step = max(float(np.abs(di).max()), float(np.abs(dTH).max()))

@@ -107,7 +107,7 @@ def qp_sensitivity(mats: JointQPMatrices, c: np.ndarray, sol: QPSolution) -> np.
     K[N:, :N] = E
     # ∂(rhs)/∂c
     R = np.zeros((N + m, N))
-    R[:N] = -2.0 * np.eye(N)
+    R[:N] = -np.diag(mats.linear(np.ones(N)))  # −2 I; −2 diag(ω) on a graded grid
     n_eq = mats.A.shape[0]
     for row, i in enumerate(act):
         if i < N:  # voltage row of sample i
@@ -207,7 +207,7 @@ class BandedMapJacobian:
         dc = self.k * dT
         m = dc.shape[1]
         rhs = np.zeros((3 * N + qp.n_eq + iv.size + iw.size + it.size, m))
-        rhs[0:3 * N:3] = -2.0 * dc
+        rhs[0:3 * N:3] = -qp.dyn.linear(dc)  # −2 dc; −2 ω dc on a graded grid
         o = 3 * N + qp.n_eq
         rhs[o:o + iv.size] = -qp.dyn.R_a * dc[iv]
         o += iv.size

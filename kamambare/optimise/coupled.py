@@ -779,8 +779,8 @@ def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None 
 
             co = solve_coupled_banded(problem, load, W0, tol, max_iterations, stage=mats)
             if co.converged or co.fixed_point_info.get("coupled_binding") is not None \
-                    or len(problem.joints) * problem.N > DENSE_FALLBACK_MAX:
-                return co
+                    or len(problem.joints) * problem.N > DENSE_FALLBACK_MAX or not problem.uniform:
+                return co  # (the dense reference takes the uniform grid only)
             # a safety net where the dense reference is affordable: the banded SQP's line search
             # can fail where the dense one converges (seen once, in a sweep point at N = 100)
             ref = _solve_coupled(problem, load, W0, tol, max_iterations, None)
@@ -798,6 +798,11 @@ def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None 
 def _solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None, tol: float,
                    max_iterations: int, mats: list[JointQPMatrices] | None) -> StageSolution:
     t0 = time.perf_counter()
+    if not problem.uniform:
+        from ..errors import InputError
+
+        raise InputError("the dense reference SQP (formulation = \"dense\") takes a uniform time grid only; "
+                         "a graded grid is solved by the banded SQP", stage=problem.name, key="optimizer.formulation")
     if mats is None:
         mats, qps = build_stage_qps(problem)
     else:

@@ -5,7 +5,8 @@ Decision variable.  The thesis optimises U = [u_1..u_N], the net rotor torque
 that the armature current is  i = w + c  with  c = r T / K_m  (T the joint-side
 load torques at t_1..t_N, r = joint/motor).  The problem of one joint is
 
-    min_w  Σ_j (w_j + c_j)²            (= Joule loss / (R_a Δt) − const)
+    min_w  Σ_j ω_j (w_j + c_j)²        (= Joule loss / (R_a Δt) − const; ω_j = Δt_j / (t_f / N),
+                                       1 on the uniform grid, :mod:`kamambare.optimise.time_grid`)
     s.t.   θ(t_N) = θ̃,  t_f θ̇(t_N) = 0,  θ(t_k) = θ_k (via-points)       (5.31)
            −I_max − c ≤ w ≤ I_max − c                                     (5.32)
            −V_max ≤ R_a (w + c) + K_b θ̇_m ≤ V_max   at t_1..t_N           (5.33)
@@ -33,6 +34,7 @@ import numpy as np
 from ..errors import InputError, JointLimitError, LimitsError
 from ..mechanics.motor import MotorMaps, build_motor_maps
 from ..robot.params import MotorParams
+from .time_grid import UNIFORM, TimeGrid
 
 #: Activity tolerance (in the rows' units: A, V, rad) used to read the active set.
 ACTIVE_TOL = 1e-7
@@ -78,10 +80,40 @@ class StageProblem:
     V_max: float | None = None
     total_current_cap: float | None = None
     path_constraints: tuple = ()
+    #: the time grid (:mod:`kamambare.optimise.time_grid`): uniform, or graded in pieces
+    grid: TimeGrid = UNIFORM
+
+    @property
+    def uniform(self) -> bool:
+        return self.grid.uniform
 
     @property
     def dt(self) -> float:
+        """Δt = t_f / N [s] of a uniform grid; a graded grid has no one Δt (use :attr:`dts`)."""
+        if not self.grid.uniform:
+            raise ValueError(f"stage {self.name!r} has a graded time grid: use dts, not dt")
         return self.t_f / self.N
+
+    @property
+    def dts(self) -> np.ndarray:
+        """Δt_j [s], j = 1..N."""
+        return self.grid.dts(self.t_f, self.N)
+
+    @property
+    def step(self) -> float | np.ndarray:
+        """What the grid's users take: the scalar Δt of a uniform grid (the computations as they
+        were), the (N,) Δt_j of a graded one."""
+        return self.dt if self.grid.uniform else self.dts
+
+    @property
+    def weights(self) -> np.ndarray | None:
+        """Δt_j / (t_f / N) (N,), the cost's weights; None on the uniform grid (no weights)."""
+        return None if self.grid.uniform else self.dts / (self.t_f / self.N)
+
+    @property
+    def times(self) -> np.ndarray:
+        """t_0..t_N [s]."""
+        return self.grid.times(self.t_f, self.N)
 
     @property
     def vmax(self) -> float:
@@ -99,6 +131,7 @@ class StageProblem:
             raise InputError(f"t_f must be positive, got {self.t_f!r}", stage=self.name)
         if not self.joints:
             raise InputError("a stage needs at least one independent joint", stage=self.name)
+        self.grid.check(self.N, stage=self.name)
         if self.total_current_cap is not None and not self.total_current_cap > 0:
             raise InputError(f"total current cap must be > 0, got {self.total_current_cap}", stage=self.name)
         for js in self.joints:
@@ -123,7 +156,7 @@ class StageProblem:
                     raise InputError(f"via-point index {k!r} not in 1..{self.N - 1}", stage=self.name, joint=js.name)
                 if not js.theta_min <= value <= js.theta_max:
                     raise JointLimitError(
-                        f"via-point {value:.6g} rad at t={k * self.dt:.6g} s outside the window "
+                        f"via-point {value:.6g} rad at t={self.times[k]:.6g} s outside the window "
                         f"[{js.theta_min:.6g}, {js.theta_max:.6g}] rad",
                         stage=self.name, joint=js.name, limit="position window",
                     )
@@ -155,10 +188,15 @@ class JointQPMatrices:
     Sddth: np.ndarray  # joint θ̈(t_j⁻) = Sddth w + sddth
     sddth: np.ndarray
     V_max: float
+    weights: np.ndarray | None = None  # Δt_j / (t_f / N) of a graded grid (H = 2 diag(weights)); None uniform
 
     @property
     def N(self) -> int:
         return self.maps.N
+
+    def linear(self, c: np.ndarray) -> np.ndarray:
+        """The cost's linear term: 2c (uniform), 2 ω c (graded: the cost Σ ω_j (w_j + c_j)²)."""
+        return 2.0 * c if self.weights is None else 2.0 * self.weights * c
 
     def c_of(self, tau: np.ndarray) -> np.ndarray:
         """c = r τ / K_m [A] for joint-side torques τ (N,)."""
@@ -201,8 +239,10 @@ def build_joint_qp(spec: JointSpec, maps: MotorMaps, V_max: float) -> JointQPMat
     l0 = np.concatenate([-V_max - vel_term, spec.theta_min - sth])
     u0 = np.concatenate([V_max - vel_term, spec.theta_max - sth])
     Lc = np.concatenate([-m.R_a * np.ones(N), np.zeros(N)])
-    return JointQPMatrices(spec, maps, 2.0 * np.eye(N), A, b, C, l0, u0, Lc,
-                           Sth, sth, Sdth, sdth, Sddth, sddth, float(V_max))
+    weights = None if maps.dts is None else maps.dts / maps.dt
+    H = 2.0 * np.eye(N) if weights is None else 2.0 * np.diag(weights)
+    return JointQPMatrices(spec, maps, H, A, b, C, l0, u0, Lc,
+                           Sth, sth, Sdth, sdth, Sddth, sddth, float(V_max), weights)
 
 
 @dataclass
@@ -248,7 +288,7 @@ class JointQP:
         from proxsuite import proxqp  # the condensed reference only: not imported on the banded path
         mats = self.mats
         c = mats.c_of(tau)
-        g = 2.0 * c
+        g = mats.linear(c)
         l, u, lb, ub = mats.bounds(c)
         qp = self._qp
         if not self._initialised:
@@ -330,7 +370,7 @@ def kkt_solve(mats: JointQPMatrices, c: np.ndarray, lower: np.ndarray, upper: np
     K[:N, :N] = mats.H
     K[:N, N:] = E.T
     K[N:, :N] = E
-    rhs = np.concatenate([-2.0 * c, e])
+    rhs = np.concatenate([-mats.linear(c), e])
     sol = np.linalg.lstsq(K, rhs, rcond=None)[0] if m > N else np.linalg.solve(K, rhs)
     w = sol[:N]
     lam = sol[N:]
@@ -377,7 +417,7 @@ def _feasible(mats: JointQPMatrices, c: np.ndarray, drop: tuple[str, ...]) -> bo
     qp.settings.eps_abs = 1e-9
     qp.settings.eps_rel = 0.0
     qp.settings.max_iter = 1_000
-    qp.init(mats.H, 2.0 * c, mats.A, mats.b, mats.C, l, u, lb, ub)
+    qp.init(mats.H, mats.linear(c), mats.A, mats.b, mats.C, l, u, lb, ub)
     qp.solve()
     return str(qp.results.info.status).endswith("PROXQP_SOLVED")
 
@@ -412,6 +452,6 @@ def diagnose_infeasible(mats: JointQPMatrices, c: np.ndarray, stage: str) -> Lim
 def build_stage_qps(problem: StageProblem) -> tuple[list[JointQPMatrices], list[JointQP]]:
     """Validate the problem and build each joint's QP once (maps shared per motor)."""
     problem.validate()
-    maps = build_motor_maps(problem.motor, problem.r, problem.N, problem.dt)
+    maps = build_motor_maps(problem.motor, problem.r, problem.N, problem.dt if problem.uniform else problem.dts)
     mats = [build_joint_qp(js, maps, problem.vmax) for js in problem.joints]
     return mats, [JointQP(m, stage=problem.name) for m in mats]

@@ -41,10 +41,16 @@ def stage_energy(current: np.ndarray, voltage: np.ndarray, dt: float, R_a: float
     V = np.asarray(voltage, float)
     if i.ndim == 1:
         i, V = i[:, None], V[:, None]
-    charge = float(np.abs(i).sum() * dt / 3600.0)
+    if np.ndim(dt) == 1:  # a graded grid: dt = Δt_j (N,) [s] (kamambare.optimise.time_grid)
+        d = np.asarray(dt, float)[:, None]
+        charge = float((np.abs(i) * d).sum() / 3600.0)
+        joule, net = float(R_a * (i**2 * d).sum()), float((V * i * d).sum())
+    else:
+        charge = float(np.abs(i).sum() * dt / 3600.0)
+        joule, net = float(R_a * (i**2).sum() * dt), float((V * i).sum() * dt)
     return StageEnergy(
-        joule_J=float(R_a * (i**2).sum() * dt),
-        net_electrical_J=float((V * i).sum() * dt),
+        joule_J=joule,
+        net_electrical_J=net,
         charge_Ah=charge,
         battery_share=charge / battery.capacity_Ah,
         peak_current=tuple(float(x) for x in np.abs(i).max(axis=0)),
@@ -171,7 +177,7 @@ def assemble_solution(problem: StageProblem, mats: list[JointQPMatrices], W: np.
     if dep is not None and len(dep.names):
         dep_i, dep_V, _ = dependent_currents(dep, motor, problem.r)
         i_all, V_all = np.hstack([current, dep_i]), np.hstack([voltage, dep_V])
-    energy = stage_energy(i_all, V_all, problem.dt, motor.R_a)
+    energy = stage_energy(i_all, V_all, problem.dt if problem.uniform else problem.dts, motor.R_a)
     sol = StageSolution(problem=problem, u=u, theta=th, dtheta=dth, ddtheta=ddth, tau=tau,
                         current=current, voltage=voltage, energy=energy, **info)  # type: ignore[arg-type]
     if dep_i is not None:

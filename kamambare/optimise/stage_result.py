@@ -16,6 +16,8 @@ from typing import Literal
 
 import numpy as np
 
+from .time_grid import UNIFORM, TimeGrid
+
 StageKind = Literal["support", "swing"]
 JointRole = Literal["independent", "dependent"]
 
@@ -79,7 +81,38 @@ class StageResult:
     contact_model: str = "weld"
     gripper_wrench: dict | None = None  # {"leg1": (N, 6) [N, N m] at A, world frame, t_1..t_N}
     wrench_bounds: dict | None = None  # the [contact] bounds ("grasp"), else None
+    #: the time grid (kamambare.optimise.time_grid): uniform (Δt = t_f / N) or graded
+    grid: TimeGrid = UNIFORM
+
+    @property
+    def uniform(self) -> bool:
+        return self.grid.uniform
 
     @property
     def dt(self) -> float:
+        """Δt = t_f / N [s] of a uniform grid; a graded grid has no one Δt (use :attr:`dts`)."""
+        if not self.grid.uniform:
+            raise ValueError(f"stage {self.name!r} has a graded time grid: use dts, not dt")
         return self.t_f / self.N
+
+    @property
+    def dts(self) -> np.ndarray:
+        """Δt_j [s], j = 1..N."""
+        return self.grid.dts(self.t_f, self.N)
+
+    @property
+    def step(self) -> float | np.ndarray:
+        """The scalar Δt of a uniform grid, the (N,) Δt_j of a graded one."""
+        return self.dt if self.grid.uniform else self.dts
+
+    @property
+    def times(self) -> np.ndarray:
+        """t_0..t_N [s]."""
+        return self.grid.times(self.t_f, self.N)
+
+    def integral(self, values: np.ndarray) -> float:
+        """Σ_j values_j Δt_j over the intervals (values (N, ...), summed over every axis)."""
+        v = np.asarray(values, float)
+        if self.grid.uniform:
+            return float(v.sum() * self.dt)
+        return float((v * self.dts.reshape((-1,) + (1,) * (v.ndim - 1))).sum())

@@ -42,6 +42,7 @@ import pinocchio as pin  # noqa: E402
 
 from ..parallel import fork_map  # noqa: E402
 from ..robot.model import URDF_PATH, build_robot_model, leg_index  # noqa: E402
+from ..optimise.time_grid import times_of  # noqa: E402
 from .results import stage_time_offsets  # noqa: E402
 from .figure_grid import stage_grid  # noqa: E402
 from .wrench_plot import plot_gripper_wrenches  # noqa: E402
@@ -70,7 +71,7 @@ def _limit_line(ax: plt.Axes, y: float, text: str, color: str = "k", ls: str = "
 
 def _times(s: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Sample times of a stage: t_0..t_N and t_1..t_N [s]."""
-    t = np.linspace(0.0, s["t_f"], s["N"] + 1)
+    t = times_of(s["t_f"], s["N"], s.get("dts"))  # a graded grid's own times
     return t, t[1:]
 
 

@@ -39,6 +39,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..robot.model import URDF_DIR, URDF_PATH
+from ..optimise.time_grid import times_of
 from .results import stage_time_offsets
 
 SURFACE_COLOR = 0x8FA8C0  # pale blue-grey
@@ -54,7 +55,7 @@ def cycle_samples(results: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     times, qs = [], []
     for t0, s in zip(stage_time_offsets(results), results["stages"]):
         q = np.asarray(s["q"], dtype=float)
-        t = t0 + np.linspace(0.0, float(s["t_f"]), q.shape[0])
+        t = t0 + times_of(s["t_f"], q.shape[0] - 1, s.get("dts"))  # a graded grid's own times
         if times and np.isclose(t[0], times[-1][-1]):
             t, q = t[1:], q[1:]
         times.append(t)

@@ -87,6 +87,8 @@ def stage_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | 
     stage carries a holding energy but no holding current series (then ``charge_Ah`` leaves
     it out).
     """
+    if not stage.uniform:
+        return _graded_energies(stage, motor)
     dt = stage.dt
     if stage.joints:
         cur = np.array([j.current for j in stage.joints], dtype=float)  # (n_joints, N)
@@ -107,6 +109,33 @@ def stage_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | 
         "holding_joule_energy_J": holding,
         "electrical_energy_J": float(np.sum(volt * cur) * dt) + holding,
         "charge_Ah": (float(np.sum(np.abs(cur)) * dt) + (hold_charge or 0.0)) / 3600.0,
+        "holding_charge_Ah": None if hold_charge is None else hold_charge / 3600.0,
+        "peak_current_A": float(np.max(np.abs(cur))) if cur.size else 0.0,
+        "peak_total_current_A": float(np.max(np.sum(np.abs(cur), axis=0))) if cur.size else 0.0,
+    }
+
+
+def _graded_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | None]:
+    """:func:`stage_energies` on a graded grid: every sum Σ_j x_j Δt_j (kamambare.optimise.time_grid)."""
+    d = stage.dts
+    if stage.joints:
+        cur = np.array([j.current for j in stage.joints], dtype=float)  # (n_joints, N)
+        volt = np.array([j.voltage for j in stage.joints], dtype=float)
+    else:
+        cur = volt = np.zeros((0, stage.N))
+    joule = float(motor.R_a * np.sum(cur**2 * d))
+    if stage.holding_current is not None and np.size(stage.holding_current):
+        hold = np.asarray(stage.holding_current, dtype=float)
+        holding = float(motor.R_a * np.sum(hold**2 * d[:, None]))
+        hold_charge = float(np.sum(np.abs(hold) * d[:, None]))
+    else:
+        holding = float(stage.holding_joule_energy_J)
+        hold_charge = 0.0 if holding == 0.0 else None
+    return {
+        "joule_energy_J": joule,
+        "holding_joule_energy_J": holding,
+        "electrical_energy_J": float(np.sum(volt * cur * d)) + holding,
+        "charge_Ah": (float(np.sum(np.abs(cur) * d)) + (hold_charge or 0.0)) / 3600.0,
         "holding_charge_Ah": None if hold_charge is None else hold_charge / 3600.0,
         "peak_current_A": float(np.max(np.abs(cur))) if cur.size else 0.0,
         "peak_total_current_A": float(np.max(np.sum(np.abs(cur), axis=0))) if cur.size else 0.0,
@@ -143,7 +172,11 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
         "method": stage.method,
         "t_f": float(stage.t_f),
         "N": int(N),
-        "dt": float(stage.dt),
+        # Δt [s] of a uniform grid; a graded grid (kamambare.optimise.time_grid) writes its pieces and
+        # every interval's Δt_j ("dts") instead, and "dt" is null
+        "dt": float(stage.dt) if stage.uniform else None,
+        "grid": stage.grid.to_list(),
+        **({} if stage.uniform else {"dts": [float(x) for x in stage.dts]}),
         "t_f_extensions": _jsonable(list(stage.t_f_extensions)),
         "iterations": int(stage.iterations),
         "converged": bool(stage.converged),

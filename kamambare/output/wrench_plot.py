@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..optimise.time_grid import times_of  # noqa: E402
 from .figure_grid import stage_grid  # noqa: E402
 
 COMPONENTS = ("normal", "tangential", "bending", "torsion")
@@ -60,7 +61,7 @@ def plot_gripper_wrenches(results: dict[str, Any], path: Path) -> Path | None:
     fig, flat = stage_grid(len(stages), "Gripper wrenches against the grasp's bounds (1 = at the bound)")
     styles = {"normal": "-", "tangential": "--", "bending": "-.", "torsion": ":"}
     for ax, s in zip(flat, stages):
-        t = np.linspace(0.0, s["t_f"], s["N"] + 1)[1:]
+        t = times_of(s["t_f"], s["N"], s.get("dts"))[1:]
         bounds = s.get("wrench_bounds")
         for k, (leg, w) in enumerate(sorted(s["gripper_wrench"].items())):
             w = np.asarray(w, float)
