@@ -22,6 +22,7 @@ the users of the grid take ``dts`` (N,) [s] and ``weights`` = Δt_j / (t_f / N) 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +41,7 @@ class TimeGrid:
         return not self.pieces
 
     @classmethod
-    def parse(cls, value: object, key: str = "grid") -> "TimeGrid":
+    def parse(cls, value: object, key: str = "grid") -> TimeGrid:
         """From the scenario's value: "uniform", [] or a list of [time fraction, share] pairs."""
         if value is None or value == "uniform" or (isinstance(value, (list, tuple)) and len(value) == 0):
             return cls()
@@ -81,7 +82,7 @@ class TimeGrid:
         s = 0.0
         for _, share in self.pieces[:-1]:
             s += share
-            out.append(int(round(s * N)))
+            out.append(round(s * N))
         out.append(N)
         return out
 
@@ -100,7 +101,7 @@ class TimeGrid:
                                  f"N = {N} grid; choose shares that are multiples of 1/N (of 2/N for the "
                                  "grid check's N/2 plan)", stage=stage, key=key)
         b = self.boundaries(N)
-        if any(b1 <= b0 for b0, b1 in zip(b[:-1], b[1:])):
+        if any(b1 <= b0 for b0, b1 in itertools.pairwise(b)):
             raise InputError(f"{key}: a piece has no interval at N = {N}", stage=stage, key=key)
 
     def dts(self, t_f: float, N: int) -> np.ndarray:

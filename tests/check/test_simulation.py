@@ -14,6 +14,7 @@ import pytest
 from kamambare import gait
 from kamambare.gait.planner import build_walk
 from kamambare.gait.scenario import default_scenario
+from kamambare.mechanics.drive import DriveParams
 from kamambare.mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
 from kamambare.output.results import build_results
 from kamambare.check.simulation_report import checks
@@ -118,3 +119,42 @@ def test_simulate_command_without_results(tmp_path):
 
     assert cli.main(["simulate", str(tmp_path)]) == 2
     assert not (tmp_path / "simulation.json").exists()
+
+
+@pytest.fixture(scope="module")
+def graded_stage_one():
+    """Stage I (ideal drive) on a graded grid: half of N = 100 intervals in the last 10 % of t_f."""
+    import dataclasses
+
+    from kamambare.optimise.time_grid import TimeGrid
+
+    sc = default_scenario()
+    sc = dataclasses.replace(sc, drive=DriveParams.ideal(), optimizer=dataclasses.replace(sc.optimizer, grid_check=False),
+                             stages=tuple(dataclasses.replace(st, N=100, grid=TimeGrid.parse([[0.9, 0.5], [0.1, 0.5]]))
+                                          if st.name == "I" else st for st in sc.stages))
+    ctx = gait.WalkContext.from_scenario(sc)
+    res, _ = build_walk(sc)[0].plan(ctx, gait.initial_state(ctx))
+    return ctx, build_results([res], sc)["stages"][0]
+
+
+def test_a_graded_plan_simulates_as_planned(graded_stage_one):
+    """results.json carries a graded grid's Δt_j; the simulation steps each interval by Δt_j / 20 and
+    meets the same targets as on the uniform grid (tracking, feedback, Joule loss within 2 %)."""
+    ctx, s = graded_stage_one
+    d = np.asarray(s["dts"], float)
+    assert s["dt"] is None and s["grid"] == [[0.9, 0.5], [0.1, 0.5]] and d.shape == (100,)
+    np.testing.assert_allclose(d[:50], 0.9 * s["t_f"] / 50)
+    np.testing.assert_allclose(d[50:], 0.1 * s["t_f"] / 50)
+    out = run(ctx, s)
+    assert out["tracking_error_max_rad"] <= 1e-3
+    assert out["feedback_rms_share"] <= 0.05
+    assert abs(out["joule_relative_difference"]) <= 0.02
+    assert out["wrench_difference_max"] <= 1.0
+
+
+def test_a_graded_plan_replayed_on_a_uniform_grid_is_caught(graded_stage_one):
+    """The same plan with its dts dropped (the simulation then assumes t_f / N) misses the targets:
+    the check sees the grid."""
+    ctx, s = graded_stage_one
+    out = run(ctx, dict(s, dts=None, dt=s["t_f"] / s["N"]))
+    assert out["tracking_error_max_rad"] > 1e-3 or abs(out["joule_relative_difference"]) > 0.02

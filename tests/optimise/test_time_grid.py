@@ -72,8 +72,8 @@ def test_zoh_intervals_against_expm(J_m: float, B_m: float) -> None:
 def test_zoh_check_can_fail() -> None:
     """The comparison above is sharp: a ZOH whose B_d lacks 1 % of φ2 is caught."""
     m = MOTOR
-    A, B = zoh_intervals(m, np.array([0.2]))
-    Ae, Be = _expm_zoh(m, 0.2)
+    _, B = zoh_intervals(m, np.array([0.2]))
+    _, Be = _expm_zoh(m, 0.2)
     B_bad = B[0].copy()
     B_bad[0] *= 1.01
     assert not np.allclose(B_bad, Be, rtol=1e-12)
@@ -130,5 +130,5 @@ def test_uniform_problem_keeps_scalar_dt_and_graded_refuses_it() -> None:
     pu, pg = _problem(TimeGrid()), _problem(GRADED)
     assert pu.dt == 40.0 / 40 and pu.weights is None
     with pytest.raises(ValueError, match="graded"):
-        pg.dt
+        _ = pg.dt
     assert np.isclose(pg.weights.mean(), 1.0, rtol=1e-14)
