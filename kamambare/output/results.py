@@ -386,6 +386,13 @@ def validate_results(doc: Any, src: str = "<results>") -> dict[str, Any]:
         _check_array(s["q"], (N + 1, NQ), f"{w}.q", src)
         _check_array(s["v"], (N + 1, NV), f"{w}.v", src)
         _check_array(s["a"], (N, NV), f"{w}.a", src)
+        if s.get("dts") is not None:  # a graded grid's interval lengths [s], summing to t_f
+            _check_array(s["dts"], (N,), f"{w}.dts", src)
+            d = np.asarray(s["dts"], float)
+            if not (np.all(d > 0) and abs(float(d.sum()) - float(s["t_f"])) <= 1e-9 * max(1.0, float(s["t_f"]))):
+                raise InputError("dts must be positive and sum to t_f", file=src, key=f"{w}.dts")
+        elif s["dt"] is None:
+            raise InputError("dt is null but no dts are given", file=src, key=f"{w}.dt")
         for k, j in enumerate(s["joints"]):
             wj = f"{w}.joints[{k}]"
             _need(j, _JOINT_KEYS, wj, src)
