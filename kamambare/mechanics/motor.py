@@ -25,7 +25,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import InputError
 from ..robot.params import MotorParams
@@ -42,17 +41,32 @@ def continuous_matrices(motor: MotorParams) -> tuple[np.ndarray, np.ndarray]:
 def zoh(motor: MotorParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation: (A_d (2x2), B_d (2,)) for step dt [s].
 
-    Computed as the matrix exponential of the augmented matrix
-    [[Ā, B̄], [0, 0]] dt, so it holds for any B_m ≥ 0 (B_m = 0 included).
+    The closed form of expm([[Ā, B̄], [0, 0]] dt) for Ā = [[0, 1], [0, −a]], B̄ = [0, 1/J_m],
+    a = B_m/J_m [1/s], x = a dt:
+
+        A_d = [[1, dt φ₁(x)], [0, e^(−x)]],   B_d = [dt² φ₂(x), dt φ₁(x)] / J_m,
+        φ₁(x) = (1 − e^(−x))/x,   φ₂(x) = (x − 1 + e^(−x))/x²
+
+    (φ₁ → 1, φ₂ → 1/2 as x → 0: B_m = 0 is the double integrator; φ₂ by its series below
+    x = 1e-3, where the difference cancels).  A closed form rather than scipy's expm: the same
+    to round-off (``tests/mechanics/test_motor.py`` checks it against expm and against
+    integration), and no BLAS call, which with a multi-threaded BLAS cost ≈ 7.7 ms a 3 × 3
+    expm against ≈ 0.05 ms on one thread (a script calling the planner outside the command
+    line's one-thread limit paid it at every call).
     """
     if not (np.isfinite(dt) and dt > 0):
         raise InputError(f"time step must be positive and finite, got dt={dt!r}")
-    A, B = continuous_matrices(motor)
-    M = np.zeros((3, 3))
-    M[:2, :2] = A * dt
-    M[:2, 2] = B * dt
-    E = scipy.linalg.expm(M)
-    return E[:2, :2].copy(), E[:2, 2].copy()
+    _check_motor(motor)
+    x = motor.B_m / motor.J_m * dt
+    if x == 0.0:
+        phi1, phi2, e = 1.0, 0.5, 1.0
+    else:
+        e = float(np.exp(-x))
+        phi1 = float(-np.expm1(-x) / x)
+        phi2 = (0.5 - x / 6.0 + x * x / 24.0 - x ** 3 / 120.0) if x < 1e-3 else float((x + np.expm1(-x)) / (x * x))
+    A_d = np.array([[1.0, dt * phi1], [0.0, e]])
+    B_d = np.array([dt * dt * phi2, dt * phi1]) / motor.J_m
+    return A_d, B_d
 
 
 def _check_motor(motor: MotorParams) -> None:

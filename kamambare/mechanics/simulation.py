@@ -40,13 +40,13 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-import scipy.linalg
 
 from ..errors import InputError
 from ..robot.model import JOINT_NAMES, leg_index
 from ..robot.params import MotorParams
 from .closed_chain import SupportChain
 from .drive import DriveParams, drive_torque
+from .motor import zoh
 
 
 @dataclass(frozen=True)
@@ -198,13 +198,14 @@ class ConstrainedPlant:
 
 def zoh_propagators(motor: MotorParams, h: float, substeps: int) -> np.ndarray:
     """(S, 2, 3): exp of [[A, b], [0, 0]] · k h, k = 0..S−1, for the rotor
-    x = (θ_m, θ̇_m), ẋ = A x + b u, A = [[0, 1], [0, −B_m/J_m]], b = (0, 1/J_m)."""
-
-    M = np.zeros((3, 3))
-    M[0, 1] = 1.0
-    M[1, 1] = -motor.B_m / motor.J_m
-    M[1, 2] = 1.0 / motor.J_m
-    return np.array([scipy.linalg.expm(M * k * h)[:2] for k in range(substeps)])
+    x = (θ_m, θ̇_m), ẋ = A x + b u, A = [[0, 1], [0, −B_m/J_m]], b = (0, 1/J_m): [A_d | B_d] of
+    :func:`kamambare.mechanics.motor.zoh` (its closed form) for a step k h, the identity at k = 0."""
+    out = np.zeros((substeps, 2, 3))
+    out[0, :, :2] = np.eye(2)
+    for k in range(1, substeps):
+        A_d, B_d = zoh(motor, k * h)
+        out[k, :, :2], out[k, :, 2] = A_d, B_d
+    return out
 
 
 def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: float,

@@ -54,9 +54,32 @@ from .banded_sqp import FLAT_STEP_FACTOR, STEP_TOL  # noqa: E402
 #: enter the QP): the clearance's scale.
 PATH_RANGE = 0.1
 
+#: ProxSuite's iteration bounds for the dense subproblems: outer (augmented-Lagrangian) iterations,
+#: and semi-smooth Newton steps within each.  Its defaults (10 000 × 1 500) do not bound a solve in
+#: practice: on an ill-conditioned subproblem (nN = 200, cond(B) ≈ 3e12, met in the turn-90 example's
+#: goal expansion) 2 000 × 1 500 ran for more than 10 min without converging.  The subproblems the test
+#: suite solves take ≤ 25 outer and ≤ 3 652 Newton steps in all; a subproblem at the bound is reported
+#: unsolved and ends the SQP (not converged), as any other failed subproblem does.
+QP_MAX_ITER = 100
+QP_MAX_ITER_IN = 500
+
 #: ProxSuite's Ruiz equilibration for the SQP subproblems: off, the rows are already O(1)
 #: (A, V, rad) and it measured about 25 % faster without.
 PRECOND = False
+
+
+def dense_qp(n: int, n_eq: int, n_in: int):  # type: ignore[no-untyped-def]
+    """A ProxSuite dense QP for an SQP subproblem: ε_abs = 1e-11 (absolute only), started from the
+    equality-constrained point, its iterations bounded by :data:`QP_MAX_ITER` × :data:`QP_MAX_ITER_IN`."""
+    from proxsuite import proxqp
+
+    qp = proxqp.dense.QP(n, n_eq, n_in)
+    qp.settings.eps_abs = 1e-11
+    qp.settings.eps_rel = 0.0
+    qp.settings.max_iter = QP_MAX_ITER
+    qp.settings.max_iter_in = QP_MAX_ITER_IN
+    qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+    return qp
 
 
 @dataclass
@@ -363,11 +386,7 @@ class CoupledSQP:
             qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             qp.solve()
         else:
-            qp = proxqp.dense.QP(nN, A.shape[0], C.shape[0])
-            qp.settings.eps_abs = 1e-11
-            qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = 2_000
-            qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp = dense_qp(nN, A.shape[0], C.shape[0])
             qp.init(B, grad, A, beq, C, l, u, PRECOND)
             qp.solve()
         res = qp.results
@@ -521,6 +540,9 @@ class CoupledSQP:
             for _attempt in range(4):
                 d, y, znew, status = self.subproblem(s, B, Ji, keep, z_guess=z_try, groups=groups)
                 z_try = znew  # a retry starts from this attempt's active set
+                if status == "PROXQP_MAX_ITER_REACHED":
+                    # not a sign of infeasibility: the diagnosis (more such solves) would say nothing
+                    return s, history, False, f"QP subproblem {status} (its bound: {QP_MAX_ITER} × {QP_MAX_ITER_IN})"
                 if status != "PROXQP_SOLVED":
                     self.binding = self.diagnose(s, B, Ji)
                     return s, history, False, f"QP subproblem {status} (binding: {self.binding})"
@@ -537,7 +559,6 @@ class CoupledSQP:
             z = znew
             nu = max(nu, 2.0 * float(np.abs(z).max()) + 1.0)
             D = d.reshape(n, N).T
-            ivec = s.i.T.reshape(-1)
             gd = float(2.0 * ir @ (Jr @ d))
             dphi = gd - nu * s.viol
             phi0 = s.f + nu * s.viol

@@ -27,16 +27,23 @@ def integrate_ode(motor: MotorParams, U: np.ndarray, dt: float, x0: np.ndarray):
     return np.array(xs)
 
 
-def test_zoh_closed_form_viscous():
-    m = MotorParams(J_m=2e-5, B_m=3.75e-6)
+@pytest.mark.parametrize("x", [0.0, 1e-9, 3e-4, 9.99e-4, 1e-3, 0.0135, 0.37, 4.0, 60.0])
+def test_zoh_closed_form_against_the_matrix_exponential(x):
+    """zoh's closed form against scipy's expm of the augmented matrix [[Ā, B̄], [0, 0]] dt, across
+    a = B_m/J_m dt from 0 through φ₂'s series branch (x < 1e-3) to a rotor settled within dt."""
+    import scipy.linalg
+
+    from kamambare.mechanics.motor import continuous_matrices
+
     dt = 0.37
-    a = m.B_m / m.J_m
-    e = np.exp(-a * dt)
-    Ad_ref = np.array([[1.0, (1 - e) / a], [0.0, e]])
-    Bd_ref = np.array([(dt - (1 - e) / a) / m.B_m, (1 - e) / m.B_m])
+    m = MotorParams(J_m=2e-5, B_m=x * 2e-5 / dt)
+    A, B = continuous_matrices(m)
+    M = np.zeros((3, 3))
+    M[:2, :2], M[:2, 2] = A * dt, B * dt
+    E = scipy.linalg.expm(M)
     Ad, Bd = zoh(m, dt)
-    np.testing.assert_allclose(Ad, Ad_ref, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(Bd, Bd_ref, rtol=1e-9)
+    np.testing.assert_allclose(Ad, E[:2, :2], rtol=1e-13, atol=1e-16)
+    np.testing.assert_allclose(Bd, E[:2, 2], rtol=1e-12)
 
 
 def test_zoh_without_friction_is_double_integrator():
@@ -87,3 +94,19 @@ def test_bad_motor_parameters_raise():
         zoh(MotorParams(J_m=0.0), 0.1)
     with pytest.raises(InputError, match="dt"):
         zoh(MotorParams(), -1.0)
+
+
+def test_the_simulators_substep_propagators_are_the_matrix_exponential():
+    """mechanics.simulation.zoh_propagators (built from zoh's closed form) against scipy's expm of
+    [[A, b], [0, 0]] k h, k = 0..S−1 (the identity at k = 0)."""
+    import scipy.linalg
+
+    from kamambare.mechanics.simulation import zoh_propagators
+
+    m = MotorParams(J_m=5e-6, B_m=2e-6)
+    h, S = 0.01, 20
+    M = np.zeros((3, 3))
+    M[0, 1], M[1, 1], M[1, 2] = 1.0, -m.B_m / m.J_m, 1.0 / m.J_m
+    P = zoh_propagators(m, h, S)
+    for k in range(S):
+        np.testing.assert_allclose(P[k], scipy.linalg.expm(M * k * h)[:2], rtol=1e-12, atol=1e-15)

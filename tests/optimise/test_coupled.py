@@ -337,3 +337,27 @@ def test_secant_update_meets_the_secant_condition():
     # a pair with negative curvature along the step is not used
     same = _secant_update(S, step, Ji1, Ji, w, -di - 10 * np.linalg.solve(Ji.T, step))
     assert same is S
+
+
+def test_a_dense_subproblem_that_proxsuite_cannot_solve_returns_within_its_bound():
+    """An ill-conditioned QP (cond(H) = 1e13, 40 two-sided rows, ε_abs = 1e-11), as the turn-90
+    example's goal expansion met one: with ProxSuite's default bounds (10 000 outer × 1 500 Newton
+    steps) this one takes 1.55 million Newton steps and ≈ 34 s without converging (measured; such a
+    solve at nN = 200 ran > 10 min); :func:`dense_qp` must stop it within its bound."""
+    from kamambare.optimise.coupled import QP_MAX_ITER, QP_MAX_ITER_IN, dense_qp
+
+    rng = np.random.default_rng(0)
+    n = 60
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    H = (Q * np.logspace(-2, 11, n)) @ Q.T
+    H = 0.5 * (H + H.T)
+    g = 1e3 * rng.standard_normal(n)
+    A, b = rng.standard_normal((2, n)), np.zeros(2)
+    C = rng.standard_normal((40, n))
+    qp = dense_qp(n, 2, 40)
+    qp.init(H, g, A, b, C, -0.01 * np.ones(40), 0.01 * np.ones(40), False)
+    qp.solve()
+    info = qp.results.info
+    assert str(info.status).endswith("PROXQP_MAX_ITER_REACHED")  # the case: it is not solvable to 1e-11
+    assert info.iter_ext <= QP_MAX_ITER
+    assert info.iter <= QP_MAX_ITER * QP_MAX_ITER_IN
