@@ -80,8 +80,9 @@ def zoh_intervals(motor: MotorParams, dts: np.ndarray) -> tuple[np.ndarray, np.n
 
     Closed form of expm([[Ā, B̄], [0, 0]] Δt) with λ = B_m / J_m, x = λ Δt:
     A_d = [[1, Δt φ1], [0, e^(−x)]], B_d = [Δt² φ2, Δt φ1] / J_m, φ1 = (1 − e^(−x)) / x,
-    φ2 = (x − 1 + e^(−x)) / x² (B_m = 0: φ1 = 1, φ2 = 1/2).  Tested against scipy's expm per
-    interval (tests/mechanics/test_time_grid.py)."""
+    φ2 = (x − 1 + e^(−x)) / x² (B_m = 0: φ1 = 1, φ2 = 1/2): :func:`zoh` for an array of steps, with
+    φ1, φ2 by their series to x⁸ below :data:`SERIES_BELOW`.  Tested against scipy's expm and
+    :func:`zoh` per interval (tests/optimise/test_time_grid.py)."""
     _check_motor(motor)
     dts = np.asarray(dts, dtype=float)
     if dts.ndim != 1 or not np.all(np.isfinite(dts) & (dts > 0)):

@@ -34,6 +34,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError
+from ..optimise.time_grid import UNIFORM
 from ..optimise.stage_result import StageResult
 from ..robot.model import JOINT_NAMES
 from ..robot.params import Battery, MotorParams
@@ -293,7 +294,8 @@ def build_results(
         # the [drive] the plan was made with (kamambare.mechanics.drive.DriveParams's fields)
         "drive": {k: getattr(scenario.drive, k) for k in scenario.drive.__dataclass_fields__},
         "limits": {k: float(getattr(lim, k)) for k in lim.__dataclass_fields__},
-        "optimizer": {**{k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__},
+        "optimizer": {**{k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__ if k != "grid"},
+                      "grid": getattr(scenario.optimizer, "grid", UNIFORM).to_list(),  # (each stage's own: stages[i].grid)
                       "sqp_step_tol": STEP_TOL, "sqp_flat_step_tol": FLAT_STEP_FACTOR * STEP_TOL},
         "scenario": {
             "source": scenario.source,

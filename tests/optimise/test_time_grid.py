@@ -132,3 +132,58 @@ def test_uniform_problem_keeps_scalar_dt_and_graded_refuses_it() -> None:
     with pytest.raises(ValueError, match="graded"):
         _ = pg.dt
     assert np.isclose(pg.weights.mean(), 1.0, rtol=1e-14)
+
+
+def test_scenario_grid_keys() -> None:
+    """``[[stages]] grid`` and ``[optimizer] grid`` parse into the stage's grid; a malformed one is a
+    ScenarioError naming the key (exit 2)."""
+    import re
+
+    from kamambare.errors import ScenarioError
+    from kamambare.gait.scenario import default_scenario_text, parse_scenario
+    from kamambare.gait.stage import stage_grid
+
+    text = default_scenario_text()
+    staged = text.replace('name = "I"\n', 'name = "I"\ngrid = [[0.9, 0.5], [0.1, 0.5]]\n', 1)
+    sc = parse_scenario(staged)
+    assert stage_grid(sc.stages[0], sc.optimizer) == TimeGrid(((0.9, 0.5), (0.1, 0.5)))
+    assert stage_grid(sc.stages[1], sc.optimizer).uniform
+    opt = re.sub(r"(?m)^N = 200", 'N = 200\ngrid = [[0.5, 0.25], [0.5, 0.75]]', text, count=1)
+    sc = parse_scenario(opt)
+    assert all(stage_grid(s, sc.optimizer).pieces == ((0.5, 0.25), (0.5, 0.75)) for s in sc.stages)
+    bad = text.replace('name = "I"\n', 'name = "I"\ngrid = [[0.9, 0.5], [0.2, 0.5]]\n', 1)
+    with pytest.raises(ScenarioError, match="grid"):
+        parse_scenario(bad)
+
+
+def test_one_piece_grid_is_the_uniform_grid() -> None:
+    """The graded code path (per-interval ZOH rows, weighted cost, per-sample drive nodes) on a grid
+    of one piece, all Δt_j = t_f / N: the same optimum as the uniform path to 1e-12 — the graded code
+    reduces to the uniform one; a grid that is not uniform does not (the comparison can fail)."""
+    one = TimeGrid.parse([[1.0, 1.0]])
+    tau = np.column_stack([0.8 + 0.1 * np.sin(np.arange(40) / 5.0), np.full(40, -0.4)])
+    su = build_banded_stage(_problem(TimeGrid()))
+    sg = build_banded_stage(_problem(one))
+    assert sg.dyn.A.ndim == 3 and np.all(sg.dyn.weights == 1.0)
+    for b in range(2):
+        wu = su.qps[b].solve(tau[:, b]).w
+        wg = sg.qps[b].solve(tau[:, b]).w
+        np.testing.assert_allclose(wg, wu, rtol=1e-12, atol=1e-14)
+    other = build_banded_stage(_problem(TimeGrid.parse([[0.6, 0.5], [0.4, 0.5]])))
+    assert not np.allclose(other.qps[0].solve(tau[:, 0]).w, su.qps[0].solve(tau[:, 0]).w, rtol=1e-6)
+
+
+def test_drive_midpoint_per_interval() -> None:
+    """The drive's midpoint map and Gauss nodes of a graded grid are each interval's own: equal to the
+    scalar ones interval by interval."""
+    from kamambare.mechanics.drive import interval_nodes, midpoint_matrix
+
+    dts = GRADED.dts(40.0, 20)
+    M = midpoint_matrix(MOTOR, dts)
+    sig, w, m = interval_nodes(MOTOR, dts, 4)
+    for j in (0, 9, 10, 19):
+        np.testing.assert_array_equal(M[j], midpoint_matrix(MOTOR, float(dts[j])))
+        s1, w1, m1 = interval_nodes(MOTOR, float(dts[j]), 4)
+        np.testing.assert_array_equal(sig[:, j, 0], s1)
+        np.testing.assert_array_equal(m[:, j, 0], m1)
+        np.testing.assert_array_equal(w, w1)
