@@ -695,8 +695,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 #: default does (``ideal = true``): under the RS-540 / 70103 drive (its load at the intervals'
 #: midpoints) every stage converges and 7 of 8 are within the grid tolerance at the default N, but
 #: stage I's loss moves 4.5 % from N/2 to N (its dash is not resolved), so the default grid check
-#: refuses it; with stage I at N = 400 and switch_nodes = 4 all pass, but its 2N plan is 1.4 % cheaper
-#: (README, "The drive"). An empty ``[drive]`` asks for the real drive with every default.
+#: refuses it; with stage I at N = 400 and switch_nodes = 4 all pass, but its 2N plan is 1.4 % cheaper;
+#: on a graded grid (``[[stages]] grid``, kamambare.optimise.time_grid) its loss still moves ≈ 1 % per
+#: halving of the dash's intervals, without converging (README, "The drive"). An empty ``[drive]`` asks
+#: for the real drive with every default.
 _NO_DRIVE_SECTION = DriveParams.ideal()
 
 DRIVE_KEYS = ("efficiency_driving", "efficiency_driven", "coulomb_Nm", "viscous_Nms", "regeneration",
