@@ -251,3 +251,43 @@ def test_the_warm_start_reaches_the_solver_with_the_ideal_drive_only(monkeypatch
         np.testing.assert_array_equal(seen["W0"], np.ones((2, 1)))
     else:
         assert seen["method"] == "auto" and seen["W0"] is None
+
+
+def test_the_half_plan_of_a_graded_stage_merges_pairs_of_its_intervals(monkeypatch):
+    """A graded stage's N/2 plan (grid_reference = "half") is on the grid whose nodes are every other
+    node of N's (each coarse interval two fine ones, the boundary between pieces kept), with the same
+    pieces; a piece boundary that is not a node of N/2's grid is refused (exit 2) rather than moved."""
+    from kamambare.errors import InputError
+    from kamambare.gait.planner import stage_with_start
+    from kamambare.optimise.time_grid import TimeGrid
+
+    g = TimeGrid.parse([[0.6, 0.25], [0.4, 0.75]])
+    base = default_scenario()
+    sc = replace(base, optimizer=replace(base.optimizer, N_swing=None),
+                 stages=tuple(replace(s, N=40, grid=g) if s.name == "II (l=2)" else s for s in base.stages))
+    ctx, stage, start = stage_with_start(sc, "II (l=2)")
+    planned = []
+    real = type(stage).plan
+
+    def spy(self, c, st):  # type: ignore[no-untyped-def]
+        out = real(self, c, st)
+        planned.append(out[0])
+        return out
+
+    monkeypatch.setattr(type(stage), "plan", spy)
+    res, _ = stage.plan(ctx, start)  # N = 40
+    check_grid(ctx, stage, start, res)  # the planner's check: N/2 = 20
+    fine, coarse = planned
+    assert (fine.N, coarse.N) == (40, 20) and coarse.grid == fine.grid == g
+    np.testing.assert_allclose(coarse.times, fine.times[0::2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(coarse.dts, fine.dts[0::2] + fine.dts[1::2], rtol=1e-14)
+    assert res.grid_error_estimate["N_reference"] == 20
+    assert res.energy_balance["stage"]["joule_J"] == pytest.approx(
+        ctx.motor.R_a * sum(float((np.asarray(j.current) ** 2 * fine.dts).sum()) for j in fine.joints), rel=1e-12)
+    # a boundary on N's grid but not on N/2's: refused by the check's plan, naming the key
+    bad = TimeGrid.parse([[0.6, 0.275], [0.4, 0.725]])  # 11 of 40 intervals: no node of the 20-interval grid
+    sc_bad = replace(sc, stages=tuple(replace(s, grid=bad) if s.name == "II (l=2)" else s for s in sc.stages))
+    ctx_b, stage_b, start_b = stage_with_start(sc_bad, "II (l=2)")
+    res_b, _ = stage_b.plan(ctx_b, start_b)
+    with pytest.raises(InputError, match="not a node"):
+        check_grid(ctx_b, stage_b, start_b, res_b)
