@@ -22,8 +22,7 @@ from ..mechanics.drive import DriveParams
 from ..mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
 from ..robot.model import URDF_PATH, build_robot_model
 from ..robot.params import MotorParams
-from ..optimise.time_grid import times_of
-from ..output.results import read_results
+from ..output.results import read_results, times_of
 from ..output.wrench_plot import utilisation
 
 TARGETS = {"tracking_error_max_rad": 1e-3, "feedback_rms_share": 0.05, "joule_relative_difference": 0.02,

@@ -34,7 +34,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError
-from ..optimise.time_grid import UNIFORM
+from ..optimise.time_grid import UNIFORM, times_of  # noqa: F401  (times_of: for kamambare.check, a layer below)
 from ..optimise.stage_result import StageResult
 from ..robot.model import JOINT_NAMES
 from ..robot.params import Battery, MotorParams

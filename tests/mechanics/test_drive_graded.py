@@ -9,6 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from optimiser_swing import swing_problem
 
 from kamambare.gait.drive_solve import solve_with_drive
 from kamambare.mechanics.drive import DriveParams, drive_torque, smooth_drive_torque
@@ -17,7 +18,6 @@ from kamambare.mechanics.loads import SwingLoad
 from kamambare.mechanics.motor import zoh
 from kamambare.optimise.method import solve_stage
 from kamambare.optimise.time_grid import TimeGrid
-from optimiser_swing import swing_problem
 
 GRID = TimeGrid.parse([[0.7, 0.5], [0.3, 0.5]])
 
