@@ -545,10 +545,27 @@ def _read_stage(t: _Table, index: int) -> Stage:
 def _read_grid(t: "_Table") -> TimeGrid:
     """``grid``: "uniform" or [[time fraction, interval share], ...] (kamambare.optimise.time_grid)."""
     try:
-        return TimeGrid.parse(t.raw("grid", True), key=t.key("grid"))
+        return TimeGrid.parse(t.raw("grid", True), key="grid")
     except InputError as exc:
-        t.fail(str(exc.args[0]) if exc.args else str(exc), t.key("grid"))
+        t.fail(exc.message, t.key("grid"))
         raise
+
+
+def _check_stage_grid(stage: Stage, opt: OptimizerSettings, source: str, i: int) -> None:
+    """Before anything is planned: the stage's graded grid fits its N (every piece boundary a node),
+    and N/2 too when the grid check plans at N/2 (else the check would fail after the N plan)."""
+    grid = stage.grid if stage.grid is not None else opt.grid
+    if grid.uniform:
+        return
+    N = stage.N if stage.N is not None else (opt.N_swing if stage.kind == "swing" and opt.N_swing else opt.N)
+    Ns = [N] + ([N // 2] if opt.grid_check and opt.grid_reference == "half" else [])
+    Ns += [2 * N] if opt.grid_check and opt.grid_reference == "double" else []
+    key = f"stages[{i}].grid" if stage.grid is not None else "optimizer.grid"
+    for n in Ns:
+        try:
+            grid.check(n, stage=stage.name)
+        except InputError as exc:
+            raise ScenarioError(exc.message, file=source, key=key) from None
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -671,6 +688,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         if stage.concurrent and stage.N != stages[-1].N:
             raise ScenarioError(f"a concurrent swing is planned on its partner's grid: N = {stage.N} here, "
                                 f"{stages[-1].N} on {stages[-1].name!r}", file=source, key=f"stages[{i}].N")
+        _check_stage_grid(stage, optimizer, source, i)
         stages.append(stage)
 
     drive = _read_drive(top.table("drive")) if top.has("drive") else _NO_DRIVE_SECTION

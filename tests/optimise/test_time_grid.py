@@ -154,6 +154,11 @@ def test_scenario_grid_keys() -> None:
     bad = text.replace('name = "I"\n', 'name = "I"\ngrid = [[0.9, 0.5], [0.2, 0.5]]\n', 1)
     with pytest.raises(ScenarioError, match="grid"):
         parse_scenario(bad)
+    # a boundary on N = 200's grid (67 intervals) but not on the grid check's N/2 = 100: refused before planning
+    off = text.replace('name = "I"\n', 'name = "I"\ngrid = [[0.9, 0.335], [0.1, 0.665]]\n', 1)
+    with pytest.raises(ScenarioError, match="not a node of the N = 100 grid") as exc:
+        parse_scenario(off)
+    assert exc.value.context.get("key") == "stages[0].grid" or "stages[0].grid" in str(exc.value)
 
 
 def test_one_piece_grid_is_the_uniform_grid() -> None:
