@@ -1,19 +1,21 @@
 """The grid study: a stage's Joule loss against the number of intervals N.
 
     python scripts/grid_study.py [--stages I "II (l=2)" "III (l=1)"] [--N 100 200 400 800] [--drive]
-                                 [--out docs/figures/grid_study.png]
+                                 [--grid '[[0.9, 0.5], [0.1, 0.5]]'] [--out docs/figures/grid_study.png]
 
 Plans each named stage of the default scenario (from its planned start) at each N (the stages' own N
 and N_swing set to it), prints the Joule loss, its change from the previous N and
 the energy balance's grid term (Σ V_a(t_j) i_j Δt minus the exact interval energy), and draws the
 Joule loss relative to its value at the largest N against N (one axis for stages whose losses
 differ by 100×).  A stage that does not converge at some N is reported and left out there.
-``--drive`` uses the RS-540 / Tamiya 70103 drive model instead of the ideal drive.
+``--drive`` uses the RS-540 / Tamiya 70103 drive model instead of the ideal drive; ``--grid`` plans the
+named stages on that graded time grid (JSON, kamambare.optimise.time_grid; default uniform).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from dataclasses import replace
 
@@ -21,6 +23,7 @@ from kamambare.errors import KamambareError
 from kamambare.gait.planner import stage_with_start
 from kamambare.gait.scenario import default_scenario
 from kamambare.mechanics.drive import DriveParams
+from kamambare.optimise.time_grid import TimeGrid
 
 
 def main() -> None:
@@ -29,7 +32,9 @@ def main() -> None:
     ap.add_argument("--N", nargs="+", type=int, default=[100, 200, 400, 800])
     ap.add_argument("--drive", action="store_true")
     ap.add_argument("--out", default="docs/figures/grid_study.png")
+    ap.add_argument("--grid", default='"uniform"', help="the named stages' time grid, JSON")
     a = ap.parse_args()
+    grid = TimeGrid.parse(json.loads(a.grid))
     base = default_scenario()
     if a.drive:
         base = replace(base, drive=DriveParams())
@@ -38,7 +43,8 @@ def main() -> None:
         pts = []
         for N in a.N:
             sc = replace(base, optimizer=replace(base.optimizer, N=N, N_swing=None, grid_check=False),
-                         stages=tuple(replace(s, N=None) for s in base.stages))  # every stage at this N
+                         stages=tuple(replace(s, N=None, grid=grid if s.name in a.stages else s.grid)
+                                      for s in base.stages))  # every stage at this N
             ctx, stage, st = stage_with_start(sc, name)
             t0 = time.perf_counter()
             try:
