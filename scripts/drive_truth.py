@@ -71,9 +71,14 @@ def main() -> None:
     ap.add_argument("--switch-nodes", type=int, default=1)
     ap.add_argument("--ideal", action="store_true")
     ap.add_argument("--grid", default='"uniform"', help="the stage's time grid, JSON (kamambare.optimise.time_grid)")
+    ap.add_argument("--omega", type=float, default=None,
+                    help="one smoothing speed ω [rad/s] (smoothing_start = smoothing_speed_rad_s = ω): compare at fixed ω")
+    ap.add_argument("--dump", default=None, help="write each plan's times, currents and speeds to DUMP_N<N>.npz")
     a = ap.parse_args()
     grid = TimeGrid.parse(json.loads(a.grid))
-    drive = DriveParams.ideal() if a.ideal else DriveParams(load_point=a.load_point, switch_nodes=a.switch_nodes)
+    fixed = {} if a.omega is None else {"smoothing_start": a.omega, "smoothing_speed_rad_s": a.omega}
+    drive = DriveParams.ideal() if a.ideal else DriveParams(load_point=a.load_point, switch_nodes=a.switch_nodes,
+                                                            **fixed)
     base = replace(default_scenario(), drive=drive)
     grab: dict = {}
     for mod in (swing_mod, support_mod):
@@ -97,6 +102,18 @@ def main() -> None:
         print(f"{a.stage} N = {N}: plan {plan:.5f} J (change {change}), continuous time {truth:.5f} J, "
               f"plan − continuous {100 * (plan - truth) / truth:+.2f} %, converged {res.converged}, "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
+        info = getattr(grab["sol"], "drive_info", None)
+        if info:
+            for st in info["continuation"]:
+                print(f"    ω = {st['omega_rad_s']:.4g} rad/s: {st['iterations']} iterations, converged "
+                      f"{st['converged']}, smooth {st['joule_J']:.5f} J, exact {st['exact_model_joule_J']:.5f} J "
+                      f"({100 * st['smoothing_relative_error']:.3f} %), {st['stop']}", flush=True)
+        if a.dump:
+            sol, pr = grab["sol"], grab["problem"]
+            cur = sol.current if sol.dependent_current is None else np.hstack([sol.current, sol.dependent_current])
+            dts = np.broadcast_to(np.asarray(pr.step, float), (len(sol.u),))
+            np.savez(f"{a.dump}_N{N}.npz", dts=dts, current=cur, theta=sol.theta, dtheta=sol.dtheta,
+                     u=sol.u, plan=plan, truth=truth, R_a=pr.motor.R_a)
         prev = plan
 
 
