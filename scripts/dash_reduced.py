@@ -40,48 +40,45 @@ def constants(tau: float, drive: DriveParams) -> tuple[float, float]:
     return R_GEAR * tau / drive.efficiency_driving, R_GEAR * max(drive.efficiency_driven, 0.0) * tau
 
 
+def _midpoint_speeds_ok(m: MotorParams, dts: np.ndarray, u: np.ndarray, drive: DriveParams) -> bool:
+    """Every interval's midpoint joint speed above rest_speed (the switch the dash was costed with)."""
+    A, B = zoh_intervals(m, dts)
+    Ah, Bh = zoh_intervals(m, 0.5 * dts)
+    x = np.zeros(2)
+    for j in range(len(dts)):
+        if R_GEAR * (Ah[j, 1] @ x + Bh[j, 1] * u[j]) <= drive.rest_speed:
+            return False
+        x = A[j] @ x + B[j] * u[j]
+    return True
+
+
 def discrete_optimum(m: MotorParams, dts: np.ndarray, tau: float, D: float, drive: DriveParams):  # type: ignore[no-untyped-def]
-    """(loss [J], onset index k, u (N,)) of the plan model's optimum on intervals dts [s]."""
+    """(loss [J], onset index k, u (N,) [N m]) of the plan model's optimum on intervals dts [s]: hold on
+    intervals 0..k−1 (u = 0), dash on k..N−1 (every midpoint speed forward), k enumerated."""
     c, ch = constants(tau, drive)
     N = len(dts)
     A, B = zoh_intervals(m, dts)  # (N, 2, 2), (N, 2)
-    # state at t_N = Σ_j Φ(j+1..N) B_j u_j from rest: rows of the map from u to x_N
-    G = np.zeros((2, N))
+    G = np.zeros((2, N))  # x_N = Σ_j G[:, j] u_j from rest
     P = np.eye(2)
     for j in range(N - 1, -1, -1):
         G[:, j] = P @ B[j]
         P = P @ A[j]
     target = np.array([D / R_GEAR, 0.0])
-    best = (np.inf, -1, None)
-    hold_cum = np.concatenate([[0.0], np.cumsum(dts)])
-    for k in range(N - 1):  # hold on 0..k-1, dash on k..N-1 (at least two intervals)
-        w = dts[k:]
-        Gk = G[:, k:]
-        # minimise Σ w (u + c)² s.t. Gk u = target: v = u + c, Gk v = target + c Gk 1
+    hold_time = np.concatenate([[0.0], np.cumsum(dts)])
+    cands = []
+    for k in range(N - 1):  # at least two dash intervals
+        w, Gk = dts[k:], G[:, k:]
+        # minimise Σ w (u + c)² s.t. Gk u = target: with v = u + c, Gk v = target + c Gk 1 (min-norm)
         rhs = target + c * Gk.sum(axis=1)
-        Wi = 1.0 / w
-        M = (Gk * Wi) @ Gk.T
-        v = Wi * (Gk.T @ np.linalg.solve(M, rhs))
-        u = v - c
-        # check the switch assumption: the dash's midpoint speeds positive
-        x = np.zeros(2)
-        ok = True
-        for j in range(k, N):
-            h = 0.5 * dts[j]
-            Ah, Bh = zoh_intervals(m, np.array([h]))
-            xm = Ah[0] @ x + Bh[0] * u[j - k]
-            if R_GEAR * xm[1] <= drive.rest_speed:
-                ok = False
-                break
-            x = A[j] @ x + B[j] * u[j - k]
-        if not ok:
-            continue
-        loss = m.R_a / m.K_m**2 * (ch**2 * hold_cum[k] + float((w * v * v).sum()))
-        if loss < best[0]:
+        v = (Gk.T @ np.linalg.solve((Gk / w) @ Gk.T, rhs)) / w
+        loss = m.R_a / m.K_m**2 * (ch**2 * hold_time[k] + float((w * v * v).sum()))
+        cands.append((loss, k, v - c))
+    for loss, k, u in sorted(cands, key=lambda z: z[0]):
+        if _midpoint_speeds_ok(m, dts[k:], u, drive):
             uu = np.zeros(N)
             uu[k:] = u
-            best = (loss, k, uu)
-    return best
+            return loss, k, uu
+    raise RuntimeError("no onset with a forward dash")
 
 
 def continuous_optimum(m: MotorParams, t_f: float, tau: float, D: float, drive: DriveParams) -> tuple[float, float]:

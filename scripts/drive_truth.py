@@ -74,7 +74,23 @@ def main() -> None:
     ap.add_argument("--omega", type=float, default=None,
                     help="one smoothing speed ω [rad/s] (smoothing_start = smoothing_speed_rad_s = ω): compare at fixed ω")
     ap.add_argument("--dump", default=None, help="write each plan's times, currents and speeds to DUMP_N<N>.npz")
+    ap.add_argument("--warm", default=None,
+                    help="a --dump .npz of the same stage on a nested grid: every drive solve starts from its currents "
+                         "(merged by the mean of consecutive intervals, or repeated), to tell a local optimum from the grid")
     a = ap.parse_args()
+    if a.warm:
+        import kamambare.gait.drive_solve as ds
+        real_banded = ds.solve_coupled_banded
+        fine_u = np.load(a.warm)["u"]  # the net rotor torques [N m]
+
+        def warm_banded(problem, load, W0=None, **kw):  # type: ignore[no-untyped-def]
+            n = np.shape(W0)[0]
+            fine_w = fine_u / problem.motor.K_m  # w = u / K_m [A], as StageSolution.w
+            f = fine_w.shape[0]
+            W = fine_w.reshape(n, f // n, -1).mean(axis=1) if f >= n else np.repeat(fine_w, n // f, axis=0)
+            print(f"    warm start: {f} -> {n} intervals", flush=True)
+            return real_banded(problem, load, W0=W.reshape(np.shape(W0)), **kw)
+        ds.solve_coupled_banded = warm_banded
     grid = TimeGrid.parse(json.loads(a.grid))
     fixed = {} if a.omega is None else {"smoothing_start": a.omega, "smoothing_speed_rad_s": a.omega}
     drive = DriveParams.ideal() if a.ideal else DriveParams(load_point=a.load_point, switch_nodes=a.switch_nodes,
