@@ -73,6 +73,10 @@ def main() -> None:
     ap.add_argument("--grid", default='"uniform"', help="the stage's time grid, JSON (kamambare.optimise.time_grid)")
     ap.add_argument("--omega", type=float, default=None,
                     help="one smoothing speed ω [rad/s] (smoothing_start = smoothing_speed_rad_s = ω): compare at fixed ω")
+    ap.add_argument("--rest-speed", type=float, default=None,
+                    help="the exact model's rest band [rad/s] (DriveParams.rest_speed, default 1e-3)")
+    ap.add_argument("--omega-min", type=float, default=None,
+                    help="the continuation's smallest ω [rad/s] (DriveParams.smoothing_speed_rad_s)")
     ap.add_argument("--dump", default=None, help="write each plan's times, currents and speeds to DUMP_N<N>.npz")
     ap.add_argument("--warm", default=None,
                     help="a --dump .npz of the same stage on a nested grid: every drive solve starts from its currents "
@@ -93,6 +97,10 @@ def main() -> None:
         ds.solve_coupled_banded = warm_banded
     grid = TimeGrid.parse(json.loads(a.grid))
     fixed = {} if a.omega is None else {"smoothing_start": a.omega, "smoothing_speed_rad_s": a.omega}
+    if a.rest_speed is not None:
+        fixed["rest_speed"] = a.rest_speed
+    if a.omega_min is not None:
+        fixed["smoothing_speed_rad_s"] = a.omega_min
     drive = DriveParams.ideal() if a.ideal else DriveParams(load_point=a.load_point, switch_nodes=a.switch_nodes,
                                                             **fixed)
     base = replace(default_scenario(), drive=drive)
