@@ -92,7 +92,7 @@ def continuous_optimum(m: MotorParams, t_f: float, tau: float, D: float, drive: 
         Wm = np.zeros((2, 2))
         for a in range(2):
             for b in range(2):
-                Wm[a, b] = quad(lambda s: (expm(Ac * s) @ Bc)[a] * (expm(Ac * s) @ Bc)[b], 0.0, T,
+                Wm[a, b] = quad(lambda s, a=a, b=b: (expm(Ac * s) @ Bc)[a] * (expm(Ac * s) @ Bc)[b], 0.0, T,
                                 epsabs=0, epsrel=1e-12, limit=200)[0]
         return Wm
 

@@ -18,10 +18,9 @@ nodes then span its own Δt_j.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from dataclasses import replace
-
-import json
 
 import numpy as np
 

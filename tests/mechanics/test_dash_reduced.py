@@ -41,7 +41,7 @@ def test_hold_and_dash_converges_to_the_continuous_optimum(continuous) -> None: 
     assert 0.5 < T < 1.0  # the dash lasts ≈ 0.76 s: a time scale of the trade-off, not of τ_m = 32 ms
     err = []
     for N in (200, 400):
-        loss, k, _ = dash.discrete_optimum(MotorParams(), graded(N), TAU, D, DriveParams())
+        loss, _k, _ = dash.discrete_optimum(MotorParams(), graded(N), TAU, D, DriveParams())
         err.append((loss - cont) / cont)
     # measured: +0.025 %, +0.007 % (N = 100: +0.23 %)
     assert 0 < err[0] < 5e-4 and 0 < err[1] < 1.5e-4 and err[1] < err[0] / 2.5
