@@ -20,6 +20,12 @@ fixed point run as before, and a warm run that does not converge is followed by 
 (:func:`kamambare.optimise.method.solve_stage`).  ``tests/gait/test_grid.py`` checks that every
 stage of the default cycle reaches the cold start's N/2 loss, in fewer SQP iterations.
 
+The second plan is planned for its energy only (:func:`energy_only` is true within it): the stage
+kinds skip what only the reported plan needs — the holding legs' torques, currents and checks, the
+contact wrenches, the grip drift, the gripper-height checks and the window labels (≈ a tenth of a
+swing's N/2 plan) — none of which enters the moving motors' Joule loss it is compared by.  Those
+checks ran on the N plan, which is the one reported.
+
 ``res.grid_error_estimate`` records N, both energies, e_grid and the reference; where e_grid
 exceeds the scenario's ``[optimizer] grid_tolerance`` (1 %) the stage is not called converged (the
 planner then exits 4 and says so).
@@ -27,6 +33,9 @@ planner then exits 4 and says so).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import replace
 from typing import Any
 
@@ -35,6 +44,24 @@ import numpy as np
 from ..errors import InputError
 from ..optimise.stage_result import StageResult
 from .stage import WarmStart, warm_started
+
+_ENERGY_ONLY: ContextVar[bool] = ContextVar("kamambare_grid_energy_only", default=False)
+
+
+def energy_only() -> bool:
+    """True within the grid check's second plan: only its moving motors' Joule loss is read, so a
+    stage may skip its holding series, contact wrenches, grip drift and height checks."""
+    return _ENERGY_ONLY.get()
+
+
+@contextmanager
+def reference_plan() -> Iterator[None]:
+    """Within the block, plans are the grid check's second plan (:func:`energy_only`)."""
+    token = _ENERGY_ONLY.set(True)
+    try:
+        yield
+    finally:
+        _ENERGY_ONLY.reset(token)
 
 
 def joule(res: StageResult) -> float:
@@ -76,7 +103,7 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
     other_ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=other_opt))
     optimised = any(js.role == "independent" for js in res.joints)
     start_from = coarse_warm_start(res, ctx.motor.K_m) if (warm and reference == "half" and optimised) else None
-    with warm_started(start_from):
+    with warm_started(start_from), reference_plan():
         other, _ = stage.plan(other_ctx, start)
     e_n, e_o = joule(res), joule(other)
     if reference == "half":

@@ -34,6 +34,7 @@ from .context import (
     GaitState,
     WalkContext,
 )
+from .grid import energy_only
 from .holding import check_stage_holding
 from .scenario import Stage as StageSpec
 from .stage import (
@@ -142,7 +143,8 @@ class SupportStage:
             sol = _solve(problem, load, ctx)
             traj = load.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)  # (= chain.trajectory, warm)
             out = self._assemble(ctx, state, sol, traj, independent, windows, t_f)
-            record_contact(out[0], ctx, chain, traj.lam)
+            if not energy_only():  # (the grid check's second plan: its moving motors' loss only)
+                record_contact(out[0], ctx, chain, traj.lam)
             return out
 
         result, t_f, extensions = with_t_f_rule(spec, ctx, attempt)
@@ -201,8 +203,9 @@ class SupportStage:
                         violation = tf_rule.dependent_violation(js, lim.V_max_V)
                 res.joints.append(js)
                 total += np.abs(js.current)
+        reference = energy_only()  # the grid check's second plan: what its Joule loss and t_f rule need only
         for leg in LEGS:  # legs locked in the air ride with the platform: they must stay clear
-            if leg in spec.grounded:
+            if leg in spec.grounded or reference:
                 continue
             low = float(gripper_heights(ctx, q, leg).min())
             if low < -1e-6:
@@ -213,6 +216,9 @@ class SupportStage:
             violation = tf_rule.total_current_violation(total, lim.total_current_stage_A, t_f)
         # legs in the air ride locked on the platform: their motors hold them (static: i = r τ / K_m)
         locked = [name for leg in LEGS if leg not in spec.grounded for name in JOINT_NAMES[4 * (leg - 1):4 * leg]]
+        if reference:
+            account_stage(res, sol, motor, r, ctx.scenario.drive)
+            return res, violation
         if locked:
             cols = [JOINT_NAMES.index(nm) for nm in locked]
             i_hold = r * holding_drive_torque(traj.tau[:, cols], ctx.scenario.drive) / motor.K_m
@@ -250,12 +256,23 @@ def record_contact(res: StageResult, ctx: WalkContext, chain: SupportChain, lam:
 def grip_drift(ctx: WalkContext, grounded: Sequence[int], q_ref: np.ndarray, Q: np.ndarray) -> float:
     """The largest grip-pose error max_k ‖log6(ᵒM_A(q_ref)⁻¹ ᵒM_A(Q_k))‖∞ of the grounded
     legs over the configurations Q [m, rad]: an independent check (plain forward
-    kinematics, not the chain's own residual) that the grips did not move."""
+    kinematics, not the chain's own residual) that the grips did not move.
+
+    A grip frame's placement depends only on the coordinates of the joints on its path from the
+    root (the free flyer's and its leg's): rows of Q equal in those are evaluated once — during a
+    swing every row is (only the swinging leg moves), so one evaluation instead of N + 1, the same
+    number."""
     model, data = ctx.model, ctx.data
     frames = [leg_index(model, leg).frame_A for leg in grounded]
     pin.framesForwardKinematics(model, data, q_ref)
     ref = [data.oMf[f].copy() for f in frames]
     worst = 0.0
+    Q = np.asarray(Q, float)
+    cols = sorted({iq for f in frames for j in model.supports[model.frames[f].parentJoint] if j > 0
+                   for iq in range(model.joints[j].idx_q, model.joints[j].idx_q + model.joints[j].nq)})
+    if len(Q):
+        _, first = np.unique(Q[:, cols], axis=0, return_index=True)
+        Q = Q[np.sort(first)]
     for q in Q:
         pin.forwardKinematics(model, data, q)  # (only the grounded legs' A frames are updated)
         for M, f in zip(ref, frames):

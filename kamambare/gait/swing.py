@@ -29,6 +29,7 @@ from .context import (
     WalkContext,
     place_gripper,
 )
+from .grid import energy_only
 from .holding import check_stage_holding
 from .scenario import Stage as StageSpec
 from .stage import (
@@ -154,6 +155,11 @@ class SwingStage:
             a[:, idx.idx_v[k]] = sol.ddtheta[:, b]
         res.joints.extend(to_joint_series(sol))
         res.q, res.v, res.a = q, v, a
+        if energy_only():  # the grid check's second plan: its moving motors' loss only (kamambare.gait.grid)
+            account_stage(res, sol, ctx.motor, ctx.r, ctx.scenario.drive)
+            res.t_proc_s = time.perf_counter() - t0
+            return res, GaitState(q=q[-1].copy(), gripping=self._gripping_after(ctx, state, leg, target),
+                                  t=state.t + t_f)
         self._holding(ctx, res, q0, grounded, leg)
         account_stage(res, sol, ctx.motor, ctx.r, ctx.scenario.drive)
         label_windows(res, spec)

@@ -251,3 +251,23 @@ def test_the_warm_start_reaches_the_solver_with_the_ideal_drive_only(monkeypatch
         np.testing.assert_array_equal(seen["W0"], np.ones((2, 1)))
     else:
         assert seen["method"] == "auto" and seen["W0"] is None
+
+
+@pytest.mark.parametrize("name", ["I", "IV (l=1)"])
+def test_the_reference_plan_skips_the_holding_books_not_the_energy(name):
+    """The grid check's second plan (grid.reference_plan) is planned for its Joule loss only: the
+    same loss and motion, bit for bit, as the full plan, without the holding legs' series, the
+    contact wrenches and the grip drift (a support stage keeps its t_f rule's inputs)."""
+    from kamambare.gait.grid import energy_only, joule, reference_plan
+
+    ctx, stage, start = _plan_default(name, scale=0.5)
+    full, end = stage.plan(ctx, start)
+    assert not energy_only()
+    with reference_plan():
+        assert energy_only()
+        ref, end_ref = stage.plan(ctx, start)
+    assert not energy_only()
+    assert joule(ref) == joule(full) > 0
+    assert ref.t_f == full.t_f and np.array_equal(ref.q, full.q) and np.array_equal(end_ref.q, end.q)
+    assert full.holding_current is not None and full.gripper_wrench is not None
+    assert ref.holding_current is None and ref.gripper_wrench is None
