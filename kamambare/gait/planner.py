@@ -86,6 +86,20 @@ def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[Stage
         raise exc.within(stage=stage.spec.name)
 
 
+def _preload_for_workers() -> None:
+    """Load, once and before the workers fork, what every stage's planning loads at its first use
+    (each worker would load it again): numpy.ma (numpy.unique's first call, in the banded stage's
+    build: ≈ 24 ms; a lazy module under the command line, ``kamambare._lazy_imports``),
+    numpy.polynomial (the ZOH's viscous loss), PIQP, and the BLAS thread controller (its scan of
+    the loaded libraries)."""
+    import piqp  # noqa: F401
+
+    np.ma.MaskedArray  # noqa: B018  (the attribute access executes a lazily registered module)
+    np.polynomial.Polynomial  # noqa: B018
+    with single_thread_blas():
+        pass
+
+
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
                timing: dict[str, float] | None = None) -> list[StageResult]:
     """Plan every stage of the scenario; each starts where the previous ended.
@@ -127,6 +141,8 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     t1 = time.perf_counter()
     if jobs > 1 and progress is not None:
         progress(f"planning {n} stages on {jobs} processes")
+    if jobs > 1:
+        _preload_for_workers()
     # the support stages first: they take the longest (closed-chain loads)
     order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k)) if jobs > 1 else range(n)
     tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
