@@ -86,9 +86,47 @@ def coarse_warm_start(res: StageResult, K_m: float) -> WarmStart | None:
                      method="coupled" if no_fixed_point else None)
 
 
-def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = True) -> StageResult:
+def fine_warm_start(ref: StageResult, K_m: float) -> WarmStart | None:
+    """The N plan's start from the N/2 plan ``ref`` (:func:`plan_coarse_first`): per optimised joint
+    each coarse interval's current on both of its fine intervals, w_2k = w_2k+1 = w_c,k [A] (w = u / K_m):
+    the same ZOH impulse over the coarse interval, the inverse of :func:`coarse_warm_start`'s mean.
+    The method is the scenario's (§6.4's check runs at N as without it); None when no joint was
+    optimised."""
+    W = {js.name: js.u / K_m for js in ref.joints if js.role == "independent"}
+    if not W:
+        return None
+    return WarmStart(stage=ref.name, t_f=float(ref.t_f), W={name: np.repeat(w, 2) for name, w in W.items()})
+
+
+def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, Any, StageResult]:
+    """(the N plan, its end state, the N/2 plan) of ``stage`` from ``start`` for ``grid_reference =
+    "half"`` in the other order: the N/2 plan first (cold, :func:`reference_plan`), then the N plan
+    with its SQP started from it (:func:`fine_warm_start`) — a grid continuation.  The planner uses it
+    for the swings, where it costs less than the N plan followed by the N/2 plan warm-started from it:
+    measured on the default cycle's six swings (one process, CPU) 2.33 → 1.98 s, the N plans 6 → 3 SQP
+    iterations, their Joule losses within 1.4e-14 relative of the cold N plans'; on the support stages
+    the cold N/2 plans take 16 and 24 iterations (stage I, III (l=2,4)) where the warm ones take 14
+    and 14, so they keep the N plan first.  Pass the N/2 plan to :func:`check_grid` as ``other``."""
+    with warm_started(None), reference_plan():
+        other, _ = stage.plan(_scaled(ctx, 0.5), start)
+    with warm_started(fine_warm_start(other, ctx.motor.K_m)):
+        res, end = stage.plan(ctx, start)
+    return res, end, other
+
+
+def _scaled(ctx: Any, factor: float) -> Any:
+    """``ctx`` with every stage's N (its own, N_swing or N) times ``factor``."""
+    opt = ctx.scenario.optimizer
+    return replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(opt, N_scale=opt.N_scale * factor)))
+
+
+def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = True,
+               other: StageResult | None = None) -> StageResult:
     """Plan ``stage`` again at 2N (or N/2) from ``start`` and fill ``res.grid_error_estimate``
-    (``warm``: the N/2 plan's SQP starts from ``res``, :func:`coarse_warm_start`)."""
+    (``warm``: the N/2 plan's SQP starts from ``res``, :func:`coarse_warm_start`).  ``other``: the
+    N/2 plan when it was planned first (:func:`plan_coarse_first`); it is planned again here, as
+    above, where it was not the same method's as ``res`` (a fixed point on one grid and not on the
+    other), so that the estimate compares one method's optima."""
     opt = ctx.scenario.optimizer
     reference = opt.grid_reference
     if reference == "half":
@@ -98,13 +136,13 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
         other_N = res.N // 2
     else:
         other_N = 2 * res.N
-    # every stage's N (its own, N_swing or N) times the same factor
-    other_opt = replace(opt, N_scale=opt.N_scale * other_N / res.N)
-    other_ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=other_opt))
-    optimised = any(js.role == "independent" for js in res.joints)
-    start_from = coarse_warm_start(res, ctx.motor.K_m) if (warm and reference == "half" and optimised) else None
-    with warm_started(start_from), reference_plan():
-        other, _ = stage.plan(other_ctx, start)
+    if other is not None and (reference != "half" or other.N != other_N or other.method != res.method):
+        other = None
+    if other is None:
+        optimised = any(js.role == "independent" for js in res.joints)
+        start_from = coarse_warm_start(res, ctx.motor.K_m) if (warm and reference == "half" and optimised) else None
+        with warm_started(start_from), reference_plan():
+            other, _ = stage.plan(_scaled(ctx, other_N / res.N), start)
     e_n, e_o = joule(res), joule(other)
     if reference == "half":
         rel = abs(e_n - e_o) / max(abs(e_n), 1e-300)

@@ -17,10 +17,10 @@ from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
 from .collision_check import check_self_collision
 from .context import GaitState, WalkContext, initial_state
-from .grid import check_grid
+from .grid import check_grid, plan_coarse_first
 from .pair_swing import PairSwingStage
 from .scenario import Scenario
-from .stage import Stage
+from .stage import Stage, stage_N
 from .support import SupportStage
 from .swing import SwingStage
 
@@ -74,13 +74,29 @@ def stage_with_start(scenario: Scenario, name: str) -> tuple[WalkContext, Stage,
 CONTINUITY_TOL = 1e-12
 
 
+def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
+    """Whether the grid check's N/2 plan comes first and starts the N plan (:func:`plan_coarse_first`):
+    for a swing under ``grid_reference = "half"`` with an even N ≥ 4 and the ideal drive (a drive
+    model's solves start cold: the order would not matter)."""
+    opt = ctx.scenario.optimizer
+    drive = getattr(ctx.scenario, "drive", None)
+    if not (opt.grid_check and opt.grid_reference == "half" and type(stage) is SwingStage):
+        return False
+    N = stage_N(stage.spec, opt)
+    return N % 2 == 0 and N >= 4 and (drive is None or drive.torque_is_ideal)
+
+
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
     try:
         with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
-            res, end = stage.plan(ctx, start)
+            other = None
+            if _coarse_first(ctx, stage):  # the N/2 plan first, the N plan warm-started from it
+                res, end, other = plan_coarse_first(ctx, stage, start)
+            else:
+                res, end = stage.plan(ctx, start)
             check_self_collision(ctx, res)  # the URDF's collision bodies, every sample
-            if ctx.scenario.optimizer.grid_check:  # the same stage at 2N (kamambare.gait.grid)
-                check_grid(ctx, stage, start, res)
+            if ctx.scenario.optimizer.grid_check:  # the same stage at N/2 or 2N (kamambare.gait.grid)
+                check_grid(ctx, stage, start, res, other=other)
             return res, end
     except KamambareError as exc:
         raise exc.within(stage=stage.spec.name)

@@ -271,3 +271,32 @@ def test_the_reference_plan_skips_the_holding_books_not_the_energy(name):
     assert ref.t_f == full.t_f and np.array_equal(ref.q, full.q) and np.array_equal(end_ref.q, end.q)
     assert full.holding_current is not None and full.gripper_wrench is not None
     assert ref.holding_current is None and ref.gripper_wrench is None
+
+
+def test_the_N_plan_from_the_half_plan_reaches_the_cold_loss_in_fewer_iterations():
+    """grid.plan_coarse_first (the planner's order for the swings): the N/2 plan first, cold, then the
+    N plan from it (fine_warm_start: each coarse interval's current on its two fine intervals).  The N
+    plan reaches the cold N plan's Joule loss (measured within 1.4e-14 relative on the six swings of the
+    default cycle; 4.6e-15 here) in fewer SQP iterations (6 -> 3); the N/2 plan is the cold one.  It
+    fails when the start is wrong: from the coarse currents tiled over the two halves of the grid
+    (np.tile for np.repeat) the SQP ended 2e-12 relative away from the cold loss (measured)."""
+    from kamambare.gait.grid import coarse_warm_start, fine_warm_start, joule, plan_coarse_first
+
+    ctx, stage, start = _plan_default("II (l=2)")
+    cold, _ = stage.plan(ctx, start)
+    res, end, half = plan_coarse_first(ctx, stage, start)
+    assert half.N == cold.N // 2 == res.N // 2 and res.converged and half.converged
+    assert joule(res) == pytest.approx(joule(cold), rel=1e-12, abs=0.0)
+    assert res.iterations < cold.iterations, (res.iterations, cold.iterations)
+    assert np.abs(end.q - res.q[-1]).max() == 0.0
+    # the start: the coarse current repeated, and the mean of each fine pair gives it back
+    fine = fine_warm_start(half, ctx.motor.K_m)
+    w = {js.name: js.u / ctx.motor.K_m for js in half.joints if js.role == "independent"}
+    assert fine is not None and fine.method is None and set(fine.W) == set(w)
+    for name, wc in w.items():
+        assert np.array_equal(fine.W[name][0::2], wc) and np.array_equal(fine.W[name][1::2], wc)
+    # (coarse_warm_start reads a StageResult: the fine start as one, by its u)
+    as_res = replace(half, N=2 * half.N, joints=[replace(js, u=fine.W[js.name] * ctx.motor.K_m)
+                                                 for js in half.joints if js.role == "independent"])
+    back = coarse_warm_start(as_res, ctx.motor.K_m)
+    assert all(np.allclose(back.W[n], w[n], rtol=1e-15, atol=0.0) for n in w)
