@@ -106,9 +106,18 @@ def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, An
     measured on the default cycle's six swings (one process, CPU) 2.33 → 1.98 s, the N plans 6 → 3 SQP
     iterations, their Joule losses within 1.4e-14 relative of the cold N plans'; on the support stages
     the cold N/2 plans take 16 and 24 iterations (stage I, III (l=2,4)) where the warm ones take 14
-    and 14, so they keep the N plan first.  Pass the N/2 plan to :func:`check_grid` as ``other``."""
+    and 14, so they keep the N plan first.  Pass the N/2 plan to :func:`check_grid` as ``other``.
+
+    Under ``method = "auto"`` the N/2 plan is the coupled SQP's from the T⁰ = 0 QPs' solution (what
+    "auto" solves from when §6.4's check fails there), without the check: the N/2 plan the N-first
+    order plans when the N plan's check failed (:func:`coarse_warm_start`'s ``method = "coupled"``);
+    where the N plan then ran a fixed point, :func:`check_grid` plans the N/2 plan again that way."""
+    coarse = _scaled(ctx, 0.5)
+    opt = coarse.scenario.optimizer
+    if opt.method == "auto":
+        coarse = replace(coarse, scenario=replace(coarse.scenario, optimizer=replace(opt, method="coupled")))
     with warm_started(None), reference_plan():
-        other, _ = stage.plan(_scaled(ctx, 0.5), start)
+        other, _ = stage.plan(coarse, start)
     with warm_started(fine_warm_start(other, ctx.motor.K_m)):
         res, end = stage.plan(ctx, start)
     return res, end, other
@@ -125,8 +134,8 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
     """Plan ``stage`` again at 2N (or N/2) from ``start`` and fill ``res.grid_error_estimate``
     (``warm``: the N/2 plan's SQP starts from ``res``, :func:`coarse_warm_start`).  ``other``: the
     N/2 plan when it was planned first (:func:`plan_coarse_first`); it is planned again here, as
-    above, where it was not the same method's as ``res`` (a fixed point on one grid and not on the
-    other), so that the estimate compares one method's optima."""
+    above, where it was not the same method's as ``res`` (a fixed point run on one grid and not on
+    the other), so that the estimate compares one method's optima."""
     opt = ctx.scenario.optimizer
     reference = opt.grid_reference
     if reference == "half":
@@ -136,8 +145,9 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
         other_N = res.N // 2
     else:
         other_N = 2 * res.N
-    if other is not None and (reference != "half" or other.N != other_N or other.method != res.method):
-        other = None
+    if other is not None and (reference != "half" or other.N != other_N or other.method != res.method
+                              or (other.fixed_point_joule_energy_J is None) != (res.fixed_point_joule_energy_J is None)):
+        other = None  # (not the same method's optimum: planned again from the N plan, as below)
     if other is None:
         optimised = any(js.role == "independent" for js in res.joints)
         start_from = coarse_warm_start(res, ctx.motor.K_m) if (warm and reference == "half" and optimised) else None

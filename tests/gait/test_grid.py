@@ -300,3 +300,19 @@ def test_the_N_plan_from_the_half_plan_reaches_the_cold_loss_in_fewer_iterations
                                                  for js in half.joints if js.role == "independent"])
     back = coarse_warm_start(as_res, ctx.motor.K_m)
     assert all(np.allclose(back.W[n], w[n], rtol=1e-15, atol=0.0) for n in w)
+
+
+def test_a_half_plan_of_another_method_is_planned_again():
+    """check_grid's ``other`` (the N/2 plan planned first) is used only when it is the same method's
+    optimum as the N plan's: a fixed point run on one grid and not on the other, or another N, and
+    the N/2 plan is planned again (here: the fake stage's loss, not the one handed in)."""
+    sc = default_scenario()
+    ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=200, grid_reference="half")))
+    res, _ = _Stage().plan(ctx, None)
+    given = replace(res, N=100, energy_balance={"stage": {"joule_J": 7.0}})
+    for fp_res, fp_other, N_other, used in ((None, None, 100, True), (3.0, None, 100, False),
+                                            (None, 3.0, 100, False), (None, None, 50, False)):
+        r = replace(res, fixed_point_joule_energy_J=fp_res)
+        o = replace(given, fixed_point_joule_energy_J=fp_other, N=N_other)
+        check_grid(ctx, _Stage(), None, r, other=o)
+        assert r.grid_error_estimate["joule_reference_J"] == (7.0 if used else pytest.approx(1.0 + 1.0 / 100))
