@@ -280,7 +280,12 @@ def test_the_N_plan_from_the_half_plan_reaches_the_cold_loss_in_fewer_iterations
     default cycle; 4.6e-15 here) in fewer SQP iterations (6 -> 3); the N/2 plan is the cold one.  It
     fails when the start is wrong: from the coarse currents tiled over the two halves of the grid
     (np.tile for np.repeat) the SQP ended 2e-12 relative away from the cold loss (measured)."""
-    from kamambare.gait.grid import coarse_warm_start, fine_warm_start, joule, plan_coarse_first
+    from kamambare.gait.grid import (
+        coarse_warm_start,
+        fine_warm_start,
+        joule,
+        plan_coarse_first,
+    )
 
     ctx, stage, start = _plan_default("II (l=2)")
     cold, _ = stage.plan(ctx, start)
