@@ -9,12 +9,18 @@ the writing of results.json and scenario.toml), the per-stage processing times o
 the thesis's figure (56.99 s in MATLAB R2008b on a Core Duo T6400) as a ratio, beside the issue's
 targets (≤ 1 s for the process, ≤ 0.3 s planning).  Usage:
 
-    python benchmarks/bench_cycle.py [--runs 5] [--jobs J] [--contact grasp|weld|thesis]
+    python benchmarks/bench_cycle.py [--runs 5] [--jobs J] [--contact grasp|weld|thesis] [--scenario FILE]
+                                     [--against TREE]
 
 ``--jobs`` is passed to ``kamambare plan`` (default: its own, the CPUs available).  ``--contact``
 plans the packaged scenario with ``[contact] model`` replaced (the weld's support load is cheap, so
 its cycle time is what the stage solvers and the start-up cost on their own); each run also prints
-the process's start-up (``kamambare --version``, the same imports minus the planner's).
+the process's start-up (``kamambare --version``, the same imports minus the planner's).  Each run's
+CPU time (user + system of the process and its workers) is printed beside its wall time: on a
+shared machine it moves less with the load than the wall time does.  ``--against TREE`` runs the
+same command from another checkout (its ``.venv``) alternately with this one, in the same minutes,
+and prints both sets of medians (an A/B pair per run; the order alternates).  ``--scenario`` plans
+that file (e.g. ``[optimizer] N = 100``, ``grid_check = false``).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import statistics
 import subprocess
 import sys
@@ -36,13 +43,18 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=None)
     ap.add_argument("--contact", default=None, help="[contact] model to plan with (default: the scenario's)")
+    ap.add_argument("--scenario", default=None, help="scenario file to plan (default: the packaged one)")
+    ap.add_argument("--against", default=None, metavar="TREE",
+                    help="another checkout to run alternately with this one (its .venv/bin/python)")
     args = ap.parse_args()
     extra = [] if args.jobs is None else ["--jobs", str(args.jobs)]
     scen_dir = tempfile.TemporaryDirectory()
+    if args.scenario is not None and args.contact is None:
+        extra += ["--scenario", str(Path(args.scenario).resolve())]
     if args.contact is not None:
         from kamambare.gait.scenario import default_scenario_text
 
-        text = default_scenario_text()
+        text = Path(args.scenario).read_text() if args.scenario is not None else default_scenario_text()
         new = re.sub(r'(?m)^model = "[a-z]+"', f'model = "{args.contact}"', text, count=1)
         if new == text and f'model = "{args.contact}"' not in text:
             raise SystemExit("could not set [contact] model in the packaged scenario")
@@ -50,27 +62,48 @@ def main() -> None:
         scen.write_text(new)
         extra += ["--scenario", str(scen)]
     imports = []
+    here = Path(__file__).resolve().parents[1]
     # as the setup scripts leave it: the package's bytecode compiled (an editable install does not,
     # and with PYTHONDONTWRITEBYTECODE every start would compile it again)
-    subprocess.run([sys.executable, "-m", "compileall", "-q", str(Path(__file__).resolve().parents[1] / "kamambare")],
-                   check=True)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(here / "kamambare")], check=True)
+    other = None
+    if args.against is not None:
+        tree = Path(args.against).resolve()
+        other = {"python": str(tree / ".venv" / "bin" / "python"), "cwd": str(tree), "walls": [], "cpus": [],
+                 "plans": []}
+        subprocess.run([other["python"], "-m", "compileall", "-q", str(tree / "kamambare")], check=True)
     walls = []
+    cpus = []
     parts: dict[str, list[float]] = {}
     plans = []
     doc = None
-    for k in range(args.runs):
+
+    def plan_once(python: str, cwd: str | None) -> tuple[float, float, subprocess.CompletedProcess, dict]:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "out"
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
-            p = subprocess.run([sys.executable, "-m", "kamambare.cli", "plan", "--no-plots", "--no-replay",
-                                "--out", str(out), *extra], capture_output=True, text=True,
+            p = subprocess.run([python, "-m", "kamambare.cli", "plan", "--no-plots", "--no-replay",
+                                "--out", str(out), *extra], capture_output=True, text=True, cwd=cwd,
                                env={**os.environ, "KAMAMBARE_TIMING": "1"})
             wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             if p.returncode != 0:
                 print(p.stderr[-2000:])
                 raise SystemExit(f"plan failed with exit {p.returncode}")
-            doc = json.loads((out / "results.json").read_text())
+            cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+            return wall, cpu, p, json.loads((out / "results.json").read_text())
+
+    for k in range(args.runs):
+        if other is not None and k % 2 == 1:  # the other tree first every second run
+            w, c, _, d = plan_once(other["python"], other["cwd"])
+            other["walls"].append(w), other["cpus"].append(c), other["plans"].append(d["totals"]["planning_wall_s"])
+        wall, cpu, p, doc = plan_once(sys.executable, None)
+        if other is not None and k % 2 == 0:
+            w, c, _, d = plan_once(other["python"], other["cwd"])
+            other["walls"].append(w), other["cpus"].append(c), other["plans"].append(d["totals"]["planning_wall_s"])
         walls.append(wall)
+        cpus.append(cpu)
         line = next((ln for ln in p.stderr.splitlines() if "timing: " in ln), "")
         got = {k: float(v) for k, v in re.findall(r"(\w+) ([0-9.]+) s", line.split("timing: ", 1)[-1])}
         if "main" in got:
@@ -82,14 +115,20 @@ def main() -> None:
         imports.append(time.perf_counter() - t0)
         t = doc["totals"]
         plans.append(t["planning_wall_s"])
-        print(f"run {k + 1}: {wall:.2f} s wall (start-up included); planning {t['planning_wall_s']:.2f} s wall "
-              f"on {t['planning_jobs']} process(es)", flush=True)
+        print(f"run {k + 1}: {wall:.2f} s wall (start-up included), CPU {cpu:.2f} s; planning "
+              f"{t['planning_wall_s']:.2f} s wall on {t['planning_jobs']} process(es)"
+              + ("" if other is None else f"   [{args.against}: {other['walls'][-1]:.2f} s wall, CPU "
+                                          f"{other['cpus'][-1]:.2f} s]"), flush=True)
     assert doc is not None
     med = statistics.median(walls)
     contact = args.contact or "the scenario's"
     print(f"contact model: {contact}; load average {os.getloadavg()[0]:.2f} (the machine may be shared)")
-    print(f"median of {len(walls)} runs: {med:.2f} s, worst {max(walls):.2f} s   "
+    print(f"median of {len(walls)} runs: {med:.2f} s, worst {max(walls):.2f} s, CPU {statistics.median(cpus):.2f} s   "
           f"(target ≤ 1 s); the thesis's 56.99 s per cycle in MATLAB is {56.99 / med:.0f}× this")
+    if other is not None:
+        print(f"{args.against}, alternately in the same minutes: median {statistics.median(other['walls']):.2f} s wall, "
+              f"CPU {statistics.median(other['cpus']):.2f} s, planning {statistics.median(other['plans']):.2f} s "
+              f"(this tree: {med:.2f} s, CPU {statistics.median(cpus):.2f} s, planning {statistics.median(plans):.2f} s)")
     if parts:
         names = [k for k in ("start-up", "import", "build", "plan", "write") if k in parts]
         print("where the time went (medians): " + ", ".join(f"{k} {statistics.median(parts[k]):.3f} s" for k in names)
