@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InfeasibleError, InputError, NotConvergedError
 from ..optimise.stage_result import StageResult
 from .stage import WarmStart, warm_started
 
@@ -98,7 +98,7 @@ def fine_warm_start(ref: StageResult, K_m: float) -> WarmStart | None:
     return WarmStart(stage=ref.name, t_f=float(ref.t_f), W={name: np.repeat(w, 2) for name, w in W.items()})
 
 
-def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, Any, StageResult]:
+def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, Any, StageResult] | None:
     """(the N plan, its end state, the N/2 plan) of ``stage`` from ``start`` for ``grid_reference =
     "half"`` in the other order: the N/2 plan first (cold, :func:`reference_plan`), then the N plan
     with its SQP started from it (:func:`fine_warm_start`) — a grid continuation.  The planner uses it
@@ -111,13 +111,19 @@ def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, An
     Under ``method = "auto"`` the N/2 plan is the coupled SQP's from the T⁰ = 0 QPs' solution (what
     "auto" solves from when §6.4's check fails there), without the check: the N/2 plan the N-first
     order plans when the N plan's check failed (:func:`coarse_warm_start`'s ``method = "coupled"``);
-    where the N plan then ran a fixed point, :func:`check_grid` plans the N/2 plan again that way."""
+    where the N plan then ran a fixed point, :func:`check_grid` plans the N/2 plan again that way.
+
+    None when the cold N/2 plan fails (it does not converge, or meets a limit it cannot keep): the
+    caller then plans in the N-first order, whose N/2 plan starts from the N plan."""
     coarse = _scaled(ctx, 0.5)
     opt = coarse.scenario.optimizer
     if opt.method == "auto":
         coarse = replace(coarse, scenario=replace(coarse.scenario, optimizer=replace(opt, method="coupled")))
-    with warm_started(None), reference_plan():
-        other, _ = stage.plan(coarse, start)
+    try:
+        with warm_started(None), reference_plan():
+            other, _ = stage.plan(coarse, start)
+    except (NotConvergedError, InfeasibleError):
+        return None
     with warm_started(fine_warm_start(other, ctx.motor.K_m)):
         res, end = stage.plan(ctx, start)
     return res, end, other

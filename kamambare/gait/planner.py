@@ -89,10 +89,11 @@ def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
     try:
         with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
-            other = None
-            if _coarse_first(ctx, stage):  # the N/2 plan first, the N plan warm-started from it
-                res, end, other = plan_coarse_first(ctx, stage, start)
-            else:
+            planned = plan_coarse_first(ctx, stage, start) if _coarse_first(ctx, stage) else None
+            if planned is not None:  # the N/2 plan first, the N plan warm-started from it
+                res, end, other = planned
+            else:  # (or where that N/2 plan, cold, failed: the N plan first)
+                other = None
                 res, end = stage.plan(ctx, start)
             check_self_collision(ctx, res)  # the URDF's collision bodies, every sample
             if ctx.scenario.optimizer.grid_check:  # the same stage at N/2 or 2N (kamambare.gait.grid)

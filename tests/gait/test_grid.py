@@ -321,3 +321,31 @@ def test_a_half_plan_of_another_method_is_planned_again():
         o = replace(given, fixed_point_joule_energy_J=fp_other, N=N_other)
         check_grid(ctx, _Stage(), None, r, other=o)
         assert r.grid_error_estimate["joule_reference_J"] == (7.0 if used else pytest.approx(1.0 + 1.0 / 100))
+
+
+def test_a_failing_cold_half_plan_falls_back_to_the_N_plan_first(monkeypatch):
+    """plan_coarse_first gives None where the cold N/2 plan does not converge, and the planner then
+    plans the N plan first and the N/2 plan from it (what it did before the swings' order changed)."""
+    from kamambare.errors import NotConvergedError
+    from kamambare.gait import planner
+    from kamambare.gait.grid import plan_coarse_first
+
+    class Failing(_Stage):
+        def plan(self, ctx, start):
+            if ctx.scenario.optimizer.N_scale < 1.0:
+                raise NotConvergedError("cold N/2 plan", stage="S")
+            return super().plan(ctx, start)
+
+    sc = default_scenario()
+    fake = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=200, grid_reference="half")))
+    fake.motor = type("M", (), {"K_m": 1.0})()
+    assert plan_coarse_first(fake, Failing(), None) is None
+    ctx, stage, start = _plan_default("IV (l=1)", scale=0.5)
+    ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(ctx.scenario.optimizer, grid_check=True)))
+    assert planner._coarse_first(ctx, stage)
+    seen = []
+    monkeypatch.setattr(planner, "plan_coarse_first", lambda *a: seen.append(a) or None)
+    res, _ = planner._plan_stage(ctx, stage, start)
+    assert seen and res.N == 100 and res.grid_error_estimate["N_reference"] == 50
+    assert res.iterations == stage.plan(replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(
+        ctx.scenario.optimizer, grid_check=False))), start)[0].iterations  # the cold N plan's
