@@ -150,7 +150,7 @@ class SupportLoad:
         self._lo = lo[self._lim_idx] - 1e-12
         self._hi = hi[self._lim_idx] + 1e-12
         self.clear_cache()
-        self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0}
+        self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0, "handed_over": 0}
         self.contact = getattr(chain, "contact_distribution", None)
 
     # -- the grounded sub-tree ------------------------------------------------------------
@@ -187,6 +187,7 @@ class SupportLoad:
     # -- cache ----------------------------------------------------------------------------
     def clear_cache(self) -> None:
         """Forget the warm start (the next call continues from q_start)."""
+        self._last: tuple | None = None  # (the point, the LoadSeries) of the last evaluation, see load
         self._Q: np.ndarray | None = None
         self._TH: np.ndarray | None = None
         self._NT: np.ndarray | None = None
@@ -259,7 +260,22 @@ class SupportLoad:
         return s.dtau_dq, s.dtau_dv, s.dtau_da
 
     def load(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> LoadSeries:
-        """τ (N, n) and the three (N, n, n) derivatives in one pass."""
+        """τ (N, n) and the three (N, n, n) derivatives in one pass.
+
+        A call at exactly the last evaluation's point (the same arrays bit for bit, no other
+        evaluation between) returns that evaluation's series: what computing it again gives to
+        round-off (the positions polished by Newton from themselves, ≤ 1e-14), without the cost —
+        §6.4's start check and the coupled SQP's first iterate evaluate the same point (≈ 25 ms at
+        N = 200).  The series' arrays are shared, so callers must not write into them."""
+        key = _point_key(theta, dtheta, ddtheta)
+        if self._last is not None and self._last[0] == key:
+            self.stats["handed_over"] += 1
+            return self._last[1]
+        out = self._load(theta, dtheta, ddtheta)
+        self._last = (key, out)
+        return out
+
+    def _load(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> LoadSeries:
         th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
         N, n = th.shape
         Q, J, R = self._positions(th)
@@ -614,6 +630,7 @@ class SupportLoad:
         if not out[0].shape == out[1].shape == out[2].shape:
             raise InputError("theta, dtheta, ddtheta must have the same shape", stage=self.chain.stage)
         self.stats["calls"] += 1
+        self._last = None  # (every evaluation moves the warm start: the last one is this one)
         return out
 
     def _jacobians(self, Q: np.ndarray, rows: np.ndarray | None = None,
@@ -952,6 +969,15 @@ class SupportLoad:
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
         out["tau_dep"] = np.einsum("kna,ka->kn", SPall[:, self.dep_g, :], B)
         return out
+
+
+def _point_key(*xs: np.ndarray) -> tuple:
+    """A point (θ, θ̇, θ̈) as exact bytes with shapes: equal keys are the same arrays bit for bit."""
+    out = []
+    for x in xs:
+        a = np.ascontiguousarray(x, dtype=float)
+        out += [a.shape, a.tobytes()]
+    return tuple(out)
 
 
 class _Fallback(Exception):

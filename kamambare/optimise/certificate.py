@@ -186,8 +186,14 @@ class BandedMapJacobian:
         self.stage = stage
         self.N = stage.problem.N
         self.n = len(sols)
-        th, dth, ddth = stage.trajectory_of(sols)
-        self.D = load.derivatives(th[1:], dth[1:], ddth)
+        # the motion of the QPs' w by the ZOH recursion, θ̈ = (r K_m / J_m) w − (B_m / J_m) θ̇, as the
+        # coupled SQP evaluates its start: bit for bit the point the SQP started from the check's W0
+        # evaluates first, which a load that keeps its last evaluation (the support load) then hands
+        # over instead of computing again (the QPs' own states, ``trajectory_of``, agree to round-off)
+        W = np.column_stack([s.w for s in sols])
+        th, dth, _ = stage.trajectory(W)
+        dyn = stage.dyn
+        self.D = load.derivatives(th[1:], dth[1:], dyn.rKm_over_J_m * W - dyn.B_m_over_J_m * dth[1:])
         self.factors = []
         for qp, s in zip(stage.qps, sols):
             av, aw, at = s.active

@@ -258,3 +258,27 @@ def test_other_diagonal_and_independents():
     load = SupportLoad(chain)
     th, dth, ddth = path(chain, [0.2, -0.1], wiggle=0.02, n=10, tf=20.0)
     check_against_reference(load, th, dth, ddth)
+
+
+def test_the_last_evaluation_is_handed_over_only_at_the_same_point(default_chain):
+    """load() at exactly the last evaluation's point returns that evaluation (§6.4's start check and
+    the SQP's first iterate evaluate one point): what evaluating again gives, to round-off (the
+    positions' Newton polish from themselves); a point one ulp away, or the same point after another
+    evaluation, is evaluated."""
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06], wiggle=0.01)
+    a = load.load(th, dth, ddth)
+    assert load.load(th.copy(), dth.copy(), ddth.copy()) is a and load.stats["handed_over"] == 1
+    again = load._load(th, dth, ddth)  # evaluated again, past the hand-over
+    for x, y in zip((a.tau, a.dtau_dq, a.dtau_dv, a.dtau_da), (again.tau, again.dtau_dq, again.dtau_dv,
+                                                                again.dtau_da)):
+        assert x is not y and np.abs(x - y).max() <= 1e-12 * np.abs(x).max()
+    th1 = th.copy()
+    th1[3, 0] = np.nextafter(th1[3, 0], np.inf)
+    b = load.load(th1, dth, ddth)
+    assert b is not a and load.stats["handed_over"] == 1
+    load.load(th, dth, ddth)  # (the last evaluation again)
+    load.torques(th + 1e-3, dth, ddth)  # another evaluation between: no hand-over
+    c = load.load(th, dth, ddth)
+    assert c is not a and load.stats["handed_over"] == 1
+    assert np.abs(c.tau - a.tau).max() <= 1e-12 * np.abs(a.tau).max()
