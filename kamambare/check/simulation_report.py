@@ -22,7 +22,7 @@ from ..mechanics.drive import DriveParams
 from ..mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
 from ..robot.model import URDF_PATH, build_robot_model
 from ..robot.params import MotorParams
-from ..output.results import read_results
+from ..output.results import read_results, times_of
 from ..output.wrench_plot import utilisation
 
 TARGETS = {"tracking_error_max_rad": 1e-3, "feedback_rms_share": 0.05, "joule_relative_difference": 0.02,
@@ -108,7 +108,7 @@ def plot_simulation(sim: dict[str, Any], results: dict[str, Any], path: Path) ->
     st = sim["stages"]
     fig, flat = stage_grid(len(st), "Constrained-dynamics replay: gripper forces, simulated (solid) vs planned (dashed)")
     for ax, s, p in zip(flat, st, results["stages"]):
-        t = np.linspace(0.0, p["t_f"], p["N"] + 1)[1:]
+        t = times_of(p["t_f"], p["N"], p.get("dts"))[1:]
         for k, (leg, w) in enumerate(sorted(s["gripper_wrench"].items())):
             w = np.asarray(w, float)
             wp = np.asarray(p.get("gripper_wrench", {}).get(leg, np.full_like(w, np.nan)), float)

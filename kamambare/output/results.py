@@ -34,6 +34,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError
+from ..optimise.time_grid import UNIFORM, times_of  # noqa: F401  (times_of: for kamambare.check, a layer below)
 from ..optimise.stage_result import StageResult
 from ..robot.model import JOINT_NAMES
 from ..robot.params import Battery, MotorParams
@@ -87,6 +88,8 @@ def stage_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | 
     stage carries a holding energy but no holding current series (then ``charge_Ah`` leaves
     it out).
     """
+    if not stage.uniform:
+        return _graded_energies(stage, motor)
     dt = stage.dt
     if stage.joints:
         cur = np.array([j.current for j in stage.joints], dtype=float)  # (n_joints, N)
@@ -107,6 +110,33 @@ def stage_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | 
         "holding_joule_energy_J": holding,
         "electrical_energy_J": float(np.sum(volt * cur) * dt) + holding,
         "charge_Ah": (float(np.sum(np.abs(cur)) * dt) + (hold_charge or 0.0)) / 3600.0,
+        "holding_charge_Ah": None if hold_charge is None else hold_charge / 3600.0,
+        "peak_current_A": float(np.max(np.abs(cur))) if cur.size else 0.0,
+        "peak_total_current_A": float(np.max(np.sum(np.abs(cur), axis=0))) if cur.size else 0.0,
+    }
+
+
+def _graded_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | None]:
+    """:func:`stage_energies` on a graded grid: every sum Σ_j x_j Δt_j (kamambare.optimise.time_grid)."""
+    d = stage.dts
+    if stage.joints:
+        cur = np.array([j.current for j in stage.joints], dtype=float)  # (n_joints, N)
+        volt = np.array([j.voltage for j in stage.joints], dtype=float)
+    else:
+        cur = volt = np.zeros((0, stage.N))
+    joule = float(motor.R_a * np.sum(cur**2 * d))
+    if stage.holding_current is not None and np.size(stage.holding_current):
+        hold = np.asarray(stage.holding_current, dtype=float)
+        holding = float(motor.R_a * np.sum(hold**2 * d[:, None]))
+        hold_charge = float(np.sum(np.abs(hold) * d[:, None]))
+    else:
+        holding = float(stage.holding_joule_energy_J)
+        hold_charge = 0.0 if holding == 0.0 else None
+    return {
+        "joule_energy_J": joule,
+        "holding_joule_energy_J": holding,
+        "electrical_energy_J": float(np.sum(volt * cur * d)) + holding,
+        "charge_Ah": (float(np.sum(np.abs(cur) * d)) + (hold_charge or 0.0)) / 3600.0,
         "holding_charge_Ah": None if hold_charge is None else hold_charge / 3600.0,
         "peak_current_A": float(np.max(np.abs(cur))) if cur.size else 0.0,
         "peak_total_current_A": float(np.max(np.sum(np.abs(cur), axis=0))) if cur.size else 0.0,
@@ -143,7 +173,11 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
         "method": stage.method,
         "t_f": float(stage.t_f),
         "N": int(N),
-        "dt": float(stage.dt),
+        # Δt [s] of a uniform grid; a graded grid (kamambare.optimise.time_grid) writes its pieces and
+        # every interval's Δt_j ("dts") instead, and "dt" is null
+        "dt": float(stage.dt) if stage.uniform else None,
+        "grid": stage.grid.to_list(),
+        **({} if stage.uniform else {"dts": [float(x) for x in stage.dts]}),
         "t_f_extensions": _jsonable(list(stage.t_f_extensions)),
         "iterations": int(stage.iterations),
         "converged": bool(stage.converged),
@@ -260,7 +294,8 @@ def build_results(
         # the [drive] the plan was made with (kamambare.mechanics.drive.DriveParams's fields)
         "drive": {k: getattr(scenario.drive, k) for k in scenario.drive.__dataclass_fields__},
         "limits": {k: float(getattr(lim, k)) for k in lim.__dataclass_fields__},
-        "optimizer": {**{k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__},
+        "optimizer": {**{k: getattr(scenario.optimizer, k) for k in scenario.optimizer.__dataclass_fields__ if k != "grid"},
+                      "grid": getattr(scenario.optimizer, "grid", UNIFORM).to_list(),  # (each stage's own: stages[i].grid)
                       "sqp_step_tol": STEP_TOL, "sqp_flat_step_tol": FLAT_STEP_FACTOR * STEP_TOL},
         "scenario": {
             "source": scenario.source,
@@ -353,6 +388,13 @@ def validate_results(doc: Any, src: str = "<results>") -> dict[str, Any]:
         _check_array(s["q"], (N + 1, NQ), f"{w}.q", src)
         _check_array(s["v"], (N + 1, NV), f"{w}.v", src)
         _check_array(s["a"], (N, NV), f"{w}.a", src)
+        if s.get("dts") is not None:  # a graded grid's interval lengths [s], summing to t_f
+            _check_array(s["dts"], (N,), f"{w}.dts", src)
+            d = np.asarray(s["dts"], float)
+            if not (np.all(d > 0) and abs(float(d.sum()) - float(s["t_f"])) <= 1e-9 * max(1.0, float(s["t_f"]))):
+                raise InputError("dts must be positive and sum to t_f", file=src, key=f"{w}.dts")
+        elif s["dt"] is None:
+            raise InputError("dt is null but no dts are given", file=src, key=f"{w}.dt")
         for k, j in enumerate(s["joints"]):
             wj = f"{w}.joints[{k}]"
             _need(j, _JOINT_KEYS, wj, src)
