@@ -34,8 +34,8 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError
-from ..optimise.time_grid import UNIFORM, times_of  # noqa: F401  (times_of: for kamambare.check, a layer below)
 from ..optimise.stage_result import StageResult
+from ..optimise.time_grid import UNIFORM, times_of  # noqa: F401  (times_of: for kamambare.check, a layer below)
 from ..robot.model import JOINT_NAMES
 from ..robot.params import Battery, MotorParams
 
@@ -88,55 +88,36 @@ def stage_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | 
     stage carries a holding energy but no holding current series (then ``charge_Ah`` leaves
     it out).
     """
-    if not stage.uniform:
-        return _graded_energies(stage, motor)
-    dt = stage.dt
+    if stage.uniform:
+        dt = stage.dt
+
+        def over_time(x: np.ndarray, axis: int) -> float:  # Σ_j x_j Δt, Δt = t_f/N
+            return float(np.sum(x) * dt)
+    else:
+        d = np.asarray(stage.dts, dtype=float)  # a graded grid (kamambare.optimise.time_grid)
+
+        def over_time(x: np.ndarray, axis: int) -> float:  # Σ_j x_j Δt_j
+            return float(np.sum(x * (d if axis == x.ndim - 1 else d[:, None])))
+
     if stage.joints:
         cur = np.array([j.current for j in stage.joints], dtype=float)  # (n_joints, N)
         volt = np.array([j.voltage for j in stage.joints], dtype=float)
     else:
         cur = volt = np.zeros((0, stage.N))
-    joule = float(motor.R_a * np.sum(cur**2) * dt)
+    joule = motor.R_a * over_time(cur**2, 1)
     if stage.holding_current is not None and np.size(stage.holding_current):
-        hold = np.asarray(stage.holding_current, dtype=float)
-        holding = float(motor.R_a * np.sum(hold**2) * dt)
-        hold_charge = float(np.sum(np.abs(hold)) * dt)
+        hold = np.asarray(stage.holding_current, dtype=float)  # (N, holding motors)
+        holding = motor.R_a * over_time(hold**2, 0)
+        hold_charge = over_time(np.abs(hold), 0)
     else:
         # Without the series only the planner's energy is known; its charge is not (null).
         holding = float(stage.holding_joule_energy_J)
         hold_charge = 0.0 if holding == 0.0 else None
     return {
-        "joule_energy_J": joule,
-        "holding_joule_energy_J": holding,
-        "electrical_energy_J": float(np.sum(volt * cur) * dt) + holding,
-        "charge_Ah": (float(np.sum(np.abs(cur)) * dt) + (hold_charge or 0.0)) / 3600.0,
-        "holding_charge_Ah": None if hold_charge is None else hold_charge / 3600.0,
-        "peak_current_A": float(np.max(np.abs(cur))) if cur.size else 0.0,
-        "peak_total_current_A": float(np.max(np.sum(np.abs(cur), axis=0))) if cur.size else 0.0,
-    }
-
-
-def _graded_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | None]:
-    """:func:`stage_energies` on a graded grid: every sum Σ_j x_j Δt_j (kamambare.optimise.time_grid)."""
-    d = stage.dts
-    if stage.joints:
-        cur = np.array([j.current for j in stage.joints], dtype=float)  # (n_joints, N)
-        volt = np.array([j.voltage for j in stage.joints], dtype=float)
-    else:
-        cur = volt = np.zeros((0, stage.N))
-    joule = float(motor.R_a * np.sum(cur**2 * d))
-    if stage.holding_current is not None and np.size(stage.holding_current):
-        hold = np.asarray(stage.holding_current, dtype=float)
-        holding = float(motor.R_a * np.sum(hold**2 * d[:, None]))
-        hold_charge = float(np.sum(np.abs(hold) * d[:, None]))
-    else:
-        holding = float(stage.holding_joule_energy_J)
-        hold_charge = 0.0 if holding == 0.0 else None
-    return {
-        "joule_energy_J": joule,
-        "holding_joule_energy_J": holding,
-        "electrical_energy_J": float(np.sum(volt * cur * d)) + holding,
-        "charge_Ah": (float(np.sum(np.abs(cur) * d)) + (hold_charge or 0.0)) / 3600.0,
+        "joule_energy_J": float(joule),
+        "holding_joule_energy_J": float(holding),
+        "electrical_energy_J": over_time(volt * cur, 1) + holding,
+        "charge_Ah": (over_time(np.abs(cur), 1) + (hold_charge or 0.0)) / 3600.0,
         "holding_charge_Ah": None if hold_charge is None else hold_charge / 3600.0,
         "peak_current_A": float(np.max(np.abs(cur))) if cur.size else 0.0,
         "peak_total_current_A": float(np.max(np.sum(np.abs(cur), axis=0))) if cur.size else 0.0,

@@ -60,6 +60,26 @@ def test_constant_current_energies_by_hand():
     assert e["holding_joule_energy_J"] == 0.0
 
 
+def test_graded_grid_energies_by_hand():
+    """A graded grid (the last 10 % of t_f holds half of N): i = 1 A on the first half of the
+    intervals (0.9 s each, 9 s in all) and 3 A on the second (0.1 s each), so E = R_a (1² · 9 + 3² · 1) J,
+    every sum weighted by its own Δt_j (a uniform Δt would give R_a (1² · 5 + 3² · 5))."""
+    from kamambare.optimise.time_grid import TimeGrid
+
+    motor = replace(MotorParams(), R_a=0.5)
+    N, t_f = 20, 10.0
+    stage = _const_stage(0.0, 0.0, t_f, N, n_joints=1)
+    stage.grid = TimeGrid(((0.9, 0.5), (0.1, 0.5)))
+    stage.joints[0].current = np.r_[np.full(10, 1.0), np.full(10, 3.0)]
+    stage.joints[0].voltage = np.r_[np.full(10, 2.0), np.full(10, -1.0)]
+    stage.holding_current = np.column_stack([np.r_[np.full(10, 0.5), np.full(10, 2.0)]])
+    e = stage_energies(stage, motor)
+    assert e["joule_energy_J"] == pytest.approx(0.5 * (1.0 * 9.0 + 9.0 * 1.0), rel=1e-12)
+    assert e["holding_joule_energy_J"] == pytest.approx(0.5 * (0.25 * 9.0 + 4.0 * 1.0), rel=1e-12)
+    assert e["electrical_energy_J"] == pytest.approx(2.0 * 9.0 - 3.0 * 1.0 + e["holding_joule_energy_J"], rel=1e-12)
+    assert e["charge_Ah"] * 3600 == pytest.approx(1.0 * 9.0 + 3.0 * 1.0 + 0.5 * 9.0 + 2.0 * 1.0, rel=1e-12)
+
+
 def test_schema_and_top_level(results, tmp_path):
     path = write_results(tmp_path / "results.json", results)
     text = path.read_text()
