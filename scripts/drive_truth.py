@@ -12,7 +12,9 @@ there, the dependent motors' currents from their motion at the node), the exact 
 gearbox at each node's own speed, Σ ∫ R_a i(t)² dt.  The plan's model holds one current per interval;
 the difference is its quadrature error (README, "The drive", *Where in the interval*).
 ``--grid``: the stage's time grid (JSON, kamambare.optimise.time_grid; default uniform): each interval's
-nodes then span its own Δt_j.
+nodes then span its own Δt_j.  Also printed: the dash's onset (to place an onset window, README "The drive",
+*Stage I's grid convergence*) and every smoothing speed's solve; ``--omega``, ``--rest-speed``,
+``--omega-min`` change the drive's continuation, ``--warm`` starts every drive solve from a ``--dump``.
 """
 
 from __future__ import annotations
@@ -125,6 +127,14 @@ def main() -> None:
         print(f"{a.stage} N = {N}: plan {plan:.5f} J (change {change}), continuous time {truth:.5f} J, "
               f"plan − continuous {100 * (plan - truth) / truth:+.2f} %, converged {res.converged}, "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
+        sol_, pr_ = grab["sol"], grab["problem"]
+        t_ = np.concatenate([[0.0], np.cumsum(np.broadcast_to(np.asarray(pr_.step, float), (len(sol_.u),)))])
+        sp_ = np.abs(sol_.dtheta).max(axis=1)  # the fastest independent joint [rad/s]
+        jp = int(np.argmax(sp_))
+        slow = np.where(sp_[:jp] < 0.02 * sp_[jp])[0]
+        if len(slow):  # where the dash starts: the last sample below 2 % of the peak speed before the peak
+            print(f"    dash onset ≈ {t_[slow[-1]]:.3f} s (the last sample below 2 % of the peak {sp_[jp]:.3g} rad/s "
+                  f"at {t_[jp]:.3f} s), intervals there {np.diff(t_)[min(slow[-1], len(sol_.u) - 1)]:.4g} s", flush=True)
         info = getattr(grab["sol"], "drive_info", None)
         if info:
             for st in info["continuation"]:
