@@ -17,7 +17,7 @@ Cases (each N in a fresh process, so that its peak RSS is its own):
 Prints per case and N the median wall and CPU time over ``--repeats`` (the machine is shared:
 CPU time is the robust figure), the iterations, the Joule loss and the process's peak RSS, and
 for the SQP the counters of its run (exact steps, active-set repairs, PIQP solves and iterations,
-KKT factorisations: what grows with N, outer iterations or the work per iteration); then the
+KKT factorisations (QDLDL, SuperLU): what grows with N, outer iterations or the work per iteration); then the
 growth exponents (wall, CPU) of the time between the smallest and the largest N (target ≤ 1.2
 between 10³ and 10⁴) and the slope of the peak RSS [kB per sample].
 """
@@ -158,7 +158,8 @@ def main() -> None:
                       f"{st['repairs']} active-set repairs, {st['piqp_solves']} PIQP solves "
                       f"({st['piqp_iterations']} PIQP iterations, {st.get('piqp_fallbacks', 0)} convexified "
                       f"after a failed augmented solve), {st['kkt_factorisations']} KKT LUs, "
-                      f"{st['kkt_bordered']} bordered solves", flush=True)
+                      f"{st['kkt_bordered']} bordered solves, {st.get('kkt_ldl', 0)} QDLDL solves "
+                      f"({st.get('kkt_ldl_rejected', 0)} not trusted: SuperLU then)", flush=True)
         if len(rows) >= 2:
             a, b = rows[0], rows[-1]
             p_t = math.log(b["median_s"] / a["median_s"]) / math.log(b["N"] / a["N"])

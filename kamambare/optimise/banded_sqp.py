@@ -55,7 +55,7 @@ from .banded import INF, BandedStage, build_banded_stage
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
-from .sparse_lu import sparse_lu
+from .sparse_lu import CSCPattern, QuasiDefiniteKKT, sparse_lu
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
 #: than this [rad] (with the nonlinear limits met to 1e-9) ...
@@ -85,72 +85,28 @@ ACTIVE_SET_STEPS = 16
 #: iterations at N = 1000 (20 at f ≤ 1); f = 1e8, needed at N = 10⁴, did not converge in 200
 #: (dual residual stuck at 5e2: the augmented matrix's conditioning).
 AUGMENT_MAX = 1e6
+#: PIQP's absolute tolerance on the subproblems (its point only gives the active set, which the
+#: KKT solves then make exact, or the step when they fail).
+PIQP_EPS = 1e-10
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
 WARM_STEPS = 2
+#: The KKT solves by QDLDL on one fixed pattern per stage (:class:`QuasiDefiniteKKT`: every row
+#: of G and every θ bound in the matrix, the inactive ones decoupled), refined against the
+#: unregularised system and trusted at round-off only (else SuperLU).  False: SuperLU for every
+#: active set, bordered where it can (the reference path, tested against this one).
+KKT_LDL = True
+#: The regularisation −δ on the multipliers' diagonal of the QDLDL matrix (relative to
+#: max |diag P|): small enough that the refinement contracts fast (δ ‖K⁻¹‖ ≪ 1), large enough for
+#: stable pivots.  Measured on the swing: at N = 10³ δ = 1e-9 (absolute) left the refinement at
+#: 0.5 a step, 1e-11 converged in 2 steps to 2e-15, 1e-13 in 4 to 1e-9.
+LDL_DELTA = 1e-11
+#: Steps of iterative refinement of a QDLDL solve (each one solve with the same factors).
+LDL_REFINE_STEPS = 5
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
 BORDER_MAX = 16
-
-
-class CSCPattern:
-    """A fixed COO pattern (rows, cols) of a sparse matrix, converted to CSC once: :meth:`csc`
-    gives ``sp.csc_matrix((vals, (rows, cols)), shape)`` for any values in the pattern's order
-    (duplicates summed, explicit zeros kept) without scipy's per-call COO checks, index-type
-    conversions and sort.  Measured on the swing at N = 100: the SQP's matrices are rebuilt
-    ≈ 30 times a solve and the COO path's Python overhead was ≈ 15 % of the solve.
-
-    ``order``: the COO entries in CSC order (column, then row; stable), ``starts``: the first
-    entry of each distinct (row, column) in that order; ``row``, ``col`` (nnz,): the CSC
-    entries' coordinates."""
-
-    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> None:
-        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
-        cols = np.asarray(cols, dtype=np.int64).reshape(-1)
-        if rows.shape != cols.shape:
-            raise ValueError(f"pattern rows {rows.shape} and columns {cols.shape} differ in length")
-        if rows.size and (rows.min() < 0 or cols.min() < 0 or rows.max() >= shape[0] or cols.max() >= shape[1]):
-            raise ValueError(f"pattern index outside the shape {shape}")
-        self.shape = (int(shape[0]), int(shape[1]))
-        self.size = rows.size
-        # (one stable argsort of the column-major key: the patterns here are runs of blocks, which
-        # timsort merges in ≈ linear time; np.lexsort on the two keys took 2-4× as long)
-        self.order = np.argsort(cols * max(self.shape[0], 1) + rows, kind="stable")
-        r, c = rows[self.order], cols[self.order]
-        first = np.ones(r.size, bool)
-        first[1:] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
-        self.starts = np.flatnonzero(first)
-        self.duplicates = self.starts.size != r.size
-        idx = np.int32 if max(self.shape + (r.size,)) < 2 ** 31 - 1 else np.int64
-        self.row, self.col = r[first], c[first]
-        self.indices = self.row.astype(idx)
-        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.col, minlength=self.shape[1]))]).astype(idx)
-
-    def values(self, vals: np.ndarray) -> np.ndarray:
-        """The CSC data for the COO values ``vals`` (in the pattern's order)."""
-        vals = np.asarray(vals, dtype=float).reshape(-1)
-        if vals.size != self.size:
-            raise ValueError(f"{vals.size} values for a pattern of {self.size} entries")
-        v = vals[self.order]
-        return np.add.reduceat(v, self.starts) if self.duplicates and v.size else v
-
-    def csc(self, vals: np.ndarray) -> sp.csc_matrix:
-        return self.matrix(self.values(vals))
-
-    def matrix(self, data: np.ndarray) -> sp.csc_matrix:
-        """The CSC matrix of this pattern with ``data`` in CSC order (shared index arrays)."""
-        M = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape, copy=False)
-        M.has_sorted_indices = True
-        M.has_canonical_format = True
-        return M
-
-    def holds(self, M) -> bool:  # type: ignore[no-untyped-def]
-        """Is M a CSC matrix of exactly this pattern (its data then in this pattern's order)?"""
-        return (isinstance(M, sp.csc_matrix) and M.shape == self.shape
-                and (M.indices is self.indices or (M.indices.size == self.indices.size
-                                                   and np.array_equal(M.indices, self.indices)
-                                                   and np.array_equal(M.indptr, self.indptr))))
 
 
 class BandedState:
@@ -219,6 +175,8 @@ class BandedSQP:
         self._Aeq_csr = self.Aeq.tocsr()
         self._Aeq_csr.sort_indices()
         self._csr_cache: tuple | None = None  # (G, G as CSR, P as COO) of the subproblem being solved
+        self._AeqT = self.Aeq.T.tocsr()  # Aᵀ (the residuals' products: scipy's .T builds a new matrix a call)
+        self._GT: tuple | None = None  # (G, Gᵀ as CSR) of the subproblem being solved
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
         cl = self.col.reshape(N, 3 * n)
@@ -281,6 +239,12 @@ class BandedSQP:
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
+        self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
+        self.kkt_ldl_rejected = 0  # ... refused or not at round-off after refinement (SuperLU then)
+        self._ldl: QuasiDefiniteKKT | None = None
+        self._ldl_kind = ""  # "ldl" or "bordered": what the last non-fresh solve was
+        # the columns with bounds in the QDLDL pattern: every θ entry
+        self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
         self._kkt_op = None  # the last KKT solve's operator (right-hand side → solution)
         self._kkt_base: dict | None = None
@@ -441,7 +405,7 @@ class BandedSQP:
         ar, ac, av = self._AtA_coo
         if self.B_pattern.holds(P):  # (every P of the SQP: the fixed pattern's CSC, no conversion)
             Pa = self.aug_pattern.csc(np.concatenate([P.data, rho * av]))
-            qa = q - rho * (self.Aeq.T @ beq) if rho else q
+            qa = q - rho * (self._AeqT @ beq) if rho else q
             return (Pa, qa, *data[2:])
         Pc = P.tocoo()
         Pa = sp.csc_matrix((np.concatenate([Pc.data, rho * av]),
@@ -492,12 +456,15 @@ class BandedSQP:
                 if fresh:
                     return None
                 continue
-            bordered = not self._kkt_last_fresh
+            bordered = not self._kkt_last_fresh  # (bordered on the last LU, or by QDLDL)
+            ldl = bordered and self._ldl_kind == "ldl"
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
-                sol = self._refine(data, sol, ig, ix, e)
+                sol = self._refine(data, sol, ig, ix, e, LDL_REFINE_STEPS if ldl else REFINE_STEPS)
             if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
-                continue  # (a bordered solve is trusted only at round-off: else factorised afresh)
-            self.kkt_bordered += bordered
+                self.kkt_ldl_rejected += ldl
+                continue  # (a bordered or QDLDL solve is trusted only at round-off: else SuperLU afresh)
+            self.kkt_bordered += bordered and not ldl
+            self.kkt_ldl += ldl
             return self._kkt_point(data, sol, ig, ix, ag, ax, repair)
         return None
 
@@ -513,13 +480,17 @@ class BandedSQP:
         P, q, _, G = data[:4]
         base = self._kkt_base
         self._kkt_last_fresh = True
+        if not fresh and KKT_LDL:
+            sol = self._ldl_solve(data, ig, ix, e)
+            if sol is not None:
+                return sol
         if not fresh and base is not None and base["P"] is P and base["G"] is G:
             ig0, ix0 = base["ig"], base["ix"]
             addg, remg = np.setdiff1d(ig, ig0, assume_unique=True), np.setdiff1d(ig0, ig, assume_unique=True)
             addx, remx = np.setdiff1d(ix, ix0, assume_unique=True), np.setdiff1d(ix0, ix, assume_unique=True)
             k = addg.size + remg.size + addx.size + remx.size
             if k <= BORDER_MAX:
-                self._kkt_last_fresh = False
+                self._kkt_last_fresh, self._ldl_kind = False, "bordered"
                 return self._bordered(data, base, ig, ix, ag, ax, e, addg, remg, addx, remx)
         # K = [P Eᵀ; E 0], E = [Aeq; G's active rows; unit rows of the active bounds], as one COO
         if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[3] is not P:
@@ -537,6 +508,47 @@ class BandedSQP:
             return None
         self._kkt_base = {"P": P, "G": G, "ig": ig, "ix": ix, "lu": lu}
         return sol
+
+    def _ldl_solve(self, data, ig: np.ndarray, ix: np.ndarray, e: np.ndarray) -> np.ndarray | None:
+        """[d; λ_eq; λ_G(ig); λ_x(ix)] by QDLDL on the stage's fixed KKT pattern
+        (:class:`QuasiDefiniteKKT`, built at the first subproblem, again if G's pattern changes),
+        unrefined; None when it does not apply (P not of the stage's pattern, a bound outside
+        the θ columns) or QDLDL refused: the caller then solves by SuperLU.  ``self._kkt_op`` is
+        left as its operator (compressed right-hand side → compressed solution)."""
+        P, q, _, G = data[:4]
+        if not self.B_pattern.holds(P):
+            return None
+        ldl = self._ldl
+        if ldl is None or not ldl.matches(G.indptr, G.indices):
+            scale = float(np.abs(P.diagonal()).max()) or 1.0
+            ldl = self._ldl = QuasiDefiniteKKT(self.B_pattern.row, self.B_pattern.col, self.Aeq, G.indptr.copy(),
+                                                G.indices.copy(), G.shape[0], self._bound_cols, LDL_DELTA * scale)
+        pos_x = ldl.bound_pos[ix]
+        if (pos_x < 0).any():
+            return None
+        act_g = np.zeros(ldl.m_g, bool)
+        act_g[ig] = True
+        act_b = np.zeros(ldl.n_b, bool)
+        act_b[pos_x] = True
+        if not ldl.factor(P.data, G.data, act_g, act_b):
+            self.kkt_ldl_rejected += 1
+            return None
+        nz, neq = self.nz, self.Aeq.shape[0]
+        o_g, o_b = nz + neq, nz + neq + ldl.m_g
+        at_g, at_b = o_g + ig, o_b + pos_x
+
+        def op(rhs: np.ndarray) -> np.ndarray | None:
+            full = np.zeros(ldl.size)
+            full[:o_g] = rhs[:o_g]
+            full[at_g] = rhs[o_g:o_g + ig.size]
+            full[at_b] = rhs[o_g + ig.size:]
+            y = ldl.solve(full)
+            out = np.concatenate([y[:o_g], y[at_g], y[at_b]])
+            return out if np.all(np.isfinite(out)) else None
+
+        self._kkt_op = op
+        self._kkt_last_fresh, self._ldl_kind = False, "ldl"
+        return op(np.concatenate([-q, e]))
 
     def kkt_matrix(self, P, Gr, ig: np.ndarray, ix: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
         """K = [P Eᵀ; E 0], E = [Aeq; G's rows ig; unit rows of the bounds ix] (Gr: G as CSR), in
@@ -683,13 +695,19 @@ class BandedSQP:
         nz, neq = self.nz, self.Aeq.shape[0]
         d, lam_eq = sol[:nz], sol[nz:nz + neq]
         lg, lx = sol[nz + neq:nz + neq + ig.size], sol[nz + neq + ig.size:]
-        Gr = self._csr_cache[1] if self._csr_cache is not None and self._csr_cache[0] is G else G.tocsr()
-        Gi = Gr[ig]
-        r_d = -q - P @ d - self.Aeq.T @ lam_eq - Gi.T @ lg
+        mg = np.zeros(G.shape[0])
+        mg[ig] = lg
+        r_d = -q - P @ d - self._AeqT @ lam_eq - self._G_transposed(G) @ mg
         r_d[ix] -= lx
-        return np.concatenate([r_d, e - np.concatenate([self.Aeq @ d, Gi @ d, d[ix]])])
+        return np.concatenate([r_d, e - np.concatenate([self.Aeq @ d, (G @ d)[ig], d[ix]])])
 
-    def _refine(self, data, sol, ig, ix, e):  # type: ignore[no-untyped-def]
+    def _G_transposed(self, G):  # type: ignore[no-untyped-def]
+        """Gᵀ (CSR), formed once per subproblem's G (the residuals are taken ≈ 30 times a solve)."""
+        if self._GT is None or self._GT[0] is not G:
+            self._GT = (G, G.T.tocsr())
+        return self._GT[1]
+
+    def _refine(self, data, sol, ig, ix, e, steps: int = REFINE_STEPS):  # type: ignore[no-untyped-def]
         """Iterative refinement of a KKT solve (REFINE_STEPS at most: sol += K⁻¹ (rhs − K sol)
         with the same factors, fresh or bordered).  Measured on the swing at N = 10⁴: SuperLU's
         solve leaves a residual of 1e-6 relative for a random right-hand side (4e-7 at N = 10³)
@@ -698,7 +716,7 @@ class BandedSQP:
         failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh."""
         op = self._kkt_op
         rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
-        for _ in range(REFINE_STEPS):
+        for _ in range(steps):
             r = self._kkt_residual(data, sol, ig, ix, e)
             if float(np.abs(r).max()) <= 1e-15 * rhs_scale:
                 break
@@ -747,11 +765,11 @@ class BandedSQP:
         mg[ig] = sol[nz + neq:nz + neq + ig.size]
         mx = np.zeros(nz)
         mx[ix] = sol[nz + neq + ig.size:]
-        r = P @ d + q + self.Aeq.T @ sol[nz:nz + neq] + G.T @ mg + mx
+        r = P @ d + q + self._AeqT @ sol[nz:nz + neq] + self._G_transposed(G) @ mg + mx
         if float(np.abs(r).max()) > 1e-8 * (1.0 + float(np.abs(q).max())):
             return False
         e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
-        held = np.concatenate([self.Aeq @ d, G[ig] @ d if ig.size else np.zeros(0), d[ix]])
+        held = np.concatenate([self.Aeq @ d, (G @ d)[ig], d[ix]])
         return not (held.size and float(np.abs(held - e).max()) > 1e-8 * (1.0 + float(np.abs(e).max())))
 
     def piqp(self, data, drop: tuple[int, ...] = (), window: bool = True):  # type: ignore[no-untyped-def]
@@ -776,7 +794,7 @@ class BandedSQP:
         else:
             solver = piqp.SparseSolver()
             st = solver.settings
-            st.eps_abs, st.eps_rel, st.max_iter, st.verbose = 1e-10, 0.0, 200, False
+            st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
             solver.setup(P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u)
             if main:
                 self._piqp_solver, self._piqp_pattern = solver, tuple(a.copy() for a in pattern)
@@ -843,7 +861,8 @@ class BandedSQP:
         return {"exact_steps": self.exact_steps,
                 "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
                 "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
-                "kkt_bordered": self.kkt_bordered, "kkt_refinements": self.kkt_refinements,
+                "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
+                "kkt_refinements": self.kkt_refinements,
                 "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:

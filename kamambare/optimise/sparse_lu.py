@@ -20,6 +20,7 @@ import tempfile
 import threading
 from typing import Any
 
+import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
@@ -68,3 +69,137 @@ def sparse_lu(K: sp.spmatrix) -> Any:
                                 if not line.lstrip().startswith(XERBLA_LINE))
                 if rest:
                     os.write(fd, rest)
+
+
+class CSCPattern:
+    """A fixed COO pattern (rows, cols) of a sparse matrix, converted to CSC once: :meth:`csc`
+    gives ``sp.csc_matrix((vals, (rows, cols)), shape)`` for any values in the pattern's order
+    (duplicates summed, explicit zeros kept) without scipy's per-call COO checks, index-type
+    conversions and sort.  Measured on the swing at N = 100: the SQP's matrices are rebuilt
+    ≈ 30 times a solve and the COO path's Python overhead was ≈ 15 % of the solve.
+
+    ``order``: the COO entries in CSC order (column, then row; stable), ``starts``: the first
+    entry of each distinct (row, column) in that order; ``row``, ``col`` (nnz,): the CSC
+    entries' coordinates."""
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> None:
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        cols = np.asarray(cols, dtype=np.int64).reshape(-1)
+        if rows.shape != cols.shape:
+            raise ValueError(f"pattern rows {rows.shape} and columns {cols.shape} differ in length")
+        if rows.size and (rows.min() < 0 or cols.min() < 0 or rows.max() >= shape[0] or cols.max() >= shape[1]):
+            raise ValueError(f"pattern index outside the shape {shape}")
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.size = rows.size
+        # (one stable argsort of the column-major key: the patterns here are runs of blocks, which
+        # timsort merges in ≈ linear time; np.lexsort on the two keys took 2-4× as long)
+        self.order = np.argsort(cols * max(self.shape[0], 1) + rows, kind="stable")
+        r, c = rows[self.order], cols[self.order]
+        first = np.ones(r.size, bool)
+        first[1:] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
+        self.starts = np.flatnonzero(first)
+        self.duplicates = self.starts.size != r.size
+        idx = np.int32 if max(self.shape + (r.size,)) < 2 ** 31 - 1 else np.int64
+        self.row, self.col = r[first], c[first]
+        self.indices = self.row.astype(idx)
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.col, minlength=self.shape[1]))]).astype(idx)
+
+    def values(self, vals: np.ndarray) -> np.ndarray:
+        """The CSC data for the COO values ``vals`` (in the pattern's order)."""
+        vals = np.asarray(vals, dtype=float).reshape(-1)
+        if vals.size != self.size:
+            raise ValueError(f"{vals.size} values for a pattern of {self.size} entries")
+        v = vals[self.order]
+        return np.add.reduceat(v, self.starts) if self.duplicates and v.size else v
+
+    def csc(self, vals: np.ndarray) -> sp.csc_matrix:
+        return self.matrix(self.values(vals))
+
+    def matrix(self, data: np.ndarray) -> sp.csc_matrix:
+        """The CSC matrix of this pattern with ``data`` in CSC order (shared index arrays)."""
+        M = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape, copy=False)
+        M.has_sorted_indices = True
+        M.has_canonical_format = True
+        return M
+
+    def holds(self, M) -> bool:  # type: ignore[no-untyped-def]
+        """Is M a CSC matrix of exactly this pattern (its data then in this pattern's order)?"""
+        return (isinstance(M, sp.csc_matrix) and M.shape == self.shape
+                and (M.indices is self.indices or (M.indices.size == self.indices.size
+                                                   and np.array_equal(M.indices, self.indices)
+                                                   and np.array_equal(M.indptr, self.indptr))))
+
+
+class QuasiDefiniteKKT:
+    """Every active set's KKT matrix of one QP pattern in ONE fixed sparsity pattern, factorised
+    by QDLDL (LDLᵀ without pivoting, its AMD ordering and symbolic analysis done once: later
+    factorisations are numeric only, :meth:`factor`).
+
+    Unknowns [d (nz); λ_eq (m_eq); λ_G (m_G); λ_x (n_b)] for the QP min ½dᵀPd + qᵀd,
+    A d = b, rows G d and the bounds of the columns ``bound_cols``.  Every row of G and every
+    bound has its place in the matrix: an active row holds its coupling (G_r, or the unit row)
+    and −δ on the diagonal, an inactive one zeros there (explicit zeros: the pattern stays) and
+    −1 on the diagonal, so that its multiplier solves to 0 and it decouples.  The equalities
+    carry −δ too.  With δ > 0 the matrix [P Eᵀ; E −δI] is quasi-definite where P is positive
+    definite, whose LDLᵀ exists in any symmetric order (Vanderbei 1995); where P is so only on
+    the null space the pivots are still checked by the caller: every solve is refined against
+    the unregularised system (:meth:`banded_sqp.BandedSQP._refine`) and trusted only at its
+    round-off, else factorised by SuperLU (:func:`sparse_lu`).
+
+    ``p_rows, p_cols`` (the CSC coordinates of P's pattern, its data in that order), ``A``
+    (CSC), ``g_indptr, g_indices`` (G's CSC pattern).  Measured on the swing at N = 100
+    (1618 × 1618 KKT): SuperLU (COLAMD) 2.3 ms a factorisation, QDLDL's numeric refactorisation
+    of this pattern (2500 × 2500) ≈ 0.2 ms; at N = 1000 28 ms against ≈ 2 ms."""
+
+    def __init__(self, p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols, delta: float) -> None:  # type: ignore[no-untyped-def]
+        nz = A.shape[1]
+        self.nz, self.m_eq, self.m_g = nz, A.shape[0], int(m_g)
+        self.bound_cols = np.asarray(bound_cols, dtype=np.int64)
+        self.n_b = self.bound_cols.size
+        self.size = nz + self.m_eq + self.m_g + self.n_b
+        self.delta = float(delta)
+        self.g_indptr, self.g_indices = g_indptr, g_indices
+        self.bound_pos = np.full(nz, -1, dtype=np.int64)
+        self.bound_pos[self.bound_cols] = np.arange(self.n_b)
+        p_rows, p_cols = np.asarray(p_rows, np.int64), np.asarray(p_cols, np.int64)
+        self._p_up = p_rows <= p_cols
+        Ac = A.tocoo()
+        g_cols = np.repeat(np.arange(nz, dtype=np.int64), np.diff(g_indptr))  # G's column of each entry
+        g_rows = np.asarray(g_indices, np.int64)
+        self._g_row = g_rows
+        o_eq, o_g, o_b = nz, nz + self.m_eq, nz + self.m_eq + self.m_g
+        rows = [p_rows[self._p_up], Ac.col, g_cols, self.bound_cols, np.arange(nz, self.size)]
+        cols = [p_cols[self._p_up], o_eq + Ac.row, o_g + g_rows, o_b + np.arange(self.n_b), np.arange(nz, self.size)]
+        self.pattern = CSCPattern(np.concatenate(rows), np.concatenate(cols), (self.size, self.size))
+        self._a_vals = Ac.data.copy()
+        self._solver = None
+        self.factorisations = 0
+
+    def matches(self, g_indptr, g_indices) -> bool:  # type: ignore[no-untyped-def]
+        return (g_indptr is self.g_indptr and g_indices is self.g_indices) or (
+            g_indptr.size == self.g_indptr.size and g_indices.size == self.g_indices.size
+            and np.array_equal(g_indptr, self.g_indptr) and np.array_equal(g_indices, self.g_indices))
+
+    def factor(self, p_data, g_data, active_g, active_b) -> bool:  # type: ignore[no-untyped-def]
+        """Factorise for P's data, G's data (CSC orders) and the active rows (bool masks: G's
+        rows, the bound columns' positions); False when QDLDL refused (the caller falls back)."""
+        import qdldl
+
+        d = self.delta
+        diag = np.concatenate([np.full(self.m_eq, -d), np.where(active_g, -d, -1.0), np.where(active_b, -d, -1.0)])
+        vals = np.concatenate([p_data[self._p_up], self._a_vals, np.where(active_g[self._g_row], g_data, 0.0),
+                               active_b.astype(float), diag])
+        K = self.pattern.csc(vals)
+        try:
+            if self._solver is None:
+                self._solver = qdldl.Solver(K, upper=True)
+            else:
+                self._solver.update(K, upper=True)
+        except (ValueError, RuntimeError):
+            self._solver = None
+            return False
+        self.factorisations += 1
+        return True
+
+    def solve(self, rhs):  # type: ignore[no-untyped-def]
+        return self._solver.solve(rhs)

@@ -225,12 +225,18 @@ def _edge_swing(N: int = 100):  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize("hold_fixed_bounds", [False, True])
-def test_banded_sqp_steps_are_exact_where_a_target_is_on_its_window_edge(hold_fixed_bounds):
+def test_banded_sqp_steps_are_exact_where_a_target_is_on_its_window_edge(hold_fixed_bounds, monkeypatch):
     """A window bound on a sample an equality fixes is never held: with it held (the check's
     failure case) the KKT matrix is singular at every step and no step is exact (PIQP's points
     only: since PIQP is given the true subproblem they still converge, in 6 iterations, where its
-    convexified points took more than 8); either way the optimum is the dense reference's (1e-9)."""
+    convexified points took more than 8); either way the optimum is the dense reference's (1e-9).
+    (The failure case by SuperLU, which refuses the singular matrix: QDLDL's regularised solve of
+    the consistent singular system, refined to round-off, is a KKT point all the same.)"""
+    from kamambare.optimise import banded_sqp
     from kamambare.optimise.banded_sqp import BandedSQP
+
+    if hold_fixed_bounds:
+        monkeypatch.setattr(banded_sqp, "KKT_LDL", False)
     from kamambare.optimise.coupled import _solve_coupled
     from kamambare.optimise.solution import assemble_solution
 
@@ -349,6 +355,7 @@ def test_bordered_kkt_solves_give_the_fresh_factorisations_steps(monkeypatch):
     st = build_banded_stage(p)
     W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
     th, dth, _ = st.trajectory(W0)
+    monkeypatch.setattr(banded_sqp, "KKT_LDL", False)  # (the SuperLU path, where bordering is used)
     runs, default = {}, banded_sqp.BORDER_MAX
     for border in (default, 0):
         monkeypatch.setattr(banded_sqp, "BORDER_MAX", border)
@@ -422,11 +429,14 @@ def test_kkt_refinement_brings_a_perturbed_solve_back_to_round_off():
     assert np.abs(refined - sol).max() <= 1e-9 * (1.0 + np.abs(sol).max())  # d and the multipliers
 
 
-def test_bordered_operator_solves_any_right_hand_side_as_a_fresh_factorisation():
+def test_bordered_operator_solves_any_right_hand_side_as_a_fresh_factorisation(monkeypatch):
     """The bordered operator (the base's LU bordered by the rows added and removed) applied to a
     random right-hand side equals a fresh factorisation's solve of the new active set (1e-8
     relative): the operator the refinement uses, not only the first right-hand side."""
+    from kamambare.optimise import banded_sqp
+
     sqp, data, (ag, ax) = _first_subproblem()
+    monkeypatch.setattr(banded_sqp, "KKT_LDL", False)  # (bordering is the SuperLU path's)
     ax = ax.copy()
     ax[sqp.x_fixed] = 0
     ig, ix, e = _system(sqp, data, (ag, ax))

@@ -1,0 +1,132 @@
+"""The banded SQP's KKT solves by QDLDL on one fixed pattern (optimise.sparse_lu.QuasiDefiniteKKT)
+against SuperLU's factorisation of each active set's own KKT matrix (the independent reference)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from optimiser_swing import swing_problem
+
+from kamambare.mechanics.loads import SwingLoad
+from kamambare.optimise.banded import build_banded_stage
+
+
+def _subproblem_and_active_set(N: int = 200):  # type: ignore[no-untyped-def]
+    """The swing's first SQP subproblem and the exact solution's active set (PIQP's, repaired
+    by SuperLU KKT solves until it is the QP's KKT point)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=N), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    sqp = BandedSQP(p, load, st)
+    seen = []
+    real = BandedSQP.subproblem
+
+    def spy(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
+        seen.append((data, data_piqp() if callable(data_piqp) else data_piqp))
+        return real(self, data, data_piqp, fallback)
+
+    BandedSQP.subproblem = spy
+    try:
+        sqp.solve(W0, th[1:], dth[1:], max_iterations=1)
+    finally:
+        BandedSQP.subproblem = real
+    data, data_piqp = seen[0]
+    res, _ = sqp.piqp(data_piqp)
+    active = banded_sqp.piqp_active_set(res, data)
+    return sqp, data, active
+
+
+def _system(sqp, data, active):  # type: ignore[no-untyped-def]
+    _, _, beq, _, h_l, h_u, x_l, x_u = data
+    ag, ax = active
+    ax = ax.copy()
+    ax[sqp.x_fixed] = 0
+    ig, ix = np.flatnonzero(ag), np.flatnonzero(ax)
+    e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
+    return ag, ax, ig, ix, e
+
+
+def test_qdldl_solve_of_an_active_set_equals_superlus_factorisation():
+    """On PIQP's active set of the swing's first subproblem (N = 200) and on a second one with
+    rows added and released: the QDLDL solve (fixed pattern, the inactive rows decoupled, −δ on
+    the multipliers' diagonal), refined against the true system, equals SuperLU's solve of that
+    active set's own KKT matrix to 1e-9 relative, steps and multipliers; unrefined with a
+    regularisation 1e8 times larger it does not (the check can fail: δ is not negligible)."""
+    from kamambare.optimise import banded_sqp
+
+    sqp, data, active = _subproblem_and_active_set()
+    ag, ax, ig, ix, e = _system(sqp, data, active)
+    held = np.flatnonzero(ax)
+    free = np.setdiff1d(sqp.col[:, :, 1].reshape(-1), np.concatenate([held, sqp.x_fixed]))
+    ax2 = ax.copy()
+    ax2[held[::max(len(held) // 3, 1)][:3]] = 0
+    ax2[free[:2]] = np.where(data[7][free[:2]] < 1e29, 1, -1)
+    first = sqp._ldl  # (built by the SQP's own first solve of this subproblem's pattern)
+    n0 = first.factorisations if first is not None else 0
+    for a_g, a_x in ((ag, ax), (ag, ax2)):
+        _, _, ig, ix, e = _system(sqp, data, (a_g, a_x))
+        ref = sqp._kkt_solve(data, ig, ix, a_g, a_x, e, fresh=True)  # SuperLU
+        assert ref is not None and sqp._kkt_last_fresh
+        sol = sqp._ldl_solve(data, ig, ix, e)
+        assert sol is not None and not sqp._kkt_last_fresh and sqp._ldl_kind == "ldl"
+        sol = sqp._refine(data, sol, ig, ix, e, banded_sqp.LDL_REFINE_STEPS)
+        assert sqp._kkt_residual_ok(data, sol, ig, ix, a_g, a_x)
+        assert np.abs(sol - ref).max() <= 1e-9 * (1.0 + np.abs(ref).max())
+    # the same pattern served both active sets (and the SQP's own solves): one symbolic analysis
+    assert sqp._ldl is not None and (first is None or sqp._ldl is first) and sqp._ldl.factorisations == n0 + 2
+    # a regularisation that is not small, unrefined: visibly another solution
+    sqp._ldl = None
+    old = banded_sqp.LDL_DELTA
+    banded_sqp.LDL_DELTA = 1e-3
+    try:
+        rough = sqp._ldl_solve(data, ig, ix, e)
+    finally:
+        banded_sqp.LDL_DELTA = old
+    assert rough is not None and np.abs(rough - ref).max() > 1e-6 * (1.0 + np.abs(ref).max())
+
+
+def test_sqp_by_qdldl_takes_superlus_steps_to_the_same_optimum(monkeypatch):
+    """The whole swing SQP (N = 200) with the KKT solves by QDLDL and by SuperLU (KKT_LDL off):
+    the same iterations, repairs and loss (1e-12 relative); the QDLDL run factorises no KKT
+    matrix by SuperLU, every solve trusted."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    p, load = swing_problem(J_m=5e-6, N=200), SwingLoad(2)
+    runs = {}
+    for ldl in (True, False):
+        monkeypatch.setattr(banded_sqp, "KKT_LDL", ldl)
+        sol = solve_coupled_banded(p, load)
+        assert sol.converged
+        runs[ldl] = (sol.energy.joule_J, sol.iterations, sol.fixed_point_info["sqp_stats"])
+    (e1, k1, s1), (e0, k0, s0) = runs[True], runs[False]
+    assert k1 == k0 and s1["repairs"] == s0["repairs"] and e1 == pytest.approx(e0, rel=1e-12)
+    assert s1["kkt_ldl"] > 0 and s1["kkt_ldl_rejected"] == 0 and s1["kkt_factorisations"] == 0
+    assert s0["kkt_ldl"] == 0 and s0["kkt_factorisations"] > 0
+
+
+@pytest.mark.parametrize("fault", ["refused", "wrong"])
+def test_an_untrusted_qdldl_solve_falls_back_to_superlu(monkeypatch, fault):
+    """QDLDL refusing a factorisation, or returning a wrong solution (a stale or broken factor:
+    QDLDL's update does not raise on a zero pivot), is caught: the solve goes to SuperLU (counted
+    as rejected) and the SQP reaches the same optimum (1e-12) as with SuperLU alone."""
+    from kamambare.optimise import banded_sqp, sparse_lu
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    p, load = swing_problem(J_m=5e-6, N=100), SwingLoad(2)
+    monkeypatch.setattr(banded_sqp, "KKT_LDL", False)
+    ref = solve_coupled_banded(p, load)
+    monkeypatch.setattr(banded_sqp, "KKT_LDL", True)
+    if fault == "refused":
+        monkeypatch.setattr(sparse_lu.QuasiDefiniteKKT, "factor", lambda self, *a: False)
+    else:
+        real = sparse_lu.QuasiDefiniteKKT.solve
+        monkeypatch.setattr(sparse_lu.QuasiDefiniteKKT, "solve", lambda self, rhs: 1.01 * real(self, rhs) + 1e-3)
+    got = solve_coupled_banded(p, load)
+    st = got.fixed_point_info["sqp_stats"]
+    assert got.converged and st["kkt_ldl_rejected"] > 0 and st["kkt_factorisations"] > 0 and st["kkt_ldl"] == 0
+    assert got.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
