@@ -102,8 +102,12 @@ KKT_LDL = True
 #: stable pivots.  Measured on the swing: at N = 10³ δ = 1e-9 (absolute) left the refinement at
 #: 0.5 a step, 1e-11 converged in 2 steps to 2e-15, 1e-13 in 4 to 1e-9.
 LDL_DELTA = 1e-11
-#: Steps of iterative refinement of a QDLDL solve (each one solve with the same factors).
+#: Steps of iterative refinement of a QDLDL solve (each one solve with the same factors), stopped
+#: at a residual of LDL_REFINE_TOL relative or when a step no longer halves it.  Measured on the
+#: swing: 1e-5 → 1e-10 → 1e-15 relative (N = 100 … 1000), then it stalls at 1e-16 – 1e-15, which a
+#: stop at 1e-15 chased for 1–2 more steps (the trust test asks for 1e-8).
 LDL_REFINE_STEPS = 5
+LDL_REFINE_TOL = 1e-14
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
 BORDER_MAX = 16
@@ -459,7 +463,8 @@ class BandedSQP:
             bordered = not self._kkt_last_fresh  # (bordered on the last LU, or by QDLDL)
             ldl = bordered and self._ldl_kind == "ldl"
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
-                sol = self._refine(data, sol, ig, ix, e, LDL_REFINE_STEPS if ldl else REFINE_STEPS)
+                sol = (self._refine(data, sol, ig, ix, e, LDL_REFINE_STEPS, LDL_REFINE_TOL) if ldl
+                       else self._refine(data, sol, ig, ix, e))
             if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
                 self.kkt_ldl_rejected += ldl
                 continue  # (a bordered or QDLDL solve is trusted only at round-off: else SuperLU afresh)
@@ -707,7 +712,8 @@ class BandedSQP:
             self._GT = (G, G.T.tocsr())
         return self._GT[1]
 
-    def _refine(self, data, sol, ig, ix, e, steps: int = REFINE_STEPS):  # type: ignore[no-untyped-def]
+    def _refine(self, data, sol, ig, ix, e, steps: int = REFINE_STEPS,  # type: ignore[no-untyped-def]
+                tol: float = 1e-15):
         """Iterative refinement of a KKT solve (REFINE_STEPS at most: sol += K⁻¹ (rhs − K sol)
         with the same factors, fresh or bordered).  Measured on the swing at N = 10⁴: SuperLU's
         solve leaves a residual of 1e-6 relative for a random right-hand side (4e-7 at N = 10³)
@@ -716,10 +722,13 @@ class BandedSQP:
         failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh."""
         op = self._kkt_op
         rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
+        last = np.inf
         for _ in range(steps):
             r = self._kkt_residual(data, sol, ig, ix, e)
-            if float(np.abs(r).max()) <= 1e-15 * rhs_scale:
-                break
+            size = float(np.abs(r).max())
+            if size <= tol * rhs_scale or (tol > 1e-15 and size > 0.5 * last):
+                break  # (at round-off, or, for QDLDL's solves, no longer converging)
+            last = size
             dsol = op(r)
             if dsol is None:
                 break

@@ -171,7 +171,18 @@ class QuasiDefiniteKKT:
         rows = [p_rows[self._p_up], Ac.col, g_cols, self.bound_cols, np.arange(nz, self.size)]
         cols = [p_cols[self._p_up], o_eq + Ac.row, o_g + g_rows, o_b + np.arange(self.n_b), np.arange(nz, self.size)]
         self.pattern = CSCPattern(np.concatenate(rows), np.concatenate(cols), (self.size, self.size))
-        self._a_vals = Ac.data.copy()
+        if self.pattern.duplicates:
+            raise ValueError("P's or G's pattern lists an entry twice")
+        # each block's entries' positions in the CSC data (the pattern's order inverted): a
+        # factorisation scatters the new values into one matrix, kept, instead of re-assembling it
+        where = np.empty(self.pattern.size, np.int64)
+        where[self.pattern.order] = np.arange(self.pattern.size)
+        sizes = np.cumsum([0] + [r.size for r in rows])
+        self._at_p, at_a, self._at_g, self._at_b, self._at_diag = (where[a:b] for a, b in zip(sizes[:-1], sizes[1:]))
+        data = np.zeros(self.pattern.size)
+        data[at_a] = Ac.data
+        self._K = self.pattern.matrix(data)
+        self._diag = np.full(self.size - nz, -self.delta)
         self._solver = None
         self.factorisations = 0
 
@@ -185,11 +196,14 @@ class QuasiDefiniteKKT:
         rows, the bound columns' positions); False when QDLDL refused (the caller falls back)."""
         import qdldl
 
-        d = self.delta
-        diag = np.concatenate([np.full(self.m_eq, -d), np.where(active_g, -d, -1.0), np.where(active_b, -d, -1.0)])
-        vals = np.concatenate([p_data[self._p_up], self._a_vals, np.where(active_g[self._g_row], g_data, 0.0),
-                               active_b.astype(float), diag])
-        K = self.pattern.csc(vals)
+        K, data, o_b = self._K, self._K.data, self.m_eq + self.m_g
+        data[self._at_p] = p_data[self._p_up]
+        data[self._at_g] = np.where(active_g[self._g_row], g_data, 0.0)
+        data[self._at_b] = active_b
+        diag = self._diag
+        diag[self.m_eq:o_b] = np.where(active_g, -self.delta, -1.0)
+        diag[o_b:] = np.where(active_b, -self.delta, -1.0)
+        data[self._at_diag] = diag
         try:
             if self._solver is None:
                 self._solver = qdldl.Solver(K, upper=True)
