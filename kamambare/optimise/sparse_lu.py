@@ -14,6 +14,7 @@ progress output.  So fds 1 and 2 are captured for the call: ``xerbla``'s lines a
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import tempfile
@@ -178,7 +179,7 @@ class QuasiDefiniteKKT:
         where = np.empty(self.pattern.size, np.int64)
         where[self.pattern.order] = np.arange(self.pattern.size)
         sizes = np.cumsum([0] + [r.size for r in rows])
-        self._at_p, at_a, self._at_g, self._at_b, self._at_diag = (where[a:b] for a, b in zip(sizes[:-1], sizes[1:]))
+        self._at_p, at_a, self._at_g, self._at_b, self._at_diag = (where[a:b] for a, b in itertools.pairwise(sizes))
         data = np.zeros(self.pattern.size)
         data[at_a] = Ac.data
         self._K = self.pattern.matrix(data)
