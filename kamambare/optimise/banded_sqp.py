@@ -71,6 +71,13 @@ FLAT_STEP_FACTOR = 1e3
 #: III (l=2,4) after 9 instead of 11 (the loss within 1e-13 relative of the step rules' point).
 KKT_TOL = 1e-6
 
+#: Test each new iterate for the KKT stop with the last exact subproblem's multipliers before
+#: its own curvature and subproblem are computed (:meth:`BandedSQP.kkt_error_held`; loads with
+#: Hessians only).  Measured on the default cycle: every swing ends one iteration earlier (6 → 5,
+#: 5 → 4) at the same point (energies to 1e-14); the last iteration was the load's Hessian
+#: (3 derivative passes) and one subproblem.
+HELD_KKT_TEST = True
+
 #: The rungs f of the positive-definiteness test P + f ρ₀ AᵀA (ρ₀ = max diag P / max diag AᵀA).
 LADDER = [0.0, 1e-2, 1.0, 1e2, 1e4, 1e6, 1e8, 1e10]
 #: Primal-dual active-set repairs of PIQP's active set before PIQP's own point is taken, each
@@ -181,6 +188,7 @@ class BandedSQP:
         self._csr_cache: tuple | None = None  # (G, G as CSR, P as COO) of the subproblem being solved
         self._AeqT = self.Aeq.T.tocsr()  # Aᵀ (the residuals' products: scipy's .T builds a new matrix a call)
         self._GT: tuple | None = None  # (G, Gᵀ as CSR) of the subproblem being solved
+        self._AAt_lu = None  # A Aᵀ's LU (kkt_error_held), at its first use
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
         cl = self.col.reshape(N, 3 * n)
@@ -337,7 +345,7 @@ class BandedSQP:
     def qp_data(self, s: BandedState, Jl: np.ndarray, Bl: np.ndarray):  # type: ignore[no-untyped-def]
         N, n = self.N, self.n
         Ji = self.J_pattern.csc(Jl)
-        P = self.B_pattern.csc(Bl)
+        P = self.B_pattern.csc(Bl) if Bl is not None else None  # (None: the rows and gradient only)
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
         q = 2.0 * (Ji.T @ ivec)
@@ -940,6 +948,37 @@ class BandedSQP:
             comp = max(comp, float(np.abs(mx[held_x] * slack_x[held_x]).max()))
         return max(stat, comp) / (1.0 + float(np.abs(q).max()))
 
+    def with_hessian(self, rows, Bl: np.ndarray):  # type: ignore[no-untyped-def]
+        """The subproblem: :meth:`qp_data`'s rows and gradient (built without P) with P from
+        the per-sample blocks ``Bl`` (N, 3n, 3n)."""
+        return (self.B_pattern.csc(Bl), *rows[1:])
+
+    def kkt_error_held(self, rows, mg: np.ndarray, mx: np.ndarray) -> float:  # type: ignore[no-untyped-def]
+        """The first-order KKT error of :meth:`kkt_error` at the iterate ``rows`` was built at
+        (:meth:`qp_data` without P: the gradient q, the rows G and the slacks), with the multipliers
+        μ_G, μ_x of the last subproblem (solved exactly: their signs right) and the equalities'
+        λ the least-squares one, min ‖q + Gᵀμ_G + μ_x + Aᵀλ‖₂ (A Aᵀ factorised once a stage: the
+        equalities are linear and independent).  Any multipliers of the right signs make a valid
+        certificate; near the solution the last subproblem's are within O(‖d‖²) of the new one's."""
+        _, q, _, G, h_l, h_u, x_l, x_u = rows
+        if mg.size != G.shape[0]:
+            return np.inf
+        r = q + self._G_transposed(G) @ mg + mx
+        if self._AAt_lu is None:
+            self._AAt_lu = sparse_lu((self.Aeq @ self._AeqT).tocsc())
+            if self._AAt_lu is None:
+                return np.inf
+        lam = self._AAt_lu.solve(-(self.Aeq @ r))
+        stat = float(np.abs(r + self._AeqT @ lam).max()) if r.size else 0.0
+        slack_g = np.where(mg > 0, h_u, -h_l)
+        slack_x = np.where(mx > 0, x_u, -x_l)
+        comp = 0.0
+        if (mg != 0).any():
+            comp = float(np.abs(mg[mg != 0] * slack_g[mg != 0]).max())
+        if (mx != 0).any():
+            comp = max(comp, float(np.abs(mx[mx != 0] * slack_x[mx != 0]).max()))
+        return max(stat, comp) / (1.0 + float(np.abs(q).max()))
+
     # --- the iteration ----------------------------------------------------------------------
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
               max_iterations: int = 60, acceptable: tuple[int, float] | None = None,
@@ -957,9 +996,22 @@ class BandedSQP:
         secant = getattr(self.load, "weighted_hessian", None) is None
         S2 = np.zeros((N, 3 * n, 3 * n)) if secant else None
         last = None  # (z_loc (N, 3n), Jl, i) of the last iterate
+        held = None  # (μ_G, μ_x) of the last subproblem when it was solved exactly
         for _it in range(max_iterations):
             Jl = self.local_jacobian(s)
             Jd = self.dependent_jacobian(s)
+            rows = self.with_dependent_gradient(self.qp_data(s, Jl, None), s, Jd)  # (P = None: set below)
+            if HELD_KKT_TEST and held is not None and not secant and tol > 0 and kkt_tol > 0 and s.viol <= 1e-9:
+                # the new iterate tested with the last subproblem's multipliers, before its own
+                # curvature and subproblem (SNOPT's test after the line search): passed, it ends the
+                # SQP one subproblem earlier at the same point.  Only with the load's Hessians (the
+                # steps converge superlinearly, the multipliers with them): under the secant /
+                # Gauss–Newton model of a closed chain (linear convergence) it stopped stage I of
+                # the default cycle 2 iterations earlier, its electrical energy 1.3e-7 off
+                err = self.kkt_error_held(rows, *held)
+                if err <= kkt_tol:
+                    return s, history, True, (f"converged (first-order KKT error {err:.1e} ≤ {kkt_tol:.0e}, "
+                                              "the last subproblem's multipliers)")
             weights = 2.0 * s.i if mg is None else self.weights_from(s, mg)
             # the objective's residuals: every motor's current (independent, then dependent)
             Jr = Jl if Jd is None else np.concatenate([Jl, Jd], axis=1)
@@ -979,7 +1031,7 @@ class BandedSQP:
                 th_loc = 3 * np.arange(n) + 1
                 Bl[np.ix_(np.arange(N), th_loc, th_loc)] += self.paths.curvature(
                     s.TH, mg[2 * n * N + self._n_cap:])
-            data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
+            data = self.with_hessian(rows, Bl)
             pd = self.reduced_pd(data[0])
 
             def convexified(data=data, Bl=Bl):  # type: ignore[no-untyped-def]
@@ -999,7 +1051,7 @@ class BandedSQP:
             else:  # not convex on the null space either: every block flipped, for the KKT solves too
                 self._rho_last = 0.0
                 Bl = _sym_blocks_psd(Bl)
-                data = self.with_dependent_gradient(self.qp_data(s, Jl, Bl), s, Jd)
+                data = self.with_hessian(rows, Bl)
 
                 def data_c(data=data):  # type: ignore[no-untyped-def]
                     return self.augmented(data, 0.0)  # (P's pattern as above: PIQP's update)
@@ -1008,6 +1060,7 @@ class BandedSQP:
                 self.binding = self.diagnose(data)
                 return s, history, False, f"QP subproblem {status} (binding: {self.binding})"
             mg = mg_new
+            held = (mg, mx) if exact else None
             nu = max(nu, 2.0 * max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())) + 1.0)
             dW, dTH, dDTH = self.split(d)
             dz = np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]], axis=2).reshape(N, 3 * n, 1)

@@ -130,3 +130,48 @@ def test_an_untrusted_qdldl_solve_falls_back_to_superlu(monkeypatch, fault):
     st = got.fixed_point_info["sqp_stats"]
     assert got.converged and st["kkt_ldl_rejected"] > 0 and st["kkt_factorisations"] > 0 and st["kkt_ldl"] == 0
     assert got.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
+
+
+def test_the_held_multipliers_kkt_test_stops_one_subproblem_earlier_at_the_same_point(monkeypatch):
+    """The swing (N = 200): with the new iterate tested by the last exact subproblem's
+    multipliers (HELD_KKT_TEST) the SQP ends one iteration earlier at the very same iterate as
+    without (its W bit for bit), by that test; the test's error at that optimum is ≤ 1e-6, and
+    at the start (the T = 0 QPs' point) with the same multipliers it is > 1e-3 (the test can
+    fail: it is not a step-length test)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=200), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    runs = {}
+    for on in (True, False):
+        monkeypatch.setattr(banded_sqp, "HELD_KKT_TEST", on)
+        sqp = BandedSQP(p, load, st)
+        s, history, converged, reason = sqp.solve(W0, th[1:], dth[1:])
+        assert converged
+        runs[on] = (sqp, s, len(history), reason)
+    (_, s1, k1, why1), (_, s0, k0, why0) = runs[True], runs[False]
+    assert "last subproblem's multipliers" in why1 and "last subproblem's multipliers" not in why0
+    assert k1 == k0 - 1 and np.array_equal(s1.W, s0.W) and np.array_equal(s1.TH, s0.TH)
+    # the error itself: small at the optimum with its multipliers, large at the start with them
+    seen = {}
+    real = BandedSQP.kkt_error_held
+
+    def spy(self, rows, mg, mx):  # type: ignore[no-untyped-def]
+        seen["held"] = (mg, mx)
+        return real(self, rows, mg, mx)
+
+    monkeypatch.setattr(BandedSQP, "kkt_error_held", spy)
+    monkeypatch.setattr(banded_sqp, "HELD_KKT_TEST", True)
+    sqp = BandedSQP(p, load, st)
+    s, _, _, _ = sqp.solve(W0, th[1:], dth[1:])
+    mg, mx = seen["held"]
+
+    def error_at(state):  # type: ignore[no-untyped-def]
+        Jl = sqp.local_jacobian(state)
+        return real(sqp, sqp.qp_data(state, Jl, None), mg, mx)
+
+    assert error_at(s) <= banded_sqp.KKT_TOL
+    assert error_at(sqp.evaluate(W0, th[1:], dth[1:])) > 1e-3

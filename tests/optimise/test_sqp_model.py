@@ -105,6 +105,7 @@ def test_the_kkt_stop_is_not_fooled_by_a_short_step(monkeypatch):
     from kamambare.optimise import banded_sqp
 
     p, load, st, W0, th, dth = _swing()
+    monkeypatch.setattr(banded_sqp, "HELD_KKT_TEST", False)  # (this test is of kkt_error's stop)
     ref, _, ok, _ = BandedSQP(p, load, st).solve(W0, th, dth, kkt_tol=0.0)  # the step rules alone
     errors = []
     real_err = BandedSQP.kkt_error
@@ -114,12 +115,13 @@ def test_the_kkt_stop_is_not_fooled_by_a_short_step(monkeypatch):
     assert errors[-1] <= banded_sqp.KKT_TOL < errors[0]
     assert s.f == pytest.approx(ref.f, rel=1e-9)
 
-    real_qp = BandedSQP.qp_data
+    real_qp = BandedSQP.with_hessian
 
-    def stiff(self, s, Jl, Bl):  # type: ignore[no-untyped-def]
-        return real_qp(self, s, Jl, 1e6 * Bl)
+    def stiff(self, rows, Bl):  # type: ignore[no-untyped-def]
+        return real_qp(self, rows, 1e6 * Bl)
 
-    monkeypatch.setattr(BandedSQP, "qp_data", stiff)
+    monkeypatch.setattr(BandedSQP, "with_hessian", stiff)
+    monkeypatch.setattr(banded_sqp, "HELD_KKT_TEST", True)  # (nor the held multipliers' test)
     errors.clear()
     steps = []
     real_sub = BandedSQP.subproblem
