@@ -110,9 +110,11 @@ KKT_LDL = True
 #: 0.5 a step, 1e-11 converged in 2 steps to 2e-15, 1e-13 in 4 to 1e-9.
 LDL_DELTA = 1e-11
 #: Steps of iterative refinement of a QDLDL solve (each one solve with the same factors), stopped
-#: at a residual of LDL_REFINE_TOL relative or when a step no longer halves it.  Measured on the
-#: swing: 1e-5 → 1e-10 → 1e-15 relative (N = 100 … 1000), then it stalls at 1e-16 – 1e-15, which a
-#: stop at 1e-15 chased for 1–2 more steps (the trust test asks for 1e-8).
+#: at a residual of LDL_REFINE_TOL relative.  Measured on the swing: 1e-5 → 1e-10 → 1e-15 relative
+#: (N = 100 … 1000), then it stalls at 1e-16 – 1e-15, which a stop at 1e-15 chased for 1–2 more
+#: steps (the trust test asks for 1e-8).  Also stopping where a step no longer halved the residual
+#: was tried: at N = 10⁴ the less refined steps took 66 repairs and 5 PIQP solves instead of 56 and
+#: 4 (one solve not trusted): not kept.
 LDL_REFINE_STEPS = 5
 LDL_REFINE_TOL = 1e-14
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
@@ -730,13 +732,11 @@ class BandedSQP:
         failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh."""
         op = self._kkt_op
         rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
-        last = np.inf
         for _ in range(steps):
             r = self._kkt_residual(data, sol, ig, ix, e)
             size = float(np.abs(r).max())
-            if size <= tol * rhs_scale or (tol > 1e-15 and size > 0.5 * last):
-                break  # (at round-off, or, for QDLDL's solves, no longer converging)
-            last = size
+            if size <= tol * rhs_scale:
+                break
             dsol = op(r)
             if dsol is None:
                 break
