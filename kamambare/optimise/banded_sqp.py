@@ -32,8 +32,12 @@ accepted when the point is feasible with multipliers of the right signs; it is t
 unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set (read by
 z > s) and repaired.  PIQP is given the same QP as P + ρ AᵀA (positive definite; its solution is
 the true subproblem's) where ρ is moderate, else the QP with each block made PSD.  The KKT
-matrix is factorised by SuperLU (COLAMD); a repair that changes a few rows borders the last
-factorisation (Schur complement, refined) instead of factorising again; PIQP is set up once per
+systems are solved by QDLDL on one fixed pattern a stage (:class:`QuasiDefiniteKKT`: every row
+in the matrix, the inactive ones decoupled; refined, trusted at round-off only); else the KKT
+matrix is factorised by SuperLU (COLAMD), where a repair that changes a few rows borders the last
+factorisation (Schur complement, refined) instead of factorising again.  Each new iterate is first
+tested for the KKT stop with the last subproblem's multipliers (:meth:`BandedSQP.kkt_error_held`),
+before its Hessian and subproblem are computed.  PIQP is set up once per
 stage and updated (the subproblems keep one sparsity pattern).  The constraint rows are assembled in one place,
 :meth:`BandedSQP.qp_data` (the patterns of Jᵢ, P, G and P + ρ AᵀA fixed in ``__init__``, as :class:`CSCPattern`; the KKT matrix assembled in CSC directly, :meth:`BandedSQP.kkt_matrix`).
 The globalisation (ℓ1 merit, backtracking) and the step rules are those of the dense SQP; this one
