@@ -132,8 +132,10 @@ def test_an_untrusted_qdldl_solve_falls_back_to_superlu(monkeypatch, fault):
     assert got.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
 
 
-def test_the_held_multipliers_kkt_test_stops_one_subproblem_earlier_at_the_same_point(monkeypatch):
-    """The swing (N = 200): with the new iterate tested by the last exact subproblem's
+@pytest.mark.parametrize("I_max", [2.8, 0.3])
+def test_the_held_multipliers_kkt_test_stops_one_subproblem_earlier_at_the_same_point(monkeypatch, I_max):
+    """The swing (N = 200; I_max = 0.3 A holds 11 current rows at the optimum, so that G's
+    multipliers count too, not only the window's): with the new iterate tested by the last exact subproblem's
     multipliers (HELD_KKT_TEST) the SQP ends one iteration earlier at the very same iterate as
     without (its W bit for bit), by that test; the test's error at that optimum is ≤ 1e-6, and
     at the start (the T = 0 QPs' point) with the same multipliers it is > 1e-3 (the test can
@@ -141,7 +143,7 @@ def test_the_held_multipliers_kkt_test_stops_one_subproblem_earlier_at_the_same_
     from kamambare.optimise import banded_sqp
     from kamambare.optimise.banded_sqp import BandedSQP
 
-    p, load = swing_problem(J_m=5e-6, N=200), SwingLoad(2)
+    p, load = swing_problem(J_m=5e-6, N=200, I_max=I_max), SwingLoad(2)
     st = build_banded_stage(p)
     W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
     th, dth, _ = st.trajectory(W0)
@@ -168,6 +170,7 @@ def test_the_held_multipliers_kkt_test_stops_one_subproblem_earlier_at_the_same_
     sqp = BandedSQP(p, load, st)
     s, _, _, _ = sqp.solve(W0, th[1:], dth[1:])
     mg, mx = seen["held"]
+    assert (np.count_nonzero(mg) > 0) == (I_max < 1.0)  # (the current rows held, or not)
 
     def error_at(state):  # type: ignore[no-untyped-def]
         Jl = sqp.local_jacobian(state)
