@@ -99,6 +99,13 @@ AUGMENT_MAX = 1e6
 #: PIQP's absolute tolerance on the subproblems (its point only gives the active set, which the
 #: KKT solves then make exact, or the step when they fail).
 PIQP_EPS = 1e-10
+#: PIQP is first given the subproblem without G's rows (currents, voltages, the cap, the path
+#: constraints: on the swings they hold at few samples or none), its point taken for the whole QP's
+#: when it meets them all to RELAXED_TOL [A, V, rad] (:meth:`BandedSQP.piqp_relaxed`), else PIQP
+#: on the whole QP as before.  Measured on the swing's subproblems: PIQP 7.5 → 4 ms at N = 100,
+#: 130–160 → 63–87 ms at N = 10³ (the same iterations ± 2).
+RELAXED_PIQP = True
+RELAXED_TOL = 1e-9
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
@@ -249,6 +256,10 @@ class BandedSQP:
         self.shortcuts = 0
         self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
         self.piqp_solves = 0
+        self.piqp_relaxed_solves = 0  # PIQP solves of the subproblem without G's rows ...
+        self.piqp_relaxed_used = 0  # ... whose point met every row of G (the whole QP's PIQP then skipped)
+        self._piqp_relaxed_solver = None
+        self._piqp_relaxed_pattern: tuple = ()
         self.piqp_updates = 0  # ... of which on the first one's setup (PIQP's update)
         self._piqp_solver = None
         self._piqp_pattern: tuple = ()
@@ -824,6 +835,42 @@ class BandedSQP:
         self.piqp_iterations += int(solver.result.info.iter)
         return solver.result, status
 
+    def piqp_relaxed(self, data):  # type: ignore[no-untyped-def]
+        """PIQP on the QP ``data`` without G's rows (the equalities and the θ bounds only; its own
+        solver, set up once a stage and updated), as a result of the whole QP when its point meets
+        every row of G (to RELAXED_TOL): then it is the whole QP's solution (the relaxed QP's
+        feasible set holds the whole one's, and P is positive definite: one optimum), with G's
+        multipliers 0.  (result, status); status "relaxed point violates G" otherwise."""
+        import piqp
+
+        P, q, beq, G, h_l, h_u, x_l, x_u = data
+        solver = self._piqp_relaxed_solver
+        pattern = (P.indptr, P.indices)
+        if solver is not None and all(np.array_equal(a, b) for a, b in zip(pattern, self._piqp_relaxed_pattern)):
+            solver.update(P=P, c=q, b=beq, x_l=x_l, x_u=x_u)
+        else:
+            solver = piqp.SparseSolver()
+            st = solver.settings
+            st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
+            solver.setup(P, q, self.Aeq, beq, sp.csc_matrix((0, self.nz)), np.zeros(0), np.zeros(0), x_l, x_u)
+            self._piqp_relaxed_solver, self._piqp_relaxed_pattern = solver, tuple(a.copy() for a in pattern)
+        status = str(solver.solve()).split(".")[-1]
+        self.piqp_relaxed_solves += 1
+        self.piqp_iterations += int(solver.result.info.iter)
+        if status != "PIQP_SOLVED":
+            return None, status
+        r = solver.result
+        gv = G @ r.x
+        if (gv > h_u + RELAXED_TOL).any() or (gv < h_l - RELAXED_TOL).any():
+            return None, "relaxed point violates G"
+        self.piqp_relaxed_used += 1
+        zeros = np.zeros(G.shape[0])
+
+        class Whole:  # PIQP's result for the whole QP: G's rows inactive, their multipliers 0
+            x, z_u, z_l, z_bu, z_bl = r.x, zeros, zeros, r.z_bu, r.z_bl
+
+        return Whole, status
+
     def subproblem(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
         """(d, μ_G, μ_x, status, exact).
 
@@ -857,7 +904,9 @@ class BandedSQP:
                 active = out[3]
         if callable(data_piqp):
             data_piqp = data_piqp()
-        res, status = self.piqp(data_piqp)
+        res, status = self.piqp_relaxed(data_piqp) if RELAXED_PIQP else (None, "")
+        if status != "PIQP_SOLVED":  # (or its point violates a row of G: the QP with them)
+            res, status = self.piqp(data_piqp)
         if status != "PIQP_SOLVED" and fallback is not None:  # (the augmented P too ill-conditioned)
             self.piqp_fallbacks += 1
             res, status = self.piqp(fallback())
@@ -881,6 +930,7 @@ class BandedSQP:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
         return {"exact_steps": self.exact_steps,
                 "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
+                "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
                 "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
                 "kkt_refinements": self.kkt_refinements,

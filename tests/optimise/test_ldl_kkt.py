@@ -178,3 +178,30 @@ def test_the_held_multipliers_kkt_test_stops_one_subproblem_earlier_at_the_same_
 
     assert error_at(s) <= banded_sqp.KKT_TOL
     assert error_at(sqp.evaluate(W0, th[1:], dth[1:])) > 1e-3
+
+
+@pytest.mark.parametrize("I_max", [2.8, 0.3])
+def test_piqp_without_gs_rows_is_taken_only_where_its_point_meets_them(monkeypatch, I_max):
+    """PIQP first on the subproblem without G's rows (RELAXED_PIQP): on the swing (N = 200) whose
+    optimum holds no current row (I_max 2.8 A) its point meets every row and is taken for every
+    PIQP call; with I_max = 0.3 A (current rows held) it violates them at least once and PIQP
+    solves the whole QP there.  Either way the SQP takes the same iterations to the same optimum
+    (1e-12) as with PIQP on the whole QP alone."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    p, load = swing_problem(J_m=5e-6, N=200, I_max=I_max), SwingLoad(2)
+    runs = {}
+    for relaxed in (True, False):
+        monkeypatch.setattr(banded_sqp, "RELAXED_PIQP", relaxed)
+        sol = solve_coupled_banded(p, load)
+        assert sol.converged
+        runs[relaxed] = (sol.energy.joule_J, sol.iterations, sol.fixed_point_info["sqp_stats"])
+    (e1, k1, s1), (e0, k0, s0) = runs[True], runs[False]
+    assert e1 == pytest.approx(e0, rel=1e-12) and k1 == k0
+    assert s0["piqp_relaxed_solves"] == 0 and s0["piqp_solves"] > 0
+    assert s1["piqp_relaxed_solves"] > 0
+    if I_max > 1.0:
+        assert s1["piqp_relaxed_used"] == s1["piqp_relaxed_solves"] and s1["piqp_solves"] == 0
+    else:
+        assert s1["piqp_relaxed_used"] < s1["piqp_relaxed_solves"] and s1["piqp_solves"] > 0
