@@ -17,10 +17,10 @@ from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
 from .collision_check import check_self_collision
 from .context import GaitState, WalkContext, initial_state
-from .grid import check_grid
+from .grid import check_grid, plan_coarse_first
 from .pair_swing import PairSwingStage
 from .scenario import Scenario
-from .stage import Stage
+from .stage import Stage, stage_N
 from .support import SupportStage
 from .swing import SwingStage
 
@@ -74,16 +74,47 @@ def stage_with_start(scenario: Scenario, name: str) -> tuple[WalkContext, Stage,
 CONTINUITY_TOL = 1e-12
 
 
+def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
+    """Whether the grid check's N/2 plan comes first and starts the N plan (:func:`plan_coarse_first`):
+    for a swing under ``grid_reference = "half"`` with an even N ≥ 4 and the ideal drive (a drive
+    model's solves start cold: the order would not matter)."""
+    opt = ctx.scenario.optimizer
+    drive = getattr(ctx.scenario, "drive", None)
+    if not (opt.grid_check and opt.grid_reference == "half" and type(stage) is SwingStage):
+        return False
+    N = stage_N(stage.spec, opt)
+    return N % 2 == 0 and N >= 4 and (drive is None or drive.torque_is_ideal)
+
+
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
     try:
         with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
-            res, end = stage.plan(ctx, start)
+            planned = plan_coarse_first(ctx, stage, start) if _coarse_first(ctx, stage) else None
+            if planned is not None:  # the N/2 plan first, the N plan warm-started from it
+                res, end, other = planned
+            else:  # (or where that N/2 plan, cold, failed: the N plan first)
+                other = None
+                res, end = stage.plan(ctx, start)
             check_self_collision(ctx, res)  # the URDF's collision bodies, every sample
-            if ctx.scenario.optimizer.grid_check:  # the same stage at 2N (kamambare.gait.grid)
-                check_grid(ctx, stage, start, res)
+            if ctx.scenario.optimizer.grid_check:  # the same stage at N/2 or 2N (kamambare.gait.grid)
+                check_grid(ctx, stage, start, res, other=other)
             return res, end
     except KamambareError as exc:
         raise exc.within(stage=stage.spec.name)
+
+
+def _preload_for_workers() -> None:
+    """Load, once and before the workers fork, what every stage's planning loads at its first use
+    (each worker would load it again): numpy.ma (numpy.unique's first call, in the banded stage's
+    build: ≈ 24 ms; a lazy module under the command line, ``kamambare._lazy_imports``),
+    numpy.polynomial (the ZOH's viscous loss), PIQP, and the BLAS thread controller (its scan of
+    the loaded libraries)."""
+    import piqp  # noqa: F401
+
+    np.ma.MaskedArray  # noqa: B018  (the attribute access executes a lazily registered module)
+    np.polynomial.Polynomial  # noqa: B018
+    with single_thread_blas():
+        pass
 
 
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
@@ -127,6 +158,8 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     t1 = time.perf_counter()
     if jobs > 1 and progress is not None:
         progress(f"planning {n} stages on {jobs} processes")
+    if jobs > 1:
+        _preload_for_workers()
     # the support stages first: they take the longest (closed-chain loads)
     order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k)) if jobs > 1 else range(n)
     tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]

@@ -29,6 +29,7 @@ from .context import (
     WalkContext,
     place_gripper,
 )
+from .grid import energy_only
 from .holding import check_stage_holding
 from .scenario import Stage as StageSpec
 from .stage import (
@@ -38,6 +39,7 @@ from .stage import (
     _window,
     label_windows,
     stage_N,
+    stage_grid,
     with_t_f_rule,
 )
 from .support import grip_drift, gripper_heights, record_contact
@@ -154,6 +156,11 @@ class SwingStage:
             a[:, idx.idx_v[k]] = sol.ddtheta[:, b]
         res.joints.extend(to_joint_series(sol))
         res.q, res.v, res.a = q, v, a
+        if energy_only():  # the grid check's second plan: its moving motors' loss only (kamambare.gait.grid)
+            account_stage(res, sol, ctx.motor, ctx.r, ctx.scenario.drive)
+            res.t_proc_s = time.perf_counter() - t0
+            return res, GaitState(q=q[-1].copy(), gripping=self._gripping_after(ctx, state, leg, target),
+                                  t=state.t + t_f)
         self._holding(ctx, res, q0, grounded, leg)
         account_stage(res, sol, ctx.motor, ctx.r, ctx.scenario.drive)
         label_windows(res, spec)
@@ -182,7 +189,9 @@ class SwingStage:
         cs = ctx.scenario.clearance
         if not active:
             return ()
-        lower = required_height(N, cs.height_m, cs.ramp_fraction, ctx.height(a_start), ctx.height(target))
+        grid = stage_grid(self.spec, ctx.scenario.optimizer)  # (a graded grid: its t_j / t_f)
+        lower = required_height(N, cs.height_m, cs.ramp_fraction, ctx.height(a_start), ctx.height(target),
+                                s=None if grid.uniform else grid.nodes_fraction(N)[1:])
         c = Clearance(ctx.model, q0, leg, active, ctx.normal, ctx.surface_point)
         return (ClearancePath(c, range(len(active)), lower, leg),)
 
@@ -197,7 +206,9 @@ class SwingStage:
             return []
         idx = leg_index(ctx.model, leg)
         wanted: list[tuple[int, np.ndarray, float]] = []
-        wanted.append((N // 2, 0.5 * (a_start + target) + h * ctx.normal, 0.5))
+        grid = stage_grid(self.spec, ctx.scenario.optimizer)  # t_f/2: the node nearest it on a graded grid
+        k_mid = N // 2 if grid.uniform else int(np.argmin(np.abs(grid.nodes_fraction(N) - 0.5)))
+        wanted.append((k_mid, 0.5 * (a_start + target) + h * ctx.normal, 0.5))
         out = []
         for k, point, frac in wanted:
             q_guess = q0.copy()
@@ -228,7 +239,7 @@ class SwingStage:
         i_hold = ctx.r * holding_drive_torque(tau, ctx.scenario.drive) / ctx.motor.K_m
         res.holding_torque = tau
         res.holding_current = i_hold
-        res.holding_joule_energy_J = float(ctx.motor.R_a * (i_hold ** 2).sum() * res.dt)
+        res.holding_joule_energy_J = ctx.motor.R_a * res.integral(i_hold ** 2)
         check_stage_holding(res, hold_names, grounded, ctx.scenario.limits)
         record_contact(res, ctx, chain, chain.last_holding_lam)
         res.closure_residual_max = grip_drift(ctx, grounded, q0, res.q)  # type: ignore[arg-type]

@@ -107,7 +107,7 @@ def qp_sensitivity(mats: JointQPMatrices, c: np.ndarray, sol: QPSolution) -> np.
     K[N:, :N] = E
     # ∂(rhs)/∂c
     R = np.zeros((N + m, N))
-    R[:N] = -2.0 * np.eye(N)
+    R[:N] = -np.diag(mats.linear(np.ones(N)))  # −2 I; −2 diag(ω) on a graded grid
     n_eq = mats.A.shape[0]
     for row, i in enumerate(act):
         if i < N:  # voltage row of sample i
@@ -186,8 +186,14 @@ class BandedMapJacobian:
         self.stage = stage
         self.N = stage.problem.N
         self.n = len(sols)
-        th, dth, ddth = stage.trajectory_of(sols)
-        self.D = load.derivatives(th[1:], dth[1:], ddth)
+        # the motion of the QPs' w by the ZOH recursion, θ̈ = (r K_m / J_m) w − (B_m / J_m) θ̇, as the
+        # coupled SQP evaluates its start: bit for bit the point the SQP started from the check's W0
+        # evaluates first, which a load that keeps its last evaluation (the support load) then hands
+        # over instead of computing again (the QPs' own states, ``trajectory_of``, agree to round-off)
+        W = np.column_stack([s.w for s in sols])
+        th, dth, _ = stage.trajectory(W)
+        dyn = stage.dyn
+        self.D = load.derivatives(th[1:], dth[1:], dyn.rKm_over_J_m * W - dyn.B_m_over_J_m * dth[1:])
         self.factors = []
         for qp, s in zip(stage.qps, sols):
             av, aw, at = s.active
@@ -207,7 +213,7 @@ class BandedMapJacobian:
         dc = self.k * dT
         m = dc.shape[1]
         rhs = np.zeros((3 * N + qp.n_eq + iv.size + iw.size + it.size, m))
-        rhs[0:3 * N:3] = -2.0 * dc
+        rhs[0:3 * N:3] = -qp.dyn.linear(dc)  # −2 dc; −2 ω dc on a graded grid
         o = 3 * N + qp.n_eq
         rhs[o:o + iv.size] = -qp.dyn.R_a * dc[iv]
         o += iv.size

@@ -251,3 +251,141 @@ def test_the_warm_start_reaches_the_solver_with_the_ideal_drive_only(monkeypatch
         np.testing.assert_array_equal(seen["W0"], np.ones((2, 1)))
     else:
         assert seen["method"] == "auto" and seen["W0"] is None
+
+
+@pytest.mark.parametrize("name", ["I", "IV (l=1)"])
+def test_the_reference_plan_skips_the_holding_books_not_the_energy(name):
+    """The grid check's second plan (grid.reference_plan) is planned for its Joule loss only: the
+    same loss and motion, bit for bit, as the full plan, without the holding legs' series, the
+    contact wrenches and the grip drift (a support stage keeps its t_f rule's inputs)."""
+    from kamambare.gait.grid import energy_only, joule, reference_plan
+
+    ctx, stage, start = _plan_default(name, scale=0.5)
+    full, end = stage.plan(ctx, start)
+    assert not energy_only()
+    with reference_plan():
+        assert energy_only()
+        ref, end_ref = stage.plan(ctx, start)
+    assert not energy_only()
+    assert joule(ref) == joule(full) > 0
+    assert ref.t_f == full.t_f and np.array_equal(ref.q, full.q) and np.array_equal(end_ref.q, end.q)
+    assert full.holding_current is not None and full.gripper_wrench is not None
+    assert ref.holding_current is None and ref.gripper_wrench is None
+
+
+def test_the_N_plan_from_the_half_plan_reaches_the_cold_loss_in_fewer_iterations():
+    """grid.plan_coarse_first (the planner's order for the swings): the N/2 plan first, cold, then the
+    N plan from it (fine_warm_start: each coarse interval's current on its two fine intervals).  The N
+    plan reaches the cold N plan's Joule loss (measured within 1.4e-14 relative on the six swings of the
+    default cycle; 4.6e-15 here) in fewer SQP iterations (6 -> 3); the N/2 plan is the cold one.  It
+    fails when the start is wrong: from the coarse currents tiled over the two halves of the grid
+    (np.tile for np.repeat) the SQP ended 2e-12 relative away from the cold loss (measured)."""
+    from kamambare.gait.grid import (
+        coarse_warm_start,
+        fine_warm_start,
+        joule,
+        plan_coarse_first,
+    )
+
+    ctx, stage, start = _plan_default("II (l=2)")
+    cold, _ = stage.plan(ctx, start)
+    res, end, half = plan_coarse_first(ctx, stage, start)
+    assert half.N == cold.N // 2 == res.N // 2 and res.converged and half.converged
+    assert joule(res) == pytest.approx(joule(cold), rel=1e-12, abs=0.0)
+    assert res.iterations < cold.iterations, (res.iterations, cold.iterations)
+    assert np.abs(end.q - res.q[-1]).max() == 0.0
+    # the start: the coarse current repeated, and the mean of each fine pair gives it back
+    fine = fine_warm_start(half, ctx.motor.K_m)
+    w = {js.name: js.u / ctx.motor.K_m for js in half.joints if js.role == "independent"}
+    assert fine is not None and fine.method is None and set(fine.W) == set(w)
+    for name, wc in w.items():
+        assert np.array_equal(fine.W[name][0::2], wc) and np.array_equal(fine.W[name][1::2], wc)
+    # (coarse_warm_start reads a StageResult: the fine start as one, by its u)
+    as_res = replace(half, N=2 * half.N, joints=[replace(js, u=fine.W[js.name] * ctx.motor.K_m)
+                                                 for js in half.joints if js.role == "independent"])
+    back = coarse_warm_start(as_res, ctx.motor.K_m)
+    assert all(np.allclose(back.W[n], w[n], rtol=1e-15, atol=0.0) for n in w)
+
+
+def test_a_half_plan_of_another_method_is_planned_again():
+    """check_grid's ``other`` (the N/2 plan planned first) is used only when it is the same method's
+    optimum as the N plan's: a fixed point run on one grid and not on the other, or another N, and
+    the N/2 plan is planned again (here: the fake stage's loss, not the one handed in)."""
+    sc = default_scenario()
+    ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=200, grid_reference="half")))
+    res, _ = _Stage().plan(ctx, None)
+    given = replace(res, N=100, energy_balance={"stage": {"joule_J": 7.0}})
+    for fp_res, fp_other, N_other, used in ((None, None, 100, True), (3.0, None, 100, False),
+                                            (None, 3.0, 100, False), (None, None, 50, False)):
+        r = replace(res, fixed_point_joule_energy_J=fp_res)
+        o = replace(given, fixed_point_joule_energy_J=fp_other, N=N_other)
+        check_grid(ctx, _Stage(), None, r, other=o)
+        assert r.grid_error_estimate["joule_reference_J"] == (7.0 if used else pytest.approx(1.0 + 1.0 / 100))
+
+
+def test_a_failing_cold_half_plan_falls_back_to_the_N_plan_first(monkeypatch):
+    """plan_coarse_first gives None where the cold N/2 plan does not converge, and the planner then
+    plans the N plan first and the N/2 plan from it (what it did before the swings' order changed)."""
+    from kamambare.errors import NotConvergedError
+    from kamambare.gait import planner
+    from kamambare.gait.grid import plan_coarse_first
+
+    class Failing(_Stage):
+        def plan(self, ctx, start):
+            if ctx.scenario.optimizer.N_scale < 1.0:
+                raise NotConvergedError("cold N/2 plan", stage="S")
+            return super().plan(ctx, start)
+
+    sc = default_scenario()
+    fake = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=200, grid_reference="half")))
+    fake.motor = type("M", (), {"K_m": 1.0})()
+    assert plan_coarse_first(fake, Failing(), None) is None
+    ctx, stage, start = _plan_default("IV (l=1)", scale=0.5)
+    ctx = replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(ctx.scenario.optimizer, grid_check=True)))
+    assert planner._coarse_first(ctx, stage)
+    seen = []
+    monkeypatch.setattr(planner, "plan_coarse_first", lambda *a: seen.append(a) or None)
+    res, _ = planner._plan_stage(ctx, stage, start)
+    assert seen and res.N == 100 and res.grid_error_estimate["N_reference"] == 50
+    assert res.iterations == stage.plan(replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(
+        ctx.scenario.optimizer, grid_check=False))), start)[0].iterations  # the cold N plan's
+
+
+def test_the_half_plan_of_a_graded_stage_merges_pairs_of_its_intervals(monkeypatch):
+    """A graded stage's N/2 plan (grid_reference = "half") is on the grid whose nodes are every other
+    node of N's (each coarse interval two fine ones, the boundary between pieces kept), with the same
+    pieces; a piece boundary that is not a node of N/2's grid is refused (exit 2) rather than moved."""
+    from kamambare.errors import InputError
+    from kamambare.gait.planner import stage_with_start
+    from kamambare.optimise.time_grid import TimeGrid
+
+    g = TimeGrid.parse([[0.6, 0.25], [0.4, 0.75]])
+    base = default_scenario()
+    sc = replace(base, optimizer=replace(base.optimizer, N_swing=None),
+                 stages=tuple(replace(s, N=40, grid=g) if s.name == "II (l=2)" else s for s in base.stages))
+    ctx, stage, start = stage_with_start(sc, "II (l=2)")
+    planned = []
+    real = type(stage).plan
+
+    def spy(self, c, st):  # type: ignore[no-untyped-def]
+        out = real(self, c, st)
+        planned.append(out[0])
+        return out
+
+    monkeypatch.setattr(type(stage), "plan", spy)
+    res, _ = stage.plan(ctx, start)  # N = 40
+    check_grid(ctx, stage, start, res)  # the planner's check: N/2 = 20
+    fine, coarse = planned
+    assert (fine.N, coarse.N) == (40, 20) and coarse.grid == fine.grid == g
+    np.testing.assert_allclose(coarse.times, fine.times[0::2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(coarse.dts, fine.dts[0::2] + fine.dts[1::2], rtol=1e-14)
+    assert res.grid_error_estimate["N_reference"] == 20
+    assert res.energy_balance["stage"]["joule_J"] == pytest.approx(
+        ctx.motor.R_a * sum(float((np.asarray(j.current) ** 2 * fine.dts).sum()) for j in fine.joints), rel=1e-12)
+    # a boundary on N's grid but not on N/2's: refused by the check's plan, naming the key
+    bad = TimeGrid.parse([[0.6, 0.275], [0.4, 0.725]])  # 11 of 40 intervals: no node of the 20-interval grid
+    sc_bad = replace(sc, stages=tuple(replace(s, grid=bad) if s.name == "II (l=2)" else s for s in sc.stages))
+    ctx_b, stage_b, start_b = stage_with_start(sc_bad, "II (l=2)")
+    res_b, _ = stage_b.plan(ctx_b, start_b)
+    with pytest.raises(InputError, match="not a node"):
+        check_grid(ctx_b, stage_b, start_b, res_b)
