@@ -105,17 +105,36 @@ def _all_currents(sol: StageSolution) -> np.ndarray:
     return np.hstack([sol.current, sol.dependent_current])
 
 
-def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve: Solve) -> StageSolution:
-    """``solve(problem, load)`` (the ideal drive), then the smoothing continuation of the module text."""
+def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve: Solve,
+                     warm: tuple[np.ndarray, float] | None = None) -> StageSolution:
+    """``solve(problem, load)`` (the ideal drive), then the smoothing continuation of the module text.
+
+    ``warm = (W0, ω)``: the grid check's N/2 plan, from the N plan's drive optimum merged to N/2
+    (W0 (N, n) [A], :func:`kamambare.gait.grid.coarse_warm_start`) and the smoothing speed ω
+    [rad/s] the N plan was accepted at: no ideal solve, the continuation from ω on (the same model
+    and acceptance rule), started at the optimum the N plan found instead of repeating the cold
+    path to it (stage I of ``examples/drive-cycle.toml``: 150 + 30 SQP iterations cold, README "The
+    drive").  Where that does not end accepted, the cold path runs as without it."""
+    if warm is not None and not drive.torque_is_ideal:
+        W0, omega0 = warm
+        speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]
+        if speeds:
+            out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds, warm=True)
+            if out.converged:
+                return out
     sol = solve(problem, load)
     if drive.torque_is_ideal:
         return sol
-    ideal_joule = sol.energy.joule_J
-    ideal = sol
-    notes = list(sol.notes)
-    W = sol.w
+    return _continuation(problem, load, drive, sol, sol.w, continuation_speeds(drive))
+
+
+def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: StageSolution | None,
+                  W: np.ndarray, speeds: list[float], warm: bool = False) -> StageSolution:
+    """The drive's solves at ``speeds`` from W (:func:`solve_with_drive`); ``ideal`` the ideal
+    drive's solution (None when warm-started: its §6.4 figures are then NaN)."""
+    ideal_joule = float("nan") if ideal is None else ideal.energy.joule_J
+    notes = [] if ideal is None else list(ideal.notes)
     steps: list[dict[str, Any]] = []
-    speeds = continuation_speeds(drive)
     # the inner load's curvature when it has it (a swing); else the SQP's secant (a support stage)
     hessian = "drive" if hasattr(load, "weighted_hessian") else "none"
     accepted = None
@@ -137,6 +156,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
         if trial.converged and rel <= drive.smoothing_tolerance:
             accepted = (omega, exact, joule_exact, rel)
             break
+        if warm and not trial.converged:  # a warm start the SQP cannot finish: the cold path instead
+            break
     if accepted is None:  # returned as not converged: the planner writes it and exits 4
         last = steps[-1]
         why = ("the coupled SQP did not converge" if not last["converged"] else
@@ -156,9 +177,12 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     if hasattr(at, "with_dependent") and sol.dependent_current is not None:
         sol.drive_dependent = at.with_dependent(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)[1]  # type: ignore[attr-defined]
     # §6.4's check of the thesis's fixed point, made on the ideal drive's map (the drive's is discontinuous)
-    sol.lipschitz_bound, sol.spectral_radius = ideal.lipschitz_bound, ideal.spectral_radius
+    if ideal is not None:
+        sol.lipschitz_bound, sol.spectral_radius = ideal.lipschitz_bound, ideal.spectral_radius
+    else:
+        sol.lipschitz_bound = sol.spectral_radius = float("nan")
     sol.drive_info = {  # type: ignore[attr-defined]
-        "continuation": steps, "ideal_drive_joule_J": ideal_joule, "joule_J": float(sol.energy.joule_J),
+        "continuation": steps, "warm_start": bool(warm), "ideal_drive_joule_J": ideal_joule, "joule_J": float(sol.energy.joule_J),
         "smoothing_speed_rad_s": float(omega), "exact_model_joule_J": joule_exact,
         "smoothing_error_J": float(sol.energy.joule_J) - joule_exact, "smoothing_relative_error": float(rel),
         "smoothing_tolerance": drive.smoothing_tolerance, "load_point": drive.load_point,
@@ -166,7 +190,7 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
         "max_current_difference_A": float(np.max(np.abs(exact - _all_currents(sol)))),
     }
     sol.notes = [*notes, *sol.notes, (
-        f"drive model: coupled SQP from the ideal drive's optimum at smoothing speeds {speeds[0]:.3g} … "
+        f"drive model: coupled SQP from {'the N plan (warm start)' if warm else 'the ideal drive' + chr(39) + 's optimum'} at smoothing speeds {speeds[0]:.3g} … "
         f"{omega:.3g} rad/s ({len(steps)} solves); Joule loss {sol.energy.joule_J:.6g} J (ideal drive "
         f"{ideal_joule:.6g} J); the exact switching model gives {joule_exact:.6g} J for the same motion "
         f"({100 * rel:.2g} %)")]

@@ -81,9 +81,12 @@ def coarse_warm_start(res: StageResult, K_m: float) -> WarmStart | None:
     if not W or res.N % 2:
         return None
     no_fixed_point = res.method == "coupled-sqp" and res.fixed_point_joule_energy_J is None
+    drive = (res.energy_balance or {}).get("drive_solve") or {}
+    omega = drive.get("smoothing_speed_rad_s") if drive.get("continuation") else None
     return WarmStart(stage=res.name, t_f=float(res.t_f),
                      W={name: 0.5 * (w[0::2] + w[1::2]) for name, w in W.items() if np.shape(w) == (res.N,)},
-                     method="coupled" if no_fixed_point else None)
+                     method="coupled" if no_fixed_point else None,
+                     drive_omega=None if omega is None else float(omega))
 
 
 def fine_warm_start(ref: StageResult, K_m: float) -> WarmStart | None:

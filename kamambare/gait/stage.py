@@ -97,6 +97,9 @@ class WarmStart:
     t_f: float
     W: dict[str, np.ndarray]
     method: str | None = None
+    #: under a drive model: the smoothing speed ω [rad/s] the first plan was accepted at; the drive's
+    #: continuation then starts there from W (:func:`kamambare.gait.drive_solve.solve_with_drive`)
+    drive_omega: float | None = None
 
     def for_problem(self, problem: StageProblem) -> np.ndarray | None:
         """(N, n) in the problem's joint order, or None where it does not fit: another stage, another
@@ -146,10 +149,13 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     try:
         if ideal:
             return solve(problem, load, W0)
-        # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's
-        # (cold: warm-started, the ideal solve of IV (l=1) at N/2 led the continuation to another
-        # optimum under the RS-540 / 70103 drive, 0.6 % above the cold start's; README, "The grid")
-        return solve_with_drive(problem, load, drive, solve)
+        # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's.
+        # Warm-started (the grid check's N/2 plan), the drive's SQP starts from W at the first plan's
+        # ω, without the ideal solve (warm-started, that solve of IV (l=1) at N/2 led the continuation
+        # to another optimum, 0.6 % above the cold start's; README, "The drive")
+        drive_W0 = warm.for_problem(problem) if (warm is not None and warm.drive_omega is not None) else None
+        return solve_with_drive(problem, load, drive, solve,
+                                warm=None if drive_W0 is None else (drive_W0, float(warm.drive_omega)))
     finally:
         progress.stage_solved(problem.name)  # the progress lines stop reporting it as in progress
 

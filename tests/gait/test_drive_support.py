@@ -96,3 +96,44 @@ def test_a_stage_may_set_its_own_switch_nodes():
     for bad in ("0", "17"):
         with pytest.raises(ScenarioError):
             parse_scenario(base.replace('name = "I"\n', f'name = "I"\nswitch_nodes = {bad}\n', 1))
+
+
+def _counting(solve):  # type: ignore[no-untyped-def]
+    calls = []
+
+    def counted(p, ld, *a, **kw):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return solve(p, ld, *a, **kw)
+    return counted, calls
+
+
+def test_the_grid_checks_warm_start_skips_the_ideal_solve_and_the_wide_band(stage_one):
+    """The N/2 plan's start from the N plan (``warm = (W0, ω)``): no ideal solve, the continuation
+    from the N plan's ω, the same optimum as the cold path in fewer SQP iterations.  Here W0 is the
+    cold optimum itself: the warm solve must stay there (a warm path that moved to another optimum,
+    or ran the cold path again, fails)."""
+    problem, load, drive, solve = stage_one
+    cold = solve_with_drive(problem, load, drive, solve)
+    assert cold.converged
+    omega = cold.drive_info["smoothing_speed_rad_s"]
+    counted, calls = _counting(solve)
+    warm = solve_with_drive(problem, load, drive, counted, warm=(cold.w, omega))
+    assert warm.converged and not calls  # the ideal drive's solve did not run
+    info = warm.drive_info
+    assert info["warm_start"] and not cold.drive_info["warm_start"]
+    assert [s["omega_rad_s"] for s in info["continuation"]] == [omega]
+    # within the acceptable stop's 10 ppm (drive_solve.ACCEPTABLE): it may only crawl further down
+    assert info["joule_J"] == pytest.approx(cold.drive_info["joule_J"], rel=1e-5)
+    assert info["joule_J"] <= cold.drive_info["joule_J"] * (1.0 + 1e-9)
+    assert info["continuation"][0]["iterations"] < sum(s["iterations"] for s in cold.drive_info["continuation"])
+
+
+def test_a_warm_start_that_is_not_accepted_runs_the_cold_path(stage_one):
+    """Where the warm continuation does not end accepted (here a band the motion creeps in, refused
+    from any start), the cold path runs as without the warm start: the ideal solve is called."""
+    problem, load, drive, solve = stage_one
+    wide = replace(drive, smoothing_start=0.05, smoothing_speed_rad_s=0.05)
+    counted, calls = _counting(solve)
+    W0 = np.zeros((problem.N, len(problem.joints)))
+    sol = solve_with_drive(problem, load, wide, counted, warm=(W0, 0.05))
+    assert len(calls) == 1 and not sol.drive_info["warm_start"] and not sol.converged

@@ -209,6 +209,11 @@ def test_the_coarse_warm_start_is_the_mean_of_each_pair_of_fine_intervals():
     res.fixed_point_joule_energy_J = 1.0  # a fixed point ran: the N/2 plan by the scenario's method
     assert coarse_warm_start(res, K_m=0.5).method is None
     assert coarse_warm_start(replace(res, N=3, joints=[series("a", "independent", [1.0, 2.0, 3.0])]), 0.5) is None
+    # under a drive model: the smoothing speed the N plan was accepted at, for the N/2 plan's continuation
+    assert coarse_warm_start(res, K_m=0.5).drive_omega is None  # the ideal drive: none
+    res.energy_balance = {"drive_solve": {"continuation": [{"omega_rad_s": 0.00625}, {"omega_rad_s": 0.003125}],
+                                          "smoothing_speed_rad_s": 0.003125}}
+    assert coarse_warm_start(res, K_m=0.5).drive_omega == 0.003125
 
 
 def test_a_warm_start_is_used_only_where_it_fits():
