@@ -70,8 +70,11 @@ def stage_with_start(scenario: Scenario, name: str) -> tuple[WalkContext, Stage,
 #: Largest difference [m, rad] between where a stage ended and where the next one was
 #: planned to start (its predecessor's ``end_state``) for the two to join as one motion.
 #: Above it (never on the default walk: the gaps there are below 1e-14) the next stage is
-#: planned again from the actual end.
-CONTINUITY_TOL = 1e-12
+#: planned again from the actual end.  1e-9: under the drive (examples/drive-cycle.toml) the
+#: coupled SQP meets a stage's terminal conditions to 4e-12–1e-10 (its equality residual on a
+#: graded or N = 400 grid), and at 1e-12 seven of the eight stages were planned twice, a third
+#: of the cycle's time, for a joint 1e-10 rad/m apart — 1e5 below the simulation's tracking (2e-5 rad).
+CONTINUITY_TOL = 1e-9
 
 
 def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
