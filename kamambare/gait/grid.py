@@ -20,6 +20,13 @@ fixed point run as before, and a warm run that does not converge is followed by 
 (:func:`kamambare.optimise.method.solve_stage`).  ``tests/gait/test_grid.py`` checks that every
 stage of the default cycle reaches the cold start's N/2 loss, in fewer SQP iterations.
 
+Under a drive model (:mod:`kamambare.gait.drive_solve`) a warm start also carries the smoothing
+speed ω the plan it comes from was accepted at (``WarmStart.drive_omega``): the drive's
+continuation then starts at that ω from the warm currents, without the ideal solve and the wider
+bands, and runs the cold path where that does not end accepted.  The planner then plans every
+stage N/2 first (:func:`plan_coarse_first`, cold: the ideal solve and the whole continuation at
+N/2) and the N plan from it — the reported N plan is then the warm one.
+
 The second plan is planned for its energy only (:func:`energy_only` is true within it): the stage
 kinds skip what only the reported plan needs — the holding legs' torques, currents and checks, the
 contact wrenches, the grip drift, the gripper-height checks and the window labels (≈ a tenth of a
@@ -81,12 +88,9 @@ def coarse_warm_start(res: StageResult, K_m: float) -> WarmStart | None:
     if not W or res.N % 2:
         return None
     no_fixed_point = res.method == "coupled-sqp" and res.fixed_point_joule_energy_J is None
-    drive = (res.energy_balance or {}).get("drive_solve") or {}
-    omega = drive.get("smoothing_speed_rad_s") if drive.get("continuation") else None
     return WarmStart(stage=res.name, t_f=float(res.t_f),
                      W={name: 0.5 * (w[0::2] + w[1::2]) for name, w in W.items() if np.shape(w) == (res.N,)},
-                     method="coupled" if no_fixed_point else None,
-                     drive_omega=None if omega is None else float(omega))
+                     method="coupled" if no_fixed_point else None, drive_omega=_drive_omega(res))
 
 
 def fine_warm_start(ref: StageResult, K_m: float) -> WarmStart | None:
@@ -98,7 +102,15 @@ def fine_warm_start(ref: StageResult, K_m: float) -> WarmStart | None:
     W = {js.name: js.u / K_m for js in ref.joints if js.role == "independent"}
     if not W:
         return None
-    return WarmStart(stage=ref.name, t_f=float(ref.t_f), W={name: np.repeat(w, 2) for name, w in W.items()})
+    return WarmStart(stage=ref.name, t_f=float(ref.t_f), W={name: np.repeat(w, 2) for name, w in W.items()},
+                     drive_omega=_drive_omega(ref))
+
+
+def _drive_omega(res: StageResult) -> float | None:
+    """The smoothing speed [rad/s] a plan under a drive model was accepted at (None: the ideal drive)."""
+    drive = (res.energy_balance or {}).get("drive_solve") or {}
+    omega = drive.get("smoothing_speed_rad_s") if drive.get("continuation") else None
+    return None if omega is None else float(omega)
 
 
 def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, Any, StageResult] | None:
@@ -116,11 +128,16 @@ def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, An
     order plans when the N plan's check failed (:func:`coarse_warm_start`'s ``method = "coupled"``);
     where the N plan then ran a fixed point, :func:`check_grid` plans the N/2 plan again that way.
 
+    Under a drive model the N/2 plan keeps the scenario's method (its ideal solve only starts the
+    drive's continuation) and the N plan starts at the N/2 plan's smoothing speed
+    (:func:`fine_warm_start`'s ``drive_omega``).
+
     None when the cold N/2 plan fails (it does not converge, or meets a limit it cannot keep): the
     caller then plans in the N-first order, whose N/2 plan starts from the N plan."""
     coarse = _scaled(ctx, 0.5)
     opt = coarse.scenario.optimizer
-    if opt.method == "auto":
+    drive = getattr(ctx.scenario, "drive", None)
+    if opt.method == "auto" and (drive is None or drive.torque_is_ideal):
         coarse = replace(coarse, scenario=replace(coarse.scenario, optimizer=replace(opt, method="coupled")))
     try:
         with warm_started(None), reference_plan():

@@ -79,14 +79,17 @@ CONTINUITY_TOL = 1e-9
 
 def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
     """Whether the grid check's N/2 plan comes first and starts the N plan (:func:`plan_coarse_first`):
-    for a swing under ``grid_reference = "half"`` with an even N ≥ 4 and the ideal drive (a drive
-    model's solves start cold: the order would not matter)."""
+    under ``grid_reference = "half"`` with an even N ≥ 4, for a swing, and for every stage under a
+    drive model (the N plan's continuation then starts from the N/2 plan at its smoothing speed:
+    examples/drive-cycle.toml, --jobs 1, 55.3 -> 40.9 s CPU in the same minutes, every stage's loss
+    within 0.05 % of the N-first order's; README, "The drive")."""
     opt = ctx.scenario.optimizer
     drive = getattr(ctx.scenario, "drive", None)
-    if not (opt.grid_check and opt.grid_reference == "half" and type(stage) is SwingStage):
+    ideal = drive is None or drive.torque_is_ideal
+    if not (opt.grid_check and opt.grid_reference == "half" and (type(stage) is SwingStage or not ideal)):
         return False
     N = stage_N(stage.spec, opt)
-    return N % 2 == 0 and N >= 4 and (drive is None or drive.torque_is_ideal)
+    return N % 2 == 0 and N >= 4
 
 
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:

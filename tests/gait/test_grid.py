@@ -394,3 +394,33 @@ def test_the_half_plan_of_a_graded_stage_merges_pairs_of_its_intervals(monkeypat
     res_b, _ = stage_b.plan(ctx_b, start_b)
     with pytest.raises(InputError, match="not a node"):
         check_grid(ctx_b, stage_b, start_b, res_b)
+
+
+def test_under_a_drive_every_stage_is_planned_half_first_and_the_fine_start_carries_omega():
+    """planner._coarse_first: the ideal drive keeps the support stages N first (a swing half first);
+    under the RS-540 / 70103 drive every stage is planned N/2 first, and fine_warm_start carries the
+    N/2 plan's smoothing speed to the N plan's continuation (kamambare.gait.drive_solve)."""
+    from kamambare.gait import planner
+    from kamambare.gait.grid import fine_warm_start
+    from kamambare.gait.planner import build_walk
+    from kamambare.mechanics.drive import DriveParams
+    from kamambare.optimise.stage_result import JointSeries
+
+    sc = default_scenario()
+    for drive, support_first in ((DriveParams.ideal(), False), (DriveParams(), True)):
+        s = replace(sc, drive=drive, optimizer=replace(sc.optimizer, grid_check=True, grid_reference="half"))
+        ctx = _Ctx(s)
+        stages = build_walk(s)
+        kinds = {type(st).__name__: planner._coarse_first(ctx, st) for st in stages}
+        assert kinds == {"SupportStage": support_first, "SwingStage": True}, kinds
+    z = np.zeros(2)
+    js = JointSeries(name="a", role="independent", I_max=1.0, theta_min=-1.0, theta_max=1.0, theta=np.zeros(3),
+                     dtheta=np.zeros(3), ddtheta=z, u=np.array([1.0, 2.0]), tau_load=z, current=z, voltage=z)
+    ref = StageResult(name="S", kind="swing", legs=(1,), grounded=(2, 3, 4), method="coupled-sqp", t_f=2.0, N=2,
+                      converged=True)
+    ref.joints = [js]
+    assert fine_warm_start(ref, 0.5).drive_omega is None
+    ref.energy_balance = {"drive_solve": {"continuation": [{}], "smoothing_speed_rad_s": 0.00625}}
+    ws = fine_warm_start(ref, 0.5)
+    assert ws.drive_omega == 0.00625
+    np.testing.assert_allclose(ws.W["a"], [2.0, 2.0, 4.0, 4.0], rtol=0, atol=0)
