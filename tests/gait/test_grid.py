@@ -236,8 +236,10 @@ def test_a_warm_start_is_used_only_where_it_fits():
 @pytest.mark.parametrize("ideal", [True, False])
 def test_the_warm_start_reaches_the_solver_with_the_ideal_drive_only(monkeypatch, ideal):
     """stage._solve passes a fitting warm start (W0 and its method) to solve_stage with the ideal
-    drive; under a drive model the solves start cold with the scenario's method (warm-started, IV (l=1)
-    at N/2 ended 0.6 % above the cold start's optimum)."""
+    drive; under a drive model the ideal solve starts cold with the scenario's method (warm-started,
+    IV (l=1) at N/2 ended 0.6 % above the cold start's optimum), and the warm currents go to the
+    drive's continuation with the smoothing speed they were accepted at (WarmStart.drive_omega), or,
+    without one, nowhere."""
     from types import SimpleNamespace
 
     import kamambare.gait.stage as stage_mod
@@ -245,17 +247,29 @@ def test_the_warm_start_reaches_the_solver_with_the_ideal_drive_only(monkeypatch
 
     seen = {}
     monkeypatch.setattr(stage_mod, "solve_stage", lambda p, ld, **kw: seen.update(kw) or "solution")
-    monkeypatch.setattr(stage_mod, "solve_with_drive", lambda p, ld, drive, solve: solve(p, ld))
+
+    def fake_drive(p, ld, drive, solve, warm=None):  # type: ignore[no-untyped-def]
+        seen["warm"] = warm
+        return solve(p, ld)
+    monkeypatch.setattr(stage_mod, "solve_with_drive", fake_drive)
     opt = SimpleNamespace(method="auto", xi=1e-7, max_iterations=17, formulation="banded")
     ctx = SimpleNamespace(scenario=SimpleNamespace(optimizer=opt, drive=DriveParams.ideal() if ideal else DriveParams()))
     problem = SimpleNamespace(name="S", t_f=40.0, N=2, joint_names=("a",))
-    with stage_mod.warm_started(stage_mod.WarmStart("S", 40.0, {"a": np.ones(2)}, method="coupled")):
-        assert stage_mod._solve(problem, None, ctx) == "solution"
-    if ideal:
-        assert seen["method"] == "coupled"
-        np.testing.assert_array_equal(seen["W0"], np.ones((2, 1)))
-    else:
-        assert seen["method"] == "auto" and seen["W0"] is None
+    for omega in (None, 0.003125):
+        seen.clear()
+        with stage_mod.warm_started(stage_mod.WarmStart("S", 40.0, {"a": np.ones(2)}, method="coupled",
+                                                        drive_omega=omega)):
+            assert stage_mod._solve(problem, None, ctx) == "solution"
+        if ideal:
+            assert seen["method"] == "coupled" and "warm" not in seen
+            np.testing.assert_array_equal(seen["W0"], np.ones((2, 1)))
+        else:
+            assert seen["method"] == "auto" and seen["W0"] is None
+            if omega is None:
+                assert seen["warm"] is None
+            else:
+                np.testing.assert_array_equal(seen["warm"][0], np.ones((2, 1)))
+                assert seen["warm"][1] == omega
 
 
 @pytest.mark.parametrize("name", ["I", "IV (l=1)"])
