@@ -82,6 +82,12 @@ from ..errors import LimitsError, NotConvergedError
 from ..robot.params import DEFAULT, RobotParams
 from .contact import ROW_NAMES, ContactSpec, normal_basis, wrench_rows
 
+#: ProxSuite's semi-smooth Newton steps per outer iteration of a distribution QP (its default, 1 500,
+#: lets one solve of max_iter outer iterations run 1.5 million steps).  Measured: the 29 865 solves of
+#: the default plan, the turn-90 example and the contact tests took ≤ 28 steps each in all, so the bound
+#: does not change a result; it bounds a solve (:mod:`kamambare.optimise.coupled` met one that ran > 10 min).
+MAX_NEWTON_STEPS = 100
+
 
 def current_per_torque(params: RobotParams = DEFAULT) -> float:
     """Motor current per joint-side torque [A/(N m)]: i = r τ / K_m (ideal gearbox).
@@ -311,6 +317,7 @@ class GraspDistribution:
         self.qp.settings.eps_abs = 1e-10
         self.qp.settings.eps_rel = 0.0
         self.qp.settings.max_iter = 1000
+        self.qp.settings.max_iter_in = MAX_NEWTON_STEPS
         self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
         self._built = False
         self._warm: tuple | None = None
@@ -423,6 +430,7 @@ class GraspDistribution:
                 # still called a turn stroke's first sample primal infeasible; a new one solves it)
                 qp = proxsuite.proxqp.dense.QP(self.n, self.n_eq, self.C.shape[0])
                 qp.settings.eps_abs, qp.settings.eps_rel, qp.settings.max_iter = 1e-10, 0.0, 10000
+                qp.settings.max_iter_in = MAX_NEWTON_STEPS
                 qp.init(self.H, np.zeros(self.n), A, b, self.C, self._lo_ps, self._hi_ps)
                 x, y, z, excess, eq = self._outcome(qp, A, b)
         if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or excess.max() > 1e-6 \
@@ -605,6 +613,7 @@ class GraspDistribution:
         hi = np.r_[self._hi_ps, np.full(m, BIG), np.full(m, BIG)]
         qp = proxsuite.proxqp.dense.QP(n + m, A.shape[0], 3 * m)
         qp.settings.eps_abs = 1e-9
+        qp.settings.max_iter_in = MAX_NEWTON_STEPS
         qp.init(H, np.zeros(n + m), Aeq, b, C, lo, hi)
         qp.solve()
         s = qp.results.x[n:]
