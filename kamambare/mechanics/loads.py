@@ -211,14 +211,25 @@ class RneaLoad(FiniteDifferenceDerivatives):
         A[:, self.idx_v] = ddth
         return Q, V, A
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_pool", None)  # (Pinocchio's ModelPool: rebuilt on first use after unpickling)
+        return state
+
     def full_torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """(N, nv) torques of all joints (locked ones: the holding torque)."""
+        """(N, nv) torques of all joints (locked ones: the holding torque).
+
+        All samples in one call, ``pin.rneaInParallel`` on one thread (a ModelPool of one copy of
+        this load's model, built at the first call: the model is this load's own and is not
+        changed after ``__init__``): the same RNEA per sample as ``pin.rnea`` (tested equal to the
+        bit), ≈ 0.1 ms at N = 100 against ≈ 0.33 ms for a Python loop of ``pin.rnea``."""
         Q, V, A = self._configurations(theta, dtheta, ddtheta)
-        out = np.empty((Q.shape[0], self.model.nv))
-        model, data = self.model, self.data
-        for j in range(Q.shape[0]):
-            out[j] = pin.rnea(model, data, Q[j], V[j], A[j])
-        return out
+        pool = self.__dict__.get("_pool")
+        if pool is None:
+            pool = self._pool = pin.ModelPool(self.model, 1)
+        out = np.empty((self.model.nv, Q.shape[0]), order="F")
+        pin.rneaInParallel(1, pool, np.asfortranarray(Q.T), np.asfortranarray(V.T), np.asfortranarray(A.T), out)
+        return out.T
 
     def torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
         return self.full_torques(theta, dtheta, ddtheta)[:, self.idx_v]
@@ -231,11 +242,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
         Dv = np.empty((N, nv, nv))
         Da = np.empty((N, nv, nv))
         model, data = self.model, self.data
-        for j in range(N):
-            dq, dv, M = pin.computeRNEADerivatives(model, data, Q[j], V[j], A[j])
-            Dq[j] = dq
-            Dv[j] = dv
-            Da[j] = M
+        # Pinocchio returns views of data.dtau_dq, data.dtau_dv and data.M (overwritten by the next
+        # sample's call): the tuple assignment copies them.  Iterating the rows and assigning the
+        # tuple at once halved this loop's Python overhead (≈ 8 → 4.5 µs a sample, swing, N = 100)
+        rnea_d = pin.computeRNEADerivatives
+        for j, (q, v, a) in enumerate(zip(Q, V, A)):
+            Dq[j], Dv[j], Da[j] = rnea_d(model, data, q, v, a)
         up = np.triu(np.ones((nv, nv), bool))
         Da = np.where(up, Da, Da.transpose(0, 2, 1))  # Pinocchio fills the upper triangle of M
         return Dq, Dv, Da

@@ -118,9 +118,21 @@ class CSCPattern:
 
     def matrix(self, data: np.ndarray) -> sp.csc_matrix:
         """The CSC matrix of this pattern with ``data`` in CSC order (shared index arrays)."""
-        M = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape, copy=False)
-        M.has_sorted_indices = True
-        M.has_canonical_format = True
+        template = self.__dict__.get("_template")
+        if template is None:  # built once, by scipy's checked constructor
+            template = sp.csc_matrix((np.zeros(self.indices.size), self.indices, self.indptr),
+                                     shape=self.shape, copy=False)
+            template.has_sorted_indices = True
+            template.has_canonical_format = True
+            self._template = template
+        data = np.asarray(data, dtype=float)
+        if data.shape != (self.indices.size,):
+            raise ValueError(f"{data.shape} data for a pattern of {self.indices.size} entries")
+        # a shallow clone of the checked template with its own data (≈ 1 µs against ≈ 30 µs for
+        # scipy's constructor, ≈ 20 matrices a solve): the index arrays are shared, as before
+        M = object.__new__(type(template))
+        M.__dict__.update(template.__dict__)
+        M.data = data
         return M
 
     def holds(self, M) -> bool:  # type: ignore[no-untyped-def]

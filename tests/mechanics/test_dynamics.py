@@ -186,3 +186,38 @@ def test_erratum_4_20_printed_gyroscopic_term_disagrees():
     printed = newton_euler_torques(1, q, v, a, printed_euler=True)
     np.testing.assert_allclose(corrected, dyn(1).torques(q, v, a), atol=1e-12)
     assert np.max(np.abs(printed - dyn(1).torques(q, v, a))) > 1e-4
+
+
+def test_swing_load_batched_torques_and_derivatives_equal_the_per_sample_calls():
+    """RneaLoad's one-call torques (pin.rneaInParallel) and its derivative loop give, to the bit,
+    what pin.rnea / pin.computeRNEADerivatives give sample by sample (the optimiser's optima are
+    compared to 1e-9 across rounds: a different sum order would show there first), with the
+    holding torque of the locked q4, against the independent Newton–Euler reference, and
+    survive pickling (the pool is dropped and rebuilt).  Fails if the batch reads the samples in
+    the wrong order (C instead of Fortran layout) or the derivative loop keeps Pinocchio's
+    overwritten views (every sample would then hold the last one's)."""
+    import pickle
+
+    from kamambare.mechanics.loads import SwingLoad
+
+    load = SwingLoad(3, locked={"q4": 0.2})
+    rng = np.random.default_rng(7)
+    th, dth, ddth = rng.normal(size=(3, 9, 3))
+    tau = load.full_torques(th, dth, ddth)
+    Dq, Dv, Da = load.full_derivatives(th, dth, ddth)
+    m, d = load.model, load.model.createData()
+    for k in range(9):
+        q = load.q_ref.copy()
+        q[load.idx_q] = th[k]
+        v = np.zeros(m.nv)
+        a = np.zeros(m.nv)
+        v[load.idx_v], a[load.idx_v] = dth[k], ddth[k]
+        np.testing.assert_array_equal(tau[k], pin.rnea(m, d, q, v, a))
+        dq, dv, M = (x.copy() for x in pin.computeRNEADerivatives(m, d, q, v, a))
+        np.testing.assert_array_equal(Dq[k], dq)
+        np.testing.assert_array_equal(Dv[k], dv)
+        np.testing.assert_array_equal(np.triu(Da[k]), np.triu(M))
+        np.testing.assert_allclose(tau[k], newton_euler_torques(3, q, v, a), atol=1e-10)
+    again = pickle.loads(pickle.dumps(load))
+    np.testing.assert_array_equal(again.full_torques(th, dth, ddth), tau)
+    np.testing.assert_array_equal(load.torques(th, dth, ddth), tau[:, load.idx_v])

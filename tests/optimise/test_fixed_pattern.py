@@ -47,6 +47,31 @@ def test_csc_pattern_equals_scipy_assembly_and_a_wrong_pattern_differs() -> None
         CSCPattern(rows, cols, (shape[0] - 1, shape[1]))
 
 
+def test_csc_pattern_matrices_are_independent_clones_that_behave_as_scipy_built_ones() -> None:
+    """CSCPattern.matrix clones one checked template (scipy's constructor is not called per
+    matrix): each matrix must own its data (two from one pattern differ; changing one leaves the
+    other), share the index arrays, and act as sp.csc_matrix does (products, transpose, sums,
+    conversion).  Fails if the clone shares the template's data or one matrix object is reused."""
+    rng = np.random.default_rng(5)
+    shape = (25, 20)
+    rows, cols = rng.integers(0, shape[0], 120), rng.integers(0, shape[1], 120)
+    pat = CSCPattern(rows, cols, shape)
+    v1, v2 = rng.standard_normal(120), rng.standard_normal(120)
+    M1, M2 = pat.csc(v1), pat.csc(v2)
+    R1, R2 = (sp.csc_matrix((v, (rows, cols)), shape=shape) for v in (v1, v2))
+    assert M1 is not M2 and M1.data is not M2.data and M1.indices is M2.indices
+    x, y = rng.standard_normal(shape[1]), rng.standard_normal(shape[0])
+    for M, R in ((M1, R1), (M2, R2)):
+        assert type(M) is sp.csc_matrix and M.shape == shape and M.has_sorted_indices
+        np.testing.assert_allclose(M @ x, R @ x, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(M.T @ y, R.T @ y, rtol=1e-14, atol=1e-14)
+        assert _same(M.tocsr(), R, rtol=1e-15) and _same(M + M, 2 * R, rtol=1e-15)
+    M1.data[:] = 0.0
+    assert _same(M2, R2, rtol=1e-15) and pat.csc(v1).data.any()
+    with pytest.raises(ValueError):
+        pat.matrix(np.zeros(pat.indices.size + 1))
+
+
 @pytest.mark.parametrize("cap", [None, 4.0])
 def test_sqp_matrices_equal_the_straightforward_assembly(cap) -> None:  # type: ignore[no-untyped-def]
     """P, G (the cap's rows: duplicates summed), P + ρ AᵀA, P's band and the KKT matrices of the
