@@ -12,16 +12,17 @@ there, the dependent motors' currents from their motion at the node), the exact 
 gearbox at each node's own speed, Σ ∫ R_a i(t)² dt.  The plan's model holds one current per interval;
 the difference is its quadrature error (README, "The drive", *Where in the interval*).
 ``--grid``: the stage's time grid (JSON, kamambare.optimise.time_grid; default uniform): each interval's
-nodes then span its own Δt_j.
+nodes then span its own Δt_j.  Also printed: the dash's onset (to place an onset window, README "The drive",
+*Stage I's grid convergence*) and every smoothing speed's solve; ``--omega``, ``--rest-speed``,
+``--omega-min`` change the drive's continuation, ``--warm`` starts every drive solve from a ``--dump``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from dataclasses import replace
-
-import json
 
 import numpy as np
 
@@ -71,9 +72,38 @@ def main() -> None:
     ap.add_argument("--switch-nodes", type=int, default=1)
     ap.add_argument("--ideal", action="store_true")
     ap.add_argument("--grid", default='"uniform"', help="the stage's time grid, JSON (kamambare.optimise.time_grid)")
+    ap.add_argument("--omega", type=float, default=None,
+                    help="one smoothing speed ω [rad/s] (smoothing_start = smoothing_speed_rad_s = ω): compare at fixed ω")
+    ap.add_argument("--rest-speed", type=float, default=None,
+                    help="the exact model's rest band [rad/s] (DriveParams.rest_speed, default 1e-3)")
+    ap.add_argument("--omega-min", type=float, default=None,
+                    help="the continuation's smallest ω [rad/s] (DriveParams.smoothing_speed_rad_s)")
+    ap.add_argument("--dump", default=None, help="write each plan's times, currents and speeds to DUMP_N<N>.npz")
+    ap.add_argument("--warm", default=None,
+                    help="a --dump .npz of the same stage on a nested grid: every drive solve starts from its currents "
+                         "(merged by the mean of consecutive intervals, or repeated), to tell a local optimum from the grid")
     a = ap.parse_args()
+    if a.warm:
+        import kamambare.gait.drive_solve as ds
+        real_banded = ds.solve_coupled_banded
+        fine_u = np.load(a.warm)["u"]  # the net rotor torques [N m]
+
+        def warm_banded(problem, load, W0=None, **kw):  # type: ignore[no-untyped-def]
+            n = np.shape(W0)[0]
+            fine_w = fine_u / problem.motor.K_m  # w = u / K_m [A], as StageSolution.w
+            f = fine_w.shape[0]
+            W = fine_w.reshape(n, f // n, -1).mean(axis=1) if f >= n else np.repeat(fine_w, n // f, axis=0)
+            print(f"    warm start: {f} -> {n} intervals", flush=True)
+            return real_banded(problem, load, W0=W.reshape(np.shape(W0)), **kw)
+        ds.solve_coupled_banded = warm_banded
     grid = TimeGrid.parse(json.loads(a.grid))
-    drive = DriveParams.ideal() if a.ideal else DriveParams(load_point=a.load_point, switch_nodes=a.switch_nodes)
+    fixed = {} if a.omega is None else {"smoothing_start": a.omega, "smoothing_speed_rad_s": a.omega}
+    if a.rest_speed is not None:
+        fixed["rest_speed"] = a.rest_speed
+    if a.omega_min is not None:
+        fixed["smoothing_speed_rad_s"] = a.omega_min
+    drive = DriveParams.ideal() if a.ideal else DriveParams(load_point=a.load_point, switch_nodes=a.switch_nodes,
+                                                            **fixed)
     base = replace(default_scenario(), drive=drive)
     grab: dict = {}
     for mod in (swing_mod, support_mod):
@@ -97,6 +127,26 @@ def main() -> None:
         print(f"{a.stage} N = {N}: plan {plan:.5f} J (change {change}), continuous time {truth:.5f} J, "
               f"plan − continuous {100 * (plan - truth) / truth:+.2f} %, converged {res.converged}, "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
+        sol_, pr_ = grab["sol"], grab["problem"]
+        t_ = np.concatenate([[0.0], np.cumsum(np.broadcast_to(np.asarray(pr_.step, float), (len(sol_.u),)))])
+        sp_ = np.abs(sol_.dtheta).max(axis=1)  # the fastest independent joint [rad/s]
+        jp = int(np.argmax(sp_))
+        slow = np.where(sp_[:jp] < 0.02 * sp_[jp])[0]
+        if len(slow):  # where the dash starts: the last sample below 2 % of the peak speed before the peak
+            print(f"    dash onset ≈ {t_[slow[-1]]:.3f} s (the last sample below 2 % of the peak {sp_[jp]:.3g} rad/s "
+                  f"at {t_[jp]:.3f} s), intervals there {np.diff(t_)[min(slow[-1], len(sol_.u) - 1)]:.4g} s", flush=True)
+        info = getattr(grab["sol"], "drive_info", None)
+        if info:
+            for st in info["continuation"]:
+                print(f"    ω = {st['omega_rad_s']:.4g} rad/s: {st['iterations']} iterations, converged "
+                      f"{st['converged']}, smooth {st['joule_J']:.5f} J, exact {st['exact_model_joule_J']:.5f} J "
+                      f"({100 * st['smoothing_relative_error']:.3f} %), {st['stop']}", flush=True)
+        if a.dump:
+            sol, pr = grab["sol"], grab["problem"]
+            cur = sol.current if sol.dependent_current is None else np.hstack([sol.current, sol.dependent_current])
+            dts = np.broadcast_to(np.asarray(pr.step, float), (len(sol.u),))
+            np.savez(f"{a.dump}_N{N}.npz", dts=dts, current=cur, theta=sol.theta, dtheta=sol.dtheta,
+                     u=sol.u, plan=plan, truth=truth, R_a=pr.motor.R_a)
         prev = plan
 
 
