@@ -222,7 +222,11 @@ class RneaLoad(FiniteDifferenceDerivatives):
         All samples in one call, ``pin.rneaInParallel`` on one thread (a ModelPool of one copy of
         this load's model, built at the first call: the model is this load's own and is not
         changed after ``__init__``): the same RNEA per sample as ``pin.rnea`` (tested equal to the
-        bit), ≈ 0.1 ms at N = 100 against ≈ 0.33 ms for a Python loop of ``pin.rnea``."""
+        bit), ≈ 0.1 ms at N = 100 against ≈ 0.33 ms for a Python loop of ``pin.rnea``.  The call
+        sets OpenMP's thread count of the process to 1 (``omp_set_num_threads``, seen by
+        threadpoolctl): of the loaded libraries only Pinocchio's Python module links libgomp (PIQP,
+        qdldl and scipy's OpenBLAS do not), for its ``*InParallel`` functions, and one thread per
+        worker process is the planner's policy anyway (``optimise/threads.py``)."""
         Q, V, A = self._configurations(theta, dtheta, ddtheta)
         pool = self.__dict__.get("_pool")
         if pool is None:
