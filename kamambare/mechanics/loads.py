@@ -211,29 +211,19 @@ class RneaLoad(FiniteDifferenceDerivatives):
         A[:, self.idx_v] = ddth
         return Q, V, A
 
-    def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        state.pop("_pool", None)  # (Pinocchio's ModelPool: rebuilt on first use after unpickling)
-        return state
-
     def full_torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
         """(N, nv) torques of all joints (locked ones: the holding torque).
 
-        All samples in one call, ``pin.rneaInParallel`` on one thread (a ModelPool of one copy of
-        this load's model, built at the first call: the model is this load's own and is not
-        changed after ``__init__``): the same RNEA per sample as ``pin.rnea`` (tested equal to the
-        bit), ≈ 0.1 ms at N = 100 against ≈ 0.33 ms for a Python loop of ``pin.rnea``.  The call
-        sets OpenMP's thread count of the process to 1 (``omp_set_num_threads``, seen by
-        threadpoolctl): of the loaded libraries only Pinocchio's Python module links libgomp (PIQP,
-        qdldl and scipy's OpenBLAS do not), for its ``*InParallel`` functions, and one thread per
-        worker process is the planner's policy anyway (``optimise/threads.py``)."""
+        A loop of ``pin.rnea``, not ``pin.rneaInParallel`` (one call, ≈ 0.1 against ≈ 0.3 ms at
+        N = 100, the same to the bit): that call sets the process's OpenMP thread count
+        (``omp_set_num_threads``) for every later user of Pinocchio in it, and its saving did not
+        show in a whole SQP solve (≈ 3 ms of ≈ 78, within the noise)."""
         Q, V, A = self._configurations(theta, dtheta, ddtheta)
-        pool = self.__dict__.get("_pool")
-        if pool is None:
-            pool = self._pool = pin.ModelPool(self.model, 1)
-        out = np.empty((self.model.nv, Q.shape[0]), order="F")
-        pin.rneaInParallel(1, pool, np.asfortranarray(Q.T), np.asfortranarray(V.T), np.asfortranarray(A.T), out)
-        return out.T
+        out = np.empty((Q.shape[0], self.model.nv))
+        model, data = self.model, self.data
+        for j in range(Q.shape[0]):
+            out[j] = pin.rnea(model, data, Q[j], V[j], A[j])
+        return out
 
     def torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
         return self.full_torques(theta, dtheta, ddtheta)[:, self.idx_v]

@@ -188,14 +188,13 @@ def test_erratum_4_20_printed_gyroscopic_term_disagrees():
     assert np.max(np.abs(printed - dyn(1).torques(q, v, a))) > 1e-4
 
 
-def test_swing_load_batched_torques_and_derivatives_equal_the_per_sample_calls():
-    """RneaLoad's one-call torques (pin.rneaInParallel) and its derivative loop give, to the bit,
-    what pin.rnea / pin.computeRNEADerivatives give sample by sample (the optimiser's optima are
+def test_swing_load_torques_and_derivatives_equal_the_per_sample_calls():
+    """RneaLoad's torques and its derivative loop give, to the bit, what pin.rnea /
+    pin.computeRNEADerivatives give sample by sample on a fresh Data (the optimiser's optima are
     compared to 1e-9 across rounds: a different sum order would show there first), with the
     holding torque of the locked q4, against the independent Newton–Euler reference, and
-    survive pickling (the pool is dropped and rebuilt).  Fails if the batch reads the samples in
-    the wrong order (C instead of Fortran layout) or the derivative loop keeps Pinocchio's
-    overwritten views (every sample would then hold the last one's)."""
+    survive pickling.  Fails if the derivative loop keeps Pinocchio's overwritten views (every
+    sample would then hold the last one's)."""
     import pickle
 
     from kamambare.mechanics.loads import SwingLoad
