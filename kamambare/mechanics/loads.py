@@ -212,7 +212,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return Q, V, A
 
     def full_torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """(N, nv) torques of all joints (locked ones: the holding torque)."""
+        """(N, nv) torques of all joints (locked ones: the holding torque).
+
+        A loop of ``pin.rnea``, not ``pin.rneaInParallel`` (one call, ≈ 0.1 against ≈ 0.3 ms at
+        N = 100, the same to the bit): that call sets the process's OpenMP thread count
+        (``omp_set_num_threads``) for every later user of Pinocchio in it, and its saving did not
+        show in a whole SQP solve (≈ 3 ms of ≈ 78, within the noise)."""
         Q, V, A = self._configurations(theta, dtheta, ddtheta)
         out = np.empty((Q.shape[0], self.model.nv))
         model, data = self.model, self.data
@@ -231,11 +236,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
         Dv = np.empty((N, nv, nv))
         Da = np.empty((N, nv, nv))
         model, data = self.model, self.data
-        for j in range(N):
-            dq, dv, M = pin.computeRNEADerivatives(model, data, Q[j], V[j], A[j])
-            Dq[j] = dq
-            Dv[j] = dv
-            Da[j] = M
+        # Pinocchio returns views of data.dtau_dq, data.dtau_dv and data.M (overwritten by the next
+        # sample's call): the tuple assignment copies them.  Iterating the rows and assigning the
+        # tuple at once halved this loop's Python overhead (≈ 8 → 4.5 µs a sample, swing, N = 100)
+        rnea_d = pin.computeRNEADerivatives
+        for j, (q, v, a) in enumerate(zip(Q, V, A)):
+            Dq[j], Dv[j], Da[j] = rnea_d(model, data, q, v, a)
         up = np.triu(np.ones((nv, nv), bool))
         Da = np.where(up, Da, Da.transpose(0, 2, 1))  # Pinocchio fills the upper triangle of M
         return Dq, Dv, Da
