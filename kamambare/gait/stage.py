@@ -129,7 +129,8 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     """The stage's optimisation, by the scenario's method (:func:`kamambare.optimise.coupled.solve_stage`;
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
     energy is reported beside).  Within :func:`warm_started` the coupled SQP starts from the
-    warm start where it fits, with the ideal drive only (a drive model's solves start cold)."""
+    warm start where it fits; under a drive model the ideal solve starts cold and the drive's
+    continuation starts from the warm start at its ``drive_omega`` (:func:`solve_with_drive`)."""
     opt = ctx.scenario.optimizer
     drive = getattr(ctx.scenario, "drive", None)  # [drive]; None or ideal: the thesis's drive
     warm = _WARM.get()
