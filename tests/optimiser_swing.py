@@ -19,3 +19,38 @@ def swing_problem(J_m: float = 1e-3, N: int = 100, t_f: float = 60.0, I_max: flo
     )
     return StageProblem(name, specs, N, t_f, MotorParams(J_m=J_m), R, V_max=12.0,
                         total_current_cap=cap)
+
+
+def first_subproblem(N: int = 300, k: int = 1, with_piqp_data: bool = False):  # type: ignore[no-untyped-def]
+    """The banded SQP of this swing (J_m = 5e-6, from the T = 0 QPs) and its k-th subproblem's
+    data, with PIQP's active set of it: (sqp, data, (ag, ax)), or (sqp, data, data_piqp, PIQP's
+    result) with ``with_piqp_data``."""
+    import numpy as np
+
+    from kamambare.mechanics.loads import SwingLoad
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded import build_banded_stage
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=N), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    sqp = BandedSQP(p, load, st)
+    seen = []
+    real = BandedSQP.subproblem
+
+    def spy(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
+        seen.append((data, data_piqp() if callable(data_piqp) else data_piqp))
+        return real(self, data, data_piqp, fallback)
+
+    BandedSQP.subproblem = spy
+    try:
+        sqp.solve(W0, th[1:], dth[1:], max_iterations=k)
+    finally:
+        BandedSQP.subproblem = real
+    data, data_piqp = seen[k - 1]
+    res, _ = sqp.piqp(data_piqp)
+    if with_piqp_data:
+        return sqp, data, data_piqp, res
+    return sqp, data, banded_sqp.piqp_active_set(res, data)

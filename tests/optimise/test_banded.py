@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from optimiser_swing import swing_problem
+from optimiser_swing import first_subproblem, swing_problem
 
 from kamambare.errors import InputError
 from kamambare.mechanics.loads import SwingLoad
@@ -368,35 +368,6 @@ def test_bordered_kkt_solves_give_the_fresh_factorisations_steps(monkeypatch):
     assert bord_0 == 0 and bord_b > 0 and fac_b < fac_0
 
 
-def _first_subproblem(N: int = 300, k: int = 1, with_piqp_data: bool = False):  # type: ignore[no-untyped-def]
-    """The banded SQP of the swing and its k-th subproblem's data, with PIQP's active set."""
-    from kamambare.optimise import banded_sqp
-    from kamambare.optimise.banded_sqp import BandedSQP
-
-    p, load = swing_problem(J_m=5e-6, N=N), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
-    sqp = BandedSQP(p, load, st)
-    seen = []
-    real = BandedSQP.subproblem
-
-    def spy(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
-        seen.append((data, data_piqp() if callable(data_piqp) else data_piqp))
-        return real(self, data, data_piqp, fallback)
-
-    BandedSQP.subproblem = spy
-    try:
-        sqp.solve(W0, th[1:], dth[1:], max_iterations=k)
-    finally:
-        BandedSQP.subproblem = real
-    data, data_piqp = seen[k - 1]
-    res, _ = sqp.piqp(data_piqp)
-    if with_piqp_data:
-        return sqp, data, data_piqp, res
-    return sqp, data, banded_sqp.piqp_active_set(res, data)
-
-
 def _system(sqp, data, active):  # type: ignore[no-untyped-def]
     _, _, beq, _, h_l, h_u, x_l, x_u = data
     ag, ax = active
@@ -412,7 +383,7 @@ def test_kkt_refinement_brings_a_perturbed_solve_back_to_round_off():
     operator makes the refinement diverge or stop short: the check fails)."""
     from kamambare.optimise import banded_sqp
 
-    sqp, data, (ag, ax) = _first_subproblem()
+    sqp, data, (ag, ax) = first_subproblem()
     ax = ax.copy()
     ax[sqp.x_fixed] = 0
     ig, ix, e = _system(sqp, data, (ag, ax))
@@ -435,7 +406,7 @@ def test_bordered_operator_solves_any_right_hand_side_as_a_fresh_factorisation(m
     relative): the operator the refinement uses, not only the first right-hand side."""
     from kamambare.optimise import banded_sqp
 
-    sqp, data, (ag, ax) = _first_subproblem()
+    sqp, data, (ag, ax) = first_subproblem()
     monkeypatch.setattr(banded_sqp, "KKT_LDL", False)  # (bordering is the SuperLU path's)
     ax = ax.copy()
     ax[sqp.x_fixed] = 0
@@ -469,7 +440,7 @@ def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
 
     from kamambare.optimise.banded_sqp import _sym_blocks_psd
 
-    sqp, data, data_piqp, res = _first_subproblem(N=1000, k=2, with_piqp_data=True)
+    sqp, data, data_piqp, res = first_subproblem(N=1000, k=2, with_piqp_data=True)
     assert data_piqp[0] is not data[0] and sqp._rho_used > 0.0  # the augmented form
     from kamambare.optimise import banded_sqp
 

@@ -5,39 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from optimiser_swing import swing_problem
+from optimiser_swing import first_subproblem, swing_problem
 
 from kamambare.mechanics.loads import SwingLoad
 from kamambare.optimise.banded import build_banded_stage
-
-
-def _subproblem_and_active_set(N: int = 200):  # type: ignore[no-untyped-def]
-    """The swing's first SQP subproblem and the exact solution's active set (PIQP's, repaired
-    by SuperLU KKT solves until it is the QP's KKT point)."""
-    from kamambare.optimise import banded_sqp
-    from kamambare.optimise.banded_sqp import BandedSQP
-
-    p, load = swing_problem(J_m=5e-6, N=N), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
-    sqp = BandedSQP(p, load, st)
-    seen = []
-    real = BandedSQP.subproblem
-
-    def spy(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
-        seen.append((data, data_piqp() if callable(data_piqp) else data_piqp))
-        return real(self, data, data_piqp, fallback)
-
-    BandedSQP.subproblem = spy
-    try:
-        sqp.solve(W0, th[1:], dth[1:], max_iterations=1)
-    finally:
-        BandedSQP.subproblem = real
-    data, data_piqp = seen[0]
-    res, _ = sqp.piqp(data_piqp)
-    active = banded_sqp.piqp_active_set(res, data)
-    return sqp, data, active
 
 
 def _system(sqp, data, active):  # type: ignore[no-untyped-def]
@@ -58,7 +29,7 @@ def test_qdldl_solve_of_an_active_set_equals_superlus_factorisation():
     regularisation 1e8 times larger it does not (the check can fail: δ is not negligible)."""
     from kamambare.optimise import banded_sqp
 
-    sqp, data, active = _subproblem_and_active_set()
+    sqp, data, active = first_subproblem(N=200)
     ag, ax, ig, ix, e = _system(sqp, data, active)
     held = np.flatnonzero(ax)
     free = np.setdiff1d(sqp.col[:, :, 1].reshape(-1), np.concatenate([held, sqp.x_fixed]))
