@@ -44,8 +44,11 @@ def test_every_stage_converged_in_the_columns_of_table_6_4(plan):
 
 def test_each_stage_starts_where_the_previous_ended_at_rest(plan):
     _, stages = plan
+    # 1e-9 m / rad: what the planner accepts before planning a stage again from its predecessor's
+    # actual end (gait/planner.py, CONTINUITY_TOL: the SQP meets a stage's end conditions to
+    # 4e-12-1e-10), 1e4 below the simulation's tracking error; a stage started anywhere else fails
     for prev, nxt in zip(stages, stages[1:]):
-        np.testing.assert_allclose(nxt.q[0], prev.q[-1], atol=1e-12, rtol=0, err_msg=nxt.name)
+        np.testing.assert_allclose(nxt.q[0], prev.q[-1], atol=1e-9, rtol=0, err_msg=nxt.name)
     for s in stages:
         np.testing.assert_allclose(s.v[0], 0.0, atol=1e-12, err_msg=s.name)
         np.testing.assert_allclose(s.v[-1], 0.0, atol=1e-9, err_msg=s.name)
