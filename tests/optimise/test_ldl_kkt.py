@@ -60,21 +60,26 @@ def test_qdldl_solve_of_an_active_set_equals_superlus_factorisation():
     assert rough is not None and np.abs(rough - ref).max() > 1e-6 * (1.0 + np.abs(ref).max())
 
 
+def _sqp_with_and_without(monkeypatch, switch: str, problem):  # type: ignore[no-untyped-def]
+    """The leg-2 swing's banded SQP with the module switch ``switch`` on, then off: for each,
+    (Joule loss, iterations, sqp_stats), each run asserted converged."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    runs = []
+    for on in (True, False):
+        monkeypatch.setattr(banded_sqp, switch, on)
+        sol = solve_coupled_banded(problem, SwingLoad(2))
+        assert sol.converged
+        runs.append((sol.energy.joule_J, sol.iterations, sol.fixed_point_info["sqp_stats"]))
+    return runs
+
+
 def test_sqp_by_qdldl_takes_superlus_steps_to_the_same_optimum(monkeypatch):
     """The whole swing SQP (N = 200) with the KKT solves by QDLDL and by SuperLU (KKT_LDL off):
     the same iterations, repairs and loss (1e-12 relative); the QDLDL run factorises no KKT
     matrix by SuperLU, every solve trusted."""
-    from kamambare.optimise import banded_sqp
-    from kamambare.optimise.banded_sqp import solve_coupled_banded
-
-    p, load = swing_problem(J_m=5e-6, N=200), SwingLoad(2)
-    runs = {}
-    for ldl in (True, False):
-        monkeypatch.setattr(banded_sqp, "KKT_LDL", ldl)
-        sol = solve_coupled_banded(p, load)
-        assert sol.converged
-        runs[ldl] = (sol.energy.joule_J, sol.iterations, sol.fixed_point_info["sqp_stats"])
-    (e1, k1, s1), (e0, k0, s0) = runs[True], runs[False]
+    (e1, k1, s1), (e0, k0, s0) = _sqp_with_and_without(monkeypatch, "KKT_LDL", swing_problem(J_m=5e-6, N=200))
     assert k1 == k0 and s1["repairs"] == s0["repairs"] and e1 == pytest.approx(e0, rel=1e-12)
     assert s1["kkt_ldl"] > 0 and s1["kkt_ldl_rejected"] == 0 and s1["kkt_factorisations"] == 0
     assert s0["kkt_ldl"] == 0 and s0["kkt_factorisations"] > 0
@@ -158,17 +163,8 @@ def test_piqp_without_gs_rows_is_taken_only_where_its_point_meets_them(monkeypat
     PIQP call; with I_max = 0.3 A (current rows held) it violates them at least once and PIQP
     solves the whole QP there.  Either way the SQP takes the same iterations to the same optimum
     (1e-12) as with PIQP on the whole QP alone."""
-    from kamambare.optimise import banded_sqp
-    from kamambare.optimise.banded_sqp import solve_coupled_banded
-
-    p, load = swing_problem(J_m=5e-6, N=200, I_max=I_max), SwingLoad(2)
-    runs = {}
-    for relaxed in (True, False):
-        monkeypatch.setattr(banded_sqp, "RELAXED_PIQP", relaxed)
-        sol = solve_coupled_banded(p, load)
-        assert sol.converged
-        runs[relaxed] = (sol.energy.joule_J, sol.iterations, sol.fixed_point_info["sqp_stats"])
-    (e1, k1, s1), (e0, k0, s0) = runs[True], runs[False]
+    (e1, k1, s1), (e0, k0, s0) = _sqp_with_and_without(monkeypatch, "RELAXED_PIQP",
+                                                       swing_problem(J_m=5e-6, N=200, I_max=I_max))
     assert e1 == pytest.approx(e0, rel=1e-12) and k1 == k0
     assert s0["piqp_relaxed_solves"] == 0 and s0["piqp_solves"] > 0
     assert s1["piqp_relaxed_solves"] > 0
