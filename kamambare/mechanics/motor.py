@@ -48,26 +48,17 @@ def zoh(motor: MotorParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
         A_d = [[1, dt φ₁(x)], [0, e^(−x)]],   B_d = [dt² φ₂(x), dt φ₁(x)] / J_m,
         φ₁(x) = (1 − e^(−x))/x,   φ₂(x) = (x − 1 + e^(−x))/x²
 
-    (φ₁ → 1, φ₂ → 1/2 as x → 0: B_m = 0 is the double integrator; φ₂ by its series below
-    x = 1e-3, where the difference cancels).  A closed form rather than scipy's expm: the same
-    to round-off (``tests/mechanics/test_motor.py`` checks it against expm and against
-    integration), and no BLAS call, which with a multi-threaded BLAS cost ≈ 7.7 ms a 3 × 3
-    expm against ≈ 0.05 ms on one thread (a script calling the planner outside the command
-    line's one-thread limit paid it at every call).
+    (φ₁ → 1, φ₂ → 1/2 as x → 0: B_m = 0 is the double integrator): :func:`zoh_intervals` for
+    one step.  A closed form rather than scipy's expm: the same to round-off
+    (``tests/mechanics/test_motor.py`` checks it against expm and against integration), and no
+    BLAS call, which with a multi-threaded BLAS cost ≈ 7.7 ms a 3 × 3 expm against ≈ 0.05 ms on
+    one thread (a script calling the planner outside the command line's one-thread limit paid it
+    at every call).
     """
     if not (np.isfinite(dt) and dt > 0):
         raise InputError(f"time step must be positive and finite, got dt={dt!r}")
-    _check_motor(motor)
-    x = motor.B_m / motor.J_m * dt
-    if x == 0.0:
-        phi1, phi2, e = 1.0, 0.5, 1.0
-    else:
-        e = float(np.exp(-x))
-        phi1 = float(-np.expm1(-x) / x)
-        phi2 = (0.5 - x / 6.0 + x * x / 24.0 - x ** 3 / 120.0) if x < 1e-3 else float((x + np.expm1(-x)) / (x * x))
-    A_d = np.array([[1.0, dt * phi1], [0.0, e]])
-    B_d = np.array([dt * dt * phi2, dt * phi1]) / motor.J_m
-    return A_d, B_d
+    A_d, B_d = zoh_intervals(motor, np.array([float(dt)]))
+    return A_d[0], B_d[0]
 
 
 #: Below this x = B_m Δt / J_m the ZOH's φ1, φ2 are summed as their series (to x⁸: truncation

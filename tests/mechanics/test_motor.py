@@ -27,10 +27,10 @@ def integrate_ode(motor: MotorParams, U: np.ndarray, dt: float, x0: np.ndarray):
     return np.array(xs)
 
 
-@pytest.mark.parametrize("x", [0.0, 1e-9, 3e-4, 9.99e-4, 1e-3, 0.0135, 0.37, 4.0, 60.0])
+@pytest.mark.parametrize("x", [0.0, 1e-9, 3e-4, 9.99e-4, 1e-3, 0.0135, 0.0499, 0.05, 0.37, 4.0, 60.0])
 def test_zoh_closed_form_against_the_matrix_exponential(x):
     """zoh's closed form against scipy's expm of the augmented matrix [[Ā, B̄], [0, 0]] dt, across
-    a = B_m/J_m dt from 0 through φ₂'s series branch (x < 1e-3) to a rotor settled within dt."""
+    a = B_m/J_m dt from 0 through the series branch (x < motor.SERIES_BELOW = 0.05) to a rotor settled within dt."""
     import scipy.linalg
 
     from kamambare.mechanics.motor import continuous_matrices
