@@ -88,27 +88,16 @@ def stage_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | 
     stage carries a holding energy but no holding current series (then ``charge_Ah`` leaves
     it out).
     """
-    if stage.uniform:
-        dt = stage.dt
-
-        def over_time(x: np.ndarray, axis: int) -> float:  # Σ_j x_j Δt, Δt = t_f/N
-            return float(np.sum(x) * dt)
-    else:
-        d = np.asarray(stage.dts, dtype=float)  # a graded grid (kamambare.optimise.time_grid)
-
-        def over_time(x: np.ndarray, axis: int) -> float:  # Σ_j x_j Δt_j
-            return float(np.sum(x * (d if axis == x.ndim - 1 else d[:, None])))
-
     if stage.joints:
         cur = np.array([j.current for j in stage.joints], dtype=float)  # (n_joints, N)
         volt = np.array([j.voltage for j in stage.joints], dtype=float)
     else:
         cur = volt = np.zeros((0, stage.N))
-    joule = motor.R_a * over_time(cur**2, 1)
+    joule = motor.R_a * stage.integral((cur**2).T)  # Σ_j x_j Δt_j (uniform: Σ x · Δt)
     if stage.holding_current is not None and np.size(stage.holding_current):
         hold = np.asarray(stage.holding_current, dtype=float)  # (N, holding motors)
-        holding = motor.R_a * over_time(hold**2, 0)
-        hold_charge = over_time(np.abs(hold), 0)
+        holding = motor.R_a * stage.integral(hold**2)
+        hold_charge = stage.integral(np.abs(hold))
     else:
         # Without the series only the planner's energy is known; its charge is not (null).
         holding = float(stage.holding_joule_energy_J)
@@ -116,8 +105,8 @@ def stage_energies(stage: StageResult, motor: MotorParams) -> dict[str, float | 
     return {
         "joule_energy_J": float(joule),
         "holding_joule_energy_J": float(holding),
-        "electrical_energy_J": over_time(volt * cur, 1) + holding,
-        "charge_Ah": (over_time(np.abs(cur), 1) + (hold_charge or 0.0)) / 3600.0,
+        "electrical_energy_J": stage.integral((volt * cur).T) + holding,
+        "charge_Ah": (stage.integral(np.abs(cur).T) + (hold_charge or 0.0)) / 3600.0,
         "holding_charge_Ah": None if hold_charge is None else hold_charge / 3600.0,
         "peak_current_A": float(np.max(np.abs(cur))) if cur.size else 0.0,
         "peak_total_current_A": float(np.max(np.sum(np.abs(cur), axis=0))) if cur.size else 0.0,
