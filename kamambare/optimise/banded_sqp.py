@@ -198,7 +198,7 @@ class BandedSQP:
         self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
         self._Aeq_csr = self.Aeq.tocsr()
         self._Aeq_csr.sort_indices()
-        self._csr_cache: tuple | None = None  # (G, G as CSR, P as COO) of the subproblem being solved
+        self._csr_cache: tuple | None = None  # (G, G as CSR, P) of the subproblem being solved
         self._AeqT = self.Aeq.T.tocsr()  # Aᵀ (the residuals' products: scipy's .T builds a new matrix a call)
         self._GT: tuple | None = None  # (G, Gᵀ as CSR) of the subproblem being solved
         self._AAt_lu = None  # A Aᵀ's LU (kkt_error_held), at its first use
@@ -532,10 +532,10 @@ class BandedSQP:
                 self._kkt_last_fresh, self._ldl_kind = False, "bordered"
                 return self._bordered(data, base, ig, ix, ag, ax, e, addg, remg, addx, remx)
         # K = [P Eᵀ; E 0], E = [Aeq; G's active rows; unit rows of the active bounds], as one COO
-        if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[3] is not P:
+        if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[2] is not P:
             Gr = G.tocsr()
             Gr.sort_indices()
-            self._csr_cache = (G, Gr, None, P)
+            self._csr_cache = (G, Gr, P)
         K = self.kkt_matrix(P, self._csr_cache[1], ig, ix)
         lu = sparse_lu(K)
         if lu is None:  # singular
@@ -1086,7 +1086,6 @@ class BandedSQP:
                     S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, self._wt(ir - last[2]))
                 last = (zl, Jr, ir)
                 curv = S2 if (self._near and self.model == "secant") else np.zeros_like(S2)
-                S2_now = S2  # (the estimate this step is judged against, before the next update)
             else:  # (the dependent rows' own curvature is left out here: Gauss–Newton in them)
                 curv = self.curvature(s, weights)
             Bl = 2.0 * (Jr.transpose(0, 2, 1) @ self._wt(Jr)) + curv
@@ -1167,7 +1166,7 @@ class BandedSQP:
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
             if secant and self._near:
-                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2_now)
+                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2)
                 self.models.append(self.model)
             s = trial
         return s, history, False, "max_iterations"

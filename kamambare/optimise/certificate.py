@@ -191,9 +191,8 @@ class BandedMapJacobian:
         # evaluates first, which a load that keeps its last evaluation (the support load) then hands
         # over instead of computing again (the QPs' own states, ``trajectory_of``, agree to round-off)
         W = np.column_stack([s.w for s in sols])
-        th, dth, _ = stage.trajectory(W)
-        dyn = stage.dyn
-        self.D = load.derivatives(th[1:], dth[1:], dyn.rKm_over_J_m * W - dyn.B_m_over_J_m * dth[1:])
+        th, dth, ddth = stage.trajectory(W)
+        self.D = load.derivatives(th[1:], dth[1:], ddth)
         self.factors = []
         for qp, s in zip(stage.qps, sols):
             av, aw, at = s.active

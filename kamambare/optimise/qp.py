@@ -452,6 +452,6 @@ def diagnose_infeasible(mats: JointQPMatrices, c: np.ndarray, stage: str) -> Lim
 def build_stage_qps(problem: StageProblem) -> tuple[list[JointQPMatrices], list[JointQP]]:
     """Validate the problem and build each joint's QP once (maps shared per motor)."""
     problem.validate()
-    maps = build_motor_maps(problem.motor, problem.r, problem.N, problem.dt if problem.uniform else problem.dts)
+    maps = build_motor_maps(problem.motor, problem.r, problem.N, problem.step)
     mats = [build_joint_qp(js, maps, problem.vmax) for js in problem.joints]
     return mats, [JointQP(m, stage=problem.name) for m in mats]

@@ -177,7 +177,7 @@ def assemble_solution(problem: StageProblem, mats: list[JointQPMatrices], W: np.
     if dep is not None and len(dep.names):
         dep_i, dep_V, _ = dependent_currents(dep, motor, problem.r)
         i_all, V_all = np.hstack([current, dep_i]), np.hstack([voltage, dep_V])
-    energy = stage_energy(i_all, V_all, problem.dt if problem.uniform else problem.dts, motor.R_a)
+    energy = stage_energy(i_all, V_all, problem.step, motor.R_a)
     sol = StageSolution(problem=problem, u=u, theta=th, dtheta=dth, ddtheta=ddth, tau=tau,
                         current=current, voltage=voltage, energy=energy, **info)  # type: ignore[arg-type]
     if dep_i is not None:
