@@ -46,7 +46,7 @@ from ..robot.model import JOINT_NAMES, leg_index
 from ..robot.params import MotorParams
 from .closed_chain import SupportChain
 from .drive import DriveParams, drive_torque
-from .motor import zoh
+from .motor import zoh_intervals
 
 
 @dataclass(frozen=True)
@@ -206,12 +206,11 @@ class ConstrainedPlant:
 def zoh_propagators(motor: MotorParams, h: float, substeps: int) -> np.ndarray:
     """(S, 2, 3): exp of [[A, b], [0, 0]] · k h, k = 0..S−1, for the rotor
     x = (θ_m, θ̇_m), ẋ = A x + b u, A = [[0, 1], [0, −B_m/J_m]], b = (0, 1/J_m): [A_d | B_d] of
-    :func:`kamambare.mechanics.motor.zoh` (its closed form) for a step k h, the identity at k = 0."""
+    :func:`kamambare.mechanics.motor.zoh_intervals` (its closed form) for a step k h, the identity at k = 0."""
     out = np.zeros((substeps, 2, 3))
     out[0, :, :2] = np.eye(2)
-    for k in range(1, substeps):
-        A_d, B_d = zoh(motor, k * h)
-        out[k, :, :2], out[k, :, 2] = A_d, B_d
+    if substeps > 1:
+        out[1:, :, :2], out[1:, :, 2] = zoh_intervals(motor, h * np.arange(1, substeps))
     return out
 
 
@@ -231,8 +230,8 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
     N, S = plan.N, int(settings.substeps)
     dt = plan.t_f / N
     h = dt / S
-    graded = plan.dts is not None  # each interval its own step h_j = Δt_j / S and its own propagators
-    dts = plan.dts if graded else None
+    dts = plan.dts
+    graded = dts is not None  # each interval its own step h_j = Δt_j / S and its own propagators
     E_of: dict[float, np.ndarray] = {}
     inertia = motor.J_m / r ** 2 + settings.link_inertia
     kp = inertia * settings.bandwidth ** 2
@@ -242,7 +241,7 @@ def simulate_stage(model: pin.Model, plan: StagePlan, motor: MotorParams, r: flo
     mid = np.zeros(16, bool) if plan.at_midpoints is None else np.asarray(plan.at_midpoints, bool)
     # the midpoint joints' τ_load at the intervals' midpoints, linear between them (flat past the ends)
     tm = np.vstack([plan.tau_load[:1], plan.tau_load, plan.tau_load[-1:]])  # at t_j − Δt/2, j = 0..N+1
-    E = zoh_propagators(motor, h, S)
+    E = None if graded else zoh_propagators(motor, h, S)
     chain = None
     if plan.independent:
         chain = SupportChain(model, plan.grounded, plan.q0, plan.independent, stage=plan.name)
