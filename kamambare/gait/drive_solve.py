@@ -119,7 +119,7 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
         W0, omega0 = warm
         speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]
         if speeds:
-            out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds, warm=True)
+            out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds)
             if out.converged:
                 return out
     sol = solve(problem, load)
@@ -129,9 +129,10 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
 
 
 def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: StageSolution | None,
-                  W: np.ndarray, speeds: list[float], warm: bool = False) -> StageSolution:
+                  W: np.ndarray, speeds: list[float]) -> StageSolution:
     """The drive's solves at ``speeds`` from W (:func:`solve_with_drive`); ``ideal`` the ideal
-    drive's solution (None when warm-started: its §6.4 figures are then NaN)."""
+    drive's solution, None when warm-started (its §6.4 figures are then NaN)."""
+    warm = ideal is None
     ideal_joule = float("nan") if ideal is None else ideal.energy.joule_J
     notes = [] if ideal is None else list(ideal.notes)
     steps: list[dict[str, Any]] = []
