@@ -84,7 +84,7 @@ def coarse_warm_start(res: StageResult, K_m: float) -> WarmStart | None:
     the coupled SQP's and no fixed point ran (§6.4's check failed at T⁰), the N/2 plan is the
     coupled SQP's too (``method = "coupled"``: the check is not repeated), so that the estimate
     compares one method's optima on the two grids."""
-    W = {js.name: js.u / K_m for js in res.joints if js.role == "independent"}
+    W = _optimised_currents(res, K_m)
     if not W or res.N % 2:
         return None
     no_fixed_point = res.method == "coupled-sqp" and res.fixed_point_joule_energy_J is None
@@ -99,11 +99,16 @@ def fine_warm_start(ref: StageResult, K_m: float) -> WarmStart | None:
     the same ZOH impulse over the coarse interval, the inverse of :func:`coarse_warm_start`'s mean.
     The method is the scenario's (§6.4's check runs at N as without it); None when no joint was
     optimised."""
-    W = {js.name: js.u / K_m for js in ref.joints if js.role == "independent"}
+    W = _optimised_currents(ref, K_m)
     if not W:
         return None
     return WarmStart(stage=ref.name, t_f=float(ref.t_f), W={name: np.repeat(w, 2) for name, w in W.items()},
                      drive_omega=_drive_omega(ref))
+
+
+def _optimised_currents(res: StageResult, K_m: float) -> dict[str, np.ndarray]:
+    """w = u / K_m [A] of each joint the plan optimised (its independent joints), by name."""
+    return {js.name: js.u / K_m for js in res.joints if js.role == "independent"}
 
 
 def _drive_omega(res: StageResult) -> float | None:
