@@ -533,15 +533,42 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MemoryError as exc:  # a last resort: the planner refuses too-large problems up front
         _say(f"error: out of memory ({exc or 'no detail'}); a smaller [optimizer] N or fewer --jobs needs less")
         return InputError.exit_code
-    except Terminated as exc:
-        _say(f"terminated ({signal.Signals(exc.signum).name})")
-        return 128 + exc.signum
-    except KeyboardInterrupt:
-        _say("interrupted")
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM / SIGHUP (Terminated)
+        return _interrupted(exc)
+    except Exception as exc:
+        # a library that turns the signal into its own error still ended by the signal: PIQP's
+        # loader, interrupted while it imports, raises "ImportError: initialization failed" from
+        # the KeyboardInterrupt (seen: Ctrl-C just as the planner preloads it for its workers)
+        signal_exc = _signal_behind(exc)
+        if signal_exc is None:
+            raise
+        return _interrupted(signal_exc)
     finally:
         for sig, handler in saved.items():
             signal.signal(sig, handler)
+
+
+def _signal_behind(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (Ctrl-C, or :class:`Terminated`) among ``exc``'s causes and contexts."""
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return cur
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return None
+
+
+def _interrupted(exc: KeyboardInterrupt) -> int:
+    """One line and the shell's status for a signal: 130 after Ctrl-C, 128 + n after signal n."""
+    import signal
+
+    if isinstance(exc, Terminated):
+        _say(f"terminated ({signal.Signals(exc.signum).name})")
+        return 128 + exc.signum
+    _say("interrupted")
+    return 130
 
 
 def _broken_pipe() -> int:

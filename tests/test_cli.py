@@ -290,3 +290,33 @@ def test_a_grid_too_large_for_memory_is_refused_with_its_estimate(tmp_path):
     msg = assert_clean_error(p, 2, r"optimizer\.N")
     assert re.search(r"[\d,]+ B \([\d.]+ GiB\)", msg), msg
     assert listing(tmp_path) == before
+
+
+def test_a_signal_a_library_wrapped_in_its_own_error_still_ends_as_the_signal(monkeypatch, capsys):
+    """PIQP's loader, interrupted by Ctrl-C while it imports, raises "ImportError: initialization
+    failed" from the KeyboardInterrupt (seen in CI: the signal during the planner's preload): the
+    command still ends with one line and 130 (143 for a wrapped SIGTERM), while the same error with
+    no signal behind it is not taken for one."""
+    import signal
+
+    def wrapped(signal_exc):  # type: ignore[no-untyped-def]
+        def cmd(args):  # type: ignore[no-untyped-def]
+            try:
+                raise signal_exc
+            except KeyboardInterrupt as exc:
+                raise ImportError("initialization failed") from exc
+        return cmd
+
+    monkeypatch.setattr(cli, "cmd_plan", wrapped(KeyboardInterrupt()))
+    assert cli.main(["plan"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["kamambare: interrupted"]
+    monkeypatch.setattr(cli, "cmd_plan", wrapped(cli.Terminated(signal.SIGTERM)))
+    assert cli.main(["plan"]) == 128 + signal.SIGTERM
+    assert "terminated (SIGTERM)" in capsys.readouterr().err
+
+    def plain(args):  # type: ignore[no-untyped-def]
+        raise ImportError("initialization failed")
+
+    monkeypatch.setattr(cli, "cmd_plan", plain)
+    with pytest.raises(ImportError):
+        cli.main(["plan"])
