@@ -50,7 +50,8 @@ import numpy as np
 
 from ..errors import InfeasibleError, InputError, NotConvergedError
 from ..optimise.stage_result import StageResult
-from .stage import WarmStart, warm_started
+from ..optimise.time_grid import ADAPTIVE_MIN_N, UNIFORM, AdaptiveGrid, TimeGrid
+from .stage import WarmStart, stage_grid, stage_N, warm_started
 
 _ENERGY_ONLY: ContextVar[bool] = ContextVar("kamambare_grid_energy_only", default=False)
 
@@ -201,3 +202,207 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
                          f"{max(res.N, other.N)} (> grid_tolerance {100 * opt.grid_tolerance:.3g} %): "
                          "not converged in the grid")
     return res
+
+
+# --------------------------------------------------------------------------- grid = "adaptive"
+#
+# Mesh refinement on the dash's onset (README, "The drive", *An adaptive onset window*).  Under the
+# drive the optimum of a support stage holds and then dashes, and what the grid decides is the
+# switch between the two: the onset moves later and the dash gets more abrupt as Δt at the onset
+# falls (stage I: 37.6, 38.0, 38.5 s on uniform Δt = 0.4, 0.2, 0.1 s; 38.72, 38.84, 38.90, 38.98 s at
+# 0.08 ... 0.012 s), and the loss settles once Δt there is ≈ 12 ms.  The hold before it is exact on
+# any grid.  So the procedure refines where the motion switches, as an hp mesh refinement refines
+# where the control is discontinuous, and it locates that switch from plans of the stage itself:
+#
+# 0. plan the stage at N/2 on the uniform grid (cold) and locate its switch (:func:`dash_switch`);
+# 1. plan it at N/2 on a window grid (:func:`onset_window`: half of the intervals in a window of
+#    ``FIRST_WINDOW`` t_f, reaching ``3/4`` of its width into the dash from the switch, because the
+#    switch moves toward the dash as the grid is refined), and locate the switch again;
+# 2. zoom: the window ``ZOOM`` times narrower around the new switch, down to ``FINAL_WINDOW`` t_f;
+#    at the final width a grid is accepted when the switch located on it lies inside its window by
+#    at least ``GUARD`` of its width at both ends, else the window is re-centred on it (at most
+#    ``MAX_LEVELS`` window plans in all; the last grid is kept, and the record says it was not accepted).
+#
+# The accepted grid is fixed: its N/2 plan (the last level's) is the grid check's reference and
+# starts the N plan (:func:`fine_warm_start`), as :func:`plan_coarse_first`.  Every piece boundary
+# is a multiple of 2/N in interval share, so a node of N/2, N and 2N.
+
+#: the dash: every node where the fastest moving joint is at least this fraction of its peak speed
+#: (the hold before stage I's dash drifts at 0.7 mrad/s, 0.15 % of its 0.45 rad/s peak)
+ONSET_SPEED_FRACTION = 0.02
+#: the first window's width [fraction of t_f]: 1/16 (stage I: 2.5 s, 50 ms steps at N/2 = 100)
+FIRST_WINDOW = 1.0 / 16.0
+#: each zoom divides the window's width by this (and Δt in it)
+ZOOM = 4.0
+#: the accepted window's width [fraction of t_f]: 1/64 (stage I: 0.625 s, 12.5 ms steps at N/2 = 100,
+#: 6.25 ms at N = 200 — the measured ≈ 12 ms at N/2 below which stage I's loss settles)
+FINAL_WINDOW = 1.0 / 64.0
+#: the share of the stage's intervals inside the window (the rest split between the pieces around it)
+WINDOW_SHARE = 0.5
+#: how far into the dash the window reaches past the switch, as a fraction of its width
+INTO_DASH = 0.75
+#: the switch must lie at least this fraction of the window's width inside it for the grid to be accepted
+GUARD = 0.125
+#: window plans at most (two zooms, then up to two re-centrings)
+MAX_LEVELS = 4
+
+
+def dash_switch(res: StageResult, fraction: float = ONSET_SPEED_FRACTION) -> dict[str, Any] | None:
+    """Where the plan ``res`` switches between holding and dashing: the indicator of ``grid = "adaptive"``.
+
+    The speed of the stage's motion at node k is s_k = max over its moving joints of |θ̇_j(t_k)| [rad/s]
+    (independent and dependent); the dash is the run of nodes around the peak where s_k ≥ ``fraction``
+    × the peak.  Its onset is the last node before it (a hold precedes it), its stop the first node
+    after it (a hold follows it); of the two the one that borders the longer hold is the switch (a
+    dash that ends at rest at t_f has no stop inside the stage).  Returns {"kind": "onset" | "stop",
+    "t_s": t [s], "fraction_of_t_f", "node", "dt_s": the Δt of the interval on the dash's side of the
+    switch, "peak_speed_rad_s", "t_peak_s", "hold_s": the hold's length}, or None when the motion has
+    no hold (it moves over the whole stage: nothing to refine)."""
+    if not res.joints:
+        return None
+    sp = np.max(np.abs(np.vstack([np.asarray(j.dtheta, float) for j in res.joints])), axis=0)  # (N+1,)
+    t = res.times
+    kp = int(np.argmax(sp))
+    peak = float(sp[kp])
+    if not peak > 0:
+        return None
+    slow = sp < fraction * peak
+    before = np.nonzero(slow[:kp])[0]
+    after = kp + np.nonzero(slow[kp:])[0]
+    cands = []
+    if before.size and before[-1] > 0:  # the onset: the dash starts after a hold from t = 0
+        k = int(before[-1])
+        cands.append(("onset", k, float(t[k]), float(t[k + 1] - t[k])))
+    if after.size and after[0] < res.N:  # the stop: a hold follows it until t_f
+        k = int(after[0])
+        cands.append(("stop", k, float(t[k]), float(t[k] - t[k - 1])))
+    if not cands:
+        return None
+    hold = lambda c: c[2] if c[0] == "onset" else float(t[-1]) - c[2]  # noqa: E731
+    kind, k, ts, dt = max(cands, key=hold)
+    return {"kind": kind, "t_s": ts, "fraction_of_t_f": ts / float(t[-1]), "node": k, "dt_s": dt,
+            "peak_speed_rad_s": peak, "t_peak_s": float(t[kp]), "hold_s": hold((kind, k, ts, dt))}
+
+
+def onset_window(switch: dict[str, Any], width: float, N: int) -> tuple[TimeGrid, tuple[float, float]]:
+    """The graded grid with ``WINDOW_SHARE`` of N's intervals in a window of ``width`` (a fraction of
+    t_f) at the switch ``switch`` (:func:`dash_switch`), reaching ``INTO_DASH`` of its width into the
+    dash (after an onset, before a stop) and shifted to lie within [0, t_f]; the rest of the intervals
+    split equally between the pieces before and after it (all to one where the window touches an end).
+    Every boundary is a whole number of N/2's intervals (a share of k / (N/2)), so a node of N/2, N and
+    2N.  Returns (the grid, the window (start, end) as fractions of t_f)."""
+    if N % 2 or N < ADAPTIVE_MIN_N:
+        raise InputError(f"grid = \"adaptive\" needs an even N >= {ADAPTIVE_MIN_N}, got {N}", key="grid")
+    if not 0 < width < 1:
+        raise InputError(f"the adaptive window's width must be within (0, 1) of t_f, got {width!r}", key="grid")
+    s = float(switch["fraction_of_t_f"])
+    lead = (1.0 - INTO_DASH) if switch["kind"] == "onset" else INTO_DASH
+    a = min(max(s - lead * width, 0.0), 1.0 - width)
+    b = a + width
+    M = N // 2
+    n_w = int(round(WINDOW_SHARE * M))
+    rest = M - n_w
+    edge = 1e-12
+    if a <= edge:
+        a, b = 0.0, width
+        spans = [(width, n_w), (1.0 - width, rest)]
+    elif b >= 1.0 - edge:
+        a, b = 1.0 - width, 1.0
+        spans = [(1.0 - width, rest), (width, n_w)]
+    else:
+        n_before = rest // 2
+        spans = [(a, n_before), (width, n_w), (1.0 - b, rest - n_before)]
+    # (the time fractions rounded to 1e-10, so that the grid a user copies from the note is this one)
+    pieces = [[round(L, 10), n / M] for L, n in spans]
+    pieces[-1][0] = round(1.0 - sum(p[0] for p in pieces[:-1]), 10)
+    pieces[-1][1] = 1.0 - sum(p[1] for p in pieces[:-1])
+    return TimeGrid.parse(pieces), (a, b)
+
+
+def _with_grid(stage: Any, grid: TimeGrid) -> Any:
+    """``stage`` with its own time grid set to ``grid`` (a pair of swings: both)."""
+    if hasattr(stage, "first") and hasattr(stage, "second"):
+        return type(stage)(replace(stage.first, grid=grid), replace(stage.second, grid=grid))
+    return type(stage)(replace(stage.spec, grid=grid))
+
+
+def is_adaptive(ctx: Any, stage: Any) -> bool:
+    """Whether the stage's grid is ``"adaptive"`` (its own or ``[optimizer] grid``)."""
+    return isinstance(stage_grid(stage.spec, ctx.scenario.optimizer), AdaptiveGrid)
+
+
+def adaptive_grid(ctx: Any, stage: Any, start: Any) -> tuple[Any, StageResult | None, dict[str, Any]]:
+    """``grid = "adaptive"``: (the stage with its derived grid, the N/2 plan on that grid or None, the
+    record).  The procedure is the one in the comment above :data:`ONSET_SPEED_FRACTION`; every plan in
+    it is at N/2, cold, energy only (:func:`reference_plan`).  The record (results.json's
+    ``grid_adaptive``) lists every level's grid, switch and Joule loss and the derived grid."""
+    opt = ctx.scenario.optimizer
+    N = stage_N(stage.spec, opt)
+    if N % 2 or N < ADAPTIVE_MIN_N:
+        raise InputError(f"grid = \"adaptive\" needs an even N >= {ADAPTIVE_MIN_N}, got N = {N}",
+                         stage=stage.spec.name, key="grid")
+    half = _scaled(ctx, 0.5)
+    levels: list[dict[str, Any]] = []
+
+    def plan(grid: TimeGrid) -> tuple[StageResult, dict[str, Any] | None]:
+        with warm_started(None), reference_plan():
+            res, _ = _with_grid(stage, grid).plan(half, start)
+        sw = dash_switch(res)
+        levels.append({"N": res.N, "grid": grid.to_list(), "joule_J": joule(res), "converged": bool(res.converged),
+                       "t_f": float(res.t_f), "switch": sw})
+        return res, sw
+
+    res, sw = plan(UNIFORM)
+    grid, accepted, width = UNIFORM, False, FIRST_WINDOW
+    window: tuple[float, float] | None = None
+    while sw is not None and len(levels) <= MAX_LEVELS:
+        grid, window = onset_window(sw, width, N)
+        levels[-1]["next_window_fraction"] = list(window)
+        res, new = plan(grid)
+        if new is None:
+            break
+        inside = window[0] + GUARD * width <= new["fraction_of_t_f"] <= window[1] - GUARD * width
+        levels[-1]["switch_inside_window"] = bool(inside)
+        if width <= FINAL_WINDOW * (1 + 1e-9) and inside:
+            accepted = True
+            break
+        if width > FINAL_WINDOW * (1 + 1e-9):
+            width = max(width / ZOOM, FINAL_WINDOW)
+        sw = new
+    record = {"procedure": "onset window (kamambare.gait.grid.adaptive_grid)", "N": N,
+              "speed_fraction": ONSET_SPEED_FRACTION, "first_window": FIRST_WINDOW, "final_window": FINAL_WINDOW,
+              "zoom": ZOOM, "window_share": WINDOW_SHARE, "levels": levels, "grid": grid.to_list(),
+              "window_fraction": None if window is None else list(window), "accepted": accepted}
+    last = levels[-1]
+    if grid.uniform:  # (its N/2 plan is the uniform one: the grid check's reference, the N plan's start)
+        record["note"] = ("grid: adaptive: the uniform N/2 plan has no hold beside its motion (no switch to "
+                          "refine): the uniform grid")
+        return _with_grid(stage, UNIFORM), res, record
+    t_f = float(last["t_f"])
+    sw_last = last["switch"]
+    note = (f"grid: adaptive: {len(levels)} plans at N = {N // 2} located the dash's {sw_last['kind'] if sw_last else 'switch'} "
+            f"at {sw_last['t_s'] if sw_last else float('nan'):.4g} s; derived grid = {grid.to_list()} "
+            f"(window {window[0] * t_f:.4g}-{window[1] * t_f:.4g} s, Δt there {window_dt(grid, N, t_f):.3g} s at N), "
+            + ("accepted" if accepted else f"NOT accepted: the {sw_last['kind'] if sw_last else 'switch'} lies within "
+               f"{100 * GUARD:.3g} % of the window's edge after {MAX_LEVELS} window plans")
+            + f"; to plan it by hand: grid = {grid.to_list()}")
+    record["note"] = note
+    return _with_grid(stage, grid), res, record
+
+
+def window_dt(grid: TimeGrid, N: int, t_f: float) -> float:
+    """The smallest Δt [s] of ``grid`` at N (the window's)."""
+    return float(np.min(grid.dts(t_f, N)))
+
+
+def plan_adaptive(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, Any, StageResult | None, Any]:
+    """(the N plan, its end state, the N/2 plan on the same derived grid or None, the stage with its
+    derived grid) of a stage whose grid is ``"adaptive"``: :func:`adaptive_grid`, then the N plan
+    started from the N/2 plan on that grid (:func:`fine_warm_start`), as :func:`plan_coarse_first`."""
+    derived, other, record = adaptive_grid(ctx, stage, start)
+    warm = fine_warm_start(other, ctx.motor.K_m) if other is not None else None
+    with warm_started(warm):
+        res, end = derived.plan(ctx, start)
+    res.grid_adaptive = record
+    res.notes.append(record["note"])
+    return res, end, other, derived

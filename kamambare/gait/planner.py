@@ -17,7 +17,7 @@ from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
 from .collision_check import check_self_collision
 from .context import GaitState, WalkContext, initial_state
-from .grid import check_grid, plan_coarse_first
+from .grid import check_grid, is_adaptive, plan_adaptive, plan_coarse_first
 from .pair_swing import PairSwingStage
 from .scenario import Scenario
 from .stage import Stage, stage_N
@@ -95,7 +95,11 @@ def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:
     try:
         with single_thread_blas():  # one BLAS thread per planning process: no oversubscription
-            planned = plan_coarse_first(ctx, stage, start) if _coarse_first(ctx, stage) else None
+            if is_adaptive(ctx, stage):  # grid = "adaptive": N/2 plans place the grid, then N on it
+                res, end, other, stage = plan_adaptive(ctx, stage, start)
+                planned = (res, end, other)
+            else:
+                planned = plan_coarse_first(ctx, stage, start) if _coarse_first(ctx, stage) else None
             if planned is not None:  # the N/2 plan first, the N plan warm-started from it
                 res, end, other = planned
             else:  # (or where that N/2 plan, cold, failed: the N plan first)

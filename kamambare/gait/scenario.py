@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import InputError, ScenarioError
 from ..mechanics.drive import DriveParams
 from ..mechanics.contact import CONTACT_MODELS, THESIS_READINGS, ContactSpec
-from ..optimise.time_grid import UNIFORM, TimeGrid
+from ..optimise.time_grid import ADAPTIVE_MIN_N, UNIFORM, AdaptiveGrid, TimeGrid, parse_grid
 from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 
 SCHEMA = "kamambare.scenario/1"
@@ -95,8 +95,9 @@ class OptimizerSettings:
     #: variables, linear in N) or "dense" (condensed in the controls, the thesis's form)
     formulation: Literal["banded", "dense"] = "banded"
     #: every stage's time grid unless its ``[[stages]] grid`` says otherwise
-    #: (:mod:`kamambare.optimise.time_grid`): "uniform" or [[time fraction, interval share], ...]
-    grid: TimeGrid = UNIFORM
+    #: (:mod:`kamambare.optimise.time_grid`): "uniform", [[time fraction, interval share], ...] or
+    #: "adaptive" (derived per stage by the planner: :func:`kamambare.gait.grid.adaptive_grid`)
+    grid: TimeGrid | AdaptiveGrid = UNIFORM
 
 
 @dataclass(frozen=True)
@@ -197,7 +198,7 @@ class Stage:
     switch_nodes: int | None = None
     #: this stage's time grid (None: ``[optimizer] grid``): graded pieces [[time fraction, interval
     #: share], ...] (:mod:`kamambare.optimise.time_grid`), for a stage whose optimum dashes
-    grid: TimeGrid | None = None
+    grid: TimeGrid | AdaptiveGrid | None = None
 
     @property
     def moving_legs(self) -> tuple[int, ...]:
@@ -481,7 +482,7 @@ def _read_stage(t: _Table, index: int) -> Stage:
     t_f = t.number("t_f", required=True, positive=True)
     n_stage = t.integer("N", minimum=2) if t.has("N") else None
     nodes = t.integer("switch_nodes", minimum=1) if t.has("switch_nodes") else None
-    grid = _read_grid(t) if t.has("grid") else None
+    grid = _read_grid(t, name) if t.has("grid") else None
     if nodes is not None and nodes > 16:
         t.fail(f"switch_nodes must be 1..16, got {nodes}", t.key("switch_nodes"))
     leg = None
@@ -542,12 +543,13 @@ def _read_stage(t: _Table, index: int) -> Stage:
                  concurrent=bool(concurrent), N=n_stage, switch_nodes=nodes, grid=grid)
 
 
-def _read_grid(t: "_Table") -> TimeGrid:
-    """``grid``: "uniform" or [[time fraction, interval share], ...] (kamambare.optimise.time_grid)."""
+def _read_grid(t: "_Table", stage: str | None = None) -> TimeGrid | AdaptiveGrid:
+    """``grid``: "uniform", "adaptive" or [[time fraction, interval share], ...] (kamambare.optimise.time_grid);
+    a bad value names the key and, in ``[[stages]]``, the stage."""
     try:
-        return TimeGrid.parse(t.raw("grid", True), key="grid")
+        return parse_grid(t.raw("grid", True), key="grid")
     except InputError as exc:
-        t.fail(exc.message, t.key("grid"))
+        t.fail(exc.message + ("" if stage is None else f" (stage {stage!r})"), t.key("grid"))
         raise
 
 
@@ -555,12 +557,17 @@ def _check_stage_grid(stage: Stage, opt: OptimizerSettings, source: str, i: int)
     """Before anything is planned: the stage's graded grid fits its N (every piece boundary a node),
     and N/2 too when the grid check plans at N/2 (else the check would fail after the N plan)."""
     grid = stage.grid if stage.grid is not None else opt.grid
+    N = stage.N if stage.N is not None else (opt.N_swing if stage.kind == "swing" and opt.N_swing else opt.N)
+    key = f"stages[{i}].grid" if stage.grid is not None else "optimizer.grid"
+    if isinstance(grid, AdaptiveGrid):  # derived at N/2 (kamambare.gait.grid.adaptive_grid): N even, N/2 >= 8
+        if N % 2 or N < ADAPTIVE_MIN_N:
+            raise ScenarioError(f"grid = \"adaptive\" plans the stage at N/2 to place its window: it needs an even "
+                                f"N >= {ADAPTIVE_MIN_N}, got N = {N} (stage {stage.name!r})", file=source, key=key)
+        return
     if grid.uniform:
         return
-    N = stage.N if stage.N is not None else (opt.N_swing if stage.kind == "swing" and opt.N_swing else opt.N)
     Ns = [N] + ([N // 2] if opt.grid_check and opt.grid_reference == "half" else [])
     Ns += [2 * N] if opt.grid_check and opt.grid_reference == "double" else []
-    key = f"stages[{i}].grid" if stage.grid is not None else "optimizer.grid"
     for n in Ns:
         try:
             grid.check(n, stage=stage.name)

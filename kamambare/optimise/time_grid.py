@@ -47,8 +47,8 @@ class TimeGrid:
             return cls()
         if not isinstance(value, (list, tuple)) or not all(
                 isinstance(p, (list, tuple)) and len(p) == 2 for p in value):
-            raise InputError(f"{key} must be \"uniform\" or a list of [time fraction, interval share] pairs, "
-                             f"got {value!r}", key=key)
+            raise InputError(f"{key} must be \"uniform\", \"adaptive\" or a list of [time fraction, interval share] "
+                             f"pairs, got {value!r}", key=key)
         pieces = []
         for p in value:
             try:
@@ -123,6 +123,58 @@ class TimeGrid:
 
 
 UNIFORM = TimeGrid()
+
+
+@dataclass(frozen=True)
+class AdaptiveGrid:
+    """``grid = "adaptive"``: the planner derives the stage's graded grid from plans of the stage
+    itself (:func:`kamambare.gait.grid.adaptive_grid`: locate the dash's onset, put half of N in a
+    window around it) and plans N/2 and N on that one fixed grid.  It is no grid by itself: every
+    use of it as one (``uniform``, ``dts``, ...) is an InputError, so nothing plans on it unresolved."""
+
+    def to_list(self) -> str:
+        return "adaptive"
+
+    def _unresolved(self) -> InputError:
+        return InputError("grid = \"adaptive\" is derived by the planner (kamambare plan: "
+                          "kamambare.gait.grid.adaptive_grid); this path plans a stage on its grid directly, "
+                          "so give the stage a graded grid or \"uniform\"", key="grid")
+
+    @property
+    def uniform(self) -> bool:
+        raise self._unresolved()
+
+    @property
+    def pieces(self) -> tuple:
+        raise self._unresolved()
+
+    def check(self, N: int, stage: str | None = None, key: str = "grid") -> None:
+        raise self._unresolved()
+
+    def dts(self, t_f: float, N: int) -> np.ndarray:
+        raise self._unresolved()
+
+    def times(self, t_f: float, N: int) -> np.ndarray:
+        raise self._unresolved()
+
+    def nodes_fraction(self, N: int) -> np.ndarray:
+        raise self._unresolved()
+
+
+ADAPTIVE = AdaptiveGrid()
+#: the smallest N of an adaptive stage: its window is placed by plans at N/2, whose window holds N/4
+#: intervals (at least 4) between two outer pieces of N/8 each
+ADAPTIVE_MIN_N = 16
+
+
+def parse_grid(value: object, key: str = "grid") -> TimeGrid | AdaptiveGrid:
+    """A scenario's ``grid``: "adaptive" (:class:`AdaptiveGrid`), else :meth:`TimeGrid.parse`."""
+    if value == "adaptive":
+        return ADAPTIVE
+    if isinstance(value, str) and value != "uniform":
+        raise InputError(f"{key} must be \"uniform\", \"adaptive\" or a list of [time fraction, interval share] "
+                         f"pairs, got {value!r}", key=key)
+    return TimeGrid.parse(value, key=key)
 
 
 def times_of(t_f: float, N: int, dts: object = None) -> np.ndarray:

@@ -180,7 +180,8 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
 
 
 #: The stage's books written by kamambare.gait.accounting and kamambare.gait.grid.
-BOOK_KEYS = ("energy_balance", "battery", "active_constraints", "constraints", "grid_error_estimate")
+BOOK_KEYS = ("energy_balance", "battery", "active_constraints", "constraints", "grid_error_estimate",
+             "grid_adaptive")
 
 
 def _add_books(out: dict[str, Any], stage: StageResult) -> None:
