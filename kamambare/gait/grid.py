@@ -40,7 +40,7 @@ planner then exits 4 and says so).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import replace
@@ -331,34 +331,29 @@ def is_adaptive(ctx: Any, stage: Any) -> bool:
     return isinstance(stage_grid(stage.spec, ctx.scenario.optimizer), AdaptiveGrid)
 
 
-def adaptive_grid(ctx: Any, stage: Any, start: Any) -> tuple[Any, StageResult | None, dict[str, Any]]:
-    """``grid = "adaptive"``: (the stage with its derived grid, the N/2 plan on that grid or None, the
-    record).  The procedure is the one in the comment above :data:`ONSET_SPEED_FRACTION`; every plan in
-    it is at N/2, cold, energy only (:func:`reference_plan`).  The record (results.json's
-    ``grid_adaptive``) lists every level's grid, switch and Joule loss and the derived grid."""
-    opt = ctx.scenario.optimizer
-    N = stage_N(stage.spec, opt)
-    if N % 2 or N < ADAPTIVE_MIN_N:
-        raise InputError(f"grid = \"adaptive\" needs an even N >= {ADAPTIVE_MIN_N}, got N = {N}",
-                         stage=stage.spec.name, key="grid")
-    half = _scaled(ctx, 0.5)
+def refine_onset(plan: Callable[[TimeGrid], Any], N: int, energy: Callable[[Any], float] = joule,
+                 ) -> tuple[TimeGrid, tuple[float, float] | None, list[dict[str, Any]], bool, Any]:
+    """The refinement of ``grid = "adaptive"`` (the comment above :data:`ONSET_SPEED_FRACTION`) with
+    ``plan(grid)`` planning the stage at N/2 on ``grid`` (a result with ``joints``, ``times``, ``N``,
+    ``t_f``, ``converged``; ``energy`` its Joule loss [J]).  Returns (the derived grid, its window as
+    fractions of t_f or None, every level's record, whether the grid was accepted, the last plan: on
+    the derived grid)."""
     levels: list[dict[str, Any]] = []
 
-    def plan(grid: TimeGrid) -> tuple[StageResult, dict[str, Any] | None]:
-        with warm_started(None), reference_plan():
-            res, _ = _with_grid(stage, grid).plan(half, start)
+    def run(grid: TimeGrid) -> tuple[Any, dict[str, Any] | None]:
+        res = plan(grid)
         sw = dash_switch(res)
-        levels.append({"N": res.N, "grid": grid.to_list(), "joule_J": joule(res), "converged": bool(res.converged),
-                       "t_f": float(res.t_f), "switch": sw})
+        levels.append({"N": int(res.N), "grid": grid.to_list(), "joule_J": float(energy(res)),
+                       "converged": bool(res.converged), "t_f": float(res.t_f), "switch": sw})
         return res, sw
 
-    res, sw = plan(UNIFORM)
+    res, sw = run(UNIFORM)
     grid, accepted, width = UNIFORM, False, FIRST_WINDOW
     window: tuple[float, float] | None = None
     while sw is not None and len(levels) <= MAX_LEVELS:
         grid, window = onset_window(sw, width, N)
         levels[-1]["next_window_fraction"] = list(window)
-        res, new = plan(grid)
+        res, new = run(grid)
         if new is None:
             break
         inside = window[0] + GUARD * width <= new["fraction_of_t_f"] <= window[1] - GUARD * width
@@ -366,27 +361,46 @@ def adaptive_grid(ctx: Any, stage: Any, start: Any) -> tuple[Any, StageResult | 
         if width <= FINAL_WINDOW * (1 + 1e-9) and inside:
             accepted = True
             break
-        if width > FINAL_WINDOW * (1 + 1e-9):
+        if width > FINAL_WINDOW * (1 + 1e-9):  # zoom
             width = max(width / ZOOM, FINAL_WINDOW)
-        sw = new
+        sw = new  # (at the final width: re-centred on the switch it found)
+    return grid, window, levels, accepted, res
+
+
+def adaptive_grid(ctx: Any, stage: Any, start: Any) -> tuple[Any, StageResult, dict[str, Any]]:
+    """``grid = "adaptive"``: (the stage with its derived grid, the N/2 plan on that grid, the record).
+    :func:`refine_onset` with every plan at N/2, cold, energy only (:func:`reference_plan`).  The record
+    (results.json's ``grid_adaptive``) lists every level's grid, switch and Joule loss, the derived grid
+    and a note that says how to plan it by hand."""
+    opt = ctx.scenario.optimizer
+    N = stage_N(stage.spec, opt)
+    if N % 2 or N < ADAPTIVE_MIN_N:
+        raise InputError(f"grid = \"adaptive\" needs an even N >= {ADAPTIVE_MIN_N}, got N = {N}",
+                         stage=stage.spec.name, key="grid")
+    half = _scaled(ctx, 0.5)
+
+    def plan(grid: TimeGrid) -> StageResult:
+        with warm_started(None), reference_plan():
+            return _with_grid(stage, grid).plan(half, start)[0]
+
+    grid, window, levels, accepted, res = refine_onset(plan, N)
     record = {"procedure": "onset window (kamambare.gait.grid.adaptive_grid)", "N": N,
               "speed_fraction": ONSET_SPEED_FRACTION, "first_window": FIRST_WINDOW, "final_window": FINAL_WINDOW,
               "zoom": ZOOM, "window_share": WINDOW_SHARE, "levels": levels, "grid": grid.to_list(),
               "window_fraction": None if window is None else list(window), "accepted": accepted}
-    last = levels[-1]
     if grid.uniform:  # (its N/2 plan is the uniform one: the grid check's reference, the N plan's start)
         record["note"] = ("grid: adaptive: the uniform N/2 plan has no hold beside its motion (no switch to "
                           "refine): the uniform grid")
         return _with_grid(stage, UNIFORM), res, record
-    t_f = float(last["t_f"])
-    sw_last = last["switch"]
-    note = (f"grid: adaptive: {len(levels)} plans at N = {N // 2} located the dash's {sw_last['kind'] if sw_last else 'switch'} "
-            f"at {sw_last['t_s'] if sw_last else float('nan'):.4g} s; derived grid = {grid.to_list()} "
-            f"(window {window[0] * t_f:.4g}-{window[1] * t_f:.4g} s, Δt there {window_dt(grid, N, t_f):.3g} s at N), "
-            + ("accepted" if accepted else f"NOT accepted: the {sw_last['kind'] if sw_last else 'switch'} lies within "
-               f"{100 * GUARD:.3g} % of the window's edge after {MAX_LEVELS} window plans")
-            + f"; to plan it by hand: grid = {grid.to_list()}")
-    record["note"] = note
+    t_f, sw = float(levels[-1]["t_f"]), levels[-1]["switch"]
+    where = f"the dash's {sw['kind']} at {sw['t_s']:.4g} s" if sw else "no switch on the last plan"
+    record["note"] = (
+        f"grid: adaptive: {len(levels)} plans at N = {N // 2} located {where}; derived grid = {grid.to_list()} "
+        f"(window {window[0] * t_f:.4g}-{window[1] * t_f:.4g} s, Δt there {window_dt(grid, N, t_f):.3g} s at N = {N}), "
+        + ("accepted" if accepted else
+           f"NOT accepted (the switch not {100 * GUARD:.3g} % of the window inside it after {MAX_LEVELS} window plans)")
+        + f"; to plan it by hand: grid = {grid.to_list()}")
+    assert window is not None
     return _with_grid(stage, grid), res, record
 
 
@@ -395,13 +409,12 @@ def window_dt(grid: TimeGrid, N: int, t_f: float) -> float:
     return float(np.min(grid.dts(t_f, N)))
 
 
-def plan_adaptive(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, Any, StageResult | None, Any]:
-    """(the N plan, its end state, the N/2 plan on the same derived grid or None, the stage with its
+def plan_adaptive(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, Any, StageResult, Any]:
+    """(the N plan, its end state, the N/2 plan on the same derived grid, the stage with its
     derived grid) of a stage whose grid is ``"adaptive"``: :func:`adaptive_grid`, then the N plan
     started from the N/2 plan on that grid (:func:`fine_warm_start`), as :func:`plan_coarse_first`."""
     derived, other, record = adaptive_grid(ctx, stage, start)
-    warm = fine_warm_start(other, ctx.motor.K_m) if other is not None else None
-    with warm_started(warm):
+    with warm_started(fine_warm_start(other, ctx.motor.K_m)):
         res, end = derived.plan(ctx, start)
     res.grid_adaptive = record
     res.notes.append(record["note"])

@@ -206,8 +206,8 @@ thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque ov
 [drive]              # battery -> H-bridge PWM -> RS-540 -> Tamiya 70103 -> joint (kamambare/mechanics/drive.py)
 ideal = true         # for now the thesis's lossless drive: under the RS-540 / 70103 drive (delete this line; the values below
                      # are its defaults) 6 of 8 stages are within the grid tolerance here (0.02-0.90 %), stage I not (4.5 %)
-                     # nor IV (l=1), IV (l=3) (1.16 %, 1.15 %); with stage I on an onset window (half of N in 38.4-39.0 s:
-                     # grid = [[0.96, 0.25], [0.015, 0.5], [0.025, 0.25]]) and IV at N = 400 every stage is (examples/drive-cycle.toml),
+                     # nor IV (l=1), IV (l=3) (1.16 %, 1.15 %); with stage I on an onset window (grid = "adaptive": the planner
+                     # puts half of N in 38.57-39.19 s, at the dash's onset) and IV at N = 400 every stage is (examples/drive-cycle.toml),
                      # but the cycle then plans > 3x slower than with the ideal drive (README, "The drive", stage I's grid convergence)
 # efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
 # efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking

@@ -1,8 +1,9 @@
 """examples/drive-cycle.toml: the default cycle under the RS-540 / 70103 drive on the grid that converges
-stage I (README, "The drive": *Stage I's grid convergence*).  It must stay the packaged default but for
-the documented lines — the drive (no ``ideal = true``), stage I's onset-window grid, IV (l=1) and IV (l=3)
-at N = 400 — so that the README's figures for it describe the default cycle; and its grid must be
-valid at N, N/2 (the grid check) and 2N."""
+stage I (README, "The drive": *An adaptive onset window*).  It must stay the packaged default but for
+the documented lines — the drive (no ``ideal = true``), stage I's ``grid = "adaptive"`` (the planner
+places the onset window: kamambare.gait.grid.adaptive_grid), IV (l=1) and IV (l=3) at N = 400 — so that
+the README's figures for it describe the default cycle; and the hand window it replaced (kept as the
+reference it was measured against) must be valid at N, N/2 (the grid check) and 2N."""
 
 from __future__ import annotations
 
@@ -11,9 +12,10 @@ from pathlib import Path
 
 from kamambare.gait.scenario import default_scenario, load_scenario
 from kamambare.mechanics.drive import DriveParams
-from kamambare.optimise.time_grid import TimeGrid
+from kamambare.optimise.time_grid import ADAPTIVE, TimeGrid
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "drive-cycle.toml"
+#: the hand-placed window stage I was planned on before grid = "adaptive" (README: the reference measured)
 WINDOW = TimeGrid.parse([[0.96, 0.25], [0.015, 0.5], [0.025, 0.25]])
 
 
@@ -21,15 +23,15 @@ def test_the_drive_example_is_the_default_but_for_its_documented_lines() -> None
     ex, base = load_scenario(EXAMPLE), default_scenario()
     assert base.drive.torque_is_ideal and not ex.drive.torque_is_ideal
     assert ex.drive == DriveParams()  # every drive value its default (sources in kamambare/mechanics/drive.py)
-    stages = tuple(replace(s, grid=WINDOW) if s.name == "I" else
+    stages = tuple(replace(s, grid=ADAPTIVE) if s.name == "I" else
                    replace(s, N=400) if s.name in ("IV (l=1)", "IV (l=3)") else s for s in base.stages)
     assert ex.stages == stages
     assert replace(ex, drive=base.drive, stages=base.stages, source=base.source) == base
 
 
-def test_the_onset_window_is_a_grid_at_N_half_and_double() -> None:
+def test_the_hand_onset_window_is_a_grid_at_N_half_and_double() -> None:
     ex = load_scenario(EXAMPLE)
-    stage = next(s for s in ex.stages if s.name == "I")
+    stage = replace(next(s for s in ex.stages if s.name == "I"), grid=WINDOW)
     N = ex.optimizer.N
     for n in (N // 2, N, 2 * N):
         stage.grid.check(n, stage="I")
