@@ -33,6 +33,10 @@ contact wrenches, the grip drift, the gripper-height checks and the window label
 swing's N/2 plan) — none of which enters the moving motors' Joule loss it is compared by.  Those
 checks ran on the N plan, which is the one reported.
 
+``grid = "adaptive"`` (:func:`plan_adaptive`, section at the end): plans at N/2 locate where the
+stage's motion switches between holding and dashing and place half of N in a window there; the N/2
+plan on that derived grid is the check's reference and starts the N plan.
+
 ``res.grid_error_estimate`` records N, both energies, e_grid and the reference; where e_grid
 exceeds the scenario's ``[optimizer] grid_tolerance`` (1 %) the stage is not called converged (the
 planner then exits 4 and says so).
@@ -278,7 +282,7 @@ def dash_switch(res: StageResult, fraction: float = ONSET_SPEED_FRACTION) -> dic
         cands.append(("stop", k, float(t[k]), float(t[k] - t[k - 1])))
     if not cands:
         return None
-    hold = lambda c: c[2] if c[0] == "onset" else float(t[-1]) - c[2]  # noqa: E731
+    hold = lambda c: c[2] if c[0] == "onset" else float(t[-1]) - c[2]
     kind, k, ts, dt = max(cands, key=hold)
     return {"kind": kind, "t_s": ts, "fraction_of_t_f": ts / float(t[-1]), "node": k, "dt_s": dt,
             "peak_speed_rad_s": peak, "t_peak_s": float(t[kp]), "hold_s": hold((kind, k, ts, dt))}
@@ -300,7 +304,7 @@ def onset_window(switch: dict[str, Any], width: float, N: int) -> tuple[TimeGrid
     a = min(max(s - lead * width, 0.0), 1.0 - width)
     b = a + width
     M = N // 2
-    n_w = int(round(WINDOW_SHARE * M))
+    n_w = round(WINDOW_SHARE * M)
     rest = M - n_w
     edge = 1e-12
     if a <= edge:
@@ -320,10 +324,11 @@ def onset_window(switch: dict[str, Any], width: float, N: int) -> tuple[TimeGrid
 
 
 def _with_grid(stage: Any, grid: TimeGrid) -> Any:
-    """``stage`` with its own time grid set to ``grid`` (a pair of swings: both)."""
+    """``stage`` with its own time grid set to ``grid`` (a pair of swings: both); its cached end
+    geometry (which does not depend on the grid) comes along."""
     if hasattr(stage, "first") and hasattr(stage, "second"):
-        return type(stage)(replace(stage.first, grid=grid), replace(stage.second, grid=grid))
-    return type(stage)(replace(stage.spec, grid=grid))
+        return replace(stage, first=replace(stage.first, grid=grid), second=replace(stage.second, grid=grid))
+    return replace(stage, spec=replace(stage.spec, grid=grid))
 
 
 def is_adaptive(ctx: Any, stage: Any) -> bool:

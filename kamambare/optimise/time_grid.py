@@ -14,6 +14,9 @@ adjacent pairs, and the 2N grid splits every interval of N in two wherever the b
 s_p lie on the N grid (they must lie on a node of the N/2 grid: :meth:`TimeGrid.check`), so
 "doubling N" keeps its meaning and the N/2 / 2N checks stay comparable.
 
+``grid = "adaptive"`` (:class:`AdaptiveGrid`) is not a grid but a request: the planner derives a
+graded grid of this form per stage (:func:`kamambare.gait.grid.adaptive_grid`) before planning it.
+
 The uniform grid (no pieces) keeps every computation as it was: ``StageProblem.dt`` is the
 scalar t_f / N and the cost carries no weights, so its results are those of the code before
 this module to the last bit.  For a graded grid ``dt`` raises (a scalar Δt would be wrong) and
