@@ -342,7 +342,8 @@ def refine_onset(plan: Callable[[TimeGrid], Any], N: int, energy: Callable[[Any]
     ``plan(grid)`` planning the stage at N/2 on ``grid`` (a result with ``joints``, ``times``, ``N``,
     ``t_f``, ``converged``; ``energy`` its Joule loss [J]).  Returns (the derived grid, its window as
     fractions of t_f or None, every level's record, whether the grid was accepted, the last plan: on
-    the derived grid)."""
+    the derived grid).  A window plan that raises NotConvergedError or InfeasibleError ends the
+    refinement on the last grid that planned (not accepted; the level's record keeps the error)."""
     levels: list[dict[str, Any]] = []
 
     def run(grid: TimeGrid) -> tuple[Any, dict[str, Any] | None]:
@@ -356,9 +357,14 @@ def refine_onset(plan: Callable[[TimeGrid], Any], N: int, energy: Callable[[Any]
     grid, accepted, width = UNIFORM, False, FIRST_WINDOW
     window: tuple[float, float] | None = None
     while sw is not None and len(levels) <= MAX_LEVELS:
-        grid, window = onset_window(sw, width, N)
-        levels[-1]["next_window_fraction"] = list(window)
-        res, new = run(grid)
+        trial, trial_window = onset_window(sw, width, N)
+        levels[-1]["next_window_fraction"] = list(trial_window)
+        try:
+            res_new, new = run(trial)
+        except (NotConvergedError, InfeasibleError) as exc:  # keep the last grid that planned
+            levels.append({"N": int(res.N), "grid": trial.to_list(), "error": str(exc)})
+            break
+        grid, window, res = trial, trial_window, res_new
         if new is None:
             break
         inside = window[0] + GUARD * width <= new["fraction_of_t_f"] <= window[1] - GUARD * width
@@ -397,7 +403,8 @@ def adaptive_grid(ctx: Any, stage: Any, start: Any) -> tuple[Any, StageResult, d
         record["note"] = ("grid: adaptive: the uniform N/2 plan has no hold beside its motion (no switch to "
                           "refine): the uniform grid")
         return _with_grid(stage, UNIFORM), res, record
-    t_f, sw = float(levels[-1]["t_f"]), levels[-1]["switch"]
+    last = next(lv for lv in reversed(levels) if lv["grid"] == grid.to_list() and "error" not in lv)
+    t_f, sw = float(last["t_f"]), last["switch"]
     where = f"the dash's {sw['kind']} at {sw['t_s']:.4g} s" if sw else "no switch on the last plan"
     record["note"] = (
         f"grid: adaptive: {len(levels)} plans at N = {N // 2} located {where}; derived grid = {grid.to_list()} "

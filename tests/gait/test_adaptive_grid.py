@@ -25,7 +25,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from kamambare.errors import InputError, ScenarioError
+from kamambare.errors import InputError, NotConvergedError, ScenarioError
 from kamambare.gait import grid as G
 from kamambare.gait.planner import _plan_stage, stage_with_start
 from kamambare.gait.scenario import default_scenario, load_scenario, parse_scenario
@@ -90,6 +90,20 @@ def test_the_refined_grid_gives_the_continuous_optimum_of_the_reduced_dash() -> 
     # measured: adaptive N = 100 +0.0024 %, its N/2 plan +0.0097 %; uniform N = 100 +2.6 %
     assert (fine.loss - cont) / cont < 1e-3 and abs(fine.loss - last.loss) / fine.loss < 0.01
     assert (uniform - cont) / cont > 0.01
+
+
+def test_a_window_plan_that_fails_keeps_the_last_grid_that_planned() -> None:
+    N, calls = 100, []
+
+    def plan(g: TimeGrid) -> SimpleNamespace:
+        calls.append(g)
+        if len(calls) == 3:  # the t_f/64 window
+            raise NotConvergedError("stage R: the coupled SQP did not converge (max_iterations)")
+        return reduced_plan(g, N // 2)
+
+    grid, window, levels, accepted, last = G.refine_onset(plan, N, energy=lambda p: p.loss)
+    assert grid == calls[1] and not accepted and "error" in levels[-1] and levels[-1]["grid"] == calls[2].to_list()
+    assert window[1] - window[0] == pytest.approx(G.FIRST_WINDOW) and last.loss == levels[1]["joule_J"]
 
 
 @pytest.mark.parametrize("N", [16, 24, 100, 200, 400])
