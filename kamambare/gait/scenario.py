@@ -659,6 +659,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     ct.finish()
 
     if top.has("goal"):  # a goal instead of stages: the generator composes them
+        if isinstance(optimizer.grid, AdaptiveGrid):  # the generator plans trial stages on their grid directly
+            raise ScenarioError("grid = \"adaptive\" is derived by the cycle planner for given [[stages]]; the gait "
+                                "generator ([goal]) plans its trial stages directly: give \"uniform\" or graded pieces",
+                                file=source, key="optimizer.grid")
         return _goal_scenario(top, _read_goal(top), description=description, robot=robot, motor=motor,
                               gravity=gravity, optimizer=optimizer, limits=limits, source=source,
                               clearance=clearance)

@@ -139,6 +139,12 @@ def test_adaptive_is_a_scenario_key_and_bad_values_are_exit_2() -> None:
     opt = parse_scenario(base.replace('grid = "adaptive"', "").replace('grid_tolerance = 0.01',
                                                                      'grid_tolerance = 0.01\ngrid = "adaptive"'))
     assert opt.optimizer.grid is ADAPTIVE
+    goal_text = (ROOT / "kamambare" / "data" / "examples" / "walk-1m.toml").read_text()
+    assert "[goal]" in goal_text and "[optimizer]" not in goal_text
+    parse_scenario(goal_text)
+    with pytest.raises(ScenarioError, match="gait generator") as e:  # it plans trial stages directly: exit 2
+        parse_scenario(goal_text + '\n[optimizer]\ngrid = "adaptive"\n')
+    assert e.value.exit_code == 2 and "optimizer.grid" in str(e.value)
     with pytest.raises(InputError, match="derived by the planner"):  # never planned on unresolved
         ADAPTIVE.dts(TF, 100)
 
