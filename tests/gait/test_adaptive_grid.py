@@ -9,6 +9,8 @@
   nodes themselves, not by TimeGrid.check alone), wherever the switch lies.
 * The scenario key: "adaptive" per stage or in [optimizer]; a bad value or an N it cannot use is exit 2
   naming the key and the stage.
+* Stage I of the default scenario (ideal drive) at N = 200 on the adaptive grid agrees with the uniform
+  N = 800 plan to 1e-3 (−0.010 %), where the uniform N = 200 plan does not (+0.17 %).
 * Stage I of the drive cycle through the planner (at a small N, for speed): the derived grid is the
   plan's, the grid check's reference is the last window plan, results.json records it and the note
   gives a grid that re-parses to the same one.
@@ -171,6 +173,30 @@ def test_an_adaptive_stage_through_the_planner_records_its_grid() -> None:
     out = _stage_dict(res, ctx.motor)
     assert out["grid"] == rec["grid"] and out["grid_adaptive"]["accepted"] == rec["accepted"]
     assert len(out["dts"]) == 64
+
+
+def test_an_adaptive_stage_agrees_with_a_fine_uniform_reference() -> None:
+    """Stage I of the default scenario (ideal drive; its optimum holds and then moves in the last ≈ 3 s)
+    at N = 200 on grid = "adaptive", through the planner with its grid check, against the same stage on
+    the uniform grid at N = 800 (Δt = 0.05 s).  Measured (under load): adaptive 26.93781 J (estimate
+    0.042 %, 4.6 s CPU), uniform N = 800 26.94059 J (1.6 s), uniform N = 200 26.98562 J: the adaptive grid
+    within 1e-3 of the fine reference (−0.010 %), the uniform one at the same N not (+0.167 %)."""
+    base = default_scenario()
+
+    def stage_I(N: int, grid, check: bool = True):  # type: ignore[no-untyped-def]
+        sc = replace(base, optimizer=replace(base.optimizer, grid_check=check),
+                     stages=tuple(replace(s, N=N, grid=grid) if s.name == "I" else s for s in base.stages))
+        return stage_with_start(sc, "I")
+
+    ctx, stage, start = stage_I(200, ADAPTIVE)
+    res, _ = _plan_stage(ctx, stage, start)
+    assert res.converged and res.grid_adaptive["accepted"] and not res.grid.uniform
+    assert res.grid_error_estimate["within_tolerance"]
+    ctx8, st8, start8 = stage_I(800, UNIFORM, check=False)
+    ref = G.joule(st8.plan(ctx8, start8)[0])
+    ctx2, st2, start2 = stage_I(200, UNIFORM, check=False)
+    uniform = G.joule(st2.plan(ctx2, start2)[0])
+    assert abs(G.joule(res) - ref) / ref < 1e-3 < abs(uniform - ref) / ref
 
 
 def test_default_scenario_is_unchanged() -> None:
