@@ -32,6 +32,18 @@ from ..robot.model import build_leg_model
 #: Standard gravity [m/s²].
 G0 = 9.81
 
+#: Sample counts from which :class:`RneaLoad` evaluates all samples at once
+#: (:mod:`kamambare.mechanics.rnea_batch`) instead of one Pinocchio call a sample: where the
+#: vectorised pass was measured faster on the swing leg (README, Speed → Figures; under load, CPU
+#: time per sample, per-sample Pinocchio against vectorised: torques 3.1 / 5.8 µs at N = 100,
+#: 3.3 / 2.1 at 300, 2.3 / 0.56 at 8192; derivatives 7.0 / 7.5 at 10³, 7.5 / 6.9 at 3·10³,
+#: 7.4 / 4.9 at 8192; the weighted Hessian, finite differences of Pinocchio's derivatives against
+#: the exact complex step, 32 / 45 at 10³, 33 / 36 at 8192).  0 forces the vectorised path, a
+#: huge value the per-sample one.
+BATCH_TORQUES_MIN_N = 300
+BATCH_DERIVATIVES_MIN_N = 2000
+BATCH_HESSIAN_MIN_N = 2000
+
 
 @runtime_checkable
 class StageLoad(Protocol):
@@ -193,6 +205,39 @@ class RneaLoad(FiniteDifferenceDerivatives):
         self.q_ref = pin.neutral(self.model) if q_ref is None else np.asarray(q_ref, float).copy()
         if self.q_ref.shape != (self.model.nq,):
             raise InputError(f"q_ref must have shape ({self.model.nq},), got {self.q_ref.shape}")
+        self._batch, self._batch_q, self._batch_cols = self._build_batch()
+
+    def _build_batch(self):  # type: ignore[no-untyped-def]
+        """The vectorised evaluator of the active joints' load, or (None, None, None).
+
+        The locked joints are merged into their bodies (``pin.buildReducedModel`` at ``q_ref``:
+        a locked joint is a rigid attachment), so the batch model has the active joints only;
+        it is used where every joint of it is revolute (:func:`rnea_batch.supports`)."""
+        from .rnea_batch import AnalyticRnea, supports
+
+        active = set(self.joint_names)
+        lock = [j for j in range(1, self.model.njoints) if self.model.names[j] not in active]
+        red = pin.buildReducedModel(self.model, lock, self.q_ref) if lock else pin.Model(self.model)
+        if not supports(red) or red.nv != self.n:
+            return None, None, None
+        idx = np.array([red.joints[red.getJointId(nm)].idx_q for nm in self.joint_names])
+        cols = tuple(int(red.joints[red.getJointId(nm)].idx_v) for nm in self.joint_names)
+        return AnalyticRnea(red, gravity=np.array(self.model.gravity.linear)), idx, cols
+
+    def _batch_states(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        """θ, θ̇, θ̈ (N, n) in the batch model's joint order (checked as ``_configurations``)."""
+        th = _as_samples(theta, self.n, "theta")
+        dth = _as_samples(dtheta, self.n, "dtheta")
+        ddth = _as_samples(ddtheta, self.n, "ddtheta")
+        out = []
+        for x in (th, dth, ddth):
+            y = np.empty_like(x)
+            y[:, self._batch_q] = x
+            out.append(y)
+        return out
+
+    def _use_batch(self, N: int, threshold: int) -> bool:
+        return self._batch is not None and N >= threshold
 
     @property
     def n(self) -> int:
@@ -226,6 +271,11 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return out
 
     def torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """(N, n) torques of the active joints: per-sample ``pin.rnea`` below
+        ``BATCH_TORQUES_MIN_N`` samples, the vectorised RNEA from there (equal to 1e-12)."""
+        if self._use_batch(np.shape(theta)[0], BATCH_TORQUES_MIN_N):
+            Q, V, A = self._batch_states(theta, dtheta, ddtheta)
+            return self._batch.torques(Q, V, A)[:, list(self._batch_cols)]
         return self.full_torques(theta, dtheta, ddtheta)[:, self.idx_v]
 
     def full_derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
@@ -247,6 +297,13 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return Dq, Dv, Da
 
     def derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        """Exact (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ of the active joints: ``computeRNEADerivatives``
+        a sample below ``BATCH_DERIVATIVES_MIN_N``, the vectorised closed form from there."""
+        if self._use_batch(np.shape(theta)[0], BATCH_DERIVATIVES_MIN_N):
+            Q, V, A = self._batch_states(theta, dtheta, ddtheta)
+            c = list(self._batch_cols)
+            _, Dq, Dv, Da = self._batch.derivatives(Q, V, A, self._batch_cols)
+            return tuple(np.ascontiguousarray(D[:, c]) for D in (Dq, Dv, Da))
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
 
@@ -268,9 +325,18 @@ class RneaLoad(FiniteDifferenceDerivatives):
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
         N, n = x[0].shape
+        Hs = np.zeros((N, 3 * n, 3 * n))
+        if self._use_batch(N, BATCH_HESSIAN_MIN_N):
+            # exact: ∂/∂θ_c of the closed-form derivatives by complex step (no subtraction)
+            Q, V, A = self._batch_states(*x)
+            c = list(self._batch_cols)
+            d2, _ = self._batch.dtheta_derivatives(Q, V, A, self._batch_cols)
+            for s_ in range(3):
+                Hs[:, s_ * n:(s_ + 1) * n, :n] = np.einsum("ja,cjab->jbc", wts, d2[1 + s_][:, :, c])
+            dM = d2[3][:, :, c].transpose(1, 0, 2, 3)  # dM[:, c] = ∂M/∂θ_c
+            return self._finish_hessian(Hs, wts, dM, n)
         d0 = self.derivatives(*x) if base is None else base
         g0 = [np.einsum("ja,jab->jb", wts, d0[s_]) for s_ in range(3)]
-        Hs = np.zeros((N, 3 * n, 3 * n))
         dM = np.empty((N, n, n, n))  # dM[:, c] = ∂M/∂θ_c (active block)
         for b in range(n):
             h = step * (1.0 + np.abs(x[0][:, b]).max())
@@ -280,6 +346,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
             for s_ in range(3):
                 Hs[:, s_ * n:(s_ + 1) * n, b] = (np.einsum("ja,jab->jb", wts, dp[s_]) - g0[s_]) / h
             dM[:, b] = (dp[2] - d0[2]) / h
+        return self._finish_hessian(Hs, wts, dM, n)
+
+    @staticmethod
+    def _finish_hessian(Hs, wts, dM, n):  # type: ignore[no-untyped-def]
+        """Fill the θ̇θ̇ block (Christoffel form of dM[:, c] = ∂M/∂θ_c) and the rest by symmetry
+        into Hs, whose θ columns (rows θ, θ̇, θ̈) hold ∂(λᵀ ∂τ/∂x)/∂θ_c."""
         # θ̇θ̇: Σ_a w_a (∂_c M_ab + ∂_b M_ac − ∂_a M_bc)
         T1 = np.einsum("ja,jcab->jbc", wts, dM)  # Σ_a w_a ∂_c M_ab
         T3 = np.einsum("ja,jabc->jbc", wts, dM)  # Σ_a w_a ∂_a M_bc
