@@ -303,7 +303,10 @@ class RneaLoad(FiniteDifferenceDerivatives):
             Q, V, A = self._batch_states(theta, dtheta, ddtheta)
             c = list(self._batch_cols)
             _, Dq, Dv, Da = self._batch.derivatives(Q, V, A, self._batch_cols)
-            return tuple(np.ascontiguousarray(D[:, c]) for D in (Dq, Dv, Da))
+            M = Da[:, c]
+            up = np.triu(np.ones((self.n, self.n), bool))
+            M = np.where(up, M, M.transpose(0, 2, 1))  # mirrored from the upper triangle, as below
+            return np.ascontiguousarray(Dq[:, c]), np.ascontiguousarray(Dv[:, c]), M
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
 
@@ -355,7 +358,8 @@ class RneaLoad(FiniteDifferenceDerivatives):
         # θ̇θ̇: Σ_a w_a (∂_c M_ab + ∂_b M_ac − ∂_a M_bc)
         T1 = np.einsum("ja,jcab->jbc", wts, dM)  # Σ_a w_a ∂_c M_ab
         T3 = np.einsum("ja,jabc->jbc", wts, dM)  # Σ_a w_a ∂_a M_bc
-        Hs[:, n:2 * n, n:2 * n] = T1 + T1.transpose(0, 2, 1) - T3
+        Hvv = T1 + T1.transpose(0, 2, 1) - T3
+        Hs[:, n:2 * n, n:2 * n] = 0.5 * (Hvv + Hvv.transpose(0, 2, 1))  # (a no-op when M's are mirrored)
         Hs[:, :n, n:2 * n] = Hs[:, n:2 * n, :n].transpose(0, 2, 1)  # θ–θ̇ from the θ columns
         # θ̈ columns from symmetry: H[x, a] = H[a, x]
         Hs[:, :2 * n, 2 * n:] = Hs[:, 2 * n:, :2 * n].transpose(0, 2, 1)

@@ -1,0 +1,194 @@
+"""The vectorised RNEA (kamambare.mechanics.rnea_batch) and RneaLoad's vectorised paths against
+Pinocchio's per-sample calls; each check is also run on a perturbed model to show it can fail."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import kamambare.mechanics.loads as loads
+from kamambare.mechanics.loads import SwingLoad
+from kamambare.mechanics.rnea_batch import AnalyticRnea, BatchRnea, supports
+from kamambare.robot.model import build_leg_model
+
+TILTED = np.array([2.5, -4.0, -8.6])  # a climb on an inclined wall: gravity off the platform normal
+
+
+def _states(N: int, nv: int, seed: int):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    return np.array([0.1, 0.6, -2.17, 0.2][:nv]) + 0.8 * rng.normal(size=(N, nv)), \
+        rng.normal(size=(N, nv)), 2.0 * rng.normal(size=(N, nv))
+
+
+def _model(gravity=None, heavier: float = 0.0):  # type: ignore[no-untyped-def]
+    m = build_leg_model(2)
+    if gravity is not None:
+        m.gravity = pin.Motion(np.asarray(gravity, float), np.zeros(3))
+    if heavier:  # the perturbed model: link 3 heavier by a fraction
+        Y = m.inertias[3]
+        m.inertias[3] = pin.Inertia((1 + heavier) * Y.mass, Y.lever, (1 + heavier) * Y.inertia)
+    return m
+
+
+def _pin_rnea(m, Q, V, A):  # type: ignore[no-untyped-def]
+    d = m.createData()
+    return np.array([pin.rnea(m, d, q, v, a) for q, v, a in zip(Q, V, A)])
+
+
+def _pin_derivatives(m, Q, V, A):  # type: ignore[no-untyped-def]
+    d = m.createData()
+    out = [[], [], []]
+    for q, v, a in zip(Q, V, A):
+        dq, dv, M = (np.array(x) for x in pin.computeRNEADerivatives(m, d, q, v, a))
+        for k, x in enumerate((dq, dv, np.triu(M) + np.triu(M, 1).T)):
+            out[k].append(x)
+    return [np.array(x) for x in out]
+
+
+def test_leg_model_is_supported_and_other_joints_are_not():
+    assert supports(build_leg_model(2))
+    free = pin.Model()
+    free.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "ff")
+    assert not supports(free)
+    with pytest.raises(ValueError, match="revolute"):
+        BatchRnea(free)
+
+
+@pytest.mark.parametrize("gravity", [None, TILTED])
+def test_batch_torques_equal_pinocchio_rnea(gravity):
+    """All four joints moving (q4 included), standard and tilted gravity: to 1e-12 N m.  The same
+    states on a model with link 3 5 % heavier differ by > 1e-3 N m (the check can fail)."""
+    m = _model(gravity)
+    Q, V, A = _states(64, 4, 1)
+    ref = _pin_rnea(m, Q, V, A)
+    for cls in (BatchRnea, AnalyticRnea):
+        got = cls(m).torques(Q, V, A)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+    tau_an = AnalyticRnea(m).derivatives(Q, V, A, (0, 1, 2, 3))[0]
+    np.testing.assert_allclose(tau_an, ref, rtol=0, atol=1e-12)
+    assert np.abs(BatchRnea(_model(gravity, heavier=0.05)).torques(Q, V, A) - ref).max() > 1e-3
+
+
+@pytest.mark.parametrize("gravity", [None, TILTED])
+def test_batch_derivatives_equal_compute_rnea_derivatives(gravity):
+    """∂τ/∂q, ∂τ/∂q̇, M of the closed form (AnalyticRnea) and of the tangent lanes (BatchRnea)
+    against pin.computeRNEADerivatives sample by sample, to 1e-10; a perturbed model fails."""
+    m = _model(gravity)
+    Q, V, A = _states(40, 4, 2)
+    ref = _pin_derivatives(m, Q, V, A)
+    cols = (0, 1, 2, 3)
+    for cls in (AnalyticRnea, BatchRnea):
+        got = cls(m).derivatives(Q, V, A, cols)[1:]
+        for g, r in zip(got, ref):
+            np.testing.assert_allclose(g, r, rtol=0, atol=1e-10)
+    bad = AnalyticRnea(_model(gravity, heavier=0.05)).derivatives(Q, V, A, cols)[1:]
+    assert max(np.abs(g - r).max() for g, r in zip(bad, ref)) > 1e-4
+    # a subset of columns in another order
+    got = AnalyticRnea(m).derivatives(Q, V, A, (2, 0))[1:]
+    for g, r in zip(got, ref):
+        np.testing.assert_allclose(g, r[:, :, [2, 0]], rtol=0, atol=1e-10)
+
+
+def test_complex_step_second_derivatives_equal_differences_of_the_exact_ones():
+    """∂/∂q_c of the exact derivatives by complex step against central differences of them
+    (h = 1e-5: truncation ≈ 1e-10 × the third derivatives); a perturbed model's complex step fails."""
+    m = _model(TILTED)
+    Q, V, A = _states(12, 4, 3)
+    cols = (0, 1, 2, 3)
+    an = AnalyticRnea(m)
+    d2, base = an.dtheta_derivatives(Q, V, A, cols)
+    for b, r in zip(base, an.derivatives(Q, V, A, cols)):
+        np.testing.assert_allclose(b, r, rtol=0, atol=1e-12)
+    h = 1e-5
+    for c in range(4):
+        Qp, Qm = Q.copy(), Q.copy()
+        Qp[:, c] += h
+        Qm[:, c] -= h
+        for k, (p_, m_) in enumerate(zip(an.derivatives(Qp, V, A, cols), an.derivatives(Qm, V, A, cols))):
+            fd = (p_ - m_) / (2 * h)
+            np.testing.assert_allclose(d2[k][c], fd, rtol=0, atol=1e-7 * (1 + np.abs(fd).max()))
+    bad = AnalyticRnea(_model(TILTED, heavier=0.05)).dtheta_derivatives(Q, V, A, cols)[0]
+    assert max(np.abs(b - g).max() for b, g in zip(bad, d2)) > 1e-4
+
+
+def _both_paths(monkeypatch, load, *args, weights=None):  # type: ignore[no-untyped-def]
+    """(per-sample, vectorised) results of torques, derivatives and the weighted Hessian."""
+    out = []
+    for thr in (10**12, 0):
+        for name in ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N"):
+            monkeypatch.setattr(loads, name, thr)
+        res = [load.torques(*args), load.derivatives(*args)]
+        if weights is not None:
+            res.append(load.weighted_hessian(*args, weights))
+        out.append(res)
+    return out
+
+
+@pytest.mark.parametrize("kw", [{}, {"locked": {"q4": 0.4}, "gravity": TILTED},
+                                {"active": ("q2", "q3"), "locked": {"q1": 0.3, "q4": -0.2}}])
+def test_swing_load_vectorised_path_equals_the_per_sample_one(monkeypatch, kw):
+    """RneaLoad (the locked joints merged into their bodies for the batch): torques to 1e-12,
+    derivatives to 1e-10, as the per-sample path; the exact Hessian within the per-sample
+    path's forward differences (≈ 1e-8 relative: step √ε)."""
+    load = SwingLoad(2, **kw)
+    assert load._batch is not None
+    n = load.n
+    th, dth, ddth = _states(30, n, 4)
+    w = np.random.default_rng(5).normal(size=(30, n))
+    (t0, D0, H0), (t1, D1, H1) = _both_paths(monkeypatch, load, th, dth, ddth, weights=w)
+    np.testing.assert_allclose(t1, t0, rtol=0, atol=1e-12)
+    for a, b in zip(D1, D0):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+    scale = np.abs(H0).max()
+    np.testing.assert_allclose(H1, H0, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_array_equal(H1, H1.transpose(0, 2, 1))
+
+
+def test_exact_hessian_equals_central_differences_of_the_exact_derivatives(monkeypatch):
+    """The vectorised weighted Hessian of φ = λᵀτ against an independent one: central differences
+    (h = 1e-5) of the exact first derivatives in every variable, θ̇ and θ̈ included (which the
+    Hessian takes from the Christoffel form and symmetry), to 1e-8 relative; the per-sample
+    forward-difference Hessian is ≈ 1e-8 off, and a Hessian with its θ̇θ̇ block dropped fails."""
+    for name in ("BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N"):
+        monkeypatch.setattr(loads, name, 0)
+    load = SwingLoad(2, gravity=TILTED)
+    N, n = 10, 3
+    th, dth, ddth = _states(N, n, 6)
+    w = np.random.default_rng(8).normal(size=(N, n))
+    H = load.weighted_hessian(th, dth, ddth, w)
+    x = [th, dth, ddth]
+    ref = np.empty((N, 3 * n, 3 * n))
+    h = 1e-5
+    for s in range(3):
+        for b in range(n):
+            xp = [y.copy() for y in x]
+            xm = [y.copy() for y in x]
+            xp[s][:, b] += h
+            xm[s][:, b] -= h
+            gp = np.concatenate([np.einsum("ja,jab->jb", w, D) for D in load.derivatives(*xp)], axis=1)
+            gm = np.concatenate([np.einsum("ja,jab->jb", w, D) for D in load.derivatives(*xm)], axis=1)
+            ref[:, :, s * n + b] = (gp - gm) / (2 * h)
+    scale = np.abs(ref).max()
+    np.testing.assert_allclose(H, ref, rtol=0, atol=1e-8 * scale)
+    broken = H.copy()
+    broken[:, n:2 * n, n:2 * n] = 0.0
+    assert np.abs(broken - ref).max() > 1e-3 * scale
+
+
+def test_sqp_swing_energy_equal_on_both_paths(monkeypatch):
+    """The coupled SQP of the leg-2 swing (J_m = 5e-6) at N = 100 and 1000 with the load's
+    vectorised path forced on and forced off (the per-sample path, main's code): the same Joule
+    loss to 1e-9 relative."""
+    from kamambare.optimise.coupled import solve_coupled
+    from optimiser_swing import swing_problem
+
+    for N in (100, 1000):
+        res = []
+        for thr in (10**12, 0):
+            for name in ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N"):
+                monkeypatch.setattr(loads, name, thr)
+            sol = solve_coupled(swing_problem(J_m=5e-6, N=N), SwingLoad(2))
+            assert sol.converged
+            res.append(sol.energy.joule_J)
+        assert res[1] == pytest.approx(res[0], rel=1e-9), (N, res)
