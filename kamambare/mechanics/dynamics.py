@@ -120,6 +120,13 @@ class LoadSeries:
     dependent: object = None
 
 
+#: Samples from which :meth:`SwingLegDynamics.torques_batch` and :meth:`SwingLegDynamics.load` evaluate
+#: all samples at once (the vectorised RNEA and its closed-form derivatives) instead of one Pinocchio
+#: call a sample: the crossovers measured for the swing load (``kamambare.mechanics.loads``).
+BATCH_TORQUES_MIN_N = 300
+BATCH_DERIVATIVES_MIN_N = 2000
+
+
 class SwingLegDynamics:
     """Inverse dynamics of leg ``leg`` in the air, the platform held still.
 
@@ -163,6 +170,10 @@ class SwingLegDynamics:
         self.friction = friction
         self.joint_names = tuple(joint_name(leg, i) for i in range(1, JOINTS_PER_LEG + 1))
         self._dfric_dv = friction.dtau_dv(self.nv) if friction is not None else None
+        from .rnea_batch import AnalyticRnea, supports
+
+        #: all samples at once (:mod:`kamambare.mechanics.rnea_batch`) from ``BATCH_MIN_N`` on
+        self._batch = AnalyticRnea(self.model) if supports(self.model) else None
 
     # -- checks -------------------------------------------------------------
     def _vec(self, x: object, what: str) -> np.ndarray:
@@ -182,10 +193,13 @@ class SwingLegDynamics:
         Q = as_matrix(Q, (-1, self.nv), "Q", leg=self.leg)
         V = as_matrix(V, Q.shape, "V", leg=self.leg)
         A = as_matrix(A, Q.shape, "A", leg=self.leg)
-        out = np.empty_like(Q)
-        m, d = self.model, self.data
-        for k in range(Q.shape[0]):
-            out[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+        if self._batch is not None and Q.shape[0] >= BATCH_TORQUES_MIN_N:
+            out = self._batch.torques(Q, V, A)
+        else:
+            out = np.empty_like(Q)
+            m, d = self.model, self.data
+            for k in range(Q.shape[0]):
+                out[k] = pin.rnea(m, d, Q[k], V[k], A[k])
         if self.friction is not None:
             out += self.friction.torque(V)
         return out
@@ -247,6 +261,18 @@ class SwingLegDynamics:
         base = np.zeros(self.nv) if q_fixed is None else self._vec(q_fixed, "q_fixed")
         N = th.shape[0]
         idx = np.array(joints)
+        if self._batch is not None and N >= BATCH_DERIVATIVES_MIN_N:
+            Q, V, A = np.tile(base, (N, 1)), np.zeros((N, self.nv)), np.zeros((N, self.nv))
+            Q[:, idx], V[:, idx], A[:, idx] = th, dth, ddth
+            t, Dq, Dv, Da = self._batch.derivatives(Q, V, A, joints)
+            tau = t[:, idx]
+            if self.friction is not None:
+                tau = tau + self.friction.torque(V)[:, idx]
+                Dv = Dv + self._dfric_dv[:, idx][None]
+            Da = Da[:, idx]
+            up = np.triu(np.ones((n, n), bool))
+            Da = np.where(up, Da, Da.transpose(0, 2, 1))  # mirrored as Pinocchio's M below
+            return LoadSeries(tau, np.ascontiguousarray(Dq[:, idx]), np.ascontiguousarray(Dv[:, idx]), Da)
         q, v, a = base.copy(), np.zeros(self.nv), np.zeros(self.nv)
         tau = np.empty((N, n))
         dq_, dv_, da_ = (np.empty((N, n, n)) for _ in range(3))
