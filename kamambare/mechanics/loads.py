@@ -20,8 +20,9 @@ accelerations [rad/s²], torques [N m], all joint side.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import pinocchio as pin

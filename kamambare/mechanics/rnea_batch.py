@@ -28,7 +28,7 @@ Supported: joints of one degree of freedom that are revolute (``JointModelRX/RY/
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pinocchio as pin

@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import kamambare.mechanics.loads as loads
+from kamambare.mechanics import loads
 from kamambare.mechanics.loads import SwingLoad
 from kamambare.mechanics.rnea_batch import AnalyticRnea, BatchRnea, supports
 from kamambare.robot.model import build_leg_model
@@ -180,8 +180,9 @@ def test_sqp_swing_energy_equal_on_both_paths(monkeypatch):
     """The coupled SQP of the leg-2 swing (J_m = 5e-6) at N = 100 and 1000 with the load's
     vectorised path forced on and forced off (the per-sample path, main's code): the same Joule
     loss to 1e-9 relative."""
-    from kamambare.optimise.coupled import solve_coupled
     from optimiser_swing import swing_problem
+
+    from kamambare.optimise.coupled import solve_coupled
 
     for N in (100, 1000):
         res = []
