@@ -257,18 +257,37 @@ class BatchRnea:
 # Analytical first derivatives in the base frame (fewer operations than the tangent lanes)
 # ==============================================================================================
 
-def _c3(a, b):  # type: ignore[no-untyped-def]
-    return np.stack((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
+def _c3(a, b, out=None, acc: bool = False):  # type: ignore[no-untyped-def]
+    """a × b over the leading axis (3, …), into ``out`` if given (added to it with ``acc``)."""
+    if out is None:
+        out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
+        acc = False
+    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        t = a[i] * b[j]
+        t -= a[j] * b[i]
+        if acc:
+            out[k] += t
+        else:
+            out[k] = t
+    return out
 
 
 def _mcross(m, x):  # type: ignore[no-untyped-def]
-    """Motion cross m × x, [v; ω] (6, B)."""
-    return np.concatenate((_c3(m[3:], x[:3]) + _c3(m[:3], x[3:]), _c3(m[3:], x[3:])))
+    """Motion cross m × x, [v; ω] (6, B): [ω × v' + v × ω'; ω × ω']."""
+    out = np.empty(np.broadcast_shapes(m.shape, x.shape), np.result_type(m, x))
+    _c3(m[3:], x[:3], out[:3])
+    _c3(m[:3], x[3:], out[:3], acc=True)
+    _c3(m[3:], x[3:], out[3:])
+    return out
 
 
 def _fcross(m, f):  # type: ignore[no-untyped-def]
-    """m ×* f for a motion m = [v; ω] and a force f = [f; n] (6, B)."""
-    return np.concatenate((_c3(m[3:], f[:3]), _c3(m[3:], f[3:]) + _c3(m[:3], f[:3])))
+    """m ×* f for a motion m = [v; ω] and a force f = [f; n] (6, B): [ω × f; ω × n + v × f]."""
+    out = np.empty(np.broadcast_shapes(m.shape, f.shape), np.result_type(m, f))
+    _c3(m[3:], f[:3], out[:3])
+    _c3(m[3:], f[3:], out[3:])
+    _c3(m[:3], f[:3], out[3:], acc=True)
+    return out
 
 
 def _apply(mass, h1, IO, x):  # type: ignore[no-untyped-def]
@@ -276,13 +295,20 @@ def _apply(mass, h1, IO, x):  # type: ignore[no-untyped-def]
     IO (3, 3, B)) applied to a motion x = [v; ω] (6, B): [m v − h1 × ω; IO ω + h1 × v].  Linear in
     the parameters, so composite inertias (and their time derivatives) are sums of them."""
     v, w = x[:3], x[3:]
-    lin = -_c3(h1, w) if mass is None else mass * v - _c3(h1, w)
-    ang = np.einsum("ij...,j...->i...", IO, w) + _c3(h1, v)
-    return np.concatenate((lin, ang))
+    out = np.empty((6,) + np.broadcast_shapes(h1.shape[1:], x.shape[1:]), np.result_type(h1, IO, x))
+    _c3(w, h1, out[:3])  # −h1 × ω = ω × h1
+    if mass is not None:
+        out[:3] += mass * v
+    np.einsum("ij...,j...->i...", IO, w, out=out[3:])
+    _c3(h1, v, out[3:], acc=True)
+    return out
 
 
 def _dot(a, b):  # type: ignore[no-untyped-def]
-    return (a * b).sum(axis=0)
+    t = a[0] * b[0]
+    for k in range(1, a.shape[0]):
+        t += a[k] * b[k]
+    return t
 
 
 class AnalyticRnea(BatchRnea):
@@ -326,10 +352,11 @@ class AnalyticRnea(BatchRnea):
             anc[i] = anc[self.parent[i]] | {i}
         self.anc = anc  # ancestors of i, i included (the base excluded)
 
-    def _analytic(self, q, dq, ddq, cols: Sequence[int]):  # type: ignore[no-untyped-def]
+    def _analytic(self, q, dq, ddq, cols: Sequence[int], gravity=None):  # type: ignore[no-untyped-def]
         """One block: (nv, B) q, q̇, q̈ → τ (nv, B) and (nv, n, B) ∂τ/∂q, ∂τ/∂q̇, M by the columns
-        ``cols`` (v-indices)."""
+        ``cols`` (v-indices); ``gravity`` [m/s²] in place of the model's."""
         nj = self.nj
+        g = self.gravity if gravity is None else gravity
         B = q.shape[1]
         dt = np.result_type(q.dtype, float)
         cs, sn = np.cos(q), np.sin(q)
@@ -342,7 +369,7 @@ class AnalyticRnea(BatchRnea):
         p[0] = np.zeros((3, B), dt)
         vel[0] = np.zeros((6, B), dt)
         acc[0] = np.zeros((6, B), dt)
-        acc[0][:3] = -self.gravity[:, None]
+        acc[0][:3] = -g[:, None]
         F: list = [None] * (nj + 1)
         H: list = [None] * (nj + 1)
         h1: list = [None] * (nj + 1)
@@ -362,7 +389,9 @@ class AnalyticRnea(BatchRnea):
             u = Ri[:, 2]
             Si = np.concatenate((_c3(pi, u), u))
             v = vel[par] + Si * dq[iv]
-            a = acc[par] + Si * ddq[iv] + _mcross(v, Si) * dq[iv]
+            a = acc[par] + Si * ddq[iv]
+            if par > 0:  # v_i × S_i q̇_i = v_λ × S_i q̇_i (S × S = 0); v_λ = 0 on the base
+                a += _mcross(vel[par], Si) * dq[iv]
             # body inertia in the base frame: parameters m, m c, I_O (about the origin)
             m = self.mass[i]
             com = pi + np.einsum("ijb,j->ib", Ri, self.lever[i])
@@ -409,8 +438,12 @@ class AnalyticRnea(BatchRnea):
         for b, col in enumerate(cols):
             j = jid[col]
             par = self.parent[j]
-            w = _mcross(S[j], vel[par])
-            psi = _mcross(S[j], acc[par]) + _mcross(vel[par], w)
+            if par > 0:
+                w = _mcross(S[j], vel[par])
+                psi = _mcross(S[j], acc[par]) + _mcross(vel[par], w)
+            else:  # on the base: v_λ = 0
+                w = np.zeros_like(S[j])
+                psi = _mcross(S[j], acc[par])
             G = Bsum = Yw = None
             for i in range(1, nj + 1):
                 r = self.idx_v[i]
@@ -432,30 +465,55 @@ class AnalyticRnea(BatchRnea):
     def derivatives(self, Q, V, A, active: Sequence[int]):  # type: ignore[no-untyped-def]
         return self._run_analytic(Q, V, A, tuple(active), float)
 
-    def _run_analytic(self, Q, V, A, active, dtype):  # type: ignore[no-untyped-def]
+    def _run_analytic(self, Q, V, A, active, dtype, gravity=None):  # type: ignore[no-untyped-def]
         N, nv, n = Q.shape[0], self.nv, len(active)
         tau = np.empty((N, nv), dtype)
         D = [np.empty((N, nv, n), dtype) for _ in range(3)]
         for lo in range(0, N, BLOCK):
             hi = min(N, lo + BLOCK)
-            out = self._analytic(Q[lo:hi].T, V[lo:hi].T, A[lo:hi].T, active)
+            out = self._analytic(Q[lo:hi].T, V[lo:hi].T, A[lo:hi].T, active, gravity)
             tau[lo:hi] = out[0].T
             for k in range(3):
                 D[k][lo:hi] = out[1 + k].transpose(2, 0, 1)
         return (tau, *D)
 
     def dtheta_derivatives(self, Q, V, A, active: Sequence[int]):  # type: ignore[no-untyped-def]
-        """∂/∂q_c of (τ, ∂τ/∂q, ∂τ/∂q̇, M) for each active c, by complex step through the
-        closed form: four arrays (n, N, nv[, n]); and the real (τ, ∂τ/∂q, ∂τ/∂q̇, M) at the point."""
+        """∂/∂q_c of (τ, ∂τ/∂q, ∂τ/∂q̇, M) for each active c: four arrays (n, N, nv[, n]) (entry
+        [c, j, a(, b)]); and the real (τ, ∂τ/∂q, ∂τ/∂q̇, M) at the point (or None).
+
+        A joint on the fixed base (the swing leg's q1) turns the whole tree rigidly, so the loads
+        depend on its angle only through the direction of gravity relative to the tree: the
+        derivatives by it are the gravity part (v = a = 0) of τ and ∂τ/∂q at the gravity
+        g' = −u × g (u its axis), M and ∂τ/∂q̇ none — one real pass, none when g ∥ u.  The other
+        joints by complex step through the closed form (q_c + i h, h = 1e-30·(1 + max|q_c|):
+        exact to round-off, no subtraction), all in one complex pass over n·N samples."""
         active = tuple(active)
-        n, N = len(active), Q.shape[0]
-        hs = COMPLEX_STEP * (1.0 + np.abs(Q[:, list(active)]).max(axis=0))
-        Qc = np.repeat(Q[None].astype(complex), n, axis=0)
-        for c, iv in enumerate(active):
-            Qc[c, :, iv] += 1j * hs[c]
-        Vn = np.broadcast_to(V, (n,) + V.shape).reshape(n * N, -1)
-        An = np.broadcast_to(A, (n,) + A.shape).reshape(n * N, -1)
-        out = self._run_analytic(Qc.reshape(n * N, -1), Vn, An, active, complex)
-        d2 = tuple((x.imag.reshape((n, N) + x.shape[1:]).T / hs).T for x in out)
-        base = tuple(x.reshape((n, N) + x.shape[1:])[0].real for x in out)
-        return d2, base
+        n, N, nv = len(active), Q.shape[0], self.nv
+        jid = {self.idx_v[j]: j for j in range(1, self.nj + 1)}
+        d2 = [np.zeros((n, N, nv)), np.zeros((n, N, nv, n)), np.zeros((n, N, nv, n)),
+              np.zeros((n, N, nv, n))]
+        root = [c for c, iv in enumerate(active) if self.parent[jid[iv]] == 0]
+        rest = [c for c in range(n) if c not in root]
+        zero = np.zeros_like(V)
+        for c in root:
+            u = self.Rpl[jid[active[c]]][:, 2]
+            g1 = -np.cross(u, self.gravity)
+            if np.abs(g1).max() > 1e-14 * (1.0 + np.abs(self.gravity).max()):
+                t, Dq, _, _ = self._run_analytic(Q, zero, zero, active, float, gravity=g1)
+                d2[0][c], d2[1][c] = t, Dq
+        base = None
+        if rest:
+            m = len(rest)
+            hs = COMPLEX_STEP * (1.0 + np.abs(Q[:, [active[c] for c in rest]]).max(axis=0))
+            Qc = np.repeat(Q[None].astype(complex), m, axis=0)
+            for k, c in enumerate(rest):
+                Qc[k, :, active[c]] += 1j * hs[k]
+            Vn = np.broadcast_to(V, (m,) + V.shape).reshape(m * N, -1)
+            An = np.broadcast_to(A, (m,) + A.shape).reshape(m * N, -1)
+            out = self._run_analytic(Qc.reshape(m * N, -1), Vn, An, active, complex)
+            for k_, x in enumerate(out):
+                im = x.imag.reshape((m, N) + x.shape[1:])
+                for k, c in enumerate(rest):
+                    d2[k_][c] = im[k] / hs[k]
+            base = tuple(x.reshape((m, N) + x.shape[1:])[0].real for x in out)
+        return tuple(d2), base

@@ -90,10 +90,12 @@ def test_batch_derivatives_equal_compute_rnea_derivatives(gravity):
         np.testing.assert_allclose(g, r[:, :, [2, 0]], rtol=0, atol=1e-10)
 
 
-def test_complex_step_second_derivatives_equal_differences_of_the_exact_ones():
-    """∂/∂q_c of the exact derivatives by complex step against central differences of them
-    (h = 1e-5: truncation ≈ 1e-10 × the third derivatives); a perturbed model's complex step fails."""
-    m = _model(TILTED)
+@pytest.mark.parametrize("gravity", [None, TILTED])
+def test_complex_step_second_derivatives_equal_differences_of_the_exact_ones(gravity):
+    """∂/∂q_c of the exact derivatives (complex step; q1, on the base, by the gravity rotation:
+    none under the standard gravity, parallel to its axis) against central differences of them
+    (h = 1e-5: truncation ≈ 1e-10 × the third derivatives); a perturbed model's fails."""
+    m = _model(gravity)
     Q, V, A = _states(12, 4, 3)
     cols = (0, 1, 2, 3)
     an = AnalyticRnea(m)
@@ -108,7 +110,7 @@ def test_complex_step_second_derivatives_equal_differences_of_the_exact_ones():
         for k, (p_, m_) in enumerate(zip(an.derivatives(Qp, V, A, cols), an.derivatives(Qm, V, A, cols))):
             fd = (p_ - m_) / (2 * h)
             np.testing.assert_allclose(d2[k][c], fd, rtol=0, atol=1e-7 * (1 + np.abs(fd).max()))
-    bad = AnalyticRnea(_model(TILTED, heavier=0.05)).dtheta_derivatives(Q, V, A, cols)[0]
+    bad = AnalyticRnea(_model(gravity, heavier=0.05)).dtheta_derivatives(Q, V, A, cols)[0]
     assert max(np.abs(b - g).max() for b, g in zip(bad, d2)) > 1e-4
 
 
