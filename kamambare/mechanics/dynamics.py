@@ -170,10 +170,16 @@ class SwingLegDynamics:
         self.friction = friction
         self.joint_names = tuple(joint_name(leg, i) for i in range(1, JOINTS_PER_LEG + 1))
         self._dfric_dv = friction.dtau_dv(self.nv) if friction is not None else None
-        from .rnea_batch import AnalyticRnea, supports
+        self._batch_obj: object = False  # built at its first use (False: not yet)
 
-        #: all samples at once (:mod:`kamambare.mechanics.rnea_batch`) from ``BATCH_MIN_N`` on
-        self._batch = AnalyticRnea(self.model) if supports(self.model) else None
+    @property
+    def _batch(self):  # type: ignore[no-untyped-def]
+        """All samples at once (:mod:`kamambare.mechanics.rnea_batch`), or None (joints it lacks)."""
+        if self._batch_obj is False:
+            from .rnea_batch import AnalyticRnea, supports
+
+            self._batch_obj = AnalyticRnea(self.model) if supports(self.model) else None
+        return self._batch_obj
 
     # -- checks -------------------------------------------------------------
     def _vec(self, x: object, what: str) -> np.ndarray:
@@ -193,7 +199,7 @@ class SwingLegDynamics:
         Q = as_matrix(Q, (-1, self.nv), "Q", leg=self.leg)
         V = as_matrix(V, Q.shape, "V", leg=self.leg)
         A = as_matrix(A, Q.shape, "A", leg=self.leg)
-        if self._batch is not None and Q.shape[0] >= BATCH_TORQUES_MIN_N:
+        if Q.shape[0] >= BATCH_TORQUES_MIN_N and self._batch is not None:
             out = self._batch.torques(Q, V, A)
         else:
             out = np.empty_like(Q)
@@ -261,7 +267,7 @@ class SwingLegDynamics:
         base = np.zeros(self.nv) if q_fixed is None else self._vec(q_fixed, "q_fixed")
         N = th.shape[0]
         idx = np.array(joints)
-        if self._batch is not None and N >= BATCH_DERIVATIVES_MIN_N:
+        if N >= BATCH_DERIVATIVES_MIN_N and self._batch is not None:
             Q, V, A = np.tile(base, (N, 1)), np.zeros((N, self.nv)), np.zeros((N, self.nv))
             Q[:, idx], V[:, idx], A[:, idx] = th, dth, ddth
             t, Dq, Dv, Da = self._batch.derivatives(Q, V, A, joints)

@@ -206,7 +206,7 @@ class RneaLoad(FiniteDifferenceDerivatives):
         self.q_ref = pin.neutral(self.model) if q_ref is None else np.asarray(q_ref, float).copy()
         if self.q_ref.shape != (self.model.nq,):
             raise InputError(f"q_ref must have shape ({self.model.nq},), got {self.q_ref.shape}")
-        self._batch, self._batch_q, self._batch_cols = self._build_batch()
+        self._batch_built = False  # the vectorised evaluator, built at its first use (≈ 1.3 ms)
 
     def _build_batch(self):  # type: ignore[no-untyped-def]
         """The vectorised evaluator of the active joints' load, or (None, None, None).
@@ -238,7 +238,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return out
 
     def _use_batch(self, N: int, threshold: int) -> bool:
-        return self._batch is not None and N >= threshold
+        if N < threshold:
+            return False
+        if not self._batch_built:
+            self._batch, self._batch_q, self._batch_cols = self._build_batch()
+            self._batch_built = True
+        return self._batch is not None
 
     @property
     def n(self) -> int:

@@ -134,7 +134,7 @@ def test_swing_load_vectorised_path_equals_the_per_sample_one(monkeypatch, kw):
     derivatives to 1e-10, as the per-sample path; the exact Hessian within the per-sample
     path's forward differences (≈ 1e-8 relative: step √ε)."""
     load = SwingLoad(2, **kw)
-    assert load._batch is not None
+    assert load._use_batch(1, 0) and load._batch is not None
     n = load.n
     th, dth, ddth = _states(30, n, 4)
     w = np.random.default_rng(5).normal(size=(30, n))
