@@ -517,3 +517,50 @@ class AnalyticRnea(BatchRnea):
                     d2[k_][c] = im[k] / hs[k]
             base = tuple(x.reshape((m, N) + x.shape[1:])[0].real for x in out)
         return tuple(d2), base
+
+
+def measurements(Ns: Sequence[int] = (100, 300, 1000, 3000, 10000), repeats: int = 5) -> None:  # pragma: no cover
+    """Print the swing load's CPU time per sample [µs], per-sample Pinocchio against vectorised,
+    for torques, derivatives and the weighted Hessian (``python -m kamambare.mechanics.rnea_batch``;
+    medians of ``repeats``, one process: same-run ratios are the robust figures on a shared machine)."""
+    import time
+
+    from . import loads
+
+    load = loads.SwingLoad(2)
+    rng = np.random.default_rng(0)
+    names = ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N")
+    saved = [getattr(loads, k) for k in names]
+
+    def cpu(f, r):  # type: ignore[no-untyped-def]
+        ts = []
+        for _ in range(r):
+            t0 = time.process_time()
+            f()
+            ts.append(time.process_time() - t0)
+        return float(np.median(ts))
+
+    try:
+        for N in Ns:
+            th = np.array([0.0, 0.6, -2.17]) + 0.5 * rng.normal(size=(N, 3))
+            dth, ddth, w = rng.normal(size=(3, N, 3))
+            row = []
+            for thr in (10**12, 0):
+                for k in names:
+                    setattr(loads, k, thr)
+                D = load.derivatives(th, dth, ddth)
+                row.append([cpu(lambda: load.torques(th, dth, ddth), repeats) / N * 1e6,
+                            cpu(lambda: load.derivatives(th, dth, ddth), repeats) / N * 1e6,
+                            cpu(lambda: load.weighted_hessian(th, dth, ddth, w, base=D), repeats) / N * 1e6])
+            (a, b, c), (x, y, z) = row
+            print(f"N = {N:6d}: µs a sample, per-sample Pinocchio / vectorised: torques {a:.2f} / {x:.2f}, "
+                  f"derivatives {b:.2f} / {y:.2f}, weighted Hessian {c:.2f} / {z:.2f} (exact)")
+    finally:
+        for k, v in zip(names, saved):
+            setattr(loads, k, v)
+    with open("/proc/loadavg") as fh:
+        print(f"load average {fh.read().split()[0]} (shared machine: same-run ratios)")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    measurements()
