@@ -532,13 +532,13 @@ def measurements(Ns: Sequence[int] = (100, 300, 1000, 3000, 10000), repeats: int
     names = ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N")
     saved = [getattr(loads, k) for k in names]
 
-    def cpu(f, r):  # type: ignore[no-untyped-def]
+    def cpu(f, *args, **kw):  # type: ignore[no-untyped-def]
         ts = []
-        for _ in range(r):
+        for _ in range(repeats):
             t0 = time.process_time()
-            f()
+            f(*args, **kw)
             ts.append(time.process_time() - t0)
-        return float(np.median(ts))
+        return float(np.median(ts)) / args[0].shape[0] * 1e6
 
     try:
         for N in Ns:
@@ -549,9 +549,9 @@ def measurements(Ns: Sequence[int] = (100, 300, 1000, 3000, 10000), repeats: int
                 for k in names:
                     setattr(loads, k, thr)
                 D = load.derivatives(th, dth, ddth)
-                row.append([cpu(lambda: load.torques(th, dth, ddth), repeats) / N * 1e6,
-                            cpu(lambda: load.derivatives(th, dth, ddth), repeats) / N * 1e6,
-                            cpu(lambda: load.weighted_hessian(th, dth, ddth, w, base=D), repeats) / N * 1e6])
+                x = (th, dth, ddth)
+                row.append([cpu(load.torques, *x), cpu(load.derivatives, *x),
+                            cpu(load.weighted_hessian, *x, w, base=D)])
             (a, b, c), (x, y, z) = row
             print(f"N = {N:6d}: µs a sample, per-sample Pinocchio / vectorised: torques {a:.2f} / {x:.2f}, "
                   f"derivatives {b:.2f} / {y:.2f}, weighted Hessian {c:.2f} / {z:.2f} (exact)")
