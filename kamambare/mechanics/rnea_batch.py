@@ -299,8 +299,27 @@ def _apply(mass, h1, IO, x):  # type: ignore[no-untyped-def]
     _c3(w, h1, out[:3])  # −h1 × ω = ω × h1
     if mass is not None:
         out[:3] += mass * v
-    np.einsum("ij...,j...->i...", IO, w, out=out[3:])
+    ang = out[3:]
+    np.multiply(IO[:, 0], w[0], out=ang)  # IO ω, written out (einsum is slow on complex arrays)
+    ang += IO[:, 1] * w[1]
+    ang += IO[:, 2] * w[2]
     _c3(h1, v, out[3:], acc=True)
+    return out
+
+
+def _vec_const(R, x):  # type: ignore[no-untyped-def]
+    """R (3, 3, B) times a constant vector x (3,) → (3, B)."""
+    out = R[:, 0] * x[0]
+    out += R[:, 1] * x[1]
+    out += R[:, 2] * x[2]
+    return out
+
+
+def _mat_const(R, C):  # type: ignore[no-untyped-def]
+    """R (3, 3, B) times a constant matrix C (3, 3) → (3, 3, B)."""
+    out = np.empty(R.shape, R.dtype)
+    for k in range(3):
+        out[:, k] = _vec_const(R, C[:, k])
     return out
 
 
@@ -380,12 +399,12 @@ class AnalyticRnea(BatchRnea):
         for i in range(1, nj + 1):
             par, iv = self.parent[i], self.idx_v[i]
             c, s = cs[iv], sn[iv]
-            Rp = np.einsum("ijb,jk->ikb", R[par], self.Rpl[i])
+            Rp = _mat_const(R[par], self.Rpl[i])
             Ri = np.empty((3, 3, B), dt)
             Ri[:, 0] = c * Rp[:, 0] + s * Rp[:, 1]
             Ri[:, 1] = c * Rp[:, 1] - s * Rp[:, 0]
             Ri[:, 2] = Rp[:, 2]
-            pi = p[par] + np.einsum("ijb,j->ib", R[par], self.ppl[i])
+            pi = p[par] + _vec_const(R[par], self.ppl[i])
             u = Ri[:, 2]
             Si = np.concatenate((_c3(pi, u), u))
             v = vel[par] + Si * dq[iv]
@@ -394,19 +413,28 @@ class AnalyticRnea(BatchRnea):
                 a += _mcross(vel[par], Si) * dq[iv]
             # body inertia in the base frame: parameters m, m c, I_O (about the origin)
             m = self.mass[i]
-            com = pi + np.einsum("ijb,j->ib", Ri, self.lever[i])
-            Icw = np.einsum("ikb,lkb->ilb", np.einsum("ijb,jk->ikb", Ri, self.Ic[i]), Ri)
-            cc = (com * com).sum(axis=0)
-            IOi = Icw + m * (cc * np.eye(3)[:, :, None] - com[:, None] * com[None])
+            com = pi + _vec_const(Ri, self.lever[i])
+            T = _mat_const(Ri, self.Ic[i])
+            Icw = T[:, None, 0] * Ri[None, :, 0]  # R Ic Rᵀ = Σ_k (R Ic)[:, k] R[:, k]ᵀ
+            Icw += T[:, None, 1] * Ri[None, :, 1]
+            Icw += T[:, None, 2] * Ri[None, :, 2]
+            # I_O = Ic + m(|c|² 1 − c cᵀ)
+            IOi = Icw - m * (com[:, None] * com[None])
+            cc = m * _dot(com, com)
+            for k in range(3):
+                IOi[k, k] += cc
             hh = m * com
             # time derivatives (the body moves with v): ċ = v_lin + ω × c, İc = [ω]×Ic − Ic[ω]×,
-            # d(m(|c|²1 − c cᵀ))/dt = m(2 c·ċ 1 − ċ cᵀ − c ċᵀ)
+            # d(m(|c|²1 − c cᵀ))/dt = m(2 c·ċ 1 − ċ cᵀ − c ċᵀ): with P = [ω]×Ic − m ċ cᵀ,
+            # İ_O = P + Pᵀ + 2 m (c·ċ) 1
             w = v[3:]
             cdot = v[:3] + _c3(w, com)
-            WI = _c3(w[:, None], Icw)  # [ω]× Ic, column by column
-            IOd_i = WI + WI.transpose(1, 0, 2) + m * (
-                2 * (com * cdot).sum(axis=0) * np.eye(3)[:, :, None]
-                - cdot[:, None] * com[None] - com[:, None] * cdot[None])
+            P = _c3(w[:, None], Icw)  # [ω]× Ic, column by column
+            P -= m * (cdot[:, None] * com[None])
+            IOd_i = P + P.transpose(1, 0, 2)
+            cd = 2 * m * _dot(com, cdot)
+            for k in range(3):
+                IOd_i[k, k] += cd
             hmom = _apply(m, hh, IOi, v)
             f = _apply(m, hh, IOi, a) + _fcross(v, hmom)
             R[i], p[i], S[i], vel[i], acc[i] = Ri, pi, Si, v, a
