@@ -376,18 +376,20 @@ class AnalyticRnea(BatchRnea):
         ``cols`` (v-indices); ``gravity`` [m/s²] in place of the model's."""
         nj = self.nj
         g = self.gravity if gravity is None else gravity
-        B = q.shape[1]
-        dt = np.result_type(q.dtype, float)
-        cs, sn = np.cos(q), np.sin(q)
+        B = dq.shape[1]
+        # q: (nv, B), or a list of nv rows of which one may be complex (a complex step): the bodies
+        # before that joint then stay real, the arithmetic turning complex where it reaches them
+        dt = np.result_type(*[x.dtype for x in q], float)
+        cs, sn = [np.cos(x) for x in q], [np.sin(x) for x in q]
         R: list = [None] * (nj + 1)
         p: list = [None] * (nj + 1)
         S: list = [None] * (nj + 1)
         vel: list = [None] * (nj + 1)
         acc: list = [None] * (nj + 1)
         R[0] = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, B))
-        p[0] = np.zeros((3, B), dt)
-        vel[0] = np.zeros((6, B), dt)
-        acc[0] = np.zeros((6, B), dt)
+        p[0] = np.zeros((3, B))
+        vel[0] = np.zeros((6, B))
+        acc[0] = np.zeros((6, B))
         acc[0][:3] = -g[:, None]
         F: list = [None] * (nj + 1)
         H: list = [None] * (nj + 1)
@@ -400,7 +402,7 @@ class AnalyticRnea(BatchRnea):
             par, iv = self.parent[i], self.idx_v[i]
             c, s = cs[iv], sn[iv]
             Rp = _mat_const(R[par], self.Rpl[i])
-            Ri = np.empty((3, 3, B), dt)
+            Ri = np.empty((3, 3, B), np.result_type(c, Rp))
             Ri[:, 0] = c * Rp[:, 0] + s * Rp[:, 1]
             Ri[:, 1] = c * Rp[:, 1] - s * Rp[:, 0]
             Ri[:, 2] = Rp[:, 2]
@@ -493,13 +495,18 @@ class AnalyticRnea(BatchRnea):
     def derivatives(self, Q, V, A, active: Sequence[int]):  # type: ignore[no-untyped-def]
         return self._run_analytic(Q, V, A, tuple(active), float)
 
-    def _run_analytic(self, Q, V, A, active, dtype, gravity=None):  # type: ignore[no-untyped-def]
+    def _run_analytic(self, Q, V, A, active, dtype, gravity=None, step=None):  # type: ignore[no-untyped-def]
+        """The closed form over blocks of samples; ``step`` = (v-index, h): q of that joint + i h."""
         N, nv, n = Q.shape[0], self.nv, len(active)
         tau = np.empty((N, nv), dtype)
         D = [np.empty((N, nv, n), dtype) for _ in range(3)]
         for lo in range(0, N, BLOCK):
             hi = min(N, lo + BLOCK)
-            out = self._analytic(Q[lo:hi].T, V[lo:hi].T, A[lo:hi].T, active, gravity)
+            q = Q[lo:hi].T
+            if step is not None:
+                q = list(q)
+                q[step[0]] = q[step[0]] + 1j * step[1]
+            out = self._analytic(q, V[lo:hi].T, A[lo:hi].T, active, gravity)
             tau[lo:hi] = out[0].T
             for k in range(3):
                 D[k][lo:hi] = out[1 + k].transpose(2, 0, 1)
@@ -514,7 +521,8 @@ class AnalyticRnea(BatchRnea):
         derivatives by it are the gravity part (v = a = 0) of τ and ∂τ/∂q at the gravity
         g' = −u × g (u its axis), M and ∂τ/∂q̇ none — one real pass, none when g ∥ u.  The other
         joints by complex step through the closed form (q_c + i h, h = 1e-30·(1 + max|q_c|):
-        exact to round-off, no subtraction), all in one complex pass over n·N samples."""
+        exact to round-off, no subtraction), one pass each, in which the bodies before joint c
+        stay in real arithmetic."""
         active = tuple(active)
         n, N, nv = len(active), Q.shape[0], self.nv
         jid = {self.idx_v[j]: j for j in range(1, self.nj + 1)}
@@ -530,20 +538,14 @@ class AnalyticRnea(BatchRnea):
                 t, Dq, _, _ = self._run_analytic(Q, zero, zero, active, float, gravity=g1)
                 d2[0][c], d2[1][c] = t, Dq
         base = None
-        if rest:
-            m = len(rest)
-            hs = COMPLEX_STEP * (1.0 + np.abs(Q[:, [active[c] for c in rest]]).max(axis=0))
-            Qc = np.repeat(Q[None].astype(complex), m, axis=0)
-            for k, c in enumerate(rest):
-                Qc[k, :, active[c]] += 1j * hs[k]
-            Vn = np.broadcast_to(V, (m,) + V.shape).reshape(m * N, -1)
-            An = np.broadcast_to(A, (m,) + A.shape).reshape(m * N, -1)
-            out = self._run_analytic(Qc.reshape(m * N, -1), Vn, An, active, complex)
+        for c in rest:
+            iv = active[c]
+            h = COMPLEX_STEP * (1.0 + float(np.abs(Q[:, iv]).max()))
+            out = self._run_analytic(Q, V, A, active, complex, step=(iv, h))
             for k_, x in enumerate(out):
-                im = x.imag.reshape((m, N) + x.shape[1:])
-                for k, c in enumerate(rest):
-                    d2[k_][c] = im[k] / hs[k]
-            base = tuple(x.reshape((m, N) + x.shape[1:])[0].real for x in out)
+                d2[k_][c] = x.imag / h
+            if base is None:
+                base = tuple(x.real for x in out)
         return tuple(d2), base
 
 
