@@ -35,15 +35,15 @@ G0 = 9.81
 
 #: Sample counts from which :class:`RneaLoad` evaluates all samples at once
 #: (:mod:`kamambare.mechanics.rnea_batch`) instead of one Pinocchio call a sample: where the
-#: vectorised pass was measured faster on the swing leg (README, Speed → Figures; under load, CPU
-#: time per sample, per-sample Pinocchio against vectorised: torques 3.1 / 5.8 µs at N = 100,
-#: 3.3 / 2.1 at 300, 2.3 / 0.56 at 8192; derivatives 7.0 / 7.5 at 10³, 7.5 / 6.9 at 3·10³,
-#: 7.4 / 4.9 at 8192; the weighted Hessian, finite differences of Pinocchio's derivatives against
-#: the exact complex step, 32 / 45 at 10³, 33 / 36 at 8192).  0 forces the vectorised path, a
-#: huge value the per-sample one.
+#: vectorised pass was measured faster on the swing leg (``python -m kamambare.mechanics.rnea_batch``,
+#: CPU µs a sample, per-sample / vectorised, under load, ranges of 3 runs: torques 1.8–3.1 / 3.8–8.3
+#: at N = 100, 1.5–2.8 / 0.7–1.2 at 10³, 1.5–2.5 / 0.6–0.7 at 10⁴; derivatives 4.0–6.1 / 5.6–8.5 at
+#: 10³, 4.5–5.6 / 3.6–5.9 at 3·10³, 4.1–5.7 / 2.8–3.7 at 10⁴; the weighted Hessian, forward
+#: differences of Pinocchio's derivatives / exact, 15–19 / 21–29 at 10³, 15–19 / 14–21 at 3·10³,
+#: 14–19 / 13–17 at 10⁴).  0 forces the vectorised path, a huge value the per-sample one.
 BATCH_TORQUES_MIN_N = 300
 BATCH_DERIVATIVES_MIN_N = 2000
-BATCH_HESSIAN_MIN_N = 2000
+BATCH_HESSIAN_MIN_N = 4000
 
 
 @runtime_checkable
