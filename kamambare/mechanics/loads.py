@@ -15,7 +15,9 @@ accelerations [rad/s²], torques [N m], all joint side.
   torques (e.g. support stages), by central differences, time-locally.
 * :class:`RneaLoad` is a leg (any URDF tree) on a fixed base through
   Pinocchio's RNEA, with exact first derivatives from
-  ``pin.computeRNEADerivatives``; :func:`SwingLoad` builds it for a Kamambaré leg.
+  ``pin.computeRNEADerivatives``, or, from ``BATCH_*_MIN_N`` samples on, through the vectorised
+  RNEA of :mod:`kamambare.mechanics.rnea_batch` (all samples at once, its derivatives in closed
+  form, the weighted Hessian exact); :func:`SwingLoad` builds it for a Kamambaré leg.
 """
 
 from __future__ import annotations
@@ -175,7 +177,10 @@ class RneaLoad(FiniteDifferenceDerivatives):
     ``gravity`` [m/s²] given in the base frame (default −9.81 ẑ).  Exact
     derivatives: ``pin.computeRNEADerivatives`` (∂τ/∂θ̈ is the mass matrix,
     symmetrised from Pinocchio's upper triangle).  ``full_torques`` also
-    gives the locked joints' holding torques.
+    gives the locked joints' holding torques.  ``torques``, ``derivatives`` and
+    ``weighted_hessian`` switch to all samples at once (``rnea_batch``, on the model with the
+    locked joints merged into their bodies) from ``BATCH_TORQUES_MIN_N``,
+    ``BATCH_DERIVATIVES_MIN_N`` and ``BATCH_HESSIAN_MIN_N`` samples, where every joint is revolute.
     """
 
     def __init__(
@@ -330,6 +335,8 @@ class RneaLoad(FiniteDifferenceDerivatives):
         velocity-dependent forces, which RNEA's is), in place of n more passes perturbing θ̇;
         the θ–θ̇ and θ̈ blocks by symmetry.  The θ̇-perturbed passes this replaces gave the
         same Hessian to the differences' O(h) (``tests/optimise/test_coupled.py``).
+        From ``BATCH_HESSIAN_MIN_N`` samples on the θ columns are exact instead: ∂/∂θ_c of the
+        vectorised closed-form derivatives by complex step (``rnea_batch``), the rest as above.
         """
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)

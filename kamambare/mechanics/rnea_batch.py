@@ -1,25 +1,27 @@
-"""RNEA over many samples at once, with exact forward-mode first derivatives (numpy).
+"""RNEA over many samples at once, with exact first derivatives (numpy).
 
 Pinocchio's Python API evaluates one configuration a call (≈ 4.7 µs a sample a pass for the
 swing leg, most of it the call itself) and has no batched derivatives and no second derivatives.
-:class:`BatchRnea` is the recursive Newton–Euler algorithm of a fixed-base tree of revolute joints
+This module is the recursive Newton–Euler algorithm of a fixed-base tree of revolute joints
 (thesis (4.1)–(4.4), (4.19)–(4.25); Featherstone's RNEA, as ``pin.rnea`` computes it) written over
 arrays whose last axis is the sample, so that one pass costs a fixed number of numpy operations
 whatever N is.  The model — joint placements, axes, inertias, gravity — is read from the Pinocchio
-model once.
+model once (later changes to it are not seen).
 
-First derivatives are exact by forward mode (a tangent recursion of RNEA): every spatial quantity
-carries *lanes* — lane 0 its value, then one lane per direction ∂/∂θ_b, ∂/∂θ̇_b, ∂/∂θ̈_b of the
-chosen joints b — and every product is differentiated by the product rule, so the lanes of τ are
-∂τ/∂θ, ∂τ/∂θ̇ and ∂τ/∂θ̈ = M exactly (to round-off).  The recursion is written for real or complex
-arrays: :meth:`BatchRnea.dtheta_derivatives` runs it at θ + i h e_c (complex step, h = 1e-30·…),
-whose imaginary parts are the derivatives of every lane with respect to θ_c without subtraction
-error — the second derivatives the coupled SQP's Hessian needs.
+* :class:`BatchRnea`: the recursion in the joints' frames, each quantity with *lanes* — lane 0 its
+  value, then one lane per direction ∂/∂θ_b, ∂/∂θ̇_b, ∂/∂θ̈_b of chosen joints (forward mode: every
+  product by the product rule).  Its one-lane pass is the vectorised torques; its derivatives
+  (9 lanes, slower than Pinocchio's per-sample call here) are kept as an independent second
+  implementation that the tests hold the closed form to.
+* :class:`AnalyticRnea`: the first derivatives in closed form in the base frame (its docstring),
+  ≈ 1.5× cheaper a sample than Pinocchio's call at N = 10⁴; and, by complex step through that
+  closed form (q_c + i h: the imaginary parts are ∂/∂q_c of every derivative, exact to round-off,
+  no subtraction), the second derivatives the coupled SQP's Hessian needs.
 
 Frames: every joint frame is turned once (a constant rotation Q_i with Q_i e_z = u_i, the joint's
 unit axis u_i) so that each joint rotates about its own z axis; the placements and inertias are
 re-expressed in those frames (τ_i = u_i · n_i = e_z · n_i' is unchanged).  Spatial vectors are
-Pinocchio's order, motions [v; ω], forces [f; n]; arrays are (6, lanes, samples).
+Pinocchio's order, motions [v; ω], forces [f; n].
 
 Supported: joints of one degree of freedom that are revolute (``JointModelRX/RY/RZ``,
 ``JointModelRevoluteUnaligned``) on a fixed base; :func:`supports` says whether a model is one
@@ -39,7 +41,7 @@ _REVOLUTE = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0),
 #: Complex-step size relative to (1 + |θ|): far below round-off of θ, far above underflow.
 COMPLEX_STEP = 1e-30
 
-#: Samples per block: the working arrays of one block stay in cache (measured: 1024–4096 alike).
+#: Samples per block: the working arrays of one block stay in cache (measured 256–10⁴: 2048–4096 best).
 BLOCK = 2048
 
 
@@ -235,22 +237,6 @@ class BatchRnea:
         n = len(active)
         t = self._run(Q, V, A, tuple(active))
         return t[:, :, 0], t[:, :, 1:1 + n], t[:, :, 1 + n:1 + 2 * n], t[:, :, 1 + 2 * n:]
-
-    def dtheta_derivatives(self, Q, V, A, active: Sequence[int]):  # type: ignore[no-untyped-def]
-        """Second derivatives by complex step: (n, N, nv, L) ∂(τ lanes)/∂q_c for each active c.
-
-        Entry [c, j, a, ℓ] is ∂/∂q_c of lane ℓ of τ_a at sample j (lane 0: ∂τ_a/∂q_c; lanes as in
-        :meth:`derivatives`, offset by 1).  Also returns the real lanes (N, nv, L) at the point."""
-        active = tuple(active)
-        n, N = len(active), Q.shape[0]
-        hs = COMPLEX_STEP * (1.0 + np.abs(Q[:, list(active)]).max(axis=0))  # (n,)
-        Qc = np.repeat(Q[None].astype(complex), n, axis=0)  # (n, N, nv)
-        for c, iv in enumerate(active):
-            Qc[c, :, iv] += 1j * hs[c]
-        Vn = np.broadcast_to(V, (n,) + V.shape).reshape(n * N, -1)
-        An = np.broadcast_to(A, (n,) + A.shape).reshape(n * N, -1)
-        t = self._run(Qc.reshape(n * N, -1), Vn, An, active, complex).reshape(n, N, self.nv, -1)
-        return t.imag / hs[:, None, None, None], t[0].real
 
 
 # ==============================================================================================
