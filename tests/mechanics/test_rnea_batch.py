@@ -181,7 +181,7 @@ def test_exact_hessian_equals_central_differences_of_the_exact_derivatives(monke
 def test_sqp_swing_energy_equal_on_both_paths(monkeypatch):
     """The coupled SQP of the leg-2 swing (J_m = 5e-6) at N = 100 and 1000 with the load's
     vectorised path forced on and forced off (the per-sample path, main's code): the same Joule
-    loss to 1e-9 relative."""
+    loss to 1e-9 relative; with link 3 5 % heavier (on the vectorised path) it differs by > 1e-4."""
     from optimiser_swing import swing_problem
 
     from kamambare.optimise.coupled import solve_coupled
@@ -195,6 +195,10 @@ def test_sqp_swing_energy_equal_on_both_paths(monkeypatch):
             assert sol.converged
             res.append(sol.energy.joule_J)
         assert res[1] == pytest.approx(res[0], rel=1e-9), (N, res)
+        if N == 100:
+            heavy = loads.RneaLoad(_model(heavier=0.05), SwingLoad(2).joint_names)
+            bad = solve_coupled(swing_problem(J_m=5e-6, N=N), heavy).energy.joule_J
+            assert abs(bad - res[0]) > 1e-4 * res[0]
 
 
 @pytest.mark.parametrize("friction", [False, True])
