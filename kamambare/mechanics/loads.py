@@ -336,7 +336,8 @@ class RneaLoad(FiniteDifferenceDerivatives):
         the θ–θ̇ and θ̈ blocks by symmetry.  The θ̇-perturbed passes this replaces gave the
         same Hessian to the differences' O(h) (``tests/optimise/test_coupled.py``).
         From ``BATCH_HESSIAN_MIN_N`` samples on the θ columns are exact instead: ∂/∂θ_c of the
-        vectorised closed-form derivatives by complex step (``rnea_batch``), the rest as above.
+        vectorised closed-form derivatives by complex step (``rnea_batch``), the rest as above
+        (``step`` and ``base`` are then not used).
         """
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
