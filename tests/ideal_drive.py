@@ -1,23 +1,36 @@
-"""The packaged default scenario with the thesis's ideal drive (``[drive] ideal = true``, for the
-tests that plan a whole cycle and are not about the drive: the drive model's own solves add a
-second SQP to every stage) or with the RS-540 / 70103 drive (an empty ``[drive]``), whichever the
-packaged file says (README, "The drive")."""
+"""The default cycle with the thesis's ideal drive (``[drive] ideal = true``, stage I on the uniform grid,
+IV (l=1), IV (l=3) at the ``[optimizer]`` N: ``examples/ideal-cycle.toml``, the packaged default of before
+the drive), for the tests that plan a whole cycle or a stage and are not about the drive: the drive
+model's own solves add a second SQP to every stage and its grid (stage I's adaptive onset window, IV at
+N = 400) several plans, ≈ 6-8x the ideal cycle's CPU time; and their expected figures were measured on
+the ideal cycle.  Or with the RS-540 / 70103 drive (an empty ``[drive]``), the packaged default's (README,
+"The drive")."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-from kamambare.gait.scenario import default_scenario_text
+from kamambare.gait.scenario import Scenario, default_scenario_text, parse_scenario
+
+#: the lines of the packaged default that put it on the drive's grid (stage I's onset window, IV at N = 400),
+#: each marked "# under the drive" by kamambare/gait/walk_design.py
+_DRIVE_GRID = re.compile(r'(?m)^(grid = "adaptive"|N = \d+) +# under the drive.*\n')
 
 
 def ideal_drive_text(text: str | None = None) -> str:
     """``text`` (default: the packaged default scenario) with its ``[drive]`` section replaced by
-    ``ideal = true``."""
+    ``ideal = true`` and the lines that put it on the drive's grid removed (the ideal cycle's grid:
+    stage I uniform, IV at the [optimizer] N)."""
     text = default_scenario_text() if text is None else text
     out, k = re.subn(r"(?ms)^\[drive\].*?(?=^\[)", "[drive]\nideal = true\n\n", text, count=1)
     assert k == 1, "the scenario has no [drive] section"
-    return out
+    return _DRIVE_GRID.sub("", out)
+
+
+def ideal_scenario() -> Scenario:
+    """The parsed :func:`ideal_drive_text` (= examples/ideal-cycle.toml: tests/gait/test_ideal_example.py)."""
+    return parse_scenario(ideal_drive_text(), "<ideal default>")
 
 
 def write_ideal_drive_scenario(directory: Path) -> Path:
@@ -28,7 +41,7 @@ def write_ideal_drive_scenario(directory: Path) -> Path:
 
 def real_drive_text(text: str | None = None) -> str:
     """``text`` (default: the packaged default scenario) with its ``[drive]`` section emptied: the
-    RS-540 / 70103 drive of DriveParams's defaults."""
+    RS-540 / 70103 drive of DriveParams's defaults (the grid lines of ``text`` kept)."""
     text = default_scenario_text() if text is None else text
     out, k = re.subn(r"(?ms)^\[drive\].*?(?=^\[)", "[drive]\n\n", text, count=1)
     assert k == 1, "the scenario has no [drive] section"

@@ -34,10 +34,12 @@ def capture(module: Any, name: str, run: Callable[[], Any]) -> tuple[Any, ...]:
 
 def stage_one_at(N: int) -> tuple[Any, Any]:
     """(problem, load) of stage I of the default cycle (grasp contact) at ``N`` intervals."""
+    from ideal_drive import ideal_drive_text
+
     import kamambare.gait.stage as stage_mod
     from kamambare.gait import plan_cycle
-    from kamambare.gait.scenario import default_scenario_text, parse_scenario
+    from kamambare.gait.scenario import parse_scenario
 
-    text = re.sub(r"(?m)^N = \d+", f"N = {N}", default_scenario_text(), count=1)
+    text = re.sub(r"(?m)^N = \d+", f"N = {N}", ideal_drive_text(), count=1)
     problem, load = capture(stage_mod, "solve_stage", lambda: plan_cycle(parse_scenario(text), jobs=1))[:2]
     return problem, load

@@ -17,6 +17,7 @@ import types
 from pathlib import Path
 
 import pytest
+from ideal_drive import ideal_drive_text
 
 from kamambare import cli
 from kamambare.errors import InfeasibleError
@@ -201,9 +202,9 @@ def test_replay_subcommand_rewrites_the_page(tmp_path, fake_planner):
 
 
 def _unreachable_text() -> str:
-    """The default scenario with its first swing target moved 4 m away."""
+    """The ideal cycle (tests/ideal_drive.py: the command line is the subject) with its first swing target moved 4 m away."""
     text, n = re.subn(r"grip_target = \[[^\]]*\]", "grip_target = [3.0, 3.0, 0.0]",
-                      default_scenario_text(), count=1)
+                      ideal_drive_text(), count=1)
     assert n == 1
     return text
 
@@ -223,8 +224,8 @@ def test_limits_too_tight(tmp_path):
     """Real planner: 10 mA cannot hold the platform, whatever t_f → exit 3 naming the bound.
 
     (t_f may not grow: t_f_max_factor = 1.  A planner that needs more than 5 minutes to
-    find out fails this test.)"""
-    text = re.sub(r"I_max_support_A = [0-9.]+", "I_max_support_A = 0.01", default_scenario_text())
+    find out fails this test.  The ideal cycle: the limit check is the subject, not the drive.)"""
+    text = re.sub(r"I_max_support_A = [0-9.]+", "I_max_support_A = 0.01", ideal_drive_text())
     text = re.sub(r"I_max_swing_A = [0-9.]+", "I_max_swing_A = 0.01", text)
     text = re.sub(r"t_f_max_factor = [0-9.]+", "t_f_max_factor = 1.0", text)
     s = write_scenario(tmp_path, text)
@@ -238,7 +239,8 @@ def test_limits_too_tight(tmp_path):
 
 
 def test_full_plan_of_the_default_scenario(tmp_path):
-    """Real planner: the default cycle plans, every stage converged, complete output."""
+    """Real planner: the default cycle (the RS-540 / 70103 drive, stage I's adaptive onset window: the one
+    end-to-end command-line test of the packaged default) plans, every stage converged, complete output."""
     p = run("plan", "--out", "out", cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     out = tmp_path / "out"

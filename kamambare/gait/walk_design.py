@@ -204,11 +204,11 @@ tracking_margin = 0.03    # the plan keeps each wrench row within 3 % of its bou
 thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque over the squeeze E1-E3 | "least_force"
 
 [drive]              # battery -> H-bridge PWM -> RS-540 -> Tamiya 70103 -> joint (kamambare/mechanics/drive.py)
-ideal = true         # for now the thesis's lossless drive: under the RS-540 / 70103 drive (delete this line; the values below
-                     # are its defaults) 6 of 8 stages are within the grid tolerance here (0.02-0.90 %), stage I not (4.5 %)
-                     # nor IV (l=1), IV (l=3) (1.16 %, 1.15 %); with stage I on an onset window (grid = "adaptive": the planner
-                     # puts half of N in 38.57-39.19 s, at the dash's onset) and IV at N = 400 every stage is (examples/drive-cycle.toml),
-                     # but the cycle then plans > 3x slower than with the ideal drive (README, "The drive", stage I's grid convergence)
+# the RS-540 / 70103 drive (no `ideal = true`): its defaults, listed below. `ideal = true` here, or no [drive]
+# section at all, plans with the thesis's lossless drive (regeneration credited through a lossless bridge):
+# examples/ideal-cycle.toml is this file with it (and stage I, IV back on the ideal drive's grid). Under the drive
+# stage I is on an onset window (grid = "adaptive") and IV at N = 400 so that every stage is within the grid
+# tolerance; the cycle then plans ≈ 6-8x slower than with the ideal drive (README, "The drive")
 # efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
 # efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking
 # coulomb_Nm = 0.0               # beta of (4.26) at the joint: the thesis gives no value (the gears' friction is in the efficiencies)
@@ -242,6 +242,7 @@ kind = "support"
 grounded = [1, 3]
 t_f = 40.0
 platform_target = {PI}   # {s_max} m across the 1-3 diagonal; the body rises to {h_max:.4f} m
+grid = "adaptive"    # under the drive: N/2 plans place half of N at the dash's onset (38.57-39.19 s; README, "The drive": an adaptive onset window)
 
 [[stages]]
 name = "II (l=2)"
@@ -291,6 +292,7 @@ leg = 1
 grounded = [2, 4]
 t_f = 60.0
 grip_target = {l1}
+N = 400              # under the drive: 1.15 % from N/2 at N = 200, 0.17 % at 400 (README, "The drive")
 
 [[stages]]
 name = "IV (l=3)"
@@ -299,6 +301,7 @@ leg = 3
 grounded = [1, 2, 4]
 t_f = 60.0
 grip_target = {l3}
+N = 400              # under the drive: 1.15 % from N/2 at N = 200, 0.17 % at 400 (README, "The drive")
 
 [notes]
 deviations = [

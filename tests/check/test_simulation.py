@@ -10,19 +10,19 @@ overshoot it), the Joule loss within 2 %.  The same loop with the load term of t
 
 import numpy as np
 import pytest
+from ideal_drive import ideal_scenario
 
 from kamambare import gait
+from kamambare.check.simulation_report import checks
 from kamambare.gait.planner import build_walk
-from kamambare.gait.scenario import default_scenario
 from kamambare.mechanics.drive import DriveParams
 from kamambare.mechanics.simulation import SimulationSettings, simulate_stage, stage_plan
 from kamambare.output.results import build_results
-from kamambare.check.simulation_report import checks
 
 
 @pytest.fixture(scope="module")
 def stage_one():
-    sc = default_scenario()
+    sc = ideal_scenario()
     ctx = gait.WalkContext.from_scenario(sc)
     stage = build_walk(sc)[0]
     res, _ = stage.plan(ctx, gait.initial_state(ctx))
@@ -62,7 +62,7 @@ def test_planned_to_the_bound_the_simulated_wrench_overshoots_it():
     end of the stroke's dash, measured) — over the check's 1 % slack: the check can fail."""
     import dataclasses
 
-    sc = default_scenario()
+    sc = ideal_scenario()
     # at N = 100, where it was measured (at the default N = 200 the overshoot is 1.0076: still past
     # the bound, within the check's 1 % slack)
     sc = dataclasses.replace(sc, contact=dataclasses.replace(sc.contact, tracking_margin=0.0),
@@ -128,7 +128,7 @@ def graded_stage_one():
 
     from kamambare.optimise.time_grid import TimeGrid
 
-    sc = default_scenario()
+    sc = ideal_scenario()
     sc = dataclasses.replace(sc, drive=DriveParams.ideal(), optimizer=dataclasses.replace(sc.optimizer, grid_check=False),
                              stages=tuple(dataclasses.replace(st, N=100, grid=TimeGrid.parse([[0.9, 0.5], [0.1, 0.5]]))
                                           if st.name == "I" else st for st in sc.stages))

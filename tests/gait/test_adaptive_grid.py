@@ -11,7 +11,7 @@
   naming the key and the stage.
 * Stage I of the default scenario (ideal drive) at N = 200 on the adaptive grid agrees with the uniform
   N = 800 plan to 1e-3 (−0.010 %), where the uniform N = 200 plan does not (+0.17 %).
-* Stage I of the drive cycle through the planner (at a small N, for speed): the derived grid is the
+* Stage I of the default cycle (the drive) through the planner (at a small N, for speed): the derived grid is the
   plan's, the grid check's reference is the last window plan, results.json records it and the note
   gives a grid that re-parses to the same one.
 """
@@ -26,11 +26,16 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from ideal_drive import ideal_scenario
 
 from kamambare.errors import InputError, NotConvergedError, ScenarioError
 from kamambare.gait import grid as G
 from kamambare.gait.planner import _plan_stage, stage_with_start
-from kamambare.gait.scenario import default_scenario, load_scenario, parse_scenario
+from kamambare.gait.scenario import (
+    default_scenario,
+    default_scenario_text,
+    parse_scenario,
+)
 from kamambare.mechanics.drive import DriveParams
 from kamambare.mechanics.motor import zoh_intervals
 from kamambare.optimise.time_grid import ADAPTIVE, UNIFORM, TimeGrid
@@ -126,7 +131,7 @@ def test_derived_grids_have_their_boundaries_on_nodes_of_half_N_and_double(N: in
 
 
 def test_adaptive_is_a_scenario_key_and_bad_values_are_exit_2() -> None:
-    text = (ROOT / "examples" / "drive-cycle.toml").read_text()
+    text = default_scenario_text()
     hand = 'grid = [[0.96, 0.25], [0.015, 0.5], [0.025, 0.25]]'
     assert hand in text or 'grid = "adaptive"' in text
     base = text.replace(hand, 'grid = "adaptive"')
@@ -152,11 +157,11 @@ def test_adaptive_is_a_scenario_key_and_bad_values_are_exit_2() -> None:
 
 
 def test_an_adaptive_stage_through_the_planner_records_its_grid() -> None:
-    """Stage I of the drive cycle at N = 64 (for speed; measured 6.4 s CPU under load): the derived grid
+    """Stage I of the default cycle (the RS-540 / 70103 drive) at N = 64 (for speed; measured 6.4 s CPU under load): the derived grid
     is the plan's, its N/2 plan (the last level's) is the grid check's reference, the record and the
     note say how to plan it by hand.  (At N = 64 the N/2 windows are too coarse to find the onset the
     fine grids converge to: 10.197 J against 9.570 J at N = 200; README, "An adaptive onset window".)"""
-    ex = load_scenario(ROOT / "examples" / "drive-cycle.toml")
+    ex = default_scenario()
     sc = replace(ex, stages=tuple(replace(s, N=64, grid=ADAPTIVE) if s.name == "I" else s for s in ex.stages))
     ctx, stage, start = stage_with_start(sc, "I")
     res, _ = _plan_stage(ctx, stage, start)
@@ -176,12 +181,12 @@ def test_an_adaptive_stage_through_the_planner_records_its_grid() -> None:
 
 
 def test_an_adaptive_stage_agrees_with_a_fine_uniform_reference() -> None:
-    """Stage I of the default scenario (ideal drive; its optimum holds and then moves in the last ≈ 3 s)
+    """Stage I of the ideal cycle (tests/ideal_drive.py; its optimum holds and then moves in the last ≈ 3 s)
     at N = 200 on grid = "adaptive", through the planner with its grid check, against the same stage on
     the uniform grid at N = 800 (Δt = 0.05 s).  Measured (under load): adaptive 26.93781 J (estimate
     0.042 %, 4.6 s CPU), uniform N = 800 26.94059 J (1.6 s), uniform N = 200 26.98562 J: the adaptive grid
     within 1e-3 of the fine reference (−0.010 %), the uniform one at the same N not (+0.167 %)."""
-    base = default_scenario()
+    base = ideal_scenario()
 
     def stage_I(N: int, grid, check: bool = True):  # type: ignore[no-untyped-def]
         sc = replace(base, optimizer=replace(base.optimizer, grid_check=check),
@@ -199,6 +204,8 @@ def test_an_adaptive_stage_agrees_with_a_fine_uniform_reference() -> None:
     assert abs(G.joule(res) - ref) / ref < 1e-3 < abs(uniform - ref) / ref
 
 
-def test_default_scenario_is_unchanged() -> None:
-    assert default_scenario().optimizer.grid is UNIFORM
-    assert all(s.grid is None or s.grid == UNIFORM for s in default_scenario().stages)
+def test_the_default_scenario_is_adaptive_on_stage_I_only() -> None:
+    sc = default_scenario()
+    assert sc.optimizer.grid is UNIFORM
+    assert [s.name for s in sc.stages if s.grid is ADAPTIVE] == ["I"]
+    assert all(s.grid is None or s.grid == UNIFORM for s in sc.stages if s.name != "I")

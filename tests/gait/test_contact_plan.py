@@ -1,12 +1,13 @@
 """A plan that needs more gripper wrench than the grasp allows stops with exit 3, naming
 the stage, the leg, the component and by how much, and writes nothing."""
 
+from ideal_drive import ideal_drive_text
+
 from kamambare import cli
-from kamambare.gait.scenario import default_scenario_text
 
 
 def test_too_weak_a_grasp_is_exit_3_and_writes_nothing(tmp_path, capsys):
-    text = default_scenario_text()
+    text = ideal_drive_text()
     start = text.index("bending_Nm = ")
     end = text.index("\n", start)
     f = tmp_path / "weak.toml"

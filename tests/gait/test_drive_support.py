@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from ideal_drive import real_drive_text
+from ideal_drive import ideal_drive_text, real_drive_text
 from stage_capture import capture
 
 import kamambare.gait.stage as stage_mod
@@ -33,7 +33,8 @@ N = 40
 @pytest.fixture(scope="module")
 def stage_one():
     """(problem, load, drive, solve) of stage I as the planner poses it at N = 40."""
-    text = re.sub(r"(?m)^N = \d+", f"N = {N}", real_drive_text(default_scenario_text()), count=1)
+    # on the uniform grid (the ideal cycle's: the solve under the drive, not stage I's onset window, is the subject)
+    text = re.sub(r"(?m)^N = \d+", f"N = {N}", real_drive_text(ideal_drive_text()), count=1)
     sc = parse_scenario(text)
     assert sc.drive == DriveParams()  # the RS-540 / 70103 drive
     ctx = WalkContext.from_scenario(sc)

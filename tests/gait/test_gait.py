@@ -10,16 +10,17 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from ideal_drive import ideal_drive_text, ideal_scenario
 
 from kamambare.errors import InfeasibleError, UnreachableError
 from kamambare.gait import WalkContext, initial_state, place_gripper, plan_cycle
-from kamambare.gait.scenario import default_scenario, default_scenario_text, parse_scenario
+from kamambare.gait.scenario import parse_scenario
 from kamambare.robot.model import JOINT_NAMES, URDF_PATH, build_robot_model, leg_index
 
 
 @pytest.fixture(scope="module")
 def plan():
-    scenario = default_scenario()
+    scenario = ideal_scenario()
     return scenario, plan_cycle(scenario, jobs=2)  # stages planned in two worker processes
 
 
@@ -164,7 +165,7 @@ def test_support_stages_have_two_independent_joints_and_dependents(plan):
 
 
 def _scenario_with(text_old: str, text_new: str):
-    text = default_scenario_text()
+    text = ideal_drive_text()
     assert text_old in text
     return parse_scenario(text.replace(text_old, text_new, 1), source="edited default")
 
@@ -186,9 +187,9 @@ def test_a_stage_whose_predecessor_ended_off_its_planned_start_is_planned_again(
     planned again from where its predecessor actually ended, and the motion joins exactly."""
     import dataclasses
 
-    import kamambare.gait as gait
+    from kamambare import gait
 
-    scenario = default_scenario()
+    scenario = ideal_scenario()
     short = dataclasses.replace(scenario, stages=scenario.stages[:2])
     monkeypatch.setattr(gait.planner, "CONTINUITY_TOL", -1.0)
     said = []
@@ -209,7 +210,7 @@ def test_an_error_in_a_worker_arrives_with_its_stage_and_context():
 
 
 def test_unreachable_platform_target_names_stage_and_distance():
-    sc = default_scenario()
+    sc = ideal_scenario()
     # stage I: ask for 0.5 m across the diagonal instead of 0.13 m
     old = sc.stages[0].platform_target
     new = (sc.start.platform_position[0] + 0.35, sc.start.platform_position[1] + 0.35)
@@ -219,7 +220,7 @@ def test_unreachable_platform_target_names_stage_and_distance():
 
 
 def test_inconsistent_grip_target_names_leg_and_nearest_placement():
-    sc = default_scenario()
+    sc = ideal_scenario()
     ctx = WalkContext.from_scenario(sc)
     state = initial_state(ctx)
     target = np.asarray(sc.stages[1].grip_target) + np.array([0.05, 0.0, 0.0])
@@ -228,7 +229,7 @@ def test_inconsistent_grip_target_names_leg_and_nearest_placement():
 
 
 def test_start_grip_that_cannot_be_held_is_an_input_location():
-    sc = default_scenario()
+    sc = ideal_scenario()
     g = sc.start.grips[0]
     bad = _scenario_with(f"leg1 = [{g[0]!r}, {g[1]!r}, {g[2]!r}]", f"leg1 = [{g[0] + 0.2!r}, {g[1]!r}, {g[2]!r}]")
     with pytest.raises(InfeasibleError, match=r"start\.grips\.leg1"):

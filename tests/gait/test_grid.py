@@ -6,9 +6,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
+from ideal_drive import ideal_scenario
 
 from kamambare.gait.grid import check_grid
-from kamambare.gait.scenario import default_scenario
 from kamambare.optimise.stage_result import StageResult
 
 
@@ -31,7 +31,7 @@ class _Stage:
 
 @pytest.mark.parametrize("N, ok", [(20, False), (200, True)])
 def test_the_2N_plan_decides(N, ok):
-    sc = default_scenario()
+    sc = ideal_scenario()
     ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=N, grid_reference="double")))
     res, _ = _Stage().plan(ctx, None)
     check_grid(ctx, _Stage(), None, res)
@@ -46,7 +46,7 @@ def test_the_2N_plan_decides(N, ok):
 def test_the_half_plan_decides(N, ok):
     """With grid_reference = "half" the N/2 plan is the reference: e = |E(N) − E(N/2)| / E(N),
     for this first-order E twice the change to 2N (a safe estimate)."""
-    sc = default_scenario()
+    sc = ideal_scenario()
     ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=N, grid_reference="half")))
     res, _ = _Stage().plan(ctx, None)
     check_grid(ctx, _Stage(), None, res)
@@ -62,7 +62,7 @@ def _plan_default(name: str, scale: float = 1.0):
     """Stage ``name`` of the default cycle from its planned start, at its default N times ``scale``."""
     from kamambare.gait.planner import stage_with_start
 
-    sc = default_scenario()
+    sc = ideal_scenario()
     return stage_with_start(replace(sc, optimizer=replace(sc.optimizer, N_scale=scale, grid_check=False)), name)
 
 
@@ -75,7 +75,7 @@ def test_the_half_estimate_bounds_the_change_to_the_2N_plan(name):
     same numbers)."""
     from kamambare.gait.grid import joule
 
-    sc = default_scenario()
+    sc = ideal_scenario()
     opt = sc.optimizer
     assert opt.grid_check and opt.grid_reference == "half" and opt.grid_tolerance == 0.01
     ctx, stage, start = _plan_default(name)
@@ -100,7 +100,7 @@ def test_stage_with_start_walks_to_the_stage_and_names_an_unknown_one():
     from kamambare.errors import InputError
     from kamambare.gait.planner import stage_with_start
 
-    sc = default_scenario()
+    sc = ideal_scenario()
     ctx, stage, start = stage_with_start(sc, "III (l=2,4)")
     _, prev, prev_start = stage_with_start(sc, "III (l=3)")
     assert stage.spec.name == "III (l=2,4)"
@@ -117,7 +117,7 @@ def driven_swing_losses():
     from kamambare.gait.planner import stage_with_start
     from kamambare.mechanics.drive import DriveParams
 
-    base = default_scenario()
+    base = ideal_scenario()
     out = {}
     for point, Ns in (("midpoint", (100, 200, 400)), ("end", (100, 200))):
         for N in Ns:
@@ -330,7 +330,7 @@ def test_a_half_plan_of_another_method_is_planned_again():
     """check_grid's ``other`` (the N/2 plan planned first) is used only when it is the same method's
     optimum as the N plan's: a fixed point run on one grid and not on the other, or another N, and
     the N/2 plan is planned again (here: the fake stage's loss, not the one handed in)."""
-    sc = default_scenario()
+    sc = ideal_scenario()
     ctx = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=200, grid_reference="half")))
     res, _ = _Stage().plan(ctx, None)
     given = replace(res, N=100, energy_balance={"stage": {"joule_J": 7.0}})
@@ -355,7 +355,7 @@ def test_a_failing_cold_half_plan_falls_back_to_the_N_plan_first(monkeypatch):
                 raise NotConvergedError("cold N/2 plan", stage="S")
             return super().plan(ctx, start)
 
-    sc = default_scenario()
+    sc = ideal_scenario()
     fake = _Ctx(replace(sc, optimizer=replace(sc.optimizer, N=200, grid_reference="half")))
     fake.motor = type("M", (), {"K_m": 1.0})()
     assert plan_coarse_first(fake, Failing(), None) is None
@@ -379,7 +379,7 @@ def test_the_half_plan_of_a_graded_stage_merges_pairs_of_its_intervals(monkeypat
     from kamambare.optimise.time_grid import TimeGrid
 
     g = TimeGrid.parse([[0.6, 0.25], [0.4, 0.75]])
-    base = default_scenario()
+    base = ideal_scenario()
     sc = replace(base, optimizer=replace(base.optimizer, N_swing=None),
                  stages=tuple(replace(s, N=40, grid=g) if s.name == "II (l=2)" else s for s in base.stages))
     ctx, stage, start = stage_with_start(sc, "II (l=2)")
@@ -420,7 +420,7 @@ def test_under_a_drive_every_stage_is_planned_half_first_and_the_fine_start_carr
     from kamambare.mechanics.drive import DriveParams
     from kamambare.optimise.stage_result import JointSeries
 
-    sc = default_scenario()
+    sc = ideal_scenario()
     for drive, support_first in ((DriveParams.ideal(), False), (DriveParams(), True)):
         s = replace(sc, drive=drive, optimizer=replace(sc.optimizer, grid_check=True, grid_reference="half"))
         ctx = _Ctx(s)

@@ -56,10 +56,10 @@ def _without_drive(text: str) -> str:
 
 
 def test_drive_section_defaults_and_overrides():
-    # the packaged scenario plans with the ideal drive for now (its [drive]: the grid check, README)
-    assert parse_scenario(default_scenario_text()).drive == DriveParams.ideal()
+    # the packaged scenario plans with the RS-540 / 70103 drive: an empty [drive], every value its default
+    assert parse_scenario(default_scenario_text()).drive == DriveParams()
     base = _without_drive(default_scenario_text())
-    assert parse_scenario(base).drive == DriveParams.ideal()  # no [drive]: the ideal drive, as the packaged default
+    assert parse_scenario(base).drive == DriveParams.ideal()  # no [drive]: the thesis's ideal drive (the goal examples)
     assert parse_scenario(base + "\n[drive]\n").drive == DriveParams()
     sc = parse_scenario(base + "\n[drive]\nefficiency_driven = -0.2\nregeneration = true\n")
     assert sc.drive.self_locking and sc.drive.regeneration

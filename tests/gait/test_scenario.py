@@ -206,7 +206,10 @@ def test_optimizer_formulation_reaches_the_solver(monkeypatch):
     import kamambare.gait.stage as stage_mod
     from kamambare.gait.planner import plan_cycle
 
-    text = default_scenario_text().replace("[optimizer]", '[optimizer]\nformulation = "dense"', 1)
+    from ideal_drive import ideal_drive_text
+
+    # the ideal cycle: the dense reference takes the uniform grid only, and the drive is not the subject
+    text = ideal_drive_text().replace("[optimizer]", '[optimizer]\nformulation = "dense"', 1)
     sc = parse_scenario(text)
     assert sc.optimizer.formulation == "dense"
     assert default_scenario().optimizer.formulation == "banded"

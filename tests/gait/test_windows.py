@@ -8,22 +8,19 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from ideal_drive import ideal_drive_text, ideal_scenario
 from stage_capture import capture
 
 import kamambare.gait.stage as stage_mod
 from kamambare.errors import ScenarioError
 from kamambare.gait.context import WalkContext
 from kamambare.gait.planner import build_walk, initial_state
-from kamambare.gait.scenario import (
-    default_scenario,
-    default_scenario_text,
-    parse_scenario,
-)
+from kamambare.gait.scenario import parse_scenario
 
 
 def _problem(k: int, sc=None):  # type: ignore[no-untyped-def]
     """(problem, ctx, start) of stage k of the default cycle as the planner poses it."""
-    sc = default_scenario() if sc is None else sc
+    sc = ideal_scenario() if sc is None else sc
     ctx = WalkContext.from_scenario(sc)
     stages = build_walk(sc)
     st = initial_state(ctx)
@@ -53,7 +50,7 @@ def test_a_support_stage_keeps_the_closure_margin_and_says_so():
     p, ctx, st = _problem(0)  # I
     end = build_walk(ctx.scenario)[0].end_state(ctx, st)
     for margin in (0.02, 0.05):
-        sc = default_scenario()
+        sc = ideal_scenario()
         sc = replace(sc, clearance=replace(sc.clearance, closure_margin_rad=margin))
         p, ctx, st = _problem(0, sc)
         for js in p.joints:
@@ -69,7 +66,7 @@ def test_a_support_stage_keeps_the_closure_margin_and_says_so():
                                                  ("closure_margin_rad", "-0.1", ">= 0"),
                                                  ("height_m", "true", "number")])
 def test_clearance_keys_are_checked(key, value, message):
-    text = default_scenario_text()
+    text = ideal_drive_text()
     start = text.index(f"\n{key} = ") + 1
     end = text.index("\n", start)
     with pytest.raises(ScenarioError, match=r"clearance\." + key) as e:
@@ -82,7 +79,7 @@ def test_a_scenario_window_outside_the_urdf_range_is_an_error_naming_the_joint()
     one inside it is the window the optimiser gets."""
     from kamambare.errors import InputError
 
-    sc = default_scenario()
+    sc = ideal_scenario()
     ctx = WalkContext.from_scenario(sc)
     lo, hi = _urdf(ctx.model, "leg2_q2")
     inside = (lo + 0.1, hi - 0.1)

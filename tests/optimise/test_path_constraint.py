@@ -8,10 +8,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from ideal_drive import ideal_scenario
 
 from kamambare.gait.context import WalkContext
 from kamambare.gait.planner import build_walk, initial_state
-from kamambare.gait.scenario import default_scenario
 from kamambare.mechanics.clearance import Clearance, required_height
 from kamambare.optimise.path_constraint import PathRows
 
@@ -21,7 +21,7 @@ H_MIN = 0.18  # [m]: high enough that the folded leg's optimum meets it (it stay
 
 
 def _plan(formulation: str, height: float):
-    sc = default_scenario()
+    sc = ideal_scenario()
     sc = replace(sc, optimizer=replace(sc.optimizer, N=N, formulation=formulation),
                  clearance=replace(sc.clearance, height_m=height, ramp_fraction=RAMP),
                  stages=tuple(replace(s, lift_height=0.0) for s in sc.stages))

@@ -139,11 +139,13 @@ def test_scenario_grid_keys() -> None:
     ScenarioError naming the key (exit 2)."""
     import re
 
+    from ideal_drive import ideal_drive_text
+
     from kamambare.errors import ScenarioError
-    from kamambare.gait.scenario import default_scenario_text, parse_scenario
+    from kamambare.gait.scenario import parse_scenario
     from kamambare.gait.stage import stage_grid
 
-    text = default_scenario_text()
+    text = ideal_drive_text()
     staged = text.replace('name = "I"\n', 'name = "I"\ngrid = [[0.9, 0.5], [0.1, 0.5]]\n', 1)
     sc = parse_scenario(staged)
     assert stage_grid(sc.stages[0], sc.optimizer) == TimeGrid(((0.9, 0.5), (0.1, 0.5)))

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from kamambare.gait.scenario import default_scenario_text
+from ideal_drive import ideal_drive_text
 
 
 def small_base_text(N: int = 20) -> str:
-    head, *stages = default_scenario_text().split("[[stages]]")
+    head, *stages = ideal_drive_text().split("[[stages]]")
     text = head + "[[stages]]" + stages[0] + "[[stages]]" + stages[1]
     assert "\nN = 200 " in text and "\ngrid_check = true" in text
     # a coarse grid without the grid check's second plans (the sweep's own behaviour is tested)
