@@ -21,11 +21,18 @@ shared machine it moves less with the load than the wall time does.  ``--against
 same command from another checkout (its ``.venv``) alternately with this one, in the same minutes,
 and prints both sets of medians (an A/B pair per run; the order alternates).  ``--scenario`` plans
 that file (e.g. ``[optimizer] N = 100``, ``grid_check = false``).
+
+The packaged default plans with the RS-540 / 70103 drive (an empty ``[drive]``, stage I on its adaptive
+onset window, IV at N = 400: ≈ 6-8x the ideal cycle's CPU time); issue 13's speed targets were set and
+measured on the thesis's ideal drive: ``--scenario examples/ideal-cycle.toml`` plans that cycle (the
+packaged default before the drive, README "Speed").  The drive measured is printed, from results.json's
+``drive``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import re
@@ -36,6 +43,19 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+
+def drive_name(drive: dict) -> str:
+    """Which drive a results.json's ``drive`` (kamambare.mechanics.drive.DriveParams's fields) is."""
+    from kamambare.mechanics.drive import DriveParams
+
+    ideal = DriveParams.ideal()
+    if all(drive.get(k) == getattr(ideal, k) for k in ("efficiency_driving", "efficiency_driven", "coulomb_Nm",
+                                                       "viscous_Nms", "regeneration", "bridge_efficiency")):
+        return "the thesis's ideal drive ([drive] ideal = true)"
+    if all(drive.get(k) == v for k, v in dataclasses.asdict(DriveParams()).items() if k in drive):
+        return "the RS-540 / 70103 drive (the packaged default's; the ideal cycle: --scenario examples/ideal-cycle.toml)"
+    return "a drive model of the scenario's own [drive] values"
 
 
 def main() -> None:
@@ -95,6 +115,8 @@ def main() -> None:
             return wall, cpu, p, json.loads((out / "results.json").read_text())
 
     for k in range(args.runs):
+        if k == 0:
+            print("planning " + (args.scenario or "the packaged default scenario (the RS-540 / 70103 drive)"), flush=True)
         if other is not None and k % 2 == 1:  # the other tree first every second run
             w, c, _, d = plan_once(other["python"], other["cwd"])
             other["walls"].append(w), other["cpus"].append(c), other["plans"].append(d["totals"]["planning_wall_s"])
@@ -122,7 +144,8 @@ def main() -> None:
     assert doc is not None
     med = statistics.median(walls)
     contact = args.contact or "the scenario's"
-    print(f"contact model: {contact}; load average {os.getloadavg()[0]:.2f} (the machine may be shared)")
+    print(f"contact model: {contact}; drive: {drive_name(doc['drive'])}; load average {os.getloadavg()[0]:.2f} "
+          "(the machine may be shared)")
     print(f"median of {len(walls)} runs: {med:.2f} s, worst {max(walls):.2f} s, CPU {statistics.median(cpus):.2f} s   "
           f"(target ≤ 1 s); the thesis's 56.99 s per cycle in MATLAB is {56.99 / med:.0f}× this")
     if other is not None:
