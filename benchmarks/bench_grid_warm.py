@@ -16,6 +16,7 @@ import argparse
 import statistics
 import time
 from dataclasses import replace
+from pathlib import Path
 
 
 def main() -> None:
@@ -23,15 +24,16 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--stage", action="append", default=None)
     ap.add_argument("--drive", action="store_true",
-                    help="the RS-540 / 70103 drive model (default: the scenario's ideal); its N/2 plans start cold")
+                    help="the RS-540 / 70103 drive model (default: the ideal drive of examples/ideal-cycle.toml); its N/2 plans start cold")
     args = ap.parse_args()
     from kamambare.gait.grid import coarse_warm_start, joule
     from kamambare.gait.planner import build_walk, stage_with_start
-    from kamambare.gait.scenario import default_scenario
+    from kamambare.gait.scenario import load_scenario
     from kamambare.gait.stage import warm_started
     from kamambare.optimise.threads import single_thread_blas
 
-    sc = default_scenario()
+    # the ideal cycle (the packaged default before the drive became it: uniform grids, the ideal drive)
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "examples" / "ideal-cycle.toml")
     sc = replace(sc, optimizer=replace(sc.optimizer, grid_check=False))
     if args.drive:
         from kamambare.mechanics.drive import DriveParams

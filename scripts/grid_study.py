@@ -18,10 +18,11 @@ import argparse
 import json
 import time
 from dataclasses import replace
+from pathlib import Path
 
 from kamambare.errors import KamambareError
 from kamambare.gait.planner import stage_with_start
-from kamambare.gait.scenario import default_scenario
+from kamambare.gait.scenario import load_scenario
 from kamambare.mechanics.drive import DriveParams
 from kamambare.optimise.time_grid import TimeGrid
 
@@ -35,7 +36,8 @@ def main() -> None:
     ap.add_argument("--grid", default='"uniform"', help="the named stages' time grid, JSON")
     a = ap.parse_args()
     grid = TimeGrid.parse(json.loads(a.grid))
-    base = default_scenario()
+    # the ideal cycle (examples/ideal-cycle.toml: the packaged default before the drive became it)
+    base = load_scenario(Path(__file__).resolve().parents[1] / "examples" / "ideal-cycle.toml")
     if a.drive:
         base = replace(base, drive=DriveParams())
     curves = {}

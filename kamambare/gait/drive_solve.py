@@ -113,7 +113,7 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     (W0 (N, n) [A], :func:`kamambare.gait.grid.coarse_warm_start`) and the smoothing speed ω
     [rad/s] the N plan was accepted at: no ideal solve, the continuation from ω on (the same model
     and acceptance rule), started at the optimum the N plan found instead of repeating the cold
-    path to it (stage I of ``examples/drive-cycle.toml``: 150 + 30 SQP iterations cold, README "The
+    path to it (stage I of the packaged default, the drive cycle: 150 + 30 SQP iterations cold, README "The
     drive").  Where that does not end accepted, the cold path runs as without it."""
     if warm is not None and not drive.torque_is_ideal:
         W0, omega0 = warm

@@ -70,7 +70,7 @@ def stage_with_start(scenario: Scenario, name: str) -> tuple[WalkContext, Stage,
 #: Largest difference [m, rad] between where a stage ended and where the next one was
 #: planned to start (its predecessor's ``end_state``) for the two to join as one motion.
 #: Above it (never on the default walk: the gaps there are below 1e-14) the next stage is
-#: planned again from the actual end.  1e-9: under the drive (examples/drive-cycle.toml) the
+#: planned again from the actual end.  1e-9: under the drive (the packaged default) the
 #: coupled SQP meets a stage's terminal conditions to 4e-12–1e-10 (its equality residual on a
 #: graded or N = 400 grid), and at 1e-12 seven of the eight stages were planned twice, a third
 #: of the cycle's time, for a joint 1e-10 rad/m apart — 1e5 below the simulation's tracking (2e-5 rad).
@@ -81,7 +81,7 @@ def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
     """Whether the grid check's N/2 plan comes first and starts the N plan (:func:`plan_coarse_first`):
     under ``grid_reference = "half"`` with an even N ≥ 4, for a swing, and for every stage under a
     drive model (the N plan's continuation then starts from the N/2 plan at its smoothing speed:
-    examples/drive-cycle.toml, --jobs 1, 55.3 -> 40.9 s CPU in the same minutes, every stage's loss
+    the drive cycle, now the packaged default, --jobs 1, 55.3 -> 40.9 s CPU in the same minutes, every stage's loss
     within 0.05 % of the N-first order's; README, "The drive")."""
     opt = ctx.scenario.optimizer
     drive = getattr(ctx.scenario, "drive", None)
