@@ -111,6 +111,10 @@ class SupportLoad:
     #: under a contact model with a KKT sensitivity (the grasp): "exact" (implicit function
     #: theorem on the distribution's KKT system) or "fd" (central differences, active set held)
     contact_derivative: str = "exact"
+    #: the grip frames' drift γ, its derivatives and δJ_c: "closed_form" (:meth:`_chain_terms`,
+    #: from J_c alone, all samples at once) or "pinocchio" (its kinematics derivative passes a
+    #: sample: the reference, tested equal to round-off)
+    kinematics: str = "closed_form"
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -149,6 +153,7 @@ class SupportLoad:
         self._lim_idx = np.array([iq for li in chain.legs.values() for iq in li.idx_q], dtype=int)
         self._lo = lo[self._lim_idx] - 1e-12
         self._hi = hi[self._lim_idx] + 1e-12
+        self._chains = self._chain_columns()
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0, "handed_over": 0}
         self.contact = getattr(chain, "contact_distribution", None)
@@ -183,6 +188,74 @@ class SupportLoad:
         if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
             return None
         return red
+
+    # -- the grip frames' kinematics in closed form ------------------------------------------
+    def _chain_columns(self):  # type: ignore[no-untyped-def]
+        """Per grip frame the v columns of its leg's joints from the platform to the grip, in
+        chain order, or None where :meth:`_chain_terms`' closed form does not apply (a root that
+        is not a free flyer at v 0–5, a joint on the way that is not one-dof)."""
+        if self.kinematics != "closed_form":
+            return None
+        m = self.model
+        out = []
+        for f in self.frames:
+            sup = list(m.supports[m.frames[f].parentJoint])[1:]  # (the universe first)
+            if not sup or m.joints[sup[0]].nv != 6 or m.joints[sup[0]].idx_v != 0 \
+                    or any(m.joints[j].nv != 1 for j in sup[1:]):
+                return None
+            out.append([m.joints[j].idx_v for j in sup[1:]])
+        if len({len(c) for c in out}) != 1:
+            return None
+        return np.array(out, dtype=int)
+
+    def _chain_terms(self, J: np.ndarray, V: np.ndarray, X: np.ndarray | None = None):  # type: ignore[no-untyped-def]
+        """The grip frames' drift and its derivatives from their LOCAL Jacobians J (K, 6g, nv)
+        alone, in closed form for all samples at once (what :meth:`_drift`, Pinocchio's frame
+        Jacobian time variation and its frame acceleration derivatives give, to round-off):
+
+        along the chain platform → joint 1 → … → grip (the free flyer's six columns one block
+        b = 0, each joint one block, U_b = J_b v_b its share of the frame's LOCAL twist, W_b =
+        Σ_(b'>b) U_b' the share of the blocks after it, P_b = Σ_(b'<b) U_b' of those before;
+        × the motion cross product), the frame Jacobian's variation along a velocity t is
+        δJ_b = −(Σ_(b'>b) J_b' t_b') × J_b (each joint's axis, seen from the grip, is moved by
+        the joints after it), so that the drift (the frame's acceleration at a = 0) is
+        γ = J̇ v = −Σ_b W_b × U_b, its v-derivative ∂γ/∂v_b = J_b × (W_b − P_b), and its variation
+        along t, δγ = −Σ_b (δW_b × U_b + W_b × δU_b), δU_b = δJ_b v_b.
+
+        Returns γ (K, 6g, 1); with ``X`` (K, nv, p) the directions t_j also δ_j J_c (K, p, 6g, nv),
+        δ_j γ (K, 6g, p) and ∂γ/∂v (K, 6g, nv)."""
+        K, nc, nv = J.shape
+        L = self._chains  # (g, m)
+        g = L.shape[0]
+        gi = np.arange(g)[:, None]
+        # (twists' components on the first axis: the cross products are on contiguous slices)
+        J4 = J.reshape(K, g, 6, nv)
+        Jf = np.ascontiguousarray(J4[..., :6].transpose(2, 0, 1, 3))  # (6, K, g, 6): the free flyer's columns
+        JL = np.ascontiguousarray(J4[:, gi, :, L].transpose(3, 2, 0, 1))  # (6, K, g, m): the joints' columns
+        U = np.concatenate([(Jf * V[None, :, None, :6]).sum(axis=3)[..., None], JL * V[:, L][None]],
+                           axis=3)  # (6, K, g, B): the blocks' shares of the frames' twists
+        W = _suffix(U)
+        gam = -_mcross(W, U).sum(axis=3).transpose(1, 2, 0).reshape(K, nc, 1)
+        if X is None:
+            return gam
+        p = X.shape[2]
+        D = W - _prefix(U)  # W_b − P_b
+        dgdv = np.zeros((K, g, 6, nv))
+        dgdv[..., :6] = _mcross(Jf, W[..., :1]).transpose(1, 2, 0, 3)  # ∂γ/∂v_b = J_b × (W_b − P_b), P_0 = 0
+        dgdv[:, gi, :, L] = _mcross(JL, D[..., 1:]).transpose(2, 3, 1, 0)
+        # per direction t_j: T_b = Σ_(b'>b) J_b' t_b', δJ_b = −T_b × J_b, δU_b = −T_b × U_b
+        TL = JL[:, :, :, None, :] * X[:, L].transpose(0, 1, 3, 2)[None]  # (6, K, g, p, m)
+        T = np.zeros(TL.shape[:-1] + (TL.shape[-1] + 1,))  # (6, K, g, p, B)
+        T[..., :-1] = np.cumsum(TL[..., ::-1], axis=-1)[..., ::-1]
+        dJ = np.zeros((6, K, g, p, nv))  # (components first; (K, p, 6g, nv) at the end)
+        dJ[..., :6] = _mcross(Jf[:, :, :, None, :], T[..., :1])
+        dJl = _mcross(JL[:, :, :, None, :], T[..., 1:])
+        for c in range(g):
+            dJc = dJ[:, :, c]  # (a view)
+            dJc[..., L[c]] = dJl[:, :, c]
+        dU = _mcross(U[:, :, :, None, :], T)  # δU_b = −T_b × U_b = U_b × T_b
+        dgam = _mcross(dU, D[:, :, :, None, :]).sum(axis=4)  # Σ_b δU_b × D_b  (6, K, g, p)
+        return gam, dJ.transpose(1, 3, 2, 0, 4).reshape(K, p, nc, nv), dgam.transpose(1, 2, 0, 3).reshape(K, nc, p), dgdv.reshape(K, nc, nv)
 
     # -- cache ----------------------------------------------------------------------------
     def clear_cache(self) -> None:
@@ -474,7 +547,7 @@ class SupportLoad:
                     out[k, j, 6 * c:6 * c + 6] = pin.getFrameJacobianTimeVariation(m, d, f, _LOCAL)
         return out
 
-    def _derivative_data_merged(self, Q, Nt, Jinv, V, ddth, out: dict) -> None:  # type: ignore[no-untyped-def]
+    def _derivative_data_merged(self, Q, J, Nt, Jinv, V, ddth, out: dict) -> None:  # type: ignore[no-untyped-def]
         """What :meth:`_evaluate` (``derivs``, ``jacobian_variations``) hands the exact derivatives,
         in two Pinocchio passes a sample (into ``out``): δ_j J_c along the tangents, then at
         (q, v, 0) the grip frames' drift γ (their acceleration) and its derivatives ∂γ/∂q, ∂γ/∂v
@@ -488,7 +561,7 @@ class SupportLoad:
         K, nv, _ = Nt.shape
         nc = self.n_con
         frames = self.frames
-        dJ = self._jacobian_variations(Q, Nt)
+        act = self.active_v
         red = self._reduced(Q)
         # (on the grounded sub-tree where the legs in the air are locked: :meth:`_reduced`; its
         # coordinates are the active ones, in the same order)
@@ -498,26 +571,31 @@ class SupportLoad:
         else:
             iv, Qp, Vp = np.arange(nv), Q, V
         nvp = len(iv)
-        gam = np.empty((K, nc, 1))
-        dg0p = np.empty((K, nc, nvp))
-        dgdvp = np.empty((K, nc, nvp))
-        zero = np.zeros(nvp)
-        for k in range(K):
-            pin.computeForwardKinematicsDerivatives(m, d, Qp[k], Vp[k], zero)
-            for c, f in enumerate(frames):
-                gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-                _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
-                dg0p[k, 6 * c:6 * c + 6] = aq
-                dgdvp[k, 6 * c:6 * c + 6] = av
-        if red is None:  # the active columns (∂γ/∂q, ∂γ/∂v vanish on the locked legs')
-            dg0p, dgdvp = dg0p[:, :, self.active_v], dgdvp[:, :, self.active_v]
+        if self._chains is not None:  # from J_c alone, all samples at once (:meth:`_chain_terms`)
+            gam, dJ, dgam_t, dgdv = self._chain_terms(J, V, Nt)
+            dgdvp = dgdv[:, :, act]
+        else:  # Pinocchio's passes, a sample at a time (the reference)
+            dJ = self._jacobian_variations(Q, Nt)
+            gam = np.empty((K, nc, 1))
+            dg0p = np.empty((K, nc, nvp))
+            dgdvp = np.empty((K, nc, nvp))
+            zero = np.zeros(nvp)
+            for k in range(K):
+                pin.computeForwardKinematicsDerivatives(m, d, Qp[k], Vp[k], zero)
+                for c, f in enumerate(frames):
+                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
+                    dg0p[k, 6 * c:6 * c + 6] = aq
+                    dgdvp[k, 6 * c:6 * c + 6] = av
+            if red is None:  # the active columns (∂γ/∂q, ∂γ/∂v vanish on the locked legs')
+                dg0p, dgdvp = dg0p[:, :, act], dgdvp[:, :, act]
+            dgam_t = dg0p @ Nt[:, act]
         # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         ad = (Jinv @ gam)[:, :, 0]
         A[:, self.dep_v] -= ad
         Ad = np.zeros((K, nv))
         Ad[:, self.dep_v] = -ad
-        act = self.active_v
         B = np.empty((K, len(act)))
         Msp = np.empty((K, nvp, nvp))
         dRdqp = np.empty((K, nvp, nvp))
@@ -537,7 +615,7 @@ class SupportLoad:
             Msp, dRdqp, dRdvp = Msp[ix], dRdqp[ix], dRdvp[ix]
         out["dJ"] = dJ
         out["DJN_t"] = (dJ @ Nt[:, None]).transpose(0, 2, 3, 1)  # δ_j(J N e_i) (K, 6g, n_i, n_j)
-        out["dgdq_t"] = dg0p @ Nt[:, act] + (dJ @ Ad[:, None, :, None])[..., 0].transpose(0, 2, 1)
+        out["dgdq_t"] = dgam_t + (dJ @ Ad[:, None, :, None])[..., 0].transpose(0, 2, 1)
         out.update(Jinv=Jinv, V=V, A=A, B=B, M_a=Msp, dAddv_a=-Jinv @ dgdvp, dRdq_a=dRdqp, dRdv_a=dRdvp,
                    dgdv_a=dgdvp, Ad=Ad)
 
@@ -586,7 +664,7 @@ class SupportLoad:
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
         A = np.einsum("kvn,kn->kv", Nt, ddth)
-        A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]
+        A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]  # (Pinocchio's: once a stage)
         B = np.empty((len(Q), m.nv))
         for k in range(len(Q)):
             B[k] = pin.rnea(m, d, Q[k], V[k], A[k])
@@ -597,6 +675,13 @@ class SupportLoad:
         with np.errstate(divide="ignore"):
             cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
         return SupportTrajectory(Q, V, A, out.tau, out.lam, cond)
+
+    def _drift_at(self, Q: np.ndarray, J: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """:meth:`_drift` at configurations Q whose LOCAL grip Jacobians are J: in closed form from J
+        (:meth:`_chain_terms`, all samples at once) where it applies, else Pinocchio's pass."""
+        if self._chains is not None:
+            return self._chain_terms(J, V)
+        return self._drift(Q, V)
 
     def _drift(self, Q: np.ndarray, V: np.ndarray) -> np.ndarray:
         """γ (K, 6g, 1): the grip frames' LOCAL accelerations at velocity V and zero acceleration
@@ -736,12 +821,8 @@ class SupportLoad:
             # N Δ (θ̈ = 0): error O(Δ³) instead of O(Δ²)
             big = np.flatnonzero(np.abs(step).max(axis=1) > 1e-3)
             if big.size:
-                gam = np.empty((big.size, self.n_con, 1))
-                for i, r_ in enumerate(big):
-                    pin.forwardKinematics(m, d, Q[rows[r_]], Xi[r_], zero)
-                    for c, f in enumerate(self.frames):
-                        gam[i, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
                 Jr = J[rows[big]]
+                gam = self._drift_at(Q[rows[big]], Jr, Xi[big])
                 Xi[big[:, None], self.dep_v[None, :]] -= 0.5 * np.linalg.solve(Jr[:, :, self.dep_v], gam)[:, :, 0]
             for i, k in enumerate(rows):
                 Q[k] = pin.integrate(m, Q[k], Xi[i])
@@ -823,7 +904,7 @@ class SupportLoad:
         K = Q.shape[0]
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
-        gam = self._drift(Q, V)
+        gam = self._drift_at(Q, J, V)
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
         fr = ch.friction
@@ -908,7 +989,7 @@ class SupportLoad:
         act = self.active_v
         B = np.empty((K, len(act)))
         if derivs and jacobian_variations:
-            self._derivative_data_merged(Q, Nt, Jinv, V, ddth, out)
+            self._derivative_data_merged(Q, J, Nt, Jinv, V, ddth, out)
             A, B = out["A"], out["B"]
         elif derivs:
             n = self.n
@@ -920,7 +1001,7 @@ class SupportLoad:
                         DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
             # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
             out["DJN_t"] = np.einsum("kicv,kvj->kcij", DJN, Nt)
-            gam = self._drift(Q, V)
+            gam = self._drift_at(Q, J, V)
             out.update(Jinv=Jinv, V=V)
             # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
             A = np.einsum("kvn,kn->kv", Nt, ddth)
@@ -952,7 +1033,7 @@ class SupportLoad:
             out["dgdq_t"] = dgdq @ Nt
             out.update(M_a=M[ix], dRdq_a=dRdq[ix], dRdv_a=dRdv[ix], Ad=Ad)
         else:
-            gam = self._drift(Q, V)
+            gam = self._drift_at(Q, J, V)
             # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
             A = np.einsum("kvn,kn->kv", Nt, ddth)
             A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
@@ -969,6 +1050,35 @@ class SupportLoad:
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
         out["tau_dep"] = np.einsum("kna,ka->kn", SPall[:, self.dep_g, :], B)
         return out
+
+
+def _mcross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The motion cross product a × b = (ω × v_b + v × ω_b, ω × ω_b) of twists a = (v, ω), b
+    with their 6 components on the first axis (broadcast over the others)."""
+    a0, a1, a2, a3, a4, a5 = a
+    b0, b1, b2, b3, b4, b5 = b
+    out = np.empty((6,) + np.broadcast_shapes(a.shape[1:], b.shape[1:]))
+    out[0] = a4 * b2 - a5 * b1 + a1 * b5 - a2 * b4
+    out[1] = a5 * b0 - a3 * b2 + a2 * b3 - a0 * b5
+    out[2] = a3 * b1 - a4 * b0 + a0 * b4 - a1 * b3
+    out[3] = a4 * b5 - a5 * b4
+    out[4] = a5 * b3 - a3 * b5
+    out[5] = a3 * b4 - a4 * b3
+    return out
+
+
+def _suffix(U: np.ndarray) -> np.ndarray:
+    """Σ over the blocks after each one (exclusive), blocks on the last axis."""
+    out = np.zeros_like(U)
+    out[..., :-1] = np.cumsum(U[..., :0:-1], axis=-1)[..., ::-1]
+    return out
+
+
+def _prefix(U: np.ndarray) -> np.ndarray:
+    """Σ over the blocks before each one (exclusive), blocks on the last axis."""
+    out = np.zeros_like(U)
+    out[..., 1:] = np.cumsum(U[..., :-1], axis=-1)
+    return out
 
 
 def _point_key(*xs: np.ndarray) -> tuple:

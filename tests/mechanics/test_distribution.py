@@ -302,11 +302,25 @@ def test_grasp_exact_derivatives_equal_finite_differences():
     assert _derivative_gap(a, b) < 1e-8
 
 
-def test_grasp_exact_derivatives_check_sees_a_dropped_term(monkeypatch):
-    """The same comparison with the variation of J_c dropped from the KKT sensitivity fails."""
+@pytest.mark.parametrize("kinematics", ["closed_form", "pinocchio"])
+def test_grasp_exact_derivatives_check_sees_a_dropped_term(monkeypatch, kinematics):
+    """The same comparison with the variation of J_c dropped from the KKT sensitivity fails (δJ_c
+    from SupportLoad._chain_terms' closed form, the default, or from Pinocchio's passes)."""
     exact, fd, x = _grasp_load_pair()
     b = fd.load(*x)
-    monkeypatch.setattr(exact, "_jacobian_variations", lambda Q, Nt: np.zeros((Q.shape[0], Nt.shape[2], 12, 22)))
+    if kinematics == "pinocchio":
+        exact._chains = None
+        assert _derivative_gap(exact.load(*x), b) < 1e-8
+        exact.clear_cache()
+        monkeypatch.setattr(exact, "_jacobian_variations", lambda Q, Nt: np.zeros((Q.shape[0], Nt.shape[2], 12, 22)))
+    else:
+        real = exact._chain_terms
+
+        def no_dJ(J, V, X=None):  # type: ignore[no-untyped-def]
+            out = real(J, V, X)
+            return out if X is None else (out[0], np.zeros_like(out[1])) + out[2:]
+
+        monkeypatch.setattr(exact, "_chain_terms", no_dJ)
     assert _derivative_gap(exact.load(*x), b) > 1e-3
 
 

@@ -1,0 +1,94 @@
+"""The support load's grip-frame kinematics in closed form (SupportLoad._chain_terms) against
+Pinocchio's passes: the drift γ = J̇ v, its derivatives ∂γ/∂v and (∂γ/∂q) t, and the frame
+Jacobians' variations δJ_c along t — and the whole load (τ, every derivative, the dependent
+series) by either path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import kamambare.mechanics.support_load as sl
+from kamambare.mechanics.support_load import SupportLoad
+
+from test_distribution import _derivative_gap, _grasp_load_pair, chain_with  # (tests/mechanics on the path)
+
+
+def _pinocchio_terms(load, Q, V, X):  # type: ignore[no-untyped-def]
+    """γ, δJ_c, (∂γ/∂q) X, ∂γ/∂v by Pinocchio, a sample at a time."""
+    m, d = load.model, load.data
+    K, nc = len(Q), load.n_con
+    gam = load._drift(Q, V)
+    dJ = load._jacobian_variations(Q, X)
+    dgam = np.empty((K, nc, X.shape[2]))
+    dgdv = np.empty((K, nc, m.nv))
+    for k in range(K):
+        pin.computeForwardKinematicsDerivatives(m, d, Q[k], V[k], np.zeros(m.nv))
+        for c, f in enumerate(load.frames):
+            _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, pin.LOCAL)
+            dgam[k, 6 * c:6 * c + 6] = aq @ X[k]
+            dgdv[k, 6 * c:6 * c + 6] = av
+    return gam, dJ, dgam, dgdv
+
+
+def _case(seed: int = 0):  # type: ignore[no-untyped-def]
+    """A support load on stage I's chain, configurations on the closure, and velocities and
+    directions of order 1 in every coordinate (not only the tangents': the closed form holds for
+    any v and t)."""
+    exact, _, x = _grasp_load_pair()
+    exact.torques(*x)
+    Q, J = exact._Q, exact._J
+    rng = np.random.default_rng(seed)
+    V = rng.normal(size=(len(Q), exact.model.nv))
+    X = rng.normal(size=(len(Q), exact.model.nv, 3))
+    return exact, Q, J, V, X
+
+
+def _gap(a, b) -> float:  # type: ignore[no-untyped-def]
+    return max(float(np.abs(x - y).max()) / max(1.0, float(np.abs(y).max())) for x, y in zip(a, b))
+
+
+def test_chain_terms_equal_pinocchio():
+    load, Q, J, V, X = _case()
+    assert load._chains is not None and load._chains.shape == (2, 4)
+    closed = load._chain_terms(J, V, X)
+    ref = _pinocchio_terms(load, Q, V, X)
+    assert _gap(closed, ref) < 1e-12
+    assert np.array_equal(load._chain_terms(J, V), closed[0])  # γ alone: the same numbers
+    assert max(float(np.abs(r).max()) for r in ref) > 0.1  # (not a comparison of zeros)
+
+
+def test_chain_terms_check_sees_the_chain_order_reversed(monkeypatch):
+    """The same comparison with the blocks' order reversed (the sums over the joints before each
+    one instead of after) fails."""
+    load, Q, J, V, X = _case()
+    ref = _pinocchio_terms(load, Q, V, X)
+    monkeypatch.setattr(sl, "_suffix", sl._prefix)
+    assert _gap(load._chain_terms(J, V, X), ref) > 1e-2
+
+
+@pytest.mark.parametrize("model", ["grasp", "weld"])
+def test_load_with_closed_form_kinematics_equals_pinocchio_passes(model):
+    """The whole load (τ, its derivatives, the dependent joints' series) with the closed form and
+    with Pinocchio's passes, on a path whose samples move (warm-started positions with the
+    second-order predictor, which uses the drift too), to round-off."""
+    ch = chain_with(model)
+    n = 12
+    t = np.linspace(1, n, n) / n
+    x0 = ch.chart_values(ch.q_start)
+    xs = [(x0 + np.c_[s * 0.2 * t ** 2, -s * 0.15 * t ** 2], np.c_[0.4 * t, -0.3 * t],
+           np.c_[0.4 + 0 * t, -0.3 + 0 * t]) for s in (1.0, 1.3)]
+    a, b = SupportLoad(ch), SupportLoad(ch)
+    b._chains = None
+    assert a._chains is not None
+    for x in xs:
+        la, lb = a.load(*x), b.load(*x)
+        assert np.abs(la.tau - lb.tau).max() < 1e-12
+        # (the predictor's drift differs at round-off, so the positions differ within Newton's
+        # tolerance, ≤ 1e-15 here; the dependent joints' ∂θ̈_d/∂θ amplify that ≈ 1e4 through J_dep⁻¹)
+        assert np.abs(a._Q - b._Q).max() < 1e-14
+        assert _derivative_gap(la, lb) < 1e-10
+        ta, da = a.with_dependent(*x)
+        tb, db = b.with_dependent(*x)
+        assert np.abs(ta - tb).max() < 1e-12 and np.abs(da.tau - db.tau).max() < 1e-12
