@@ -154,6 +154,10 @@ class SupportLoad:
         self._lo = lo[self._lim_idx] - 1e-12
         self._hi = hi[self._lim_idx] + 1e-12
         self._chains = self._chain_columns()
+        js = [m.joints[j] for j in range(1, m.njoints)]
+        self._flat = bool(js and js[0].shortname() == "JointModelFreeFlyer" and js[0].idx_q == 0
+                          and js[0].idx_v == 0 and all(j.nq == 1 and j.nv == 1 and j.idx_q == j.idx_v + 1
+                                                       for j in js[1:]))
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0, "handed_over": 0}
         self.contact = getattr(chain, "contact_distribution", None)
@@ -188,6 +192,18 @@ class SupportLoad:
         if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
             return None
         return red
+
+    # -- configurations: q ⊕ v for all samples at once ---------------------------------------
+    def _integrate(self, Q: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """(K, nq) q ⊕ v, what ``pin.integrate`` gives a sample at a time, for all K at once where
+        the model is a free flyer at q 0–6 / v 0–5 followed by one-dof joints (q_j = v_j + 1;
+        :func:`_integrate_free_flyer` for the base, q + v for the joints); else Pinocchio's."""
+        if not self._flat:
+            return np.array([pin.integrate(self.model, q, v) for q, v in zip(Q, V)]).reshape(Q.shape)
+        out = np.empty_like(Q)
+        out[:, 7:] = Q[:, 7:] + V[:, 6:]
+        out[:, :7] = _integrate_free_flyer(Q[:, :7], V[:, :6])
+        return out
 
     # -- the grip frames' kinematics in closed form ------------------------------------------
     def _chain_columns(self):  # type: ignore[no-untyped-def]
@@ -797,7 +813,7 @@ class SupportLoad:
         of at most ``warm_step`` in the independents (predictor along the cached /
         current tangent, Newton corrector), all moved samples at once; samples
         whose θ did not change keep their configuration and Jacobian."""
-        m, d = self.model, self.data
+        m = self.model
         th0 = self._TH
         delta = th - th0
         size = np.abs(delta).max(axis=1)
@@ -809,7 +825,6 @@ class SupportLoad:
         nsub[moving] = np.maximum(1, np.ceil(size[moving] / self.warm_step)).astype(int)
         NT = self._NT
         iq = self.ind_v + 1
-        zero = np.zeros(m.nv)
         for s in range(1, int(nsub.max()) + 1):
             rows = np.flatnonzero(nsub >= s)
             frac_prev = (s - 1) / nsub[rows]
@@ -824,8 +839,7 @@ class SupportLoad:
                 Jr = J[rows[big]]
                 gam = self._drift_at(Q[rows[big]], Jr, Xi[big])
                 Xi[big[:, None], self.dep_v[None, :]] -= 0.5 * np.linalg.solve(Jr[:, :, self.dep_v], gam)[:, :, 0]
-            for i, k in enumerate(rows):
-                Q[k] = pin.integrate(m, Q[k], Xi[i])
+            Q[rows] = self._integrate(Q[rows], Xi)
             Q[rows[:, None], iq] = th0[rows] + frac[:, None] * delta[rows]
             Qpred = Q.copy()
             self._jacobians(Q, rows, R, J)
@@ -854,10 +868,9 @@ class SupportLoad:
             big = np.abs(step).max(axis=1)
             scale = np.minimum(1.0, ch.max_step / np.maximum(big, 1e-300))
             step *= scale[:, None]
-            dv = np.zeros(m.nv)
-            for i, k in enumerate(todo):
-                dv[self.dep_v] = step[i]
-                Q[k] = pin.integrate(m, Q[k], dv)
+            dv = np.zeros((todo.size, m.nv))
+            dv[:, self.dep_v] = step
+            Q[todo] = self._integrate(Q[todo], dv)
             self.stats["newton_iterations"] += 1
             self._jacobians(Q, todo, R, J)
             prev[todo] = err[todo]
@@ -1050,6 +1063,50 @@ class SupportLoad:
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
         out["tau_dep"] = np.einsum("kna,ka->kn", SPall[:, self.dep_g, :], B)
         return out
+
+
+def _integrate_free_flyer(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(K, 7) the free flyer's q ⊕ v for K configurations q = (p, quaternion x y z w) and LOCAL
+    velocities v = (v_lin, ω) at once: M₀ exp6(v) as Pinocchio's integrate (p₁ = p₀ + R₀ V(ω) v_lin,
+    V = I + (1 − cos θ)/θ² ω̂ + (θ − sin θ)/θ³ ω̂², θ = ‖ω‖; the rotation as the quaternion product
+    q₀ ⊗ (sin(θ/2) ω/θ, cos(θ/2)), where Pinocchio converts R₀ exp3(ω) back to a quaternion: equal
+    to round-off), in the same hemisphere as q₀ and normalised to first order as Pinocchio does.
+    Below θ = 1e-4 the three ratios by their Taylor series (error < 1e-17)."""
+    p0, x, y, z, w = q[:, :3], q[:, 3], q[:, 4], q[:, 5], q[:, 6]
+    u, om = v[:, :3], v[:, 3:]
+    th2 = (om * om).sum(axis=1)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    c1 = np.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, (1.0 - np.cos(ths)) / (ths * ths))
+    c2 = np.where(small, 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0, (ths - np.sin(ths)) / (ths ** 3))
+    sh = np.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0, np.sin(0.5 * ths) / ths)
+    wxu = np.cross(om, u)
+    te = u + c1[:, None] * wxu + c2[:, None] * np.cross(om, wxu)  # V(ω) v_lin
+    # R₀ te (R₀ from the unit quaternion)
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    out = np.empty_like(q)
+    out[:, :3] = p0 + (R @ te[:, :, None])[:, :, 0]
+    ex, ey, ez = (sh[:, None] * om).T
+    ew = np.cos(0.5 * th)
+    qx = w * ex + x * ew + y * ez - z * ey
+    qy = w * ey - x * ez + y * ew + z * ex
+    qz = w * ez + x * ey - y * ex + z * ew
+    qw = w * ew - x * ex - y * ey - z * ez
+    Qn = np.stack([qx, qy, qz, qw], axis=1)
+    Qn *= np.where((Qn * q[:, 3:]).sum(axis=1) < 0, -1.0, 1.0)[:, None]
+    Qn *= (0.5 * (3.0 - (Qn * Qn).sum(axis=1)))[:, None]  # first-order normalisation
+    out[:, 3:] = Qn
+    return out
 
 
 def _mcross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

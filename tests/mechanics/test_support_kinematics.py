@@ -8,11 +8,14 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from test_distribution import (  # (tests/mechanics on the path)
+    _derivative_gap,
+    _grasp_load_pair,
+    chain_with,
+)
 
 import kamambare.mechanics.support_load as sl
 from kamambare.mechanics.support_load import SupportLoad
-
-from test_distribution import _derivative_gap, _grasp_load_pair, chain_with  # (tests/mechanics on the path)
 
 
 def _pinocchio_terms(load, Q, V, X):  # type: ignore[no-untyped-def]
@@ -92,3 +95,22 @@ def test_load_with_closed_form_kinematics_equals_pinocchio_passes(model):
         ta, da = a.with_dependent(*x)
         tb, db = b.with_dependent(*x)
         assert np.abs(ta - tb).max() < 1e-12 and np.abs(da.tau - db.tau).max() < 1e-12
+
+
+@pytest.mark.parametrize("scale", [0.3, 1e-3, 1e-8, 0.0])
+def test_batched_integrate_equals_pinocchio(scale, monkeypatch):
+    """SupportLoad._integrate (all samples at once: the free flyer's M₀ exp6(v) by quaternions,
+    q + v for the joints) against pin.integrate a sample at a time, for steps from the predictor's
+    (0.3) to Newton's last (1e-8) and none; and the check fails with the translation's V(ω)
+    reduced to the identity (the cross products dropped)."""
+    load, Q, _, _, _ = _case()
+    rng = np.random.default_rng(2)
+    m = load.model
+    Q = np.vstack([Q, [pin.randomConfiguration(m, -np.ones(m.nq), np.ones(m.nq)) for _ in range(8)]])
+    V = rng.normal(size=(len(Q), m.nv)) * scale
+    ref = np.array([pin.integrate(m, q, v) for q, v in zip(Q, V)])
+    assert load._flat
+    assert np.abs(load._integrate(Q, V) - ref).max() < 1e-15
+    if scale == 0.3:
+        monkeypatch.setattr(np, "cross", lambda a, b: np.zeros_like(a))
+        assert np.abs(load._integrate(Q, V) - ref).max() > 1e-3
