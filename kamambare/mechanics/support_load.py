@@ -813,7 +813,6 @@ class SupportLoad:
         of at most ``warm_step`` in the independents (predictor along the cached /
         current tangent, Newton corrector), all moved samples at once; samples
         whose θ did not change keep their configuration and Jacobian."""
-        m = self.model
         th0 = self._TH
         delta = th - th0
         size = np.abs(delta).max(axis=1)
