@@ -111,9 +111,10 @@ class SupportLoad:
     #: under a contact model with a KKT sensitivity (the grasp): "exact" (implicit function
     #: theorem on the distribution's KKT system) or "fd" (central differences, active set held)
     contact_derivative: str = "exact"
-    #: the grip frames' drift γ, its derivatives and δJ_c: "closed_form" (:meth:`_chain_terms`,
-    #: from J_c alone, all samples at once) or "pinocchio" (its kinematics derivative passes a
-    #: sample: the reference, tested equal to round-off)
+    #: the closure's kinematics — its residual and J_c (:meth:`_fk_jacobians`), q ⊕ v
+    #: (:meth:`_integrate`), the grip frames' drift γ, its derivatives and δJ_c (:meth:`_chain_terms`)
+    #: — "closed_form" (numpy, all samples at once) or "pinocchio" (its passes a sample at a time:
+    #: the reference, tested equal to round-off); read when the load is built
     kinematics: str = "closed_form"
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
@@ -148,6 +149,7 @@ class SupportLoad:
         self.Winv_g = 1.0 / W[chain.idx_v_joints - 6]
         self.frames = list(chain.frames)
         self.grip_inv = list(chain.grip_inv)
+        self._grip_inv_rt = [(G.rotation.copy(), G.translation.copy()) for G in self.grip_inv]
         self.n_con = chain.n_con
         lo, hi = m.lowerPositionLimit, m.upperPositionLimit
         self._lim_idx = np.array([iq for li in chain.legs.values() for iq in li.idx_q], dtype=int)
@@ -155,9 +157,10 @@ class SupportLoad:
         self._hi = hi[self._lim_idx] + 1e-12
         self._chains = self._chain_columns()
         js = [m.joints[j] for j in range(1, m.njoints)]
-        self._flat = bool(js and js[0].shortname() == "JointModelFreeFlyer" and js[0].idx_q == 0
+        self._flat = bool(self.kinematics == "closed_form" and js and js[0].shortname() == "JointModelFreeFlyer" and js[0].idx_q == 0
                           and js[0].idx_v == 0 and all(j.nq == 1 and j.nv == 1 and j.idx_q == j.idx_v + 1
                                                        for j in js[1:]))
+        self._fk = self._fk_chains()
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0, "handed_over": 0}
         self.contact = getattr(chain, "contact_distribution", None)
@@ -204,6 +207,84 @@ class SupportLoad:
         out[:, 7:] = Q[:, 7:] + V[:, 6:]
         out[:, :7] = _integrate_free_flyer(Q[:, :7], V[:, :6])
         return out
+
+    # -- the closure's residual and Jacobian for all samples at once ----------------------------
+    def _fk_chains(self):  # type: ignore[no-untyped-def]
+        """Per grip frame the data :meth:`_fk_jacobians` composes — the free flyer's joint
+        placement, then per revolute joint on the way (v column, placement R, p, unit axis), the
+        frame's placement on its joint — or None where the chain is not a free flyer followed by
+        revolute joints (RX, RY, RZ, unaligned), or ``kinematics`` is not "closed_form"."""
+        if self._chains is None or not self._flat:
+            return None
+        m = self.model
+        axes = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+        out = []
+        for f in self.frames:
+            fr = m.frames[f]
+            sup = list(m.supports[fr.parentJoint])[1:]
+            joints = []
+            for j in sup[1:]:
+                name = m.joints[j].shortname()
+                if name in axes:
+                    a = np.array(axes[name])
+                elif name == "JointModelRevoluteUnaligned":
+                    a = np.asarray(m.joints[j].extract().axis, float).copy()
+                else:
+                    return None
+                P = m.jointPlacements[j]
+                a = a / np.linalg.norm(a)
+                A = _hat(a[None])[0]
+                PR = P.rotation.copy()  # P R(a, q) = P + sin q P â + (1 − cos q) P â² (Rodrigues)
+                joints.append((m.joints[j].idx_v, (PR[:, :, None], (PR @ A)[:, :, None], (PR @ A @ A)[:, :, None]),
+                               P.translation.copy()[:, None], a[:, None]))
+            P0 = m.jointPlacements[sup[0]]
+            out.append(((P0.rotation.copy(), P0.translation.copy()), joints,
+                        (fr.placement.rotation.copy(), fr.placement.translation.copy())))
+        return out
+
+    def _fk_jacobians(self, Q: np.ndarray):  # type: ignore[no-untyped-def]
+        """(R (K, 6g), J (K, 6g, nv)): :meth:`_jacobians`' residuals log6(G⁻¹ ᵒM_A) and LOCAL grip
+        frame Jacobians, computed for all K configurations at once by composing the joints'
+        placements along each leg (ᵒM_i = ᵒM_λ(i) · P_i · R(a_i, q_i); column i of the frame's
+        LOCAL Jacobian is the joint's twist (0, a_i) carried to the frame, ᶠX_i (0, a_i); the free
+        flyer's six columns ᶠX_base) — what Pinocchio's computeJointJacobians, getFrameJacobian and
+        log6 give a sample at a time, to round-off."""
+        K = Q.shape[0]
+        nv = self.model.nv
+        R = np.empty((K, self.n_con))
+        JT = np.zeros((self.n_con, nv, K))  # (J with the samples last)
+        # (rotations (3, 3, K), vectors (3, K): the samples on the last axis, every product a few
+        # whole-array operations)
+        Rq = _quat_matrix(Q[:, 3:7]).transpose(1, 2, 0)
+        pq = Q[:, :3].T
+        for c, ((P0R, P0p), joints, (FR, Fp)) in enumerate(self._fk):
+            Rbase = _mm(P0R[:, :, None], Rq)  # ᵒM_base = P_0 · M(q_ff)
+            pbase = P0p[:, None] + _mv(P0R[:, :, None], pq)
+            Ro, po = Rbase, pbase
+            places = []
+            for iv, (P, PA, PAA), Pp, a in joints:
+                po = po + _mv(Ro, Pp)  # ᵒM_λ · P_i · R(a, q) (a revolute joint moves no origin)
+                qi = Q[:, iv + 1]
+                Ro = _mm(Ro, P + PA * np.sin(qi) + PAA * (1.0 - np.cos(qi)))
+                places.append((iv, Ro, po, a))
+            pf = po + _mv(Ro, Fp[:, None])
+            Rf = _mm(Ro, FR[:, :, None])  # ᵒM_A
+            RfT = Rf.transpose(1, 0, 2)
+            r0, r3 = 6 * c, 6 * c + 3
+            # the free flyer's block: Ad(ᶠM_base), ᶠM_base = ᵒM_A⁻¹ ᵒM_base
+            Rfb = _mm(RfT, Rbase)
+            pfb = _mv(RfT, pbase - pf)
+            JT[r0:r3, :3] = Rfb
+            JT[r3:r3 + 3, 3:6] = Rfb
+            for j in range(3):
+                JT[r0:r3, 3 + j] = _cross(pfb, Rfb[:, j])
+            for iv, Ri, pi, a in places:  # ᶠX_i (0, a): (p_fi × R_fi a, R_fi a)
+                w = _mv(RfT, _mv(Ri, a))
+                JT[r0:r3, iv] = _cross(_mv(RfT, pi - pf), w)
+                JT[r3:r3 + 3, iv] = w
+            GR, Gp = self._grip_inv_rt[c]
+            R[:, r0:r0 + 6] = _log6(_mm(GR[:, :, None], Rf).transpose(2, 0, 1), (Gp[:, None] + _mv(GR[:, :, None], pf)).T)
+        return R, np.ascontiguousarray(JT.transpose(2, 0, 1))
 
     # -- the grip frames' kinematics in closed form ------------------------------------------
     def _chain_columns(self):  # type: ignore[no-untyped-def]
@@ -746,7 +827,10 @@ class SupportLoad:
         if R is None:
             R = np.empty((K, self.n_con))
             J = np.empty((K, self.n_con, m.nv))
-        rows = range(K) if rows is None else rows
+        rows = np.arange(K) if rows is None else rows
+        if self._fk is not None:  # all samples at once (:meth:`_fk_jacobians`)
+            R[rows], J[rows] = self._fk_jacobians(Q[rows])
+            rows = rows[np.isnan(R[rows]).any(axis=1)]  # (a grip frame ≈ π from its grip: Pinocchio's)
         for k in rows:
             pin.computeJointJacobians(m, d, Q[k])
             for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames)):
@@ -1062,6 +1146,69 @@ class SupportLoad:
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
         out["tau_dep"] = np.einsum("kna,ka->kn", SPall[:, self.dep_g, :], B)
         return out
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) rotation matrices of unit quaternions q (K, 4) = (x, y, z, w)."""
+    x, y, z, w = q.T
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def _mm(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A B for stacks of 3 × 3 matrices (3, 3, K) (or (3, 3, 1): one for all)."""
+    return A[:, 0, None] * B[None, 0] + A[:, 1, None] * B[None, 1] + A[:, 2, None] * B[None, 2]
+
+
+def _mv(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A v for (3, 3, K) matrices and (3, K) vectors (either K may be 1)."""
+    return A[:, 0] * v[0] + A[:, 1] * v[1] + A[:, 2] * v[2]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for (3, K) vectors."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _hat(p: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) the cross-product matrices p̂ (p̂ x = p × x) of p (K, 3)."""
+    H = np.zeros((len(p), 3, 3))
+    H[:, 0, 1], H[:, 0, 2] = -p[:, 2], p[:, 1]
+    H[:, 1, 0], H[:, 1, 2] = p[:, 2], -p[:, 0]
+    H[:, 2, 0], H[:, 2, 1] = -p[:, 1], p[:, 0]
+    return H
+
+
+def _log6(Rm: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(K, 6) log6 of the placements (R (K, 3, 3), p (K, 3)) as Pinocchio's ``log6`` (linear part
+    first): ω = θ/sin θ · vee(R − Rᵀ)/2 with θ = atan2(‖vee(R − Rᵀ)‖/2, (tr R − 1)/2) (accurate at
+    the closure, θ ≈ 1e-15), v = α p − ½ ω × p + β (ω·p) ω, α = θ sin θ / (2(1 − cos θ)),
+    β = 1/θ² − sin θ / (2θ(1 − cos θ)), both by their series below θ = 1e-4."""
+    sv = 0.5 * np.stack([Rm[:, 2, 1] - Rm[:, 1, 2], Rm[:, 0, 2] - Rm[:, 2, 0], Rm[:, 1, 0] - Rm[:, 0, 1]], axis=1)
+    sn = np.sqrt((sv * sv).sum(axis=1))
+    cs = 0.5 * (Rm[:, 0, 0] + Rm[:, 1, 1] + Rm[:, 2, 2] - 1.0)
+    th = np.arctan2(sn, cs)
+    small = th < 1e-4
+    t2 = th * th
+    ths = np.where(small, 1.0, th)
+    ratio = np.where(small, 1.0 + t2 / 6.0 + 7.0 * t2 * t2 / 360.0, ths / np.where(small, 1.0, sn))
+    om = ratio[:, None] * sv
+    st, ct = np.sin(ths), np.cos(ths)
+    alpha = np.where(small, 1.0 - t2 / 12.0 - t2 * t2 / 720.0, ths * st / (2.0 * (1.0 - ct)))
+    beta = np.where(small, 1.0 / 12.0 + t2 / 720.0, 1.0 / (ths * ths) - st / (2.0 * ths * (1.0 - ct)))
+    v = alpha[:, None] * p - 0.5 * np.cross(om, p) + (beta * (om * p).sum(axis=1))[:, None] * om
+    out = np.concatenate([v, om], axis=1)
+    out[th > 3.0] = np.nan  # (near π vee(R − Rᵀ) loses the axis: left to Pinocchio's log6)
+    return out
 
 
 def _integrate_free_flyer(q: np.ndarray, v: np.ndarray) -> np.ndarray:

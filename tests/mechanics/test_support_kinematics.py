@@ -72,7 +72,7 @@ def test_chain_terms_check_sees_the_chain_order_reversed(monkeypatch):
 
 
 @pytest.mark.parametrize("model", ["grasp", "weld"])
-def test_load_with_closed_form_kinematics_equals_pinocchio_passes(model):
+def test_load_with_closed_form_kinematics_equals_pinocchio_passes(model, monkeypatch):
     """The whole load (τ, its derivatives, the dependent joints' series) with the closed form and
     with Pinocchio's passes, on a path whose samples move (warm-started positions with the
     second-order predictor, which uses the drift too), to round-off."""
@@ -80,17 +80,25 @@ def test_load_with_closed_form_kinematics_equals_pinocchio_passes(model):
     n = 12
     t = np.linspace(1, n, n) / n
     x0 = ch.chart_values(ch.q_start)
-    xs = [(x0 + np.c_[s * 0.2 * t ** 2, -s * 0.15 * t ** 2], np.c_[0.4 * t, -0.3 * t],
+    # (a path away from the chart's singular set: cond(J_dep) ≤ 220 on it — where it nears a
+    # singularity, cond 1e4, q is fixed by Newton's tolerance only to 1e-13 and ∂θ̈_d/∂θ, through
+    # J_dep⁻¹ twice, to 1e-5 by either path)
+    xs = [(x0 + np.c_[s * 0.2 * t ** 2, s * 0.15 * t ** 2], np.c_[0.4 * t, -0.3 * t],
            np.c_[0.4 + 0 * t, -0.3 + 0 * t]) for s in (1.0, 1.3)]
-    a, b = SupportLoad(ch), SupportLoad(ch)
-    b._chains = None
-    assert a._chains is not None
+    a = SupportLoad(ch)
+    monkeypatch.setattr(SupportLoad, "kinematics", "pinocchio")
+    b = SupportLoad(ch)
+    assert a._chains is not None and a._fk is not None and a._flat
+    assert b._chains is None and b._fk is None and not b._flat
     for x in xs:
         la, lb = a.load(*x), b.load(*x)
         assert np.abs(la.tau - lb.tau).max() < 1e-12
-        # (the predictor's drift differs at round-off, so the positions differ within Newton's
-        # tolerance, ≤ 1e-15 here; the dependent joints' ∂θ̈_d/∂θ amplify that ≈ 1e4 through J_dep⁻¹)
-        assert np.abs(a._Q - b._Q).max() < 1e-14
+        # (the residuals and steps differ at round-off, so the positions differ within what
+        # Newton's tolerance ‖r‖∞ ≤ 1e-14 fixes them to, ≈ 4e-14 here; the dependent joints'
+        # ∂θ̈_d/∂θ amplify that through J_dep⁻¹)
+        assert np.abs(a._Q - b._Q).max() < 2e-13
+        sv = np.linalg.svd(a._J[:, :, a.dep_v], compute_uv=False)
+        assert (sv[:, 0] / sv[:, -1]).max() < 300
         assert _derivative_gap(la, lb) < 1e-10
         ta, da = a.with_dependent(*x)
         tb, db = b.with_dependent(*x)
@@ -114,3 +122,30 @@ def test_batched_integrate_equals_pinocchio(scale, monkeypatch):
     if scale == 0.3:
         monkeypatch.setattr(np, "cross", lambda a, b: np.zeros_like(a))
         assert np.abs(load._integrate(Q, V) - ref).max() > 1e-3
+
+
+def test_closure_residual_and_jacobian_equal_pinocchio(monkeypatch):
+    """SupportLoad._jacobians by the composed placements (all samples at once: the residual
+    log6(G⁻¹ ᵒM_A) and the LOCAL grip-frame Jacobians) against Pinocchio's passes a sample at a
+    time, on the closure (residuals ≈ 1e-15: log6's small-angle series) and at random
+    configurations (grip frames up to π from their grips: beyond 3 rad Pinocchio's log6 is
+    used); and the check fails with one joint axis reversed."""
+    load, Q, _, _, _ = _case()
+    m = load.model
+    np.random.seed(4)  # (pin.randomConfiguration draws from numpy's global generator)
+    Qr = np.array([pin.randomConfiguration(m, -np.ones(m.nq), np.ones(m.nq)) for _ in range(40)])
+    ref = SupportLoad.__new__(SupportLoad)
+    ref.__dict__.update(load.__dict__)
+    ref._fk = None
+    for X in (Q, Qr):
+        R0, J0 = ref._jacobians(X)
+        R1, J1 = load._jacobians(X)
+        assert np.abs(J1 - J0).max() < 1e-14 and np.abs(R1 - R0).max() < 1e-13
+    assert np.abs(ref._jacobians(Q)[0]).max() < 1e-13  # (on the closure)
+    assert np.abs(ref._jacobians(Qr)[0]).max() > 1.0
+    iv, P, Pp, a = load._fk[0][1][1]
+    fk = list(load._fk)
+    fk[0] = (fk[0][0], [*fk[0][1][:1], (iv, tuple(-x if k else x for k, x in enumerate(P)), Pp, -a),
+                        *fk[0][1][2:]], fk[0][2])
+    monkeypatch.setattr(load, "_fk", fk)
+    assert np.abs(load._jacobians(Qr)[1] - ref._jacobians(Qr)[1]).max() > 1e-2
