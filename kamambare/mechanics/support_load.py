@@ -116,6 +116,10 @@ class SupportLoad:
     #: — "closed_form" (numpy, all samples at once) or "pinocchio" (its passes a sample at a time:
     #: the reference, tested equal to round-off); read when the load is built
     kinematics: str = "closed_form"
+    #: fewest samples for the closure's residual, J_c and q ⊕ v by the closed forms (below, Newton's
+    #: last steps on a few samples, Pinocchio's passes a sample cost less than numpy's fixed
+    #: ≈ 0.5–2 ms a call)
+    batch_min: int = 24
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -201,7 +205,7 @@ class SupportLoad:
         """(K, nq) q ⊕ v, what ``pin.integrate`` gives a sample at a time, for all K at once where
         the model is a free flyer at q 0–6 / v 0–5 followed by one-dof joints (q_j = v_j + 1;
         :func:`_integrate_free_flyer` for the base, q + v for the joints); else Pinocchio's."""
-        if not self._flat:
+        if not self._flat or len(Q) < self.batch_min:
             return np.array([pin.integrate(self.model, q, v) for q, v in zip(Q, V)]).reshape(Q.shape)
         out = np.empty_like(Q)
         out[:, 7:] = Q[:, 7:] + V[:, 6:]
@@ -828,7 +832,7 @@ class SupportLoad:
             R = np.empty((K, self.n_con))
             J = np.empty((K, self.n_con, m.nv))
         rows = np.arange(K) if rows is None else rows
-        if self._fk is not None:  # all samples at once (:meth:`_fk_jacobians`)
+        if self._fk is not None and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
             R[rows], J[rows] = self._fk_jacobians(Q[rows])
             rows = rows[np.isnan(R[rows]).any(axis=1)]  # (a grip frame ≈ π from its grip: Pinocchio's)
         for k in rows:
