@@ -40,6 +40,7 @@ def _case(seed: int = 0):  # type: ignore[no-untyped-def]
     directions of order 1 in every coordinate (not only the tangents': the closed form holds for
     any v and t)."""
     exact, _, x = _grasp_load_pair()
+    exact.batch_min = 0  # (the closed forms for any number of samples)
     exact.torques(*x)
     Q, J = exact._Q, exact._J
     rng = np.random.default_rng(seed)
@@ -86,6 +87,7 @@ def test_load_with_closed_form_kinematics_equals_pinocchio_passes(model, monkeyp
     xs = [(x0 + np.c_[s * 0.2 * t ** 2, s * 0.15 * t ** 2], np.c_[0.4 * t, -0.3 * t],
            np.c_[0.4 + 0 * t, -0.3 + 0 * t]) for s in (1.0, 1.3)]
     a = SupportLoad(ch)
+    a.batch_min = 0  # (the closed forms for any number of samples: 12 here)
     monkeypatch.setattr(SupportLoad, "kinematics", "pinocchio")
     b = SupportLoad(ch)
     assert a._chains is not None and a._fk is not None and a._flat
