@@ -116,9 +116,13 @@ class SupportLoad:
     #: — "closed_form" (numpy, all samples at once) or "pinocchio" (its passes a sample at a time:
     #: the reference, tested equal to round-off); read when the load is built
     kinematics: str = "closed_form"
-    #: fewest samples for the closure's residual, J_c and q ⊕ v by the closed forms (below, Newton's
-    #: last steps on a few samples, Pinocchio's passes a sample cost less than numpy's fixed
-    #: ≈ 0.5–2 ms a call)
+    #: fewest samples in a call for the closed forms: they cost numpy's fixed ≈ 2–5 ms a call and
+    #: save ≈ 10–20 µs a sample, which pays from a few hundred samples on (measured, README
+    #: "Speed"); below it the call is Pinocchio's, bit for bit the reference's (the default and
+    #: drive cycles: N ≤ 400)
+    closed_form_min: int = 500
+    #: within a closed-form call, fewest rows for the closure's residual, J_c and q ⊕ v by the
+    #: closed forms (Newton's last steps on a few samples: Pinocchio's passes a sample cost less)
     batch_min: int = 24
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
@@ -165,6 +169,7 @@ class SupportLoad:
                           and js[0].idx_v == 0 and all(j.nq == 1 and j.nv == 1 and j.idx_q == j.idx_v + 1
                                                        for j in js[1:]))
         self._fk = self._fk_chains()
+        self._cf = False
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0, "handed_over": 0}
         self.contact = getattr(chain, "contact_distribution", None)
@@ -205,7 +210,7 @@ class SupportLoad:
         """(K, nq) q ⊕ v, what ``pin.integrate`` gives a sample at a time, for all K at once where
         the model is a free flyer at q 0–6 / v 0–5 followed by one-dof joints (q_j = v_j + 1;
         :func:`_integrate_free_flyer` for the base, q + v for the joints); else Pinocchio's."""
-        if not self._flat or len(Q) < self.batch_min:
+        if not (self._flat and self._cf) or len(Q) < self.batch_min:
             return np.array([pin.integrate(self.model, q, v) for q, v in zip(Q, V)]).reshape(Q.shape)
         out = np.empty_like(Q)
         out[:, 7:] = Q[:, 7:] + V[:, 6:]
@@ -672,7 +677,7 @@ class SupportLoad:
         else:
             iv, Qp, Vp = np.arange(nv), Q, V
         nvp = len(iv)
-        if self._chains is not None:  # from J_c alone, all samples at once (:meth:`_chain_terms`)
+        if self._chains is not None and self._cf:  # from J_c alone, all samples at once (:meth:`_chain_terms`)
             gam, dJ, dgam_t, dgdv = self._chain_terms(J, V, Nt)
             dgdvp = dgdv[:, :, act]
         else:  # Pinocchio's passes, a sample at a time (the reference)
@@ -780,7 +785,7 @@ class SupportLoad:
     def _drift_at(self, Q: np.ndarray, J: np.ndarray, V: np.ndarray) -> np.ndarray:
         """:meth:`_drift` at configurations Q whose LOCAL grip Jacobians are J: in closed form from J
         (:meth:`_chain_terms`, all samples at once) where it applies, else Pinocchio's pass."""
-        if self._chains is not None:
+        if self._chains is not None and self._cf:
             return self._chain_terms(J, V)
         return self._drift(Q, V)
 
@@ -817,6 +822,7 @@ class SupportLoad:
             raise InputError("theta, dtheta, ddtheta must have the same shape", stage=self.chain.stage)
         self.stats["calls"] += 1
         self._last = None  # (every evaluation moves the warm start: the last one is this one)
+        self._cf = out[0].shape[0] >= self.closed_form_min  # (this call's: the closed forms or Pinocchio's)
         return out
 
     def _jacobians(self, Q: np.ndarray, rows: np.ndarray | None = None,
@@ -832,7 +838,7 @@ class SupportLoad:
             R = np.empty((K, self.n_con))
             J = np.empty((K, self.n_con, m.nv))
         rows = np.arange(K) if rows is None else rows
-        if self._fk is not None and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
+        if self._fk is not None and self._cf and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
             R[rows], J[rows] = self._fk_jacobians(Q[rows])
             rows = rows[np.isnan(R[rows]).any(axis=1)]  # (a grip frame ≈ π from its grip: Pinocchio's)
         for k in rows:

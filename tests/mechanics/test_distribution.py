@@ -314,6 +314,9 @@ def test_grasp_exact_derivatives_check_sees_a_dropped_term(monkeypatch, kinemati
         exact.clear_cache()
         monkeypatch.setattr(exact, "_jacobian_variations", lambda Q, Nt: np.zeros((Q.shape[0], Nt.shape[2], 12, 22)))
     else:
+        exact.closed_form_min = 0  # (the closed forms on these 12 samples)
+        assert _derivative_gap(exact.load(*x), b) < 1e-8
+        exact.clear_cache()
         real = exact._chain_terms
 
         def no_dJ(J, V, X=None):  # type: ignore[no-untyped-def]

@@ -40,7 +40,7 @@ def _case(seed: int = 0):  # type: ignore[no-untyped-def]
     directions of order 1 in every coordinate (not only the tangents': the closed form holds for
     any v and t)."""
     exact, _, x = _grasp_load_pair()
-    exact.batch_min = 0  # (the closed forms for any number of samples)
+    exact.batch_min = exact.closed_form_min = 0  # (the closed forms for any number of samples)
     exact.torques(*x)
     Q, J = exact._Q, exact._J
     rng = np.random.default_rng(seed)
@@ -87,7 +87,7 @@ def test_load_with_closed_form_kinematics_equals_pinocchio_passes(model, monkeyp
     xs = [(x0 + np.c_[s * 0.2 * t ** 2, s * 0.15 * t ** 2], np.c_[0.4 * t, -0.3 * t],
            np.c_[0.4 + 0 * t, -0.3 + 0 * t]) for s in (1.0, 1.3)]
     a = SupportLoad(ch)
-    a.batch_min = 0  # (the closed forms for any number of samples: 12 here)
+    a.batch_min = a.closed_form_min = 0  # (the closed forms for any number of samples: 12 here)
     monkeypatch.setattr(SupportLoad, "kinematics", "pinocchio")
     b = SupportLoad(ch)
     assert a._chains is not None and a._fk is not None and a._flat
@@ -151,3 +151,23 @@ def test_closure_residual_and_jacobian_equal_pinocchio(monkeypatch):
                         *fk[0][1][2:]], fk[0][2])
     monkeypatch.setattr(load, "_fk", fk)
     assert np.abs(load._jacobians(Qr)[1] - ref._jacobians(Qr)[1]).max() > 1e-2
+
+
+def test_below_closed_form_min_the_load_is_pinocchios_bit_for_bit(monkeypatch):
+    """A call on fewer than closed_form_min samples (the default and drive cycles' N ≤ 400) is
+    the reference's bit for bit; from closed_form_min on the closed forms are used."""
+    exact, _, x = _grasp_load_pair()
+    monkeypatch.setattr(SupportLoad, "kinematics", "pinocchio")
+    ref = SupportLoad(exact.chain)
+    la, lb = exact.load(*x), ref.load(*x)
+    for u, w in ((la.tau, lb.tau), (la.dtau_dq, lb.dtau_dq), (la.dtau_dv, lb.dtau_dv),
+                 (la.dependent.d_ddtheta, lb.dependent.d_ddtheta), (exact._Q, ref._Q)):
+        assert np.array_equal(u, w)
+    used = []
+    real = exact._chain_terms
+    monkeypatch.setattr(exact, "_chain_terms", lambda *a: used.append(1) or real(*a))
+    exact.load(*x)
+    assert not used
+    exact.closed_form_min = len(x[0])
+    exact.load(x[0] + 1e-4, x[1], x[2])
+    assert used
