@@ -64,6 +64,15 @@ Contact models "thesis" and "grasp" (mechanics.distribution)
     (τ affine in θ̈), in θ̇ exact (quadratic), in θ along the tangent
     (``theta_step``, O(h²), as ``"fd"`` above).
 
+Closed forms (``kinematics = "closed_form"``, calls of ``closed_form_min`` = 500 samples or more)
+    The closure's residual and J_c by composing the joints' placements along each leg
+    (:meth:`_fk_jacobians`), q ⊕ v (:meth:`_integrate`), and the drift γ, ∂γ/∂v, (∂γ/∂q) t and
+    δJ_c from J_c alone by motion cross products along each leg's chain (:meth:`_chain_terms`),
+    for all samples at once in numpy, in place of Pinocchio's passes a sample.  Exact to round-off
+    (tested against those passes); they cost a fixed 2–5 ms a call and pay from a few hundred
+    samples on, so below ``closed_form_min`` every call is Pinocchio's, bit for bit as before
+    (README, "Speed": a round-off change of the load moves the drive cycle's stage I by 5e-7).
+
 Dependent joints
     Every call also gives the dependent joints' (the grounded legs' other joints)
     τ_d, θ̇_d = (N θ̇)_d, θ̈_d = (N θ̈ + a_d)_d (:class:`DependentSeries`), and
