@@ -64,6 +64,15 @@ Contact models "thesis" and "grasp" (mechanics.distribution)
     (τ affine in θ̈), in θ̇ exact (quadratic), in θ along the tangent
     (``theta_step``, O(h²), as ``"fd"`` above).
 
+Closed forms (``kinematics = "closed_form"``, calls of ``closed_form_min`` = 500 samples or more)
+    The closure's residual and J_c by composing the joints' placements along each leg
+    (:meth:`_fk_jacobians`), q ⊕ v (:meth:`_integrate`), and the drift γ, ∂γ/∂v, (∂γ/∂q) t and
+    δJ_c from J_c alone by motion cross products along each leg's chain (:meth:`_chain_terms`),
+    for all samples at once in numpy, in place of Pinocchio's passes a sample.  Exact to round-off
+    (tested against those passes); they cost a fixed 2–5 ms a call and pay from a few hundred
+    samples on, so below ``closed_form_min`` every call is Pinocchio's, bit for bit as before
+    (README, "Speed": a round-off change of the load moves the drive cycle's stage I by 5e-7).
+
 Dependent joints
     Every call also gives the dependent joints' (the grounded legs' other joints)
     τ_d, θ̇_d = (N θ̇)_d, θ̈_d = (N θ̈ + a_d)_d (:class:`DependentSeries`), and
@@ -111,6 +120,19 @@ class SupportLoad:
     #: under a contact model with a KKT sensitivity (the grasp): "exact" (implicit function
     #: theorem on the distribution's KKT system) or "fd" (central differences, active set held)
     contact_derivative: str = "exact"
+    #: the closure's kinematics — its residual and J_c (:meth:`_fk_jacobians`), q ⊕ v
+    #: (:meth:`_integrate`), the grip frames' drift γ, its derivatives and δJ_c (:meth:`_chain_terms`)
+    #: — "closed_form" (numpy, all samples at once) or "pinocchio" (its passes a sample at a time:
+    #: the reference, tested equal to round-off); read when the load is built
+    kinematics: str = "closed_form"
+    #: fewest samples in a call for the closed forms: they cost numpy's fixed ≈ 2–5 ms a call and
+    #: save ≈ 10–20 µs a sample, which pays from a few hundred samples on (measured, README
+    #: "Speed"); below it the call is Pinocchio's, bit for bit the reference's (the default and
+    #: drive cycles: N ≤ 400)
+    closed_form_min: int = 500
+    #: within a closed-form call, fewest rows for the closure's residual, J_c and q ⊕ v by the
+    #: closed forms (Newton's last steps on a few samples: Pinocchio's passes a sample cost less)
+    batch_min: int = 24
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -144,11 +166,19 @@ class SupportLoad:
         self.Winv_g = 1.0 / W[chain.idx_v_joints - 6]
         self.frames = list(chain.frames)
         self.grip_inv = list(chain.grip_inv)
+        self._grip_inv_rt = [(G.rotation.copy(), G.translation.copy()) for G in self.grip_inv]
         self.n_con = chain.n_con
         lo, hi = m.lowerPositionLimit, m.upperPositionLimit
         self._lim_idx = np.array([iq for li in chain.legs.values() for iq in li.idx_q], dtype=int)
         self._lo = lo[self._lim_idx] - 1e-12
         self._hi = hi[self._lim_idx] + 1e-12
+        self._chains = self._chain_columns()
+        js = [m.joints[j] for j in range(1, m.njoints)]
+        self._flat = bool(self.kinematics == "closed_form" and js and js[0].shortname() == "JointModelFreeFlyer" and js[0].idx_q == 0
+                          and js[0].idx_v == 0 and all(j.nq == 1 and j.nv == 1 and j.idx_q == j.idx_v + 1
+                                                       for j in js[1:]))
+        self._fk = self._fk_chains()
+        self._cf = False
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0, "handed_over": 0}
         self.contact = getattr(chain, "contact_distribution", None)
@@ -183,6 +213,164 @@ class SupportLoad:
         if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
             return None
         return red
+
+    # -- configurations: q ⊕ v for all samples at once ---------------------------------------
+    def _integrate(self, Q: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """(K, nq) q ⊕ v, what ``pin.integrate`` gives a sample at a time, for all K at once where
+        the model is a free flyer at q 0–6 / v 0–5 followed by one-dof joints (q_j = v_j + 1;
+        :func:`_integrate_free_flyer` for the base, q + v for the joints); else Pinocchio's."""
+        if not (self._flat and self._cf) or len(Q) < self.batch_min:
+            return np.array([pin.integrate(self.model, q, v) for q, v in zip(Q, V)]).reshape(Q.shape)
+        out = np.empty_like(Q)
+        out[:, 7:] = Q[:, 7:] + V[:, 6:]
+        out[:, :7] = _integrate_free_flyer(Q[:, :7], V[:, :6])
+        return out
+
+    # -- the closure's residual and Jacobian for all samples at once ----------------------------
+    def _fk_chains(self):  # type: ignore[no-untyped-def]
+        """Per grip frame the data :meth:`_fk_jacobians` composes — the free flyer's joint
+        placement, then per revolute joint on the way (v column, placement R, p, unit axis), the
+        frame's placement on its joint — or None where the chain is not a free flyer followed by
+        revolute joints (RX, RY, RZ, unaligned), or ``kinematics`` is not "closed_form"."""
+        if self._chains is None or not self._flat:
+            return None
+        m = self.model
+        axes = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+        out = []
+        for f in self.frames:
+            fr = m.frames[f]
+            sup = list(m.supports[fr.parentJoint])[1:]
+            joints = []
+            for j in sup[1:]:
+                name = m.joints[j].shortname()
+                if name in axes:
+                    a = np.array(axes[name])
+                elif name == "JointModelRevoluteUnaligned":
+                    a = np.asarray(m.joints[j].extract().axis, float).copy()
+                else:
+                    return None
+                P = m.jointPlacements[j]
+                a = a / np.linalg.norm(a)
+                A = _hat(a[None])[0]
+                PR = P.rotation.copy()  # P R(a, q) = P + sin q P â + (1 − cos q) P â² (Rodrigues)
+                joints.append((m.joints[j].idx_v, (PR[:, :, None], (PR @ A)[:, :, None], (PR @ A @ A)[:, :, None]),
+                               P.translation.copy()[:, None], a[:, None]))
+            P0 = m.jointPlacements[sup[0]]
+            out.append(((P0.rotation.copy(), P0.translation.copy()), joints,
+                        (fr.placement.rotation.copy(), fr.placement.translation.copy())))
+        return out
+
+    def _fk_jacobians(self, Q: np.ndarray):  # type: ignore[no-untyped-def]
+        """(R (K, 6g), J (K, 6g, nv)): :meth:`_jacobians`' residuals log6(G⁻¹ ᵒM_A) and LOCAL grip
+        frame Jacobians, computed for all K configurations at once by composing the joints'
+        placements along each leg (ᵒM_i = ᵒM_λ(i) · P_i · R(a_i, q_i); column i of the frame's
+        LOCAL Jacobian is the joint's twist (0, a_i) carried to the frame, ᶠX_i (0, a_i); the free
+        flyer's six columns ᶠX_base) — what Pinocchio's computeJointJacobians, getFrameJacobian and
+        log6 give a sample at a time, to round-off."""
+        K = Q.shape[0]
+        nv = self.model.nv
+        R = np.empty((K, self.n_con))
+        JT = np.zeros((self.n_con, nv, K))  # (J with the samples last)
+        # (rotations (3, 3, K), vectors (3, K): the samples on the last axis, every product a few
+        # whole-array operations)
+        Rq = _quat_matrix(Q[:, 3:7]).transpose(1, 2, 0)
+        pq = Q[:, :3].T
+        for c, ((P0R, P0p), joints, (FR, Fp)) in enumerate(self._fk):
+            Rbase = _mm(P0R[:, :, None], Rq)  # ᵒM_base = P_0 · M(q_ff)
+            pbase = P0p[:, None] + _mv(P0R[:, :, None], pq)
+            Ro, po = Rbase, pbase
+            places = []
+            for iv, (P, PA, PAA), Pp, a in joints:
+                po = po + _mv(Ro, Pp)  # ᵒM_λ · P_i · R(a, q) (a revolute joint moves no origin)
+                qi = Q[:, iv + 1]
+                Ro = _mm(Ro, P + PA * np.sin(qi) + PAA * (1.0 - np.cos(qi)))
+                places.append((iv, Ro, po, a))
+            pf = po + _mv(Ro, Fp[:, None])
+            Rf = _mm(Ro, FR[:, :, None])  # ᵒM_A
+            RfT = Rf.transpose(1, 0, 2)
+            r0, r3 = 6 * c, 6 * c + 3
+            # the free flyer's block: Ad(ᶠM_base), ᶠM_base = ᵒM_A⁻¹ ᵒM_base
+            Rfb = _mm(RfT, Rbase)
+            pfb = _mv(RfT, pbase - pf)
+            JT[r0:r3, :3] = Rfb
+            JT[r3:r3 + 3, 3:6] = Rfb
+            for j in range(3):
+                JT[r0:r3, 3 + j] = _cross(pfb, Rfb[:, j])
+            for iv, Ri, pi, a in places:  # ᶠX_i (0, a): (p_fi × R_fi a, R_fi a)
+                w = _mv(RfT, _mv(Ri, a))
+                JT[r0:r3, iv] = _cross(_mv(RfT, pi - pf), w)
+                JT[r3:r3 + 3, iv] = w
+            GR, Gp = self._grip_inv_rt[c]
+            R[:, r0:r0 + 6] = _log6(_mm(GR[:, :, None], Rf).transpose(2, 0, 1), (Gp[:, None] + _mv(GR[:, :, None], pf)).T)
+        return R, np.ascontiguousarray(JT.transpose(2, 0, 1))
+
+    # -- the grip frames' kinematics in closed form ------------------------------------------
+    def _chain_columns(self):  # type: ignore[no-untyped-def]
+        """Per grip frame the v columns of its leg's joints from the platform to the grip, in
+        chain order, or None where :meth:`_chain_terms`' closed form does not apply (a root that
+        is not a free flyer at v 0–5, a joint on the way that is not one-dof)."""
+        if self.kinematics != "closed_form":
+            return None
+        m = self.model
+        out = []
+        for f in self.frames:
+            sup = list(m.supports[m.frames[f].parentJoint])[1:]  # (the universe first)
+            if not sup or m.joints[sup[0]].nv != 6 or m.joints[sup[0]].idx_v != 0 \
+                    or any(m.joints[j].nv != 1 for j in sup[1:]):
+                return None
+            out.append([m.joints[j].idx_v for j in sup[1:]])
+        if len({len(c) for c in out}) != 1:
+            return None
+        return np.array(out, dtype=int)
+
+    def _chain_terms(self, J: np.ndarray, V: np.ndarray, X: np.ndarray | None = None):  # type: ignore[no-untyped-def]
+        """The grip frames' drift and its derivatives from their LOCAL Jacobians J (K, 6g, nv)
+        alone, in closed form for all samples at once (what :meth:`_drift`, Pinocchio's frame
+        Jacobian time variation and its frame acceleration derivatives give, to round-off):
+
+        along the chain platform → joint 1 → … → grip (the free flyer's six columns one block
+        b = 0, each joint one block, U_b = J_b v_b its share of the frame's LOCAL twist, W_b =
+        Σ_(b'>b) U_b' the share of the blocks after it, P_b = Σ_(b'<b) U_b' of those before;
+        × the motion cross product), the frame Jacobian's variation along a velocity t is
+        δJ_b = −(Σ_(b'>b) J_b' t_b') × J_b (each joint's axis, seen from the grip, is moved by
+        the joints after it), so that the drift (the frame's acceleration at a = 0) is
+        γ = J̇ v = −Σ_b W_b × U_b, its v-derivative ∂γ/∂v_b = J_b × (W_b − P_b), and its variation
+        along t, δγ = −Σ_b (δW_b × U_b + W_b × δU_b), δU_b = δJ_b v_b.
+
+        Returns γ (K, 6g, 1); with ``X`` (K, nv, p) the directions t_j also δ_j J_c (K, p, 6g, nv),
+        δ_j γ (K, 6g, p) and ∂γ/∂v (K, 6g, nv)."""
+        K, nc, nv = J.shape
+        L = self._chains  # (g, m)
+        g = L.shape[0]
+        gi = np.arange(g)[:, None]
+        # (twists' components on the first axis: the cross products are on contiguous slices)
+        J4 = J.reshape(K, g, 6, nv)
+        Jf = np.ascontiguousarray(J4[..., :6].transpose(2, 0, 1, 3))  # (6, K, g, 6): the free flyer's columns
+        JL = np.ascontiguousarray(J4[:, gi, :, L].transpose(3, 2, 0, 1))  # (6, K, g, m): the joints' columns
+        U = np.concatenate([(Jf * V[None, :, None, :6]).sum(axis=3)[..., None], JL * V[:, L][None]],
+                           axis=3)  # (6, K, g, B): the blocks' shares of the frames' twists
+        W = _suffix(U)
+        gam = -_mcross(W, U).sum(axis=3).transpose(1, 2, 0).reshape(K, nc, 1)
+        if X is None:
+            return gam
+        p = X.shape[2]
+        D = W - _prefix(U)  # W_b − P_b
+        dgdv = np.zeros((K, g, 6, nv))
+        dgdv[..., :6] = _mcross(Jf, W[..., :1]).transpose(1, 2, 0, 3)  # ∂γ/∂v_b = J_b × (W_b − P_b), P_0 = 0
+        dgdv[:, gi, :, L] = _mcross(JL, D[..., 1:]).transpose(2, 3, 1, 0)
+        # per direction t_j: T_b = Σ_(b'>b) J_b' t_b', δJ_b = −T_b × J_b, δU_b = −T_b × U_b
+        TL = JL[:, :, :, None, :] * X[:, L].transpose(0, 1, 3, 2)[None]  # (6, K, g, p, m)
+        T = np.zeros(TL.shape[:-1] + (TL.shape[-1] + 1,))  # (6, K, g, p, B)
+        T[..., :-1] = np.cumsum(TL[..., ::-1], axis=-1)[..., ::-1]
+        dJ = np.zeros((6, K, g, p, nv))  # (components first; (K, p, 6g, nv) at the end)
+        dJ[..., :6] = _mcross(Jf[:, :, :, None, :], T[..., :1])
+        dJl = _mcross(JL[:, :, :, None, :], T[..., 1:])
+        for c in range(g):
+            dJc = dJ[:, :, c]  # (a view)
+            dJc[..., L[c]] = dJl[:, :, c]
+        dU = _mcross(U[:, :, :, None, :], T)  # δU_b = −T_b × U_b = U_b × T_b
+        dgam = _mcross(dU, D[:, :, :, None, :]).sum(axis=4)  # Σ_b δU_b × D_b  (6, K, g, p)
+        return gam, dJ.transpose(1, 3, 2, 0, 4).reshape(K, p, nc, nv), dgam.transpose(1, 2, 0, 3).reshape(K, nc, p), dgdv.reshape(K, nc, nv)
 
     # -- cache ----------------------------------------------------------------------------
     def clear_cache(self) -> None:
@@ -474,7 +662,7 @@ class SupportLoad:
                     out[k, j, 6 * c:6 * c + 6] = pin.getFrameJacobianTimeVariation(m, d, f, _LOCAL)
         return out
 
-    def _derivative_data_merged(self, Q, Nt, Jinv, V, ddth, out: dict) -> None:  # type: ignore[no-untyped-def]
+    def _derivative_data_merged(self, Q, J, Nt, Jinv, V, ddth, out: dict) -> None:  # type: ignore[no-untyped-def]
         """What :meth:`_evaluate` (``derivs``, ``jacobian_variations``) hands the exact derivatives,
         in two Pinocchio passes a sample (into ``out``): δ_j J_c along the tangents, then at
         (q, v, 0) the grip frames' drift γ (their acceleration) and its derivatives ∂γ/∂q, ∂γ/∂v
@@ -488,7 +676,7 @@ class SupportLoad:
         K, nv, _ = Nt.shape
         nc = self.n_con
         frames = self.frames
-        dJ = self._jacobian_variations(Q, Nt)
+        act = self.active_v
         red = self._reduced(Q)
         # (on the grounded sub-tree where the legs in the air are locked: :meth:`_reduced`; its
         # coordinates are the active ones, in the same order)
@@ -498,26 +686,31 @@ class SupportLoad:
         else:
             iv, Qp, Vp = np.arange(nv), Q, V
         nvp = len(iv)
-        gam = np.empty((K, nc, 1))
-        dg0p = np.empty((K, nc, nvp))
-        dgdvp = np.empty((K, nc, nvp))
-        zero = np.zeros(nvp)
-        for k in range(K):
-            pin.computeForwardKinematicsDerivatives(m, d, Qp[k], Vp[k], zero)
-            for c, f in enumerate(frames):
-                gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-                _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
-                dg0p[k, 6 * c:6 * c + 6] = aq
-                dgdvp[k, 6 * c:6 * c + 6] = av
-        if red is None:  # the active columns (∂γ/∂q, ∂γ/∂v vanish on the locked legs')
-            dg0p, dgdvp = dg0p[:, :, self.active_v], dgdvp[:, :, self.active_v]
+        if self._chains is not None and self._cf:  # from J_c alone, all samples at once (:meth:`_chain_terms`)
+            gam, dJ, dgam_t, dgdv = self._chain_terms(J, V, Nt)
+            dgdvp = dgdv[:, :, act]
+        else:  # Pinocchio's passes, a sample at a time (the reference)
+            dJ = self._jacobian_variations(Q, Nt)
+            gam = np.empty((K, nc, 1))
+            dg0p = np.empty((K, nc, nvp))
+            dgdvp = np.empty((K, nc, nvp))
+            zero = np.zeros(nvp)
+            for k in range(K):
+                pin.computeForwardKinematicsDerivatives(m, d, Qp[k], Vp[k], zero)
+                for c, f in enumerate(frames):
+                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
+                    dg0p[k, 6 * c:6 * c + 6] = aq
+                    dgdvp[k, 6 * c:6 * c + 6] = av
+            if red is None:  # the active columns (∂γ/∂q, ∂γ/∂v vanish on the locked legs')
+                dg0p, dgdvp = dg0p[:, :, act], dgdvp[:, :, act]
+            dgam_t = dg0p @ Nt[:, act]
         # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         ad = (Jinv @ gam)[:, :, 0]
         A[:, self.dep_v] -= ad
         Ad = np.zeros((K, nv))
         Ad[:, self.dep_v] = -ad
-        act = self.active_v
         B = np.empty((K, len(act)))
         Msp = np.empty((K, nvp, nvp))
         dRdqp = np.empty((K, nvp, nvp))
@@ -537,7 +730,7 @@ class SupportLoad:
             Msp, dRdqp, dRdvp = Msp[ix], dRdqp[ix], dRdvp[ix]
         out["dJ"] = dJ
         out["DJN_t"] = (dJ @ Nt[:, None]).transpose(0, 2, 3, 1)  # δ_j(J N e_i) (K, 6g, n_i, n_j)
-        out["dgdq_t"] = dg0p @ Nt[:, act] + (dJ @ Ad[:, None, :, None])[..., 0].transpose(0, 2, 1)
+        out["dgdq_t"] = dgam_t + (dJ @ Ad[:, None, :, None])[..., 0].transpose(0, 2, 1)
         out.update(Jinv=Jinv, V=V, A=A, B=B, M_a=Msp, dAddv_a=-Jinv @ dgdvp, dRdq_a=dRdqp, dRdv_a=dRdvp,
                    dgdv_a=dgdvp, Ad=Ad)
 
@@ -586,7 +779,7 @@ class SupportLoad:
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
         A = np.einsum("kvn,kn->kv", Nt, ddth)
-        A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]
+        A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]  # (Pinocchio's: once a stage)
         B = np.empty((len(Q), m.nv))
         for k in range(len(Q)):
             B[k] = pin.rnea(m, d, Q[k], V[k], A[k])
@@ -597,6 +790,13 @@ class SupportLoad:
         with np.errstate(divide="ignore"):
             cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
         return SupportTrajectory(Q, V, A, out.tau, out.lam, cond)
+
+    def _drift_at(self, Q: np.ndarray, J: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """:meth:`_drift` at configurations Q whose LOCAL grip Jacobians are J: in closed form from J
+        (:meth:`_chain_terms`, all samples at once) where it applies, else Pinocchio's pass."""
+        if self._chains is not None and self._cf:
+            return self._chain_terms(J, V)
+        return self._drift(Q, V)
 
     def _drift(self, Q: np.ndarray, V: np.ndarray) -> np.ndarray:
         """γ (K, 6g, 1): the grip frames' LOCAL accelerations at velocity V and zero acceleration
@@ -631,6 +831,7 @@ class SupportLoad:
             raise InputError("theta, dtheta, ddtheta must have the same shape", stage=self.chain.stage)
         self.stats["calls"] += 1
         self._last = None  # (every evaluation moves the warm start: the last one is this one)
+        self._cf = out[0].shape[0] >= self.closed_form_min  # (this call's: the closed forms or Pinocchio's)
         return out
 
     def _jacobians(self, Q: np.ndarray, rows: np.ndarray | None = None,
@@ -645,7 +846,10 @@ class SupportLoad:
         if R is None:
             R = np.empty((K, self.n_con))
             J = np.empty((K, self.n_con, m.nv))
-        rows = range(K) if rows is None else rows
+        rows = np.arange(K) if rows is None else rows
+        if self._fk is not None and self._cf and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
+            R[rows], J[rows] = self._fk_jacobians(Q[rows])
+            rows = rows[np.isnan(R[rows]).any(axis=1)]  # (a grip frame ≈ π from its grip: Pinocchio's)
         for k in rows:
             pin.computeJointJacobians(m, d, Q[k])
             for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames)):
@@ -712,7 +916,6 @@ class SupportLoad:
         of at most ``warm_step`` in the independents (predictor along the cached /
         current tangent, Newton corrector), all moved samples at once; samples
         whose θ did not change keep their configuration and Jacobian."""
-        m, d = self.model, self.data
         th0 = self._TH
         delta = th - th0
         size = np.abs(delta).max(axis=1)
@@ -724,7 +927,6 @@ class SupportLoad:
         nsub[moving] = np.maximum(1, np.ceil(size[moving] / self.warm_step)).astype(int)
         NT = self._NT
         iq = self.ind_v + 1
-        zero = np.zeros(m.nv)
         for s in range(1, int(nsub.max()) + 1):
             rows = np.flatnonzero(nsub >= s)
             frac_prev = (s - 1) / nsub[rows]
@@ -736,15 +938,10 @@ class SupportLoad:
             # N Δ (θ̈ = 0): error O(Δ³) instead of O(Δ²)
             big = np.flatnonzero(np.abs(step).max(axis=1) > 1e-3)
             if big.size:
-                gam = np.empty((big.size, self.n_con, 1))
-                for i, r_ in enumerate(big):
-                    pin.forwardKinematics(m, d, Q[rows[r_]], Xi[r_], zero)
-                    for c, f in enumerate(self.frames):
-                        gam[i, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
                 Jr = J[rows[big]]
+                gam = self._drift_at(Q[rows[big]], Jr, Xi[big])
                 Xi[big[:, None], self.dep_v[None, :]] -= 0.5 * np.linalg.solve(Jr[:, :, self.dep_v], gam)[:, :, 0]
-            for i, k in enumerate(rows):
-                Q[k] = pin.integrate(m, Q[k], Xi[i])
+            Q[rows] = self._integrate(Q[rows], Xi)
             Q[rows[:, None], iq] = th0[rows] + frac[:, None] * delta[rows]
             Qpred = Q.copy()
             self._jacobians(Q, rows, R, J)
@@ -773,10 +970,9 @@ class SupportLoad:
             big = np.abs(step).max(axis=1)
             scale = np.minimum(1.0, ch.max_step / np.maximum(big, 1e-300))
             step *= scale[:, None]
-            dv = np.zeros(m.nv)
-            for i, k in enumerate(todo):
-                dv[self.dep_v] = step[i]
-                Q[k] = pin.integrate(m, Q[k], dv)
+            dv = np.zeros((todo.size, m.nv))
+            dv[:, self.dep_v] = step
+            Q[todo] = self._integrate(Q[todo], dv)
             self.stats["newton_iterations"] += 1
             self._jacobians(Q, todo, R, J)
             prev[todo] = err[todo]
@@ -823,7 +1019,7 @@ class SupportLoad:
         K = Q.shape[0]
         m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
-        gam = self._drift(Q, V)
+        gam = self._drift_at(Q, J, V)
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
         fr = ch.friction
@@ -908,7 +1104,7 @@ class SupportLoad:
         act = self.active_v
         B = np.empty((K, len(act)))
         if derivs and jacobian_variations:
-            self._derivative_data_merged(Q, Nt, Jinv, V, ddth, out)
+            self._derivative_data_merged(Q, J, Nt, Jinv, V, ddth, out)
             A, B = out["A"], out["B"]
         elif derivs:
             n = self.n
@@ -920,7 +1116,7 @@ class SupportLoad:
                         DJN[k, i, 6 * c:6 * c + 6] = pin.getFrameVelocityDerivatives(m, d, f, _LOCAL)[0]
             # δ_j J N e_i = DJN[:, i] @ t_j  → (K, 6g, n_i, n_j)
             out["DJN_t"] = np.einsum("kicv,kvj->kcij", DJN, Nt)
-            gam = self._drift(Q, V)
+            gam = self._drift_at(Q, J, V)
             out.update(Jinv=Jinv, V=V)
             # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
             A = np.einsum("kvn,kn->kv", Nt, ddth)
@@ -952,7 +1148,7 @@ class SupportLoad:
             out["dgdq_t"] = dgdq @ Nt
             out.update(M_a=M[ix], dRdq_a=dRdq[ix], dRdv_a=dRdv[ix], Ad=Ad)
         else:
-            gam = self._drift(Q, V)
+            gam = self._drift_at(Q, J, V)
             # J_c a = −J̇_c v with a[ind] = θ̈: a = N θ̈ + a_d
             A = np.einsum("kvn,kn->kv", Nt, ddth)
             A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
@@ -969,6 +1165,142 @@ class SupportLoad:
         out["tau"] = np.einsum("kna,ka->kn", SP, B)
         out["tau_dep"] = np.einsum("kna,ka->kn", SPall[:, self.dep_g, :], B)
         return out
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) rotation matrices of unit quaternions q (K, 4) = (x, y, z, w)."""
+    x, y, z, w = q.T
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def _mm(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A B for stacks of 3 × 3 matrices (3, 3, K) (or (3, 3, 1): one for all)."""
+    return A[:, 0, None] * B[None, 0] + A[:, 1, None] * B[None, 1] + A[:, 2, None] * B[None, 2]
+
+
+def _mv(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A v for (3, 3, K) matrices and (3, K) vectors (either K may be 1)."""
+    return A[:, 0] * v[0] + A[:, 1] * v[1] + A[:, 2] * v[2]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for (3, K) vectors."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _hat(p: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) the cross-product matrices p̂ (p̂ x = p × x) of p (K, 3)."""
+    H = np.zeros((len(p), 3, 3))
+    H[:, 0, 1], H[:, 0, 2] = -p[:, 2], p[:, 1]
+    H[:, 1, 0], H[:, 1, 2] = p[:, 2], -p[:, 0]
+    H[:, 2, 0], H[:, 2, 1] = -p[:, 1], p[:, 0]
+    return H
+
+
+def _log6(Rm: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(K, 6) log6 of the placements (R (K, 3, 3), p (K, 3)) as Pinocchio's ``log6`` (linear part
+    first): ω = θ/sin θ · vee(R − Rᵀ)/2 with θ = atan2(‖vee(R − Rᵀ)‖/2, (tr R − 1)/2) (accurate at
+    the closure, θ ≈ 1e-15), v = α p − ½ ω × p + β (ω·p) ω, α = θ sin θ / (2(1 − cos θ)),
+    β = 1/θ² − sin θ / (2θ(1 − cos θ)), both by their series below θ = 1e-4."""
+    sv = 0.5 * np.stack([Rm[:, 2, 1] - Rm[:, 1, 2], Rm[:, 0, 2] - Rm[:, 2, 0], Rm[:, 1, 0] - Rm[:, 0, 1]], axis=1)
+    sn = np.sqrt((sv * sv).sum(axis=1))
+    cs = 0.5 * (Rm[:, 0, 0] + Rm[:, 1, 1] + Rm[:, 2, 2] - 1.0)
+    th = np.arctan2(sn, cs)
+    small = th < 1e-4
+    t2 = th * th
+    ths = np.where(small, 1.0, th)
+    ratio = np.where(small, 1.0 + t2 / 6.0 + 7.0 * t2 * t2 / 360.0, ths / np.where(small, 1.0, sn))
+    om = ratio[:, None] * sv
+    st, ct = np.sin(ths), np.cos(ths)
+    alpha = np.where(small, 1.0 - t2 / 12.0 - t2 * t2 / 720.0, ths * st / (2.0 * (1.0 - ct)))
+    beta = np.where(small, 1.0 / 12.0 + t2 / 720.0, 1.0 / (ths * ths) - st / (2.0 * ths * (1.0 - ct)))
+    v = alpha[:, None] * p - 0.5 * np.cross(om, p) + (beta * (om * p).sum(axis=1))[:, None] * om
+    out = np.concatenate([v, om], axis=1)
+    out[th > 3.0] = np.nan  # (near π vee(R − Rᵀ) loses the axis: left to Pinocchio's log6)
+    return out
+
+
+def _integrate_free_flyer(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(K, 7) the free flyer's q ⊕ v for K configurations q = (p, quaternion x y z w) and LOCAL
+    velocities v = (v_lin, ω) at once: M₀ exp6(v) as Pinocchio's integrate (p₁ = p₀ + R₀ V(ω) v_lin,
+    V = I + (1 − cos θ)/θ² ω̂ + (θ − sin θ)/θ³ ω̂², θ = ‖ω‖; the rotation as the quaternion product
+    q₀ ⊗ (sin(θ/2) ω/θ, cos(θ/2)), where Pinocchio converts R₀ exp3(ω) back to a quaternion: equal
+    to round-off), in the same hemisphere as q₀ and normalised to first order as Pinocchio does.
+    Below θ = 1e-4 the three ratios by their Taylor series (error < 1e-17)."""
+    p0, x, y, z, w = q[:, :3], q[:, 3], q[:, 4], q[:, 5], q[:, 6]
+    u, om = v[:, :3], v[:, 3:]
+    th2 = (om * om).sum(axis=1)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    c1 = np.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, (1.0 - np.cos(ths)) / (ths * ths))
+    c2 = np.where(small, 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0, (ths - np.sin(ths)) / (ths ** 3))
+    sh = np.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0, np.sin(0.5 * ths) / ths)
+    wxu = np.cross(om, u)
+    te = u + c1[:, None] * wxu + c2[:, None] * np.cross(om, wxu)  # V(ω) v_lin
+    # R₀ te (R₀ from the unit quaternion)
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    out = np.empty_like(q)
+    out[:, :3] = p0 + (R @ te[:, :, None])[:, :, 0]
+    ex, ey, ez = (sh[:, None] * om).T
+    ew = np.cos(0.5 * th)
+    qx = w * ex + x * ew + y * ez - z * ey
+    qy = w * ey - x * ez + y * ew + z * ex
+    qz = w * ez + x * ey - y * ex + z * ew
+    qw = w * ew - x * ex - y * ey - z * ez
+    Qn = np.stack([qx, qy, qz, qw], axis=1)
+    Qn *= np.where((Qn * q[:, 3:]).sum(axis=1) < 0, -1.0, 1.0)[:, None]
+    Qn *= (0.5 * (3.0 - (Qn * Qn).sum(axis=1)))[:, None]  # first-order normalisation
+    out[:, 3:] = Qn
+    return out
+
+
+def _mcross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The motion cross product a × b = (ω × v_b + v × ω_b, ω × ω_b) of twists a = (v, ω), b
+    with their 6 components on the first axis (broadcast over the others)."""
+    a0, a1, a2, a3, a4, a5 = a
+    b0, b1, b2, b3, b4, b5 = b
+    out = np.empty((6,) + np.broadcast_shapes(a.shape[1:], b.shape[1:]))
+    out[0] = a4 * b2 - a5 * b1 + a1 * b5 - a2 * b4
+    out[1] = a5 * b0 - a3 * b2 + a2 * b3 - a0 * b5
+    out[2] = a3 * b1 - a4 * b0 + a0 * b4 - a1 * b3
+    out[3] = a4 * b5 - a5 * b4
+    out[4] = a5 * b3 - a3 * b5
+    out[5] = a3 * b4 - a4 * b3
+    return out
+
+
+def _suffix(U: np.ndarray) -> np.ndarray:
+    """Σ over the blocks after each one (exclusive), blocks on the last axis."""
+    out = np.zeros_like(U)
+    out[..., :-1] = np.cumsum(U[..., :0:-1], axis=-1)[..., ::-1]
+    return out
+
+
+def _prefix(U: np.ndarray) -> np.ndarray:
+    """Σ over the blocks before each one (exclusive), blocks on the last axis."""
+    out = np.zeros_like(U)
+    out[..., 1:] = np.cumsum(U[..., :-1], axis=-1)
+    return out
 
 
 def _point_key(*xs: np.ndarray) -> tuple:
