@@ -37,7 +37,7 @@ G0 = 9.81
 
 #: Sample counts from which :class:`RneaLoad` evaluates all samples at once
 #: (:mod:`kamambare.mechanics.rnea_batch`) instead of one Pinocchio call a sample: where the
-#: vectorised pass was measured faster on the swing leg (``python -m kamambare.mechanics.rnea_batch``,
+#: vectorised pass was measured faster on the swing leg (``python benchmarks/bench_swing_load.py``,
 #: CPU µs a sample, per-sample / vectorised, under load, ranges of 3 runs: torques 1.8–3.1 / 3.8–8.3
 #: at N = 100, 1.5–2.8 / 0.7–1.2 at 10³, 1.5–2.5 / 0.6–0.7 at 10⁴; derivatives 4.0–6.1 / 5.6–8.5 at
 #: 10³, 4.5–5.6 / 3.6–5.9 at 3·10³, 4.1–5.7 / 2.8–3.7 at 10⁴; the weighted Hessian, forward

@@ -1,0 +1,61 @@
+#!/usr/bin/env python3
+"""Benchmark: the swing load's CPU time per sample, per-sample Pinocchio against all samples at once.
+
+    python benchmarks/bench_swing_load.py
+
+For N = 100 … 10⁴, the median CPU time [µs a sample] of ``SwingLoad(2)``'s torques, derivatives and
+weighted Hessian on each path (``kamambare.mechanics.loads``'s ``BATCH_*_MIN_N`` thresholds forced
+off, then on), one process: the same-run ratios are what sets those thresholds.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from kamambare.mechanics import loads
+
+
+def measurements(Ns: Sequence[int] = (100, 300, 1000, 3000, 10000), repeats: int = 5) -> None:
+    """Print the swing load's CPU time per sample [µs], per-sample Pinocchio against vectorised,
+    for torques, derivatives and the weighted Hessian (``python benchmarks/bench_swing_load.py``;
+    medians of ``repeats``, one process: same-run ratios are the robust figures on a shared machine)."""
+    load = loads.SwingLoad(2)
+    rng = np.random.default_rng(0)
+    names = ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N")
+    saved = [getattr(loads, k) for k in names]
+
+    def cpu(f, *args, **kw):  # type: ignore[no-untyped-def]
+        ts = []
+        for _ in range(repeats):
+            t0 = time.process_time()
+            f(*args, **kw)
+            ts.append(time.process_time() - t0)
+        return float(np.median(ts)) / args[0].shape[0] * 1e6
+
+    try:
+        for N in Ns:
+            th = np.array([0.0, 0.6, -2.17]) + 0.5 * rng.normal(size=(N, 3))
+            dth, ddth, w = rng.normal(size=(3, N, 3))
+            row = []
+            for thr in (10**12, 0):
+                for k in names:
+                    setattr(loads, k, thr)
+                D = load.derivatives(th, dth, ddth)
+                x = (th, dth, ddth)
+                row.append([cpu(load.torques, *x), cpu(load.derivatives, *x),
+                            cpu(load.weighted_hessian, *x, w, base=D)])
+            (a, b, c), (x, y, z) = row
+            print(f"N = {N:6d}: µs a sample, per-sample Pinocchio / vectorised: torques {a:.2f} / {x:.2f}, "
+                  f"derivatives {b:.2f} / {y:.2f}, weighted Hessian {c:.2f} / {z:.2f} (exact)")
+    finally:
+        for k, v in zip(names, saved):
+            setattr(loads, k, v)
+    with open("/proc/loadavg") as fh:
+        print(f"load average {fh.read().split()[0]} (shared machine: same-run ratios)")
+
+
+if __name__ == "__main__":
+    measurements()
