@@ -96,6 +96,16 @@ ACTIVE_SET_STEPS = 16
 #: iterations at N = 1000 (20 at f ≤ 1); f = 1e8, needed at N = 10⁴, did not converge in 200
 #: (dual residual stuck at 5e2: the augmented matrix's conditioning).
 AUGMENT_MAX = 1e6
+#: ... and above it the true P itself, indefinite but positive definite on the equalities' null
+#: space (PIQP's proximal term on the equalities, ½‖A d − b‖²/δ, acts as the augmentation a
+#: PSD P would need); the convexified QP (each sample's block made PSD) only where PIQP fails on it.
+#: Measured on the swing, J_m = 5e-6: at N = 5000 and 10⁴ the rung is f = 1e8 from the second
+#: subproblem on; with the convexified QP its active set was 1657 / 3301 rows from the true
+#: one's, 16 repairs did not settle and PIQP's convexified point was taken (2 of 5 steps, 45 / 56
+#: repairs); with the true P 4 of 4 steps exact, 15 / 28 repairs, 61 / 68 PIQP iterations.
+#: P + 1e6 ρ₀ AᵀA (the largest rung PIQP took, not positive definite there) was tried: PIQP
+#: reached its 200 iterations at N = 10⁴ (296 in all, twice the time): not kept.
+TRUE_P_ABOVE_MAX = True
 #: PIQP's absolute tolerance on the subproblems (its point only gives the active set, which the
 #: KKT solves then make exact, or the step when they fail).
 PIQP_EPS = 1e-10
@@ -276,6 +286,7 @@ class BandedSQP:
         self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
         self._kkt_op = None  # the last KKT solve's operator (right-hand side → solution)
+        self._refined: tuple | None = None  # (sol, rhs − K sol) of the last refined solve
         self._kkt_base: dict | None = None
         self._kkt_last_fresh = True
         self._near = False
@@ -504,7 +515,7 @@ class BandedSQP:
                 continue  # (a bordered or QDLDL solve is trusted only at round-off: else SuperLU afresh)
             self.kkt_bordered += bordered and not ldl
             self.kkt_ldl += ldl
-            return self._kkt_point(data, sol, ig, ix, ag, ax, repair)
+            return self._kkt_point(data, sol, ig, ix, ag, ax, repair, checked=bordered)
         return None
 
     def _kkt_solve(self, data, ig, ix, ag, ax, e, fresh: bool):  # type: ignore[no-untyped-def]
@@ -756,6 +767,7 @@ class BandedSQP:
         failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh."""
         op = self._kkt_op
         rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
+        r = None
         for _ in range(steps):
             r = self._kkt_residual(data, sol, ig, ix, e)
             size = float(np.abs(r).max())
@@ -765,11 +777,15 @@ class BandedSQP:
             if dsol is None:
                 break
             sol = sol + dsol
+            r = None
             self.kkt_refinements += 1
+        # the returned solution's residual, for the round-off test (:meth:`_kkt_residual_ok`)
+        self._refined = (sol, r if r is not None else self._kkt_residual(data, sol, ig, ix, e))
         return sol
 
-    def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool):  # type: ignore[no-untyped-def]
-        """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system."""
+    def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool, checked: bool = False):  # type: ignore[no-untyped-def]
+        """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system (``checked``: its
+        round-off test :meth:`_kkt_residual_ok` already passed)."""
         G, h_l, h_u, x_l, x_u = data[3:]
         d = sol[:self.nz]
         lam = sol[self.nz + self.Aeq.shape[0]:]
@@ -792,15 +808,24 @@ class BandedSQP:
             self.repairs += 1
             return d, mg, mx, (ng, nx)
         # the KKT residual must be at round-off (an ill-conditioned active set is not trusted)
-        if not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
+        if not checked and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
             return None
         return (d, mg, mx, None) if repair else (d, mg, mx)
 
     def _kkt_residual_ok(self, data, sol, ig, ix, ag, ax) -> bool:  # type: ignore[no-untyped-def]
         """Is ``sol`` a KKT point of its active set to round-off: stationarity (1e-8 relative to q)
-        and the rows held (1e-8 relative to their values)?"""
+        and the rows held (1e-8 relative to their values)?  (By the residual :meth:`_refine` left
+        for ``sol`` when it was refined: rhs − K sol, the same two parts negated.)"""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         nz, neq = self.nz, self.Aeq.shape[0]
+        refined = self._refined
+        if refined is not None and refined[0] is sol:
+            r = refined[1]
+            held = r[nz:]
+            e_max = float(np.abs(np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]),
+                                                 np.where(ax[ix] > 0, x_u[ix], x_l[ix])])).max()) if held.size else 0.0
+            return not (float(np.abs(r[:nz]).max()) > 1e-8 * (1.0 + float(np.abs(q).max()))
+                        or (held.size and float(np.abs(held).max()) > 1e-8 * (1.0 + e_max)))
         d = sol[:nz]
         mg = np.zeros(G.shape[0])
         mg[ig] = sol[nz + neq:nz + neq + ig.size]
@@ -1108,7 +1133,11 @@ class BandedSQP:
                 def data_c(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]  # only when PIQP is needed
                     return self.augmented(data, rho)  # the same QP, its P positive definite
                 fallback = convexified if self._rho_used > 0.0 else None
-            elif pd:  # (ρ too large for PIQP: the convexified QP)
+            elif pd and TRUE_P_ABOVE_MAX:  # (ρ too large for PIQP: the true P itself, indefinite)
+                def data_c(data=data):  # type: ignore[no-untyped-def]
+                    return self.augmented(data, 0.0)  # (P in the augmented pattern: PIQP's update)
+                fallback = convexified
+            elif pd:  # (the convexified QP: before this round, tested against)
                 data_c = convexified
             else:  # not convex on the null space either: every block flipped, for the KKT solves too
                 self._rho_last = 0.0

@@ -198,6 +198,12 @@ class QuasiDefiniteKKT:
         self._diag = np.full(self.size - nz, -self.delta)
         self._solver = None
         self.factorisations = 0
+        # P's upper entries as indices; G's entries grouped by row (an active set's change
+        # rewrites only its rows' entries: see :meth:`factor`)
+        self._p_up_idx = np.flatnonzero(self._p_up)
+        self._g_by_row = np.argsort(g_rows, kind="stable")
+        self._g_row_ptr = np.concatenate([[0], np.cumsum(np.bincount(g_rows, minlength=self.m_g))])
+        self._last: tuple | None = None  # (P's data, G's data, G's active mask) of the matrix held
 
     def matches(self, g_indptr, g_indices) -> bool:  # type: ignore[no-untyped-def]
         return (g_indptr is self.g_indptr and g_indices is self.g_indices) or (
@@ -206,12 +212,28 @@ class QuasiDefiniteKKT:
 
     def factor(self, p_data, g_data, active_g, active_b) -> bool:  # type: ignore[no-untyped-def]
         """Factorise for P's data, G's data (CSC orders) and the active rows (bool masks: G's
-        rows, the bound columns' positions); False when QDLDL refused (the caller falls back)."""
+        rows, the bound columns' positions); False when QDLDL refused (the caller falls back).
+        The matrix is kept between calls: P's and G's data are written again only when they are
+        other arrays than the last call's (an array passed again is taken as unchanged: the SQP
+        builds new ones a subproblem), and for the same G only the rows whose activity changed
+        (a repair changes a few; measured at N = 10⁴ the full rewrite was ≈ 33 ms a factorisation
+        in numpy's scatter against ≈ 41 ms of QDLDL's own)."""
         import qdldl
 
         K, data, o_b = self._K, self._K.data, self.m_eq + self.m_g
-        data[self._at_p] = p_data[self._p_up]
-        data[self._at_g] = np.where(active_g[self._g_row], g_data, 0.0)
+        last = self._last
+        if last is None or last[0] is not p_data:
+            data[self._at_p] = p_data[self._p_up_idx]
+        if last is None or last[1] is not g_data:
+            data[self._at_g] = np.where(active_g[self._g_row], g_data, 0.0)
+        else:  # the same G (a repair of the same subproblem): only the rows whose activity changed
+            rows = np.flatnonzero(active_g != last[2])
+            if rows.size:
+                lens = self._g_row_ptr[rows + 1] - self._g_row_ptr[rows]
+                at = np.repeat(self._g_row_ptr[rows] - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
+                ent = self._g_by_row[at]
+                data[self._at_g[ent]] = np.where(active_g[self._g_row[ent]], g_data[ent], 0.0)
+        self._last = (p_data, g_data, active_g.copy())
         data[self._at_b] = active_b
         diag = self._diag
         diag[self.m_eq:o_b] = np.where(active_g, -self.delta, -1.0)
@@ -224,6 +246,7 @@ class QuasiDefiniteKKT:
                 self._solver.update(K, upper=True)
         except (ValueError, RuntimeError):
             self._solver = None
+            self._last = None
             return False
         self.factorisations += 1
         return True
