@@ -108,7 +108,7 @@ AUGMENT_MAX = 1e6
 TRUE_P_ABOVE_MAX = True
 #: PIQP's absolute tolerance on the subproblems (its point only gives the active set, which the
 #: KKT solves then make exact, or the step when they fail).
-PIQP_EPS = 1e-10
+PIQP_EPS = 1e-12
 #: PIQP is first given the subproblem without G's rows (currents, voltages, the cap, the path
 #: constraints: on the swings they hold at few samples or none), its point taken for the whole QP's
 #: when it meets them all to RELAXED_TOL [A, V, rad] (:meth:`BandedSQP.piqp_relaxed`), else PIQP
@@ -136,7 +136,7 @@ LDL_DELTA = 1e-11
 #: steps (the trust test asks for 1e-8).  Also stopping where a step no longer halved the residual
 #: was tried: at N = 10⁴ the less refined steps took 66 repairs and 5 PIQP solves instead of 56 and
 #: 4 (one solve not trusted): not kept.
-LDL_REFINE_STEPS = 5
+LDL_REFINE_STEPS = 3
 LDL_REFINE_TOL = 1e-14
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
