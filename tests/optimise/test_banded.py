@@ -489,3 +489,32 @@ def test_a_rejected_step_at_round_off_is_not_backtracked(monkeypatch):
     assert ok and converged and reason == "converged (no further decrease along the step)"
     assert len(calls) == len(history)
     assert s.f == pytest.approx(ref.f, rel=1e-12)
+
+
+def test_piqp_is_given_the_true_p_where_the_augmentation_needs_too_large_a_rho(monkeypatch):
+    """The swing at N = 3000 (J_m = 5e-6): from the second subproblem on the definiteness test
+    finds P + f ρ₀ AᵀA positive definite only at f = 1e8 > AUGMENT_MAX.  PIQP given the true P
+    there (indefinite, positive definite on the equalities' null space): every step an exact KKT
+    point (measured: 4 of 4, 12 repairs).  Given the convexified QP instead (each block made
+    PSD: the code before, the check's failure case) its active set is far from the true QP's,
+    the repairs do not settle and a step is PIQP's convexified point (measured: 3 of 4, 37
+    repairs).  The same optimum either way (1e-9)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=3000), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    runs = {}
+    for true_p in (True, False):
+        monkeypatch.setattr(banded_sqp, "TRUE_P_ABOVE_MAX", true_p)
+        sqp = BandedSQP(p, load, st)
+        s, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+        assert converged and sqp._rho_last > banded_sqp.AUGMENT_MAX
+        runs[true_p] = (s.f, len(history), sqp.exact_steps, sqp.repairs)
+    f1, k1, exact1, rep1 = runs[True]
+    f0, k0, exact0, rep0 = runs[False]
+    assert exact1 == k1 and rep1 <= 20
+    assert exact0 < k0 and rep0 > rep1
+    assert f1 == pytest.approx(f0, rel=1e-9)

@@ -172,3 +172,65 @@ def test_piqp_without_gs_rows_is_taken_only_where_its_point_meets_them(monkeypat
         assert s1["piqp_relaxed_used"] == s1["piqp_relaxed_solves"] and s1["piqp_solves"] == 0
     else:
         assert s1["piqp_relaxed_used"] < s1["piqp_relaxed_solves"] and s1["piqp_solves"] > 0
+
+
+def test_qdldl_matrix_kept_between_active_sets_equals_a_fresh_one():
+    """QuasiDefiniteKKT keeps its matrix between factorisations and rewrites P's and G's entries
+    only when their arrays change, G's rows only where their activity changed: along a sequence
+    of active sets (G's current and voltage rows held and released, bounds too, then a new P
+    and a new G), its matrix equals, entry for entry, the matrix a fresh object builds for that
+    active set, and so do the solves.  (Missing a changed row — e.g. writing the new rows only
+    where they became active — leaves a released row's coupling in the matrix: the check fails.)"""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.sparse_lu import QuasiDefiniteKKT
+
+    sqp, data, (ag, ax) = first_subproblem(N=60)
+    P, G = data[0], data[3]
+    scale = float(np.abs(P.diagonal()).max())
+
+    def fresh():  # type: ignore[no-untyped-def]
+        return QuasiDefiniteKKT(sqp.B_pattern.row, sqp.B_pattern.col, sqp.Aeq, G.indptr.copy(), G.indices.copy(),
+                                G.shape[0], sqp._bound_cols, banded_sqp.LDL_DELTA * scale)
+
+    kept = fresh()
+    rng = np.random.default_rng(3)
+    m_g, n_b = G.shape[0], sqp._bound_cols.size
+    act_g, act_b = np.zeros(m_g, bool), np.zeros(n_b, bool)
+    rhs = rng.standard_normal(kept.size)
+    p_data, g_data = P.data, G.data
+    for k in range(6):
+        act_g, act_b = act_g.copy(), act_b.copy()
+        held_g, held_b = np.flatnonzero(act_g), np.flatnonzero(act_b)
+        act_g[held_g[::2]], act_b[held_b[::2]] = False, False  # released
+        act_g[rng.choice(m_g, 5, replace=False)] = True  # held
+        act_b[rng.choice(n_b, 3, replace=False)] = True
+        assert k == 0 or held_g.size >= 2
+        if k == 4:  # a new subproblem: other arrays (and values) for P and G
+            p_data, g_data = 1.1 * P.data, 0.9 * G.data
+        ref = fresh()
+        assert kept.factor(p_data, g_data, act_g, act_b) and ref.factor(p_data, g_data, act_g, act_b)
+        assert np.array_equal(kept._K.data, ref._K.data), k
+        assert np.array_equal(kept.solve(rhs), ref.solve(rhs))
+    assert act_g.any() and kept.factorisations == 6
+
+
+def test_the_refined_residual_decides_the_round_off_test_as_a_recomputed_one():
+    """The round-off test of a refined solve uses the residual the refinement left
+    (BandedSQP._refined) instead of new sparse products: on an exact and on a perturbed solve
+    (1e-6: not at round-off) it gives the recomputed residual's answer, True and False."""
+    sqp, data, active = first_subproblem(N=200)
+    ag, ax, ig, ix, e = _system(sqp, data, active)
+    from kamambare.optimise import banded_sqp
+
+    sol = sqp._refine(data, sqp._ldl_solve(data, ig, ix, e), ig, ix, e, banded_sqp.LDL_REFINE_STEPS,
+                      banded_sqp.LDL_REFINE_TOL)
+    for noise, expected in ((0.0, True), (1e-6, False)):
+        x = sol + noise * np.random.default_rng(1).standard_normal(sol.size)
+        x = sqp._refine(data, x, ig, ix, e, steps=0)  # no step: the residual of x itself kept
+        assert sqp._refined[0] is x
+        kept = sqp._kkt_residual_ok(data, x, ig, ix, ag, ax)
+        sqp._refined = None
+        assert kept == sqp._kkt_residual_ok(data, x, ig, ix, ag, ax) == expected
+    # another solution than the refined one is tested by its own residual, not the one kept
+    sqp._refine(data, sol, ig, ix, e, steps=0)
+    assert sqp._refined[0] is sol and not sqp._kkt_residual_ok(data, x, ig, ix, ag, ax)
