@@ -116,6 +116,14 @@ PIQP_EPS = 1e-12
 #: 130–160 → 63–87 ms at N = 10³ (the same iterations ± 2).
 RELAXED_PIQP = True
 RELAXED_TOL = 1e-9
+#: A KKT point whose only violations are of rows it holds (a held bound passed by the solve's
+#: own round-off, ≤ 1e-8 relative by the trust test) is the primal-dual update's fixed point and
+#: accepted (:meth:`BandedSQP._kkt_point`).  Before, such a "repair" returned the same active set
+#: until the budget was spent: measured on support stage I (grasp, J_m = 5e-6) at N = 4000 a held
+#: θ bound passed by 1.2e-10–1.9e-10 rad (the tolerance 1e-10) made 3 subproblems spend 16
+#: repairs each, no change, and take PIQP's point; at N = 10⁴ every one of the 12 (192 repairs,
+#: 0 exact steps).
+HELD_ROUNDOFF = True
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
@@ -276,6 +284,7 @@ class BandedSQP:
         self.piqp_fallbacks = 0  # augmented subproblems PIQP did not solve, solved convexified
         self.piqp_iterations = 0  # PIQP's interior-point iterations, summed over its solves
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
+        self.held_roundoff = 0  # KKT points accepted whose held rows only are past their bounds (round-off)
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
@@ -799,14 +808,20 @@ class BandedSQP:
         bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol, d < x_l - tol,
                (ag > 0) & (mg < -sc), (ag < 0) & (mg > sc), (ax > 0) & (mx < -sc), (ax < 0) & (mx > sc)]
         if any(b.any() for b in bad):
-            if not repair:
-                return None
             ng = np.where(bad[4] | bad[5], 0, ag).astype(np.int8)
             nx = np.where(bad[6] | bad[7], 0, ax).astype(np.int8)
             ng[bad[0]], ng[bad[1]] = 1, -1
             nx[bad[2]], nx[bad[3]] = 1, -1
-            self.repairs += 1
-            return d, mg, mx, (ng, nx)
+            if HELD_ROUNDOFF and np.array_equal(ng, ag) and np.array_equal(nx, ax):
+                # the primal-dual update's fixed point: the only "violations" are of rows the
+                # system holds (d past a held bound by the solve's own accuracy, which the
+                # round-off test below bounds), so the update would return this very set
+                self.held_roundoff += 1
+            else:
+                if not repair:
+                    return None
+                self.repairs += 1
+                return d, mg, mx, (ng, nx)
         # the KKT residual must be at round-off (an ill-conditioned active set is not trusted)
         if not checked and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
             return None
@@ -967,7 +982,7 @@ class BandedSQP:
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
                 "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
-                "kkt_refinements": self.kkt_refinements,
+                "kkt_refinements": self.kkt_refinements, "held_roundoff": self.held_roundoff,
                 "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:

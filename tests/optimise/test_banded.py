@@ -518,3 +518,42 @@ def test_piqp_is_given_the_true_p_where_the_augmentation_needs_too_large_a_rho(m
     assert exact1 == k1 and rep1 <= 20
     assert exact0 < k0 and rep0 > rep1
     assert f1 == pytest.approx(f0, rel=1e-9)
+
+
+def test_a_held_row_past_its_bound_by_round_off_is_the_updates_fixed_point(monkeypatch):
+    """The exact KKT point of the swing's first subproblem (N = 300), one held θ bound passed by
+    1.5e-10 rad (the feasibility tolerance is 1e-10; measured on stage I at N = 4000: held bounds
+    passed by 1.2e-10–1.9e-10 after refinement): the primal-dual update would return the same
+    active set, so the point is accepted (counted), not "repaired" into itself until the budget
+    is spent (HELD_ROUNDOFF off, the check's failure case: the repair returns the same set).  A
+    free bound passed by as much is still a violation: the repair holds it."""
+    from kamambare.optimise import banded_sqp
+
+    sqp, data, active = first_subproblem(N=300)
+    for _ in range(20):
+        out = sqp.kkt(data, active, repair=True)
+        assert out is not None
+        if out[3] is None:
+            break
+        active = out[3]
+    assert out[3] is None
+    ag, ax = active[0], active[1].copy()
+    ax[sqp.x_fixed] = 0
+    ig, ix, e = _system(sqp, data, (ag, ax))
+    sol = sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True)
+    x_l, x_u = data[6], data[7]
+    held = ix[0]
+    free = next(c for c in sqp._bound_cols if ax[c] == 0 and x_u[c] < 1e29 and c not in sqp.x_fixed)
+    past = sol.copy()
+    past[held] = (x_u[held] if ax[held] > 0 else x_l[held]) + np.sign(ax[held]) * 1.5e-10
+    sqp.held_roundoff = 0
+    got = sqp._kkt_point(data, past, ig, ix, ag, ax, repair=True)
+    assert got is not None and got[3] is None and sqp.held_roundoff == 1
+    monkeypatch.setattr(banded_sqp, "HELD_ROUNDOFF", False)
+    got = sqp._kkt_point(data, past, ig, ix, ag, ax, repair=True)
+    assert got[3] is not None and np.array_equal(got[3][0], ag) and np.array_equal(got[3][1], ax)
+    monkeypatch.setattr(banded_sqp, "HELD_ROUNDOFF", True)
+    past = sol.copy()
+    past[free] = x_u[free] + 1.5e-10
+    got = sqp._kkt_point(data, past, ig, ix, ag, ax, repair=True)
+    assert got[3] is not None and got[3][1][free] == 1
