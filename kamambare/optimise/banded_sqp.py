@@ -124,6 +124,14 @@ RELAXED_TOL = 1e-9
 #: repairs each, no change, and take PIQP's point; at N = 10⁴ every one of the 12 (192 repairs,
 #: 0 exact steps).
 HELD_ROUNDOFF = True
+#: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
+#: taken at once: the update is deterministic, so it would go round the same cycle until the
+#: budget is spent and then take that very point (the same step, bit for bit).  Measured on
+#: support stage I (grasp, J_m = 5e-6) at N = 10⁴: 5 of 12 subproblems cycled at one sample
+#: (9312: two θ bounds released for multipliers of −0.4 and −0.8 (4e-3 – 9e-3 of the largest),
+#: violated by 4e-10 rad when free), 16 repairs each.  Holding both sets' rows instead (and
+#: accepting such multipliers) was tried: that set cycles as well, with those multipliers.
+STOP_ON_CYCLE = True
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
@@ -285,6 +293,7 @@ class BandedSQP:
         self.piqp_iterations = 0  # PIQP's interior-point iterations, summed over its solves
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
         self.held_roundoff = 0  # KKT points accepted whose held rows only are past their bounds (round-off)
+        self.cycles = 0  # repair loops that returned to an active set seen (then held: CYCLE_SIGN_TOL)
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
@@ -963,6 +972,7 @@ class BandedSQP:
             self._last_active = None
             return None, None, None, status, False
         active = piqp_active_set(res, data)
+        seen: set = set()
         for _ in range(ACTIVE_SET_STEPS):
             out = self.kkt(data, active, repair=True)
             if out is None:
@@ -971,7 +981,13 @@ class BandedSQP:
                 self.exact_steps += 1
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
+            seen.add(active[0].tobytes() + active[1].tobytes())
             active = out[3]
+            if STOP_ON_CYCLE and active[0].tobytes() + active[1].tobytes() in seen:
+                # the update returned to a set it has been at: deterministic, it would go round
+                # the same cycle to the end of the budget and PIQP's point be taken; taken now
+                self.cycles += 1
+                break
         self._last_active = None
         return res.x.copy(), res.z_u - res.z_l, res.z_bu - res.z_bl, "SOLVED", False
 
@@ -982,7 +998,7 @@ class BandedSQP:
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
                 "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
-                "kkt_refinements": self.kkt_refinements, "held_roundoff": self.held_roundoff,
+                "kkt_refinements": self.kkt_refinements, "held_roundoff": self.held_roundoff, "cycles": self.cycles,
                 "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:

@@ -557,3 +557,37 @@ def test_a_held_row_past_its_bound_by_round_off_is_the_updates_fixed_point(monke
     past[free] = x_u[free] + 1.5e-10
     got = sqp._kkt_point(data, past, ig, ix, ag, ax, repair=True)
     assert got[3] is not None and got[3][1][free] == 1
+
+
+def test_repairs_that_return_to_a_seen_active_set_take_piqps_point_at_once(monkeypatch):
+    """A repair loop that cycles (measured on stage I at N = 10⁴: two θ bounds released for
+    multipliers of −0.4 and −0.8, then violated by 4e-10 rad when free, 16 repairs in 5 of 12
+    subproblems) is deterministic: the budget would be spent going round and PIQP's point
+    taken.  With the repairs made to cycle A → B → A, the subproblem returns that very point
+    (bit for bit) after 2 KKT solves instead of ACTIVE_SET_STEPS (STOP_ON_CYCLE off: the check's
+    failure case, the budget spent)."""
+    from kamambare.optimise import banded_sqp
+
+    sqp, data, (ag, ax) = first_subproblem(N=100)
+    other = (ag.copy(), ax.copy())
+    other[1][np.flatnonzero(ax)[:1]] = 0
+    data_piqp = sqp.augmented(data, sqp._rho_used)
+    res = sqp.piqp(data_piqp)[0]  # (one PIQP point for both runs)
+    monkeypatch.setattr(sqp, "piqp_relaxed", lambda data: (res, "PIQP_SOLVED"))
+    got = {}
+    for stop in (True, False):
+        monkeypatch.setattr(banded_sqp, "STOP_ON_CYCLE", stop)
+        calls = []
+
+        def cycling(data, active, repair=False):  # type: ignore[no-untyped-def]
+            calls.append(1)
+            nxt = other if np.array_equal(active[1], ax) else (ag, ax)
+            return np.zeros(sqp.nz), np.zeros(ag.size), np.zeros(ax.size), nxt
+
+        monkeypatch.setattr(sqp, "kkt", cycling)
+        sqp._last_active = None
+        d, mg, mx, status, exact = sqp.subproblem(data, data_piqp)
+        assert status == "SOLVED" and not exact
+        got[stop] = (d, len(calls))
+    assert got[True][1] == 2 and got[False][1] == banded_sqp.ACTIVE_SET_STEPS
+    assert np.array_equal(got[True][0], got[False][0]) and np.array_equal(got[True][0], res.x)
