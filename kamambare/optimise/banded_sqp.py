@@ -107,8 +107,14 @@ AUGMENT_MAX = 1e6
 #: reached its 200 iterations at N = 10⁴ (296 in all, twice the time): not kept.
 TRUE_P_ABOVE_MAX = True
 #: PIQP's absolute tolerance on the subproblems (its point only gives the active set, which the
-#: KKT solves then make exact, or the step when they fail).
+#: KKT solves then make exact, or the step when they fail).  Measured on the swing (J_m = 5e-6):
+#: 1e-10 → 1e-12 took the repairs 10 → 7 / 15 → 9 / 28 → 19 at N = 10³ / 5000 / 10⁴ (its z > s
+#: reading of the window arcs' zig-zag ends is sharper) for 106 → 121 / 61 → 65 / 68 → 73 PIQP
+#: iterations; 1e-13: 10 repairs at 10⁴ for 99 iterations (no gain); 1e-14 is not reached (200
+#: iterations a solve, then the whole QP's PIQP: the SQP failed at N = 10⁴).
 PIQP_EPS = 1e-12
+#: ... and where PIQP does not reach PIQP_EPS it is run again to this (the tolerance before).
+PIQP_EPS_ACCEPT = 1e-10
 #: PIQP is first given the subproblem without G's rows (currents, voltages, the cap, the path
 #: constraints: on the swings they hold at few samples or none), its point taken for the whole QP's
 #: when it meets them all to RELAXED_TOL [A, V, rad] (:meth:`BandedSQP.piqp_relaxed`), else PIQP
@@ -291,6 +297,7 @@ class BandedSQP:
         self._piqp_pattern: tuple = ()
         self.piqp_fallbacks = 0  # augmented subproblems PIQP did not solve, solved convexified
         self.piqp_iterations = 0  # PIQP's interior-point iterations, summed over its solves
+        self.piqp_retries = 0  # ... solves that did not reach PIQP_EPS, run again to PIQP_EPS_ACCEPT
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
         self.held_roundoff = 0  # KKT points accepted whose held rows only are past their bounds (round-off)
         self.cycles = 0  # repair loops that returned to an active set seen (then held: CYCLE_SIGN_TOL)
@@ -888,10 +895,24 @@ class BandedSQP:
             solver.setup(P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u)
             if main:
                 self._piqp_solver, self._piqp_pattern = solver, tuple(a.copy() for a in pattern)
-        status = str(solver.solve()).split(".")[-1]
+        status = self._piqp_status(solver)
         self.piqp_solves += 1
         self.piqp_iterations += int(solver.result.info.iter)
         return solver.result, status
+
+    def _piqp_status(self, solver) -> str:  # type: ignore[no-untyped-def]
+        """PIQP's status after its solve at PIQP_EPS; where that is not reached, solved again at
+        PIQP_EPS_ACCEPT (the tolerance of the rounds before), counted, its iterations too."""
+        status = str(solver.solve()).split(".")[-1]
+        if status != "PIQP_SOLVED" and PIQP_EPS < PIQP_EPS_ACCEPT:
+            self.piqp_retries += 1
+            self.piqp_iterations += int(solver.result.info.iter)
+            solver.settings.eps_abs = PIQP_EPS_ACCEPT
+            try:
+                status = str(solver.solve()).split(".")[-1]
+            finally:
+                solver.settings.eps_abs = PIQP_EPS
+        return status
 
     def piqp_relaxed(self, data):  # type: ignore[no-untyped-def]
         """PIQP on the QP ``data`` without G's rows (the equalities and the θ bounds only; its own
@@ -912,7 +933,7 @@ class BandedSQP:
             st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
             solver.setup(P, q, self.Aeq, beq, sp.csc_matrix((0, self.nz)), np.zeros(0), np.zeros(0), x_l, x_u)
             self._piqp_relaxed_solver, self._piqp_relaxed_pattern = solver, tuple(a.copy() for a in pattern)
-        status = str(solver.solve()).split(".")[-1]
+        status = self._piqp_status(solver)
         self.piqp_relaxed_solves += 1
         self.piqp_iterations += int(solver.result.info.iter)
         if status != "PIQP_SOLVED":
@@ -996,7 +1017,7 @@ class BandedSQP:
         return {"exact_steps": self.exact_steps,
                 "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
-                "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
+                "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
                 "kkt_refinements": self.kkt_refinements, "held_roundoff": self.held_roundoff, "cycles": self.cycles,
                 "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}

@@ -591,3 +591,27 @@ def test_repairs_that_return_to_a_seen_active_set_take_piqps_point_at_once(monke
         got[stop] = (d, len(calls))
     assert got[True][1] == 2 and got[False][1] == banded_sqp.ACTIVE_SET_STEPS
     assert np.array_equal(got[True][0], got[False][0]) and np.array_equal(got[True][0], res.x)
+
+
+def test_a_piqp_solve_short_of_its_tolerance_is_run_again_at_the_looser_one(monkeypatch):
+    """PIQP_EPS made unreachable (1e-14; measured: 200 iterations, dual residual stuck ≥ 0.3 on
+    the swing's augmented subproblems): the solve is run again to PIQP_EPS_ACCEPT (counted) and
+    the SQP takes the path the default tolerance takes (no PIQP on the whole QP, the same
+    repairs, the same optimum).  Without the second run (PIQP_EPS_ACCEPT = 1e-14 as well, the
+    check's failure case) the relaxed solve counts as failed: PIQP on the whole QP and more
+    repairs (measured: 2 solves, 18 repairs against 4)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    p, load = swing_problem(J_m=5e-6, N=300), SwingLoad(2)
+    ref = solve_coupled_banded(p, load)
+    monkeypatch.setattr(banded_sqp, "PIQP_EPS", 1e-14)
+    again = solve_coupled_banded(p, load)
+    monkeypatch.setattr(banded_sqp, "PIQP_EPS_ACCEPT", 1e-14)
+    without = solve_coupled_banded(p, load)
+    s_ref, s_again, s_without = (x.fixed_point_info["sqp_stats"] for x in (ref, again, without))
+    assert ref.converged and again.converged
+    assert s_ref["piqp_retries"] == 0 and s_again["piqp_retries"] >= 1 and s_without["piqp_retries"] == 0
+    assert s_again["piqp_solves"] == s_ref["piqp_solves"] == 0 and s_again["repairs"] == s_ref["repairs"]
+    assert s_without["piqp_solves"] > 0
+    assert again.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
