@@ -15,13 +15,16 @@ accelerations [rad/s²], torques [N m], all joint side.
   torques (e.g. support stages), by central differences, time-locally.
 * :class:`RneaLoad` is a leg (any URDF tree) on a fixed base through
   Pinocchio's RNEA, with exact first derivatives from
-  ``pin.computeRNEADerivatives``; :func:`SwingLoad` builds it for a Kamambaré leg.
+  ``pin.computeRNEADerivatives``, or, from ``BATCH_*_MIN_N`` samples on, through the vectorised
+  RNEA of :mod:`kamambare.mechanics.rnea_batch` (all samples at once, its derivatives in closed
+  form, the weighted Hessian exact); :func:`SwingLoad` builds it for a Kamambaré leg.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import pinocchio as pin
@@ -31,6 +34,18 @@ from ..robot.model import build_leg_model
 
 #: Standard gravity [m/s²].
 G0 = 9.81
+
+#: Sample counts from which :class:`RneaLoad` evaluates all samples at once
+#: (:mod:`kamambare.mechanics.rnea_batch`) instead of one Pinocchio call a sample: where the
+#: vectorised pass was measured faster on the swing leg (``python -m kamambare.mechanics.rnea_batch``,
+#: CPU µs a sample, per-sample / vectorised, under load, ranges of 3 runs: torques 1.8–3.1 / 3.8–8.3
+#: at N = 100, 1.5–2.8 / 0.7–1.2 at 10³, 1.5–2.5 / 0.6–0.7 at 10⁴; derivatives 4.0–6.1 / 5.6–8.5 at
+#: 10³, 4.5–5.6 / 3.6–5.9 at 3·10³, 4.1–5.7 / 2.8–3.7 at 10⁴; the weighted Hessian, forward
+#: differences of Pinocchio's derivatives / exact, 15–19 / 21–29 at 10³, 15–19 / 14–21 at 3·10³,
+#: 14–19 / 13–17 at 10⁴).  0 forces the vectorised path, a huge value the per-sample one.
+BATCH_TORQUES_MIN_N = 300
+BATCH_DERIVATIVES_MIN_N = 2000
+BATCH_HESSIAN_MIN_N = 4000
 
 
 @runtime_checkable
@@ -162,7 +177,10 @@ class RneaLoad(FiniteDifferenceDerivatives):
     ``gravity`` [m/s²] given in the base frame (default −9.81 ẑ).  Exact
     derivatives: ``pin.computeRNEADerivatives`` (∂τ/∂θ̈ is the mass matrix,
     symmetrised from Pinocchio's upper triangle).  ``full_torques`` also
-    gives the locked joints' holding torques.
+    gives the locked joints' holding torques.  ``torques``, ``derivatives`` and
+    ``weighted_hessian`` switch to all samples at once (``rnea_batch``, on the model with the
+    locked joints merged into their bodies) from ``BATCH_TORQUES_MIN_N``,
+    ``BATCH_DERIVATIVES_MIN_N`` and ``BATCH_HESSIAN_MIN_N`` samples, where every joint is revolute.
     """
 
     def __init__(
@@ -193,6 +211,44 @@ class RneaLoad(FiniteDifferenceDerivatives):
         self.q_ref = pin.neutral(self.model) if q_ref is None else np.asarray(q_ref, float).copy()
         if self.q_ref.shape != (self.model.nq,):
             raise InputError(f"q_ref must have shape ({self.model.nq},), got {self.q_ref.shape}")
+        self._batch_built = False  # the vectorised evaluator, built at its first use (≈ 1.3 ms)
+
+    def _build_batch(self):  # type: ignore[no-untyped-def]
+        """The vectorised evaluator of the active joints' load, or (None, None, None).
+
+        The locked joints are merged into their bodies (``pin.buildReducedModel`` at ``q_ref``:
+        a locked joint is a rigid attachment), so the batch model has the active joints only;
+        it is used where every joint of it is revolute (:func:`rnea_batch.supports`)."""
+        from .rnea_batch import AnalyticRnea, supports
+
+        active = set(self.joint_names)
+        lock = [j for j in range(1, self.model.njoints) if self.model.names[j] not in active]
+        red = pin.buildReducedModel(self.model, lock, self.q_ref) if lock else pin.Model(self.model)
+        if not supports(red) or red.nv != self.n:
+            return None, None, None
+        idx = np.array([red.joints[red.getJointId(nm)].idx_q for nm in self.joint_names])
+        cols = tuple(int(red.joints[red.getJointId(nm)].idx_v) for nm in self.joint_names)
+        return AnalyticRnea(red, gravity=np.array(self.model.gravity.linear)), idx, cols
+
+    def _batch_states(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        """θ, θ̇, θ̈ (N, n) in the batch model's joint order (checked as ``_configurations``)."""
+        th = _as_samples(theta, self.n, "theta")
+        dth = _as_samples(dtheta, self.n, "dtheta")
+        ddth = _as_samples(ddtheta, self.n, "ddtheta")
+        out = []
+        for x in (th, dth, ddth):
+            y = np.empty_like(x)
+            y[:, self._batch_q] = x
+            out.append(y)
+        return out
+
+    def _use_batch(self, N: int, threshold: int) -> bool:
+        if N < threshold:
+            return False
+        if not self._batch_built:
+            self._batch, self._batch_q, self._batch_cols = self._build_batch()
+            self._batch_built = True
+        return self._batch is not None
 
     @property
     def n(self) -> int:
@@ -226,6 +282,11 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return out
 
     def torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """(N, n) torques of the active joints: per-sample ``pin.rnea`` below
+        ``BATCH_TORQUES_MIN_N`` samples, the vectorised RNEA from there (equal to 1e-12)."""
+        if self._use_batch(np.shape(theta)[0], BATCH_TORQUES_MIN_N):
+            Q, V, A = self._batch_states(theta, dtheta, ddtheta)
+            return self._batch.torques(Q, V, A)[:, list(self._batch_cols)]
         return self.full_torques(theta, dtheta, ddtheta)[:, self.idx_v]
 
     def full_derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
@@ -247,6 +308,16 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return Dq, Dv, Da
 
     def derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        """Exact (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ of the active joints: ``computeRNEADerivatives``
+        a sample below ``BATCH_DERIVATIVES_MIN_N``, the vectorised closed form from there."""
+        if self._use_batch(np.shape(theta)[0], BATCH_DERIVATIVES_MIN_N):
+            Q, V, A = self._batch_states(theta, dtheta, ddtheta)
+            c = list(self._batch_cols)
+            _, Dq, Dv, Da = self._batch.derivatives(Q, V, A, self._batch_cols)
+            M = Da[:, c]
+            up = np.triu(np.ones((self.n, self.n), bool))
+            M = np.where(up, M, M.transpose(0, 2, 1))  # mirrored from the upper triangle, as below
+            return np.ascontiguousarray(Dq[:, c]), np.ascontiguousarray(Dv[:, c]), M
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
 
@@ -264,13 +335,25 @@ class RneaLoad(FiniteDifferenceDerivatives):
         velocity-dependent forces, which RNEA's is), in place of n more passes perturbing θ̇;
         the θ–θ̇ and θ̈ blocks by symmetry.  The θ̇-perturbed passes this replaces gave the
         same Hessian to the differences' O(h) (``tests/optimise/test_coupled.py``).
+        From ``BATCH_HESSIAN_MIN_N`` samples on the θ columns are exact instead: ∂/∂θ_c of the
+        vectorised closed-form derivatives by complex step (``rnea_batch``), the rest as above
+        (``step`` and ``base`` are then not used).
         """
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
         N, n = x[0].shape
+        Hs = np.zeros((N, 3 * n, 3 * n))
+        if self._use_batch(N, BATCH_HESSIAN_MIN_N):
+            # exact: ∂/∂θ_c of the closed-form derivatives by complex step (no subtraction)
+            Q, V, A = self._batch_states(*x)
+            c = list(self._batch_cols)
+            d2, _ = self._batch.dtheta_derivatives(Q, V, A, self._batch_cols)
+            for s_ in range(3):
+                Hs[:, s_ * n:(s_ + 1) * n, :n] = np.einsum("ja,cjab->jbc", wts, d2[1 + s_][:, :, c])
+            dM = d2[3][:, :, c].transpose(1, 0, 2, 3)  # dM[:, c] = ∂M/∂θ_c
+            return self._finish_hessian(Hs, wts, dM, n)
         d0 = self.derivatives(*x) if base is None else base
         g0 = [np.einsum("ja,jab->jb", wts, d0[s_]) for s_ in range(3)]
-        Hs = np.zeros((N, 3 * n, 3 * n))
         dM = np.empty((N, n, n, n))  # dM[:, c] = ∂M/∂θ_c (active block)
         for b in range(n):
             h = step * (1.0 + np.abs(x[0][:, b]).max())
@@ -280,10 +363,17 @@ class RneaLoad(FiniteDifferenceDerivatives):
             for s_ in range(3):
                 Hs[:, s_ * n:(s_ + 1) * n, b] = (np.einsum("ja,jab->jb", wts, dp[s_]) - g0[s_]) / h
             dM[:, b] = (dp[2] - d0[2]) / h
+        return self._finish_hessian(Hs, wts, dM, n)
+
+    @staticmethod
+    def _finish_hessian(Hs, wts, dM, n):  # type: ignore[no-untyped-def]
+        """Fill the θ̇θ̇ block (Christoffel form of dM[:, c] = ∂M/∂θ_c) and the rest by symmetry
+        into Hs, whose θ columns (rows θ, θ̇, θ̈) hold ∂(λᵀ ∂τ/∂x)/∂θ_c."""
         # θ̇θ̇: Σ_a w_a (∂_c M_ab + ∂_b M_ac − ∂_a M_bc)
         T1 = np.einsum("ja,jcab->jbc", wts, dM)  # Σ_a w_a ∂_c M_ab
         T3 = np.einsum("ja,jabc->jbc", wts, dM)  # Σ_a w_a ∂_a M_bc
-        Hs[:, n:2 * n, n:2 * n] = T1 + T1.transpose(0, 2, 1) - T3
+        Hvv = T1 + T1.transpose(0, 2, 1) - T3
+        Hs[:, n:2 * n, n:2 * n] = 0.5 * (Hvv + Hvv.transpose(0, 2, 1))  # (a no-op when M's are mirrored)
         Hs[:, :n, n:2 * n] = Hs[:, n:2 * n, :n].transpose(0, 2, 1)  # θ–θ̇ from the θ columns
         # θ̈ columns from symmetry: H[x, a] = H[a, x]
         Hs[:, :2 * n, 2 * n:] = Hs[:, 2 * n:, :2 * n].transpose(0, 2, 1)
