@@ -31,7 +31,8 @@ It is solved exactly: first on the previous step's active set (one LU of the KKT
 accepted when the point is feasible with multipliers of the right signs; it is then the QP's
 unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set (read by
 z > s) and repaired.  PIQP is given the same QP as P + ρ AᵀA (positive definite; its solution is
-the true subproblem's) where ρ is moderate, else the QP with each block made PSD.  The KKT
+the true subproblem's) where ρ is moderate, else the true P itself (indefinite, positive definite on
+the equalities' null space), the QP with each block made PSD only where PIQP fails on that.  The KKT
 systems are solved by QDLDL on one fixed pattern a stage (:class:`QuasiDefiniteKKT`: every row
 in the matrix, the inactive ones decoupled; refined, trusted at round-off only); else the KKT
 matrix is factorised by SuperLU (COLAMD), where a repair that changes a few rows borders the last
