@@ -579,14 +579,14 @@ def test_repairs_that_return_to_a_seen_active_set_take_piqps_point_at_once(monke
         monkeypatch.setattr(banded_sqp, "STOP_ON_CYCLE", stop)
         calls = []
 
-        def cycling(data, active, repair=False):  # type: ignore[no-untyped-def]
+        def cycling(data, active, repair=False, calls=calls):  # type: ignore[no-untyped-def]
             calls.append(1)
             nxt = other if np.array_equal(active[1], ax) else (ag, ax)
             return np.zeros(sqp.nz), np.zeros(ag.size), np.zeros(ax.size), nxt
 
         monkeypatch.setattr(sqp, "kkt", cycling)
         sqp._last_active = None
-        d, mg, mx, status, exact = sqp.subproblem(data, data_piqp)
+        d, _, _, status, exact = sqp.subproblem(data, data_piqp)
         assert status == "SOLVED" and not exact
         got[stop] = (d, len(calls))
     assert got[True][1] == 2 and got[False][1] == banded_sqp.ACTIVE_SET_STEPS
