@@ -160,7 +160,10 @@ def main() -> None:
                       f"({st['piqp_iterations']} PIQP iterations, {st.get('piqp_fallbacks', 0)} convexified "
                       f"after a failed augmented solve), {st['kkt_factorisations']} KKT LUs, "
                       f"{st['kkt_bordered']} bordered solves, {st.get('kkt_ldl', 0)} QDLDL solves "
-                      f"({st.get('kkt_ldl_rejected', 0)} not trusted: SuperLU then)", flush=True)
+                      f"({st.get('kkt_ldl_rejected', 0)} not trusted: SuperLU then), "
+                      f"{st.get('held_roundoff', 0)} accepted at a held row's round-off, "
+                      f"{st.get('cycles', 0)} repair cycles, {st.get('piqp_retries', 0)} PIQP runs again at 1e-10",
+                      flush=True)
         if len(rows) >= 2:
             a, b = rows[0], rows[-1]
             p_t = math.log(b["median_s"] / a["median_s"]) / math.log(b["N"] / a["N"])
