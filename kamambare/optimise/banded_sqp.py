@@ -107,6 +107,13 @@ AUGMENT_MAX = 1e6
 #: P + 1e6 ρ₀ AᵀA (the largest rung PIQP took, not positive definite there) was tried: PIQP
 #: reached its 200 iterations at N = 10⁴ (296 in all, twice the time): not kept.
 TRUE_P_ABOVE_MAX = True
+#: PIQP is given the true P at every rung, P + f ρ₀ AᵀA (f ≤ AUGMENT_MAX) only where it fails on
+#: that.  Measured on the swing (J_m = 5e-6): the same repairs, steps and optima at N = 100 / 300
+#: / 10³ / 3000 in 43 → 41 / 81 → 49 / 122 → 79 / 61 → 61 PIQP iterations (the augmented matrix's
+#: conditioning costs PIQP iterations); its multipliers are less accurate (1e-4 of their scale off
+#: the exact ones' at N = 10³, the augmented form's 2e-5), which matters only where the repairs
+#: fail and PIQP's point is taken.
+PIQP_TRUE_P = True
 #: PIQP's absolute tolerance on the subproblems (its point only gives the active set, which the
 #: KKT solves then make exact, or the step when they fail).  Measured on the swing (J_m = 5e-6):
 #: 1e-10 → 1e-12 took the repairs 10 → 7 / 15 → 9 / 28 → 19 at N = 10³ / 5000 / 10⁴ (its z > s
@@ -1182,10 +1189,17 @@ class BandedSQP:
                 return self.augmented((Pc, *data[1:]), 0.0)
 
             fallback = None
-            if pd and self._rho_last <= AUGMENT_MAX:
+            if pd and self._rho_last <= AUGMENT_MAX and not PIQP_TRUE_P:
                 def data_c(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]  # only when PIQP is needed
                     return self.augmented(data, rho)  # the same QP, its P positive definite
                 fallback = convexified if self._rho_used > 0.0 else None
+            elif pd and self._rho_last <= AUGMENT_MAX:  # the true P, the augmented form its fallback
+                def data_c(data=data):  # type: ignore[no-untyped-def]
+                    return self.augmented(data, 0.0)  # (P in the augmented pattern: PIQP's update)
+
+                def augmented_fallback(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]
+                    return self.augmented(data, rho)
+                fallback = augmented_fallback if self._rho_used > 0.0 else None
             elif pd and TRUE_P_ABOVE_MAX:  # (ρ too large for PIQP: the true P itself, indefinite)
                 def data_c(data=data):  # type: ignore[no-untyped-def]
                     return self.augmented(data, 0.0)  # (P in the augmented pattern: PIQP's update)

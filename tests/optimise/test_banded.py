@@ -430,20 +430,20 @@ def test_bordered_operator_solves_any_right_hand_side_as_a_fresh_factorisation(m
 
 def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
     """Second subproblem of the swing at N = 1000 (a sample's Hessian block indefinite, the
-    reduced Hessian positive definite): PIQP's point for P + ρ AᵀA (ρ the rung the definiteness
-    test found) is the true QP's exact KKT point (found by repairs from PIQP's active set) to
-    1e-6, with the same multipliers; the convexified QP (each block made positive semi-definite,
-    what PIQP was given before) is ≥ 1e-3 away.  Without the ρ AᵀA (PIQP given the indefinite P)
-    its multipliers are 4.5e-4 off: the check fails.  (The iterates meet the equalities, so b = 0
-    here and the q shift −ρ Aᵀb is not exercised.)"""
+    reduced Hessian positive definite): PIQP's point for the true P (what the SQP gives it,
+    PIQP_TRUE_P) and for P + ρ AᵀA (ρ the rung the definiteness test found: its fallback) is the
+    true QP's exact KKT point (found by repairs from PIQP's active set) to 1e-6, with multipliers
+    to 1e-3 / 1e-4 of their scale (measured 1.0e-4 / 1.8e-5); the convexified QP (each block made
+    positive semi-definite, what PIQP was given before) is ≥ 1e-3 away: the check fails on it.
+    (The iterates meet the equalities, so b = 0 here and the q shift −ρ Aᵀb is not exercised.)"""
     import scipy.sparse as sp
 
+    from kamambare.optimise import banded_sqp
     from kamambare.optimise.banded_sqp import _sym_blocks_psd
 
     sqp, data, data_piqp, res = first_subproblem(N=1000, k=2, with_piqp_data=True)
-    assert data_piqp[0] is not data[0] and sqp._rho_used > 0.0  # the augmented form
-    from kamambare.optimise import banded_sqp
-
+    assert banded_sqp.PIQP_TRUE_P and sqp._rho_used > 0.0  # (P itself indefinite)
+    assert abs(data_piqp[0] - data[0]).max() == 0.0  # the true P (in the augmented form's pattern)
     active = banded_sqp.piqp_active_set(res, data)
     for _ in range(20):
         out = sqp.kkt(data, active, repair=True)
@@ -453,8 +453,11 @@ def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
         active = out[3]
     assert out[3] is None
     d, _, mx = out[:3]
-    assert np.abs(res.x - d).max() <= 1e-6
-    assert np.abs((res.z_bu - res.z_bl) - mx).max() <= 1e-4 * (1.0 + np.abs(mx).max())
+    for form, tol in ((data_piqp, 1e-3), (sqp.augmented(data, sqp._rho_used), 1e-4)):
+        r, status = sqp.piqp(form)
+        assert status == "PIQP_SOLVED"
+        assert np.abs(r.x - d).max() <= 1e-6
+        assert np.abs((r.z_bu - r.z_bl) - mx).max() <= tol * (1.0 + np.abs(mx).max())
     # the convexified QP's solution (the blocks' negative eigenvalues set to 0) is another point
     P = data[0]
     n3 = 3 * sqp.n
@@ -463,7 +466,6 @@ def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
     Pc = sp.csc_matrix((Bc.reshape(-1), (sqp.B_rows, sqp.B_cols)), shape=P.shape)
     res_c, status = sqp.piqp(sqp.augmented((Pc, *data[1:]), 0.0))
     assert status == "PIQP_SOLVED" and np.abs(res_c.x - d).max() >= 1e-3
-
 
 def test_a_rejected_step_at_round_off_is_not_backtracked(monkeypatch):
     """With the step rules off (tol = 0) the swing's SQP ends where its full step is rejected
@@ -594,20 +596,20 @@ def test_repairs_that_return_to_a_seen_active_set_take_piqps_point_at_once(monke
 
 
 def test_a_piqp_solve_short_of_its_tolerance_is_run_again_at_the_looser_one(monkeypatch):
-    """PIQP_EPS made unreachable (1e-14; measured: 200 iterations, dual residual stuck ≥ 0.3 on
-    the swing's augmented subproblems): the solve is run again to PIQP_EPS_ACCEPT (counted) and
-    the SQP takes the path the default tolerance takes (no PIQP on the whole QP, the same
-    repairs, the same optimum).  Without the second run (PIQP_EPS_ACCEPT = 1e-14 as well, the
-    check's failure case) the relaxed solve counts as failed: PIQP on the whole QP and more
-    repairs (measured: 2 solves, 18 repairs against 4)."""
+    """PIQP_EPS made unreachable (1e-16, below round-off: 200 iterations a solve; 1e-15 is
+    reached on the true P at N = 300, 1e-14 was not on the augmented one): the solve is run again
+    to PIQP_EPS_ACCEPT (counted) and the SQP takes the path the default tolerance takes (no PIQP
+    on the whole QP, the same repairs, the same optimum).  Without the second run
+    (PIQP_EPS_ACCEPT = 1e-16 as well, the check's failure case) the relaxed solve counts as
+    failed and PIQP is run on the whole QP."""
     from kamambare.optimise import banded_sqp
     from kamambare.optimise.banded_sqp import solve_coupled_banded
 
     p, load = swing_problem(J_m=5e-6, N=300), SwingLoad(2)
     ref = solve_coupled_banded(p, load)
-    monkeypatch.setattr(banded_sqp, "PIQP_EPS", 1e-14)
+    monkeypatch.setattr(banded_sqp, "PIQP_EPS", 1e-16)
     again = solve_coupled_banded(p, load)
-    monkeypatch.setattr(banded_sqp, "PIQP_EPS_ACCEPT", 1e-14)
+    monkeypatch.setattr(banded_sqp, "PIQP_EPS_ACCEPT", 1e-16)
     without = solve_coupled_banded(p, load)
     s_ref, s_again, s_without = (x.fixed_point_info["sqp_stats"] for x in (ref, again, without))
     assert ref.converged and again.converged
