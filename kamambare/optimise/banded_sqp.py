@@ -30,9 +30,10 @@ size N × N exists: the subproblem is a sparse QP of 3nN variables with O(N) non
 It is solved exactly: first on the previous step's active set (one LU of the KKT matrix,
 accepted when the point is feasible with multipliers of the right signs; it is then the QP's
 unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set (read by
-z > s) and repaired.  PIQP is given the same QP as P + ρ AᵀA (positive definite; its solution is
-the true subproblem's) where ρ is moderate, else the true P itself (indefinite, positive definite on
-the equalities' null space), the QP with each block made PSD only where PIQP fails on that.  The KKT
+z > s) and repaired.  PIQP is given the true subproblem (P indefinite, positive definite on the
+equalities' null space: PIQP's proximal term on the equalities acts as an augmentation); where it
+fails on that, the same QP as P + ρ AᵀA (positive definite; its solution is the true subproblem's)
+where ρ is moderate, else the QP with each block made PSD.  The KKT
 systems are solved by QDLDL on one fixed pattern a stage (:class:`QuasiDefiniteKKT`: every row
 in the matrix, the inactive ones decoupled; refined, trusted at round-off only); else the KKT
 matrix is factorised by SuperLU (COLAMD), where a repair that changes a few rows borders the last
@@ -962,8 +963,9 @@ class BandedSQP:
         """(d, μ_G, μ_x, status, exact).
 
         ``data`` holds the Lagrangian's Hessian (positive definite on the equalities' null
-        space, not necessarily in full), ``data_piqp`` the same QP in the form PIQP (a convex
-        solver) is given: P + ρ AᵀA, positive definite (:meth:`augmented`).  The step is the exact
+        space, not necessarily in full), ``data_piqp`` the same QP in the form PIQP is given
+        (the true P, or P + ρ AᵀA, positive definite: :meth:`augmented`), ``fallback`` the form
+        tried where PIQP fails on it.  The step is the exact
         KKT point of ``data`` on the previous active set when that point passes the tests
         (feasible, multipliers' signs: then it is the QP's unique solution); else on PIQP's
         active set (:func:`piqp_active_set`), repaired by primal-dual active-set steps (hold the
