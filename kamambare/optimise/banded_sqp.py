@@ -166,8 +166,11 @@ LDL_DELTA = 1e-11
 #: (N = 100 … 1000), then it stalls at 1e-16 – 1e-15, which a stop at 1e-15 chased for 1–2 more
 #: steps (the trust test asks for 1e-8).  Also stopping where a step no longer halved the residual
 #: was tried: at N = 10⁴ the less refined steps took 66 repairs and 5 PIQP solves instead of 56 and
-#: 4 (one solve not trusted): not kept.
-LDL_REFINE_STEPS = 3
+#: 4 (one solve not trusted): not kept.  3 steps were tried (the 4th and 5th stall at 3.5e-14
+#: relative at N ≥ 5000: the same repairs and optima on the swing at N = 10³ / 5000 / 10⁴, 40 %
+#: fewer solves), but the drive cycle's stage I (its SQP stopping by the "acceptable" rule) then
+#: took 67 iterations instead of 61, its energy 3.4e-7 lower: not kept.
+LDL_REFINE_STEPS = 5
 LDL_REFINE_TOL = 1e-14
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
