@@ -184,7 +184,7 @@ def test_qdldl_matrix_kept_between_active_sets_equals_a_fresh_one():
     from kamambare.optimise import banded_sqp
     from kamambare.optimise.sparse_lu import QuasiDefiniteKKT
 
-    sqp, data, (ag, ax) = first_subproblem(N=60)
+    sqp, data, _ = first_subproblem(N=60)
     P, G = data[0], data[3]
     scale = float(np.abs(P.diagonal()).max())
 
