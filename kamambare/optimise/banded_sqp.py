@@ -30,8 +30,10 @@ size N × N exists: the subproblem is a sparse QP of 3nN variables with O(N) non
 It is solved exactly: first on the previous step's active set (one LU of the KKT matrix,
 accepted when the point is feasible with multipliers of the right signs; it is then the QP's
 unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set (read by
-z > s) and repaired.  PIQP is given the same QP as P + ρ AᵀA (positive definite; its solution is
-the true subproblem's) where ρ is moderate, else the QP with each block made PSD.  The KKT
+z > s) and repaired.  PIQP is given the true subproblem (P indefinite, positive definite on the
+equalities' null space: PIQP's proximal term on the equalities acts as an augmentation); where it
+fails on that, the same QP as P + ρ AᵀA (positive definite; its solution is the true subproblem's)
+where ρ is moderate, else the QP with each block made PSD.  The KKT
 systems are solved by QDLDL on one fixed pattern a stage (:class:`QuasiDefiniteKKT`: every row
 in the matrix, the inactive ones decoupled; refined, trusted at round-off only); else the KKT
 matrix is factorised by SuperLU (COLAMD), where a repair that changes a few rows borders the last
@@ -96,9 +98,32 @@ ACTIVE_SET_STEPS = 16
 #: iterations at N = 1000 (20 at f ≤ 1); f = 1e8, needed at N = 10⁴, did not converge in 200
 #: (dual residual stuck at 5e2: the augmented matrix's conditioning).
 AUGMENT_MAX = 1e6
+#: ... and above it the true P itself, indefinite but positive definite on the equalities' null
+#: space (PIQP's proximal term on the equalities, ½‖A d − b‖²/δ, acts as the augmentation a
+#: PSD P would need); the convexified QP (each sample's block made PSD) only where PIQP fails on it.
+#: Measured on the swing, J_m = 5e-6: at N = 5000 and 10⁴ the rung is f = 1e8 from the second
+#: subproblem on; with the convexified QP its active set was 1657 / 3301 rows from the true
+#: one's, 16 repairs did not settle and PIQP's convexified point was taken (2 of 5 steps, 45 / 56
+#: repairs); with the true P 4 of 4 steps exact, 15 / 28 repairs, 61 / 68 PIQP iterations.
+#: P + 1e6 ρ₀ AᵀA (the largest rung PIQP took, not positive definite there) was tried: PIQP
+#: reached its 200 iterations at N = 10⁴ (296 in all, twice the time): not kept.
+TRUE_P_ABOVE_MAX = True
+#: PIQP is given the true P at every rung, P + f ρ₀ AᵀA (f ≤ AUGMENT_MAX) only where it fails on
+#: that.  Measured on the swing (J_m = 5e-6): the same repairs, steps and optima at N = 100 / 300
+#: / 10³ / 3000 in 43 → 41 / 81 → 49 / 122 → 79 / 61 → 61 PIQP iterations (the augmented matrix's
+#: conditioning costs PIQP iterations); its multipliers are less accurate (1e-4 of their scale off
+#: the exact ones' at N = 10³, the augmented form's 2e-5), which matters only where the repairs
+#: fail and PIQP's point is taken.
+PIQP_TRUE_P = True
 #: PIQP's absolute tolerance on the subproblems (its point only gives the active set, which the
-#: KKT solves then make exact, or the step when they fail).
-PIQP_EPS = 1e-10
+#: KKT solves then make exact, or the step when they fail).  Measured on the swing (J_m = 5e-6):
+#: 1e-10 → 1e-12 took the repairs 10 → 7 / 15 → 9 / 28 → 19 at N = 10³ / 5000 / 10⁴ (its z > s
+#: reading of the window arcs' zig-zag ends is sharper) for 106 → 121 / 61 → 65 / 68 → 73 PIQP
+#: iterations; 1e-13: 10 repairs at 10⁴ for 99 iterations (no gain); 1e-14 is not reached (200
+#: iterations a solve, then the whole QP's PIQP: the SQP failed at N = 10⁴).
+PIQP_EPS = 1e-12
+#: ... and where PIQP does not reach PIQP_EPS it is run again to this (the tolerance before).
+PIQP_EPS_ACCEPT = 1e-10
 #: PIQP is first given the subproblem without G's rows (currents, voltages, the cap, the path
 #: constraints: on the swings they hold at few samples or none), its point taken for the whole QP's
 #: when it meets them all to RELAXED_TOL [A, V, rad] (:meth:`BandedSQP.piqp_relaxed`), else PIQP
@@ -106,6 +131,22 @@ PIQP_EPS = 1e-10
 #: 130–160 → 63–87 ms at N = 10³ (the same iterations ± 2).
 RELAXED_PIQP = True
 RELAXED_TOL = 1e-9
+#: A KKT point whose only violations are of rows it holds (a held bound passed by the solve's
+#: own round-off, ≤ 1e-8 relative by the trust test) is the primal-dual update's fixed point and
+#: accepted (:meth:`BandedSQP._kkt_point`).  Before, such a "repair" returned the same active set
+#: until the budget was spent: measured on support stage I (grasp, J_m = 5e-6) at N = 4000 a held
+#: θ bound passed by 1.2e-10–1.9e-10 rad (the tolerance 1e-10) made 3 subproblems spend 16
+#: repairs each, no change, and take PIQP's point; at N = 10⁴ every one of the 12 (192 repairs,
+#: 0 exact steps).
+HELD_ROUNDOFF = True
+#: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
+#: taken at once: the update is deterministic, so it would go round the same cycle until the
+#: budget is spent and then take that very point (the same step, bit for bit).  Measured on
+#: support stage I (grasp, J_m = 5e-6) at N = 10⁴: 5 of 12 subproblems cycled at one sample
+#: (9312: two θ bounds released for multipliers of −0.4 and −0.8 (4e-3 – 9e-3 of the largest),
+#: violated by 4e-10 rad when free), 16 repairs each.  Holding both sets' rows instead (and
+#: accepting such multipliers) was tried: that set cycles as well, with those multipliers.
+STOP_ON_CYCLE = True
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
@@ -125,7 +166,10 @@ LDL_DELTA = 1e-11
 #: (N = 100 … 1000), then it stalls at 1e-16 – 1e-15, which a stop at 1e-15 chased for 1–2 more
 #: steps (the trust test asks for 1e-8).  Also stopping where a step no longer halved the residual
 #: was tried: at N = 10⁴ the less refined steps took 66 repairs and 5 PIQP solves instead of 56 and
-#: 4 (one solve not trusted): not kept.
+#: 4 (one solve not trusted): not kept.  3 steps were tried (the 4th and 5th stall at 3.5e-14
+#: relative at N ≥ 5000: the same repairs and optima on the swing at N = 10³ / 5000 / 10⁴, 40 %
+#: fewer solves), but the drive cycle's stage I (its SQP stopping by the "acceptable" rule) then
+#: took 67 iterations instead of 61, its energy 3.4e-7 lower: not kept.
 LDL_REFINE_STEPS = 5
 LDL_REFINE_TOL = 1e-14
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
@@ -265,7 +309,10 @@ class BandedSQP:
         self._piqp_pattern: tuple = ()
         self.piqp_fallbacks = 0  # augmented subproblems PIQP did not solve, solved convexified
         self.piqp_iterations = 0  # PIQP's interior-point iterations, summed over its solves
+        self.piqp_retries = 0  # ... solves that did not reach PIQP_EPS, run again to PIQP_EPS_ACCEPT
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
+        self.held_roundoff = 0  # KKT points accepted whose held rows only are past their bounds (round-off)
+        self.cycles = 0  # repair loops that returned to an active set seen (then held: CYCLE_SIGN_TOL)
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
@@ -276,6 +323,7 @@ class BandedSQP:
         self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
         self._kkt_op = None  # the last KKT solve's operator (right-hand side → solution)
+        self._refined: tuple | None = None  # (sol, rhs − K sol) of the last refined solve
         self._kkt_base: dict | None = None
         self._kkt_last_fresh = True
         self._near = False
@@ -504,7 +552,7 @@ class BandedSQP:
                 continue  # (a bordered or QDLDL solve is trusted only at round-off: else SuperLU afresh)
             self.kkt_bordered += bordered and not ldl
             self.kkt_ldl += ldl
-            return self._kkt_point(data, sol, ig, ix, ag, ax, repair)
+            return self._kkt_point(data, sol, ig, ix, ag, ax, repair, checked=bordered)
         return None
 
     def _kkt_solve(self, data, ig, ix, ag, ax, e, fresh: bool):  # type: ignore[no-untyped-def]
@@ -756,6 +804,7 @@ class BandedSQP:
         failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh."""
         op = self._kkt_op
         rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
+        r = None
         for _ in range(steps):
             r = self._kkt_residual(data, sol, ig, ix, e)
             size = float(np.abs(r).max())
@@ -765,11 +814,15 @@ class BandedSQP:
             if dsol is None:
                 break
             sol = sol + dsol
+            r = None
             self.kkt_refinements += 1
+        # the returned solution's residual, for the round-off test (:meth:`_kkt_residual_ok`)
+        self._refined = (sol, r if r is not None else self._kkt_residual(data, sol, ig, ix, e))
         return sol
 
-    def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool):  # type: ignore[no-untyped-def]
-        """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system."""
+    def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool, checked: bool = False):  # type: ignore[no-untyped-def]
+        """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system (``checked``: its
+        round-off test :meth:`_kkt_residual_ok` already passed)."""
         G, h_l, h_u, x_l, x_u = data[3:]
         d = sol[:self.nz]
         lam = sol[self.nz + self.Aeq.shape[0]:]
@@ -783,24 +836,39 @@ class BandedSQP:
         bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol, d < x_l - tol,
                (ag > 0) & (mg < -sc), (ag < 0) & (mg > sc), (ax > 0) & (mx < -sc), (ax < 0) & (mx > sc)]
         if any(b.any() for b in bad):
-            if not repair:
-                return None
             ng = np.where(bad[4] | bad[5], 0, ag).astype(np.int8)
             nx = np.where(bad[6] | bad[7], 0, ax).astype(np.int8)
             ng[bad[0]], ng[bad[1]] = 1, -1
             nx[bad[2]], nx[bad[3]] = 1, -1
-            self.repairs += 1
-            return d, mg, mx, (ng, nx)
+            if HELD_ROUNDOFF and np.array_equal(ng, ag) and np.array_equal(nx, ax):
+                # the primal-dual update's fixed point: the only "violations" are of rows the
+                # system holds (d past a held bound by the solve's own accuracy, which the
+                # round-off test below bounds), so the update would return this very set
+                self.held_roundoff += 1
+            else:
+                if not repair:
+                    return None
+                self.repairs += 1
+                return d, mg, mx, (ng, nx)
         # the KKT residual must be at round-off (an ill-conditioned active set is not trusted)
-        if not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
+        if not checked and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
             return None
         return (d, mg, mx, None) if repair else (d, mg, mx)
 
     def _kkt_residual_ok(self, data, sol, ig, ix, ag, ax) -> bool:  # type: ignore[no-untyped-def]
         """Is ``sol`` a KKT point of its active set to round-off: stationarity (1e-8 relative to q)
-        and the rows held (1e-8 relative to their values)?"""
+        and the rows held (1e-8 relative to their values)?  (By the residual :meth:`_refine` left
+        for ``sol`` when it was refined: rhs − K sol, the same two parts negated.)"""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         nz, neq = self.nz, self.Aeq.shape[0]
+        refined = self._refined
+        if refined is not None and refined[0] is sol:
+            r = refined[1]
+            held = r[nz:]
+            e_max = float(np.abs(np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]),
+                                                 np.where(ax[ix] > 0, x_u[ix], x_l[ix])])).max()) if held.size else 0.0
+            return not (float(np.abs(r[:nz]).max()) > 1e-8 * (1.0 + float(np.abs(q).max()))
+                        or (held.size and float(np.abs(held).max()) > 1e-8 * (1.0 + e_max)))
         d = sol[:nz]
         mg = np.zeros(G.shape[0])
         mg[ig] = sol[nz + neq:nz + neq + ig.size]
@@ -839,10 +907,24 @@ class BandedSQP:
             solver.setup(P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u)
             if main:
                 self._piqp_solver, self._piqp_pattern = solver, tuple(a.copy() for a in pattern)
-        status = str(solver.solve()).split(".")[-1]
+        status = self._piqp_status(solver)
         self.piqp_solves += 1
         self.piqp_iterations += int(solver.result.info.iter)
         return solver.result, status
+
+    def _piqp_status(self, solver) -> str:  # type: ignore[no-untyped-def]
+        """PIQP's status after its solve at PIQP_EPS; where that is not reached, solved again at
+        PIQP_EPS_ACCEPT (the tolerance of the rounds before), counted, its iterations too."""
+        status = str(solver.solve()).split(".")[-1]
+        if status != "PIQP_SOLVED" and PIQP_EPS < PIQP_EPS_ACCEPT:
+            self.piqp_retries += 1
+            self.piqp_iterations += int(solver.result.info.iter)
+            solver.settings.eps_abs = PIQP_EPS_ACCEPT
+            try:
+                status = str(solver.solve()).split(".")[-1]
+            finally:
+                solver.settings.eps_abs = PIQP_EPS
+        return status
 
     def piqp_relaxed(self, data):  # type: ignore[no-untyped-def]
         """PIQP on the QP ``data`` without G's rows (the equalities and the θ bounds only; its own
@@ -863,7 +945,7 @@ class BandedSQP:
             st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
             solver.setup(P, q, self.Aeq, beq, sp.csc_matrix((0, self.nz)), np.zeros(0), np.zeros(0), x_l, x_u)
             self._piqp_relaxed_solver, self._piqp_relaxed_pattern = solver, tuple(a.copy() for a in pattern)
-        status = str(solver.solve()).split(".")[-1]
+        status = self._piqp_status(solver)
         self.piqp_relaxed_solves += 1
         self.piqp_iterations += int(solver.result.info.iter)
         if status != "PIQP_SOLVED":
@@ -884,8 +966,9 @@ class BandedSQP:
         """(d, μ_G, μ_x, status, exact).
 
         ``data`` holds the Lagrangian's Hessian (positive definite on the equalities' null
-        space, not necessarily in full), ``data_piqp`` the same QP in the form PIQP (a convex
-        solver) is given: P + ρ AᵀA, positive definite (:meth:`augmented`).  The step is the exact
+        space, not necessarily in full), ``data_piqp`` the same QP in the form PIQP is given
+        (the true P, or P + ρ AᵀA, positive definite: :meth:`augmented`), ``fallback`` the form
+        tried where PIQP fails on it.  The step is the exact
         KKT point of ``data`` on the previous active set when that point passes the tests
         (feasible, multipliers' signs: then it is the QP's unique solution); else on PIQP's
         active set (:func:`piqp_active_set`), repaired by primal-dual active-set steps (hold the
@@ -923,6 +1006,7 @@ class BandedSQP:
             self._last_active = None
             return None, None, None, status, False
         active = piqp_active_set(res, data)
+        seen: set = set()
         for _ in range(ACTIVE_SET_STEPS):
             out = self.kkt(data, active, repair=True)
             if out is None:
@@ -931,7 +1015,13 @@ class BandedSQP:
                 self.exact_steps += 1
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
+            seen.add(active[0].tobytes() + active[1].tobytes())
             active = out[3]
+            if STOP_ON_CYCLE and active[0].tobytes() + active[1].tobytes() in seen:
+                # the update returned to a set it has been at: deterministic, it would go round
+                # the same cycle to the end of the budget and PIQP's point be taken; taken now
+                self.cycles += 1
+                break
         self._last_active = None
         return res.x.copy(), res.z_u - res.z_l, res.z_bu - res.z_bl, "SOLVED", False
 
@@ -940,9 +1030,9 @@ class BandedSQP:
         return {"exact_steps": self.exact_steps,
                 "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
-                "piqp_iterations": self.piqp_iterations, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
+                "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
-                "kkt_refinements": self.kkt_refinements,
+                "kkt_refinements": self.kkt_refinements, "held_roundoff": self.held_roundoff, "cycles": self.cycles,
                 "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:
@@ -1104,11 +1194,22 @@ class BandedSQP:
                 return self.augmented((Pc, *data[1:]), 0.0)
 
             fallback = None
-            if pd and self._rho_last <= AUGMENT_MAX:
+            if pd and self._rho_last <= AUGMENT_MAX and not PIQP_TRUE_P:
                 def data_c(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]  # only when PIQP is needed
                     return self.augmented(data, rho)  # the same QP, its P positive definite
                 fallback = convexified if self._rho_used > 0.0 else None
-            elif pd:  # (ρ too large for PIQP: the convexified QP)
+            elif pd and self._rho_last <= AUGMENT_MAX:  # the true P, the augmented form its fallback
+                def data_c(data=data):  # type: ignore[no-untyped-def]
+                    return self.augmented(data, 0.0)  # (P in the augmented pattern: PIQP's update)
+
+                def augmented_fallback(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]
+                    return self.augmented(data, rho)
+                fallback = augmented_fallback if self._rho_used > 0.0 else None
+            elif pd and TRUE_P_ABOVE_MAX:  # (ρ too large for PIQP: the true P itself, indefinite)
+                def data_c(data=data):  # type: ignore[no-untyped-def]
+                    return self.augmented(data, 0.0)  # (P in the augmented pattern: PIQP's update)
+                fallback = convexified
+            elif pd:  # (the convexified QP: before this round, tested against)
                 data_c = convexified
             else:  # not convex on the null space either: every block flipped, for the KKT solves too
                 self._rho_last = 0.0

@@ -430,20 +430,20 @@ def test_bordered_operator_solves_any_right_hand_side_as_a_fresh_factorisation(m
 
 def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
     """Second subproblem of the swing at N = 1000 (a sample's Hessian block indefinite, the
-    reduced Hessian positive definite): PIQP's point for P + ρ AᵀA (ρ the rung the definiteness
-    test found) is the true QP's exact KKT point (found by repairs from PIQP's active set) to
-    1e-6, with the same multipliers; the convexified QP (each block made positive semi-definite,
-    what PIQP was given before) is ≥ 1e-3 away.  Without the ρ AᵀA (PIQP given the indefinite P)
-    its multipliers are 4.5e-4 off: the check fails.  (The iterates meet the equalities, so b = 0
-    here and the q shift −ρ Aᵀb is not exercised.)"""
+    reduced Hessian positive definite): PIQP's point for the true P (what the SQP gives it,
+    PIQP_TRUE_P) and for P + ρ AᵀA (ρ the rung the definiteness test found: its fallback) is the
+    true QP's exact KKT point (found by repairs from PIQP's active set) to 1e-6, with multipliers
+    to 1e-3 / 1e-4 of their scale (measured 1.0e-4 / 1.8e-5); the convexified QP (each block made
+    positive semi-definite, what PIQP was given before) is ≥ 1e-3 away: the check fails on it.
+    (The iterates meet the equalities, so b = 0 here and the q shift −ρ Aᵀb is not exercised.)"""
     import scipy.sparse as sp
 
+    from kamambare.optimise import banded_sqp
     from kamambare.optimise.banded_sqp import _sym_blocks_psd
 
     sqp, data, data_piqp, res = first_subproblem(N=1000, k=2, with_piqp_data=True)
-    assert data_piqp[0] is not data[0] and sqp._rho_used > 0.0  # the augmented form
-    from kamambare.optimise import banded_sqp
-
+    assert banded_sqp.PIQP_TRUE_P and sqp._rho_used > 0.0  # (P itself indefinite)
+    assert abs(data_piqp[0] - data[0]).max() == 0.0  # the true P (in the augmented form's pattern)
     active = banded_sqp.piqp_active_set(res, data)
     for _ in range(20):
         out = sqp.kkt(data, active, repair=True)
@@ -453,8 +453,11 @@ def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
         active = out[3]
     assert out[3] is None
     d, _, mx = out[:3]
-    assert np.abs(res.x - d).max() <= 1e-6
-    assert np.abs((res.z_bu - res.z_bl) - mx).max() <= 1e-4 * (1.0 + np.abs(mx).max())
+    for form, tol in ((data_piqp, 1e-3), (sqp.augmented(data, sqp._rho_used), 1e-4)):
+        r, status = sqp.piqp(form)
+        assert status == "PIQP_SOLVED"
+        assert np.abs(r.x - d).max() <= 1e-6
+        assert np.abs((r.z_bu - r.z_bl) - mx).max() <= tol * (1.0 + np.abs(mx).max())
     # the convexified QP's solution (the blocks' negative eigenvalues set to 0) is another point
     P = data[0]
     n3 = 3 * sqp.n
@@ -463,7 +466,6 @@ def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
     Pc = sp.csc_matrix((Bc.reshape(-1), (sqp.B_rows, sqp.B_cols)), shape=P.shape)
     res_c, status = sqp.piqp(sqp.augmented((Pc, *data[1:]), 0.0))
     assert status == "PIQP_SOLVED" and np.abs(res_c.x - d).max() >= 1e-3
-
 
 def test_a_rejected_step_at_round_off_is_not_backtracked(monkeypatch):
     """With the step rules off (tol = 0) the swing's SQP ends where its full step is rejected
@@ -489,3 +491,129 @@ def test_a_rejected_step_at_round_off_is_not_backtracked(monkeypatch):
     assert ok and converged and reason == "converged (no further decrease along the step)"
     assert len(calls) == len(history)
     assert s.f == pytest.approx(ref.f, rel=1e-12)
+
+
+def test_piqp_is_given_the_true_p_where_the_augmentation_needs_too_large_a_rho(monkeypatch):
+    """The swing at N = 3000 (J_m = 5e-6): from the second subproblem on the definiteness test
+    finds P + f ρ₀ AᵀA positive definite only at f = 1e8 > AUGMENT_MAX.  PIQP given the true P
+    there (indefinite, positive definite on the equalities' null space): every step an exact KKT
+    point (measured: 4 of 4, 12 repairs).  Given the convexified QP instead (each block made
+    PSD: the code before, the check's failure case) its active set is far from the true QP's,
+    the repairs do not settle and a step is PIQP's convexified point (measured: 3 of 4, 37
+    repairs).  The same optimum either way (1e-9)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=3000), SwingLoad(2)
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
+    th, dth, _ = st.trajectory(W0)
+    runs = {}
+    for true_p in (True, False):
+        monkeypatch.setattr(banded_sqp, "TRUE_P_ABOVE_MAX", true_p)
+        sqp = BandedSQP(p, load, st)
+        s, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+        assert converged and sqp._rho_last > banded_sqp.AUGMENT_MAX
+        runs[true_p] = (s.f, len(history), sqp.exact_steps, sqp.repairs)
+    f1, k1, exact1, rep1 = runs[True]
+    f0, k0, exact0, rep0 = runs[False]
+    assert exact1 == k1 and rep1 <= 20
+    assert exact0 < k0 and rep0 > rep1
+    assert f1 == pytest.approx(f0, rel=1e-9)
+
+
+def test_a_held_row_past_its_bound_by_round_off_is_the_updates_fixed_point(monkeypatch):
+    """The exact KKT point of the swing's first subproblem (N = 300), one held θ bound passed by
+    1.5e-10 rad (the feasibility tolerance is 1e-10; measured on stage I at N = 4000: held bounds
+    passed by 1.2e-10–1.9e-10 after refinement): the primal-dual update would return the same
+    active set, so the point is accepted (counted), not "repaired" into itself until the budget
+    is spent (HELD_ROUNDOFF off, the check's failure case: the repair returns the same set).  A
+    free bound passed by as much is still a violation: the repair holds it."""
+    from kamambare.optimise import banded_sqp
+
+    sqp, data, active = first_subproblem(N=300)
+    for _ in range(20):
+        out = sqp.kkt(data, active, repair=True)
+        assert out is not None
+        if out[3] is None:
+            break
+        active = out[3]
+    assert out[3] is None
+    ag, ax = active[0], active[1].copy()
+    ax[sqp.x_fixed] = 0
+    ig, ix, e = _system(sqp, data, (ag, ax))
+    sol = sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True)
+    x_l, x_u = data[6], data[7]
+    held = ix[0]
+    free = next(c for c in sqp._bound_cols if ax[c] == 0 and x_u[c] < 1e29 and c not in sqp.x_fixed)
+    past = sol.copy()
+    past[held] = (x_u[held] if ax[held] > 0 else x_l[held]) + np.sign(ax[held]) * 1.5e-10
+    sqp.held_roundoff = 0
+    got = sqp._kkt_point(data, past, ig, ix, ag, ax, repair=True)
+    assert got is not None and got[3] is None and sqp.held_roundoff == 1
+    monkeypatch.setattr(banded_sqp, "HELD_ROUNDOFF", False)
+    got = sqp._kkt_point(data, past, ig, ix, ag, ax, repair=True)
+    assert got[3] is not None and np.array_equal(got[3][0], ag) and np.array_equal(got[3][1], ax)
+    monkeypatch.setattr(banded_sqp, "HELD_ROUNDOFF", True)
+    past = sol.copy()
+    past[free] = x_u[free] + 1.5e-10
+    got = sqp._kkt_point(data, past, ig, ix, ag, ax, repair=True)
+    assert got[3] is not None and got[3][1][free] == 1
+
+
+def test_repairs_that_return_to_a_seen_active_set_take_piqps_point_at_once(monkeypatch):
+    """A repair loop that cycles (measured on stage I at N = 10⁴: two θ bounds released for
+    multipliers of −0.4 and −0.8, then violated by 4e-10 rad when free, 16 repairs in 5 of 12
+    subproblems) is deterministic: the budget would be spent going round and PIQP's point
+    taken.  With the repairs made to cycle A → B → A, the subproblem returns that very point
+    (bit for bit) after 2 KKT solves instead of ACTIVE_SET_STEPS (STOP_ON_CYCLE off: the check's
+    failure case, the budget spent)."""
+    from kamambare.optimise import banded_sqp
+
+    sqp, data, (ag, ax) = first_subproblem(N=100)
+    other = (ag.copy(), ax.copy())
+    other[1][np.flatnonzero(ax)[:1]] = 0
+    data_piqp = sqp.augmented(data, sqp._rho_used)
+    res = sqp.piqp(data_piqp)[0]  # (one PIQP point for both runs)
+    monkeypatch.setattr(sqp, "piqp_relaxed", lambda data: (res, "PIQP_SOLVED"))
+    got = {}
+    for stop in (True, False):
+        monkeypatch.setattr(banded_sqp, "STOP_ON_CYCLE", stop)
+        calls = []
+
+        def cycling(data, active, repair=False, calls=calls):  # type: ignore[no-untyped-def]
+            calls.append(1)
+            nxt = other if np.array_equal(active[1], ax) else (ag, ax)
+            return np.zeros(sqp.nz), np.zeros(ag.size), np.zeros(ax.size), nxt
+
+        monkeypatch.setattr(sqp, "kkt", cycling)
+        sqp._last_active = None
+        d, _, _, status, exact = sqp.subproblem(data, data_piqp)
+        assert status == "SOLVED" and not exact
+        got[stop] = (d, len(calls))
+    assert got[True][1] == 2 and got[False][1] == banded_sqp.ACTIVE_SET_STEPS
+    assert np.array_equal(got[True][0], got[False][0]) and np.array_equal(got[True][0], res.x)
+
+
+def test_a_piqp_solve_short_of_its_tolerance_is_run_again_at_the_looser_one(monkeypatch):
+    """PIQP_EPS made unreachable (1e-16, below round-off: 200 iterations a solve; 1e-15 is
+    reached on the true P at N = 300, 1e-14 was not on the augmented one): the solve is run again
+    to PIQP_EPS_ACCEPT (counted) and the SQP takes the path the default tolerance takes (no PIQP
+    on the whole QP, the same repairs, the same optimum).  Without the second run
+    (PIQP_EPS_ACCEPT = 1e-16 as well, the check's failure case) the relaxed solve counts as
+    failed and PIQP is run on the whole QP."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    p, load = swing_problem(J_m=5e-6, N=300), SwingLoad(2)
+    ref = solve_coupled_banded(p, load)
+    monkeypatch.setattr(banded_sqp, "PIQP_EPS", 1e-16)
+    again = solve_coupled_banded(p, load)
+    monkeypatch.setattr(banded_sqp, "PIQP_EPS_ACCEPT", 1e-16)
+    without = solve_coupled_banded(p, load)
+    s_ref, s_again, s_without = (x.fixed_point_info["sqp_stats"] for x in (ref, again, without))
+    assert ref.converged and again.converged
+    assert s_ref["piqp_retries"] == 0 and s_again["piqp_retries"] >= 1 and s_without["piqp_retries"] == 0
+    assert s_again["piqp_solves"] == s_ref["piqp_solves"] == 0 and s_again["repairs"] == s_ref["repairs"]
+    assert s_without["piqp_solves"] > 0
+    assert again.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
