@@ -21,21 +21,41 @@ def swing_problem(J_m: float = 1e-3, N: int = 100, t_f: float = 60.0, I_max: flo
                         total_current_cap=cap)
 
 
+def cold_start(p: StageProblem):  # type: ignore[no-untyped-def]
+    """The banded stage of ``p`` and the SQP's start, the T = 0 QPs' point: (stage, W0, θ, θ̇)."""
+    import numpy as np
+
+    from kamambare.optimise.banded import build_banded_stage
+
+    st = build_banded_stage(p)
+    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, len(p.joints))))])
+    th, dth, _ = st.trajectory(W0)
+    return st, W0, th, dth
+
+
+def repair_until_exact(sqp, data, active, max_repairs: int = 20):  # type: ignore[no-untyped-def]
+    """Repair ``active`` on ``data`` (``sqp.kkt(..., repair=True)``) until the step is exact (no
+    further set); returns (the last kkt output, the active set it holds)."""
+    for _ in range(max_repairs):
+        out = sqp.kkt(data, active, repair=True)
+        assert out is not None
+        if out[3] is None:
+            return out, active
+        active = out[3]
+    raise AssertionError(f"the repairs did not settle in {max_repairs}")
+
+
 def first_subproblem(N: int = 300, k: int = 1, with_piqp_data: bool = False):  # type: ignore[no-untyped-def]
     """The banded SQP of this swing (J_m = 5e-6, from the T = 0 QPs) and its k-th subproblem's
     data, with PIQP's active set of it: (sqp, data, (ag, ax)), or (sqp, data, data_piqp, PIQP's
     result) with ``with_piqp_data``."""
-    import numpy as np
 
     from kamambare.mechanics.loads import SwingLoad
     from kamambare.optimise import banded_sqp
-    from kamambare.optimise.banded import build_banded_stage
     from kamambare.optimise.banded_sqp import BandedSQP
 
     p, load = swing_problem(J_m=5e-6, N=N), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
+    st, W0, th, dth = cold_start(p)
     sqp = BandedSQP(p, load, st)
     seen = []
     real = BandedSQP.subproblem

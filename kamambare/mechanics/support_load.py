@@ -1248,17 +1248,7 @@ def _integrate_free_flyer(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     sh = np.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0, np.sin(0.5 * ths) / ths)
     wxu = np.cross(om, u)
     te = u + c1[:, None] * wxu + c2[:, None] * np.cross(om, wxu)  # V(ω) v_lin
-    # R₀ te (R₀ from the unit quaternion)
-    R = np.empty((len(q), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - z * w)
-    R[:, 0, 2] = 2 * (x * z + y * w)
-    R[:, 1, 0] = 2 * (x * y + z * w)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - x * w)
-    R[:, 2, 0] = 2 * (x * z - y * w)
-    R[:, 2, 1] = 2 * (y * z + x * w)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    R = _quat_matrix(q[:, 3:7])  # R₀ te, R₀ from the unit quaternion
     out = np.empty_like(q)
     out[:, :3] = p0 + (R @ te[:, :, None])[:, :, 0]
     ex, ey, ez = (sh[:, None] * om).T

@@ -6,7 +6,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from optimiser_swing import first_subproblem, swing_problem
+from optimiser_swing import (
+    cold_start,
+    first_subproblem,
+    repair_until_exact,
+    swing_problem,
+)
 
 from kamambare.errors import InputError
 from kamambare.mechanics.loads import SwingLoad
@@ -241,9 +246,7 @@ def test_banded_sqp_steps_are_exact_where_a_target_is_on_its_window_edge(hold_fi
     from kamambare.optimise.solution import assemble_solution
 
     p, load = _edge_swing(), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
+    st, W0, th, dth = cold_start(p)
     sqp = BandedSQP(p, load, st)
     if hold_fixed_bounds:
         sqp.x_fixed = np.zeros(0, int)
@@ -290,9 +293,7 @@ def test_banded_sqp_reads_piqps_active_set_so_that_few_repairs_make_it_exact(mon
     if rule == "thresholds":
         monkeypatch.setattr(banded_sqp, "piqp_active_set", _threshold_active_set)
     p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
+    st, W0, th, dth = cold_start(p)
     sqp = BandedSQP(p, load, st)
     _, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
     assert converged
@@ -352,9 +353,7 @@ def test_bordered_kkt_solves_give_the_fresh_factorisations_steps(monkeypatch):
     from kamambare.optimise.banded_sqp import BandedSQP
 
     p, load = swing_problem(J_m=5e-6, N=400), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
+    st, W0, th, dth = cold_start(p)
     monkeypatch.setattr(banded_sqp, "KKT_LDL", False)  # (the SuperLU path, where bordering is used)
     runs, default = {}, banded_sqp.BORDER_MAX
     for border in (default, 0):
@@ -445,13 +444,7 @@ def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
     assert banded_sqp.PIQP_TRUE_P and sqp._rho_used > 0.0  # (P itself indefinite)
     assert abs(data_piqp[0] - data[0]).max() == 0.0  # the true P (in the augmented form's pattern)
     active = banded_sqp.piqp_active_set(res, data)
-    for _ in range(20):
-        out = sqp.kkt(data, active, repair=True)
-        assert out is not None
-        if out[3] is None:
-            break
-        active = out[3]
-    assert out[3] is None
+    out, active = repair_until_exact(sqp, data, active)
     d, _, mx = out[:3]
     for form, tol in ((data_piqp, 1e-3), (sqp.augmented(data, sqp._rho_used), 1e-4)):
         r, status = sqp.piqp(form)
@@ -482,9 +475,7 @@ def test_a_rejected_step_at_round_off_is_not_backtracked(monkeypatch):
     real = banded_sqp.trial_point
     monkeypatch.setattr(banded_sqp, "trial_point", lambda *a, **k: calls.append(1) or real(*a, **k))
     p, load = swing_problem(J_m=5e-6, N=100), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
+    st, W0, th, dth = cold_start(p)
     ref, _, ok, _ = BandedSQP(p, load, st).solve(W0, th[1:], dth[1:])
     calls.clear()
     s, history, converged, reason = BandedSQP(p, load, st).solve(W0, th[1:], dth[1:], tol=0.0)
@@ -505,9 +496,7 @@ def test_piqp_is_given_the_true_p_where_the_augmentation_needs_too_large_a_rho(m
     from kamambare.optimise.banded_sqp import BandedSQP
 
     p, load = swing_problem(J_m=5e-6, N=3000), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
+    st, W0, th, dth = cold_start(p)
     runs = {}
     for true_p in (True, False):
         monkeypatch.setattr(banded_sqp, "TRUE_P_ABOVE_MAX", true_p)
@@ -532,13 +521,7 @@ def test_a_held_row_past_its_bound_by_round_off_is_the_updates_fixed_point(monke
     from kamambare.optimise import banded_sqp
 
     sqp, data, active = first_subproblem(N=300)
-    for _ in range(20):
-        out = sqp.kkt(data, active, repair=True)
-        assert out is not None
-        if out[3] is None:
-            break
-        active = out[3]
-    assert out[3] is None
+    out, active = repair_until_exact(sqp, data, active)
     ag, ax = active[0], active[1].copy()
     ax[sqp.x_fixed] = 0
     ig, ix, e = _system(sqp, data, (ag, ax))

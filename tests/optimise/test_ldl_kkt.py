@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from optimiser_swing import first_subproblem, swing_problem
+from optimiser_swing import cold_start, first_subproblem, swing_problem
 
 from kamambare.mechanics.loads import SwingLoad
-from kamambare.optimise.banded import build_banded_stage
 
 
 def _system(sqp, data, active):  # type: ignore[no-untyped-def]
@@ -120,9 +119,7 @@ def test_the_held_multipliers_kkt_test_stops_one_subproblem_earlier_at_the_same_
     from kamambare.optimise.banded_sqp import BandedSQP
 
     p, load = swing_problem(J_m=5e-6, N=200, I_max=I_max), SwingLoad(2)
-    st = build_banded_stage(p)
-    W0 = np.column_stack([s.w for s in st.solve_all(np.zeros((p.N, 3)))])
-    th, dth, _ = st.trajectory(W0)
+    st, W0, th, dth = cold_start(p)
     runs = {}
     for on in (True, False):
         monkeypatch.setattr(banded_sqp, "HELD_KKT_TEST", on)
