@@ -49,6 +49,7 @@ of a linear drive).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -296,17 +297,30 @@ class MidpointLoad:
         return np.einsum("ai,kab,bj->kij", self.T, H, self.T)
 
 
+@functools.cache
+def _gauss_legendre(K: int) -> tuple[np.ndarray, np.ndarray]:
+    """numpy's K-point Gauss–Legendre nodes and weights on [−1, 1], computed once per K (read-only:
+    :func:`interval_nodes` runs once per interval of a graded grid, and ``leggauss`` was ≈ 3 % of the
+    drive cycle's stage I)."""
+    xg, wg = np.polynomial.legendre.leggauss(K)
+    xg.setflags(write=False)
+    wg.setflags(write=False)
+    return xg, wg
+
+
 def interval_nodes(motor: Any, dt: float, K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """K Gauss–Legendre nodes of an interval of Δt [s]: (σ_k (K,) [s] from the midpoint, weights
     w_k (K,) summing to 1, m_k (K,) [s] with θ̇(t_mid + σ_k) = θ̇_j + m_k θ̈(t_j⁻) under the ZOH).
     With s_k = Δt/2 − σ_k before t_j: m_k = −s_k (e^x − 1)/x, x = λ s_k (:func:`midpoint_matrix`).
     ``dt`` an (N,) array (a graded grid): σ_k and m_k (K, N, 1), per interval."""
-    if np.ndim(dt) == 1:
-        parts = [interval_nodes(motor, float(d), K) for d in np.asarray(dt, float)]
+    if np.ndim(dt) == 1:  # (a graded grid has a few distinct Δt: each computed once, the same numbers)
+        memo: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        parts = [memo[d] if d in memo else memo.setdefault(d, interval_nodes(motor, d, K))
+                 for d in np.asarray(dt, float).tolist()]
         sig = np.stack([p[0] for p in parts], axis=1)[:, :, None]
         mm = np.stack([p[2] for p in parts], axis=1)[:, :, None]
         return sig, parts[0][1], mm
-    xg, wg = np.polynomial.legendre.leggauss(int(K))
+    xg, wg = _gauss_legendre(int(K))
     sigma = 0.5 * float(dt) * xg
     lam = float(motor.B_m) / float(motor.J_m)
     sk = 0.5 * float(dt) - sigma

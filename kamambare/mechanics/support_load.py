@@ -220,7 +220,11 @@ class SupportLoad:
         the model is a free flyer at q 0–6 / v 0–5 followed by one-dof joints (q_j = v_j + 1;
         :func:`_integrate_free_flyer` for the base, q + v for the joints); else Pinocchio's."""
         if not (self._flat and self._cf) or len(Q) < self.batch_min:
-            return np.array([pin.integrate(self.model, q, v) for q, v in zip(Q, V)]).reshape(Q.shape)
+            m, integrate = self.model, pin.integrate
+            out = np.empty(Q.shape)
+            for k, (q, v) in enumerate(zip(Q, V)):
+                out[k] = integrate(m, q, v)
+            return out
         out = np.empty_like(Q)
         out[:, 7:] = Q[:, 7:] + V[:, 6:]
         out[:, :7] = _integrate_free_flyer(Q[:, :7], V[:, :6])
@@ -646,11 +650,15 @@ class SupportLoad:
             mr, dr, iq, iv, fr = red[:5]
             Qr, Ntr = Q[:, iq], Nt[:, iv]
             sub = np.empty((K, n, self.n_con, len(iv)))
+            variation, frame_variation = pin.computeJointJacobiansTimeVariation, pin.getFrameJacobianTimeVariation
+            grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)]
             for k in range(K):
+                Qk, Ntk = Qr[k], Ntr[k]
                 for j in range(n):
-                    pin.computeJointJacobiansTimeVariation(mr, dr, Qr[k], Ntr[k, :, j])
-                    for c, f in enumerate(fr):
-                        sub[k, j, 6 * c:6 * c + 6] = pin.getFrameJacobianTimeVariation(mr, dr, f, _LOCAL)
+                    variation(mr, dr, Qk, Ntk[:, j])
+                    skj = sub[k, j]
+                    for f, rc in grips:
+                        skj[rc] = frame_variation(mr, dr, f, _LOCAL)
             out = np.zeros((K, n, self.n_con, nv))
             out[..., iv] = sub
             return out
@@ -695,13 +703,17 @@ class SupportLoad:
             dg0p = np.empty((K, nc, nvp))
             dgdvp = np.empty((K, nc, nvp))
             zero = np.zeros(nvp)
+            fk_derivatives, acceleration, acceleration_derivatives = (
+                pin.computeForwardKinematicsDerivatives, pin.getFrameAcceleration, pin.getFrameAccelerationDerivatives)
+            grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(frames)]
             for k in range(K):
-                pin.computeForwardKinematicsDerivatives(m, d, Qp[k], Vp[k], zero)
-                for c, f in enumerate(frames):
-                    gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
-                    _, aq, av, _ = pin.getFrameAccelerationDerivatives(m, d, f, _LOCAL)
-                    dg0p[k, 6 * c:6 * c + 6] = aq
-                    dgdvp[k, 6 * c:6 * c + 6] = av
+                fk_derivatives(m, d, Qp[k], Vp[k], zero)
+                gk, g0k, gvk = gam[k, :, 0], dg0p[k], dgdvp[k]
+                for f, rc in grips:
+                    gk[rc] = acceleration(m, d, f, _LOCAL).vector
+                    _, aq, av, _ = acceleration_derivatives(m, d, f, _LOCAL)
+                    g0k[rc] = aq
+                    gvk[rc] = av
             if red is None:  # the active columns (∂γ/∂q, ∂γ/∂v vanish on the locked legs')
                 dg0p, dgdvp = dg0p[:, :, act], dgdvp[:, :, act]
             dgam_t = dg0p @ Nt[:, act]
@@ -717,8 +729,9 @@ class SupportLoad:
         dRdvp = np.empty((K, nvp, nvp))
         Ap = A[:, iv]
         rows = act if red is None else slice(None)  # (the reduced model's torques are the active rows)
+        rnea_derivatives = pin.computeRNEADerivatives
         for k in range(K):
-            dq_, dv_, M = pin.computeRNEADerivatives(m, d, Qp[k], Vp[k], Ap[k])
+            dq_, dv_, M = rnea_derivatives(m, d, Qp[k], Vp[k], Ap[k])
             B[k] = d.tau[rows]
             Msp[k] = M
             dRdqp[k] = dq_
@@ -804,10 +817,13 @@ class SupportLoad:
         m, d = self.model, self.data
         zero = np.zeros(m.nv)
         gam = np.empty((len(Q), self.n_con, 1))
+        kinematics, acceleration = pin.forwardKinematics, pin.getFrameAcceleration  # (bound once, as in _jacobians)
+        grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(self.frames)]
         for k in range(len(Q)):
-            pin.forwardKinematics(m, d, Q[k], V[k], zero)
-            for c, f in enumerate(self.frames):
-                gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, _LOCAL).vector
+            kinematics(m, d, Q[k], V[k], zero)
+            gk = gam[k, :, 0]
+            for f, rc in grips:
+                gk[rc] = acceleration(m, d, f, _LOCAL).vector
         return gam
 
     def reference_load(self, theta, dtheta, ddtheta, with_derivatives: bool = True) -> LoadSeries:  # type: ignore[no-untyped-def]
@@ -850,12 +866,17 @@ class SupportLoad:
         if self._fk is not None and self._cf and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
             R[rows], J[rows] = self._fk_jacobians(Q[rows])
             rows = rows[np.isnan(R[rows]).any(axis=1)]  # (a grip frame ≈ π from its grip: Pinocchio's)
+        # (Pinocchio's functions and each frame's rows bound once: a sample's glue is most of its
+        # ≈ 15 µs, and this loop ≈ a fifth of the drive cycle's stage I; the same calls, the same numbers)
+        joint_jacobians, placement, log6, frame_jacobian = (pin.computeJointJacobians, pin.updateFramePlacement,
+                                                            pin.log6, pin.getFrameJacobian)
+        grips = [(Gi, f, slice(6 * c, 6 * c + 6)) for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames))]
         for k in rows:
-            pin.computeJointJacobians(m, d, Q[k])
-            for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames)):
-                err = Gi * pin.updateFramePlacement(m, d, f)
-                R[k, 6 * c:6 * c + 6] = pin.log6(err).vector
-                J[k, 6 * c:6 * c + 6] = pin.getFrameJacobian(m, d, f, _LOCAL)
+            joint_jacobians(m, d, Q[k])
+            Rk, Jk = R[k], J[k]
+            for Gi, f, rc in grips:
+                Rk[rc] = log6(Gi * placement(m, d, f)).vector
+                Jk[rc] = frame_jacobian(m, d, f, _LOCAL)
         return R, J
 
     def _frame_jacobians(self, Q: np.ndarray) -> np.ndarray:
@@ -1025,8 +1046,9 @@ class SupportLoad:
         fr = ch.friction
         if hasattr(dist, "solve_samples"):  # the grasp: every sample's QP in one batched call
             Bf = np.empty((K, m.nv))
+            rnea = pin.rnea
             for k in range(K):
-                Bf[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+                Bf[k] = rnea(m, d, Q[k], V[k], A[k])
             if fr is not None:
                 Bf[:, 6:] += fr.torque(V[:, 6:])
             out = dist.solve_samples(J, Bf, active)
