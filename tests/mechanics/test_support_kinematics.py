@@ -171,3 +171,56 @@ def test_below_closed_form_min_the_load_is_pinocchios_bit_for_bit(monkeypatch):
     exact.closed_form_min = len(x[0])
     exact.load(x[0] + 1e-4, x[1], x[2])
     assert used
+
+
+def _textbook(load, Q, V):  # type: ignore[no-untyped-def]
+    """The residual, LOCAL grip Jacobians, drift and q ⊕ v by Pinocchio's calls a sample at a time,
+    written out as the functions read before their loops bound the calls once."""
+    m, d = load.model, load.data
+    K, nc = len(Q), load.n_con
+    R, J, gam = np.empty((K, nc)), np.empty((K, nc, m.nv)), np.empty((K, nc, 1))
+    for k in range(K):
+        pin.computeJointJacobians(m, d, Q[k])
+        for c, (Gi, f) in enumerate(zip(load.grip_inv, load.frames)):
+            R[k, 6 * c:6 * c + 6] = pin.log6(Gi * pin.updateFramePlacement(m, d, f)).vector
+            J[k, 6 * c:6 * c + 6] = pin.getFrameJacobian(m, d, f, pin.LOCAL)
+    for k in range(K):
+        pin.forwardKinematics(m, d, Q[k], V[k], np.zeros(m.nv))
+        for c, f in enumerate(load.frames):
+            gam[k, 6 * c:6 * c + 6, 0] = pin.getFrameAcceleration(m, d, f, pin.LOCAL).vector
+    Qn = np.array([pin.integrate(m, q, v) for q, v in zip(Q, V)])
+    return R, J, gam, Qn
+
+
+def test_pinocchio_loops_equal_the_textbook_calls_bit_for_bit():
+    """The reference path's per-sample loops (_jacobians, _drift, _integrate: what the default and
+    drive cycles run, below closed_form_min) give Pinocchio's per-sample calls bit for bit, off the
+    closure too; and the comparison fails when two grip frames' rows are swapped."""
+    load, Q, _, V, _ = _case()
+    load._cf = False  # (the reference path, as a call on fewer than closed_form_min samples)
+    rng = np.random.default_rng(7)
+    Qo = Q.copy()
+    Qo[:, 7:] += 0.05 * rng.normal(size=Qo[:, 7:].shape)  # (off the closure: residuals of order 0.1)
+    for X in (Q, Qo):
+        R0, J0, g0, Qn0 = _textbook(load, X, V)
+        R1, J1 = load._jacobians(X)
+        np.testing.assert_array_equal(R1, R0)
+        np.testing.assert_array_equal(J1, J0)
+        np.testing.assert_array_equal(load._drift(X, V), g0)
+        np.testing.assert_array_equal(load._integrate(X, V), Qn0)
+    assert np.abs(R0).max() > 1e-3
+    load.frames = load.frames[::-1]  # (the rows of the two grips swapped: the check sees it)
+    assert not np.array_equal(load._jacobians(Qo)[1], J0)
+
+
+def test_gauss_legendre_nodes_cached_read_only():
+    """The drive's Gauss nodes are numpy's leggauss, computed once per K and not writable."""
+    from kamambare.mechanics.drive import _gauss_legendre
+
+    x, w = _gauss_legendre(4)
+    x0, w0 = np.polynomial.legendre.leggauss(4)
+    np.testing.assert_array_equal(x, x0)
+    np.testing.assert_array_equal(w, w0)
+    assert _gauss_legendre(4)[0] is x
+    with pytest.raises(ValueError):
+        x[0] = 0.0
