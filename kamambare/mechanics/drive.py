@@ -300,8 +300,8 @@ class MidpointLoad:
 @functools.cache
 def _gauss_legendre(K: int) -> tuple[np.ndarray, np.ndarray]:
     """numpy's K-point Gauss–Legendre nodes and weights on [−1, 1], computed once per K (read-only:
-    :func:`interval_nodes` runs once per interval of a graded grid, and ``leggauss`` was ≈ 3 % of the
-    drive cycle's stage I)."""
+    :func:`interval_nodes` runs once per interval of a graded grid, and ``leggauss`` was ≈ 2.5 % of the
+    drive cycle's stage I's time under cProfile)."""
     xg, wg = np.polynomial.legendre.leggauss(K)
     xg.setflags(write=False)
     wg.setflags(write=False)
