@@ -15,6 +15,11 @@ the difference is its quadrature error (README, "The drive", *Where in the inter
 nodes then span its own Δt_j.  Also printed: the dash's onset (to place an onset window, README "The drive",
 *Stage I's grid convergence*) and every smoothing speed's solve; ``--omega``, ``--rest-speed``,
 ``--omega-min`` change the drive's continuation, ``--warm`` starts every drive solve from a ``--dump``.
+``--prolong``: each N that doubles the one before is planned as the planner's 2N plan
+(:func:`kamambare.gait.grid.plan_double`): from the previous plan prolonged onto the split grid (each
+interval's current on both halves) at its accepted smoothing speed, instead of cold; e.g.
+``drive_truth.py I 100 200 400 --prolong --grid '<stage I's derived grid>'`` plans 100 cold (the adaptive
+grid's last level), 200 from it (the planner's N plan) and 400 from 200.
 """
 
 from __future__ import annotations
@@ -28,8 +33,11 @@ import numpy as np
 
 import kamambare.gait.support as support_mod
 import kamambare.gait.swing as swing_mod
+from kamambare.gait.drive_solve import prolonged_start
+from kamambare.gait.grid import fine_warm_start
 from kamambare.gait.planner import stage_with_start
 from kamambare.gait.scenario import default_scenario
+from kamambare.gait.stage import warm_started
 from kamambare.mechanics.drive import DriveParams, drive_torque
 from kamambare.mechanics.loads import dependent_currents
 from kamambare.mechanics.motor import zoh, zoh_intervals
@@ -82,6 +90,8 @@ def main() -> None:
     ap.add_argument("--warm", default=None,
                     help="a --dump .npz of the same stage on a nested grid: every drive solve starts from its currents "
                          "(merged by the mean of consecutive intervals, or repeated), to tell a local optimum from the grid")
+    ap.add_argument("--prolong", action="store_true",
+                    help="plan each N that doubles the previous one from that plan's prolongation (kamambare.gait.grid.plan_double)")
     a = ap.parse_args()
     if a.warm:
         import kamambare.gait.drive_solve as ds
@@ -115,18 +125,25 @@ def main() -> None:
             return sol
         mod._solve = spy
     prev = None
+    prev_res = None
     for N in a.N:
         sc = replace(base, optimizer=replace(base.optimizer, N=N, N_swing=None, grid_check=False),
                      stages=tuple(replace(s, N=None, grid=grid) for s in base.stages))
         ctx, stage, start = stage_with_start(sc, a.stage)
-        t0 = time.perf_counter()
-        res, _ = stage.plan(ctx, start)
+        t0, c0 = time.perf_counter(), time.process_time()
+        if a.prolong and prev_res is not None and N == 2 * prev_res.N:  # as kamambare.gait.grid.plan_double
+            print(f"    from the N = {prev_res.N} plan prolonged", flush=True)
+            with warm_started(fine_warm_start(prev_res, ctx.motor.K_m)), prolonged_start():
+                res, _ = stage.plan(ctx, start)
+        else:
+            res, _ = stage.plan(ctx, start)
+        cpu = time.process_time() - c0
         plan = res.energy_balance["stage"]["joule_J"]
         truth = continuous_joule(grab["sol"], grab["problem"], grab["load"], drive)
         change = f"{100 * (plan - prev) / prev:+.2f} %" if prev else "—"
         print(f"{a.stage} N = {N}: plan {plan:.5f} J (change {change}), continuous time {truth:.5f} J, "
               f"plan − continuous {100 * (plan - truth) / truth:+.2f} %, converged {res.converged}, "
-              f"{time.perf_counter() - t0:.1f} s", flush=True)
+              f"{time.perf_counter() - t0:.1f} s wall, {cpu:.1f} s CPU", flush=True)
         sol_, pr_ = grab["sol"], grab["problem"]
         t_ = np.concatenate([[0.0], np.cumsum(np.broadcast_to(np.asarray(pr_.step, float), (len(sol_.u),)))])
         sp_ = np.abs(sol_.dtheta).max(axis=1)  # the fastest independent joint [rad/s]
@@ -147,7 +164,7 @@ def main() -> None:
             dts = np.broadcast_to(np.asarray(pr.step, float), (len(sol.u),))
             np.savez(f"{a.dump}_N{N}.npz", dts=dts, current=cur, theta=sol.theta, dtheta=sol.dtheta,
                      u=sol.u, plan=plan, truth=truth, R_a=pr.motor.R_a)
-        prev = plan
+        prev, prev_res = plan, res
 
 
 if __name__ == "__main__":

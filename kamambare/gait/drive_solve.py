@@ -22,7 +22,9 @@ solve from the ideal optimum gives 12.68 J and 12.68 J.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import replace
 from typing import Any
 
@@ -54,6 +56,29 @@ MAX_ITERATIONS = 150
 ACCEPTABLE = (10, 1e-6)
 #: ω is divided by this at each continuation step.
 CONTINUATION_FACTOR = 2.0
+#: SQP iterations per smoothing speed of a warm start within :func:`prolonged_start` (the 2N plan
+#: from the N plan prolonged onto the split grid, :func:`kamambare.gait.grid.plan_double`).  Stage I
+#: of the packaged default on its derived grid at N = 400, from the N = 200 plan at ω = 3.125e-3
+#: rad/s: 150 iterations end unconverged (9.5046 J, still falling), after which the cold path's ideal
+#: solve fails too; it is accepted after 317 (README, "The drive", *An adaptive onset window*).
+PROLONGED_MAX_ITERATIONS = 450
+
+_WARM_MAX_ITERATIONS: ContextVar[int | None] = ContextVar("kamambare_warm_max_iterations", default=None)
+
+
+@contextmanager
+def prolonged_start(max_iterations: int = PROLONGED_MAX_ITERATIONS) -> Iterator[None]:
+    """Within the block a warm-started drive solve (:func:`solve_with_drive`'s ``warm``) may take up to
+    ``max_iterations`` SQP iterations per smoothing speed instead of :data:`MAX_ITERATIONS`; the cold
+    path (and any solve not warm-started) keeps :data:`MAX_ITERATIONS`.  For the 2N plan started from
+    the N plan's prolongation, which starts at an optimum of the coarser grid and only has to follow it."""
+    if max_iterations < 1:
+        raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+    token = _WARM_MAX_ITERATIONS.set(int(max_iterations))
+    try:
+        yield
+    finally:
+        _WARM_MAX_ITERATIONS.reset(token)
 
 
 def continuation_speeds(drive: DriveParams) -> list[float]:
@@ -119,7 +144,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
         W0, omega0 = warm
         speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]
         if speeds:
-            out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds)
+            out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds,
+                                max_iterations=_WARM_MAX_ITERATIONS.get() or MAX_ITERATIONS)
             if out.converged:
                 return out
     sol = solve(problem, load)
@@ -129,9 +155,10 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
 
 
 def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: StageSolution | None,
-                  W: np.ndarray, speeds: list[float]) -> StageSolution:
+                  W: np.ndarray, speeds: list[float], max_iterations: int = MAX_ITERATIONS) -> StageSolution:
     """The drive's solves at ``speeds`` from W (:func:`solve_with_drive`); ``ideal`` the ideal
-    drive's solution, None when warm-started (its §6.4 figures are then NaN)."""
+    drive's solution, None when warm-started (its §6.4 figures are then NaN); ``max_iterations``
+    per solve (:data:`MAX_ITERATIONS`; :func:`prolonged_start` raises it for a warm start)."""
     warm = ideal is None
     ideal_joule = float("nan") if ideal is None else ideal.energy.joule_J
     notes = [] if ideal is None else list(ideal.notes)
@@ -143,7 +170,7 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
         smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm, hessian=hessian,
                                    motor=problem.motor, dt=problem.step)
         # the banded SQP alone: the dense reference's fallback doubled the time and did not settle either
-        trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=MAX_ITERATIONS,
+        trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=max_iterations,
                                      acceptable=ACCEPTABLE)
         exact = exact_model_currents(problem, load, drive, trial)
         joule_exact = _joule(problem, exact)

@@ -55,6 +55,7 @@ import numpy as np
 from ..errors import InfeasibleError, InputError, NotConvergedError
 from ..optimise.stage_result import StageResult
 from ..optimise.time_grid import ADAPTIVE_MIN_N, UNIFORM, AdaptiveGrid, TimeGrid
+from .drive_solve import prolonged_start
 from .stage import WarmStart, stage_grid, stage_N, warm_started
 
 _ENERGY_ONLY: ContextVar[bool] = ContextVar("kamambare_grid_energy_only", default=False)
@@ -159,6 +160,24 @@ def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, An
     return res, end, other
 
 
+def plan_double(ctx: Any, stage: Any, start: Any, res: StageResult) -> StageResult:
+    """The 2N plan of ``stage`` from ``start`` on the N plan ``res``'s grid (its own pieces, uniform,
+    graded or a derived adaptive one, every interval split in two), started from ``res`` prolonged
+    onto the split grid (:func:`fine_warm_start`: each interval's current on both halves, so the ZOH
+    states at the N grid's nodes are the N plan's) at the smoothing speed ``res`` was accepted at,
+    as the N plan starts from the N/2 plan (:func:`plan_coarse_first`).  Under a drive model the
+    warm solve may take :data:`kamambare.gait.drive_solve.PROLONGED_MAX_ITERATIONS` SQP iterations
+    (:func:`kamambare.gait.drive_solve.prolonged_start`); where it does not end accepted the cold
+    path runs, as for any warm start.  Planned for its energy only (:func:`reference_plan`).
+
+    The grid check uses it for ``grid_reference = "double"`` under a drive model (cold, stage I of the
+    packaged default at N = 400 on its derived grid does not plan: the ideal solve's iteration limit);
+    ``scripts/drive_truth.py --prolong`` plans a doubling sequence this way."""
+    with warm_started(fine_warm_start(res, ctx.motor.K_m)), reference_plan(), prolonged_start():
+        fine, _ = stage.plan(_scaled(ctx, 2.0), start)
+    return fine
+
+
 def _scaled(ctx: Any, factor: float) -> Any:
     """``ctx`` with every stage's N (its own, N_swing or N) times ``factor``."""
     opt = ctx.scenario.optimizer
@@ -184,6 +203,9 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
     if other is not None and (reference != "half" or other.N != other_N or other.method != res.method
                               or (other.fixed_point_joule_energy_J is None) != (res.fixed_point_joule_energy_J is None)):
         other = None  # (not the same method's optimum: planned again from the N plan, as below)
+    drive = getattr(ctx.scenario, "drive", None)
+    if other is None and reference != "half" and warm and drive is not None and not drive.torque_is_ideal:
+        other = plan_double(ctx, stage, start, res)  # (under a drive: from the N plan's prolongation)
     if other is None:
         optimised = any(js.role == "independent" for js in res.joints)
         start_from = coarse_warm_start(res, ctx.motor.K_m) if (warm and reference == "half" and optimised) else None
