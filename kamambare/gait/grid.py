@@ -4,7 +4,9 @@
 
 * "double": the stage is planned again from the same start with N doubled (same t_f rule, same
   drive), and the estimate of the change of the Joule loss per doubling at N is the measured one,
-  e_grid = |E_J(2N) − E_J(N)| / E_J(2N).
+  e_grid = |E_J(2N) − E_J(N)| / E_J(2N).  Under a drive model the 2N plan starts from the N plan
+  prolonged onto the split grid (:func:`plan_double`; cold, stage I of the packaged default does not
+  plan at 2N on its derived grid).
 * "half" (the default scenario's): the stage is planned again at N/2, a quarter to a half of the
   cost of the 2N plan, and the estimate of the change from N to 2N is the change from N/2 to N,
   e_grid = |E_J(N) − E_J(N/2)| / E_J(N): for a grid error that falls with N (first order: it
