@@ -16,7 +16,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
-import numpy as np
 
 from ..errors import InfeasibleError
 from ..mechanics.closed_chain import SupportChain

@@ -29,7 +29,6 @@ they are the rotations about the axes of {P} of fig. 6.7 to first order.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Callable
 

@@ -13,7 +13,6 @@
   the slow reference (continuation through every sample).
 """
 
-import dataclasses
 
 import numpy as np
 import pinocchio as pin
