@@ -79,6 +79,14 @@ PLATFORM_COORDS = {"platform_x": 0, "platform_y": 1, "platform_z": 2}
 #: *checked* (the solver itself iterates to ``tol`` = 1e-12).
 CHECK_TOL = 1e-9
 
+#: How far past its URDF range [rad] a joint may be before :meth:`SupportChain.check_limits`
+#: refuses it.  A plan whose window is the URDF range holds that bound only to its KKT solve's
+#: round-off: a lift of III (l=1) under the drive at N = 800 (its 2N plan, from the N = 400
+#: plan's prolongation) ends 3.0e-12 rad past leg1_q3's lower limit, which the earlier 1e-12
+#: refused with a JointLimitError ("-2.967060 rad is past its lower limit -2.967060 rad").
+#: 1e-9 rad is 10³ below any mechanical meaning and the planner's own continuity tolerance.
+LIMIT_TOL = 1e-9
+
 
 def symmetric_stance(q2: float = 0.5, q3: float = -2.07, model: pin.Model | None = None) -> np.ndarray:
     """The symmetric stance of SPEC §3: platform at the origin, level; all legs
@@ -323,7 +331,7 @@ class SupportChain:
         lo, hi = self.model.lowerPositionLimit, self.model.upperPositionLimit
         for leg, li in self.legs.items():
             for i, iq in enumerate(li.idx_q):
-                if q[iq] < lo[iq] - 1e-12 or q[iq] > hi[iq] + 1e-12:
+                if q[iq] < lo[iq] - LIMIT_TOL or q[iq] > hi[iq] + LIMIT_TOL:
                     side, bound = ("lower", lo[iq]) if q[iq] < lo[iq] else ("upper", hi[iq])
                     raise JointLimitError(
                         f"joint {JOINT_NAMES[iq - 7]} = {q[iq]:.6f} rad is past its {side} limit "
@@ -334,7 +342,8 @@ class SupportChain:
         raises the same JointLimitError (what a per-sample loop raises first)."""
         if not hasattr(self, "_lim_q"):
             iq = np.array([iq for li in self.legs.values() for iq in li.idx_q], dtype=int)
-            self._lim_q = (iq, self.model.lowerPositionLimit[iq] - 1e-12, self.model.upperPositionLimit[iq] + 1e-12)
+            self._lim_q = (iq, self.model.lowerPositionLimit[iq] - LIMIT_TOL,
+                           self.model.upperPositionLimit[iq] + LIMIT_TOL)
         iq, lo, hi = self._lim_q
         qs = np.asarray(Q)[:, iq]
         bad = np.flatnonzero(np.any((qs < lo) | (qs > hi), axis=1))

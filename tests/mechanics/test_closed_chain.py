@@ -272,6 +272,19 @@ def test_off_manifold_and_joint_limits_raise_named_errors(chain):
     q[7 + 2] = 0.3  # leg1_q3 > 0
     with pytest.raises(JointLimitError, match=r"stage I.*leg 1.*leg1_q3 = 0.300000 rad is past its upper limit 0"):
         chain.check_limits(q)
+    # a solve's round-off past a limit (3e-12 rad, measured on a 2N lift) is within it; 1e-8 is not
+    from kamambare.mechanics.closed_chain import LIMIT_TOL
+
+    hi = chain.model.upperPositionLimit[7 + 2]
+    for past, refused in ((3e-12, False), (0.5 * LIMIT_TOL, False), (10 * LIMIT_TOL, True)):
+        q[7 + 2] = hi + past
+        for check in (chain.check_limits, lambda q: chain.check_limits_series(np.stack([Q0, q]))):
+            if refused:
+                with pytest.raises(JointLimitError, match="leg1_q3"):
+                    check(q)
+            else:
+                check(q)
+    q = Q0.copy()
     # a model with a narrower q4 range: the across motion turns q4 with q1 and leaves it
     narrow = pin.Model(MODEL)
     iq = leg_index(narrow, 1).idx_q[3]
