@@ -33,6 +33,23 @@ def cold_start(p: StageProblem):  # type: ignore[no-untyped-def]
     return st, W0, th, dth
 
 
+def sqp_with_switch(monkeypatch, switch: str, p: StageProblem, load, start=None):  # type: ignore[no-untyped-def]
+    """``p``'s banded SQP from the T = 0 QPs' point (``start``: :func:`cold_start`'s, if the caller
+    has it) with the ``banded_sqp`` module switch ``switch`` on, then off:
+    {True: (sqp, state, history, converged, reason), False: (...)}, each run on a fresh
+    :class:`BandedSQP` of one shared banded stage."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    st, W0, th, dth = cold_start(p) if start is None else start
+    runs = {}
+    for on in (True, False):
+        monkeypatch.setattr(banded_sqp, switch, on)
+        sqp = BandedSQP(p, load, st)
+        runs[on] = (sqp, *sqp.solve(W0, th[1:], dth[1:]))
+    return runs
+
+
 def repair_until_exact(sqp, data, active, max_repairs: int = 20):  # type: ignore[no-untyped-def]
     """Repair ``active`` on ``data`` (``sqp.kkt(..., repair=True)``) until the step is exact (no
     further set); returns (the last kkt output, the active set it holds)."""

@@ -10,6 +10,7 @@ from optimiser_swing import (
     cold_start,
     first_subproblem,
     repair_until_exact,
+    sqp_with_switch,
     swing_problem,
 )
 
@@ -493,15 +494,10 @@ def test_piqp_is_given_the_true_p_where_the_augmentation_needs_too_large_a_rho(m
     the repairs do not settle and a step is PIQP's convexified point (measured: 3 of 4, 37
     repairs).  The same optimum either way (1e-9)."""
     from kamambare.optimise import banded_sqp
-    from kamambare.optimise.banded_sqp import BandedSQP
 
-    p, load = swing_problem(J_m=5e-6, N=3000), SwingLoad(2)
-    st, W0, th, dth = cold_start(p)
     runs = {}
-    for true_p in (True, False):
-        monkeypatch.setattr(banded_sqp, "TRUE_P_ABOVE_MAX", true_p)
-        sqp = BandedSQP(p, load, st)
-        s, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+    for true_p, (sqp, s, history, converged, _) in sqp_with_switch(
+            monkeypatch, "TRUE_P_ABOVE_MAX", swing_problem(J_m=5e-6, N=3000), SwingLoad(2)).items():
         assert converged and sqp._rho_last > banded_sqp.AUGMENT_MAX
         runs[true_p] = (s.f, len(history), sqp.exact_steps, sqp.repairs)
     f1, k1, exact1, rep1 = runs[True]

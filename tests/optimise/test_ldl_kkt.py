@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from optimiser_swing import cold_start, first_subproblem, swing_problem
+from optimiser_swing import cold_start, first_subproblem, sqp_with_switch, swing_problem
 
 from kamambare.mechanics.loads import SwingLoad
 
@@ -119,12 +119,10 @@ def test_the_held_multipliers_kkt_test_stops_one_subproblem_earlier_at_the_same_
     from kamambare.optimise.banded_sqp import BandedSQP
 
     p, load = swing_problem(J_m=5e-6, N=200, I_max=I_max), SwingLoad(2)
-    st, W0, th, dth = cold_start(p)
+    st, W0, th, dth = start = cold_start(p)
     runs = {}
-    for on in (True, False):
-        monkeypatch.setattr(banded_sqp, "HELD_KKT_TEST", on)
-        sqp = BandedSQP(p, load, st)
-        s, history, converged, reason = sqp.solve(W0, th[1:], dth[1:])
+    for on, (sqp, s, history, converged, reason) in sqp_with_switch(monkeypatch, "HELD_KKT_TEST", p, load,
+                                                                      start).items():
         assert converged
         runs[on] = (sqp, s, len(history), reason)
     (_, s1, k1, why1), (_, s0, k0, why0) = runs[True], runs[False]
