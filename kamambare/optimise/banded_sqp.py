@@ -312,7 +312,7 @@ class BandedSQP:
         self.piqp_retries = 0  # ... solves that did not reach PIQP_EPS, run again to PIQP_EPS_ACCEPT
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
         self.held_roundoff = 0  # KKT points accepted whose held rows only are past their bounds (round-off)
-        self.cycles = 0  # repair loops that returned to an active set seen (then held: CYCLE_SIGN_TOL)
+        self.cycles = 0  # repair loops that returned to an active set seen (then PIQP's point taken)
         self.kkt_factorisations = 0  # sparse LU factorisations of a KKT matrix
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
