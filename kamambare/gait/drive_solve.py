@@ -81,6 +81,13 @@ def prolonged_start(max_iterations: int = PROLONGED_MAX_ITERATIONS) -> Iterator[
         _WARM_MAX_ITERATIONS.reset(token)
 
 
+def is_ideal_drive(scenario: object) -> bool:
+    """Whether ``scenario`` plans with the thesis's ideal drive: no ``[drive]`` (None) or one whose
+    torques are ideal (``ideal = true``)."""
+    drive = getattr(scenario, "drive", None)
+    return drive is None or drive.torque_is_ideal
+
+
 def continuation_speeds(drive: DriveParams) -> list[float]:
     """ω_0 = smoothing_start, ω_(k+1) = ω_k / 2, ending exactly at smoothing_speed_rad_s [rad/s]."""
     out = []

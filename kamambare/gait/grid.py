@@ -57,7 +57,7 @@ import numpy as np
 from ..errors import InfeasibleError, InputError, NotConvergedError
 from ..optimise.stage_result import StageResult
 from ..optimise.time_grid import ADAPTIVE_MIN_N, UNIFORM, AdaptiveGrid, TimeGrid
-from .drive_solve import prolonged_start
+from .drive_solve import is_ideal_drive, prolonged_start
 from .stage import WarmStart, stage_grid, stage_N, warm_started
 
 _ENERGY_ONLY: ContextVar[bool] = ContextVar("kamambare_grid_energy_only", default=False)
@@ -149,8 +149,7 @@ def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, An
     caller then plans in the N-first order, whose N/2 plan starts from the N plan."""
     coarse = _scaled(ctx, 0.5)
     opt = coarse.scenario.optimizer
-    drive = getattr(ctx.scenario, "drive", None)
-    if opt.method == "auto" and (drive is None or drive.torque_is_ideal):
+    if opt.method == "auto" and is_ideal_drive(ctx.scenario):
         coarse = replace(coarse, scenario=replace(coarse.scenario, optimizer=replace(opt, method="coupled")))
     try:
         with warm_started(None), reference_plan():
@@ -205,8 +204,7 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
     if other is not None and (reference != "half" or other.N != other_N or other.method != res.method
                               or (other.fixed_point_joule_energy_J is None) != (res.fixed_point_joule_energy_J is None)):
         other = None  # (not the same method's optimum: planned again from the N plan, as below)
-    drive = getattr(ctx.scenario, "drive", None)
-    if other is None and reference != "half" and warm and drive is not None and not drive.torque_is_ideal:
+    if other is None and reference != "half" and warm and not is_ideal_drive(ctx.scenario):
         other = plan_double(ctx, stage, start, res)  # (under a drive: from the N plan's prolongation)
     if other is None:
         optimised = any(js.role == "independent" for js in res.joints)

@@ -17,6 +17,7 @@ from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
 from .collision_check import check_self_collision
 from .context import GaitState, WalkContext, initial_state
+from .drive_solve import is_ideal_drive
 from .grid import check_grid, is_adaptive, plan_adaptive, plan_coarse_first
 from .pair_swing import PairSwingStage
 from .scenario import Scenario
@@ -84,9 +85,8 @@ def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
     the drive cycle, now the packaged default, --jobs 1, 55.3 -> 40.9 s CPU in the same minutes, every stage's loss
     within 0.05 % of the N-first order's; README, "The drive")."""
     opt = ctx.scenario.optimizer
-    drive = getattr(ctx.scenario, "drive", None)
-    ideal = drive is None or drive.torque_is_ideal
-    if not (opt.grid_check and opt.grid_reference == "half" and (type(stage) is SwingStage or not ideal)):
+    if not (opt.grid_check and opt.grid_reference == "half"
+            and (type(stage) is SwingStage or not is_ideal_drive(ctx.scenario))):
         return False
     N = stage_N(stage.spec, opt)
     return N % 2 == 0 and N >= 4

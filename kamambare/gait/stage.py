@@ -21,7 +21,7 @@ from ..optimise.solution import StageSolution
 from ..optimise.stage_result import StageResult
 from ..optimise.time_grid import UNIFORM, TimeGrid
 from .context import GaitState, WalkContext
-from .drive_solve import solve_with_drive
+from .drive_solve import is_ideal_drive, solve_with_drive
 from .scenario import OptimizerSettings
 from .scenario import Stage as StageSpec
 
@@ -134,7 +134,7 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     opt = ctx.scenario.optimizer
     drive = getattr(ctx.scenario, "drive", None)  # [drive]; None or ideal: the thesis's drive
     warm = _WARM.get()
-    ideal = drive is None or drive.torque_is_ideal
+    ideal = is_ideal_drive(ctx.scenario)
     W0 = warm.for_problem(problem) if (warm is not None and ideal) else None
     method = (warm.method or opt.method) if (warm is not None and W0 is not None) else opt.method
 
