@@ -86,7 +86,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ClosureError, InputError, JointLimitError, SingularityError
+from ..errors import ClosureError, InputError, SingularityError
 from ..robot.model import JOINT_NAMES
 from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTrajectory
 from .distribution import e_dual_actions, e_wrenches
@@ -168,10 +168,6 @@ class SupportLoad:
         self.grip_inv = list(chain.grip_inv)
         self._grip_inv_rt = [(G.rotation.copy(), G.translation.copy()) for G in self.grip_inv]
         self.n_con = chain.n_con
-        lo, hi = m.lowerPositionLimit, m.upperPositionLimit
-        self._lim_idx = np.array([iq for li in chain.legs.values() for iq in li.idx_q], dtype=int)
-        self._lo = lo[self._lim_idx] - 1e-12
-        self._hi = hi[self._lim_idx] + 1e-12
         self._chains = self._chain_columns()
         js = [m.joints[j] for j in range(1, m.njoints)]
         self._flat = bool(self.kinematics == "closed_form" and js and js[0].shortname() == "JointModelFreeFlyer" and js[0].idx_q == 0
@@ -1009,11 +1005,7 @@ class SupportLoad:
         bad = np.flatnonzero(np.abs(R).max(axis=1) > CHECK_TOL)
         if bad.size:
             ch._check_residual(R[bad[0]])
-        qs = Q[:, self._lim_idx]
-        if np.any(qs < self._lo) or np.any(qs > self._hi):
-            k = int(np.flatnonzero(np.any((qs < self._lo) | (qs > self._hi), axis=1))[0])
-            ch.check_limits(Q[k])  # raises JointLimitError with the chain's message
-            raise JointLimitError("joint limit", stage=ch.stage)  # pragma: no cover
+        ch.check_limits_series(Q)  # the chain's check and tolerance (closed_chain.LIMIT_TOL)
 
     def _load_contact(self, Q, J, R, dth, ddth) -> LoadSeries:  # type: ignore[no-untyped-def]
         """τ and its derivatives under a "thesis" / "grasp" contact model (module text)."""
