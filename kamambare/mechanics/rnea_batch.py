@@ -74,20 +74,6 @@ def _frame_to_z(u: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + (1.0 - c) * K @ K
 
 
-def _cross(a, b):  # type: ignore[no-untyped-def]
-    """a × b over the leading axis of length 3 (broadcast over the others)."""
-    a0, a1, a2 = a[0], a[1], a[2]
-    b0, b1, b2 = b[0], b[1], b[2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
-
-
-def _cross_force(m, f):  # type: ignore[no-untyped-def]
-    """m ×* f for motions m = [v; ω] and forces f = [f; n] (6, …): [ω × f; ω × n + v × f]."""
-    w = m[3:]
-    fl = f[:3]
-    return np.concatenate((_cross(w, fl), _cross(w, f[3:]) + _cross(m[:3], fl)))
-
-
 def _rot_T(x, c, s):  # type: ignore[no-untyped-def]
     """Rz(q)ᵀ applied to each 3-block of a 6-vector array (6, L, B); c, s: cos q, sin q (B,)."""
     out = np.empty_like(x)
@@ -198,8 +184,8 @@ class BatchRnea:
             # force: f_i = I a_i + v_i ×* I v_i
             h = (self.I[i] @ v.reshape(6, -1)).reshape(6, Lv, B)
             f = (self.I[i] @ a.reshape(6, -1)).reshape(6, L, B)
-            f[:, :Lv] += _cross_force(v, h[:, :1])
-            f[:, 1:Lv] += _cross_force(v[:, :1], h[:, 1:])
+            f[:, :Lv] += _fcross(v, h[:, :1])
+            f[:, 1:Lv] += _fcross(v[:, :1], h[:, 1:])
             vel[i], acc[i], frc[i] = v, a, f
         tau = np.empty((self.nv, L, B), dt)
         for i in range(nj, 0, -1):

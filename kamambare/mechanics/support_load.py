@@ -92,6 +92,7 @@ from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTraje
 from .distribution import e_dual_actions, e_wrenches
 from .dynamics import LoadSeries
 from .loads import DependentSeries
+from .rnea_batch import _c3  # (a × b over the leading axis of length 3)
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 
@@ -295,10 +296,10 @@ class SupportLoad:
             JT[r0:r3, :3] = Rfb
             JT[r3:r3 + 3, 3:6] = Rfb
             for j in range(3):
-                JT[r0:r3, 3 + j] = _cross(pfb, Rfb[:, j])
+                JT[r0:r3, 3 + j] = _c3(pfb, Rfb[:, j])
             for iv, Ri, pi, a in places:  # ᶠX_i (0, a): (p_fi × R_fi a, R_fi a)
                 w = _mv(RfT, _mv(Ri, a))
-                JT[r0:r3, iv] = _cross(_mv(RfT, pi - pf), w)
+                JT[r0:r3, iv] = _c3(_mv(RfT, pi - pf), w)
                 JT[r3:r3 + 3, iv] = w
             GR, Gp = self._grip_inv_rt[c]
             R[:, r0:r0 + 6] = _log6(_mm(GR[:, :, None], Rf).transpose(2, 0, 1), (Gp[:, None] + _mv(GR[:, :, None], pf)).T)
@@ -1205,11 +1206,6 @@ def _mm(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 def _mv(A: np.ndarray, v: np.ndarray) -> np.ndarray:
     """A v for (3, 3, K) matrices and (3, K) vectors (either K may be 1)."""
     return A[:, 0] * v[0] + A[:, 1] * v[1] + A[:, 2] * v[2]
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for (3, K) vectors."""
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _hat(p: np.ndarray) -> np.ndarray:
