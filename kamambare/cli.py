@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import os
 import shutil
 import sys
@@ -175,6 +176,14 @@ def _progress_reporter() -> Any:
 #: perf_counter() when :func:`main` was entered (the start of a command's own time)
 _T_MAIN: float | None = None
 
+#: Set by a command that has loaded the planner (``plan``): :func:`run` then ends the process by
+#: ``os._exit`` once the streams are flushed, without the interpreter's teardown — freeing every
+#: module and object one by one (numpy, scipy, Pinocchio's bindings: ≈ 0.1 s CPU, measured) for
+#: nothing, since every file is written and closed, every worker ended, before main returns.
+_FAST_EXIT = False
+#: True in the console script's process (:func:`run`), not where a caller calls :func:`main`
+_AS_SCRIPT = False
+
 
 def _timing_line(timing: dict[str, float]) -> str:
     """The ``KAMAMBARE_TIMING=1`` line: where a plan's time went, in seconds (read by
@@ -196,6 +205,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from .output.results import build_results, write_results
     from .parallel import fork_map, worker_count
 
+    global _FAST_EXIT
+    if _AS_SCRIPT:  # (not in a caller's process: a test's garbage would be frozen with the modules)
+        # the modules' objects (numpy, scipy, Pinocchio, the package) moved out of the collector's
+        # generations: its collections during the plan no longer walk them (measured at N = 100, one
+        # process: ≈ 0.10 → 0.03 s of collection), and the forked workers inherit that
+        gc.freeze()
+        _FAST_EXIT = True  # (run(): past here the interpreter's own teardown is only cost)
     t_build = time.perf_counter()
     timing["import"] = t_build - t_import
     out = Path(args.out)
@@ -587,9 +603,13 @@ def run() -> None:
     ends by ``os._exit``: CPython remembers a KeyboardInterrupt that passed through C code
     running Python (``PyRun_*``, as extension modules do while they import) and, even when the
     program caught it, kills itself with SIGINT at exit — the status would then be −2, not 130.
+    So does a ``plan`` (:data:`_FAST_EXIT`), to skip the interpreter's teardown.
     """
+    global _AS_SCRIPT
+    _AS_SCRIPT = True
     code = main()
-    if code in (130, 128 + 15, 128 + 1):
+    # (under coverage the teardown writes its data file: the normal exit then)
+    if code in (130, 128 + 15, 128 + 1) or (_FAST_EXIT and "coverage" not in sys.modules):
         with contextlib.suppress(Exception):
             sys.stdout.flush()
             sys.stderr.flush()
