@@ -202,7 +202,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     defer_numpy_submodules()  # numpy.f2py, numpy.testing, ... that scipy's array-API layer touches: on use only
     from . import progress as solver_progress
     from .gait import plan_cycle
-    from .output.results import build_results, write_results
+    from .output.results import StageEncoder, build_results, write_results
     from .parallel import fork_map, worker_count
 
     global _FAST_EXIT
@@ -236,14 +236,16 @@ def cmd_plan(args: argparse.Namespace) -> int:
             raise InputError(f"cannot write --out {out}: {exc.strerror or exc} (in {parent})") from None
         progress(f"planning {len(scenario.stages)} stages from {scenario.source}")
         t_plan = time.perf_counter()
+        # results.json's stage entries encoded as each stage arrives, while the workers plan the others
+        encoder = StageEncoder(scenario)
         with solver_progress.listening(reporter):
-            stages = plan_cycle(scenario, progress, jobs=args.jobs, timing=timing)
+            stages = plan_cycle(scenario, progress, jobs=args.jobs, timing=timing, on_result=encoder.add)
         if reporter is not None:
             reporter.close()
         planning = {"wall_s": time.perf_counter() - t_plan, "jobs": worker_count(len(stages), args.jobs)}
         t_write = time.perf_counter()
-        results = build_results(stages, scenario, planning=planning)
-        write_results(tmp / "results.json", results)
+        results = build_results(stages, scenario, planning=planning, encoder=encoder)
+        write_results(tmp / "results.json", results, encoder)
         (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")
         progress("wrote results.json and scenario.toml")
         # the figures and the replay page are independent: drawn at once on worker processes

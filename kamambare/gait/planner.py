@@ -128,7 +128,8 @@ def _preload_for_workers() -> None:
 
 
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
-               timing: dict[str, float] | None = None) -> list[StageResult]:
+               timing: dict[str, float] | None = None,
+               on_result: Callable[[int, StageResult], None] | None = None) -> list[StageResult]:
     """Plan every stage of the scenario; each starts where the previous ended.
 
     Every stage starts and ends at rest at a configuration its targets fix, so all
@@ -140,7 +141,10 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
 
     ``timing``, when given, gets the seconds spent building (the context: model and
     scenario; the stages; their start states) added to its ``"build"`` and those planning
-    the stages (worker processes included) as ``"plan"``.
+    the stages (worker processes included) as ``"plan"``.  ``on_result(k, result)``, when
+    given, is called in this process as each stage's result arrives (again for a stage planned
+    again), while the others are still planned: the command line encodes results.json's
+    entries there.
 
     Raises the project's errors (with the stage named): InputError, InfeasibleError
     (unreachable targets, limits no t_f meets), NotConvergedError.
@@ -164,6 +168,8 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         if progress is not None:
             progress(f"stage {k + 1}/{n}: {res.name} ({res.kind}): {res.method}, k = {res.iterations}, "
                      f"converged = {res.converged}, {res.t_proc_s:.3f} s")
+        if on_result is not None:
+            on_result(k, res)
 
     t1 = time.perf_counter()
     if jobs > 1 and progress is not None:

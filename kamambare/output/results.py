@@ -199,28 +199,79 @@ def _add_books(out: dict[str, Any], stage: StageResult) -> None:
         out["battery_energy_J"] = float(bat["energy_J"])
 
 
+class StageEncoder:
+    """Each stage's entry of results.json built and JSON-encoded as soon as the stage is planned
+    (:meth:`add`, the planner's ``on_result``), so that :func:`build_results` and
+    :func:`write_results` only assemble them: on the command line the encoding (≈ 0.1–0.2 s of
+    float formatting for a cycle at N = 100–200) then runs while the worker processes still plan,
+    not after them.  The document written is byte for byte the one built at the end.
+
+    An entry is used only for the very StageResult it was made from, unchanged in the fields it
+    reads (:meth:`entry` checks the object and its ``t_proc_s``); a stage whose entry could not be
+    built here (a non-finite series) is built at the end, where its error is raised as before."""
+
+    def __init__(self, scenario: Any, motor: MotorParams | None = None) -> None:
+        self.scenario = scenario
+        self.motor = scenario.motor_params() if motor is None else motor
+        self._done: dict[int, tuple[StageResult, float, dict[str, Any], str]] = {}  # id(stage) → entry
+        self._texts: dict[int, str] = {}  # id(stage dict) → its JSON text
+
+    def add(self, k: int, stage: StageResult) -> None:
+        """Build and encode ``stage``'s entry (``k``: its index, unused; the planner's signature)."""
+        try:
+            d = _stage_entry(stage, self.motor, self.scenario)
+            text = json.dumps(d, allow_nan=False, separators=(",", ":"))
+        except (InputError, ValueError):
+            return  # (built again, and its error raised, by build_results)
+        self._done[id(stage)] = (stage, float(stage.t_proc_s), d, text)
+
+    def entry(self, stage: StageResult, motor: MotorParams) -> dict[str, Any]:
+        got = self._done.get(id(stage))
+        if got is not None and got[0] is stage and got[1] == float(stage.t_proc_s) and motor is self.motor:
+            self._texts[id(got[2])] = got[3]
+            return got[2]
+        return _stage_entry(stage, motor, self.scenario)
+
+    def text(self, stage_dict: dict[str, Any]) -> str | None:
+        """The JSON text of an entry :meth:`entry` returned, or None."""
+        return self._texts.get(id(stage_dict))
+
+
+def _stage_entry(stage: StageResult, motor: MotorParams, scenario: Any) -> dict[str, Any]:
+    d = _stage_dict(stage, motor)
+    _add_swing_targets([d], scenario)
+    return d
+
+
 def build_results(
     stages: Sequence[StageResult],
     scenario: Any,
     motor: MotorParams | None = None,
     battery: Battery | None = None,
     planning: dict[str, float] | None = None,
+    encoder: StageEncoder | None = None,
 ) -> dict[str, Any]:
     """The results.json document (a plain dict of lists, numbers, strings, null).
 
     ``scenario`` is a :class:`kamambare.gait.scenario.Scenario`; ``motor`` defaults to its motor
     parameters; ``battery`` to the 12 V, 14 Ah battery of appendix F; ``planning``, when
     given, ``{"wall_s": ..., "jobs": ...}``: how long the whole plan took and on how many
-    processes.
+    processes.  ``encoder``: the stages' entries built while planning (:class:`StageEncoder`;
+    pass it to :func:`write_results` too).
     """
     from ..optimise.coupled import FLAT_STEP_FACTOR, STEP_TOL  # (loaded already: the stages were planned)
 
     if not stages:
         raise InputError("no stages to write")
+    if encoder is not None and motor is None:
+        motor = encoder.motor
     motor = scenario.motor_params() if motor is None else motor
     battery = Battery() if battery is None else battery
-    sd = [_stage_dict(s, motor) for s in stages]
-    _add_swing_targets(sd, scenario)
+    if encoder is not None:
+        sd = [encoder.entry(s, motor) for s in stages]
+    else:
+        sd = [_stage_dict(s, motor) for s in stages]
+        _add_swing_targets(sd, scenario)
     p0 = np.asarray(stages[0].q[0, :3], dtype=float)  # type: ignore[index]
     p1 = np.asarray(stages[-1].q[-1, :3], dtype=float)  # type: ignore[index]
     disp = p1 - p0
@@ -282,13 +333,34 @@ def build_results(
     }
 
 
-def write_results(path: str | Path, results: dict[str, Any]) -> Path:
-    """Write ``results`` as JSON to ``path`` atomically (temporary file + rename).
+#: (stands for the stages' array in the document while its other parts are encoded)
+_STAGES_MARK = "\x00kamambare:stages\x00"
+
+
+def _encode(results: dict[str, Any], encoder: StageEncoder | None) -> str:
+    """The document's JSON text; the stage entries ``encoder`` encoded already spliced in as they
+    are (the encoder's output is compositional: a list is ``[`` + its items joined by ``,`` + ``]``,
+    so the text is the one of encoding the whole document at once)."""
+    dump = lambda x: json.dumps(x, allow_nan=False, separators=(",", ":"))  # noqa: E731
+    stages = results.get("stages")
+    texts = None if encoder is None or not isinstance(stages, list) else [encoder.text(d) for d in stages]
+    if not texts or any(t is None for t in texts):
+        return dump(results)
+    head = dump({**results, "stages": _STAGES_MARK})
+    mark = dump(_STAGES_MARK)
+    if head.count(mark) != 1:  # (the mark elsewhere in the document: encode it whole)
+        return dump(results)
+    return head.replace(mark, "[" + ",".join(texts) + "]")  # type: ignore[arg-type]
+
+
+def write_results(path: str | Path, results: dict[str, Any], encoder: StageEncoder | None = None) -> Path:
+    """Write ``results`` as JSON to ``path`` atomically (temporary file + rename); ``encoder``:
+    the :class:`StageEncoder` ``results`` was built with (its stages' texts are used as they are).
 
     Raises ValueError (a bug, not an input error) if the document holds NaN or inf.
     """
     path = Path(path)
-    text = json.dumps(results, allow_nan=False, separators=(",", ":"))
+    text = _encode(results, encoder)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
