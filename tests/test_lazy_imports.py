@@ -1,7 +1,19 @@
-"""The command line's deferral of numpy submodules the planner does not use (kamambare._lazy_imports)."""
+"""What `kamambare plan --no-plots --no-replay` imports, and how its process ends.
 
+* The command line's deferral of numpy submodules the planner does not use (kamambare._lazy_imports).
+* A plan without figures and replay page loads none of the libraries only those (and the other
+  commands) use: each would cost its import in every plan's start-up.
+* The console script ends a plan by ``os._exit`` after flushing its streams (cli.run): the output
+  is all there, the exit status is the plan's.
+"""
+
+import os
+import re
 import subprocess
 import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CODE = r"""
 import importlib.util, sys
@@ -25,3 +37,57 @@ def test_planner_import_leaves_unused_numpy_submodules_unexecuted() -> None:
     # and each works on first use, as if imported eagerly
     assert abs(float(out[1]) - 0.1257302210933933) < 1e-12
     assert out[2] == "1"
+
+
+#: Libraries `kamambare plan --no-plots --no-replay` must not import: the figures' (matplotlib, and
+#: PIL through it), the replay page's (meshcat, yourdfpy), the URDF generator's (xacro), the sweep's
+#: (dask, distributed, pyarrow, tomli_w, rich), scipy's parts the planner does not call (optimize:
+#: the walk design and the goal generator only; integrate and stats: the checks), the tests' robots.
+NOT_IMPORTED = ("matplotlib", "PIL", "meshcat", "yourdfpy", "trimesh", "xacro", "dask", "distributed", "pyarrow",
+                "tomli_w", "rich", "scipy.optimize", "scipy.integrate", "scipy.stats", "example_robot_data")
+
+
+def _small_cycle(tmp_path: Path) -> Path:
+    """The ideal cycle's first two stages (a support stage, then a swing) at N = 16, no grid check:
+    every kind of work a plan does, in about a second."""
+    text = (ROOT / "examples" / "ideal-cycle.toml").read_text()
+    text = re.sub(r"(?m)^N = 200\b.*$", "N = 16", text, count=1)
+    text = re.sub(r"(?m)^grid_check = true\b.*$", "grid_check = false", text, count=1)
+    head, *stages = text.split("[[stages]]")
+    assert len(stages) >= 2
+    path = tmp_path / "small.toml"
+    path.write_text(head + "".join("[[stages]]" + re.sub(r"(?m)^N = \d+.*$", "", s) for s in stages[:2]))
+    return path
+
+
+PLAN_CODE = r"""
+import sys
+from kamambare.cli import main
+code = main(["plan", "--no-plots", "--no-replay", "--scenario", sys.argv[1], "--out", sys.argv[2], "--jobs", "1"])
+print("MODULES", " ".join(sorted(sys.modules)))
+sys.exit(code)
+"""
+
+
+def test_plan_without_figures_or_replay_imports_none_of_their_libraries(tmp_path: Path) -> None:
+    scen = _small_cycle(tmp_path)
+    p = subprocess.run([sys.executable, "-c", PLAN_CODE, str(scen), str(tmp_path / "out")],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    mods = set(next(ln for ln in p.stdout.splitlines() if ln.startswith("MODULES ")).split()[1:])
+    assert "kamambare.gait.planner" in mods and "pinocchio" in mods  # (it did plan)
+    loaded = sorted(n for n in NOT_IMPORTED if n in mods or any(m.startswith(n + ".") for m in mods))
+    assert loaded == [], f"`kamambare plan --no-plots --no-replay` imported {loaded}"
+
+
+def test_console_script_plan_exits_with_its_output_flushed(tmp_path: Path) -> None:
+    # stdout a pipe, block-buffered (PYTHONUNBUFFERED off): what os._exit would lose unless flushed first
+    scen = _small_cycle(tmp_path)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    p = subprocess.run([sys.executable, "-m", "kamambare.cli", "plan", "--no-plots", "--no-replay",
+                        "--scenario", str(scen), "--out", str(tmp_path / "out"), "--jobs", "1"],
+                       capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.rstrip().splitlines()[-1].startswith("mean speed"), p.stdout[-500:]
+    assert p.stderr.rstrip().splitlines()[-1].startswith("kamambare: wrote ")
+    assert (tmp_path / "out" / "results.json").stat().st_size > 0
