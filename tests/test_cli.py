@@ -137,11 +137,14 @@ def fake_planner(monkeypatch, synthetic_stages):
     mod = types.ModuleType("kamambare.gait")
     state = {"raise": None}
 
-    def plan_cycle(scenario, progress=None, jobs=None, timing=None):
+    def plan_cycle(scenario, progress=None, jobs=None, timing=None, on_result=None):
         if progress:
             progress("stand-in planner")
         if state["raise"] is not None:
             raise state["raise"]
+        for k, s in enumerate(synthetic_stages):
+            if on_result is not None:
+                on_result(k, s)
         return synthetic_stages
 
     mod.plan_cycle = plan_cycle

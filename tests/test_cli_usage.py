@@ -34,14 +34,14 @@ def listing(d: Path) -> set[str]:
 @pytest.fixture
 def fake_planner(monkeypatch, synthetic_stages):
     mod = types.ModuleType("kamambare.gait")
-    mod.plan_cycle = lambda scenario, progress=None, jobs=None, timing=None: synthetic_stages
+    mod.plan_cycle = lambda scenario, progress=None, jobs=None, timing=None, on_result=None: synthetic_stages
     monkeypatch.setitem(sys.modules, "kamambare.gait", mod)
 
 
 def test_running_out_of_memory_is_one_line_and_leaves_nothing(tmp_path, monkeypatch, capsys):
     import numpy as np
 
-    def plan_cycle(scenario, progress=None, jobs=None, timing=None):
+    def plan_cycle(scenario, progress=None, jobs=None, timing=None, on_result=None):
         return np.zeros((100_000, 100_000, 1000))  # 80 TB: numpy's own MemoryError, as with N = 100000
 
     mod = types.ModuleType("kamambare.gait")

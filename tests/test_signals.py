@@ -158,7 +158,7 @@ def planned(tmp_path, synthetic_stages, monkeypatch):
     import types
 
     mod = types.ModuleType("kamambare.gait")
-    mod.plan_cycle = lambda scenario, progress=None, jobs=None, timing=None: synthetic_stages
+    mod.plan_cycle = lambda scenario, progress=None, jobs=None, timing=None, on_result=None: synthetic_stages
     monkeypatch.setitem(sys.modules, "kamambare.gait", mod)
     out = tmp_path / "out"
     assert cli.main(["plan", "--out", str(out), "--no-plots", "--no-replay"]) == 0
