@@ -10,7 +10,7 @@ the thesis's figure (56.99 s in MATLAB R2008b on a Core Duo T6400) as a ratio, b
 targets (≤ 1 s for the process, ≤ 0.3 s planning).  Usage:
 
     python benchmarks/bench_cycle.py [--runs 5] [--jobs J] [--contact grasp|weld|thesis] [--scenario FILE]
-                                     [--against TREE]
+                                     [--N N] [--no-grid-check] [--against TREE]
 
 ``--jobs`` is passed to ``kamambare plan`` (default: its own, the CPUs available).  ``--contact``
 plans the packaged scenario with ``[contact] model`` replaced (the weld's support load is cheap, so
@@ -20,7 +20,9 @@ CPU time (user + system of the process and its workers) is printed beside its wa
 shared machine it moves less with the load than the wall time does.  ``--against TREE`` runs the
 same command from another checkout (its ``.venv``) alternately with this one, in the same minutes,
 and prints both sets of medians (an A/B pair per run; the order alternates).  ``--scenario`` plans
-that file (e.g. ``[optimizer] N = 100``, ``grid_check = false``).
+that file.  ``--N 100 --no-grid-check`` plans it (or the packaged one) with ``[optimizer] N = 100``, no
+stage's own N and ``grid_check = false``: issue 13's N = 100 cycle (``--scenario
+examples/ideal-cycle.toml --N 100 --no-grid-check``).
 
 The packaged default plans with the RS-540 / 70103 drive (an empty ``[drive]``, stage I on its adaptive
 onset window, IV at N = 400: ≈ 6-8x the ideal cycle's CPU time); issue 13's speed targets were set and
@@ -64,20 +66,35 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=None)
     ap.add_argument("--contact", default=None, help="[contact] model to plan with (default: the scenario's)")
     ap.add_argument("--scenario", default=None, help="scenario file to plan (default: the packaged one)")
+    ap.add_argument("--N", type=int, default=None, help="[optimizer] N to plan with (every stage's own N removed)")
+    ap.add_argument("--no-grid-check", action="store_true", help="plan with [optimizer] grid_check = false")
     ap.add_argument("--against", default=None, metavar="TREE",
                     help="another checkout to run alternately with this one (its .venv/bin/python)")
     args = ap.parse_args()
     extra = [] if args.jobs is None else ["--jobs", str(args.jobs)]
     scen_dir = tempfile.TemporaryDirectory()
-    if args.scenario is not None and args.contact is None:
+    edit = args.contact is not None or args.N is not None or args.no_grid_check
+    if args.scenario is not None and not edit:
         extra += ["--scenario", str(Path(args.scenario).resolve())]
-    if args.contact is not None:
+    if edit:
         from kamambare.gait.scenario import default_scenario_text
 
         text = Path(args.scenario).read_text() if args.scenario is not None else default_scenario_text()
-        new = re.sub(r'(?m)^model = "[a-z]+"', f'model = "{args.contact}"', text, count=1)
-        if new == text and f'model = "{args.contact}"' not in text:
-            raise SystemExit("could not set [contact] model in the packaged scenario")
+        new = text
+        if args.contact is not None:
+            new = re.sub(r'(?m)^model = "[a-z]+"', f'model = "{args.contact}"', new, count=1)
+            if new == text and f'model = "{args.contact}"' not in text:
+                raise SystemExit("could not set [contact] model in the packaged scenario")
+        if args.N is not None:  # the [optimizer] N (the first N = line, in [optimizer]); the stages' own go
+            head, sep, tail = new.partition("[[stages]]")
+            head, n_set = re.subn(r"(?m)^N = \d+", f"N = {args.N}", head, count=1)
+            if not n_set:
+                raise SystemExit("could not set [optimizer] N in the scenario")
+            new = head + sep + re.sub(r"(?m)^N = \d+.*$", "", tail)
+        if args.no_grid_check:
+            new, g_set = re.subn(r"(?m)^grid_check = true", "grid_check = false", new, count=1)
+            if not g_set and not re.search(r"(?m)^grid_check = false", new):
+                raise SystemExit("could not set [optimizer] grid_check = false in the scenario")
         scen = Path(scen_dir.name) / "scenario.toml"
         scen.write_text(new)
         extra += ["--scenario", str(scen)]
@@ -116,7 +133,9 @@ def main() -> None:
 
     for k in range(args.runs):
         if k == 0:
-            print("planning " + (args.scenario or "the packaged default scenario (the RS-540 / 70103 drive)"), flush=True)
+            print("planning " + (args.scenario or "the packaged default scenario (the RS-540 / 70103 drive)")
+                  + (f", N = {args.N}" if args.N is not None else "") + (", no grid check" if args.no_grid_check else ""),
+                  flush=True)
         if other is not None and k % 2 == 1:  # the other tree first every second run
             w, c, _, d = plan_once(other["python"], other["cwd"])
             other["walls"].append(w), other["cpus"].append(c), other["plans"].append(d["totals"]["planning_wall_s"])
