@@ -107,13 +107,28 @@ def main() -> None:
     if args.against is not None:
         tree = Path(args.against).resolve()
         other = {"python": str(tree / ".venv" / "bin" / "python"), "cwd": str(tree), "walls": [], "cpus": [],
-                 "plans": []}
+                 "plans": [], "parts": {}}
         subprocess.run([other["python"], "-m", "compileall", "-q", str(tree / "kamambare")], check=True)
     walls = []
     cpus = []
     parts: dict[str, list[float]] = {}
     plans = []
     doc = None
+
+    def timing_parts(p: subprocess.CompletedProcess, wall: float) -> dict[str, float]:
+        """The KAMAMBARE_TIMING=1 line's parts, and the start-up (the wall outside main)."""
+        line = next((ln for ln in p.stderr.splitlines() if "timing: " in ln), "")
+        got = {k: float(v) for k, v in re.findall(r"(\w+) ([0-9.]+) s", line.split("timing: ", 1)[-1])}
+        if "main" in got:
+            got["start-up"] = wall - got["main"]  # the interpreter, the command line's import, the exit
+        return got
+
+    def other_once() -> None:
+        assert other is not None
+        w, c, p, d = plan_once(other["python"], other["cwd"])
+        other["walls"].append(w), other["cpus"].append(c), other["plans"].append(d["totals"]["planning_wall_s"])
+        for part, secs in timing_parts(p, w).items():
+            other["parts"].setdefault(part, []).append(secs)
 
     def plan_once(python: str, cwd: str | None) -> tuple[float, float, subprocess.CompletedProcess, dict]:
         with tempfile.TemporaryDirectory() as tmp:
@@ -137,19 +152,13 @@ def main() -> None:
                   + (f", N = {args.N}" if args.N is not None else "") + (", no grid check" if args.no_grid_check else ""),
                   flush=True)
         if other is not None and k % 2 == 1:  # the other tree first every second run
-            w, c, _, d = plan_once(other["python"], other["cwd"])
-            other["walls"].append(w), other["cpus"].append(c), other["plans"].append(d["totals"]["planning_wall_s"])
+            other_once()
         wall, cpu, p, doc = plan_once(sys.executable, None)
         if other is not None and k % 2 == 0:
-            w, c, _, d = plan_once(other["python"], other["cwd"])
-            other["walls"].append(w), other["cpus"].append(c), other["plans"].append(d["totals"]["planning_wall_s"])
+            other_once()
         walls.append(wall)
         cpus.append(cpu)
-        line = next((ln for ln in p.stderr.splitlines() if "timing: " in ln), "")
-        got = {k: float(v) for k, v in re.findall(r"(\w+) ([0-9.]+) s", line.split("timing: ", 1)[-1])}
-        if "main" in got:
-            got["start-up"] = wall - got["main"]  # the interpreter, the command line's import, the exit
-        for part, secs in got.items():
+        for part, secs in timing_parts(p, wall).items():
             parts.setdefault(part, []).append(secs)
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "kamambare.cli", "--version"], capture_output=True, check=True)
@@ -176,6 +185,10 @@ def main() -> None:
         print("where the time went (medians): " + ", ".join(f"{k} {statistics.median(parts[k]):.3f} s" for k in names)
               + "   (start-up: the interpreter and the command line's own import, to main, and the exit; "
               "import: the planner's modules; plan target ≤ 0.3 s)")
+    if other is not None and other["parts"]:
+        names = [k for k in ("start-up", "import", "build", "plan", "write") if k in other["parts"]]
+        print(f"{args.against}, where its time went (medians): "
+              + ", ".join(f"{k} {statistics.median(other['parts'][k]):.3f} s" for k in names))
     print(f"planning (median, from results.json): {statistics.median(plans):.2f} s (target ≤ 0.3 s); the rest of the "
           f"process (start-up, imports, writing): {statistics.median([w - p for w, p in zip(walls, plans)]):.2f} s; "
           f"`kamambare --version` alone {statistics.median(imports):.2f} s")

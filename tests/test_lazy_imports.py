@@ -72,7 +72,7 @@ sys.exit(code)
 def test_plan_without_figures_or_replay_imports_none_of_their_libraries(tmp_path: Path) -> None:
     scen = _small_cycle(tmp_path)
     p = subprocess.run([sys.executable, "-c", PLAN_CODE, str(scen), str(tmp_path / "out")],
-                       capture_output=True, text=True, cwd=tmp_path)
+                       capture_output=True, text=True, cwd=tmp_path, check=False)
     assert p.returncode == 0, p.stderr[-2000:]
     mods = set(next(ln for ln in p.stdout.splitlines() if ln.startswith("MODULES ")).split()[1:])
     assert "kamambare.gait.planner" in mods and "pinocchio" in mods  # (it did plan)
@@ -86,7 +86,7 @@ def test_console_script_plan_exits_with_its_output_flushed(tmp_path: Path) -> No
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
     p = subprocess.run([sys.executable, "-m", "kamambare.cli", "plan", "--no-plots", "--no-replay",
                         "--scenario", str(scen), "--out", str(tmp_path / "out"), "--jobs", "1"],
-                       capture_output=True, text=True, cwd=tmp_path, env=env)
+                       capture_output=True, text=True, cwd=tmp_path, env=env, check=False)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.rstrip().splitlines()[-1].startswith("mean speed"), p.stdout[-500:]
     assert p.stderr.rstrip().splitlines()[-1].startswith("kamambare: wrote ")

@@ -341,7 +341,9 @@ def _encode(results: dict[str, Any], encoder: StageEncoder | None) -> str:
     """The document's JSON text; the stage entries ``encoder`` encoded already spliced in as they
     are (the encoder's output is compositional: a list is ``[`` + its items joined by ``,`` + ``]``,
     so the text is the one of encoding the whole document at once)."""
-    dump = lambda x: json.dumps(x, allow_nan=False, separators=(",", ":"))  # noqa: E731
+    def dump(x: Any) -> str:
+        return json.dumps(x, allow_nan=False, separators=(",", ":"))
+
     stages = results.get("stages")
     texts = None if encoder is None or not isinstance(stages, list) else [encoder.text(d) for d in stages]
     if not texts or any(t is None for t in texts):
