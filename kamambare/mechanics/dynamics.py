@@ -31,6 +31,7 @@ import pinocchio as pin
 from ..errors import InputError
 from ..robot.model import build_leg_model
 from ..robot.params import JOINTS_PER_LEG, LEGS, joint_name
+from . import loads
 
 STANDARD_GRAVITY = (0.0, 0.0, -9.81)
 
@@ -120,17 +121,13 @@ class LoadSeries:
     dependent: object = None
 
 
-#: Samples from which :meth:`SwingLegDynamics.torques_batch` and :meth:`SwingLegDynamics.load` evaluate
-#: all samples at once (the vectorised RNEA and its closed-form derivatives) instead of one Pinocchio
-#: call a sample: the crossovers measured for the swing load (``kamambare.mechanics.loads``).
-BATCH_TORQUES_MIN_N = 300
-BATCH_DERIVATIVES_MIN_N = 2000
-
-
 class SwingLegDynamics:
     """Inverse dynamics of leg ``leg`` in the air, the platform held still.
 
     Build once per stage; every call reuses the private ``Data`` workspace.
+    :meth:`torques_batch` and :meth:`load` evaluate all samples at once (the vectorised RNEA and its
+    closed-form derivatives) from ``loads.BATCH_TORQUES_MIN_N`` / ``loads.BATCH_DERIVATIVES_MIN_N``
+    samples on, the swing load's measured crossovers (read at each call: one switch for both).
 
     Parameters
     ----------
@@ -199,7 +196,7 @@ class SwingLegDynamics:
         Q = as_matrix(Q, (-1, self.nv), "Q", leg=self.leg)
         V = as_matrix(V, Q.shape, "V", leg=self.leg)
         A = as_matrix(A, Q.shape, "A", leg=self.leg)
-        if Q.shape[0] >= BATCH_TORQUES_MIN_N and self._batch is not None:
+        if Q.shape[0] >= loads.BATCH_TORQUES_MIN_N and self._batch is not None:
             out = self._batch.torques(Q, V, A)
         else:
             out = np.empty_like(Q)
@@ -267,7 +264,7 @@ class SwingLegDynamics:
         base = np.zeros(self.nv) if q_fixed is None else self._vec(q_fixed, "q_fixed")
         N = th.shape[0]
         idx = np.array(joints)
-        if N >= BATCH_DERIVATIVES_MIN_N and self._batch is not None:
+        if N >= loads.BATCH_DERIVATIVES_MIN_N and self._batch is not None:
             Q, V, A = np.tile(base, (N, 1)), np.zeros((N, self.nv)), np.zeros((N, self.nv))
             Q[:, idx], V[:, idx], A[:, idx] = th, dth, ddth
             t, Dq, Dv, Da = self._batch.derivatives(Q, V, A, joints)
@@ -275,9 +272,7 @@ class SwingLegDynamics:
             if self.friction is not None:
                 tau = tau + self.friction.torque(V)[:, idx]
                 Dv = Dv + self._dfric_dv[:, idx][None]
-            Da = Da[:, idx]
-            up = np.triu(np.ones((n, n), bool))
-            Da = np.where(up, Da, Da.transpose(0, 2, 1))  # mirrored as Pinocchio's M below
+            Da = loads.mirror_upper(Da[:, idx])  # as Pinocchio's M below (RneaLoad's mirroring)
             return LoadSeries(tau, np.ascontiguousarray(Dq[:, idx]), np.ascontiguousarray(Dv[:, idx]), Da)
         q, v, a = base.copy(), np.zeros(self.nv), np.zeros(self.nv)
         tau = np.empty((N, n))

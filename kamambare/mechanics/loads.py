@@ -46,6 +46,7 @@ G0 = 9.81
 BATCH_TORQUES_MIN_N = 300
 BATCH_DERIVATIVES_MIN_N = 2000
 BATCH_HESSIAN_MIN_N = 4000
+def mirror_upper(M: np.ndarray) -> np.ndarray: return np.where(np.triu(np.ones(M.shape[-2:], bool)), M, np.swapaxes(M, -1, -2))  # noqa: E704 (…, n, n) from the upper triangle
 
 
 @runtime_checkable

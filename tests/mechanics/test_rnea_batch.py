@@ -204,20 +204,27 @@ def test_sqp_swing_energy_equal_on_both_paths(monkeypatch):
 @pytest.mark.parametrize("friction", [False, True])
 def test_swing_leg_dynamics_batch_equals_per_sample(monkeypatch, friction):
     """SwingLegDynamics.torques_batch and .load on the vectorised path (a tilted platform, friction
-    (4.26) on or off) equal the per-sample Pinocchio path: torques to 1e-12, derivatives to 1e-10."""
-    from kamambare.mechanics import dynamics
+    (4.26) on or off) equal the per-sample Pinocchio path: torques to 1e-12, derivatives to 1e-10.
+    The switch is RneaLoad's (``loads.BATCH_*_MIN_N``, one for both loads): the batch object is
+    called on the forced-vectorised pass only (fails if the thresholds stop reaching this class)."""
     from kamambare.mechanics.dynamics import JointFriction, SwingLegDynamics
 
     R = pin.utils.rpyToMatrix(0.3, -0.8, 0.2)
     fr = JointFriction(coulomb=np.array([0.02, 0.03, 0.01, 0.02]), viscous=0.4) if friction else None
     d = SwingLegDynamics(2, platform_rotation=R, friction=fr)
+    calls = []
+    batch = d._batch
+    for name in ("torques", "derivatives"):
+        f = getattr(batch, name)
+        monkeypatch.setattr(batch, name, lambda *a, _f=f, _n=name, **k: calls.append(_n) or _f(*a, **k))
     Q, V, A = _states(25, 4, 9)
     res = []
     for thr in (10**12, 0):
-        monkeypatch.setattr(dynamics, "BATCH_TORQUES_MIN_N", thr)
-        monkeypatch.setattr(dynamics, "BATCH_DERIVATIVES_MIN_N", thr)
+        monkeypatch.setattr(loads, "BATCH_TORQUES_MIN_N", thr)
+        monkeypatch.setattr(loads, "BATCH_DERIVATIVES_MIN_N", thr)
         ls = d.load(Q[:, :3], V[:, :3], A[:, :3], joints=(0, 1, 2), q_fixed=[0, 0, 0, 0.3])
         res.append((d.torques_batch(Q, V, A), ls))
+        assert calls == ([] if thr else ["derivatives", "torques"]), (thr, calls)
     (t0, l0), (t1, l1) = res
     np.testing.assert_allclose(t1, t0, rtol=0, atol=1e-12)
     np.testing.assert_allclose(l1.tau, l0.tau, rtol=0, atol=1e-12)
