@@ -171,13 +171,9 @@ ADAPTIVE_MIN_N = 16
 
 
 def parse_grid(value: object, key: str = "grid") -> TimeGrid | AdaptiveGrid:
-    """A scenario's ``grid``: "adaptive" (:class:`AdaptiveGrid`), else :meth:`TimeGrid.parse`."""
-    if value == "adaptive":
-        return ADAPTIVE
-    if isinstance(value, str) and value != "uniform":
-        raise InputError(f"{key} must be \"uniform\", \"adaptive\" or a list of [time fraction, interval share] "
-                         f"pairs, got {value!r}", key=key)
-    return TimeGrid.parse(value, key=key)
+    """A scenario's ``grid``: "adaptive" (:class:`AdaptiveGrid`), else :meth:`TimeGrid.parse`, which
+    parses every other spelling ("uniform", [], pieces) and refuses any other value, strings included."""
+    return ADAPTIVE if value == "adaptive" else TimeGrid.parse(value, key=key)
 
 
 def times_of(t_f: float, N: int, dts: object = None) -> np.ndarray:

@@ -48,6 +48,58 @@ def test_grid_bad_input(bad) -> None:  # type: ignore[no-untyped-def]
         TimeGrid.parse(bad)
 
 
+SPELLINGS = '"uniform", "adaptive" or a list of [time fraction, interval share] pairs'
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("graded", f"stages[2].grid must be {SPELLINGS}, got 'graded'"),
+    ("Uniform", f"stages[2].grid must be {SPELLINGS}, got 'Uniform'"),
+    ("", f"stages[2].grid must be {SPELLINGS}, got ''"),
+    (3, f"stages[2].grid must be {SPELLINGS}, got 3"),
+    ([0.5, 0.5], f"stages[2].grid must be {SPELLINGS}, got [0.5, 0.5]"),
+    ([["a", 1]], "stages[2].grid: piece ['a', 1] is not two numbers"),
+    ([[1.0, -1.0]], "stages[2].grid: piece [1.0, -1.0] needs a positive time fraction and share"),
+    ([[0.5, 0.5], [0.4, 0.5]], "stages[2].grid: the time fractions sum to 0.9, not 1"),
+    ([[0.5, 0.6], [0.5, 0.5]], "stages[2].grid: the interval shares sum to 1.1, not 1"),
+])
+def test_parse_grid_messages_name_the_key(bad, message) -> None:  # type: ignore[no-untyped-def]
+    """parse_grid (the scenario's reader) and TimeGrid.parse refuse a bad grid with the same
+    InputError, the key in its message and context: one parser for every spelling but "adaptive"."""
+    from kamambare.optimise.time_grid import ADAPTIVE, parse_grid
+
+    for parse in (parse_grid, TimeGrid.parse):
+        with pytest.raises(InputError) as exc:
+            parse(bad, key="stages[2].grid")
+        assert exc.value.message == message
+        assert exc.value.context == {"key": "stages[2].grid"}
+        assert exc.value.exit_code == 2
+    assert parse_grid("adaptive") is ADAPTIVE
+    assert parse_grid("uniform") == parse_grid([]) == parse_grid(None) == TimeGrid()
+
+
+@pytest.mark.parametrize("value", ['"graded"', "3", '"Adaptive"'])
+def test_scenario_bad_grid_message(value: str) -> None:
+    """A bad ``grid`` in ``[[stages]]`` or ``[optimizer]`` is a ScenarioError (exit 2) naming the file,
+    the key and, in a stage, the stage."""
+    import re
+
+    from ideal_drive import ideal_drive_text
+
+    from kamambare.errors import ScenarioError
+    from kamambare.gait.scenario import parse_scenario
+
+    text = ideal_drive_text()
+    got = value.strip('"') if value.startswith('"') else int(value)
+    cases = [(text.replace('name = "I"\n', f'name = "I"\ngrid = {value}\n', 1), "stages[0].grid", " (stage 'I')"),
+             (re.sub(r"(?m)^N = 200", f"N = 200\ngrid = {value}", text, count=1), "optimizer.grid", "")]
+    for toml, key, where in cases:
+        with pytest.raises(ScenarioError) as exc:
+            parse_scenario(toml, source="x.toml")
+        assert exc.value.message == f"grid must be {SPELLINGS}, got {got!r}{where}"
+        assert exc.value.context == {"file": "x.toml", "key": key}
+        assert exc.value.exit_code == 2
+
+
 def test_boundary_off_the_grid_is_refused() -> None:
     g = TimeGrid.parse([[0.8, 0.335], [0.2, 0.665]])
     with pytest.raises(InputError, match="not a node"):
