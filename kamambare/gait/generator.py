@@ -671,8 +671,7 @@ def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = N
 
 def _stage_energy(res, motor) -> float:  # type: ignore[no-untyped-def]
     """Joule loss [J] of a planned stage: its moving motors' plus the holding ones'."""
-    moving = sum(float(motor.R_a * np.sum(np.asarray(j.current) ** 2) * res.dt) if res.uniform else
-                 motor.R_a * res.integral(np.asarray(j.current) ** 2) for j in res.joints)
+    moving = sum(motor.R_a * res.integral(np.asarray(j.current) ** 2) for j in res.joints)  # Σ_j R_a i_j² Δt_j
     return moving + float(res.holding_joule_energy_J)
 
 

@@ -224,8 +224,7 @@ class SupportStage:
             i_hold = r * holding_drive_torque(traj.tau[:, cols], ctx.scenario.drive) / motor.K_m
             res.holding_torque = traj.tau[:, cols]
             res.holding_current = i_hold
-            res.holding_joule_energy_J = float(motor.R_a * (i_hold ** 2).sum() * t_f / N) if res.uniform else \
-                float(motor.R_a * (i_hold ** 2 * res.dts[:, None]).sum())  # a graded grid's Δt_j
+            res.holding_joule_energy_J = motor.R_a * res.integral(i_hold ** 2)  # Σ_j R_a i_j² Δt_j [J]
             check_stage_holding(res, locked, spec.grounded, lim)
         res.closure_residual_max = grip_drift(ctx, spec.grounded, state.q, q)
         account_stage(res, sol, motor, r, ctx.scenario.drive)

@@ -94,3 +94,40 @@ def test_counting_only_the_independent_motors_fails_the_stationarity_check(stage
     ratio, _ = projected_gradient_ratio(problem, load, sol.w)
     print(f"independent motors only: projected gradient / gradient = {ratio:.3g}")
     assert ratio > 1e-3
+
+
+@pytest.mark.parametrize("graded", [False, True])
+def test_a_support_stage_s_joule_sums_are_the_reported_ones(graded):
+    """Stage I planned (N = 100, uniform and graded): its holding loss is the one results.json
+    reports (``stage_energies``, the same ``StageResult.integral``: equal to the bit), and the t_f
+    rule's stage energy (``generator._stage_energy``) is the reported moving + holding loss; both
+    against a plain-Python Σ R_a i² Δt_j over the series (1e-12).  Fails (graded) with the holding
+    loss summed as R_a Σ i² t_f / N, the graded grid's weights dropped (checked)."""
+    from dataclasses import replace
+
+    from ideal_drive import ideal_scenario
+
+    from kamambare.gait.generator import _stage_energy
+    from kamambare.gait.planner import stage_with_start
+    from kamambare.optimise.time_grid import TimeGrid
+    from kamambare.output.results import stage_energies
+
+    sc = ideal_scenario()
+    opt = replace(sc.optimizer, N_scale=0.5, grid_check=False)
+    if graded:
+        opt = replace(opt, grid=TimeGrid.parse([[0.7, 0.5], [0.3, 0.5]]))
+    ctx, stage, start = stage_with_start(replace(sc, optimizer=opt), "I")
+    res, _ = stage.plan(ctx, start)
+    assert res.N == 100 and res.uniform is not graded and res.holding_current is not None
+    R_a = ctx.motor.R_a
+    dts = [float(d) for d in res.dts]
+    plain_hold = sum(R_a * i * i * dts[j] for j, row in enumerate(np.asarray(res.holding_current).tolist())
+                     for i in row)
+    plain_moving = sum(R_a * i * i * dts[j] for js in res.joints for j, i in enumerate(np.asarray(js.current).tolist()))
+    assert plain_hold > 0 and plain_moving > 0
+    rep = stage_energies(res, ctx.motor)
+    assert res.holding_joule_energy_J == rep["holding_joule_energy_J"]
+    assert res.holding_joule_energy_J == pytest.approx(plain_hold, rel=1e-12)
+    total = _stage_energy(res, ctx.motor)
+    assert total == pytest.approx(rep["joule_energy_J"] + rep["holding_joule_energy_J"], rel=1e-14)
+    assert total == pytest.approx(plain_moving + plain_hold, rel=1e-12)
