@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import InputError, ScenarioError
 from ..mechanics.drive import DriveParams
 from ..mechanics.contact import CONTACT_MODELS, THESIS_READINGS, ContactSpec
-from ..optimise.time_grid import ADAPTIVE_MIN_N, UNIFORM, AdaptiveGrid, TimeGrid, parse_grid
+from ..optimise.time_grid import UNIFORM, AdaptiveGrid, TimeGrid, check_stage_grid, parse_grid
 from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 
 SCHEMA = "kamambare.scenario/1"
@@ -553,26 +553,33 @@ def _read_grid(t: "_Table", stage: str | None = None) -> TimeGrid | AdaptiveGrid
         raise
 
 
+def stage_N(spec: Stage, opt: OptimizerSettings) -> int:
+    """The stage's number of intervals: its own ``N`` when set, else ``[optimizer] N_swing`` for a
+    swing when set, else ``N``; times ``opt.N_scale`` (the grid check's second plan; 1 as parsed).
+    (The same as :func:`kamambare.gait.stage.stage_N`, which should import this one: scenario.py
+    cannot import stage.py, which imports it.)"""
+    base = spec.N
+    if base is None:
+        base = opt.N_swing if (spec.kind == "swing" and opt.N_swing is not None) else opt.N
+    return max(2, int(round(base * opt.N_scale)))
+
+
+def stage_grid(spec: Stage, opt: OptimizerSettings) -> TimeGrid | AdaptiveGrid:
+    """The stage's time grid: its own ``grid`` when set, else ``[optimizer] grid`` (uniform by default).
+    (As :func:`kamambare.gait.stage.stage_grid`; see :func:`stage_N`.)"""
+    g = getattr(spec, "grid", None)
+    return g if g is not None else getattr(opt, "grid", UNIFORM)
+
+
 def _check_stage_grid(stage: Stage, opt: OptimizerSettings, source: str, i: int) -> None:
-    """Before anything is planned: the stage's graded grid fits its N (every piece boundary a node),
-    and N/2 too when the grid check plans at N/2 (else the check would fail after the N plan)."""
-    grid = stage.grid if stage.grid is not None else opt.grid
-    N = stage.N if stage.N is not None else (opt.N_swing if stage.kind == "swing" and opt.N_swing else opt.N)
+    """Before anything is planned: the stage's grid fits its N and the grid check's
+    (:func:`kamambare.optimise.time_grid.check_stage_grid`), as a ScenarioError naming the key."""
     key = f"stages[{i}].grid" if stage.grid is not None else "optimizer.grid"
-    if isinstance(grid, AdaptiveGrid):  # derived at N/2 (kamambare.gait.grid.adaptive_grid): N even, N/2 >= 8
-        if N % 2 or N < ADAPTIVE_MIN_N:
-            raise ScenarioError(f"grid = \"adaptive\" plans the stage at N/2 to place its window: it needs an even "
-                                f"N >= {ADAPTIVE_MIN_N}, got N = {N} (stage {stage.name!r})", file=source, key=key)
-        return
-    if grid.uniform:
-        return
-    Ns = [N] + ([N // 2] if opt.grid_check and opt.grid_reference == "half" else [])
-    Ns += [2 * N] if opt.grid_check and opt.grid_reference == "double" else []
-    for n in Ns:
-        try:
-            grid.check(n, stage=stage.name)
-        except InputError as exc:
-            raise ScenarioError(exc.message, file=source, key=key) from None
+    try:
+        check_stage_grid(stage_grid(stage, opt), stage_N(stage, opt),
+                         opt.grid_reference if opt.grid_check else None, stage=stage.name)
+    except InputError as exc:
+        raise ScenarioError(exc.message, file=source, key=key) from None
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:

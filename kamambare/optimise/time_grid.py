@@ -170,6 +170,25 @@ ADAPTIVE = AdaptiveGrid()
 ADAPTIVE_MIN_N = 16
 
 
+def check_stage_grid(grid: TimeGrid | AdaptiveGrid, N: int, reference: str | None = None,
+                     stage: str | None = None, key: str = "grid") -> None:
+    """A stage's grid against its N, before anything is planned: ``grid = "adaptive"`` needs an even
+    N >= :data:`ADAPTIVE_MIN_N` (it is placed by plans at N/2: :func:`kamambare.gait.grid.adaptive_grid`);
+    a graded grid passes :meth:`TimeGrid.check` at N and at the grid check's second plan's N
+    (``reference`` "half": N/2, "double": 2N, None: no grid check), else that check would fail after
+    the N plan.  InputError naming ``key`` (and the stage, in the adaptive message)."""
+    if isinstance(grid, AdaptiveGrid):
+        if N % 2 or N < ADAPTIVE_MIN_N:
+            raise InputError(f"grid = \"adaptive\" plans the stage at N/2 to place its window: it needs an even "
+                             f"N >= {ADAPTIVE_MIN_N}, got N = {N}" + ("" if stage is None else f" (stage {stage!r})"),
+                             key=key)
+        return
+    if grid.uniform:
+        return
+    for n in [N] + {"half": [N // 2], "double": [2 * N]}.get(reference or "", []):
+        grid.check(n, stage=stage, key=key)
+
+
 def parse_grid(value: object, key: str = "grid") -> TimeGrid | AdaptiveGrid:
     """A scenario's ``grid``: "adaptive" (:class:`AdaptiveGrid`), else :meth:`TimeGrid.parse`, which
     parses every other spelling ("uniform", [], pieces) and refuses any other value, strings included."""

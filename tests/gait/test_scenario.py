@@ -228,3 +228,78 @@ def test_optimizer_formulation_reaches_the_solver(monkeypatch):
         sc.optimizer, N=100, N_swing=100, grid_check=False))
     plan_cycle(short, jobs=1)
     assert seen and set(seen) == {"dense"}
+
+
+NODE_HINT = "; choose shares that are multiples of 1/N (of 2/N for the grid check's N/2 plan)"
+ADAPTIVE_NEEDS = 'grid = "adaptive" plans the stage at N/2 to place its window: it needs an even N >= 16, got N = '
+
+
+def _ideal_with(extra: str, stage: str | None = "I", check: str | None = None) -> str:
+    """The ideal cycle (grid_check on, grid_reference "half", N = 200) with ``extra`` lines in stage
+    ``stage``'s table (None: in [optimizer]) and, with ``check``, grid_reference = check ("off": no check)."""
+    from ideal_drive import ideal_drive_text
+
+    text = ideal_drive_text()
+    if stage is None:
+        text = re.sub(r"(?m)^N = 200", "N = 200\n" + extra, text, count=1)
+    else:
+        text = text.replace(f'name = "{stage}"\n', f'name = "{stage}"\n{extra}\n', 1)
+    if check == "off":
+        text = text.replace("grid_check = true", "grid_check = false", 1)
+    elif check is not None:
+        text = text.replace('grid_reference = "half"', f'grid_reference = "{check}"', 1)
+    return text
+
+
+@pytest.mark.parametrize("extra, stage, check, key, message", [
+    ('grid = "adaptive"\nN = 31', "I", None, "stages[0].grid", ADAPTIVE_NEEDS + "31 (stage 'I')"),
+    ('grid = "adaptive"\nN = 14', "I", "off", "stages[0].grid", ADAPTIVE_NEEDS + "14 (stage 'I')"),
+    ('N_swing = 14\ngrid = "adaptive"', None, None, "optimizer.grid", ADAPTIVE_NEEDS + "14 (stage 'II (l=2)')"),
+    ("grid = [[0.9, 0.335], [0.1, 0.665]]", "I", None, "stages[0].grid",
+     "grid: a piece boundary at interval share 0.335 is not a node of the N = 100 grid" + NODE_HINT),
+    ("grid = [[0.9, 0.3333], [0.1, 0.6667]]", "I", "off", "stages[0].grid",
+     "grid: a piece boundary at interval share 0.3333 is not a node of the N = 200 grid" + NODE_HINT),
+    ("N_swing = 150\ngrid = [[0.9, 0.5], [0.1, 0.5]]", None, None, "optimizer.grid",
+     "grid: a piece boundary at interval share 0.5 is not a node of the N = 75 grid" + NODE_HINT),
+    ("grid = [[0.5, 1e-9], [0.5, 0.999999999]]", "I", None, "stages[0].grid", "grid: a piece has no interval at N = 200"),
+])
+def test_a_stage_grid_its_N_cannot_use_is_refused_naming_the_key(extra, stage, check, key, message):
+    """A stage's grid against its N (its own, N_swing for a swing, else N) and the grid check's N/2,
+    at parse time (time_grid.check_stage_grid): a ScenarioError (exit 2), file and key, these words."""
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario(_ideal_with(extra, stage, check), "x.toml")
+    assert exc.value.message == message
+    assert exc.value.context == {"file": "x.toml", "key": key}
+    assert exc.value.exit_code == 2
+
+
+@pytest.mark.parametrize("extra, stage, check", [
+    ('grid = "adaptive"\nN = 16', "I", None),
+    ('grid = "adaptive"\nN = 30', "II (l=2)", None),
+    ("grid = [[0.9, 0.335], [0.1, 0.665]]", "I", "double"),  # on N = 200's and 400's nodes, not 100's
+    ("grid = [[0.9, 0.335], [0.1, 0.665]]", "I", "off"),
+    ("grid = [[0.9, 0.25], [0.05, 0.5], [0.05, 0.25]]\nN = 400", "I", None),
+])
+def test_a_stage_grid_its_N_can_use_parses(extra, stage, check):
+    parse_scenario(_ideal_with(extra, stage, check), "x.toml")
+
+
+def test_scenario_stage_N_and_grid_are_the_planner_s():
+    """scenario.stage_N / stage_grid (what the parse-time grid check uses) give what the planner's
+    stage.stage_N / stage_grid give, for every stage, N_scale 1 and 0.5, N_swing set or not, a
+    stage grid or the [optimizer] one: the two copies (stage.py should import scenario's) cannot drift."""
+    import dataclasses
+
+    from kamambare.gait import scenario as sc_mod
+    from kamambare.gait import stage as stage_mod
+    from kamambare.optimise.time_grid import ADAPTIVE
+
+    sc = parse_scenario(_ideal_with("grid = [[0.9, 0.5], [0.1, 0.5]]", "II (l=4)"), "x.toml")
+    seen = set()
+    for opt in (sc.optimizer, dataclasses.replace(sc.optimizer, N_scale=0.5, N_swing=120),
+                dataclasses.replace(sc.optimizer, grid=ADAPTIVE)):
+        for st in sc.stages:
+            n, g = sc_mod.stage_N(st, opt), sc_mod.stage_grid(st, opt)
+            assert n == stage_mod.stage_N(st, opt) and g == stage_mod.stage_grid(st, opt), (st.name, opt)
+            seen.add((n, str(g.to_list())))
+    assert len(seen) >= 6  # 200, 400 (the lifts), 100, 120, 60, graded and adaptive grids all met

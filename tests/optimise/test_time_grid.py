@@ -246,3 +246,21 @@ def test_drive_midpoint_per_interval() -> None:
         np.testing.assert_array_equal(sig[:, j, 0], s1)
         np.testing.assert_array_equal(m[:, j, 0], m1)
         np.testing.assert_array_equal(w, w1)
+
+
+def test_check_stage_grid_at_N_and_the_grid_check_s_N() -> None:
+    """time_grid.check_stage_grid: a graded grid at N and at the reference's N (half: N/2, double: 2N,
+    None: N only), an adaptive one at an even N >= ADAPTIVE_MIN_N; InputError with key and stage."""
+    from kamambare.optimise.time_grid import ADAPTIVE, ADAPTIVE_MIN_N, UNIFORM, check_stage_grid
+
+    g = TimeGrid.parse([[0.9, 0.335], [0.1, 0.665]])  # 67 of 200 intervals: a node of 200 and 400, not 100
+    for ref in (None, "double"):
+        check_stage_grid(g, 200, ref)
+    with pytest.raises(InputError, match="not a node of the N = 100 grid") as exc:
+        check_stage_grid(g, 200, "half", stage="I", key="stages[0].grid")
+    assert exc.value.context == {"stage": "I", "key": "stages[0].grid"}
+    check_stage_grid(UNIFORM, 3, "half")
+    check_stage_grid(ADAPTIVE, ADAPTIVE_MIN_N)
+    for N in (ADAPTIVE_MIN_N - 2, ADAPTIVE_MIN_N + 1):
+        with pytest.raises(InputError, match=f"needs an even N >= {ADAPTIVE_MIN_N}, got N = {N} \\(stage 'I'\\)"):
+            check_stage_grid(ADAPTIVE, N, stage="I")
