@@ -58,6 +58,7 @@ from scipy.optimize import brentq
 
 from .. import progress as _progress
 from ..errors import InfeasibleError, KamambareError
+from ..mechanics.closed_chain import solve_platform_displacement, symmetric_stance
 from ..parallel import fork_map, worker_count
 from ..robot.model import build_robot_model, leg_index
 from ..robot.params import DEFAULT
@@ -66,7 +67,6 @@ from .scenario import Goal, Scenario, Start
 from .scenario import Stage as StageSpec
 from .support import SupportStage
 from .swing import SwingStage
-from ..mechanics.closed_chain import solve_platform_displacement, symmetric_stance
 from .turn import TurnStances, platform_yaw, rot2
 from .walk_design import U13, U24, _stance
 

@@ -28,9 +28,15 @@ from typing import Any, Literal
 import numpy as np
 
 from ..errors import InputError, ScenarioError
-from ..mechanics.drive import DriveParams
 from ..mechanics.contact import CONTACT_MODELS, THESIS_READINGS, ContactSpec
-from ..optimise.time_grid import UNIFORM, AdaptiveGrid, TimeGrid, check_stage_grid, parse_grid
+from ..mechanics.drive import DriveParams
+from ..optimise.time_grid import (
+    UNIFORM,
+    AdaptiveGrid,
+    TimeGrid,
+    check_stage_grid,
+    parse_grid,
+)
 from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 
 SCHEMA = "kamambare.scenario/1"

@@ -736,7 +736,7 @@ def _active_set_qp(H, g, A, b, C, l, u, upper, lower, max_steps: int = 60,  # ty
         e = np.concatenate([b, np.where(upper[act], u[act], l[act])])
         for polished in (False, True):
             try:
-                x, lam, S = kkt(idx, e) if not polished else (*refined(x, lam, S, idx, e), S)
+                x, lam, S = kkt(idx, e) if not polished else (*refined(x, lam, S, idx, e), S)  # noqa: F821 (bound by the polished=False pass before)
             except np.linalg.LinAlgError:
                 return None
             if not np.all(np.isfinite(x)):

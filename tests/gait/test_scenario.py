@@ -9,7 +9,13 @@ import tomllib
 import pytest
 
 from kamambare.errors import ScenarioError
-from kamambare.gait.scenario import Scenario, default_scenario, default_scenario_text, load_scenario, parse_scenario
+from kamambare.gait.scenario import (
+    Scenario,
+    default_scenario,
+    default_scenario_text,
+    load_scenario,
+    parse_scenario,
+)
 from kamambare.robot.params import MotorParams
 
 MINIMAL = """
@@ -203,10 +209,10 @@ def test_optimizer_formulation_reaches_the_solver(monkeypatch):
     """``[optimizer] formulation`` is parsed, checked, and handed to solve_stage unchanged."""
     import dataclasses
 
+    from ideal_drive import ideal_drive_text
+
     import kamambare.gait.stage as stage_mod
     from kamambare.gait.planner import plan_cycle
-
-    from ideal_drive import ideal_drive_text
 
     # the ideal cycle: the dense reference takes the uniform grid only, and the drive is not the subject
     text = ideal_drive_text().replace("[optimizer]", '[optimizer]\nformulation = "dense"', 1)

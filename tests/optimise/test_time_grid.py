@@ -251,7 +251,12 @@ def test_drive_midpoint_per_interval() -> None:
 def test_check_stage_grid_at_N_and_the_grid_check_s_N() -> None:
     """time_grid.check_stage_grid: a graded grid at N and at the reference's N (half: N/2, double: 2N,
     None: N only), an adaptive one at an even N >= ADAPTIVE_MIN_N; InputError with key and stage."""
-    from kamambare.optimise.time_grid import ADAPTIVE, ADAPTIVE_MIN_N, UNIFORM, check_stage_grid
+    from kamambare.optimise.time_grid import (
+        ADAPTIVE,
+        ADAPTIVE_MIN_N,
+        UNIFORM,
+        check_stage_grid,
+    )
 
     g = TimeGrid.parse([[0.9, 0.335], [0.1, 0.665]])  # 67 of 200 intervals: a node of 200 and 400, not 100
     for ref in (None, "double"):
