@@ -58,6 +58,7 @@ from scipy.optimize import brentq
 
 from .. import progress as _progress
 from ..errors import InfeasibleError, KamambareError
+from ..mechanics.closed_chain import solve_platform_displacement, symmetric_stance
 from ..parallel import fork_map, worker_count
 from ..robot.model import build_robot_model, leg_index
 from ..robot.params import DEFAULT
@@ -66,7 +67,6 @@ from .scenario import Goal, Scenario, Start
 from .scenario import Stage as StageSpec
 from .support import SupportStage
 from .swing import SwingStage
-from ..mechanics.closed_chain import solve_platform_displacement, symmetric_stance
 from .turn import TurnStances, platform_yaw, rot2
 from .walk_design import U13, U24, _stance
 
@@ -671,8 +671,7 @@ def compose_turn(scenario: Scenario, goal: Goal, family: StanceFamily | None = N
 
 def _stage_energy(res, motor) -> float:  # type: ignore[no-untyped-def]
     """Joule loss [J] of a planned stage: its moving motors' plus the holding ones'."""
-    moving = sum(float(motor.R_a * np.sum(np.asarray(j.current) ** 2) * res.dt) if res.uniform else
-                 motor.R_a * res.integral(np.asarray(j.current) ** 2) for j in res.joints)
+    moving = sum(motor.R_a * res.integral(np.asarray(j.current) ** 2) for j in res.joints)  # Σ_j R_a i_j² Δt_j
     return moving + float(res.holding_joule_energy_J)
 
 
