@@ -197,6 +197,12 @@ def _timing_line(timing: dict[str, float]) -> str:
 def cmd_plan(args: argparse.Namespace) -> int:
     timing: dict[str, float] = {}
     t_import = time.perf_counter()
+    if _AS_SCRIPT and "numpy" not in sys.modules:
+        # OpenBLAS (numpy's and scipy's, one each) started with one thread: every planning process
+        # runs its BLAS on one thread anyway (kamambare.optimise.threads), and the pools the libraries
+        # start as they load cost ≈ 0.1 s of the import (measured: import 0.51 → 0.40 s, medians of 6
+        # interleaved plans under load; results.json the same). A user's own setting is kept.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from ._lazy_imports import defer_numpy_submodules
 
     defer_numpy_submodules()  # numpy.f2py, numpy.testing, ... that scipy's array-API layer touches: on use only

@@ -91,3 +91,31 @@ def test_console_script_plan_exits_with_its_output_flushed(tmp_path: Path) -> No
     assert p.stdout.rstrip().splitlines()[-1].startswith("mean speed"), p.stdout[-500:]
     assert p.stderr.rstrip().splitlines()[-1].startswith("kamambare: wrote ")
     assert (tmp_path / "out" / "results.json").stat().st_size > 0
+
+
+BLAS_CODE = r"""
+import sys
+from threadpoolctl import threadpool_info
+import kamambare.cli as cli
+cli._AS_SCRIPT = True  # (what cli.run sets: the console script's process)
+code = cli.main(["plan", "--no-plots", "--no-replay", "--scenario", sys.argv[1], "--out", sys.argv[2], "--jobs", "1"])
+print("BLAS", sorted({p["num_threads"] for p in threadpool_info() if p["internal_api"] == "openblas"}))
+sys.stdout.flush()
+cli.os._exit(code)
+"""
+
+
+def _blas_threads(tmp_path: Path, preset: str | None) -> list[int]:
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    out = tmp_path / f"out{preset}"
+    p = subprocess.run([sys.executable, "-c", BLAS_CODE, str(_small_cycle(tmp_path)), str(out)],
+                       capture_output=True, text=True, cwd=tmp_path, env=env, check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return eval(next(ln for ln in p.stdout.splitlines() if ln.startswith("BLAS ")).split(" ", 1)[1])
+
+
+def test_plan_starts_openblas_with_one_thread_unless_the_user_says_otherwise(tmp_path: Path) -> None:
+    assert _blas_threads(tmp_path, None) == [1]  # numpy's and scipy's OpenBLAS, both
+    assert _blas_threads(tmp_path, "2") == [2]  # (a user's own setting is kept)
