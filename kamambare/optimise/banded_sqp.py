@@ -61,7 +61,7 @@ from .banded import INF, BandedStage, build_banded_stage
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
-from .sparse_lu import CSCPattern, QuasiDefiniteKKT, sparse_lu
+from .sparse_lu import CSCPattern, QuasiDefiniteKKT, matvec, rmatvec, sparse_lu
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
 #: than this [rad] (with the nonlinear limits met to 1e-9) ...
@@ -108,13 +108,13 @@ AUGMENT_MAX = 1e6
 #: P + 1e6 ρ₀ AᵀA (the largest rung PIQP took, not positive definite there) was tried: PIQP
 #: reached its 200 iterations at N = 10⁴ (296 in all, twice the time): not kept.
 TRUE_P_ABOVE_MAX = True
-#: PIQP is given the true P at every rung, P + f ρ₀ AᵀA (f ≤ AUGMENT_MAX) only where it fails on
-#: that.  Measured on the swing (J_m = 5e-6): the same repairs, steps and optima at N = 100 / 300
-#: / 10³ / 3000 in 43 → 41 / 81 → 49 / 122 → 79 / 61 → 61 PIQP iterations (the augmented matrix's
+#: PIQP is given the true P at every rung (before the augmented P + f ρ₀ AᵀA, f ≤ AUGMENT_MAX),
+#: the augmented form only where it fails on that (the switch of this choice, always on, is gone).
+#: Measured on the swing (J_m = 5e-6): the same repairs, steps and optima at N = 100 / 300 / 10³ /
+#: 3000 in 43 → 41 / 81 → 49 / 122 → 79 / 61 → 61 PIQP iterations (the augmented matrix's
 #: conditioning costs PIQP iterations); its multipliers are less accurate (1e-4 of their scale off
 #: the exact ones' at N = 10³, the augmented form's 2e-5), which matters only where the repairs
 #: fail and PIQP's point is taken.
-PIQP_TRUE_P = True
 #: PIQP's absolute tolerance on the subproblems (its point only gives the active set, which the
 #: KKT solves then make exact, or the step when they fail).  Measured on the swing (J_m = 5e-6):
 #: 1e-10 → 1e-12 took the repairs 10 → 7 / 15 → 9 / 28 → 19 at N = 10³ / 5000 / 10⁴ (its z > s
@@ -318,14 +318,13 @@ class BandedSQP:
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
         self.kkt_ldl_rejected = 0  # ... refused or not at round-off after refinement (SuperLU then)
         self._ldl: QuasiDefiniteKKT | None = None
-        self._ldl_kind = ""  # "ldl" or "bordered": what the last non-fresh solve was
         # the columns with bounds in the QDLDL pattern: every θ entry
         self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
         self._kkt_op = None  # the last KKT solve's operator (right-hand side → solution)
         self._refined: tuple | None = None  # (sol, rhs − K sol) of the last refined solve
         self._kkt_base: dict | None = None
-        self._kkt_last_fresh = True
+        self._kkt_kind = "fresh"  # the last KKT solve: "fresh" (SuperLU), "bordered" (on its last LU) or "ldl"
         self._near = False
         #: the curvature model of a load without second derivatives near the solution (adaptive,
         #: :meth:`choose_model`): "gauss-newton" or "secant"; ``models``: the choice after each step
@@ -422,7 +421,7 @@ class BandedSQP:
         P = self.B_pattern.csc(Bl) if Bl is not None else None  # (None: the rows and gradient only)
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
-        q = 2.0 * (Ji.T @ (ivec if self._omega is None else self._wt(s.i).T.reshape(-1)))
+        q = 2.0 * rmatvec(Ji, ivec if self._omega is None else self._wt(s.i).T.reshape(-1))
         Imax = np.repeat(self.Imax, N)
         h_l = [-Imax - ivec, -self.Vmax - Vvec]
         h_u = [Imax - ivec, self.Vmax - Vvec]
@@ -453,7 +452,7 @@ class BandedSQP:
         x_l[thc] = np.repeat(self.th_min, N) - TH
         x_u[thc] = np.repeat(self.th_max, N) - TH
         z_now = self.z_of(s)
-        beq = self.beq - self.Aeq @ z_now
+        beq = self.beq - matvec(self.Aeq, z_now)
         return P, q, beq, G, np.concatenate(h_l), np.concatenate(h_u), x_l, x_u
 
     def reduced_pd(self, P) -> bool:  # type: ignore[no-untyped-def]
@@ -491,7 +490,7 @@ class BandedSQP:
         ar, ac, av = self._AtA_coo
         if self.B_pattern.holds(P):  # (every P of the SQP: the fixed pattern's CSC, no conversion)
             Pa = self.aug_pattern.csc(np.concatenate([P.data, rho * av]))
-            qa = q - rho * (self._AeqT @ beq) if rho else q
+            qa = q - rho * matvec(self._AeqT, beq) if rho else q
             return (Pa, qa, *data[2:])
         Pc = P.tocoo()
         Pa = sp.csc_matrix((np.concatenate([Pc.data, rho * av]),
@@ -542,8 +541,8 @@ class BandedSQP:
                 if fresh:
                     return None
                 continue
-            bordered = not self._kkt_last_fresh  # (bordered on the last LU, or by QDLDL)
-            ldl = bordered and self._ldl_kind == "ldl"
+            bordered = self._kkt_kind != "fresh"  # (bordered on the last LU, or by QDLDL)
+            ldl = self._kkt_kind == "ldl"
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
                 sol = (self._refine(data, sol, ig, ix, e, LDL_REFINE_STEPS, LDL_REFINE_TOL) if ldl
                        else self._refine(data, sol, ig, ix, e))
@@ -566,7 +565,7 @@ class BandedSQP:
         at N = 1000: 135, 7, 3, 1, 1, … rows, the window's arcs growing by a sample a repair)."""
         P, q, _, G = data[:4]
         base = self._kkt_base
-        self._kkt_last_fresh = True
+        self._kkt_kind = "fresh"
         if not fresh and KKT_LDL:
             sol = self._ldl_solve(data, ig, ix, e)
             if sol is not None:
@@ -577,7 +576,7 @@ class BandedSQP:
             addx, remx = np.setdiff1d(ix, ix0, assume_unique=True), np.setdiff1d(ix0, ix, assume_unique=True)
             k = addg.size + remg.size + addx.size + remx.size
             if k <= BORDER_MAX:
-                self._kkt_last_fresh, self._ldl_kind = False, "bordered"
+                self._kkt_kind = "bordered"
                 return self._bordered(data, base, ig, ix, ag, ax, e, addg, remg, addx, remx)
         # K = [P Eᵀ; E 0], E = [Aeq; G's active rows; unit rows of the active bounds], as one COO
         if self._csr_cache is None or self._csr_cache[0] is not G or self._csr_cache[2] is not P:
@@ -634,7 +633,7 @@ class BandedSQP:
             return out if np.all(np.isfinite(out)) else None
 
         self._kkt_op = op
-        self._kkt_last_fresh, self._ldl_kind = False, "ldl"
+        self._kkt_kind = "ldl"
         return op(np.concatenate([-q, e]))
 
     def kkt_matrix(self, P, Gr, ig: np.ndarray, ix: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
@@ -784,9 +783,9 @@ class BandedSQP:
         lg, lx = sol[nz + neq:nz + neq + ig.size], sol[nz + neq + ig.size:]
         mg = np.zeros(G.shape[0])
         mg[ig] = lg
-        r_d = -q - P @ d - self._AeqT @ lam_eq - self._G_transposed(G) @ mg
+        r_d = -q - matvec(P, d) - matvec(self._AeqT, lam_eq) - matvec(self._G_transposed(G), mg)
         r_d[ix] -= lx
-        return np.concatenate([r_d, e - np.concatenate([self.Aeq @ d, (G @ d)[ig], d[ix]])])
+        return np.concatenate([r_d, e - np.concatenate([matvec(self.Aeq, d), matvec(G, d)[ig], d[ix]])])
 
     def _G_transposed(self, G):  # type: ignore[no-untyped-def]
         """Gᵀ (CSR), formed once per subproblem's G (the residuals are taken ≈ 30 times a solve)."""
@@ -830,7 +829,7 @@ class BandedSQP:
         mg[ig] = lam[:ig.size]
         mx = np.zeros(self.nz)
         mx[ix] = lam[ig.size:]
-        gv = G @ d
+        gv = matvec(G, d)
         tol = 1e-10
         sc = 1e-9 * (1.0 + (float(np.abs(lam).max()) if lam.size else 0.0))
         bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol, d < x_l - tol,
@@ -874,16 +873,14 @@ class BandedSQP:
         mg[ig] = sol[nz + neq:nz + neq + ig.size]
         mx = np.zeros(nz)
         mx[ix] = sol[nz + neq + ig.size:]
-        r = P @ d + q + self._AeqT @ sol[nz:nz + neq] + self._G_transposed(G) @ mg + mx
+        r = matvec(P, d) + q + matvec(self._AeqT, sol[nz:nz + neq]) + matvec(self._G_transposed(G), mg) + mx
         if float(np.abs(r).max()) > 1e-8 * (1.0 + float(np.abs(q).max())):
             return False
         e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
-        held = np.concatenate([self.Aeq @ d, (G @ d)[ig], d[ix]])
+        held = np.concatenate([matvec(self.Aeq, d), matvec(G, d)[ig], d[ix]])
         return not (held.size and float(np.abs(held - e).max()) > 1e-8 * (1.0 + float(np.abs(e).max())))
 
     def piqp(self, data, drop: tuple[int, ...] = (), window: bool = True):  # type: ignore[no-untyped-def]
-        import piqp
-
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         h_l, h_u, x_l, x_u = h_l.copy(), h_u.copy(), x_l.copy(), x_u.copy()
         N, n = self.N, self.n
@@ -894,23 +891,38 @@ class BandedSQP:
             x_l[:], x_u[:] = -INF, INF
         # the subproblems of one stage keep their sparsity (per-sample blocks, the same rows):
         # PIQP's setup (its symbolic analysis) is done once and later ones are updates
-        main = not drop and window
-        pattern = (P.indptr, P.indices, G.indptr, G.indices)
-        solver = self._piqp_solver if main else None
-        if solver is not None and all(np.array_equal(a, b) for a, b in zip(pattern, self._piqp_pattern)):
-            solver.update(P=P, c=q, b=beq, G=G, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
-            self.piqp_updates += 1
-        else:
-            solver = piqp.SparseSolver()
-            st = solver.settings
-            st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
-            solver.setup(P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u)
-            if main:
-                self._piqp_solver, self._piqp_pattern = solver, tuple(a.copy() for a in pattern)
+        main = not drop and window  # (the diagnosis's variants: a solver of their own each)
+        solver = self._piqp_setup_or_update("_piqp", (P.indptr, P.indices, G.indptr, G.indices),
+                                            (P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u),
+                                            {"P": P, "c": q, "b": beq, "G": G, "h_l": h_l, "h_u": h_u, "x_l": x_l, "x_u": x_u},
+                                            keep=main)
         status = self._piqp_status(solver)
         self.piqp_solves += 1
         self.piqp_iterations += int(solver.result.info.iter)
         return solver.result, status
+
+    def _piqp_setup_or_update(self, name: str, pattern: tuple, setup: tuple, update: dict, keep: bool = True,
+                              counted: bool = True):  # type: ignore[no-untyped-def]
+        """The PIQP solver ``self.<name>_solver``, updated with ``update`` (keyword arguments of
+        PIQP's ``update``) where its pattern (``pattern``: index arrays) is the one it was set up
+        for (the subproblems of one stage keep their sparsity: PIQP's symbolic analysis is done
+        once, later ones are updates; ``counted`` in ``piqp_updates``), else a new one set up with
+        ``setup`` (the arguments of its ``setup``) and kept there when ``keep``."""
+        import piqp
+
+        solver = getattr(self, name + "_solver") if keep else None
+        if solver is not None and all(np.array_equal(a, b) for a, b in zip(pattern, getattr(self, name + "_pattern"))):
+            solver.update(**update)
+            self.piqp_updates += counted
+            return solver
+        solver = piqp.SparseSolver()
+        st = solver.settings
+        st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
+        solver.setup(*setup)
+        if keep:
+            setattr(self, name + "_solver", solver)
+            setattr(self, name + "_pattern", tuple(a.copy() for a in pattern))
+        return solver
 
     def _piqp_status(self, solver) -> str:  # type: ignore[no-untyped-def]
         """PIQP's status after its solve at PIQP_EPS; where that is not reached, solved again at
@@ -932,26 +944,18 @@ class BandedSQP:
         every row of G (to RELAXED_TOL): then it is the whole QP's solution (the relaxed QP's
         feasible set holds the whole one's, and P is positive definite: one optimum), with G's
         multipliers 0.  (result, status); status "relaxed point violates G" otherwise."""
-        import piqp
-
         P, q, beq, G, h_l, h_u, x_l, x_u = data
-        solver = self._piqp_relaxed_solver
-        pattern = (P.indptr, P.indices)
-        if solver is not None and all(np.array_equal(a, b) for a, b in zip(pattern, self._piqp_relaxed_pattern)):
-            solver.update(P=P, c=q, b=beq, x_l=x_l, x_u=x_u)
-        else:
-            solver = piqp.SparseSolver()
-            st = solver.settings
-            st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
-            solver.setup(P, q, self.Aeq, beq, sp.csc_matrix((0, self.nz)), np.zeros(0), np.zeros(0), x_l, x_u)
-            self._piqp_relaxed_solver, self._piqp_relaxed_pattern = solver, tuple(a.copy() for a in pattern)
+        solver = self._piqp_setup_or_update(
+            "_piqp_relaxed", (P.indptr, P.indices),
+            (P, q, self.Aeq, beq, sp.csc_matrix((0, self.nz)), np.zeros(0), np.zeros(0), x_l, x_u),
+            {"P": P, "c": q, "b": beq, "x_l": x_l, "x_u": x_u}, counted=False)
         status = self._piqp_status(solver)
         self.piqp_relaxed_solves += 1
         self.piqp_iterations += int(solver.result.info.iter)
         if status != "PIQP_SOLVED":
             return None, status
         r = solver.result
-        gv = G @ r.x
+        gv = matvec(G, r.x)
         if (gv > h_u + RELAXED_TOL).any() or (gv < h_l - RELAXED_TOL).any():
             return None, "relaxed point violates G"
         self.piqp_relaxed_used += 1
@@ -1090,16 +1094,8 @@ class BandedSQP:
         the gradient and the constraints' Jacobian are the iterate's own, so a small value is a
         KKT point of the stage problem, not a short step."""
         P, q, _, _, h_l, h_u, x_l, x_u = data
-        stat = float(np.abs(P @ d).max()) if d.size else 0.0
-        slack_g = np.where(mg > 0, h_u, -h_l)
-        slack_x = np.where(mx > 0, x_u, -x_l)
-        comp = 0.0
-        held_g, held_x = mg != 0, mx != 0
-        if held_g.any():
-            comp = float(np.abs(mg[held_g] * slack_g[held_g]).max())
-        if held_x.any():
-            comp = max(comp, float(np.abs(mx[held_x] * slack_x[held_x]).max()))
-        return max(stat, comp) / (1.0 + float(np.abs(q).max()))
+        stat = float(np.abs(matvec(P, d)).max()) if d.size else 0.0
+        return max(stat, _complementarity(mg, mx, h_l, h_u, x_l, x_u)) / (1.0 + float(np.abs(q).max()))
 
     def with_hessian(self, rows, Bl: np.ndarray):  # type: ignore[no-untyped-def]
         """The subproblem: :meth:`qp_data`'s rows and gradient (built without P) with P from
@@ -1116,21 +1112,14 @@ class BandedSQP:
         _, q, _, G, h_l, h_u, x_l, x_u = rows
         if mg.size != G.shape[0]:
             return np.inf
-        r = q + self._G_transposed(G) @ mg + mx
+        r = q + matvec(self._G_transposed(G), mg) + mx
         if self._AAt_lu is None:
             self._AAt_lu = sparse_lu((self.Aeq @ self._AeqT).tocsc())
             if self._AAt_lu is None:
                 return np.inf
-        lam = self._AAt_lu.solve(-(self.Aeq @ r))
-        stat = float(np.abs(r + self._AeqT @ lam).max()) if r.size else 0.0
-        slack_g = np.where(mg > 0, h_u, -h_l)
-        slack_x = np.where(mx > 0, x_u, -x_l)
-        comp = 0.0
-        if (mg != 0).any():
-            comp = float(np.abs(mg[mg != 0] * slack_g[mg != 0]).max())
-        if (mx != 0).any():
-            comp = max(comp, float(np.abs(mx[mx != 0] * slack_x[mx != 0]).max()))
-        return max(stat, comp) / (1.0 + float(np.abs(q).max()))
+        lam = self._AAt_lu.solve(-matvec(self.Aeq, r))
+        stat = float(np.abs(r + matvec(self._AeqT, lam)).max()) if r.size else 0.0
+        return max(stat, _complementarity(mg, mx, h_l, h_u, x_l, x_u)) / (1.0 + float(np.abs(q).max()))
 
     # --- the iteration ----------------------------------------------------------------------
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
@@ -1193,31 +1182,23 @@ class BandedSQP:
                 Pc = self.B_pattern.csc(Bc)
                 return self.augmented((Pc, *data[1:]), 0.0)
 
-            fallback = None
-            if pd and self._rho_last <= AUGMENT_MAX and not PIQP_TRUE_P:
-                def data_c(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]  # only when PIQP is needed
-                    return self.augmented(data, rho)  # the same QP, its P positive definite
-                fallback = convexified if self._rho_used > 0.0 else None
-            elif pd and self._rho_last <= AUGMENT_MAX:  # the true P, the augmented form its fallback
-                def data_c(data=data):  # type: ignore[no-untyped-def]
-                    return self.augmented(data, 0.0)  # (P in the augmented pattern: PIQP's update)
-
-                def augmented_fallback(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]
-                    return self.augmented(data, rho)
-                fallback = augmented_fallback if self._rho_used > 0.0 else None
-            elif pd and TRUE_P_ABOVE_MAX:  # (ρ too large for PIQP: the true P itself, indefinite)
-                def data_c(data=data):  # type: ignore[no-untyped-def]
-                    return self.augmented(data, 0.0)  # (P in the augmented pattern: PIQP's update)
-                fallback = convexified
-            elif pd:  # (the convexified QP: before this round, tested against)
-                data_c = convexified
-            else:  # not convex on the null space either: every block flipped, for the KKT solves too
+            if not pd:  # not convex on the null space either: every block flipped, for the KKT solves too
                 self._rho_last = 0.0
                 Bl = _sym_blocks_psd(Bl)
                 data = self.with_hessian(rows, Bl)
 
-                def data_c(data=data):  # type: ignore[no-untyped-def]
-                    return self.augmented(data, 0.0)  # (P's pattern as above: PIQP's update)
+            def data_c(data=data):  # type: ignore[no-untyped-def]  # (only when PIQP is needed)
+                return self.augmented(data, 0.0)  # the true P, in the augmented pattern (PIQP's update)
+
+            fallback = None  # the form PIQP is given where it fails on data_c
+            if pd and self._rho_last <= AUGMENT_MAX:
+                if self._rho_used > 0.0:
+                    def fallback(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]
+                        return self.augmented(data, rho)  # the same QP, its P positive definite
+            elif pd and TRUE_P_ABOVE_MAX:  # (ρ too large for PIQP: the true P itself, indefinite)
+                fallback = convexified
+            elif pd:  # (the convexified QP: before this round, tested against)
+                data_c = convexified
             d, mg_new, mx, status, exact = self.subproblem(data, data_c, fallback)
             if status != "SOLVED":
                 self.binding = self.diagnose(data)
@@ -1282,12 +1263,24 @@ def piqp_active_set(res, data):  # type: ignore[no-untyped-def]
     1e-9–1e-8 that the QP's solution leaves free (the window's arcs end in a zig-zag of held and
     free samples): 14–23 repairs from that guess against 0–3 from this one."""
     _, _, _, G, h_l, h_u, x_l, x_u = data
-    gv = G @ res.x
+    gv = matvec(G, res.x)
     up = (res.z_u > h_u - gv) & (h_u < INF / 2)
     lo = (res.z_l > gv - h_l) & (h_l > -INF / 2) & ~up
     xu = (res.z_bu > x_u - res.x) & (x_u < INF / 2)
     xl = (res.z_bl > res.x - x_l) & (x_l > -INF / 2) & ~xu
     return up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8)
+
+
+def _complementarity(mg: np.ndarray, mx: np.ndarray, h_l: np.ndarray, h_u: np.ndarray, x_l: np.ndarray,
+                     x_u: np.ndarray) -> float:
+    """max_r |μ_r| s_r over the rows with a multiplier (G's, then the variable bounds), s_r the
+    row's slack at the iterate on the side its multiplier's sign holds (0 without any)."""
+    comp = 0.0
+    for mu, lo, hi in ((mg, h_l, h_u), (mx, x_l, x_u)):
+        held = mu != 0
+        if held.any():
+            comp = max(comp, float(np.abs(mu[held] * np.where(mu > 0, hi, -lo)[held]).max()))
+    return comp
 
 
 def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_last: np.ndarray, w: np.ndarray,

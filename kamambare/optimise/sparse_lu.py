@@ -72,6 +72,43 @@ def sparse_lu(K: sp.spmatrix) -> Any:
                     os.write(fd, rest)
 
 
+def matvec(M, x: np.ndarray) -> np.ndarray:
+    """M @ x for a CSR or CSC matrix M and a vector x (float64): scipy's own kernel
+    (``_sparsetools.csr_matvec`` / ``csc_matvec``, what ``M @ x`` calls: the same floats, tested)
+    without its dispatch (shape and type checks, ≈ 10–20 µs a call; the banded SQP's residuals
+    and tests take ≈ 160 products a swing solve at N = 100).  Anything else: ``M @ x``."""
+    fn = _MATVEC.get(getattr(M, "format", None)) if _MATVEC else None
+    if fn is None or not _plain(M, x, M.shape[1]):
+        return M @ x
+    out = np.zeros(M.shape[0])
+    fn(M.shape[0], M.shape[1], M.indptr, M.indices, M.data, x, out)
+    return out
+
+
+def rmatvec(M, x: np.ndarray) -> np.ndarray:
+    """Mᵀ @ x for a CSC matrix M (Mᵀ is the CSR matrix of the same arrays, which ``M.T`` builds
+    as an object a call): ``csr_matvec`` on M's arrays, the same floats as ``M.T @ x``."""
+    if getattr(M, "format", None) != "csc" or not _MATVEC or not _plain(M, x, M.shape[0]):
+        return M.T @ x
+    out = np.zeros(M.shape[1])
+    _MATVEC["csr"](M.shape[1], M.shape[0], M.indptr, M.indices, M.data, x, out)
+    return out
+
+
+def _plain(M, x, n: int) -> bool:  # type: ignore[no-untyped-def]
+    """float64 matrix and contiguous float64 vector of length n (the kernels' own case)."""
+    return (M.ndim == 2 and M.data.dtype == np.float64 and isinstance(x, np.ndarray) and x.dtype == np.float64
+            and x.shape == (n,) and x.flags.c_contiguous)
+
+
+try:  # (a private module of scipy's, stable since 0.x; without it, the checked product)
+    from scipy.sparse import _sparsetools
+
+    _MATVEC = {"csr": _sparsetools.csr_matvec, "csc": _sparsetools.csc_matvec}
+except (ImportError, AttributeError):  # pragma: no cover
+    _MATVEC = {}
+
+
 class CSCPattern:
     """A fixed COO pattern (rows, cols) of a sparse matrix, converted to CSC once: :meth:`csc`
     gives ``sp.csc_matrix((vals, (rows, cols)), shape)`` for any values in the pattern's order

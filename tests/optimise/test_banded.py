@@ -420,7 +420,7 @@ def test_bordered_operator_solves_any_right_hand_side_as_a_fresh_factorisation(m
     ax2[free_theta[:3]] = np.where(x_u[free_theta[:3]] < 1e29, 1, -1)  # three added
     ig2, ix2, e2 = _system(sqp, data, (ag, ax2))
     assert sqp._kkt_solve(data, ig2, ix2, ag, ax2, e2, fresh=False) is not None
-    assert not sqp._kkt_last_fresh
+    assert sqp._kkt_kind == "bordered"
     rhs = np.random.default_rng(3).standard_normal(sqp.nz + sqp.Aeq.shape[0] + ig2.size + ix2.size)
     bordered = sqp._kkt_op(rhs)
     sqp._kkt_solve(data, ig2, ix2, ag, ax2, e2, fresh=True)
@@ -431,7 +431,7 @@ def test_bordered_operator_solves_any_right_hand_side_as_a_fresh_factorisation(m
 def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
     """Second subproblem of the swing at N = 1000 (a sample's Hessian block indefinite, the
     reduced Hessian positive definite): PIQP's point for the true P (what the SQP gives it,
-    PIQP_TRUE_P) and for P + ρ AᵀA (ρ the rung the definiteness test found: its fallback) is the
+    always) and for P + ρ AᵀA (ρ the rung the definiteness test found: its fallback) is the
     true QP's exact KKT point (found by repairs from PIQP's active set) to 1e-6, with multipliers
     to 1e-3 / 1e-4 of their scale (measured 1.0e-4 / 1.8e-5); the convexified QP (each block made
     positive semi-definite, what PIQP was given before) is ≥ 1e-3 away: the check fails on it.
@@ -442,7 +442,7 @@ def test_piqp_is_given_the_true_subproblem_not_a_convexified_one():
     from kamambare.optimise.banded_sqp import _sym_blocks_psd
 
     sqp, data, data_piqp, res = first_subproblem(N=1000, k=2, with_piqp_data=True)
-    assert banded_sqp.PIQP_TRUE_P and sqp._rho_used > 0.0  # (P itself indefinite)
+    assert sqp._rho_used > 0.0  # (P itself indefinite)
     assert abs(data_piqp[0] - data[0]).max() == 0.0  # the true P (in the augmented form's pattern)
     active = banded_sqp.piqp_active_set(res, data)
     out, active = repair_until_exact(sqp, data, active)

@@ -40,9 +40,9 @@ def test_qdldl_solve_of_an_active_set_equals_superlus_factorisation():
     for a_g, a_x in ((ag, ax), (ag, ax2)):
         _, _, ig, ix, e = _system(sqp, data, (a_g, a_x))
         ref = sqp._kkt_solve(data, ig, ix, a_g, a_x, e, fresh=True)  # SuperLU
-        assert ref is not None and sqp._kkt_last_fresh
+        assert ref is not None and sqp._kkt_kind == "fresh"
         sol = sqp._ldl_solve(data, ig, ix, e)
-        assert sol is not None and not sqp._kkt_last_fresh and sqp._ldl_kind == "ldl"
+        assert sol is not None and sqp._kkt_kind == "ldl"
         sol = sqp._refine(data, sol, ig, ix, e, banded_sqp.LDL_REFINE_STEPS)
         assert sqp._kkt_residual_ok(data, sol, ig, ix, a_g, a_x)
         assert np.abs(sol - ref).max() <= 1e-9 * (1.0 + np.abs(ref).max())

@@ -48,3 +48,22 @@ def test_xerbla_lines_on_stdout_are_dropped_too(capfd, monkeypatch):
     monkeypatch.setattr(slu, "splu", superlu_failing)
     assert slu.sparse_lu(sp.identity(3, format="csc")) is None
     assert capfd.readouterr().out == "a line of output\n"
+
+
+def test_matvec_and_rmatvec_are_scipys_products_to_the_bit():
+    """The kernels called directly (the banded SQP's residuals) give the very floats of scipy's
+    ``M @ x`` and ``M.T @ x``, for CSC and CSR, rectangular; anything else (a non-contiguous
+    vector, a COO matrix) falls back to the checked product.  (rmatvec with M's own shape passed
+    to the kernel, not the transpose's, reads past the arrays: the kernels check nothing.)"""
+    rng = np.random.default_rng(5)
+    A = sp.random(40, 70, density=0.15, random_state=6, format="csc")
+    x, y = rng.standard_normal(70), rng.standard_normal(40)
+    for M in (A, A.tocsr()):
+        assert np.array_equal(slu.matvec(M, x), M @ x)
+        assert np.array_equal(slu.matvec(M.T.tocsr(), y), M.T @ y)
+    assert np.array_equal(slu.rmatvec(A, y), A.T @ y)
+    assert np.array_equal(slu.rmatvec(A.tocsr(), y), A.T @ y)  # (CSR: the checked product)
+    strided = rng.standard_normal(140)[::2]
+    assert np.array_equal(slu.matvec(A, strided), A @ strided)
+    assert np.array_equal(slu.matvec(A.tocoo(), x), A @ x)
+    assert not np.allclose(slu.matvec(A, x)[:39], (A @ x)[1:])  # (the comparison does discriminate)
