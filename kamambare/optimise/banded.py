@@ -203,8 +203,12 @@ class BandedJointQP:
             rhs_extra.append(value)
             fixed.add(k - 1)
             r_ += 1
-        E = sp.csc_matrix((extra_v, (extra_r, extra_c)), shape=(r_, 3 * N))
-        self.A = sp.vstack([Md, E], format="csc")
+        # A = [Md; E] in one conversion (Md's entries, then E's rows below them; no entry twice):
+        # the same canonical CSC as vstack of the two, without its two extra conversions
+        Mc = Md.tocoo()
+        self.A = sp.csc_matrix((np.concatenate([Mc.data, extra_v]),
+                                (np.concatenate([Mc.row, Md.shape[0] + np.asarray(extra_r, int)]),
+                                 np.concatenate([Mc.col, np.asarray(extra_c, int)]))), shape=(Md.shape[0] + r_, 3 * N))
         Ac = self.A.tocoo()
         self._A_coo = (Ac.row, Ac.col, Ac.data)
         self.b = np.concatenate([X0 @ x0, rhs_extra])
@@ -214,7 +218,8 @@ class BandedJointQP:
                                 (np.concatenate([j, j]), np.concatenate([3 * j, 3 * j + 2]))), shape=(N, 3 * N))
         pdiag = np.zeros(3 * N)
         pdiag[0::3] = self.dyn.cost_diag(N)
-        self.P = sp.diags(pdiag, format="csc")
+        nzd = np.flatnonzero(pdiag)  # (sp.diags(pdiag, format="csc") keeps these only: the same matrix)
+        self.P = sp.csc_matrix((pdiag[nzd], nzd, np.searchsorted(nzd, np.arange(3 * N + 1))), shape=(3 * N, 3 * N))
         # a window row at a sample an equality fixes cannot bind on its own: leave it out of active sets
         self.th_free = np.ones(N, bool)
         self.th_free[sorted(fixed)] = False
