@@ -147,6 +147,15 @@ HELD_ROUNDOFF = True
 #: violated by 4e-10 rad when free), 16 repairs each.  Holding both sets' rows instead (and
 #: accepting such multipliers) was tried: that set cycles as well, with those multipliers.
 STOP_ON_CYCLE = True
+#: ... and beyond WARM_STEPS, up to WARM_STEPS_MAX in all, while every repair so far changed at most
+#: WARM_CHANGE_MAX × nN rows (nN: the θ bounds' count) and none more than the one before (closing
+#: in on this subproblem's active set).  Traced on the swing (J_m = 5e-6, changes per repair of the
+#: warm set, 16 allowed): N = 100, the third subproblem 6, 4, exact (two more repairs instead of PIQP
+#: and its repairs), the second 44, 27, 15, 11, 18, … (far: PIQP after 2 as before); N = 10³, the
+#: fourth 7, 3, 3, 1, 1, exact, the others 480, 237, … and 279, 95, … (PIQP after 2); N = 10⁴: 3292,
+#: 140, 86, 89, … and 49, 82, … (PIQP after 2: the same as WARM_STEPS alone), the last 3, exact.
+WARM_STEPS_MAX = 16
+WARM_CHANGE_MAX = 0.03
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
@@ -298,6 +307,7 @@ class BandedSQP:
         self._last_active: tuple | None = None
         self.binding: str | None = None
         self.shortcuts = 0
+        self.warm_repairs = 0  # repairs of the previous step's active set (before PIQP, or instead of it)
         self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
         self.piqp_solves = 0
         self.piqp_relaxed_solves = 0  # PIQP solves of the subproblem without G's rows ...
@@ -988,7 +998,8 @@ class BandedSQP:
         converge linearly."""
         if self._last_active is not None:
             active = self._last_active
-            for _ in range(WARM_STEPS):
+            changed_last, far = None, False
+            for k in range(max(WARM_STEPS, WARM_STEPS_MAX)):
                 out = self.kkt(data, active, repair=True)
                 if out is None:
                     break
@@ -997,7 +1008,14 @@ class BandedSQP:
                     self.exact_steps += 1
                     self._last_active = active
                     return (*out[:3], "SOLVED", True)
+                changed = int(np.count_nonzero(out[3][0] != active[0]) + np.count_nonzero(out[3][1] != active[1]))
                 active = out[3]
+                self.warm_repairs += 1
+                far = far or changed > WARM_CHANGE_MAX * self.n * self.N or (
+                    changed_last is not None and changed > changed_last)
+                if far and k + 1 >= WARM_STEPS:
+                    break  # (far from this subproblem's active set, or not closing in: PIQP)
+                changed_last = changed
         if callable(data_piqp):
             data_piqp = data_piqp()
         res, status = self.piqp_relaxed(data_piqp) if RELAXED_PIQP else (None, "")
@@ -1032,7 +1050,7 @@ class BandedSQP:
     def stats(self) -> dict:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
         return {"exact_steps": self.exact_steps,
-                "shortcuts": self.shortcuts, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
+                "shortcuts": self.shortcuts, "warm_repairs": self.warm_repairs, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
                 "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
