@@ -155,7 +155,8 @@ def main() -> None:
                 st = r["stats"]
                 print(f"{'':<12}   per SQP run: {st['exact_steps']} exact steps of {r['iterations']} "
                       f"({st['shortcuts']} warm), "
-                      f"{st['repairs']} active-set repairs, {st['piqp_solves']} PIQP solves of the whole QP and "
+                      f"{st['repairs']} active-set repairs ({st.get('warm_repairs', 0)} of the last step's set), "
+                      f"{st['piqp_solves']} PIQP solves of the whole QP and "
                       f"{st.get('piqp_relaxed_solves', 0)} without G's rows ({st.get('piqp_relaxed_used', 0)} taken) "
                       f"({st['piqp_iterations']} PIQP iterations, {st.get('piqp_fallbacks', 0)} convexified "
                       f"after a failed augmented solve), {st['kkt_factorisations']} KKT LUs, "

@@ -229,3 +229,29 @@ def test_the_refined_residual_decides_the_round_off_test_as_a_recomputed_one():
     # another solution than the refined one is tested by its own residual, not the one kept
     sqp._refine(data, sol, ig, ix, e, steps=0)
     assert sqp._refined[0] is sol and not sqp._kkt_residual_ok(data, x, ig, ix, ag, ax)
+
+
+def test_a_warm_active_set_closing_in_is_repaired_past_warm_steps(monkeypatch):
+    """The swing at N = 100 (J_m = 5e-6): the third subproblem's warm set (the second step's
+    active set) changes by 6, then 4 rows, then is exact: repaired past WARM_STEPS it is the step
+    (2 PIQP solves in the SQP, 4 repairs), where WARM_STEPS alone gave up after 2 and called PIQP
+    (3 solves, the failure case: WARM_STEPS_MAX = WARM_STEPS); the same iterates (the very same
+    floats: the last KKT solve is on the same active set).  A warm set far from the subproblem's
+    (the second: 44 rows at its first repair) still goes to PIQP after WARM_STEPS."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=100), SwingLoad(2)
+    st, W0, th, dth = cold_start(p)
+    runs = {}
+    for cap in (16, banded_sqp.WARM_STEPS):
+        monkeypatch.setattr(banded_sqp, "WARM_STEPS_MAX", cap)
+        sqp = BandedSQP(p, load, st)
+        s, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+        assert converged
+        runs[cap] = (s, len(history), sqp.stats())
+    (s1, k1, st1), (s0, k0, st0) = runs[16], runs[banded_sqp.WARM_STEPS]
+    assert st1["piqp_relaxed_solves"] + st1["piqp_solves"] == 2 and st1["shortcuts"] == 2
+    assert st0["piqp_relaxed_solves"] + st0["piqp_solves"] == 3 and st0["shortcuts"] == 1
+    assert st1["repairs"] <= st0["repairs"]  # (measured 4 and 4: the warm repairs replace PIQP's)
+    assert k1 == k0 and np.array_equal(s1.W, s0.W) and s1.f == s0.f
