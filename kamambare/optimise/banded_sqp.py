@@ -903,7 +903,7 @@ class BandedSQP:
         # PIQP's setup (its symbolic analysis) is done once and later ones are updates
         main = not drop and window  # (the diagnosis's variants: a solver of their own each)
         solver = self._piqp_setup_or_update("_piqp", (P.indptr, P.indices, G.indptr, G.indices),
-                                            (P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u),
+                                            lambda: (P, q, self.Aeq, beq, G, h_l, h_u, x_l, x_u),
                                             {"P": P, "c": q, "b": beq, "G": G, "h_l": h_l, "h_u": h_u, "x_l": x_l, "x_u": x_u},
                                             keep=main)
         status = self._piqp_status(solver)
@@ -911,13 +911,13 @@ class BandedSQP:
         self.piqp_iterations += int(solver.result.info.iter)
         return solver.result, status
 
-    def _piqp_setup_or_update(self, name: str, pattern: tuple, setup: tuple, update: dict, keep: bool = True,
-                              counted: bool = True):  # type: ignore[no-untyped-def]
+    def _piqp_setup_or_update(self, name: str, pattern: tuple, setup, update: dict, keep: bool = True,  # type: ignore[no-untyped-def]
+                              counted: bool = True):
         """The PIQP solver ``self.<name>_solver``, updated with ``update`` (keyword arguments of
         PIQP's ``update``) where its pattern (``pattern``: index arrays) is the one it was set up
         for (the subproblems of one stage keep their sparsity: PIQP's symbolic analysis is done
         once, later ones are updates; ``counted`` in ``piqp_updates``), else a new one set up with
-        ``setup`` (the arguments of its ``setup``) and kept there when ``keep``."""
+        ``setup()`` (the arguments of its ``setup``, built only then) and kept there when ``keep``."""
         import piqp
 
         solver = getattr(self, name + "_solver") if keep else None
@@ -928,7 +928,7 @@ class BandedSQP:
         solver = piqp.SparseSolver()
         st = solver.settings
         st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
-        solver.setup(*setup)
+        solver.setup(*setup())
         if keep:
             setattr(self, name + "_solver", solver)
             setattr(self, name + "_pattern", tuple(a.copy() for a in pattern))
@@ -957,7 +957,7 @@ class BandedSQP:
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         solver = self._piqp_setup_or_update(
             "_piqp_relaxed", (P.indptr, P.indices),
-            (P, q, self.Aeq, beq, sp.csc_matrix((0, self.nz)), np.zeros(0), np.zeros(0), x_l, x_u),
+            lambda: (P, q, self.Aeq, beq, sp.csc_matrix((0, self.nz)), np.zeros(0), np.zeros(0), x_l, x_u),
             {"P": P, "c": q, "b": beq, "x_l": x_l, "x_u": x_u}, counted=False)
         status = self._piqp_status(solver)
         self.piqp_relaxed_solves += 1
