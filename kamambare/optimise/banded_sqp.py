@@ -181,6 +181,23 @@ LDL_DELTA = 1e-11
 #: took 67 iterations instead of 61, its energy 3.4e-7 lower: not kept.
 LDL_REFINE_STEPS = 5
 LDL_REFINE_TOL = 1e-14
+#: For a load with exact second derivatives (a swing), QDLDL on the pattern without G's rows while
+#: no row of G is held (the swings' currents and voltages never bind: every subproblem then), the
+#: full pattern from the first active set that holds one (one more AMD ordering, once a stage).
+#: Measured on the swing (J_m = 5e-6): the KKT matrix at N = 10⁴ 2.1 → 1.5 · 10⁵ rows, the SQP
+#: 6.46 / 5.46 → 5.23 / 4.63 s CPU (two pairs, under load), the same steps and repairs, the Joule
+#: loss to 3e-14 relative (the factors' round-off).  Not for a closed chain (its secant or
+#: Gauss–Newton steps converge linearly) nor for a solve stopped by the "acceptable" rule (the drive
+#: model's, whose stop and continuation follow the KKT solves' round-off): measured on the default
+#: cycle (the drive) with it for every stage, stage I's energy moved by 8e-6 relative, swing
+#: IV (l=3)'s by 7e-3; the ideal cycle's swings (the step rules' stop) 2e-16 – 2e-15.  And only from
+#: LDL_WITHOUT_G_MIN_N samples, where it pays (swing, CPU, two pairs under load: N = 10³ 528 / 486 →
+#: 479 / 437 ms, 3000 1.74 / 1.83 → 1.67 / 1.49 s; at N = 100 8 factorisations of ≈ 0.25 ms, nothing
+#: to gain): the drive model's continuation follows its ideal start's round-off too — started from
+#: the ideal swing solved this way (2e-16 off), swing IV (l=3) of the default cycle ended 7e-3 off
+#: (4 SQP iterations instead of 9 at one speed) —, so the cycles at their N (≤ 400) are unchanged.
+LDL_WITHOUT_G = True
+LDL_WITHOUT_G_MIN_N = 1000
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
 BORDER_MAX = 16
@@ -328,6 +345,9 @@ class BandedSQP:
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
         self.kkt_ldl_rejected = 0  # ... refused or not at round-off after refinement (SuperLU then)
         self._ldl: QuasiDefiniteKKT | None = None
+        self._ldl_free: QuasiDefiniteKKT | None = None  # (LDL_WITHOUT_G: the pattern without G's rows)
+        self._ldl_with_g = False  # a row of G was held in this stage: the pattern with them from then on
+        self._ldl_free_ok = False  # (LDL_WITHOUT_G applies: set by solve)
         # the columns with bounds in the QDLDL pattern: every θ entry
         self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
@@ -614,11 +634,23 @@ class BandedSQP:
         P, q, _, G = data[:4]
         if not self.B_pattern.holds(P):
             return None
-        ldl = self._ldl
-        if ldl is None or not ldl.matches(G.indptr, G.indices):
-            scale = float(np.abs(P.diagonal()).max()) or 1.0
-            ldl = self._ldl = QuasiDefiniteKKT(self.B_pattern.row, self.B_pattern.col, self.Aeq, G.indptr.copy(),
-                                                G.indices.copy(), G.shape[0], self._bound_cols, LDL_DELTA * scale)
+        if LDL_WITHOUT_G and self._ldl_free_ok and not ig.size and not self._ldl_with_g:
+            # no row of G held (so far in this stage): the pattern without G's rows
+            ldl = self._ldl_free
+            if ldl is None:
+                scale = float(np.abs(P.diagonal()).max()) or 1.0
+                ldl = self._ldl_free = QuasiDefiniteKKT(
+                    self.B_pattern.row, self.B_pattern.col, self.Aeq, np.zeros(self.nz + 1, G.indptr.dtype),
+                    np.zeros(0, G.indices.dtype), 0, self._bound_cols, LDL_DELTA * scale)
+            g_data = np.zeros(0)
+        else:
+            self._ldl_with_g = True
+            ldl = self._ldl
+            if ldl is None or not ldl.matches(G.indptr, G.indices):
+                scale = float(np.abs(P.diagonal()).max()) or 1.0
+                ldl = self._ldl = QuasiDefiniteKKT(self.B_pattern.row, self.B_pattern.col, self.Aeq, G.indptr.copy(),
+                                                    G.indices.copy(), G.shape[0], self._bound_cols, LDL_DELTA * scale)
+            g_data = G.data
         pos_x = ldl.bound_pos[ix]
         if (pos_x < 0).any():
             return None
@@ -626,7 +658,7 @@ class BandedSQP:
         act_g[ig] = True
         act_b = np.zeros(ldl.n_b, bool)
         act_b[pos_x] = True
-        if not ldl.factor(P.data, G.data, act_g, act_b):
+        if not ldl.factor(P.data, g_data, act_g, act_b):
             self.kkt_ldl_rejected += 1
             return None
         nz, neq = self.nz, self.Aeq.shape[0]
@@ -1148,6 +1180,8 @@ class BandedSQP:
         the last K iterations (IPOPT's "acceptable" point; used by the drive model's solves, whose
         band makes the last digits crawl).  None (the default): the step rules only."""
         N, n = self.N, self.n
+        self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
+                             and getattr(self.load, "weighted_hessian", None) is not None)
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
         losses: list[float] = []

@@ -255,3 +255,45 @@ def test_a_warm_active_set_closing_in_is_repaired_past_warm_steps(monkeypatch):
     assert st0["piqp_relaxed_solves"] + st0["piqp_solves"] == 3 and st0["shortcuts"] == 1
     assert st1["repairs"] <= st0["repairs"]  # (measured 4 and 4: the warm repairs replace PIQP's)
     assert k1 == k0 and np.array_equal(s1.W, s0.W) and s1.f == s0.f
+
+
+def test_the_kkt_pattern_without_gs_rows_gives_the_same_swing(monkeypatch):
+    """The swing at N = 1000 (J_m = 5e-6, ≥ LDL_WITHOUT_G_MIN_N): no current, voltage or cap row is
+    ever held, so every QDLDL solve is on the pattern without G's rows (smaller: no G row nor its
+    multiplier); the same SQP (iterations, repairs, exact steps) and its Joule loss to 1e-12
+    relative as on the full pattern (LDL_WITHOUT_G off, the reference).  An active set that holds
+    a row of G switches the stage to the full pattern, whose solve is a KKT point of that set to
+    round-off (the residual test against the unregularised system: the G-free matrix has no row for
+    it).  (The set here holds a current row that the swing never binds: an ill-conditioned system,
+    SuperLU's and QDLDL's solutions 1e-5 apart after refinement, both at round-off.)"""
+    from kamambare.optimise import banded_sqp
+
+    p = swing_problem(J_m=5e-6, N=1000)
+    runs = sqp_with_switch(monkeypatch, "LDL_WITHOUT_G", p, SwingLoad(2))
+    (sqp1, s1, h1, ok1, _), (sqp0, s0, h0, ok0, _) = runs[True], runs[False]
+    assert ok1 and ok0 and len(h1) == len(h0)
+    st1, st0 = sqp1.stats(), sqp0.stats()
+    assert (st1["repairs"], st1["exact_steps"], st1["kkt_ldl"]) == (st0["repairs"], st0["exact_steps"], st0["kkt_ldl"])
+    assert sqp1._ldl is None and sqp1._ldl_free is not None and sqp0._ldl_free is None
+    assert sqp1._ldl_free.size == sqp0._ldl.size - sqp0._ldl.m_g and sqp0._ldl.m_g >= 2 * sqp0.n * sqp0.N
+    assert s1.f == pytest.approx(s0.f, rel=1e-12)
+    # a held current row switches the stage to the full pattern
+    monkeypatch.setattr(banded_sqp, "LDL_WITHOUT_G", True)
+    sqp, data, (ag, ax) = first_subproblem(N=1000)
+    assert sqp._ldl_free_ok and sqp._ldl_free is not None and sqp._ldl is None  # (its first step: G-free)
+    ag = ag.copy()
+    ax = ax.copy()
+    ax[sqp.x_fixed] = 0
+    ag[333] = 1  # the current row of joint 0 at sample 333, held at its upper bound
+    ig, ix = np.flatnonzero(ag), np.flatnonzero(ax)
+    e = np.concatenate([data[2], np.where(ag[ig] > 0, data[5][ig], data[4][ig]), np.where(ax[ix] > 0, data[7][ix], data[6][ix])])
+    sol = sqp._ldl_solve(data, ig, ix, e)
+    assert sol is not None and sqp._ldl_with_g and sqp._ldl is not None and sqp._ldl.m_g == data[3].shape[0]
+    sol = sqp._refine(data, sol, ig, ix, e, banded_sqp.LDL_REFINE_STEPS, banded_sqp.LDL_REFINE_TOL)
+    assert sqp._kkt_residual_ok(data, sol, ig, ix, ag, ax)
+    # ... and stays on it for the stage: a set without G's rows now factorised there too
+    n_full, n_free = sqp._ldl.factorisations, sqp._ldl_free.factorisations
+    ag[333] = 0
+    e0 = np.delete(e, sqp.Aeq.shape[0] + np.flatnonzero(ig == 333))
+    assert sqp._ldl_solve(data, np.flatnonzero(ag), ix, e0) is not None
+    assert (sqp._ldl.factorisations, sqp._ldl_free.factorisations) == (n_full + 1, n_free)
