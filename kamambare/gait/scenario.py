@@ -562,8 +562,8 @@ def _read_grid(t: "_Table", stage: str | None = None) -> TimeGrid | AdaptiveGrid
 def stage_N(spec: Stage, opt: OptimizerSettings) -> int:
     """The stage's number of intervals: its own ``N`` when set, else ``[optimizer] N_swing`` for a
     swing when set, else ``N``; times ``opt.N_scale`` (the grid check's second plan; 1 as parsed).
-    (The same as :func:`kamambare.gait.stage.stage_N`, which should import this one: scenario.py
-    cannot import stage.py, which imports it.)"""
+    The planner's and the parse-time grid check's one definition (:mod:`kamambare.gait.stage`
+    imports it)."""
     base = spec.N
     if base is None:
         base = opt.N_swing if (spec.kind == "swing" and opt.N_swing is not None) else opt.N
@@ -572,7 +572,7 @@ def stage_N(spec: Stage, opt: OptimizerSettings) -> int:
 
 def stage_grid(spec: Stage, opt: OptimizerSettings) -> TimeGrid | AdaptiveGrid:
     """The stage's time grid: its own ``grid`` when set, else ``[optimizer] grid`` (uniform by default).
-    (As :func:`kamambare.gait.stage.stage_grid`; see :func:`stage_N`.)"""
+"""
     g = getattr(spec, "grid", None)
     return g if g is not None else getattr(opt, "grid", UNIFORM)
 

@@ -19,11 +19,11 @@ from ..optimise.method import solve_stage
 from ..optimise.qp import JointSpec, StageProblem
 from ..optimise.solution import StageSolution
 from ..optimise.stage_result import StageResult
-from ..optimise.time_grid import UNIFORM, TimeGrid
+from ..optimise.time_grid import UNIFORM
 from .context import GaitState, WalkContext
 from .drive_solve import is_ideal_drive, solve_with_drive
-from .scenario import OptimizerSettings
 from .scenario import Stage as StageSpec
+from .scenario import stage_grid, stage_N  # (re-exported: grid, planner, tests)
 
 # --------------------------------------------------------------------------- helpers
 
@@ -61,27 +61,12 @@ def label_windows(res, spec: StageSpec, margin_joints: Sequence[str] = (), margi
             j["window_source"] = "urdf"
 
 
-def stage_N(spec: StageSpec, opt: OptimizerSettings) -> int:
-    """The stage's number of intervals: its own ``N`` when set, else ``[optimizer] N_swing`` for a
-    swing when set, else ``N``; times ``opt.N_scale`` (the grid check's second plan)."""
-    base = spec.N
-    if base is None:
-        base = opt.N_swing if (spec.kind == "swing" and opt.N_swing is not None) else opt.N
-    return max(2, int(round(base * opt.N_scale)))
-
-
 def _problem(spec: StageSpec, ctx: WalkContext, joints: Sequence[JointSpec], t_f: float,
              cap: float | None, paths: tuple = ()) -> StageProblem:
     opt = ctx.scenario.optimizer
     return StageProblem(name=spec.name, joints=tuple(joints), N=stage_N(spec, opt), t_f=t_f, motor=ctx.motor, r=ctx.r,
                         V_max=ctx.scenario.limits.V_max_V, total_current_cap=cap, path_constraints=tuple(paths),
                         grid=stage_grid(spec, opt))
-
-
-def stage_grid(spec: StageSpec, opt: OptimizerSettings) -> TimeGrid:
-    """The stage's time grid: its own ``grid`` when set, else ``[optimizer] grid`` (uniform by default)."""
-    g = getattr(spec, "grid", None)
-    return g if g is not None else getattr(opt, "grid", UNIFORM)
 
 
 @dataclass(frozen=True)

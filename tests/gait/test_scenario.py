@@ -290,22 +290,27 @@ def test_a_stage_grid_its_N_can_use_parses(extra, stage, check):
     parse_scenario(_ideal_with(extra, stage, check), "x.toml")
 
 
-def test_scenario_stage_N_and_grid_are_the_planner_s():
-    """scenario.stage_N / stage_grid (what the parse-time grid check uses) give what the planner's
-    stage.stage_N / stage_grid give, for every stage, N_scale 1 and 0.5, N_swing set or not, a
-    stage grid or the [optimizer] one: the two copies (stage.py should import scenario's) cannot drift."""
+def test_stage_N_and_grid_follow_the_stage_then_the_optimizer():
+    """The stage's N: its own ``N``, else ``N_swing`` for a swing, else ``[optimizer] N``, times
+    N_scale; its grid: its own, else the optimizer's.  One definition serves the parse-time grid
+    check and the planner (stage.py imports scenario's: a second copy could drift)."""
     import dataclasses
 
     from kamambare.gait import scenario as sc_mod
     from kamambare.gait import stage as stage_mod
-    from kamambare.optimise.time_grid import ADAPTIVE
+    from kamambare.optimise.time_grid import ADAPTIVE, UNIFORM
 
+    assert stage_mod.stage_N is sc_mod.stage_N and stage_mod.stage_grid is sc_mod.stage_grid
     sc = parse_scenario(_ideal_with("grid = [[0.9, 0.5], [0.1, 0.5]]", "II (l=4)"), "x.toml")
-    seen = set()
-    for opt in (sc.optimizer, dataclasses.replace(sc.optimizer, N_scale=0.5, N_swing=120),
-                dataclasses.replace(sc.optimizer, grid=ADAPTIVE)):
-        for st in sc.stages:
-            n, g = sc_mod.stage_N(st, opt), sc_mod.stage_grid(st, opt)
-            assert n == stage_mod.stage_N(st, opt) and g == stage_mod.stage_grid(st, opt), (st.name, opt)
-            seen.add((n, str(g.to_list())))
-    assert len(seen) >= 6  # 200, 400 (the lifts), 100, 120, 60, graded and adaptive grids all met
+    by_name = {st.name: st for st in sc.stages}
+    opt = sc.optimizer
+    for st in sc.stages:
+        own = st.N if st.N is not None else opt.N
+        assert sc_mod.stage_N(st, opt) == own, st.name
+        half = dataclasses.replace(opt, N_scale=0.5, N_swing=120)
+        base = st.N if st.N is not None else (120 if st.kind == "swing" else opt.N)
+        assert sc_mod.stage_N(st, half) == max(2, round(base * 0.5)), st.name
+    assert sc_mod.stage_grid(by_name["II (l=4)"], opt).to_list() == [[0.9, 0.5], [0.1, 0.5]]
+    assert sc_mod.stage_grid(by_name["I"], opt) == UNIFORM
+    assert sc_mod.stage_grid(by_name["I"], dataclasses.replace(opt, grid=ADAPTIVE)) == ADAPTIVE
+    assert any(st.N is not None for st in sc.stages) and any(st.kind == "swing" for st in sc.stages)
