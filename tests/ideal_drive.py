@@ -16,6 +16,8 @@ from kamambare.gait.scenario import Scenario, default_scenario_text, parse_scena
 #: the lines of the packaged default that put it on the drive's grid (stage I's onset window, IV at N = 400),
 #: each marked "# under the drive" by kamambare/gait/walk_design.py
 _DRIVE_GRID = re.compile(r'(?m)^(grid = "adaptive"|N = \d+) +# under the drive.*\n')
+#: examples/ideal-cycle.toml's grid_reference line (the packaged default's is "double", under the drive)
+_IDEAL_REFERENCE = 'grid_reference = "half"   # the N/2 plan as the reference (validated against the 2N plan: tests/gait/test_grid.py)'
 
 
 def ideal_drive_text(text: str | None = None) -> str:
@@ -25,6 +27,10 @@ def ideal_drive_text(text: str | None = None) -> str:
     text = default_scenario_text() if text is None else text
     out, k = re.subn(r"(?ms)^\[drive\].*?(?=^\[)", "[drive]\nideal = true\n\n", text, count=1)
     assert k == 1, "the scenario has no [drive] section"
+    # the grid check's reference: the drive's is the 2N plan; the ideal drive's the N/2 plan (validated
+    # against the 2N plan there: tests/gait/test_grid.py), as examples/ideal-cycle.toml
+    out, k = re.subn(r'(?m)^grid_reference = "double".*$', _IDEAL_REFERENCE, out, count=1)
+    assert k == 1, "the scenario has no grid_reference = \"double\" line"
     return _DRIVE_GRID.sub("", out)
 
 

@@ -224,9 +224,11 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
         "switch_nodes": int(drive.switch_nodes),
         "max_current_difference_A": float(np.max(np.abs(exact - _all_currents(sol)))),
     }
+    # (a warm start ran no ideal-drive solve: the note says where it started, not a NaN ideal loss)
+    origin = ("a warm start (another grid's plan of this stage at its smoothing speed; no ideal-drive solve)"
+              if warm else f"the ideal drive's optimum ({ideal_joule:.6g} J)")
     sol.notes = [*notes, *sol.notes, (
-        f"drive model: coupled SQP from {'the N plan (warm start)' if warm else 'the ideal drive' + chr(39) + 's optimum'} at smoothing speeds {speeds[0]:.3g} … "
-        f"{omega:.3g} rad/s ({len(steps)} solves); Joule loss {sol.energy.joule_J:.6g} J (ideal drive "
-        f"{ideal_joule:.6g} J); the exact switching model gives {joule_exact:.6g} J for the same motion "
-        f"({100 * rel:.2g} %)")]
+        f"drive model: coupled SQP from {origin} at smoothing speeds {speeds[0]:.3g} … "
+        f"{omega:.3g} rad/s ({len(steps)} solves); Joule loss {sol.energy.joule_J:.6g} J; the exact switching "
+        f"model gives {joule_exact:.6g} J for the same motion ({100 * rel:.2g} %)")]
     return sol

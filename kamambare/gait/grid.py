@@ -2,17 +2,29 @@
 
 ``[optimizer] grid_reference`` chooses the second plan:
 
-* "double": the stage is planned again from the same start with N doubled (same t_f rule, same
-  drive), and the estimate of the change of the Joule loss per doubling at N is the measured one,
-  e_grid = |E_J(2N) − E_J(N)| / E_J(2N).  Under a drive model the 2N plan starts from the N plan
-  prolonged onto the split grid (:func:`plan_double`; cold, stage I of the packaged default does not
-  plan at 2N on its derived grid).
-* "half" (the default scenario's): the stage is planned again at N/2, a quarter to a half of the
-  cost of the 2N plan, and the estimate of the change from N to 2N is the change from N/2 to N,
-  e_grid = |E_J(N) − E_J(N/2)| / E_J(N): for a grid error that falls with N (first order: it
-  halves per doubling) this overestimates the next change (by 2 for first order), so it is safe
-  where the convergence is monotone; ``tests/gait/test_grid.py`` validates it against the 2N plan
-  on every stage of the default cycle.
+* "double" (the packaged default's, under the RS-540 / 70103 drive): the stage is planned again from
+  the same start with N doubled (same t_f rule, same drive), and the change of the Joule loss per
+  doubling at N is measured, e_grid = |E_J(2N) − E_J(N)| / E_J(2N).  Under a drive model the 2N plan
+  starts from the N plan prolonged onto the split grid (:func:`plan_double`: the 2N plan of the
+  optimum the planner reports; cold, stage I of the packaged default does not plan at 2N on its
+  derived grid), and the N plan from the N/2 plan (:func:`plan_coarse_first`), whose change is
+  recorded beside the measured one (``half_estimate``).  Measured on the packaged default
+  (``python scripts/grid_table.py --plan DIR``; README, "The drive", *Where it stands*): the N/2
+  change does not bound the 2N change on stage I (0.06 % against −0.81 %), II (0.55 % against
+  −0.66 %), III (l=2,4) (0.02 % against +0.32 %) and IV (0.14 % against −0.56 %), so the drive's
+  default pays for the 2N plans (≈ 4× the cycle's CPU time of the N/2 check).
+* "half" (the ideal drive's, ``examples/ideal-cycle.toml``): the stage is planned again at N/2, a
+  quarter to a half of the cost of the 2N plan, and the estimate of the change from N to 2N is the
+  change from N/2 to N, e_grid = |E_J(N) − E_J(N/2)| / E_J(N): for a grid error that falls with N
+  (first order: it halves per doubling) this overestimates the next change (by 2 for first order),
+  so it is safe where the convergence is monotone; ``tests/gait/test_grid.py`` validates it against
+  the 2N plan on stages I, II (l=2) and III (l=1) of the ideal cycle.  Under the drive it is not
+  (above; ``tests/gait/test_double_grid.py`` shows it missing the 2N change by 19× on stage I).
+
+Under a drive model the record also carries the exact switching model's loss of both plans' motions
+(``exact_model``: the robot's number), both plans' smoothing errors and the triangle bound of the
+reported change by the exact model's change and the two smoothing errors; a stage is called converged
+in the grid only where both the reported and the exact model's loss move by at most the tolerance.
 
 The N/2 plan starts its coupled SQP from the N plan (``warm = True``, the default;
 :func:`coarse_warm_start`): the N/2 grid's samples t_(2k) are the N grid's, and under the ZOH a
@@ -37,11 +49,12 @@ checks ran on the N plan, which is the one reported.
 
 ``grid = "adaptive"`` (:func:`plan_adaptive`, section at the end): plans at N/2 locate where the
 stage's motion switches between holding and dashing and place half of N in a window there; the N/2
-plan on that derived grid is the check's reference and starts the N plan.
+plan on that derived grid starts the N plan (and is the check's reference under "half"; under
+"double" its figure is recorded beside the 2N change).
 
-``res.grid_error_estimate`` records N, both energies, e_grid and the reference; where e_grid
-exceeds the scenario's ``[optimizer] grid_tolerance`` (1 %) the stage is not called converged (the
-planner then exits 4 and says so).
+``res.grid_error_estimate`` records N, both energies, e_grid, the reference and ``what`` (measured
+or estimated; docs/results-schema.md); where e_grid exceeds the scenario's ``[optimizer]
+grid_tolerance`` (1 %) the stage is not called converged (the planner then exits 4 and says so).
 """
 
 from __future__ import annotations
@@ -171,9 +184,12 @@ def plan_double(ctx: Any, stage: Any, start: Any, res: StageResult) -> StageResu
     (:func:`kamambare.gait.drive_solve.prolonged_start`); where it does not end accepted the cold
     path runs, as for any warm start.  Planned for its energy only (:func:`reference_plan`).
 
-    The grid check uses it for ``grid_reference = "double"`` under a drive model (cold, stage I of the
-    packaged default at N = 400 on its derived grid does not plan: the ideal solve's iteration limit);
-    ``scripts/drive_truth.py --prolong`` plans a doubling sequence this way."""
+    The grid check uses it for ``grid_reference = "double"`` under a drive model, the packaged
+    default's (cold, stage I of the packaged default at N = 400 on its derived grid does not plan: the
+    ideal solve's iteration limit); ``scripts/drive_truth.py --prolong`` plans a doubling sequence this
+    way.  It is the 2N plan of the optimum ``res`` found: the 2N problem has other optima (stage I on
+    its derived grid at N = 40: the cold 2N plan ends 1.7 % below this one, tests/gait/test_double_grid.py),
+    and the check measures the grid's effect on the reported one."""
     with warm_started(fine_warm_start(res, ctx.motor.K_m)), reference_plan(), prolonged_start():
         fine, _ = stage.plan(_scaled(ctx, 2.0), start)
     return fine
@@ -185,15 +201,48 @@ def _scaled(ctx: Any, factor: float) -> Any:
     return replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(opt, N_scale=opt.N_scale * factor)))
 
 
+def exact_joule(res: StageResult) -> float | None:
+    """The exact switching drive model's Joule loss [J] of the plan's motion (the robot's number:
+    :func:`kamambare.gait.drive_solve.exact_model_currents`, on the basis of :func:`joule`), or None
+    with the ideal drive (no smoothing: :func:`joule` is the model's own)."""
+    drive = (res.energy_balance or {}).get("drive_solve") or {}
+    if not drive.get("continuation"):
+        return None
+    return float(drive["exact_model_joule_J"])
+
+
+def smoothing_error(res: StageResult) -> float:
+    """|smooth − exact| / exact of the plan's Joule loss (0 with the ideal drive): the drive's
+    smoothing error, at most ``drive.smoothing_tolerance`` on an accepted plan."""
+    drive = (res.energy_balance or {}).get("drive_solve") or {}
+    return float(drive.get("smoothing_relative_error", 0.0)) if drive.get("continuation") else 0.0
+
+
+def _rel(a: float, b: float) -> float:
+    """|a − b| / |b| (b the reference's, the 2N or the N plan's)."""
+    return abs(a - b) / max(abs(b), 1e-300)
+
+
 def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = True,
                other: StageResult | None = None) -> StageResult:
     """Plan ``stage`` again at 2N (or N/2) from ``start`` and fill ``res.grid_error_estimate``
     (``warm``: the N/2 plan's SQP starts from ``res``, :func:`coarse_warm_start`).  ``other``: the
-    N/2 plan when it was planned first (:func:`plan_coarse_first`); it is planned again here, as
-    above, where it was not the same method's as ``res`` (a fixed point run on one grid and not on
-    the other), so that the estimate compares one method's optima."""
+    N/2 plan when it was planned first (:func:`plan_coarse_first`, :func:`plan_adaptive`); under
+    ``"half"`` it is planned again here, as above, where it was not the same method's as ``res`` (a
+    fixed point run on one grid and not on the other), so that the estimate compares one method's
+    optima.  Under ``"double"`` the N/2 plan, when given, only adds its figure to the record
+    (``half_estimate``: what ``"half"`` would have checked, beside the measured 2N change).
+
+    Under a drive model the record also holds the exact switching model's losses of both plans'
+    motions (``exact_model``: the robot's number, what ``kamambare simulate`` reproduces) and both
+    plans' smoothing errors, and the stage is called converged in the grid only where the reported
+    (smooth model's) loss *and* the exact model's move by at most the tolerance.  The two differ by
+    the smoothing only: |E_s(2N) − E_s(N)| ≤ |E_x(2N) − E_x(N)| + s(N) E_x(N) + s(2N) E_x(2N), with s
+    each plan's smoothing error (≤ ``drive.smoothing_tolerance``), so the record states how much of the
+    reported change is the grid and how much the optimiser's use of the smoothing band."""
     opt = ctx.scenario.optimizer
     reference = opt.grid_reference
+    half: StageResult | None = None
     if reference == "half":
         if res.N % 2 or res.N < 4:
             raise InputError(f"grid_reference = \"half\" needs an even N >= 4, got {res.N}", stage=res.name,
@@ -201,7 +250,10 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
         other_N = res.N // 2
     else:
         other_N = 2 * res.N
-    if other is not None and (reference != "half" or other.N != other_N or other.method != res.method
+        if other is not None and other.N * 2 == res.N:
+            half = other
+        other = None
+    if other is not None and (other.N != other_N or other.method != res.method
                               or (other.fixed_point_joule_energy_J is None) != (res.fixed_point_joule_energy_J is None)):
         other = None  # (not the same method's optimum: planned again from the N plan, as below)
     if other is None and reference != "half" and warm and not is_ideal_drive(ctx.scenario):
@@ -212,19 +264,42 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
         with warm_started(start_from), reference_plan():
             other, _ = stage.plan(_scaled(ctx, other_N / res.N), start)
     e_n, e_o = joule(res), joule(other)
-    if reference == "half":
-        rel = abs(e_n - e_o) / max(abs(e_n), 1e-300)
-    else:
-        rel = abs(e_o - e_n) / max(abs(e_o), 1e-300)
+    # the change relative to the finer plan's loss (2N's; under "half" the N plan's)
+    rel = _rel(e_n, e_o) if reference == "double" else _rel(e_o, e_n)
+    record: dict[str, Any] = {
+        "N": res.N, "joule_J": e_n, "reference": reference, "N_reference": other.N, "joule_reference_J": e_o,
+        "relative_change": rel, "tolerance": opt.grid_tolerance,
+        "what": ("measured: |E(2N) − E(N)| / E(2N) of the moving motors' Joule loss, the 2N plan solved "
+                 "(kamambare.gait.grid.plan_double)" if reference == "double" else
+                 "estimated: |E(N) − E(N/2)| / E(N), the N/2 plan's change taken for the change to 2N "
+                 "(not a bound under the drive: README, \"Where it stands\")")}
     ok = rel <= opt.grid_tolerance
-    res.grid_error_estimate = {"N": res.N, "joule_J": e_n, "reference": reference, "N_reference": other.N,
-                               "joule_reference_J": e_o, "relative_change": rel, "tolerance": opt.grid_tolerance,
-                               "within_tolerance": ok}
+    x_n, x_o = exact_joule(res), exact_joule(other)
+    if x_n is not None and x_o is not None:
+        rel_x = _rel(x_n, x_o) if reference == "double" else _rel(x_o, x_n)
+        s_n, s_o = smoothing_error(res), smoothing_error(other)
+        record["exact_model"] = {
+            "joule_J": x_n, "joule_reference_J": x_o, "relative_change": rel_x,
+            "smoothing_relative_error": s_n, "smoothing_relative_error_reference": s_o,
+            # the triangle inequality, relative to the same denominator as relative_change
+            "bound_on_relative_change": (abs(x_n - x_o) + s_n * x_n + s_o * x_o)
+            / max(abs(e_o if reference == "double" else e_n), 1e-300)}
+        ok = ok and rel_x <= opt.grid_tolerance
+    if half is not None:
+        record["half_estimate"] = {"N_half": half.N, "joule_half_J": joule(half),
+                                   "relative_change": _rel(joule(half), e_n)}
+        xh = exact_joule(half)
+        if xh is not None and x_n is not None:
+            record["half_estimate"]["exact_model_relative_change"] = _rel(xh, x_n)
+    record["within_tolerance"] = ok
+    res.grid_error_estimate = record
     if reference == "double":  # the keys of the 2N check, kept for readers of older files
         res.grid_error_estimate.update({"N_fine": other.N, "joule_fine_J": e_o})
     if not ok:
         res.converged = False
-        res.notes.append(f"grid: the Joule loss moves {100 * rel:.3g} % between N = {min(res.N, other.N)} and "
+        which = (f"{100 * rel:.3g} %" if "exact_model" not in record else
+                 f"{100 * rel:.3g} % (the exact switching model's {100 * record['exact_model']['relative_change']:.3g} %)")
+        res.notes.append(f"grid: the Joule loss moves {which} between N = {min(res.N, other.N)} and "
                          f"{max(res.N, other.N)} (> grid_tolerance {100 * opt.grid_tolerance:.3g} %): "
                          "not converged in the grid")
     return res

@@ -21,7 +21,7 @@ from .drive_solve import is_ideal_drive
 from .grid import check_grid, is_adaptive, plan_adaptive, plan_coarse_first
 from .pair_swing import PairSwingStage
 from .scenario import Scenario
-from .stage import Stage, stage_N
+from .stage import Stage, stage_grid, stage_N
 from .support import SupportStage
 from .swing import SwingStage
 
@@ -81,15 +81,24 @@ CONTINUITY_TOL = 1e-9
 def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
     """Whether the grid check's N/2 plan comes first and starts the N plan (:func:`plan_coarse_first`):
     under ``grid_reference = "half"`` with an even N ≥ 4, for a swing, and for every stage under a
-    drive model (the N plan's continuation then starts from the N/2 plan at its smoothing speed:
+    drive model with either reference (under ``"double"`` the N/2 plan starts the N plan, the N plan
+    the 2N plan, and the N/2 plan's change is recorded beside the measured one) (the N plan's continuation then starts from the N/2 plan at its smoothing speed:
     the drive cycle, now the packaged default, --jobs 1, 55.3 -> 40.9 s CPU in the same minutes, every stage's loss
     within 0.05 % of the N-first order's; README, "The drive")."""
     opt = ctx.scenario.optimizer
-    if not (opt.grid_check and opt.grid_reference == "half"
-            and (type(stage) is SwingStage or not is_ideal_drive(ctx.scenario))):
+    drive = not is_ideal_drive(ctx.scenario)
+    # under a drive also with grid_reference = "double" (the N plan's start; the 2N plan from the N plan)
+    if not (opt.grid_check and (drive or (opt.grid_reference == "half" and type(stage) is SwingStage))):
         return False
     N = stage_N(stage.spec, opt)
-    return N % 2 == 0 and N >= 4
+    if N % 2 or N < 4:
+        return False
+    if opt.grid_reference != "half":  # (the scenario checked the grid at N and 2N only: N/2 must fit it too)
+        try:
+            stage_grid(stage.spec, opt).check(N // 2)
+        except InputError:
+            return False
+    return True
 
 
 def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[StageResult, GaitState]:

@@ -168,8 +168,8 @@ vector = [0.0, 0.0, -9.81]   # [m/s^2], world frame
 [optimizer]          # table 6.3 and section 5.3
 N = 200              # every stage's Joule loss within 1 % per doubling here (README, "The grid"; the check below);
                      # the two lifts of III have N = 400 of their own
-grid_check = true    # plan every stage again at N/2 and refuse a stage whose loss moves > grid_tolerance
-grid_reference = "half"   # the N/2 plan as the reference; under the drive it does not bound the 2N change on 4 stages, each < 1 % (README, "Where it stands")
+grid_check = true    # plan every stage again at 2N and refuse a stage whose loss moves > grid_tolerance
+grid_reference = "double" # the 2N plan, solved (from the N plan's prolongation): the N/2 plan's change does not bound the 2N change under the drive (README, "Where it stands")
 grid_tolerance = 0.01
 xi = 1e-7            # [N m] stop when the infinity norm of T^k - T^(k-1) <= xi (5.40)
 max_iterations = 60

@@ -114,3 +114,82 @@ def test_the_2N_grid_check_under_the_drive_is_the_prolonged_plan() -> None:
     assert g["reference"] == "double" and g["N_reference"] == 200
     assert g["joule_reference_J"] == pytest.approx(joule(fine), rel=1e-12)
     assert g["relative_change"] == pytest.approx(abs(joule(fine) - joule(res)) / joule(fine), rel=1e-12)
+
+
+def _default_stage(name: str, N: int, grid: TimeGrid = UNIFORM):  # type: ignore[no-untyped-def]
+    """Stage ``name`` of the packaged default with its grid check as packaged (its reference and
+    tolerance), at N on ``grid``."""
+    sc = default_scenario()
+    sc = replace(sc, optimizer=replace(sc.optimizer, N=N, N_swing=None),
+                 stages=tuple(replace(s, N=None, grid=grid) for s in sc.stages))
+    return stage_with_start(sc, name)
+
+
+def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_it() -> None:
+    """Issue 12 item 4 on the packaged default's own check (``[optimizer] grid_reference`` as packaged),
+    planned as the planner plans a stage (planner._plan_stage: N/2 cold, N from it, the check), on stage
+    I's derived grid at N = 40 (where the N/2 change, 0.08 %, is ≈ 1/19 of the change to 2N, −1.5 %):
+
+    * the check's figure is the change of the reported loss to the 2N plan solved outside it (a scenario
+      at 2N, from the N plan's prolongation at its smoothing speed: the 2N plan of the reported plan's
+      optimum); with ``grid_reference = "half"`` (the N/2 estimate) the first assertion fails (0.08 % <
+      1.5 %), and so it does for any estimate below the measured change;
+    * its reference is a converged 2N plan, and it says it is measured, not estimated;
+    * the exact switching model's change is recorded, and the reported change is within the triangle
+      bound |ΔE_x| + s(N) E_x(N) + s(2N) E_x(2N) from it and the two smoothing errors;
+    * the N/2 plan's figure is recorded beside it (``half_estimate``), below the measured change here;
+    * over the 1 % tolerance at N = 40: the stage is refused, and the note says why.
+
+    Recorded, not required: the 2N problem has other optima — the cold 2N plan (the ideal solve and the
+    whole continuation at N = 80) ends 1.7 % below the 2N plan continued from the N plan (measured 9.612
+    against 9.781 J; the cold N = 40 plan 9.751 J against the planner's 9.929 J).  The check measures the
+    grid's effect on the optimum the planner reports, not the distance to another optimum; README,
+    "Where it stands"."""
+    from kamambare.gait.drive_solve import prolonged_start
+    from kamambare.gait.grid import exact_joule, fine_warm_start
+    from kamambare.gait.planner import _plan_stage
+    from kamambare.gait.stage import warm_started
+
+    ctx, stage, start = _default_stage("I", 40, STAGE_I_GRID)
+    res, _ = _plan_stage(ctx, stage, start)
+    g = res.grid_error_estimate
+    fctx, fstage, fstart = _default_stage("I", 80, STAGE_I_GRID)
+    fctx = replace(fctx, scenario=replace(fctx.scenario, optimizer=replace(fctx.scenario.optimizer, grid_check=False)))
+    with warm_started(fine_warm_start(res, fctx.motor.K_m)), prolonged_start():
+        fine, _ = fstage.plan(fctx, fstart)
+    assert fine.N == 80 and fine.converged and fine.energy_balance["drive_solve"]["warm_start"]
+    change = abs(joule(fine) - joule(res)) / joule(fine)
+    assert change > 0.01, change  # (measured 1.5 %: a 2N change the check must see)
+    assert g["relative_change"] >= change * (1 - 1e-9), (g, change)
+    assert g["N_reference"] == 2 * res.N and g["what"].startswith("measured")
+    assert g["joule_reference_J"] == pytest.approx(joule(fine), rel=1e-9)
+    x = g["exact_model"]
+    assert x["joule_reference_J"] == pytest.approx(exact_joule(fine), rel=1e-9)
+    assert x["relative_change"] == pytest.approx(abs(x["joule_J"] - x["joule_reference_J"]) / x["joule_reference_J"])
+    assert g["relative_change"] <= x["bound_on_relative_change"] * (1 + 1e-12)
+    for s in (x["smoothing_relative_error"], x["smoothing_relative_error_reference"]):
+        assert 0 <= s <= ctx.scenario.drive.smoothing_tolerance
+    assert g["half_estimate"]["N_half"] == res.N // 2
+    assert g["half_estimate"]["relative_change"] < 0.2 * g["relative_change"]
+    assert g["within_tolerance"] is False and res.converged is False
+    assert any(n.startswith("grid: the Joule loss moves") for n in res.notes)
+    with warm_started(None):
+        cold, _ = fstage.plan(fctx, fstart)
+    assert cold.converged and not cold.energy_balance["drive_solve"]["warm_start"]
+    assert joule(cold) < 0.99 * joule(fine), (joule(cold), joule(fine))
+
+
+def test_a_warm_started_drive_stage_says_so_and_prints_no_nan() -> None:
+    """The N plan under the drive is warm-started from the N/2 plan (no ideal-drive solve ran): its notes
+    say it started from the warm start, and no note of the planned stage prints a NaN (it wrote
+    "(ideal drive nan J)")."""
+    import re
+
+    ctx, stage, start = _stage("II (l=2)", 100)
+    res, _, half = plan_coarse_first(ctx, stage, start)
+    assert res.energy_balance["drive_solve"]["warm_start"] and not half.energy_balance["drive_solve"]["warm_start"]
+    drive_notes = [n for n in res.notes if n.startswith("drive model: coupled SQP from")]
+    assert drive_notes and "warm start" in drive_notes[-1], res.notes
+    for r in (res, half):
+        bad = [n for n in r.notes if re.search(r"\bnan\b", n, re.IGNORECASE)]
+        assert not bad, bad

@@ -421,12 +421,16 @@ def test_under_a_drive_every_stage_is_planned_half_first_and_the_fine_start_carr
     from kamambare.optimise.stage_result import JointSeries
 
     sc = ideal_scenario()
-    for drive, support_first in ((DriveParams.ideal(), False), (DriveParams(), True)):
-        s = replace(sc, drive=drive, optimizer=replace(sc.optimizer, grid_check=True, grid_reference="half"))
+    # (under "double", the drive's default, too: the N/2 plan starts the N plan, the N plan the 2N plan;
+    # with the ideal drive "double" plans N first)
+    for drive, reference, support_first, swing_first in (
+            (DriveParams.ideal(), "half", False, True), (DriveParams(), "half", True, True),
+            (DriveParams.ideal(), "double", False, False), (DriveParams(), "double", True, True)):
+        s = replace(sc, drive=drive, optimizer=replace(sc.optimizer, grid_check=True, grid_reference=reference))
         ctx = _Ctx(s)
         stages = build_walk(s)
         kinds = {type(st).__name__: planner._coarse_first(ctx, st) for st in stages}
-        assert kinds == {"SupportStage": support_first, "SwingStage": True}, kinds
+        assert kinds == {"SupportStage": support_first, "SwingStage": swing_first}, (reference, kinds)
     z = np.zeros(2)
     js = JointSeries(name="a", role="independent", I_max=1.0, theta_min=-1.0, theta_max=1.0, theta=np.zeros(3),
                      dtheta=np.zeros(3), ddtheta=z, u=np.array([1.0, 2.0]), tau_load=z, current=z, voltage=z)

@@ -1,7 +1,8 @@
 """examples/ideal-cycle.toml: the default cycle with the thesis's ideal drive on the ideal drive's grid (the
 packaged default of before the RS-540 / 70103 drive became it; README, "The drive").  It must stay the
 packaged default but for its documented lines — ``[drive] ideal = true``, stage I without ``grid =
-"adaptive"`` (uniform) and IV (l=1), IV (l=3) without ``N = 400`` (the ``[optimizer]`` N) — so that the
+"adaptive"`` (uniform), IV (l=1), IV (l=3) without ``N = 400`` (the ``[optimizer]`` N) and ``grid_reference
+= "half"`` (the N/2 plan, validated against the 2N plan with the ideal drive; the drive's: "double") — so that the
 README's ideal-drive figures describe the default cycle; tests/ideal_drive.py gives the same scenario
 from the packaged file (the tests that plan it).  And the hand window stage I was planned on under the
 drive before grid = "adaptive" (kept as the reference the adaptive window was measured against) must be
@@ -33,7 +34,10 @@ def test_the_ideal_example_is_the_default_but_for_its_documented_lines() -> None
     stages = tuple(replace(s, grid=None) if s.name == "I" else
                    replace(s, N=None) if s.name in ("IV (l=1)", "IV (l=3)") else s for s in base.stages)
     assert ex.stages == stages
-    assert replace(ex, drive=base.drive, stages=base.stages, source=base.source) == base
+    # and the grid check's reference: the N/2 plan (validated with the ideal drive), the drive's the 2N plan
+    assert ex.optimizer.grid_reference == "half" and base.optimizer.grid_reference == "double"
+    assert replace(ex, drive=base.drive, stages=base.stages, source=base.source,
+                   optimizer=replace(ex.optimizer, grid_reference="double")) == base
     # the tests' ideal cycle (tests/ideal_drive.py) is this file
     assert replace(ideal_scenario(), source=ex.source) == ex
 
