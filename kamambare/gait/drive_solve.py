@@ -64,20 +64,31 @@ CONTINUATION_FACTOR = 2.0
 PROLONGED_MAX_ITERATIONS = 450
 
 _WARM_MAX_ITERATIONS: ContextVar[int | None] = ContextVar("kamambare_warm_max_iterations", default=None)
+#: within :func:`prolonged_start`: a warm solve that does not converge at a smoothing speed goes on to the
+#: next (narrower) one from its last iterate, warm, instead of the cold path at once (the cold path
+#: runs where none ends accepted).  The packaged default's III (l=2,4) at 2N = 400: its warm solve at the
+#: N plan's ω = 6.25e-3 rad/s stops ("line search failed", 4.87658 J) and the cold path (the ideal solve
+#: at 2N, then 46 iterations at 6.25e-3, again "line search failed" at 4.87658 J, then 29 at 3.125e-3)
+#: cost ≈ 17 s CPU under load to reach what ω = 3.125e-3 from that same point reaches.
+_WARM_THROUGH: ContextVar[bool] = ContextVar("kamambare_warm_through", default=False)
 
 
 @contextmanager
 def prolonged_start(max_iterations: int = PROLONGED_MAX_ITERATIONS) -> Iterator[None]:
     """Within the block a warm-started drive solve (:func:`solve_with_drive`'s ``warm``) may take up to
     ``max_iterations`` SQP iterations per smoothing speed instead of :data:`MAX_ITERATIONS`; the cold
-    path (and any solve not warm-started) keeps :data:`MAX_ITERATIONS`.  For the 2N plan started from
-    the N plan's prolongation, which starts at an optimum of the coarser grid and only has to follow it."""
+    path (and any solve not warm-started) keeps :data:`MAX_ITERATIONS`, and a warm solve that does not
+    converge at one smoothing speed goes on to the next from its last iterate (:data:`_WARM_THROUGH`)
+    before the cold path is tried.  For the 2N plan started from the N plan's prolongation, which starts
+    at an optimum of the coarser grid and only has to follow it."""
     if max_iterations < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
     token = _WARM_MAX_ITERATIONS.set(int(max_iterations))
+    through = _WARM_THROUGH.set(True)
     try:
         yield
     finally:
+        _WARM_THROUGH.reset(through)
         _WARM_MAX_ITERATIONS.reset(token)
 
 
@@ -191,8 +202,8 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
         if trial.converged and rel <= drive.smoothing_tolerance:
             accepted = (omega, exact, joule_exact, rel)
             break
-        if warm and not trial.converged:  # a warm start the SQP cannot finish: the cold path instead
-            break
+        if warm and not trial.converged and not _WARM_THROUGH.get():  # a warm start the SQP cannot finish:
+            break                                                       # the cold path instead
     if accepted is None:  # returned as not converged: the planner writes it and exits 4
         last = steps[-1]
         why = ("the coupled SQP did not converge" if not last["converged"] else

@@ -193,3 +193,47 @@ def test_a_warm_started_drive_stage_says_so_and_prints_no_nan() -> None:
     for r in (res, half):
         bad = [n for n in r.notes if re.search(r"\bnan\b", n, re.IGNORECASE)]
         assert not bad, bad
+
+
+def test_within_the_prolonged_start_a_warm_solve_that_stops_goes_on_to_the_next_speed(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Within prolonged_start (the 2N plan), a warm drive solve that does not converge at the first
+    smoothing speed goes on warm to the next from its last iterate, and the ideal solve (the cold path)
+    does not run; outside it the warm start gives way to the cold path at once, as before."""
+    import numpy as np
+
+    calls: list[tuple[float, float]] = []
+    ideal_calls: list[int] = []
+
+    def fake_banded(problem, load, W0=None, max_iterations=None, **kw):  # type: ignore[no-untyped-def]
+        omega = load.omega
+        calls.append((omega, float(np.asarray(W0).ravel()[0])))
+        ok = omega < 0.005  # the first speed (6.25e-3) stops, the next (3.125e-3) converges
+        z = np.zeros((2, 1))
+        return SimpleNamespace(converged=ok, iterations=3, notes=["x"], energy=SimpleNamespace(joule_J=1.0),
+                               w=np.full((2, 1), 7.0), current=z, dependent_current=None, theta=np.zeros((3, 1)),
+                               dtheta=np.zeros((3, 1)), ddtheta=z)
+
+    monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
+    monkeypatch.setattr(ds, "smooth_drive_load",
+                        lambda load, drive, omega, *a, **k: SimpleNamespace(omega=omega, mechanical=lambda *x: 0.0))
+    monkeypatch.setattr(ds, "exact_model_currents", lambda *a: np.zeros((2, 1)))
+    monkeypatch.setattr(ds, "_joule", lambda *a: 1.0)
+    monkeypatch.setattr(ds, "at_load_point", lambda *a: object())
+    problem = SimpleNamespace(motor=None, step=1.0, name="S")
+    ideal = SimpleNamespace(w=np.zeros((2, 1)), notes=[], energy=SimpleNamespace(joule_J=1.0), lipschitz_bound=0.0,
+                            spectral_radius=0.0)
+
+    def solve_ideal(p, ld):  # type: ignore[no-untyped-def]
+        ideal_calls.append(1)
+        return ideal
+
+    drive = DriveParams()
+    assert ds.continuation_speeds(drive) == [0.00625, 0.003125]
+    with ds.prolonged_start():
+        sol = ds.solve_with_drive(problem, object(), drive, solve_ideal, warm=(np.ones((2, 1)), 0.00625))
+    assert sol.converged and not ideal_calls and calls == [(0.00625, 1.0), (0.003125, 7.0)], calls
+    assert sol.drive_info["warm_start"] and sol.drive_info["smoothing_speed_rad_s"] == 0.003125
+    calls.clear()
+    sol = ds.solve_with_drive(problem, object(), drive, solve_ideal, warm=(np.ones((2, 1)), 0.00625))
+    assert ideal_calls == [1] and calls[0] == (0.00625, 1.0) and calls[1] == (0.00625, 0.0), calls
+    assert not sol.drive_info["warm_start"]
