@@ -19,7 +19,10 @@ nodes then span its own Δt_j.  Also printed: the dash's onset (to place an onse
 (:func:`kamambare.gait.grid.plan_double`): from the previous plan prolonged onto the split grid (each
 interval's current on both halves) at its accepted smoothing speed, instead of cold; e.g.
 ``drive_truth.py I 100 200 400 --prolong --grid '<stage I's derived grid>'`` plans 100 cold (the adaptive
-grid's last level), 200 from it (the planner's N plan) and 400 from 200.
+grid's last level), 200 from it (the planner's N plan) and 400 from 200.  (The planner's own grid check is
+this 2N plan under the packaged default, ``grid_reference = "double"``: ``scripts/grid_table.py`` prints it for
+every stage from a results.json.  This script plans N cold unless ``--prolong`` chains it, so its N plans of the
+swings can differ from the planner's, which start from N/2.)
 """
 
 from __future__ import annotations

@@ -206,9 +206,10 @@ thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque ov
 [drive]              # battery -> H-bridge PWM -> RS-540 -> Tamiya 70103 -> joint (kamambare/mechanics/drive.py)
 # the RS-540 / 70103 drive (no `ideal = true`): its defaults, listed below. `ideal = true` here, or no [drive]
 # section at all, plans with the thesis's lossless drive (regeneration credited through a lossless bridge):
-# examples/ideal-cycle.toml is this file with it (and stage I, IV back on the ideal drive's grid). Under the drive
-# stage I is on its adaptive onset window (its grid key) and IV at N = 400 so that every stage is within the grid
-# tolerance; the cycle then plans ≈ 6-8x slower than with the ideal drive (README, "The drive")
+# examples/ideal-cycle.toml is this file with it (and stage I, IV back on the ideal drive's grid, its grid check at
+# N/2). Under the drive stage I is on its adaptive onset window (its grid key) and IV at N = 400 so that every stage
+# is within the grid tolerance at 2N; the cycle then plans ≈ 6-8x slower than with the ideal drive, and its 2N
+# grid check ≈ 4x more (README, "The drive")
 # efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
 # efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking
 # coulomb_Nm = 0.0               # beta of (4.26) at the joint: the thesis gives no value (the gears' friction is in the efficiencies)
