@@ -157,22 +157,23 @@ def test_adaptive_is_a_scenario_key_and_bad_values_are_exit_2() -> None:
 
 
 def test_an_adaptive_stage_through_the_planner_records_its_grid() -> None:
-    """Stage I of the default cycle (the RS-540 / 70103 drive) at N = 64 (for speed; measured 6.4 s CPU under load
-    before the 2N check): the derived grid is the plan's, its N/2 plan (the last level's) is the one beside the grid
-    check's 2N reference (``half_estimate``), the record and the
+    """Stage I of the default cycle (the RS-540 / 70103 drive) at N = 64 with the N/2 grid check (for speed: the
+    packaged 2N check's extra plan doubles it; measured 6.4 s CPU under load): the derived grid is the plan's, its
+    N/2 plan (the last level's) is the grid check's reference, the record and the
     note say how to plan it by hand.  (At N = 64 the N/2 windows are too coarse to find the onset the
     fine grids converge to: 10.197 J against 9.570 J at N = 200; README, "An adaptive onset window".)"""
     ex = default_scenario()
-    sc = replace(ex, stages=tuple(replace(s, N=64, grid=ADAPTIVE) if s.name == "I" else s for s in ex.stages))
+    sc = replace(ex, optimizer=replace(ex.optimizer, grid_reference="half"),
+                 stages=tuple(replace(s, N=64, grid=ADAPTIVE) if s.name == "I" else s for s in ex.stages))
     ctx, stage, start = stage_with_start(sc, "I")
     res, _ = _plan_stage(ctx, stage, start)
     rec = res.grid_adaptive
     assert rec is not None and not res.grid.uniform and res.grid.to_list() == rec["grid"]
     assert [lv["N"] for lv in rec["levels"]] == [32] * len(rec["levels"]) and len(rec["levels"]) >= 3
     assert rec["levels"][0]["grid"] == "uniform" and rec["levels"][-1]["grid"] == rec["grid"]
-    ge = res.grid_error_estimate  # (the packaged check: the 2N plan; the N/2 plan's figure beside it)
-    assert ge["reference"] == "double" and ge["N_reference"] == 128
-    assert ge["half_estimate"]["N_half"] == 32 and ge["half_estimate"]["joule_half_J"] == rec["levels"][-1]["joule_J"]
+    ge = res.grid_error_estimate  # (the N/2 check: the 2N plan of the packaged one is test_double_grid's)
+    assert ge["reference"] == "half" and ge["N_reference"] == 32
+    assert ge["joule_reference_J"] == rec["levels"][-1]["joule_J"]
     note = next(n for n in res.notes if n.startswith("grid: adaptive"))
     by_hand = note.split("to plan it by hand: grid = ")[1]
     assert TimeGrid.parse(json.loads(by_hand)) == res.grid
