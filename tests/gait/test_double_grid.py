@@ -237,3 +237,34 @@ def test_within_the_prolonged_start_a_warm_solve_that_stops_goes_on_to_the_next_
     sol = ds.solve_with_drive(problem, object(), drive, solve_ideal, warm=(np.ones((2, 1)), 0.00625))
     assert ideal_calls == [1] and calls[0] == (0.00625, 1.0) and calls[1] == (0.00625, 0.0), calls
     assert not sol.drive_info["warm_start"]
+
+
+def test_the_grid_table_prints_the_measured_change_beside_the_estimate(tmp_path, capsys, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """scripts/grid_table.py on a results.json: per stage the N/2 estimate, the signed change to 2N of the
+    reported and of the exact model's loss, both smoothing errors and the bound; exit 1 when a stage is
+    over the tolerance (or has no record), 0 when none is."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "grid_table.py"
+    spec = importlib.util.spec_from_file_location("grid_table", path)
+    gt = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(gt)  # type: ignore[union-attr]
+    rec = {"N": 200, "joule_J": 10.0, "reference": "double", "N_reference": 400, "joule_reference_J": 9.9,
+           "relative_change": 0.1 / 9.9, "tolerance": 0.01, "within_tolerance": True,
+           "exact_model": {"joule_J": 10.01, "joule_reference_J": 9.95, "relative_change": 0.06 / 9.95,
+                           "smoothing_relative_error": 0.001, "smoothing_relative_error_reference": 0.004,
+                           "bound_on_relative_change": 0.0111},
+           "half_estimate": {"N_half": 100, "joule_half_J": 10.005, "relative_change": 0.0005}}
+    doc = {"stages": [{"name": "I", "grid_error_estimate": rec}], "totals": {}}
+    f = tmp_path / "results.json"
+    f.write_text(json.dumps(doc))
+    (row,) = gt.rows(doc)
+    assert row == ["I", "200", "0.050 %", "-1.000 %", "-0.599 %", "0.100 / 0.400 %", "1.110 %", "yes"]
+    monkeypatch.setattr("sys.argv", ["grid_table.py", str(f)])
+    assert gt.main() == 0
+    assert "-1.000 %" in capsys.readouterr().out
+    doc["stages"][0]["grid_error_estimate"]["within_tolerance"] = False
+    f.write_text(json.dumps(doc))
+    assert gt.main() == 1
