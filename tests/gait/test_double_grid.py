@@ -1,7 +1,9 @@
 """The 2N plan under the drive, started from the N plan prolonged onto the split grid
-(kamambare.gait.grid.plan_double): it plans where the cold 2N plan of stage I does not, and it is what
-validates the N/2 estimate (issue 12 item 4: "an error estimate that a test validates against the 2N
-solve").  Measured figures: README, "The drive", *An adaptive onset window* (**2N**)."""
+(kamambare.gait.grid.plan_double): it plans where the cold 2N plan of stage I does not, and it is the
+packaged default's grid check (``grid_reference = "double"``), which replaced the N/2 estimate because
+that estimate does not bound the 2N change under the drive (issue 12 item 4; stage I at N = 40 below:
+0.08 % against 1.5 %).  Measured figures: README, "The drive", *Where it stands* (the whole default:
+``python scripts/grid_table.py --plan DIR``) and *An adaptive onset window* (**2N**)."""
 
 from __future__ import annotations
 
@@ -53,19 +55,6 @@ def test_the_2N_plan_from_the_prolongation_is_within_the_half_estimate(name: str
     assert change <= est, (change, est)
     if name == "III (l=2,4)":
         assert est <= 0.01
-
-
-def test_stage_I_on_its_derived_grid_the_estimate_does_not_bound_the_2N_change() -> None:
-    """Stage I of the packaged default on its derived grid (N = 40 here, to be fast): the 2N plan from
-    the prolongation converges warm, but the loss moves 1.5 % from N to 2N where the N/2 estimate says
-    0.08 %: on stage I the estimate does not predict the 2N change (at the default N = 200: 0.06 %
-    against −0.81 %, README).  Recorded as a test so that a change that makes the estimate bound it,
-    or the 2N plan fail, is seen."""
-    half, res, fine = _three("I", 40, STAGE_I_GRID)
-    assert fine.N == 80 and fine.converged and fine.energy_balance["drive_solve"]["warm_start"]
-    est = abs(joule(res) - joule(half)) / joule(res)
-    change = (joule(fine) - joule(res)) / joule(res)
-    assert est < 0.005 and change < -5 * est, (est, change)  # measured 0.080 %, −1.50 %
 
 
 def test_the_prolonged_start_raises_only_the_warm_solves_iteration_cap(monkeypatch) -> None:  # type: ignore[no-untyped-def]
