@@ -6,8 +6,8 @@ Reads a ``kamambare plan`` results.json (default ``kamambare-out/results.json``;
 runs ``kamambare plan --no-plots --no-replay --out DIR`` on the packaged default and reads its file) and
 prints per stage, from its ``grid_error_estimate`` (``kamambare.gait.grid.check_grid``): N, the N/2
 estimate |E(N) − E(N/2)| / E(N) (``half_estimate``, where the N/2 plan was planned first), the change of
-the reported (smooth drive model's) Joule loss from N to 2N, the exact switching model's change for the
-same two motions, both plans' smoothing errors, the triangle bound |ΔE_x| + s(N) E_x(N) + s(2N) E_x(2N)
+the reported (smooth drive model's) Joule loss from N to 2N, (E(2N) − E(N)) / E(2N), the exact switching
+model's change for the same two motions (likewise), both plans' smoothing errors, the triangle bound |ΔE_x| + s(N) E_x(N) + s(2N) E_x(2N)
 over E(2N) on the reported change, and whether the stage is within ``grid_tolerance``.  Under the packaged
 default (``grid_reference = "double"``) the 2N figures are the 2N plans the planner solved: this is the
 whole-default validation of the N/2 estimate against the 2N solve (README, "The drive", *Where it stands*).
@@ -39,8 +39,9 @@ def rows(results: dict) -> list[list[str]]:
         h = g.get("half_estimate") or {}
         x = g.get("exact_model") or {}
         if g["reference"] == "double":
-            signed = (g["joule_reference_J"] - g["joule_J"]) / g["joule_J"]
-            signed_x = ((x["joule_reference_J"] - x["joule_J"]) / x["joule_J"]) if x else None
+            # signed, over E(2N): the denominator of relative_change (its magnitude)
+            signed = (g["joule_reference_J"] - g["joule_J"]) / g["joule_reference_J"]
+            signed_x = ((x["joule_reference_J"] - x["joule_J"]) / x["joule_reference_J"]) if x else None
             half = h.get("relative_change")
         else:  # (the N/2 plan is the reference: no 2N figure)
             signed = signed_x = None

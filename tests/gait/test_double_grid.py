@@ -250,10 +250,10 @@ def test_the_grid_table_prints_the_measured_change_beside_the_estimate(tmp_path,
     f = tmp_path / "results.json"
     f.write_text(json.dumps(doc))
     (row,) = gt.rows(doc)
-    assert row == ["I", "200", "0.050 %", "-1.000 %", "-0.599 %", "0.100 / 0.400 %", "1.110 %", "yes"]
+    assert row == ["I", "200", "0.050 %", "-1.010 %", "-0.603 %", "0.100 / 0.400 %", "1.110 %", "yes"]
     monkeypatch.setattr("sys.argv", ["grid_table.py", str(f)])
     assert gt.main() == 0
-    assert "-1.000 %" in capsys.readouterr().out
+    assert "-1.010 %" in capsys.readouterr().out
     doc["stages"][0]["grid_error_estimate"]["within_tolerance"] = False
     f.write_text(json.dumps(doc))
     assert gt.main() == 1
