@@ -81,10 +81,12 @@ CONTINUITY_TOL = 1e-9
 def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
     """Whether the grid check's N/2 plan comes first and starts the N plan (:func:`plan_coarse_first`):
     under ``grid_reference = "half"`` with an even N ≥ 4, for a swing, and for every stage under a
-    drive model with either reference (under ``"double"`` the N/2 plan starts the N plan, the N plan
-    the 2N plan, and the N/2 plan's change is recorded beside the measured one) (the N plan's continuation then starts from the N/2 plan at its smoothing speed:
+    drive model (the N plan's continuation then starts from the N/2 plan at its smoothing speed:
     the drive cycle, now the packaged default, --jobs 1, 55.3 -> 40.9 s CPU in the same minutes, every stage's loss
-    within 0.05 % of the N-first order's; README, "The drive")."""
+    within 0.05 % of the N-first order's; README, "The drive").  Under a drive model also with
+    ``"double"`` (the packaged default's): the N/2 plan starts the N plan, the N plan the 2N plan, and the
+    N/2 plan's change is recorded beside the measured one; there N/2 must be a grid of the stage (the
+    scenario checked N and 2N only), else the N plan comes first."""
     opt = ctx.scenario.optimizer
     drive = not is_ideal_drive(ctx.scenario)
     # under a drive also with grid_reference = "double" (the N plan's start; the 2N plan from the N plan)
