@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import os
 import shutil
 import sys
@@ -175,6 +176,14 @@ def _progress_reporter() -> Any:
 #: perf_counter() when :func:`main` was entered (the start of a command's own time)
 _T_MAIN: float | None = None
 
+#: Set by a command that has loaded the planner (``plan``): :func:`run` then ends the process by
+#: ``os._exit`` once the streams are flushed, without the interpreter's teardown — freeing every
+#: module and object one by one (numpy, scipy, Pinocchio's bindings: ≈ 0.1 s CPU, measured) for
+#: nothing, since every file is written and closed, every worker ended, before main returns.
+_FAST_EXIT = False
+#: True in the console script's process (:func:`run`), not where a caller calls :func:`main`
+_AS_SCRIPT = False
+
 
 def _timing_line(timing: dict[str, float]) -> str:
     """The ``KAMAMBARE_TIMING=1`` line: where a plan's time went, in seconds (read by
@@ -188,14 +197,27 @@ def _timing_line(timing: dict[str, float]) -> str:
 def cmd_plan(args: argparse.Namespace) -> int:
     timing: dict[str, float] = {}
     t_import = time.perf_counter()
+    if _AS_SCRIPT and "numpy" not in sys.modules:
+        # OpenBLAS (numpy's and scipy's, one each) started with one thread: every planning process
+        # runs its BLAS on one thread anyway (kamambare.optimise.threads), and the pools the libraries
+        # start as they load cost ≈ 0.1 s of the import (measured: import 0.51 → 0.40 s, medians of 6
+        # interleaved plans under load; results.json the same). A user's own setting is kept.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from ._lazy_imports import defer_numpy_submodules
 
     defer_numpy_submodules()  # numpy.f2py, numpy.testing, ... that scipy's array-API layer touches: on use only
     from . import progress as solver_progress
     from .gait import plan_cycle
-    from .output.results import build_results, write_results
+    from .output.results import StageEncoder, build_results, write_results
     from .parallel import fork_map, worker_count
 
+    global _FAST_EXIT
+    if _AS_SCRIPT:  # (not in a caller's process: a test's garbage would be frozen with the modules)
+        # the modules' objects (numpy, scipy, Pinocchio, the package) moved out of the collector's
+        # generations: its collections during the plan no longer walk them (measured at N = 100, one
+        # process: ≈ 0.10 → 0.03 s of collection), and the forked workers inherit that
+        gc.freeze()
+        _FAST_EXIT = True  # (run(): past here the interpreter's own teardown is only cost)
     t_build = time.perf_counter()
     timing["import"] = t_build - t_import
     out = Path(args.out)
@@ -220,14 +242,16 @@ def cmd_plan(args: argparse.Namespace) -> int:
             raise InputError(f"cannot write --out {out}: {exc.strerror or exc} (in {parent})") from None
         progress(f"planning {len(scenario.stages)} stages from {scenario.source}")
         t_plan = time.perf_counter()
+        # results.json's stage entries encoded as each stage arrives, while the workers plan the others
+        encoder = StageEncoder(scenario)
         with solver_progress.listening(reporter):
-            stages = plan_cycle(scenario, progress, jobs=args.jobs, timing=timing)
+            stages = plan_cycle(scenario, progress, jobs=args.jobs, timing=timing, on_result=encoder.add)
         if reporter is not None:
             reporter.close()
         planning = {"wall_s": time.perf_counter() - t_plan, "jobs": worker_count(len(stages), args.jobs)}
         t_write = time.perf_counter()
-        results = build_results(stages, scenario, planning=planning)
-        write_results(tmp / "results.json", results)
+        results = build_results(stages, scenario, planning=planning, encoder=encoder)
+        write_results(tmp / "results.json", results, encoder)
         (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")
         progress("wrote results.json and scenario.toml")
         # the figures and the replay page are independent: drawn at once on worker processes
@@ -587,9 +611,13 @@ def run() -> None:
     ends by ``os._exit``: CPython remembers a KeyboardInterrupt that passed through C code
     running Python (``PyRun_*``, as extension modules do while they import) and, even when the
     program caught it, kills itself with SIGINT at exit — the status would then be −2, not 130.
+    So does a ``plan`` (:data:`_FAST_EXIT`), to skip the interpreter's teardown.
     """
+    global _AS_SCRIPT
+    _AS_SCRIPT = True
     code = main()
-    if code in (130, 128 + 15, 128 + 1):
+    # (under coverage the teardown writes its data file: the normal exit then)
+    if code in (130, 128 + 15, 128 + 1) or (_FAST_EXIT and "coverage" not in sys.modules):
         with contextlib.suppress(Exception):
             sys.stdout.flush()
             sys.stderr.flush()
