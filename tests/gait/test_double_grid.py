@@ -1,7 +1,9 @@
 """The 2N plan under the drive, started from the N plan prolonged onto the split grid
-(kamambare.gait.grid.plan_double): it plans where the cold 2N plan of stage I does not, and it is what
-validates the N/2 estimate (issue 12 item 4: "an error estimate that a test validates against the 2N
-solve").  Measured figures: README, "The drive", *An adaptive onset window* (**2N**)."""
+(kamambare.gait.grid.plan_double): it plans where the cold 2N plan of stage I does not, and it is the
+packaged default's grid check (``grid_reference = "double"``), which replaced the N/2 estimate because
+that estimate does not bound the 2N change under the drive (issue 12 item 4; stage I at N = 40 below:
+0.08 % against 1.5 %).  Measured figures: README, "The drive", *Where it stands* (the whole default:
+``python scripts/grid_table.py --plan DIR``) and *An adaptive onset window* (**2N**)."""
 
 from __future__ import annotations
 
@@ -55,19 +57,6 @@ def test_the_2N_plan_from_the_prolongation_is_within_the_half_estimate(name: str
         assert est <= 0.01
 
 
-def test_stage_I_on_its_derived_grid_the_estimate_does_not_bound_the_2N_change() -> None:
-    """Stage I of the packaged default on its derived grid (N = 40 here, to be fast): the 2N plan from
-    the prolongation converges warm, but the loss moves 1.5 % from N to 2N where the N/2 estimate says
-    0.08 %: on stage I the estimate does not predict the 2N change (at the default N = 200: 0.06 %
-    against −0.81 %, README).  Recorded as a test so that a change that makes the estimate bound it,
-    or the 2N plan fail, is seen."""
-    half, res, fine = _three("I", 40, STAGE_I_GRID)
-    assert fine.N == 80 and fine.converged and fine.energy_balance["drive_solve"]["warm_start"]
-    est = abs(joule(res) - joule(half)) / joule(res)
-    change = (joule(fine) - joule(res)) / joule(res)
-    assert est < 0.005 and change < -5 * est, (est, change)  # measured 0.080 %, −1.50 %
-
-
 def test_the_prolonged_start_raises_only_the_warm_solves_iteration_cap(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Within prolonged_start a warm drive solve gets PROLONGED_MAX_ITERATIONS; the cold path (the
     ideal solve's continuation) and any warm solve outside it keep MAX_ITERATIONS."""
@@ -114,3 +103,157 @@ def test_the_2N_grid_check_under_the_drive_is_the_prolonged_plan() -> None:
     assert g["reference"] == "double" and g["N_reference"] == 200
     assert g["joule_reference_J"] == pytest.approx(joule(fine), rel=1e-12)
     assert g["relative_change"] == pytest.approx(abs(joule(fine) - joule(res)) / joule(fine), rel=1e-12)
+
+
+def _default_stage(name: str, N: int, grid: TimeGrid = UNIFORM):  # type: ignore[no-untyped-def]
+    """Stage ``name`` of the packaged default with its grid check as packaged (its reference and
+    tolerance), at N on ``grid``."""
+    sc = default_scenario()
+    sc = replace(sc, optimizer=replace(sc.optimizer, N=N, N_swing=None),
+                 stages=tuple(replace(s, N=None, grid=grid) for s in sc.stages))
+    return stage_with_start(sc, name)
+
+
+def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_it() -> None:
+    """Issue 12 item 4 on the packaged default's own check (``[optimizer] grid_reference`` as packaged),
+    planned as the planner plans a stage (planner._plan_stage: N/2 cold, N from it, the check), on stage
+    I's derived grid at N = 40 (where the N/2 change, 0.08 %, is ≈ 1/19 of the change to 2N, −1.5 %):
+
+    * the check's figure is the change of the reported loss to the 2N plan solved outside it (a scenario
+      at 2N, from the N plan's prolongation at its smoothing speed: the 2N plan of the reported plan's
+      optimum); with ``grid_reference = "half"`` (the N/2 estimate) the first assertion fails (0.08 % <
+      1.5 %), and so it does for any estimate below the measured change;
+    * its reference is a converged 2N plan, and it says it is measured, not estimated;
+    * the exact switching model's change is recorded, and the reported change is within the triangle
+      bound |ΔE_x| + s(N) E_x(N) + s(2N) E_x(2N) from it and the two smoothing errors;
+    * the N/2 plan's figure is recorded beside it (``half_estimate``), below the measured change here;
+    * over the 1 % tolerance at N = 40: the stage is refused, and the note says why.
+
+    Recorded, not required: the 2N problem has other optima — the cold 2N plan (the ideal solve and the
+    whole continuation at N = 80) ends 1.7 % below the 2N plan continued from the N plan (measured 9.612
+    against 9.781 J; the cold N = 40 plan 9.751 J against the planner's 9.929 J).  The check measures the
+    grid's effect on the optimum the planner reports, not the distance to another optimum; README,
+    "Where it stands"."""
+    from kamambare.gait.drive_solve import prolonged_start
+    from kamambare.gait.grid import exact_joule, fine_warm_start
+    from kamambare.gait.planner import _plan_stage
+    from kamambare.gait.stage import warm_started
+
+    ctx, stage, start = _default_stage("I", 40, STAGE_I_GRID)
+    res, _ = _plan_stage(ctx, stage, start)
+    g = res.grid_error_estimate
+    fctx, fstage, fstart = _default_stage("I", 80, STAGE_I_GRID)
+    fctx = replace(fctx, scenario=replace(fctx.scenario, optimizer=replace(fctx.scenario.optimizer, grid_check=False)))
+    with warm_started(fine_warm_start(res, fctx.motor.K_m)), prolonged_start():
+        fine, _ = fstage.plan(fctx, fstart)
+    assert fine.N == 80 and fine.converged and fine.energy_balance["drive_solve"]["warm_start"]
+    change = abs(joule(fine) - joule(res)) / joule(fine)
+    assert change > 0.01, change  # (measured 1.5 %: a 2N change the check must see)
+    assert g["relative_change"] >= change * (1 - 1e-9), (g, change)
+    assert g["N_reference"] == 2 * res.N and g["what"].startswith("measured")
+    assert g["joule_reference_J"] == pytest.approx(joule(fine), rel=1e-9)
+    x = g["exact_model"]
+    assert x["joule_reference_J"] == pytest.approx(exact_joule(fine), rel=1e-9)
+    assert x["relative_change"] == pytest.approx(abs(x["joule_J"] - x["joule_reference_J"]) / x["joule_reference_J"])
+    assert g["relative_change"] <= x["bound_on_relative_change"] * (1 + 1e-12)
+    for s in (x["smoothing_relative_error"], x["smoothing_relative_error_reference"]):
+        assert 0 <= s <= ctx.scenario.drive.smoothing_tolerance
+    assert g["half_estimate"]["N_half"] == res.N // 2
+    assert g["half_estimate"]["relative_change"] < 0.2 * g["relative_change"]
+    assert g["within_tolerance"] is False and res.converged is False
+    assert any(n.startswith("grid: the Joule loss moves") for n in res.notes)
+    with warm_started(None):
+        cold, _ = fstage.plan(fctx, fstart)
+    assert cold.converged and not cold.energy_balance["drive_solve"]["warm_start"]
+    assert joule(cold) < 0.99 * joule(fine), (joule(cold), joule(fine))
+
+
+def test_a_warm_started_drive_stage_says_so_and_prints_no_nan() -> None:
+    """The N plan under the drive is warm-started from the N/2 plan (no ideal-drive solve ran): its notes
+    say it started from the warm start, and no note of the planned stage prints a NaN (it wrote
+    "(ideal drive nan J)")."""
+    import re
+
+    ctx, stage, start = _stage("II (l=2)", 100)
+    res, _, half = plan_coarse_first(ctx, stage, start)
+    assert res.energy_balance["drive_solve"]["warm_start"] and not half.energy_balance["drive_solve"]["warm_start"]
+    drive_notes = [n for n in res.notes if n.startswith("drive model: coupled SQP from")]
+    assert drive_notes and "warm start" in drive_notes[-1], res.notes
+    for r in (res, half):
+        bad = [n for n in r.notes if re.search(r"\bnan\b", n, re.IGNORECASE)]
+        assert not bad, bad
+
+
+def test_within_the_prolonged_start_a_warm_solve_that_stops_goes_on_to_the_next_speed(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Within prolonged_start (the 2N plan), a warm drive solve that does not converge at the first
+    smoothing speed goes on warm to the next from its last iterate, and the ideal solve (the cold path)
+    does not run; outside it the warm start gives way to the cold path at once, as before."""
+    import numpy as np
+
+    calls: list[tuple[float, float]] = []
+    ideal_calls: list[int] = []
+
+    def fake_banded(problem, load, W0=None, max_iterations=None, **kw):  # type: ignore[no-untyped-def]
+        omega = load.omega
+        calls.append((omega, float(np.asarray(W0).ravel()[0])))
+        ok = omega < 0.005  # the first speed (6.25e-3) stops, the next (3.125e-3) converges
+        z = np.zeros((2, 1))
+        return SimpleNamespace(converged=ok, iterations=3, notes=["x"], energy=SimpleNamespace(joule_J=1.0),
+                               w=np.full((2, 1), 7.0), current=z, dependent_current=None, theta=np.zeros((3, 1)),
+                               dtheta=np.zeros((3, 1)), ddtheta=z)
+
+    monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
+    monkeypatch.setattr(ds, "smooth_drive_load",
+                        lambda load, drive, omega, *a, **k: SimpleNamespace(omega=omega, mechanical=lambda *x: 0.0))
+    monkeypatch.setattr(ds, "exact_model_currents", lambda *a: np.zeros((2, 1)))
+    monkeypatch.setattr(ds, "_joule", lambda *a: 1.0)
+    monkeypatch.setattr(ds, "at_load_point", lambda *a: object())
+    problem = SimpleNamespace(motor=None, step=1.0, name="S")
+    ideal = SimpleNamespace(w=np.zeros((2, 1)), notes=[], energy=SimpleNamespace(joule_J=1.0), lipschitz_bound=0.0,
+                            spectral_radius=0.0)
+
+    def solve_ideal(p, ld):  # type: ignore[no-untyped-def]
+        ideal_calls.append(1)
+        return ideal
+
+    drive = DriveParams()
+    assert ds.continuation_speeds(drive) == [0.00625, 0.003125]
+    with ds.prolonged_start():
+        sol = ds.solve_with_drive(problem, object(), drive, solve_ideal, warm=(np.ones((2, 1)), 0.00625))
+    assert sol.converged and not ideal_calls and calls == [(0.00625, 1.0), (0.003125, 7.0)], calls
+    assert sol.drive_info["warm_start"] and sol.drive_info["smoothing_speed_rad_s"] == 0.003125
+    calls.clear()
+    sol = ds.solve_with_drive(problem, object(), drive, solve_ideal, warm=(np.ones((2, 1)), 0.00625))
+    assert ideal_calls == [1] and calls[0] == (0.00625, 1.0) and calls[1] == (0.00625, 0.0), calls
+    assert not sol.drive_info["warm_start"]
+
+
+def test_the_grid_table_prints_the_measured_change_beside_the_estimate(tmp_path, capsys, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """scripts/grid_table.py on a results.json: per stage the N/2 estimate, the signed change to 2N of the
+    reported and of the exact model's loss, both smoothing errors and the bound; exit 1 when a stage is
+    over the tolerance (or has no record), 0 when none is."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "grid_table.py"
+    spec = importlib.util.spec_from_file_location("grid_table", path)
+    gt = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(gt)  # type: ignore[union-attr]
+    rec = {"N": 200, "joule_J": 10.0, "reference": "double", "N_reference": 400, "joule_reference_J": 9.9,
+           "relative_change": 0.1 / 9.9, "tolerance": 0.01, "within_tolerance": True,
+           "exact_model": {"joule_J": 10.01, "joule_reference_J": 9.95, "relative_change": 0.06 / 9.95,
+                           "smoothing_relative_error": 0.001, "smoothing_relative_error_reference": 0.004,
+                           "bound_on_relative_change": 0.0111},
+           "half_estimate": {"N_half": 100, "joule_half_J": 10.005, "relative_change": 0.0005}}
+    doc = {"stages": [{"name": "I", "grid_error_estimate": rec}], "totals": {}}
+    f = tmp_path / "results.json"
+    f.write_text(json.dumps(doc))
+    (row,) = gt.rows(doc)
+    assert row == ["I", "200", "0.050 %", "-1.010 %", "-0.603 %", "0.100 / 0.400 %", "1.110 %", "yes"]
+    monkeypatch.setattr("sys.argv", ["grid_table.py", str(f)])
+    assert gt.main() == 0
+    assert "-1.010 %" in capsys.readouterr().out
+    doc["stages"][0]["grid_error_estimate"]["within_tolerance"] = False
+    f.write_text(json.dumps(doc))
+    assert gt.main() == 1
