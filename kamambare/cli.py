@@ -617,12 +617,32 @@ def run() -> None:
     _AS_SCRIPT = True
     code = main()
     # (under coverage the teardown writes its data file: the normal exit then)
-    if code in (130, 128 + 15, 128 + 1) or (_FAST_EXIT and "coverage" not in sys.modules):
+    if code in (130, 128 + 15, 128 + 1):
         with contextlib.suppress(Exception):
             sys.stdout.flush()
             sys.stderr.flush()
         os._exit(code)
+    if _FAST_EXIT and "coverage" not in sys.modules:
+        os._exit(_flushed(code))
     sys.exit(code)
+
+
+def _flushed(code: int) -> int:
+    """``code`` once Python's and C's standard streams are flushed, as the interpreter's own exit
+    would: a flush that fails turns a success into 141 (a closed pipe) or 120 (Python's status for
+    a failed flush at exit: a full disk, a quota), so that ``os._exit`` loses no output unsaid."""
+    import ctypes
+
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:
+        return code or 141
+    except (OSError, ValueError):
+        return code or 120
+    with contextlib.suppress(Exception):  # what C code printed (stdio buffers of the extensions)
+        ctypes.CDLL(None).fflush(None)
+    return code
 
 
 if __name__ == "__main__":

@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 CODE = r"""
@@ -117,5 +119,34 @@ def _blas_threads(tmp_path: Path, preset: str | None) -> list[int]:
 
 
 def test_plan_starts_openblas_with_one_thread_unless_the_user_says_otherwise(tmp_path: Path) -> None:
+    if (os.cpu_count() or 1) < 2:  # (OpenBLAS starts one thread a core: on one core 1 proves nothing)
+        pytest.skip("one CPU: OpenBLAS would start one thread without the setting")
     assert _blas_threads(tmp_path, None) == [1]  # numpy's and scipy's OpenBLAS, both
     assert _blas_threads(tmp_path, "2") == [2]  # (a user's own setting is kept)
+
+
+class _FailingStream:
+    """A stream whose flush fails with ``exc`` (a closed pipe, a full disk)."""
+
+    def __init__(self, exc: BaseException) -> None:
+        self.exc = exc
+
+    def flush(self) -> None:
+        raise self.exc
+
+
+@pytest.mark.parametrize(("exc", "code", "expected"), [
+    (BrokenPipeError(32, "Broken pipe"), 0, 141),
+    (OSError(28, "No space left on device"), 0, 120),
+    (OSError(28, "No space left on device"), 3, 3),  # (a failure's own status is kept)
+    (None, 0, 0),
+])
+def test_the_fast_exit_reports_a_failed_flush(monkeypatch: pytest.MonkeyPatch, exc, code, expected) -> None:
+    """cli._flushed: before os._exit skips the interpreter's exit, a flush that fails is a failure
+    (141 for a closed pipe, 120 as Python's own exit gives), not a silent 0 with the table lost."""
+    import io
+
+    import kamambare.cli as cli
+
+    monkeypatch.setattr(cli.sys, "stdout", _FailingStream(exc) if exc is not None else io.StringIO())
+    assert cli._flushed(code) == expected

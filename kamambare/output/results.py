@@ -206,28 +206,31 @@ class StageEncoder:
     float formatting for a cycle at N = 100–200) then runs while the worker processes still plan,
     not after them.  The document written is byte for byte the one built at the end.
 
-    An entry is used only for the very StageResult it was made from, unchanged in the fields it
-    reads (:meth:`entry` checks the object and its ``t_proc_s``); a stage whose entry could not be
-    built here (a non-finite series) is built at the end, where its error is raised as before."""
+    An entry is used only for the very StageResult it was made from, unchanged since
+    (:meth:`entry` compares the object and :func:`_fingerprint`: its scalars, its notes and its
+    grid record, and its series and records by identity — what the planner or a caller could still
+    change after a stage arrives; a change anywhere else is a mutation of a planned stage, which
+    nothing does); a stage whose entry could not be built here (a non-finite series) is built at the
+    end, where its error is raised as before."""
 
     def __init__(self, scenario: Any, motor: MotorParams | None = None) -> None:
         self.scenario = scenario
         self.motor = scenario.motor_params() if motor is None else motor
-        self._done: dict[int, tuple[StageResult, float, dict[str, Any], str]] = {}  # id(stage) → entry
+        self._done: dict[int, tuple[StageResult, tuple, dict[str, Any], str]] = {}  # id(stage) → entry
         self._texts: dict[int, str] = {}  # id(stage dict) → its JSON text
 
     def add(self, k: int, stage: StageResult) -> None:
         """Build and encode ``stage``'s entry (``k``: its index, unused; the planner's signature)."""
         try:
             d = _stage_entry(stage, self.motor, self.scenario)
-            text = json.dumps(d, allow_nan=False, separators=(",", ":"))
+            text = _dumps(d)
         except (InputError, ValueError):
             return  # (built again, and its error raised, by build_results)
-        self._done[id(stage)] = (stage, float(stage.t_proc_s), d, text)
+        self._done[id(stage)] = (stage, _fingerprint(stage), d, text)
 
     def entry(self, stage: StageResult, motor: MotorParams) -> dict[str, Any]:
         got = self._done.get(id(stage))
-        if got is not None and got[0] is stage and got[1] == float(stage.t_proc_s) and motor is self.motor:
+        if got is not None and got[0] is stage and got[1] == _fingerprint(stage) and motor is self.motor:
             self._texts[id(got[2])] = got[3]
             return got[2]
         return _stage_entry(stage, motor, self.scenario)
@@ -235,6 +238,20 @@ class StageEncoder:
     def text(self, stage_dict: dict[str, Any]) -> str | None:
         """The JSON text of an entry :meth:`entry` returned, or None."""
         return self._texts.get(id(stage_dict))
+
+
+def _fingerprint(stage: StageResult) -> tuple:
+    """What tells a StageResult changed since its entry was made: its scalars, its notes, its grid
+    record (by value), its series and energy records (by identity)."""
+    return (float(stage.t_proc_s), bool(stage.converged), stage.method, stage.iterations, len(stage.notes),
+            stage.notes[-1] if stage.notes else None, repr(getattr(stage, "grid_error_estimate", None)),
+            id(stage.q), id(getattr(stage, "energy_balance", None)), id(getattr(stage, "joints", None)))
+
+
+def _dumps(x: Any) -> str:
+    """results.json's JSON text of ``x``: compact, no NaN (the one encoding, so that entries encoded
+    apart splice into the document byte for byte)."""
+    return json.dumps(x, allow_nan=False, separators=(",", ":"))
 
 
 def _stage_entry(stage: StageResult, motor: MotorParams, scenario: Any) -> dict[str, Any]:
@@ -267,11 +284,7 @@ def build_results(
         motor = encoder.motor
     motor = scenario.motor_params() if motor is None else motor
     battery = Battery() if battery is None else battery
-    if encoder is not None:
-        sd = [encoder.entry(s, motor) for s in stages]
-    else:
-        sd = [_stage_dict(s, motor) for s in stages]
-        _add_swing_targets(sd, scenario)
+    sd = [encoder.entry(s, motor) if encoder is not None else _stage_entry(s, motor, scenario) for s in stages]
     p0 = np.asarray(stages[0].q[0, :3], dtype=float)  # type: ignore[index]
     p1 = np.asarray(stages[-1].q[-1, :3], dtype=float)  # type: ignore[index]
     disp = p1 - p0
@@ -341,17 +354,14 @@ def _encode(results: dict[str, Any], encoder: StageEncoder | None) -> str:
     """The document's JSON text; the stage entries ``encoder`` encoded already spliced in as they
     are (the encoder's output is compositional: a list is ``[`` + its items joined by ``,`` + ``]``,
     so the text is the one of encoding the whole document at once)."""
-    def dump(x: Any) -> str:
-        return json.dumps(x, allow_nan=False, separators=(",", ":"))
-
     stages = results.get("stages")
     texts = None if encoder is None or not isinstance(stages, list) else [encoder.text(d) for d in stages]
     if not texts or any(t is None for t in texts):
-        return dump(results)
-    head = dump({**results, "stages": _STAGES_MARK})
-    mark = dump(_STAGES_MARK)
+        return _dumps(results)
+    head = _dumps({**results, "stages": _STAGES_MARK})
+    mark = _dumps(_STAGES_MARK)
     if head.count(mark) != 1:  # (the mark elsewhere in the document: encode it whole)
-        return dump(results)
+        return _dumps(results)
     return head.replace(mark, "[" + ",".join(texts) + "]")  # type: ignore[arg-type]
 
 

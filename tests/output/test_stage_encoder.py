@@ -55,3 +55,25 @@ def test_a_stage_that_cannot_be_written_still_raises_at_the_end(synthetic_stages
     enc.add(0, bad)  # (swallowed here: the planner's loop is not the place to fail)
     with pytest.raises(InputError, match="non-finite"):
         build_results([bad, synthetic_stages[1]], synthetic_scenario, encoder=enc)
+
+
+@pytest.mark.parametrize("change", ["converged", "note", "grid record"])
+def test_an_entry_is_not_used_for_a_stage_changed_in_place_after_it(synthetic_stages, synthetic_scenario,
+                                                                    tmp_path, change):
+    """A planned stage marked not converged, given a note or a grid record after its entry was
+    made (its t_proc_s unchanged) is built again: the file says what the stage says now."""
+    stages = [replace(s) for s in synthetic_stages]  # (copies: the fixture's stages stay as they are)
+    enc = StageEncoder(synthetic_scenario)
+    for k, s in enumerate(stages):
+        enc.add(k, s)
+    st = stages[1]
+    if change == "converged":
+        st.converged = not st.converged
+    elif change == "note":
+        st.notes = [*st.notes, "grid: not converged in the grid"]
+    else:
+        st.grid_error_estimate = {"N": st.N, "relative_change": 0.5, "within_tolerance": False}
+    got = json.loads(write_results(tmp_path / "enc.json", build_results(stages, synthetic_scenario, encoder=enc),
+                                   enc).read_bytes())
+    assert got == json.loads(_plain(stages, synthetic_scenario, tmp_path))
+    assert got["stages"][1]["converged"] == st.converged
