@@ -571,8 +571,7 @@ def stage_N(spec: Stage, opt: OptimizerSettings) -> int:
 
 
 def stage_grid(spec: Stage, opt: OptimizerSettings) -> TimeGrid | AdaptiveGrid:
-    """The stage's time grid: its own ``grid`` when set, else ``[optimizer] grid`` (uniform by default).
-"""
+    """The stage's time grid: its own ``grid`` when set, else ``[optimizer] grid`` (uniform by default)."""
     g = getattr(spec, "grid", None)
     return g if g is not None else getattr(opt, "grid", UNIFORM)
 
@@ -581,11 +580,16 @@ def _check_stage_grid(stage: Stage, opt: OptimizerSettings, source: str, i: int)
     """Before anything is planned: the stage's grid fits its N and the grid check's
     (:func:`kamambare.optimise.time_grid.check_stage_grid`), as a ScenarioError naming the key."""
     key = f"stages[{i}].grid" if stage.grid is not None else "optimizer.grid"
+    if stage.N is not None:
+        n_key = f"stages[{i}].N"
+    else:
+        n_key = "optimizer.N_swing" if stage.kind == "swing" and opt.N_swing is not None else "optimizer.N"
     try:
         check_stage_grid(stage_grid(stage, opt), stage_N(stage, opt),
-                         opt.grid_reference if opt.grid_check else None, stage=stage.name)
+                         opt.grid_reference if opt.grid_check else None, stage=stage.name, N_key=n_key)
     except InputError as exc:
-        raise ScenarioError(exc.message, file=source, key=key) from None
+        got = n_key if exc.context.get("key") == n_key else key  # (the N's rule names the N's key)
+        raise ScenarioError(exc.message, file=source, key=got) from None
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:

@@ -171,18 +171,23 @@ ADAPTIVE_MIN_N = 16
 
 
 def check_stage_grid(grid: TimeGrid | AdaptiveGrid, N: int, reference: str | None = None,
-                     stage: str | None = None, key: str = "grid") -> None:
-    """A stage's grid against its N, before anything is planned: ``grid = "adaptive"`` needs an even
-    N >= :data:`ADAPTIVE_MIN_N` (it is placed by plans at N/2: :func:`kamambare.gait.grid.adaptive_grid`);
-    a graded grid passes :meth:`TimeGrid.check` at N and at the grid check's second plan's N
-    (``reference`` "half": N/2, "double": 2N, None: no grid check), else that check would fail after
-    the N plan.  InputError naming ``key`` (and the stage, in the adaptive message)."""
+                     stage: str | None = None, key: str = "grid", N_key: str | None = None) -> None:
+    """A stage's grid against its N, before anything is planned: the N/2 check (``reference``
+    "half") needs an even N >= 4 (InputError naming ``N_key``, where the stage's N is set);
+    ``grid = "adaptive"`` needs an even N >= :data:`ADAPTIVE_MIN_N` (it is placed by plans at N/2:
+    :func:`kamambare.gait.grid.adaptive_grid`); a graded grid passes :meth:`TimeGrid.check` at N and
+    at the grid check's second plan's N ("half": N/2, "double": 2N, None: no grid check), else that
+    check would fail after the N plan.  InputError naming ``key`` (and the stage, in the adaptive
+    message)."""
+    where = "" if stage is None else f" (stage {stage!r})"
     if isinstance(grid, AdaptiveGrid):
         if N % 2 or N < ADAPTIVE_MIN_N:
             raise InputError(f"grid = \"adaptive\" plans the stage at N/2 to place its window: it needs an even "
-                             f"N >= {ADAPTIVE_MIN_N}, got N = {N}" + ("" if stage is None else f" (stage {stage!r})"),
+                             f"N >= {ADAPTIVE_MIN_N}, got N = {N}{where}",
                              key=key)
         return
+    if reference == "half" and (N % 2 or N < 4):
+        raise InputError(f"grid_reference = \"half\" needs an even N >= 4, got N = {N}{where}", key=N_key or key)
     if grid.uniform:
         return
     for n in [N] + {"half": [N // 2], "double": [2 * N]}.get(reference or "", []):

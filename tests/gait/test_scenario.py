@@ -257,6 +257,9 @@ def _ideal_with(extra: str, stage: str | None = "I", check: str | None = None) -
     return text
 
 
+HALF_NEEDS = "grid_reference = \"half\" needs an even N >= 4, got N = "
+
+
 @pytest.mark.parametrize("extra, stage, check, key, message", [
     ('grid = "adaptive"\nN = 31', "I", None, "stages[0].grid", ADAPTIVE_NEEDS + "31 (stage 'I')"),
     ('grid = "adaptive"\nN = 14', "I", "off", "stages[0].grid", ADAPTIVE_NEEDS + "14 (stage 'I')"),
@@ -268,6 +271,8 @@ def _ideal_with(extra: str, stage: str | None = "I", check: str | None = None) -
     ("N_swing = 150\ngrid = [[0.9, 0.5], [0.1, 0.5]]", None, None, "optimizer.grid",
      "grid: a piece boundary at interval share 0.5 is not a node of the N = 75 grid" + NODE_HINT),
     ("grid = [[0.5, 1e-9], [0.5, 0.999999999]]", "I", None, "stages[0].grid", "grid: a piece has no interval at N = 200"),
+    ("N = 31", "I", None, "stages[0].N", HALF_NEEDS + "31 (stage 'I')"),  # (before planning it, not after)
+    ("N = 2", "II (l=2)", None, "stages[1].N", HALF_NEEDS + "2 (stage 'II (l=2)')"),
 ])
 def test_a_stage_grid_its_N_cannot_use_is_refused_naming_the_key(extra, stage, check, key, message):
     """A stage's grid against its N (its own, N_swing for a swing, else N) and the grid check's N/2,

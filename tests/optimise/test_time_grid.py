@@ -264,7 +264,11 @@ def test_check_stage_grid_at_N_and_the_grid_check_s_N() -> None:
     with pytest.raises(InputError, match="not a node of the N = 100 grid") as exc:
         check_stage_grid(g, 200, "half", stage="I", key="stages[0].grid")
     assert exc.value.context == {"stage": "I", "key": "stages[0].grid"}
-    check_stage_grid(UNIFORM, 3, "half")
+    check_stage_grid(UNIFORM, 4, "half")
+    check_stage_grid(UNIFORM, 3, "double")
+    with pytest.raises(InputError, match="needs an even N >= 4, got N = 3") as exc:  # (the N/2 plan's N)
+        check_stage_grid(UNIFORM, 3, "half", key="stages[0].grid", N_key="stages[0].N")
+    assert exc.value.context == {"key": "stages[0].N"}
     check_stage_grid(ADAPTIVE, ADAPTIVE_MIN_N)
     for N in (ADAPTIVE_MIN_N - 2, ADAPTIVE_MIN_N + 1):
         with pytest.raises(InputError, match=f"needs an even N >= {ADAPTIVE_MIN_N}, got N = {N} \\(stage 'I'\\)"):
