@@ -644,7 +644,8 @@ class BandedSQP:
                     np.zeros(0, G.indices.dtype), 0, self._bound_cols, LDL_DELTA * scale)
             g_data = np.zeros(0)
         else:
-            self._ldl_with_g = True
+            if ig.size:  # (a row of G held: the full pattern for the rest of the stage)
+                self._ldl_with_g = True
             ldl = self._ldl
             if ldl is None or not ldl.matches(G.indptr, G.indices):
                 scale = float(np.abs(P.diagonal()).max()) or 1.0
@@ -1031,6 +1032,7 @@ class BandedSQP:
         if self._last_active is not None:
             active = self._last_active
             changed_last, far = None, False
+            seen = {_active_key(active)}
             for k in range(max(WARM_STEPS, WARM_STEPS_MAX)):
                 out = self.kkt(data, active, repair=True)
                 if out is None:
@@ -1042,6 +1044,11 @@ class BandedSQP:
                     return (*out[:3], "SOLVED", True)
                 changed = int(np.count_nonzero(out[3][0] != active[0]) + np.count_nonzero(out[3][1] != active[1]))
                 active = out[3]
+                if STOP_ON_CYCLE and _active_key(active) in seen:  # (A → B → A: not closing in; PIQP)
+                    self.warm_repairs += 1
+                    self.cycles += 1
+                    break
+                seen.add(_active_key(active))
                 self.warm_repairs += 1
                 far = far or changed > WARM_CHANGE_MAX * self.n * self.N or (
                     changed_last is not None and changed > changed_last)
@@ -1069,9 +1076,9 @@ class BandedSQP:
                 self.exact_steps += 1
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
-            seen.add(active[0].tobytes() + active[1].tobytes())
+            seen.add(_active_key(active))
             active = out[3]
-            if STOP_ON_CYCLE and active[0].tobytes() + active[1].tobytes() in seen:
+            if STOP_ON_CYCLE and _active_key(active) in seen:
                 # the update returned to a set it has been at: deterministic, it would go round
                 # the same cycle to the end of the budget and PIQP's point be taken; taken now
                 self.cycles += 1
@@ -1321,6 +1328,11 @@ def piqp_active_set(res, data):  # type: ignore[no-untyped-def]
     xu = (res.z_bu > x_u - res.x) & (x_u < INF / 2)
     xl = (res.z_bl > res.x - x_l) & (x_l > -INF / 2) & ~xu
     return up.astype(np.int8) - lo.astype(np.int8), xu.astype(np.int8) - xl.astype(np.int8)
+
+
+def _active_key(active: tuple[np.ndarray, np.ndarray]) -> bytes:
+    """An active set (G's rows held, θ bounds held: two boolean masks) as a key, to see a return."""
+    return active[0].tobytes() + active[1].tobytes()
 
 
 def _complementarity(mg: np.ndarray, mx: np.ndarray, h_l: np.ndarray, h_u: np.ndarray, x_l: np.ndarray,

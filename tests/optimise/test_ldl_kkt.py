@@ -297,3 +297,31 @@ def test_the_kkt_pattern_without_gs_rows_gives_the_same_swing(monkeypatch):
     e0 = np.delete(e, sqp.Aeq.shape[0] + np.flatnonzero(ig == 333))
     assert sqp._ldl_solve(data, np.flatnonzero(ag), ix, e0) is not None
     assert (sqp._ldl.factorisations, sqp._ldl_free.factorisations) == (n_full + 1, n_free)
+
+
+def test_warm_repairs_that_return_to_a_set_seen_go_to_piqp_at_once():
+    """A warm start's repairs that return to an active set already tried (here every repair, made
+    to hand back the set it was given: A → A, the shortest cycle) would spend the whole
+    WARM_STEPS_MAX budget on the same KKT solve — each changed 0 rows, so never "far": the loop
+    stops at the first return and PIQP is called, as the cold repair loop does (STOP_ON_CYCLE).
+    The SQP still converges, on PIQP's points, to the swing's optimum."""
+    from kamambare.optimise.banded_sqp import WARM_STEPS_MAX, BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=100), SwingLoad(2)
+    st, W0, th, dth = cold_start(p)
+    ref = BandedSQP(p, load, st).solve(W0, th[1:], dth[1:])[0]
+    sqp = BandedSQP(p, load, st)
+    orig, calls = sqp.kkt, []
+
+    def kkt_back_to_the_same_set(data, active, repair=False):
+        out = orig(data, active, repair=repair)
+        calls.append(active)
+        return out if out is None or out[3] is None else (*out[:3], active)
+
+    sqp.kkt = kkt_back_to_the_same_set
+    s, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+    stats = sqp.stats()
+    assert converged and stats["cycles"] >= 1
+    n_qp = len(history)
+    assert len(calls) <= 2 * n_qp + 2 < WARM_STEPS_MAX  # (one warm try and one after PIQP a subproblem)
+    assert abs(s.f - ref.f) <= 1e-9 * abs(ref.f)
