@@ -215,7 +215,7 @@ class SwingLegDynamics:
         q, v, a = self._vec(q, "q"), self._vec(v, "v"), self._vec(a, "a")
         dq, dv, da = pin.computeRNEADerivatives(self.model, self.data, q, v, a)
         dq, dv, da = np.array(dq), np.array(dv), np.array(da)
-        da = np.triu(da) + np.triu(da, 1).T  # Pinocchio fills the upper triangle
+        da = loads.mirror_upper(da)  # Pinocchio fills the upper triangle
         if self._dfric_dv is not None:
             dv = dv + self._dfric_dv
         return dq, dv, da
@@ -225,7 +225,7 @@ class SwingLegDynamics:
         """M(θ) (4, 4) [kg m²], symmetric, by CRBA."""
         q = self._vec(q, "q")
         M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        return loads.mirror_upper(M)
 
     def nonlinear_effects(self, q: object, v: object) -> np.ndarray:
         """h(θ, θ̇) = C(θ, θ̇) θ̇ + G(θ) (4,) [N m] (friction not included)."""

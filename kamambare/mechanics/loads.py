@@ -46,7 +46,10 @@ G0 = 9.81
 BATCH_TORQUES_MIN_N = 300
 BATCH_DERIVATIVES_MIN_N = 2000
 BATCH_HESSIAN_MIN_N = 4000
-def mirror_upper(M: np.ndarray) -> np.ndarray: return np.where(np.triu(np.ones(M.shape[-2:], bool)), M, np.swapaxes(M, -1, -2))  # noqa: E704 (…, n, n) from the upper triangle
+def mirror_upper(M: np.ndarray) -> np.ndarray:
+    """(…, n, n) symmetric from its upper triangle: M_ij for i ≤ j, M_ji for i > j (Pinocchio fills
+    only the upper triangle of the mass matrix M = ∂τ/∂θ̈; the strict lower one is left stale)."""
+    return np.where(np.triu(np.ones(M.shape[-2:], bool)), M, np.swapaxes(M, -1, -2))
 
 
 @runtime_checkable
@@ -304,9 +307,7 @@ class RneaLoad(FiniteDifferenceDerivatives):
         rnea_d = pin.computeRNEADerivatives
         for j, (q, v, a) in enumerate(zip(Q, V, A)):
             Dq[j], Dv[j], Da[j] = rnea_d(model, data, q, v, a)
-        up = np.triu(np.ones((nv, nv), bool))
-        Da = np.where(up, Da, Da.transpose(0, 2, 1))  # Pinocchio fills the upper triangle of M
-        return Dq, Dv, Da
+        return Dq, Dv, mirror_upper(Da)
 
     def derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
         """Exact (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ of the active joints: ``computeRNEADerivatives``
@@ -315,9 +316,7 @@ class RneaLoad(FiniteDifferenceDerivatives):
             Q, V, A = self._batch_states(theta, dtheta, ddtheta)
             c = list(self._batch_cols)
             _, Dq, Dv, Da = self._batch.derivatives(Q, V, A, self._batch_cols)
-            M = Da[:, c]
-            up = np.triu(np.ones((self.n, self.n), bool))
-            M = np.where(up, M, M.transpose(0, 2, 1))  # mirrored from the upper triangle, as below
+            M = mirror_upper(Da[:, c])  # (as below)
             return np.ascontiguousarray(Dq[:, c]), np.ascontiguousarray(Dv[:, c]), M
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))

@@ -91,7 +91,7 @@ from ..robot.model import JOINT_NAMES
 from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTrajectory
 from .distribution import e_dual_actions, e_wrenches
 from .dynamics import LoadSeries
-from .loads import DependentSeries
+from .loads import DependentSeries, mirror_upper
 from .rnea_batch import _c3  # (a × b over the leading axis of length 3)
 
 _LOCAL = pin.ReferenceFrame.LOCAL
@@ -1156,7 +1156,7 @@ class SupportLoad:
                 Ms[k] = M
                 dRdq[k] = dq_
                 dRdv[k] = dv_
-            M = np.triu(Ms) + np.triu(Ms, 1).transpose(0, 2, 1)
+            M = mirror_upper(Ms)
             ix = (slice(None), act[:, None], act[None, :])
             out["dgdv_a"] = dgdv[:, :, act]  # (∂γ/∂v vanishes on the locked legs' columns)
             out["dAddv_a"] = -Jinv @ out["dgdv_a"]
