@@ -78,18 +78,24 @@ def test_the_installed_wheel_plans_from_another_directory(installed, tmp_path):
                            cwd=tmp_path, capture_output=True, text=True, env=_clean_env())
     assert where.stdout.startswith(str(installed)), where.stdout + where.stderr  # the wheel's, not the checkout's
 
-    p = _run(installed, tmp_path, "plan", "--out", "out")
+    s = _run(installed, tmp_path, "scenario", "--default")
+    assert s.returncode == 0 and s.stdout == (REPO / "kamambare" / "data" / "default_scenario.toml").read_text()
+
+    # The packaged default, its URDF and drive, without its grid check's 2N plans (the wheel's files are
+    # what is tested here; the check itself: test_cli's full plan of the default, and .ci/run's wheel plan)
+    line = "grid_check = true"
+    assert s.stdout.count(line) == 1
+    (tmp_path / "default-no-grid-check.toml").write_text(s.stdout.replace(line, "grid_check = false"))
+    p = _run(installed, tmp_path, "plan", "--scenario", "default-no-grid-check.toml", "--out", "out")
     assert p.returncode == 0, p.stderr[-3000:]
     out = tmp_path / "out"
     assert (out / "results.json").exists() and (out / "replay.html").stat().st_size > 10_000
     assert len(list((out / "plots").glob("*.png"))) >= 9
+    assert "J moving" in p.stdout and "electrical energy" in p.stdout
 
     c = _run(installed, tmp_path, "urdf", "--check")
     assert c.returncode == 0, c.stderr
     assert str(installed) in c.stderr  # the installed URDF, checked against the installed xacro
-
-    s = _run(installed, tmp_path, "scenario", "--default")
-    assert s.returncode == 0 and s.stdout == (REPO / "kamambare" / "data" / "default_scenario.toml").read_text()
 
     r = _run(installed, tmp_path, "replay", "out")
     assert r.returncode == 0, r.stderr
