@@ -71,6 +71,13 @@ _WARM_MAX_ITERATIONS: ContextVar[int | None] = ContextVar("kamambare_warm_max_it
 #: at 2N, then 46 iterations at 6.25e-3, again "line search failed" at 4.87658 J, then 29 at 3.125e-3)
 #: cost ≈ 17 s CPU under load to reach what ω = 3.125e-3 from that same point reaches.
 _WARM_THROUGH: ContextVar[bool] = ContextVar("kamambare_warm_through", default=False)
+#: within :func:`prolonged_start`: the warm solves' line search evaluates its full step (α = 1) without
+#: the load's derivatives (``trial_derivatives = False`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`).
+#: From the prolonged N plan the full step is rejected: stage I of the packaged default at 2N = 400
+#: backtracks to α = 1/8 … 1/64 in every one of its 317 iterations (5.75 trials each), so the
+#: derivatives computed there were never used — the same iterates, bit for bit, and ≈ 0.06 s CPU
+#: fewer per iteration (a load evaluation with derivatives 0.128 s, without 0.071 s, at N = 400 under load).
+_WARM_TRIAL_DERIVATIVES: ContextVar[bool] = ContextVar("kamambare_warm_trial_derivatives", default=True)
 
 
 @contextmanager
@@ -85,9 +92,11 @@ def prolonged_start(max_iterations: int = PROLONGED_MAX_ITERATIONS) -> Iterator[
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
     token = _WARM_MAX_ITERATIONS.set(int(max_iterations))
     through = _WARM_THROUGH.set(True)
+    trial = _WARM_TRIAL_DERIVATIVES.set(False)
     try:
         yield
     finally:
+        _WARM_TRIAL_DERIVATIVES.reset(trial)
         _WARM_THROUGH.reset(through)
         _WARM_MAX_ITERATIONS.reset(token)
 
@@ -163,7 +172,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
         speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]
         if speeds:
             out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds,
-                                max_iterations=_WARM_MAX_ITERATIONS.get() or MAX_ITERATIONS)
+                                max_iterations=_WARM_MAX_ITERATIONS.get() or MAX_ITERATIONS,
+                                trial_derivatives=_WARM_TRIAL_DERIVATIVES.get())
             if out.converged:
                 return out
     sol = solve(problem, load)
@@ -173,7 +183,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
 
 
 def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: StageSolution | None,
-                  W: np.ndarray, speeds: list[float], max_iterations: int = MAX_ITERATIONS) -> StageSolution:
+                  W: np.ndarray, speeds: list[float], max_iterations: int = MAX_ITERATIONS,
+                  trial_derivatives: bool = True) -> StageSolution:
     """The drive's solves at ``speeds`` from W (:func:`solve_with_drive`); ``ideal`` the ideal
     drive's solution, None when warm-started (its §6.4 figures are then NaN); ``max_iterations``
     per solve (:data:`MAX_ITERATIONS`; :func:`prolonged_start` raises it for a warm start)."""
@@ -189,7 +200,7 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
                                    motor=problem.motor, dt=problem.step)
         # the banded SQP alone: the dense reference's fallback doubled the time and did not settle either
         trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=max_iterations,
-                                     acceptable=ACCEPTABLE)
+                                     acceptable=ACCEPTABLE, trial_derivatives=trial_derivatives)
         exact = exact_model_currents(problem, load, drive, trial)
         joule_exact = _joule(problem, exact)
         joule = float(trial.energy.joule_J)

@@ -1174,11 +1174,18 @@ class BandedSQP:
     # --- the iteration ----------------------------------------------------------------------
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
               max_iterations: int = 60, acceptable: tuple[int, float] | None = None,
-              kkt_tol: float = KKT_TOL) -> tuple[BandedState, list[float], bool, str]:
+              kkt_tol: float = KKT_TOL, trial_derivatives: bool = True,
+              ) -> tuple[BandedState, list[float], bool, str]:
         """``kkt_tol``: the first-order KKT test (:meth:`kkt_error`; off with tol = 0, the step rules' "off",
         or kkt_tol = 0).  ``acceptable = (K, ε)``: also stop, feasible, when the loss f fell by less than K ε f over
         the last K iterations (IPOPT's "acceptable" point; used by the drive model's solves, whose
-        band makes the last digits crawl).  None (the default): the step rules only."""
+        band makes the last digits crawl).  None (the default): the step rules only.
+        ``trial_derivatives``: the line search's first trial (α = 1) is evaluated with the load's
+        derivatives, kept for the next iteration where it is accepted (the default); False: every trial
+        without them, the accepted one's computed at the next iteration (:meth:`local_jacobian`) — the
+        same iterates where the full step is rejected, one load evaluation's derivatives fewer per
+        iteration (opt-in: the drive's 2N plan, whose full steps are rejected,
+        kamambare.gait.drive_solve.prolonged_start)."""
         N, n = self.N, self.n
         self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
                              and getattr(self.load, "weighted_hessian", None) is not None)
@@ -1285,7 +1292,7 @@ class BandedSQP:
             alpha = 1.0
             for k_ls in range(30):
                 trial = trial_point(self.evaluate, s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
-                                    derivatives=(k_ls == 0))
+                                    derivatives=(k_ls == 0 and trial_derivatives))
                 if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
                 if trial is not None and s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
@@ -1361,9 +1368,10 @@ def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_la
 def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray | None = None,
                          tol: float = STEP_TOL, max_iterations: int = 60,
                          stage: BandedStage | None = None,
-                         acceptable: tuple[int, float] | None = None) -> StageSolution:
+                         acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
+                         ) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
-    ``acceptable``: see :meth:`BandedSQP.solve`."""
+    ``acceptable``, ``trial_derivatives``: see :meth:`BandedSQP.solve`."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1374,7 +1382,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     th, dth, _ = stage.trajectory(W0)
     sqp = BandedSQP(problem, load, stage)
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
-                                                  acceptable=acceptable)
+                                                  acceptable=acceptable, trial_derivatives=trial_derivatives)
     sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy

@@ -257,3 +257,92 @@ def test_the_grid_table_prints_the_measured_change_beside_the_estimate(tmp_path,
     doc["stages"][0]["grid_error_estimate"]["within_tolerance"] = False
     f.write_text(json.dumps(doc))
     assert gt.main() == 1
+
+
+def test_within_the_prolonged_start_the_warm_solves_skip_the_full_steps_derivatives(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Within prolonged_start (the 2N plan) a warm drive solve asks the banded SQP not to evaluate the
+    load's derivatives at the line search's full step (``trial_derivatives = False``: from the
+    prolonged N plan it is rejected); the cold path and any solve outside it keep them."""
+    seen: list[bool] = []
+
+    class Fail(Exception):
+        pass
+
+    def fake_banded(problem, load, W0=None, trial_derivatives=True, **kw):  # type: ignore[no-untyped-def]
+        seen.append(trial_derivatives)
+        raise Fail
+
+    monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
+    monkeypatch.setattr(ds, "smooth_drive_load", lambda *a, **k: None)
+    problem = SimpleNamespace(motor=None, step=1.0)
+    ideal = SimpleNamespace(w=None, notes=[], energy=SimpleNamespace(joule_J=1.0))
+    for inside, warm, expect in ((True, True, False), (True, False, True), (False, True, True)):
+        seen.clear()
+        w = (0.0, 1.0) if warm else None
+        if inside:
+            with ds.prolonged_start(), pytest.raises(Fail):
+                ds.solve_with_drive(problem, object(), DriveParams(), lambda p, ld: ideal, warm=w)
+        else:
+            with pytest.raises(Fail):
+                ds.solve_with_drive(problem, object(), DriveParams(), lambda p, ld: ideal, warm=w)
+        assert seen == [expect], (inside, warm, seen)
+
+
+def test_the_banded_sqp_without_the_full_steps_derivatives_reaches_the_same_iterates() -> None:
+    """``trial_derivatives = False``: the same SQP iterates and loss (to round-off) on stage I under the
+    drive model at N = 40 from the T = 0 QPs' start, without the derivative evaluation at each
+    rejected full step (those at the accepted iterates, which the next iteration needs, remain)."""
+    import numpy as np
+
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    ctx, stage, start = _stage("I", 40)
+    got: dict = {}
+    import kamambare.gait.support as support_mod
+
+    real = support_mod._solve
+
+    def spy(problem, load, c):  # type: ignore[no-untyped-def]
+        got.update(problem=problem, load=load)
+        raise RuntimeError("captured")
+
+    support_mod._solve = spy
+    try:
+        with pytest.raises(RuntimeError):
+            stage.plan(ctx, start)
+    finally:
+        support_mod._solve = real
+    problem, inner = got["problem"], got["load"]
+    drive = ctx.scenario.drive
+    smooth = ds.smooth_drive_load(inner, drive, drive.smoothing_start, drive.torque_scale_Nm, hessian="none",
+                                  motor=problem.motor, dt=problem.step)
+    counts = {"derivatives": 0}
+
+    class Counting:
+        def __init__(self, inner):  # type: ignore[no-untyped-def]
+            self.inner = inner
+
+        def __getattr__(self, name):  # type: ignore[no-untyped-def]
+            return getattr(self.inner, name)
+
+        def load(self, *x):  # type: ignore[no-untyped-def]
+            counts["derivatives"] += 1
+            return self.inner.load(*x)
+
+        def derivatives(self, *x):  # type: ignore[no-untyped-def]
+            counts["derivatives"] += 1
+            return self.inner.derivatives(*x)
+
+    out = {}
+    for flag in (True, False):
+        counts["derivatives"] = 0
+        sol = solve_coupled_banded(problem, Counting(smooth), tol=drive.solver_tol, max_iterations=40,
+                                   acceptable=ds.ACCEPTABLE, trial_derivatives=flag)
+        out[flag] = (sol, counts["derivatives"])
+    (a, na), (b, nb) = out[True], out[False]
+    assert a.iterations == b.iterations and a.converged == b.converged
+    assert b.energy.joule_J == pytest.approx(a.energy.joule_J, rel=1e-10)
+    assert np.allclose(a.w, b.w, rtol=0, atol=1e-8)
+    # (the derivative evaluations at the accepted iterates and the solution's are the same in both;
+    # with them at the full step, one more per iteration whose full step was rejected)
+    assert 0 < na - nb <= a.iterations, (na, nb, a.iterations)
