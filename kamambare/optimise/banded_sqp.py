@@ -1188,11 +1188,11 @@ class BandedSQP:
         the last K iterations (IPOPT's "acceptable" point; used by the drive model's solves, whose
         band makes the last digits crawl).  None (the default): the step rules only.
         ``trial_derivatives``: the line search's first trial (α = 1) is evaluated with the load's
-        derivatives, kept for the next iteration where it is accepted (the default); False: every trial
-        without them, the accepted one's computed at the next iteration (:meth:`local_jacobian`) — the
-        same iterates where the full step is rejected, one load evaluation's derivatives fewer per
-        iteration (opt-in: the drive's 2N plan, whose full steps are rejected,
-        kamambare.gait.drive_solve.prolonged_start)."""
+        derivatives, kept for the next iteration where it is accepted (the default); False: only where
+        the last iteration's full step was accepted (not at the first), else without them, the accepted
+        point's computed at the next iteration (:meth:`local_jacobian`) — the same iterates where the
+        full step is rejected, one load evaluation's derivatives fewer per such iteration (opt-in: the
+        drive's 2N plan, whose full steps are rejected, kamambare.gait.drive_solve.prolonged_start)."""
         N, n = self.N, self.n
         self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
                              and getattr(self.load, "weighted_hessian", None) is not None)
@@ -1205,6 +1205,7 @@ class BandedSQP:
         S2 = np.zeros((N, 3 * n, 3 * n)) if secant else None
         last = None  # (z_loc (N, 3n), Jl, i) of the last iterate
         held = None  # (μ_G, μ_x) of the last subproblem when it was solved exactly
+        full_accepted = False  # whether the last iteration took its full step (α = 1)
         for _it in range(max_iterations):
             Jl = self.local_jacobian(s)
             Jd = self.dependent_jacobian(s)
@@ -1299,7 +1300,7 @@ class BandedSQP:
             alpha = 1.0
             for k_ls in range(30):
                 trial = trial_point(self.evaluate, s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
-                                    derivatives=(k_ls == 0 and trial_derivatives))
+                                    derivatives=(k_ls == 0 and (trial_derivatives or full_accepted)))
                 if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
                 if trial is not None and s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
@@ -1313,6 +1314,7 @@ class BandedSQP:
                 if s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
+            full_accepted = alpha == 1.0
             if secant and self._near:
                 self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2)
                 self.models.append(self.model)
