@@ -72,7 +72,8 @@ _WARM_MAX_ITERATIONS: ContextVar[int | None] = ContextVar("kamambare_warm_max_it
 #: cost ≈ 17 s CPU under load to reach what ω = 3.125e-3 from that same point reaches.
 _WARM_THROUGH: ContextVar[bool] = ContextVar("kamambare_warm_through", default=False)
 #: within :func:`prolonged_start`: the warm solves' line search evaluates its full step (α = 1) without
-#: the load's derivatives (``trial_derivatives = False`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`).
+#: the load's derivatives (``trial_derivatives = False`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`;
+#: still with them after an iteration that took its full step).
 #: From the prolonged N plan the full step is rejected: stage I of the packaged default at 2N = 400
 #: backtracks to α = 1/8 … 1/64 in every one of its 317 iterations (5.75 trials each), so the
 #: derivatives computed there were never used — the same iterates, bit for bit, and ≈ 0.06 s CPU
