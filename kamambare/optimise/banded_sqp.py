@@ -1181,11 +1181,18 @@ class BandedSQP:
     # --- the iteration ----------------------------------------------------------------------
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
               max_iterations: int = 60, acceptable: tuple[int, float] | None = None,
-              kkt_tol: float = KKT_TOL) -> tuple[BandedState, list[float], bool, str]:
+              kkt_tol: float = KKT_TOL, trial_derivatives: bool = True,
+              ) -> tuple[BandedState, list[float], bool, str]:
         """``kkt_tol``: the first-order KKT test (:meth:`kkt_error`; off with tol = 0, the step rules' "off",
         or kkt_tol = 0).  ``acceptable = (K, ε)``: also stop, feasible, when the loss f fell by less than K ε f over
         the last K iterations (IPOPT's "acceptable" point; used by the drive model's solves, whose
-        band makes the last digits crawl).  None (the default): the step rules only."""
+        band makes the last digits crawl).  None (the default): the step rules only.
+        ``trial_derivatives``: the line search's first trial (α = 1) is evaluated with the load's
+        derivatives, kept for the next iteration where it is accepted (the default); False: only where
+        the last iteration's full step was accepted (not at the first), else without them, the accepted
+        point's computed at the next iteration (:meth:`local_jacobian`) — the same iterates where the
+        full step is rejected, one load evaluation's derivatives fewer per such iteration (opt-in: the
+        drive's 2N plan, whose full steps are rejected, kamambare.gait.drive_solve.prolonged_start)."""
         N, n = self.N, self.n
         self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
                              and getattr(self.load, "weighted_hessian", None) is not None)
@@ -1198,6 +1205,7 @@ class BandedSQP:
         S2 = np.zeros((N, 3 * n, 3 * n)) if secant else None
         last = None  # (z_loc (N, 3n), Jl, i) of the last iterate
         held = None  # (μ_G, μ_x) of the last subproblem when it was solved exactly
+        full_accepted = False  # whether the last iteration took its full step (α = 1)
         for _it in range(max_iterations):
             Jl = self.local_jacobian(s)
             Jd = self.dependent_jacobian(s)
@@ -1292,7 +1300,7 @@ class BandedSQP:
             alpha = 1.0
             for k_ls in range(30):
                 trial = trial_point(self.evaluate, s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
-                                    derivatives=(k_ls == 0))
+                                    derivatives=(k_ls == 0 and (trial_derivatives or full_accepted)))
                 if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
                 if trial is not None and s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
@@ -1306,6 +1314,7 @@ class BandedSQP:
                 if s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
+            full_accepted = alpha == 1.0
             if secant and self._near:
                 self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2)
                 self.models.append(self.model)
@@ -1373,9 +1382,10 @@ def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_la
 def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray | None = None,
                          tol: float = STEP_TOL, max_iterations: int = 60,
                          stage: BandedStage | None = None,
-                         acceptable: tuple[int, float] | None = None) -> StageSolution:
+                         acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
+                         ) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
-    ``acceptable``: see :meth:`BandedSQP.solve`."""
+    ``acceptable``, ``trial_derivatives``: see :meth:`BandedSQP.solve`."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1386,7 +1396,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     th, dth, _ = stage.trajectory(W0)
     sqp = BandedSQP(problem, load, stage)
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
-                                                  acceptable=acceptable)
+                                                  acceptable=acceptable, trial_derivatives=trial_derivatives)
     sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy
