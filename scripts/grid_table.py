@@ -34,7 +34,7 @@ def rows(results: dict) -> list[list[str]]:
     for s in results["stages"]:
         g = s.get("grid_error_estimate")
         if not g:
-            out.append([s["name"], "—", "no grid_error_estimate", "", "", "", "", "", "no"])
+            out.append([s["name"], "—", "no grid_error_estimate", "", "", "", "", "NO"])  # (one cell a HEAD column)
             continue
         h = g.get("half_estimate") or {}
         x = g.get("exact_model") or {}

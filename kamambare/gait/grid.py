@@ -69,7 +69,7 @@ import numpy as np
 
 from ..errors import InfeasibleError, InputError, NotConvergedError
 from ..optimise.stage_result import StageResult
-from ..optimise.time_grid import ADAPTIVE_MIN_N, UNIFORM, AdaptiveGrid, TimeGrid
+from ..optimise.time_grid import ADAPTIVE, UNIFORM, AdaptiveGrid, TimeGrid, check_stage_grid
 from .drive_solve import is_ideal_drive, prolonged_start
 from .stage import WarmStart, stage_grid, stage_N, warm_started
 
@@ -132,10 +132,16 @@ def _optimised_currents(res: StageResult, K_m: float) -> dict[str, np.ndarray]:
     return {js.name: js.u / K_m for js in res.joints if js.role == "independent"}
 
 
+def _drive_record(res: StageResult) -> dict[str, Any] | None:
+    """The drive solve's record of a plan (``energy_balance["drive_solve"]``, its smoothing
+    continuation's), or None with the ideal drive."""
+    drive = (res.energy_balance or {}).get("drive_solve") or {}
+    return drive if drive.get("continuation") else None
+
+
 def _drive_omega(res: StageResult) -> float | None:
     """The smoothing speed [rad/s] a plan under a drive model was accepted at (None: the ideal drive)."""
-    drive = (res.energy_balance or {}).get("drive_solve") or {}
-    omega = drive.get("smoothing_speed_rad_s") if drive.get("continuation") else None
+    omega = (_drive_record(res) or {}).get("smoothing_speed_rad_s")
     return None if omega is None else float(omega)
 
 
@@ -205,17 +211,15 @@ def exact_joule(res: StageResult) -> float | None:
     """The exact switching drive model's Joule loss [J] of the plan's motion (the robot's number:
     :func:`kamambare.gait.drive_solve.exact_model_currents`, on the basis of :func:`joule`), or None
     with the ideal drive (no smoothing: :func:`joule` is the model's own)."""
-    drive = (res.energy_balance or {}).get("drive_solve") or {}
-    if not drive.get("continuation"):
-        return None
-    return float(drive["exact_model_joule_J"])
+    drive = _drive_record(res)
+    return None if drive is None else float(drive["exact_model_joule_J"])
 
 
 def smoothing_error(res: StageResult) -> float:
     """|smooth − exact| / exact of the plan's Joule loss (0 with the ideal drive): the drive's
     smoothing error, at most ``drive.smoothing_tolerance`` on an accepted plan."""
-    drive = (res.energy_balance or {}).get("drive_solve") or {}
-    return float(drive.get("smoothing_relative_error", 0.0)) if drive.get("continuation") else 0.0
+    drive = _drive_record(res)
+    return 0.0 if drive is None else float(drive.get("smoothing_relative_error", 0.0))
 
 
 def _rel(a: float, b: float) -> float:
@@ -297,9 +301,11 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
         res.grid_error_estimate.update({"N_fine": other.N, "joule_fine_J": e_o})
     if not ok:
         res.converged = False
-        which = (f"{100 * rel:.3g} %" if "exact_model" not in record else
-                 f"{100 * rel:.3g} % (the exact switching model's {100 * record['exact_model']['relative_change']:.3g} %)")
-        res.notes.append(f"grid: the Joule loss moves {which} between N = {min(res.N, other.N)} and "
+        over = [f"the Joule loss moves {100 * rel:.3g} %"] if rel > opt.grid_tolerance else []
+        if "exact_model" in record and record["exact_model"]["relative_change"] > opt.grid_tolerance:
+            over.append(f"the exact switching model's loss moves {100 * record['exact_model']['relative_change']:.3g} %"
+                        + ("" if over else f" (the reported one {100 * rel:.3g} %)"))
+        res.notes.append(f"grid: {' and '.join(over)} between N = {min(res.N, other.N)} and "
                          f"{max(res.N, other.N)} (> grid_tolerance {100 * opt.grid_tolerance:.3g} %): "
                          "not converged in the grid")
     return res
@@ -392,8 +398,7 @@ def onset_window(switch: dict[str, Any], width: float, N: int) -> tuple[TimeGrid
     split equally between the pieces before and after it (all to one where the window touches an end).
     Every boundary is a whole number of N/2's intervals (a share of k / (N/2)), so a node of N/2, N and
     2N.  Returns (the grid, the window (start, end) as fractions of t_f)."""
-    if N % 2 or N < ADAPTIVE_MIN_N:
-        raise InputError(f"grid = \"adaptive\" needs an even N >= {ADAPTIVE_MIN_N}, got {N}", key="grid")
+    check_stage_grid(ADAPTIVE, N)  # (the one rule: an even N >= ADAPTIVE_MIN_N)
     if not 0 < width < 1:
         raise InputError(f"the adaptive window's width must be within (0, 1) of t_f, got {width!r}", key="grid")
     s = float(switch["fraction_of_t_f"])
@@ -482,9 +487,10 @@ def adaptive_grid(ctx: Any, stage: Any, start: Any) -> tuple[Any, StageResult, d
     and a note that says how to plan it by hand."""
     opt = ctx.scenario.optimizer
     N = stage_N(stage.spec, opt)
-    if N % 2 or N < ADAPTIVE_MIN_N:
-        raise InputError(f"grid = \"adaptive\" needs an even N >= {ADAPTIVE_MIN_N}, got N = {N}",
-                         stage=stage.spec.name, key="grid")
+    try:
+        check_stage_grid(ADAPTIVE, N, stage=stage.spec.name)  # (as at parse time; N_scale may have moved N)
+    except InputError as exc:
+        raise exc.within(stage=stage.spec.name) from None
     half = _scaled(ctx, 0.5)
 
     def plan(grid: TimeGrid) -> StageResult:

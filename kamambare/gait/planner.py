@@ -161,14 +161,17 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     (unreachable targets, limits no t_f meets), NotConvergedError.
     """
     t0 = time.perf_counter()
-    ctx = WalkContext.from_scenario(scenario)
-    stages = build_walk(scenario)
-    starts = [initial_state(ctx)]
-    for stage in stages[:-1]:
-        try:
-            starts.append(stage.end_state(ctx, starts[-1]))
-        except KamambareError as exc:
-            raise exc.within(stage=stage.spec.name)
+    # (on one BLAS thread as the stages are: the start states are the same floats whoever calls —
+    # the console script, which starts OpenBLAS on one thread, or a caller of main() or of this)
+    with single_thread_blas():
+        ctx = WalkContext.from_scenario(scenario)
+        stages = build_walk(scenario)
+        starts = [initial_state(ctx)]
+        for stage in stages[:-1]:
+            try:
+                starts.append(stage.end_state(ctx, starts[-1]))
+            except KamambareError as exc:
+                raise exc.within(stage=stage.spec.name)
     n = len(stages)
     jobs = worker_count(n, jobs)
     results: list[StageResult | None] = [None] * n

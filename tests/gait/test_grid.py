@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -442,3 +443,54 @@ def test_under_a_drive_every_stage_is_planned_half_first_and_the_fine_start_carr
     ws = fine_warm_start(ref, 0.5)
     assert ws.drive_omega == 0.00625
     np.testing.assert_allclose(ws.W["a"], [2.0, 2.0, 4.0, 4.0], rtol=0, atol=0)
+
+
+def _fake_plan(N: int, joule_J: float, exact_J: float, smoothing: float) -> SimpleNamespace:
+    """A planned stage as check_grid reads it: N, method, its moving motors' Joule loss and the drive
+    solve's record (the exact switching model's loss of its motion, its smoothing error)."""
+    return SimpleNamespace(N=N, name="I", method="coupled-sqp", fixed_point_joule_energy_J=None, converged=True,
+                           notes=[], grid_error_estimate=None,
+                           energy_balance={"stage": {"joule_J": joule_J},
+                                           "drive_solve": {"continuation": [{}], "exact_model_joule_J": exact_J,
+                                                           "smoothing_relative_error": smoothing}})
+
+
+@pytest.mark.parametrize(("exact_coarse", "converged"), [(10.12, False), (10.06, True)])
+def test_under_a_drive_the_exact_models_change_alone_can_refuse_a_stage(exact_coarse, converged) -> None:
+    """check_grid under a drive: the reported (smooth) loss moves 0.5 % from N/2 to N, within the 1 %;
+    the exact switching model's loss of the same motions moves 1.2 % (refused: not converged, and the
+    note names the exact model's figure as the one over) or 0.6 % (accepted).  Without the exact
+    model's test the first case passes as converged."""
+    ctx = SimpleNamespace(scenario=SimpleNamespace(optimizer=SimpleNamespace(grid_reference="half",
+                                                                              grid_tolerance=0.01)))
+    res = _fake_plan(200, 10.0, 10.0, 0.0)
+    coarse = _fake_plan(100, 10.05, exact_coarse, 0.0)
+    check_grid(ctx, None, None, res, other=coarse)
+    g = res.grid_error_estimate
+    assert g["relative_change"] == pytest.approx(0.005) and g["N_reference"] == 100
+    assert g["exact_model"]["relative_change"] == pytest.approx(exact_coarse / 10.0 - 1.0)
+    assert g["within_tolerance"] is converged and res.converged is converged
+    if not converged:
+        (note,) = res.notes
+        assert "the exact switching model's loss moves 1.2 %" in note and "(the reported one 0.5 %)" in note
+
+
+@pytest.mark.parametrize(("grid", "first"), [
+    (None, True),  # uniform: N/2 = 100 is a grid of the stage
+    ([[0.9, 0.5], [0.1, 0.5]], True),  # 100 of 200 intervals: a node of N/2's grid too
+    ([[0.9, 0.335], [0.1, 0.665]], False),  # 67 of 200: a node of N's and 2N's grids, not of N/2's
+])
+def test_under_the_drive_with_the_2N_check_the_half_plan_comes_first_only_where_it_fits(grid, first) -> None:
+    """planner._coarse_first under the packaged default (a drive, grid_reference = "double"): the N/2
+    plan starts the N plan where N/2 is a grid of the stage; the scenario checks a graded grid at N
+    and 2N only, so one whose boundary is no node of N/2's grid plans N first (else the N/2 plan would
+    fail to build after parsing accepted the scenario)."""
+    from kamambare.gait import planner
+    from kamambare.gait.scenario import default_scenario
+    from kamambare.optimise.time_grid import TimeGrid
+
+    sc = default_scenario()
+    assert sc.optimizer.grid_reference == "double" and sc.optimizer.grid_check
+    stage = next(s for s in planner.build_walk(sc) if s.spec.name == "II (l=2)")
+    spec = replace(stage.spec, N=200, grid=None if grid is None else TimeGrid.parse(grid))
+    assert planner._coarse_first(SimpleNamespace(scenario=sc), replace(stage, spec=spec)) is first
