@@ -7,6 +7,7 @@ that estimate does not bound the 2N change under the drive (issue 12 item 4; sta
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -57,34 +58,35 @@ def test_the_2N_plan_from_the_prolongation_is_within_the_half_estimate(name: str
         assert est <= 0.01
 
 
-def test_the_prolonged_start_raises_only_the_warm_solves_iteration_cap(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """Within prolonged_start a warm drive solve gets PROLONGED_MAX_ITERATIONS; the cold path (the
-    ideal solve's continuation) and any warm solve outside it keep MAX_ITERATIONS."""
-    seen: list[int] = []
+def _banded_sqp_gets(monkeypatch, name: str, default: object, inside: bool, warm: bool) -> object:  # type: ignore[no-untyped-def]
+    """What solve_with_drive hands the banded SQP as its argument ``name`` (``default`` where it is not
+    given), within prolonged_start or not, from a warm start or cold: a fake SQP records it and ends
+    the solve."""
+    seen: list[object] = []
 
     class Fail(Exception):
         pass
 
-    def fake_banded(problem, load, W0=None, max_iterations=None, **kw):  # type: ignore[no-untyped-def]
-        seen.append(max_iterations)
+    def fake_banded(problem, load, W0=None, **kw):  # type: ignore[no-untyped-def]
+        seen.append(kw.get(name, default))
         raise Fail
 
     monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
     monkeypatch.setattr(ds, "smooth_drive_load", lambda *a, **k: None)
     problem = SimpleNamespace(motor=None, step=1.0)
     ideal = SimpleNamespace(w=None, notes=[], energy=SimpleNamespace(joule_J=1.0))
-    for ctxm, warm, expect in ((ds.prolonged_start(), True, ds.PROLONGED_MAX_ITERATIONS),
-                               (ds.prolonged_start(), False, ds.MAX_ITERATIONS),
-                               (None, True, ds.MAX_ITERATIONS)):
-        seen.clear()
-        w = (0.0, 1.0) if warm else None
-        if ctxm is None:
-            with pytest.raises(Fail):
-                ds.solve_with_drive(problem, object(), DriveParams(), lambda p, ld: ideal, warm=w)
-        else:
-            with ctxm, pytest.raises(Fail):
-                ds.solve_with_drive(problem, object(), DriveParams(), lambda p, ld: ideal, warm=w)
-        assert seen == [expect], (warm, seen)
+    with ds.prolonged_start() if inside else contextlib.nullcontext(), pytest.raises(Fail):
+        ds.solve_with_drive(problem, object(), DriveParams(), lambda p, ld: ideal, warm=(0.0, 1.0) if warm else None)
+    assert len(seen) == 1, seen
+    return seen[0]
+
+
+def test_the_prolonged_start_raises_only_the_warm_solves_iteration_cap(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Within prolonged_start a warm drive solve gets PROLONGED_MAX_ITERATIONS; the cold path (the
+    ideal solve's continuation) and any warm solve outside it keep MAX_ITERATIONS."""
+    for inside, warm, expect in ((True, True, ds.PROLONGED_MAX_ITERATIONS), (True, False, ds.MAX_ITERATIONS),
+                                 (False, True, ds.MAX_ITERATIONS)):
+        assert _banded_sqp_gets(monkeypatch, "max_iterations", None, inside, warm) == expect, (inside, warm)
     assert ds.PROLONGED_MAX_ITERATIONS > ds.MAX_ITERATIONS
     with pytest.raises(ValueError), ds.prolonged_start(0):
         pass
@@ -263,29 +265,8 @@ def test_within_the_prolonged_start_the_warm_solves_skip_the_full_steps_derivati
     """Within prolonged_start (the 2N plan) a warm drive solve asks the banded SQP not to evaluate the
     load's derivatives at the line search's full step (``trial_derivatives = False``: from the
     prolonged N plan it is rejected); the cold path and any solve outside it keep them."""
-    seen: list[bool] = []
-
-    class Fail(Exception):
-        pass
-
-    def fake_banded(problem, load, W0=None, trial_derivatives=True, **kw):  # type: ignore[no-untyped-def]
-        seen.append(trial_derivatives)
-        raise Fail
-
-    monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
-    monkeypatch.setattr(ds, "smooth_drive_load", lambda *a, **k: None)
-    problem = SimpleNamespace(motor=None, step=1.0)
-    ideal = SimpleNamespace(w=None, notes=[], energy=SimpleNamespace(joule_J=1.0))
     for inside, warm, expect in ((True, True, False), (True, False, True), (False, True, True)):
-        seen.clear()
-        w = (0.0, 1.0) if warm else None
-        if inside:
-            with ds.prolonged_start(), pytest.raises(Fail):
-                ds.solve_with_drive(problem, object(), DriveParams(), lambda p, ld: ideal, warm=w)
-        else:
-            with pytest.raises(Fail):
-                ds.solve_with_drive(problem, object(), DriveParams(), lambda p, ld: ideal, warm=w)
-        assert seen == [expect], (inside, warm, seen)
+        assert _banded_sqp_gets(monkeypatch, "trial_derivatives", True, inside, warm) is expect, (inside, warm)
 
 
 def test_the_banded_sqp_without_the_full_steps_derivatives_reaches_the_same_iterates() -> None:
