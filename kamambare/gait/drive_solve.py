@@ -63,22 +63,23 @@ CONTINUATION_FACTOR = 2.0
 #: solve fails too; it is accepted after 317 (README, "The drive", *An adaptive onset window*).
 PROLONGED_MAX_ITERATIONS = 450
 
-_WARM_MAX_ITERATIONS: ContextVar[int | None] = ContextVar("kamambare_warm_max_iterations", default=None)
-#: within :func:`prolonged_start`: a warm solve that does not converge at a smoothing speed goes on to the
-#: next (narrower) one from its last iterate, warm, instead of the cold path at once (the cold path
-#: runs where none ends accepted).  The packaged default's III (l=2,4) at 2N = 400: its warm solve at the
-#: N plan's ω = 6.25e-3 rad/s stops ("line search failed", 4.87658 J) and the cold path (the ideal solve
-#: at 2N, then 46 iterations at 6.25e-3, again "line search failed" at 4.87658 J, then 29 at 3.125e-3)
-#: cost ≈ 17 s CPU under load to reach what ω = 3.125e-3 from that same point reaches.
-_WARM_THROUGH: ContextVar[bool] = ContextVar("kamambare_warm_through", default=False)
-#: within :func:`prolonged_start`: the warm solves' line search evaluates its full step (α = 1) without
-#: the load's derivatives (``trial_derivatives = False`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`;
-#: still with them after an iteration that took its full step).
-#: From the prolonged N plan the full step is rejected: stage I of the packaged default at 2N = 400
-#: backtracks to α = 1/8 … 1/64 in every one of its 317 iterations (5.75 trials each), so the
-#: derivatives computed there were never used — the same iterates, bit for bit, and ≈ 0.06 s CPU
-#: fewer per iteration (a load evaluation with derivatives 0.128 s, without 0.071 s, at N = 400 under load).
-_WARM_TRIAL_DERIVATIVES: ContextVar[bool] = ContextVar("kamambare_warm_trial_derivatives", default=True)
+#: Within :func:`prolonged_start`: the SQP iterations a warm solve may take per smoothing speed
+#: (None outside it).  Inside it, too:
+#:
+#: * a warm solve that does not converge at a smoothing speed goes on to the next (narrower) one from
+#:   its last iterate, warm, instead of the cold path at once (the cold path runs where none ends
+#:   accepted).  The packaged default's III (l=2,4) at 2N = 400: its warm solve at the N plan's
+#:   ω = 6.25e-3 rad/s stops ("line search failed", 4.87658 J) and the cold path (the ideal solve at
+#:   2N, then 46 iterations at 6.25e-3, again "line search failed" at 4.87658 J, then 29 at 3.125e-3)
+#:   cost ≈ 17 s CPU under load to reach what ω = 3.125e-3 from that same point reaches;
+#: * the warm solves' line search evaluates its full step (α = 1) without the load's derivatives
+#:   (``trial_derivatives = False`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`; still
+#:   with them after an iteration that took its full step).  From the prolonged N plan the full step
+#:   is rejected: stage I of the packaged default at 2N = 400 backtracks to α = 1/8 … 1/64 in every one
+#:   of its 317 iterations (5.75 trials each), so the derivatives computed there were never used — the
+#:   same iterates, bit for bit, and ≈ 0.06 s CPU fewer per iteration (a load evaluation with
+#:   derivatives 0.128 s, without 0.071 s, at N = 400 under load).
+_PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterations", default=None)
 
 
 @contextmanager
@@ -86,20 +87,16 @@ def prolonged_start(max_iterations: int = PROLONGED_MAX_ITERATIONS) -> Iterator[
     """Within the block a warm-started drive solve (:func:`solve_with_drive`'s ``warm``) may take up to
     ``max_iterations`` SQP iterations per smoothing speed instead of :data:`MAX_ITERATIONS`; the cold
     path (and any solve not warm-started) keeps :data:`MAX_ITERATIONS`, and a warm solve that does not
-    converge at one smoothing speed goes on to the next from its last iterate (:data:`_WARM_THROUGH`)
+    converge at one smoothing speed goes on to the next from its last iterate (:data:`_PROLONGED`)
     before the cold path is tried.  For the 2N plan started from the N plan's prolongation, which starts
     at an optimum of the coarser grid and only has to follow it."""
     if max_iterations < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
-    token = _WARM_MAX_ITERATIONS.set(int(max_iterations))
-    through = _WARM_THROUGH.set(True)
-    trial = _WARM_TRIAL_DERIVATIVES.set(False)
+    token = _PROLONGED.set(int(max_iterations))
     try:
         yield
     finally:
-        _WARM_TRIAL_DERIVATIVES.reset(trial)
-        _WARM_THROUGH.reset(through)
-        _WARM_MAX_ITERATIONS.reset(token)
+        _PROLONGED.reset(token)
 
 
 def is_ideal_drive(scenario: object) -> bool:
@@ -173,8 +170,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
         speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]
         if speeds:
             out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds,
-                                max_iterations=_WARM_MAX_ITERATIONS.get() or MAX_ITERATIONS,
-                                trial_derivatives=_WARM_TRIAL_DERIVATIVES.get())
+                                max_iterations=_PROLONGED.get() or MAX_ITERATIONS,
+                                trial_derivatives=_PROLONGED.get() is None)
             if out.converged:
                 return out
     sol = solve(problem, load)
@@ -214,7 +211,7 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
         if trial.converged and rel <= drive.smoothing_tolerance:
             accepted = (omega, exact, joule_exact, rel)
             break
-        if warm and not trial.converged and not _WARM_THROUGH.get():  # a warm start the SQP cannot finish:
+        if warm and not trial.converged and _PROLONGED.get() is None:  # a warm start the SQP cannot finish:
             break                                                       # the cold path instead
     if accepted is None:  # returned as not converged: the planner writes it and exits 4
         last = steps[-1]
