@@ -733,8 +733,7 @@ class SupportLoad:
             Msp[k] = M
             dRdqp[k] = dq_
             dRdvp[k] = dv_
-        lo = np.tril_indices(nvp, -1)
-        Msp[:, lo[0], lo[1]] = Msp[:, lo[1], lo[0]]  # Pinocchio fills M's upper triangle
+        Msp = mirror_upper(Msp)  # Pinocchio fills M's upper triangle
         if red is None:  # the active rows and columns (what the chain rule reads)
             ix = (slice(None), act[:, None], act[None, :])
             Msp, dRdqp, dRdvp = Msp[ix], dRdqp[ix], dRdvp[ix]

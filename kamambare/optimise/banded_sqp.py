@@ -269,8 +269,6 @@ class BandedSQP:
         self._Aeq_csr = self.Aeq.tocsr()
         self._Aeq_csr.sort_indices()
         self._csr_cache: tuple | None = None  # (G, G as CSR, P) of the subproblem being solved
-        self._AeqT = self.Aeq.T.tocsr()  # Aᵀ (the residuals' products: scipy's .T builds a new matrix a call)
-        self._GT: tuple | None = None  # (G, Gᵀ as CSR) of the subproblem being solved
         self._AAt_lu = None  # A Aᵀ's LU (kkt_error_held), at its first use
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
@@ -520,7 +518,7 @@ class BandedSQP:
         ar, ac, av = self._AtA_coo
         if self.B_pattern.holds(P):  # (every P of the SQP: the fixed pattern's CSC, no conversion)
             Pa = self.aug_pattern.csc(np.concatenate([P.data, rho * av]))
-            qa = q - rho * matvec(self._AeqT, beq) if rho else q
+            qa = q - rho * rmatvec(self.Aeq, beq) if rho else q
             return (Pa, qa, *data[2:])
         Pc = P.tocoo()
         Pa = sp.csc_matrix((np.concatenate([Pc.data, rho * av]),
@@ -826,15 +824,9 @@ class BandedSQP:
         lg, lx = sol[nz + neq:nz + neq + ig.size], sol[nz + neq + ig.size:]
         mg = np.zeros(G.shape[0])
         mg[ig] = lg
-        r_d = -q - matvec(P, d) - matvec(self._AeqT, lam_eq) - matvec(self._G_transposed(G), mg)
+        r_d = -q - matvec(P, d) - rmatvec(self.Aeq, lam_eq) - rmatvec(G, mg)
         r_d[ix] -= lx
         return np.concatenate([r_d, e - np.concatenate([matvec(self.Aeq, d), matvec(G, d)[ig], d[ix]])])
-
-    def _G_transposed(self, G):  # type: ignore[no-untyped-def]
-        """Gᵀ (CSR), formed once per subproblem's G (the residuals are taken ≈ 30 times a solve)."""
-        if self._GT is None or self._GT[0] is not G:
-            self._GT = (G, G.T.tocsr())
-        return self._GT[1]
 
     def _refine(self, data, sol, ig, ix, e, steps: int = REFINE_STEPS,  # type: ignore[no-untyped-def]
                 tol: float = 1e-15):
@@ -916,7 +908,7 @@ class BandedSQP:
         mg[ig] = sol[nz + neq:nz + neq + ig.size]
         mx = np.zeros(nz)
         mx[ix] = sol[nz + neq + ig.size:]
-        r = matvec(P, d) + q + matvec(self._AeqT, sol[nz:nz + neq]) + matvec(self._G_transposed(G), mg) + mx
+        r = matvec(P, d) + q + rmatvec(self.Aeq, sol[nz:nz + neq]) + rmatvec(G, mg) + mx
         if float(np.abs(r).max()) > 1e-8 * (1.0 + float(np.abs(q).max())):
             return False
         e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
@@ -1044,12 +1036,11 @@ class BandedSQP:
                     return (*out[:3], "SOLVED", True)
                 changed = int(np.count_nonzero(out[3][0] != active[0]) + np.count_nonzero(out[3][1] != active[1]))
                 active = out[3]
+                self.warm_repairs += 1
                 if STOP_ON_CYCLE and _active_key(active) in seen:  # (A → B → A: not closing in; PIQP)
-                    self.warm_repairs += 1
                     self.cycles += 1
                     break
                 seen.add(_active_key(active))
-                self.warm_repairs += 1
                 far = far or changed > WARM_CHANGE_MAX * self.n * self.N or (
                     changed_last is not None and changed > changed_last)
                 if far and k + 1 >= WARM_STEPS:
@@ -1169,13 +1160,13 @@ class BandedSQP:
         _, q, _, G, h_l, h_u, x_l, x_u = rows
         if mg.size != G.shape[0]:
             return np.inf
-        r = q + matvec(self._G_transposed(G), mg) + mx
+        r = q + rmatvec(G, mg) + mx
         if self._AAt_lu is None:
-            self._AAt_lu = sparse_lu((self.Aeq @ self._AeqT).tocsc())
+            self._AAt_lu = sparse_lu((self.Aeq @ self.Aeq.T).tocsc())
             if self._AAt_lu is None:
                 return np.inf
         lam = self._AAt_lu.solve(-matvec(self.Aeq, r))
-        stat = float(np.abs(r + matvec(self._AeqT, lam)).max()) if r.size else 0.0
+        stat = float(np.abs(r + rmatvec(self.Aeq, lam)).max()) if r.size else 0.0
         return max(stat, _complementarity(mg, mx, h_l, h_u, x_l, x_u)) / (1.0 + float(np.abs(q).max()))
 
     # --- the iteration ----------------------------------------------------------------------
