@@ -559,14 +559,19 @@ def _read_grid(t: "_Table", stage: str | None = None) -> TimeGrid | AdaptiveGrid
         raise
 
 
+def _N_source(spec: Stage, opt: OptimizerSettings) -> str:
+    """Which key sets the stage's N: "N" (its own), "N_swing" (a swing's, when set) or "optimizer.N"."""
+    if spec.N is not None:
+        return "N"
+    return "N_swing" if (spec.kind == "swing" and opt.N_swing is not None) else "optimizer.N"
+
+
 def stage_N(spec: Stage, opt: OptimizerSettings) -> int:
     """The stage's number of intervals: its own ``N`` when set, else ``[optimizer] N_swing`` for a
     swing when set, else ``N``; times ``opt.N_scale`` (the grid check's second plan; 1 as parsed).
     The planner's and the parse-time grid check's one definition (:mod:`kamambare.gait.stage`
     imports it)."""
-    base = spec.N
-    if base is None:
-        base = opt.N_swing if (spec.kind == "swing" and opt.N_swing is not None) else opt.N
+    base = {"N": spec.N, "N_swing": opt.N_swing, "optimizer.N": opt.N}[_N_source(spec, opt)]
     return max(2, int(round(base * opt.N_scale)))
 
 
@@ -580,10 +585,7 @@ def _check_stage_grid(stage: Stage, opt: OptimizerSettings, source: str, i: int)
     """Before anything is planned: the stage's grid fits its N and the grid check's
     (:func:`kamambare.optimise.time_grid.check_stage_grid`), as a ScenarioError naming the key."""
     key = f"stages[{i}].grid" if stage.grid is not None else "optimizer.grid"
-    if stage.N is not None:
-        n_key = f"stages[{i}].N"
-    else:
-        n_key = "optimizer.N_swing" if stage.kind == "swing" and opt.N_swing is not None else "optimizer.N"
+    n_key = {"N": f"stages[{i}].N", "N_swing": "optimizer.N_swing", "optimizer.N": "optimizer.N"}[_N_source(stage, opt)]
     try:
         check_stage_grid(stage_grid(stage, opt), stage_N(stage, opt),
                          opt.grid_reference if opt.grid_check else None, stage=stage.name, N_key=n_key)

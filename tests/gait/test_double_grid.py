@@ -25,11 +25,12 @@ from kamambare.optimise.time_grid import UNIFORM, TimeGrid
 STAGE_I_GRID = TimeGrid.parse([[0.96421875, 0.25], [0.015625, 0.5], [0.02015625, 0.25]])
 
 
-def _stage(name: str, N: int, grid: TimeGrid = UNIFORM):  # type: ignore[no-untyped-def]
-    """Stage ``name`` of the packaged default (the RS-540 drive) at N on ``grid``, no grid check."""
+def _stage(name: str, N: int, grid: TimeGrid = UNIFORM, grid_check: bool = False):  # type: ignore[no-untyped-def]
+    """Stage ``name`` of the packaged default (the RS-540 drive) at N on ``grid``; ``grid_check``: its
+    grid check as packaged (its reference and tolerance), else none."""
     sc = default_scenario()
-    sc = replace(sc, optimizer=replace(sc.optimizer, N=N, N_swing=None, grid_check=False),
-                 stages=tuple(replace(s, N=None, grid=grid) for s in sc.stages))
+    opt = replace(sc.optimizer, N=N, N_swing=None, grid_check=grid_check and sc.optimizer.grid_check)
+    sc = replace(sc, optimizer=opt, stages=tuple(replace(s, N=None, grid=grid) for s in sc.stages))
     return stage_with_start(sc, name)
 
 
@@ -107,15 +108,6 @@ def test_the_2N_grid_check_under_the_drive_is_the_prolonged_plan() -> None:
     assert g["relative_change"] == pytest.approx(abs(joule(fine) - joule(res)) / joule(fine), rel=1e-12)
 
 
-def _default_stage(name: str, N: int, grid: TimeGrid = UNIFORM):  # type: ignore[no-untyped-def]
-    """Stage ``name`` of the packaged default with its grid check as packaged (its reference and
-    tolerance), at N on ``grid``."""
-    sc = default_scenario()
-    sc = replace(sc, optimizer=replace(sc.optimizer, N=N, N_swing=None),
-                 stages=tuple(replace(s, N=None, grid=grid) for s in sc.stages))
-    return stage_with_start(sc, name)
-
-
 def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_it() -> None:
     """Issue 12 item 4 on the packaged default's own check (``[optimizer] grid_reference`` as packaged),
     planned as the planner plans a stage (planner._plan_stage: N/2 cold, N from it, the check), on stage
@@ -141,11 +133,10 @@ def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_
     from kamambare.gait.planner import _plan_stage
     from kamambare.gait.stage import warm_started
 
-    ctx, stage, start = _default_stage("I", 40, STAGE_I_GRID)
+    ctx, stage, start = _stage("I", 40, STAGE_I_GRID, grid_check=True)
     res, _ = _plan_stage(ctx, stage, start)
     g = res.grid_error_estimate
-    fctx, fstage, fstart = _default_stage("I", 80, STAGE_I_GRID)
-    fctx = replace(fctx, scenario=replace(fctx.scenario, optimizer=replace(fctx.scenario.optimizer, grid_check=False)))
+    fctx, fstage, fstart = _stage("I", 80, STAGE_I_GRID)  # (the 2N plan solved outside the check: no check)
     with warm_started(fine_warm_start(res, fctx.motor.K_m)), prolonged_start():
         fine, _ = fstage.plan(fctx, fstart)
     assert fine.N == 80 and fine.converged and fine.energy_balance["drive_solve"]["warm_start"]
