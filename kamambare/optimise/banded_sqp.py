@@ -822,11 +822,16 @@ class BandedSQP:
         nz, neq = self.nz, self.Aeq.shape[0]
         d, lam_eq = sol[:nz], sol[nz:nz + neq]
         lg, lx = sol[nz + neq:nz + neq + ig.size], sol[nz + neq + ig.size:]
-        mg = np.zeros(G.shape[0])
-        mg[ig] = lg
-        r_d = -q - matvec(P, d) - rmatvec(self.Aeq, lam_eq) - rmatvec(G, mg)
+        r_d = -q - matvec(P, d) - rmatvec(self.Aeq, lam_eq)
+        if ig.size:  # (no row of G held: Gᵀμ_G = 0 and no G d rows, the two products skipped; the same floats)
+            mg = np.zeros(G.shape[0])
+            mg[ig] = lg
+            r_d -= rmatvec(G, mg)
+            g_held = matvec(G, d)[ig]
+        else:
+            g_held = np.zeros(0)
         r_d[ix] -= lx
-        return np.concatenate([r_d, e - np.concatenate([matvec(self.Aeq, d), matvec(G, d)[ig], d[ix]])])
+        return np.concatenate([r_d, e - np.concatenate([matvec(self.Aeq, d), g_held, d[ix]])])
 
     def _refine(self, data, sol, ig, ix, e, steps: int = REFINE_STEPS,  # type: ignore[no-untyped-def]
                 tol: float = 1e-15):
