@@ -181,6 +181,20 @@ LDL_DELTA = 1e-11
 #: took 67 iterations instead of 61, its energy 3.4e-7 lower: not kept.
 LDL_REFINE_STEPS = 5
 LDL_REFINE_TOL = 1e-14
+#: ... or, where LDL_WITHOUT_G applies (the same cases, for the same reason: the drive model's
+#: continuation follows the solves' round-off), once the normwise backward error
+#: ‖r‖∞ / (‖K‖∞ ‖x‖∞ + ‖rhs‖∞) (Rigal and Gaches 1967; the stop of Arioli, Demmel and Duff 1989)
+#: is at most this (ε of float64): x is then the exact solution of a system within round-off of K,
+#: which more steps do not improve.  Traced on the swing at N = 10⁴: the residual relative to the
+#: right-hand side stalled at 1e-13 – 1e-11 (above LDL_REFINE_TOL) with a backward error of
+#: 1e-17 after two steps (the multipliers' scale: ‖K‖∞ ‖x‖∞ ≫ ‖rhs‖∞), so every solve took its 5
+#: steps; slow ones (backward error 2e-14 after 5) still take them.  0: off.
+LDL_REFINE_BACKWARD = float(np.finfo(float).eps)
+#: ... and the last step reduced the residual by less than this factor (stalled: where a step still
+#: reduces it fourfold the system is converging, ill-conditioned, and the refinement goes on —
+#: traced on the swing at N = 10³, a backward error of 1e-16 after one step whose multipliers were
+#: then 2e-5 relative off SuperLU's, 4e-6 after the next).
+LDL_REFINE_STALL = 0.25
 #: For a load with exact second derivatives (a swing), QDLDL on the pattern without G's rows while
 #: no row of G is held (the swings' currents and voltages never bind: every subproblem then), the
 #: full pattern from the first active set that holds one (one more AMD ordering, once a stage).
@@ -349,6 +363,10 @@ class BandedSQP:
         # the columns with bounds in the QDLDL pattern: every θ entry
         self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
+        self.kkt_refine_backward_stops = 0  # ... refinements stopped at a backward error of round-off
+        self._refine_backward = False  # (LDL_REFINE_BACKWARD applies: set by solve)
+        self._knorm_cache: tuple | None = None  # (P, its part of K's row sums, G, |G|) of _kkt_norm
+        self._aeq_abs: tuple | None = None  # (|Aeq|'s column sums, its largest row sum)
         self._kkt_op = None  # the last KKT solve's operator (right-hand side → solution)
         self._refined: tuple | None = None  # (sol, rhs − K sol) of the last refined solve
         self._kkt_base: dict | None = None
@@ -572,7 +590,8 @@ class BandedSQP:
             bordered = self._kkt_kind != "fresh"  # (bordered on the last LU, or by QDLDL)
             ldl = self._kkt_kind == "ldl"
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
-                sol = (self._refine(data, sol, ig, ix, e, LDL_REFINE_STEPS, LDL_REFINE_TOL) if ldl
+                sol = (self._refine(data, sol, ig, ix, e, LDL_REFINE_STEPS, LDL_REFINE_TOL,
+                                    backward=self._refine_backward) if ldl
                        else self._refine(data, sol, ig, ix, e))
             if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
                 self.kkt_ldl_rejected += ldl
@@ -834,21 +853,32 @@ class BandedSQP:
         return np.concatenate([r_d, e - np.concatenate([matvec(self.Aeq, d), g_held, d[ix]])])
 
     def _refine(self, data, sol, ig, ix, e, steps: int = REFINE_STEPS,  # type: ignore[no-untyped-def]
-                tol: float = 1e-15):
+                tol: float = 1e-15, backward: bool = False):
         """Iterative refinement of a KKT solve (REFINE_STEPS at most: sol += K⁻¹ (rhs − K sol)
         with the same factors, fresh or bordered).  Measured on the swing at N = 10⁴: SuperLU's
         solve leaves a residual of 1e-6 relative for a random right-hand side (4e-7 at N = 10³)
         and the first correction moves d by up to 1e-8 (2e-12 at N = 10³): more than the 1e-10
         the feasibility tests of :meth:`_kkt_point` resolve, and the bordered solves of many rows
-        failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh."""
+        failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh.
+        ``backward``: also stop at a normwise backward error of LDL_REFINE_BACKWARD (:meth:`_kkt_norm`)."""
         op = self._kkt_op
         rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
+        backward = backward and LDL_REFINE_BACKWARD > 0
+        if backward:  # (the normwise backward error's denominator: ‖K‖∞ and ‖rhs‖∞)
+            k_norm = self._kkt_norm(data, ig)
+            b_norm = max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
         r = None
+        last = float(np.finfo(float).max)  # (the unrefined solve: no step yet, not stalled unless LDL_REFINE_STALL = 0)
         for _ in range(steps):
             r = self._kkt_residual(data, sol, ig, ix, e)
             size = float(np.abs(r).max())
             if size <= tol * rhs_scale:
                 break
+            if backward and size > LDL_REFINE_STALL * last \
+                    and size <= LDL_REFINE_BACKWARD * (k_norm * float(np.abs(sol).max()) + b_norm):
+                self.kkt_refine_backward_stops += 1
+                break
+            last = size
             dsol = op(r)
             if dsol is None:
                 break
@@ -858,6 +888,32 @@ class BandedSQP:
         # the returned solution's residual, for the round-off test (:meth:`_kkt_residual_ok`)
         self._refined = (sol, r if r is not None else self._kkt_residual(data, sol, ig, ix, e))
         return sol
+
+    def _kkt_norm(self, data, ig: np.ndarray) -> float:  # type: ignore[no-untyped-def]
+        """‖K‖∞ of the KKT matrix [P Eᵀ; E 0] on G's rows ``ig`` and any bounds (each bound's unit
+        entry counted in every column: an upper bound, by at most 1), by absolute row sums: P's
+        (symmetric: its column sums) once per P, Aeq's once per stage, G's held rows' per call."""
+        P, G = data[0], data[3]
+        cache = self._knorm_cache
+        if cache is None or cache[0] is not P:
+            if self._aeq_abs is None:
+                Aa = abs(self.Aeq).tocsc()
+                self._aeq_abs = (np.asarray(Aa.sum(axis=0)).ravel(), float(np.asarray(Aa.sum(axis=1)).max(initial=0.0)))
+            p_cols = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
+            top = np.bincount(p_cols, weights=np.abs(P.data), minlength=self.nz) + self._aeq_abs[0] + 1.0
+            cache = self._knorm_cache = (P, top, None, None)
+        top, rows_max = cache[1], self._aeq_abs[1]
+        if ig.size:
+            if cache[2] is not G:
+                Ga = G.copy()
+                Ga.data = np.abs(Ga.data)
+                cache = self._knorm_cache = (P, top, G, Ga)
+            Ga = cache[3]
+            mask = np.zeros(G.shape[0])
+            mask[ig] = 1.0
+            top = top + rmatvec(Ga, mask)
+            rows_max = max(rows_max, float(np.bincount(Ga.indices, weights=Ga.data, minlength=G.shape[0])[ig].max()))
+        return max(float(top.max()), rows_max, 1.0)
 
     def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool, checked: bool = False):  # type: ignore[no-untyped-def]
         """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system (``checked``: its
@@ -1089,7 +1145,8 @@ class BandedSQP:
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
                 "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
-                "kkt_refinements": self.kkt_refinements, "held_roundoff": self.held_roundoff, "cycles": self.cycles,
+                "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
+                "held_roundoff": self.held_roundoff, "cycles": self.cycles,
                 "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:
@@ -1192,6 +1249,7 @@ class BandedSQP:
         N, n = self.N, self.n
         self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
                              and getattr(self.load, "weighted_hessian", None) is not None)
+        self._refine_backward = self._ldl_free_ok
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
         losses: list[float] = []

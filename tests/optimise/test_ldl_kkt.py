@@ -325,3 +325,75 @@ def test_warm_repairs_that_return_to_a_set_seen_go_to_piqp_at_once():
     n_qp = len(history)
     assert len(calls) <= 2 * n_qp + 2 < WARM_STEPS_MAX  # (one warm try and one after PIQP a subproblem)
     assert abs(s.f - ref.f) <= 1e-9 * abs(ref.f)
+
+
+def test_kkt_norm_is_the_kkt_matrixs_infinity_norm_within_its_bound_entries():
+    """BandedSQP._kkt_norm (the denominator of the refinement's backward-error stop) against the
+    explicit KKT matrix's ‖K‖∞ (kkt_matrix, absolute row sums): never below it, and above it by at
+    most the 1 it counts for a bound in every column; with a row of G held its entries count (the
+    bound without them fails: checked)."""
+    sqp, data, (ag, ax) = first_subproblem(N=200)
+    P, G = data[0], data[3]
+    Gr = G.tocsr()
+    for held_g in ((), (33, 250), range(2 * sqp.n * sqp.N)):  # (none; two; every current and voltage row)
+        a_g = ag.copy()
+        a_g[list(held_g)] = 1
+        _, a_x, ig, ix, _ = _system(sqp, data, (a_g, ax))
+        exact = float(abs(sqp.kkt_matrix(P, Gr, ig, ix)).sum(axis=1).max())
+        bound = sqp._kkt_norm(data, ig)
+        assert exact <= bound <= exact + 1.0 + 1e-12 * exact
+    no_g = sqp._kkt_norm(data, np.zeros(0, int))
+    assert no_g < exact  # (G's held rows are what make the norm: a bound without them is too small)
+
+
+def test_refinement_stopped_at_round_off_backward_error_gives_the_same_swing(monkeypatch):
+    """The swing at N = 2000 (J_m = 5e-6, where the stop applies): the QDLDL solves' refinement
+    stopped where it stalls at a normwise backward error of ε (LDL_REFINE_BACKWARD, LDL_REFINE_STALL)
+    takes fewer steps and gives the same SQP (iterations, repairs, exact steps) and Joule loss to
+    1e-12 relative as the full refinement (off, the reference).  One stopped solve (the first
+    subproblem's, on PIQP's active set: ill-conditioned, SuperLU's and QDLDL's multipliers 7e-3 apart)
+    checked against the explicit KKT matrix: backward error ≤ ε, as near SuperLU's solution as the
+    full refinement (within 2×), trusted.  A stop far from round-off (backward error 1e-4, no stall
+    asked) is refused by the round-off test (the check can fail)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p = swing_problem(J_m=5e-6, N=2000)
+    st, W0, th, dth = cold_start(p)
+    runs = {}
+    for eta in (float(np.finfo(float).eps), 0.0):
+        monkeypatch.setattr(banded_sqp, "LDL_REFINE_BACKWARD", eta)
+        sqp = BandedSQP(p, SwingLoad(2), st)
+        runs[eta > 0] = (sqp, *sqp.solve(W0, th[1:], dth[1:]))
+    (sqp1, s1, h1, ok1, _), (sqp0, s0, h0, ok0, _) = runs[True], runs[False]
+    assert ok1 and ok0 and len(h1) == len(h0)
+    st1, st0 = sqp1.stats(), sqp0.stats()
+    assert (st1["repairs"], st1["exact_steps"], st1["kkt_ldl"]) == (st0["repairs"], st0["exact_steps"], st0["kkt_ldl"])
+    assert st1["kkt_refine_backward_stops"] > 0 and st0["kkt_refine_backward_stops"] == 0
+    assert st1["kkt_refinements"] < st0["kkt_refinements"]
+    assert s1.f == pytest.approx(s0.f, rel=1e-12)
+    # one solve, checked independently
+    monkeypatch.setattr(banded_sqp, "LDL_REFINE_BACKWARD", float(np.finfo(float).eps))
+    sqp, data, active = first_subproblem(N=2000)
+    ag, ax, ig, ix, e = _system(sqp, data, active)
+    rhs = np.concatenate([-data[1], e])
+    K = sqp.kkt_matrix(data[0], data[3].tocsr(), ig, ix)
+    k_inf = float(abs(K).sum(axis=1).max())
+    lu = sqp._refine(data, sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True), ig, ix, e, 3)  # SuperLU
+    raw = sqp._ldl_solve(data, ig, ix, e)
+    full = sqp._refine(data, raw.copy(), ig, ix, e, banded_sqp.LDL_REFINE_STEPS, banded_sqp.LDL_REFINE_TOL)
+    n0, r0 = sqp.kkt_refine_backward_stops, sqp.kkt_refinements
+    sol = sqp._refine(data, raw.copy(), ig, ix, e, banded_sqp.LDL_REFINE_STEPS, banded_sqp.LDL_REFINE_TOL,
+                      backward=True)
+    assert sqp.kkt_refine_backward_stops == n0 + 1 and sqp.kkt_refinements - r0 < banded_sqp.LDL_REFINE_STEPS
+    assert sqp._kkt_residual_ok(data, sol, ig, ix, ag, ax)
+    eta = np.abs(rhs - K @ sol).max() / (k_inf * np.abs(sol).max() + np.abs(rhs).max())
+    assert eta <= np.finfo(float).eps
+    nz = sqp.nz
+    for part in (slice(0, nz), slice(nz, None)):  # (the step, the multipliers)
+        assert np.abs(sol[part] - lu[part]).max() <= 2.0 * np.abs(full[part] - lu[part]).max()
+    monkeypatch.setattr(banded_sqp, "LDL_REFINE_BACKWARD", 1e-4)
+    monkeypatch.setattr(banded_sqp, "LDL_REFINE_STALL", 0.0)
+    rough = sqp._refine(data, raw.copy(), ig, ix, e, banded_sqp.LDL_REFINE_STEPS, banded_sqp.LDL_REFINE_TOL,
+                        backward=True)
+    assert not sqp._kkt_residual_ok(data, rough, ig, ix, ag, ax)
