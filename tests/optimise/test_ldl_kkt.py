@@ -338,7 +338,7 @@ def test_kkt_norm_is_the_kkt_matrixs_infinity_norm_within_its_bound_entries():
     for held_g in ((), (33, 250), range(2 * sqp.n * sqp.N)):  # (none; two; every current and voltage row)
         a_g = ag.copy()
         a_g[list(held_g)] = 1
-        _, a_x, ig, ix, _ = _system(sqp, data, (a_g, ax))
+        _, _, ig, ix, _ = _system(sqp, data, (a_g, ax))
         exact = float(abs(sqp.kkt_matrix(P, Gr, ig, ix)).sum(axis=1).max())
         bound = sqp._kkt_norm(data, ig)
         assert exact <= bound <= exact + 1.0 + 1e-12 * exact
