@@ -9,7 +9,7 @@ Cases (each N in a fresh process, so that its peak RSS is its own):
   (where it contracts), ξ = 1e-7, certificate off;
 * swing-sqp: the same swing by the coupled SQP at the default J_m = 5e-6;
 * support-fp / support-sqp: stage I of the default walk (the closed chain's load, the
-  problem as the planner poses it, at N samples) by the fixed point (J_m = 1e-3) and the
+  problem as the planner poses it, at N samples, on the uniform grid) by the fixed point (J_m = 1e-3) and the
   coupled SQP (J_m = 5e-6);
 * swing-cert: the §6.4 check and the certificate alone (ρ by ARPACK on the operator, α exact
   up to 3000 columns, estimated above).
@@ -68,10 +68,13 @@ def support(J_m: str, N: int, contact: str | None = None):  # type: ignore[no-un
     real = stage_mod.solve_stage
     stage_mod.solve_stage = capture
     try:
-        text = default_scenario_text().replace("J_m = 5.0e-6", f"J_m = {J_m}")
-        if contact is not None:
-            import re
+        import re
 
+        text = default_scenario_text().replace("J_m = 5.0e-6", f"J_m = {J_m}")
+        # (the default stage I's grid = "adaptive" is derived by the planner from its N/2 plan, which
+        # this capture does not run: the stage at N on the uniform grid, as before that default)
+        text = re.sub(r'(?m)^grid = "adaptive"', 'grid = "uniform"', text)
+        if contact is not None:
             text = re.sub(r'(?m)^model = "[a-z]+"', f'model = "{contact}"', text, count=1)
         sc = parse_scenario(text)
         ctx = gait.WalkContext.from_scenario(sc)
@@ -147,7 +150,7 @@ def main() -> None:
                 break
             r = json.loads(p.stdout.strip().splitlines()[-1])
             rows.append(r)
-            extra = (f"k = {r['iterations']:>3}, converged {r['converged']}, Joule {r['joule']:.10g} J"
+            extra = (f"k = {r['iterations']:>3}, converged {r['converged']}, Joule {r['joule']:.15g} J"
                      if "joule" in r else f"rho {r['rho']:.4g}, alpha {r['alpha']:.4g}")
             print(f"{case:<12} N = {N:>6}: {r['median_s']:8.3f} s wall, {r['median_cpu_s']:8.3f} s CPU "
                   f"(medians of {len(r['walls'])}), peak RSS {r['rss_kB'] / 1024:7.1f} MiB, {extra}", flush=True)
@@ -162,6 +165,8 @@ def main() -> None:
                       f"after a failed augmented solve), {st['kkt_factorisations']} KKT LUs, "
                       f"{st['kkt_bordered']} bordered solves, {st.get('kkt_ldl', 0)} QDLDL solves "
                       f"({st.get('kkt_ldl_rejected', 0)} not trusted: SuperLU then), "
+                      f"{st.get('kkt_refinements', 0)} refinement steps "
+                      f"({st.get('kkt_refine_backward_stops', 0)} refinements stopped at round-off), "
                       f"{st.get('held_roundoff', 0)} accepted at a held row's round-off, "
                       f"{st.get('cycles', 0)} repair cycles, {st.get('piqp_retries', 0)} PIQP runs again at 1e-10",
                       flush=True)
