@@ -899,7 +899,8 @@ class BandedSQP:
             if self._aeq_abs is None:
                 Aa = abs(self.Aeq).tocsc()
                 self._aeq_abs = (np.asarray(Aa.sum(axis=0)).ravel(), float(np.asarray(Aa.sum(axis=1)).max(initial=0.0)))
-            p_cols = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
+            p_cols = (self.B_pattern.col if self.B_pattern.holds(P)  # (the SQP's P: its entries' columns known)
+                      else np.repeat(np.arange(P.shape[1]), np.diff(P.indptr)))
             top = np.bincount(p_cols, weights=np.abs(P.data), minlength=self.nz) + self._aeq_abs[0] + 1.0
             cache = self._knorm_cache = (P, top, None, None)
         top, rows_max = cache[1], self._aeq_abs[1]
