@@ -156,6 +156,15 @@ STOP_ON_CYCLE = True
 #: 140, 86, 89, … and 49, 82, … (PIQP after 2: the same as WARM_STEPS alone), the last 3, exact.
 WARM_STEPS_MAX = 16
 WARM_CHANGE_MAX = 0.03
+#: A subproblem whose PIQP point is a step of at least this size (the SQP's measure, max ‖Δi‖∞ [A],
+#: ‖Δθ‖∞ [rad], linearised) and whose active set read from it is not exact at the first KKT solve
+#: takes PIQP's point instead of the repairs, where LDL_WITHOUT_G applies (N ≥ 1000, swings, the step
+#: rules).  Such a step is far from the solution: its error (PIQP_EPS, 1e-12) is ≪ the linearisation's
+#: own, O(step²), so the SQP's convergence (an inexact Newton step with a forcing term ≪ 1) and its
+#: end, which the exact KKT steps near the solution decide, are the same.  Traced on the swing at
+#: N = 10⁴ (steps 0.69, 0.20, 0.020, 1.9e-4 A / rad): the first subproblem took 10 repairs to exactness,
+#: the second 2 warm and 3.  0: off.
+FAR_STEP = 0.05
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
@@ -364,6 +373,8 @@ class BandedSQP:
         self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
         self.kkt_refine_backward_stops = 0  # ... refinements stopped at a backward error of round-off
+        self.far_piqp_points = 0  # long steps taken as PIQP's point, not repaired (FAR_STEP)
+        self._far_piqp_ok = False  # (FAR_STEP applies: set by solve)
         self._refine_backward = False  # (LDL_REFINE_BACKWARD applies: set by solve)
         self._knorm_cache: tuple | None = None  # (P, its part of K's row sums, G, |G|) of _kkt_norm
         self._aeq_abs: tuple | None = None  # (|Aeq|'s column sums, its largest row sum)
@@ -1129,6 +1140,11 @@ class BandedSQP:
                 self.exact_steps += 1
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
+            if not seen and self._far_piqp_ok and self._step_size(data, res.x) >= FAR_STEP:
+                # a long step, PIQP's active set not exact at once: PIQP's point (the QP's solution to
+                # PIQP_EPS) instead of the repairs, whose exactness this step does not need
+                self.far_piqp_points += 1
+                break
             seen.add(_active_key(active))
             active = out[3]
             if STOP_ON_CYCLE and _active_key(active) in seen:
@@ -1139,6 +1155,13 @@ class BandedSQP:
         self._last_active = None
         return res.x.copy(), res.z_u - res.z_l, res.z_bu - res.z_bl, "SOLVED", False
 
+    def _step_size(self, data, d: np.ndarray) -> float:  # type: ignore[no-untyped-def]
+        """The SQP's step measure of a subproblem's step d (:meth:`solve`'s ``step``, linearised):
+        max(‖Jᵢ d‖∞ [A], ‖dθ‖∞ [rad]), Jᵢ being G's first nN rows."""
+        G = data[3]
+        di = matvec(G, d)[:self.n * self.N]
+        return max(float(np.abs(di).max()), float(np.abs(d[self._bound_cols]).max()))
+
     def stats(self) -> dict:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
         return {"exact_steps": self.exact_steps,
@@ -1147,6 +1170,7 @@ class BandedSQP:
                 "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
                 "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
+                "far_piqp_points": self.far_piqp_points,
                 "held_roundoff": self.held_roundoff, "cycles": self.cycles,
                 "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
 
@@ -1251,6 +1275,7 @@ class BandedSQP:
         self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
                              and getattr(self.load, "weighted_hessian", None) is not None)
         self._refine_backward = self._ldl_free_ok
+        self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
         losses: list[float] = []

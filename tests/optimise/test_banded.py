@@ -492,9 +492,11 @@ def test_piqp_is_given_the_true_p_where_the_augmentation_needs_too_large_a_rho(m
     point (measured: 4 of 4, 12 repairs).  Given the convexified QP instead (each block made
     PSD: the code before, the check's failure case) its active set is far from the true QP's,
     the repairs do not settle and a step is PIQP's convexified point (measured: 3 of 4, 37
-    repairs).  The same optimum either way (1e-9)."""
+    repairs).  The same optimum either way (1e-9).  (FAR_STEP off: its long steps take PIQP's point
+    without asking for exactness, which is what this measures.)"""
     from kamambare.optimise import banded_sqp
 
+    monkeypatch.setattr(banded_sqp, "FAR_STEP", 0.0)
     runs = {}
     for true_p, (sqp, s, history, converged, _) in sqp_with_switch(
             monkeypatch, "TRUE_P_ABOVE_MAX", swing_problem(J_m=5e-6, N=3000), SwingLoad(2)).items():

@@ -397,3 +397,64 @@ def test_refinement_stopped_at_round_off_backward_error_gives_the_same_swing(mon
     rough = sqp._refine(data, raw.copy(), ig, ix, e, banded_sqp.LDL_REFINE_STEPS, banded_sqp.LDL_REFINE_TOL,
                         backward=True)
     assert not sqp._kkt_residual_ok(data, rough, ig, ix, ag, ax)
+
+
+def test_a_long_step_takes_piqps_point_the_subproblems_solution_and_the_same_swing(monkeypatch):
+    """FAR_STEP: the swing at N = 1000 (where it applies), whose second subproblem is a step of
+    0.2 A / rad with PIQP's active set not exact at once, takes PIQP's point there instead of the
+    repairs.  That point is the subproblem's solution: feasible to 1e-9, stationary with PIQP's
+    multipliers to 1e-7 relative (the equalities' λ by least squares), and the exact KKT point
+    (repaired to exactness from PIQP's set, the reference) within 1e-7 — and the SQP is the same as
+    with FAR_STEP off (iterations; its step sizes to 1e-7; the Joule loss to 1e-12 relative) with
+    fewer repairs.  Checked to fail: a step 1e-3 off is not stationary."""
+    from optimiser_swing import repair_until_exact
+
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP, piqp_active_set
+    from kamambare.optimise.sparse_lu import matvec, rmatvec
+
+    p = swing_problem(J_m=5e-6, N=1000)
+    st, W0, th, dth = cold_start(p)
+    taken, real = [], BandedSQP.subproblem
+
+    def spy(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
+        n0 = self.far_piqp_points
+        out = real(self, data, data_piqp, fallback)
+        if self.far_piqp_points > n0:
+            taken.append((self, data, out))
+        return out
+
+    runs = {}
+    for far in (banded_sqp.FAR_STEP, 0.0):
+        monkeypatch.setattr(banded_sqp, "FAR_STEP", far)
+        monkeypatch.setattr(BandedSQP, "subproblem", spy)
+        sqp = BandedSQP(p, SwingLoad(2), st)
+        runs[far > 0] = (sqp, *sqp.solve(W0, th[1:], dth[1:]))
+    (sqp1, s1, h1, ok1, _), (sqp0, s0, h0, ok0, _) = runs[True], runs[False]
+    assert ok1 and ok0 and len(h1) == len(h0)
+    assert np.allclose(h1, h0, rtol=1e-7, atol=0)
+    assert s1.f == pytest.approx(s0.f, rel=1e-12)
+    st1, st0 = sqp1.stats(), sqp0.stats()
+    assert st1["far_piqp_points"] == len(taken) >= 1 and st0["far_piqp_points"] == 0
+    assert st1["repairs"] < st0["repairs"] and st1["exact_steps"] >= 1  # (the last steps exact)
+
+    def stationarity(sqp, data, d, mg, mx):  # type: ignore[no-untyped-def]
+        P, q, G = data[0], data[1], data[3]
+        r = matvec(P, d) + q + rmatvec(G, mg) + mx
+        from scipy.sparse.linalg import spsolve
+
+        lam = spsolve((sqp.Aeq @ sqp.Aeq.T).tocsc(), -(sqp.Aeq @ r))  # (least squares: the normal equations)
+        return float(np.abs(r + rmatvec(sqp.Aeq, lam)).max()) / (1.0 + float(np.abs(q).max()))
+
+    sqp, data, (d, mg, mx, status, exact) = taken[0]
+    _, _, beq, G, h_l, h_u, x_l, x_u = data
+    assert status == "SOLVED" and not exact and sqp._step_size(data, d) >= banded_sqp.FAR_STEP
+    gv = matvec(G, d)
+    assert np.abs(matvec(sqp.Aeq, d) - beq).max() <= 1e-9
+    assert (gv <= h_u + 1e-9).all() and (gv >= h_l - 1e-9).all() and (d <= x_u + 1e-9).all() and (d >= x_l - 1e-9).all()
+    assert stationarity(sqp, data, d, mg, mx) <= 1e-7
+    res, _ = sqp.piqp_relaxed(sqp.augmented(data, 0.0))
+    (d_ex, *_), _ = repair_until_exact(sqp, data, piqp_active_set(res, data))
+    assert np.abs(d - d_ex).max() <= 1e-7 * (1.0 + np.abs(d_ex).max())
+    # (the check can fail: a step 1e-3 off in every entry is not stationary)
+    assert stationarity(sqp, data, d + 1e-3 * np.sign(d), mg, mx) > 1e-5
