@@ -167,6 +167,7 @@ def main() -> None:
                       f"({st.get('kkt_ldl_rejected', 0)} not trusted: SuperLU then), "
                       f"{st.get('kkt_refinements', 0)} refinement steps "
                       f"({st.get('kkt_refine_backward_stops', 0)} refinements stopped at round-off), "
+                      f"{st.get('far_piqp_points', 0)} long steps taken as PIQP's point, "
                       f"{st.get('held_roundoff', 0)} accepted at a held row's round-off, "
                       f"{st.get('cycles', 0)} repair cycles, {st.get('piqp_retries', 0)} PIQP runs again at 1e-10",
                       flush=True)
