@@ -30,7 +30,8 @@ size N × N exists: the subproblem is a sparse QP of 3nN variables with O(N) non
 It is solved exactly: first on the previous step's active set (one LU of the KKT matrix,
 accepted when the point is feasible with multipliers of the right signs; it is then the QP's
 unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set (read by
-z > s) and repaired.  PIQP is given the true subproblem (P indefinite, positive definite on the
+z > s) and repaired (from N = 1000 on a swing, a long step whose PIQP active set is not exact at
+once is PIQP's point instead: :data:`FAR_STEP`).  PIQP is given the true subproblem (P indefinite, positive definite on the
 equalities' null space: PIQP's proximal term on the equalities acts as an augmentation); where it
 fails on that, the same QP as P + ρ AᵀA (positive definite; its solution is the true subproblem's)
 where ρ is moderate, else the QP with each block made PSD.  The KKT
