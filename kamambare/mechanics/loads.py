@@ -46,6 +46,16 @@ G0 = 9.81
 BATCH_TORQUES_MIN_N = 300
 BATCH_DERIVATIVES_MIN_N = 2000
 BATCH_HESSIAN_MIN_N = 4000
+
+#: Below those sample counts :class:`RneaLoad` evaluates its active joints by the closed form of
+#: :mod:`kamambare.mechanics.rnea_trig` (M and g as exact trigonometric polynomials read off Pinocchio
+#: once and checked against ``pin.rnea``; τ, its derivatives and the exact weighted Hessian in a fixed
+#: number of numpy operations) instead of one Pinocchio call a sample, where the model passes that
+#: check (else Pinocchio, as with False).  Swing leg, N = 100, CPU, same run (bench_swing_load.py):
+#: see the README's table.
+SMALL_N_TRIG = True
+
+
 def mirror_upper(M: np.ndarray) -> np.ndarray:
     """(…, n, n) symmetric from its upper triangle: M_ij for i ≤ j, M_ji for i > j (Pinocchio fills
     only the upper triangle of the mass matrix M = ∂τ/∂θ̈; the strict lower one is left stale)."""
@@ -216,6 +226,67 @@ class RneaLoad(FiniteDifferenceDerivatives):
         if self.q_ref.shape != (self.model.nq,):
             raise InputError(f"q_ref must have shape ({self.model.nq},), got {self.q_ref.shape}")
         self._batch_built = False  # the vectorised evaluator, built at its first use (≈ 1.3 ms)
+        self._trig_built = False  # the closed form (rnea_trig), built at its first use (≈ 5 ms)
+        self._trig_point: tuple | None = None  # (θ, its M and g derivatives): the last point's
+
+    def _build_trig(self):  # type: ignore[no-untyped-def]
+        """:class:`rnea_trig.TrigDynamics` of the active joints (the others locked at ``q_ref``), or
+        None where the model is not one it represents exactly (its check against ``pin.rnea``)."""
+        from .rnea_trig import TrigDynamics
+
+        model = self.model
+        data = model.createData()
+        iq, iv = self.idx_q, self.idx_v
+        ids = {model.getJointId(nm) for nm in self.joint_names}
+        rooted = []
+        for nm in self.joint_names:
+            j, up = model.parents[model.getJointId(nm)], False
+            while j > 0:
+                up = up or j in ids
+                j = model.parents[j]
+            rooted.append(not up)
+
+        def full(q):  # type: ignore[no-untyped-def]
+            Q = self.q_ref.copy()
+            Q[iq] = q
+            return Q
+
+        def mass(q):  # type: ignore[no-untyped-def]
+            return mirror_upper(pin.crba(model, data, full(q)))[np.ix_(iv, iv)]
+
+        def gravity(q):  # type: ignore[no-untyped-def]
+            return pin.computeGeneralizedGravity(model, data, full(q))[iv].copy()
+
+        def rnea(q, v, a):  # type: ignore[no-untyped-def]
+            V = np.zeros(model.nv)
+            A = np.zeros(model.nv)
+            V[iv], A[iv] = v, a
+            return pin.rnea(model, data, full(q), V, A)[iv].copy()
+
+        try:
+            return TrigDynamics(self.n, mass, gravity, rnea, tuple(rooted))
+        except ValueError:
+            return None
+
+    def _use_trig(self, N: int, threshold: int):  # type: ignore[no-untyped-def]
+        """The closed form where it applies (``SMALL_N_TRIG``, N below ``threshold``), else None."""
+        if not SMALL_N_TRIG or N >= threshold:
+            return None
+        if not self._trig_built:
+            self._trig = self._build_trig()
+            self._trig_built = True
+        return self._trig
+
+    def _trig_parts(self, trig, th):  # type: ignore[no-untyped-def]
+        """M's derivatives to the third and g's to the second at θ (they depend on θ only): the last
+        point's kept, so that the Hessian at the point whose derivatives were just taken (the SQP's
+        iterate) costs only its contractions."""
+        last = self._trig_point
+        if last is not None and last[0].shape == th.shape and np.array_equal(last[0], th):
+            return last[1]
+        parts = trig.parts(th, 2)
+        self._trig_point = (th.copy(), parts)
+        return parts
 
     def _build_batch(self):  # type: ignore[no-untyped-def]
         """The vectorised evaluator of the active joints' load, or (None, None, None).
@@ -291,6 +362,10 @@ class RneaLoad(FiniteDifferenceDerivatives):
         if self._use_batch(np.shape(theta)[0], BATCH_TORQUES_MIN_N):
             Q, V, A = self._batch_states(theta, dtheta, ddtheta)
             return self._batch.torques(Q, V, A)[:, list(self._batch_cols)]
+        trig = self._use_trig(np.shape(theta)[0], BATCH_TORQUES_MIN_N)
+        if trig is not None:
+            th, dth, ddth = self._checked(theta, dtheta, ddtheta)
+            return trig.torques(th, dth, ddth)
         return self.full_torques(theta, dtheta, ddtheta)[:, self.idx_v]
 
     def full_derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
@@ -318,8 +393,17 @@ class RneaLoad(FiniteDifferenceDerivatives):
             _, Dq, Dv, Da = self._batch.derivatives(Q, V, A, self._batch_cols)
             M = mirror_upper(Da[:, c])  # (as below)
             return np.ascontiguousarray(Dq[:, c]), np.ascontiguousarray(Dv[:, c]), M
+        trig = self._use_trig(np.shape(theta)[0], BATCH_DERIVATIVES_MIN_N)
+        if trig is not None:
+            th, dth, ddth = self._checked(theta, dtheta, ddtheta)
+            _, Dq, Dv, M, _ = trig.derivatives(th, dth, ddth, parts=self._trig_parts(trig, th))
+            return Dq, Dv, M.copy()  # (M is the kept point's: a copy out)
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
+
+    def _checked(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        return (_as_samples(theta, self.n, "theta"), _as_samples(dtheta, self.n, "dtheta"),
+                _as_samples(ddtheta, self.n, "ddtheta"))
 
     def weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None,  # type: ignore[no-untyped-def]
                          step: float = 1.5e-8):
@@ -352,6 +436,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
                 Hs[:, s_ * n:(s_ + 1) * n, :n] = np.einsum("ja,cjab->jbc", wts, d2[1 + s_][:, :, c])
             dM = d2[3][:, :, c].transpose(1, 0, 2, 3)  # dM[:, c] = ∂M/∂θ_c
             return self._finish_hessian(Hs, wts, dM, n)
+        trig = self._use_trig(N, BATCH_HESSIAN_MIN_N)
+        if trig is not None:  # exact, from the closed form's M and g derivatives at the point
+            th, dth, ddth = self._checked(*x)
+            if wts.shape != th.shape:
+                raise InputError(f"weights must be {th.shape}, got {wts.shape}")
+            return trig.hessian(th, dth, ddth, wts, parts=self._trig_parts(trig, th))
         d0 = self.derivatives(*x) if base is None else base
         g0 = [np.einsum("ja,jab->jb", wts, d0[s_]) for s_ in range(3)]
         dM = np.empty((N, n, n, n))  # dM[:, c] = ∂M/∂θ_c (active block)

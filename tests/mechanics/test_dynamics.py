@@ -219,4 +219,13 @@ def test_swing_load_torques_and_derivatives_equal_the_per_sample_calls():
         np.testing.assert_allclose(tau[k], newton_euler_torques(3, q, v, a), atol=1e-10)
     again = pickle.loads(pickle.dumps(load))
     np.testing.assert_array_equal(again.full_torques(th, dth, ddth), tau)
-    np.testing.assert_array_equal(load.torques(th, dth, ddth), tau[:, load.idx_v])
+    from kamambare.mechanics import loads
+
+    # the active joints' torques: the closed form (rnea_trig, to round-off), or with it off these loops
+    np.testing.assert_allclose(load.torques(th, dth, ddth), tau[:, load.idx_v], rtol=0,
+                               atol=1e-12 * np.abs(tau).max())
+    loads.SMALL_N_TRIG = False
+    try:
+        np.testing.assert_array_equal(load.torques(th, dth, ddth), tau[:, load.idx_v])
+    finally:
+        loads.SMALL_N_TRIG = True

@@ -115,7 +115,9 @@ def test_complex_step_second_derivatives_equal_differences_of_the_exact_ones(gra
 
 
 def _both_paths(monkeypatch, load, *args, weights=None):  # type: ignore[no-untyped-def]
-    """(per-sample, vectorised) results of torques, derivatives and the weighted Hessian."""
+    """(per-sample Pinocchio, vectorised) results of torques, derivatives and the weighted Hessian
+    (the closed form of rnea_trig off: it has its own tests, tests/mechanics/test_rnea_trig.py)."""
+    monkeypatch.setattr(loads, "SMALL_N_TRIG", False)
     out = []
     for thr in (10**12, 0):
         for name in ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N"):
@@ -180,21 +182,24 @@ def test_exact_hessian_equals_central_differences_of_the_exact_derivatives(monke
 
 def test_sqp_swing_energy_equal_on_both_paths(monkeypatch):
     """The coupled SQP of the leg-2 swing (J_m = 5e-6) at N = 100 and 1000 with the load's
-    vectorised path forced on and forced off (the per-sample path, main's code): the same Joule
-    loss to 1e-9 relative; with link 3 5 % heavier (on the vectorised path) it differs by > 1e-4."""
+    vectorised path forced on, forced off with the closed form of rnea_trig (the small-N path) and
+    with neither (the per-sample Pinocchio path, the older code): the same Joule loss to 1e-9
+    relative; with link 3 5 % heavier (on the vectorised path) it differs by > 1e-4."""
     from optimiser_swing import swing_problem
 
     from kamambare.optimise.coupled import solve_coupled
 
     for N in (100, 1000):
         res = []
-        for thr in (10**12, 0):
+        for thr, trig in ((10**12, False), (0, False), (10**12, True)):
             for name in ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N"):
                 monkeypatch.setattr(loads, name, thr)
+            monkeypatch.setattr(loads, "SMALL_N_TRIG", trig)
             sol = solve_coupled(swing_problem(J_m=5e-6, N=N), SwingLoad(2))
             assert sol.converged
             res.append(sol.energy.joule_J)
         assert res[1] == pytest.approx(res[0], rel=1e-9), (N, res)
+        assert res[2] == pytest.approx(res[0], rel=1e-9), (N, res)
         if N == 100:
             heavy = loads.RneaLoad(_model(heavier=0.05), SwingLoad(2).joint_names)
             bad = solve_coupled(swing_problem(J_m=5e-6, N=N), heavy).energy.joule_J
