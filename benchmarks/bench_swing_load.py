@@ -1,11 +1,14 @@
 #!/usr/bin/env python3
-"""Benchmark: the swing load's CPU time per sample, per-sample Pinocchio against all samples at once.
+"""Benchmark: the swing load's CPU time per sample on its three paths.
 
     python benchmarks/bench_swing_load.py
 
 For N = 100 … 10⁴, the median CPU time [µs a sample] of ``SwingLoad(2)``'s torques, derivatives and
-weighted Hessian on each path (``kamambare.mechanics.loads``'s ``BATCH_*_MIN_N`` thresholds forced
-off, then on), one process: the same-run ratios are what sets those thresholds.
+weighted Hessian per sample through Pinocchio (``CLOSED_FORM`` off, ``BATCH_*_MIN_N`` thresholds
+forced off), by the closed form of ``rnea_trig`` (``CLOSED_FORM`` on, thresholds off: the default
+below them) and by the vectorised RNEA (thresholds forced on), one process: the same-run ratios are
+what sets those thresholds.  The Hessian is timed after the derivatives at the same point, as the SQP
+calls it (the closed form then reuses that pass's basis).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ def measurements(Ns: Sequence[int] = (100, 300, 1000, 3000, 10000), repeats: int
     rng = np.random.default_rng(0)
     names = ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N")
     saved = [getattr(loads, k) for k in names]
+    trig_saved = loads.CLOSED_FORM
 
     def cpu(f, *args, **kw):  # type: ignore[no-untyped-def]
         ts = []
@@ -40,19 +44,22 @@ def measurements(Ns: Sequence[int] = (100, 300, 1000, 3000, 10000), repeats: int
             th = np.array([0.0, 0.6, -2.17]) + 0.5 * rng.normal(size=(N, 3))
             dth, ddth, w = rng.normal(size=(3, N, 3))
             row = []
-            for thr in (10**12, 0):
+            for thr, trig in ((10**12, False), (10**12, True), (0, False)):
                 for k in names:
                     setattr(loads, k, thr)
+                loads.CLOSED_FORM = trig
                 D = load.derivatives(th, dth, ddth)
                 x = (th, dth, ddth)
                 row.append([cpu(load.torques, *x), cpu(load.derivatives, *x),
                             cpu(load.weighted_hessian, *x, w, base=D)])
-            (a, b, c), (x, y, z) = row
-            print(f"N = {N:6d}: µs a sample, per-sample Pinocchio / vectorised: torques {a:.2f} / {x:.2f}, "
-                  f"derivatives {b:.2f} / {y:.2f}, weighted Hessian {c:.2f} / {z:.2f} (exact)")
+            (a, b, c), (d, e, f), (x, y, z) = row
+            print(f"N = {N:6d}: µs a sample, per-sample Pinocchio / closed form (rnea_trig) / vectorised: "
+                  f"torques {a:.2f} / {d:.2f} / {x:.2f}, derivatives {b:.2f} / {e:.2f} / {y:.2f}, "
+                  f"weighted Hessian {c:.2f} (forward differences) / {f:.2f} / {z:.2f} (both exact)", flush=True)
     finally:
         for k, v in zip(names, saved):
             setattr(loads, k, v)
+        loads.CLOSED_FORM = trig_saved
     with open("/proc/loadavg") as fh:
         print(f"load average {fh.read().split()[0]} (shared machine: same-run ratios)")
 

@@ -13,11 +13,13 @@ accelerations [rad/s²], torques [N m], all joint side.
 * :class:`FiniteDifferenceDerivatives` gives ``derivatives`` (and the weighted
   second derivatives the coupled solver uses) for loads that only compute
   torques (e.g. support stages), by central differences, time-locally.
-* :class:`RneaLoad` is a leg (any URDF tree) on a fixed base through
-  Pinocchio's RNEA, with exact first derivatives from
-  ``pin.computeRNEADerivatives``, or, from ``BATCH_*_MIN_N`` samples on, through the vectorised
-  RNEA of :mod:`kamambare.mechanics.rnea_batch` (all samples at once, its derivatives in closed
-  form, the weighted Hessian exact); :func:`SwingLoad` builds it for a Kamambaré leg.
+* :class:`RneaLoad` is a leg (any URDF tree) on a fixed base: where the model allows it (revolute
+  joints: a swing leg) through the closed form of :mod:`kamambare.mechanics.rnea_trig` (M and g
+  as exact trigonometric polynomials identified from Pinocchio and checked against ``pin.rnea``;
+  τ, exact derivatives and the exact weighted Hessian, all samples at once, ``CLOSED_FORM``);
+  else through Pinocchio's RNEA with exact first derivatives from ``pin.computeRNEADerivatives``,
+  or, from ``BATCH_*_MIN_N`` samples on, the vectorised RNEA of :mod:`kamambare.mechanics.rnea_batch`;
+  :func:`SwingLoad` builds it for a Kamambaré leg.
 """
 
 from __future__ import annotations
@@ -47,13 +49,16 @@ BATCH_TORQUES_MIN_N = 300
 BATCH_DERIVATIVES_MIN_N = 2000
 BATCH_HESSIAN_MIN_N = 4000
 
-#: Below those sample counts :class:`RneaLoad` evaluates its active joints by the closed form of
-#: :mod:`kamambare.mechanics.rnea_trig` (M and g as exact trigonometric polynomials read off Pinocchio
-#: once and checked against ``pin.rnea``; τ, its derivatives and the exact weighted Hessian in a fixed
-#: number of numpy operations) instead of one Pinocchio call a sample, where the model passes that
-#: check (else Pinocchio, as with False).  Swing leg, N = 100, CPU, same run (bench_swing_load.py):
-#: see the README's table.
-SMALL_N_TRIG = True
+#: Where the model allows it, :class:`RneaLoad` evaluates its active joints at every N by the closed
+#: form of :mod:`kamambare.mechanics.rnea_trig` (M and g as exact trigonometric polynomials read off
+#: Pinocchio once and checked against ``pin.rnea``; τ, its derivatives and the exact weighted Hessian
+#: in a fixed number of numpy operations), the BATCH_* paths above only where it does not (a model the
+#: check refuses) or with this False.  Measured faster than both at every N (``python
+#: benchmarks/bench_swing_load.py``, CPU µs a sample, Pinocchio per sample / closed form / vectorised,
+#: under load: torques 3.1 / 0.59 / 3.5 at N = 100, 1.6 / 0.34 / 0.40 at 10⁴; derivatives 7.2 / 0.70 /
+#: 18 at 100, 4.2 / 0.78 / 3.7 at 10⁴; the Hessian after the same point's derivatives 25 / 1.2 / 44 at
+#: 100, 14 / 2.9 / 12 at 10⁴).
+CLOSED_FORM = True
 
 
 def mirror_upper(M: np.ndarray) -> np.ndarray:
@@ -191,8 +196,10 @@ class RneaLoad(FiniteDifferenceDerivatives):
     ``gravity`` [m/s²] given in the base frame (default −9.81 ẑ).  Exact
     derivatives: ``pin.computeRNEADerivatives`` (∂τ/∂θ̈ is the mass matrix,
     symmetrised from Pinocchio's upper triangle).  ``full_torques`` also
-    gives the locked joints' holding torques.  ``torques``, ``derivatives`` and
-    ``weighted_hessian`` switch to all samples at once (``rnea_batch``, on the model with the
+    gives the locked joints' holding torques (always by Pinocchio).  ``torques``, ``derivatives``
+    and ``weighted_hessian`` of the active joints: by the closed form of ``rnea_trig`` at any N
+    where the model passes its check (``CLOSED_FORM``, equal to Pinocchio's to ≈ 1e-15, the
+    Hessian exact); else they switch to all samples at once (``rnea_batch``, on the model with the
     locked joints merged into their bodies) from ``BATCH_TORQUES_MIN_N``,
     ``BATCH_DERIVATIVES_MIN_N`` and ``BATCH_HESSIAN_MIN_N`` samples, where every joint is revolute.
     """
@@ -251,8 +258,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
             Q[iq] = q
             return Q
 
+        sub = np.ix_(iv, iv)
+        upper = np.triu(np.ones((model.nv, model.nv), bool))
+
         def mass(q):  # type: ignore[no-untyped-def]
-            return mirror_upper(pin.crba(model, data, full(q)))[np.ix_(iv, iv)]
+            M = pin.crba(model, data, full(q))  # (its upper triangle: mirrored as mirror_upper does)
+            return np.where(upper, M, M.T)[sub]
 
         def gravity(q):  # type: ignore[no-untyped-def]
             return pin.computeGeneralizedGravity(model, data, full(q))[iv].copy()
@@ -268,9 +279,9 @@ class RneaLoad(FiniteDifferenceDerivatives):
         except ValueError:
             return None
 
-    def _use_trig(self, N: int, threshold: int):  # type: ignore[no-untyped-def]
-        """The closed form where it applies (``SMALL_N_TRIG``, N below ``threshold``), else None."""
-        if not SMALL_N_TRIG or N >= threshold:
+    def _use_trig(self):  # type: ignore[no-untyped-def]
+        """The closed form where it applies (``CLOSED_FORM`` and the model passed its check), else None."""
+        if not CLOSED_FORM:
             return None
         if not self._trig_built:
             self._trig = self._build_trig()
@@ -357,15 +368,16 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return out
 
     def torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """(N, n) torques of the active joints: per-sample ``pin.rnea`` below
-        ``BATCH_TORQUES_MIN_N`` samples, the vectorised RNEA from there (equal to 1e-12)."""
-        if self._use_batch(np.shape(theta)[0], BATCH_TORQUES_MIN_N):
-            Q, V, A = self._batch_states(theta, dtheta, ddtheta)
-            return self._batch.torques(Q, V, A)[:, list(self._batch_cols)]
-        trig = self._use_trig(np.shape(theta)[0], BATCH_TORQUES_MIN_N)
+        """(N, n) torques of the active joints: the closed form (``CLOSED_FORM``); else per-sample
+        ``pin.rnea`` below ``BATCH_TORQUES_MIN_N`` samples, the vectorised RNEA from there (all
+        equal to 1e-12)."""
+        trig = self._use_trig()
         if trig is not None:
             th, dth, ddth = self._checked(theta, dtheta, ddtheta)
             return trig.torques(th, dth, ddth)
+        if self._use_batch(np.shape(theta)[0], BATCH_TORQUES_MIN_N):
+            Q, V, A = self._batch_states(theta, dtheta, ddtheta)
+            return self._batch.torques(Q, V, A)[:, list(self._batch_cols)]
         return self.full_torques(theta, dtheta, ddtheta)[:, self.idx_v]
 
     def full_derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
@@ -385,19 +397,21 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return Dq, Dv, mirror_upper(Da)
 
     def derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
-        """Exact (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ of the active joints: ``computeRNEADerivatives``
-        a sample below ``BATCH_DERIVATIVES_MIN_N``, the vectorised closed form from there."""
+        """Exact (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ of the active joints: the closed form of
+        ``rnea_trig`` (``CLOSED_FORM``; the basis at θ kept for the same point's Hessian); else
+        ``computeRNEADerivatives`` a sample below ``BATCH_DERIVATIVES_MIN_N``, the vectorised
+        closed form from there."""
+        trig = self._use_trig()
+        if trig is not None:
+            th, dth, ddth = self._checked(theta, dtheta, ddtheta)
+            _, Dq, Dv, M, _ = trig.derivatives(th, dth, ddth, parts=self._trig_parts(trig, th))
+            return Dq, Dv, M.copy()  # (M is the kept point's: a copy out)
         if self._use_batch(np.shape(theta)[0], BATCH_DERIVATIVES_MIN_N):
             Q, V, A = self._batch_states(theta, dtheta, ddtheta)
             c = list(self._batch_cols)
             _, Dq, Dv, Da = self._batch.derivatives(Q, V, A, self._batch_cols)
             M = mirror_upper(Da[:, c])  # (as below)
             return np.ascontiguousarray(Dq[:, c]), np.ascontiguousarray(Dv[:, c]), M
-        trig = self._use_trig(np.shape(theta)[0], BATCH_DERIVATIVES_MIN_N)
-        if trig is not None:
-            th, dth, ddth = self._checked(theta, dtheta, ddtheta)
-            _, Dq, Dv, M, _ = trig.derivatives(th, dth, ddth, parts=self._trig_parts(trig, th))
-            return Dq, Dv, M.copy()  # (M is the kept point's: a copy out)
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
 
@@ -409,6 +423,9 @@ class RneaLoad(FiniteDifferenceDerivatives):
                          step: float = 1.5e-8):
         """Per-sample (N, 3n, 3n) Hessian of φ = Σ_a w_a τ_a(θ, θ̇, θ̈).
 
+        With the closed form (``CLOSED_FORM``, where the model passes its check) exact: the basis's
+        θ-derivatives contracted with tables of M's, g's and the Christoffel symbols' coefficients
+        (:meth:`rnea_trig.TrigDynamics.hessian`; ``step`` and ``base`` not used).  Else:
         τ = M(θ) θ̈ + h(θ, θ̇) + g(θ) with h = C(θ, θ̇) θ̇ a quadratic form in θ̇, so
         ∂²φ/∂θ̈² = ∂²φ/∂θ̈∂θ̇ = 0 and every other block follows from ∂τ/∂θ, ∂τ/∂θ̇ and M
         (Pinocchio's exact first derivatives) at θ + h_b e_b: forward differences in θ only,
@@ -426,6 +443,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
         N, n = x[0].shape
+        trig = self._use_trig()
+        if trig is not None:  # exact, from the closed form's basis at the point
+            th, dth, ddth = self._checked(*x)
+            if wts.shape != th.shape:
+                raise InputError(f"weights must be {th.shape}, got {wts.shape}")
+            return trig.hessian(th, dth, ddth, wts, parts=self._trig_parts(trig, th))
         Hs = np.zeros((N, 3 * n, 3 * n))
         if self._use_batch(N, BATCH_HESSIAN_MIN_N):
             # exact: ∂/∂θ_c of the closed-form derivatives by complex step (no subtraction)
@@ -436,12 +459,6 @@ class RneaLoad(FiniteDifferenceDerivatives):
                 Hs[:, s_ * n:(s_ + 1) * n, :n] = np.einsum("ja,cjab->jbc", wts, d2[1 + s_][:, :, c])
             dM = d2[3][:, :, c].transpose(1, 0, 2, 3)  # dM[:, c] = ∂M/∂θ_c
             return self._finish_hessian(Hs, wts, dM, n)
-        trig = self._use_trig(N, BATCH_HESSIAN_MIN_N)
-        if trig is not None:  # exact, from the closed form's M and g derivatives at the point
-            th, dth, ddth = self._checked(*x)
-            if wts.shape != th.shape:
-                raise InputError(f"weights must be {th.shape}, got {wts.shape}")
-            return trig.hessian(th, dth, ddth, wts, parts=self._trig_parts(trig, th))
         d0 = self.derivatives(*x) if base is None else base
         g0 = [np.einsum("ja,jab->jb", wts, d0[s_]) for s_ in range(3)]
         dM = np.empty((N, n, n, n))  # dM[:, c] = ∂M/∂θ_c (active block)

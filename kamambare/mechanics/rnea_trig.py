@@ -16,8 +16,8 @@ rigidly: the kinetic energy does not see it, gravity's direction does).  So
     Φ(θ) = ⊗_b [1, cos θ_b, sin θ_b, cos 2θ_b, sin 2θ_b][:2F_b + 1]   (tensor-product basis),
 
 with constant coefficients, which :class:`TrigDynamics` reads off Pinocchio (``pin.crba`` and
-``pin.computeGeneralizedGravity`` at random angles, least squares: exact to round-off since the
-functions lie in the basis), then *checks* on fresh random points against ``pin.rnea`` (τ),
+``pin.computeGeneralizedGravity`` at well-spread angles, least squares: exact to round-off since the
+functions lie in the basis), then *checks* on other points against ``pin.rnea`` (τ),
 ``pin.crba`` and the gravity; a model that fails the check (e.g. a prismatic joint: not a
 trigonometric polynomial) is refused (:func:`build` gives None, the caller keeps Pinocchio).
 
@@ -38,7 +38,7 @@ import numpy as np
 #: Largest tensor basis (Π (2F_b + 1) over the joints, for g) built; more joints: Pinocchio's path.
 MAX_BASIS = 400
 
-#: The identification's check: worst |error| over fresh random points, relative to the largest |value|.
+#: The identification's check: worst |error| over the check's points, relative to the largest |value|.
 CHECK_TOL = 1e-10
 
 
@@ -63,6 +63,14 @@ def _basis_all(Q: np.ndarray, R: int) -> np.ndarray:
 _DSTACK = {R: np.hstack([np.linalg.matrix_power(_D, r).T for r in range(R)]) for R in range(1, 5)}
 
 
+def _points(S: int, n: int, stream: int) -> np.ndarray:
+    """(S, n) angles in (−π, π) [rad], a Kronecker sequence (frac of (s + ½) √p_b, p_b primes, shifted by
+    ``stream``): well spread for the least squares, deterministic, and no random generator to load."""
+    roots = np.sqrt(np.array([2.0, 3.0, 5.0, 7.0, 11.0, 13.0, 17.0, 19.0, 23.0, 29.0, 31.0, 37.0])[:n])
+    s = np.arange(S)[:, None] + 0.5 + 0.37 * stream
+    return np.pi * (2.0 * np.mod(s * roots + 0.23 * stream, 1.0) - 1.0)
+
+
 class TrigDynamics:
     """τ, its exact first derivatives and weighted Hessian of n revolute joints (module docstring).
 
@@ -85,29 +93,27 @@ class TrigDynamics:
     Σ_a w_a folded into the tables (θθ from ∂²Φ, θθ̇ and θθ̈ from ∂Φ, θ̇θ̇ from Φ; θ̈θ̈ = θ̇θ̈ = 0)."""
 
     def __init__(self, n: int, mass: Callable, gravity: Callable, rnea: Callable,
-                 rooted: tuple[bool, ...], seed: int = 20261221) -> None:
+                 rooted: tuple[bool, ...]) -> None:
         self.n = n
         F = tuple(1 if r else 2 for r in rooted)
         self.Kj = tuple(2 * f + 1 for f in F)
         K = int(np.prod(self.Kj))
         if K > MAX_BASIS:
             raise ValueError(f"basis of {K} terms > MAX_BASIS = {MAX_BASIS}")
-        rng = np.random.default_rng(seed)
-        S = 2 * K + 16
-        Q = rng.uniform(-np.pi, np.pi, size=(S, n))
+        S = K + 24
+        Q = _points(S, n, 0)
         Phi = self._phi(Q)
-        CM = np.linalg.lstsq(Phi, np.array([mass(q) for q in Q]).reshape(S, n * n), rcond=None)[0]
-        Cg = np.linalg.lstsq(Phi, np.array([gravity(q) for q in Q]), rcond=None)[0]
+        Mq = np.array([mass(q) for q in Q]).reshape(S, n * n)
+        sol = np.linalg.lstsq(Phi, np.concatenate([Mq, np.array([gravity(q) for q in Q])], axis=1), rcond=None)[0]
+        CM, Cg = sol[:, :n * n], sol[:, n * n:]
         CM = 0.5 * (CM + CM.reshape(K, n, n).transpose(0, 2, 1).reshape(K, n * n))  # M symmetric
         CM = CM.reshape(K, n, n)
-        # ∂_d M's coefficients: D_dᵀ C^M, D_d = I ⊗ … ⊗ D (joint d) ⊗ … ⊗ I
+        # ∂_d M's coefficients: D_dᵀ C^M, D_d = I ⊗ … ⊗ D (joint d) ⊗ … ⊗ I (on the tensor's axis d)
+        Ct = CM.reshape(self.Kj + (n, n))
         dM = np.empty((K, n, n, n))  # [k, d, a, b]
         for d in range(n):
-            Dd = np.ones((1, 1))
-            for b in range(n):
-                Db = _D[:self.Kj[b], :self.Kj[b]] if b == d else np.eye(self.Kj[b])
-                Dd = np.kron(Dd, Db)
-            dM[:, d] = (Dd.T @ CM.reshape(K, n * n)).reshape(K, n, n)
+            Dd = _D[:self.Kj[d], :self.Kj[d]]
+            dM[:, d] = np.moveaxis(np.tensordot(Dd, Ct, axes=([0], [d])), 0, d).reshape(K, n, n)
         # 2Γ_abc = ∂_c M_ab + ∂_b M_ac − ∂_a M_bc: [k, a, b, c]
         CG = dM.transpose(0, 2, 3, 1) + dM.transpose(0, 2, 1, 3) - dM
         keep = np.flatnonzero((np.abs(CM).reshape(K, -1).max(1) > 1e-13 * np.abs(CM).max())
@@ -144,8 +150,8 @@ class TrigDynamics:
             self.pair_index[d, e] = self.pair_index[e, d] = i
         # the check, on fresh points: M, g, and the whole τ (h from ∂M) against pin.rnea
         T = 16
-        Qt = rng.uniform(-np.pi, np.pi, size=(T, n))
-        Vt, At = rng.normal(size=(2, T, n)) * 2.0
+        Qt = _points(T, n, 1)
+        Vt, At = 2.0 * _points(T, n, 2), 3.0 * _points(T, n, 3)
         ref = np.array([rnea(q, v, a) for q, v, a in zip(Qt, Vt, At)])
         Z = np.zeros((T, n))
         errs = {

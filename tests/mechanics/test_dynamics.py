@@ -224,8 +224,8 @@ def test_swing_load_torques_and_derivatives_equal_the_per_sample_calls():
     # the active joints' torques: the closed form (rnea_trig, to round-off), or with it off these loops
     np.testing.assert_allclose(load.torques(th, dth, ddth), tau[:, load.idx_v], rtol=0,
                                atol=1e-12 * np.abs(tau).max())
-    loads.SMALL_N_TRIG = False
+    loads.CLOSED_FORM = False
     try:
         np.testing.assert_array_equal(load.torques(th, dth, ddth), tau[:, load.idx_v])
     finally:
-        loads.SMALL_N_TRIG = True
+        loads.CLOSED_FORM = True

@@ -117,7 +117,7 @@ def test_complex_step_second_derivatives_equal_differences_of_the_exact_ones(gra
 def _both_paths(monkeypatch, load, *args, weights=None):  # type: ignore[no-untyped-def]
     """(per-sample Pinocchio, vectorised) results of torques, derivatives and the weighted Hessian
     (the closed form of rnea_trig off: it has its own tests, tests/mechanics/test_rnea_trig.py)."""
-    monkeypatch.setattr(loads, "SMALL_N_TRIG", False)
+    monkeypatch.setattr(loads, "CLOSED_FORM", False)
     out = []
     for thr in (10**12, 0):
         for name in ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N"):
@@ -156,6 +156,7 @@ def test_exact_hessian_equals_central_differences_of_the_exact_derivatives(monke
     forward-difference Hessian is ≈ 1e-8 off, and a Hessian with its θ̇θ̇ block dropped fails."""
     for name in ("BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N"):
         monkeypatch.setattr(loads, name, 0)
+    monkeypatch.setattr(loads, "CLOSED_FORM", False)  # (rnea_trig's own: tests/mechanics/test_rnea_trig.py)
     load = SwingLoad(2, gravity=TILTED)
     N, n = 10, 3
     th, dth, ddth = _states(N, n, 6)
@@ -194,7 +195,7 @@ def test_sqp_swing_energy_equal_on_both_paths(monkeypatch):
         for thr, trig in ((10**12, False), (0, False), (10**12, True)):
             for name in ("BATCH_TORQUES_MIN_N", "BATCH_DERIVATIVES_MIN_N", "BATCH_HESSIAN_MIN_N"):
                 monkeypatch.setattr(loads, name, thr)
-            monkeypatch.setattr(loads, "SMALL_N_TRIG", trig)
+            monkeypatch.setattr(loads, "CLOSED_FORM", trig)
             sol = solve_coupled(swing_problem(J_m=5e-6, N=N), SwingLoad(2))
             assert sol.converged
             res.append(sol.energy.joule_J)

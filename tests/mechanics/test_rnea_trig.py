@@ -1,6 +1,6 @@
 """The closed form of kamambare.mechanics.rnea_trig (RneaLoad's path below the BATCH_* sample
 counts) against independent computations: Pinocchio's per-sample ``computeRNEADerivatives`` and
-``rnea`` (the same load with ``SMALL_N_TRIG`` off), and the weighted Hessian against central
+``rnea`` (the same load with ``CLOSED_FORM`` off), and the weighted Hessian against central
 differences of Pinocchio's exact first derivatives.  Each check is also run where it must fail."""
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def _states(N: int, seed: int):  # type: ignore[no-untyped-def]
 
 def _pin_path(load: RneaLoad, monkeypatch):  # type: ignore[no-untyped-def]
     """The same load's Pinocchio per-sample path (the reference)."""
-    monkeypatch.setattr(loads, "SMALL_N_TRIG", False)
+    monkeypatch.setattr(loads, "CLOSED_FORM", False)
 
 
 @pytest.mark.parametrize("leg,active,locked,gravity", CASES)
