@@ -14,7 +14,8 @@ condensed variables w (3N), with the exact gradients from the dense reference.  
 also runs the SLSQP comparison at a larger N (e.g. 1000; it is dense: slow), and
 ``--slsqp-time-limit S`` stops each SLSQP run at its first iteration past S seconds and prints
 what it reached (its energy, violation and iterations; the ratio then a lower bound).
-Times are the median over ``--repeats`` runs (the machine is shared), wall clock.
+Times are the median over ``--repeats`` runs (the machine is shared), wall clock; [1] and [2]'s
+also in CPU time (``time.process_time``).
 """
 
 from __future__ import annotations
@@ -49,13 +50,19 @@ def swing(J_m: float, N: int = 100, t_f: float = 60.0) -> StageProblem:
     return StageProblem("II (l=2)", specs, N, t_f, MotorParams(J_m=J_m), R, V_max=12.0)
 
 
+#: The last best_time's median CPU time [s] (``time.process_time``: the figure that holds on a shared machine).
+LAST_CPU = [0.0]
+
+
 def best_time(fn, repeats: int):  # type: ignore[no-untyped-def]
-    """(result, median wall time [s]) over ``repeats`` runs."""
-    out, ts = None, []
+    """(result, median wall time [s]) over ``repeats`` runs; their median CPU time in ``LAST_CPU[0]``."""
+    out, ts, cs = None, [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    LAST_CPU[0] = float(np.median(cs))
     return out, float(np.median(ts))
 
 
@@ -123,11 +130,12 @@ def slsqp(problem: StageProblem, load: SwingLoad, W0: np.ndarray, maxiter: int =
         if time_limit is not None and time.perf_counter() - t0 > time_limit:
             raise StopIteration
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with single_thread_blas():
         res = minimize(f, x0, jac=g if exact else None, constraints=cons, method="SLSQP",
                        options={"maxiter": maxiter, "ftol": 1e-14}, callback=stop_after_limit)
     elapsed = time.perf_counter() - t0
+    res.cpu_s = time.process_time() - c0  # (CPU: the ratio that holds on a shared machine)
     if time_limit is not None and elapsed > time_limit and res.nit <= last["nit"]:
         res.status, res.message = 99, f"time limit {time_limit:g} s (stopped after iteration {last['nit']})"
         res.x, res.fun, res.nit = last["x"], f(last["x"]), last["nit"]
@@ -149,35 +157,38 @@ def main() -> int:
     # 1. fixed point where it contracts
     p1 = swing(1e-3)
     fp, t_fp = best_time(lambda: solve_fixed_point(p1, load, certify=False), args.repeats)
+    c_fp = LAST_CPU[0]
     cert, t_cert = best_time(lambda: solve_fixed_point(p1, load, certify=True, certificate_samples=4), 1)
     print(f"[1] fixed point, J_m = 1e-3, N = 100: converged={fp.converged} in {fp.iterations} iterations, "
-          f"{1e3 * t_fp:.1f} ms (target <= 10 ms); Joule {fp.energy.joule_J:.6f} J")
+          f"{1e3 * t_fp:.1f} ms wall, {1e3 * c_fp:.1f} ms CPU (target <= 10 ms); Joule {fp.energy.joule_J:.6f} J")
     print(f"    certificate: alpha (Frobenius) = {cert.lipschitz_bound:.4f} (max over 4 samples "
           f"{cert.lipschitz_sampled_max:.4f}), spectral radius = {cert.spectral_radius:.4f}, "
           f"observed ratio = {cert.observed_ratio:.4f}; with it {1e3 * t_cert:.1f} ms")
 
     # 2. coupled SQP
     co1, t_co1 = best_time(lambda: solve_coupled(p1, load, W0=fp.w), args.repeats)
+    c_co1 = LAST_CPU[0]
     print(f"[2] coupled SQP, J_m = 1e-3 (from the fixed point): converged={co1.converged} in {co1.iterations} "
           f"iterations, {1e3 * t_co1:.1f} ms; Joule {co1.energy.joule_J:.6f} J "
           f"({100 * (1 - co1.energy.joule_J / fp.energy.joule_J):.2f} % below the fixed point)")
     p2 = swing(5e-6)
     fp2 = solve_fixed_point(p2, load, certify=True)
     co2, t_co2 = best_time(lambda: solve_coupled(p2, load), args.repeats)
+    c_co2 = LAST_CPU[0]
     print(f"    fixed point, J_m = 5e-6: converged={fp2.converged} ({fp2.fixed_point_info['reason']} after "
           f"{fp2.iterations} it.), alpha = {fp2.lipschitz_bound:.3g}, rho = {fp2.spectral_radius:.3g}")
     print(f"    coupled SQP, J_m = 5e-6 (from the T = 0 QPs): converged={co2.converged} in {co2.iterations} "
-          f"iterations, {1e3 * t_co2:.1f} ms (target <= 30 ms); Joule {co2.energy.joule_J:.6f} J")
+          f"iterations, {1e3 * t_co2:.1f} ms wall, {1e3 * c_co2:.1f} ms CPU (target <= 30 ms); Joule {co2.energy.joule_J:.6f} J")
 
     # 3. generic NLP
     if not args.quick:
         extra = []
         for N_s in args.slsqp_N:
             pS = swing(5e-6, N=N_s)
-            coS, t_coS = best_time(lambda: solve_coupled(pS, load), 1)
-            extra.append((f"J_m = 5e-6, N = {N_s}", pS, coS, None, t_coS))
-        for label, p, co, fpe, t_proj in (("J_m = 1e-3", p1, co1, fp.energy.joule_J, t_co1),
-                                          ("J_m = 5e-6", p2, co2, None, t_co2), *extra):
+            coS, t_coS = best_time(lambda: solve_coupled(pS, load), 1)  # noqa: B023 (called at once)
+            extra.append((f"J_m = 5e-6, N = {N_s}", pS, coS, None, t_coS, LAST_CPU[0]))
+        for label, p, co, fpe, t_proj, c_proj in (("J_m = 1e-3", p1, co1, fp.energy.joule_J, t_co1, c_co1),
+                                                  ("J_m = 5e-6", p2, co2, None, t_co2, c_co2), *extra):
             mats, qps = build_stage_qps(p)
             W0 = np.column_stack([q.solve(np.zeros(p.N)).w for q in qps])
             fp_txt = f"{fpe:.6f} J" if fpe is not None else "n/a (does not converge)"
@@ -189,7 +200,8 @@ def main() -> int:
                 print(f"[3] SLSQP {label}, {how}: {res.nit} it., {t_nlp:.2f} s, status {res.status} ({res.message}), "
                       f"max violation {viol:.1e}; Joule SLSQP {E:.8f} J | coupled SQP {co.energy.joule_J:.8f} J | "
                       f"fixed point {fp_txt}; SLSQP − SQP = {rel:+.2e} relative; project "
-                      f"{'at least ' if res.status == 99 else ''}{t_nlp / t_proj:.0f}× faster"
+                      f"{'at least ' if res.status == 99 else ''}{t_nlp / t_proj:.0f}× faster "
+                      f"(wall; CPU {res.cpu_s:.2f} s against {1e3 * c_proj:.1f} ms: {res.cpu_s / c_proj:.0f}×)"
                       f"{' (SLSQP stopped unfinished, not at equal energy)' if res.status == 99 else ''}",
                       flush=True)
 
