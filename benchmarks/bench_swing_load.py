@@ -31,13 +31,18 @@ def measurements(Ns: Sequence[int] = (100, 300, 1000, 3000, 10000), repeats: int
     saved = [getattr(loads, k) for k in names]
     trig_saved = loads.CLOSED_FORM
 
-    def cpu(f, *args, **kw):  # type: ignore[no-untyped-def]
+    def cpu(f, *args, before=None, **kw):  # type: ignore[no-untyped-def]
         ts = []
         for _ in range(repeats):
+            if before is not None:
+                before()
             t0 = time.process_time()
             f(*args, **kw)
             ts.append(time.process_time() - t0)
         return float(np.median(ts)) / args[0].shape[0] * 1e6
+
+    def forget():  # type: ignore[no-untyped-def]
+        load._trig_point = None  # a fresh point for the closed form (no kept basis)
 
     try:
         for N in Ns:
@@ -50,8 +55,8 @@ def measurements(Ns: Sequence[int] = (100, 300, 1000, 3000, 10000), repeats: int
                 loads.CLOSED_FORM = trig
                 D = load.derivatives(th, dth, ddth)
                 x = (th, dth, ddth)
-                row.append([cpu(load.torques, *x), cpu(load.derivatives, *x),
-                            cpu(load.weighted_hessian, *x, w, base=D)])
+                row.append([cpu(load.torques, *x, before=forget), cpu(load.derivatives, *x, before=forget),
+                            cpu(load.weighted_hessian, *x, w, base=D, before=lambda: load.derivatives(*x))])
             (a, b, c), (d, e, f), (x, y, z) = row
             print(f"N = {N:6d}: µs a sample, per-sample Pinocchio / closed form (rnea_trig) / vectorised: "
                   f"torques {a:.2f} / {d:.2f} / {x:.2f}, derivatives {b:.2f} / {e:.2f} / {y:.2f}, "

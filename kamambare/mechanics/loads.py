@@ -53,11 +53,14 @@ BATCH_HESSIAN_MIN_N = 4000
 #: form of :mod:`kamambare.mechanics.rnea_trig` (M and g as exact trigonometric polynomials read off
 #: Pinocchio once and checked against ``pin.rnea``; τ, its derivatives and the exact weighted Hessian
 #: in a fixed number of numpy operations), the BATCH_* paths above only where it does not (a model the
-#: check refuses) or with this False.  Measured faster than both at every N (``python
-#: benchmarks/bench_swing_load.py``, CPU µs a sample, Pinocchio per sample / closed form / vectorised,
-#: under load: torques 3.1 / 0.59 / 3.5 at N = 100, 1.6 / 0.34 / 0.40 at 10⁴; derivatives 7.2 / 0.70 /
-#: 18 at 100, 4.2 / 0.78 / 3.7 at 10⁴; the Hessian after the same point's derivatives 25 / 1.2 / 44 at
-#: 100, 14 / 2.9 / 12 at 10⁴).
+#: check refuses) or with this False.  Measured (``python benchmarks/bench_swing_load.py``, CPU µs a
+#: sample, Pinocchio per sample / closed form / vectorised, one run under load, load average 6; the
+#: derivatives at a fresh point, the Hessian after the same point's derivatives, as the SQP calls
+#: them): torques 1.7 / 0.58 / 4.5 at N = 100, 1.6 / 0.34 / 0.43 at 10⁴; derivatives 4.4 / 1.3 / 22
+#: at 100, 4.8 / 1.5 / 3.6 at 10³, 4.3 / 3.2 / 2.5 at 10⁴ (the only figure where it is not the
+#: fastest); the Hessian 20 / 1.3 / 52 at 100, 15 / 2.0 / 10 at 10⁴; derivatives and Hessian
+#: together, an SQP iteration's load, faster at every N (in the SQP at N = 10⁴, one process, both
+#: ways: the load 0.50–0.53 s against 0.73–0.79 s of ≈ 5 s).
 CLOSED_FORM = True
 
 

@@ -38,6 +38,9 @@ import numpy as np
 #: Largest tensor basis (Π (2F_b + 1) over the joints, for g) built; more joints: Pinocchio's path.
 MAX_BASIS = 400
 
+#: Samples per block of :meth:`TrigDynamics.parts` (its gathered factors, ≈ 4.5 kB a sample, stay in cache).
+BLOCK = 1024
+
 #: The identification's check: worst |error| over the check's points, relative to the largest |value|.
 CHECK_TOL = 1e-10
 
@@ -181,6 +184,11 @@ class TrigDynamics:
         depends on θ only (the caller may keep it for the same point's Hessian).  Each kept term's
         factors gathered at once from the joints' basis derivatives, then multiplied."""
         N, n = Q.shape
+        if N > BLOCK:  # in blocks: the gathered factors (n |α| K a sample) stay in cache
+            out = np.empty((N, self.n_alpha[order], self.K))
+            for lo in range(0, N, BLOCK):
+                out[lo:lo + BLOCK] = self.parts(Q[lo:lo + BLOCK], order)
+            return out
         P = _basis_all(Q, order + 1).reshape(N, -1)  # (N, n (order + 1) 5)
         G = P[:, self._gather[order]]  # (N, n, |α|, K)
         out = G[:, 0]
