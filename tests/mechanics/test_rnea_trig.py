@@ -173,3 +173,19 @@ def test_bad_input_is_refused():
         load.derivatives(bad, dth, ddth)
     with pytest.raises(loads.InputError):
         load.weighted_hessian(th, dth, ddth, w[:, :2])
+
+
+def test_blocks_equal_one_pass(monkeypatch):
+    """The basis's derivatives in blocks (rnea_trig.BLOCK, here 7 samples, a ragged last block) equal
+    the one-pass ones to the bit, and so do the derivatives and the Hessian built on them."""
+    from kamambare.mechanics import rnea_trig
+
+    load = SwingLoad(2, gravity=TILTED)
+    th, dth, ddth, w = _states(30, 21)
+    one = [load.derivatives(th, dth, ddth), load.weighted_hessian(th, dth, ddth, w)]
+    monkeypatch.setattr(rnea_trig, "BLOCK", 7)
+    load._trig_point = None
+    blocked = [load.derivatives(th, dth, ddth), load.weighted_hessian(th, dth, ddth, w)]
+    for a, b in zip(one[0], blocked[0]):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(one[1], blocked[1])
