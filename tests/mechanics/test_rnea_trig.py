@@ -177,7 +177,8 @@ def test_bad_input_is_refused():
 
 def test_blocks_equal_one_pass(monkeypatch):
     """The basis's derivatives in blocks (rnea_trig.BLOCK, here 7 samples, a ragged last block) equal
-    the one-pass ones to the bit, and so do the derivatives and the Hessian built on them."""
+    the one-pass ones to round-off (BLAS picks its kernel by size), and so do the derivatives and the
+    Hessian built on them; a block that skipped samples would leave them uninitialised."""
     from kamambare.mechanics import rnea_trig
 
     load = SwingLoad(2, gravity=TILTED)
@@ -186,6 +187,5 @@ def test_blocks_equal_one_pass(monkeypatch):
     monkeypatch.setattr(rnea_trig, "BLOCK", 7)
     load._trig_point = None
     blocked = [load.derivatives(th, dth, ddth), load.weighted_hessian(th, dth, ddth, w)]
-    for a, b in zip(one[0], blocked[0]):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(one[1], blocked[1])
+    for a, b in zip(one[0] + (one[1],), blocked[0] + (blocked[1],)):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-14 * np.abs(a).max())
