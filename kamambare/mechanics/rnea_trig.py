@@ -38,7 +38,8 @@ import numpy as np
 #: Largest tensor basis (Π (2F_b + 1) over the joints, for g) built; more joints: Pinocchio's path.
 MAX_BASIS = 400
 
-#: Samples per block of :meth:`TrigDynamics.parts` (its gathered factors, ≈ 4.5 kB a sample, stay in cache).
+#: Samples per block of :class:`TrigDynamics`'s passes (the gathered factors, ≈ 4.5 kB a sample, and the
+#: per-sample tables stay in cache).
 BLOCK = 1024
 
 #: The identification's check: worst |error| over the check's points, relative to the largest |value|.
@@ -199,6 +200,10 @@ class TrigDynamics:
     def torques(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, parts=None) -> np.ndarray:  # type: ignore[no-untyped-def]
         """(N, n) τ [N m] at (N, n) θ [rad], θ̇ [rad/s], θ̈ [rad/s²]."""
         Ph = self.parts(Q, 0) if parts is None else parts
+        N = V.shape[0]
+        if N > BLOCK:
+            return np.concatenate([self.torques(Q[lo:lo + BLOCK], V[lo:lo + BLOCK], A[lo:lo + BLOCK],
+                                                Ph[lo:lo + BLOCK]) for lo in range(0, N, BLOCK)])
         T = self._T(V, A)
         return (Ph[:, :1] @ T)[:, 0]
 
@@ -219,6 +224,11 @@ class TrigDynamics:
         N, n = V.shape
         K = self.K
         Ph = self.parts(Q, 2 if weights is not None else 1) if parts is None else parts
+        if N > BLOCK:  # in blocks of samples: the per-sample tables stay in cache
+            outs = [self.derivatives(Q[lo:lo + BLOCK], V[lo:lo + BLOCK], A[lo:lo + BLOCK],
+                                     None if weights is None else weights[lo:lo + BLOCK], Ph[lo:lo + BLOCK])
+                    for lo in range(0, N, BLOCK)]
+            return tuple(None if o[0] is None else np.concatenate(o) for o in zip(*outs))
         P0, P1 = Ph[:, :1], Ph[:, 1:1 + n]
         T = self._T(V, A)
         tau = (P0 @ T)[:, 0]
@@ -236,6 +246,11 @@ class TrigDynamics:
         N, n = V.shape
         K = self.K
         Ph = self.parts(Q, 2) if parts is None else parts
+        if N > BLOCK:  # in blocks of samples (as derivatives)
+            return np.concatenate([self.hessian(Q[lo:lo + BLOCK], V[lo:lo + BLOCK], A[lo:lo + BLOCK],
+                                                weights[lo:lo + BLOCK], Ph[lo:lo + BLOCK],
+                                                None if T is None else T[lo:lo + BLOCK])
+                                   for lo in range(0, N, BLOCK)])
         P0, P1 = Ph[:, :1], Ph[:, 1:1 + n]
         T = self._T(V, A) if T is None else T
         w = weights
