@@ -239,6 +239,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
         self._trig_built = False  # the closed form (rnea_trig), built at its first use (≈ 5 ms)
         self._trig_point: tuple | None = None  # (θ, its M and g derivatives): the last point's
 
+    def __getstate__(self):  # type: ignore[no-untyped-def]
+        """Pickled without the kept point (its basis: ≈ 1.5 kB a sample, only a cache)."""
+        state = self.__dict__.copy()
+        state["_trig_point"] = None
+        return state
+
     def _build_trig(self):  # type: ignore[no-untyped-def]
         """:class:`rnea_trig.TrigDynamics` of the active joints (the others locked at ``q_ref``), or
         None where the model is not one it represents exactly (its check against ``pin.rnea``)."""

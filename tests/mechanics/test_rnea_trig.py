@@ -105,6 +105,11 @@ def test_same_point_hessian_reuses_the_derivatives_pass():
     fresh = SwingLoad(2).weighted_hessian(th2, dth, ddth, w)
     np.testing.assert_array_equal(H2, fresh)
     assert np.abs(H2 - H1).max() > 1e-3 * np.abs(H1).max()
+    import pickle
+
+    again = pickle.loads(pickle.dumps(load))  # the cache is not pickled; the closed form is
+    assert again._trig_point is None and again._trig is not None
+    np.testing.assert_array_equal(again.weighted_hessian(th2, dth, ddth, w), H2)
 
 
 def test_a_model_outside_the_form_is_refused():
