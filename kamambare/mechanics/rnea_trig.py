@@ -19,11 +19,13 @@ with constant coefficients, which :class:`TrigDynamics` reads off Pinocchio (``p
 ``pin.computeGeneralizedGravity`` at well-spread angles, least squares: exact to round-off since the
 functions lie in the basis), then *checks* on other points against ``pin.rnea`` (τ),
 ``pin.crba`` and the gravity; a model that fails the check (e.g. a prismatic joint: not a
-trigonometric polynomial) is refused (:func:`build` gives None, the caller keeps Pinocchio).
+trigonometric polynomial) is refused (:class:`TrigDynamics` raises ValueError; ``RneaLoad`` then
+keeps Pinocchio's path).  The model is read once: later changes to it are not seen.
 
 Every derivative then is a derivative of the basis — d/dθ [1, c, s, c₂, s₂] = [0, −s, c, −2s₂, 2c₂]
 — and so exact: ∂τ/∂θ (from ∂²M, ∂g), ∂τ/∂θ̇ (2Γθ̇), M, and the weighted Hessian of Σ_a w_a τ_a the
-coupled SQP needs (its θθ block from ∂³M and ∂²g, θθ̇ from ∂²M, θθ̈ and θ̇θ̇ from ∂M), in one pass
+coupled SQP needs (its θθ block from ∂³M and ∂²g — the second θ-derivatives of the basis against the
+coefficients of g, M and Γ —, θθ̇ from ∂²M, θθ̈ and θ̇θ̇ from ∂M), in one pass
 of a fixed number of numpy operations on (N, …) arrays (no per-sample Python loop): at N = 100 the
 whole first and second derivatives cost less than one loop of ``pin.computeRNEADerivatives``
 (``python benchmarks/bench_swing_load.py``).
