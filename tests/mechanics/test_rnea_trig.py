@@ -138,6 +138,20 @@ def test_a_model_outside_the_form_is_refused():
                      lambda q, v, a: a + np.array([q[1], 0.0, 0.0]), (True, False, False))
 
 
+def test_four_joints_keep_the_other_paths():
+    """Four active joints (a basis of 375 terms > MAX_BASIS): no closed form, Pinocchio's path, the
+    same torques as pin.rnea; three joints of the same leg have it."""
+    load = SwingLoad(2, active=("q1", "q2", "q3", "q4"), locked={})
+    rng = np.random.default_rng(4)
+    th, dth, ddth = rng.normal(size=(3, 12, 4))
+    tau = load.torques(th, dth, ddth)
+    assert load._trig is None
+    np.testing.assert_array_equal(tau, load.full_torques(th, dth, ddth)[:, load.idx_v])
+    three = SwingLoad(2)
+    three.torques(th[:, :3], dth[:, :3], ddth[:, :3])
+    assert three._trig is not None
+
+
 def test_trig_identification_is_checked_against_rnea():
     """The check compares the fitted τ with the reference it is given: a reference with a velocity
     term the masses do not imply (viscous friction) is refused."""
