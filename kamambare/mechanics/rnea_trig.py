@@ -40,7 +40,7 @@ import numpy as np
 #: Largest tensor basis (Π (2F_b + 1) over the joints) built: three joints (75 terms with one on the
 #: base, 125 without); more joints, the caller keeps its other paths.  Measured with four joints of a
 #: leg (375 terms, 299 kept): τ to only ≈ 4e-11 of Pinocchio's (the fit's conditioning at K + 24
-#: points) and the passes ≈ 15× the three joints' cost: not worth it.
+#: points) and 16× the three joints' 19 terms in every pass: not worth it.
 MAX_BASIS = 125
 
 #: Samples per block of :class:`TrigDynamics`'s passes (the gathered factors, ≈ 4.5 kB a sample, and the
