@@ -13,11 +13,13 @@ accelerations [rad/s²], torques [N m], all joint side.
 * :class:`FiniteDifferenceDerivatives` gives ``derivatives`` (and the weighted
   second derivatives the coupled solver uses) for loads that only compute
   torques (e.g. support stages), by central differences, time-locally.
-* :class:`RneaLoad` is a leg (any URDF tree) on a fixed base through
-  Pinocchio's RNEA, with exact first derivatives from
-  ``pin.computeRNEADerivatives``, or, from ``BATCH_*_MIN_N`` samples on, through the vectorised
-  RNEA of :mod:`kamambare.mechanics.rnea_batch` (all samples at once, its derivatives in closed
-  form, the weighted Hessian exact); :func:`SwingLoad` builds it for a Kamambaré leg.
+* :class:`RneaLoad` is a leg (any URDF tree) on a fixed base: where the model allows it (revolute
+  joints: a swing leg) through the closed form of :mod:`kamambare.mechanics.rnea_trig` (M and g
+  as exact trigonometric polynomials identified from Pinocchio and checked against ``pin.rnea``;
+  τ, exact derivatives and the exact weighted Hessian, all samples at once, ``CLOSED_FORM``);
+  else through Pinocchio's RNEA with exact first derivatives from ``pin.computeRNEADerivatives``,
+  or, from ``BATCH_*_MIN_N`` samples on, the vectorised RNEA of :mod:`kamambare.mechanics.rnea_batch`;
+  :func:`SwingLoad` builds it for a Kamambaré leg.
 """
 
 from __future__ import annotations
@@ -46,6 +48,22 @@ G0 = 9.81
 BATCH_TORQUES_MIN_N = 300
 BATCH_DERIVATIVES_MIN_N = 2000
 BATCH_HESSIAN_MIN_N = 4000
+
+#: Where the model allows it, :class:`RneaLoad` evaluates its active joints at every N by the closed
+#: form of :mod:`kamambare.mechanics.rnea_trig` (M and g as exact trigonometric polynomials read off
+#: Pinocchio once and checked against ``pin.rnea``; τ, its derivatives and the exact weighted Hessian
+#: in a fixed number of numpy operations), the BATCH_* paths above only where it does not (a model the
+#: check refuses) or with this False.  Measured (``python benchmarks/bench_swing_load.py``, CPU µs a
+#: sample, Pinocchio per sample / closed form / vectorised, one run under load, load average 6; the
+#: derivatives at a fresh point, the Hessian after the same point's derivatives, as the SQP calls
+#: them): torques 1.7 / 0.58 / 4.5 at N = 100, 1.6 / 0.34 / 0.43 at 10⁴; derivatives 4.4 / 1.3 / 22
+#: at 100, 4.8 / 1.5 / 3.6 at 10³, 4.3 / 3.2 / 2.5 at 10⁴ (the only figure where it is not the
+#: fastest); the Hessian 20 / 1.3 / 52 at 100, 15 / 2.0 / 10 at 10⁴; derivatives and Hessian
+#: together, an SQP iteration's load, faster at every N (in the SQP at N = 10⁴, one process, both
+#: ways: the load 0.50–0.53 s against 0.73–0.79 s of ≈ 5 s).
+CLOSED_FORM = True
+
+
 def mirror_upper(M: np.ndarray) -> np.ndarray:
     """(…, n, n) symmetric from its upper triangle: M_ij for i ≤ j, M_ji for i > j (Pinocchio fills
     only the upper triangle of the mass matrix M = ∂τ/∂θ̈; the strict lower one is left stale)."""
@@ -181,8 +199,10 @@ class RneaLoad(FiniteDifferenceDerivatives):
     ``gravity`` [m/s²] given in the base frame (default −9.81 ẑ).  Exact
     derivatives: ``pin.computeRNEADerivatives`` (∂τ/∂θ̈ is the mass matrix,
     symmetrised from Pinocchio's upper triangle).  ``full_torques`` also
-    gives the locked joints' holding torques.  ``torques``, ``derivatives`` and
-    ``weighted_hessian`` switch to all samples at once (``rnea_batch``, on the model with the
+    gives the locked joints' holding torques (always by Pinocchio).  ``torques``, ``derivatives``
+    and ``weighted_hessian`` of the active joints: by the closed form of ``rnea_trig`` at any N
+    where the model passes its check (``CLOSED_FORM``, equal to Pinocchio's to ≈ 1e-15, the
+    Hessian exact); else they switch to all samples at once (``rnea_batch``, on the model with the
     locked joints merged into their bodies) from ``BATCH_TORQUES_MIN_N``,
     ``BATCH_DERIVATIVES_MIN_N`` and ``BATCH_HESSIAN_MIN_N`` samples, where every joint is revolute.
     """
@@ -216,6 +236,77 @@ class RneaLoad(FiniteDifferenceDerivatives):
         if self.q_ref.shape != (self.model.nq,):
             raise InputError(f"q_ref must have shape ({self.model.nq},), got {self.q_ref.shape}")
         self._batch_built = False  # the vectorised evaluator, built at its first use (≈ 1.3 ms)
+        self._trig_built = False  # the closed form (rnea_trig), built at its first use (≈ 5 ms)
+        self._trig_point: tuple | None = None  # (θ, its M and g derivatives): the last point's
+
+    def __getstate__(self):  # type: ignore[no-untyped-def]
+        """Pickled without the kept point (its basis: ≈ 1.5 kB a sample, only a cache)."""
+        state = self.__dict__.copy()
+        state["_trig_point"] = None
+        return state
+
+    def _build_trig(self):  # type: ignore[no-untyped-def]
+        """:class:`rnea_trig.TrigDynamics` of the active joints (the others locked at ``q_ref``), or
+        None where the model is not one it represents exactly (its check against ``pin.rnea``)."""
+        from .rnea_trig import TrigDynamics
+
+        model = self.model
+        data = model.createData()
+        iq, iv = self.idx_q, self.idx_v
+        ids = {model.getJointId(nm) for nm in self.joint_names}
+        rooted = []
+        for nm in self.joint_names:
+            j, up = model.parents[model.getJointId(nm)], False
+            while j > 0:
+                up = up or j in ids
+                j = model.parents[j]
+            rooted.append(not up)
+
+        def full(q):  # type: ignore[no-untyped-def]
+            Q = self.q_ref.copy()
+            Q[iq] = q
+            return Q
+
+        sub = np.ix_(iv, iv)
+        upper = np.triu(np.ones((model.nv, model.nv), bool))
+
+        def mass(q):  # type: ignore[no-untyped-def]
+            M = pin.crba(model, data, full(q))  # (its upper triangle: mirrored as mirror_upper does)
+            return np.where(upper, M, M.T)[sub]
+
+        def gravity(q):  # type: ignore[no-untyped-def]
+            return pin.computeGeneralizedGravity(model, data, full(q))[iv].copy()
+
+        def rnea(q, v, a):  # type: ignore[no-untyped-def]
+            V = np.zeros(model.nv)
+            A = np.zeros(model.nv)
+            V[iv], A[iv] = v, a
+            return pin.rnea(model, data, full(q), V, A)[iv].copy()
+
+        try:
+            return TrigDynamics(self.n, mass, gravity, rnea, tuple(rooted))
+        except ValueError:
+            return None
+
+    def _use_trig(self):  # type: ignore[no-untyped-def]
+        """The closed form where it applies (``CLOSED_FORM`` and the model passed its check), else None."""
+        if not CLOSED_FORM:
+            return None
+        if not self._trig_built:
+            self._trig = self._build_trig()
+            self._trig_built = True
+        return self._trig
+
+    def _trig_parts(self, trig, th):  # type: ignore[no-untyped-def]
+        """M's derivatives to the third and g's to the second at θ (they depend on θ only): the last
+        point's kept, so that the Hessian at the point whose derivatives were just taken (the SQP's
+        iterate) costs only its contractions."""
+        last = self._trig_point
+        if last is not None and last[0].shape == th.shape and np.array_equal(last[0], th):
+            return last[1]
+        parts = trig.parts(th, 2)
+        self._trig_point = (th.copy(), parts)
+        return parts
 
     def _build_batch(self):  # type: ignore[no-untyped-def]
         """The vectorised evaluator of the active joints' load, or (None, None, None).
@@ -286,8 +377,13 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return out
 
     def torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """(N, n) torques of the active joints: per-sample ``pin.rnea`` below
-        ``BATCH_TORQUES_MIN_N`` samples, the vectorised RNEA from there (equal to 1e-12)."""
+        """(N, n) torques of the active joints: the closed form (``CLOSED_FORM``); else per-sample
+        ``pin.rnea`` below ``BATCH_TORQUES_MIN_N`` samples, the vectorised RNEA from there (all
+        equal to 1e-12)."""
+        trig = self._use_trig()
+        if trig is not None:
+            th, dth, ddth = self._checked(theta, dtheta, ddtheta)
+            return trig.torques(th, dth, ddth)
         if self._use_batch(np.shape(theta)[0], BATCH_TORQUES_MIN_N):
             Q, V, A = self._batch_states(theta, dtheta, ddtheta)
             return self._batch.torques(Q, V, A)[:, list(self._batch_cols)]
@@ -310,8 +406,15 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return Dq, Dv, mirror_upper(Da)
 
     def derivatives(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
-        """Exact (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ of the active joints: ``computeRNEADerivatives``
-        a sample below ``BATCH_DERIVATIVES_MIN_N``, the vectorised closed form from there."""
+        """Exact (N, n, n) ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ of the active joints: the closed form of
+        ``rnea_trig`` (``CLOSED_FORM``; the basis at θ kept for the same point's Hessian); else
+        ``computeRNEADerivatives`` a sample below ``BATCH_DERIVATIVES_MIN_N``, the vectorised
+        closed form from there."""
+        trig = self._use_trig()
+        if trig is not None:
+            th, dth, ddth = self._checked(theta, dtheta, ddtheta)
+            _, Dq, Dv, M, _ = trig.derivatives(th, dth, ddth, parts=self._trig_parts(trig, th))
+            return Dq, Dv, M.copy()  # (M is the kept point's: a copy out)
         if self._use_batch(np.shape(theta)[0], BATCH_DERIVATIVES_MIN_N):
             Q, V, A = self._batch_states(theta, dtheta, ddtheta)
             c = list(self._batch_cols)
@@ -321,10 +424,17 @@ class RneaLoad(FiniteDifferenceDerivatives):
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
 
+    def _checked(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        return (_as_samples(theta, self.n, "theta"), _as_samples(dtheta, self.n, "dtheta"),
+                _as_samples(ddtheta, self.n, "ddtheta"))
+
     def weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None,  # type: ignore[no-untyped-def]
                          step: float = 1.5e-8):
         """Per-sample (N, 3n, 3n) Hessian of φ = Σ_a w_a τ_a(θ, θ̇, θ̈).
 
+        With the closed form (``CLOSED_FORM``, where the model passes its check) exact: the basis's
+        θ-derivatives contracted with tables of M's, g's and the Christoffel symbols' coefficients
+        (:meth:`rnea_trig.TrigDynamics.hessian`; ``step`` and ``base`` not used).  Else:
         τ = M(θ) θ̈ + h(θ, θ̇) + g(θ) with h = C(θ, θ̇) θ̇ a quadratic form in θ̇, so
         ∂²φ/∂θ̈² = ∂²φ/∂θ̈∂θ̇ = 0 and every other block follows from ∂τ/∂θ, ∂τ/∂θ̇ and M
         (Pinocchio's exact first derivatives) at θ + h_b e_b: forward differences in θ only,
@@ -342,6 +452,12 @@ class RneaLoad(FiniteDifferenceDerivatives):
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
         N, n = x[0].shape
+        trig = self._use_trig()
+        if trig is not None:  # exact, from the closed form's basis at the point
+            th, dth, ddth = self._checked(*x)
+            if wts.shape != th.shape:
+                raise InputError(f"weights must be {th.shape}, got {wts.shape}")
+            return trig.hessian(th, dth, ddth, wts, parts=self._trig_parts(trig, th))
         Hs = np.zeros((N, 3 * n, 3 * n))
         if self._use_batch(N, BATCH_HESSIAN_MIN_N):
             # exact: ∂/∂θ_c of the closed-form derivatives by complex step (no subtraction)
