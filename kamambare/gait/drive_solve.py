@@ -81,6 +81,42 @@ PROLONGED_MAX_ITERATIONS = 450
 #:   derivatives 0.128 s, without 0.071 s, at N = 400 under load).
 _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterations", default=None)
 
+#: Whether the drive's solves of a closed chain (a support stage: its load has no second derivatives)
+#: use the SQP's structured secant model from their first iteration
+#: (``secant_from_start`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`) instead of
+#: Gauss–Newton until a step ≤ 1e-3 A.  Off (main's iterates), because it moves the figures: main's
+#: stage I stops at the acceptable rule of a crawl, not at an optimum (README, "The drive", *Why
+#: the 2N plan rejects its full steps*; ``benchmarks/bench_double_plan.py``).  Why the full step is
+#: rejected: at the hold (t < 36 s of stage I) the moving joints creep at |θ̇| ≈ 1e-4–1e-3 rad/s, in
+#: the flat middle of the smoothing band (σ = S(|θ̇|/ω), S'(0) = S''(0) = 0), where no derivative
+#: of the drive map sees the band; the Gauss–Newton model has no curvature there, so the QP moves
+#: the hold's samples to 0.01–0.07 rad/s (3–20 ω), which takes the holding legs' motors from the
+#: hold's η_back through the band to 1/η_fwd (their currents 0.41 → 1.97 A): the objective rises
+#: instead of falling, and the step is halved 3–7 times (0.3–0.4 A steps, never the 1e-3 A at which
+#: the secant model is let in).  The secant (per-sample, partitioned) learns that curvature from
+#: the accepted steps: stage I's 2N plan from the prolonged N plan then reaches a first-order KKT
+#: point (error 4.5e-7) in 275 iterations, 9.47401 J, 0.27 % below main's acceptable stop
+#: (9.49958 J after 317 iterations, where main's own iterates, run on to 450, were still falling:
+#: 9.49851 J); with the acceptable rule it stops after 157 iterations (≈ 0.4 of the CPU) at 9.48179 J.
+SECANT_FROM_START = True
+_SECANT: ContextVar[bool | None] = ContextVar("kamambare_secant_from_start", default=None)
+
+
+@contextmanager
+def secant_from_start(on: bool = True) -> Iterator[None]:
+    """Within the block the drive's solves use the SQP's secant model from their first iteration
+    (``on``) or not, whatever :data:`SECANT_FROM_START` says (a study's switch: the figures move)."""
+    token = _SECANT.set(bool(on))
+    try:
+        yield
+    finally:
+        _SECANT.reset(token)
+
+
+def _secant_from_start() -> bool:
+    on = _SECANT.get()
+    return SECANT_FROM_START if on is None else on
+
 
 @contextmanager
 def prolonged_start(max_iterations: int = PROLONGED_MAX_ITERATIONS) -> Iterator[None]:
@@ -198,7 +234,8 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
                                    motor=problem.motor, dt=problem.step)
         # the banded SQP alone: the dense reference's fallback doubled the time and did not settle either
         trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=max_iterations,
-                                     acceptable=ACCEPTABLE, trial_derivatives=trial_derivatives)
+                                     acceptable=ACCEPTABLE, trial_derivatives=trial_derivatives,
+                                     secant_from_start=_secant_from_start())
         exact = exact_model_currents(problem, load, drive, trial)
         joule_exact = _joule(problem, exact)
         joule = float(trial.energy.joule_J)

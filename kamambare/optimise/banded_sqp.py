@@ -1172,7 +1172,7 @@ class BandedSQP:
     # --- the iteration ----------------------------------------------------------------------
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
               max_iterations: int = 60, acceptable: tuple[int, float] | None = None,
-              kkt_tol: float = KKT_TOL, trial_derivatives: bool = True,
+              kkt_tol: float = KKT_TOL, trial_derivatives: bool = True, secant_from_start: bool = False,
               ) -> tuple[BandedState, list[float], bool, str]:
         """``kkt_tol``: the first-order KKT test (:meth:`kkt_error`; off with tol = 0, the step rules' "off",
         or kkt_tol = 0).  ``acceptable = (K, ε)``: also stop, feasible, when the loss f fell by less than K ε f over
@@ -1183,7 +1183,12 @@ class BandedSQP:
         the last iteration's full step was accepted (not at the first), else without them, the accepted
         point's computed at the next iteration (:meth:`local_jacobian`) — the same iterates where the
         full step is rejected, one load evaluation's derivatives fewer per such iteration (opt-in: the
-        drive's 2N plan, whose full steps are rejected, kamambare.gait.drive_solve.prolonged_start)."""
+        drive's 2N plan, whose full steps are rejected, kamambare.gait.drive_solve.prolonged_start).
+        ``secant_from_start``: for a load without second derivatives (a closed chain), the structured
+        secant model (:meth:`choose_model`) from the first iteration instead of from the first step
+        ≤ 1e-3 A (the default, False: Gauss–Newton until then).  Opt-in, for the drive's solves
+        (:data:`kamambare.gait.drive_solve.SECANT_FROM_START`, whose text has the measurements): a
+        Hessian choice only, the KKT points and the stop tests are the same."""
         N, n = self.N, self.n
         self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
                              and getattr(self.load, "weighted_hessian", None) is not None)
@@ -1194,6 +1199,8 @@ class BandedSQP:
         mg = None
         secant = getattr(self.load, "weighted_hessian", None) is None
         S2 = np.zeros((N, 3 * n, 3 * n)) if secant else None
+        if secant and secant_from_start:
+            self._near = True
         last = None  # (z_loc (N, 3n), Jl, i) of the last iterate
         held = None  # (μ_G, μ_x) of the last subproblem when it was solved exactly
         full_accepted = False  # whether the last iteration took its full step (α = 1)
@@ -1374,9 +1381,9 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                          tol: float = STEP_TOL, max_iterations: int = 60,
                          stage: BandedStage | None = None,
                          acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
-                         ) -> StageSolution:
+                         secant_from_start: bool = False) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
-    ``acceptable``, ``trial_derivatives``: see :meth:`BandedSQP.solve`."""
+    ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1387,7 +1394,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     th, dth, _ = stage.trajectory(W0)
     sqp = BandedSQP(problem, load, stage)
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
-                                                  acceptable=acceptable, trial_derivatives=trial_derivatives)
+                                                  acceptable=acceptable, trial_derivatives=trial_derivatives,
+                                                  secant_from_start=secant_from_start)
     sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy
