@@ -60,7 +60,9 @@ CONTINUATION_FACTOR = 2.0
 #: from the N plan prolonged onto the split grid, :func:`kamambare.gait.grid.plan_double`).  Stage I
 #: of the packaged default on its derived grid at N = 400, from the N = 200 plan at ω = 3.125e-3
 #: rad/s: 150 iterations end unconverged (9.5046 J, still falling), after which the cold path's ideal
-#: solve fails too; it is accepted after 317 (README, "The drive", *An adaptive onset window*).
+#: solve fails too; it is accepted after 317 (README, "The drive", *An adaptive onset window*) — with
+#: Gauss–Newton until near; with the secant from the start (:data:`SECANT_FROM_START`) its 2N plan from
+#: its own N plan takes 20.
 PROLONGED_MAX_ITERATIONS = 450
 
 #: Within :func:`prolonged_start`: the SQP iterations a warm solve may take per smoothing speed
@@ -78,7 +80,9 @@ PROLONGED_MAX_ITERATIONS = 450
 #:   is rejected: stage I of the packaged default at 2N = 400 backtracks to α = 1/8 … 1/64 in every one
 #:   of its 317 iterations (5.75 trials each), so the derivatives computed there were never used — the
 #:   same iterates, bit for bit, and ≈ 0.06 s CPU fewer per iteration (a load evaluation with
-#:   derivatives 0.128 s, without 0.071 s, at N = 400 under load).
+#:   derivatives 0.128 s, without 0.071 s, at N = 400 under load).  (That was with Gauss–Newton until
+#:   near; with the secant from the start some full steps are taken, and after one the next full step
+#:   keeps its derivatives.)
 _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterations", default=None)
 
 #: Whether the drive's solves of a closed chain (a support stage: its load has no second derivatives)

@@ -10,9 +10,10 @@
   derived grid), and the N plan from the N/2 plan (:func:`plan_coarse_first`), whose change is
   recorded beside the measured one (``half_estimate``).  Measured on the packaged default
   (``python scripts/grid_table.py --plan DIR``; README, "The drive", *Where it stands*): the N/2
-  change does not bound the 2N change on stage I (0.06 % against −0.81 %), II (0.55 % against
-  −0.66 %), III (l=2,4) (0.02 % against +0.32 %) and IV (0.14 % against −0.56 %), so the drive's
-  default pays for the 2N plans (≈ 4× the cycle's CPU time of the N/2 check).
+  change does not bound the 2N change on II (0.55 % against −0.66 %), III (l=2,4) (0.02 % against
+  +0.32 %) and IV (0.14 % against −0.56 %) — nor on stage I while its solves stopped on a crawl (0.06 %
+  against −0.81 %; with the secant from the start, drive_solve.SECANT_FROM_START, 0.59 % against
+  −0.004 %) —, so the drive's default pays for the 2N plans.
 * "half" (the ideal drive's, ``examples/ideal-cycle.toml``): the stage is planned again at N/2, a
   quarter to a half of the cost of the 2N plan, and the estimate of the change from N to 2N is the
   change from N/2 to N, e_grid = |E_J(N) − E_J(N/2)| / E_J(N): for a grid error that falls with N
