@@ -2,8 +2,8 @@
 """Benchmark: a drive stage's 2N plan (the grid check of ``grid_reference = "double"``,
 :func:`kamambare.gait.grid.plan_double`) with main's model and with the secant model from the start.
 
-It plans the stage's N plan once as the planner does (stage I of the packaged default: its adaptive
-grid's N/2 plans, then N), then the 2N plan from it, once per mode:
+Per mode it plans the stage's N plan as the planner does (stage I of the packaged default: its adaptive
+grid's N/2 plans, then N), then the 2N plan from it:
 
 * ``main``: the SQP's Gauss–Newton model until a step ≤ 1e-3 A (the packaged default's);
 * ``secant``: the structured secant model from the first iteration
@@ -11,9 +11,14 @@ grid's N/2 plans, then N), then the 2N plan from it, once per mode:
 
 With ``--tight`` each mode also runs without the acceptable stop (``ACCEPTABLE = (50, 1e-10)``, up to
 ``--cap`` iterations), to see where its iterates go: to a first-order KKT point, or still falling.
-Per run it prints the SQP iterations, the line search's trial points per iteration (α = 1 first,
-halved), the CPU time [s] (``time.process_time``, one BLAS thread), the Joule loss (the smooth model's,
-the reported one) and the exact switching model's [J], and the SQP's stop.  Usage:
+Per run it prints the N plan's Joule loss and CPU time, and the 2N plan's SQP iterations, the line
+search's trial points per iteration (α = 1 first, halved), its CPU time [s] (``time.process_time``, one
+BLAS thread), its Joule loss (the smooth model's, the reported one) and the exact switching model's [J],
+the change from N, and the SQP's stop ("not planned" where it did not converge).  Measured under load
+(stage I): main N 9.577392 J in 21.9 s CPU, 2N 317 iterations of 5.75 trial points in 86.1 s, 9.499580 J,
+−0.819 %; secant N 9.470357 J in 24.5 s, 2N 20 iterations of 3.15 in 4.4 s, 9.469932 J, −0.004 %.  (Gauss–
+Newton's 2N plan from the secant's N plan does not converge in 450 iterations, and its cold path fails.)
+Usage:
 
     python benchmarks/bench_double_plan.py [--stage I] [--modes main secant] [--tight] [--cap 1500]
 """
@@ -22,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from contextlib import ExitStack
 
 
 def main() -> None:
@@ -34,6 +38,7 @@ def main() -> None:
     args = ap.parse_args()
     import kamambare.gait.drive_solve as ds
     import kamambare.optimise.banded_sqp as bsqp
+    from kamambare.errors import NotConvergedError
     from kamambare.gait.grid import (
         exact_joule,
         is_adaptive,
@@ -54,21 +59,20 @@ def main() -> None:
         return real_trial(*a, **k)
 
     bsqp.trial_point = counted
-    ctx, stage, start = stage_with_start(default_scenario(), args.stage)
+    ctx0, stage0, start = stage_with_start(default_scenario(), args.stage)
+    print(f"{'mode':8s} {'stop rule':10s} {'E_J N [J]':>11s} {'CPU N':>6s} {'k 2N':>5s} {'trials/k':>8s} "
+          f"{'CPU 2N':>7s} {'E_J 2N [J]':>11s} {'exact 2N':>11s} {'N→2N':>8s}  stop")
+    runs = [(m, False) for m in args.modes] + ([(m, True) for m in args.modes] if args.tight else [])
     with single_thread_blas():
-        t0 = time.process_time()
-        if is_adaptive(ctx, stage):
-            res, _, _, stage = plan_adaptive(ctx, stage, start)
-        else:
-            res = plan_coarse_first(ctx, stage, start)[0]  # type: ignore[index]
-        print(f"{args.stage}: N = {res.N} plan {time.process_time() - t0:.1f} s CPU, {joule(res):.9f} J "
-              f"(exact model {exact_joule(res):.9f} J)")
-        print(f"{'mode':8s} {'stop rule':10s} {'k':>5s} {'trials/k':>8s} {'CPU [s]':>8s} {'E_J 2N [J]':>13s} "
-              f"{'exact [J]':>13s} {'N→2N':>8s}  stop")
-        runs = [(m, False) for m in args.modes] + ([(m, True) for m in args.modes] if args.tight else [])
         for mode, tight in runs:
-            with ExitStack() as stack:
-                stack.enter_context(ds.secant_from_start(mode == "secant"))
+            with ds.secant_from_start(mode == "secant"):
+                ctx, stage = ctx0, stage0
+                t0 = time.process_time()
+                if is_adaptive(ctx, stage):
+                    res, _, _, stage = plan_adaptive(ctx, stage, start)
+                else:
+                    res = plan_coarse_first(ctx, stage, start)[0]  # type: ignore[index]
+                cpu_n = time.process_time() - t0
                 saved = ds.ACCEPTABLE, ds.PROLONGED_MAX_ITERATIONS
                 if tight:
                     ds.ACCEPTABLE = (50, 1e-10)
@@ -77,15 +81,21 @@ def main() -> None:
                 t0 = time.process_time()
                 try:
                     fine = plan_double(ctx, stage, start, res)
+                except NotConvergedError as exc:
+                    fine, why = None, str(exc)
                 finally:
                     ds.ACCEPTABLE = saved[0]
                     ds.prolonged_start.__defaults__ = (saved[1],)
                 cpu = time.process_time() - t0
-            step = fine.energy_balance["drive_solve"]["continuation"][-1]
-            k = sum(c["iterations"] for c in fine.energy_balance["drive_solve"]["continuation"])
+            head = f"{mode:8s} {'tight' if tight else 'acceptable':10s} {joule(res):11.6f} {cpu_n:6.1f}"
+            if fine is None:
+                print(f"{head} {'':5s} {'':8s} {cpu:7.1f} {'not planned':>11s} {'':11s} {'':8s}  {why}")
+                continue
+            cont = fine.energy_balance["drive_solve"]["continuation"]
+            k = sum(c["iterations"] for c in cont)
             e2 = joule(fine)
-            print(f"{mode:8s} {'tight' if tight else 'acceptable':10s} {k:5d} {trials[0] / max(k, 1):8.2f} {cpu:8.1f} "
-                  f"{e2:13.9f} {exact_joule(fine):13.9f} {100 * (e2 - joule(res)) / e2:+7.3f}%  {step['stop']}")
+            print(f"{head} {k:5d} {trials[0] / max(k, 1):8.2f} {cpu:7.1f} {e2:11.6f} {exact_joule(fine):11.6f} "
+                  f"{100 * (e2 - joule(res)) / e2:+7.3f}%  {cont[-1]['stop']}")
 
 
 if __name__ == "__main__":
