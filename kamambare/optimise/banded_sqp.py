@@ -30,8 +30,7 @@ size N × N exists: the subproblem is a sparse QP of 3nN variables with O(N) non
 It is solved exactly: first on the previous step's active set (one LU of the KKT matrix,
 accepted when the point is feasible with multipliers of the right signs; it is then the QP's
 unique solution), else by PIQP, polished by the same KKT solve on PIQP's active set (read by
-z > s) and repaired (from N = 1000 on a swing, a long step whose PIQP active set is not exact at
-once is PIQP's point instead: :data:`FAR_STEP`).  PIQP is given the true subproblem (P indefinite, positive definite on the
+z > s) and repaired (from N = 1000 on a swing, a long step is PIQP's point instead: :data:`FAR_STEP`).  PIQP is given the true subproblem (P indefinite, positive definite on the
 equalities' null space: PIQP's proximal term on the equalities acts as an augmentation); where it
 fails on that, the same QP as P + ρ AᵀA (positive definite; its solution is the true subproblem's)
 where ρ is moderate, else the QP with each block made PSD.  The KKT
@@ -158,13 +157,14 @@ STOP_ON_CYCLE = True
 WARM_STEPS_MAX = 16
 WARM_CHANGE_MAX = 0.03
 #: A subproblem whose PIQP point is a step of at least this size (the SQP's measure, max ‖Δi‖∞ [A],
-#: ‖Δθ‖∞ [rad], linearised) and whose active set read from it is not exact at the first KKT solve
-#: takes PIQP's point instead of the repairs, where LDL_WITHOUT_G applies (N ≥ 1000, swings, the step
-#: rules).  Such a step is far from the solution: its error (PIQP_EPS, 1e-12) is ≪ the linearisation's
-#: own, O(step²), so the SQP's convergence (an inexact Newton step with a forcing term ≪ 1) and its
-#: end, which the exact KKT steps near the solution decide, are the same.  Traced on the swing at
-#: N = 10⁴ (steps 0.69, 0.20, 0.020, 1.9e-4 A / rad): the first subproblem took 10 repairs to exactness,
-#: the second 2 warm and 3.  0: off.
+#: ‖Δθ‖∞ [rad], linearised) takes PIQP's point, without the KKT solves and repairs that make it exact,
+#: where LDL_WITHOUT_G applies (N ≥ 1000, swings, the step rules).  Such a step is far from the
+#: solution: its error (PIQP_EPS, 1e-12) is ≪ the linearisation's own, O(step²), so the SQP's
+#: convergence (an inexact Newton step with a forcing term ≪ 1) and its end, which the exact KKT steps
+#: near the solution decide, are the same.  Traced on the swing at N = 10⁴ (steps 0.69, 0.20, 0.020,
+#: 1.9e-4 A / rad): the first subproblem took 10 repairs to exactness, the second 2 warm and 3; with
+#: the exactness of PIQP's set checked first (one KKT solve) 6 QDLDL factorisations in all, without 4
+#: (N = 10³: 11, 7).  0: off.
 FAR_STEP = 0.05
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
@@ -1131,6 +1131,12 @@ class BandedSQP:
         if status != "PIQP_SOLVED":
             self._last_active = None
             return None, None, None, status, False
+        if self._far_piqp_ok and self._step_size(data, res.x) >= FAR_STEP:
+            # a long step: PIQP's point (the QP's solution to PIQP_EPS), without the KKT solves and
+            # repairs that would make it exact, which this step does not need
+            self.far_piqp_points += 1
+            self._last_active = None
+            return res.x.copy(), res.z_u - res.z_l, res.z_bu - res.z_bl, "SOLVED", False
         active = piqp_active_set(res, data)
         seen: set = set()
         for _ in range(ACTIVE_SET_STEPS):
@@ -1141,11 +1147,6 @@ class BandedSQP:
                 self.exact_steps += 1
                 self._last_active = active
                 return (*out[:3], "SOLVED", True)
-            if not seen and self._far_piqp_ok and self._step_size(data, res.x) >= FAR_STEP:
-                # a long step, PIQP's active set not exact at once: PIQP's point (the QP's solution to
-                # PIQP_EPS) instead of the repairs, whose exactness this step does not need
-                self.far_piqp_points += 1
-                break
             seen.add(_active_key(active))
             active = out[3]
             if STOP_ON_CYCLE and _active_key(active) in seen:

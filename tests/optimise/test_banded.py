@@ -291,6 +291,7 @@ def test_banded_sqp_reads_piqps_active_set_so_that_few_repairs_make_it_exact(mon
     from kamambare.optimise.banded_sqp import BandedSQP
 
     monkeypatch.setattr(banded_sqp, "ACTIVE_SET_STEPS", 3)
+    monkeypatch.setattr(banded_sqp, "FAR_STEP", 0.0)  # (every step by the KKT solves: what this reads)
     if rule == "thresholds":
         monkeypatch.setattr(banded_sqp, "piqp_active_set", _threshold_active_set)
     p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)

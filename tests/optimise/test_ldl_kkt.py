@@ -279,6 +279,7 @@ def test_the_kkt_pattern_without_gs_rows_gives_the_same_swing(monkeypatch):
     assert s1.f == pytest.approx(s0.f, rel=1e-12)
     # a held current row switches the stage to the full pattern
     monkeypatch.setattr(banded_sqp, "LDL_WITHOUT_G", True)
+    monkeypatch.setattr(banded_sqp, "FAR_STEP", 0.0)  # (the first step by KKT solves: the pattern built)
     sqp, data, (ag, ax) = first_subproblem(N=1000)
     assert sqp._ldl_free_ok and sqp._ldl_free is not None and sqp._ldl is None  # (its first step: G-free)
     ag = ag.copy()
@@ -400,9 +401,8 @@ def test_refinement_stopped_at_round_off_backward_error_gives_the_same_swing(mon
 
 
 def test_a_long_step_takes_piqps_point_the_subproblems_solution_and_the_same_swing(monkeypatch):
-    """FAR_STEP: the swing at N = 1000 (where it applies), whose second subproblem is a step of
-    0.2 A / rad with PIQP's active set not exact at once, takes PIQP's point there instead of the
-    repairs.  That point is the subproblem's solution: feasible to 1e-9, stationary with PIQP's
+    """FAR_STEP: the swing at N = 1000 (where it applies), whose first two subproblems are steps of
+    0.69 and 0.2 A / rad, takes PIQP's point there instead of the KKT solves and repairs.  That point is the subproblem's solution: feasible to 1e-9, stationary with PIQP's
     multipliers to 1e-7 relative (the equalities' λ by least squares), and the exact KKT point
     (repaired to exactness from PIQP's set, the reference) within 1e-7 — and the SQP is the same as
     with FAR_STEP off (iterations; its step sizes to 1e-7; the Joule loss to 1e-12 relative) with
