@@ -323,6 +323,7 @@ class GraspDistribution:
         self._warm: tuple | None = None
         self.stats = {"qp_solves": 0, "qp_iterations": 0, "kkt_guesses": 0}
         self._last_act: tuple | None = None  # the last active set found (the next guess)
+        self._uniform = False  # the last call's samples all on the guessed active set
         BIG = 1e20
         self._lo_ps = np.where(np.isfinite(self.lo), self.lo, -BIG)
         self._hi_ps = np.where(np.isfinite(self.hi), self.hi, BIG)
@@ -360,30 +361,41 @@ class GraspDistribution:
         res -= np.einsum("kc,kcv->kv", lam, Js)
         return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
 
-    def solve_active(self, Js: np.ndarray, Ba: np.ndarray, active: object = None):  # type: ignore[no-untyped-def]
+    def solve_active(self, Js: np.ndarray, Ba: np.ndarray, active: object = None,
+                     solutions: list | None = None):  # type: ignore[no-untyped-def]
         """(X (K, n) = (τ_g, λ) per sample, the K active sets) for the equations' active rows
-        Ba (K, n_eq) at Js (K, 6g, nv): what :meth:`solve_samples` distributes."""
+        Ba (K, n_eq) at Js (K, 6g, nv): what :meth:`solve_samples` distributes.  ``solutions``
+        (a list, filled in place to K entries): each sample's KKT solution s = (λ, ν) on its active
+        set (:meth:`_kkt_systems`), which :meth:`sensitivities` takes instead of solving again."""
         K = len(Ba)
         X = np.empty((K, self.n))
         acts: list = [None] * K
+        sols: list = [None] * K
         if active is not None:
             groups: dict = {}
             for k in range(K):
                 groups.setdefault(tuple(active[k]), []).append(k)
             for act, ks in groups.items():
                 ks = np.asarray(ks)
-                X[ks] = self._polish_samples(Js[ks], Ba[ks], act)[0]
-                for k in ks:
+                x, _, sol = self._polish_samples(Js[ks], Ba[ks], act)
+                X[ks] = x
+                for i, k in enumerate(ks):
                     acts[k] = active[k]
+                    sols[k] = sol[i]
         else:
-            k, window = 0, 16
+            # the first window: every sample when the last call's samples all took the guess (one
+            # batch instead of 16, 32, 64, …: the cycles' stages keep one active set throughout),
+            # else 16, doubling while the guess holds
+            k, window = 0, (K if self._uniform else 16)
+            solves = self.stats["qp_solves"]
             while k < K:
                 if self._last_act is not None:
                     stop = min(K, k + window)
-                    x, ok = self._guesses(Js[k:stop], Ba[k:stop], self._last_act)
+                    x, ok, sol = self._guesses(Js[k:stop], Ba[k:stop], self._last_act)
                     good = int(np.argmin(ok)) if not ok.all() else len(ok)
                     X[k:k + good] = x[:good]
                     acts[k:k + good] = [self._last_act] * good
+                    sols[k:k + good] = list(sol[:good])
                     self.stats["kkt_guesses"] += good
                     k += good
                     window = 2 * window if good == len(ok) else 16
@@ -391,9 +403,14 @@ class GraspDistribution:
                         continue
                 act = self._qp(self._A(Js[k]), Ba[k], k, Js[k])[1]
                 self._last_act = act
-                X[k] = self._polish(Js[k], Ba[k], act)[0]
+                x, _, sol = self._polish_samples(Js[k:k + 1], Ba[k:k + 1], act)
+                X[k] = x[0]
                 acts[k] = act
+                sols[k] = sol[0]
                 k += 1
+            self._uniform = self.stats["qp_solves"] == solves
+        if solutions is not None:
+            solutions[:] = sols
         return X, acts
 
     def _outcome(self, qp, A: np.ndarray, b: np.ndarray, *warm: np.ndarray):  # type: ignore[no-untyped-def]
@@ -451,15 +468,16 @@ class GraspDistribution:
         system in λ alone (6g + 6 + active, :meth:`_kkt_systems`), solved by LU (least squares
         if singular).  One weight w for all motors (identical motors and gearboxes): a
         per-joint drive model makes it J_g W J_gᵀ and J_g W b_g, W = diag(w_j)."""
-        x, nu = self._polish_samples(J[None], b[None], act)
+        x, nu, _ = self._polish_samples(J[None], b[None], act)
         return x[0], nu[0]
 
     def _guesses(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
-        """(x (K, n), ok (K,)): per sample the KKT point of ``act`` (the previous sample's active
-        set) and whether it is the sample's QP solution — primal feasible (every bound within
-        ``bound_tol``) with multipliers of the right signs: the QP is strictly convex, so it is
-        then its unique solution.  Js (K, 6g, nv), Ba (K, n_eq) the equations' active rows."""
-        x, nu = self._polish_samples(Js, Ba, act)
+        """(x (K, n), ok (K,), s (K, 6g + 6 + active)): per sample the KKT point of ``act`` (the
+        previous sample's active set), whether it is the sample's QP solution — primal feasible
+        (every bound within ``bound_tol``) with multipliers of the right signs: the QP is strictly
+        convex, so it is then its unique solution — and the KKT system's solution s = (λ, ν).
+        Js (K, 6g, nv), Ba (K, n_eq) the equations' active rows."""
+        x, nu, sol = self._polish_samples(Js, Ba, act)
         ok = np.ones(len(x), dtype=bool)
         if nu.shape[1]:
             sides = np.array([sd for _, sd in act], dtype=float)
@@ -467,11 +485,12 @@ class GraspDistribution:
             ok &= ~np.any(sides * nu < -1e-9 * scale[:, None], axis=1)
         Cx = x @ self.C.T
         ok &= ~(np.any(Cx > self.hi + self.bound_tol, axis=1) | np.any(Cx < self.lo - self.bound_tol, axis=1))
-        return x, ok
+        return x, ok, sol
 
     def _polish_samples(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
         """:meth:`_polish` for K samples on one active set (batched LU; a sample whose system is
-        singular by least squares, as there): x (K, n), ν (K, active)."""
+        singular by least squares, as there): x (K, n), ν (K, active), and the KKT system's
+        solution s = (λ, ν_ff, ν) (K, 6g + 6 + active)."""
         Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js, Ba, act)
         try:
             sol = np.linalg.solve(Kmat, rhs[:, :, None])[:, :, 0]
@@ -483,7 +502,7 @@ class GraspDistribution:
                 except np.linalg.LinAlgError:
                     sol[k] = np.linalg.lstsq(Kmat[k], rhs[k], rcond=None)[0]
         lam = sol[:, :m6]
-        return np.concatenate([bg - (Jg @ lam[:, :, None])[:, :, 0], lam], axis=1), sol[:, m6 + 6:]
+        return np.concatenate([bg - (Jg @ lam[:, :, None])[:, :, 0], lam], axis=1), sol[:, m6 + 6:], sol
 
     def _kkt_systems(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
         """(Kmat (K, s, s), rhs (K, s), Jg (K, ng, 6g), bg (K, ng), m6): :meth:`_polish`'s KKT system in
@@ -511,7 +530,8 @@ class GraspDistribution:
         rhs[:, m6 + 6:] = [self.hi[i] if sd > 0 else self.lo[i] for i, sd in act]
         return Kmat, rhs, Jg, bg, m6
 
-    def sensitivities(self, Js: np.ndarray, Ba: np.ndarray, acts, dJ: np.ndarray, dB: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def sensitivities(self, Js: np.ndarray, Ba: np.ndarray, acts, dJ: np.ndarray, dB: np.ndarray,  # type: ignore[no-untyped-def]
+                      solutions: list | None = None) -> np.ndarray:
         """(K, ng, p) the derivatives of the grounded joints' τ_g along p directions for K samples,
         each with its active set ``acts[k]`` held: Js (K, 6g, nv) and Ba (K, n_eq) (the equations'
         active rows) at the points, dJ (K, p_J, 6g, nv) the derivatives of J_c along the first
@@ -526,7 +546,9 @@ class GraspDistribution:
         active set (rows dependent with the platform's equations, seen on turning strokes) K is
         singular in the multipliers, while the primal part (λ, τ) is unique (the QP is strictly
         convex): the minimum-norm solve keeps it exact.  Samples sharing an active set are
-        solved as one batch."""
+        solved as one batch.  ``solutions``: the samples' KKT solutions s on their active sets
+        from :meth:`solve_active` (the same systems solved by the same batched LU, so the same
+        numbers), used where the whole batch is solved by LU instead of solving for s again."""
         K, _, p = dB.shape
         pJ = dJ.shape[1]
         gv, ffv = self.layout.idx_v_joints, self.layout.active_v[:6]
@@ -538,27 +560,41 @@ class GraspDistribution:
             ks = np.asarray(ks)
             Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js[ks], Ba[ks], act)
             pinv = _KKTInverse(Kmat, m6, self.lambda_regularisation, 1e-12)
-            sol = pinv.apply(rhs[:, :, None])[:, :, 0]
-            lam, nu = sol[:, :m6], sol[:, m6:]
-            dJk = dJ[ks]
-            dJg = dJk[:, :, :, gv].transpose(0, 1, 3, 2)  # (k, pJ, ng, 6g)
-            dJff = dJk[:, :, :, ffv].transpose(0, 1, 3, 2)  # (k, pJ, 6, 6g)
-            dbg = dB[ks, 6:]  # (k, ng, p)
-            JgT = Jg.transpose(0, 2, 1)
-            DL = np.einsum("kpgc,kc->kgp", dJg, lam)  # δJ_g λ (k, ng, pJ)
-            resid = bg - (Jg @ lam[:, :, None])[:, :, 0]  # b_g − J_g λ
-            R = np.zeros((len(ks), Kmat.shape[1], p))
-            # δr − δK s, per direction
-            R[:, :m6] = JgT @ dbg
-            R[:, :m6, :pJ] += (np.einsum("kpgc,kg->kcp", dJg, resid) - JgT @ DL
-                               - np.einsum("kpfc,kf->kcp", dJff, nu[:, :6]))
-            R[:, m6:m6 + 6] = dB[ks, :6]
-            R[:, m6:m6 + 6, :pJ] -= np.einsum("kpfc,kc->kfp", dJff, lam)
-            ds = pinv.apply(R)
-            o = dbg - Jg @ ds[:, :m6]
-            o[:, :, :pJ] -= DL
+            known = solutions is not None and not pinv.svd.size
+            if known:  # (the LU solve of solve_active, the same matrices: the same numbers)
+                sol = np.array([solutions[k] for k in ks])
+            else:
+                sol = pinv.apply(rhs[:, :, None])[:, :, 0]
+            o = self._sensitivity_batch(pinv, sol, Jg, bg, dJ[ks], dB[ks], m6, pJ, gv, ffv)
+            if known and not pinv.lu.size:  # (an LU failed after all: every sample by SVD, as without)
+                sol = pinv.apply(rhs[:, :, None])[:, :, 0]
+                o = self._sensitivity_batch(pinv, sol, Jg, bg, dJ[ks], dB[ks], m6, pJ, gv, ffv)
             out[ks] = o
         return out
+
+    @staticmethod
+    def _sensitivity_batch(pinv, sol, Jg, bg, dJk, dBk, m6, pJ, gv, ffv):  # type: ignore[no-untyped-def]
+        """:meth:`sensitivities` for one batch of samples on one active set, from its KKT
+        solutions ``sol`` = (λ, ν): δτ_g (k, ng, p)."""
+        p = dBk.shape[2]
+        lam, nu = sol[:, :m6], sol[:, m6:]
+        dJg = dJk[:, :, :, gv].transpose(0, 1, 3, 2)  # (k, pJ, ng, 6g)
+        dJff = dJk[:, :, :, ffv].transpose(0, 1, 3, 2)  # (k, pJ, 6, 6g)
+        dbg = dBk[:, 6:]  # (k, ng, p)
+        JgT = Jg.transpose(0, 2, 1)
+        DL = np.einsum("kpgc,kc->kgp", dJg, lam)  # δJ_g λ (k, ng, pJ)
+        resid = bg - (Jg @ lam[:, :, None])[:, :, 0]  # b_g − J_g λ
+        R = np.zeros((len(sol), pinv.K.shape[1], p))
+        # δr − δK s, per direction
+        R[:, :m6] = JgT @ dbg
+        R[:, :m6, :pJ] += (np.einsum("kpgc,kg->kcp", dJg, resid) - JgT @ DL
+                           - np.einsum("kpfc,kf->kcp", dJff, nu[:, :6]))
+        R[:, m6:m6 + 6] = dBk[:, :6]
+        R[:, m6:m6 + 6, :pJ] -= np.einsum("kpfc,kc->kfp", dJff, lam)
+        ds = pinv.apply(R)
+        o = dbg - Jg @ ds[:, :m6]
+        o[:, :, :pJ] -= DL
+        return o
 
     def kkt_residuals(self, J: np.ndarray, b: np.ndarray, x: np.ndarray) -> dict:
         """The KKT conditions of the distribution QP at x (for tests): stationarity

@@ -126,11 +126,18 @@ class SupportLoad:
     #: — "closed_form" (numpy, all samples at once) or "pinocchio" (its passes a sample at a time:
     #: the reference, tested equal to round-off); read when the load is built
     kinematics: str = "closed_form"
-    #: fewest samples in a call for the closed forms: they cost numpy's fixed ≈ 2–5 ms a call and
-    #: save ≈ 10–20 µs a sample, which pays from a few hundred samples on (measured, README
-    #: "Speed"); below it the call is Pinocchio's, bit for bit the reference's (the default and
-    #: drive cycles: N ≤ 400)
-    closed_form_min: int = 500
+    #: fewest samples in a call for the closed forms of the grip frames' drift γ and of the
+    #: derivative pass's kinematic terms (:meth:`_chain_terms`): a fixed ≈ 0.1–1 ms a call against
+    #: Pinocchio's passes ≈ 6 µs (γ) and ≈ 35 µs (the kinematics derivatives and the Jacobian
+    #: variations) a sample, which pays from ≈ 50 samples on (measured, README "Speed"); below
+    #: it, and for the kernels whose own minimum below is not reached, the call is Pinocchio's
+    closed_form_min: int = 64
+    #: fewest samples for the closure's residual and J_c in closed form (:meth:`_fk_jacobians`: a
+    #: fixed ≈ 1.1 ms and ≈ 3.6 µs a sample against Pinocchio's ≈ 13 µs a sample)
+    jacobians_min: int = 160
+    #: fewest samples for q ⊕ v in closed form (:meth:`_integrate`: ≈ 0.2 ms fixed against ≈ 1.4 µs
+    #: a sample)
+    integrate_min: int = 320
     #: within a closed-form call, fewest rows for the closure's residual, J_c and q ⊕ v by the
     #: closed forms (Newton's last steps on a few samples: Pinocchio's passes a sample cost less)
     batch_min: int = 24
@@ -169,13 +176,18 @@ class SupportLoad:
         self.grip_inv = list(chain.grip_inv)
         self._grip_inv_rt = [(G.rotation.copy(), G.translation.copy()) for G in self.grip_inv]
         self.n_con = chain.n_con
+        # the grip-row tables of the per-sample Pinocchio loops (each grip frame, its six rows of
+        # J_c / γ / the residual; with its placement's inverse): built once here, not per call
+        rows = [slice(6 * c, 6 * c + 6) for c in range(len(self.frames))]
+        self._grip_rows = list(zip(self.frames, rows))
+        self._grip_inv_rows = list(zip(self.grip_inv, self.frames, rows))
         self._chains = self._chain_columns()
         js = [m.joints[j] for j in range(1, m.njoints)]
         self._flat = bool(self.kinematics == "closed_form" and js and js[0].shortname() == "JointModelFreeFlyer" and js[0].idx_q == 0
                           and js[0].idx_v == 0 and all(j.nq == 1 and j.nv == 1 and j.idx_q == j.idx_v + 1
                                                        for j in js[1:]))
         self._fk = self._fk_chains()
-        self._cf = False
+        self._cf = self._cf_jac = self._cf_int = False
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0, "handed_over": 0}
         self.contact = getattr(chain, "contact_distribution", None)
@@ -205,7 +217,8 @@ class SupportLoad:
                 if list(iv) == [int(i) for i in self.active_v] and mr.nv == len(iv):
                     fr = [mr.getFrameId(m.frames[f].name) for f in self.frames]
                     self._red = (mr, mr.createData(), np.array(iq, dtype=int), np.array(iv, dtype=int), fr,
-                                 iq_l, self.chain.q_start[iq_l].copy())
+                                 iq_l, self.chain.q_start[iq_l].copy(),
+                                 [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)])
         red = self._red
         if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
             return None
@@ -216,7 +229,7 @@ class SupportLoad:
         """(K, nq) q ⊕ v, what ``pin.integrate`` gives a sample at a time, for all K at once where
         the model is a free flyer at q 0–6 / v 0–5 followed by one-dof joints (q_j = v_j + 1;
         :func:`_integrate_free_flyer` for the base, q + v for the joints); else Pinocchio's."""
-        if not (self._flat and self._cf) or len(Q) < self.batch_min:
+        if not (self._flat and self._cf_int) or len(Q) < self.batch_min:
             m, integrate = self.model, pin.integrate
             out = np.empty(Q.shape)
             for k, (q, v) in enumerate(zip(Q, V)):
@@ -644,11 +657,11 @@ class SupportLoad:
         K, nv, n = Nt.shape
         red = self._reduced(Q)
         if red is not None:  # on the grounded sub-tree (the locked legs' columns of J_c are zero)
-            mr, dr, iq, iv, fr = red[:5]
+            mr, dr, iq, iv = red[:4]
+            grips = red[7]
             Qr, Ntr = Q[:, iq], Nt[:, iv]
             sub = np.empty((K, n, self.n_con, len(iv)))
             variation, frame_variation = pin.computeJointJacobiansTimeVariation, pin.getFrameJacobianTimeVariation
-            grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)]
             for k in range(K):
                 Qk, Ntk = Qr[k], Ntr[k]
                 for j in range(n):
@@ -680,16 +693,17 @@ class SupportLoad:
         m, d = self.model, self.data
         K, nv, _ = Nt.shape
         nc = self.n_con
-        frames = self.frames
         act = self.active_v
         red = self._reduced(Q)
         # (on the grounded sub-tree where the legs in the air are locked: :meth:`_reduced`; its
         # coordinates are the active ones, in the same order)
         if red is not None:
-            m, d, iq, iv, frames = red[:5]
+            m, d, iq, iv = red[:4]
+            grips = red[7]
             Qp, Vp = Q[:, iq], V[:, iv]
         else:
             iv, Qp, Vp = np.arange(nv), Q, V
+            grips = self._grip_rows
         nvp = len(iv)
         if self._chains is not None and self._cf:  # from J_c alone, all samples at once (:meth:`_chain_terms`)
             gam, dJ, dgam_t, dgdv = self._chain_terms(J, V, Nt)
@@ -702,7 +716,6 @@ class SupportLoad:
             zero = np.zeros(nvp)
             fk_derivatives, acceleration, acceleration_derivatives = (
                 pin.computeForwardKinematicsDerivatives, pin.getFrameAcceleration, pin.getFrameAccelerationDerivatives)
-            grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(frames)]
             for k in range(K):
                 fk_derivatives(m, d, Qp[k], Vp[k], zero)
                 gk, g0k, gvk = gam[k, :, 0], dg0p[k], dgdvp[k]
@@ -754,13 +767,14 @@ class SupportLoad:
         Nt = mo["N"]
         self._remember(Q, J, R, Nt)
         # the distribution of b = M a + h (the active rows, from the RNEA derivatives' pass)
-        X, acts = self.contact.solve_active(J, mo["B"])
+        sols: list = []
+        X, acts = self.contact.solve_active(J, mo["B"], solutions=sols)
         base = {"tau": X[:, self.ind_g], "tau_dep": X[:, self.dep_g], "active": acts, "V": mo["V"], "A": mo["A"]}
         _, dV, dA, dBq = self._motion_theta_derivatives(mo, Nt, dth, ddth)
         dAdv, dBdv, dBda = self._motion_rate_derivatives(mo, Nt)
         dJ = mo["dJ"]  # δ_j J_c (J_c moves along θ only)
         dB_all = np.concatenate([dBq, dBdv, dBda], axis=2)  # (K, n_act, 3n): θ, θ̇, θ̈ columns
-        dtau = self.contact.sensitivities(J, mo["B"], base["active"], dJ, dB_all)
+        dtau = self.contact.sensitivities(J, mo["B"], base["active"], dJ, dB_all, solutions=sols)
         vj = self.dep_vj
         zero = np.zeros((K, len(vj), n))
         d_dth = np.concatenate([dV[:, vj], Nt[:, vj], zero], axis=2)
@@ -814,7 +828,7 @@ class SupportLoad:
         zero = np.zeros(m.nv)
         gam = np.empty((len(Q), self.n_con, 1))
         kinematics, acceleration = pin.forwardKinematics, pin.getFrameAcceleration  # (bound once, as in _jacobians)
-        grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(self.frames)]
+        grips = self._grip_rows
         for k in range(len(Q)):
             kinematics(m, d, Q[k], V[k], zero)
             gk = gam[k, :, 0]
@@ -843,7 +857,11 @@ class SupportLoad:
             raise InputError("theta, dtheta, ddtheta must have the same shape", stage=self.chain.stage)
         self.stats["calls"] += 1
         self._last = None  # (every evaluation moves the warm start: the last one is this one)
-        self._cf = out[0].shape[0] >= self.closed_form_min  # (this call's: the closed forms or Pinocchio's)
+        # (this call's: the closed forms or Pinocchio's, per kernel)
+        K = out[0].shape[0]
+        self._cf = K >= self.closed_form_min
+        self._cf_jac = self._cf and K >= self.jacobians_min
+        self._cf_int = self._cf and K >= self.integrate_min
         return out
 
     def _jacobians(self, Q: np.ndarray, rows: np.ndarray | None = None,
@@ -859,14 +877,14 @@ class SupportLoad:
             R = np.empty((K, self.n_con))
             J = np.empty((K, self.n_con, m.nv))
         rows = np.arange(K) if rows is None else rows
-        if self._fk is not None and self._cf and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
+        if self._fk is not None and self._cf_jac and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
             R[rows], J[rows] = self._fk_jacobians(Q[rows])
             rows = rows[np.isnan(R[rows]).any(axis=1)]  # (a grip frame ≈ π from its grip: Pinocchio's)
         # (Pinocchio's functions and each frame's rows bound once: a sample's glue is most of its
         # ≈ 15 µs, and this loop ≈ a fifth of the drive cycle's stage I; the same calls, the same numbers)
         joint_jacobians, placement, log6, frame_jacobian = (pin.computeJointJacobians, pin.updateFramePlacement,
                                                             pin.log6, pin.getFrameJacobian)
-        grips = [(Gi, f, slice(6 * c, 6 * c + 6)) for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames))]
+        grips = self._grip_inv_rows
         for k in rows:
             joint_jacobians(m, d, Q[k])
             Rk, Jk = R[k], J[k]

@@ -363,7 +363,7 @@ def test_grasp_active_set_guess_gives_the_qp_solution(monkeypatch):
     ch = chain_with("grasp")
     cold = SupportLoad(ch)
     monkeypatch.setattr(cold.contact, "_guesses",  # ProxSuite on every sample
-                        lambda Js, Ba, act: (np.zeros((len(Js), cold.contact.n)), np.zeros(len(Js), dtype=bool)))
+                        lambda Js, Ba, act: (np.zeros((len(Js), cold.contact.n)), np.zeros(len(Js), dtype=bool), np.zeros((len(Js), 0))))
     tau_c, dep_c = cold.with_dependent(*x)
     assert cold.contact.stats["kkt_guesses"] == 0 and cold.contact.stats["qp_solves"] >= len(x[0])
     assert np.abs(tau - tau_c).max() < 1e-10
@@ -459,13 +459,58 @@ def test_grasp_batched_samples_are_the_one_by_one_loop():
     assert np.abs(Xb - X1).max() < 1e-12 * max(1.0, np.abs(X1).max())
 
 
+def test_grasp_batched_after_a_uniform_call_is_the_one_by_one_loop():
+    """After a call whose samples all took the guessed active set, the next call tries it on every
+    sample at once (one window): on the path whose active set changes at sample 11 that gives the
+    sample-by-sample loop's active sets and distribution all the same."""
+    exact, _, x = _grasp_load_pair()
+    dist = exact.contact
+    th, dth, ddth = exact._inputs(*x)
+    Q, J, _ = exact._positions(th)
+    mo = exact._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True)
+    dist.solve_active(J[:8], mo["B"][:8])  # (the first samples: one active set)
+    dist.solve_active(J[:8], mo["B"][:8])
+    assert dist._uniform
+    windows = []
+    real = dist._guesses
+    dist._guesses = lambda Js, Ba, act: windows.append(len(Js)) or real(Js, Ba, act)  # type: ignore[method-assign]
+    Xb, ab = dist.solve_active(J, mo["B"])
+    assert windows[0] == len(J) and not dist._uniform
+    one = SupportLoad(chain_with("grasp")).contact
+    rows = [one.solve_active(J[k:k + 1], mo["B"][k:k + 1]) for k in range(len(J))]
+    assert [tuple(a) for a in ab] == [tuple(r[1][0]) for r in rows]
+    assert len({tuple(a) for a in ab}) == 2
+    X1 = np.vstack([r[0] for r in rows])
+    assert np.abs(Xb - X1).max() < 1e-12 * max(1.0, np.abs(X1).max())
+
+
+def test_grasp_sensitivities_from_the_kept_solutions_are_bit_for_bit():
+    """The KKT sensitivities from solve_active's kept solutions equal those that solve for them
+    again, bit for bit; and kept solutions that are not the systems' (perturbed) change them."""
+    exact, _, x = _grasp_load_pair()
+    th, dth, ddth = exact._inputs(*x)
+    Q, J, _ = exact._positions(th)
+    mo = exact._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True, jacobian_variations=True)
+    sols: list = []
+    _, acts = exact.contact.solve_active(J, mo["B"], solutions=sols)
+    assert len(sols) == len(J)
+    rng = np.random.default_rng(3)
+    dB = rng.normal(size=(len(J), mo["B"].shape[1], 6))
+    a = exact.contact.sensitivities(J, mo["B"], acts, mo["dJ"], dB)
+    b = exact.contact.sensitivities(J, mo["B"], acts, mo["dJ"], dB, solutions=sols)
+    np.testing.assert_array_equal(a, b)
+    bad = [s * (1 + 1e-6) for s in sols]
+    c = exact.contact.sensitivities(J, mo["B"], acts, mo["dJ"], dB, solutions=bad)
+    assert np.abs(c - a).max() > 1e-12 * np.abs(a).max()
+
+
 def test_grasp_batched_samples_check_sees_a_stale_active_set(monkeypatch):
     """The same comparison with a batch that accepts every guess (the stale active set kept past
     the miss) fails."""
     exact, _, x = _grasp_load_pair()
     real = exact.contact._guesses  # (the batched distribution only; the one-by-one one is a fresh one)
     monkeypatch.setattr(exact.contact, "_guesses",
-                        lambda Js, Ba, act: (real(Js, Ba, act)[0], np.ones(len(Js), dtype=bool)))
+                        lambda Js, Ba, act: (real(Js, Ba, act)[0], np.ones(len(Js), dtype=bool), real(Js, Ba, act)[2]))
     Xb, ab, X1, a1 = _batched_and_one_by_one(exact, x)
     assert [tuple(a) for a in ab] != [tuple(a) for a in a1] or np.abs(Xb - X1).max() > 1e-6
 

@@ -40,7 +40,7 @@ def _case(seed: int = 0):  # type: ignore[no-untyped-def]
     directions of order 1 in every coordinate (not only the tangents': the closed form holds for
     any v and t)."""
     exact, _, x = _grasp_load_pair()
-    exact.batch_min = exact.closed_form_min = 0  # (the closed forms for any number of samples)
+    exact.batch_min = exact.closed_form_min = exact.jacobians_min = exact.integrate_min = 0  # (the closed forms for any number of samples)
     exact.torques(*x)
     Q, J = exact._Q, exact._J
     rng = np.random.default_rng(seed)
@@ -87,7 +87,7 @@ def test_load_with_closed_form_kinematics_equals_pinocchio_passes(model, monkeyp
     xs = [(x0 + np.c_[s * 0.2 * t ** 2, s * 0.15 * t ** 2], np.c_[0.4 * t, -0.3 * t],
            np.c_[0.4 + 0 * t, -0.3 + 0 * t]) for s in (1.0, 1.3)]
     a = SupportLoad(ch)
-    a.batch_min = a.closed_form_min = 0  # (the closed forms for any number of samples: 12 here)
+    a.batch_min = a.closed_form_min = a.jacobians_min = a.integrate_min = 0  # (the closed forms for any number of samples: 12 here)
     monkeypatch.setattr(SupportLoad, "kinematics", "pinocchio")
     b = SupportLoad(ch)
     assert a._chains is not None and a._fk is not None and a._flat
@@ -154,7 +154,7 @@ def test_closure_residual_and_jacobian_equal_pinocchio(monkeypatch):
 
 
 def test_below_closed_form_min_the_load_is_pinocchios_bit_for_bit(monkeypatch):
-    """A call on fewer than closed_form_min samples (the default and drive cycles' N ≤ 400) is
+    """A call on fewer than closed_form_min samples (64: the small grids of a grid check) is
     the reference's bit for bit; from closed_form_min on the closed forms are used."""
     exact, _, x = _grasp_load_pair()
     monkeypatch.setattr(SupportLoad, "kinematics", "pinocchio")
@@ -194,10 +194,10 @@ def _textbook(load, Q, V):  # type: ignore[no-untyped-def]
 
 def test_pinocchio_loops_equal_the_textbook_calls_bit_for_bit():
     """The reference path's per-sample loops (_jacobians, _drift, _integrate: what the default and
-    drive cycles run, below closed_form_min) give Pinocchio's per-sample calls bit for bit, off the
+    drive cycles run below closed_form_min and each kernel's own minimum) give Pinocchio's per-sample calls bit for bit, off the
     closure too; and the comparison fails when two grip frames' rows are swapped."""
     load, Q, _, V, _ = _case()
-    load._cf = False  # (the reference path, as a call on fewer than closed_form_min samples)
+    load._cf = load._cf_jac = load._cf_int = False  # (the reference path, as a call on fewer than closed_form_min samples)
     rng = np.random.default_rng(7)
     Qo = Q.copy()
     Qo[:, 7:] += 0.05 * rng.normal(size=Qo[:, 7:].shape)  # (off the closure: residuals of order 0.1)
@@ -209,7 +209,9 @@ def test_pinocchio_loops_equal_the_textbook_calls_bit_for_bit():
         np.testing.assert_array_equal(load._drift(X, V), g0)
         np.testing.assert_array_equal(load._integrate(X, V), Qn0)
     assert np.abs(R0).max() > 1e-3
-    load.frames = load.frames[::-1]  # (the rows of the two grips swapped: the check sees it)
+    # (the rows of the two grips swapped in the grip-row table, built once: the check sees it)
+    t = load._grip_inv_rows
+    load._grip_inv_rows = [(Gi, f, rc) for (Gi, f, _), (_, _, rc) in zip(t, t[::-1])]
     assert not np.array_equal(load._jacobians(Qo)[1], J0)
 
 
