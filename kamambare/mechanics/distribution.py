@@ -283,6 +283,61 @@ class ThesisDistribution:
                            {"unbalanced": unbalanced, "rank": r, "residual_rows": np.abs(res).max(axis=0)})
 
 
+    def solve_configurations(self, Js: np.ndarray, B: np.ndarray, FE: np.ndarray, XE: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray]:
+        """(τ (K, 16), λ (K, 6g)): :meth:`solve` for K samples each at its own configuration, all
+        at once — Js (K, 6g, nv) the samples' J_c, B (K, nv), FE (K, g, 6), XE (K, g, 6, 6) — by
+        batched SVDs (the same steps; the final least squares by the SVD with numpy's ``lstsq``
+        cut-off, max(m, n) ε of the largest singular value: equal to :meth:`solve` to round-off,
+        tested).  Samples whose (4.13) ranks differ are solved in groups of one rank."""
+        g, nv = self.g, Js.shape[2]
+        K = B.shape[0]
+        Em = np.zeros((K, 3 * g, 6 * g))
+        for l in range(g):
+            Em[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[:, l, 3:6]
+        em = FE[:, :, 3:6].reshape(K, 3 * g)
+        U, sv, Vt = np.linalg.svd(Em)
+        # λ0 = Em⁺ e_m, Y the wrenches at A with no moment at E (Em's null space)
+        lam0 = np.einsum("kji,kj->ki", Vt[:, :3 * g], np.einsum("kij,ki->kj", U, em) / sv)
+        Y = Vt[:, 3 * g:].transpose(0, 2, 1)  # (K, 6g, 3g)
+        Jf = Js[:, :, :6]
+        P = Jf.transpose(0, 2, 1) @ Y  # (K, 6, 3g)
+        pr = B[:, :6] - np.einsum("kc,kcf->kf", lam0, Jf)
+        U2, s2, Vt2 = np.linalg.svd(P)
+        rank = np.sum(s2 > self.pinv_rtol * s2[:, :1], axis=1)
+        Ja = Js[:, :, self.act_v]  # (K, 6g, 3g)
+        lam = np.empty((K, 6 * g))
+        for r in np.unique(rank):
+            ks = np.flatnonzero(rank == r)
+            Uk, sk, Vk, Yk, Jak = U2[ks][:, :, :r], s2[ks][:, :r], Vt2[ks], Y[ks], Ja[ks]
+            mu = np.einsum("kji,kj->ki", Vk[:, :r], np.einsum("kij,ki->kj", Uk, pr[ks]) / sk)
+            lam_p = lam0[ks] + np.einsum("kcj,kj->kc", Yk, mu)
+            Z = Yk @ Vk[:, r:].transpose(0, 2, 1)  # (k, 6g, 3g − r): the internal (squeeze) wrenches
+            if Z.shape[2]:
+                if self.reading == "least_norm_torque":
+                    G = -(Jak.transpose(0, 2, 1) @ Z)
+                    rhs = B[ks][:, self.act_v] - np.einsum("kc,kca->ka", lam_p, Jak)
+                else:
+                    XL = np.zeros((len(ks), 3 * g, 6 * g))
+                    for l in range(g):
+                        XL[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[ks, l, 0:3]
+                    G = -(XL @ Z)
+                    rhs = FE[ks][:, :, 0:3].reshape(len(ks), 3 * g) - np.einsum("kc,kjc->kj", lam_p, XL)
+                Ug, sg, Vg = np.linalg.svd(G, full_matrices=False)
+                cut = np.finfo(float).eps * max(G.shape[1:]) * sg[:, :1]
+                sinv = np.where(sg > cut, 1.0 / np.where(sg > cut, sg, 1.0), 0.0)
+                z = -np.einsum("kji,kj->ki", Vg, np.einsum("kij,ki->kj", Ug, rhs) * sinv)
+                lam[ks] = lam_p + np.einsum("kcj,kj->kc", Z, z)
+            else:
+                lam[ks] = lam_p
+        tau = np.zeros((K, 16))
+        locked = _locked(self.layout, nv)
+        tau[:, locked - 6] = B[:, locked]
+        tau[:, self.act_v - 6] = B[:, self.act_v] - np.einsum("kc,kca->ka", lam, Ja)
+        tau[:, self.q1_v - 6] = 0.0  # passive (table 6.1)
+        return tau, lam
+
+
 class GraspDistribution:
     """The 6D weld with bounded gripper wrenches, τ the minimum of Σ R_a i² (see the
     module text).  Build once per stage (the QP and the wrench rows); ``grip_rotations``

@@ -859,7 +859,9 @@ class SupportLoad:
         self._last = None  # (every evaluation moves the warm start: the last one is this one)
         # (this call's: the closed forms or Pinocchio's, per kernel)
         K = out[0].shape[0]
-        self._cf = K >= self.closed_form_min
+        # (not under a contact model whose derivatives are central differences — the thesis's: they
+        # magnify a round-off change of τ by 1/h ≈ 1e5, and its plans then move by more than that)
+        self._cf = K >= self.closed_form_min and not getattr(self.contact, "needs_e_wrench", False)
         self._cf_jac = self._cf and K >= self.jacobians_min
         self._cf_int = self._cf and K >= self.integrate_min
         return out
@@ -1034,16 +1036,22 @@ class SupportLoad:
         act = base["active"]
         n = self.n
 
+        XE = base.get("XE")
+
         def ev(Qx, Jx, dx, ddx):  # type: ignore[no-untyped-def]
-            return self._evaluate_contact(Qx, J if Jx is None else Jx, dx, ddx, check=False, active=act)
+            # (the differences in θ̇, θ̈ are at the base point's Q: its X*_l)
+            return self._evaluate_contact(Qx, J if Jx is None else Jx, dx, ddx, check=False, active=act,
+                                          XE=XE if Qx is Q else None)
 
         D = self._stacked_differences(Q, base["N"], dth, ddth, ev)
         Dt = D[:, :n]
         return LoadSeries(base["tau"], Dt[:, :, :n], Dt[:, :, n:2 * n], Dt[:, :, 2 * n:], self._dependent(base, D))
 
-    def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None):  # type: ignore[no-untyped-def]
+    def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None, XE=None):  # type: ignore[no-untyped-def]
         """τ (K, n) under the chain's contact distribution, the tangents N and the
-        distribution's active sets (grasp; None for the thesis)."""
+        distribution's active sets (grasp; None for the thesis).  ``XE``: the thesis's dual
+        actions X*_l (K, g, 6, 6) at these Q when known (they depend on q alone; returned as
+        ``out["XE"]``)."""
         ch = self.chain
         dist = self.contact
         Jinv, Nt = self._tangents(Q, J, check)
@@ -1064,6 +1072,24 @@ class SupportLoad:
             out = dist.solve_samples(J, Bf, active)
             return {"tau": out.tau[:, self.cols], "N": Nt, "active": out.info["active"],
                     "tau_dep": out.tau[:, self.dep_cols], "V": V, "A": A}
+        if hasattr(dist, "solve_configurations"):  # the thesis: every sample at once (batched SVDs)
+            Bf = np.empty((K, m.nv))
+            FE = np.empty((K, dist.g, 6))
+            fresh = XE is None
+            if fresh:
+                XE = np.empty((K, dist.g, 6, 6))
+            rnea, kinematics, layout = pin.rnea, pin.forwardKinematics, dist.layout
+            for k in range(K):
+                Bf[k] = rnea(m, d, Q[k], V[k], A[k])
+                FE[k] = e_wrenches(m, d, layout)
+                if fresh:  # (X*_l depends on q alone: kept for the calls at the same Q)
+                    kinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
+                    XE[k] = e_dual_actions(m, d, layout)
+            if fr is not None:
+                Bf[:, 6:] += fr.torque(V[:, 6:])
+            tau16, _ = dist.solve_configurations(J, Bf, FE, XE)
+            return {"tau": tau16[:, self.cols], "N": Nt, "active": [None] * K, "tau_dep": tau16[:, self.dep_cols],
+                    "V": V, "A": A, "XE": XE}
         tau = np.empty((K, self.n))
         tau_dep = np.empty((K, len(self.dep_cols)))
         acts = []

@@ -540,3 +540,42 @@ def test_first_call_check_sees_the_fallback(monkeypatch):
     monkeypatch.setattr(exact, "_seed", lambda N: (_ for _ in ()).throw(np.linalg.LinAlgError("no seed")))
     _cold_positions(exact, x)
     assert exact.stats["cold_fallbacks"] == 1
+
+
+def _thesis_load_and_path(reading="least_norm_torque"):  # type: ignore[no-untyped-def]
+    ch = chain_with("thesis", thesis_reading=reading)
+    n = 12
+    t = np.linspace(1, n, n) / n
+    x = (ch.chart_values(ch.q_start) + np.c_[0.02 * t ** 2, -0.015 * t ** 2],
+         np.c_[0.04 * t, -0.03 * t] / 10, np.c_[0.04 + 0 * t, -0.03 + 0 * t] / 100)
+    return SupportLoad(ch), x
+
+
+@pytest.mark.parametrize("reading", ["least_norm_torque", "least_force"])
+def test_thesis_batched_distribution_is_the_per_sample_one(monkeypatch, reading):
+    """The thesis's distribution of all samples at once (batched SVDs, its own cut-offs) gives the
+    per-sample solve's τ and dependent series, and — through the central differences — its
+    derivatives (each evaluation distributed both ways)."""
+    from kamambare.mechanics.distribution import ThesisDistribution
+
+    batched, x = _thesis_load_and_path(reading)
+    a = batched.load(*x)
+    one, _ = _thesis_load_and_path(reading)
+    monkeypatch.delattr(ThesisDistribution, "solve_configurations")  # (the per-sample loop)
+    b = one.load(*x)
+    scale = float(np.abs(b.dependent.tau).max())  # (the independent q1 are passive: τ = 0)
+    assert scale > 1.0
+    assert np.abs(a.tau - b.tau).max() < 1e-12 * scale
+    assert np.abs(a.dependent.tau - b.dependent.tau).max() < 1e-12 * scale
+    assert _derivative_gap(a, b) < 1e-8
+
+
+def test_thesis_batched_distribution_check_sees_mixed_samples():
+    """The batched distribution with the samples' dual actions X*_l taken from the wrong samples
+    (reversed) is not the per-sample one: the comparison above can fail."""
+    load, x = _thesis_load_and_path()
+    th, dth, ddth = load._inputs(*x)
+    Q, J, _ = load._positions(th)
+    out = load._evaluate_contact(Q, J, dth, ddth)
+    wrong = load._evaluate_contact(Q, J, dth, ddth, XE=out["XE"][::-1].copy())
+    assert np.abs(wrong["tau_dep"] - out["tau_dep"]).max() > 1e-6 * np.abs(out["tau_dep"]).max()
