@@ -2,7 +2,7 @@
 
     python benchmarks/bench_contact.py [--repeats 5] [--no-stage]
 
-Prints medians over the repeats (the machine is shared) of SupportLoad.torques and
+Prints medians over the repeats (the machine is shared; CPU time, the steadier figure) of SupportLoad.torques and
 SupportLoad.load (τ and the three derivatives) for N = 100 samples of the default
 stage I's chain, warm cache, θ moved by 1e-3 rad between calls; then stage I of the
 default walk planned under each model: wall time, method, iterations and its Joule loss.
@@ -52,26 +52,26 @@ def main() -> None:
         times = {"torques": [], "load": []}
         for r in range(args.repeats):
             th = th + 1e-3
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             load.torques(th, dth, ddth)
-            t1 = time.perf_counter()
+            t1 = time.process_time()
             load.load(th, dth, ddth)
-            t2 = time.perf_counter()
+            t2 = time.process_time()
             times["torques"].append(t1 - t0)
             times["load"].append(t2 - t1)
         print(f"{model:6s} {reading:17s} N = {n}: torques {1e3 * statistics.median(times['torques']):7.1f} ms, "
-              f"load (τ and derivatives) {1e3 * statistics.median(times['load']):7.1f} ms")
+              f"load (τ and derivatives) {1e3 * statistics.median(times['load']):7.1f} ms CPU")
     if args.no_stage:
         return
     for model, reading in MODELS:
         s2 = dataclasses.replace(sc, contact=ContactSpec(model=model, thesis_reading=reading))
         c2 = gait.WalkContext.from_scenario(s2)
         stage = build_walk(s2)[0]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res, _ = stage.plan(c2, gait.initial_state(c2))
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         e = stage_energies(res, c2.motor)
-        print(f"stage I under {model:6s} {reading:17s}: {wall:6.2f} s, {res.method}, {res.iterations} iterations, "
+        print(f"stage I under {model:6s} {reading:17s}: {wall:6.2f} s wall, {cpu:6.2f} s CPU, {res.method}, {res.iterations} iterations, "
               f"Joule {e['joule_energy_J']:.3f} J")
 
 

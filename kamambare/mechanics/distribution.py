@@ -283,49 +283,33 @@ class ThesisDistribution:
                            {"unbalanced": unbalanced, "rank": r, "residual_rows": np.abs(res).max(axis=0)})
 
 
-    def solve_configurations(self, Js: np.ndarray, B: np.ndarray, FE: np.ndarray, XE: np.ndarray
-                             ) -> tuple[np.ndarray, np.ndarray]:
-        """(τ (K, 16), λ (K, 6g)): :meth:`solve` for K samples each at its own configuration, all
-        at once — Js (K, 6g, nv) the samples' J_c, B (K, nv), FE (K, g, 6), XE (K, g, 6, 6) — by
-        batched SVDs (the same steps; the final least squares by the SVD with numpy's ``lstsq``
-        cut-off, max(m, n) ε of the largest singular value: equal to :meth:`solve` to round-off,
-        tested).  Samples whose (4.13) ranks differ are solved in groups of one rank."""
+    def solve_configurations(self, Js: np.ndarray, B: np.ndarray, FE: np.ndarray, XE: np.ndarray,
+                             geometry: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+        """(τ (K, 16), λ (K, 6g), the geometry): :meth:`solve` for K samples each at its own
+        configuration, all at once — Js (K, 6g, nv) the samples' J_c, B (K, nv), FE (K, g, 6), XE
+        (K, g, 6, 6) — by batched SVDs (the same steps; the final least squares by the SVD with
+        numpy's ``lstsq`` cut-off, max(m, n) ε of the largest singular value: equal to :meth:`solve`
+        to round-off, tested).  Samples whose (4.13) ranks differ are solved in groups of one rank.
+        The SVDs depend on the configurations alone (J_c, X*_l): ``geometry``, returned by a call
+        at the same configurations, skips them (the same numbers)."""
         g, nv = self.g, Js.shape[2]
         K = B.shape[0]
-        Em = np.zeros((K, 3 * g, 6 * g))
-        for l in range(g):
-            Em[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[:, l, 3:6]
+        geo = self._geometry(Js, XE) if geometry is None else geometry
         em = FE[:, :, 3:6].reshape(K, 3 * g)
-        U, sv, Vt = np.linalg.svd(Em)
         # λ0 = Em⁺ e_m, Y the wrenches at A with no moment at E (Em's null space)
-        lam0 = np.einsum("kji,kj->ki", Vt[:, :3 * g], np.einsum("kij,ki->kj", U, em) / sv)
-        Y = Vt[:, 3 * g:].transpose(0, 2, 1)  # (K, 6g, 3g)
-        Jf = Js[:, :, :6]
-        P = Jf.transpose(0, 2, 1) @ Y  # (K, 6, 3g)
-        pr = B[:, :6] - np.einsum("kc,kcf->kf", lam0, Jf)
-        U2, s2, Vt2 = np.linalg.svd(P)
-        rank = np.sum(s2 > self.pinv_rtol * s2[:, :1], axis=1)
-        Ja = Js[:, :, self.act_v]  # (K, 6g, 3g)
+        lam0 = np.einsum("kji,kj->ki", geo["V0"], np.einsum("kij,ki->kj", geo["U0"], em) / geo["s0"])
+        Y = geo["Y"]
+        pr = B[:, :6] - np.einsum("kc,kcf->kf", lam0, Js[:, :, :6])
+        Ja = geo["Ja"]
         lam = np.empty((K, 6 * g))
-        for r in np.unique(rank):
-            ks = np.flatnonzero(rank == r)
-            Uk, sk, Vk, Yk, Jak = U2[ks][:, :, :r], s2[ks][:, :r], Vt2[ks], Y[ks], Ja[ks]
-            mu = np.einsum("kji,kj->ki", Vk[:, :r], np.einsum("kij,ki->kj", Uk, pr[ks]) / sk)
-            lam_p = lam0[ks] + np.einsum("kcj,kj->kc", Yk, mu)
-            Z = Yk @ Vk[:, r:].transpose(0, 2, 1)  # (k, 6g, 3g − r): the internal (squeeze) wrenches
+        for ks, Uk, sk, Vk, Z, Ug, sinv, Vg, XL in geo["groups"]:
+            mu = np.einsum("kji,kj->ki", Vk, np.einsum("kij,ki->kj", Uk, pr[ks]) / sk)
+            lam_p = lam0[ks] + np.einsum("kcj,kj->kc", Y[ks], mu)
             if Z.shape[2]:
                 if self.reading == "least_norm_torque":
-                    G = -(Jak.transpose(0, 2, 1) @ Z)
-                    rhs = B[ks][:, self.act_v] - np.einsum("kc,kca->ka", lam_p, Jak)
+                    rhs = B[ks][:, self.act_v] - np.einsum("kc,kca->ka", lam_p, Ja[ks])
                 else:
-                    XL = np.zeros((len(ks), 3 * g, 6 * g))
-                    for l in range(g):
-                        XL[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[ks, l, 0:3]
-                    G = -(XL @ Z)
                     rhs = FE[ks][:, :, 0:3].reshape(len(ks), 3 * g) - np.einsum("kc,kjc->kj", lam_p, XL)
-                Ug, sg, Vg = np.linalg.svd(G, full_matrices=False)
-                cut = np.finfo(float).eps * max(G.shape[1:]) * sg[:, :1]
-                sinv = np.where(sg > cut, 1.0 / np.where(sg > cut, sg, 1.0), 0.0)
                 z = -np.einsum("kji,kj->ki", Vg, np.einsum("kij,ki->kj", Ug, rhs) * sinv)
                 lam[ks] = lam_p + np.einsum("kcj,kj->kc", Z, z)
             else:
@@ -335,7 +319,42 @@ class ThesisDistribution:
         tau[:, locked - 6] = B[:, locked]
         tau[:, self.act_v - 6] = B[:, self.act_v] - np.einsum("kc,kca->ka", lam, Ja)
         tau[:, self.q1_v - 6] = 0.0  # passive (table 6.1)
-        return tau, lam
+        return tau, lam, geo
+
+    def _geometry(self, Js: np.ndarray, XE: np.ndarray) -> dict:
+        """:meth:`solve_configurations`' factors at K configurations: Em's SVD, Y, (4.12)'s
+        P = J_ffᵀ Y and its SVD, the rank groups with their squeeze wrenches Z and the SVD of the
+        least-squares matrix G of the reading."""
+        g = self.g
+        K = len(Js)
+        Em = np.zeros((K, 3 * g, 6 * g))
+        for l in range(g):
+            Em[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[:, l, 3:6]
+        U, sv, Vt = np.linalg.svd(Em)
+        Y = Vt[:, 3 * g:].transpose(0, 2, 1)  # (K, 6g, 3g)
+        P = Js[:, :, :6].transpose(0, 2, 1) @ Y  # (K, 6, 3g)
+        U2, s2, Vt2 = np.linalg.svd(P)
+        rank = np.sum(s2 > self.pinv_rtol * s2[:, :1], axis=1)
+        Ja = Js[:, :, self.act_v]  # (K, 6g, 3g)
+        groups = []
+        for r in np.unique(rank):
+            ks = np.flatnonzero(rank == r)
+            Vk = Vt2[ks]
+            Z = Y[ks] @ Vk[:, r:].transpose(0, 2, 1)  # (k, 6g, 3g − r): the internal (squeeze) wrenches
+            Ug = sinv = Vg = XL = None
+            if Z.shape[2]:
+                if self.reading == "least_norm_torque":  # (4.13): min ‖τ‖ over the squeeze
+                    G = -(Ja[ks].transpose(0, 2, 1) @ Z)
+                else:  # "least_force": min Σ‖F_E‖² (no internal force at E)
+                    XL = np.zeros((len(ks), 3 * g, 6 * g))
+                    for l in range(g):
+                        XL[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[ks, l, 0:3]
+                    G = -(XL @ Z)
+                Ug, sg, Vg = np.linalg.svd(G, full_matrices=False)
+                cut = np.finfo(float).eps * max(G.shape[1:]) * sg[:, :1]
+                sinv = np.where(sg > cut, 1.0 / np.where(sg > cut, sg, 1.0), 0.0)
+            groups.append((ks, U2[ks][:, :, :r], s2[ks][:, :r], Vk[:, :r], Z, Ug, sinv, Vg, XL))
+        return {"U0": U, "s0": sv, "V0": Vt[:, :3 * g], "Y": Y, "Ja": Ja, "groups": groups}
 
 
 class GraspDistribution:

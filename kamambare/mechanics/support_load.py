@@ -1036,22 +1036,22 @@ class SupportLoad:
         act = base["active"]
         n = self.n
 
-        XE = base.get("XE")
+        at_q = base.get("at_q")
 
         def ev(Qx, Jx, dx, ddx):  # type: ignore[no-untyped-def]
-            # (the differences in θ̇, θ̈ are at the base point's Q: its X*_l)
+            # (the differences in θ̇, θ̈ are at the base point's Q and J: its X*_l and factors)
             return self._evaluate_contact(Qx, J if Jx is None else Jx, dx, ddx, check=False, active=act,
-                                          XE=XE if Qx is Q else None)
+                                          at_q=at_q if (Qx is Q and Jx is None) else None)
 
         D = self._stacked_differences(Q, base["N"], dth, ddth, ev)
         Dt = D[:, :n]
         return LoadSeries(base["tau"], Dt[:, :, :n], Dt[:, :, n:2 * n], Dt[:, :, 2 * n:], self._dependent(base, D))
 
-    def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None, XE=None):  # type: ignore[no-untyped-def]
+    def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None, at_q=None):  # type: ignore[no-untyped-def]
         """τ (K, n) under the chain's contact distribution, the tangents N and the
-        distribution's active sets (grasp; None for the thesis).  ``XE``: the thesis's dual
-        actions X*_l (K, g, 6, 6) at these Q when known (they depend on q alone; returned as
-        ``out["XE"]``)."""
+        distribution's active sets (grasp; None for the thesis).  ``at_q``: for the thesis, what
+        depends on the configurations alone — the dual actions X*_l (K, g, 6, 6) and the
+        distribution's factors — from a call at these Q, J (returned as ``out["at_q"]``)."""
         ch = self.chain
         dist = self.contact
         Jinv, Nt = self._tangents(Q, J, check)
@@ -1075,9 +1075,8 @@ class SupportLoad:
         if hasattr(dist, "solve_configurations"):  # the thesis: every sample at once (batched SVDs)
             Bf = np.empty((K, m.nv))
             FE = np.empty((K, dist.g, 6))
-            fresh = XE is None
-            if fresh:
-                XE = np.empty((K, dist.g, 6, 6))
+            fresh = at_q is None
+            XE = np.empty((K, dist.g, 6, 6)) if fresh else at_q[0]
             rnea, kinematics, layout = pin.rnea, pin.forwardKinematics, dist.layout
             for k in range(K):
                 Bf[k] = rnea(m, d, Q[k], V[k], A[k])
@@ -1087,9 +1086,9 @@ class SupportLoad:
                     XE[k] = e_dual_actions(m, d, layout)
             if fr is not None:
                 Bf[:, 6:] += fr.torque(V[:, 6:])
-            tau16, _ = dist.solve_configurations(J, Bf, FE, XE)
+            tau16, _, geo = dist.solve_configurations(J, Bf, FE, XE, None if fresh else at_q[1])
             return {"tau": tau16[:, self.cols], "N": Nt, "active": [None] * K, "tau_dep": tau16[:, self.dep_cols],
-                    "V": V, "A": A, "XE": XE}
+                    "V": V, "A": A, "at_q": (XE, geo)}
         tau = np.empty((K, self.n))
         tau_dep = np.empty((K, len(self.dep_cols)))
         acts = []

@@ -577,5 +577,19 @@ def test_thesis_batched_distribution_check_sees_mixed_samples():
     th, dth, ddth = load._inputs(*x)
     Q, J, _ = load._positions(th)
     out = load._evaluate_contact(Q, J, dth, ddth)
-    wrong = load._evaluate_contact(Q, J, dth, ddth, XE=out["XE"][::-1].copy())
+    wrong = load._evaluate_contact(Q, J, dth, ddth, at_q=(out["at_q"][0][::-1].copy(), None))
     assert np.abs(wrong["tau_dep"] - out["tau_dep"]).max() > 1e-6 * np.abs(out["tau_dep"]).max()
+
+
+def test_thesis_factors_at_the_same_configurations_are_reused_bit_for_bit():
+    """The thesis's configuration-only factors (X*_l, the SVDs) handed to a call at the same Q, J
+    with other rates give what that call computes afresh, bit for bit."""
+    load, x = _thesis_load_and_path()
+    th, dth, ddth = load._inputs(*x)
+    Q, J, _ = load._positions(th)
+    base = load._evaluate_contact(Q, J, dth, ddth)
+    moved = (dth + 0.3, ddth - 0.2)
+    fresh = load._evaluate_contact(Q, J, *moved)
+    kept = load._evaluate_contact(Q, J, *moved, at_q=base["at_q"])
+    np.testing.assert_array_equal(kept["tau_dep"], fresh["tau_dep"])
+    assert np.abs(fresh["tau_dep"] - base["tau_dep"]).max() > 1e-6
