@@ -182,10 +182,17 @@ class _KKTInverse:
     def __init__(self, K: np.ndarray, m6: int, eps: float, rcond: float) -> None:
         self.K = K
         E = K[:, m6:, :m6]
-        ev = np.linalg.eigvalsh(E @ E.transpose(0, 2, 1))  # σ(E)², ascending
+        EEt = E @ E.transpose(0, 2, 1)
         norm = np.abs(K).sum(axis=2).max(axis=1)  # ‖K‖∞
         cut = self.margin * rcond * norm
-        lu = (eps >= cut) & (ev[:, 0] >= cut * norm)
+        # σ_min(E)² ≥ cut ‖K‖∞: where E Eᵀ − cut ‖K‖∞ I has a Cholesky factor for every sample (the
+        # usual case: a seventh of eigvalsh's cost), else by the smallest eigenvalues
+        try:
+            np.linalg.cholesky(EEt - (cut * norm)[:, None, None] * np.eye(EEt.shape[1]))
+            big = np.ones(len(K), dtype=bool)
+        except np.linalg.LinAlgError:
+            big = np.linalg.eigvalsh(EEt)[:, 0] >= cut * norm  # σ(E)², ascending
+        lu = (eps >= cut) & big
         self.lu = np.flatnonzero(lu)
         self._by_svd(np.flatnonzero(~lu), rcond)
         self.rcond = rcond

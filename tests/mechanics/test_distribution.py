@@ -593,3 +593,34 @@ def test_thesis_factors_at_the_same_configurations_are_reused_bit_for_bit():
     kept = load._evaluate_contact(Q, J, *moved, at_q=base["at_q"])
     np.testing.assert_array_equal(kept["tau_dep"], fresh["tau_dep"])
     assert np.abs(fresh["tau_dep"] - base["tau_dep"]).max() > 1e-6
+
+
+def test_kkt_inverse_screen_is_the_eigenvalue_test():
+    """_KKTInverse's LU-or-SVD screen (a shifted Cholesky factor of E Eᵀ, eigvalsh where it fails)
+    decides as σ_min(E)² ≥ margin · rcond · ‖K‖∞² does, sample by sample: E of full rank to LU, E
+    with two equal rows (σ_min = 0) or a tiny last row (σ_min² just under the cut) to SVD."""
+    from kamambare.mechanics.distribution import _KKTInverse
+
+    rng = np.random.default_rng(5)
+    m6, rows, k = 12, 7, 9
+    eps, rcond = 1e-5, 1e-12  # (ε above the cut: the E test decides)
+    Ks = []
+    for i in range(k):
+        A = rng.normal(size=(20, m6))
+        E = rng.normal(size=(rows, m6))
+        if i in (2, 5):
+            E[-1] = E[0]
+        if i == 7:
+            E[-1] = 1e-5 * rng.normal(size=m6)
+        H = A.T @ A + eps * np.eye(m6)
+        Ks.append(np.block([[H, E.T], [E, np.zeros((rows, rows))]]))
+    Kst = np.array(Ks)
+    inv = _KKTInverse(Kst, m6, eps, rcond)
+    E = Kst[:, m6:, :m6]
+    norm = np.abs(Kst).sum(axis=2).max(axis=1)
+    cut = _KKTInverse.margin * rcond * norm
+    expect = (eps >= cut) & (np.linalg.eigvalsh(E @ E.transpose(0, 2, 1))[:, 0] >= cut * norm)
+    assert list(np.flatnonzero(expect)) == list(inv.lu)
+    assert set(inv.svd) == {2, 5, 7}
+    ones = _KKTInverse(Kst[[0, 1, 3]], m6, eps, rcond)  # (every sample of full rank: the factor alone)
+    assert list(ones.lu) == [0, 1, 2] and not ones.svd.size
