@@ -235,6 +235,17 @@ class ThesisDistribution:
         # actuated: q2..q4 of each grounded leg (positions in v)
         self.act_v = np.array([i for lv in layout.leg_v for i in lv[1:]], dtype=int)
         self.q1_v = np.array([lv[0] for lv in layout.leg_v], dtype=int)
+        self._grips: tuple | None = None  # (the model, per leg (q1 joint, frame A's joint, its placement))
+
+    def dual_actions(self, model: pin.Model, data: pin.Data) -> np.ndarray:
+        """:func:`e_dual_actions` with the frames' parent joints and placements read from the model
+        once (the same products, the same numbers; ≈ 11 against 16 µs a sample)."""
+        if self._grips is None or self._grips[0] is not model:
+            lay = self.layout
+            self._grips = (model, [(j, model.frames[f].parentJoint, model.frames[f].placement.copy())
+                                   for j, f in zip(lay.q1_joint, lay.frames)])
+        oMi = data.oMi
+        return np.array([oMi[j].actInv(oMi[p] * P).toDualActionMatrix() for j, p, P in self._grips[1]])
 
     def solve(self, J: np.ndarray, B: np.ndarray, FE: np.ndarray, XE: np.ndarray,
               active: object = None) -> Distributed:

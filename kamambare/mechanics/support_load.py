@@ -1083,7 +1083,7 @@ class SupportLoad:
                 FE[k] = e_wrenches(m, d, layout)
                 if fresh:  # (X*_l depends on q alone: kept for the calls at the same Q)
                     kinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
-                    XE[k] = e_dual_actions(m, d, layout)
+                    XE[k] = dist.dual_actions(m, d)
             if fr is not None:
                 Bf[:, 6:] += fr.torque(V[:, 6:])
             tau16, _, geo = dist.solve_configurations(J, Bf, FE, XE, None if fresh else at_q[1])

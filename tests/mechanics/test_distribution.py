@@ -624,3 +624,23 @@ def test_kkt_inverse_screen_is_the_eigenvalue_test():
     assert set(inv.svd) == {2, 5, 7}
     ones = _KKTInverse(Kst[[0, 1, 3]], m6, eps, rcond)  # (every sample of full rank: the factor alone)
     assert list(ones.lu) == [0, 1, 2] and not ones.svd.size
+
+
+def test_thesis_dual_actions_from_the_cached_placements_bit_for_bit():
+    """ThesisDistribution.dual_actions (the frames' placements read once) gives e_dual_actions'
+    matrices bit for bit at several configurations; a placement that is not the frame's changes them."""
+    from kamambare.mechanics.distribution import e_dual_actions
+
+    ch = chain_with("thesis")
+    dist = ch.contact_distribution
+    m = ch.model
+    d = m.createData()
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        q = ch.q_start.copy()
+        q[7:] += 0.1 * rng.normal(size=q[7:].shape)
+        pin.forwardKinematics(m, d, q)
+        np.testing.assert_array_equal(dist.dual_actions(m, d), e_dual_actions(m, d, dist.layout))
+    j, p, P = dist._grips[1][0]
+    dist._grips[1][0] = (j, p, pin.SE3(P.rotation, P.translation + 0.01))
+    assert np.abs(dist.dual_actions(m, d) - e_dual_actions(m, d, dist.layout)).max() > 1e-3
