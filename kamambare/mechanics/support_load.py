@@ -791,9 +791,12 @@ class SupportLoad:
         where the chain continues from q_start sample by sample and distributes each alone.  The
         same model: q on the closure to the tighter ``newton_tol``, v = N θ̇, a = N θ̈ + a_d,
         τ and λ from the contact distribution of b = M a + h (the locked legs' rows: their
-        holding torques).  Under a contact model without batched samples (the thesis's, the
-        weld) it is the chain's own trajectory."""
-        if not hasattr(self.contact, "solve_samples"):
+        holding torques).  Under the thesis's model the same, its distribution of all samples at
+        once (:meth:`ThesisDistribution.solve_configurations`); under the weld (no contact
+        distribution) it is the chain's own trajectory."""
+        dist = self.contact
+        grasp, thesis = hasattr(dist, "solve_samples"), hasattr(dist, "solve_configurations")
+        if not (grasp or thesis):
             return self.chain.trajectory(theta, dtheta, ddtheta)
         th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
         Q, J, R = self._positions(th)
@@ -803,16 +806,28 @@ class SupportLoad:
         V = np.einsum("kvn,kn->kv", Nt, dth)
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]  # (Pinocchio's: once a stage)
-        B = np.empty((len(Q), m.nv))
-        for k in range(len(Q)):
+        K = len(Q)
+        B = np.empty((K, m.nv))
+        if thesis:
+            FE = np.empty((K, dist.g, 6))
+            XE = np.empty((K, dist.g, 6, 6))
+        for k in range(K):
             B[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+            if thesis:
+                FE[k] = e_wrenches(m, d, dist.layout)
+                pin.forwardKinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
+                XE[k] = dist.dual_actions(m, d)
         if self.chain.friction is not None:
             B[:, 6:] += self.chain.friction.torque(V[:, 6:])
-        out = self.contact.solve_samples(J, B)
+        if thesis:
+            tau, lam, _ = dist.solve_configurations(J, B, FE, XE)
+        else:
+            out = dist.solve_samples(J, B)
+            tau, lam = out.tau, out.lam
         sv = np.linalg.svd(J[:, :, self.dep_v], compute_uv=False)
         with np.errstate(divide="ignore"):
             cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
-        return SupportTrajectory(Q, V, A, out.tau, out.lam, cond)
+        return SupportTrajectory(Q, V, A, tau, lam, cond)
 
     def _drift_at(self, Q: np.ndarray, J: np.ndarray, V: np.ndarray) -> np.ndarray:
         """:meth:`_drift` at configurations Q whose LOCAL grip Jacobians are J: in closed form from J

@@ -644,3 +644,20 @@ def test_thesis_dual_actions_from_the_cached_placements_bit_for_bit():
     j, p, P = dist._grips[1][0]
     dist._grips[1][0] = (j, p, pin.SE3(P.rotation, P.translation + 0.01))
     assert np.abs(dist.dual_actions(m, d) - e_dual_actions(m, d, dist.layout)).max() > 1e-3
+
+
+@pytest.mark.parametrize("reading", ["least_norm_torque", "least_force"])
+def test_support_load_trajectory_is_the_chains_under_the_thesis(reading):
+    """Under the thesis's model too the final motion from the warm positions and the batched
+    distribution equals SupportChain.trajectory (continuation, one sample at a time)."""
+    load, x = _thesis_load_and_path(reading)
+    assert _trajectory_gap(load, x) < 1e-10
+
+
+def test_support_load_trajectory_under_the_thesis_check_sees_mixed_samples(monkeypatch):
+    """The same comparison with the batched distribution handed the samples' X*_l reversed fails."""
+    load, x = _thesis_load_and_path()
+    dist = load.contact
+    real = dist.solve_configurations
+    monkeypatch.setattr(dist, "solve_configurations", lambda J, B, FE, XE, geometry=None: real(J, B, FE, XE[::-1].copy()))
+    assert _trajectory_gap(load, x) > 1e-6
