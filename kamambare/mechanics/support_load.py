@@ -483,7 +483,9 @@ class SupportLoad:
         Q, J, R = self._positions(th)
         if self.contact is not None:
             return self._load_contact(Q, J, R, dth, ddth)
-        base = self._evaluate(Q, J, dth, ddth, derivs=True)
+        # (the merged derivative pass: δJ_c along the tangents, and from it δ(J N e_i), instead of a
+        # kinematics-derivative pass a direction; the closed forms where the call is large enough)
+        base = self._evaluate(Q, J, dth, ddth, derivs=True, jacobian_variations=True)
         self._remember(Q, J, R, base["N"])
         tau, Nt, SPall = base["tau"], base["N"], base["SPall"]
         # ∂τ/∂θ̈ = S P M N, ∂τ/∂θ̇ = S P (∂rnea/∂v + M ∂a/∂v (+ diag γ)) N, ∂a_dep/∂v = −J_dep⁻¹ ∂γ/∂v

@@ -282,3 +282,30 @@ def test_the_last_evaluation_is_handed_over_only_at_the_same_point(default_chain
     c = load.load(th, dth, ddth)
     assert c is not a and load.stats["handed_over"] == 1
     assert np.abs(c.tau - a.tau).max() <= 1e-12 * np.abs(a.tau).max()
+
+
+@pytest.mark.parametrize("n", [10, 80])
+def test_merged_derivative_pass_equals_the_per_direction_one(default_chain, monkeypatch, n):
+    """The min-norm load's derivatives from the merged pass (δJ_c along the tangents: Pinocchio's
+    Jacobian variations below closed_form_min, the closed forms from it) equal those from a
+    kinematics-derivative pass a direction (its other implementation), every derivative and the
+    dependent series; with δJ_c dropped from the merged pass they do not."""
+    th, dth, ddth = path(default_chain, [-0.05, 0.06], wiggle=0.01, n=n)
+    a = SupportLoad(default_chain).load(th, dth, ddth)
+    ref = SupportLoad(default_chain)
+    real = ref._evaluate
+    monkeypatch.setattr(ref, "_evaluate", lambda *x, **kw: real(*x, **{**kw, "jacobian_variations": False}))
+    b = ref.load(th, dth, ddth)
+    pairs = [(a.tau, b.tau), (a.dtau_dq, b.dtau_dq), (a.dtau_dv, b.dtau_dv), (a.dtau_da, b.dtau_da),
+             (a.dependent.d_tau, b.dependent.d_tau), (a.dependent.d_dtheta, b.dependent.d_dtheta),
+             (a.dependent.d_ddtheta, b.dependent.d_ddtheta)]
+    assert max(rel(x, y) for x, y in pairs) < 1e-10
+    bad = SupportLoad(default_chain)
+    if n >= bad.closed_form_min:
+        chain_terms = bad._chain_terms
+        monkeypatch.setattr(bad, "_chain_terms", lambda J, V, X=None: chain_terms(J, V, X) if X is None else
+                            (lambda o: (o[0], np.zeros_like(o[1])) + o[2:])(chain_terms(J, V, X)))
+    else:
+        monkeypatch.setattr(bad, "_jacobian_variations", lambda Q, Nt: np.zeros((len(Q), Nt.shape[2], bad.n_con, 22)))
+    c = bad.load(th, dth, ddth)
+    assert rel(c.dtau_dq, b.dtau_dq) > 1e-6
