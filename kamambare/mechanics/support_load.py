@@ -795,10 +795,13 @@ class SupportLoad:
         τ and λ from the contact distribution of b = M a + h (the locked legs' rows: their
         holding torques).  Under the thesis's model the same, its distribution of all samples at
         once (:meth:`ThesisDistribution.solve_configurations`); under the weld (no contact
-        distribution) it is the chain's own trajectory."""
+        distribution) with the minimum-norm distribution the chain's: τ by this load's operator
+        S P (:meth:`_evaluate`), λ the least-squares solution of J_c,activeᵀ λ = b_active − Sᵀτ
+        (batched SVDs, ``lstsq``'s cut-off); any other distribution: the chain's own trajectory."""
         dist = self.contact
         grasp, thesis = hasattr(dist, "solve_samples"), hasattr(dist, "solve_configurations")
-        if not (grasp or thesis):
+        weld = dist is None and self.distribution == "min_norm"
+        if not (grasp or thesis or weld):
             return self.chain.trajectory(theta, dtheta, ddtheta)
         th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
         Q, J, R = self._positions(th)
@@ -823,13 +826,42 @@ class SupportLoad:
             B[:, 6:] += self.chain.friction.torque(V[:, 6:])
         if thesis:
             tau, lam, _ = dist.solve_configurations(J, B, FE, XE)
-        else:
+        elif grasp:
             out = dist.solve_samples(J, B)
             tau, lam = out.tau, out.lam
+        else:
+            tau, lam = self._weld_distribution(Nt, J, B)
         sv = np.linalg.svd(J[:, :, self.dep_v], compute_uv=False)
         with np.errstate(divide="ignore"):
             cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
         return SupportTrajectory(Q, V, A, tau, lam, cond)
+
+    def _weld_distribution(self, Nt: np.ndarray, J: np.ndarray, B: np.ndarray):  # type: ignore[no-untyped-def]
+        """(τ (K, 16), λ (K, 6g)) of the minimum-norm distribution (the chain's ``_distribute``
+        without a contact model) for K samples at once: τ_g = S P b_active (the operator of
+        :meth:`_evaluate`), the legs in the air their own rows, λ = (J_c,activeᵀ)⁺ (b_active − Sᵀτ)
+        by batched SVDs with ``numpy.linalg.lstsq``'s cut-off (max(m, n) ε σ_max)."""
+        ch = self.chain
+        act = self.active_v
+        Qb, _ = np.linalg.qr(Nt[:, act, :])
+        C = Qb[:, self.jg_a, :].transpose(0, 2, 1)
+        WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]
+        SPall = WCt @ np.linalg.solve(C @ WCt, Qb.transpose(0, 2, 1))  # (K, n_g, n_act)
+        Ba = B[:, act]
+        tau_g = np.einsum("kga,ka->kg", SPall, Ba)
+        K = len(B)
+        tau = np.zeros((K, 16))
+        locked = np.array([i for i in range(6, self.model.nv) if i not in set(ch.idx_v_joints)], dtype=int)
+        tau[:, locked - 6] = B[:, locked]
+        tau[:, ch.idx_v_joints - 6] = tau_g
+        rhs = Ba.copy()
+        rhs[:, 6:] -= tau_g
+        At = J[:, :, act].transpose(0, 2, 1)  # (K, n_act, 6g)
+        U, sv, Vt = np.linalg.svd(At, full_matrices=False)
+        cut = np.finfo(float).eps * max(At.shape[1:]) * sv[:, :1]
+        sinv = np.where(sv > cut, 1.0 / np.where(sv > cut, sv, 1.0), 0.0)
+        lam = np.einsum("kji,kj->ki", Vt, np.einsum("kij,ki->kj", U, rhs) * sinv)
+        return tau, lam
 
     def _drift_at(self, Q: np.ndarray, J: np.ndarray, V: np.ndarray) -> np.ndarray:
         """:meth:`_drift` at configurations Q whose LOCAL grip Jacobians are J: in closed form from J

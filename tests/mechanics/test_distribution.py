@@ -661,3 +661,15 @@ def test_support_load_trajectory_under_the_thesis_check_sees_mixed_samples(monke
     real = dist.solve_configurations
     monkeypatch.setattr(dist, "solve_configurations", lambda J, B, FE, XE, geometry=None: real(J, B, FE, XE[::-1].copy()))
     assert _trajectory_gap(load, x) > 1e-6
+
+
+def test_support_load_trajectory_is_the_chains_under_the_weld(monkeypatch):
+    """Under the weld (no contact distribution: the minimum-norm one) the final motion from the warm
+    positions and the batched distribution equals SupportChain.trajectory; and the comparison
+    fails with the closure's drift dropped."""
+    _, x = _thesis_load_and_path()
+    load = SupportLoad(chain_with("weld"))
+    assert load.contact is None
+    assert _trajectory_gap(load, x) < 1e-10
+    monkeypatch.setattr(load, "_drift", lambda Q, V: np.zeros((len(Q), load.n_con, 1)))
+    assert _trajectory_gap(load, x) > 1e-6
