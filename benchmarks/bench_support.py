@@ -11,7 +11,7 @@ Prints medians over the repeats (the machine is shared: medians, not minima):
   SupportChain.load (central differences through the chain), once.
 * stage I's optimisation alone: the fixed point at J_m = 1e-3 (where it contracts; target
   ≤ 5 × 20 ms) and the coupled SQP at the default J_m = 5e-6 (target ≤ 5 × 200 ms);
-* the whole support stage "I" of the default scenario planned via kamambare.gait:
+* the whole support stage "I" of examples/ideal-cycle.toml planned via kamambare.gait:
   wall time, the method, its iterations and step history, the load's share
   (calls and seconds in torques / derivatives).
 """
@@ -21,11 +21,24 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
 from kamambare import gait
-from kamambare.gait.scenario import default_scenario
+from kamambare.gait.scenario import parse_scenario
+
+#: the scenario benchmarked: issue 13's cycle, the thesis's ideal drive (the packaged default's stage I
+#: plans on an adaptive grid only the planner derives, which the direct stage solves below cannot take)
+SCENARIO = Path(__file__).resolve().parents[1] / "examples" / "ideal-cycle.toml"
+
+
+def scenario_text() -> str:
+    return SCENARIO.read_text(encoding="utf-8")
+
+
+def default_scenario():  # type: ignore[no-untyped-def]
+    return parse_scenario(scenario_text())
 from kamambare.mechanics.closed_chain import SupportChain
 from kamambare.mechanics.support_load import SupportLoad
 from kamambare.optimise.threads import single_thread_blas
@@ -171,7 +184,6 @@ def bench_methods(repeats: int) -> None:
     planner builds them), by the fixed point where it contracts (J_m = 1e-3; target 5 × 20 ms)
     and by the coupled SQP where it does not (the default J_m = 5e-6; target 5 × 200 ms)."""
     import kamambare.gait.support as G  # the support stage calls the name _solve it imported from gait.stage
-    from kamambare.gait.scenario import default_scenario_text, parse_scenario
     from kamambare.optimise.fixed_point import solve_fixed_point
     from kamambare.optimise.method import solve_stage
 
@@ -185,7 +197,7 @@ def bench_methods(repeats: int) -> None:
     G._solve = capture
     try:
         for J_m in ("1.0e-3", "5.0e-6"):
-            sc = parse_scenario(default_scenario_text().replace("J_m = 5.0e-6", f"J_m = {J_m}"))
+            sc = parse_scenario(scenario_text().replace("J_m = 5.0e-6", f"J_m = {J_m}"))
             ctx = gait.WalkContext.from_scenario(sc)
             try:
                 gait.build_walk(sc)[0].plan(ctx, gait.initial_state(ctx))

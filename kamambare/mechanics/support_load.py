@@ -64,14 +64,17 @@ Contact models "thesis" and "grasp" (mechanics.distribution)
     (τ affine in θ̈), in θ̇ exact (quadratic), in θ along the tangent
     (``theta_step``, O(h²), as ``"fd"`` above).
 
-Closed forms (``kinematics = "closed_form"``, calls of ``closed_form_min`` = 500 samples or more)
+Closed forms (``kinematics = "closed_form"``; per kernel from the call's size where it pays: ``closed_form_min``,
+``jacobians_min``, ``integrate_min``)
     The closure's residual and J_c by composing the joints' placements along each leg
     (:meth:`_fk_jacobians`), q ⊕ v (:meth:`_integrate`), and the drift γ, ∂γ/∂v, (∂γ/∂q) t and
     δJ_c from J_c alone by motion cross products along each leg's chain (:meth:`_chain_terms`),
     for all samples at once in numpy, in place of Pinocchio's passes a sample.  Exact to round-off
-    (tested against those passes); they cost a fixed 2–5 ms a call and pay from a few hundred
-    samples on, so below ``closed_form_min`` every call is Pinocchio's, bit for bit as before
-    (README, "Speed": a round-off change of the load moves the drive cycle's stage I by 5e-7).
+    (tested against those passes); each has a fixed cost a call and pays from its own sample count
+    on (γ and the derivative terms from 64, J_c from 160, q ⊕ v from 320; README, "Speed", support
+    round: the ideal example's energies move by ≤ 1e-15, the drive default's stage I, whose SQP stops
+    on a slow crawl, by 2e-7).  Not under the thesis's contact model (its derivatives are central
+    differences, which magnify round-off by 1/h).
 
 Dependent joints
     Every call also gives the dependent joints' (the grounded legs' other joints)
