@@ -303,8 +303,12 @@ def test_merged_derivative_pass_equals_the_per_direction_one(default_chain, monk
     bad = SupportLoad(default_chain)
     if n >= bad.closed_form_min:
         chain_terms = bad._chain_terms
-        monkeypatch.setattr(bad, "_chain_terms", lambda J, V, X=None: chain_terms(J, V, X) if X is None else
-                            (lambda o: (o[0], np.zeros_like(o[1])) + o[2:])(chain_terms(J, V, X)))
+
+        def no_dJ(J, V, X=None):  # type: ignore[no-untyped-def]
+            out = chain_terms(J, V, X)
+            return out if X is None else (out[0], np.zeros_like(out[1])) + out[2:]
+
+        monkeypatch.setattr(bad, "_chain_terms", no_dJ)
     else:
         monkeypatch.setattr(bad, "_jacobian_variations", lambda Q, Nt: np.zeros((len(Q), Nt.shape[2], bad.n_con, 22)))
     c = bad.load(th, dth, ddth)
