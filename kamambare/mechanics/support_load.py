@@ -71,10 +71,10 @@ Closed forms (``kinematics = "closed_form"``; per kernel from the call's size wh
     δJ_c from J_c alone by motion cross products along each leg's chain (:meth:`_chain_terms`),
     for all samples at once in numpy, in place of Pinocchio's passes a sample.  Exact to round-off
     (tested against those passes); each has a fixed cost a call and pays from its own sample count
-    on (γ and the derivative terms from 64, J_c from 160, q ⊕ v from 320; README, "Speed", support
-    round: the ideal example's energies move by ≤ 1e-15, the drive default's stage I, whose SQP stops
-    on a slow crawl, by 2e-7).  Not under the thesis's contact model (its derivatives are central
-    differences, which magnify round-off by 1/h).
+    on (γ and the derivative terms from ≈ 50, J_c from ≈ 160, q ⊕ v from ≈ 320: README, "Speed",
+    support round), but none below ``closed_form_min`` = 500: the plans do not absorb their
+    round-off (the drive default's adaptive grid came out another with them on from 64), so the
+    cycles' calls (N ≤ 400) are Pinocchio's, bit for bit main's.
 
 Dependent joints
     Every call also gives the dependent joints' (the grounded legs' other joints)
@@ -129,17 +129,18 @@ class SupportLoad:
     #: — "closed_form" (numpy, all samples at once) or "pinocchio" (its passes a sample at a time:
     #: the reference, tested equal to round-off); read when the load is built
     kinematics: str = "closed_form"
-    #: fewest samples in a call for the closed forms of the grip frames' drift γ and of the
-    #: derivative pass's kinematic terms (:meth:`_chain_terms`): a fixed ≈ 0.1–1 ms a call against
-    #: Pinocchio's passes ≈ 6 µs (γ) and ≈ 35 µs (the kinematics derivatives and the Jacobian
-    #: variations) a sample, which pays from ≈ 50 samples on (measured, README "Speed"); below
-    #: it, and for the kernels whose own minimum below is not reached, the call is Pinocchio's
-    closed_form_min: int = 64
-    #: fewest samples for the closure's residual and J_c in closed form (:meth:`_fk_jacobians`: a
-    #: fixed ≈ 1.1 ms and ≈ 3.6 µs a sample against Pinocchio's ≈ 13 µs a sample)
+    #: fewest samples in a call for any closed form (below it the call is Pinocchio's, bit for bit
+    #: main's: the cycles' N ≤ 400).  Each kernel pays from fewer (measured, README "Speed",
+    #: support round: γ and the derivative pass's terms (:meth:`_chain_terms`) from ≈ 50, J_c from
+    #: ≈ 160, q ⊕ v from ≈ 320), but the plans do not absorb their round-off: with them on from 64 /
+    #: 160 / 320 the drive default's adaptive grid (three N = 100 drive plans that crawl to their
+    #: stop) came out another, and its stage I 1.2e-3 from main's in energy, for no CPU gained
+    closed_form_min: int = 500
+    #: fewest samples (with ``closed_form_min``) for the closure's residual and J_c in closed form
+    #: (:meth:`_fk_jacobians`: a fixed ≈ 1.1 ms and ≈ 3.6 µs a sample against Pinocchio's ≈ 13 µs)
     jacobians_min: int = 160
-    #: fewest samples for q ⊕ v in closed form (:meth:`_integrate`: ≈ 0.2 ms fixed against ≈ 1.4 µs
-    #: a sample)
+    #: fewest samples (with ``closed_form_min``) for q ⊕ v in closed form (:meth:`_integrate`:
+    #: ≈ 0.2 ms fixed against ≈ 1.4 µs a sample)
     integrate_min: int = 320
     #: within a closed-form call, fewest rows for the closure's residual, J_c and q ⊕ v by the
     #: closed forms (Newton's last steps on a few samples: Pinocchio's passes a sample cost less)
@@ -911,9 +912,7 @@ class SupportLoad:
         self._last = None  # (every evaluation moves the warm start: the last one is this one)
         # (this call's: the closed forms or Pinocchio's, per kernel)
         K = out[0].shape[0]
-        # (not under a contact model whose derivatives are central differences — the thesis's: they
-        # magnify a round-off change of τ by 1/h ≈ 1e5, and its plans then move by more than that)
-        self._cf = K >= self.closed_form_min and not getattr(self.contact, "needs_e_wrench", False)
+        self._cf = K >= self.closed_form_min
         self._cf_jac = self._cf and K >= self.jacobians_min
         self._cf_int = self._cf and K >= self.integrate_min
         return out

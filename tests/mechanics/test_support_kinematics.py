@@ -154,7 +154,7 @@ def test_closure_residual_and_jacobian_equal_pinocchio(monkeypatch):
 
 
 def test_below_closed_form_min_the_load_is_pinocchios_bit_for_bit(monkeypatch):
-    """A call on fewer than closed_form_min samples (64: the small grids of a grid check) is
+    """A call on fewer than closed_form_min samples (500: the cycles' N ≤ 400) is
     the reference's bit for bit; from closed_form_min on the closed forms are used."""
     exact, _, x = _grasp_load_pair()
     monkeypatch.setattr(SupportLoad, "kinematics", "pinocchio")
