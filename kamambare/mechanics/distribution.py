@@ -182,10 +182,17 @@ class _KKTInverse:
     def __init__(self, K: np.ndarray, m6: int, eps: float, rcond: float) -> None:
         self.K = K
         E = K[:, m6:, :m6]
-        ev = np.linalg.eigvalsh(E @ E.transpose(0, 2, 1))  # σ(E)², ascending
+        EEt = E @ E.transpose(0, 2, 1)
         norm = np.abs(K).sum(axis=2).max(axis=1)  # ‖K‖∞
         cut = self.margin * rcond * norm
-        lu = (eps >= cut) & (ev[:, 0] >= cut * norm)
+        # σ_min(E)² ≥ cut ‖K‖∞: where E Eᵀ − cut ‖K‖∞ I has a Cholesky factor for every sample (the
+        # usual case: a seventh of eigvalsh's cost), else by the smallest eigenvalues
+        try:
+            np.linalg.cholesky(EEt - (cut * norm)[:, None, None] * np.eye(EEt.shape[1]))
+            big = np.ones(len(K), dtype=bool)
+        except np.linalg.LinAlgError:
+            big = np.linalg.eigvalsh(EEt)[:, 0] >= cut * norm  # σ(E)², ascending
+        lu = (eps >= cut) & big
         self.lu = np.flatnonzero(lu)
         self._by_svd(np.flatnonzero(~lu), rcond)
         self.rcond = rcond
@@ -228,6 +235,17 @@ class ThesisDistribution:
         # actuated: q2..q4 of each grounded leg (positions in v)
         self.act_v = np.array([i for lv in layout.leg_v for i in lv[1:]], dtype=int)
         self.q1_v = np.array([lv[0] for lv in layout.leg_v], dtype=int)
+        self._grips: tuple | None = None  # (the model, per leg (q1 joint, frame A's joint, its placement))
+
+    def dual_actions(self, model: pin.Model, data: pin.Data) -> np.ndarray:
+        """:func:`e_dual_actions` with the frames' parent joints and placements read from the model
+        once (the same products, the same numbers; ≈ 11 against 16 µs a sample)."""
+        if self._grips is None or self._grips[0] is not model:
+            lay = self.layout
+            self._grips = (model, [(j, model.frames[f].parentJoint, model.frames[f].placement.copy())
+                                   for j, f in zip(lay.q1_joint, lay.frames)])
+        oMi = data.oMi
+        return np.array([oMi[j].actInv(oMi[p] * P).toDualActionMatrix() for j, p, P in self._grips[1]])
 
     def solve(self, J: np.ndarray, B: np.ndarray, FE: np.ndarray, XE: np.ndarray,
               active: object = None) -> Distributed:
@@ -283,6 +301,80 @@ class ThesisDistribution:
                            {"unbalanced": unbalanced, "rank": r, "residual_rows": np.abs(res).max(axis=0)})
 
 
+    def solve_configurations(self, Js: np.ndarray, B: np.ndarray, FE: np.ndarray, XE: np.ndarray,
+                             geometry: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+        """(τ (K, 16), λ (K, 6g), the geometry): :meth:`solve` for K samples each at its own
+        configuration, all at once — Js (K, 6g, nv) the samples' J_c, B (K, nv), FE (K, g, 6), XE
+        (K, g, 6, 6) — by batched SVDs (the same steps; the final least squares by the SVD with
+        numpy's ``lstsq`` cut-off, max(m, n) ε of the largest singular value: equal to :meth:`solve`
+        to round-off, tested).  Samples whose (4.13) ranks differ are solved in groups of one rank.
+        The SVDs depend on the configurations alone (J_c, X*_l): ``geometry``, returned by a call
+        at the same configurations, skips them (the same numbers)."""
+        g, nv = self.g, Js.shape[2]
+        K = B.shape[0]
+        geo = self._geometry(Js, XE) if geometry is None else geometry
+        em = FE[:, :, 3:6].reshape(K, 3 * g)
+        # λ0 = Em⁺ e_m, Y the wrenches at A with no moment at E (Em's null space)
+        lam0 = np.einsum("kji,kj->ki", geo["V0"], np.einsum("kij,ki->kj", geo["U0"], em) / geo["s0"])
+        Y = geo["Y"]
+        pr = B[:, :6] - np.einsum("kc,kcf->kf", lam0, Js[:, :, :6])
+        Ja = geo["Ja"]
+        lam = np.empty((K, 6 * g))
+        for ks, Uk, sk, Vk, Z, Ug, sinv, Vg, XL in geo["groups"]:
+            mu = np.einsum("kji,kj->ki", Vk, np.einsum("kij,ki->kj", Uk, pr[ks]) / sk)
+            lam_p = lam0[ks] + np.einsum("kcj,kj->kc", Y[ks], mu)
+            if Z.shape[2]:
+                if self.reading == "least_norm_torque":
+                    rhs = B[ks][:, self.act_v] - np.einsum("kc,kca->ka", lam_p, Ja[ks])
+                else:
+                    rhs = FE[ks][:, :, 0:3].reshape(len(ks), 3 * g) - np.einsum("kc,kjc->kj", lam_p, XL)
+                z = -np.einsum("kji,kj->ki", Vg, np.einsum("kij,ki->kj", Ug, rhs) * sinv)
+                lam[ks] = lam_p + np.einsum("kcj,kj->kc", Z, z)
+            else:
+                lam[ks] = lam_p
+        tau = np.zeros((K, 16))
+        locked = _locked(self.layout, nv)
+        tau[:, locked - 6] = B[:, locked]
+        tau[:, self.act_v - 6] = B[:, self.act_v] - np.einsum("kc,kca->ka", lam, Ja)
+        tau[:, self.q1_v - 6] = 0.0  # passive (table 6.1)
+        return tau, lam, geo
+
+    def _geometry(self, Js: np.ndarray, XE: np.ndarray) -> dict:
+        """:meth:`solve_configurations`' factors at K configurations: Em's SVD, Y, (4.12)'s
+        P = J_ffᵀ Y and its SVD, the rank groups with their squeeze wrenches Z and the SVD of the
+        least-squares matrix G of the reading."""
+        g = self.g
+        K = len(Js)
+        Em = np.zeros((K, 3 * g, 6 * g))
+        for l in range(g):
+            Em[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[:, l, 3:6]
+        U, sv, Vt = np.linalg.svd(Em)
+        Y = Vt[:, 3 * g:].transpose(0, 2, 1)  # (K, 6g, 3g)
+        P = Js[:, :, :6].transpose(0, 2, 1) @ Y  # (K, 6, 3g)
+        U2, s2, Vt2 = np.linalg.svd(P)
+        rank = np.sum(s2 > self.pinv_rtol * s2[:, :1], axis=1)
+        Ja = Js[:, :, self.act_v]  # (K, 6g, 3g)
+        groups = []
+        for r in np.unique(rank):
+            ks = np.flatnonzero(rank == r)
+            Vk = Vt2[ks]
+            Z = Y[ks] @ Vk[:, r:].transpose(0, 2, 1)  # (k, 6g, 3g − r): the internal (squeeze) wrenches
+            Ug = sinv = Vg = XL = None
+            if Z.shape[2]:
+                if self.reading == "least_norm_torque":  # (4.13): min ‖τ‖ over the squeeze
+                    G = -(Ja[ks].transpose(0, 2, 1) @ Z)
+                else:  # "least_force": min Σ‖F_E‖² (no internal force at E)
+                    XL = np.zeros((len(ks), 3 * g, 6 * g))
+                    for l in range(g):
+                        XL[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[ks, l, 0:3]
+                    G = -(XL @ Z)
+                Ug, sg, Vg = np.linalg.svd(G, full_matrices=False)
+                cut = np.finfo(float).eps * max(G.shape[1:]) * sg[:, :1]
+                sinv = np.where(sg > cut, 1.0 / np.where(sg > cut, sg, 1.0), 0.0)
+            groups.append((ks, U2[ks][:, :, :r], s2[ks][:, :r], Vk[:, :r], Z, Ug, sinv, Vg, XL))
+        return {"U0": U, "s0": sv, "V0": Vt[:, :3 * g], "Y": Y, "Ja": Ja, "groups": groups}
+
+
 class GraspDistribution:
     """The 6D weld with bounded gripper wrenches, τ the minimum of Σ R_a i² (see the
     module text).  Build once per stage (the QP and the wrench rows); ``grip_rotations``
@@ -323,6 +415,7 @@ class GraspDistribution:
         self._warm: tuple | None = None
         self.stats = {"qp_solves": 0, "qp_iterations": 0, "kkt_guesses": 0}
         self._last_act: tuple | None = None  # the last active set found (the next guess)
+        self._uniform = False  # the last call's samples all on the guessed active set
         BIG = 1e20
         self._lo_ps = np.where(np.isfinite(self.lo), self.lo, -BIG)
         self._hi_ps = np.where(np.isfinite(self.hi), self.hi, BIG)
@@ -360,30 +453,41 @@ class GraspDistribution:
         res -= np.einsum("kc,kcv->kv", lam, Js)
         return Distributed(tau, lam, float(np.abs(res).max()), {"active": acts})
 
-    def solve_active(self, Js: np.ndarray, Ba: np.ndarray, active: object = None):  # type: ignore[no-untyped-def]
+    def solve_active(self, Js: np.ndarray, Ba: np.ndarray, active: object = None,
+                     solutions: list | None = None):  # type: ignore[no-untyped-def]
         """(X (K, n) = (τ_g, λ) per sample, the K active sets) for the equations' active rows
-        Ba (K, n_eq) at Js (K, 6g, nv): what :meth:`solve_samples` distributes."""
+        Ba (K, n_eq) at Js (K, 6g, nv): what :meth:`solve_samples` distributes.  ``solutions``
+        (a list, filled in place to K entries): each sample's KKT solution s = (λ, ν) on its active
+        set (:meth:`_kkt_systems`), which :meth:`sensitivities` takes instead of solving again."""
         K = len(Ba)
         X = np.empty((K, self.n))
         acts: list = [None] * K
+        sols: list = [None] * K
         if active is not None:
             groups: dict = {}
             for k in range(K):
                 groups.setdefault(tuple(active[k]), []).append(k)
             for act, ks in groups.items():
                 ks = np.asarray(ks)
-                X[ks] = self._polish_samples(Js[ks], Ba[ks], act)[0]
-                for k in ks:
+                x, _, sol = self._polish_samples(Js[ks], Ba[ks], act)
+                X[ks] = x
+                for i, k in enumerate(ks):
                     acts[k] = active[k]
+                    sols[k] = sol[i]
         else:
-            k, window = 0, 16
+            # the first window: every sample when the last call's samples all took the guess (one
+            # batch instead of 16, 32, 64, …: the cycles' stages keep one active set throughout),
+            # else 16, doubling while the guess holds
+            k, window = 0, (K if self._uniform else 16)
+            solves = self.stats["qp_solves"]
             while k < K:
                 if self._last_act is not None:
                     stop = min(K, k + window)
-                    x, ok = self._guesses(Js[k:stop], Ba[k:stop], self._last_act)
+                    x, ok, sol = self._guesses(Js[k:stop], Ba[k:stop], self._last_act)
                     good = int(np.argmin(ok)) if not ok.all() else len(ok)
                     X[k:k + good] = x[:good]
                     acts[k:k + good] = [self._last_act] * good
+                    sols[k:k + good] = list(sol[:good])
                     self.stats["kkt_guesses"] += good
                     k += good
                     window = 2 * window if good == len(ok) else 16
@@ -391,9 +495,14 @@ class GraspDistribution:
                         continue
                 act = self._qp(self._A(Js[k]), Ba[k], k, Js[k])[1]
                 self._last_act = act
-                X[k] = self._polish(Js[k], Ba[k], act)[0]
+                x, _, sol = self._polish_samples(Js[k:k + 1], Ba[k:k + 1], act)
+                X[k] = x[0]
                 acts[k] = act
+                sols[k] = sol[0]
                 k += 1
+            self._uniform = self.stats["qp_solves"] == solves
+        if solutions is not None:
+            solutions[:] = sols
         return X, acts
 
     def _outcome(self, qp, A: np.ndarray, b: np.ndarray, *warm: np.ndarray):  # type: ignore[no-untyped-def]
@@ -451,15 +560,16 @@ class GraspDistribution:
         system in λ alone (6g + 6 + active, :meth:`_kkt_systems`), solved by LU (least squares
         if singular).  One weight w for all motors (identical motors and gearboxes): a
         per-joint drive model makes it J_g W J_gᵀ and J_g W b_g, W = diag(w_j)."""
-        x, nu = self._polish_samples(J[None], b[None], act)
+        x, nu, _ = self._polish_samples(J[None], b[None], act)
         return x[0], nu[0]
 
     def _guesses(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
-        """(x (K, n), ok (K,)): per sample the KKT point of ``act`` (the previous sample's active
-        set) and whether it is the sample's QP solution — primal feasible (every bound within
-        ``bound_tol``) with multipliers of the right signs: the QP is strictly convex, so it is
-        then its unique solution.  Js (K, 6g, nv), Ba (K, n_eq) the equations' active rows."""
-        x, nu = self._polish_samples(Js, Ba, act)
+        """(x (K, n), ok (K,), s (K, 6g + 6 + active)): per sample the KKT point of ``act`` (the
+        previous sample's active set), whether it is the sample's QP solution — primal feasible
+        (every bound within ``bound_tol``) with multipliers of the right signs: the QP is strictly
+        convex, so it is then its unique solution — and the KKT system's solution s = (λ, ν).
+        Js (K, 6g, nv), Ba (K, n_eq) the equations' active rows."""
+        x, nu, sol = self._polish_samples(Js, Ba, act)
         ok = np.ones(len(x), dtype=bool)
         if nu.shape[1]:
             sides = np.array([sd for _, sd in act], dtype=float)
@@ -467,11 +577,12 @@ class GraspDistribution:
             ok &= ~np.any(sides * nu < -1e-9 * scale[:, None], axis=1)
         Cx = x @ self.C.T
         ok &= ~(np.any(Cx > self.hi + self.bound_tol, axis=1) | np.any(Cx < self.lo - self.bound_tol, axis=1))
-        return x, ok
+        return x, ok, sol
 
     def _polish_samples(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
         """:meth:`_polish` for K samples on one active set (batched LU; a sample whose system is
-        singular by least squares, as there): x (K, n), ν (K, active)."""
+        singular by least squares, as there): x (K, n), ν (K, active), and the KKT system's
+        solution s = (λ, ν_ff, ν) (K, 6g + 6 + active)."""
         Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js, Ba, act)
         try:
             sol = np.linalg.solve(Kmat, rhs[:, :, None])[:, :, 0]
@@ -483,7 +594,7 @@ class GraspDistribution:
                 except np.linalg.LinAlgError:
                     sol[k] = np.linalg.lstsq(Kmat[k], rhs[k], rcond=None)[0]
         lam = sol[:, :m6]
-        return np.concatenate([bg - (Jg @ lam[:, :, None])[:, :, 0], lam], axis=1), sol[:, m6 + 6:]
+        return np.concatenate([bg - (Jg @ lam[:, :, None])[:, :, 0], lam], axis=1), sol[:, m6 + 6:], sol
 
     def _kkt_systems(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
         """(Kmat (K, s, s), rhs (K, s), Jg (K, ng, 6g), bg (K, ng), m6): :meth:`_polish`'s KKT system in
@@ -511,7 +622,8 @@ class GraspDistribution:
         rhs[:, m6 + 6:] = [self.hi[i] if sd > 0 else self.lo[i] for i, sd in act]
         return Kmat, rhs, Jg, bg, m6
 
-    def sensitivities(self, Js: np.ndarray, Ba: np.ndarray, acts, dJ: np.ndarray, dB: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def sensitivities(self, Js: np.ndarray, Ba: np.ndarray, acts, dJ: np.ndarray, dB: np.ndarray,  # type: ignore[no-untyped-def]
+                      solutions: list | None = None) -> np.ndarray:
         """(K, ng, p) the derivatives of the grounded joints' τ_g along p directions for K samples,
         each with its active set ``acts[k]`` held: Js (K, 6g, nv) and Ba (K, n_eq) (the equations'
         active rows) at the points, dJ (K, p_J, 6g, nv) the derivatives of J_c along the first
@@ -526,7 +638,9 @@ class GraspDistribution:
         active set (rows dependent with the platform's equations, seen on turning strokes) K is
         singular in the multipliers, while the primal part (λ, τ) is unique (the QP is strictly
         convex): the minimum-norm solve keeps it exact.  Samples sharing an active set are
-        solved as one batch."""
+        solved as one batch.  ``solutions``: the samples' KKT solutions s on their active sets
+        from :meth:`solve_active` (the same systems solved by the same batched LU, so the same
+        numbers), used where the whole batch is solved by LU instead of solving for s again."""
         K, _, p = dB.shape
         pJ = dJ.shape[1]
         gv, ffv = self.layout.idx_v_joints, self.layout.active_v[:6]
@@ -538,27 +652,41 @@ class GraspDistribution:
             ks = np.asarray(ks)
             Kmat, rhs, Jg, bg, m6 = self._kkt_systems(Js[ks], Ba[ks], act)
             pinv = _KKTInverse(Kmat, m6, self.lambda_regularisation, 1e-12)
-            sol = pinv.apply(rhs[:, :, None])[:, :, 0]
-            lam, nu = sol[:, :m6], sol[:, m6:]
-            dJk = dJ[ks]
-            dJg = dJk[:, :, :, gv].transpose(0, 1, 3, 2)  # (k, pJ, ng, 6g)
-            dJff = dJk[:, :, :, ffv].transpose(0, 1, 3, 2)  # (k, pJ, 6, 6g)
-            dbg = dB[ks, 6:]  # (k, ng, p)
-            JgT = Jg.transpose(0, 2, 1)
-            DL = np.einsum("kpgc,kc->kgp", dJg, lam)  # δJ_g λ (k, ng, pJ)
-            resid = bg - (Jg @ lam[:, :, None])[:, :, 0]  # b_g − J_g λ
-            R = np.zeros((len(ks), Kmat.shape[1], p))
-            # δr − δK s, per direction
-            R[:, :m6] = JgT @ dbg
-            R[:, :m6, :pJ] += (np.einsum("kpgc,kg->kcp", dJg, resid) - JgT @ DL
-                               - np.einsum("kpfc,kf->kcp", dJff, nu[:, :6]))
-            R[:, m6:m6 + 6] = dB[ks, :6]
-            R[:, m6:m6 + 6, :pJ] -= np.einsum("kpfc,kc->kfp", dJff, lam)
-            ds = pinv.apply(R)
-            o = dbg - Jg @ ds[:, :m6]
-            o[:, :, :pJ] -= DL
+            known = solutions is not None and not pinv.svd.size
+            if known:  # (the LU solve of solve_active, the same matrices: the same numbers)
+                sol = np.array([solutions[k] for k in ks])
+            else:
+                sol = pinv.apply(rhs[:, :, None])[:, :, 0]
+            o = self._sensitivity_batch(pinv, sol, Jg, bg, dJ[ks], dB[ks], m6, pJ, gv, ffv)
+            if known and not pinv.lu.size:  # (an LU failed after all: every sample by SVD, as without)
+                sol = pinv.apply(rhs[:, :, None])[:, :, 0]
+                o = self._sensitivity_batch(pinv, sol, Jg, bg, dJ[ks], dB[ks], m6, pJ, gv, ffv)
             out[ks] = o
         return out
+
+    @staticmethod
+    def _sensitivity_batch(pinv, sol, Jg, bg, dJk, dBk, m6, pJ, gv, ffv):  # type: ignore[no-untyped-def]
+        """:meth:`sensitivities` for one batch of samples on one active set, from its KKT
+        solutions ``sol`` = (λ, ν): δτ_g (k, ng, p)."""
+        p = dBk.shape[2]
+        lam, nu = sol[:, :m6], sol[:, m6:]
+        dJg = dJk[:, :, :, gv].transpose(0, 1, 3, 2)  # (k, pJ, ng, 6g)
+        dJff = dJk[:, :, :, ffv].transpose(0, 1, 3, 2)  # (k, pJ, 6, 6g)
+        dbg = dBk[:, 6:]  # (k, ng, p)
+        JgT = Jg.transpose(0, 2, 1)
+        DL = np.einsum("kpgc,kc->kgp", dJg, lam)  # δJ_g λ (k, ng, pJ)
+        resid = bg - (Jg @ lam[:, :, None])[:, :, 0]  # b_g − J_g λ
+        R = np.zeros((len(sol), pinv.K.shape[1], p))
+        # δr − δK s, per direction
+        R[:, :m6] = JgT @ dbg
+        R[:, :m6, :pJ] += (np.einsum("kpgc,kg->kcp", dJg, resid) - JgT @ DL
+                           - np.einsum("kpfc,kf->kcp", dJff, nu[:, :6]))
+        R[:, m6:m6 + 6] = dBk[:, :6]
+        R[:, m6:m6 + 6, :pJ] -= np.einsum("kpfc,kc->kfp", dJff, lam)
+        ds = pinv.apply(R)
+        o = dbg - Jg @ ds[:, :m6]
+        o[:, :, :pJ] -= DL
+        return o
 
     def kkt_residuals(self, J: np.ndarray, b: np.ndarray, x: np.ndarray) -> dict:
         """The KKT conditions of the distribution QP at x (for tests): stationarity

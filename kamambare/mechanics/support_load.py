@@ -64,14 +64,17 @@ Contact models "thesis" and "grasp" (mechanics.distribution)
     (τ affine in θ̈), in θ̇ exact (quadratic), in θ along the tangent
     (``theta_step``, O(h²), as ``"fd"`` above).
 
-Closed forms (``kinematics = "closed_form"``, calls of ``closed_form_min`` = 500 samples or more)
+Closed forms (``kinematics = "closed_form"``; per kernel from the call's size where it pays: ``closed_form_min``,
+``jacobians_min``, ``integrate_min``)
     The closure's residual and J_c by composing the joints' placements along each leg
     (:meth:`_fk_jacobians`), q ⊕ v (:meth:`_integrate`), and the drift γ, ∂γ/∂v, (∂γ/∂q) t and
     δJ_c from J_c alone by motion cross products along each leg's chain (:meth:`_chain_terms`),
     for all samples at once in numpy, in place of Pinocchio's passes a sample.  Exact to round-off
-    (tested against those passes); they cost a fixed 2–5 ms a call and pay from a few hundred
-    samples on, so below ``closed_form_min`` every call is Pinocchio's, bit for bit as before
-    (README, "Speed": a round-off change of the load moves the drive cycle's stage I by 5e-7).
+    (tested against those passes); each has a fixed cost a call and pays from its own sample count
+    on (γ and the derivative terms from ≈ 50, J_c from ≈ 160, q ⊕ v from ≈ 320: README, "Speed",
+    support round), but none below ``closed_form_min`` = 500: the plans do not absorb their
+    round-off (the drive default's adaptive grid came out another with them on from 64), so the
+    cycles' calls (N ≤ 400) are Pinocchio's, bit for bit main's.
 
 Dependent joints
     Every call also gives the dependent joints' (the grounded legs' other joints)
@@ -126,11 +129,19 @@ class SupportLoad:
     #: — "closed_form" (numpy, all samples at once) or "pinocchio" (its passes a sample at a time:
     #: the reference, tested equal to round-off); read when the load is built
     kinematics: str = "closed_form"
-    #: fewest samples in a call for the closed forms: they cost numpy's fixed ≈ 2–5 ms a call and
-    #: save ≈ 10–20 µs a sample, which pays from a few hundred samples on (measured, README
-    #: "Speed"); below it the call is Pinocchio's, bit for bit the reference's (the default and
-    #: drive cycles: N ≤ 400)
+    #: fewest samples in a call for any closed form (below it the call is Pinocchio's, bit for bit
+    #: main's: the cycles' N ≤ 400).  Each kernel pays from fewer (measured, README "Speed",
+    #: support round: γ and the derivative pass's terms (:meth:`_chain_terms`) from ≈ 50, J_c from
+    #: ≈ 160, q ⊕ v from ≈ 320), but the plans do not absorb their round-off: with them on from 64 /
+    #: 160 / 320 the drive default's adaptive grid (three N = 100 drive plans that crawl to their
+    #: stop) came out another, and its stage I 1.2e-3 from main's in energy, for no CPU gained
     closed_form_min: int = 500
+    #: fewest samples (with ``closed_form_min``) for the closure's residual and J_c in closed form
+    #: (:meth:`_fk_jacobians`: a fixed ≈ 1.1 ms and ≈ 3.6 µs a sample against Pinocchio's ≈ 13 µs)
+    jacobians_min: int = 160
+    #: fewest samples (with ``closed_form_min``) for q ⊕ v in closed form (:meth:`_integrate`:
+    #: ≈ 0.2 ms fixed against ≈ 1.4 µs a sample)
+    integrate_min: int = 320
     #: within a closed-form call, fewest rows for the closure's residual, J_c and q ⊕ v by the
     #: closed forms (Newton's last steps on a few samples: Pinocchio's passes a sample cost less)
     batch_min: int = 24
@@ -169,13 +180,18 @@ class SupportLoad:
         self.grip_inv = list(chain.grip_inv)
         self._grip_inv_rt = [(G.rotation.copy(), G.translation.copy()) for G in self.grip_inv]
         self.n_con = chain.n_con
+        # the grip-row tables of the per-sample Pinocchio loops (each grip frame, its six rows of
+        # J_c / γ / the residual; with its placement's inverse): built once here, not per call
+        rows = [slice(6 * c, 6 * c + 6) for c in range(len(self.frames))]
+        self._grip_rows = list(zip(self.frames, rows))
+        self._grip_inv_rows = list(zip(self.grip_inv, self.frames, rows))
         self._chains = self._chain_columns()
         js = [m.joints[j] for j in range(1, m.njoints)]
         self._flat = bool(self.kinematics == "closed_form" and js and js[0].shortname() == "JointModelFreeFlyer" and js[0].idx_q == 0
                           and js[0].idx_v == 0 and all(j.nq == 1 and j.nv == 1 and j.idx_q == j.idx_v + 1
                                                        for j in js[1:]))
         self._fk = self._fk_chains()
-        self._cf = False
+        self._cf = self._cf_jac = self._cf_int = False
         self.clear_cache()
         self.stats = {"calls": 0, "fallbacks": 0, "cold_fallbacks": 0, "newton_iterations": 0, "handed_over": 0}
         self.contact = getattr(chain, "contact_distribution", None)
@@ -205,7 +221,8 @@ class SupportLoad:
                 if list(iv) == [int(i) for i in self.active_v] and mr.nv == len(iv):
                     fr = [mr.getFrameId(m.frames[f].name) for f in self.frames]
                     self._red = (mr, mr.createData(), np.array(iq, dtype=int), np.array(iv, dtype=int), fr,
-                                 iq_l, self.chain.q_start[iq_l].copy())
+                                 iq_l, self.chain.q_start[iq_l].copy(),
+                                 [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)])
         red = self._red
         if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
             return None
@@ -216,7 +233,7 @@ class SupportLoad:
         """(K, nq) q ⊕ v, what ``pin.integrate`` gives a sample at a time, for all K at once where
         the model is a free flyer at q 0–6 / v 0–5 followed by one-dof joints (q_j = v_j + 1;
         :func:`_integrate_free_flyer` for the base, q + v for the joints); else Pinocchio's."""
-        if not (self._flat and self._cf) or len(Q) < self.batch_min:
+        if not (self._flat and self._cf_int) or len(Q) < self.batch_min:
             m, integrate = self.model, pin.integrate
             out = np.empty(Q.shape)
             for k, (q, v) in enumerate(zip(Q, V)):
@@ -470,7 +487,9 @@ class SupportLoad:
         Q, J, R = self._positions(th)
         if self.contact is not None:
             return self._load_contact(Q, J, R, dth, ddth)
-        base = self._evaluate(Q, J, dth, ddth, derivs=True)
+        # (the merged derivative pass: δJ_c along the tangents, and from it δ(J N e_i), instead of a
+        # kinematics-derivative pass a direction; the closed forms where the call is large enough)
+        base = self._evaluate(Q, J, dth, ddth, derivs=True, jacobian_variations=True)
         self._remember(Q, J, R, base["N"])
         tau, Nt, SPall = base["tau"], base["N"], base["SPall"]
         # ∂τ/∂θ̈ = S P M N, ∂τ/∂θ̇ = S P (∂rnea/∂v + M ∂a/∂v (+ diag γ)) N, ∂a_dep/∂v = −J_dep⁻¹ ∂γ/∂v
@@ -644,11 +663,11 @@ class SupportLoad:
         K, nv, n = Nt.shape
         red = self._reduced(Q)
         if red is not None:  # on the grounded sub-tree (the locked legs' columns of J_c are zero)
-            mr, dr, iq, iv, fr = red[:5]
+            mr, dr, iq, iv = red[:4]
+            grips = red[7]
             Qr, Ntr = Q[:, iq], Nt[:, iv]
             sub = np.empty((K, n, self.n_con, len(iv)))
             variation, frame_variation = pin.computeJointJacobiansTimeVariation, pin.getFrameJacobianTimeVariation
-            grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)]
             for k in range(K):
                 Qk, Ntk = Qr[k], Ntr[k]
                 for j in range(n):
@@ -680,16 +699,17 @@ class SupportLoad:
         m, d = self.model, self.data
         K, nv, _ = Nt.shape
         nc = self.n_con
-        frames = self.frames
         act = self.active_v
         red = self._reduced(Q)
         # (on the grounded sub-tree where the legs in the air are locked: :meth:`_reduced`; its
         # coordinates are the active ones, in the same order)
         if red is not None:
-            m, d, iq, iv, frames = red[:5]
+            m, d, iq, iv = red[:4]
+            grips = red[7]
             Qp, Vp = Q[:, iq], V[:, iv]
         else:
             iv, Qp, Vp = np.arange(nv), Q, V
+            grips = self._grip_rows
         nvp = len(iv)
         if self._chains is not None and self._cf:  # from J_c alone, all samples at once (:meth:`_chain_terms`)
             gam, dJ, dgam_t, dgdv = self._chain_terms(J, V, Nt)
@@ -702,7 +722,6 @@ class SupportLoad:
             zero = np.zeros(nvp)
             fk_derivatives, acceleration, acceleration_derivatives = (
                 pin.computeForwardKinematicsDerivatives, pin.getFrameAcceleration, pin.getFrameAccelerationDerivatives)
-            grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(frames)]
             for k in range(K):
                 fk_derivatives(m, d, Qp[k], Vp[k], zero)
                 gk, g0k, gvk = gam[k, :, 0], dg0p[k], dgdvp[k]
@@ -754,13 +773,14 @@ class SupportLoad:
         Nt = mo["N"]
         self._remember(Q, J, R, Nt)
         # the distribution of b = M a + h (the active rows, from the RNEA derivatives' pass)
-        X, acts = self.contact.solve_active(J, mo["B"])
+        sols: list = []
+        X, acts = self.contact.solve_active(J, mo["B"], solutions=sols)
         base = {"tau": X[:, self.ind_g], "tau_dep": X[:, self.dep_g], "active": acts, "V": mo["V"], "A": mo["A"]}
         _, dV, dA, dBq = self._motion_theta_derivatives(mo, Nt, dth, ddth)
         dAdv, dBdv, dBda = self._motion_rate_derivatives(mo, Nt)
         dJ = mo["dJ"]  # δ_j J_c (J_c moves along θ only)
         dB_all = np.concatenate([dBq, dBdv, dBda], axis=2)  # (K, n_act, 3n): θ, θ̇, θ̈ columns
-        dtau = self.contact.sensitivities(J, mo["B"], base["active"], dJ, dB_all)
+        dtau = self.contact.sensitivities(J, mo["B"], base["active"], dJ, dB_all, solutions=sols)
         vj = self.dep_vj
         zero = np.zeros((K, len(vj), n))
         d_dth = np.concatenate([dV[:, vj], Nt[:, vj], zero], axis=2)
@@ -777,9 +797,15 @@ class SupportLoad:
         where the chain continues from q_start sample by sample and distributes each alone.  The
         same model: q on the closure to the tighter ``newton_tol``, v = N θ̇, a = N θ̈ + a_d,
         τ and λ from the contact distribution of b = M a + h (the locked legs' rows: their
-        holding torques).  Under a contact model without batched samples (the thesis's, the
-        weld) it is the chain's own trajectory."""
-        if not hasattr(self.contact, "solve_samples"):
+        holding torques).  Under the thesis's model the same, its distribution of all samples at
+        once (:meth:`ThesisDistribution.solve_configurations`); under the weld (no contact
+        distribution) with the minimum-norm distribution the chain's: τ by this load's operator
+        S P (:meth:`_evaluate`), λ the least-squares solution of J_c,activeᵀ λ = b_active − Sᵀτ
+        (batched SVDs, ``lstsq``'s cut-off); any other distribution: the chain's own trajectory."""
+        dist = self.contact
+        grasp, thesis = hasattr(dist, "solve_samples"), hasattr(dist, "solve_configurations")
+        weld = dist is None and self.distribution == "min_norm"
+        if not (grasp or thesis or weld):
             return self.chain.trajectory(theta, dtheta, ddtheta)
         th, dth, ddth = self._inputs(theta, dtheta, ddtheta)
         Q, J, R = self._positions(th)
@@ -789,16 +815,57 @@ class SupportLoad:
         V = np.einsum("kvn,kn->kv", Nt, dth)
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]  # (Pinocchio's: once a stage)
-        B = np.empty((len(Q), m.nv))
-        for k in range(len(Q)):
+        K = len(Q)
+        B = np.empty((K, m.nv))
+        if thesis:
+            FE = np.empty((K, dist.g, 6))
+            XE = np.empty((K, dist.g, 6, 6))
+        for k in range(K):
             B[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+            if thesis:
+                FE[k] = e_wrenches(m, d, dist.layout)
+                pin.forwardKinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
+                XE[k] = dist.dual_actions(m, d)
         if self.chain.friction is not None:
             B[:, 6:] += self.chain.friction.torque(V[:, 6:])
-        out = self.contact.solve_samples(J, B)
+        if thesis:
+            tau, lam, _ = dist.solve_configurations(J, B, FE, XE)
+        elif grasp:
+            out = dist.solve_samples(J, B)
+            tau, lam = out.tau, out.lam
+        else:
+            tau, lam = self._weld_distribution(Nt, J, B)
         sv = np.linalg.svd(J[:, :, self.dep_v], compute_uv=False)
         with np.errstate(divide="ignore"):
             cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
-        return SupportTrajectory(Q, V, A, out.tau, out.lam, cond)
+        return SupportTrajectory(Q, V, A, tau, lam, cond)
+
+    def _weld_distribution(self, Nt: np.ndarray, J: np.ndarray, B: np.ndarray):  # type: ignore[no-untyped-def]
+        """(τ (K, 16), λ (K, 6g)) of the minimum-norm distribution (the chain's ``_distribute``
+        without a contact model) for K samples at once: τ_g = S P b_active (the operator of
+        :meth:`_evaluate`), the legs in the air their own rows, λ = (J_c,activeᵀ)⁺ (b_active − Sᵀτ)
+        by batched SVDs with ``numpy.linalg.lstsq``'s cut-off (max(m, n) ε σ_max)."""
+        ch = self.chain
+        act = self.active_v
+        Qb, _ = np.linalg.qr(Nt[:, act, :])
+        C = Qb[:, self.jg_a, :].transpose(0, 2, 1)
+        WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]
+        SPall = WCt @ np.linalg.solve(C @ WCt, Qb.transpose(0, 2, 1))  # (K, n_g, n_act)
+        Ba = B[:, act]
+        tau_g = np.einsum("kga,ka->kg", SPall, Ba)
+        K = len(B)
+        tau = np.zeros((K, 16))
+        locked = np.array([i for i in range(6, self.model.nv) if i not in set(ch.idx_v_joints)], dtype=int)
+        tau[:, locked - 6] = B[:, locked]
+        tau[:, ch.idx_v_joints - 6] = tau_g
+        rhs = Ba.copy()
+        rhs[:, 6:] -= tau_g
+        At = J[:, :, act].transpose(0, 2, 1)  # (K, n_act, 6g)
+        U, sv, Vt = np.linalg.svd(At, full_matrices=False)
+        cut = np.finfo(float).eps * max(At.shape[1:]) * sv[:, :1]
+        sinv = np.where(sv > cut, 1.0 / np.where(sv > cut, sv, 1.0), 0.0)
+        lam = np.einsum("kji,kj->ki", Vt, np.einsum("kij,ki->kj", U, rhs) * sinv)
+        return tau, lam
 
     def _drift_at(self, Q: np.ndarray, J: np.ndarray, V: np.ndarray) -> np.ndarray:
         """:meth:`_drift` at configurations Q whose LOCAL grip Jacobians are J: in closed form from J
@@ -814,7 +881,7 @@ class SupportLoad:
         zero = np.zeros(m.nv)
         gam = np.empty((len(Q), self.n_con, 1))
         kinematics, acceleration = pin.forwardKinematics, pin.getFrameAcceleration  # (bound once, as in _jacobians)
-        grips = [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(self.frames)]
+        grips = self._grip_rows
         for k in range(len(Q)):
             kinematics(m, d, Q[k], V[k], zero)
             gk = gam[k, :, 0]
@@ -843,7 +910,11 @@ class SupportLoad:
             raise InputError("theta, dtheta, ddtheta must have the same shape", stage=self.chain.stage)
         self.stats["calls"] += 1
         self._last = None  # (every evaluation moves the warm start: the last one is this one)
-        self._cf = out[0].shape[0] >= self.closed_form_min  # (this call's: the closed forms or Pinocchio's)
+        # (this call's: the closed forms or Pinocchio's, per kernel)
+        K = out[0].shape[0]
+        self._cf = K >= self.closed_form_min
+        self._cf_jac = self._cf and K >= self.jacobians_min
+        self._cf_int = self._cf and K >= self.integrate_min
         return out
 
     def _jacobians(self, Q: np.ndarray, rows: np.ndarray | None = None,
@@ -859,14 +930,14 @@ class SupportLoad:
             R = np.empty((K, self.n_con))
             J = np.empty((K, self.n_con, m.nv))
         rows = np.arange(K) if rows is None else rows
-        if self._fk is not None and self._cf and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
+        if self._fk is not None and self._cf_jac and len(rows) >= self.batch_min:  # all at once (:meth:`_fk_jacobians`)
             R[rows], J[rows] = self._fk_jacobians(Q[rows])
             rows = rows[np.isnan(R[rows]).any(axis=1)]  # (a grip frame ≈ π from its grip: Pinocchio's)
         # (Pinocchio's functions and each frame's rows bound once: a sample's glue is most of its
         # ≈ 15 µs, and this loop ≈ a fifth of the drive cycle's stage I; the same calls, the same numbers)
         joint_jacobians, placement, log6, frame_jacobian = (pin.computeJointJacobians, pin.updateFramePlacement,
                                                             pin.log6, pin.getFrameJacobian)
-        grips = [(Gi, f, slice(6 * c, 6 * c + 6)) for c, (Gi, f) in enumerate(zip(self.grip_inv, self.frames))]
+        grips = self._grip_inv_rows
         for k in rows:
             joint_jacobians(m, d, Q[k])
             Rk, Jk = R[k], J[k]
@@ -1016,16 +1087,22 @@ class SupportLoad:
         act = base["active"]
         n = self.n
 
+        at_q = base.get("at_q")
+
         def ev(Qx, Jx, dx, ddx):  # type: ignore[no-untyped-def]
-            return self._evaluate_contact(Qx, J if Jx is None else Jx, dx, ddx, check=False, active=act)
+            # (the differences in θ̇, θ̈ are at the base point's Q and J: its X*_l and factors)
+            return self._evaluate_contact(Qx, J if Jx is None else Jx, dx, ddx, check=False, active=act,
+                                          at_q=at_q if (Qx is Q and Jx is None) else None)
 
         D = self._stacked_differences(Q, base["N"], dth, ddth, ev)
         Dt = D[:, :n]
         return LoadSeries(base["tau"], Dt[:, :, :n], Dt[:, :, n:2 * n], Dt[:, :, 2 * n:], self._dependent(base, D))
 
-    def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None):  # type: ignore[no-untyped-def]
+    def _evaluate_contact(self, Q, J, dth, ddth, check: bool = True, active=None, at_q=None):  # type: ignore[no-untyped-def]
         """τ (K, n) under the chain's contact distribution, the tangents N and the
-        distribution's active sets (grasp; None for the thesis)."""
+        distribution's active sets (grasp; None for the thesis).  ``at_q``: for the thesis, what
+        depends on the configurations alone — the dual actions X*_l (K, g, 6, 6) and the
+        distribution's factors — from a call at these Q, J (returned as ``out["at_q"]``)."""
         ch = self.chain
         dist = self.contact
         Jinv, Nt = self._tangents(Q, J, check)
@@ -1046,6 +1123,23 @@ class SupportLoad:
             out = dist.solve_samples(J, Bf, active)
             return {"tau": out.tau[:, self.cols], "N": Nt, "active": out.info["active"],
                     "tau_dep": out.tau[:, self.dep_cols], "V": V, "A": A}
+        if hasattr(dist, "solve_configurations"):  # the thesis: every sample at once (batched SVDs)
+            Bf = np.empty((K, m.nv))
+            FE = np.empty((K, dist.g, 6))
+            fresh = at_q is None
+            XE = np.empty((K, dist.g, 6, 6)) if fresh else at_q[0]
+            rnea, kinematics, layout = pin.rnea, pin.forwardKinematics, dist.layout
+            for k in range(K):
+                Bf[k] = rnea(m, d, Q[k], V[k], A[k])
+                FE[k] = e_wrenches(m, d, layout)
+                if fresh:  # (X*_l depends on q alone: kept for the calls at the same Q)
+                    kinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
+                    XE[k] = dist.dual_actions(m, d)
+            if fr is not None:
+                Bf[:, 6:] += fr.torque(V[:, 6:])
+            tau16, _, geo = dist.solve_configurations(J, Bf, FE, XE, None if fresh else at_q[1])
+            return {"tau": tau16[:, self.cols], "N": Nt, "active": [None] * K, "tau_dep": tau16[:, self.dep_cols],
+                    "V": V, "A": A, "at_q": (XE, geo)}
         tau = np.empty((K, self.n))
         tau_dep = np.empty((K, len(self.dep_cols)))
         acts = []
