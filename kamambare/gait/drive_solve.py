@@ -204,7 +204,12 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     [rad/s] the N plan was accepted at: no ideal solve, the continuation from ω on (the same model
     and acceptance rule), started at the optimum the N plan found instead of repeating the cold
     path to it (stage I of the packaged default, the drive cycle: 150 + 30 SQP iterations cold, README "The
-    drive").  Where that does not end accepted, the cold path runs as without it."""
+    drive").  Where that does not end accepted, the cold path runs as without it.  (Stage I of the
+    packaged default does not: its warm N = 200 plan stops after 6 iterations, "QP subproblem
+    PIQP_MAX_ITER_REACHED", a secant block grown to 3.8e9 by a near-orthogonal pair; where that
+    update is skipped it reaches a KKT point, 9.521138 J, 0.517 % from the exact model's, above the
+    default's 0.5 %, and the cold path's 9.4704 J is a lower optimum:
+    :data:`kamambare.optimise.banded_sqp.SECANT_MIN_COS`.)"""
     if warm is not None and not drive.torque_is_ideal:
         W0, omega0 = warm
         speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]

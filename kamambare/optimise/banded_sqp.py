@@ -1354,6 +1354,24 @@ def _complementarity(mg: np.ndarray, mx: np.ndarray, h_l: np.ndarray, h_u: np.nd
     return comp
 
 
+#: A sample's block of the structured secant update (:func:`_secant_update_blocks`) is updated only
+#: where yᵀs > SECANT_MIN_COS |y| |s| (else kept): the update divides by yᵀs and (yᵀs)², so a pair
+#: (s, y) near orthogonal makes the block's norm grow like |y| / (|s| cos∠(s, y)).  Main's threshold
+#: (1e-14, kept: raising it moves the support stages' iterates and figures).  Measured on stage I of
+#: the packaged default (its N = 200 plan warm-started from its N/2 plan, the secant from the start):
+#: the 6th update at sample 6 had cos = 4.2e-5 (the others 1e-3 … 1e-1) and took that block from
+#: 6.6e4 to 3.8e9 (eigenvalues −7.8 … 5.5e9), the QP's P with it; PIQP then reached its 200
+#: iterations at 1e-12 and at 1e-10 (it solves that QP at 1e-8 in 19), the augmented fallback did
+#: not converge either, and the SQP stopped "QP subproblem PIQP_MAX_ITER_REACHED" (the planner's cold
+#: path after it).  With 1e-4 (or 1e-3) the warm solve reaches a first-order KKT point (error
+#: 5.8e-7 after 38 iterations; 9.9e-7 after 47), 9.521138 J, whose smoothing error 0.517 % exceeds
+#: the default's 0.5 % at its smallest ω, so the cold path runs all the same and finds 9.4704 J (a
+#: lower optimum; :mod:`kamambare.gait.drive_solve`): no gain in time, and the figures of the whole
+#: chain move (its N/2 plans too: its N plan 9.470357 → 9.470336 J at 1e-3, → 9.473871 J at 1e-4),
+#: hence not the default.
+SECANT_MIN_COS = 1e-14
+
+
 def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_last: np.ndarray, w: np.ndarray,
                           di: np.ndarray) -> np.ndarray:
     """The structured secant update of :func:`kamambare.optimise.coupled._secant_update`, applied
@@ -1362,7 +1380,7 @@ def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_la
     ys_ = np.einsum("jai,ja->ji", Jl - Jl_last, w)
     y = ys_ + 2.0 * np.einsum("jai,ja->ji", Jl_last, di)
     ys = (y * step).sum(axis=1)
-    ok = ys > 1e-14 * np.linalg.norm(y, axis=1) * np.linalg.norm(step, axis=1)
+    ok = ys > SECANT_MIN_COS * np.linalg.norm(y, axis=1) * np.linalg.norm(step, axis=1)
     ok &= np.linalg.norm(step, axis=1) > 0
     if not ok.any():
         return S

@@ -147,6 +147,30 @@ def test_block_secant_update_meets_the_secant_equation_per_sample():
         assert np.all(out[bad] == 0)
 
 
+def test_block_secant_update_skips_near_orthogonal_pairs(monkeypatch):
+    """SECANT_MIN_COS: a block whose (s, y) are near orthogonal (cos 4e-5, as the update of stage I's
+    warm N plan that grew a block to 3.8e9) is updated at main's 1e-14 — its norm ≈ |y| / (|s| cos),
+    the blow-up — and kept at 1e-4, while a well-posed pair (cos 0.3) is updated at both.  Fails when
+    the threshold is not the module's constant, or the update no longer divides by yᵀs."""
+    import kamambare.optimise.banded_sqp as bsqp
+
+    s = np.array([[1e-3, 0.0, 0.0], [1e-3, 0.0, 0.0]])
+    cos = np.array([4e-5, 0.3])
+    y = np.stack([np.array([c, np.sqrt(1 - c * c), 0.0]) * 0.19 for c in cos])
+    S = np.zeros((2, 3, 3))
+    Jl_last = np.zeros((2, 1, 3))  # (then y = y♯ = (Jl − Jl_last)ᵀ w with w = 1)
+    Jl = y[:, None, :]
+    w, di = np.ones((2, 1)), np.zeros((2, 1))
+    loose = bsqp._secant_update_blocks(S, s, Jl, Jl_last, w, di)
+    assert bsqp.SECANT_MIN_COS == 1e-14
+    assert np.abs(loose[0]).max() > 0.1 * 0.19 / (1e-3 * 4e-5)  # ≈ 4.7e6: the near-orthogonal blow-up
+    monkeypatch.setattr(bsqp, "SECANT_MIN_COS", 1e-4)
+    tight = bsqp._secant_update_blocks(S, s, Jl, Jl_last, w, di)
+    assert np.all(tight[0] == 0)  # kept
+    np.testing.assert_array_equal(tight[1], loose[1])  # the well-posed pair's update unchanged
+    np.testing.assert_allclose(tight[1] @ s[1], y[1], rtol=1e-10)  # S⁺ s = y♯
+
+
 def test_single_thread_blas_sets_one_thread():
     from threadpoolctl import threadpool_info
 
