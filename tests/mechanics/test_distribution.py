@@ -363,7 +363,7 @@ def test_grasp_active_set_guess_gives_the_qp_solution(monkeypatch):
     ch = chain_with("grasp")
     cold = SupportLoad(ch)
     monkeypatch.setattr(cold.contact, "_guesses",  # ProxSuite on every sample
-                        lambda Js, Ba, act: (np.zeros((len(Js), cold.contact.n)), np.zeros(len(Js), dtype=bool)))
+                        lambda Js, Ba, act: (np.zeros((len(Js), cold.contact.n)), np.zeros(len(Js), dtype=bool), np.zeros((len(Js), 0))))
     tau_c, dep_c = cold.with_dependent(*x)
     assert cold.contact.stats["kkt_guesses"] == 0 and cold.contact.stats["qp_solves"] >= len(x[0])
     assert np.abs(tau - tau_c).max() < 1e-10
@@ -459,13 +459,58 @@ def test_grasp_batched_samples_are_the_one_by_one_loop():
     assert np.abs(Xb - X1).max() < 1e-12 * max(1.0, np.abs(X1).max())
 
 
+def test_grasp_batched_after_a_uniform_call_is_the_one_by_one_loop():
+    """After a call whose samples all took the guessed active set, the next call tries it on every
+    sample at once (one window): on the path whose active set changes at sample 11 that gives the
+    sample-by-sample loop's active sets and distribution all the same."""
+    exact, _, x = _grasp_load_pair()
+    dist = exact.contact
+    th, dth, ddth = exact._inputs(*x)
+    Q, J, _ = exact._positions(th)
+    mo = exact._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True)
+    dist.solve_active(J[:8], mo["B"][:8])  # (the first samples: one active set)
+    dist.solve_active(J[:8], mo["B"][:8])
+    assert dist._uniform
+    windows = []
+    real = dist._guesses
+    dist._guesses = lambda Js, Ba, act: windows.append(len(Js)) or real(Js, Ba, act)  # type: ignore[method-assign]
+    Xb, ab = dist.solve_active(J, mo["B"])
+    assert windows[0] == len(J) and not dist._uniform
+    one = SupportLoad(chain_with("grasp")).contact
+    rows = [one.solve_active(J[k:k + 1], mo["B"][k:k + 1]) for k in range(len(J))]
+    assert [tuple(a) for a in ab] == [tuple(r[1][0]) for r in rows]
+    assert len({tuple(a) for a in ab}) == 2
+    X1 = np.vstack([r[0] for r in rows])
+    assert np.abs(Xb - X1).max() < 1e-12 * max(1.0, np.abs(X1).max())
+
+
+def test_grasp_sensitivities_from_the_kept_solutions_are_bit_for_bit():
+    """The KKT sensitivities from solve_active's kept solutions equal those that solve for them
+    again, bit for bit; and kept solutions that are not the systems' (perturbed) change them."""
+    exact, _, x = _grasp_load_pair()
+    th, dth, ddth = exact._inputs(*x)
+    Q, J, _ = exact._positions(th)
+    mo = exact._evaluate(Q, J, dth, ddth, derivs=True, motion_only=True, jacobian_variations=True)
+    sols: list = []
+    _, acts = exact.contact.solve_active(J, mo["B"], solutions=sols)
+    assert len(sols) == len(J)
+    rng = np.random.default_rng(3)
+    dB = rng.normal(size=(len(J), mo["B"].shape[1], 6))
+    a = exact.contact.sensitivities(J, mo["B"], acts, mo["dJ"], dB)
+    b = exact.contact.sensitivities(J, mo["B"], acts, mo["dJ"], dB, solutions=sols)
+    np.testing.assert_array_equal(a, b)
+    bad = [s * (1 + 1e-6) for s in sols]
+    c = exact.contact.sensitivities(J, mo["B"], acts, mo["dJ"], dB, solutions=bad)
+    assert np.abs(c - a).max() > 1e-12 * np.abs(a).max()
+
+
 def test_grasp_batched_samples_check_sees_a_stale_active_set(monkeypatch):
     """The same comparison with a batch that accepts every guess (the stale active set kept past
     the miss) fails."""
     exact, _, x = _grasp_load_pair()
     real = exact.contact._guesses  # (the batched distribution only; the one-by-one one is a fresh one)
     monkeypatch.setattr(exact.contact, "_guesses",
-                        lambda Js, Ba, act: (real(Js, Ba, act)[0], np.ones(len(Js), dtype=bool)))
+                        lambda Js, Ba, act: (real(Js, Ba, act)[0], np.ones(len(Js), dtype=bool), real(Js, Ba, act)[2]))
     Xb, ab, X1, a1 = _batched_and_one_by_one(exact, x)
     assert [tuple(a) for a in ab] != [tuple(a) for a in a1] or np.abs(Xb - X1).max() > 1e-6
 
@@ -495,3 +540,136 @@ def test_first_call_check_sees_the_fallback(monkeypatch):
     monkeypatch.setattr(exact, "_seed", lambda N: (_ for _ in ()).throw(np.linalg.LinAlgError("no seed")))
     _cold_positions(exact, x)
     assert exact.stats["cold_fallbacks"] == 1
+
+
+def _thesis_load_and_path(reading="least_norm_torque"):  # type: ignore[no-untyped-def]
+    ch = chain_with("thesis", thesis_reading=reading)
+    n = 12
+    t = np.linspace(1, n, n) / n
+    x = (ch.chart_values(ch.q_start) + np.c_[0.02 * t ** 2, -0.015 * t ** 2],
+         np.c_[0.04 * t, -0.03 * t] / 10, np.c_[0.04 + 0 * t, -0.03 + 0 * t] / 100)
+    return SupportLoad(ch), x
+
+
+@pytest.mark.parametrize("reading", ["least_norm_torque", "least_force"])
+def test_thesis_batched_distribution_is_the_per_sample_one(monkeypatch, reading):
+    """The thesis's distribution of all samples at once (batched SVDs, its own cut-offs) gives the
+    per-sample solve's τ and dependent series, and — through the central differences — its
+    derivatives (each evaluation distributed both ways)."""
+    from kamambare.mechanics.distribution import ThesisDistribution
+
+    batched, x = _thesis_load_and_path(reading)
+    a = batched.load(*x)
+    one, _ = _thesis_load_and_path(reading)
+    monkeypatch.delattr(ThesisDistribution, "solve_configurations")  # (the per-sample loop)
+    b = one.load(*x)
+    scale = float(np.abs(b.dependent.tau).max())  # (the independent q1 are passive: τ = 0)
+    assert scale > 1.0
+    assert np.abs(a.tau - b.tau).max() < 1e-12 * scale
+    assert np.abs(a.dependent.tau - b.dependent.tau).max() < 1e-12 * scale
+    assert _derivative_gap(a, b) < 1e-8
+
+
+def test_thesis_batched_distribution_check_sees_mixed_samples():
+    """The batched distribution with the samples' dual actions X*_l taken from the wrong samples
+    (reversed) is not the per-sample one: the comparison above can fail."""
+    load, x = _thesis_load_and_path()
+    th, dth, ddth = load._inputs(*x)
+    Q, J, _ = load._positions(th)
+    out = load._evaluate_contact(Q, J, dth, ddth)
+    wrong = load._evaluate_contact(Q, J, dth, ddth, at_q=(out["at_q"][0][::-1].copy(), None))
+    assert np.abs(wrong["tau_dep"] - out["tau_dep"]).max() > 1e-6 * np.abs(out["tau_dep"]).max()
+
+
+def test_thesis_factors_at_the_same_configurations_are_reused_bit_for_bit():
+    """The thesis's configuration-only factors (X*_l, the SVDs) handed to a call at the same Q, J
+    with other rates give what that call computes afresh, bit for bit."""
+    load, x = _thesis_load_and_path()
+    th, dth, ddth = load._inputs(*x)
+    Q, J, _ = load._positions(th)
+    base = load._evaluate_contact(Q, J, dth, ddth)
+    moved = (dth + 0.3, ddth - 0.2)
+    fresh = load._evaluate_contact(Q, J, *moved)
+    kept = load._evaluate_contact(Q, J, *moved, at_q=base["at_q"])
+    np.testing.assert_array_equal(kept["tau_dep"], fresh["tau_dep"])
+    assert np.abs(fresh["tau_dep"] - base["tau_dep"]).max() > 1e-6
+
+
+def test_kkt_inverse_screen_is_the_eigenvalue_test():
+    """_KKTInverse's LU-or-SVD screen (a shifted Cholesky factor of E Eᵀ, eigvalsh where it fails)
+    decides as σ_min(E)² ≥ margin · rcond · ‖K‖∞² does, sample by sample: E of full rank to LU, E
+    with two equal rows (σ_min = 0) or a tiny last row (σ_min² just under the cut) to SVD."""
+    from kamambare.mechanics.distribution import _KKTInverse
+
+    rng = np.random.default_rng(5)
+    m6, rows, k = 12, 7, 9
+    eps, rcond = 1e-5, 1e-12  # (ε above the cut: the E test decides)
+    Ks = []
+    for i in range(k):
+        A = rng.normal(size=(20, m6))
+        E = rng.normal(size=(rows, m6))
+        if i in (2, 5):
+            E[-1] = E[0]
+        if i == 7:
+            E[-1] = 1e-5 * rng.normal(size=m6)
+        H = A.T @ A + eps * np.eye(m6)
+        Ks.append(np.block([[H, E.T], [E, np.zeros((rows, rows))]]))
+    Kst = np.array(Ks)
+    inv = _KKTInverse(Kst, m6, eps, rcond)
+    E = Kst[:, m6:, :m6]
+    norm = np.abs(Kst).sum(axis=2).max(axis=1)
+    cut = _KKTInverse.margin * rcond * norm
+    expect = (eps >= cut) & (np.linalg.eigvalsh(E @ E.transpose(0, 2, 1))[:, 0] >= cut * norm)
+    assert list(np.flatnonzero(expect)) == list(inv.lu)
+    assert set(inv.svd) == {2, 5, 7}
+    ones = _KKTInverse(Kst[[0, 1, 3]], m6, eps, rcond)  # (every sample of full rank: the factor alone)
+    assert list(ones.lu) == [0, 1, 2] and not ones.svd.size
+
+
+def test_thesis_dual_actions_from_the_cached_placements_bit_for_bit():
+    """ThesisDistribution.dual_actions (the frames' placements read once) gives e_dual_actions'
+    matrices bit for bit at several configurations; a placement that is not the frame's changes them."""
+    from kamambare.mechanics.distribution import e_dual_actions
+
+    ch = chain_with("thesis")
+    dist = ch.contact_distribution
+    m = ch.model
+    d = m.createData()
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        q = ch.q_start.copy()
+        q[7:] += 0.1 * rng.normal(size=q[7:].shape)
+        pin.forwardKinematics(m, d, q)
+        np.testing.assert_array_equal(dist.dual_actions(m, d), e_dual_actions(m, d, dist.layout))
+    j, p, P = dist._grips[1][0]
+    dist._grips[1][0] = (j, p, pin.SE3(P.rotation, P.translation + 0.01))
+    assert np.abs(dist.dual_actions(m, d) - e_dual_actions(m, d, dist.layout)).max() > 1e-3
+
+
+@pytest.mark.parametrize("reading", ["least_norm_torque", "least_force"])
+def test_support_load_trajectory_is_the_chains_under_the_thesis(reading):
+    """Under the thesis's model too the final motion from the warm positions and the batched
+    distribution equals SupportChain.trajectory (continuation, one sample at a time)."""
+    load, x = _thesis_load_and_path(reading)
+    assert _trajectory_gap(load, x) < 1e-10
+
+
+def test_support_load_trajectory_under_the_thesis_check_sees_mixed_samples(monkeypatch):
+    """The same comparison with the batched distribution handed the samples' X*_l reversed fails."""
+    load, x = _thesis_load_and_path()
+    dist = load.contact
+    real = dist.solve_configurations
+    monkeypatch.setattr(dist, "solve_configurations", lambda J, B, FE, XE, geometry=None: real(J, B, FE, XE[::-1].copy()))
+    assert _trajectory_gap(load, x) > 1e-6
+
+
+def test_support_load_trajectory_is_the_chains_under_the_weld(monkeypatch):
+    """Under the weld (no contact distribution: the minimum-norm one) the final motion from the warm
+    positions and the batched distribution equals SupportChain.trajectory; and the comparison
+    fails with the closure's drift dropped."""
+    _, x = _thesis_load_and_path()
+    load = SupportLoad(chain_with("weld"))
+    assert load.contact is None
+    assert _trajectory_gap(load, x) < 1e-10
+    monkeypatch.setattr(load, "_drift", lambda Q, V: np.zeros((len(Q), load.n_con, 1)))
+    assert _trajectory_gap(load, x) > 1e-6
