@@ -209,7 +209,15 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     PIQP_MAX_ITER_REACHED", a secant block grown to 3.8e9 by a near-orthogonal pair; where that
     update is skipped it reaches a KKT point, 9.521138 J, 0.517 % from the exact model's, above the
     default's 0.5 %, and the cold path's 9.4704 J is a lower optimum:
-    :data:`kamambare.optimise.banded_sqp.SECANT_MIN_COS`.)"""
+    :data:`kamambare.optimise.banded_sqp.SECANT_MIN_COS`.  Started one speed wider, at ω = 6.25e-3
+    rad/s, from the same N/2 plan it stops "line search failed" after 129 iterations: the iterate
+    4.7e-9 rad below a θ window bound (26 samples, Σ 5.0e-9) held by the exact subproblem, whose
+    QDLDL solve meets that held row only to 4.9e-9 (the trust test asks 1e-8 relative to the
+    largest held value; the secant blocks, up to 2.7e5, make the regularisation δ = 1e-11 max|diag P|
+    large): the step keeps the violation, which the merit's model gd − ν viol assumes it removes
+    (predicted −8.0e-8, all from ν viol; f itself rises, gd = +4.3e-9).  Solved accurately
+    (LDL_REFINE_STEPS = 50, or SuperLU: KKT_LDL = False) that warm path ends accepted, 9.466884 J at
+    3.125e-3 rad/s (0.47 %), without the cold path.)"""
     if warm is not None and not drive.torque_is_ideal:
         W0, omega0 = warm
         speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]
