@@ -105,6 +105,31 @@ _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterati
 SECANT_FROM_START = True
 _SECANT: ContextVar[bool | None] = ContextVar("kamambare_secant_from_start", default=None)
 
+#: Whether the warm drive solve of a closed chain (a support stage: its load has no second
+#: derivatives, the SQP's secant model) starts one smoothing speed wider than the one its warm start
+#: was accepted at (ω·CONTINUATION_FACTOR, where that is a continuation speed), outside
+#: :func:`prolonged_start` (the 2N plan of the grid check keeps the N plan's ω: from there it converges
+#: in 20 iterations); a swing (exact second derivatives) keeps ω.  Stage I of the packaged default, its
+#: N = 200 plan from the N = 100 plan: at that plan's ω = 3.125e-3 rad/s the SQP stops after 6
+#: iterations (a secant block grown to 3.8e9 by a near-orthogonal pair, PIQP's iteration limit) and the
+#: cold path runs (the ideal solve, 150 iterations at 6.25e-3, 20 at 3.125e-3).  From 6.25e-3, with the
+#: held rows solved accurately (:data:`kamambare.optimise.banded_sqp.HELD_ROW_TOL` = 1e-10; without it
+#: "line search failed" after 129 iterations, then the cold path: 9.470573 J), the warm path ends
+#: accepted, 70 iterations at 6.25e-3 and 21 at 3.125e-3: 9.473871 J (0.470 %), without the cold path.
+#: Measured with both on (the whole ``kamambare plan --no-plots --no-replay``, A/B against main in the
+#: same minutes, under load): 59.5 → 49.2 s CPU, Σ stages 34.6 → 18.4 s, stage I 30.2 → 14.4 s
+#: (``bench``: its N plan 22.4 → 14.7 s); 16.218 → 16.221 J moving, 45.749 J holding, 83.993 → 83.992 J
+#: electrical; stage I's N/2 estimate 0.585 → 0.548 %, its change to 2N −0.004 → +0.003 %; III (l=2,4)
+#: the same N plan (4.87638 J), its 2N plan lower (change +0.315 → +0.004 %: HELD_ROW_TOL).  Off, because
+#: stage I's figure moves up (+3.7e-4 relative: 9.470357 → 9.473871 J), not to a lower point: the warm
+#: path's solve at 6.25e-3 stops by the acceptable rule at 9.400495 J after 70 iterations, where the
+#: cold path's ran its 150 to 9.394046 J; each is a crawl's stop, and where it stops follows round-off
+#: (HELD_ROW_TOL alone moves the cold path's end by +4.3e-4).  (The 9.466884 J measured before, with
+#: LDL_REFINE_STEPS = 50, was not reproduced here: with it the warm path's second solve stops
+#: "PIQP_MAX_ITER_REACHED" and the cold path ends at 9.470573 J; with SuperLU for every solve it ends
+#: accepted at 9.473714 J.)
+WARM_WIDER = False
+
 
 @contextmanager
 def secant_from_start(on: bool = True) -> Iterator[None]:
@@ -217,9 +242,12 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     large): the step keeps the violation, which the merit's model gd − ν viol assumes it removes
     (predicted −8.0e-8, all from ν viol; f itself rises, gd = +4.3e-9).  Solved accurately
     (LDL_REFINE_STEPS = 50, or SuperLU: KKT_LDL = False) that warm path ends accepted, 9.466884 J at
-    3.125e-3 rad/s (0.47 %), without the cold path.)"""
+    3.125e-3 rad/s (0.47 %), without the cold path.  Both switches are there, off: :data:`WARM_WIDER`
+    and :data:`kamambare.optimise.banded_sqp.HELD_ROW_TOL`, whose texts have what they measured.)"""
     if warm is not None and not drive.torque_is_ideal:
         W0, omega0 = warm
+        if WARM_WIDER and _PROLONGED.get() is None and not hasattr(load, "weighted_hessian"):
+            omega0 *= CONTINUATION_FACTOR  # (a support stage: one speed wider, WARM_WIDER)
         speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]
         if speeds:
             out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds,

@@ -139,6 +139,24 @@ RELAXED_TOL = 1e-9
 #: repairs each, no change, and take PIQP's point; at N = 10⁴ every one of the 12 (192 repairs,
 #: 0 exact steps).
 HELD_ROUNDOFF = True
+#: Where positive, a refined KKT solve (QDLDL, or bordered on the last LU) is trusted only where it
+#: meets every held row of G and every held bound (currents [A], voltages [V], the cap, θ [rad]) to
+#: this, absolute — the feasibility tolerance of :meth:`BandedSQP._kkt_point` — else SuperLU afresh
+#: (not regularised).  The relative test alone (1e-8 of the largest held value) lets a held row be
+#: missed by far more, and HELD_ROUNDOFF then accepts the point: the step keeps the violation, which
+#: the ℓ1 merit's model (gd − ν viol) assumes it removes.  Stage I of the packaged default (the
+#: drive), its N = 200 plan warm from the N = 100 plan at ω = 6.25e-3 rad/s
+#: (:data:`kamambare.gait.drive_solve.WARM_WIDER`): QDLDL met a held θ bound to 4.9e-9 rad only (the
+#: secant blocks, up to 2.7e5, make the regularisation LDL_DELTA max|diag P| large) and the SQP stopped
+#: "line search failed" after 129 iterations; with 1e-10 it ends accepted (70 + 21 iterations, 9.473871 J).
+#: Off (0: the relative test only, main's iterates), because it moves the drive's figures, which stop by
+#: the "acceptable" rule of a crawl and follow the solves' round-off: alone (WARM_WIDER off) stage I's
+#: cold path ends at 9.474461 J instead of 9.470357 J (+4.3e-4), its N/2 plans' SQPs take 87/21 instead
+#: of 88/20 iterations; with WARM_WIDER the packaged default's stage I moves +3.7e-4 (below).  1e-9 gave
+#: the same as 1e-10 (9.473871 J); up to 50 more refinement steps of the QDLDL solve before SuperLU
+#: (tried) still missed the bound in 15–39 solves a stage and ended at the same 9.473871 J.  The
+#: ideal example is unchanged with it (every number of results.json but timings).
+HELD_ROW_TOL = 0.0
 #: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
 #: taken at once: the update is deterministic, so it would go round the same cycle until the
 #: budget is spent and then take that very point (the same step, bit for bit).  Measured on
@@ -366,6 +384,7 @@ class BandedSQP:
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
         self.kkt_ldl_rejected = 0  # ... refused or not at round-off after refinement (SuperLU then)
+        self.kkt_held_inexact = 0  # refined solves refused for a held row missed by > HELD_ROW_TOL
         self._ldl: QuasiDefiniteKKT | None = None
         self._ldl_free: QuasiDefiniteKKT | None = None  # (LDL_WITHOUT_G: the pattern without G's rows)
         self._ldl_with_g = False  # a row of G was held in this stage: the pattern with them from then on
@@ -975,6 +994,9 @@ class BandedSQP:
             held = r[nz:]
             e_max = float(np.abs(np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]),
                                                  np.where(ax[ix] > 0, x_u[ix], x_l[ix])])).max()) if held.size else 0.0
+            if HELD_ROW_TOL > 0 and held.size > neq and float(np.abs(held[neq:]).max()) > HELD_ROW_TOL:
+                self.kkt_held_inexact += 1  # (a held bound or G row missed: not trusted, HELD_ROW_TOL)
+                return False
             return not (float(np.abs(r[:nz]).max()) > 1e-8 * (1.0 + float(np.abs(q).max()))
                         or (held.size and float(np.abs(held).max()) > 1e-8 * (1.0 + e_max)))
         d = sol[:nz]
@@ -1171,6 +1193,7 @@ class BandedSQP:
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
                 "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
+                "kkt_held_inexact": self.kkt_held_inexact,
                 "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
                 "far_piqp_points": self.far_piqp_points,
                 "held_roundoff": self.held_roundoff, "cycles": self.cycles,

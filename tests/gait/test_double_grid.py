@@ -372,3 +372,42 @@ def test_the_secant_from_the_start_takes_the_2N_plans_full_steps_where_gauss_new
     assert c0 and c1
     assert k1 < k0 and t1 < t0, out
     assert e1 <= e0 * (1 + 1e-6), out
+
+
+def test_a_support_stages_warm_drive_solve_starts_one_speed_wider(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Outside prolonged_start a warm drive solve of a support stage (a load without second derivatives)
+    starts at 2ω, ω the smoothing speed its warm start was accepted at (WARM_WIDER; stage I of the
+    packaged default: at ω its N plan's secant blows up and the cold path runs); a swing's (a load with
+    ``weighted_hessian``) and the prolonged 2N plan's start at ω.  Off (the check's failure case): ω."""
+    import numpy as np
+
+    calls: list[float] = []
+
+    def fake_banded(problem, load, W0=None, **kw):  # type: ignore[no-untyped-def]
+        calls.append(load.omega)
+        z = np.zeros((2, 1))
+        return SimpleNamespace(converged=True, iterations=1, notes=["x"], energy=SimpleNamespace(joule_J=1.0),
+                               w=z, current=z, dependent_current=None, theta=np.zeros((3, 1)),
+                               dtheta=np.zeros((3, 1)), ddtheta=z)
+
+    monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
+    monkeypatch.setattr(ds, "smooth_drive_load",
+                        lambda load, drive, omega, *a, **k: SimpleNamespace(omega=omega, mechanical=lambda *x: 0.0))
+    monkeypatch.setattr(ds, "exact_model_currents", lambda *a: np.zeros((2, 1)))
+    monkeypatch.setattr(ds, "_joule", lambda *a: 1.0)
+    monkeypatch.setattr(ds, "at_load_point", lambda *a: object())
+    problem = SimpleNamespace(motor=None, step=1.0, name="S")
+    drive = replace(DriveParams(), smoothing_speed_rad_s=0.0015625)
+    assert ds.continuation_speeds(drive) == [0.00625, 0.003125, 0.0015625]
+    support, swing = object(), SimpleNamespace(weighted_hessian=None)
+
+    def first(load, wider=True, inside=False) -> float:  # type: ignore[no-untyped-def]
+        calls.clear()
+        monkeypatch.setattr(ds, "WARM_WIDER", wider)
+        with ds.prolonged_start() if inside else contextlib.nullcontext():
+            sol = ds.solve_with_drive(problem, load, drive, None, warm=(np.ones((2, 1)), 0.003125))
+        assert sol.drive_info["warm_start"]
+        return calls[0]
+
+    assert first(support) == 0.00625
+    assert first(swing) == first(support, inside=True) == first(support, wider=False) == 0.003125

@@ -623,3 +623,41 @@ def test_a_piqp_solve_short_of_its_tolerance_is_run_again_at_the_looser_one(monk
     assert s_again["piqp_solves"] == s_ref["piqp_solves"] == 0 and s_again["repairs"] == s_ref["repairs"]
     assert s_without["piqp_solves"] > 0
     assert again.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
+
+
+def test_a_refined_solve_that_misses_a_held_row_is_not_trusted(monkeypatch):
+    """A QDLDL solve (refined, trusted by the round-off test) of the swing's exact active set (N = 300)
+    that meets one held θ bound only to 5e-9 rad, short of it (measured on support stage I of the
+    packaged default, warm at N = 200: 4.9e-9 rad, within the relative test's 1e-8 of the largest held
+    value): with HELD_ROW_TOL = 1e-10 (absolute; off by default, banded_sqp's text says why) not trusted,
+    solved again by SuperLU, whose point meets the bound to 1e-10.  With HELD_ROW_TOL = 0 (the relative
+    test alone, the check's failure case) the inexact point is accepted as the subproblem's solution."""
+    from kamambare.optimise import banded_sqp
+
+    sqp, data, active = first_subproblem(N=300)
+    _, active = repair_until_exact(sqp, data, active)
+    ag, ax = active[0], active[1].copy()
+    ax[sqp.x_fixed] = 0
+    ig, ix, e = _system(sqp, data, (ag, ax))
+    exact = sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True)
+    x_l, x_u = data[6], data[7]
+    held = ix[0]
+    bound = x_u[held] if ax[held] > 0 else x_l[held]
+    short = exact.copy()
+    short[held] = bound - np.sign(ax[held]) * 5e-9
+
+    def fake_ldl(data, ig, ix, e):  # type: ignore[no-untyped-def]
+        sqp._kkt_kind, sqp._kkt_op = "ldl", lambda rhs: np.zeros_like(rhs)  # (refinement: no change)
+        return short.copy()
+
+    monkeypatch.setattr(sqp, "_ldl_solve", fake_ldl)
+    monkeypatch.setattr(banded_sqp, "KKT_LDL", True)
+    got = {}
+    for tol in (1e-10, 0.0):
+        monkeypatch.setattr(banded_sqp, "HELD_ROW_TOL", tol)
+        sqp.kkt_held_inexact = sqp.kkt_ldl_rejected = 0
+        out = sqp.kkt(data, (ag, ax), repair=True)
+        assert out is not None and out[3] is None
+        got[tol] = (abs(float(out[0][held]) - bound), sqp.kkt_held_inexact, sqp.kkt_ldl_rejected)
+    assert got[1e-10][0] <= 1e-10 and got[1e-10][1:] == (1, 1), got
+    assert got[0.0][0] == pytest.approx(5e-9, rel=1e-6) and got[0.0][1:] == (0, 0), got
