@@ -77,9 +77,9 @@ def first_subproblem(N: int = 300, k: int = 1, with_piqp_data: bool = False):  #
     seen = []
     real = BandedSQP.subproblem
 
-    def spy(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
+    def spy(self, data, data_piqp, fallback=None, *same_qp):  # type: ignore[no-untyped-def]
         seen.append((data, data_piqp() if callable(data_piqp) else data_piqp))
-        return real(self, data, data_piqp, fallback)
+        return real(self, data, data_piqp, fallback, *same_qp)
 
     BandedSQP.subproblem = spy
     try:

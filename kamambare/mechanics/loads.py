@@ -288,6 +288,15 @@ class RneaLoad(FiniteDifferenceDerivatives):
         except ValueError:
             return None
 
+    @property
+    def exact_hessian(self) -> bool:
+        """Whether ``weighted_hessian`` is the closed form's exact one (``CLOSED_FORM`` and the model
+        passed its check): what the banded SQP's round-off shortcuts for N ≥ 1000 were measured on
+        (the swing; :data:`kamambare.optimise.banded_sqp.FAR_STEP`, the refinement's backward-error
+        stop), so they apply only where this is True — not to the finite-difference Hessians
+        (:class:`FiniteDifferenceDerivatives`, this class without the closed form) nor to the drive's."""
+        return self._use_trig() is not None
+
     def _use_trig(self):  # type: ignore[no-untyped-def]
         """The closed form where it applies (``CLOSED_FORM`` and the model passed its check), else None."""
         if not CLOSED_FORM:

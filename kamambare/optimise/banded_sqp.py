@@ -158,7 +158,11 @@ WARM_STEPS_MAX = 16
 WARM_CHANGE_MAX = 0.03
 #: A subproblem whose PIQP point is a step of at least this size (the SQP's measure, max ‖Δi‖∞ [A],
 #: ‖Δθ‖∞ [rad], linearised) takes PIQP's point, without the KKT solves and repairs that make it exact,
-#: where LDL_WITHOUT_G applies (N ≥ 1000, swings, the step rules).  Such a step is far from the
+#: where LDL_WITHOUT_G applies (N ≥ 1000, a load with ``exact_hessian`` — RneaLoad's closed form, the
+#: swings', what was measured —, the step rules) and PIQP's point is of this QP (the true P or
+#: P + ρ AᵀA, not the convexified fallback: :meth:`BandedSQP.subproblem`).  One threshold for A and
+#: rad, as the SQP's step rule (STEP_TOL) has: it is that measure's, and on the swing both are of
+#: order 1 at full scale (I_max 2.8 A, joint travel ≈ 1 rad).  Such a step is far from the
 #: solution: its error (PIQP_EPS, 1e-12) is ≪ the linearisation's own, O(step²), so the SQP's
 #: convergence (an inexact Newton step with a forcing term ≪ 1) and its end, which the exact KKT steps
 #: near the solution decide, are the same.  Traced on the swing at N = 10⁴ (steps 0.69, 0.20, 0.020,
@@ -205,7 +209,8 @@ LDL_REFINE_BACKWARD = float(np.finfo(float).eps)
 #: traced on the swing at N = 10³, a backward error of 1e-16 after one step whose multipliers were
 #: then 2e-5 relative off SuperLU's, 4e-6 after the next).
 LDL_REFINE_STALL = 0.25
-#: For a load with exact second derivatives (a swing), QDLDL on the pattern without G's rows while
+#: For a load with exact second derivatives (``exact_hessian``: RneaLoad's closed form, a swing;
+#: not finite-difference Hessians, on which it was not measured), QDLDL on the pattern without G's rows while
 #: no row of G is held (the swings' currents and voltages never bind: every subproblem then), the
 #: full pattern from the first active set that holds one (one more AMD ordering, once a stage).
 #: Measured on the swing (J_m = 5e-6): the KKT matrix at N = 10⁴ 2.1 → 1.5 · 10⁵ rows, the SQP
@@ -877,7 +882,7 @@ class BandedSQP:
         rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
         backward = backward and LDL_REFINE_BACKWARD > 0
         if backward:  # (the normwise backward error's denominator: ‖K‖∞ and ‖rhs‖∞)
-            k_norm = self._kkt_norm(data, ig)
+            k_norm = self._kkt_norm(data, ig, ix)
             b_norm = max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
         r = None
         last = float(np.finfo(float).max)  # (the unrefined solve: no step yet, not stalled unless LDL_REFINE_STALL = 0)
@@ -901,10 +906,13 @@ class BandedSQP:
         self._refined = (sol, r if r is not None else self._kkt_residual(data, sol, ig, ix, e))
         return sol
 
-    def _kkt_norm(self, data, ig: np.ndarray) -> float:  # type: ignore[no-untyped-def]
-        """‖K‖∞ of the KKT matrix [P Eᵀ; E 0] on G's rows ``ig`` and any bounds (each bound's unit
-        entry counted in every column: an upper bound, by at most 1), by absolute row sums: P's
-        (symmetric: its column sums) once per P, Aeq's once per stage, G's held rows' per call."""
+    def _kkt_norm(self, data, ig: np.ndarray, ix: np.ndarray | None = None) -> float:  # type: ignore[no-untyped-def]
+        """‖K‖∞ of the KKT matrix [P Eᵀ; E 0] on G's rows ``ig`` and the bounds ``ix`` (each held
+        bound's unit entry in its own column's row, and its own row of sum 1), by absolute row
+        sums: P's (symmetric: its column sums) once per P, Aeq's once per stage, G's held rows' and
+        the bounds' per call.  Exact to round-off (no unit added to the other columns, no floor at
+        1: the stop's denominator scales with K; floored only at the smallest normal float, for a
+        K of zeros)."""
         P, G = data[0], data[3]
         cache = self._knorm_cache
         if cache is None or cache[0] is not P:
@@ -913,7 +921,7 @@ class BandedSQP:
                 self._aeq_abs = (np.asarray(Aa.sum(axis=0)).ravel(), float(np.asarray(Aa.sum(axis=1)).max(initial=0.0)))
             p_cols = (self.B_pattern.col if self.B_pattern.holds(P)  # (the SQP's P: its entries' columns known)
                       else np.repeat(np.arange(P.shape[1]), np.diff(P.indptr)))
-            top = np.bincount(p_cols, weights=np.abs(P.data), minlength=self.nz) + self._aeq_abs[0] + 1.0
+            top = np.bincount(p_cols, weights=np.abs(P.data), minlength=self.nz) + self._aeq_abs[0]
             cache = self._knorm_cache = (P, top, None, None)
         top, rows_max = cache[1], self._aeq_abs[1]
         if ig.size:
@@ -926,7 +934,11 @@ class BandedSQP:
             mask[ig] = 1.0
             top = top + rmatvec(Ga, mask)
             rows_max = max(rows_max, float(np.bincount(Ga.indices, weights=Ga.data, minlength=G.shape[0])[ig].max()))
-        return max(float(top.max()), rows_max, 1.0)
+        if ix is not None and ix.size:  # (a held bound: 1 in its column's row, its own row's sum 1)
+            top = top.copy() if top is cache[1] else top
+            top[ix] += 1.0
+            rows_max = max(rows_max, 1.0)
+        return max(float(top.max()), rows_max, float(np.finfo(float).tiny))
 
     def _kkt_point(self, data, sol, ig, ix, ag, ax, repair: bool, checked: bool = False):  # type: ignore[no-untyped-def]
         """The checks of :meth:`kkt` on a solution ``sol`` of the KKT system (``checked``: its
@@ -1075,13 +1087,18 @@ class BandedSQP:
 
         return Whole, status
 
-    def subproblem(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
+    def subproblem(self, data, data_piqp, fallback=None, piqp_same_qp: bool = True,  # type: ignore[no-untyped-def]
+                   fallback_same_qp: bool = True):
         """(d, μ_G, μ_x, status, exact).
 
         ``data`` holds the Lagrangian's Hessian (positive definite on the equalities' null
         space, not necessarily in full), ``data_piqp`` the same QP in the form PIQP is given
         (the true P, or P + ρ AᵀA, positive definite: :meth:`augmented`), ``fallback`` the form
-        tried where PIQP fails on it.  The step is the exact
+        tried where PIQP fails on it.  ``piqp_same_qp`` / ``fallback_same_qp``: whether that form
+        has ``data``'s solution (the true P, or P + ρ AᵀA); False for the convexified QP (each
+        sample's block made PSD: another QP, its point 1.5e-3 to 5.6e-2 away on the swing), whose
+        point :data:`FAR_STEP` must not take for ``data``'s (the KKT repairs from its active set
+        then decide, as without FAR_STEP).  The step is the exact
         KKT point of ``data`` on the previous active set when that point passes the tests
         (feasible, multipliers' signs: then it is the QP's unique solution); else on PIQP's
         active set (:func:`piqp_active_set`), repaired by primal-dual active-set steps (hold the
@@ -1125,13 +1142,15 @@ class BandedSQP:
         res, status = self.piqp_relaxed(data_piqp) if RELAXED_PIQP else (None, "")
         if status != "PIQP_SOLVED":  # (or its point violates a row of G: the QP with them)
             res, status = self.piqp(data_piqp)
+        same_qp = piqp_same_qp  # (whether res is a point of data's QP: what FAR_STEP may take)
         if status != "PIQP_SOLVED" and fallback is not None:  # (the augmented P too ill-conditioned)
             self.piqp_fallbacks += 1
             res, status = self.piqp(fallback())
+            same_qp = fallback_same_qp
         if status != "PIQP_SOLVED":
             self._last_active = None
             return None, None, None, status, False
-        if self._far_piqp_ok and self._step_size(data, res.x) >= FAR_STEP:
+        if same_qp and self._far_piqp_ok and self._step_size(data, res.x) >= FAR_STEP:
             # a long step: PIQP's point (the QP's solution to PIQP_EPS), without the KKT solves and
             # repairs that would make it exact, which this step does not need
             self.far_piqp_points += 1
@@ -1280,7 +1299,7 @@ class BandedSQP:
         Hessian choice only, the KKT points and the stop tests are the same."""
         N, n = self.N, self.n
         self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
-                             and getattr(self.load, "weighted_hessian", None) is not None)
+                             and getattr(self.load, "exact_hessian", False) is True)
         self._refine_backward = self._ldl_free_ok
         self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
@@ -1347,15 +1366,16 @@ class BandedSQP:
                 return self.augmented(data, 0.0)  # the true P, in the augmented pattern (PIQP's update)
 
             fallback = None  # the form PIQP is given where it fails on data_c
+            piqp_same, fallback_same = True, True  # (whether those forms have data's solution: FAR_STEP)
             if pd and self._rho_last <= AUGMENT_MAX:
                 if self._rho_used > 0.0:
                     def fallback(data=data, rho=self._rho_used):  # type: ignore[no-untyped-def]
                         return self.augmented(data, rho)  # the same QP, its P positive definite
             elif pd and TRUE_P_ABOVE_MAX:  # (ρ too large for PIQP: the true P itself, indefinite)
-                fallback = convexified
+                fallback, fallback_same = convexified, False
             elif pd:  # (the convexified QP: before this round, tested against)
-                data_c = convexified
-            d, mg_new, mx, status, exact = self.subproblem(data, data_c, fallback)
+                data_c, piqp_same = convexified, False
+            d, mg_new, mx, status, exact = self.subproblem(data, data_c, fallback, piqp_same, fallback_same)
             if status != "SOLVED":
                 self.binding = self.diagnose(data)
                 return s, history, False, f"QP subproblem {status} (binding: {self.binding})"

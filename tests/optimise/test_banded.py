@@ -599,3 +599,64 @@ def test_a_piqp_solve_short_of_its_tolerance_is_run_again_at_the_looser_one(monk
     assert s_again["piqp_solves"] == s_ref["piqp_solves"] == 0 and s_again["repairs"] == s_ref["repairs"]
     assert s_without["piqp_solves"] > 0
     assert again.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
+
+
+def test_a_long_step_is_not_taken_from_the_convexified_fallbacks_point(monkeypatch):
+    """FAR_STEP takes PIQP's point for a long step only where that point is the subproblem's own
+    QP's (the true P or P + ρ AᵀA).  Where PIQP fails on the true P and its fallback is the
+    convexified QP (each block made PSD: TRUE_P_ABOVE_MAX above AUGMENT_MAX), that point belongs
+    to another QP (the swing's second subproblem at N = 100: ≥ 1e-3 away), so the KKT repairs from
+    its active set decide the step instead (counted: no far point).  The same-QP fallback still
+    gives the far point.  Without the distinction (the check's failure case: seen failing with
+    the fallback counted as the same QP, far_piqp_points 1) the convexified point was returned."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import _sym_blocks_psd
+
+    sqp, data, data_piqp, res = first_subproblem(N=100, k=2, with_piqp_data=True)
+    x_true = res.x.copy()  # (PIQP's result is its solver's: overwritten by the next solve)
+    blocks = np.stack([data[0][c][:, c].toarray() for c in sqp.col.reshape(sqp.N, 3 * sqp.n)])
+    Pc = sqp.B_pattern.csc(_sym_blocks_psd(blocks))
+    convexified = sqp.augmented((Pc, *data[1:]), 0.0)
+    res_c, status = sqp.piqp(convexified)
+    x_c = res_c.x.copy()
+    assert status == "PIQP_SOLVED" and np.abs(x_c - x_true).max() >= 1e-3
+    real_piqp = sqp.piqp
+
+    def failing_on_true(form, *a, **k):  # type: ignore[no-untyped-def]
+        return (None, "PIQP_MAX_ITER_REACHED") if form is data_piqp else real_piqp(form, *a, **k)
+
+    monkeypatch.setattr(sqp, "piqp_relaxed", lambda form: (None, "PIQP_MAX_ITER_REACHED"))
+    monkeypatch.setattr(sqp, "piqp", failing_on_true)
+    monkeypatch.setattr(banded_sqp, "FAR_STEP", 1e-12)  # (every step "long")
+    sqp._far_piqp_ok = True
+    for same, far_expected in ((False, 0), (True, 1)):
+        sqp._last_active, sqp.far_piqp_points = None, 0
+        d, _, _, status, _ = sqp.subproblem(data, data_piqp, lambda: convexified, True, same)
+        assert status == "SOLVED" and sqp.far_piqp_points == far_expected
+        if not same:
+            assert np.abs(d - x_c).max() >= 1e-3  # (not the convexified point: the repairs' step)
+        else:
+            assert np.abs(d - x_c).max() <= 1e-8  # (PIQP's point of that form, to its tolerance)
+
+
+def test_the_round_off_shortcuts_apply_only_to_the_closed_forms_exact_hessian(monkeypatch):
+    """FAR_STEP, LDL_WITHOUT_G and the refinement's backward-error stop (``_ldl_free_ok``, N ≥ 1000)
+    were measured on the swing with the closed form's exact Hessian: they apply where the load says
+    ``exact_hessian`` (RneaLoad with the closed form), not to any load with a ``weighted_hessian``
+    — the swing's RneaLoad without the closed form (CLOSED_FORM off: Pinocchio, finite differences
+    or complex step) is left out.  Seen failing with the gate on ``weighted_hessian`` alone (the
+    code before: _ldl_free_ok True for both)."""
+    from kamambare.mechanics import loads
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p = swing_problem(J_m=5e-6, N=1000)
+    st, W0, th, dth = cold_start(p)
+    got = {}
+    for closed in (True, False):
+        monkeypatch.setattr(loads, "CLOSED_FORM", closed)
+        load = SwingLoad(2)
+        assert load.exact_hessian is closed and load.weighted_hessian is not None
+        sqp = BandedSQP(p, load, st)
+        sqp.solve(W0, th[1:], dth[1:], max_iterations=1)
+        got[closed] = sqp._ldl_free_ok
+    assert got == {True: True, False: False}

@@ -330,21 +330,24 @@ def test_warm_repairs_that_return_to_a_set_seen_go_to_piqp_at_once():
 
 def test_kkt_norm_is_the_kkt_matrixs_infinity_norm_within_its_bound_entries():
     """BandedSQP._kkt_norm (the denominator of the refinement's backward-error stop) against the
-    explicit KKT matrix's ‖K‖∞ (kkt_matrix, absolute row sums): never below it, and above it by at
-    most the 1 it counts for a bound in every column; with a row of G held its entries count (the
-    bound without them fails: checked)."""
+    explicit KKT matrix's ‖K‖∞ (kkt_matrix, absolute row sums): equal to round-off (1e-14
+    relative), with the held bounds' unit entries in their own columns only, with and without rows
+    of G held, and with P scaled by 1e-9 (no unit added to every column, no floor at 1: seen
+    failing before that fix, the norm 1 above the exact one); with a row of G held its entries
+    count (the norm without them fails: checked)."""
     sqp, data, (ag, ax) = first_subproblem(N=200)
     P, G = data[0], data[3]
     Gr = G.tocsr()
-    for held_g in ((), (33, 250), range(2 * sqp.n * sqp.N)):  # (none; two; every current and voltage row)
-        a_g = ag.copy()
-        a_g[list(held_g)] = 1
-        _, _, ig, ix, _ = _system(sqp, data, (a_g, ax))
-        exact = float(abs(sqp.kkt_matrix(P, Gr, ig, ix)).sum(axis=1).max())
-        bound = sqp._kkt_norm(data, ig)
-        assert exact <= bound <= exact + 1.0 + 1e-12 * exact
-    no_g = sqp._kkt_norm(data, np.zeros(0, int))
-    assert no_g < exact  # (G's held rows are what make the norm: a bound without them is too small)
+    for scale in (1.0, 1e-9):
+        d_s = (scale * P, *data[1:])
+        for held_g in ((), (33, 250), range(2 * sqp.n * sqp.N)):  # (none; two; every current and voltage row)
+            a_g = ag.copy()
+            a_g[list(held_g)] = 1
+            _, _, ig, ix, _ = _system(sqp, data, (a_g, ax))
+            exact = float(abs(sqp.kkt_matrix(d_s[0], Gr, ig, ix)).sum(axis=1).max())
+            assert sqp._kkt_norm(d_s, ig, ix) == pytest.approx(exact, rel=1e-14, abs=0)
+    no_g = sqp._kkt_norm(data, np.zeros(0, int), ix)
+    assert no_g < float(abs(sqp.kkt_matrix(P, Gr, ig, ix)).sum(axis=1).max())  # (G's held rows make the norm)
 
 
 def test_refinement_stopped_at_round_off_backward_error_gives_the_same_swing(monkeypatch):
@@ -417,9 +420,9 @@ def test_a_long_step_takes_piqps_point_the_subproblems_solution_and_the_same_swi
     st, W0, th, dth = cold_start(p)
     taken, real = [], BandedSQP.subproblem
 
-    def spy(self, data, data_piqp, fallback=None):  # type: ignore[no-untyped-def]
+    def spy(self, data, data_piqp, fallback=None, *same_qp):  # type: ignore[no-untyped-def]
         n0 = self.far_piqp_points
-        out = real(self, data, data_piqp, fallback)
+        out = real(self, data, data_piqp, fallback, *same_qp)
         if self.far_piqp_points > n0:
             taken.append((self, data, out))
         return out
