@@ -88,8 +88,9 @@ _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterati
 #: Whether the drive's solves of a closed chain (a support stage: its load has no second derivatives)
 #: use the SQP's structured secant model from their first iteration
 #: (``secant_from_start`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`) instead of
-#: Gauss–Newton until a step ≤ 1e-3 A.  Off (main's iterates), because it moves the figures: main's
-#: stage I stops at the acceptable rule of a crawl, not at an optimum (README, "The drive", *Why
+#: Gauss–Newton until a step ≤ 1e-3 A.  On (True below), and it moves the figures — under the drive's
+#: "acceptable" stop the stop point is the iterates', so a Hessian choice moves it: with Gauss–Newton
+#: first (False, the earlier iterates) stage I stops at the acceptable rule of a crawl, not at an optimum (README, "The drive", *Why
 #: the 2N plan rejects its full steps*; ``benchmarks/bench_double_plan.py``).  Why the full step is
 #: rejected: at the hold (t < 36 s of stage I) the moving joints creep at |θ̇| ≈ 1e-4–1e-3 rad/s, in
 #: the flat middle of the smoothing band (σ = S(|θ̇|/ω), S'(0) = S''(0) = 0), where no derivative
@@ -99,8 +100,8 @@ _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterati
 #: instead of falling, and the step is halved 3–7 times (0.3–0.4 A steps, never the 1e-3 A at which
 #: the secant model is let in).  The secant (per-sample, partitioned) learns that curvature from
 #: the accepted steps: stage I's 2N plan from the prolonged N plan then reaches a first-order KKT
-#: point (error 4.5e-7) in 275 iterations, 9.47401 J, 0.27 % below main's acceptable stop
-#: (9.49958 J after 317 iterations, where main's own iterates, run on to 450, were still falling:
+#: point (error 4.5e-7) in 275 iterations, 9.47401 J, 0.27 % below Gauss–Newton-first's acceptable stop
+#: (9.49958 J after 317 iterations, where those iterates, run on to 450, were still falling:
 #: 9.49851 J); with the acceptable rule it stops after 157 iterations (≈ 0.4 of the CPU) at 9.48179 J.
 SECANT_FROM_START = True
 _SECANT: ContextVar[bool | None] = ContextVar("kamambare_secant_from_start", default=None)

@@ -1296,7 +1296,10 @@ class BandedSQP:
         secant model (:meth:`choose_model`) from the first iteration instead of from the first step
         ≤ 1e-3 A (the default, False: Gauss–Newton until then).  Opt-in, for the drive's solves
         (:data:`kamambare.gait.drive_solve.SECANT_FROM_START`, whose text has the measurements): a
-        Hessian choice only, the KKT points and the stop tests are the same."""
+        Hessian choice; the KKT points and the stop tests are the same, so under the step rules it
+        reaches the same point (tests/optimise/test_sqp_model.py: stage I at N = 100, 2.6e-16 relative),
+        but under ``acceptable`` the stop is where the iterates crawl, and that point moves with them
+        (stage I's 2N plan under the drive: 9.49958 → 9.48179 J)."""
         N, n = self.N, self.n
         self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
                              and getattr(self.load, "exact_hessian", False) is True)

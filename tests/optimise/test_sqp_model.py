@@ -135,3 +135,27 @@ def test_the_kkt_stop_is_not_fooled_by_a_short_step(monkeypatch):
     _, _, converged, reason = BandedSQP(p, load, st).solve(W0, th, dth, max_iterations=3)
     assert not converged and reason == "max_iterations", reason
     assert max(steps) < 1e-5 and min(errors) > 1e2 * banded_sqp.KKT_TOL, (steps, errors)
+
+
+def test_the_secant_from_the_start_is_a_hessian_choice_only_on_a_support_stage(stage_one):
+    """``secant_from_start`` on stage I (a closed chain, N = 100, the step rules' stop, no
+    "acceptable" rule): the secant model from the first iteration instead of Gauss–Newton until a
+    step ≤ 1e-3 A changes the model history (more iterations judged by the adaptive choice: the
+    check fails where the option does not reach the SQP) but not the KKT point: both converge, the
+    Joule loss to 1e-12 relative and the currents to 1e-9 A (measured: the same 16 iterations, 7 → 15 models judged, 2.6e-16 and 2.6e-13 A).  (Under the "acceptable" rule of the
+    drive's solves the stop point itself moves: drive_solve.SECANT_FROM_START.)"""
+    problem, load = stage_one
+    out = {}
+    for on in (False, True):
+        sol = solve_coupled_banded(problem, load, secant_from_start=on)
+        stats = sol.fixed_point_info["sqp_stats"]
+        out[on] = (sol, stats["secant_models"] + stats["gauss_newton_models"], sol.iterations)
+    (a, ma, ka), (b, mb, kb) = out[False], out[True]
+    rel = abs(b.energy.joule_J - a.energy.joule_J) / a.energy.joule_J
+    di = float(np.abs(b.current - a.current).max())
+    print(f"Gauss–Newton first: {ka} iterations, {ma} models judged; secant from the start: {kb}, {mb}; "
+          f"Joule loss {rel:.1e} relative apart, currents {di:.1e} A")
+    assert a.converged and b.converged
+    assert mb > ma
+    assert b.energy.joule_J == pytest.approx(a.energy.joule_J, rel=1e-12)
+    assert di <= 1e-9
