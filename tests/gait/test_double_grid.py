@@ -112,8 +112,9 @@ def test_the_2N_grid_check_under_the_drive_is_the_prolonged_plan() -> None:
 
 
 def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_it() -> None:
-    """Issue 12 item 4 on the packaged default's own check (``[optimizer] grid_reference`` as packaged),
-    planned as the planner plans a stage (planner._plan_stage: N/2 cold, N from it, the check), on stage
+    """Issue 12 item 4: the grid check with the packaged default's reference (``[optimizer]
+    grid_reference`` as packaged, the 2N plan) at a given tolerance (0.5 %, not the packaged one: see
+    below), planned as the planner plans a stage (planner._plan_stage: N/2 cold, N from it, the check), on stage
     I's derived grid at N = 40 (where the N/2 change, 0.08 %, is ≈ 1/19 of the change to 2N, −1.5 %;
     with the SQP's secant model from the start, drive_solve.SECANT_FROM_START, the N/2 change is 0.18 %,
     the change to 2N −0.68 %, and the check's tolerance here 0.5 %, so that it still refuses the stage):
@@ -126,7 +127,7 @@ def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_
     * the exact switching model's change is recorded, and the reported change is within the triangle
       bound |ΔE_x| + s(N) E_x(N) + s(2N) E_x(2N) from it and the two smoothing errors;
     * the N/2 plan's figure is recorded beside it (``half_estimate``), below the measured change here;
-    * over the 1 % tolerance at N = 40: the stage is refused, and the note says why.
+    * over the tolerance given (0.5 %) at N = 40: the stage is refused, and the note says why.
 
     Recorded, not required: the 2N problem has other optima — the cold 2N plan (the ideal solve and the
     whole continuation at N = 80) ends 1.0 % below the 2N plan continued from the N plan (measured 9.741
@@ -372,3 +373,28 @@ def test_the_secant_from_the_start_takes_the_2N_plans_full_steps_where_gauss_new
     assert c0 and c1
     assert k1 < k0 and t1 < t0, out
     assert e1 <= e0 * (1 + 1e-6), out
+
+
+def test_the_double_plan_benchmarks_tight_runs_reach_plan_doubles_iteration_cap() -> None:
+    """benchmarks/bench_double_plan.py's ``--tight`` runs: within ``tight_stop(cap)`` the
+    ``prolonged_start()`` that plan_double calls (grid's name for it) sets the warm solves' cap to
+    ``cap`` and the acceptable stop is tightened; both are restored after.  (The benchmark set
+    ``prolonged_start.__defaults__`` before, on contextlib's wrapper: seen failing here, the cap
+    stayed PROLONGED_MAX_ITERATIONS.)"""
+    import importlib.util
+    from pathlib import Path
+
+    from kamambare.gait import grid
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_double_plan.py"
+    spec = importlib.util.spec_from_file_location("bench_double_plan", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)  # type: ignore[union-attr]
+    acceptable = ds.ACCEPTABLE
+    with bench.tight_stop(1234):
+        assert ds.ACCEPTABLE == (50, 1e-10)
+        with grid.prolonged_start():
+            assert ds._PROLONGED.get() == 1234
+    assert ds.ACCEPTABLE == acceptable
+    with grid.prolonged_start():
+        assert ds._PROLONGED.get() == ds.PROLONGED_MAX_ITERATIONS
