@@ -137,10 +137,14 @@ class SupportLoad:
     #: stop) came out another, and its stage I 1.2e-3 from main's in energy, for no CPU gained
     closed_form_min: int = 500
     #: fewest samples (with ``closed_form_min``) for the closure's residual and J_c in closed form
-    #: (:meth:`_fk_jacobians`: a fixed ≈ 1.1 ms and ≈ 3.6 µs a sample against Pinocchio's ≈ 13 µs)
+    #: (:meth:`_fk_jacobians`: a fixed ≈ 1.1 ms and ≈ 3.6 µs a sample against Pinocchio's ≈ 13 µs).
+    #: Below ``closed_form_min`` (500) at the packaged values, so they decide nothing there (a call of
+    #: ≥ 500 samples passes both): they matter only where ``closed_form_min`` is lowered below them
+    #: (the tests do, to 0), kept as the kernels' own break-evens
     jacobians_min: int = 160
     #: fewest samples (with ``closed_form_min``) for q ⊕ v in closed form (:meth:`_integrate`:
-    #: ≈ 0.2 ms fixed against ≈ 1.4 µs a sample)
+    #: ≈ 0.2 ms fixed against ≈ 1.4 µs a sample); as ``jacobians_min``, inactive at the packaged
+    #: ``closed_form_min``
     integrate_min: int = 320
     #: within a closed-form call, fewest rows for the closure's residual, J_c and q ⊕ v by the
     #: closed forms (Newton's last steps on a few samples: Pinocchio's passes a sample cost less)
@@ -1140,6 +1144,9 @@ class SupportLoad:
             tau16, _, geo = dist.solve_configurations(J, Bf, FE, XE, None if fresh else at_q[1])
             return {"tau": tau16[:, self.cols], "N": Nt, "active": [None] * K, "tau_dep": tau16[:, self.dep_cols],
                     "V": V, "A": A, "at_q": (XE, geo)}
+        # the per-sample reference: not reached with the package's distributions (the grasp's and the
+        # thesis's have the batched calls above); a distribution with only ``solve``, and the tests
+        # that compare the batched calls with it (test_distribution.py: solve_configurations removed)
         tau = np.empty((K, self.n))
         tau_dep = np.empty((K, len(self.dep_cols)))
         acts = []

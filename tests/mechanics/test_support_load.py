@@ -284,15 +284,31 @@ def test_the_last_evaluation_is_handed_over_only_at_the_same_point(default_chain
     assert np.abs(c.tau - a.tau).max() <= 1e-12 * np.abs(a.tau).max()
 
 
-@pytest.mark.parametrize("n", [10, 80])
-def test_merged_derivative_pass_equals_the_per_direction_one(default_chain, monkeypatch, n):
+def _support_load(chain, closed: bool):  # type: ignore[no-untyped-def]
+    load = SupportLoad(chain)
+    if closed:  # (the closed forms for any number of samples, as test_support_kinematics._case does)
+        load.closed_form_min = load.jacobians_min = load.integrate_min = 0
+    return load
+
+
+@pytest.mark.parametrize("n,closed", [(10, False), (80, False), (10, True)])
+def test_merged_derivative_pass_equals_the_per_direction_one(default_chain, monkeypatch, n, closed):
     """The min-norm load's derivatives from the merged pass (δJ_c along the tangents: Pinocchio's
     Jacobian variations below closed_form_min, the closed forms from it) equal those from a
     kinematics-derivative pass a direction (its other implementation), every derivative and the
-    dependent series; with δJ_c dropped from the merged pass they do not."""
+    dependent series; with δJ_c dropped from the merged pass they do not.  n = 10 and 80 are below
+    the packaged closed_form_min (500): Pinocchio's variations; ``closed``: the thresholds set to 0,
+    the closed forms' branch (checked to run: its δJ_c term is the one dropped)."""
     th, dth, ddth = path(default_chain, [-0.05, 0.06], wiggle=0.01, n=n)
-    a = SupportLoad(default_chain).load(th, dth, ddth)
-    ref = SupportLoad(default_chain)
+    a_load = _support_load(default_chain, closed)
+    calls = []
+    if closed:
+        real_terms = a_load._chain_terms
+        monkeypatch.setattr(a_load, "_chain_terms", lambda J, V, X=None: (calls.append(X is not None),
+                                                                           real_terms(J, V, X))[1])
+    a = a_load.load(th, dth, ddth)
+    assert any(calls) == closed
+    ref = _support_load(default_chain, closed)
     real = ref._evaluate
     monkeypatch.setattr(ref, "_evaluate", lambda *x, **kw: real(*x, **{**kw, "jacobian_variations": False}))
     b = ref.load(th, dth, ddth)
@@ -300,7 +316,7 @@ def test_merged_derivative_pass_equals_the_per_direction_one(default_chain, monk
              (a.dependent.d_tau, b.dependent.d_tau), (a.dependent.d_dtheta, b.dependent.d_dtheta),
              (a.dependent.d_ddtheta, b.dependent.d_ddtheta)]
     assert max(rel(x, y) for x, y in pairs) < 1e-10
-    bad = SupportLoad(default_chain)
+    bad = _support_load(default_chain, closed)
     if n >= bad.closed_form_min:
         chain_terms = bad._chain_terms
 
