@@ -201,8 +201,9 @@ class RneaLoad(FiniteDifferenceDerivatives):
     symmetrised from Pinocchio's upper triangle).  ``full_torques`` also
     gives the locked joints' holding torques (always by Pinocchio).  ``torques``, ``derivatives``
     and ``weighted_hessian`` of the active joints: by the closed form of ``rnea_trig`` at any N
-    where the model passes its check (``CLOSED_FORM``, equal to Pinocchio's to ≈ 1e-15, the
-    Hessian exact); else they switch to all samples at once (``rnea_batch``, on the model with the
+    where the model passes its check (``CLOSED_FORM``; measured against Pinocchio's on four legs,
+    joint sets and gravities: ≤ 5.4e-15 of each quantity's scale, the tests asking 1e-12 for τ and
+    1e-11 for the derivatives, tests/mechanics/test_rnea_trig.py; the Hessian exact); else they switch to all samples at once (``rnea_batch``, on the model with the
     locked joints merged into their bodies) from ``BATCH_TORQUES_MIN_N``,
     ``BATCH_DERIVATIVES_MIN_N`` and ``BATCH_HESSIAN_MIN_N`` samples, where every joint is revolute.
     """
@@ -268,11 +269,9 @@ class RneaLoad(FiniteDifferenceDerivatives):
             return Q
 
         sub = np.ix_(iv, iv)
-        upper = np.triu(np.ones((model.nv, model.nv), bool))
 
         def mass(q):  # type: ignore[no-untyped-def]
-            M = pin.crba(model, data, full(q))  # (its upper triangle: mirrored as mirror_upper does)
-            return np.where(upper, M, M.T)[sub]
+            return mirror_upper(pin.crba(model, data, full(q)))[sub]  # (crba fills its upper triangle)
 
         def gravity(q):  # type: ignore[no-untyped-def]
             return pin.computeGeneralizedGravity(model, data, full(q))[iv].copy()
@@ -387,8 +386,9 @@ class RneaLoad(FiniteDifferenceDerivatives):
 
     def torques(self, theta, dtheta, ddtheta) -> np.ndarray:  # type: ignore[no-untyped-def]
         """(N, n) torques of the active joints: the closed form (``CLOSED_FORM``); else per-sample
-        ``pin.rnea`` below ``BATCH_TORQUES_MIN_N`` samples, the vectorised RNEA from there (all
-        equal to 1e-12)."""
+        ``pin.rnea`` below ``BATCH_TORQUES_MIN_N`` samples, the vectorised RNEA from there (the
+        closed form measured ≤ 1.3e-15 of the scale from Pinocchio's, the tests asking 1e-12 of
+        every path)."""
         trig = self._use_trig()
         if trig is not None:
             th, dth, ddth = self._checked(theta, dtheta, ddtheta)
@@ -423,7 +423,7 @@ class RneaLoad(FiniteDifferenceDerivatives):
         if trig is not None:
             th, dth, ddth = self._checked(theta, dtheta, ddtheta)
             _, Dq, Dv, M, _ = trig.derivatives(th, dth, ddth, parts=self._trig_parts(trig, th))
-            return Dq, Dv, M.copy()  # (M is the kept point's: a copy out)
+            return Dq, Dv, M  # (M is computed afresh from the kept parts: no copy needed)
         if self._use_batch(np.shape(theta)[0], BATCH_DERIVATIVES_MIN_N):
             Q, V, A = self._batch_states(theta, dtheta, ddtheta)
             c = list(self._batch_cols)

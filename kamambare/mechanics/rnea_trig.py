@@ -47,8 +47,14 @@ MAX_BASIS = 125
 #: per-sample tables stay in cache).
 BLOCK = 1024
 
-#: The identification's check: worst |error| over the check's points, relative to the largest |value|.
+#: The identification's check: worst |error| over the check's points, relative to the largest |value|
+#: of the whole matrix and of each component (each entry of M, each joint's g and τ) against its own
+#: largest |value|, floored at CHECK_COMPONENT_FLOOR of the whole's (a component that is 0 or nearly
+#: so, e.g. an entry of M across a perpendicular pair, is held to round-off of the whole).  Measured on
+#: the four legs' swing loads: 1.9e-15 / 1.2e-15 / 2.5e-15 (M, g, τ) of the whole, 3.4e-15 / 1.2e-15 /
+#: 4.0e-15 per component.
 CHECK_TOL = 1e-10
+CHECK_COMPONENT_FLOOR = 1e-3
 
 
 #: d/dq of [1, cos q, sin q, cos 2q, sin 2q] = _D @ that vector.
@@ -174,7 +180,13 @@ class TrigDynamics:
 
     @staticmethod
     def _rel(x: np.ndarray, ref: np.ndarray) -> float:
-        return float(np.abs(x - ref).max() / max(1e-300, np.abs(ref).max()))
+        """The check's error of x (S, …) against ref: the larger of max |x − ref| / max |ref| and,
+        per component (the axes after the samples'), max |x − ref| / max(its own max |ref|,
+        CHECK_COMPONENT_FLOOR · max |ref|) (:data:`CHECK_TOL`)."""
+        err, scale = np.abs(x - ref), np.abs(ref)
+        whole = max(1e-300, float(scale.max()))
+        own = np.maximum(scale.max(axis=0), CHECK_COMPONENT_FLOOR * whole)
+        return max(float(err.max()) / whole, float((err.max(axis=0) / own).max()))
 
     def _phi(self, Q: np.ndarray) -> np.ndarray:
         """(S, K_full) Φ over the full basis at the rows of Q (the fit)."""
@@ -223,8 +235,9 @@ class TrigDynamics:
 
     def derivatives(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, weights: np.ndarray | None = None,
                     parts=None):  # type: ignore[no-untyped-def]
-        """τ (N, n), ∂τ/∂θ, ∂τ/∂θ̇, ∂τ/∂θ̈ = M (N, n, n) (entry [j, a, b] = ∂τ_a/∂x_b), and with
-        ``weights`` (N, n) the Hessian (N, 3n, 3n) of Σ_a w_a τ_a in x = [θ, θ̇, θ̈] (else None).
+        """τ (N, n) [N m], ∂τ/∂θ [N m/rad], ∂τ/∂θ̇ [N m s/rad], ∂τ/∂θ̈ = M [kg m²] (N, n, n) (entry
+        [j, a, b] = ∂τ_a/∂x_b) at θ [rad], θ̇ [rad/s], θ̈ [rad/s²], and with ``weights`` (N, n) the
+        Hessian (N, 3n, 3n) of Σ_a w_a τ_a in x = [θ, θ̇, θ̈] (else None; its units as :meth:`hessian`'s).
         ``parts``: :meth:`parts` (Q, 2 with weights, else ≥ 1) if already computed at Q."""
         N, n = V.shape
         K = self.K
@@ -246,7 +259,9 @@ class TrigDynamics:
 
     def hessian(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, weights: np.ndarray, parts=None,
                 T=None) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """(N, 3n, 3n) the Hessian of Σ_a w_a τ_a in x = [θ, θ̇, θ̈] (``weights`` (N, n) the w);
+        """(N, 3n, 3n) the Hessian of Σ_a w_a τ_a in x = [θ, θ̇, θ̈] (``weights`` (N, n) the w, of
+        units [w]): blocks θθ [w N m/rad²], θθ̇ [w N m s/rad²], θθ̈ [w kg m²/rad] (= [w N m s²/rad²]),
+        θ̇θ̇ [w N m s²/rad²], θ̇θ̈ = θ̈θ̈ = 0 (τ is linear in θ̈ and M does not depend on θ̇);
         ``parts`` = :meth:`parts` (Q, 2) if already computed at Q."""
         N, n = V.shape
         K = self.K

@@ -37,7 +37,11 @@ def _pin_path(load: RneaLoad, monkeypatch):  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("leg,active,locked,gravity", CASES)
 def test_trig_equals_pinocchio_torques_and_derivatives(leg, active, locked, gravity, monkeypatch):
     """τ to 1e-12, ∂τ/∂θ, ∂τ/∂θ̇ and M to 1e-11 of their scale against Pinocchio (per sample), for
-    four legs/joint sets/gravities; the closed form is in use (``_trig`` built)."""
+    four legs/joint sets/gravities; the closed form is in use (``_trig`` built).  Can fail: the closed
+    form of the same joints under the other gravity (the tilted wall's for the default's and back:
+    another model) is > 1e-8 off.  (Measured: τ 8e-16 – 1.3e-15, ∂τ/∂θ 5e-16 – 2.6e-15, ∂τ/∂θ̇
+    1.7e-15 – 5.4e-15, M 7.5e-16 – 3.1e-15 of their scale; the locked q4 moved was tried as the
+    failing case: its torques on q1–q3 did not change, 4e-15.)"""
     load = SwingLoad(leg, active=active, locked=locked, gravity=gravity)
     th, dth, ddth, _ = _states(60, leg)
     tau = load.torques(th, dth, ddth)
@@ -47,9 +51,13 @@ def test_trig_equals_pinocchio_torques_and_derivatives(leg, active, locked, grav
         _pin_path(load, m)
         tau0 = load.torques(th, dth, ddth)
         D0 = load.derivatives(th, dth, ddth)
-    assert np.abs(tau - tau0).max() <= 1e-12 * np.abs(tau0).max()
-    for x, x0 in zip(D, D0):
-        assert np.abs(x - x0).max() <= 1e-11 * np.abs(x0).max()
+    errs = [np.abs(tau - tau0).max() / np.abs(tau0).max()]
+    errs += [np.abs(x - x0).max() / np.abs(x0).max() for x, x0 in zip(D, D0)]
+    print(f"τ {errs[0]:.1e}, ∂τ/∂θ {errs[1]:.1e}, ∂τ/∂θ̇ {errs[2]:.1e}, M {errs[3]:.1e} of their scale")
+    assert errs[0] <= 1e-12 and max(errs[1:]) <= 1e-11
+    other = SwingLoad(leg, active=active, locked=locked, gravity=None if gravity is not None else TILTED)
+    assert other._use_trig() is not None
+    assert np.abs(other.torques(th, dth, ddth) - tau0).max() > 1e-8 * np.abs(tau0).max()
 
 
 @pytest.mark.parametrize("leg,active,locked,gravity", CASES[:2] + CASES[3:])
@@ -179,6 +187,21 @@ def test_trig_identification_is_checked_against_rnea():
     assert ok.check_error < 1e-13
     with pytest.raises(ValueError, match="trigonometric"):
         TrigDynamics(3, mass, grav, lambda q, v, a: rnea(q, v, a) + 1e-3 * v, (True, False, False))
+    # a component of small scale checked against its own: g of the joint gravity does not load (q1's
+    # vertical axis: 0) given a term outside the basis (2e-13 q1³ N m): 2.3e-11 of the whole g, 2.3e-8 on
+    # the floored component scale — under
+    # the whole-matrix test alone (the check before) it passed
+    g_scale = np.abs(np.array([grav(q) for q in np.random.default_rng(0).uniform(-3, 3, (20, 3))])).max(axis=0)
+    c = int(np.argmin(g_scale))
+    assert g_scale[c] <= 1e-12 * g_scale.max()
+
+    def grav_off(q):  # type: ignore[no-untyped-def]
+        g = grav(q)
+        g[c] += 2e-13 * q[0] ** 3
+        return g
+
+    with pytest.raises(ValueError, match="trigonometric"):
+        TrigDynamics(3, mass, grav_off, rnea, (True, False, False))
 
 
 def test_bad_input_is_refused():
