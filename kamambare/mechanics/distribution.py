@@ -186,7 +186,11 @@ class _KKTInverse:
         norm = np.abs(K).sum(axis=2).max(axis=1)  # ‖K‖∞
         cut = self.margin * rcond * norm
         # σ_min(E)² ≥ cut ‖K‖∞: where E Eᵀ − cut ‖K‖∞ I has a Cholesky factor for every sample (the
-        # usual case: a seventh of eigvalsh's cost), else by the smallest eigenvalues
+        # usual case: a seventh of eigvalsh's cost), else by the smallest eigenvalues.  The same
+        # decision as the eigenvalue test except where σ_min(E)² is within round-off of the bar
+        # (≈ ε ‖E Eᵀ‖ of it: the factorisation and eigvalsh round differently), where either may be
+        # taken — not bit for bit there, and harmless: the bar is ``margin`` = 100 times the cut-off,
+        # so both sides of it are solved correctly (tested at 0.5× and 2× the bar)
         try:
             np.linalg.cholesky(EEt - (cut * norm)[:, None, None] * np.eye(EEt.shape[1]))
             big = np.ones(len(K), dtype=bool)

@@ -598,7 +598,8 @@ def test_thesis_factors_at_the_same_configurations_are_reused_bit_for_bit():
 def test_kkt_inverse_screen_is_the_eigenvalue_test():
     """_KKTInverse's LU-or-SVD screen (a shifted Cholesky factor of E Eᵀ, eigvalsh where it fails)
     decides as σ_min(E)² ≥ margin · rcond · ‖K‖∞² does, sample by sample: E of full rank to LU, E
-    with two equal rows (σ_min = 0) or a tiny last row (σ_min² just under the cut) to SVD."""
+    with two equal rows (σ_min = 0) or a tiny last row (σ_min² ≈ 3.5 decades under the bar) to SVD,
+    and σ_min² at 0.5× the bar to SVD, at 2× to LU (by the screen alone and by eigvalsh)."""
     from kamambare.mechanics.distribution import _KKTInverse
 
     rng = np.random.default_rng(5)
@@ -624,6 +625,27 @@ def test_kkt_inverse_screen_is_the_eigenvalue_test():
     assert set(inv.svd) == {2, 5, 7}
     ones = _KKTInverse(Kst[[0, 1, 3]], m6, eps, rcond)  # (every sample of full rank: the factor alone)
     assert list(ones.lu) == [0, 1, 2] and not ones.svd.size
+    # σ_min(E)² at 0.5× and 2× the bar (cut ‖K‖∞; sample 7 above is ≈ 3.5 decades under it): the first
+    # to SVD, the second to LU, by the Cholesky screen alone (a batch of it and full-rank samples)
+    # and by eigvalsh (a batch with the first, where the factorisation fails)
+    near = []
+    for f in (0.5, 2.0):
+        A = rng.normal(size=(20, m6))
+        H = A.T @ A + eps * np.eye(m6)
+        U = np.linalg.qr(rng.normal(size=(rows, rows)))[0]
+        V = np.linalg.qr(rng.normal(size=(m6, m6)))[0][:, :rows]
+        sv = np.linspace(3.0, 1.0, rows)
+        for _ in range(3):  # (the bar depends on ‖K‖∞, which barely depends on σ_min)
+            E = U @ np.diag(sv) @ V.T
+            K = np.block([[H, E.T], [E, np.zeros((rows, rows))]])
+            norm_k = np.abs(K).sum(axis=1).max()
+            sv[-1] = np.sqrt(f * _KKTInverse.margin * rcond * norm_k * norm_k)
+        near.append(np.block([[H, (U @ np.diag(sv) @ V.T).T], [U @ np.diag(sv) @ V.T, np.zeros((rows, rows))]]))
+    below, above = near
+    both = _KKTInverse(np.array([Ks[0], below, above]), m6, eps, rcond)
+    assert list(both.lu) == [0, 2] and list(both.svd) == [1]
+    screen = _KKTInverse(np.array([Ks[0], above]), m6, eps, rcond)
+    assert list(screen.lu) == [0, 1] and not screen.svd.size
 
 
 def test_thesis_dual_actions_from_the_cached_placements_bit_for_bit():
