@@ -157,7 +157,13 @@ _LOCKED: dict = {}
 
 def _locked(layout: Layout, nv: int) -> np.ndarray:
     """The v indices of the joints not in a grounded leg (legs in the air: they hold)."""
-    key = (tuple(int(i) for i in layout.idx_v_joints), nv)
+    return locked_v(layout.idx_v_joints, nv)
+
+
+def locked_v(idx_v_joints, nv: int) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The v indices in 6..nv−1 not among ``idx_v_joints`` (the grounded legs' joints), ascending,
+    cached per (joints, nv): the joints of the legs in the air, which hold."""
+    key = (tuple(int(i) for i in idx_v_joints), nv)
     if key not in _LOCKED:
         g = set(key[0])
         _LOCKED[key] = np.array([i for i in range(6, nv) if i not in g], dtype=int)
@@ -307,9 +313,11 @@ class ThesisDistribution:
 
     def solve_configurations(self, Js: np.ndarray, B: np.ndarray, FE: np.ndarray, XE: np.ndarray,
                              geometry: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
-        """(τ (K, 16), λ (K, 6g), the geometry): :meth:`solve` for K samples each at its own
-        configuration, all at once — Js (K, 6g, nv) the samples' J_c, B (K, nv), FE (K, g, 6), XE
-        (K, g, 6, 6) — by batched SVDs (the same steps; the final least squares by the SVD with
+        """(τ (K, 16) [N m], λ (K, 6g) [N, N m: each grip's force, then moment], the geometry):
+        :meth:`solve` for K samples each at its own configuration, all at once — Js (K, 6g, nv) the
+        samples' J_c, B (K, nv) = RNEA(q, v, a) [N on the platform's linear coordinates, N m on the
+        others], FE (K, g, 6) the wrenches through each grounded leg's q1 [N, N m], XE (K, g, 6, 6)
+        the dual actions X*_l (its moment-from-force block in m, the rest dimensionless) — by batched SVDs (the same steps; the final least squares by the SVD with
         numpy's ``lstsq`` cut-off, max(m, n) ε of the largest singular value: equal to :meth:`solve`
         to round-off, tested).  Samples whose (4.13) ranks differ are solved in groups of one rank.
         The SVDs depend on the configurations alone (J_c, X*_l): ``geometry``, returned by a call

@@ -92,7 +92,7 @@ import pinocchio as pin
 from ..errors import ClosureError, InputError, SingularityError
 from ..robot.model import JOINT_NAMES
 from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTrajectory
-from .distribution import e_dual_actions, e_wrenches
+from .distribution import e_dual_actions, e_wrenches, locked_v
 from .dynamics import LoadSeries
 from .loads import DependentSeries, mirror_upper
 from .rnea_batch import _c3  # (a × b over the leading axis of length 3)
@@ -815,23 +815,10 @@ class SupportLoad:
         Q, J, R = self._positions(th)
         Jinv, Nt = self._tangents(Q, J, True)
         self._remember(Q, J, R, Nt)
-        m, d = self.model, self.data
         V = np.einsum("kvn,kn->kv", Nt, dth)
         A = np.einsum("kvn,kn->kv", Nt, ddth)
         A[:, self.dep_v] -= (Jinv @ self._drift(Q, V))[:, :, 0]  # (Pinocchio's: once a stage)
-        K = len(Q)
-        B = np.empty((K, m.nv))
-        if thesis:
-            FE = np.empty((K, dist.g, 6))
-            XE = np.empty((K, dist.g, 6, 6))
-        for k in range(K):
-            B[k] = pin.rnea(m, d, Q[k], V[k], A[k])
-            if thesis:
-                FE[k] = e_wrenches(m, d, dist.layout)
-                pin.forwardKinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
-                XE[k] = dist.dual_actions(m, d)
-        if self.chain.friction is not None:
-            B[:, 6:] += self.chain.friction.torque(V[:, 6:])
+        B, FE, XE = self._joint_forces(Q, V, A, dist if thesis else None)
         if thesis:
             tau, lam, _ = dist.solve_configurations(J, B, FE, XE)
         elif grasp:
@@ -844,22 +831,32 @@ class SupportLoad:
             cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
         return SupportTrajectory(Q, V, A, tau, lam, cond)
 
+    def _operator(self, Nt: np.ndarray) -> np.ndarray:
+        """The minimum-norm distribution operator S P (K, n_g, n_act) [dimensionless: τ_g [N m] =
+        S P b_active, b in N m and N] from an orthonormal basis of the tangents' active rows:
+        Q_b = qr(N_active) (K, n_act, n), C = Q_b's grounded-joint rows (K, n, n_g), S P =
+        W⁻¹Cᵀ (C W⁻¹Cᵀ)⁻¹ Q_bᵀ (one place for :meth:`_evaluate` and :meth:`_weld_distribution`)."""
+        Qb, _ = np.linalg.qr(Nt[:, self.active_v, :])  # (K, n_act, n)
+        C = Qb[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
+        WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]  # (K, n_g, n)
+        return WCt @ np.linalg.solve(C @ WCt, Qb.transpose(0, 2, 1))
+
     def _weld_distribution(self, Nt: np.ndarray, J: np.ndarray, B: np.ndarray):  # type: ignore[no-untyped-def]
-        """(τ (K, 16), λ (K, 6g)) of the minimum-norm distribution (the chain's ``_distribute``
-        without a contact model) for K samples at once: τ_g = S P b_active (the operator of
+        """(τ (K, 16) [N m], λ (K, 6g) [N, N m: each grip's force, then moment]) of the minimum-norm
+        distribution (the chain's ``_distribute`` without a contact model) for K samples at once, from
+        the tangents Nt (K, nv, n), the grips' J_c (K, 6g, nv) and b = RNEA(q, v, a) (K, nv) [N on the
+        platform's linear coordinates, N m on the others]:
+        τ_g = S P b_active (the operator of
         :meth:`_evaluate`), the legs in the air their own rows, λ = (J_c,activeᵀ)⁺ (b_active − Sᵀτ)
         by batched SVDs with ``numpy.linalg.lstsq``'s cut-off (max(m, n) ε σ_max)."""
         ch = self.chain
         act = self.active_v
-        Qb, _ = np.linalg.qr(Nt[:, act, :])
-        C = Qb[:, self.jg_a, :].transpose(0, 2, 1)
-        WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]
-        SPall = WCt @ np.linalg.solve(C @ WCt, Qb.transpose(0, 2, 1))  # (K, n_g, n_act)
+        SPall = self._operator(Nt)  # (K, n_g, n_act)
         Ba = B[:, act]
         tau_g = np.einsum("kga,ka->kg", SPall, Ba)
         K = len(B)
         tau = np.zeros((K, 16))
-        locked = np.array([i for i in range(6, self.model.nv) if i not in set(ch.idx_v_joints)], dtype=int)
+        locked = locked_v(ch.idx_v_joints, self.model.nv)
         tau[:, locked - 6] = B[:, locked]
         tau[:, ch.idx_v_joints - 6] = tau_g
         rhs = Ba.copy()
@@ -1118,29 +1115,13 @@ class SupportLoad:
         A[:, self.dep_v] -= (Jinv @ gam)[:, :, 0]
         fr = ch.friction
         if hasattr(dist, "solve_samples"):  # the grasp: every sample's QP in one batched call
-            Bf = np.empty((K, m.nv))
-            rnea = pin.rnea
-            for k in range(K):
-                Bf[k] = rnea(m, d, Q[k], V[k], A[k])
-            if fr is not None:
-                Bf[:, 6:] += fr.torque(V[:, 6:])
+            Bf, _, _ = self._joint_forces(Q, V, A)
             out = dist.solve_samples(J, Bf, active)
             return {"tau": out.tau[:, self.cols], "N": Nt, "active": out.info["active"],
                     "tau_dep": out.tau[:, self.dep_cols], "V": V, "A": A}
         if hasattr(dist, "solve_configurations"):  # the thesis: every sample at once (batched SVDs)
-            Bf = np.empty((K, m.nv))
-            FE = np.empty((K, dist.g, 6))
             fresh = at_q is None
-            XE = np.empty((K, dist.g, 6, 6)) if fresh else at_q[0]
-            rnea, kinematics, layout = pin.rnea, pin.forwardKinematics, dist.layout
-            for k in range(K):
-                Bf[k] = rnea(m, d, Q[k], V[k], A[k])
-                FE[k] = e_wrenches(m, d, layout)
-                if fresh:  # (X*_l depends on q alone: kept for the calls at the same Q)
-                    kinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
-                    XE[k] = dist.dual_actions(m, d)
-            if fr is not None:
-                Bf[:, 6:] += fr.torque(V[:, 6:])
+            Bf, FE, XE = self._joint_forces(Q, V, A, dist, None if fresh else at_q[0])
             tau16, _, geo = dist.solve_configurations(J, Bf, FE, XE, None if fresh else at_q[1])
             return {"tau": tau16[:, self.cols], "N": Nt, "active": [None] * K, "tau_dep": tau16[:, self.dep_cols],
                     "V": V, "A": A, "at_q": (XE, geo)}
@@ -1164,6 +1145,32 @@ class SupportLoad:
             tau_dep[k] = out.tau[0, self.dep_cols]
             acts.append(None if "active" not in out.info else out.info["active"][0])
         return {"tau": tau, "N": Nt, "active": acts, "tau_dep": tau_dep, "V": V, "A": A}
+
+    def _joint_forces(self, Q, V, A, thesis=None, XE=None):  # type: ignore[no-untyped-def]
+        """b = RNEA(q, v, a) (K, nv) [N m, N] of every sample, the chain's joint friction added; with
+        ``thesis`` (its distribution) also each sample's external wrenches F_E (K, g, 6) [N, N m] and
+        dual actions X*_l (K, g, 6, 6) (from the placements; ``XE``: those of a call at the same Q,
+        kept: X*_l depends on q alone), else None for both.  (One loop for :meth:`trajectory` and
+        :meth:`_evaluate_contact`.)"""
+        m, d = self.model, self.data
+        K = len(Q)
+        B = np.empty((K, m.nv))
+        FE = None if thesis is None else np.empty((K, thesis.g, 6))
+        fresh = thesis is not None and XE is None
+        if fresh:
+            XE = np.empty((K, thesis.g, 6, 6))
+        rnea = pin.rnea
+        for k in range(K):
+            B[k] = rnea(m, d, Q[k], V[k], A[k])
+            if thesis is not None:
+                FE[k] = e_wrenches(m, d, thesis.layout)
+                if fresh:
+                    pin.forwardKinematics(m, d, Q[k])  # rnea leaves data.oMi as it found it
+                    XE[k] = thesis.dual_actions(m, d)
+        fr = self.chain.friction
+        if fr is not None:
+            B[:, 6:] += fr.torque(V[:, 6:])
+        return B, FE, XE
 
     def _tangents(self, Q, J, check: bool):  # type: ignore[no-untyped-def]
         """J_dep⁻¹ (K, 6g, 6g) and the tangents N (K, 22, n), checking cond(J_dep)."""
@@ -1205,12 +1212,7 @@ class SupportLoad:
         Jinv, Nt = self._tangents(Q, J, check)  # J_dep⁻¹ and the tangents, cond(J_dep) checked
         out = {"N": Nt}
         if not motion_only:
-            # distribution operator S P (K, n, n_act) from an orthonormal kernel basis
-            Qb, _ = np.linalg.qr(Nt[:, self.active_v, :])  # (K, n_act, n)
-            C = Qb[:, self.jg_a, :].transpose(0, 2, 1)  # (K, n, n_g)
-            WCt = C.transpose(0, 2, 1) * self.Winv_g[None, :, None]  # (K, n_g, n)
-            G = C @ WCt
-            SPall = WCt @ np.linalg.solve(G, Qb.transpose(0, 2, 1))  # (K, n_g, n_act)
+            SPall = self._operator(Nt)  # (K, n_g, n_act)
             SP = SPall[:, self.ind_g, :]  # (K, n, n_act)
             out["SP"], out["SPall"] = SP, SPall
         m, d = self.model, self.data
