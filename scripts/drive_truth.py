@@ -10,9 +10,9 @@ interval the exact ZOH path of the independent joints from the interval's start 
 nodes), the stage's own load at each node (a support stage: the closure and the contact distribution
 there, the dependent motors' currents from their motion at the node), the exact switching map of the
 gearbox at each node's own speed, Σ ∫ R_a i(t)² dt.  The plan's model holds one current per interval;
-the difference is its quadrature error (README, "The drive", *Where in the interval*).
+the difference is its quadrature error (docs/drive-and-grid.md, *Where in the interval*).
 ``--grid``: the stage's time grid (JSON, kamambare.optimise.time_grid; default uniform): each interval's
-nodes then span its own Δt_j.  Also printed: the dash's onset (to place an onset window, README "The drive",
+nodes then span its own Δt_j.  Also printed: the dash's onset (to place an onset window, docs/drive-and-grid.md,
 *Stage I's grid convergence*) and every smoothing speed's solve; ``--omega``, ``--rest-speed``,
 ``--omega-min`` change the drive's continuation, ``--warm`` starts every drive solve from a ``--dump``.
 ``--prolong``: each N that doubles the one before is planned as the planner's 2N plan

@@ -10,7 +10,7 @@ the reported (smooth drive model's) Joule loss from N to 2N, (E(2N) − E(N)) / 
 model's change for the same two motions (likewise), both plans' smoothing errors, the triangle bound |ΔE_x| + s(N) E_x(N) + s(2N) E_x(2N)
 over E(2N) on the reported change, and whether the stage is within ``grid_tolerance``.  Under the packaged
 default (``grid_reference = "double"``) the 2N figures are the 2N plans the planner solved: this is the
-whole-default validation of the N/2 estimate against the 2N solve (README, "The drive", *Where it stands*).
+whole-default validation of the N/2 estimate against the 2N solve (docs/drive-and-grid.md, *Where it stands*).
 Exit 1 when a stage is over the tolerance or a record is missing.
 """
 

@@ -9,7 +9,7 @@
   optimum the planner reports; cold, stage I of the packaged default does not plan at 2N on its
   derived grid), and the N plan from the N/2 plan (:func:`plan_coarse_first`), whose change is
   recorded beside the measured one (``half_estimate``).  Measured on the packaged default
-  (``python scripts/grid_table.py --plan DIR``; README, "The drive", *Where it stands*): the N/2
+  (``python scripts/grid_table.py --plan DIR``; docs/drive-and-grid.md, *Where it stands*): the N/2
   change does not bound the 2N change on II (0.55 % against −0.66 %), III (l=2,4) (0.02 % against
   +0.32 %) and IV (0.14 % against −0.56 %) — nor on stage I while its solves stopped on a crawl (0.06 %
   against −0.81 %; with the secant from the start, drive_solve.SECANT_FROM_START, 0.59 % against
@@ -277,7 +277,7 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
         "what": ("measured: |E(2N) − E(N)| / E(2N) of the moving motors' Joule loss, the 2N plan solved "
                  "(kamambare.gait.grid.plan_double)" if reference == "double" else
                  "estimated: |E(N) − E(N/2)| / E(N), the N/2 plan's change taken for the change to 2N "
-                 "(not a bound under the drive: README, \"Where it stands\")")}
+                 "(not a bound under the drive: docs/drive-and-grid.md, *Where it stands*)")}
     ok = rel <= opt.grid_tolerance
     x_n, x_o = exact_joule(res), exact_joule(other)
     if x_n is not None and x_o is not None:
@@ -314,7 +314,7 @@ def check_grid(ctx: Any, stage: Any, start: Any, res: StageResult, warm: bool = 
 
 # --------------------------------------------------------------------------- grid = "adaptive"
 #
-# Mesh refinement on the dash's onset (README, "The drive", *An adaptive onset window*).  Under the
+# Mesh refinement on the dash's onset (docs/drive-and-grid.md, *An adaptive onset window*).  Under the
 # drive the optimum of a support stage holds and then dashes, and what the grid decides is the
 # switch between the two: the onset moves later and the dash gets more abrupt as Δt at the onset
 # falls (stage I: 37.6, 38.0, 38.5 s on uniform Δt = 0.4, 0.2, 0.1 s; 38.72, 38.84, 38.90, 38.98 s at

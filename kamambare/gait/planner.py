@@ -83,7 +83,7 @@ def _coarse_first(ctx: WalkContext, stage: Stage) -> bool:
     under ``grid_reference = "half"`` with an even N ≥ 4, for a swing, and for every stage under a
     drive model (the N plan's continuation then starts from the N/2 plan at its smoothing speed:
     the drive cycle, now the packaged default, --jobs 1, 55.3 -> 40.9 s CPU in the same minutes, every stage's loss
-    within 0.05 % of the N-first order's; README, "The drive").  Under a drive model also with
+    within 0.05 % of the N-first order's; docs/drive-and-grid.md).  Under a drive model also with
     ``"double"`` (the packaged default's): the N/2 plan starts the N plan, the N plan the 2N plan, and the
     N/2 plan's change is recorded beside the measured one; there N/2 must be a grid of the stage (the
     scenario checked N and 2N only), else the N plan comes first."""

@@ -89,7 +89,7 @@ class OptimizerSettings:
     t_f_growth: float = 1.25
     t_f_max_factor: float = 4.0
     #: intervals of a swing stage when set (None: N): the swings' loss converges more slowly in the
-    #: grid than the support stages' (README, "The grid") and costs a tenth as much per interval
+    #: grid than the support stages' (docs/drive-and-grid.md, *The grid*) and costs a tenth as much per interval
     N_swing: int | None = None
     grid_check: bool = False  # plan every stage again at 2N (kamambare.gait.grid)
     grid_tolerance: float = 0.01  # largest relative change of a stage's Joule loss from N to 2N
@@ -745,7 +745,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 #: stage I's loss moves 4.5 % from N/2 to N (its dash is not resolved), so the default grid check
 #: refuses it; with stage I at N = 400 and switch_nodes = 4 all pass, but its 2N plan is 1.4 % cheaper;
 #: on a graded grid (``[[stages]] grid``, kamambare.optimise.time_grid) its loss still moves ≈ 1 % per
-#: halving of the dash's intervals, without converging (README, "The drive"). An empty ``[drive]`` asks
+#: halving of the dash's intervals, without converging (docs/drive-and-grid.md). An empty ``[drive]`` asks
 #: for the real drive with every default.
 _NO_DRIVE_SECTION = DriveParams.ideal()
 

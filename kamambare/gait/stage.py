@@ -138,7 +138,7 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
         # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's.
         # Warm-started (the grid check's N/2 plan), the drive's SQP starts from W at the first plan's
         # ω, without the ideal solve (warm-started, that solve of IV (l=1) at N/2 led the continuation
-        # to another optimum, 0.6 % above the cold start's; README, "The drive")
+        # to another optimum, 0.6 % above the cold start's; docs/drive-and-grid.md)
         drive_W0 = warm.for_problem(problem) if (warm is not None and warm.drive_omega is not None) else None
         return solve_with_drive(problem, load, drive, solve,
                                 warm=None if drive_W0 is None else (drive_W0, float(warm.drive_omega)))

@@ -166,10 +166,10 @@ J_m = 5.0e-6         # [kg m^2] rotor + gearbox input stage; not given in the th
 vector = [0.0, 0.0, -9.81]   # [m/s^2], world frame
 
 [optimizer]          # table 6.3 and section 5.3
-N = 200              # every stage's Joule loss within 1 % per doubling here (README, "The grid"; the check below);
+N = 200              # every stage's Joule loss within 1 % per doubling here (docs/drive-and-grid.md, *The grid*; the check below);
                      # the two lifts of III have N = 400 of their own
 grid_check = true    # plan every stage again at 2N and refuse a stage whose loss moves > grid_tolerance
-grid_reference = "double" # the 2N plan, solved (from the N plan's prolongation): the N/2 plan's change does not bound the 2N change under the drive (README, "Where it stands")
+grid_reference = "double" # the 2N plan, solved (from the N plan's prolongation): the N/2 plan's change does not bound the 2N change under the drive (docs/drive-and-grid.md, *Where it stands*)
 grid_tolerance = 0.01
 xi = 1e-7            # [N m] stop when the infinity norm of T^k - T^(k-1) <= xi (5.40)
 max_iterations = 60
@@ -209,7 +209,7 @@ thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque ov
 # examples/ideal-cycle.toml is this file with it (and stage I, IV back on the ideal drive's grid, its grid check at
 # N/2). Under the drive stage I is on its adaptive onset window (its grid key) and IV at N = 400 so that every stage
 # is within the grid tolerance at 2N; the cycle then plans ≈ 6-8x slower than with the ideal drive, and its 2N
-# grid check ≈ 4x more (README, "The drive")
+# grid check ≈ 4x more (docs/drive-and-grid.md)
 # efficiency_driving = {eta_f}   # 0.9^7: 7 plastic spur meshes (101/269/719 = 2 (8/3)^n, n = 4, 5, 6) at 0.9, the catalogue figure per mesh
 # efficiency_driven = {eta_b}    # (2 - 1/0.9)^7 back-driven (a Coulomb friction angle per mesh); <= 0 would be self-locking
 # coulomb_Nm = 0.0               # beta of (4.26) at the joint: the thesis gives no value (the gears' friction is in the efficiencies)
@@ -221,7 +221,7 @@ thesis_reading = "least_norm_torque"   # (4.13) as printed: least-norm torque ov
 # smoothing_speed_rad_s = 0.003125   # [rad/s] the narrowest band it halves to while the smoothing error exceeds the tolerance
 # smoothing_tolerance = 0.005    # |smooth - exact switching model| / exact Joule loss accepted per stage: half the grid tolerance
 # load_point = "midpoint"        # the load at each interval's midpoint state (second order; "end": at t_j, first order)
-# switch_nodes = 1               # Gauss nodes of the interval its gearbox factor is averaged over (the midpoint; 2, 4: README, "The drive")
+# switch_nodes = 1               # Gauss nodes of the interval its gearbox factor is averaged over (the midpoint; 2, 4: docs/drive-and-grid.md)
 
 [start]
 # P(0) = [0.392, 0, 0.231] as printed (section 6.5); legs 1 and 3 grip, link 5 vertical, the platform level,
@@ -243,7 +243,7 @@ kind = "support"
 grounded = [1, 3]
 t_f = 40.0
 platform_target = {PI}   # {s_max} m across the 1-3 diagonal; the body rises to {h_max:.4f} m
-grid = "adaptive"    # under the drive: N/2 plans place half of N at the dash's onset (38.57-39.19 s; README, "The drive": an adaptive onset window)
+grid = "adaptive"    # under the drive: N/2 plans place half of N at the dash's onset (38.57-39.19 s; docs/drive-and-grid.md, *An adaptive onset window*)
 
 [[stages]]
 name = "II (l=2)"
@@ -293,7 +293,7 @@ leg = 1
 grounded = [2, 4]
 t_f = 60.0
 grip_target = {l1}
-N = 400              # under the drive: 1.15 % from N/2 at N = 200, 0.17 % at 400 (README, "The drive")
+N = 400              # under the drive: 1.15 % from N/2 at N = 200, 0.17 % at 400 (docs/drive-and-grid.md)
 
 [[stages]]
 name = "IV (l=3)"
@@ -302,7 +302,7 @@ leg = 3
 grounded = [1, 2, 4]
 t_f = 60.0
 grip_target = {l3}
-N = 400              # under the drive: 1.15 % from N/2 at N = 200, 0.17 % at 400 (README, "The drive")
+N = 400              # under the drive: 1.15 % from N/2 at N = 200, 0.17 % at 400 (docs/drive-and-grid.md)
 
 [notes]
 deviations = [

@@ -125,7 +125,7 @@ class DriveParams:
         comparison): a first-order rule whose error the drive's optimum makes large — it holds
         cheaply (η_back) and dashes (1/η_fwd), and a dash through a fast-changing load is costed at
         its interval ends: the default cycle's losses moved 2–4.8 % per doubling of N and swing
-        II (l=2) at N = 100 was 11 % below its continuous-time loss (README, "The drive").
+        II (l=2) at N = 100 was 11 % below its continuous-time loss (docs/drive-and-grid.md).
     switch_nodes: with "midpoint", the gearbox factor (and Coulomb sign) of interval j is averaged
         over this many Gauss–Legendre nodes of the interval, each at its own speed (exact under the
         ZOH for the independent joints, θ̇_d,mid + σ θ̈_d,mid for a closed chain's dependent ones),

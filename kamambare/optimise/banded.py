@@ -27,7 +27,7 @@ sparse KKT solve (the factor is kept per active set, so when the set has not cha
 it is two triangular solves), accepted when the point is feasible and its multipliers
 have the right signs — it is then the QP's unique optimum, exact to round-off.  Else
 PIQP (an interior-point method whose sparse LDLᵀ is linear in N on this structure;
-measured the fastest of what installs from PyPI, see the README's Speed section)
+measured the fastest of what installs from PyPI, see docs/speed.md)
 solves it, and the result is polished by the same exact KKT solve on PIQP's active set.
 """
 

@@ -161,7 +161,7 @@ def test_an_adaptive_stage_through_the_planner_records_its_grid() -> None:
     packaged 2N check's extra plan doubles it; measured 6.4 s CPU under load): the derived grid is the plan's, its
     N/2 plan (the last level's) is the grid check's reference, the record and the
     note say how to plan it by hand.  (At N = 64 the N/2 windows are too coarse to find the onset the
-    fine grids converge to: 10.197 J against 9.570 J at N = 200; README, "An adaptive onset window".)"""
+    fine grids converge to: 10.197 J against 9.570 J at N = 200; docs/drive-and-grid.md, *An adaptive onset window*.)"""
     ex = default_scenario()
     sc = replace(ex, optimizer=replace(ex.optimizer, grid_reference="half"),
                  stages=tuple(replace(s, N=64, grid=ADAPTIVE) if s.name == "I" else s for s in ex.stages))

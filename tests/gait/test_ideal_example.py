@@ -1,5 +1,5 @@
 """examples/ideal-cycle.toml: the default cycle with the thesis's ideal drive on the ideal drive's grid (the
-packaged default of before the RS-540 / 70103 drive became it; README, "The drive").  It must stay the
+packaged default of before the RS-540 / 70103 drive became it; docs/drive-and-grid.md).  It must stay the
 packaged default but for its documented lines — ``[drive] ideal = true``, stage I without ``grid =
 "adaptive"`` (uniform), IV (l=1), IV (l=3) without ``N = 400`` (the ``[optimizer]`` N) and ``grid_reference
 = "half"`` (the N/2 plan, validated against the 2N plan with the ideal drive; the drive's: "double") — so that the

@@ -3,7 +3,7 @@ exact discrete optimum (ZOH current per interval, the switch at the midpoint spe
 dash a least-squares problem) converges to the continuous-time optimum computed without a grid
 (reachability Gramian by quadrature, minimised over the dash's duration), on the graded grid that gives
 the last 10 % of t_f half of N.  And the optimum motion does not depend on R_a: under current control the
-electromechanical time constant J_m R_a/(K_b K_m) sets no time scale of the dash (README, "The drive").
+electromechanical time constant J_m R_a/(K_b K_m) sets no time scale of the dash (docs/drive-and-grid.md).
 """
 
 from __future__ import annotations
