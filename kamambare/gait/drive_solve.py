@@ -12,7 +12,7 @@ smoothing error of the reported one, so the smoothing's effect on the reported f
 not assumed.  The thesis's fixed point is not used with a non-ideal drive (the drive's switching
 makes its map discontinuous).
 
-Why from the ideal optimum, not from a wide band (README, "The drive"): the ideal optimum of a
+Why from the ideal optimum, not from a wide band (docs/drive-and-grid.md): the ideal optimum of a
 support stage holds and then dashes, a motion mostly outside any band narrower than its speeds.
 A continuation from ω = 0.2 rad/s starts with every sample inside the band, where the smooth
 model is cheaper than the exact one, and follows a motion that creeps at band speeds: stage I at
@@ -60,7 +60,7 @@ CONTINUATION_FACTOR = 2.0
 #: from the N plan prolonged onto the split grid, :func:`kamambare.gait.grid.plan_double`).  Stage I
 #: of the packaged default on its derived grid at N = 400, from the N = 200 plan at ω = 3.125e-3
 #: rad/s: 150 iterations end unconverged (9.5046 J, still falling), after which the cold path's ideal
-#: solve fails too; it is accepted after 317 (README, "The drive", *An adaptive onset window*) — with
+#: solve fails too; it is accepted after 317 (docs/drive-and-grid.md, *An adaptive onset window*) — with
 #: Gauss–Newton until near; with the secant from the start (:data:`SECANT_FROM_START`) its 2N plan from
 #: its own N plan takes 20.
 PROLONGED_MAX_ITERATIONS = 450
@@ -90,7 +90,7 @@ _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterati
 #: (``secant_from_start`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`) instead of
 #: Gauss–Newton until a step ≤ 1e-3 A.  On (True below), and it moves the figures — under the drive's
 #: "acceptable" stop the stop point is the iterates', so a Hessian choice moves it: with Gauss–Newton
-#: first (False, the earlier iterates) stage I stops at the acceptable rule of a crawl, not at an optimum (README, "The drive", *Why
+#: first (False, the earlier iterates) stage I stops at the acceptable rule of a crawl, not at an optimum (docs/drive-and-grid.md, *Why
 #: the 2N plan rejects its full steps*; ``benchmarks/bench_double_plan.py``).  Why the full step is
 #: rejected: at the hold (t < 36 s of stage I) the moving joints creep at |θ̇| ≈ 1e-4–1e-3 rad/s, in
 #: the flat middle of the smoothing band (σ = S(|θ̇|/ω), S'(0) = S''(0) = 0), where no derivative
@@ -204,8 +204,8 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     (W0 (N, n) [A], :func:`kamambare.gait.grid.coarse_warm_start`) and the smoothing speed ω
     [rad/s] the N plan was accepted at: no ideal solve, the continuation from ω on (the same model
     and acceptance rule), started at the optimum the N plan found instead of repeating the cold
-    path to it (stage I of the packaged default, the drive cycle: 150 + 30 SQP iterations cold, README "The
-    drive").  Where that does not end accepted, the cold path runs as without it.  (Stage I of the
+    path to it (stage I of the packaged default, the drive cycle: 150 + 30 SQP iterations cold, docs/drive-and-grid.md).
+    Where that does not end accepted, the cold path runs as without it.  (Stage I of the
     packaged default does not: its warm N = 200 plan stops after 6 iterations, "QP subproblem
     PIQP_MAX_ITER_REACHED", a secant block grown to 3.8e9 by a near-orthogonal pair; where that
     update is skipped it reaches a KKT point, 9.521138 J, 0.517 % from the exact model's, above the

@@ -71,7 +71,7 @@ Closed forms (``kinematics = "closed_form"``; per kernel from the call's size wh
     δJ_c from J_c alone by motion cross products along each leg's chain (:meth:`_chain_terms`),
     for all samples at once in numpy, in place of Pinocchio's passes a sample.  Exact to round-off
     (tested against those passes); each has a fixed cost a call and pays from its own sample count
-    on (γ and the derivative terms from ≈ 50, J_c from ≈ 160, q ⊕ v from ≈ 320: README, "Speed",
+    on (γ and the derivative terms from ≈ 50, J_c from ≈ 160, q ⊕ v from ≈ 320: docs/speed.md,
     support round), but none below ``closed_form_min`` = 500: the plans do not absorb their
     round-off (the drive default's adaptive grid came out another with them on from 64), so the
     cycles' calls (N ≤ 400) are Pinocchio's, bit for bit main's.
@@ -130,7 +130,7 @@ class SupportLoad:
     #: the reference, tested equal to round-off); read when the load is built
     kinematics: str = "closed_form"
     #: fewest samples in a call for any closed form (below it the call is Pinocchio's, bit for bit
-    #: main's: the cycles' N ≤ 400).  Each kernel pays from fewer (measured, README "Speed",
+    #: main's: the cycles' N ≤ 400).  Each kernel pays from fewer (measured, docs/speed.md,
     #: support round: γ and the derivative pass's terms (:meth:`_chain_terms`) from ≈ 50, J_c from
     #: ≈ 160, q ⊕ v from ≈ 320), but the plans do not absorb their round-off: with them on from 64 /
     #: 160 / 320 the drive default's adaptive grid (three N = 100 drive plans that crawl to their

@@ -2,7 +2,7 @@
 (kamambare.gait.grid.plan_double): it plans where the cold 2N plan of stage I does not, and it is the
 packaged default's grid check (``grid_reference = "double"``), which replaced the N/2 estimate because
 that estimate does not bound the 2N change under the drive (issue 12 item 4; stage I at N = 40 below:
-0.08 % against 1.5 %).  Measured figures: README, "The drive", *Where it stands* (the whole default:
+0.08 % against 1.5 %).  Measured figures: docs/drive-and-grid.md, *Where it stands* (the whole default:
 ``python scripts/grid_table.py --plan DIR``) and *An adaptive onset window* (**2N**)."""
 
 from __future__ import annotations
@@ -133,8 +133,8 @@ def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_
     whole continuation at N = 80) ends 1.0 % below the 2N plan continued from the N plan (measured 9.741
     against 9.836 J; with Gauss–Newton until near, 1.7 %: 9.612 against 9.781 J; the cold N = 40 plan
     9.751 J against the planner's 9.929 J).  The check measures the
-    grid's effect on the optimum the planner reports, not the distance to another optimum; README,
-    "Where it stands"."""
+    grid's effect on the optimum the planner reports, not the distance to another optimum; docs/drive-and-grid.md,
+    *Where it stands*."""
     from kamambare.gait.drive_solve import prolonged_start
     from kamambare.gait.grid import exact_joule, fine_warm_start
     from kamambare.gait.planner import _plan_stage
