@@ -106,30 +106,44 @@ _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterati
 SECANT_FROM_START = True
 _SECANT: ContextVar[bool | None] = ContextVar("kamambare_secant_from_start", default=None)
 
-#: Whether the warm drive solve of a closed chain (a support stage: its load has no second
-#: derivatives, the SQP's secant model) starts one smoothing speed wider than the one its warm start
-#: was accepted at (ω·CONTINUATION_FACTOR, where that is a continuation speed), outside
-#: :func:`prolonged_start` (the 2N plan of the grid check keeps the N plan's ω: from there it converges
-#: in 20 iterations); a swing (exact second derivatives) keeps ω.  Stage I of the packaged default, its
-#: N = 200 plan from the N = 100 plan: at that plan's ω = 3.125e-3 rad/s the SQP stops after 6
-#: iterations (a secant block grown to 3.8e9 by a near-orthogonal pair, PIQP's iteration limit) and the
-#: cold path runs (the ideal solve, 150 iterations at 6.25e-3, 20 at 3.125e-3).  From 6.25e-3, with the
-#: held rows solved accurately (:data:`kamambare.optimise.banded_sqp.HELD_ROW_TOL` = 1e-10; without it
-#: "line search failed" after 129 iterations, then the cold path: 9.470573 J), the warm path ends
-#: accepted, 70 iterations at 6.25e-3 and 21 at 3.125e-3: 9.473871 J (0.470 %), without the cold path.
-#: Measured with both on (the whole ``kamambare plan --no-plots --no-replay``, A/B against main in the
-#: same minutes, under load): 59.5 → 49.2 s CPU, Σ stages 34.6 → 18.4 s, stage I 30.2 → 14.4 s
-#: (``bench``: its N plan 22.4 → 14.7 s); 16.218 → 16.221 J moving, 45.749 J holding, 83.993 → 83.992 J
-#: electrical; stage I's N/2 estimate 0.585 → 0.548 %, its change to 2N −0.004 → +0.003 %; III (l=2,4)
-#: the same N plan (4.87638 J), its 2N plan lower (change +0.315 → +0.004 %: HELD_ROW_TOL).  Off, because
-#: stage I's figure moves up (+3.7e-4 relative: 9.470357 → 9.473871 J), not to a lower point: the warm
-#: path's solve at 6.25e-3 stops by the acceptable rule at 9.400495 J after 70 iterations, where the
-#: cold path's ran its 150 to 9.394046 J; each is a crawl's stop, and where it stops follows round-off
-#: (HELD_ROW_TOL alone moves the cold path's end by +4.3e-4).  (The 9.466884 J measured before, with
-#: LDL_REFINE_STEPS = 50, was not reproduced here: with it the warm path's second solve stops
-#: "PIQP_MAX_ITER_REACHED" and the cold path ends at 9.470573 J; with SuperLU for every solve it ends
-#: accepted at 9.473714 J.)
-WARM_WIDER = False
+#: Whether the N plan of a support stage (a closed chain: its load has no second derivatives, the
+#: SQP's secant model) warm-started from its N/2 plan (within :func:`from_coarser`) starts one
+#: smoothing speed wider than the one the N/2 plan was accepted at (ω·CONTINUATION_FACTOR, where that
+#: is a continuation speed), its SQP trusting a KKT solve only where it meets the held rows to
+#: WARM_HELD_ROW_TOL [A, V, rad] (:attr:`kamambare.optimise.banded_sqp.BandedSQP.held_row_tol`).  A
+#: swing (exact second derivatives), the grid check's 2N plan (:func:`prolonged_start`: from the N plan
+#: at its ω it converges in ≈ 20 iterations) and any other warm start keep ω and the SQP's own test.
+#: Stage I of the packaged default, its N = 200 plan from the N = 100 plan: at that plan's
+#: ω = 3.125e-3 rad/s the SQP stops after 6 iterations (a secant block grown to 3.8e9 by a
+#: near-orthogonal pair, PIQP's iteration limit) and the cold path runs (the ideal solve, 150
+#: iterations at 6.25e-3, 20 at 3.125e-3: 9.470357 J).  From 6.25e-3 with the SQP's own test it stops
+#: "line search failed" after 129 iterations (QDLDL met a held θ bound to 4.9e-9 rad only: the trust
+#: test asks 1e-8 relative to the largest held value, and the secant blocks, up to 2.7e5, make the
+#: regularisation large), then the cold path (9.470573 J).  With both the warm path ends accepted,
+#: 118 iterations at 6.25e-3 and 21 at 3.125e-3: 9.467711 J (−2.8e-4), its smoothing error 0.460 %,
+#: without the cold path.  Measured on the whole ``kamambare plan --no-plots --no-replay`` (A/B
+#: against main in the same minutes, under load, user + system CPU, two pairs): 61.0 → 54.8 and
+#: 58.3 → 52.5 s, Σ stages 80.0 → 58.1 s; every other stage equal to every digit; the ideal example
+#: unchanged.  (At N = 40 on stage I's derived grid: 9.903 → 9.708 J.)  (The held-row test for every solve instead,
+#: the cold paths' too: stage I's N/2 plans change and the warm path ends at 9.473871 J, +3.7e-4,
+#: above main's: where these solves stop — the acceptable rule on a crawl — follows the KKT solves'
+#: round-off.  More QDLDL refinement, LDL_REFINE_STEPS = 50 in the warm solves only, instead of the
+#: held-row test: 9.466884 J.)
+WARM_WIDER = True
+WARM_HELD_ROW_TOL = 1e-10
+_COARSER: ContextVar[bool] = ContextVar("kamambare_from_coarser", default=False)
+
+
+@contextmanager
+def from_coarser() -> Iterator[None]:
+    """Within the block a warm-started drive solve starts from a coarser grid's plan (the N plan from
+    the N/2 plan: :func:`kamambare.gait.grid.plan_adaptive`, :func:`kamambare.gait.grid.plan_coarse_first`),
+    where :data:`WARM_WIDER` applies."""
+    token = _COARSER.set(True)
+    try:
+        yield
+    finally:
+        _COARSER.reset(token)
 
 
 @contextmanager
@@ -243,17 +257,21 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
     large): the step keeps the violation, which the merit's model gd − ν viol assumes it removes
     (predicted −8.0e-8, all from ν viol; f itself rises, gd = +4.3e-9).  Solved accurately
     (LDL_REFINE_STEPS = 50, or SuperLU: KKT_LDL = False) that warm path ends accepted, 9.466884 J at
-    3.125e-3 rad/s (0.47 %), without the cold path.  Both switches are there, off: :data:`WARM_WIDER`
-    and :data:`kamambare.optimise.banded_sqp.HELD_ROW_TOL`, whose texts have what they measured.)"""
+    3.125e-3 rad/s (0.47 %), without the cold path.)  So the N plan of a support stage from its N/2
+    plan (within :func:`from_coarser`) starts at 2ω with its held rows solved to 1e-10:
+    :data:`WARM_WIDER`, whose text has what it measured."""
     if warm is not None and not drive.torque_is_ideal:
         W0, omega0 = warm
-        if WARM_WIDER and _PROLONGED.get() is None and not hasattr(load, "weighted_hessian"):
-            omega0 *= CONTINUATION_FACTOR  # (a support stage: one speed wider, WARM_WIDER)
+        wider = (WARM_WIDER and _COARSER.get() and _PROLONGED.get() is None
+                 and not hasattr(load, "weighted_hessian"))
+        if wider:  # (a support stage: one speed wider, its held rows solved to WARM_HELD_ROW_TOL)
+            omega0 *= CONTINUATION_FACTOR
         speeds = [w for w in continuation_speeds(drive) if w <= omega0 * (1.0 + 1e-9)]
         if speeds:
             out = _continuation(problem, load, drive, None, np.asarray(W0, float), speeds,
                                 max_iterations=_PROLONGED.get() or MAX_ITERATIONS,
-                                trial_derivatives=_PROLONGED.get() is None)
+                                trial_derivatives=_PROLONGED.get() is None,
+                                held_row_tol=WARM_HELD_ROW_TOL if wider else None)
             if out.converged:
                 return out
     sol = solve(problem, load)
@@ -264,7 +282,7 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
 
 def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: StageSolution | None,
                   W: np.ndarray, speeds: list[float], max_iterations: int = MAX_ITERATIONS,
-                  trial_derivatives: bool = True) -> StageSolution:
+                  trial_derivatives: bool = True, held_row_tol: float | None = None) -> StageSolution:
     """The drive's solves at ``speeds`` from W (:func:`solve_with_drive`); ``ideal`` the ideal
     drive's solution, None when warm-started (its §6.4 figures are then NaN); ``max_iterations``
     per solve (:data:`MAX_ITERATIONS`; :func:`prolonged_start` raises it for a warm start)."""
@@ -281,7 +299,7 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
         # the banded SQP alone: the dense reference's fallback doubled the time and did not settle either
         trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=max_iterations,
                                      acceptable=ACCEPTABLE, trial_derivatives=trial_derivatives,
-                                     secant_from_start=_secant_from_start())
+                                     secant_from_start=_secant_from_start(), held_row_tol=held_row_tol)
         exact = exact_model_currents(problem, load, drive, trial)
         joule_exact = _joule(problem, exact)
         joule = float(trial.energy.joule_J)

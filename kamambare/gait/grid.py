@@ -71,7 +71,7 @@ import numpy as np
 from ..errors import InfeasibleError, InputError, NotConvergedError
 from ..optimise.stage_result import StageResult
 from ..optimise.time_grid import ADAPTIVE, UNIFORM, AdaptiveGrid, TimeGrid, check_stage_grid
-from .drive_solve import is_ideal_drive, prolonged_start
+from .drive_solve import from_coarser, is_ideal_drive, prolonged_start
 from .stage import WarmStart, stage_grid, stage_N, warm_started
 
 _ENERGY_ONLY: ContextVar[bool] = ContextVar("kamambare_grid_energy_only", default=False)
@@ -176,7 +176,7 @@ def plan_coarse_first(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, An
             other, _ = stage.plan(coarse, start)
     except (NotConvergedError, InfeasibleError):
         return None
-    with warm_started(fine_warm_start(other, ctx.motor.K_m)):
+    with warm_started(fine_warm_start(other, ctx.motor.K_m)), from_coarser():
         res, end = stage.plan(ctx, start)
     return res, end, other
 
@@ -530,7 +530,7 @@ def plan_adaptive(ctx: Any, stage: Any, start: Any) -> tuple[StageResult, Any, S
     derived grid) of a stage whose grid is ``"adaptive"``: :func:`adaptive_grid`, then the N plan
     started from the N/2 plan on that grid (:func:`fine_warm_start`), as :func:`plan_coarse_first`."""
     derived, other, record = adaptive_grid(ctx, stage, start)
-    with warm_started(fine_warm_start(other, ctx.motor.K_m)):
+    with warm_started(fine_warm_start(other, ctx.motor.K_m)), from_coarser():
         res, end = derived.plan(ctx, start)
     res.grid_adaptive = record
     res.notes.append(record["note"])

@@ -142,20 +142,20 @@ HELD_ROUNDOFF = True
 #: Where positive, a refined KKT solve (QDLDL, or bordered on the last LU) is trusted only where it
 #: meets every held row of G and every held bound (currents [A], voltages [V], the cap, θ [rad]) to
 #: this, absolute — the feasibility tolerance of :meth:`BandedSQP._kkt_point` — else SuperLU afresh
-#: (not regularised).  The relative test alone (1e-8 of the largest held value) lets a held row be
-#: missed by far more, and HELD_ROUNDOFF then accepts the point: the step keeps the violation, which
-#: the ℓ1 merit's model (gd − ν viol) assumes it removes.  Stage I of the packaged default (the
-#: drive), its N = 200 plan warm from the N = 100 plan at ω = 6.25e-3 rad/s
-#: (:data:`kamambare.gait.drive_solve.WARM_WIDER`): QDLDL met a held θ bound to 4.9e-9 rad only (the
-#: secant blocks, up to 2.7e5, make the regularisation LDL_DELTA max|diag P| large) and the SQP stopped
-#: "line search failed" after 129 iterations; with 1e-10 it ends accepted (70 + 21 iterations, 9.473871 J).
-#: Off (0: the relative test only, main's iterates), because it moves the drive's figures, which stop by
-#: the "acceptable" rule of a crawl and follow the solves' round-off: alone (WARM_WIDER off) stage I's
-#: cold path ends at 9.474461 J instead of 9.470357 J (+4.3e-4), its N/2 plans' SQPs take 87/21 instead
-#: of 88/20 iterations; with WARM_WIDER the packaged default's stage I moves +3.7e-4 (below).  1e-9 gave
-#: the same as 1e-10 (9.473871 J); up to 50 more refinement steps of the QDLDL solve before SuperLU
-#: (tried) still missed the bound in 15–39 solves a stage and ended at the same 9.473871 J.  The
-#: ideal example is unchanged with it (every number of results.json but timings).
+#: (not regularised); a solve's own value is :attr:`BandedSQP.held_row_tol` (``held_row_tol`` of
+#: :func:`solve_coupled_banded`).  The relative test alone (1e-8 of the largest held value) lets a held
+#: row be missed by far more, and HELD_ROUNDOFF then accepts the point: the step keeps the violation,
+#: which the ℓ1 merit's model (gd − ν viol) assumes it removes.  Stage I of the packaged default (the
+#: drive), its N = 200 plan warm from the N = 100 plan at ω = 6.25e-3 rad/s: QDLDL met a held θ bound to
+#: 4.9e-9 rad only (the secant blocks, up to 2.7e5, make the regularisation LDL_DELTA max|diag P| large)
+#: and the SQP stopped "line search failed" after 129 iterations; with 1e-10 it ends accepted — the
+#: drive asks it there (:data:`kamambare.gait.drive_solve.WARM_WIDER`).  0 by default (the relative test
+#: only: main's iterates) because for every solve it moves the drive's figures, which stop by the
+#: "acceptable" rule of a crawl and follow the solves' round-off: stage I's cold path ends at 9.474461 J
+#: instead of 9.470357 J (+4.3e-4; its N/2 plans' SQPs take 87/21 iterations instead of 88/20), with
+#: the wider warm start at 9.473871 J (+3.7e-4).  1e-9 gave the same as 1e-10; up to 50 more QDLDL
+#: refinement steps before SuperLU (tried) still missed the bound in 15–39 solves a plan.  The ideal
+#: example is unchanged with it for every solve (every number of results.json but timings).
 HELD_ROW_TOL = 0.0
 #: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
 #: taken at once: the update is deterministic, so it would go round the same cycle until the
@@ -389,7 +389,8 @@ class BandedSQP:
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
         self.kkt_ldl_rejected = 0  # ... refused or not at round-off after refinement (SuperLU then)
-        self.kkt_held_inexact = 0  # refined solves refused for a held row missed by > HELD_ROW_TOL
+        self.kkt_held_inexact = 0  # refined solves refused for a held row missed by > held_row_tol
+        self.held_row_tol = HELD_ROW_TOL  # [A, V, rad] (HELD_ROW_TOL; a caller's, solve_coupled_banded)
         self._ldl: QuasiDefiniteKKT | None = None
         self._ldl_free: QuasiDefiniteKKT | None = None  # (LDL_WITHOUT_G: the pattern without G's rows)
         self._ldl_with_g = False  # a row of G was held in this stage: the pattern with them from then on
@@ -1006,7 +1007,8 @@ class BandedSQP:
             held = r[nz:]
             e_max = float(np.abs(np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]),
                                                  np.where(ax[ix] > 0, x_u[ix], x_l[ix])])).max()) if held.size else 0.0
-            if HELD_ROW_TOL > 0 and held.size > neq and float(np.abs(held[neq:]).max()) > HELD_ROW_TOL:
+            tol_held = self.held_row_tol
+            if tol_held > 0 and held.size > neq and float(np.abs(held[neq:]).max()) > tol_held:
                 self.kkt_held_inexact += 1  # (a held bound or G row missed: not trusted, HELD_ROW_TOL)
                 return False
             return not (float(np.abs(r[:nz]).max()) > 1e-8 * (1.0 + float(np.abs(q).max()))
@@ -1536,9 +1538,10 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                          tol: float = STEP_TOL, max_iterations: int = 60,
                          stage: BandedStage | None = None,
                          acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
-                         secant_from_start: bool = False) -> StageSolution:
+                         secant_from_start: bool = False, held_row_tol: float | None = None) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
-    ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`."""
+    ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`;
+    ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`)."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1548,6 +1551,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     W0 = np.asarray(W0, float)
     th, dth, _ = stage.trajectory(W0)
     sqp = BandedSQP(problem, load, stage)
+    if held_row_tol is not None:
+        sqp.held_row_tol = float(held_row_tol)
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)

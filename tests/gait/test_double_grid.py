@@ -111,7 +111,7 @@ def test_the_2N_grid_check_under_the_drive_is_the_prolonged_plan() -> None:
     assert g["relative_change"] == pytest.approx(abs(joule(fine) - joule(res)) / joule(fine), rel=1e-12)
 
 
-def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_it() -> None:
+def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_it(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Issue 12 item 4: the grid check with the packaged default's reference (``[optimizer]
     grid_reference`` as packaged, the 2N plan) at a given tolerance (0.5 %, not the packaged one: see
     below), planned as the planner plans a stage (planner._plan_stage: N/2 cold, N from it, the check), on stage
@@ -134,12 +134,15 @@ def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_
     against 9.836 J; with Gauss–Newton until near, 1.7 %: 9.612 against 9.781 J; the cold N = 40 plan
     9.751 J against the planner's 9.929 J).  The check measures the
     grid's effect on the optimum the planner reports, not the distance to another optimum; docs/drive-and-grid.md,
-    *Where it stands*."""
+    *Where it stands*.  The case is the N plan's of the warm start at the N/2 plan's ω (WARM_WIDER off): with
+    the N plan from its N/2 plan one smoothing speed wider (drive_solve.WARM_WIDER, packaged) the N = 40 plan
+    ends at 9.708 J (9.903 J without), its change to 2N 0.037 %, the N/2 estimate 2.2 %: no case for this."""
     from kamambare.gait.drive_solve import prolonged_start
     from kamambare.gait.grid import exact_joule, fine_warm_start
     from kamambare.gait.planner import _plan_stage
     from kamambare.gait.stage import warm_started
 
+    monkeypatch.setattr(ds, "WARM_WIDER", False)
     tol = 0.005
     ctx, stage, start = _stage("I", 40, STAGE_I_GRID, grid_check=True, grid_tolerance=tol)
     res, _ = _plan_stage(ctx, stage, start)
@@ -401,16 +404,20 @@ def test_the_double_plan_benchmarks_tight_runs_reach_plan_doubles_iteration_cap(
 
 
 def test_a_support_stages_warm_drive_solve_starts_one_speed_wider(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """Outside prolonged_start a warm drive solve of a support stage (a load without second derivatives)
-    starts at 2ω, ω the smoothing speed its warm start was accepted at (WARM_WIDER; stage I of the
-    packaged default: at ω its N plan's secant blows up and the cold path runs); a swing's (a load with
-    ``weighted_hessian``) and the prolonged 2N plan's start at ω.  Off (the check's failure case): ω."""
+    """From a coarser grid's plan (from_coarser) and outside prolonged_start a warm drive solve of a
+    support stage (a load without second derivatives) starts at 2ω, ω the smoothing speed its warm start was accepted at, and asks the SQP for its held
+    rows to 1e-10 (WARM_WIDER, WARM_HELD_ROW_TOL; stage I of the packaged default: at ω its N plan's
+    secant blows up and the cold path runs); a swing's (a load with ``weighted_hessian``) and the
+    prolonged 2N plan's and any other warm start's at ω with the SQP's own test.  Off (the check's
+    failure case): ω."""
     import numpy as np
 
     calls: list[float] = []
+    tols: list[float | None] = []
 
     def fake_banded(problem, load, W0=None, **kw):  # type: ignore[no-untyped-def]
         calls.append(load.omega)
+        tols.append(kw.get("held_row_tol"))
         z = np.zeros((2, 1))
         return SimpleNamespace(converged=True, iterations=1, notes=["x"], energy=SimpleNamespace(joule_J=1.0),
                                w=z, current=z, dependent_current=None, theta=np.zeros((3, 1)),
@@ -427,13 +434,17 @@ def test_a_support_stages_warm_drive_solve_starts_one_speed_wider(monkeypatch) -
     assert ds.continuation_speeds(drive) == [0.00625, 0.003125, 0.0015625]
     support, swing = object(), SimpleNamespace(weighted_hessian=None)
 
-    def first(load, wider=True, inside=False) -> float:  # type: ignore[no-untyped-def]
+    def first(load, wider=True, inside=False, coarser=True) -> float:  # type: ignore[no-untyped-def]
         calls.clear()
+        tols.clear()
         monkeypatch.setattr(ds, "WARM_WIDER", wider)
-        with ds.prolonged_start() if inside else contextlib.nullcontext():
+        with ds.prolonged_start() if inside else contextlib.nullcontext(), \
+                ds.from_coarser() if coarser else contextlib.nullcontext():
             sol = ds.solve_with_drive(problem, load, drive, None, warm=(np.ones((2, 1)), 0.003125))
         assert sol.drive_info["warm_start"]
         return calls[0]
 
-    assert first(support) == 0.00625
-    assert first(swing) == first(support, inside=True) == first(support, wider=False) == 0.003125
+    assert first(support) == 0.00625 and tols[0] == ds.WARM_HELD_ROW_TOL == 1e-10
+    for load, wider, inside, coarser in ((swing, True, False, True), (support, True, True, True),
+                                         (support, False, False, True), (support, True, False, False)):
+        assert first(load, wider, inside, coarser) == 0.003125 and tols[0] is None, (load, wider, inside, coarser)

@@ -690,9 +690,10 @@ def test_a_refined_solve_that_misses_a_held_row_is_not_trusted(monkeypatch):
     """A QDLDL solve (refined, trusted by the round-off test) of the swing's exact active set (N = 300)
     that meets one held θ bound only to 5e-9 rad, short of it (measured on support stage I of the
     packaged default, warm at N = 200: 4.9e-9 rad, within the relative test's 1e-8 of the largest held
-    value): with HELD_ROW_TOL = 1e-10 (absolute; off by default, banded_sqp's text says why) not trusted,
-    solved again by SuperLU, whose point meets the bound to 1e-10.  With HELD_ROW_TOL = 0 (the relative
-    test alone, the check's failure case) the inexact point is accepted as the subproblem's solution."""
+    value): with held_row_tol = 1e-10 (absolute: what the drive's warm solves of a support stage ask,
+    drive_solve.WARM_HELD_ROW_TOL) not trusted, solved again by SuperLU, whose point meets the bound to
+    1e-10.  With 0 (HELD_ROW_TOL, the SQP's default: the relative test alone, the check's failure case)
+    the inexact point is accepted as the subproblem's solution."""
     from kamambare.optimise import banded_sqp
 
     sqp, data, active = first_subproblem(N=300)
@@ -715,10 +716,11 @@ def test_a_refined_solve_that_misses_a_held_row_is_not_trusted(monkeypatch):
     monkeypatch.setattr(banded_sqp, "KKT_LDL", True)
     got = {}
     for tol in (1e-10, 0.0):
-        monkeypatch.setattr(banded_sqp, "HELD_ROW_TOL", tol)
+        sqp.held_row_tol = tol
         sqp.kkt_held_inexact = sqp.kkt_ldl_rejected = 0
         out = sqp.kkt(data, (ag, ax), repair=True)
         assert out is not None and out[3] is None
         got[tol] = (abs(float(out[0][held]) - bound), sqp.kkt_held_inexact, sqp.kkt_ldl_rejected)
     assert got[1e-10][0] <= 1e-10 and got[1e-10][1:] == (1, 1), got
     assert got[0.0][0] == pytest.approx(5e-9, rel=1e-6) and got[0.0][1:] == (0, 0), got
+    assert banded_sqp.HELD_ROW_TOL == 0.0  # (the SQP's default: the relative test alone)
