@@ -19,6 +19,9 @@ the change from N, and the SQP's stop ("not planned" where it did not converge).
 (stage I): gauss_newton N 9.577392 J in 21.9 s CPU, 2N 317 iterations of 5.75 trial points in 86.1 s, 9.499580 J,
 −0.819 %; secant N 9.470357 J in 24.5 s, 2N 20 iterations of 3.15 in 4.4 s, 9.469932 J, −0.004 %.  (Gauss–
 Newton's 2N plan from the secant's N plan does not converge in 450 iterations, and its cold path fails.)
+With the N plan from its N/2 plan one smoothing speed wider (``drive_solve.WARM_WIDER``; against the code
+before in the same minutes, under load): secant N 9.467711 J in 13.5 s (was 9.470357 J in 17.4 s), 2N 16
+iterations of 1.94 in 1.7 s (was 20 of 3.15 in 2.9 s), 9.467836 J, +0.001 %.
 Usage:
 
     python benchmarks/bench_double_plan.py [--stage I] [--modes gauss_newton secant] [--tight] [--cap 1500]
