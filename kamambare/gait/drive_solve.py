@@ -122,8 +122,8 @@ _SECANT: ContextVar[bool | None] = ContextVar("kamambare_secant_from_start", def
 #: regularisation large), then the cold path (9.470573 J).  With both the warm path ends accepted,
 #: 118 iterations at 6.25e-3 and 21 at 3.125e-3: 9.467711 J (−2.8e-4), its smoothing error 0.460 %,
 #: without the cold path.  Measured on the whole ``kamambare plan --no-plots --no-replay`` (A/B
-#: against main in the same minutes, under load, user + system CPU, two pairs): 61.0 → 54.8 and
-#: 58.3 → 52.5 s, Σ stages 80.0 → 58.1 s; every other stage equal to every digit; the ideal example
+#: against main in the same minutes, under load, user + system CPU, three pairs): 61.0 → 54.8,
+#: 58.3 → 52.5 and 69.6 → 62.0 s, Σ stages 80.0 → 58.1 s; every other stage equal to every digit; the ideal example
 #: unchanged.  (At N = 40 on stage I's derived grid: 9.903 → 9.708 J.)  (The held-row test for every solve instead,
 #: the cold paths' too: stage I's N/2 plans change and the warm path ends at 9.473871 J, +3.7e-4,
 #: above main's: where these solves stop — the acceptable rule on a crawl — follows the KKT solves'
