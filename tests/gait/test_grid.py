@@ -113,8 +113,11 @@ def test_stage_with_start_walks_to_the_stage_and_names_an_unknown_one():
 @pytest.fixture(scope="module")
 def driven_swing_losses():
     """Swing II (l=2) of the default cycle under the RS-540 / 70103 drive: its moving Joule loss at
-    N = 100, 200, 400 with the drive's load at the intervals' midpoints (the default), and at N = 100,
-    200 with it sampled at t_j (load_point = "end", the model before)."""
+    N = 100, 200, 400 (cold plans) with the drive's load at the intervals' midpoints (the default), the
+    2N plan of the N = 200 plan as the packaged grid check plans it (``("double", 200)``:
+    :func:`kamambare.gait.grid.plan_double`, continued from the N plan), and at N = 100, 200 with the load
+    sampled at t_j (load_point = "end", the model before)."""
+    from kamambare.gait.grid import plan_double
     from kamambare.gait.planner import stage_with_start
     from kamambare.mechanics.drive import DriveParams
 
@@ -129,17 +132,27 @@ def driven_swing_losses():
             res, _ = stage.plan(ctx, start)
             assert res.converged, res.notes[-2:]
             out[point, N] = res.energy_balance["stage"]["joule_J"]
+            if point == "midpoint" and N == 200:
+                fine = plan_double(ctx, stage, start, res)
+                assert fine.converged, fine.notes[-2:]
+                out["double", 200] = fine.energy_balance["stage"]["joule_J"]
     return out
 
 
 def test_the_drive_swing_converges_in_the_grid(driven_swing_losses):
-    """At the midpoints the half estimate at N = 200 and the change to the 2N plan are both within the
-    1 % tolerance (measured 0.55 % and 0.83 %: here the half estimate does not bound the next change,
-    the drive's optimum is not monotone in N, but both are within it)."""
+    """At the midpoints the half estimate at N = 200 and the change to the 2N plan continued from the
+    N plan (the packaged check's) are both within the 1 % tolerance (measured 0.55 % and 0.66 %: here the
+    half estimate does not bound the next change, the drive's optimum is not monotone in N, but both are
+    within it).  The cold N = 400 plan lands on another optimum of the 2N problem (0.230923 J against the
+    continued plan's 0.231714 J, measured; before the swing's load had its closed form, with Hessians
+    3e-8 off, it landed at 0.23132 J): the spread of the drive's optima, 0.3 %, is not the grid's — the
+    reason the check follows the optimum the planner reports (tests/gait/test_double_grid.py)."""
     e = driven_swing_losses
     half = abs(e["midpoint", 200] - e["midpoint", 100]) / e["midpoint", 200]
-    double = abs(e["midpoint", 400] - e["midpoint", 200]) / e["midpoint", 400]
+    double = abs(e["double", 200] - e["midpoint", 200]) / e["double", 200]
     assert half < 0.01 and double < 0.01, (half, double)
+    # the cold 2N plan is a plan of the same problem: within the tolerance of the continued one's optimum
+    assert abs(e["midpoint", 400] - e["double", 200]) / e["double", 200] < 0.01
 
 
 def test_the_drive_sampled_at_t_j_does_not(driven_swing_losses):
