@@ -139,6 +139,24 @@ RELAXED_TOL = 1e-9
 #: repairs each, no change, and take PIQP's point; at N = 10⁴ every one of the 12 (192 repairs,
 #: 0 exact steps).
 HELD_ROUNDOFF = True
+#: Where positive, a refined KKT solve (QDLDL, or bordered on the last LU) is trusted only where it
+#: meets every held row of G and every held bound (currents [A], voltages [V], the cap, θ [rad]) to
+#: this, absolute — the feasibility tolerance of :meth:`BandedSQP._kkt_point` — else SuperLU afresh
+#: (not regularised); a solve's own value is :attr:`BandedSQP.held_row_tol` (``held_row_tol`` of
+#: :func:`solve_coupled_banded`).  The relative test alone (1e-8 of the largest held value) lets a held
+#: row be missed by far more, and HELD_ROUNDOFF then accepts the point: the step keeps the violation,
+#: which the ℓ1 merit's model (gd − ν viol) assumes it removes.  Stage I of the packaged default (the
+#: drive), its N = 200 plan warm from the N = 100 plan at ω = 6.25e-3 rad/s: QDLDL met a held θ bound to
+#: 4.9e-9 rad only (the secant blocks, up to 2.7e5, make the regularisation LDL_DELTA max|diag P| large)
+#: and the SQP stopped "line search failed" after 129 iterations; with 1e-10 it ends accepted — the
+#: drive asks it there (:data:`kamambare.gait.drive_solve.WARM_WIDER`).  0 by default (the relative test
+#: only: main's iterates) because for every solve it moves the drive's figures, which stop by the
+#: "acceptable" rule of a crawl and follow the solves' round-off: stage I's cold path ends at 9.474461 J
+#: instead of 9.470357 J (+4.3e-4; its N/2 plans' SQPs take 87/21 iterations instead of 88/20), with
+#: the wider warm start at 9.473871 J (+3.7e-4).  1e-9 gave the same as 1e-10; up to 50 more QDLDL
+#: refinement steps before SuperLU (tried) still missed the bound in 15–39 solves a plan.  The ideal
+#: example is unchanged with it for every solve (every number of results.json but timings).
+HELD_ROW_TOL = 0.0
 #: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
 #: taken at once: the update is deterministic, so it would go round the same cycle until the
 #: budget is spent and then take that very point (the same step, bit for bit).  Measured on
@@ -371,6 +389,8 @@ class BandedSQP:
         self.kkt_bordered = 0  # ... and solves bordered on the last one instead
         self.kkt_ldl = 0  # KKT solves by QDLDL on the stage's fixed pattern (trusted ones)
         self.kkt_ldl_rejected = 0  # ... refused or not at round-off after refinement (SuperLU then)
+        self.kkt_held_inexact = 0  # refined solves refused for a held row missed by > held_row_tol
+        self.held_row_tol = HELD_ROW_TOL  # [A, V, rad] (HELD_ROW_TOL; a caller's, solve_coupled_banded)
         self._ldl: QuasiDefiniteKKT | None = None
         self._ldl_free: QuasiDefiniteKKT | None = None  # (LDL_WITHOUT_G: the pattern without G's rows)
         self._ldl_with_g = False  # a row of G was held in this stage: the pattern with them from then on
@@ -987,6 +1007,10 @@ class BandedSQP:
             held = r[nz:]
             e_max = float(np.abs(np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]),
                                                  np.where(ax[ix] > 0, x_u[ix], x_l[ix])])).max()) if held.size else 0.0
+            tol_held = self.held_row_tol
+            if tol_held > 0 and held.size > neq and float(np.abs(held[neq:]).max()) > tol_held:
+                self.kkt_held_inexact += 1  # (a held bound or G row missed: not trusted, HELD_ROW_TOL)
+                return False
             return not (float(np.abs(r[:nz]).max()) > 1e-8 * (1.0 + float(np.abs(q).max()))
                         or (held.size and float(np.abs(held).max()) > 1e-8 * (1.0 + e_max)))
         d = sol[:nz]
@@ -1190,6 +1214,7 @@ class BandedSQP:
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
                 "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
+                "kkt_held_inexact": self.kkt_held_inexact,
                 "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
                 "far_piqp_points": self.far_piqp_points,
                 "held_roundoff": self.held_roundoff, "cycles": self.cycles,
@@ -1513,9 +1538,10 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                          tol: float = STEP_TOL, max_iterations: int = 60,
                          stage: BandedStage | None = None,
                          acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
-                         secant_from_start: bool = False) -> StageSolution:
+                         secant_from_start: bool = False, held_row_tol: float | None = None) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
-    ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`."""
+    ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`;
+    ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`)."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1525,6 +1551,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     W0 = np.asarray(W0, float)
     th, dth, _ = stage.trajectory(W0)
     sqp = BandedSQP(problem, load, stage)
+    if held_row_tol is not None:
+        sqp.held_row_tol = float(held_row_tol)
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)
