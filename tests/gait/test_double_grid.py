@@ -206,13 +206,7 @@ def test_within_the_prolonged_start_a_warm_solve_that_stops_goes_on_to_the_next_
                                w=np.full((2, 1), 7.0), current=z, dependent_current=None, theta=np.zeros((3, 1)),
                                dtheta=np.zeros((3, 1)), ddtheta=z)
 
-    monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
-    monkeypatch.setattr(ds, "smooth_drive_load",
-                        lambda load, drive, omega, *a, **k: SimpleNamespace(omega=omega, mechanical=lambda *x: 0.0))
-    monkeypatch.setattr(ds, "exact_model_currents", lambda *a: np.zeros((2, 1)))
-    monkeypatch.setattr(ds, "_joule", lambda *a: 1.0)
-    monkeypatch.setattr(ds, "at_load_point", lambda *a: object())
-    problem = SimpleNamespace(motor=None, step=1.0, name="S")
+    problem = _stub_drive_solve(monkeypatch, ds, fake_banded)
     ideal = SimpleNamespace(w=np.zeros((2, 1)), notes=[], energy=SimpleNamespace(joule_J=1.0), lipschitz_bound=0.0,
                             spectral_radius=0.0)
 
@@ -423,13 +417,7 @@ def test_a_support_stages_warm_drive_solve_starts_one_speed_wider(monkeypatch) -
                                w=z, current=z, dependent_current=None, theta=np.zeros((3, 1)),
                                dtheta=np.zeros((3, 1)), ddtheta=z)
 
-    monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
-    monkeypatch.setattr(ds, "smooth_drive_load",
-                        lambda load, drive, omega, *a, **k: SimpleNamespace(omega=omega, mechanical=lambda *x: 0.0))
-    monkeypatch.setattr(ds, "exact_model_currents", lambda *a: np.zeros((2, 1)))
-    monkeypatch.setattr(ds, "_joule", lambda *a: 1.0)
-    monkeypatch.setattr(ds, "at_load_point", lambda *a: object())
-    problem = SimpleNamespace(motor=None, step=1.0, name="S")
+    problem = _stub_drive_solve(monkeypatch, ds, fake_banded)
     drive = replace(DriveParams(), smoothing_speed_rad_s=0.0015625)
     assert ds.continuation_speeds(drive) == [0.00625, 0.003125, 0.0015625]
     support, swing = object(), SimpleNamespace(weighted_hessian=None)
@@ -448,3 +436,17 @@ def test_a_support_stages_warm_drive_solve_starts_one_speed_wider(monkeypatch) -
     for load, wider, inside, coarser in ((swing, True, False, True), (support, True, True, True),
                                          (support, False, False, True), (support, True, False, False)):
         assert first(load, wider, inside, coarser) == 0.003125 and tols[0] is None, (load, wider, inside, coarser)
+
+
+def _stub_drive_solve(monkeypatch, ds, fake_banded):  # type: ignore[no-untyped-def]
+    """drive_solve with its SQP replaced by ``fake_banded`` and the drive's model by stubs (what the
+    continuation tests watch is which smoothing speeds and options reach the SQP); the stage problem."""
+    import numpy as np
+
+    monkeypatch.setattr(ds, "solve_coupled_banded", fake_banded)
+    monkeypatch.setattr(ds, "smooth_drive_load",
+                        lambda load, drive, omega, *a, **k: SimpleNamespace(omega=omega, mechanical=lambda *x: 0.0))
+    monkeypatch.setattr(ds, "exact_model_currents", lambda *a: np.zeros((2, 1)))
+    monkeypatch.setattr(ds, "_joule", lambda *a: 1.0)
+    monkeypatch.setattr(ds, "at_load_point", lambda *a: object())
+    return SimpleNamespace(motor=None, step=1.0, name="S")

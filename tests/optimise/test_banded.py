@@ -543,12 +543,7 @@ def test_a_held_row_past_its_bound_by_round_off_is_the_updates_fixed_point(monke
     free bound passed by as much is still a violation: the repair holds it."""
     from kamambare.optimise import banded_sqp
 
-    sqp, data, active = first_subproblem(N=300)
-    out, active = repair_until_exact(sqp, data, active)
-    ag, ax = active[0], active[1].copy()
-    ax[sqp.x_fixed] = 0
-    ig, ix, e = _system(sqp, data, (ag, ax))
-    sol = sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True)
+    sqp, data, ig, ix, ag, ax, e, sol = _exact_point_of_a_repaired_set(N=300)
     x_l, x_u = data[6], data[7]
     held = ix[0]
     free = next(c for c in sqp._bound_cols if ax[c] == 0 and x_u[c] < 1e29 and c not in sqp.x_fixed)
@@ -696,12 +691,7 @@ def test_a_refined_solve_that_misses_a_held_row_is_not_trusted(monkeypatch):
     the inexact point is accepted as the subproblem's solution."""
     from kamambare.optimise import banded_sqp
 
-    sqp, data, active = first_subproblem(N=300)
-    _, active = repair_until_exact(sqp, data, active)
-    ag, ax = active[0], active[1].copy()
-    ax[sqp.x_fixed] = 0
-    ig, ix, e = _system(sqp, data, (ag, ax))
-    exact = sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True)
+    sqp, data, ig, ix, ag, ax, e, exact = _exact_point_of_a_repaired_set(N=300)
     x_l, x_u = data[6], data[7]
     held = ix[0]
     bound = x_u[held] if ax[held] > 0 else x_l[held]
@@ -724,3 +714,14 @@ def test_a_refined_solve_that_misses_a_held_row_is_not_trusted(monkeypatch):
     assert got[1e-10][0] <= 1e-10 and got[1e-10][1:] == (1, 1), got
     assert got[0.0][0] == pytest.approx(5e-9, rel=1e-6) and got[0.0][1:] == (0, 0), got
     assert banded_sqp.HELD_ROW_TOL == 0.0  # (the SQP's default: the relative test alone)
+
+
+def _exact_point_of_a_repaired_set(N: int):  # type: ignore[no-untyped-def]
+    """The first subproblem of the swing at N samples, its active set repaired until exact (the fixed
+    columns not counted as held), and that set's KKT solution: (sqp, data, ig, ix, ag, ax, e, sol)."""
+    sqp, data, active = first_subproblem(N=N)
+    _, active = repair_until_exact(sqp, data, active)
+    ag, ax = active[0], active[1].copy()
+    ax[sqp.x_fixed] = 0
+    ig, ix, e = _system(sqp, data, (ag, ax))
+    return sqp, data, ig, ix, ag, ax, e, sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True)
