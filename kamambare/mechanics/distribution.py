@@ -170,6 +170,20 @@ def locked_v(idx_v_joints, nv: int) -> np.ndarray:  # type: ignore[no-untyped-de
     return _LOCKED[key]
 
 
+def lstsq_factors(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A stack of least-squares problems A_k x = b_k (A (K, m, n)) factorised once: (U, σ⁺, Vᵀ) of
+    the thin SVDs, σ⁺ = 1/σ above ``numpy.linalg.lstsq``'s cut-off max(m, n) ε σ_max and 0 below, so
+    that :func:`lstsq_apply` gives lstsq's minimum-norm solution for every k at once."""
+    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    cut = np.finfo(float).eps * max(A.shape[1:]) * sv[:, :1]
+    return U, np.where(sv > cut, 1.0 / np.where(sv > cut, sv, 1.0), 0.0), Vt
+
+
+def lstsq_apply(U: np.ndarray, sinv: np.ndarray, Vt: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x (K, n) = V σ⁺ Uᵀ b_k for b (K, m), from :func:`lstsq_factors`."""
+    return np.einsum("kji,kj->ki", Vt, np.einsum("kij,ki->kj", U, b) * sinv)
+
+
 class _KKTInverse:
     """Solves with a stack of KKT matrices K = [H, Eᵀ; E, 0] (k, s, s), H = J_gᵀJ_g + εI positive
     definite (λ_min(H) ≥ ε), E (k, s − m6, m6) the rows below it: the pseudo-inverse with singular
@@ -340,7 +354,7 @@ class ThesisDistribution:
                     rhs = B[ks][:, self.act_v] - np.einsum("kc,kca->ka", lam_p, Ja[ks])
                 else:
                     rhs = FE[ks][:, :, 0:3].reshape(len(ks), 3 * g) - np.einsum("kc,kjc->kj", lam_p, XL)
-                z = -np.einsum("kji,kj->ki", Vg, np.einsum("kij,ki->kj", Ug, rhs) * sinv)
+                z = -lstsq_apply(Ug, sinv, Vg, rhs)
                 lam[ks] = lam_p + np.einsum("kcj,kj->kc", Z, z)
             else:
                 lam[ks] = lam_p
@@ -380,9 +394,7 @@ class ThesisDistribution:
                     for l in range(g):
                         XL[:, 3 * l:3 * l + 3, 6 * l:6 * l + 6] = XE[ks, l, 0:3]
                     G = -(XL @ Z)
-                Ug, sg, Vg = np.linalg.svd(G, full_matrices=False)
-                cut = np.finfo(float).eps * max(G.shape[1:]) * sg[:, :1]
-                sinv = np.where(sg > cut, 1.0 / np.where(sg > cut, sg, 1.0), 0.0)
+                Ug, sinv, Vg = lstsq_factors(G)
             groups.append((ks, U2[ks][:, :, :r], s2[ks][:, :r], Vk[:, :r], Z, Ug, sinv, Vg, XL))
         return {"U0": U, "s0": sv, "V0": Vt[:, :3 * g], "Y": Y, "Ja": Ja, "groups": groups}
 

@@ -335,11 +335,8 @@ class RneaLoad(FiniteDifferenceDerivatives):
 
     def _batch_states(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
         """θ, θ̇, θ̈ (N, n) in the batch model's joint order (checked as ``_configurations``)."""
-        th = _as_samples(theta, self.n, "theta")
-        dth = _as_samples(dtheta, self.n, "dtheta")
-        ddth = _as_samples(ddtheta, self.n, "ddtheta")
         out = []
-        for x in (th, dth, ddth):
+        for x in self._checked(theta, dtheta, ddtheta):
             y = np.empty_like(x)
             y[:, self._batch_q] = x
             out.append(y)
@@ -358,9 +355,7 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return len(self.joint_names)
 
     def _configurations(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
-        th = _as_samples(theta, self.n, "theta")
-        dth = _as_samples(dtheta, self.n, "dtheta")
-        ddth = _as_samples(ddtheta, self.n, "ddtheta")
+        th, dth, ddth = self._checked(theta, dtheta, ddtheta)
         N = th.shape[0]
         Q = np.tile(self.q_ref, (N, 1))
         V = np.zeros((N, self.model.nv))
@@ -434,6 +429,7 @@ class RneaLoad(FiniteDifferenceDerivatives):
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
 
     def _checked(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        """θ, θ̇, θ̈ as (N, n) float arrays, checked (InputError on a wrong shape or a non-finite entry)."""
         return (_as_samples(theta, self.n, "theta"), _as_samples(dtheta, self.n, "dtheta"),
                 _as_samples(ddtheta, self.n, "ddtheta"))
 

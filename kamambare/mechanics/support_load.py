@@ -92,7 +92,7 @@ import pinocchio as pin
 from ..errors import ClosureError, InputError, SingularityError
 from ..robot.model import JOINT_NAMES
 from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTrajectory
-from .distribution import e_dual_actions, e_wrenches, locked_v
+from .distribution import e_dual_actions, e_wrenches, locked_v, lstsq_apply, lstsq_factors
 from .dynamics import LoadSeries
 from .loads import DependentSeries, mirror_upper
 from .rnea_batch import _c3  # (a × b over the leading axis of length 3)
@@ -862,10 +862,7 @@ class SupportLoad:
         rhs = Ba.copy()
         rhs[:, 6:] -= tau_g
         At = J[:, :, act].transpose(0, 2, 1)  # (K, n_act, 6g)
-        U, sv, Vt = np.linalg.svd(At, full_matrices=False)
-        cut = np.finfo(float).eps * max(At.shape[1:]) * sv[:, :1]
-        sinv = np.where(sv > cut, 1.0 / np.where(sv > cut, sv, 1.0), 0.0)
-        lam = np.einsum("kji,kj->ki", Vt, np.einsum("kij,ki->kj", U, rhs) * sinv)
+        lam = lstsq_apply(*lstsq_factors(At), rhs)
         return tau, lam
 
     def _drift_at(self, Q: np.ndarray, J: np.ndarray, V: np.ndarray) -> np.ndarray:
