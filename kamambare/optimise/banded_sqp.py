@@ -250,6 +250,117 @@ LDL_WITHOUT_G_MIN_N = 1000
 BORDER_MAX = 16
 
 
+def stage_equalities(As: list, N: int) -> sp.csc_matrix:
+    """The stage's equalities block_diag(A_1 … A_n) with its columns in the SQP's order: global
+    column 3n j + 3b + k for joint b's local column 3j + k (sample j, component k of
+    [w, θ, θ̇]), the same matrix as ``sp.block_diag(As, format="csc")[:, perm]`` (tested) built
+    by one gather: within a joint the local columns keep their order, so each global column is one
+    joint's column, its rows shifted by the joint's row offset.  A joint's A not in canonical CSC
+    (sorted, no duplicates) takes scipy's assembly."""
+    n = len(As)
+    As = [A if sp.isspmatrix_csc(A) else sp.csc_matrix(A) for A in As]
+    if not all(A.has_canonical_format and A.shape[1] == 3 * N for A in As):
+        j = np.arange(N)
+        col = 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
+        old = np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :]
+        perm = np.empty(3 * n * N, int)
+        perm[col.reshape(-1)] = old.reshape(-1)
+        return sp.block_diag(As, format="csc")[:, perm].tocsc()
+    r_off = np.cumsum([0] + [A.shape[0] for A in As])
+    d_off = np.cumsum([0] + [A.indptr[-1] for A in As])
+    lens = np.stack([np.diff(A.indptr).reshape(N, 3) for A in As], axis=1).reshape(-1)  # (j, b, k)
+    starts = np.stack([A.indptr[:-1].reshape(N, 3) + d_off[b] for b, A in enumerate(As)], axis=1).reshape(-1)
+    indptr = np.concatenate([[0], np.cumsum(lens)])
+    src = np.repeat(starts - indptr[:-1], lens) + np.arange(int(indptr[-1]))
+    indices = np.concatenate([A.indices[:A.indptr[-1]].astype(np.int64) + r_off[b] for b, A in enumerate(As)])[src]
+    data = np.concatenate([A.data[:A.indptr[-1]] for A in As])[src]
+    idx = np.int32 if max(int(r_off[-1]), 3 * n * N, data.size) < 2 ** 31 - 1 else np.int64
+    M = sp.csc_matrix((data, indices.astype(idx), indptr.astype(idx)), shape=(int(r_off[-1]), 3 * n * N), copy=False)
+    M.has_sorted_indices = True
+    return M
+
+
+class _SQPPatterns:
+    """The index maps and fixed CSC patterns of :class:`BandedSQP` for N samples, n joints, m_cap
+    cap sign patterns (0: no cap) and AᵀA's pattern, shared by every stage of that structure in a
+    process (:func:`sqp_patterns`): read-only (the index maps' arrays are flagged so; the patterns'
+    own are not, PIQP and QDLDL take them as writeable, and nothing writes them)."""
+
+    def __init__(self, N: int, n: int, m_cap: int, AtA) -> None:  # type: ignore[no-untyped-def]
+        nz = 3 * n * N
+        # index maps: global column of (sample j, joint b, component k), sample-major so that the
+        # Hessian (and P + ρ AᵀA) is banded; row of (joint a, sample j), joint-major
+        j = np.arange(N)
+        self.col = (3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :])
+        self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
+        # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
+        cl = self.col.reshape(N, 3 * n)
+        self.J_rows = np.broadcast_to(self.row[:, :, None], (N, n, 3 * n)).reshape(-1)
+        self.J_cols = np.broadcast_to(cl[:, None, :], (N, n, 3 * n)).reshape(-1)
+        self.B_rows = np.broadcast_to(cl[:, :, None], (N, 3 * n, 3 * n)).reshape(-1)
+        self.B_cols = np.broadcast_to(cl[:, None, :], (N, 3 * n, 3 * n)).reshape(-1)
+        # their CSC forms, computed once (qp_data assembles every iteration's matrices from them)
+        self.J_pattern = CSCPattern(self.J_rows, self.J_cols, (n * N, nz))
+        self.B_pattern = CSCPattern(self.B_rows, self.B_cols, (nz, nz))
+        # P + ρ AᵀA (augmented): P's CSC entries, then AᵀA's (in its COO order: its CSC order)
+        a_cols = np.repeat(np.arange(nz), np.diff(AtA.indptr))
+        self.aug_pattern = CSCPattern(np.concatenate([self.B_pattern.row, AtA.indices]),
+                                      np.concatenate([self.B_pattern.col, a_cols]), (nz, nz))
+        # P's lower band in LAPACK's storage (reduced_pd): the flat position of each CSC entry of
+        # B's pattern on or below the diagonal
+        bp = self.B_pattern
+        self.B_low = bp.row >= bp.col
+        self.B_band_flat = (bp.row[self.B_low] - bp.col[self.B_low]) * nz + bp.col[self.B_low]
+        # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
+        dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
+        g_rows = [self.J_rows, n * N + self.J_rows, n * N + np.arange(n * N)]
+        g_cols = [self.J_cols, self.J_cols, dth_cols]
+        n_g = 2 * n * N
+        if m_cap:
+            rr = 2 * n * N + np.arange(m_cap)[:, None, None, None] * N + j[None, :, None, None]
+            g_rows.append(np.broadcast_to(rr, (m_cap, N, n, 3 * n)).reshape(-1))
+            g_cols.append(np.broadcast_to(cl[None, :, None, :], (m_cap, N, n, 3 * n)).reshape(-1))
+            n_g += m_cap * N
+        self.G_index = (np.concatenate(g_rows), np.concatenate(g_cols))
+        self.G_shape = (n_g, nz)
+        self.G_pattern = CSCPattern(*self.G_index, self.G_shape)
+        self.bound_cols = np.sort(self.col[:, :, 1].reshape(-1))  # the θ columns (the bounds' in QDLDL's pattern)
+        self.signs = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n)] for k in range(2 ** n)])
+        for a in (self.col, self.row, self.J_rows, self.J_cols, self.B_rows, self.B_cols, self.B_low,
+                  self.B_band_flat, *self.G_index, self.bound_cols, self.signs):
+            a.flags.writeable = False
+
+
+#: :class:`_SQPPatterns` kept in a process (:func:`sqp_patterns`): up to this many, each of at most
+#: SQP_PATTERNS_MAX_NZ variables (3nN; above, a stage's patterns are its own: the large-N swings).
+SQP_PATTERNS_CACHE = 8
+SQP_PATTERNS_MAX_NZ = 6000
+_sqp_patterns: dict[tuple, _SQPPatterns] = {}
+SQP_PATTERNS_STATS = {"built": 0, "reused": 0}
+
+
+def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: ignore[no-untyped-def]
+    """The :class:`_SQPPatterns` of this structure: kept in this process for equal (N, n, m_cap) and
+    AᵀA pattern (compared in full), else built (and kept while 3nN ≤ SQP_PATTERNS_MAX_NZ, the last
+    SQP_PATTERNS_CACHE of them).  The stages of one structure in a process share them: the plan's
+    mirrored swings, a stage solved again from another start, the drive model's continuation."""
+    if 3 * n * N > SQP_PATTERNS_MAX_NZ:
+        SQP_PATTERNS_STATS["built"] += 1
+        return _SQPPatterns(N, n, m_cap, AtA)
+    key = (int(N), int(n), int(m_cap), np.asarray(AtA.indptr, np.int64).tobytes(),
+           np.asarray(AtA.indices, np.int64).tobytes())
+    hit = _sqp_patterns.pop(key, None)
+    if hit is None:
+        hit = _SQPPatterns(N, n, m_cap, AtA)
+        SQP_PATTERNS_STATS["built"] += 1
+        while len(_sqp_patterns) >= SQP_PATTERNS_CACHE:
+            _sqp_patterns.pop(next(iter(_sqp_patterns)))
+    else:
+        SQP_PATTERNS_STATS["reused"] += 1
+    _sqp_patterns[key] = hit
+    return hit
+
+
 class BandedState:
     """Everything evaluated at one iterate: W, θ, θ̇ (N, n) variables; θ̈, τ, i, V (N, n).
     ``idep`` (N, m): the dependent motors' currents of a closed chain (in f), ``Jdep`` their
@@ -297,14 +408,8 @@ class BandedSQP:
         self.th_min = np.array([js.theta_min for js in problem.joints])
         self.th_max = np.array([js.theta_max for js in problem.joints])
         self.nz = 3 * n * N
-        # index maps: global column of (sample j, joint b, component k), sample-major so that the
-        # Hessian (and P + ρ AᵀA) is banded; row of (joint a, sample j), joint-major
-        j = np.arange(N)
-        self.col = (3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :])
-        old = (np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :])
-        perm = np.empty(self.nz, int)
-        perm[self.col.reshape(-1)] = old.reshape(-1)
-        self.Aeq = sp.block_diag([qp.A for qp in stage.qps], format="csc")[:, perm].tocsc()
+        # the equalities in the SQP's column order (sample-major: see _SQPPatterns), and AᵀA
+        self.Aeq = stage_equalities([qp.A for qp in stage.qps], N)
         self.beq = np.concatenate([qp.b for qp in stage.qps])
         self.AtA = (self.Aeq.T @ self.Aeq).tocsc()
         self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
@@ -317,40 +422,16 @@ class BandedSQP:
         self._Aeq_csr.sort_indices()
         self._csr_cache: tuple | None = None  # (G, G as CSR, P) of the subproblem being solved
         self._AAt_lu = None  # A Aᵀ's LU (kkt_error_held), at its first use
-        self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
-        # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
-        cl = self.col.reshape(N, 3 * n)
-        self.J_rows = np.broadcast_to(self.row[:, :, None], (N, n, 3 * n)).reshape(-1)
-        self.J_cols = np.broadcast_to(cl[:, None, :], (N, n, 3 * n)).reshape(-1)
-        self.B_rows = np.broadcast_to(cl[:, :, None], (N, 3 * n, 3 * n)).reshape(-1)
-        self.B_cols = np.broadcast_to(cl[:, None, :], (N, 3 * n, 3 * n)).reshape(-1)
-        # their CSC forms, computed once (qp_data assembles every iteration's matrices from them)
-        self.J_pattern = CSCPattern(self.J_rows, self.J_cols, (n * N, self.nz))
-        self.B_pattern = CSCPattern(self.B_rows, self.B_cols, (self.nz, self.nz))
-        # P + ρ AᵀA (augmented): P's CSC entries, then AᵀA's
         AtAc = self.AtA.tocoo()
         self._AtA_coo = (AtAc.row, AtAc.col, AtAc.data)
-        self.aug_pattern = CSCPattern(np.concatenate([self.B_pattern.row, AtAc.row]),
-                                      np.concatenate([self.B_pattern.col, AtAc.col]), (self.nz, self.nz))
-        # P's lower band in LAPACK's storage (reduced_pd): the flat position of each CSC entry of
-        # B's pattern on or below the diagonal
-        bp = self.B_pattern
-        self._B_low = bp.row >= bp.col
-        self._B_band_flat = (bp.row[self._B_low] - bp.col[self._B_low]) * self.nz + bp.col[self._B_low]
-        # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
-        dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
-        g_rows = [self.J_rows, n * N + self.J_rows, n * N + np.arange(n * N)]
-        g_cols = [self.J_cols, self.J_cols, dth_cols]
-        n_g = 2 * n * N
-        if problem.total_current_cap is not None:
-            m_cap = 2 ** n
-            rr = 2 * n * N + np.arange(m_cap)[:, None, None, None] * N + j[None, :, None, None]
-            g_rows.append(np.broadcast_to(rr, (m_cap, N, n, 3 * n)).reshape(-1))
-            g_cols.append(np.broadcast_to(cl[None, :, None, :], (m_cap, N, n, 3 * n)).reshape(-1))
-            n_g += m_cap * N
-        self.G_index = (np.concatenate(g_rows), np.concatenate(g_cols))
-        self.G_shape = (n_g, self.nz)
-        self.G_pattern = CSCPattern(*self.G_index, self.G_shape)
+        # the index maps and the CSC patterns of Jᵢ, P, P + ρ AᵀA and G: functions of N, n, the cap
+        # and AᵀA's pattern only, built once for a structure in a process (sqp_patterns)
+        pat = sqp_patterns(N, n, 2 ** n if problem.total_current_cap is not None else 0, self.AtA)
+        self.col, self.row = pat.col, pat.row
+        self.J_rows, self.J_cols, self.B_rows, self.B_cols = pat.J_rows, pat.J_cols, pat.B_rows, pat.B_cols
+        self.J_pattern, self.B_pattern, self.aug_pattern = pat.J_pattern, pat.B_pattern, pat.aug_pattern
+        self._B_low, self._B_band_flat = pat.B_low, pat.B_band_flat
+        self.G_index, self.G_shape, self.G_pattern = pat.G_index, pat.G_shape, pat.G_pattern
         # x = [θ (n), θ̇ (n), θ̈ (n)] = T z_loc, z_loc = [w_b, θ_b, θ̇_b]_b  (the load's Hessian basis)
         T = np.zeros((3 * n, 3 * n))
         for b in range(n):
@@ -359,8 +440,7 @@ class BandedSQP:
             T[2 * n + b, 3 * b] = self.rho_w
             T[2 * n + b, 3 * b + 2] = -self.beta
         self.T = T
-        n_ = n
-        self.patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)] for k in range(2 ** n_)])
+        self.patterns = pat.signs
         # θ columns an equality fixes (terminal sample, via-points): a window bound there is
         # implied by the equality (or contradicts it) and never held, or the KKT matrix is
         # singular where a target lies on its window's edge (the per-joint QPs' th_free)
@@ -396,7 +476,7 @@ class BandedSQP:
         self._ldl_with_g = False  # a row of G was held in this stage: the pattern with them from then on
         self._ldl_free_ok = False  # (LDL_WITHOUT_G applies: set by solve)
         # the columns with bounds in the QDLDL pattern: every θ entry
-        self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
+        self._bound_cols = pat.bound_cols
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
         self.kkt_refine_backward_stops = 0  # ... refinements stopped at a backward error of round-off
         self.far_piqp_points = 0  # long steps taken as PIQP's point, not repaired (FAR_STEP)
@@ -1207,6 +1287,14 @@ class BandedSQP:
         di = matvec(G, d)[:self.n * self.N]
         return max(float(np.abs(di).max()), float(np.abs(d[self._bound_cols]).max()))
 
+    def release(self) -> None:
+        """Hand the QDLDL solvers of this stage's KKT patterns to their patterns' next users
+        (:meth:`QuasiDefiniteKKT.release`: their AMD orderings and symbolic analyses); this object
+        factorises afresh if it solves again."""
+        for ldl in (self._ldl, self._ldl_free):
+            if ldl is not None:
+                ldl.release()
+
     def stats(self) -> dict:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
         return {"exact_steps": self.exact_steps,
@@ -1556,6 +1644,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)
+    sqp.release()
     sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy

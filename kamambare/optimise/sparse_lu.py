@@ -180,6 +180,90 @@ class CSCPattern:
                                                    and np.array_equal(M.indptr, self.indptr))))
 
 
+#: The KKT patterns of :class:`QuasiDefiniteKKT` kept in a process (:func:`kkt_structure`): up to this
+#: many, each of at most KKT_STRUCTURE_MAX_SIZE rows (above that a stage's pattern is built for it alone:
+#: the large-N swings, whose patterns are 10⁵ rows and more, keep their memory to themselves).
+KKT_STRUCTURE_CACHE = 8
+KKT_STRUCTURE_MAX_SIZE = 20000
+_kkt_structures: dict[bytes, _KKTStructure] = {}
+#: counters of :func:`kkt_structure` (built, reused) and of the QDLDL solvers (AMD + symbolic analysis
+#: done, reused from a released one), for the benchmarks and tests
+KKT_STRUCTURE_STATS = {"built": 0, "reused": 0, "solvers_built": 0, "solvers_reused": 0}
+
+
+class _KKTStructure:
+    """What a :class:`QuasiDefiniteKKT` pattern is, independent of the values: the CSC pattern of
+    the upper triangle, each block's entries' positions in its data, G's entries grouped by row,
+    and the QDLDL solvers released by the objects that used this pattern (:meth:`QuasiDefiniteKKT.release`:
+    each holds this pattern's AMD ordering and symbolic analysis, so the next object's first
+    factorisation is a numeric refactorisation, to the bit the one a new solver makes — tested).
+    Read-only once built (its arrays are flagged so)."""
+
+    def __init__(self, p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) -> None:  # type: ignore[no-untyped-def]
+        nz = A.shape[1]
+        self.nz, self.m_eq, self.m_g = nz, A.shape[0], int(m_g)
+        self.bound_cols = np.array(bound_cols, dtype=np.int64)
+        self.n_b = self.bound_cols.size
+        self.size = nz + self.m_eq + self.m_g + self.n_b
+        self.g_indptr, self.g_indices = np.array(g_indptr), np.array(g_indices)
+        self.bound_pos = np.full(nz, -1, dtype=np.int64)
+        self.bound_pos[self.bound_cols] = np.arange(self.n_b)
+        p_rows, p_cols = np.asarray(p_rows, np.int64), np.asarray(p_cols, np.int64)
+        p_up = p_rows <= p_cols
+        a_cols = np.repeat(np.arange(nz, dtype=np.int64), np.diff(A.indptr))  # A's CSC entries' columns
+        a_rows = np.asarray(A.indices, np.int64)
+        g_cols = np.repeat(np.arange(nz, dtype=np.int64), np.diff(self.g_indptr))  # G's column of each entry
+        g_rows = np.asarray(self.g_indices, np.int64)
+        self.g_row = g_rows
+        o_eq, o_g, o_b = nz, nz + self.m_eq, nz + self.m_eq + self.m_g
+        rows = [p_rows[p_up], a_cols, g_cols, self.bound_cols, np.arange(nz, self.size)]
+        cols = [p_cols[p_up], o_eq + a_rows, o_g + g_rows, o_b + np.arange(self.n_b), np.arange(nz, self.size)]
+        self.pattern = CSCPattern(np.concatenate(rows), np.concatenate(cols), (self.size, self.size))
+        if self.pattern.duplicates:
+            raise ValueError("P's or G's pattern lists an entry twice")
+        # each block's entries' positions in the CSC data (the pattern's order inverted): a
+        # factorisation scatters the new values into one matrix, kept, instead of re-assembling it
+        where = np.empty(self.pattern.size, np.int64)
+        where[self.pattern.order] = np.arange(self.pattern.size)
+        sizes = np.cumsum([0] + [r.size for r in rows])
+        self.at_p, self.at_a, self.at_g, self.at_b, self.at_diag = (where[a:b] for a, b in itertools.pairwise(sizes))
+        # P's upper entries as indices; G's entries grouped by row (an active set's change
+        # rewrites only its rows' entries: see :meth:`QuasiDefiniteKKT.factor`)
+        self.p_up_idx = np.flatnonzero(p_up)
+        self.g_by_row = np.argsort(g_rows, kind="stable")
+        self.g_row_ptr = np.concatenate([[0], np.cumsum(np.bincount(g_rows, minlength=self.m_g))])
+        for a in (self.bound_cols, self.g_indptr, self.g_indices, self.bound_pos, self.g_row, self.at_p, self.at_a,
+                  self.at_g, self.at_b, self.at_diag, self.p_up_idx, self.g_by_row, self.g_row_ptr):
+            a.flags.writeable = False
+        self.spare: list = []  # released QDLDL solvers of this pattern (their AMD and symbolic analysis)
+
+
+def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) -> _KKTStructure:  # type: ignore[no-untyped-def]
+    """The :class:`_KKTStructure` of these patterns: the one kept in this process for equal index
+    arrays (compared in full: the key is their bytes), else built (and kept while at most
+    KKT_STRUCTURE_MAX_SIZE rows, the last KKT_STRUCTURE_CACHE of them).  A stage's SQP builds its
+    pattern at its first subproblem; a stage of the same structure in the same process (the same N,
+    joints, equalities' and rows' patterns: the plan's mirrored swings, a stage solved again from
+    another start, the drive model's continuation) finds it here."""
+    size = A.shape[1] + A.shape[0] + int(m_g) + len(bound_cols)
+    if size > KKT_STRUCTURE_MAX_SIZE:
+        KKT_STRUCTURE_STATS["built"] += 1
+        return _KKTStructure(p_rows, p_cols, A, g_indptr, g_indices, m_g, bound_cols)
+    arrays = [np.asarray(a, np.int64) for a in (p_rows, p_cols, A.indptr, A.indices, g_indptr, g_indices, bound_cols)]
+    key = b"".join([np.array([A.shape[0], A.shape[1], int(m_g)] + [a.size for a in arrays], np.int64).tobytes()]
+                   + [a.tobytes() for a in arrays])
+    hit = _kkt_structures.pop(key, None)
+    if hit is None:
+        hit = _KKTStructure(p_rows, p_cols, A, g_indptr, g_indices, m_g, bound_cols)
+        KKT_STRUCTURE_STATS["built"] += 1
+        while len(_kkt_structures) >= KKT_STRUCTURE_CACHE:
+            _kkt_structures.pop(next(iter(_kkt_structures)))
+    else:
+        KKT_STRUCTURE_STATS["reused"] += 1
+    _kkt_structures[key] = hit  # (most recently used last)
+    return hit
+
+
 class QuasiDefiniteKKT:
     """Every active set's KKT matrix of one QP pattern in ONE fixed sparsity pattern, factorised
     by QDLDL (LDLᵀ without pivoting, its AMD ordering and symbolic analysis done once: later
@@ -199,47 +283,28 @@ class QuasiDefiniteKKT:
     ``p_rows, p_cols`` (the CSC coordinates of P's pattern, its data in that order), ``A``
     (CSC), ``g_indptr, g_indices`` (G's CSC pattern).  Measured on the swing at N = 100
     (1618 × 1618 KKT): SuperLU (COLAMD) 2.3 ms a factorisation, QDLDL's numeric refactorisation
-    of this pattern (2500 × 2500) ≈ 0.2 ms; at N = 1000 28 ms against ≈ 2 ms."""
+    of this pattern (2500 × 2500) ≈ 0.2 ms; at N = 1000 28 ms against ≈ 2 ms.
+
+    The pattern's part (:class:`_KKTStructure`) is shared by the objects of equal patterns in a
+    process (:func:`kkt_structure`), and so is, once an object releases it (:meth:`release`), its
+    QDLDL solver: the AMD ordering and symbolic analysis (≈ 2.5 ms of the swing's ≈ 0.2 ms
+    refactorisations at N = 100) are done once a pattern, not once a solve."""
 
     def __init__(self, p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols, delta: float) -> None:  # type: ignore[no-untyped-def]
-        nz = A.shape[1]
-        self.nz, self.m_eq, self.m_g = nz, A.shape[0], int(m_g)
-        self.bound_cols = np.asarray(bound_cols, dtype=np.int64)
-        self.n_b = self.bound_cols.size
-        self.size = nz + self.m_eq + self.m_g + self.n_b
-        self.delta = float(delta)
+        if A.format != "csc":
+            A = A.tocsc()
+        st = self.structure = kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g, bound_cols)
+        self.nz, self.m_eq, self.m_g, self.n_b, self.size = st.nz, st.m_eq, st.m_g, st.n_b, st.size
+        self.bound_cols, self.bound_pos = st.bound_cols, st.bound_pos
         self.g_indptr, self.g_indices = g_indptr, g_indices
-        self.bound_pos = np.full(nz, -1, dtype=np.int64)
-        self.bound_pos[self.bound_cols] = np.arange(self.n_b)
-        p_rows, p_cols = np.asarray(p_rows, np.int64), np.asarray(p_cols, np.int64)
-        self._p_up = p_rows <= p_cols
-        Ac = A.tocoo()
-        g_cols = np.repeat(np.arange(nz, dtype=np.int64), np.diff(g_indptr))  # G's column of each entry
-        g_rows = np.asarray(g_indices, np.int64)
-        self._g_row = g_rows
-        o_eq, o_g, o_b = nz, nz + self.m_eq, nz + self.m_eq + self.m_g
-        rows = [p_rows[self._p_up], Ac.col, g_cols, self.bound_cols, np.arange(nz, self.size)]
-        cols = [p_cols[self._p_up], o_eq + Ac.row, o_g + g_rows, o_b + np.arange(self.n_b), np.arange(nz, self.size)]
-        self.pattern = CSCPattern(np.concatenate(rows), np.concatenate(cols), (self.size, self.size))
-        if self.pattern.duplicates:
-            raise ValueError("P's or G's pattern lists an entry twice")
-        # each block's entries' positions in the CSC data (the pattern's order inverted): a
-        # factorisation scatters the new values into one matrix, kept, instead of re-assembling it
-        where = np.empty(self.pattern.size, np.int64)
-        where[self.pattern.order] = np.arange(self.pattern.size)
-        sizes = np.cumsum([0] + [r.size for r in rows])
-        self._at_p, at_a, self._at_g, self._at_b, self._at_diag = (where[a:b] for a, b in itertools.pairwise(sizes))
-        data = np.zeros(self.pattern.size)
-        data[at_a] = Ac.data
-        self._K = self.pattern.matrix(data)
-        self._diag = np.full(self.size - nz, -self.delta)
+        self.pattern = st.pattern
+        self.delta = float(delta)
+        data = np.zeros(st.pattern.size)
+        data[st.at_a] = A.data  # (A's CSC order: at_a's)
+        self._K = st.pattern.matrix(data)
+        self._diag = np.full(self.size - self.nz, -self.delta)
         self._solver = None
         self.factorisations = 0
-        # P's upper entries as indices; G's entries grouped by row (an active set's change
-        # rewrites only its rows' entries: see :meth:`factor`)
-        self._p_up_idx = np.flatnonzero(self._p_up)
-        self._g_by_row = np.argsort(g_rows, kind="stable")
-        self._g_row_ptr = np.concatenate([[0], np.cumsum(np.bincount(g_rows, minlength=self.m_g))])
         self._last: tuple | None = None  # (P's data, G's data, G's active mask) of the matrix held
 
     def matches(self, g_indptr, g_indices) -> bool:  # type: ignore[no-untyped-def]
@@ -257,28 +322,33 @@ class QuasiDefiniteKKT:
         in numpy's scatter against ≈ 41 ms of QDLDL's own)."""
         import qdldl
 
+        st = self.structure
         K, data, o_b = self._K, self._K.data, self.m_eq + self.m_g
         last = self._last
         if last is None or last[0] is not p_data:
-            data[self._at_p] = p_data[self._p_up_idx]
+            data[st.at_p] = p_data[st.p_up_idx]
         if last is None or last[1] is not g_data:
-            data[self._at_g] = np.where(active_g[self._g_row], g_data, 0.0)
+            data[st.at_g] = np.where(active_g[st.g_row], g_data, 0.0)
         else:  # the same G (a repair of the same subproblem): only the rows whose activity changed
             rows = np.flatnonzero(active_g != last[2])
             if rows.size:
-                lens = self._g_row_ptr[rows + 1] - self._g_row_ptr[rows]
-                at = np.repeat(self._g_row_ptr[rows] - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
-                ent = self._g_by_row[at]
-                data[self._at_g[ent]] = np.where(active_g[self._g_row[ent]], g_data[ent], 0.0)
+                lens = st.g_row_ptr[rows + 1] - st.g_row_ptr[rows]
+                at = np.repeat(st.g_row_ptr[rows] - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
+                ent = st.g_by_row[at]
+                data[st.at_g[ent]] = np.where(active_g[st.g_row[ent]], g_data[ent], 0.0)
         self._last = (p_data, g_data, active_g.copy())
-        data[self._at_b] = active_b
+        data[st.at_b] = active_b
         diag = self._diag
         diag[self.m_eq:o_b] = np.where(active_g, -self.delta, -1.0)
         diag[o_b:] = np.where(active_b, -self.delta, -1.0)
-        data[self._at_diag] = diag
+        data[st.at_diag] = diag
         try:
+            if self._solver is None and st.spare:  # a released solver of this pattern: numeric only
+                self._solver = st.spare.pop()
+                KKT_STRUCTURE_STATS["solvers_reused"] += 1
             if self._solver is None:
                 self._solver = qdldl.Solver(K, upper=True)
+                KKT_STRUCTURE_STATS["solvers_built"] += 1
             else:
                 self._solver.update(K, upper=True)
         except (ValueError, RuntimeError):
@@ -290,3 +360,11 @@ class QuasiDefiniteKKT:
 
     def solve(self, rhs):  # type: ignore[no-untyped-def]
         return self._solver.solve(rhs)
+
+    def release(self) -> None:
+        """Hand this object's QDLDL solver to its pattern (:class:`_KKTStructure`) for the next
+        object of that pattern; this one factorises afresh if used again."""
+        if self._solver is not None and self.size <= KKT_STRUCTURE_MAX_SIZE and len(self.structure.spare) < 2:
+            self.structure.spare.append(self._solver)
+        self._solver = None
+        self._last = None

@@ -111,3 +111,140 @@ def test_sqp_matrices_equal_the_straightforward_assembly(cap) -> None:  # type: 
     ig, ix = cases[1]
     other = np.setdiff1d(np.arange(G.shape[0]), ig)[0]
     assert not _same(sqp.kkt_matrix(P, Gr, ig, ix), sqp.kkt_matrix_coo(P, Gr, np.sort(np.r_[ig[1:], other]), ix))
+
+
+def _block_diag_permuted(As, N: int):  # type: ignore[no-untyped-def]
+    """The stage's equalities as BandedSQP assembled them before stage_equalities: scipy's
+    block_diag, its columns permuted to the sample-major order (the reference)."""
+    n = len(As)
+    j = np.arange(N)
+    col = 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
+    old = np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :]
+    perm = np.empty(3 * n * N, int)
+    perm[col.reshape(-1)] = old.reshape(-1)
+    return sp.block_diag(As, format="csc")[:, perm].tocsc()
+
+
+@pytest.mark.parametrize("N", [7, 40])
+def test_stage_equalities_equal_scipys_permuted_block_diag_and_a_wrong_order_differs(N) -> None:  # type: ignore[no-untyped-def]
+    """stage_equalities (one gather) gives the permuted block_diag's CSC arrays exactly (indptr,
+    indices, data) on the swing's three joints (a via-point on q2: the joints' A differ in rows);
+    the joints in another order give another matrix, and a joint's A with unsorted indices takes
+    scipy's assembly (the same matrix)."""
+    from kamambare.optimise.banded_sqp import stage_equalities
+
+    st = build_banded_stage(swing_problem(J_m=5e-6, N=N))
+    As = [qp.A for qp in st.qps]
+    ref = _block_diag_permuted(As, N)
+    M = stage_equalities(As, N)
+    assert M.shape == ref.shape and M.has_sorted_indices
+    for a in ("indptr", "indices", "data"):
+        assert np.array_equal(getattr(M, a), getattr(ref, a)), a
+    swapped = stage_equalities([As[1], As[0], As[2]], N)
+    assert swapped.shape == ref.shape and not _same(swapped, ref)
+    A0 = As[0].copy()
+    for c in range(A0.shape[1]):  # each column's entries reversed: not canonical
+        s, e = A0.indptr[c], A0.indptr[c + 1]
+        A0.indices[s:e], A0.data[s:e] = A0.indices[s:e][::-1].copy(), A0.data[s:e][::-1].copy()
+    A0.has_sorted_indices = False
+    assert _same(stage_equalities([A0, As[1], As[2]], N), ref)
+
+
+def test_sqp_patterns_are_shared_by_stages_of_one_structure_and_equal_a_fresh_build(monkeypatch) -> None:
+    """Two BandedSQPs of stages of one structure (the same N, joints, AᵀA pattern; other targets
+    and motor) share one _SQPPatterns object; its arrays equal a build with the cache emptied, and
+    its index maps are read-only; a stage with a cap or another N gets its own."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.robot.params import MotorParams
+
+    load = SwingLoad(2)
+    p1 = swing_problem(J_m=5e-6, N=30)
+    p2 = swing_problem(J_m=1e-3, N=30, name="II (l=4)")
+    assert p2.motor != MotorParams(J_m=5e-6)
+    s1 = BandedSQP(p1, load, build_banded_stage(p1))
+    s2 = BandedSQP(p2, load, build_banded_stage(p2))
+    assert s1.B_pattern is s2.B_pattern and s1.G_pattern is s2.G_pattern and s1.col is s2.col
+    assert not s1.col.flags.writeable and not s1.J_rows.flags.writeable
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    s3 = BandedSQP(p1, load, build_banded_stage(p1))
+    assert s3.B_pattern is not s1.B_pattern
+    for a in ("col", "row", "J_rows", "J_cols", "B_rows", "B_cols", "_B_low", "_B_band_flat", "_bound_cols", "patterns"):
+        assert np.array_equal(getattr(s3, a), getattr(s1, a)), a
+    for name in ("J_pattern", "B_pattern", "aug_pattern", "G_pattern"):
+        a, b = getattr(s1, name), getattr(s3, name)
+        for f in ("order", "starts", "row", "col", "indices", "indptr"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (name, f)
+    assert all(np.array_equal(x, y) for x, y in zip(s1.G_index, s3.G_index))
+    capped = swing_problem(J_m=5e-6, N=30, cap=4.0)
+    other_n = swing_problem(J_m=5e-6, N=32)
+    for p in (capped, other_n):
+        assert BandedSQP(p, load, build_banded_stage(p)).G_pattern is not s3.G_pattern
+
+
+def test_a_released_qdldl_solver_refactorises_to_the_bit_of_a_new_one(monkeypatch) -> None:
+    """QuasiDefiniteKKT objects of one pattern share its structure (kkt_structure), and the second
+    takes the first's released QDLDL solver (its AMD ordering and symbolic analysis) for a numeric
+    refactorisation: for other values (another δ, P, G and active set) its matrix and its solves
+    equal, to the bit, those of an object built with the cache emptied (a new solver); the solver
+    reused without its update would solve the first object's system (the check fails then)."""
+    from kamambare.optimise import sparse_lu
+    from kamambare.optimise.sparse_lu import KKT_STRUCTURE_STATS, QuasiDefiniteKKT
+    from optimiser_swing import first_subproblem
+
+    sqp, data, _ = first_subproblem(N=40)
+    P, G = data[0], data[3]
+
+    def make(delta):  # type: ignore[no-untyped-def]
+        return QuasiDefiniteKKT(sqp.B_pattern.row, sqp.B_pattern.col, sqp.Aeq, G.indptr.copy(), G.indices.copy(),
+                                G.shape[0], sqp._bound_cols, delta)
+
+    rng = np.random.default_rng(11)
+    m_g, n_b = G.shape[0], sqp._bound_cols.size
+    a = make(1e-9)
+    ag, ab = np.zeros(m_g, bool), np.zeros(n_b, bool)
+    ab[rng.choice(n_b, 6, replace=False)] = True
+    assert a.factor(P.data, G.data, ag, ab)
+    a.release()
+    assert a._solver is None and len(a.structure.spare) == 1
+    before = dict(KKT_STRUCTURE_STATS)
+    b = make(2e-9)
+    assert b.structure is a.structure and KKT_STRUCTURE_STATS["reused"] == before["reused"] + 1
+    ag2, ab2 = ag.copy(), np.zeros(n_b, bool)
+    ag2[rng.choice(m_g, 4, replace=False)] = True
+    ab2[rng.choice(n_b, 5, replace=False)] = True
+    p2, g2 = 1.3 * P.data, 0.7 * G.data
+    assert b.factor(p2, g2, ag2, ab2) and KKT_STRUCTURE_STATS["solvers_reused"] == before["solvers_reused"] + 1
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    c = make(2e-9)
+    assert c.structure is not a.structure
+    assert c.factor(p2, g2, ag2, ab2) and KKT_STRUCTURE_STATS["solvers_built"] == before["solvers_built"] + 1
+    assert np.array_equal(b._K.data, c._K.data)
+    rhs = rng.standard_normal(b.size)
+    assert np.array_equal(b.solve(rhs), c.solve(rhs))
+    # the reused solver without its numeric refactorisation: the first object's factors, visibly off
+    stale = make(1e-9)
+    assert stale.factor(P.data, G.data, ag, ab)
+    assert not np.allclose(stale.solve(rhs), c.solve(rhs), rtol=1e-6)
+
+
+def test_the_swing_with_the_shared_patterns_is_the_swing_built_afresh(monkeypatch) -> None:
+    """The swing's SQP (N = 100, J_m = 5e-6) solved twice in a row (the second on the first's
+    patterns and QDLDL solver) and with every cache emptied: the same controls W to the bit, the
+    same iterations and counters; the second solve reused the patterns and the solver."""
+    from kamambare.optimise import banded_sqp, sparse_lu
+    from kamambare.optimise.banded_sqp import SQP_PATTERNS_STATS, solve_coupled_banded
+    from kamambare.optimise.sparse_lu import KKT_STRUCTURE_STATS
+
+    p, load = swing_problem(J_m=5e-6, N=100), SwingLoad(2)
+    solve_coupled_banded(p, load)
+    before = (dict(SQP_PATTERNS_STATS), dict(KKT_STRUCTURE_STATS))
+    warm = solve_coupled_banded(p, load)
+    assert SQP_PATTERNS_STATS["reused"] == before[0]["reused"] + 1
+    assert KKT_STRUCTURE_STATS["solvers_reused"] == before[1]["solvers_reused"] + 1
+    assert KKT_STRUCTURE_STATS["solvers_built"] == before[1]["solvers_built"]
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    cold = solve_coupled_banded(p, load)
+    assert warm.converged and cold.converged
+    assert np.array_equal(warm.w, cold.w) and warm.energy.joule_J == cold.energy.joule_J
+    assert warm.fixed_point_info["sqp_stats"] == cold.fixed_point_info["sqp_stats"]
