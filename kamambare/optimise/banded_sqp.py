@@ -585,12 +585,12 @@ class BandedSQP:
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
         q = 2.0 * rmatvec(Ji, ivec if self._omega is None else self._wt(s.i).T.reshape(-1))
-        Imax = np.repeat(self.Imax, N)
+        Imax, (thc, th_lo, th_hi), kb = self._qp_consts()
         h_l = [-Imax - ivec, -self.Vmax - Vvec]
         h_u = [Imax - ivec, self.Vmax - Vvec]
         # G = [Jᵢ; R_a Jᵢ + (K_b/r) E_θ̇; the cap's rows], one COO of a fixed pattern (explicit
         # zeros kept), so that every subproblem of the stage has the same sparsity: PIQP updates
-        data = [Jl.reshape(-1), self.Ra * Jl.reshape(-1), np.full(n * N, self.Kb_r)]
+        data = [Jl.reshape(-1), self.Ra * Jl.reshape(-1), kb]
         if self.cap is not None:
             Pm = self.patterns
             m = Pm.shape[0]
@@ -610,33 +610,50 @@ class BandedSQP:
             h_u.append(np.full(self.paths.size, INF))
         x_l = np.full(self.nz, -INF)
         x_u = np.full(self.nz, INF)
-        thc = self.col[:, :, 1].T.reshape(-1)
         TH = s.TH.T.reshape(-1)
-        x_l[thc] = np.repeat(self.th_min, N) - TH
-        x_u[thc] = np.repeat(self.th_max, N) - TH
+        x_l[thc] = th_lo - TH
+        x_u[thc] = th_hi - TH
         z_now = self.z_of(s)
         beq = self.beq - matvec(self.Aeq, z_now)
         return P, q, beq, G, np.concatenate(h_l), np.concatenate(h_u), x_l, x_u
+
+    def _qp_consts(self):  # type: ignore[no-untyped-def]
+        """qp_data's arrays that are the stage's, not the iterate's (built at its first call): I_max
+        per row (joint-major), the θ columns with their window bounds, and K_b/r per voltage row."""
+        c = self.__dict__.get("_qp_consts_kept")
+        if c is None:
+            N = self.N
+            c = self._qp_consts_kept = (np.repeat(self.Imax, N),
+                                        (self.col[:, :, 1].T.reshape(-1), np.repeat(self.th_min, N),
+                                         np.repeat(self.th_max, N)),
+                                        np.full(self.n * N, self.Kb_r))
+        return c
 
     def reduced_pd(self, P) -> bool:  # type: ignore[no-untyped-def]
         """Is P positive definite on the equalities' null space?  Tested as the dense SQP does,
         by Cholesky factors of P + f ρ₀ AᵀA over a ladder of f (banded, O(N): LAPACK pbtrf);
         some f works iff the answer is yes (Finsler), and the rung that worked last is tried first.
         The lower bands of P and of AᵀA are gathered once per call (AᵀA once per stage): a rung
-        is one axpy and one banded Cholesky factorisation."""
-        from scipy.linalg import cholesky_banded
+        is one axpy into a buffer and one banded Cholesky factorisation (LAPACK's dpbtrf called
+        directly, factorising the buffer in place: the factorisation ``cholesky_banded`` made, without
+        its argument checks and copy — the same rungs pass and fail, tested)."""
+        from scipy.linalg.lapack import dpbtrf
 
         scale = float(np.abs(P.diagonal()).max()) or 1.0
-        rho0 = scale / (float(np.abs(self.AtA.diagonal()).max()) or 1.0)
-        ab_P = self._lower_band(P)
         if self._ab_AtA is None:
             self._ab_AtA = self._lower_band(self.AtA)
+            self._AtA_diag_max = float(np.abs(self.AtA.diagonal()).max()) or 1.0
+        rho0 = scale / self._AtA_diag_max
+        ab_P = self._lower_band(P)
+        buf = np.empty_like(ab_P, order="F")
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
         for f in LADDER[start:] + LADDER[:start][::-1]:
-            ab = ab_P + (f * rho0) * self._ab_AtA if f else ab_P
-            try:
-                cholesky_banded(ab, lower=True, check_finite=False)
-            except np.linalg.LinAlgError:
+            if f:
+                np.multiply(self._ab_AtA, f * rho0, out=buf)
+                buf += ab_P  # (the sum ab_P + (f ρ₀) ab_AtA of before: the same floats)
+            else:
+                buf[...] = ab_P
+            if dpbtrf(buf, lower=1, overwrite_ab=1)[1] != 0:  # (info > 0: not positive definite)
                 continue
             self._rho_last = f
             self._rho_used = f * rho0
@@ -798,16 +815,15 @@ class BandedSQP:
             return None
         nz, neq = self.nz, self.Aeq.shape[0]
         o_g, o_b = nz + neq, nz + neq + ldl.m_g
-        at_g, at_b = o_g + ig, o_b + pos_x
+        # the compressed unknowns' places in QDLDL's: [d; λ_eq] first, then the held rows of G and bounds
+        at = np.concatenate([self._arange(o_g), o_g + ig, o_b + pos_x])
+        size = ldl.size
 
         def op(rhs: np.ndarray) -> np.ndarray | None:
-            full = np.zeros(ldl.size)
-            full[:o_g] = rhs[:o_g]
-            full[at_g] = rhs[o_g:o_g + ig.size]
-            full[at_b] = rhs[o_g + ig.size:]
-            y = ldl.solve(full)
-            out = np.concatenate([y[:o_g], y[at_g], y[at_b]])
-            return out if np.all(np.isfinite(out)) else None
+            full = np.zeros(size)
+            full[at] = rhs
+            out = ldl.solve(full)[at]
+            return out if np.isfinite(out).all() else None
 
         self._kkt_op = op
         self._kkt_kind = "ldl"
@@ -1286,6 +1302,14 @@ class BandedSQP:
         G = data[3]
         di = matvec(G, d)[:self.n * self.N]
         return max(float(np.abs(di).max()), float(np.abs(d[self._bound_cols]).max()))
+
+    def _arange(self, k: int) -> np.ndarray:
+        """np.arange(k), kept (read-only) for the last k asked (the KKT solves' index maps)."""
+        a = self.__dict__.get("_arange_kept")
+        if a is None or a.size != k:
+            a = self._arange_kept = np.arange(k)
+            a.flags.writeable = False
+        return a
 
     def release(self) -> None:
         """Hand the QDLDL solvers of this stage's KKT patterns to their patterns' next users

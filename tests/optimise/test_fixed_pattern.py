@@ -248,3 +248,42 @@ def test_the_swing_with_the_shared_patterns_is_the_swing_built_afresh(monkeypatc
     assert warm.converged and cold.converged
     assert np.array_equal(warm.w, cold.w) and warm.energy.joule_J == cold.energy.joule_J
     assert warm.fixed_point_info["sqp_stats"] == cold.fixed_point_info["sqp_stats"]
+
+
+def test_reduced_pd_takes_the_rungs_cholesky_banded_takes(monkeypatch) -> None:
+    """BandedSQP.reduced_pd (LAPACK's dpbtrf in place on a buffer) against the ladder by scipy's
+    cholesky_banded on ab_P + f ρ₀ ab_AᵀA (its form before): the same answer and rung for the
+    swing's first P (not positive definite on the null space: every rung fails), for P + c I
+    (definite: a low rung) and for the later Hessians' rung walk (from the last rung found)."""
+    from scipy.linalg import cholesky_banded
+
+    from kamambare.optimise import banded_sqp
+    from optimiser_swing import first_subproblem
+
+    def reference(sqp, P, last):  # type: ignore[no-untyped-def]
+        rho0 = (float(np.abs(P.diagonal()).max()) or 1.0) / (float(np.abs(sqp.AtA.diagonal()).max()) or 1.0)
+        ab_P, ab_A = sqp._lower_band(P), sqp._lower_band(sqp.AtA)
+        start = banded_sqp.LADDER.index(last) if last in banded_sqp.LADDER else 0
+        for f in banded_sqp.LADDER[start:] + banded_sqp.LADDER[:start][::-1]:
+            try:
+                cholesky_banded(ab_P + (f * rho0) * ab_A if f else ab_P, lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                continue
+            return True, f, f * rho0
+        return False, last, None
+
+    sqp, data, _ = first_subproblem(N=60)
+    P = data[0]
+    shifts = [0.0, 1e-3, 1.0, 1e3, -1e3]
+    answers = set()
+    for c in shifts:
+        Pc = (P + c * sp.identity(P.shape[0], format="csc")).tocsc() if c else P
+        for last in (0.0, 1e4):
+            sqp._rho_last, sqp._rho_used = last, None
+            want = reference(sqp, Pc, last)
+            got = sqp.reduced_pd(Pc)
+            assert got == want[0] and sqp._rho_last == want[1], (c, last)
+            if got:
+                assert sqp._rho_used == want[2]
+            answers.add((got, sqp._rho_last))
+    assert len(answers) >= 3  # (definite and not, at different rungs: the check can tell them apart)
