@@ -306,11 +306,11 @@ class _SQPPatterns:
         a_cols = np.repeat(np.arange(nz), np.diff(AtA.indptr))
         self.aug_pattern = CSCPattern(np.concatenate([self.B_pattern.row, AtA.indices]),
                                       np.concatenate([self.B_pattern.col, a_cols]), (nz, nz))
-        # P's lower band in LAPACK's storage (reduced_pd): the flat position of each CSC entry of
-        # B's pattern on or below the diagonal
+        # P's lower band in LAPACK's storage (reduced_pd; bandwidth 6n, Fortran order): the flat
+        # position of each CSC entry of B's pattern on or below the diagonal
         bp = self.B_pattern
         self.B_low = bp.row >= bp.col
-        self.B_band_flat = (bp.row[self.B_low] - bp.col[self.B_low]) * nz + bp.col[self.B_low]
+        self.B_band_flat = bp.col[self.B_low] * (6 * n + 1) + (bp.row[self.B_low] - bp.col[self.B_low])  # (Fortran order)
         # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
         dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
         g_rows = [self.J_rows, n * N + self.J_rows, n * N + np.arange(n * N)]
@@ -639,12 +639,12 @@ class BandedSQP:
         its argument checks and copy — the same rungs pass and fail, tested)."""
         from scipy.linalg.lapack import dpbtrf
 
-        scale = float(np.abs(P.diagonal()).max()) or 1.0
+        ab_P = self._lower_band(P)
+        scale = float(np.abs(ab_P[0]).max()) or 1.0  # (the band's first row: P's diagonal)
         if self._ab_AtA is None:
             self._ab_AtA = self._lower_band(self.AtA)
-            self._AtA_diag_max = float(np.abs(self.AtA.diagonal()).max()) or 1.0
+            self._AtA_diag_max = float(np.abs(self._ab_AtA[0]).max()) or 1.0
         rho0 = scale / self._AtA_diag_max
-        ab_P = self._lower_band(P)
         buf = np.empty_like(ab_P, order="F")
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
         for f in LADDER[start:] + LADDER[:start][::-1]:
@@ -679,15 +679,17 @@ class BandedSQP:
         return (Pa, qa, *data[2:])
 
     def _lower_band(self, M) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz)."""
+        """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz, Fortran
+        order: what dpbtrf factorises in place, no copy)."""
         if self.B_pattern.holds(M):  # P of the fixed pattern: its entries' band positions known
             ab = np.zeros((self.bw + 1) * self.nz)
             ab[self._B_band_flat] = M.data[self._B_low]
-            return ab.reshape(self.bw + 1, self.nz)
+            return ab.reshape(self.nz, self.bw + 1).T
         C = M.tocoo()
         low = C.row >= C.col
-        flat = (C.row[low] - C.col[low]) * self.nz + C.col[low]
-        return np.bincount(flat, weights=C.data[low], minlength=(self.bw + 1) * self.nz).reshape(self.bw + 1, self.nz)
+        flat = C.col[low] * (self.bw + 1) + (C.row[low] - C.col[low])
+        ab = np.bincount(flat, weights=C.data[low], minlength=(self.bw + 1) * self.nz)
+        return ab.reshape(self.nz, self.bw + 1).T
 
     def z_of(self, s: BandedState) -> np.ndarray:
         z = np.empty(self.nz)
