@@ -51,6 +51,7 @@ chooses between Gauss–Newton and the secant-augmented model at each step near 
 from __future__ import annotations
 
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
@@ -1203,11 +1204,9 @@ class BandedSQP:
             return None, "relaxed point violates G"
         self.piqp_relaxed_used += 1
         zeros = np.zeros(G.shape[0])
-
-        class Whole:  # PIQP's result for the whole QP: G's rows inactive, their multipliers 0
-            x, z_u, z_l, z_bu, z_bl = r.x, zeros, zeros, r.z_bu, r.z_bl
-
-        return Whole, status
+        # PIQP's result for the whole QP: G's rows inactive, their multipliers 0 (a namespace, not a
+        # class statement a call: ≈ 30 µs)
+        return SimpleNamespace(x=r.x, z_u=zeros, z_l=zeros, z_bu=r.z_bu, z_bl=r.z_bl), status
 
     def subproblem(self, data, data_piqp, fallback=None, piqp_same_qp: bool = True,  # type: ignore[no-untyped-def]
                    fallback_same_qp: bool = True):

@@ -174,6 +174,9 @@ class CSCPattern:
 
     def holds(self, M) -> bool:  # type: ignore[no-untyped-def]
         """Is M a CSC matrix of exactly this pattern (its data then in this pattern's order)?"""
+        t = self.__dict__.get("_template")
+        if t is not None and type(M) is sp.csc_matrix and M.indices is t.indices and M.indptr is t.indptr:
+            return True  # (a matrix of this pattern's own: its index arrays; isinstance and the shape cost ≈ 10 µs)
         return (isinstance(M, sp.csc_matrix) and M.shape == self.shape
                 and (M.indices is self.indices or (M.indices.size == self.indices.size
                                                    and np.array_equal(M.indices, self.indices)
@@ -308,9 +311,15 @@ class QuasiDefiniteKKT:
         self._last: tuple | None = None  # (P's data, G's data, G's active mask) of the matrix held
 
     def matches(self, g_indptr, g_indices) -> bool:  # type: ignore[no-untyped-def]
-        return (g_indptr is self.g_indptr and g_indices is self.g_indices) or (
+        seen = self.__dict__.get("_matched")  # (the arrays last found equal: G's shared pattern, every subproblem)
+        if seen is not None and g_indptr is seen[0] and g_indices is seen[1]:
+            return True
+        ok = (g_indptr is self.g_indptr and g_indices is self.g_indices) or (
             g_indptr.size == self.g_indptr.size and g_indices.size == self.g_indices.size
             and np.array_equal(g_indptr, self.g_indptr) and np.array_equal(g_indices, self.g_indices))
+        if ok:
+            self._matched = (g_indptr, g_indices)
+        return ok
 
     def factor(self, p_data, g_data, active_g, active_b) -> bool:  # type: ignore[no-untyped-def]
         """Factorise for P's data, G's data (CSC orders) and the active rows (bool masks: G's

@@ -187,9 +187,10 @@ def test_a_released_qdldl_solver_refactorises_to_the_bit_of_a_new_one(monkeypatc
     refactorisation: for other values (another δ, P, G and active set) its matrix and its solves
     equal, to the bit, those of an object built with the cache emptied (a new solver); the solver
     reused without its update would solve the first object's system (the check fails then)."""
+    from optimiser_swing import first_subproblem
+
     from kamambare.optimise import sparse_lu
     from kamambare.optimise.sparse_lu import KKT_STRUCTURE_STATS, QuasiDefiniteKKT
-    from optimiser_swing import first_subproblem
 
     sqp, data, _ = first_subproblem(N=40)
     P, G = data[0], data[3]
@@ -255,10 +256,10 @@ def test_reduced_pd_takes_the_rungs_cholesky_banded_takes(monkeypatch) -> None:
     cholesky_banded on ab_P + f ρ₀ ab_AᵀA (its form before): the same answer and rung for the
     swing's first P (not positive definite on the null space: every rung fails), for P + c I
     (definite: a low rung) and for the later Hessians' rung walk (from the last rung found)."""
+    from optimiser_swing import first_subproblem
     from scipy.linalg import cholesky_banded
 
     from kamambare.optimise import banded_sqp
-    from optimiser_swing import first_subproblem
 
     def reference(sqp, P, last):  # type: ignore[no-untyped-def]
         rho0 = (float(np.abs(P.diagonal()).max()) or 1.0) / (float(np.abs(sqp.AtA.diagonal()).max()) or 1.0)
