@@ -15,7 +15,8 @@ also runs the SLSQP comparison at a larger N (e.g. 1000; it is dense: slow), and
 ``--slsqp-time-limit S`` stops each SLSQP run at its first iteration past S seconds and prints
 what it reached (its energy, violation and iterations; the ratio then a lower bound).
 Times are the median over ``--repeats`` runs (the machine is shared), wall clock; [1] and [2]'s
-also in CPU time (``time.process_time``).
+also in CPU time (``time.process_time``).  [2]'s coupled SQP at J_m = 5e-6 is also timed with the
+per-process pattern caches emptied before each solve (the first stage of its structure in a process).
 """
 
 from __future__ import annotations
@@ -48,6 +49,17 @@ def swing(J_m: float, N: int = 100, t_f: float = 60.0) -> StageProblem:
         JointSpec("leg2_q3", -2.17, -2.17, -2.8, -0.5, 2.8),
     )
     return StageProblem("II (l=2)", specs, N, t_f, MotorParams(J_m=J_m), R, V_max=12.0)
+
+
+def _forget_patterns() -> bool:
+    """Empty the per-process caches of the stages' patterns (banded_sqp.sqp_patterns,
+    sparse_lu.kkt_structure), so that the next solve builds them as the first stage of its
+    structure in a process does (a plan's later stages of that structure find them: README, Speed)."""
+    from kamambare.optimise import banded_sqp, sparse_lu
+
+    banded_sqp._sqp_patterns.clear()
+    sparse_lu._kkt_structures.clear()
+    return True
 
 
 #: The last best_time's median CPU time [s] (``time.process_time``: the figure that holds on a shared machine).
@@ -175,10 +187,14 @@ def main() -> int:
     fp2 = solve_fixed_point(p2, load, certify=True)
     co2, t_co2 = best_time(lambda: solve_coupled(p2, load), args.repeats)
     c_co2 = LAST_CPU[0]
+    _, t_cold = best_time(lambda: solve_coupled(p2, load) if _forget_patterns() else None, args.repeats)
+    c_cold = LAST_CPU[0]
     print(f"    fixed point, J_m = 5e-6: converged={fp2.converged} ({fp2.fixed_point_info['reason']} after "
           f"{fp2.iterations} it.), alpha = {fp2.lipschitz_bound:.3g}, rho = {fp2.spectral_radius:.3g}")
     print(f"    coupled SQP, J_m = 5e-6 (from the T = 0 QPs): converged={co2.converged} in {co2.iterations} "
           f"iterations, {1e3 * t_co2:.1f} ms wall, {1e3 * c_co2:.1f} ms CPU (target <= 30 ms); Joule {co2.energy.joule_J:.6f} J")
+    print(f"    (the first solve of its structure in a process, its patterns and QDLDL's symbolic analysis built: "
+          f"{1e3 * t_cold:.1f} ms wall, {1e3 * c_cold:.1f} ms CPU)")
 
     # 3. generic NLP
     if not args.quick:
