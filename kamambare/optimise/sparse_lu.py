@@ -185,9 +185,10 @@ class CSCPattern:
 
 #: The KKT patterns of :class:`QuasiDefiniteKKT` kept in a process (:func:`kkt_structure`): up to this
 #: many, each of at most KKT_STRUCTURE_MAX_SIZE rows (above that a stage's pattern is built for it alone:
-#: the large-N swings, whose patterns are 10⁵ rows and more, keep their memory to themselves).
+#: a swing from N ≈ 500 on, the large-N solves keep their memory and their code path to themselves;
+#: the cycles' stages, N ≤ 400, are within it).
 KKT_STRUCTURE_CACHE = 8
-KKT_STRUCTURE_MAX_SIZE = 20000
+KKT_STRUCTURE_MAX_SIZE = 12000
 _kkt_structures: dict[bytes, _KKTStructure] = {}
 #: counters of :func:`kkt_structure` (built, reused) and of the QDLDL solvers (AMD + symbolic analysis
 #: done, reused from a released one), for the benchmarks and tests
