@@ -409,6 +409,7 @@ class BandedSQP:
         self.th_min = np.array([js.theta_min for js in problem.joints])
         self.th_max = np.array([js.theta_max for js in problem.joints])
         self.nz = 3 * n * N
+        self._eye_n = np.eye(n)[None]  # (local_jacobian's ∂w/∂w)
         # the equalities in the SQP's column order (sample-major: see _SQPPatterns), and AᵀA
         self.Aeq = stage_equalities([qp.A for qp in stage.qps], N)
         self.beq = np.concatenate([qp.b for qp in stage.qps])
@@ -562,7 +563,7 @@ class BandedSQP:
         Dq, Dv, Da = s.D
         N, n = self.N, self.n
         J = np.empty((N, n, n, 3))
-        J[..., 0] = self.kr * self.rho_w * Da + np.eye(n)[None]
+        J[..., 0] = self.kr * self.rho_w * Da + self._eye_n
         J[..., 1] = self.kr * Dq
         J[..., 2] = self.kr * (Dv - self.beta * Da)
         return J.reshape(N, n, 3 * n)
