@@ -193,6 +193,13 @@ FAR_STEP = 0.05
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
 WARM_STEPS = 2
+#: ... except that below WARM_FAR_STOP_MAX_N samples a first repair that is already far (it changed
+#: more than WARM_CHANGE_MAX × nN rows) goes to PIQP at once, without the second: on the ideal cycle
+#: (every stage, N = 200) 6 subproblems had such a first repair and in all 6 the second was not exact
+#: either (then PIQP, on the same data: the same step to the bit); on the swing of bench_stage (N = 100,
+#: J_m = 5e-6) one KKT solve fewer a solve (8 → 7), the same W to the bit (tested).  Not from N = 1000
+#: (the large-N swings' repairs were tuned with the two steps).  0: off.
+WARM_FAR_STOP_MAX_N = 1000
 #: The KKT solves by QDLDL on one fixed pattern per stage (:class:`QuasiDefiniteKKT`: every row
 #: of G and every θ bound in the matrix, the inactive ones decoupled), refined against the
 #: unregularised system and trusted at round-off only (else SuperLU).  False: SuperLU for every
@@ -1256,7 +1263,7 @@ class BandedSQP:
                 seen.add(_active_key(active))
                 far = far or changed > WARM_CHANGE_MAX * self.n * self.N or (
                     changed_last is not None and changed > changed_last)
-                if far and k + 1 >= WARM_STEPS:
+                if far and (k + 1 >= WARM_STEPS or self.N < WARM_FAR_STOP_MAX_N):
                     break  # (far from this subproblem's active set, or not closing in: PIQP)
                 changed_last = changed
         if callable(data_piqp):

@@ -257,6 +257,33 @@ def test_a_warm_active_set_closing_in_is_repaired_past_warm_steps(monkeypatch):
     assert k1 == k0 and np.array_equal(s1.W, s0.W) and s1.f == s0.f
 
 
+def test_a_far_first_warm_repair_goes_to_piqp_at_once_with_the_same_steps(monkeypatch):
+    """The swing at N = 100 (J_m = 5e-6): the second subproblem's first warm repair changes 44
+    rows (> WARM_CHANGE_MAX × nN = 9): with WARM_FAR_STOP_MAX_N it goes to PIQP at once instead of
+    after a second repair (not exact either): one warm repair and one QDLDL solve fewer, the same
+    PIQP solves and the same W to the bit.  The third subproblem's warm set, closing in (6, then 4
+    rows), is still repaired to exactness without PIQP (a rule that stopped at any first repair
+    would call PIQP a third time: the check fails)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=100), SwingLoad(2)
+    st, W0, th, dth = cold_start(p)
+    runs, on = {}, banded_sqp.WARM_FAR_STOP_MAX_N
+    for max_n in (on, 0):
+        monkeypatch.setattr(banded_sqp, "WARM_FAR_STOP_MAX_N", max_n)
+        sqp = BandedSQP(p, load, st)
+        s, history, converged, _ = sqp.solve(W0, th[1:], dth[1:])
+        assert converged
+        runs[max_n] = (s, len(history), sqp.stats())
+    (s1, k1, st1), (s0, k0, st0) = runs[on], runs[0]
+    assert on > p.N
+    assert st1["piqp_relaxed_solves"] + st1["piqp_solves"] == st0["piqp_relaxed_solves"] + st0["piqp_solves"] == 2
+    assert st1["warm_repairs"] == st0["warm_repairs"] - 1 and st1["kkt_ldl"] == st0["kkt_ldl"] - 1
+    assert st1["shortcuts"] == st0["shortcuts"] == 2
+    assert k1 == k0 and np.array_equal(s1.W, s0.W) and s1.f == s0.f
+
+
 def test_the_kkt_pattern_without_gs_rows_gives_the_same_swing(monkeypatch):
     """The swing at N = 1000 (J_m = 5e-6, ≥ LDL_WITHOUT_G_MIN_N): no current, voltage or cap row is
     ever held, so every QDLDL solve is on the pattern without G's rows (smaller: no G row nor its
