@@ -1,7 +1,7 @@
 """Support-stage load: per-call timings and the default walk's stage I.
 
     python benchmarks/bench_support.py [--repeats 5] [--stage-repeats 3] [--no-stage]
-        [--reference] [--stage-reference]
+        [--reference] [--stage-reference] [--hessian]
 
 Prints medians over the repeats (the machine is shared: medians, not minima):
 
@@ -14,6 +14,15 @@ Prints medians over the repeats (the machine is shared: medians, not minima):
 * the whole support stage "I" of examples/ideal-cycle.toml planned via kamambare.gait:
   wall time, the method, its iterations and step history, the load's share
   (calls and seconds in torques / derivatives).
+* ``--hessian`` (alone): the support stages I and III (l=2,4) of the ideal cycle at N = 100, their
+  coupled SQP (the banded one, from the T = 0 QPs) as the planner runs it (Gauss–Newton / the
+  structured secant) against the same SQP given the closed chain's exact per-sample Hessian of the
+  Lagrangian's second-order term — the independent torques' and the dependent motors' currents'
+  (``SupportLoad.weighted_hessian_exact`` with ``dependent_weights``: 4n derivative calls a Hessian)
+  — the first iteration Gauss–Newton (no multipliers yet); once with the SQP's reduced-PD test as
+  it is (its P refused: each block made PSD) and once with the indefinite P taken as it is.
+  Iterations, stop, loss, derivative calls and CPU; an experiment (docs/speed.md, "Session 9:
+  support100"), not the planner's path.
 """
 
 from __future__ import annotations
@@ -227,6 +236,92 @@ def bench_methods(repeats: int) -> None:
         G._solve = original
 
 
+def bench_hessian() -> None:
+    """``--hessian``: the module text's experiment (what an exact support Hessian would buy)."""
+    import re
+
+    import kamambare.gait.support as G
+    from kamambare.gait import plan_cycle
+    from kamambare.optimise import banded_sqp as B
+    from kamambare.optimise.banded import build_banded_stage
+
+    text = scenario_text()
+    head, sep, tail = text.partition("[[stages]]")
+    text = re.sub(r"(?m)^N = \d+", "N = 100", head, count=1) + sep + re.sub(r"(?m)^N = \d+.*$", "", tail)
+    text = re.sub(r"(?m)^grid_check = true", "grid_check = false", text, count=1)
+    sc = parse_scenario(text)
+
+    class Captured(Exception):
+        pass
+
+    def capture(name: str):  # type: ignore[no-untyped-def]
+        real, got = G._solve, {}
+
+        def grab(problem, load, ctx):  # type: ignore[no-untyped-def]
+            if problem.name == name:
+                got["a"] = (problem, load)
+                raise Captured
+            return real(problem, load, ctx)
+        G._solve = grab
+        try:
+            plan_cycle(sc, jobs=1)
+        except Captured:
+            pass
+        finally:
+            G._solve = real
+        return got["a"]
+
+    class WithHessian:
+        """The support load with a ``weighted_hessian`` (so that the SQP takes the curvature path)."""
+
+        def __init__(self, load) -> None:  # type: ignore[no-untyped-def]
+            self._load = load
+
+        def __getattr__(self, name):  # type: ignore[no-untyped-def]
+            return getattr(self._load, name)
+
+        def weighted_hessian(self, *a, **k):  # type: ignore[no-untyped-def]
+            raise AssertionError("the experiment's SQP calls weighted_hessian_exact itself")
+
+    class ExactSQP(B.BandedSQP):
+        take_indefinite = False
+        hessians = 0
+
+        def curvature(self, s, weights):  # type: ignore[no-untyped-def]
+            self.hessians += 1
+            if self.hessians == 1:  # (no multipliers yet: Gauss–Newton, as the planner's first step)
+                return np.zeros((self.N, 3 * self.n, 3 * self.n))
+            H = self.load._load.weighted_hessian_exact(
+                s.TH, s.DTH, s.ddth, self.kr * weights, step=1e-5,
+                dependent_weights=2.0 * self._wt(s.idep), motor=self.p.motor, r=self.p.r)
+            return self.T.T @ H @ self.T
+
+        def reduced_pd(self, P) -> bool:  # type: ignore[no-untyped-def]
+            return True if self.take_indefinite else super().reduced_pd(P)
+
+    print("support stages of the ideal cycle at N = 100: the banded SQP as planned against an exact support Hessian")
+    with single_thread_blas():
+        for name in ("I", "III (l=2,4)"):
+            problem, load = capture(name)
+            stage = build_banded_stage(problem)
+            N, n = problem.N, len(problem.joints)
+            W0 = np.column_stack([q.w for q in stage.solve_all(np.zeros((N, n)))])
+            th, dth, _ = stage.trajectory(W0)
+            for label in ("as planned (Gauss-Newton / secant)", "exact Hessian, the reduced-PD test as is",
+                          "exact Hessian, indefinite P taken"):
+                exact = label.startswith("exact")
+                ld = WithHessian(load) if exact else load
+                sqp = (ExactSQP if exact else B.BandedSQP)(problem, ld, stage)
+                sqp.take_indefinite = label.endswith("taken")
+                calls0 = load.stats["calls"]
+                c0 = time.process_time()
+                state, hist, ok, why = sqp.solve(W0, th[1:], dth[1:], max_iterations=60)
+                cpu = time.process_time() - c0
+                print(f"  {name:12s} {label:42s} {len(hist):2d} iterations, {'converged' if ok else 'NOT converged'} "
+                      f"({why}), f = {state.f:.15g}, {load.stats['calls'] - calls0} load calls, CPU {cpu:.3f} s")
+                print("      steps " + " ".join(f"{x:.2g}" for x in hist))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
@@ -236,7 +331,11 @@ def main() -> None:
     ap.add_argument("--reference", action="store_true", help="also time the slow reference (≈ seconds)")
     ap.add_argument("--stage-reference", action="store_true",
                     help="also plan stage I once with the reference load (the 'before' figure, ≈ 1 min)")
+    ap.add_argument("--hessian", action="store_true", help="only the exact-Hessian experiment on the support stages")
     args = ap.parse_args()
+    if args.hessian:
+        bench_hessian()
+        return
     if args.methods_only:
         with single_thread_blas():
             bench_methods(args.repeats)

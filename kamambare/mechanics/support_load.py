@@ -519,23 +519,49 @@ class SupportLoad:
                               d_ddtheta=np.concatenate([dA[:, vj], dAdv[:, vj], Nt[:, vj]], axis=2))
         return LoadSeries(tau, Dq[:, ig], Dv[:, ig], Da[:, ig], dep)
 
-    def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, base=None, step: float = 1e-4):  # type: ignore[no-untyped-def]
-        """Per-sample (N, 3n, 3n) Hessian of Σ_a w[j, a] τ_a(x_j), x_j = [θ_j, θ̇_j, θ̈_j].
+    def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, base=None, step: float = 1e-4,
+                               dependent_weights=None, motor=None, r: float | None = None):  # type: ignore[no-untyped-def]
+        """Per-sample (N, 3n, 3n) Hessian of Σ_a w[j, a] τ_a(x_j) (+ Σ_d c[j, d] i_d(x_j)), x_j = [θ_j, θ̇_j, θ̈_j].
 
-        τ is affine in θ̈ with a slope S P M N that depends on q only, and
-        quadratic in θ̇ at fixed q: ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0, and differences in θ̇
-        of the first derivatives are exact for any step (1 rad/s here).  The
-        θ columns are central differences (``step``) of the first derivatives;
-        the θ̈ row block follows by symmetry.  ``base`` is accepted and unused.
+        ``dependent_weights`` c (N, m) with ``motor`` and the gear ratio ``r``: also the dependent
+        motors' currents i_d = (J_m θ̈_d / r + B_m θ̇_d / r + r τ_d) / K_m
+        (:func:`kamambare.mechanics.loads.dependent_currents`), the closure's second-order term
+        a support stage's Lagrangian has (the SQP's weights 2 ω i_d on them).  τ and i_d are affine
+        in θ̈ with slopes that depend on q only, and quadratic in θ̇ at fixed q:
+        ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0, and differences in θ̇ of the first derivatives are exact for any
+        step (``dtheta_step``, 1 rad/s).  The θ columns are central differences (``step``) of the
+        exact first derivatives; the θ̈ row block follows by symmetry.  ``base`` is accepted and unused.
 
-        Not named ``weighted_hessian`` on purpose: the coupled SQP picks that name
-        up, and with it stage I of the default walk took 60 iterations instead of
-        35 (Gauss–Newton) — its slow phase is an active-set walk on the position
-        window, not missing curvature — at ≈ 8 extra derivative calls each.
+        Not named ``weighted_hessian`` on purpose: the coupled SQP and the drive path pick that name
+        up.  Measured (session 9, docs/speed.md "Session 9: support100"): with the dependent term the
+        banded SQP converges quadratically on the ideal cycle's support stages at N = 100 (I 16 → 4
+        iterations, III (l=2,4) 24 → 4) — the linear rate of Gauss–Newton there is this missing
+        term, not an active-set walk — but only when it takes the indefinite P its reduced-PD test
+        refuses (stage I at every iteration), and at 4n derivative calls a Hessian it costs more than
+        the iterations it saves; the independent torques' term alone (without ``dependent_weights``)
+        leaves Gauss–Newton's rate (16 → 14).
         """
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
         wts = np.asarray(weights, float)
         N, n = x[0].shape
+        dep_w = None
+        if dependent_weights is not None:
+            if motor is None or r is None:
+                raise InputError("weighted_hessian_exact: dependent_weights need motor and r", stage=self.chain.stage)
+            dep_w = np.asarray(dependent_weights, float)
+            if dep_w.shape != (N, len(self.dep_names)):
+                raise InputError(f"dependent_weights must be (N, {len(self.dep_names)}), got {dep_w.shape}",
+                                 stage=self.chain.stage)
+            c_a, c_v, c_t = motor.J_m / (r * motor.K_m), motor.B_m / (r * motor.K_m), r / motor.K_m
+
+        def gradient(xs):  # type: ignore[no-untyped-def]  # (N, 3n): ∇_x of the weighted sum
+            ls = self.load(*xs)
+            g = np.einsum("ja,jab->jb", wts, np.concatenate([ls.dtau_dq, ls.dtau_dv, ls.dtau_da], axis=2))
+            if dep_w is not None:
+                dp = ls.dependent
+                g += np.einsum("jd,jdb->jb", dep_w, c_a * dp.d_ddtheta + c_v * dp.d_dtheta + c_t * dp.d_tau)
+            return g
+
         H = np.zeros((N, 3 * n, 3 * n))
         for p, h in ((1, self.dtheta_step), (0, step)):
             for b in range(n):
@@ -543,14 +569,9 @@ class SupportLoad:
                 xm = [y.copy() for y in x]
                 xp[p][:, b] += h
                 xm[p][:, b] -= h
-                dp = self.load(*xp)
-                dm = self.load(*xm)
-                col = p * n + b
-                for r_, (P_, M_) in enumerate(((dp.dtau_dq, dm.dtau_dq), (dp.dtau_dv, dm.dtau_dv),
-                                               (dp.dtau_da, dm.dtau_da))):
-                    if p == 1 and r_ == 2:
-                        continue  # ∂²τ/∂θ̈∂θ̇ = 0
-                    H[:, r_ * n:(r_ + 1) * n, col] = np.einsum("ja,jab->jb", wts, P_ - M_) / (2 * h)
+                H[:, :, p * n + b] = (gradient(xp) - gradient(xm)) / (2 * h)
+                if p == 1:
+                    H[:, 2 * n:, p * n + b] = 0.0  # ∂²/∂θ̈∂θ̇ = 0 (its difference is round-off)
         # the θ̈ columns from symmetry; the θ–θ̇ block is averaged from both sides
         H[:, :2 * n, 2 * n:] = H[:, 2 * n:, :2 * n].transpose(0, 2, 1)
         H[:, 2 * n:, 2 * n:] = 0.0

@@ -19,8 +19,10 @@ from kamambare.mechanics.dynamics import JointFriction
 from kamambare.mechanics.loads import StageLoad
 from kamambare.mechanics.support_load import SupportLoad
 from kamambare.robot.model import build_robot_model
+from kamambare.robot.params import MotorParams
 
 MODEL = build_robot_model()
+MODEL_MOTOR = MotorParams()
 TF = 40.0
 N = 24
 
@@ -250,6 +252,78 @@ def test_weighted_hessian_exact(default_chain):
 
     H2 = Plain().weighted_hessian(th, dth, ddth, w, step=1e-4)
     assert rel(H, H2) <= 1e-5
+
+
+@pytest.mark.parametrize("contact", ["weld", "grasp"])
+def test_weighted_hessian_exact_with_the_dependent_motors(default_chain, contact):
+    """With ``dependent_weights`` the Hessian of Σ w τ + Σ c i_d (i_d the dependent motors'
+    currents, :func:`dependent_currents`) against second differences of its *values* alone
+    (torques and dependent series, no derivatives), along random per-sample directions in
+    x = [θ, θ̇, θ̈]: dᵀ H_j d per sample.  Fails without the dependent term (its share is checked to
+    be far above the tolerance) and when the θ̈ block is not filled by symmetry (the θ–θ̈
+    cross terms halved)."""
+    from kamambare import gait
+    from kamambare.gait.scenario import default_scenario
+    from kamambare.mechanics.contact import ContactSpec
+    from kamambare.mechanics.loads import dependent_currents
+
+    chain = default_chain
+    if contact == "grasp":
+        ctx = gait.WalkContext.from_scenario(default_scenario())
+        chain = SupportChain(ctx.model, chain.grounded, chain.q_start, chain.independent, stage="I",
+                             gravity_world=ctx.gravity, contact=ctx.contact, surface_normal=ctx.normal)
+        assert isinstance(ctx.contact, ContactSpec) and ctx.contact.model == "grasp"
+    load = SupportLoad(chain)
+    motor, r = MODEL_MOTOR, 719.0
+    th, dth, ddth = path(chain, [-0.05, 0.06], wiggle=0.01, n=6)
+    K, n = th.shape
+    rng = np.random.default_rng(5)
+    w = rng.standard_normal((K, n))
+    c = rng.standard_normal((K, len(load.dep_names)))
+    H = load.weighted_hessian_exact(th, dth, ddth, w, dependent_weights=c, motor=motor, r=r)
+    H_ind = load.weighted_hessian_exact(th, dth, ddth, w)
+    assert H.shape == (K, 3 * n, 3 * n) and np.allclose(H, H.transpose(0, 2, 1))
+
+    def phi(x):  # per sample (K,)
+        tau, dep = load.with_dependent(*x)
+        return (w * tau).sum(axis=1) + (c * dependent_currents(dep, motor, r)[0]).sum(axis=1)
+
+    d = rng.standard_normal((K, 3 * n)) * np.r_[np.full(n, 1.0), np.full(n, 0.01), np.full(n, 0.01)]
+    x0 = [th, dth, ddth]
+    second = {}
+    for eps in (2e-3, 1e-3):
+        xp = [x + eps * d[:, p * n:(p + 1) * n] for p, x in enumerate(x0)]
+        xm = [x - eps * d[:, p * n:(p + 1) * n] for p, x in enumerate(x0)]
+        second[eps] = (phi(xp) - 2 * phi(x0) + phi(xm)) / eps ** 2
+    want = (4 * second[1e-3] - second[2e-3]) / 3  # Richardson: O(eps⁴)
+    got = np.einsum("ja,jab,jb->j", d, H, d)
+    # (under the grasp a sample whose distribution changes its active set within the stencil has a
+    # kink, and neither side is a Hessian: there the two steps' second differences disagree; the
+    # check takes the samples where they agree, most of them)
+    smooth = np.abs(second[1e-3] - second[2e-3]) <= 1e-3 * np.abs(want)
+    assert smooth.sum() >= K - 1 and (contact == "grasp" or smooth.all())
+    scale = np.abs(want[smooth]).max()
+    assert np.abs(got - want)[smooth].max() <= 1e-5 * scale
+    # the dependent motors' term is what the independent torques' Hessian leaves out
+    assert np.abs(np.einsum("ja,jab,jb->j", d, H_ind, d) - want)[smooth].max() >= 1e-2 * scale
+    # the θ–θ̈ cross block (filled by symmetry) on its own, by polarisation:
+    # φ(x+a+b) − φ(x+a−b) − φ(x−a+b) + φ(x−a−b) = 4 ε² aᵀ H b (+ O(ε⁴)), a in θ, b in θ̈
+    a = np.zeros_like(d)
+    b = np.zeros_like(d)
+    a[:, :n] = rng.standard_normal((K, n))
+    b[:, 2 * n:] = rng.standard_normal((K, n))
+    eps = 1e-3
+
+    def at(u):  # type: ignore[no-untyped-def]
+        return phi([x + u[:, p * n:(p + 1) * n] for p, x in enumerate(x0)])
+    cross = (at(eps * (a + b)) - at(eps * (a - b)) - at(eps * (b - a)) + at(-eps * (a + b))) / (4 * eps ** 2)
+    got_x = np.einsum("ja,jab,jb->j", a, H, b)
+    sx = np.abs(cross[smooth]).max()
+    assert sx > 0 and np.abs(got_x - cross)[smooth].max() <= 1e-4 * sx
+    half = H.copy()
+    half[:, :n, 2 * n:] *= 0.5
+    half[:, 2 * n:, :n] *= 0.5
+    assert np.abs(np.einsum("ja,jab,jb->j", a, half, b) - cross)[smooth].max() >= 0.1 * sx
 
 
 def test_other_diagonal_and_independents():
