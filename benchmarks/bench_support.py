@@ -18,7 +18,7 @@ Prints medians over the repeats (the machine is shared: medians, not minima):
   coupled SQP (the banded one, from the T = 0 QPs) as the planner runs it (Gauss–Newton / the
   structured secant) against the same SQP given the closed chain's exact per-sample Hessian of the
   Lagrangian's second-order term — the independent torques' and the dependent motors' currents'
-  (``SupportLoad.weighted_hessian_exact`` with ``dependent_weights``: 4n derivative calls a Hessian)
+  (``SupportLoad.weighted_hessian_exact`` with ``dependent_weights``: 3n derivative calls a Hessian)
   — the first iteration Gauss–Newton (no multipliers yet); once with the SQP's reduced-PD test as
   it is (its P refused: each block made PSD) and once with the indefinite P taken as it is.
   Iterations, stop, loss, derivative calls and CPU; an experiment (docs/speed.md, "Session 9:

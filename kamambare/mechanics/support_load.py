@@ -528,17 +528,20 @@ class SupportLoad:
         (:func:`kamambare.mechanics.loads.dependent_currents`), the closure's second-order term
         a support stage's Lagrangian has (the SQP's weights 2 ω i_d on them).  τ and i_d are affine
         in θ̈ with slopes that depend on q only, and quadratic in θ̇ at fixed q:
-        ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0, and differences in θ̇ of the first derivatives are exact for any
-        step (``dtheta_step``, 1 rad/s).  The θ columns are central differences (``step``) of the
-        exact first derivatives; the θ̈ row block follows by symmetry.  ``base`` is accepted and unused.
+        ∂²/∂θ̈² = ∂²/∂θ̈∂θ̇ = 0, and ∂/∂θ̇ is affine in θ̇, so its forward differences in θ̇ are exact
+        for any step (``dtheta_step``, 1 rad/s: n derivative calls; ∂/∂θ is quadratic in θ̇, so the
+        θ–θ̇ block is taken from the θ columns).  The θ columns are central differences (``step``)
+        of the exact first derivatives (2n calls, each with its position solve); the θ̈ row block
+        follows by symmetry: 3n calls a Hessian and one at x (handed over when x is the last
+        evaluation's point).  ``base`` is accepted and unused.
 
         Not named ``weighted_hessian`` on purpose: the coupled SQP and the drive path pick that name
         up.  Measured (session 9, docs/speed.md "Session 9: support100"): with the dependent term the
         banded SQP converges quadratically on the ideal cycle's support stages at N = 100 (I 16 → 4
-        iterations, III (l=2,4) 24 → 4) — the linear rate of Gauss–Newton there is this missing
+        iterations, III (l=2,4) 24 → 3) — the linear rate of Gauss–Newton there is this missing
         term, not an active-set walk — but only when it takes the indefinite P its reduced-PD test
-        refuses (stage I at every iteration), and at 4n derivative calls a Hessian it costs more than
-        the iterations it saves; the independent torques' term alone (without ``dependent_weights``)
+        refuses (stage I at every iteration), and at 3n derivative calls a Hessian it costs stage I more
+        than the iterations it saves; the independent torques' term alone (without ``dependent_weights``)
         leaves Gauss–Newton's rate (16 → 14).
         """
         x = [np.asarray(theta, float), np.asarray(dtheta, float), np.asarray(ddtheta, float)]
@@ -563,16 +566,21 @@ class SupportLoad:
             return g
 
         H = np.zeros((N, 3 * n, 3 * n))
+        g0 = gradient(x)  # (at the point of the last evaluation: handed over, no new pass)
         for p, h in ((1, self.dtheta_step), (0, step)):
             for b in range(n):
                 xp = [y.copy() for y in x]
-                xm = [y.copy() for y in x]
                 xp[p][:, b] += h
+                if p == 1:  # forward: ∂/∂θ̇ and ∂/∂θ̈ are affine in θ̇ at fixed q (n calls, not 2n);
+                    # the θ rows (∂/∂θ is quadratic in θ̇) come from the θ columns by symmetry below,
+                    # the θ̈ rows are zero (∂²/∂θ̈∂θ̇ = 0)
+                    H[:, n:2 * n, p * n + b] = (gradient(xp) - g0)[:, n:2 * n] / h
+                    continue
+                xm = [y.copy() for y in x]
                 xm[p][:, b] -= h
                 H[:, :, p * n + b] = (gradient(xp) - gradient(xm)) / (2 * h)
-                if p == 1:
-                    H[:, 2 * n:, p * n + b] = 0.0  # ∂²/∂θ̈∂θ̇ = 0 (its difference is round-off)
-        # the θ̈ columns from symmetry; the θ–θ̇ block is averaged from both sides
+        # the θ–θ̇ block and the θ̈ columns from the θ columns, by symmetry
+        H[:, :n, n:2 * n] = H[:, n:2 * n, :n].transpose(0, 2, 1)
         H[:, :2 * n, 2 * n:] = H[:, 2 * n:, :2 * n].transpose(0, 2, 1)
         H[:, 2 * n:, 2 * n:] = 0.0
         return 0.5 * (H + H.transpose(0, 2, 1))
