@@ -21,7 +21,9 @@ Prints medians over the repeats (the machine is shared: medians, not minima):
   (``SupportLoad.weighted_hessian_exact`` with ``dependent_weights``: 3n derivative calls a Hessian)
   — the first iteration Gauss–Newton (no multipliers yet); once with the SQP's reduced-PD test as
   it is (its P refused: each block made PSD) and once with the indefinite P taken as it is.
-  Iterations, stop, loss, derivative calls and CPU; an experiment (docs/speed.md, "Session 9:
+  Iterations, stop, loss, derivative calls and CPU; and the planned KKT point tested to second order
+  (the reduced Hessian on the face the last subproblem held; where it is indefinite the SQP restarted
+  from the point moved along its negative eigenvector). An experiment (docs/speed.md, "Session 9:
   support100"), not the planner's path.
 """
 
@@ -299,6 +301,49 @@ def bench_hessian() -> None:
         def reduced_pd(self, P) -> bool:  # type: ignore[no-untyped-def]
             return True if self.take_indefinite else super().reduced_pd(P)
 
+    def second_order(problem, load, stage, sqp, s) -> None:  # type: ignore[no-untyped-def]
+        """The planner's KKT point tested to second order: the exact Hessian of the Lagrangian on the
+        face the last subproblem held (the equalities and the held bounds; dense, N = 100), and where it
+        has a negative eigenvalue the SQP restarted from the point moved along it (feasible: on the face)."""
+        import scipy.linalg as sl
+
+        from kamambare.optimise.solution import assemble_solution
+
+        H = load.weighted_hessian_exact(s.TH, s.DTH, s.ddth, sqp.kr * sqp.weights_from(s, sqp.last_mg), step=1e-5,
+                                        dependent_weights=2.0 * sqp._wt(s.idep), motor=problem.motor, r=problem.r)
+        Jr = np.concatenate([sqp.local_jacobian(s), sqp.dependent_jacobian(s)], axis=1)
+        P = sqp.B_pattern.csc(2.0 * (Jr.transpose(0, 2, 1) @ sqp._wt(Jr)) + sqp.T.T @ H @ sqp.T).toarray()
+        held = np.flatnonzero(sqp.last_mx != 0)
+        E = np.zeros((held.size, P.shape[0]))
+        E[np.arange(held.size), held] = 1.0
+        Z = sl.null_space(np.vstack([sqp.Aeq.toarray(), E]))
+        ev, V = np.linalg.eigh(Z.T @ (0.5 * (P + P.T)) @ Z)
+        print(f"      second order: {held.size} bounds held, face of dimension {Z.shape[1]}, smallest eigenvalues of "
+              f"the reduced Hessian {', '.join(f'{e:.3g}' for e in ev[:3])}")
+        if ev[0] >= 0:
+            return
+        dW, dTH, dDTH = sqp.split(Z @ V[:, 0])
+        t = 3e-3
+        for sg in (1.0, -1.0):
+            tr = sqp.evaluate(s.W + sg * t * dW, s.TH + sg * t * dTH, s.DTH + sg * t * dDTH)
+            print(f"      along its eigenvector, ±{t:g}: f − f* = {tr.f - s.f:.3e} (model ½t²λ = {0.5 * t * t * ev[0]:.3e}), "
+                  f"violation {tr.viol:.1e}")
+        again = B.BandedSQP(problem, load, stage)
+        s2, h2, ok2, why2 = again.solve(s.W + t * dW, s.TH + t * dTH, s.DTH + t * dDTH, max_iterations=400)
+        e1 = assemble_solution(problem, stage, s.W, load, iterations=1, residual_history=[0.0], converged=True,
+                               method="coupled-sqp").energy
+        e2 = assemble_solution(problem, stage, s2.W, load, iterations=1, residual_history=[0.0], converged=True,
+                               method="coupled-sqp").energy
+        print(f"      restarted there: {len(h2)} iterations, {'converged' if ok2 else 'NOT converged'} ({why2}); "
+              f"Joule {e1.joule_J:.9g} → {e2.joule_J:.9g} J ({(e2.joule_J - e1.joule_J) / e1.joule_J:+.3e}), "
+              f"electrical {e1.net_electrical_J:.9g} → {e2.net_electrical_J:.9g} J")
+
+    class Recording(B.BandedSQP):
+        def subproblem(self, *a, **k):  # type: ignore[no-untyped-def]
+            out = super().subproblem(*a, **k)
+            self.last_mg, self.last_mx = out[1], out[2]
+            return out
+
     print("support stages of the ideal cycle at N = 100: the banded SQP as planned against an exact support Hessian")
     with single_thread_blas():
         for name in ("I", "III (l=2,4)"):
@@ -311,7 +356,7 @@ def bench_hessian() -> None:
                           "exact Hessian, indefinite P taken"):
                 exact = label.startswith("exact")
                 ld = WithHessian(load) if exact else load
-                sqp = (ExactSQP if exact else B.BandedSQP)(problem, ld, stage)
+                sqp = (ExactSQP if exact else Recording)(problem, ld, stage)
                 sqp.take_indefinite = label.endswith("taken")
                 calls0 = load.stats["calls"]
                 c0 = time.process_time()
@@ -320,6 +365,8 @@ def bench_hessian() -> None:
                 print(f"  {name:12s} {label:42s} {len(hist):2d} iterations, {'converged' if ok else 'NOT converged'} "
                       f"({why}), f = {state.f:.15g}, {load.stats['calls'] - calls0} load calls, CPU {cpu:.3f} s")
                 print("      steps " + " ".join(f"{x:.2g}" for x in hist))
+                if not exact:
+                    second_order(problem, load, stage, sqp, state)
 
 
 def main() -> None:
