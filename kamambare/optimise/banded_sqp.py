@@ -50,6 +50,7 @@ chooses between Gauss–Newton and the secant-augmented model at each step near 
 
 from __future__ import annotations
 
+import functools
 import time
 from types import SimpleNamespace
 
@@ -425,14 +426,10 @@ class BandedSQP:
         self._rho_last = 0.0
         self._rho_used = 0.0  # f ρ₀ of the rung reduced_pd found (P + f ρ₀ AᵀA positive definite)
         self._ab_AtA: np.ndarray | None = None
-        Ac = self.Aeq.tocoo()
-        self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
-        self._Aeq_csr = self.Aeq.tocsr()
-        self._Aeq_csr.sort_indices()
         self._csr_cache: tuple | None = None  # (G, G as CSR, P) of the subproblem being solved
         self._AAt_lu = None  # A Aᵀ's LU (kkt_error_held), at its first use
-        AtAc = self.AtA.tocoo()
-        self._AtA_coo = (AtAc.row, AtAc.col, AtAc.data)
+        # AᵀA's COO entries in its CSC order (what tocoo gives for a CSC matrix; augmented's rho · data)
+        self._AtA_coo = (self.AtA.indices, np.repeat(np.arange(self.nz), np.diff(self.AtA.indptr)), self.AtA.data)
         # the index maps and the CSC patterns of Jᵢ, P, P + ρ AᵀA and G: functions of N, n, the cap
         # and AᵀA's pattern only, built once for a structure in a process (sqp_patterns)
         pat = sqp_patterns(N, n, 2 ** n if problem.total_current_cap is not None else 0, self.AtA)
@@ -508,6 +505,19 @@ class BandedSQP:
         # --- the graded time grid (kamambare.optimise.time_grid): the cost Σ_j ω_j i_j², ω_j = Δt_j / (t_f / N).
         # On the uniform grid there are no weights and _wt returns its argument (the same floats as before).
         self._omega = None if problem.uniform else problem.weights[:, None]
+
+    @functools.cached_property
+    def _Aeq_coo(self) -> tuple:
+        """Aeq's COO entries (kkt_matrix_coo, the reference assembly), at the first use."""
+        Ac = self.Aeq.tocoo()
+        return (Ac.row, Ac.col, Ac.data)
+
+    @functools.cached_property
+    def _Aeq_csr(self):  # type: ignore[no-untyped-def]
+        """Aeq as CSR, sorted (kkt_matrix: the SuperLU path's KKT matrices), at the first use."""
+        Ar = self.Aeq.tocsr()
+        Ar.sort_indices()
+        return Ar
 
     def _wt(self, x: np.ndarray) -> np.ndarray:
         """x (N, ...) times the cost's weight of each sample (the identity on the uniform grid)."""
