@@ -1538,13 +1538,35 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                          tol: float = STEP_TOL, max_iterations: int = 60,
                          stage: BandedStage | None = None,
                          acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
-                         secant_from_start: bool = False, held_row_tol: float | None = None) -> StageSolution:
+                         secant_from_start: bool = False, held_row_tol: float | None = None,
+                         continuation: bool | None = None) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
     ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`;
-    ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`)."""
+    ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`).
+    ``continuation``: whether the start is a cold one (None: where W0 is None; True: W0 is the
+    T = 0 QPs' solution, a caller's cold start), which at large N is replaced by the stage's
+    solution on a coarser grid (:mod:`kamambare.optimise.continuation`; the cold start where that
+    does not converge)."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
+    from . import continuation as cont
+
+    if (W0 is None if continuation is None else continuation) and cont.applies(problem, load, acceptable):
+        opts = dict(tol=tol, max_iterations=max_iterations, acceptable=acceptable, trial_derivatives=trial_derivatives,
+                    secant_from_start=secant_from_start, held_row_tol=held_row_tol)
+        fine, info = cont.solve_continued(problem, load, stage, solve_coupled_banded, **opts)
+        if fine is not None:
+            fine.t_proc_s = time.perf_counter() - t0
+            return fine
+        if info is not None:  # (tried: the cold start after it, said so below)
+            reason = (info.get("notes") or info["coarse_notes"] or ["?"])[-1]
+            where = "from its prolonged start" if info["coarse_converged"] else f"at N = {info['N_coarse']}"
+            cont_note = f"grid continuation from N = {info['N_coarse']} did not converge {where} ({reason}): from the cold start"
+        else:
+            cont_note = None
+    else:
+        cont_note = None
     N, n = problem.N, len(problem.joints)
     if W0 is None:
         W0 = np.column_stack([s.w for s in stage.solve_all(np.zeros((N, n)))])
@@ -1562,5 +1584,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sol.notes.append(f"coupled SQP: {reason}")
     sol.fixed_point_info["coupled_binding"] = sqp.binding
     sol.fixed_point_info["sqp_stats"] = sqp.stats()
+    if cont_note is not None:
+        sol.notes.append(cont_note)
     sol.t_proc_s = time.perf_counter() - t0
     return sol

@@ -1,0 +1,145 @@
+"""Grid continuation for the banded coupled SQP at large N: the stage first solved on a coarser grid.
+
+A cold start of the SQP (:func:`kamambare.optimise.banded_sqp.solve_coupled_banded` from the
+T = 0 QPs) takes 4 iterations on the swing at N = 10³ … 10⁴; the first steps are long (0.69 and
+0.20 A / rad at N = 10⁴) and each is one PIQP solve on the whole grid (an interior point: ≈ 24
+iterations whatever the start).  The solution of the same stage on a grid c times coarser is a
+start within the discretisation error of the fine optimum (a first step of 0.012 A at N = 10⁴ from
+N = 10³), from which the fine SQP converges in one step (its next iterate passes the KKT test
+with that step's multipliers, :data:`kamambare.optimise.banded_sqp.HELD_KKT_TEST`).
+
+The coarse problem (:func:`coarse_problem`) is the same stage sampled at every c-th node: the
+same joints, limits, t_f and time grid at N / c samples, the via-points' indices divided by c,
+each path constraint's lower bounds taken at the coarse nodes.  It exists where every via-point
+and every boundary of a graded grid's pieces lies on a coarse node (else no continuation).  Its
+net-torque currents W (ZOH: piecewise constant on the coarse intervals) are prolonged by
+repeating each one c times (:func:`prolong`): the fine ZOH recursion under that W passes through
+the coarse trajectory's states at the coarse nodes exactly (the ZOH is the exact sampling of the
+motor's linear dynamics), so the start meets the fine grid's equalities (terminal rest,
+via-points) to round-off, as the SQP requires (its steps keep the equalities).
+
+The fine SQP then decides the optimum: the same problem, the same stop tests and certificate
+(the KKT test, :data:`kamambare.optimise.banded_sqp.KKT_TOL`); only the start differs.  Where the
+coarse solve or the fine one from the prolonged start does not converge, the fine SQP is run from
+the cold start as without continuation (counted in the notes).  The coarse solve is itself a
+continued one where its N allows (:data:`CONTINUATION_MIN_N`).
+
+Measured on the swing of ``benchmarks/bench_growth.py`` (J_m = 5e-6) at N = 10⁴ from N = 10³:
+the fine SQP takes 1 step (0.012 A) instead of 4 and 1 PIQP solve instead of 3, the T = 0 QPs are
+not solved at N = 10⁴, and the Joule loss is main's to 4.8e-12 relative (0.34774697581969805 J
+against 0.34774697581803754 J), W to 7.5e-7 A — both KKT points of the same stage to the SQP's
+tolerance (KKT error 3.1e-7 against main's 1.7e-9, both ≤ KKT_TOL = 1e-6).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+
+from ..errors import InputError
+from .qp import StageProblem
+
+#: Grid continuation where the SQP starts cold and the large-N rules of
+#: :mod:`kamambare.optimise.banded_sqp` apply (``LDL_WITHOUT_G``: N ≥ this, a load with exact
+#: second derivatives — the swings' closed form —, the step rules' stop, not the drive's
+#: "acceptable" one, whose continuation follows the solves' round-off).  False: off.
+CONTINUATION = True
+CONTINUATION_MIN_N = 1000
+#: The coarsening factors tried, first that applies (N divisible, via-points and grid pieces on
+#: the coarse nodes, the coarse N ≥ COARSE_MIN_N).  10: the coarse solve is ≈ 1/10 of a cold fine
+#: one; its first fine step (0.012 A at N = 10⁴) is short enough to end the fine SQP in one step.
+FACTORS = (10, 8, 5, 4)
+COARSE_MIN_N = 100
+
+
+def coarse_problem(problem: StageProblem, c: int) -> StageProblem | None:
+    """The stage sampled at every c-th node (N / c samples), or None where that grid does not
+    carry it: N not divisible by c, a via-point or a graded grid's piece boundary off the coarse
+    nodes, a path constraint whose lower bounds cannot be re-sampled."""
+    N = problem.N
+    if c < 2 or N % c:
+        return None
+    Nc = N // c
+    joints = []
+    for js in problem.joints:
+        if any(k % c for k, _ in js.via_points):
+            return None
+        joints.append(dataclasses.replace(js, via_points=tuple((k // c, v) for k, v in js.via_points)))
+    if not problem.uniform:
+        try:
+            problem.grid.check(Nc)
+        except InputError:
+            return None
+        # the coarse nodes are every c-th fine node (the pieces' boundaries on coarse nodes)
+        if not np.allclose(problem.grid.nodes_fraction(N)[::c], problem.grid.nodes_fraction(Nc), rtol=0, atol=1e-14):
+            return None
+    paths = []
+    for pc in problem.path_constraints:
+        lower = np.asarray(pc.lower, float)
+        if lower.shape != (N,):
+            return None
+        low_c = lower[c - 1::c].copy()  # coarse sample j (1-based) is fine sample c j
+        if dataclasses.is_dataclass(pc) and not isinstance(pc, type):
+            try:
+                paths.append(dataclasses.replace(pc, lower=low_c))
+            except TypeError:
+                return None
+        else:
+            q = copy.copy(pc)
+            try:
+                q.lower = low_c
+            except AttributeError:
+                return None
+            paths.append(q)
+    return dataclasses.replace(problem, N=Nc, joints=tuple(joints), path_constraints=tuple(paths))
+
+
+def prolong(W_coarse: np.ndarray, c: int) -> np.ndarray:
+    """The coarse grid's W (N / c, n) [A] on the fine grid (N, n): each interval's value held over
+    its c fine intervals (the same ZOH input, so the same trajectory at the coarse nodes)."""
+    return np.repeat(np.asarray(W_coarse, float), c, axis=0)
+
+
+def coarsening(problem: StageProblem) -> tuple[int, StageProblem] | None:
+    """(c, the coarse problem) for the first of FACTORS that applies, or None."""
+    for c in FACTORS:
+        if problem.N // c < COARSE_MIN_N:
+            continue
+        pc = coarse_problem(problem, c)
+        if pc is not None:
+            return c, pc
+    return None
+
+
+def applies(problem: StageProblem, load, acceptable) -> bool:  # type: ignore[no-untyped-def]
+    """Whether a cold start of this stage's banded SQP is replaced by the continuation."""
+    return (CONTINUATION and problem.N >= CONTINUATION_MIN_N and acceptable is None
+            and getattr(load, "exact_hessian", False) is True)
+
+
+def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: ignore[no-untyped-def]
+    """The stage solved by ``solve`` (:func:`kamambare.optimise.banded_sqp.solve_coupled_banded`)
+    from its coarse grid's solution prolonged: (the fine solution, or None where it did not
+    converge from there, or no coarse grid carries the stage; the continuation's record, a dict,
+    or None).  ``kw``: the fine solve's options, the coarse solve's too."""
+    cp = coarsening(problem)
+    if cp is None:
+        return None, None
+    c, pc = cp
+    coarse = solve(pc, load, continuation=True, **kw)
+    info = {"N_coarse": pc.N, "factor": c, "coarse_converged": bool(coarse.converged),
+            "coarse_iterations": int(coarse.iterations), "coarse_t_proc_s": float(coarse.t_proc_s),
+            "coarse_notes": list(coarse.notes), "coarse_stats": coarse.fixed_point_info.get("sqp_stats")}
+    if not coarse.converged:
+        return None, info
+    fine = solve(problem, load, W0=prolong(coarse.w, c), stage=stage, continuation=False, **kw)
+    info["converged"] = bool(fine.converged)
+    if not fine.converged:
+        info["notes"] = list(fine.notes)
+        return None, info
+    fine.notes.append(f"grid continuation: started from the stage solved at N = {pc.N} (every {c}th node, "
+                      f"{coarse.iterations} SQP iterations there), its W held over the {c} fine intervals of each")
+    fine.fixed_point_info["continuation"] = info
+    return fine, info
