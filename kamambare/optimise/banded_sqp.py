@@ -1553,8 +1553,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     from . import continuation as cont
 
     if (W0 is None if continuation is None else continuation) and cont.applies(problem, load, acceptable):
-        opts = dict(tol=tol, max_iterations=max_iterations, acceptable=acceptable, trial_derivatives=trial_derivatives,
-                    secant_from_start=secant_from_start, held_row_tol=held_row_tol)
+        opts = {"tol": tol, "max_iterations": max_iterations, "acceptable": acceptable,
+                "trial_derivatives": trial_derivatives, "secant_from_start": secant_from_start, "held_row_tol": held_row_tol}
         fine, info = cont.solve_continued(problem, load, stage, solve_coupled_banded, **opts)
         if fine is not None:
             fine.t_proc_s = time.perf_counter() - t0

@@ -38,7 +38,7 @@ import dataclasses
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, KamambareError
 from .qp import StageProblem
 
 #: Grid continuation where the SQP starts cold and the large-N rules of
@@ -128,7 +128,10 @@ def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: i
     if cp is None:
         return None, None
     c, pc = cp
-    coarse = solve(pc, load, continuation=True, **kw)
+    try:
+        coarse = solve(pc, load, continuation=True, **kw)
+    except KamambareError as e:  # (a coarse grid the limits refuse, say: the fine one decides, from its cold start)
+        return None, {"N_coarse": pc.N, "factor": c, "coarse_converged": False, "coarse_notes": [f"{type(e).__name__}: {e}"]}
     info = {"N_coarse": pc.N, "factor": c, "coarse_converged": bool(coarse.converged),
             "coarse_iterations": int(coarse.iterations), "coarse_t_proc_s": float(coarse.t_proc_s),
             "coarse_notes": list(coarse.notes), "coarse_stats": coarse.fixed_point_info.get("sqp_stats")}

@@ -784,13 +784,16 @@ def _polish(H, g, A, b, C, l, u, x, y, z, tol: float = 1e-9):  # type: ignore[no
 
 def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None = None,
                   tol: float = STEP_TOL, max_iterations: int = 60,
-                  mats=None, formulation: str = "banded") -> StageSolution:  # type: ignore[no-untyped-def]
+                  mats=None, formulation: str = "banded",  # type: ignore[no-untyped-def]
+                  continuation: bool | None = None) -> StageSolution:
     """The coupled optimum of a stage by safeguarded SQP (from W0, default the T = 0 QPs).
 
     ``mats``: the stage's QPs when the caller has them — a
     :class:`kamambare.optimise.banded.BandedStage` (the banded SQP of
     :mod:`kamambare.optimise.banded_sqp`) or the condensed QPs' matrices (this module's dense
     SQP, the reference); without them the stage is built in ``formulation``.
+    ``continuation``: the banded SQP's (:func:`kamambare.optimise.banded_sqp.solve_coupled_banded`):
+    True where W0 is the T = 0 QPs' solution (a cold start, which the grid continuation may replace).
     """
     from .banded import BandedStage
 
@@ -798,7 +801,7 @@ def solve_coupled(problem: StageProblem, load: StageLoad, W0: np.ndarray | None 
         if isinstance(mats, BandedStage) or (mats is None and formulation == "banded"):
             from .banded_sqp import solve_coupled_banded
 
-            co = solve_coupled_banded(problem, load, W0, tol, max_iterations, stage=mats)
+            co = solve_coupled_banded(problem, load, W0, tol, max_iterations, stage=mats, continuation=continuation)
             if co.converged or co.fixed_point_info.get("coupled_binding") is not None \
                     or len(problem.joints) * problem.N > DENSE_FALLBACK_MAX or not problem.uniform:
                 return co  # (the dense reference takes the uniform grid only)

@@ -160,7 +160,7 @@ def solve_stage(problem: StageProblem, load: StageLoad, method: Method = "auto",
         if W0 is not None:
             co = solve_coupled(problem, load, W0=W0, mats=mats, **sqp)
     if co is None or not co.converged:
-        co = solve_coupled(problem, load, W0=check.W0, mats=mats, **sqp)
+        co = solve_coupled(problem, load, W0=check.W0, mats=mats, continuation=True, **sqp)  # (the T = 0 start)
     if not co.converged:
         if fp_error is not None:
             raise fp_error

@@ -1,0 +1,155 @@
+"""The grid continuation of the banded SQP at large N (kamambare/optimise/continuation.py) against the
+cold start's optimum, and its pieces: the coarse problem and the prolonged start."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from optimiser_swing import swing_problem
+
+from kamambare.mechanics.loads import SwingLoad
+from kamambare.optimise import continuation as cont
+from kamambare.optimise.banded import build_banded_stage
+from kamambare.optimise.banded_sqp import solve_coupled_banded
+from kamambare.optimise.time_grid import TimeGrid
+
+
+class _Path:
+    """A path constraint of the protocol's shape (only ``lower`` matters to the coarse problem)."""
+
+    name, columns = "test", (0,)
+
+    def __init__(self, lower: np.ndarray) -> None:
+        self.lower = lower
+
+
+def test_the_coarse_problem_is_the_stage_at_every_cth_node():
+    p = replace(swing_problem(J_m=5e-6, N=1000), path_constraints=(_Path(np.arange(1000.0)),))
+    c, pc = cont.coarsening(p)
+    assert (c, pc.N) == (10, 100)
+    assert pc.joints[1].via_points == ((50, p.joints[1].via_points[0][1]),)  # sample 500 of 1000 is 50 of 100
+    assert [js.theta_target for js in pc.joints] == [js.theta_target for js in p.joints]
+    # coarse sample j (1-based) is fine sample 10 j: lower[9], lower[19], ...
+    np.testing.assert_array_equal(pc.path_constraints[0].lower, np.arange(9.0, 1000.0, 10.0))
+    assert p.path_constraints[0].lower.size == 1000  # (the fine problem's own untouched)
+    assert pc.t_f == p.t_f and pc.total_current_cap == p.total_current_cap and pc.V_max == p.V_max
+    # a via-point off the coarse nodes, an N no factor divides: no coarse problem
+    off = replace(p, joints=(p.joints[0], replace(p.joints[1], via_points=((503, 0.9),)), p.joints[2]))
+    assert cont.coarse_problem(off, 10) is None
+    assert cont.coarse_problem(off, 8) is None
+    assert cont.coarsening(replace(p, N=1003, path_constraints=(),
+                                   joints=(p.joints[0], replace(p.joints[1], via_points=()), p.joints[2]))) is None
+    # a graded grid: its pieces' boundaries must be coarse nodes
+    graded = replace(p, grid=TimeGrid(((0.85, 0.5), (0.15, 0.5))), path_constraints=())
+    gc = cont.coarse_problem(graded, 10)
+    assert gc is not None and gc.grid == graded.grid
+    np.testing.assert_allclose(graded.times[10::10], gc.times[1:], rtol=0, atol=1e-12)
+    assert cont.coarse_problem(replace(graded, grid=TimeGrid(((0.5, 0.505), (0.5, 0.495)))), 10) is None
+
+
+@pytest.mark.parametrize("grid", [TimeGrid(), TimeGrid(((0.85, 0.5), (0.15, 0.5)))])
+def test_the_prolonged_start_is_the_coarse_trajectory_and_meets_the_fine_equalities(grid):
+    """W held over each coarse interval: the fine ZOH passes through the coarse states at the coarse
+    nodes (so the terminal rest and the via-points hold on the fine grid, as the SQP's steps require)."""
+    p = replace(swing_problem(J_m=5e-6, N=1000), grid=grid)
+    c, pc = cont.coarsening(p)
+    coarse = solve_coupled_banded(pc, SwingLoad(2))
+    assert coarse.converged
+    W = cont.prolong(coarse.w, c)
+    assert W.shape == (p.N, 3)
+    st = build_banded_stage(p)
+    th, dth, _ = st.trajectory(W)
+    np.testing.assert_allclose(th[::c], coarse.theta, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(dth[::c], coarse.dtheta, rtol=0, atol=1e-11)
+    for b, qp in enumerate(st.qps):  # every fine equality (ZOH, terminal rest, via-point) to round-off
+        z = np.empty(3 * p.N)
+        z[0::3], z[1::3], z[2::3] = W[:, b], th[1:, b], dth[1:, b]
+        assert np.abs(qp.A @ z - qp.b).max() <= 1e-11
+
+
+@pytest.mark.parametrize("N", [1000, 2000])
+def test_the_continued_swing_has_the_cold_starts_optimum(N, monkeypatch):
+    """The swing (J_m = 5e-6) by the continuation (from N / 10) and from the T = 0 QPs: the same
+    Joule loss to 1e-9 relative (measured ≤ 1e-13), both certified by the SQP's KKT test; the
+    continuation is what ran (its note, one or two fine steps, fewer PIQP solves)."""
+    p, load = swing_problem(J_m=5e-6, N=N), SwingLoad(2)
+    fast = solve_coupled_banded(p, load)
+    monkeypatch.setattr(cont, "CONTINUATION", False)
+    cold = solve_coupled_banded(p, load)
+    for s in (fast, cold):
+        assert s.converged and "first-order KKT error" in s.notes[0]
+    assert abs(fast.energy.joule_J / cold.energy.joule_J - 1) <= 1e-9
+    assert np.abs(fast.w - cold.w).max() <= 1e-5
+    info = fast.fixed_point_info["continuation"]
+    assert info["N_coarse"] == N // 10 and info["converged"]
+    assert any(n.startswith(f"grid continuation: started from the stage solved at N = {N // 10}") for n in fast.notes)
+    assert fast.iterations <= 2 < cold.iterations
+    st_f, st_c = fast.fixed_point_info["sqp_stats"], cold.fixed_point_info["sqp_stats"]
+    assert st_f["piqp_relaxed_solves"] + st_f["piqp_solves"] < st_c["piqp_relaxed_solves"] + st_c["piqp_solves"]
+
+
+def test_a_continuation_that_fails_falls_back_to_the_cold_start(monkeypatch):
+    """Where the coarse stage does not solve (here: a current bound no motion meets), the fine SQP
+    runs from the cold start as without continuation, and says so."""
+    p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)
+    real = cont.coarsening
+
+    def infeasible(problem):  # type: ignore[no-untyped-def]
+        c, pc = real(problem)
+        return c, replace(pc, joints=tuple(replace(js, I_max=1e-4) for js in pc.joints))
+
+    monkeypatch.setattr(cont, "coarsening", infeasible)
+    sol = solve_coupled_banded(p, load)
+    assert sol.converged
+    assert any(re.match(r"grid continuation from N = 100 did not converge at N = 100 .*: from the cold start", n)
+               for n in sol.notes)
+    assert "continuation" not in sol.fixed_point_info
+    monkeypatch.setattr(cont, "CONTINUATION", False)
+    assert sol.energy.joule_J == solve_coupled_banded(p, load).energy.joule_J
+
+
+def test_the_planners_swing_at_N_1000_is_continued_to_the_same_optimum(monkeypatch):
+    """Swing II (l=2) as the planner poses it (the ideal cycle at [optimizer] N = 1000: the
+    clearance's path rows, the leg's current cap) by solve_stage ("auto": §6.4's check fails, the
+    SQP from the T = 0 start, continued): the same energy as without continuation to 1e-9 (measured
+    5e-15), the note that it was continued."""
+    import sys
+
+    from ideal_drive import ideal_drive_text
+
+    import kamambare.gait.stage as stage_mod
+    from kamambare.gait import plan_cycle
+    from kamambare.gait.scenario import parse_scenario
+    from kamambare.optimise.method import solve_stage
+
+    class Captured(BaseException):  # (not an Exception: the planner reports those per stage)
+        pass
+
+    got = {}
+    real = stage_mod.solve_stage
+
+    def grab(problem, load, **kw):  # type: ignore[no-untyped-def]
+        if problem.name == "II (l=2)":
+            got["args"] = (problem, load, kw)
+            raise Captured
+        return real(problem, load, **kw)
+
+    text = re.sub(r"(?m)^N = \d+", "N = 1000", ideal_drive_text(), count=1)
+    text = re.sub(r"(?m)^grid_check = .*$", "grid_check = false", text)
+    monkeypatch.setattr(stage_mod, "solve_stage", grab)
+    with pytest.raises(Captured):
+        plan_cycle(parse_scenario(text), jobs=1)
+    monkeypatch.setattr(stage_mod, "solve_stage", real)
+    assert "ideal_drive" in sys.modules
+    problem, load, kw = got["args"]
+    assert problem.N == 1000 and problem.path_constraints and problem.total_current_cap is not None
+    fast = solve_stage(problem, load, **kw)
+    monkeypatch.setattr(cont, "CONTINUATION", False)
+    cold = solve_stage(problem, load, **kw)
+    assert fast.method == cold.method == "coupled-sqp" and fast.converged and cold.converged
+    assert abs(fast.energy.joule_J / cold.energy.joule_J - 1) <= 1e-9
+    assert any(n.startswith("grid continuation: started from the stage solved at N = 100") for n in fast.notes)
+    assert not any(n.startswith("grid continuation") for n in cold.notes)
