@@ -7,7 +7,8 @@ Cases (each N in a fresh process, so that its peak RSS is its own):
 
 * swing-fp: the swing of leg 2 (3 joints, via-point), the thesis's fixed point at J_m = 1e-3
   (where it contracts), ξ = 1e-7, certificate off;
-* swing-sqp: the same swing by the coupled SQP at the default J_m = 5e-6;
+* swing-sqp: the same swing by the coupled SQP at the default J_m = 5e-6 (from N = 1000 by the grid
+  continuation of kamambare/optimise/continuation.py: the stage first solved at N / 10, its levels printed);
 * support-fp / support-sqp: stage I of the default walk (the closed chain's load, the
   problem as the planner poses it, at N samples, on the uniform grid) by the fixed point (J_m = 1e-3) and the
   coupled SQP (J_m = 5e-6);
@@ -121,6 +122,16 @@ def one(case: str, N: int, repeats: int, contact: str | None = None) -> dict:
     if hasattr(out, "energy"):
         info.update(iterations=out.iterations, converged=out.converged, joule=out.energy.joule_J,
                     stats=out.fixed_point_info.get("sqp_stats"))
+        cont = out.fixed_point_info.get("continuation")
+        if cont:  # (the grid continuation's coarse solves, nested: kamambare/optimise/continuation.py)
+            levels = []
+            while cont:
+                st = cont.get("coarse_stats") or {}
+                levels.append({"N": cont["N_coarse"], "iterations": cont["coarse_iterations"],
+                               "piqp": st.get("piqp_solves", 0) + st.get("piqp_relaxed_solves", 0),
+                               "kkt_ldl": st.get("kkt_ldl", 0), "wall_s": cont["coarse_t_proc_s"]})
+                cont = cont.get("coarse_continuation")
+            info["continuation"] = levels
     else:
         info.update(rho=out.spectral_radius, alpha=out.frobenius)
     return info
@@ -144,7 +155,7 @@ def main() -> None:
             p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--one", case, str(N),
                                 "--repeats", str(args.repeats),
                                 *([] if args.contact is None else ["--contact", args.contact])],
-                               capture_output=True, text=True)
+                               check=False, capture_output=True, text=True)
             if p.returncode != 0:
                 print(f"{case} N = {N}: failed\n{p.stderr[-1500:]}")
                 break
@@ -171,6 +182,10 @@ def main() -> None:
                       f"{st.get('held_roundoff', 0)} accepted at a held row's round-off, "
                       f"{st.get('cycles', 0)} repair cycles, {st.get('piqp_retries', 0)} PIQP runs again at 1e-10",
                       flush=True)
+            for lv in r.get("continuation", []):
+                print(f"{'':<12}   started from the stage at N = {lv['N']} (grid continuation): {lv['iterations']} SQP "
+                      f"iterations there, {lv['piqp']} PIQP solves, {lv['kkt_ldl']} QDLDL solves, "
+                      f"{lv['wall_s']:.3f} s wall (in the figures above)", flush=True)
         if len(rows) >= 2:
             a, b = rows[0], rows[-1]
             p_t = math.log(b["median_s"] / a["median_s"]) / math.log(b["N"] / a["N"])

@@ -134,7 +134,8 @@ def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: i
         return None, {"N_coarse": pc.N, "factor": c, "coarse_converged": False, "coarse_notes": [f"{type(e).__name__}: {e}"]}
     info = {"N_coarse": pc.N, "factor": c, "coarse_converged": bool(coarse.converged),
             "coarse_iterations": int(coarse.iterations), "coarse_t_proc_s": float(coarse.t_proc_s),
-            "coarse_notes": list(coarse.notes), "coarse_stats": coarse.fixed_point_info.get("sqp_stats")}
+            "coarse_notes": list(coarse.notes), "coarse_stats": coarse.fixed_point_info.get("sqp_stats"),
+            "coarse_continuation": coarse.fixed_point_info.get("continuation")}
     if not coarse.converged:
         return None, info
     fine = solve(problem, load, W0=prolong(coarse.w, c), stage=stage, continuation=False, **kw)
