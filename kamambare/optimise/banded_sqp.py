@@ -310,6 +310,7 @@ class BandedSQP:
         self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
         self._rho_last = 0.0
         self._rho_used = 0.0  # f ρ₀ of the rung reduced_pd found (P + f ρ₀ AᵀA positive definite)
+        self.rung_hint: float | None = None  # (grid continuation: the coarse grid's last rung, :meth:`_lowest_rung`)
         self._ab_AtA: np.ndarray | None = None
         Ac = self.Aeq.tocoo()
         self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
@@ -552,6 +553,9 @@ class BandedSQP:
         if self._ab_AtA is None:
             self._ab_AtA = self._lower_band(self.AtA)
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
+        hint, self.rung_hint = self.rung_hint, None
+        if hint is not None and start == 0 and hint in LADDER:  # (a continuation's first subproblem)
+            return self._lowest_rung(ab_P, rho0, LADDER.index(hint))
         for f in LADDER[start:] + LADDER[:start][::-1]:
             ab = ab_P + (f * rho0) * self._ab_AtA if f else ab_P
             try:
@@ -562,6 +566,35 @@ class BandedSQP:
             self._rho_used = f * rho0
             return True
         return False
+
+    def _lowest_rung(self, ab_P: np.ndarray, rho0: float, k: int) -> bool:
+        """:meth:`reduced_pd` from the rung LADDER[k] (a hint: the coarse grid's last rung, grid
+        continuation): the lowest rung whose P + f ρ₀ AᵀA has a Cholesky factor, found up from k where
+        it fails and down from k where it holds — the rung the search from f = 0 of a first subproblem
+        returns (P + f ρ₀ AᵀA is positive definite for every f above one that is: AᵀA is positive
+        semi-definite), in 2 factorisations where that one takes up to 7 (N = 10⁴: f = 1e8, the 7th)."""
+        from scipy.linalg import cholesky_banded
+
+        def ok(j: int) -> bool:
+            f = LADDER[j]
+            try:
+                cholesky_banded(ab_P + (f * rho0) * self._ab_AtA if f else ab_P, lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                return False
+            return True
+
+        if ok(k):
+            while k > 0 and ok(k - 1):
+                k -= 1
+        else:
+            k += 1
+            while k < len(LADDER) and not ok(k):
+                k += 1
+            if k == len(LADDER):
+                return False
+        self._rho_last = LADDER[k]
+        self._rho_used = LADDER[k] * rho0
+        return True
 
     def augmented(self, data, rho: float):  # type: ignore[no-untyped-def]
         """The same QP as ``data`` with P + ρ AᵀA and q − ρ Aᵀb: on A d = b the objectives differ
@@ -1539,14 +1572,15 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                          stage: BandedStage | None = None,
                          acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
                          secant_from_start: bool = False, held_row_tol: float | None = None,
-                         continuation: bool | None = None) -> StageSolution:
+                         continuation: bool | None = None, rung_hint: float | None = None) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
     ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`;
     ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`).
     ``continuation``: whether the start is a cold one (None: where W0 is None; True: W0 is the
     T = 0 QPs' solution, a caller's cold start), which at large N is replaced by the stage's
     solution on a coarser grid (:mod:`kamambare.optimise.continuation`; the cold start where that
-    does not converge)."""
+    does not converge).  ``rung_hint``: :attr:`BandedSQP.rung_hint` (the continuation's: its coarse
+    solve's last rung of the definiteness test, ``fixed_point_info["rung"]``)."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1575,6 +1609,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sqp = BandedSQP(problem, load, stage)
     if held_row_tol is not None:
         sqp.held_row_tol = float(held_row_tol)
+    sqp.rung_hint = rung_hint
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)
@@ -1584,6 +1619,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sol.notes.append(f"coupled SQP: {reason}")
     sol.fixed_point_info["coupled_binding"] = sqp.binding
     sol.fixed_point_info["sqp_stats"] = sqp.stats()
+    sol.fixed_point_info["rung"] = sqp._rho_last
     if cont_note is not None:
         sol.notes.append(cont_note)
     sol.t_proc_s = time.perf_counter() - t0

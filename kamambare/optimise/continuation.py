@@ -138,7 +138,8 @@ def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: i
             "coarse_continuation": coarse.fixed_point_info.get("continuation")}
     if not coarse.converged:
         return None, info
-    fine = solve(problem, load, W0=prolong(coarse.w, c), stage=stage, continuation=False, **kw)
+    fine = solve(problem, load, W0=prolong(coarse.w, c), stage=stage, continuation=False,
+                 rung_hint=coarse.fixed_point_info.get("rung"), **kw)
     info["converged"] = bool(fine.converged)
     if not fine.converged:
         info["notes"] = list(fine.notes)

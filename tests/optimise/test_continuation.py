@@ -153,3 +153,28 @@ def test_the_planners_swing_at_N_1000_is_continued_to_the_same_optimum(monkeypat
     assert abs(fast.energy.joule_J / cold.energy.joule_J - 1) <= 1e-9
     assert any(n.startswith("grid continuation: started from the stage solved at N = 100") for n in fast.notes)
     assert not any(n.startswith("grid continuation") for n in cold.notes)
+
+
+@pytest.mark.parametrize("N", [300, 3000])
+def test_the_rung_hint_finds_the_rung_of_the_search_from_zero(N):
+    """BandedSQP.reduced_pd from a hint (the coarse grid's last rung) returns the rung the search
+    from f = 0 finds on a first subproblem (the lowest whose Cholesky factor exists), for every hint
+    of the ladder; at N = 3000 that rung is f = 1e8, at N = 300 a lower one."""
+    from optimiser_swing import first_subproblem
+
+    from kamambare.optimise.banded_sqp import LADDER, BandedSQP
+
+    sqp, data, _ = first_subproblem(N=N, k=2)
+    P = data[0]
+    fresh = BandedSQP(sqp.p, sqp.load, sqp.stage)
+    assert fresh.reduced_pd(P)
+    rung, used = fresh._rho_last, fresh._rho_used
+    found = set()
+    for hint in LADDER:
+        other = BandedSQP(sqp.p, sqp.load, sqp.stage)
+        other.rung_hint = hint
+        assert other.reduced_pd(P)
+        assert (other._rho_last, other._rho_used) == (rung, used), hint
+        assert other.rung_hint is None  # (used once: the next subproblem searches from the last rung)
+        found.add(other._rho_last)
+    assert found == {rung} and (rung == 1e8) == (N == 3000)
