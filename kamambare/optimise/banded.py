@@ -34,6 +34,7 @@ solves it, and the result is polished by the same exact KKT solve on PIQP's acti
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -48,6 +49,10 @@ ACTIVE_TOL = 1e-7
 #: Primal tolerance [A, V, rad] and relative multiplier-sign tolerance of an exact KKT point.
 FEAS_TOL = 1e-9
 INF = 1e30
+#: KKT factorisations kept per joint (the last active sets'; a stage's joints share one store of
+#: FACTORS_KEPT × n, since two joints with their equality rows on the same samples have the same
+#: KKT matrix on the same active set).
+FACTORS_KEPT = 8
 
 
 @dataclass(frozen=True)
@@ -134,6 +139,12 @@ def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray
     return M, X0
 
 
+def _coo_of(M: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, values) of a CSC matrix in its own order (``M.tocoo()``'s, explicit zeros kept)."""
+    return (M.indices.copy(), np.repeat(np.arange(M.shape[1], dtype=M.indices.dtype), np.diff(M.indptr)),
+            M.data.copy())
+
+
 @dataclass
 class BandedSolution:
     """One solve: z (3N,) interleaved, w/θ/θ̇ views, multipliers of the equalities (y) and
@@ -174,18 +185,24 @@ class BandedJointQP:
     eps_abs: float = 1e-10
     max_iter: int = 200
     _last_active: tuple | None = field(default=None, repr=False)
-    _factors: dict = field(default_factory=dict, repr=False)
     _piqp: object = field(default=None, repr=False)
     kkt_shortcuts: int = 0
     piqp_solves: int = 0
-    rows: tuple | None = field(default=None, repr=False)  # dynamics_rows(dyn, N), shared by the stage's joints
+    rows: tuple | None = field(default=None, repr=False)  # dynamics_rows(dyn, N) (+ COO), shared by the stage's joints
+    #: the KKT factors by (equality samples, active set), shared by the stage's joints (:class:`BandedStage`)
+    factor_cache: dict | None = field(default=None, repr=False)
+    factors_kept: int = FACTORS_KEPT
+    _plans: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         N = self.problem.N
         # the first solve tries "no inequality active" (one KKT solve) before PIQP
         self._last_active = (np.zeros(N, np.int8), np.zeros(N, np.int8), np.zeros(N, np.int8))
         js = self.spec
-        Md, X0 = dynamics_rows(self.dyn, N) if self.rows is None else self.rows
+        rows = dynamics_rows(self.dyn, N) if self.rows is None else self.rows
+        Md, X0 = rows[0], rows[1]
+        # the ZOH rows' COO triplets (Md's CSC order, explicit zeros kept), shared by the stage's joints
+        Mcoo = rows[2] if len(rows) > 2 else _coo_of(Md)
         x0 = np.array([js.theta0, 0.0])
         extra_r, extra_c, extra_v, rhs_extra = [], [], [], []
         r_ = 0
@@ -203,26 +220,45 @@ class BandedJointQP:
             rhs_extra.append(value)
             fixed.add(k - 1)
             r_ += 1
-        # A = [Md; E] in one conversion (Md's entries, then E's rows below them; no entry twice):
-        # the same canonical CSC as vstack of the two, without its two extra conversions
-        Mc = Md.tocoo()
-        self.A = sp.csc_matrix((np.concatenate([Mc.data, extra_v]),
-                                (np.concatenate([Mc.row, Md.shape[0] + np.asarray(extra_r, int)]),
-                                 np.concatenate([Mc.col, np.asarray(extra_c, int)]))), shape=(Md.shape[0] + r_, 3 * N))
-        Ac = self.A.tocoo()
-        self._A_coo = (Ac.row, Ac.col, Ac.data)
+        # A = [Md; E] as COO triplets: Md's entries, then E's rows below them (no entry twice); its
+        # CSC (``A``, PIQP's and the coupled SQP's) is built from them at its first use
+        self._A_coo = (np.concatenate([Mcoo[0], Md.shape[0] + np.asarray(extra_r, Mcoo[0].dtype)]),
+                       np.concatenate([Mcoo[1], np.asarray(extra_c, Mcoo[1].dtype)]),
+                       np.concatenate([Mcoo[2], extra_v]))
+        self._A_shape = (Md.shape[0] + r_, 3 * N)
         self.b = np.concatenate([X0 @ x0, rhs_extra])
-        self.n_eq = self.A.shape[0]
-        j = np.arange(N)
-        self.G = sp.csc_matrix((np.concatenate([np.full(N, self.dyn.R_a), np.full(N, self.dyn.Kb_over_r)]),
-                                (np.concatenate([j, j]), np.concatenate([3 * j, 3 * j + 2]))), shape=(N, 3 * N))
-        pdiag = np.zeros(3 * N)
-        pdiag[0::3] = self.dyn.cost_diag(N)
-        nzd = np.flatnonzero(pdiag)  # (sp.diags(pdiag, format="csc") keeps these only: the same matrix)
-        self.P = sp.csc_matrix((pdiag[nzd], nzd, np.searchsorted(nzd, np.arange(3 * N + 1))), shape=(3 * N, 3 * N))
+        self.n_eq = self._A_shape[0]
+        # the KKT matrices of two joints whose equality rows sit on the same samples are equal
+        # (the ZOH rows, the terminal rows' t_f and the cost are the stage's): their factors are shared
+        self._eq_key = tuple(int(k) for k, _ in js.via_points)
+        if self.factor_cache is None:
+            self.factor_cache = {}
         # a window row at a sample an equality fixes cannot bind on its own: leave it out of active sets
         self.th_free = np.ones(N, bool)
         self.th_free[sorted(fixed)] = False
+
+    @cached_property
+    def A(self) -> sp.csc_matrix:
+        """The equalities (2N ZOH rows, terminal rows, via-points) on z, CSC (canonical)."""
+        r, c, v = self._A_coo
+        return sp.csc_matrix((v, (r, c)), shape=self._A_shape)
+
+    @cached_property
+    def G(self) -> sp.csc_matrix:
+        """The voltage rows R_a w_j + (K_b / r) θ̇_j, CSC (N, 3N)."""
+        N = self.N
+        j = np.arange(N)
+        return sp.csc_matrix((np.concatenate([np.full(N, self.dyn.R_a), np.full(N, self.dyn.Kb_over_r)]),
+                              (np.concatenate([j, j]), np.concatenate([3 * j, 3 * j + 2]))), shape=(N, 3 * N))
+
+    @cached_property
+    def P(self) -> sp.csc_matrix:
+        """The cost's Hessian (diagonal on the w entries), CSC (3N, 3N)."""
+        N = self.N
+        pdiag = np.zeros(3 * N)
+        pdiag[0::3] = self.dyn.cost_diag(N)
+        nzd = np.flatnonzero(pdiag)  # (sp.diags(pdiag, format="csc") keeps these only: the same matrix)
+        return sp.csc_matrix((pdiag[nzd], nzd, np.searchsorted(nzd, np.arange(3 * N + 1))), shape=(3 * N, 3 * N))
 
     @property
     def N(self) -> int:
@@ -248,8 +284,81 @@ class BandedJointQP:
         return q, h_l, h_u, x_l, x_u
 
     # --- exact KKT solve on an active set --------------------------------------------------
+    def _active_rows(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray):  # type: ignore[no-untyped-def]
+        """The active rows' entries (row r counted from the first active row, column of z, value):
+        voltage rows (iv, two entries each), then the unit rows of w_iw and of θ_it."""
+        xr = np.concatenate([np.repeat(np.arange(iv.size), 2), iv.size + np.arange(iw.size + it.size)])
+        xc = np.concatenate([np.stack([3 * iv, 3 * iv + 2], axis=1).reshape(-1), 3 * iw, 3 * it + 1])
+        xv = np.concatenate([np.tile([self.dyn.R_a, self.dyn.Kb_over_r], iv.size), np.ones(iw.size + it.size)])
+        return xr, xc, xv
+
+    def kkt_matrix_coo(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:
+        """K = [P Eᵀ; E 0], E = [A; voltage rows iv; unit rows of w_iw and θ_it], built as one COO
+        (the reference :meth:`kkt_matrix` is tested equal to, array for array)."""
+        N = self.N
+        xr, xc, xv = self._active_rows(iv, iw, it)
+        er = np.concatenate([self._A_coo[0], self.n_eq + xr])
+        ec = np.concatenate([self._A_coo[1], xc])
+        ev = np.concatenate([self._A_coo[2], xv])
+        n3 = 3 * N
+        m = self.n_eq + iv.size + iw.size + it.size
+        rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
+        cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
+        vals = np.concatenate([self.dyn.cost_diag(N), ev, ev])
+        return sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
+
+    def _kkt0(self):  # type: ignore[no-untyped-def]
+        """[P Aᵀ; A 0] (no inequality active) in canonical CSC, with each entry's column: computed
+        once for the joints of these equality rows (kept in the shared factor store)."""
+        k0 = self.factor_cache.get((self._eq_key, "K0"))
+        if k0 is None:
+            K = self.kkt_matrix_coo(*(np.zeros(0, np.intp),) * 3)
+            K.sort_indices()
+            col = np.repeat(np.arange(K.shape[1]), np.diff(K.indptr))
+            k0 = self.factor_cache[(self._eq_key, "K0")] = (K.indptr, K.indices, K.data, col)
+        return k0
+
+    def kkt_matrix(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:
+        """K = [P Eᵀ; E 0] on the active set (iv, iw, it): :meth:`kkt_matrix_coo`'s canonical CSC
+        (the same arrays), from [P Aᵀ; A 0]'s CSC with the active rows' entries put in place: in
+        a column of z they sit below every row of A (their rows are the last), and their own
+        columns are new — no COO conversion and sort of the whole matrix per active set."""
+        indptr0, indices0, data0, col0 = self._kkt0()
+        n3, n_eq = 3 * self.N, self.n_eq
+        xr, xc, xv = self._active_rows(iv, iw, it)
+        m_x = iv.size + iw.size + it.size
+        n0 = n3 + n_eq
+        if not xr.size:
+            return sp.csc_matrix((data0, indices0, indptr0), shape=(n0, n0))
+        o = np.lexsort((xr, xc))  # the Eᵀ block's new entries by column, then row
+        xs = xc[o]
+        cnt = np.bincount(xc, minlength=n3)
+        add = np.zeros(n0 + 1, np.intp)
+        np.cumsum(cnt, out=add[1:n3 + 1])
+        add[n3 + 1:] = add[n3]
+        nnz0, nx = data0.size, xr.size
+        nnz = nnz0 + 2 * nx
+        data = np.empty(nnz)
+        indices = np.empty(nnz, indices0.dtype)
+        pos0 = np.arange(nnz0) + add[col0]
+        data[pos0] = data0
+        indices[pos0] = indices0
+        posx = indptr0[xs + 1] + np.arange(nx)
+        data[posx] = xv[o]
+        indices[posx] = n0 + xr[o]
+        # the active rows' own columns (rows: their z columns, already in order)
+        data[nnz0 + nx:] = xv
+        indices[nnz0 + nx:] = xc
+        indptr = np.empty(n0 + m_x + 1, indptr0.dtype)
+        indptr[:n0 + 1] = indptr0 + add
+        np.cumsum(np.bincount(xr, minlength=m_x), out=indptr[n0 + 1:])
+        indptr[n0 + 1:] += indptr[n0]
+        return sp.csc_matrix((data, indices, indptr), shape=(n0 + m_x, n0 + m_x))
+
     def _factor(self, key: tuple):  # type: ignore[no-untyped-def]
-        f = self._factors.get(key)
+        cache = self.factor_cache
+        ckey = (self._eq_key, key)
+        f = cache.get(ckey)
         if f is None:
             av, aw, at = (np.frombuffer(k, dtype=np.int8) for k in key)
             N = self.N
@@ -259,72 +368,95 @@ class BandedJointQP:
             m = self.n_eq + iv.size + iw.size + it.size
             if m > 3 * N:
                 return None
-            # K = [P Eᵀ; E 0], E = [A; voltage rows iv; unit rows of w_iw and θ_it], built as one COO
-            o1 = self.n_eq
-            o2 = o1 + iv.size
-            o3 = o2 + iw.size
-            er = np.concatenate([self._A_coo[0], o1 + np.repeat(np.arange(iv.size), 2),
-                                 o2 + np.arange(iw.size), o3 + np.arange(it.size)])
-            ec = np.concatenate([self._A_coo[1], np.stack([3 * iv, 3 * iv + 2], axis=1).reshape(-1),
-                                 3 * iw, 3 * it + 1])
-            ev = np.concatenate([self._A_coo[2], np.tile([self.dyn.R_a, self.dyn.Kb_over_r], iv.size),
-                                 np.ones(iw.size + it.size)])
-            n3 = 3 * N
-            rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
-            cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
-            vals = np.concatenate([self.dyn.cost_diag(N), ev, ev])
-            K = sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
+            K = self.kkt_matrix(iv, iw, it)
             lu = sparse_lu(K)  # None when singular: this active set does not define a point
             f = (lu, iv, iw, it)
-            if len(self._factors) >= 8:
-                self._factors.pop(next(iter(self._factors)))
-            self._factors[key] = f
+            if len(cache) >= self.factors_kept * max(1, len(self.problem.joints)) + 2:
+                for k in cache:  # the oldest factor goes (the K0 patterns stay)
+                    if k[1] != "K0":
+                        cache.pop(k)
+                        break
+            cache[ckey] = f
         return f
+
+    def _plan(self, key: tuple):  # type: ignore[no-untyped-def]
+        """What a KKT solve on the active set ``key`` needs beyond c: the factor and the right-hand
+        side's part that does not depend on c (the equalities' b, the active rows' bounds), kept
+        per joint for the factors it keeps."""
+        plan = self._plans.get(key)
+        if plan is None:
+            f = self._factor(key)
+            if f is None or f[0] is None:
+                return None
+            lu, iv, iw, it = f
+            av, aw, at = (np.frombuffer(k, dtype=np.int8) for k in key)
+            js, V = self.spec, self.problem.vmax
+            n3 = 3 * self.N
+            base = np.zeros(lu.shape[0])
+            o = n3
+            base[o:o + self.n_eq] = self.b
+            o += self.n_eq
+            sv = slice(o, o + iv.size)
+            base[sv] = av[iv] * V
+            o += iv.size
+            sw = slice(o, o + iw.size)
+            base[sw] = aw[iw] * js.I_max
+            o += iw.size
+            base[o:o + it.size] = np.where(at[it] > 0, js.theta_max, js.theta_min)
+            sgn = np.concatenate([av[iv], aw[iw], at[it]])
+            plan = (lu, iv, iw, it, base, sv, sw, sgn)
+            if len(self._plans) >= self.factors_kept:
+                self._plans.pop(next(iter(self._plans)))
+            self._plans[key] = plan
+        return plan
 
     def kkt_point(self, c: np.ndarray, active) -> BandedSolution | None:  # type: ignore[no-untyped-def]
         """The exact KKT point with the rows of ``active`` at their bounds; None unless it is
         primal feasible with multipliers of the right sign (then it is the QP's optimum)."""
         av, aw, at = active
-        key = (av.astype(np.int8).tobytes(), aw.astype(np.int8).tobytes(), at.astype(np.int8).tobytes())
-        f = self._factor(key)
-        if f is None or f[0] is None:
+        key = (av.astype(np.int8, copy=False).tobytes(), aw.astype(np.int8, copy=False).tobytes(),
+               at.astype(np.int8, copy=False).tobytes())
+        plan = self._plan(key)
+        if plan is None:
             return None
-        lu, iv, iw, it = f
+        lu, iv, iw, it, base, sv, sw, sgn = plan
         N, js, V, Ra = self.N, self.spec, self.problem.vmax, self.dyn.R_a
-        rhs = np.zeros(lu.shape[0])
-        rhs[0:3 * N:3] = -self.dyn.linear(c)
-        o = 3 * N
-        rhs[o:o + self.n_eq] = self.b
-        o += self.n_eq
-        rhs[o:o + iv.size] = av[iv] * V - Ra * c[iv]
-        o += iv.size
-        rhs[o:o + iw.size] = aw[iw] * js.I_max - c[iw]
-        o += iw.size
-        rhs[o:o + it.size] = np.where(at[it] > 0, js.theta_max, js.theta_min)
+        n3 = 3 * N
+        rhs = base.copy()
+        if self.dyn.weights is None:  # −2c, as −(2c) (the same floats)
+            np.multiply(c, -2.0, out=rhs[0:n3:3])
+        else:
+            rhs[0:n3:3] = -self.dyn.linear(c)
+        if iv.size:
+            rhs[sv] -= Ra * c[iv]
+        if iw.size:
+            rhs[sw] -= c[iw]
         sol = lu.solve(rhs)
-        z = sol[:3 * N]
+        z = sol[:n3]
         w, th, dth = z[0::3], z[1::3], z[2::3]
-        # primal feasibility of every row (one reduction a group), in A, V, rad
-        worst = max(float(np.abs(w + c).max()) - js.I_max,
-                    float(np.abs(Ra * (w + c) + self.dyn.Kb_over_r * dth).max()) - V,
-                    float(np.maximum(js.theta_min - th, th - js.theta_max).max()))
+        # primal feasibility of every row (two reductions a group), in A, V, rad
+        wc = w + c
+        vv = Ra * wc + self.dyn.Kb_over_r * dth
+        worst = max(float(wc.max()), -float(wc.min())) - js.I_max
+        worst = max(worst, max(float(vv.max()), -float(vv.min())) - V,
+                    js.theta_min - float(th.min()), float(th.max()) - js.theta_max)
         if not worst <= FEAS_TOL:  # (also False for NaN)
             return None
-        lam = sol[3 * N:]
-        y = lam[:self.n_eq]
-        o = self.n_eq
+        lam = sol[n3:]
+        n_eq = self.n_eq
+        y = lam[:n_eq]
         z_v = np.zeros(N)
-        z_v[iv] = lam[o:o + iv.size]
-        o += iv.size
         z_w = np.zeros(N)
-        z_w[iw] = lam[o:o + iw.size]
-        o += iw.size
         z_th = np.zeros(N)
-        z_th[it] = lam[o:o + it.size]
-        ineq = lam[self.n_eq:]
-        if ineq.size:
+        if sgn.size:
+            ineq = lam[n_eq:]
+            o = n_eq
+            z_v[iv] = lam[o:o + iv.size]
+            o += iv.size
+            z_w[iw] = lam[o:o + iw.size]
+            o += iw.size
+            z_th[it] = lam[o:o + it.size]
             # signs: z > 0 on an upper-active row, < 0 on a lower-active one
-            sgn = np.concatenate([av[iv], aw[iw], at[it]])
             if float((sgn * ineq).min()) < -1e-9 * (1.0 + float(np.abs(ineq).max())):
                 return None
         return BandedSolution(z, y, z_v, z_w, z_th, (av.copy(), aw.copy(), at.copy()), "SOLVED", 0, polished=True)
@@ -510,6 +642,8 @@ def build_banded_stage(problem: StageProblem) -> BandedStage:
     problem.validate()
     check_memory(problem)
     dyn = joint_dynamics(problem)
-    rows = dynamics_rows(dyn, problem.N)
-    return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows)
-                                      for js in problem.joints])
+    Md, X0 = dynamics_rows(dyn, problem.N)
+    rows = (Md, X0, _coo_of(Md))
+    cache: dict = {}
+    return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows,
+                                                    factor_cache=cache) for js in problem.joints])
