@@ -134,7 +134,7 @@ def _as_samples(x: np.ndarray, n: int, what: str) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if x.ndim != 2 or x.shape[1] != n:
         raise InputError(f"{what} must be (N, {n}), got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         raise InputError(f"{what} has non-finite entries")
     return x
 

@@ -72,6 +72,8 @@ def _basis_all(Q: np.ndarray, R: int) -> np.ndarray:
     base[..., 2] = s
     base[..., 3] = c * c - s * s  # cos 2θ
     base[..., 4] = 2.0 * s * c  # sin 2θ
+    if R == 1:  # the values alone (the product by D⁰ᵀ = I would copy them)
+        return base.reshape(N, n, 1, 5)
     return (base.reshape(N * n, 5) @ _DSTACK[R]).reshape(N, n, R, 5)
 
 

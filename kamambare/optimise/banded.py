@@ -584,15 +584,23 @@ class BandedStage:
             th[:, b], dth[:, b], ddth[:, b] = self.dyn.simulate(W[:, b], js.theta0)
         return th, dth, ddth
 
-    def trajectory_of(self, sols: list[BandedSolution]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The same from the QPs' own states (they meet the recursion to round-off): no loop over N."""
-        N = self.problem.N
-        th0 = np.array([js.theta0 for js in self.problem.joints])
-        th = np.vstack([th0, np.column_stack([s.theta for s in sols])])
-        dth = np.vstack([np.zeros(th0.size), np.column_stack([s.dtheta for s in sols])])
-        W = np.column_stack([s.w for s in sols])
+    def trajectory_of(self, sols: list[BandedSolution], W: np.ndarray | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The same from the QPs' own states (they meet the recursion to round-off): no loop over N.
+        ``W`` (N, n), if given, is filled with the QPs' w."""
+        N, n = self.problem.N, len(sols)
+        th = np.empty((N + 1, n))
+        dth = np.empty((N + 1, n))
+        th[0] = [js.theta0 for js in self.problem.joints]
+        dth[0] = 0.0
+        if W is None:
+            W = np.empty((N, n))
+        for b, s in enumerate(sols):
+            z = s.z
+            W[:, b] = z[0::3]
+            th[1:, b] = z[1::3]
+            dth[1:, b] = z[2::3]
         ddth = self.dyn.rKm_over_J_m * W - self.dyn.B_m_over_J_m * dth[1:]
-        assert th.shape[0] == N + 1
         return th, dth, ddth
 
 

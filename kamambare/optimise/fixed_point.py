@@ -73,7 +73,7 @@ class FixedPointRun:
 
     W: np.ndarray  # (N, n) last QP solutions
     T_used: np.ndarray  # the T^(k−1) those QPs used
-    T_new: np.ndarray  # T^k from their motion
+    T_new: np.ndarray  # T^k from their motion (banded: from the QPs' own states θ, θ̇)
     residuals: list[float]
     converged: bool
     reason: str
@@ -109,16 +109,15 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices] 
     for _ in range(max_iterations):
         if banded:
             sols = mats.solve_all(T)
-            th, dth, ddth = mats.trajectory_of(sols)
+            th, dth, ddth = mats.trajectory_of(sols, W)  # (fills W with the QPs' w)
         else:
             sols = [qp.solve(T[:, b], polish=False) for b, qp in enumerate(qps)]
-        T_used = T
-        for b, s in enumerate(sols):
-            W[:, b] = s.w
-        if not banded:
+            for b, s in enumerate(sols):
+                W[:, b] = s.w
             th, dth, ddth = trajectory_from_w(mats, W)
+        T_used = T
         T_new = load.torques(th[1:], dth[1:], ddth)
-        res = float(np.abs(T_new - T).max()) if np.all(np.isfinite(T_new)) else float("inf")
+        res = float(np.abs(T_new - T).max()) if np.isfinite(T_new).all() else float("inf")
         residuals.append(res)
         progress.solver_step(problem.name, "fixed-point", len(residuals), res)
         if res <= xi:
@@ -135,10 +134,9 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices] 
                 reason = "stalled"
                 break
         T = T_new
-    if banded:  # the banded QPs' solutions are exact KKT points already
-        if sols:
-            th, dth, ddth = mats.trajectory(W)
-            T_new = load.torques(th[1:], dth[1:], ddth)
+    if banded:  # the banded QPs' solutions are exact KKT points already; T_new is the last
+        # iteration's, from their own states (the ZOH recursion's to round-off: the reported τ is
+        # recomputed from the re-integrated motion by assemble_solution, not from this)
         return FixedPointRun(W.copy(), T_used.copy(), T_new.copy(), residuals, converged, reason, sols)
     # polish the reported QP solutions (exact KKT on their active sets)
     for b, (m, sol) in enumerate(zip(mats, sols)):
