@@ -79,26 +79,30 @@ class JointDynamics:
         return 2.0 * self.weights.reshape((-1,) + (1,) * (np.ndim(c) - 1)) * c
 
     def simulate(self, w: np.ndarray, theta0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """θ, θ̇ at t_0..t_N and θ̈(t_j⁻) at t_1..t_N (joint side) under w (N,) [A], from rest."""
+        """θ, θ̇ at t_0..t_N and θ̈(t_j⁻) at t_1..t_N (joint side) under w (N,) [A], from rest.
+
+        The recursion itself (O(N), exact), in Python floats: the same IEEE operations as on
+        numpy's scalars, in the same order, without their per-operation dispatch."""
         N = w.shape[0]
-        th = np.empty(N + 1)
-        dth = np.empty(N + 1)
-        th[0], dth[0] = theta0, 0.0
+        ts = [0.0] * (N + 1)
+        vs = [0.0] * (N + 1)
         t, v = float(theta0), 0.0
+        ts[0] = t
         if self.A.ndim == 3:  # a graded grid: each interval its own ZOH
-            for j, wj in enumerate(w.tolist()):
-                (a11, a12), (a21, a22) = self.A[j]
-                b1, b2 = self.b[j]
+            for j, ((a11, a12), (a21, a22)), (b1, b2), wj in zip(range(1, N + 1), self.A.tolist(),
+                                                                 self.b.tolist(), w.tolist()):
                 t, v = a11 * t + a12 * v + b1 * wj, a21 * t + a22 * v + b2 * wj
-                th[j + 1] = t
-                dth[j + 1] = v
+                ts[j] = t
+                vs[j] = v
         else:
-            (a11, a12), (a21, a22) = self.A
-            b1, b2 = self.b
-            for j, wj in enumerate(w.tolist()):  # the recursion itself: O(N), exact
+            (a11, a12), (a21, a22) = self.A.tolist()
+            b1, b2 = self.b.tolist()
+            for j, wj in enumerate(w.tolist(), 1):
                 t, v = a11 * t + a12 * v + b1 * wj, a21 * t + a22 * v + b2 * wj
-                th[j + 1] = t
-                dth[j + 1] = v
+                ts[j] = t
+                vs[j] = v
+        th = np.array(ts)
+        dth = np.array(vs)
         ddth = self.rKm_over_J_m * w - self.B_m_over_J_m * dth[1:]
         return th, dth, ddth
 
@@ -117,7 +121,37 @@ def joint_dynamics(problem: StageProblem) -> JointDynamics:
 def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
     """The 2N ZOH equalities on the interleaved z (3N,): rows x_j − A x_(j−1) − b w_j = [A x_0]_(j=1).
 
-    Returns the matrix and the coefficient matrix of x_0 in the right side (2N, 2)."""
+    Returns the matrix and the coefficient matrix of x_0 in the right side (2N, 2).  Its CSC is
+    written directly, column by column (:func:`dynamics_rows_coo`'s canonical arrays, tested equal):
+    w_j's column holds rows 2j, 2j+1 (−b); θ_j's and θ̇_j's their own row (1) and, below it, rows
+    2j+2, 2j+3 (−A of interval j+1, A's zeros kept as entries)."""
+    graded = dyn.A.ndim == 3
+    j = np.arange(N)
+    R = np.empty((N, 3, 3), np.int32)
+    V = np.zeros((N, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = 2 * j, 2 * j + 1, 0
+    R[:, 1, 0], R[:, 2, 0] = 2 * j, 2 * j + 1
+    R[:, 1:, 1] = (2 * j + 2)[:, None]
+    R[:, 1:, 2] = (2 * j + 3)[:, None]
+    V[:, 0, 0] = -(dyn.b[:, 0] if graded else dyn.b[0])
+    V[:, 0, 1] = -(dyn.b[:, 1] if graded else dyn.b[1])
+    V[:, 1:, 0] = 1.0
+    An = dyn.A[1:] if graded else dyn.A[None]  # interval j+1's A acts on x_j
+    V[:-1, 1, 1], V[:-1, 1, 2] = -An[:, 0, 0], -An[:, 1, 0]
+    V[:-1, 2, 1], V[:-1, 2, 2] = -An[:, 0, 1], -An[:, 1, 1]
+    keep = np.ones((N, 3, 3), bool)
+    keep[:, 0, 2] = False
+    keep[-1, 1:, 1:] = False
+    indptr = np.zeros(3 * N + 1, np.int32)
+    np.cumsum(keep.sum(axis=2).reshape(-1), out=indptr[1:])
+    M = sp.csc_matrix((V[keep], R[keep], indptr), shape=(2 * N, 3 * N))
+    X0 = np.zeros((2 * N, 2))
+    X0[0:2] = dyn.A[0] if graded else dyn.A
+    return M, X0
+
+
+def dynamics_rows_coo(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
+    """:func:`dynamics_rows` built as one COO (the reference it is tested equal to)."""
     rows, cols, vals = [], [], []
     j = np.arange(N)
     graded = dyn.A.ndim == 3
@@ -137,6 +171,48 @@ def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray
     X0 = np.zeros((2 * N, 2))
     X0[0:2] = dyn.A[0] if graded else dyn.A
     return M, X0
+
+
+def _kkt_coo(pdiag_w: np.ndarray, E: tuple, m: int) -> sp.csc_matrix:
+    """[P Eᵀ; E 0] from E's COO triplets (m rows on the 3N z columns), P = diag on the w columns."""
+    n3 = 3 * pdiag_w.size
+    er, ec, ev = E
+    rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
+    cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
+    vals = np.concatenate([pdiag_w, ev, ev])
+    return sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
+
+
+def _append_rows(k0: tuple, n3: int, xr: np.ndarray, xc: np.ndarray, xv: np.ndarray):  # type: ignore[no-untyped-def]
+    """The canonical CSC arrays (indptr, indices, data) of the symmetric KKT matrix k0 = (indptr,
+    indices, data, each entry's column) bordered by new last rows and columns: row r (0, 1, …) has
+    the entries xv at the z columns xc (< n3).  In a z column the new entries' rows are below every
+    row of k0, so they go at the column's end (by row); the new columns are the rows' own entries
+    (xr ascending and, within a row, xc ascending, as the callers give them)."""
+    indptr0, indices0, data0, col0 = k0
+    n0 = indptr0.size - 1
+    m_x = int(xr[-1]) + 1
+    o = np.lexsort((xr, xc))  # the z columns' new entries by column, then row
+    xs = xc[o]
+    add = np.zeros(n0 + 1, np.intp)
+    np.cumsum(np.bincount(xc, minlength=n3), out=add[1:n3 + 1])
+    add[n3 + 1:] = add[n3]
+    nnz0, nx = data0.size, xr.size
+    data = np.empty(nnz0 + 2 * nx)
+    indices = np.empty(nnz0 + 2 * nx, indices0.dtype)
+    pos0 = np.arange(nnz0) + add[col0]
+    data[pos0] = data0
+    indices[pos0] = indices0
+    posx = indptr0[xs + 1] + np.arange(nx)
+    data[posx] = xv[o]
+    indices[posx] = n0 + xr[o]
+    data[nnz0 + nx:] = xv
+    indices[nnz0 + nx:] = xc
+    indptr = np.empty(n0 + m_x + 1, indptr0.dtype)
+    indptr[:n0 + 1] = indptr0 + add
+    np.cumsum(np.bincount(xr, minlength=m_x), out=indptr[n0 + 1:])
+    indptr[n0 + 1:] += indptr[n0]
+    return indptr, indices, data
 
 
 def _coo_of(M: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -295,65 +371,47 @@ class BandedJointQP:
     def kkt_matrix_coo(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:
         """K = [P Eᵀ; E 0], E = [A; voltage rows iv; unit rows of w_iw and θ_it], built as one COO
         (the reference :meth:`kkt_matrix` is tested equal to, array for array)."""
-        N = self.N
         xr, xc, xv = self._active_rows(iv, iw, it)
-        er = np.concatenate([self._A_coo[0], self.n_eq + xr])
-        ec = np.concatenate([self._A_coo[1], xc])
-        ev = np.concatenate([self._A_coo[2], xv])
-        n3 = 3 * N
-        m = self.n_eq + iv.size + iw.size + it.size
-        rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
-        cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
-        vals = np.concatenate([self.dyn.cost_diag(N), ev, ev])
-        return sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
+        E = (np.concatenate([self._A_coo[0], self.n_eq + xr]), np.concatenate([self._A_coo[1], xc]),
+             np.concatenate([self._A_coo[2], xv]))
+        return _kkt_coo(self.dyn.cost_diag(self.N), E, self.n_eq + iv.size + iw.size + it.size)
 
     def _kkt0(self):  # type: ignore[no-untyped-def]
-        """[P Aᵀ; A 0] (no inequality active) in canonical CSC, with each entry's column: computed
-        once for the joints of these equality rows (kept in the shared factor store)."""
+        """[P Aᵀ; A 0] (no inequality active) in canonical CSC, with each entry's column, kept in the
+        shared factor store for the joints of these equality rows: the stage's [P A₀ᵀ; A₀ 0] (A₀ the
+        ZOH and terminal rows, the same for every joint: one COO conversion a stage) with this
+        joint's via-point rows — the last rows of A — put in place as :meth:`kkt_matrix` puts
+        active rows."""
         k0 = self.factor_cache.get((self._eq_key, "K0"))
         if k0 is None:
-            K = self.kkt_matrix_coo(*(np.zeros(0, np.intp),) * 3)
-            K.sort_indices()
-            col = np.repeat(np.arange(K.shape[1]), np.diff(K.indptr))
-            k0 = self.factor_cache[(self._eq_key, "K0")] = (K.indptr, K.indices, K.data, col)
+            k00 = self.factor_cache.get(((), "K0"))
+            if k00 is None:
+                n_a0 = self._A_coo[0].size - len(self._eq_key)  # A₀'s entries: all but the via rows'
+                K = _kkt_coo(self.dyn.cost_diag(self.N), tuple(x[:n_a0] for x in self._A_coo),
+                             self.n_eq - len(self._eq_key))
+                col = np.repeat(np.arange(K.shape[1], dtype=K.indices.dtype), np.diff(K.indptr))
+                k00 = self.factor_cache[((), "K0")] = (K.indptr, K.indices, K.data, col)
+            if not self._eq_key:
+                return k00
+            nv = len(self._eq_key)
+            xc = 3 * (np.asarray(self._eq_key, np.intp) - 1) + 1
+            indptr, indices, data = _append_rows(k00, 3 * self.N, np.arange(nv), xc, np.ones(nv))
+            col = np.repeat(np.arange(indptr.size - 1, dtype=indices.dtype), np.diff(indptr))
+            k0 = self.factor_cache[(self._eq_key, "K0")] = (indptr, indices, data, col)
         return k0
 
     def kkt_matrix(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:
         """K = [P Eᵀ; E 0] on the active set (iv, iw, it): :meth:`kkt_matrix_coo`'s canonical CSC
-        (the same arrays), from [P Aᵀ; A 0]'s CSC with the active rows' entries put in place: in
-        a column of z they sit below every row of A (their rows are the last), and their own
-        columns are new — no COO conversion and sort of the whole matrix per active set."""
-        indptr0, indices0, data0, col0 = self._kkt0()
-        n3, n_eq = 3 * self.N, self.n_eq
+        (the same arrays), from [P Aᵀ; A 0]'s CSC with the active rows' entries put in place
+        (:func:`_append_rows`): no COO conversion and sort of the whole matrix per active set."""
+        k0 = self._kkt0()
+        n0 = 3 * self.N + self.n_eq
+        if not (iv.size or iw.size or it.size):
+            return sp.csc_matrix((k0[2], k0[1], k0[0]), shape=(n0, n0))
         xr, xc, xv = self._active_rows(iv, iw, it)
-        m_x = iv.size + iw.size + it.size
-        n0 = n3 + n_eq
-        if not xr.size:
-            return sp.csc_matrix((data0, indices0, indptr0), shape=(n0, n0))
-        o = np.lexsort((xr, xc))  # the Eᵀ block's new entries by column, then row
-        xs = xc[o]
-        cnt = np.bincount(xc, minlength=n3)
-        add = np.zeros(n0 + 1, np.intp)
-        np.cumsum(cnt, out=add[1:n3 + 1])
-        add[n3 + 1:] = add[n3]
-        nnz0, nx = data0.size, xr.size
-        nnz = nnz0 + 2 * nx
-        data = np.empty(nnz)
-        indices = np.empty(nnz, indices0.dtype)
-        pos0 = np.arange(nnz0) + add[col0]
-        data[pos0] = data0
-        indices[pos0] = indices0
-        posx = indptr0[xs + 1] + np.arange(nx)
-        data[posx] = xv[o]
-        indices[posx] = n0 + xr[o]
-        # the active rows' own columns (rows: their z columns, already in order)
-        data[nnz0 + nx:] = xv
-        indices[nnz0 + nx:] = xc
-        indptr = np.empty(n0 + m_x + 1, indptr0.dtype)
-        indptr[:n0 + 1] = indptr0 + add
-        np.cumsum(np.bincount(xr, minlength=m_x), out=indptr[n0 + 1:])
-        indptr[n0 + 1:] += indptr[n0]
-        return sp.csc_matrix((data, indices, indptr), shape=(n0 + m_x, n0 + m_x))
+        indptr, indices, data = _append_rows(k0, 3 * self.N, xr, xc, xv)
+        m = indptr.size - 1
+        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
 
     def _factor(self, key: tuple):  # type: ignore[no-untyped-def]
         cache = self.factor_cache
