@@ -478,25 +478,26 @@ class BandedJointQP:
         if plan is None:
             return None
         lu, iv, iw, it, base, sv, sw, sgn = plan
-        N, js, V, Ra = self.N, self.spec, self.problem.vmax, self.dyn.R_a
+        dyn, js = self.dyn, self.spec
+        N = self.problem.N
         n3 = 3 * N
+        Ra = dyn.R_a
         rhs = base.copy()
-        if self.dyn.weights is None:  # −2c, as −(2c) (the same floats)
+        if dyn.weights is None:  # −2c, as −(2c) (the same floats)
             np.multiply(c, -2.0, out=rhs[0:n3:3])
         else:
-            rhs[0:n3:3] = -self.dyn.linear(c)
+            rhs[0:n3:3] = -dyn.linear(c)
         if iv.size:
             rhs[sv] -= Ra * c[iv]
         if iw.size:
             rhs[sw] -= c[iw]
         sol = lu.solve(rhs)
         z = sol[:n3]
-        w, th, dth = z[0::3], z[1::3], z[2::3]
-        # primal feasibility of every row (two reductions a group), in A, V, rad
-        wc = w + c
-        vv = Ra * wc + self.dyn.Kb_over_r * dth
-        worst = max(float(wc.max()), -float(wc.min())) - js.I_max
-        worst = max(worst, max(float(vv.max()), -float(vv.min())) - V,
+        th = z[1::3]
+        # primal feasibility of every row (one reduction a group, two for the window), in A, V, rad
+        wc = z[0::3] + c
+        worst = max(float(np.abs(wc).max()) - js.I_max,
+                    float(np.abs(Ra * wc + dyn.Kb_over_r * z[2::3]).max()) - self.problem.vmax,
                     js.theta_min - float(th.min()), float(th.max()) - js.theta_max)
         if not worst <= FEAS_TOL:  # (also False for NaN)
             return None
@@ -548,7 +549,7 @@ class BandedJointQP:
 
     def active_from(self, c: np.ndarray, z: np.ndarray, zv: np.ndarray, zw: np.ndarray, zth: np.ndarray):  # type: ignore[no-untyped-def]
         """Active set (−1/0/+1 per row) read from an (interior-point) primal-dual point."""
-        q, h_l, h_u, x_l, x_u = self.bounds(c)
+        _, h_l, h_u, x_l, x_u = self.bounds(c)
         gv = self.G @ z
 
         def side(val, lo, hi, mult):  # type: ignore[no-untyped-def]

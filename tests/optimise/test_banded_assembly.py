@@ -18,7 +18,12 @@ from optimiser_swing import swing_problem
 
 from kamambare.mechanics.loads import SwingLoad
 from kamambare.optimise import banded
-from kamambare.optimise.banded import build_banded_stage, dynamics_rows, dynamics_rows_coo, joint_dynamics
+from kamambare.optimise.banded import (
+    build_banded_stage,
+    dynamics_rows,
+    dynamics_rows_coo,
+    joint_dynamics,
+)
 from kamambare.optimise.fixed_point import iterate
 from kamambare.optimise.qp import JointSpec
 from kamambare.optimise.time_grid import TimeGrid
