@@ -29,6 +29,16 @@ have the right signs — it is then the QP's unique optimum, exact to round-off.
 PIQP (an interior-point method whose sparse LDLᵀ is linear in N on this structure;
 measured the fastest of what installs from PyPI, see docs/speed.md)
 solves it, and the result is polished by the same exact KKT solve on PIQP's active set.
+
+What a stage builds once and what an active set costs: the ZOH rows' CSC is written directly
+(:func:`dynamics_rows`), a joint's A as COO triplets (its CSC, PIQP's and the coupled SQP's, at its
+first use); the KKT matrix of an active set is [P Aᵀ; A 0]'s CSC with the active rows put in place
+(:meth:`BandedJointQP.kkt_matrix`, no COO conversion), and the stage's joints share one store of
+factors: two joints whose equality rows sit on the same samples (the swing's q1 and q3: terminal
+rows only) have the same KKT matrix on the same active set, so one SuperLU factor serves both.
+Each is tested equal, array for array, to the straightforward assembly
+(``tests/optimise/test_banded_assembly.py``): SuperLU is given the same matrices, and the fixed
+point's iterates are those of the code before, bit for bit.
 """
 
 from __future__ import annotations
