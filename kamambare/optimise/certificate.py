@@ -241,12 +241,21 @@ class BandedMapJacobian:
         Dq, Dv, Da = self.D
         if n * N <= FROBENIUS_EXACT_MAX:
             total = 0.0
+            # two joints whose KKT factor is the same object (the banded stage shares one between
+            # joints of the same equality rows and active set) have the same response to the same
+            # columns (it depends on the joint only through its factor and the stage's dynamics):
+            # solved once
+            responses: dict = {}
             for b in range(n):
+                f = self.factors[b][1]
                 for k0 in range(0, N, chunk):
-                    cols = np.arange(k0, min(N, k0 + chunk))
-                    E = np.zeros((N, cols.size))
-                    E[cols, np.arange(cols.size)] = 1.0
-                    dth, ddth, dacc = self._joint_response(b, E)
+                    got = responses.get((id(f), k0))
+                    if got is None:
+                        cols = np.arange(k0, min(N, k0 + chunk))
+                        E = np.zeros((N, cols.size))
+                        E[cols, np.arange(cols.size)] = 1.0
+                        got = responses[(id(f), k0)] = self._joint_response(b, E)
+                    dth, ddth, dacc = got
                     for a in range(n):
                         blk = Dq[:, a, b, None] * dth + Dv[:, a, b, None] * ddth + Da[:, a, b, None] * dacc
                         total += float((blk * blk).sum())

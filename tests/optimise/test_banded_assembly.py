@@ -140,3 +140,22 @@ def test_fixed_point_iterates_equal_the_reference_assembly(monkeypatch):
         any(qp.piqp_solves for qp in st.qps)
     for a, b in zip(fast.qp_solutions, ref.qp_solutions):
         assert all(np.array_equal(x, y) for x, y in zip(a.active, b.active))
+
+
+def test_the_certificates_alpha_solves_a_shared_factor_once_and_is_unchanged():
+    """‖𝔍_f‖_F with the joints' shared factor solved once per column block equals the figure with
+    every joint solved on its own (the same factor in a distinct tuple), to the bit; and the
+    exact one of the dense Jacobian."""
+    from kamambare.optimise.certificate import BandedMapJacobian
+
+    p = swing_problem(J_m=1e-3, N=40)
+    st = build_banded_stage(p)
+    T = np.random.default_rng(4).normal(scale=0.2, size=(p.N, 3))
+    J = BandedMapJacobian(st, st.solve_all(T), SwingLoad(2))
+    assert J.factors[0][1] is J.factors[2][1] and J.factors[1][1] is not J.factors[0][1]
+    shared, _ = J.frobenius()
+    J.factors = [(qp, (f[0], *f[1:])) for qp, f in J.factors]  # distinct tuples: no reuse
+    assert J.factors[0][1] is not J.factors[2][1]
+    alone, _ = J.frobenius()
+    assert shared == alone
+    assert shared == pytest.approx(np.linalg.norm(J.dense(), "fro"), rel=1e-12)
