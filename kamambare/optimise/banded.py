@@ -447,15 +447,13 @@ class BandedJointQP:
             cache[ckey] = f
         return f
 
-    def _plan(self, key: tuple):  # type: ignore[no-untyped-def]
-        """What a KKT solve on the active set ``key`` needs beyond c: the factor and the right-hand
-        side's part that does not depend on c (the equalities' b, the active rows' bounds), kept
-        per joint for the factors it keeps."""
+    def _plan(self, key: tuple, f: tuple):  # type: ignore[no-untyped-def]
+        """What a KKT solve on the active set ``key`` (factor ``f``) needs beyond the factor and c:
+        the right-hand side's part that does not depend on c (the equalities' b, the active rows'
+        bounds), its slices and the active rows' signs, kept per joint for its last active sets
+        (the factors themselves stay in the shared store, which alone bounds their memory)."""
         plan = self._plans.get(key)
         if plan is None:
-            f = self._factor(key)
-            if f is None or f[0] is None:
-                return None
             lu, iv, iw, it = f
             av, aw, at = (np.frombuffer(k, dtype=np.int8) for k in key)
             js, V = self.spec, self.problem.vmax
@@ -472,7 +470,7 @@ class BandedJointQP:
             o += iw.size
             base[o:o + it.size] = np.where(at[it] > 0, js.theta_max, js.theta_min)
             sgn = np.concatenate([av[iv], aw[iw], at[it]])
-            plan = (lu, iv, iw, it, base, sv, sw, sgn)
+            plan = (base, sv, sw, sgn)
             if len(self._plans) >= self.factors_kept:
                 self._plans.pop(next(iter(self._plans)))
             self._plans[key] = plan
@@ -484,10 +482,11 @@ class BandedJointQP:
         av, aw, at = active
         key = (av.astype(np.int8, copy=False).tobytes(), aw.astype(np.int8, copy=False).tobytes(),
                at.astype(np.int8, copy=False).tobytes())
-        plan = self._plan(key)
-        if plan is None:
+        f = self._factor(key)
+        if f is None or f[0] is None:
             return None
-        lu, iv, iw, it, base, sv, sw, sgn = plan
+        lu, iv, iw, it = f
+        base, sv, sw, sgn = self._plan(key, f)
         dyn, js = self.dyn, self.spec
         N = self.problem.N
         n3 = 3 * N
