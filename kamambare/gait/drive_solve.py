@@ -85,6 +85,21 @@ PROLONGED_MAX_ITERATIONS = 450
 #:   keeps its derivatives.)
 _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterations", default=None)
 
+#: Within :func:`prolonged_start` (the grid check's 2N plan): a warm path whose solve at the smallest
+#: smoothing speed stops "line search failed" after its SQP steps fell to at most this [A / rad] (the
+#: SQP's step measure), within the smoothing tolerance, is returned as it is (not converged, as the cold
+#: path's would be) instead of running the cold path.  The packaged default's III (l=2,4) at 2N = 400
+#: (session 9, drivestage): its warm solves stop "line search failed" at 6.25e-3 and at 3.125e-3 rad/s
+#: (last steps 6.8e-8 and 3.5e-7 A) with the loss changing by 1e-13 – 1e-10 on 171 along the step — the
+#: summed round-off violation of ≈ 700 held θ bounds, 1.3e-9 – 7.7e-9 rad, above the SQP's 1e-9
+#: feasibility, is what the merit cannot remove — and the cold path (the ideal solve at 2N, 30
+#: iterations at 6.25e-3, 20 at 3.125e-3) stopped the same way at the same point: 4.891780245216438 J
+#: against the warm path's 4.891780245221829 J (1.1e-12 relative), ≈ 7.5 of the 2N plan's 13 s CPU.
+#: The cold path is the fallback for a warm start the SQP cannot follow (a QP failure, the iteration
+#: limit, a line search failing while the steps are large), and it plans the ideal optimum's
+#: continuation — another optimum than the N plan's, whose 2N plan the check measures.  0 turns it off.
+PROLONGED_ROUNDOFF_STEP = 1e-5
+
 #: Whether the drive's solves of a closed chain (a support stage: its load has no second derivatives)
 #: use the SQP's structured secant model from their first iteration
 #: (``secant_from_start`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`) instead of
@@ -272,12 +287,28 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
                                 max_iterations=_PROLONGED.get() or MAX_ITERATIONS,
                                 trial_derivatives=_PROLONGED.get() is None,
                                 held_row_tol=WARM_HELD_ROW_TOL if wider else None)
-            if out.converged:
+            if out.converged or _stopped_at_roundoff(out, drive):
                 return out
     sol = solve(problem, load)
     if drive.torque_is_ideal:
         return sol
     return _continuation(problem, load, drive, sol, sol.w, continuation_speeds(drive))
+
+
+def _stopped_at_roundoff(sol: StageSolution, drive: DriveParams) -> bool:
+    """Within :func:`prolonged_start`: whether the warm path ``sol`` (not converged) ended at the smallest
+    smoothing speed by a failed line search after steps of at most :data:`PROLONGED_ROUNDOFF_STEP`,
+    within the smoothing tolerance — where the cold path only stops at the same point again."""
+    if _PROLONGED.get() is None or PROLONGED_ROUNDOFF_STEP <= 0:
+        return False
+    steps = (getattr(sol, "drive_info", None) or {}).get("continuation") or []
+    if not steps:
+        return False
+    last = steps[-1]
+    return (last["omega_rad_s"] <= drive.smoothing_speed_rad_s * (1.0 + 1e-9)
+            and last["stop"] == "coupled SQP: line search failed"
+            and bool(sol.residual_history) and sol.residual_history[-1] <= PROLONGED_ROUNDOFF_STEP
+            and last["smoothing_relative_error"] <= drive.smoothing_tolerance)
 
 
 def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: StageSolution | None,
