@@ -22,9 +22,17 @@ Newton's 2N plan from the secant's N plan does not converge in 450 iterations, a
 With the N plan from its N/2 plan one smoothing speed wider (``drive_solve.WARM_WIDER``; against the code
 before in the same minutes, under load): secant N 9.467711 J in 13.5 s (was 9.470357 J in 17.4 s), 2N 16
 iterations of 1.94 in 1.7 s (was 20 of 3.15 in 2.9 s), 9.467836 J, +0.001 %.
+With ``--phases`` it instead prints where a stage's chain spends its time, plan by plan as the planner plans
+it (the adaptive grid's N/2 levels, or the cold N/2 plan; the N plan; the 2N plan): per drive solve (each
+smoothing speed ω, and the ideal-drive solve that starts a cold path) the SQP iterations, CPU [s], the load
+evaluations without / with derivatives and their CPU, the local Jacobians' and the QP subproblems' CPU, PIQP
+solves and iterations, the Joule loss and the SQP's stop (:func:`phases`; session 9, drivestage: stage I of
+the packaged default ≈ 34 s CPU under load — levels 1.8 / 3.8 / 8.3 s, N plan 17.1 s (118 iterations at
+6.25e-3 rad/s, 21 at 3.125e-3), 2N plan 3.4 s —, the support load ≈ 70 % of every solve).
 Usage:
 
     python benchmarks/bench_double_plan.py [--stage I] [--modes gauss_newton secant] [--tight] [--cap 1500]
+    python benchmarks/bench_double_plan.py --phases [--stage I] [--N 200]
 """
 
 from __future__ import annotations
@@ -54,13 +62,124 @@ def tight_stop(cap: int) -> Iterator[None]:
         ds.ACCEPTABLE, grid.prolonged_start = saved
 
 
+def phases(name: str, N: int | None = None, out=print) -> list[dict]:  # type: ignore[no-untyped-def]
+    """The per-phase breakdown of ``--phases`` for stage ``name`` of the packaged default (its ``[optimizer]``
+    N scaled to ``N`` where given): the rows it prints, one a solve, as dicts (for the tests)."""
+    from dataclasses import replace
+
+    import kamambare.gait.drive_solve as ds
+    import kamambare.optimise.banded_sqp as bsqp
+    from kamambare.gait import grid as G
+    from kamambare.gait.planner import stage_with_start
+    from kamambare.gait.scenario import default_scenario
+    from kamambare.optimise.threads import single_thread_blas
+
+    rows: list[dict] = []
+    phase = ["?"]
+    acc = {"eval": 0, "eval_d": 0, "t_eval": 0.0, "t_jac": 0.0, "t_sub": 0.0}
+    patches: list[tuple[object, str, object]] = []
+
+    def patch(obj: object, attr: str, wrap) -> None:  # type: ignore[no-untyped-def]
+        real = getattr(obj, attr)
+        patches.append((obj, attr, real))
+        setattr(obj, attr, wrap(real))
+
+    def timed(key: str, count: str | None = None):  # type: ignore[no-untyped-def]
+        def wrap(real):  # type: ignore[no-untyped-def]
+            def inner(self, *a, **k):  # type: ignore[no-untyped-def]
+                t0 = time.process_time()
+                try:
+                    return real(self, *a, **k)
+                finally:
+                    acc[key] += time.process_time() - t0
+                    if count is not None:
+                        acc[count if not k.get("derivatives") else count + "_d"] += 1
+            return inner
+        return wrap
+
+    def solve_wrap(real, label: str = ""):  # type: ignore[no-untyped-def]
+        def inner(problem, load, *a, **k):  # type: ignore[no-untyped-def]
+            before, t0 = dict(acc), time.process_time()
+            sol = real(problem, load, *a, **k)
+            st = sol.fixed_point_info.get("sqp_stats", {})
+            rows.append({"phase": phase[0] + label, "N": problem.N, "omega": getattr(load, "omega", None),
+                         "iterations": int(sol.iterations), "cpu_s": time.process_time() - t0,
+                         **{key: acc[key] - before[key] for key in acc},
+                         "piqp": st.get("piqp_solves"), "piqp_iterations": st.get("piqp_iterations"),
+                         "joule_J": float(sol.energy.joule_J), "stop": sol.notes[-1] if sol.notes else ""})
+            return sol
+        return inner
+
+    patch(ds, "solve_coupled_banded", solve_wrap)
+    # (the ideal-drive solve: kamambare.optimise.coupled imports the banded SQP's at its call)
+    patch(bsqp, "solve_coupled_banded", lambda real: solve_wrap(real, " (ideal drive)"))
+    patch(bsqp.BandedSQP, "evaluate", timed("t_eval", "eval"))
+    patch(bsqp.BandedSQP, "local_jacobian", timed("t_jac"))
+    patch(bsqp.BandedSQP, "subproblem", timed("t_sub"))
+
+    def refine_wrap(real):  # type: ignore[no-untyped-def]
+        def inner(plan, N, *a, **k):  # type: ignore[no-untyped-def]
+            level = [0]
+
+            def plan2(grid):  # type: ignore[no-untyped-def]
+                phase[0] = f"adaptive level {level[0]}"
+                level[0] += 1
+                return plan(grid)
+            return real(plan2, N, *a, **k)
+        return inner
+
+    patch(G, "refine_onset", refine_wrap)
+    try:
+        sc = default_scenario()
+        if N is not None:
+            sc = replace(sc, optimizer=replace(sc.optimizer, N_scale=N / sc.optimizer.N))
+        ctx, stage, start = stage_with_start(sc, name)
+        totals: dict[str, float] = {}
+        with single_thread_blas():
+            t0 = time.process_time()
+            if G.is_adaptive(ctx, stage):
+                stage, other, _ = G.adaptive_grid(ctx, stage, start)
+                totals["adaptive grid (N/2 plans)"] = time.process_time() - t0
+            else:
+                phase[0] = "N/2 plan"
+                with G.warm_started(None), G.reference_plan():
+                    other, _ = stage.plan(G._scaled(ctx, 0.5), start)
+                totals["N/2 plan"] = time.process_time() - t0
+            phase[0] = "N plan"
+            t0 = time.process_time()
+            with G.warm_started(G.fine_warm_start(other, ctx.motor.K_m)), ds.from_coarser():
+                res, _ = stage.plan(ctx, start)
+            totals["N plan"] = time.process_time() - t0
+            phase[0] = "2N plan"
+            t0 = time.process_time()
+            G.plan_double(ctx, stage, start, res)
+            totals["2N plan"] = time.process_time() - t0
+    finally:
+        for obj, attr, real in reversed(patches):
+            setattr(obj, attr, real)
+    out(f"{'phase':30s} {'N':>4s} {'ω [rad/s]':>9s} {'k':>4s} {'CPU':>6s} {'evals':>5s} {'+der':>5s} {'load':>6s} "
+        f"{'jac':>5s} {'QPs':>5s} {'PIQP':>4s} {'its':>5s} {'E_J [J]':>10s}  stop")
+    for r in rows:
+        w = "ideal" if r["omega"] is None else f"{r['omega']:.4g}"
+        out(f"{r['phase']:30s} {r['N']:4d} {w:>9s} {r['iterations']:4d} {r['cpu_s']:6.2f} {r['eval']:5d} {r['eval_d']:5d} "
+            f"{r['t_eval']:6.2f} {r['t_jac']:5.2f} {r['t_sub']:5.2f} {r['piqp'] if r['piqp'] is not None else '':>4} "
+            f"{r['piqp_iterations'] if r['piqp_iterations'] is not None else '':>5} {r['joule_J']:10.6f}  {r['stop'][:60]}")
+    out("CPU [s] by plan: " + ", ".join(f"{k} {v:.2f}" for k, v in totals.items()) + f"; in all {sum(totals.values()):.2f}")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--stage", default="I")
     ap.add_argument("--modes", nargs="+", default=["gauss_newton", "secant"], choices=("gauss_newton", "secant"))
     ap.add_argument("--tight", action="store_true", help="also run each mode without the acceptable stop")
     ap.add_argument("--cap", type=int, default=1500, help="the iteration cap of the --tight runs")
+    ap.add_argument("--phases", action="store_true", help="print where the stage's chain spends its time instead")
+    ap.add_argument("--N", type=int, default=None, help="with --phases: the [optimizer] N to scale the stage's N by")
     args = ap.parse_args()
+    if args.phases:
+        phases(args.stage, args.N)
+        return
     import kamambare.gait.drive_solve as ds
     import kamambare.optimise.banded_sqp as bsqp
     from kamambare.errors import NotConvergedError

@@ -492,3 +492,28 @@ def _stub_drive_solve(monkeypatch, ds, fake_banded):  # type: ignore[no-untyped-
     monkeypatch.setattr(ds, "_joule", lambda *a: 1.0)
     monkeypatch.setattr(ds, "at_load_point", lambda *a: object())
     return SimpleNamespace(motor=None, step=1.0, name="S")
+
+
+def test_the_double_plan_benchmarks_phases_follow_the_planners_chain() -> None:
+    """``bench_double_plan.py --phases`` (its :func:`phases`): one row a drive solve, in the planner's order
+    (the cold N/2 plan's ideal-drive solve and its smoothing speeds, then the N plan, then the 2N plan),
+    and the SQP's methods restored afterwards.  Seen failing
+    with the ideal solve's patch removed (no "(ideal drive)" row) and with the patches left in place."""
+    import importlib.util
+    import pathlib
+
+    import kamambare.optimise.banded_sqp as bsqp
+
+    path = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / "bench_double_plan.py"
+    spec = importlib.util.spec_from_file_location("bench_double_plan", path)
+    bench = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(bench)  # type: ignore[union-attr]
+    real = (bsqp.BandedSQP.evaluate, bsqp.solve_coupled_banded, ds.solve_coupled_banded)
+    lines: list[str] = []
+    rows = bench.phases("II (l=2)", 40, out=lines.append)
+    assert (bsqp.BandedSQP.evaluate, bsqp.solve_coupled_banded, ds.solve_coupled_banded) == real
+    assert rows[0]["phase"] == "N/2 plan (ideal drive)" and rows[0]["N"] == 20 and rows[0]["omega"] is None
+    assert [r["N"] for r in rows if r["omega"] is not None][-2:] == [40, 80]
+    assert [r["phase"] for r in rows if r["omega"] is not None][-2:] == ["N plan", "2N plan"]
+    assert all(r["iterations"] > 0 and r["eval"] + r["eval_d"] > 0 for r in rows if r["omega"] is not None)
+    assert lines[-1].startswith("CPU [s] by plan:")
