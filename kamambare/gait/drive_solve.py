@@ -183,8 +183,9 @@ def prolonged_start(max_iterations: int = PROLONGED_MAX_ITERATIONS) -> Iterator[
     ``max_iterations`` SQP iterations per smoothing speed instead of :data:`MAX_ITERATIONS`; the cold
     path (and any solve not warm-started) keeps :data:`MAX_ITERATIONS`, and a warm solve that does not
     converge at one smoothing speed goes on to the next from its last iterate (:data:`_PROLONGED`)
-    before the cold path is tried.  For the 2N plan started from the N plan's prolongation, which starts
-    at an optimum of the coarser grid and only has to follow it."""
+    before the cold path is tried — and the cold path is not tried where the last one stopped at the
+    SQP's round-off (:data:`PROLONGED_ROUNDOFF_STEP`).  For the 2N plan started from the N plan's
+    prolongation, which starts at an optimum of the coarser grid and only has to follow it."""
     if max_iterations < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
     token = _PROLONGED.set(int(max_iterations))
