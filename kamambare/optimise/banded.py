@@ -29,11 +29,22 @@ have the right signs — it is then the QP's unique optimum, exact to round-off.
 PIQP (an interior-point method whose sparse LDLᵀ is linear in N on this structure;
 measured the fastest of what installs from PyPI, see docs/speed.md)
 solves it, and the result is polished by the same exact KKT solve on PIQP's active set.
+
+What a stage builds once and what an active set costs: the ZOH rows' CSC is written directly
+(:func:`dynamics_rows`), a joint's A as COO triplets (its CSC, PIQP's and the coupled SQP's, at its
+first use); the KKT matrix of an active set is [P Aᵀ; A 0]'s CSC with the active rows put in place
+(:meth:`BandedJointQP.kkt_matrix`, no COO conversion), and the stage's joints share one store of
+factors: two joints whose equality rows sit on the same samples (the swing's q1 and q3: terminal
+rows only) have the same KKT matrix on the same active set, so one SuperLU factor serves both.
+Each is tested equal, array for array, to the straightforward assembly
+(``tests/optimise/test_banded_assembly.py``): SuperLU is given the same matrices, and the fixed
+point's iterates are those of the code before, bit for bit.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -48,6 +59,10 @@ ACTIVE_TOL = 1e-7
 #: Primal tolerance [A, V, rad] and relative multiplier-sign tolerance of an exact KKT point.
 FEAS_TOL = 1e-9
 INF = 1e30
+#: KKT factorisations kept per joint (the last active sets'; a stage's joints share one store of
+#: FACTORS_KEPT × n, since two joints with their equality rows on the same samples have the same
+#: KKT matrix on the same active set).
+FACTORS_KEPT = 8
 
 
 @dataclass(frozen=True)
@@ -74,26 +89,30 @@ class JointDynamics:
         return 2.0 * self.weights.reshape((-1,) + (1,) * (np.ndim(c) - 1)) * c
 
     def simulate(self, w: np.ndarray, theta0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """θ, θ̇ at t_0..t_N and θ̈(t_j⁻) at t_1..t_N (joint side) under w (N,) [A], from rest."""
+        """θ, θ̇ at t_0..t_N and θ̈(t_j⁻) at t_1..t_N (joint side) under w (N,) [A], from rest.
+
+        The recursion itself (O(N), exact), in Python floats: the same IEEE operations as on
+        numpy's scalars, in the same order, without their per-operation dispatch."""
         N = w.shape[0]
-        th = np.empty(N + 1)
-        dth = np.empty(N + 1)
-        th[0], dth[0] = theta0, 0.0
+        ts = [0.0] * (N + 1)
+        vs = [0.0] * (N + 1)
         t, v = float(theta0), 0.0
+        ts[0] = t
         if self.A.ndim == 3:  # a graded grid: each interval its own ZOH
-            for j, wj in enumerate(w.tolist()):
-                (a11, a12), (a21, a22) = self.A[j]
-                b1, b2 = self.b[j]
+            for j, ((a11, a12), (a21, a22)), (b1, b2), wj in zip(range(1, N + 1), self.A.tolist(),
+                                                                 self.b.tolist(), w.tolist()):
                 t, v = a11 * t + a12 * v + b1 * wj, a21 * t + a22 * v + b2 * wj
-                th[j + 1] = t
-                dth[j + 1] = v
+                ts[j] = t
+                vs[j] = v
         else:
-            (a11, a12), (a21, a22) = self.A
-            b1, b2 = self.b
-            for j, wj in enumerate(w.tolist()):  # the recursion itself: O(N), exact
+            (a11, a12), (a21, a22) = self.A.tolist()
+            b1, b2 = self.b.tolist()
+            for j, wj in enumerate(w.tolist(), 1):
                 t, v = a11 * t + a12 * v + b1 * wj, a21 * t + a22 * v + b2 * wj
-                th[j + 1] = t
-                dth[j + 1] = v
+                ts[j] = t
+                vs[j] = v
+        th = np.array(ts)
+        dth = np.array(vs)
         ddth = self.rKm_over_J_m * w - self.B_m_over_J_m * dth[1:]
         return th, dth, ddth
 
@@ -112,7 +131,37 @@ def joint_dynamics(problem: StageProblem) -> JointDynamics:
 def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
     """The 2N ZOH equalities on the interleaved z (3N,): rows x_j − A x_(j−1) − b w_j = [A x_0]_(j=1).
 
-    Returns the matrix and the coefficient matrix of x_0 in the right side (2N, 2)."""
+    Returns the matrix and the coefficient matrix of x_0 in the right side (2N, 2).  Its CSC is
+    written directly, column by column (:func:`dynamics_rows_coo`'s canonical arrays, tested equal):
+    w_j's column holds rows 2j, 2j+1 (−b); θ_j's and θ̇_j's their own row (1) and, below it, rows
+    2j+2, 2j+3 (−A of interval j+1, A's zeros kept as entries)."""
+    graded = dyn.A.ndim == 3
+    j = np.arange(N)
+    R = np.empty((N, 3, 3), np.int32)
+    V = np.zeros((N, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = 2 * j, 2 * j + 1, 0
+    R[:, 1, 0], R[:, 2, 0] = 2 * j, 2 * j + 1
+    R[:, 1:, 1] = (2 * j + 2)[:, None]
+    R[:, 1:, 2] = (2 * j + 3)[:, None]
+    V[:, 0, 0] = -(dyn.b[:, 0] if graded else dyn.b[0])
+    V[:, 0, 1] = -(dyn.b[:, 1] if graded else dyn.b[1])
+    V[:, 1:, 0] = 1.0
+    An = dyn.A[1:] if graded else dyn.A[None]  # interval j+1's A acts on x_j
+    V[:-1, 1, 1], V[:-1, 1, 2] = -An[:, 0, 0], -An[:, 1, 0]
+    V[:-1, 2, 1], V[:-1, 2, 2] = -An[:, 0, 1], -An[:, 1, 1]
+    keep = np.ones((N, 3, 3), bool)
+    keep[:, 0, 2] = False
+    keep[-1, 1:, 1:] = False
+    indptr = np.zeros(3 * N + 1, np.int32)
+    np.cumsum(keep.sum(axis=2).reshape(-1), out=indptr[1:])
+    M = sp.csc_matrix((V[keep], R[keep], indptr), shape=(2 * N, 3 * N))
+    X0 = np.zeros((2 * N, 2))
+    X0[0:2] = dyn.A[0] if graded else dyn.A
+    return M, X0
+
+
+def dynamics_rows_coo(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
+    """:func:`dynamics_rows` built as one COO (the reference it is tested equal to)."""
     rows, cols, vals = [], [], []
     j = np.arange(N)
     graded = dyn.A.ndim == 3
@@ -132,6 +181,54 @@ def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray
     X0 = np.zeros((2 * N, 2))
     X0[0:2] = dyn.A[0] if graded else dyn.A
     return M, X0
+
+
+def _kkt_coo(pdiag_w: np.ndarray, E: tuple, m: int) -> sp.csc_matrix:
+    """[P Eᵀ; E 0] from E's COO triplets (m rows on the 3N z columns), P = diag on the w columns."""
+    n3 = 3 * pdiag_w.size
+    er, ec, ev = E
+    rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
+    cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
+    vals = np.concatenate([pdiag_w, ev, ev])
+    return sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
+
+
+def _append_rows(k0: tuple, n3: int, xr: np.ndarray, xc: np.ndarray, xv: np.ndarray):  # type: ignore[no-untyped-def]
+    """The canonical CSC arrays (indptr, indices, data) of the symmetric KKT matrix k0 = (indptr,
+    indices, data, each entry's column) bordered by new last rows and columns: row r (0, 1, …) has
+    the entries xv at the z columns xc (< n3).  In a z column the new entries' rows are below every
+    row of k0, so they go at the column's end (by row); the new columns are the rows' own entries
+    (xr ascending and, within a row, xc ascending, as the callers give them)."""
+    indptr0, indices0, data0, col0 = k0
+    n0 = indptr0.size - 1
+    m_x = int(xr[-1]) + 1
+    o = np.lexsort((xr, xc))  # the z columns' new entries by column, then row
+    xs = xc[o]
+    add = np.zeros(n0 + 1, np.intp)
+    np.cumsum(np.bincount(xc, minlength=n3), out=add[1:n3 + 1])
+    add[n3 + 1:] = add[n3]
+    nnz0, nx = data0.size, xr.size
+    data = np.empty(nnz0 + 2 * nx)
+    indices = np.empty(nnz0 + 2 * nx, indices0.dtype)
+    pos0 = np.arange(nnz0) + add[col0]
+    data[pos0] = data0
+    indices[pos0] = indices0
+    posx = indptr0[xs + 1] + np.arange(nx)
+    data[posx] = xv[o]
+    indices[posx] = n0 + xr[o]
+    data[nnz0 + nx:] = xv
+    indices[nnz0 + nx:] = xc
+    indptr = np.empty(n0 + m_x + 1, indptr0.dtype)
+    indptr[:n0 + 1] = indptr0 + add
+    np.cumsum(np.bincount(xr, minlength=m_x), out=indptr[n0 + 1:])
+    indptr[n0 + 1:] += indptr[n0]
+    return indptr, indices, data
+
+
+def _coo_of(M: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, values) of a CSC matrix in its own order (``M.tocoo()``'s, explicit zeros kept)."""
+    return (M.indices.copy(), np.repeat(np.arange(M.shape[1], dtype=M.indices.dtype), np.diff(M.indptr)),
+            M.data.copy())
 
 
 @dataclass
@@ -174,18 +271,24 @@ class BandedJointQP:
     eps_abs: float = 1e-10
     max_iter: int = 200
     _last_active: tuple | None = field(default=None, repr=False)
-    _factors: dict = field(default_factory=dict, repr=False)
     _piqp: object = field(default=None, repr=False)
     kkt_shortcuts: int = 0
     piqp_solves: int = 0
-    rows: tuple | None = field(default=None, repr=False)  # dynamics_rows(dyn, N), shared by the stage's joints
+    rows: tuple | None = field(default=None, repr=False)  # dynamics_rows(dyn, N) (+ COO), shared by the stage's joints
+    #: the KKT factors by (equality samples, active set), shared by the stage's joints (:class:`BandedStage`)
+    factor_cache: dict | None = field(default=None, repr=False)
+    factors_kept: int = FACTORS_KEPT
+    _plans: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         N = self.problem.N
         # the first solve tries "no inequality active" (one KKT solve) before PIQP
         self._last_active = (np.zeros(N, np.int8), np.zeros(N, np.int8), np.zeros(N, np.int8))
         js = self.spec
-        Md, X0 = dynamics_rows(self.dyn, N) if self.rows is None else self.rows
+        rows = dynamics_rows(self.dyn, N) if self.rows is None else self.rows
+        Md, X0 = rows[0], rows[1]
+        # the ZOH rows' COO triplets (Md's CSC order, explicit zeros kept), shared by the stage's joints
+        Mcoo = rows[2] if len(rows) > 2 else _coo_of(Md)
         x0 = np.array([js.theta0, 0.0])
         extra_r, extra_c, extra_v, rhs_extra = [], [], [], []
         r_ = 0
@@ -203,26 +306,45 @@ class BandedJointQP:
             rhs_extra.append(value)
             fixed.add(k - 1)
             r_ += 1
-        # A = [Md; E] in one conversion (Md's entries, then E's rows below them; no entry twice):
-        # the same canonical CSC as vstack of the two, without its two extra conversions
-        Mc = Md.tocoo()
-        self.A = sp.csc_matrix((np.concatenate([Mc.data, extra_v]),
-                                (np.concatenate([Mc.row, Md.shape[0] + np.asarray(extra_r, int)]),
-                                 np.concatenate([Mc.col, np.asarray(extra_c, int)]))), shape=(Md.shape[0] + r_, 3 * N))
-        Ac = self.A.tocoo()
-        self._A_coo = (Ac.row, Ac.col, Ac.data)
+        # A = [Md; E] as COO triplets: Md's entries, then E's rows below them (no entry twice); its
+        # CSC (``A``, PIQP's and the coupled SQP's) is built from them at its first use
+        self._A_coo = (np.concatenate([Mcoo[0], Md.shape[0] + np.asarray(extra_r, Mcoo[0].dtype)]),
+                       np.concatenate([Mcoo[1], np.asarray(extra_c, Mcoo[1].dtype)]),
+                       np.concatenate([Mcoo[2], extra_v]))
+        self._A_shape = (Md.shape[0] + r_, 3 * N)
         self.b = np.concatenate([X0 @ x0, rhs_extra])
-        self.n_eq = self.A.shape[0]
-        j = np.arange(N)
-        self.G = sp.csc_matrix((np.concatenate([np.full(N, self.dyn.R_a), np.full(N, self.dyn.Kb_over_r)]),
-                                (np.concatenate([j, j]), np.concatenate([3 * j, 3 * j + 2]))), shape=(N, 3 * N))
-        pdiag = np.zeros(3 * N)
-        pdiag[0::3] = self.dyn.cost_diag(N)
-        nzd = np.flatnonzero(pdiag)  # (sp.diags(pdiag, format="csc") keeps these only: the same matrix)
-        self.P = sp.csc_matrix((pdiag[nzd], nzd, np.searchsorted(nzd, np.arange(3 * N + 1))), shape=(3 * N, 3 * N))
+        self.n_eq = self._A_shape[0]
+        # the KKT matrices of two joints whose equality rows sit on the same samples are equal
+        # (the ZOH rows, the terminal rows' t_f and the cost are the stage's): their factors are shared
+        self._eq_key = tuple(int(k) for k, _ in js.via_points)
+        if self.factor_cache is None:
+            self.factor_cache = {}
         # a window row at a sample an equality fixes cannot bind on its own: leave it out of active sets
         self.th_free = np.ones(N, bool)
         self.th_free[sorted(fixed)] = False
+
+    @cached_property
+    def A(self) -> sp.csc_matrix:
+        """The equalities (2N ZOH rows, terminal rows, via-points) on z, CSC (canonical)."""
+        r, c, v = self._A_coo
+        return sp.csc_matrix((v, (r, c)), shape=self._A_shape)
+
+    @cached_property
+    def G(self) -> sp.csc_matrix:
+        """The voltage rows R_a w_j + (K_b / r) θ̇_j, CSC (N, 3N)."""
+        N = self.N
+        j = np.arange(N)
+        return sp.csc_matrix((np.concatenate([np.full(N, self.dyn.R_a), np.full(N, self.dyn.Kb_over_r)]),
+                              (np.concatenate([j, j]), np.concatenate([3 * j, 3 * j + 2]))), shape=(N, 3 * N))
+
+    @cached_property
+    def P(self) -> sp.csc_matrix:
+        """The cost's Hessian (diagonal on the w entries), CSC (3N, 3N)."""
+        N = self.N
+        pdiag = np.zeros(3 * N)
+        pdiag[0::3] = self.dyn.cost_diag(N)
+        nzd = np.flatnonzero(pdiag)  # (sp.diags(pdiag, format="csc") keeps these only: the same matrix)
+        return sp.csc_matrix((pdiag[nzd], nzd, np.searchsorted(nzd, np.arange(3 * N + 1))), shape=(3 * N, 3 * N))
 
     @property
     def N(self) -> int:
@@ -248,8 +370,63 @@ class BandedJointQP:
         return q, h_l, h_u, x_l, x_u
 
     # --- exact KKT solve on an active set --------------------------------------------------
+    def _active_rows(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray):  # type: ignore[no-untyped-def]
+        """The active rows' entries (row r counted from the first active row, column of z, value):
+        voltage rows (iv, two entries each), then the unit rows of w_iw and of θ_it."""
+        xr = np.concatenate([np.repeat(np.arange(iv.size), 2), iv.size + np.arange(iw.size + it.size)])
+        xc = np.concatenate([np.stack([3 * iv, 3 * iv + 2], axis=1).reshape(-1), 3 * iw, 3 * it + 1])
+        xv = np.concatenate([np.tile([self.dyn.R_a, self.dyn.Kb_over_r], iv.size), np.ones(iw.size + it.size)])
+        return xr, xc, xv
+
+    def kkt_matrix_coo(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:
+        """K = [P Eᵀ; E 0], E = [A; voltage rows iv; unit rows of w_iw and θ_it], built as one COO
+        (the reference :meth:`kkt_matrix` is tested equal to, array for array)."""
+        xr, xc, xv = self._active_rows(iv, iw, it)
+        E = (np.concatenate([self._A_coo[0], self.n_eq + xr]), np.concatenate([self._A_coo[1], xc]),
+             np.concatenate([self._A_coo[2], xv]))
+        return _kkt_coo(self.dyn.cost_diag(self.N), E, self.n_eq + iv.size + iw.size + it.size)
+
+    def _kkt0(self):  # type: ignore[no-untyped-def]
+        """[P Aᵀ; A 0] (no inequality active) in canonical CSC, with each entry's column, kept in the
+        shared factor store for the joints of these equality rows: the stage's [P A₀ᵀ; A₀ 0] (A₀ the
+        ZOH and terminal rows, the same for every joint: one COO conversion a stage) with this
+        joint's via-point rows — the last rows of A — put in place as :meth:`kkt_matrix` puts
+        active rows."""
+        k0 = self.factor_cache.get((self._eq_key, "K0"))
+        if k0 is None:
+            k00 = self.factor_cache.get(((), "K0"))
+            if k00 is None:
+                n_a0 = self._A_coo[0].size - len(self._eq_key)  # A₀'s entries: all but the via rows'
+                K = _kkt_coo(self.dyn.cost_diag(self.N), tuple(x[:n_a0] for x in self._A_coo),
+                             self.n_eq - len(self._eq_key))
+                col = np.repeat(np.arange(K.shape[1], dtype=K.indices.dtype), np.diff(K.indptr))
+                k00 = self.factor_cache[((), "K0")] = (K.indptr, K.indices, K.data, col)
+            if not self._eq_key:
+                return k00
+            nv = len(self._eq_key)
+            xc = 3 * (np.asarray(self._eq_key, np.intp) - 1) + 1
+            indptr, indices, data = _append_rows(k00, 3 * self.N, np.arange(nv), xc, np.ones(nv))
+            col = np.repeat(np.arange(indptr.size - 1, dtype=indices.dtype), np.diff(indptr))
+            k0 = self.factor_cache[(self._eq_key, "K0")] = (indptr, indices, data, col)
+        return k0
+
+    def kkt_matrix(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:
+        """K = [P Eᵀ; E 0] on the active set (iv, iw, it): :meth:`kkt_matrix_coo`'s canonical CSC
+        (the same arrays), from [P Aᵀ; A 0]'s CSC with the active rows' entries put in place
+        (:func:`_append_rows`): no COO conversion and sort of the whole matrix per active set."""
+        k0 = self._kkt0()
+        n0 = 3 * self.N + self.n_eq
+        if not (iv.size or iw.size or it.size):
+            return sp.csc_matrix((k0[2], k0[1], k0[0]), shape=(n0, n0))
+        xr, xc, xv = self._active_rows(iv, iw, it)
+        indptr, indices, data = _append_rows(k0, 3 * self.N, xr, xc, xv)
+        m = indptr.size - 1
+        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
+
     def _factor(self, key: tuple):  # type: ignore[no-untyped-def]
-        f = self._factors.get(key)
+        cache = self.factor_cache
+        ckey = (self._eq_key, key)
+        f = cache.get(ckey)
         if f is None:
             av, aw, at = (np.frombuffer(k, dtype=np.int8) for k in key)
             N = self.N
@@ -259,72 +436,95 @@ class BandedJointQP:
             m = self.n_eq + iv.size + iw.size + it.size
             if m > 3 * N:
                 return None
-            # K = [P Eᵀ; E 0], E = [A; voltage rows iv; unit rows of w_iw and θ_it], built as one COO
-            o1 = self.n_eq
-            o2 = o1 + iv.size
-            o3 = o2 + iw.size
-            er = np.concatenate([self._A_coo[0], o1 + np.repeat(np.arange(iv.size), 2),
-                                 o2 + np.arange(iw.size), o3 + np.arange(it.size)])
-            ec = np.concatenate([self._A_coo[1], np.stack([3 * iv, 3 * iv + 2], axis=1).reshape(-1),
-                                 3 * iw, 3 * it + 1])
-            ev = np.concatenate([self._A_coo[2], np.tile([self.dyn.R_a, self.dyn.Kb_over_r], iv.size),
-                                 np.ones(iw.size + it.size)])
-            n3 = 3 * N
-            rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
-            cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
-            vals = np.concatenate([self.dyn.cost_diag(N), ev, ev])
-            K = sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
+            K = self.kkt_matrix(iv, iw, it)
             lu = sparse_lu(K)  # None when singular: this active set does not define a point
             f = (lu, iv, iw, it)
-            if len(self._factors) >= 8:
-                self._factors.pop(next(iter(self._factors)))
-            self._factors[key] = f
+            if len(cache) >= self.factors_kept * max(1, len(self.problem.joints)) + 2:
+                for k in cache:  # the oldest factor goes (the K0 patterns stay)
+                    if k[1] != "K0":
+                        cache.pop(k)
+                        break
+            cache[ckey] = f
         return f
+
+    def _plan(self, key: tuple, f: tuple):  # type: ignore[no-untyped-def]
+        """What a KKT solve on the active set ``key`` (factor ``f``) needs beyond the factor and c:
+        the right-hand side's part that does not depend on c (the equalities' b, the active rows'
+        bounds), its slices and the active rows' signs, kept per joint for its last active sets
+        (the factors themselves stay in the shared store, which alone bounds their memory)."""
+        plan = self._plans.get(key)
+        if plan is None:
+            lu, iv, iw, it = f
+            av, aw, at = (np.frombuffer(k, dtype=np.int8) for k in key)
+            js, V = self.spec, self.problem.vmax
+            n3 = 3 * self.N
+            base = np.zeros(lu.shape[0])
+            o = n3
+            base[o:o + self.n_eq] = self.b
+            o += self.n_eq
+            sv = slice(o, o + iv.size)
+            base[sv] = av[iv] * V
+            o += iv.size
+            sw = slice(o, o + iw.size)
+            base[sw] = aw[iw] * js.I_max
+            o += iw.size
+            base[o:o + it.size] = np.where(at[it] > 0, js.theta_max, js.theta_min)
+            sgn = np.concatenate([av[iv], aw[iw], at[it]])
+            plan = (base, sv, sw, sgn)
+            if len(self._plans) >= self.factors_kept:
+                self._plans.pop(next(iter(self._plans)))
+            self._plans[key] = plan
+        return plan
 
     def kkt_point(self, c: np.ndarray, active) -> BandedSolution | None:  # type: ignore[no-untyped-def]
         """The exact KKT point with the rows of ``active`` at their bounds; None unless it is
         primal feasible with multipliers of the right sign (then it is the QP's optimum)."""
         av, aw, at = active
-        key = (av.astype(np.int8).tobytes(), aw.astype(np.int8).tobytes(), at.astype(np.int8).tobytes())
+        key = (av.astype(np.int8, copy=False).tobytes(), aw.astype(np.int8, copy=False).tobytes(),
+               at.astype(np.int8, copy=False).tobytes())
         f = self._factor(key)
         if f is None or f[0] is None:
             return None
         lu, iv, iw, it = f
-        N, js, V, Ra = self.N, self.spec, self.problem.vmax, self.dyn.R_a
-        rhs = np.zeros(lu.shape[0])
-        rhs[0:3 * N:3] = -self.dyn.linear(c)
-        o = 3 * N
-        rhs[o:o + self.n_eq] = self.b
-        o += self.n_eq
-        rhs[o:o + iv.size] = av[iv] * V - Ra * c[iv]
-        o += iv.size
-        rhs[o:o + iw.size] = aw[iw] * js.I_max - c[iw]
-        o += iw.size
-        rhs[o:o + it.size] = np.where(at[it] > 0, js.theta_max, js.theta_min)
+        base, sv, sw, sgn = self._plan(key, f)
+        dyn, js = self.dyn, self.spec
+        N = self.problem.N
+        n3 = 3 * N
+        Ra = dyn.R_a
+        rhs = base.copy()
+        if dyn.weights is None:  # −2c, as −(2c) (the same floats)
+            np.multiply(c, -2.0, out=rhs[0:n3:3])
+        else:
+            rhs[0:n3:3] = -dyn.linear(c)
+        if iv.size:
+            rhs[sv] -= Ra * c[iv]
+        if iw.size:
+            rhs[sw] -= c[iw]
         sol = lu.solve(rhs)
-        z = sol[:3 * N]
-        w, th, dth = z[0::3], z[1::3], z[2::3]
-        # primal feasibility of every row (one reduction a group), in A, V, rad
-        worst = max(float(np.abs(w + c).max()) - js.I_max,
-                    float(np.abs(Ra * (w + c) + self.dyn.Kb_over_r * dth).max()) - V,
-                    float(np.maximum(js.theta_min - th, th - js.theta_max).max()))
+        z = sol[:n3]
+        th = z[1::3]
+        # primal feasibility of every row (one reduction a group, two for the window), in A, V, rad
+        wc = z[0::3] + c
+        worst = max(float(np.abs(wc).max()) - js.I_max,
+                    float(np.abs(Ra * wc + dyn.Kb_over_r * z[2::3]).max()) - self.problem.vmax,
+                    js.theta_min - float(th.min()), float(th.max()) - js.theta_max)
         if not worst <= FEAS_TOL:  # (also False for NaN)
             return None
-        lam = sol[3 * N:]
-        y = lam[:self.n_eq]
-        o = self.n_eq
+        lam = sol[n3:]
+        n_eq = self.n_eq
+        y = lam[:n_eq]
         z_v = np.zeros(N)
-        z_v[iv] = lam[o:o + iv.size]
-        o += iv.size
         z_w = np.zeros(N)
-        z_w[iw] = lam[o:o + iw.size]
-        o += iw.size
         z_th = np.zeros(N)
-        z_th[it] = lam[o:o + it.size]
-        ineq = lam[self.n_eq:]
-        if ineq.size:
+        if sgn.size:
+            ineq = lam[n_eq:]
+            o = n_eq
+            z_v[iv] = lam[o:o + iv.size]
+            o += iv.size
+            z_w[iw] = lam[o:o + iw.size]
+            o += iw.size
+            z_th[it] = lam[o:o + it.size]
             # signs: z > 0 on an upper-active row, < 0 on a lower-active one
-            sgn = np.concatenate([av[iv], aw[iw], at[it]])
             if float((sgn * ineq).min()) < -1e-9 * (1.0 + float(np.abs(ineq).max())):
                 return None
         return BandedSolution(z, y, z_v, z_w, z_th, (av.copy(), aw.copy(), at.copy()), "SOLVED", 0, polished=True)
@@ -358,7 +558,7 @@ class BandedJointQP:
 
     def active_from(self, c: np.ndarray, z: np.ndarray, zv: np.ndarray, zw: np.ndarray, zth: np.ndarray):  # type: ignore[no-untyped-def]
         """Active set (−1/0/+1 per row) read from an (interior-point) primal-dual point."""
-        q, h_l, h_u, x_l, x_u = self.bounds(c)
+        _, h_l, h_u, x_l, x_u = self.bounds(c)
         gv = self.G @ z
 
         def side(val, lo, hi, mult):  # type: ignore[no-untyped-def]
@@ -452,15 +652,23 @@ class BandedStage:
             th[:, b], dth[:, b], ddth[:, b] = self.dyn.simulate(W[:, b], js.theta0)
         return th, dth, ddth
 
-    def trajectory_of(self, sols: list[BandedSolution]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The same from the QPs' own states (they meet the recursion to round-off): no loop over N."""
-        N = self.problem.N
-        th0 = np.array([js.theta0 for js in self.problem.joints])
-        th = np.vstack([th0, np.column_stack([s.theta for s in sols])])
-        dth = np.vstack([np.zeros(th0.size), np.column_stack([s.dtheta for s in sols])])
-        W = np.column_stack([s.w for s in sols])
+    def trajectory_of(self, sols: list[BandedSolution], W: np.ndarray | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The same from the QPs' own states (they meet the recursion to round-off): no loop over N.
+        ``W`` (N, n), if given, is filled with the QPs' w."""
+        N, n = self.problem.N, len(sols)
+        th = np.empty((N + 1, n))
+        dth = np.empty((N + 1, n))
+        th[0] = [js.theta0 for js in self.problem.joints]
+        dth[0] = 0.0
+        if W is None:
+            W = np.empty((N, n))
+        for b, s in enumerate(sols):
+            z = s.z
+            W[:, b] = z[0::3]
+            th[1:, b] = z[1::3]
+            dth[1:, b] = z[2::3]
         ddth = self.dyn.rKm_over_J_m * W - self.dyn.B_m_over_J_m * dth[1:]
-        assert th.shape[0] == N + 1
         return th, dth, ddth
 
 
@@ -510,6 +718,8 @@ def build_banded_stage(problem: StageProblem) -> BandedStage:
     problem.validate()
     check_memory(problem)
     dyn = joint_dynamics(problem)
-    rows = dynamics_rows(dyn, problem.N)
-    return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows)
-                                      for js in problem.joints])
+    Md, X0 = dynamics_rows(dyn, problem.N)
+    rows = (Md, X0, _coo_of(Md))
+    cache: dict = {}
+    return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows,
+                                                    factor_cache=cache) for js in problem.joints])
