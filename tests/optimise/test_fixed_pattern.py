@@ -275,7 +275,15 @@ def test_reduced_pd_takes_the_rungs_cholesky_banded_takes(monkeypatch) -> None:
 
     sqp, data, _ = first_subproblem(N=60)
     P = data[0]
-    shifts = [0.0, 1e-3, 1.0, 1e3, -1e3]
+    # P's band against the C-ordered one reduced_pd factorised before (the F-ordered map's check)
+    bp = sqp.B_pattern
+    low = bp.row >= bp.col
+    ref_band = np.zeros((sqp.bw + 1) * sqp.nz)
+    ref_band[(bp.row[low] - bp.col[low]) * sqp.nz + bp.col[low]] = P.data[low]
+    assert np.array_equal(sqp._lower_band(P), ref_band.reshape(sqp.bw + 1, sqp.nz))
+    # shifts across the definiteness boundaries of the rungs (where a wrong sum would change a verdict)
+    d = float(np.abs(P.diagonal()).max())
+    shifts = [0.0, 1.0, 1e3, -1e3] + [s * d * 10.0 ** e for s in (1.0, -1.0) for e in np.arange(-12.0, 0.5, 0.5)]
     answers = set()
     for c in shifts:
         Pc = (P + c * sp.identity(P.shape[0], format="csc")).tocsc() if c else P
@@ -287,4 +295,4 @@ def test_reduced_pd_takes_the_rungs_cholesky_banded_takes(monkeypatch) -> None:
             if got:
                 assert sqp._rho_used == want[2]
             answers.add((got, sqp._rho_last))
-    assert len(answers) >= 3  # (definite and not, at different rungs: the check can tell them apart)
+    assert len(answers) >= 4  # (definite and not, at different rungs: the check can tell them apart)
