@@ -73,7 +73,9 @@ PROLONGED_MAX_ITERATIONS = 450
 #:   accepted).  The packaged default's III (l=2,4) at 2N = 400: its warm solve at the N plan's
 #:   ω = 6.25e-3 rad/s stops ("line search failed", 4.87658 J) and the cold path (the ideal solve at
 #:   2N, then 46 iterations at 6.25e-3, again "line search failed" at 4.87658 J, then 29 at 3.125e-3)
-#:   cost ≈ 17 s CPU under load to reach what ω = 3.125e-3 from that same point reaches;
+#:   cost ≈ 17 s CPU under load to reach what ω = 3.125e-3 from that same point reaches.  (Since the
+#:   SQP's feasibility is its largest row violation, :data:`kamambare.optimise.banded_sqp.FEAS_TOL`, that
+#:   warm solve converges at the same iterate, 13 iterations, 4.876576 J, accepted at 6.25e-3 rad/s.)
 #: * the warm solves' line search evaluates its full step (α = 1) without the load's derivatives
 #:   (``trial_derivatives = False`` of :meth:`kamambare.optimise.banded_sqp.BandedSQP.solve`; still
 #:   with them after an iteration that took its full step).  From the prolonged N plan the full step
@@ -84,21 +86,6 @@ PROLONGED_MAX_ITERATIONS = 450
 #:   near; with the secant from the start some full steps are taken, and after one the next full step
 #:   keeps its derivatives.)
 _PROLONGED: ContextVar[int | None] = ContextVar("kamambare_prolonged_max_iterations", default=None)
-
-#: Within :func:`prolonged_start` (the grid check's 2N plan): a warm path whose solve at the smallest
-#: smoothing speed stops "line search failed" after its SQP steps fell to at most this [A / rad] (the
-#: SQP's step measure), within the smoothing tolerance, is returned as it is (not converged, as the cold
-#: path's would be) instead of running the cold path.  The packaged default's III (l=2,4) at 2N = 400
-#: (session 9, drivestage): its warm solves stop "line search failed" at 6.25e-3 and at 3.125e-3 rad/s
-#: (last steps 6.8e-8 and 3.5e-7 A) with the loss changing by 1e-13 – 1e-10 on 171 along the step — the
-#: summed round-off violation of ≈ 700 held θ bounds, 1.3e-9 – 7.7e-9 rad, above the SQP's 1e-9
-#: feasibility, is what the merit cannot remove — and the cold path (the ideal solve at 2N, 30
-#: iterations at 6.25e-3, 20 at 3.125e-3) stopped the same way at the same point: 4.891780245216438 J
-#: against the warm path's 4.891780245221829 J (1.1e-12 relative), ≈ 7.5 of the 2N plan's 13 s CPU.
-#: The cold path is the fallback for a warm start the SQP cannot follow (a QP failure, the iteration
-#: limit, a line search failing while the steps are large), and it plans the ideal optimum's
-#: continuation — another optimum than the N plan's, whose 2N plan the check measures.  0 turns it off.
-PROLONGED_ROUNDOFF_STEP = 1e-5
 
 #: Whether the drive's solves of a closed chain (a support stage: its load has no second derivatives)
 #: use the SQP's structured secant model from their first iteration
@@ -183,8 +170,7 @@ def prolonged_start(max_iterations: int = PROLONGED_MAX_ITERATIONS) -> Iterator[
     ``max_iterations`` SQP iterations per smoothing speed instead of :data:`MAX_ITERATIONS`; the cold
     path (and any solve not warm-started) keeps :data:`MAX_ITERATIONS`, and a warm solve that does not
     converge at one smoothing speed goes on to the next from its last iterate (:data:`_PROLONGED`)
-    before the cold path is tried — and the cold path is not tried where the last one stopped at the
-    SQP's round-off (:data:`PROLONGED_ROUNDOFF_STEP`).  For the 2N plan started from the N plan's
+    before the cold path is tried.  For the 2N plan started from the N plan's
     prolongation, which starts at an optimum of the coarser grid and only has to follow it."""
     if max_iterations < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
@@ -288,28 +274,12 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
                                 max_iterations=_PROLONGED.get() or MAX_ITERATIONS,
                                 trial_derivatives=_PROLONGED.get() is None,
                                 held_row_tol=WARM_HELD_ROW_TOL if wider else None)
-            if out.converged or _stopped_at_roundoff(out, drive):
+            if out.converged:
                 return out
     sol = solve(problem, load)
     if drive.torque_is_ideal:
         return sol
     return _continuation(problem, load, drive, sol, sol.w, continuation_speeds(drive))
-
-
-def _stopped_at_roundoff(sol: StageSolution, drive: DriveParams) -> bool:
-    """Within :func:`prolonged_start`: whether the warm path ``sol`` (not converged) ended at the smallest
-    smoothing speed by a failed line search after steps of at most :data:`PROLONGED_ROUNDOFF_STEP`,
-    within the smoothing tolerance — where the cold path only stops at the same point again."""
-    if _PROLONGED.get() is None or PROLONGED_ROUNDOFF_STEP <= 0:
-        return False
-    steps = (getattr(sol, "drive_info", None) or {}).get("continuation") or []
-    if not steps:
-        return False
-    last = steps[-1]
-    return (last["omega_rad_s"] <= drive.smoothing_speed_rad_s * (1.0 + 1e-9)
-            and last["stop"] == "coupled SQP: line search failed"
-            and bool(sol.residual_history) and sol.residual_history[-1] <= PROLONGED_ROUNDOFF_STEP
-            and last["smoothing_relative_error"] <= drive.smoothing_tolerance)
 
 
 def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: StageSolution | None,

@@ -66,8 +66,16 @@ from .solution import StageSolution, assemble_solution, evaluate_load, trial_poi
 from .sparse_lu import CSCPattern, QuasiDefiniteKKT, matvec, rmatvec, sparse_lu
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
-#: than this [rad] (with the nonlinear limits met to 1e-9) ...
+#: than this [rad] (with the nonlinear limits met to FEAS_TOL, below) ...
 STEP_TOL = 1e-10
+#: An iterate is feasible (for every stop test of both SQPs) where no row — a current [A], a voltage
+#: [V], a θ window bound [rad], a cap row [A], a path row [its unit] — is violated by more than this:
+#: the largest row violation (ℓ∞, as IPOPT's constr_viol_tol), each in its own unit.  The ℓ1 sum over
+#: the rows stays in the merit f + ν viol (what the line search's theory needs) but is no feasibility
+#: test: a tolerance on a sum tightens with N and with the held rows' count.  Before (main to session
+#: 9), the sum ≤ 1e-9: III (l=2,4) of the packaged default at 2N = 400 held ≈ 700 θ bounds each met to
+#: round-off (Σ 1.3e-9 – 7.7e-9 rad), so no stop could fire and its solves ended "line search failed".
+FEAS_TOL = 1e-9
 #: ... or when a step up to FLAT_STEP_FACTOR × STEP_TOL predicts no decrease of the loss
 #: (|∇f·d| ≤ 1e-14 (1 + f)): the QP's round-off, where the step no longer shrinks.
 FLAT_STEP_FACTOR = 1e3
@@ -370,6 +378,19 @@ def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: igno
     return hit
 
 
+def largest_row_violation(i: np.ndarray, V: np.ndarray, th: np.ndarray | None, Imax, Vmax, th_min, th_max,  # type: ignore[no-untyped-def]
+                          cap=None) -> float:
+    """max(0, the largest excess of |i| over I_max [A], |V| over V_max [V], θ beyond its window [rad]
+    (th None: not tested), Σ_b |i_b| over the cap [A]): the ℓ∞ measure of both SQPs' feasibility
+    tests (:data:`FEAS_TOL`), whose ℓ1 sum is their merit's violation."""
+    rows = [np.abs(i) - Imax, np.abs(V) - Vmax]
+    if th is not None:
+        rows += [th_min - th, th - th_max]
+    if cap is not None:
+        rows.append(np.abs(i).sum(axis=1) - cap)
+    return max([0.0] + [float(r.max()) for r in rows if r.size])
+
+
 class BandedState:
     """Everything evaluated at one iterate: W, θ, θ̇ (N, n) variables; θ̈, τ, i, V (N, n).
     ``idep`` (N, m): the dependent motors' currents of a closed chain (in f), ``Jdep`` their
@@ -377,7 +398,8 @@ class BandedState:
 
     def __init__(self, W, TH, DTH, ddth, tau, i, V, f, viol, D, idep=None, Jdep=None) -> None:  # type: ignore[no-untyped-def]
         self.W, self.TH, self.DTH, self.ddth, self.tau = W, TH, DTH, ddth, tau
-        self.i, self.V, self.f, self.viol, self.D = i, V, f, viol, D
+        self.i, self.V, self.f, self.viol, self.D = i, V, f, viol, D  # viol: ℓ1 (the merit's)
+        self.viol_max = viol  # the largest row violation (the feasibility tests'; set by evaluate)
         self.idep, self.Jdep = idep, Jdep
         self.paths: list = []  # the path constraints' (g, ∂g/∂θ) at this iterate
 
@@ -541,10 +563,13 @@ class BandedSQP:
             idep, _, Jdep = dependent_currents(dep, self.p.motor, self.p.r)
             f += float(self._wt(idep ** 2).sum())
         viol = self.violation(i, V, TH)
+        viol_max = self.violation_max(i, V, TH)
         pv = self.paths.evaluate(TH) if self.paths else []
         if pv:
             viol += self.paths.violation(pv)
+            viol_max = max(viol_max, float(np.maximum(-self.paths.slack(pv), 0.0).max()))
         s = BandedState(W, TH, DTH, ddth, tau, i, V, f, viol, D, idep, Jdep)
+        s.viol_max = viol_max
         s.paths = pv
         return s
 
@@ -573,6 +598,11 @@ class BandedSQP:
         if self.cap is not None:
             v += np.maximum(np.abs(i).sum(axis=1) - self.cap, 0).sum()
         return float(v)
+
+    def violation_max(self, i: np.ndarray, V: np.ndarray, th: np.ndarray) -> float:
+        """The largest violation of one row of :meth:`violation` (ℓ∞, each row in its own unit: A,
+        V, rad), the feasibility tests' measure (:data:`FEAS_TOL`); 0 where every row is met."""
+        return largest_row_violation(i, V, th, self.Imax, self.Vmax, self.th_min, self.th_max, self.cap)
 
     def local_jacobian(self, s: BandedState) -> np.ndarray:
         """∂i_a/∂z_loc (N, n, 3n) per sample."""
@@ -1510,7 +1540,7 @@ class BandedSQP:
             Jl = self.local_jacobian(s)
             Jd = self.dependent_jacobian(s)
             rows = self.with_dependent_gradient(self.qp_data(s, Jl, None), s, Jd)  # (P = None: set below)
-            if HELD_KKT_TEST and held is not None and not secant and tol > 0 and kkt_tol > 0 and s.viol <= 1e-9:
+            if HELD_KKT_TEST and held is not None and not secant and tol > 0 and kkt_tol > 0 and s.viol_max <= FEAS_TOL:
                 # the new iterate tested with the last subproblem's multipliers, before its own
                 # curvature and subproblem (SNOPT's test after the line search): passed, it ends the
                 # SQP one subproblem earlier at the same point.  Only with the load's Hessians (the
@@ -1585,16 +1615,16 @@ class BandedSQP:
             progress.solver_step(self.p.name, "coupled-sqp", len(history), step)
             if step <= 1e-3:
                 self._near = True
-            if step <= tol and s.viol <= 1e-9:
+            if step <= tol and s.viol_max <= FEAS_TOL:
                 return s, history, True, "converged"
-            if exact and tol > 0 and s.viol <= 1e-9:
+            if exact and tol > 0 and s.viol_max <= FEAS_TOL:
                 err = self.kkt_error(data, d, mg, mx)
                 if err <= kkt_tol:
                     return s, history, True, f"converged (first-order KKT error {err:.1e} ≤ {kkt_tol:.0e})"
-            if step <= FLAT_STEP_FACTOR * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol <= 1e-9:
+            if step <= FLAT_STEP_FACTOR * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol_max <= FEAS_TOL:
                 return s, history, True, "converged (step at the QP's round-off, no predicted decrease)"
             losses.append(s.f)
-            if acceptable is not None and len(losses) > acceptable[0] and s.viol <= 1e-9 \
+            if acceptable is not None and len(losses) > acceptable[0] and s.viol_max <= FEAS_TOL \
                     and losses[-1 - acceptable[0]] - s.f <= acceptable[0] * acceptable[1] * s.f:
                 return s, history, True, (f"converged (acceptable: the loss fell by less than {acceptable[1]:.0e} "
                                           f"relative per iteration over the last {acceptable[0]} iterations)")
@@ -1604,7 +1634,7 @@ class BandedSQP:
                                     derivatives=(k_ls == 0 and (trial_derivatives or full_accepted)))
                 if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
-                if trial is not None and s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
+                if trial is not None and s.viol_max <= FEAS_TOL and abs(gd) <= 1e-13 * (1 + s.f):
                     # the full step rejected where the predicted decrease is at round-off: the
                     # Armijo test asks for less than 1e-17 (1 + f), below φ's own round-off, so no
                     # α decides it — the verdict the 30 halvings reached, without their 29 load
@@ -1612,7 +1642,7 @@ class BandedSQP:
                     return s, history, True, "converged (no further decrease along the step)"
                 alpha *= 0.5
             else:
-                if s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
+                if s.viol_max <= FEAS_TOL and abs(gd) <= 1e-13 * (1 + s.f):
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
             full_accepted = alpha == 1.0

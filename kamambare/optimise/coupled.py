@@ -48,7 +48,7 @@ from .threads import single_thread_blas
 DENSE_FALLBACK_MAX = 1200
 
 # The stopping rules are shared with the banded SQP (defined there, the default path).
-from .banded_sqp import FLAT_STEP_FACTOR, STEP_TOL  # noqa: E402
+from .banded_sqp import FEAS_TOL, FLAT_STEP_FACTOR, STEP_TOL, largest_row_violation  # noqa: E402
 
 #: The "range" [m] of a path-constraint row for the row screening (rows within 0.2 × this of their bound
 #: enter the QP): the clearance's scale.
@@ -94,13 +94,14 @@ class CoupledState:
     i: np.ndarray  # (N, n)
     V: np.ndarray  # (N, n)
     f: float  # Σ i²
-    viol: float  # ℓ1 violation of the nonlinear constraints
+    viol: float  # ℓ1 violation of the nonlinear constraints (the merit's)
     D: tuple | None = None  # (Dq, Dv, Da) at this iterate when the load gave them with τ
     idep: np.ndarray | None = None  # (N, m) a closed chain's dependent motors' currents (in f)
     Jdep: np.ndarray | None = None  # (N, m, 3n) their ∂i/∂x per sample, with the derivatives
     grad_dep: np.ndarray | None = None  # (nN,) 2 Jdᵀ i_dep (joint-major), set by the SQP step
     hess_dep: np.ndarray | None = None  # (nN, nN) 2 Jdᵀ Jd
     paths: list | None = None  # the path constraints' (g, ∂g/∂θ) at this iterate
+    viol_max: float = np.inf  # the largest row violation (the feasibility tests': banded_sqp.FEAS_TOL)
 
 
 class CoupledSQP:
@@ -168,10 +169,12 @@ class CoupledSQP:
             idep, _, Jdep = dependent_currents(dep, self.p.motor, self.p.r)
             f += float((idep**2).sum())
         viol = self.violation(i, V, th[1:])
+        viol_max = largest_row_violation(i, V, th[1:], self.Imax, self.Vmax, self.th_min, self.th_max, self.cap)
         pv = self.paths.evaluate(th[1:]) if self.paths else None
         if pv:
             viol += self.paths.violation(pv)
-        return CoupledState(W, th, dth, ddth, tau, i, V, f, viol, D, idep, Jdep, paths=pv)
+            viol_max = max(viol_max, float(np.maximum(-self.paths.slack(pv), 0.0).max()))
+        return CoupledState(W, th, dth, ddth, tau, i, V, f, viol, D, idep, Jdep, paths=pv, viol_max=viol_max)
 
     def dependent_jacobian(self, s: CoupledState) -> np.ndarray | None:
         """∂i_dep/∂W (mN, nN) (dependent-joint-major rows, as Jᵢ's), or None."""
@@ -581,9 +584,9 @@ class CoupledSQP:
             if self.verbose:
                 print(f"SQP {it}: f={s.f:.12g} viol={s.viol:.3g} step={step:.3g} |d|={np.abs(D).max():.3g} "
                       f"gd={gd:.3g} rows={[int(k.sum()) for k in keep]}")
-            if step <= tol and s.viol <= 1e-9:
+            if step <= tol and s.viol_max <= FEAS_TOL:
                 return s, history, True, "converged"
-            if step <= FLAT_STEP_FACTOR * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol <= 1e-9:
+            if step <= FLAT_STEP_FACTOR * tol and abs(gd) <= 1e-14 * (1 + s.f) and s.viol_max <= FEAS_TOL:
                 return s, history, True, "converged (step at the QP's round-off, no predicted decrease)"
             alpha = 1.0
             for k_ls in range(30):
@@ -593,7 +596,7 @@ class CoupledSQP:
                     break
                 alpha *= 0.5
             else:
-                if s.viol <= 1e-9 and abs(gd) <= 1e-13 * (1 + s.f):
+                if s.viol_max <= FEAS_TOL and abs(gd) <= 1e-13 * (1 + s.f):
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
             s = trial

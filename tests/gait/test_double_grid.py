@@ -226,48 +226,6 @@ def test_within_the_prolonged_start_a_warm_solve_that_stops_goes_on_to_the_next_
     assert not sol.drive_info["warm_start"]
 
 
-@pytest.mark.parametrize("case", ["roundoff", "large_step", "iteration_cap", "over_tolerance", "outside"])
-def test_within_the_prolonged_start_a_line_search_failed_at_roundoff_skips_the_cold_path(monkeypatch, case) -> None:  # type: ignore[no-untyped-def]
-    """Within prolonged_start (the 2N plan) a warm path whose solve at the smallest smoothing speed stops
-    "line search failed" after steps <= PROLONGED_ROUNDOFF_STEP, within the smoothing tolerance, is
-    returned (not converged) without the cold path (III (l=2,4) of the packaged default at 2N = 400: the
-    cold path stopped at the same point to 1.1e-12); a large last step, the iteration cap, a smoothing
-    error over the tolerance, or a warm solve outside prolonged_start still run the cold path.  Seen
-    failing with the rule removed (the cold path ran in the "roundoff" case) and with the step test
-    dropped (no cold path in "large_step")."""
-    import numpy as np
-
-    ideal_calls: list[int] = []
-    last_step = 1e-3 if case == "large_step" else 3.5e-7
-    stop = "max_iterations" if case == "iteration_cap" else "line search failed"
-    smooth_J = 1.1 if case == "over_tolerance" else 1.0  # (the exact model's is 1.0: the stub's _joule)
-
-    def fake_banded(problem, load, W0=None, max_iterations=None, **kw):  # type: ignore[no-untyped-def]
-        z = np.zeros((2, 1))
-        return SimpleNamespace(converged=False, iterations=3, notes=[f"coupled SQP: {stop}"],
-                               energy=SimpleNamespace(joule_J=smooth_J), residual_history=[0.1, last_step],
-                               w=np.full((2, 1), 7.0), current=z, dependent_current=None, theta=np.zeros((3, 1)),
-                               dtheta=np.zeros((3, 1)), ddtheta=z)
-
-    problem = _stub_drive_solve(monkeypatch, ds, fake_banded)
-    ideal = SimpleNamespace(w=np.zeros((2, 1)), notes=[], energy=SimpleNamespace(joule_J=1.0), lipschitz_bound=0.0,
-                            spectral_radius=0.0)
-
-    def solve_ideal(p, ld):  # type: ignore[no-untyped-def]
-        ideal_calls.append(1)
-        return ideal
-
-    drive = DriveParams()
-    with ds.prolonged_start() if case != "outside" else contextlib.nullcontext():
-        sol = ds.solve_with_drive(problem, object(), drive, solve_ideal, warm=(np.ones((2, 1)), 0.00625))
-    assert not sol.converged
-    if case == "roundoff":
-        assert not ideal_calls and sol.drive_info["warm_start"]
-        assert [c["omega_rad_s"] for c in sol.drive_info["continuation"]] == [0.00625, 0.003125]
-    else:
-        assert ideal_calls == [1] and not sol.drive_info["warm_start"], case
-
-
 def test_the_grid_table_prints_the_measured_change_beside_the_estimate(tmp_path, capsys, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """scripts/grid_table.py on a results.json: per stage the N/2 estimate, the signed change to 2N of the
     reported and of the exact model's loss, both smoothing errors and the bound; exit 1 when a stage is

@@ -725,3 +725,74 @@ def _exact_point_of_a_repaired_set(N: int):  # type: ignore[no-untyped-def]
     ax[sqp.x_fixed] = 0
     ig, ix, e = _system(sqp, data, (ag, ax))
     return sqp, data, ig, ix, ag, ax, e, sqp._kkt_solve(data, ig, ix, ag, ax, e, fresh=True)
+
+
+def test_feasibility_is_the_largest_row_violation_not_the_sum():
+    """The SQPs' feasibility tests take the largest row violation (ℓ∞, each row in its own unit) against
+    FEAS_TOL, not the ℓ1 sum (the merit's): 2001 θ rows each past their window by 1e-12 rad (round-off;
+    Σ 2.0e-9 rad, which main's test, the sum ≤ 1e-9, called infeasible) are feasible, one row past by
+    2e-9 rad is not, nor one current past I_max by 2e-9 A; the dense SQP's evaluation gives the same
+    measure.  Main's measure (the sum, :meth:`BandedSQP.violation`) calls the first case infeasible (asserted)."""
+    from kamambare.optimise import coupled
+    from kamambare.optimise.banded_sqp import FEAS_TOL, BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=700), SwingLoad(2)
+    st, W0, th, dth = cold_start(p)
+    sqp = BandedSQP(p, load, st)
+    N, n = p.N, len(p.joints)
+    i, V = np.zeros((N, n)), np.zeros((N, n))
+    mid = np.broadcast_to(0.5 * (sqp.th_min + sqp.th_max), (N, n)).copy()
+    spread = mid.copy()
+    spread[:667] = sqp.th_max + 1e-12  # 2001 rows at round-off
+    one = mid.copy()
+    one[350, 1] = sqp.th_max[1] + 2e-9
+    assert sqp.violation(i, V, spread) > 1.5e-9  # (main's test: infeasible)
+    assert sqp.violation_max(i, V, spread) <= FEAS_TOL
+    assert sqp.violation_max(i, V, one) > FEAS_TOL
+    i_one = i.copy()
+    i_one[10, 2] = -(sqp.Imax[2] + 2e-9)
+    assert sqp.violation_max(i_one, V, mid) > FEAS_TOL and sqp.violation_max(i, V, mid) == 0.0
+    s = sqp.evaluate(W0, th[1:], dth[1:])
+    assert s.viol_max == sqp.violation_max(s.i, s.V, s.TH) <= s.viol + 1e-300
+    # the dense SQP: the same rows, the same measure
+    from kamambare.optimise.qp import build_stage_qps
+
+    dense = coupled.CoupledSQP(p, load, build_stage_qps(p)[0])
+    ds = dense.evaluate(s.W)
+    assert ds.viol_max == coupled.largest_row_violation(ds.i, ds.V, ds.th[1:], dense.Imax, dense.Vmax, dense.th_min,
+                                                        dense.th_max, dense.cap)
+
+
+@pytest.mark.parametrize("case", ["spread", "one_row"])
+def test_the_sqp_stops_at_a_point_whose_rows_are_each_met_to_round_off(monkeypatch, case):
+    """The swing's SQP (step rules off, tol = 0: it ends by the round-off stop, which asks feasibility)
+    with every iterate given 2000 rows each past by 1e-12 (ℓ1 sum +2e-9, largest 1e-12): it still ends
+    "no further decrease along the step" at the unperturbed optimum (1e-12); given one row past by 2e-9
+    instead it is infeasible to the end and does not converge.  With main's test (the sum ≤ 1e-9 in every
+    stop) the "spread" case fails (it runs to its 30 iterations, "max_iterations": seen)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=100), SwingLoad(2)
+    st, W0, th, dth = cold_start(p)
+    ref, _, ok, _ = BandedSQP(p, load, st).solve(W0, th[1:], dth[1:], tol=0.0)
+    assert ok
+    real = BandedSQP.evaluate
+
+    def evaluate(self, *a, **k):  # type: ignore[no-untyped-def]
+        s = real(self, *a, **k)
+        if case == "spread":
+            s.viol += 2000 * 1e-12
+            s.viol_max = max(s.viol_max, 1e-12)
+        else:
+            s.viol += 2e-9
+            s.viol_max = max(s.viol_max, 2e-9)
+        return s
+
+    monkeypatch.setattr(banded_sqp.BandedSQP, "evaluate", evaluate)
+    s, _, converged, reason = BandedSQP(p, load, st).solve(W0, th[1:], dth[1:], tol=0.0, max_iterations=30)
+    if case == "spread":
+        assert converged and reason == "converged (no further decrease along the step)", reason
+        assert s.f == pytest.approx(ref.f, rel=1e-12)
+    else:
+        assert not converged, reason

@@ -361,3 +361,31 @@ def test_a_dense_subproblem_that_proxsuite_cannot_solve_returns_within_its_bound
     assert str(info.status).endswith("PROXQP_MAX_ITER_REACHED")  # the case: it is not solvable to 1e-11
     assert info.iter_ext <= QP_MAX_ITER
     assert info.iter <= QP_MAX_ITER * QP_MAX_ITER_IN
+
+
+@pytest.mark.parametrize("case", ["spread", "one_row"])
+def test_the_dense_sqp_stops_at_a_point_whose_rows_are_each_met_to_round_off(monkeypatch, case):
+    """The dense SQP's feasibility is the banded one's (the largest row violation ≤ FEAS_TOL, not the ℓ1
+    sum): with every iterate given 2000 rows each past by 1e-12 (sum +2e-9) the swing still converges,
+    at the unperturbed optimum (1e-12); with one row past by 2e-9 it does not.  With main's test (the sum
+    ≤ 1e-9) the "spread" case fails ("line search failed": seen)."""
+    from kamambare.optimise import coupled
+
+    p, load = swing_problem(J_m=5e-6, N=40), SwingLoad(2)
+    ref = coupled._solve_coupled(p, load, None, 1e-10, 60, None)
+    assert ref.converged
+    real = coupled.CoupledSQP.evaluate
+
+    def evaluate(self, *a, **k):  # type: ignore[no-untyped-def]
+        s = real(self, *a, **k)
+        s.viol += 2000 * 1e-12 if case == "spread" else 2e-9
+        s.viol_max = max(s.viol_max, 1e-12 if case == "spread" else 2e-9)
+        return s
+
+    monkeypatch.setattr(coupled.CoupledSQP, "evaluate", evaluate)
+    sol = coupled._solve_coupled(p, load, None, 1e-10, 30 if case == "spread" else 12, None)
+    if case == "spread":
+        assert sol.converged, sol.notes[-1]
+        assert sol.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
+    else:
+        assert not sol.converged, sol.notes[-1]
