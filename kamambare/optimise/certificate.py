@@ -240,25 +240,34 @@ class BandedMapJacobian:
         N, n = self.N, self.n
         Dq, Dv, Da = self.D
         if n * N <= FROBENIUS_EXACT_MAX:
-            total = 0.0
             # two joints whose KKT factor is the same object (the banded stage shares one between
             # joints of the same equality rows and active set) have the same response to the same
             # columns (it depends on the joint only through its factor and the stage's dynamics):
-            # solved once
+            # solved once per column block. The blocks are the outer loop, so only one block's
+            # responses (one per distinct factor, N × chunk each) are alive at a time: memory O(N);
+            # each (b, k0, a) term is kept and summed afterwards in the (b, k0, a) order, the
+            # figure bit for bit the joint-outermost loop's
+            starts = range(0, N, chunk)
+            terms = np.empty((n, len(starts), n))
             responses: dict = {}
-            for b in range(n):
-                f = self.factors[b][1]
-                for k0 in range(0, N, chunk):
-                    got = responses.get((id(f), k0))
+            for i, k0 in enumerate(starts):
+                responses.clear()  # the last block's responses: dropped before this one's
+                cols = np.arange(k0, min(N, k0 + chunk))
+                for b in range(n):
+                    f = self.factors[b][1]
+                    got = responses.get(id(f))
                     if got is None:
-                        cols = np.arange(k0, min(N, k0 + chunk))
                         E = np.zeros((N, cols.size))
                         E[cols, np.arange(cols.size)] = 1.0
-                        got = responses[(id(f), k0)] = self._joint_response(b, E)
+                        got = responses[id(f)] = self._joint_response(b, E)
                     dth, ddth, dacc = got
                     for a in range(n):
                         blk = Dq[:, a, b, None] * dth + Dv[:, a, b, None] * ddth + Da[:, a, b, None] * dacc
-                        total += float((blk * blk).sum())
+                        terms[b, i, a] = float((blk * blk).sum())
+            responses.clear()
+            total = 0.0
+            for t in terms.reshape(-1).tolist():  # C order: b, then k0, then a
+                total += t
             return float(np.sqrt(total)), True
         rng = np.random.default_rng(0)
         acc = 0.0

@@ -159,3 +159,66 @@ def test_the_certificates_alpha_solves_a_shared_factor_once_and_is_unchanged():
     alone, _ = J.frobenius()
     assert shared == alone
     assert shared == pytest.approx(np.linalg.norm(J.dense(), "fro"), rel=1e-12)
+
+
+def _alpha_joint_outermost(J, chunk: int) -> float:
+    """‖𝔍_f‖_F by the joint-outermost loop the certificate had before (every block of every
+    distinct factor kept): the reference the block-outermost loop must equal to the bit."""
+    N, n = J.N, J.n
+    Dq, Dv, Da = J.D
+    total = 0.0
+    responses: dict = {}
+    for b in range(n):
+        f = J.factors[b][1]
+        for k0 in range(0, N, chunk):
+            got = responses.get((id(f), k0))
+            if got is None:
+                cols = np.arange(k0, min(N, k0 + chunk))
+                E = np.zeros((N, cols.size))
+                E[cols, np.arange(cols.size)] = 1.0
+                got = responses[(id(f), k0)] = J._joint_response(b, E)
+            dth, ddth, dacc = got
+            for a in range(n):
+                blk = Dq[:, a, b, None] * dth + Dv[:, a, b, None] * ddth + Da[:, a, b, None] * dacc
+                total += float((blk * blk).sum())
+    return float(np.sqrt(total))
+
+
+def test_the_certificates_alpha_keeps_one_column_block_alive_and_sums_in_the_old_order(monkeypatch):
+    """The exact α holds one column block's responses at a time (one per distinct factor, so
+    memory O(N), not every block of every factor: O(N²)), and its figure equals the old
+    joint-outermost loop's to the bit (the same (b, k0, a) terms summed in the same order).
+    Fails if the blocks are kept for the whole loop (live responses = distinct factors × blocks)."""
+    import weakref
+
+    from kamambare.optimise.certificate import BandedMapJacobian
+
+    p = swing_problem(J_m=1e-3, N=40)
+    st = build_banded_stage(p)
+    T = np.random.default_rng(4).normal(scale=0.2, size=(p.N, 3))
+    J = BandedMapJacobian(st, st.solve_all(T), SwingLoad(2))
+    distinct = len({id(f) for _, f in J.factors})
+    assert distinct == 2
+    chunk = 8  # 5 column blocks
+    live = [0, 0]  # now, most
+
+    original = BandedMapJacobian._joint_response
+
+    def counted(self, b, dT):  # type: ignore[no-untyped-def]
+        r = original(self, b, dT)
+        live[0] += 1
+        live[1] = max(live[1], live[0])
+
+        def gone() -> None:
+            live[0] -= 1
+
+        weakref.finalize(r[0], gone)
+        return r
+
+    monkeypatch.setattr(BandedMapJacobian, "_joint_response", counted)
+    got, exact = J.frobenius(chunk=chunk)
+    assert exact
+    assert live[1] <= distinct + 1 < distinct * 5  # this block's, and the last one still named
+    monkeypatch.setattr(BandedMapJacobian, "_joint_response", original)
+    assert got == _alpha_joint_outermost(J, chunk)
+    assert J.frobenius()[0] == _alpha_joint_outermost(J, 64)
