@@ -51,6 +51,7 @@ chooses between Gauss–Newton and the secant-augmented model at each step near 
 from __future__ import annotations
 
 import functools
+import threading
 import time
 from types import SimpleNamespace
 
@@ -63,7 +64,14 @@ from .banded import INF, BandedStage, build_banded_stage
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
-from .sparse_lu import CSCPattern, QuasiDefiniteKKT, matvec, rmatvec, sparse_lu
+from .sparse_lu import (
+    CSCPattern,
+    QuasiDefiniteKKT,
+    matvec,
+    rmatvec,
+    sparse_lu,
+    writeable_indices,
+)
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
 #: than this [rad] (with the nonlinear limits met to 1e-9) ...
@@ -292,8 +300,9 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
 class _SQPPatterns:
     """The index maps and fixed CSC patterns of :class:`BandedSQP` for N samples, n joints, m_cap
     cap sign patterns (0: no cap) and AᵀA's pattern, shared by every stage of that structure in a
-    process (:func:`sqp_patterns`): read-only (the index maps' arrays are flagged so; the patterns'
-    own are not, PIQP and QDLDL take them as writeable, and nothing writes them)."""
+    process (:func:`sqp_patterns`): read-only (every array, the index maps' and the CSC patterns',
+    is flagged so; PIQP, which takes index arrays as writeable, is given copies:
+    :func:`sparse_lu.writeable_indices`)."""
 
     def __init__(self, N: int, n: int, m_cap: int, AtA) -> None:  # type: ignore[no-untyped-def]
         nz = 3 * n * N
@@ -346,6 +355,8 @@ SQP_PATTERNS_CACHE = 8
 SQP_PATTERNS_MAX_NZ = 6000
 _sqp_patterns: dict[tuple, _SQPPatterns] = {}
 SQP_PATTERNS_STATS = {"built": 0, "reused": 0}
+#: held for every look-up, insertion and eviction of ``_sqp_patterns`` and update of its counters
+_sqp_patterns_lock = threading.Lock()
 
 
 def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: ignore[no-untyped-def]
@@ -354,19 +365,22 @@ def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: igno
     SQP_PATTERNS_CACHE of them).  The stages of one structure in a process share them: the plan's
     mirrored swings, a stage solved again from another start, the drive model's continuation."""
     if 3 * n * N > SQP_PATTERNS_MAX_NZ:
-        SQP_PATTERNS_STATS["built"] += 1
-        return _SQPPatterns(N, n, m_cap, AtA)
+        built = _SQPPatterns(N, n, m_cap, AtA)
+        with _sqp_patterns_lock:
+            SQP_PATTERNS_STATS["built"] += 1
+        return built
     key = (int(N), int(n), int(m_cap), np.asarray(AtA.indptr, np.int64).tobytes(),
            np.asarray(AtA.indices, np.int64).tobytes())
-    hit = _sqp_patterns.pop(key, None)
-    if hit is None:
-        hit = _SQPPatterns(N, n, m_cap, AtA)
-        SQP_PATTERNS_STATS["built"] += 1
-        while len(_sqp_patterns) >= SQP_PATTERNS_CACHE:
-            _sqp_patterns.pop(next(iter(_sqp_patterns)))
-    else:
-        SQP_PATTERNS_STATS["reused"] += 1
-    _sqp_patterns[key] = hit
+    with _sqp_patterns_lock:  # (a build under it too: two threads never build one structure twice)
+        hit = _sqp_patterns.pop(key, None)
+        if hit is None:
+            hit = _SQPPatterns(N, n, m_cap, AtA)
+            SQP_PATTERNS_STATS["built"] += 1
+            while len(_sqp_patterns) >= SQP_PATTERNS_CACHE:
+                _sqp_patterns.pop(next(iter(_sqp_patterns)))
+        else:
+            SQP_PATTERNS_STATS["reused"] += 1
+        _sqp_patterns[key] = hit
     return hit
 
 
@@ -1207,13 +1221,13 @@ class BandedSQP:
 
         solver = getattr(self, name + "_solver") if keep else None
         if solver is not None and all(np.array_equal(a, b) for a, b in zip(pattern, getattr(self, name + "_pattern"))):
-            solver.update(**update)
+            solver.update(**{k: writeable_indices(v) for k, v in update.items()})
             self.piqp_updates += counted
             return solver
         solver = piqp.SparseSolver()
         st = solver.settings
         st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
-        solver.setup(*setup())
+        solver.setup(*(writeable_indices(a) for a in setup()))
         if keep:
             setattr(self, name + "_solver", solver)
             setattr(self, name + "_pattern", tuple(a.copy() for a in pattern))

@@ -72,6 +72,20 @@ def sparse_lu(K: sp.spmatrix) -> Any:
                     os.write(fd, rest)
 
 
+def writeable_indices(M):  # type: ignore[no-untyped-def]
+    """M itself when its index arrays are writeable (or it is not a compressed sparse matrix), else
+    a shallow copy of M with copies of ``indices`` and ``indptr`` (the same data array): for a
+    C extension that takes them as writeable (PIQP's ``setup`` and ``update`` raise "array is not
+    writeable" on a :class:`CSCPattern`'s read-only ones; QDLDL takes them as they are)."""
+    ind, ptr = getattr(M, "indices", None), getattr(M, "indptr", None)
+    if ind is None or ptr is None or (ind.flags.writeable and ptr.flags.writeable):
+        return M
+    C = object.__new__(type(M))
+    C.__dict__.update(M.__dict__)
+    C.indices, C.indptr = ind.copy(), ptr.copy()
+    return C
+
+
 def matvec(M, x: np.ndarray) -> np.ndarray:
     """M @ x for a CSR or CSC matrix M and a vector x (float64): scipy's own kernel
     (``_sparsetools.csr_matvec`` / ``csc_matvec``, what ``M @ x`` calls: the same floats, tested)
@@ -118,7 +132,11 @@ class CSCPattern:
 
     ``order``: the COO entries in CSC order (column, then row; stable), ``starts``: the first
     entry of each distinct (row, column) in that order; ``row``, ``col`` (nnz,): the CSC
-    entries' coordinates."""
+    entries' coordinates.  Every index array is flagged read-only (a pattern is shared: the
+    process-wide caches hand one to several stages, and its matrices share its ``indices`` and
+    ``indptr``, so an in-place scipy call on one of them, e.g. ``eliminate_zeros``, raises instead
+    of corrupting the others); a C extension that takes index arrays as writeable (PIQP) is given
+    copies (:func:`writeable_indices`)."""
 
     def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> None:
         rows = np.asarray(rows, dtype=np.int64).reshape(-1)
@@ -141,6 +159,8 @@ class CSCPattern:
         self.row, self.col = r[first], c[first]
         self.indices = self.row.astype(idx)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.col, minlength=self.shape[1]))]).astype(idx)
+        for a in (self.order, self.starts, self.row, self.col, self.indices, self.indptr):
+            a.flags.writeable = False
 
     def values(self, vals: np.ndarray) -> np.ndarray:
         """The CSC data for the COO values ``vals`` (in the pattern's order)."""
@@ -193,6 +213,10 @@ _kkt_structures: dict[bytes, _KKTStructure] = {}
 #: counters of :func:`kkt_structure` (built, reused) and of the QDLDL solvers (AMD + symbolic analysis
 #: done, reused from a released one), for the benchmarks and tests
 KKT_STRUCTURE_STATS = {"built": 0, "reused": 0, "solvers_built": 0, "solvers_reused": 0}
+#: held for every look-up, insertion and eviction of ``_kkt_structures``, every access to a
+#: structure's ``spare`` list and every update of KKT_STRUCTURE_STATS (threads of one process may
+#: solve stages at once: the progress heartbeat, a caller's thread pool)
+_structures_lock = threading.Lock()
 
 
 class _KKTStructure:
@@ -201,7 +225,9 @@ class _KKTStructure:
     and the QDLDL solvers released by the objects that used this pattern (:meth:`QuasiDefiniteKKT.release`:
     each holds this pattern's AMD ordering and symbolic analysis, so the next object's first
     factorisation is a numeric refactorisation, to the bit the one a new solver makes — tested).
-    Read-only once built (its arrays are flagged so)."""
+    Its arrays and its pattern's are read-only once built (flagged so); the one mutable part,
+    ``spare``, is read and written only under ``_structures_lock`` (:meth:`take_spare`,
+    :meth:`give_spare`)."""
 
     def __init__(self, p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) -> None:  # type: ignore[no-untyped-def]
         nz = A.shape[1]
@@ -241,6 +267,21 @@ class _KKTStructure:
             a.flags.writeable = False
         self.spare: list = []  # released QDLDL solvers of this pattern (their AMD and symbolic analysis)
 
+    def take_spare(self):  # type: ignore[no-untyped-def]
+        """A released solver of this pattern (counted), or None: atomically (two objects of this
+        pattern factorising at once in two threads never get the same one)."""
+        with _structures_lock:
+            if not self.spare:
+                return None
+            KKT_STRUCTURE_STATS["solvers_reused"] += 1
+            return self.spare.pop()
+
+    def give_spare(self, solver, keep: int = 2) -> None:  # type: ignore[no-untyped-def]
+        """Keep ``solver`` for the next object of this pattern (at most ``keep`` of them)."""
+        with _structures_lock:
+            if len(self.spare) < keep:
+                self.spare.append(solver)
+
 
 def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) -> _KKTStructure:  # type: ignore[no-untyped-def]
     """The :class:`_KKTStructure` of these patterns: the one kept in this process for equal index
@@ -251,20 +292,23 @@ def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) 
     another start, the drive model's continuation) finds it here."""
     size = A.shape[1] + A.shape[0] + int(m_g) + len(bound_cols)
     if size > KKT_STRUCTURE_MAX_SIZE:
-        KKT_STRUCTURE_STATS["built"] += 1
-        return _KKTStructure(p_rows, p_cols, A, g_indptr, g_indices, m_g, bound_cols)
+        built = _KKTStructure(p_rows, p_cols, A, g_indptr, g_indices, m_g, bound_cols)
+        with _structures_lock:
+            KKT_STRUCTURE_STATS["built"] += 1
+        return built
     arrays = [np.asarray(a, np.int64) for a in (p_rows, p_cols, A.indptr, A.indices, g_indptr, g_indices, bound_cols)]
     key = b"".join([np.array([A.shape[0], A.shape[1], int(m_g)] + [a.size for a in arrays], np.int64).tobytes()]
                    + [a.tobytes() for a in arrays])
-    hit = _kkt_structures.pop(key, None)
-    if hit is None:
-        hit = _KKTStructure(p_rows, p_cols, A, g_indptr, g_indices, m_g, bound_cols)
-        KKT_STRUCTURE_STATS["built"] += 1
-        while len(_kkt_structures) >= KKT_STRUCTURE_CACHE:
-            _kkt_structures.pop(next(iter(_kkt_structures)))
-    else:
-        KKT_STRUCTURE_STATS["reused"] += 1
-    _kkt_structures[key] = hit  # (most recently used last)
+    with _structures_lock:  # (a build is done under it too: two threads never build one pattern twice)
+        hit = _kkt_structures.pop(key, None)
+        if hit is None:
+            hit = _KKTStructure(p_rows, p_cols, A, g_indptr, g_indices, m_g, bound_cols)
+            KKT_STRUCTURE_STATS["built"] += 1
+            while len(_kkt_structures) >= KKT_STRUCTURE_CACHE:
+                _kkt_structures.pop(next(iter(_kkt_structures)))
+        else:
+            KKT_STRUCTURE_STATS["reused"] += 1
+        _kkt_structures[key] = hit  # (most recently used last)
     return hit
 
 
@@ -291,8 +335,9 @@ class QuasiDefiniteKKT:
 
     The pattern's part (:class:`_KKTStructure`) is shared by the objects of equal patterns in a
     process (:func:`kkt_structure`), and so is, once an object releases it (:meth:`release`), its
-    QDLDL solver: the AMD ordering and symbolic analysis (≈ 2.5 ms of the swing's ≈ 0.2 ms
-    refactorisations at N = 100) are done once a pattern, not once a solve."""
+    QDLDL solver: the AMD ordering and symbolic analysis (at N = 100 a new solver's first
+    factorisation takes ≈ 2.5 ms, a refactorisation ≈ 0.2 ms) are done once a pattern, not once
+    a solve."""
 
     def __init__(self, p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols, delta: float) -> None:  # type: ignore[no-untyped-def]
         if A.format != "csc":
@@ -353,12 +398,12 @@ class QuasiDefiniteKKT:
         diag[o_b:] = np.where(active_b, -self.delta, -1.0)
         data[st.at_diag] = diag
         try:
-            if self._solver is None and st.spare:  # a released solver of this pattern: numeric only
-                self._solver = st.spare.pop()
-                KKT_STRUCTURE_STATS["solvers_reused"] += 1
+            if self._solver is None:  # a released solver of this pattern: numeric only
+                self._solver = st.take_spare()
             if self._solver is None:
                 self._solver = qdldl.Solver(K, upper=True)
-                KKT_STRUCTURE_STATS["solvers_built"] += 1
+                with _structures_lock:
+                    KKT_STRUCTURE_STATS["solvers_built"] += 1
             else:
                 self._solver.update(K, upper=True)
         except (ValueError, RuntimeError):
@@ -374,7 +419,7 @@ class QuasiDefiniteKKT:
     def release(self) -> None:
         """Hand this object's QDLDL solver to its pattern (:class:`_KKTStructure`) for the next
         object of that pattern; this one factorises afresh if used again."""
-        if self._solver is not None and self.size <= KKT_STRUCTURE_MAX_SIZE and len(self.structure.spare) < 2:
-            self.structure.spare.append(self._solver)
+        if self._solver is not None and self.size <= KKT_STRUCTURE_MAX_SIZE:
+            self.structure.give_spare(self._solver)
         self._solver = None
         self._last = None

@@ -296,3 +296,138 @@ def test_reduced_pd_takes_the_rungs_cholesky_banded_takes(monkeypatch) -> None:
                 assert sqp._rho_used == want[2]
             answers.add((got, sqp._rho_last))
     assert len(answers) >= 4  # (definite and not, at different rungs: the check can tell them apart)
+
+
+def test_the_cached_patterns_arrays_are_read_only_and_their_matrices_refuse_in_place_index_changes() -> None:
+    """Every index array of a cached _SQPPatterns' CSC patterns and of a cached KKT structure is
+    read-only: an in-place scipy call that rewrites a matrix's indices (``eliminate_zeros`` on a
+    matrix of the pattern with an explicit zero) raises instead of corrupting the next stage's
+    pattern, and the pattern is unchanged after it.  Fails if a pattern's arrays are writeable."""
+    from optimiser_swing import first_subproblem
+
+    sqp, data, _ = first_subproblem(N=40)
+    for name in ("J_pattern", "B_pattern", "aug_pattern", "G_pattern"):
+        pat = getattr(sqp, name)
+        for f in ("order", "starts", "row", "col", "indices", "indptr"):
+            assert not getattr(pat, f).flags.writeable, (name, f)
+    pat = sqp.B_pattern
+    before = pat.indices.copy(), pat.indptr.copy()
+    vals = np.ones(pat.indices.size)
+    vals[3] = 0.0
+    M = pat.matrix(vals)
+    with pytest.raises(ValueError):
+        M.eliminate_zeros()
+    assert np.array_equal(pat.indices, before[0]) and np.array_equal(pat.indptr, before[1])
+    assert sqp.B_pattern.csc(np.ones(pat.size)).nnz == pat.indices.size
+    from kamambare.optimise.sparse_lu import QuasiDefiniteKKT
+
+    G = data[3]
+    ldl = QuasiDefiniteKKT(sqp.B_pattern.row, sqp.B_pattern.col, sqp.Aeq, G.indptr.copy(), G.indices.copy(),
+                           G.shape[0], sqp._bound_cols, 1e-9)
+    st = ldl.structure
+    for f in ("indices", "indptr", "order", "starts", "row", "col"):
+        assert not getattr(st.pattern, f).flags.writeable, f
+    for f in ("bound_cols", "at_p", "at_a", "at_g", "at_b", "at_diag", "g_by_row", "g_row_ptr"):
+        assert not getattr(st, f).flags.writeable, f
+
+
+def test_a_released_solver_goes_to_one_of_two_objects_factorising_at_once() -> None:
+    """Two QuasiDefiniteKKT objects of one pattern factorise at once in two threads with one
+    released solver in the pattern's ``spare`` list: one takes it, the other builds its own, both
+    factorise.  The list's length is read slowly (a sleep in ``__len__``) so that without the lock
+    both threads see it non-empty and the second ``pop`` raises IndexError (seen failing so)."""
+    import threading
+    import time
+
+    from optimiser_swing import first_subproblem
+
+    from kamambare.optimise.sparse_lu import QuasiDefiniteKKT
+
+    sqp, data, _ = first_subproblem(N=40)
+    P, G = data[0], data[3]
+
+    def make():  # type: ignore[no-untyped-def]
+        return QuasiDefiniteKKT(sqp.B_pattern.row, sqp.B_pattern.col, sqp.Aeq, G.indptr.copy(), G.indices.copy(),
+                                G.shape[0], sqp._bound_cols, 1e-9)
+
+    ag, ab = np.zeros(G.shape[0], bool), np.zeros(sqp._bound_cols.size, bool)
+    first = make()
+    assert first.factor(P.data, G.data, ag, ab)
+    solver = first._solver
+
+    class SlowList(list):
+        def __len__(self) -> int:  # read, then a pause (another thread reads the same)
+            n = super().__len__()
+            time.sleep(0.05)
+            return n
+
+        def __bool__(self) -> bool:
+            return len(self) > 0
+
+    st = first.structure
+    saved = st.spare
+    st.spare = SlowList([solver])
+    try:
+        objs, errors = [make(), make()], []
+
+        def run(o):  # type: ignore[no-untyped-def]
+            try:
+                assert o.factor(P.data, G.data, ag, ab)
+            except BaseException as e:  # noqa: BLE001 (reported below)
+                errors.append(e)
+
+        threads = [threading.Thread(target=run, args=(o,)) for o in objs]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors
+        assert sum(o._solver is solver for o in objs) == 1 and all(o._solver is not None for o in objs)
+        rhs = np.random.default_rng(2).standard_normal(first.size)
+        assert np.array_equal(objs[0].solve(rhs), objs[1].solve(rhs))
+    finally:
+        st.spare = saved
+
+
+def test_two_swings_solved_at_once_in_two_threads_equal_them_solved_in_turn(monkeypatch) -> None:
+    """Two swings of one structure (the shared patterns and QDLDL solvers) solved in two threads at
+    once (a short switch interval: the threads interleave inside the solves) give the controls, to
+    the bit, and the counters of the same swings solved one after the other."""
+    import sys
+    import threading
+
+    from kamambare.optimise import banded_sqp, sparse_lu
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    load = SwingLoad(2)
+    probs = [swing_problem(J_m=5e-6, N=60), swing_problem(J_m=1e-3, N=60, name="II (l=4)")]
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    serial = [solve_coupled_banded(p, load) for p in probs]
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    out: list = [None, None]
+    errors: list = []
+
+    def run(k: int) -> None:
+        try:
+            for _ in range(2):  # (the second on the patterns and solvers the threads left)
+                out[k] = solve_coupled_banded(probs[k], load)
+        except BaseException as e:  # noqa: BLE001 (reported below)
+            errors.append(e)
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+    try:
+        threads = [threading.Thread(target=run, args=(k,)) for k in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert not errors, errors
+    for a, b in zip(serial, out):
+        assert a.converged and b.converged
+        assert np.array_equal(a.w, b.w) and a.energy.joule_J == b.energy.joule_J
+        assert a.fixed_point_info["sqp_stats"] == b.fixed_point_info["sqp_stats"]
