@@ -328,6 +328,8 @@ class _SQPPatterns:
         # position of each CSC entry of B's pattern on or below the diagonal
         bp = self.B_pattern
         self.B_low = bp.row >= bp.col
+        if int((bp.row[self.B_low] - bp.col[self.B_low]).max(initial=0)) > 6 * n:  # (3n − 1 by construction)
+            raise RuntimeError(f"internal error: the Hessian's pattern reaches below its lower band (bandwidth {6 * n})")
         self.B_band_flat = bp.col[self.B_low] * (6 * n + 1) + (bp.row[self.B_low] - bp.col[self.B_low])  # (Fortran order)
         # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
         dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
@@ -670,9 +672,7 @@ class BandedSQP:
         The lower bands of P and of AᵀA are gathered once per call (AᵀA once per stage): a rung
         is one axpy into a buffer and one banded Cholesky factorisation (LAPACK's dpbtrf called
         directly, factorising the buffer in place: the factorisation ``cholesky_banded`` made, without
-        its argument checks and copy — the same rungs pass and fail, tested)."""
-        from scipy.linalg.lapack import dpbtrf
-
+        its argument checks and copy — the same rungs pass and fail, tested; :meth:`_rung_ok`)."""
         ab_P = self._lower_band(P)
         scale = float(np.abs(ab_P[0]).max()) or 1.0  # (the band's first row: P's diagonal)
         if self._ab_AtA is None:
@@ -683,35 +683,39 @@ class BandedSQP:
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
         hint, self.rung_hint = self.rung_hint, None
         if hint is not None and start == 0 and hint in LADDER:  # (a continuation's first subproblem)
-            return self._lowest_rung(ab_P, rho0, LADDER.index(hint))
+            return self._lowest_rung(ab_P, rho0, LADDER.index(hint), buf)
         for f in LADDER[start:] + LADDER[:start][::-1]:
-            if f:
-                np.multiply(self._ab_AtA, f * rho0, out=buf)
-                buf += ab_P  # (the sum ab_P + (f ρ₀) ab_AtA of before: the same floats)
-            else:
-                buf[...] = ab_P
-            if dpbtrf(buf, lower=1, overwrite_ab=1)[1] != 0:  # (info > 0: not positive definite)
+            if not self._rung_ok(ab_P, rho0, f, buf):
                 continue
             self._rho_last = f
             self._rho_used = f * rho0
             return True
         return False
 
-    def _lowest_rung(self, ab_P: np.ndarray, rho0: float, k: int) -> bool:
+    def _rung_ok(self, ab_P: np.ndarray, rho0: float, f: float, buf: np.ndarray) -> bool:
+        """Has P + f ρ₀ AᵀA (lower bands ``ab_P`` and ``self._ab_AtA``) a Cholesky factor?  The
+        rung test of :meth:`reduced_pd` and :meth:`_lowest_rung`: the sum written into ``buf``
+        (Fortran order, ab_P's shape: the floats of ab_P + (f ρ₀) ab_AᵀA) and LAPACK's dpbtrf run
+        on it in place (info > 0: not positive definite)."""
+        from scipy.linalg.lapack import dpbtrf
+
+        if f:
+            np.multiply(self._ab_AtA, f * rho0, out=buf)
+            buf += ab_P  # (the sum ab_P + (f ρ₀) ab_AtA of before: the same floats)
+        else:
+            buf[...] = ab_P
+        return dpbtrf(buf, lower=1, overwrite_ab=1)[1] == 0
+
+    def _lowest_rung(self, ab_P: np.ndarray, rho0: float, k: int, buf: np.ndarray) -> bool:
         """:meth:`reduced_pd` from the rung LADDER[k] (a hint: the coarse grid's last rung, grid
         continuation): the lowest rung whose P + f ρ₀ AᵀA has a Cholesky factor, found up from k where
         it fails and down from k where it holds — the rung the search from f = 0 of a first subproblem
         returns (P + f ρ₀ AᵀA is positive definite for every f above one that is: AᵀA is positive
-        semi-definite), in 2 factorisations where that one takes up to 7 (N = 10⁴: f = 1e8, the 7th)."""
-        from scipy.linalg import cholesky_banded
+        semi-definite), in 2 factorisations where that one takes up to 7 (N = 10⁴: f = 1e8, the 7th).
+        Each rung by :meth:`_rung_ok` (``buf``: its work array)."""
 
         def ok(j: int) -> bool:
-            f = LADDER[j]
-            try:
-                cholesky_banded(ab_P + (f * rho0) * self._ab_AtA if f else ab_P, lower=True, check_finite=False)
-            except np.linalg.LinAlgError:
-                return False
-            return True
+            return self._rung_ok(ab_P, rho0, LADDER[j], buf)
 
         if ok(k):
             while k > 0 and ok(k - 1):
@@ -746,13 +750,21 @@ class BandedSQP:
 
     def _lower_band(self, M) -> np.ndarray:  # type: ignore[no-untyped-def]
         """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz, Fortran
-        order: what dpbtrf factorises in place, no copy)."""
+        order: what dpbtrf factorises in place, no copy).  An entry below the band (row − column
+        > bw) has no place there (its flat position would be the next column's slot): a
+        RuntimeError (an internal error: the SQP's matrices are banded by construction)."""
         if self.B_pattern.holds(M):  # P of the fixed pattern: its entries' band positions known
             ab = np.zeros((self.bw + 1) * self.nz)
-            ab[self._B_band_flat] = M.data[self._B_low]
+            ab[self._B_band_flat] = M.data[self._B_low]  # (B's pattern within the band: checked at its build)
             return ab.reshape(self.nz, self.bw + 1).T
         C = M.tocoo()
         low = C.row >= C.col
+        below = (C.row[low] - C.col[low]) > self.bw
+        if below.any():
+            k = int(np.flatnonzero(below)[0])
+            raise RuntimeError(f"internal error: the {M.shape[0]} × {M.shape[1]} matrix has an entry at "
+                               f"({int(C.row[low][k])}, {int(C.col[low][k])}) below its lower band (bandwidth {self.bw}): "
+                               f"{int(below.sum())} such entries")
         flat = C.col[low] * (self.bw + 1) + (C.row[low] - C.col[low])
         ab = np.bincount(flat, weights=C.data[low], minlength=(self.bw + 1) * self.nz)
         return ab.reshape(self.nz, self.bw + 1).T

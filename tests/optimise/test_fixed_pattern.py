@@ -431,3 +431,21 @@ def test_two_swings_solved_at_once_in_two_threads_equal_them_solved_in_turn(monk
         assert a.converged and b.converged
         assert np.array_equal(a.w, b.w) and a.energy.joule_J == b.energy.joule_J
         assert a.fixed_point_info["sqp_stats"] == b.fixed_point_info["sqp_stats"]
+
+
+def test_lower_band_refuses_an_entry_below_the_band() -> None:
+    """_lower_band's generic path (a COO matrix) puts an entry at the band's edge (row − col = bw)
+    in its place, and raises on one below it (row − col = bw + 1), whose flat position would be the
+    next column's diagonal slot (before the check: P's band silently wrong, the rungs' verdicts
+    with it; seen)."""
+    from optimiser_swing import first_subproblem
+
+    sqp = first_subproblem(N=20)[0]
+    nz, bw = sqp.nz, sqp.bw
+    edge = sp.coo_matrix(([2.0, 1.0, 3.0], ([0, bw, 5 + bw], [0, 0, 5])), shape=(nz, nz))
+    ab = sqp._lower_band(edge)
+    assert ab.shape == (bw + 1, nz) and ab[0, 0] == 2.0 and ab[bw, 0] == 1.0 and ab[bw, 5] == 3.0
+    assert ab.sum() == 6.0
+    below = sp.coo_matrix(([2.0, 1.0], ([0, bw + 1], [0, 0])), shape=(nz, nz))
+    with pytest.raises(RuntimeError, match="below its lower band"):
+        sqp._lower_band(below)
