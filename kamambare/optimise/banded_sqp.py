@@ -262,6 +262,16 @@ LDL_REFINE_STALL = 0.25
 #: (4 SQP iterations instead of 9 at one speed) —, so the cycles at their N (≤ 400) are unchanged.
 LDL_WITHOUT_G = True
 LDL_WITHOUT_G_MIN_N = 1000
+
+
+def large_n_rules_apply(N: int, load, acceptable) -> bool:  # type: ignore[no-untyped-def]
+    """Whether the SQP's large-N rules apply to a solve (LDL_WITHOUT_G and with it the backward
+    refinement and FAR_STEP; the grid continuation, :func:`kamambare.optimise.continuation.applies`):
+    N ≥ LDL_WITHOUT_G_MIN_N, a load with exact second derivatives (``exact_hessian``), the step
+    rules' stop (``acceptable`` None)."""
+    return N >= LDL_WITHOUT_G_MIN_N and acceptable is None and getattr(load, "exact_hessian", False) is True
+
+
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
 BORDER_MAX = 16
@@ -1516,8 +1526,7 @@ class BandedSQP:
         but under ``acceptable`` the stop is where the iterates crawl, and that point moves with them
         (stage I's 2N plan under the drive: 9.49958 → 9.48179 J)."""
         N, n = self.N, self.n
-        self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
-                             and getattr(self.load, "exact_hessian", False) is True)
+        self._ldl_free_ok = large_n_rules_apply(N, self.load, acceptable)
         self._refine_backward = self._ldl_free_ok
         self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)

@@ -10,7 +10,14 @@ with that step's multipliers, :data:`kamambare.optimise.banded_sqp.HELD_KKT_TEST
 
 The coarse problem (:func:`coarse_problem`) is the same stage sampled at every c-th node: the
 same joints, limits, t_f and time grid at N / c samples, the via-points' indices divided by c,
-each path constraint's lower bounds taken at the coarse nodes.  It exists where every via-point
+each path constraint's lower bounds taken at the coarse nodes (fine sample c j's bound for coarse
+sample j: the fine samples in between are bounded only on the fine grid, whose SQP decides).  The
+largest bound over each coarse interval (the bound on every fine sample the coarse one stands for)
+was tried and not kept: on swing II (l=2) of the ideal cycle at N = 1000 the clearance's bound
+falls linearly to the grip (8e-5 m a sample) and has no row at the grip itself, so the last coarse
+sample got the bound 7.2e-4 m of fine sample 991 at the grip, where the gripper is on the surface:
+the coarse subproblem was infeasible (PIQP primal infeasible, the clearance binding) and the
+stage fell back to its cold start (the same energy, the continuation lost).  It exists where every via-point
 and every boundary of a graded grid's pieces lies on a coarse node (else no continuation).  Its
 net-torque currents W (ZOH: piecewise constant on the coarse intervals) are prolonged by
 repeating each one c times (:func:`prolong`): the fine ZOH recursion under that W passes through
@@ -19,16 +26,19 @@ motor's linear dynamics), so the start meets the fine grid's equalities (termina
 via-points) to round-off, as the SQP requires (its steps keep the equalities).
 
 The fine SQP then decides the optimum: the same problem, the same stop tests and certificate
-(the KKT test, :data:`kamambare.optimise.banded_sqp.KKT_TOL`); only the start differs.  Where the
-coarse solve or the fine one from the prolonged start does not converge, the fine SQP is run from
-the cold start as without continuation (counted in the notes).  The coarse solve is itself a
-continued one where its N allows (:data:`CONTINUATION_MIN_N`).
+(the KKT test, :data:`kamambare.optimise.banded_sqp.KKT_TOL`); only the start differs, so the point
+it returns is a KKT point of the stage within that tolerance, not the cold start's to the bit
+(measured below).  Where the coarse solve or the fine one from the prolonged start does not
+converge, or the coarse solve fails numerically (:data:`COARSE_FAILURES`), the fine SQP is run from
+the cold start as without continuation (said in the notes).  The coarse solve is itself a
+continued one where its N allows (:func:`applies`).
 
 Measured on the swing of ``benchmarks/bench_growth.py`` (J_m = 5e-6) at N = 10⁴ from N = 10³:
 the fine SQP takes 1 step (0.012 A) instead of 4 and 1 PIQP solve instead of 3, the T = 0 QPs are
-not solved at N = 10⁴, and the Joule loss is main's to 4.8e-12 relative (0.34774697581969805 J
-against 0.34774697581803754 J), W to 7.5e-7 A — both KKT points of the same stage to the SQP's
-tolerance (KKT error 3.1e-7 against main's 1.7e-9, both ≤ KKT_TOL = 1e-6).
+not solved at N = 10⁴, and the Joule loss is the cold start's (main's) to 4.8e-12 relative
+(0.34774697581969805 J against 0.34774697581803754 J), W to ≈ 7.5e-7 A — not the same point but
+two KKT points of the same stage within the SQP's tolerance (KKT error 3.1e-7 against the cold
+start's 1.7e-9, both ≤ KKT_TOL = 1e-6).
 """
 
 from __future__ import annotations
@@ -42,16 +52,24 @@ from ..errors import InputError, KamambareError
 from .qp import StageProblem
 
 #: Grid continuation where the SQP starts cold and the large-N rules of
-#: :mod:`kamambare.optimise.banded_sqp` apply (``LDL_WITHOUT_G``: N ≥ this, a load with exact
-#: second derivatives — the swings' closed form —, the step rules' stop, not the drive's
-#: "acceptable" one, whose continuation follows the solves' round-off).  False: off.
+#: :mod:`kamambare.optimise.banded_sqp` apply (:func:`~kamambare.optimise.banded_sqp.large_n_rules_apply`,
+#: the test that switches ``LDL_WITHOUT_G`` on: N ≥ ``LDL_WITHOUT_G_MIN_N``, a load with exact second
+#: derivatives — the swings' closed form —, the step rules' stop, not the drive's "acceptable" one,
+#: whose continuation follows the solves' round-off).  False: off.
 CONTINUATION = True
-CONTINUATION_MIN_N = 1000
 #: The coarsening factors tried, first that applies (N divisible, via-points and grid pieces on
 #: the coarse nodes, the coarse N ≥ COARSE_MIN_N).  10: the coarse solve is ≈ 1/10 of a cold fine
 #: one; its first fine step (0.012 A at N = 10⁴) is short enough to end the fine SQP in one step.
 FACTORS = (10, 8, 5, 4)
 COARSE_MIN_N = 100
+
+
+#: What a coarse solve may raise for which the fine SQP is run from its cold start instead (said in
+#: its notes): the project's own errors (the limits refuse the coarse grid, its SQP does not
+#: converge) and numerical failures (a singular or non-finite system: LinAlgError, ValueError,
+#: FloatingPointError).  Anything else (KeyboardInterrupt, SystemExit, a RuntimeError: an internal
+#: error) propagates.
+COARSE_FAILURES = (KamambareError, np.linalg.LinAlgError, ValueError, FloatingPointError)
 
 
 def coarse_problem(problem: StageProblem, c: int) -> StageProblem | None:
@@ -80,7 +98,9 @@ def coarse_problem(problem: StageProblem, c: int) -> StageProblem | None:
         lower = np.asarray(pc.lower, float)
         if lower.shape != (N,):
             return None
-        low_c = lower[c - 1::c].copy()  # coarse sample j (1-based) is fine sample c j
+        # coarse sample j (1-based) is fine sample c j: its bound is that sample's (the samples in
+        # between are not bounded on the coarse grid; the fine SQP bounds every one of them)
+        low_c = lower[c - 1::c].copy()
         if dataclasses.is_dataclass(pc) and not isinstance(pc, type):
             try:
                 paths.append(dataclasses.replace(pc, lower=low_c))
@@ -114,9 +134,11 @@ def coarsening(problem: StageProblem) -> tuple[int, StageProblem] | None:
 
 
 def applies(problem: StageProblem, load, acceptable) -> bool:  # type: ignore[no-untyped-def]
-    """Whether a cold start of this stage's banded SQP is replaced by the continuation."""
-    return (CONTINUATION and problem.N >= CONTINUATION_MIN_N and acceptable is None
-            and getattr(load, "exact_hessian", False) is True)
+    """Whether a cold start of this stage's banded SQP is replaced by the continuation: where
+    CONTINUATION is on and the SQP's large-N rules apply (banded_sqp's own test)."""
+    from .banded_sqp import large_n_rules_apply
+
+    return CONTINUATION and large_n_rules_apply(problem.N, load, acceptable)
 
 
 def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: ignore[no-untyped-def]
@@ -130,7 +152,7 @@ def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: i
     c, pc = cp
     try:
         coarse = solve(pc, load, continuation=True, **kw)
-    except KamambareError as e:  # (a coarse grid the limits refuse, say: the fine one decides, from its cold start)
+    except COARSE_FAILURES as e:  # (a coarse grid the limits refuse, a singular system there: the fine one decides, from its cold start)
         return None, {"N_coarse": pc.N, "factor": c, "coarse_converged": False, "coarse_notes": [f"{type(e).__name__}: {e}"]}
     info = {"N_coarse": pc.N, "factor": c, "coarse_converged": bool(coarse.converged),
             "coarse_iterations": int(coarse.iterations), "coarse_t_proc_s": float(coarse.t_proc_s),

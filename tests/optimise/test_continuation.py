@@ -111,6 +111,36 @@ def test_a_continuation_that_fails_falls_back_to_the_cold_start(monkeypatch):
     assert sol.energy.joule_J == solve_coupled_banded(p, load).energy.joule_J
 
 
+@pytest.mark.parametrize("error", [np.linalg.LinAlgError("singular matrix"), ValueError("array must not contain infs"),
+                                   FloatingPointError("overflow encountered")])
+def test_a_coarse_solve_that_fails_numerically_falls_back_to_the_cold_start(monkeypatch, error):
+    """A numerical failure of the coarse solve (LinAlgError, ValueError, FloatingPointError: not only
+    the project's own errors) ends the continuation: the fine SQP runs from the cold start, the note
+    names the error; an interrupt (KeyboardInterrupt) or an internal error (RuntimeError) is not
+    caught.  Fails if only KamambareError is caught (the error then ends the solve)."""
+    from kamambare.optimise import banded_sqp
+
+    p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)
+    real = banded_sqp.solve_coupled_banded
+    raised = {"error": error}
+
+    def coarse_fails(problem, *a, **kw):  # type: ignore[no-untyped-def]
+        if problem.N < p.N:
+            raise raised["error"]
+        return real(problem, *a, **kw)
+
+    monkeypatch.setattr(banded_sqp, "solve_coupled_banded", coarse_fails)
+    sol = real(p, load)
+    assert sol.converged and "continuation" not in sol.fixed_point_info
+    name = type(error).__name__
+    assert any(re.match(rf"grid continuation from N = 100 did not converge at N = 100 \({name}: .*\): from the cold start", n)
+               for n in sol.notes), sol.notes
+    for other in (KeyboardInterrupt(), RuntimeError("internal error: a test")):
+        raised["error"] = other
+        with pytest.raises(type(other)):
+            real(p, load)
+
+
 def test_the_planners_swing_at_N_1000_is_continued_to_the_same_optimum(monkeypatch):
     """Swing II (l=2) as the planner poses it (the ideal cycle at [optimizer] N = 1000: the
     clearance's path rows, the leg's current cap) by solve_stage ("auto": §6.4's check fails, the
@@ -178,3 +208,19 @@ def test_the_rung_hint_finds_the_rung_of_the_search_from_zero(N):
         assert other.rung_hint is None  # (used once: the next subproblem searches from the last rung)
         found.add(other._rho_last)
     assert found == {rung} and (rung == 1e8) == (N == 3000)
+
+
+def test_the_continuation_applies_where_the_sqps_large_n_rules_do(monkeypatch):
+    """cont.applies is banded_sqp's own test (large_n_rules_apply: N ≥ LDL_WITHOUT_G_MIN_N, an exact
+    Hessian, the step rules' stop), not a copy of it: moving LDL_WITHOUT_G_MIN_N moves both."""
+    from kamambare.optimise import banded_sqp
+
+    load = SwingLoad(2)
+    p = swing_problem(J_m=5e-6, N=500)
+    assert load.exact_hessian is True
+    assert not cont.applies(p, load, None) and not banded_sqp.large_n_rules_apply(p.N, load, None)
+    monkeypatch.setattr(banded_sqp, "LDL_WITHOUT_G_MIN_N", 500)
+    assert cont.applies(p, load, None) and banded_sqp.large_n_rules_apply(p.N, load, None)
+    assert not cont.applies(p, load, (3, 1e-6))
+    monkeypatch.setattr(cont, "CONTINUATION", False)
+    assert not cont.applies(p, load, None)
