@@ -45,6 +45,28 @@ def _same_csc(A: sp.csc_matrix, B: sp.csc_matrix) -> bool:
                                        for f in ("indptr", "indices", "data")))
 
 
+def _kkt_reference(qp, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
+    """K = [P Eᵀ; E 0] on the active set (iv, iw, it) as BandedJointQP._factor assembled it at
+    commit e8a45fa, inline: E = [A; voltage rows iv (R_a on w, K_b/r on θ̇); unit rows of w_iw and
+    θ_it], one COO from A's own COO (``qp.A.tocoo()``): nothing shared with the package's
+    ``_active_rows``, ``_A_coo`` or ``_kkt_coo`` (which kkt_matrix and kkt_matrix_coo both use)."""
+    N = qp.N
+    Ac = qp.A.tocoo()
+    n_eq = qp.A.shape[0]
+    m = n_eq + iv.size + iw.size + it.size
+    o1 = n_eq
+    o2 = o1 + iv.size
+    o3 = o2 + iw.size
+    er = np.concatenate([Ac.row, o1 + np.repeat(np.arange(iv.size), 2), o2 + np.arange(iw.size), o3 + np.arange(it.size)])
+    ec = np.concatenate([Ac.col, np.stack([3 * iv, 3 * iv + 2], axis=1).reshape(-1), 3 * iw, 3 * it + 1])
+    ev = np.concatenate([Ac.data, np.tile([qp.dyn.R_a, qp.dyn.Kb_over_r], iv.size), np.ones(iw.size + it.size)])
+    n3 = 3 * N
+    rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
+    cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
+    vals = np.concatenate([qp.dyn.cost_diag(N), ev, ev])
+    return sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
+
+
 @pytest.mark.parametrize("k", range(4))
 def test_dynamics_rows_equal_the_coo_assembly(k):
     p = _problems()[k]
@@ -55,7 +77,9 @@ def test_dynamics_rows_equal_the_coo_assembly(k):
 
 @pytest.mark.parametrize("k", range(4))
 def test_kkt_matrix_equals_the_coo_assembly_on_any_active_set(k):
-    """Random active sets (voltage, current and window rows, overlapping samples), and none."""
+    """Random active sets (voltage, current and window rows, overlapping samples), and none: the
+    fast assembly equals the package's COO reference and the independent one of commit e8a45fa
+    (_kkt_reference: a bug in the shared ``_active_rows`` fails here; seen, R_a and K_b/r swapped)."""
     p = _problems()[k]
     st = build_banded_stage(p)
     rng = np.random.default_rng(k)
@@ -63,9 +87,12 @@ def test_kkt_matrix_equals_the_coo_assembly_on_any_active_set(k):
     for qp in st.qps:
         none = np.zeros(0, np.intp)
         assert _same_csc(qp.kkt_matrix(none, none, none), qp.kkt_matrix_coo(none, none, none))
+        assert _same_csc(qp.kkt_matrix(none, none, none), _kkt_reference(qp, none, none, none))
         for _ in range(12):
             iv, iw, it = (np.flatnonzero(rng.random(N) < f) for f in rng.random(3) * 0.6)
-            assert _same_csc(qp.kkt_matrix(iv, iw, it), qp.kkt_matrix_coo(iv, iw, it)), (qp.spec.name, iv, iw, it)
+            K = qp.kkt_matrix(iv, iw, it)
+            assert _same_csc(K, qp.kkt_matrix_coo(iv, iw, it)), (qp.spec.name, iv, iw, it)
+            assert _same_csc(K, _kkt_reference(qp, iv, iw, it)), (qp.spec.name, iv, iw, it)
 
 
 def test_the_equalities_csc_is_the_stacked_dynamics_and_end_rows():
@@ -129,7 +156,7 @@ def test_fixed_point_iterates_equal_the_reference_assembly(monkeypatch):
     p = replace(swing_problem(J_m=5e-6, N=60), V_max=4.0)
     load = SwingLoad(2)
     fast = iterate(p, load, build_banded_stage(p), None, max_iterations=12)
-    monkeypatch.setattr(banded.BandedJointQP, "kkt_matrix", banded.BandedJointQP.kkt_matrix_coo)
+    monkeypatch.setattr(banded.BandedJointQP, "kkt_matrix", _kkt_reference)
     monkeypatch.setattr(banded, "dynamics_rows", banded.dynamics_rows_coo)
     st = build_banded_stage(p)
     for qp in st.qps:  # each joint its own factors

@@ -449,3 +449,78 @@ def test_lower_band_refuses_an_entry_below_the_band() -> None:
     below = sp.coo_matrix(([2.0, 1.0], ([0, bw + 1], [0, 0])), shape=(nz, nz))
     with pytest.raises(RuntimeError, match="below its lower band"):
         sqp._lower_band(below)
+
+
+def _variant(base, changes: dict):  # type: ignore[no-untyped-def]
+    """``base`` with joint b's fields replaced: ``changes`` {b: {field: value}}."""
+    from dataclasses import replace
+
+    return replace(base, joints=tuple(replace(js, **changes.get(b, {})) for b, js in enumerate(base.joints)))
+
+
+def test_stages_differing_in_data_share_the_patterns_and_in_structure_do_not(monkeypatch) -> None:
+    """The process-wide caches' keys against what the patterns depend on.  Stages that differ only
+    in data (the windows, the targets, a via-point's value, a graded grid's weights, the motor) share
+    the SQP patterns and the KKT structure of the first, and each solves, W and counters to the bit,
+    as with the caches emptied; stages that differ in structure (N, the current cap, a via-point's
+    sample) get patterns or a KKT structure of their own and solve as with the caches emptied.
+    Seen failing with a key component dropped: m_cap from sqp_patterns' key (the capped stage takes
+    the uncapped G pattern), A's arrays from kkt_structure's (the moved via-point's stage takes the
+    other A's structure: wrong KKT matrices)."""
+    from dataclasses import replace
+
+    from kamambare.optimise import banded_sqp, sparse_lu
+    from kamambare.optimise.banded_sqp import SQP_PATTERNS_STATS, solve_coupled_banded
+    from kamambare.optimise.sparse_lu import KKT_STRUCTURE_STATS
+    from kamambare.optimise.time_grid import TimeGrid
+    from kamambare.robot.params import MotorParams
+
+    load = SwingLoad(2)
+    N = 40
+    base = swing_problem(J_m=5e-6, N=N)
+    graded = replace(base, grid=TimeGrid(((0.85, 0.5), (0.15, 0.5))))
+    data_only = {
+        "windows": _variant(base, {0: {"theta_min": -0.7, "theta_max": 0.5}, 2: {"theta_min": -2.7}}),
+        "targets": _variant(base, {0: {"theta_target": 0.25}, 2: {"theta_target": -2.1}}),
+        "via value": _variant(base, {1: {"via_points": ((N // 2, 0.95),)}}),
+        "graded grid": graded,
+        "grid weights": replace(base, grid=TimeGrid(((0.7, 0.5), (0.3, 0.5)))),
+        "motor": replace(base, motor=MotorParams(J_m=1e-3)),
+    }
+    structure = {
+        "N": swing_problem(J_m=5e-6, N=N + 2),
+        "cap": swing_problem(J_m=5e-6, N=N, cap=4.0),
+        "via sample": _variant(base, {1: {"via_points": ((N // 2 + 3, 0.9),)}}),
+    }
+
+    def cold(p):  # type: ignore[no-untyped-def]
+        with monkeypatch.context() as m:
+            m.setattr(banded_sqp, "_sqp_patterns", {})
+            m.setattr(sparse_lu, "_kkt_structures", {})
+            return solve_coupled_banded(p, load)
+
+    def same(a, b) -> bool:  # type: ignore[no-untyped-def]
+        return (a.converged == b.converged and np.array_equal(a.w, b.w) and a.energy.joule_J == b.energy.joule_J
+                and a.fixed_point_info["sqp_stats"] == b.fixed_point_info["sqp_stats"])
+
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    first = BandedSQP(base, load, build_banded_stage(base))
+    solve_coupled_banded(base, load)  # (its KKT structure kept)
+    for name, p in data_only.items():
+        sqp = BandedSQP(p, load, build_banded_stage(p))
+        assert sqp.B_pattern is first.B_pattern and sqp.G_pattern is first.G_pattern, name
+        before = dict(KKT_STRUCTURE_STATS)
+        warm = solve_coupled_banded(p, load)
+        assert KKT_STRUCTURE_STATS["built"] == before["built"] and KKT_STRUCTURE_STATS["reused"] > before["reused"], name
+        assert warm.converged and same(warm, cold(p)), name
+    for name, p in structure.items():
+        before = dict(SQP_PATTERNS_STATS), dict(KKT_STRUCTURE_STATS)
+        sqp = BandedSQP(p, load, build_banded_stage(p))
+        own_patterns = sqp.G_pattern is not first.G_pattern
+        warm = solve_coupled_banded(p, load)
+        own_kkt = KKT_STRUCTURE_STATS["built"] > before[1]["built"]
+        assert own_kkt, name  # (a structure of its own: its KKT pattern differs)
+        if name in ("N", "cap"):
+            assert own_patterns and SQP_PATTERNS_STATS["built"] > before[0]["built"], name
+        assert same(warm, cold(p)), name
