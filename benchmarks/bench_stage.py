@@ -198,13 +198,20 @@ def main() -> int:
 
     # 3. generic NLP
     if not args.quick:
+        # the SQP's CPU time both ways: with its structure's patterns kept from an earlier solve in
+        # the process (warm: a plan's later stages of a structure) and built for it (cold: the
+        # first stage of its structure in a process, the caches emptied before each solve)
+        best_time(lambda: solve_coupled(p1, load, W0=fp.w) if _forget_patterns() else None, args.repeats)
+        c_cold1 = LAST_CPU[0]
         extra = []
         for N_s in args.slsqp_N:
             pS = swing(5e-6, N=N_s)
-            coS, t_coS = best_time(lambda: solve_coupled(pS, load), 1)  # noqa: B023 (called at once)
-            extra.append((f"J_m = 5e-6, N = {N_s}", pS, coS, None, t_coS, LAST_CPU[0]))
-        for label, p, co, fpe, t_proj, c_proj in (("J_m = 1e-3", p1, co1, fp.energy.joule_J, t_co1, c_co1),
-                                                  ("J_m = 5e-6", p2, co2, None, t_co2, c_co2), *extra):
+            # (one solve, the caches emptied first: its warm and cold time are the same one)
+            coS, t_coS = best_time(lambda: solve_coupled(pS, load) if _forget_patterns() else None, 1)  # noqa: B023 (called at once)
+            extra.append((f"J_m = 5e-6, N = {N_s}", pS, coS, None, t_coS, LAST_CPU[0], LAST_CPU[0]))
+        for label, p, co, fpe, t_proj, c_proj, c_proj_cold in (
+                ("J_m = 1e-3", p1, co1, fp.energy.joule_J, t_co1, c_co1, c_cold1),
+                ("J_m = 5e-6", p2, co2, None, t_co2, c_co2, c_cold), *extra):
             mats, qps = build_stage_qps(p)
             W0 = np.column_stack([q.solve(np.zeros(p.N)).w for q in qps])
             fp_txt = f"{fpe:.6f} J" if fpe is not None else "n/a (does not converge)"
@@ -217,7 +224,9 @@ def main() -> int:
                       f"max violation {viol:.1e}; Joule SLSQP {E:.8f} J | coupled SQP {co.energy.joule_J:.8f} J | "
                       f"fixed point {fp_txt}; SLSQP − SQP = {rel:+.2e} relative; project "
                       f"{'at least ' if res.status == 99 else ''}{t_nlp / t_proj:.0f}× faster "
-                      f"(wall; CPU {res.cpu_s:.2f} s against {1e3 * c_proj:.1f} ms: {res.cpu_s / c_proj:.0f}×)"
+                      f"(wall; CPU {res.cpu_s:.2f} s against {1e3 * c_proj:.1f} ms with the patterns kept: "
+                      f"{res.cpu_s / c_proj:.0f}×, against {1e3 * c_proj_cold:.1f} ms with them built (cold): "
+                      f"{res.cpu_s / c_proj_cold:.0f}×)"
                       f"{' (SLSQP stopped unfinished, not at equal energy)' if res.status == 99 else ''}",
                       flush=True)
 
