@@ -519,7 +519,7 @@ class SupportLoad:
                               d_ddtheta=np.concatenate([dA[:, vj], dAdv[:, vj], Nt[:, vj]], axis=2))
         return LoadSeries(tau, Dq[:, ig], Dv[:, ig], Da[:, ig], dep)
 
-    def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, base=None, step: float = 1e-4,
+    def weighted_hessian_exact(self, theta, dtheta, ddtheta, weights, step: float = 1e-4,
                                dependent_weights=None, motor=None, r: float | None = None):  # type: ignore[no-untyped-def]
         """Per-sample (N, 3n, 3n) Hessian of Σ_a w[j, a] τ_a(x_j) (+ Σ_d c[j, d] i_d(x_j)), x_j = [θ_j, θ̇_j, θ̈_j].
 
@@ -532,8 +532,9 @@ class SupportLoad:
         for any step (``dtheta_step``, 1 rad/s: n derivative calls; ∂/∂θ is quadratic in θ̇, so the
         θ–θ̇ block is taken from the θ columns).  The θ columns are central differences (``step``)
         of the exact first derivatives (2n calls, each with its position solve); the θ̈ row block
-        follows by symmetry: 3n calls a Hessian and one at x (handed over when x is the last
-        evaluation's point).  ``base`` is accepted and unused.
+        follows by symmetry: 3n calls a Hessian, and the one at x, which is a pass of its own unless
+        x is the point of this load's last evaluation (the same arrays bit for bit, no evaluation
+        between: :meth:`load` hands that one over) — 3n + 1 passes from a cold point (tested).
 
         Not named ``weighted_hessian`` on purpose: the coupled SQP and the drive path pick that name
         up.  Measured (session 9, docs/speed.md "Session 9: support100"): with the dependent term the
@@ -566,7 +567,7 @@ class SupportLoad:
             return g
 
         H = np.zeros((N, 3 * n, 3 * n))
-        g0 = gradient(x)  # (at the point of the last evaluation: handed over, no new pass)
+        g0 = gradient(x)  # (handed over where x is the last evaluation's point; else one pass more)
         for p, h in ((1, self.dtheta_step), (0, step)):
             for b in range(n):
                 xp = [y.copy() for y in x]

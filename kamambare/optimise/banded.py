@@ -161,7 +161,8 @@ def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray
 
 
 def dynamics_rows_coo(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
-    """:func:`dynamics_rows` built as one COO (the reference it is tested equal to)."""
+    """:func:`dynamics_rows` built as one COO: the tested reference, kept for the tests only
+    (tests/optimise/test_banded_assembly.py; no production path calls it)."""
     rows, cols, vals = [], [], []
     j = np.arange(N)
     graded = dyn.A.ndim == 3
@@ -379,8 +380,10 @@ class BandedJointQP:
         return xr, xc, xv
 
     def kkt_matrix_coo(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:
-        """K = [P Eᵀ; E 0], E = [A; voltage rows iv; unit rows of w_iw and θ_it], built as one COO
-        (the reference :meth:`kkt_matrix` is tested equal to, array for array)."""
+        """K = [P Eᵀ; E 0], E = [A; voltage rows iv; unit rows of w_iw and θ_it], built as one COO:
+        the tested reference :meth:`kkt_matrix` is checked equal to, array for array, kept for the
+        tests only (no production path calls it; it shares ``_active_rows`` with :meth:`kkt_matrix`,
+        so the tests also check both against an assembly of their own)."""
         xr, xc, xv = self._active_rows(iv, iw, it)
         E = (np.concatenate([self._A_coo[0], self.n_eq + xr]), np.concatenate([self._A_coo[1], xc]),
              np.concatenate([self._A_coo[2], xv]))

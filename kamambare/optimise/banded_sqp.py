@@ -277,6 +277,13 @@ def large_n_rules_apply(N: int, load, acceptable) -> bool:  # type: ignore[no-un
 BORDER_MAX = 16
 
 
+def sample_major_columns(N: int, n: int) -> np.ndarray:
+    """(N, n, 3) int: the SQP's global column 3n j + 3b + k of sample j, joint b, component k of
+    [w, θ, θ̇] (sample-major, so that the Hessian and P + ρ AᵀA are banded)."""
+    j = np.arange(N)
+    return 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
+
+
 def stage_equalities(As: list, N: int) -> sp.csc_matrix:
     """The stage's equalities block_diag(A_1 … A_n) with its columns in the SQP's order: global
     column 3n j + 3b + k for joint b's local column 3j + k (sample j, component k of
@@ -288,7 +295,7 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
     As = [A if sp.isspmatrix_csc(A) else sp.csc_matrix(A) for A in As]
     if not all(A.has_canonical_format and A.shape[1] == 3 * N for A in As):
         j = np.arange(N)
-        col = 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
+        col = sample_major_columns(N, n)
         old = np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :]
         perm = np.empty(3 * n * N, int)
         perm[col.reshape(-1)] = old.reshape(-1)
@@ -319,7 +326,7 @@ class _SQPPatterns:
         # index maps: global column of (sample j, joint b, component k), sample-major so that the
         # Hessian (and P + ρ AᵀA) is banded; row of (joint a, sample j), joint-major
         j = np.arange(N)
-        self.col = (3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :])
+        self.col = sample_major_columns(N, n)
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
         cl = self.col.reshape(N, 3 * n)
@@ -535,7 +542,8 @@ class BandedSQP:
 
     @functools.cached_property
     def _Aeq_coo(self) -> tuple:
-        """Aeq's COO entries (kkt_matrix_coo, the reference assembly), at the first use."""
+        """Aeq's COO entries, at the first use: for :meth:`kkt_matrix_coo` only (the tested
+        reference; no production path calls either)."""
         Ac = self.Aeq.tocoo()
         return (Ac.row, Ac.col, Ac.data)
 
@@ -965,7 +973,9 @@ class BandedSQP:
         return K
 
     def kkt_matrix_coo(self, P, Gr, ig: np.ndarray, ix: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
-        """The KKT matrix of :meth:`kkt_matrix`, assembled straightforwardly (one COO): the reference."""
+        """The KKT matrix of :meth:`kkt_matrix`, assembled straightforwardly (one COO): the tested
+        reference (tests/optimise/test_fixed_pattern.py), kept for the tests only (no production
+        path calls it)."""
         nz, neq = self.nz, self.Aeq.shape[0]
         m = neq + ig.size + ix.size
         Gs = Gr[ig].tocoo()

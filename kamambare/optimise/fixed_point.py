@@ -72,8 +72,7 @@ class FixedPointRun:
     """Raw outcome of the iteration (the solution is built from it)."""
 
     W: np.ndarray  # (N, n) last QP solutions
-    T_used: np.ndarray  # the T^(k−1) those QPs used
-    T_new: np.ndarray  # T^k from their motion (banded: from the QPs' own states θ, θ̇)
+    T_used: np.ndarray  # the T^(k−1) those QPs used (the certificate's point)
     residuals: list[float]
     converged: bool
     reason: str
@@ -103,7 +102,6 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices] 
     reason = "max_iterations"
     converged = False
     sols: list[QPSolution] = []
-    T_new = T
     T_used = T
     banded = isinstance(mats, BandedStage)
     for _ in range(max_iterations):
@@ -134,10 +132,9 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices] 
                 reason = "stalled"
                 break
         T = T_new
-    if banded:  # the banded QPs' solutions are exact KKT points already; T_new is the last
-        # iteration's, from their own states (the ZOH recursion's to round-off: the reported τ is
-        # recomputed from the re-integrated motion by assemble_solution, not from this)
-        return FixedPointRun(W.copy(), T_used.copy(), T_new.copy(), residuals, converged, reason, sols)
+    if banded:  # the banded QPs' solutions are exact KKT points already (the reported τ is
+        # recomputed from the re-integrated motion by assemble_solution)
+        return FixedPointRun(W.copy(), T_used.copy(), residuals, converged, reason, sols)
     # polish the reported QP solutions (exact KKT on their active sets)
     for b, (m, sol) in enumerate(zip(mats, sols)):
         pol = polish_active_set(m, m.c_of(T_used[:, b]), sol)
@@ -145,10 +142,7 @@ def iterate(problem: StageProblem, load: StageLoad, mats: list[JointQPMatrices] 
             sols[b] = pol
             W[:, b] = pol.w
         W[:, b] = enforce_equalities(m, W[:, b])
-    if sols:
-        th, dth, ddth = trajectory_from_w(mats, W)
-        T_new = load.torques(th[1:], dth[1:], ddth)
-    return FixedPointRun(W.copy(), T_used.copy(), T_new.copy(), residuals, converged, reason, sols)
+    return FixedPointRun(W.copy(), T_used.copy(), residuals, converged, reason, sols)
 
 
 def observed_ratio(residuals: list[float], tail: int = 5) -> float:

@@ -403,3 +403,30 @@ def test_merged_derivative_pass_equals_the_per_direction_one(default_chain, monk
         monkeypatch.setattr(bad, "_jacobian_variations", lambda Q, Nt: np.zeros((len(Q), Nt.shape[2], bad.n_con, 22)))
     c = bad.load(th, dth, ddth)
     assert rel(c.dtau_dq, b.dtau_dq) > 1e-6
+
+
+def test_weighted_hessian_exact_hands_over_the_point_only_when_it_was_the_last_evaluated(default_chain):
+    """weighted_hessian_exact takes 3n + 1 load passes from a point not evaluated last (the one at x
+    a pass of its own) and 3n where x was the last evaluation's point (that one handed over, counted
+    in ``stats["handed_over"]``): the docstring's count."""
+    load = SupportLoad(default_chain)
+    th, dth, ddth = path(default_chain, [-0.05, 0.06], wiggle=0.01, n=6)
+    n = th.shape[1]
+    w = np.random.default_rng(3).standard_normal(th.shape)
+    passes = [0]
+    real = load._load
+
+    def counted(*a):  # type: ignore[no-untyped-def]
+        passes[0] += 1
+        return real(*a)
+
+    load._load = counted
+    load.load(th + 0.01, dth, ddth)  # (the last evaluation elsewhere)
+    passes[0], handed = 0, load.stats["handed_over"]
+    cold = load.weighted_hessian_exact(th, dth, ddth, w)
+    assert passes[0] == 3 * n + 1 and load.stats["handed_over"] == handed
+    load.load(th, dth, ddth)
+    passes[0], handed = 0, load.stats["handed_over"]
+    warm = load.weighted_hessian_exact(th, dth, ddth, w)
+    assert passes[0] == 3 * n and load.stats["handed_over"] == handed + 1
+    assert rel(warm, cold) <= 1e-9

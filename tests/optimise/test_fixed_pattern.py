@@ -116,9 +116,11 @@ def test_sqp_matrices_equal_the_straightforward_assembly(cap) -> None:  # type: 
 def _block_diag_permuted(As, N: int):  # type: ignore[no-untyped-def]
     """The stage's equalities as BandedSQP assembled them before stage_equalities: scipy's
     block_diag, its columns permuted to the sample-major order (the reference)."""
+    from kamambare.optimise.banded_sqp import sample_major_columns
+
     n = len(As)
     j = np.arange(N)
-    col = 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
+    col = sample_major_columns(N, n)
     old = np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :]
     perm = np.empty(3 * n * N, int)
     perm[col.reshape(-1)] = old.reshape(-1)
@@ -131,8 +133,11 @@ def test_stage_equalities_equal_scipys_permuted_block_diag_and_a_wrong_order_dif
     indices, data) on the swing's three joints (a via-point on q2: the joints' A differ in rows);
     the joints in another order give another matrix, and a joint's A with unsorted indices takes
     scipy's assembly (the same matrix)."""
-    from kamambare.optimise.banded_sqp import stage_equalities
+    from kamambare.optimise.banded_sqp import sample_major_columns, stage_equalities
 
+    cols = sample_major_columns(N, 3)  # (the column map, element by element)
+    assert cols.shape == (N, 3, 3) and all(cols[jj, b, k] == 9 * jj + 3 * b + k
+                                           for jj in range(N) for b in range(3) for k in range(3))
     st = build_banded_stage(swing_problem(J_m=5e-6, N=N))
     As = [qp.A for qp in st.qps]
     ref = _block_diag_permuted(As, N)
