@@ -47,6 +47,10 @@ import time
 from pathlib import Path
 
 
+#: the CPU parts of the command's timing line (its own process's, then its worker processes')
+CPU_PARTS = ("import_cpu", "build_cpu", "plan_cpu", "write_cpu", "main_cpu", "workers_cpu")
+
+
 def drive_name(drive: dict) -> str:
     """Which drive a results.json's ``drive`` (kamambare.mechanics.drive.DriveParams's fields) is."""
     from kamambare.mechanics.drive import DriveParams
@@ -189,6 +193,11 @@ def main() -> None:
         names = [k for k in ("start-up", "import", "build", "plan", "write") if k in other["parts"]]
         print(f"{args.against}, where its time went (medians): "
               + ", ".join(f"{k} {statistics.median(other['parts'][k]):.3f} s" for k in names))
+    for label, got in (("this tree", parts), (args.against, other["parts"] if other is not None else {})):
+        names = [k for k in CPU_PARTS if k in got]
+        if names:  # (a tree whose timing line has no CPU parts prints none)
+            print(f"{label}, CPU (medians; the command's process, then its workers): "
+                  + ", ".join(f"{k.removesuffix('_cpu')} {statistics.median(got[k]):.3f} s" for k in names))
     print(f"planning (median, from results.json): {statistics.median(plans):.2f} s (target ≤ 0.3 s); the rest of the "
           f"process (start-up, imports, writing): {statistics.median([w - p for w, p in zip(walls, plans)]):.2f} s; "
           f"`kamambare --version` alone {statistics.median(imports):.2f} s")

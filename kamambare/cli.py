@@ -175,6 +175,8 @@ def _progress_reporter() -> Any:
 
 #: perf_counter() when :func:`main` was entered (the start of a command's own time)
 _T_MAIN: float | None = None
+#: process_time() then
+_C_MAIN = 0.0
 
 #: Set by a command that has loaded the planner (``plan``): :func:`run` then ends the process by
 #: ``os._exit`` once the streams are flushed, without the interpreter's teardown — freeing every
@@ -189,27 +191,48 @@ def _timing_line(timing: dict[str, float]) -> str:
     """The ``KAMAMBARE_TIMING=1`` line: where a plan's time went, in seconds (read by
     benchmarks/bench_cycle.py): the planner's modules' import, the build (scenario, model,
     start states), the stages' planning (worker processes included), the writing (results.json,
-    scenario.toml, the rename; figures and replay page when asked) and the whole time in main."""
+    scenario.toml, the rename; figures and replay page when asked) and the whole time in main; then
+    the CPU time (user + system) of this process in each of those parts (``import_cpu`` …: on a
+    shared machine they move less with the load than the wall times do) and ``workers_cpu``, the
+    worker processes' (their stages; the figures' when drawn)."""
     keys = ("import", "build", "plan", "write", "main")
+    keys += tuple(f"{k}_cpu" for k in keys) + ("workers_cpu",)
     return "timing: " + ", ".join(f"{k} {timing[k]:.3f} s" for k in keys if k in timing)
+
+
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's ended (waited-for) children."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
     timing: dict[str, float] = {}
-    t_import = time.perf_counter()
+    t_import, c_import = time.perf_counter(), time.process_time()
     if _AS_SCRIPT and "numpy" not in sys.modules:
         # OpenBLAS (numpy's and scipy's, one each) started with one thread: every planning process
         # runs its BLAS on one thread anyway (kamambare.optimise.threads), and the pools the libraries
         # start as they load cost ≈ 0.1 s of the import (measured: import 0.51 → 0.40 s, medians of 6
         # interleaved plans under load; results.json the same). A user's own setting is kept.
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from ._lazy_imports import defer_numpy_submodules
+    # the collector off while the planner's modules load: its collections there walk the ever-growing
+    # heap of module objects and find next to nothing (≈ 400 unreachable objects of ≈ 73 000), ≈ 6 % of
+    # the import's CPU (perf) — measured ≈ 30-50 ms of ≈ 0.55 s; restored as it was right after
+    gc_was_on = gc.isenabled()
+    gc.disable()
+    try:
+        from ._lazy_imports import defer_numpy_submodules
 
-    defer_numpy_submodules()  # numpy.f2py, numpy.testing, ... that scipy's array-API layer touches: on use only
-    from . import progress as solver_progress
-    from .gait import plan_cycle
-    from .output.results import StageEncoder, build_results, write_results
-    from .parallel import fork_map, worker_count
+        defer_numpy_submodules()  # numpy.f2py, numpy.testing, ... that scipy's array-API layer touches: on use only
+        from . import progress as solver_progress
+        from .gait import plan_cycle
+        from .output.results import StageEncoder, build_results, write_results
+        from .parallel import fork_map, worker_count
+    finally:
+        if gc_was_on:
+            gc.enable()
 
     global _FAST_EXIT
     if _AS_SCRIPT:  # (not in a caller's process: a test's garbage would be frozen with the modules)
@@ -218,15 +241,16 @@ def cmd_plan(args: argparse.Namespace) -> int:
         # process: ≈ 0.10 → 0.03 s of collection), and the forked workers inherit that
         gc.freeze()
         _FAST_EXIT = True  # (run(): past here the interpreter's own teardown is only cost)
-    t_build = time.perf_counter()
-    timing["import"] = t_build - t_import
+    t_build, c_build = time.perf_counter(), time.process_time()
+    timing["import"], timing["import_cpu"] = t_build - t_import, c_build - c_import
+    children_cpu = _children_cpu()
     out = Path(args.out)
     scenario = _load(args)
     scenario_text = _scenario_text(args)
     parent = _check_out(out, args.force)
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
-    timing["build"] = time.perf_counter() - t_build
+    timing["build"], timing["build_cpu"] = time.perf_counter() - t_build, time.process_time() - c_build
 
     t_start = time.perf_counter()
 
@@ -249,7 +273,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if reporter is not None:
             reporter.close()
         planning = {"wall_s": time.perf_counter() - t_plan, "jobs": worker_count(len(stages), args.jobs)}
-        t_write = time.perf_counter()
+        t_write, c_write = time.perf_counter(), time.process_time()
         results = build_results(stages, scenario, planning=planning, encoder=encoder)
         write_results(tmp / "results.json", results, encoder)
         (tmp / "scenario.toml").write_text(scenario_text, encoding="utf-8")
@@ -279,7 +303,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
             _remove(old)
         else:
             os.replace(tmp, final)
-        timing["write"] = time.perf_counter() - t_write
+        timing["write"], timing["write_cpu"] = time.perf_counter() - t_write, time.process_time() - c_write
+        timing["workers_cpu"] = _children_cpu() - children_cpu
     except OSError as exc:
         if tmp is not None:
             _remove(tmp)
@@ -303,6 +328,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if os.environ.get("KAMAMBARE_TIMING", "") not in ("", "0"):
         if _T_MAIN is not None:
             timing["main"] = time.perf_counter() - _T_MAIN
+            timing["main_cpu"] = time.process_time() - _C_MAIN
         _say(_timing_line(timing))
     bad = [s["name"] for s in results["stages"] if not s["converged"]]
     if bad:
@@ -530,8 +556,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     import signal
 
-    global _T_MAIN
-    _T_MAIN = time.perf_counter()
+    global _T_MAIN, _C_MAIN
+    _T_MAIN, _C_MAIN = time.perf_counter(), time.process_time()
     saved = {}
     for sig in (signal.SIGTERM, signal.SIGHUP):
         try:

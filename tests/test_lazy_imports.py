@@ -150,3 +150,79 @@ def test_the_fast_exit_reports_a_failed_flush(monkeypatch: pytest.MonkeyPatch, e
 
     monkeypatch.setattr(cli.sys, "stdout", _FailingStream(exc) if exc is not None else io.StringIO())
     assert cli._flushed(code) == expected
+
+
+GC_CODE = r"""
+import gc, os, sys
+from kamambare.cli import main
+gc.disable() if sys.argv[3] == "off" else gc.enable()
+os.environ["KAMAMBARE_TIMING"] = "1"
+code = main(["plan", "--no-plots", "--no-replay", "--scenario", sys.argv[1], "--out", sys.argv[2], "--jobs", "2"])
+print("GC", gc.isenabled())
+sys.exit(code)
+"""
+
+
+@pytest.mark.parametrize("before", ["on", "off"])
+def test_plan_restores_the_collector_and_times_its_parts_in_cpu(tmp_path: Path, before: str) -> None:
+    """cmd_plan switches the garbage collector off while the planner's modules load (its collections
+    there are ≈ 6 % of the import's CPU) and back as it was: a caller of main() with the collector on
+    has it on after (and off stays off); its KAMAMBARE_TIMING line has each part's CPU time too."""
+    p = subprocess.run([sys.executable, "-c", GC_CODE, str(_small_cycle(tmp_path)), str(tmp_path / "out"), before],
+                       capture_output=True, text=True, cwd=tmp_path, check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert f"GC {before == 'on'}" in p.stdout.splitlines()
+    line = next(ln for ln in p.stderr.splitlines() if "timing: " in ln)
+    got = {k: float(v) for k, v in re.findall(r"(\w+) ([0-9.]+) s", line.split("timing: ", 1)[1])}
+    for k in ("import", "build", "plan", "write", "main", "import_cpu", "build_cpu", "plan_cpu", "write_cpu",
+              "main_cpu", "workers_cpu"):
+        assert k in got, (k, line)
+    assert 0 < got["import_cpu"] <= got["main_cpu"]
+    assert got["workers_cpu"] > 0  # (two stages on two worker processes: their CPU, not this one's)
+
+
+WORKER_CODE = r"""
+import importlib.util, sys
+import kamambare.parallel as par
+from kamambare.gait import collision_check, planner
+from kamambare.gait.scenario import load_scenario
+
+def loaded():
+    return {n for n, m in sys.modules.items() if not isinstance(m, importlib.util._LazyModule)}
+
+run = par._run
+def probe(k):  # in the worker: what its task loads that the parent had not, and whether it found the collision model
+    before, had = loaded(), len(collision_check._CHECKERS)
+    k, value = run(k)
+    return k, (sorted(loaded() - before), had)
+
+par._run = probe
+orig = planner.fork_map
+def fork_map(tasks, jobs=None, order=None):
+    for k, (new, had) in orig(tasks, jobs, order):
+        print("WORKER", k, had, ",".join(new))
+        yield k, (None, None)
+planner.fork_map = fork_map
+try:
+    planner.plan_cycle(load_scenario(sys.argv[1]), jobs=2)
+except (AssertionError, AttributeError, TypeError):
+    pass  # (the probe's results are not the stages': the continuity check after the workers fails on them)
+"""
+
+
+def test_what_every_stage_loads_is_loaded_before_the_workers_fork(tmp_path: Path) -> None:
+    """planner._preload_for_workers: PIQP, QDLDL, the swing's closed-form load (rnea_trig), numpy.ma and
+    numpy.polynomial, and the robot's self-collision model are loaded once in the planning process, so
+    that no worker loads them again (each would pay it: ≈ 10 ms a worker together)."""
+    from kamambare.gait import planner
+
+    if planner.worker_count(2, 2) < 2:
+        pytest.skip("one CPU: no worker processes")
+    p = subprocess.run([sys.executable, "-c", WORKER_CODE, str(_small_cycle(tmp_path))],
+                       capture_output=True, text=True, cwd=tmp_path, check=False)
+    rows = [ln.split(" ", 3) for ln in p.stdout.splitlines() if ln.startswith("WORKER ")]
+    assert len(rows) == 2, p.stdout + p.stderr[-2000:]
+    for _, k, had, new in rows:
+        watched = [m for m in new.split(",") if m.split(".")[0] in ("piqp", "qdldl", "numpy") or "rnea_trig" in m]
+        assert watched == [], f"stage {k}'s worker imported {watched}"
+        assert int(had) == 1, f"stage {k}'s worker built the collision model itself"

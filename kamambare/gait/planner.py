@@ -15,7 +15,7 @@ from ..errors import (
 from ..optimise.stage_result import StageResult
 from ..optimise.threads import single_thread_blas
 from ..parallel import fork_map, worker_count
-from .collision_check import check_self_collision
+from .collision_check import check_self_collision, checker
 from .context import GaitState, WalkContext, initial_state
 from .drive_solve import is_ideal_drive
 from .grid import check_grid, is_adaptive, plan_adaptive, plan_coarse_first
@@ -124,18 +124,25 @@ def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[Stage
         raise exc.within(stage=stage.spec.name)
 
 
-def _preload_for_workers() -> None:
+def _preload_for_workers(ctx: WalkContext | None = None) -> None:
     """Load, once and before the workers fork, what every stage's planning loads at its first use
     (each worker would load it again): numpy.ma (numpy.unique's first call, in the banded stage's
     build: ≈ 24 ms; a lazy module under the command line, ``kamambare._lazy_imports``),
-    numpy.polynomial (the ZOH's viscous loss), PIQP, and the BLAS thread controller (its scan of
-    the loaded libraries)."""
+    numpy.polynomial (the ZOH's viscous loss), PIQP, QDLDL (the KKT solves), the swing load's
+    closed form (``kamambare.mechanics.rnea_trig``), the BLAS thread controller (its scan of the
+    loaded libraries) and, given ``ctx``, the self-collision model of its robot (the URDF's
+    collision geometry built by Pinocchio: ≈ 6 ms a process, ``collision_check.checker``)."""
     import piqp  # noqa: F401
+    import qdldl  # noqa: F401
+
+    from ..mechanics import rnea_trig  # noqa: F401
 
     np.ma.MaskedArray  # noqa: B018  (the attribute access executes a lazily registered module)
     np.polynomial.Polynomial  # noqa: B018
     with single_thread_blas():
         pass
+    if ctx is not None and ctx.scenario.clearance.self_collision:
+        checker(ctx.model)
 
 
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
@@ -152,7 +159,8 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
 
     ``timing``, when given, gets the seconds spent building (the context: model and
     scenario; the stages; their start states) added to its ``"build"`` and those planning
-    the stages (worker processes included) as ``"plan"``.  ``on_result(k, result)``, when
+    the stages (worker processes included) as ``"plan"``; this process's CPU seconds in each
+    added to ``"build_cpu"`` and set as ``"plan_cpu"``.  ``on_result(k, result)``, when
     given, is called in this process as each stage's result arrives (again for a stage planned
     again), while the others are still planned: the command line encodes results.json's
     entries there.
@@ -160,7 +168,7 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     Raises the project's errors (with the stage named): InputError, InfeasibleError
     (unreachable targets, limits no t_f meets), NotConvergedError.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     # (on one BLAS thread as the stages are: the start states are the same floats whoever calls —
     # the console script, which starts OpenBLAS on one thread, or a caller of main() or of this)
     with single_thread_blas():
@@ -185,11 +193,11 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         if on_result is not None:
             on_result(k, res)
 
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     if jobs > 1 and progress is not None:
         progress(f"planning {n} stages on {jobs} processes")
     if jobs > 1:
-        _preload_for_workers()
+        _preload_for_workers(ctx)
     # the support stages first: they take the longest (closed-chain loads)
     order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k)) if jobs > 1 else range(n)
     tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
@@ -207,7 +215,9 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
             record(k, *_plan_stage(ctx, stages[k], starts[k]))
     if timing is not None:
         timing["build"] = timing.get("build", 0.0) + (t1 - t0)
+        timing["build_cpu"] = timing.get("build_cpu", 0.0) + (c1 - c0)
         timing["plan"] = time.perf_counter() - t1
+        timing["plan_cpu"] = time.process_time() - c1  # (this process's: the stages on workers are not in it)
     t = 0.0
     for k in range(n):  # the stages' times, after any t_f extensions
         t += results[k].t_f  # type: ignore[union-attr]
