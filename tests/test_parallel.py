@@ -46,3 +46,48 @@ def test_no_processes_to_be_had_means_in_process_in_order(monkeypatch):
     tasks = [lambda k=k: (k, os.getpid()) for k in range(4)]
     got = list(fork_map(tasks, jobs=2, order=[3, 2, 1, 0]))
     assert [k for k, _ in got] == [3, 2, 1, 0] and all(pid == os.getpid() for _, (_, pid) in got)
+
+
+def test_fork_map_fed_runs_the_first_tasks_while_the_feed_computes_the_next(tmp_path):
+    """fork_map_fed: the workers start on the tasks whose arguments are known while the feed computes
+    the next (the planner's start states after the first): here the feed waits, before giving task 1,
+    for a file task 0 writes in its worker — were the feed iterated to its end before any task
+    started, it would wait in vain (and say so), and task 1 would be given ``False``."""
+    import time
+
+    from kamambare.parallel import fork_map_fed
+
+    if worker_count(2, 2) < 2:
+        pytest.skip("one CPU: no worker processes")
+    marker = tmp_path / "task0-ran"
+
+    def run(k, arg):
+        if k == 0:
+            marker.write_text("ran")
+        return arg, os.getpid()
+
+    def feed():
+        yield 0, "first"
+        deadline = time.monotonic() + 20.0
+        while not marker.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        yield 1, marker.exists()
+
+    got = dict(fork_map_fed(run, feed(), 2, jobs=2))
+    assert got[0][0] == "first" and got[1][0] is True
+    assert os.getpid() not in {pid for _, pid in got.values()}
+
+
+def test_an_error_of_the_feed_is_raised_here_with_its_context():
+    from kamambare.parallel import fork_map_fed
+
+    def feed():
+        yield 0, 1
+        raise InfeasibleError("target out of reach", leg=1, stage="III (l=2,4)")
+
+    with pytest.raises(InfeasibleError) as e:
+        list(fork_map_fed(lambda k, a: a, feed(), 2, jobs=2))
+    assert e.value.context == {"leg": 1, "stage": "III (l=2,4)"} and "target out of reach" in str(e.value)
+    # and with one process, in order, the same
+    with pytest.raises(InfeasibleError, match="target out of reach"):
+        list(fork_map_fed(lambda k, a: a, feed(), 2, jobs=1))
