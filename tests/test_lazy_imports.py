@@ -226,3 +226,42 @@ def test_what_every_stage_loads_is_loaded_before_the_workers_fork(tmp_path: Path
         watched = [m for m in new.split(",") if m.split(".")[0] in ("piqp", "qdldl", "numpy") or "rnea_trig" in m]
         assert watched == [], f"stage {k}'s worker imported {watched}"
         assert int(had) == 1, f"stage {k}'s worker built the collision model itself"
+
+
+DOCS_CODE = r"""
+import sys
+import numpy as np
+import scipy._lib._docscrape as docscrape
+from kamambare._lazy_imports import defer_numpy_submodules, import_scipy_linalg_with_plain_docs
+
+parsed = []
+init = docscrape.NumpyDocString.__init__
+def counting(self, *a, **k):  # every docstring scipy parses while it loads
+    parsed.append(1)
+    return init(self, *a, **k)
+docscrape.NumpyDocString.__init__ = counting
+defer_numpy_submodules()
+did = import_scipy_linalg_with_plain_docs() if sys.argv[1] == "plain" else bool(__import__("scipy.linalg"))
+import scipy._lib._util as util
+import scipy.linalg as la
+a = np.array([[4.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 2.0]])
+ab = np.array([[0.0, a[0, 1], a[1, 2]], [a[0, 0], a[1, 1], a[2, 2]]])  # upper band
+c = la.cholesky_banded(ab)
+U = np.diag(c[1]) + np.diag(c[0, 1:], 1)
+doc = la.cholesky_banded.__doc__
+print(did, len(parsed), util.FunctionDoc is docscrape.FunctionDoc, bool(np.allclose(U.T @ U, a)),
+      "Cholesky decompose a banded Hermitian" in doc, util._batch_note.split()[0:4] == doc.split("\n\n")[-1].split()[0:4]
+      or util._batch_note.strip()[:40] in doc)
+"""
+
+
+def test_scipy_linalg_loads_without_parsing_its_docstrings() -> None:
+    """_lazy_imports.import_scipy_linalg_with_plain_docs: scipy.linalg's decorators parse ≈ 70 docstrings
+    as it loads (≈ 30 ms) only to add a note to each; with the stand-in none of those is parsed, scipy's
+    parser is back after, the functions compute as before and keep their docstrings and the note."""
+    plain = subprocess.run([sys.executable, "-c", DOCS_CODE, "plain"], capture_output=True, text=True, check=True)
+    usual = subprocess.run([sys.executable, "-c", DOCS_CODE, "usual"], capture_output=True, text=True, check=True)
+    did, n_plain, restored, right, summary, note = plain.stdout.split()
+    n_usual = int(usual.stdout.split()[1])
+    assert did == "True" and restored == "True" and right == "True" and summary == "True" and note == "True"
+    assert n_usual >= 60 and int(n_plain) <= n_usual - 60, (n_plain, n_usual)  # (the others: scipy's own)
