@@ -191,18 +191,18 @@ def loaded():
     return {n for n, m in sys.modules.items() if not isinstance(m, importlib.util._LazyModule)}
 
 run = par._run
-def probe(item):  # in the worker: what its task loads that the parent had not, and whether it found the collision model
+def probe(k):  # in the worker: what its task loads that the parent had not, and whether it found the collision model
     before, had = loaded(), len(collision_check._CHECKERS)
-    k, value = run(item)
+    k, value = run(k)
     return k, (sorted(loaded() - before), had)
 
 par._run = probe
-orig = planner.fork_map_fed
-def fork_map_fed(run, feed, n, jobs=None):
-    for k, (new, had) in orig(run, feed, n, jobs):
+orig = planner.fork_map
+def fork_map(tasks, jobs=None, order=None):
+    for k, (new, had) in orig(tasks, jobs, order):
         print("WORKER", k, had, ",".join(new))
         yield k, (None, None)
-planner.fork_map_fed = fork_map_fed
+planner.fork_map = fork_map
 try:
     planner.plan_cycle(load_scenario(sys.argv[1]), jobs=2)
 except (AssertionError, AttributeError, TypeError):
