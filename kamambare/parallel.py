@@ -1,8 +1,8 @@
 """Independent pieces of work on forked worker processes (the stages of a cycle, the figures).
 
 The tasks are closures set before the workers fork, which inherit them: nothing is
-pickled on the way in but a task's index (and, for :func:`fork_map_fed`, its argument),
-only each task's result (and an error, with its context) on the way back.  Where processes cannot be forked (not Linux) everything runs here,
+pickled on the way in, only each task's result (and an error, with its context) on
+the way back.  Where processes cannot be forked (not Linux) everything runs here,
 in order.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
-from typing import Callable, Iterable, Iterator, Sequence, TypeVar
+from typing import Callable, Iterator, Sequence, TypeVar
 
 T = TypeVar("T")
 
@@ -65,9 +65,8 @@ def _die_with_parent() -> None:
         pass
 
 
-def _run(item: tuple[int, object]) -> tuple[int, object]:
-    k, arg = item
-    return k, _RUN(k, arg)  # type: ignore[misc]
+def _run(k: int) -> tuple[int, object]:
+    return k, _TASKS[k]()  # type: ignore[index]
 
 
 def fork_map(tasks: Sequence[Callable[[], T]], jobs: int | None = None,
@@ -75,27 +74,14 @@ def fork_map(tasks: Sequence[Callable[[], T]], jobs: int | None = None,
     """Run ``tasks`` (callables without arguments) on ``worker_count`` processes; yield
     (index, result) as each finishes, started in ``order`` (default: as given).  With one
     worker they run in this process, in order.  A task's exception is raised here."""
+    global _TASKS
     order = list(range(len(tasks))) if order is None else list(order)
-    yield from fork_map_fed(lambda k, _: tasks[k](), ((k, None) for k in order), len(tasks), jobs)
-
-
-def fork_map_fed(run: Callable[[int, A], T], feed: Iterable[tuple[int, A]], n_tasks: int,
-                 jobs: int | None = None) -> Iterator[tuple[int, T]]:
-    """Run ``run(k, arg)`` for each ``(k, arg)`` of ``feed`` (``n_tasks`` of them) on ``worker_count``
-    processes; yield (k, result) as each finishes.  ``run`` is inherited by the forked workers;
-    each ``arg`` is pickled to the worker that takes it, as ``feed`` gives it: ``feed`` is iterated
-    in this process while the workers already run the tasks before (in the pool's feeder thread),
-    so that a task whose argument takes time to compute (a stage's start state) does not hold up
-    those whose arguments are known.  An exception raised by ``feed`` is raised here as a task's
-    would be (after the results that came before it).  With one worker everything runs here, in
-    the order of ``feed``."""
-    global _RUN
-    n = worker_count(n_tasks, jobs)
+    n = worker_count(len(tasks), jobs)
     if n == 1:
-        for k, arg in feed:
-            yield k, run(k, arg)
+        for k in order:
+            yield k, tasks[k]()
         return
-    _RUN = run
+    _TASKS = tasks
     try:
         # A signal that lands while the pool forks would run its handler inside an at-fork
         # callback (logging's lock release), where Python ignores the KeyboardInterrupt and
@@ -107,15 +93,15 @@ def fork_map_fed(run: Callable[[int, A], T], feed: Iterable[tuple[int, A]], n_ta
             pool = mp.get_context("fork").Pool(n, initializer=_quiet_interrupt)
         except OSError:  # no processes to be had (a limit on them, no memory): here, in order
             signal.pthread_sigmask(signal.SIG_SETMASK, saved_mask)
-            for k, arg in feed:
-                yield k, run(k, arg)
+            for k in order:
+                yield k, tasks[k]()
             return
         except BaseException:
             signal.pthread_sigmask(signal.SIG_SETMASK, saved_mask)
             raise
         with pool:  # (entered first: a pending Ctrl-C, raised as the mask lifts, ends the pool)
             signal.pthread_sigmask(signal.SIG_SETMASK, saved_mask)
-            for k, value in pool.imap_unordered(_run, feed):
+            for k, value in pool.imap_unordered(_run, order):
                 yield k, value  # type: ignore[misc]
     finally:
-        _RUN = None
+        _TASKS = None

@@ -4,7 +4,7 @@ worker processes from start states known before anything is optimised."""
 from __future__ import annotations
 
 import time
-from typing import Callable, Iterator
+from typing import Callable
 
 import numpy as np
 
@@ -14,7 +14,7 @@ from ..errors import (
 )
 from ..optimise.stage_result import StageResult
 from ..optimise.threads import single_thread_blas
-from ..parallel import fork_map_fed, worker_count
+from ..parallel import fork_map, worker_count
 from .collision_check import check_self_collision, checker
 from .context import GaitState, WalkContext, initial_state
 from .drive_solve import is_ideal_drive
@@ -153,14 +153,12 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     Every stage starts and ends at rest at a configuration its targets fix, so all
     start states are known before anything is optimised (``end_state``): the stages
     are then planned independently, on ``jobs`` worker processes (default: the CPUs
-    available; 1 plans in this process, in order), each as soon as its start state is
-    computed (here, while the workers plan the stages before).  Afterwards each stage's last
+    available; 1 plans in this process, in order).  Afterwards each stage's last
     configuration is checked against the next one's start (``CONTINUITY_TOL``).
     The plan is the same for any ``jobs``.
 
     ``timing``, when given, gets the seconds spent building (the context: model and
-    scenario; the stages; their start states — with worker processes only the first, the others
-    are computed as the workers plan, in ``"plan"``) added to its ``"build"`` and those planning
+    scenario; the stages; their start states) added to its ``"build"`` and those planning
     the stages (worker processes included) as ``"plan"``; this process's CPU seconds in each
     added to ``"build_cpu"`` and set as ``"plan_cpu"``.  ``on_result(k, result)``, when
     given, is called in this process as each stage's result arrives (again for a stage planned
@@ -177,21 +175,13 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         ctx = WalkContext.from_scenario(scenario)
         stages = build_walk(scenario)
         starts = [initial_state(ctx)]
+        for stage in stages[:-1]:
+            try:
+                starts.append(stage.end_state(ctx, starts[-1]))
+            except KamambareError as exc:
+                raise exc.within(stage=stage.spec.name)
     n = len(stages)
     jobs = worker_count(n, jobs)
-
-    def extend_starts(upto: int) -> None:
-        """starts[0..upto]: each stage's start its predecessor's ``end_state`` (nothing optimised)."""
-        with single_thread_blas():
-            while len(starts) <= upto:
-                stage = stages[len(starts) - 1]
-                try:
-                    starts.append(stage.end_state(ctx, starts[-1]))
-                except KamambareError as exc:
-                    raise exc.within(stage=stage.spec.name)
-
-    if jobs == 1:  # (in this process: every start first, as a bad target fails before any planning)
-        extend_starts(n - 1)
     results: list[StageResult | None] = [None] * n
     ends: list[GaitState | None] = [None] * n
 
@@ -210,19 +200,8 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         _preload_for_workers(ctx)
     # the support stages first: they take the longest (closed-chain loads)
     order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k)) if jobs > 1 else range(n)
-
-    def feed() -> Iterator[tuple[int, GaitState]]:
-        # With worker processes the start states after the first are computed here while the
-        # workers plan (fork_map_fed: in the pool's feeder thread), not before they start: stage I
-        # starts at once and III (l=2,4) once I's end state and the swings' are known — the two
-        # support stages' end states (their closures' continuation, ≈ 35 ms each) were ≈ 0.07 s
-        # before any stage started, with the other core idle.  The same start states (the same
-        # calls, in the same order, on one BLAS thread): the plan is the same.
-        for k in order:
-            extend_starts(k)
-            yield k, starts[k]
-
-    for k, (res, end) in fork_map_fed(lambda k, start: _plan_stage(ctx, stages[k], start), feed(), n, jobs):
+    tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
+    for k, (res, end) in fork_map(tasks, jobs, order):
         record(k, res, end)
     for k in range(1, n):
         prev = ends[k - 1]
