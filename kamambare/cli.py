@@ -223,10 +223,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
     gc_was_on = gc.isenabled()
     gc.disable()
     try:
-        from ._lazy_imports import defer_numpy_submodules, import_scipy_linalg_with_plain_docs
+        from ._lazy_imports import defer_numpy_submodules
 
         defer_numpy_submodules()  # numpy.f2py, numpy.testing, ... that scipy's array-API layer touches: on use only
-        import_scipy_linalg_with_plain_docs()  # (its ≈ 70 docstrings not parsed at import: ≈ 30 ms)
         from . import progress as solver_progress
         from .gait import plan_cycle
         from .output.results import StageEncoder, build_results, write_results
