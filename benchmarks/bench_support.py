@@ -369,6 +369,62 @@ def bench_hessian() -> None:
                     second_order(problem, load, stage, sqp, state)
 
 
+def bench_second_order(N: int, mode: str = "escape") -> None:
+    """``--second-order``: the planner's second-order test and escape
+    (:func:`kamambare.optimise.second_order.check_and_escape`) on the ideal cycle's support stages I and
+    III (l=2,4) at N, as the planner poses them (the stage's after-the-fact checks not run here)."""
+    import re
+
+    import kamambare.gait.support as G
+    from kamambare.gait import plan_cycle
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+    from kamambare.optimise.second_order import check_and_escape
+
+    text = scenario_text()
+    head, sep, tail = text.partition("[[stages]]")
+    text = re.sub(r"(?m)^N = \d+", f"N = {N}", head, count=1) + sep + re.sub(r"(?m)^N = \d+.*$", "", tail)
+    text = re.sub(r"(?m)^grid_check = true", "grid_check = false", text, count=1)
+    text = re.sub(r"(?m)^\[optimizer\].*$", "[optimizer]\nsecond_order = \"off\"", text, count=1)
+    sc = parse_scenario(text)
+
+    class Captured(Exception):
+        pass
+
+    def capture(name: str):  # type: ignore[no-untyped-def]
+        real, got = G._solve, {}
+
+        def grab(problem, load, ctx):  # type: ignore[no-untyped-def]
+            if problem.name == name:
+                got["a"] = (problem, load)
+                raise Captured
+            return real(problem, load, ctx)
+        G._solve = grab
+        try:
+            plan_cycle(sc, jobs=1)
+        except Captured:
+            pass
+        finally:
+            G._solve = real
+        return got["a"]
+
+    print(f"support stages of the ideal cycle at N = {N}: second-order test ({mode})")
+    with single_thread_blas():
+        for name in ("I", "III (l=2,4)"):
+            problem, load = capture(name)
+            c0 = time.process_time()
+            sol = solve_coupled_banded(problem, load)
+            c1 = time.process_time()
+            best, rep = check_and_escape(problem, load, sol, mode)
+            c2 = time.process_time()
+            print(f"  {name:12s} SQP {sol.iterations} iterations, CPU {c1 - c0:.3f} s; second order CPU {c2 - c1:.3f} s")
+            print(f"      {rep.note()}")
+            for k, r in enumerate(rep.rounds):
+                print(f"      round {k}: smallest {r['smallest']:.4g}, next {r['second']}, face {r['face_dim']}, "
+                      f"{r['held_bounds']} bounds / {r['held_rows']} rows held ({r['method']})")
+            print(f"      Joule {sol.energy.joule_J:.9g} -> {best.energy.joule_J:.9g} J, electrical "
+                  f"{sol.energy.net_electrical_J:.9g} -> {best.energy.net_electrical_J:.9g} J")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
@@ -378,8 +434,14 @@ def main() -> None:
     ap.add_argument("--reference", action="store_true", help="also time the slow reference (≈ seconds)")
     ap.add_argument("--stage-reference", action="store_true",
                     help="also plan stage I once with the reference load (the 'before' figure, ≈ 1 min)")
+    ap.add_argument("--second-order", choices=("escape", "check"), default=None,
+                    help="only the planner's second-order test (and escape) on the support stages")
+    ap.add_argument("--N", type=int, default=100, help="intervals for --second-order")
     ap.add_argument("--hessian", action="store_true", help="only the exact-Hessian experiment on the support stages")
     args = ap.parse_args()
+    if args.second_order:
+        bench_second_order(args.N, args.second_order)
+        return
     if args.hessian:
         bench_hessian()
         return

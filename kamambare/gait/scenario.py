@@ -42,6 +42,7 @@ from ..robot.params import LEGS, Gearbox, MotorParams, RobotParams, joint_name
 SCHEMA = "kamambare.scenario/1"
 METHODS = ("auto", "fixed-point", "coupled")
 FORMULATIONS = ("banded", "dense")
+SECOND_ORDER = ("escape", "check", "off")  # [optimizer] second_order
 MOTOR_KEYS = ("R_a", "K_m", "K_b", "J_m", "B_m", "V_max")
 
 Vec2 = tuple[float, float]
@@ -104,6 +105,10 @@ class OptimizerSettings:
     #: (:mod:`kamambare.optimise.time_grid`): "uniform", [[time fraction, interval share], ...] or
     #: "adaptive" (derived per stage by the planner: :func:`kamambare.gait.grid.adaptive_grid`)
     grid: TimeGrid | AdaptiveGrid = UNIFORM
+    #: a support stage's KKT point tested to second order (kamambare.optimise.second_order):
+    #: "escape" (a saddle left along its negative curvature for the lower local minimum), "check"
+    #: (tested and reported only) or "off"; under a drive model the test is not available (README)
+    second_order: Literal["escape", "check", "off"] = "escape"
 
 
 @dataclass(frozen=True)
@@ -634,6 +639,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     formulation = ot.string("formulation", "banded")
     if formulation not in FORMULATIONS:
         ot.fail(f"must be one of {list(FORMULATIONS)}, got {formulation!r}", ot.key("formulation"))
+    second_order = ot.string("second_order", "escape")
+    if second_order not in SECOND_ORDER:
+        ot.fail(f"must be one of {list(SECOND_ORDER)}, got {second_order!r}", ot.key("second_order"))
     optimizer = OptimizerSettings(
         N=ot.integer("N", 100, minimum=2),
         N_swing=ot.integer("N_swing", minimum=2) if ot.has("N_swing") else None,
@@ -647,6 +655,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         grid_reference=ot.string("grid_reference", "double"),  # type: ignore[arg-type]
         formulation=formulation,  # type: ignore[arg-type]
         grid=_read_grid(ot) if ot.has("grid") else UNIFORM,
+        second_order=second_order,  # type: ignore[arg-type]
     )
     if optimizer.grid_reference not in ("double", "half"):
         ot.fail(f"must be \"double\" or \"half\", got {optimizer.grid_reference!r}", ot.key("grid_reference"))

@@ -14,6 +14,7 @@ from ..errors import (
     ClosureError,
     InfeasibleError,
     InputError,
+    KamambareError,
     JointLimitError,
     SingularityError,
     UnreachableError,
@@ -138,11 +139,22 @@ class SupportStage:
                   for name in independent]
         load = SupportLoad(chain)
 
+        def built(sol: StageSolution, t_f: float):  # type: ignore[no-untyped-def]
+            traj = load.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)  # (= chain.trajectory, warm)
+            return self._assemble(ctx, state, sol, traj, independent, windows, t_f), traj
+
         def attempt(t_f: float):  # type: ignore[no-untyped-def]
             problem = _problem(spec, ctx, joints, t_f, cap=None)
             sol = _solve(problem, load, ctx)
-            traj = load.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)  # (= chain.trajectory, warm)
-            out = self._assemble(ctx, state, sol, traj, independent, windows, t_f)
+            out, traj = built(sol, t_f)
+            report = None
+            if out[1] is None:  # (a point the t_f rule refuses is planned again at a longer t_f anyway)
+                sol2, report, again = second_order_test(ctx, problem, load, sol, lambda s: built(s, t_f))
+                if sol2 is not sol:
+                    out, traj = again
+            if report is not None:
+                out[0].notes.append(report.note())
+                out[0].second_order = report.as_dict()  # type: ignore[attr-defined]
             if not energy_only():  # (the grid check's second plan: its moving motors' loss only)
                 record_contact(out[0], ctx, chain, traj.lam)
             return out
@@ -230,6 +242,43 @@ class SupportStage:
         account_stage(res, sol, motor, r, ctx.scenario.drive)
         label_windows(res, spec, independent, ctx.scenario.clearance.closure_margin_rad)
         return res, violation
+
+
+def second_order_test(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolution, build):  # type: ignore[no-untyped-def]
+    """The ``[optimizer] second_order`` test of a support stage's KKT point (and with "escape" the escape
+    to a lower local minimum): :func:`kamambare.optimise.second_order.check_and_escape`.  A lower point
+    replaces ``sol`` only if the stage's own after-the-fact checks pass on it (``build``: the stage's
+    assembly — the dependent joints' limits, the t_f rule, the locked legs' clearance and holding).
+    Returns (solution, report or None where the test does not apply, build(solution) when it moved)."""
+    mode = getattr(ctx.scenario.optimizer, "second_order", "escape")
+    if mode == "off":
+        return sol, None, None
+    from ..optimise.second_order import SecondOrderReport, check_and_escape
+    from .drive_solve import is_ideal_drive
+
+    if not is_ideal_drive(ctx.scenario):
+        rep = SecondOrderReport(mode=mode, verdict="not checked",
+                                why="under a drive model the optimiser's objective (the drive's smoothed "
+                                    "currents) has no exact Hessian here")
+        return sol, rep, None
+    if sol.method != "coupled-sqp" or "sqp_stats" not in sol.fixed_point_info or not sol.converged:
+        rep = SecondOrderReport(mode=mode, verdict="not checked",
+                                why="not a converged banded-SQP point")
+        return sol, rep, None
+    kept: dict = {}
+
+    def accept(cand):  # type: ignore[no-untyped-def]
+        try:
+            out = build(cand)
+        except KamambareError as exc:
+            return f"{type(exc).__name__}: {exc}"
+        if out[0][1] is not None:
+            return f"the t_f rule: {out[0][1]}"
+        kept["out"] = out
+        return None
+
+    best, rep = check_and_escape(problem, load, sol, mode, accept=accept)
+    return best, rep, kept.get("out")
 
 
 def independent_candidates(ctx: WalkContext, grounded: Sequence[int]) -> list[tuple[str, str]] | None:

@@ -165,6 +165,8 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
         "notes": _jsonable(list(stage.notes)),
     }
     out["contact_model"] = str(stage.contact_model)
+    if getattr(stage, "second_order", None) is not None:  # a support stage's second-order test (kamambare.optimise.second_order)
+        out["second_order"] = _jsonable(stage.second_order)
     if stage.gripper_wrench is not None:
         out["gripper_wrench"] = {leg: _series(np.asarray(w, float), (N, 6), f"{where} gripper_wrench {leg}")
                                  for leg, w in stage.gripper_wrench.items()}

@@ -1,0 +1,320 @@
+"""A second-order test of a stage's KKT point, and an escape along negative curvature.
+
+A first-order method with a Gauss–Newton model (the support stages' banded SQP: a closed chain's load
+has no Hessian the SQP uses) stops where the KKT conditions hold; that point may be a saddle.  The
+test: the Lagrangian's exact Hessian ∇²L (objective and the current / voltage rows' multipliers) reduced
+to the face of the constraints held there — the equalities, the held bounds (their entries fixed) and
+the held inequality rows (their linearisations) — and its smallest eigenvalues:
+
+* small faces (``DENSE_MAX`` free entries or fewer): a dense null-space basis Z and ``eigh`` of Zᵀ P Z;
+* larger ones: Lanczos (``scipy.sparse.linalg.eigsh``, smallest algebraic) on the operator
+  x ↦ Π P Π x + σ (x − Π x), Π the orthogonal projector onto the face (one sparse factorisation of
+  C Cᵀ, C the face's rows: full row rank, as the stage's equalities are), σ above P's spectrum so that
+  the complement's eigenvalues are out of the way: no dense N × N matrix.
+
+The second-order sufficient condition (strict complementarity assumed, as the face is the held set)
+is a positive smallest eigenvalue; a negative one λ with eigenvector v (on the face: the equalities and
+held rows unchanged to first order) is a direction of decrease ½ t² λ.  The escape (:func:`escape`)
+steps along ±v with a line search on the SQP's merit f + ν·violation and restarts the planner's SQP
+there (its own model; the exact Hessian for the restart was tried and not kept: :func:`restart`), then
+tests the new point again.
+
+Only the ideal drive's support stages have the exact Hessian (``SupportLoad.weighted_hessian_exact``):
+see :func:`kamambare.gait.support.SupportStage.plan` for where the test is run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sl
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+#: Free entries of the face up to which the reduced Hessian is formed densely (null_space + eigh).
+DENSE_MAX = 1500
+#: A negative eigenvalue is a saddle's when below −NEGATIVE_TOL · (1 + the reduced Hessian's scale).
+NEGATIVE_TOL = 1e-6
+#: Rounds of escape (step, restart, test again) at most.
+MAX_ROUNDS = 3
+#: The escape's first trial step along the unit (2-norm) eigenvector [the SQP's variables: A, rad, rad/s].
+STEP0 = 3e-2
+#: The restart's iteration cap (stage I of the ideal cycle: 172 iterations at N = 100, 206 at N = 200).
+RESTART_MAX_ITERATIONS = 400
+
+
+@dataclass
+class ReducedSpectrum:
+    """The smallest eigenvalues of ∇²L on the held face (``values`` ascending; ``vectors`` the
+    eigenvectors in the full variable space, unit 2-norm, one a column)."""
+
+    values: np.ndarray
+    vectors: np.ndarray
+    face_dim: int
+    held_bounds: int
+    held_rows: int
+    method: str  # "dense" | "lanczos"
+    scale: float = 1.0
+
+    @property
+    def smallest(self) -> float:
+        return float(self.values[0]) if self.values.size else float("inf")
+
+    @property
+    def saddle(self) -> bool:
+        return self.values.size > 0 and self.smallest < -NEGATIVE_TOL * (1.0 + self.scale)
+
+
+def reduced_spectrum(P, C, fixed: np.ndarray, k: int = 2, dense_max: int = DENSE_MAX,
+                     method: str | None = None) -> ReducedSpectrum:
+    """The ``k`` smallest eigenvalues of the symmetric P (nz × nz) on {d : C d = 0, d[fixed] = 0}.
+
+    ``C`` (m × nz, sparse or dense): the face's rows (the equalities and the held inequality rows),
+    full row rank on the free entries; ``fixed``: boolean (nz,) or indices of the held bounds.
+    ``method``: "dense" | "lanczos" | None (dense up to ``dense_max`` free entries)."""
+    P = sp.csc_matrix(P)
+    nz = P.shape[0]
+    mask = np.zeros(nz, bool)
+    mask[np.asarray(fixed)] = True
+    free = np.flatnonzero(~mask)
+    C = sp.csr_matrix(C)
+    Cf = C[:, free]
+    keep = np.flatnonzero(np.abs(Cf).sum(axis=1).A1 > 0)  # rows that only touch fixed entries drop out
+    Cf = Cf[keep]
+    Pf = P[free][:, free]
+    Pf = 0.5 * (Pf + Pf.T)
+    scale = float(np.abs(Pf.diagonal()).max()) if free.size else 1.0
+    if method is None:
+        method = "dense" if free.size <= dense_max else "lanczos"
+    if method == "dense":
+        Z = sl.null_space(Cf.toarray()) if Cf.shape[0] else np.eye(free.size)
+        dim = Z.shape[1]
+        if dim == 0:
+            return ReducedSpectrum(np.empty(0), np.empty((nz, 0)), 0, int(mask.sum()), int(C.shape[0]), method, scale)
+        ev, V = np.linalg.eigh(Z.T @ (Pf @ Z))
+        ev, V = ev[:k], Z @ V[:, :k]
+    elif method == "lanczos":
+        dim = free.size - Cf.shape[0]
+        if dim <= 0:
+            return ReducedSpectrum(np.empty(0), np.empty((nz, 0)), 0, int(mask.sum()), int(C.shape[0]), method, scale)
+        CCt = spla.splu(sp.csc_matrix(Cf @ Cf.T)) if Cf.shape[0] else None
+        CfT = Cf.T.tocsr()
+
+        def project(x: np.ndarray) -> np.ndarray:
+            return x if CCt is None else x - CfT @ CCt.solve(Cf @ x)
+
+        # σ above the spectrum of Pf (Gershgorin): the complement's eigenvalues σ stay out of the smallest
+        sigma = float(np.abs(Pf).sum(axis=1).max()) + 1.0
+
+        def mv(x: np.ndarray) -> np.ndarray:
+            x = np.asarray(x).reshape(-1)
+            px = project(x)
+            return project(Pf @ px) + sigma * (x - px)
+
+        op = spla.LinearOperator((free.size, free.size), matvec=mv, dtype=float)
+        kk = min(k, dim)
+        v0 = project(np.random.default_rng(0).standard_normal(free.size))
+        ev, V = spla.eigsh(op, k=kk, which="SA", tol=1e-10, v0=v0, maxiter=20 * free.size)
+        order = np.argsort(ev)
+        ev, V = ev[order], V[:, order]
+        V = np.column_stack([project(V[:, c]) for c in range(V.shape[1])])
+        V /= np.linalg.norm(V, axis=0, keepdims=True)
+    else:
+        raise ValueError(f"unknown method {method!r} (dense | lanczos)")
+    full = np.zeros((nz, V.shape[1]))
+    full[free] = V
+    return ReducedSpectrum(np.asarray(ev, float), full, int(dim), int(mask.sum()), int(C.shape[0]), method, scale)
+
+
+# --------------------------------------------------------------------------- the banded SQP's stages
+
+
+@dataclass
+class SecondOrderReport:
+    """What the test found and what the escape did (on the stage's results: notes and fields)."""
+
+    mode: str
+    rounds: list[dict] = field(default_factory=list)  # each: smallest, second, face_dim, held, method
+    verdict: str = ""  # "minimum" | "saddle: escaped" | "saddle: kept" | "not checked"
+    loss_before_J: float | None = None
+    loss_after_J: float | None = None
+    restart_iterations: list[int] = field(default_factory=list)
+    why: str = ""
+
+    def as_dict(self) -> dict:
+        return {"mode": self.mode, "verdict": self.verdict, "rounds": self.rounds,
+                "loss_before_J": self.loss_before_J, "loss_after_J": self.loss_after_J,
+                "restart_iterations": self.restart_iterations, "why": self.why}
+
+    def note(self) -> str:
+        r0 = self.rounds[0] if self.rounds else None
+        head = (f"smallest reduced eigenvalue {r0['smallest']:.3g} on a {r0['face_dim']}-dimensional face "
+                f"({r0['held_bounds']} bounds, {r0['held_rows']} rows held; {r0['method']})") if r0 else ""
+        if self.verdict == "minimum":
+            return f"second-order: minimum ({head})"
+        if self.verdict == "saddle: escaped":
+            last = self.rounds[-1]
+            return (f"saddle: escaped, loss {self.loss_before_J:.9g} → {self.loss_after_J:.9g} J "
+                    f"({(self.loss_after_J - self.loss_before_J) / self.loss_before_J:+.3e}; the first point's "
+                    f"{head}; restarts {self.restart_iterations} iterations; the point reported: smallest "
+                    f"eigenvalue {last['smallest']:.3g} on its {last['face_dim']}-dimensional face)")
+        if self.verdict == "saddle":
+            return f"second-order: saddle, not escaped (second_order = \"check\"; {head})"
+        return f"second-order: {self.verdict} ({head}{'; ' if head and self.why else ''}{self.why})"
+
+
+class _Recording:
+    """Mixin: keep the last subproblem's multipliers (μ_G, μ_x)."""
+
+    last_mg = None
+    last_mx = None
+
+    def subproblem(self, *a, **k):  # type: ignore[no-untyped-def]
+        out = super().subproblem(*a, **k)  # type: ignore[misc]
+        self.last_mg, self.last_mx = out[1], out[2]
+        return out
+
+
+def lagrangian_hessian(sqp, s, mg: np.ndarray, load) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
+    """∇²L (nz × nz) at the state s with the multipliers μ_G of the current / voltage rows: the
+    residuals' Gauss–Newton term 2 Jᵣᵀ ω Jᵣ plus the exact curvature of the independent torques
+    (weighted by 2 ω i + μ) and of the dependent motors' currents (2 ω i_d), plus the path rows'."""
+    H = load.weighted_hessian_exact(s.TH, s.DTH, s.ddth, sqp.kr * sqp.weights_from(s, mg), step=1e-5,
+                                    dependent_weights=None if s.idep is None else 2.0 * sqp._wt(s.idep),
+                                    motor=sqp.p.motor, r=sqp.p.r)
+    Jl = sqp.local_jacobian(s)
+    Jd = sqp.dependent_jacobian(s)
+    Jr = Jl if Jd is None else np.concatenate([Jl, Jd], axis=1)
+    Bl = 2.0 * (Jr.transpose(0, 2, 1) @ sqp._wt(Jr)) + sqp.T.T @ H @ sqp.T
+    if sqp.paths:
+        n, N = sqp.n, sqp.N
+        th_loc = 3 * np.arange(n) + 1
+        Bl[np.ix_(np.arange(N), th_loc, th_loc)] += sqp.paths.curvature(s.TH, mg[2 * n * N + sqp._n_cap:])
+    return sqp.B_pattern.csc(Bl)
+
+
+def test_point(problem, load, stage, W: np.ndarray, k: int = 2):  # type: ignore[no-untyped-def]
+    """The second-order test at the stage's point W (N, n) [A]: returns (spectrum, sqp, state, ν).
+    The multipliers are the subproblem's at W (one SQP iteration from W: at a KKT point its step is 0)."""
+    from .banded_sqp import BandedSQP
+
+    class Rec(_Recording, BandedSQP):
+        pass
+
+    th, dth, _ = stage.trajectory(W)
+    sqp = Rec(problem, load, stage)
+    s = sqp.evaluate(W, th[1:], dth[1:], derivatives=True)
+    sqp.solve(W, th[1:], dth[1:], max_iterations=1)
+    mg, mx = sqp.last_mg, sqp.last_mx
+    if mg is None:
+        raise RuntimeError("the second-order test's subproblem at the point failed")
+    P = lagrangian_hessian(sqp, s, mg, load)
+    rows = sqp.qp_data(s, sqp.local_jacobian(s), None)
+    G = rows[3]
+    held_rows = np.flatnonzero(mg != 0)
+    C = sp.vstack([sqp.Aeq, G[held_rows]], format="csr") if held_rows.size else sp.csr_matrix(sqp.Aeq)
+    spec = reduced_spectrum(P, C, np.flatnonzero(mx != 0), k=k)
+    spec.held_rows = int(held_rows.size)
+    nu = 2.0 * max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max()) if mx.size else 0.0) + 1.0
+    return spec, sqp, s, nu
+
+
+def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_ITERATIONS):  # type: ignore[no-untyped-def]
+    """The planner's banded SQP (its own model: Gauss–Newton / the structured secant for a closed chain)
+    from (W, TH, DTH); returns (state, history, converged, reason).  The exact Hessian was tried here
+    and not kept (docs/speed.md, "Session 9: saddle"): convexified by a uniform shift until the SQP's
+    reduced-PD test passes, the shift needed is ≈ the blocks' most negative eigenvalue (≈ 270 on stage I)
+    and the SQP crawls (60 iterations, steps 3e-4); taken indefinite, its line search fails within 2–7
+    iterations at another saddle."""
+    from .banded_sqp import BandedSQP
+
+    sqp = BandedSQP(problem, load, stage)
+    s, hist, ok, why = sqp.solve(W, TH, DTH, max_iterations=max_iterations)
+    return s, hist, ok, why
+
+
+def escape_step(sqp, s, v: np.ndarray, lam: float, nu: float, t0: float = STEP0, halvings: int = 12):  # type: ignore[no-untyped-def]
+    """Along ±v (unit, on the face) from s: the largest t = t0 2^-k whose better sign lowers the merit
+    φ = f + ν·violation by at least a quarter of the model's ½ t² |λ| (both signs tried at each t).
+    Returns (state, t·sign) or (None, 0.0)."""
+    dW, dTH, dDTH = sqp.split(v)
+    phi0 = s.f + nu * s.viol
+    t = t0
+    for _ in range(halvings):
+        best = None
+        for sg in (1.0, -1.0):
+            tr = sqp.evaluate(s.W + sg * t * dW, s.TH + sg * t * dTH, s.DTH + sg * t * dDTH)
+            phi = tr.f + nu * tr.viol
+            if phi <= phi0 + 0.25 * 0.5 * t * t * lam and (best is None or phi < best[0]):
+                best = (phi, tr, sg * t)
+        if best is not None:
+            return best[1], best[2]
+        t *= 0.5
+    return None, 0.0
+
+
+def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int = MAX_ROUNDS,  # type: ignore[no-untyped-def]
+                     stage=None):
+    """The second-order test of the banded SQP's solution ``sol`` of ``problem`` and, with
+    ``mode = "escape"``, the escape: step along the negative curvature, restart (exact Hessian), test
+    again, at most ``max_rounds`` rounds.  ``accept(sol) -> str | None``: the caller's after-the-fact
+    checks of a candidate (None: accepted; else the reason it is refused).  Returns (solution, report):
+    the lower point where it is a KKT point that passed, else ``sol`` itself."""
+    from .banded import build_banded_stage
+    from .solution import assemble_solution
+
+    report = SecondOrderReport(mode=mode)
+    if mode == "off":
+        report.verdict = "not checked"
+        return sol, report
+    if stage is None:
+        stage = build_banded_stage(problem)
+    W = sol.u / problem.motor.K_m
+    best = sol
+    report.loss_before_J = float(sol.energy.joule_J)
+    for _round in range(max_rounds + 1):
+        spec, sqp, s, nu = test_point(problem, load, stage, W)
+        report.rounds.append({"smallest": spec.smallest,
+                              "second": float(spec.values[1]) if spec.values.size > 1 else None,
+                              "face_dim": spec.face_dim, "held_bounds": spec.held_bounds,
+                              "held_rows": spec.held_rows, "method": spec.method})
+        if not spec.saddle:
+            if best is sol:
+                report.verdict = "minimum"
+            break
+        if mode != "escape":
+            report.verdict = "saddle"
+            return sol, report
+        if _round == max_rounds:
+            report.why = f"still a saddle after {max_rounds} rounds"
+            break
+        tr, t = escape_step(sqp, s, spec.vectors[:, 0], spec.smallest, nu)
+        if tr is None:
+            report.why = "no decrease along the negative curvature (a line search of 12 halvings)"
+            break
+        s2, hist, ok, why = restart(problem, load, stage, tr.W, tr.TH, tr.DTH)
+        report.restart_iterations.append(len(hist))
+        if not ok:
+            report.why = f"the restart did not converge ({why})"
+            break
+        cand = assemble_solution(problem, stage, s2.W, load, iterations=len(hist), residual_history=hist,
+                                 converged=True, method=sol.method)
+        if cand.energy.joule_J >= best.energy.joule_J:
+            report.why = "the restart came back no lower"
+            break
+        refused = accept(cand) if accept is not None else None
+        if refused is not None:
+            report.why = f"the lower point refused: {refused}"
+            break
+        cand.coupled_energy = cand.energy
+        cand.notes = list(sol.notes) + [f"second-order escape: restarted SQP {why}"]
+        cand.fixed_point_info = dict(sol.fixed_point_info)
+        cand.t_proc_s = sol.t_proc_s
+        best, W = cand, s2.W
+    if best is not sol:
+        report.verdict = "saddle: escaped"
+        report.loss_after_J = float(best.energy.joule_J)
+    elif not report.verdict:
+        report.verdict = "saddle: kept"
+    return best, report

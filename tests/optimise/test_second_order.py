@@ -1,0 +1,152 @@
+"""The second-order test of a KKT point and the escape along negative curvature
+(kamambare.optimise.second_order): a constructed NLP with a known saddle, and stage I of the ideal
+cycle at N = 30 (a saddle there too: docs/speed.md, "Session 9: saddle")."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from kamambare.optimise import second_order as SO
+
+# --------------------------------------------------------------------------- a constructed NLP
+# f(x) = x0² + x3² + 3 x0 x3 + (x1² − 1)² − 5 x2² + x2,  x0 − x3 = 0,  x2 ≥ 0.
+# At x = 0: ∇f = (0, 0, 1, 0), a KKT point with the bound x2 ≥ 0 held (multiplier 1).  ∇²f =
+# [[2, 0, 0, 3], [0, −4, 0, 0], [0, 0, −10, 0], [3, 0, 0, 2]]: on the face {x0 = x3, x2 = 0} the
+# eigenvalues are −4 (along x1: a saddle) and 5 (along (1, 0, 0, 1)/√2); ignoring the held bound
+# would give −10, ignoring the equality −1 besides.  The minima: x1 = ±1 (f = 0; curvature 8 there).
+
+
+def f_toy(x: np.ndarray) -> float:
+    return float(x[0] ** 2 + x[3] ** 2 + 3 * x[0] * x[3] + (x[1] ** 2 - 1) ** 2 - 5 * x[2] ** 2 + x[2])
+
+
+def hess_toy(x: np.ndarray) -> np.ndarray:
+    return np.array([[2.0, 0, 0, 3], [0, 12 * x[1] ** 2 - 4, 0, 0], [0, 0, -10, 0], [3, 0, 0, 2]])
+
+
+C_TOY = sp.csr_matrix(np.array([[1.0, 0, 0, -1]]))
+
+
+class ToyState:
+    def __init__(self, x: np.ndarray) -> None:
+        self.W, self.TH, self.DTH = x[:2].copy(), x[2:3].copy(), x[3:].copy()
+        self.f = f_toy(x)
+        self.viol = abs(x[0] - x[3]) + max(-x[2], 0.0)
+
+
+class ToySQP:
+    """What :func:`kamambare.optimise.second_order.escape_step` needs of an SQP."""
+
+    @staticmethod
+    def split(d: np.ndarray):  # type: ignore[no-untyped-def]
+        return d[:2], d[2:3], d[3:]
+
+    @staticmethod
+    def evaluate(W, TH, DTH) -> ToyState:  # type: ignore[no-untyped-def]
+        return ToyState(np.concatenate([W, TH, DTH]))
+
+
+@pytest.mark.parametrize("method", ["dense", "lanczos"])
+def test_reduced_spectrum_reports_the_known_saddle_and_escape_reaches_the_minimum(method: str) -> None:
+    x = np.zeros(4)
+    spec = SO.reduced_spectrum(hess_toy(x), C_TOY, [2], k=2, method=method)
+    assert spec.face_dim == 2
+    np.testing.assert_allclose(spec.values, [-4.0, 5.0], atol=1e-8)
+    assert spec.saddle
+    v = spec.vectors[:, 0]
+    assert abs(abs(v[1]) - 1.0) < 1e-8  # along x1, on the face
+    # the escape: a feasible step that lowers the merit, then a descent method on the face (x1 only:
+    # x0 = x3 = 0 is the face's minimum in its other direction) reaches a known minimum, which passes
+    tr, t = SO.escape_step(ToySQP(), ToyState(x), v, spec.smallest, nu=2.0)
+    assert tr is not None and tr.f < f_toy(x) and tr.viol == 0.0
+    y = np.concatenate([tr.W, tr.TH, tr.DTH])
+    for _ in range(50):  # damped Newton with a positive model (a descent method)
+        g = 4 * y[1] * (y[1] ** 2 - 1)
+        y[1] -= g / max(12 * y[1] ** 2 - 4, 1.0)
+    assert abs(abs(y[1]) - 1.0) < 1e-10 and f_toy(y) < 1e-18
+    after = SO.reduced_spectrum(hess_toy(y), C_TOY, [2], k=2, method=method)
+    np.testing.assert_allclose(after.values, [5.0, 8.0], atol=1e-7)
+    assert not after.saddle
+
+
+def test_lanczos_agrees_with_dense_on_a_random_face() -> None:
+    rng = np.random.default_rng(3)
+    n = 300
+    B = sp.random(n, n, density=0.02, random_state=4)
+    P = (B + B.T + sp.diags(rng.uniform(-1.0, 3.0, n))).tocsc()
+    C = sp.random(40, n, density=0.05, random_state=5) + sp.eye(40, n)
+    fixed = rng.choice(n, 30, replace=False)
+    dense = SO.reduced_spectrum(P, C, fixed, k=3, method="dense")
+    lanc = SO.reduced_spectrum(P, C, fixed, k=3, method="lanczos")
+    assert dense.face_dim == lanc.face_dim
+    np.testing.assert_allclose(lanc.values, dense.values, atol=1e-7)
+    for c in range(3):  # the same eigenvectors (up to sign), zero on the fixed entries, on C's null space
+        assert abs(abs(lanc.vectors[:, c] @ dense.vectors[:, c]) - 1.0) < 1e-6
+        assert np.abs(lanc.vectors[fixed, c]).max() == 0.0
+        assert np.abs(C @ lanc.vectors[:, c]).max() < 1e-8
+
+
+# --------------------------------------------------------------------------- stage I, N = 30
+
+SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "ideal-cycle.toml"
+
+
+def _stage_one(N: int):  # type: ignore[no-untyped-def]
+    """Stage I's problem and load as the planner poses them (the ideal cycle at N)."""
+    import kamambare.gait.support as G
+    from kamambare.gait import plan_cycle
+    from kamambare.gait.scenario import parse_scenario
+
+    text = SCENARIO.read_text(encoding="utf-8")
+    head, sep, tail = text.partition("[[stages]]")
+    text = re.sub(r"(?m)^N = \d+", f"N = {N}", head, count=1) + sep + re.sub(r"(?m)^N = \d+.*$", "", tail)
+    text = re.sub(r"(?m)^grid_check = true", "grid_check = false", text, count=1)
+    sc = parse_scenario(text)
+
+    class Captured(Exception):
+        pass
+
+    real, got = G._solve, {}
+
+    def grab(problem, load, ctx):  # type: ignore[no-untyped-def]
+        if problem.name == "I":
+            got["a"] = (problem, load)
+            raise Captured
+        return real(problem, load, ctx)
+
+    G._solve = grab
+    try:
+        plan_cycle(sc, jobs=1)
+    except Captured:
+        pass
+    finally:
+        G._solve = real
+    return got["a"]
+
+
+def test_stage_one_saddle_is_found_and_escaped() -> None:
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    problem, load = _stage_one(30)
+    sol = solve_coupled_banded(problem, load)
+    assert sol.converged
+    seen = []
+    best, rep = SO.check_and_escape(problem, load, sol, "escape", accept=lambda c: seen.append(c) or None)
+    first = rep.rounds[0]
+    assert first["smallest"] < -1.0, rep.rounds  # (measured −9.71 on a 4-dimensional face)
+    assert rep.verdict == "saddle: escaped", rep.note()
+    assert best is not sol and seen and best is seen[-1]
+    assert rep.rounds[-1]["smallest"] > 0.5  # the point reported: a local minimum (2.15)
+    assert best.energy.joule_J < sol.energy.joule_J - 1e-3  # (27.4569491 → 27.4539645 J)
+    assert rep.note().startswith("saddle: escaped, loss ")
+    # refused by the caller's after-the-fact checks: the original kept, and the note says why
+    kept, rep2 = SO.check_and_escape(problem, load, sol, "escape", accept=lambda c: "a dependent joint's limit")
+    assert kept is sol and rep2.verdict == "saddle: kept" and "refused: a dependent joint's limit" in rep2.note()
+    # "check": reported, not moved
+    same, rep3 = SO.check_and_escape(problem, load, sol, "check")
+    assert same is sol and rep3.verdict == "saddle"
