@@ -20,11 +20,18 @@ _DRIVE_GRID = re.compile(r'(?m)^(grid = "adaptive"|N = \d+) +# under the drive.*
 _IDEAL_REFERENCE = 'grid_reference = "half"   # the N/2 plan as the reference (validated against the 2N plan: tests/gait/test_grid.py)'
 
 
-def ideal_drive_text(text: str | None = None) -> str:
+def ideal_drive_text(text: str | None = None, second_order: str = "off") -> str:
     """``text`` (default: the packaged default scenario) with its ``[drive]`` section replaced by
     ``ideal = true`` and the lines that put it on the drive's grid removed (the ideal cycle's grid:
-    stage I uniform, IV at the [optimizer] N)."""
+    stage I uniform, IV at the [optimizer] N).  ``second_order``: the ``[optimizer] second_order`` key
+    (the tests' default "off": the tests that are not about the second-order test keep the figures and
+    the CPU time they were measured with — the escape costs stage I 5-12 s CPU at N = 100-200 and more
+    at larger N; its own tests are tests/optimise/test_second_order.py; "escape" (the key's default,
+    examples/ideal-cycle.toml's): no line added)."""
     text = default_scenario_text() if text is None else text
+    if second_order != "escape":
+        text, k = re.subn(r"(?m)^\[optimizer\].*$", f'[optimizer]\nsecond_order = "{second_order}"', text, count=1)
+        assert k == 1, "the scenario has no [optimizer] section"
     out, k = re.subn(r"(?ms)^\[drive\].*?(?=^\[)", "[drive]\nideal = true\n\n", text, count=1)
     assert k == 1, "the scenario has no [drive] section"
     # the grid check's reference: the drive's is the 2N plan; the ideal drive's the N/2 plan (validated
@@ -34,9 +41,10 @@ def ideal_drive_text(text: str | None = None) -> str:
     return _DRIVE_GRID.sub("", out)
 
 
-def ideal_scenario() -> Scenario:
-    """The parsed :func:`ideal_drive_text` (= examples/ideal-cycle.toml: tests/gait/test_ideal_example.py)."""
-    return parse_scenario(ideal_drive_text(), "<ideal default>")
+def ideal_scenario(second_order: str = "off") -> Scenario:
+    """The parsed :func:`ideal_drive_text` (with ``second_order = "escape"`` = examples/ideal-cycle.toml:
+    tests/gait/test_ideal_example.py)."""
+    return parse_scenario(ideal_drive_text(second_order=second_order), "<ideal default>")
 
 
 def write_ideal_drive_scenario(directory: Path) -> Path:

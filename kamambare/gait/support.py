@@ -261,9 +261,10 @@ def second_order_test(ctx: WalkContext, problem, load: SupportLoad, sol: StageSo
                                 why="under a drive model the optimiser's objective (the drive's smoothed "
                                     "currents) has no exact Hessian here")
         return sol, rep, None
-    if sol.method != "coupled-sqp" or "sqp_stats" not in sol.fixed_point_info or not sol.converged:
+    if sol.method != "coupled-sqp" or ctx.scenario.optimizer.formulation != "banded" or not sol.converged:
         rep = SecondOrderReport(mode=mode, verdict="not checked",
-                                why="not a converged banded-SQP point")
+                                why=f"not a converged banded-SQP point (method {sol.method}, formulation "
+                                    f"{ctx.scenario.optimizer.formulation}, converged {sol.converged})")
         return sol, rep, None
     kept: dict = {}
 

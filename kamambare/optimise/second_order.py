@@ -303,14 +303,15 @@ def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int
         if cand.energy.joule_J >= best.energy.joule_J:
             report.why = "the restart came back no lower"
             break
+        cand.coupled_energy = cand.energy
+        cand.fixed_point_energy = sol.fixed_point_energy
+        cand.notes = list(sol.notes) + [f"second-order escape: restarted SQP {why}"]
+        cand.fixed_point_info = dict(sol.fixed_point_info)
+        cand.t_proc_s = sol.t_proc_s
         refused = accept(cand) if accept is not None else None
         if refused is not None:
             report.why = f"the lower point refused: {refused}"
             break
-        cand.coupled_energy = cand.energy
-        cand.notes = list(sol.notes) + [f"second-order escape: restarted SQP {why}"]
-        cand.fixed_point_info = dict(sol.fixed_point_info)
-        cand.t_proc_s = sol.t_proc_s
         best, W = cand, s2.W
     if best is not sol:
         report.verdict = "saddle: escaped"

@@ -39,7 +39,7 @@ def test_the_ideal_example_is_the_default_but_for_its_documented_lines() -> None
     assert replace(ex, drive=base.drive, stages=base.stages, source=base.source,
                    optimizer=replace(ex.optimizer, grid_reference="double")) == base
     # the tests' ideal cycle (tests/ideal_drive.py) is this file
-    assert replace(ideal_scenario(), source=ex.source) == ex
+    assert replace(ideal_scenario(second_order="escape"), source=ex.source) == ex
 
 
 def test_the_hand_onset_window_is_a_grid_at_N_half_and_double() -> None:
