@@ -150,3 +150,47 @@ def test_stage_one_saddle_is_found_and_escaped() -> None:
     # "check": reported, not moved
     same, rep3 = SO.check_and_escape(problem, load, sol, "check")
     assert same is sol and rep3.verdict == "saddle"
+
+
+def test_the_scenario_key() -> None:
+    from kamambare.errors import ScenarioError
+    from kamambare.gait.scenario import default_scenario, parse_scenario
+
+    assert default_scenario().optimizer.second_order == "escape"
+    text = SCENARIO.read_text(encoding="utf-8")
+    for mode in ("check", "off", "escape"):
+        sc = parse_scenario(re.sub(r"(?m)^\[optimizer\].*$", f'[optimizer]\nsecond_order = "{mode}"', text, count=1))
+        assert sc.optimizer.second_order == mode
+    with pytest.raises(ScenarioError, match="second_order"):
+        parse_scenario(re.sub(r"(?m)^\[optimizer\].*$", '[optimizer]\nsecond_order = "newton"', text, count=1))
+
+
+def test_the_planner_reports_and_escapes_stage_one() -> None:
+    """Stage I planned by its SupportStage at N = 30 (no grid check): "escape" reports the saddle and the
+    lower point in the stage's notes and results.json; "check" reports it and keeps the point ("off"'s)."""
+    import sys
+    from dataclasses import replace
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from ideal_drive import ideal_scenario
+
+    from kamambare.gait.grid import joule
+    from kamambare.gait.planner import _plan_stage, stage_with_start
+    from kamambare.output.results import _stage_dict
+
+    base = ideal_scenario()
+    out = {}
+    for mode in ("off", "check", "escape"):
+        sc = replace(base, optimizer=replace(base.optimizer, grid_check=False, second_order=mode),
+                     stages=tuple(replace(s, N=30) if s.name == "I" else s for s in base.stages))
+        ctx, stage, start = stage_with_start(sc, "I")
+        out[mode] = _plan_stage(ctx, stage, start)[0]
+    off, check, esc = out["off"], out["check"], out["escape"]
+    assert getattr(off, "second_order", None) is None
+    assert check.second_order["verdict"] == "saddle" and joule(check) == joule(off)
+    assert check.notes[-2].startswith("second-order: saddle, not escaped")
+    assert esc.second_order["verdict"] == "saddle: escaped"
+    assert joule(esc) < joule(off) - 1e-3  # (27.457 → 27.454 J)
+    assert any(n.startswith("saddle: escaped, loss ") for n in esc.notes)
+    d = _stage_dict(esc, ctx.motor)
+    assert d["second_order"]["verdict"] == "saddle: escaped" and abs(d["coupled_joule_energy_J"] - joule(esc)) < 1e-9
