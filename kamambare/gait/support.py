@@ -257,10 +257,7 @@ def second_order_test(ctx: WalkContext, problem, load: SupportLoad, sol: StageSo
     from .drive_solve import is_ideal_drive
 
     if not is_ideal_drive(ctx.scenario):
-        rep = SecondOrderReport(mode=mode, verdict="not checked",
-                                why="under a drive model the optimiser's objective (the drive's smoothed "
-                                    "currents) has no exact Hessian here")
-        return sol, rep, None
+        return sol, _drive_check(ctx, problem, load, sol), None
     if sol.method != "coupled-sqp" or ctx.scenario.optimizer.formulation != "banded" or not sol.converged:
         rep = SecondOrderReport(mode=mode, verdict="not checked",
                                 why=f"not a converged banded-SQP point (method {sol.method}, formulation "
@@ -280,6 +277,34 @@ def second_order_test(ctx: WalkContext, problem, load: SupportLoad, sol: StageSo
 
     best, rep = check_and_escape(problem, load, sol, mode, accept=accept)
     return best, rep, kept.get("out")
+
+
+def _drive_check(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolution):  # type: ignore[no-untyped-def]
+    """Under a drive model: the test only ("check"), on the drive's own objective at the accepted smoothing
+    speed (the smooth drive load, its Hessian by central differences of its exact first derivatives:
+    :func:`kamambare.optimise.second_order.fd_lagrangian_hessian`).  No escape: a lower point would have
+    to be found again through the drive's continuation (kamambare.gait.drive_solve)."""
+    from dataclasses import replace
+
+    from ..mechanics.drive import smooth_drive_load
+    from ..optimise.second_order import SecondOrderReport, check_and_escape
+
+    mode = ctx.scenario.optimizer.second_order
+    info = getattr(sol, "drive_info", None)
+    if not sol.converged or info is None or ctx.scenario.optimizer.formulation != "banded":
+        return SecondOrderReport(mode=mode, verdict="not checked", why="not a converged drive-model SQP point")
+    drive = ctx.scenario.drive
+    spec = next((s for s in getattr(ctx.scenario, "stages", ()) if s.name == problem.name), None)
+    nodes = getattr(spec, "switch_nodes", None)
+    if nodes is not None:
+        drive = replace(drive, switch_nodes=nodes)
+    smooth = smooth_drive_load(load, drive, float(info["smoothing_speed_rad_s"]), drive.torque_scale_Nm,
+                               hessian="none", motor=problem.motor, dt=problem.step)
+    _, rep = check_and_escape(problem, smooth, sol, "check", hessian="fd")
+    rep.mode = mode
+    rep.why = ("under the drive the test only (its Hessian by differences of the smooth drive load's "
+               "derivatives; no escape)")
+    return rep
 
 
 def independent_candidates(ctx: WalkContext, grounded: Sequence[int]) -> list[tuple[str, str]] | None:

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 #: Free entries of the face up to which the reduced Hessian is formed densely (null_space + eigh).
-DENSE_MAX = 1500
+DENSE_MAX = 600
 #: A negative eigenvalue is a saddle's when below −NEGATIVE_TOL · (1 + the reduced Hessian's scale).
 NEGATIVE_TOL = 1e-6
 #: Rounds of escape (step, restart, test again) at most.
@@ -98,7 +98,10 @@ def reduced_spectrum(P, C, fixed: np.ndarray, k: int = 2, dense_max: int = DENSE
         dim = free.size - Cf.shape[0]
         if dim <= 0:
             return ReducedSpectrum(np.empty(0), np.empty((nz, 0)), 0, int(mask.sum()), int(C.shape[0]), method, scale)
-        CCt = spla.splu(sp.csc_matrix(Cf @ Cf.T)) if Cf.shape[0] else None
+        M = sp.csc_matrix(Cf @ Cf.T)
+        # (a tiny ridge: rows that the fixed entries made dependent project as the least-squares ones)
+        CCt = spla.splu((M + 1e-12 * (float(abs(M.diagonal()).max()) or 1.0) * sp.eye(M.shape[0])).tocsc()) \
+            if Cf.shape[0] else None
         CfT = Cf.T.tocsr()
 
         def project(x: np.ndarray) -> np.ndarray:
@@ -152,7 +155,7 @@ class SecondOrderReport:
         head = (f"smallest reduced eigenvalue {r0['smallest']:.3g} on a {r0['face_dim']}-dimensional face "
                 f"({r0['held_bounds']} bounds, {r0['held_rows']} rows held; {r0['method']})") if r0 else ""
         if self.verdict == "minimum":
-            return f"second-order: minimum ({head})"
+            return f"second-order: minimum ({head}{'; ' + self.why if self.why else ''})"
         if self.verdict == "saddle: escaped":
             last = self.rounds[-1]
             return (f"saddle: escaped, loss {self.loss_before_J:.9g} → {self.loss_after_J:.9g} J "
@@ -160,20 +163,26 @@ class SecondOrderReport:
                     f"{head}; restarts {self.restart_iterations} iterations; the point reported: smallest "
                     f"eigenvalue {last['smallest']:.3g} on its {last['face_dim']}-dimensional face)")
         if self.verdict == "saddle":
-            return f"second-order: saddle, not escaped (second_order = \"check\"; {head})"
+            why = self.why or 'second_order = "check"'
+            return f"second-order: saddle, not escaped ({why}; {head})"
         return f"second-order: {self.verdict} ({head}{'; ' if head and self.why else ''}{self.why})"
 
 
+class _Multipliers(Exception):
+    """Raised by :class:`_Recording` once the first subproblem is solved (no line search after it)."""
+
+
 class _Recording:
-    """Mixin: keep the last subproblem's multipliers (μ_G, μ_x)."""
+    """Mixin: keep the first subproblem's multipliers (μ_G, μ_x) and stop the SQP there."""
 
     last_mg = None
     last_mx = None
 
     def subproblem(self, *a, **k):  # type: ignore[no-untyped-def]
         out = super().subproblem(*a, **k)  # type: ignore[misc]
-        self.last_mg, self.last_mx = out[1], out[2]
-        return out
+        if out[3] == "SOLVED":
+            self.last_mg, self.last_mx = out[1], out[2]
+        raise _Multipliers
 
 
 def lagrangian_hessian(sqp, s, mg: np.ndarray, load) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
@@ -194,9 +203,48 @@ def lagrangian_hessian(sqp, s, mg: np.ndarray, load) -> sp.csc_matrix:  # type: 
     return sqp.B_pattern.csc(Bl)
 
 
-def test_point(problem, load, stage, W: np.ndarray, k: int = 2):  # type: ignore[no-untyped-def]
+def fd_lagrangian_hessian(sqp, s, mg: np.ndarray, eps: float = 1e-5) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
+    """∇²L as :func:`lagrangian_hessian` for any load the banded SQP takes (the drive's smooth load too):
+    the curvature term by central differences of the exact first derivatives Jₗᵀ λ + J_dᵀ c (λ = the
+    current rows' weights at s, c = 2 ω i_d at s, both held fixed) in each of the 3n local coordinates,
+    perturbed in every sample at once (the load is per sample: the blocks are independent), ``eps`` in
+    the SQP's variables [A, rad, rad/s]: 6n derivative evaluations of the stage."""
+    N, n = sqp.N, sqp.n
+    lam = sqp.weights_from(s, mg)
+    c = None if s.idep is None else 2.0 * sqp._wt(s.idep)
+
+    def grad(st):  # type: ignore[no-untyped-def]
+        g = np.einsum("jak,ja->jk", sqp.local_jacobian(st), lam)
+        Jd = sqp.dependent_jacobian(st)
+        if Jd is not None and c is not None:
+            g = g + np.einsum("jdk,jd->jk", Jd, c)
+        return g
+
+    C = np.zeros((N, 3 * n, 3 * n))
+    for k in range(3 * n):
+        b, part = divmod(k, 3)
+        out = []
+        for sg in (1.0, -1.0):
+            Z = [s.W.copy(), s.TH.copy(), s.DTH.copy()]
+            Z[part][:, b] += sg * eps
+            out.append(grad(sqp.evaluate(*Z, derivatives=True)))
+        C[:, :, k] = (out[0] - out[1]) / (2.0 * eps)
+    C = 0.5 * (C + C.transpose(0, 2, 1))
+    Jl = sqp.local_jacobian(s)
+    Jd = sqp.dependent_jacobian(s)
+    Jr = Jl if Jd is None else np.concatenate([Jl, Jd], axis=1)
+    Bl = 2.0 * (Jr.transpose(0, 2, 1) @ sqp._wt(Jr)) + C
+    if sqp.paths:
+        th_loc = 3 * np.arange(n) + 1
+        Bl[np.ix_(np.arange(N), th_loc, th_loc)] += sqp.paths.curvature(s.TH, mg[2 * n * N + sqp._n_cap:])
+    return sqp.B_pattern.csc(Bl)
+
+
+def test_point(problem, load, stage, W: np.ndarray, k: int = 2, hessian: str = "exact"):  # type: ignore[no-untyped-def]
     """The second-order test at the stage's point W (N, n) [A]: returns (spectrum, sqp, state, ν).
-    The multipliers are the subproblem's at W (one SQP iteration from W: at a KKT point its step is 0)."""
+    The multipliers are the subproblem's at W (one SQP iteration from W: at a KKT point its step is 0).
+    ``hessian``: "exact" (:func:`lagrangian_hessian`, the support load's ``weighted_hessian_exact``) or
+    "fd" (:func:`fd_lagrangian_hessian`: any load, e.g. the drive's)."""
     from .banded_sqp import BandedSQP
 
     class Rec(_Recording, BandedSQP):
@@ -205,11 +253,14 @@ def test_point(problem, load, stage, W: np.ndarray, k: int = 2):  # type: ignore
     th, dth, _ = stage.trajectory(W)
     sqp = Rec(problem, load, stage)
     s = sqp.evaluate(W, th[1:], dth[1:], derivatives=True)
-    sqp.solve(W, th[1:], dth[1:], max_iterations=1)
+    try:
+        sqp.solve(W, th[1:], dth[1:], max_iterations=1)
+    except _Multipliers:
+        pass
     mg, mx = sqp.last_mg, sqp.last_mx
     if mg is None:
         raise RuntimeError("the second-order test's subproblem at the point failed")
-    P = lagrangian_hessian(sqp, s, mg, load)
+    P = lagrangian_hessian(sqp, s, mg, load) if hessian == "exact" else fd_lagrangian_hessian(sqp, s, mg)
     rows = sqp.qp_data(s, sqp.local_jacobian(s), None)
     G = rows[3]
     held_rows = np.flatnonzero(mg != 0)
@@ -255,7 +306,7 @@ def escape_step(sqp, s, v: np.ndarray, lam: float, nu: float, t0: float = STEP0,
 
 
 def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int = MAX_ROUNDS,  # type: ignore[no-untyped-def]
-                     stage=None):
+                     stage=None, hessian: str = "exact"):
     """The second-order test of the banded SQP's solution ``sol`` of ``problem`` and, with
     ``mode = "escape"``, the escape: step along the negative curvature, restart (exact Hessian), test
     again, at most ``max_rounds`` rounds.  ``accept(sol) -> str | None``: the caller's after-the-fact
@@ -274,7 +325,7 @@ def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int
     best = sol
     report.loss_before_J = float(sol.energy.joule_J)
     for _round in range(max_rounds + 1):
-        spec, sqp, s, nu = test_point(problem, load, stage, W)
+        spec, sqp, s, nu = test_point(problem, load, stage, W, hessian=hessian)
         report.rounds.append({"smallest": spec.smallest,
                               "second": float(spec.values[1]) if spec.values.size > 1 else None,
                               "face_dim": spec.face_dim, "held_bounds": spec.held_bounds,

@@ -63,7 +63,7 @@ def test_reduced_spectrum_reports_the_known_saddle_and_escape_reaches_the_minimu
     # the escape: a feasible step that lowers the merit, then a descent method on the face (x1 only:
     # x0 = x3 = 0 is the face's minimum in its other direction) reaches a known minimum, which passes
     tr, t = SO.escape_step(ToySQP(), ToyState(x), v, spec.smallest, nu=2.0)
-    assert tr is not None and tr.f < f_toy(x) and tr.viol == 0.0
+    assert tr is not None and tr.f < f_toy(x) and tr.viol < 1e-12
     y = np.concatenate([tr.W, tr.TH, tr.DTH])
     for _ in range(50):  # damped Newton with a positive model (a descent method)
         g = 4 * y[1] * (y[1] ** 2 - 1)
@@ -194,3 +194,19 @@ def test_the_planner_reports_and_escapes_stage_one() -> None:
     assert any(n.startswith("saddle: escaped, loss ") for n in esc.notes)
     d = _stage_dict(esc, ctx.motor)
     assert d["second_order"]["verdict"] == "saddle: escaped" and abs(d["coupled_joule_energy_J"] - joule(esc)) < 1e-9
+
+
+def test_the_finite_difference_hessian_agrees_with_the_exact_one() -> None:
+    """The drive's test (fd: central differences of the exact first derivatives) against the support
+    load's exact Hessian at stage I's saddle (N = 30): the same reduced spectrum."""
+    from kamambare.optimise.banded import build_banded_stage
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    problem, load = _stage_one(30)
+    sol = solve_coupled_banded(problem, load)
+    stage = build_banded_stage(problem)
+    W = sol.u / problem.motor.K_m
+    exact, sqp, s, _ = SO.test_point(problem, load, stage, W, k=3)
+    fd, *_ = SO.test_point(problem, load, stage, W, k=3, hessian="fd")
+    assert exact.face_dim == fd.face_dim and exact.saddle and fd.saddle
+    np.testing.assert_allclose(fd.values, exact.values, rtol=1e-3, atol=1e-3)
