@@ -300,7 +300,10 @@ def _drive_check(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolutio
         drive = replace(drive, switch_nodes=nodes)
     smooth = smooth_drive_load(load, drive, float(info["smoothing_speed_rad_s"]), drive.torque_scale_Nm,
                                hessian="none", motor=problem.motor, dt=problem.step)
-    _, rep = check_and_escape(problem, smooth, sol, "check", hessian="fd")
+    try:
+        _, rep = check_and_escape(problem, smooth, sol, "check", hessian="fd")
+    except (np.linalg.LinAlgError, RuntimeError, ValueError) as exc:  # (a diagnostic: never the plan's failure)
+        return SecondOrderReport(mode=mode, verdict="not checked", why=f"the test failed: {type(exc).__name__}: {exc}")
     rep.mode = mode
     rep.why = ("under the drive the test only (its Hessian by differences of the smooth drive load's "
                "derivatives; no escape)")

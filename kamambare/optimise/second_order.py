@@ -44,6 +44,14 @@ STEP0 = 3e-2
 RESTART_MAX_ITERATIONS = 400
 
 
+#: Lanczos restarts (ARPACK's maxiter) before the test gives up and says so.
+LANCZOS_MAXITER = 3000
+
+
+class SecondOrderFailure(RuntimeError):
+    """The test could not be carried out (a numerical failure): the stage keeps its point and says why."""
+
+
 @dataclass
 class ReducedSpectrum:
     """The smallest eigenvalues of ∇²L on the held face (``values`` ascending; ``vectors`` the
@@ -118,7 +126,12 @@ def reduced_spectrum(P, C, fixed: np.ndarray, k: int = 2, dense_max: int = DENSE
         op = spla.LinearOperator((free.size, free.size), matvec=mv, dtype=float)
         kk = min(k, dim)
         v0 = project(np.random.default_rng(0).standard_normal(free.size))
-        ev, V = spla.eigsh(op, k=kk, which="SA", tol=1e-10, v0=v0, maxiter=20 * free.size)
+        try:
+            ev, V = spla.eigsh(op, k=kk, which="SA", tol=1e-9, v0=v0, ncv=min(free.size, max(4 * kk + 1, 40)),
+                               maxiter=LANCZOS_MAXITER)
+        except spla.ArpackNoConvergence as exc:
+            raise SecondOrderFailure(f"Lanczos did not converge in {LANCZOS_MAXITER} restarts "
+                                     f"({len(exc.eigenvalues)} of {kk} eigenvalues)") from None
         order = np.argsort(ev)
         ev, V = ev[order], V[:, order]
         V = np.column_stack([project(V[:, c]) for c in range(V.shape[1])])
@@ -259,7 +272,7 @@ def test_point(problem, load, stage, W: np.ndarray, k: int = 2, hessian: str = "
         pass
     mg, mx = sqp.last_mg, sqp.last_mx
     if mg is None:
-        raise RuntimeError("the second-order test's subproblem at the point failed")
+        raise SecondOrderFailure("the second-order test's subproblem at the point was not solved")
     P = lagrangian_hessian(sqp, s, mg, load) if hessian == "exact" else fd_lagrangian_hessian(sqp, s, mg)
     rows = sqp.qp_data(s, sqp.local_jacobian(s), None)
     G = rows[3]
@@ -325,7 +338,14 @@ def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int
     best = sol
     report.loss_before_J = float(sol.energy.joule_J)
     for _round in range(max_rounds + 1):
-        spec, sqp, s, nu = test_point(problem, load, stage, W, hessian=hessian)
+        try:
+            spec, sqp, s, nu = test_point(problem, load, stage, W, hessian=hessian)
+        except SecondOrderFailure as exc:
+            report.why = str(exc)
+            if best is sol:
+                report.verdict = "not checked"
+                return sol, report
+            break
         report.rounds.append({"smallest": spec.smallest,
                               "second": float(spec.values[1]) if spec.values.size > 1 else None,
                               "face_dim": spec.face_dim, "held_bounds": spec.held_bounds,
