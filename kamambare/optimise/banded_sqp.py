@@ -50,7 +50,9 @@ chooses between Gauss–Newton and the secant-augmented model at each step near 
 
 from __future__ import annotations
 
+import functools
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
@@ -192,6 +194,13 @@ FAR_STEP = 0.05
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
 WARM_STEPS = 2
+#: ... except that below WARM_FAR_STOP_MAX_N samples a first repair that is already far (it changed
+#: more than WARM_CHANGE_MAX × nN rows) goes to PIQP at once, without the second: on the ideal cycle
+#: (every stage, N = 200) 6 subproblems had such a first repair and in all 6 the second was not exact
+#: either (then PIQP, on the same data: the same step to the bit); on the swing of bench_stage (N = 100,
+#: J_m = 5e-6) one KKT solve fewer a solve (8 → 7), the same W to the bit (tested).  Not from N = 1000
+#: (the large-N swings' repairs were tuned with the two steps).  0: off.
+WARM_FAR_STOP_MAX_N = 1000
 #: The KKT solves by QDLDL on one fixed pattern per stage (:class:`QuasiDefiniteKKT`: every row
 #: of G and every θ bound in the matrix, the inactive ones decoupled), refined against the
 #: unregularised system and trusted at round-off only (else SuperLU).  False: SuperLU for every
@@ -250,6 +259,117 @@ LDL_WITHOUT_G_MIN_N = 1000
 BORDER_MAX = 16
 
 
+def stage_equalities(As: list, N: int) -> sp.csc_matrix:
+    """The stage's equalities block_diag(A_1 … A_n) with its columns in the SQP's order: global
+    column 3n j + 3b + k for joint b's local column 3j + k (sample j, component k of
+    [w, θ, θ̇]), the same matrix as ``sp.block_diag(As, format="csc")[:, perm]`` (tested) built
+    by one gather: within a joint the local columns keep their order, so each global column is one
+    joint's column, its rows shifted by the joint's row offset.  A joint's A not in canonical CSC
+    (sorted, no duplicates) takes scipy's assembly."""
+    n = len(As)
+    As = [A if sp.isspmatrix_csc(A) else sp.csc_matrix(A) for A in As]
+    if not all(A.has_canonical_format and A.shape[1] == 3 * N for A in As):
+        j = np.arange(N)
+        col = 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
+        old = np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :]
+        perm = np.empty(3 * n * N, int)
+        perm[col.reshape(-1)] = old.reshape(-1)
+        return sp.block_diag(As, format="csc")[:, perm].tocsc()
+    r_off = np.cumsum([0] + [A.shape[0] for A in As])
+    d_off = np.cumsum([0] + [A.indptr[-1] for A in As])
+    lens = np.stack([np.diff(A.indptr).reshape(N, 3) for A in As], axis=1).reshape(-1)  # (j, b, k)
+    starts = np.stack([A.indptr[:-1].reshape(N, 3) + d_off[b] for b, A in enumerate(As)], axis=1).reshape(-1)
+    indptr = np.concatenate([[0], np.cumsum(lens)])
+    src = np.repeat(starts - indptr[:-1], lens) + np.arange(int(indptr[-1]))
+    indices = np.concatenate([A.indices[:A.indptr[-1]].astype(np.int64) + r_off[b] for b, A in enumerate(As)])[src]
+    data = np.concatenate([A.data[:A.indptr[-1]] for A in As])[src]
+    idx = np.int32 if max(int(r_off[-1]), 3 * n * N, data.size) < 2 ** 31 - 1 else np.int64
+    M = sp.csc_matrix((data, indices.astype(idx), indptr.astype(idx)), shape=(int(r_off[-1]), 3 * n * N), copy=False)
+    M.has_sorted_indices = True
+    return M
+
+
+class _SQPPatterns:
+    """The index maps and fixed CSC patterns of :class:`BandedSQP` for N samples, n joints, m_cap
+    cap sign patterns (0: no cap) and AᵀA's pattern, shared by every stage of that structure in a
+    process (:func:`sqp_patterns`): read-only (the index maps' arrays are flagged so; the patterns'
+    own are not, PIQP and QDLDL take them as writeable, and nothing writes them)."""
+
+    def __init__(self, N: int, n: int, m_cap: int, AtA) -> None:  # type: ignore[no-untyped-def]
+        nz = 3 * n * N
+        # index maps: global column of (sample j, joint b, component k), sample-major so that the
+        # Hessian (and P + ρ AᵀA) is banded; row of (joint a, sample j), joint-major
+        j = np.arange(N)
+        self.col = (3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :])
+        self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
+        # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
+        cl = self.col.reshape(N, 3 * n)
+        self.J_rows = np.broadcast_to(self.row[:, :, None], (N, n, 3 * n)).reshape(-1)
+        self.J_cols = np.broadcast_to(cl[:, None, :], (N, n, 3 * n)).reshape(-1)
+        self.B_rows = np.broadcast_to(cl[:, :, None], (N, 3 * n, 3 * n)).reshape(-1)
+        self.B_cols = np.broadcast_to(cl[:, None, :], (N, 3 * n, 3 * n)).reshape(-1)
+        # their CSC forms, computed once (qp_data assembles every iteration's matrices from them)
+        self.J_pattern = CSCPattern(self.J_rows, self.J_cols, (n * N, nz))
+        self.B_pattern = CSCPattern(self.B_rows, self.B_cols, (nz, nz))
+        # P + ρ AᵀA (augmented): P's CSC entries, then AᵀA's (in its COO order: its CSC order)
+        a_cols = np.repeat(np.arange(nz), np.diff(AtA.indptr))
+        self.aug_pattern = CSCPattern(np.concatenate([self.B_pattern.row, AtA.indices]),
+                                      np.concatenate([self.B_pattern.col, a_cols]), (nz, nz))
+        # P's lower band in LAPACK's storage (reduced_pd; bandwidth 6n, Fortran order): the flat
+        # position of each CSC entry of B's pattern on or below the diagonal
+        bp = self.B_pattern
+        self.B_low = bp.row >= bp.col
+        self.B_band_flat = bp.col[self.B_low] * (6 * n + 1) + (bp.row[self.B_low] - bp.col[self.B_low])  # (Fortran order)
+        # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
+        dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
+        g_rows = [self.J_rows, n * N + self.J_rows, n * N + np.arange(n * N)]
+        g_cols = [self.J_cols, self.J_cols, dth_cols]
+        n_g = 2 * n * N
+        if m_cap:
+            rr = 2 * n * N + np.arange(m_cap)[:, None, None, None] * N + j[None, :, None, None]
+            g_rows.append(np.broadcast_to(rr, (m_cap, N, n, 3 * n)).reshape(-1))
+            g_cols.append(np.broadcast_to(cl[None, :, None, :], (m_cap, N, n, 3 * n)).reshape(-1))
+            n_g += m_cap * N
+        self.G_index = (np.concatenate(g_rows), np.concatenate(g_cols))
+        self.G_shape = (n_g, nz)
+        self.G_pattern = CSCPattern(*self.G_index, self.G_shape)
+        self.bound_cols = np.sort(self.col[:, :, 1].reshape(-1))  # the θ columns (the bounds' in QDLDL's pattern)
+        self.signs = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n)] for k in range(2 ** n)])
+        for a in (self.col, self.row, self.J_rows, self.J_cols, self.B_rows, self.B_cols, self.B_low,
+                  self.B_band_flat, *self.G_index, self.bound_cols, self.signs):
+            a.flags.writeable = False
+
+
+#: :class:`_SQPPatterns` kept in a process (:func:`sqp_patterns`): up to this many, each of at most
+#: SQP_PATTERNS_MAX_NZ variables (3nN; above, a stage's patterns are its own: the large-N swings).
+SQP_PATTERNS_CACHE = 8
+SQP_PATTERNS_MAX_NZ = 6000
+_sqp_patterns: dict[tuple, _SQPPatterns] = {}
+SQP_PATTERNS_STATS = {"built": 0, "reused": 0}
+
+
+def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: ignore[no-untyped-def]
+    """The :class:`_SQPPatterns` of this structure: kept in this process for equal (N, n, m_cap) and
+    AᵀA pattern (compared in full), else built (and kept while 3nN ≤ SQP_PATTERNS_MAX_NZ, the last
+    SQP_PATTERNS_CACHE of them).  The stages of one structure in a process share them: the plan's
+    mirrored swings, a stage solved again from another start, the drive model's continuation."""
+    if 3 * n * N > SQP_PATTERNS_MAX_NZ:
+        SQP_PATTERNS_STATS["built"] += 1
+        return _SQPPatterns(N, n, m_cap, AtA)
+    key = (int(N), int(n), int(m_cap), np.asarray(AtA.indptr, np.int64).tobytes(),
+           np.asarray(AtA.indices, np.int64).tobytes())
+    hit = _sqp_patterns.pop(key, None)
+    if hit is None:
+        hit = _SQPPatterns(N, n, m_cap, AtA)
+        SQP_PATTERNS_STATS["built"] += 1
+        while len(_sqp_patterns) >= SQP_PATTERNS_CACHE:
+            _sqp_patterns.pop(next(iter(_sqp_patterns)))
+    else:
+        SQP_PATTERNS_STATS["reused"] += 1
+    _sqp_patterns[key] = hit
+    return hit
+
+
 class BandedState:
     """Everything evaluated at one iterate: W, θ, θ̇ (N, n) variables; θ̈, τ, i, V (N, n).
     ``idep`` (N, m): the dependent motors' currents of a closed chain (in f), ``Jdep`` their
@@ -297,60 +417,28 @@ class BandedSQP:
         self.th_min = np.array([js.theta_min for js in problem.joints])
         self.th_max = np.array([js.theta_max for js in problem.joints])
         self.nz = 3 * n * N
-        # index maps: global column of (sample j, joint b, component k), sample-major so that the
-        # Hessian (and P + ρ AᵀA) is banded; row of (joint a, sample j), joint-major
-        j = np.arange(N)
-        self.col = (3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :])
-        old = (np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :])
-        perm = np.empty(self.nz, int)
-        perm[self.col.reshape(-1)] = old.reshape(-1)
-        self.Aeq = sp.block_diag([qp.A for qp in stage.qps], format="csc")[:, perm].tocsc()
+        self._eye_n = np.eye(n)[None]  # (local_jacobian's ∂w/∂w)
+        # the equalities in the SQP's column order (sample-major: see _SQPPatterns), and AᵀA
+        self.Aeq = stage_equalities([qp.A for qp in stage.qps], N)
         self.beq = np.concatenate([qp.b for qp in stage.qps])
         self.AtA = (self.Aeq.T @ self.Aeq).tocsc()
         self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
         self._rho_last = 0.0
         self._rho_used = 0.0  # f ρ₀ of the rung reduced_pd found (P + f ρ₀ AᵀA positive definite)
+        self.rung_hint: float | None = None  # (grid continuation: the coarse grid's last rung, :meth:`_lowest_rung`)
         self._ab_AtA: np.ndarray | None = None
-        Ac = self.Aeq.tocoo()
-        self._Aeq_coo = (Ac.row, Ac.col, Ac.data)
-        self._Aeq_csr = self.Aeq.tocsr()
-        self._Aeq_csr.sort_indices()
         self._csr_cache: tuple | None = None  # (G, G as CSR, P) of the subproblem being solved
         self._AAt_lu = None  # A Aᵀ's LU (kkt_error_held), at its first use
-        self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
-        # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
-        cl = self.col.reshape(N, 3 * n)
-        self.J_rows = np.broadcast_to(self.row[:, :, None], (N, n, 3 * n)).reshape(-1)
-        self.J_cols = np.broadcast_to(cl[:, None, :], (N, n, 3 * n)).reshape(-1)
-        self.B_rows = np.broadcast_to(cl[:, :, None], (N, 3 * n, 3 * n)).reshape(-1)
-        self.B_cols = np.broadcast_to(cl[:, None, :], (N, 3 * n, 3 * n)).reshape(-1)
-        # their CSC forms, computed once (qp_data assembles every iteration's matrices from them)
-        self.J_pattern = CSCPattern(self.J_rows, self.J_cols, (n * N, self.nz))
-        self.B_pattern = CSCPattern(self.B_rows, self.B_cols, (self.nz, self.nz))
-        # P + ρ AᵀA (augmented): P's CSC entries, then AᵀA's
-        AtAc = self.AtA.tocoo()
-        self._AtA_coo = (AtAc.row, AtAc.col, AtAc.data)
-        self.aug_pattern = CSCPattern(np.concatenate([self.B_pattern.row, AtAc.row]),
-                                      np.concatenate([self.B_pattern.col, AtAc.col]), (self.nz, self.nz))
-        # P's lower band in LAPACK's storage (reduced_pd): the flat position of each CSC entry of
-        # B's pattern on or below the diagonal
-        bp = self.B_pattern
-        self._B_low = bp.row >= bp.col
-        self._B_band_flat = (bp.row[self._B_low] - bp.col[self._B_low]) * self.nz + bp.col[self._B_low]
-        # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
-        dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
-        g_rows = [self.J_rows, n * N + self.J_rows, n * N + np.arange(n * N)]
-        g_cols = [self.J_cols, self.J_cols, dth_cols]
-        n_g = 2 * n * N
-        if problem.total_current_cap is not None:
-            m_cap = 2 ** n
-            rr = 2 * n * N + np.arange(m_cap)[:, None, None, None] * N + j[None, :, None, None]
-            g_rows.append(np.broadcast_to(rr, (m_cap, N, n, 3 * n)).reshape(-1))
-            g_cols.append(np.broadcast_to(cl[None, :, None, :], (m_cap, N, n, 3 * n)).reshape(-1))
-            n_g += m_cap * N
-        self.G_index = (np.concatenate(g_rows), np.concatenate(g_cols))
-        self.G_shape = (n_g, self.nz)
-        self.G_pattern = CSCPattern(*self.G_index, self.G_shape)
+        # AᵀA's COO entries in its CSC order (what tocoo gives for a CSC matrix; augmented's rho · data)
+        self._AtA_coo = (self.AtA.indices, np.repeat(np.arange(self.nz), np.diff(self.AtA.indptr)), self.AtA.data)
+        # the index maps and the CSC patterns of Jᵢ, P, P + ρ AᵀA and G: functions of N, n, the cap
+        # and AᵀA's pattern only, built once for a structure in a process (sqp_patterns)
+        pat = sqp_patterns(N, n, 2 ** n if problem.total_current_cap is not None else 0, self.AtA)
+        self.col, self.row = pat.col, pat.row
+        self.J_rows, self.J_cols, self.B_rows, self.B_cols = pat.J_rows, pat.J_cols, pat.B_rows, pat.B_cols
+        self.J_pattern, self.B_pattern, self.aug_pattern = pat.J_pattern, pat.B_pattern, pat.aug_pattern
+        self._B_low, self._B_band_flat = pat.B_low, pat.B_band_flat
+        self.G_index, self.G_shape, self.G_pattern = pat.G_index, pat.G_shape, pat.G_pattern
         # x = [θ (n), θ̇ (n), θ̈ (n)] = T z_loc, z_loc = [w_b, θ_b, θ̇_b]_b  (the load's Hessian basis)
         T = np.zeros((3 * n, 3 * n))
         for b in range(n):
@@ -359,8 +447,7 @@ class BandedSQP:
             T[2 * n + b, 3 * b] = self.rho_w
             T[2 * n + b, 3 * b + 2] = -self.beta
         self.T = T
-        n_ = n
-        self.patterns = np.array([[1.0 if (k >> bb) & 1 else -1.0 for bb in range(n_)] for k in range(2 ** n_)])
+        self.patterns = pat.signs
         # θ columns an equality fixes (terminal sample, via-points): a window bound there is
         # implied by the equality (or contradicts it) and never held, or the KKT matrix is
         # singular where a target lies on its window's edge (the per-joint QPs' th_free)
@@ -396,7 +483,7 @@ class BandedSQP:
         self._ldl_with_g = False  # a row of G was held in this stage: the pattern with them from then on
         self._ldl_free_ok = False  # (LDL_WITHOUT_G applies: set by solve)
         # the columns with bounds in the QDLDL pattern: every θ entry
-        self._bound_cols = np.sort(self.col[:, :, 1].reshape(-1))
+        self._bound_cols = pat.bound_cols
         self.kkt_refinements = 0  # steps of iterative refinement of the KKT solves
         self.kkt_refine_backward_stops = 0  # ... refinements stopped at a backward error of round-off
         self.far_piqp_points = 0  # long steps taken as PIQP's point, not repaired (FAR_STEP)
@@ -419,6 +506,19 @@ class BandedSQP:
         # --- the graded time grid (kamambare.optimise.time_grid): the cost Σ_j ω_j i_j², ω_j = Δt_j / (t_f / N).
         # On the uniform grid there are no weights and _wt returns its argument (the same floats as before).
         self._omega = None if problem.uniform else problem.weights[:, None]
+
+    @functools.cached_property
+    def _Aeq_coo(self) -> tuple:
+        """Aeq's COO entries (kkt_matrix_coo, the reference assembly), at the first use."""
+        Ac = self.Aeq.tocoo()
+        return (Ac.row, Ac.col, Ac.data)
+
+    @functools.cached_property
+    def _Aeq_csr(self):  # type: ignore[no-untyped-def]
+        """Aeq as CSR, sorted (kkt_matrix: the SuperLU path's KKT matrices), at the first use."""
+        Ar = self.Aeq.tocsr()
+        Ar.sort_indices()
+        return Ar
 
     def _wt(self, x: np.ndarray) -> np.ndarray:
         """x (N, ...) times the cost's weight of each sample (the identity on the uniform grid)."""
@@ -481,7 +581,7 @@ class BandedSQP:
         Dq, Dv, Da = s.D
         N, n = self.N, self.n
         J = np.empty((N, n, n, 3))
-        J[..., 0] = self.kr * self.rho_w * Da + np.eye(n)[None]
+        J[..., 0] = self.kr * self.rho_w * Da + self._eye_n
         J[..., 1] = self.kr * Dq
         J[..., 2] = self.kr * (Dv - self.beta * Da)
         return J.reshape(N, n, 3 * n)
@@ -505,12 +605,12 @@ class BandedSQP:
         ivec = s.i.T.reshape(-1)
         Vvec = s.V.T.reshape(-1)
         q = 2.0 * rmatvec(Ji, ivec if self._omega is None else self._wt(s.i).T.reshape(-1))
-        Imax = np.repeat(self.Imax, N)
+        Imax, (thc, th_lo, th_hi), kb = self._qp_consts()
         h_l = [-Imax - ivec, -self.Vmax - Vvec]
         h_u = [Imax - ivec, self.Vmax - Vvec]
         # G = [Jᵢ; R_a Jᵢ + (K_b/r) E_θ̇; the cap's rows], one COO of a fixed pattern (explicit
         # zeros kept), so that every subproblem of the stage has the same sparsity: PIQP updates
-        data = [Jl.reshape(-1), self.Ra * Jl.reshape(-1), np.full(n * N, self.Kb_r)]
+        data = [Jl.reshape(-1), self.Ra * Jl.reshape(-1), kb]
         if self.cap is not None:
             Pm = self.patterns
             m = Pm.shape[0]
@@ -530,38 +630,87 @@ class BandedSQP:
             h_u.append(np.full(self.paths.size, INF))
         x_l = np.full(self.nz, -INF)
         x_u = np.full(self.nz, INF)
-        thc = self.col[:, :, 1].T.reshape(-1)
         TH = s.TH.T.reshape(-1)
-        x_l[thc] = np.repeat(self.th_min, N) - TH
-        x_u[thc] = np.repeat(self.th_max, N) - TH
+        x_l[thc] = th_lo - TH
+        x_u[thc] = th_hi - TH
         z_now = self.z_of(s)
         beq = self.beq - matvec(self.Aeq, z_now)
         return P, q, beq, G, np.concatenate(h_l), np.concatenate(h_u), x_l, x_u
+
+    def _qp_consts(self):  # type: ignore[no-untyped-def]
+        """qp_data's arrays that are the stage's, not the iterate's (built at its first call): I_max
+        per row (joint-major), the θ columns with their window bounds, and K_b/r per voltage row."""
+        c = self.__dict__.get("_qp_consts_kept")
+        if c is None:
+            N = self.N
+            c = self._qp_consts_kept = (np.repeat(self.Imax, N),
+                                        (self.col[:, :, 1].T.reshape(-1), np.repeat(self.th_min, N),
+                                         np.repeat(self.th_max, N)),
+                                        np.full(self.n * N, self.Kb_r))
+        return c
 
     def reduced_pd(self, P) -> bool:  # type: ignore[no-untyped-def]
         """Is P positive definite on the equalities' null space?  Tested as the dense SQP does,
         by Cholesky factors of P + f ρ₀ AᵀA over a ladder of f (banded, O(N): LAPACK pbtrf);
         some f works iff the answer is yes (Finsler), and the rung that worked last is tried first.
         The lower bands of P and of AᵀA are gathered once per call (AᵀA once per stage): a rung
-        is one axpy and one banded Cholesky factorisation."""
-        from scipy.linalg import cholesky_banded
+        is one axpy into a buffer and one banded Cholesky factorisation (LAPACK's dpbtrf called
+        directly, factorising the buffer in place: the factorisation ``cholesky_banded`` made, without
+        its argument checks and copy — the same rungs pass and fail, tested)."""
+        from scipy.linalg.lapack import dpbtrf
 
-        scale = float(np.abs(P.diagonal()).max()) or 1.0
-        rho0 = scale / (float(np.abs(self.AtA.diagonal()).max()) or 1.0)
         ab_P = self._lower_band(P)
+        scale = float(np.abs(ab_P[0]).max()) or 1.0  # (the band's first row: P's diagonal)
         if self._ab_AtA is None:
             self._ab_AtA = self._lower_band(self.AtA)
+            self._AtA_diag_max = float(np.abs(self._ab_AtA[0]).max()) or 1.0
+        rho0 = scale / self._AtA_diag_max
+        buf = np.empty_like(ab_P, order="F")
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
+        hint, self.rung_hint = self.rung_hint, None
+        if hint is not None and start == 0 and hint in LADDER:  # (a continuation's first subproblem)
+            return self._lowest_rung(ab_P, rho0, LADDER.index(hint))
         for f in LADDER[start:] + LADDER[:start][::-1]:
-            ab = ab_P + (f * rho0) * self._ab_AtA if f else ab_P
-            try:
-                cholesky_banded(ab, lower=True, check_finite=False)
-            except np.linalg.LinAlgError:
+            if f:
+                np.multiply(self._ab_AtA, f * rho0, out=buf)
+                buf += ab_P  # (the sum ab_P + (f ρ₀) ab_AtA of before: the same floats)
+            else:
+                buf[...] = ab_P
+            if dpbtrf(buf, lower=1, overwrite_ab=1)[1] != 0:  # (info > 0: not positive definite)
                 continue
             self._rho_last = f
             self._rho_used = f * rho0
             return True
         return False
+
+    def _lowest_rung(self, ab_P: np.ndarray, rho0: float, k: int) -> bool:
+        """:meth:`reduced_pd` from the rung LADDER[k] (a hint: the coarse grid's last rung, grid
+        continuation): the lowest rung whose P + f ρ₀ AᵀA has a Cholesky factor, found up from k where
+        it fails and down from k where it holds — the rung the search from f = 0 of a first subproblem
+        returns (P + f ρ₀ AᵀA is positive definite for every f above one that is: AᵀA is positive
+        semi-definite), in 2 factorisations where that one takes up to 7 (N = 10⁴: f = 1e8, the 7th)."""
+        from scipy.linalg import cholesky_banded
+
+        def ok(j: int) -> bool:
+            f = LADDER[j]
+            try:
+                cholesky_banded(ab_P + (f * rho0) * self._ab_AtA if f else ab_P, lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                return False
+            return True
+
+        if ok(k):
+            while k > 0 and ok(k - 1):
+                k -= 1
+        else:
+            k += 1
+            while k < len(LADDER) and not ok(k):
+                k += 1
+            if k == len(LADDER):
+                return False
+        self._rho_last = LADDER[k]
+        self._rho_used = LADDER[k] * rho0
+        return True
 
     def augmented(self, data, rho: float):  # type: ignore[no-untyped-def]
         """The same QP as ``data`` with P + ρ AᵀA and q − ρ Aᵀb: on A d = b the objectives differ
@@ -582,15 +731,17 @@ class BandedSQP:
         return (Pa, qa, *data[2:])
 
     def _lower_band(self, M) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz)."""
+        """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz, Fortran
+        order: what dpbtrf factorises in place, no copy)."""
         if self.B_pattern.holds(M):  # P of the fixed pattern: its entries' band positions known
             ab = np.zeros((self.bw + 1) * self.nz)
             ab[self._B_band_flat] = M.data[self._B_low]
-            return ab.reshape(self.bw + 1, self.nz)
+            return ab.reshape(self.nz, self.bw + 1).T
         C = M.tocoo()
         low = C.row >= C.col
-        flat = (C.row[low] - C.col[low]) * self.nz + C.col[low]
-        return np.bincount(flat, weights=C.data[low], minlength=(self.bw + 1) * self.nz).reshape(self.bw + 1, self.nz)
+        flat = C.col[low] * (self.bw + 1) + (C.row[low] - C.col[low])
+        ab = np.bincount(flat, weights=C.data[low], minlength=(self.bw + 1) * self.nz)
+        return ab.reshape(self.nz, self.bw + 1).T
 
     def z_of(self, s: BandedState) -> np.ndarray:
         z = np.empty(self.nz)
@@ -718,16 +869,15 @@ class BandedSQP:
             return None
         nz, neq = self.nz, self.Aeq.shape[0]
         o_g, o_b = nz + neq, nz + neq + ldl.m_g
-        at_g, at_b = o_g + ig, o_b + pos_x
+        # the compressed unknowns' places in QDLDL's: [d; λ_eq] first, then the held rows of G and bounds
+        at = np.concatenate([self._arange(o_g), o_g + ig, o_b + pos_x])
+        size = ldl.size
 
         def op(rhs: np.ndarray) -> np.ndarray | None:
-            full = np.zeros(ldl.size)
-            full[:o_g] = rhs[:o_g]
-            full[at_g] = rhs[o_g:o_g + ig.size]
-            full[at_b] = rhs[o_g + ig.size:]
-            y = ldl.solve(full)
-            out = np.concatenate([y[:o_g], y[at_g], y[at_b]])
-            return out if np.all(np.isfinite(out)) else None
+            full = np.zeros(size)
+            full[at] = rhs
+            out = ldl.solve(full)[at]
+            return out if np.isfinite(out).all() else None
 
         self._kkt_op = op
         self._kkt_kind = "ldl"
@@ -1105,11 +1255,9 @@ class BandedSQP:
             return None, "relaxed point violates G"
         self.piqp_relaxed_used += 1
         zeros = np.zeros(G.shape[0])
-
-        class Whole:  # PIQP's result for the whole QP: G's rows inactive, their multipliers 0
-            x, z_u, z_l, z_bu, z_bl = r.x, zeros, zeros, r.z_bu, r.z_bl
-
-        return Whole, status
+        # PIQP's result for the whole QP: G's rows inactive, their multipliers 0 (a namespace, not a
+        # class statement a call: ≈ 30 µs)
+        return SimpleNamespace(x=r.x, z_u=zeros, z_l=zeros, z_bu=r.z_bu, z_bl=r.z_bl), status
 
     def subproblem(self, data, data_piqp, fallback=None, piqp_same_qp: bool = True,  # type: ignore[no-untyped-def]
                    fallback_same_qp: bool = True):
@@ -1158,7 +1306,7 @@ class BandedSQP:
                 seen.add(_active_key(active))
                 far = far or changed > WARM_CHANGE_MAX * self.n * self.N or (
                     changed_last is not None and changed > changed_last)
-                if far and k + 1 >= WARM_STEPS:
+                if far and (k + 1 >= WARM_STEPS or self.N < WARM_FAR_STOP_MAX_N):
                     break  # (far from this subproblem's active set, or not closing in: PIQP)
                 changed_last = changed
         if callable(data_piqp):
@@ -1206,6 +1354,22 @@ class BandedSQP:
         G = data[3]
         di = matvec(G, d)[:self.n * self.N]
         return max(float(np.abs(di).max()), float(np.abs(d[self._bound_cols]).max()))
+
+    def _arange(self, k: int) -> np.ndarray:
+        """np.arange(k), kept (read-only) for the last k asked (the KKT solves' index maps)."""
+        a = self.__dict__.get("_arange_kept")
+        if a is None or a.size != k:
+            a = self._arange_kept = np.arange(k)
+            a.flags.writeable = False
+        return a
+
+    def release(self) -> None:
+        """Hand the QDLDL solvers of this stage's KKT patterns to their patterns' next users
+        (:meth:`QuasiDefiniteKKT.release`: their AMD orderings and symbolic analyses); this object
+        factorises afresh if it solves again."""
+        for ldl in (self._ldl, self._ldl_free):
+            if ldl is not None:
+                ldl.release()
 
     def stats(self) -> dict:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
@@ -1538,13 +1702,36 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                          tol: float = STEP_TOL, max_iterations: int = 60,
                          stage: BandedStage | None = None,
                          acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
-                         secant_from_start: bool = False, held_row_tol: float | None = None) -> StageSolution:
+                         secant_from_start: bool = False, held_row_tol: float | None = None,
+                         continuation: bool | None = None, rung_hint: float | None = None) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
     ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`;
-    ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`)."""
+    ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`).
+    ``continuation``: whether the start is a cold one (None: where W0 is None; True: W0 is the
+    T = 0 QPs' solution, a caller's cold start), which at large N is replaced by the stage's
+    solution on a coarser grid (:mod:`kamambare.optimise.continuation`; the cold start where that
+    does not converge).  ``rung_hint``: :attr:`BandedSQP.rung_hint` (the continuation's: its coarse
+    solve's last rung of the definiteness test, ``fixed_point_info["rung"]``)."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
+    from . import continuation as cont
+
+    if (W0 is None if continuation is None else continuation) and cont.applies(problem, load, acceptable):
+        opts = {"tol": tol, "max_iterations": max_iterations, "acceptable": acceptable,
+                "trial_derivatives": trial_derivatives, "secant_from_start": secant_from_start, "held_row_tol": held_row_tol}
+        fine, info = cont.solve_continued(problem, load, stage, solve_coupled_banded, **opts)
+        if fine is not None:
+            fine.t_proc_s = time.perf_counter() - t0
+            return fine
+        if info is not None:  # (tried: the cold start after it, said so below)
+            reason = (info.get("notes") or info["coarse_notes"] or ["?"])[-1]
+            where = "from its prolonged start" if info["coarse_converged"] else f"at N = {info['N_coarse']}"
+            cont_note = f"grid continuation from N = {info['N_coarse']} did not converge {where} ({reason}): from the cold start"
+        else:
+            cont_note = None
+    else:
+        cont_note = None
     N, n = problem.N, len(problem.joints)
     if W0 is None:
         W0 = np.column_stack([s.w for s in stage.solve_all(np.zeros((N, n)))])
@@ -1553,14 +1740,19 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sqp = BandedSQP(problem, load, stage)
     if held_row_tol is not None:
         sqp.held_row_tol = float(held_row_tol)
+    sqp.rung_hint = rung_hint
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)
+    sqp.release()
     sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy
     sol.notes.append(f"coupled SQP: {reason}")
     sol.fixed_point_info["coupled_binding"] = sqp.binding
     sol.fixed_point_info["sqp_stats"] = sqp.stats()
+    sol.fixed_point_info["rung"] = sqp._rho_last
+    if cont_note is not None:
+        sol.notes.append(cont_note)
     sol.t_proc_s = time.perf_counter() - t0
     return sol
