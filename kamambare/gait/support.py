@@ -280,7 +280,7 @@ def second_order_test(ctx: WalkContext, problem, load: SupportLoad, sol: StageSo
 
 
 def _drive_check(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolution):  # type: ignore[no-untyped-def]
-    """Under a drive model: the test only ("check"), on the drive's own objective at the accepted smoothing
+    """Under a drive model, with ``second_order = "check"``: the test only, on the drive's own objective at the accepted smoothing
     speed (the smooth drive load, its Hessian by central differences of its exact first derivatives:
     :func:`kamambare.optimise.second_order.fd_lagrangian_hessian`).  No escape: a lower point would have
     to be found again through the drive's continuation (kamambare.gait.drive_solve)."""
@@ -290,6 +290,10 @@ def _drive_check(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolutio
     from ..optimise.second_order import SecondOrderReport, check_and_escape
 
     mode = ctx.scenario.optimizer.second_order
+    if mode != "check":  # ("escape", the default: the drive's test costs stage I ≈ 25 s CPU; README)
+        return SecondOrderReport(mode=mode, verdict="not checked",
+                                 why='under the drive the test runs with second_order = "check" only (it costs '
+                                     'stage I of the default ≈ 25 s CPU; there it found a minimum: README)')
     info = getattr(sol, "drive_info", None)
     if not sol.converged or info is None or ctx.scenario.optimizer.formulation != "banded":
         return SecondOrderReport(mode=mode, verdict="not checked", why="not a converged drive-model SQP point")
@@ -306,7 +310,7 @@ def _drive_check(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolutio
         return SecondOrderReport(mode=mode, verdict="not checked", why=f"the test failed: {type(exc).__name__}: {exc}")
     rep.mode = mode
     rep.why = ("under the drive the test only (its Hessian by differences of the smooth drive load's "
-               "derivatives; no escape)")
+               "derivatives; no escape)" + (f": {rep.why}" if rep.why else ""))
     return rep
 
 

@@ -44,6 +44,8 @@ STEP0 = 3e-2
 RESTART_MAX_ITERATIONS = 400
 
 
+#: Free entries up to which a Lanczos that does not converge is replaced by the dense path.
+DENSE_FALLBACK_MAX = 1500
 #: Lanczos restarts (ARPACK's maxiter) before the test gives up and says so.
 LANCZOS_MAXITER = 3000
 
@@ -130,6 +132,8 @@ def reduced_spectrum(P, C, fixed: np.ndarray, k: int = 2, dense_max: int = DENSE
             ev, V = spla.eigsh(op, k=kk, which="SA", tol=1e-9, v0=v0, ncv=min(free.size, max(4 * kk + 1, 40)),
                                maxiter=LANCZOS_MAXITER)
         except spla.ArpackNoConvergence as exc:
+            if free.size <= DENSE_FALLBACK_MAX:  # (dense: seconds at these sizes, but it does not fail)
+                return reduced_spectrum(P, C, fixed, k=k, method="dense")
             raise SecondOrderFailure(f"Lanczos did not converge in {LANCZOS_MAXITER} restarts "
                                      f"({len(exc.eigenvalues)} of {kk} eigenvalues)") from None
         order = np.argsort(ev)
