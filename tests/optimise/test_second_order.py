@@ -210,3 +210,36 @@ def test_the_finite_difference_hessian_agrees_with_the_exact_one() -> None:
     fd, *_ = SO.test_point(problem, load, stage, W, k=3, hessian="fd")
     assert exact.face_dim == fd.face_dim and exact.saddle and fd.saddle
     np.testing.assert_allclose(fd.values, exact.values, rtol=1e-3, atol=1e-3)
+
+
+def test_under_the_drive_check_only() -> None:
+    """Stage I of the packaged default (the drive) at N = 30: with "check" the test runs on the drive's own
+    objective (its Hessian by differences) and reports a verdict; with the default "escape" it is not run."""
+    from dataclasses import replace
+
+    import kamambare.gait.support as G
+    from kamambare.gait import plan_cycle
+    from kamambare.gait.scenario import default_scenario
+
+    sc = default_scenario()
+    sc = replace(sc, optimizer=replace(sc.optimizer, grid_check=False, second_order="off"),
+                 stages=tuple(replace(s, N=30, grid=None) for s in sc.stages if s.name == "I"))
+    got, real = {}, G._solve
+
+    def grab(problem, load, ctx):  # type: ignore[no-untyped-def]
+        sol = real(problem, load, ctx)
+        got["a"] = (problem, load, sol, ctx)
+        return sol
+
+    G._solve = grab
+    try:
+        plan_cycle(sc, jobs=1)
+    finally:
+        G._solve = real
+    problem, load, sol, ctx = got["a"]
+    assert sol.converged and getattr(sol, "drive_info", None) is not None
+    for mode, verdicts in (("check", ("minimum", "saddle")), ("escape", ("not checked",))):
+        c = replace(ctx, scenario=replace(ctx.scenario, optimizer=replace(ctx.scenario.optimizer, second_order=mode)))
+        rep = G._drive_check(c, problem, load, sol)
+        assert rep.verdict in verdicts, rep.note()
+        assert bool(rep.rounds) == (mode == "check")
