@@ -14,8 +14,8 @@ from ..errors import (
     ClosureError,
     InfeasibleError,
     InputError,
-    KamambareError,
     JointLimitError,
+    KamambareError,
     SingularityError,
     UnreachableError,
 )

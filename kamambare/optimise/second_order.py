@@ -364,7 +364,7 @@ def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int
         if _round == max_rounds:
             report.why = f"still a saddle after {max_rounds} rounds"
             break
-        tr, t = escape_step(sqp, s, spec.vectors[:, 0], spec.smallest, nu)
+        tr, _t = escape_step(sqp, s, spec.vectors[:, 0], spec.smallest, nu)
         if tr is None:
             report.why = "no decrease along the negative curvature (a line search of 12 halvings)"
             break

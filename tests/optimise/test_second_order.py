@@ -62,7 +62,7 @@ def test_reduced_spectrum_reports_the_known_saddle_and_escape_reaches_the_minimu
     assert abs(abs(v[1]) - 1.0) < 1e-8  # along x1, on the face
     # the escape: a feasible step that lowers the merit, then a descent method on the face (x1 only:
     # x0 = x3 = 0 is the face's minimum in its other direction) reaches a known minimum, which passes
-    tr, t = SO.escape_step(ToySQP(), ToyState(x), v, spec.smallest, nu=2.0)
+    tr, _t = SO.escape_step(ToySQP(), ToyState(x), v, spec.smallest, nu=2.0)
     assert tr is not None and tr.f < f_toy(x) and tr.viol < 1e-12
     y = np.concatenate([tr.W, tr.TH, tr.DTH])
     for _ in range(50):  # damped Newton with a positive model (a descent method)
@@ -206,7 +206,7 @@ def test_the_finite_difference_hessian_agrees_with_the_exact_one() -> None:
     sol = solve_coupled_banded(problem, load)
     stage = build_banded_stage(problem)
     W = sol.u / problem.motor.K_m
-    exact, sqp, s, _ = SO.test_point(problem, load, stage, W, k=3)
+    exact, *_ = SO.test_point(problem, load, stage, W, k=3)
     fd, *_ = SO.test_point(problem, load, stage, W, k=3, hessian="fd")
     assert exact.face_dim == fd.face_dim and exact.saddle and fd.saddle
     np.testing.assert_allclose(fd.values, exact.values, rtol=1e-3, atol=1e-3)
