@@ -15,6 +15,7 @@ from ..errors import (
     InfeasibleError,
     InputError,
     JointLimitError,
+    KamambareError,
     SingularityError,
     UnreachableError,
 )
@@ -138,11 +139,22 @@ class SupportStage:
                   for name in independent]
         load = SupportLoad(chain)
 
+        def built(sol: StageSolution, t_f: float):  # type: ignore[no-untyped-def]
+            traj = load.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)  # (= chain.trajectory, warm)
+            return self._assemble(ctx, state, sol, traj, independent, windows, t_f), traj
+
         def attempt(t_f: float):  # type: ignore[no-untyped-def]
             problem = _problem(spec, ctx, joints, t_f, cap=None)
             sol = _solve(problem, load, ctx)
-            traj = load.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)  # (= chain.trajectory, warm)
-            out = self._assemble(ctx, state, sol, traj, independent, windows, t_f)
+            out, traj = built(sol, t_f)
+            report = None
+            if out[1] is None:  # (a point the t_f rule refuses is planned again at a longer t_f anyway)
+                sol2, report, again = second_order_test(ctx, problem, load, sol, lambda s: built(s, t_f))
+                if sol2 is not sol:
+                    out, traj = again
+            if report is not None:
+                out[0].notes.append(report.note())
+                out[0].second_order = report.as_dict()  # type: ignore[attr-defined]
             if not energy_only():  # (the grid check's second plan: its moving motors' loss only)
                 record_contact(out[0], ctx, chain, traj.lam)
             return out
@@ -230,6 +242,76 @@ class SupportStage:
         account_stage(res, sol, motor, r, ctx.scenario.drive)
         label_windows(res, spec, independent, ctx.scenario.clearance.closure_margin_rad)
         return res, violation
+
+
+def second_order_test(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolution, build):  # type: ignore[no-untyped-def]
+    """The ``[optimizer] second_order`` test of a support stage's KKT point (and with "escape" the escape
+    to a lower local minimum): :func:`kamambare.optimise.second_order.check_and_escape`.  A lower point
+    replaces ``sol`` only if the stage's own after-the-fact checks pass on it (``build``: the stage's
+    assembly — the dependent joints' limits, the t_f rule, the locked legs' clearance and holding).
+    Returns (solution, report or None where the test does not apply, build(solution) when it moved)."""
+    mode = getattr(ctx.scenario.optimizer, "second_order", "escape")
+    if mode == "off":
+        return sol, None, None
+    from ..optimise.second_order import SecondOrderReport, check_and_escape
+    from .drive_solve import is_ideal_drive
+
+    if not is_ideal_drive(ctx.scenario):
+        return sol, _drive_check(ctx, problem, load, sol), None
+    if sol.method != "coupled-sqp" or ctx.scenario.optimizer.formulation != "banded" or not sol.converged:
+        rep = SecondOrderReport(mode=mode, verdict="not checked",
+                                why=f"not a converged banded-SQP point (method {sol.method}, formulation "
+                                    f"{ctx.scenario.optimizer.formulation}, converged {sol.converged})")
+        return sol, rep, None
+    kept: dict = {}
+
+    def accept(cand):  # type: ignore[no-untyped-def]
+        try:
+            out = build(cand)
+        except KamambareError as exc:
+            return f"{type(exc).__name__}: {exc}"
+        if out[0][1] is not None:
+            return f"the t_f rule: {out[0][1]}"
+        kept["out"] = out
+        return None
+
+    best, rep = check_and_escape(problem, load, sol, mode, accept=accept)
+    return best, rep, kept.get("out")
+
+
+def _drive_check(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolution):  # type: ignore[no-untyped-def]
+    """Under a drive model, with ``second_order = "check"``: the test only, on the drive's own objective at the accepted smoothing
+    speed (the smooth drive load, its Hessian by central differences of its exact first derivatives:
+    :func:`kamambare.optimise.second_order.fd_lagrangian_hessian`).  No escape: a lower point would have
+    to be found again through the drive's continuation (kamambare.gait.drive_solve)."""
+    from dataclasses import replace
+
+    from ..mechanics.drive import smooth_drive_load
+    from ..optimise.second_order import SecondOrderReport, check_and_escape
+
+    mode = ctx.scenario.optimizer.second_order
+    if mode != "check":  # ("escape", the default: the drive's test costs stage I ≈ 25 s CPU; README)
+        return SecondOrderReport(mode=mode, verdict="not checked",
+                                 why='under the drive the test runs with second_order = "check" only (it costs '
+                                     'stage I of the default ≈ 25 s CPU; there it found a minimum: README)')
+    info = getattr(sol, "drive_info", None)
+    if not sol.converged or info is None or ctx.scenario.optimizer.formulation != "banded":
+        return SecondOrderReport(mode=mode, verdict="not checked", why="not a converged drive-model SQP point")
+    drive = ctx.scenario.drive
+    spec = next((s for s in getattr(ctx.scenario, "stages", ()) if s.name == problem.name), None)
+    nodes = getattr(spec, "switch_nodes", None)
+    if nodes is not None:
+        drive = replace(drive, switch_nodes=nodes)
+    smooth = smooth_drive_load(load, drive, float(info["smoothing_speed_rad_s"]), drive.torque_scale_Nm,
+                               hessian="none", motor=problem.motor, dt=problem.step)
+    try:
+        _, rep = check_and_escape(problem, smooth, sol, "check", hessian="fd")
+    except (np.linalg.LinAlgError, RuntimeError, ValueError) as exc:  # (a diagnostic: never the plan's failure)
+        return SecondOrderReport(mode=mode, verdict="not checked", why=f"the test failed: {type(exc).__name__}: {exc}")
+    rep.mode = mode
+    rep.why = ("under the drive the test only (its Hessian by differences of the smooth drive load's "
+               "derivatives; no escape)" + (f": {rep.why}" if rep.why else ""))
+    return rep
 
 
 def independent_candidates(ctx: WalkContext, grounded: Sequence[int]) -> list[tuple[str, str]] | None:
