@@ -51,6 +51,7 @@ chooses between Gauss–Newton and the secant-augmented model at each step near 
 from __future__ import annotations
 
 import functools
+import threading
 import time
 from types import SimpleNamespace
 
@@ -63,7 +64,14 @@ from .banded import INF, BandedStage, build_banded_stage
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
-from .sparse_lu import CSCPattern, QuasiDefiniteKKT, matvec, rmatvec, sparse_lu
+from .sparse_lu import (
+    CSCPattern,
+    QuasiDefiniteKKT,
+    matvec,
+    rmatvec,
+    sparse_lu,
+    writeable_indices,
+)
 
 #: Both SQPs (this one and the dense reference of :mod:`kamambare.optimise.coupled`) stop when a step changes no current by more than this [A] and no angle by more
 #: than this [rad] (with the nonlinear limits met to 1e-9) ...
@@ -254,9 +262,26 @@ LDL_REFINE_STALL = 0.25
 #: (4 SQP iterations instead of 9 at one speed) —, so the cycles at their N (≤ 400) are unchanged.
 LDL_WITHOUT_G = True
 LDL_WITHOUT_G_MIN_N = 1000
+
+
+def large_n_rules_apply(N: int, load, acceptable) -> bool:  # type: ignore[no-untyped-def]
+    """Whether the SQP's large-N rules apply to a solve (LDL_WITHOUT_G and with it the backward
+    refinement and FAR_STEP; the grid continuation, :func:`kamambare.optimise.continuation.applies`):
+    N ≥ LDL_WITHOUT_G_MIN_N, a load with exact second derivatives (``exact_hessian``), the step
+    rules' stop (``acceptable`` None)."""
+    return N >= LDL_WITHOUT_G_MIN_N and acceptable is None and getattr(load, "exact_hessian", False) is True
+
+
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
 #: this many rows is solved by bordering that factorisation (:meth:`BandedSQP._kkt_solve`).
 BORDER_MAX = 16
+
+
+def sample_major_columns(N: int, n: int) -> np.ndarray:
+    """(N, n, 3) int: the SQP's global column 3n j + 3b + k of sample j, joint b, component k of
+    [w, θ, θ̇] (sample-major, so that the Hessian and P + ρ AᵀA are banded)."""
+    j = np.arange(N)
+    return 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
 
 
 def stage_equalities(As: list, N: int) -> sp.csc_matrix:
@@ -270,7 +295,7 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
     As = [A if sp.isspmatrix_csc(A) else sp.csc_matrix(A) for A in As]
     if not all(A.has_canonical_format and A.shape[1] == 3 * N for A in As):
         j = np.arange(N)
-        col = 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
+        col = sample_major_columns(N, n)
         old = np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :]
         perm = np.empty(3 * n * N, int)
         perm[col.reshape(-1)] = old.reshape(-1)
@@ -292,15 +317,16 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
 class _SQPPatterns:
     """The index maps and fixed CSC patterns of :class:`BandedSQP` for N samples, n joints, m_cap
     cap sign patterns (0: no cap) and AᵀA's pattern, shared by every stage of that structure in a
-    process (:func:`sqp_patterns`): read-only (the index maps' arrays are flagged so; the patterns'
-    own are not, PIQP and QDLDL take them as writeable, and nothing writes them)."""
+    process (:func:`sqp_patterns`): read-only (every array, the index maps' and the CSC patterns',
+    is flagged so; PIQP, which takes index arrays as writeable, is given copies:
+    :func:`sparse_lu.writeable_indices`)."""
 
     def __init__(self, N: int, n: int, m_cap: int, AtA) -> None:  # type: ignore[no-untyped-def]
         nz = 3 * n * N
         # index maps: global column of (sample j, joint b, component k), sample-major so that the
         # Hessian (and P + ρ AᵀA) is banded; row of (joint a, sample j), joint-major
         j = np.arange(N)
-        self.col = (3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :])
+        self.col = sample_major_columns(N, n)
         self.row = np.arange(n)[None, :] * N + j[:, None]  # (N, n)
         # the sparsity of the per-sample blocks: Jᵢ (n × 3n) and B (3n × 3n)
         cl = self.col.reshape(N, 3 * n)
@@ -319,6 +345,8 @@ class _SQPPatterns:
         # position of each CSC entry of B's pattern on or below the diagonal
         bp = self.B_pattern
         self.B_low = bp.row >= bp.col
+        if int((bp.row[self.B_low] - bp.col[self.B_low]).max(initial=0)) > 6 * n:  # (3n − 1 by construction)
+            raise RuntimeError(f"internal error: the Hessian's pattern reaches below its lower band (bandwidth {6 * n})")
         self.B_band_flat = bp.col[self.B_low] * (6 * n + 1) + (bp.row[self.B_low] - bp.col[self.B_low])  # (Fortran order)
         # the pattern of G (qp_data): current rows, voltage rows (Jᵢ's and θ̇'s), the cap's rows
         dth_cols = self.col[:, :, 2].T.reshape(-1)  # joint-major (a, j) → column of θ̇_aj
@@ -346,6 +374,8 @@ SQP_PATTERNS_CACHE = 8
 SQP_PATTERNS_MAX_NZ = 6000
 _sqp_patterns: dict[tuple, _SQPPatterns] = {}
 SQP_PATTERNS_STATS = {"built": 0, "reused": 0}
+#: held for every look-up, insertion and eviction of ``_sqp_patterns`` and update of its counters
+_sqp_patterns_lock = threading.Lock()
 
 
 def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: ignore[no-untyped-def]
@@ -354,19 +384,22 @@ def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: igno
     SQP_PATTERNS_CACHE of them).  The stages of one structure in a process share them: the plan's
     mirrored swings, a stage solved again from another start, the drive model's continuation."""
     if 3 * n * N > SQP_PATTERNS_MAX_NZ:
-        SQP_PATTERNS_STATS["built"] += 1
-        return _SQPPatterns(N, n, m_cap, AtA)
+        built = _SQPPatterns(N, n, m_cap, AtA)
+        with _sqp_patterns_lock:
+            SQP_PATTERNS_STATS["built"] += 1
+        return built
     key = (int(N), int(n), int(m_cap), np.asarray(AtA.indptr, np.int64).tobytes(),
            np.asarray(AtA.indices, np.int64).tobytes())
-    hit = _sqp_patterns.pop(key, None)
-    if hit is None:
-        hit = _SQPPatterns(N, n, m_cap, AtA)
-        SQP_PATTERNS_STATS["built"] += 1
-        while len(_sqp_patterns) >= SQP_PATTERNS_CACHE:
-            _sqp_patterns.pop(next(iter(_sqp_patterns)))
-    else:
-        SQP_PATTERNS_STATS["reused"] += 1
-    _sqp_patterns[key] = hit
+    with _sqp_patterns_lock:  # (a build under it too: two threads never build one structure twice)
+        hit = _sqp_patterns.pop(key, None)
+        if hit is None:
+            hit = _SQPPatterns(N, n, m_cap, AtA)
+            SQP_PATTERNS_STATS["built"] += 1
+            while len(_sqp_patterns) >= SQP_PATTERNS_CACHE:
+                _sqp_patterns.pop(next(iter(_sqp_patterns)))
+        else:
+            SQP_PATTERNS_STATS["reused"] += 1
+        _sqp_patterns[key] = hit
     return hit
 
 
@@ -509,7 +542,8 @@ class BandedSQP:
 
     @functools.cached_property
     def _Aeq_coo(self) -> tuple:
-        """Aeq's COO entries (kkt_matrix_coo, the reference assembly), at the first use."""
+        """Aeq's COO entries, at the first use: for :meth:`kkt_matrix_coo` only (the tested
+        reference; no production path calls either)."""
         Ac = self.Aeq.tocoo()
         return (Ac.row, Ac.col, Ac.data)
 
@@ -656,9 +690,7 @@ class BandedSQP:
         The lower bands of P and of AᵀA are gathered once per call (AᵀA once per stage): a rung
         is one axpy into a buffer and one banded Cholesky factorisation (LAPACK's dpbtrf called
         directly, factorising the buffer in place: the factorisation ``cholesky_banded`` made, without
-        its argument checks and copy — the same rungs pass and fail, tested)."""
-        from scipy.linalg.lapack import dpbtrf
-
+        its argument checks and copy — the same rungs pass and fail, tested; :meth:`_rung_ok`)."""
         ab_P = self._lower_band(P)
         scale = float(np.abs(ab_P[0]).max()) or 1.0  # (the band's first row: P's diagonal)
         if self._ab_AtA is None:
@@ -669,35 +701,39 @@ class BandedSQP:
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
         hint, self.rung_hint = self.rung_hint, None
         if hint is not None and start == 0 and hint in LADDER:  # (a continuation's first subproblem)
-            return self._lowest_rung(ab_P, rho0, LADDER.index(hint))
+            return self._lowest_rung(ab_P, rho0, LADDER.index(hint), buf)
         for f in LADDER[start:] + LADDER[:start][::-1]:
-            if f:
-                np.multiply(self._ab_AtA, f * rho0, out=buf)
-                buf += ab_P  # (the sum ab_P + (f ρ₀) ab_AtA of before: the same floats)
-            else:
-                buf[...] = ab_P
-            if dpbtrf(buf, lower=1, overwrite_ab=1)[1] != 0:  # (info > 0: not positive definite)
+            if not self._rung_ok(ab_P, rho0, f, buf):
                 continue
             self._rho_last = f
             self._rho_used = f * rho0
             return True
         return False
 
-    def _lowest_rung(self, ab_P: np.ndarray, rho0: float, k: int) -> bool:
+    def _rung_ok(self, ab_P: np.ndarray, rho0: float, f: float, buf: np.ndarray) -> bool:
+        """Has P + f ρ₀ AᵀA (lower bands ``ab_P`` and ``self._ab_AtA``) a Cholesky factor?  The
+        rung test of :meth:`reduced_pd` and :meth:`_lowest_rung`: the sum written into ``buf``
+        (Fortran order, ab_P's shape: the floats of ab_P + (f ρ₀) ab_AᵀA) and LAPACK's dpbtrf run
+        on it in place (info > 0: not positive definite)."""
+        from scipy.linalg.lapack import dpbtrf
+
+        if f:
+            np.multiply(self._ab_AtA, f * rho0, out=buf)
+            buf += ab_P  # (the sum ab_P + (f ρ₀) ab_AtA of before: the same floats)
+        else:
+            buf[...] = ab_P
+        return dpbtrf(buf, lower=1, overwrite_ab=1)[1] == 0
+
+    def _lowest_rung(self, ab_P: np.ndarray, rho0: float, k: int, buf: np.ndarray) -> bool:
         """:meth:`reduced_pd` from the rung LADDER[k] (a hint: the coarse grid's last rung, grid
         continuation): the lowest rung whose P + f ρ₀ AᵀA has a Cholesky factor, found up from k where
         it fails and down from k where it holds — the rung the search from f = 0 of a first subproblem
         returns (P + f ρ₀ AᵀA is positive definite for every f above one that is: AᵀA is positive
-        semi-definite), in 2 factorisations where that one takes up to 7 (N = 10⁴: f = 1e8, the 7th)."""
-        from scipy.linalg import cholesky_banded
+        semi-definite), in 2 factorisations where that one takes up to 7 (N = 10⁴: f = 1e8, the 7th).
+        Each rung by :meth:`_rung_ok` (``buf``: its work array)."""
 
         def ok(j: int) -> bool:
-            f = LADDER[j]
-            try:
-                cholesky_banded(ab_P + (f * rho0) * self._ab_AtA if f else ab_P, lower=True, check_finite=False)
-            except np.linalg.LinAlgError:
-                return False
-            return True
+            return self._rung_ok(ab_P, rho0, LADDER[j], buf)
 
         if ok(k):
             while k > 0 and ok(k - 1):
@@ -732,13 +768,21 @@ class BandedSQP:
 
     def _lower_band(self, M) -> np.ndarray:  # type: ignore[no-untyped-def]
         """The lower band of the symmetric sparse M in LAPACK's storage ((bw + 1) × nz, Fortran
-        order: what dpbtrf factorises in place, no copy)."""
+        order: what dpbtrf factorises in place, no copy).  An entry below the band (row − column
+        > bw) has no place there (its flat position would be the next column's slot): a
+        RuntimeError (an internal error: the SQP's matrices are banded by construction)."""
         if self.B_pattern.holds(M):  # P of the fixed pattern: its entries' band positions known
             ab = np.zeros((self.bw + 1) * self.nz)
-            ab[self._B_band_flat] = M.data[self._B_low]
+            ab[self._B_band_flat] = M.data[self._B_low]  # (B's pattern within the band: checked at its build)
             return ab.reshape(self.nz, self.bw + 1).T
         C = M.tocoo()
         low = C.row >= C.col
+        below = (C.row[low] - C.col[low]) > self.bw
+        if below.any():
+            k = int(np.flatnonzero(below)[0])
+            raise RuntimeError(f"internal error: the {M.shape[0]} × {M.shape[1]} matrix has an entry at "
+                               f"({int(C.row[low][k])}, {int(C.col[low][k])}) below its lower band (bandwidth {self.bw}): "
+                               f"{int(below.sum())} such entries")
         flat = C.col[low] * (self.bw + 1) + (C.row[low] - C.col[low])
         ab = np.bincount(flat, weights=C.data[low], minlength=(self.bw + 1) * self.nz)
         return ab.reshape(self.nz, self.bw + 1).T
@@ -929,7 +973,9 @@ class BandedSQP:
         return K
 
     def kkt_matrix_coo(self, P, Gr, ig: np.ndarray, ix: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
-        """The KKT matrix of :meth:`kkt_matrix`, assembled straightforwardly (one COO): the reference."""
+        """The KKT matrix of :meth:`kkt_matrix`, assembled straightforwardly (one COO): the tested
+        reference (tests/optimise/test_fixed_pattern.py), kept for the tests only (no production
+        path calls it)."""
         nz, neq = self.nz, self.Aeq.shape[0]
         m = neq + ig.size + ix.size
         Gs = Gr[ig].tocoo()
@@ -1207,13 +1253,13 @@ class BandedSQP:
 
         solver = getattr(self, name + "_solver") if keep else None
         if solver is not None and all(np.array_equal(a, b) for a, b in zip(pattern, getattr(self, name + "_pattern"))):
-            solver.update(**update)
+            solver.update(**{k: writeable_indices(v) for k, v in update.items()})
             self.piqp_updates += counted
             return solver
         solver = piqp.SparseSolver()
         st = solver.settings
         st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
-        solver.setup(*setup())
+        solver.setup(*(writeable_indices(a) for a in setup()))
         if keep:
             setattr(self, name + "_solver", solver)
             setattr(self, name + "_pattern", tuple(a.copy() for a in pattern))
@@ -1490,8 +1536,7 @@ class BandedSQP:
         but under ``acceptable`` the stop is where the iterates crawl, and that point moves with them
         (stage I's 2N plan under the drive: 9.49958 → 9.48179 J)."""
         N, n = self.N, self.n
-        self._ldl_free_ok = (N >= LDL_WITHOUT_G_MIN_N and acceptable is None
-                             and getattr(self.load, "exact_hessian", False) is True)
+        self._ldl_free_ok = large_n_rules_apply(N, self.load, acceptable)
         self._refine_backward = self._ldl_free_ok
         self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
