@@ -116,9 +116,11 @@ def test_sqp_matrices_equal_the_straightforward_assembly(cap) -> None:  # type: 
 def _block_diag_permuted(As, N: int):  # type: ignore[no-untyped-def]
     """The stage's equalities as BandedSQP assembled them before stage_equalities: scipy's
     block_diag, its columns permuted to the sample-major order (the reference)."""
+    from kamambare.optimise.banded_sqp import sample_major_columns
+
     n = len(As)
     j = np.arange(N)
-    col = 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
+    col = sample_major_columns(N, n)
     old = np.arange(n)[None, :, None] * 3 * N + 3 * j[:, None, None] + np.arange(3)[None, None, :]
     perm = np.empty(3 * n * N, int)
     perm[col.reshape(-1)] = old.reshape(-1)
@@ -131,8 +133,11 @@ def test_stage_equalities_equal_scipys_permuted_block_diag_and_a_wrong_order_dif
     indices, data) on the swing's three joints (a via-point on q2: the joints' A differ in rows);
     the joints in another order give another matrix, and a joint's A with unsorted indices takes
     scipy's assembly (the same matrix)."""
-    from kamambare.optimise.banded_sqp import stage_equalities
+    from kamambare.optimise.banded_sqp import sample_major_columns, stage_equalities
 
+    cols = sample_major_columns(N, 3)  # (the column map, element by element)
+    assert cols.shape == (N, 3, 3) and all(cols[jj, b, k] == 9 * jj + 3 * b + k
+                                           for jj in range(N) for b in range(3) for k in range(3))
     st = build_banded_stage(swing_problem(J_m=5e-6, N=N))
     As = [qp.A for qp in st.qps]
     ref = _block_diag_permuted(As, N)
@@ -296,3 +301,231 @@ def test_reduced_pd_takes_the_rungs_cholesky_banded_takes(monkeypatch) -> None:
                 assert sqp._rho_used == want[2]
             answers.add((got, sqp._rho_last))
     assert len(answers) >= 4  # (definite and not, at different rungs: the check can tell them apart)
+
+
+def test_the_cached_patterns_arrays_are_read_only_and_their_matrices_refuse_in_place_index_changes() -> None:
+    """Every index array of a cached _SQPPatterns' CSC patterns and of a cached KKT structure is
+    read-only: an in-place scipy call that rewrites a matrix's indices (``eliminate_zeros`` on a
+    matrix of the pattern with an explicit zero) raises instead of corrupting the next stage's
+    pattern, and the pattern is unchanged after it.  Fails if a pattern's arrays are writeable."""
+    from optimiser_swing import first_subproblem
+
+    sqp, data, _ = first_subproblem(N=40)
+    for name in ("J_pattern", "B_pattern", "aug_pattern", "G_pattern"):
+        pat = getattr(sqp, name)
+        for f in ("order", "starts", "row", "col", "indices", "indptr"):
+            assert not getattr(pat, f).flags.writeable, (name, f)
+    pat = sqp.B_pattern
+    before = pat.indices.copy(), pat.indptr.copy()
+    vals = np.ones(pat.indices.size)
+    vals[3] = 0.0
+    M = pat.matrix(vals)
+    with pytest.raises(ValueError):
+        M.eliminate_zeros()
+    assert np.array_equal(pat.indices, before[0]) and np.array_equal(pat.indptr, before[1])
+    assert sqp.B_pattern.csc(np.ones(pat.size)).nnz == pat.indices.size
+    from kamambare.optimise.sparse_lu import QuasiDefiniteKKT
+
+    G = data[3]
+    ldl = QuasiDefiniteKKT(sqp.B_pattern.row, sqp.B_pattern.col, sqp.Aeq, G.indptr.copy(), G.indices.copy(),
+                           G.shape[0], sqp._bound_cols, 1e-9)
+    st = ldl.structure
+    for f in ("indices", "indptr", "order", "starts", "row", "col"):
+        assert not getattr(st.pattern, f).flags.writeable, f
+    for f in ("bound_cols", "at_p", "at_a", "at_g", "at_b", "at_diag", "g_by_row", "g_row_ptr"):
+        assert not getattr(st, f).flags.writeable, f
+
+
+def test_a_released_solver_goes_to_one_of_two_objects_factorising_at_once() -> None:
+    """Two QuasiDefiniteKKT objects of one pattern factorise at once in two threads with one
+    released solver in the pattern's ``spare`` list: one takes it, the other builds its own, both
+    factorise.  The list's length is read slowly (a sleep in ``__len__``) so that without the lock
+    both threads see it non-empty and the second ``pop`` raises IndexError (seen failing so)."""
+    import threading
+    import time
+
+    from optimiser_swing import first_subproblem
+
+    from kamambare.optimise.sparse_lu import QuasiDefiniteKKT
+
+    sqp, data, _ = first_subproblem(N=40)
+    P, G = data[0], data[3]
+
+    def make():  # type: ignore[no-untyped-def]
+        return QuasiDefiniteKKT(sqp.B_pattern.row, sqp.B_pattern.col, sqp.Aeq, G.indptr.copy(), G.indices.copy(),
+                                G.shape[0], sqp._bound_cols, 1e-9)
+
+    ag, ab = np.zeros(G.shape[0], bool), np.zeros(sqp._bound_cols.size, bool)
+    first = make()
+    assert first.factor(P.data, G.data, ag, ab)
+    solver = first._solver
+
+    class SlowList(list):
+        def __len__(self) -> int:  # read, then a pause (another thread reads the same)
+            n = super().__len__()
+            time.sleep(0.05)
+            return n
+
+        def __bool__(self) -> bool:
+            return len(self) > 0
+
+    st = first.structure
+    saved = st.spare
+    st.spare = SlowList([solver])
+    try:
+        objs, errors = [make(), make()], []
+
+        def run(o):  # type: ignore[no-untyped-def]
+            try:
+                assert o.factor(P.data, G.data, ag, ab)
+            except BaseException as e:  # noqa: BLE001 (reported below)
+                errors.append(e)
+
+        threads = [threading.Thread(target=run, args=(o,)) for o in objs]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors
+        assert sum(o._solver is solver for o in objs) == 1 and all(o._solver is not None for o in objs)
+        rhs = np.random.default_rng(2).standard_normal(first.size)
+        assert np.array_equal(objs[0].solve(rhs), objs[1].solve(rhs))
+    finally:
+        st.spare = saved
+
+
+def test_two_swings_solved_at_once_in_two_threads_equal_them_solved_in_turn(monkeypatch) -> None:
+    """Two swings of one structure (the shared patterns and QDLDL solvers) solved in two threads at
+    once (a short switch interval: the threads interleave inside the solves) give the controls, to
+    the bit, and the counters of the same swings solved one after the other."""
+    import sys
+    import threading
+
+    from kamambare.optimise import banded_sqp, sparse_lu
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    load = SwingLoad(2)
+    probs = [swing_problem(J_m=5e-6, N=60), swing_problem(J_m=1e-3, N=60, name="II (l=4)")]
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    serial = [solve_coupled_banded(p, load) for p in probs]
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    out: list = [None, None]
+    errors: list = []
+
+    def run(k: int) -> None:
+        try:
+            for _ in range(2):  # (the second on the patterns and solvers the threads left)
+                out[k] = solve_coupled_banded(probs[k], load)
+        except BaseException as e:  # noqa: BLE001 (reported below)
+            errors.append(e)
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+    try:
+        threads = [threading.Thread(target=run, args=(k,)) for k in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert not errors, errors
+    for a, b in zip(serial, out):
+        assert a.converged and b.converged
+        assert np.array_equal(a.w, b.w) and a.energy.joule_J == b.energy.joule_J
+        assert a.fixed_point_info["sqp_stats"] == b.fixed_point_info["sqp_stats"]
+
+
+def test_lower_band_refuses_an_entry_below_the_band() -> None:
+    """_lower_band's generic path (a COO matrix) puts an entry at the band's edge (row − col = bw)
+    in its place, and raises on one below it (row − col = bw + 1), whose flat position would be the
+    next column's diagonal slot (before the check: P's band silently wrong, the rungs' verdicts
+    with it; seen)."""
+    from optimiser_swing import first_subproblem
+
+    sqp = first_subproblem(N=20)[0]
+    nz, bw = sqp.nz, sqp.bw
+    edge = sp.coo_matrix(([2.0, 1.0, 3.0], ([0, bw, 5 + bw], [0, 0, 5])), shape=(nz, nz))
+    ab = sqp._lower_band(edge)
+    assert ab.shape == (bw + 1, nz) and ab[0, 0] == 2.0 and ab[bw, 0] == 1.0 and ab[bw, 5] == 3.0
+    assert ab.sum() == 6.0
+    below = sp.coo_matrix(([2.0, 1.0], ([0, bw + 1], [0, 0])), shape=(nz, nz))
+    with pytest.raises(RuntimeError, match="below its lower band"):
+        sqp._lower_band(below)
+
+
+def _variant(base, changes: dict):  # type: ignore[no-untyped-def]
+    """``base`` with joint b's fields replaced: ``changes`` {b: {field: value}}."""
+    from dataclasses import replace
+
+    return replace(base, joints=tuple(replace(js, **changes.get(b, {})) for b, js in enumerate(base.joints)))
+
+
+def test_stages_differing_in_data_share_the_patterns_and_in_structure_do_not(monkeypatch) -> None:
+    """The process-wide caches' keys against what the patterns depend on.  Stages that differ only
+    in data (the windows, the targets, a via-point's value, a graded grid's weights, the motor) share
+    the SQP patterns and the KKT structure of the first, and each solves, W and counters to the bit,
+    as with the caches emptied; stages that differ in structure (N, the current cap, a via-point's
+    sample) get patterns or a KKT structure of their own and solve as with the caches emptied.
+    Seen failing with a key component dropped: m_cap from sqp_patterns' key (the capped stage takes
+    the uncapped G pattern), A's arrays from kkt_structure's (the moved via-point's stage takes the
+    other A's structure: wrong KKT matrices)."""
+    from dataclasses import replace
+
+    from kamambare.optimise import banded_sqp, sparse_lu
+    from kamambare.optimise.banded_sqp import SQP_PATTERNS_STATS, solve_coupled_banded
+    from kamambare.optimise.sparse_lu import KKT_STRUCTURE_STATS
+    from kamambare.optimise.time_grid import TimeGrid
+    from kamambare.robot.params import MotorParams
+
+    load = SwingLoad(2)
+    N = 40
+    base = swing_problem(J_m=5e-6, N=N)
+    graded = replace(base, grid=TimeGrid(((0.85, 0.5), (0.15, 0.5))))
+    data_only = {
+        "windows": _variant(base, {0: {"theta_min": -0.7, "theta_max": 0.5}, 2: {"theta_min": -2.7}}),
+        "targets": _variant(base, {0: {"theta_target": 0.25}, 2: {"theta_target": -2.1}}),
+        "via value": _variant(base, {1: {"via_points": ((N // 2, 0.95),)}}),
+        "graded grid": graded,
+        "grid weights": replace(base, grid=TimeGrid(((0.7, 0.5), (0.3, 0.5)))),
+        "motor": replace(base, motor=MotorParams(J_m=1e-3)),
+    }
+    structure = {
+        "N": swing_problem(J_m=5e-6, N=N + 2),
+        "cap": swing_problem(J_m=5e-6, N=N, cap=4.0),
+        "via sample": _variant(base, {1: {"via_points": ((N // 2 + 3, 0.9),)}}),
+    }
+
+    def cold(p):  # type: ignore[no-untyped-def]
+        with monkeypatch.context() as m:
+            m.setattr(banded_sqp, "_sqp_patterns", {})
+            m.setattr(sparse_lu, "_kkt_structures", {})
+            return solve_coupled_banded(p, load)
+
+    def same(a, b) -> bool:  # type: ignore[no-untyped-def]
+        return (a.converged == b.converged and np.array_equal(a.w, b.w) and a.energy.joule_J == b.energy.joule_J
+                and a.fixed_point_info["sqp_stats"] == b.fixed_point_info["sqp_stats"])
+
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    first = BandedSQP(base, load, build_banded_stage(base))
+    solve_coupled_banded(base, load)  # (its KKT structure kept)
+    for name, p in data_only.items():
+        sqp = BandedSQP(p, load, build_banded_stage(p))
+        assert sqp.B_pattern is first.B_pattern and sqp.G_pattern is first.G_pattern, name
+        before = dict(KKT_STRUCTURE_STATS)
+        warm = solve_coupled_banded(p, load)
+        assert KKT_STRUCTURE_STATS["built"] == before["built"] and KKT_STRUCTURE_STATS["reused"] > before["reused"], name
+        assert warm.converged and same(warm, cold(p)), name
+    for name, p in structure.items():
+        before = dict(SQP_PATTERNS_STATS), dict(KKT_STRUCTURE_STATS)
+        sqp = BandedSQP(p, load, build_banded_stage(p))
+        own_patterns = sqp.G_pattern is not first.G_pattern
+        warm = solve_coupled_banded(p, load)
+        own_kkt = KKT_STRUCTURE_STATS["built"] > before[1]["built"]
+        assert own_kkt, name  # (a structure of its own: its KKT pattern differs)
+        if name in ("N", "cap"):
+            assert own_patterns and SQP_PATTERNS_STATS["built"] > before[0]["built"], name
+        assert same(warm, cold(p)), name
