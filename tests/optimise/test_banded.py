@@ -796,3 +796,33 @@ def test_the_sqp_stops_at_a_point_whose_rows_are_each_met_to_round_off(monkeypat
         assert s.f == pytest.approx(ref.f, rel=1e-12)
     else:
         assert not converged, reason
+
+
+def test_the_path_rows_count_in_the_largest_row_violation():
+    """A path constraint's rows (g(θ_j) ≥ lower_j) enter the feasibility measure row by row, in their own
+    unit: 600 rows past by 1e-12 make the largest 1e-12 (feasible), one row past by 2e-9 makes it 2e-9 (not);
+    the merit's ℓ1 sum counts them all.  Fails without the path rows in ``viol_max`` (it reads 0: seen)."""
+    from kamambare.optimise.banded_sqp import FEAS_TOL, BandedSQP
+
+    p0, load = swing_problem(J_m=5e-6, N=600), SwingLoad(2)
+    st, W0, th, dth = cold_start(p0)
+    g = th[1:, 0].copy()
+
+    class _Lin:  # g = θ of joint 0, its lower bound set relative to the start's angles
+        name, columns = "lin", (0,)
+
+        def __init__(self, lower):  # type: ignore[no-untyped-def]
+            self.lower = lower
+
+        def values(self, TH):  # type: ignore[no-untyped-def]
+            return TH[:, 0].copy(), np.ones((TH.shape[0], 1))
+
+    for past, expected in ((np.full(600, 1e-12), 1e-12), (np.where(np.arange(600) == 300, 2e-9, -1.0), 2e-9)):
+        p = replace(p0, path_constraints=(_Lin(g + past),))
+        sqp = BandedSQP(p, load, st)
+        s = sqp.evaluate(W0, th[1:], dth[1:])
+        base = sqp.violation_max(s.i, s.V, s.TH)
+        assert base == 0.0
+        assert s.viol_max == pytest.approx(expected, rel=1e-3, abs=0)
+        assert (s.viol_max <= FEAS_TOL) == (expected < FEAS_TOL)
+        assert s.viol == pytest.approx(sqp.violation(s.i, s.V, s.TH) + np.maximum(past, 0).sum(), rel=1e-3, abs=0)
