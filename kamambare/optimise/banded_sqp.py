@@ -83,6 +83,9 @@ STEP_TOL = 1e-10
 #: test: a tolerance on a sum tightens with N and with the held rows' count.  Before (main to session
 #: 9), the sum ≤ 1e-9: III (l=2,4) of the packaged default at 2N = 400 held ≈ 700 θ bounds each met to
 #: round-off (Σ 1.3e-9 – 7.7e-9 rad), so no stop could fire and its solves ended "line search failed".
+#: (Stage I of the ideal cycle at N ≥ 7500 still ends so: there one held θ bound is itself past by
+#: 1.3e-9 / 3.2e-9 rad (N = 7500 / 10⁴), which the KKT solves' relative trust test admits; with
+#: HELD_ROW_TOL = 1e-10 it converges — docs/speed.md, *Session 9: feasscale*.)
 FEAS_TOL = 1e-9
 #: ... or when a step up to FLAT_STEP_FACTOR × STEP_TOL predicts no decrease of the loss
 #: (|∇f·d| ≤ 1e-14 (1 + f)): the QP's round-off, where the step no longer shrinks.
