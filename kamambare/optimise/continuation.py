@@ -133,14 +133,6 @@ def coarsening(problem: StageProblem) -> tuple[int, StageProblem] | None:
     return None
 
 
-def applies(problem: StageProblem, load, acceptable) -> bool:  # type: ignore[no-untyped-def]
-    """Whether a cold start of this stage's banded SQP is replaced by the continuation: where
-    CONTINUATION is on and the SQP's large-N rules apply (banded_sqp's own test)."""
-    from .banded_sqp import large_n_rules_apply
-
-    return CONTINUATION and large_n_rules_apply(problem.N, load, acceptable)
-
-
 def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: ignore[no-untyped-def]
     """The stage solved by ``solve`` (:func:`kamambare.optimise.banded_sqp.solve_coupled_banded`)
     from its coarse grid's solution prolonged: (the fine solution, or None where it did not

@@ -211,16 +211,16 @@ def test_the_rung_hint_finds_the_rung_of_the_search_from_zero(N):
 
 
 def test_the_continuation_applies_where_the_sqps_large_n_rules_do(monkeypatch):
-    """cont.applies is banded_sqp's own test (large_n_rules_apply: N ≥ LDL_WITHOUT_G_MIN_N, an exact
+    """banded_sqp.continuation_applies is the SQP's own test (large_n_rules_apply: N ≥ LDL_WITHOUT_G_MIN_N, an exact
     Hessian, the step rules' stop), not a copy of it: moving LDL_WITHOUT_G_MIN_N moves both."""
     from kamambare.optimise import banded_sqp
 
     load = SwingLoad(2)
     p = swing_problem(J_m=5e-6, N=500)
     assert load.exact_hessian is True
-    assert not cont.applies(p, load, None) and not banded_sqp.large_n_rules_apply(p.N, load, None)
+    assert not banded_sqp.continuation_applies(p, load, None) and not banded_sqp.large_n_rules_apply(p.N, load, None)
     monkeypatch.setattr(banded_sqp, "LDL_WITHOUT_G_MIN_N", 500)
-    assert cont.applies(p, load, None) and banded_sqp.large_n_rules_apply(p.N, load, None)
-    assert not cont.applies(p, load, (3, 1e-6))
+    assert banded_sqp.continuation_applies(p, load, None) and banded_sqp.large_n_rules_apply(p.N, load, None)
+    assert not banded_sqp.continuation_applies(p, load, (3, 1e-6))
     monkeypatch.setattr(cont, "CONTINUATION", False)
-    assert not cont.applies(p, load, None)
+    assert not banded_sqp.continuation_applies(p, load, None)
