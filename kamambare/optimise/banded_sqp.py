@@ -178,6 +178,15 @@ HELD_ROUNDOFF = True
 #: refinement steps before SuperLU (tried) still missed the bound in 15–39 solves a plan.  The ideal
 #: example is unchanged with it for every solve (every number of results.json but timings).
 HELD_ROW_TOL = 0.0
+#: Where a full step of an exactly solved subproblem leaves a θ bound past by more than FEAS_TOL, the
+#: KKT solve that made it missed a row (θ is linear in the variables, so the subproblem's exact
+#: solution meets every θ bound): :attr:`BandedSQP.held_row_tol` is then this value for the rest of
+#: the solve (counted in ``held_row_retries``), so that a trusted solve meets its held rows.  Such a
+#: miss leaves a violation the ℓ1 merit's model counts as removed, and the steps stall on it.  Only
+#: solves that show the miss change.  The ideal cycle's support stage I at N = 7500 and 10⁴ stopped
+#: "line search failed" so (a held θ bound past by 1.3e-9 / 3.2e-9 rad, the steps stalled at 1.4e-6;
+#: docs/speed.md, *Session 9: feasscale*).  0 turns it off.
+HELD_ROW_RETRY_TOL = 1e-10
 #: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
 #: taken at once: the update is deterministic, so it would go round the same cycle until the
 #: budget is spent and then take that very point (the same step, bit for bit).  Measured on
@@ -536,6 +545,7 @@ class BandedSQP:
         self.kkt_ldl_rejected = 0  # ... refused or not at round-off after refinement (SuperLU then)
         self.kkt_held_inexact = 0  # refined solves refused for a held row missed by > held_row_tol
         self.held_row_tol = HELD_ROW_TOL  # [A, V, rad] (HELD_ROW_TOL; a caller's, solve_coupled_banded)
+        self.held_row_retries = 0  # line searches failed at an infeasible point, re-solved (HELD_ROW_RETRY_TOL)
         self._ldl: QuasiDefiniteKKT | None = None
         self._ldl_free: QuasiDefiniteKKT | None = None  # (LDL_WITHOUT_G: the pattern without G's rows)
         self._ldl_with_g = False  # a row of G was held in this stage: the pattern with them from then on
@@ -1450,6 +1460,19 @@ class BandedSQP:
             if ldl is not None:
                 ldl.release()
 
+    def theta_violation_max(self, th: np.ndarray) -> float:
+        """The largest θ-bound violation [rad] of ``th`` (N, n)."""
+        return float(max(np.max(self.th_min - th), np.max(th - self.th_max), 0.0))
+
+    def _retry_held_rows(self) -> bool:
+        """Switch the KKT solves' held-row test on (:data:`HELD_ROW_RETRY_TOL`) for the rest of the
+        solve, once; whether it did."""
+        if HELD_ROW_RETRY_TOL <= 0 or self.held_row_retries or 0.0 < self.held_row_tol <= HELD_ROW_RETRY_TOL:
+            return False
+        self.held_row_tol = HELD_ROW_RETRY_TOL
+        self.held_row_retries += 1
+        return True
+
     def stats(self) -> dict:
         """The counters of the last :meth:`solve` (for benchmarks and tests)."""
         return {"exact_steps": self.exact_steps,
@@ -1458,6 +1481,7 @@ class BandedSQP:
                 "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
                 "kkt_held_inexact": self.kkt_held_inexact,
+                "held_row_retries": self.held_row_retries,
                 "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
                 "far_piqp_points": self.far_piqp_points,
                 "held_roundoff": self.held_roundoff, "cycles": self.cycles,
@@ -1694,6 +1718,8 @@ class BandedSQP:
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
             full_accepted = alpha == 1.0
+            if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and self.theta_violation_max(trial.TH) > FEAS_TOL:
+                self._retry_held_rows()  # (θ is linear: an exact step meets every θ bound; this one missed one)
             if secant and self._near:
                 self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2)
                 self.models.append(self.model)
@@ -1776,6 +1802,16 @@ def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_la
     return np.where(ok[:, None, None], upd, S)
 
 
+def continuation_applies(problem: StageProblem, load, acceptable) -> bool:  # type: ignore[no-untyped-def]
+    """Whether a cold start of this stage's banded SQP is replaced by the grid continuation
+    (:mod:`kamambare.optimise.continuation`): where its CONTINUATION is on and the SQP's large-N
+    rules apply (:func:`large_n_rules_apply`).  (Here, not there: continuation imports nothing of
+    this module, which calls it.)"""
+    from . import continuation as cont
+
+    return cont.CONTINUATION and large_n_rules_apply(problem.N, load, acceptable)
+
+
 def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray | None = None,
                          tol: float = STEP_TOL, max_iterations: int = 60,
                          stage: BandedStage | None = None,
@@ -1795,7 +1831,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
         stage = build_banded_stage(problem)
     from . import continuation as cont
 
-    if (W0 is None if continuation is None else continuation) and cont.applies(problem, load, acceptable):
+    if (W0 is None if continuation is None else continuation) and continuation_applies(problem, load, acceptable):
         opts = {"tol": tol, "max_iterations": max_iterations, "acceptable": acceptable,
                 "trial_derivatives": trial_derivatives, "secant_from_start": secant_from_start, "held_row_tol": held_row_tol}
         fine, info = cont.solve_continued(problem, load, stage, solve_coupled_banded, **opts)

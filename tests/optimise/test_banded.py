@@ -826,3 +826,55 @@ def test_the_path_rows_count_in_the_largest_row_violation():
         assert s.viol_max == pytest.approx(expected, rel=1e-3, abs=0)
         assert (s.viol_max <= FEAS_TOL) == (expected < FEAS_TOL)
         assert s.viol == pytest.approx(sqp.violation(s.i, s.V, s.TH) + np.maximum(past, 0).sum(), rel=1e-3, abs=0)
+
+
+def test_a_line_search_failed_at_an_infeasible_point_is_retried_with_the_held_rows_met(monkeypatch):
+    """HELD_ROW_RETRY_TOL: every exact subproblem solution of the swing (N = 300) made to pass one held θ
+    bound by 5e-9 rad (what a trusted QDLDL solve did on the ideal cycle's stage I at N = 10⁴: a held
+    bound past by 3.2e-9 rad) while ``held_row_tol`` is 0 (the SQP's default): each step then leaves a
+    violation the ℓ1 merit's model counts as removed, and the line search fails.  With the retry the
+    failed iteration is solved again with the held rows met (the fault gone with held_row_tol > 0) and
+    the SQP converges to the unperturbed optimum; with the retry off (HELD_ROW_RETRY_TOL = 0) it stops
+    "line search failed" (or at the cap) — the failure the retry removes."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import BandedSQP
+
+    p, load = swing_problem(J_m=5e-6, N=300), SwingLoad(2)
+    st, W0, th, dth = cold_start(p)
+    clean = BandedSQP(p, load, st)
+    s0, _, ok0, _ = clean.solve(W0, th[1:], dth[1:])
+    assert ok0
+
+    def faulty(sqp):  # type: ignore[no-untyped-def]
+        real = sqp.kkt
+        faults = [0]
+
+        def kkt(data, active, repair=False):  # type: ignore[no-untyped-def]
+            out = real(data, active, repair=repair)
+            if out is None or sqp.held_row_tol > 0 or (repair and out[3] is not None):
+                return out
+            ax = active[1].copy()
+            ax[sqp.x_fixed] = 0
+            held = np.flatnonzero(ax)
+            if held.size:
+                d = out[0].copy()
+                d[held[0]] += np.sign(ax[held[0]]) * 5e-9  # (past the bound, outwards)
+                faults[0] += 1
+                return (d, *out[1:])
+            return out
+
+        monkeypatch.setattr(sqp, "kkt", kkt)
+        return faults
+
+    got = {}
+    for retry in (banded_sqp.HELD_ROW_RETRY_TOL, 0.0):
+        monkeypatch.setattr(banded_sqp, "HELD_ROW_RETRY_TOL", retry)
+        sqp = BandedSQP(p, load, st)
+        faults = faulty(sqp)
+        s, _, ok, why = sqp.solve(W0, th[1:], dth[1:])
+        got[retry] = (ok, why, s.f, sqp.held_row_retries, faults[0])
+    ok, why, f, retries, faults = got[1e-10]
+    assert faults > 0 and retries == 1 and ok, got
+    assert f == pytest.approx(s0.f, rel=1e-9), (f, s0.f)
+    ok_off, why_off, _, retries_off, faults_off = got[0.0]
+    assert faults_off > 0 and retries_off == 0 and not ok_off, got
