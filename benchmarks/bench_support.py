@@ -369,10 +369,11 @@ def bench_hessian() -> None:
                     second_order(problem, load, stage, sqp, state)
 
 
-def bench_second_order(N: int, mode: str = "escape") -> None:
+def bench_second_order(N: int, mode: str = "escape", restart_model: str | None = None) -> None:
     """``--second-order``: the planner's second-order test and escape
     (:func:`kamambare.optimise.second_order.check_and_escape`) on the ideal cycle's support stages I and
-    III (l=2,4) at N, as the planner poses them (the stage's after-the-fact checks not run here)."""
+    III (l=2,4) at N, as the planner poses them (the stage's after-the-fact checks not run here).
+    ``restart_model``: the escape's restart model (:func:`kamambare.optimise.second_order.restart`; None: the default)."""
     import re
 
     import kamambare.gait.support as G
@@ -407,14 +408,15 @@ def bench_second_order(N: int, mode: str = "escape") -> None:
             G._solve = real
         return got["a"]
 
-    print(f"support stages of the ideal cycle at N = {N}: second-order test ({mode})")
+    print(f"support stages of the ideal cycle at N = {N}: second-order test ({mode}; restart model "
+          f"{restart_model or 'default'})")
     with single_thread_blas():
         for name in ("I", "III (l=2,4)"):
             problem, load = capture(name)
             c0 = time.process_time()
             sol = solve_coupled_banded(problem, load)
             c1 = time.process_time()
-            best, rep = check_and_escape(problem, load, sol, mode)
+            best, rep = check_and_escape(problem, load, sol, mode, restart_model=restart_model)
             c2 = time.process_time()
             print(f"  {name:12s} SQP {sol.iterations} iterations, CPU {c1 - c0:.3f} s; second order CPU {c2 - c1:.3f} s")
             print(f"      {rep.note()}")
@@ -437,10 +439,12 @@ def main() -> None:
     ap.add_argument("--second-order", choices=("escape", "check"), default=None,
                     help="only the planner's second-order test (and escape) on the support stages")
     ap.add_argument("--N", type=int, default=100, help="intervals for --second-order")
+    ap.add_argument("--restart-model", choices=("exact-start", "gauss-newton", "secant"), default=None,
+                    help="--second-order escape: the restart's model (default: second_order.RESTART_MODEL)")
     ap.add_argument("--hessian", action="store_true", help="only the exact-Hessian experiment on the support stages")
     args = ap.parse_args()
     if args.second_order:
-        bench_second_order(args.N, args.second_order)
+        bench_second_order(args.N, args.second_order, args.restart_model)
         return
     if args.hessian:
         bench_hessian()

@@ -15,9 +15,9 @@ the held inequality rows (their linearisations) — and its smallest eigenvalues
 The second-order sufficient condition (strict complementarity assumed, as the face is the held set)
 is a positive smallest eigenvalue; a negative one λ with eigenvector v (on the face: the equalities and
 held rows unchanged to first order) is a direction of decrease ½ t² λ.  The escape (:func:`escape`)
-steps along ±v with a line search on the SQP's merit f + ν·violation and restarts the planner's SQP
-there (its own model; the exact Hessian for the restart was tried and not kept: :func:`restart`), then
-tests the new point again.
+steps along ±v with a line search on the SQP's merit f + ν·violation and restarts the planner's banded
+SQP there (its curvature ∇²L's exact one at the escape point, held: :func:`restart`), then tests the new
+point again.
 
 Only the ideal drive's support stages have the exact Hessian (``SupportLoad.weighted_hessian_exact``):
 see :func:`kamambare.gait.support.SupportStage.plan` for where the test is run.
@@ -40,7 +40,7 @@ NEGATIVE_TOL = 1e-6
 MAX_ROUNDS = 3
 #: The escape's first trial step along the unit (2-norm) eigenvector [the SQP's variables: A, rad, rad/s].
 STEP0 = 3e-2
-#: The restart's iteration cap (stage I of the ideal cycle: 172 iterations at N = 100, 206 at N = 200).
+#: The restart's iteration cap (stage I of the ideal cycle: 100 iterations at N = 100, 111 at N = 200).
 RESTART_MAX_ITERATIONS = 400
 
 
@@ -288,18 +288,77 @@ def test_point(problem, load, stage, W: np.ndarray, k: int = 2, hessian: str = "
     return spec, sqp, s, nu
 
 
-def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_ITERATIONS):  # type: ignore[no-untyped-def]
-    """The planner's banded SQP (its own model: Gauss–Newton / the structured secant for a closed chain)
-    from (W, TH, DTH); returns (state, history, converged, reason).  The exact Hessian was tried here
-    and not kept (docs/speed.md, "Session 9: saddle"): convexified by a uniform shift until the SQP's
-    reduced-PD test passes, the shift needed is ≈ the blocks' most negative eigenvalue (≈ 270 on stage I)
-    and the SQP crawls (60 iterations, steps 3e-4); taken indefinite, its line search fails within 2–7
-    iterations at another saddle."""
+#: The restart's model (:func:`restart`): "exact-start" (∇²L's exact curvature at the escape point, held
+#: for the whole restart, each sample's block projected on the PSD cone where the SQP's reduced-PD test
+#: fails), "gauss-newton" (the planner's own model, the first version) or "secant" (its structured secant
+#: from the first iteration).  Stage I of the ideal cycle, from the escape point (docs/speed.md, "Session 9:
+#: escapefast"): N = 100 172 → 100 iterations, N = 200 201 → 111, the same point (10 digits of the loss).
+RESTART_MODEL = "exact-start"
+
+
+class _ExactLoad:
+    """The support load with a ``weighted_hessian`` marker: the banded SQP then takes its curvature from
+    :meth:`_ExactStartSQP.curvature` (not the secant / Gauss–Newton model); everything else forwarded."""
+
+    def __init__(self, load) -> None:  # type: ignore[no-untyped-def]
+        self._inner = load
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return getattr(self._inner, name)
+
+    def weighted_hessian(self, *a, **k):  # type: ignore[no-untyped-def]
+        raise NotImplementedError("a marker: _ExactStartSQP.curvature computes the curvature")
+
+
+def _exact_start_sqp():  # type: ignore[no-untyped-def]
     from .banded_sqp import BandedSQP
 
-    sqp = BandedSQP(problem, load, stage)
-    s, hist, ok, why = sqp.solve(W, TH, DTH, max_iterations=max_iterations)
-    return s, hist, ok, why
+    class _ExactStartSQP(BandedSQP):
+        """The banded SQP whose curvature term is ∇²L's exact one (:func:`lagrangian_hessian`'s: the
+        independent torques' and the dependent motors' currents', 3n derivative calls) at its first
+        iterate, held for every iteration (the Gauss–Newton term 2 Jᵣᵀ ω Jᵣ is the iterate's own); where
+        the whole is not positive definite on the equalities' null space the SQP's own rule projects
+        each sample's block on the PSD cone."""
+
+        held_curvature = None
+
+        def curvature(self, s, weights):  # type: ignore[no-untyped-def]
+            if self.held_curvature is None:
+                H = self.load._inner.weighted_hessian_exact(
+                    s.TH, s.DTH, s.ddth, self.kr * weights, step=1e-5,
+                    dependent_weights=None if s.idep is None else 2.0 * self._wt(s.idep),
+                    motor=self.p.motor, r=self.p.r)
+                self.held_curvature = self.T.T @ H @ self.T
+            return self.held_curvature
+
+    return _ExactStartSQP
+
+
+def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_ITERATIONS,  # type: ignore[no-untyped-def]
+            model: str | None = None):
+    """The banded SQP from the escape point (W, TH, DTH); returns (state, history, converged, reason).
+
+    ``model`` (None: :data:`RESTART_MODEL`): "exact-start" — ∇²L's exact curvature at the escape point,
+    held (:func:`_exact_start_sqp`); "gauss-newton" — the planner's own model (Gauss–Newton, the
+    structured secant once near); "secant" — its secant from the first iteration.  Measured on stage I of
+    the ideal cycle (docs/speed.md, "Session 9: escapefast"): the restart walks off the held window arcs a
+    sample an iteration (177 → 92 bounds at N = 100); Gauss–Newton zig-zags along it (consecutive steps'
+    cosines −0.2 to −0.9, 172 iterations at N = 100, 201 at N = 200), the secant from the start takes 175,
+    the exact curvature held from the start goes straight (one step of 0.023 an iteration: 100 / 111
+    iterations), to the same point.  Recomputed at every iteration it took as many iterations (100) at
+    3n derivative calls each (13 s); every 20 iterations 103.  Not kept either (session "saddle"): the
+    exact Hessian convexified by a uniform shift (the SQP crawls), or taken indefinite (its line search
+    fails at another saddle)."""
+    from .banded_sqp import BandedSQP
+
+    model = RESTART_MODEL if model is None else model
+    if model == "exact-start":
+        sqp = _exact_start_sqp()(problem, _ExactLoad(load), stage)
+        return sqp.solve(W, TH, DTH, max_iterations=max_iterations)
+    if model in ("gauss-newton", "secant"):
+        sqp = BandedSQP(problem, load, stage)
+        return sqp.solve(W, TH, DTH, max_iterations=max_iterations, secant_from_start=model == "secant")
+    raise ValueError(f"unknown restart model {model!r} (exact-start | gauss-newton | secant)")
 
 
 def escape_step(sqp, s, v: np.ndarray, lam: float, nu: float, t0: float = STEP0, halvings: int = 12):  # type: ignore[no-untyped-def]
@@ -323,11 +382,12 @@ def escape_step(sqp, s, v: np.ndarray, lam: float, nu: float, t0: float = STEP0,
 
 
 def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int = MAX_ROUNDS,  # type: ignore[no-untyped-def]
-                     stage=None, hessian: str = "exact"):
+                     stage=None, hessian: str = "exact", restart_model: str | None = None):
     """The second-order test of the banded SQP's solution ``sol`` of ``problem`` and, with
-    ``mode = "escape"``, the escape: step along the negative curvature, restart (exact Hessian), test
+    ``mode = "escape"``, the escape: step along the negative curvature, restart (:func:`restart`), test
     again, at most ``max_rounds`` rounds.  ``accept(sol) -> str | None``: the caller's after-the-fact
-    checks of a candidate (None: accepted; else the reason it is refused).  Returns (solution, report):
+    checks of a candidate (None: accepted; else the reason it is refused).  ``restart_model``: :func:`restart`'s
+    ``model`` (None: :data:`RESTART_MODEL`).  Returns (solution, report):
     the lower point where it is a KKT point that passed, else ``sol`` itself."""
     from .banded import build_banded_stage
     from .solution import assemble_solution
@@ -368,7 +428,7 @@ def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int
         if tr is None:
             report.why = "no decrease along the negative curvature (a line search of 12 halvings)"
             break
-        s2, hist, ok, why = restart(problem, load, stage, tr.W, tr.TH, tr.DTH)
+        s2, hist, ok, why = restart(problem, load, stage, tr.W, tr.TH, tr.DTH, model=restart_model)
         report.restart_iterations.append(len(hist))
         if not ok:
             report.why = f"the restart did not converge ({why})"

@@ -152,6 +152,27 @@ def test_stage_one_saddle_is_found_and_escaped() -> None:
     assert same is sol and rep3.verdict == "saddle"
 
 
+def test_the_restart_takes_fewer_iterations_than_gauss_newton_to_the_same_point() -> None:
+    """The restart's model (∇²L's exact curvature at the escape point, held) against the planner's
+    Gauss–Newton restart (the first version) on stage I at N = 100: the same landing (the loss to 1e-9
+    relative, both a minimum), fewer iterations (measured 100 against 172).  At N = 30 the two land on
+    different minima (27.4323767 J in 63 iterations against 27.4539645 J in 17: docs/speed.md, "Session 9:
+    escapefast"), so the comparison is at N = 100.  Seen failing with the Gauss–Newton model as the
+    default (the counts equal)."""
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    problem, load = _stage_one(100)
+    sol = solve_coupled_banded(problem, load)
+    fast, rf = SO.check_and_escape(problem, load, sol, "escape")
+    slow, rs = SO.check_and_escape(problem, load, sol, "escape", restart_model="gauss-newton")
+    assert rf.verdict == rs.verdict == "saddle: escaped", (rf.note(), rs.note())
+    assert abs(fast.energy.joule_J - slow.energy.joule_J) <= 1e-9 * slow.energy.joule_J, \
+        (fast.energy.joule_J, slow.energy.joule_J)
+    assert rf.rounds[-1]["smallest"] > 0.5 and rs.rounds[-1]["smallest"] > 0.5  # (both 1.76)
+    assert len(rf.restart_iterations) == len(rs.restart_iterations) == 1
+    assert rf.restart_iterations[0] < 0.8 * rs.restart_iterations[0], (rf.restart_iterations, rs.restart_iterations)
+
+
 def test_the_scenario_key() -> None:
     from kamambare.errors import ScenarioError
     from kamambare.gait.scenario import default_scenario, parse_scenario
