@@ -344,8 +344,10 @@ def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_
     the ideal cycle (docs/speed.md, "Session 9: escapefast"): the restart walks off the held window arcs a
     sample an iteration (177 → 92 bounds at N = 100); Gauss–Newton zig-zags along it (consecutive steps'
     cosines −0.2 to −0.9, 172 iterations at N = 100, 201 at N = 200), the secant from the start takes 175,
-    the exact curvature held from the start goes straight (one step of 0.023 an iteration: 100 / 111
-    iterations), to the same point.  Recomputed at every iteration it took as many iterations (100) at
+    the exact curvature held from the start does not (consecutive cosines +0.66; at N = 100 the path 2.8
+    long against Gauss–Newton's 7.1 for the same displacement 0.34; 100 / 111 iterations), to the same
+    point.  At N = 30 the two land on different minima (this model lower: 27.4323767 against 27.4539645 J,
+    in 63 iterations against 17; both pass the test).  Recomputed at every iteration it took as many iterations (100) at
     3n derivative calls each (13 s); every 20 iterations 103.  Not kept either (session "saddle"): the
     exact Hessian convexified by a uniform shift (the SQP crawls), or taken indefinite (its line search
     fails at another saddle)."""
