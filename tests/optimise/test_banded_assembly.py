@@ -45,6 +45,28 @@ def _same_csc(A: sp.csc_matrix, B: sp.csc_matrix) -> bool:
                                        for f in ("indptr", "indices", "data")))
 
 
+def _kkt_reference(qp, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
+    """K = [P Eᵀ; E 0] on the active set (iv, iw, it) as BandedJointQP._factor assembled it at
+    commit e8a45fa, inline: E = [A; voltage rows iv (R_a on w, K_b/r on θ̇); unit rows of w_iw and
+    θ_it], one COO from A's own COO (``qp.A.tocoo()``): nothing shared with the package's
+    ``_active_rows``, ``_A_coo`` or ``_kkt_coo`` (which kkt_matrix and kkt_matrix_coo both use)."""
+    N = qp.N
+    Ac = qp.A.tocoo()
+    n_eq = qp.A.shape[0]
+    m = n_eq + iv.size + iw.size + it.size
+    o1 = n_eq
+    o2 = o1 + iv.size
+    o3 = o2 + iw.size
+    er = np.concatenate([Ac.row, o1 + np.repeat(np.arange(iv.size), 2), o2 + np.arange(iw.size), o3 + np.arange(it.size)])
+    ec = np.concatenate([Ac.col, np.stack([3 * iv, 3 * iv + 2], axis=1).reshape(-1), 3 * iw, 3 * it + 1])
+    ev = np.concatenate([Ac.data, np.tile([qp.dyn.R_a, qp.dyn.Kb_over_r], iv.size), np.ones(iw.size + it.size)])
+    n3 = 3 * N
+    rows = np.concatenate([np.arange(0, n3, 3), n3 + er, ec])
+    cols = np.concatenate([np.arange(0, n3, 3), ec, n3 + er])
+    vals = np.concatenate([qp.dyn.cost_diag(N), ev, ev])
+    return sp.csc_matrix((vals, (rows, cols)), shape=(n3 + m, n3 + m))
+
+
 @pytest.mark.parametrize("k", range(4))
 def test_dynamics_rows_equal_the_coo_assembly(k):
     p = _problems()[k]
@@ -55,7 +77,9 @@ def test_dynamics_rows_equal_the_coo_assembly(k):
 
 @pytest.mark.parametrize("k", range(4))
 def test_kkt_matrix_equals_the_coo_assembly_on_any_active_set(k):
-    """Random active sets (voltage, current and window rows, overlapping samples), and none."""
+    """Random active sets (voltage, current and window rows, overlapping samples), and none: the
+    fast assembly equals the package's COO reference and the independent one of commit e8a45fa
+    (_kkt_reference: a bug in the shared ``_active_rows`` fails here; seen, R_a and K_b/r swapped)."""
     p = _problems()[k]
     st = build_banded_stage(p)
     rng = np.random.default_rng(k)
@@ -63,9 +87,12 @@ def test_kkt_matrix_equals_the_coo_assembly_on_any_active_set(k):
     for qp in st.qps:
         none = np.zeros(0, np.intp)
         assert _same_csc(qp.kkt_matrix(none, none, none), qp.kkt_matrix_coo(none, none, none))
+        assert _same_csc(qp.kkt_matrix(none, none, none), _kkt_reference(qp, none, none, none))
         for _ in range(12):
             iv, iw, it = (np.flatnonzero(rng.random(N) < f) for f in rng.random(3) * 0.6)
-            assert _same_csc(qp.kkt_matrix(iv, iw, it), qp.kkt_matrix_coo(iv, iw, it)), (qp.spec.name, iv, iw, it)
+            K = qp.kkt_matrix(iv, iw, it)
+            assert _same_csc(K, qp.kkt_matrix_coo(iv, iw, it)), (qp.spec.name, iv, iw, it)
+            assert _same_csc(K, _kkt_reference(qp, iv, iw, it)), (qp.spec.name, iv, iw, it)
 
 
 def test_the_equalities_csc_is_the_stacked_dynamics_and_end_rows():
@@ -129,7 +156,7 @@ def test_fixed_point_iterates_equal_the_reference_assembly(monkeypatch):
     p = replace(swing_problem(J_m=5e-6, N=60), V_max=4.0)
     load = SwingLoad(2)
     fast = iterate(p, load, build_banded_stage(p), None, max_iterations=12)
-    monkeypatch.setattr(banded.BandedJointQP, "kkt_matrix", banded.BandedJointQP.kkt_matrix_coo)
+    monkeypatch.setattr(banded.BandedJointQP, "kkt_matrix", _kkt_reference)
     monkeypatch.setattr(banded, "dynamics_rows", banded.dynamics_rows_coo)
     st = build_banded_stage(p)
     for qp in st.qps:  # each joint its own factors
@@ -159,3 +186,66 @@ def test_the_certificates_alpha_solves_a_shared_factor_once_and_is_unchanged():
     alone, _ = J.frobenius()
     assert shared == alone
     assert shared == pytest.approx(np.linalg.norm(J.dense(), "fro"), rel=1e-12)
+
+
+def _alpha_joint_outermost(J, chunk: int) -> float:
+    """‖𝔍_f‖_F by the joint-outermost loop the certificate had before (every block of every
+    distinct factor kept): the reference the block-outermost loop must equal to the bit."""
+    N, n = J.N, J.n
+    Dq, Dv, Da = J.D
+    total = 0.0
+    responses: dict = {}
+    for b in range(n):
+        f = J.factors[b][1]
+        for k0 in range(0, N, chunk):
+            got = responses.get((id(f), k0))
+            if got is None:
+                cols = np.arange(k0, min(N, k0 + chunk))
+                E = np.zeros((N, cols.size))
+                E[cols, np.arange(cols.size)] = 1.0
+                got = responses[(id(f), k0)] = J._joint_response(b, E)
+            dth, ddth, dacc = got
+            for a in range(n):
+                blk = Dq[:, a, b, None] * dth + Dv[:, a, b, None] * ddth + Da[:, a, b, None] * dacc
+                total += float((blk * blk).sum())
+    return float(np.sqrt(total))
+
+
+def test_the_certificates_alpha_keeps_one_column_block_alive_and_sums_in_the_old_order(monkeypatch):
+    """The exact α holds one column block's responses at a time (one per distinct factor, so
+    memory O(N), not every block of every factor: O(N²)), and its figure equals the old
+    joint-outermost loop's to the bit (the same (b, k0, a) terms summed in the same order).
+    Fails if the blocks are kept for the whole loop (live responses = distinct factors × blocks)."""
+    import weakref
+
+    from kamambare.optimise.certificate import BandedMapJacobian
+
+    p = swing_problem(J_m=1e-3, N=40)
+    st = build_banded_stage(p)
+    T = np.random.default_rng(4).normal(scale=0.2, size=(p.N, 3))
+    J = BandedMapJacobian(st, st.solve_all(T), SwingLoad(2))
+    distinct = len({id(f) for _, f in J.factors})
+    assert distinct == 2
+    chunk = 8  # 5 column blocks
+    live = [0, 0]  # now, most
+
+    original = BandedMapJacobian._joint_response
+
+    def counted(self, b, dT):  # type: ignore[no-untyped-def]
+        r = original(self, b, dT)
+        live[0] += 1
+        live[1] = max(live[1], live[0])
+
+        def gone() -> None:
+            live[0] -= 1
+
+        weakref.finalize(r[0], gone)
+        return r
+
+    monkeypatch.setattr(BandedMapJacobian, "_joint_response", counted)
+    got, exact = J.frobenius(chunk=chunk)
+    assert exact
+    assert live[1] <= distinct + 1 < distinct * 5  # this block's, and the last one still named
+    monkeypatch.setattr(BandedMapJacobian, "_joint_response", original)
+    assert got == _alpha_joint_outermost(J, chunk)
+    assert J.frobenius()[0] == _alpha_joint_outermost(J, 64)
