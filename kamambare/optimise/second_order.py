@@ -431,6 +431,10 @@ def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int
             report.why = "no decrease along the negative curvature (a line search of 12 halvings)"
             break
         s2, hist, ok, why = restart(problem, load, stage, tr.W, tr.TH, tr.DTH, model=restart_model)
+        if not ok and (restart_model or RESTART_MODEL) != "gauss-newton":
+            # (the held curvature is a model choice: where its SQP fails, the planner's own model)
+            s2, hist2, ok, why2 = restart(problem, load, stage, tr.W, tr.TH, tr.DTH, model="gauss-newton")
+            why, hist = f"{why2} (the Gauss–Newton restart: the held-curvature one stopped, {why})", hist + hist2
         report.restart_iterations.append(len(hist))
         if not ok:
             report.why = f"the restart did not converge ({why})"

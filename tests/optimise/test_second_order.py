@@ -173,6 +173,28 @@ def test_the_restart_takes_fewer_iterations_than_gauss_newton_to_the_same_point(
     assert rf.restart_iterations[0] < 0.8 * rs.restart_iterations[0], (rf.restart_iterations, rs.restart_iterations)
 
 
+def test_a_failed_restart_falls_back_to_gauss_newton(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Where the held-curvature restart stops unconverged, the escape restarts with the planner's own model
+    (stage I, N = 30: the Gauss–Newton landing, 27.4539645 J).  Seen failing without the fallback (the
+    escape then stops: "the restart did not converge")."""
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    problem, load = _stage_one(30)
+    sol = solve_coupled_banded(problem, load)
+    real = SO.restart
+
+    def failing(*a, model=None, **k):  # type: ignore[no-untyped-def]
+        s, hist, ok, why = real(*a, model=model, **k)
+        return (s, hist[:3], False, "max_iterations") if (model or SO.RESTART_MODEL) == "exact-start" else (s, hist, ok, why)
+
+    monkeypatch.setattr(SO, "restart", failing)
+    best, rep = SO.check_and_escape(problem, load, sol, "escape")
+    ref, rref = SO.check_and_escape(problem, load, sol, "escape", restart_model="gauss-newton")
+    assert rep.verdict == "saddle: escaped", rep.note()
+    assert abs(best.energy.joule_J - ref.energy.joule_J) <= 1e-12 * ref.energy.joule_J  # (27.4539645 J)
+    assert rep.restart_iterations[0] == 3 + rref.restart_iterations[0]
+
+
 def test_the_scenario_key() -> None:
     from kamambare.errors import ScenarioError
     from kamambare.gait.scenario import default_scenario, parse_scenario
