@@ -448,6 +448,9 @@ def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int
         cand.fixed_point_energy = sol.fixed_point_energy
         cand.notes = list(sol.notes) + [f"second-order escape: restarted SQP {why}"]
         cand.fixed_point_info = dict(sol.fixed_point_info)
+        # (§6.4's check at T⁰ = 0 belongs to the stage, not to the point: the same α, ρ)
+        cand.lipschitz_bound, cand.lipschitz_sampled_max = sol.lipschitz_bound, sol.lipschitz_sampled_max
+        cand.spectral_radius, cand.observed_ratio = sol.spectral_radius, sol.observed_ratio
         cand.t_proc_s = sol.t_proc_s
         refused = accept(cand) if accept is not None else None
         if refused is not None:

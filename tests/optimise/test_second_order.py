@@ -237,6 +237,9 @@ def test_the_planner_reports_and_escapes_stage_one() -> None:
     assert any(n.startswith("saddle: escaped, loss ") for n in esc.notes)
     d = _stage_dict(esc, ctx.motor)
     assert d["second_order"]["verdict"] == "saddle: escaped" and abs(d["coupled_joule_energy_J"] - joule(esc)) < 1e-9
+    # §6.4's check at T⁰ = 0 is the stage's, not the point's: the escaped plan reports the same α
+    assert np.isfinite(off.lipschitz_bound) and esc.lipschitz_bound == off.lipschitz_bound
+    assert d["lipschitz_bound"] == _stage_dict(off, ctx.motor)["lipschitz_bound"]
 
 
 def test_the_finite_difference_hessian_agrees_with_the_exact_one() -> None:
