@@ -44,6 +44,15 @@ from kamambare.gait.scenario import parse_scenario
 SCENARIO = Path(__file__).resolve().parents[1] / "examples" / "ideal-cycle.toml"
 
 
+
+def posed_problem(sc, name: str):  # type: ignore[no-untyped-def]
+    """Stage ``name``'s (problem, load) as the planner poses its first solve (SupportStage.posed_problem)."""
+    from kamambare.gait.planner import stage_with_start
+
+    ctx, stage, start = stage_with_start(sc, name)
+    return stage.posed_problem(ctx, start)
+
+
 def scenario_text() -> str:
     return SCENARIO.read_text(encoding="utf-8")
 
@@ -242,8 +251,6 @@ def bench_hessian() -> None:
     """``--hessian``: the module text's experiment (what an exact support Hessian would buy)."""
     import re
 
-    import kamambare.gait.support as G
-    from kamambare.gait import plan_cycle
     from kamambare.optimise import banded_sqp as B
     from kamambare.optimise.banded import build_banded_stage
 
@@ -253,25 +260,8 @@ def bench_hessian() -> None:
     text = re.sub(r"(?m)^grid_check = true", "grid_check = false", text, count=1)
     sc = parse_scenario(text)
 
-    class Captured(Exception):
-        pass
-
     def capture(name: str):  # type: ignore[no-untyped-def]
-        real, got = G._solve, {}
-
-        def grab(problem, load, ctx):  # type: ignore[no-untyped-def]
-            if problem.name == name:
-                got["a"] = (problem, load)
-                raise Captured
-            return real(problem, load, ctx)
-        G._solve = grab
-        try:
-            plan_cycle(sc, jobs=1)
-        except Captured:
-            pass
-        finally:
-            G._solve = real
-        return got["a"]
+        return posed_problem(sc, name)
 
     class WithHessian:
         """The support load with a ``weighted_hessian`` (so that the SQP takes the curvature path)."""
@@ -376,8 +366,6 @@ def bench_second_order(N: int, mode: str = "escape", restart_model: str | None =
     ``restart_model``: the escape's restart model (:func:`kamambare.optimise.second_order.restart`; None: the default)."""
     import re
 
-    import kamambare.gait.support as G
-    from kamambare.gait import plan_cycle
     from kamambare.optimise.banded_sqp import solve_coupled_banded
     from kamambare.optimise.second_order import check_and_escape
 
@@ -388,25 +376,8 @@ def bench_second_order(N: int, mode: str = "escape", restart_model: str | None =
     text = re.sub(r"(?m)^\[optimizer\].*$", "[optimizer]\nsecond_order = \"off\"", text, count=1)
     sc = parse_scenario(text)
 
-    class Captured(Exception):
-        pass
-
     def capture(name: str):  # type: ignore[no-untyped-def]
-        real, got = G._solve, {}
-
-        def grab(problem, load, ctx):  # type: ignore[no-untyped-def]
-            if problem.name == name:
-                got["a"] = (problem, load)
-                raise Captured
-            return real(problem, load, ctx)
-        G._solve = grab
-        try:
-            plan_cycle(sc, jobs=1)
-        except Captured:
-            pass
-        finally:
-            G._solve = real
-        return got["a"]
+        return posed_problem(sc, name)
 
     print(f"support stages of the ideal cycle at N = {N}: second-order test ({mode}; restart model "
           f"{restart_model or 'default'})")

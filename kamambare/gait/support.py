@@ -114,10 +114,11 @@ class SupportStage:
         q_end, _, _ = self._end_configuration(ctx, state.q)
         return GaitState(q=q_end.copy(), gripping=state.gripping)
 
-    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+    def _posed(self, ctx: WalkContext, state: GaitState):  # type: ignore[no-untyped-def]
+        """The stage's optimisation as :meth:`plan` poses it, before any solve: (independent joints,
+        their ranking and the worst conditioning of the dependent block, the closed chain, the
+        windows, the JointSpecs, the support load)."""
         spec = self.spec
-        t0 = time.perf_counter()
-        self._check(state)
         q0 = state.q
         q_end, samples, xy_chain = self._end_configuration(ctx, q0)
         ranking = xy_chain.rank_independent(samples, independent_candidates(ctx, spec.grounded))
@@ -138,6 +139,19 @@ class SupportStage:
         joints = [JointSpec(name, float(q0[jidx[name]]), float(q_end[jidx[name]]), *windows[name], I_max)
                   for name in independent]
         load = SupportLoad(chain)
+        return independent, ranking, worst_cond, chain, windows, joints, load
+
+    def posed_problem(self, ctx: WalkContext, state: GaitState):  # type: ignore[no-untyped-def]
+        """(problem, load): the stage's first solve as :meth:`plan` poses it (at the stage's own t_f),
+        for benchmarks and tests that study the solver on the planner's own problem."""
+        _, _, _, _, _, joints, load = self._posed(ctx, state)
+        return _problem(self.spec, ctx, joints, self.spec.t_f, cap=None), load
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+        spec = self.spec
+        t0 = time.perf_counter()
+        self._check(state)
+        independent, ranking, worst_cond, chain, windows, joints, load = self._posed(ctx, state)
 
         def built(sol: StageSolution, t_f: float):  # type: ignore[no-untyped-def]
             traj = load.trajectory(sol.theta[1:], sol.dtheta[1:], sol.ddtheta)  # (= chain.trajectory, warm)

@@ -98,8 +98,7 @@ SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "ideal-cycle.toml"
 
 def _stage_one(N: int):  # type: ignore[no-untyped-def]
     """Stage I's problem and load as the planner poses them (the ideal cycle at N)."""
-    import kamambare.gait.support as G
-    from kamambare.gait import plan_cycle
+    from kamambare.gait.planner import stage_with_start
     from kamambare.gait.scenario import parse_scenario
 
     text = SCENARIO.read_text(encoding="utf-8")
@@ -108,25 +107,8 @@ def _stage_one(N: int):  # type: ignore[no-untyped-def]
     text = re.sub(r"(?m)^grid_check = true", "grid_check = false", text, count=1)
     sc = parse_scenario(text)
 
-    class Captured(Exception):
-        pass
-
-    real, got = G._solve, {}
-
-    def grab(problem, load, ctx):  # type: ignore[no-untyped-def]
-        if problem.name == "I":
-            got["a"] = (problem, load)
-            raise Captured
-        return real(problem, load, ctx)
-
-    G._solve = grab
-    try:
-        plan_cycle(sc, jobs=1)
-    except Captured:
-        pass
-    finally:
-        G._solve = real
-    return got["a"]
+    ctx, stage, start = stage_with_start(sc, "I")
+    return stage.posed_problem(ctx, start)
 
 
 def test_stage_one_saddle_is_found_and_escaped() -> None:
