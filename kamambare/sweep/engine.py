@@ -87,12 +87,16 @@ def dask_client(address: str | None, workers: int | None = None) -> Iterator[Any
         raise InputError(f"--workers must be at least 1, got {n}")
     # The workers are started with SIGINT ignored (inherited through their exec): Ctrl-C reaches
     # the whole process group, and it is this process that stops them (closing the cluster),
-    # without a KeyboardInterrupt traceback from each worker.
+    # without a KeyboardInterrupt traceback from each worker.  Their logs at CRITICAL only: on a
+    # Ctrl-C a worker's heartbeat can meet the scheduler already closed, and distributed logs that
+    # at ERROR with a traceback (seen once in CI on test_ctrl_c_leaves_a_consistent_table_…); what
+    # a sweep must report reaches this process anyway (a point's error in its row, a lost worker
+    # as the future's exception).
     main = threading.current_thread() is threading.main_thread()
     saved = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
+                               scheduler_port=0, dashboard_address=None, silence_logs=logging.CRITICAL)
     finally:
         if main:
             signal.signal(signal.SIGINT, saved)
