@@ -209,10 +209,16 @@ def lagrangian_hessian(sqp, s, mg: np.ndarray, load) -> sp.csc_matrix:  # type: 
     H = load.weighted_hessian_exact(s.TH, s.DTH, s.ddth, sqp.kr * sqp.weights_from(s, mg), step=1e-5,
                                     dependent_weights=None if s.idep is None else 2.0 * sqp._wt(s.idep),
                                     motor=sqp.p.motor, r=sqp.p.r)
+    return _with_gauss_newton(sqp, s, mg, sqp.T.T @ H @ sqp.T)
+
+
+def _with_gauss_newton(sqp, s, mg: np.ndarray, curvature: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
+    """∇²L in the SQP's Hessian pattern: the residuals' Gauss–Newton term 2 Jᵣᵀ ω Jᵣ at s plus the
+    per-sample ``curvature`` (N, 3n, 3n) plus the path rows' Σ μ ∇²g in the θ entries."""
     Jl = sqp.local_jacobian(s)
     Jd = sqp.dependent_jacobian(s)
     Jr = Jl if Jd is None else np.concatenate([Jl, Jd], axis=1)
-    Bl = 2.0 * (Jr.transpose(0, 2, 1) @ sqp._wt(Jr)) + sqp.T.T @ H @ sqp.T
+    Bl = 2.0 * (Jr.transpose(0, 2, 1) @ sqp._wt(Jr)) + curvature
     if sqp.paths:
         n, N = sqp.n, sqp.N
         th_loc = 3 * np.arange(n) + 1
@@ -247,14 +253,7 @@ def fd_lagrangian_hessian(sqp, s, mg: np.ndarray, eps: float = 1e-5) -> sp.csc_m
             out.append(grad(sqp.evaluate(*Z, derivatives=True)))
         C[:, :, k] = (out[0] - out[1]) / (2.0 * eps)
     C = 0.5 * (C + C.transpose(0, 2, 1))
-    Jl = sqp.local_jacobian(s)
-    Jd = sqp.dependent_jacobian(s)
-    Jr = Jl if Jd is None else np.concatenate([Jl, Jd], axis=1)
-    Bl = 2.0 * (Jr.transpose(0, 2, 1) @ sqp._wt(Jr)) + C
-    if sqp.paths:
-        th_loc = 3 * np.arange(n) + 1
-        Bl[np.ix_(np.arange(N), th_loc, th_loc)] += sqp.paths.curvature(s.TH, mg[2 * n * N + sqp._n_cap:])
-    return sqp.B_pattern.csc(Bl)
+    return _with_gauss_newton(sqp, s, mg, C)
 
 
 def test_point(problem, load, stage, W: np.ndarray, k: int = 2, hessian: str = "exact"):  # type: ignore[no-untyped-def]
