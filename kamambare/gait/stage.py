@@ -110,6 +110,17 @@ def warm_started(warm: WarmStart | None) -> Iterator[None]:
         _WARM.reset(token)
 
 
+def stage_drive(scenario, name: str):  # type: ignore[no-untyped-def]
+    """The scenario's ``[drive]`` (None where it has none) with stage ``name``'s own ``[[stages]]
+    switch_nodes`` where that stage sets them."""
+    drive = getattr(scenario, "drive", None)
+    spec = next((s for s in getattr(scenario, "stages", ()) if s.name == name), None)
+    nodes = getattr(spec, "switch_nodes", None)
+    if drive is not None and nodes is not None:
+        drive = replace(drive, switch_nodes=nodes)
+    return drive
+
+
 def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSolution:
     """The stage's optimisation, by the scenario's method (:func:`kamambare.optimise.coupled.solve_stage`;
     with "auto" and a fixed point that converges, the coupled SQP also runs from it and its
@@ -117,7 +128,7 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
     warm start where it fits; under a drive model the ideal solve starts cold and the drive's
     continuation starts from the warm start at its ``drive_omega`` (:func:`solve_with_drive`)."""
     opt = ctx.scenario.optimizer
-    drive = getattr(ctx.scenario, "drive", None)  # [drive]; None or ideal: the thesis's drive
+    drive = stage_drive(ctx.scenario, problem.name)  # [drive]; None or ideal: the thesis's drive
     warm = _WARM.get()
     ideal = is_ideal_drive(ctx.scenario)
     W0 = warm.for_problem(problem) if (warm is not None and ideal) else None
@@ -128,10 +139,6 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
                            coupled_max_iterations=opt.max_iterations, compare=True,
                            formulation=opt.formulation, W0=W0)
 
-    spec = next((s for s in getattr(ctx.scenario, "stages", ()) if s.name == problem.name), None)
-    nodes = getattr(spec, "switch_nodes", None)
-    if drive is not None and nodes is not None:  # the stage's own [[stages]] switch_nodes
-        drive = replace(drive, switch_nodes=nodes)
     try:
         if ideal:
             return solve(problem, load, W0)

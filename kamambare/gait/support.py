@@ -44,6 +44,7 @@ from .stage import (
     _solve,
     _window,
     label_windows,
+    stage_drive,
     with_t_f_rule,
 )
 
@@ -298,7 +299,6 @@ def _drive_check(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolutio
     speed (the smooth drive load, its Hessian by central differences of its exact first derivatives:
     :func:`kamambare.optimise.second_order.fd_lagrangian_hessian`).  No escape: a lower point would have
     to be found again through the drive's continuation (kamambare.gait.drive_solve)."""
-    from dataclasses import replace
 
     from ..mechanics.drive import smooth_drive_load
     from ..optimise.second_order import SecondOrderReport, check_and_escape
@@ -311,11 +311,7 @@ def _drive_check(ctx: WalkContext, problem, load: SupportLoad, sol: StageSolutio
     info = getattr(sol, "drive_info", None)
     if not sol.converged or info is None or ctx.scenario.optimizer.formulation != "banded":
         return SecondOrderReport(mode=mode, verdict="not checked", why="not a converged drive-model SQP point")
-    drive = ctx.scenario.drive
-    spec = next((s for s in getattr(ctx.scenario, "stages", ()) if s.name == problem.name), None)
-    nodes = getattr(spec, "switch_nodes", None)
-    if nodes is not None:
-        drive = replace(drive, switch_nodes=nodes)
+    drive = stage_drive(ctx.scenario, problem.name)
     smooth = smooth_drive_load(load, drive, float(info["smoothing_speed_rad_s"]), drive.torque_scale_Nm,
                                hessian="none", motor=problem.motor, dt=problem.step)
     try:

@@ -97,6 +97,11 @@ def test_a_stage_may_set_its_own_switch_nodes():
     for bad in ("0", "17"):
         with pytest.raises(ScenarioError):
             parse_scenario(base.replace('name = "I"\n', f'name = "I"\nswitch_nodes = {bad}\n', 1))
+    # the drive a stage's solves (and its second-order check) use: the stage's own nodes, else [drive]'s
+    from kamambare.gait.stage import stage_drive
+
+    assert stage_drive(sc, "I").switch_nodes == 4
+    assert stage_drive(sc, sc.stages[1].name).switch_nodes == sc.drive.switch_nodes != 4
 
 
 def _counting(solve):  # type: ignore[no-untyped-def]
