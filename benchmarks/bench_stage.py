@@ -52,13 +52,15 @@ def swing(J_m: float, N: int = 100, t_f: float = 60.0) -> StageProblem:
 
 
 def _forget_patterns() -> bool:
-    """Empty the per-process caches of the stages' patterns (banded_sqp.sqp_patterns,
-    sparse_lu.kkt_structure), so that the next solve builds them as the first stage of its
-    structure in a process does (a plan's later stages of that structure find them: README, Speed)."""
-    from kamambare.optimise import banded_sqp, sparse_lu
+    """Empty the per-process caches of the stages' structures (banded_sqp.sqp_patterns,
+    sparse_lu.kkt_structure, banded.shared_store: the T = 0 QPs' KKT factors, the SQP's equalities and
+    A Aᵀ's LU), so that the next solve builds them as the first stage of its structure in a process
+    does (a plan's later stages of that structure find them: README, Speed)."""
+    from kamambare.optimise import banded, banded_sqp, sparse_lu
 
     banded_sqp._sqp_patterns.clear()
     sparse_lu._kkt_structures.clear()
+    banded.clear_shared_stores()
     return True
 
 

@@ -40,6 +40,12 @@ def worker(cold: bool) -> None:  # pragma: no cover (a subprocess)
             sparse_lu._kkt_structures.clear()
         except AttributeError:  # (a tree without them)
             pass
+        try:
+            from kamambare.optimise import banded
+
+            banded.clear_shared_stores()
+        except AttributeError:  # (a tree without them)
+            pass
 
     solve_coupled(p, load)
     print("ready", flush=True)

@@ -43,6 +43,7 @@ point's iterates are those of the code before, bit for bit.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -636,11 +637,26 @@ def _settings(solver, eps_abs: float, max_iter: int) -> None:  # type: ignore[no
 
 @dataclass
 class BandedStage:
-    """A stage's banded QPs, one per joint (what :func:`build_banded_stage` returns)."""
+    """A stage's banded QPs, one per joint (what :func:`build_banded_stage` returns).
+    ``store``: the numeric objects that depend on the stage's structure only (:func:`shared_store`),
+    shared by the stages of that structure in a process; None: the stage's own (large N)."""
 
     problem: StageProblem
     dyn: JointDynamics
     qps: list[BandedJointQP]
+    store: dict | None = None
+
+    def kept(self, name: str, build):  # type: ignore[no-untyped-def]
+        """``build()``, computed once for the stages of this structure in a process (kept in
+        :attr:`store` under ``name``): for what depends on the structure only (:func:`shared_store`'s
+        key: the same matrices, so the same floats), e.g. the coupled SQP's equalities and their
+        products.  Without a store, ``build()`` itself each call.  The value is shared: read-only."""
+        if self.store is None:
+            return build()
+        kept = self.store["kept"]
+        if name not in kept:
+            kept[name] = build()
+        return kept[name]
 
     def solve_all(self, T: np.ndarray) -> list[BandedSolution]:
         return [qp.solve(T[:, b]) for b, qp in enumerate(self.qps)]
@@ -716,6 +732,56 @@ def check_memory(problem: StageProblem, available: int | None = None) -> None:
             key="optimizer.N", stage=problem.name)
 
 
+#: Stores of :func:`shared_store` kept in a process (the last SHARED_STORES_KEPT structures), for
+#: stages of at most SHARED_STORE_MAX_NZ variables 3nN (above, a stage's factors are its own: the
+#: large-N solves keep their memory as before).  The bound of banded_sqp's SQP_PATTERNS_MAX_NZ.
+SHARED_STORES_KEPT = 8
+SHARED_STORE_MAX_NZ = 6000
+SHARED_STORE_STATS = {"built": 0, "reused": 0}
+_shared_stores: dict[tuple, dict] = {}
+_shared_lock = threading.Lock()
+
+
+def structure_key(problem: StageProblem, dyn: JointDynamics) -> tuple:
+    """What every KKT matrix of a stage's joint QPs and the coupled SQP's equalities are functions of:
+    N, t_f (the terminal rows' t_f θ̇_N), the ZOH step (A, b, of each interval on a graded grid), the
+    cost's weights, R_a and K_b/r (the voltage rows) and each joint's via-point samples, in order (the
+    equality rows' places).  Not the targets, windows, bounds or loads: those are right-hand sides."""
+    w = None if dyn.weights is None else np.asarray(dyn.weights, float).tobytes()
+    return (int(problem.N), float(problem.t_f), float(dyn.R_a), float(dyn.Kb_over_r),
+            np.asarray(dyn.A, float).shape, np.asarray(dyn.A, float).tobytes(), np.asarray(dyn.b, float).tobytes(), w,
+            tuple(tuple(int(k) for k, _ in js.via_points) for js in problem.joints))
+
+
+def shared_store(problem: StageProblem, dyn: JointDynamics) -> dict | None:
+    """The store of the stages of this structure (:func:`structure_key`) in this process: ``factors``,
+    the joint QPs' KKT factors by (equality samples, active set) — the factor of one matrix, computed
+    once (SuperLU is deterministic: the same floats as a factorisation of its own) — and ``kept``
+    (:meth:`BandedStage.kept`).  A plan's stages of one structure (its swings at one N and t_f, the
+    fixed point's and the SQP's stages of one problem, a stage solved again) then factorise the
+    T = 0 QPs' KKT matrix once.  None above SHARED_STORE_MAX_NZ variables."""
+    if 3 * len(problem.joints) * problem.N > SHARED_STORE_MAX_NZ:
+        return None
+    key = structure_key(problem, dyn)
+    with _shared_lock:
+        store = _shared_stores.pop(key, None)
+        if store is None:
+            store = {"factors": {}, "kept": {}}
+            SHARED_STORE_STATS["built"] += 1
+            while len(_shared_stores) >= SHARED_STORES_KEPT:
+                _shared_stores.pop(next(iter(_shared_stores)))
+        else:
+            SHARED_STORE_STATS["reused"] += 1
+        _shared_stores[key] = store
+    return store
+
+
+def clear_shared_stores() -> None:
+    """Empty the stores of :func:`shared_store` (the next stage of each structure builds its own)."""
+    with _shared_lock:
+        _shared_stores.clear()
+
+
 def build_banded_stage(problem: StageProblem) -> BandedStage:
     """Validate the problem, check its memory footprint, and build each joint's banded QP once."""
     problem.validate()
@@ -723,6 +789,7 @@ def build_banded_stage(problem: StageProblem) -> BandedStage:
     dyn = joint_dynamics(problem)
     Md, X0 = dynamics_rows(dyn, problem.N)
     rows = (Md, X0, _coo_of(Md))
-    cache: dict = {}
+    store = shared_store(problem, dyn)
+    cache: dict = {} if store is None else store["factors"]
     return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows,
-                                                    factor_cache=cache) for js in problem.joints])
+                                                    factor_cache=cache) for js in problem.joints], store)

@@ -334,6 +334,13 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
     return M
 
 
+def _equalities_and_gram(stage: BandedStage, N: int) -> tuple:
+    """(Aeq, AᵀA) of :class:`BandedSQP`: the stage's equalities in the SQP's column order
+    (:func:`stage_equalities`) and their Gram matrix AᵀA (CSC)."""
+    Aeq = stage_equalities([qp.A for qp in stage.qps], N)
+    return Aeq, (Aeq.T @ Aeq).tocsc()
+
+
 class _SQPPatterns:
     """The index maps and fixed CSC patterns of :class:`BandedSQP` for N samples, n joints, m_cap
     cap sign patterns (0: no cap) and AᵀA's pattern, shared by every stage of that structure in a
@@ -486,9 +493,10 @@ class BandedSQP:
         self.nz = 3 * n * N
         self._eye_n = np.eye(n)[None]  # (local_jacobian's ∂w/∂w)
         # the equalities in the SQP's column order (sample-major: see _SQPPatterns), and AᵀA
-        self.Aeq = stage_equalities([qp.A for qp in stage.qps], N)
+        # (functions of the stage's structure: kept for the stages of that structure in a process,
+        # BandedStage.kept — the same matrices, read-only)
+        self.Aeq, self.AtA = stage.kept("sqp_equalities", lambda: _equalities_and_gram(stage, N))
         self.beq = np.concatenate([qp.b for qp in stage.qps])
-        self.AtA = (self.Aeq.T @ self.Aeq).tocsc()
         self.bw = 6 * n  # lower bandwidth of P + ρ AᵀA in this ordering
         self._rho_last = 0.0
         self._rho_used = 0.0  # f ρ₀ of the rung reduced_pd found (P + f ρ₀ AᵀA positive definite)
@@ -1561,8 +1569,8 @@ class BandedSQP:
         if mg.size != G.shape[0]:
             return np.inf
         r = q + rmatvec(G, mg) + mx
-        if self._AAt_lu is None:
-            self._AAt_lu = sparse_lu((self.Aeq @ self.Aeq.T).tocsc())
+        if self._AAt_lu is None:  # (A Aᵀ's LU: the structure's, BandedStage.kept)
+            self._AAt_lu = self.stage.kept("sqp_AAt_lu", lambda: sparse_lu((self.Aeq @ self.Aeq.T).tocsc()))
             if self._AAt_lu is None:
                 return np.inf
         lam = self._AAt_lu.solve(-matvec(self.Aeq, r))
