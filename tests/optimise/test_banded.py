@@ -878,3 +878,84 @@ def test_a_line_search_failed_at_an_infeasible_point_is_retried_with_the_held_ro
     assert f == pytest.approx(s0.f, rel=1e-9), (f, s0.f)
     ok_off, why_off, _, retries_off, faults_off = got[0.0]
     assert faults_off > 0 and retries_off == 0 and not ok_off, got
+
+
+def _t0_point(p):  # type: ignore[no-untyped-def]
+    """The T = 0 QPs' z of every joint (the coupled SQP's cold start), concatenated."""
+    st = build_banded_stage(p)
+    return np.concatenate([s.z for s in st.solve_all(np.zeros((p.N, len(p.joints))))]), st
+
+
+def test_stages_of_one_structure_share_one_store_and_solve_as_a_stage_built_afresh(monkeypatch):
+    """A second stage of one structure finds the first's store (shared_store): its T = 0 QPs factorise
+    nothing (SuperLU not called) and give the floats of a stage built with an empty store; the coupled
+    SQP on it (its equalities, AᵀA and A Aᵀ's LU from the store) the W of a solve with every store
+    emptied, to the bit.  A second stage that differs in data only (targets, V_max) shares the store too."""
+    from kamambare.optimise import banded_sqp, sparse_lu
+    from kamambare.optimise.coupled import solve_coupled
+
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    p = swing_problem(J_m=5e-6, N=60)
+    z_fresh, st = _t0_point(p)
+    assert st.store is not None and st.store["factors"]
+    calls = [0]
+    real = banded.sparse_lu
+
+    def counted(K):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        return real(K)
+
+    monkeypatch.setattr(banded, "sparse_lu", counted)
+    z_again, st2 = _t0_point(p)
+    assert st2.store is st.store and calls[0] == 0
+    assert np.array_equal(z_again, z_fresh)
+    other = replace(p, joints=(replace(p.joints[0], theta_target=0.25), *p.joints[1:]), V_max=10.0)
+    z_other, st3 = _t0_point(other)
+    assert st3.store is st.store and calls[0] == 0
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    z_other_fresh, st4 = _t0_point(other)
+    assert st4.store is not st.store and calls[0] > 0 and np.array_equal(z_other, z_other_fresh)
+
+    load = SwingLoad(2)
+    kept = solve_coupled(p, load)  # (the store of p's structure built above: kept, then found again)
+    assert "sqp_equalities" in banded._shared_stores[banded.structure_key(p, banded.joint_dynamics(p))]["kept"]
+    kept2 = solve_coupled(p, load)
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    fresh = solve_coupled(p, load)
+    assert np.array_equal(kept.w, fresh.w) and np.array_equal(kept2.w, fresh.w)
+    assert kept.fixed_point_info["sqp_stats"] == fresh.fixed_point_info["sqp_stats"]
+
+
+@pytest.mark.parametrize("what", ["t_f", "via", "N", "J_m"])
+def test_stages_of_another_structure_get_their_own_store(monkeypatch, what):
+    """Two stages that differ in what the KKT matrices are made of (t_f in the terminal rows, the
+    via-point's sample, N, the motor's ZOH) do not share a store: the second's T = 0 point, solved
+    after the first's, equals it solved with the stores emptied (the second stage solved on the first's
+    factor would meet the first's equalities).  Seen failing: [via] with the via samples left out of
+    structure_key, [J_m] with the ZOH's A and b left out, [t_f] with those and t_f left out (t_f and N
+    also enter through the ZOH's step t_f / N, so either alone is redundant with it)."""
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    p = swing_problem(J_m=5e-6, N=60)
+    q2 = p.joints[1]
+    other = {"t_f": replace(p, t_f=45.0),
+             "via": replace(p, joints=(p.joints[0], replace(q2, via_points=((20, q2.via_points[0][1]),)), p.joints[2])),
+             "N": swing_problem(J_m=5e-6, N=61),
+             "J_m": swing_problem(J_m=2e-5, N=60)}[what]
+    _, st = _t0_point(p)
+    z_after, st2 = _t0_point(other)
+    assert st2.store is not st.store
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    z_alone, _ = _t0_point(other)
+    assert np.array_equal(z_after, z_alone)
+
+
+def test_no_store_above_its_size_bound(monkeypatch):
+    """Above SHARED_STORE_MAX_NZ variables a stage keeps its factors to itself (the large-N solves'
+    memory as before): no store, BandedStage.kept builds each call."""
+    monkeypatch.setattr(banded, "SHARED_STORE_MAX_NZ", 3 * 3 * 60 - 1)
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    _, st = _t0_point(swing_problem(J_m=5e-6, N=60))
+    assert st.store is None and not banded._shared_stores
+    assert st.kept("x", lambda: [1]) is not st.kept("x", lambda: [1])
