@@ -389,3 +389,29 @@ def test_the_dense_sqp_stops_at_a_point_whose_rows_are_each_met_to_round_off(mon
         assert sol.energy.joule_J == pytest.approx(ref.energy.joule_J, rel=1e-12)
     else:
         assert not sol.converged, sol.notes[-1]
+
+
+@pytest.mark.parametrize("N", [50, 1100])
+def test_the_swing_loads_one_pass_equals_torques_and_derivatives_to_the_bit(N, monkeypatch):
+    """RneaLoad.load (τ with the derivatives, one closed-form basis: what the SQPs' first trial of a line
+    search takes) gives the floats of torques() and derivatives() at the same point, at N below and
+    above rnea_trig's BLOCK (1024: the blocked path), and a second point of the same shape after the
+    first (the basis kept for one point must not serve another: seen failing with _trig_parts' test
+    of the point reduced to its shape); and without the closed form (Pinocchio) the same as well."""
+    from kamambare.mechanics import loads
+
+    rng = np.random.default_rng(7)
+    for closed in (True, False):
+        monkeypatch.setattr(loads, "CLOSED_FORM", closed)
+        load = SwingLoad(2)
+        for _ in range(2):
+            x = (rng.uniform(-1.0, 1.0, (N, 3)), rng.normal(0.0, 0.3, (N, 3)), rng.normal(0.0, 2.0, (N, 3)))
+            one = load.load(*x)
+            tau = load.torques(*x)
+            D = load.derivatives(*x)
+            assert np.array_equal(one.tau, tau)
+            assert all(np.array_equal(a, b) for a, b in zip((one.dtau_dq, one.dtau_dv, one.dtau_da), D))
+        if closed:
+            assert load._use_trig() is not None  # (the closed form's path was the one tested)
+        if not closed and N > 200:
+            break  # (Pinocchio's per-sample loop: the small N suffices)
