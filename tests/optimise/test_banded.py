@@ -347,6 +347,11 @@ class _OutsideOnce:
         self._count()
         return self.inner.torques(*x)
 
+    def load(self, *x):  # type: ignore[no-untyped-def]
+        """(τ with its derivatives in one pass: the SQPs' start and first trials, evaluate_load)"""
+        self._count()
+        return self.inner.load(*x)
+
     def __getattr__(self, name):  # type: ignore[no-untyped-def]
         return getattr(self.inner, name)
 
