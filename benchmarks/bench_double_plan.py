@@ -32,7 +32,12 @@ the packaged default ≈ 34 s CPU under load — levels 1.8 / 3.8 / 8.3 s, N pla
 Usage:
 
     python benchmarks/bench_double_plan.py [--stage I] [--modes gauss_newton secant] [--tight] [--cap 1500]
-    python benchmarks/bench_double_plan.py --phases [--stage I] [--N 200]
+    python benchmarks/bench_double_plan.py --phases [--stage I] [--N 200] [--drive-curvature on|off]
+
+``--drive-curvature on``: a support stage's drive solves give the SQP the smooth drive map's own curvature
+beside its secant (:data:`kamambare.gait.drive_solve.DRIVE_CURVATURE`, opt-in; session 10, drivecurv:
+stage I's chain 29.1 → 17.1 s CPU under load, every level and the N plan at KKT points, its N plan
+9.467711 → 9.470978 J).
 """
 
 from __future__ import annotations
@@ -176,7 +181,14 @@ def main() -> None:
     ap.add_argument("--cap", type=int, default=1500, help="the iteration cap of the --tight runs")
     ap.add_argument("--phases", action="store_true", help="print where the stage's chain spends its time instead")
     ap.add_argument("--N", type=int, default=None, help="with --phases: the [optimizer] N to scale the stage's N by")
+    ap.add_argument("--drive-curvature", choices=("on", "off"), default=None,
+                    help="a support stage's drive solves with the drive map's curvature beside the secant "
+                         "(drive_solve.DRIVE_CURVATURE; default: the module's)")
     args = ap.parse_args()
+    if args.drive_curvature is not None:
+        import kamambare.gait.drive_solve as ds
+
+        ds.DRIVE_CURVATURE = args.drive_curvature == "on"
     if args.phases:
         phases(args.stage, args.N)
         return

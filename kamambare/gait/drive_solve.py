@@ -132,6 +132,17 @@ _SECANT: ContextVar[bool | None] = ContextVar("kamambare_secant_from_start", def
 #: round-off.  More QDLDL refinement, LDL_REFINE_STEPS = 50 in the warm solves only, instead of the
 #: held-row test: 9.466884 J.)
 WARM_WIDER = True
+#: Whether a support stage's drive solves (a closed chain: the SQP's secant) also give the SQP the
+#: smooth drive map's own curvature (``hessian = "secant+drive"`` of
+#: :func:`kamambare.mechanics.drive.smooth_drive_load`: ``IntervalDriveLoad.drive_curvature``, g_vv ∝ 1/ω²
+#: in the band, which the secant learns only after a sample is in it; the secant learns the rest,
+#: :meth:`kamambare.optimise.banded_sqp.BandedSQP.drive_curvature`).  Off (opt-in): it moves the figures.
+#: Measured on the packaged default (docs/speed.md, *Session 10: drivecurv*, under load): stage I's chain
+#: 29.1 → 17.1 s CPU (level 2's 6.25e-3 rad/s solve 88 → 57 iterations, the N plan's 118 → 38), III
+#: (l=2,4) 4.6 → 2.9 s, the whole ``kamambare plan`` 60.5 → 46.3 s CPU; its solves end at first-order
+#: KKT points (≤ 4.1e-7) where these end at the acceptable stop of a crawl — and so stage I's N plan
+#: moves 9.467711 → 9.470978 J (+3.45e-4; III (l=2,4) ≤ 2.6e-8, the swings bit for bit).
+DRIVE_CURVATURE = False
 WARM_HELD_ROW_TOL = 1e-10
 _COARSER: ContextVar[bool] = ContextVar("kamambare_from_coarser", default=False)
 
@@ -293,7 +304,7 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
     notes = [] if ideal is None else list(ideal.notes)
     steps: list[dict[str, Any]] = []
     # the inner load's curvature when it has it (a swing); else the SQP's secant (a support stage)
-    hessian = "drive" if hasattr(load, "weighted_hessian") else "none"
+    hessian = "drive" if hasattr(load, "weighted_hessian") else ("secant+drive" if DRIVE_CURVATURE else "none")
     accepted = None
     for omega in speeds:
         smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm, hessian=hessian,

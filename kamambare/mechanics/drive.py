@@ -340,7 +340,7 @@ class IntervalDriveLoad:
     inner load has one) is the inner one carried to x_j plus the drive's own terms at each node."""
 
     def __init__(self, inner: Any, drive: DriveParams, omega: float | None, torque_scale: float, motor: Any,
-                 dt: float, hessian: bool = True) -> None:
+                 dt: float, hessian: bool = True, drive_curvature: bool = False) -> None:
         self.inner = inner
         self.drive = drive
         self.omega = None if omega is None else float(omega)
@@ -352,6 +352,8 @@ class IntervalDriveLoad:
             self.with_dependent = self._with_dependent
         if hessian:
             self.weighted_hessian = self._weighted_hessian
+        elif drive_curvature and self.omega is not None:
+            self.drive_curvature = self._drive_curvature
 
     # the map at one node: smooth (with derivatives) or exact (values)
     def _at(self, tau: np.ndarray, v: np.ndarray) -> SmoothDriveTorque:
@@ -410,6 +412,46 @@ class IntervalDriveLoad:
     def derivatives(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray):  # type: ignore[no-untyped-def]
         s = self.load(theta, dtheta, ddtheta)
         return s.dtau_dq, s.dtau_dv, s.dtau_da
+
+    def _drive_curvature(self, theta, dtheta, ddtheta, weights, dep_weights=None):  # type: ignore[no-untyped-def]
+        """The smooth drive map's own curvature, for a load without second derivatives (a closed chain,
+        beside the SQP's secant): per sample (N, 3n, 3n) in x_j,
+        Σ_a w_a Σ_k w_k [g_ττ,k ∇τ_a ∇τ_aᵀ + g_τv,k (∇τ_a ∇v_kᵀ + ∇v_k ∇τ_aᵀ) + g_vv,k ∇v_k ∇v_kᵀ]
+        over the independent joints a (weights (N, n)) and, with ``dep_weights`` (N, m), a closed chain's
+        dependent joints d the same with ∇τ_d and ∇v_d,k = ∇θ̇_d + σ_k ∇θ̈_d: the second derivatives of
+        τ̄_drive(τ, v) in its two arguments with the mechanics' first derivatives (the mechanics' own
+        second derivatives, ∇²τ and ∇²v_d, are left out: the secant's).  In the band |v| < ω
+        g_vv ∝ 1/ω² (the smoothstep's curvature), what the secant learns only after a sample is in it."""
+        s = self.mid.load(theta, dtheta, ddtheta)  # (a closed chain's load keeps its last evaluation: this one)
+        V = self.speeds(dtheta, ddtheta)
+        w = np.asarray(weights, float)
+        N, n = s.tau.shape
+        G = np.concatenate([s.dtau_dq, s.dtau_dv, s.dtau_da], axis=2)  # (N, n, 3n)
+        H = np.zeros((N, 3 * n, 3 * n))
+
+        def add(wk, d, Gt, Ev, wa):  # type: ignore[no-untyped-def]
+            # Σ_a wa_a [g_ττ Gt_a Gt_aᵀ + g_τv (Gt_a Ev_aᵀ + Ev_a Gt_aᵀ) + g_vv Ev_a Ev_aᵀ] · w_k
+            nonlocal H
+            tt, tv, vv = wk * wa * d.d_tau_tau, wk * wa * d.d_tau_dtheta, wk * wa * d.d_dtheta_dtheta
+            X = np.einsum("ja,jax,jay->jxy", tv, Gt, Ev)
+            H = H + np.einsum("ja,jax,jay->jxy", tt, Gt, Gt) + X + X.transpose(0, 2, 1) \
+                + np.einsum("ja,jax,jay->jxy", vv, Ev, Ev)
+
+        for k, (wk, mk) in enumerate(zip(self.w, self.m)):
+            E = np.zeros((N, n, 3 * n))  # ∇v_k,a: 1 at θ̇_a, m_k at θ̈_a
+            ar = np.arange(n)
+            E[:, ar, n + ar] = 1.0
+            E[:, ar, 2 * n + ar] = np.reshape(mk, (-1, 1)) if np.ndim(mk) else mk
+            add(wk, self._at(s.tau, V[k]), G, E, w)
+        dep = s.dependent
+        if dep_weights is not None and dep is not None and dep.d_tau is not None and len(dep.names):
+            wd = np.asarray(dep_weights, float)
+            for wk, sk in zip(self.w, self.sigma):
+                sk3 = sk if np.ndim(sk) == 0 else np.reshape(sk, (-1, 1, 1))
+                sk2 = sk if np.ndim(sk) == 0 else np.reshape(sk, (-1, 1))
+                add(wk, self._at(dep.tau, dep.dtheta + sk2 * dep.ddtheta), dep.d_tau,
+                    dep.d_dtheta + sk3 * dep.d_ddtheta, wd)
+        return H
 
     def _weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None):  # type: ignore[no-untyped-def]
         """Σ_a w_a Σ_k w_k [G_τ,k ∇²τ_a + g_τv,k (∇τ_a e_kᵀ + e_k ∇τ_aᵀ) + g_vv,k e_k e_kᵀ + g_ττ,k ∇τ_a ∇τ_aᵀ]
@@ -700,11 +742,16 @@ def smooth_drive_load(inner: Any, drive: DriveParams, omega: float, torque_scale
                       hessian: str = "drive", motor: Any = None, dt: float | None = None) -> Any:
     """The optimiser's load: :class:`SmoothDriveLoad` with a ``weighted_hessian`` made of the
     inner load's (when it has one) and the drive's own second-order terms; ``hessian = "none"``
-    leaves it out (the SQP then uses its own secant).  With ``motor`` and ``dt`` [s] given, it is
+    leaves it out (the SQP then uses its own secant); ``"secant+drive"`` (with ``motor`` and ``dt``, the
+    midpoint load) leaves the weighted Hessian out too but gives the drive map's own curvature
+    (``drive_curvature``, :class:`IntervalDriveLoad`), which the SQP adds beside its secant
+    (:data:`kamambare.gait.drive_solve.DRIVE_CURVATURE`; at the samples, ``load_point = "end"``, it is
+    "none"'s).  With ``motor`` and ``dt`` [s] given, it is
     evaluated where ``drive.load_point`` says (:func:`at_load_point`: the smooth drive at the
     interval's midpoint state, its switch on the midpoint speed); without, at the samples."""
     if motor is not None and dt is not None and drive.load_point == "midpoint":
-        return IntervalDriveLoad(inner, drive, omega, torque_scale, motor, dt, hessian=hessian != "none")
-    load = (SmoothDriveLoad(inner, drive, omega, torque_scale) if hessian == "none"
-            else _SmoothDriveLoadWithHessian(inner, drive, omega, torque_scale))
+        return IntervalDriveLoad(inner, drive, omega, torque_scale, motor, dt, hessian=hessian not in ("none", "secant+drive"),
+                                 drive_curvature=hessian == "secant+drive")
+    load = (SmoothDriveLoad(inner, drive, omega, torque_scale) if hessian in ("none", "secant+drive")
+            else _SmoothDriveLoadWithHessian(inner, drive, omega, torque_scale))  # ("end": the secant alone)
     return load

@@ -674,6 +674,18 @@ class BandedSQP:
             H = wh(s.TH, s.DTH, s.ddth, weights)
         return self.kr * (self.T.T @ H @ self.T)  # Tᵀ H_j T per sample (batched matmul)
 
+    def drive_curvature(self, s: BandedState, wr: np.ndarray) -> np.ndarray | None:
+        """The drive map's own curvature (r/K_m) Σ w ∇²τ_drive per sample in z_loc (N, 3n, 3n), for a
+        load without second derivatives that has it (``load.drive_curvature``: the smooth drive of a
+        closed chain, kamambare.mechanics.drive.IntervalDriveLoad), with ``wr`` (N, n + m) the
+        residuals' weights (independent, then dependent motors); None without it (the secant alone)."""
+        dc = getattr(self.load, "drive_curvature", None)
+        if dc is None:
+            return None
+        n = self.n
+        H = dc(s.TH, s.DTH, s.ddth, wr[:, :n], wr[:, n:] if wr.shape[1] > n else None)
+        return self.kr * (self.T.T @ H @ self.T)
+
     # --- one subproblem -------------------------------------------------------------------
     def qp_data(self, s: BandedState, Jl: np.ndarray, Bl: np.ndarray):  # type: ignore[no-untyped-def]
         N, n = self.N, self.n
@@ -1510,7 +1522,8 @@ class BandedSQP:
         return " or ".join(found) if found else "all limits together"
 
     def choose_model(self, s: BandedState, trial: BandedState, mg: np.ndarray, Jr: np.ndarray, ir: np.ndarray,
-                     dz: np.ndarray, di: np.ndarray, alpha: float, S2: np.ndarray) -> str:
+                     dz: np.ndarray, di: np.ndarray, alpha: float, S2: np.ndarray,
+                     known: np.ndarray | None = None) -> str:
         """The curvature model of the next step, for a load without second derivatives: the one
         that predicted this step's actual change of the Lagrangian better (the adaptive choice of
         NL2SOL: Dennis, Gay and Welsch 1981, §5, between the Gauss–Newton model and the one
@@ -1530,6 +1543,8 @@ class BandedSQP:
         actual = (trial.f - s.f) + float((lam * (trial.i - s.i)).sum())
         grad = float(2.0 * self._wt(ir * di).sum()) + float((lam * di[:, :n]).sum())
         gn = alpha * grad + alpha ** 2 * float(self._wt(di ** 2).sum())
+        if known is not None:  # (the drive's own curvature, in both models: drive_curvature)
+            gn += 0.5 * alpha ** 2 * float(np.einsum("ji,jik,jk->", dz, known, dz))
         sec = gn + 0.5 * alpha ** 2 * float(np.einsum("ji,jik,jk->", dz, S2, dz))
         return "secant" if abs(actual - sec) < abs(actual - gn) else "gauss-newton"
 
@@ -1630,10 +1645,13 @@ class BandedSQP:
             wr = weights if Jd is None else np.concatenate([weights, 2.0 * self._wt(s.idep)], axis=1)
             zl = np.concatenate([s.W[:, :, None], s.TH[:, :, None], s.DTH[:, :, None]], axis=2).reshape(N, 3 * n)
             if secant:
+                known = self.drive_curvature(s, wr)  # (None: the secant alone)
                 if last is not None:
-                    S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, self._wt(ir - last[2]))
+                    S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, self._wt(ir - last[2]), known)
                 last = (zl, Jr, ir)
                 curv = S2 if (self._near and self.model == "secant") else np.zeros_like(S2)
+                if known is not None:
+                    curv = curv + known
             else:  # (the dependent rows' own curvature is left out here: Gauss–Newton in them)
                 curv = self.curvature(s, weights)
             Bl = 2.0 * (Jr.transpose(0, 2, 1) @ self._wt(Jr)) + curv
@@ -1721,7 +1739,7 @@ class BandedSQP:
             if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and self.theta_violation_max(trial.TH) > FEAS_TOL:
                 self._retry_held_rows()  # (θ is linear: an exact step meets every θ bound; this one missed one)
             if secant and self._near:
-                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2)
+                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2, known)
                 self.models.append(self.model)
             s = trial
         return s, history, False, "max_iterations"
@@ -1780,12 +1798,17 @@ SECANT_MIN_COS = 1e-14
 
 
 def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_last: np.ndarray, w: np.ndarray,
-                          di: np.ndarray) -> np.ndarray:
+                          di: np.ndarray, known: np.ndarray | None = None) -> np.ndarray:
     """The structured secant update of :func:`kamambare.optimise.coupled._secant_update`, applied
     to each sample's block (the curvature Σ_a w_a ∇²i_a separates by sample).  step, S: per
-    sample (N, 3n) and (N, 3n, 3n); Jl (N, n, 3n); w, di (N, n)."""
+    sample (N, 3n) and (N, 3n, 3n); Jl (N, n, 3n); w, di (N, n).  ``known`` (N, 3n, 3n): a part of
+    that curvature computed exactly at the new point (:meth:`BandedSQP.drive_curvature`); S then
+    learns the rest, its secant condition S s = y# − known s (Dennis, Martínez and Tapia's structured
+    update with a known part)."""
     ys_ = np.einsum("jai,ja->ji", Jl - Jl_last, w)
-    y = ys_ + 2.0 * np.einsum("jai,ja->ji", Jl_last, di)
+    y = ys_ + 2.0 * np.einsum("jai,ja->ji", Jl_last, di)  # (the whole Hessian's: the known part in it)
+    if known is not None:
+        ys_ = ys_ - np.einsum("jik,jk->ji", known, step)
     ys = (y * step).sum(axis=1)
     ok = ys > SECANT_MIN_COS * np.linalg.norm(y, axis=1) * np.linalg.norm(step, axis=1)
     ok &= np.linalg.norm(step, axis=1) > 0

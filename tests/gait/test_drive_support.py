@@ -143,3 +143,66 @@ def test_a_warm_start_that_is_not_accepted_runs_the_cold_path(stage_one):
     W0 = np.zeros((problem.N, len(problem.joints)))
     sol = solve_with_drive(problem, load, wide, counted, warm=(W0, 0.05))
     assert len(calls) == 1 and not sol.drive_info["warm_start"] and not sol.converged
+
+
+def test_the_drive_curvature_beside_the_secant(stage_one, monkeypatch):
+    """drive_solve.DRIVE_CURVATURE (opt-in): the support stage's SQP sees the smooth drive's own
+    curvature beside its secant (IntervalDriveLoad.drive_curvature, BandedSQP.drive_curvature) and
+    still meets the drive's acceptance: converged, its exact model's loss recomputed here, within the
+    smoothing tolerance, every solve of the continuation converged by the step or KKT rule, none at the
+    acceptable stop of a crawl."""
+    import kamambare.gait.drive_solve as ds
+
+    problem, load, drive, solve = stage_one
+    seen = []
+    real = ds.smooth_drive_load
+
+    def spy(*a, **k):  # type: ignore[no-untyped-def]
+        out = real(*a, **k)
+        seen.append(hasattr(out, "drive_curvature"))
+        return out
+
+    monkeypatch.setattr(ds, "smooth_drive_load", spy)
+    monkeypatch.setattr(ds, "DRIVE_CURVATURE", True)
+    sol = solve_with_drive(problem, load, drive, solve)
+    info = sol.drive_info
+    assert seen and all(seen)
+    assert sol.converged, sol.notes[-3:]
+    exact = exact_joule(problem, load, drive, sol)
+    assert info["exact_model_joule_J"] == pytest.approx(exact, rel=1e-10)
+    assert abs(info["joule_J"] - exact) / exact <= drive.smoothing_tolerance
+    # (measured here: 34 iterations at 6.25e-3 rad/s to a KKT point, 14 at 3.125e-3 to the step rule,
+    # 11.88299 J; the secant alone: 32 to the acceptable stop on a crawl, 11.90516 J)
+    assert all(c["converged"] and "acceptable" not in c["stop"] for c in info["continuation"])
+
+
+def test_the_secant_learns_the_curvature_the_drive_does_not_give():
+    """_secant_update_blocks with a known part K (the drive's curvature): the updated block meets the
+    secant condition S s = y# − K s (y# = (J₊ − J)ᵀ w), and with K = 0 it is the update without it, bit
+    for bit; the condition fails when K is not taken off."""
+    from kamambare.optimise.banded_sqp import _secant_update_blocks
+
+    rng = np.random.default_rng(5)
+    N, n, m = 4, 3, 2
+    S = rng.normal(size=(N, 3 * n, 3 * n))
+    S = S + S.transpose(0, 2, 1)
+    step = rng.normal(size=(N, 3 * n))
+    J0, J1 = rng.normal(size=(N, n + m, 3 * n)), rng.normal(size=(N, n + m, 3 * n))
+    w, di = rng.normal(size=(N, n + m)), rng.normal(size=(N, n + m))
+    K = rng.normal(size=(N, 3 * n, 3 * n))
+    K = K + K.transpose(0, 2, 1)
+    # (yᵀs > 0 decides whether a block is updated: the others are kept)
+    y = np.einsum("jai,ja->ji", J1 - J0, w) + 2.0 * np.einsum("jai,ja->ji", J0, di)
+    ok = (y * step).sum(axis=1) > 0
+    assert ok.sum() >= 2
+    ysharp = np.einsum("jai,ja->ji", J1 - J0, w)
+    Sk = _secant_update_blocks(S, step, J1, J0, w, di, K)
+    got = np.einsum("jik,jk->ji", Sk, step)[ok]
+    want = (ysharp - np.einsum("jik,jk->ji", K, step))[ok]
+    assert np.max(np.abs(got - want)) <= 1e-10 * (1 + np.abs(want).max())
+    assert np.array_equal(Sk[~ok], S[~ok])
+    assert np.array_equal(_secant_update_blocks(S, step, J1, J0, w, di, np.zeros_like(K)),
+                          _secant_update_blocks(S, step, J1, J0, w, di))
+    # without K taken off, the condition is the whole y#'s, not the rest's
+    S0 = _secant_update_blocks(S, step, J1, J0, w, di)
+    assert np.max(np.abs(np.einsum("jik,jk->ji", S0, step)[ok] - want)) > 1e-3

@@ -292,3 +292,84 @@ def test_consistent_motor_constants():
     # the no-load point closes: 12 V · 1 A = R_a · 1² + B_m ω₀²
     assert m.R_a * 1.0 + m.B_m * m.no_load_speed**2 == pytest.approx(12.0, rel=1e-12)
     assert m.K_m == pytest.approx(6.6e-3, rel=0.01)  # the table's 6.6 mN m/A to its digits
+
+
+class _LinearChain:
+    """A closed chain's load whose mechanics are affine in each sample's x = [θ, θ̇, θ̈] (τ and the
+    dependent joints' τ_d, θ̇_d, θ̈_d): its second derivatives are those of the drive map alone."""
+
+    def __init__(self, N: int, n: int, m: int, rng) -> None:  # type: ignore[no-untyped-def]
+        self.joint_names = tuple(f"j{a}" for a in range(n))
+        self.A = rng.normal(size=(N, n, 3 * n))
+        self.c = rng.normal(size=(N, n))
+        self.B = [rng.normal(size=(N, m, 3 * n)) * s for s in (1.0, 0.05, 0.3)]
+        self.d = [rng.normal(size=(N, m)) * s for s in (1.0, 0.02, 0.2)]
+
+    def _x(self, th, dth, ddth):  # type: ignore[no-untyped-def]
+        return np.concatenate([th, dth, ddth], axis=1)
+
+    def torques(self, th, dth, ddth):  # type: ignore[no-untyped-def]
+        return np.einsum("jax,jx->ja", self.A, self._x(th, dth, ddth)) + self.c
+
+    def _dep(self, th, dth, ddth, derivatives):  # type: ignore[no-untyped-def]
+        from kamambare.mechanics.loads import DependentSeries
+
+        x = self._x(th, dth, ddth)
+        tau, v, a = (np.einsum("jdx,jx->jd", B, x) + d for B, d in zip(self.B, self.d))
+        D = self.B if derivatives else (None, None, None)
+        return DependentSeries(("d0", "d1")[:tau.shape[1]], tau, v, a, *D)
+
+    def with_dependent(self, th, dth, ddth):  # type: ignore[no-untyped-def]
+        return self.torques(th, dth, ddth), self._dep(th, dth, ddth, False)
+
+    def load(self, th, dth, ddth):  # type: ignore[no-untyped-def]
+        from kamambare.mechanics.dynamics import LoadSeries
+
+        n = len(self.joint_names)
+        A = self.A
+        return LoadSeries(self.torques(th, dth, ddth), A[:, :, :n], A[:, :, n:2 * n], A[:, :, 2 * n:],
+                          self._dep(th, dth, ddth, True))
+
+
+@pytest.mark.parametrize("graded", [False, True])
+def test_drive_curvature_is_the_hessian_of_the_drive_map(graded):
+    """IntervalDriveLoad's drive_curvature (the smooth drive's own second derivatives, for a closed
+    chain's secant SQP: drive_solve.DRIVE_CURVATURE) against central differences of the exact
+    weighted gradient Σ_a w_a ∇τ̄_a + Σ_d w_d ∇τ̄_d, on a chain whose mechanics are affine (so the
+    whole Hessian is the drive's), 2 switch nodes, samples in and out of the band; the check fails
+    with the dependent joints' part left out."""
+    rng = np.random.default_rng(11)
+    N, n, m, omega = 6, 3, 2, 0.05
+    motor = MotorParams(J_m=5e-6)
+    dt = np.array([0.3, 0.1, 0.1, 0.2, 0.3, 0.05]) if graded else 0.3
+    chain = _LinearChain(N, n, m, rng)
+    load = smooth_drive_load(chain, replace(D, switch_nodes=2), omega, 1e-2, hessian="secant+drive",
+                             motor=motor, dt=dt)
+    assert not hasattr(load, "weighted_hessian") and hasattr(load, "drive_curvature")
+    th, ddth = rng.normal(size=(N, n)), 0.05 * rng.normal(size=(N, n))
+    dth = 0.04 * rng.normal(size=(N, n))
+    w, wd = rng.normal(size=(N, n)), rng.normal(size=(N, m))
+
+    def grad(x):  # type: ignore[no-untyped-def]
+        s = load.load(x[:, :n], x[:, n:2 * n], x[:, 2 * n:])
+        g = np.einsum("ja,jax->jx", w, np.concatenate([s.dtau_dq, s.dtau_dv, s.dtau_da], axis=2))
+        return g + np.einsum("jd,jdx->jx", wd, s.dependent.d_tau)
+
+    x0 = np.concatenate([th, dth, ddth], axis=1)
+    h = 1e-6
+    fd = np.empty((N, 3 * n, 3 * n))
+    for c in range(3 * n):
+        e = np.zeros_like(x0)
+        e[:, c] = h
+        fd[:, :, c] = (grad(x0 + e) - grad(x0 - e)) / (2 * h)
+    H = load.drive_curvature(th, dth, ddth, w, wd)
+    scale = 1 + np.abs(fd).max()
+    assert np.abs(fd).max() > 1.0  # (the band's curvature is there to see)
+    assert np.max(np.abs(H - fd)) <= 1e-5 * scale
+    assert np.max(np.abs(H - H.transpose(0, 2, 1))) <= 1e-12 * scale
+    # without the dependent joints' part the check fails
+    assert np.max(np.abs(load.drive_curvature(th, dth, ddth, w) - fd)) > 1e-3 * scale
+    # the other loads keep their models: a swing's the drive's Hessian, the default support load the secant alone
+    assert not hasattr(smooth_drive_load(chain, D, omega, 1e-2, hessian="none", motor=motor, dt=dt), "drive_curvature")
+    at_ends = smooth_drive_load(chain, D, omega, 1e-2, hessian="secant+drive")  # (load_point "end": the secant alone)
+    assert not hasattr(at_ends, "drive_curvature") and not hasattr(at_ends, "weighted_hessian")
