@@ -35,7 +35,7 @@ Usage:
     python benchmarks/bench_double_plan.py --phases [--stage I] [--N 200] [--drive-curvature on|off]
 
 ``--drive-curvature on``: a support stage's drive solves give the SQP the smooth drive map's own curvature
-beside its secant (:data:`kamambare.gait.drive_solve.DRIVE_CURVATURE`, opt-in; session 10, drivecurv:
+beside its secant (:data:`kamambare.gait.drive_solve.DRIVE_CURVATURE`, on by default; session 10, drivecurv:
 stage I's chain 29.1 → 17.1 s CPU under load, every level and the N plan at KKT points, its N plan
 9.467711 → 9.470978 J).
 """

@@ -136,13 +136,16 @@ WARM_WIDER = True
 #: smooth drive map's own curvature (``hessian = "secant+drive"`` of
 #: :func:`kamambare.mechanics.drive.smooth_drive_load`: ``IntervalDriveLoad.drive_curvature``, g_vv ∝ 1/ω²
 #: in the band, which the secant learns only after a sample is in it; the secant learns the rest,
-#: :meth:`kamambare.optimise.banded_sqp.BandedSQP.drive_curvature`).  Off (opt-in): it moves the figures.
+#: :meth:`kamambare.optimise.banded_sqp.BandedSQP.drive_curvature`).  On (the default since session 10):
+#: without it stage I's drive solves stop at the acceptable rule on a crawl, wherever round-off leaves
+#: them (the same disturbance of the evaluations' order moves main's N plan by 5.7e-4, this path's by
+#: 2.9e-15), so the reported figure was the crawl's, not an optimum's; with it they end at KKT points.
 #: Measured on the packaged default (docs/speed.md, *Session 10: drivecurv*, under load): stage I's chain
 #: 29.1 → 17.1 s CPU (level 2's 6.25e-3 rad/s solve 88 → 57 iterations, the N plan's 118 → 38), III
 #: (l=2,4) 4.6 → 2.9 s, the whole ``kamambare plan`` 60.5 → 46.3 s CPU; its solves end at first-order
 #: KKT points (≤ 4.1e-7) where these end at the acceptable stop of a crawl — and so stage I's N plan
 #: moves 9.467711 → 9.470978 J (+3.45e-4; III (l=2,4) ≤ 2.6e-8, the swings bit for bit).
-DRIVE_CURVATURE = False
+DRIVE_CURVATURE = True
 WARM_HELD_ROW_TOL = 1e-10
 _COARSER: ContextVar[bool] = ContextVar("kamambare_from_coarser", default=False)
 

@@ -136,13 +136,17 @@ def test_the_default_grid_check_is_the_2N_change_where_the_half_estimate_misses_
     grid's effect on the optimum the planner reports, not the distance to another optimum; docs/drive-and-grid.md,
     *Where it stands*.  The case is the N plan's of the warm start at the N/2 plan's ω (WARM_WIDER off): with
     the N plan from its N/2 plan one smoothing speed wider (drive_solve.WARM_WIDER, packaged) the N = 40 plan
-    ends at 9.708 J (9.903 J without), its change to 2N 0.037 %, the N/2 estimate 2.2 %: no case for this."""
+    ends at 9.708 J (9.903 J without), its change to 2N 0.037 %, the N/2 estimate 2.2 %: no case for this.
+    Nor with the drive's curvature beside the secant (drive_solve.DRIVE_CURVATURE, packaged since session
+    10): the N plan then ends at a KKT point, not the acceptable stop of a crawl, and its change to 2N is
+    0.037 %; so both are off here, to make the case (a reported plan far from its 2N plan) the check must see."""
     from kamambare.gait.drive_solve import prolonged_start
     from kamambare.gait.grid import exact_joule, fine_warm_start
     from kamambare.gait.planner import _plan_stage
     from kamambare.gait.stage import warm_started
 
     monkeypatch.setattr(ds, "WARM_WIDER", False)
+    monkeypatch.setattr(ds, "DRIVE_CURVATURE", False)
     tol = 0.005
     ctx, stage, start = _stage("I", 40, STAGE_I_GRID, grid_check=True, grid_tolerance=tol)
     res, _ = _plan_stage(ctx, stage, start)
@@ -338,16 +342,19 @@ def test_the_drive_solves_ask_for_the_secant_from_the_start_only_when_switched_o
                     assert _banded_sqp_gets(monkeypatch, "secant_from_start", False, inside, warm) is on
 
 
-def test_the_secant_from_the_start_takes_the_2N_plans_full_steps_where_gauss_newton_halves_them() -> None:
+def test_the_secant_from_the_start_takes_the_2N_plans_full_steps_where_gauss_newton_halves_them(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Why stage I's 2N plan rejects its full step (drive_solve.SECANT_FROM_START): at the hold the
     Gauss–Newton model has no curvature in the smoothing band's flat middle, and the QP's steps take
     the hold's samples through the band.  Stage I on its derived grid, N = 40 → 80, from the prolonged
     N plan: with the secant model from the first iteration the line search needs fewer trial points
     per iteration and the 2N plan fewer iterations, to a loss no higher than Gauss–Newton's (it stops
     at the acceptable rule of a crawl).  Fails where the option does not reach the SQP (the same
-    iterates: equal counts)."""
+    iterates: equal counts).  The case is the secant's alone (drive_solve.DRIVE_CURVATURE off): with the
+    drive's own curvature in the model (packaged since session 10) Gauss–Newton's first iterations have
+    the band's curvature too, and the two take 19 and 21 iterations to the same loss (3.5e-7)."""
     import kamambare.optimise.banded_sqp as bsqp
 
+    monkeypatch.setattr(ds, "DRIVE_CURVATURE", False)
     ctx, stage, start = _stage("I", 40, STAGE_I_GRID)
     res = plan_coarse_first(ctx, stage, start)[0]
     trials = [0]

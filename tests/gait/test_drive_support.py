@@ -146,7 +146,7 @@ def test_a_warm_start_that_is_not_accepted_runs_the_cold_path(stage_one):
 
 
 def test_the_drive_curvature_beside_the_secant(stage_one, monkeypatch):
-    """drive_solve.DRIVE_CURVATURE (opt-in): the support stage's SQP sees the smooth drive's own
+    """drive_solve.DRIVE_CURVATURE (the default; set here): the support stage's SQP sees the smooth drive's own
     curvature beside its secant (IntervalDriveLoad.drive_curvature, BandedSQP.drive_curvature) and
     still meets the drive's acceptance: converged, its exact model's loss recomputed here, within the
     smoothing tolerance, every solve of the continuation converged by the step or KKT rule, none at the
