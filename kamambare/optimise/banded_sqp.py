@@ -522,6 +522,12 @@ class BandedSQP:
                                  for j in np.flatnonzero(~qp.th_free)], dtype=int)
         self._last_active: tuple | None = None
         self.binding: str | None = None
+        #: (grid continuation) a hook for the first subproblem, ``hook(self, data)`` → (active set, the
+        #: KKT point :meth:`kkt` returned on it) or None (then the subproblem as without it): the
+        #: fine grid's active set found from the coarse one's (:func:`kamambare.optimise.continuation.repairs_from`)
+        self.first_active = None
+        #: the QDLDL solves' refinement steps (LDL_REFINE_STEPS; the continuation's provisional repairs fewer)
+        self.ldl_refine_steps = LDL_REFINE_STEPS
         self.shortcuts = 0
         self.warm_repairs = 0  # repairs of the previous step's active set (before PIQP, or instead of it)
         self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
@@ -865,7 +871,7 @@ class BandedSQP:
             bordered = self._kkt_kind != "fresh"  # (bordered on the last LU, or by QDLDL)
             ldl = self._kkt_kind == "ldl"
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
-                sol = (self._refine(data, sol, ig, ix, e, LDL_REFINE_STEPS, LDL_REFINE_TOL,
+                sol = (self._refine(data, sol, ig, ix, e, self.ldl_refine_steps, LDL_REFINE_TOL,
                                     backward=self._refine_backward) if ldl
                        else self._refine(data, sol, ig, ix, e))
             if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
@@ -1373,6 +1379,13 @@ class BandedSQP:
         active had the wrong sign, the repairs then crept along the window's arcs a sample at a
         time and no step was exact (0 of 11): the fallback, the convexified point, made the SQP
         converge linearly."""
+        if self._last_active is None and self.first_active is not None:  # (grid continuation's hint, once)
+            hook, self.first_active = self.first_active, None
+            found = hook(self, data)
+            if found is not None:
+                self.exact_steps += 1
+                self._last_active = found[0]
+                return (*found[1][:3], "SOLVED", True)
         if self._last_active is not None:
             active = self._last_active
             changed_last, far = None, False
@@ -1817,7 +1830,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                          stage: BandedStage | None = None,
                          acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
                          secant_from_start: bool = False, held_row_tol: float | None = None,
-                         continuation: bool | None = None, rung_hint: float | None = None) -> StageSolution:
+                         continuation: bool | None = None, rung_hint: float | None = None,
+                         first_active=None) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
     ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`;
     ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`).
@@ -1825,7 +1839,10 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     T = 0 QPs' solution, a caller's cold start), which at large N is replaced by the stage's
     solution on a coarser grid (:mod:`kamambare.optimise.continuation`; the cold start where that
     does not converge).  ``rung_hint``: :attr:`BandedSQP.rung_hint` (the continuation's: its coarse
-    solve's last rung of the definiteness test, ``fixed_point_info["rung"]``)."""
+    solve's last rung of the definiteness test, ``fixed_point_info["rung"]``).  ``first_active``:
+    :attr:`BandedSQP.first_active` (the continuation's hook); the last subproblem's active set is
+    returned in ``fixed_point_info["active_set"]`` (G's rows, the variable bounds: signed int8 masks;
+    None where the last step was not an exact KKT solve)."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1855,6 +1872,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     if held_row_tol is not None:
         sqp.held_row_tol = float(held_row_tol)
     sqp.rung_hint = rung_hint
+    sqp.first_active = first_active
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)
@@ -1866,6 +1884,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sol.fixed_point_info["coupled_binding"] = sqp.binding
     sol.fixed_point_info["sqp_stats"] = sqp.stats()
     sol.fixed_point_info["rung"] = sqp._rho_last
+    sol.fixed_point_info["active_set"] = sqp._last_active
     if cont_note is not None:
         sol.notes.append(cont_note)
     sol.t_proc_s = time.perf_counter() - t0

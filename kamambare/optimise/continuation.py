@@ -122,6 +122,108 @@ def prolong(W_coarse: np.ndarray, c: int) -> np.ndarray:
     return np.repeat(np.asarray(W_coarse, float), c, axis=0)
 
 
+#: The fine grid's first subproblem starts from the coarse solution's last active set prolonged
+#: (:func:`prolong_active`), repaired by primal-dual active-set steps (each one QDLDL solve on the
+#: stage's fixed pattern) up to this many times before PIQP is called as without it
+#: (:func:`repairs_from`).  0: off (PIQP on the first fine subproblem, as before session 10).
+HINT_REPAIRS = 32
+#: ... the repairs' QDLDL solves refined this many steps while the set is still changing (a set's
+#: verdict — rows violated by more than 1e-10, multipliers of the wrong sign — read from a solve
+#: that is then checked at round-off anyway, :meth:`BandedSQP._kkt_residual_ok`); the set that
+#: passes is solved again with the SQP's own refinement (LDL_REFINE_STEPS), whose KKT point is the step.
+HINT_REFINE_STEPS = 1
+#: ... and given up (PIQP then) after a first repair that changed more than this fraction of the θ
+#: bounds (nN): a start that far from the fine subproblem's set is a long step, which PIQP's point
+#: serves (FAR_STEP).  Measured on the swing: N = 10⁴ from 10³, 146 of 30 000 (0.5 %), exact after
+#: 16 repairs; N = 10³ from 100, 617 of 3000 (21 %), 32 repairs not exact (5, 5, 5, … rows a repair).
+HINT_FAR = 0.03
+
+
+def prolong_active(active: tuple[np.ndarray, np.ndarray], N_coarse: int, n: int, c: int,
+                   per_sample_g: int) -> tuple[np.ndarray, np.ndarray]:
+    """The coarse grid's active set (signed int8 masks: G's rows, the SQP's variables' bounds) on the
+    fine grid (c N_coarse samples): a bound of fine sample s is held where the coarse samples on both
+    ends of its coarse interval hold it on the same side (the coarse sample itself at a coarse node; the
+    first interval's left end is the start, where nothing is held).  The variables are
+    [w, θ, θ̇] of each joint, sample-major (column 3n j + 3b + k); G's first ``per_sample_g`` N rows are
+    blocks of N rows, one a sample (currents, voltages per joint, the cap's sign patterns: row
+    k N + j), prolonged alike, returned alone (``per_sample_g`` c N_coarse rows): G's other rows (the
+    path constraints') start free (:func:`repairs_from` appends them), and the repairs hold those
+    that are violated."""
+    ag_c, ax_c = (np.asarray(a, np.int8) for a in active)
+    Nc = N_coarse
+
+    def fine(blocks: np.ndarray) -> np.ndarray:  # (Nc, m) → (N, m)
+        prev = np.vstack([np.zeros((1, blocks.shape[1]), np.int8), blocks[:-1]])
+        out = np.repeat(np.where(prev == blocks, blocks, 0), c, axis=0)
+        out[c - 1::c] = blocks
+        return out
+
+    ax = fine(ax_c.reshape(Nc, 3 * n)).reshape(-1)
+    k = per_sample_g
+    if ag_c.size < k * Nc:
+        raise ValueError(f"a coarse active set of {ag_c.size} rows of G for {k} rows a sample at N = {Nc}")
+    ag = fine(ag_c[:k * Nc].reshape(k, Nc).T).T.reshape(-1)
+    return ag, ax
+
+
+def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIRS):  # type: ignore[no-untyped-def]
+    """:attr:`BandedSQP.first_active`'s hook: from ``active`` (the prolonged coarse set), primal-dual
+    active-set repairs (:meth:`BandedSQP.kkt`, ``repair=True``: hold the violated rows, release the
+    wrong-signed ones) up to ``steps``, provisional ones refined HINT_REFINE_STEPS, until a set's KKT
+    point passes; that set solved again with the SQP's refinement and returned with its KKT point
+    (the subproblem's unique solution: the same step PIQP and its repairs find), or None — a cycle,
+    a singular system, the budget spent — and the subproblem goes to PIQP as without it.  The hook
+    records what it did in its ``record`` dict (repairs, the outcome)."""
+    record: dict = {"repairs": 0, "changes": [], "outcome": None}
+
+    def hook(sqp, data):  # type: ignore[no-untyped-def]
+        ag = np.zeros(data[3].shape[0], np.int8)  # (G's rows past the prolonged ones: the path rows, free)
+        ag[:active[0].size] = active[0][:ag.size]
+        act = (ag, active[1])
+        seen = set()
+        full = sqp.ldl_refine_steps
+        try:
+            for _ in range(steps + 1):
+                provisional = HINT_REFINE_STEPS < full
+                sqp.ldl_refine_steps = HINT_REFINE_STEPS if provisional else full
+                out = sqp.kkt(data, act, repair=True)
+                if out is None:
+                    record["outcome"] = "singular"
+                    return None
+                if out[3] is None:
+                    if provisional:
+                        sqp.ldl_refine_steps = full
+                        out = sqp.kkt(data, act, repair=True)
+                        if out is None:
+                            record["outcome"] = "singular"
+                            return None
+                    if out[3] is None:
+                        record["outcome"] = "exact"
+                        return act, out
+                key = act[0].tobytes() + act[1].tobytes()
+                seen.add(key)
+                changed = int(np.count_nonzero(out[3][0] != act[0]) + np.count_nonzero(out[3][1] != act[1]))
+                record["changes"].append(changed)
+                act = out[3]
+                record["repairs"] += 1
+                if record["repairs"] == 1 and changed > HINT_FAR * sqp.n * sqp.N:
+                    record["outcome"] = "far"
+                    return None
+                if act[0].tobytes() + act[1].tobytes() in seen:
+                    record["outcome"] = "cycle"
+                    return None
+                if record["repairs"] >= steps:
+                    break
+            record["outcome"] = "budget"
+            return None
+        finally:
+            sqp.ldl_refine_steps = full
+
+    hook.record = record  # type: ignore[attr-defined]
+    return hook
+
+
 def coarsening(problem: StageProblem) -> tuple[int, StageProblem] | None:
     """(c, the coarse problem) for the first of FACTORS that applies, or None."""
     for c in FACTORS:
@@ -152,8 +254,16 @@ def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: i
             "coarse_continuation": coarse.fixed_point_info.get("continuation")}
     if not coarse.converged:
         return None, info
+    hook = None
+    act = coarse.fixed_point_info.get("active_set")
+    if HINT_REPAIRS > 0 and act is not None:
+        n = len(problem.joints)
+        m_cap = 2 ** n if problem.total_current_cap is not None else 0
+        hook = repairs_from(prolong_active(act, pc.N, n, c, 2 * n + m_cap))
     fine = solve(problem, load, W0=prolong(coarse.w, c), stage=stage, continuation=False,
-                 rung_hint=coarse.fixed_point_info.get("rung"), **kw)
+                 rung_hint=coarse.fixed_point_info.get("rung"), first_active=hook, **kw)
+    if hook is not None:
+        info["hint"] = dict(hook.record)
     info["converged"] = bool(fine.converged)
     if not fine.converged:
         info["notes"] = list(fine.notes)
