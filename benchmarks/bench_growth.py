@@ -8,7 +8,9 @@ Cases (each N in a fresh process, so that its peak RSS is its own):
 * swing-fp: the swing of leg 2 (3 joints, via-point), the thesis's fixed point at J_m = 1e-3
   (where it contracts), ξ = 1e-7, certificate off;
 * swing-sqp: the same swing by the coupled SQP at the default J_m = 5e-6 (from N = 1000 by the grid
-  continuation of kamambare/optimise/continuation.py: the stage first solved at N / 10, its levels printed);
+  continuation of kamambare/optimise/continuation.py: the stage first solved at N / 10, its levels printed,
+  with what the fine level's first subproblem did from the coarse active set prolonged: its KKT repairs and
+  their outcome, "exact" — no PIQP there — or "far" / "budget" / "cycle" — PIQP then);
 * support-fp / support-sqp: stage I of the default walk (the closed chain's load, the
   problem as the planner poses it, at N samples, on the uniform grid) by the fixed point (J_m = 1e-3) and the
   coupled SQP (J_m = 5e-6);
@@ -127,7 +129,8 @@ def one(case: str, N: int, repeats: int, contact: str | None = None) -> dict:
             levels = []
             while cont:
                 st = cont.get("coarse_stats") or {}
-                levels.append({"N": cont["N_coarse"], "iterations": cont["coarse_iterations"],
+                levels.append({"N": cont["N_coarse"], "iterations": cont["coarse_iterations"], "hint": cont.get("hint"),
+                               "N_fine": cont["N_coarse"] * cont["factor"],
                                "piqp": st.get("piqp_solves", 0) + st.get("piqp_relaxed_solves", 0),
                                "kkt_ldl": st.get("kkt_ldl", 0), "wall_s": cont["coarse_t_proc_s"]})
                 cont = cont.get("coarse_continuation")
@@ -183,9 +186,12 @@ def main() -> None:
                       f"{st.get('cycles', 0)} repair cycles, {st.get('piqp_retries', 0)} PIQP runs again at 1e-10",
                       flush=True)
             for lv in r.get("continuation", []):
+                h = lv.get("hint")
+                hint = (f"; N = {lv['N_fine']}'s first subproblem from its active set prolonged: {h['repairs']} "
+                        f"KKT repairs, {h['outcome']}" if h else "")
                 print(f"{'':<12}   started from the stage at N = {lv['N']} (grid continuation): {lv['iterations']} SQP "
                       f"iterations there, {lv['piqp']} PIQP solves, {lv['kkt_ldl']} QDLDL solves, "
-                      f"{lv['wall_s']:.3f} s wall (in the figures above)", flush=True)
+                      f"{lv['wall_s']:.3f} s wall (in the figures above){hint}", flush=True)
         if len(rows) >= 2:
             a, b = rows[0], rows[-1]
             p_t = math.log(b["median_s"] / a["median_s"]) / math.log(b["N"] / a["N"])

@@ -224,3 +224,87 @@ def test_the_continuation_applies_where_the_sqps_large_n_rules_do(monkeypatch):
     assert not banded_sqp.continuation_applies(p, load, (3, 1e-6))
     monkeypatch.setattr(cont, "CONTINUATION", False)
     assert not banded_sqp.continuation_applies(p, load, None)
+
+
+def test_the_prolonged_active_set_holds_a_bound_where_both_ends_of_its_coarse_interval_do():
+    """prolong_active against a loop over the fine samples: fine sample s (0-based) lies in coarse
+    interval s // c, between coarse samples s // c − 1 (the start for the first) and s // c; it holds
+    a bound where both do on the same side, the coarse sample itself where s = c (s // c + 1) − 1;
+    G's per-sample blocks (current, voltage rows: row k N + j) alike."""
+    rng = np.random.default_rng(3)
+    Nc, n, c, k = 7, 2, 4, 2 * 2
+    ax_c = rng.integers(-1, 2, size=3 * n * Nc).astype(np.int8)
+    ag_c = np.concatenate([rng.integers(-1, 2, size=k * Nc), [1, -1, 1]]).astype(np.int8)  # (+ 3 path rows)
+    ag, ax = cont.prolong_active((ag_c, ax_c), Nc, n, c, k)
+    N = c * Nc
+    assert ax.shape == (3 * n * N,) and ag.shape == (k * N,)
+
+    def expect(coarse):  # type: ignore[no-untyped-def]  # coarse(j, m) → the fine (s, m)
+        out = {}
+        for s in range(N):
+            j = s // c
+            for m in range(coarse.shape[1]):
+                here, before = coarse[j, m], (coarse[j - 1, m] if j else 0)
+                out[s, m] = here if (s == c * (j + 1) - 1 or here == before) else 0
+        return np.array([[out[s, m] for m in range(coarse.shape[1])] for s in range(N)])
+
+    np.testing.assert_array_equal(ax.reshape(N, 3 * n), expect(ax_c.reshape(Nc, 3 * n)))
+    np.testing.assert_array_equal(ag.reshape(k, N).T, expect(ag_c[:k * Nc].reshape(k, Nc).T))
+    assert ax.reshape(N, 3 * n)[c - 1::c].tolist() == ax_c.reshape(Nc, 3 * n).tolist()  # (the coarse nodes)
+
+
+def test_the_fine_step_from_the_prolonged_active_set_is_the_subproblems_solution(monkeypatch):
+    """The swing (J_m = 5e-6) at N = 5000 continued from N = 500: the fine grid's first subproblem
+    solved from the coarse solution's active set prolonged (repairs_from: KKT repairs until exact, no
+    PIQP at N = 5000) gives the optimum of the same continuation with the hint off (PIQP on that
+    subproblem, HINT_REPAIRS = 0) to 1e-9 in energy (measured 7e-14); the step the hook returns is the
+    KKT point the SQP's own kkt (its refinement, LDL_REFINE_STEPS) gives on that set, to the bit (not
+    the provisional repairs' once-refined solve)."""
+    p, load = swing_problem(J_m=5e-6, N=5000), SwingLoad(2)
+    real = cont.repairs_from
+    checked = []
+
+    def checking(active, steps=cont.HINT_REPAIRS):  # type: ignore[no-untyped-def]
+        hook = real(active, steps)
+
+        def wrapped(sqp, data):  # type: ignore[no-untyped-def]
+            found = hook(sqp, data)
+            if found is not None:
+                again = sqp.kkt(data, found[0], repair=True)
+                assert again is not None and again[3] is None
+                for a, b in zip(found[1][:3], again[:3]):
+                    np.testing.assert_array_equal(a, b)
+                checked.append(sqp.N)
+            return found
+
+        wrapped.record = hook.record  # type: ignore[attr-defined]
+        return wrapped
+
+    monkeypatch.setattr(cont, "repairs_from", checking)
+    budget = cont.HINT_REPAIRS
+    fast = solve_coupled_banded(p, load)
+    monkeypatch.setattr(cont, "HINT_REPAIRS", 0)
+    ref = solve_coupled_banded(p, load)
+    assert fast.converged and ref.converged
+    hint = fast.fixed_point_info["continuation"]["hint"]
+    assert hint["outcome"] == "exact" and 0 < hint["repairs"] <= budget and checked == [5000]
+    st_f, st_r = fast.fixed_point_info["sqp_stats"], ref.fixed_point_info["sqp_stats"]
+    assert st_f["piqp_relaxed_solves"] + st_f["piqp_solves"] == 0 < st_r["piqp_relaxed_solves"] + st_r["piqp_solves"]
+    assert "hint" not in ref.fixed_point_info["continuation"]
+    assert abs(fast.energy.joule_J / ref.energy.joule_J - 1) <= 1e-9
+    assert np.abs(fast.w - ref.w).max() <= 1e-6
+
+
+def test_a_far_prolonged_active_set_goes_to_piqp_at_once(monkeypatch):
+    """At N = 2000 from 200 the first repair of the prolonged set changes 714 of 6000 θ bounds (> HINT_FAR):
+    the hook gives up after that one repair and the subproblem is PIQP's as with the hint off — the
+    same W to 1e-12 A (the subproblem's unique solution either way)."""
+    p, load = swing_problem(J_m=5e-6, N=2000), SwingLoad(2)
+    fast = solve_coupled_banded(p, load)
+    hint = fast.fixed_point_info["continuation"]["hint"]
+    assert hint["outcome"] == "far" and hint["repairs"] == 1 and hint["changes"][0] > cont.HINT_FAR * 3 * p.N
+    monkeypatch.setattr(cont, "HINT_REPAIRS", 0)
+    ref = solve_coupled_banded(p, load)
+    assert fast.converged and ref.converged
+    assert fast.fixed_point_info["sqp_stats"]["piqp_relaxed_solves"] == ref.fixed_point_info["sqp_stats"]["piqp_relaxed_solves"]
+    assert np.abs(fast.w - ref.w).max() <= 1e-12
