@@ -182,18 +182,20 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
         ag[:active[0].size] = active[0][:ag.size]
         act = (ag, active[1])
         seen = set()
-        full = sqp.ldl_refine_steps
+        full, backward = sqp.ldl_refine_steps, sqp._refine_backward
         try:
             for _ in range(steps + 1):
                 provisional = HINT_REFINE_STEPS < full
                 sqp.ldl_refine_steps = HINT_REFINE_STEPS if provisional else full
+                # (a provisional solve's refinement: its fixed steps, without the backward-error stop's ‖K‖∞)
+                sqp._refine_backward = backward and not provisional
                 out = sqp.kkt(data, act, repair=True)
                 if out is None:
                     record["outcome"] = "singular"
                     return None
                 if out[3] is None:
                     if provisional:
-                        sqp.ldl_refine_steps = full
+                        sqp.ldl_refine_steps, sqp._refine_backward = full, backward
                         out = sqp.kkt(data, act, repair=True)
                         if out is None:
                             record["outcome"] = "singular"
@@ -218,7 +220,7 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
             record["outcome"] = "budget"
             return None
         finally:
-            sqp.ldl_refine_steps = full
+            sqp.ldl_refine_steps, sqp._refine_backward = full, backward
 
     hook.record = record  # type: ignore[attr-defined]
     return hook
