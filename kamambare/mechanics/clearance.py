@@ -192,7 +192,15 @@ def required_height(N: int, h_min: float, ramp_fraction: float, h_start: float, 
     h⁺ = max(h, 0) at the ends: h_min over the swing, reached from a grip (h = 0) in t_r and left
     in t_r before the next grip.  A ramp in time, not a step at t_1, so that the constraint
     converges with the grid (a step would ask h_min one Δt after leaving the grip).  ``s``: t_j / t_f
-    at t_1..t_N (a graded grid's, :mod:`kamambare.optimise.time_grid`; None: the uniform j / N)."""
+    at t_1..t_N (a graded grid's, :mod:`kamambare.optimise.time_grid`; None: the uniform j / N).
+
+    Known limit (docs/speed.md, *Session 10: swing1s*): at a grip reached at rest (the swing's terminal
+    rest) the gripper's height is quadratic in the time to the grip, ≈ a (t_f − t)²/2, so the linear
+    ramp asks at t_(N−1) for a normal acceleration ≈ 2 h_min N / (ramp_fraction t_f²), unbounded in N:
+    that row's multiplier grows ∝ N² (swing II (l=2) of the ideal cycle: −1.6e5 at N = 10⁴), and
+    the coupled SQP stalls there (its ℓ1 merit's penalty 2 max|μ| + 1 then rejects every step).  Without
+    that one row, or with the approach's ramp quadratic in the time to the grip, the same stage
+    converges at N = 10⁴ (measured; not the default: it would move every plan's clearance)."""
     s = np.arange(1, N + 1) / N if s is None else np.asarray(s, float)
     r = max(float(ramp_fraction), 1e-300)
     h = np.minimum.reduce([np.full(N, h_min), max(h_start, 0.0) + h_min * s / r,
