@@ -1841,8 +1841,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     does not converge).  ``rung_hint``: :attr:`BandedSQP.rung_hint` (the continuation's: its coarse
     solve's last rung of the definiteness test, ``fixed_point_info["rung"]``).  ``first_active``:
     :attr:`BandedSQP.first_active` (the continuation's hook); the last subproblem's active set is
-    returned in ``fixed_point_info["active_set"]`` (G's rows, the variable bounds: signed int8 masks;
-    None where the last step was not an exact KKT solve)."""
+    returned in ``fixed_point_info["active_set"]`` (G's rows, the variable bounds: signed int8 masks as
+    bytes; None where the last step was not an exact KKT solve)."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1884,7 +1884,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sol.fixed_point_info["coupled_binding"] = sqp.binding
     sol.fixed_point_info["sqp_stats"] = sqp.stats()
     sol.fixed_point_info["rung"] = sqp._rho_last
-    sol.fixed_point_info["active_set"] = sqp._last_active
+    sol.fixed_point_info["active_set"] = (None if sqp._last_active is None else  # (bytes: the info dict compares by ==)
+                                          tuple(np.asarray(a, np.int8).tobytes() for a in sqp._last_active))
     if cont_note is not None:
         sol.notes.append(cont_note)
     sol.t_proc_s = time.perf_counter() - t0

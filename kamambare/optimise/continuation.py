@@ -259,6 +259,7 @@ def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: i
     hook = None
     act = coarse.fixed_point_info.get("active_set")
     if HINT_REPAIRS > 0 and act is not None:
+        act = tuple(np.frombuffer(a, np.int8) for a in act)  # (the masks as bytes: solve_coupled_banded)
         n = len(problem.joints)
         m_cap = 2 ** n if problem.total_current_cap is not None else 0
         hook = repairs_from(prolong_active(act, pc.N, n, c, 2 * n + m_cap))
