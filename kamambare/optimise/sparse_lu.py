@@ -131,7 +131,7 @@ class CSCPattern:
     ≈ 30 times a solve and the COO path's Python overhead was ≈ 15 % of the solve.
 
     ``order``: the COO entries in CSC order (column, then row; stable), ``starts``: the first
-    entry of each distinct (row, column) in that order; ``row``, ``col`` (nnz,): the CSC
+    entry of each distinct (row, column) in that order (without duplicates built only if asked for); ``row``, ``col`` (nnz,): the CSC
     entries' coordinates.  Every index array is flagged read-only (a pattern is shared: the
     process-wide caches hand one to several stages, and its matrices share its ``indices`` and
     ``indptr``, so an in-place scipy call on one of them, e.g. ``eliminate_zeros``, raises instead
@@ -153,14 +153,26 @@ class CSCPattern:
         r, c = rows[self.order], cols[self.order]
         first = np.ones(r.size, bool)
         first[1:] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
-        self.starts = np.flatnonzero(first)
-        self.duplicates = self.starts.size != r.size
+        self.duplicates = not bool(first.all())
+        # (without duplicates — the SQP's Jᵢ and P, the KKT structure's — no run starts and the sorted
+        # coordinates themselves, not copies: at N = 10⁴ three arrays of ≈ 10⁶ int64 fewer a pattern)
+        self._starts = np.flatnonzero(first) if self.duplicates else None
         idx = np.int32 if max(self.shape + (r.size,)) < 2 ** 31 - 1 else np.int64
-        self.row, self.col = r[first], c[first]
+        self.row, self.col = (r[first], c[first]) if self.duplicates else (r, c)
         self.indices = self.row.astype(idx)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.col, minlength=self.shape[1]))]).astype(idx)
-        for a in (self.order, self.starts, self.row, self.col, self.indices, self.indptr):
+        for a in (self.order, self.row, self.col, self.indices, self.indptr) + (() if self._starts is None else (self._starts,)):
             a.flags.writeable = False
+
+    @property
+    def starts(self) -> np.ndarray:
+        """The first entry of each distinct (row, column) in CSC order (read-only): kept where the
+        pattern has duplicates (what :meth:`values` sums), else every entry, built at a first use."""
+        if self._starts is None:
+            a = np.arange(self.size)
+            a.flags.writeable = False
+            self._starts = a
+        return self._starts
 
     def values(self, vals: np.ndarray) -> np.ndarray:
         """The CSC data for the COO values ``vals`` (in the pattern's order)."""
@@ -168,7 +180,7 @@ class CSCPattern:
         if vals.size != self.size:
             raise ValueError(f"{vals.size} values for a pattern of {self.size} entries")
         v = vals[self.order]
-        return np.add.reduceat(v, self.starts) if self.duplicates and v.size else v
+        return np.add.reduceat(v, self._starts) if self.duplicates and v.size else v
 
     def csc(self, vals: np.ndarray) -> sp.csc_matrix:
         return self.matrix(self.values(vals))
