@@ -32,6 +32,7 @@ from ..errors import InputError
 from ..robot.model import build_leg_model
 from ..robot.params import JOINTS_PER_LEG, LEGS, joint_name
 from . import loads
+from .loads import LoadSeries  # (defined beside DependentSeries; re-exported here)
 
 STANDARD_GRAVITY = (0.0, 0.0, -9.81)
 
@@ -101,24 +102,6 @@ class JointFriction:
     def dtau_dv(self, n: int) -> np.ndarray:
         """∂τ_f/∂θ̇ away from θ̇ = 0: diag(γ), shape (n, n)."""
         return np.diag(np.broadcast_to(self.viscous, (n,)).astype(float))
-
-
-@dataclass(frozen=True)
-class LoadSeries:
-    """Load torques of chosen joints along a sampled trajectory (joint side).
-
-    tau: (N, n) [N m].  dtau_dq, dtau_dv, dtau_da: (N, n, n), the exact
-    partial derivatives of tau_j(t_k) with respect to the chosen joints'
-    θ, θ̇, θ̈ at the same sample (the others held).
-    """
-
-    tau: np.ndarray
-    dtau_dq: np.ndarray
-    dtau_dv: np.ndarray
-    dtau_da: np.ndarray
-    #: a closed chain's dependent joints along the same samples, with their derivatives
-    #: (:class:`kamambare.mechanics.loads.DependentSeries`); None for a load without them
-    dependent: object = None
 
 
 class SwingLegDynamics:

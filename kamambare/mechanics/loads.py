@@ -88,6 +88,24 @@ class StageLoad(Protocol):
 
 
 @dataclass(frozen=True)
+class LoadSeries:
+    """Load torques of chosen joints along a sampled trajectory (joint side).
+
+    tau: (N, n) [N m].  dtau_dq, dtau_dv, dtau_da: (N, n, n), the exact
+    partial derivatives of tau_j(t_k) with respect to the chosen joints'
+    θ, θ̇, θ̈ at the same sample (the others held).
+    """
+
+    tau: np.ndarray
+    dtau_dq: np.ndarray
+    dtau_dv: np.ndarray
+    dtau_da: np.ndarray
+    #: a closed chain's dependent joints along the same samples, with their derivatives
+    #: (:class:`DependentSeries`); None for a load without them
+    dependent: object = None
+
+
+@dataclass(frozen=True)
 class DependentSeries:
     """The dependent joints of a closed chain along the samples t_1..t_N (joint side).
 
@@ -437,8 +455,6 @@ class RneaLoad(FiniteDifferenceDerivatives):
         nearly always taken, and its derivatives are then the next iteration's, without a second
         pass over the samples (on the swing at N = 100, one ``torques`` call of ≈ 0.1–0.2 ms an
         iteration fewer)."""
-        from .dynamics import LoadSeries
-
         trig = self._use_trig()
         if trig is not None:
             th, dth, ddth = self._checked(theta, dtheta, ddtheta)
