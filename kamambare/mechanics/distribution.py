@@ -409,6 +409,11 @@ class GraspDistribution:
     active_tol: float = 1e-9
     #: allowed excess of a bound by the polished solution [N, N m]
     bound_tol: float = 1e-7
+    #: :meth:`solve_active`'s windows of guesses end where the last call's active sets changed
+    #: (``window_margin`` samples on) instead of doubling from 16: the same samples accepted, the
+    #: same numbers (the windows are batches), fewer samples solved past a miss; False: doubling
+    predicted_windows: bool = True
+    window_margin: int = 2
     needs_e_wrench = False
 
     def __init__(self, layout: Layout, spec: ContactSpec, grip_rotations, normal_world,
@@ -439,6 +444,7 @@ class GraspDistribution:
         self._warm: tuple | None = None
         self.stats = {"qp_solves": 0, "qp_iterations": 0, "kkt_guesses": 0}
         self._last_act: tuple | None = None  # the last active set found (the next guess)
+        self._prev_acts: list | None = None  # the last call's active sets, sample by sample (its windows)
         self._uniform = False  # the last call's samples all on the guessed active set
         BIG = 1e20
         self._lo_ps = np.where(np.isfinite(self.lo), self.lo, -BIG)
@@ -501,12 +507,31 @@ class GraspDistribution:
         else:
             # the first window: every sample when the last call's samples all took the guess (one
             # batch instead of 16, 32, 64, …: the cycles' stages keep one active set throughout),
-            # else 16, doubling while the guess holds
+            # else 16, doubling while the guess holds.  With ``predicted_windows`` and a last call of
+            # as many samples, a window instead ends where the last call's samples stopped taking
+            # the guess (``window_margin`` samples on): the SQP's iterates move the switches of the
+            # active set by a sample or two, so the miss is most often inside that window and the
+            # samples after it are not solved for nothing (the windows are only batches: each
+            # sample's KKT solve is the same whatever batch it is in, tested bit for bit)
             k, window = 0, (K if self._uniform else 16)
             solves = self.stats["qp_solves"]
+            prev = self._prev_acts if self.predicted_windows and self._prev_acts is not None \
+                and len(self._prev_acts) == K else None
+            predicted = prev is not None
             while k < K:
                 if self._last_act is not None:
                     stop = min(K, k + window)
+                    if predicted:
+                        # (the last call's run of this active set at k, or starting a few samples on:
+                        # its switch moved earlier)
+                        p, guess = k, self._last_act
+                        while p < min(K, k + 1 + self.window_margin) and prev[p] != guess:
+                            p += 1
+                        q = p
+                        while p < K and prev[p] == guess:
+                            p += 1
+                        # (no run of it near k: the last call took another set here, a miss expected at k)
+                        stop = min(K, (p if p > q else k) + 1 + self.window_margin)
                     x, ok, sol = self._guesses(Js[k:stop], Ba[k:stop], self._last_act)
                     good = int(np.argmin(ok)) if not ok.all() else len(ok)
                     X[k:k + good] = x[:good]
@@ -515,6 +540,9 @@ class GraspDistribution:
                     self.stats["kkt_guesses"] += good
                     k += good
                     window = 2 * window if good == len(ok) else 16
+                    if predicted and good == len(ok):  # (the miss past the predicted window: 8, doubling)
+                        window = 8
+                    predicted = prev is not None and good < len(ok)  # (after a miss: predicted again)
                     if k == K or good == len(ok):
                         continue
                 act = self._qp(self._A(Js[k]), Ba[k], k, Js[k])[1]
@@ -525,6 +553,7 @@ class GraspDistribution:
                 sols[k] = sol[0]
                 k += 1
             self._uniform = self.stats["qp_solves"] == solves
+            self._prev_acts = acts
         if solutions is not None:
             solutions[:] = sols
         return X, acts

@@ -92,7 +92,13 @@ import pinocchio as pin
 from ..errors import ClosureError, InputError, SingularityError
 from ..robot.model import JOINT_NAMES
 from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTrajectory
-from .distribution import e_dual_actions, e_wrenches, locked_v, lstsq_apply, lstsq_factors
+from .distribution import (
+    e_dual_actions,
+    e_wrenches,
+    locked_v,
+    lstsq_apply,
+    lstsq_factors,
+)
 from .dynamics import LoadSeries
 from .loads import DependentSeries, mirror_upper
 from .rnea_batch import _c3  # (a × b over the leading axis of length 3)
@@ -149,6 +155,11 @@ class SupportLoad:
     #: within a closed-form call, fewest rows for the closure's residual, J_c and q ⊕ v by the
     #: closed forms (Newton's last steps on a few samples: Pinocchio's passes a sample cost less)
     batch_min: int = 24
+    #: the closure's residual and J_c (:meth:`_jacobians`) and the drift (:meth:`_drift`) by
+    #: Pinocchio's passes on the grounded sub-tree (:meth:`_reduced`) where it applies: the same
+    #: operations on the grip frames' chains, so the same numbers bit for bit (tested), at about
+    #: two thirds of the cost; False: on the whole model (the reference)
+    reduced_kinematics: bool = True
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -226,7 +237,8 @@ class SupportLoad:
                     fr = [mr.getFrameId(m.frames[f].name) for f in self.frames]
                     self._red = (mr, mr.createData(), np.array(iq, dtype=int), np.array(iv, dtype=int), fr,
                                  iq_l, self.chain.q_start[iq_l].copy(),
-                                 [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)])
+                                 [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)],
+                                 list(zip(self.grip_inv, fr)))
         red = self._red
         if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
             return None
@@ -906,9 +918,21 @@ class SupportLoad:
         """γ (K, 6g, 1): the grip frames' LOCAL accelerations at velocity V and zero acceleration
         (J_c a = −γ on the closure)."""
         m, d = self.model, self.data
+        kinematics, acceleration = pin.forwardKinematics, pin.getFrameAcceleration  # (bound once, as in _jacobians)
+        red = self._reduced(Q) if self.reduced_kinematics and len(Q) else None
+        if red is not None:  # on the grounded sub-tree, the same numbers (as in :meth:`_jacobians`); the
+            # returned accelerations (fresh objects) collected and copied out at once
+            mr, dr, iq, iv = red[:4]
+            zero = np.zeros(len(iv))
+            acc = []
+            acc_add = acc.append
+            for q, v in zip(Q[:, iq], V[:, iv]):
+                kinematics(mr, dr, q, v, zero)
+                for _, f in red[8]:
+                    acc_add(acceleration(mr, dr, f, _LOCAL))
+            return np.array([a.vector for a in acc]).reshape(len(Q), self.n_con, 1)
         zero = np.zeros(m.nv)
         gam = np.empty((len(Q), self.n_con, 1))
-        kinematics, acceleration = pin.forwardKinematics, pin.getFrameAcceleration  # (bound once, as in _jacobians)
         grips = self._grip_rows
         for k in range(len(Q)):
             kinematics(m, d, Q[k], V[k], zero)
@@ -965,6 +989,26 @@ class SupportLoad:
         # ≈ 15 µs, and this loop ≈ a fifth of the drive cycle's stage I; the same calls, the same numbers)
         joint_jacobians, placement, log6, frame_jacobian = (pin.computeJointJacobians, pin.updateFramePlacement,
                                                             pin.log6, pin.getFrameJacobian)
+        red = self._reduced(Q[rows]) if self.reduced_kinematics and len(rows) else None
+        if red is not None:
+            # on the grounded sub-tree (:meth:`_reduced`): the grip frames' chains are the same joints
+            # with the same placements, so the same operations give the same numbers (tested equal bit
+            # for bit), at nv 14 instead of 22; the locked legs' columns of J_c are zero
+            mr, dr, iq, iv = red[:4]
+            grips_r = [(Gi, f, rc) for (Gi, f), (_, rc) in zip(red[8], red[7])]
+            K_r = len(rows)
+            Rr = np.empty((K_r, self.n_con))
+            Jr = np.empty((K_r, self.n_con, len(iv)))
+            for q, Rk, Jk in zip(Q[rows[:, None], iq[None, :]], Rr, Jr):
+                joint_jacobians(mr, dr, q)
+                for Gi, f, rc in grips_r:
+                    Rk[rc] = log6(Gi * placement(mr, dr, f)).vector
+                    Jk[rc] = frame_jacobian(mr, dr, f, _LOCAL)
+            R[rows] = Rr
+            Jf = np.zeros((K_r, self.n_con, m.nv))
+            Jf[:, :, iv] = Jr
+            J[rows] = Jf
+            return R, J
         grips = self._grip_inv_rows
         for k in rows:
             joint_jacobians(m, d, Q[k])
