@@ -1,7 +1,7 @@
 """Support-stage load: per-call timings and the default walk's stage I.
 
     python benchmarks/bench_support.py [--repeats 5] [--stage-repeats 3] [--no-stage]
-        [--reference] [--stage-reference] [--hessian]
+        [--reference] [--stage-reference] [--hessian] [--evaluations]
 
 Prints medians over the repeats (the machine is shared: medians, not minima):
 
@@ -25,6 +25,10 @@ Prints medians over the repeats (the machine is shared: medians, not minima):
   (the reduced Hessian on the face the last subproblem held; where it is indefinite the SQP restarted
   from the point moved along its negative eigenvector). An experiment (docs/speed.md, "Session 9:
   support100"), not the planner's path.
+* ``--evaluations`` (alone): the support load's calls of the packaged default's stage I chain, recorded
+  as the planner makes them and replayed with the fast paths' reference switches (main's path) and as
+  packaged, call by call alternately, outputs compared bit for bit (:func:`bench_evaluations`;
+  docs/speed.md, "Session 10: supportload").
 """
 
 from __future__ import annotations
@@ -398,6 +402,96 @@ def bench_second_order(N: int, mode: str = "escape", restart_model: str | None =
                   f"{sol.energy.net_electrical_J:.9g} -> {best.energy.net_electrical_J:.9g} J")
 
 
+#: the reference switches of the support load's bit-for-bit fast paths (session 10, supportload):
+#: (on the SupportLoad, on its contact distribution) — what ``--evaluations`` times the packaged load against
+REFERENCE_SWITCHES = ({"reduced_kinematics": False, "lean_values": False}, {"predicted_windows": False})
+
+
+def bench_evaluations(stage: str = "I") -> None:
+    """``--evaluations``: the support load's evaluations as the planner makes them, before / after.
+
+    Plans stage ``stage``'s chain of the packaged default (the drive, the adaptive grid's N/2 plans,
+    the N and 2N plans: ``bench_double_plan.phases``) recording every call of each SupportLoad it
+    builds (torques, with_dependent, load, trajectory, with their inputs), then replays each plan's
+    calls on two fresh loads posed as the planner poses them — one with the fast paths' reference
+    switches (:data:`REFERENCE_SWITCHES`: main's path), one as packaged — call by call alternately
+    (the same minutes), checking every output array of the two equal bit for bit.  Prints per kind
+    and N the median CPU a call of each and their ratio, and the totals."""
+    import sys
+
+    from kamambare.gait.planner import stage_with_start
+    from kamambare.gait.scenario import default_scenario as packaged_default
+    from kamambare.mechanics import support_load as SL
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_double_plan
+
+    calls: dict = {}
+    order: list = []
+    real = {nm: getattr(SL.SupportLoad, nm) for nm in ("torques", "with_dependent", "load", "trajectory")}
+
+    def recording(nm):  # type: ignore[no-untyped-def]
+        def inner(self, *a, **k):  # type: ignore[no-untyped-def]
+            if id(self) not in calls:
+                calls[id(self)] = []
+                order.append(id(self))
+            calls[id(self)].append((nm, tuple(np.array(x, dtype=float) for x in a)))
+            return real[nm](self, *a, **k)
+        return inner
+
+    for nm in real:
+        setattr(SL.SupportLoad, nm, recording(nm))
+    try:
+        bench_double_plan.phases(stage)
+    finally:
+        for nm, fn in real.items():
+            setattr(SL.SupportLoad, nm, fn)
+
+    def arrays(out) -> list:  # type: ignore[no-untyped-def]
+        if isinstance(out, np.ndarray):
+            return [out]
+        if isinstance(out, tuple):
+            return [out[0], out[1].tau, out[1].dtheta, out[1].ddtheta]
+        if hasattr(out, "dtau_dq"):
+            d = out.dependent
+            return [out.tau, out.dtau_dq, out.dtau_dv, out.dtau_da, d.tau, d.d_tau, d.d_dtheta, d.d_ddtheta]
+        return [out.q, out.tau, out.lam]
+
+    ctx, st, start = stage_with_start(packaged_default(), stage)
+    times: dict = {}
+    unequal = 0
+    with single_thread_blas():
+        for key in order:
+            (_, ref), (_, fast) = st.posed_problem(ctx, start), st.posed_problem(ctx, start)
+            for obj, switches in zip((ref, ref.contact), REFERENCE_SWITCHES):
+                for k, v in switches.items():
+                    setattr(obj, k, v)
+            for i, (nm, a) in enumerate(calls[key]):
+                got = {}
+                for who in (("ref", "fast") if i % 2 == 0 else ("fast", "ref")):
+                    load = ref if who == "ref" else fast
+                    c0 = time.process_time()
+                    try:
+                        out = getattr(load, nm)(*a)
+                        got[who] = (time.process_time() - c0, arrays(out))
+                    except Exception as e:  # (a trial outside the domain: the same error both ways)
+                        got[who] = (time.process_time() - c0, [type(e).__name__])
+                same = len(got["ref"][1]) == len(got["fast"][1]) and all(
+                    (x == y) if isinstance(x, str) else np.array_equal(x, y) for x, y in zip(got["ref"][1], got["fast"][1]))
+                unequal += not same
+                kind = "values" if nm in ("torques", "with_dependent") else ("with derivatives" if nm == "load" else nm)
+                times.setdefault((kind, a[0].shape[0]), []).append((got["ref"][0], got["fast"][0]))
+    print(f"\nstage {stage}'s support-load calls replayed, reference switches (main's path) / as packaged, "
+          f"CPU [ms] a call, medians:")
+    tr = tf = 0.0
+    for (kind, n), ts in sorted(times.items(), key=lambda x: (x[0][1], x[0][0])):
+        t = np.array(ts)
+        tr, tf = tr + t[:, 0].sum(), tf + t[:, 1].sum()
+        print(f"  N = {n:4d} {kind:17s} {len(t):4d} calls: {1e3 * np.median(t[:, 0]):7.2f} / {1e3 * np.median(t[:, 1]):7.2f} "
+              f"(ratio of the pairs' medians {np.median(t[:, 1] / np.maximum(t[:, 0], 1e-9)):.3f})")
+    print(f"  all calls: {tr:.2f} / {tf:.2f} s CPU ({tf / tr:.3f}); outputs unequal (bit for bit) in {unequal} calls")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
@@ -413,7 +507,12 @@ def main() -> None:
     ap.add_argument("--restart-model", choices=("exact-start", "gauss-newton", "secant"), default=None,
                     help="--second-order escape: the restart's model (default: second_order.RESTART_MODEL)")
     ap.add_argument("--hessian", action="store_true", help="only the exact-Hessian experiment on the support stages")
+    ap.add_argument("--evaluations", action="store_true",
+                    help="only the support load's calls of the default's stage I chain, replayed: main's path / packaged")
     args = ap.parse_args()
+    if args.evaluations:
+        bench_evaluations()
+        return
     if args.second_order:
         bench_second_order(args.N, args.second_order, args.restart_model)
         return

@@ -160,6 +160,11 @@ class SupportLoad:
     #: operations on the grip frames' chains, so the same numbers bit for bit (tested), at about
     #: two thirds of the cost; False: on the whole model (the reference)
     reduced_kinematics: bool = True
+    #: the grasp's values from its distribution alone (``solve_active``, not ``solve_samples``' 16
+    #: torques, λ and residual), and :meth:`_tangents` not computed again for the J_c it was last
+    #: given (the derivatives at the point whose values were just taken): the same numbers; False:
+    #: both computed (the reference)
+    lean_values: bool = True
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -415,6 +420,7 @@ class SupportLoad:
         self._NT: np.ndarray | None = None
         self._J: np.ndarray | None = None
         self._R: np.ndarray | None = None
+        self._tangent_memo: tuple | None = None  # (J_c, J_dep⁻¹, N, checked) of the last _tangents
 
     def _remember(self, Q, J, R, Nt) -> None:  # type: ignore[no-untyped-def]
         """Keep a successful call's configurations for the next warm start."""
@@ -1187,6 +1193,12 @@ class SupportLoad:
         fr = ch.friction
         if hasattr(dist, "solve_samples"):  # the grasp: every sample's QP in one batched call
             Bf, _, _ = self._joint_forces(Q, V, A)
+            if self.lean_values:
+                # (solve_samples' distribution without the 16 torques, λ and the residual it also
+                # assembles: the grounded joints' τ are X's first columns, as there)
+                X, acts = dist.solve_active(J, Bf[:, self.active_v], active)
+                return {"tau": X[:, self.ind_g], "N": Nt, "active": acts, "tau_dep": X[:, self.dep_g],
+                        "V": V, "A": A}
             out = dist.solve_samples(J, Bf, active)
             return {"tau": out.tau[:, self.cols], "N": Nt, "active": out.info["active"],
                     "tau_dep": out.tau[:, self.dep_cols], "V": V, "A": A}
@@ -1247,6 +1259,12 @@ class SupportLoad:
         """J_dep⁻¹ (K, 6g, 6g) and the tangents N (K, 22, n), checking cond(J_dep)."""
         ch = self.chain
         K = Q.shape[0]
+        memo = self._tangent_memo
+        if self.lean_values and memo is not None and memo[0].shape == J.shape and (memo[3] or not check) \
+                and np.array_equal(memo[0], J):
+            # the last tangents' J_c again (the derivatives at the point the values were just taken
+            # at: the positions unmoved): the same inverse and tangents, not computed again
+            return memo[1], memo[2]
         Jdep = J[:, :, self.dep_v]
         Jinv = np.linalg.inv(Jdep)
         if check:
@@ -1266,6 +1284,8 @@ class SupportLoad:
         Nt = np.zeros((K, self.model.nv, self.n))
         Nt[:, self.dep_v, :] = -Jinv @ J[:, :, self.ind_v]
         Nt[:, self.ind_v, np.arange(self.n)] = 1.0
+        if self.lean_values:
+            self._tangent_memo = (J.copy(), Jinv, Nt, check)
         return Jinv, Nt
 
     def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True,  # type: ignore[no-untyped-def]

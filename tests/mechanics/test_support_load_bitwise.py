@@ -37,6 +37,7 @@ def grasp_path(chain: SupportChain, n: int = 40, s: float = 1.0):  # type: ignor
 
 def reference(load: SupportLoad) -> SupportLoad:
     load.reduced_kinematics = False
+    load.lean_values = False
     load.contact.predicted_windows = False
     return load
 
@@ -78,6 +79,7 @@ def test_fast_paths_give_the_reference_bit_for_bit():
     assert len(switches) >= 2  # (the switch moved: the predicted windows were tested off the last call's)
     assert fast._reduced(fast._Q) is not None
     assert sum(n_fast) < sum(n_ref)
+    assert fast._tangent_memo is not None and ref._tangent_memo is None
     assert fast.stats["newton_iterations"] == ref.stats["newton_iterations"]
 
 
@@ -123,3 +125,22 @@ def test_predicted_windows_end_at_the_last_calls_switch():
     margin = fast.contact.window_margin
     assert sizes[:2] == [margin + 1, switch + margin]
     assert fast.contact._prev_acts == ref.contact._prev_acts
+
+
+def test_the_tangents_are_not_computed_again_only_for_the_same_jacobians(monkeypatch):
+    """The derivatives at the point whose values were just taken reuse its tangents (one inverse of
+    J_dep fewer), with the same numbers as computing them; at another point they are computed."""
+    fast, ref = SupportLoad(grasp_chain()), reference(SupportLoad(grasp_chain()))
+    inverses = []
+    real = np.linalg.inv
+    monkeypatch.setattr(np.linalg, "inv", lambda a: inverses.append(len(a)) or real(a))
+    x0, x1 = grasp_path(fast.chain, s=1.0), grasp_path(fast.chain, s=0.97)
+    fast.with_dependent(*x0)
+    n0 = len(inverses)
+    a = fast.load(*x0)
+    assert len(inverses) == n0  # (the same J_c: no inverse)
+    fast.load(*x1)
+    assert len(inverses) > n0  # (another point: computed)
+    ref.with_dependent(*x0)
+    for u, v in zip(arrays(a), arrays(ref.load(*x0))):
+        np.testing.assert_array_equal(u, v)
