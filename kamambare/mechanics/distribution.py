@@ -517,20 +517,24 @@ class GraspDistribution:
             solves = self.stats["qp_solves"]
             prev = self._prev_acts if self.predicted_windows and self._prev_acts is not None \
                 and len(self._prev_acts) == K else None
-            predicted = prev is not None
+            predicted, chatter = prev is not None, False
             while k < K:
                 if self._last_act is not None:
-                    stop = min(K, k + window)
-                    if predicted:
-                        # (the last call's run of this active set at k, or starting a few samples on:
-                        # its switch moved earlier)
+                    stop, kind = min(K, k + window), "doubling"
+                    if predicted and chatter:  # (a run missed at its first sample: the sets alternate
+                        # here, sample by sample; a short window)
+                        stop, kind = min(K, k + 1 + self.window_margin), "short"
+                    elif predicted:
+                        # the last call's run of this active set at k, or starting a few samples on (its
+                        # switch moved earlier), to where it ended + margin; no run near k: the last call
+                        # took another set here, a miss expected at k
                         p, guess = k, self._last_act
                         while p < min(K, k + 1 + self.window_margin) and prev[p] != guess:
                             p += 1
                         q = p
                         while p < K and prev[p] == guess:
                             p += 1
-                        # (no run of it near k: the last call took another set here, a miss expected at k)
+                        kind = "run" if p > q else "miss"
                         stop = min(K, (p if p > q else k) + 1 + self.window_margin)
                     x, ok, sol = self._guesses(Js[k:stop], Ba[k:stop], self._last_act)
                     good = int(np.argmin(ok)) if not ok.all() else len(ok)
@@ -540,9 +544,10 @@ class GraspDistribution:
                     self.stats["kkt_guesses"] += good
                     k += good
                     window = 2 * window if good == len(ok) else 16
-                    if predicted and good == len(ok):  # (the miss past the predicted window: 8, doubling)
+                    if good == len(ok) and kind != "doubling":  # (held past the prediction: 8, doubling)
                         window = 8
                     predicted = prev is not None and good < len(ok)  # (after a miss: predicted again)
+                    chatter = good == 0 and kind in ("run", "short")
                     if k == K or good == len(ok):
                         continue
                 act = self._qp(self._A(Js[k]), Ba[k], k, Js[k])[1]
