@@ -468,6 +468,7 @@ def bench_evaluations(stage: str = "I") -> None:
                     setattr(obj, k, v)
             for i, (nm, a) in enumerate(calls[key]):
                 got = {}
+                handed = fast.stats["handed_over"]
                 for who in (("ref", "fast") if i % 2 == 0 else ("fast", "ref")):
                     load = ref if who == "ref" else fast
                     c0 = time.process_time()
@@ -480,6 +481,8 @@ def bench_evaluations(stage: str = "I") -> None:
                     (x == y) if isinstance(x, str) else np.array_equal(x, y) for x, y in zip(got["ref"][1], got["fast"][1]))
                 unequal += not same
                 kind = "values" if nm in ("torques", "with_dependent") else ("with derivatives" if nm == "load" else nm)
+                if nm == "load" and fast.stats["handed_over"] > handed:  # (the last evaluation's, not computed)
+                    kind = "handed over"
                 times.setdefault((kind, a[0].shape[0]), []).append((got["ref"][0], got["fast"][0]))
     print(f"\nstage {stage}'s support-load calls replayed, reference switches (main's path) / as packaged, "
           f"CPU [ms] a call, medians:")
