@@ -157,8 +157,9 @@ class SupportLoad:
     batch_min: int = 24
     #: the closure's residual and J_c (:meth:`_jacobians`) and the drift (:meth:`_drift`) by
     #: Pinocchio's passes on the grounded sub-tree (:meth:`_reduced`) where it applies: the same
-    #: operations on the grip frames' chains, so the same numbers bit for bit (tested), at about
-    #: two thirds of the cost; False: on the whole model (the reference)
+    #: operations on the grip frames' chains, so the same numbers bit for bit (tested); the drift at
+    #: ≈ 0.85 of the cost, the Jacobian pass at about the same (its call cheaper, the scatter back into
+    #: 22 columns as dear: docs/speed.md, "Session 10: supportload"); False: on the whole model
     reduced_kinematics: bool = True
     #: the grasp's values from its distribution alone (``solve_active``, not ``solve_samples``' 16
     #: torques, λ and residual), and :meth:`_tangents` not computed again for the J_c it was last
