@@ -184,7 +184,7 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
         seen = set()
         full, backward = sqp.ldl_refine_steps, sqp._refine_backward
         try:
-            for _ in range(steps + 1):
+            for i in range(steps + 1):  # (the start set, then up to ``steps`` repaired ones, each solved)
                 provisional = HINT_REFINE_STEPS < full
                 sqp.ldl_refine_steps = HINT_REFINE_STEPS if provisional else full
                 # (a provisional solve's refinement: its fixed steps, without the backward-error stop's ‖K‖∞)
@@ -203,6 +203,8 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
                     if out[3] is None:
                         record["outcome"] = "exact"
                         return act, out
+                if i == steps:  # (the last allowed repair's set solved, not exact: the budget is spent)
+                    break
                 key = act[0].tobytes() + act[1].tobytes()
                 seen.add(key)
                 changed = int(np.count_nonzero(out[3][0] != act[0]) + np.count_nonzero(out[3][1] != act[1]))
@@ -215,8 +217,6 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
                 if act[0].tobytes() + act[1].tobytes() in seen:
                     record["outcome"] = "cycle"
                     return None
-                if record["repairs"] >= steps:
-                    break
             record["outcome"] = "budget"
             return None
         finally:

@@ -308,3 +308,40 @@ def test_a_far_prolonged_active_set_goes_to_piqp_at_once(monkeypatch):
     assert fast.converged and ref.converged
     assert fast.fixed_point_info["sqp_stats"]["piqp_relaxed_solves"] == ref.fixed_point_info["sqp_stats"]["piqp_relaxed_solves"]
     assert np.abs(fast.w - ref.w).max() <= 1e-12
+
+
+class _StandInSQP:
+    """A stand-in for BandedSQP's kkt: the set (a counter in its masks) is exact once it has been
+    repaired ``exact_after`` times; each repair changes one bound (never far, never a cycle)."""
+
+    def __init__(self, exact_after: int) -> None:
+        self.exact_after, self.solved = exact_after, []
+        self.n, self.N = 3, 100
+        self.ldl_refine_steps, self._refine_backward = 3, False
+
+    def kkt(self, data, act, repair=False):  # type: ignore[no-untyped-def]
+        k = int(act[1][0])
+        self.solved.append(k)
+        if k >= self.exact_after:
+            return "d", "mg", "mx", None
+        ax = act[1].copy()
+        ax[0] = k + 1
+        return "d", "mg", "mx", (act[0], ax)
+
+
+@pytest.mark.parametrize("steps", [1, 4])
+def test_the_repairs_solve_the_set_of_the_last_allowed_repair(steps):
+    """``steps`` repairs allowed: the start set and every repaired set are solved, the last one too
+    (a set exact after exactly ``steps`` repairs is found, not sent to PIQP); one more: the budget."""
+    data = (None, None, None, np.zeros((4, 1)))
+    start = (np.zeros(4, np.int8), np.zeros(3 * 100, np.int8))
+    sqp = _StandInSQP(steps)
+    hook = cont.repairs_from(start, steps=steps)
+    act, out = hook(sqp, data)
+    assert hook.record["outcome"] == "exact" and hook.record["repairs"] == steps and int(act[1][0]) == steps
+    assert out[3] is None and sorted(set(sqp.solved)) == list(range(steps + 1))
+    sqp = _StandInSQP(steps + 1)
+    hook = cont.repairs_from(start, steps=steps)
+    assert hook(sqp, data) is None
+    assert hook.record["outcome"] == "budget" and hook.record["repairs"] == steps
+    assert max(sqp.solved) == steps
