@@ -46,6 +46,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -279,6 +280,9 @@ class BandedJointQP:
     rows: tuple | None = field(default=None, repr=False)  # dynamics_rows(dyn, N) (+ COO), shared by the stage's joints
     #: the KKT factors by (equality samples, active set), shared by the stage's joints (:class:`BandedStage`)
     factor_cache: dict | None = field(default=None, repr=False)
+    #: held for every insertion into and eviction from ``factor_cache`` (its store's lock: the stages of
+    #: one structure in a process share the store, and a Dask worker's threads may solve two at once)
+    factor_lock: Any = field(default_factory=threading.Lock, repr=False)
     factors_kept: int = FACTORS_KEPT
     _plans: dict = field(default_factory=dict, repr=False)
 
@@ -404,14 +408,16 @@ class BandedJointQP:
                 K = _kkt_coo(self.dyn.cost_diag(self.N), tuple(x[:n_a0] for x in self._A_coo),
                              self.n_eq - len(self._eq_key))
                 col = np.repeat(np.arange(K.shape[1], dtype=K.indices.dtype), np.diff(K.indptr))
-                k00 = self.factor_cache[((), "K0")] = (K.indptr, K.indices, K.data, col)
+                with self.factor_lock:
+                    k00 = self.factor_cache.setdefault(((), "K0"), (K.indptr, K.indices, K.data, col))
             if not self._eq_key:
                 return k00
             nv = len(self._eq_key)
             xc = 3 * (np.asarray(self._eq_key, np.intp) - 1) + 1
             indptr, indices, data = _append_rows(k00, 3 * self.N, np.arange(nv), xc, np.ones(nv))
             col = np.repeat(np.arange(indptr.size - 1, dtype=indices.dtype), np.diff(indptr))
-            k0 = self.factor_cache[(self._eq_key, "K0")] = (indptr, indices, data, col)
+            with self.factor_lock:
+                k0 = self.factor_cache.setdefault((self._eq_key, "K0"), (indptr, indices, data, col))
         return k0
 
     def kkt_matrix(self, iv: np.ndarray, iw: np.ndarray, it: np.ndarray) -> sp.csc_matrix:
@@ -443,12 +449,15 @@ class BandedJointQP:
             K = self.kkt_matrix(iv, iw, it)
             lu = sparse_lu(K)  # None when singular: this active set does not define a point
             f = (lu, iv, iw, it)
-            if len(cache) >= self.factors_kept * max(1, len(self.problem.joints)) + 2:
-                for k in cache:  # the oldest factor goes (the K0 patterns stay)
-                    if k[1] != "K0":
-                        cache.pop(k)
-                        break
-            cache[ckey] = f
+            with self.factor_lock:  # (built outside it: another thread's factor of this set, if first, is kept)
+                if ckey in cache:
+                    return cache[ckey]
+                if len(cache) >= self.factors_kept * max(1, len(self.problem.joints)) + 2:
+                    for k in cache:  # the oldest factor goes (the K0 patterns stay)
+                        if k[1] != "K0":
+                            cache.pop(k)
+                            break
+                cache[ckey] = f
         return f
 
     def _plan(self, key: tuple, f: tuple):  # type: ignore[no-untyped-def]
@@ -653,10 +662,13 @@ class BandedStage:
         products.  Without a store, ``build()`` itself each call.  The value is shared: read-only."""
         if self.store is None:
             return build()
-        kept = self.store["kept"]
-        if name not in kept:
-            kept[name] = build()
-        return kept[name]
+        kept, lock = self.store["kept"], self.store["lock"]
+        with lock:
+            if name in kept:
+                return kept[name]
+        value = build()  # (outside the lock: two threads may build it, the first one's is kept)
+        with lock:
+            return kept.setdefault(name, value)
 
     def solve_all(self, T: np.ndarray) -> list[BandedSolution]:
         return [qp.solve(T[:, b]) for b, qp in enumerate(self.qps)]
@@ -766,7 +778,7 @@ def shared_store(problem: StageProblem, dyn: JointDynamics) -> dict | None:
     with _shared_lock:
         store = _shared_stores.pop(key, None)
         if store is None:
-            store = {"factors": {}, "kept": {}}
+            store = {"factors": {}, "kept": {}, "lock": threading.Lock()}
             SHARED_STORE_STATS["built"] += 1
             while len(_shared_stores) >= SHARED_STORES_KEPT:
                 _shared_stores.pop(next(iter(_shared_stores)))
@@ -791,5 +803,7 @@ def build_banded_stage(problem: StageProblem) -> BandedStage:
     rows = (Md, X0, _coo_of(Md))
     store = shared_store(problem, dyn)
     cache: dict = {} if store is None else store["factors"]
+    lock = threading.Lock() if store is None else store["lock"]
     return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows,
-                                                    factor_cache=cache) for js in problem.joints], store)
+                                                    factor_cache=cache, factor_lock=lock)
+                                      for js in problem.joints], store)

@@ -964,3 +964,60 @@ def test_no_store_above_its_size_bound(monkeypatch):
     _, st = _t0_point(swing_problem(J_m=5e-6, N=60))
     assert st.store is None and not banded._shared_stores
     assert st.kept("x", lambda: [1]) is not st.kept("x", lambda: [1])
+
+
+class _GuardedDict(dict):
+    """A store's dict that records every insertion, eviction and iteration made without ``lock`` held."""
+
+    def __init__(self, lock) -> None:  # type: ignore[no-untyped-def]
+        super().__init__()
+        self.lock, self.unlocked, self.ops = lock, [], []
+
+    def _check(self, op: str) -> None:
+        self.ops.append(op)
+        if not self.lock.locked():
+            self.unlocked.append(op)
+
+    def __setitem__(self, k, v):  # type: ignore[no-untyped-def]
+        self._check("set")
+        super().__setitem__(k, v)
+
+    def setdefault(self, k, v=None):  # type: ignore[no-untyped-def]
+        self._check("setdefault")
+        return super().setdefault(k, v)
+
+    def pop(self, *a):  # type: ignore[no-untyped-def]
+        self._check("pop")
+        return super().pop(*a)
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        self._check("iter")
+        return super().__iter__()
+
+
+def test_the_shared_store_is_changed_only_under_its_lock(monkeypatch):
+    """Every insertion into a shared store's dicts (the joint QPs' factors and K0 patterns, BandedStage.kept)
+    and every eviction (which iterates the factors) holds the store's lock: two threads of one process
+    (a Dask worker with nthreads > 1) may solve stages of one structure at once, and an unlocked insert
+    during an eviction's iteration raises "dictionary changed size during iteration".  Seen failing
+    with kept's check-then-insert and _factor's insert and eviction unlocked."""
+    import threading
+
+    lock = threading.Lock()
+    store = {"factors": _GuardedDict(lock), "kept": _GuardedDict(lock), "lock": lock}
+    monkeypatch.setattr(banded, "shared_store", lambda problem, dyn: store)
+    p = swing_problem(J_m=5e-6, N=60)
+    st = build_banded_stage(p)
+    assert st.store is store and all(qp.factor_lock is lock for qp in st.qps)
+    for qp in st.qps:
+        qp.factors_kept = 1  # (evictions from the second active set on)
+    st.solve_all(np.zeros((p.N, len(p.joints))))
+    for qp in st.qps:  # (four active sets a joint: one voltage row held at a sample each)
+        for j in (5, 15, 25, 35):
+            av = np.zeros(p.N, np.int8)
+            av[j] = 1
+            z = np.zeros(p.N, np.int8)
+            assert qp._factor((z.tobytes(), av.tobytes(), z.tobytes())) is not None
+    assert st.kept("x", lambda: [1.0]) is st.kept("x", lambda: [2.0])
+    assert "pop" in store["factors"].ops and "iter" in store["factors"].ops  # (an eviction happened)
+    assert store["factors"].unlocked == [] and store["kept"].unlocked == []
