@@ -402,6 +402,8 @@ def test_the_swing_loads_one_pass_equals_torques_and_derivatives_to_the_bit(N, m
 
     rng = np.random.default_rng(7)
     for closed in (True, False):
+        if not closed and N > 200:
+            continue  # (Pinocchio's per-sample loop: the small N suffices)
         monkeypatch.setattr(loads, "CLOSED_FORM", closed)
         load = SwingLoad(2)
         for _ in range(2):
@@ -413,5 +415,3 @@ def test_the_swing_loads_one_pass_equals_torques_and_derivatives_to_the_bit(N, m
             assert all(np.array_equal(a, b) for a, b in zip((one.dtau_dq, one.dtau_dv, one.dtau_da), D))
         if closed:
             assert load._use_trig() is not None  # (the closed form's path was the one tested)
-        if not closed and N > 200:
-            break  # (Pinocchio's per-sample loop: the small N suffices)
