@@ -336,9 +336,14 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
 
 def _equalities_and_gram(stage: BandedStage, N: int) -> tuple:
     """(Aeq, AᵀA) of :class:`BandedSQP`: the stage's equalities in the SQP's column order
-    (:func:`stage_equalities`) and their Gram matrix AᵀA (CSC)."""
+    (:func:`stage_equalities`) and their Gram matrix AᵀA (CSC); read-only (their data, indices and
+    indptr flagged so, as :class:`CSCPattern`'s): the stages of one structure share them."""
     Aeq = stage_equalities([qp.A for qp in stage.qps], N)
-    return Aeq, (Aeq.T @ Aeq).tocsc()
+    AtA = (Aeq.T @ Aeq).tocsc()
+    for M in (Aeq, AtA):
+        for a in (M.data, M.indices, M.indptr):
+            a.flags.writeable = False
+    return Aeq, AtA
 
 
 class _SQPPatterns:

@@ -74,15 +74,18 @@ def sparse_lu(K: sp.spmatrix) -> Any:
 
 def writeable_indices(M):  # type: ignore[no-untyped-def]
     """M itself when its index arrays are writeable (or it is not a compressed sparse matrix), else
-    a shallow copy of M with copies of ``indices`` and ``indptr`` (the same data array): for a
-    C extension that takes them as writeable (PIQP's ``setup`` and ``update`` raise "array is not
-    writeable" on a :class:`CSCPattern`'s read-only ones; QDLDL takes them as they are)."""
+    a shallow copy of M with copies of ``indices`` and ``indptr`` (the same data array, or a copy of
+    it where it is read-only too: the coupled SQP's shared equalities): for a C extension that takes
+    them as writeable (PIQP's ``setup`` and ``update`` raise "array is not writeable" on a
+    :class:`CSCPattern`'s read-only ones; QDLDL takes them as they are)."""
     ind, ptr = getattr(M, "indices", None), getattr(M, "indptr", None)
-    if ind is None or ptr is None or (ind.flags.writeable and ptr.flags.writeable):
+    if ind is None or ptr is None or (ind.flags.writeable and ptr.flags.writeable and M.data.flags.writeable):
         return M
     C = object.__new__(type(M))
     C.__dict__.update(M.__dict__)
     C.indices, C.indptr = ind.copy(), ptr.copy()
+    if not M.data.flags.writeable:
+        C.data = M.data.copy()
     return C
 
 

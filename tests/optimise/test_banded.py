@@ -1021,3 +1021,22 @@ def test_the_shared_store_is_changed_only_under_its_lock(monkeypatch):
     assert st.kept("x", lambda: [1.0]) is st.kept("x", lambda: [2.0])
     assert "pop" in store["factors"].ops and "iter" in store["factors"].ops  # (an eviction happened)
     assert store["factors"].unlocked == [] and store["kept"].unlocked == []
+
+
+def test_the_sqps_shared_equalities_are_read_only(monkeypatch):
+    """The coupled SQP's Aeq and AᵀA, kept in the structure's store for every stage of it in a process,
+    refuse an in-place change (their data, indices and indptr are flagged read-only); the SQP still
+    solves on them.  Seen failing with them writeable."""
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    p = swing_problem(J_m=5e-6, N=60)
+    sol = solve_coupled_banded(p, SwingLoad(2))
+    assert sol.converged
+    Aeq, AtA = banded._shared_stores[banded.structure_key(p, banded.joint_dynamics(p))]["kept"]["sqp_equalities"]
+    for M in (Aeq, AtA):
+        for a in (M.data, M.indices, M.indptr):
+            with pytest.raises(ValueError, match="read-only"):
+                a[0] += 1
+        with pytest.raises(ValueError, match="read-only"):
+            M *= 2.0
