@@ -226,6 +226,37 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
     return hook
 
 
+def prolonged_repairs(active: tuple[np.ndarray, np.ndarray], N_coarse: int, c: int,
+                      steps: int = HINT_REPAIRS):  # type: ignore[no-untyped-def]
+    """:func:`repairs_from` on the coarse active set ``active`` prolonged (:func:`prolong_active`) to the
+    fine SQP the hook is given: G's rows a sample read from that SQP's own G pattern (``G_shape``: its
+    currents, voltages and cap's sign patterns, :class:`~kamambare.optimise.banded_sqp._SQPPatterns`),
+    not a copy of its layout.  Where the coarse set does not fit that layout (a fine grid other than
+    c N_coarse samples, G's rows not a whole number a sample, too few coarse rows) the hook is off:
+    None (PIQP, as without it), its record's outcome "layout" with a note saying why."""
+    record: dict = {"repairs": 0, "changes": [], "outcome": None}
+
+    def hook(sqp, data):  # type: ignore[no-untyped-def]
+        k, rest = divmod(int(sqp.G_shape[0]), int(sqp.N))
+        try:
+            if rest or sqp.N != c * N_coarse:
+                raise ValueError(f"the fine SQP's G of {sqp.G_shape[0]} rows at N = {sqp.N} is not "
+                                 f"per-sample blocks on {c} × {N_coarse} samples")
+            fine = prolong_active(active, N_coarse, sqp.n, c, k)
+        except ValueError as e:
+            record["outcome"] = "layout"
+            record["note"] = f"grid continuation: the coarse active set not used ({e}); the first subproblem is PIQP's"
+            return None
+        inner = repairs_from(fine, steps)
+        try:
+            return inner(sqp, data)
+        finally:
+            record.update(inner.record)
+
+    hook.record = record  # type: ignore[attr-defined]
+    return hook
+
+
 def coarsening(problem: StageProblem) -> tuple[int, StageProblem] | None:
     """(c, the coarse problem) for the first of FACTORS that applies, or None."""
     for c in FACTORS:
@@ -260,13 +291,13 @@ def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: i
     act = coarse.fixed_point_info.get("active_set")
     if HINT_REPAIRS > 0 and act is not None:
         act = tuple(np.frombuffer(a, np.int8) for a in act)  # (the masks as bytes: solve_coupled_banded)
-        n = len(problem.joints)
-        m_cap = 2 ** n if problem.total_current_cap is not None else 0
-        hook = repairs_from(prolong_active(act, pc.N, n, c, 2 * n + m_cap))
+        hook = prolonged_repairs(act, pc.N, c)  # (prolonged on the fine SQP's own layout of G)
     fine = solve(problem, load, W0=prolong(coarse.w, c), stage=stage, continuation=False,
                  rung_hint=coarse.fixed_point_info.get("rung"), first_active=hook, **kw)
     if hook is not None:
         info["hint"] = dict(hook.record)
+        if "note" in hook.record:
+            fine.notes.append(hook.record["note"])
     info["converged"] = bool(fine.converged)
     if not fine.converged:
         info["notes"] = list(fine.notes)

@@ -345,3 +345,53 @@ def test_the_repairs_solve_the_set_of_the_last_allowed_repair(steps):
     assert hook(sqp, data) is None
     assert hook.record["outcome"] == "budget" and hook.record["repairs"] == steps
     assert max(sqp.solved) == steps
+
+
+def test_a_coarse_active_set_that_does_not_fit_the_fine_layout_turns_the_hint_off():
+    """The prolongation reads G's rows a sample from the fine SQP itself (prolonged_repairs: its G_shape);
+    a coarse active set that does not fit it (here cut short) turns the hint off with a note — the first
+    subproblem PIQP's, the optimum the hint-off one's — instead of raising out of the continuation (seen
+    failing: prolong_active's ValueError, outside COARSE_FAILURES' guard); one that fits gives the fine
+    SQP's own layout's prolongation (2n + 2ⁿ rows a sample with the cap)."""
+    p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)
+    stage = build_banded_stage(p)
+    calls = []
+
+    def cut(problem, load, continuation=False, **kw):  # type: ignore[no-untyped-def]
+        sol = solve_coupled_banded(problem, load, continuation=continuation, **kw)
+        if continuation:  # (the coarse solve: its G's mask cut to half its rows)
+            ag, ax = sol.fixed_point_info["active_set"]
+            sol.fixed_point_info["active_set"] = (ag[:len(ag) // 2], ax)
+        else:
+            calls.append(kw.get("first_active"))
+        return sol
+
+    fine, info = cont.solve_continued(p, load, stage, cut)
+    assert fine is not None and fine.converged and calls[0] is not None
+    assert info["hint"]["outcome"] == "layout" and info["hint"]["repairs"] == 0
+    assert any("coarse active set not used" in note for note in fine.notes)
+    ref, _ = cont.solve_continued(p, load, stage, lambda *a, first_active=None, **kw: solve_coupled_banded(*a, **kw))
+    assert ref is not None and np.array_equal(fine.w, ref.w)
+
+    class Fine:  # (the layout the hook reads: the fine SQP's n, N and G_shape)
+        n, N = 3, 40
+
+        def __init__(self, rows_a_sample: int) -> None:
+            self.G_shape = (rows_a_sample * self.N, 9 * self.N)
+
+        def kkt(self, data, act, repair=False):  # type: ignore[no-untyped-def]
+            self.act = act
+            return None
+
+    rng = np.random.default_rng(5)
+    k = 2 * 3 + 2 ** 3
+    active = (rng.integers(-1, 2, k * 10).astype(np.int8), rng.integers(-1, 2, 9 * 10).astype(np.int8))
+    sqp = Fine(k)
+    sqp.ldl_refine_steps, sqp._refine_backward = 1, False
+    hook = cont.prolonged_repairs(active, 10, 4)
+    assert hook(sqp, (None, None, None, np.zeros((k * 40, 1)))) is None and hook.record["outcome"] == "singular"
+    expect = cont.prolong_active(active, 10, 3, 4, k)
+    np.testing.assert_array_equal(sqp.act[0], expect[0])
+    np.testing.assert_array_equal(sqp.act[1], expect[1])
+    hook = cont.prolonged_repairs(active, 10, 4)
+    assert hook(Fine(k + 1), None) is None and hook.record["outcome"] == "layout"
