@@ -132,10 +132,12 @@ HINT_REPAIRS = 32
 #: that is then checked at round-off anyway, :meth:`BandedSQP._kkt_residual_ok`); the set that
 #: passes is solved again with the SQP's own refinement (LDL_REFINE_STEPS), whose KKT point is the step.
 HINT_REFINE_STEPS = 1
-#: ... and given up (PIQP then) after a first repair that changed more than this fraction of the θ
-#: bounds (nN): a start that far from the fine subproblem's set is a long step, which PIQP's point
-#: serves (FAR_STEP).  Measured on the swing: N = 10⁴ from 10³, 146 of 30 000 (0.5 %), exact after
-#: 16 repairs; N = 10³ from 100, 617 of 3000 (21 %), 32 repairs not exact (5, 5, 5, … rows a repair).
+#: ... and given up (PIQP then) after a first repair that changed more rows than this fraction of nN
+#: (the number of θ bounds, used as the scale): the rows counted are every changed one, G's and every
+#: variable bound's (w, θ, θ̇) together.  A start that far from the fine subproblem's set is a long
+#: step, which PIQP's point serves (FAR_STEP).  Measured on the swing: N = 10⁴ from 10³, 146 rows
+#: changed against nN = 30 000 (0.5 %), exact after 16 repairs; N = 10³ from 100, 617 against 3000
+#: (21 %), 32 repairs not exact (5, 5, 5, … rows a repair).
 HINT_FAR = 0.03
 
 
@@ -211,6 +213,7 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
                 record["changes"].append(changed)
                 act = out[3]
                 record["repairs"] += 1
+                # (far: the first repair's changed rows, G's and all the bounds', against HINT_FAR · nN)
                 if record["repairs"] == 1 and changed > HINT_FAR * sqp.n * sqp.N:
                     record["outcome"] = "far"
                     return None

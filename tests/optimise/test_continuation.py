@@ -296,7 +296,8 @@ def test_the_fine_step_from_the_prolonged_active_set_is_the_subproblems_solution
 
 
 def test_a_far_prolonged_active_set_goes_to_piqp_at_once(monkeypatch):
-    """At N = 2000 from 200 the first repair of the prolonged set changes 714 of 6000 θ bounds (> HINT_FAR):
+    """At N = 2000 from 200 the first repair of the prolonged set changes 714 rows (G's and every bound's,
+    counted together) against nN = 6000, the number of θ bounds (> HINT_FAR of it):
     the hook gives up after that one repair and the subproblem is PIQP's as with the hint off — the
     same W to 1e-12 A (the subproblem's unique solution either way)."""
     p, load = swing_problem(J_m=5e-6, N=2000), SwingLoad(2)
