@@ -373,3 +373,30 @@ def test_drive_curvature_is_the_hessian_of_the_drive_map(graded):
     assert not hasattr(smooth_drive_load(chain, D, omega, 1e-2, hessian="none", motor=motor, dt=dt), "drive_curvature")
     at_ends = smooth_drive_load(chain, D, omega, 1e-2, hessian="secant+drive")  # (load_point "end": the secant alone)
     assert not hasattr(at_ends, "drive_curvature") and not hasattr(at_ends, "weighted_hessian")
+
+
+@pytest.mark.parametrize("graded", [False, True])
+def test_the_weighted_hessians_drive_terms_are_the_drive_curvature(graded):
+    """IntervalDriveLoad writes the drive's second-order terms twice: in its weighted Hessian (a loop over the
+    joints, beside the inner load's Hessian carried back) and in drive_curvature (einsums, for the secant
+    SQP); the weighted Hessian less its inner part is the drive curvature, to round-off, on the swing load
+    (whose own Hessian is exact), samples in and out of the band.  Both kept: merging them would move the
+    swings' floats.  Fails with either one's g_τv cross term or g_vv term changed."""
+    rng = np.random.default_rng(5)
+    N, n, omega = 8, 3, 0.05
+    motor = MotorParams(J_m=5e-6)
+    dt = np.array([0.3, 0.1, 0.1, 0.2, 0.3, 0.05, 0.2, 0.1]) if graded else 0.3
+    load = smooth_drive_load(SwingLoad(2), replace(D, switch_nodes=2), omega, 1e-2, hessian="drive",
+                             motor=motor, dt=dt)
+    assert hasattr(load, "weighted_hessian")
+    th, ddth = rng.uniform(-0.8, 0.8, size=(N, n)), 0.05 * rng.normal(size=(N, n))
+    dth = 0.04 * rng.normal(size=(N, n))
+    w = rng.normal(size=(N, n))
+    H = load.weighted_hessian(th, dth, ddth, w)
+    s = load.mid.load(th, dth, ddth)
+    G = sum(wk * d.d_tau for wk, d in zip(load.w, load._mean(s.tau, load.speeds(dth, ddth))))
+    inner = load.mid.weighted_hessian(th, dth, ddth, w * G)
+    curv = load._drive_curvature(th, dth, ddth, w)
+    scale = 1 + np.abs(H).max()
+    assert np.abs(curv).max() > 1e-2 * scale and np.abs(inner).max() > 1e-6 * scale  # (both parts there)
+    assert np.max(np.abs(H - inner - curv)) <= 1e-14 * scale  # (measured 3e-17)
