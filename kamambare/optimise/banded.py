@@ -61,9 +61,10 @@ ACTIVE_TOL = 1e-7
 #: Primal tolerance [A, V, rad] and relative multiplier-sign tolerance of an exact KKT point.
 FEAS_TOL = 1e-9
 INF = 1e30
-#: KKT factorisations kept per joint (the last active sets'; a stage's joints share one store of
-#: FACTORS_KEPT × n, since two joints with their equality rows on the same samples have the same
-#: KKT matrix on the same active set).
+#: KKT factorisations kept per joint: a store (:func:`shared_store`, shared by the stages of one
+#: structure in a process, or a stage's own above SHARED_STORE_MAX_NZ) keeps the last FACTORS_KEPT × n
+#: active sets' factors across those stages' joints (two joints with their equality rows on the same
+#: samples have the same KKT matrix on the same active set), plus the K0 patterns.
 FACTORS_KEPT = 8
 
 
@@ -746,7 +747,9 @@ def check_memory(problem: StageProblem, available: int | None = None) -> None:
 
 #: Stores of :func:`shared_store` kept in a process (the last SHARED_STORES_KEPT structures), for
 #: stages of at most SHARED_STORE_MAX_NZ variables 3nN (above, a stage's factors are its own: the
-#: large-N solves keep their memory as before).  The bound of banded_sqp's SQP_PATTERNS_MAX_NZ.
+#: large-N solves keep their memory as before).  banded_sqp's SQP_PATTERNS_MAX_NZ is this bound
+#: (imported).  SHARED_STORE_STATS: the stores built and found again since the last
+#: :func:`clear_shared_stores`.
 SHARED_STORES_KEPT = 8
 SHARED_STORE_MAX_NZ = 6000
 SHARED_STORE_STATS = {"built": 0, "reused": 0}
@@ -789,9 +792,11 @@ def shared_store(problem: StageProblem, dyn: JointDynamics) -> dict | None:
 
 
 def clear_shared_stores() -> None:
-    """Empty the stores of :func:`shared_store` (the next stage of each structure builds its own)."""
+    """Empty the stores of :func:`shared_store` (the next stage of each structure builds its own) and
+    reset SHARED_STORE_STATS."""
     with _shared_lock:
         _shared_stores.clear()
+        SHARED_STORE_STATS.update(built=0, reused=0)
 
 
 def build_banded_stage(problem: StageProblem) -> BandedStage:

@@ -60,7 +60,7 @@ import scipy.sparse as sp
 
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
-from .banded import INF, BandedStage, build_banded_stage
+from .banded import INF, SHARED_STORE_MAX_NZ, BandedStage, build_banded_stage
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
@@ -403,7 +403,7 @@ class _SQPPatterns:
 #: :class:`_SQPPatterns` kept in a process (:func:`sqp_patterns`): up to this many, each of at most
 #: SQP_PATTERNS_MAX_NZ variables (3nN; above, a stage's patterns are its own: the large-N swings).
 SQP_PATTERNS_CACHE = 8
-SQP_PATTERNS_MAX_NZ = 6000
+SQP_PATTERNS_MAX_NZ = SHARED_STORE_MAX_NZ  # (the shared stores' bound: one number, banded's)
 _sqp_patterns: dict[tuple, _SQPPatterns] = {}
 SQP_PATTERNS_STATS = {"built": 0, "reused": 0}
 #: held for every look-up, insertion and eviction of ``_sqp_patterns`` and update of its counters

@@ -1040,3 +1040,20 @@ def test_the_sqps_shared_equalities_are_read_only(monkeypatch):
                 a[0] += 1
         with pytest.raises(ValueError, match="read-only"):
             M *= 2.0
+
+
+def test_the_store_counters_count_and_clear_shared_stores_resets_them(monkeypatch):
+    """SHARED_STORE_STATS counts the stores built and found again; clear_shared_stores empties the
+    stores and resets it (seen failing: the counters kept their counts).  The SQP's patterns share
+    the stores' size bound (banded_sqp.SQP_PATTERNS_MAX_NZ is banded's SHARED_STORE_MAX_NZ)."""
+    from kamambare.optimise import banded_sqp
+
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    monkeypatch.setattr(banded, "SHARED_STORE_STATS", {"built": 5, "reused": 7})
+    banded.clear_shared_stores()
+    assert banded.SHARED_STORE_STATS == {"built": 0, "reused": 0} and not banded._shared_stores
+    p = swing_problem(J_m=5e-6, N=60)
+    build_banded_stage(p)
+    build_banded_stage(p)
+    assert banded.SHARED_STORE_STATS == {"built": 1, "reused": 1}
+    assert banded_sqp.SQP_PATTERNS_MAX_NZ == banded.SHARED_STORE_MAX_NZ
