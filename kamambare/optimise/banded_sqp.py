@@ -1765,8 +1765,7 @@ class BandedSQP:
             if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and self.theta_violation_max(trial.TH) > FEAS_TOL:
                 self._retry_held_rows()  # (θ is linear: an exact step meets every θ bound; this one missed one)
             if secant and self._near:
-                extra = {} if known is None else {"known": known}  # (the call as before without it)
-                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2, **extra)
+                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2, known=known)
                 self.models.append(self.model)
             s = trial
         return s, history, False, "max_iterations"

@@ -45,13 +45,13 @@ def test_the_model_choice_prefers_the_exact_curvature_and_rejects_a_wrong_one(mo
     verdicts, held = [], []
     real = BandedSQP.choose_model
 
-    def spy(self, s, trial, mg, Jr, ir, dz, di, alpha, S2):  # type: ignore[no-untyped-def]
+    def spy(self, s, trial, mg, Jr, ir, dz, di, alpha, S2, known=None):  # type: ignore[no-untyped-def]
         Sx = exact.curvature(s, self.weights_from(s, mg))
         held.append(float(np.abs(mg).max()))
-        verdicts.append((real(self, s, trial, mg, Jr, ir, dz, di, alpha, Sx),
-                         real(self, s, trial, mg, Jr, ir, dz, di, alpha, 4.0 * Sx),
+        verdicts.append((real(self, s, trial, mg, Jr, ir, dz, di, alpha, Sx, known=known),
+                         real(self, s, trial, mg, Jr, ir, dz, di, alpha, 4.0 * Sx, known=known),
                          float(np.abs(dz).max())))
-        return real(self, s, trial, mg, Jr, ir, dz, di, alpha, S2)
+        return real(self, s, trial, mg, Jr, ir, dz, di, alpha, S2, known=known)
 
     monkeypatch.setattr(BandedSQP, "choose_model", spy)
     sqp = BandedSQP(p, NoHessian(load), st)
@@ -79,7 +79,7 @@ def test_the_support_stage_stops_sooner_than_with_the_secant_alone_at_the_same_o
     problem, load = stage_one
     sol = solve_coupled_banded(problem, load)
     stats = sol.fixed_point_info["sqp_stats"]
-    monkeypatch.setattr(BandedSQP, "choose_model", lambda self, *a: "secant")
+    monkeypatch.setattr(BandedSQP, "choose_model", lambda self, *a, **kw: "secant")
     old = solve_coupled_banded(problem, load)
     print(f"adaptive: {sol.iterations} iterations ({stats['gauss_newton_models']} Gauss–Newton, "
           f"{stats['secant_models']} secant), secant alone: {old.iterations}")
