@@ -539,7 +539,7 @@ class BandedSQP:
         #: KKT point :meth:`kkt` returned on it) or None (then the subproblem as without it): the
         #: fine grid's active set found from the coarse one's (:func:`kamambare.optimise.continuation.repairs_from`)
         self.first_active = None
-        #: the QDLDL solves' refinement steps (LDL_REFINE_STEPS; the continuation's provisional repairs fewer)
+        #: the QDLDL solves' refinement steps (LDL_REFINE_STEPS; the continuation's provisional repairs pass fewer to kkt)
         self.ldl_refine_steps = LDL_REFINE_STEPS
         self.shortcuts = 0
         self.warm_repairs = 0  # repairs of the previous step's active set (before PIQP, or instead of it)
@@ -871,11 +871,14 @@ class BandedSQP:
     def split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return d[self.col[..., 0]], d[self.col[..., 1]], d[self.col[..., 2]]
 
-    def kkt(self, data, active, repair: bool = False):  # type: ignore[no-untyped-def]
+    def kkt(self, data, active, repair: bool = False, refine_steps: int | None = None,  # type: ignore[no-untyped-def]
+            refine_backward: bool | None = None):
         """Exact solution of the subproblem with the rows ``active`` (signed, for G then for the
         variable bounds) at their bounds; (d, μ_G, μ_x) when feasible with the right signs.
         With ``repair``: (d, μ_G, μ_x, None) then, else (d, μ_G, μ_x, the next active set)
-        (violated rows held, wrong-signed ones released); None when the system is singular."""
+        (violated rows held, wrong-signed ones released); None when the system is singular.
+        ``refine_steps``, ``refine_backward``: a QDLDL solve's refinement (None: the SQP's own,
+        ldl_refine_steps and its backward-error stop; the continuation's provisional repairs fewer)."""
         _, _, beq, _, h_l, h_u, x_l, x_u = data
         ag, ax = active
         if ax[self.x_fixed].any():
@@ -896,8 +899,9 @@ class BandedSQP:
             bordered = self._kkt_kind != "fresh"  # (bordered on the last LU, or by QDLDL)
             ldl = self._kkt_kind == "ldl"
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
-                sol = (self._refine(data, sol, ig, ix, e, self.ldl_refine_steps, LDL_REFINE_TOL,
-                                    backward=self._refine_backward) if ldl
+                sol = (self._refine(data, sol, ig, ix, e,
+                                    self.ldl_refine_steps if refine_steps is None else refine_steps, LDL_REFINE_TOL,
+                                    backward=self._refine_backward if refine_backward is None else refine_backward) if ldl
                        else self._refine(data, sol, ig, ix, e))
             if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
                 self.kkt_ldl_rejected += ldl

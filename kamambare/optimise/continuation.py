@@ -184,46 +184,41 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
         ag[:active[0].size] = active[0][:ag.size]
         act = (ag, active[1])
         seen = set()
-        full, backward = sqp.ldl_refine_steps, sqp._refine_backward
-        try:
-            for i in range(steps + 1):  # (the start set, then up to ``steps`` repaired ones, each solved)
-                provisional = HINT_REFINE_STEPS < full
-                sqp.ldl_refine_steps = HINT_REFINE_STEPS if provisional else full
-                # (a provisional solve's refinement: its fixed steps, without the backward-error stop's ‖K‖∞)
-                sqp._refine_backward = backward and not provisional
-                out = sqp.kkt(data, act, repair=True)
-                if out is None:
-                    record["outcome"] = "singular"
-                    return None
+        provisional = HINT_REFINE_STEPS < sqp.ldl_refine_steps
+        # (a provisional solve's refinement: its fixed steps, without the backward-error stop's ‖K‖∞;
+        # the set that passes is solved with the SQP's own, BandedSQP.kkt's defaults)
+        fewer = {"refine_steps": HINT_REFINE_STEPS, "refine_backward": False} if provisional else {}
+        for i in range(steps + 1):  # (the start set, then up to ``steps`` repaired ones, each solved)
+            out = sqp.kkt(data, act, repair=True, **fewer)
+            if out is None:
+                record["outcome"] = "singular"
+                return None
+            if out[3] is None:
+                if provisional:
+                    out = sqp.kkt(data, act, repair=True)
+                    if out is None:
+                        record["outcome"] = "singular"
+                        return None
                 if out[3] is None:
-                    if provisional:
-                        sqp.ldl_refine_steps, sqp._refine_backward = full, backward
-                        out = sqp.kkt(data, act, repair=True)
-                        if out is None:
-                            record["outcome"] = "singular"
-                            return None
-                    if out[3] is None:
-                        record["outcome"] = "exact"
-                        return act, out
-                if i == steps:  # (the last allowed repair's set solved, not exact: the budget is spent)
-                    break
-                key = act[0].tobytes() + act[1].tobytes()
-                seen.add(key)
-                changed = int(np.count_nonzero(out[3][0] != act[0]) + np.count_nonzero(out[3][1] != act[1]))
-                record["changes"].append(changed)
-                act = out[3]
-                record["repairs"] += 1
-                # (far: the first repair's changed rows, G's and all the bounds', against HINT_FAR · nN)
-                if record["repairs"] == 1 and changed > HINT_FAR * sqp.n * sqp.N:
-                    record["outcome"] = "far"
-                    return None
-                if act[0].tobytes() + act[1].tobytes() in seen:
-                    record["outcome"] = "cycle"
-                    return None
-            record["outcome"] = "budget"
-            return None
-        finally:
-            sqp.ldl_refine_steps, sqp._refine_backward = full, backward
+                    record["outcome"] = "exact"
+                    return act, out
+            if i == steps:  # (the last allowed repair's set solved, not exact: the budget is spent)
+                break
+            key = act[0].tobytes() + act[1].tobytes()
+            seen.add(key)
+            changed = int(np.count_nonzero(out[3][0] != act[0]) + np.count_nonzero(out[3][1] != act[1]))
+            record["changes"].append(changed)
+            act = out[3]
+            record["repairs"] += 1
+            # (far: the first repair's changed rows, G's and all the bounds', against HINT_FAR · nN)
+            if record["repairs"] == 1 and changed > HINT_FAR * sqp.n * sqp.N:
+                record["outcome"] = "far"
+                return None
+            if act[0].tobytes() + act[1].tobytes() in seen:
+                record["outcome"] = "cycle"
+                return None
+        record["outcome"] = "budget"
+        return None
 
     hook.record = record  # type: ignore[attr-defined]
     return hook

@@ -316,13 +316,14 @@ class _StandInSQP:
     repaired ``exact_after`` times; each repair changes one bound (never far, never a cycle)."""
 
     def __init__(self, exact_after: int) -> None:
-        self.exact_after, self.solved = exact_after, []
+        self.exact_after, self.solved, self.refinements = exact_after, [], []
         self.n, self.N = 3, 100
         self.ldl_refine_steps, self._refine_backward = 3, False
 
-    def kkt(self, data, act, repair=False):  # type: ignore[no-untyped-def]
+    def kkt(self, data, act, repair=False, **refinement):  # type: ignore[no-untyped-def]
         k = int(act[1][0])
         self.solved.append(k)
+        self.refinements.append(refinement)
         if k >= self.exact_after:
             return "d", "mg", "mx", None
         ax = act[1].copy()
@@ -341,6 +342,10 @@ def test_the_repairs_solve_the_set_of_the_last_allowed_repair(steps):
     act, out = hook(sqp, data)
     assert hook.record["outcome"] == "exact" and hook.record["repairs"] == steps and int(act[1][0]) == steps
     assert out[3] is None and sorted(set(sqp.solved)) == list(range(steps + 1))
+    # (the provisional solves refined HINT_REFINE_STEPS without the backward stop, passed to kkt; the set
+    # that passes solved again with the SQP's own refinement; the SQP's attributes untouched)
+    fewer = {"refine_steps": cont.HINT_REFINE_STEPS, "refine_backward": False}
+    assert sqp.refinements == [fewer] * (steps + 1) + [{}] and sqp.ldl_refine_steps == 3
     sqp = _StandInSQP(steps + 1)
     hook = cont.repairs_from(start, steps=steps)
     assert hook(sqp, data) is None
@@ -380,7 +385,7 @@ def test_a_coarse_active_set_that_does_not_fit_the_fine_layout_turns_the_hint_of
         def __init__(self, rows_a_sample: int) -> None:
             self.G_shape = (rows_a_sample * self.N, 9 * self.N)
 
-        def kkt(self, data, act, repair=False):  # type: ignore[no-untyped-def]
+        def kkt(self, data, act, repair=False, **refinement):  # type: ignore[no-untyped-def]
             self.act = act
             return None
 
