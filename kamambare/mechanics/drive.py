@@ -748,10 +748,17 @@ def smooth_drive_load(inner: Any, drive: DriveParams, omega: float, torque_scale
     (:data:`kamambare.gait.drive_solve.DRIVE_CURVATURE`; at the samples, ``load_point = "end"``, it is
     "none"'s).  With ``motor`` and ``dt`` [s] given, it is
     evaluated where ``drive.load_point`` says (:func:`at_load_point`: the smooth drive at the
-    interval's midpoint state, its switch on the midpoint speed); without, at the samples."""
+    interval's midpoint state, its switch on the midpoint speed); without, at the samples.  Where
+    ``"secant+drive"`` cannot give the drive's curvature (``load_point = "end"``, or no ``motor``/``dt``)
+    the load is "none"'s and says so in its ``hessian_note`` (absent otherwise)."""
     if motor is not None and dt is not None and drive.load_point == "midpoint":
         return IntervalDriveLoad(inner, drive, omega, torque_scale, motor, dt, hessian=hessian not in ("none", "secant+drive"),
                                  drive_curvature=hessian == "secant+drive")
     load = (SmoothDriveLoad(inner, drive, omega, torque_scale) if hessian in ("none", "secant+drive")
             else _SmoothDriveLoadWithHessian(inner, drive, omega, torque_scale))  # ("end": the secant alone)
+    if hessian == "secant+drive":
+        why = ("load_point = 'end'" if motor is not None and dt is not None
+               else "no motor and dt given (the load at the samples)")
+        load.hessian_note = (f"drive curvature ('secant+drive') not available with {why}: "
+                             "the SQP's secant alone, as hessian = 'none'")
     return load

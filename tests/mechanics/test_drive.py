@@ -373,6 +373,10 @@ def test_drive_curvature_is_the_hessian_of_the_drive_map(graded):
     assert not hasattr(smooth_drive_load(chain, D, omega, 1e-2, hessian="none", motor=motor, dt=dt), "drive_curvature")
     at_ends = smooth_drive_load(chain, D, omega, 1e-2, hessian="secant+drive")  # (load_point "end": the secant alone)
     assert not hasattr(at_ends, "drive_curvature") and not hasattr(at_ends, "weighted_hessian")
+    # ... and says so (seen failing: the degradation to the secant alone was silent)
+    assert "no motor and dt" in at_ends.hessian_note and not hasattr(load, "hessian_note")
+    ends = smooth_drive_load(chain, replace(D, load_point="end"), omega, 1e-2, hessian="secant+drive", motor=motor, dt=dt)
+    assert not hasattr(ends, "drive_curvature") and "load_point = 'end'" in ends.hessian_note
 
 
 @pytest.mark.parametrize("graded", [False, True])
