@@ -187,6 +187,20 @@ HELD_ROW_TOL = 0.0
 #: "line search failed" so (a held θ bound past by 1.3e-9 / 3.2e-9 rad, the steps stalled at 1.4e-6;
 #: docs/speed.md, *Session 9: feasscale*).  0 turns it off.
 HELD_ROW_RETRY_TOL = 1e-10
+#: A KKT point of a subproblem is its solution only where it meets every variable bound it does
+#: not hold (the θ window [rad]) to this, absolute (G's rows: 1e-10, :meth:`BandedSQP._kkt_point`);
+#: a bound passed by more is held (a repair).  θ is linear in the variables, so the subproblem's
+#: solution meets its θ bounds to the round-off of th_max − θ (held bounds were met to ≤ 3e-14 rad
+#: at N = 5000).  Before, 1e-10 as for G: the ideal cycle's swing II (l=2) at N ≥ 5000 (not 2000)
+#: ran to its iteration cap at a feasible point, the step 7.39e-5 at every iteration (N = 5000;
+#: 7.52e-5 at 10⁴): the warm active set's KKT point passed three unheld θ bounds of the third joint by
+#: 2e-11 – 4.5e-11 rad (samples 4503, 4507, 4511: a window arc's zig-zag end) and was taken as the
+#: QP's solution; its step raised the ℓ1 violation Σ by 9e-12 rad, which the merit weighs by
+#: ν = 4.4e4 (4e-7) against a predicted decrease of the loss of 3.1e-7, so the full step was
+#: rejected, α = 2⁻¹⁶ accepted, and the same subproblem (the same active set, the same step)
+#: came back at every iteration.  With 1e-12 those bounds are held, the full step is taken and the
+#: SQP converges in 5 iterations (the first-order KKT error 2.3e-10; docs/speed.md, *Session 10: stall*).
+BOUND_KKT_TOL = 1e-12
 #: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
 #: taken at once: the update is deterministic, so it would go round the same cycle until the
 #: budget is spent and then take that very point (the same step, bit for bit).  Measured on
@@ -1212,7 +1226,8 @@ class BandedSQP:
         gv = matvec(G, d)
         tol = 1e-10
         sc = 1e-9 * (1.0 + (float(np.abs(lam).max()) if lam.size else 0.0))
-        bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol, d < x_l - tol,
+        tol_x = BOUND_KKT_TOL  # (the θ bounds: linear rows, met by the QP's solution to round-off)
+        bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol_x, d < x_l - tol_x,
                (ag > 0) & (mg < -sc), (ag < 0) & (mg > sc), (ax > 0) & (mx < -sc), (ax < 0) & (mx > sc)]
         if any(b.any() for b in bad):
             ng = np.where(bad[4] | bad[5], 0, ag).astype(np.int8)
