@@ -536,6 +536,12 @@ class BandedSQP:
                                  for j in np.flatnonzero(~qp.th_free)], dtype=int)
         self._last_active: tuple | None = None
         self.binding: str | None = None
+        #: (grid continuation) a hook for the first subproblem, ``hook(self, data)`` → (active set, the
+        #: KKT point :meth:`kkt` returned on it) or None (then the subproblem as without it): the
+        #: fine grid's active set found from the coarse one's (:func:`kamambare.optimise.continuation.repairs_from`)
+        self.first_active = None
+        #: the QDLDL solves' refinement steps (LDL_REFINE_STEPS; the continuation's provisional repairs fewer)
+        self.ldl_refine_steps = LDL_REFINE_STEPS
         self.shortcuts = 0
         self.warm_repairs = 0  # repairs of the previous step's active set (before PIQP, or instead of it)
         self.exact_steps = 0  # subproblems solved exactly (a KKT point on an active set)
@@ -687,6 +693,18 @@ class BandedSQP:
         except TypeError:
             H = wh(s.TH, s.DTH, s.ddth, weights)
         return self.kr * (self.T.T @ H @ self.T)  # Tᵀ H_j T per sample (batched matmul)
+
+    def drive_curvature(self, s: BandedState, wr: np.ndarray) -> np.ndarray | None:
+        """The drive map's own curvature (r/K_m) Σ w ∇²τ_drive per sample in z_loc (N, 3n, 3n), for a
+        load without second derivatives that has it (``load.drive_curvature``: the smooth drive of a
+        closed chain, kamambare.mechanics.drive.IntervalDriveLoad), with ``wr`` (N, n + m) the
+        residuals' weights (independent, then dependent motors); None without it (the secant alone)."""
+        dc = getattr(self.load, "drive_curvature", None)
+        if dc is None:
+            return None
+        n = self.n
+        H = dc(s.TH, s.DTH, s.ddth, wr[:, :n], wr[:, n:] if wr.shape[1] > n else None)
+        return self.kr * (self.T.T @ H @ self.T)
 
     # --- one subproblem -------------------------------------------------------------------
     def qp_data(self, s: BandedState, Jl: np.ndarray, Bl: np.ndarray):  # type: ignore[no-untyped-def]
@@ -879,7 +897,7 @@ class BandedSQP:
             bordered = self._kkt_kind != "fresh"  # (bordered on the last LU, or by QDLDL)
             ldl = self._kkt_kind == "ldl"
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
-                sol = (self._refine(data, sol, ig, ix, e, LDL_REFINE_STEPS, LDL_REFINE_TOL,
+                sol = (self._refine(data, sol, ig, ix, e, self.ldl_refine_steps, LDL_REFINE_TOL,
                                     backward=self._refine_backward) if ldl
                        else self._refine(data, sol, ig, ix, e))
             if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
@@ -1388,6 +1406,13 @@ class BandedSQP:
         active had the wrong sign, the repairs then crept along the window's arcs a sample at a
         time and no step was exact (0 of 11): the fallback, the convexified point, made the SQP
         converge linearly."""
+        if self._last_active is None and self.first_active is not None:  # (grid continuation's hint, once)
+            hook, self.first_active = self.first_active, None
+            found = hook(self, data)
+            if found is not None:
+                self.exact_steps += 1
+                self._last_active = found[0]
+                return (*found[1][:3], "SOLVED", True)
         if self._last_active is not None:
             active = self._last_active
             changed_last, far = None, False
@@ -1525,7 +1550,8 @@ class BandedSQP:
         return " or ".join(found) if found else "all limits together"
 
     def choose_model(self, s: BandedState, trial: BandedState, mg: np.ndarray, Jr: np.ndarray, ir: np.ndarray,
-                     dz: np.ndarray, di: np.ndarray, alpha: float, S2: np.ndarray) -> str:
+                     dz: np.ndarray, di: np.ndarray, alpha: float, S2: np.ndarray,
+                     known: np.ndarray | None = None) -> str:
         """The curvature model of the next step, for a load without second derivatives: the one
         that predicted this step's actual change of the Lagrangian better (the adaptive choice of
         NL2SOL: Dennis, Gay and Welsch 1981, §5, between the Gauss–Newton model and the one
@@ -1545,6 +1571,8 @@ class BandedSQP:
         actual = (trial.f - s.f) + float((lam * (trial.i - s.i)).sum())
         grad = float(2.0 * self._wt(ir * di).sum()) + float((lam * di[:, :n]).sum())
         gn = alpha * grad + alpha ** 2 * float(self._wt(di ** 2).sum())
+        if known is not None:  # (the drive's own curvature, in both models: drive_curvature)
+            gn += 0.5 * alpha ** 2 * float(np.einsum("ji,jik,jk->", dz, known, dz))
         sec = gn + 0.5 * alpha ** 2 * float(np.einsum("ji,jik,jk->", dz, S2, dz))
         return "secant" if abs(actual - sec) < abs(actual - gn) else "gauss-newton"
 
@@ -1645,10 +1673,13 @@ class BandedSQP:
             wr = weights if Jd is None else np.concatenate([weights, 2.0 * self._wt(s.idep)], axis=1)
             zl = np.concatenate([s.W[:, :, None], s.TH[:, :, None], s.DTH[:, :, None]], axis=2).reshape(N, 3 * n)
             if secant:
+                known = self.drive_curvature(s, wr)  # (None: the secant alone)
                 if last is not None:
-                    S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, self._wt(ir - last[2]))
+                    S2 = _secant_update_blocks(S2, zl - last[0], Jr, last[1], wr, self._wt(ir - last[2]), known)
                 last = (zl, Jr, ir)
                 curv = S2 if (self._near and self.model == "secant") else np.zeros_like(S2)
+                if known is not None:
+                    curv = curv + known
             else:  # (the dependent rows' own curvature is left out here: Gauss–Newton in them)
                 curv = self.curvature(s, weights)
             Bl = 2.0 * (Jr.transpose(0, 2, 1) @ self._wt(Jr)) + curv
@@ -1736,7 +1767,8 @@ class BandedSQP:
             if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and self.theta_violation_max(trial.TH) > FEAS_TOL:
                 self._retry_held_rows()  # (θ is linear: an exact step meets every θ bound; this one missed one)
             if secant and self._near:
-                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2)
+                extra = {} if known is None else {"known": known}  # (the call as before without it)
+                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2, **extra)
                 self.models.append(self.model)
             s = trial
         return s, history, False, "max_iterations"
@@ -1795,12 +1827,17 @@ SECANT_MIN_COS = 1e-14
 
 
 def _secant_update_blocks(S: np.ndarray, step: np.ndarray, Jl: np.ndarray, Jl_last: np.ndarray, w: np.ndarray,
-                          di: np.ndarray) -> np.ndarray:
+                          di: np.ndarray, known: np.ndarray | None = None) -> np.ndarray:
     """The structured secant update of :func:`kamambare.optimise.coupled._secant_update`, applied
     to each sample's block (the curvature Σ_a w_a ∇²i_a separates by sample).  step, S: per
-    sample (N, 3n) and (N, 3n, 3n); Jl (N, n, 3n); w, di (N, n)."""
+    sample (N, 3n) and (N, 3n, 3n); Jl (N, n, 3n); w, di (N, n).  ``known`` (N, 3n, 3n): a part of
+    that curvature computed exactly at the new point (:meth:`BandedSQP.drive_curvature`); S then
+    learns the rest, its secant condition S s = y# − known s (Dennis, Martínez and Tapia's structured
+    update with a known part)."""
     ys_ = np.einsum("jai,ja->ji", Jl - Jl_last, w)
-    y = ys_ + 2.0 * np.einsum("jai,ja->ji", Jl_last, di)
+    y = ys_ + 2.0 * np.einsum("jai,ja->ji", Jl_last, di)  # (the whole Hessian's: the known part in it)
+    if known is not None:
+        ys_ = ys_ - np.einsum("jik,jk->ji", known, step)
     ys = (y * step).sum(axis=1)
     ok = ys > SECANT_MIN_COS * np.linalg.norm(y, axis=1) * np.linalg.norm(step, axis=1)
     ok &= np.linalg.norm(step, axis=1) > 0
@@ -1832,7 +1869,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                          stage: BandedStage | None = None,
                          acceptable: tuple[int, float] | None = None, trial_derivatives: bool = True,
                          secant_from_start: bool = False, held_row_tol: float | None = None,
-                         continuation: bool | None = None, rung_hint: float | None = None) -> StageSolution:
+                         continuation: bool | None = None, rung_hint: float | None = None,
+                         first_active=None) -> StageSolution:
     """The coupled optimum of a stage by the banded SQP (from W0, default the T = 0 QPs);
     ``acceptable``, ``trial_derivatives``, ``secant_from_start``: see :meth:`BandedSQP.solve`;
     ``held_row_tol``: :attr:`BandedSQP.held_row_tol` [A, V, rad] (None: :data:`HELD_ROW_TOL`).
@@ -1840,7 +1878,10 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     T = 0 QPs' solution, a caller's cold start), which at large N is replaced by the stage's
     solution on a coarser grid (:mod:`kamambare.optimise.continuation`; the cold start where that
     does not converge).  ``rung_hint``: :attr:`BandedSQP.rung_hint` (the continuation's: its coarse
-    solve's last rung of the definiteness test, ``fixed_point_info["rung"]``)."""
+    solve's last rung of the definiteness test, ``fixed_point_info["rung"]``).  ``first_active``:
+    :attr:`BandedSQP.first_active` (the continuation's hook); the last subproblem's active set is
+    returned in ``fixed_point_info["active_set"]`` (G's rows, the variable bounds: signed int8 masks as
+    bytes; None where the last step was not an exact KKT solve)."""
     t0 = time.perf_counter()
     if stage is None:
         stage = build_banded_stage(problem)
@@ -1870,6 +1911,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     if held_row_tol is not None:
         sqp.held_row_tol = float(held_row_tol)
     sqp.rung_hint = rung_hint
+    sqp.first_active = first_active
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)
@@ -1881,6 +1923,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sol.fixed_point_info["coupled_binding"] = sqp.binding
     sol.fixed_point_info["sqp_stats"] = sqp.stats()
     sol.fixed_point_info["rung"] = sqp._rho_last
+    sol.fixed_point_info["active_set"] = (None if sqp._last_active is None else  # (bytes: the info dict compares by ==)
+                                          tuple(np.asarray(a, np.int8).tobytes() for a in sqp._last_active))
     if cont_note is not None:
         sol.notes.append(cont_note)
     sol.t_proc_s = time.perf_counter() - t0
