@@ -200,6 +200,9 @@ HELD_ROW_RETRY_TOL = 1e-10
 #: rejected, α = 2⁻¹⁶ accepted, and the same subproblem (the same active set, the same step)
 #: came back at every iteration.  With 1e-12 those bounds are held, the full step is taken and the
 #: SQP converges in 5 iterations (the first-order KKT error 2.3e-10; docs/speed.md, *Session 10: stall*).
+#: Under the large-N rules only (:func:`large_n_rules_apply`, as LDL_WITHOUT_G; else 1e-10): at every N
+#: it moved the drive default's stage I (its crawl's acceptable stop follows the round-off: 24 → 25
+#: SQP iterations, q by ≈ 1e-10 rad, the Joule loss by 2e-15 relative); the ideal example was unchanged.
 BOUND_KKT_TOL = 1e-12
 #: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
 #: taken at once: the update is deterministic, so it would go round the same cycle until the
@@ -576,6 +579,7 @@ class BandedSQP:
         self.kkt_refine_backward_stops = 0  # ... refinements stopped at a backward error of round-off
         self.far_piqp_points = 0  # long steps taken as PIQP's point, not repaired (FAR_STEP)
         self._far_piqp_ok = False  # (FAR_STEP applies: set by solve)
+        self._bound_kkt_tol = 1e-10  # (_kkt_point's tolerance on unheld θ bounds [rad]: set by solve, BOUND_KKT_TOL)
         self._refine_backward = False  # (LDL_REFINE_BACKWARD applies: set by solve)
         self._knorm_cache: tuple | None = None  # (P, its part of K's row sums, G, |G|) of _kkt_norm
         self._aeq_abs: tuple | None = None  # (|Aeq|'s column sums, its largest row sum)
@@ -1244,7 +1248,7 @@ class BandedSQP:
         gv = matvec(G, d)
         tol = 1e-10
         sc = 1e-9 * (1.0 + (float(np.abs(lam).max()) if lam.size else 0.0))
-        tol_x = BOUND_KKT_TOL  # (the θ bounds: linear rows, met by the QP's solution to round-off)
+        tol_x = self._bound_kkt_tol  # (the θ bounds: linear rows; BOUND_KKT_TOL under the large-N rules)
         bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol_x, d < x_l - tol_x,
                (ag > 0) & (mg < -sc), (ag < 0) & (mg > sc), (ax > 0) & (mx < -sc), (ax < 0) & (mx > sc)]
         if any(b.any() for b in bad):
@@ -1639,6 +1643,7 @@ class BandedSQP:
         self._ldl_free_ok = large_n_rules_apply(N, self.load, acceptable)
         self._refine_backward = self._ldl_free_ok
         self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
+        self._bound_kkt_tol = BOUND_KKT_TOL if self._ldl_free_ok else 1e-10  # (_kkt_point's G tolerance)
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
         losses: list[float] = []
