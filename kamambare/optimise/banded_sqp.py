@@ -580,6 +580,7 @@ class BandedSQP:
         self.far_piqp_points = 0  # long steps taken as PIQP's point, not repaired (FAR_STEP)
         self._far_piqp_ok = False  # (FAR_STEP applies: set by solve)
         self._bound_kkt_tol = 1e-10  # (_kkt_point's tolerance on unheld θ bounds [rad]: set by solve, BOUND_KKT_TOL)
+        self.bound_tol_switches = 0  # solves switched to BOUND_KKT_TOL (a rejected full step raised the θ violation)
         self._refine_backward = False  # (LDL_REFINE_BACKWARD applies: set by solve)
         self._knorm_cache: tuple | None = None  # (P, its part of K's row sums, G, |G|) of _kkt_norm
         self._aeq_abs: tuple | None = None  # (|Aeq|'s column sums, its largest row sum)
@@ -1508,6 +1509,10 @@ class BandedSQP:
         """The largest θ-bound violation [rad] of ``th`` (N, n)."""
         return float(max(np.max(self.th_min - th), np.max(th - self.th_max), 0.0))
 
+    def theta_violation_sum(self, th: np.ndarray) -> float:
+        """The θ bounds' ℓ1 violation [rad] of ``th`` (N, n) (their part of :meth:`violation`)."""
+        return float(np.maximum(self.th_min - th, 0).sum() + np.maximum(th - self.th_max, 0).sum())
+
     def _retry_held_rows(self) -> bool:
         """Switch the KKT solves' held-row test on (:data:`HELD_ROW_RETRY_TOL`) for the rest of the
         solve, once; whether it did."""
@@ -1525,7 +1530,7 @@ class BandedSQP:
                 "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
                 "kkt_held_inexact": self.kkt_held_inexact,
-                "held_row_retries": self.held_row_retries,
+                "held_row_retries": self.held_row_retries, "bound_tol_switches": self.bound_tol_switches,
                 "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
                 "far_piqp_points": self.far_piqp_points,
                 "held_roundoff": self.held_roundoff, "cycles": self.cycles,
@@ -1643,7 +1648,7 @@ class BandedSQP:
         self._ldl_free_ok = large_n_rules_apply(N, self.load, acceptable)
         self._refine_backward = self._ldl_free_ok
         self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
-        self._bound_kkt_tol = BOUND_KKT_TOL if self._ldl_free_ok else 1e-10  # (_kkt_point's G tolerance)
+        self._bound_kkt_tol = 1e-10  # (_kkt_point's G tolerance; BOUND_KKT_TOL after a stall's sign, below)
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
         losses: list[float] = []
@@ -1755,6 +1760,9 @@ class BandedSQP:
             for k_ls in range(30):
                 trial = trial_point(self.evaluate, s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
                                     derivatives=(k_ls == 0 and (trial_derivatives or full_accepted)))
+                if k_ls == 0:  # (the full step of an exact subproblem raised the θ bounds' ℓ1 violation)
+                    theta_grew = exact and trial is not None and \
+                        self.theta_violation_sum(trial.TH) > self.theta_violation_sum(s.TH)
                 if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
                 if trial is not None and s.viol_max <= FEAS_TOL and abs(gd) <= 1e-13 * (1 + s.f):
@@ -1769,6 +1777,9 @@ class BandedSQP:
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
             full_accepted = alpha == 1.0
+            if not full_accepted and theta_grew and self._ldl_free_ok and self._bound_kkt_tol > BOUND_KKT_TOL:
+                self._bound_kkt_tol = BOUND_KKT_TOL  # (for the rest of the solve: unheld θ bounds met to round-off)
+                self.bound_tol_switches += 1
             if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and self.theta_violation_max(trial.TH) > FEAS_TOL:
                 self._retry_held_rows()  # (θ is linear: an exact step meets every θ bound; this one missed one)
             if secant and self._near:

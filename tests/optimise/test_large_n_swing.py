@@ -5,7 +5,8 @@ At N = 3000 (and 5000, 10⁴) it ran to its iteration cap at a feasible point, t
 up to 4.5e-11 rad, within the 1e-10 then admitted, and was taken as the subproblem's solution; its
 step raised the ℓ1 violation that the merit weighs by ν ≈ 4e4 above the loss's predicted decrease,
 so only α ≈ 2⁻¹⁶ was accepted and the same subproblem came back (docs/speed.md, *Session 10:
-stall*).  :data:`kamambare.optimise.banded_sqp.BOUND_KKT_TOL` = 1e-12 holds those bounds."""
+stall*).  Now such a rejected full step (its θ violation raised) switches the solve's tolerance on
+unheld θ bounds to :data:`kamambare.optimise.banded_sqp.BOUND_KKT_TOL` = 1e-12, which holds them."""
 
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ def swing_two() -> tuple:
 
 def test_swing_two_converges_at_large_n(swing_two: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
     """The cold start (the continuation off: the stall was the same with it), 12 iterations allowed
-    (it converges in 5; with BOUND_KKT_TOL = 1e-10 the steps stay at 7.21e-5 from the fifth on)."""
+    (it converges in 6; with BOUND_KKT_TOL = 1e-10 the steps stay at 7.21e-5 from the fifth on)."""
     from kamambare.optimise import banded_sqp as bs
     from kamambare.optimise import continuation as cont
 
@@ -45,8 +46,10 @@ def test_swing_two_converges_at_large_n(swing_two: tuple, monkeypatch: pytest.Mo
     sol = bs.solve_coupled_banded(problem, load, max_iterations=12)
     assert sol.converged, sol.notes
     assert sol.iterations <= 8, sol.residual_history
-    # the last steps shrink (the stall: the same step at every iteration)
-    assert sol.residual_history[-1] < 1e-2 * sol.residual_history[-2] or sol.iterations <= 5
+    assert "first-order KKT error" in sol.notes[-1]  # (a KKT point: the stop, not a step rule)
+    # the stall's sign seen once (a rejected full step raised the θ bounds' ℓ1 violation), then
+    # the unheld θ bounds met to BOUND_KKT_TOL and the next full step taken
+    assert sol.fixed_point_info["sqp_stats"]["bound_tol_switches"] == 1
     th = np.asarray(sol.theta, float).reshape(-1, len(problem.joints))  # (the θ window met to FEAS_TOL)
     lo = np.array([j.theta_min for j in problem.joints])
     hi = np.array([j.theta_max for j in problem.joints])
