@@ -187,22 +187,25 @@ HELD_ROW_TOL = 0.0
 #: "line search failed" so (a held θ bound past by 1.3e-9 / 3.2e-9 rad, the steps stalled at 1.4e-6;
 #: docs/speed.md, *Session 9: feasscale*).  0 turns it off.
 HELD_ROW_RETRY_TOL = 1e-10
-#: A KKT point of a subproblem is its solution only where it meets every variable bound it does
-#: not hold (the θ window [rad]) to this, absolute (G's rows: 1e-10, :meth:`BandedSQP._kkt_point`);
-#: a bound passed by more is held (a repair).  θ is linear in the variables, so the subproblem's
-#: solution meets its θ bounds to the round-off of th_max − θ (held bounds were met to ≤ 3e-14 rad
-#: at N = 5000).  Before, 1e-10 as for G: the ideal cycle's swing II (l=2) at N ≥ 5000 (not 2000)
-#: ran to its iteration cap at a feasible point, the step 7.39e-5 at every iteration (N = 5000;
-#: 7.52e-5 at 10⁴): the warm active set's KKT point passed three unheld θ bounds of the third joint by
-#: 2e-11 – 4.5e-11 rad (samples 4503, 4507, 4511: a window arc's zig-zag end) and was taken as the
-#: QP's solution; its step raised the ℓ1 violation Σ by 9e-12 rad, which the merit weighs by
-#: ν = 4.4e4 (4e-7) against a predicted decrease of the loss of 3.1e-7, so the full step was
-#: rejected, α = 2⁻¹⁶ accepted, and the same subproblem (the same active set, the same step)
-#: came back at every iteration.  With 1e-12 those bounds are held, the full step is taken and the
-#: SQP converges in 5 iterations (the first-order KKT error 2.3e-10; docs/speed.md, *Session 10: stall*).
-#: Under the large-N rules only (:func:`large_n_rules_apply`, as LDL_WITHOUT_G; else 1e-10): at every N
-#: it moved the drive default's stage I (its crawl's acceptable stop follows the round-off: 24 → 25
-#: SQP iterations, q by ≈ 1e-10 rad, the Joule loss by 2e-15 relative); the ideal example was unchanged.
+#: A KKT point of a subproblem is taken as its solution where it meets every row it does not hold to
+#: 1e-10, absolute (:meth:`BandedSQP._kkt_point`); the unheld variable bounds (the θ window [rad])
+#: to this instead, for the rest of a solve, once a full step of an exactly solved subproblem was
+#: rejected by the line search and had raised the θ bounds' ℓ1 violation (under the large-N rules,
+#: :func:`large_n_rules_apply`; counted in ``bound_tol_switches``).  θ is linear in the variables,
+#: so the subproblem's solution meets its θ bounds to the round-off of th_max − θ (held bounds were
+#: met to ≤ 3e-14 rad at N = 5000).  Before, 1e-10 throughout: the ideal cycle's swing II (l=2) at
+#: N ≥ 3000 (not 2500) ran to its iteration cap at a feasible point, the step 7.39e-5 at every
+#: iteration (N = 5000; 7.21e-5 at 3000, 7.52e-5 at 10⁴): the warm active set's KKT point passed
+#: three unheld θ bounds of the third joint by 2e-11 – 4.5e-11 rad (samples 4503, 4507, 4511 at
+#: N = 5000: a window arc's zig-zag end) and was taken as the QP's solution; its step raised the ℓ1
+#: violation by 9e-12 rad, which the merit weighs by ν = 4.4e4 (4e-7: ν is twice the largest
+#: multiplier, 1.66e4) against a predicted decrease of the loss of 3.1e-7, so the full step was
+#: rejected, α = 2⁻¹⁶ accepted, and the same subproblem (the same active set, the same step) came
+#: back at every iteration.  With the switch those bounds are held, the next full step is taken and
+#: the SQP converges in 6 iterations (the first-order KKT error 2.3e-10 at N = 5000; docs/speed.md,
+#: *Session 10: stall*).  From the first subproblem on (tried) it cost the bench swing at N = 3000
+#: 53 repairs instead of 12 (d's own round-off flags bounds) and, at the drive default's N, moved its
+#: stage I (the acceptable stop follows the round-off: 24 → 25 SQP iterations).
 BOUND_KKT_TOL = 1e-12
 #: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
 #: taken at once: the update is deterministic, so it would go round the same cycle until the
