@@ -88,6 +88,24 @@ class StageLoad(Protocol):
 
 
 @dataclass(frozen=True)
+class LoadSeries:
+    """Load torques of chosen joints along a sampled trajectory (joint side).
+
+    tau: (N, n) [N m].  dtau_dq, dtau_dv, dtau_da: (N, n, n), the exact
+    partial derivatives of tau_j(t_k) with respect to the chosen joints'
+    θ, θ̇, θ̈ at the same sample (the others held).
+    """
+
+    tau: np.ndarray
+    dtau_dq: np.ndarray
+    dtau_dv: np.ndarray
+    dtau_da: np.ndarray
+    #: a closed chain's dependent joints along the same samples, with their derivatives
+    #: (:class:`DependentSeries`); None for a load without them
+    dependent: object = None
+
+
+@dataclass(frozen=True)
 class DependentSeries:
     """The dependent joints of a closed chain along the samples t_1..t_N (joint side).
 
@@ -427,6 +445,22 @@ class RneaLoad(FiniteDifferenceDerivatives):
             return np.ascontiguousarray(Dq[:, c]), np.ascontiguousarray(Dv[:, c]), M
         iv = self.idx_v
         return tuple(D[:, iv][:, :, iv] for D in self.full_derivatives(theta, dtheta, ddtheta))
+
+    def load(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
+        """τ and its derivatives in one pass (:class:`kamambare.mechanics.dynamics.LoadSeries`): with the
+        closed form (``CLOSED_FORM``) one basis at θ for both — ``rnea_trig``'s derivatives give τ with
+        them, the floats of :meth:`torques` (the same products of the same basis values: tested) — and
+        that basis kept for the same point's Hessian; else :meth:`torques` and :meth:`derivatives`.
+        The SQPs evaluate the line search's first trial so (``evaluate_load``): the full step is
+        nearly always taken, and its derivatives are then the next iteration's, without a second
+        pass over the samples (on the swing at N = 100, one ``torques`` call of ≈ 0.1–0.2 ms an
+        iteration fewer)."""
+        trig = self._use_trig()
+        if trig is not None:
+            th, dth, ddth = self._checked(theta, dtheta, ddtheta)
+            tau, Dq, Dv, M, _ = trig.derivatives(th, dth, ddth, parts=self._trig_parts(trig, th))
+            return LoadSeries(tau, Dq, Dv, M)
+        return LoadSeries(self.torques(theta, dtheta, ddtheta), *self.derivatives(theta, dtheta, ddtheta))
 
     def _checked(self, theta, dtheta, ddtheta):  # type: ignore[no-untyped-def]
         """θ, θ̇, θ̈ as (N, n) float arrays, checked (InputError on a wrong shape or a non-finite entry)."""

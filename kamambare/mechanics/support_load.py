@@ -92,7 +92,13 @@ import pinocchio as pin
 from ..errors import ClosureError, InputError, SingularityError
 from ..robot.model import JOINT_NAMES
 from .closed_chain import CHECK_TOL, PLATFORM_COORDS, SupportChain, SupportTrajectory
-from .distribution import e_dual_actions, e_wrenches, locked_v, lstsq_apply, lstsq_factors
+from .distribution import (
+    e_dual_actions,
+    e_wrenches,
+    locked_v,
+    lstsq_apply,
+    lstsq_factors,
+)
 from .dynamics import LoadSeries
 from .loads import DependentSeries, mirror_upper
 from .rnea_batch import _c3  # (a × b over the leading axis of length 3)
@@ -149,6 +155,17 @@ class SupportLoad:
     #: within a closed-form call, fewest rows for the closure's residual, J_c and q ⊕ v by the
     #: closed forms (Newton's last steps on a few samples: Pinocchio's passes a sample cost less)
     batch_min: int = 24
+    #: the closure's residual and J_c (:meth:`_jacobians`) and the drift (:meth:`_drift`) by
+    #: Pinocchio's passes on the grounded sub-tree (:meth:`_reduced`) where it applies: the same
+    #: operations on the grip frames' chains, so the same numbers bit for bit (tested); the drift at
+    #: ≈ 0.85 of the cost, the Jacobian pass at about the same (its call cheaper, the scatter back into
+    #: 22 columns as dear: docs/speed.md, "Session 10: supportload"); False: on the whole model
+    reduced_kinematics: bool = True
+    #: the grasp's values from its distribution alone (``solve_active``, not ``solve_samples``' 16
+    #: torques, λ and residual), and :meth:`_tangents` not computed again for the J_c it was last
+    #: given (the derivatives at the point whose values were just taken): the same numbers; False:
+    #: both computed (the reference)
+    lean_values: bool = True
 
     def __init__(self, chain: SupportChain, distribution: str = "min_norm") -> None:
         self.chain = chain
@@ -226,7 +243,8 @@ class SupportLoad:
                     fr = [mr.getFrameId(m.frames[f].name) for f in self.frames]
                     self._red = (mr, mr.createData(), np.array(iq, dtype=int), np.array(iv, dtype=int), fr,
                                  iq_l, self.chain.q_start[iq_l].copy(),
-                                 [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)])
+                                 [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)],
+                                 list(zip(self.grip_inv, fr)))
         red = self._red
         if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
             return None
@@ -403,6 +421,7 @@ class SupportLoad:
         self._NT: np.ndarray | None = None
         self._J: np.ndarray | None = None
         self._R: np.ndarray | None = None
+        self._tangent_memo: tuple | None = None  # (J_c, J_dep⁻¹, N, checked) of the last _tangents
 
     def _remember(self, Q, J, R, Nt) -> None:  # type: ignore[no-untyped-def]
         """Keep a successful call's configurations for the next warm start."""
@@ -906,9 +925,21 @@ class SupportLoad:
         """γ (K, 6g, 1): the grip frames' LOCAL accelerations at velocity V and zero acceleration
         (J_c a = −γ on the closure)."""
         m, d = self.model, self.data
+        kinematics, acceleration = pin.forwardKinematics, pin.getFrameAcceleration  # (bound once, as in _jacobians)
+        red = self._reduced(Q) if self.reduced_kinematics and len(Q) else None
+        if red is not None:  # on the grounded sub-tree, the same numbers (as in :meth:`_jacobians`); the
+            # returned accelerations (fresh objects) collected and copied out at once
+            mr, dr, iq, iv = red[:4]
+            zero = np.zeros(len(iv))
+            acc = []
+            acc_add = acc.append
+            for q, v in zip(Q[:, iq], V[:, iv]):
+                kinematics(mr, dr, q, v, zero)
+                for _, f in red[8]:
+                    acc_add(acceleration(mr, dr, f, _LOCAL))
+            return np.array([a.vector for a in acc]).reshape(len(Q), self.n_con, 1)
         zero = np.zeros(m.nv)
         gam = np.empty((len(Q), self.n_con, 1))
-        kinematics, acceleration = pin.forwardKinematics, pin.getFrameAcceleration  # (bound once, as in _jacobians)
         grips = self._grip_rows
         for k in range(len(Q)):
             kinematics(m, d, Q[k], V[k], zero)
@@ -965,6 +996,26 @@ class SupportLoad:
         # ≈ 15 µs, and this loop ≈ a fifth of the drive cycle's stage I; the same calls, the same numbers)
         joint_jacobians, placement, log6, frame_jacobian = (pin.computeJointJacobians, pin.updateFramePlacement,
                                                             pin.log6, pin.getFrameJacobian)
+        red = self._reduced(Q[rows]) if self.reduced_kinematics and len(rows) else None
+        if red is not None:
+            # on the grounded sub-tree (:meth:`_reduced`): the grip frames' chains are the same joints
+            # with the same placements, so the same operations give the same numbers (tested equal bit
+            # for bit), at nv 14 instead of 22; the locked legs' columns of J_c are zero
+            mr, dr, iq, iv = red[:4]
+            grips_r = [(Gi, f, rc) for (Gi, f), (_, rc) in zip(red[8], red[7])]
+            K_r = len(rows)
+            Rr = np.empty((K_r, self.n_con))
+            Jr = np.empty((K_r, self.n_con, len(iv)))
+            for q, Rk, Jk in zip(Q[rows[:, None], iq[None, :]], Rr, Jr):
+                joint_jacobians(mr, dr, q)
+                for Gi, f, rc in grips_r:
+                    Rk[rc] = log6(Gi * placement(mr, dr, f)).vector
+                    Jk[rc] = frame_jacobian(mr, dr, f, _LOCAL)
+            R[rows] = Rr
+            Jf = np.zeros((K_r, self.n_con, m.nv))
+            Jf[:, :, iv] = Jr
+            J[rows] = Jf
+            return R, J
         grips = self._grip_inv_rows
         for k in rows:
             joint_jacobians(m, d, Q[k])
@@ -1143,6 +1194,12 @@ class SupportLoad:
         fr = ch.friction
         if hasattr(dist, "solve_samples"):  # the grasp: every sample's QP in one batched call
             Bf, _, _ = self._joint_forces(Q, V, A)
+            if self.lean_values:
+                # (solve_samples' distribution without the 16 torques, λ and the residual it also
+                # assembles: the grounded joints' τ are X's first columns, as there)
+                X, acts = dist.solve_active(J, Bf[:, self.active_v], active)
+                return {"tau": X[:, self.ind_g], "N": Nt, "active": acts, "tau_dep": X[:, self.dep_g],
+                        "V": V, "A": A}
             out = dist.solve_samples(J, Bf, active)
             return {"tau": out.tau[:, self.cols], "N": Nt, "active": out.info["active"],
                     "tau_dep": out.tau[:, self.dep_cols], "V": V, "A": A}
@@ -1203,6 +1260,12 @@ class SupportLoad:
         """J_dep⁻¹ (K, 6g, 6g) and the tangents N (K, 22, n), checking cond(J_dep)."""
         ch = self.chain
         K = Q.shape[0]
+        memo = self._tangent_memo
+        if self.lean_values and memo is not None and memo[0].shape == J.shape and (memo[3] or not check) \
+                and np.array_equal(memo[0], J):
+            # the last tangents' J_c again (the derivatives at the point the values were just taken
+            # at: the positions unmoved): the same inverse and tangents, not computed again
+            return memo[1], memo[2]
         Jdep = J[:, :, self.dep_v]
         Jinv = np.linalg.inv(Jdep)
         if check:
@@ -1222,6 +1285,8 @@ class SupportLoad:
         Nt = np.zeros((K, self.model.nv, self.n))
         Nt[:, self.dep_v, :] = -Jinv @ J[:, :, self.ind_v]
         Nt[:, self.ind_v, np.arange(self.n)] = 1.0
+        if self.lean_values:
+            self._tangent_memo = (J.copy(), Jinv, Nt, check)
         return Jinv, Nt
 
     def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True,  # type: ignore[no-untyped-def]
