@@ -187,6 +187,26 @@ HELD_ROW_TOL = 0.0
 #: "line search failed" so (a held θ bound past by 1.3e-9 / 3.2e-9 rad, the steps stalled at 1.4e-6;
 #: docs/speed.md, *Session 9: feasscale*).  0 turns it off.
 HELD_ROW_RETRY_TOL = 1e-10
+#: A KKT point of a subproblem is taken as its solution where it meets every row it does not hold to
+#: 1e-10, absolute (:meth:`BandedSQP._kkt_point`); the unheld variable bounds (the θ window [rad])
+#: to this instead, for the rest of a solve, once a full step of an exactly solved subproblem was
+#: rejected by the line search and had raised the θ bounds' ℓ1 violation (under the large-N rules,
+#: :func:`large_n_rules_apply`; counted in ``bound_tol_switches``).  θ is linear in the variables,
+#: so the subproblem's solution meets its θ bounds to the round-off of th_max − θ (held bounds were
+#: met to ≤ 3e-14 rad at N = 5000).  Before, 1e-10 throughout: the ideal cycle's swing II (l=2) at
+#: N ≥ 3000 (not 2500) ran to its iteration cap at a feasible point, the step 7.39e-5 at every
+#: iteration (N = 5000; 7.21e-5 at 3000, 7.52e-5 at 10⁴): the warm active set's KKT point passed
+#: three unheld θ bounds of the third joint by 2e-11 – 4.5e-11 rad (samples 4503, 4507, 4511 at
+#: N = 5000: a window arc's zig-zag end) and was taken as the QP's solution; its step raised the ℓ1
+#: violation by 9e-12 rad, which the merit weighs by ν = 4.4e4 (4e-7: ν is twice the largest
+#: multiplier, 1.66e4) against a predicted decrease of the loss of 3.1e-7, so the full step was
+#: rejected, α = 2⁻¹⁶ accepted, and the same subproblem (the same active set, the same step) came
+#: back at every iteration.  With the switch those bounds are held, the next full step is taken and
+#: the SQP converges in 6 iterations (the first-order KKT error 2.3e-10 at N = 5000; docs/speed.md,
+#: *Session 10: stall*).  From the first subproblem on (tried) it cost the bench swing at N = 3000
+#: 53 repairs instead of 12 (d's own round-off flags bounds) and, at the drive default's N, moved its
+#: stage I (the acceptable stop follows the round-off: 24 → 25 SQP iterations).
+BOUND_KKT_TOL = 1e-12
 #: Where the repairs return to an active set already seen in this subproblem, PIQP's point is
 #: taken at once: the update is deterministic, so it would go round the same cycle until the
 #: budget is spent and then take that very point (the same step, bit for bit).  Measured on
@@ -575,6 +595,8 @@ class BandedSQP:
         self.kkt_refine_backward_stops = 0  # ... refinements stopped at a backward error of round-off
         self.far_piqp_points = 0  # long steps taken as PIQP's point, not repaired (FAR_STEP)
         self._far_piqp_ok = False  # (FAR_STEP applies: set by solve)
+        self._bound_kkt_tol = 1e-10  # (_kkt_point's tolerance on unheld θ bounds [rad]: set by solve, BOUND_KKT_TOL)
+        self.bound_tol_switches = 0  # solves switched to BOUND_KKT_TOL (a rejected full step raised the θ violation)
         self._refine_backward = False  # (LDL_REFINE_BACKWARD applies: set by solve)
         self._knorm_cache: tuple | None = None  # (P, its part of K's row sums, G, |G|) of _kkt_norm
         self._aeq_abs: tuple | None = None  # (|Aeq|'s column sums, its largest row sum)
@@ -1247,7 +1269,8 @@ class BandedSQP:
         gv = matvec(G, d)
         tol = 1e-10
         sc = 1e-9 * (1.0 + (float(np.abs(lam).max()) if lam.size else 0.0))
-        bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol, d < x_l - tol,
+        tol_x = self._bound_kkt_tol  # (the θ bounds: linear rows; BOUND_KKT_TOL under the large-N rules)
+        bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol_x, d < x_l - tol_x,
                (ag > 0) & (mg < -sc), (ag < 0) & (mg > sc), (ax > 0) & (mx < -sc), (ax < 0) & (mx > sc)]
         if any(b.any() for b in bad):
             ng = np.where(bad[4] | bad[5], 0, ag).astype(np.int8)
@@ -1506,6 +1529,10 @@ class BandedSQP:
         """The largest θ-bound violation [rad] of ``th`` (N, n)."""
         return float(max(np.max(self.th_min - th), np.max(th - self.th_max), 0.0))
 
+    def theta_violation_sum(self, th: np.ndarray) -> float:
+        """The θ bounds' ℓ1 violation [rad] of ``th`` (N, n) (their part of :meth:`violation`)."""
+        return float(np.maximum(self.th_min - th, 0).sum() + np.maximum(th - self.th_max, 0).sum())
+
     def _retry_held_rows(self) -> bool:
         """Switch the KKT solves' held-row test on (:data:`HELD_ROW_RETRY_TOL`) for the rest of the
         solve, once; whether it did."""
@@ -1523,7 +1550,7 @@ class BandedSQP:
                 "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
                 "kkt_held_inexact": self.kkt_held_inexact,
-                "held_row_retries": self.held_row_retries,
+                "held_row_retries": self.held_row_retries, "bound_tol_switches": self.bound_tol_switches,
                 "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
                 "far_piqp_points": self.far_piqp_points,
                 "held_roundoff": self.held_roundoff, "cycles": self.cycles,
@@ -1641,6 +1668,7 @@ class BandedSQP:
         self._ldl_free_ok = large_n_rules_apply(N, self.load, acceptable)
         self._refine_backward = self._ldl_free_ok
         self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
+        self._bound_kkt_tol = 1e-10  # (_kkt_point's G tolerance; BOUND_KKT_TOL after a stall's sign, below)
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
         losses: list[float] = []
@@ -1752,6 +1780,9 @@ class BandedSQP:
             for k_ls in range(30):
                 trial = trial_point(self.evaluate, s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
                                     derivatives=(k_ls == 0 and (trial_derivatives or full_accepted)))
+                if k_ls == 0:  # (the full step of an exact subproblem raised the θ bounds' ℓ1 violation)
+                    theta_grew = exact and trial is not None and \
+                        self.theta_violation_sum(trial.TH) > self.theta_violation_sum(s.TH)
                 if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
                 if trial is not None and s.viol_max <= FEAS_TOL and abs(gd) <= 1e-13 * (1 + s.f):
@@ -1766,6 +1797,9 @@ class BandedSQP:
                     return s, history, True, "converged (no further decrease along the step)"
                 return s, history, False, "line search failed"
             full_accepted = alpha == 1.0
+            if not full_accepted and theta_grew and self._ldl_free_ok and self._bound_kkt_tol > BOUND_KKT_TOL:
+                self._bound_kkt_tol = BOUND_KKT_TOL  # (for the rest of the solve: unheld θ bounds met to round-off)
+                self.bound_tol_switches += 1
             if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and self.theta_violation_max(trial.TH) > FEAS_TOL:
                 self._retry_held_rows()  # (θ is linear: an exact step meets every θ bound; this one missed one)
             if secant and self._near:
