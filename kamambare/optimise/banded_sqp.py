@@ -60,7 +60,7 @@ import scipy.sparse as sp
 
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
-from .banded import INF, BandedStage, build_banded_stage
+from .banded import INF, SHARED_STORE_MAX_NZ, BandedStage, build_banded_stage
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
@@ -356,9 +356,14 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
 
 def _equalities_and_gram(stage: BandedStage, N: int) -> tuple:
     """(Aeq, AᵀA) of :class:`BandedSQP`: the stage's equalities in the SQP's column order
-    (:func:`stage_equalities`) and their Gram matrix AᵀA (CSC)."""
+    (:func:`stage_equalities`) and their Gram matrix AᵀA (CSC); read-only (their data, indices and
+    indptr flagged so, as :class:`CSCPattern`'s): the stages of one structure share them."""
     Aeq = stage_equalities([qp.A for qp in stage.qps], N)
-    return Aeq, (Aeq.T @ Aeq).tocsc()
+    AtA = (Aeq.T @ Aeq).tocsc()
+    for M in (Aeq, AtA):
+        for a in (M.data, M.indices, M.indptr):
+            a.flags.writeable = False
+    return Aeq, AtA
 
 
 class _SQPPatterns:
@@ -418,7 +423,7 @@ class _SQPPatterns:
 #: :class:`_SQPPatterns` kept in a process (:func:`sqp_patterns`): up to this many, each of at most
 #: SQP_PATTERNS_MAX_NZ variables (3nN; above, a stage's patterns are its own: the large-N swings).
 SQP_PATTERNS_CACHE = 8
-SQP_PATTERNS_MAX_NZ = 6000
+SQP_PATTERNS_MAX_NZ = SHARED_STORE_MAX_NZ  # (the shared stores' bound: one number, banded's)
 _sqp_patterns: dict[tuple, _SQPPatterns] = {}
 SQP_PATTERNS_STATS = {"built": 0, "reused": 0}
 #: held for every look-up, insertion and eviction of ``_sqp_patterns`` and update of its counters
@@ -554,7 +559,7 @@ class BandedSQP:
         #: KKT point :meth:`kkt` returned on it) or None (then the subproblem as without it): the
         #: fine grid's active set found from the coarse one's (:func:`kamambare.optimise.continuation.repairs_from`)
         self.first_active = None
-        #: the QDLDL solves' refinement steps (LDL_REFINE_STEPS; the continuation's provisional repairs fewer)
+        #: the QDLDL solves' refinement steps (LDL_REFINE_STEPS; the continuation's provisional repairs pass fewer to kkt)
         self.ldl_refine_steps = LDL_REFINE_STEPS
         self.shortcuts = 0
         self.warm_repairs = 0  # repairs of the previous step's active set (before PIQP, or instead of it)
@@ -888,11 +893,14 @@ class BandedSQP:
     def split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return d[self.col[..., 0]], d[self.col[..., 1]], d[self.col[..., 2]]
 
-    def kkt(self, data, active, repair: bool = False):  # type: ignore[no-untyped-def]
+    def kkt(self, data, active, repair: bool = False, refine_steps: int | None = None,  # type: ignore[no-untyped-def]
+            refine_backward: bool | None = None):
         """Exact solution of the subproblem with the rows ``active`` (signed, for G then for the
         variable bounds) at their bounds; (d, μ_G, μ_x) when feasible with the right signs.
         With ``repair``: (d, μ_G, μ_x, None) then, else (d, μ_G, μ_x, the next active set)
-        (violated rows held, wrong-signed ones released); None when the system is singular."""
+        (violated rows held, wrong-signed ones released); None when the system is singular.
+        ``refine_steps``, ``refine_backward``: a QDLDL solve's refinement (None: the SQP's own,
+        ldl_refine_steps and its backward-error stop; the continuation's provisional repairs fewer)."""
         _, _, beq, _, h_l, h_u, x_l, x_u = data
         ag, ax = active
         if ax[self.x_fixed].any():
@@ -913,8 +921,9 @@ class BandedSQP:
             bordered = self._kkt_kind != "fresh"  # (bordered on the last LU, or by QDLDL)
             ldl = self._kkt_kind == "ldl"
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
-                sol = (self._refine(data, sol, ig, ix, e, self.ldl_refine_steps, LDL_REFINE_TOL,
-                                    backward=self._refine_backward) if ldl
+                sol = (self._refine(data, sol, ig, ix, e,
+                                    self.ldl_refine_steps if refine_steps is None else refine_steps, LDL_REFINE_TOL,
+                                    backward=self._refine_backward if refine_backward is None else refine_backward) if ldl
                        else self._refine(data, sol, ig, ix, e))
             if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
                 self.kkt_ldl_rejected += ldl
@@ -1794,8 +1803,7 @@ class BandedSQP:
             if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and self.theta_violation_max(trial.TH) > FEAS_TOL:
                 self._retry_held_rows()  # (θ is linear: an exact step meets every θ bound; this one missed one)
             if secant and self._near:
-                extra = {} if known is None else {"known": known}  # (the call as before without it)
-                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2, **extra)
+                self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2, known=known)
                 self.models.append(self.model)
             s = trial
         return s, history, False, "max_iterations"

@@ -132,10 +132,12 @@ HINT_REPAIRS = 32
 #: that is then checked at round-off anyway, :meth:`BandedSQP._kkt_residual_ok`); the set that
 #: passes is solved again with the SQP's own refinement (LDL_REFINE_STEPS), whose KKT point is the step.
 HINT_REFINE_STEPS = 1
-#: ... and given up (PIQP then) after a first repair that changed more than this fraction of the θ
-#: bounds (nN): a start that far from the fine subproblem's set is a long step, which PIQP's point
-#: serves (FAR_STEP).  Measured on the swing: N = 10⁴ from 10³, 146 of 30 000 (0.5 %), exact after
-#: 16 repairs; N = 10³ from 100, 617 of 3000 (21 %), 32 repairs not exact (5, 5, 5, … rows a repair).
+#: ... and given up (PIQP then) after a first repair that changed more rows than this fraction of nN
+#: (the number of θ bounds, used as the scale): the rows counted are every changed one, G's and every
+#: variable bound's (w, θ, θ̇) together.  A start that far from the fine subproblem's set is a long
+#: step, which PIQP's point serves (FAR_STEP).  Measured on the swing: N = 10⁴ from 10³, 146 rows
+#: changed against nN = 30 000 (0.5 %), exact after 16 repairs; N = 10³ from 100, 617 against 3000
+#: (21 %), 32 repairs not exact (5, 5, 5, … rows a repair).
 HINT_FAR = 0.03
 
 
@@ -182,45 +184,72 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
         ag[:active[0].size] = active[0][:ag.size]
         act = (ag, active[1])
         seen = set()
-        full, backward = sqp.ldl_refine_steps, sqp._refine_backward
-        try:
-            for _ in range(steps + 1):
-                provisional = HINT_REFINE_STEPS < full
-                sqp.ldl_refine_steps = HINT_REFINE_STEPS if provisional else full
-                # (a provisional solve's refinement: its fixed steps, without the backward-error stop's ‖K‖∞)
-                sqp._refine_backward = backward and not provisional
-                out = sqp.kkt(data, act, repair=True)
-                if out is None:
-                    record["outcome"] = "singular"
-                    return None
+        provisional = HINT_REFINE_STEPS < sqp.ldl_refine_steps
+        # (a provisional solve's refinement: its fixed steps, without the backward-error stop's ‖K‖∞;
+        # the set that passes is solved with the SQP's own, BandedSQP.kkt's defaults)
+        fewer = {"refine_steps": HINT_REFINE_STEPS, "refine_backward": False} if provisional else {}
+        for i in range(steps + 1):  # (the start set, then up to ``steps`` repaired ones, each solved)
+            out = sqp.kkt(data, act, repair=True, **fewer)
+            if out is None:
+                record["outcome"] = "singular"
+                return None
+            if out[3] is None:
+                if provisional:
+                    out = sqp.kkt(data, act, repair=True)
+                    if out is None:
+                        record["outcome"] = "singular"
+                        return None
                 if out[3] is None:
-                    if provisional:
-                        sqp.ldl_refine_steps, sqp._refine_backward = full, backward
-                        out = sqp.kkt(data, act, repair=True)
-                        if out is None:
-                            record["outcome"] = "singular"
-                            return None
-                    if out[3] is None:
-                        record["outcome"] = "exact"
-                        return act, out
-                key = act[0].tobytes() + act[1].tobytes()
-                seen.add(key)
-                changed = int(np.count_nonzero(out[3][0] != act[0]) + np.count_nonzero(out[3][1] != act[1]))
-                record["changes"].append(changed)
-                act = out[3]
-                record["repairs"] += 1
-                if record["repairs"] == 1 and changed > HINT_FAR * sqp.n * sqp.N:
-                    record["outcome"] = "far"
-                    return None
-                if act[0].tobytes() + act[1].tobytes() in seen:
-                    record["outcome"] = "cycle"
-                    return None
-                if record["repairs"] >= steps:
-                    break
-            record["outcome"] = "budget"
+                    record["outcome"] = "exact"
+                    return act, out
+            if i == steps:  # (the last allowed repair's set solved, not exact: the budget is spent)
+                break
+            key = act[0].tobytes() + act[1].tobytes()
+            seen.add(key)
+            changed = int(np.count_nonzero(out[3][0] != act[0]) + np.count_nonzero(out[3][1] != act[1]))
+            record["changes"].append(changed)
+            act = out[3]
+            record["repairs"] += 1
+            # (far: the first repair's changed rows, G's and all the bounds', against HINT_FAR · nN)
+            if record["repairs"] == 1 and changed > HINT_FAR * sqp.n * sqp.N:
+                record["outcome"] = "far"
+                return None
+            if act[0].tobytes() + act[1].tobytes() in seen:
+                record["outcome"] = "cycle"
+                return None
+        record["outcome"] = "budget"
+        return None
+
+    hook.record = record  # type: ignore[attr-defined]
+    return hook
+
+
+def prolonged_repairs(active: tuple[np.ndarray, np.ndarray], N_coarse: int, c: int,
+                      steps: int = HINT_REPAIRS):  # type: ignore[no-untyped-def]
+    """:func:`repairs_from` on the coarse active set ``active`` prolonged (:func:`prolong_active`) to the
+    fine SQP the hook is given: G's rows a sample read from that SQP's own G pattern (``G_shape``: its
+    currents, voltages and cap's sign patterns, :class:`~kamambare.optimise.banded_sqp._SQPPatterns`),
+    not a copy of its layout.  Where the coarse set does not fit that layout (a fine grid other than
+    c N_coarse samples, G's rows not a whole number a sample, too few coarse rows) the hook is off:
+    None (PIQP, as without it), its record's outcome "layout" with a note saying why."""
+    record: dict = {"repairs": 0, "changes": [], "outcome": None}
+
+    def hook(sqp, data):  # type: ignore[no-untyped-def]
+        k, rest = divmod(int(sqp.G_shape[0]), int(sqp.N))
+        try:
+            if rest or sqp.N != c * N_coarse:
+                raise ValueError(f"the fine SQP's G of {sqp.G_shape[0]} rows at N = {sqp.N} is not "
+                                 f"per-sample blocks on {c} × {N_coarse} samples")
+            fine = prolong_active(active, N_coarse, sqp.n, c, k)
+        except ValueError as e:
+            record["outcome"] = "layout"
+            record["note"] = f"grid continuation: the coarse active set not used ({e}); the first subproblem is PIQP's"
             return None
+        inner = repairs_from(fine, steps)
+        try:
+            return inner(sqp, data)
         finally:
-            sqp.ldl_refine_steps, sqp._refine_backward = full, backward
+            record.update(inner.record)
 
     hook.record = record  # type: ignore[attr-defined]
     return hook
@@ -260,13 +289,13 @@ def solve_continued(problem: StageProblem, load, stage, solve, **kw):  # type: i
     act = coarse.fixed_point_info.get("active_set")
     if HINT_REPAIRS > 0 and act is not None:
         act = tuple(np.frombuffer(a, np.int8) for a in act)  # (the masks as bytes: solve_coupled_banded)
-        n = len(problem.joints)
-        m_cap = 2 ** n if problem.total_current_cap is not None else 0
-        hook = repairs_from(prolong_active(act, pc.N, n, c, 2 * n + m_cap))
+        hook = prolonged_repairs(act, pc.N, c)  # (prolonged on the fine SQP's own layout of G)
     fine = solve(problem, load, W0=prolong(coarse.w, c), stage=stage, continuation=False,
                  rung_hint=coarse.fixed_point_info.get("rung"), first_active=hook, **kw)
     if hook is not None:
         info["hint"] = dict(hook.record)
+        if "note" in hook.record:
+            fine.notes.append(hook.record["note"])
     info["converged"] = bool(fine.converged)
     if not fine.converged:
         info["notes"] = list(fine.notes)

@@ -964,3 +964,96 @@ def test_no_store_above_its_size_bound(monkeypatch):
     _, st = _t0_point(swing_problem(J_m=5e-6, N=60))
     assert st.store is None and not banded._shared_stores
     assert st.kept("x", lambda: [1]) is not st.kept("x", lambda: [1])
+
+
+class _GuardedDict(dict):
+    """A store's dict that records every insertion, eviction and iteration made without ``lock`` held."""
+
+    def __init__(self, lock) -> None:  # type: ignore[no-untyped-def]
+        super().__init__()
+        self.lock, self.unlocked, self.ops = lock, [], []
+
+    def _check(self, op: str) -> None:
+        self.ops.append(op)
+        if not self.lock.locked():
+            self.unlocked.append(op)
+
+    def __setitem__(self, k, v):  # type: ignore[no-untyped-def]
+        self._check("set")
+        super().__setitem__(k, v)
+
+    def setdefault(self, k, v=None):  # type: ignore[no-untyped-def]
+        self._check("setdefault")
+        return super().setdefault(k, v)
+
+    def pop(self, *a):  # type: ignore[no-untyped-def]
+        self._check("pop")
+        return super().pop(*a)
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        self._check("iter")
+        return super().__iter__()
+
+
+def test_the_shared_store_is_changed_only_under_its_lock(monkeypatch):
+    """Every insertion into a shared store's dicts (the joint QPs' factors and K0 patterns, BandedStage.kept)
+    and every eviction (which iterates the factors) holds the store's lock: two threads of one process
+    (a Dask worker with nthreads > 1) may solve stages of one structure at once, and an unlocked insert
+    during an eviction's iteration raises "dictionary changed size during iteration".  Seen failing
+    with kept's check-then-insert and _factor's insert and eviction unlocked."""
+    import threading
+
+    lock = threading.Lock()
+    store = {"factors": _GuardedDict(lock), "kept": _GuardedDict(lock), "lock": lock}
+    monkeypatch.setattr(banded, "shared_store", lambda problem, dyn: store)
+    p = swing_problem(J_m=5e-6, N=60)
+    st = build_banded_stage(p)
+    assert st.store is store and all(qp.factor_lock is lock for qp in st.qps)
+    for qp in st.qps:
+        qp.factors_kept = 1  # (evictions from the second active set on)
+    st.solve_all(np.zeros((p.N, len(p.joints))))
+    for qp in st.qps:  # (four active sets a joint: one voltage row held at a sample each)
+        for j in (5, 15, 25, 35):
+            av = np.zeros(p.N, np.int8)
+            av[j] = 1
+            z = np.zeros(p.N, np.int8)
+            assert qp._factor((z.tobytes(), av.tobytes(), z.tobytes())) is not None
+    assert st.kept("x", lambda: [1.0]) is st.kept("x", lambda: [2.0])
+    assert "pop" in store["factors"].ops and "iter" in store["factors"].ops  # (an eviction happened)
+    assert store["factors"].unlocked == [] and store["kept"].unlocked == []
+
+
+def test_the_sqps_shared_equalities_are_read_only(monkeypatch):
+    """The coupled SQP's Aeq and AᵀA, kept in the structure's store for every stage of it in a process,
+    refuse an in-place change (their data, indices and indptr are flagged read-only); the SQP still
+    solves on them.  Seen failing with them writeable."""
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    p = swing_problem(J_m=5e-6, N=60)
+    sol = solve_coupled_banded(p, SwingLoad(2))
+    assert sol.converged
+    Aeq, AtA = banded._shared_stores[banded.structure_key(p, banded.joint_dynamics(p))]["kept"]["sqp_equalities"]
+    for M in (Aeq, AtA):
+        for a in (M.data, M.indices, M.indptr):
+            with pytest.raises(ValueError, match="read-only"):
+                a[0] += 1
+        with pytest.raises(ValueError, match="read-only"):
+            M *= 2.0
+
+
+def test_the_store_counters_count_and_clear_shared_stores_resets_them(monkeypatch):
+    """SHARED_STORE_STATS counts the stores built and found again; clear_shared_stores empties the
+    stores and resets it (seen failing: the counters kept their counts).  The SQP's patterns share
+    the stores' size bound (banded_sqp.SQP_PATTERNS_MAX_NZ is banded's SHARED_STORE_MAX_NZ)."""
+    from kamambare.optimise import banded_sqp
+
+    monkeypatch.setattr(banded, "_shared_stores", {})
+    monkeypatch.setattr(banded, "SHARED_STORE_STATS", {"built": 5, "reused": 7})
+    banded.clear_shared_stores()
+    assert banded.SHARED_STORE_STATS == {"built": 0, "reused": 0} and not banded._shared_stores
+    p = swing_problem(J_m=5e-6, N=60)
+    build_banded_stage(p)
+    build_banded_stage(p)
+    assert banded.SHARED_STORE_STATS == {"built": 1, "reused": 1}
+    assert banded_sqp.SQP_PATTERNS_MAX_NZ == banded.SHARED_STORE_MAX_NZ

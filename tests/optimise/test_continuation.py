@@ -296,7 +296,8 @@ def test_the_fine_step_from_the_prolonged_active_set_is_the_subproblems_solution
 
 
 def test_a_far_prolonged_active_set_goes_to_piqp_at_once(monkeypatch):
-    """At N = 2000 from 200 the first repair of the prolonged set changes 714 of 6000 θ bounds (> HINT_FAR):
+    """At N = 2000 from 200 the first repair of the prolonged set changes 714 rows (G's and every bound's,
+    counted together) against nN = 6000, the number of θ bounds (> HINT_FAR of it):
     the hook gives up after that one repair and the subproblem is PIQP's as with the hint off — the
     same W to 1e-12 A (the subproblem's unique solution either way)."""
     p, load = swing_problem(J_m=5e-6, N=2000), SwingLoad(2)
@@ -308,3 +309,95 @@ def test_a_far_prolonged_active_set_goes_to_piqp_at_once(monkeypatch):
     assert fast.converged and ref.converged
     assert fast.fixed_point_info["sqp_stats"]["piqp_relaxed_solves"] == ref.fixed_point_info["sqp_stats"]["piqp_relaxed_solves"]
     assert np.abs(fast.w - ref.w).max() <= 1e-12
+
+
+class _StandInSQP:
+    """A stand-in for BandedSQP's kkt: the set (a counter in its masks) is exact once it has been
+    repaired ``exact_after`` times; each repair changes one bound (never far, never a cycle)."""
+
+    def __init__(self, exact_after: int) -> None:
+        self.exact_after, self.solved, self.refinements = exact_after, [], []
+        self.n, self.N = 3, 100
+        self.ldl_refine_steps, self._refine_backward = 3, False
+
+    def kkt(self, data, act, repair=False, **refinement):  # type: ignore[no-untyped-def]
+        k = int(act[1][0])
+        self.solved.append(k)
+        self.refinements.append(refinement)
+        if k >= self.exact_after:
+            return "d", "mg", "mx", None
+        ax = act[1].copy()
+        ax[0] = k + 1
+        return "d", "mg", "mx", (act[0], ax)
+
+
+@pytest.mark.parametrize("steps", [1, 4])
+def test_the_repairs_solve_the_set_of_the_last_allowed_repair(steps):
+    """``steps`` repairs allowed: the start set and every repaired set are solved, the last one too
+    (a set exact after exactly ``steps`` repairs is found, not sent to PIQP); one more: the budget."""
+    data = (None, None, None, np.zeros((4, 1)))
+    start = (np.zeros(4, np.int8), np.zeros(3 * 100, np.int8))
+    sqp = _StandInSQP(steps)
+    hook = cont.repairs_from(start, steps=steps)
+    act, out = hook(sqp, data)
+    assert hook.record["outcome"] == "exact" and hook.record["repairs"] == steps and int(act[1][0]) == steps
+    assert out[3] is None and sorted(set(sqp.solved)) == list(range(steps + 1))
+    # (the provisional solves refined HINT_REFINE_STEPS without the backward stop, passed to kkt; the set
+    # that passes solved again with the SQP's own refinement; the SQP's attributes untouched)
+    fewer = {"refine_steps": cont.HINT_REFINE_STEPS, "refine_backward": False}
+    assert sqp.refinements == [fewer] * (steps + 1) + [{}] and sqp.ldl_refine_steps == 3
+    sqp = _StandInSQP(steps + 1)
+    hook = cont.repairs_from(start, steps=steps)
+    assert hook(sqp, data) is None
+    assert hook.record["outcome"] == "budget" and hook.record["repairs"] == steps
+    assert max(sqp.solved) == steps
+
+
+def test_a_coarse_active_set_that_does_not_fit_the_fine_layout_turns_the_hint_off():
+    """The prolongation reads G's rows a sample from the fine SQP itself (prolonged_repairs: its G_shape);
+    a coarse active set that does not fit it (here cut short) turns the hint off with a note — the first
+    subproblem PIQP's, the optimum the hint-off one's — instead of raising out of the continuation (seen
+    failing: prolong_active's ValueError, outside COARSE_FAILURES' guard); one that fits gives the fine
+    SQP's own layout's prolongation (2n + 2ⁿ rows a sample with the cap)."""
+    p, load = swing_problem(J_m=5e-6, N=1000), SwingLoad(2)
+    stage = build_banded_stage(p)
+    calls = []
+
+    def cut(problem, load, continuation=False, **kw):  # type: ignore[no-untyped-def]
+        sol = solve_coupled_banded(problem, load, continuation=continuation, **kw)
+        if continuation:  # (the coarse solve: its G's mask cut to half its rows)
+            ag, ax = sol.fixed_point_info["active_set"]
+            sol.fixed_point_info["active_set"] = (ag[:len(ag) // 2], ax)
+        else:
+            calls.append(kw.get("first_active"))
+        return sol
+
+    fine, info = cont.solve_continued(p, load, stage, cut)
+    assert fine is not None and fine.converged and calls[0] is not None
+    assert info["hint"]["outcome"] == "layout" and info["hint"]["repairs"] == 0
+    assert any("coarse active set not used" in note for note in fine.notes)
+    ref, _ = cont.solve_continued(p, load, stage, lambda *a, first_active=None, **kw: solve_coupled_banded(*a, **kw))
+    assert ref is not None and np.array_equal(fine.w, ref.w)
+
+    class Fine:  # (the layout the hook reads: the fine SQP's n, N and G_shape)
+        n, N = 3, 40
+
+        def __init__(self, rows_a_sample: int) -> None:
+            self.G_shape = (rows_a_sample * self.N, 9 * self.N)
+
+        def kkt(self, data, act, repair=False, **refinement):  # type: ignore[no-untyped-def]
+            self.act = act
+            return None
+
+    rng = np.random.default_rng(5)
+    k = 2 * 3 + 2 ** 3
+    active = (rng.integers(-1, 2, k * 10).astype(np.int8), rng.integers(-1, 2, 9 * 10).astype(np.int8))
+    sqp = Fine(k)
+    sqp.ldl_refine_steps, sqp._refine_backward = 1, False
+    hook = cont.prolonged_repairs(active, 10, 4)
+    assert hook(sqp, (None, None, None, np.zeros((k * 40, 1)))) is None and hook.record["outcome"] == "singular"
+    expect = cont.prolong_active(active, 10, 3, 4, k)
+    np.testing.assert_array_equal(sqp.act[0], expect[0])
+    np.testing.assert_array_equal(sqp.act[1], expect[1])
+    hook = cont.prolonged_repairs(active, 10, 4)
+    assert hook(Fine(k + 1), None) is None and hook.record["outcome"] == "layout"
