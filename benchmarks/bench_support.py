@@ -428,6 +428,7 @@ def bench_evaluations(stage: str = "I") -> None:
 
     calls: dict = {}
     order: list = []
+    alive: list = []  # (the recorded loads kept alive: an id is a load's only while it lives)
     real = {nm: getattr(SL.SupportLoad, nm) for nm in ("torques", "with_dependent", "load", "trajectory")}
 
     def recording(nm):  # type: ignore[no-untyped-def]
@@ -435,6 +436,7 @@ def bench_evaluations(stage: str = "I") -> None:
             if id(self) not in calls:
                 calls[id(self)] = []
                 order.append(id(self))
+                alive.append(self)
             calls[id(self)].append((nm, tuple(np.array(x, dtype=float) for x in a)))
             return real[nm](self, *a, **k)
         return inner
@@ -454,7 +456,8 @@ def bench_evaluations(stage: str = "I") -> None:
             return [out[0], out[1].tau, out[1].dtheta, out[1].ddtheta]
         if hasattr(out, "dtau_dq"):
             d = out.dependent
-            return [out.tau, out.dtau_dq, out.dtau_dv, out.dtau_da, d.tau, d.d_tau, d.d_dtheta, d.d_ddtheta]
+            return [out.tau, out.dtau_dq, out.dtau_dv, out.dtau_da, d.tau, d.dtheta, d.ddtheta, d.d_tau,
+                    d.d_dtheta, d.d_ddtheta]
         return [out.q, out.tau, out.lam]
 
     ctx, st, start = stage_with_start(packaged_default(), stage)

@@ -312,6 +312,9 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
     for omega in speeds:
         smooth = smooth_drive_load(load, drive, omega, drive.torque_scale_Nm, hessian=hessian,
                                    motor=problem.motor, dt=problem.step)
+        note = getattr(smooth, "hessian_note", None)
+        if note and note not in notes:  # (the drive's curvature asked for and not given: say so, once)
+            notes.append(note)
         # the banded SQP alone: the dense reference's fallback doubled the time and did not settle either
         trial = solve_coupled_banded(problem, smooth, W0=W, tol=drive.solver_tol, max_iterations=max_iterations,
                                      acceptable=ACCEPTABLE, trial_derivatives=trial_derivatives,

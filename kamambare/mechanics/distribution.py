@@ -633,9 +633,15 @@ class GraspDistribution:
             sides = np.array([sd for _, sd in act], dtype=float)
             scale = np.maximum(1.0, np.abs(nu).max(axis=1))
             ok &= ~np.any(sides * nu < -1e-9 * scale[:, None], axis=1)
-        Cx = x @ self.C.T
+        Cx = self._bound_rows(x)
         ok &= ~(np.any(Cx > self.hi + self.bound_tol, axis=1) | np.any(Cx < self.lo - self.bound_tol, axis=1))
         return x, ok, sol
+
+    def _bound_rows(self, x: np.ndarray) -> np.ndarray:
+        """C x per sample (K, rows) by one small product a sample, the same floats whatever K: ``x @ C.T``
+        is a gemv for one row and a gemm for more, which round differently (≈ 1e-15), so a window's
+        bound test — and the active set accepted at a tie — would depend on how the samples were batched."""
+        return (self.C @ x[:, :, None])[:, :, 0]
 
     def _polish_samples(self, Js: np.ndarray, Ba: np.ndarray, act):  # type: ignore[no-untyped-def]
         """:meth:`_polish` for K samples on one active set (batched LU; a sample whose system is

@@ -421,7 +421,7 @@ class SupportLoad:
         self._NT: np.ndarray | None = None
         self._J: np.ndarray | None = None
         self._R: np.ndarray | None = None
-        self._tangent_memo: tuple | None = None  # (J_c, J_dep⁻¹, N, checked) of the last _tangents
+        self._tangent_memo: tuple | None = None  # (J_c, J_dep⁻¹, N, the cond_max checked against or None) of the last _tangents
 
     def _remember(self, Q, J, R, Nt) -> None:  # type: ignore[no-untyped-def]
         """Keep a successful call's configurations for the next warm start."""
@@ -1261,8 +1261,8 @@ class SupportLoad:
         ch = self.chain
         K = Q.shape[0]
         memo = self._tangent_memo
-        if self.lean_values and memo is not None and memo[0].shape == J.shape and (memo[3] or not check) \
-                and np.array_equal(memo[0], J):
+        if self.lean_values and memo is not None and memo[0].shape == J.shape \
+                and (not check or memo[3] == ch.cond_max) and np.array_equal(memo[0], J):
             # the last tangents' J_c again (the derivatives at the point the values were just taken
             # at: the positions unmoved): the same inverse and tangents, not computed again
             return memo[1], memo[2]
@@ -1286,7 +1286,10 @@ class SupportLoad:
         Nt[:, self.dep_v, :] = -Jinv @ J[:, :, self.ind_v]
         Nt[:, self.ind_v, np.arange(self.n)] = 1.0
         if self.lean_values:
-            self._tangent_memo = (J.copy(), Jinv, Nt, check)
+            # (handed out again as they are: read-only, so that no caller's in-place write reaches the
+            # next call's; memo[3] the cond_max they were checked against, None when not checked)
+            Jinv.flags.writeable = Nt.flags.writeable = False
+            self._tangent_memo = (J.copy(), Jinv, Nt, ch.cond_max if check else None)
         return Jinv, Nt
 
     def _evaluate(self, Q, J, dth, ddth, derivs: bool = False, check: bool = True,  # type: ignore[no-untyped-def]

@@ -199,7 +199,7 @@ HELD_ROW_RETRY_TOL = 1e-10
 #: three unheld θ bounds of the third joint by 2e-11 – 4.5e-11 rad (samples 4503, 4507, 4511 at
 #: N = 5000: a window arc's zig-zag end) and was taken as the QP's solution; its step raised the ℓ1
 #: violation by 9e-12 rad, which the merit weighs by ν = 4.4e4 (4e-7: ν is twice the largest
-#: multiplier, 1.66e4) against a predicted decrease of the loss of 3.1e-7, so the full step was
+#: multiplier, 1.66e4) against the loss's decrease at α = 1, 1.6e-7, so the full step was
 #: rejected, α = 2⁻¹⁶ accepted, and the same subproblem (the same active set, the same step) came
 #: back at every iteration.  With the switch those bounds are held, the next full step is taken and
 #: the SQP converges in 6 iterations (the first-order KKT error 2.3e-10 at N = 5000; docs/speed.md,

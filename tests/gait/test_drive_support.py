@@ -176,6 +176,17 @@ def test_the_drive_curvature_beside_the_secant(stage_one, monkeypatch):
     assert all(c["converged"] and "acceptable" not in c["stop"] for c in info["continuation"])
 
 
+def test_a_stage_without_the_drive_curvature_says_so(stage_one):
+    """With the load sampled at t_j (``load_point = "end"``) the drive map's curvature cannot be given
+    (IntervalDriveLoad is the midpoint load): the SQP takes its secant alone, and the stage's notes say
+    why (seen failing: the note stayed on the load, where no user reads it)."""
+    problem, load, drive, solve = stage_one
+    sol = solve_with_drive(problem, load, replace(drive, load_point="end"), solve)
+    assert any("drive curvature ('secant+drive') not available" in n and "load_point = 'end'" in n
+               for n in sol.notes), sol.notes
+    assert sum("drive curvature ('secant+drive')" in n for n in sol.notes) == 1  # (once, not once a speed)
+
+
 def test_the_secant_learns_the_curvature_the_drive_does_not_give():
     """_secant_update_blocks with a known part K (the drive's curvature): the updated block meets the
     secant condition S s = y# − K s (y# = (J₊ − J)ᵀ w), and with K = 0 it is the update without it, bit

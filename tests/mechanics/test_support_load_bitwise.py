@@ -144,3 +144,31 @@ def test_the_tangents_are_not_computed_again_only_for_the_same_jacobians(monkeyp
     ref.with_dependent(*x0)
     for u, v in zip(arrays(a), arrays(ref.load(*x0))):
         np.testing.assert_array_equal(u, v)
+
+
+def test_the_grasps_bound_rows_do_not_depend_on_the_window():
+    """A window of guesses is only a batch: the bound rows C x of its samples are the floats of the
+    samples one at a time (``x @ C.T`` was not: a gemv for one row, a gemm for more — seen failing,
+    most rows off by ≈ 1e-15), so which active set a window accepts does not depend on its size.
+    x the window's points (τ_g, λ) perturbed at random."""
+    load = SupportLoad(grasp_chain())
+    seen: list = []
+    real = load.contact._guesses
+
+    def spy(Js, Ba, act):  # type: ignore[no-untyped-def]
+        out = real(Js, Ba, act)
+        seen.append(out[0])
+        return out
+
+    load.contact._guesses = spy  # type: ignore[method-assign]
+    load.torques(*grasp_path(load.chain))
+    x0 = max(seen, key=len)
+    rng = np.random.default_rng(1)
+    x = x0 * (1 + 1e-3 * rng.standard_normal(x0.shape))
+    assert len(x) >= 3
+    # (the grasp's C has ≈ 2 entries a row, whose sums round alike in any order; a dense C of its
+    # shape makes the products round, as a contact model with fuller rows would)
+    load.contact.C = rng.standard_normal(load.contact.C.shape)
+    batch = load.contact._bound_rows(x)
+    one_by_one = np.vstack([load.contact._bound_rows(x[k:k + 1]) for k in range(len(x))])
+    assert np.array_equal(batch, one_by_one)
