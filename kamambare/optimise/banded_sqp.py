@@ -187,10 +187,11 @@ HELD_ROW_TOL = 0.0
 #: "line search failed" so (a held θ bound past by 1.3e-9 / 3.2e-9 rad, the steps stalled at 1.4e-6;
 #: docs/speed.md, *Session 9: feasscale*).  0 turns it off.
 HELD_ROW_RETRY_TOL = 1e-10
-#: A KKT point of a subproblem is taken as its solution where it meets every row it does not hold to
-#: 1e-10, absolute (:meth:`BandedSQP._kkt_point`); the unheld variable bounds (the θ window [rad])
-#: to this instead, for the rest of a solve, once a full step of an exactly solved subproblem was
-#: rejected by the line search and had raised the θ bounds' ℓ1 violation (under the large-N rules,
+#: A KKT point of a subproblem is taken as its solution where it meets every row it does not hold —
+#: G's rows and the variable bounds — to this, absolute (:meth:`BandedSQP._kkt_point`).
+KKT_ROW_TOL = 1e-10
+#: The unheld variable bounds (the θ window [rad]) to this instead of KKT_ROW_TOL, for the rest of a
+#: solve, once a full step of an exactly solved subproblem was rejected by the line search and had raised the θ bounds' ℓ1 violation (under the large-N rules,
 #: :func:`large_n_rules_apply`; counted in ``bound_tol_switches``).  θ is linear in the variables,
 #: so the subproblem's solution meets its θ bounds to the round-off of th_max − θ (held bounds were
 #: met to ≤ 3e-14 rad at N = 5000).  Before, 1e-10 throughout: the ideal cycle's swing II (l=2) at
@@ -595,7 +596,7 @@ class BandedSQP:
         self.kkt_refine_backward_stops = 0  # ... refinements stopped at a backward error of round-off
         self.far_piqp_points = 0  # long steps taken as PIQP's point, not repaired (FAR_STEP)
         self._far_piqp_ok = False  # (FAR_STEP applies: set by solve)
-        self._bound_kkt_tol = 1e-10  # (_kkt_point's tolerance on unheld θ bounds [rad]: set by solve, BOUND_KKT_TOL)
+        self._bound_kkt_tol = KKT_ROW_TOL  # (_kkt_point's tolerance on unheld θ bounds [rad]: set by solve, BOUND_KKT_TOL)
         self.bound_tol_switches = 0  # solves switched to BOUND_KKT_TOL (a rejected full step raised the θ violation)
         self._refine_backward = False  # (LDL_REFINE_BACKWARD applies: set by solve)
         self._knorm_cache: tuple | None = None  # (P, its part of K's row sums, G, |G|) of _kkt_norm
@@ -1267,7 +1268,7 @@ class BandedSQP:
         mx = np.zeros(self.nz)
         mx[ix] = lam[ig.size:]
         gv = matvec(G, d)
-        tol = 1e-10
+        tol = KKT_ROW_TOL
         sc = 1e-9 * (1.0 + (float(np.abs(lam).max()) if lam.size else 0.0))
         tol_x = self._bound_kkt_tol  # (the θ bounds: linear rows; BOUND_KKT_TOL under the large-N rules)
         bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol_x, d < x_l - tol_x,
@@ -1668,7 +1669,7 @@ class BandedSQP:
         self._ldl_free_ok = large_n_rules_apply(N, self.load, acceptable)
         self._refine_backward = self._ldl_free_ok
         self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
-        self._bound_kkt_tol = 1e-10  # (_kkt_point's G tolerance; BOUND_KKT_TOL after a stall's sign, below)
+        self._bound_kkt_tol = KKT_ROW_TOL  # (_kkt_point's tolerance on unheld θ bounds; BOUND_KKT_TOL after a stall's sign, below)
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
         losses: list[float] = []
