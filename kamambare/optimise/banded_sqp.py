@@ -191,8 +191,9 @@ HELD_ROW_RETRY_TOL = 1e-10
 #: G's rows and the variable bounds — to this, absolute (:meth:`BandedSQP._kkt_point`).
 KKT_ROW_TOL = 1e-10
 #: The unheld variable bounds (the θ window [rad]) to this instead of KKT_ROW_TOL, for the rest of a
-#: solve, once a full step of an exactly solved subproblem was rejected by the line search and had raised the θ bounds' ℓ1 violation (under the large-N rules,
-#: :func:`large_n_rules_apply`; counted in ``bound_tol_switches``).  θ is linear in the variables,
+#: solve, once a full step of an exactly solved subproblem was rejected by the line search and had
+#: raised the θ bounds' ℓ1 violation (under the large-N rules, :func:`large_n_rules_apply`; counted
+#: in ``bound_tol_switches``).  θ is linear in the variables,
 #: so the subproblem's solution meets its θ bounds to the round-off of th_max − θ (held bounds were
 #: met to ≤ 3e-14 rad at N = 5000).  Before, 1e-10 throughout: the ideal cycle's swing II (l=2) at
 #: N ≥ 3000 (not 2500) ran to its iteration cap at a feasible point, the step 7.39e-5 at every
