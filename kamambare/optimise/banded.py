@@ -777,18 +777,26 @@ def shared_store(problem: StageProblem, dyn: JointDynamics) -> dict | None:
     T = 0 QPs' KKT matrix once.  None above SHARED_STORE_MAX_NZ variables."""
     if 3 * len(problem.joints) * problem.N > SHARED_STORE_MAX_NZ:
         return None
-    key = structure_key(problem, dyn)
-    with _shared_lock:
-        store = _shared_stores.pop(key, None)
-        if store is None:
-            store = {"factors": {}, "kept": {}, "lock": threading.Lock()}
-            SHARED_STORE_STATS["built"] += 1
-            while len(_shared_stores) >= SHARED_STORES_KEPT:
-                _shared_stores.pop(next(iter(_shared_stores)))
+    return lru_fetch(_shared_stores, structure_key(problem, dyn), _shared_lock,
+                     lambda: {"factors": {}, "kept": {}, "lock": threading.Lock()},
+                     SHARED_STORES_KEPT, SHARED_STORE_STATS)
+
+
+def lru_fetch(cache: dict, key, lock, build, capacity: int, stats: dict):  # type: ignore[no-untyped-def]
+    """The value of a process-wide cache at ``key``, moved to its most recent end (``stats["reused"]``
+    counted); else ``build()``'s, inserted, the least recent evicted beyond ``capacity``
+    (``stats["built"]``).  All under ``lock``, the build too: two threads never build one key twice."""
+    with lock:
+        value = cache.pop(key, None)
+        if value is None:
+            value = build()
+            stats["built"] += 1
+            while len(cache) >= capacity:
+                cache.pop(next(iter(cache)))
         else:
-            SHARED_STORE_STATS["reused"] += 1
-        _shared_stores[key] = store
-    return store
+            stats["reused"] += 1
+        cache[key] = value
+    return value
 
 
 def clear_shared_stores() -> None:

@@ -60,7 +60,7 @@ import scipy.sparse as sp
 
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
-from .banded import INF, SHARED_STORE_MAX_NZ, BandedStage, build_banded_stage
+from .banded import INF, SHARED_STORE_MAX_NZ, BandedStage, build_banded_stage, lru_fetch
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
@@ -444,17 +444,8 @@ def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: igno
         return built
     key = (int(N), int(n), int(m_cap), np.asarray(AtA.indptr, np.int64).tobytes(),
            np.asarray(AtA.indices, np.int64).tobytes())
-    with _sqp_patterns_lock:  # (a build under it too: two threads never build one structure twice)
-        hit = _sqp_patterns.pop(key, None)
-        if hit is None:
-            hit = _SQPPatterns(N, n, m_cap, AtA)
-            SQP_PATTERNS_STATS["built"] += 1
-            while len(_sqp_patterns) >= SQP_PATTERNS_CACHE:
-                _sqp_patterns.pop(next(iter(_sqp_patterns)))
-        else:
-            SQP_PATTERNS_STATS["reused"] += 1
-        _sqp_patterns[key] = hit
-    return hit
+    return lru_fetch(_sqp_patterns, key, _sqp_patterns_lock, lambda: _SQPPatterns(N, n, m_cap, AtA),
+                     SQP_PATTERNS_CACHE, SQP_PATTERNS_STATS)
 
 
 def largest_row_violation(i: np.ndarray, V: np.ndarray, th: np.ndarray | None, Imax, Vmax, th_min, th_max,  # type: ignore[no-untyped-def]
