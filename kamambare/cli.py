@@ -542,8 +542,24 @@ class Terminated(KeyboardInterrupt):
         self.signum = signum
 
 
+#: The signal that reached this ``main`` (None: none yet): a library may catch the exception a signal
+#: raises and fail otherwise later (trimesh, imported by ``pinocchio.visualize``, keeps a
+#: KeyboardInterrupt that lands in its import as a stand-in class, then raises a TypeError), so the
+#: command's end is decided by whether a signal came, not only by the exception that ends it.
+_SIGNALLED: int | None = None
+
+
 def _raise_terminated(signum: int, frame: object) -> None:
+    global _SIGNALLED
+    _SIGNALLED = signum
     raise Terminated(signum)
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    """Python's own Ctrl-C handler (KeyboardInterrupt), the signal remembered."""
+    global _SIGNALLED
+    _SIGNALLED = signum
+    raise KeyboardInterrupt
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -556,12 +572,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     import signal
 
-    global _T_MAIN, _C_MAIN
+    global _T_MAIN, _C_MAIN, _SIGNALLED
     _T_MAIN, _C_MAIN = time.perf_counter(), time.process_time()
+    _SIGNALLED = None
     saved = {}
-    for sig in (signal.SIGTERM, signal.SIGHUP):
+    for sig, handler in ((signal.SIGTERM, _raise_terminated), (signal.SIGHUP, _raise_terminated),
+                         (signal.SIGINT, _raise_interrupt)):
         try:
-            saved[sig] = signal.signal(sig, _raise_terminated)
+            if sig == signal.SIGINT and signal.getsignal(sig) is not signal.default_int_handler:
+                continue  # (Ctrl-C ignored or handled by whoever called main: leave it so)
+            saved[sig] = signal.signal(sig, handler)
         except (ValueError, OSError):  # not the main thread (a test calling main): leave it
             pass
     try:
@@ -590,6 +610,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # loader, interrupted while it imports, raises "ImportError: initialization failed" from
         # the KeyboardInterrupt (seen: Ctrl-C just as the planner preloads it for its workers)
         signal_exc = _signal_behind(exc)
+        if signal_exc is None and _SIGNALLED is not None:  # (a library swallowed it and failed after)
+            signal_exc = KeyboardInterrupt() if _SIGNALLED == signal.SIGINT else Terminated(_SIGNALLED)
         if signal_exc is None:
             raise
         return _interrupted(signal_exc)

@@ -140,9 +140,15 @@ def test_signal_while_drawing_figures_and_the_page(tmp_path, sig):
     assert wait_for(p, "wrote results.json", seen), "".join(seen)
     listening_seen, most = set(), 1
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 2.0 and p.poll() is None:  # sample while it draws
+    t_workers = None
+    # sample while it draws: until the workers have been seen for 0.2 s (at most 2 s), then the signal —
+    # not a fixed 2 s: a fast machine draws everything in less, and the test then skipped
+    while time.monotonic() - t0 < 2.0 and p.poll() is None and (
+            t_workers is None or time.monotonic() - t_workers < 0.2):
         pids = session_pids(p.pid)
         most = max(most, len(pids))
+        if most >= 2 and t_workers is None:
+            t_workers = time.monotonic()
         listening_seen |= socket_inodes(pids) & listening_inodes()
         time.sleep(0.05)
     assert most >= 2, "the drawing runs on worker processes"
@@ -165,21 +171,36 @@ def planned(tmp_path, synthetic_stages, monkeypatch):
     return out
 
 
-@pytest.mark.parametrize("sig, after_s", [(signal.SIGINT, 0.5), (signal.SIGTERM, 0.3)])
-def test_signal_while_replay_writes_its_page(planned, sig, after_s):
+@pytest.mark.parametrize("sig, delays_s", [(signal.SIGINT, (0.5, 0.3, 0.2, 0.12)),
+                                           (signal.SIGTERM, (0.3, 0.2, 0.12, 0.08))])
+def test_signal_while_replay_writes_its_page(planned, sig, delays_s):
     """``kamambare replay DIR`` killed while it builds the page: no server left (there is
-    none: the page is built without meshcat's), no socket, no half-written page."""
-    before = listing(planned)
-    p = start(["replay", str(planned)], planned.parent)
-    listening_seen = set()
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < after_s and p.poll() is None:  # sample while it works
-        listening_seen |= socket_inodes(session_pids(p.pid)) & listening_inodes()
-        time.sleep(0.05)
-    send(p, sig)
-    assert_ended_cleanly(p, sig, [])
-    assert not listening_seen, "replay opened a listening socket"
-    assert listing(planned) == before  # no replay.html, no .replay.html.* temporary
+    none: the page is built without meshcat's), no socket, no half-written page.  Each delay on a
+    fresh copy until the signal lands before the page is done (a fixed 0.5 s let a fast machine finish
+    first, and the test skipped)."""
+    import shutil
+
+    for k, after_s in enumerate(delays_s):
+        d = shutil.copytree(planned, planned.parent / f"try{k}")
+        before = listing(d)
+        p = start(["replay", str(d)], planned.parent)
+        listening_seen = set()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < after_s and p.poll() is None:  # sample while it works
+            listening_seen |= socket_inodes(session_pids(p.pid)) & listening_inodes()
+            time.sleep(0.02)
+        if p.poll() == 0:  # finished first: a shorter delay
+            p.communicate(timeout=120)
+            continue
+        send(p, sig)
+        if p.wait(timeout=120) == 0:  # the signal came as it ended, the page complete: a shorter delay
+            p.communicate(timeout=120)
+            continue
+        assert_ended_cleanly(p, sig, [])
+        assert not listening_seen, "replay opened a listening socket"
+        assert listing(d) == before  # no replay.html, no .replay.html.* temporary
+        return
+    pytest.skip(f"the replay finished within {delays_s[-1]} s every time")
 
 
 def test_serve_binds_loopback_only_and_dies_with_the_command(planned):
@@ -198,3 +219,25 @@ def test_serve_binds_loopback_only_and_dies_with_the_command(planned):
     assert addrs == ["0100007F"], addrs  # 127.0.0.1, not 0.0.0.0
     send(p, signal.SIGTERM)
     assert_ended_cleanly(p, signal.SIGTERM, seen)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 128 + 15)])
+def test_a_signal_a_library_swallowed_still_ends_the_command_by_the_signal(tmp_path, monkeypatch, capsys, sig, code):
+    """A library that catches the exception a signal raises and fails otherwise later (trimesh, which
+    ``pinocchio.visualize`` imports: a Ctrl-C in its import became a TypeError — seen as a traceback and
+    exit 1 from ``kamambare replay``): the command still ends as after the signal, one line and its
+    status (seen failing without ``cli._SIGNALLED``: the TypeError's traceback)."""
+    def swallowing(args):  # type: ignore[no-untyped-def]
+        try:
+            os.kill(os.getpid(), sig)
+            time.sleep(1.0)  # (the handler runs here)
+        except BaseException:  # noqa: BLE001 - the library's own catch-all, as trimesh's
+            pass
+        raise TypeError("unsupported operand type(s) for |: 'ExceptionWrapper' and 'NoneType'")
+
+    monkeypatch.setattr(cli, "cmd_replay", swallowing)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # (main installs its handler over it)
+    assert cli.main(["replay", str(tmp_path)]) == code
+    err = capsys.readouterr().err
+    assert ("kamambare: interrupted" if sig == signal.SIGINT else "kamambare: terminated (SIGTERM)") in err
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # (and puts Python's back)
