@@ -648,7 +648,7 @@ class BandedSQP:
         pv = self.paths.evaluate(TH) if self.paths else []
         if pv:
             viol += self.paths.violation(pv)
-            viol_max = max(viol_max, float(np.maximum(-self.paths.slack(pv), 0.0).max()))
+            viol_max = max(viol_max, self.paths.violation_max(pv))
         s = BandedState(W, TH, DTH, ddth, tau, i, V, f, viol, D, idep, Jdep)
         s.viol_max = viol_max
         s.paths = pv
@@ -675,7 +675,7 @@ class BandedSQP:
 
     def violation(self, i: np.ndarray, V: np.ndarray, th: np.ndarray) -> float:
         v = np.maximum(np.abs(i) - self.Imax, 0).sum() + np.maximum(np.abs(V) - self.Vmax, 0).sum()
-        v += np.maximum(self.th_min - th, 0).sum() + np.maximum(th - self.th_max, 0).sum()
+        v += self.theta_violation_sum(th)
         if self.cap is not None:
             v += np.maximum(np.abs(i).sum(axis=1) - self.cap, 0).sum()
         return float(v)

@@ -173,7 +173,7 @@ class CoupledSQP:
         pv = self.paths.evaluate(th[1:]) if self.paths else None
         if pv:
             viol += self.paths.violation(pv)
-            viol_max = max(viol_max, float(np.maximum(-self.paths.slack(pv), 0.0).max()))
+            viol_max = max(viol_max, self.paths.violation_max(pv))
         return CoupledState(W, th, dth, ddth, tau, i, V, f, viol, D, idep, Jdep, paths=pv, viol_max=viol_max)
 
     def dependent_jacobian(self, s: CoupledState) -> np.ndarray | None:

@@ -68,6 +68,12 @@ class PathRows:
         return float(sum(np.maximum(c.lower[r] - g[r], 0.0).sum()
                          for c, r, (g, _) in zip(self.constraints, self.rows, vals)))
 
+    def violation_max(self, vals) -> float:  # type: ignore[no-untyped-def]
+        """ℓ∞ violation max(lower − g, 0) over the rows [their units] (0 without rows): the SQPs'
+        feasibility measure of these rows, beside :meth:`violation`, their merit's."""
+        sl = self.slack(vals)
+        return float(np.maximum(-sl, 0.0).max()) if sl.size else 0.0
+
     def slack(self, vals) -> np.ndarray:  # type: ignore[no-untyped-def]
         """(size,) g − lower on the rows."""
         if not self:
