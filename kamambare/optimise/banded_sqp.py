@@ -1773,8 +1773,9 @@ class BandedSQP:
             for k_ls in range(30):
                 trial = trial_point(self.evaluate, s.W + alpha * dW, s.TH + alpha * dTH, s.DTH + alpha * dDTH,
                                     derivatives=(k_ls == 0 and (trial_derivatives or full_accepted)))
-                if k_ls == 0:  # (the full step of an exact subproblem raised the θ bounds' ℓ1 violation)
-                    theta_grew = exact and trial is not None and \
+                if k_ls == 0:  # (the full step of an exact subproblem raised the θ bounds' ℓ1 violation;
+                    # asked only where the switch below can act: under the large-N rules)
+                    theta_grew = exact and self._ldl_free_ok and trial is not None and \
                         self.theta_violation_sum(trial.TH) > self.theta_violation_sum(s.TH)
                 if trial is not None and trial.f + nu * trial.viol <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     break
