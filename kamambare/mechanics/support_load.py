@@ -86,6 +86,8 @@ Dependent joints
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import numpy as np
 import pinocchio as pin
 
@@ -99,11 +101,24 @@ from .distribution import (
     lstsq_apply,
     lstsq_factors,
 )
-from .dynamics import LoadSeries
-from .loads import DependentSeries, mirror_upper
+from .loads import DependentSeries, LoadSeries, mirror_upper
 from .rnea_batch import _c3  # (a × b over the leading axis of length 3)
 
 _LOCAL = pin.ReferenceFrame.LOCAL
+
+
+class _GroundedTree(NamedTuple):
+    """The grounded sub-tree of :meth:`SupportLoad._reduced`: the model with the legs in the air locked."""
+
+    model: Any  # pin.Model (buildReducedModel)
+    data: Any  # its pin.Data
+    iq: np.ndarray  # (nq_r,) its q coordinates in the whole model's
+    iv: np.ndarray  # (nv_r,) its v coordinates (= SupportLoad.active_v)
+    frames: list  # the grip frames' ids in it
+    iq_locked: np.ndarray  # the locked joints' q coordinates (whole model)
+    q_locked: np.ndarray  # ... and their values (q_start)
+    grip_slices: list  # (frame id, J_c's rows of that grip)
+    grip_frames: list  # (the grip's inverse placement, frame id)
 
 
 class SupportLoad:
@@ -219,8 +234,7 @@ class SupportLoad:
 
     # -- the grounded sub-tree ------------------------------------------------------------
     def _reduced(self, Q: np.ndarray):  # type: ignore[no-untyped-def]
-        """(model, data, q indices (nq_r,), v indices (nv_r,) = ``active_v``, frame ids) of the
-        model with the legs in the air locked at q_start (``pin.buildReducedModel``: their bodies
+        """The :class:`_GroundedTree` of the model with the legs in the air locked at q_start (``pin.buildReducedModel``: their bodies
         welded to the platform, which carries them), or None where that does not hold (a leg in
         the air that moves in ``Q``, none in the air).  The derivative passes run on it: the same
         numbers for every row and column the load uses (the active ones: the platform and the
@@ -241,12 +255,13 @@ class SupportLoad:
                 iq_l = np.array([m.joints[j].idx_q for j in lock], dtype=int)
                 if list(iv) == [int(i) for i in self.active_v] and mr.nv == len(iv):
                     fr = [mr.getFrameId(m.frames[f].name) for f in self.frames]
-                    self._red = (mr, mr.createData(), np.array(iq, dtype=int), np.array(iv, dtype=int), fr,
-                                 iq_l, self.chain.q_start[iq_l].copy(),
-                                 [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)],
-                                 list(zip(self.grip_inv, fr)))
+                    self._red = _GroundedTree(mr, mr.createData(), np.array(iq, dtype=int), np.array(iv, dtype=int),
+                                              fr, iq_l, self.chain.q_start[iq_l].copy(),
+                                              [(f, slice(6 * c, 6 * c + 6)) for c, f in enumerate(fr)],
+                                              list(zip(self.grip_inv, fr)))
         red = self._red
-        if red is None or not np.array_equal(Q[:, red[5]], np.broadcast_to(red[6], (len(Q), len(red[6])))):
+        if red is None or not np.array_equal(Q[:, red.iq_locked],
+                                             np.broadcast_to(red.q_locked, (len(Q), len(red.q_locked)))):
             return None
         return red
 
@@ -717,7 +732,7 @@ class SupportLoad:
         red = self._reduced(Q)
         if red is not None:  # on the grounded sub-tree (the locked legs' columns of J_c are zero)
             mr, dr, iq, iv = red[:4]
-            grips = red[7]
+            grips = red.grip_slices
             Qr, Ntr = Q[:, iq], Nt[:, iv]
             sub = np.empty((K, n, self.n_con, len(iv)))
             variation, frame_variation = pin.computeJointJacobiansTimeVariation, pin.getFrameJacobianTimeVariation
@@ -758,7 +773,7 @@ class SupportLoad:
         # coordinates are the active ones, in the same order)
         if red is not None:
             m, d, iq, iv = red[:4]
-            grips = red[7]
+            grips = red.grip_slices
             Qp, Vp = Q[:, iq], V[:, iv]
         else:
             iv, Qp, Vp = np.arange(nv), Q, V
@@ -935,7 +950,7 @@ class SupportLoad:
             acc_add = acc.append
             for q, v in zip(Q[:, iq], V[:, iv]):
                 kinematics(mr, dr, q, v, zero)
-                for _, f in red[8]:
+                for _, f in red.grip_frames:
                     acc_add(acceleration(mr, dr, f, _LOCAL))
             return np.array([a.vector for a in acc]).reshape(len(Q), self.n_con, 1)
         zero = np.zeros(m.nv)
@@ -1002,7 +1017,7 @@ class SupportLoad:
             # with the same placements, so the same operations give the same numbers (tested equal bit
             # for bit), at nv 14 instead of 22; the locked legs' columns of J_c are zero
             mr, dr, iq, iv = red[:4]
-            grips_r = [(Gi, f, rc) for (Gi, f), (_, rc) in zip(red[8], red[7])]
+            grips_r = [(Gi, f, rc) for (Gi, f), (_, rc) in zip(red.grip_frames, red.grip_slices)]
             K_r = len(rows)
             Rr = np.empty((K_r, self.n_con))
             Jr = np.empty((K_r, self.n_con, len(iv)))

@@ -346,10 +346,10 @@ def test_grasp_load_on_the_grounded_subtree_equals_the_whole_model(monkeypatch):
     wrong = SupportLoad(ch)
     red = wrong._reduced(ch.q_start[None])
     q_other = ch.q_start.copy()
-    q_other[red[5]] = 0.0
+    q_other[red.iq_locked] = 0.0
     mr = pin.buildReducedModel(ch.model, [j for j in range(1, ch.model.njoints)
-                                          if ch.model.joints[j].idx_q in set(red[5].tolist())], q_other)
-    wrong._red = (mr, mr.createData(), *red[2:])
+                                          if ch.model.joints[j].idx_q in set(red.iq_locked.tolist())], q_other)
+    wrong._red = red._replace(model=mr, data=mr.createData())
     assert _derivative_gap(wrong.load(*x), b) > 1e-6
 
 
