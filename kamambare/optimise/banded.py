@@ -751,6 +751,11 @@ def check_memory(problem: StageProblem, available: int | None = None) -> None:
 #: (imported).  SHARED_STORE_STATS: the stores built and found again since the last
 #: :func:`clear_shared_stores`.
 SHARED_STORES_KEPT = 8
+#: The ZOH rows (:func:`dynamics_rows`, with their COO triplets) of a stage kept in its store for the
+#: next stage of its structure (read-only: the joints' QPs copy what they build from them), not built
+#: again (functions of the store's key only: N and the ZOH step).  False: each stage builds its own
+#: (the reference, tested equal).
+KEEP_DYNAMICS_ROWS = True
 SHARED_STORE_MAX_NZ = 6000
 SHARED_STORE_STATS = {"built": 0, "reused": 0}
 _shared_stores: dict[tuple, dict] = {}
@@ -812,9 +817,16 @@ def build_banded_stage(problem: StageProblem) -> BandedStage:
     problem.validate()
     check_memory(problem)
     dyn = joint_dynamics(problem)
-    Md, X0 = dynamics_rows(dyn, problem.N)
-    rows = (Md, X0, _coo_of(Md))
     store = shared_store(problem, dyn)
+    rows = None if store is None or not KEEP_DYNAMICS_ROWS else store["kept"].get("dynamics_rows")
+    if rows is None:
+        Md, X0 = dynamics_rows(dyn, problem.N)
+        rows = (Md, X0, _coo_of(Md))
+        if store is not None and KEEP_DYNAMICS_ROWS:
+            for a in (Md.data, Md.indices, Md.indptr, X0, *rows[2]):
+                a.flags.writeable = False
+            with store["lock"]:
+                rows = store["kept"].setdefault("dynamics_rows", rows)
     cache: dict = {} if store is None else store["factors"]
     lock = threading.Lock() if store is None else store["lock"]
     return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows,

@@ -145,6 +145,15 @@ TRUE_P_ABOVE_MAX = True
 PIQP_EPS = 1e-12
 #: ... and where PIQP does not reach PIQP_EPS it is run again to this (the tolerance before).
 PIQP_EPS_ACCEPT = 1e-10
+#: A stage's PIQP solvers are handed, at :meth:`BandedSQP.release`, to the next stage of its structure
+#: (the stage's shared store, :func:`kamambare.optimise.banded.shared_store`: the same equalities' pattern),
+#: at most PIQP_SPARES of each, which updates them with every datum (P, q, A, b, G, the bounds) instead of
+#: setting one up: PIQP's symbolic analysis once a structure in a process, not once a stage (session 10's
+#: slsqp100, docs/speed.md: setup ≈ 1.0 ms against an update's 0.46 at N = 100; with A in the update PIQP's
+#: points are a fresh solver's to the bit, without it 1.3e-15 off: its Ruiz scaling of A is redone).
+#: False: each stage sets up its own (the reference, tested equal to the bit).
+PIQP_REUSE = True
+PIQP_SPARES = 2
 #: PIQP is first given the subproblem without G's rows (currents, voltages, the cap, the path
 #: constraints: on the swings they hold at few samples or none), its point taken for the whole QP's
 #: when it meets them all to RELAXED_TOL [A, V, rad] (:meth:`BandedSQP.piqp_relaxed`), else PIQP
@@ -356,6 +365,17 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
     return M
 
 
+#: The largest float (the refinement's "no step yet" size).
+_FLOAT_MAX = float(np.finfo(float).max)
+
+
+def _read_only(arrays: tuple) -> tuple:
+    """``arrays``, each flagged read-only (a value shared by the stages of one structure)."""
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays
+
+
 def _equalities_and_gram(stage: BandedStage, N: int) -> tuple:
     """(Aeq, AᵀA) of :class:`BandedSQP`: the stage's equalities in the SQP's column order
     (:func:`stage_equalities`) and their Gram matrix AᵀA (CSC); read-only (their data, indices and
@@ -470,6 +490,7 @@ class BandedState:
         self.W, self.TH, self.DTH, self.ddth, self.tau = W, TH, DTH, ddth, tau
         self.i, self.V, self.f, self.viol, self.D = i, V, f, viol, D  # viol: ℓ1 (the merit's)
         self.viol_max = viol  # the largest row violation (the feasibility tests'; set by evaluate)
+        self.theta_viol_max = 0.0  # the largest θ-bound violation [rad] (theta_violation_max; set by evaluate)
         self.idep, self.Jdep = idep, Jdep
         self.paths: list = []  # the path constraints' (g, ∂g/∂θ) at this iterate
 
@@ -523,7 +544,9 @@ class BandedSQP:
         self._csr_cache: tuple | None = None  # (G, G as CSR, P) of the subproblem being solved
         self._AAt_lu = None  # A Aᵀ's LU (kkt_error_held), at its first use
         # AᵀA's COO entries in its CSC order (what tocoo gives for a CSC matrix; augmented's rho · data)
-        self._AtA_coo = (self.AtA.indices, np.repeat(np.arange(self.nz), np.diff(self.AtA.indptr)), self.AtA.data)
+        # (kept with the equalities: a function of them, read-only)
+        self._AtA_coo = stage.kept("sqp_AtA_coo", lambda: _read_only(
+            (self.AtA.indices, np.repeat(np.arange(self.nz), np.diff(self.AtA.indptr)), self.AtA.data)))
         # the index maps and the CSC patterns of Jᵢ, P, P + ρ AᵀA and G: functions of N, n, the cap
         # and AᵀA's pattern only, built once for a structure in a process (sqp_patterns)
         pat = sqp_patterns(N, n, 2 ** n if problem.total_current_cap is not None else 0, self.AtA)
@@ -565,6 +588,7 @@ class BandedSQP:
         self.piqp_updates = 0  # ... of which on the first one's setup (PIQP's update)
         self._piqp_solver = None
         self._piqp_pattern: tuple = ()
+        self.piqp_reused = 0  # PIQP solvers taken from an earlier stage of this structure (updated, not set up)
         self.piqp_fallbacks = 0  # augmented subproblems PIQP did not solve, solved convexified
         self.piqp_iterations = 0  # PIQP's interior-point iterations, summed over its solves
         self.piqp_retries = 0  # ... solves that did not reach PIQP_EPS, run again to PIQP_EPS_ACCEPT
@@ -643,14 +667,14 @@ class BandedSQP:
         if dep is not None and len(dep.names):
             idep, _, Jdep = dependent_currents(dep, self.p.motor, self.p.r)
             f += float(self._wt(idep ** 2).sum())
-        viol = self.violation(i, V, TH)
-        viol_max = self.violation_max(i, V, TH)
+        viol, viol_max, th_viol = self._violations(i, V, TH)
         pv = self.paths.evaluate(TH) if self.paths else []
         if pv:
             viol += self.paths.violation(pv)
             viol_max = max(viol_max, self.paths.violation_max(pv))
         s = BandedState(W, TH, DTH, ddth, tau, i, V, f, viol, D, idep, Jdep)
         s.viol_max = viol_max
+        s.theta_viol_max = th_viol
         s.paths = pv
         return s
 
@@ -679,6 +703,24 @@ class BandedSQP:
         if self.cap is not None:
             v += np.maximum(np.abs(i).sum(axis=1) - self.cap, 0).sum()
         return float(v)
+
+    def _violations(self, i: np.ndarray, V: np.ndarray, th: np.ndarray) -> tuple[float, float, float]:
+        """(:meth:`violation`, :meth:`violation_max`, :meth:`theta_violation_max`) of one iterate, from
+        one set of the rows' excesses (|i| − I_max, |V| − V_max, θ_min − θ, θ − θ_max, the cap's): the
+        same floats as the three calls (the same sums in the same order, and the largest of the same
+        arrays), for :meth:`evaluate`, which needs them at every trial point."""
+        ai = np.abs(i)
+        ri, rv, lo, hi = ai - self.Imax, np.abs(V) - self.Vmax, self.th_min - th, th - self.th_max
+        v = np.maximum(ri, 0).sum() + np.maximum(rv, 0).sum()
+        v += float(np.maximum(lo, 0).sum() + np.maximum(hi, 0).sum())
+        rows = [ri, rv, lo, hi]
+        if self.cap is not None:
+            rc = ai.sum(axis=1) - self.cap
+            v += np.maximum(rc, 0).sum()
+            rows.append(rc)
+        tops = [float(r.max()) if r.size else None for r in rows]
+        th_viol = float(max(tops[2], tops[3], 0.0)) if lo.size else 0.0
+        return float(v), max([0.0] + [t for t in tops if t is not None]), th_viol
 
     def violation_max(self, i: np.ndarray, V: np.ndarray, th: np.ndarray) -> float:
         """The largest violation of one row of :meth:`violation` (ℓ∞, each row in its own unit: A,
@@ -782,9 +824,8 @@ class BandedSQP:
         its argument checks and copy — the same rungs pass and fail, tested; :meth:`_rung_ok`)."""
         ab_P = self._lower_band(P)
         scale = float(np.abs(ab_P[0]).max()) or 1.0  # (the band's first row: P's diagonal)
-        if self._ab_AtA is None:
-            self._ab_AtA = self._lower_band(self.AtA)
-            self._AtA_diag_max = float(np.abs(self._ab_AtA[0]).max()) or 1.0
+        if self._ab_AtA is None:  # (AᵀA's band and its largest diagonal entry: the structure's, kept with it)
+            self._ab_AtA, self._AtA_diag_max = self.stage.kept("sqp_AtA_band", self._AtA_band)
         rho0 = scale / self._AtA_diag_max
         buf = np.empty_like(ab_P, order="F")
         start = LADDER.index(self._rho_last) if self._rho_last in LADDER else 0
@@ -798,6 +839,13 @@ class BandedSQP:
             self._rho_used = f * rho0
             return True
         return False
+
+    def _AtA_band(self) -> tuple[np.ndarray, float]:
+        """(AᵀA's lower band (:meth:`_lower_band`, read-only), its largest diagonal entry, 1 where 0):
+        :meth:`reduced_pd`'s, functions of the equalities only."""
+        ab = self._lower_band(self.AtA)
+        ab.flags.writeable = False
+        return ab, float(np.abs(ab[0]).max()) or 1.0
 
     def _rung_ok(self, ab_P: np.ndarray, rho0: float, f: float, buf: np.ndarray) -> bool:
         """Has P + f ρ₀ AᵀA (lower bands ``ab_P`` and ``self._ab_AtA``) a Cholesky factor?  The
@@ -905,6 +953,7 @@ class BandedSQP:
         if neq + ig.size + ix.size > self.nz:
             return None
         e = np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]), np.where(ax[ix] > 0, x_u[ix], x_l[ix])])
+        e_max = float(np.abs(e).max()) if e.size else 0.0  # (‖e‖∞: the refinement's scale and the round-off test's)
         for fresh in (False, True):
             sol = self._kkt_solve(data, ig, ix, ag, ax, e, fresh)
             if sol is None:
@@ -916,9 +965,10 @@ class BandedSQP:
             if bordered:  # (a fresh LU's solve is accurate enough: measured, refining it changed no repair)
                 sol = (self._refine(data, sol, ig, ix, e,
                                     self.ldl_refine_steps if refine_steps is None else refine_steps, LDL_REFINE_TOL,
-                                    backward=self._refine_backward if refine_backward is None else refine_backward) if ldl
-                       else self._refine(data, sol, ig, ix, e))
-            if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax):
+                                    backward=self._refine_backward if refine_backward is None else refine_backward,
+                                    e_max=e_max) if ldl
+                       else self._refine(data, sol, ig, ix, e, e_max=e_max))
+            if bordered and not self._kkt_residual_ok(data, sol, ig, ix, ag, ax, e_max=e_max):
                 self.kkt_ldl_rejected += ldl
                 continue  # (a bordered or QDLDL solve is trusted only at round-off: else SuperLU afresh)
             self.kkt_bordered += bordered and not ldl
@@ -991,8 +1041,10 @@ class BandedSQP:
             ldl = self._ldl
             if ldl is None or not ldl.matches(G.indptr, G.indices):
                 scale = float(np.abs(P.diagonal()).max()) or 1.0
-                ldl = self._ldl = QuasiDefiniteKKT(self.B_pattern.row, self.B_pattern.col, self.Aeq, G.indptr.copy(),
-                                                    G.indices.copy(), G.shape[0], self._bound_cols, LDL_DELTA * scale)
+                # (G's index arrays as they are where read-only — a fixed pattern's, shared —, else copies)
+                g_ptr, g_ind = (a if not a.flags.writeable else a.copy() for a in (G.indptr, G.indices))
+                ldl = self._ldl = QuasiDefiniteKKT(self.B_pattern.row, self.B_pattern.col, self.Aeq, g_ptr,
+                                                    g_ind, G.shape[0], self._bound_cols, LDL_DELTA * scale)
             g_data = G.data
         pos_x = ldl.bound_pos[ix]
         if (pos_x < 0).any():
@@ -1179,22 +1231,25 @@ class BandedSQP:
         return np.concatenate([r_d, e - np.concatenate([matvec(self.Aeq, d), g_held, d[ix]])])
 
     def _refine(self, data, sol, ig, ix, e, steps: int = REFINE_STEPS,  # type: ignore[no-untyped-def]
-                tol: float = 1e-15, backward: bool = False):
+                tol: float = 1e-15, backward: bool = False, e_max: float | None = None):
         """Iterative refinement of a KKT solve (REFINE_STEPS at most: sol += K⁻¹ (rhs − K sol)
         with the same factors, fresh or bordered).  Measured on the swing at N = 10⁴: SuperLU's
         solve leaves a residual of 1e-6 relative for a random right-hand side (4e-7 at N = 10³)
         and the first correction moves d by up to 1e-8 (2e-12 at N = 10³): more than the 1e-10
         the feasibility tests of :meth:`_kkt_point` resolve, and the bordered solves of many rows
         failed the round-off test of :meth:`_kkt_residual_ok` and were factorised afresh.
-        ``backward``: also stop at a normwise backward error of LDL_REFINE_BACKWARD (:meth:`_kkt_norm`)."""
+        ``backward``: also stop at a normwise backward error of LDL_REFINE_BACKWARD (:meth:`_kkt_norm`).
+        ``e_max``: ‖e‖∞ (0 for an empty e), where the caller has it."""
         op = self._kkt_op
-        rhs_scale = 1.0 + max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
+        if e_max is None:
+            e_max = float(np.abs(e).max()) if e.size else 0.0
+        b_norm = max(self._q_max(data[1]), e_max)  # ‖rhs‖∞
+        rhs_scale = 1.0 + b_norm
         backward = backward and LDL_REFINE_BACKWARD > 0
         if backward:  # (the normwise backward error's denominator: ‖K‖∞ and ‖rhs‖∞)
             k_norm = self._kkt_norm(data, ig, ix)
-            b_norm = max(float(np.abs(data[1]).max()), float(np.abs(e).max()) if e.size else 0.0)
         r = None
-        last = float(np.finfo(float).max)  # (the unrefined solve: no step yet, not stalled unless LDL_REFINE_STALL = 0)
+        last = _FLOAT_MAX  # (the unrefined solve: no step yet, not stalled unless LDL_REFINE_STALL = 0)
         for _ in range(steps):
             r = self._kkt_residual(data, sol, ig, ix, e)
             size = float(np.abs(r).max())
@@ -1214,6 +1269,14 @@ class BandedSQP:
         # the returned solution's residual, for the round-off test (:meth:`_kkt_residual_ok`)
         self._refined = (sol, r if r is not None else self._kkt_residual(data, sol, ig, ix, e))
         return sol
+
+    def _q_max(self, q: np.ndarray) -> float:
+        """‖q‖∞ of a subproblem's gradient, kept for the last q (one subproblem's KKT solves and
+        their refinements ask for it at every solve)."""
+        kept = self.__dict__.get("_q_max_kept")
+        if kept is None or kept[0] is not q:
+            kept = self._q_max_kept = (q, float(np.abs(q).max()))
+        return kept[1]
 
     def _kkt_norm(self, data, ig: np.ndarray, ix: np.ndarray | None = None) -> float:  # type: ignore[no-untyped-def]
         """‖K‖∞ of the KKT matrix [P Eᵀ; E 0] on G's rows ``ig`` and the bounds ``ix`` (each held
@@ -1285,23 +1348,27 @@ class BandedSQP:
             return None
         return (d, mg, mx, None) if repair else (d, mg, mx)
 
-    def _kkt_residual_ok(self, data, sol, ig, ix, ag, ax) -> bool:  # type: ignore[no-untyped-def]
+    def _kkt_residual_ok(self, data, sol, ig, ix, ag, ax, e_max: float | None = None) -> bool:  # type: ignore[no-untyped-def]
         """Is ``sol`` a KKT point of its active set to round-off: stationarity (1e-8 relative to q)
         and the rows held (1e-8 relative to their values)?  (By the residual :meth:`_refine` left
-        for ``sol`` when it was refined: rhs − K sol, the same two parts negated.)"""
+        for ``sol`` when it was refined: rhs − K sol, the same two parts negated.)  ``e_max``: the
+        held rows' right-hand side's ‖e‖∞ (e = [b_eq; the held rows' bounds]), where the caller has it."""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         nz, neq = self.nz, self.Aeq.shape[0]
         refined = self._refined
         if refined is not None and refined[0] is sol:
             r = refined[1]
             held = r[nz:]
-            e_max = float(np.abs(np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]),
-                                                 np.where(ax[ix] > 0, x_u[ix], x_l[ix])])).max()) if held.size else 0.0
+            if not held.size:
+                e_max = 0.0
+            elif e_max is None:
+                e_max = float(np.abs(np.concatenate([beq, np.where(ag[ig] > 0, h_u[ig], h_l[ig]),
+                                                     np.where(ax[ix] > 0, x_u[ix], x_l[ix])])).max())
             tol_held = self.held_row_tol
             if tol_held > 0 and held.size > neq and float(np.abs(held[neq:]).max()) > tol_held:
                 self.kkt_held_inexact += 1  # (a held bound or G row missed: not trusted, HELD_ROW_TOL)
                 return False
-            return not (float(np.abs(r[:nz]).max()) > 1e-8 * (1.0 + float(np.abs(q).max()))
+            return not (float(np.abs(r[:nz]).max()) > 1e-8 * (1.0 + self._q_max(q))
                         or (held.size and float(np.abs(held).max()) > 1e-8 * (1.0 + e_max)))
         d = sol[:nz]
         mg = np.zeros(G.shape[0])
@@ -1350,9 +1417,17 @@ class BandedSQP:
             solver.update(**{k: writeable_indices(v) for k, v in update.items()})
             self.piqp_updates += counted
             return solver
+        if keep and solver is None and PIQP_REUSE:
+            spare = self._take_piqp_spare(name, pattern)
+            if spare is not None:  # (an earlier stage's solver of this structure: every datum updated, A too)
+                _piqp_settings(spare)  # (this solve's settings, as a new solver's)
+                spare.update(A=writeable_indices(self.Aeq), **{k: writeable_indices(v) for k, v in update.items()})
+                self.piqp_reused += 1
+                setattr(self, name + "_solver", spare)
+                setattr(self, name + "_pattern", tuple(a.copy() for a in pattern))
+                return spare
         solver = piqp.SparseSolver()
-        st = solver.settings
-        st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
+        _piqp_settings(solver)
         solver.setup(*(writeable_indices(a) for a in setup()))
         if keep:
             setattr(self, name + "_solver", solver)
@@ -1517,6 +1592,36 @@ class BandedSQP:
         for ldl in (self._ldl, self._ldl_free):
             if ldl is not None:
                 ldl.release()
+        if PIQP_REUSE and self.stage.store is not None:  # (PIQP's solvers: PIQP_REUSE)
+            pool, lock = self._piqp_pool()
+            for name in ("_piqp", "_piqp_relaxed"):
+                solver = getattr(self, name + "_solver")
+                if solver is not None:
+                    with lock:
+                        kept = pool.setdefault(name, [])
+                        if len(kept) < PIQP_SPARES:
+                            kept.append((getattr(self, name + "_pattern"), solver))
+                    setattr(self, name + "_solver", None)
+                    setattr(self, name + "_pattern", ())
+
+    def _piqp_pool(self) -> tuple:
+        """(the released PIQP solvers of this stage's structure, by solver name: lists of (pattern,
+        solver); the structure's lock), kept in the stage's shared store (:meth:`BandedStage.kept`)."""
+        return self.stage.kept("piqp_spares", dict), self.stage.store["lock"]
+
+    def _take_piqp_spare(self, name: str, pattern: tuple):  # type: ignore[no-untyped-def]
+        """A released PIQP solver ``name`` of this structure set up for ``pattern`` (removed from the
+        pool: two stages solving at once in two threads never share one), or None."""
+        if self.stage.store is None:
+            return None
+        pool, lock = self._piqp_pool()
+        with lock:
+            kept = pool.get(name, [])
+            for k, (pat, solver) in enumerate(kept):
+                if len(pat) == len(pattern) and all(np.array_equal(a, b) for a, b in zip(pattern, pat)):
+                    del kept[k]
+                    return solver
+        return None
 
     def theta_violation_max(self, th: np.ndarray) -> float:
         """The largest θ-bound violation [rad] of ``th`` (N, n)."""
@@ -1794,13 +1899,19 @@ class BandedSQP:
             if not full_accepted and theta_grew and self._ldl_free_ok and self._bound_kkt_tol > BOUND_KKT_TOL:
                 self._bound_kkt_tol = BOUND_KKT_TOL  # (for the rest of the solve: unheld θ bounds met to round-off)
                 self.bound_tol_switches += 1
-            if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and self.theta_violation_max(trial.TH) > FEAS_TOL:
+            if full_accepted and exact and HELD_ROW_RETRY_TOL > 0 and trial.theta_viol_max > FEAS_TOL:
                 self._retry_held_rows()  # (θ is linear: an exact step meets every θ bound; this one missed one)
             if secant and self._near:
                 self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2, known=known)
                 self.models.append(self.model)
             s = trial
         return s, history, False, "max_iterations"
+
+
+def _piqp_settings(solver) -> None:  # type: ignore[no-untyped-def]
+    """The SQP's settings of a PIQP solver (PIQP_EPS, no relative tolerance, 200 iterations, quiet)."""
+    st = solver.settings
+    st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
 
 
 def piqp_active_set(res, data):  # type: ignore[no-untyped-def]
@@ -1952,6 +2063,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sol.fixed_point_info["coupled_binding"] = sqp.binding
     sol.fixed_point_info["sqp_stats"] = sqp.stats()
     sol.fixed_point_info["rung"] = sqp._rho_last
+    sol.fixed_point_info["piqp_reused"] = sqp.piqp_reused  # (not in sqp_stats: a warm and a cold solve's are equal)
     sol.fixed_point_info["active_set"] = (None if sqp._last_active is None else  # (bytes: the info dict compares by ==)
                                           tuple(np.asarray(a, np.int8).tobytes() for a in sqp._last_active))
     if cont_note is not None:

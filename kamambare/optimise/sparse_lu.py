@@ -225,6 +225,13 @@ class CSCPattern:
 KKT_STRUCTURE_CACHE = 8
 KKT_STRUCTURE_MAX_SIZE = 12000
 _kkt_structures: dict[bytes, _KKTStructure] = {}
+#: The last look-ups of :func:`kkt_structure` whose index arrays were all read-only, by those arrays'
+#: identities: (the arrays themselves — held, so that no other array takes their ids —, the bytes key,
+#: the structure).  A stage's SQP asks with its structure's shared read-only arrays (the CSC patterns
+#: of :func:`banded_sqp.sqp_patterns`, the equalities of its store) at every solve: found by identity,
+#: without joining ≈ 30 000 indices into a key (≈ 0.1 ms a solve at N = 100).  At most
+#: KKT_STRUCTURE_CACHE entries; an entry whose structure has left ``_kkt_structures`` is not used.
+_kkt_by_identity: dict[tuple, tuple] = {}
 #: counters of :func:`kkt_structure` (built, reused) and of the QDLDL solvers (AMD + symbolic analysis
 #: done, reused from a released one), for the benchmarks and tests
 KKT_STRUCTURE_STATS = {"built": 0, "reused": 0, "solvers_built": 0, "solvers_reused": 0}
@@ -311,6 +318,17 @@ def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) 
         with _structures_lock:
             KKT_STRUCTURE_STATS["built"] += 1
         return built
+    given = (p_rows, p_cols, A.indptr, A.indices, g_indptr, g_indices, bound_cols)
+    frozen = all(isinstance(a, np.ndarray) and not a.flags.writeable for a in given)
+    ident = (tuple(A.shape), int(m_g)) + tuple(id(a) for a in given) if frozen else None
+    if frozen:  # (read-only arrays asked for again: the structure found by their identities)
+        with _structures_lock:
+            memo = _kkt_by_identity.get(ident)
+            if memo is not None and all(a is b for a, b in zip(memo[0], given)) \
+                    and _kkt_structures.get(memo[1]) is memo[2]:
+                _kkt_structures[memo[1]] = _kkt_structures.pop(memo[1])  # (most recently used last)
+                KKT_STRUCTURE_STATS["reused"] += 1
+                return memo[2]
     arrays = [np.asarray(a, np.int64) for a in (p_rows, p_cols, A.indptr, A.indices, g_indptr, g_indices, bound_cols)]
     key = b"".join([np.array([A.shape[0], A.shape[1], int(m_g)] + [a.size for a in arrays], np.int64).tobytes()]
                    + [a.tobytes() for a in arrays])
@@ -324,6 +342,11 @@ def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) 
         else:
             KKT_STRUCTURE_STATS["reused"] += 1
         _kkt_structures[key] = hit  # (most recently used last)
+        if frozen:
+            _kkt_by_identity.pop(ident, None)
+            while len(_kkt_by_identity) >= KKT_STRUCTURE_CACHE:
+                _kkt_by_identity.pop(next(iter(_kkt_by_identity)))
+            _kkt_by_identity[ident] = (given, key, hit)
     return hit
 
 
