@@ -160,11 +160,23 @@ class CSCPattern:
         # (without duplicates — the SQP's Jᵢ and P, the KKT structure's — no run starts and the sorted
         # coordinates themselves, not copies: at N = 10⁴ three arrays of ≈ 10⁶ int64 fewer a pattern)
         self._starts = np.flatnonzero(first) if self.duplicates else None
+        # where no (row, column) is listed more than twice (P ∪ AᵀA, G's voltage rows: the SQP's), the
+        # sums of :meth:`values` as one gather and one add of the pairs' second entries, not
+        # ``np.add.reduceat`` (≈ 100 µs against ≈ 20 for the swing's 13 764 entries at N = 100: its
+        # per-segment overhead): the same floats (a pair's sum v₀ + v₁ is what reduceat computes for a
+        # segment of two; a segment of one is its entry).  None: reduceat (groups of three or more)
+        self._pairs = None
+        if self.duplicates:
+            sizes = np.diff(np.append(self._starts, r.size))
+            if int(sizes.max()) <= 2:
+                two = np.flatnonzero(sizes == 2)
+                self._pairs = (self.order[self._starts], two, self.order[self._starts[two] + 1])
         idx = np.int32 if max(self.shape + (r.size,)) < 2 ** 31 - 1 else np.int64
         self.row, self.col = (r[first], c[first]) if self.duplicates else (r, c)
         self.indices = self.row.astype(idx)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.col, minlength=self.shape[1]))]).astype(idx)
-        for a in (self.order, self.row, self.col, self.indices, self.indptr) + (() if self._starts is None else (self._starts,)):
+        for a in ((self.order, self.row, self.col, self.indices, self.indptr) + (() if self._starts is None else (self._starts,))
+                  + (() if self._pairs is None else self._pairs)):
             a.flags.writeable = False
 
     @property
@@ -182,6 +194,11 @@ class CSCPattern:
         vals = np.asarray(vals, dtype=float).reshape(-1)
         if vals.size != self.size:
             raise ValueError(f"{vals.size} values for a pattern of {self.size} entries")
+        if self._pairs is not None:  # (every group of one or two entries: the same floats as reduceat)
+            first, two, second = self._pairs
+            v = vals[first]
+            v[two] += vals[second]
+            return v
         v = vals[self.order]
         return np.add.reduceat(v, self._starts) if self.duplicates and v.size else v
 

@@ -47,6 +47,37 @@ def test_csc_pattern_equals_scipy_assembly_and_a_wrong_pattern_differs() -> None
         CSCPattern(rows, cols, (shape[0] - 1, shape[1]))
 
 
+def test_csc_pattern_pairs_sum_as_reduceat_to_the_bit() -> None:
+    """CSCPattern.values where no entry is listed more than twice (the SQP's P ∪ AᵀA and G): the pairs
+    summed by one gather and one add, the floats of ``np.add.reduceat`` over the CSC-ordered values
+    (what it used, and still uses where an entry is listed three times or more) — signed zeros and
+    magnitudes 1e-300 … 1e300 included.  Fails for a pair's second entry taken from the wrong place or
+    not added."""
+    rng = np.random.default_rng(11)
+    shape = (60, 50)
+    base_r, base_c = rng.integers(0, shape[0], 900), rng.integers(0, shape[1], 900)
+    key = np.unique(base_c * shape[0] + base_r)  # distinct entries, some listed twice below
+    rows, cols = key % shape[0], key // shape[0]
+    twice = rng.random(key.size) < 0.4
+    rows, cols = np.concatenate([rows, rows[twice]]), np.concatenate([cols, cols[twice]])
+    perm = rng.permutation(rows.size)  # (the pairs' entries anywhere in the COO order)
+    rows, cols = rows[perm], cols[perm]
+    pat = CSCPattern(rows, cols, shape)
+    assert pat.duplicates and pat._pairs is not None
+    for trial in range(20):
+        vals = rng.standard_normal(rows.size) * 10.0 ** rng.integers(-300, 300, rows.size)
+        vals[rng.random(rows.size) < 0.1] = -0.0
+        vals[rng.random(rows.size) < 0.1] = 0.0
+        ref = np.add.reduceat(vals[pat.order], pat.starts)
+        got = pat.values(vals)
+        assert got.tobytes() == ref.tobytes()  # (bit for bit: the signs of zeros too)
+    # three listings of one entry: reduceat, as before
+    tri = CSCPattern(np.array([0, 0, 0, 1]), np.array([0, 0, 0, 0]), (2, 1))
+    assert tri._pairs is None
+    v = np.array([1e16, 1.0, -1e16, 2.0])
+    assert tri.values(v).tobytes() == np.add.reduceat(v[tri.order], tri.starts).tobytes()
+
+
 def test_csc_pattern_matrices_are_independent_clones_that_behave_as_scipy_built_ones() -> None:
     """CSCPattern.matrix clones one checked template (scipy's constructor is not called per
     matrix): each matrix must own its data (two from one pattern differ; changing one leaves the

@@ -1,0 +1,89 @@
+"""The banded SQP's per-solve shortcuts (session 11, slsqp): each gives the floats of the computation it
+replaces — the trial point's violations from one set of row excesses, AᵀA's band kept with the
+structure's equalities, the KKT structure found by the identity of read-only index arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+from optimiser_swing import swing_problem
+
+from kamambare.mechanics.loads import SwingLoad
+from kamambare.optimise import banded, sparse_lu
+from kamambare.optimise.banded import build_banded_stage
+from kamambare.optimise.banded_sqp import BandedSQP
+
+
+def _bits(x: float) -> bytes:
+    return np.float64(x).tobytes()
+
+
+def test_violations_are_the_three_measures_to_the_bit() -> None:
+    """BandedSQP._violations against violation, violation_max and theta_violation_max on iterates that
+    violate every kind of row (and none), with and without the total-current cap.  Fails for a sum
+    taken in another order or a largest row taken from the wrong array."""
+    rng = np.random.default_rng(7)
+    for cap in (None, 4.0):
+        p = swing_problem(J_m=5e-6, N=40, cap=cap)
+        sqp = BandedSQP(p, SwingLoad(2), build_banded_stage(p))
+        for scale in (0.1, 1.0, 3.0, 30.0):
+            i = scale * rng.standard_normal((40, 3)) * 10.0 ** rng.integers(-3, 3, (40, 3))
+            V = 4.0 * scale * rng.standard_normal((40, 3))
+            th = rng.uniform(-3.0, 2.0, (40, 3)) * scale
+            v, vmax, thmax = sqp._violations(i, V, th)
+            assert _bits(v) == _bits(sqp.violation(i, V, th))
+            assert _bits(vmax) == _bits(sqp.violation_max(i, V, th))
+            assert _bits(thmax) == _bits(sqp.theta_violation_max(th))
+        inside = np.zeros((40, 3)), np.zeros((40, 3)), np.clip(np.zeros((40, 3)), sqp.th_min, sqp.th_max)
+        assert sqp._violations(*inside) == (0.0, 0.0, 0.0)
+
+
+def test_kept_gram_band_is_the_built_one_and_shared() -> None:
+    """AᵀA's lower band (reduced_pd's) taken from the structure's store: the floats of
+    _lower_band(AᵀA) for this SQP, the same array for a second stage of the structure, read-only."""
+    banded.clear_shared_stores()
+    p = swing_problem(J_m=5e-6, N=60)
+    a = BandedSQP(p, SwingLoad(2), build_banded_stage(p))
+    b = BandedSQP(p, SwingLoad(2), build_banded_stage(p))
+    P = a.B_pattern.csc(np.broadcast_to(np.eye(9), (60, 9, 9)))  # (positive definite: the first rung)
+    assert a.reduced_pd(P) and b.reduced_pd(P)
+    ref = a._lower_band(a.AtA)
+    assert a._ab_AtA is b._ab_AtA and not a._ab_AtA.flags.writeable  # (one array for the structure)
+    assert a._ab_AtA.tobytes() == ref.tobytes() and a._AtA_diag_max == (float(np.abs(ref[0]).max()) or 1.0)
+    assert a._AtA_coo is b._AtA_coo
+    banded.clear_shared_stores()
+
+
+def _arrays(n: int = 30):  # type: ignore[no-untyped-def]
+    """The index arrays of a small KKT structure (P diagonal, A one row, G one row), read-only."""
+    import scipy.sparse as sp
+
+    p_rows = p_cols = np.arange(n)
+    A = sp.csc_matrix(np.ones((1, n)))
+    g_indptr, g_indices = np.arange(n + 1), np.zeros(n, np.int64)
+    bound_cols = np.arange(0, n, 3)
+    for x in (p_rows, A.indptr, A.indices, A.data, g_indptr, g_indices, bound_cols):
+        x.flags.writeable = False
+    return p_rows, p_cols, A, g_indptr, g_indices, 1, bound_cols
+
+
+def test_kkt_structure_found_by_identity_only_while_kept(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """kkt_structure asked again with the same read-only arrays returns the kept structure without
+    building its key; once the structure has left the cache (emptied, as the benchmarks' cold
+    solves do) it is built again, not taken from the identity memo; writeable arrays are not
+    memoised (they could change under the same identity).  Fails with the memo used without the
+    cache's check."""
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})
+    monkeypatch.setattr(sparse_lu, "_kkt_by_identity", {})
+    args = _arrays()
+    first = sparse_lu.kkt_structure(*args)
+    assert sparse_lu.kkt_structure(*args) is first and len(sparse_lu._kkt_by_identity) == 1
+    monkeypatch.setattr(sparse_lu, "_kkt_structures", {})  # (evicted: the memo's entry is stale)
+    again = sparse_lu.kkt_structure(*args)
+    assert again is not first
+    assert np.array_equal(again.pattern.indices, first.pattern.indices)
+    p_rows, p_cols, A, g_indptr, g_indices, m_g, bound_cols = args
+    copy = p_rows.copy()  # (writeable)
+    loose = sparse_lu.kkt_structure(copy, p_cols, A, g_indptr, g_indices, m_g, bound_cols)
+    assert loose is again  # (found by its bytes, as before)
+    assert len(sparse_lu._kkt_by_identity) == 1  # (the read-only arrays' entry only)
+    assert all(m[0][0] is not copy for m in sparse_lu._kkt_by_identity.values())
