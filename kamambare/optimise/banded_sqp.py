@@ -1214,7 +1214,32 @@ class BandedSQP:
 
     def _kkt_residual(self, data, sol, ig, ix, e) -> np.ndarray:  # type: ignore[no-untyped-def]
         """rhs − K sol of the KKT system on the rows ig, ix (K = [P Eᵀ; E 0], rhs = [−q; e]),
-        by sparse products (no K is formed)."""
+        by sparse products (no K is formed), written into one array: the floats of
+        :meth:`_kkt_residual_reference` (the same operations on the same operands, tested), without
+        its concatenations (≈ 22 residuals a swing solve at N = 100)."""
+        P, q, _, G = data[:4]
+        nz, neq = self.nz, self.Aeq.shape[0]
+        d, lam_eq = sol[:nz], sol[nz:nz + neq]
+        ni = ig.size
+        lg, lx = sol[nz + neq:nz + neq + ni], sol[nz + neq + ni:]
+        out = np.empty(sol.size)
+        r_d, r_e = out[:nz], out[nz:]
+        np.negative(q, out=r_d)
+        r_d -= matvec(P, d)  # ((−q) − P d) − Aᵀλ_eq, as the reference's −q − P d − Aᵀλ_eq
+        r_d -= rmatvec(self.Aeq, lam_eq)
+        if ni:
+            mg = np.zeros(G.shape[0])
+            mg[ig] = lg
+            r_d -= rmatvec(G, mg)
+            np.subtract(e[neq:neq + ni], matvec(G, d)[ig], out=r_e[neq:neq + ni])
+        r_d[ix] -= lx
+        np.subtract(e[:neq], matvec(self.Aeq, d), out=r_e[:neq])
+        np.subtract(e[neq + ni:], d[ix], out=r_e[neq + ni:])
+        return out
+
+    def _kkt_residual_reference(self, data, sol, ig, ix, e) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """:meth:`_kkt_residual` assembled by concatenation (the form before session 11): the tested
+        reference, kept for the tests only (no production path calls it)."""
         P, q, _, G = data[:4]
         nz, neq = self.nz, self.Aeq.shape[0]
         d, lam_eq = sol[:nz], sol[nz:nz + neq]
@@ -1326,9 +1351,15 @@ class BandedSQP:
         tol = KKT_ROW_TOL
         sc = 1e-9 * (1.0 + (float(np.abs(lam).max()) if lam.size else 0.0))
         tol_x = self._bound_kkt_tol  # (the θ bounds: linear rows; BOUND_KKT_TOL under the large-N rules)
-        bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol_x, d < x_l - tol_x,
-               (ag > 0) & (mg < -sc), (ag < 0) & (mg > sc), (ax > 0) & (mx < -sc), (ax < 0) & (mx > sc)]
-        if any(b.any() for b in bad):
+        # whether any row fails, asked first on the held rows' multipliers only (μ is 0 off ig and ix,
+        # and sc > 0: no sign fails there) and with the first failure ending the test; the full
+        # masks only where the active set is repaired (the same masks, the same next set)
+        lg, lx, sg, sx = lam[:ig.size], lam[ig.size:], ag[ig], ax[ix]
+        if ((gv > h_u + tol).any() or (gv < h_l - tol).any() or (d > x_u + tol_x).any() or (d < x_l - tol_x).any()
+                or ((sg > 0) & (lg < -sc)).any() or ((sg < 0) & (lg > sc)).any()
+                or ((sx > 0) & (lx < -sc)).any() or ((sx < 0) & (lx > sc)).any()):
+            bad = [gv > h_u + tol, gv < h_l - tol, d > x_u + tol_x, d < x_l - tol_x,
+                   (ag > 0) & (mg < -sc), (ag < 0) & (mg > sc), (ax > 0) & (mx < -sc), (ax < 0) & (mx > sc)]
             ng = np.where(bad[4] | bad[5], 0, ag).astype(np.int8)
             nx = np.where(bad[6] | bad[7], 0, ax).astype(np.int8)
             ng[bad[0]], ng[bad[1]] = 1, -1

@@ -87,3 +87,32 @@ def test_kkt_structure_found_by_identity_only_while_kept(monkeypatch) -> None:  
     assert loose is again  # (found by its bytes, as before)
     assert len(sparse_lu._kkt_by_identity) == 1  # (the read-only arrays' entry only)
     assert all(m[0][0] is not copy for m in sparse_lu._kkt_by_identity.values())
+
+
+def test_kkt_residual_is_the_reference_to_the_bit(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """BandedSQP._kkt_residual (written into one array) against _kkt_residual_reference (the
+    concatenations it replaced) on a swing subproblem's data, with held rows of G and held θ bounds
+    and without: equal bytes.  Fails for an operand subtracted in another order or a block written
+    to the wrong rows."""
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    seen = []
+    kkt = BandedSQP.kkt
+
+    def spy(self, data, *a, **k):  # type: ignore[no-untyped-def]
+        seen.append((self, data))
+        return kkt(self, data, *a, **k)
+
+    monkeypatch.setattr(BandedSQP, "kkt", spy)
+    solve_coupled_banded(swing_problem(J_m=5e-6, N=40), SwingLoad(2))
+    sqp, data = seen[0]
+    rng = np.random.default_rng(2)
+    G = data[3]
+    for n_g, n_x in ((0, 0), (0, 17), (5, 0), (9, 23)):
+        ig = np.sort(rng.choice(G.shape[0], n_g, replace=False))
+        ix = np.sort(rng.choice(sqp._bound_cols, n_x, replace=False))
+        size = sqp.nz + sqp.Aeq.shape[0] + n_g + n_x
+        sol = rng.standard_normal(size)
+        e = rng.standard_normal(size - sqp.nz)
+        got = sqp._kkt_residual(data, sol, ig, ix, e)
+        assert got.tobytes() == sqp._kkt_residual_reference(data, sol, ig, ix, e).tobytes()
