@@ -43,6 +43,7 @@ point's iterates are those of the code before, bit for bit.
 
 from __future__ import annotations
 
+import functools
 import threading
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -124,11 +125,22 @@ def joint_dynamics(problem: StageProblem) -> JointDynamics:
     m = problem.motor
     r = problem.r
     if problem.uniform:
-        A_d, B_d = zoh(m, problem.dt)
-        return JointDynamics(A_d.copy(), r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a)
+        return _uniform_dynamics(m, float(problem.dt), float(r))
     A_d, B_d = zoh_intervals(m, problem.dts)
     return JointDynamics(A_d, r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a,
                          weights=problem.weights)
+
+
+@functools.lru_cache(maxsize=16)
+def _uniform_dynamics(m, dt: float, r: float) -> JointDynamics:  # type: ignore[no-untyped-def]
+    """:func:`joint_dynamics` on a uniform grid: a function of the motor (a frozen dataclass: its
+    numbers are the key), the step dt [s] and the ratio r, computed once for them in a process (the
+    stages of a plan share a few: ≈ 50 µs a stage build at N = 100); its arrays read-only."""
+    A_d, B_d = zoh(m, dt)
+    dyn = JointDynamics(A_d.copy(), r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a)
+    dyn.A.flags.writeable = False
+    dyn.b.flags.writeable = False
+    return dyn
 
 
 def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
