@@ -1058,14 +1058,19 @@ class BandedSQP:
             return None
         nz, neq = self.nz, self.Aeq.shape[0]
         o_g, o_b = nz + neq, nz + neq + ldl.m_g
-        # the compressed unknowns' places in QDLDL's: [d; λ_eq] first, then the held rows of G and bounds
-        at = np.concatenate([self._arange(o_g), o_g + ig, o_b + pos_x])
+        # the compressed unknowns' places in QDLDL's: [d; λ_eq] first (the same places: copied as a
+        # block), then the held rows of G and bounds (scattered and gathered)
+        held = np.concatenate([o_g + ig, o_b + pos_x])
         size = ldl.size
 
         def op(rhs: np.ndarray) -> np.ndarray | None:
             full = np.zeros(size)
-            full[at] = rhs
-            out = ldl.solve(full)[at]
+            full[:o_g] = rhs[:o_g]
+            full[held] = rhs[o_g:]
+            x = ldl.solve(full)
+            out = np.empty(rhs.size)
+            out[:o_g] = x[:o_g]
+            out[o_g:] = x[held]
             return out if np.isfinite(out).all() else None
 
         self._kkt_op = op
@@ -1608,14 +1613,6 @@ class BandedSQP:
         di = matvec(G, d)[:self.n * self.N]
         return max(float(np.abs(di).max()), float(np.abs(d[self._bound_cols]).max()))
 
-    def _arange(self, k: int) -> np.ndarray:
-        """np.arange(k), kept (read-only) for the last k asked (the KKT solves' index maps)."""
-        a = self.__dict__.get("_arange_kept")
-        if a is None or a.size != k:
-            a = self._arange_kept = np.arange(k)
-            a.flags.writeable = False
-        return a
-
     def release(self) -> None:
         """Hand the QDLDL solvers of this stage's KKT patterns to their patterns' next users
         (:meth:`QuasiDefiniteKKT.release`: their AMD orderings and symbolic analyses); this object
@@ -1973,9 +1970,10 @@ def _complementarity(mg: np.ndarray, mx: np.ndarray, h_l: np.ndarray, h_u: np.nd
     row's slack at the iterate on the side its multiplier's sign holds (0 without any)."""
     comp = 0.0
     for mu, lo, hi in ((mg, h_l, h_u), (mx, x_l, x_u)):
-        held = mu != 0
-        if held.any():
-            comp = max(comp, float(np.abs(mu[held] * np.where(mu > 0, hi, -lo)[held]).max()))
+        at = np.flatnonzero(mu)  # (the held rows only: the products and largest of the same numbers)
+        if at.size:
+            m = mu[at]
+            comp = max(comp, float(np.abs(m * np.where(m > 0, hi[at], -lo[at])).max()))
     return comp
 
 
