@@ -447,6 +447,11 @@ class _SQPPatterns:
 SQP_PATTERNS_CACHE = 8
 SQP_PATTERNS_MAX_NZ = SHARED_STORE_MAX_NZ  # (the shared stores' bound: one number, banded's)
 _sqp_patterns: dict[tuple, _SQPPatterns] = {}
+#: The last look-ups of :func:`sqp_patterns` with a read-only AᵀA (a structure's shared one), by
+#: (N, n, m_cap) and its index arrays' identities: (those arrays — held, so that no other array takes
+#: their ids —, the bytes key, the patterns); an entry whose patterns have left ``_sqp_patterns`` is
+#: not used.  At most SQP_PATTERNS_CACHE entries.
+_sqp_patterns_by_identity: dict[tuple, tuple] = {}
 SQP_PATTERNS_STATS = {"built": 0, "reused": 0}
 #: held for every look-up, insertion and eviction of ``_sqp_patterns`` and update of its counters
 _sqp_patterns_lock = threading.Lock()
@@ -462,10 +467,27 @@ def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: igno
         with _sqp_patterns_lock:
             SQP_PATTERNS_STATS["built"] += 1
         return built
+    frozen = not (AtA.indptr.flags.writeable or AtA.indices.flags.writeable)
+    ident = (int(N), int(n), int(m_cap), id(AtA.indptr), id(AtA.indices)) if frozen else None
+    if frozen:  # (a structure's shared, read-only AᵀA asked for again: found by identity, as sparse_lu.kkt_structure)
+        with _sqp_patterns_lock:
+            memo = _sqp_patterns_by_identity.get(ident)
+            if memo is not None and memo[0][0] is AtA.indptr and memo[0][1] is AtA.indices \
+                    and _sqp_patterns.get(memo[1]) is memo[2]:
+                _sqp_patterns[memo[1]] = _sqp_patterns.pop(memo[1])  # (most recently used last)
+                SQP_PATTERNS_STATS["reused"] += 1
+                return memo[2]
     key = (int(N), int(n), int(m_cap), np.asarray(AtA.indptr, np.int64).tobytes(),
            np.asarray(AtA.indices, np.int64).tobytes())
-    return lru_fetch(_sqp_patterns, key, _sqp_patterns_lock, lambda: _SQPPatterns(N, n, m_cap, AtA),
+    hit = lru_fetch(_sqp_patterns, key, _sqp_patterns_lock, lambda: _SQPPatterns(N, n, m_cap, AtA),
                      SQP_PATTERNS_CACHE, SQP_PATTERNS_STATS)
+    if frozen:
+        with _sqp_patterns_lock:
+            _sqp_patterns_by_identity.pop(ident, None)
+            while len(_sqp_patterns_by_identity) >= SQP_PATTERNS_CACHE:
+                _sqp_patterns_by_identity.pop(next(iter(_sqp_patterns_by_identity)))
+            _sqp_patterns_by_identity[ident] = ((AtA.indptr, AtA.indices), key, hit)
+    return hit
 
 
 def largest_row_violation(i: np.ndarray, V: np.ndarray, th: np.ndarray | None, Imax, Vmax, th_min, th_max,  # type: ignore[no-untyped-def]
@@ -567,8 +589,8 @@ class BandedSQP:
         # θ columns an equality fixes (terminal sample, via-points): a window bound there is
         # implied by the equality (or contradicts it) and never held, or the KKT matrix is
         # singular where a target lies on its window's edge (the per-joint QPs' th_free)
-        self.x_fixed = np.array([self.col[j, b, 1] for b, qp in enumerate(stage.qps)
-                                 for j in np.flatnonzero(~qp.th_free)], dtype=int)
+        self.x_fixed = stage.kept("sqp_x_fixed", lambda: _read_only((np.array(
+            [self.col[j, b, 1] for b, qp in enumerate(stage.qps) for j in np.flatnonzero(~qp.th_free)], dtype=int),))[0])
         self._last_active: tuple | None = None
         self.binding: str | None = None
         #: (grid continuation) a hook for the first subproblem, ``hook(self, data)`` → (active set, the

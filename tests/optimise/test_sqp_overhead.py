@@ -116,3 +116,27 @@ def test_kkt_residual_is_the_reference_to_the_bit(monkeypatch) -> None:  # type:
         e = rng.standard_normal(size - sqp.nz)
         got = sqp._kkt_residual(data, sol, ig, ix, e)
         assert got.tobytes() == sqp._kkt_residual_reference(data, sol, ig, ix, e).tobytes()
+
+
+def test_sqp_patterns_found_by_identity_only_while_kept(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """sqp_patterns asked again with the structure's read-only AᵀA returns the kept patterns without
+    building its key; once they have left the cache they are built again (not taken from the identity
+    memo); a writeable AᵀA is looked up by its bytes, as before.  Fails with the memo used without the
+    cache's check."""
+    from kamambare.optimise import banded_sqp
+
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns_by_identity", {})
+    banded.clear_shared_stores()
+    p = swing_problem(J_m=5e-6, N=30)
+    AtA = BandedSQP(p, SwingLoad(2), build_banded_stage(p)).AtA
+    assert not AtA.indptr.flags.writeable
+    first = banded_sqp.sqp_patterns(30, 3, 0, AtA)
+    assert banded_sqp.sqp_patterns(30, 3, 0, AtA) is first and len(banded_sqp._sqp_patterns_by_identity) == 1
+    monkeypatch.setattr(banded_sqp, "_sqp_patterns", {})  # (evicted: the memo's entry is stale)
+    again = banded_sqp.sqp_patterns(30, 3, 0, AtA)
+    assert again is not first and np.array_equal(again.B_pattern.indices, first.B_pattern.indices)
+    loose = AtA.copy()  # (writeable arrays)
+    assert banded_sqp.sqp_patterns(30, 3, 0, loose) is again
+    assert len(banded_sqp._sqp_patterns_by_identity) == 1
+    banded.clear_shared_stores()
