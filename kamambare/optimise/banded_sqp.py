@@ -145,6 +145,15 @@ TRUE_P_ABOVE_MAX = True
 PIQP_EPS = 1e-12
 #: ... and where PIQP does not reach PIQP_EPS it is run again to this (the tolerance before).
 PIQP_EPS_ACCEPT = 1e-10
+#: PIQP's iteration limit on a subproblem at PIQP_EPS_ACCEPT (the retry) ...
+PIQP_MAX_ITER = 200
+#: ... and on its first attempt at PIQP_EPS.  PIQP is an interior-point method: the retry starts
+#: afresh, so its point does not depend on where the first attempt stopped.  Measured (session 11,
+#: stagei): of the packaged default's 384 first attempts (``--jobs 1``) the 378 that reached 1e-12
+#: took ≤ 23 iterations (the ideal cycle's 127: ≤ 16; README: 20–24 at N = 10⁴), the 6 that did not
+#: (stage I at N = 100, 200: a stall at ≈ 1e-11) ran to the limit, 200, before the retry reached
+#: 1e-10 in ≈ 13 — 1200 of the chain's ≈ 2300 PIQP iterations.  At 50 the same points, bit for bit.
+PIQP_FIRST_MAX_ITER = 50
 #: PIQP is first given the subproblem without G's rows (currents, voltages, the cap, the path
 #: constraints: on the swings they hold at few samples or none), its point taken for the whole QP's
 #: when it meets them all to RELAXED_TOL [A, V, rad] (:meth:`BandedSQP.piqp_relaxed`), else PIQP
@@ -1352,7 +1361,7 @@ class BandedSQP:
             return solver
         solver = piqp.SparseSolver()
         st = solver.settings
-        st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, 200, False
+        st.eps_abs, st.eps_rel, st.max_iter, st.verbose = PIQP_EPS, 0.0, PIQP_MAX_ITER, False
         solver.setup(*(writeable_indices(a) for a in setup()))
         if keep:
             setattr(self, name + "_solver", solver)
@@ -1360,13 +1369,16 @@ class BandedSQP:
         return solver
 
     def _piqp_status(self, solver) -> str:  # type: ignore[no-untyped-def]
-        """PIQP's status after its solve at PIQP_EPS; where that is not reached, solved again at
-        PIQP_EPS_ACCEPT (the tolerance of the rounds before), counted, its iterations too."""
+        """PIQP's status after its solve at PIQP_EPS (at most PIQP_FIRST_MAX_ITER iterations); where that
+        is not reached, solved again at PIQP_EPS_ACCEPT (the tolerance of the rounds before; at most
+        PIQP_MAX_ITER), counted, its iterations too."""
+        retry = PIQP_EPS < PIQP_EPS_ACCEPT
+        solver.settings.max_iter = PIQP_FIRST_MAX_ITER if retry else PIQP_MAX_ITER
         status = str(solver.solve()).split(".")[-1]
-        if status != "PIQP_SOLVED" and PIQP_EPS < PIQP_EPS_ACCEPT:
+        if status != "PIQP_SOLVED" and retry:
             self.piqp_retries += 1
             self.piqp_iterations += int(solver.result.info.iter)
-            solver.settings.eps_abs = PIQP_EPS_ACCEPT
+            solver.settings.eps_abs, solver.settings.max_iter = PIQP_EPS_ACCEPT, PIQP_MAX_ITER
             try:
                 status = str(solver.solve()).split(".")[-1]
             finally:

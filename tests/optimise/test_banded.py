@@ -1057,3 +1057,29 @@ def test_the_store_counters_count_and_clear_shared_stores_resets_them(monkeypatc
     build_banded_stage(p)
     assert banded.SHARED_STORE_STATS == {"built": 1, "reused": 1}
     assert banded_sqp.SQP_PATTERNS_MAX_NZ == banded.SHARED_STORE_MAX_NZ
+
+
+def test_piqps_first_attempt_is_capped_and_its_retry_starts_afresh(monkeypatch):
+    """A PIQP solve short of PIQP_EPS stops after PIQP_FIRST_MAX_ITER iterations (not PIQP_MAX_ITER) and
+    is run again at PIQP_EPS_ACCEPT with PIQP_MAX_ITER; PIQP (interior point) starts that retry afresh,
+    so its point does not depend on where the first attempt stopped: the SQP's iterates, counters
+    (but the iterations) and optimum are those of an uncapped first attempt, bit for bit.  PIQP_EPS
+    made unreachable (1e-16), a first attempt of 5 iterations (below the ≈ 13 the retry needs: a retry
+    left at the first attempt's cap fails, and the check with it)."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    p, load = swing_problem(J_m=5e-6, N=300), SwingLoad(2)
+    monkeypatch.setattr(banded_sqp, "PIQP_EPS", 1e-16)
+    monkeypatch.setattr(banded_sqp, "PIQP_FIRST_MAX_ITER", banded_sqp.PIQP_MAX_ITER)
+    ref = solve_coupled_banded(p, load)
+    monkeypatch.setattr(banded_sqp, "PIQP_FIRST_MAX_ITER", 5)
+    capped = solve_coupled_banded(p, load)
+    s_ref, s_cap = (x.fixed_point_info["sqp_stats"] for x in (ref, capped))
+    assert ref.converged and capped.converged and s_ref["piqp_retries"] == s_cap["piqp_retries"] >= 1
+    # every first attempt ran to its cap: 200 − 5 iterations fewer per retry
+    assert s_ref["piqp_iterations"] - s_cap["piqp_iterations"] == \
+        (banded_sqp.PIQP_MAX_ITER - 5) * s_ref["piqp_retries"]
+    for key in ("piqp_solves", "piqp_relaxed_solves", "repairs", "exact_steps"):
+        assert s_cap[key] == s_ref[key], key
+    assert np.array_equal(capped.w, ref.w) and capped.energy.joule_J == ref.energy.joule_J
