@@ -956,14 +956,14 @@ class BandedSQP:
         return ab.reshape(self.nz, self.bw + 1).T
 
     def z_of(self, s: BandedState) -> np.ndarray:
-        z = np.empty(self.nz)
-        z[self.col[..., 0].reshape(-1)] = s.W.reshape(-1)
-        z[self.col[..., 1].reshape(-1)] = s.TH.reshape(-1)
-        z[self.col[..., 2].reshape(-1)] = s.DTH.reshape(-1)
-        return z
+        """z (3nN,) of the iterate: column col[j, b, k] = 3n j + 3b + k (sample-major,
+        :func:`sample_major_columns`) holds W, Θ, Θ̇ [j, b] for k = 0, 1, 2 — z as (N, n, 3) is their stack."""
+        return np.stack([s.W, s.TH, s.DTH], axis=2).reshape(self.nz)
 
     def split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return d[self.col[..., 0]], d[self.col[..., 1]], d[self.col[..., 2]]
+        """(dW, dΘ, dΘ̇) (N, n) of a step d (3nN,) (the inverse of :meth:`z_of`'s layout), as copies."""
+        z = d.reshape(self.N, self.n, 3)
+        return z[:, :, 0].copy(), z[:, :, 1].copy(), z[:, :, 2].copy()
 
     def kkt(self, data, active, repair: bool = False, refine_steps: int | None = None,  # type: ignore[no-untyped-def]
             refine_backward: bool | None = None):
@@ -1913,7 +1913,7 @@ class BandedSQP:
             held = (mg, mx) if exact else None
             nu = max(nu, 2.0 * max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())) + 1.0)
             dW, dTH, dDTH = self.split(d)
-            dz = np.concatenate([dW[:, :, None], dTH[:, :, None], dDTH[:, :, None]], axis=2).reshape(N, 3 * n, 1)
+            dz = d.reshape(N, 3 * n, 1)  # (per sample [w, θ, θ̇] by joint: z's own layout, z_of)
             di = (Jr @ dz)[:, :, 0]
             gd = float(2.0 * self._wt(ir * di).sum())
             dphi = gd - nu * s.viol

@@ -140,3 +140,23 @@ def test_sqp_patterns_found_by_identity_only_while_kept(monkeypatch) -> None:  #
     assert banded_sqp.sqp_patterns(30, 3, 0, loose) is again
     assert len(banded_sqp._sqp_patterns_by_identity) == 1
     banded.clear_shared_stores()
+
+
+def test_z_of_and_split_follow_the_column_map() -> None:
+    """BandedSQP.z_of and split (by reshapes of the sample-major layout) against the scatter and
+    gather through the column map ``col`` they replaced: the same arrays, split's its own copies.
+    Fails for another component order in the stack."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(4)
+    p = swing_problem(J_m=5e-6, N=25)
+    sqp = BandedSQP(p, SwingLoad(2), build_banded_stage(p))
+    W, TH, DTH = (rng.standard_normal((25, 3)) for _ in range(3))
+    ref = np.empty(sqp.nz)
+    for k, x in enumerate((W, TH, DTH)):
+        ref[sqp.col[..., k].reshape(-1)] = x.reshape(-1)
+    assert np.array_equal(sqp.z_of(SimpleNamespace(W=W, TH=TH, DTH=DTH)), ref)
+    d = rng.standard_normal(sqp.nz)
+    parts = sqp.split(d)
+    for k in range(3):
+        assert np.array_equal(parts[k], d[sqp.col[..., k]]) and not np.shares_memory(parts[k], d)
