@@ -126,6 +126,11 @@ except (ImportError, AttributeError):  # pragma: no cover
     _MATVEC = {}
 
 
+#: The largest pattern (entries, duplicates included) whose :meth:`CSCPattern.values` sums its pairs
+#: without reduceat (≈ 3 index arrays of its size kept): the swing's P ∪ AᵀA up to N ≈ 1400.
+PAIRS_MAX_ENTRIES = 200_000
+
+
 class CSCPattern:
     """A fixed COO pattern (rows, cols) of a sparse matrix, converted to CSC once: :meth:`csc`
     gives ``sp.csc_matrix((vals, (rows, cols)), shape)`` for any values in the pattern's order
@@ -164,9 +169,10 @@ class CSCPattern:
         # sums of :meth:`values` as one gather and one add of the pairs' second entries, not
         # ``np.add.reduceat`` (≈ 100 µs against ≈ 20 for the swing's 13 764 entries at N = 100: its
         # per-segment overhead): the same floats (a pair's sum v₀ + v₁ is what reduceat computes for a
-        # segment of two; a segment of one is its entry).  None: reduceat (groups of three or more)
+        # segment of two; a segment of one is its entry).  None: reduceat (groups of three or more, or
+        # a pattern of more than PAIRS_MAX_ENTRIES: its three index arrays would add ≈ 20 MB at N = 10⁴)
         self._pairs = None
-        if self.duplicates:
+        if self.duplicates and r.size <= PAIRS_MAX_ENTRIES:
             sizes = np.diff(np.append(self._starts, r.size))
             if int(sizes.max()) <= 2:
                 two = np.flatnonzero(sizes == 2)

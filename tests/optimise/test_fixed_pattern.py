@@ -71,6 +71,16 @@ def test_csc_pattern_pairs_sum_as_reduceat_to_the_bit() -> None:
         ref = np.add.reduceat(vals[pat.order], pat.starts)
         got = pat.values(vals)
         assert got.tobytes() == ref.tobytes()  # (bit for bit: the signs of zeros too)
+    # a pattern above PAIRS_MAX_ENTRIES: reduceat, as before (its index arrays not kept)
+    from kamambare.optimise import sparse_lu
+
+    big = sparse_lu.PAIRS_MAX_ENTRIES
+    try:
+        sparse_lu.PAIRS_MAX_ENTRIES = rows.size - 1
+        large = CSCPattern(rows, cols, shape)
+    finally:
+        sparse_lu.PAIRS_MAX_ENTRIES = big
+    assert large._pairs is None and large.values(vals).tobytes() == pat.values(vals).tobytes()
     # three listings of one entry: reduceat, as before
     tri = CSCPattern(np.array([0, 0, 0, 1]), np.array([0, 0, 0, 0]), (2, 1))
     assert tri._pairs is None
