@@ -363,15 +363,22 @@ def bench_hessian() -> None:
                     second_order(problem, load, stage, sqp, state)
 
 
-def bench_second_order(N: int, mode: str = "escape", restart_model: str | None = None) -> None:
+def bench_second_order(N: int, mode: str = "escape", restart_model: str | None = None,
+                       jump_after: int | None = None) -> None:
     """``--second-order``: the planner's second-order test and escape
     (:func:`kamambare.optimise.second_order.check_and_escape`) on the ideal cycle's support stages I and
     III (l=2,4) at N, as the planner poses them (the stage's after-the-fact checks not run here).
-    ``restart_model``: the escape's restart model (:func:`kamambare.optimise.second_order.restart`; None: the default)."""
+    ``restart_model``: the escape's restart model (:func:`kamambare.optimise.second_order.restart`; None: the default).
+    ``jump_after``: :data:`kamambare.optimise.second_order.JUMP_AFTER` for this run (None: the default; 0: the
+    restart's walk without the front jump, the restart of before session 11)."""
     import re
 
+    from kamambare.optimise import second_order as SO
     from kamambare.optimise.banded_sqp import solve_coupled_banded
     from kamambare.optimise.second_order import check_and_escape
+
+    if jump_after is not None:
+        SO.JUMP_AFTER = jump_after
 
     text = scenario_text()
     head, sep, tail = text.partition("[[stages]]")
@@ -384,7 +391,7 @@ def bench_second_order(N: int, mode: str = "escape", restart_model: str | None =
         return posed_problem(sc, name)
 
     print(f"support stages of the ideal cycle at N = {N}: second-order test ({mode}; restart model "
-          f"{restart_model or 'default'})")
+          f"{restart_model or 'default'}; front jump after {SO.JUMP_AFTER or 'never'} iterations)")
     with single_thread_blas():
         for name in ("I", "III (l=2,4)"):
             problem, load = capture(name)
@@ -512,6 +519,9 @@ def main() -> None:
     ap.add_argument("--N", type=int, default=100, help="intervals for --second-order")
     ap.add_argument("--restart-model", choices=("exact-start", "gauss-newton", "secant"), default=None,
                     help="--second-order escape: the restart's model (default: second_order.RESTART_MODEL)")
+    ap.add_argument("--jump-after", type=int, default=None,
+                    help="--second-order escape: the restart's front jump after this many iterations "
+                         "(default: second_order.JUMP_AFTER; 0: the walk without it)")
     ap.add_argument("--hessian", action="store_true", help="only the exact-Hessian experiment on the support stages")
     ap.add_argument("--evaluations", action="store_true",
                     help="only the support load's calls of the default's stage I chain, replayed: main's path / packaged")
@@ -520,7 +530,7 @@ def main() -> None:
         bench_evaluations()
         return
     if args.second_order:
-        bench_second_order(args.N, args.second_order, args.restart_model)
+        bench_second_order(args.N, args.second_order, args.restart_model, args.jump_after)
         return
     if args.hessian:
         bench_hessian()

@@ -16,8 +16,9 @@ The second-order sufficient condition (strict complementarity assumed, as the fa
 is a positive smallest eigenvalue; a negative one λ with eigenvector v (on the face: the equalities and
 held rows unchanged to first order) is a direction of decrease ½ t² λ.  The escape (:func:`escape`)
 steps along ±v with a line search on the SQP's merit f + ν·violation and restarts the planner's banded
-SQP there (its curvature ∇²L's exact one at the escape point, held: :func:`restart`), then tests the new
-point again.
+SQP there (its curvature ∇²L's exact one at the escape point, held: :func:`restart`; after
+:data:`JUMP_AFTER` iterations the held window arc it is releasing a sample an iteration is released at once
+by translating its front, :func:`front_jump`), then tests the new point again.
 
 Only the ideal drive's support stages have the exact Hessian (``SupportLoad.weighted_hessian_exact``):
 see :func:`kamambare.gait.support.SupportStage.plan` for where the test is run.
@@ -320,6 +321,15 @@ def _exact_start_sqp():  # type: ignore[no-untyped-def]
         each sample's block on the PSD cone."""
 
         held_curvature = None
+        #: the θ bounds each subproblem held (int8 signs, (N, n): +1 upper, −1 lower), one a subproblem
+        #: solved (:func:`front_jump` reads the first and the last)
+        held_theta = None
+
+        def subproblem(self, *a, **k):  # type: ignore[no-untyped-def]
+            out = super().subproblem(*a, **k)
+            if self.held_theta is not None and out[2] is not None:
+                self.held_theta.append(np.sign(out[2][self.col[..., 1]]).astype(np.int8))
+            return out
 
         def curvature(self, s, weights):  # type: ignore[no-untyped-def]
             if self.held_curvature is None:
@@ -349,10 +359,23 @@ def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_
     in 63 iterations against 17; both pass the test).  Recomputed at every iteration it took as many iterations (100) at
     3n derivative calls each (13 s); every 20 iterations 103.  Not kept either (session "saddle"): the
     exact Hessian convexified by a uniform shift (the SQP crawls), or taken indefinite (its line search
-    fails at another saddle)."""
+    fails at another saddle).
+
+    With "exact-start" and :data:`JUMP_AFTER` > 0 (:func:`_restart_with_jumps`): that SQP runs JUMP_AFTER
+    iterations, then JUMP_EVERY at a time; after each run unconverged, the front of a held arc it is
+    releasing is moved to JUMP_MARGIN samples short of the arc's end (:func:`front_jump`) and the SQP
+    started afresh there (its curvature held from the moved point); the history is every run's.  Where
+    no front moves the walk goes on as without the jump; where the SQP from a moved point does not
+    converge, the walk from (W, TH, DTH) as without it.  Stage I of the ideal cycle (docs/speed.md, "Session 11:
+    escape"): N = 100 100 → 36 iterations, N = 200 111 → 23, the same minimum (the loss to 1e-13)."""
     from .banded_sqp import BandedSQP
 
     model = RESTART_MODEL if model is None else model
+    if model == "exact-start" and JUMP_AFTER and max_iterations > JUMP_AFTER:
+        out = _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations)
+        if out is not None:
+            return out
+        # (the SQP from a moved point did not converge: the walk from the escape point, as without the jump)
     if model == "exact-start":
         sqp = _exact_start_sqp()(problem, _ExactLoad(load), stage)
         return sqp.solve(W, TH, DTH, max_iterations=max_iterations)
@@ -360,6 +383,140 @@ def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_
         sqp = BandedSQP(problem, load, stage)
         return sqp.solve(W, TH, DTH, max_iterations=max_iterations, secant_from_start=model == "secant")
     raise ValueError(f"unknown restart model {model!r} (exact-start | gauss-newton | secant)")
+
+
+#: The front jump (:func:`front_jump`): looked for after this many iterations of the restart (0: off, the
+#: walk).  Stage I of the ideal cycle (docs/speed.md, "Session 11: escape"): from 6 to 15 the restart lands
+#: on the walk's minimum at N = 100 and N = 200 (10: 36 and 23 iterations against the walk's 100 and 111).
+JUMP_AFTER = 10
+#: ... and where no front had moved then, looked for again every this many iterations (the SQP continued).
+JUMP_EVERY = 5
+#: ... at most this many jumps in one restart.
+JUMP_MAX = 2
+#: ... the held samples of the arc left to the SQP (the jump moves the front to this many short of its end).
+JUMP_MARGIN = 5
+#: ... made only where the arc's end moved by at least this many samples over those iterations.
+JUMP_MIN_MOVE = 5
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The maximal runs [a, b] (inclusive) of True in the boolean vector ``mask``."""
+    idx = np.flatnonzero(mask)
+    if not idx.size:
+        return []
+    cut = np.flatnonzero(np.diff(idx) > 1)
+    return list(zip(idx[np.r_[0, cut + 1]].tolist(), idx[np.r_[cut, idx.size - 1]].tolist()))
+
+
+def front_jump(sqp, s, first: np.ndarray, last: np.ndarray, margin: int = JUMP_MARGIN,  # type: ignore[no-untyped-def]
+               min_move: int = JUMP_MIN_MOVE):
+    """The restart's walk moved on by translation: ((W, TH, DTH), what) or None.
+
+    From the escape point the restart releases a held window arc (θ_b at its bound over samples
+    [lo, hi], at rest: θ̇ = 0, w = 0) about one sample an iteration from one end — a travelling front
+    between the bound and a rest plateau of the same joint inside the window, each sample of the arc
+    bistable (the plateau a local minimum of the static loss, the bound another): a subproblem sees a
+    held sample's release only beside the front.  ``first`` / ``last``: the θ bounds the first and the
+    last subproblem held (signs, (N, n)).  The arc: the longest run of joint b's held bounds in
+    ``last``, the one whose end moved most while its other end stayed within 2 samples — moved: the
+    samples of its run in ``first`` that are free in ``last`` on that side, ≥ ``min_move`` (a run split by
+    one released sample inside it has moved by that one, not by the split's length).  The jump: the front and what lies behind it translated m = (arc length − ``margin``)
+    samples along the arc, the m samples freed behind it filled with copies of the plateau's sample
+    most at rest (the least |θ̇| + |w| [rad/s + A] among the samples behind the front not held, nor
+    their neighbours), m held samples of the arc dropped: the ZOH recursion is the same at every
+    sample of a uniform grid, so the translated piece meets it; where it joins the copies and the
+    arc, the states (rest on both sides) meet it to the plateau's rest, and the start is projected
+    onto the equalities A z = b (the least 2-norm correction, z in [A, rad, rad/s]: one sparse
+    factorisation of A Aᵀ).  Only joint b is moved."""
+    N, n = sqp.N, sqp.n
+    if not sqp.p.uniform:
+        return None
+    best = None
+    for b in range(n):
+        r0, r1 = _runs(first[:, b] != 0), _runs(last[:, b] != 0)
+        if not r0 or not r1:
+            continue
+        lo1, hi1 = max(r1, key=lambda r: r[1] - r[0])
+        # (the run of ``first`` that overlaps the arc now the most)
+        lo0, hi0 = max(r0, key=lambda r: min(r[1], hi1) - max(r[0], lo1))
+        if min(hi0, hi1) < max(lo0, lo1):
+            continue
+        # (the samples of that run released since: a front leaves them free behind it; a sample
+        # released inside the run, which splits it, is no front)
+        freed = (first[:, b] != 0) & (last[:, b] == 0)
+        left, right = int(freed[lo0:lo1].sum()), int(freed[hi1 + 1:hi0 + 1].sum())
+        if left >= min_move and abs(hi1 - hi0) <= 2:
+            cand = (left, b, lo1, hi1, "left")
+        elif right >= min_move and abs(lo1 - lo0) <= 2:
+            cand = (right, b, lo1, hi1, "right")
+        else:
+            continue
+        if best is None or cand[0] > best[0]:
+            best = cand
+    if best is None:
+        return None
+    _, b, lo, hi, side = best
+    m = hi - lo + 1 - margin
+    if m <= 0:
+        return None
+    Z = np.stack([s.W[:, b], s.TH[:, b], s.DTH[:, b]], axis=1)  # (N, 3): [w, θ, θ̇] of joint b
+    held = last[:, b] != 0
+    behind = range(1, lo - 1) if side == "left" else range(hi + 2, N - 1)
+    rest = [j for j in behind if not held[j - 1:j + 2].any()]
+    if not rest:
+        return None
+    a = min(rest, key=lambda j: abs(Z[j, 2]) + abs(Z[j, 0]))
+    Zn = Z.copy()
+    if side == "left":  # (the front moves towards hi: [a, hi − m] to [a + m, hi], copies of a in [a, a + m))
+        Zn[a + m:hi + 1] = Z[a:hi - m + 1]
+        Zn[a:a + m] = Z[a]
+    else:  # (towards lo: [lo + m, a] to [lo, a − m], copies of a in (a − m, a])
+        Zn[lo:a - m + 1] = Z[lo + m:a + 1]
+        Zn[a - m + 1:a + 1] = Z[a]
+    W, TH, DTH = s.W.copy(), s.TH.copy(), s.DTH.copy()
+    W[:, b], TH[:, b], DTH[:, b] = Zn[:, 0], Zn[:, 1], Zn[:, 2]
+    z = np.empty(sqp.nz)
+    for k, X in enumerate((W, TH, DTH)):
+        z[sqp.col[..., k].reshape(-1)] = X.reshape(-1)
+    A = sp.csr_matrix(sqp.Aeq)
+    r = sqp.beq - A @ z
+    z = z + A.T @ spla.splu(sp.csc_matrix(A @ A.T)).solve(r)
+    W, TH, DTH = sqp.split(z)
+    return (W, TH, DTH), (f"a front jump (joint {b}'s held arc [{lo}, {hi}] released {m} samples at once "
+                          f"from its {'first' if side == 'left' else 'last'} end)")
+
+
+def _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations: int):  # type: ignore[no-untyped-def]
+    """:func:`restart`'s "exact-start" SQP run JUMP_AFTER iterations, then JUMP_EVERY at a time (the
+    same SQP continued from its iterate: its held curvature and last active set kept), and after each run
+    unconverged a front looked for (:func:`front_jump`, from the first subproblem's held θ bounds of that
+    SQP to its last); where one moved, the SQP started afresh from the moved point (its curvature held
+    from there), at most JUMP_MAX times.  Returns :func:`restart`'s tuple, or None where an SQP from a
+    moved point stopped unconverged (the caller then walks from the escape point)."""
+    cls = _exact_start_sqp()
+    sqp = cls(problem, _ExactLoad(load), stage)
+    sqp.held_theta = []
+    hist: list[float] = []
+    jumps: list[str] = []
+    state, chunk = (W, TH, DTH), JUMP_AFTER
+    while True:
+        s1, h, ok, why = sqp.solve(*state, max_iterations=min(chunk, max_iterations - len(hist)))
+        hist += h
+        done = ok or why != "max_iterations" or len(hist) >= max_iterations
+        jump = None if done or len(jumps) >= JUMP_MAX or len(sqp.held_theta) < 2 else \
+            front_jump(sqp, s1, sqp.held_theta[0], sqp.held_theta[-1])
+        if done:
+            if jumps and not ok:
+                return None
+            return s1, hist, ok, why + "".join(f"; after {w}" for w in jumps)
+        if jump is not None:
+            (W2, TH2, DTH2), what = jump
+            jumps.append(f"{what} at iteration {len(hist)}")
+            sqp = cls(problem, _ExactLoad(load), stage)
+            sqp.held_theta = []
+            state, chunk = (W2, TH2, DTH2), JUMP_AFTER
+        else:
+            state, chunk = (s1.W, s1.TH, s1.DTH), JUMP_EVERY
 
 
 def escape_step(sqp, s, v: np.ndarray, lam: float, nu: float, t0: float = STEP0, halvings: int = 12):  # type: ignore[no-untyped-def]

@@ -271,3 +271,88 @@ def test_under_the_drive_check_only() -> None:
         rep = G._drive_check(c, problem, load, sol)
         assert rep.verdict in verdicts, rep.note()
         assert bool(rep.rounds) == (mode == "check")
+
+
+class _JumpSQP:
+    """What :func:`kamambare.optimise.second_order.front_jump` needs of the banded SQP: one joint on N
+    samples, the SQP's column order, and one equality (sample 0's w) that the point meets."""
+
+    def __init__(self, N: int, w0: float) -> None:
+        from types import SimpleNamespace
+
+        from kamambare.optimise.banded_sqp import sample_major_columns
+
+        self.N, self.n, self.nz = N, 1, 3 * N
+        self.p = SimpleNamespace(uniform=True)
+        self.col = sample_major_columns(N, 1)
+        self.Aeq = sp.csr_matrix(([1.0], ([0], [int(self.col[0, 0, 0])])), shape=(1, self.nz))
+        self.beq = np.array([w0])
+
+    def split(self, d: np.ndarray):  # type: ignore[no-untyped-def]
+        return d[self.col[..., 0]], d[self.col[..., 1]], d[self.col[..., 2]]
+
+
+def test_the_front_jump_translates_the_front_along_the_arc() -> None:
+    """A front moving from the first end of a held arc (θ at 0.0375 on samples 8 … 25, the first
+    subproblem's arc from sample 3): the jump moves the front and what lies behind it 18 − 5 = 13 samples
+    on, fills the 13 freed samples with the plateau's sample most at rest (sample 5: |θ̇| + |w| least), and
+    leaves the arc's last 5 samples and what follows it alone.  Seen failing with the copies taken from the
+    sample beside the front (sample 7) and with the shift one sample short."""
+    N = 30
+    rng = np.random.default_rng(1)
+    W = 1e-3 * rng.standard_normal((N, 1))
+    TH = np.full((N, 1), 0.07)
+    DTH = 1e-3 * rng.standard_normal((N, 1))
+    W[5], DTH[5] = 1e-7, -1e-7  # (the plateau's sample most at rest)
+    TH[6:8, 0] = [0.06, 0.05]  # (the front)
+    TH[8:26, 0] = 0.0375  # (the arc, held)
+    TH[26:, 0] = np.linspace(0.05, 0.14, N - 26)
+    first = np.zeros((N, 1), np.int8)
+    first[3:26] = -1
+    last = np.zeros((N, 1), np.int8)
+    last[8:26] = -1
+
+    class S:
+        pass
+
+    s = S()
+    s.W, s.TH, s.DTH = W, TH, DTH
+    out = SO.front_jump(_JumpSQP(N, float(W[0, 0])), s, first, last, margin=5, min_move=5)
+    assert out is not None
+    (W2, TH2, DTH2), what = out
+    assert "[8, 25]" in what and "13 samples" in what
+    m = 13
+    for X, X2 in ((W, W2), (TH, TH2), (DTH, DTH2)):
+        np.testing.assert_array_equal(X2[:5], X[:5])  # (before the plateau's sample: as it was)
+        np.testing.assert_array_equal(X2[5:5 + m], np.repeat(X[5:6], m, axis=0))  # the copies
+        np.testing.assert_array_equal(X2[5 + m:26], X[5:26 - m])  # the front, translated
+        np.testing.assert_array_equal(X2[26:], X[26:])  # past the arc: as it was
+    # no front: an arc whose ends did not move
+    assert SO.front_jump(_JumpSQP(N, float(W[0, 0])), s, last, last) is None
+    # nor one split by a sample released inside it (its longest piece [3, 14] ends 11 samples short of
+    # the first run's end, but one sample was freed: stage I at N = 200 after 10 iterations; seen failing
+    # with the move measured by the run's ends, a jump of the wrong joint to a higher minimum)
+    split = first.copy()
+    split[15] = 0
+    assert SO.front_jump(_JumpSQP(N, float(W[0, 0])), s, first, split) is None
+
+
+def test_the_front_jump_lands_where_the_walk_does_in_fewer_iterations(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Stage I at N = 100: the restart with the front jump (after JUMP_AFTER = 20 iterations) against the
+    walk (JUMP_AFTER = 0, the restart of before): the same landing (the loss to 1e-9 relative, a minimum),
+    the jump made, under half the iterations (measured 36 against 100).  Seen failing with the jump off
+    (JUMP_AFTER = 0: no jump in the notes) and with the copies taken from the sample beside the front
+    (held at the bound: 101 iterations against 100)."""
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    problem, load = _stage_one(100)
+    sol = solve_coupled_banded(problem, load)
+    fast, rf = SO.check_and_escape(problem, load, sol, "escape")
+    monkeypatch.setattr(SO, "JUMP_AFTER", 0)
+    slow, rs = SO.check_and_escape(problem, load, sol, "escape")
+    assert rf.verdict == rs.verdict == "saddle: escaped", (rf.note(), rs.note())
+    assert abs(fast.energy.joule_J - slow.energy.joule_J) <= 1e-9 * slow.energy.joule_J, \
+        (fast.energy.joule_J, slow.energy.joule_J)
+    assert rf.rounds[-1]["smallest"] > 0.5  # (1.76)
+    assert any("front jump" in n for n in fast.notes), fast.notes
+    assert rf.restart_iterations[0] < 0.5 * rs.restart_iterations[0], (rf.restart_iterations, rs.restart_iterations)
