@@ -77,6 +77,18 @@ class ReducedSpectrum:
         return self.values.size > 0 and self.smallest < -NEGATIVE_TOL * (1.0 + self.scale)
 
 
+def face_basis(C: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (columns) of C's null space {d : C d = 0}, C dense (m × f): the last f − r
+    columns of Q in the pivoted QR Cᵀ Π = Q R, r the numerical rank (|R_kk| > max(m, f) ε |R_00|, the
+    rank test of scipy's ``null_space`` with R's diagonal for the singular values).  The same space as
+    ``null_space``'s (its SVD: 2.5–4 × the CPU, stage I's faces at N = 100 / 200, 404 × 424 / 790 × 1020)."""
+    m, f = C.shape
+    Q, R, _ = sl.qr(C.T, mode="full", pivoting=True)
+    d = np.abs(np.diag(R))
+    r = int(np.count_nonzero(d > max(m, f) * np.finfo(float).eps * d[0])) if d.size and d[0] > 0 else 0
+    return Q[:, r:]
+
+
 def reduced_spectrum(P, C, fixed: np.ndarray, k: int = 2, dense_max: int = DENSE_MAX,
                      method: str | None = None) -> ReducedSpectrum:
     """The ``k`` smallest eigenvalues of the symmetric P (nz × nz) on {d : C d = 0, d[fixed] = 0}.
@@ -99,7 +111,7 @@ def reduced_spectrum(P, C, fixed: np.ndarray, k: int = 2, dense_max: int = DENSE
     if method is None:
         method = "dense" if free.size <= dense_max else "lanczos"
     if method == "dense":
-        Z = sl.null_space(Cf.toarray()) if Cf.shape[0] else np.eye(free.size)
+        Z = face_basis(Cf.toarray()) if Cf.shape[0] else np.eye(free.size)
         dim = Z.shape[1]
         if dim == 0:
             return ReducedSpectrum(np.empty(0), np.empty((nz, 0)), 0, int(mask.sum()), int(C.shape[0]), method, scale)
@@ -364,7 +376,7 @@ def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_
     With "exact-start" and :data:`JUMP_AFTER` > 0 (:func:`_restart_with_jumps`): that SQP runs JUMP_AFTER
     iterations, then JUMP_EVERY at a time; after each run unconverged, the front of a held arc it is
     releasing is moved to JUMP_MARGIN samples short of the arc's end (:func:`front_jump`) and the SQP
-    started afresh there (its curvature held from the moved point); the history is every run's.  Where
+    started afresh there (its curvature still the escape point's); the history is every run's.  Where
     no front moves the walk goes on as without the jump; where the SQP from a moved point does not
     converge, the walk from (W, TH, DTH) as without it.  Stage I of the ideal cycle (docs/speed.md, "Session 11:
     escape"): N = 100 100 → 36 iterations, N = 200 111 → 23, the same minimum (the loss to 1e-13)."""
@@ -490,8 +502,9 @@ def _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations: int): 
     """:func:`restart`'s "exact-start" SQP run JUMP_AFTER iterations, then JUMP_EVERY at a time (the
     same SQP continued from its iterate: its held curvature and last active set kept), and after each run
     unconverged a front looked for (:func:`front_jump`, from the first subproblem's held θ bounds of that
-    SQP to its last); where one moved, the SQP started afresh from the moved point (its curvature held
-    from there), at most JUMP_MAX times.  Returns :func:`restart`'s tuple, or None where an SQP from a
+    SQP to its last); where one moved, the SQP started afresh from the moved point (its curvature still
+    the escape point's: recomputed at the moved point it took as many iterations, 36 / 23 at N = 100 /
+    200, at 3n derivative calls more), at most JUMP_MAX times.  Returns :func:`restart`'s tuple, or None where an SQP from a
     moved point stopped unconverged (the caller then walks from the escape point)."""
     cls = _exact_start_sqp()
     sqp = cls(problem, _ExactLoad(load), stage)
@@ -512,7 +525,9 @@ def _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations: int): 
         if jump is not None:
             (W2, TH2, DTH2), what = jump
             jumps.append(f"{what} at iteration {len(hist)}")
+            held = sqp.held_curvature  # (the escape point's, kept: recomputed at the moved point, the same iterations)
             sqp = cls(problem, _ExactLoad(load), stage)
+            sqp.held_curvature = held
             sqp.held_theta = []
             state, chunk = (W2, TH2, DTH2), JUMP_AFTER
         else:

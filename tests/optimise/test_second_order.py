@@ -356,3 +356,21 @@ def test_the_front_jump_lands_where_the_walk_does_in_fewer_iterations(monkeypatc
     assert rf.rounds[-1]["smallest"] > 0.5  # (1.76)
     assert any("front jump" in n for n in fast.notes), fast.notes
     assert rf.restart_iterations[0] < 0.5 * rs.restart_iterations[0], (rf.restart_iterations, rs.restart_iterations)
+
+
+def test_the_face_basis_spans_the_null_space() -> None:
+    """:func:`kamambare.optimise.second_order.face_basis` (pivoted QR) against scipy's ``null_space`` (SVD)
+    on a rank-deficient C (40 × 60, rank 30: ten rows repeated in combination): orthonormal columns, C Z = 0,
+    the same projector Z Zᵀ.  Seen failing with the rank taken as m (the dependent rows counted: 20
+    columns, not 30) and with Q's first columns."""
+    import scipy.linalg as sl
+
+    rng = np.random.default_rng(3)
+    B = rng.standard_normal((30, 60))
+    C = np.vstack([B, rng.standard_normal((10, 30)) @ B])
+    Z = SO.face_basis(C)
+    Zs = sl.null_space(C)
+    assert Z.shape == Zs.shape == (60, 30)
+    np.testing.assert_allclose(Z.T @ Z, np.eye(30), atol=1e-12)
+    np.testing.assert_allclose(C @ Z, 0.0, atol=1e-11)
+    np.testing.assert_allclose(Z @ Z.T, Zs @ Zs.T, atol=1e-11)
