@@ -16,7 +16,7 @@ The second-order sufficient condition (strict complementarity assumed, as the fa
 is a positive smallest eigenvalue; a negative one λ with eigenvector v (on the face: the equalities and
 held rows unchanged to first order) is a direction of decrease ½ t² λ.  The escape (:func:`escape`)
 steps along ±v with a line search on the SQP's merit f + ν·violation and restarts the planner's banded
-SQP there (its curvature ∇²L's exact one at the escape point, held: :func:`restart`; after
+SQP there (its curvature ∇²L's exact one of the test, at the saddle, held: :func:`restart`; after
 :data:`JUMP_AFTER` iterations the held window arc it is releasing a sample an iteration is released at once
 by translating its front, :func:`front_jump`), then tests the new point again.
 
@@ -222,7 +222,8 @@ def lagrangian_hessian(sqp, s, mg: np.ndarray, load) -> sp.csc_matrix:  # type: 
     H = load.weighted_hessian_exact(s.TH, s.DTH, s.ddth, sqp.kr * sqp.weights_from(s, mg), step=1e-5,
                                     dependent_weights=None if s.idep is None else 2.0 * sqp._wt(s.idep),
                                     motor=sqp.p.motor, r=sqp.p.r)
-    return _with_gauss_newton(sqp, s, mg, sqp.T.T @ H @ sqp.T)
+    sqp.exact_curvature = sqp.T.T @ H @ sqp.T  # (the per-sample blocks: the escape's restart may hold them)
+    return _with_gauss_newton(sqp, s, mg, sqp.exact_curvature)
 
 
 def _with_gauss_newton(sqp, s, mg: np.ndarray, curvature: np.ndarray) -> sp.csc_matrix:  # type: ignore[no-untyped-def]
@@ -356,9 +357,10 @@ def _exact_start_sqp():  # type: ignore[no-untyped-def]
 
 
 def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_ITERATIONS,  # type: ignore[no-untyped-def]
-            model: str | None = None):
+            model: str | None = None, curvature: np.ndarray | None = None):
     """The banded SQP from the escape point (W, TH, DTH); returns (state, history, converged, reason).
 
+    ``curvature``: with "exact-start" and the jump, the first SQP's held curvature (:func:`_restart_with_jumps`).
     ``model`` (None: :data:`RESTART_MODEL`): "exact-start" — ∇²L's exact curvature at the escape point,
     held (:func:`_exact_start_sqp`); "gauss-newton" — the planner's own model (Gauss–Newton, the
     structured secant once near); "secant" — its secant from the first iteration.  Measured on stage I of
@@ -384,7 +386,7 @@ def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_
 
     model = RESTART_MODEL if model is None else model
     if model == "exact-start" and JUMP_AFTER and max_iterations > JUMP_AFTER:
-        out = _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations)
+        out = _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations, curvature)
         if out is not None:
             return out
         # (the SQP from a moved point did not converge: the walk from the escape point, as without the jump)
@@ -498,17 +500,24 @@ def front_jump(sqp, s, first: np.ndarray, last: np.ndarray, margin: int = JUMP_M
                           f"from its {'first' if side == 'left' else 'last'} end)")
 
 
-def _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations: int):  # type: ignore[no-untyped-def]
+def _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations: int,  # type: ignore[no-untyped-def]
+                        curvature: np.ndarray | None = None):
     """:func:`restart`'s "exact-start" SQP run JUMP_AFTER iterations, then JUMP_EVERY at a time (the
     same SQP continued from its iterate: its held curvature and last active set kept), and after each run
     unconverged a front looked for (:func:`front_jump`, from the first subproblem's held θ bounds of that
     SQP to its last); where one moved, the SQP started afresh from the moved point (its curvature still
     the escape point's: recomputed at the moved point it took as many iterations, 36 / 23 at N = 100 /
     200, at 3n derivative calls more), at most JUMP_MAX times.  Returns :func:`restart`'s tuple, or None where an SQP from a
-    moved point stopped unconverged (the caller then walks from the escape point)."""
+    moved point stopped unconverged (the caller then walks from the escape point).  ``curvature`` (N, 3n,
+    3n): the held curvature of the first SQP, given — the second-order test's at the saddle
+    (:func:`lagrangian_hessian`'s blocks, :func:`check_and_escape`), 0.03 from the escape point: the same
+    landings and iteration counts on stage I at N = 30 / 100 / 200 as the escape point's own, one Hessian
+    (3n derivative calls) fewer — or None (computed at the first iterate)."""
     cls = _exact_start_sqp()
     sqp = cls(problem, _ExactLoad(load), stage)
     sqp.held_theta = []
+    if curvature is not None:  # (the test's, at the saddle: not computed again at the escape point)
+        sqp.held_curvature = curvature
     hist: list[float] = []
     jumps: list[str] = []
     state, chunk = (W, TH, DTH), JUMP_AFTER
@@ -601,7 +610,8 @@ def check_and_escape(problem, load, sol, mode: str, accept=None, max_rounds: int
         if tr is None:
             report.why = "no decrease along the negative curvature (a line search of 12 halvings)"
             break
-        s2, hist, ok, why = restart(problem, load, stage, tr.W, tr.TH, tr.DTH, model=restart_model)
+        s2, hist, ok, why = restart(problem, load, stage, tr.W, tr.TH, tr.DTH, model=restart_model,
+                                    curvature=getattr(sqp, "exact_curvature", None))
         if not ok and (restart_model or RESTART_MODEL) != "gauss-newton":
             # (the held curvature is a model choice: where its SQP fails, the planner's own model)
             s2, hist2, ok, why2 = restart(problem, load, stage, tr.W, tr.TH, tr.DTH, model="gauss-newton")
