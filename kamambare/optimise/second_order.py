@@ -506,8 +506,8 @@ def _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations: int,  
     same SQP continued from its iterate: its held curvature and last active set kept), and after each run
     unconverged a front looked for (:func:`front_jump`, from the first subproblem's held θ bounds of that
     SQP to its last); where one moved, the SQP started afresh from the moved point (its curvature still
-    the escape point's: recomputed at the moved point it took as many iterations, 36 / 23 at N = 100 /
-    200, at 3n derivative calls more), at most JUMP_MAX times.  Returns :func:`restart`'s tuple, or None where an SQP from a
+    the first SQP's: recomputed at the moved point it took as many iterations, 36 / 23 at N = 100 / 200,
+    at 3n derivative calls more), at most JUMP_MAX times.  Returns :func:`restart`'s tuple, or None where an SQP from a
     moved point stopped unconverged (the caller then walks from the escape point).  ``curvature`` (N, 3n,
     3n): the held curvature of the first SQP, given — the second-order test's at the saddle
     (:func:`lagrangian_hessian`'s blocks, :func:`check_and_escape`), 0.03 from the escape point: the same
@@ -534,7 +534,7 @@ def _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations: int,  
         if jump is not None:
             (W2, TH2, DTH2), what = jump
             jumps.append(f"{what} at iteration {len(hist)}")
-            held = sqp.held_curvature  # (the escape point's, kept: recomputed at the moved point, the same iterations)
+            held = sqp.held_curvature  # (the first SQP's, kept: recomputed at the moved point, the same iterations)
             sqp = cls(problem, _ExactLoad(load), stage)
             sqp.held_curvature = held
             sqp.held_theta = []
