@@ -296,8 +296,9 @@ def test_the_front_jump_translates_the_front_along_the_arc() -> None:
     """A front moving from the first end of a held arc (θ at 0.0375 on samples 8 … 25, the first
     subproblem's arc from sample 3): the jump moves the front and what lies behind it 18 − 5 = 13 samples
     on, fills the 13 freed samples with the plateau's sample most at rest (sample 5: |θ̇| + |w| least), and
-    leaves the arc's last 5 samples and what follows it alone.  Seen failing with the copies taken from the
-    sample beside the front (sample 7) and with the shift one sample short."""
+    leaves the arc's last 5 samples and what follows it alone; the same reversed in time for a front at the
+    arc's last end.  Seen failing with the copies taken from the sample beside the front (sample 7), with
+    the shift one sample short, and (the reversed case) with the translation's slices off by one."""
     N = 30
     rng = np.random.default_rng(1)
     W = 1e-3 * rng.standard_normal((N, 1))
@@ -327,6 +328,13 @@ def test_the_front_jump_translates_the_front_along_the_arc() -> None:
         np.testing.assert_array_equal(X2[5:5 + m], np.repeat(X[5:6], m, axis=0))  # the copies
         np.testing.assert_array_equal(X2[5 + m:26], X[5:26 - m])  # the front, translated
         np.testing.assert_array_equal(X2[26:], X[26:])  # past the arc: as it was
+    # the same front moving from the arc's last end (every array reversed in time): the result reversed
+    r = S()
+    r.W, r.TH, r.DTH = W[::-1].copy(), TH[::-1].copy(), DTH[::-1].copy()
+    out_r = SO.front_jump(_JumpSQP(N, float(r.W[0, 0])), r, first[::-1].copy(), last[::-1].copy(), margin=5, min_move=5)
+    assert out_r is not None and "[4, 21]" in out_r[1] and "last end" in out_r[1]
+    for X2, X2r in zip((W2, TH2, DTH2), out_r[0]):
+        np.testing.assert_array_equal(X2r[::-1], X2)
     # no front: an arc whose ends did not move
     assert SO.front_jump(_JumpSQP(N, float(W[0, 0])), s, last, last) is None
     # nor one split by a sample released inside it (its longest piece [3, 14] ends 11 samples short of
