@@ -385,7 +385,8 @@ def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_
     from .banded_sqp import BandedSQP
 
     model = RESTART_MODEL if model is None else model
-    if model == "exact-start" and JUMP_AFTER and max_iterations > JUMP_AFTER:
+    # (on a graded grid no translation is exact: the walk as it was, in one run)
+    if model == "exact-start" and JUMP_AFTER and max_iterations > JUMP_AFTER and problem.uniform:
         out = _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations, curvature)
         if out is not None:
             return out
