@@ -152,6 +152,21 @@ PIQP_EPS_ACCEPT = 1e-10
 #: 130–160 → 63–87 ms at N = 10³ (the same iterations ± 2).
 RELAXED_PIQP = True
 RELAXED_TOL = 1e-9
+#: ... and the relaxed QP carries, beside the equalities and the θ bounds, the rows of G its point
+#: violated earlier in the solve (a working set of G's rows, kept for the rest of the solve): where
+#: its point violates rows outside it, they join it and that QP is solved once more, and only where
+#: it still violates one PIQP is given the whole QP.  Its point meeting every row of G, it is the
+#: whole QP's solution as before (a relaxation whose solution is feasible for the whole QP).  The
+#: drive default's swings at 2N = 800 (the grid check's 2N plan): one row of G binds there, the
+#: clearance row at t_(N−1) (its multiplier grows ∝ N², *Session 10: swing1s*), so before every
+#: relaxed point violated it (by 1.8e-5 m) and each PIQP call was a relaxed solve (≈ 20 iterations,
+#: 0.04 s) thrown away and the whole QP's (12 000 rows of G, the 6 400 cap rows among them: ≈ 22
+#: iterations, 0.14 s); with the row carried, one relaxed solve (docs/speed.md, *Session 11:
+#: swing2n*).  The KKT repairs then make the step exact on the same active set as before: the same
+#: steps to the bit (tested).  False: the relaxed QP without G's rows, as before.
+RELAXED_ROWS = True
+#: ... while it holds at most this many rows (else the whole QP, as before)
+RELAXED_ROWS_MAX = 64
 #: A KKT point whose only violations are of rows it holds (a held bound passed by the solve's
 #: own round-off, ≤ 1e-8 relative by the trust test) is the primal-dual update's fixed point and
 #: accepted (:meth:`BandedSQP._kkt_point`).  Before, such a "repair" returned the same active set
@@ -562,6 +577,7 @@ class BandedSQP:
         self.piqp_relaxed_used = 0  # ... whose point met every row of G (the whole QP's PIQP then skipped)
         self._piqp_relaxed_solver = None
         self._piqp_relaxed_pattern: tuple = ()
+        self._relaxed_rows = np.zeros(0, dtype=np.int64)  # (RELAXED_ROWS: G's rows the relaxed QP carries)
         self.piqp_updates = 0  # ... of which on the first one's setup (PIQP's update)
         self._piqp_solver = None
         self._piqp_pattern: tuple = ()
@@ -1378,26 +1394,40 @@ class BandedSQP:
         solver, set up once a stage and updated), as a result of the whole QP when its point meets
         every row of G (to RELAXED_TOL): then it is the whole QP's solution (the relaxed QP's
         feasible set holds the whole one's, and P is positive definite: one optimum), with G's
-        multipliers 0.  (result, status); status "relaxed point violates G" otherwise."""
+        multipliers 0.  (result, status); status "relaxed point violates G" otherwise.
+        With :data:`RELAXED_ROWS` the relaxed QP also carries the rows of G in its working set
+        (``_relaxed_rows``: those a relaxed point of this solve violated), their multipliers
+        PIQP's; a point that violates others adds them and the QP is solved once more."""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
-        solver = self._piqp_setup_or_update(
-            "_piqp_relaxed", (P.indptr, P.indices),
-            lambda: (P, q, self.Aeq, beq, sp.csc_matrix((0, self.nz)), np.zeros(0), np.zeros(0), x_l, x_u),
-            {"P": P, "c": q, "b": beq, "x_l": x_l, "x_u": x_u}, counted=False)
-        status = self._piqp_status(solver)
-        self.piqp_relaxed_solves += 1
-        self.piqp_iterations += int(solver.result.info.iter)
-        if status != "PIQP_SOLVED":
-            return None, status
-        r = solver.result
-        gv = matvec(G, r.x)
-        if (gv > h_u + RELAXED_TOL).any() or (gv < h_l - RELAXED_TOL).any():
-            return None, "relaxed point violates G"
+        for again in (False, True):
+            rows = self._relaxed_rows
+            Gs = G[rows] if rows.size else sp.csc_matrix((0, self.nz))
+            solver = self._piqp_setup_or_update(
+                "_piqp_relaxed", (P.indptr, P.indices, Gs.indptr, Gs.indices),
+                lambda: (P, q, self.Aeq, beq, Gs, h_l[rows], h_u[rows], x_l, x_u),
+                {"P": P, "c": q, "b": beq, "x_l": x_l, "x_u": x_u,
+                 **({"G": Gs, "h_l": h_l[rows], "h_u": h_u[rows]} if rows.size else {})}, counted=False)
+            status = self._piqp_status(solver)
+            self.piqp_relaxed_solves += 1
+            self.piqp_iterations += int(solver.result.info.iter)
+            if status != "PIQP_SOLVED":
+                return None, status
+            r = solver.result
+            gv = matvec(G, r.x)
+            bad = (gv > h_u + RELAXED_TOL) | (gv < h_l - RELAXED_TOL)
+            if not bad.any():
+                break
+            grown = np.union1d(rows, np.flatnonzero(bad))
+            if again or not RELAXED_ROWS or grown.size > RELAXED_ROWS_MAX:
+                return None, "relaxed point violates G"
+            self._relaxed_rows = grown  # (for the rest of the solve)
         self.piqp_relaxed_used += 1
-        zeros = np.zeros(G.shape[0])
-        # PIQP's result for the whole QP: G's rows inactive, their multipliers 0 (a namespace, not a
-        # class statement a call: ≈ 30 µs)
-        return SimpleNamespace(x=r.x, z_u=zeros, z_l=zeros, z_bu=r.z_bu, z_bl=r.z_bl), status
+        z_u, z_l = np.zeros(G.shape[0]), np.zeros(G.shape[0])
+        if rows.size:
+            z_u[rows], z_l[rows] = r.z_u, r.z_l
+        # PIQP's result for the whole QP: G's rows outside the working set inactive, their
+        # multipliers 0 (a namespace, not a class statement a call: ≈ 30 µs)
+        return SimpleNamespace(x=r.x, z_u=z_u, z_l=z_l, z_bu=r.z_bu, z_bl=r.z_bl), status
 
     def subproblem(self, data, data_piqp, fallback=None, piqp_same_qp: bool = True,  # type: ignore[no-untyped-def]
                    fallback_same_qp: bool = True):
