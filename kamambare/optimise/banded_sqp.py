@@ -152,17 +152,20 @@ PIQP_EPS_ACCEPT = 1e-10
 #: 130–160 → 63–87 ms at N = 10³ (the same iterations ± 2).
 RELAXED_PIQP = True
 RELAXED_TOL = 1e-9
-#: ... and the relaxed QP carries, beside the equalities and the θ bounds, the rows of G its point
+#: ... and the relaxed QP carries, beside the equalities and the θ bounds, the rows of G its points
 #: violated earlier in the solve (a working set of G's rows, kept for the rest of the solve): where
-#: its point violates rows outside it, they join it and that QP is solved once more, and only where
-#: it still violates one PIQP is given the whole QP.  Its point meeting every row of G, it is the
-#: whole QP's solution as before (a relaxation whose solution is feasible for the whole QP).  The
+#: its point violates rows outside it, PIQP is given the whole QP as before and those rows join the
+#: set for the next subproblems (so at most one relaxed and one whole solve a PIQP call, as before;
+#: a second relaxed solve with the grown set was tried: on the swing with I_max = 0.3 A, whose held
+#: current rows move, it failed too, 2 relaxed solves wasted a solve).  Its point meeting every row
+#: of G, it is the whole QP's solution as before (a relaxation whose solution is feasible for the
+#: whole QP).  The
 #: drive default's swings at 2N = 800 (the grid check's 2N plan): one row of G binds there, the
 #: clearance row at t_(N−1) (its multiplier grows ∝ N², *Session 10: swing1s*), so before every
 #: relaxed point violated it (by 1.8e-5 m) and each PIQP call was a relaxed solve (≈ 20 iterations,
 #: 0.04 s) thrown away and the whole QP's (12 000 rows of G, the 6 400 cap rows among them: ≈ 22
-#: iterations, 0.14 s); with the row carried, one relaxed solve (docs/speed.md, *Session 11:
-#: swing2n*).  The KKT repairs then make the step exact on the same active set as before: the same
+#: iterations, 0.14 s); with the row carried, one relaxed solve from the second subproblem on
+#: (docs/speed.md, *Session 11: swing2n*).  The KKT repairs then make the step exact on the same active set as before: the same
 #: steps to the bit (tested).  False: the relaxed QP without G's rows, as before.
 RELAXED_ROWS = True
 #: ... while it holds at most this many rows (else the whole QP, as before)
@@ -241,6 +244,21 @@ STOP_ON_CYCLE = True
 #: 140, 86, 89, … and 49, 82, … (PIQP after 2: the same as WARM_STEPS alone), the last 3, exact.
 WARM_STEPS_MAX = 16
 WARM_CHANGE_MAX = 0.03
+#: The repairs of the previous step's active set after its first solve are provisional: their
+#: QDLDL solves refined this many steps (the verdict — a row violated by 1e-10, a multiplier of
+#: the wrong sign — read from a solve the trust test, 1e-8 relative, still checks), and a set that
+#: passes is solved again with the SQP's own refinement, whose KKT point is the step (checked
+#: again: where it fails, the repairs go on from it) — the step the SQP's own solve of that set
+#: gives, to the bit (the same factorisation, the same refinement).  As the grid continuation's
+#: provisional repairs (:data:`kamambare.optimise.continuation.HINT_REFINE_STEPS`).  Measured on
+#: the drive default's swing IV at 2N = 800 (the grid check's 2N plan: 85 of its 118 KKT solves
+#: are such repairs, most of them before the subproblem goes to PIQP all the same): docs/speed.md,
+#: *Session 11: swing2n*.  None: every repair refined as the SQP's own solves (before).
+WARM_PROVISIONAL_REFINE: int | None = 1
+#: ... from this many samples: below, the swings' warm repairs that pass do so within 1–3 (the leg-2
+#: swing at N = 100 … 400: one solve more a solve with them provisional, none fewer), where the
+#: passing set's second solve costs more than the provisional ones save
+WARM_PROVISIONAL_MIN_N = 500
 #: A subproblem whose PIQP point is a step of at least this size (the SQP's measure, max ‖Δi‖∞ [A],
 #: ‖Δθ‖∞ [rad], linearised) takes PIQP's point, without the KKT solves and repairs that make it exact,
 #: where LDL_WITHOUT_G applies (N ≥ 1000, a load with ``exact_hessian`` — RneaLoad's closed form, the
@@ -1396,31 +1414,29 @@ class BandedSQP:
         feasible set holds the whole one's, and P is positive definite: one optimum), with G's
         multipliers 0.  (result, status); status "relaxed point violates G" otherwise.
         With :data:`RELAXED_ROWS` the relaxed QP also carries the rows of G in its working set
-        (``_relaxed_rows``: those a relaxed point of this solve violated), their multipliers
-        PIQP's; a point that violates others adds them and the QP is solved once more."""
+        (``_relaxed_rows``: those an earlier relaxed point of this solve violated, their
+        multipliers PIQP's); the rows a point violates join it for the next subproblems."""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
-        for again in (False, True):
-            rows = self._relaxed_rows
-            Gs = G[rows] if rows.size else sp.csc_matrix((0, self.nz))
-            solver = self._piqp_setup_or_update(
-                "_piqp_relaxed", (P.indptr, P.indices, Gs.indptr, Gs.indices),
-                lambda: (P, q, self.Aeq, beq, Gs, h_l[rows], h_u[rows], x_l, x_u),
-                {"P": P, "c": q, "b": beq, "x_l": x_l, "x_u": x_u,
-                 **({"G": Gs, "h_l": h_l[rows], "h_u": h_u[rows]} if rows.size else {})}, counted=False)
-            status = self._piqp_status(solver)
-            self.piqp_relaxed_solves += 1
-            self.piqp_iterations += int(solver.result.info.iter)
-            if status != "PIQP_SOLVED":
-                return None, status
-            r = solver.result
-            gv = matvec(G, r.x)
-            bad = (gv > h_u + RELAXED_TOL) | (gv < h_l - RELAXED_TOL)
-            if not bad.any():
-                break
+        rows = self._relaxed_rows
+        Gs = G[rows] if rows.size else sp.csc_matrix((0, self.nz))
+        solver = self._piqp_setup_or_update(
+            "_piqp_relaxed", (P.indptr, P.indices, Gs.indptr, Gs.indices),
+            lambda: (P, q, self.Aeq, beq, Gs, h_l[rows], h_u[rows], x_l, x_u),
+            {"P": P, "c": q, "b": beq, "x_l": x_l, "x_u": x_u,
+             **({"G": Gs, "h_l": h_l[rows], "h_u": h_u[rows]} if rows.size else {})}, counted=False)
+        status = self._piqp_status(solver)
+        self.piqp_relaxed_solves += 1
+        self.piqp_iterations += int(solver.result.info.iter)
+        if status != "PIQP_SOLVED":
+            return None, status
+        r = solver.result
+        gv = matvec(G, r.x)
+        bad = (gv > h_u + RELAXED_TOL) | (gv < h_l - RELAXED_TOL)
+        if bad.any():
             grown = np.union1d(rows, np.flatnonzero(bad))
-            if again or not RELAXED_ROWS or grown.size > RELAXED_ROWS_MAX:
-                return None, "relaxed point violates G"
-            self._relaxed_rows = grown  # (for the rest of the solve)
+            if RELAXED_ROWS and grown.size <= RELAXED_ROWS_MAX:
+                self._relaxed_rows = grown  # (for the rest of the solve)
+            return None, "relaxed point violates G"
         self.piqp_relaxed_used += 1
         z_u, z_l = np.zeros(G.shape[0]), np.zeros(G.shape[0])
         if rows.size:
@@ -1466,7 +1482,11 @@ class BandedSQP:
             changed_last, far = None, False
             seen = {_active_key(active)}
             for k in range(max(WARM_STEPS, WARM_STEPS_MAX)):
-                out = self.kkt(data, active, repair=True)
+                provisional = k > 0 and WARM_PROVISIONAL_REFINE is not None and self.N >= WARM_PROVISIONAL_MIN_N
+                out = (self.kkt(data, active, repair=True, refine_steps=WARM_PROVISIONAL_REFINE) if provisional
+                       else self.kkt(data, active, repair=True))
+                if out is not None and out[3] is None and provisional:
+                    out = self.kkt(data, active, repair=True)  # (the passing set: the SQP's own refinement)
                 if out is None:
                     break
                 if out[3] is None:

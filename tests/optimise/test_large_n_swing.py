@@ -43,6 +43,10 @@ def test_swing_two_converges_at_large_n(swing_two: tuple, monkeypatch: pytest.Mo
 
     problem, load = swing_two
     monkeypatch.setattr(cont, "CONTINUATION", False)
+    # (the path the stall was found on: PIQP's relaxed QP without a working set of G's rows —
+    # with it, RELAXED_ROWS, the clearance row at t_(N−1) is carried, the far steps are PIQP's
+    # points of that QP, and this run converges in 5 iterations without reaching the stall)
+    monkeypatch.setattr(bs, "RELAXED_ROWS", False)
     sol = bs.solve_coupled_banded(problem, load, max_iterations=12)
     assert sol.converged, sol.notes
     assert sol.iterations <= 8, sol.residual_history
