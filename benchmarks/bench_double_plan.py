@@ -34,6 +34,15 @@ Usage:
     python benchmarks/bench_double_plan.py [--stage I] [--modes gauss_newton secant] [--tight] [--cap 1500]
     python benchmarks/bench_double_plan.py --phases [--stage I] [--N 200] [--drive-curvature on|off]
 
+The columns: ``k`` SQP iterations, ``evals`` / ``+der`` load evaluations without / with derivatives,
+``load`` / ``jac`` / ``QPs`` their CPU and the subproblems', ``PIQP`` PIQP solves of the whole QP,
+``rel`` relaxed PIQP solves whose point was taken / made (:data:`kamambare.optimise.banded_sqp.RELAXED_ROWS`),
+``its`` PIQP's iterations in all, ``KKT`` QDLDL KKT solves, ``warm`` repairs of the previous step's active set.
+Session 11 (swing2n), swing IV (l=1) under load: its 2N plan (N = 800, 18 SQP iterations) 5.19 s CPU, 15
+whole-QP PIQP solves (each after a relaxed one whose point violated the clearance row at t_(N−1)), 630 PIQP
+iterations → ≈ 2.5 s, 1 whole-QP solve and 11 relaxed ones carrying that row, the same iterates to the bit
+(docs/speed.md, *Session 11: swing2n*).
+
 ``--drive-curvature on``: a support stage's drive solves give the SQP the smooth drive map's own curvature
 beside its secant (:data:`kamambare.gait.drive_solve.DRIVE_CURVATURE`, on by default; session 10, drivecurv:
 stage I's chain 29.1 → 17.1 s CPU under load, every level and the N plan at KKT points, its N plan
@@ -111,6 +120,8 @@ def phases(name: str, N: int | None = None, out=print) -> list[dict]:  # type: i
                          "iterations": int(sol.iterations), "cpu_s": time.process_time() - t0,
                          **{key: acc[key] - before[key] for key in acc},
                          "piqp": st.get("piqp_solves"), "piqp_iterations": st.get("piqp_iterations"),
+                         "piqp_relaxed": st.get("piqp_relaxed_solves"), "piqp_relaxed_used": st.get("piqp_relaxed_used"),
+                         "kkt": st.get("kkt_ldl"), "warm_repairs": st.get("warm_repairs"),
                          "joule_J": float(sol.energy.joule_J), "stop": sol.notes[-1] if sol.notes else ""})
             return sol
         return inner
@@ -163,12 +174,17 @@ def phases(name: str, N: int | None = None, out=print) -> list[dict]:  # type: i
         for obj, attr, real in reversed(patches):
             setattr(obj, attr, real)
     out(f"{'phase':30s} {'N':>4s} {'ω [rad/s]':>9s} {'k':>4s} {'CPU':>6s} {'evals':>5s} {'+der':>5s} {'load':>6s} "
-        f"{'jac':>5s} {'QPs':>5s} {'PIQP':>4s} {'its':>5s} {'E_J [J]':>10s}  stop")
+        f"{'jac':>5s} {'QPs':>5s} {'PIQP':>4s} {'rel':>7s} {'its':>5s} {'KKT':>4s} {'warm':>4s} {'E_J [J]':>10s}  stop")
+
+    def cell(v):  # type: ignore[no-untyped-def]
+        return "" if v is None else v
+
     for r in rows:
         w = "ideal" if r["omega"] is None else f"{r['omega']:.4g}"
+        rel = "" if r["piqp_relaxed"] is None else f"{r['piqp_relaxed_used']}/{r['piqp_relaxed']}"
         out(f"{r['phase']:30s} {r['N']:4d} {w:>9s} {r['iterations']:4d} {r['cpu_s']:6.2f} {r['eval']:5d} {r['eval_d']:5d} "
-            f"{r['t_eval']:6.2f} {r['t_jac']:5.2f} {r['t_sub']:5.2f} {r['piqp'] if r['piqp'] is not None else '':>4} "
-            f"{r['piqp_iterations'] if r['piqp_iterations'] is not None else '':>5} {r['joule_J']:10.6f}  {r['stop'][:60]}")
+            f"{r['t_eval']:6.2f} {r['t_jac']:5.2f} {r['t_sub']:5.2f} {cell(r['piqp']):>4} {rel:>7s} "
+            f"{cell(r['piqp_iterations']):>5} {cell(r['kkt']):>4} {cell(r['warm_repairs']):>4} {r['joule_J']:10.6f}  {r['stop'][:60]}")
     out("CPU [s] by plan: " + ", ".join(f"{k} {v:.2f}" for k, v in totals.items()) + f"; in all {sum(totals.values()):.2f}")
     return rows
 
