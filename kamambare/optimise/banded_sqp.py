@@ -159,14 +159,17 @@ RELAXED_TOL = 1e-9
 #: a second relaxed solve with the grown set was tried: on the swing with I_max = 0.3 A, whose held
 #: current rows move, it failed too, 2 relaxed solves wasted a solve).  Its point meeting every row
 #: of G, it is the whole QP's solution as before (a relaxation whose solution is feasible for the
-#: whole QP).  The
-#: drive default's swings at 2N = 800 (the grid check's 2N plan): one row of G binds there, the
-#: clearance row at t_(N−1) (its multiplier grows ∝ N², *Session 10: swing1s*), so before every
-#: relaxed point violated it (by 1.8e-5 m) and each PIQP call was a relaxed solve (≈ 20 iterations,
-#: 0.04 s) thrown away and the whole QP's (12 000 rows of G, the 6 400 cap rows among them: ≈ 22
-#: iterations, 0.14 s); with the row carried, one relaxed solve from the second subproblem on
-#: (docs/speed.md, *Session 11: swing2n*).  The KKT repairs then make the step exact on the same active set as before: the same
-#: steps to the bit (tested).  False: the relaxed QP without G's rows, as before.
+#: whole QP).  The drive default's swings IV at 2N = 800 (the grid check's 2N plan): one row of G
+#: binds there, the clearance row at t_(N−1) (its multiplier grows ∝ N², *Session 10: swing1s*), so
+#: before every relaxed point violated it (by 1.8e-5 m) and each PIQP call was a relaxed solve
+#: (≈ 20 iterations, 0.04 s) thrown away and the whole QP's (12 000 rows of G, the 6 400 cap rows
+#: among them: ≈ 22 iterations, 0.14 s); with the row carried, one relaxed solve from the second
+#: subproblem on: 15 whole-QP solves → 1 (docs/speed.md, *Session 11: swing2n*).  The KKT repairs
+#: then make the step exact on the same active set as before: the same steps to the bit there and
+#: in the default's and the ideal example's results.json (tests/optimise/test_relaxed_rows.py).
+#: Under the large-N rules a far step is PIQP's point itself (FAR_STEP), which is the relaxed QP's
+#: now: there the iterates move at round-off (the ideal cycle's swing II (l=2) at N = 3000: 6 → 5
+#: iterations, its loss 2.1e-13 relative).  False: the relaxed QP without G's rows, as before.
 RELAXED_ROWS = True
 #: ... while it holds at most this many rows (else the whole QP, as before)
 RELAXED_ROWS_MAX = 64
