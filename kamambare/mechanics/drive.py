@@ -291,10 +291,14 @@ class MidpointLoad:
         return s.dtau_dq, s.dtau_dv, s.dtau_da
 
     def _weighted_hessian(self, theta, dtheta, ddtheta, weights, base=None):  # type: ignore[no-untyped-def]
+        """Tᵀ ∇²_mid T per sample (N, 3n, 3n): the inner load's weighted Hessian at the midpoint
+        states carried back to x_j.  As two (batched) matrix products: the 3-operand ``einsum``
+        before (no contraction order: N · (3n)⁴ products) took 20 ms a call at N = 800 (n = 3)
+        against 0.4 ms, ≈ 0.36 s of the drive default's swing IV's 2N plan (18 calls); the same
+        matrix to round-off (≈ 2e-16 of its largest entry; docs/speed.md, *Session 11: swing2n*)."""
         H = self.inner.weighted_hessian(*self.state(theta, dtheta, ddtheta), weights)
-        if self.T.ndim == 3:
-            return np.einsum("kai,kab,kbj->kij", self.T, H, self.T)
-        return np.einsum("ai,kab,bj->kij", self.T, H, self.T)
+        Tt = np.swapaxes(self.T, -1, -2)
+        return Tt @ H @ self.T
 
 
 @functools.cache
