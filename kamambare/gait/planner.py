@@ -145,6 +145,16 @@ def _preload_for_workers(ctx: WalkContext | None = None) -> None:
         checker(ctx.model)
 
 
+def dispatch_order(stages: list, opt) -> list[int]:  # type: ignore[no-untyped-def]
+    """The order the workers take the stages in (indices into ``stages``): the longest first, so that
+    the last stage a worker starts is a short one (longest-processing-time first).  A support stage
+    first (its closed-chain load costs ≈ 10× a swing's a sample), then by the stage's N, largest
+    first (a stage's chain — its N/2, N and 2N plans — grows with N), then in the scenario's order.
+    The plans do not depend on it: every stage is planned from its own start, computed before."""
+    return sorted(range(len(stages)), key=lambda k: (stages[k].spec.kind != "support",
+                                                     -stage_N(stages[k].spec, opt), k))
+
+
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
                timing: dict[str, float] | None = None,
                on_result: Callable[[int, StageResult], None] | None = None) -> list[StageResult]:
@@ -198,8 +208,7 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         progress(f"planning {n} stages on {jobs} processes")
     if jobs > 1:
         _preload_for_workers(ctx)
-    # the support stages first: they take the longest (closed-chain loads)
-    order = sorted(range(n), key=lambda k: (stages[k].spec.kind != "support", k)) if jobs > 1 else range(n)
+    order = dispatch_order(stages, ctx.scenario.optimizer) if jobs > 1 else range(n)
     tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
     for k, (res, end) in fork_map(tasks, jobs, order):
         record(k, res, end)

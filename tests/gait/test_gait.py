@@ -182,6 +182,18 @@ def test_the_plan_does_not_depend_on_how_many_processes_plan_it(plan):
             np.testing.assert_array_equal(ja.current, jb.current)
 
 
+def test_workers_take_the_longest_stages_first():
+    """The packaged default's dispatch: the support stages, then the swings by N (the lifts' and IV's
+    400 before II's 200), ties in the scenario's order."""
+    from kamambare.gait.planner import build_walk, dispatch_order
+    from kamambare.gait.scenario import default_scenario
+
+    sc = default_scenario()
+    stages = build_walk(sc)
+    names = [stages[k].spec.name for k in dispatch_order(stages, sc.optimizer)]
+    assert names == ["I", "III (l=2,4)", "III (l=1)", "III (l=3)", "IV (l=1)", "IV (l=3)", "II (l=2)", "II (l=4)"]
+
+
 def test_a_stage_whose_predecessor_ended_off_its_planned_start_is_planned_again(monkeypatch):
     """The continuity fallback: with a tolerance no gap meets, every stage after the first is
     planned again from where its predecessor actually ended, and the motion joins exactly."""
