@@ -43,6 +43,7 @@ SCHEMA = "kamambare.scenario/1"
 METHODS = ("auto", "fixed-point", "coupled")
 FORMULATIONS = ("banded", "dense")
 SECOND_ORDER = ("escape", "check", "off")  # [optimizer] second_order
+CLEARANCE_RAMPS = ("quadratic", "linear")  # [clearance] ramp
 MOTOR_KEYS = ("R_a", "K_m", "K_b", "J_m", "B_m", "V_max")
 
 Vec2 = tuple[float, float]
@@ -133,8 +134,16 @@ class ClearanceSpec:
     ramp_fraction: h_min is reached ramp_fraction·t_f after leaving a grip and kept until as long
     before the next grip (a ramp in time, so that the constraint converges with the grid).  0.25:
     inactive on the default cycle (its swings fold the leg far above h_min); on the ceiling
-    example's 3 s swings the ramp binds and 0.1 doubled their cost (a grip pair 4.43 J against
-    2.84 J at 0.25, moving and holding).
+    example's 3 s swings the ramp binds and, under the linear ramp, 0.1 doubled their cost (a grip
+    pair 4.43 J against 2.84 J at 0.25, moving and holding; measured before ``ramp``).
+    ramp: the ramp's shape in the time τ from the grip (:func:`kamambare.mechanics.clearance.required_height`):
+    ``"quadratic"`` h_min (τ/t_r)², the default, or ``"linear"`` h_min τ/t_r.  Reason: a swing leaves
+    and reaches its grips at rest, so near a grip the gripper's height is ≈ a τ²/2 for a bounded
+    normal acceleration a; the quadratic ramp asks a ≥ 2 h_min / t_r² whatever the grid, the linear
+    one asks ≈ 2 h_min N / (ramp_fraction t_f²) at the sample next to the grip — unbounded in N, so
+    its continuous-time problem has no solution at all (h ≥ h_min τ/t_r with h(0) = ḣ(0) = 0 needs an
+    infinite acceleration), its row's multiplier grows ∝ N² and its energies do not converge with
+    the grid (docs/drive-and-grid.md, *The clearance ramp*).
     self_collision: check the planned motion of every stage for links that meet (Coal, the
     URDF's collision geometry; kamambare/mechanics/self_collision.py).
     closure_margin_rad [rad]: the one window margin that remains.  A support stage's independent
@@ -149,6 +158,7 @@ class ClearanceSpec:
 
     height_m: float = 0.02
     ramp_fraction: float = 0.25
+    ramp: Literal["quadratic", "linear"] = "quadratic"
     self_collision: bool = True
     closure_margin_rad: float = 0.02
 
@@ -678,9 +688,12 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     dc = ClearanceSpec()
     clearance = ClearanceSpec(height_m=ct.number("height_m", dc.height_m, nonneg=True),  # type: ignore[arg-type]
                               ramp_fraction=ct.number("ramp_fraction", dc.ramp_fraction, positive=True),  # type: ignore[arg-type]
+                              ramp=ct.string("ramp", dc.ramp),  # type: ignore[arg-type]
                               self_collision=ct.flag("self_collision", dc.self_collision),  # type: ignore[arg-type]
                               closure_margin_rad=ct.number("closure_margin_rad", dc.closure_margin_rad,  # type: ignore[arg-type]
                                                            nonneg=True))
+    if clearance.ramp not in CLEARANCE_RAMPS:
+        ct.fail(f"must be one of {list(CLEARANCE_RAMPS)}, got {clearance.ramp!r}", ct.key("ramp"))
     if not clearance.ramp_fraction <= 0.5:
         ct.fail(f"must be in (0, 0.5] (a ramp at each end of the swing), got {clearance.ramp_fraction}",
                 ct.key("ramp_fraction"))

@@ -191,7 +191,7 @@ class SwingStage:
             return ()
         grid = stage_grid(self.spec, ctx.scenario.optimizer)  # (a graded grid: its t_j / t_f)
         lower = required_height(N, cs.height_m, cs.ramp_fraction, ctx.height(a_start), ctx.height(target),
-                                s=None if grid.uniform else grid.nodes_fraction(N)[1:])
+                                s=None if grid.uniform else grid.nodes_fraction(N)[1:], shape=cs.ramp)
         c = Clearance(ctx.model, q0, leg, active, ctx.normal, ctx.surface_point)
         return (ClearancePath(c, range(len(active)), lower, leg),)
 

@@ -180,6 +180,7 @@ t_f_max_factor = 4.0 # give up (exit 3) past 4 x the requested t_f
 [clearance]          # kamambare/mechanics/clearance.py: constraints of the coupled SQP, not margins
 height_m = 0.02      # the gripper point A at least 0.02 m above the surface in a swing (no thesis value)
 ramp_fraction = 0.25 # ... reached 0.25 t_f after leaving a grip, kept until 0.25 t_f before the next
+ramp = "quadratic"   # h_min (tau/t_r)^2 at time tau from a grip: a grip is left and reached at rest, so a bounded acceleration (the linear ramp's grows with N)
 self_collision = true     # Coal on the URDF's collision bodies at every sample (120 pairs)
 closure_margin_rad = 0.02 # the one remaining margin: a support stage's independent joints within start-target +- 0.02 rad (the closure's domain)
 

@@ -185,26 +185,38 @@ class Clearance:
 
 
 def required_height(N: int, h_min: float, ramp_fraction: float, h_start: float, h_end: float,
-                    s: np.ndarray | None = None) -> np.ndarray:
+                    s: np.ndarray | None = None, shape: str = "quadratic") -> np.ndarray:
     """(N,) the clearance the gripper must keep at t_1..t_N [m]; −inf at t_N (the target fixes it).
 
-    h_req(t) = min(h_min, h₀⁺ + h_min t/t_r, h_f⁺ + h_min (t_f − t)/t_r), t_r = ramp_fraction·t_f,
-    h⁺ = max(h, 0) at the ends: h_min over the swing, reached from a grip (h = 0) in t_r and left
-    in t_r before the next grip.  A ramp in time, not a step at t_1, so that the constraint
-    converges with the grid (a step would ask h_min one Δt after leaving the grip).  ``s``: t_j / t_f
-    at t_1..t_N (a graded grid's, :mod:`kamambare.optimise.time_grid`; None: the uniform j / N).
+    With t_r = ramp_fraction·t_f and h⁺ = max(h, 0) the height at an end,
 
-    Known limit (docs/speed.md, *Session 10: swing1s*): at a grip reached at rest (the swing's terminal
-    rest) the gripper's height is quadratic in the time to the grip, ≈ a (t_f − t)²/2, so the linear
-    ramp asks at t_(N−1) for a normal acceleration ≈ 2 h_min N / (ramp_fraction t_f²), unbounded in N:
-    that row's multiplier grows ∝ N² (swing II (l=2) of the ideal cycle: −1.6e5 at N = 10⁴), and
-    the coupled SQP stalls there (its ℓ1 merit's penalty 2 max|μ| + 1 then rejects every step).  Without
-    that one row, or with the approach's ramp quadratic in the time to the grip, the same stage
-    converges at N = 10⁴ (measured; not the default: it would move every plan's clearance)."""
+        quadratic (the default):  h_req = min(h_min, h₀⁺ + h_min (t/t_r)², h_f⁺ + h_min ((t_f − t)/t_r)²)
+        linear:                   h_req = min(h_min, h₀⁺ + h_min t/t_r,    h_f⁺ + h_min (t_f − t)/t_r)
+
+    h_min over the swing, reached from a grip (h = 0) in t_r and left in t_r before the next grip.
+    A ramp in time, not a step at t_1, so that the constraint converges with the grid (a step
+    would ask h_min one Δt after leaving the grip).  ``s``: t_j / t_f at t_1..t_N (a graded grid's,
+    :mod:`kamambare.optimise.time_grid`; None: the uniform j / N).
+
+    Why quadratic: a swing leaves and reaches its grips at rest, so within τ of a grip the gripper's
+    height is ≈ a τ²/2 (a its normal acceleration there).  The quadratic ramp is met with
+    a ≥ 2 h_min / t_r², the same on every grid.  The linear ramp asks at t_(N−1) (τ = Δt) for
+    a ≈ 2 h_min / (t_r Δt) = 2 h_min N / (ramp_fraction t_f²), unbounded in N: its continuous-time
+    problem has no solution (h ≥ h_min τ / t_r with h = ḣ = 0 at the grip needs an infinite
+    acceleration), that row's multiplier grows ∝ N² (swing II (l=2) of the ideal cycle: −1.6e5 at
+    N = 10⁴, docs/speed.md, *Session 10: swing1s*; the row holds there from N ≈ 2000, and at
+    N = 3000 its stall is tests/optimise/test_large_n_swing.py's case), so its energies stop
+    converging with the grid where it holds.  ``"linear"`` (``[clearance] ramp``) is kept to compare
+    with plans made before."""
+    if shape not in ("quadratic", "linear"):
+        raise InputError(f"clearance ramp must be \"quadratic\" or \"linear\", got {shape!r}")
     s = np.arange(1, N + 1) / N if s is None else np.asarray(s, float)
     r = max(float(ramp_fraction), 1e-300)
-    h = np.minimum.reduce([np.full(N, h_min), max(h_start, 0.0) + h_min * s / r,
-                           max(h_end, 0.0) + h_min * (1.0 - s) / r])
+    up, down = s / r, (1.0 - s) / r
+    if shape == "quadratic":
+        up, down = up * up, down * down
+    h = np.minimum.reduce([np.full(N, h_min), max(h_start, 0.0) + h_min * up,
+                           max(h_end, 0.0) + h_min * down])
     h[-1] = -np.inf
     return h
 

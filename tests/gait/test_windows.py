@@ -64,7 +64,8 @@ def test_a_support_stage_keeps_the_closure_margin_and_says_so():
 
 @pytest.mark.parametrize("key, value, message", [("ramp_fraction", "0.7", "(0, 0.5]"),
                                                  ("closure_margin_rad", "-0.1", ">= 0"),
-                                                 ("height_m", "true", "number")])
+                                                 ("height_m", "true", "number"),
+                                                 ("ramp", '"cubic"', "quadratic")])
 def test_clearance_keys_are_checked(key, value, message):
     text = ideal_drive_text()
     start = text.index(f"\n{key} = ") + 1

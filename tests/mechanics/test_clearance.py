@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import pinocchio as pin
 
+from kamambare.errors import InputError
 from kamambare.mechanics.clearance import Clearance
 from kamambare.robot.model import build_robot_model
 
@@ -85,9 +86,31 @@ def test_batched_chain_equals_pinocchio_per_sample():
 def test_required_height_ramps_from_a_grip_and_is_free_at_the_target():
     from kamambare.mechanics.clearance import required_height
 
-    h = required_height(100, 0.02, 0.1, 0.0, 0.0)
-    assert h[-1] == -np.inf
-    assert h[4] == pytest.approx(0.02 * 0.05 / 0.1) and h[49] == pytest.approx(0.02)
-    assert h[89] == pytest.approx(0.02) and h[97] == pytest.approx(0.02 * 0.02 / 0.1)
-    lifted = required_height(100, 0.02, 0.1, 0.05, 0.0)  # a start in the air: h_min from the start
-    assert lifted[0] == pytest.approx(0.02)
+    for shape, f in (("linear", lambda x: x), ("quadratic", lambda x: x * x)):
+        h = required_height(100, 0.02, 0.1, 0.0, 0.0, shape=shape)
+        assert h[-1] == -np.inf
+        assert h[4] == pytest.approx(0.02 * f(0.05 / 0.1)) and h[49] == pytest.approx(0.02)
+        assert h[89] == pytest.approx(0.02) and h[97] == pytest.approx(0.02 * f(0.02 / 0.1))
+        lifted = required_height(100, 0.02, 0.1, 0.05, 0.0, shape=shape)  # a start in the air: h_min from the start
+        assert lifted[0] == pytest.approx(0.02)
+    assert np.array_equal(required_height(40, 0.02, 0.25, 0.0, 0.0),
+                          required_height(40, 0.02, 0.25, 0.0, 0.0, shape="quadratic"))  # (the default)
+    with pytest.raises(InputError, match="quadratic"):
+        required_height(10, 0.02, 0.25, 0.0, 0.0, shape="cubic")
+
+
+@pytest.mark.parametrize("N", [50, 400, 3200, 25600])
+def test_the_quadratic_ramp_is_met_by_a_bounded_approach_on_every_grid(N):
+    """A grip is reached at rest: a gripper that decelerates at a constant a [m/s²] onto it has
+    h(τ) = a τ²/2 at the time τ before it (an independent closed form).  The least such a that meets
+    the ramp at every sample is the same on every grid for the quadratic ramp, 2 h_min / t_r²; for
+    the linear ramp it is set by the sample one Δt from the grip, 2 h_min / (t_r Δt), and grows ∝ N."""
+    from kamambare.mechanics.clearance import required_height
+
+    t_f, h_min, frac = 60.0, 0.02, 0.25
+    t_r, dt = frac * t_f, t_f / N
+    tau = t_f - dt * np.arange(1, N)  # the time to the grip at t_1..t_(N−1)  [s]
+    for shape, a_expected in (("quadratic", 2 * h_min / t_r**2), ("linear", 2 * h_min / (t_r * dt))):
+        h = required_height(N, h_min, frac, 0.1, 0.0, shape=shape)[:-1]  # (from the air onto a grip)
+        a_least = float(np.max(2.0 * h / tau**2))  # [m/s²] the least constant deceleration meeting every row
+        assert a_least == pytest.approx(a_expected, rel=1e-9), shape

@@ -17,13 +17,14 @@ from kamambare.optimise.path_constraint import PathRows
 
 N = 40
 RAMP = 0.1  # the clearance ramp these heights were chosen for (fixed here, not the default)
+SHAPE = "linear"  # ... and its shape (the packaged quadratic ramp asks less near the grips: no row would hold)
 H_MIN = 0.18  # [m]: high enough that the folded leg's optimum meets it (it stays above 0.15 m)
 
 
 def _plan(formulation: str, height: float):
     sc = ideal_scenario()
     sc = replace(sc, optimizer=replace(sc.optimizer, N=N, formulation=formulation),
-                 clearance=replace(sc.clearance, height_m=height, ramp_fraction=RAMP),
+                 clearance=replace(sc.clearance, height_m=height, ramp_fraction=RAMP, ramp=SHAPE),
                  stages=tuple(replace(s, lift_height=0.0) for s in sc.stages))
     ctx = WalkContext.from_scenario(sc)
     stages = build_walk(sc)
@@ -36,7 +37,7 @@ def _slack(ctx, start, res, height):
     """h(θ_j) − h_req(t_j) at t_1..t_{N−1} from plain forward kinematics of the planned q."""
     c = Clearance(ctx.model, start.q, 2, (0, 1, 2), ctx.normal, ctx.surface_point)
     th = np.column_stack([js.theta for js in res.joints])[1:]
-    lower = required_height(N, height, ctx.scenario.clearance.ramp_fraction, 0.05, 0.0)
+    lower = required_height(N, height, ctx.scenario.clearance.ramp_fraction, 0.05, 0.0, shape=SHAPE)
     return (c.height(th) - lower)[:-1]
 
 
