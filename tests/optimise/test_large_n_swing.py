@@ -53,6 +53,11 @@ def _cold(problem, load):  # type: ignore[no-untyped-def]
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cont, "CONTINUATION", False)
+        # (the path the stall was found on: PIQP's relaxed QP without a working set of G's rows —
+        # with it, RELAXED_ROWS, the clearance row at t_(N−1) is carried, the far steps are PIQP's
+        # points of that QP, and the linear ramp's run converges in 5 iterations without reaching
+        # the stall; the quadratic ramp's test takes the same path, so that the ramp alone decides)
+        mp.setattr(bs, "RELAXED_ROWS", False)
         return bs.solve_coupled_banded(problem, load, max_iterations=12)
 
 
