@@ -28,6 +28,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..errors import InputError, ScenarioError
+from ..mechanics.clearance import RAMP_SHAPES
 from ..mechanics.contact import CONTACT_MODELS, THESIS_READINGS, ContactSpec
 from ..mechanics.drive import DriveParams
 from ..optimise.time_grid import (
@@ -43,7 +44,6 @@ SCHEMA = "kamambare.scenario/1"
 METHODS = ("auto", "fixed-point", "coupled")
 FORMULATIONS = ("banded", "dense")
 SECOND_ORDER = ("escape", "check", "off")  # [optimizer] second_order
-CLEARANCE_RAMPS = ("quadratic", "linear")  # [clearance] ramp
 MOTOR_KEYS = ("R_a", "K_m", "K_b", "J_m", "B_m", "V_max")
 
 Vec2 = tuple[float, float]
@@ -692,8 +692,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                               self_collision=ct.flag("self_collision", dc.self_collision),  # type: ignore[arg-type]
                               closure_margin_rad=ct.number("closure_margin_rad", dc.closure_margin_rad,  # type: ignore[arg-type]
                                                            nonneg=True))
-    if clearance.ramp not in CLEARANCE_RAMPS:
-        ct.fail(f"must be one of {list(CLEARANCE_RAMPS)}, got {clearance.ramp!r}", ct.key("ramp"))
+    if clearance.ramp not in RAMP_SHAPES:
+        ct.fail(f"must be one of {list(RAMP_SHAPES)}, got {clearance.ramp!r}", ct.key("ramp"))
     if not clearance.ramp_fraction <= 0.5:
         ct.fail(f"must be in (0, 0.5] (a ramp at each end of the swing), got {clearance.ramp_fraction}",
                 ct.key("ramp_fraction"))

@@ -193,7 +193,8 @@ class SwingStage:
         lower = required_height(N, cs.height_m, cs.ramp_fraction, ctx.height(a_start), ctx.height(target),
                                 s=None if grid.uniform else grid.nodes_fraction(N)[1:], shape=cs.ramp)
         c = Clearance(ctx.model, q0, leg, active, ctx.normal, ctx.surface_point)
-        return (ClearancePath(c, range(len(active)), lower, leg),)
+        ramp = {"height_m": cs.height_m, "ramp_fraction": cs.ramp_fraction, "shape": cs.ramp}
+        return (ClearancePath(c, range(len(active)), lower, leg, ramp=ramp),)
 
     def _via_points(self, ctx: WalkContext, q0: np.ndarray, leg: int, a_start: np.ndarray, target: np.ndarray,
                     q_leg_end: np.ndarray, N: int) -> list[tuple[int, np.ndarray]]:

@@ -37,6 +37,8 @@ from ..errors import InputError
 from ..robot.model import leg_index
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+#: the clearance ramp's shapes (``[clearance] ramp``; :func:`required_height`), the default first
+RAMP_SHAPES = ("quadratic", "linear")
 
 
 class Clearance:
@@ -208,7 +210,7 @@ def required_height(N: int, h_min: float, ramp_fraction: float, h_start: float, 
     N = 3000 its stall is tests/optimise/test_large_n_swing.py's case), so its energies stop
     converging with the grid where it holds.  ``"linear"`` (``[clearance] ramp``) is kept to compare
     with plans made before."""
-    if shape not in ("quadratic", "linear"):
+    if shape not in RAMP_SHAPES:
         raise InputError(f"clearance ramp must be \"quadratic\" or \"linear\", got {shape!r}")
     s = np.arange(1, N + 1) / N if s is None else np.asarray(s, float)
     r = max(float(ramp_fraction), 1e-300)
@@ -225,15 +227,19 @@ class ClearancePath:
     """The clearance as a path constraint of a stage problem: h(θ_j) ≥ lower_j at t_1..t_N.
 
     ``columns``: the problem joints (indices into ``StageProblem.joints``) that move the
-    gripper, in the order of :class:`Clearance`'s ``joints``."""
+    gripper, in the order of :class:`Clearance`'s ``joints``.  ``ramp``: how ``lower`` was made
+    (``[clearance]``'s ``height_m``, ``ramp_fraction``, ``ramp``: :func:`required_height`), recorded
+    in results.json beside it; None where the rows were given directly."""
 
     name = "clearance"
 
-    def __init__(self, clearance: Clearance, columns: Sequence[int], lower: np.ndarray, leg: int) -> None:
+    def __init__(self, clearance: Clearance, columns: Sequence[int], lower: np.ndarray, leg: int,
+                 ramp: dict | None = None) -> None:
         self.clearance = clearance
         self.columns = tuple(int(c) for c in columns)
         self.lower = np.asarray(lower, float)
         self.leg = int(leg)
+        self.ramp = None if ramp is None else dict(ramp)
 
     def values(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(g (N,), ∂g/∂θ (N, k)) for the columns' angles θ (N, k)."""
@@ -247,4 +253,5 @@ class ClearancePath:
         return {"kind": "clearance", "leg": self.leg, "frame": f"leg{self.leg}_A",
                 "function": "n . (p_A(theta_j) - p_surface) >= lower_j [m]",
                 "samples": [int(k) for k in np.flatnonzero(rows) + 1],
-                "lower_m": [float(v) for v in self.lower[rows]]}
+                "lower_m": [float(v) for v in self.lower[rows]],
+                **({} if self.ramp is None else {"ramp": self.ramp})}

@@ -99,6 +99,20 @@ def test_required_height_ramps_from_a_grip_and_is_free_at_the_target():
         required_height(10, 0.02, 0.25, 0.0, 0.0, shape="cubic")
 
 
+def test_the_ramp_on_a_graded_grid_is_the_formula_at_its_nodes():
+    """A graded grid gives t_j / t_f as ``s``: each row is h_min·min(1, (s/r)², ((1 − s)/r)²) at its own
+    node (a grip at both ends), the linear one without the squares."""
+    from kamambare.mechanics.clearance import required_height
+
+    s = np.array([0.01, 0.05, 0.12, 0.2, 0.5, 0.9, 0.97, 0.995, 1.0])
+    r, h_min = 0.25, 0.02
+    for shape, p in (("quadratic", 2), ("linear", 1)):
+        h = required_height(len(s), h_min, r, 0.0, 0.0, s=s, shape=shape)
+        expected = h_min * np.minimum.reduce([np.ones_like(s), (s / r) ** p, ((1 - s) / r) ** p])
+        np.testing.assert_allclose(h[:-1], expected[:-1], rtol=1e-14)
+        assert h[-1] == -np.inf
+
+
 @pytest.mark.parametrize("N", [50, 400, 3200, 25600])
 def test_the_quadratic_ramp_is_met_by_a_bounded_approach_on_every_grid(N):
     """A grip is reached at rest: a gripper that decelerates at a constant a [m/s²] onto it has

@@ -17,14 +17,17 @@ from kamambare.optimise.path_constraint import PathRows
 
 N = 40
 RAMP = 0.1  # the clearance ramp these heights were chosen for (fixed here, not the default)
-SHAPE = "linear"  # ... and its shape (the packaged quadratic ramp asks less near the grips: no row would hold)
-H_MIN = 0.18  # [m]: high enough that the folded leg's optimum meets it (it stays above 0.15 m)
+#: (ramp shape, h_min [m]): h_min high enough that the folded leg's optimum meets it (it stays above
+#: 0.15 m); the quadratic ramp asks less near the grips, so its case needs 0.19 m (2 rows held; at 0.18 m
+#: none; at 0.2 m the banded SQP's subproblem at t_f = 60 s is infeasible, PIQP_PRIMAL_INFEASIBLE, and
+#: the t_f rule plans it at 93.75 s where the dense SQP plans 60 s: not a comparison of one problem)
+CASES = [("linear", 0.18), ("quadratic", 0.19)]
 
 
-def _plan(formulation: str, height: float):
+def _plan(formulation: str, height: float, shape: str):
     sc = ideal_scenario()
     sc = replace(sc, optimizer=replace(sc.optimizer, N=N, formulation=formulation),
-                 clearance=replace(sc.clearance, height_m=height, ramp_fraction=RAMP, ramp=SHAPE),
+                 clearance=replace(sc.clearance, height_m=height, ramp_fraction=RAMP, ramp=shape),
                  stages=tuple(replace(s, lift_height=0.0) for s in sc.stages))
     ctx = WalkContext.from_scenario(sc)
     stages = build_walk(sc)
@@ -33,22 +36,23 @@ def _plan(formulation: str, height: float):
     return ctx, start, res
 
 
-def _slack(ctx, start, res, height):
+def _slack(ctx, start, res, height, shape):
     """h(θ_j) − h_req(t_j) at t_1..t_{N−1} from plain forward kinematics of the planned q."""
     c = Clearance(ctx.model, start.q, 2, (0, 1, 2), ctx.normal, ctx.surface_point)
     th = np.column_stack([js.theta for js in res.joints])[1:]
-    lower = required_height(N, height, ctx.scenario.clearance.ramp_fraction, 0.05, 0.0, shape=SHAPE)
+    lower = required_height(N, height, ctx.scenario.clearance.ramp_fraction, 0.05, 0.0, shape=shape)
     return (c.height(th) - lower)[:-1]
 
 
-@pytest.fixture(scope="module")
-def banded():
-    return _plan("banded", H_MIN)
+@pytest.fixture(scope="module", params=CASES, ids=[c[0] for c in CASES])
+def banded(request):
+    shape, h_min = request.param
+    return (*_plan("banded", h_min, shape), shape, h_min)
 
 
 def test_banded_and_dense_reach_the_same_optimum_with_clearance_active(banded):
-    ctx, start, b = banded
-    _, _, d = _plan("dense", H_MIN)
+    ctx, start, b, shape, H_MIN = banded
+    _, _, d = _plan("dense", H_MIN, shape)
     assert b.converged and d.converged
     assert b.active_constraints["counts"]["clearance"] >= 1
     # the same rows active (one may sit at the counting tolerance, 1e-6 m, in one solution only)
@@ -58,23 +62,24 @@ def test_banded_and_dense_reach_the_same_optimum_with_clearance_active(banded):
     thb = np.column_stack([js.theta for js in b.joints])
     thd = np.column_stack([js.theta for js in d.joints])
     assert np.max(np.abs(thb - thd)) < 1e-5
-    assert _slack(ctx, start, b, H_MIN).min() >= -1e-8
+    assert _slack(ctx, start, b, H_MIN, shape).min() >= -1e-8
 
 
 def test_the_clearance_rows_decide_the_motion(banded):
     """Without the requirement (height 0) the optimum is below H_MIN where the rows were active."""
-    ctx, start, b = banded
-    _, _, free = _plan("banded", 0.0)
-    assert _slack(ctx, start, free, H_MIN).min() < -1e-3
+    ctx, start, b, shape, H_MIN = banded
+    _, _, free = _plan("banded", 0.0, shape)
+    assert _slack(ctx, start, free, H_MIN, shape).min() < -1e-3
     assert free.energy_balance["stage"]["joule_J"] < b.energy_balance["stage"]["joule_J"]
 
 
 def test_results_list_the_clearance_rows(banded):
-    _, _, b = banded
+    _, _, b, shape, H_MIN = banded
     (pc,) = b.constraints["path_constraints"]
     assert pc["kind"] == "clearance" and pc["leg"] == 2
     assert pc["samples"] == list(range(1, N)) and len(pc["lower_m"]) == N - 1
     assert max(pc["lower_m"]) == pytest.approx(H_MIN)
+    assert pc["ramp"] == {"height_m": H_MIN, "ramp_fraction": RAMP, "shape": shape}
 
 
 def test_path_rows_reject_a_lower_bound_of_the_wrong_grid():
