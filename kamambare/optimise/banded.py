@@ -43,6 +43,7 @@ point's iterates are those of the code before, bit for bit.
 
 from __future__ import annotations
 
+import functools
 import threading
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -124,11 +125,22 @@ def joint_dynamics(problem: StageProblem) -> JointDynamics:
     m = problem.motor
     r = problem.r
     if problem.uniform:
-        A_d, B_d = zoh(m, problem.dt)
-        return JointDynamics(A_d.copy(), r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a)
+        return _uniform_dynamics(m, float(problem.dt), float(r))
     A_d, B_d = zoh_intervals(m, problem.dts)
     return JointDynamics(A_d, r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a,
                          weights=problem.weights)
+
+
+@functools.lru_cache(maxsize=16)
+def _uniform_dynamics(m, dt: float, r: float) -> JointDynamics:  # type: ignore[no-untyped-def]
+    """:func:`joint_dynamics` on a uniform grid: a function of the motor (a frozen dataclass: its
+    numbers are the key), the step dt [s] and the ratio r, computed once for them in a process (the
+    stages of a plan share a few: ≈ 50 µs a stage build at N = 100); its arrays read-only."""
+    A_d, B_d = zoh(m, dt)
+    dyn = JointDynamics(A_d.copy(), r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a)
+    dyn.A.flags.writeable = False
+    dyn.b.flags.writeable = False
+    return dyn
 
 
 def dynamics_rows(dyn: JointDynamics, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
@@ -751,6 +763,11 @@ def check_memory(problem: StageProblem, available: int | None = None) -> None:
 #: (imported).  SHARED_STORE_STATS: the stores built and found again since the last
 #: :func:`clear_shared_stores`.
 SHARED_STORES_KEPT = 8
+#: The ZOH rows (:func:`dynamics_rows`, with their COO triplets) of a stage kept in its store for the
+#: next stage of its structure (read-only: the joints' QPs copy what they build from them), not built
+#: again (functions of the store's key only: N and the ZOH step).  False: each stage builds its own
+#: (the reference, tested equal).
+KEEP_DYNAMICS_ROWS = True
 SHARED_STORE_MAX_NZ = 6000
 SHARED_STORE_STATS = {"built": 0, "reused": 0}
 _shared_stores: dict[tuple, dict] = {}
@@ -812,9 +829,16 @@ def build_banded_stage(problem: StageProblem) -> BandedStage:
     problem.validate()
     check_memory(problem)
     dyn = joint_dynamics(problem)
-    Md, X0 = dynamics_rows(dyn, problem.N)
-    rows = (Md, X0, _coo_of(Md))
     store = shared_store(problem, dyn)
+    rows = None if store is None or not KEEP_DYNAMICS_ROWS else store["kept"].get("dynamics_rows")
+    if rows is None:
+        Md, X0 = dynamics_rows(dyn, problem.N)
+        rows = (Md, X0, _coo_of(Md))
+        if store is not None and KEEP_DYNAMICS_ROWS:
+            for a in (Md.data, Md.indices, Md.indptr, X0, *rows[2]):
+                a.flags.writeable = False
+            with store["lock"]:
+                rows = store["kept"].setdefault("dynamics_rows", rows)
     cache: dict = {} if store is None else store["factors"]
     lock = threading.Lock() if store is None else store["lock"]
     return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows,

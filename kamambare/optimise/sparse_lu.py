@@ -126,6 +126,11 @@ except (ImportError, AttributeError):  # pragma: no cover
     _MATVEC = {}
 
 
+#: The largest pattern (entries, duplicates included) whose :meth:`CSCPattern.values` sums its pairs
+#: without reduceat (≈ 3 index arrays of its size kept): the swing's P ∪ AᵀA up to N ≈ 1400.
+PAIRS_MAX_ENTRIES = 200_000
+
+
 class CSCPattern:
     """A fixed COO pattern (rows, cols) of a sparse matrix, converted to CSC once: :meth:`csc`
     gives ``sp.csc_matrix((vals, (rows, cols)), shape)`` for any values in the pattern's order
@@ -160,11 +165,24 @@ class CSCPattern:
         # (without duplicates — the SQP's Jᵢ and P, the KKT structure's — no run starts and the sorted
         # coordinates themselves, not copies: at N = 10⁴ three arrays of ≈ 10⁶ int64 fewer a pattern)
         self._starts = np.flatnonzero(first) if self.duplicates else None
+        # where no (row, column) is listed more than twice (P ∪ AᵀA, G's voltage rows: the SQP's), the
+        # sums of :meth:`values` as one gather and one add of the pairs' second entries, not
+        # ``np.add.reduceat`` (≈ 100 µs against ≈ 20 for the swing's 13 764 entries at N = 100: its
+        # per-segment overhead): the same floats (a pair's sum v₀ + v₁ is what reduceat computes for a
+        # segment of two; a segment of one is its entry).  None: reduceat (groups of three or more, or
+        # a pattern of more than PAIRS_MAX_ENTRIES: its three index arrays would add ≈ 20 MB at N = 10⁴)
+        self._pairs = None
+        if self.duplicates and r.size <= PAIRS_MAX_ENTRIES:
+            sizes = np.diff(np.append(self._starts, r.size))
+            if int(sizes.max()) <= 2:
+                two = np.flatnonzero(sizes == 2)
+                self._pairs = (self.order[self._starts], two, self.order[self._starts[two] + 1])
         idx = np.int32 if max(self.shape + (r.size,)) < 2 ** 31 - 1 else np.int64
         self.row, self.col = (r[first], c[first]) if self.duplicates else (r, c)
         self.indices = self.row.astype(idx)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.col, minlength=self.shape[1]))]).astype(idx)
-        for a in (self.order, self.row, self.col, self.indices, self.indptr) + (() if self._starts is None else (self._starts,)):
+        for a in ((self.order, self.row, self.col, self.indices, self.indptr) + (() if self._starts is None else (self._starts,))
+                  + (() if self._pairs is None else self._pairs)):
             a.flags.writeable = False
 
     @property
@@ -182,6 +200,11 @@ class CSCPattern:
         vals = np.asarray(vals, dtype=float).reshape(-1)
         if vals.size != self.size:
             raise ValueError(f"{vals.size} values for a pattern of {self.size} entries")
+        if self._pairs is not None:  # (every group of one or two entries: the same floats as reduceat)
+            first, two, second = self._pairs
+            v = vals[first]
+            v[two] += vals[second]
+            return v
         v = vals[self.order]
         return np.add.reduceat(v, self._starts) if self.duplicates and v.size else v
 
@@ -225,6 +248,13 @@ class CSCPattern:
 KKT_STRUCTURE_CACHE = 8
 KKT_STRUCTURE_MAX_SIZE = 12000
 _kkt_structures: dict[bytes, _KKTStructure] = {}
+#: The last look-ups of :func:`kkt_structure` whose index arrays were all read-only, by those arrays'
+#: identities: (the arrays themselves — held, so that no other array takes their ids —, the bytes key,
+#: the structure).  A stage's SQP asks with its structure's shared read-only arrays (the CSC patterns
+#: of :func:`banded_sqp.sqp_patterns`, the equalities of its store) at every solve: found by identity,
+#: without joining ≈ 30 000 indices into a key (≈ 0.1 ms a solve at N = 100).  At most
+#: KKT_STRUCTURE_CACHE entries; an entry whose structure has left ``_kkt_structures`` is not used.
+_kkt_by_identity: dict[tuple, tuple] = {}
 #: counters of :func:`kkt_structure` (built, reused) and of the QDLDL solvers (AMD + symbolic analysis
 #: done, reused from a released one), for the benchmarks and tests
 KKT_STRUCTURE_STATS = {"built": 0, "reused": 0, "solvers_built": 0, "solvers_reused": 0}
@@ -311,6 +341,17 @@ def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) 
         with _structures_lock:
             KKT_STRUCTURE_STATS["built"] += 1
         return built
+    given = (p_rows, p_cols, A.indptr, A.indices, g_indptr, g_indices, bound_cols)
+    frozen = all(isinstance(a, np.ndarray) and not a.flags.writeable for a in given)
+    ident = (tuple(A.shape), int(m_g)) + tuple(id(a) for a in given) if frozen else None
+    if frozen:  # (read-only arrays asked for again: the structure found by their identities)
+        with _structures_lock:
+            memo = _kkt_by_identity.get(ident)
+            if memo is not None and all(a is b for a, b in zip(memo[0], given)) \
+                    and _kkt_structures.get(memo[1]) is memo[2]:
+                _kkt_structures[memo[1]] = _kkt_structures.pop(memo[1])  # (most recently used last)
+                KKT_STRUCTURE_STATS["reused"] += 1
+                return memo[2]
     arrays = [np.asarray(a, np.int64) for a in (p_rows, p_cols, A.indptr, A.indices, g_indptr, g_indices, bound_cols)]
     key = b"".join([np.array([A.shape[0], A.shape[1], int(m_g)] + [a.size for a in arrays], np.int64).tobytes()]
                    + [a.tobytes() for a in arrays])
@@ -324,6 +365,11 @@ def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) 
         else:
             KKT_STRUCTURE_STATS["reused"] += 1
         _kkt_structures[key] = hit  # (most recently used last)
+        if frozen:
+            _kkt_by_identity.pop(ident, None)
+            while len(_kkt_by_identity) >= KKT_STRUCTURE_CACHE:
+                _kkt_by_identity.pop(next(iter(_kkt_by_identity)))
+            _kkt_by_identity[ident] = (given, key, hit)
     return hit
 
 
