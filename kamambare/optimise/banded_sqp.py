@@ -162,7 +162,7 @@ PIQP_FIRST_MAX_ITER = 50
 RELAXED_PIQP = True
 RELAXED_TOL = 1e-9
 #: ... and the relaxed QP carries, beside the equalities and the θ bounds, the rows of G its points
-#: violated earlier in the solve (a working set of G's rows, kept for the rest of the solve): where
+#: violated earlier (a working set of G's rows, kept by the BandedSQP object: its later solves too): where
 #: its point violates rows outside it, PIQP is given the whole QP as before and those rows join the
 #: set for the next subproblems (so at most one relaxed and one whole solve a PIQP call, as before;
 #: a second relaxed solve with the grown set was tried: on the swing with I_max = 0.3 A, whose held
@@ -614,6 +614,7 @@ class BandedSQP:
         self.piqp_fallbacks = 0  # augmented subproblems PIQP did not solve, solved convexified
         self.piqp_iterations = 0  # PIQP's interior-point iterations, summed over its solves
         self.piqp_retries = 0  # ... solves that did not reach PIQP_EPS, run again to PIQP_EPS_ACCEPT
+        self.piqp_first_capped = 0  # ... of which the first attempt stopped at PIQP_FIRST_MAX_ITER iterations
         self.repairs = 0  # primal-dual active-set repairs (KKT solves that changed the active set)
         self.held_roundoff = 0  # KKT points accepted whose held rows only are past their bounds (round-off)
         self.cycles = 0  # repair loops that returned to an active set seen (then PIQP's point taken)
@@ -1414,6 +1415,7 @@ class BandedSQP:
         status = str(solver.solve()).split(".")[-1]
         if status != "PIQP_SOLVED" and retry:
             self.piqp_retries += 1
+            self.piqp_first_capped += int(solver.result.info.iter) >= PIQP_FIRST_MAX_ITER
             self.piqp_iterations += int(solver.result.info.iter)
             solver.settings.eps_abs, solver.settings.max_iter = PIQP_EPS_ACCEPT, PIQP_MAX_ITER
             try:
@@ -1429,13 +1431,13 @@ class BandedSQP:
         feasible set holds the whole one's, and P is positive definite: one optimum), with G's
         multipliers 0.  (result, status); status "relaxed point violates G" otherwise.
         With :data:`RELAXED_ROWS` the relaxed QP also carries the rows of G in its working set
-        (``_relaxed_rows``: those an earlier relaxed point of this solve violated, their
+        (``_relaxed_rows``: those an earlier relaxed point of this BandedSQP violated, their
         multipliers PIQP's); the rows a point violates join it for the next subproblems."""
         P, q, beq, G, h_l, h_u, x_l, x_u = data
         rows = self._relaxed_rows
         Gs = G[rows] if rows.size else sp.csc_matrix((0, self.nz))
         solver = self._piqp_setup_or_update(
-            "_piqp_relaxed", (P.indptr, P.indices, Gs.indptr, Gs.indices),
+            "_piqp_relaxed", (P.indptr, P.indices, Gs.indptr, Gs.indices, np.array([rows.size])),
             lambda: (P, q, self.Aeq, beq, Gs, h_l[rows], h_u[rows], x_l, x_u),
             {"P": P, "c": q, "b": beq, "x_l": x_l, "x_u": x_u,
              **({"G": Gs, "h_l": h_l[rows], "h_u": h_u[rows]} if rows.size else {})}, counted=False)
@@ -1450,7 +1452,7 @@ class BandedSQP:
         if bad.any():
             grown = np.union1d(rows, np.flatnonzero(bad))
             if RELAXED_ROWS and grown.size <= RELAXED_ROWS_MAX:
-                self._relaxed_rows = grown  # (for the rest of the solve)
+                self._relaxed_rows = grown  # (for this BandedSQP's later subproblems, its later solves too)
             return None, "relaxed point violates G"
         self.piqp_relaxed_used += 1
         z_u, z_l = np.zeros(G.shape[0]), np.zeros(G.shape[0])
@@ -1605,7 +1607,7 @@ class BandedSQP:
         return {"exact_steps": self.exact_steps,
                 "shortcuts": self.shortcuts, "warm_repairs": self.warm_repairs, "repairs": self.repairs, "piqp_solves": self.piqp_solves,
                 "piqp_relaxed_solves": self.piqp_relaxed_solves, "piqp_relaxed_used": self.piqp_relaxed_used,
-                "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
+                "piqp_iterations": self.piqp_iterations, "piqp_retries": self.piqp_retries, "piqp_first_capped": self.piqp_first_capped, "piqp_fallbacks": self.piqp_fallbacks, "kkt_factorisations": self.kkt_factorisations,
                 "kkt_bordered": self.kkt_bordered, "kkt_ldl": self.kkt_ldl, "kkt_ldl_rejected": self.kkt_ldl_rejected,
                 "kkt_held_inexact": self.kkt_held_inexact,
                 "held_row_retries": self.held_row_retries, "bound_tol_switches": self.bound_tol_switches,
@@ -1703,8 +1705,12 @@ class BandedSQP:
     def solve(self, W0: np.ndarray, TH0: np.ndarray, DTH0: np.ndarray, tol: float = STEP_TOL,
               max_iterations: int = 60, acceptable: tuple[int, float] | None = None,
               kkt_tol: float = KKT_TOL, trial_derivatives: bool = True, secant_from_start: bool = False,
-              ) -> tuple[BandedState, list[float], bool, str]:
-        """``kkt_tol``: the first-order KKT test (:meth:`kkt_error`; off with tol = 0, the step rules' "off",
+              on_iteration=None) -> tuple[BandedState, list[float], bool, str]:
+        """``on_iteration(s, k, nu) -> bool`` (None: not called): after each iteration's accepted step, with
+        the new iterate ``s``, the iterations so far ``k`` and the merit's penalty ν [J/unit violation]; True
+        ends the solve there, (s, history, False, "stopped by on_iteration") — a caller's test inside one
+        run (the second-order restart's front jump, :func:`kamambare.optimise.second_order.restart`), the
+        SQP's path untouched until it stops.  ``kkt_tol``: the first-order KKT test (:meth:`kkt_error`; off with tol = 0, the step rules' "off",
         or kkt_tol = 0).  ``acceptable = (K, ε)``: also stop, feasible, when the loss f fell by less than K ε f over
         the last K iterations (IPOPT's "acceptable" point; used by the drive model's solves, whose
         band makes the last digits crawl).  None (the default): the step rules only.
@@ -1865,6 +1871,8 @@ class BandedSQP:
                 self.model = self.choose_model(s, trial, mg, Jr, ir, dz[:, :, 0], di, alpha, S2, known=known)
                 self.models.append(self.model)
             s = trial
+            if on_iteration is not None and on_iteration(s, len(history), nu):
+                return s, history, False, "stopped by on_iteration"
         return s, history, False, "max_iterations"
 
 

@@ -26,6 +26,7 @@ see :func:`kamambare.gait.support.SupportStage.plan` for where the test is run.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -335,13 +336,14 @@ def _exact_start_sqp():  # type: ignore[no-untyped-def]
 
         held_curvature = None
         #: the θ bounds each subproblem held (int8 signs, (N, n): +1 upper, −1 lower), one a subproblem
-        #: solved (:func:`front_jump` reads the first and the last)
+        #: solved, None where it was not solved exactly (PIQP's interior point: its multipliers' signs
+        #: are no active set; :func:`_restart_with_jumps` reads the first exact one and the last)
         held_theta = None
 
         def subproblem(self, *a, **k):  # type: ignore[no-untyped-def]
             out = super().subproblem(*a, **k)
             if self.held_theta is not None and out[2] is not None:
-                self.held_theta.append(np.sign(out[2][self.col[..., 1]]).astype(np.int8))
+                self.held_theta.append(np.sign(out[2][self.col[..., 1]]).astype(np.int8) if out[4] else None)
             return out
 
         def curvature(self, s, weights):  # type: ignore[no-untyped-def]
@@ -375,25 +377,32 @@ def restart(problem, load, stage, W, TH, DTH, max_iterations: int = RESTART_MAX_
     exact Hessian convexified by a uniform shift (the SQP crawls), or taken indefinite (its line search
     fails at another saddle).
 
-    With "exact-start" and :data:`JUMP_AFTER` > 0 (:func:`_restart_with_jumps`): that SQP runs JUMP_AFTER
-    iterations, then JUMP_EVERY at a time; after each run unconverged, the front of a held arc it is
-    releasing is moved to JUMP_MARGIN samples short of the arc's end (:func:`front_jump`) and the SQP
-    started afresh there (its curvature still the escape point's); the history is every run's.  Where
-    no front moves the walk goes on as without the jump; where the SQP from a moved point does not
-    converge, the walk from (W, TH, DTH) as without it.  Stage I of the ideal cycle (docs/speed.md, "Session 11:
-    escape"): N = 100 100 → 36 iterations, N = 200 111 → 23, the same minimum (the loss to 1e-13)."""
+    With "exact-start" and :data:`JUMP_AFTER` > 0 (:func:`_restart_with_jumps`): that SQP is one run whose
+    iterations JUMP_AFTER, JUMP_AFTER + JUMP_EVERY, … look for the front of a held arc it is releasing
+    (:func:`BandedSQP.solve`'s ``on_iteration``); where one moved and the moved point (the front JUMP_MARGIN
+    samples short of the arc's end, :func:`front_jump`) has the lower merit f + ν·violation, that run
+    ends and an SQP starts afresh there (its held curvature the first SQP's: ``curvature`` where given,
+    else the escape point's); the history is every run's.  Where no front moves the run goes on: the
+    walk without the jump, bit for bit; where the SQP from a moved point does not converge, the walk from
+    (W, TH, DTH) as without it, the history the failed runs' and the walk's.  Stage I of the ideal cycle
+    (docs/speed.md, "Session 11: escape"): N = 100 100 → 36 iterations, N = 200 111 → 22, the same
+    minimum (the loss to 1e-13)."""
     from .banded_sqp import BandedSQP
 
     model = RESTART_MODEL if model is None else model
+    wasted: list[float] = []
     # (on a graded grid no translation is exact: the walk as it was, in one run)
     if model == "exact-start" and JUMP_AFTER and max_iterations > JUMP_AFTER and problem.uniform:
-        out = _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations, curvature)
+        out, wasted = _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations, curvature)
         if out is not None:
             return out
         # (the SQP from a moved point did not converge: the walk from the escape point, as without the jump)
     if model == "exact-start":
         sqp = _exact_start_sqp()(problem, _ExactLoad(load), stage)
-        return sqp.solve(W, TH, DTH, max_iterations=max_iterations)
+        s, hist, ok, why = sqp.solve(W, TH, DTH, max_iterations=max_iterations)
+        if wasted:
+            why += f" (the walk: the front jump's SQP stopped unconverged after {len(wasted)} iterations)"
+        return s, wasted + hist, ok, why
     if model in ("gauss-newton", "secant"):
         sqp = BandedSQP(problem, load, stage)
         return sqp.solve(W, TH, DTH, max_iterations=max_iterations, secant_from_start=model == "secant")
@@ -432,42 +441,46 @@ def front_jump(sqp, s, first: np.ndarray, last: np.ndarray, margin: int = JUMP_M
     between the bound and a rest plateau of the same joint inside the window, each sample of the arc
     bistable (the plateau a local minimum of the static loss, the bound another): a subproblem sees a
     held sample's release only beside the front.  ``first`` / ``last``: the θ bounds the first and the
-    last subproblem held (signs, (N, n)).  The arc: the longest run of joint b's held bounds in
-    ``last``, the one whose end moved most while its other end stayed within 2 samples — moved: the
-    samples of its run in ``first`` that are free in ``last`` on that side, ≥ ``min_move`` (a run split by
-    one released sample inside it has moved by that one, not by the split's length).  The jump: the front and what lies behind it translated m = (arc length − ``margin``)
+    last subproblem held (signs, (N, n)).  The arc: the longest run of joint b's held bounds (one
+    sign: a run is one bound held at consecutive samples) in ``last``, the one whose end moved most while
+    its other end stayed within 2 samples — moved: the block between its run's end in ``first`` and its
+    end in ``last``, every sample of it free in ``last``, ≥ ``min_move`` samples (a hole released inside
+    the run, or a block with a held piece left in it, is no front).  The jump: the front and what lies behind it translated m = (arc length − ``margin``)
     samples along the arc, the m samples freed behind it filled with copies of the plateau's sample
-    most at rest (the least |θ̇| + |w| [rad/s + A] among the samples behind the front not held, nor
-    their neighbours), m held samples of the arc dropped: the ZOH recursion is the same at every
+    most at rest (the least |θ̇| + |w| [rad/s + A] in the plateau, the run of joint b's free samples
+    next to the front, its samples not beside a held one), m held samples of the arc dropped: the ZOH recursion is the same at every
     sample of a uniform grid, so the translated piece meets it; where it joins the copies and the
     arc, the states (rest on both sides) meet it to the plateau's rest, and the start is projected
     onto the equalities A z = b (the least 2-norm correction, z in [A, rad, rad/s]: one sparse
-    factorisation of A Aᵀ).  Only joint b is moved."""
+    factorisation of A Aᵀ; None where A Aᵀ is singular).  Only joint b is moved."""
     N, n = sqp.N, sqp.n
     if not sqp.p.uniform:
         return None
     best = None
     for b in range(n):
-        r0, r1 = _runs(first[:, b] != 0), _runs(last[:, b] != 0)
-        if not r0 or not r1:
-            continue
-        lo1, hi1 = max(r1, key=lambda r: r[1] - r[0])
-        # (the run of ``first`` that overlaps the arc now the most)
-        lo0, hi0 = max(r0, key=lambda r: min(r[1], hi1) - max(r[0], lo1))
-        if min(hi0, hi1) < max(lo0, lo1):
-            continue
-        # (the samples of that run released since: a front leaves them free behind it; a sample
-        # released inside the run, which splits it, is no front)
-        freed = (first[:, b] != 0) & (last[:, b] == 0)
-        left, right = int(freed[lo0:lo1].sum()), int(freed[hi1 + 1:hi0 + 1].sum())
-        if left >= min_move and abs(hi1 - hi0) <= 2:
-            cand = (left, b, lo1, hi1, "left")
-        elif right >= min_move and abs(lo1 - lo0) <= 2:
-            cand = (right, b, lo1, hi1, "right")
-        else:
-            continue
-        if best is None or cand[0] > best[0]:
-            best = cand
+        free = last[:, b] == 0
+        for sg in (1, -1):  # (a run: one bound, held at consecutive samples)
+            r0, r1 = _runs(first[:, b] == sg), _runs(last[:, b] == sg)
+            if not r0 or not r1:
+                continue
+            lo1, hi1 = max(r1, key=lambda r: r[1] - r[0])
+            # (the run of ``first`` that overlaps the arc now the most)
+            lo0, hi0 = max(r0, key=lambda r: min(r[1], hi1) - max(r[0], lo1))
+            if min(hi0, hi1) < max(lo0, lo1):
+                continue
+            # (the samples of that run released since at one end: a front leaves the whole block
+            # between the run's old end and the arc's free behind it; a hole released inside the run,
+            # which splits it, or a block with a held piece left in it, is no front)
+            left = lo1 - lo0 if lo1 > lo0 and free[lo0:lo1].all() else 0
+            right = hi0 - hi1 if hi0 > hi1 and free[hi1 + 1:hi0 + 1].all() else 0
+            if left >= min_move and abs(hi1 - hi0) <= 2:
+                cand = (left, b, lo1, hi1, "left")
+            elif right >= min_move and abs(lo1 - lo0) <= 2:
+                cand = (right, b, lo1, hi1, "right")
+            else:
+                continue
+            if best is None or cand[0] > best[0]:
+                best = cand
     if best is None:
         return None
     _, b, lo, hi, side = best
@@ -476,7 +489,17 @@ def front_jump(sqp, s, first: np.ndarray, last: np.ndarray, margin: int = JUMP_M
         return None
     Z = np.stack([s.W[:, b], s.TH[:, b], s.DTH[:, b]], axis=1)  # (N, 3): [w, θ, θ̇] of joint b
     held = last[:, b] != 0
-    behind = range(1, lo - 1) if side == "left" else range(hi + 2, N - 1)
+    # (the plateau: the run of joint b's free samples next to the front, not past a held sample)
+    if side == "left":
+        c = lo - 1
+        while c >= 0 and not held[c]:
+            c -= 1
+        behind = range(max(c + 1, 1), lo - 1)
+    else:
+        c = hi + 1
+        while c < N and not held[c]:
+            c += 1
+        behind = range(hi + 2, min(c, N - 1))
     rest = [j for j in behind if not held[j - 1:j + 2].any()]
     if not rest:
         return None
@@ -495,7 +518,11 @@ def front_jump(sqp, s, first: np.ndarray, last: np.ndarray, margin: int = JUMP_M
         z[sqp.col[..., k].reshape(-1)] = X.reshape(-1)
     A = sp.csr_matrix(sqp.Aeq)
     r = sqp.beq - A @ z
-    z = z + A.T @ spla.splu(sp.csc_matrix(A @ A.T)).solve(r)
+    try:
+        lu = spla.splu(sp.csc_matrix(A @ A.T))
+    except RuntimeError:  # (A A^T singular: dependent equalities, no least-norm correction by it)
+        return None
+    z = z + A.T @ lu.solve(r)
     W, TH, DTH = sqp.split(z)
     return (W, TH, DTH), (f"a front jump (joint {b}'s held arc [{lo}, {hi}] released {m} samples at once "
                           f"from its {'first' if side == 'left' else 'last'} end)")
@@ -503,45 +530,65 @@ def front_jump(sqp, s, first: np.ndarray, last: np.ndarray, margin: int = JUMP_M
 
 def _restart_with_jumps(problem, load, stage, W, TH, DTH, max_iterations: int,  # type: ignore[no-untyped-def]
                         curvature: np.ndarray | None = None):
-    """:func:`restart`'s "exact-start" SQP run JUMP_AFTER iterations, then JUMP_EVERY at a time (the
-    same SQP continued from its iterate: its held curvature and last active set kept), and after each run
-    unconverged a front looked for (:func:`front_jump`, from the first subproblem's held θ bounds of that
-    SQP to its last); where one moved, the SQP started afresh from the moved point (its curvature still
-    the first SQP's: recomputed at the moved point it took as many iterations, 36 / 23 at N = 100 / 200,
-    at 3n derivative calls more), at most JUMP_MAX times.  Returns :func:`restart`'s tuple, or None where an SQP from a
-    moved point stopped unconverged (the caller then walks from the escape point).  ``curvature`` (N, 3n,
-    3n): the held curvature of the first SQP, given — the second-order test's at the saddle
+    """:func:`restart`'s "exact-start" SQP, one run (:meth:`BandedSQP.solve`) whose iterations JUMP_AFTER,
+    JUMP_AFTER + JUMP_EVERY, … (``on_iteration``) look for a front (:func:`front_jump`, from the first
+    exactly solved subproblem's held θ bounds of that SQP to its last, which must be exact too); where
+    one moved and the moved point's merit f + ν·violation (ν the SQP's at that iterate) is below the
+    iterate's, the run ends and an SQP starts afresh from the moved point (its curvature still the
+    first SQP's: recomputed at the moved point it took as many iterations, 36 / 23 at N = 100 / 200,
+    at 3n derivative calls more), at most JUMP_MAX times; the run after the last jump has no test.
+    Where no front moves the run is the walk's, bit for bit.  Returns (:func:`restart`'s tuple, the
+    history), the tuple None where an SQP from a moved point stopped unconverged (the caller then
+    walks from the escape point; the history, of every run, is counted).  ``curvature`` (N, 3n, 3n):
+    the held curvature of the first SQP, given — the second-order test's at the saddle
     (:func:`lagrangian_hessian`'s blocks, :func:`check_and_escape`), 0.03 from the escape point: the same
     landings and iteration counts on stage I at N = 30 / 100 / 200 as the escape point's own, one Hessian
     (3n derivative calls) fewer — or None (computed at the first iterate)."""
     cls = _exact_start_sqp()
-    sqp = cls(problem, _ExactLoad(load), stage)
-    sqp.held_theta = []
-    if curvature is not None:  # (the test's, at the saddle: not computed again at the escape point)
-        sqp.held_curvature = curvature
     hist: list[float] = []
     jumps: list[str] = []
-    state, chunk = (W, TH, DTH), JUMP_AFTER
+    state, held = (W, TH, DTH), curvature
     while True:
-        s1, h, ok, why = sqp.solve(*state, max_iterations=min(chunk, max_iterations - len(hist)))
-        hist += h
-        done = ok or why != "max_iterations" or len(hist) >= max_iterations
-        jump = None if done or len(jumps) >= JUMP_MAX or len(sqp.held_theta) < 2 else \
-            front_jump(sqp, s1, sqp.held_theta[0], sqp.held_theta[-1])
-        if done:
-            if jumps and not ok:
-                return None
-            return s1, hist, ok, why + "".join(f"; after {w}" for w in jumps)
-        if jump is not None:
-            (W2, TH2, DTH2), what = jump
-            jumps.append(f"{what} at iteration {len(hist)}")
-            held = sqp.held_curvature  # (the first SQP's, kept: recomputed at the moved point, the same iterations)
-            sqp = cls(problem, _ExactLoad(load), stage)
+        sqp = cls(problem, _ExactLoad(load), stage)
+        sqp.held_theta = []
+        if held is not None:  # (the test's at the saddle, or the first SQP's: not computed again)
             sqp.held_curvature = held
-            sqp.held_theta = []
-            state, chunk = (W2, TH2, DTH2), JUMP_AFTER
-        else:
-            state, chunk = (s1.W, s1.TH, s1.DTH), JUMP_EVERY
+        budget = max_iterations - len(hist)
+        found: list = []
+
+        def look(s, k, nu, sqp=sqp, budget=budget, found=found):  # type: ignore[no-untyped-def]
+            if k < JUMP_AFTER or (k - JUMP_AFTER) % JUMP_EVERY or k >= budget:
+                return False
+            exact = [h for h in sqp.held_theta if h is not None]
+            if len(exact) < 2 or sqp.held_theta[-1] is None:
+                return False
+            jump = front_jump(sqp, s, exact[0], sqp.held_theta[-1])
+            if jump is None:
+                return False
+            # (evaluated on a shallow copy of the load: its warm start — the last configurations, which
+            # the next evaluation continues from — left as the walk's, so a refused jump leaves the walk
+            # bit for bit)
+            load_, sqp.load = sqp.load, _ExactLoad(copy.copy(sqp.load._inner))
+            try:
+                tr = sqp.evaluate(*jump[0])
+            finally:
+                sqp.load = load_
+            if not tr.f + nu * tr.viol < s.f + nu * s.viol:  # (the jump did not help: the walk goes on)
+                return False
+            found.append(jump)
+            return True
+
+        s1, h, ok, why = sqp.solve(*state, max_iterations=budget,
+                                   on_iteration=look if len(jumps) < JUMP_MAX else None)
+        hist += h
+        held = sqp.held_curvature
+        if found:
+            state, what = found[0]
+            jumps.append(f"{what} at iteration {len(hist)}")
+            continue
+        if jumps and not ok:
+            return None, hist
+        return (s1, hist, ok, why + "".join(f"; after {w}" for w in jumps)), hist
 
 
 def escape_step(sqp, s, v: np.ndarray, lam: float, nu: float, t0: float = STEP0, halvings: int = 12):  # type: ignore[no-untyped-def]

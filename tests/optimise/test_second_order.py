@@ -345,8 +345,135 @@ def test_the_front_jump_translates_the_front_along_the_arc() -> None:
     assert SO.front_jump(_JumpSQP(N, float(W[0, 0])), s, first, split) is None
 
 
+def _plateau_case(N: int = 40):  # type: ignore[no-untyped-def]
+    """One joint: the stage's start at rest (w = θ̇ = 0 at samples 0-4), an earlier held piece of joint
+    b at samples 5-7, the plateau 8-17 (its sample most at rest: 10, 1e-7), the arc held at 18-35,
+    ``first`` holding it from 12 (the front moved 6 samples)."""
+    rng = np.random.default_rng(2)
+    W = 1e-3 * rng.standard_normal((N, 1))
+    DTH = 1e-3 * rng.standard_normal((N, 1))
+    TH = np.full((N, 1), 0.07)
+    W[:5], DTH[:5] = 0.0, 0.0
+    TH[5:8], TH[18:36] = 0.0375, 0.0375
+    W[10], DTH[10] = 1e-7, -1e-7
+    first = np.zeros((N, 1), np.int8)
+    first[5:8] = first[12:36] = -1
+    last = np.zeros((N, 1), np.int8)
+    last[5:8] = last[18:36] = -1
+
+    class S:
+        pass
+
+    s = S()
+    s.W, s.TH, s.DTH = W, TH, DTH
+    return s, first, last
+
+
+def test_the_front_jump_copies_the_plateau_next_to_the_front() -> None:
+    """The copied sample is the plateau's beside the front (sample 10), not the stage's start (samples
+    1-3, more at rest) past a held piece of the joint.  Seen failing with every free sample behind the
+    front a candidate (the copies then sample 1's, the held piece translated with the front)."""
+    N = 40
+    s, first, last = _plateau_case(N)
+    out = SO.front_jump(_JumpSQP(N, float(s.W[0, 0])), s, first, last, margin=5, min_move=5)
+    assert out is not None
+    (W2, TH2, DTH2), what = out
+    m = 18 - 5
+    assert "[18, 35]" in what and f"{m} samples" in what, what
+    for X, X2 in ((s.W, W2), (s.TH, TH2), (s.DTH, DTH2)):
+        np.testing.assert_array_equal(X2[:10], X[:10])  # (the start and the held piece: as they were)
+        np.testing.assert_array_equal(X2[10:10 + m], np.repeat(X[10:11], m, axis=0))
+        np.testing.assert_array_equal(X2[10 + m:36], X[10:36 - m])
+
+
+def test_the_front_jump_takes_no_hole_nor_the_other_bound_for_a_front() -> None:
+    """A 9-sample hole released inside the arc (first [3, 40], last [3, 10] and [20, 40]: its longest
+    piece's first end 17 samples from the run's, 9 of them freed) is no front; nor is the run of the
+    other bound beside the arc's far end part of the arc (runs per sign: the front found).  Seen failing
+    with the freed samples counted anywhere in the block ("released 16 samples") and with the runs of
+    θ_b ≠ 0 (the arc's far end then 4 samples past the first run's: no jump)."""
+    N = 50
+    s, _, _ = _plateau_case(N)
+    first = np.zeros((N, 1), np.int8)
+    first[3:41] = -1
+    hole = first.copy()
+    hole[11:20] = 0
+    assert SO.front_jump(_JumpSQP(N, float(s.W[0, 0])), s, first, hole, margin=5, min_move=5) is None
+    # (the front at 18 as in _plateau_case, the other bound held just past the arc's end)
+    s, first, last = _plateau_case(N)
+    last[36:40] = first[36:40] = 0
+    last[36:40] = 1
+    out = SO.front_jump(_JumpSQP(N, float(s.W[0, 0])), s, first, last, margin=5, min_move=5)
+    assert out is not None and "[18, 35]" in out[1], out
+
+
+def test_the_front_jump_declines_dependent_equalities() -> None:
+    """A rank-deficient A (sample 0's w twice): A Aᵀ is singular, no least-norm correction by it — None,
+    not a raise.  Seen failing (RuntimeError: Factor is exactly singular) with the bare splu."""
+    N = 40
+    s, first, last = _plateau_case(N)
+    sqp = _JumpSQP(N, float(s.W[0, 0]))
+    c = int(sqp.col[0, 0, 0])
+    sqp.Aeq = sp.csr_matrix(([1.0, 1.0], ([0, 1], [c, c])), shape=(2, sqp.nz))
+    sqp.beq = np.array([float(s.W[0, 0])] * 2)
+    assert SO.front_jump(sqp, s, first, last, margin=5, min_move=5) is None
+
+
+def _escape_point(N: int):  # type: ignore[no-untyped-def]
+    """Stage I at N posed afresh (a new load: no warm state from an earlier solve), its SQP's point, the
+    test there and the escape step: (problem, load, stage, the escape point)."""
+    from kamambare.optimise.banded import build_banded_stage
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    problem, load = _stage_one(N)
+    sol = solve_coupled_banded(problem, load)
+    stage = build_banded_stage(problem)
+    spec, sqp, s, nu = SO.test_point(problem, load, stage, sol.u / problem.motor.K_m)
+    tr, _ = SO.escape_step(sqp, s, spec.vectors[:, 0], spec.smallest, nu)
+    return problem, load, stage, tr
+
+
+def test_the_restart_without_a_jump_is_the_walk_bit_for_bit(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Stage I at N = 100, from the escape point: the restart with no jump (JUMP_MAX = 0; a front_jump
+    that finds none; one that returns a point of higher merit, refused) against the walk (JUMP_AFTER =
+    0), each on a load posed afresh: the same iterations, the same point (W array_equal).  Seen failing
+    with the restart split into runs of JUMP_AFTER, JUMP_EVERY, … (JUMP_MAX = 0: 101 iterations against
+    100) and with the merit test dropped (the bad point taken)."""
+    def run(name, value):  # type: ignore[no-untyped-def]
+        problem, load, stage, tr = _escape_point(100)
+        with monkeypatch.context() as mp:
+            mp.setattr(SO, name, value)
+            return SO.restart(problem, load, stage, tr.W, tr.TH, tr.DTH)
+
+    walk = run("JUMP_AFTER", 0)
+    assert walk[2] and len(walk[1]) > SO.JUMP_AFTER + 2 * SO.JUMP_EVERY, (len(walk[1]), walk[3])
+    calls = []
+
+    def none(sqp, s, first, last, **k):  # type: ignore[no-untyped-def]
+        calls.append(len(calls))
+
+    def bad(sqp, s, first, last, **k):  # type: ignore[no-untyped-def]
+        calls.append(len(calls))
+        return (s.W, s.TH + 0.3, s.DTH), "a bad jump"
+
+    for name, value in (("JUMP_MAX", 0), ("front_jump", none), ("front_jump", bad)):
+        got = run(name, value)
+        assert got[1] == walk[1] and got[2] and got[3] == walk[3], (name, len(got[1]), len(walk[1]), got[3])
+        np.testing.assert_array_equal(got[0].W, walk[0].W)
+    assert len(calls) >= 2 * ((len(walk[1]) - SO.JUMP_AFTER) // SO.JUMP_EVERY), calls
+
+
+def test_a_failed_jump_counts_its_iterations(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Stage I at N = 100, the restart given 12 iterations: the jump at iteration 10, its SQP stopped
+    after 2, the walk from the escape point 12 — the history holds all 24 (the walk's last 12).  Seen
+    failing with the failed SQP's iterations dropped (12)."""
+    problem, load, stage, tr = _escape_point(100)
+    _, hist, ok, why = SO.restart(problem, load, stage, tr.W, tr.TH, tr.DTH, max_iterations=12)
+    assert not ok and len(hist) == 24 and "stopped unconverged after 12 iterations" in why, (len(hist), why)
+
+
 def test_the_front_jump_lands_where_the_walk_does_in_fewer_iterations(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """Stage I at N = 100: the restart with the front jump (after JUMP_AFTER = 20 iterations) against the
+    """Stage I at N = 100: the restart with the front jump (after JUMP_AFTER = 10 iterations) against the
     walk (JUMP_AFTER = 0, the restart of before): the same landing (the loss to 1e-9 relative, a minimum),
     the jump made, under half the iterations (measured 36 against 100).  Seen failing with the jump off
     (JUMP_AFTER = 0: no jump in the notes) and with the copies taken from the sample beside the front
@@ -382,3 +509,23 @@ def test_the_face_basis_spans_the_null_space() -> None:
     np.testing.assert_allclose(Z.T @ Z, np.eye(30), atol=1e-12)
     np.testing.assert_allclose(C @ Z, 0.0, atol=1e-11)
     np.testing.assert_allclose(Z @ Z.T, Zs @ Zs.T, atol=1e-11)
+
+
+def test_piqps_capped_first_attempts_are_counted(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """``piqp_first_capped``: the first PIQP attempts that stopped at PIQP_FIRST_MAX_ITER, apart from the
+    retries (a first attempt may also stop short of it, e.g. PIQP's own stall test).  Stage I at N = 30
+    with PIQP_EPS unreachable (1e-16) and a first attempt of 5 iterations: every retry's first attempt
+    capped; as packaged, at most the retries.  (Here, not in
+    test_banded.py: that file was another session's.)  Seen failing with the counter left at 0."""
+    from kamambare.optimise import banded_sqp
+    from kamambare.optimise.banded_sqp import solve_coupled_banded
+
+    problem, load = _stage_one(30)
+    with monkeypatch.context() as mp:
+        mp.setattr(banded_sqp, "PIQP_EPS", 1e-16)
+        mp.setattr(banded_sqp, "PIQP_FIRST_MAX_ITER", 5)
+        st = solve_coupled_banded(problem, load).fixed_point_info["sqp_stats"]
+    assert st["piqp_retries"] >= 1 and st["piqp_first_capped"] == st["piqp_retries"], st
+    problem, load = _stage_one(30)
+    st = solve_coupled_banded(problem, load).fixed_point_info["sqp_stats"]
+    assert st["piqp_first_capped"] <= st["piqp_retries"], st
