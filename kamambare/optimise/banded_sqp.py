@@ -67,6 +67,8 @@ from .solution import StageSolution, assemble_solution, evaluate_load, trial_poi
 from .sparse_lu import (
     CSCPattern,
     QuasiDefiniteKKT,
+    identity_fetch,
+    identity_keep,
     matvec,
     rmatvec,
     sparse_lu,
@@ -513,25 +515,21 @@ def sqp_patterns(N: int, n: int, m_cap: int, AtA) -> _SQPPatterns:  # type: igno
             SQP_PATTERNS_STATS["built"] += 1
         return built
     frozen = not (AtA.indptr.flags.writeable or AtA.indices.flags.writeable)
+    given = (AtA.indptr, AtA.indices)
     ident = (int(N), int(n), int(m_cap), id(AtA.indptr), id(AtA.indices)) if frozen else None
     if frozen:  # (a structure's shared, read-only AᵀA asked for again: found by identity, as sparse_lu.kkt_structure)
         with _sqp_patterns_lock:
-            memo = _sqp_patterns_by_identity.get(ident)
-            if memo is not None and memo[0][0] is AtA.indptr and memo[0][1] is AtA.indices \
-                    and _sqp_patterns.get(memo[1]) is memo[2]:
-                _sqp_patterns[memo[1]] = _sqp_patterns.pop(memo[1])  # (most recently used last)
+            found = identity_fetch(_sqp_patterns_by_identity, ident, given, _sqp_patterns)
+            if found is not None:
                 SQP_PATTERNS_STATS["reused"] += 1
-                return memo[2]
+                return found
     key = (int(N), int(n), int(m_cap), np.asarray(AtA.indptr, np.int64).tobytes(),
            np.asarray(AtA.indices, np.int64).tobytes())
     hit = lru_fetch(_sqp_patterns, key, _sqp_patterns_lock, lambda: _SQPPatterns(N, n, m_cap, AtA),
                      SQP_PATTERNS_CACHE, SQP_PATTERNS_STATS)
     if frozen:
         with _sqp_patterns_lock:
-            _sqp_patterns_by_identity.pop(ident, None)
-            while len(_sqp_patterns_by_identity) >= SQP_PATTERNS_CACHE:
-                _sqp_patterns_by_identity.pop(next(iter(_sqp_patterns_by_identity)))
-            _sqp_patterns_by_identity[ident] = ((AtA.indptr, AtA.indices), key, hit)
+            identity_keep(_sqp_patterns_by_identity, ident, given, key, hit, SQP_PATTERNS_CACHE)
     return hit
 
 

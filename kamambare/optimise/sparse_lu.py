@@ -255,6 +255,29 @@ _kkt_structures: dict[bytes, _KKTStructure] = {}
 #: without joining ≈ 30 000 indices into a key (≈ 0.1 ms a solve at N = 100).  At most
 #: KKT_STRUCTURE_CACHE entries; an entry whose structure has left ``_kkt_structures`` is not used.
 _kkt_by_identity: dict[tuple, tuple] = {}
+
+
+def identity_fetch(memo: dict, ident: tuple, arrays: tuple, cache: dict):  # type: ignore[no-untyped-def]
+    """The value ``memo`` holds for ``ident`` (a look-up key built from ``arrays``' identities) where
+    its entry holds these very arrays and its value is still ``cache``'s under its key (then made
+    ``cache``'s most recently used); else None.  Under the caller's lock.  ``memo``'s entries:
+    (the arrays — held, so that no other array takes their ids —, ``cache``'s key, the value)."""
+    entry = memo.get(ident)
+    if entry is None or len(entry[0]) != len(arrays) or not all(a is b for a, b in zip(entry[0], arrays)) \
+            or cache.get(entry[1]) is not entry[2]:
+        return None
+    cache[entry[1]] = cache.pop(entry[1])  # (most recently used last)
+    return entry[2]
+
+
+def identity_keep(memo: dict, ident: tuple, arrays: tuple, key, value, capacity: int) -> None:  # type: ignore[no-untyped-def]
+    """Record in ``memo`` that ``arrays`` (identified by ``ident``) found ``value`` under ``cache``'s
+    ``key`` (:func:`identity_fetch`), the oldest entries dropped to keep at most ``capacity``.  Under
+    the caller's lock."""
+    memo.pop(ident, None)
+    while len(memo) >= capacity:
+        memo.pop(next(iter(memo)))
+    memo[ident] = (arrays, key, value)
 #: counters of :func:`kkt_structure` (built, reused) and of the QDLDL solvers (AMD + symbolic analysis
 #: done, reused from a released one), for the benchmarks and tests
 KKT_STRUCTURE_STATS = {"built": 0, "reused": 0, "solvers_built": 0, "solvers_reused": 0}
@@ -346,12 +369,10 @@ def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) 
     ident = (tuple(A.shape), int(m_g)) + tuple(id(a) for a in given) if frozen else None
     if frozen:  # (read-only arrays asked for again: the structure found by their identities)
         with _structures_lock:
-            memo = _kkt_by_identity.get(ident)
-            if memo is not None and all(a is b for a, b in zip(memo[0], given)) \
-                    and _kkt_structures.get(memo[1]) is memo[2]:
-                _kkt_structures[memo[1]] = _kkt_structures.pop(memo[1])  # (most recently used last)
+            found = identity_fetch(_kkt_by_identity, ident, given, _kkt_structures)
+            if found is not None:
                 KKT_STRUCTURE_STATS["reused"] += 1
-                return memo[2]
+                return found
     arrays = [np.asarray(a, np.int64) for a in (p_rows, p_cols, A.indptr, A.indices, g_indptr, g_indices, bound_cols)]
     key = b"".join([np.array([A.shape[0], A.shape[1], int(m_g)] + [a.size for a in arrays], np.int64).tobytes()]
                    + [a.tobytes() for a in arrays])
@@ -366,10 +387,7 @@ def kkt_structure(p_rows, p_cols, A, g_indptr, g_indices, m_g: int, bound_cols) 
             KKT_STRUCTURE_STATS["reused"] += 1
         _kkt_structures[key] = hit  # (most recently used last)
         if frozen:
-            _kkt_by_identity.pop(ident, None)
-            while len(_kkt_by_identity) >= KKT_STRUCTURE_CACHE:
-                _kkt_by_identity.pop(next(iter(_kkt_by_identity)))
-            _kkt_by_identity[ident] = (given, key, hit)
+            identity_keep(_kkt_by_identity, ident, given, key, hit, KKT_STRUCTURE_CACHE)
     return hit
 
 
