@@ -382,6 +382,13 @@ def sample_major_columns(N: int, n: int) -> np.ndarray:
     return 3 * n * j[:, None, None] + 3 * np.arange(n)[None, :, None] + np.arange(3)[None, None, :]
 
 
+def stacked_z(W: np.ndarray, TH: np.ndarray, DTH: np.ndarray) -> np.ndarray:
+    """The SQP's variables z (3nN,) of W, Θ, Θ̇ (N, n) [A, rad, rad/s]: column col[j, b, k] = 3n j + 3b + k
+    (sample-major, :func:`sample_major_columns`) holds W, Θ, Θ̇ [j, b] for k = 0, 1, 2 — z as (N, n, 3) is
+    their stack (:meth:`BandedSQP.split` is its inverse)."""
+    return np.stack([W, TH, DTH], axis=2).reshape(-1)
+
+
 def stage_equalities(As: list, N: int) -> sp.csc_matrix:
     """The stage's equalities block_diag(A_1 … A_n) with its columns in the SQP's order: global
     column 3n j + 3b + k for joint b's local column 3j + k (sample j, component k of
@@ -430,8 +437,7 @@ def _equalities_and_gram(stage: BandedStage, N: int) -> tuple:
     Aeq = stage_equalities([qp.A for qp in stage.qps], N)
     AtA = (Aeq.T @ Aeq).tocsc()
     for M in (Aeq, AtA):
-        for a in (M.data, M.indices, M.indptr):
-            a.flags.writeable = False
+        _read_only((M.data, M.indices, M.indptr))
     return Aeq, AtA
 
 
@@ -992,9 +998,8 @@ class BandedSQP:
         return ab.reshape(self.nz, self.bw + 1).T
 
     def z_of(self, s: BandedState) -> np.ndarray:
-        """z (3nN,) of the iterate: column col[j, b, k] = 3n j + 3b + k (sample-major,
-        :func:`sample_major_columns`) holds W, Θ, Θ̇ [j, b] for k = 0, 1, 2 — z as (N, n, 3) is their stack."""
-        return np.stack([s.W, s.TH, s.DTH], axis=2).reshape(self.nz)
+        """z (3nN,) of the iterate (:func:`stacked_z`)."""
+        return stacked_z(s.W, s.TH, s.DTH)
 
     def split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(dW, dΘ, dΘ̇) (N, n) of a step d (3nN,) (the inverse of :meth:`z_of`'s layout), as copies."""

@@ -34,7 +34,7 @@ import scipy.linalg as sl
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-#: Free entries of the face up to which the reduced Hessian is formed densely (null_space + eigh).
+#: Free entries of the face up to which the reduced Hessian is formed densely (face_basis + eigh).
 DENSE_MAX = 600
 #: A negative eigenvalue is a saddle's when below −NEGATIVE_TOL · (1 + the reduced Hessian's scale).
 NEGATIVE_TOL = 1e-6
@@ -511,16 +511,16 @@ def front_jump(sqp, s, first: np.ndarray, last: np.ndarray, margin: int = JUMP_M
     else:  # (towards lo: [lo + m, a] to [lo, a − m], copies of a in (a − m, a])
         Zn[lo:a - m + 1] = Z[lo + m:a + 1]
         Zn[a - m + 1:a + 1] = Z[a]
+    from .banded_sqp import stacked_z
+    from .sparse_lu import sparse_lu
+
     W, TH, DTH = s.W.copy(), s.TH.copy(), s.DTH.copy()
     W[:, b], TH[:, b], DTH[:, b] = Zn[:, 0], Zn[:, 1], Zn[:, 2]
-    z = np.empty(sqp.nz)
-    for k, X in enumerate((W, TH, DTH)):
-        z[sqp.col[..., k].reshape(-1)] = X.reshape(-1)
+    z = stacked_z(W, TH, DTH)
     A = sp.csr_matrix(sqp.Aeq)
     r = sqp.beq - A @ z
-    try:
-        lu = spla.splu(sp.csc_matrix(A @ A.T))
-    except RuntimeError:  # (A A^T singular: dependent equalities, no least-norm correction by it)
+    lu = sparse_lu(sp.csc_matrix(A @ A.T))
+    if lu is None:  # (A A^T singular: dependent equalities, no least-norm correction by it)
         return None
     z = z + A.T @ lu.solve(r)
     W, TH, DTH = sqp.split(z)
