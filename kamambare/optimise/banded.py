@@ -138,8 +138,7 @@ def _uniform_dynamics(m, dt: float, r: float) -> JointDynamics:  # type: ignore[
     stages of a plan share a few: ≈ 50 µs a stage build at N = 100); its arrays read-only."""
     A_d, B_d = zoh(m, dt)
     dyn = JointDynamics(A_d.copy(), r * m.K_m * B_d, m.B_m / m.J_m, r * m.K_m / m.J_m, m.K_b / r, m.R_a)
-    dyn.A.flags.writeable = False
-    dyn.b.flags.writeable = False
+    read_only((dyn.A, dyn.b))
     return dyn
 
 
@@ -670,18 +669,10 @@ class BandedStage:
 
     def kept(self, name: str, build):  # type: ignore[no-untyped-def]
         """``build()``, computed once for the stages of this structure in a process (kept in
-        :attr:`store` under ``name``): for what depends on the structure only (:func:`shared_store`'s
-        key: the same matrices, so the same floats), e.g. the coupled SQP's equalities and their
-        products.  Without a store, ``build()`` itself each call.  The value is shared: read-only."""
-        if self.store is None:
-            return build()
-        kept, lock = self.store["kept"], self.store["lock"]
-        with lock:
-            if name in kept:
-                return kept[name]
-        value = build()  # (outside the lock: two threads may build it, the first one's is kept)
-        with lock:
-            return kept.setdefault(name, value)
+        :attr:`store` under ``name``, :func:`store_kept`): for what depends on the structure only
+        (:func:`shared_store`'s key: the same matrices, so the same floats), e.g. the coupled SQP's
+        equalities and their products.  Without a store, ``build()`` itself each call."""
+        return build() if self.store is None else store_kept(self.store, name, build)
 
     def solve_all(self, T: np.ndarray) -> list[BandedSolution]:
         return [qp.solve(T[:, b]) for b, qp in enumerate(self.qps)]
@@ -816,6 +807,26 @@ def lru_fetch(cache: dict, key, lock, build, capacity: int, stats: dict):  # typ
     return value
 
 
+def store_kept(store: dict, name: str, build):  # type: ignore[no-untyped-def]
+    """``store["kept"][name]``, ``build()`` where absent (:func:`shared_store`'s stores; built outside
+    the store's lock: two threads may build it, the first one's is kept).  The value is shared by the
+    stages of the store's structure: read-only."""
+    kept, lock = store["kept"], store["lock"]
+    with lock:
+        if name in kept:
+            return kept[name]
+    value = build()
+    with lock:
+        return kept.setdefault(name, value)
+
+
+def read_only(arrays: tuple) -> tuple:
+    """``arrays``, each flagged read-only (a value shared by the stages of one structure)."""
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays
+
+
 def clear_shared_stores() -> None:
     """Empty the stores of :func:`shared_store` (the next stage of each structure builds its own) and
     reset SHARED_STORE_STATS."""
@@ -830,15 +841,18 @@ def build_banded_stage(problem: StageProblem) -> BandedStage:
     check_memory(problem)
     dyn = joint_dynamics(problem)
     store = shared_store(problem, dyn)
-    rows = None if store is None or not KEEP_DYNAMICS_ROWS else store["kept"].get("dynamics_rows")
-    if rows is None:
+
+    def build_rows() -> tuple:
         Md, X0 = dynamics_rows(dyn, problem.N)
-        rows = (Md, X0, _coo_of(Md))
-        if store is not None and KEEP_DYNAMICS_ROWS:
-            for a in (Md.data, Md.indices, Md.indptr, X0, *rows[2]):
-                a.flags.writeable = False
-            with store["lock"]:
-                rows = store["kept"].setdefault("dynamics_rows", rows)
+        return Md, X0, _coo_of(Md)
+
+    def shared_rows() -> tuple:  # (the store's: read-only, the joints' QPs copy what they build from them)
+        rows = build_rows()
+        read_only((rows[0].data, rows[0].indices, rows[0].indptr, rows[1], *rows[2]))
+        return rows
+
+    rows = (build_rows() if store is None or not KEEP_DYNAMICS_ROWS
+            else store_kept(store, "dynamics_rows", shared_rows))
     cache: dict = {} if store is None else store["factors"]
     lock = threading.Lock() if store is None else store["lock"]
     return BandedStage(problem, dyn, [BandedJointQP(js, problem, dyn, stage=problem.name, rows=rows,

@@ -60,7 +60,14 @@ import scipy.sparse as sp
 
 from .. import progress
 from ..mechanics.loads import StageLoad, dependent_currents
-from .banded import INF, SHARED_STORE_MAX_NZ, BandedStage, build_banded_stage, lru_fetch
+from .banded import (
+    INF,
+    SHARED_STORE_MAX_NZ,
+    BandedStage,
+    build_banded_stage,
+    lru_fetch,
+    read_only,
+)
 from .path_constraint import PathRows
 from .qp import StageProblem
 from .solution import StageSolution, assemble_solution, evaluate_load, trial_point
@@ -423,13 +430,6 @@ def stage_equalities(As: list, N: int) -> sp.csc_matrix:
 _FLOAT_MAX = float(np.finfo(float).max)
 
 
-def _read_only(arrays: tuple) -> tuple:
-    """``arrays``, each flagged read-only (a value shared by the stages of one structure)."""
-    for a in arrays:
-        a.flags.writeable = False
-    return arrays
-
-
 def _equalities_and_gram(stage: BandedStage, N: int) -> tuple:
     """(Aeq, AᵀA) of :class:`BandedSQP`: the stage's equalities in the SQP's column order
     (:func:`stage_equalities`) and their Gram matrix AᵀA (CSC); read-only (their data, indices and
@@ -437,7 +437,7 @@ def _equalities_and_gram(stage: BandedStage, N: int) -> tuple:
     Aeq = stage_equalities([qp.A for qp in stage.qps], N)
     AtA = (Aeq.T @ Aeq).tocsc()
     for M in (Aeq, AtA):
-        _read_only((M.data, M.indices, M.indptr))
+        read_only((M.data, M.indices, M.indptr))
     return Aeq, AtA
 
 
@@ -616,7 +616,7 @@ class BandedSQP:
         self._AAt_lu = None  # A Aᵀ's LU (kkt_error_held), at its first use
         # AᵀA's COO entries in its CSC order (what tocoo gives for a CSC matrix; augmented's rho · data)
         # (kept with the equalities: a function of them, read-only)
-        self._AtA_coo = stage.kept("sqp_AtA_coo", lambda: _read_only(
+        self._AtA_coo = stage.kept("sqp_AtA_coo", lambda: read_only(
             (self.AtA.indices, np.repeat(np.arange(self.nz), np.diff(self.AtA.indptr)), self.AtA.data)))
         # the index maps and the CSC patterns of Jᵢ, P, P + ρ AᵀA and G: functions of N, n, the cap
         # and AᵀA's pattern only, built once for a structure in a process (sqp_patterns)
@@ -638,7 +638,7 @@ class BandedSQP:
         # θ columns an equality fixes (terminal sample, via-points): a window bound there is
         # implied by the equality (or contradicts it) and never held, or the KKT matrix is
         # singular where a target lies on its window's edge (the per-joint QPs' th_free)
-        self.x_fixed = stage.kept("sqp_x_fixed", lambda: _read_only((np.array(
+        self.x_fixed = stage.kept("sqp_x_fixed", lambda: read_only((np.array(
             [self.col[j, b, 1] for b, qp in enumerate(stage.qps) for j in np.flatnonzero(~qp.th_free)], dtype=int),))[0])
         self._last_active: tuple | None = None
         self.binding: str | None = None
