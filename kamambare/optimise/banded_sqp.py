@@ -1048,6 +1048,18 @@ class BandedSQP:
             return self._kkt_point(data, sol, ig, ix, ag, ax, repair, checked=bordered)
         return None
 
+    def kkt_provisional(self, data, active, refine_steps: int, refine_backward: bool | None = None):  # type: ignore[no-untyped-def]
+        """:meth:`kkt` with ``repair`` for a repair's verdict: its QDLDL solve refined ``refine_steps``
+        (and ``refine_backward``) only — the rows it violates and the multipliers' signs read from a
+        solve the round-off test still checks —, and where the set passes, solved again with the SQP's
+        own refinement, whose KKT point is the step (checked again: where it fails, its next set is
+        returned, as any repair's).  The warm repairs' (WARM_PROVISIONAL_REFINE) and the grid
+        continuation's (:func:`kamambare.optimise.continuation.repairs_from`)."""
+        out = self.kkt(data, active, repair=True, refine_steps=refine_steps, refine_backward=refine_backward)
+        if out is not None and out[3] is None:
+            out = self.kkt(data, active, repair=True)  # (the passing set: the SQP's own refinement)
+        return out
+
     def _kkt_solve(self, data, ig, ix, ag, ax, e, fresh: bool):  # type: ignore[no-untyped-def]
         """[d; λ_eq; λ_G(ig); λ_x(ix)] of the KKT system on the active rows ig, ix, or None when
         singular.  A new active set is solved from the last factorised one of the same subproblem
@@ -1636,10 +1648,8 @@ class BandedSQP:
             seen = {_active_key(active)}
             for k in range(max(WARM_STEPS, WARM_STEPS_MAX)):
                 provisional = k > 0 and WARM_PROVISIONAL_REFINE is not None and self.N >= WARM_PROVISIONAL_MIN_N
-                out = (self.kkt(data, active, repair=True, refine_steps=WARM_PROVISIONAL_REFINE) if provisional
+                out = (self.kkt_provisional(data, active, WARM_PROVISIONAL_REFINE) if provisional
                        else self.kkt(data, active, repair=True))
-                if out is not None and out[3] is None and provisional:
-                    out = self.kkt(data, active, repair=True)  # (the passing set: the SQP's own refinement)
                 if out is None:
                     break
                 if out[3] is None:

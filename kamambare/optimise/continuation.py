@@ -185,23 +185,17 @@ def repairs_from(active: tuple[np.ndarray, np.ndarray], steps: int = HINT_REPAIR
         act = (ag, active[1])
         seen = set()
         provisional = HINT_REFINE_STEPS < sqp.ldl_refine_steps
-        # (a provisional solve's refinement: its fixed steps, without the backward-error stop's ‖K‖∞;
-        # the set that passes is solved with the SQP's own, BandedSQP.kkt's defaults)
-        fewer = {"refine_steps": HINT_REFINE_STEPS, "refine_backward": False} if provisional else {}
         for i in range(steps + 1):  # (the start set, then up to ``steps`` repaired ones, each solved)
-            out = sqp.kkt(data, act, repair=True, **fewer)
+            # (a provisional solve's refinement: its fixed steps, without the backward-error stop's ‖K‖∞;
+            # the set that passes is solved with the SQP's own, BandedSQP.kkt_provisional)
+            out = (sqp.kkt_provisional(data, act, HINT_REFINE_STEPS, refine_backward=False) if provisional
+                   else sqp.kkt(data, act, repair=True))
             if out is None:
                 record["outcome"] = "singular"
                 return None
             if out[3] is None:
-                if provisional:
-                    out = sqp.kkt(data, act, repair=True)
-                    if out is None:
-                        record["outcome"] = "singular"
-                        return None
-                if out[3] is None:
-                    record["outcome"] = "exact"
-                    return act, out
+                record["outcome"] = "exact"
+                return act, out
             if i == steps:  # (the last allowed repair's set solved, not exact: the budget is spent)
                 break
             key = act[0].tobytes() + act[1].tobytes()

@@ -13,7 +13,7 @@ from optimiser_swing import swing_problem
 from kamambare.mechanics.loads import SwingLoad
 from kamambare.optimise import continuation as cont
 from kamambare.optimise.banded import build_banded_stage
-from kamambare.optimise.banded_sqp import solve_coupled_banded
+from kamambare.optimise.banded_sqp import BandedSQP, solve_coupled_banded
 from kamambare.optimise.time_grid import TimeGrid
 
 
@@ -319,6 +319,8 @@ class _StandInSQP:
         self.exact_after, self.solved, self.refinements = exact_after, [], []
         self.n, self.N = 3, 100
         self.ldl_refine_steps, self._refine_backward = 3, False
+
+    kkt_provisional = BandedSQP.kkt_provisional  # (BandedSQP's own, on this stand-in's kkt)
 
     def kkt(self, data, act, repair=False, **refinement):  # type: ignore[no-untyped-def]
         k = int(act[1][0])
