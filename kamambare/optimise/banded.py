@@ -59,8 +59,9 @@ from .sparse_lu import sparse_lu
 
 #: Activity tolerance [A, V, rad] to read an active set from an interior-point solution.
 ACTIVE_TOL = 1e-7
-#: Primal tolerance [A, V, rad] and relative multiplier-sign tolerance of an exact KKT point.
-FEAS_TOL = 1e-9
+#: Primal tolerance [A, V, rad] and relative multiplier-sign tolerance of an exact KKT point of a
+#: per-joint QP (the coupled SQP's own feasibility test is :data:`banded_sqp.FEAS_TOL`, a row measure).
+KKT_POINT_TOL = 1e-9
 INF = 1e30
 #: KKT factorisations kept per joint: a store (:func:`shared_store`, shared by the stages of one
 #: structure in a process, or a stage's own above SHARED_STORE_MAX_NZ) keeps the last FACTORS_KEPT × n
@@ -533,7 +534,7 @@ class BandedJointQP:
         worst = max(float(np.abs(wc).max()) - js.I_max,
                     float(np.abs(Ra * wc + dyn.Kb_over_r * z[2::3]).max()) - self.problem.vmax,
                     js.theta_min - float(th.min()), float(th.max()) - js.theta_max)
-        if not worst <= FEAS_TOL:  # (also False for NaN)
+        if not worst <= KKT_POINT_TOL:  # (also False for NaN)
             return None
         lam = sol[n3:]
         n_eq = self.n_eq
@@ -550,7 +551,7 @@ class BandedJointQP:
             o += iw.size
             z_th[it] = lam[o:o + it.size]
             # signs: z > 0 on an upper-active row, < 0 on a lower-active one
-            if float((sgn * ineq).min()) < -1e-9 * (1.0 + float(np.abs(ineq).max())):
+            if float((sgn * ineq).min()) < -KKT_POINT_TOL * (1.0 + float(np.abs(ineq).max())):
                 return None
         return BandedSolution(z, y, z_v, z_w, z_th, (av.copy(), aw.copy(), at.copy()), "SOLVED", 0, polished=True)
 
