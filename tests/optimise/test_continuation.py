@@ -299,7 +299,11 @@ def test_a_far_prolonged_active_set_goes_to_piqp_at_once(monkeypatch):
     """At N = 2000 from 200 the first repair of the prolonged set changes 714 rows (G's and every bound's,
     counted together) against nN = 6000, the number of θ bounds (> HINT_FAR of it):
     the hook gives up after that one repair and the subproblem is PIQP's as with the hint off — the
-    same W to 1e-12 A (the subproblem's unique solution either way)."""
+    same relaxed PIQP solves, and the same point: the Joule loss to 1e-12 relative and θ to 1e-10 rad.
+    W only to 1e-7 A: the final exact KKT solves of the two routes may take different active sets that
+    both pass the KKT-point test (rows and multipliers' signs to 1e-9, ``banded.KKT_POINT_TOL``) — on an
+    AMD EPYC's OpenBLAS, 824 of the 6000 entries differ, by ≤ 2.6e-8 A, θ by 6e-12 rad, the loss by
+    5e-15 (an Intel machine's ran both to the same set, W to 1e-12)."""
     p, load = swing_problem(J_m=5e-6, N=2000), SwingLoad(2)
     fast = solve_coupled_banded(p, load)
     hint = fast.fixed_point_info["continuation"]["hint"]
@@ -308,7 +312,9 @@ def test_a_far_prolonged_active_set_goes_to_piqp_at_once(monkeypatch):
     ref = solve_coupled_banded(p, load)
     assert fast.converged and ref.converged
     assert fast.fixed_point_info["sqp_stats"]["piqp_relaxed_solves"] == ref.fixed_point_info["sqp_stats"]["piqp_relaxed_solves"]
-    assert np.abs(fast.w - ref.w).max() <= 1e-12
+    assert abs(fast.energy.joule_J - ref.energy.joule_J) <= 1e-12 * ref.energy.joule_J
+    assert np.abs(np.asarray(fast.theta) - np.asarray(ref.theta)).max() <= 1e-10
+    assert np.abs(fast.w - ref.w).max() <= 1e-7
 
 
 class _StandInSQP:
