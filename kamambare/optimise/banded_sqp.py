@@ -675,6 +675,9 @@ class BandedSQP:
         self.kkt_held_inexact = 0  # refined solves refused for a held row missed by > held_row_tol
         self.held_row_tol = HELD_ROW_TOL  # [A, V, rad] (HELD_ROW_TOL; a caller's, solve_coupled_banded)
         self.held_row_retries = 0  # line searches failed at an infeasible point, re-solved (HELD_ROW_RETRY_TOL)
+        self.elastic_steps = 0  # infeasible subproblems solved ℓ1-elastic instead (:meth:`elastic`)
+        self.elastic_counters: dict = {}  # ... their PIQP solves, raises of ν, PIQP iterations
+        self.elastic_entry = None  # ... the first one's data (its diagnosis where the solve ends unconverged)
         self._ldl: QuasiDefiniteKKT | None = None
         self._ldl_free: QuasiDefiniteKKT | None = None  # (LDL_WITHOUT_G: the pattern without G's rows)
         self._ldl_with_g = False  # a row of G was held in this stage: the pattern with them from then on
@@ -1782,7 +1785,33 @@ class BandedSQP:
                 "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
                 "far_piqp_points": self.far_piqp_points,
                 "held_roundoff": self.held_roundoff, "cycles": self.cycles,
-                "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
+                "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton"),
+                "elastic_steps": self.elastic_steps, "elastic_solves": self.elastic_counters.get("solves", 0),
+                "elastic_raises": self.elastic_counters.get("raises", 0),
+                "elastic_piqp_iterations": self.elastic_counters.get("piqp_iterations", 0)}
+
+    def elastic(self, status: str, nu: float, data, *forms):  # type: ignore[no-untyped-def]
+        """The step of the ℓ1-elastic subproblem where the subproblem ``data`` is primal infeasible
+        (:func:`kamambare.optimise.elastic.solve_elastic`, from the merit's ν), for the first of ``forms``
+        (the callables that give the QP in PIQP's form: the true P, then P + ρ AᵀA or the convexified one;
+        None skipped) that PIQP solves; None where the mode is off (:data:`kamambare.optimise.elastic.ELASTIC`),
+        the status is another failure, or no form is solved.  Counted (``elastic_steps``, ``elastic_counters``)."""
+        from . import elastic as el
+
+        if not el.ELASTIC or status != "PIQP_PRIMAL_INFEASIBLE":
+            return None
+        if self.elastic_entry is None:
+            self.elastic_entry = data
+        for form in forms:
+            if form is None:
+                continue
+            step = el.solve_elastic(form(), self.Aeq, self.N, self.n, self._n_cap, self.paths.sample_of_row(), nu,
+                                    eps=PIQP_EPS, eps_accept=PIQP_EPS_ACCEPT, max_iter=PIQP_MAX_ITER,
+                                    counters=self.elastic_counters)
+            if step is not None:
+                self.elastic_steps += 1
+                return step
+        return None
 
     def weights_from(self, s: BandedState, mg: np.ndarray) -> np.ndarray:
         """λ (N, n) multiplying ∇²i: 2i + current-row μ + R_a · voltage-row μ (+ cap patterns)."""
@@ -1978,9 +2007,15 @@ class BandedSQP:
             elif pd:  # (the convexified QP: before this round, tested against)
                 data_c, piqp_same = convexified, False
             d, mg_new, mx, status, exact = self.subproblem(data, data_c, fallback, piqp_same, fallback_same)
-            if status != "SOLVED":
-                self.binding = self.diagnose(data)
-                return s, history, False, f"QP subproblem {status} (binding: {self.binding})"
+            elastic_step = None
+            if status != "SOLVED":  # (infeasible: the ℓ1-elastic subproblem, kamambare.optimise.elastic)
+                elastic_step = self.elastic(status, nu, data, data_c, fallback)
+                if elastic_step is None or elastic_step.stalled:
+                    self.binding = self.diagnose(data)
+                    return s, history, False, f"QP subproblem {status} (binding: {self.binding})" + (
+                        "" if elastic_step is None else "; elastic mode: the violation cannot be reduced (locally infeasible)")
+                d, mg_new, mx, exact = elastic_step.d, elastic_step.mg, elastic_step.mx, False
+                nu = max(nu, elastic_step.nu)
             mg = mg_new
             held = (mg, mx) if exact else None
             nu = max(nu, 2.0 * max(float(np.abs(mg).max()) if mg.size else 0.0, float(np.abs(mx).max())) + 1.0)
@@ -1988,7 +2023,9 @@ class BandedSQP:
             dz = d.reshape(N, 3 * n, 1)  # (per sample [w, θ, θ̇] by joint: z's own layout, z_of)
             di = (Jr @ dz)[:, :, 0]
             gd = float(2.0 * self._wt(ir * di).sum())
-            dphi = gd - nu * s.viol
+            # (the merit's model: the subproblem's step removes the linearised violation; an elastic one
+            # by its predicted decrease v − m(d) only)
+            dphi = gd - nu * (s.viol if elastic_step is None else elastic_step.reduction)
             phi0 = s.f + nu * s.viol
             step = max(float(np.abs(di).max()), float(np.abs(dTH).max()))
             history.append(step)
@@ -2194,6 +2231,10 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)
     sqp.release()
+    if not converged and sqp.binding is None and sqp.elastic_entry is not None:
+        # (the elastic mode did not lead to a solution: the first infeasible subproblem's binding limit,
+        # as without the mode — the t_f rule lengthens t_f on it)
+        sqp.binding = sqp.diagnose(sqp.elastic_entry)
     sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy
@@ -2204,6 +2245,9 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     sol.fixed_point_info["piqp_reused"] = sqp.piqp_reused  # (not in sqp_stats: a warm and a cold solve's are equal)
     sol.fixed_point_info["active_set"] = (None if sqp._last_active is None else  # (bytes: the info dict compares by ==)
                                           tuple(np.asarray(a, np.int8).tobytes() for a in sqp._last_active))
+    if sqp.elastic_steps:
+        sol.notes.append(f"elastic mode: {sqp.elastic_steps} infeasible subproblem(s) solved ℓ1-elastic "
+                         f"({sqp.elastic_counters.get('raises', 0)} raise(s) of the merit's ν)")
     if cont_note is not None:
         sol.notes.append(cont_note)
     sol.t_proc_s = time.perf_counter() - t0

@@ -19,9 +19,17 @@ N = 40
 RAMP = 0.1  # the clearance ramp these heights were chosen for (fixed here, not the default)
 #: (ramp shape, h_min [m]): h_min high enough that the folded leg's optimum meets it (it stays above
 #: 0.15 m); the quadratic ramp asks less near the grips, so its case needs 0.19 m (2 rows held; at 0.18 m
-#: none; at 0.2 m the banded SQP's subproblem at t_f = 60 s is infeasible, PIQP_PRIMAL_INFEASIBLE, and
-#: the t_f rule plans it at 93.75 s where the dense SQP plans 60 s: not a comparison of one problem)
+#: none).  At 0.2 m (ELASTIC_CASES) the banded SQP's second subproblem at t_f = 60 s is infeasible
+#: (PIQP_PRIMAL_INFEASIBLE; HiGHS's LP agrees: the linearised clearance rows with the window, either
+#: alone feasible).  The dense SQP never meets that linearisation: the T = 0 start's Hessian is not
+#: positive definite on the equalities' null space and the two SQPs convexify it differently (the
+#: dense one flips its negative eigenvalues, the banded one projects each sample's block on the PSD
+#: cone), so their first steps (1.2 and 0.98) land on different iterates; given the banded iterate,
+#: the dense subproblem fails too (ProxSuite at its iteration bound).  Without an elastic mode the
+#: t_f rule planned the banded swing at 75 s (linear ramp) / 93.75 s (quadratic) where the dense SQP
+#: plans 60 s; with it (kamambare.optimise.elastic) both plan 60 s, the same optimum.
 CASES = [("linear", 0.18), ("quadratic", 0.19)]
+ELASTIC_CASES = [("linear", 0.2), ("quadratic", 0.2)]
 
 
 def _plan(formulation: str, height: float, shape: str):
@@ -88,3 +96,43 @@ def test_path_rows_reject_a_lower_bound_of_the_wrong_grid():
     from kamambare.errors import InputError
     with pytest.raises(InputError, match="lower bounds for N = 6"):
         PathRows([_C()], 6, 1)
+
+
+@pytest.mark.parametrize(("shape", "h_min"), ELASTIC_CASES, ids=[c[0] for c in ELASTIC_CASES])
+def test_an_infeasible_subproblem_is_solved_elastic_and_the_swing_planned_at_its_t_f(monkeypatch, shape, h_min):
+    """At h_min = 0.2 m the banded SQP meets an infeasible subproblem at t_f = 60 s (the comment on
+    ELASTIC_CASES): its elastic mode solves the ℓ1-elastic subproblem there (counted in the SQP's
+    stats and said in the notes), the SQP goes on, and the swing is planned at 60 s, as the dense SQP
+    plans it, at the same optimum: the Joule loss to 1e-9 relative (4e-10 / 2e-10: the banded SQP
+    stops at its KKT test, KKT_TOL = 1e-6, the dense one at its step's round-off; with the KKT test
+    at 1e-9 both agree to 2e-14), the same clearance rows held (±1), θ to 1e-5 rad, and the gripper
+    above its required height.  (Fails with elastic.ELASTIC = False: the t_f rule then plans the
+    banded swing at 75 / 93.75 s.)"""
+    from kamambare.optimise import banded_sqp
+
+    stats = []
+    real = banded_sqp.solve_coupled_banded
+
+    def spy(*a, **k):  # type: ignore[no-untyped-def]
+        sol = real(*a, **k)
+        stats.append((sol.converged, sol.fixed_point_info["sqp_stats"]))
+        return sol
+
+    monkeypatch.setattr(banded_sqp, "solve_coupled_banded", spy)
+    ctx, start, b = _plan("banded", h_min, shape)
+    monkeypatch.setattr(banded_sqp, "solve_coupled_banded", real)
+    _, _, d = _plan("dense", h_min, shape)
+    assert b.converged and d.converged
+    assert d.t_f == 60.0 and b.t_f == 60.0
+    assert not b.t_f_extensions
+    ok, st = stats[-1]
+    assert ok and st["elastic_steps"] >= 1 and st["elastic_solves"] >= st["elastic_steps"]
+    assert any(note.startswith("elastic mode: ") for note in b.notes)
+    assert not any(note.startswith("elastic mode: ") for note in d.notes)
+    eb, ed = b.energy_balance["stage"]["joule_J"], d.energy_balance["stage"]["joule_J"]
+    assert eb == pytest.approx(ed, rel=1e-9)
+    assert abs(b.active_constraints["counts"]["clearance"] - d.active_constraints["counts"]["clearance"]) <= 1
+    thb = np.column_stack([js.theta for js in b.joints])
+    thd = np.column_stack([js.theta for js in d.joints])
+    assert np.max(np.abs(thb - thd)) < 1e-5
+    assert _slack(ctx, start, b, h_min, shape).min() >= -1e-8
