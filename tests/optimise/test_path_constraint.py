@@ -136,3 +136,16 @@ def test_an_infeasible_subproblem_is_solved_elastic_and_the_swing_planned_at_its
     thd = np.column_stack([js.theta for js in d.joints])
     assert np.max(np.abs(thb - thd)) < 1e-5
     assert _slack(ctx, start, b, h_min, shape).min() >= -1e-8
+
+
+def test_a_swing_no_t_f_planned_before_is_planned_by_the_elastic_mode():
+    """At h_min = 0.25 m (the quadratic ramp) main's banded SQP met an infeasible subproblem at every
+    t_f up to 4 × 60 s (the t_f rule's cap: LimitsError, "position window or clearance") and the dense
+    SQP stops on a subproblem ProxSuite does not solve (NotConvergedError); with the elastic mode the
+    banded SQP plans it at 60 s, converged, the gripper above its required height at every sample and
+    clearance rows held.  (Fails with elastic.ELASTIC = False: LimitsError.)"""
+    ctx, start, b = _plan("banded", 0.25, "quadratic")
+    assert b.converged and b.t_f == 60.0 and not b.t_f_extensions
+    assert any(note.startswith("elastic mode: ") for note in b.notes)
+    assert b.active_constraints["counts"]["clearance"] >= 1
+    assert _slack(ctx, start, b, 0.25, "quadratic").min() >= -1e-8
