@@ -2230,11 +2230,11 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)
-    sqp.release()
     if not converged and sqp.binding is None and sqp.elastic_entry is not None:
         # (the elastic mode did not lead to a solution: the first infeasible subproblem's binding limit,
-        # as without the mode — the t_f rule lengthens t_f on it)
+        # as without the mode — the t_f rule lengthens t_f on it; diagnosed before the solvers are released)
         sqp.binding = sqp.diagnose(sqp.elastic_entry)
+    sqp.release()
     sol = assemble_solution(problem, stage, state.W, load, iterations=len(history),
                             residual_history=history, converged=converged, method="coupled-sqp")
     sol.coupled_energy = sol.energy

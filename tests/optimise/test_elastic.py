@@ -286,3 +286,33 @@ def test_the_swings_infeasible_subproblem_and_its_elastic_step(monkeypatch):
     big = elastic.solve_elastic(data, A, sqp.N, sqp.n, sqp._n_cap, sqp.paths.sample_of_row(), 1e6, raises=0)
     assert big.v_d == pytest.approx(least.fun, abs=1e-7)
     assert step.v_d >= least.fun - 1e-9
+
+
+def test_an_unconverged_solve_after_the_mode_keeps_the_binding_limit(monkeypatch):
+    """Where the SQP ends unconverged after the elastic mode was entered (here: 2 iterations allowed, the
+    second subproblem the infeasible one), the solve reports the first infeasible subproblem's binding
+    limit, as it did without the mode — so the planner's t_f rule lengthens t_f on it (LimitsError), not
+    NotConvergedError.  (Fails where solve_coupled_banded does not diagnose the entry.)"""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    import test_path_constraint as tpc
+
+    from kamambare.optimise import banded_sqp
+
+    calls = []
+    real = banded_sqp.solve_coupled_banded
+
+    def spy(problem, load, *a, **k):  # type: ignore[no-untyped-def]
+        calls.append((problem, load))
+        return real(problem, load, *a, **k)
+
+    monkeypatch.setattr(banded_sqp, "solve_coupled_banded", spy)
+    tpc._plan("banded", 0.2, "linear")
+    problem, load = calls[-1]
+    assert problem.t_f == 60.0
+    sol = real(problem, load, max_iterations=2)
+    st = sol.fixed_point_info["sqp_stats"]
+    assert not sol.converged and st["elastic_steps"] == 1
+    assert sol.fixed_point_info["coupled_binding"] == "position window or clearance"
