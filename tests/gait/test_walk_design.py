@@ -1,6 +1,7 @@
 """The default scenario is what kamambare.gait.walk_design derives, and its premises hold."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -16,10 +17,29 @@ def design():
     return design_default_walk()
 
 
+#: a float literal of the scenario's text (its coordinates, and those its notes quote)
+_FLOAT = re.compile(r"-?\d+\.\d+(?:e[-+]?\d+)?")
+
+
+def _to_12_digits(text: str) -> str:
+    """The text with every float literal written to 12 significant digits: the derivation's last
+    digits are the machine's round-off (its libm and BLAS: an AMD EPYC's OpenBLAS writes leg 2's
+    z as 0.050000000000000044 where the machine the file was written on wrote 0.04999999999999999),
+    1e-12 m and below, not the design."""
+    return _FLOAT.sub(lambda m: f"{float(m.group()):.12g}", text)
+
+
 def test_packaged_default_scenario_is_the_derived_one(design):
-    assert default_scenario_text() == default_scenario_toml(design), (
+    """Every key, value and note as derived; coordinates to 12 significant digits (≤ 1e-12 m)."""
+    assert _to_12_digits(default_scenario_text()) == _to_12_digits(default_scenario_toml(design)), (
         "kamambare/data/default_scenario.toml is stale: run python scripts/design_default_scenario.py")
     parse_scenario(default_scenario_toml(design))  # and it is a valid scenario
+
+
+def test_the_stale_check_sees_a_design_change_but_not_round_off():
+    text = default_scenario_text()
+    assert _to_12_digits(text.replace("0.8355634960450212", "0.8355634960450211")) == _to_12_digits(text)
+    assert _to_12_digits(text.replace("0.8355634960450212", "0.8355634960460212")) != _to_12_digits(text)
 
 
 def test_start_is_the_printed_P0_and_the_cycle_returns_to_its_height(design):
