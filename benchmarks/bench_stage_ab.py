@@ -13,6 +13,7 @@ solve [ms], the Joule loss (equal: the same optimum), and the paired ratios this
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import subprocess
 import sys
@@ -84,8 +85,13 @@ def main() -> int:
     workers = {"other": start(other, "warm"), "this": start(mine, "warm"), "this-cold": start(mine, "cold")}
     times: dict[str, list[float]] = {k: [] for k in workers}
     joule: dict[str, str] = {}
-    for _ in range(args.rounds):
-        for k, p in workers.items():
+    # the workers' order changes from round to round (every permutation in turn): in a fixed order the
+    # one after the cold worker (whose solve empties and rebuilds the caches) was measured ≈ 7 % slower
+    # than the same code in the next place (an A/A run: this tree against a copy of itself, 0.928)
+    orders = list(itertools.permutations(workers))
+    for r in range(args.rounds):
+        for k in orders[r % len(orders)]:
+            p = workers[k]
             p.stdin.write("go\n")
             p.stdin.flush()
             c, e = p.stdout.readline().split()

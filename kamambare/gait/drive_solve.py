@@ -39,7 +39,7 @@ from ..mechanics.drive import (
     smooth_drive_load,
 )
 from ..mechanics.loads import dependent_currents
-from ..optimise.banded_sqp import solve_coupled_banded
+from ..optimise.banded_sqp import exact_steps, solve_coupled_banded
 from ..optimise.qp import StageProblem
 from ..optimise.solution import StageSolution
 
@@ -290,9 +290,10 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
                                 held_row_tol=WARM_HELD_ROW_TOL if wider else None)
             if out.converged:
                 return out
-    sol = solve(problem, load)
     if drive.torque_is_ideal:
-        return sol
+        return solve(problem, load)
+    with exact_steps():  # (the continuation follows its start's round-off: banded_sqp.SMALL_N_FAR)
+        sol = solve(problem, load)
     return _continuation(problem, load, drive, sol, sol.w, continuation_speeds(drive))
 
 

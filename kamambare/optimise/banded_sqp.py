@@ -53,6 +53,9 @@ from __future__ import annotations
 import functools
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from types import SimpleNamespace
 
 import numpy as np
@@ -303,6 +306,43 @@ WARM_PROVISIONAL_MIN_N = 500
 #: the exactness of PIQP's set checked first (one KKT solve) 6 QDLDL factorisations in all, without 4
 #: (N = 10³: 11, 7).  0: off.
 FAR_STEP = 0.05
+#: FAR_STEP below LDL_WITHOUT_G_MIN_N too, for the same loads and stops (``exact_hessian``, the step
+#: rules: :func:`far_rules_apply`), with two changes where it applies there (:meth:`BandedSQP.subproblem`):
+#: PIQP is asked for its point at PIQP_EPS_FAR first — a far step's error need only be ≪ its own
+#: linearisation's, O(step²) ≥ FAR_STEP² = 2.5e-3 —, and asked again at PIQP_EPS (the same solve as
+#: without it) where that point is not a far step; and the active set read from a far point
+#: (:func:`piqp_active_set`) is the next subproblem's warm start, which its KKT repairs check as any
+#: (at N ≥ 1000 the next goes to PIQP at once, as tuned there).  Session 12 (slsqp2), the swing of
+#: bench_stage (N = 100, J_m = 5e-6, steps 0.69, 0.20, 0.017, 1.2e-4): its first two subproblems'
+#: steps, exact by a KKT solve on PIQP's set before, are PIQP's points at 1e-6 (15 + 13 → 12 + 10
+#: PIQP iterations, 7 → 5 KKT solves), the third starts from the second's set as before; the same
+#: iterations and stop, the Joule loss 6e-15 relative off.  Not for a solve whose optimum starts the
+#: drive's continuation (:func:`exact_steps`, kamambare.gait.drive_solve): that continuation follows its
+#: start's round-off to another local minimum (measured on the packaged default: IV (l=3)'s ideal plan
+#: 1.5e-14 off moved its drive solve at N = 200 from 0.24494 to 0.24274 J, the reported N = 400 plan
+#: 0.59 % — as LDL_WITHOUT_G's AMD order moved it 7e-3 in session 9).  False: FAR_STEP from N = 1000
+#: only (before).
+SMALL_N_FAR = True
+_EXACT_STEPS: ContextVar[bool] = ContextVar("kamambare_exact_steps", default=False)
+
+
+@contextmanager
+def exact_steps() -> Iterator[None]:
+    """Within the block the banded SQP's solves below N = 1000 keep every step exact (:data:`SMALL_N_FAR`
+    off): the ideal optimum the drive's continuation starts from (kamambare.gait.drive_solve), the same
+    floats as before SMALL_N_FAR."""
+    token = _EXACT_STEPS.set(True)
+    try:
+        yield
+    finally:
+        _EXACT_STEPS.reset(token)
+
+
+#: ... PIQP's tolerance (eps_abs) for a subproblem's first solve where SMALL_N_FAR applies: at 1e-6
+#: the swing's two PIQP subproblems take 12 and 10 iterations (15 and 13 at PIQP_EPS; no fewer at any
+#: looser tolerance: an interior point's last iterations are its quadratic tail), their points 3.7e-7
+#: and 2.7e-7 off PIQP_EPS's, their z > s sets the same.  0: PIQP_EPS.
+PIQP_EPS_FAR = 1e-6
 #: Steps of iterative refinement of a bordered KKT solve (:meth:`BandedSQP._refine`).
 REFINE_STEPS = 2
 #: ... and of the previous step's active set before PIQP is called at all (the warm start).
@@ -369,12 +409,20 @@ LDL_WITHOUT_G = True
 LDL_WITHOUT_G_MIN_N = 1000
 
 
+def far_rules_apply(load, acceptable) -> bool:  # type: ignore[no-untyped-def]
+    """Whether a solve's load and stop are those the SQP's round-off shortcuts were measured on: a
+    load with exact second derivatives (``exact_hessian``: RneaLoad's closed form, a swing) and the
+    step rules' stop (``acceptable`` None) — :func:`large_n_rules_apply` at N ≥ LDL_WITHOUT_G_MIN_N,
+    :data:`SMALL_N_FAR` below it."""
+    return acceptable is None and getattr(load, "exact_hessian", False) is True
+
+
 def large_n_rules_apply(N: int, load, acceptable) -> bool:  # type: ignore[no-untyped-def]
     """Whether the SQP's large-N rules apply to a solve (LDL_WITHOUT_G and with it the backward
     refinement and FAR_STEP; the grid continuation, :func:`kamambare.optimise.continuation.applies`):
     N ≥ LDL_WITHOUT_G_MIN_N, a load with exact second derivatives (``exact_hessian``), the step
     rules' stop (``acceptable`` None)."""
-    return N >= LDL_WITHOUT_G_MIN_N and acceptable is None and getattr(load, "exact_hessian", False) is True
+    return N >= LDL_WITHOUT_G_MIN_N and far_rules_apply(load, acceptable)
 
 
 #: An active set that differs from the last factorised one (of the same subproblem) in at most
@@ -685,6 +733,14 @@ class BandedSQP:
         self.kkt_refine_backward_stops = 0  # ... refinements stopped at a backward error of round-off
         self.far_piqp_points = 0  # long steps taken as PIQP's point, not repaired (FAR_STEP)
         self._far_piqp_ok = False  # (FAR_STEP applies: set by solve)
+        self._far_small = False  # (SMALL_N_FAR applies: set by solve)
+        #: (SMALL_N_FAR: while a subproblem expected far is solved, x ↦ whether PIQP's point x is a far step —
+        #: :meth:`_piqp_status` then solves at PIQP_EPS_FAR first; None: at PIQP_EPS only)
+        self._far_probe = None
+        self.piqp_tight_again = 0  # PIQP asked again at PIQP_EPS: its point at PIQP_EPS_FAR not a far step
+        #: whether the next subproblem is expected to be a far step where it has no warm start (SMALL_N_FAR:
+        #: PIQP at PIQP_EPS_FAR first) — a cold start's first (the T = 0 QPs' point: solve_coupled_banded)
+        self.expect_far = False
         self._bound_kkt_tol = KKT_ROW_TOL  # (_kkt_point's tolerance on unheld θ bounds [rad]: set by solve, BOUND_KKT_TOL)
         self.bound_tol_switches = 0  # solves switched to BOUND_KKT_TOL (a rejected full step raised the θ violation)
         self._refine_backward = False  # (LDL_REFINE_BACKWARD applies: set by solve)
@@ -1558,6 +1614,20 @@ class BandedSQP:
         """PIQP's status after its solve at PIQP_EPS (at most PIQP_FIRST_MAX_ITER iterations); where that
         is not reached, solved again at PIQP_EPS_ACCEPT (the tolerance of the rounds before; at most
         PIQP_MAX_ITER), counted, its iterations too."""
+        probe = self._far_probe
+        if probe is not None:  # (SMALL_N_FAR: PIQP_EPS_FAR first, kept where its point is a far step)
+            solver.settings.eps_abs, solver.settings.max_iter = PIQP_EPS_FAR, PIQP_FIRST_MAX_ITER
+            try:
+                status = str(solver.solve()).split(".")[-1]
+            finally:
+                solver.settings.eps_abs = PIQP_EPS
+            if status == "PIQP_SOLVED" and probe(solver.result.x):
+                return status
+            # not a far step: solved again at PIQP_EPS by the same solver, its data untouched — the solve
+            # made without SMALL_N_FAR to the bit (PIQP starts every solve afresh; an update, even with
+            # the same data, rescales its stored matrices: 1e-15 off)
+            self.piqp_tight_again += 1
+            self.piqp_iterations += int(solver.result.info.iter)
         retry = PIQP_EPS < PIQP_EPS_ACCEPT
         solver.settings.max_iter = PIQP_FIRST_MAX_ITER if retry else PIQP_MAX_ITER
         status = str(solver.solve()).split(".")[-1]
@@ -1642,6 +1712,9 @@ class BandedSQP:
                 self.exact_steps += 1
                 self._last_active = found[0]
                 return (*found[1][:3], "SOLVED", True)
+        # the step this subproblem is expected to be (SMALL_N_FAR's first try at PIQP_EPS_FAR): the warm
+        # start's first KKT point's, below; without one, far only at a cold start's first subproblem
+        expect_far, self.expect_far = self.expect_far, False
         if self._last_active is not None:
             active = self._last_active
             changed_last, far = None, False
@@ -1657,6 +1730,8 @@ class BandedSQP:
                     self.exact_steps += 1
                     self._last_active = active
                     return (*out[:3], "SOLVED", True)
+                if k == 0 and self._far_small:  # (measured on the swing: 0.23 / 0.0185 against the steps' 0.20 / 0.019)
+                    expect_far = self._step_size(data, out[0]) >= FAR_STEP
                 changed = int(np.count_nonzero(out[3][0] != active[0]) + np.count_nonzero(out[3][1] != active[1]))
                 active = out[3]
                 self.warm_repairs += 1
@@ -1671,22 +1746,23 @@ class BandedSQP:
                 changed_last = changed
         if callable(data_piqp):
             data_piqp = data_piqp()
-        res, status = self.piqp_relaxed(data_piqp) if RELAXED_PIQP else (None, "")
-        if status != "PIQP_SOLVED":  # (or its point violates a row of G: the QP with them)
-            res, status = self.piqp(data_piqp)
-        same_qp = piqp_same_qp  # (whether res is a point of data's QP: what FAR_STEP may take)
-        if status != "PIQP_SOLVED" and fallback is not None:  # (the augmented P too ill-conditioned)
-            self.piqp_fallbacks += 1
-            res, status = self.piqp(fallback())
-            same_qp = fallback_same_qp
+        # (SMALL_N_FAR: each PIQP solve of this subproblem's own QP at PIQP_EPS_FAR first, kept where its
+        # point is a far step, else solved again at PIQP_EPS: _piqp_status)
+        loose = expect_far and self._far_small and self._far_piqp_ok and 0 < PIQP_EPS_FAR < FAR_STEP ** 2
+        try:
+            res, status, same_qp = self._piqp_point(data, data_piqp, fallback, piqp_same_qp, fallback_same_qp, loose)
+        finally:
+            self._far_probe = None
+        far = status == "PIQP_SOLVED" and same_qp and self._far_piqp_ok and self._step_size(data, res.x) >= FAR_STEP
         if status != "PIQP_SOLVED":
             self._last_active = None
             return None, None, None, status, False
-        if same_qp and self._far_piqp_ok and self._step_size(data, res.x) >= FAR_STEP:
-            # a long step: PIQP's point (the QP's solution to PIQP_EPS), without the KKT solves and
-            # repairs that would make it exact, which this step does not need
+        if far:
+            # a long step: PIQP's point (the QP's solution to PIQP_EPS, PIQP_EPS_FAR under SMALL_N_FAR),
+            # without the KKT solves and repairs that would make it exact, which this step does not need;
+            # below N = 1000 its active set is the next subproblem's warm start (SMALL_N_FAR)
             self.far_piqp_points += 1
-            self._last_active = None
+            self._last_active = piqp_active_set(res, data) if self._far_small else None
             return res.x.copy(), res.z_u - res.z_l, res.z_bu - res.z_bl, "SOLVED", False
         active = piqp_active_set(res, data)
         seen: set = set()
@@ -1707,6 +1783,28 @@ class BandedSQP:
                 break
         self._last_active = None
         return res.x.copy(), res.z_u - res.z_l, res.z_bu - res.z_bl, "SOLVED", False
+
+    def _piqp_point(self, data, data_piqp, fallback, piqp_same_qp: bool, fallback_same_qp: bool,  # type: ignore[no-untyped-def]
+                    loose: bool = False):
+        """(PIQP's result, its status, whether it is a point of the subproblem's own QP ``data``) for the
+        form ``data_piqp`` — relaxed first (:meth:`piqp_relaxed`), the whole QP where that fails or its
+        point violates a row of G —, then ``fallback()`` where PIQP fails on it (:meth:`subproblem`).
+        ``loose``: each solve of a form that is ``data``'s QP at PIQP_EPS_FAR first (:data:`SMALL_N_FAR`)."""
+
+        def probe(same: bool):  # type: ignore[no-untyped-def]
+            return (lambda x: self._step_size(data, x) >= FAR_STEP) if loose and same else None
+
+        self._far_probe = probe(piqp_same_qp)
+        res, status = self.piqp_relaxed(data_piqp) if RELAXED_PIQP else (None, "")
+        if status != "PIQP_SOLVED":  # (or its point violates a row of G: the QP with them)
+            res, status = self.piqp(data_piqp)
+        same_qp = piqp_same_qp  # (whether res is a point of data's QP: what FAR_STEP may take)
+        if status != "PIQP_SOLVED" and fallback is not None:  # (the augmented P too ill-conditioned)
+            self.piqp_fallbacks += 1
+            self._far_probe = probe(fallback_same_qp)
+            res, status = self.piqp(fallback())
+            same_qp = fallback_same_qp
+        return res, status, same_qp
 
     def _step_size(self, data, d: np.ndarray) -> float:  # type: ignore[no-untyped-def]
         """The SQP's step measure of a subproblem's step d (:meth:`solve`'s ``step``, linearised):
@@ -1780,7 +1878,7 @@ class BandedSQP:
                 "kkt_held_inexact": self.kkt_held_inexact,
                 "held_row_retries": self.held_row_retries, "bound_tol_switches": self.bound_tol_switches,
                 "kkt_refinements": self.kkt_refinements, "kkt_refine_backward_stops": self.kkt_refine_backward_stops,
-                "far_piqp_points": self.far_piqp_points,
+                "far_piqp_points": self.far_piqp_points, "piqp_tight_again": self.piqp_tight_again,
                 "held_roundoff": self.held_roundoff, "cycles": self.cycles,
                 "secant_models": self.models.count("secant"), "gauss_newton_models": self.models.count("gauss-newton")}
 
@@ -1899,7 +1997,9 @@ class BandedSQP:
         N, n = self.N, self.n
         self._ldl_free_ok = large_n_rules_apply(N, self.load, acceptable)
         self._refine_backward = self._ldl_free_ok
-        self._far_piqp_ok = FAR_STEP > 0 and self._ldl_free_ok
+        self._far_small = (SMALL_N_FAR and not _EXACT_STEPS.get() and not self._ldl_free_ok
+                           and far_rules_apply(self.load, acceptable))
+        self._far_piqp_ok = FAR_STEP > 0 and (self._ldl_free_ok or self._far_small)
         self._bound_kkt_tol = KKT_ROW_TOL  # (_kkt_point's tolerance on unheld θ bounds; BOUND_KKT_TOL after a stall's sign, below)
         s = self.evaluate(W0, TH0, DTH0, derivatives=True)
         history: list[float] = []
@@ -2165,7 +2265,8 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
         stage = build_banded_stage(problem)
     from . import continuation as cont
 
-    if (W0 is None if continuation is None else continuation) and continuation_applies(problem, load, acceptable):
+    cold = W0 is None if continuation is None else bool(continuation)  # (from the T = 0 QPs)
+    if cold and continuation_applies(problem, load, acceptable):
         opts = {"tol": tol, "max_iterations": max_iterations, "acceptable": acceptable,
                 "trial_derivatives": trial_derivatives, "secant_from_start": secant_from_start, "held_row_tol": held_row_tol}
         fine, info = cont.solve_continued(problem, load, stage, solve_coupled_banded, **opts)
@@ -2190,6 +2291,7 @@ def solve_coupled_banded(problem: StageProblem, load: StageLoad, W0: np.ndarray 
         sqp.held_row_tol = float(held_row_tol)
     sqp.rung_hint = rung_hint
     sqp.first_active = first_active
+    sqp.expect_far = cold  # (SMALL_N_FAR: a cold start's first step is far — the swing's 0.69)
     state, history, converged, reason = sqp.solve(W0, th[1:], dth[1:], tol=tol, max_iterations=max_iterations,
                                                   acceptable=acceptable, trial_derivatives=trial_derivatives,
                                                   secant_from_start=secant_from_start)

@@ -261,10 +261,12 @@ def test_banded_sqp_steps_are_exact_where_a_target_is_on_its_window_edge(hold_fi
     only: since PIQP is given the true subproblem they still converge, in 6 iterations, where its
     convexified points took more than 8); either way the optimum is the dense reference's (1e-9).
     (The failure case by SuperLU, which refuses the singular matrix: QDLDL's regularised solve of
-    the consistent singular system, refined to round-off, is a KKT point all the same.)"""
+    the consistent singular system, refined to round-off, is a KKT point all the same.)  SMALL_N_FAR
+    off: its far steps are PIQP's points by design, not the KKT solves this reads."""
     from kamambare.optimise import banded_sqp
     from kamambare.optimise.banded_sqp import BandedSQP
 
+    monkeypatch.setattr(banded_sqp, "SMALL_N_FAR", False)
     if hold_fixed_bounds:
         monkeypatch.setattr(banded_sqp, "KKT_LDL", False)
     from kamambare.optimise.coupled import _solve_coupled
@@ -573,9 +575,10 @@ def test_repairs_that_return_to_a_seen_active_set_take_piqps_point_at_once(monke
     subproblems) is deterministic: the budget would be spent going round and PIQP's point
     taken.  With the repairs made to cycle A → B → A, the subproblem returns that very point
     (bit for bit) after 2 KKT solves instead of ACTIVE_SET_STEPS (STOP_ON_CYCLE off: the check's
-    failure case, the budget spent)."""
+    failure case, the budget spent).  (SMALL_N_FAR off: its first step would be PIQP's far point, no repair.)"""
     from kamambare.optimise import banded_sqp
 
+    monkeypatch.setattr(banded_sqp, "SMALL_N_FAR", False)
     sqp, data, (ag, ax) = first_subproblem(N=100)
     other = (ag.copy(), ax.copy())
     other[1][np.flatnonzero(ax)[:1]] = 0
@@ -1065,10 +1068,12 @@ def test_piqps_first_attempt_is_capped_and_its_retry_starts_afresh(monkeypatch):
     so its point does not depend on where the first attempt stopped: the SQP's iterates, counters
     (but the iterations) and optimum are those of an uncapped first attempt, bit for bit.  PIQP_EPS
     made unreachable (1e-16), a first attempt of 5 iterations (below the ≈ 13 the retry needs: a retry
-    left at the first attempt's cap fails, and the check with it)."""
+    left at the first attempt's cap fails, and the check with it).  (SMALL_N_FAR off: its far steps' first
+    try at PIQP_EPS_FAR, capped too, would take other paths in the two runs.)"""
     from kamambare.optimise import banded_sqp
     from kamambare.optimise.banded_sqp import solve_coupled_banded
 
+    monkeypatch.setattr(banded_sqp, "SMALL_N_FAR", False)
     p, load = swing_problem(J_m=5e-6, N=300), SwingLoad(2)
     monkeypatch.setattr(banded_sqp, "PIQP_EPS", 1e-16)
     monkeypatch.setattr(banded_sqp, "PIQP_FIRST_MAX_ITER", banded_sqp.PIQP_MAX_ITER)
