@@ -1708,6 +1708,9 @@ class BandedSQP:
         active had the wrong sign, the repairs then crept along the window's arcs a sample at a
         time and no step was exact (0 of 11): the fallback, the convexified point, made the SQP
         converge linearly."""
+        # the step this subproblem is expected to be (SMALL_N_FAR's first try at PIQP_EPS_FAR): the warm
+        # start's first KKT point's, below; without one, far only at a cold start's first subproblem
+        expect_far, self.expect_far = self.expect_far, False
         if self._last_active is None and self.first_active is not None:  # (grid continuation's hint, once)
             hook, self.first_active = self.first_active, None
             found = hook(self, data)
@@ -1715,9 +1718,6 @@ class BandedSQP:
                 self.exact_steps += 1
                 self._last_active = found[0]
                 return (*found[1][:3], "SOLVED", True)
-        # the step this subproblem is expected to be (SMALL_N_FAR's first try at PIQP_EPS_FAR): the warm
-        # start's first KKT point's, below; without one, far only at a cold start's first subproblem
-        expect_far, self.expect_far = self.expect_far, False
         if self._last_active is not None:
             active = self._last_active
             changed_last, far = None, False
