@@ -84,7 +84,9 @@ def format_table(results: dict[str, Any]) -> str:
     for s in results["stages"]:
         th = thesis_column(s["name"], s["legs"])
         rows.append((
-            s["name"], ",".join(map(str, s["legs"])), s["method"], str(s["iterations"]),
+            # (a twin stage: its own SQP verified its twin's plans, k its iterations: kamambare.gait.twin)
+            s["name"], ",".join(map(str, s["legs"])), s["method"] + (" ᵗ" if s.get("twin") else ""),
+            str(s["iterations"]),
             _fmt(s["lipschitz_bound"], ".3g"), f"{s['t_proc_s']:.2f}", f"{s['joule_energy_J']:.3f}",
             f"{s['holding_joule_energy_J']:.3f}", f"{s['peak_current_A']:.3f}",
             "yes" if s["converged"] else "NO",
@@ -96,6 +98,10 @@ def format_table(results: dict[str, Any]) -> str:
     out = [line(head), line(["-" * w for w in widths])] + [line(r) for r in rows]
     t = results["totals"]
     d = t["platform_displacement_m"]
+    twins = [f"{s['name']} from {s['twin']['of']}" for s in results["stages"] if s.get("twin")]
+    if twins:
+        out += ["", "ᵗ twin: planned from its twin stage's plans, each verified by its own SQP's stop test there "
+                f"(k: its SQP's; results.json: twin): {', '.join(twins)}"]
     out += [
         "",
         f"processing time   {t['t_proc_s']:.2f} s over the stages"

@@ -298,10 +298,13 @@ def solve_with_drive(problem: StageProblem, load: Any, drive: DriveParams, solve
 
 def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: StageSolution | None,
                   W: np.ndarray, speeds: list[float], max_iterations: int = MAX_ITERATIONS,
-                  trial_derivatives: bool = True, held_row_tol: float | None = None) -> StageSolution:
+                  trial_derivatives: bool = True, held_row_tol: float | None = None,
+                  origin: str | None = None) -> StageSolution:
     """The drive's solves at ``speeds`` from W (:func:`solve_with_drive`); ``ideal`` the ideal
     drive's solution, None when warm-started (its §6.4 figures are then NaN); ``max_iterations``
-    per solve (:data:`MAX_ITERATIONS`; :func:`prolonged_start` raises it for a warm start)."""
+    per solve (:data:`MAX_ITERATIONS`; :func:`prolonged_start` raises it for a warm start).
+    ``origin``: where a warm start's W comes from, for the note (None: another grid's plan of the
+    stage; :mod:`kamambare.gait.twin` says its twin's)."""
     warm = ideal is None
     ideal_joule = float("nan") if ideal is None else ideal.energy.joule_J
     notes = [] if ideal is None else list(ideal.notes)
@@ -365,8 +368,9 @@ def _continuation(problem: StageProblem, load: Any, drive: DriveParams, ideal: S
         "max_current_difference_A": float(np.max(np.abs(exact - _all_currents(sol)))),
     }
     # (a warm start ran no ideal-drive solve: the note says where it started, not a NaN ideal loss)
-    origin = ("a warm start (another grid's plan of this stage at its smoothing speed; no ideal-drive solve)"
-              if warm else f"the ideal drive's optimum ({ideal_joule:.6g} J)")
+    if origin is None:
+        origin = ("a warm start (another grid's plan of this stage at its smoothing speed; no ideal-drive solve)"
+                  if warm else f"the ideal drive's optimum ({ideal_joule:.6g} J)")
     sol.notes = [*notes, *sol.notes, (
         f"drive model: coupled SQP from {origin} at smoothing speeds {speeds[0]:.3g} … "
         f"{omega:.3g} rad/s ({len(steps)} solves); Joule loss {sol.energy.joule_J:.6g} J; the exact switching "

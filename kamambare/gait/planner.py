@@ -124,6 +124,69 @@ def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[Stage
         raise exc.within(stage=stage.spec.name)
 
 
+#: Whether a twin stage (the same moving-leg problem as an earlier stage's, :mod:`kamambare.gait.twin`)
+#: is planned from its leader's plans, verified by its own SQP, on the leader's worker after it.
+TWINS = True
+
+
+def twin_groups(ctx: WalkContext, stages: list[Stage], starts: list[GaitState]) -> list[list[int]]:
+    """The stages as groups planned one after another on one worker: a leader and its twins
+    (:func:`kamambare.gait.twin.find_twins`, from the problems the stages pose from their starts), every
+    other stage alone; in the order of each group's first stage.  Without :data:`TWINS`, every stage alone."""
+    from . import twin
+
+    if not TWINS:
+        return [[k] for k in range(len(stages))]
+    posed = []
+    with single_thread_blas():
+        for stage, start in zip(stages, starts):
+            try:
+                posed.append(stage.posed(ctx, start) if hasattr(stage, "posed") else None)
+            except KamambareError:  # (its own plan will say why)
+                posed.append(None)
+    leader_of = twin.find_twins(posed)
+    groups: dict[int, list[int]] = {}
+    for k in range(len(stages)):
+        groups.setdefault(leader_of.get(k, k), []).append(k)
+    return list(groups.values())
+
+
+def _plan_twin(ctx: WalkContext, stage: Stage, start: GaitState, leader: str,
+               solved: list) -> tuple[StageResult, GaitState]:  # type: ignore[type-arg]
+    """A twin stage: its chain with each optimiser solve its leader's, verified
+    (:func:`kamambare.gait.twin.following`); where one is rejected (or the chain fails on the twin's
+    motion: its own checks are the cold plan's too, which then says so itself), the stage planned cold."""
+    from . import twin
+
+    try:
+        with twin.following(leader, solved) as f:
+            res, end = _plan_stage(ctx, stage, start)
+    except (twin.TwinRejected, KamambareError) as why:
+        res, end = _plan_stage(ctx, stage, start)
+        res.notes.append(f"twin of {leader}: not taken ({why}); planned on its own")
+        return res, end
+    res.twin = f.record()
+    res.notes.append(f"twin of {leader}: planned from its plans at N = "
+                     f"{', '.join(str(e['N']) for e in f.log)}, each verified by this stage's own SQP "
+                     "(its own stop test at the twin's point)")
+    return res, end
+
+
+def _plan_group(ctx: WalkContext, stages: list[Stage], starts: list[GaitState],
+                group: list[int]) -> list[tuple[int, StageResult, GaitState]]:
+    """Plan a group of :func:`twin_groups`: its first stage, then its twins from that stage's solves."""
+    from . import twin
+
+    lead, *twins = group
+    if not twins:
+        return [(lead, *_plan_stage(ctx, stages[lead], starts[lead]))]
+    with twin.recording() as solved:
+        out = [(lead, *_plan_stage(ctx, stages[lead], starts[lead]))]
+    for k in twins:
+        out.append((k, *_plan_twin(ctx, stages[k], starts[k], stages[lead].spec.name, solved)))
+    return out
+
+
 def _preload_for_workers(ctx: WalkContext | None = None) -> None:
     """Load, once and before the workers fork, what every stage's planning loads at its first use
     (each worker would load it again): numpy.ma (numpy.unique's first call, in the banded stage's
@@ -165,7 +228,10 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     are then planned independently, on ``jobs`` worker processes (default: the CPUs
     available; 1 plans in this process, in order).  Afterwards each stage's last
     configuration is checked against the next one's start (``CONTINUITY_TOL``).
-    The plan is the same for any ``jobs``.
+    The plan is the same for any ``jobs``.  A twin stage — the same moving-leg problem as an earlier
+    stage's, :func:`twin_groups` — is planned after that stage on its worker, from its plans where its
+    own SQP verifies them (:mod:`kamambare.gait.twin`); the groups start in :func:`dispatch_order` of
+    their first stages.
 
     ``timing``, when given, gets the seconds spent building (the context: model and
     scenario; the stages; their start states) added to its ``"build"`` and those planning
@@ -208,10 +274,14 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         progress(f"planning {n} stages on {jobs} processes")
     if jobs > 1:
         _preload_for_workers(ctx)
-    order = dispatch_order(stages, ctx.scenario.optimizer) if jobs > 1 else range(n)
-    tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
-    for k, (res, end) in fork_map(tasks, jobs, order):
-        record(k, res, end)
+    # a twin after its leader on the leader's worker (kamambare.gait.twin); the groups by their leaders' order
+    groups = twin_groups(ctx, stages, starts)
+    rank = {k: i for i, k in enumerate(dispatch_order(stages, ctx.scenario.optimizer) if jobs > 1 else range(n))}
+    order = sorted(range(len(groups)), key=lambda g: rank[groups[g][0]])
+    tasks = [lambda g=g: _plan_group(ctx, stages, starts, g) for g in groups]
+    for _, planned in fork_map(tasks, jobs, order):
+        for k, res, end in planned:
+            record(k, res, end)
     for k in range(1, n):
         prev = ends[k - 1]
         assert prev is not None

@@ -20,6 +20,7 @@ from ..optimise.qp import JointSpec, StageProblem
 from ..optimise.solution import StageSolution
 from ..optimise.stage_result import StageResult
 from ..optimise.time_grid import UNIFORM
+from . import twin
 from .context import GaitState, WalkContext
 from .drive_solve import is_ideal_drive, solve_with_drive
 from .scenario import Stage as StageSpec
@@ -139,16 +140,24 @@ def _solve(problem: StageProblem, load: object, ctx: WalkContext) -> StageSoluti
                            coupled_max_iterations=opt.max_iterations, compare=True,
                            formulation=opt.formulation, W0=W0)
 
+    # (the solve's kind: a twin's solve is matched with its leader's of the same kind, kamambare.gait.twin)
+    kind = method if ideal else "drive"
     try:
+        follow = twin.follower()
+        if follow is not None:  # a twin stage: its leader's solve of this problem, verified
+            return twin.solve_following(follow, problem, load, kind, None if ideal else drive, opt.formulation)
         if ideal:
-            return solve(problem, load, W0)
-        # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's.
-        # Warm-started (the grid check's N/2 plan), the drive's SQP starts from W at the first plan's
-        # ω, without the ideal solve (warm-started, that solve of IV (l=1) at N/2 led the continuation
-        # to another optimum, 0.6 % above the cold start's; docs/drive-and-grid.md)
-        drive_W0 = warm.for_problem(problem) if (warm is not None and warm.drive_omega is not None) else None
-        return solve_with_drive(problem, load, drive, solve,
-                                warm=None if drive_W0 is None else (drive_W0, float(warm.drive_omega)))
+            sol = solve(problem, load, W0)
+        else:
+            # with the drive model (kamambare.gait.drive_solve): the optimiser's current is the drive's.
+            # Warm-started (the grid check's N/2 plan), the drive's SQP starts from W at the first plan's
+            # ω, without the ideal solve (warm-started, that solve of IV (l=1) at N/2 led the continuation
+            # to another optimum, 0.6 % above the cold start's; docs/drive-and-grid.md)
+            drive_W0 = warm.for_problem(problem) if (warm is not None and warm.drive_omega is not None) else None
+            sol = solve_with_drive(problem, load, drive, solve,
+                                   warm=None if drive_W0 is None else (drive_W0, float(warm.drive_omega)))
+        twin.record(problem, load, kind, sol)  # (a leader's: kept for its twin)
+        return sol
     finally:
         progress.stage_solved(problem.name)  # the progress lines stop reporting it as in progress
 

@@ -18,7 +18,7 @@ from ..mechanics.clearance import Clearance, ClearancePath, required_height
 from ..mechanics.closed_chain import SupportChain
 from ..mechanics.drive import holding_drive_torque
 from ..mechanics.loads import SwingLoad
-from ..optimise.qp import JointSpec
+from ..optimise.qp import JointSpec, StageProblem
 from ..optimise.solution import to_joint_series
 from ..optimise.stage_result import StageResult
 from ..robot.model import JOINT_NAMES, leg_index
@@ -38,13 +38,29 @@ from .stage import (
     _solve,
     _window,
     label_windows,
-    stage_N,
     stage_grid,
+    stage_N,
     with_t_f_rule,
 )
 from .support import grip_drift, gripper_heights, record_contact
 
 # --------------------------------------------------------------------------- swing stage
+
+
+@dataclass(frozen=True)
+class _SwingPosed:
+    """A swing's problem as posed from its start state (:meth:`SwingStage._posed`)."""
+
+    leg: int
+    grounded: tuple[int, ...]
+    idx: object  # the leg's joint indices (kamambare.robot.model.leg_index)
+    active: tuple[int, ...]  # the leg's moving joints (0..3: q1..q4)
+    joints: tuple[JointSpec, ...]
+    clearance: tuple  # the clearance rows (path constraints)
+    load: object  # the swing leg's load (kamambare.mechanics.loads.SwingLoad)
+    target: np.ndarray  # the gripper's target point [m]
+    adjustment: float  # how far the placement moved the requested target [m]
+    N: int
 
 
 @dataclass
@@ -54,6 +70,10 @@ class SwingStage:
     spec: StageSpec
     # the gripper's placement from a start q (bytes): end_state computes it, plan reuses it
     _geometry: dict = field(default_factory=dict, repr=False, compare=False)
+    # the swing leg's loads by (active, locked, gravity): one object for the stage's N/2, N and 2N plans
+    # and the twin detection before them (its closed form, rnea_trig, is built at its first use, ≈ 5–10 ms;
+    # its kept point is keyed by θ, so a shared load gives every plan the floats of its own)
+    _loads: dict = field(default_factory=dict, repr=False, compare=False)
 
     def _check(self, state: GaitState) -> tuple[int, tuple[int, ...]]:
         """(the swinging leg, the legs that hold the platform meanwhile), after the checks."""
@@ -98,9 +118,10 @@ class SwingStage:
         q_end[list(idx.idx_q)] = self._placement(ctx, state.q, leg)
         return GaitState(q=q_end, gripping=self._gripping_after(ctx, state, leg, ctx.gripper_point(q_end, leg)))
 
-    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+    def _posed(self, ctx: WalkContext, state: GaitState) -> _SwingPosed:
+        """What the stage asks of the optimiser from ``state``: its moving joints' specs (start, target,
+        window, I_max, via-points), the clearance rows and the swing leg's load, before any solve."""
         spec = self.spec
-        t0 = time.perf_counter()
         leg, grounded = self._check(state)
         q0 = state.q
         idx = leg_index(ctx.model, leg)
@@ -117,7 +138,6 @@ class SwingStage:
         N = stage_N(spec, opt)
         via = self._via_points(ctx, q0, leg, a_start, target, q_leg_end, N)
         lim = ctx.scenario.limits
-        windows = {}
         joints = []
         # of q1..q3; a joint with nothing to do (start = target, no via-point) stays locked, but for
         # q2 and q3 (the joints that lift the gripper) when the clearance asks for a height
@@ -131,8 +151,8 @@ class SwingStage:
                 continue
             active.append(k)
             points = tuple((kv, float(qv[k])) for kv, qv in via)
-            windows[name] = _window(name, spec, ctx.model)
-            joints.append(JointSpec(name, th0, thf, *windows[name], lim.I_max_swing_A, via_points=points))
+            joints.append(JointSpec(name, th0, thf, *_window(name, spec, ctx.model), lim.I_max_swing_A,
+                                    via_points=points))
         if not joints:
             raise InputError("the gripper is already at grip_target: nothing to swing", stage=spec.name, leg=leg,
                              key="grip_target")
@@ -140,7 +160,30 @@ class SwingStage:
         R = pin.Quaternion(q0[3:7]).toRotationMatrix()
         short = ("q1", "q2", "q3", "q4")
         locked = {short[k]: float(q0[idx.idx_q[k]]) for k in range(4) if k not in active}
-        load = SwingLoad(leg, active=tuple(short[k] for k in active), locked=locked, gravity=R.T @ ctx.gravity)
+        gravity = R.T @ ctx.gravity
+        key = (leg, tuple(active), tuple(sorted(locked.items())), gravity.tobytes())
+        load = self._loads.get(key)
+        if load is None:
+            load = self._loads[key] = SwingLoad(leg, active=tuple(short[k] for k in active), locked=locked,
+                                                gravity=gravity)
+        return _SwingPosed(leg, grounded, idx, tuple(active), tuple(joints), clearance, load, target, adjustment, N)
+
+    def posed(self, ctx: WalkContext, state: GaitState) -> tuple[StageProblem, object]:
+        """(the stage's problem at its own t_f, its load) from ``state``: what the twin detection compares
+        (:mod:`kamambare.gait.twin`); the plan solves this problem, at a longer t_f where the t_f rule asks."""
+        p = self._posed(ctx, state)
+        lim = ctx.scenario.limits
+        return _problem(self.spec, ctx, p.joints, float(self.spec.t_f), cap=lim.total_current_swing_leg_A,
+                        paths=p.clearance), p.load
+
+    def plan(self, ctx: WalkContext, state: GaitState) -> tuple[StageResult, GaitState]:
+        spec = self.spec
+        t0 = time.perf_counter()
+        p = self._posed(ctx, state)
+        leg, grounded, idx, active, joints, clearance, load = (p.leg, p.grounded, p.idx, p.active, p.joints,
+                                                               p.clearance, p.load)
+        q0, N, target, adjustment = state.q, p.N, p.target, p.adjustment
+        lim = ctx.scenario.limits
         sol, t_f, extensions = with_t_f_rule(spec, ctx, lambda t_f: (_solve(
             _problem(spec, ctx, joints, t_f, cap=lim.total_current_swing_leg_A, paths=clearance), load, ctx), None))
         res = StageResult(name=spec.name, kind="swing", legs=(leg,), grounded=grounded, method=sol.method,

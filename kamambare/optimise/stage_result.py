@@ -79,6 +79,8 @@ class StageResult:
     grid_error_estimate: dict | None = None  # see kamambare.gait.grid
     #: grid = "adaptive": how the stage's grid was derived (kamambare.gait.grid.adaptive_grid)
     grid_adaptive: dict | None = None
+    #: a twin stage planned from another's plans and verified (kamambare.gait.twin): {"of", "plans", "what"}
+    twin: dict | None = None
     # the contact model of the gripping legs (mechanics.contact) and their wrenches
     contact_model: str = "weld"
     gripper_wrench: dict | None = None  # {"leg1": (N, 6) [N, N m] at A, world frame, t_1..t_N}

@@ -165,6 +165,8 @@ def _stage_dict(stage: StageResult, motor: MotorParams) -> dict[str, Any]:
         "notes": _jsonable(list(stage.notes)),
     }
     out["contact_model"] = str(stage.contact_model)
+    if stage.twin is not None:  # planned from a twin stage's plans, verified (kamambare.gait.twin)
+        out["twin"] = _jsonable(stage.twin)
     if getattr(stage, "second_order", None) is not None:  # a support stage's second-order test (kamambare.optimise.second_order)
         out["second_order"] = _jsonable(stage.second_order)
     if stage.gripper_wrench is not None:
