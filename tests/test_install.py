@@ -99,3 +99,9 @@ def test_the_installed_wheel_plans_from_another_directory(installed, tmp_path):
 
     r = _run(installed, tmp_path, "replay", "out")
     assert r.returncode == 0, r.stderr
+
+    # every subcommand's modules are in the wheel (kamambare.check, `simulate`'s, once was not)
+    m = subprocess.run([str(installed / "bin" / "python"), "-c",
+                        "import kamambare.check.simulation_report, kamambare.sweep.command"],
+                       cwd=tmp_path, capture_output=True, text=True, env=_clean_env())
+    assert m.returncode == 0, m.stderr[-2000:]

@@ -133,3 +133,14 @@ def test_the_flat_names_of_0_1_still_import(old, new):
             f"assert a is b, (a, b)\nassert b.__spec__.name == '{new}', b.__spec__.name\nprint('same')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert f"moved to {new}" in out and "same" in out
+
+
+def test_every_subpackage_goes_into_the_wheel():
+    """pyproject.toml lists the packages by name: a subpackage left out is missing from the wheel and
+    the sdist's install (kamambare.check was: `kamambare simulate` then failed with ModuleNotFoundError
+    in a wheel install while every test from the checkout passed)."""
+    import tomllib
+
+    listed = set(tomllib.loads((PKG.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    subpackages = {_module_name(p.parent / "__init__.py") for p in PKG.rglob("__init__.py")}
+    assert subpackages - listed == set()
