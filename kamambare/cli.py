@@ -359,6 +359,10 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if not args.file:
         raise InputError("give --default (print the default scenario) or a FILE to check")
     s = load_scenario(args.file)
+    if s.robot.urdf is not None:  # a URDF of the user's: read as the planner will (the packaged one is tested)
+        from .gait.context import scenario_model
+
+        scenario_model(s, s.robot.urdf)
     if s.goal is not None:
         g = s.goal
         print(f"{args.file}: valid goal scenario: {s.description}\n  goal: P by {list(g.displacement)} m, yaw "

@@ -97,6 +97,33 @@ def test_wrong_type_and_unit(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+_OTHER_ROBOT = """<?xml version="1.0"?>
+<robot name="other"><link name="base"/><link name="l1"/>
+<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+<limit lower="-1" upper="1" effort="1" velocity="1"/></joint></robot>
+"""
+
+
+@pytest.mark.parametrize("what, urdf, problem", [
+    ("not URDF", "garbage.urdf", r"garbage\.urdf: not a URDF Pinocchio can read"),
+    ("a directory", "robotdir", r"robotdir: is a directory, not a URDF file"),
+    ("another robot", "other.urdf", r"other\.urdf: not the Kamambaré's URDF: no joints of leg 1"),
+])
+def test_a_bad_urdf_is_named_by_its_key(tmp_path, what, urdf, problem):
+    """robot.urdf naming a file that is not the robot: one line naming the file and the key (it was a
+    Pinocchio traceback, exit 1; for a directory "cannot write --out", blaming the output)."""
+    (tmp_path / "garbage.urdf").write_text("garbage<robot")
+    (tmp_path / "robotdir").mkdir()
+    (tmp_path / "other.urdf").write_text(_OTHER_ROBOT)
+    s = write_scenario(tmp_path, edit_default('urdf = ""', f'urdf = "{urdf}"'))
+    before = listing(tmp_path)
+    p = run("plan", "--scenario", str(s), "--out", "out", "--no-plots", "--no-replay", cwd=tmp_path)
+    assert_clean_error(p, 2, rf"file {re.escape(str(s))}, key robot\.urdf: .*{problem}")
+    assert listing(tmp_path) == before
+    c = run("scenario", str(s), cwd=tmp_path)  # the check of a scenario file reads its URDF too
+    assert_clean_error(c, 2, rf"file {re.escape(str(s))}, key robot\.urdf: .*{problem}")
+
+
 def test_existing_out_without_force(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

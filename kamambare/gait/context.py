@@ -4,13 +4,16 @@ between stages, and the placement of a gripper on the surface with link 5 normal
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 from ..errors import (
+    InputError,
     JointLimitError,
     KamambareError,
+    ScenarioError,
     UnreachableError,
 )
 from ..robot.model import JOINT_NAMES, build_robot_model, leg_index
@@ -49,7 +52,7 @@ class WalkContext:
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "WalkContext":
         urdf = scenario.robot.urdf
-        model = build_robot_model() if urdf is None else build_robot_model(urdf)
+        model = build_robot_model() if urdf is None else scenario_model(scenario, urdf)
         n = np.asarray(scenario.start.surface_normal, float)
         n = n / np.linalg.norm(n)
         # The surface passes through the grips given at the start that lie on it:
@@ -95,6 +98,38 @@ class GripperPlacer:
     model: pin.Model
     data: pin.Data
     normal: np.ndarray
+
+
+def scenario_model(scenario: Scenario, urdf: Path) -> pin.Model:
+    """The model of the scenario's ``robot.urdf``, checked to be the Kamambaré's: XML with a
+    ``<robot>`` root that Pinocchio reads, with every leg's joints q1..q4 and its frames E, A and
+    gripper. A file that is not is the scenario's error, naming the file and key ``robot.urdf``
+    (exit 2), not a traceback from Pinocchio or a leg missing later in the plan."""
+    import xml.etree.ElementTree as ET
+
+    def fail(problem: str) -> ScenarioError:
+        return ScenarioError(f"{urdf}: {problem}", file=scenario.source, key="robot.urdf")
+
+    try:  # (first by Python's parser: urdfdom prints its own lines for malformed XML)
+        root = ET.fromstring(urdf.read_bytes())
+    except ET.ParseError as exc:
+        raise fail(f"not a URDF Pinocchio can read: malformed XML ({exc})") from None
+    if root.tag != "robot":
+        raise fail(f"not a URDF Pinocchio can read: its root element is <{root.tag}>, not <robot>")
+    try:
+        model = build_robot_model(urdf)
+    except ValueError as exc:  # (Pinocchio: "The XML stream does not contain a valid URDF model.")
+        raise fail(f"not a URDF Pinocchio can read ({exc})") from None
+    for leg in LEGS:
+        try:
+            leg_index(model, leg)
+        except InputError:
+            raise fail(f"not the Kamambaré's URDF: no joints of leg {leg} (leg{leg}_q1 … leg{leg}_q4)") from None
+        frames = [f"leg{leg}_{f}" for f in ("E", "A", "gripper")]
+        missing = [f for f in frames if not model.existFrame(f)]
+        if missing:
+            raise fail(f"not the Kamambaré's URDF: no frame {', '.join(missing)}")
+    return model
 
 
 def place_gripper(ctx: "WalkContext | GripperPlacer", q: np.ndarray, leg: int, target: np.ndarray,

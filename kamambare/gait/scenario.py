@@ -630,6 +630,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             urdf = Path(source).resolve().parent / urdf
         if not urdf.exists():
             rt.fail(f"URDF file not found: {urdf}", rt.key("urdf"))
+        if urdf.is_dir():
+            rt.fail(f"{urdf_s}: is a directory, not a URDF file", rt.key("urdf"))
     robot = RobotSection(urdf=urdf, gear_ratio=rt.number("gear_ratio", 719.0, positive=True))
     rt.finish()
 
