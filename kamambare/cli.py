@@ -489,8 +489,32 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with its own output (``--help``, ``--version``, usage errors) flushed as it is
+    written: a reader that has gone (``kamambare --help | head -1``) is then a BrokenPipeError, which
+    :func:`main` ends quietly with 141. (argparse's ``_print_message`` swallows the error, and the
+    interpreter's last flush then failed: exit 120 and "Exception ignored … BrokenPipeError".)"""
+
+    def _print_message(self, message: str, file: Any = None) -> None:
+        if message:
+            file = file or sys.stderr
+            file.write(message)
+            file.flush()
+
+
+def _port(text: str) -> int:
+    """``--port``: a TCP port number, 0..65535 (0: any free port, the one chosen is printed)."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number 0..65535 (0: any free port), got {text}")
+    return port
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.")
+    p = _Parser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.")
     p.add_argument("--version", action=_VersionAction)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -515,7 +539,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="(re)write DIR/replay.html from DIR/results.json, or serve it")
     rp.add_argument("dir", metavar="DIR")
     rp.add_argument("--serve", action="store_true", help="serve DIR on http://127.0.0.1:PORT/replay.html")
-    rp.add_argument("--port", type=int, default=8000, metavar="P", help="port for --serve (default 8000)")
+    rp.add_argument("--port", type=_port, default=8000, metavar="P",
+                    help="port for --serve (default 8000; 0: any free port)")
     rp.set_defaults(func=cmd_replay)
 
     sm = sub.add_parser("simulate", help="replay DIR/results.json through Pinocchio's constrained dynamics")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import re
 import subprocess
 import sys
@@ -70,6 +71,20 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
         assert p.stderr == "", p.stderr
         assert p.stdout == default_scenario_text().splitlines(keepends=True)[0]
         assert p.returncode in (0, 141)  # 0 when all of it fitted in the pipe before head left
+
+
+@pytest.mark.parametrize("args", [["--help"], ["plan", "--help"], ["sweep", "--help"], ["--version"]])
+def test_help_and_version_into_a_closed_pipe_end_quietly(tmp_path, args):
+    """argparse's own output into a reader that has gone: exit 141 and nothing on stderr, as for the
+    commands' output (it was 120 with "Exception ignored ... BrokenPipeError" from the interpreter's
+    last flush; with PYTHONUNBUFFERED set, argparse swallowed the error and the exit was 0)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    for unbuffered in ({}, {"PYTHONUNBUFFERED": "1"}):
+        cmd = " ".join([f"'{PY}'", "-m", "kamambare.cli", *args])
+        p = subprocess.run(f"{cmd} | (exec 0<&-; sleep 1); exit ${{PIPESTATUS[0]}}", shell=True,
+                           executable="/bin/bash", cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                           env={**env, **unbuffered})
+        assert (p.returncode, p.stderr) == (141, ""), (unbuffered, p.returncode, p.stderr)
 
 
 def test_out_naming_a_file_is_refused_even_with_force(tmp_path, fake_planner, capsys):
@@ -165,6 +180,17 @@ def test_replay_serve_names_a_busy_port(tmp_path, fake_planner):
     assert p.returncode == 2, p.stderr
     assert f"kamambare: error: cannot serve on 127.0.0.1:{port}: " in p.stderr
     assert "--port" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("port", ["99999", "-1"])
+def test_replay_serve_refuses_a_port_out_of_range(tmp_path, fake_planner, port):
+    """A port past 65535 was an OverflowError traceback from bind() (exit 1), after the page was rewritten."""
+    out = tmp_path / "out"
+    assert cli.main(["plan", "--out", str(out), "--no-plots", "--no-replay"]) == 0
+    p = run("replay", str(out), "--serve", "--port", port, cwd=tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert f"argument --port: must be a port number 0..65535 (0: any free port), got {port}" in p.stderr
+    assert not (out / "replay.html").exists()  # refused before anything is done
 
 
 def test_replay_serve_refuses_a_corrupted_results_json(tmp_path, fake_planner):
