@@ -25,7 +25,9 @@ import contextlib
 import logging
 import math
 import os
+import shutil
 import signal
+import tempfile
 import threading
 from typing import Any, Callable, Iterator, Sequence
 
@@ -70,6 +72,7 @@ def dask_client(address: str | None, workers: int | None = None) -> Iterator[Any
     """A connected :class:`distributed.Client`; a LocalCluster of ``workers`` (default
     :func:`local_worker_count`) processes when ``address`` is None.  Everything started here
     is stopped when the block is left, however it is left."""
+    import dask
     from distributed import Client, LocalCluster
 
     if address:
@@ -93,21 +96,29 @@ def dask_client(address: str | None, workers: int | None = None) -> Iterator[Any
     # a sweep must report reaches this process anyway (a point's error in its row, a lost worker
     # as the future's exception).
     main = threading.current_thread() is threading.main_thread()
-    saved = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-    try:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               scheduler_port=0, dashboard_address=None, silence_logs=logging.CRITICAL)
-    finally:
-        if main:
-            signal.signal(signal.SIGINT, saved)
-    try:
-        client = Client(cluster)
+    # The scheduler's and the workers' workspaces (spill and lock files: every Dask server makes one
+    # under temporary-directory) in a directory of this cluster's own, removed with it: under the
+    # temporary directory itself Dask left dask-scratch-space/ and its lock files behind, and each
+    # worker's dirlock after Ctrl-C
+    scratch = tempfile.mkdtemp(prefix="kamambare-dask-")
+    with contextlib.ExitStack() as stack:
+        stack.callback(shutil.rmtree, scratch, ignore_errors=True)
+        stack.enter_context(dask.config.set({"temporary-directory": scratch}))
+        saved = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
         try:
-            yield client
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   scheduler_port=0, dashboard_address=None, silence_logs=logging.CRITICAL)
         finally:
-            client.close()
-    finally:
-        cluster.close()
+            if main:
+                signal.signal(signal.SIGINT, saved)
+        try:
+            client = Client(cluster)
+            try:
+                yield client
+            finally:
+                client.close()
+        finally:
+            cluster.close()
 
 
 def n_workers_of(client: Any) -> int:

@@ -284,3 +284,22 @@ def test_a_point_past_its_time_limit_is_stopped_and_a_row():
     from kamambare import progress
 
     assert progress._listener is None  # the hook is left as it was
+
+
+def test_the_local_cluster_leaves_no_scratch_directory(tmp_path, monkeypatch):
+    """Dask's workers keep their spill and lock files under the temporary directory: the LocalCluster's
+    are in a directory of its own, removed with it (/tmp/dask-scratch-space and its lock files were left
+    after every sweep, and each worker's dirlock after Ctrl-C)."""
+    import tempfile
+
+    from kamambare.sweep.engine import dask_client
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # (gettempdir() reads TMPDIR again)
+    with dask_client(None, workers=1) as client:
+        assert client.submit(sum, [1, 2]).result() == 3
+        assert list(scratch.iterdir()) != []  # (the test sees where the workers' files go)
+    assert list(scratch.iterdir()) == []
+    _nothing_left_behind()
