@@ -11,16 +11,20 @@ model's change for the same two motions (likewise), both plans' smoothing errors
 over E(2N) on the reported change, and whether the stage is within ``grid_tolerance``.  Under the packaged
 default (``grid_reference = "double"``) the 2N figures are the 2N plans the planner solved: this is the
 whole-default validation of the N/2 estimate against the 2N solve (docs/drive-and-grid.md, *Where it stands*).
-Exit 1 when a stage is over the tolerance or a record is missing.
+Exit 1 when a stage is over the tolerance or a record is missing; 2 when RESULTS_JSON is missing or
+malformed.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
+
+from kamambare.errors import InputError, KamambareError
 
 
 def pct(x: float | None, signed: bool = False) -> str:
@@ -54,6 +58,22 @@ def rows(results: dict) -> list[list[str]]:
     return out
 
 
+def read_plan(path: Path) -> dict:
+    """results.json as far as the table needs it (its stages' records): read here, not validated
+    whole, so that a record alone can be tabled; a missing or malformed file is an InputError."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("results file not found", file=str(path)) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", file=str(path)) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"malformed JSON: {exc}", file=str(path)) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("stages"), list):
+        raise InputError("not a results.json of `kamambare plan` (no stages)", file=str(path))
+    return doc
+
+
 HEAD = ["stage", "N", "N/2 estimate", "change N→2N (reported)", "change N→2N (exact model)",
         "smoothing error N / 2N", "bound", "within tolerance"]
 
@@ -72,7 +92,7 @@ def main() -> int:
         if rc not in (0, 4):  # (4: a stage not converged — the table says which)
             return rc
         path = Path(a.plan) / "results.json"
-    results = json.loads(path.read_text())
+    results = read_plan(path)
     table = rows(results)
     if a.markdown:
         print("| " + " | ".join(HEAD) + " |")
@@ -93,5 +113,20 @@ def main() -> int:
     return 0 if all(r[-1] == "yes" for r in table) else 1
 
 
+def run() -> int:
+    """:func:`main` with the command line's manners: a missing or malformed results.json is one line
+    and exit 2, a reader that has gone (``| head``) ends it quietly with 141."""
+    try:
+        code = main()
+        sys.stdout.flush()  # (a closed pipe shows here, not at the interpreter's exit)
+        return code
+    except KamambareError as exc:
+        print(f"grid_table: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # (the exit's flush: nowhere)
+        return 141
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run())
