@@ -124,6 +124,17 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
+def _writable(d: Path, what: Path) -> None:
+    """Refuse at once a plan's directory this command cannot write into, naming what it writes (not
+    the random name of a temporary file), before any work is done."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".kamambare-probe-", dir=d)
+    except OSError as exc:
+        raise InputError(f"cannot write {what}: {exc.strerror or exc}") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
 def _load(args: argparse.Namespace) -> Any:
     from .gait.scenario import default_scenario, load_scenario
 
@@ -384,6 +395,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not d.is_dir():
         raise InputError(f"{d} is not a directory (give the output directory of `kamambare plan`)")
     page = d / "replay.html"
+    _writable(d, page)
     # (also before serving: a page left from other results would be served as theirs)
     write_replay(read_results(d / "results.json"), page)
     _say(f"wrote {page}")
@@ -395,6 +407,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .check.simulation_report import simulate_directory
 
+    if Path(args.dir).is_dir():  # (simulate_directory names a missing one)
+        _writable(Path(args.dir), Path(args.dir) / "simulation.json")
     simulate_directory(args.dir, say=_say)
     _say(f"wrote {Path(args.dir) / 'simulation.json'} and {Path(args.dir) / 'plots' / 'simulation.png'}")
     return 0
@@ -432,7 +446,10 @@ def cmd_plots(args: argparse.Namespace) -> int:
     target = d / "plots"
     if target.exists() and not target.is_dir():
         raise InputError(f"{target} is a file, not a directory: not replaced")
-    tmp = Path(tempfile.mkdtemp(prefix=".plots.tmp-", dir=d))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=".plots.tmp-", dir=d))
+    except OSError as exc:  # (mkdtemp's error names its random path, not the user's)
+        raise InputError(f"cannot write {target}: {exc.strerror or exc}") from None
     try:
         files = write_plots(results, tmp, jobs=args.jobs)
         files += _redraw_simulation(d, results, tmp)

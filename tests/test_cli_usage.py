@@ -110,6 +110,32 @@ def test_unwritable_out_is_named_as_given(tmp_path, fake_planner, monkeypatch, c
     assert ".tmp-" not in err and "abc123" not in err
 
 
+def test_plots_replay_and_simulate_name_an_unwritable_dir_as_given(tmp_path, fake_planner, monkeypatch, capsys):
+    """A plan's directory that cannot be written: the error names what the command writes, not the random
+    name of its temporary file (".plots.tmp-…", ".replay.html.…"), and `simulate` says so before it
+    simulates (it ran the whole simulation, a minute on the default, and then failed to write)."""
+    import tempfile
+
+    out = tmp_path / "out"
+    assert cli.main(["plan", "--out", str(out), "--no-plots", "--no-replay"]) == 0
+
+    def read_only(*a, prefix="", dir=None, **kw):
+        raise OSError(errno.EROFS, "Read-only file system", f"{dir}/{prefix}abc123")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", read_only)
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    import kamambare.check.simulation_report as report
+
+    monkeypatch.setattr(report, "simulate_results", lambda *a, **kw: pytest.fail("simulated an unwritable plan"))
+    for command, what in (("plots", out / "plots"), ("replay", out / "replay.html"),
+                          ("simulate", out / "simulation.json")):
+        capsys.readouterr()
+        assert cli.main([command, str(out)]) == 2, command
+        err = capsys.readouterr().err
+        assert f"kamambare: error: cannot write {what}: Read-only file system" in err, err
+        assert ".tmp-" not in err and "abc123" not in err, err
+
+
 BAD_XACROS = {
     "mismatched tag": ('<?xml version="1.0"?>\n<robot name="r" xmlns:xacro="http://www.ros.org/wiki/xacro">\n'
                        '  <link name="a">\n  </lnk>\n</robot>\n', 4, r"mismatched tag"),
