@@ -131,13 +131,20 @@ def _zoom_inset(ax: plt.Axes, s: dict[str, Any]) -> None:
     inset.grid(alpha=0.3)
 
 
+def stage_title(s: dict[str, Any]) -> str:
+    """A stage's subplot title: its name, kind and moving legs ("II (l=2) (swing, leg 2)",
+    "I (support, legs 1, 3)")."""
+    legs = s["legs"]
+    return f"{s['name']} ({s['kind']}, {'leg' if len(legs) == 1 else 'legs'} {', '.join(map(str, legs))})"
+
+
 def _per_stage(results: dict[str, Any], title: str, ylabel: str,
                draw: Callable[[plt.Axes, dict[str, Any]], None], path: Path, xlabel: str = "t [s]",
                zoom: bool = True) -> Path:
     stages = results["stages"]
     fig, axes = stage_grid(len(stages), title)
     for ax, s in zip(axes, stages):
-        ax.set_title(f"{s['name']} ({s['kind']}, legs {', '.join(map(str, s['legs']))})", fontsize=10)
+        ax.set_title(stage_title(s), fontsize=10)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         draw(ax, s)  # (after the labels: a drawing may say what its own axis holds)

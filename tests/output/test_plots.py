@@ -115,3 +115,19 @@ def test_cycle_plots_name_the_stages(results, tmp_path, monkeypatch):
     assert texts == [s["name"] for s in results["stages"]]
     styles = {ln.get_linestyle() for ln in captured["fig"].axes[0].get_lines() if len(ln.get_xdata()) > 2}
     assert len(styles) == 3  # x, y, z told apart where they coincide
+
+
+def test_stage_titles_say_leg_or_legs(results, tmp_path, monkeypatch):
+    """A swing of one leg is titled "(swing, leg 2)", two gripping legs "(support, legs 1, 3)" (every
+    stage had "legs", also "legs 2")."""
+    captured = {}
+    real_savefig = plt.Figure.savefig
+    monkeypatch.setattr(plt.Figure, "savefig", lambda fig, p, **kw: (captured.setdefault("fig", fig),
+                                                                       real_savefig(fig, p, **kw)))
+    monkeypatch.setattr(plt, "close", lambda fig=None: None)
+    two = dict(results["stages"][1], name="III (l=2,4)", kind="support", legs=[2, 4])
+    plots._per_stage(dict(results, stages=[results["stages"][0], two]), "Armature currents", "i_a [A]",
+                     plots._currents, tmp_path / "c.png")
+    titles = [ax.get_title() for ax in captured["fig"].axes if ax.get_title() and "zoom" not in ax.get_title()]
+    s = results["stages"][0]
+    assert titles == [f"{s['name']} ({s['kind']}, leg {s['legs'][0]})", "III (l=2,4) (support, legs 2, 4)"]
