@@ -116,13 +116,15 @@ def plot_simulation(sim: dict[str, Any], results: dict[str, Any], path: Path) ->
                 ax.plot(t, w[:, c], color=f"C{3 * k + c}", lw=1, label=f"{leg} {lab}")
                 ax.plot(t, wp[:, c], "--", color=f"C{3 * k + c}", lw=0.8)
         ax.set_title(f"{s['name']}: err {s['tracking_error_max_rad']:.1e} rad, fb "
-                     f"{100 * s['feedback_rms_share']:.1f} %\nloss {s['joule_simulated_J']:.3g} J "
+                     f"{100 * s['feedback_rms_share']:.2g} %\nloss {s['joule_simulated_J']:.3g} J "
                      f"(plan {s['joule_planned_J']:.3g} J)", fontsize=8)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("force [N], world")
         ax.grid(alpha=0.3)
-        if s["gripper_wrench"]:
-            ax.legend(fontsize=5, ncol=3)
+        handles, labels = ax.get_legend_handles_labels()
+        if handles:  # below the axes, as the plan's figures have theirs: off the curves, readable
+            ax.legend(handles, labels, fontsize=7, ncol=min(6, len(handles)), loc="upper center",
+                      bbox_to_anchor=(0.5, -0.2), frameon=False, handlelength=1.4, columnspacing=0.8)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path

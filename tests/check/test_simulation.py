@@ -158,3 +158,37 @@ def test_a_graded_plan_replayed_on_a_uniform_grid_is_caught(graded_stage_one):
     ctx, s = graded_stage_one
     out = run(ctx, dict(s, dts=None, dt=s["t_f"] / s["N"]))
     assert out["tracking_error_max_rad"] > 1e-3 or abs(out["joule_relative_difference"]) > 0.02
+
+
+def test_the_simulation_figure_keeps_its_legend_readable_and_off_the_data(synthetic_stages, synthetic_scenario,
+                                                                         tmp_path, monkeypatch):
+    """simulation.png: each stage's legend below its axes in a readable size (it sat on the curves at
+    5 pt, unreadable at the figure's 90 dpi), and a feedback share under 0.1 % not shown as "0.0 %"."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from kamambare.check.simulation_report import plot_simulation
+    from kamambare.output.results import build_results
+
+    results = build_results(synthetic_stages, synthetic_scenario)
+    sim = {"stages": [{"name": s["name"], "gripper_wrench": {f"leg{leg}": np.ones((s["N"], 6)) for leg in (1, 3)},
+                       "tracking_error_max_rad": 3e-5,
+                       "feedback_rms_share": 3e-4, "joule_simulated_J": 1.0, "joule_planned_J": 1.0}
+                      for s in results["stages"]]}
+    captured = {}
+    real_savefig = plt.Figure.savefig
+    monkeypatch.setattr(plt.Figure, "savefig", lambda fig, p, **kw: (captured.setdefault("fig", fig),
+                                                                       real_savefig(fig, p, **kw)))
+    monkeypatch.setattr(plt, "close", lambda fig=None: None)
+    plot_simulation(sim, results, tmp_path / "simulation.png")
+    fig = captured["fig"]
+    fig.canvas.draw()
+    for ax in fig.axes:
+        if not ax.get_title():
+            continue
+        assert "fb 0.03 %" in ax.get_title(), ax.get_title()
+        leg = ax.get_legend()
+        assert min(t.get_fontsize() for t in leg.get_texts()) >= 7
+        assert leg.get_window_extent().y1 < ax.get_window_extent().y0  # below the axes, off the data
