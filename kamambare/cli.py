@@ -161,6 +161,11 @@ def _check_out(out: Path, force: bool) -> Path:
                          "(remove it or choose another --out)")
     if out.exists() and not force:
         raise InputError(f"output directory {out} exists (use --force to replace it)")
+    here = Path.cwd().resolve()
+    if out.exists() and (out.resolve() == here or out.resolve() in here.parents):
+        # (--force replaces DIR as a whole: here that deleted every file of the user's working directory)
+        raise InputError(f"--out {out} is the directory this command runs in or holds it ({here}): not "
+                         "replaced, even with --force (all in it would be deleted); choose a directory of its own")
     parent = out.resolve().parent
     if not parent.is_dir():
         raise InputError(f"the parent directory of --out {out} does not exist")
@@ -256,9 +261,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
     timing["import"], timing["import_cpu"] = t_build - t_import, c_build - c_import
     children_cpu = _children_cpu()
     out = Path(args.out)
+    parent = _check_out(out, args.force)  # (first: a goal's generator plans for seconds to minutes in _load)
     scenario = _load(args)
     scenario_text = _scenario_text(args)
-    parent = _check_out(out, args.force)
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
     timing["build"], timing["build_cpu"] = time.perf_counter() - t_build, time.process_time() - c_build

@@ -87,6 +87,35 @@ def test_help_and_version_into_a_closed_pipe_end_quietly(tmp_path, args):
         assert (p.returncode, p.stderr) == (141, ""), (unbuffered, p.returncode, p.stderr)
 
 
+@pytest.mark.parametrize("out", [".", "..", "../proj"])
+def test_force_does_not_replace_the_directory_the_command_runs_in(tmp_path, fake_planner, monkeypatch, capsys, out):
+    """`kamambare plan --out . --force` replaced the working directory with the plan: every file of the
+    user's in it was deleted (`--out ..` would have taken its parent)."""
+    proj = tmp_path / "proj"
+    proj.mkdir()
+    (proj / "notes.txt").write_text("precious")
+    monkeypatch.chdir(proj)
+    before = listing(tmp_path)
+    assert cli.main(["plan", "--out", out, "--force", "--no-plots", "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert f"kamambare: error: --out {out} is the directory this command runs in or holds it" in err, err
+    assert listing(tmp_path) == before and (proj / "notes.txt").read_text() == "precious"
+
+
+def test_an_existing_out_is_refused_before_a_goal_is_composed(tmp_path, monkeypatch, capsys):
+    """The output directory is checked first: a goal's gait generator plans its duration ladder before the
+    stages (38 s on the wall example under load), and only then was an existing --out refused."""
+    from kamambare.gait import generator
+    from kamambare.gait.examples import example_text
+
+    monkeypatch.setattr(generator, "expand_goal", lambda *a, **kw: pytest.fail("composed the walk first"))
+    s = tmp_path / "walk.toml"
+    s.write_text(example_text("walk-1m"))
+    (tmp_path / "out").mkdir()
+    assert cli.main(["plan", "--scenario", str(s), "--out", str(tmp_path / "out")]) == 2
+    assert "exists (use --force to replace it)" in capsys.readouterr().err
+
+
 def test_out_naming_a_file_is_refused_even_with_force(tmp_path, fake_planner, capsys):
     f = tmp_path / "results"
     f.write_text("my notes")
