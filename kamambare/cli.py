@@ -62,6 +62,24 @@ THESIS_TABLE_6_4: dict[tuple[str, tuple[int, ...]], tuple[int, float, float]] = 
 THESIS_TOTALS = {"t_proc_s": 56.99, "cycle_time_s": 260.0, "mean_speed_y_m_s": 0.0026}
 
 
+#: ``kamambare --help``'s last lines (docs/cli.md, *Exit codes*, says more of each)
+EXIT_STATUSES = """exit status:
+  0    done
+  1    urdf --check: the URDF is stale
+  2    bad input: the scenario (its file and key), an existing --out without --force,
+       an unwritable path
+  3    infeasible: an unreachable target, limits no t_f meets, a gripper's wrench;
+       simulate: a stage missed a target
+  4    not converged (the output is still written, for inspection)
+  5    urdf: the xacro cannot be processed
+  120  the output could not be flushed (a full disk)
+  130  Ctrl-C (nothing new is left behind)
+  141  standard output closed early (| head)
+  143  SIGTERM; 129 SIGHUP (as Ctrl-C)
+
+Commands, files and scenario keys: docs/cli.md; results.json: docs/results-schema.md."""
+
+
 def _say(msg: str) -> None:
     print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
 
@@ -536,7 +554,8 @@ def _port(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.")
+    p = _Parser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.",
+                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXIT_STATUSES)
     p.add_argument("--version", action=_VersionAction)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -559,14 +578,14 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=cmd_scenario)
 
     rp = sub.add_parser("replay", help="(re)write DIR/replay.html from DIR/results.json, or serve it")
-    rp.add_argument("dir", metavar="DIR")
+    rp.add_argument("dir", metavar="DIR", help="the output directory of `kamambare plan`")
     rp.add_argument("--serve", action="store_true", help="serve DIR on http://127.0.0.1:PORT/replay.html")
     rp.add_argument("--port", type=_port, default=8000, metavar="P",
                     help="port for --serve (default 8000; 0: any free port)")
     rp.set_defaults(func=cmd_replay)
 
     sm = sub.add_parser("simulate", help="replay DIR/results.json through Pinocchio's constrained dynamics")
-    sm.add_argument("dir", metavar="DIR")
+    sm.add_argument("dir", metavar="DIR", help="the output directory of `kamambare plan`")
     sm.set_defaults(func=cmd_simulate)
 
     ur = sub.add_parser("urdf", help="regenerate urdf/kamambare.urdf from its xacro, or --check it")
@@ -574,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
     ur.set_defaults(func=cmd_urdf)
 
     pt = sub.add_parser("plots", help="(re)draw DIR/plots/*.png from DIR/results.json")
-    pt.add_argument("dir", metavar="DIR")
+    pt.add_argument("dir", metavar="DIR", help="the output directory of `kamambare plan`")
     pt.add_argument("--jobs", type=int, metavar="J", default=None,
                     help="figures drawn at once, in worker processes (default: the CPUs available)")
     pt.set_defaults(func=cmd_plots)

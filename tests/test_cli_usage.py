@@ -116,6 +116,20 @@ def test_an_existing_out_is_refused_before_a_goal_is_composed(tmp_path, monkeypa
     assert "exists (use --force to replace it)" in capsys.readouterr().err
 
 
+def test_help_names_the_exit_statuses_and_every_argument(capsys):
+    """`kamambare --help` ends with the exit statuses (they were only in docs/cli.md), and every
+    positional DIR says what it is (replay, simulate and plots showed a bare "DIR")."""
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    top = capsys.readouterr().out
+    for code in ("0 ", "1 ", "2 ", "3 ", "4 ", "5 ", "130", "143", "141"):
+        assert f"\n  {code}" in top, code
+    for command in ("replay", "simulate", "plots"):
+        with pytest.raises(SystemExit):
+            cli.main([command, "--help"])
+        assert "the output directory of `kamambare plan`" in capsys.readouterr().out, command
+
+
 def test_out_naming_a_file_is_refused_even_with_force(tmp_path, fake_planner, capsys):
     f = tmp_path / "results"
     f.write_text("my notes")
