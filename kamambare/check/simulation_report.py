@@ -12,6 +12,8 @@ A plan whose stage fails a target makes the command exit 3 (after writing both f
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
@@ -130,6 +132,22 @@ def plot_simulation(sim: dict[str, Any], results: dict[str, Any], path: Path) ->
     return path
 
 
+def _write_atomically(path: Path, write: Callable[[Path], Any]) -> None:
+    """``write`` into a temporary sibling of ``path`` (the same suffix: matplotlib reads the format from
+    it), then renamed into place: an error or Ctrl-C leaves neither a half-written ``path`` nor the
+    temporary."""
+    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)  # (mkstemp makes it 0600)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def simulate_directory(directory: str | Path, settings: SimulationSettings = SimulationSettings(),
                        say: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Replay DIR/results.json; write DIR/simulation.json and DIR/plots/simulation.png.
@@ -139,11 +157,9 @@ def simulate_directory(directory: str | Path, settings: SimulationSettings = Sim
         raise InputError(f"{d} is not a directory (give the output directory of `kamambare plan`)")
     results = read_results(d / "results.json")
     sim = simulate_results(results, settings, say)
-    tmp = d / "simulation.json.tmp"
-    tmp.write_text(json.dumps(sim, indent=1))
-    tmp.replace(d / "simulation.json")
+    _write_atomically(d / "simulation.json", lambda tmp: tmp.write_text(json.dumps(sim, indent=1)))
     (d / "plots").mkdir(exist_ok=True)
-    plot_simulation(sim, results, d / "plots" / "simulation.png")
+    _write_atomically(d / "plots" / "simulation.png", lambda tmp: plot_simulation(sim, results, tmp))
     if not sim["pass"]:
         bad = [s["name"] for s in sim["stages"] if not s["pass"]]
         raise LimitsError(f"the simulated plan misses its targets in stage(s) {bad} (see simulation.json)")

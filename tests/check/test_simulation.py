@@ -192,3 +192,25 @@ def test_the_simulation_figure_keeps_its_legend_readable_and_off_the_data(synthe
         leg = ax.get_legend()
         assert min(t.get_fontsize() for t in leg.get_texts()) >= 7
         assert leg.get_window_extent().y1 < ax.get_window_extent().y0  # below the axes, off the data
+
+
+def test_simulate_interrupted_while_it_writes_leaves_no_temporary(synthetic_stages, synthetic_scenario, tmp_path,
+                                                                   monkeypatch):
+    """Ctrl-C between writing simulation.json's temporary and its rename: no simulation.json.tmp left in
+    the plan's directory (its name was fixed and nothing removed it), no simulation.json half-made."""
+    from pathlib import Path
+
+    import kamambare.check.simulation_report as report
+    from kamambare.output.results import write_results
+
+    results = build_results(synthetic_stages, synthetic_scenario)
+    write_results(tmp_path / "results.json", results)
+    monkeypatch.setattr(report, "simulate_results", lambda *a, **kw: {"stages": [], "pass": True})
+
+    def interrupted(self, target):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Path, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        report.simulate_directory(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
