@@ -62,6 +62,24 @@ THESIS_TABLE_6_4: dict[tuple[str, tuple[int, ...]], tuple[int, float, float]] = 
 THESIS_TOTALS = {"t_proc_s": 56.99, "cycle_time_s": 260.0, "mean_speed_y_m_s": 0.0026}
 
 
+#: ``kamambare --help``'s last lines (docs/cli.md, *Exit codes*, says more of each)
+EXIT_STATUSES = """exit status:
+  0    done
+  1    urdf --check: the URDF is stale
+  2    bad input: the scenario (its file and key), an existing --out without --force,
+       an unwritable path
+  3    infeasible: an unreachable target, limits no t_f meets, a gripper's wrench;
+       simulate: a stage missed a target
+  4    not converged (the output is still written, for inspection)
+  5    urdf: the xacro cannot be processed
+  120  the output could not be flushed (a full disk)
+  130  Ctrl-C (nothing new is left behind)
+  141  standard output closed early (| head)
+  143  SIGTERM; 129 SIGHUP (as Ctrl-C)
+
+Commands, files and scenario keys: docs/cli.md; results.json: docs/results-schema.md."""
+
+
 def _say(msg: str) -> None:
     print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
 
@@ -130,6 +148,17 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
+def _writable(d: Path, what: Path) -> None:
+    """Refuse at once a plan's directory this command cannot write into, naming what it writes (not
+    the random name of a temporary file), before any work is done."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".kamambare-probe-", dir=d)
+    except OSError as exc:
+        raise InputError(f"cannot write {what}: {exc.strerror or exc}") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
 def _load(args: argparse.Namespace) -> Any:
     from .gait.scenario import default_scenario, load_scenario
 
@@ -156,6 +185,11 @@ def _check_out(out: Path, force: bool) -> Path:
                          "(remove it or choose another --out)")
     if out.exists() and not force:
         raise InputError(f"output directory {out} exists (use --force to replace it)")
+    here = Path.cwd().resolve()
+    if out.exists() and (out.resolve() == here or out.resolve() in here.parents):
+        # (--force replaces DIR as a whole: here that deleted every file of the user's working directory)
+        raise InputError(f"--out {out} is the directory this command runs in or holds it ({here}): not "
+                         "replaced, even with --force (all in it would be deleted); choose a directory of its own")
     parent = out.resolve().parent
     if not parent.is_dir():
         raise InputError(f"the parent directory of --out {out} does not exist")
@@ -251,9 +285,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
     timing["import"], timing["import_cpu"] = t_build - t_import, c_build - c_import
     children_cpu = _children_cpu()
     out = Path(args.out)
+    parent = _check_out(out, args.force)  # (first: a goal's generator plans for seconds to minutes in _load)
     scenario = _load(args)
     scenario_text = _scenario_text(args)
-    parent = _check_out(out, args.force)
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
     timing["build"], timing["build_cpu"] = time.perf_counter() - t_build, time.process_time() - c_build
@@ -365,6 +399,10 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if not args.file:
         raise InputError("give --default (print the default scenario) or a FILE to check")
     s = load_scenario(args.file)
+    if s.robot.urdf is not None:  # a URDF of the user's: read as the planner will (the packaged one is tested)
+        from .gait.context import scenario_model
+
+        scenario_model(s, s.robot.urdf)
     if s.goal is not None:
         g = s.goal
         print(f"{args.file}: valid goal scenario: {s.description}\n  goal: P by {list(g.displacement)} m, yaw "
@@ -386,6 +424,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not d.is_dir():
         raise InputError(f"{d} is not a directory (give the output directory of `kamambare plan`)")
     page = d / "replay.html"
+    _writable(d, page)
     # (also before serving: a page left from other results would be served as theirs)
     write_replay(read_results(d / "results.json"), page)
     _say(f"wrote {page}")
@@ -397,6 +436,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .check.simulation_report import simulate_directory
 
+    if Path(args.dir).is_dir():  # (simulate_directory names a missing one)
+        _writable(Path(args.dir), Path(args.dir) / "simulation.json")
     simulate_directory(args.dir, say=_say)
     _say(f"wrote {Path(args.dir) / 'simulation.json'} and {Path(args.dir) / 'plots' / 'simulation.png'}")
     return 0
@@ -434,7 +475,10 @@ def cmd_plots(args: argparse.Namespace) -> int:
     target = d / "plots"
     if target.exists() and not target.is_dir():
         raise InputError(f"{target} is a file, not a directory: not replaced")
-    tmp = Path(tempfile.mkdtemp(prefix=".plots.tmp-", dir=d))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=".plots.tmp-", dir=d))
+    except OSError as exc:  # (mkdtemp's error names its random path, not the user's)
+        raise InputError(f"cannot write {target}: {exc.strerror or exc}") from None
     try:
         files = write_plots(results, tmp, jobs=args.jobs)
         files += _redraw_simulation(d, results, tmp)
@@ -491,8 +535,33 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with its own output (``--help``, ``--version``, usage errors) flushed as it is
+    written: a reader that has gone (``kamambare --help | head -1``) is then a BrokenPipeError, which
+    :func:`main` ends quietly with 141. (argparse's ``_print_message`` swallows the error, and the
+    interpreter's last flush then failed: exit 120 and "Exception ignored … BrokenPipeError".)"""
+
+    def _print_message(self, message: str, file: Any = None) -> None:
+        if message:
+            file = file or sys.stderr
+            file.write(message)
+            file.flush()
+
+
+def _port(text: str) -> int:
+    """``--port``: a TCP port number, 0..65535 (0: any free port, the one chosen is printed)."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number 0..65535 (0: any free port), got {text}")
+    return port
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.")
+    p = _Parser(prog=PROG, description="Minimum-Joule-loss gait planning for the Kamambaré.",
+                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXIT_STATUSES)
     p.add_argument("--version", action=_VersionAction)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -515,13 +584,14 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=cmd_scenario)
 
     rp = sub.add_parser("replay", help="(re)write DIR/replay.html from DIR/results.json, or serve it")
-    rp.add_argument("dir", metavar="DIR")
+    rp.add_argument("dir", metavar="DIR", help="the output directory of `kamambare plan`")
     rp.add_argument("--serve", action="store_true", help="serve DIR on http://127.0.0.1:PORT/replay.html")
-    rp.add_argument("--port", type=int, default=8000, metavar="P", help="port for --serve (default 8000)")
+    rp.add_argument("--port", type=_port, default=8000, metavar="P",
+                    help="port for --serve (default 8000; 0: any free port)")
     rp.set_defaults(func=cmd_replay)
 
     sm = sub.add_parser("simulate", help="replay DIR/results.json through Pinocchio's constrained dynamics")
-    sm.add_argument("dir", metavar="DIR")
+    sm.add_argument("dir", metavar="DIR", help="the output directory of `kamambare plan`")
     sm.set_defaults(func=cmd_simulate)
 
     ur = sub.add_parser("urdf", help="regenerate urdf/kamambare.urdf from its xacro, or --check it")
@@ -529,7 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
     ur.set_defaults(func=cmd_urdf)
 
     pt = sub.add_parser("plots", help="(re)draw DIR/plots/*.png from DIR/results.json")
-    pt.add_argument("dir", metavar="DIR")
+    pt.add_argument("dir", metavar="DIR", help="the output directory of `kamambare plan`")
     pt.add_argument("--jobs", type=int, metavar="J", default=None,
                     help="figures drawn at once, in worker processes (default: the CPUs available)")
     pt.set_defaults(func=cmd_plots)

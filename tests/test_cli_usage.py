@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import re
 import subprocess
 import sys
@@ -72,6 +73,63 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
         assert p.returncode in (0, 141)  # 0 when all of it fitted in the pipe before head left
 
 
+@pytest.mark.parametrize("args", [["--help"], ["plan", "--help"], ["sweep", "--help"], ["--version"]])
+def test_help_and_version_into_a_closed_pipe_end_quietly(tmp_path, args):
+    """argparse's own output into a reader that has gone: exit 141 and nothing on stderr, as for the
+    commands' output (it was 120 with "Exception ignored ... BrokenPipeError" from the interpreter's
+    last flush; with PYTHONUNBUFFERED set, argparse swallowed the error and the exit was 0)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    for unbuffered in ({}, {"PYTHONUNBUFFERED": "1"}):
+        cmd = " ".join([f"'{PY}'", "-m", "kamambare.cli", *args])
+        p = subprocess.run(f"{cmd} | (exec 0<&-; sleep 1); exit ${{PIPESTATUS[0]}}", shell=True,
+                           executable="/bin/bash", cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                           env={**env, **unbuffered})
+        assert (p.returncode, p.stderr) == (141, ""), (unbuffered, p.returncode, p.stderr)
+
+
+@pytest.mark.parametrize("out", [".", "..", "../proj"])
+def test_force_does_not_replace_the_directory_the_command_runs_in(tmp_path, fake_planner, monkeypatch, capsys, out):
+    """`kamambare plan --out . --force` replaced the working directory with the plan: every file of the
+    user's in it was deleted (`--out ..` would have taken its parent)."""
+    proj = tmp_path / "proj"
+    proj.mkdir()
+    (proj / "notes.txt").write_text("precious")
+    monkeypatch.chdir(proj)
+    before = listing(tmp_path)
+    assert cli.main(["plan", "--out", out, "--force", "--no-plots", "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert f"kamambare: error: --out {out} is the directory this command runs in or holds it" in err, err
+    assert listing(tmp_path) == before and (proj / "notes.txt").read_text() == "precious"
+
+
+def test_an_existing_out_is_refused_before_a_goal_is_composed(tmp_path, monkeypatch, capsys):
+    """The output directory is checked first: a goal's gait generator plans its duration ladder before the
+    stages (38 s on the wall example under load), and only then was an existing --out refused."""
+    from kamambare.gait import generator
+    from kamambare.gait.examples import example_text
+
+    monkeypatch.setattr(generator, "expand_goal", lambda *a, **kw: pytest.fail("composed the walk first"))
+    s = tmp_path / "walk.toml"
+    s.write_text(example_text("walk-1m"))
+    (tmp_path / "out").mkdir()
+    assert cli.main(["plan", "--scenario", str(s), "--out", str(tmp_path / "out")]) == 2
+    assert "exists (use --force to replace it)" in capsys.readouterr().err
+
+
+def test_help_names_the_exit_statuses_and_every_argument(capsys):
+    """`kamambare --help` ends with the exit statuses (they were only in docs/cli.md), and every
+    positional DIR says what it is (replay, simulate and plots showed a bare "DIR")."""
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    top = capsys.readouterr().out
+    for code in ("0 ", "1 ", "2 ", "3 ", "4 ", "5 ", "130", "143", "141"):
+        assert f"\n  {code}" in top, code
+    for command in ("replay", "simulate", "plots"):
+        with pytest.raises(SystemExit):
+            cli.main([command, "--help"])
+        assert "the output directory of `kamambare plan`" in capsys.readouterr().out, command
+
+
 def test_out_naming_a_file_is_refused_even_with_force(tmp_path, fake_planner, capsys):
     f = tmp_path / "results"
     f.write_text("my notes")
@@ -93,6 +151,32 @@ def test_unwritable_out_is_named_as_given(tmp_path, fake_planner, monkeypatch, c
     err = capsys.readouterr().err
     assert f"kamambare: error: cannot write --out {out}: Read-only file system" in err
     assert ".tmp-" not in err and "abc123" not in err
+
+
+def test_plots_replay_and_simulate_name_an_unwritable_dir_as_given(tmp_path, fake_planner, monkeypatch, capsys):
+    """A plan's directory that cannot be written: the error names what the command writes, not the random
+    name of its temporary file (".plots.tmp-…", ".replay.html.…"), and `simulate` says so before it
+    simulates (it ran the whole simulation, a minute on the default, and then failed to write)."""
+    import tempfile
+
+    out = tmp_path / "out"
+    assert cli.main(["plan", "--out", str(out), "--no-plots", "--no-replay"]) == 0
+
+    def read_only(*a, prefix="", dir=None, **kw):
+        raise OSError(errno.EROFS, "Read-only file system", f"{dir}/{prefix}abc123")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", read_only)
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    import kamambare.check.simulation_report as report
+
+    monkeypatch.setattr(report, "simulate_results", lambda *a, **kw: pytest.fail("simulated an unwritable plan"))
+    for command, what in (("plots", out / "plots"), ("replay", out / "replay.html"),
+                          ("simulate", out / "simulation.json")):
+        capsys.readouterr()
+        assert cli.main([command, str(out)]) == 2, command
+        err = capsys.readouterr().err
+        assert f"kamambare: error: cannot write {what}: Read-only file system" in err, err
+        assert ".tmp-" not in err and "abc123" not in err, err
 
 
 BAD_XACROS = {
@@ -165,6 +249,17 @@ def test_replay_serve_names_a_busy_port(tmp_path, fake_planner):
     assert p.returncode == 2, p.stderr
     assert f"kamambare: error: cannot serve on 127.0.0.1:{port}: " in p.stderr
     assert "--port" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("port", ["99999", "-1"])
+def test_replay_serve_refuses_a_port_out_of_range(tmp_path, fake_planner, port):
+    """A port past 65535 was an OverflowError traceback from bind() (exit 1), after the page was rewritten."""
+    out = tmp_path / "out"
+    assert cli.main(["plan", "--out", str(out), "--no-plots", "--no-replay"]) == 0
+    p = run("replay", str(out), "--serve", "--port", port, cwd=tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert f"argument --port: must be a port number 0..65535 (0: any free port), got {port}" in p.stderr
+    assert not (out / "replay.html").exists()  # refused before anything is done
 
 
 def test_replay_serve_refuses_a_corrupted_results_json(tmp_path, fake_planner):

@@ -12,6 +12,8 @@ A plan whose stage fails a target makes the command exit 3 (after writing both f
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
@@ -116,16 +118,34 @@ def plot_simulation(sim: dict[str, Any], results: dict[str, Any], path: Path) ->
                 ax.plot(t, w[:, c], color=f"C{3 * k + c}", lw=1, label=f"{leg} {lab}")
                 ax.plot(t, wp[:, c], "--", color=f"C{3 * k + c}", lw=0.8)
         ax.set_title(f"{s['name']}: err {s['tracking_error_max_rad']:.1e} rad, fb "
-                     f"{100 * s['feedback_rms_share']:.1f} %\nloss {s['joule_simulated_J']:.3g} J "
+                     f"{100 * s['feedback_rms_share']:.2g} %\nloss {s['joule_simulated_J']:.3g} J "
                      f"(plan {s['joule_planned_J']:.3g} J)", fontsize=8)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("force [N], world")
         ax.grid(alpha=0.3)
-        if s["gripper_wrench"]:
-            ax.legend(fontsize=5, ncol=3)
+        handles, labels = ax.get_legend_handles_labels()
+        if handles:  # below the axes, as the plan's figures have theirs: off the curves, readable
+            ax.legend(handles, labels, fontsize=7, ncol=min(6, len(handles)), loc="upper center",
+                      bbox_to_anchor=(0.5, -0.2), frameon=False, handlelength=1.4, columnspacing=0.8)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def _write_atomically(path: Path, write: Callable[[Path], Any]) -> None:
+    """``write`` into a temporary sibling of ``path`` (the same suffix: matplotlib reads the format from
+    it), then renamed into place: an error or Ctrl-C leaves neither a half-written ``path`` nor the
+    temporary."""
+    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)  # (mkstemp makes it 0600)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def simulate_directory(directory: str | Path, settings: SimulationSettings = SimulationSettings(),
@@ -137,11 +157,9 @@ def simulate_directory(directory: str | Path, settings: SimulationSettings = Sim
         raise InputError(f"{d} is not a directory (give the output directory of `kamambare plan`)")
     results = read_results(d / "results.json")
     sim = simulate_results(results, settings, say)
-    tmp = d / "simulation.json.tmp"
-    tmp.write_text(json.dumps(sim, indent=1))
-    tmp.replace(d / "simulation.json")
+    _write_atomically(d / "simulation.json", lambda tmp: tmp.write_text(json.dumps(sim, indent=1)))
     (d / "plots").mkdir(exist_ok=True)
-    plot_simulation(sim, results, d / "plots" / "simulation.png")
+    _write_atomically(d / "plots" / "simulation.png", lambda tmp: plot_simulation(sim, results, tmp))
     if not sim["pass"]:
         bad = [s["name"] for s in sim["stages"] if not s["pass"]]
         raise LimitsError(f"the simulated plan misses its targets in stage(s) {bad} (see simulation.json)")
