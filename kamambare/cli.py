@@ -190,10 +190,24 @@ def _check_out(out: Path, force: bool) -> Path:
         # (--force replaces DIR as a whole: here that deleted every file of the user's working directory)
         raise InputError(f"--out {out} is the directory this command runs in or holds it ({here}): not "
                          "replaced, even with --force (all in it would be deleted); choose a directory of its own")
+    if out.exists() and not _is_replaceable_output(out):
+        # (--force replaces DIR as a whole: a directory that is not an earlier output is someone's files)
+        raise InputError(f"--out {out} is not an earlier plan's output (it has no results.json) and is not "
+                         "empty: not replaced, even with --force (all in it would be deleted); choose a "
+                         "directory of its own")
     parent = out.resolve().parent
     if not parent.is_dir():
         raise InputError(f"the parent directory of --out {out} does not exist")
     return parent
+
+
+def _is_replaceable_output(out: Path) -> bool:
+    """Whether ``--force`` may replace the directory ``out``: empty, or an earlier plan's output
+    (its ``results.json`` there).  Unreadable: not replaceable."""
+    try:
+        return (out / "results.json").is_file() or not any(out.iterdir())
+    except OSError:
+        return False
 
 
 def _progress_reporter() -> Any:
@@ -568,7 +582,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plan", help="plan one gait cycle and write results.json, plots and a replay")
     pl.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the packaged one)")
     pl.add_argument("--out", metavar="DIR", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
-    pl.add_argument("--force", action="store_true", help="replace an existing DIR (after success only)")
+    pl.add_argument("--force", action="store_true", help="replace an existing DIR, an earlier plan's output or an empty directory (after success only)")
     pl.add_argument("--no-plots", action="store_true", help="do not draw DIR/plots/*.png")
     pl.add_argument("--no-replay", action="store_true", help="do not write DIR/replay.html")
     pl.add_argument("--jobs", type=int, metavar="J", default=None,

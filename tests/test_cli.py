@@ -201,13 +201,29 @@ def test_failure_leaves_nothing_and_force_keeps_old_until_success(tmp_path, fake
     assert listing(tmp_path) == set()
 
     out.mkdir()
+    (out / "results.json").write_text("{}")  # (an earlier plan's output: --force may replace it)
     (out / "old.txt").write_text("old")
     assert cli.main(["plan", "--out", str(out), "--force", "--no-plots", "--no-replay"]) == 3
-    assert listing(tmp_path) == {"out", "out/old.txt"}  # the old output is untouched
+    assert listing(tmp_path) == {"out", "out/old.txt", "out/results.json"}  # the old output is untouched
 
     fake_planner["raise"] = None
     assert cli.main(["plan", "--out", str(out), "--force", "--no-plots", "--no-replay"]) == 0
     assert listing(tmp_path) == {"out", "out/results.json", "out/scenario.toml"}  # replaced, nothing else
+
+
+def test_force_replaces_only_an_earlier_output_or_an_empty_directory(tmp_path, fake_planner, capsys):
+    """``--out DIR --force`` on a directory of the user's own files (no results.json) is refused, exit 2,
+    nothing touched; an empty directory is replaced."""
+    out = tmp_path / "Documents"
+    out.mkdir()
+    (out / "thesis.tex").write_text("mine")
+    assert cli.main(["plan", "--out", str(out), "--force", "--no-plots", "--no-replay"]) == 2
+    assert "not an earlier plan's output" in capsys.readouterr().err
+    assert listing(tmp_path) == {"Documents", "Documents/thesis.tex"}
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli.main(["plan", "--out", str(empty), "--force", "--no-plots", "--no-replay"]) == 0
+    assert (empty / "results.json").is_file()
 
 
 def test_unconverged_stage_is_exit_4_with_output(tmp_path, fake_planner, synthetic_stages, capsys,

@@ -87,6 +87,22 @@ def wait_for(p: subprocess.Popen, marker: str, seen: list[str]) -> bool:
     return False
 
 
+def wait_for_handler(p: subprocess.Popen, sig: int, timeout_s: float = 60.0) -> None:
+    """Until the command catches ``sig`` (its bit in /proc/PID/status's SigCgt): a signal sent before
+    is met by the default action (the process killed, status −sig) — the interpreter's start-up, not
+    the command's handling, under a loaded machine's slower start."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s and p.poll() is None:
+        try:
+            with open(f"/proc/{p.pid}/status") as f:
+                mask = next(int(line.split()[1], 16) for line in f if line.startswith("SigCgt:"))
+        except (OSError, StopIteration):
+            return  # (no /proc: the delays alone)
+        if mask >> (sig - 1) & 1:
+            return
+        time.sleep(0.005)
+
+
 def send(p: subprocess.Popen, sig: int) -> None:
     if sig == signal.SIGINT:
         os.killpg(p.pid, sig)  # Ctrl-C: the whole foreground group
@@ -117,6 +133,7 @@ def listing(d: Path) -> set[str]:
 def test_signal_while_planning_leaves_the_old_out_untouched(tmp_path, sig):
     out = tmp_path / "out"
     out.mkdir()
+    (out / "results.json").write_text("{}")  # (an earlier plan's output: what --force may replace)
     (out / "old.txt").write_text("old")
     p = start(["plan", "--out", "out", "--force", "--jobs", "2"], tmp_path)
     seen: list[str] = []
@@ -124,7 +141,7 @@ def test_signal_while_planning_leaves_the_old_out_untouched(tmp_path, sig):
     time.sleep(0.5)
     send(p, sig)
     assert_ended_cleanly(p, sig, seen)
-    assert listing(tmp_path) == {"out", "out/old.txt"}  # no .out.tmp-*, the old output as it was
+    assert listing(tmp_path) == {"out", "out/old.txt", "out/results.json"}  # no .out.tmp-*, the old output as it was
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -184,6 +201,7 @@ def test_signal_while_replay_writes_its_page(planned, sig, delays_s):
         d = shutil.copytree(planned, planned.parent / f"try{k}")
         before = listing(d)
         p = start(["replay", str(d)], planned.parent)
+        wait_for_handler(p, sig)  # (the delay counts from there)
         listening_seen = set()
         t0 = time.monotonic()
         while time.monotonic() - t0 < after_s and p.poll() is None:  # sample while it works
