@@ -30,9 +30,13 @@ from kamambare.mechanics.motor import invert_motor, zoh
 N = 40
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def stage_one():
-    """(problem, load, drive, solve) of stage I as the planner poses it at N = 40."""
+    """(problem, load, drive, solve) of stage I as the planner poses it at N = 40 — a fresh load for each
+    test, as the planner gives each stage its own: the support load carries its grasp's active-set guesses
+    and ProxSuite's warm start from call to call, so a load that solved the stage before takes another
+    round-off path (module-scoped, the curvature test after the convergence test ended one solve at the
+    acceptable stop on an AMD EPYC)."""
     # on the uniform grid (the ideal cycle's: the solve under the drive, not stage I's onset window, is the subject)
     text = re.sub(r"(?m)^N = \d+", f"N = {N}", real_drive_text(ideal_drive_text()), count=1)
     sc = parse_scenario(text)
