@@ -199,8 +199,10 @@ def probe(k):  # in the worker: what its task loads that the parent had not, and
 par._run = probe
 orig = planner.fork_map
 def fork_map(tasks, jobs=None, order=None):
-    for k, (new, had) in orig(tasks, jobs, order):
+    done = list(orig(tasks, jobs, order))  # (every task's probe first: the planner stops at the first fake result)
+    for k, (new, had) in done:
         print("WORKER", k, had, ",".join(new))
+    for k, _ in done:
         yield k, (None, None)
 planner.fork_map = fork_map
 try:

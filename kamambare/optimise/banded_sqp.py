@@ -740,6 +740,10 @@ class BandedSQP:
         #: (SMALL_N_FAR: while a subproblem expected far is solved, x ↦ whether PIQP's point x is a far step —
         #: :meth:`_piqp_status` then solves at PIQP_EPS_FAR first; None: at PIQP_EPS only)
         self._far_probe = None
+        #: (ids of the PIQP solvers that made a solve at PIQP_EPS_FAR: a later stage given such a solver
+        #: as a spare took other floats, ≈ 1e-12 rad in a swing's q, than with a fresh one — the plan then
+        #: depended on what the process had planned before — so :meth:`release` does not keep them)
+        self._loose_solvers: set[int] = set()
         self.piqp_tight_again = 0  # PIQP asked again at PIQP_EPS: its point at PIQP_EPS_FAR not a far step
         #: whether the next subproblem is expected to be a far step where it has no warm start (SMALL_N_FAR:
         #: PIQP at PIQP_EPS_FAR first) — a cold start's first (the T = 0 QPs' point: solve_coupled_banded)
@@ -1619,6 +1623,7 @@ class BandedSQP:
         PIQP_MAX_ITER), counted, its iterations too."""
         probe = self._far_probe
         if probe is not None:  # (SMALL_N_FAR: PIQP_EPS_FAR first, kept where its point is a far step)
+            self._loose_solvers.add(id(solver))  # (not handed to the next stage: :meth:`release`)
             solver.settings.eps_abs, solver.settings.max_iter = PIQP_EPS_FAR, PIQP_FIRST_MAX_ITER
             try:
                 status = str(solver.solve()).split(".")[-1]
@@ -1828,10 +1833,11 @@ class BandedSQP:
             for name in ("_piqp", "_piqp_relaxed"):
                 solver = getattr(self, name + "_solver")
                 if solver is not None:
-                    with lock:
-                        kept = pool.setdefault(name, [])
-                        if len(kept) < PIQP_SPARES:
-                            kept.append((getattr(self, name + "_pattern"), solver))
+                    if id(solver) not in self._loose_solvers:
+                        with lock:
+                            kept = pool.setdefault(name, [])
+                            if len(kept) < PIQP_SPARES:
+                                kept.append((getattr(self, name + "_pattern"), solver))
                     setattr(self, name + "_solver", None)
                     setattr(self, name + "_pattern", ())
 

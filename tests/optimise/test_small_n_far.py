@@ -76,3 +76,36 @@ def test_only_a_cold_starts_first_subproblem_tries_the_loose_tolerance_without_a
     assert s_warm["piqp_tight_again"] == 0 and s_warm["far_piqp_points"] == 0
     assert s_warm["piqp_relaxed_solves"] == s_ref["piqp_relaxed_solves"] >= 1
     assert np.array_equal(warm.w, ref.w)
+
+
+def test_a_plan_does_not_depend_on_what_the_process_planned_before():
+    """The small two-stage base (stage I, swing II (l=2), N = 20) at 269:1, then at 719:1, then at 269:1
+    again in one process: the same floats both times at 269:1.  A PIQP solver that had made a solve at
+    PIQP_EPS_FAR, handed to the next stage of its structure as a spare (PIQP_REUSE), gave that stage
+    other floats (q 3e-12 rad apart: a sweep's rows then depended on its workers' order); such solvers
+    are not kept (seen failing with them kept)."""
+    import re
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sweep"))
+    from sweep_fixtures import small_base_text
+
+    from kamambare.gait.planner import plan_cycle
+    from kamambare.gait.scenario import parse_scenario
+
+    base = small_base_text(20)
+
+    def at(gear: float):  # type: ignore[no-untyped-def]
+        text = re.sub(r"(?m)^gear_ratio = .*$", f"gear_ratio = {gear}", base, count=1)
+        assert f"gear_ratio = {gear}" in text
+        return parse_scenario(text)
+
+    first = plan_cycle(at(269.0), jobs=1)
+    plan_cycle(at(719.0), jobs=1)
+    again = plan_cycle(at(269.0), jobs=1)
+    for a, b in zip(first, again):
+        assert np.array_equal(np.asarray(a.q), np.asarray(b.q)), a.name
+        assert a.holding_joule_energy_J == b.holding_joule_energy_J
+        for ja, jb in zip(a.joints, b.joints):
+            assert np.array_equal(np.asarray(ja.current), np.asarray(jb.current)), (a.name, ja.name)
