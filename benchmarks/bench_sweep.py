@@ -14,10 +14,19 @@ serial row and the sweep's row of the same point (0: the same numbers).  Usage:
 
     python benchmarks/bench_sweep.py [--sweep FILE] [--out DIR] [--serial-every K] [--workers W]
     python benchmarks/bench_sweep.py --serial-from DIR [--serial-every K]
+    python benchmarks/bench_sweep.py --reuse-ab [--rounds R] [--sweep FILE] [--axes-head N1,N2,...] [--workers W]
 
 ``--serial-from DIR`` skips the sweep: it plans every K-th point that has a row in DIR (an
 interrupted sweep's, say) serially and compares with those rows (their ``planning_s`` was measured
 on the sweep's workers).
+
+``--reuse-ab`` compares the sweep with the stage memo (the default: points that pose a stage the same
+problem plan it once, ``kamambare.gait.stage_memo``) and without (``--no-reuse``), alternating the two
+``R`` times in the same minutes: wall seconds of each run, the CPU seconds of the plans on the
+workers (the rows' ``planning_cpu_s``: a shared machine's load inflates wall times, not these) and of
+the processes the command reaped (itself, the scheduler side), the stages reused, and whether the two tables are the same in every column but the timings (they must be, bit
+for bit).  ``--axes-head N1,N2,...`` keeps the first N_i values of the sweep file's i-th axis (a
+subset of a big sweep, with the same base), written to a temporary sweep file.
 
 The machine may be shared: the load average before and after is printed with the figures.
 """
@@ -42,9 +51,15 @@ def main() -> None:
     ap.add_argument("--serial-every", type=int, default=1, metavar="K")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--serial-from", default=None, metavar="DIR")
+    ap.add_argument("--reuse-ab", action="store_true", help="the sweep with and without the stage memo")
+    ap.add_argument("--rounds", type=int, default=1, metavar="R")
+    ap.add_argument("--axes-head", default=None, metavar="N1,N2,...")
     args = ap.parse_args()
     if args.serial_from:
         serial_from(Path(args.serial_from), args.serial_every)
+        return
+    if args.reuse_ab:
+        reuse_ab(Path(args.sweep), args.axes_head, args.rounds, args.workers)
         return
 
     from kamambare.parallel import available_cpus
@@ -90,6 +105,72 @@ def main() -> None:
                 diff = max(diff, abs(r[name] - s[name]) / max(abs(r[name]), 1e-300))
     print(f"largest relative difference serial vs sweep over the figures: {diff:.3g}")
     print(f"sweep output: {out}" if args.out else "")
+
+
+def _head_of_axes(sweep: Path, heads: str, out: Path) -> Path:
+    """The sweep file with only the first N_i values of its i-th axis (ranges expanded), its base made absolute."""
+    import tomllib
+
+    import tomli_w
+
+    from kamambare.sweep.spec import load_sweep
+
+    spec = load_sweep(sweep)
+    doc = tomllib.loads(sweep.read_text())
+    n = [int(x) for x in heads.split(",")]
+    if len(n) != len(spec.axes):
+        raise SystemExit(f"--axes-head: {len(spec.axes)} axes in {sweep}, {len(n)} counts given")
+    doc["axes"] = {a.key: list(a.values[:k]) for a, k in zip(spec.axes, n)}
+    if doc.get("base"):
+        doc["base"] = str((sweep.resolve().parent / doc["base"]).resolve())
+    out.write_text(tomli_w.dumps(doc))
+    return out
+
+
+def _run_sweep(sweep: Path, out: Path, workers: int | None, reuse: bool) -> tuple[float, float]:
+    """Wall and CPU seconds of ``kamambare sweep`` (the command and every process it reaped)."""
+    import resource
+
+    cmd = [sys.executable, "-m", "kamambare.cli", "sweep", str(sweep), "--out", str(out), "--no-plots"]
+    if workers:
+        cmd += ["--workers", str(workers)]
+    if not reuse:
+        cmd += ["--no-reuse"]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def reuse_ab(sweep: Path, heads: str | None, rounds: int, workers: int | None) -> None:
+    from kamambare.sweep.table import read_table
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-sweep-reuse-"))
+    if heads:
+        sweep = _head_of_axes(sweep, heads, tmp / "subset.toml")
+        print(f"subset of the axes (first {heads} values):\n{sweep.read_text()}")
+    skip = {"planning_s", "worker", "reused_stages", "planning_cpu_s"}
+    tables: dict[bool, list] = {}
+    for k in range(rounds):
+        for reuse in ((True, False) if k % 2 == 0 else (False, True)):
+            out = tmp / f"out-{k}-{'on' if reuse else 'off'}"
+            load = os.getloadavg()[0]
+            wall, cpu = _run_sweep(sweep, out, workers, reuse)
+            rows = read_table(out / "sweep.parquet")
+            statuses = {s: sum(1 for r in rows if r["status"] == s) for s in ("ok", "infeasible", "not-converged", "error")}
+            reused = sum(r["reused_stages"] or 0 for r in rows)
+            print(f"round {k} memo {'on ' if reuse else 'off'}: {len(rows)} points, wall {wall:.1f} s, "
+                  f"planning CPU {sum(r['planning_cpu_s'] for r in rows):.1f} s on the workers "
+                  f"(+ {cpu:.1f} s the command and the cluster's processes it reaped), "
+                  f"{reused} stages reused, planning_s summed {sum(r['planning_s'] for r in rows):.1f} s; "
+                  f"{statuses}; load average {load:.2f} before", flush=True)
+            plan = [{c: v for c, v in r.items() if c not in skip} for r in rows]
+            if reuse in tables:
+                assert tables[reuse] == plan, "the same sweep gave other rows"
+            tables[reuse] = plan
+    print(f"rows with the memo == rows without, every column but the timings: {tables[True] == tables[False]}")
 
 
 def serial_from(out: Path, every: int) -> None:

@@ -4,7 +4,7 @@ worker processes from start states known before anything is optimised."""
 from __future__ import annotations
 
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from .support import SupportStage
 from .swing import SwingStage
 
 Progress = Callable[[str], None]
+
+if TYPE_CHECKING:
+    from .stage_memo import StageMemo
 
 
 # --------------------------------------------------------------------------- the walk
@@ -155,9 +158,19 @@ def dispatch_order(stages: list, opt) -> list[int]:  # type: ignore[no-untyped-d
                                                      -stage_N(stages[k].spec, opt), k))
 
 
+def _memoised(memo: "StageMemo", scenario: Scenario, k: int, n: int, stage: Stage, start: GaitState,
+              plan: Callable[[], tuple[StageResult, GaitState]]) -> Callable[[], tuple[StageResult, GaitState]]:
+    """``plan`` through ``memo``, under the stage's key (:func:`kamambare.gait.stage_memo.stage_key`)."""
+    from .stage_memo import stage_key
+
+    key = stage_key(scenario, k, n, stage, start)
+    return lambda: memo.plan(key, stage.spec.name, plan)
+
+
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
                timing: dict[str, float] | None = None,
-               on_result: Callable[[int, StageResult], None] | None = None) -> list[StageResult]:
+               on_result: Callable[[int, StageResult], None] | None = None,
+               memo: "StageMemo | None" = None) -> list[StageResult]:
     """Plan every stage of the scenario; each starts where the previous ended.
 
     Every stage starts and ends at rest at a configuration its targets fix, so all
@@ -174,6 +187,10 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     given, is called in this process as each stage's result arrives (again for a stage planned
     again), while the others are still planned: the command line encodes results.json's
     entries there.
+
+    ``memo`` (:class:`~kamambare.gait.stage_memo.StageMemo`), when given: a stage whose problem
+    (the scenario but the other stages, the stage, its start state) is in it is taken from it, not
+    planned; a stage planned in this process is stored in it (a design sweep: ``kamambare.sweep``).
 
     Raises the project's errors (with the stage named): InputError, InfeasibleError
     (unreachable targets, limits no t_f meets), NotConvergedError.
@@ -210,6 +227,8 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         _preload_for_workers(ctx)
     order = dispatch_order(stages, ctx.scenario.optimizer) if jobs > 1 else range(n)
     tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
+    if memo is not None:  # (the key, here; a stage planned on a worker process is not stored)
+        tasks = [_memoised(memo, scenario, k, n, stages[k], starts[k], tasks[k]) for k in range(n)]
     for k, (res, end) in fork_map(tasks, jobs, order):
         record(k, res, end)
     for k in range(1, n):
@@ -221,7 +240,10 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
                 progress(f"stage {stages[k].spec.name}: its predecessor ended {gap:.3g} from the planned start; "
                          f"planning it again from there")
             starts[k] = prev
-            record(k, *_plan_stage(ctx, stages[k], starts[k]))
+            again = lambda: _plan_stage(ctx, stages[k], starts[k])  # noqa: E731
+            if memo is not None:
+                again = _memoised(memo, scenario, k, n, stages[k], starts[k], again)
+            record(k, *again())
     if timing is not None:
         timing["build"] = timing.get("build", 0.0) + (t1 - t0)
         timing["build_cpu"] = timing.get("build_cpu", 0.0) + (c1 - c0)

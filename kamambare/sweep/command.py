@@ -135,11 +135,21 @@ def scenario_path(out: Path, index: int) -> Path:
     return out / "scenarios" / f"{index:05d}.toml"
 
 
+def share_of(spec: "SweepSpec", params: dict[str, Any]) -> str:
+    """The points that may share stage problems: the same values of every axis that is not a
+    stage's own key (``stages[...]...``).  Only where the engine puts points (one task): whether a
+    stage is reused is decided by its exact key (:mod:`kamambare.gait.stage_memo`), never by this."""
+    import json
+
+    return json.dumps([params[a.key] for a in spec.axes if a.path[:1] != ("stages",)])
+
+
 def run_sweep(spec: "SweepSpec", out: Path, *, sweep_file: Path, resume: bool = False,
               scheduler: str | None = None, workers: int | None = None, batch: int | None = None,
               keep_plans: bool = False, plots: bool = True, tty: bool | None = None,
-              point_timeout: float | None = None) -> dict[str, Any]:
-    """The whole command but for argument parsing; returns {"counts", "rows", "planned"}."""
+              point_timeout: float | None = None, reuse: bool = True) -> dict[str, Any]:
+    """The whole command but for argument parsing; returns {"counts", "rows", "planned", "reused"}
+    (``reused``: the stages taken from another point's plan, :func:`share_of`)."""
     from .engine import dask_client, run_points, scheduler_address
     from .point import PointTask
     from .spec import expand
@@ -160,7 +170,7 @@ def run_sweep(spec: "SweepSpec", out: Path, *, sweep_file: Path, resume: bool = 
     already = table.load() if resume else 0
     todo = [p for p, _ in points if p.point_id not in table.rows]
     tasks = [PointTask(p.index, p.point_id, p.scenario_text, str(scenario_path(out, p.index)), keep_plans,
-                       point_timeout) for p in todo]
+                       point_timeout, reuse=reuse, share=share_of(spec, p.params)) for p in todo]
     address = scheduler_address(scheduler)
     _say(f"{len(points)} points ({spec.combine} of {len(spec.axes)} axes), {already} already done, "
          f"{len(tasks)} to plan on " + (f"the cluster at {address}" if address else "a local Dask cluster"))
@@ -176,7 +186,9 @@ def run_sweep(spec: "SweepSpec", out: Path, *, sweep_file: Path, resume: bool = 
         if tasks:
             with dask_client(address, workers) as client:
                 run_points(client, tasks, on_row, batch,
-                           on_batch=lambda n: progress.note(f"{n} point{'s' if n > 1 else ''} a task"))
+                           on_batch=lambda n: progress.note(
+                               f"{n} point{'s' if n > 1 else ''} a task"
+                               + (" (or the points that share stage problems, up to 16)" if reuse else "")))
     finally:
         progress.close()
         table.close()
@@ -187,7 +199,8 @@ def run_sweep(spec: "SweepSpec", out: Path, *, sweep_file: Path, resume: bool = 
 
         draw_all(rows, spec.axes, out / "plots")
     counts = {s: sum(1 for r in rows if r["status"] == s) for s in ("ok", "infeasible", "not-converged", "error")}
-    return {"counts": counts, "rows": rows, "planned": len(tasks)}
+    reused = sum(r.get("reused_stages") or 0 for r in rows)
+    return {"counts": counts, "rows": rows, "planned": len(tasks), "reused": reused}
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -199,10 +212,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = Path(args.out)
     res = run_sweep(spec, out, sweep_file=sweep_file, resume=args.resume, scheduler=args.scheduler,
                     workers=args.workers, batch=args.batch, keep_plans=args.keep_plans, plots=not args.no_plots,
-                    point_timeout=args.point_timeout)
+                    point_timeout=args.point_timeout, reuse=not args.no_reuse)
     c = res["counts"]
     print(f"{len(res['rows'])} points: {c['ok']} ok, {c['infeasible']} infeasible, "
-          f"{c['not-converged']} not converged, {c['error']} error")
+          f"{c['not-converged']} not converged, {c['error']} error; {res['reused']} stage plans reused")
     good = [r for r in res["rows"] if r["status"] == "ok" and r["energy_per_metre_J_m"] is not None]
     if good:
         from .plots import pareto_front
@@ -236,6 +249,9 @@ def add_parser(sub: Any) -> None:
                     help="points per Dask task (default: from the measured time of a plan, ≈2 s a task)")
     sw.add_argument("--point-timeout", type=float, metavar="S", default=None,
                     help="stop a point's plan after S seconds (a not-converged row; default: no limit)")
+    sw.add_argument("--no-reuse", action="store_true",
+                    help="plan every stage of every point (default: points that pose a stage the same problem "
+                         "plan it once, in one task; the rows are the same bit for bit)")
     sw.add_argument("--keep-plans", action="store_true", help="also write each point's DIR/plans/NNNNN.json "
                     "(results.json format)")
     sw.add_argument("--no-plots", action="store_true", help="do not draw DIR/plots/*.png")

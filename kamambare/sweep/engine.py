@@ -14,6 +14,11 @@ one short plan each would be slower than a serial loop (measured here: ≈0.9× 
 tasks).  Unless ``batch`` is given, the first points go one per task to time a plan, and the
 rest are batched so that a task lasts about :data:`TARGET_TASK_S`.
 
+Points that pose some stages the same problem (a ``share`` group: the same values of every axis
+that is not a stage's own key) go to the same task, whose memo plans each shared stage once
+(:func:`kamambare.sweep.point.plan_batch`); a group is cut into chunks only for the load balance
+(:func:`share_units`), so its task lasts about one plan plus its points' own stages.
+
 A worker that dies loses nothing: the scheduler gives its tasks to another worker (Dask
 stops after ``distributed.scheduler.allowed-failures`` deaths of the same task; those points
 become ``error`` rows).
@@ -38,6 +43,10 @@ from .point import PointTask, plan_batch
 TARGET_TASK_S = 2.0
 #: At least this many tasks per worker (when there are enough points): the load balances.
 TASKS_PER_WORKER = 4
+#: At most this many points of a share group in one task: a bigger group is cut (its shared stages
+#: planned once a chunk, ≥ 15/16 of the reuse), so that a task stays within a few plans' time and
+#: a stopped or lost task loses little.
+UNIT_MAX = 16
 
 Row = dict[str, Any]
 OnRow = Callable[[Row, "str | None"], None]
@@ -114,17 +123,64 @@ def n_workers_of(client: Any) -> int:
     return max(1, len(client.scheduler_info(n_workers=-1).get("workers", {})))
 
 
+def share_units(tasks: Sequence[PointTask], n_workers: int) -> list[list[PointTask]]:
+    """The points cut into *units*, each planned in one task: the points of a ``share`` group
+    (they pose some stages the same problem: their task's memo plans those once) together, in
+    near-equal chunks of at most ``min(ceil(len(tasks) / n_workers), UNIT_MAX)`` points (every
+    worker has work: a group is cut for that, not for a finer balance, since each chunk plans the
+    shared stages again); a point without a group, or with ``reuse`` off, is a unit of its own.
+    Groups in the order of their first point, points in their order."""
+    groups: dict[str, list[PointTask]] = {}
+    units: list[list[PointTask]] = []
+    for t in tasks:
+        if t.reuse and t.share:
+            if t.share not in groups:
+                groups[t.share] = []
+                units.append(groups[t.share])  # (filled as the points come)
+            groups[t.share].append(t)
+        else:
+            units.append([t])
+    cap = max(1, min(math.ceil(len(tasks) / max(n_workers, 1)), UNIT_MAX))
+    out: list[list[PointTask]] = []
+    for u in units:
+        k = math.ceil(len(u) / cap)  # chunks, of near-equal sizes
+        out.extend(u[j * len(u) // k:(j + 1) * len(u) // k] for j in range(k))
+    return out
+
+
+def pack(units: Sequence[list[PointTask]], size: int) -> list[list[PointTask]]:
+    """Units packed in order into tasks of about ``size`` points: a unit is never cut, and
+    units are joined while the task stays within ``size``."""
+    tasks: list[list[PointTask]] = []
+    cur: list[PointTask] = []
+    for u in units:
+        if cur and len(cur) + len(u) > size:
+            tasks.append(cur)
+            cur = []
+        cur = cur + u
+        if len(cur) >= size:
+            tasks.append(cur)
+            cur = []
+    if cur:
+        tasks.append(cur)
+    return tasks
+
+
 def run_points(client: Any, tasks: Sequence[PointTask], on_row: OnRow, batch: int | None = None,
                on_batch: Callable[[int], None] | None = None) -> None:
     """Plan ``tasks`` on the cluster; ``on_row(row, plan_text)`` is called here, in this
-    process, as each point finishes (in no particular order).  ``on_batch(size)`` is told the
-    batch size once it is chosen."""
+    process, as each point finishes (in no particular order; a task's rows when it ends).
+    ``on_batch(size)`` is told the batch size once it is chosen.
+
+    Points of the same ``share`` group (and ``reuse``) go to the same task
+    (:func:`share_units`), whose memo plans their shared stages once.  ``batch`` B: B points a
+    task, cut from the points in group order."""
     from distributed import as_completed
 
     if batch is not None and batch < 1:
         raise InputError(f"--batch must be at least 1, got {batch}")
     workers = n_workers_of(client)
-    pending = list(tasks)
+    units = share_units(tasks, workers)
     ac = as_completed()
     batches: dict[str, list[PointTask]] = {}
 
@@ -134,20 +190,22 @@ def run_points(client: Any, tasks: Sequence[PointTask], on_row: OnRow, batch: in
         ac.add(fut)
 
     def submit_rest(size: int) -> None:
-        nonlocal pending
+        nonlocal units
         if on_batch is not None:
             on_batch(size)
-        for k in range(0, len(pending), size):
-            submit(pending[k:k + size])
-        pending = []
+        for group in pack(units, size):
+            submit(group)
+        units = []
 
     if batch is None:
-        for t in pending[:workers]:  # one point a task: they time a plan
-            submit([t])
-        pending = pending[workers:]
-        if not batches and pending:
+        for u in units[:workers]:  # a unit a task: they time a plan
+            submit(u)
+        units = units[workers:]
+        if not batches and units:
             submit_rest(1)
     else:
+        flat = [t for u in units for t in u]
+        units = [flat[k:k + batch] for k in range(0, len(flat), batch)]
         submit_rest(batch)
     try:
         for fut in ac:
@@ -161,8 +219,8 @@ def run_points(client: Any, tasks: Sequence[PointTask], on_row: OnRow, batch: in
             fut.release()
             for row, text in out:
                 on_row(row, text)
-            if pending:
+            if units:
                 t_plan = min(r.get("planning_s", TARGET_TASK_S) for r, _ in out)
-                submit_rest(batch_size(t_plan, len(pending), workers))
+                submit_rest(batch_size(t_plan, sum(len(u) for u in units), workers))
     finally:
         client.cancel(list(ac.futures), force=True) if ac.futures else None

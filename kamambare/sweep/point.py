@@ -46,12 +46,15 @@ import socket
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import progress
 from ..errors import InfeasibleError, KamambareError, NotConvergedError
+
+if TYPE_CHECKING:
+    from ..gait.stage_memo import StageMemo
 
 STATUSES = ("ok", "infeasible", "not-converged", "error")
 
@@ -67,7 +70,7 @@ FIGURES: tuple[tuple[str, str], ...] = (
 #: Columns every row has besides the parameters and the figures.
 META: tuple[tuple[str, str], ...] = (
     ("point", "i"), ("point_id", "s"), ("status", "s"), ("message", "s"), ("planning_s", "f"),
-    ("worker", "s"),
+    ("worker", "s"), ("reused_stages", "i"), ("planning_cpu_s", "f"),
 )
 
 
@@ -81,6 +84,11 @@ class PointTask:
     source: str
     keep_plan: bool = False
     timeout_s: float | None = None
+    #: plan the point's stages through its task's memo (False: every stage planned for this point)
+    reuse: bool = True
+    #: the points of one ``share`` (not ""): the same scenario but for stages' own keys; the engine
+    #: gives them one task (where they share stage problems, the memo plans them once)
+    share: str = ""
 
 
 class PointTimeout(Exception):
@@ -162,9 +170,10 @@ def _status_of(exc: BaseException) -> str:
     return "error"
 
 
-def plan_point(task: PointTask) -> tuple[dict[str, Any], str | None]:
+def plan_point(task: PointTask, memo: "StageMemo | None" = None) -> tuple[dict[str, Any], str | None]:
     """Plan one point; return its row (meta columns and figures; no parameters) and, when
-    ``keep_plan``, its results.json text.  Never raises for a design the planner refuses."""
+    ``keep_plan``, its results.json text.  Never raises for a design the planner refuses.
+    ``memo``: the stages other points of the task planned (used unless ``task.reuse`` is False)."""
     from ..gait.planner import plan_cycle
     from ..gait.scenario import parse_scenario
     from ..output.results import build_results
@@ -172,14 +181,19 @@ def plan_point(task: PointTask) -> tuple[dict[str, Any], str | None]:
     row: dict[str, Any] = {"point": task.index, "point_id": task.point_id,
                            "worker": f"{socket.gethostname()}:{os.getpid()}"}
     plan_text = None
-    t0 = time.perf_counter()
+    memo = memo if task.reuse else None
+    if memo is not None:
+        memo.take_hits()  # (this point's hits from here)
+    t0, c0 = time.perf_counter(), time.process_time()
     _deadline.t = None if task.timeout_s is None else t0 + task.timeout_s
     try:
         scenario = parse_scenario(task.scenario_text, task.source)
         with progress.listening(_check_deadline if task.timeout_s is not None else None):
-            stages = plan_cycle(scenario, None, jobs=1)
+            stages = plan_cycle(scenario, None, jobs=1, memo=memo)
         wall = time.perf_counter() - t0
         results = build_results(stages, scenario, planning={"wall_s": wall, "jobs": 1})
+        if memo is not None:  # (beside planning_wall_s: what was not planned for this point)
+            results["totals"]["planning_reused_stages"] = list(memo.hit_names)
         row.update(summarise(results))
         bad = [s["name"] for s in results["stages"] if not s["converged"]]
         row["status"] = "not-converged" if bad else "ok"
@@ -196,10 +210,17 @@ def plan_point(task: PointTask) -> tuple[dict[str, Any], str | None]:
     finally:
         _deadline.t = None
     row["planning_s"] = time.perf_counter() - t0
+    row["planning_cpu_s"] = time.process_time() - c0
+    row["reused_stages"] = len(memo.take_hits()) if memo is not None else 0
     return row, plan_text
 
 
 def plan_batch(tasks: list[PointTask]) -> list[tuple[dict[str, Any], str | None]]:
     """A Dask task: several points planned one after the other (tasks of one plan each would
-    spend more on scheduling than on planning when plans are short)."""
-    return [plan_point(t) for t in tasks]
+    spend more on scheduling than on planning when plans are short), through one
+    :class:`~kamambare.gait.stage_memo.StageMemo`: a stage problem two of them share is planned
+    once.  The memo lives as long as the task (nothing is shared between tasks or workers)."""
+    from ..gait.stage_memo import StageMemo
+
+    memo = StageMemo()
+    return [plan_point(t, memo) for t in tasks]

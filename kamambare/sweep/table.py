@@ -11,7 +11,7 @@ Three files in the output directory:
 
 Columns: ``point`` (the point's number in the sweep's order), ``point_id`` (digest of its
 scenario), one column per axis (named by its key), ``status``, ``message``, the figures of
-:mod:`.point`, ``planning_s`` and ``worker``; rows sorted by ``point``.  A point that did not
+:mod:`.point`, ``planning_s``, ``worker``, ``reused_stages`` and ``planning_cpu_s``; rows sorted by ``point``.  A point that did not
 plan has nulls for the figures it has not got.
 """
 
@@ -79,7 +79,7 @@ class SweepTable:
         self.rows: dict[str, dict[str, Any]] = {}
         self.columns: list[tuple[str, str]] = (
             [META[0], META[1]] + [(a.key, axis_type(a)) for a in self.axes] + [META[2], META[3]]
-            + list(FIGURES) + [META[4], META[5]])
+            + list(FIGURES) + list(META[4:]))
         self._last_write = 0.0
         self._journal = None
 
