@@ -20,13 +20,15 @@ serial row and the sweep's row of the same point (0: the same numbers).  Usage:
 interrupted sweep's, say) serially and compares with those rows (their ``planning_s`` was measured
 on the sweep's workers).
 
-``--reuse-ab`` compares the sweep with the stage memo (the default: points that pose a stage the same
-problem plan it once, ``kamambare.gait.stage_memo``) and without (``--no-reuse``), alternating the two
-``R`` times in the same minutes: wall seconds of each run, the CPU seconds of the plans on the
-workers (the rows' ``planning_cpu_s``: a shared machine's load inflates wall times, not these) and of
-the processes the command reaped (itself, the scheduler side), the stages reused, and whether the two tables are the same in every column but the timings (they must be, bit
-for bit).  ``--axes-head N1,N2,...`` keeps the first N_i values of the sweep file's i-th axis (a
-subset of a big sweep, with the same base), written to a temporary sweep file.
+``--reuse-ab`` compares the sweep with the stage memo (the default: points that pose a stage the
+same problem plan it once, ``kamambare.gait.stage_memo``) and without (``--no-reuse``), alternating
+the two ``R`` times in the same minutes: wall seconds of each run, the CPU seconds of the plans on
+the workers (the rows' ``planning_cpu_s``: a shared machine's load inflates wall times, not these)
+and of the whole run (RUSAGE_CHILDREN: the command and every process it reaped, the Dask workers
+included; run with --no-plots), the stages reused, and whether the two tables are the same in every
+column but the timings (they must be, bit for bit).  ``--axes-head N1,N2,...`` keeps the first N_i
+values of the sweep file's i-th axis (a subset of a big sweep, with the same base), written to a
+temporary sweep file.
 
 The machine may be shared: the load average before and after is printed with the figures.
 """
@@ -163,7 +165,7 @@ def reuse_ab(sweep: Path, heads: str | None, rounds: int, workers: int | None) -
             reused = sum(r["reused_stages"] or 0 for r in rows)
             print(f"round {k} memo {'on ' if reuse else 'off'}: {len(rows)} points, wall {wall:.1f} s, "
                   f"planning CPU {sum(r['planning_cpu_s'] for r in rows):.1f} s on the workers "
-                  f"(+ {cpu:.1f} s the command and the cluster's processes it reaped), "
+                  f"({cpu:.1f} s CPU in all: the command and every process it reaped, the workers included), "
                   f"{reused} stages reused, planning_s summed {sum(r['planning_s'] for r in rows):.1f} s; "
                   f"{statuses}; load average {load:.2f} before", flush=True)
             plan = [{c: v for c, v in r.items() if c not in skip} for r in rows]
