@@ -127,6 +127,69 @@ def _plan_stage(ctx: WalkContext, stage: Stage, start: GaitState) -> tuple[Stage
         raise exc.within(stage=stage.spec.name)
 
 
+#: Whether a twin stage (the same moving-leg problem as an earlier stage's, :mod:`kamambare.gait.twin`)
+#: is planned from its leader's plans, verified by its own SQP, on the leader's worker after it.
+TWINS = True
+
+
+def twin_groups(ctx: WalkContext, stages: list[Stage], starts: list[GaitState]) -> list[list[int]]:
+    """The stages as groups planned one after another on one worker: a leader and its twins
+    (:func:`kamambare.gait.twin.find_twins`, from the problems the stages pose from their starts), every
+    other stage alone; in the order of each group's first stage.  Without :data:`TWINS`, every stage alone."""
+    from . import twin
+
+    if not TWINS:
+        return [[k] for k in range(len(stages))]
+    posed = []
+    with single_thread_blas():
+        for stage, start in zip(stages, starts):
+            try:
+                posed.append(stage.posed(ctx, start) if hasattr(stage, "posed") else None)
+            except KamambareError:  # (its own plan will say why)
+                posed.append(None)
+    leader_of = twin.find_twins(posed)
+    groups: dict[int, list[int]] = {}
+    for k in range(len(stages)):
+        groups.setdefault(leader_of.get(k, k), []).append(k)
+    return list(groups.values())
+
+
+def _plan_twin(ctx: WalkContext, stage: Stage, start: GaitState, leader: str,
+               solved: list) -> tuple[StageResult, GaitState]:  # type: ignore[type-arg]
+    """A twin stage: its chain with each optimiser solve its leader's, verified
+    (:func:`kamambare.gait.twin.following`); where one is rejected (or the chain fails on the twin's
+    motion: its own checks are the cold plan's too, which then says so itself), the stage planned cold."""
+    from . import twin
+
+    try:
+        with twin.following(leader, solved) as f:
+            res, end = _plan_stage(ctx, stage, start)
+    except (twin.TwinRejected, KamambareError) as why:
+        res, end = _plan_stage(ctx, stage, start)
+        res.notes.append(f"twin of {leader}: not taken ({why}); planned on its own")
+        return res, end
+    res.twin = f.record()
+    res.notes.append(f"twin of {leader}: planned from its plans at N = "
+                     f"{', '.join(str(e['N']) for e in f.log)}, each verified by this stage's own SQP "
+                     "(its own stop test at the twin's point)")
+    return res, end
+
+
+def _plan_group(ctx: WalkContext, stages: list[Stage], starts: list[GaitState],
+                group: list[int]) -> list[tuple[int, StageResult, GaitState]]:
+    """Plan a group of :func:`twin_groups`: its first stage, then its twins from that stage's solves."""
+    from . import twin
+
+    lead, *twins = group
+    if not twins:
+        return [(lead, *_plan_stage(ctx, stages[lead], starts[lead]))]
+    with twin.recording() as solved:
+        out = [(lead, *_plan_stage(ctx, stages[lead], starts[lead]))]
+    for k in twins:
+        out.append((k, *_plan_twin(ctx, stages[k], starts[k], stages[lead].spec.name, solved)))
+    return out
+
+
 def _preload_for_workers(ctx: WalkContext | None = None) -> None:
     """Load, once and before the workers fork, what every stage's planning loads at its first use
     (each worker would load it again): numpy.ma (numpy.unique's first call, in the banded stage's
@@ -158,13 +221,14 @@ def dispatch_order(stages: list, opt) -> list[int]:  # type: ignore[no-untyped-d
                                                      -stage_N(stages[k].spec, opt), k))
 
 
-def _memoised(memo: "StageMemo", scenario: Scenario, k: int, n: int, stage: Stage, start: GaitState,
-              plan: Callable[[], tuple[StageResult, GaitState]]) -> Callable[[], tuple[StageResult, GaitState]]:
-    """``plan`` through ``memo``, under the stage's key (:func:`kamambare.gait.stage_memo.stage_key`)."""
-    from .stage_memo import stage_key
+def _memoised(memo: "StageMemo", scenario: Scenario, stages: list[Stage], starts: list[GaitState],
+              group: list[int], plan: Callable[[], list]) -> Callable[[], list]:  # type: ignore[type-arg]
+    """``plan`` (a :func:`twin_groups` group's) through ``memo``, under the group's key: its stages' keys
+    in order (:func:`kamambare.gait.stage_memo.group_key`; a twin is planned from its leader's solves)."""
+    from .stage_memo import group_key
 
-    key = stage_key(scenario, k, n, stage, start)
-    return lambda: memo.plan(key, stage.spec.name, plan)
+    key = group_key(scenario, stages, starts, group)
+    return lambda: memo.plan(key, [stages[k].spec.name for k in group], plan)
 
 
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
@@ -178,7 +242,10 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     are then planned independently, on ``jobs`` worker processes (default: the CPUs
     available; 1 plans in this process, in order).  Afterwards each stage's last
     configuration is checked against the next one's start (``CONTINUITY_TOL``).
-    The plan is the same for any ``jobs``.
+    The plan is the same for any ``jobs``.  A twin stage — the same moving-leg problem as an earlier
+    stage's, :func:`twin_groups` — is planned after that stage on its worker, from its plans where its
+    own SQP verifies them (:mod:`kamambare.gait.twin`); the groups start in :func:`dispatch_order` of
+    their first stages.
 
     ``timing``, when given, gets the seconds spent building (the context: model and
     scenario; the stages; their start states) added to its ``"build"`` and those planning
@@ -188,9 +255,10 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     again), while the others are still planned: the command line encodes results.json's
     entries there.
 
-    ``memo`` (:class:`~kamambare.gait.stage_memo.StageMemo`), when given: a stage whose problem
-    (the scenario but the other stages, the stage, its start state) is in it is taken from it, not
-    planned; a stage planned in this process is stored in it (a design sweep: ``kamambare.sweep``).
+    ``memo`` (:class:`~kamambare.gait.stage_memo.StageMemo`), when given: a group of
+    :func:`twin_groups` whose problems (the scenario but the other stages, its stages, their start
+    states) are in it is taken from it, not planned; a group planned in this process is stored in it
+    (a design sweep: ``kamambare.sweep``).
 
     Raises the project's errors (with the stage named): InputError, InfeasibleError
     (unreachable targets, limits no t_f meets), NotConvergedError.
@@ -225,12 +293,16 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
         progress(f"planning {n} stages on {jobs} processes")
     if jobs > 1:
         _preload_for_workers(ctx)
-    order = dispatch_order(stages, ctx.scenario.optimizer) if jobs > 1 else range(n)
-    tasks = [lambda k=k: _plan_stage(ctx, stages[k], starts[k]) for k in range(n)]
-    if memo is not None:  # (the key, here; a stage planned on a worker process is not stored)
-        tasks = [_memoised(memo, scenario, k, n, stages[k], starts[k], tasks[k]) for k in range(n)]
-    for k, (res, end) in fork_map(tasks, jobs, order):
-        record(k, res, end)
+    # a twin after its leader on the leader's worker (kamambare.gait.twin); the groups by their leaders' order
+    groups = twin_groups(ctx, stages, starts)
+    rank = {k: i for i, k in enumerate(dispatch_order(stages, ctx.scenario.optimizer) if jobs > 1 else range(n))}
+    order = sorted(range(len(groups)), key=lambda g: rank[groups[g][0]])
+    tasks = [lambda g=g: _plan_group(ctx, stages, starts, g) for g in groups]
+    if memo is not None:  # (the key, here; a group planned on a worker process is not stored)
+        tasks = [_memoised(memo, scenario, stages, starts, g, tasks[i]) for i, g in enumerate(groups)]
+    for _, planned in fork_map(tasks, jobs, order):
+        for k, res, end in planned:
+            record(k, res, end)
     for k in range(1, n):
         prev = ends[k - 1]
         assert prev is not None
@@ -240,10 +312,12 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
                 progress(f"stage {stages[k].spec.name}: its predecessor ended {gap:.3g} from the planned start; "
                          f"planning it again from there")
             starts[k] = prev
-            again = lambda: _plan_stage(ctx, stages[k], starts[k])  # noqa: E731
-            if memo is not None:
-                again = _memoised(memo, scenario, k, n, stages[k], starts[k], again)
-            record(k, *again())
+            if memo is None:
+                record(k, *_plan_stage(ctx, stages[k], starts[k]))
+            else:  # (as the group [k]: _plan_group of a stage without twins is _plan_stage)
+                again = lambda: [(k, *_plan_stage(ctx, stages[k], starts[k]))]  # noqa: E731
+                for _, res, end in _memoised(memo, scenario, stages, starts, [k], again)():
+                    record(k, res, end)
     if timing is not None:
         timing["build"] = timing.get("build", 0.0) + (t1 - t0)
         timing["build_cpu"] = timing.get("build_cpu", 0.0) + (c1 - c0)

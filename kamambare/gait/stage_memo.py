@@ -22,11 +22,13 @@ What is *not* in it, and why that is sound: the other stages' specs.  No code th
 reads ``scenario.stages`` (only :func:`~kamambare.gait.planner.build_walk` does, to build the
 walk); what the predecessors fix of this stage — where it starts — is its start state, in the
 key byte for byte.  A later stage cannot change this one's plan (each is planned from its own
-start).  ``tests/gait/test_stage_memo.py`` checks the claim: every leaf field of the scenario,
+start) — but for twins (:mod:`kamambare.gait.twin`): a twin is planned from its leader's solves,
+so the memo's unit is a group of :func:`~kamambare.gait.planner.twin_groups` (a leader and its
+twins, or one stage alone), keyed by its stages' keys in order (:func:`group_key`).  ``tests/gait/test_stage_memo.py`` checks the claim: every leaf field of the scenario,
 changed, changes every stage's key; a stage's own key changes only its key and the keys of the
 stages whose start it moves.
 
-What is stored: the pickled (result, end state) of a planned stage, or the pickled project
+What is stored: the pickled [(k, result, end state), ...] of a planned group, or the pickled project
 error (:class:`~kamambare.errors.KamambareError`: InfeasibleError, NotConvergedError,
 InputError) it raised — as deterministic as a result.  Any other exception (a point's time
 limit, a bug) is not stored and passes through.  A hit is unpickled afresh: the caller gets its
@@ -126,6 +128,18 @@ def own_specs(stage: Any) -> tuple[Any, ...]:
     return (stage.spec,)
 
 
+def group_key(scenario: Any, stages: list, starts: list, group: list[int]) -> bytes:
+    """The key of a group of :func:`kamambare.gait.planner.twin_groups` (a leader and its twins, or
+    one stage): the SHA-256 of its stages' :func:`stage_key` s in the group's order.  A twin is
+    planned from its leader's solves, so its plan reads the leader's problem too: the group, not the
+    stage, is the unit (a stage that is a twin in one point and alone in another has two keys)."""
+    n = len(stages)
+    h = hashlib.sha256(b"kamambare.stage_memo.group/1" + struct.pack("<q", len(group)))
+    for k in group:
+        h.update(stage_key(scenario, k, n, stages[k], starts[k]))
+    return h.digest()
+
+
 def stage_key(scenario: Any, k: int, n: int, stage: Any, start: Any) -> bytes:
     """The memo's key of walk stage ``k`` of ``n`` (``stage``, from ``start``) in ``scenario``:
     the SHA-256 of the scenario's every field but ``source``, with ``stages`` reduced to this
@@ -144,10 +158,10 @@ def stage_key(scenario: Any, k: int, n: int, stage: Any, start: Any) -> bytes:
 
 
 class StageMemo:
-    """Planned stages by :func:`stage_key`, pickled: a result or the project error it raised.
+    """Planned stage groups by :func:`group_key`, pickled: their results or the project error raised.
 
-    ``hits`` counts the stages taken from the memo, ``planned`` those planned and stored;
-    ``hit_names`` the names of the stages taken since the last :meth:`take_hits`."""
+    ``hits`` counts the stages taken from the memo (a group's ``names``), ``planned`` the groups
+    planned and stored; ``hit_names`` the names of the stages taken since the last :meth:`take_hits`."""
 
     def __init__(self) -> None:
         self._store: dict[bytes, tuple[bool, bytes]] = {}
@@ -163,13 +177,13 @@ class StageMemo:
         names, self.hit_names = self.hit_names, []
         return names
 
-    def plan(self, key: bytes, name: str, plan: Callable[[], Any]) -> Any:
+    def plan(self, key: bytes, names: list[str], plan: Callable[[], Any]) -> Any:
         """``plan()``'s value for ``key``: from the memo (a fresh unpickled copy; a stored error
         raised again), else planned now and stored with its project error if it raises one."""
         hit = self._store.get(key)
         if hit is not None:
-            self.hits += 1
-            self.hit_names.append(name)
+            self.hits += len(names)
+            self.hit_names.extend(names)
             ok, blob = hit
             value = pickle.loads(blob)
             if ok:

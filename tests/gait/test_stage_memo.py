@@ -229,9 +229,9 @@ def test_the_memo_returns_copies_and_keeps_project_errors():
         calls.append(1)
         return np.arange(3.0), GaitState(q=np.ones(2), gripping=(1, 2))
 
-    a = memo.plan(b"k", "I", plan)
+    a = memo.plan(b"k", ["I"], plan)
     a[1].t = 5.0  # (plan_cycle sets the end states' t)
-    b = memo.plan(b"k", "I", plan)
+    b = memo.plan(b"k", ["I"], plan)
     assert len(calls) == 1 and memo.hits == 1 and memo.take_hits() == ["I"] and memo.take_hits() == []
     assert b[1].t == 0.0 and b[1] is not a[1] and np.array_equal(b[0], a[0])
 
@@ -241,7 +241,7 @@ def test_the_memo_returns_copies_and_keeps_project_errors():
 
     for _ in range(2):
         with pytest.raises(InfeasibleError, match="no t_f meets") as e:
-            memo.plan(b"bad", "II (l=2)", infeasible)
+            memo.plan(b"bad", ["II (l=2)"], infeasible)
         assert e.value.context["stage"] == "II (l=2)"
     assert calls.count(2) == 1 and memo.hits == 2
 
@@ -251,7 +251,7 @@ def test_the_memo_returns_copies_and_keeps_project_errors():
 
     for _ in range(2):
         with pytest.raises(NotConvergedError):
-            memo.plan(b"nc", "III", unconverged)
+            memo.plan(b"nc", ["III"], unconverged)
     assert calls.count(3) == 1
 
     class Stop(Exception):
@@ -263,5 +263,5 @@ def test_the_memo_returns_copies_and_keeps_project_errors():
 
     for _ in range(2):
         with pytest.raises(Stop):
-            memo.plan(b"stop", "IV", stopped)
+            memo.plan(b"stop", ["IV"], stopped)
     assert calls.count(4) == 2 and len(memo) == 3

@@ -144,3 +144,31 @@ def test_the_command_with_and_without_reuse(tmp_path, reuse):
         expect = alone[r["point"]]
         for k, v in _plan_columns(expect).items():
             assert r[k] == v, (r["point"], k)
+
+
+def test_twins_are_reused_as_their_group(tmp_path):
+    """A twin (kamambare.gait.twin) is planned from its leader's solves: the memo's unit is the group.
+    The ideal cycle at N = 20: at II (l=2)'s own t_f, II (l=2) and II (l=4) are twins; 5 s longer they
+    are not, and II (l=4) is planned cold — never taken from the point where it followed its leader."""
+    import re
+    import tomllib
+
+    import tomli_w
+    from ideal_drive import ideal_drive_text
+
+    text = re.sub(r"(?m)^N = 200 ", "N = 20 ", ideal_drive_text(), count=1)
+    text = re.sub(r"(?m)^N = 400 ", "N = 40 ", text).replace("\ngrid_check = true", "\ngrid_check = false", 1)
+    doc = tomllib.loads(text)
+    texts = []
+    for t_i in (doc["stages"][0]["t_f"], doc["stages"][0]["t_f"] + 5.0):
+        for t_ii in (doc["stages"][1]["t_f"], doc["stages"][1]["t_f"] + 5.0):
+            d = tomllib.loads(text)
+            d["stages"][0]["t_f"], d["stages"][1]["t_f"] = t_i, t_ii
+            texts.append(tomli_w.dumps(d))
+    runs = [plan_batch([PointTask(i, str(i), x, "p", keep_plan=True, reuse=reuse) for i, x in enumerate(texts)])
+            for reuse in (True, False)]
+    followers = [[s["name"] for s in json.loads(t)["stages"] if s.get("twin")] for _, t in runs[0]]
+    assert followers == [["II (l=4)", "III (l=3)", "IV (l=3)"], ["III (l=3)", "IV (l=3)"]] * 2
+    # 1: all but the II pair (now two stages alone); 2: all but I; 3: everything (I from 2, II from 1)
+    assert [r["reused_stages"] for r, _ in runs[0]] == [0, 6, 7, 8]
+    _same_bit_for_bit(*runs)
