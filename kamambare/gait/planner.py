@@ -4,7 +4,7 @@ worker processes from start states known before anything is optimised."""
 from __future__ import annotations
 
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from .support import SupportStage
 from .swing import SwingStage
 
 Progress = Callable[[str], None]
+
+if TYPE_CHECKING:
+    from .stage_memo import StageMemo
 
 
 # --------------------------------------------------------------------------- the walk
@@ -218,9 +221,20 @@ def dispatch_order(stages: list, opt) -> list[int]:  # type: ignore[no-untyped-d
                                                      -stage_N(stages[k].spec, opt), k))
 
 
+def _memoised(memo: "StageMemo", scenario: Scenario, stages: list[Stage], starts: list[GaitState],
+              group: list[int], plan: Callable[[], list]) -> Callable[[], list]:  # type: ignore[type-arg]
+    """``plan`` (a :func:`twin_groups` group's) through ``memo``, under the group's key: its stages' keys
+    in order (:func:`kamambare.gait.stage_memo.group_key`; a twin is planned from its leader's solves)."""
+    from .stage_memo import group_key
+
+    key = group_key(scenario, stages, starts, group)
+    return lambda: memo.plan(key, [stages[k].spec.name for k in group], plan)
+
+
 def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int | None = None,
                timing: dict[str, float] | None = None,
-               on_result: Callable[[int, StageResult], None] | None = None) -> list[StageResult]:
+               on_result: Callable[[int, StageResult], None] | None = None,
+               memo: "StageMemo | None" = None) -> list[StageResult]:
     """Plan every stage of the scenario; each starts where the previous ended.
 
     Every stage starts and ends at rest at a configuration its targets fix, so all
@@ -240,6 +254,11 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     given, is called in this process as each stage's result arrives (again for a stage planned
     again), while the others are still planned: the command line encodes results.json's
     entries there.
+
+    ``memo`` (:class:`~kamambare.gait.stage_memo.StageMemo`), when given: a group of
+    :func:`twin_groups` whose problems (the scenario but the other stages, its stages, their start
+    states) are in it is taken from it, not planned; a group planned in this process is stored in it
+    (a design sweep: ``kamambare.sweep``).
 
     Raises the project's errors (with the stage named): InputError, InfeasibleError
     (unreachable targets, limits no t_f meets), NotConvergedError.
@@ -279,6 +298,8 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
     rank = {k: i for i, k in enumerate(dispatch_order(stages, ctx.scenario.optimizer) if jobs > 1 else range(n))}
     order = sorted(range(len(groups)), key=lambda g: rank[groups[g][0]])
     tasks = [lambda g=g: _plan_group(ctx, stages, starts, g) for g in groups]
+    if memo is not None:  # (the key, here; a group planned on a worker process is not stored)
+        tasks = [_memoised(memo, scenario, stages, starts, g, tasks[i]) for i, g in enumerate(groups)]
     for _, planned in fork_map(tasks, jobs, order):
         for k, res, end in planned:
             record(k, res, end)
@@ -291,7 +312,12 @@ def plan_cycle(scenario: Scenario, progress: Progress | None = None, jobs: int |
                 progress(f"stage {stages[k].spec.name}: its predecessor ended {gap:.3g} from the planned start; "
                          f"planning it again from there")
             starts[k] = prev
-            record(k, *_plan_stage(ctx, stages[k], starts[k]))
+            if memo is None:
+                record(k, *_plan_stage(ctx, stages[k], starts[k]))
+            else:  # (as the group [k]: _plan_group of a stage without twins is _plan_stage)
+                again = lambda: [(k, *_plan_stage(ctx, stages[k], starts[k]))]  # noqa: E731
+                for _, res, end in _memoised(memo, scenario, stages, starts, [k], again)():
+                    record(k, res, end)
     if timing is not None:
         timing["build"] = timing.get("build", 0.0) + (t1 - t0)
         timing["build_cpu"] = timing.get("build_cpu", 0.0) + (c1 - c0)
