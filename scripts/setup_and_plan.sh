@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up a virtual environment with the project, then plan the built-in default gait cycle.
-# (The RS-540 / 70103 drive, its grid check at 2N: ≈ 25 s CPU, 16.218 J moving + 45.749 J holding, exit 0 — README, *Sample output*; the thesis's ideal drive:
+# (The RS-540 / 70103 drive, its grid check at 2N: ≈ 27–30 s CPU, 16.219 J moving + 45.749 J holding, exit 0 — README, *Sample output*; the thesis's ideal drive:
 #  bash scripts/setup_and_plan.sh --scenario examples/ideal-cycle.toml --out kamambare-out --force.)
 # Extra arguments go to `kamambare plan` (default output directory: ./kamambare-out, replaced).
 set -euo pipefail
