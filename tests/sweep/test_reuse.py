@@ -6,7 +6,6 @@ would be; the engine puts the points that may share into one task."""
 from __future__ import annotations
 
 import json
-import math
 
 import pytest
 from sweep_fixtures import small_base_text, write_sweep
@@ -43,39 +42,30 @@ def _without_timings(doc):
     return doc
 
 
-#: Floats of the two runs agree to this, relative: the memo returns the planner's own floats, but
-#: since main's 89b1f76 the planner's last bits depend on what the process planned before (the same
-#: scenario planned twice in one process: a swing's q 8.9e-16 rad apart; bit for bit at cdf1ec1, where
-#: these tests compared with ==), and the two runs plan in different orders.  Everything else exactly.
-REL = 1e-12
-#: ... and the kept results.json's numbers to this (the project's standard for the same optimum: its
-#: solver histories, residuals 1e-12 apart in the last iterates, are in it)
-REL_PLAN = 1e-9  # (and 1e-12 absolute: a voltage 0.0 in one, -1.4e-17 V in the other)
-
-
-def _close(a, b, where, rel=REL):
-    if isinstance(a, float) and isinstance(b, float):
-        assert math.isclose(a, b, rel_tol=rel, abs_tol=1e-12 if rel == REL_PLAN else 1e-300), (where, a, b)
-    elif isinstance(a, dict) and isinstance(b, dict):
+def _close(a, b, where):
+    """Equal, floats bit for bit: the memo returns the planner's own floats, and the planner's do not
+    depend on what the process planned before (session 12: a PIQP solver that made a loose solve is no
+    spare — between the merge of slsqp2 and that fix these tests had to compare to 1e-12 / 1e-9)."""
+    if isinstance(a, dict) and isinstance(b, dict):
         assert a.keys() == b.keys(), where
         for k in a:
-            _close(a[k], b[k], f"{where}.{k}", rel)
+            _close(a[k], b[k], f"{where}.{k}")
     elif isinstance(a, list) and isinstance(b, list):
         assert len(a) == len(b), where
         for i, (x, y) in enumerate(zip(a, b)):
-            _close(x, y, f"{where}[{i}]", rel)
+            _close(x, y, f"{where}[{i}]")
     else:
-        assert a == b, (where, a, b)
+        assert a == b or (a != a and b != b), (where, a, b)  # (NaN: the same NaN column)
 
 
 def _same_bit_for_bit(with_memo, without):
     """The rows (every column but the timings, the worker and the reuse count) and the kept
-    results.json (but its timings) of the two runs: the same (floats to REL, REL_PLAN)."""
+    results.json (but its timings) of the two runs: the same, bit for bit."""
     assert len(with_memo) == len(without)
     for (a, ta), (b, tb) in zip(with_memo, without):
         _close(_plan_columns(a), _plan_columns(b), f"point {a['point']}")
         if ta is not None:
-            _close(_without_timings(json.loads(ta)), _without_timings(json.loads(tb)), f"plan {a['point']}", REL_PLAN)
+            _close(_without_timings(json.loads(ta)), _without_timings(json.loads(tb)), f"plan {a['point']}")
 
 
 def test_a_stage_local_axis_reuses_the_other_stages_bit_for_bit(tmp_path):
