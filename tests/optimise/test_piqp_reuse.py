@@ -32,6 +32,8 @@ def _solve_recording(p, load, reuse: bool, monkeypatch):  # type: ignore[no-unty
 
 
 def test_reused_piqp_solver_gives_the_fresh_solvers_points(monkeypatch):  # type: ignore[no-untyped-def]
+    # (SMALL_N_FAR off: a solver that made a loose solve is not handed on — the test below)
+    monkeypatch.setattr(banded_sqp, "SMALL_N_FAR", False)
     p, load = swing_problem(J_m=5e-6), SwingLoad(2)
     banded.clear_shared_stores()
     ref, xs_ref = _solve_recording(p, load, False, monkeypatch)  # (each stage sets up its own: the reference)
@@ -49,6 +51,7 @@ def test_reused_piqp_solver_gives_the_fresh_solvers_points(monkeypatch):  # type
 
 def test_released_piqp_solver_is_taken_once(monkeypatch):  # type: ignore[no-untyped-def]
     monkeypatch.setattr(banded_sqp, "PIQP_REUSE", True)
+    monkeypatch.setattr(banded_sqp, "SMALL_N_FAR", False)
     banded.clear_shared_stores()
     p, load = swing_problem(J_m=5e-6), SwingLoad(2)
     solve_coupled_banded(p, load)  # (its solvers released into the store)
@@ -60,6 +63,31 @@ def test_released_piqp_solver_is_taken_once(monkeypatch):  # type: ignore[no-unt
     assert a._take_piqp_spare("_piqp_relaxed", pattern) is solver
     assert b._take_piqp_spare("_piqp_relaxed", pattern) is None  # (not shared by two stages at once)
     assert a._take_piqp_spare("_piqp_relaxed", (pattern[0], pattern[1][:-1])) is None
+    banded.clear_shared_stores()
+
+
+def test_a_solver_that_made_a_loose_solve_is_not_handed_on(monkeypatch):  # type: ignore[no-untyped-def]
+    """SMALL_N_FAR's solves at PIQP_EPS_FAR: the solver that made one is not released into the store (a
+    later stage given it took other floats than a fresh solver's: the plan then depended on what the
+    process had planned before — tests/optimise/test_small_n_far.py)."""
+    monkeypatch.setattr(banded_sqp, "PIQP_REUSE", True)
+    monkeypatch.setattr(banded_sqp, "SMALL_N_FAR", True)
+    banded.clear_shared_stores()
+    p, load = swing_problem(J_m=5e-6), SwingLoad(2)
+    loose: list = []
+    status = BandedSQP._piqp_status
+
+    def recording(self, solver):  # type: ignore[no-untyped-def]
+        if self._far_probe is not None:
+            loose.append(solver)
+        return status(self, solver)
+
+    monkeypatch.setattr(BandedSQP, "_piqp_status", recording)
+    solve_coupled_banded(p, load)
+    assert loose  # (the bench swing's first subproblems are far steps)
+    pool, _ = BandedSQP(p, load, build_banded_stage(p))._piqp_pool()
+    kept = [solver for spares in pool.values() for _, solver in spares]
+    assert not any(any(k is s for s in loose) for k in kept)
     banded.clear_shared_stores()
 
 
