@@ -114,13 +114,16 @@ def dask_cluster(tmp_path):
     """`dask scheduler` and two `dask worker` (no nanny: a killed worker stays dead) on 127.0.0.1."""
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
+    # (every process's dask workspace in the test's own directory, not /tmp/dask-scratch-space: the killed
+    # worker's lock files would stay there)
+    env = dict(os.environ, DASK_TEMPORARY_DIRECTORY=str(tmp_path))
     procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
     try:
         for k in range(2):
             procs.append(subprocess.Popen(
                 [str(BIN / "dask"), "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny",
-                 "--no-dashboard", "--name", f"w{k}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                 "--no-dashboard", "--name", f"w{k}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
         from distributed import Client
 
         deadline = time.monotonic() + 120
