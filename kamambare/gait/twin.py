@@ -98,6 +98,11 @@ def _close(a: Any, b: Any, tol: float = TWIN_TOL) -> bool:
     return bool(np.all(np.abs(a[fin] - b[fin]) <= tol * np.maximum(1.0, np.abs(b[fin]))))
 
 
+def _close_or_none(a: float | None, b: float | None) -> bool:
+    """Both None, or both given and :func:`_close` (an optional limit: V_max, the total current cap)."""
+    return a is None and b is None or (a is not None and b is not None and _close(a, b))
+
+
 def _joint(name: str) -> str:
     """The joint of its leg ("leg2_q1" → "q1")."""
     return name.rsplit("_", 1)[-1]
@@ -130,10 +135,9 @@ def problem_difference(a: StageProblem, b: StageProblem) -> tuple[list[list[floa
         return [], "the time grid"
     if a.motor != b.motor or not _close(a.r, b.r):
         return [], "the motor"
-    if (a.V_max is None) != (b.V_max is None) or (a.V_max is not None and not _close(a.V_max, b.V_max)):
+    if not _close_or_none(a.V_max, b.V_max):
         return [], "V_max"
-    if (a.total_current_cap is None) != (b.total_current_cap is None) or (
-            a.total_current_cap is not None and not _close(a.total_current_cap, b.total_current_cap)):
+    if not _close_or_none(a.total_current_cap, b.total_current_cap):
         return [], "the total current cap"
     if [_joint(j.name) for j in a.joints] != [_joint(j.name) for j in b.joints]:
         return [], "the moving joints"
